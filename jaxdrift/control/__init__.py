@@ -1,0 +1,1 @@
+"""Controllers: the initial-experience path follower and BE-LMPC."""

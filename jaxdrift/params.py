@@ -1,0 +1,213 @@
+"""Parameter pytrees: vehicle (paper Table 1), controller (Table 1 and SPEC section 3).
+
+Every float field is a pytree leaf and may carry a leading batch axis, so a sweep over
+friction or any other constant is just ``VehicleParams(mu=jnp.linspace(0.4, 1.2, 33))``.
+Only values that fix array shapes (horizon length, safe-set sizes, substeps) are static.
+
+Validation runs once, at construction from concrete values; it names the offending field
+and its allowed range. Pytree unflattening (inside ``jit``/``vmap``) bypasses it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import fields
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+G_MPS2 = 9.81
+
+# (lower, upper, lower_inclusive, upper_inclusive); None = unbounded.
+_Range = tuple[float | None, float | None, bool, bool]
+_POS: _Range = (0.0, None, False, False)
+_NONNEG: _Range = (0.0, None, True, False)
+_UNIT: _Range = (0.0, 1.0, True, True)
+
+
+def _describe(rng: _Range) -> str:
+    lo, hi, lo_inc, hi_inc = rng
+    left = "(-inf" if lo is None else ("[" if lo_inc else "(") + f"{lo:g}"
+    right = "inf)" if hi is None else f"{hi:g}" + ("]" if hi_inc else ")")
+    return f"{left}, {right}"
+
+
+def _check_field(cls_name: str, name: str, value, rng: _Range) -> None:
+    if isinstance(value, jax.core.Tracer):
+        return
+    arr = np.asarray(value, dtype=np.float64)
+    lo, hi, lo_inc, hi_inc = rng
+    bad = ~np.isfinite(arr)
+    if lo is not None:
+        bad |= (arr < lo) if lo_inc else (arr <= lo)
+    if hi is not None:
+        bad |= (arr > hi) if hi_inc else (arr >= hi)
+    if np.any(bad):
+        offending = arr[bad].ravel()[0] if arr.ndim else float(arr)
+        raise ValueError(
+            f"{cls_name}.{name} = {offending!r} is out of range; allowed: {_describe(rng)}"
+            " and finite"
+        )
+
+
+class _Validated(eqx.Module):
+    """Base: converts float fields to float64 arrays and checks their ranges."""
+
+    def __check_init__(self):
+        ranges = type(self)._ranges()
+        for f in fields(self):
+            if f.metadata.get("static", False):
+                continue
+            _check_field(type(self).__name__, f.name, getattr(self, f.name), ranges[f.name])
+
+    @classmethod
+    def _ranges(cls) -> dict[str, _Range]:
+        raise NotImplementedError
+
+
+def _f(default: float):
+    return eqx.field(default=default, converter=lambda v: jnp.asarray(v, dtype=jnp.float64))
+
+
+class VehicleParams(_Validated):
+    """Single-track vehicle with combined-slip Fiala tyres (paper Sec. 2, Table 1).
+
+    SI units throughout. ``c_alpha_*`` are cornering stiffness per unit load (1/rad), so
+    ``C_alpha = c_alpha * Fz``. ``lambda_x`` is the front share of the longitudinal force.
+    """
+
+    mu: jax.Array = _f(0.6)
+    m: jax.Array = _f(3.2)
+    Iz: jax.Array = _f(0.04)
+    lf: jax.Array = _f(0.16)
+    lr: jax.Array = _f(0.17)
+    h: jax.Array = _f(0.08)
+    c_alpha_f: jax.Array = _f(2.3)
+    c_alpha_r: jax.Array = _f(2.3)
+    F_d_max: jax.Array = _f(12.7)
+    F_b_max: jax.Array = _f(15.9)
+    P_max: jax.Array = _f(24.0)
+    v_eps: jax.Array = _f(0.5)
+    c_rr: jax.Array = _f(0.018)
+    c_d: jax.Array = _f(0.045)
+    lambda_x: jax.Array = _f(0.5)
+    g: jax.Array = _f(G_MPS2)
+    # SPEC section 1 choices for what the paper leaves open.
+    v_rr: jax.Array = _f(0.1)  # rolling-resistance activation speed, sigma = tanh(v / v_rr)
+    v_blend_lo: jax.Array = _f(0.5)  # kinematic model below this speed
+    v_blend_hi: jax.Array = _f(0.9)  # dynamic model above this speed
+    tau_kin: jax.Array = _f(0.05)  # relaxation time of beta, r to kinematic values (s)
+    load_floor: jax.Array = _f(0.05)  # axle load floor as a fraction of m g
+    eps_lat: jax.Array = _f(1e-3)  # floor of the residual lateral capacity (N)
+
+    @classmethod
+    def _ranges(cls):
+        r = {f.name: _POS for f in fields(cls)}
+        r.update(
+            lambda_x=_UNIT,
+            c_rr=_NONNEG,
+            c_d=_NONNEG,
+            h=_NONNEG,
+            load_floor=(0.0, 0.5, False, True),
+            v_blend_lo=_NONNEG,
+        )
+        return r
+
+    def __check_init__(self):
+        super().__check_init__()
+        lo, hi = self.v_blend_lo, self.v_blend_hi
+        if not isinstance(lo, jax.core.Tracer) and np.any(np.asarray(hi) <= np.asarray(lo)):
+            raise ValueError(
+                "VehicleParams.v_blend_hi must exceed v_blend_lo; allowed: v_blend_hi > "
+                f"v_blend_lo = {np.asarray(lo)}"
+            )
+
+    @property
+    def wheelbase(self) -> jax.Array:
+        return self.lf + self.lr
+
+
+class ControllerParams(_Validated):
+    """BE-LMPC settings (paper Table 1, eq. 17-20; SPEC section 3).
+
+    Angles in rad, rates in rad/s, accelerations in m/s^2. ``N`` and the safe-set sizes are
+    static because they fix the QP's shape.
+    """
+
+    Ts: jax.Array = _f(0.05)
+    v_max: jax.Array = _f(10.0)
+    delta_max: jax.Array = _f(0.41)
+    ddelta_max: jax.Array = _f(1.0)
+    beta0: jax.Array = _f(math.radians(7.0))
+    beta_max: jax.Array = _f(math.radians(38.0))
+    r0: jax.Array = _f(2.4)
+    r_max: jax.Array = _f(6.0)
+    d_plus: jax.Array = _f(0.20)
+    d_minus: jax.Array = _f(0.10)
+    eta0: jax.Array = _f(0.0)
+    a_d_max: jax.Array = _f(3.97)
+    a_b_max: jax.Array = _f(4.97)
+    R_a: jax.Array = _f(1.5)
+    R_delta: jax.Array = _f(18.0)
+    q_s: jax.Array = _f(3000.0)
+    q_N: jax.Array = _f(800.0)
+    # Whole-lap acceptance (paper Sec. 4.2).
+    accept_margin_min: jax.Array = _f(-0.02)
+    accept_fail_max: jax.Array = _f(0.15)
+    accept_rho_max: jax.Array = _f(1.08)
+    # Initial experience (SPEC section 3).
+    v_follow: jax.Array = _f(1.2)
+    N: int = eqx.field(default=25, static=True)
+    n_substeps: int = eqx.field(default=10, static=True)
+    n_ss: int = eqx.field(default=16, static=True)
+    n_ss_laps: int = eqx.field(default=2, static=True)
+
+    @classmethod
+    def _ranges(cls):
+        r = {f.name: _POS for f in fields(cls)}
+        r.update(
+            eta0=_UNIT,
+            d_plus=_UNIT,
+            d_minus=_UNIT,
+            accept_margin_min=(None, None, False, False),
+            accept_fail_max=_UNIT,
+        )
+        return r
+
+    def __check_init__(self):
+        super().__check_init__()
+        for name, lo in (("N", 2), ("n_substeps", 1), ("n_ss", 2), ("n_ss_laps", 1)):
+            val = getattr(self, name)
+            if not isinstance(val, int) or val < lo:
+                raise ValueError(f"ControllerParams.{name} = {val!r}; allowed: integer >= {lo}")
+        pairs = (("beta0", "beta_max"), ("r0", "r_max"))
+        for a, b in pairs:
+            if np.any(np.asarray(getattr(self, a)) > np.asarray(getattr(self, b))):
+                raise ValueError(f"ControllerParams.{a} must not exceed {b}")
+
+    @property
+    def dt_sub(self) -> jax.Array:
+        return self.Ts / self.n_substeps
+
+
+def batch_size(tree) -> int:
+    """Size of the leading batch axis shared by the batched leaves (1 if none)."""
+    sizes = {np.shape(x)[0] for x in jax.tree_util.tree_leaves(tree) if np.ndim(x) > 0}
+    if len(sizes) > 1:
+        raise ValueError(f"batched leaves disagree on the batch size: {sorted(sizes)}")
+    return sizes.pop() if sizes else 1
+
+
+def broadcast(tree, size: int):
+    """Give every leaf a leading axis of ``size`` (scalars are repeated), ready for vmap."""
+    return jax.tree_util.tree_map(
+        lambda x: jnp.broadcast_to(x, (size,) + jnp.shape(x)[1:] if jnp.ndim(x) else (size,)),
+        tree,
+    )
+
+
+def in_axes_of(tree):
+    """vmap ``in_axes`` pytree batching only the leaves that carry a leading axis."""
+    return jax.tree_util.tree_map(lambda x: 0 if jnp.ndim(x) > 0 else None, tree)

@@ -1,0 +1,1 @@
+"""Figures. Each function takes data (and optionally an Axes) and returns its artists."""

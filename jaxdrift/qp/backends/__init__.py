@@ -1,0 +1,7 @@
+"""QP solver backends: each solves one QP instance and reports failure as a status."""
+
+from jaxdrift.qp.backends.clarabel import ClarabelBackend
+from jaxdrift.qp.backends.piqp import PiqpBackend
+from jaxdrift.qp.backends.registry import BACKENDS, QPBackend, get_backend
+
+__all__ = ["BACKENDS", "ClarabelBackend", "PiqpBackend", "QPBackend", "get_backend"]

@@ -1,0 +1,1 @@
+"""Offline simulation analysis: lap loop, drift detection, lap metrics."""

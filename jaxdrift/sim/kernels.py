@@ -1,0 +1,69 @@
+"""Jitted per-step kernels of the lap loop (one instance; the batched engine vmaps them)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from jaxdrift.control.follower import follower_input
+from jaxdrift.control.lmpc import build_qp, envelope, shift_plan
+from jaxdrift.control.safe_set import select_local
+from jaxdrift.params import ControllerParams, VehicleParams
+from jaxdrift.track.geometry import Track
+from jaxdrift.vehicle.integrate import plant_step
+
+
+def wrap_delta(ds, L):
+    """Arc-length difference wrapped to [-L/2, L/2)."""
+    return jnp.mod(ds + 0.5 * L, L) - 0.5 * L
+
+
+@jax.jit
+def advance(x, u, s_prev, vp: VehicleParams, cp: ControllerParams, track: Track):
+    """Plant step plus projection: ``(x_next, ds_along, e_y)``; ``ds_along`` is the signed
+    arc-length progress since ``s_prev`` (so the caller can keep an unwrapped count)."""
+    x_next = plant_step(x, u, vp, cp.Ts, cp.n_substeps)
+    s, e_y = track._project_windowed(x_next[0], x_next[1], jnp.mod(s_prev, track.length), 3.0)
+    return x_next, wrap_delta(s - s_prev, track.length), e_y
+
+
+@jax.jit
+def follow(x, s, delta_prev, v_ref, vp, cp, track):
+    return follower_input(x, s, delta_prev, v_ref, vp, cp, track)
+
+
+@jax.jit
+def follower_rollout(x, s, delta_prev, v_ref, vp, cp, track):
+    """Predicted plan ``(X (N+1, 6), U (N, 2))`` of the path follower from ``x``."""
+
+    def body(carry, _):
+        xk, sk, dk = carry
+        u = follower_input(xk, sk, dk, v_ref, vp, cp, track)
+        xn = plant_step(xk, u, vp, cp.Ts, cp.n_substeps)
+        sn, _ = track._project_windowed(xn[0], xn[1], jnp.mod(sk, track.length), 3.0)
+        sn = sk + wrap_delta(sn - sk, track.length)
+        return (xn, sn, u[1]), (xn, u)
+
+    _, (Xn, U) = lax.scan(body, (x, s, delta_prev), None, length=cp.N)
+    return jnp.concatenate([x[None], Xn], axis=0), U
+
+
+@jax.jit
+def prepare_mpc(x_t, delta_prev, X_plan, U_plan, s_t, sigma_t, eta, method_code,
+                ss_X, ss_sigma, ss_Q, ss_count, vp, cp, track):  # fmt: skip
+    """Warm start, local safe set and QP data for one control step.
+
+    Args:
+      X_plan, U_plan: the plan applied at the previous step (N+1, 6), (N, 2).
+      s_t: wrapped arc length of x_t (m); sigma_t: its arc length in this lap's frame.
+    Returns ``(qp, X_warm, U_warm, sigma_N)``.
+    """
+    X_w, U_w = shift_plan(X_plan, U_plan, vp, cp, x_t)
+    s_N, _ = track._project_windowed(X_w[-1, 0], X_w[-1, 1],
+                                     s_t + jnp.sum(X_w[:-1, 3]) * cp.Ts, 6.0)  # fmt: skip
+    sigma_N = sigma_t + jnp.maximum(wrap_delta(s_N - s_t, track.length), 0.0)
+    Xs, Qt = select_local(ss_X, ss_sigma, ss_Q, ss_count, sigma_N, X_w[-1, 2], cp.n_ss)
+    beta_bar, r_bar = envelope(eta, method_code, cp)
+    qp = build_qp(x_t, delta_prev, X_w, U_w, s_t, beta_bar, r_bar, Xs, Qt, vp, cp, track)
+    return qp, X_w, U_w, sigma_N

@@ -1,0 +1,1 @@
+"""Sweeps: grids, batched runs and the result store."""

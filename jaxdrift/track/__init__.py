@@ -1,0 +1,19 @@
+"""Closed tracks: geometry services (:class:`Track`) and the track library."""
+
+from jaxdrift.track.geometry import Track
+from jaxdrift.track.library import (
+    PAPER80_SEGMENTS,
+    load_track,
+    paper80,
+    track_from_dict,
+    track_from_segments,
+)
+
+__all__ = [
+    "PAPER80_SEGMENTS",
+    "Track",
+    "load_track",
+    "paper80",
+    "track_from_dict",
+    "track_from_segments",
+]

@@ -1,0 +1,314 @@
+"""Closed tracks made of straights and constant-curvature arcs.
+
+A :class:`Track` is an ``equinox.Module`` whose leaves are float64 arrays, so it
+can be passed through ``jax.jit`` / ``jax.vmap`` like any other parameter pytree.
+Every method is written for one point (scalar ``s`` or scalar ``X, Y``) and is
+branch-free; the arc-length services also broadcast over arrays, and
+:meth:`Track.project` broadcasts through ``jnp.vectorize``. vmap it otherwise.
+
+Conventions: start/finish line at the origin, initial heading +X, arc length
+``s`` in metres wrapped to ``[0, L)``, heading unwrapped along one lap (it runs
+from 0 to the total turn, 2 pi for a counter-clockwise loop), lateral offset
+``e_y`` positive to the LEFT of the direction of travel.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+_TWO_PI = 2.0 * math.pi
+
+
+def _chord(ds, kappa):
+    """Displacement factor and mid-heading offset of a segment piece of length ``ds``.
+
+    The chord of an arc of length ``ds`` and curvature ``kappa`` has length
+    ``ds * sinc(kappa ds / 2)`` and points along the mid-heading; the same formula
+    is exact for a straight (``kappa = 0``), so no branch is needed.
+    """
+    half_turn = 0.5 * kappa * ds
+    return ds * jnp.sinc(half_turn / jnp.pi), half_turn
+
+
+def _segment_start_poses(lengths: np.ndarray, kappas: np.ndarray):
+    """Start pose of every segment and the end pose of the loop (float64 numpy).
+
+    Returns ``(x0, y0, theta0, s0)`` of shape ``(S,)`` each and ``(x_end, y_end,
+    theta_end, length)``; each segment is advanced with its exact closed form.
+    """
+    n = lengths.shape[0]
+    x0, y0, th0, s0 = (np.zeros(n) for _ in range(4))
+    x = y = th = s = 0.0
+    for i in range(n):
+        x0[i], y0[i], th0[i], s0[i] = x, y, th, s
+        ell, k = float(lengths[i]), float(kappas[i])
+        chord = ell * float(np.sinc(0.5 * k * ell / math.pi))
+        x += chord * math.cos(th + 0.5 * k * ell)
+        y += chord * math.sin(th + 0.5 * k * ell)
+        th += k * ell
+        s += ell
+    return (x0, y0, th0, s0), (x, y, th, s)
+
+
+class Track(eqx.Module):
+    """A closed loop of straights and arcs, with its geometric services.
+
+    Attributes (all float64 arrays, ``S`` segments):
+        seg_length: ``(S,)`` segment lengths [m].
+        seg_kappa: ``(S,)`` segment curvatures [1/m], positive = left turn.
+        seg_s0: ``(S,)`` arc length at each segment start [m].
+        seg_x0, seg_y0: ``(S,)`` segment start point [m].
+        seg_theta0: ``(S,)`` heading at each segment start [rad], unwrapped.
+        length: ``()`` lap length ``L`` [m].
+        half_width: ``()`` half of the drivable width [m].
+        name: the track's name (static, so it never becomes a tracer).
+    """
+
+    seg_length: jax.Array
+    seg_kappa: jax.Array
+    seg_s0: jax.Array
+    seg_x0: jax.Array
+    seg_y0: jax.Array
+    seg_theta0: jax.Array
+    length: jax.Array
+    half_width: jax.Array
+    name: str = eqx.field(static=True, default="track")
+
+    # ------------------------------------------------------------ construction
+    @classmethod
+    def from_segments(
+        cls,
+        lengths: Sequence[float],
+        curvatures: Sequence[float],
+        half_width: float = 0.75,
+        name: str = "track",
+        closure_tol: float = 1e-6,
+    ) -> Track:
+        """Build and validate a track from segment lengths [m] and curvatures [1/m].
+
+        Raises:
+            ValueError: on non-positive or non-finite lengths, a segment turning
+                more than a full circle, a non-positive half-width, or a loop that
+                does not close (end point farther than ``closure_tol`` m from the
+                origin, or heading change not a multiple of 2 pi to ``closure_tol``
+                rad).
+        """
+        if not jax.config.jax_enable_x64:
+            raise RuntimeError(
+                "jaxdrift tracks are float64: call "
+                "jax.config.update('jax_enable_x64', True) before building one"
+            )
+        ell = np.asarray(lengths, dtype=np.float64).reshape(-1)
+        kap = np.asarray(curvatures, dtype=np.float64).reshape(-1)
+        if ell.shape != kap.shape or ell.size == 0:
+            raise ValueError(
+                f"track {name!r}: need as many curvatures as lengths (>= 1), "
+                f"got {ell.size} lengths and {kap.size} curvatures"
+            )
+        bad = np.flatnonzero(~(np.isfinite(ell) & (ell > 0.0)))
+        if bad.size:
+            raise ValueError(
+                f"track {name!r}: segment lengths must be positive and finite; "
+                f"segments {bad.tolist()} have {ell[bad].tolist()} m"
+            )
+        if not np.all(np.isfinite(kap)):
+            raise ValueError(f"track {name!r}: curvatures must be finite")
+        # The projection wraps arc angles into one turn, so no single arc may overlap itself.
+        over = np.flatnonzero(np.abs(kap * ell) > _TWO_PI * (1.0 + 1e-12))
+        if over.size:
+            raise ValueError(f"track {name!r}: segments {over.tolist()} turn more than 2 pi")
+        if not (math.isfinite(half_width) and half_width > 0.0):
+            raise ValueError(f"track {name!r}: half_width must be positive, got {half_width}")
+
+        (x0, y0, th0, s0), (x_end, y_end, th_end, total) = _segment_start_poses(ell, kap)
+        pos_err = math.hypot(x_end, y_end)
+        head_err = abs(th_end - _TWO_PI * round(th_end / _TWO_PI))
+        if pos_err > closure_tol or head_err > closure_tol:
+            raise ValueError(
+                f"track {name!r} does not close: closure error {pos_err:.3e} m "
+                f"(end point ({x_end:.6g}, {y_end:.6g}) m), heading error "
+                f"{head_err:.3e} rad (total turn {th_end:.9g} rad); "
+                f"tolerance {closure_tol:g}"
+            )
+        f64 = lambda a: jnp.asarray(a, dtype=jnp.float64)  # noqa: E731
+        return cls(
+            seg_length=f64(ell),
+            seg_kappa=f64(kap),
+            seg_s0=f64(s0),
+            seg_x0=f64(x0),
+            seg_y0=f64(y0),
+            seg_theta0=f64(th0),
+            length=f64(total),
+            half_width=f64(half_width),
+            name=name,
+        )
+
+    @property
+    def num_segments(self) -> int:
+        """Number of segments ``S``."""
+        return self.seg_length.shape[0]
+
+    @property
+    def total_turn(self) -> jax.Array:
+        """Heading change over one lap [rad]: 2 pi for a counter-clockwise loop."""
+        return self.seg_theta0[-1] + self.seg_kappa[-1] * self.seg_length[-1]
+
+    # ------------------------------------------------------ services at s
+    def wrap(self, s):
+        """Arc length ``s`` [m] (any shape) wrapped into ``[0, L)``."""
+        s = jnp.mod(s, self.length)
+        # mod of a tiny negative number rounds to L itself; fold it back to 0.
+        return jnp.where(s >= self.length, s - self.length, s)
+
+    def segment_index(self, s):
+        """Index of the segment containing ``s`` (wrapped); joints belong to the next one."""
+        idx = jnp.searchsorted(self.seg_s0, self.wrap(s), side="right") - 1
+        return jnp.clip(idx, 0, self.num_segments - 1)
+
+    def _local(self, s):
+        idx = self.segment_index(s)
+        return idx, self.wrap(s) - self.seg_s0[idx]
+
+    def centerline(self, s):
+        """Centreline point at arc length ``s`` [m] -> ``(X, Y)`` [m], each shaped like ``s``."""
+        idx, ds = self._local(s)
+        chord, half_turn = _chord(ds, self.seg_kappa[idx])
+        mid = self.seg_theta0[idx] + half_turn
+        return self.seg_x0[idx] + chord * jnp.cos(mid), self.seg_y0[idx] + chord * jnp.sin(mid)
+
+    def heading(self, s):
+        """Centreline heading at ``s`` [rad], unwrapped within the lap (0 at the start)."""
+        idx, ds = self._local(s)
+        return self.seg_theta0[idx] + self.seg_kappa[idx] * ds
+
+    def curvature(self, s):
+        """Centreline curvature at ``s`` [1/m], positive = turning left."""
+        return self.seg_kappa[self.segment_index(s)]
+
+    def tangent(self, s):
+        """Unit tangent at ``s`` -> shape ``s.shape + (2,)``."""
+        th = self.heading(s)
+        return jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1)
+
+    def normal(self, s):
+        """Unit left normal (tangent rotated +90 deg) at ``s`` -> shape ``s.shape + (2,)``."""
+        th = self.heading(s)
+        return jnp.stack([-jnp.sin(th), jnp.cos(th)], axis=-1)
+
+    def frenet_to_xy(self, s, e_y):
+        """Point at arc length ``s`` [m] and left offset ``e_y`` [m] -> ``(X, Y)`` [m]."""
+        cx, cy = self.centerline(s)
+        th = self.heading(s)
+        return cx - e_y * jnp.sin(th), cy + e_y * jnp.cos(th)
+
+    # ------------------------------------------------------------ projection
+    def _closest(self, X, Y, t_lo, t_hi, x0, y0, th0, kappa):
+        """Nearest point to ``(X, Y)`` on each segment piece ``t in [t_lo, t_hi]``.
+
+        All segment arguments broadcast together; returns ``(t, dist2, e_y, rank)``,
+        where ``rank`` is ``dist2`` nudged up for clipped (end-point) answers.
+        """
+        t_straight = (X - x0) * jnp.cos(th0) + (Y - y0) * jnp.sin(th0)
+        is_arc = kappa != 0.0
+        k_safe = jnp.where(is_arc, kappa, 1.0)
+        dx = X - (x0 - jnp.sin(th0) / k_safe)  # vector from the arc centre
+        dy = Y - (y0 + jnp.cos(th0) / k_safe)
+        # At the centre every arc point is equally near; pick any direction, and keep
+        # atan2 (and its gradient) away from (0, 0) so nothing turns into NaN.
+        at_centre = dx * dx + dy * dy < 1e-24
+        alpha = jnp.arctan2(jnp.where(at_centre, 0.0, dy), jnp.where(at_centre, 1.0, dx))
+        theta_star = alpha + jnp.sign(k_safe) * (0.5 * jnp.pi)
+        # Wrap around the piece's mid-angle: clipping then picks the nearer end.
+        t_mid = 0.5 * (t_lo + t_hi)
+        d_theta = jnp.mod(theta_star - (th0 + kappa * t_mid) + jnp.pi, _TWO_PI) - jnp.pi
+        t_arc = t_mid + d_theta / k_safe
+        t_free = jnp.where(is_arc, t_arc, t_straight)
+        t = jnp.clip(t_free, t_lo, t_hi)
+
+        chord, half_turn = _chord(t, kappa)
+        ex = X - (x0 + chord * jnp.cos(th0 + half_turn))
+        ey = Y - (y0 + chord * jnp.sin(th0 + half_turn))
+        th = th0 + kappa * t
+        d2 = ex * ex + ey * ey
+        # Near a joint, a neighbour's end point is as near as the true foot point to
+        # round-off (distances differ by ~ds^2); prefer the foot point so s is exact.
+        rank = jnp.where(t == t_free, d2, d2 * (1.0 + 1e-9) + 1e-24)
+        return t, d2, -jnp.sin(th) * ex + jnp.cos(th) * ey, rank
+
+    def _nearest_global(self, X, Y):
+        t, d2, e_y, rank = self._closest(
+            X, Y, 0.0, self.seg_length,
+            self.seg_x0, self.seg_y0, self.seg_theta0, self.seg_kappa,
+        )  # fmt: skip
+        i = jnp.argmin(rank)
+        return self.wrap(self.seg_s0[i] + t[i]), e_y[i], d2[i]
+
+    def _project_global(self, X, Y):
+        s, e_y, _ = self._nearest_global(X, Y)
+        return s, e_y
+
+    def _project_windowed(self, X, Y, s_prev, window):
+        s_global, e_global, d2_global = self._nearest_global(X, Y)
+        L = self.length
+        w = jnp.minimum(window, L)
+        # Each segment is tried at shifts -L, 0, +L so the window can straddle the
+        # start/finish line; the piece inside the window is [t_lo, t_hi] (S, 3).
+        base = self.seg_s0[:, None] + jnp.stack([-L, 0.0 * L, L])[None, :]
+        s_c = self.wrap(s_prev)
+        t_lo = jnp.maximum(0.0, s_c - w - base)
+        t_hi = jnp.minimum(self.seg_length[:, None], s_c + w - base)
+        valid = t_lo <= t_hi
+        t_lo = jnp.where(valid, t_lo, 0.0)
+        t_hi = jnp.where(valid, t_hi, 0.0)
+        col = lambda a: a[:, None]  # noqa: E731
+        t, d2, e_y, rank = self._closest(
+            X, Y, t_lo, t_hi,
+            col(self.seg_x0), col(self.seg_y0), col(self.seg_theta0), col(self.seg_kappa),
+        )  # fmt: skip
+        d2 = jnp.where(valid, d2, jnp.inf).reshape(-1)  # inf when nothing is in the window
+        i = jnp.argmin(jnp.where(valid, rank, jnp.inf).reshape(-1))
+        s_win = self.wrap((base + t).reshape(-1)[i])
+        # s_prev was wrong when the windowed answer is far from the centreline, or
+        # when it sits on the window's edge (the local minimum lies outside the
+        # window) while the global one is nearer: then go global.
+        gap = jnp.abs(jnp.mod(s_win - s_c + 0.5 * L, L) - 0.5 * L)
+        on_edge = (gap >= w - 1e-9) & (d2_global < d2[i])
+        use_global = ~(d2[i] <= (2.0 * self.half_width) ** 2) | on_edge
+        return (
+            jnp.where(use_global, s_global, s_win),
+            jnp.where(use_global, e_global, e_y.reshape(-1)[i]),
+        )
+
+    def project(self, X, Y, s_prev=None, window=3.0):
+        """Closest centreline point of ``(X, Y)`` [m] -> ``(s, e_y)`` [m].
+
+        ``s`` is in ``[0, L)``; ``e_y`` is the offset along the left normal at ``s``.
+        With ``s_prev`` [m], only centreline within ``window`` m of ``s_prev``
+        (measured around the loop, across the finish line) is searched first; the
+        global nearest point is used when nothing in the window is within
+        ``2 * half_width`` of the point, or when the windowed answer lies on the
+        window's edge and the global one is nearer. Inputs broadcast.
+        """
+        X, Y, window = (jnp.asarray(a, dtype=jnp.float64) for a in (X, Y, window))
+        if s_prev is None:
+            return _project_global_jit(self, X, Y)
+        return _project_windowed_jit(self, X, Y, jnp.asarray(s_prev, jnp.float64), window)
+
+    def margin(self, X, Y, s_prev=None, window=3.0):
+        """Signed track margin ``half_width - |e_y|`` [m]: negative outside the track."""
+        _, e_y = self.project(X, Y, s_prev, window)
+        return self.half_width - jnp.abs(e_y)
+
+
+# Compiled once per track layout and input shape (inlined when called under an outer
+# jit); op-by-op dispatch of the ~100 small ops of a projection is slow otherwise.
+_project_global_jit = jax.jit(lambda tr, X, Y: jnp.vectorize(tr._project_global)(X, Y))
+_project_windowed_jit = jax.jit(
+    lambda tr, X, Y, s_prev, window: jnp.vectorize(tr._project_windowed)(X, Y, s_prev, window)
+)

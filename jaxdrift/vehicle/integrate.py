@@ -1,0 +1,72 @@
+"""Time integration and linearisation of the plant (SPEC section 1)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from jaxdrift.params import VehicleParams
+from jaxdrift.vehicle.plant import NU, NX, dynamics
+
+
+def rk4_step(x, u, p: VehicleParams, dt):
+    """One classical Runge-Kutta step of ``dynamics`` with ``u`` held constant."""
+    k1 = dynamics(x, u, p)
+    k2 = dynamics(x + 0.5 * dt * k1, u, p)
+    k3 = dynamics(x + 0.5 * dt * k2, u, p)
+    k4 = dynamics(x + dt * k3, u, p)
+    return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def plant_step(x, u, p: VehicleParams, Ts=0.05, n_substeps: int = 10):
+    """Advance one control period ``Ts`` (s): ``n_substeps`` RK4 steps, zero-order hold.
+
+    Args: x (6,), u (2,). Returns x (6,). One instance: vmap it.
+    """
+    dt = Ts / n_substeps
+    return lax.fori_loop(0, n_substeps, lambda _, xi: rk4_step(xi, u, p, dt), x)
+
+
+def expm_taylor(M, order: int = 10, squarings: int = 6):
+    """Matrix exponential by fixed-order Taylor series with scaling and squaring.
+
+    Fixed order and squarings keep the graph static; with the plant's ``||Ts A|| <~ 10``
+    the scaled norm is below 0.2, so order 10 is accurate to round-off.
+    """
+    A = M / (2.0**squarings)
+    eye = jnp.eye(M.shape[-1], dtype=M.dtype)
+    # Horner form: I + A (I + A/2 (I + A/3 (...)))
+    E = eye
+    for k in range(order, 0, -1):
+        E = eye + (A @ E) / k
+    return lax.fori_loop(0, squarings, lambda _, X: X @ X, E)
+
+
+def zoh_discretize(A, B, d, Ts):
+    """Exact ZOH discretisation of ``xdot = A x + B u + d`` over ``Ts``.
+
+    The exponential of ``Ts [[A, B, d], [0, 0, 0]]`` holds ``A_k``, ``B_k`` and ``c_k`` in
+    its top block row. Returns ``(Ad (n,n), Bd (n,m), cd (n,))``.
+    """
+    n, m = B.shape
+    top = jnp.concatenate([A, B, d[:, None]], axis=1)
+    M = jnp.concatenate([top, jnp.zeros((m + 1, n + m + 1), A.dtype)], axis=0)
+    E = expm_taylor(Ts * M)
+    return E[:n, :n], E[:n, n : n + m], E[:n, n + m]
+
+
+def linearize_point(x, u, p: VehicleParams, Ts=0.05):
+    """Affine ZOH model ``x+ = A x + B u + c`` of the plant around ``(x, u)``."""
+    A, B = jax.jacfwd(dynamics, argnums=(0, 1))(x, u, p)
+    d = dynamics(x, u, p) - A @ x - B @ u
+    return zoh_discretize(A, B, d, Ts)
+
+
+def linearize(X, U, p: VehicleParams, Ts=0.05):
+    """Linearise along a trajectory: ``X (N, 6)``, ``U (N, 2)`` -> ``A (N,6,6), B (N,6,2),
+    c (N,6)``. Vmapped over the horizon; vmap again over instances."""
+    return jax.vmap(linearize_point, in_axes=(0, 0, None, None))(X, U, p, Ts)
+
+
+__all__ = ["rk4_step", "plant_step", "expm_taylor", "zoh_discretize", "linearize", "NX", "NU"]

@@ -1,0 +1,98 @@
+"""Planar 3-DOF single-track plant (paper Sec. 2, SPEC section 1), one instance.
+
+State ``x = [X, Y, psi, v, r, beta]`` (m, m, rad, m/s, rad/s, rad); input
+``u = [a_cmd, delta]`` (m/s^2, rad). Every function is pure and written for one instance:
+vmap it over states and parameters together.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from jaxdrift.params import VehicleParams
+from jaxdrift.vehicle.tire import fiala_lateral
+
+STATE_NAMES = ("X", "Y", "psi", "v", "r", "beta")
+INPUT_NAMES = ("a_cmd", "delta")
+NX, NU = 6, 2
+
+
+def longitudinal_force(a_cmd, v, p: VehicleParams):
+    """Total applied longitudinal force (N) after drive/brake/power/friction limits (eq. 5)."""
+    weight = p.mu * p.m * p.g
+    F_req = p.m * a_cmd
+    F_power = p.P_max / jnp.maximum(v, p.v_eps)
+    drive = jnp.minimum(jnp.minimum(F_req, p.F_d_max), jnp.minimum(F_power, weight))
+    brake = jnp.maximum(jnp.maximum(F_req, -p.F_b_max), -weight)
+    return jnp.where(a_cmd >= 0.0, drive, brake)
+
+
+def longitudinal_accel(Fx, v, p: VehicleParams):
+    """Realised acceleration a_x (m/s^2) after rolling resistance and drag (eq. 6)."""
+    rolling = p.c_rr * p.m * p.g * jnp.tanh(v / p.v_rr)
+    # v|v| rather than v^2 so drag always opposes motion; identical for v >= 0.
+    return (Fx - rolling - p.c_d * v * jnp.abs(v)) / p.m
+
+
+def blend_weight(v, p: VehicleParams):
+    """Weight of the dynamic model: smoothstep from 0 at v_blend_lo to 1 at v_blend_hi."""
+    t = jnp.clip((v - p.v_blend_lo) / (p.v_blend_hi - p.v_blend_lo), 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def axle_forces(x, u, p: VehicleParams) -> dict:
+    """Forces, loads, slip angles and utilisations of both axles for one state/input.
+
+    Returns a dict of scalars: ``Fx, a_x, Fxf, Fxr, Fyf, Fyr, Fzf, Fzr, alpha_f, alpha_r,
+    rho_f, rho_r`` (N, m/s^2, rad). ``rho`` uses the applied (unclipped) axle force, so it
+    can exceed 1 when load transfer leaves an axle less capacity than it is asked for.
+    """
+    v, r, beta = x[3], x[4], x[5]
+    a_cmd, delta = u[0], u[1]
+    L = p.lf + p.lr
+    Fx = longitudinal_force(a_cmd, v, p)
+    a_x = longitudinal_accel(Fx, v, p)
+    floor = p.load_floor * p.m * p.g
+    Fzf = jnp.maximum(p.m * (p.g * p.lr - a_x * p.h) / L, floor)
+    Fzr = jnp.maximum(p.m * (p.g * p.lf + a_x * p.h) / L, floor)
+    Fxf = p.lambda_x * Fx
+    Fxr = (1.0 - p.lambda_x) * Fx
+    # Slip angles need v > 0; below v_blend_lo the dynamic model has zero weight anyway,
+    # so evaluating it at v_blend_lo keeps everything finite (and differentiable).
+    v_d = jnp.maximum(v, p.v_blend_lo)
+    vx = v_d * jnp.cos(beta)
+    vy = v_d * jnp.sin(beta)
+    alpha_f = jnp.arctan2(vy + p.lf * r, vx) - delta
+    alpha_r = jnp.arctan2(vy - p.lr * r, vx)
+    Fyf = fiala_lateral(alpha_f, Fzf, Fxf, p.mu, p.c_alpha_f, p.eps_lat)
+    Fyr = fiala_lateral(alpha_r, Fzr, Fxr, p.mu, p.c_alpha_r, p.eps_lat)
+    rho_f = jnp.sqrt(Fxf**2 + Fyf**2) / (p.mu * Fzf)
+    rho_r = jnp.sqrt(Fxr**2 + Fyr**2) / (p.mu * Fzr)
+    return dict(
+        Fx=Fx, a_x=a_x, Fxf=Fxf, Fxr=Fxr, Fyf=Fyf, Fyr=Fyr, Fzf=Fzf, Fzr=Fzr,
+        alpha_f=alpha_f, alpha_r=alpha_r, rho_f=rho_f, rho_r=rho_r,
+    )  # fmt: skip
+
+
+def dynamics(x, u, p: VehicleParams):
+    """Continuous-time vector field ``xdot = f(x, u)`` (shape (6,)), paper eq. (2).
+
+    Below ``v_blend_hi`` the beta and r rows blend with a kinematic single-track model whose
+    states relax to ``beta_kin = atan(lr tan(delta) / L)`` and ``r_kin = v sin(beta_kin)/lr``
+    with time constant ``tau_kin``; nothing divides by v there.
+    """
+    psi, v, r, beta = x[2], x[3], x[4], x[5]
+    delta = u[1]
+    F = axle_forces(x, u, p)
+    v_d = jnp.maximum(v, p.v_blend_lo)
+    cd = jnp.cos(delta)
+    r_dot_dyn = (p.lf * F["Fyf"] * cd - p.lr * F["Fyr"]) / p.Iz
+    beta_dot_dyn = (F["Fyf"] * cd + F["Fyr"]) / (p.m * v_d) - r
+    beta_kin = jnp.arctan(p.lr * jnp.tan(delta) / (p.lf + p.lr))
+    r_kin = v * jnp.sin(beta_kin) / p.lr
+    w = blend_weight(v, p)
+    r_dot = w * r_dot_dyn + (1.0 - w) * (r_kin - r) / p.tau_kin
+    beta_dot = w * beta_dot_dyn + (1.0 - w) * (beta_kin - beta) / p.tau_kin
+    return jnp.stack(
+        [v * jnp.cos(psi + beta), v * jnp.sin(psi + beta), r, F["a_x"], r_dot, beta_dot]
+    )
