@@ -29,9 +29,10 @@ def nearest_index(sigma, count, sigma_query):
     padding and never chosen.
     """
     K = sigma.shape[0]
-    valid = jnp.arange(K) < count
+    count = jnp.asarray(count).astype(jnp.int32)
+    valid = jnp.arange(K, dtype=jnp.int32) < count
     sig = jnp.where(valid, sigma, jnp.inf)
-    i = jnp.clip(jnp.searchsorted(sig, sigma_query), 1, K - 1)
+    i = jnp.clip(jnp.searchsorted(sig, sigma_query).astype(jnp.int32), 1, K - 1)
     lower_nearer = jnp.abs(sig[i - 1] - sigma_query) <= jnp.abs(sig[i] - sigma_query)
     return jnp.clip(jnp.where(lower_nearer, i - 1, i), 0, jnp.maximum(count - 1, 0))
 
@@ -42,6 +43,7 @@ def select_lap(X, sigma, Q, count, sigma_query, psi_query, n_ss: int):
     Returns ``Xs (n_ss, 6)`` with headings aligned to ``psi_query``, ``Qt (n_ss,)`` the
     cost-to-go shifted so its minimum in the window is zero, and ``start`` (int).
     """
+    count = jnp.asarray(count).astype(jnp.int32)
     i = nearest_index(sigma, count, sigma_query)
     before = (n_ss - 1) // 2
     start = jnp.clip(i - before, 0, jnp.maximum(count - n_ss, 0))
