@@ -51,7 +51,7 @@ def _qp_at(setup, k=300):
     plan = kernels.follower_rollout(x, S[k - 5] % float(track.length), U[k - 6, 1],
                                     cp.v_follow, vp, cp, track)  # fmt: skip
     qp, Xw, Uw, sigma_N = kernels.prepare_mpc(
-        jnp.asarray(X[k - 4]), U[k - 5, 1], plan[0], plan[1], S[k - 4], S[k - 4], 0.0, 0,
+        jnp.asarray(X[k - 4]), U[k - 5, 1], plan[0], plan[1], False, S[k - 4], S[k - 4], 0.0, 0,
         *(jnp.asarray(a) for a in (ssX, sig, Q, count)), vp, cp, track,
     )  # fmt: skip
     return QPData(*(np.asarray(a) for a in qp)), sigma_N

@@ -220,7 +220,7 @@ def test_jax_arrays_are_accepted():
 
 
 def test_unknown_backend_lists_allowed_names():
-    with pytest.raises(ValueError, match="allowed names: clarabel, piqp"):
+    with pytest.raises(ValueError, match="allowed names: clarabel, daqp, piqp"):
         solve_qp(random_qp(0)[0], "gurobi")
     with pytest.raises(ValueError, match="clarabel"):
         get_backend("nope")

@@ -5,11 +5,18 @@ it with a backend (Clarabel through qpsolvers is the reference) and returns a
 :class:`QPSolution` whose ``status`` is a :class:`QPStatus`. Failure is a value.
 """
 
-from jaxdrift.qp.backends import BACKENDS, ClarabelBackend, PiqpBackend, QPBackend, get_backend
+from jaxdrift.qp.backends import (
+    BACKENDS,
+    ClarabelBackend,
+    DaqpBackend,
+    PiqpBackend,
+    QPBackend,
+    get_backend,
+)
 from jaxdrift.qp.layer import shutdown_pools, solve_qp, solve_qp_batch
 from jaxdrift.qp.problem import QPData, QPSolution, QPStatus
 
 __all__ = [
-    "BACKENDS", "ClarabelBackend", "PiqpBackend", "QPBackend", "QPData", "QPSolution",
-    "QPStatus", "get_backend", "shutdown_pools", "solve_qp", "solve_qp_batch",
+    "BACKENDS", "ClarabelBackend", "DaqpBackend", "PiqpBackend", "QPBackend", "QPData",
+    "QPSolution", "QPStatus", "get_backend", "shutdown_pools", "solve_qp", "solve_qp_batch",
 ]  # fmt: skip

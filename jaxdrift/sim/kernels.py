@@ -19,13 +19,15 @@ def wrap_delta(ds, L):
     return jnp.mod(ds + 0.5 * L, L) - 0.5 * L
 
 
-@jax.jit
-def advance(x, u, s_prev, vp: VehicleParams, cp: ControllerParams, track: Track):
+def step_and_project(x, u, s_prev, vp: VehicleParams, cp: ControllerParams, track: Track):
     """Plant step plus projection: ``(x_next, ds_along, e_y)``; ``ds_along`` is the signed
     arc-length progress since ``s_prev`` (so the caller can keep an unwrapped count)."""
     x_next = plant_step(x, u, vp, cp.Ts, cp.n_substeps)
     s, e_y = track._project_windowed(x_next[0], x_next[1], jnp.mod(s_prev, track.length), 3.0)
     return x_next, wrap_delta(s - s_prev, track.length), e_y
+
+
+advance = jax.jit(step_and_project)
 
 
 @jax.jit
@@ -50,20 +52,36 @@ def follower_rollout(x, s, delta_prev, v_ref, vp, cp, track):
 
 
 @jax.jit
-def prepare_mpc(x_t, delta_prev, X_plan, U_plan, s_t, sigma_t, eta, method_code,
+def prepare_mpc(x_t, delta_prev, X_plan, U_plan, fresh, s_t, sigma_t, eta, method_code,
                 ss_X, ss_sigma, ss_Q, ss_count, vp, cp, track):  # fmt: skip
     """Warm start, local safe set and QP data for one control step.
 
     Args:
-      X_plan, U_plan: the plan applied at the previous step (N+1, 6), (N, 2).
+      X_plan, U_plan: the plan applied at the previous step (N+1, 6), (N, 2), or, when
+        ``fresh``, a plan computed from ``x_t`` at this step (used as it is, not shifted).
       s_t: wrapped arc length of x_t (m); sigma_t: its arc length in this lap's frame.
     Returns ``(qp, X_warm, U_warm, sigma_N)``.
     """
-    X_w, U_w = shift_plan(X_plan, U_plan, vp, cp, x_t)
+    X_w, U_w = warm_start(X_plan, U_plan, fresh, x_t, vp, cp)
+    return _qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code,
+                         lambda sig, psi: select_local(ss_X, ss_sigma, ss_Q, ss_count, sig, psi,
+                                                       cp.n_ss), vp, cp, track)  # fmt: skip
+
+
+def warm_start(X_plan, U_plan, fresh, x_t, vp, cp):
+    """Shifted previous plan, or the plan itself when it was computed at this step."""
+    X_s, U_s = shift_plan(X_plan, U_plan, vp, cp, x_t)
+    X_f = X_plan.at[0].set(x_t)
+    return jnp.where(fresh, X_f, X_s), jnp.where(fresh, U_plan, U_s)
+
+
+def _qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code, select, vp, cp,
+                  track):  # fmt: skip
+    """Terminal arc length, local safe set (``select(sigma_N, psi_N)``) and QP data."""
     s_N, _ = track._project_windowed(X_w[-1, 0], X_w[-1, 1],
                                      s_t + jnp.sum(X_w[:-1, 3]) * cp.Ts, 6.0)  # fmt: skip
     sigma_N = sigma_t + jnp.maximum(wrap_delta(s_N - s_t, track.length), 0.0)
-    Xs, Qt = select_local(ss_X, ss_sigma, ss_Q, ss_count, sigma_N, X_w[-1, 2], cp.n_ss)
+    Xs, Qt = select(sigma_N, X_w[-1, 2])
     beta_bar, r_bar = envelope(eta, method_code, cp)
     qp = build_qp(x_t, delta_prev, X_w, U_w, s_t, beta_bar, r_bar, Xs, Qt, vp, cp, track)
     return qp, X_w, U_w, sigma_N

@@ -153,14 +153,16 @@ def run_laps(vp: VehicleParams, cp: ControllerParams, track: Track, method="be_l
             if learning:
                 fallback_left -= 1
                 if fallback_left == 0:
-                    plan = kernels.follower_rollout(x, s_t, delta_prev, v_follow, vp, cp, track)
+                    plan = None  # the MPC restarts from a fresh follower plan
         else:
-            if plan is None:
+            fresh = plan is None
+            if fresh:
                 plan = kernels.follower_rollout(x, s_t, delta_prev, v_follow, vp, cp, track)
             t0 = time.perf_counter()
             qp, Xw, Uw, _ = kernels.prepare_mpc(
-                x, delta_prev, plan[0], plan[1], s_t, s_unw - lap * L, eta, code, *ss, vp, cp, track
-            )
+                x, delta_prev, plan[0], plan[1], fresh, s_t, s_unw - lap * L, eta, code, *ss,
+                vp, cp, track,
+            )  # fmt: skip
             data = QPData(*(np.asarray(a) for a in qp))
             t1 = time.perf_counter()
             sol = solver.solve(data)

@@ -6,6 +6,7 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from jaxdrift.qp.backends.clarabel import ClarabelBackend
+from jaxdrift.qp.backends.daqp import DaqpBackend
 from jaxdrift.qp.backends.piqp import PiqpBackend
 from jaxdrift.qp.problem import QPData, QPSolution
 
@@ -22,6 +23,7 @@ class QPBackend(Protocol):
 BACKENDS: dict[str, Callable[..., QPBackend]] = {
     "clarabel": ClarabelBackend,  # reference (SPEC §3 "QP solver")
     "piqp": PiqpBackend,  # independent cross-check
+    "daqp": DaqpBackend,  # fast: active set on the condensed QP (needs the daqp package)
 }
 
 

@@ -1,0 +1,187 @@
+"""Condensing of the BE-LMPC QP: eliminate the states through the dynamics equalities.
+
+The sparse QP of :func:`jaxdrift.control.lmpc.build_qp` has ``z = [x_0..x_N, y]`` with
+``y = [u_0..u_{N-1}, eps_1..eps_N, lambda_1..lambda_M, e_N]`` (``m = 3N + M + 6``; 113
+for N = 25, M = 32). Its first ``6(N+1)`` equality rows are ``x_0 = x_t`` and
+``x_{k+1} = A_k x_k + B_k u_k + c_k``; rolled forward (a ``lax.scan``, no inverse) they
+give ``x = Gx u + gx``. Substituting yields, up to the constant ``c0``,
+
+    minimise    0.5 y'Hy + f'y
+    subject to  lo <= Aineq y <= hi     (rows: C, other equalities, state bounds)
+                lb <= y <= ub           (the variable bounds of y, kept as simple bounds)
+
+Rows of ``Aineq`` flagged by ``is_eq`` are equalities (``lo == hi``; here
+``sum(lambda) = 1``). Only the state bounds named by ``state_idx`` become rows; by default
+the structurally bounded ones (speed, yaw rate and sideslip of x_1..x_N), a static
+choice, so the shapes never depend on the data. Everything is for one instance and
+pure: vmap it for a batch (:func:`condense_batch`).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+NX, NU = 6, 2
+BOUNDED_STATES = (3, 4, 5)  # v, r, beta: the envelope of build_qp (x, y, psi are free)
+
+
+class CondensedQP(NamedTuple):
+    """Condensed QP of one instance (any field may carry a leading batch axis).
+
+    Attributes:
+        H: ``(m, m)`` cost Hessian in ``y`` (PSD: zero on the lambda block).
+        f: ``(m,)`` linear cost.
+        Aineq: ``(k, m)`` general rows: the ``C`` rows, the equality rows beyond the
+            dynamics (``is_eq``), then the state-bound rows.
+        lo, hi: ``(k,)`` row bounds, ``+-inf`` where a side is absent.
+        is_eq: ``(k,)`` bool, rows that are equalities.
+        lb, ub: ``(m,)`` simple bounds on ``y``.
+        Gx: ``(6(N+1), 2N)`` and gx: ``(6(N+1),)``: the states ``x = Gx u + gx``.
+        c0: ``()`` constant, so that ``0.5 y'Hy + f'y + c0`` is the full objective.
+    """
+
+    H: jax.Array
+    f: jax.Array
+    Aineq: jax.Array
+    lo: jax.Array
+    hi: jax.Array
+    is_eq: jax.Array
+    lb: jax.Array
+    ub: jax.Array
+    Gx: jax.Array
+    gx: jax.Array
+    c0: jax.Array
+
+
+def structural_state_idx(N: int) -> tuple[int, ...]:
+    """Flat indices into ``x_0..x_N`` of the bounded states (v, r, beta of x_1..x_N)."""
+    return tuple(NX * k + j for k in range(1, N + 1) for j in BOUNDED_STATES)
+
+
+def dynamics_from_qp(A, b, N: int):
+    """Read ``A_k (N, 6, 6), B_k (N, 6, 2), c_k (N, 6)`` and ``x_t (6,)`` back out of the
+    equality rows of ``build_qp`` (static slices)."""
+    nx, kk = NX * (N + 1), np.arange(N)
+    rows = A[NX:nx]
+    A_k = -rows[:, :nx].reshape(N, NX, N + 1, NX)[kk, :, kk, :]
+    B_k = -rows[:, nx : nx + NU * N].reshape(N, NX, N, NU)[kk, :, kk, :]
+    return A_k, B_k, b[NX:nx].reshape(N, NX), b[:NX]
+
+
+def rollout_map(A_k, B_k, c_k, x_t):
+    """States as an affine map of the inputs, ``x = Gx u + gx``.
+
+    Args:
+        A_k (N, 6, 6), B_k (N, 6, 2), c_k (N, 6): the linearised dynamics.
+        x_t: ``(6,)`` initial state.
+
+    Returns:
+        ``Gx (6(N+1), 2N)``, ``gx (6(N+1),)``; block row k is x_k.
+    """
+    N = A_k.shape[0]
+
+    def step(carry, inputs):
+        G, g = carry
+        k, A, B, c = inputs
+        G = jax.lax.dynamic_update_slice(A @ G, B, (0, NU * k))  # A G has zeros at col k
+        g = A @ g + c
+        return (G, g), (G, g)
+
+    G0 = jnp.zeros((NX, NU * N), dtype=A_k.dtype)
+    _, (G, g) = jax.lax.scan(step, (G0, x_t), (jnp.arange(N), A_k, B_k, c_k))
+    Gx = jnp.concatenate([G0[None], G]).reshape(NX * (N + 1), NU * N)
+    return Gx, jnp.concatenate([x_t[None], g]).reshape(-1)
+
+
+def condense(qp, N: int, M: int, state_idx: tuple[int, ...] | None = None,
+             dense_cost: bool = False) -> CondensedQP:  # fmt: skip
+    """Condense one ``build_qp`` instance (a ``QPArrays`` or ``QPData``, no batch axis).
+
+    Args:
+        qp: fields ``P, q, A, b, C, l, u, lb, ub`` with ``n = 6(N+1) + 3N + M + 6``.
+        N, M: horizon and safe-set size (static).
+        state_idx: static flat indices into ``x_0..x_N`` whose bounds become rows;
+            default :func:`structural_state_idx`. Bounds of other states are dropped.
+        dense_cost: static; ``False`` (default) reads only ``diag(P)``, which is exact
+            for ``build_qp`` (its ``P`` is diagonal); ``True`` uses the full ``P``.
+
+    Returns:
+        :class:`CondensedQP` with ``m = 3N + M + 6`` variables.
+    """
+    P, q, A, b, C, l, u, lb, ub = (jnp.asarray(a) for a in qp)
+    nx, nu = NX * (N + 1), NU * N
+    m = q.shape[0] - nx
+    assert m == 3 * N + M + NX, f"q has {q.shape[0]} entries; N={N}, M={M} need {nx + m}"
+    idx = np.asarray(structural_state_idx(N) if state_idx is None else state_idx, dtype=int)
+
+    Gx, gx = rollout_map(*dynamics_from_qp(A, b, N))
+    # z = T y + t with T = [[Gx, 0], [I]], t = [gx, 0]; only the u columns of T are dense.
+    if dense_cost:
+        Pxx, Pxy, Pyy = P[:nx, :nx], P[:nx, nx:], P[nx:, nx:]
+        cross = Gx.T @ Pxy  # (nu, m)
+        H = Pyy.at[:nu, :].add(cross).at[:, :nu].add(cross.T).at[:nu, :nu].add(Gx.T @ Pxx @ Gx)
+        H = 0.5 * (H + H.T)
+        f = (q[nx:] + Pxy.T @ gx).at[:nu].add(Gx.T @ (Pxx @ gx + q[:nx]))
+        c0 = 0.5 * gx @ (Pxx @ gx) + q[:nx] @ gx
+    else:  # only diag(P) is read: the dense P is never touched (memory-bound otherwise)
+        d = jnp.diagonal(P)
+        dx = d[:nx]
+        H = jnp.diag(d[nx:]).at[:nu, :nu].add(Gx.T @ (dx[:, None] * Gx))
+        f = q[nx:].at[:nu].add(Gx.T @ (dx * gx + q[:nx]))
+        c0 = 0.5 * gx @ (dx * gx) + q[:nx] @ gx
+
+    # General rows: C, then the equalities beyond the dynamics, then the state bounds.
+    # Mz z in [lo, hi]  ->  (Mz_y + Mz_x T) y in [lo, hi] - Mz_x gx, one product for all.
+    Mz = jnp.concatenate([C, A[nx:]])
+    Mx = Mz[:, :nx]
+    rows_u = jnp.concatenate([Mz[:, nx : nx + nu] + Mx @ Gx, Gx[idx]])
+    rows_rest = jnp.concatenate([Mz[:, nx + nu :], jnp.zeros((idx.size, m - nu), Gx.dtype)])
+    Aineq = jnp.concatenate([rows_u, rows_rest], axis=1)
+    shift = jnp.concatenate([Mx @ gx, gx[idx]])
+    lo = jnp.concatenate([l, b[nx:], lb[idx]]) - shift
+    hi = jnp.concatenate([u, b[nx:], ub[idx]]) - shift
+    is_eq = np.zeros(Aineq.shape[0], bool)
+    is_eq[C.shape[0] : Mz.shape[0]] = True
+    return CondensedQP(
+        H=H,
+        f=f,
+        Aineq=Aineq,
+        lo=lo,
+        hi=hi,
+        is_eq=jnp.asarray(is_eq),
+        lb=lb[nx:],
+        ub=ub[nx:],
+        Gx=Gx,
+        gx=gx,
+        c0=c0,
+    )
+
+
+def expand(y, cqp: CondensedQP):
+    """Full decision vector ``z = [Gx u + gx, y]`` (``(n,)``, ready for ``unpack``) from
+    a condensed solution ``y (m,)``; one instance, numpy in -> numpy out, JAX -> JAX."""
+    xp = jnp if isinstance(y, jax.Array) else np
+    nu = cqp.Gx.shape[-1]
+    return xp.concatenate([xp.asarray(cqp.Gx) @ y[:nu] + xp.asarray(cqp.gx), y])
+
+
+_STATIC = ("N", "M", "state_idx", "dense_cost")
+
+
+@partial(jax.jit, static_argnames=_STATIC)
+def condense_qp_arrays(qp, N: int, M: int, state_idx: tuple[int, ...] | None = None,
+                       dense_cost: bool = False) -> CondensedQP:  # fmt: skip
+    """Jitted :func:`condense` of one instance (vmap it, or use :func:`condense_batch`)."""
+    return condense(qp, N, M, state_idx, dense_cost)
+
+
+@partial(jax.jit, static_argnames=_STATIC)
+def condense_batch(qp, N: int, M: int, state_idx: tuple[int, ...] | None = None,
+                   dense_cost: bool = False) -> CondensedQP:  # fmt: skip
+    """:func:`condense` vmapped over a leading batch axis ``B`` of every field of ``qp``."""
+    return jax.vmap(partial(condense, N=N, M=M, state_idx=state_idx, dense_cost=dense_cost))(qp)
