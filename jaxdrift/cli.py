@@ -51,6 +51,98 @@ def _cmd_run(args) -> int:
     return 0 if not out["failed"] else 1
 
 
+def _parse_values(text: str, name: str) -> list:
+    """``a:b:n`` (linspace, n points) or a comma list."""
+    try:
+        if ":" in text:
+            a, b, n = text.split(":")
+            import numpy as np
+
+            return [float(v) for v in np.linspace(float(a), float(b), int(n))]
+        return [float(v) for v in text.split(",")]
+    except ValueError as err:
+        raise SystemExit(
+            f"--{name}: expected 'start:stop:count' or 'v1,v2,...', got {text!r}"
+        ) from err
+
+
+def _cmd_sweep(args) -> int:
+    import time
+
+    from tqdm import tqdm
+
+    from jaxdrift.params import ControllerParams, VehicleParams
+    from jaxdrift.sweep import store
+    from jaxdrift.sweep.run import run_sweep, sweep_dataset
+    from jaxdrift.track import load_track
+
+    grid = {"mu": _parse_values(args.mu, "mu")}
+    if args.lambda_x:
+        grid["lambda_x"] = _parse_values(args.lambda_x, "lambda-x")
+    methods = args.method.split(",")
+    if len(methods) > 1:
+        grid["method"] = methods
+    base = VehicleParams()
+    cp = ControllerParams()
+    n_inst = 1
+    for v in grid.values():
+        n_inst *= len(v)
+    bar = tqdm(total=n_inst, desc="sweep", unit="instance")
+    t0 = time.perf_counter()
+    names, inst, results = run_sweep(
+        grid, track=args.track, base=base, cp=cp, n_laps=args.laps, backend=args.backend,
+        workers=args.workers, progress=lambda done, total: bar.update(done - bar.n),
+    )  # fmt: skip
+    bar.close()
+    wall = time.perf_counter() - t0
+    if len(methods) == 1:
+        for r in results:
+            r.method = methods[0]
+    ds = sweep_dataset(names, inst, results, cp, load_track(args.track), base)
+    ds.attrs["wall_time_s"] = wall
+    path = store.save_dataset(ds, Path(args.out) / "sweep.nc")
+    steps = sum(len(r.X) for r in results)
+    print(f"{n_inst} instances, {steps} instance-steps in {wall:.1f} s "
+          f"({1e3 * wall / steps:.3f} ms wall per instance-step)")  # fmt: skip
+    print(f"wrote {path}")
+    return 0
+
+
+def _cmd_study(args) -> int:
+    import time
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from tqdm import tqdm
+
+    from jaxdrift.sweep.spec import SpecError, load_spec
+    from jaxdrift.sweep.study import run_study
+
+    try:
+        spec = load_spec(args.spec)
+    except SpecError as err:
+        print(f"jaxdrift study: {err}", file=sys.stderr)
+        return 2
+    if args.out:
+        spec.output = Path(args.out)
+    bar = tqdm(total=spec.n_instances, desc=spec.name, unit="instance")
+    t0 = time.perf_counter()
+    try:
+        ds = run_study(spec, progress=lambda done, total: bar.update(done - bar.n), log=bar.write)
+    except SpecError as err:
+        bar.close()
+        print(f"jaxdrift study: {err}", file=sys.stderr)
+        return 2
+    bar.close()
+    from jaxdrift.sweep import report
+
+    for path in report.write_report(spec, ds):
+        print(f"wrote {path}")
+    print(f"runtime {time.perf_counter() - t0:.1f} s for {spec.n_instances} instances")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxdrift", description=__doc__)
     sub = parser.add_subparsers(dest="command")
@@ -63,6 +155,25 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--backend", default="clarabel", help="QP backend (clarabel, piqp)")
     run.add_argument("--out", default="results/main", help="output folder")
     run.set_defaults(func=_cmd_run)
+    sw = sub.add_parser("sweep", help="batched sweep over mu (x lambda_x x method)")
+    sw.add_argument("--mu", default="0.4:1.2:64", help="'start:stop:count' or a comma list")
+    sw.add_argument("--lambda-x", default="", help="optional second axis, same syntax")
+    sw.add_argument("--method", default="be_lmpc", help="one method or a comma list")
+    sw.add_argument("--laps", type=int, default=12)
+    sw.add_argument("--track", default="paper80")
+    sw.add_argument("--backend", default="daqp", help="daqp (fast, condensed) or clarabel")
+    sw.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="worker processes (default: one per core; env JAXDRIFT_WORKERS)",
+    )
+    sw.add_argument("--out", default="results/sweep")
+    sw.set_defaults(func=_cmd_sweep)
+    st = sub.add_parser("study", help="run a study spec (TOML) with resumable storage")
+    st.add_argument("spec", help="studies/<name>.toml")
+    st.add_argument("--out", default="", help="override the spec's output folder")
+    st.set_defaults(func=_cmd_study)
     fig = sub.add_parser("figure", help="write a stand-alone figure")
     fig.add_argument("name", choices=["tire"], help="tire: paper Fig. 3(a)")
     fig.add_argument("--mu", type=float, default=0.6)

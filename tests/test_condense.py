@@ -159,3 +159,33 @@ def test_infeasible_nonfinite_and_foreign_qps_are_statuses(qps):
     A = d.A.copy()
     A[10, 200] = 1.0  # an equality coupling outside the dynamics pattern: not condensable
     assert daqp.solve(d._replace(A=A)).status == QPStatus.OTHER
+
+
+def test_fused_condensed_assembly_solves_the_same_qp():
+    """build_condensed_qp (no dense matrices) gives the same solution as build_qp."""
+    import jaxdrift
+    from jaxdrift.control.condensed import build_condensed_qp
+    from jaxdrift.control.lmpc import build_qp
+    from jaxdrift.qp import get_backend, solve_qp, QPData
+
+    vp, cp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), jaxdrift.paper80()
+    rng = np.random.default_rng(5)
+    N = cp.N
+    x = jnp.array([18.0, 0.2, 0.3, 2.0, 0.5, -0.05])
+    U = jnp.tile(jnp.array([0.2, 0.15]), (N, 1))
+    X = [x]
+    for k in range(N):
+        X.append(jaxdrift.plant_step(X[-1], U[k], vp))
+    X = jnp.stack(X)
+    Xs = X[-1][None, :] + jnp.asarray(
+        rng.normal(scale=[0.05, 0.05, 0.02, 0.05, 0.05, 0.01], size=(32, 6))
+    )
+    Qt = jnp.tile(jnp.arange(15.0, -1.0, -1.0), 2)
+    args = (x, 0.15, X, U, 18.0, 0.3, 3.0, Xs, Qt, vp, cp, track)
+    full = QPData(*(np.asarray(a) for a in build_qp(*args)))
+    cqp = build_condensed_qp(*args)
+    ref = solve_qp(full, "clarabel")
+    sol = get_backend("daqp").solve_condensed(cqp, full)
+    assert ref.status == 0 and sol.status == 0
+    assert abs(sol.objective - ref.objective) <= 1e-6 * max(1.0, abs(ref.objective))
+    np.testing.assert_allclose(sol.x, ref.x, atol=1e-4)

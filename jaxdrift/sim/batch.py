@@ -9,11 +9,13 @@ parameter pytrees, so changing them never recompiles.
 from __future__ import annotations
 
 import time
+from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdrift.control.lmpc import layout
 from jaxdrift.params import ControllerParams, VehicleParams, batch_size, broadcast, in_axes_of
 from jaxdrift.qp import QPData, get_backend
 from jaxdrift.sim import engine
@@ -28,13 +30,14 @@ _REJECT_TEXT = ((engine.R_NONFINITE, "non-finite state"), (engine.R_MARGIN, "tra
 _CACHE: dict = {}
 
 
-def _compiled(vp_axes, n_laps, max_lap_steps):
+def _compiled(vp_axes, n_laps, max_lap_steps, condensed=False):
     """Jitted, vmapped phases; cached so repeated runs of one shape compile once."""
     leaves, treedef = jax.tree_util.tree_flatten(vp_axes, is_leaf=lambda a: a is None)
-    key = (str(treedef), tuple(leaves), n_laps, max_lap_steps)
+    key = (str(treedef), tuple(leaves), n_laps, max_lap_steps, condensed)
     if key in _CACHE:
         return _CACHE[key]
-    prep = jax.jit(jax.vmap(engine.prepare, in_axes=(0, 0, vp_axes, None, None)))
+    prep = jax.jit(jax.vmap(partial(engine.prepare, condensed=condensed),
+                            in_axes=(0, 0, vp_axes, None, None)))  # fmt: skip
     refresh = jax.jit(jax.vmap(engine.refresh_plan, in_axes=(0, vp_axes, None, None)),
                       donate_argnums=0)  # fmt: skip
 
@@ -50,13 +53,16 @@ def _compiled(vp_axes, n_laps, max_lap_steps):
 
 def run_batch(vp: VehicleParams, cp: ControllerParams, track: Track, methods="be_lmpc",
               n_laps: int = 12, backend="clarabel", max_lap_steps: int = 3000,
-              progress=None) -> list[RunResult]:  # fmt: skip
+              progress=None, max_steps: int | None = None,
+              timings: dict | None = None) -> list[RunResult]:  # fmt: skip
     """Run every instance of a batch (leading axis of the batched leaves of ``vp``).
 
     Args:
       methods: one method name for all, or a sequence with one name per instance.
       progress: called as ``progress(laps_done_total, n_instances * n_laps)`` after steps
         on which some instance finished a lap.
+      max_steps: stop after this many control steps (benchmarks); results are then partial.
+      timings: dict to accumulate per-phase wall times into (prepare, solve, advance).
     Returns one :class:`RunResult` per instance, equal to what :func:`run_laps` gives.
     """
     B = batch_size(vp)
@@ -74,27 +80,36 @@ def run_batch(vp: VehicleParams, cp: ControllerParams, track: Track, methods="be
     solver = get_backend(backend) if isinstance(backend, str) else backend
     K = n_laps * max_lap_steps + cp.N + cp.n_ss + 10
     state = jax.vmap(lambda _: engine.init_state(track, cp, n_laps, K))(jnp.arange(B))
-    prep, refresh, advance = _compiled(vp_axes, n_laps, max_lap_steps)
-    timings = dict(prepare=0.0, solve=0.0, advance=0.0, steps=0)
+    condensed = hasattr(solver, "solve_condensed")
+    n_z = layout(cp).n
+    prep, refresh, advance = _compiled(vp_axes, n_laps, max_lap_steps, condensed)
+    timings = timings if timings is not None else {}
+    for key in ("prepare", "solve", "advance", "host", "steps", "loop_steps"):
+        timings.setdefault(key, 0)
     laps_done = 0
-    while True:
+    while max_steps is None or timings["loop_steps"] < max_steps:
+        th = time.perf_counter()
         host = jax.device_get((state.done, state.need_plan, engine.mpc_active(state), state.lap))
         done, need, active, laps = host
+        timings["host"] += time.perf_counter() - th
         if done.all():
             break
+        timings["loop_steps"] += 1
         if np.any(need & active):
             state = refresh(state, vp_b, cp, track)
         t0 = time.perf_counter()
         qp, Xw, Uw = prep(state, codes, vp_b, cp, track)
-        z = np.zeros((B, qp.q.shape[-1]))
+        z = np.zeros((B, n_z))
         status = np.full(B, -1, np.int32)
         idx = np.flatnonzero(active)
         arrays = [np.asarray(a)[idx] for a in qp] if idx.size else []
         t1 = time.perf_counter()
         timings["prepare"] += t1 - t0
         if idx.size:
+            kind = type(qp)
             for j, i in enumerate(idx):
-                sol = solver.solve(QPData(*(a[j] for a in arrays)))
+                one = kind(*(a[j] for a in arrays))
+                sol = solver.solve_condensed(one) if condensed else solver.solve(QPData(*one))
                 status[i] = int(sol.status)
                 z[i] = np.where(np.isfinite(sol.x), sol.x, 0.0)
             timings["solve"] += time.perf_counter() - t1
@@ -110,7 +125,7 @@ def run_batch(vp: VehicleParams, cp: ControllerParams, track: Track, methods="be
                 progress(laps_done, B * n_laps)
     # one idle step records every instance's final state
     qp, Xw, Uw = prep(state, codes, vp_b, cp, track)
-    zeros = jnp.zeros(qp.q.shape)
+    zeros = jnp.zeros((B, n_z))
     state = advance(state, zeros, jnp.full(B, -1, jnp.int32), Xw, Uw, codes, vp_b, cp, track)
     return [_to_result(state, i, names[i], timings) for i in range(B)]
 

@@ -19,7 +19,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from jaxdrift.control.lmpc import unpack
+from jaxdrift.control.condensed import build_condensed_qp
+from jaxdrift.control.lmpc import build_qp, unpack
 from jaxdrift.control.safe_set import align_heading
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.sim import kernels
@@ -115,8 +116,10 @@ def _select_from_run(st: EngineState, lap_idx, sigma_query, psi_query, overhang,
 
 
 def prepare(st: EngineState, method_code, vp: VehicleParams, cp: ControllerParams,
-            track: Track):  # fmt: skip
-    """QP data of this step (computed for every instance; only active ones are solved)."""
+            track: Track, condensed: bool = False):  # fmt: skip
+    """QP data of this step (computed for every instance; only active ones are solved):
+    the full QP (:class:`~jaxdrift.control.lmpc.QPArrays`) or, with ``condensed``, the
+    condensed one assembled without dense matrices."""
     L = track.length
     x = st.x
     s_t = jnp.mod(st.s_unw, L)
@@ -130,7 +133,8 @@ def prepare(st: EngineState, method_code, vp: VehicleParams, cp: ControllerParam
         return (jnp.concatenate([p[0] for p in parts]), jnp.concatenate([p[1] for p in parts]))
 
     qp, X_w, U_w, _ = kernels._qp_from_warm(x, st.delta_prev, X_w, U_w, s_t, st.s_unw - st.lap.astype(jnp.float64) * L,
-                                            st.eta, method_code, select, vp, cp, track)  # fmt: skip
+                                            st.eta, method_code, select, vp, cp, track,
+                                            build_condensed_qp if condensed else build_qp)  # fmt: skip
     return qp, X_w, U_w
 
 

@@ -76,12 +76,12 @@ def warm_start(X_plan, U_plan, fresh, x_t, vp, cp):
 
 
 def _qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code, select, vp, cp,
-                  track):  # fmt: skip
+                  track, builder=build_qp):  # fmt: skip
     """Terminal arc length, local safe set (``select(sigma_N, psi_N)``) and QP data."""
     s_N, _ = track._project_windowed(X_w[-1, 0], X_w[-1, 1],
                                      s_t + jnp.sum(X_w[:-1, 3]) * cp.Ts, 6.0)  # fmt: skip
     sigma_N = sigma_t + jnp.maximum(wrap_delta(s_N - s_t, track.length), 0.0)
     Xs, Qt = select(sigma_N, X_w[-1, 2])
     beta_bar, r_bar = envelope(eta, method_code, cp)
-    qp = build_qp(x_t, delta_prev, X_w, U_w, s_t, beta_bar, r_bar, Xs, Qt, vp, cp, track)
+    qp = builder(x_t, delta_prev, X_w, U_w, s_t, beta_bar, r_bar, Xs, Qt, vp, cp, track)
     return qp, X_w, U_w, sigma_N

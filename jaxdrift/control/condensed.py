@@ -1,0 +1,95 @@
+"""The BE-LMPC QP assembled directly in condensed form (states eliminated), in JAX.
+
+Same problem as :func:`jaxdrift.control.lmpc.build_qp`, but the 269-variable dense matrices
+are never formed: the rollout map ``x = Gx u + gx`` (``jaxdrift.qp.condense.rollout_map``)
+is applied to each constraint family where it is built, so a batch moves ~8x less memory.
+Decision vector ``y = [u (2N), eps (N), lambda (M), e_N (6)]``; rows: steering rate,
+track half-planes, terminal set, ``sum(lambda) = 1`` (equality), then the envelope rows
+(v, r, beta of x_1..x_N). One instance, pure: vmap it.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdrift.control.lmpc import NU, NX, layout, track_rows
+from jaxdrift.params import ControllerParams, VehicleParams
+from jaxdrift.qp.condense import BOUNDED_STATES, CondensedQP, rollout_map
+from jaxdrift.track.geometry import Track
+from jaxdrift.vehicle.integrate import linearize
+
+
+def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
+                       vp: VehicleParams, cp: ControllerParams, track: Track) -> CondensedQP:  # fmt: skip
+    """Arguments as :func:`~jaxdrift.control.lmpc.build_qp`; returns a :class:`CondensedQP`."""
+    lay = layout(cp)
+    N, M = lay.N, lay.M
+    nu, m = NU * N, 3 * N + M + NX
+    iu, ie, il, ieN = 0, nu, nu + N, nu + N + M
+    A_k, B_k, c_k = linearize(Xbar[:-1], Ubar, vp, cp.Ts)
+    Gx, gx = rollout_map(A_k, B_k, c_k, x_t)
+    G3 = Gx.reshape(N + 1, NX, nu)
+    g3 = gx.reshape(N + 1, NX)
+    kk = np.arange(N)
+    inf = jnp.inf
+    f64 = jnp.float64
+
+    def rows(u_part, rest=None):
+        """Rows on y from their u block (k, nu) and the rest (k, m - nu)."""
+        rest = jnp.zeros((u_part.shape[0], m - nu), f64) if rest is None else rest
+        return jnp.concatenate([u_part, rest], axis=1)
+
+    # steering rate (first row from the last applied steering)
+    rate = cp.ddelta_max * cp.Ts
+    R_rate = jnp.zeros((N, nu), f64).at[kk, NU * kk + 1].set(1.0)
+    R_rate = R_rate.at[kk[1:], NU * kk[:-1] + 1].set(-1.0)
+    lo_rate = jnp.full(N, -rate).at[0].add(delta_prev)
+    hi_rate = jnp.full(N, rate).at[0].add(delta_prev)
+
+    # track: n_k . p_{k+1} +- eps_k within n . c +- w
+    normals, offsets, _ = track_rows(Xbar, s_t, track, cp.Ts)
+    w = track.half_width
+    Np = jnp.einsum("kj,kju->ku", normals, G3[1:, :2])
+    np_off = jnp.sum(normals * g3[1:, :2], axis=1)
+    eps_cols = jnp.zeros((N, m - nu), f64).at[kk, ie - nu + kk].set(1.0)
+    T_lo = rows(Np, eps_cols)
+    T_hi = rows(Np, -eps_cols)
+    lo_tr = jnp.concatenate([offsets - w - np_off, jnp.full(N, -inf)])
+    hi_tr = jnp.concatenate([jnp.full(N, inf), offsets + w - np_off])
+
+    # terminal: -e <= x_N - Xs' lambda <= e
+    lam = jnp.zeros((NX, m - nu), f64).at[:, il - nu : ieN - nu].set(-Xs.T)
+    e = jnp.zeros((NX, m - nu), f64).at[np.arange(NX), ieN - nu + np.arange(NX)].set(1.0)
+    Term_lo = rows(G3[N], lam + e)
+    Term_hi = rows(G3[N], lam - e)
+    lo_te = jnp.concatenate([-g3[N], jnp.full(NX, -inf)])
+    hi_te = jnp.concatenate([jnp.full(NX, inf), -g3[N]])
+
+    # sum(lambda) = 1
+    Sum = jnp.zeros((1, m), f64).at[0, il:ieN].set(1.0)
+
+    # envelope on v, r, beta of x_1..x_N
+    bs = np.array(BOUNDED_STATES)
+    Env = G3[1:, bs].reshape(N * len(bs), nu)
+    env_lo = jnp.stack([jnp.asarray(0.0), -r_bar, -beta_bar])
+    env_hi = jnp.stack([cp.v_max, r_bar, beta_bar])
+    g_env = g3[1:, bs].reshape(-1)
+    lo_env = jnp.tile(env_lo, N) - g_env
+    hi_env = jnp.tile(env_hi, N) - g_env
+
+    Aineq = jnp.concatenate([rows(R_rate), T_lo, T_hi, Term_lo, Term_hi, Sum, rows(Env)])
+    lo = jnp.concatenate([lo_rate, lo_tr, lo_te, jnp.ones(1), lo_env])
+    hi = jnp.concatenate([hi_rate, hi_tr, hi_te, jnp.ones(1), hi_env])
+    is_eq = np.zeros(Aineq.shape[0], bool)
+    is_eq[3 * N + 2 * NX] = True
+
+    diag = jnp.concatenate([jnp.tile(jnp.stack([cp.R_a, cp.R_delta]), N), jnp.full(N, cp.q_s),
+                            jnp.zeros(M), jnp.full(NX, cp.q_N)])  # fmt: skip
+    f = jnp.zeros(m, f64).at[il:ieN].set(Qt)
+    lb = jnp.concatenate([jnp.tile(jnp.stack([-cp.a_b_max, -cp.delta_max]), N),
+                          jnp.zeros(N + M + NX)])  # fmt: skip
+    ub = jnp.concatenate([jnp.tile(jnp.stack([cp.a_d_max, cp.delta_max]), N), jnp.full(N, inf),
+                          jnp.ones(M), jnp.full(NX, inf)])  # fmt: skip
+    return CondensedQP(H=jnp.diag(diag), f=f, Aineq=Aineq, lo=lo, hi=hi, is_eq=jnp.asarray(is_eq),
+                       lb=lb, ub=ub, Gx=Gx, gx=gx, c0=jnp.asarray(0.0))  # fmt: skip

@@ -1,0 +1,214 @@
+"""Study specifications: TOML files validated before any work is done.
+
+A study names its track, swept values, fixed overrides, detector thresholds (nominal and a
+relabelling grid), laps, backend and output folder::
+
+    name = "friction_sweep"
+    kind = "friction_sweep"          # which tables/figures the report writes
+    track = "paper80"
+    laps = 12
+    output = "results/friction_sweep"
+    [sweep]                          # outer product, in this order
+    mu = [0.6, 0.8, 1.0, 1.2]        # a list, or {linspace = [a, b, n]}, {logspace = [a, b, n]}
+    method = ["be_lmpc"]
+    [vehicle]                        # fixed VehicleParams overrides
+    [controller]                     # fixed ControllerParams overrides
+    [detector]                       # nominal thresholds
+    [thresholds]                     # relabelling grid (lists or ranges)
+
+Unknown keys, wrong types and out-of-range values raise :class:`SpecError` naming the key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from jaxdrift.params import ControllerParams, VehicleParams
+from jaxdrift.sim.laps import METHODS
+
+KINDS = ("friction_sweep", "method_ablation", "detector_sensitivity", "mu_grid", "reachability",
+         "sweep")  # fmt: skip
+_TOP = {"name", "kind", "track", "laps", "backend", "output", "workers", "chunk_size",
+        "sweep", "vehicle", "controller", "detector", "thresholds", "reachability"}  # fmt: skip
+_VEHICLE = tuple(f.name for f in fields(VehicleParams))
+_CONTROLLER = tuple(f.name for f in fields(ControllerParams) if not f.metadata.get("static"))
+_DETECTOR = ("beta_th_deg", "r_th", "rho_th", "t_d")
+_BACKENDS = ("clarabel", "daqp", "piqp")
+
+
+class SpecError(ValueError):
+    """A study file that cannot be run; the message names the offending key."""
+
+
+@dataclass
+class StudySpec:
+    """A validated study (all ranges expanded to lists)."""
+
+    name: str
+    kind: str
+    track: str
+    laps: int
+    backend: str
+    output: Path
+    sweep: dict  # name -> list of values (outer product in this order)
+    vehicle: dict = field(default_factory=dict)
+    controller: dict = field(default_factory=dict)
+    detector: dict = field(default_factory=dict)
+    thresholds: dict = field(default_factory=dict)
+    reachability: dict = field(default_factory=dict)
+    workers: int | None = None
+    chunk_size: int = 8
+    source: str = ""
+
+    @property
+    def n_instances(self) -> int:
+        return math.prod(len(v) for v in self.sweep.values())
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in ("name", "kind", "track", "laps", "backend", "sweep",
+                                             "vehicle", "controller", "detector", "thresholds",
+                                             "reachability", "workers", "chunk_size")}  # fmt: skip
+        d["output"] = str(self.output)
+        return d
+
+
+def _values(key: str, raw) -> list:
+    """A list, or a ``{linspace|logspace = [a, b, n]}`` table, as a list of values."""
+    if isinstance(raw, dict):
+        if len(raw) != 1 or next(iter(raw)) not in ("linspace", "logspace"):
+            raise SpecError(
+                f"{key}: a range is {{linspace = [a, b, n]}} or {{logspace = [a, b, n]}}"
+            )
+        kind, args = next(iter(raw.items()))
+        if not (isinstance(args, list) and len(args) == 3 and isinstance(args[2], int)
+                and all(isinstance(a, int | float) for a in args[:2]) and args[2] >= 1):  # fmt: skip
+            raise SpecError(f"{key}.{kind}: expected [start, stop, count>=1]")
+        fn = np.linspace if kind == "linspace" else np.logspace
+        return [float(v) for v in fn(float(args[0]), float(args[1]), args[2])]
+    if isinstance(raw, int | float | str) and not isinstance(raw, bool):
+        return [raw]
+    if not isinstance(raw, list) or not raw:
+        raise SpecError(f"{key}: expected a non-empty list or a range table")
+    return list(raw)
+
+
+def _numbers(key: str, vals: list) -> list[float]:
+    out = []
+    for v in vals:
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise SpecError(f"{key}: {v!r} is not a finite number")
+        out.append(float(v))
+    return out
+
+
+def _check_params(section: str, cls, values: dict, allowed) -> None:
+    for k in values:
+        if k not in allowed:
+            raise SpecError(f"[{section}] unknown key {k!r}; allowed: {', '.join(allowed)}")
+    try:
+        for k, v in values.items():
+            cls(**{k: np.asarray(_numbers(f"{section}.{k}", _values(f"{section}.{k}", v)))})
+    except ValueError as err:
+        if isinstance(err, SpecError):
+            raise
+        raise SpecError(f"[{section}] {err}") from err
+
+
+def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
+    """Validate a study mapping (as read from TOML) and expand its ranges."""
+    unknown = sorted(set(data) - _TOP)
+    if unknown:
+        raise SpecError(f"unknown key {unknown[0]!r}; allowed: {', '.join(sorted(_TOP))}")
+    for key in ("name", "kind", "sweep"):
+        if key not in data:
+            raise SpecError(f"missing required key {key!r}")
+    name, kind = data["name"], data["kind"]
+    if not isinstance(name, str) or not name:
+        raise SpecError("name: expected a non-empty string")
+    if kind not in KINDS:
+        raise SpecError(f"kind = {kind!r}; allowed: {', '.join(KINDS)}")
+    laps = data.get("laps", 12)
+    if isinstance(laps, bool) or not isinstance(laps, int) or not 3 <= laps <= 100:
+        raise SpecError(f"laps = {laps!r}; allowed: integer in [3, 100]")
+    backend = data.get("backend", "daqp")
+    if backend not in _BACKENDS:
+        raise SpecError(f"backend = {backend!r}; allowed: {', '.join(_BACKENDS)}")
+    track = data.get("track", "paper80")
+    if not isinstance(track, str):
+        raise SpecError("track: expected 'paper80' or a path to a track .toml")
+    if track != "paper80" and base_dir is not None and not Path(track).is_absolute():
+        track = str((base_dir / track).resolve())
+    workers = data.get("workers")
+    if workers is not None and (
+        isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
+    ):
+        raise SpecError(f"workers = {workers!r}; allowed: integer >= 1")
+    chunk = data.get("chunk_size", 8)
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise SpecError(f"chunk_size = {chunk!r}; allowed: integer >= 1")
+
+    sweep_raw = data["sweep"]
+    if not isinstance(sweep_raw, dict) or not sweep_raw:
+        raise SpecError("[sweep] must name at least one swept value")
+    sweep = {}
+    for k, raw in sweep_raw.items():
+        vals = _values(f"sweep.{k}", raw)
+        if k == "method":
+            bad = [m for m in vals if m not in METHODS]
+            if bad:
+                raise SpecError(f"sweep.method: {bad[0]!r} unknown; allowed: {', '.join(METHODS)}")
+        elif k in _VEHICLE:
+            vals = _numbers(f"sweep.{k}", vals)
+            _check_params("sweep", VehicleParams, {k: vals}, _VEHICLE)
+        else:
+            raise SpecError(f"[sweep] unknown key {k!r}; allowed: method, {', '.join(_VEHICLE)}")
+        sweep[k] = vals
+    sections = {}
+    for section, cls, allowed in (("vehicle", VehicleParams, _VEHICLE),
+                                  ("controller", ControllerParams, _CONTROLLER)):  # fmt: skip
+        values = data.get(section, {})
+        if not isinstance(values, dict):
+            raise SpecError(f"[{section}] must be a table")
+        _check_params(section, cls, values, allowed)
+        sections[section] = {k: float(v) for k, v in values.items()}
+    detector, thresholds = data.get("detector", {}), data.get("thresholds", {})
+    for section, values in (("detector", detector), ("thresholds", thresholds)):
+        if not isinstance(values, dict):
+            raise SpecError(f"[{section}] must be a table")
+        for k, v in values.items():
+            if k not in _DETECTOR:
+                raise SpecError(f"[{section}] unknown key {k!r}; allowed: {', '.join(_DETECTOR)}")
+            vals = _numbers(f"{section}.{k}", _values(f"{section}.{k}", v))
+            if section == "detector" and len(vals) != 1:
+                raise SpecError(f"detector.{k}: expected one number")
+            lo, hi = {"beta_th_deg": (0, 90), "r_th": (0, 50), "rho_th": (0, 2), "t_d": (0, 10)}[k]
+            if any(not lo <= x <= hi for x in vals):
+                raise SpecError(f"{section}.{k}: values must lie in [{lo}, {hi}]")
+    reach = data.get("reachability", {})
+    if not isinstance(reach, dict):
+        raise SpecError("[reachability] must be a table")
+    output = Path(data.get("output", f"results/{name}"))
+    return StudySpec(
+        name=name, kind=kind, track=track, laps=laps, backend=backend, output=output,
+        sweep=sweep, vehicle=sections["vehicle"], controller=sections["controller"],
+        detector={k: _numbers(k, _values(k, v))[0] for k, v in detector.items()},
+        thresholds={k: _numbers(k, _values(k, v)) for k, v in thresholds.items()},
+        reachability=reach, workers=workers, chunk_size=chunk,
+    )  # fmt: skip
+
+
+def load_spec(path: str | Path) -> StudySpec:
+    """Read and validate a study TOML file."""
+    path = Path(path)
+    if not path.is_file():
+        raise SpecError(f"study file {str(path)!r} not found")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise SpecError(f"{path}: not valid TOML: {err}") from err
+    return parse_spec(data, base_dir=path.parent)
