@@ -163,6 +163,8 @@ class ControllerParams(_Validated):
     n_substeps: int = eqx.field(default=10, static=True)
     n_ss: int = eqx.field(default=16, static=True)
     n_ss_laps: int = eqx.field(default=2, static=True)
+    # A run stops (marked failed) after this many consecutive rejected learning laps.
+    max_rejections: int = eqx.field(default=3, static=True)
 
     @classmethod
     def _ranges(cls):
@@ -178,7 +180,8 @@ class ControllerParams(_Validated):
 
     def __check_init__(self):
         super().__check_init__()
-        for name, lo in (("N", 2), ("n_substeps", 1), ("n_ss", 2), ("n_ss_laps", 1)):
+        for name, lo in (("N", 2), ("n_substeps", 1), ("n_ss", 2), ("n_ss_laps", 1),
+                         ("max_rejections", 1)):  # fmt: skip
             val = getattr(self, name)
             if not isinstance(val, int) or val < lo:
                 raise ValueError(f"ControllerParams.{name} = {val!r}; allowed: integer >= {lo}")

@@ -45,3 +45,14 @@ def test_batch_rejects_bad_arguments(stadium):
         run_batch(vp, cp, stadium, methods=["be_lmpc"], n_laps=4)
     with pytest.raises(ValueError, match="n_laps"):
         run_batch(vp, cp, stadium, n_laps=2)
+
+
+def test_a_failing_instance_is_marked_and_the_rest_finish(stadium):
+    """mu = 0.05 cannot hold the follower's 1 m/s^2 on the 1.5 m arcs: it slides off, its
+    initial laps are rejected and it stops with a reason; its neighbour is unaffected."""
+    cp = jaxdrift.ControllerParams()
+    good, bad = run_batch(jaxdrift.VehicleParams(mu=jnp.array([0.6, 0.05])), cp, stadium,
+                          n_laps=3, backend="daqp")  # fmt: skip
+    assert good.failed == "" and good.accepted.all() and len(good.lap_time) == 3
+    assert bad.failed != "" and not bad.accepted.all()
+    assert "track margin" in " ".join(bad.reject_reason)

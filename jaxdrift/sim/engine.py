@@ -28,9 +28,10 @@ from jaxdrift.track.geometry import Track
 from jaxdrift.vehicle.plant import axle_forces
 
 # failure codes (EngineState.failed)
-OK, FAIL_NONFINITE, FAIL_TIMEOUT, FAIL_INITIAL = 0, 1, 2, 3
+OK, FAIL_NONFINITE, FAIL_TIMEOUT, FAIL_INITIAL, FAIL_REJECTED = 0, 1, 2, 3, 4
 FAIL_REASONS = {OK: "", FAIL_NONFINITE: "non-finite state", FAIL_TIMEOUT: "lap exceeded the step limit",
-                FAIL_INITIAL: "initial laps were not accepted"}  # fmt: skip
+                FAIL_INITIAL: "initial laps were not accepted",
+                FAIL_REJECTED: "consecutive laps rejected"}  # fmt: skip
 # rejection bits (EngineState.reject)
 R_NONFINITE, R_MARGIN, R_FAIL, R_RHO, R_ABORT = 1, 2, 4, 8, 16
 
@@ -54,6 +55,7 @@ class EngineState(NamedTuple):
     lap_margin: jax.Array  # running min of the track margin on this lap
     lap_rho: jax.Array  # running max utilisation
     lap_finite: jax.Array  # bool
+    rejected_in_row: jax.Array  # consecutive rejected learning laps
     t_cross_prev: jax.Array
     acc1: jax.Array  # most recent accepted lap (-1 none)
     acc2: jax.Array  # the one before
@@ -84,7 +86,7 @@ def init_state(track: Track, cp: ControllerParams, n_laps: int, K: int) -> Engin
         lap=jnp.array(0, i), eta=jnp.asarray(cp.eta0, f), plan_X=z(N + 1, 6), plan_U=z(N, 2),
         need_plan=jnp.array(True), fails_in_row=jnp.array(0, i), fallback_left=jnp.array(0, i),
         lap_fail=jnp.array(0, i), lap_margin=jnp.array(jnp.inf, f), lap_rho=z(),
-        lap_finite=jnp.array(True), t_cross_prev=z(), acc1=jnp.array(-1, i),
+        lap_finite=jnp.array(True), rejected_in_row=jnp.array(0, i), t_cross_prev=z(), acc1=jnp.array(-1, i),
         acc2=jnp.array(-1, i), done=jnp.array(False), failed=jnp.array(OK, i),
         lap_start=jnp.zeros(n_laps + 1, i), lap_end=jnp.zeros(n_laps, i), lap_time=z(n_laps),
         accepted=jnp.zeros(n_laps, bool), reject=jnp.zeros(n_laps, i),
@@ -201,10 +203,12 @@ def advance(st: EngineState, z, status, X_w, U_w, method_code, n_laps: int, max_
     failed = jnp.where(nonfinite, FAIL_NONFINITE, jnp.where(timeout, FAIL_TIMEOUT, OK))
     initial_bad = (lap + 1 == 2) & (acc2 < 0)
     failed = jnp.where(initial_bad & (failed == OK), FAIL_INITIAL, failed)
+    rej_row = jnp.where(learning, jnp.where(acc, 0, st.rejected_in_row + 1), 0).astype(jnp.int32)
+    failed = jnp.where((rej_row >= cp.max_rejections) & (failed == OK), FAIL_REJECTED, failed)
 
     def on_lap_end(s: EngineState) -> EngineState:
         return s._replace(
-            lap=lap + 1, eta=eta_next, acc1=acc1, acc2=acc2,
+            lap=lap + 1, eta=eta_next, acc1=acc1, acc2=acc2, rejected_in_row=rej_row,
             lap_start=s.lap_start.at[lap + 1].set(k1), lap_end=s.lap_end.at[lap].set(k1),
             lap_time=s.lap_time.at[lap].set(t_cross - st.t_cross_prev),
             accepted=s.accepted.at[lap].set(acc), reject=s.reject.at[lap].set(reject),

@@ -133,7 +133,7 @@ def run_laps(vp: VehicleParams, cp: ControllerParams, track: Track, method="be_l
     eta = float(cp.eta0)
     lap = 0  # zero-based index of the lap being driven
     plan = None
-    fails_in_row, fallback_left, lap_fail = 0, 0, 0
+    fails_in_row, fallback_left, lap_fail, rejected_in_row = 0, 0, 0, 0
     ss = None
     failed = ""
     v_follow = jnp.asarray(cp.v_follow)
@@ -219,6 +219,9 @@ def run_laps(vp: VehicleParams, cp: ControllerParams, track: Track, method="be_l
                 accepted_laps.append(lap)
             if learning:
                 eta = next_eta(eta, ok, cp) if code != 2 else 0.0
+                rejected_in_row = 0 if ok else rejected_in_row + 1
+                if rejected_in_row >= cp.max_rejections and not failed:
+                    failed = f"{rejected_in_row} consecutive laps rejected"
             if progress is not None:
                 progress(lap + 1, dict(time=lap_time[-1], accepted=ok, reason=why, eta=etas[-1]))
             lap += 1
