@@ -52,3 +52,16 @@ def test_constrained_variants_are_slower_and_do_not_drift(runs, method):
     assert bool(ds.accepted.all())
     assert float(ds.lap_time[11]) > float(ref.lap_time[11])
     assert int(ds.first_drift_lap) == -1
+
+
+def test_fast_backend_reproduces_the_reference_on_the_main_case(runs):
+    """Batched engine with DAQP (condensed) vs the single-instance Clarabel run."""
+    from jaxdrift.sim.batch import run_batch
+
+    vp, cp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), jaxdrift.paper80()
+    (fast,) = run_batch(vp, cp, track, n_laps=12, backend="daqp")
+    ref, ds = runs[(0.6, "be_lmpc")]
+    fast_ds = run_to_dataset(fast, vp, cp, track)
+    assert list(fast_ds.event.values) == list(ds.event.values)
+    np.testing.assert_array_equal(fast.accepted, ref.accepted)
+    np.testing.assert_allclose(fast.lap_time, ref.lap_time, rtol=5e-3)
