@@ -1,0 +1,426 @@
+"""End-to-end throughput of the batched engine vs the single-instance loop and a sequential
+research-code baseline: per-step split, CPU use, peak memory.
+
+Run::
+
+    python studies/benchmarks/bench_engine.py                # B = 1 8 64, both backends
+    python studies/benchmarks/bench_engine.py --quick        # B = 1 8, a third of the steps
+    python studies/benchmarks/bench_engine.py --batches 8 64
+
+Track: a 17.4 m stadium (4 m straights, two half circles of radius 1.5 m), so the follower
+laps 1-2 take ~580 steps and the MPC steps come soon; the QP has the paper80 size (N = 25,
+M = 32, 269 variables), so per-step costs carry over. Batches: ``mu = linspace(0.6, 1.2,
+B)``, warmed up (``max_steps=5`` compiles the shapes), then run from the start with
+``n_laps=6``, stopped by ``max_steps`` ``n_mpc`` steps into the MPC phase. Only the MPC
+phase is in the table: from the ``SKIP``-th step with a QP solve to the last one (marked by
+a wrapper of the backend; ``timings`` cover exactly those steps). An instance-step is one
+control step of one instance with a QP solve (fallback steps cost time, are not counted).
+
+Rows. baseline: per step what research code does, on 50 states and warm starts recorded
+from the single-instance run: numpy dynamics (asserted equal to the JAX plant), central
+differences and ``scipy.linalg.expm`` ZOH at the 25 points, the dense QP rebuilt with
+Python loops (asserted equal to ``build_qp``; track half-planes and safe set are read from
+the recorded QP, so no projection is timed: this favours the baseline), OSQP with default
+settings set up every step, a numpy RK4 plant step; "assemble" includes the warm-start
+shift. single-instance loop: ``run_laps``, Clarabel, mu = 0.9, 4 laps, lap-end work
+included. batch: ``run_batch`` in this process; 2 processes: two spawned workers with B/2
+instances each, released by a barrier; their rates and CPU shares add.
+
+Split: linearise = a separately jitted ``vmap(linearize)`` over B recorded warm starts
+(median of 20 calls); assemble+condense = prepare (warm start, safe set, QP, copy to the
+host) minus linearise; solve = host QP solves; plant+bookkeeping = the rest (plant, laps,
+flags, Python). CPU % = process CPU time / wall over the window (200 % = two busy cores).
+Memory: EngineState bytes of B = 64 on paper80, 12 laps, K = 12*3000 + 51 samples (full
+trajectories), and ru_maxrss of a fresh process running that batch for 5 steps (buffers
+are allocated at init; results are copied out at the end). Noisy on a shared machine.
+"""
+
+# ruff: noqa: E402
+from __future__ import annotations
+
+import os
+
+# One BLAS thread: the baseline is sequential, and OpenBLAS threads spinning on two cores
+# made it up to 10x slower from run to run. Nothing in the engine calls BLAS.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import math
+import multiprocessing as mp
+import platform
+import resource
+import statistics
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import fields
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import osqp
+import scipy.sparse as sp
+from scipy.linalg import expm
+
+import jaxdrift
+from jaxdrift.control.lmpc import layout
+from jaxdrift.params import batch_size, in_axes_of
+from jaxdrift.qp import get_backend
+from jaxdrift.sim import engine, kernels
+from jaxdrift.sim.batch import run_batch
+from jaxdrift.sim.laps import run_laps
+from jaxdrift.track import track_from_segments
+
+SKIP = 3  # MPC steps left out of each window (first solver calls, plan-refresh compile)
+N_BASE = 50  # recorded states for the baseline
+MU = (0.6, 1.2)
+
+
+def stadium():
+    arc = math.pi * 1.5
+    return track_from_segments([4.0, arc, 4.0, arc], [0, 1 / 1.5, 0, 1 / 1.5], name="stadium")
+
+
+def time_linearise(vp, cp, Xw, Uw):
+    """Median wall time (s) of one jitted, vmapped ``linearize`` over B warm starts."""
+    idx = np.arange(batch_size(vp)) % len(Xw)
+    X, U = jnp.asarray(Xw[idx, :-1]), jnp.asarray(Uw[idx])
+    lin = jax.jit(jax.vmap(jaxdrift.linearize, in_axes=(0, 0, in_axes_of(vp), None)))
+    ts = []
+    for _ in range(21):
+        t0 = time.perf_counter()
+        jax.block_until_ready(lin(X, U, vp, cp.Ts))
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts[1:])
+
+
+class Marked:
+    """Backend wrapper: (wall, CPU, copy of ``timings``) at each step's first solve."""
+
+    def __init__(self, inner, timings):
+        self.inner, self.timings, self.marks, self._last = inner, timings, [], None
+        if hasattr(inner, "solve_condensed"):
+            self.solve_condensed = lambda cqp: self._mark(inner.solve_condensed, cqp)
+
+    def _mark(self, fn, arg):
+        if self.timings["loop_steps"] != self._last:
+            self._last = self.timings["loop_steps"]
+            self.marks.append((time.perf_counter(), time.process_time(), dict(self.timings)))
+        return fn(arg)
+
+    def solve(self, d):
+        return self._mark(self.inner.solve, d)
+
+
+def measure_batch(B, backend, n_steps, Xw, Uw, barrier=None, mu=None):
+    """Window stats of one ``run_batch`` (in this process or in a worker)."""
+    vp = jaxdrift.VehicleParams(mu=jnp.linspace(*MU, B) if mu is None else jnp.asarray(mu))
+    cp, track = jaxdrift.ControllerParams(), stadium()
+    lin_s = time_linearise(vp, cp, Xw, Uw)
+    run_batch(vp, cp, track, n_laps=6, backend=backend, max_steps=5)
+    if barrier is not None:
+        barrier.wait()
+    timings: dict = {}
+    solver = Marked(get_backend(backend), timings)
+    t0 = time.perf_counter()
+    run_batch(vp, cp, track, n_laps=6, backend=solver, max_steps=n_steps, timings=timings)
+    (w0, c0, a), (w1, c1, b) = solver.marks[SKIP], solver.marks[-1]
+    d = {k: b[k] - a[k] for k in ("prepare", "solve", "steps", "loop_steps")}
+    return dict(wall=w1 - w0, cpu=c1 - c0, qps=d["steps"], lin=lin_s * d["loop_steps"],
+                prep=d["prepare"], solve=d["solve"], total=time.perf_counter() - t0,
+                loop_steps=timings["loop_steps"])  # fmt: skip
+
+
+def qp_pieces(d, cp, w):
+    """What the baseline takes from a recorded QP: x_t, last steering, track normals and
+    offsets, safe set, its cost-to-go, envelope bounds (beta, r)."""
+    N, il, ieN, k = cp.N, layout(cp).il, layout(cp).ieN, np.arange(cp.N)
+    nrm = np.stack([d.C[N + k, 6 * (k + 1)], d.C[N + k, 6 * (k + 1) + 1]], 1)
+    return (d.b[:6].copy(), d.l[0] + float(cp.ddelta_max * cp.Ts), nrm, d.l[N : 2 * N] + w,
+            -d.C[3 * N : 3 * N + 6, il:ieN].T, d.q[il:ieN].copy(), d.ub[11], d.ub[10])  # fmt: skip
+
+
+def measure_single(vp, cp, track):
+    """``run_laps`` window stats, and the recorded steps (warm starts, QP pieces)."""
+    marks, warm, recs, ref = [], [], [], []
+    inner, prep0 = get_backend("clarabel"), kernels.prepare_mpc
+
+    def prep(*a):  # marks the start of each MPC step and keeps its warm start
+        marks.append([time.perf_counter(), time.process_time()])
+        out = prep0(*a)
+        warm.append(out[1:3])
+        return out
+
+    class Rec:
+        def solve(self, d):
+            t0 = time.perf_counter()
+            sol = inner.solve(d)
+            marks[-1] += [t0, time.perf_counter()]
+            recs.append(qp_pieces(d, cp, float(track.half_width)))
+            if len(recs) == SKIP + 1:
+                ref.append(d)  # one full QP for the equality check
+            return sol
+
+    kernels.prepare_mpc = prep
+    t0 = time.perf_counter()
+    try:
+        res = run_laps(vp, cp, track, "be_lmpc", n_laps=4, backend=Rec())
+    finally:
+        kernels.prepare_mpc = prep0
+    win = marks[SKIP:-1]
+    stats = dict(wall=marks[-1][0] - marks[SKIP][0], cpu=marks[-1][1] - marks[SKIP][1],
+                 qps=len(win), prep=sum(m[2] - m[0] for m in win),
+                 solve=sum(m[3] - m[2] for m in win), total=time.perf_counter() - t0,
+                 loop_steps=len(res.X) - 1)  # fmt: skip
+    Xw, Uw = (np.array([np.asarray(a[i]) for a in warm]) for i in (0, 1))
+    return stats, Xw, Uw, recs, ref[0], int(np.flatnonzero(res.mode == 1)[0])
+
+
+def _fiala(alpha, Fz, Fx, mu, c, eps):
+    cap = math.sqrt(max((mu * Fz) ** 2 - Fx**2, eps**2))
+    h = min(max(c * Fz * math.tan(alpha) / (3.0 * cap), -1.0), 1.0)
+    return -cap * (3.0 * h - 3.0 * abs(h) * h + h**3)
+
+
+def np_dynamics(x, u, p):
+    """``jaxdrift.vehicle.plant.dynamics`` in plain Python (p: dict of floats)."""
+    psi, v, r, beta = x[2], x[3], x[4], x[5]
+    a_cmd, delta = u[0], u[1]
+    m, g, lf, lr, mu = p["m"], p["g"], p["lf"], p["lr"], p["mu"]
+    L, F_req = lf + lr, m * a_cmd
+    if a_cmd >= 0.0:
+        Fx = min(F_req, p["F_d_max"], p["P_max"] / max(v, p["v_eps"]), mu * m * g)
+    else:
+        Fx = max(F_req, -p["F_b_max"], -mu * m * g)
+    a_x = (Fx - p["c_rr"] * m * g * math.tanh(v / p["v_rr"]) - p["c_d"] * v * abs(v)) / m
+    Fzf = max(m * (g * lr - a_x * p["h"]) / L, p["load_floor"] * m * g)
+    Fzr = max(m * (g * lf + a_x * p["h"]) / L, p["load_floor"] * m * g)
+    v_d = max(v, p["v_blend_lo"])
+    vx, vy, lam, eps = v_d * math.cos(beta), v_d * math.sin(beta), p["lambda_x"], p["eps_lat"]
+    Fyf = _fiala(math.atan2(vy + lf * r, vx) - delta, Fzf, lam * Fx, mu, p["c_alpha_f"], eps)
+    Fyr = _fiala(math.atan2(vy - lr * r, vx), Fzr, (1 - lam) * Fx, mu, p["c_alpha_r"], eps)
+    cd = math.cos(delta)
+    r_dyn = (lf * Fyf * cd - lr * Fyr) / p["Iz"]
+    b_dyn = (Fyf * cd + Fyr) / (m * v_d) - r
+    b_kin = math.atan(lr * math.tan(delta) / L)
+    r_kin = v * math.sin(b_kin) / lr
+    t = min(max((v - p["v_blend_lo"]) / (p["v_blend_hi"] - p["v_blend_lo"]), 0.0), 1.0)
+    w, tau = t * t * (3.0 - 2.0 * t), p["tau_kin"]
+    return np.array([v * math.cos(psi + beta), v * math.sin(psi + beta), r, a_x,
+                     w * r_dyn + (1 - w) * (r_kin - r) / tau,
+                     w * b_dyn + (1 - w) * (b_kin - beta) / tau])  # fmt: skip
+
+
+def np_plant_step(x, u, p, Ts, n_sub=10):
+    dt = Ts / n_sub
+    for _ in range(n_sub):
+        k1 = np_dynamics(x, u, p)
+        k2 = np_dynamics(x + 0.5 * dt * k1, u, p)
+        k3 = np_dynamics(x + 0.5 * dt * k2, u, p)
+        x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + np_dynamics(x + dt * k3, u, p))
+    return x
+
+
+def np_linearise(X, U, p, Ts, h=1e-6):
+    """Central differences and ``scipy.linalg.expm`` ZOH at each point: A, B, c."""
+    N = len(U)
+    Ad, Bd, cd = np.empty((N, 6, 6)), np.empty((N, 6, 2)), np.empty((N, 6))
+    for k in range(N):
+        M = np.zeros((9, 9))
+        for i in range(8):
+            e = np.zeros(8)
+            e[i] = h
+            M[:6, i] = (np_dynamics(X[k] + e[:6], U[k] + e[6:], p)
+                        - np_dynamics(X[k] - e[:6], U[k] - e[6:], p)) / (2 * h)  # fmt: skip
+        M[:6, 8] = np_dynamics(X[k], U[k], p) - M[:6, :6] @ X[k] - M[:6, 6:8] @ U[k]
+        E = expm(Ts * M)
+        Ad[k], Bd[k], cd[k] = E[:6, :6], E[:6, 6:8], E[:6, 8]
+    return Ad, Bd, cd
+
+
+def np_assemble(x_t, dprev, Ad, Bd, cd, nrm, off, Xs, Qt, beta_bar, r_bar, c, w, lay):
+    """The dense QP of ``build_qp``, written element by element."""
+    N, M, n, iu, ie, il, ieN, inf = lay.N, lay.M, lay.n, lay.iu, lay.ie, lay.il, lay.ieN, np.inf
+    Aeq, beq = np.zeros((lay.n_eq, n)), np.zeros(lay.n_eq)
+    Aeq[:6, :6], beq[:6], Aeq[-1, il:ieN], beq[-1] = np.eye(6), x_t, 1.0, 1.0
+    for k in range(N):
+        for i in range(6):
+            row = 6 + 6 * k + i
+            Aeq[row, 6 * (k + 1) + i], beq[row] = 1.0, cd[k, i]
+            for j in range(6):
+                Aeq[row, 6 * k + j] = -Ad[k, i, j]
+            for j in range(2):
+                Aeq[row, iu + 2 * k + j] = -Bd[k, i, j]
+    C, lo, hi = np.zeros((lay.n_ineq, n)), np.zeros(lay.n_ineq), np.zeros(lay.n_ineq)
+    rate = c["ddelta_max"] * c["Ts"]
+    for k in range(N):
+        C[k, iu + 2 * k + 1] = 1.0
+        if k:
+            C[k, iu + 2 * k - 1] = -1.0
+        lo[k], hi[k] = (dprev - rate, dprev + rate) if k == 0 else (-rate, rate)
+        for row, s in ((N + k, 1.0), (2 * N + k, -1.0)):
+            C[row, 6 * (k + 1)], C[row, 6 * (k + 1) + 1], C[row, ie + k] = *nrm[k], s
+        lo[N + k], hi[N + k], lo[2 * N + k], hi[2 * N + k] = off[k] - w, inf, -inf, off[k] + w
+    for s, o in ((1.0, 0), (-1.0, 6)):
+        for i in range(6):
+            row = 3 * N + o + i
+            C[row, 6 * N + i], C[row, ieN + i] = 1.0, s
+            for j in range(M):
+                C[row, il + j] = -Xs[j, i]
+            lo[row], hi[row] = (0.0, inf) if s > 0 else (-inf, 0.0)
+    lb, ub, P, q = np.full(n, -inf), np.full(n, inf), np.zeros((n, n)), np.zeros(n)
+    for k in range(N):
+        j = 6 * (k + 1)
+        lb[j + 3 : j + 6] = 0.0, -r_bar, -beta_bar
+        ub[j + 3 : j + 6] = c["v_max"], r_bar, beta_bar
+        lb[iu + 2 * k : iu + 2 * k + 2] = -c["a_b_max"], -c["delta_max"]
+        ub[iu + 2 * k : iu + 2 * k + 2] = c["a_d_max"], c["delta_max"]
+        P[iu + 2 * k, iu + 2 * k], P[iu + 2 * k + 1, iu + 2 * k + 1] = c["R_a"], c["R_delta"]
+        P[ie + k, ie + k] = c["q_s"]
+    lb[ie:], ub[il:ieN], q[il:ieN] = 0.0, 1.0, Qt
+    for i in range(6):
+        P[ieN + i, ieN + i] = c["q_N"]
+    return P, q, Aeq, beq, C, lo, hi, lb, ub
+
+
+def np_osqp(P, q, Aeq, beq, C, lo, hi, lb, ub):
+    A = sp.csc_matrix(np.vstack([Aeq, C, np.eye(len(q))]))
+    prob = osqp.OSQP()
+    prob.setup(sp.triu(sp.csc_matrix(P), format="csc"), q, A, np.concatenate([beq, lo, lb]),
+               np.concatenate([beq, hi, ub]), verbose=False)  # fmt: skip
+    res = prob.solve()
+    return res.x, res.info.status == "solved"
+
+
+def measure_baseline(vp, cp, track, Xw, Uw, recs, qp_ref):
+    """Phases of the sequential baseline over N_BASE recorded steps."""
+    p = {f.name: float(getattr(vp, f.name)) for f in fields(vp)}
+    c = {k: float(getattr(cp, k)) for k in ("Ts", "ddelta_max", "v_max", "a_b_max", "a_d_max",
+         "delta_max", "R_a", "R_delta", "q_s", "q_N")}  # fmt: skip
+    lay, w, N, Ts = layout(cp), float(track.half_width), cp.N, c["Ts"]
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        x = rng.uniform([-5, -5, -3, 0.2, -4, -0.6], [5, 5, 3, 6, 4, 0.6])
+        u = rng.uniform([-5, -0.4], [4, 0.4])
+        ref = np.asarray(jaxdrift.dynamics(jnp.asarray(x), jnp.asarray(u), vp))
+        assert np.allclose(np_dynamics(x, u, p), ref, rtol=1e-10, atol=1e-10), (x, u)
+    r = recs[SKIP]
+    ours = np_assemble(*r[:2], *np_linearise(Xw[SKIP, :-1], Uw[SKIP], p, Ts), *r[2:], c, w, lay)
+    with np.errstate(invalid="ignore"):  # inf - inf where both bounds are infinite
+        err = max(np.max(np.abs(np.nan_to_num(a - b))) for a, b in zip(ours, qp_ref))  # noqa: B905
+    assert err < 1e-4, f"baseline QP differs from build_qp by {err:g}"
+    ph, n_ok, log = np.zeros(5), 0, []
+    t_start, c_start = time.perf_counter(), time.process_time()
+    for k in np.linspace(SKIP, len(recs) - 1, N_BASE).astype(int):
+        t0 = time.perf_counter()
+        Ad, Bd, cd = np_linearise(Xw[k, :-1], Uw[k], p, Ts)
+        t1 = time.perf_counter()
+        X_shift = np.vstack([Xw[k, 2:], np_plant_step(Xw[k, -1], Uw[k, -1], p, Ts)])
+        qp = np_assemble(*recs[k][:2], Ad, Bd, cd, *recs[k][2:], c, w, lay)
+        t2 = time.perf_counter()
+        z, ok = np_osqp(*qp)
+        t3 = time.perf_counter()
+        U = z[lay.iu : lay.ie].reshape(N, 2) if ok else Uw[k]
+        x_next = np_plant_step(recs[k][0], U[0], p, Ts)
+        t4 = time.perf_counter()
+        log.append((x_next, U[0], np.vstack([x_next, X_shift]), U))  # trajectory, next plan
+        n_ok += ok
+        ph += np.array([t1 - t0, t2 - t1, t3 - t2, t4 - t3, time.perf_counter() - t4])
+    return dict(wall=time.perf_counter() - t_start, cpu=time.process_time() - c_start,
+                qps=N_BASE, lin=ph[0], prep=ph[0] + ph[1], solve=ph[2], ok=n_ok,
+                err=err)  # fmt: skip
+
+
+def peak_rss(B):
+    """ru_maxrss (bytes) of this fresh process after a B-instance, 12-lap paper80 batch."""
+    vp, cp = jaxdrift.VehicleParams(mu=jnp.linspace(*MU, B)), jaxdrift.ControllerParams()
+    run_batch(vp, cp, jaxdrift.paper80(), n_laps=12, backend="daqp", max_steps=5)
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def state_bytes(B):
+    cp = jaxdrift.ControllerParams()
+    K = 12 * 3000 + cp.N + cp.n_ss + 10
+    st = jax.eval_shape(lambda: engine.init_state(jaxdrift.paper80(), cp, 12, K))
+    return B * sum(a.size * a.dtype.itemsize for a in jax.tree_util.tree_leaves(st))
+
+
+def cpu_seconds():
+    """(busy CPU seconds of the whole machine, of this process and its ended children)."""
+    with open("/proc/stat") as f:
+        v = [int(x) for x in f.readline().split()[1:]]
+    t = os.times()
+    own = t.user + t.system + t.children_user + t.children_system
+    return (sum(v) - v[3] - v[4]) / os.sysconf("SC_CLK_TCK"), own
+
+
+def row(name, s, base_ms):
+    ms, wall = 1e3 * s["wall"] / s["qps"], s["wall"]
+    parts = [s["lin"], s["prep"] - s["lin"], s["solve"], wall - s["prep"] - s["solve"]]
+    pct = " | ".join(f"{100 * v / wall:.0f}" for v in parts)
+    return (f"| {name} | {1e3 / ms:,.0f} | {ms:.3f} | {base_ms / ms:.1f}x | {pct} | "
+            f"{100 * s['cpu'] / wall:.0f} |")  # fmt: skip
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="B = 1 8, a third of the steps")
+    ap.add_argument("--batches", type=int, nargs="+", help="batch sizes (default 1 8 64)")
+    args = ap.parse_args()
+    batches = args.batches or ([1, 8] if args.quick else [1, 8, 64])
+    n_mpc, t_run, cpu0 = (100 if args.quick else 300), time.perf_counter(), cpu_seconds()
+    with open("/proc/cpuinfo") as f:
+        cpu = next((ln.split(":")[1].strip() for ln in f if "model name" in ln), "?")
+    print(f"machine: {cpu} | {len(os.sched_getaffinity(0))} cores | load "
+          f"{os.getloadavg()[0]:.2f} | python {platform.python_version()} | jax "
+          f"{jax.__version__} | osqp {osqp.__version__}")  # fmt: skip
+    cp, track, vp1 = jaxdrift.ControllerParams(), stadium(), jaxdrift.VehicleParams(mu=0.9)
+    single, Xw, Uw, recs, qp_ref, first_mpc = measure_single(vp1, cp, track)
+    base = measure_baseline(vp1, cp, track, Xw, Uw, recs, qp_ref)
+    single["lin"] = time_linearise(jaxdrift.VehicleParams(mu=jnp.full(1, 0.9)), cp, Xw, Uw)
+    single["lin"] *= single["qps"]
+    rows = [("baseline (numpy FD + scipy expm + OSQP)", base),
+            ("single-instance loop (clarabel)", single)]  # fmt: skip
+    for B in batches:
+        for backend in ("clarabel", "daqp"):
+            steps = n_mpc if backend == "daqp" else min(n_mpc, max(30, 6000 // B))
+            rows.append((f"batch B={B} {backend}, 1 process",
+                         measure_batch(B, backend, first_mpc + steps, Xw, Uw)))  # fmt: skip
+    B2 = max(batches)
+    if not args.quick and B2 >= 2:
+        ctx, mus = mp.get_context("spawn"), np.array_split(np.linspace(*MU, B2), 2)
+        with ctx.Manager() as man, ProcessPoolExecutor(2, mp_context=ctx) as pool:
+            bar = man.Barrier(2)
+            ws = [f.result() for f in [pool.submit(measure_batch, len(m), "daqp",
+                  first_mpc + n_mpc, Xw, Uw, bar, m) for m in mus]]  # fmt: skip
+        # the workers run side by side: rates and CPU shares add, phase shares are averaged
+        s2 = {k: statistics.mean(w[k] / w["wall"] for w in ws) for k in ("lin", "prep", "solve")}
+        s2.update(wall=1.0, qps=sum(w["qps"] / w["wall"] for w in ws),
+                  cpu=sum(w["cpu"] / w["wall"] for w in ws), total=max(w["total"] for w in ws),
+                  loop_steps=ws[0]["loop_steps"])  # fmt: skip
+        rows.append((f"batch B={B2} daqp, 2 processes ({len(mus[0])} each)", s2))
+    base_ms = 1e3 * base["wall"] / base["qps"]
+    print(f"\nMPC phase, stadium track, N = {cp.N}; baseline on {N_BASE} recorded steps (OSQP "
+          f"solved {base['ok']}/{N_BASE}; its QP vs build_qp: max diff "
+          f"{base['err']:.1e})\n")  # fmt: skip
+    print("| run | instance-steps/s | ms wall / instance-step | vs baseline | linearise % | "
+          "assemble+condense % | solve % | plant+bookkeeping % | CPU % |")  # fmt: skip
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name, s in rows:
+        print(row(name, s, base_ms))
+    totals = [f"{n.split(',')[0]} {s['total']:.1f} s / {s['loop_steps']} steps"
+              for n, s in rows[1:]]  # fmt: skip
+    print("\nwhole runs, follower laps included, warm-up not: " + "; ".join(totals))
+    print(f"\nmemory, B = 64, paper80, 12 laps, full trajectories: EngineState "
+          f"{state_bytes(64) / 2**30:.3f} GiB (analytic)")  # fmt: skip
+    if not args.quick:
+        with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+            rss = pool.submit(peak_rss, 64).result()
+        print(f"peak RSS of a fresh process running it for 5 steps: {rss / 2**30:.2f} GiB "
+              "(target < 4 GiB)")  # fmt: skip
+    wall, cpu1 = time.perf_counter() - t_run, cpu_seconds()
+    other = (cpu1[0] - cpu0[0] - cpu1[1] + cpu0[1]) / wall
+    print(f"\nbenchmark wall time {wall:.0f} s; other processes used {other:.2f} cores on average")
+
+
+if __name__ == "__main__":
+    main()
