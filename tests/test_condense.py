@@ -30,18 +30,8 @@ def qps():
     perturbed copies (shifted measured state, random cost-to-go on the safe set)."""
     vp, cp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), jaxdrift.paper80()
 
-    @jax.jit
-    def follow_run(x0):
-        def body(c, _):
-            x, s, d = c
-            u = kernels.follower_input(x, s, d, cp.v_follow, vp, cp, track)
-            xn = jaxdrift.plant_step(x, u, vp, cp.Ts)
-            sn, _ = track._project_windowed(xn[0], xn[1], jnp.mod(s, track.length), 3.0)
-            return (xn, s + kernels.wrap_delta(sn - s, track.length), u[1]), (x, s, u)
-
-        return jax.lax.scan(body, (x0, 0.0, 0.0), None, length=400)[1]
-
-    X, S, U = follow_run(jnp.array([0.0, 0.0, 0.0, 1.2, 0.0, 0.0]))
+    x0 = jnp.array([0.0, 0.0, 0.0, 1.2, 0.0, 0.0])
+    X, S, U = kernels.follower_trajectory(x0, vp, cp, track, 400)
     K, n = 420, X.shape[0]
     ssX = jnp.concatenate([X, jnp.repeat(X[-1:], K - n, axis=0)])[None].repeat(2, axis=0)
     sig = jnp.full((2, K), jnp.inf).at[:, :n].set(S)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 from jax import lax
@@ -85,3 +87,21 @@ def _qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code, sel
     beta_bar, r_bar = envelope(eta, method_code, cp)
     qp = builder(x_t, delta_prev, X_w, U_w, s_t, beta_bar, r_bar, Xs, Qt, vp, cp, track)
     return qp, X_w, U_w, sigma_N
+
+
+@partial(jax.jit, static_argnames="n_steps")
+def follower_trajectory(x0, vp, cp, track, n_steps: int):
+    """Closed-loop path-follower run of ``n_steps`` from ``x0`` at s = 0 (test data, demos).
+
+    Returns ``X (n, 6)``, unwrapped ``s (n,)`` and ``U (n, 2)`` at each control instant.
+    """
+
+    def body(c, _):
+        x, s, d = c
+        u = follower_input(x, s, d, cp.v_follow, vp, cp, track)
+        xn = plant_step(x, u, vp, cp.Ts, cp.n_substeps)
+        sn, _ = track._project_windowed(xn[0], xn[1], jnp.mod(s, track.length), 3.0)
+        return (xn, s + wrap_delta(sn - s, track.length), u[1]), (x, s, u)
+
+    zero = jnp.zeros((), x0.dtype)
+    return lax.scan(body, (x0, zero, zero), None, length=n_steps)[1]
