@@ -62,7 +62,7 @@ class StudySpec:
     thresholds: dict = field(default_factory=dict)
     reachability: dict = field(default_factory=dict)
     workers: int | None = None
-    chunk_size: int = 8
+    chunk_size: int | None = None  # None: spread the instances over the workers, <= 16 each
     source: str = ""
 
     @property
@@ -148,8 +148,8 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
     ):
         raise SpecError(f"workers = {workers!r}; allowed: integer >= 1")
-    chunk = data.get("chunk_size", 8)
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+    chunk = data.get("chunk_size")
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
         raise SpecError(f"chunk_size = {chunk!r}; allowed: integer >= 1")
 
     sweep_raw = data["sweep"]

@@ -16,7 +16,14 @@ from pathlib import Path
 
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.sweep import store
-from jaxdrift.sweep.run import by_swept_dims, chunk_dataset, expand_grid, run_chunks, split
+from jaxdrift.sweep.run import (
+    by_swept_dims,
+    chunk_dataset,
+    default_workers,
+    expand_grid,
+    run_chunks,
+    split,
+)
 from jaxdrift.sweep.spec import SpecError, StudySpec
 from jaxdrift.track import load_track
 
@@ -37,7 +44,9 @@ def run_study(spec: StudySpec, progress=None, log=print):
         )
     store.save_text(resolved, spec_file)
     names, instances = expand_grid(spec.sweep)
-    chunks = split(len(instances), spec.chunk_size)
+    workers = spec.workers or default_workers()
+    size = spec.chunk_size or max(1, min(16, -(-len(instances) // workers)))
+    chunks = split(len(instances), size)
     pending = [ci for ci in range(len(chunks)) if not chunk_path(out, ci).exists()]
     if len(pending) < len(chunks):
         log(f"resuming: {len(chunks) - len(pending)} of {len(chunks)} chunks already stored")
