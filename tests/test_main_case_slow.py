@@ -17,9 +17,13 @@ pytestmark = pytest.mark.slow
 
 
 def _run(mu, method):
+    from jaxdrift.sim.metrics import lap_table
+
     vp, cp, track = jaxdrift.VehicleParams(mu=mu), jaxdrift.ControllerParams(), jaxdrift.paper80()
     res = run_laps(vp, cp, track, method=method, n_laps=12)
-    return res, run_to_dataset(res, vp, cp, track)
+    ds = run_to_dataset(res, vp, cp, track)
+    print(f"\nmu = {mu}, {method}\n{lap_table(ds)}")  # shown with pytest -s
+    return res, ds
 
 
 @pytest.fixture(scope="module")
