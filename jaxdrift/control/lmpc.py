@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.track.geometry import Track
-from jaxdrift.vehicle.integrate import linearize
+from jaxdrift.vehicle.integrate import linearize, plant_step
 
 NX, NU = 6, 2
 
@@ -194,8 +194,6 @@ def unpack(z, cp: ControllerParams):
 def shift_plan(X, U, vp: VehicleParams, cp: ControllerParams, x_t):
     """Warm start for the next step: plan shifted by one step, last input repeated, the
     terminal state propagated through the plant, and ``x_t`` as the first state."""
-    from jaxdrift.vehicle.integrate import plant_step
-
     U_new = jnp.concatenate([U[1:], U[-1:]], axis=0)
     x_term = plant_step(X[-1], U[-1], vp, cp.Ts, cp.n_substeps)
     X_new = jnp.concatenate([x_t[None], X[2:], x_term[None]], axis=0)
