@@ -109,6 +109,7 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_study(args) -> int:
+    import json
     import time
 
     import matplotlib
@@ -116,30 +117,48 @@ def _cmd_study(args) -> int:
     matplotlib.use("Agg")
     from tqdm import tqdm
 
+    from jaxdrift.sweep.executors import SchedulerError
     from jaxdrift.sweep.spec import SpecError, load_spec
     from jaxdrift.sweep.study import run_study
 
     try:
         spec = load_spec(args.spec)
-    except SpecError as err:
+        if args.out:
+            spec.output = Path(args.out)
+        if args.scheduler:
+            spec.scheduler = args.scheduler
+        if args.workers is not None:
+            spec.workers = args.workers
+        from jaxdrift.sweep.executors import make_executor
+        from jaxdrift.sweep.worker import default_cache_dir
+
+        executor = make_executor(spec.scheduler, spec.workers, spec.retries, default_cache_dir())
+    except (SpecError, SchedulerError) as err:
         print(f"jaxdrift study: {err}", file=sys.stderr)
         return 2
-    if args.out:
-        spec.output = Path(args.out)
     bar = tqdm(total=spec.n_instances, desc=spec.name, unit="instance")
     t0 = time.perf_counter()
     try:
-        ds = run_study(spec, progress=lambda done, total: bar.update(done - bar.n), log=bar.write)
+        ds = run_study(spec, progress=lambda done, total: bar.update(done - bar.n),
+                       log=bar.write, executor=executor)  # fmt: skip
     except SpecError as err:
         bar.close()
         print(f"jaxdrift study: {err}", file=sys.stderr)
         return 2
     bar.close()
+    failed = json.loads(ds.attrs.get("failed_instances", "[]"))
+    if failed:
+        print(f"jaxdrift study: {len(failed)} of {spec.n_instances} instances failed "
+              f"(instances {failed}; errors in {Path(spec.output) / 'failed.json'}); "
+              "results.nc holds the rest; run the same command again to retry them",
+              file=sys.stderr)  # fmt: skip
+        return 1
     from jaxdrift.sweep import report
 
     for path in report.write_report(spec, ds):
         print(f"wrote {path}")
-    print(f"runtime {time.perf_counter() - t0:.1f} s for {spec.n_instances} instances")
+    print(f"runtime {time.perf_counter() - t0:.1f} s for {spec.n_instances} instances "
+          f"({executor.name})")  # fmt: skip
     return 0
 
 
@@ -173,6 +192,12 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("study", help="run a study spec (TOML) with resumable storage")
     st.add_argument("spec", help="studies/<name>.toml")
     st.add_argument("--out", default="", help="override the spec's output folder")
+    st.add_argument(
+        "--scheduler",
+        default="",
+        help="serial | processes (default) | local[:N] (Dask LocalCluster) | tcp://HOST:PORT",
+    )
+    st.add_argument("--workers", type=int, default=None, help="local worker processes")
     st.set_defaults(func=_cmd_study)
     fig = sub.add_parser("figure", help="write a stand-alone figure")
     fig.add_argument("name", choices=["tire"], help="tire: paper Fig. 3(a)")

@@ -41,6 +41,11 @@ def _with(**over):
     (_with(thresholds={"speed": [1.0]}), r"\[thresholds\] unknown key 'speed'"),
     (_with(workers=0), "workers"),
     (_with(chunk_size=0), "chunk_size"),
+    (_with(retries=-1), "retries"),
+    (_with(retries=True), "retries"),
+    (_with(scheduler="tcp://nohost"), "tcp://HOST:PORT"),
+    (_with(scheduler="cluster"), "scheduler = 'cluster'"),
+    (_with(scheduler=3), "scheduler"),
 ])  # fmt: skip
 def test_spec_rejects_bad_input_naming_the_key(data, match):
     with pytest.raises(SpecError, match=match):

@@ -16,6 +16,9 @@ relabelling grid), laps, backend and output folder::
     [detector]                       # nominal thresholds
     [thresholds]                     # relabelling grid (lists or ranges)
 
+Execution keys (``scheduler``, ``workers``, ``retries``) say where and how a study runs and
+are not part of its identity: a study started serial may be resumed on a Dask cluster.
+
 Unknown keys, wrong types and out-of-range values raise :class:`SpecError` naming the key.
 """
 
@@ -30,10 +33,12 @@ import numpy as np
 
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.sim.laps import METHODS
+from jaxdrift.sweep.executors import SchedulerError, parse_scheduler
 
 KINDS = ("friction_sweep", "method_ablation", "detector_sensitivity", "mu_grid", "reachability",
          "sweep")  # fmt: skip
 _TOP = {"name", "kind", "track", "laps", "backend", "output", "workers", "chunk_size",
+        "scheduler", "retries",
         "sweep", "vehicle", "controller", "detector", "thresholds", "reachability"}  # fmt: skip
 _VEHICLE = tuple(f.name for f in fields(VehicleParams))
 _CONTROLLER = tuple(f.name for f in fields(ControllerParams) if not f.metadata.get("static"))
@@ -61,8 +66,11 @@ class StudySpec:
     detector: dict = field(default_factory=dict)
     thresholds: dict = field(default_factory=dict)
     reachability: dict = field(default_factory=dict)
-    workers: int | None = None
-    chunk_size: int | None = None  # None: spread the instances over the workers, <= 16 each
+    chunk_size: int | None = None  # None: two chunks or more, <= 16 instances each
+    # Where it runs (not part of what is computed, so not compared on resume):
+    scheduler: str | None = None  # see jaxdrift.sweep.executors.parse_scheduler
+    workers: int | None = None  # local processes (default: one per core)
+    retries: int = 2  # further tries of a chunk whose worker died or that raised
     source: str = ""
 
     @property
@@ -70,9 +78,10 @@ class StudySpec:
         return math.prod(len(v) for v in self.sweep.values())
 
     def to_dict(self) -> dict:
+        """What the study computes (the chunk layout included), not where it runs."""
         d = {k: getattr(self, k) for k in ("name", "kind", "track", "laps", "backend", "sweep",
                                              "vehicle", "controller", "detector", "thresholds",
-                                             "reachability", "workers", "chunk_size")}  # fmt: skip
+                                             "reachability", "chunk_size")}  # fmt: skip
         d["output"] = str(self.output)
         return d
 
@@ -148,6 +157,17 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
     ):
         raise SpecError(f"workers = {workers!r}; allowed: integer >= 1")
+    retries = data.get("retries", 2)
+    if isinstance(retries, bool) or not isinstance(retries, int) or not 0 <= retries <= 10:
+        raise SpecError(f"retries = {retries!r}; allowed: integer in [0, 10]")
+    scheduler = data.get("scheduler")
+    if scheduler is not None:
+        if not isinstance(scheduler, str):
+            raise SpecError(f"scheduler = {scheduler!r}; expected a string")
+        try:
+            parse_scheduler(scheduler)
+        except SchedulerError as err:
+            raise SpecError(str(err)) from None
     chunk = data.get("chunk_size")
     if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
         raise SpecError(f"chunk_size = {chunk!r}; allowed: integer >= 1")
@@ -198,7 +218,8 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         sweep=sweep, vehicle=sections["vehicle"], controller=sections["controller"],
         detector={k: _numbers(k, _values(k, v))[0] for k, v in detector.items()},
         thresholds={k: _numbers(k, _values(k, v)) for k, v in thresholds.items()},
-        reachability=reach, workers=workers, chunk_size=chunk,
+        reachability=reach, workers=workers, chunk_size=chunk, scheduler=scheduler,
+        retries=retries,
     )  # fmt: skip
 
 

@@ -1,0 +1,261 @@
+"""Executors: where the chunks of a study run, behind one interface.
+
+``serial``      every chunk in this process, one after the other;
+``processes``   the local default: one spawned worker process per core;
+``local:N``     a ``dask.distributed.LocalCluster`` of N single-threaded worker processes;
+``tcp://H:P``   an existing Dask scheduler (``dask scheduler`` / ``dask worker``, or a
+                dask-jobqueue cluster on SLURM/PBS).
+
+An executor takes picklable tasks and a function, runs each task, and reports each outcome
+to the caller as it arrives: ``on_done(task, summary)`` or, after ``retries`` further tries,
+``on_failed(task, error_text)``. A worker that dies mid-task costs that task one try;
+the other tasks keep their workers. Dask is imported only here, and only when asked for.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import socket
+import traceback
+import uuid
+from collections import deque
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
+from functools import partial
+from urllib.parse import urlsplit
+
+from jaxdrift.sweep.worker import in_worker, worker_env
+
+LOST = "worker process died during the chunk"
+
+
+class SchedulerError(ValueError):
+    """A scheduler setting that cannot be used; the message says what is accepted."""
+
+
+def parse_scheduler(text: str | None) -> tuple[str, object]:
+    """``(kind, value)`` for a scheduler string, checked for form only (no connection)."""
+    if text is None or text in ("", "processes"):
+        return "processes", None
+    if text == "serial":
+        return "serial", None
+    if text == "local" or text.startswith("local:"):
+        n = text.partition(":")[2] or str(_cores())
+        if not n.isdigit() or int(n) < 1:
+            raise SchedulerError(f"scheduler = {text!r}: 'local:N' needs an integer N >= 1")
+        return "local", int(n)
+    if text.startswith("tcp://"):
+        parts = urlsplit(text)
+        try:
+            port = parts.port
+        except ValueError:
+            port = None
+        if not parts.hostname or port is None or not 1 <= port <= 65535 or parts.path:
+            raise SchedulerError(f"scheduler = {text!r}: expected 'tcp://HOST:PORT' (port 1-65535)")
+        return "tcp", (parts.hostname, port)
+    raise SchedulerError(
+        f"scheduler = {text!r}; allowed: 'serial', 'processes' (default), 'local' or "
+        "'local:N' (a Dask LocalCluster of N workers), 'tcp://HOST:PORT' (a Dask scheduler)"
+    )
+
+
+def check_listening(host: str, port: int, timeout_s: float = 3.0) -> None:
+    """Raise :class:`SchedulerError` unless something accepts TCP connections there."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return
+    except OSError as err:
+        raise SchedulerError(
+            f"scheduler tcp://{host}:{port}: nothing listens there ({err.strerror or err}); "
+            "start one with `dask scheduler` and workers with `dask worker tcp://HOST:PORT`"
+        ) from None
+
+
+def make_executor(scheduler: str | None, workers: int | None = None, retries: int = 2,
+                  cache_dir: str | None = None):  # fmt: skip
+    """The executor a scheduler string names (``workers`` sizes ``processes``)."""
+    kind, value = parse_scheduler(scheduler)
+    if kind == "serial":
+        return SerialExecutor(retries)
+    if kind == "processes":
+        return ProcessExecutor(workers or _cores(), retries, cache_dir)
+    if kind == "local":
+        return DaskExecutor(None, value, retries, cache_dir)
+    check_listening(*value)
+    return DaskExecutor(f"tcp://{value[0]}:{value[1]}", None, retries, cache_dir)
+
+
+def _cores() -> int:
+    env = os.environ.get("JAXDRIFT_WORKERS")
+    if env:
+        return max(1, int(env))
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def _error_text(err: BaseException) -> str:
+    return "".join(traceback.format_exception_only(type(err), err)).strip()
+
+
+class _Tries:
+    """Counts tries per task and decides between retrying and giving up."""
+
+    def __init__(self, retries: int, on_failed, log):
+        self.retries, self.on_failed, self.log = retries, on_failed, log
+        self.count: dict[int, int] = {}
+
+    def failed(self, task, error: str) -> bool:
+        """Record a failed try; True if the task should run again."""
+        n = self.count[task.index] = self.count.get(task.index, 0) + 1
+        if n <= self.retries:
+            self.log(f"chunk {task.index}: {error.splitlines()[-1]} (try {n} of "
+                     f"{self.retries + 1}); retrying")  # fmt: skip
+            return True
+        self.on_failed(task, error)
+        return False
+
+
+class SerialExecutor:
+    """Every task in this process, in order (exceptions are retried like lost workers)."""
+
+    name = "serial"
+
+    def __init__(self, retries: int = 2):
+        self.retries = retries
+
+    def map(self, fn, tasks, on_done, on_failed, log=print) -> None:
+        tries = _Tries(self.retries, on_failed, log)
+        for task in tasks:
+            while True:
+                try:
+                    on_done(task, fn(task))
+                    break
+                except Exception as err:  # noqa: BLE001  (recorded, the study goes on)
+                    if not tries.failed(task, _error_text(err)):
+                        break
+
+
+@contextmanager
+def _environ(extra: dict):
+    """Set variables for the processes spawned inside the block, then restore them."""
+    old = {k: os.environ.get(k) for k in extra}
+    os.environ.update(extra)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+class ProcessExecutor:
+    """The local default: ``workers`` spawned processes, each running one task at a time.
+
+    Each worker is a one-process pool of its own, so a worker that dies (killed, out of
+    memory, a crash in native code) breaks only its own pool: the task it held is retried
+    on a fresh worker and the other workers carry on with theirs. Workers persist across
+    tasks, so each compiles the engine once (or loads it from the compilation cache).
+    """
+
+    name = "processes"
+
+    def __init__(self, workers: int, retries: int = 2, cache_dir: str | None = None):
+        self.workers, self.retries, self.cache_dir = max(1, int(workers)), retries, cache_dir
+
+    def _pool(self):
+        # Spawn, never fork: the parent may have imported JAX, whose threads fork badly.
+        return ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"))
+
+    def map(self, fn, tasks, on_done, on_failed, log=print) -> None:
+        tries = _Tries(self.retries, on_failed, log)
+        queue = deque(tasks)
+        n = min(self.workers, len(queue))
+        with _environ(worker_env(self.cache_dir)):
+            pools = [self._pool() for _ in range(n)]
+            running: dict = {}  # future -> (slot, task)
+            try:
+                while queue or running:
+                    for slot in range(n):
+                        if queue and slot not in {s for s, _ in running.values()}:
+                            task = queue.popleft()
+                            try:
+                                running[pools[slot].submit(in_worker, fn, task)] = (slot, task)
+                            except BrokenProcessPool:  # died while idle: nothing lost
+                                pools[slot] = self._pool()
+                                running[pools[slot].submit(in_worker, fn, task)] = (slot, task)
+                    finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        slot, task = running.pop(fut)
+                        try:
+                            summary = fut.result()
+                        except BrokenProcessPool:
+                            pools[slot].shutdown(wait=False, cancel_futures=True)
+                            pools[slot] = self._pool()
+                            if tries.failed(task, LOST):
+                                queue.appendleft(task)
+                            continue
+                        except Exception as err:  # noqa: BLE001
+                            if tries.failed(task, _error_text(err)):
+                                queue.appendleft(task)
+                            continue
+                        on_done(task, summary)
+            finally:
+                for pool in pools:
+                    pool.shutdown(wait=True, cancel_futures=True)
+
+
+class DaskExecutor:
+    """Tasks on a Dask cluster: an existing scheduler, or a ``LocalCluster`` started here.
+
+    The scheduler reruns a task whose worker died (up to its ``allowed-failures``, set to
+    ``retries`` for a cluster started here); a task that raises is retried ``retries``
+    times. Each task carries a unique key, so no chunk is ever computed twice at once.
+    """
+
+    name = "dask"
+
+    def __init__(self, address: str | None, n_workers: int | None, retries: int = 2,
+                 cache_dir: str | None = None):  # fmt: skip
+        self.address, self.n_workers = address, n_workers
+        self.retries, self.cache_dir = retries, cache_dir
+
+    @contextmanager
+    def _client(self):
+        import dask
+        from dask.distributed import Client, LocalCluster
+
+        if self.address:
+            with Client(self.address, timeout="10s") as client:
+                yield client
+            return
+        config = {"distributed.scheduler.allowed-failures": self.retries,
+                  "distributed.worker.multiprocessing-method": "spawn"}  # fmt: skip
+        with dask.config.set(config), LocalCluster(
+            n_workers=self.n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+            dashboard_address=None, env=worker_env(self.cache_dir),
+        ) as cluster, Client(cluster) as client:  # fmt: skip
+            yield client
+
+    def map(self, fn, tasks, on_done, on_failed, log=print) -> None:
+        from dask.distributed import as_completed
+
+        tasks = list(tasks)
+        if not tasks:
+            return
+        token = uuid.uuid4().hex[:8]  # two runs of one study on one cluster never share keys
+        with self._client() as client:
+            log(f"dask: {len(client.scheduler_info().get('workers', {}))} workers at "
+                f"{client.scheduler.address}")  # fmt: skip
+            run = partial(in_worker, fn)
+            futures = {client.submit(run, t, key=f"{t.key}-{token}", retries=self.retries,
+                                     pure=False): t for t in tasks}  # fmt: skip
+            for fut in as_completed(futures):
+                task = futures[fut]
+                if fut.status == "finished":
+                    on_done(task, fut.result())
+                else:
+                    on_failed(task, _error_text(fut.exception()))
+                fut.release()

@@ -1,0 +1,151 @@
+"""What one executor task does: run a chunk of a study on the batched engine, store it.
+
+A :class:`ChunkTask` holds only plain Python values (no JAX arrays), and a task reaches a
+fresh worker before its first computation. That gives :func:`prepare_worker` the chance to
+pin XLA and the BLAS libraries to one thread -- a worker is one core's worth of work, and
+two workers each spinning a thread pool over both cores only contend -- and to point JAX
+at the shared persistent compilation cache, so that a worker started after the first one
+loads the compiled engine from disk instead of compiling it again.
+
+Each task writes its own chunk file (through :mod:`jaxdrift.sweep.store`, atomically) and
+returns only a small summary, so nothing large travels back to the scheduler.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+# One thread per worker for XLA's CPU backend and for numpy's BLAS.
+THREAD_ENV = {
+    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+}
+CACHE_ENV = "JAXDRIFT_XLA_CACHE"
+
+
+def default_cache_dir() -> str | None:
+    """The persistent XLA cache shared by all workers of this user (``JAXDRIFT_XLA_CACHE``
+    overrides; ``off`` disables). On a cluster, point it at storage every node sees."""
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return None if env.lower() == "off" else env
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "jaxdrift", "xla")
+
+
+def worker_env(cache_dir: str | None) -> dict[str, str]:
+    """Environment for a fresh worker process: one thread, and the compilation cache."""
+    env = dict(THREAD_ENV)
+    if cache_dir:
+        env.update({
+            "JAX_COMPILATION_CACHE_DIR": cache_dir,
+            # Cache every compiled phase: the engine's are few, and all are worth keeping.
+            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+            "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "-1",
+        })  # fmt: skip
+    return env
+
+
+def prepare_worker(cache_dir: str | None) -> None:
+    """Give this worker process one XLA thread and the shared compilation cache.
+
+    A worker started by the local executor or a ``LocalCluster`` inherits the variables at
+    spawn; a worker of an external Dask cluster gets them here, at its first task. XLA reads
+    ``XLA_FLAGS`` when its CPU client starts (the first computation, not ``import jax``), so
+    setting it now still takes effect in a fresh worker; the cache is set through
+    ``jax.config`` because the environment variable is read at import.
+    """
+    for key, value in THREAD_ENV.items():
+        os.environ.setdefault(key, value)
+    if cache_dir:
+        import jax
+
+        if not jax.config.jax_compilation_cache_dir:
+            jax.config.update("jax_compilation_cache_dir", cache_dir)
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+            jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+
+
+def in_worker(fn, task):
+    """``fn(task)`` in a prepared worker process (what executors other than serial run)."""
+    prepare_worker(task.cache_dir)
+    return fn(task)
+
+
+@dataclass(frozen=True)
+class ChunkTask:
+    """One chunk of a study, in plain values (picklable without importing JAX).
+
+    ``values[i]`` holds the swept values (in ``names`` order) of instance ``instances[i]``;
+    ``vehicle``/``controller`` are the study's fixed overrides; ``path`` is where the chunk
+    is written.
+    """
+
+    study: str
+    index: int
+    instances: tuple[int, ...]
+    names: tuple[str, ...]
+    values: tuple[tuple, ...]
+    vehicle: dict
+    controller: dict
+    track: str
+    laps: int
+    backend: str
+    max_lap_steps: int
+    path: str
+    cache_dir: str | None = None
+
+    @property
+    def key(self) -> str:
+        return f"jaxdrift-{self.study}-chunk-{self.index:05d}"
+
+
+def run_chunk(task: ChunkTask) -> dict:
+    """Run ``task`` on the batched engine, write its chunk file, return a summary."""
+    t0 = time.perf_counter()
+    import jax.numpy as jnp
+    import numpy as np
+
+    import jaxdrift  # noqa: F401  (float64 on)
+    from jaxdrift.params import ControllerParams, VehicleParams
+    from jaxdrift.sim.batch import run_batch
+    from jaxdrift.sweep import store
+    from jaxdrift.sweep.run import chunk_dataset
+    from jaxdrift.track import load_track
+
+    track = load_track(task.track)
+    base = VehicleParams(**task.vehicle)
+    cp = ControllerParams(**task.controller)
+    swept = {n: jnp.asarray(np.array([v[j] for v in task.values], dtype=np.float64))
+             for j, n in enumerate(task.names) if n != "method"}  # fmt: skip
+    methods = ([v[task.names.index("method")] for v in task.values] if "method" in task.names
+               else "be_lmpc")  # fmt: skip
+    vp = VehicleParams(**{**{k: getattr(base, k) for k in _vehicle_fields()}, **swept})
+    results = run_batch(vp, cp, track, methods=methods, n_laps=task.laps, backend=task.backend,
+                        max_lap_steps=task.max_lap_steps)  # fmt: skip
+    instances = {i: v for i, v in zip(task.instances, task.values, strict=True)}
+    ds = chunk_dataset(list(task.names), instances, list(task.instances), results, cp, track,
+                       base)  # fmt: skip
+    store.save_dataset(ds, Path(task.path))
+    return {
+        "index": task.index,
+        "instances": list(task.instances),
+        "steps": int(sum(len(r.X) for r in results)),
+        "seconds": time.perf_counter() - t0,
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+    }
+
+
+def _vehicle_fields() -> tuple[str, ...]:
+    from dataclasses import fields
+
+    from jaxdrift.params import VehicleParams
+
+    return tuple(f.name for f in fields(VehicleParams))

@@ -1,0 +1,264 @@
+"""Executors: serial, local processes and Dask run a study to the same bits, survive a killed
+worker, record a chunk that keeps failing, and refuse a scheduler address nobody serves."""
+
+import multiprocessing as mp
+import os
+import signal
+import socket
+import textwrap
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxdrift.sweep.executors import (
+    LOST,
+    ProcessExecutor,
+    SchedulerError,
+    SerialExecutor,
+    make_executor,
+    parse_scheduler,
+)
+
+STADIUM = """
+name = "stadium"
+half_width = 0.75
+[[segments]]
+length = 4.0
+[[segments]]
+radius = 1.5
+angle_deg = 180.0
+[[segments]]
+length = 4.0
+[[segments]]
+radius = 1.5
+angle_deg = 180.0
+"""
+
+
+# ---- scheduler strings -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("text,match", [
+    ("tcp://", "tcp://HOST:PORT"),
+    ("tcp://host", "tcp://HOST:PORT"),
+    ("tcp://host:99999", "port 1-65535"),
+    ("tcp://host:abc", "tcp://HOST:PORT"),
+    ("local:0", "N >= 1"),
+    ("local:two", "N >= 1"),
+    ("slurm", "allowed: 'serial'"),
+])  # fmt: skip
+def test_bad_scheduler_strings_are_refused(text, match):
+    with pytest.raises(SchedulerError, match=match):
+        parse_scheduler(text)
+
+
+def test_scheduler_kinds():
+    assert parse_scheduler(None) == ("processes", None)
+    assert parse_scheduler("serial") == ("serial", None)
+    assert parse_scheduler("local:3") == ("local", 3)
+    assert parse_scheduler("tcp://10.0.0.5:8786") == ("tcp", ("10.0.0.5", 8786))
+
+
+def test_nothing_listening_at_the_scheduler_address_is_a_clear_error():
+    with socket.socket() as s:  # a port that was free a moment ago and has no listener
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(SchedulerError, match=f"tcp://127.0.0.1:{port}: nothing listens there"):
+        make_executor(f"tcp://127.0.0.1:{port}")
+
+
+# ---- fault handling with cheap tasks (no JAX in the workers) ----------------------------
+
+
+@dataclass(frozen=True)
+class FakeTask:
+    index: int
+    marker: str
+    cache_dir: str | None = None
+
+
+def fake_chunk(task: FakeTask) -> dict:
+    """0 and 3 succeed; 1 always raises; 2 kills its own process on its first try."""
+    time.sleep(0.3)
+    if task.index == 1:
+        raise ValueError("chunk 1 is broken")
+    if task.index == 2 and not os.path.exists(task.marker):
+        Path(task.marker).write_text("tried")
+        os.kill(os.getpid(), signal.SIGKILL)
+    return {"index": task.index, "pid": os.getpid()}
+
+
+def _collect(executor, tasks):
+    done, failed, log = {}, {}, []
+    executor.map(fake_chunk, tasks, lambda t, s: done.__setitem__(t.index, s),
+                 lambda t, e: failed.__setitem__(t.index, e), log=log.append)  # fmt: skip
+    return done, failed, log
+
+
+def test_process_executor_retries_a_killed_worker_and_records_a_failing_chunk(tmp_path):
+    tasks = [FakeTask(i, str(tmp_path / f"m{i}")) for i in range(4)]
+    done, failed, log = _collect(ProcessExecutor(workers=2, retries=2), tasks)
+    assert sorted(done) == [0, 2, 3] and list(failed) == [1]
+    assert "ValueError: chunk 1 is broken" in failed[1]
+    assert sum("chunk 1" in line and "retrying" in line for line in log) == 2  # 3 tries in all
+    assert any("chunk 2" in line and LOST in line for line in log)
+    # only the killed worker was replaced: at most one process more than the two slots
+    assert len({s["pid"] for s in done.values()}) <= 3
+    assert os.getpid() not in {s["pid"] for s in done.values()}
+
+
+def test_serial_executor_retries_exceptions(tmp_path):
+    tasks = [FakeTask(i, str(tmp_path / f"m{i}")) for i in (0, 1, 3)]
+    done, failed, log = _collect(SerialExecutor(retries=1), tasks)
+    assert sorted(done) == [0, 3] and list(failed) == [1]
+    assert {s["pid"] for s in done.values()} == {os.getpid()}
+    assert sum("retrying" in line for line in log) == 1
+
+
+# ---- real studies: the same bits on every executor, through a killed worker --------------
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A 4-instance, 3-lap study on a small track; the serial run is the reference."""
+    from jaxdrift.sweep.spec import load_spec
+    from jaxdrift.sweep.study import run_study
+
+    root = tmp_path_factory.mktemp("tiny")
+    (root / "stadium.toml").write_text(STADIUM)
+    (root / "tiny.toml").write_text(textwrap.dedent("""
+        name = "tiny"
+        kind = "sweep"
+        track = "stadium.toml"
+        laps = 3
+        chunk_size = 1
+        [sweep]
+        mu = [0.6, 0.8, 1.0, 1.2]
+    """))  # fmt: skip
+    cache = str(root / "xla_cache")
+
+    def spec(name):
+        s = load_spec(root / "tiny.toml")
+        s.output = root / name
+        return s
+
+    reference = run_study(spec("serial"), log=lambda m: None, executor=SerialExecutor())
+    return spec, reference, cache
+
+
+def _assert_same_bits(a, b):
+    assert set(a.data_vars) == set(b.data_vars)
+    for name in a.data_vars:
+        assert a[name].equals(b[name]), f"{name} differs"
+    assert np.array_equal(a.mu.values, b.mu.values)
+
+
+def _run_in_thread(spec, executor, log):
+    from jaxdrift.sweep.study import run_study
+
+    out = {}
+
+    def target():
+        try:
+            out["ds"] = run_study(spec, log=log.append, executor=executor)
+        except BaseException as err:  # noqa: BLE001  (re-raised in the test thread)
+            out["error"] = err
+
+    thread = threading.Thread(target=target, daemon=True)
+    thread.start()
+    return thread, out
+
+
+def _wait_for(path: Path, thread, timeout_s=240.0):
+    deadline = time.time() + timeout_s
+    while not path.exists() and thread.is_alive() and time.time() < deadline:
+        time.sleep(0.05)
+    assert path.exists(), "no chunk was stored"
+
+
+def _finish(thread, out, timeout_s=300.0):
+    thread.join(timeout_s)
+    assert not thread.is_alive(), "the study did not finish"
+    if "error" in out:
+        raise out["error"]
+    return out["ds"]
+
+
+def _stored_chunks(spec):
+    return sorted(p.name for p in (Path(spec.output) / "chunks").glob("*.nc"))
+
+
+def test_local_processes_survive_a_killed_worker_with_the_same_bits(tiny):
+    spec, reference, cache = tiny
+    s = spec("processes")
+    log: list[str] = []
+    thread, out = _run_in_thread(s, ProcessExecutor(2, retries=2, cache_dir=cache), log)
+    _wait_for(Path(s.output) / "chunks" / "chunk_00000.nc", thread)
+    # Both workers are busy now (two chunks are still queued): kill one mid-chunk.
+    victim = next(p for p in mp.active_children() if p.is_alive())
+    os.kill(victim.pid, signal.SIGKILL)
+    ds = _finish(thread, out)
+    assert any(LOST in line for line in log), log
+    assert _stored_chunks(s) == [f"chunk_{i:05d}.nc" for i in range(4)]
+    assert not bool(ds.chunk_failed.any())
+    _assert_same_bits(ds, reference)
+
+
+def test_dask_cluster_survives_a_killed_worker_with_the_same_bits(tiny):
+    distributed = pytest.importorskip("distributed")
+    from jaxdrift.sweep.worker import worker_env
+
+    spec, reference, cache = tiny
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None,
+                                  env=worker_env(cache)) as cluster, \
+            distributed.Client(cluster) as client:  # fmt: skip
+        s = spec("dask")
+        log: list[str] = []
+        executor = make_executor(cluster.scheduler_address, retries=2)
+        executor.cache_dir = cache
+        thread, out = _run_in_thread(s, executor, log)
+        _wait_for(Path(s.output) / "chunks" / "chunk_00000.nc", thread)
+        busy = {w: keys for w, keys in client.processing().items()
+                if any(str(k).startswith("jaxdrift-tiny-chunk") for k in keys)}  # fmt: skip
+        assert busy, "no worker is running a chunk"
+        worker = next(iter(busy))
+        pid = client.run(os.getpid, workers=[worker])[worker]
+        os.kill(pid, signal.SIGKILL)
+        ds = _finish(thread, out)
+    assert any("dask: 2 workers" in line for line in log)
+    assert _stored_chunks(s) == [f"chunk_{i:05d}.nc" for i in range(4)]
+    _assert_same_bits(ds, reference)
+
+
+def test_a_chunk_that_keeps_failing_is_recorded_and_a_rerun_completes_it(tiny):
+    import json
+
+    from jaxdrift.sweep.study import run_study
+
+    spec, reference, _ = tiny
+    s = spec("failing")
+    s.retries = 1
+    blocker = Path(s.output) / "chunks" / "chunk_00002.nc"
+    blocker.mkdir(parents=True)  # a folder where the chunk file must go: every write fails
+    log: list[str] = []
+    ds = run_study(s, log=log.append, executor=SerialExecutor(retries=1))
+    failed = json.loads((Path(s.output) / "failed.json").read_text())
+    assert list(failed) == ["2"] and failed["2"]["instances"] == [2]
+    assert "IsADirectoryError" in failed["2"]["error"]
+    assert json.loads(ds.attrs["failed_instances"]) == [2]
+    assert ds.chunk_failed.values.tolist() == [False, False, True, False]
+    assert bool(np.isnan(ds.lap_time.sel(mu=1.0)).all())
+    assert ds.lap_time.sel(mu=0.6).equals(reference.lap_time.sel(mu=0.6))
+
+    blocker.rmdir()
+    log.clear()
+    again = run_study(s, log=log.append, executor=SerialExecutor(retries=1))
+    assert any("3 of 4 chunks already stored" in line for line in log)
+    assert json.loads((Path(s.output) / "failed.json").read_text()) == {}
+    again = again.drop_vars("chunk_failed")
+    _assert_same_bits(again, reference.drop_vars("chunk_failed"))
