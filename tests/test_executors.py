@@ -23,22 +23,6 @@ from jaxdrift.sweep.executors import (
     parse_scheduler,
 )
 
-STADIUM = """
-name = "stadium"
-half_width = 0.75
-[[segments]]
-length = 4.0
-[[segments]]
-radius = 1.5
-angle_deg = 180.0
-[[segments]]
-length = 4.0
-[[segments]]
-radius = 1.5
-angle_deg = 180.0
-"""
-
-
 # ---- scheduler strings -------------------------------------------------------------------
 
 
@@ -129,11 +113,10 @@ def tiny(tmp_path_factory):
     from jaxdrift.sweep.study import run_study
 
     root = tmp_path_factory.mktemp("tiny")
-    (root / "stadium.toml").write_text(STADIUM)
     (root / "tiny.toml").write_text(textwrap.dedent("""
         name = "tiny"
         kind = "sweep"
-        track = "stadium.toml"
+        track = "stadium"
         laps = 3
         chunk_size = 1
         [sweep]

@@ -26,7 +26,7 @@ from contextlib import contextmanager
 from functools import partial
 from urllib.parse import urlsplit
 
-from jaxdrift.sweep.worker import in_worker, worker_env
+from jaxdrift.sweep.worker import enable_compilation_cache, in_worker, worker_env
 
 LOST = "worker process died during the chunk"
 
@@ -78,7 +78,7 @@ def make_executor(scheduler: str | None, workers: int | None = None, retries: in
     """The executor a scheduler string names (``workers`` sizes ``processes``)."""
     kind, value = parse_scheduler(scheduler)
     if kind == "serial":
-        return SerialExecutor(retries)
+        return SerialExecutor(retries, cache_dir)
     if kind == "processes":
         return ProcessExecutor(workers or _cores(), retries, cache_dir)
     if kind == "local":
@@ -117,14 +117,19 @@ class _Tries:
 
 
 class SerialExecutor:
-    """Every task in this process, in order (exceptions are retried like lost workers)."""
+    """Every task in this process, in order (exceptions are retried like lost workers).
+
+    With ``cache_dir`` this process uses the persistent compilation cache as well; its
+    thread settings are left as they are.
+    """
 
     name = "serial"
 
-    def __init__(self, retries: int = 2):
-        self.retries = retries
+    def __init__(self, retries: int = 2, cache_dir: str | None = None):
+        self.retries, self.cache_dir = retries, cache_dir
 
     def map(self, fn, tasks, on_done, on_failed, log=print) -> None:
+        enable_compilation_cache(self.cache_dir)
         tries = _Tries(self.retries, on_failed, log)
         for task in tasks:
             while True:

@@ -34,6 +34,7 @@ import numpy as np
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.sim.laps import METHODS
 from jaxdrift.sweep.executors import SchedulerError, parse_scheduler
+from jaxdrift.track import NAMED_TRACKS
 
 KINDS = ("friction_sweep", "method_ablation", "detector_sensitivity", "mu_grid", "reachability",
          "sweep")  # fmt: skip
@@ -94,8 +95,8 @@ def _values(key: str, raw) -> list:
                 f"{key}: a range is {{linspace = [a, b, n]}} or {{logspace = [a, b, n]}}"
             )
         kind, args = next(iter(raw.items()))
-        if not (isinstance(args, list) and len(args) == 3 and isinstance(args[2], int)
-                and all(isinstance(a, int | float) for a in args[:2]) and args[2] >= 1):  # fmt: skip
+        ok = isinstance(args, list) and len(args) == 3 and isinstance(args[2], int)
+        if not (ok and all(isinstance(a, int | float) for a in args[:2]) and args[2] >= 1):
             raise SpecError(f"{key}.{kind}: expected [start, stop, count>=1]")
         fn = np.linspace if kind == "linspace" else np.logspace
         return [float(v) for v in fn(float(args[0]), float(args[1]), args[2])]
@@ -149,8 +150,8 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         raise SpecError(f"backend = {backend!r}; allowed: {', '.join(_BACKENDS)}")
     track = data.get("track", "paper80")
     if not isinstance(track, str):
-        raise SpecError("track: expected 'paper80' or a path to a track .toml")
-    if track != "paper80" and base_dir is not None and not Path(track).is_absolute():
+        raise SpecError(f"track: expected one of {', '.join(NAMED_TRACKS)} or a track .toml path")
+    if track not in NAMED_TRACKS and base_dir is not None and not Path(track).is_absolute():
         track = str((base_dir / track).resolve())
     workers = data.get("workers")
     if workers is not None and (

@@ -88,10 +88,12 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None):
         log(f"resuming: {len(tasks) - len(pending)} of {len(tasks)} chunks already stored")
     done = [len(instances) - sum(len(t.instances) for t in pending)]
     failed: dict[int, dict] = {}
+    runs: dict[int, dict] = {}  # where and how long each chunk ran in this invocation
     if progress:
         progress(done[0], len(instances))
 
     def finished(task, summary):
+        runs[task.index] = {k: summary[k] for k in ("host", "pid", "seconds", "steps")}
         done[0] += len(task.instances)
         if progress:
             progress(done[0], len(instances))
@@ -106,8 +108,8 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None):
     wall = time.perf_counter() - t0
     store.save_text(json.dumps(failed, indent=1, sort_keys=True), out / "failed.json")
     ds = _combine(out, tasks, names, instances, failed)
-    ds.attrs.update(spec=resolved, study=spec.name, executor=executor.name,
-                    wall_time_s=wall)  # fmt: skip
+    ds.attrs.update(spec=resolved, study=spec.name, executor=executor.name, wall_time_s=wall,
+                    chunk_runs=json.dumps(runs, sort_keys=True))  # fmt: skip
     store.save_dataset(ds, out / "results.nc")
     return ds
 

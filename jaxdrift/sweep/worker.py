@@ -63,6 +63,11 @@ def prepare_worker(cache_dir: str | None) -> None:
     """
     for key, value in THREAD_ENV.items():
         os.environ.setdefault(key, value)
+    enable_compilation_cache(cache_dir)
+
+
+def enable_compilation_cache(cache_dir: str | None) -> None:
+    """Use the persistent XLA cache in this process (unless one is already set)."""
     if cache_dir:
         import jax
 

@@ -112,7 +112,22 @@ def track_from_dict(spec: Mapping, default_name: str = "user") -> Track:
     )
 
 
-_NAMED = {"paper80": paper80}
+STADIUM = {
+    "name": "stadium",
+    "half_width": 0.75,
+    "segments": [{"length": 4.0}, {"radius": 1.5, "angle_deg": 180.0},
+                 {"length": 4.0}, {"radius": 1.5, "angle_deg": 180.0}],
+}  # fmt: skip
+
+
+def stadium() -> Track:
+    """A 17.4 m stadium (4 m straights, half circles of radius 1.5 m): short laps for quick
+    studies, tests and notebooks."""
+    return track_from_dict(STADIUM)
+
+
+_NAMED = {"paper80": paper80, "stadium": stadium}
+NAMED_TRACKS = tuple(_NAMED)
 
 
 def load_track(name_or_path: str | Path) -> Track:
