@@ -145,6 +145,12 @@ def _cmd_study(args) -> int:
         bar.close()
         print(f"jaxdrift study: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        bar.close()
+        stored = len(list((Path(spec.output) / "chunks").glob("chunk_*.nc")))
+        print(f"jaxdrift study: interrupted; {stored} chunks are stored in {spec.output}; "
+              "run the same command again to resume", file=sys.stderr)  # fmt: skip
+        return 130
     bar.close()
     failed = json.loads(ds.attrs.get("failed_instances", "[]"))
     if failed:

@@ -7,9 +7,10 @@ Run::
     python studies/benchmarks/bench_executors.py --quick    # stadium track, 3 laps
 
 Each configuration is a fresh ``jaxdrift study`` process on the same spec (``chunk_size``
-2, so 4 chunks for the 2 workers to share), writing to its own folder. A warm-up run first
-fills a private XLA compilation cache, so the timed runs load the compiled engine instead
-of compiling it (a cold cache adds the compile to every worker's first chunk). Wall =
+2, so 4 chunks for the 2 workers to share), writing to its own folder. Two warm-up runs
+(worker processes; serial) first fill a private XLA compilation cache, so the timed runs
+load the compiled engine instead of compiling it (a cold cache adds the compile to every
+worker's first chunk). Wall =
 ``executor.map`` (worker start-up, every chunk, chunk files written), read from the
 result's ``wall_time_s``; process = the whole command (imports, combining chunks, the
 report). CPU % = user+system time of the command and all its workers / process wall. The
@@ -83,7 +84,10 @@ def main() -> None:
     spec = _spec(root, args.quick)
     env = {**os.environ, "JAXDRIFT_XLA_CACHE": str(root / "xla_cache"), "PYTHONUNBUFFERED": "1"}
     print(f"spec: {spec.read_text().strip()}\nfolder: {root}; cores: {os.cpu_count()}")
-    _run(spec, root / "warmup", "processes", 2, env)  # fills the compilation cache
+    # Fill the compilation cache for worker processes and for this-process (serial) runs:
+    # their XLA flags differ, so each has its own entries.
+    _run(spec, root / "warmup_workers", "processes", 2, env)
+    _run(spec, root / "warmup_serial", "serial", 1, env)
     rows = [("serial", 1), ("processes", 1), ("processes", 2), ("local", 1), ("local", 2)]
     res = {}
     for scheduler, workers in rows:
