@@ -1,33 +1,215 @@
-"""Notebooks are jupytext scripts; each is executed as a real notebook on a small run."""
+"""Notebooks are jupytext scripts; each is executed as a real notebook on small data.
 
-import os
+The data are made once per session: a 3-friction x 3-lap study on a stadium (the same
+``quick_study`` the notebooks generate when they find no data) and the hand-built run of
+``test_metrics``. The sweep explorer's callbacks are also called directly, to check that
+moving a threshold or picking another lap changes what is drawn, without recompiling.
+"""
+
+import json
+import re
 from pathlib import Path
 
+import jax
+import matplotlib
+import numpy as np
 import pytest
 
 nbclient = pytest.importorskip("nbclient")
 jupytext = pytest.importorskip("jupytext")
+pytest.importorskip("ipywidgets")
 
 import jaxdrift  # noqa: E402
+from jaxdrift.analysis.explorer import (  # noqa: E402
+    NOMINAL,
+    SweepExplorer,
+    quick_study,
+    run_dataset,
+    track_of,
+)
 from jaxdrift.sim.metrics import run_to_dataset  # noqa: E402
-from jaxdrift.sweep.store import save_dataset  # noqa: E402
+from jaxdrift.sweep.store import load_dataset, save_dataset  # noqa: E402
+
+matplotlib.use("Agg")
 
 ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.py"))
+# Thresholds at which laps of the tiny study drift (its peaks: |beta| ~ 4 deg, rho_r ~ 0.5);
+# at the nominal ones none does.
+LOOSE = {"beta_th_deg": 1.0, "r_th": 0.3, "rho_th": 0.3, "t_d": 0.3}
 
 
-def test_explore_run_notebook_executes(tmp_path, monkeypatch):
+@pytest.fixture(scope="session")
+def data(tmp_path_factory):
     from test_metrics import _synthetic_run
 
+    base = tmp_path_factory.mktemp("notebook_data")
+    study = quick_study(base / "quick_study")
     vp, cp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), jaxdrift.paper80()
-    path = save_dataset(run_to_dataset(_synthetic_run(track), vp, cp, track), tmp_path / "run.nc")
-    monkeypatch.setenv("JAXDRIFT_RUN", str(path))
-    monkeypatch.setenv("MPLBACKEND", "Agg")
-    nb = jupytext.read(ROOT / "notebooks" / "explore_run.py")
-    client = nbclient.NotebookClient(nb, timeout=300, kernel_name="python3",
-                                     resources={"metadata": {"path": str(tmp_path)}})  # fmt: skip
+    run = save_dataset(run_to_dataset(_synthetic_run(track), vp, cp, track), base / "run.nc")
+    return {"study": study, "run": run}
+
+
+def _execute(path: Path, cwd: Path):
+    """Run a jupytext script as a notebook in ``cwd``; any cell error fails the test.
+
+    Every cell takes seconds on this data, so the per-cell limit only bounds a stall.
+    """
+    nb = jupytext.read(path)
+    client = nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
+                                     resources={"metadata": {"path": str(cwd)}})  # fmt: skip
     client.execute()
-    text = "".join(
-        o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
-    )
-    assert "| lap |" in text and "first drift lap" in text
-    assert os.environ["JAXDRIFT_RUN"] == str(path)
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
+                   for o in c.get("outputs", []))  # fmt: skip
+    return nb, text
+
+
+def test_every_notebook_is_numbered_and_paired():
+    names = [p.name for p in NOTEBOOKS]
+    assert names[:4] == ["00_quickstart.py", "01_main_case.py", "02_sweep_explorer.py",
+                         "03_reachability.py"]  # fmt: skip
+    for p in NOTEBOOKS:
+        nb = jupytext.read(p)
+        assert nb.metadata["jupytext"]["formats"] == "py:percent", p.name
+        assert nb.metadata["kernelspec"]["name"] == "python3", p.name
+        assert nb.cells[0].cell_type == "markdown" and nb.cells[0].source.startswith("# ")
+        # Saved from Jupyter, a script changes only by jupytext's version stamp.
+        saved = [line for line in jupytext.writes(nb, fmt="py:percent").splitlines()
+                 if "format_version:" not in line and "jupytext_version:" not in line]  # fmt: skip
+        assert saved == p.read_text().splitlines(), p.name
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_notebook_executes(path, data, tmp_path, monkeypatch):
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    monkeypatch.setenv("JAXDRIFT_STUDY", str(data["study"]))
+    # 03 falls back from JAXDRIFT_RUN to the study's mu = 0.6 instance (cwd has no results/).
+    if path.stem.startswith("03"):
+        monkeypatch.delenv("JAXDRIFT_RUN", raising=False)
+    else:
+        monkeypatch.setenv("JAXDRIFT_RUN", str(data["run"]))
+    nb, text = _execute(path, tmp_path)
+    assert not list(tmp_path.iterdir()), "a notebook wrote into its working directory"
+    if path.stem.startswith("00"):
+        assert "rejected: VehicleParams.mu" in text
+        assert "traces of the batched rollout after two calls: 1" in text
+    elif path.stem.startswith("01"):
+        assert "| lap |" in text and "first drift lap" in text and str(data["run"]) in text
+    elif path.stem.startswith("02"):
+        m = re.search(r"drift laps: (\d+) at the nominal thresholds, (\d+) at", text)
+        assert m is not None, text[-2000:]
+        assert int(m.group(1)) == 0 and int(m.group(2)) > 0
+        assert "panel (c) now shows mu = 1, lap 3" in text
+        state = nb.metadata["widgets"]["application/vnd.jupyter.widget-state+json"]["state"]
+        sliders = {m["state"]["description"]: m["state"]["value"] for m in state.values()
+                   if m["model_name"] == "FloatSliderModel"}  # fmt: skip
+        assert sliders["beta_th (deg)"] == LOOSE["beta_th_deg"]
+        assert sliders["rho_th (-)"] == LOOSE["rho_th"]
+    elif path.stem.startswith("03"):
+        values = [float(v) for v in re.findall(r"mu = \d\.\d: R = <b>([\d.]+)</b>", text)]
+        assert len(values) == 4 and np.all(np.diff(values) < 0), text[-2000:]
+        assert "(mu = 0.6); max R per corner and lap" in text
+
+
+@pytest.fixture(scope="module")
+def explorer_view(data):
+    from jaxdrift.plotting.explorer import ExplorerFigure
+
+    ds = load_dataset(data["study"])
+    ex = SweepExplorer(ds)
+    return ex, ExplorerFigure(ex, track_of(ds))
+
+
+class _TraceCounter:
+    """Counts JAX traces (every compile starts with one) while active."""
+
+    def __init__(self):
+        self.active, self.count = False, 0
+        jax.monitoring.register_event_duration_secs_listener(self)
+
+    def __call__(self, event, duration, **kwargs):
+        if self.active and event == "/jax/core/compile/jaxpr_trace_duration":
+            self.count += 1
+
+
+def _plane_colours(view):
+    return np.concatenate([p.get_facecolors() for p in view.art["plane"]["points"]])
+
+
+def test_threshold_sliders_change_what_is_shown(explorer_view):
+    ex, view = explorer_view
+    assert ex.dims == ["mu"] and ex.heat_y == "rho_th"
+    nominal = view.update(**NOMINAL)
+    heat_nom = np.ma.filled(view.art["heat"]["mesh"].get_array(), -1).copy()
+    plane_nom = _plane_colours(view)
+    ttl_nom = view.ax_heat.get_title(loc="left")
+    view.update(**LOOSE)  # warm: the shapes every later setting reuses
+    traces = _TraceCounter()
+    traces.active = True
+    loose = view.update(**LOOSE)
+    assert nominal.n_drift_laps == 0 < loose.n_drift_laps
+    assert np.all(nominal.first == -1) and np.any(loose.first > 0)
+    heat_loose = np.ma.filled(view.art["heat"]["mesh"].get_array(), -1)
+    assert heat_loose.shape == heat_nom.shape and not np.array_equal(heat_loose, heat_nom)
+    assert not np.array_equal(_plane_colours(view), plane_nom)  # drift laps are filled
+    assert view.ax_heat.get_title(loc="left") != ttl_nom
+    # a heatmap row is the relabelling at that grid value of rho_th
+    row = int(np.searchsorted(ex.heat_grid, LOOSE["rho_th"], side="right")) - 1
+    cells = np.asarray(loose.heat)[:, row]
+    assert np.array_equal(cells, ex.relabel(**(LOOSE | {"rho_th": ex.heat_grid[row]})))
+
+    view.update(**(LOOSE | {"beta_th_deg": 3.5, "t_d": 0.1}))
+    view.update(**NOMINAL)
+    traces.active = False
+    assert traces.count == 0, "moving a threshold recompiled"
+    assert np.array_equal(np.ma.filled(view.art["heat"]["mesh"].get_array(), -1), heat_nom)
+    assert len(view.fig.axes) == 5  # three panels + two colour bars, however many redraws
+
+
+def test_picking_an_instance_and_lap_changes_the_trajectory(explorer_view):
+    ex, view = explorer_view
+    view.update(**LOOSE)
+
+    def segments():
+        return np.concatenate(view.art["lap"]["path"].get_segments())
+
+    first = view.select(0, 3)
+    seg0, colour0 = segments(), view.art["lap"]["path"].get_array().copy()
+    assert first["label"] == "mu = 0.4" and first["lap"] == 3 and len(first["X"]) > 10
+    other = view.select(2, 3)
+    assert other["label"] == "mu = 1" and not np.array_equal(segments(), seg0)
+    assert not np.array_equal(view.art["lap"]["path"].get_array(), colour0)
+    view.select(0, 1)
+    assert not np.array_equal(segments(), seg0)
+    assert view.ax_lap.get_title(loc="left").startswith("(c) mu = 0.4, lap 1")
+    # the ring on the heatmap follows the picked instance
+    ring_x = view.art["heat"]["selected"][0].get_xdata()[0]
+    assert ring_x == pytest.approx(float(ex.coords["mu"][0]))
+    # sustained drift of the picked lap is relabelled with the thresholds, too
+    loose_drift = view.select(0, 3)["sustained"].sum()
+    view.update(**NOMINAL)
+    assert view.select(0, 3)["sustained"].sum() == 0 < loose_drift
+
+
+def test_run_dataset_sources(data, tmp_path, monkeypatch):
+    monkeypatch.setenv("JAXDRIFT_STUDY", str(data["study"]))
+    monkeypatch.setenv("JAXDRIFT_RUN", str(tmp_path / "missing.nc"))
+    with pytest.raises(FileNotFoundError, match="JAXDRIFT_RUN"):
+        run_dataset(tmp_path)
+    monkeypatch.delenv("JAXDRIFT_RUN")
+    ds, track, source = run_dataset(tmp_path)  # no results/main here: the study instance
+    assert source.endswith("(mu = 0.6)") and track.name == "stadium"
+    assert ds.attrs["mu"] == pytest.approx(0.6) and set(ds.sizes) == {"lap", "step"}
+    assert json.loads(ds.attrs["config"])["vehicle"]["mu"] == pytest.approx(0.6)
+    assert int(ds.first_drift_lap) == -1 and ds.sizes["lap"] == 3
+
+
+def test_explorer_on_a_single_run_agrees_with_the_stored_labels(data):
+    ds = load_dataset(data["run"])  # planted drift: lap 2 is the first accepted drift lap
+    ex = SweepExplorer(ds)
+    assert ex.n_instances == 1 and ex.dims == ["run"]
+    labels = ex.labels(**NOMINAL)
+    assert labels.first.tolist() == [int(ds.first_drift_lap)] == [2]
+    assert labels.events[0].tolist() == [str(e) for e in ds.event.values]
+    with pytest.raises(ValueError, match="heat_y"):
+        SweepExplorer(ds, heat_y="run")  # already the x axis

@@ -1,0 +1,115 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # The main case: one BE-LMPC run, lap by lap
+#
+# Load a run Dataset (the schema is in the README, "Results on disk"), print its lap
+# table, draw the paper's Fig. 5 and Fig. 6 panels and the sideslip along the track, and
+# relabel the stored laps with other drift thresholds without rerunning the controller.
+#
+# Data: the file named by `JAXDRIFT_RUN`, else `results/main/run.nc` (written by
+# `jaxdrift run`, about 70 s), else the mu = 0.6 instance of the small study that
+# `02_sweep_explorer.py` uses (generated on first use, about 30 s: 3 laps on a stadium).
+# Set `RUN_MAIN_CASE = True` below to run the full 12-lap main case here instead.
+
+# %%
+import matplotlib.pyplot as plt
+import numpy as np
+
+import jaxdrift
+from jaxdrift.analysis.explorer import project_root, run_dataset
+from jaxdrift.plotting import laps as lap_plots
+from jaxdrift.plotting.explorer import plot_sideslip_path
+from jaxdrift.sim import metrics
+from jaxdrift.sim.detector import relabel_grid
+
+ROOT = project_root()
+RUN_MAIN_CASE = False  # True: run mu = 0.6, 12 laps on paper80 (about 70 s; writes results/main)
+
+if RUN_MAIN_CASE:
+    from jaxdrift.sim.main_job import run_and_report
+
+    track = jaxdrift.paper80()
+    out = run_and_report(jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), track,
+                         out_dir=ROOT / "results" / "main")  # fmt: skip
+    ds, source = out["dataset"], "this notebook (results/main/run.nc)"
+else:
+    ds, track, source = run_dataset(ROOT)
+print(f"run: {source}\ntrack {track.name} ({float(track.length):.2f} m), {ds.sizes['lap']} laps")
+
+# %% [markdown]
+# ## Lap table
+# Lap time, envelope level eta, event (G grip, D sustained drift, X rejected) and the
+# peaks the drift criterion looks at.
+
+# %%
+print(metrics.lap_table(ds))
+
+# %% [markdown]
+# ## Fig. 5: lap times, the two laps around the first drift lap, approach to the criterion
+
+# %%
+fig5, _, _ = lap_plots.plot_lap_overview(ds, track)
+
+# %% [markdown]
+# ## Fig. 6: states and inputs of those two laps against time in the lap
+
+# %%
+fig6, _, _ = lap_plots.plot_state_control(ds)
+
+# %% [markdown]
+# ## Phase plane through the critical corner (Fig. 3(b))
+
+# %%
+fig3b, _, _ = lap_plots.plot_phase_plane(ds, track)
+
+# %% [markdown]
+# ## Trajectory on the track coloured by sideslip
+# The last grip lap before the first drift lap and the first drift lap (else the last two
+# laps), on one colour scale; the red band marks the samples of sustained drift.
+
+# %%
+pair = lap_plots.default_lap_pair(ds)
+laps = {k: ds.sel(lap=k) for k in dict.fromkeys(pair)}
+ok = {k: lap.valid.values.astype(bool) for k, lap in laps.items()}
+peak = max(float(np.nanmax(np.abs(np.degrees(lap.beta.values)))) for lap in laps.values())
+fig, axes = plt.subplots(1, len(laps), figsize=(6.5 * len(laps), 4.6), layout="constrained",
+                         squeeze=False)  # fmt: skip
+for ax, (k, lap) in zip(axes[0], laps.items(), strict=True):
+    m = ok[k]
+    plot_sideslip_path(track, lap.X.values[m], lap.Y.values[m], np.degrees(lap.beta.values[m]),
+                       ax=ax, drift=lap.sustained_drift.values[m].astype(bool), vmax=peak,
+                       title=f"lap {k} ({lap.event.values})")  # fmt: skip
+
+# %% [markdown]
+# ## Relabelling: first drift lap over a threshold grid
+# One vectorised call over the outer product of thresholds; the controller is not rerun.
+# (`02_sweep_explorer.py` does this live with sliders, over a whole study.)
+
+# %%
+beta_th = np.radians([6.0, 8.0, 10.0, 12.0])
+rho_th = np.array([0.75, 0.82, 0.90])
+t_d = np.array([0.20, 0.30, 0.50])
+out = relabel_grid(
+    ds.beta.values, ds.r.values, ds.rho_r.values, ds.valid.values.astype(bool),
+    beta_th, np.array([0.45]), rho_th, t_d, dt=float(ds.attrs["Ts"]),
+    lap_numbers=ds.lap.values, lap_mask=ds.accepted.values.astype(bool),
+)  # fmt: skip
+first = np.asarray(out["first_drift_lap"])[:, 0]  # (beta, rho, t_d)
+for j, rho in enumerate(rho_th):
+    print(f"rho_th = {rho:.2f}: first drift lap (rows beta_th 6..12 deg, cols T_d 0.2/0.3/0.5 s)")
+    print(first[:, j, :])
+
+# %%
+plt.close("all")
