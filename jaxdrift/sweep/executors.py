@@ -31,8 +31,10 @@ from jaxdrift.sweep.worker import enable_compilation_cache, in_worker, worker_en
 LOST = "worker process died during the chunk"
 
 # Dask settings for the workers of a LocalCluster started here. A worker's sampling
-# profiler and its system/memory monitors take the GIL every few ms and made each chunk
-# ~20 % slower than in a plain worker process (measured); at 5 s they cost nothing.
+# profiler and its system/memory monitors take the GIL every few ms: on a 3-lap stadium
+# study they made each chunk ~20 % slower than in a plain worker process, and with them
+# off the gap was within the noise. (paper80 chunks still run ~15 % slower on Dask than on
+# the processes executor, see bench_executors.py; the worker's event loop is the suspect.)
 WORKER_CONFIG = {
     "distributed.worker.multiprocessing-method": "spawn",
     "distributed.worker.profile.enabled": False,
