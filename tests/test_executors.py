@@ -64,6 +64,10 @@ class FakeTask:
     marker: str
     cache_dir: str | None = None
 
+    @property
+    def key(self) -> str:
+        return f"fake-chunk-{self.index}"
+
 
 def fake_chunk(task: FakeTask) -> dict:
     """0 and 3 succeed; 1 always raises; 2 kills its own process on its first try."""
@@ -93,6 +97,18 @@ def test_process_executor_retries_a_killed_worker_and_records_a_failing_chunk(tm
     # only the killed worker was replaced: at most one process more than the two slots
     assert len({s["pid"] for s in done.values()}) <= 3
     assert os.getpid() not in {s["pid"] for s in done.values()}
+
+
+def test_dask_local_cluster_reschedules_a_killed_worker_and_records_a_failing_chunk(tmp_path):
+    pytest.importorskip("distributed")
+    from jaxdrift.sweep.executors import DaskExecutor
+
+    tasks = [FakeTask(i, str(tmp_path / f"m{i}")) for i in range(4)]
+    done, failed, log = _collect(DaskExecutor(None, 2, retries=1), tasks)
+    assert sorted(done) == [0, 2, 3] and list(failed) == [1]
+    assert "ValueError: chunk 1 is broken" in failed[1]
+    assert (tmp_path / "m2").exists()  # chunk 2 did kill a worker before it succeeded
+    assert any("dask: 2 workers" in line for line in log)
 
 
 def test_serial_executor_retries_exceptions(tmp_path):
