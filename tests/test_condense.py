@@ -156,7 +156,7 @@ def test_fused_condensed_assembly_solves_the_same_qp():
     import jaxdrift
     from jaxdrift.control.condensed import build_condensed_qp
     from jaxdrift.control.lmpc import build_qp
-    from jaxdrift.qp import get_backend, solve_qp, QPData
+    from jaxdrift.qp import QPData, get_backend, solve_qp
 
     vp, cp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), jaxdrift.paper80()
     rng = np.random.default_rng(5)

@@ -4,7 +4,6 @@ closed loop on a small track."""
 
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

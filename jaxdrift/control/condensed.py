@@ -21,12 +21,13 @@ from jaxdrift.vehicle.integrate import linearize
 
 
 def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
-                       vp: VehicleParams, cp: ControllerParams, track: Track) -> CondensedQP:  # fmt: skip
+                       vp: VehicleParams, cp: ControllerParams,
+                       track: Track) -> CondensedQP:  # fmt: skip
     """Arguments as :func:`~jaxdrift.control.lmpc.build_qp`; returns a :class:`CondensedQP`."""
     lay = layout(cp)
     N, M = lay.N, lay.M
     nu, m = NU * N, 3 * N + M + NX
-    iu, ie, il, ieN = 0, nu, nu + N, nu + N + M
+    ie, il, ieN = nu, nu + N, nu + N + M  # blocks after the nu inputs
     A_k, B_k, c_k = linearize(Xbar[:-1], Ubar, vp, cp.Ts)
     Gx, gx = rollout_map(A_k, B_k, c_k, x_t)
     G3 = Gx.reshape(N + 1, NX, nu)

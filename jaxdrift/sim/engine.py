@@ -29,7 +29,8 @@ from jaxdrift.vehicle.plant import axle_forces
 
 # failure codes (EngineState.failed)
 OK, FAIL_NONFINITE, FAIL_TIMEOUT, FAIL_INITIAL, FAIL_REJECTED = 0, 1, 2, 3, 4
-FAIL_REASONS = {OK: "", FAIL_NONFINITE: "non-finite state", FAIL_TIMEOUT: "lap exceeded the step limit",
+FAIL_REASONS = {OK: "", FAIL_NONFINITE: "non-finite state",
+                FAIL_TIMEOUT: "lap exceeded the step limit",
                 FAIL_INITIAL: "initial laps were not accepted",
                 FAIL_REJECTED: "consecutive laps rejected"}  # fmt: skip
 # rejection bits (EngineState.reject)
@@ -86,8 +87,9 @@ def init_state(track: Track, cp: ControllerParams, n_laps: int, K: int) -> Engin
         lap=jnp.array(0, i), eta=jnp.asarray(cp.eta0, f), plan_X=z(N + 1, 6), plan_U=z(N, 2),
         need_plan=jnp.array(True), fails_in_row=jnp.array(0, i), fallback_left=jnp.array(0, i),
         lap_fail=jnp.array(0, i), lap_margin=jnp.array(jnp.inf, f), lap_rho=z(),
-        lap_finite=jnp.array(True), rejected_in_row=jnp.array(0, i), t_cross_prev=z(), acc1=jnp.array(-1, i),
-        acc2=jnp.array(-1, i), done=jnp.array(False), failed=jnp.array(OK, i),
+        lap_finite=jnp.array(True), rejected_in_row=jnp.array(0, i), t_cross_prev=z(),
+        acc1=jnp.array(-1, i), acc2=jnp.array(-1, i), done=jnp.array(False),
+        failed=jnp.array(OK, i),
         lap_start=jnp.zeros(n_laps + 1, i), lap_end=jnp.zeros(n_laps, i), lap_time=z(n_laps),
         accepted=jnp.zeros(n_laps, bool), reject=jnp.zeros(n_laps, i),
         eta_lap=jnp.full(n_laps, jnp.nan), buf_X=z(K, 6), buf_U=z(K, 2),
@@ -134,9 +136,10 @@ def prepare(st: EngineState, method_code, vp: VehicleParams, cp: ControllerParam
         ]
         return (jnp.concatenate([p[0] for p in parts]), jnp.concatenate([p[1] for p in parts]))
 
-    qp, X_w, U_w, _ = kernels._qp_from_warm(x, st.delta_prev, X_w, U_w, s_t, st.s_unw - st.lap.astype(jnp.float64) * L,
-                                            st.eta, method_code, select, vp, cp, track,
-                                            build_condensed_qp if condensed else build_qp)  # fmt: skip
+    s_lap = st.s_unw - st.lap.astype(jnp.float64) * L
+    build = build_condensed_qp if condensed else build_qp
+    qp, X_w, U_w, _ = kernels._qp_from_warm(x, st.delta_prev, X_w, U_w, s_t, s_lap, st.eta,
+                                            method_code, select, vp, cp, track, build)  # fmt: skip
     return qp, X_w, U_w
 
 
@@ -213,7 +216,8 @@ def advance(st: EngineState, z, status, X_w, U_w, method_code, n_laps: int, max_
             lap_time=s.lap_time.at[lap].set(t_cross - st.t_cross_prev),
             accepted=s.accepted.at[lap].set(acc), reject=s.reject.at[lap].set(reject),
             eta_lap=s.eta_lap.at[lap].set(jnp.where(learning, st.eta, jnp.nan)),
-            t_cross_prev=t_cross, lap_fail=jnp.array(0, jnp.int32), lap_margin=jnp.array(jnp.inf, jnp.float64),
+            t_cross_prev=t_cross, lap_fail=jnp.array(0, jnp.int32),
+            lap_margin=jnp.array(jnp.inf, jnp.float64),
             lap_rho=jnp.array(0.0), lap_finite=jnp.array(True),
             need_plan=s.need_plan | (lap + 1 == 2), failed=failed,
             done=(lap + 1 >= n_laps) | (failed != OK),
