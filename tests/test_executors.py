@@ -234,6 +234,18 @@ def test_dask_cluster_survives_a_killed_worker_with_the_same_bits(tiny):
     _assert_same_bits(ds, reference)
 
 
+def test_study_instances_carry_their_own_friction(tiny):
+    import json
+
+    from jaxdrift.analysis.reachability import run_reachability
+    from jaxdrift.track import stadium
+
+    _, reference, _ = tiny
+    cfg = json.loads(reference.attrs["config"])
+    assert cfg["swept"] == ["mu"] and "mu" not in cfg["vehicle"]
+    assert run_reachability(reference.sel(mu=0.8), stadium()).attrs["mu"] == 0.8
+
+
 def test_a_chunk_that_keeps_failing_is_recorded_and_a_rerun_completes_it(tiny):
     import json
 

@@ -287,8 +287,8 @@ def instance_dataset(ds, **sel):
     for d in dims:
         value = sub[d].values.item()
         sub.attrs[d] = value
-        if d in cfg.get("vehicle", {}):
-            cfg["vehicle"][d] = value
+        if d in cfg.get("vehicle", {}) or (d in cfg.get("swept", []) and d != "method"):
+            cfg.setdefault("vehicle", {})[d] = value
     sub.attrs["config"] = json.dumps(cfg, sort_keys=True)
     return sub
 

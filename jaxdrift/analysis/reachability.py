@@ -267,8 +267,9 @@ def run_reachability(
 
     Args:
         ds: a ``run_to_dataset`` dataset: ``v``, ``s`` (lap-frame arc length) and ``valid``
-            over ``(lap, step)``; ``mu``/``g`` are read from the JSON ``config`` attr
-            (``config["vehicle"]``), else the ``mu`` attr, unless given here.
+            over ``(lap, step)``; ``mu`` is the scalar ``mu`` coordinate of a study
+            instance, else ``config["vehicle"]`` (JSON attr), else the ``mu`` attr; ``g``
+            from ``config["vehicle"]``; either may be given here.
         track: the track the run used.
         ds_bound: grid step [m] of the per-corner attainable-speed bound.
 
@@ -283,6 +284,8 @@ def run_reachability(
     """
     cfg = _run_config(ds)
     veh = dict(cfg.get("vehicle", {}))
+    if mu is None and "mu" in ds.coords and ds["mu"].ndim == 0:  # one instance of a study
+        mu = float(ds["mu"])
     mu = float(veh.get("mu", ds.attrs.get("mu", 0.6)) if mu is None else mu)
     g = float(veh.get("g", G_MPS2) if g is None else g)
     valid = np.asarray(ds["valid"].values, dtype=bool)

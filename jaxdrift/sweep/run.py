@@ -10,6 +10,7 @@ until a shard has finished. ``workers=1`` runs in this process.
 from __future__ import annotations
 
 import itertools
+import json
 import multiprocessing as mp
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -150,6 +151,13 @@ def chunk_dataset(names, instances, idx, results, cp, track, base: VehicleParams
     coords = {n: ("instance", [instances[i][j] for i in idx]) for j, n in enumerate(names)}
     out = out.assign_coords(instance=np.asarray(idx), **coords)
     out.attrs.update({k: v for k, v in attrs.items() if k not in ("mu", "method")})
+    # The config attr came from one instance: drop its swept values so nobody reads that
+    # instance's value for all of them (they are the per-instance coordinates).
+    cfg = json.loads(out.attrs.get("config", "{}"))
+    for n in names:
+        cfg.get("vehicle", {}).pop(n, None)
+    cfg["swept"] = list(names)
+    out.attrs["config"] = json.dumps(cfg, sort_keys=True)
     out.attrs["swept"] = ",".join(names)
     return out
 
