@@ -263,8 +263,9 @@ class DaskExecutor:
             return
         token = uuid.uuid4().hex[:8]  # two runs of one study on one cluster never share keys
         with self._client() as client:
-            log(f"dask: {len(client.scheduler_info().get('workers', {}))} workers at "
-                f"{client.scheduler.address}")  # fmt: skip
+            n = len(client.scheduler_info().get("workers", {}))
+            log(f"dask: {n} workers at {client.scheduler.address}"
+                + ("; the chunks wait until workers join" if n == 0 else ""))  # fmt: skip
             run = partial(in_worker, fn)
             futures = {client.submit(run, t, key=f"{t.key}-{token}", retries=self.retries,
                                      pure=False): t for t in tasks}  # fmt: skip
@@ -272,6 +273,8 @@ class DaskExecutor:
                 task = futures[fut]
                 if fut.status == "finished":
                     on_done(task, fut.result())
+                elif fut.status == "cancelled":  # e.g. the scheduler dropped it
+                    on_failed(task, "task cancelled by the Dask scheduler")
                 else:
                     on_failed(task, _error_text(fut.exception()))
                 fut.release()
