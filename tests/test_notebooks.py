@@ -7,7 +7,9 @@ moving a threshold or picking another lap changes what is drawn, without recompi
 """
 
 import json
+import queue
 import re
+import time
 from pathlib import Path
 
 import jax
@@ -50,6 +52,33 @@ def data(tmp_path_factory):
     return {"study": study, "run": run}
 
 
+def _poll_shell_in_slices(channel, slice_s: float = 0.5) -> None:
+    """Wait for shell replies in short polls instead of one long one.
+
+    With widgets in a notebook, a reply sometimes arrives without waking the one long poll
+    nbclient makes, so the cell stalls until its timeout and then passes (jupyter/nbclient
+    issue #312). Polling in slices picks the reply up within ``slice_s``.
+    """
+    if getattr(channel, "_jaxdrift_sliced", False):
+        return
+    get_msg = channel.get_msg
+
+    async def sliced(timeout=None):
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if deadline is None else deadline - time.monotonic()
+            try:
+                return await get_msg(
+                    timeout=slice_s if left is None else max(0.0, min(slice_s, left))
+                )
+            except queue.Empty:
+                if left is not None and left <= slice_s:
+                    raise
+
+    channel.get_msg = sliced
+    channel._jaxdrift_sliced = True
+
+
 def _execute(path: Path, cwd: Path):
     """Run a jupytext script as a notebook in ``cwd``; any cell error fails the test.
 
@@ -58,6 +87,7 @@ def _execute(path: Path, cwd: Path):
     nb = jupytext.read(path)
     client = nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
                                      resources={"metadata": {"path": str(cwd)}})  # fmt: skip
+    client.on_cell_start = lambda **_: _poll_shell_in_slices(client.kc.shell_channel)
     client.execute()
     text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
                    for o in c.get("outputs", []))  # fmt: skip
