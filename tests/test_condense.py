@@ -32,19 +32,12 @@ def qps():
 
     x0 = jnp.array([0.0, 0.0, 0.0, 1.2, 0.0, 0.0])
     X, S, U = kernels.follower_trajectory(x0, vp, cp, track, 400)
-    K, n = 420, X.shape[0]
-    ssX = jnp.concatenate([X, jnp.repeat(X[-1:], K - n, axis=0)])[None].repeat(2, axis=0)
-    sig = jnp.full((2, K), jnp.inf).at[:, :n].set(S)
-    Q = jnp.zeros((2, K)).at[:, :n].set(n - 1.0 - jnp.arange(n, dtype=jnp.float64))
-    count = jnp.array([n, n])
+    K = 420
+    safe_set = kernels.follower_safe_set(X, S, K)
 
     @jax.jit
     def qp_at(k, dx, dQ):
-        plan = kernels.follower_rollout(X[k - 5], S[k - 5] % track.length, U[k - 6, 1],
-                                        cp.v_follow, vp, cp, track)  # fmt: skip
-        return kernels.prepare_mpc(X[k - 4] + dx, U[k - 5, 1], plan[0], plan[1], False,
-                                   S[k - 4], S[k - 4], 0.0, 0, ssX, sig, Q + dQ, count,
-                                   vp, cp, track)[0]  # fmt: skip
+        return kernels.follower_mpc_problem(k, X, S, U, safe_set, vp, cp, track, dx, dQ)[0]
 
     rng = np.random.default_rng(0)
     zero_dx, zero_dQ = jnp.zeros(6), jnp.zeros((2, K))

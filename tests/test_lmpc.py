@@ -27,22 +27,9 @@ def setup():
 
 def _qp_at(setup, k=300):
     vp, cp, track, X, S, U = setup
-    K = 420
-    ssX = np.repeat(X[None, :K], 2, axis=0)
-    ssX = np.concatenate([ssX, np.repeat(ssX[:, -1:], K - X.shape[0], axis=1)], axis=1)[:, :K]
-    n = X.shape[0]
-    sig = np.full((2, K), np.inf)
-    sig[:, :n] = S
-    Q = np.zeros((2, K))
-    Q[:, :n] = n - 1 - np.arange(n)
-    count = np.array([n, n])
-    x = jnp.asarray(X[k - 5])  # plan from 5 samples earlier, shifted, is the warm start
-    plan = kernels.follower_rollout(x, S[k - 5] % float(track.length), U[k - 6, 1],
-                                    cp.v_follow, vp, cp, track)  # fmt: skip
-    qp, Xw, Uw, sigma_N = kernels.prepare_mpc(
-        jnp.asarray(X[k - 4]), U[k - 5, 1], plan[0], plan[1], False, S[k - 4], S[k - 4], 0.0, 0,
-        *(jnp.asarray(a) for a in (ssX, sig, Q, count)), vp, cp, track,
-    )  # fmt: skip
+    X, S, U = jnp.asarray(X), jnp.asarray(S), jnp.asarray(U)
+    safe_set = kernels.follower_safe_set(X, S, 420)
+    qp, Xw, Uw, sigma_N = kernels.follower_mpc_problem(k, X, S, U, safe_set, vp, cp, track)
     return QPData(*(np.asarray(a) for a in qp)), sigma_N
 
 

@@ -105,3 +105,30 @@ def follower_trajectory(x0, vp, cp, track, n_steps: int):
 
     zero = jnp.zeros((), x0.dtype)
     return lax.scan(body, (x0, zero, zero), None, length=n_steps)[1]
+
+
+def follower_safe_set(X, S, K: int):
+    """Safe-set buffers holding one follower run twice (test data, benchmarks).
+
+    ``X (n, 6)``, ``S (n,)`` from :func:`follower_trajectory`, ``K >= n`` the buffer length.
+    Returns ``(ss_X (2, K, 6), ss_sigma (2, K), ss_Q (2, K), ss_count (2,))``: the last state
+    repeated as padding, sigma = inf and cost-to-go 0 past the run, cost-to-go = steps left.
+    """
+    n = X.shape[0]
+    ss_X = jnp.concatenate([X, jnp.repeat(X[-1:], K - n, axis=0)])[None].repeat(2, axis=0)
+    ss_sigma = jnp.full((2, K), jnp.inf).at[:, :n].set(S)
+    ss_Q = jnp.zeros((2, K)).at[:, :n].set(n - 1.0 - jnp.arange(n, dtype=jnp.float64))
+    return ss_X, ss_sigma, ss_Q, jnp.array([n, n])
+
+
+def follower_mpc_problem(k, X, S, U, safe_set, vp, cp, track, dx=0.0, dQ=0.0):
+    """:func:`prepare_mpc` at sample ``k - 4`` of a follower run (test data, benchmarks).
+
+    The warm start is the follower's plan from one sample earlier; ``dx`` perturbs the
+    measured state and ``dQ`` the safe set's cost-to-go. Returns what prepare_mpc returns.
+    """
+    plan = follower_rollout(X[k - 5], S[k - 5] % track.length, U[k - 6, 1], cp.v_follow,
+                            vp, cp, track)  # fmt: skip
+    ss_X, ss_sigma, ss_Q, ss_count = safe_set
+    return prepare_mpc(X[k - 4] + dx, U[k - 5, 1], plan[0], plan[1], False, S[k - 4], S[k - 4],
+                       0.0, 0, ss_X, ss_sigma, ss_Q + dQ, ss_count, vp, cp, track)  # fmt: skip
