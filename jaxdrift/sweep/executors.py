@@ -192,33 +192,37 @@ class ProcessExecutor:
         n = min(self.workers, len(queue))
         with _environ(worker_env(self.cache_dir)):
             pools = [self._pool() for _ in range(n)]
-            running: dict = {}  # future -> (slot, task)
+            idle, running = list(range(n)), {}  # running: future -> (slot, task)
+
+            def submit(slot, task):
+                try:
+                    fut = pools[slot].submit(in_worker, fn, task)
+                except BrokenProcessPool:  # its worker died while idle: nothing lost
+                    pools[slot] = self._pool()
+                    fut = pools[slot].submit(in_worker, fn, task)
+                running[fut] = (slot, task)
+
             try:
                 while queue or running:
-                    for slot in range(n):
-                        if queue and slot not in {s for s, _ in running.values()}:
-                            task = queue.popleft()
-                            try:
-                                running[pools[slot].submit(in_worker, fn, task)] = (slot, task)
-                            except BrokenProcessPool:  # died while idle: nothing lost
-                                pools[slot] = self._pool()
-                                running[pools[slot].submit(in_worker, fn, task)] = (slot, task)
+                    while queue and idle:
+                        submit(idle.pop(), queue.popleft())
                     finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
                     for fut in finished:
                         slot, task = running.pop(fut)
+                        idle.append(slot)
                         try:
                             summary = fut.result()
                         except BrokenProcessPool:
                             pools[slot].shutdown(wait=False, cancel_futures=True)
                             pools[slot] = self._pool()
-                            if tries.failed(task, LOST):
-                                queue.appendleft(task)
+                            error = LOST
+                        except Exception as err:  # noqa: BLE001  (recorded, the study goes on)
+                            error = _error_text(err)
+                        else:
+                            on_done(task, summary)
                             continue
-                        except Exception as err:  # noqa: BLE001
-                            if tries.failed(task, _error_text(err)):
-                                queue.appendleft(task)
-                            continue
-                        on_done(task, summary)
+                        if tries.failed(task, error):
+                            queue.appendleft(task)
             finally:
                 for pool in pools:
                     pool.shutdown(wait=True, cancel_futures=True)
