@@ -246,6 +246,19 @@ def test_study_instances_carry_their_own_friction(tiny):
     assert run_reachability(reference.sel(mu=0.8), stadium()).attrs["mu"] == 0.8
 
 
+def test_in_memory_sweep_gives_the_same_bits_as_the_study_chunk(tiny):
+    """``run_sweep`` (``jaxdrift sweep``) batches like a study chunk of one instance."""
+    import jaxdrift
+    from jaxdrift.sweep.run import run_sweep, sweep_dataset
+    from jaxdrift.track import stadium
+
+    _, reference, _ = tiny
+    names, inst, results = run_sweep({"mu": [0.8]}, track="stadium", n_laps=3, workers=1)
+    ds = sweep_dataset(names, inst, results, jaxdrift.ControllerParams(), stadium())
+    for name in ("lap_time", "X", "beta", "qp_status"):
+        assert ds[name].sel(mu=0.8).equals(reference[name].sel(mu=0.8)), name
+
+
 def test_a_chunk_that_keeps_failing_is_recorded_and_a_rerun_completes_it(tiny):
     import json
 

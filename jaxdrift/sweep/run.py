@@ -47,27 +47,34 @@ def expand_grid(grid: dict) -> tuple[list[str], list[tuple]]:
     return names, list(itertools.product(*(list(grid[n]) for n in names)))
 
 
-def _shard_job(args):
-    """Run one shard in a worker process; returns its RunResults (numpy only)."""
-    vehicle_values, methods, base_vp, cp, track_spec, n_laps, backend, max_lap_steps = args
+def batch_params(names, values, base: VehicleParams):
+    """``(vp, methods)`` of one batch: ``values`` holds each instance's swept values in
+    ``names`` order; the swept vehicle leaves of ``base`` get a leading instance axis."""
     import jax.numpy as jnp
 
+    swept = {n: jnp.asarray(np.array([v[j] for v in values], dtype=np.float64))
+             for j, n in enumerate(names) if n != "method"}  # fmt: skip
+    methods = [v[names.index("method")] for v in values] if "method" in names else "be_lmpc"
+    vp = VehicleParams(**{**{f: getattr(base, f) for f in VEHICLE_FIELDS}, **swept})
+    return vp, methods
+
+
+def _shard_job(args):
+    """Run one shard in a worker process; returns its RunResults (numpy only)."""
+    names, values, base_vp, cp, track_spec, n_laps, backend, max_lap_steps = args
     import jaxdrift  # noqa: F401  (enables float64 in the worker)
     from jaxdrift.sim.batch import run_batch
     from jaxdrift.track import load_track
 
     track = load_track(track_spec) if isinstance(track_spec, str) else track_spec
-    vp = VehicleParams(**{**base_vp, **{k: jnp.asarray(v) for k, v in vehicle_values.items()}})
+    vp, methods = batch_params(names, values, VehicleParams(**base_vp))
     return run_batch(vp, cp, track, methods=methods, n_laps=n_laps, backend=backend,
                      max_lap_steps=max_lap_steps)  # fmt: skip
 
 
 def _job(names, instances, idx, base_vp, cp, track, n_laps, backend, max_lap_steps):
-    vals = {n: np.array([instances[i][j] for i in idx], dtype=np.float64)
-            for j, n in enumerate(names) if n != "method"}  # fmt: skip
-    methods = ([instances[i][names.index("method")] for i in idx] if "method" in names
-               else "be_lmpc")  # fmt: skip
-    return (vals, methods, base_vp, cp, track, n_laps, backend, max_lap_steps)
+    values = [instances[i] for i in idx]
+    return (names, values, base_vp, cp, track, n_laps, backend, max_lap_steps)
 
 
 def run_chunks(names, instances, chunks, on_chunk, track="paper80",

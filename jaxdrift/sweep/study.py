@@ -81,7 +81,7 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None):
     store.save_text(resolved, spec_file)
     if executor is None:
         executor = make_executor(spec.scheduler, spec.workers, spec.retries, default_cache_dir())
-    tasks = study_tasks(spec, getattr(executor, "cache_dir", None))
+    tasks = study_tasks(spec, executor.cache_dir)
     names, instances = expand_grid(spec.sweep)
     pending = [t for t in tasks if not Path(t.path).is_file()]
     if len(pending) < len(tasks):

@@ -114,24 +114,17 @@ class ChunkTask:
 def run_chunk(task: ChunkTask) -> dict:
     """Run ``task`` on the batched engine, write its chunk file, return a summary."""
     t0 = time.perf_counter()
-    import jax.numpy as jnp
-    import numpy as np
-
     import jaxdrift  # noqa: F401  (float64 on)
     from jaxdrift.params import ControllerParams, VehicleParams
     from jaxdrift.sim.batch import run_batch
     from jaxdrift.sweep import store
-    from jaxdrift.sweep.run import chunk_dataset
+    from jaxdrift.sweep.run import batch_params, chunk_dataset
     from jaxdrift.track import load_track
 
     track = load_track(task.track)
     base = VehicleParams(**task.vehicle)
     cp = ControllerParams(**task.controller)
-    swept = {n: jnp.asarray(np.array([v[j] for v in task.values], dtype=np.float64))
-             for j, n in enumerate(task.names) if n != "method"}  # fmt: skip
-    methods = ([v[task.names.index("method")] for v in task.values] if "method" in task.names
-               else "be_lmpc")  # fmt: skip
-    vp = VehicleParams(**{**{k: getattr(base, k) for k in _vehicle_fields()}, **swept})
+    vp, methods = batch_params(task.names, task.values, base)
     results = run_batch(vp, cp, track, methods=methods, n_laps=task.laps, backend=task.backend,
                         max_lap_steps=task.max_lap_steps)  # fmt: skip
     instances = {i: v for i, v in zip(task.instances, task.values, strict=True)}
@@ -146,11 +139,3 @@ def run_chunk(task: ChunkTask) -> dict:
         "pid": os.getpid(),
         "host": socket.gethostname(),
     }
-
-
-def _vehicle_fields() -> tuple[str, ...]:
-    from dataclasses import fields
-
-    from jaxdrift.params import VehicleParams
-
-    return tuple(f.name for f in fields(VehicleParams))
