@@ -19,6 +19,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+# The cache lives in cache.py (with its permission check); these names stay importable here.
+from jaxdrift.sweep.cache import CACHE_ENV as CACHE_ENV
+from jaxdrift.sweep.cache import default_cache_dir as default_cache_dir
+from jaxdrift.sweep.cache import enable_compilation_cache
+
 # One thread per worker for XLA's CPU backend and for numpy's BLAS.
 THREAD_ENV = {
     "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
@@ -26,17 +31,6 @@ THREAD_ENV = {
     "OPENBLAS_NUM_THREADS": "1",
     "MKL_NUM_THREADS": "1",
 }
-CACHE_ENV = "JAXDRIFT_XLA_CACHE"
-
-
-def default_cache_dir() -> str | None:
-    """The persistent XLA cache shared by all workers of this user (``JAXDRIFT_XLA_CACHE``
-    overrides; ``off`` disables). On a cluster, point it at storage every node sees."""
-    env = os.environ.get(CACHE_ENV)
-    if env:
-        return None if env.lower() == "off" else env
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "jaxdrift", "xla")
 
 
 def worker_env(cache_dir: str | None) -> dict[str, str]:
@@ -64,17 +58,6 @@ def prepare_worker(cache_dir: str | None) -> None:
     for key, value in THREAD_ENV.items():
         os.environ.setdefault(key, value)
     enable_compilation_cache(cache_dir)
-
-
-def enable_compilation_cache(cache_dir: str | None) -> None:
-    """Use the persistent XLA cache in this process (unless one is already set)."""
-    if cache_dir:
-        import jax
-
-        if not jax.config.jax_compilation_cache_dir:
-            jax.config.update("jax_compilation_cache_dir", cache_dir)
-            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-            jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 
 
 def in_worker(fn, task):
