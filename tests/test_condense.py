@@ -10,14 +10,16 @@ import pytest
 pytest.importorskip("daqp")
 
 import jaxdrift  # noqa: E402
-from jaxdrift.control.lmpc import layout  # noqa: E402
 from jaxdrift.qp import QPData, QPStatus, get_backend, solve_qp  # noqa: E402
 from jaxdrift.qp.condense import (  # noqa: E402
     CondensedQP,
     condense_batch,
     condense_qp_arrays,
     expand,
-    structural_state_idx,
+)
+from jaxdrift.qp.layout import (
+    layout,  # noqa: E402
+    structural_state_idx,  # noqa: E402
 )
 from jaxdrift.sim import kernels  # noqa: E402
 

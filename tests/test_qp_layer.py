@@ -195,19 +195,12 @@ def test_batch_equals_loop_and_isolates_failure(backend):
     assert np.isfinite(np.delete(result.x, 3, axis=0)).all()
 
 
-@pytest.mark.parametrize("executor", ["process", "thread"])
-def test_batch_in_pool_equals_sequential(executor):
+def test_batch_isolates_nonfinite_input():
     batch, _ = batch_with_one_infeasible()
-    batch.P[1, 2, 2] = np.nan  # must survive the compressed transfer to the workers
-    sequential = solve_qp_batch(batch, "clarabel")
-    pooled = solve_qp_batch(batch, "clarabel", workers=2, executor=executor)
-    assert list(sequential.status[1:4]) == [
-        QPStatus.NONFINITE,
-        QPStatus.SOLVED,
-        QPStatus.INFEASIBLE,
-    ]
-    np.testing.assert_array_equal(pooled.status, sequential.status)
-    np.testing.assert_allclose(pooled.x, sequential.x, atol=1e-9, equal_nan=True)
+    batch.P[1, 2, 2] = np.nan
+    result = solve_qp_batch(batch, "clarabel")
+    assert list(result.status[1:4]) == [QPStatus.NONFINITE, QPStatus.SOLVED, QPStatus.INFEASIBLE]
+    assert np.isnan(result.x[1]).all() and np.isfinite(result.x[2]).all()
 
 
 def test_jax_arrays_are_accepted():

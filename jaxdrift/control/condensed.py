@@ -13,9 +13,10 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdrift.control.lmpc import NU, NX, layout, track_rows
+from jaxdrift.control.lmpc import track_rows
 from jaxdrift.params import ControllerParams, VehicleParams
-from jaxdrift.qp.condense import BOUNDED_STATES, CondensedQP, rollout_map
+from jaxdrift.qp.condense import CondensedQP, rollout_map
+from jaxdrift.qp.layout import BOUNDED_STATES, NU, NX, layout
 from jaxdrift.track.geometry import Track
 from jaxdrift.vehicle.integrate import linearize
 

@@ -20,49 +20,9 @@ import jax
 import jax.numpy as jnp
 
 from jaxdrift.params import ControllerParams, VehicleParams
+from jaxdrift.qp.layout import NU, NX, layout
 from jaxdrift.track.geometry import Track
 from jaxdrift.vehicle.integrate import linearize, plant_step
-
-NX, NU = 6, 2
-
-
-class Layout(NamedTuple):
-    """Static index layout of the decision vector."""
-
-    N: int
-    M: int
-
-    @property
-    def ix(self):
-        return 0
-
-    @property
-    def iu(self):
-        return NX * (self.N + 1)
-
-    @property
-    def ie(self):
-        return self.iu + NU * self.N
-
-    @property
-    def il(self):
-        return self.ie + self.N
-
-    @property
-    def ieN(self):
-        return self.il + self.M
-
-    @property
-    def n(self):
-        return self.ieN + NX
-
-    @property
-    def n_eq(self):
-        return NX * (self.N + 1) + 1
-
-    @property
-    def n_ineq(self):
-        return self.N + 2 * self.N + 2 * NX
 
 
 class QPArrays(NamedTuple):
@@ -77,10 +37,6 @@ class QPArrays(NamedTuple):
     u: jax.Array
     lb: jax.Array
     ub: jax.Array
-
-
-def layout(cp: ControllerParams) -> Layout:
-    return Layout(N=cp.N, M=cp.n_ss * cp.n_ss_laps)
 
 
 def track_rows(Xbar, s_t, track: Track, Ts):

@@ -13,10 +13,10 @@ from jaxdrift.qp.backends import (
     QPBackend,
     get_backend,
 )
-from jaxdrift.qp.layer import shutdown_pools, solve_qp, solve_qp_batch
+from jaxdrift.qp.layer import solve_qp, solve_qp_batch
 from jaxdrift.qp.problem import QPData, QPSolution, QPStatus
 
 __all__ = [
     "BACKENDS", "ClarabelBackend", "DaqpBackend", "PiqpBackend", "QPBackend", "QPData",
-    "QPSolution", "QPStatus", "get_backend", "shutdown_pools", "solve_qp", "solve_qp_batch",
+    "QPSolution", "QPStatus", "get_backend", "solve_qp", "solve_qp_batch",
 ]  # fmt: skip

@@ -26,8 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-NX, NU = 6, 2
-BOUNDED_STATES = (3, 4, 5)  # v, r, beta: the envelope of build_qp (x, y, psi are free)
+from jaxdrift.qp.layout import NU, NX, structural_state_idx
 
 
 class CondensedQP(NamedTuple):
@@ -56,11 +55,6 @@ class CondensedQP(NamedTuple):
     Gx: jax.Array
     gx: jax.Array
     c0: jax.Array
-
-
-def structural_state_idx(N: int) -> tuple[int, ...]:
-    """Flat indices into ``x_0..x_N`` of the bounded states (v, r, beta of x_1..x_N)."""
-    return tuple(NX * k + j for k in range(1, N + 1) for j in BOUNDED_STATES)
 
 
 def dynamics_from_qp(A, b, N: int):

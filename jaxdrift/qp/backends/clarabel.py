@@ -74,6 +74,8 @@ class ClarabelBackend:
     """
 
     name = "clarabel"
+    form = "full"  # the QP it is handed (see registry.QPBackend)
+    runs_on = "host"
 
     def __init__(
         self,

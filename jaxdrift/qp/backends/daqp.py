@@ -32,7 +32,8 @@ import time
 import jax
 import numpy as np
 
-from jaxdrift.qp.condense import NX, CondensedQP, condense_qp_arrays, expand
+from jaxdrift.qp.condense import CondensedQP, condense_qp_arrays, expand
+from jaxdrift.qp.layout import NX, Layout
 from jaxdrift.qp.problem import (
     QPData,
     QPSolution,
@@ -87,7 +88,7 @@ def _is_mpc_layout(data: QPData, N: int, M: int) -> bool:
     # Condensing assumes the layout of build_qp: x_0 = x_t, then one dynamics block per
     # step. Any other QP is refused (OTHER), never solved as something it is not.
     n, nx = data.q.shape[0], NX * (N + 1)
-    if N < 1 or M < 1 or n != nx + 3 * N + M + NX or data.A.shape[0] < nx:
+    if N < 1 or M < 1 or n != Layout(N, M).n or data.A.shape[0] < nx:
         return False
     free, eye = _dynamics_pattern(N, n)
     rows = data.A[:nx]
@@ -112,6 +113,8 @@ class DaqpBackend:
     """
 
     name = "daqp"
+    form = "condensed"  # the QP it is handed (see registry.QPBackend)
+    runs_on = "host"
 
     def __init__(
         self,
@@ -135,9 +138,8 @@ class DaqpBackend:
         return f"DaqpBackend({self.settings}, N={self.N}, M={self.M})"
 
     def _sizes(self, data: QPData) -> tuple[int, int]:
-        N = self.N if self.N is not None else (data.b.shape[0] - 1) // NX - 1
-        M = self.M if self.M is not None else data.q.shape[0] - 9 * N - 12
-        return N, M
+        lay = Layout.from_full_sizes(data.q.shape[0], data.b.shape[0])
+        return (self.N if self.N is not None else lay.N), (self.M if self.M is not None else lay.M)
 
     def condense(self, data: QPData) -> CondensedQP:
         """Condense one :class:`QPData` (JAX, compiled once per pattern) to numpy.

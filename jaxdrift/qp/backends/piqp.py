@@ -48,6 +48,8 @@ class PiqpBackend:
     """
 
     name = "piqp"
+    form = "full"  # the QP it is handed (see registry.QPBackend)
+    runs_on = "host"
 
     def __init__(
         self,

@@ -10,13 +10,45 @@ from jaxdrift.qp.backends.daqp import DaqpBackend
 from jaxdrift.qp.backends.piqp import PiqpBackend
 from jaxdrift.qp.problem import QPData, QPSolution
 
+FORMS = ("full", "condensed")
+RUNS_ON = ("host", "jit")
+
 
 class QPBackend(Protocol):
-    """What the QP layer needs of a backend: ``solve`` one instance, never raising."""
+    """What the QP layer needs of a backend: ``solve`` one instance, never raising.
+
+    A backend declares what the closed-loop driver must hand it, and the driver
+    dispatches on that declaration alone:
+
+    - ``form``: ``"full"`` (``solve(QPData)``, the 269-variable QP of ``build_qp``) or
+      ``"condensed"`` (``solve_condensed(CondensedQP)``, states eliminated in JAX by
+      ``build_condensed_qp``; such a backend still offers ``solve(QPData)`` for one-off
+      use).
+    - ``runs_on``: ``"host"`` (numpy in, one native call per instance, between two jitted
+      phases) or ``"jit"`` (a pure JAX solver the driver can fuse into the step).
+    """
 
     name: str
+    form: str
+    runs_on: str
 
     def solve(self, data: QPData) -> QPSolution: ...
+
+
+def declared(backend) -> tuple[str, str]:
+    """``(form, runs_on)`` of a backend object, checked against the allowed values."""
+    form = getattr(backend, "form", "full")
+    runs_on = getattr(backend, "runs_on", "host")
+    if form not in FORMS or runs_on not in RUNS_ON:
+        raise ValueError(
+            f"backend {getattr(backend, 'name', backend)!r} declares form={form!r}, "
+            f"runs_on={runs_on!r}; allowed: form in {FORMS}, runs_on in {RUNS_ON}"
+        )
+    if form == "condensed" and not callable(getattr(backend, "solve_condensed", None)):
+        raise ValueError(
+            f"backend {backend!r} declares form='condensed' but has no solve_condensed"
+        )
+    return form, runs_on
 
 
 # Factories, not instances: every get_backend call gets fresh settings and caches.
