@@ -5,7 +5,9 @@ friction or any other constant is just ``VehicleParams(mu=jnp.linspace(0.4, 1.2,
 Only values that fix array shapes (horizon length, safe-set sizes, substeps) are static.
 
 Validation runs once, at construction from concrete values; it names the offending field
-and its allowed range. Pytree unflattening (inside ``jit``/``vmap``) bypasses it.
+and its allowed range, and rejects values that are not real numbers, leaves of more than
+one dimension, and 1-D leaves of different (or zero) lengths. Pytree unflattening (inside
+``jit``/``vmap``) bypasses it, and tracer leaves are not checked.
 """
 
 from __future__ import annotations
@@ -34,8 +36,12 @@ def _describe(rng: _Range) -> str:
     return f"{left}, {right}"
 
 
+def _is_tracer(value) -> bool:
+    return isinstance(value, jax.core.Tracer)
+
+
 def _check_field(cls_name: str, name: str, value, rng: _Range) -> None:
-    if isinstance(value, jax.core.Tracer):
+    if _is_tracer(value):
         return
     arr = np.asarray(value, dtype=np.float64)
     lo, hi, lo_inc, hi_inc = rng
@@ -52,23 +58,76 @@ def _check_field(cls_name: str, name: str, value, rng: _Range) -> None:
         )
 
 
+def _check_shapes(cls_name: str, values: dict) -> None:
+    """Every concrete leaf is a scalar or 1-D, and the 1-D ones share one non-zero length.
+
+    That length is the sweep axis (``in_axes_of`` batches exactly those leaves), so a
+    mismatch would otherwise surface much later as a vmap error naming no field.
+    """
+    first: tuple[str, int] | None = None
+    for name, value in values.items():
+        if _is_tracer(value):
+            continue
+        shape = np.shape(value)
+        if len(shape) > 1:
+            raise ValueError(
+                f"{cls_name}.{name} has shape {shape}; allowed: a scalar or a 1-D sweep axis"
+            )
+        if len(shape) == 1:
+            if shape[0] == 0:
+                raise ValueError(f"{cls_name}.{name} is empty; a sweep axis needs >= 1 value")
+            if first is None:
+                first = (name, shape[0])
+            elif shape[0] != first[1]:
+                raise ValueError(
+                    f"{cls_name}.{name} has {shape[0]} values but {first[0]} has {first[1]}; "
+                    "swept fields must share one length"
+                )
+
+
 class _Validated(eqx.Module):
-    """Base: converts float fields to float64 arrays and checks their ranges."""
+    """Base: converts float fields to float64 arrays and checks their ranges and shapes."""
 
     def __check_init__(self):
+        cls_name = type(self).__name__
         ranges = type(self)._ranges()
-        for f in fields(self):
-            if f.metadata.get("static", False):
-                continue
-            _check_field(type(self).__name__, f.name, getattr(self, f.name), ranges[f.name])
+        floats = {f.name: getattr(self, f.name) for f in fields(self)
+                  if not f.metadata.get("static", False)}  # fmt: skip
+        for name, value in floats.items():
+            # The converter leaves what is not a real number as it came, to be named here.
+            if isinstance(value, _NotANumber):
+                raise ValueError(f"{cls_name}.{name} = {value.raw!r} is not a number")
+        _check_shapes(cls_name, floats)
+        for name, value in floats.items():
+            _check_field(cls_name, name, value, ranges[name])
 
     @classmethod
     def _ranges(cls) -> dict[str, _Range]:
         raise NotImplementedError
 
 
+class _NotANumber:
+    """Placeholder the converter stores for a value that is not real numeric data."""
+
+    def __init__(self, raw):
+        self.raw = raw
+
+
+def _to_float64(value):
+    if _is_tracer(value):
+        return jnp.asarray(value, dtype=jnp.float64)
+    try:
+        kind = value.dtype.kind if isinstance(value, jax.Array) else np.asarray(value).dtype.kind
+    except (TypeError, ValueError):  # ragged nested sequences
+        kind = "O"
+    # Booleans, complex numbers and strings would convert (or half-convert) silently.
+    if kind not in "iuf":
+        return _NotANumber(value)
+    return jnp.asarray(value, dtype=jnp.float64)
+
+
 def _f(default: float):
-    return eqx.field(default=default, converter=lambda v: jnp.asarray(v, dtype=jnp.float64))
+    return eqx.field(default=default, converter=_to_float64)
 
 
 class VehicleParams(_Validated):
@@ -118,7 +177,7 @@ class VehicleParams(_Validated):
     def __check_init__(self):
         super().__check_init__()
         lo, hi = self.v_blend_lo, self.v_blend_hi
-        if not isinstance(lo, jax.core.Tracer) and np.any(np.asarray(hi) <= np.asarray(lo)):
+        if not (_is_tracer(lo) or _is_tracer(hi)) and np.any(np.asarray(hi) <= np.asarray(lo)):
             raise ValueError(
                 "VehicleParams.v_blend_hi must exceed v_blend_lo; allowed: v_blend_hi > "
                 f"v_blend_lo = {np.asarray(lo)}"
@@ -183,11 +242,14 @@ class ControllerParams(_Validated):
         for name, lo in (("N", 2), ("n_substeps", 1), ("n_ss", 2), ("n_ss_laps", 1),
                          ("max_rejections", 1)):  # fmt: skip
             val = getattr(self, name)
-            if not isinstance(val, int) or val < lo:
+            if isinstance(val, bool) or not isinstance(val, int) or val < lo:
                 raise ValueError(f"ControllerParams.{name} = {val!r}; allowed: integer >= {lo}")
         pairs = (("beta0", "beta_max"), ("r0", "r_max"))
         for a, b in pairs:
-            if np.any(np.asarray(getattr(self, a)) > np.asarray(getattr(self, b))):
+            va, vb = getattr(self, a), getattr(self, b)
+            if _is_tracer(va) or _is_tracer(vb):
+                continue
+            if np.any(np.asarray(va) > np.asarray(vb)):
                 raise ValueError(f"ControllerParams.{a} must not exceed {b}")
 
     @property

@@ -7,11 +7,15 @@ import jax.numpy as jnp
 from jax import lax
 
 from jaxdrift.params import VehicleParams
-from jaxdrift.vehicle.plant import NU, NX, dynamics
+from jaxdrift.vehicle.plant import NU, NX, check_shape, check_state_input, dynamics
 
 
 def rk4_step(x, u, p: VehicleParams, dt):
-    """One classical Runge-Kutta step of ``dynamics`` with ``u`` held constant."""
+    """One classical Runge-Kutta step of ``dynamics`` with ``u`` held constant.
+
+    Args: x (6,), u (2,), dt [s]. Returns x (6,).
+    """
+    check_state_input(x, u, "rk4_step")
     k1 = dynamics(x, u, p)
     k2 = dynamics(x + 0.5 * dt * k1, u, p)
     k3 = dynamics(x + 0.5 * dt * k2, u, p)
@@ -24,6 +28,7 @@ def plant_step(x, u, p: VehicleParams, Ts=0.05, n_substeps: int = 10):
 
     Args: x (6,), u (2,). Returns x (6,). One instance: vmap it.
     """
+    check_state_input(x, u, "plant_step")
     dt = Ts / n_substeps
     return lax.fori_loop(0, n_substeps, lambda _, xi: rk4_step(xi, u, p, dt), x)
 
@@ -57,7 +62,11 @@ def zoh_discretize(A, B, d, Ts):
 
 
 def linearize_point(x, u, p: VehicleParams, Ts=0.05):
-    """Affine ZOH model ``x+ = A x + B u + c`` of the plant around ``(x, u)``."""
+    """Affine ZOH model ``x+ = A x + B u + c`` of the plant around ``(x, u)``.
+
+    Args: x (6,), u (2,), Ts [s]. Returns ``(A (6,6), B (6,2), c (6,))``.
+    """
+    check_state_input(x, u, "linearize_point")
     A, B = jax.jacfwd(dynamics, argnums=(0, 1))(x, u, p)
     d = dynamics(x, u, p) - A @ x - B @ u
     return zoh_discretize(A, B, d, Ts)
@@ -66,6 +75,9 @@ def linearize_point(x, u, p: VehicleParams, Ts=0.05):
 def linearize(X, U, p: VehicleParams, Ts=0.05):
     """Linearise along a trajectory: ``X (N, 6)``, ``U (N, 2)`` -> ``A (N,6,6), B (N,6,2),
     c (N,6)``. Vmapped over the horizon; vmap again over instances."""
+    if jnp.ndim(X) != 2 or jnp.shape(X)[1] != NX:
+        raise ValueError(f"linearize: X must have shape (N, {NX}), got {jnp.shape(X)}")
+    check_shape("U", U, (jnp.shape(X)[0], NU), "linearize", "(one input per state in X)")
     return jax.vmap(linearize_point, in_axes=(0, 0, None, None))(X, U, p, Ts)
 
 

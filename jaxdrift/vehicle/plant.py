@@ -2,7 +2,8 @@
 
 State ``x = [X, Y, psi, v, r, beta]`` (m, m, rad, m/s, rad/s, rad); input
 ``u = [a_cmd, delta]`` (m/s^2, rad). Every function is pure and written for one instance:
-vmap it over states and parameters together.
+vmap it over states and parameters together. Passing any other shape raises a
+``ValueError`` while tracing (out-of-range indices would otherwise be clamped silently).
 """
 
 from __future__ import annotations
@@ -15,6 +16,24 @@ from jaxdrift.vehicle.tire import fiala_lateral
 STATE_NAMES = ("X", "Y", "psi", "v", "r", "beta")
 INPUT_NAMES = ("a_cmd", "delta")
 NX, NU = 6, 2
+
+
+def check_shape(name: str, a, want: tuple[int, ...], where: str, meaning: str = "") -> None:
+    """Raise ``ValueError`` unless ``a`` has shape ``want``; a static (trace-time) check.
+
+    Shapes of tracers are known while tracing, so this costs nothing once compiled; under
+    ``vmap`` the shape seen is the per-instance one.
+    """
+    shape = jnp.shape(a)
+    if shape != want:
+        extra = f" {meaning}" if meaning else ""
+        raise ValueError(f"{where}: {name} must have shape {want}{extra}, got {shape}")
+
+
+def check_state_input(x, u, where: str) -> None:
+    """Static check that ``x`` is one state ``(6,)`` and ``u`` one input ``(2,)``."""
+    check_shape("x", x, (NX,), where, "[X, Y, psi, v, r, beta]")
+    check_shape("u", u, (NU,), where, "[a_cmd, delta]")
 
 
 def longitudinal_force(a_cmd, v, p: VehicleParams):
@@ -47,6 +66,7 @@ def axle_forces(x, u, p: VehicleParams) -> dict:
     rho_f, rho_r`` (N, m/s^2, rad). ``rho`` uses the applied (unclipped) axle force, so it
     can exceed 1 when load transfer leaves an axle less capacity than it is asked for.
     """
+    check_state_input(x, u, "axle_forces")
     v, r, beta = x[3], x[4], x[5]
     a_cmd, delta = u[0], u[1]
     L = p.lf + p.lr
@@ -81,6 +101,7 @@ def dynamics(x, u, p: VehicleParams):
     states relax to ``beta_kin = atan(lr tan(delta) / L)`` and ``r_kin = v sin(beta_kin)/lr``
     with time constant ``tau_kin``; nothing divides by v there.
     """
+    check_state_input(x, u, "dynamics")
     psi, v, r, beta = x[2], x[3], x[4], x[5]
     delta = u[1]
     F = axle_forces(x, u, p)
