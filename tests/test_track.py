@@ -261,5 +261,82 @@ def test_invalid_tracks_raise():
         track_from_segments([10.0, -1.0], [0, 0])
     with pytest.raises(ValueError, match="segments"):
         track_from_dict({"name": "empty", "segments": []})
-    with pytest.raises(ValueError, match="unknown track"):
+    with pytest.raises(ValueError, match="neither a known track name"):
         load_track("no_such_track")
+
+
+# ------------------------------------------------- issue 12 items 13 and 17: bad input
+RING = [{"radius": 2.0, "angle_deg": 90.0}] * 4
+
+
+def test_unknown_and_non_numeric_keys_are_rejected():
+    with pytest.raises(ValueError, match=r"track: unknown keys \['widht'\]"):
+        track_from_dict({"widht": 2.0, "segments": RING})
+    with pytest.raises(ValueError, match=r"segments\[1\]: give either"):
+        track_from_dict({"segments": [RING[0], {**RING[0], "lenght": 1.0}, *RING[2:]]})
+    with pytest.raises(ValueError, match=r"track\.half_width = 'wide' is not a number"):
+        track_from_dict({"half_width": "wide", "segments": RING})
+    with pytest.raises(ValueError, match=r"segments\[0\]\.length = None is not a number"):
+        track_from_dict({"segments": [{"length": None}]})
+    # A study config's top-level keys around a nested [track] table are not the track's.
+    assert track_from_dict({"laps": 3, "track": {"segments": RING}}).num_segments == 4
+
+
+def test_half_width_must_stay_inside_the_tightest_corner():
+    spec = {"segments": RING, "half_width": 2.0}
+    with pytest.raises(ValueError, match=r"half_width = 2 m must be below the smallest corner "
+                                         r"radius, 2 m \(segment 0\)"):  # fmt: skip
+        track_from_dict(spec)
+    with pytest.raises(ValueError, match=r"corner radius, 1\.5 m \(segment 10\)"):
+        lengths, kappas = zip(*PAPER80_SEGMENTS, strict=True)
+        track_from_segments(lengths, kappas, half_width=1.6)
+    assert float(track_from_dict({**spec, "half_width": 1.99}).half_width) == 1.99
+
+
+def test_closure_tol_is_capped():
+    with pytest.raises(ValueError, match=r"closure_tol = 10\.0 must be in \(0, 0\.001\]"):
+        track_from_segments([4.0], [0.0], closure_tol=10.0)  # an open straight
+    with pytest.raises(ValueError, match="closure_tol"):
+        track_from_dict({"segments": RING, "closure_tol": 0.0})
+    with pytest.raises(ValueError, match="closure error"):
+        track_from_segments([4.0], [0.0], closure_tol=1e-3)
+    assert track_from_dict({"segments": RING, "closure_tol": 1e-3}).num_segments == 4
+
+
+def test_non_finite_points_give_nan(track):
+    assert np.isnan(float(track.curvature(jnp.nan)))
+    assert np.isnan(float(track.curvature(jnp.inf)))
+    np.testing.assert_array_equal(track.curvature(jnp.asarray([5.0, jnp.nan])), [0.0, jnp.nan])
+    for X, Y in ((jnp.inf, 0.0), (0.0, -jnp.inf), (jnp.nan, 1.0)):
+        s, e_y = track.project(X, Y)
+        assert np.isnan(float(s)) and np.isnan(float(e_y))
+        s, e_y = track.project(X, Y, s_prev=3.0)
+        assert np.isnan(float(s)) and np.isnan(float(e_y))
+        assert np.isnan(float(track.margin(X, Y)))
+
+
+def test_load_track_messages(tmp_path):
+    with pytest.raises(ValueError) as err:
+        load_track("nonexistent")
+    assert str(err.value) == (
+        "'nonexistent' is neither a known track name (paper80, stadium) nor a file"
+    )
+    with pytest.raises(ValueError, match="'missing.toml' is neither a known track name"):
+        load_track("missing.toml")
+    with pytest.raises(ValueError, match="is a directory, not a track file"):
+        load_track(tmp_path)
+    bad = tmp_path / "broken.toml"
+    bad.write_text('name = "broken"\n[[segments]]\nlength = \n')
+    with pytest.raises(ValueError) as err:
+        load_track(bad)
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith(f"track file {str(bad)!r}, line 3, column 10:")
+    assert "invalid TOML" in msg
+    typo = tmp_path / "typo.toml"
+    typo.write_text("widht = 2.0\n" + 4 * "[[segments]]\nradius = 2.0\nangle_deg = 90.0\n")
+    with pytest.raises(ValueError, match=rf"track file {str(typo)!r}: track: unknown keys"):
+        load_track(typo)
+    # A track file need not end in .toml.
+    plain = tmp_path / "ring.track"
+    plain.write_text(4 * "[[segments]]\nradius = 2.0\nangle_deg = 90.0\n")
+    assert load_track(plain).name == "ring"

@@ -1,6 +1,7 @@
 """Closed tracks: geometry services (:class:`Track`) and the track library."""
 
-from jaxdrift.track.geometry import Track
+from jaxdrift.track.friction import describe_friction, friction_map_table
+from jaxdrift.track.geometry import CLOSURE_TOL_MAX, Track
 from jaxdrift.track.library import (
     NAMED_TRACKS,
     PAPER80_SEGMENTS,
@@ -12,9 +13,12 @@ from jaxdrift.track.library import (
 )
 
 __all__ = [
+    "CLOSURE_TOL_MAX",
     "NAMED_TRACKS",
     "PAPER80_SEGMENTS",
     "Track",
+    "describe_friction",
+    "friction_map_table",
     "load_track",
     "paper80",
     "stadium",

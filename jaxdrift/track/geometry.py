@@ -9,7 +9,11 @@ branch-free; the arc-length services also broadcast over arrays, and
 Conventions: start/finish line at the origin, initial heading +X, arc length
 ``s`` in metres wrapped to ``[0, L)``, heading unwrapped along one lap (it runs
 from 0 to the total turn, 2 pi for a counter-clockwise loop), lateral offset
-``e_y`` positive to the LEFT of the direction of travel.
+``e_y`` positive to the LEFT of the direction of travel. Non-finite inputs give NaN
+(curvature, heading, position, projection), never a plausible finite answer.
+
+A track may carry a friction map ``mu(s)`` (:mod:`jaxdrift.track.friction`), read with
+:meth:`Track.friction`; a track without one behaves as if it had none, bit for bit.
 """
 
 from __future__ import annotations
@@ -22,7 +26,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdrift.track import friction as _fr
+
 _TWO_PI = 2.0 * math.pi
+# Closure tolerance cap (m and rad): looser would let an open path pass for a loop.
+CLOSURE_TOL_MAX = 1e-3
 
 
 def _chord(ds, kappa):
@@ -67,6 +75,11 @@ class Track(eqx.Module):
         seg_theta0: ``(S,)`` heading at each segment start [rad], unwrapped.
         length: ``()`` lap length ``L`` [m].
         half_width: ``()`` half of the drivable width [m].
+        fr_s_start, fr_s_end, fr_mu: ``(P,)`` friction patches: arc-length interval [m]
+            (``s_start > s_end`` crosses the start line) and friction coefficient.
+        fr_prof_s, fr_prof_mu: ``(Q,)`` tabulated friction profile: knots in ``[0, L)``
+            [m], strictly increasing, and values; periodic, piecewise-linear.
+            ``P = 0`` / ``Q = 0``: no patches / no profile.
         name: the track's name (static, so it never becomes a tracer).
     """
 
@@ -78,6 +91,11 @@ class Track(eqx.Module):
     seg_theta0: jax.Array
     length: jax.Array
     half_width: jax.Array
+    fr_s_start: jax.Array
+    fr_s_end: jax.Array
+    fr_mu: jax.Array
+    fr_prof_s: jax.Array
+    fr_prof_mu: jax.Array
     name: str = eqx.field(static=True, default="track")
 
     # ------------------------------------------------------------ construction
@@ -94,10 +112,11 @@ class Track(eqx.Module):
 
         Raises:
             ValueError: on non-positive or non-finite lengths, a segment turning
-                more than a full circle, a non-positive half-width, or a loop that
-                does not close (end point farther than ``closure_tol`` m from the
-                origin, or heading change not a multiple of 2 pi to ``closure_tol``
-                rad).
+                more than a full circle, a non-positive half-width or one not below the
+                smallest corner radius (the inner edge would cross itself), a
+                ``closure_tol`` outside ``(0, 1e-3]``, or a loop that does not close
+                (end point farther than ``closure_tol`` m from the origin, or heading
+                change not a multiple of 2 pi to ``closure_tol`` rad).
         """
         if not jax.config.jax_enable_x64:
             raise RuntimeError(
@@ -125,6 +144,22 @@ class Track(eqx.Module):
             raise ValueError(f"track {name!r}: segments {over.tolist()} turn more than 2 pi")
         if not (math.isfinite(half_width) and half_width > 0.0):
             raise ValueError(f"track {name!r}: half_width must be positive, got {half_width}")
+        arcs = np.flatnonzero(kap != 0.0)
+        if arcs.size:
+            tight = arcs[np.argmax(np.abs(kap[arcs]))]
+            r_min = 1.0 / abs(float(kap[tight]))
+            if half_width >= r_min:
+                raise ValueError(
+                    f"track {name!r}: half_width = {half_width:g} m must be below the "
+                    f"smallest corner radius, {r_min:.6g} m (segment {int(tight)}); the "
+                    "inner edge would cross itself"
+                )
+        if not (math.isfinite(closure_tol) and 0.0 < closure_tol <= CLOSURE_TOL_MAX):
+            raise ValueError(
+                f"track {name!r}: closure_tol = {closure_tol!r} must be in "
+                f"(0, {CLOSURE_TOL_MAX:g}] (m and rad); a looser tolerance would accept "
+                "a path that is not a closed loop"
+            )
 
         (x0, y0, th0, s0), (x_end, y_end, th_end, total) = _segment_start_poses(ell, kap)
         pos_err = math.hypot(x_end, y_end)
@@ -137,6 +172,7 @@ class Track(eqx.Module):
                 f"tolerance {closure_tol:g}"
             )
         f64 = lambda a: jnp.asarray(a, dtype=jnp.float64)  # noqa: E731
+        none = np.zeros(0)
         return cls(
             seg_length=f64(ell),
             seg_kappa=f64(kap),
@@ -146,13 +182,31 @@ class Track(eqx.Module):
             seg_theta0=f64(th0),
             length=f64(total),
             half_width=f64(half_width),
+            fr_s_start=f64(none),
+            fr_s_end=f64(none),
+            fr_mu=f64(none),
+            fr_prof_s=f64(none),
+            fr_prof_mu=f64(none),
             name=name,
         )
+
+    def with_friction(
+        self,
+        patches: Sequence[tuple[float, float, float]] = (),
+        profile: tuple[Sequence[float], Sequence[float]] | None = None,
+    ) -> Track:
+        """This track with its friction map replaced; see :func:`friction.attach`."""
+        return _fr.attach(self, patches, profile)
 
     @property
     def num_segments(self) -> int:
         """Number of segments ``S``."""
         return self.seg_length.shape[0]
+
+    @property
+    def has_friction_map(self) -> bool:
+        """Whether friction varies along the track (static: decided by the map's shapes)."""
+        return self.fr_mu.shape[0] > 0 or self.fr_prof_s.shape[0] > 0
 
     @property
     def total_turn(self) -> jax.Array:
@@ -188,8 +242,30 @@ class Track(eqx.Module):
         return self.seg_theta0[idx] + self.seg_kappa[idx] * ds
 
     def curvature(self, s):
-        """Centreline curvature at ``s`` [1/m], positive = turning left."""
-        return self.seg_kappa[self.segment_index(s)]
+        """Centreline curvature at ``s`` [1/m], positive = turning left; NaN if ``s`` is not
+        finite."""
+        kappa = self.seg_kappa[self.segment_index(s)]
+        return jnp.where(jnp.isfinite(s), kappa, jnp.nan)
+
+    def friction(self, s, mu_base):
+        """Friction coefficient at arc length ``s`` [m] (wrapped): the map over ``mu_base``.
+
+        The profile's value if the track has one, else ``mu_base``; then the last patch
+        containing ``s`` overrides it. Returns ``mu_base`` itself where nothing applies
+        (bit for bit, also under jit/vmap), and ``mu_base`` unchanged on a track without a
+        map. With a map, a non-finite ``s`` gives NaN. ``s`` and ``mu_base`` broadcast;
+        written for one point, vmap it.
+        """
+        if not self.has_friction_map:
+            return mu_base
+        s = jnp.asarray(s, dtype=jnp.float64)
+        sw = self.wrap(s)
+        mu = mu_base
+        if self.fr_prof_s.shape[0]:
+            mu = _fr.profile_value(sw, self.fr_prof_s, self.fr_prof_mu, self.length)
+        if self.fr_mu.shape[0]:
+            mu = _fr.patch_value(sw, self.fr_s_start, self.fr_s_end, self.fr_mu, mu)
+        return jnp.where(jnp.isfinite(s), mu, jnp.nan)
 
     def tangent(self, s):
         """Unit tangent at ``s`` -> shape ``s.shape + (2,)``."""
@@ -251,7 +327,7 @@ class Track(eqx.Module):
 
     def _project_global(self, X, Y):
         s, e_y, _ = self._nearest_global(X, Y)
-        return s, e_y
+        return _nan_unless_finite(X, Y, s, e_y)
 
     def _project_windowed(self, X, Y, s_prev, window):
         s_global, e_global, d2_global = self._nearest_global(X, Y)
@@ -280,10 +356,11 @@ class Track(eqx.Module):
         gap = jnp.abs(jnp.mod(s_win - s_c + 0.5 * L, L) - 0.5 * L)
         on_edge = (gap >= w - 1e-9) & (d2_global < d2[i])
         use_global = ~(d2[i] <= (2.0 * self.half_width) ** 2) | on_edge
-        return (
+        return _nan_unless_finite(
+            X, Y,
             jnp.where(use_global, s_global, s_win),
             jnp.where(use_global, e_global, e_y.reshape(-1)[i]),
-        )
+        )  # fmt: skip
 
     def project(self, X, Y, s_prev=None, window=3.0):
         """Closest centreline point of ``(X, Y)`` [m] -> ``(s, e_y)`` [m].
@@ -293,7 +370,8 @@ class Track(eqx.Module):
         (measured around the loop, across the finish line) is searched first; the
         global nearest point is used when nothing in the window is within
         ``2 * half_width`` of the point, or when the windowed answer lies on the
-        window's edge and the global one is nearer. Inputs broadcast.
+        window's edge and the global one is nearer. Inputs broadcast. A non-finite
+        ``X`` or ``Y`` gives ``(nan, nan)``.
         """
         X, Y, window = (jnp.asarray(a, dtype=jnp.float64) for a in (X, Y, window))
         if s_prev is None:
@@ -304,6 +382,12 @@ class Track(eqx.Module):
         """Signed track margin ``half_width - |e_y|`` [m]: negative outside the track."""
         _, e_y = self.project(X, Y, s_prev, window)
         return self.half_width - jnp.abs(e_y)
+
+
+def _nan_unless_finite(X, Y, s, e_y):
+    # argmin over NaN/inf distances still picks some segment; do not report its s.
+    ok = jnp.isfinite(X) & jnp.isfinite(Y)
+    return jnp.where(ok, s, jnp.nan), jnp.where(ok, e_y, jnp.nan)
 
 
 # Compiled once per track layout and input shape (inlined when called under an outer

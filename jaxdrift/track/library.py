@@ -1,9 +1,10 @@
 """Named tracks and user tracks defined as data (segments, dicts, TOML files).
 
-A user track is a mapping::
+A user track is a mapping (a TOML file, or the same keys as a dict)::
 
-    name = "stadium"
-    half_width = 0.75            # m, optional (default 0.75)
+    name = "stadium"             # optional (default: the file's stem)
+    half_width = 0.75            # m, optional (default 0.75); below every corner radius
+    closure_tol = 1e-6           # m and rad, optional; at most 1e-3
     [[segments]]
     length = 10.0                # m, a straight
     [[segments]]
@@ -13,17 +14,29 @@ A user track is a mapping::
     length = 10.0
     curvature = 0.0              # ... or as length + curvature [1/m]
 
+    # Optional friction map mu(s) (jaxdrift.track.friction), s in [0, L] m:
+    [[friction]]                 # a patch, repeatable; later patches win
+    s_start = 58.0               # m; s_start > s_end crosses the start/finish line
+    s_end = 68.0                 # m; 0 to L is the whole lap
+    mu = 0.6
+    [friction_profile]           # tabulated, linear and periodic in s; replaces the
+    s = [0.0, 20.0, 40.0]        # base mu where no patch applies (m, strictly increasing)
+    mu = [0.9, 0.7, 0.9]
+
 Arcs given by ``radius``/``angle_deg`` get their length as angle x radius in full
-precision, which is what lets a hand-written loop close to round-off.
+precision, which is what lets a hand-written loop close to round-off. Unknown keys, in
+any table, are errors: a misspelt ``widht`` would otherwise be dropped without a word.
 """
 
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from jaxdrift.track import friction as fr
 from jaxdrift.track.geometry import Track
 
 
@@ -77,39 +90,94 @@ def paper80() -> Track:
     return track_from_segments(lengths, curvatures, PAPER80_HALF_WIDTH, name="paper80")
 
 
-def _segment(entry: Mapping, i: int) -> tuple[float, float]:
-    keys = set(entry)
-    if {"radius", "angle_deg"} <= keys and "length" not in keys:
-        radius = float(entry["radius"])
+_TRACK_KEYS = {"name", "half_width", "closure_tol", "segments", "friction", "friction_profile"}
+_PATCH_KEYS = ("s_start", "s_end", "mu")
+_PROFILE_KEYS = ("s", "mu")
+
+
+def _table(value, where: str) -> Mapping:
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{where}: expected a table of keys, got {value!r}")
+    return value
+
+
+def _number(table: Mapping, key: str, where: str) -> float:
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{where}.{key} = {value!r} is not a number")
+    return float(value)
+
+
+def _unknown(table: Mapping, allowed, where: str) -> None:
+    extra = sorted(set(table) - set(allowed))
+    if extra:
+        raise ValueError(f"{where}: unknown keys {extra}; allowed: {sorted(allowed)}")
+
+
+def _segment(entry, i: int) -> tuple[float, float]:
+    where = f"segments[{i}]"
+    keys = set(_table(entry, where))
+    if keys == {"radius", "angle_deg"}:
+        radius = _number(entry, "radius", where)
         if not radius > 0.0:
-            raise ValueError(f"segment {i}: radius must be positive, got {radius}")
-        return _arc(float(entry["angle_deg"]), radius)
+            raise ValueError(f"{where}: radius must be positive, got {radius}")
+        return _arc(_number(entry, "angle_deg", where), radius)
     if "length" in keys and keys <= {"length", "curvature"}:
-        return float(entry["length"]), float(entry.get("curvature", 0.0))
+        curvature = _number(entry, "curvature", where) if "curvature" in keys else 0.0
+        return _number(entry, "length", where), curvature
     raise ValueError(
-        f"segment {i}: give either 'length' (+ optional 'curvature') or "
+        f"{where}: give either 'length' (+ optional 'curvature') or "
         f"'radius' + 'angle_deg', got keys {sorted(keys)}"
     )
 
 
+def _patch(entry, i: int) -> tuple[float, float, float]:
+    where = f"friction[{i}]"
+    _unknown(_table(entry, where), _PATCH_KEYS, where)
+    missing = [k for k in _PATCH_KEYS if k not in entry]
+    if missing:
+        raise ValueError(f"{where}: missing keys {missing}; a patch is s_start, s_end, mu")
+    return tuple(_number(entry, k, where) for k in _PATCH_KEYS)
+
+
 def track_from_dict(spec: Mapping, default_name: str = "user") -> Track:
-    """Track from a mapping ``{"name", "half_width", "segments": [...]}`` (see module doc).
+    """Track from a mapping ``{"name", "half_width", "segments": [...], "friction": [...],
+    "friction_profile": {...}}`` (see the module doc for every key and its unit).
 
     A top-level ``"track"`` table is unwrapped, so a study's config can nest it.
+
+    Raises:
+        ValueError: naming the key, for unknown keys, values that are not numbers, and
+            everything :meth:`Track.from_segments` and :meth:`Track.with_friction` reject.
     """
     if "track" in spec and isinstance(spec["track"], Mapping):
         spec = spec["track"]
+    _unknown(spec, _TRACK_KEYS, "track")
     segments = spec.get("segments")
-    if not segments:
+    if not segments or not isinstance(segments, list | tuple):
         raise ValueError("track definition needs a non-empty 'segments' list")
     pairs = [_segment(entry, i) for i, entry in enumerate(segments)]
-    return track_from_segments(
+    track = track_from_segments(
         [p[0] for p in pairs],
         [p[1] for p in pairs],
-        half_width=float(spec.get("half_width", 0.75)),
+        half_width=_number(spec, "half_width", "track") if "half_width" in spec else 0.75,
         name=str(spec.get("name", default_name)),
-        closure_tol=float(spec.get("closure_tol", 1e-6)),
+        closure_tol=_number(spec, "closure_tol", "track") if "closure_tol" in spec else 1e-6,
     )
+    if "friction" not in spec and "friction_profile" not in spec:
+        return track
+    patches = spec.get("friction", [])
+    if not isinstance(patches, list | tuple):
+        raise ValueError("friction: expected a list of patches ([[friction]] tables)")
+    profile = None
+    if "friction_profile" in spec:
+        prof = _table(spec["friction_profile"], "friction_profile")
+        _unknown(prof, _PROFILE_KEYS, "friction_profile")
+        if set(prof) != set(_PROFILE_KEYS):
+            raise ValueError("friction_profile: needs both 's' and 'mu' lists")
+        profile = (prof["s"], prof["mu"])
+    patches = [_patch(e, i) for i, e in enumerate(patches)]
+    return fr.attach(track, patches, profile, labels=("friction", "friction_profile"))
 
 
 STADIUM = {
@@ -131,12 +199,34 @@ NAMED_TRACKS = tuple(_NAMED)
 
 
 def load_track(name_or_path: str | Path) -> Track:
-    """A named track (``"paper80"``) or one read from a ``.toml`` file."""
+    """A named track (``"paper80"``) or one read from a TOML file (see the module doc).
+
+    Raises:
+        ValueError: one line: ``'x' is neither a known track name (paper80, stadium) nor
+            a file``; or, for a file, its path, then the line and column of a TOML syntax
+            error or the key at fault.
+    """
     key = str(name_or_path)
     if key in _NAMED:
         return _NAMED[key]()
     path = Path(name_or_path)
-    if path.suffix == ".toml" and path.is_file():
+    if not path.is_file():
+        what = "a directory, not a track file" if path.is_dir() else "neither a known track "
+        if not path.is_dir():
+            what += f"name ({', '.join(NAMED_TRACKS)}) nor a file"
+        raise ValueError(f"{key!r} is {what}")
+    try:
         with path.open("rb") as f:
-            return track_from_dict(tomllib.load(f), default_name=path.stem)
-    raise ValueError(f"unknown track {key!r}: use one of {sorted(_NAMED)} or a .toml file path")
+            spec = tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        # tomllib ends its message with "(at line L, column C)"; lead with the place.
+        m = re.search(r"\(at line (\d+), column (\d+)\)$", str(e))
+        msg = str(e)[: m.start()].rstrip() if m else str(e)
+        at = f", line {m[1]}, column {m[2]}" if m else ""
+        raise ValueError(f"track file {str(path)!r}{at}: invalid TOML: {msg}") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"track file {str(path)!r} is not UTF-8 text: {e.reason}") from None
+    try:
+        return track_from_dict(spec, default_name=path.stem)
+    except ValueError as e:
+        raise ValueError(f"track file {str(path)!r}: {e}") from None
