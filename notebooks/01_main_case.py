@@ -28,7 +28,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import jaxdrift
-from jaxdrift.analysis.explorer import project_root, run_dataset
+from jaxdrift.notebook_data import project_root, run_dataset
 from jaxdrift.plotting import laps as lap_plots
 from jaxdrift.plotting.explorer import plot_sideslip_path
 from jaxdrift.sim import metrics

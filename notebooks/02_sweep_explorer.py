@@ -35,15 +35,9 @@ import ipywidgets as widgets
 import matplotlib.pyplot as plt
 from IPython.display import display
 
-from jaxdrift.analysis.explorer import (
-    NOMINAL,
-    RANGES,
-    UNITS,
-    SweepExplorer,
-    project_root,
-    study_path,
-    track_of,
-)
+from jaxdrift.analysis.explorer import NOMINAL, RANGES, UNITS, SweepExplorer
+from jaxdrift.analysis.study_view import track_of
+from jaxdrift.notebook_data import project_root, study_path
 from jaxdrift.plotting.explorer import ExplorerFigure
 from jaxdrift.sweep.store import load_dataset
 

@@ -31,8 +31,8 @@ import matplotlib.pyplot as plt
 from IPython.display import display
 
 import jaxdrift
-from jaxdrift.analysis.explorer import project_root, run_dataset
 from jaxdrift.analysis.reachability import run_reachability
+from jaxdrift.notebook_data import project_root, run_dataset
 from jaxdrift.plotting.explorer import ReachabilityFigure
 from jaxdrift.plotting.reachability import plot_ratio_map_run
 

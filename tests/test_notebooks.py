@@ -22,13 +22,9 @@ jupytext = pytest.importorskip("jupytext")
 pytest.importorskip("ipywidgets")
 
 import jaxdrift  # noqa: E402
-from jaxdrift.analysis.explorer import (  # noqa: E402
-    NOMINAL,
-    SweepExplorer,
-    quick_study,
-    run_dataset,
-    track_of,
-)
+from jaxdrift.analysis.explorer import NOMINAL, SweepExplorer  # noqa: E402
+from jaxdrift.analysis.study_view import track_of  # noqa: E402
+from jaxdrift.notebook_data import quick_study, run_dataset  # noqa: E402
 from jaxdrift.sim.metrics import run_to_dataset  # noqa: E402
 from jaxdrift.sweep.store import load_dataset, save_dataset  # noqa: E402
 

@@ -1,0 +1,187 @@
+"""A study Dataset reduced to numpy for reports and the notebook explorer.
+
+:class:`StudyView` orders the swept dims (the study spec's order, then any others), turns
+the padded bool variables back into bools, relabels every stored lap at the nominal
+thresholds and summarises each instance's final laps. The reports
+(:mod:`jaxdrift.report`) read it directly; the sweep explorer
+(:class:`~jaxdrift.analysis.explorer.SweepExplorer`) extends it with slider state.
+
+Definitions: the *final recoverable lap* is the last accepted lap; its lap time, peak
+``|beta|``, peak ``rho_r`` and peak speed are the "final" values. The *final state* is
+that of the last lap driven: ``Drift`` (event D), ``Rejected`` (X), else ``Limit grip``
+when its peak ``|beta|`` reaches ``beta_th`` and ``Grip`` otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from jaxdrift.analysis.relabel import THRESHOLDS, nominal_thresholds, relabel
+
+
+def swept_dims(ds, order=None) -> list[str]:
+    """The dims of ``ds`` other than ``lap`` and ``step``: those named in ``order`` first
+    (default: the sweep of the spec stored in ``ds.attrs["spec"]``), then the rest."""
+    extra = [d for d in ds.dims if d not in ("lap", "step")]
+    if order is None:
+        order = list(json.loads(ds.attrs.get("spec", "{}")).get("sweep", {}))
+    order = list(order)
+    return [d for d in order if d in extra] + [d for d in extra if d not in order]
+
+
+def _bool(da):
+    # A failed chunk's instances come back as NaN, which astype(bool) would call True.
+    return da.fillna(False).astype(bool)
+
+
+class StudyView:
+    """A study result as numpy arrays over the swept grid, relabelled at the nominal
+    thresholds, with a final-lap summary per instance.
+
+    Args:
+        ds: a study Dataset (swept dims, then ``lap``, ``step``; see ``run_study``) or a
+            single run (``lap``, ``step`` only: ``dims == []``, one instance).
+        spec: the study's :class:`~jaxdrift.sweep.spec.StudySpec`, or None. It orders the
+            swept dims and its ``[detector]`` table overrides the nominal thresholds.
+
+    Arrays have the swept grid's shape ``self.shape`` first, then ``lap`` (``n_laps``)
+    and, for trajectories, ``step``. ``first`` is the first accepted drift lap (-1 none),
+    ``events`` ``G``/``D``/``X`` per lap (``""`` = not driven), ``final_*`` the values of
+    the final recoverable lap (NaN without one).
+    """
+
+    def __init__(self, ds, spec=None):
+        self.spec = spec
+        self.dims = swept_dims(ds, list(spec.sweep) if spec is not None else None)
+        ds = ds.transpose(*self.dims, "lap", "step", ...)
+        for name in ("valid", "accepted", "in_drift_set", "sustained_drift"):
+            if name in ds:
+                ds[name] = _bool(ds[name])
+        self.ds = ds
+        self.shape = tuple(ds.sizes[d] for d in self.dims)
+        self.coords = {d: np.asarray(ds[d].values) for d in self.dims}
+        self.laps = np.asarray(ds["lap"].values, dtype=np.int64)
+        self.dt = float(ds.attrs.get("Ts", 0.05))
+        self.nominal = nominal_thresholds(spec.detector if spec is not None else None)
+        valid = ds["valid"].values
+        self.driven = valid.any(axis=-1)
+        self.accepted = ds["accepted"].values & self.driven
+        self.traj = tuple(ds[k].values for k in ("beta", "r", "rho_r")) + (valid,)
+        nom = self.relabel_grid(*([self.nominal[k]] for k in THRESHOLDS))
+        drift = nom["is_drift_lap"][0, 0, 0, 0]
+        self.first = nom["first_drift_lap"][0, 0, 0, 0]
+        self.events = lap_events(self.driven, self.accepted, drift)
+        self.drift_duration = nom["drift_duration_s"][0, 0, 0, 0]
+        eta = ds["eta"].values.astype(float) if "eta" in ds else np.full(self.shape + (1,), 0.0)
+        learning = np.isfinite(eta).reshape(-1, eta.shape[-1]).any(axis=0)
+        self.learning_laps = self.laps[learning] if learning.any() else self.laps
+        self._summary()
+
+    @property
+    def n_instances(self) -> int:
+        return int(np.prod(self.shape))
+
+    def flat(self, a) -> np.ndarray:
+        """``a`` with the swept grid folded into one leading instance axis (C order)."""
+        a = np.asarray(a)
+        return a.reshape(self.n_instances, *a.shape[len(self.dims) :])
+
+    def relabel_grid(self, beta_th_deg, r_th, rho_th, t_d, compact=True) -> dict:
+        """Every stored lap relabelled over the outer product of the threshold lists
+        (deg, rad/s, -, s); see :func:`jaxdrift.analysis.relabel.relabel`."""
+        return relabel(*self.traj, self.accepted, self.laps, self.dt, beta_th_deg, r_th,
+                       rho_th, t_d, compact=compact)  # fmt: skip
+
+    def relabel(self, beta_th_deg, r_th, rho_th, t_d) -> np.ndarray:
+        """First accepted drift lap of every instance at one threshold setting (deg,
+        rad/s, -, s), shape of the swept grid (-1 none)."""
+        out = self.relabel_grid([beta_th_deg], [r_th], [rho_th], [t_d])
+        return out["first_drift_lap"][0, 0, 0, 0]
+
+    def lap_var(self, name) -> np.ndarray:
+        """A per-lap variable as float ``(*shape, n_laps)``; NaN when the study lacks it."""
+        if name not in self.ds:
+            return np.full(self.shape + (self.laps.size,), np.nan)
+        return self.ds[name].values.astype(float)
+
+    def _summary(self):
+        n = self.laps.size
+        idx = np.arange(n)
+        final = np.max(np.where(self.accepted, idx, -1), axis=-1)
+        last = np.max(np.where(self.driven, idx, -1), axis=-1)
+
+        def at(a, i):
+            v = np.take_along_axis(a, np.clip(i, 0, None)[..., None], -1)[..., 0]
+            return np.where(i >= 0, v, np.nan)
+
+        self.final_idx, self.last_idx = final, last
+        self.final_lap = np.where(final >= 0, self.laps[np.clip(final, 0, None)], -1)
+        self.final_time = at(self.lap_var("lap_time"), final)
+        self.final_beta = at(self.lap_var("max_abs_beta_deg"), final)
+        self.final_rho = at(self.lap_var("max_rho_r"), final)
+        self.final_vmax = at(self.lap_var("v_max"), final)
+        last_event = np.take_along_axis(self.events, np.clip(last, 0, None)[..., None], -1)[..., 0]
+        last_beta = at(self.lap_var("max_abs_beta_deg"), last)
+        state = np.where(last_event == "D", "Drift", np.where(last_event == "X", "Rejected",
+                         np.where(last_beta >= self.nominal["beta_th_deg"], "Limit grip",
+                                  "Grip")))  # fmt: skip
+        state = np.where(last < 0, "Not run", state)
+        stopped = np.char.add(state.astype(str), " (stopped)")
+        self.final_state = np.where((last >= 0) & (last < n - 1), stopped, state)
+        self.final_event = np.take_along_axis(self.events, np.clip(final, 0, None)[..., None],
+                                              -1)[..., 0]  # fmt: skip
+
+    def instances(self):
+        """``(index tuple, {dim: value})`` for every instance, C order."""
+        for idx in np.ndindex(*self.shape):
+            yield idx, {d: self.coords[d][i] for d, i in zip(self.dims, idx, strict=True)}
+
+    def lap_samples(self, idx, lap_index, names=("X", "Y", "s", "e_y", "v")) -> dict:
+        """The valid samples of one stored lap (``lap_index`` into ``laps``) of instance
+        ``idx`` as 1-D float arrays."""
+        sel = self.ds.isel({**dict(zip(self.dims, idx, strict=True)), "lap": int(lap_index)})
+        ok = np.asarray(sel["valid"].values, dtype=bool)
+        return {k: np.asarray(sel[k].values, dtype=float)[ok] for k in names if k in sel}
+
+    def method(self) -> str:
+        """The method(s) of the study, comma-separated."""
+        if "method" in self.coords:
+            return ", ".join(str(m) for m in self.coords["method"])
+        m = self.ds.coords.get("method")
+        if m is not None:
+            return str(np.asarray(m.values).item())
+        return ",".join(self.spec.sweep.get("method", ["be_lmpc"])) if self.spec else "be_lmpc"
+
+
+def lap_events(driven, accepted, drift) -> np.ndarray:
+    """Event codes per lap: ``""`` not driven, ``X`` rejected, ``D`` drift, else ``G``."""
+    return np.where(~driven, "", np.where(~accepted, "X", np.where(drift, "D", "G")))
+
+
+def track_of(ds):
+    """The track a run or study used: the study spec's track file, else the ``track`` attr."""
+    from jaxdrift.track import load_track
+
+    spec_track = json.loads(ds.attrs.get("spec", "{}")).get("track")
+    return load_track(spec_track or ds.attrs.get("track", "paper80"))
+
+
+def instance_dataset(ds, **sel):
+    """One instance of a study as a run Dataset (``mu`` attr and config set to its own)."""
+    dims = swept_dims(ds)
+    sub = ds
+    for d in (d for d in dims if d in sel):
+        numeric = np.asarray(ds[d].values).dtype.kind in "fiu"
+        sub = sub.sel({d: sel[d]}, method="nearest" if numeric else None)
+    sub = sub.isel({d: 0 for d in dims if d in sub.dims})
+    sub.attrs = dict(sub.attrs)
+    cfg = json.loads(sub.attrs.get("config", "{}"))
+    for d in dims:
+        value = sub[d].values.item()
+        sub.attrs[d] = value
+        if d in cfg.get("vehicle", {}) or (d in cfg.get("swept", []) and d != "method"):
+            cfg.setdefault("vehicle", {})[d] = value
+    sub.attrs["config"] = json.dumps(cfg, sort_keys=True)
+    return sub
