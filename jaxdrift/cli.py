@@ -159,9 +159,9 @@ def _cmd_study(args) -> int:
               "results.nc holds the rest; run the same command again to retry them",
               file=sys.stderr)  # fmt: skip
         return 1
-    from jaxdrift.sweep import report
+    from jaxdrift.report import write_report
 
-    for path in report.write_report(spec, ds):
+    for path in write_report(spec, ds):
         print(f"wrote {path}")
     print(f"runtime {time.perf_counter() - t0:.1f} s for {spec.n_instances} instances "
           f"({executor.name})")  # fmt: skip

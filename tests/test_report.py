@@ -19,8 +19,11 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import xarray as xr  # noqa: E402
 
+from jaxdrift import report  # noqa: E402
+from jaxdrift.analysis.relabel import relabel  # noqa: E402
+from jaxdrift.analysis.study_view import StudyView  # noqa: E402
 from jaxdrift.sim.detector import DetectorParams, detect_laps, first_drift_lap  # noqa: E402
-from jaxdrift.sweep import report  # noqa: E402
+from jaxdrift.sweep import store  # noqa: E402
 from jaxdrift.sweep.run import by_swept_dims  # noqa: E402
 from jaxdrift.sweep.spec import load_spec, parse_spec  # noqa: E402
 from jaxdrift.track import paper80  # noqa: E402
@@ -39,10 +42,10 @@ def full_figures():
 @pytest.fixture(autouse=True)
 def _quick_figures(monkeypatch, request):
     # Figures are still drawn in full; only the output is cheapened to keep tests quick.
-    save = report.store.save_figure
+    save = store.save_figure
     formats = ("png", "pdf") if "full_figures" in request.fixturenames else ("png",)
     monkeypatch.setattr(
-        report.store, "save_figure", lambda fig, stem: save(fig, stem, formats=formats, dpi=40)
+        store, "save_figure", lambda fig, stem: save(fig, stem, formats=formats, dpi=40)
     )
 
 
@@ -136,7 +139,7 @@ def test_padding_makes_bools_non_bool(friction_ds):
 
 def test_study_view_numbers(friction_ds, tmp_path):
     spec = spec_for("friction_sweep", tmp_path, {"mu": [0.6, 0.8, 1.0, 1.2]})
-    view = report.StudyView(spec, friction_ds)
+    view = StudyView(friction_ds, spec)
     np.testing.assert_array_equal(view.first, [4, -1, -1, -1])  # 3-sample run: no drift
     np.testing.assert_array_equal(view.final_lap, [6, 6, 5, 6])
     assert view.events[0].tolist() == ["G", "G", "G", "D", "D", "D"]
@@ -194,10 +197,10 @@ def test_paper_table_only_for_paper_mu(tmp_path):
 
 def test_single_relabel_call_equals_loop(friction_ds, tmp_path):
     spec = spec_for("friction_sweep", tmp_path, {"mu": [0.6, 0.8, 1.0, 1.2]})
-    view = report.StudyView(spec, friction_ds)
+    view = StudyView(friction_ds, spec)
     b, r, rho, td = [6.0, 8.0, 20.0], [0.45, 1.0], [0.75, 0.85, 0.95], [0.1, 0.15, 0.3, 0.4]
-    grid = view.relabel(b, r, rho, td)
-    full = report.relabel(*view.traj, view.accepted, view.laps, DT, b, r, rho, td, compact=False)
+    grid = view.relabel_grid(b, r, rho, td)
+    full = relabel(*view.traj, view.accepted, view.laps, DT, b, r, rho, td, compact=False)
     for key in grid:
         np.testing.assert_array_equal(grid[key], full[key])  # compaction is exact
     beta, rr, rh, valid = (jnp.asarray(a) for a in view.traj)

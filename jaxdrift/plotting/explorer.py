@@ -18,8 +18,10 @@ from jaxdrift.analysis import reachability as reach
 from jaxdrift.analysis.explorer import NOMINAL, THRESHOLDS, UNITS, Labels, SweepExplorer
 from jaxdrift.params import VehicleParams
 from jaxdrift.plotting import reachability as reach_plots
-from jaxdrift.plotting.laps import DRIFT_MARK, GRIP, draw_track
-from jaxdrift.plotting.studies import plot_criterion_plane, plot_first_drift_map
+from jaxdrift.plotting.events import plot_criterion_plane
+from jaxdrift.plotting.heatmaps import plot_first_drift_map
+from jaxdrift.plotting.style import DRIFT_MARK, GRIP
+from jaxdrift.plotting.track import draw_track
 
 SIDESLIP_MAP = "viridis"
 

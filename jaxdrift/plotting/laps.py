@@ -1,5 +1,8 @@
 """Lap-wise figures of one run (paper Fig. 3(b), 5 and 6) from a ``run_to_dataset`` dataset.
 
+Over 300 lines as one figure family: the three figures share the lap helpers, and
+ruff's formatting of their many labelled artists takes the room.
+
 Each function takes the dataset (and the track where geometry is drawn), optionally the
 axes to draw into, and returns ``(fig, axes, artists)`` with ``artists`` a dict of named
 lists. Colours carry no information a greyscale print loses: grip and drift differ in
@@ -15,12 +18,9 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.transforms import blended_transform_factory
 
-GRIP = "#1f4e8c"  # dark blue
-DRIFT = "#e8705a"  # light red: lighter than GRIP in greyscale too
-REJECT = "#c8c8c8"
-DRIFT_MARK = "#c0001a"  # joint-criterion samples on the map
-SHADE = "#f8c8c0"
-THRESH = "0.45"
+from jaxdrift.plotting.style import DRIFT, DRIFT_MARK, GRIP, REJECT, SHADE, THRESH
+from jaxdrift.plotting.track import critical_corner, draw_track, emptiest_corner, track_outline
+
 PHASE_LAPS = (3, 5, 7, 9, 10, 11, 12)
 
 
@@ -60,28 +60,6 @@ def _runs(mask):
     m = np.concatenate([[False], np.asarray(mask, bool), [False]])
     d = np.diff(m.astype(int))
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
-
-
-def _track_outline(track, n=1200):
-    s = np.linspace(0.0, float(track.length), n)
-    cx, cy = (np.asarray(a) for a in track.centerline(s))
-    nrm = np.asarray(track.normal(s))
-    hw = float(track.half_width)
-    return (
-        (cx, cy),
-        (cx + hw * nrm[:, 0], cy + hw * nrm[:, 1]),
-        (cx - hw * nrm[:, 0], cy - hw * nrm[:, 1]),
-    )
-
-
-def draw_track(track, ax):
-    """Centreline (dashed) and borders at +-half_width (solid); returns the lines."""
-    centre, left, right = _track_outline(track)
-    out = ax.plot(*centre, "--", color="0.6", lw=0.7, label="centreline")
-    out += ax.plot(*left, "-", color="0.25", lw=0.9, label=r"border ($\pm$half width)")
-    out += ax.plot(*right, "-", color="0.25", lw=0.9)
-    ax.set_aspect("equal", adjustable="datalim")
-    return out
 
 
 def plot_lap_overview(ds, track, laps=None, axes=None):
@@ -292,34 +270,6 @@ def plot_state_control(ds, laps=None, axes=None):
     return fig, axes, art
 
 
-def critical_corner(track, margin=1.0) -> tuple[float, float, float]:
-    """``(s_lo, s_hi, s_mid)`` in m: the segment of largest |curvature| +- ``margin``, and
-    its mid-point."""
-    kappa = np.abs(np.asarray(track.seg_kappa))
-    i = int(np.argmax(kappa))
-    s0, ell = float(track.seg_s0[i]), float(track.seg_length[i])
-    return s0 - margin, s0 + ell + margin, s0 + 0.5 * ell
-
-
-def _emptiest_corner(ax, lines, w=0.36, h=0.24, pad=0.02):
-    """Inset rectangle (axes fraction) in the corner holding the fewest plotted points."""
-    pts = [ln.get_xydata() for ln in lines if len(ln.get_xydata())]
-    xy = (
-        ax.transAxes.inverted().transform(ax.transData.transform(np.concatenate(pts)))
-        if pts
-        else np.zeros((0, 2))
-    )
-    best, rect = None, None
-    for x0 in (pad, 1 - pad - w):
-        for y0 in (1 - pad - h, pad):
-            inside = np.sum(
-                (xy[:, 0] >= x0) & (xy[:, 0] <= x0 + w) & (xy[:, 1] >= y0) & (xy[:, 1] <= y0 + h)
-            )
-            if best is None or inside < best:
-                best, rect = inside, [x0, y0, w, h]
-    return rect
-
-
 def plot_phase_plane(ds, track, laps=None, s_window=None, ax=None, cmap="viridis", inset=True):
     """Paper Fig. 3(b): (beta, r) trajectories through the critical corner, one colour per
     lap, open circles at mid-corner joined across laps, grey dotted threshold lines.
@@ -395,9 +345,9 @@ def plot_phase_plane(ds, track, laps=None, s_window=None, ax=None, cmap="viridis
         fontsize=8,
     )
     if inset:
-        ins = ax.inset_axes(_emptiest_corner(ax, art["curves"] + art["marks"]))
+        ins = ax.inset_axes(emptiest_corner(ax, art["curves"] + art["marks"]))
         ins.patch.set_alpha(0.85)
-        centre, _, _ = _track_outline(track, 600)
+        centre, _, _ = track_outline(track, 600)
         ins.plot(*centre, "-", color="0.5", lw=0.8)
         sw = np.linspace(s_lo, s_hi, 60)
         ins.plot(*(np.asarray(c) for c in track.centerline(sw)), "-", color="k", lw=2.0)

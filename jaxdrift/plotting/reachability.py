@@ -9,21 +9,15 @@ marked on the colour bar.
 
 from __future__ import annotations
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from jaxdrift.analysis.reachability import critical_segment
+from jaxdrift.plotting.style import MAP, axes_or_new, cell_edges
 
-CMAP = "cividis"
+CMAP = MAP
 UNIT = "white"  # the R = 1 line: lightest ink, on a map whose top end is light yellow
 UNIT_EDGE = "black"
 R_LABEL = r"$\mathcal{R} = v_{\rm att}/v_{\rm grip}$"
-
-
-def _axes(ax, figsize=(7.0, 4.2)):
-    if ax is None:
-        fig, ax = plt.subplots(figsize=figsize, layout="constrained")
-    return ax.figure, ax
 
 
 def _vmax(R) -> float:
@@ -46,14 +40,6 @@ def _colorbar(fig, ax, mesh):
     cb.ax.axhline(1.0, color=UNIT_EDGE, lw=2.6)
     cb.ax.axhline(1.0, color=UNIT, lw=1.2)
     return cb
-
-
-def _edges(c):
-    c = np.asarray(c, dtype=float)
-    if c.size == 1:
-        return np.array([c[0] - 0.5, c[0] + 0.5])
-    mid = 0.5 * (c[1:] + c[:-1])
-    return np.concatenate([[2 * c[0] - mid[0]], mid, [2 * c[-1] - mid[-1]]])
 
 
 def ratio_on_arc_grid(rds, track, n: int = 1600):
@@ -87,11 +73,11 @@ def plot_ratio_map_run(rds, track, ax=None, cmap=CMAP):
         track: the run's track.
         ax: axes to draw into (a new figure if None).
     """
-    fig, ax = _axes(ax, (8.0, 4.2))
+    fig, ax = axes_or_new(ax, (8.0, 4.2))
     s_grid, R = ratio_on_arc_grid(rds, track)
     laps = np.asarray(rds["lap"].values, dtype=float)
     mesh = ax.pcolormesh(
-        _edges(s_grid), _edges(laps), np.ma.masked_invalid(R), cmap=cmap, vmin=0.0,
+        cell_edges(s_grid), cell_edges(laps), np.ma.masked_invalid(R), cmap=cmap, vmin=0.0,
         vmax=_vmax(R), shading="flat", rasterized=True,
     )  # fmt: skip
     unit = _unit_contour(ax, s_grid, laps, R)
@@ -129,7 +115,7 @@ def plot_ratio_grid(mu, kappa, R, ax=None, v_att=None, cmap=CMAP):
     Args: ``mu (M,)``, ``kappa (K,)`` [1/m], ``R (M, K)`` (as from ``ratio_grid``);
     ``v_att`` [m/s], if given, is named in the title.
     """
-    fig, ax = _axes(ax)
+    fig, ax = axes_or_new(ax, (7.0, 4.2))
     mu, kappa, R = np.asarray(mu), np.abs(np.asarray(kappa)), np.asarray(R)
     mesh = ax.pcolormesh(mu, kappa, R.T, cmap=cmap, vmin=0.0, vmax=_vmax(R), shading="nearest")
     unit = _unit_contour(ax, mu, kappa, R.T)
@@ -148,7 +134,7 @@ def plot_unit_contour(mu, v_att, R, ax=None, kappa=2.0 / 3.0, v_marks=(), cmap=C
     ``kappa`` [1/m] the curvature ``R`` was computed for (named in the title, 2/3 = the
     ``paper80`` hairpin); ``v_marks`` speeds [m/s] drawn as dotted reference lines.
     """
-    fig, ax = _axes(ax)
+    fig, ax = axes_or_new(ax, (7.0, 4.2))
     mu, v_att, R = np.asarray(mu), np.asarray(v_att), np.asarray(R)
     mesh = ax.pcolormesh(mu, v_att, R.T, cmap=cmap, vmin=0.0, vmax=_vmax(R), shading="nearest")
     unit = _unit_contour(ax, mu, v_att, R.T)

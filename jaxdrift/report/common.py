@@ -1,0 +1,83 @@
+"""What every study kind's report shares: splitting a study into report units, the header
+line and figure title naming track, method(s) and thresholds, and saving figures."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import numpy as np
+
+from jaxdrift.analysis.study_view import swept_dims
+from jaxdrift.plotting.style import close
+from jaxdrift.report.tables import fmt_value, safe
+from jaxdrift.sim.detector import persistence_samples
+from jaxdrift.sweep import store
+
+DIM_LABEL = {"mu": r"friction coefficient $\mu$ (-)",
+             "lambda_x": r"front drive share $\lambda_x$ (-)", "method": "method"}  # fmt: skip
+
+
+def split(spec, ds, primary=None, keep=1):
+    """Sub-datasets with only ``keep`` swept dims (``primary`` first) and a file suffix.
+
+    Singleton dims are dropped (their value stays a scalar coordinate); the remaining
+    extra dims are iterated. A missing ``primary`` is added with the spec's first value.
+    """
+    dims = swept_dims(ds, spec.sweep)
+    if primary is not None and primary not in dims:
+        ds = ds.expand_dims({primary: [spec.sweep.get(primary, ["be_lmpc"])[0]]})
+        dims = [primary] + dims
+    others = [d for d in dims if d != primary and ds.sizes[d] > 1]
+    kept = ([primary] + others[: keep - 1]) if primary else others[:keep]
+    singles = [d for d in dims if d not in kept and ds.sizes[d] == 1]
+    ds = ds.isel({d: 0 for d in singles})
+    multi = [d for d in dims if d not in kept and d not in singles]
+    for combo in itertools.product(*(range(ds.sizes[d]) for d in multi)):
+        sub = ds.isel(dict(zip(multi, combo, strict=True)))
+        suffix = "".join(f"_{d}{safe(sub[d].values.item())}" for d in multi)
+        yield suffix, sub
+
+
+def fixed_values(sub, dims) -> str:
+    """``"lambda_x = 0.5"`` for scalar swept coordinates of a split sub-dataset."""
+    skip = set(dims) | {"lap", "step", "method"}  # the method is named on its own
+    bits = [f"{k} = {fmt_value(np.asarray(v.values).item())}" for k, v in sub.coords.items()
+            if k not in skip and np.ndim(v.values) == 0]  # fmt: skip
+    return ", ".join(bits)
+
+
+def thresholds_text(nom, dt, tex=False) -> str:
+    """The nominal thresholds as text (``tex``: for a figure title)."""
+    n = int(persistence_samples(nom["t_d"], dt))
+    if tex:
+        return (rf"$\beta_{{\rm th}}$ = {nom['beta_th_deg']:g}$^\circ$, $r_{{\rm th}}$ = "
+                rf"{nom['r_th']:g} rad/s, $\rho_{{\rm th}}$ = {nom['rho_th']:g}, "
+                rf"$T_{{\rm d}}$ = {nom['t_d']:.2f} s")  # fmt: skip
+    return (f"beta_th = {nom['beta_th_deg']:g} deg, r_th = {nom['r_th']:g} rad/s, "
+            f"rho_th = {nom['rho_th']:g}, T_d = {nom['t_d']:.2f} s ({n} samples)")  # fmt: skip
+
+
+def header(spec, view, extra="") -> str:
+    track = view.ds.attrs.get("track", spec.track)
+    text = (f"Track `{track}`; method(s) `{view.method()}`; detector thresholds "
+            f"{thresholds_text(view.nominal, view.dt)}; {spec.laps} laps (1-2 path follower); "
+            f"QP backend `{spec.backend}`.")  # fmt: skip
+    return text + (f" {extra}" if extra else "")
+
+
+def title(spec, view, what, extra="") -> str:
+    track = view.ds.attrs.get("track", spec.track)
+    bits = [f"{what}: {track}", view.method()] + ([extra] if extra else [])
+    return " | ".join(bits) + "\n" + thresholds_text(view.nominal, view.dt, tex=True)
+
+
+def save_fig(fig, stem) -> list[Path]:
+    """Save ``fig`` as ``stem`` (PNG and PDF, through the store) and release it."""
+    paths = store.save_figure(fig, stem)
+    close(fig)
+    return paths
+
+
+def dim_label(d) -> str:
+    return DIM_LABEL.get(d, d)

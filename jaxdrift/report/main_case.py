@@ -1,0 +1,54 @@
+"""The main run's report: its lap table (``laps.md``) and paper Figs. 5, 6 and 3(b)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from jaxdrift.plotting import laps as lap_plots
+from jaxdrift.plotting.style import close
+from jaxdrift.sim.metrics import lap_table
+from jaxdrift.sweep import store
+
+# file stem -> figure of (ds, track)
+FIGURES = {
+    "fig5_overview": lambda ds, track: lap_plots.plot_lap_overview(ds, track),
+    "fig6_state_control": lambda ds, track: lap_plots.plot_state_control(ds),
+    "fig3b_phase_plane": lambda ds, track: lap_plots.plot_phase_plane(ds, track),
+}
+
+
+def run_summary(ds) -> str:
+    """The lap table of a run, then its timing line and why it stopped, when the Dataset
+    carries them (``wall_time_s``, ``timings`` and ``failed`` attrs)."""
+    text = lap_table(ds)
+    timings = json.loads(ds.attrs.get("timings", "{}") or "{}")
+    if "wall_time_s" in ds.attrs and {"prepare", "solve", "plant"} <= set(timings):
+        steps = max(timings.get("steps", 0), 1)
+        text += (
+            f"\n\nwall {float(ds.attrs['wall_time_s']):.1f} s; per MPC step: prepare "
+            f"(linearise + assemble) {1e3 * timings['prepare'] / steps:.2f} ms, solve "
+            f"{1e3 * timings['solve'] / steps:.2f} ms; plant (all steps) "
+            f"{timings['plant']:.1f} s"
+        )
+    failed = str(ds.attrs.get("failed", ""))
+    return text + ("\n\nrun stopped: " + failed if failed else "")
+
+
+def write_run_report(ds, track, out_dir) -> list[Path]:
+    """Write ``laps.md`` (:func:`run_summary`) and the three run figures (PNG + PDF) into
+    ``out_dir``; returns the written paths.
+
+    Args:
+        ds: a run Dataset (``run_to_dataset``; dims ``lap``, ``step``).
+        track: the run's track.
+        out_dir: output folder.
+    """
+    out_dir = Path(out_dir)
+    paths = [store.save_text(run_summary(ds) + "\n", out_dir / "laps.md")]
+    for name, draw in FIGURES.items():
+        out = draw(ds, track)
+        fig = out[0] if isinstance(out, tuple) else out
+        paths += store.save_figure(fig, out_dir / name)
+        close(fig)
+    return paths
