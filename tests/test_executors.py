@@ -31,6 +31,9 @@ from jaxdrift.sweep.executors import (
     ("tcp://host", "tcp://HOST:PORT"),
     ("tcp://host:99999", "port 1-65535"),
     ("tcp://host:abc", "tcp://HOST:PORT"),
+    ("tls://host", "tls://HOST:PORT"),
+    ("tls://host:0", "port 1-65535"),
+    ("tls:/host:8786", "allowed: 'serial'"),
     ("local:0", "N >= 1"),
     ("local:two", "N >= 1"),
     ("slurm", "allowed: 'serial'"),
@@ -45,6 +48,7 @@ def test_scheduler_kinds():
     assert parse_scheduler("serial") == ("serial", None)
     assert parse_scheduler("local:3") == ("local", 3)
     assert parse_scheduler("tcp://10.0.0.5:8786") == ("tcp", ("10.0.0.5", 8786))
+    assert parse_scheduler("tls://node1.cluster:8786") == ("tls", ("node1.cluster", 8786))
 
 
 def test_nothing_listening_at_the_scheduler_address_is_a_clear_error():
@@ -138,7 +142,8 @@ def tiny(tmp_path_factory):
         [sweep]
         mu = [0.6, 0.8, 1.0, 1.2]
     """))  # fmt: skip
-    cache = str(root / "xla_cache")
+    # One cache for the session's workers (test_tls's too): each shape compiles once.
+    cache = str(tmp_path_factory.getbasetemp() / "xla_cache")
 
     def spec(name):
         s = load_spec(root / "tiny.toml")

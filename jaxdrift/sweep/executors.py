@@ -3,8 +3,11 @@
 ``serial``      every chunk in this process, one after the other;
 ``processes``   the local default: one spawned worker process per core;
 ``local:N``     a ``dask.distributed.LocalCluster`` of N single-threaded worker processes;
-``tcp://H:P``   an existing Dask scheduler (``dask scheduler`` / ``dask worker``, or a
-                dask-jobqueue cluster on SLURM/PBS).
+``tls://H:P``   an existing Dask scheduler (``dask scheduler`` / ``dask worker``, or a
+                dask-jobqueue cluster on SLURM/PBS), reached over TLS with the cluster's CA
+                and a certificate it signed (:class:`TLSFiles`);
+``tcp://H:P``   the same without TLS: for a scheduler only trusted hosts can reach, since a
+                Dask scheduler runs whatever function any client that reaches it submits.
 
 An executor takes picklable tasks and a function, runs each task, and reports each outcome
 to the caller as it arrives: ``on_done(task, summary)`` or, after ``retries`` further tries,
@@ -14,9 +17,11 @@ the other tasks keep their workers. Dask is imported only here, and only when as
 
 from __future__ import annotations
 
+import ipaddress
 import multiprocessing as mp
 import os
 import socket
+import sys
 import traceback
 import uuid
 from collections import deque
@@ -24,9 +29,11 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from functools import partial
+from typing import NamedTuple
 from urllib.parse import urlsplit
 
-from jaxdrift.sweep.worker import enable_compilation_cache, in_worker, worker_env
+from jaxdrift.sweep.cache import CacheDirError, enable_compilation_cache, secure_cache_dir
+from jaxdrift.sweep.worker import in_worker, worker_env
 
 LOST = "worker process died during the chunk"
 
@@ -44,7 +51,24 @@ WORKER_CONFIG = {
 
 
 class SchedulerError(ValueError):
-    """A scheduler setting that cannot be used; the message says what is accepted."""
+    """A setting of where a study runs (scheduler, TLS files, compilation cache) that cannot
+    be used; the message says what is accepted."""
+
+
+class TLSFiles(NamedTuple):
+    """PEM files for a ``tls://`` scheduler: the cluster's CA, and this client's certificate
+    (signed by that CA) and key (``None`` when the key is appended to the certificate)."""
+
+    ca_file: str | None = None
+    cert: str | None = None
+    key: str | None = None
+
+    def security(self):
+        """The ``distributed.Security`` of a client of the cluster (encryption required)."""
+        from distributed import Security
+
+        return Security(tls_ca_file=self.ca_file, tls_client_cert=self.cert,
+                        tls_client_key=self.key, require_encryption=True)  # fmt: skip
 
 
 def parse_scheduler(text: str | None) -> tuple[str, object]:
@@ -58,45 +82,109 @@ def parse_scheduler(text: str | None) -> tuple[str, object]:
         if not n.isdigit() or int(n) < 1:
             raise SchedulerError(f"scheduler = {text!r}: 'local:N' needs an integer N >= 1")
         return "local", int(n)
-    if text.startswith("tcp://"):
+    kind = text.partition("://")[0]
+    if kind in ("tcp", "tls") and text.startswith(f"{kind}://"):
         parts = urlsplit(text)
         try:
             port = parts.port
         except ValueError:
             port = None
         if not parts.hostname or port is None or not 1 <= port <= 65535 or parts.path:
-            raise SchedulerError(f"scheduler = {text!r}: expected 'tcp://HOST:PORT' (port 1-65535)")
-        return "tcp", (parts.hostname, port)
+            raise SchedulerError(
+                f"scheduler = {text!r}: expected '{kind}://HOST:PORT' (port 1-65535)"
+            )
+        return kind, (parts.hostname, port)
     raise SchedulerError(
         f"scheduler = {text!r}; allowed: 'serial', 'processes' (default), 'local' or "
-        "'local:N' (a Dask LocalCluster of N workers), 'tcp://HOST:PORT' (a Dask scheduler)"
+        "'local:N' (a Dask LocalCluster of N workers), 'tls://HOST:PORT' (a Dask scheduler "
+        "over TLS) or 'tcp://HOST:PORT' (one only trusted hosts can reach)"
     )
 
 
-def check_listening(host: str, port: int, timeout_s: float = 3.0) -> None:
+def is_loopback(host: str) -> bool:
+    """True for ``localhost`` and loopback IP addresses (no name is looked up)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def check_tls_files(tls: TLSFiles | None, address: str) -> TLSFiles:
+    """``tls`` if it names readable CA and certificate files (and key, if given)."""
+    tls = tls or TLSFiles()
+    missing = [flag for flag, path in (("--tls-ca-file", tls.ca_file), ("--tls-cert", tls.cert))
+               if not path]  # fmt: skip
+    if missing:
+        raise SchedulerError(
+            f"scheduler {address} needs {' and '.join(missing)} (spec keys tls_ca_file, "
+            "tls_cert, tls_key): the cluster's CA and a certificate it signed, see README "
+            "'On a cluster'"
+        )
+    for flag, path in (("--tls-ca-file", tls.ca_file), ("--tls-cert", tls.cert),
+                       ("--tls-key", tls.key)):  # fmt: skip
+        if path and not os.access(path, os.R_OK):
+            raise SchedulerError(f"{flag} {path}: no such file, or not readable")
+    return tls
+
+
+def check_listening(host: str, port: int, timeout_s: float = 3.0, scheme: str = "tcp") -> None:
     """Raise :class:`SchedulerError` unless something accepts TCP connections there."""
     try:
         with socket.create_connection((host, port), timeout=timeout_s):
             return
     except OSError as err:
         raise SchedulerError(
-            f"scheduler tcp://{host}:{port}: nothing listens there ({err.strerror or err}); "
-            "start one with `dask scheduler` and workers with `dask worker tcp://HOST:PORT`"
+            f"scheduler {scheme}://{host}:{port}: nothing listens there ({err.strerror or err}); "
+            "start one with `dask scheduler` and workers with `dask worker` (README "
+            "'On a cluster')"
         ) from None
 
 
+def _warn(message: str) -> None:
+    print(f"jaxdrift: warning: {message}", file=sys.stderr)
+
+
 def make_executor(scheduler: str | None, workers: int | None = None, retries: int = 2,
-                  cache_dir: str | None = None):  # fmt: skip
-    """The executor a scheduler string names (``workers`` sizes ``processes``)."""
+                  cache_dir: str | None = None, tls: TLSFiles | None = None,
+                  warn=_warn):  # fmt: skip
+    """The executor a scheduler string names (``workers`` sizes ``processes``).
+
+    ``tls`` is used by a ``tls://`` scheduler (and refused with a ``tcp://`` one, where it
+    would protect nothing); ``cache_dir`` is created 0700 if missing and refused if other
+    users could write it. A ``tcp://`` scheduler that is not on this host gets a warning.
+    """
     kind, value = parse_scheduler(scheduler)
+    if cache_dir:
+        try:
+            secure_cache_dir(cache_dir)
+        except CacheDirError as err:
+            raise SchedulerError(str(err)) from None
     if kind == "serial":
         return SerialExecutor(retries, cache_dir)
     if kind == "processes":
         return ProcessExecutor(workers or _cores(), retries, cache_dir)
     if kind == "local":
         return DaskExecutor(None, value, retries, cache_dir)
-    check_listening(*value)
-    return DaskExecutor(f"tcp://{value[0]}:{value[1]}", None, retries, cache_dir)
+    host = f"[{value[0]}]" if ":" in value[0] else value[0]  # an IPv6 address keeps its []
+    address = f"{kind}://{host}:{value[1]}"
+    if kind == "tcp":
+        if tls and any(tls):
+            raise SchedulerError(
+                f"TLS files were given but scheduler {address} is plain TCP; use "
+                f"tls://{host}:{value[1]} (a scheduler started with --tls-ca-file etc.)"
+            )
+        if not is_loopback(value[0]):
+            warn(
+                f"scheduler {address} is unauthenticated: anyone who can reach it runs code "
+                "on every worker; use it only among trusted hosts, or use tls://"
+            )
+        security = None
+    else:
+        security = check_tls_files(tls, address).security()
+    check_listening(*value, scheme=kind)
+    return DaskExecutor(address, None, retries, cache_dir, security=security)
 
 
 def _cores() -> int:
@@ -234,14 +322,15 @@ class DaskExecutor:
     The scheduler reruns a task whose worker died (up to its ``allowed-failures``, set to
     ``retries`` for a cluster started here); a task that raises is retried ``retries``
     times. Each task carries a unique key, so no chunk is ever computed twice at once.
+    ``security`` (a ``distributed.Security``) is how the client reaches a ``tls://`` address.
     """
 
     name = "dask"
 
     def __init__(self, address: str | None, n_workers: int | None, retries: int = 2,
-                 cache_dir: str | None = None):  # fmt: skip
+                 cache_dir: str | None = None, security=None):  # fmt: skip
         self.address, self.n_workers = address, n_workers
-        self.retries, self.cache_dir = retries, cache_dir
+        self.retries, self.cache_dir, self.security = retries, cache_dir, security
 
     @contextmanager
     def _client(self):
@@ -249,7 +338,7 @@ class DaskExecutor:
         from dask.distributed import Client, LocalCluster
 
         if self.address:
-            with Client(self.address, timeout="10s") as client:
+            with Client(self.address, timeout="10s", security=self.security) as client:
                 yield client
             return
         config = {**WORKER_CONFIG, "distributed.scheduler.allowed-failures": self.retries}

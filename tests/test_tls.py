@@ -1,0 +1,258 @@
+"""A study over a TLS Dask scheduler: certificates made here, a loopback cluster that requires
+them, the serial bits from it, clients without a cluster certificate refused, and nothing
+secret in what the study writes."""
+
+import datetime
+import ipaddress
+import socket
+import ssl
+import textwrap
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxdrift.sweep.executors import (
+    WORKER_CONFIG,
+    SchedulerError,
+    SerialExecutor,
+    TLSFiles,
+    make_executor,
+)
+
+SECRET = "jaxdrift-test-secret-7f3a9c"  # an environment variable no result may carry
+
+
+def make_certificates(folder: Path, name: str) -> TLSFiles:
+    """A CA of its own and one certificate it signed for 127.0.0.1 (PEM files in ``folder``)."""
+    pytest.importorskip("cryptography")
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    now = datetime.datetime.now(datetime.UTC)
+
+    def sign(subject, issuer, public_key, signer, ca: bool):
+        builder = (
+            x509.CertificateBuilder()
+            .subject_name(subject)
+            .issuer_name(issuer)
+            .public_key(public_key)
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now - datetime.timedelta(minutes=5))
+            .not_valid_after(now + datetime.timedelta(hours=1))
+            .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True)
+        )
+        if not ca:
+            loopback = x509.IPAddress(ipaddress.ip_address("127.0.0.1"))
+            builder = builder.add_extension(x509.SubjectAlternativeName([loopback]), False)
+        return builder.sign(signer, hashes.SHA256())
+
+    ca_key, key = ec.generate_private_key(ec.SECP256R1()), ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, f"{name} CA")])
+    ca = sign(ca_name, ca_name, ca_key.public_key(), ca_key, ca=True)
+    subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)])
+    cert = sign(subject, ca_name, key.public_key(), ca_key, ca=False)
+    files = TLSFiles(*(str(folder / f"{name}-{part}.pem") for part in ("ca", "cert", "key")))
+    Path(files.ca_file).write_bytes(ca.public_bytes(serialization.Encoding.PEM))
+    Path(files.cert).write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    Path(files.key).write_bytes(
+        key.private_bytes(
+            serialization.Encoding.PEM,
+            serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption(),
+        )
+    )
+    Path(files.key).chmod(0o600)
+    return files
+
+
+def cluster_security(files: TLSFiles):
+    """What the scheduler and workers of the test cluster use: one certificate for all."""
+    from distributed import Security
+
+    return Security(tls_ca_file=files.ca_file, tls_scheduler_cert=files.cert,
+                    tls_scheduler_key=files.key, tls_worker_cert=files.cert,
+                    tls_worker_key=files.key, tls_client_cert=files.cert,
+                    tls_client_key=files.key, require_encryption=True)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def tls_cluster(tmp_path_factory):
+    """A loopback Dask cluster that accepts only TLS clients with a certificate of its CA."""
+    distributed = pytest.importorskip("distributed")
+    import dask
+
+    from jaxdrift.sweep.worker import worker_env
+
+    root = tmp_path_factory.mktemp("tls")
+    certs = root / "certs"
+    certs.mkdir(mode=0o700)
+    files = make_certificates(certs, "cluster")
+    intruder = make_certificates(certs, "intruder")
+    # The session's shared cache (see test_executors): a worker loads what others compiled.
+    cache = str(tmp_path_factory.getbasetemp() / "xla_cache")
+    env = {**worker_env(cache), "JAXDRIFT_TEST_SECRET": SECRET}
+    with dask.config.set(WORKER_CONFIG), distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, protocol="tls", host="127.0.0.1",
+        dashboard_address=None, security=cluster_security(files), env=env,
+    ) as cluster:  # fmt: skip
+        assert cluster.scheduler_address.startswith("tls://127.0.0.1:")
+        yield {"address": cluster.scheduler_address, "files": files, "intruder": intruder,
+               "certs": certs, "cache": cache, "root": root}  # fmt: skip
+
+
+def _spec(root: Path, name: str):
+    from jaxdrift.sweep.spec import load_spec
+
+    path = root / "duo.toml"
+    path.write_text(textwrap.dedent("""
+        name = "duo"
+        kind = "sweep"
+        track = "stadium"
+        laps = 3
+        chunk_size = 1
+        [sweep]
+        mu = [0.7, 1.1]
+    """))  # fmt: skip
+    spec = load_spec(path)
+    spec.output = root / name
+    return spec
+
+
+def test_a_study_over_tls_gives_the_serial_bits_and_records_no_secret(tls_cluster, monkeypatch):
+    from jaxdrift.sweep.study import run_study
+
+    root = tls_cluster["root"]
+    monkeypatch.setenv("JAXDRIFT_TEST_SECRET", SECRET)
+    executor = make_executor(tls_cluster["address"], retries=1, cache_dir=tls_cluster["cache"],
+                             tls=tls_cluster["files"])  # fmt: skip
+    assert executor.address.startswith("tls://")
+    log: list[str] = []
+    spec = _spec(root, "tls")
+    out: dict = {}
+
+    def over_tls():
+        try:
+            out["ds"] = run_study(spec, log=log.append, executor=executor)
+        except BaseException as err:  # noqa: BLE001  (re-raised in the test thread)
+            out["error"] = err
+
+    # The worker compiles the engine while this process compiles the serial reference: the
+    # two compilations are most of the test's time, and there are two cores.
+    thread = threading.Thread(target=over_tls, daemon=True)
+    thread.start()
+    reference = run_study(_spec(root, "serial"), log=lambda m: None, executor=SerialExecutor())
+    thread.join(120)
+    assert not thread.is_alive(), "the study over TLS did not finish"
+    if "error" in out:
+        raise out["error"]
+    ds = out["ds"]
+    assert any("dask: 1 workers at tls://127.0.0.1" in line for line in log), log
+    assert set(ds.data_vars) == set(reference.data_vars)
+    for name in ds.data_vars:
+        assert ds[name].equals(reference[name]), f"{name} differs"
+    assert np.array_equal(ds.mu.values, reference.mu.values)
+
+    # What the study wrote names hosts and pids, never the TLS files, their contents, or the
+    # environment the client and its workers ran with.
+    out = Path(spec.output)
+    written = [out / "results.nc", out / "spec.json", out / "failed.json",
+               *sorted((out / "chunks").glob("*.nc"))]  # fmt: skip
+    pem = [Path(p).read_bytes() for p in tls_cluster["files"]]
+    forbidden = [SECRET.encode(), str(tls_cluster["certs"]).encode(), b"-----BEGIN",
+                 *(line for text in pem for line in text.splitlines()[1:-1])]  # fmt: skip
+    for path in written:
+        data = path.read_bytes()
+        for needle in forbidden:
+            assert needle not in data, f"{path.name} holds {needle[:40]!r}"
+    assert socket.gethostname() in ds.attrs["chunk_runs"]  # host names are fine, and there
+
+
+def test_a_client_without_a_cluster_certificate_is_refused(tls_cluster):
+    from distributed import Client
+    from distributed.comm.core import CommClosedError
+
+    address = tls_cluster["address"]
+    files, intruder = tls_cluster["files"], tls_cluster["intruder"]
+    # The CA certificate is no secret; a certificate of another CA must not get in with it.
+    stranger = TLSFiles(files.ca_file, intruder.cert, intruder.key).security()
+    with pytest.raises(CommClosedError):
+        with Client(address, timeout="5s", security=stranger):
+            pass
+    # Nor a TLS client with no certificate at all (the server asks for one and aborts) ...
+    host, port = address.removeprefix("tls://").split(":")
+    context = ssl.create_default_context(cafile=files.ca_file)
+    context.check_hostname = False
+    with socket.create_connection((host, int(port)), timeout=5) as raw:
+        # The refusal arrives as an alert or as the connection cut, in the handshake (TLS
+        # 1.2) or at the first read (1.3); a server that let us in would wait for a frame
+        # and the read would time out instead.
+        with pytest.raises((ssl.SSLError, ConnectionResetError)):
+            with context.wrap_socket(raw) as tls:
+                tls.sendall(b"\0" * 8)
+                tls.recv(1)
+    # ... nor a plain TCP client.
+    with pytest.raises(OSError):
+        with Client(address.replace("tls://", "tcp://"), timeout="5s"):
+            pass
+    # The cluster's own certificate still gets in (so the refusals above were the server's).
+    with Client(address, timeout="5s", security=files.security()) as client:
+        assert client.submit(sum, [1, 2]).result() == 3
+
+
+def test_a_tls_scheduler_needs_readable_certificate_files(tmp_path):
+    with pytest.raises(SchedulerError, match="needs --tls-ca-file and --tls-cert"):
+        make_executor("tls://127.0.0.1:8786")
+    ca = tmp_path / "ca.pem"
+    ca.write_text("x")
+    with pytest.raises(SchedulerError, match="needs --tls-cert"):
+        make_executor("tls://127.0.0.1:8786", tls=TLSFiles(str(ca)))
+    missing = str(tmp_path / "nope.pem")
+    with pytest.raises(SchedulerError, match=f"--tls-cert {missing}: no such file"):
+        make_executor("tls://127.0.0.1:8786", tls=TLSFiles(str(ca), missing))
+
+
+def test_tls_files_with_a_tcp_scheduler_are_refused():
+    with pytest.raises(SchedulerError, match="use tls://127.0.0.1:8786"):
+        make_executor("tcp://127.0.0.1:8786", tls=TLSFiles("ca.pem", "cert.pem"))
+
+
+def test_a_tcp_scheduler_off_this_host_prints_one_warning(monkeypatch, capsys):
+    from jaxdrift.sweep import executors
+
+    reached = []
+    monkeypatch.setattr(executors, "check_listening", lambda *a, **k: reached.append(a))
+    make_executor("tcp://10.1.2.3:8786")
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "warning: scheduler tcp://10.1.2.3:8786 is unauth" in err
+    for address in ("tcp://127.0.0.1:8786", "tcp://localhost:8786", "tcp://[::1]:8786"):
+        make_executor(address)
+    assert capsys.readouterr().err == ""
+    assert len(reached) == 4
+    assert make_executor("tcp://[::1]:8786").address == "tcp://[::1]:8786"
+
+
+def test_spec_tls_keys_are_execution_keys_relative_to_the_spec(tmp_path):
+    from jaxdrift.sweep.spec import SpecError, parse_spec
+
+    base = {"name": "s", "kind": "sweep", "sweep": {"mu": [0.8]}, "scheduler": "tls://h:8786"}
+    spec = parse_spec({**base, "tls_ca_file": "certs/ca.pem", "tls_cert": "/abs/c.pem"},
+                      base_dir=tmp_path)  # fmt: skip
+    assert spec.tls_ca_file == str(tmp_path / "certs" / "ca.pem")
+    assert spec.tls_cert == "/abs/c.pem" and spec.tls_key is None
+    plain = parse_spec(base, base_dir=tmp_path)
+    assert spec.to_dict() == plain.to_dict()  # where it runs is not what it computes
+    with pytest.raises(SpecError, match="tls_key = 3"):
+        parse_spec({**base, "tls_key": 3})
+
+
+def test_study_command_takes_the_tls_flags():
+    from jaxdrift.cli import build_parser
+
+    args = build_parser().parse_args(["study", "s.toml", "--scheduler", "tls://h:8786",
+                                      "--tls-ca-file", "ca.pem", "--tls-cert", "c.pem",
+                                      "--tls-key", "k.pem"])  # fmt: skip
+    assert (args.tls_ca_file, args.tls_cert, args.tls_key) == ("ca.pem", "c.pem", "k.pem")
