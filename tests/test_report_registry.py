@@ -1,0 +1,172 @@
+"""The report registry, the package layering and the single definition of the nominal
+thresholds; the main run's report from a hand-built run."""
+
+import ast
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import xarray as xr  # noqa: E402
+
+from jaxdrift import report  # noqa: E402
+from jaxdrift.analysis.explorer import NOMINAL, SweepExplorer  # noqa: E402
+from jaxdrift.analysis.relabel import THRESHOLDS, nominal_thresholds  # noqa: E402
+from jaxdrift.analysis.study_view import StudyView  # noqa: E402
+from jaxdrift.sim.detector import DetectorParams  # noqa: E402
+from jaxdrift.sweep import spec as spec_module  # noqa: E402
+from jaxdrift.sweep import store  # noqa: E402
+
+PACKAGE = Path(report.__file__).resolve().parents[1]
+
+
+def test_spec_kinds_are_the_registry():
+    assert set(spec_module.KINDS) == set(report.KINDS)
+    for kind in report.KINDS:
+        spec_module.parse_spec({"name": kind, "kind": kind, "sweep": {"mu": [0.6]}})
+
+
+def test_unknown_kind_is_refused():
+    class Spec:
+        kind, output = "no_such_kind", "unused"
+
+    with pytest.raises(ValueError, match="no_such_kind"):
+        report.write_report(Spec(), None)
+
+
+def _imports(path: Path) -> set[str]:
+    """Every module a file imports, function-level imports included; ``from a import b``
+    counts as both ``a`` and ``a.b`` (``b`` may be a module)."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module)
+            out |= {f"{node.module}.{alias.name}" for alias in node.names}
+    return out
+
+
+def _violations(layer: str, forbidden: tuple[str, ...], exempt=()) -> list[str]:
+    bad = []
+    for path in sorted((PACKAGE / layer).rglob("*.py")):
+        if path.name in exempt:
+            continue
+        for name in _imports(path):
+            if any(name == f or name.startswith(f + ".") for f in forbidden):
+                bad.append(f"{path.relative_to(PACKAGE)} imports {name}")
+    return bad
+
+
+def test_import_checker_sees_function_level_imports(tmp_path):
+    f = tmp_path / "m.py"
+    f.write_text("def g():\n    from jaxdrift.sweep import store\n    import jaxdrift.report\n")
+    assert {"jaxdrift.sweep.store", "jaxdrift.report"} <= _imports(f)
+
+
+def test_lower_layers_do_not_import_higher_ones():
+    upper = ("jaxdrift.plotting", "jaxdrift.report", "jaxdrift.notebook_data")
+    # main_job.py ran and reported the main case from inside sim; it is being replaced by
+    # a job above sim, so it alone is exempt while it exists.
+    bad = _violations("sim", upper + ("jaxdrift.sweep.store", "jaxdrift.analysis"),
+                      exempt=("main_job.py",))  # fmt: skip
+    bad += _violations("analysis", upper + ("jaxdrift.sweep.study", "jaxdrift.sweep.run"))
+    bad += _violations("plotting", ("jaxdrift.report", "jaxdrift.notebook_data", "jaxdrift.sweep"))
+    assert not bad, "\n".join(bad)
+
+
+def test_nominal_thresholds_are_the_detector_defaults():
+    p = DetectorParams()
+    expected = {"beta_th_deg": math.degrees(float(p.beta_th_rad)), "r_th": float(p.r_th),
+                "rho_th": float(p.rho_th), "t_d": float(p.t_d)}  # fmt: skip
+    assert nominal_thresholds() == expected == NOMINAL
+    assert tuple(NOMINAL) == THRESHOLDS
+    assert nominal_thresholds({"rho_th": 0.9}) == expected | {"rho_th": 0.9}
+    assert nominal_thresholds() is not nominal_thresholds()  # callers may update their copy
+
+
+def _threshold_literals(path: Path) -> list[int]:
+    """Lines of dict literals that give a drift threshold a number."""
+    lines = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Dict):
+            for k, v in zip(node.keys, node.values, strict=True):
+                named = isinstance(k, ast.Constant) and k.value in THRESHOLDS
+                if named and isinstance(v, ast.Constant) and isinstance(v.value, float):
+                    lines.add(node.lineno)
+    return sorted(lines)
+
+
+def test_nominal_thresholds_are_written_down_once():
+    # The DetectorParams field defaults are the only definition; a nominal table anywhere
+    # else in the package (as report and explorer each had) would drift from them.
+    assert dataclasses.fields(DetectorParams)[2].default == 0.82  # the checker's premise
+    found = {str(p.relative_to(PACKAGE)): _threshold_literals(p)
+             for p in PACKAGE.rglob("*.py")}  # fmt: skip
+    assert not {p: n for p, n in found.items() if n}
+
+
+def test_explorer_is_the_report_view(tmp_path):
+    from test_report import make_run, spec_for, stack
+
+    ds = stack([make_run(drift={4: 6, 5: 8}), make_run(), make_run(drift={5: 3})], "mu",
+               [0.6, 0.8, 1.0])  # fmt: skip
+    view = StudyView(ds, spec_for("friction_sweep", tmp_path, {"mu": [0.6, 0.8, 1.0]}))
+    ex = SweepExplorer(ds)
+    assert isinstance(ex, StudyView) and ex.dims == view.dims == ["mu"]
+    np.testing.assert_array_equal(ex.relabel(**NOMINAL), view.first)
+    np.testing.assert_array_equal(view.relabel(**NOMINAL), view.first)
+    labels = ex.labels(**NOMINAL)
+    np.testing.assert_array_equal(labels.events, view.events)
+    c = ex.criterion(labels)
+    np.testing.assert_allclose(c["beta_ratio"], view.final_beta / NOMINAL["beta_th_deg"])
+
+
+@pytest.fixture
+def run_ds():
+    """``test_report``'s hand-built run with the per-sample controls and per-lap fields of a
+    ``run_to_dataset`` run that the lap table and the run figures read."""
+    from test_report import TRACK, make_run
+
+    ds = make_run(drift={4: 6, 5: 8}, rejected=(2,))
+    steps = np.arange(ds.sizes["step"]) * ds.attrs["Ts"]
+    zeros = xr.zeros_like(ds["v"])
+    ds = ds.assign(
+        time=xr.where(ds["valid"], xr.DataArray(steps, dims="step"), np.nan),
+        delta=zeros + 0.1, a_cmd=zeros + 0.5, a_x=zeros + 0.4,
+        sustained_drift=ds["valid"] & (ds["beta"] > 0.2),
+        reject_reason=("lap", np.where(ds["accepted"].values, "", "left the track")),
+        first_drift_lap=((), np.int64(4)),
+    )  # fmt: skip
+    ds["event"] = ds["event"].where(ds["lap"] < 4, "D").where(ds["accepted"], "X")
+    ds.attrs["delta_max"] = 0.4
+    return ds, TRACK
+
+
+def test_run_report_writes_the_lap_table_and_three_figures(run_ds, tmp_path, monkeypatch):
+    from jaxdrift.sim.metrics import lap_table
+
+    ds, track = run_ds
+    save = store.save_figure
+    monkeypatch.setattr(store, "save_figure", lambda fig, stem: save(fig, stem, dpi=40))
+    ds.attrs.update(wall_time_s=12.34, failed="lap 3 exceeded 900 steps",
+                    timings=json.dumps({"prepare": 2.0, "solve": 3.0, "plant": 4.5,
+                                        "steps": 1000.0}))  # fmt: skip
+    paths = report.write_run_report(ds, track, tmp_path / "main")
+    assert sorted(p.name for p in paths) == sorted(
+        ["laps.md"] + [f"{n}.{e}" for n in ("fig5_overview", "fig6_state_control",
+                                            "fig3b_phase_plane") for e in ("png", "pdf")]
+    )  # fmt: skip
+    text = (tmp_path / "main" / "laps.md").read_text()
+    assert text == (lap_table(ds) + "\n\nwall 12.3 s; per MPC step: prepare (linearise + "
+                    "assemble) 2.00 ms, solve 3.00 ms; plant (all steps) 4.5 s\n\nrun "
+                    "stopped: lap 3 exceeded 900 steps\n")  # fmt: skip
+    del ds.attrs["failed"]
+    del ds.attrs["wall_time_s"]
+    assert report.main_case.run_summary(ds) == lap_table(ds)
