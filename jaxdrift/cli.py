@@ -129,10 +129,13 @@ def _cmd_study(args) -> int:
             spec.scheduler = args.scheduler
         if args.workers is not None:
             spec.workers = args.workers
-        from jaxdrift.sweep.executors import make_executor
+        from jaxdrift.sweep.executors import TLSFiles, make_executor
         from jaxdrift.sweep.worker import default_cache_dir
 
-        executor = make_executor(spec.scheduler, spec.workers, spec.retries, default_cache_dir())
+        tls = TLSFiles(args.tls_ca_file or spec.tls_ca_file, args.tls_cert or spec.tls_cert,
+                       args.tls_key or spec.tls_key)  # fmt: skip
+        executor = make_executor(spec.scheduler, spec.workers, spec.retries, default_cache_dir(),
+                                 tls=tls)  # fmt: skip
     except (SpecError, SchedulerError) as err:
         print(f"jaxdrift study: {err}", file=sys.stderr)
         return 2
@@ -201,9 +204,13 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument(
         "--scheduler",
         default="",
-        help="serial | processes (default) | local[:N] (Dask LocalCluster) | tcp://HOST:PORT",
+        help="serial | processes (default) | local[:N] (Dask LocalCluster) | tls://HOST:PORT "
+        "(a Dask scheduler over TLS) | tcp://HOST:PORT (trusted networks only)",
     )
     st.add_argument("--workers", type=int, default=None, help="local worker processes")
+    st.add_argument("--tls-ca-file", default="", help="tls:// scheduler: the cluster's CA (PEM)")
+    st.add_argument("--tls-cert", default="", help="tls:// scheduler: this client's certificate")
+    st.add_argument("--tls-key", default="", help="tls:// scheduler: its key (if not in the cert)")
     st.set_defaults(func=_cmd_study)
     fig = sub.add_parser("figure", help="write a stand-alone figure")
     fig.add_argument("name", choices=["tire"], help="tire: paper Fig. 3(a)")

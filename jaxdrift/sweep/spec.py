@@ -16,8 +16,9 @@ relabelling grid), laps, backend and output folder::
     [detector]                       # nominal thresholds
     [thresholds]                     # relabelling grid (lists or ranges)
 
-Execution keys (``scheduler``, ``workers``, ``retries``) say where and how a study runs and
-are not part of its identity: a study started serial may be resumed on a Dask cluster.
+Execution keys (``scheduler``, ``workers``, ``retries``, and ``tls_ca_file``, ``tls_cert``,
+``tls_key`` for a ``tls://`` scheduler) say where and how a study runs and are not part of
+its identity: a study started serial may be resumed on a Dask cluster.
 
 Unknown keys, wrong types and out-of-range values raise :class:`SpecError` naming the key.
 """
@@ -39,7 +40,7 @@ from jaxdrift.track import NAMED_TRACKS
 KINDS = ("friction_sweep", "method_ablation", "detector_sensitivity", "mu_grid", "reachability",
          "sweep")  # fmt: skip
 _TOP = {"name", "kind", "track", "laps", "backend", "output", "workers", "chunk_size",
-        "scheduler", "retries",
+        "scheduler", "retries", "tls_ca_file", "tls_cert", "tls_key",
         "sweep", "vehicle", "controller", "detector", "thresholds", "reachability"}  # fmt: skip
 _VEHICLE = tuple(f.name for f in fields(VehicleParams))
 _CONTROLLER = tuple(f.name for f in fields(ControllerParams) if not f.metadata.get("static"))
@@ -72,6 +73,9 @@ class StudySpec:
     scheduler: str | None = None  # see jaxdrift.sweep.executors.parse_scheduler
     workers: int | None = None  # local processes (default: one per core)
     retries: int = 2  # further tries of a chunk whose worker died or that raised
+    tls_ca_file: str | None = None  # a tls:// scheduler's CA, this client's cert and key
+    tls_cert: str | None = None
+    tls_key: str | None = None
     source: str = ""
 
     @property
@@ -169,6 +173,14 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
             parse_scheduler(scheduler)
         except SchedulerError as err:
             raise SpecError(str(err)) from None
+    tls = {}
+    for key in ("tls_ca_file", "tls_cert", "tls_key"):
+        path = data.get(key)
+        if path is not None and (not isinstance(path, str) or not path):
+            raise SpecError(f"{key} = {path!r}; expected a file path (relative to the spec)")
+        if path and base_dir is not None and not Path(path).is_absolute():
+            path = str((base_dir / path).resolve())
+        tls[key] = path
     chunk = data.get("chunk_size")
     if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
         raise SpecError(f"chunk_size = {chunk!r}; allowed: integer >= 1")
@@ -220,7 +232,7 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         detector={k: _numbers(k, _values(k, v))[0] for k, v in detector.items()},
         thresholds={k: _numbers(k, _values(k, v)) for k, v in thresholds.items()},
         reachability=reach, workers=workers, chunk_size=chunk, scheduler=scheduler,
-        retries=retries,
+        retries=retries, **tls,
     )  # fmt: skip
 
 
