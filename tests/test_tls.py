@@ -18,6 +18,7 @@ from jaxdrift.sweep.executors import (
     SchedulerError,
     SerialExecutor,
     TLSFiles,
+    check_listening,
     make_executor,
 )
 
@@ -201,6 +202,19 @@ def test_a_client_without_a_cluster_certificate_is_refused(tls_cluster):
     # The cluster's own certificate still gets in (so the refusals above were the server's).
     with Client(address, timeout="5s", security=files.security()) as client:
         assert client.submit(sum, [1, 2]).result() == 3
+
+
+def test_a_scheduler_of_another_ca_is_named_before_the_study_starts(tls_cluster):
+    intruder = tls_cluster["intruder"]
+    with pytest.raises(SchedulerError, match="TLS handshake failed .*CERTIFICATE_VERIFY_FAILED"):
+        make_executor(tls_cluster["address"], tls=intruder)
+    with socket.socket() as s:  # a plain TCP listener is no TLS scheduler either
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(SchedulerError, match="TLS handshake failed"):
+            check_listening("127.0.0.1", port, timeout_s=1.0, scheme="tls",
+                            ssl_context=ssl.create_default_context())  # fmt: skip
 
 
 def test_a_tls_scheduler_needs_readable_certificate_files(tmp_path):

@@ -129,17 +129,32 @@ def check_tls_files(tls: TLSFiles | None, address: str) -> TLSFiles:
     return tls
 
 
-def check_listening(host: str, port: int, timeout_s: float = 3.0, scheme: str = "tcp") -> None:
-    """Raise :class:`SchedulerError` unless something accepts TCP connections there."""
+def check_listening(host: str, port: int, timeout_s: float = 3.0, scheme: str = "tcp",
+                    ssl_context=None) -> None:  # fmt: skip
+    """Raise :class:`SchedulerError` unless something accepts connections there (and, with
+    ``ssl_context``, completes a TLS handshake with it)."""
     try:
-        with socket.create_connection((host, port), timeout=timeout_s):
-            return
+        sock = socket.create_connection((host, port), timeout=timeout_s)
     except OSError as err:
         raise SchedulerError(
             f"scheduler {scheme}://{host}:{port}: nothing listens there ({err.strerror or err}); "
             "start one with `dask scheduler` and workers with `dask worker` (README "
             "'On a cluster')"
         ) from None
+    with sock:
+        if ssl_context is None:
+            return
+        # A full handshake: a wrong CA is named here rather than as a Dask connect timeout,
+        # and the scheduler does not log a failed handshake for every study started.
+        try:
+            with ssl_context.wrap_socket(sock, server_hostname=host):
+                return
+        except OSError as err:  # ssl.SSLError is one
+            raise SchedulerError(
+                f"scheduler {scheme}://{host}:{port}: TLS handshake failed "
+                f"({getattr(err, 'reason', None) or err}); is it a TLS scheduler, and are "
+                "--tls-ca-file, --tls-cert and --tls-key those of its cluster?"
+            ) from None
 
 
 def _warn(message: str) -> None:
@@ -180,10 +195,11 @@ def make_executor(scheduler: str | None, workers: int | None = None, retries: in
                 f"scheduler {address} is unauthenticated: anyone who can reach it runs code "
                 "on every worker; use it only among trusted hosts, or use tls://"
             )
-        security = None
+        security = context = None
     else:
         security = check_tls_files(tls, address).security()
-    check_listening(*value, scheme=kind)
+        context = security.get_connection_args("client")["ssl_context"]
+    check_listening(*value, scheme=kind, ssl_context=context)
     return DaskExecutor(address, None, retries, cache_dir, security=security)
 
 
