@@ -38,7 +38,7 @@ ROOT = project_root()
 RUN_MAIN_CASE = False  # True: run mu = 0.6, 12 laps on paper80 (about 70 s; writes results/main)
 
 if RUN_MAIN_CASE:
-    from jaxdrift.sim.main_job import run_and_report
+    from jaxdrift.jobs import run_and_report
 
     track = jaxdrift.paper80()
     out = run_and_report(jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), track,

@@ -5,6 +5,7 @@ planted drift-set runs, so every expected value follows from numpy on the same a
 """
 
 import math
+from types import SimpleNamespace
 
 import jax
 import matplotlib
@@ -13,8 +14,9 @@ import pytest
 
 import jaxdrift
 from jaxdrift.sim.detector import DetectorParams
-from jaxdrift.sim.laps import RunResult
 from jaxdrift.sim.metrics import lap_table, lap_table_rows, run_to_dataset
+from jaxdrift.sim.results import hand_run
+from jaxdrift.sim.rules import R_MARGIN
 from jaxdrift.vehicle.plant import axle_forces
 
 matplotlib.use("Agg")
@@ -61,7 +63,7 @@ def _synthetic_run(track):
     status[starts[1] + np.array([3, 4, 5, 70, 71])] = (1, 3, 3, 2, 4)
     status[starts[2] + np.array([10, 11])] = 2
     mode = np.where(status >= 0, 1, 0).astype(np.int64)
-    return RunResult(
+    raw = dict(
         X=X,
         U=U,
         s_unwrapped=s_unw,
@@ -72,11 +74,14 @@ def _synthetic_run(track):
         lap_end=ends,
         lap_time=np.array([10.1, 12.05, 9.0]),
         accepted=np.array([False, True, True]),
-        reject_reason=["track margin -0.050 m", "", ""],
+        reject=np.array([R_MARGIN, 0, 0]),
         eta=np.array([np.nan, 0.0, 0.2]),
-        method="be_lmpc",
-        timings={"solve": 1.5, "steps": 420},
-        failed="",
+    )
+    # the raw arrays for the expected values, and the run as the driver would hand it over
+    return SimpleNamespace(
+        **raw,
+        reject_reason=["track margin -0.050 m", "", ""],
+        batch=hand_run(**raw, timings={"solve": 1.5, "steps": 420}),
     )
 
 
@@ -84,7 +89,7 @@ def _synthetic_run(track):
 def setup():
     vp, cp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), jaxdrift.paper80()
     run = _synthetic_run(track)
-    ds = run_to_dataset(run, vp, cp, track, config={"study": "unit"})
+    ds = run_to_dataset(run.batch, vp, cp, track, config={"study": "unit"})
     return vp, cp, track, run, ds
 
 
@@ -197,7 +202,7 @@ def test_events_and_first_drift_lap(setup):
 def test_first_drift_lap_none():
     vp, cp, track = jaxdrift.VehicleParams(), jaxdrift.ControllerParams(), jaxdrift.paper80()
     strict = DetectorParams(beta_th_rad=math.radians(40.0))
-    ds = run_to_dataset(_synthetic_run(track), vp, cp, track, strict)
+    ds = run_to_dataset(_synthetic_run(track).batch, vp, cp, track, strict)
     assert int(ds["first_drift_lap"]) == -1
     assert [str(e) for e in ds["event"].values] == ["X", "G", "G"]
     assert not ds["in_drift_set"].values.any()
@@ -216,7 +221,7 @@ def test_attrs(setup):
     assert cfg["detector"]["rho_th"] == pytest.approx(0.82)
     assert cfg["run"] == {"study": "unit"}
     versions = json.loads(ds.attrs["versions"])
-    assert set(versions) == {"jaxdrift", "jax", "numpy", "xarray", "clarabel", "qpsolvers"}
+    assert set(versions) == {"jaxdrift", "jax", "numpy", "xarray", "clarabel", "qpsolvers", "daqp"}
 
 
 def test_netcdf_round_trip(setup, tmp_path):

@@ -44,7 +44,7 @@ def data(tmp_path_factory):
     base = tmp_path_factory.mktemp("notebook_data")
     study = quick_study(base / "quick_study")
     vp, cp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), jaxdrift.paper80()
-    run = save_dataset(run_to_dataset(_synthetic_run(track), vp, cp, track), base / "run.nc")
+    run = save_dataset(run_to_dataset(_synthetic_run(track).batch, vp, cp, track), base / "run.nc")
     return {"study": study, "run": run}
 
 

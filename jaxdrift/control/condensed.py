@@ -13,23 +13,22 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdrift.control.lmpc import track_rows
+from jaxdrift.control.lmpc import linearize_plan, track_rows
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.qp.condense import CondensedQP, rollout_map
 from jaxdrift.qp.layout import BOUNDED_STATES, NU, NX, layout
 from jaxdrift.track.geometry import Track
-from jaxdrift.vehicle.integrate import linearize
 
 
 def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
                        vp: VehicleParams, cp: ControllerParams,
-                       track: Track) -> CondensedQP:  # fmt: skip
+                       track: Track, stage_mu=None) -> CondensedQP:  # fmt: skip
     """Arguments as :func:`~jaxdrift.control.lmpc.build_qp`; returns a :class:`CondensedQP`."""
     lay = layout(cp)
     N, M = lay.N, lay.M
     nu, m = NU * N, 3 * N + M + NX
     ie, il, ieN = nu, nu + N, nu + N + M  # blocks after the nu inputs
-    A_k, B_k, c_k = linearize(Xbar[:-1], Ubar, vp, cp.Ts)
+    A_k, B_k, c_k = linearize_plan(Xbar, Ubar, vp, cp.Ts, stage_mu)
     Gx, gx = rollout_map(A_k, B_k, c_k, x_t)
     G3 = Gx.reshape(N + 1, NX, nu)
     g3 = gx.reshape(N + 1, NX)

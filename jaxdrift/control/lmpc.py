@@ -16,13 +16,14 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.qp.layout import NU, NX, layout
 from jaxdrift.track.geometry import Track
-from jaxdrift.vehicle.integrate import linearize, plant_step
+from jaxdrift.vehicle.integrate import linearize, linearize_point, plant_step
 
 
 class QPArrays(NamedTuple):
@@ -55,8 +56,19 @@ def track_rows(Xbar, s_t, track: Track, Ts):
     return normals, jnp.sum(normals * centres, axis=-1), s
 
 
+def linearize_plan(Xbar, Ubar, vp: VehicleParams, Ts, stage_mu=None):
+    """Affine models ``(A (N,6,6), B (N,6,2), c (N,6))`` along a plan ``Xbar (N+1, 6)``,
+    ``Ubar (N, 2)``, with ``vp.mu`` or, given ``stage_mu (N,)``, that friction per stage
+    (a model that knows the track's friction map)."""
+    if stage_mu is None:
+        return linearize(Xbar[:-1], Ubar, vp, Ts)
+    one = lambda x, u, mu: linearize_point(x, u, eqx.tree_at(lambda p: p.mu, vp, mu), Ts)  # noqa: E731
+    return jax.vmap(one)(Xbar[:-1], Ubar, stage_mu)
+
+
 def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
-             vp: VehicleParams, cp: ControllerParams, track: Track) -> QPArrays:  # fmt: skip
+             vp: VehicleParams, cp: ControllerParams, track: Track,
+             stage_mu=None) -> QPArrays:  # fmt: skip
     """Assemble the BE-LMPC QP around the warm start.
 
     Args:
@@ -64,10 +76,11 @@ def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
       Xbar (N+1, 6), Ubar (N, 2): warm-start trajectory (Xbar[0] = x_t).
       s_t: arc length of x_t on the track (m). beta_bar, r_bar: envelope bounds (rad, rad/s).
       Xs (M, 6), Qt (M,): local safe set and its shifted cost-to-go.
+      stage_mu: ``(N,)`` friction the model assumes at each stage, or None for ``vp.mu``.
     """
     lay = layout(cp)
     N, M, n = lay.N, lay.M, lay.n
-    A_k, B_k, c_k = linearize(Xbar[:-1], Ubar, vp, cp.Ts)
+    A_k, B_k, c_k = linearize_plan(Xbar, Ubar, vp, cp.Ts, stage_mu)
     f64 = jnp.float64
     kk = jnp.arange(N)
 
@@ -154,12 +167,3 @@ def shift_plan(X, U, vp: VehicleParams, cp: ControllerParams, x_t):
     x_term = plant_step(X[-1], U[-1], vp, cp.Ts, cp.n_substeps)
     X_new = jnp.concatenate([x_t[None], X[2:], x_term[None]], axis=0)
     return X_new, U_new
-
-
-def envelope(eta, method_code, cp: ControllerParams):
-    """Envelope bounds ``(beta_bar, r_bar)`` at level ``eta``; method codes:
-    0 = be_lmpc, 1 = grip (beta bound held at beta0), 2 = fixed (eta held at 0)."""
-    eta = jnp.where(method_code == 2, 0.0, eta)
-    beta = cp.beta0 + eta * (cp.beta_max - cp.beta0)
-    beta = jnp.where(method_code == 1, cp.beta0, beta)
-    return beta, cp.r0 + eta * (cp.r_max - cp.r0)

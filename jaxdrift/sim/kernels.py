@@ -1,4 +1,5 @@
-"""Jitted per-step kernels of the lap loop (one instance; the batched engine vmaps them)."""
+"""Per-step kernels of the closed loop (one instance; :mod:`jaxdrift.sim.loop` composes them,
+the driver vmaps them), and follower-run helpers for tests and benchmarks."""
 
 from __future__ import annotations
 
@@ -9,9 +10,10 @@ import jax.numpy as jnp
 from jax import lax
 
 from jaxdrift.control.follower import follower_input
-from jaxdrift.control.lmpc import build_qp, envelope, shift_plan
+from jaxdrift.control.lmpc import build_qp, shift_plan, track_rows
 from jaxdrift.control.safe_set import select_local
 from jaxdrift.params import ControllerParams, VehicleParams
+from jaxdrift.sim.rules import envelope
 from jaxdrift.track.geometry import Track
 from jaxdrift.vehicle.integrate import plant_step
 
@@ -27,14 +29,6 @@ def step_and_project(x, u, s_prev, vp: VehicleParams, cp: ControllerParams, trac
     x_next = plant_step(x, u, vp, cp.Ts, cp.n_substeps)
     s, e_y = track._project_windowed(x_next[0], x_next[1], jnp.mod(s_prev, track.length), 3.0)
     return x_next, wrap_delta(s - s_prev, track.length), e_y
-
-
-advance = jax.jit(step_and_project)
-
-
-@jax.jit
-def follow(x, s, delta_prev, v_ref, vp, cp, track):
-    return follower_input(x, s, delta_prev, v_ref, vp, cp, track)
 
 
 @jax.jit
@@ -65,9 +59,9 @@ def prepare_mpc(x_t, delta_prev, X_plan, U_plan, fresh, s_t, sigma_t, eta, metho
     Returns ``(qp, X_warm, U_warm, sigma_N)``.
     """
     X_w, U_w = warm_start(X_plan, U_plan, fresh, x_t, vp, cp)
-    return _qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code,
-                         lambda sig, psi: select_local(ss_X, ss_sigma, ss_Q, ss_count, sig, psi,
-                                                       cp.n_ss), vp, cp, track)  # fmt: skip
+    return qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code,
+                        lambda sig, psi: select_local(ss_X, ss_sigma, ss_Q, ss_count, sig, psi,
+                                                      cp.n_ss), vp, cp, track)  # fmt: skip
 
 
 def warm_start(X_plan, U_plan, fresh, x_t, vp, cp):
@@ -77,15 +71,26 @@ def warm_start(X_plan, U_plan, fresh, x_t, vp, cp):
     return jnp.where(fresh, X_f, X_s), jnp.where(fresh, U_plan, U_s)
 
 
-def _qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code, select, vp, cp,
-                  track, builder=build_qp):  # fmt: skip
-    """Terminal arc length, local safe set (``select(sigma_N, psi_N)``) and QP data."""
+def qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code, select, vp, cp,
+                 track, builder=build_qp, model_friction: str = "scalar"):  # fmt: skip
+    """Terminal arc length, local safe set (``select(sigma_N, psi_N)``) and QP data.
+
+    ``vp`` is the controller's model. ``model_friction`` (static): ``"scalar"`` predicts
+    with ``vp.mu`` everywhere; ``"map"`` with the track's friction map at each stage's
+    predicted arc length (the warm start's projections), ``vp.mu`` where the map is silent.
+    """
     s_N, _ = track._project_windowed(X_w[-1, 0], X_w[-1, 1],
                                      s_t + jnp.sum(X_w[:-1, 3]) * cp.Ts, 6.0)  # fmt: skip
     sigma_N = sigma_t + jnp.maximum(wrap_delta(s_N - s_t, track.length), 0.0)
     Xs, Qt = select(sigma_N, X_w[-1, 2])
     beta_bar, r_bar = envelope(eta, method_code, cp)
-    qp = builder(x_t, delta_prev, X_w, U_w, s_t, beta_bar, r_bar, Xs, Qt, vp, cp, track)
+    stage_mu = None
+    if model_friction == "map" and track.has_friction_map:
+        _, _, s_pred = track_rows(X_w, s_t, track, cp.Ts)  # s of x_1..x_N
+        s_stage = jnp.concatenate([jnp.reshape(s_t, (1,)), s_pred[:-1]])  # s of x_0..x_{N-1}
+        stage_mu = jax.vmap(track.friction, in_axes=(0, None))(s_stage, vp.mu)
+    qp = builder(x_t, delta_prev, X_w, U_w, s_t, beta_bar, r_bar, Xs, Qt, vp, cp, track,
+                 stage_mu=stage_mu)  # fmt: skip
     return qp, X_w, U_w, sigma_N
 
 

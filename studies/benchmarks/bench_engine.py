@@ -22,7 +22,7 @@ differences and ``scipy.linalg.expm`` ZOH at the 25 points, the dense QP rebuilt
 Python loops (asserted equal to ``build_qp``; track half-planes and safe set are read from
 the recorded QP, so no projection is timed: this favours the baseline), OSQP with default
 settings set up every step, a numpy RK4 plant step; "assemble" includes the warm-start
-shift. single-instance loop: ``run_laps``, Clarabel, mu = 0.9, 4 laps, lap-end work
+shift. single instance: the driver with B = 1, Clarabel, mu = 0.9, 4 laps, lap-end work
 included. batch: ``run_batch`` in this process; 2 processes: two spawned workers with B/2
 instances each, released by a barrier; their rates and CPU shares add.
 
@@ -65,9 +65,8 @@ import jaxdrift
 from jaxdrift.control.lmpc import layout
 from jaxdrift.params import batch_size, in_axes_of
 from jaxdrift.qp import get_backend
-from jaxdrift.sim import engine, kernels
-from jaxdrift.sim.batch import run_batch
-from jaxdrift.sim.laps import run_laps
+from jaxdrift.sim import loop
+from jaxdrift.sim.driver import run_batch
 from jaxdrift.track import track_from_segments
 
 SKIP = 3  # MPC steps left out of each window (first solver calls, plan-refresh compile)
@@ -98,6 +97,10 @@ class Marked:
 
     def __init__(self, inner, timings):
         self.inner, self.timings, self.marks, self._last = inner, timings, [], None
+        # the driver dispatches on the declaration: pass the inner backend's through
+        self.name = getattr(inner, "name", "marked")
+        self.form = getattr(inner, "form", "full")
+        self.runs_on = getattr(inner, "runs_on", "host")
         if hasattr(inner, "solve_condensed"):
             self.solve_condensed = lambda cqp: self._mark(inner.solve_condensed, cqp)
 
@@ -140,39 +143,35 @@ def qp_pieces(d, cp, w):
 
 
 def measure_single(vp, cp, track):
-    """``run_laps`` window stats, and the recorded steps (warm starts, QP pieces)."""
-    marks, warm, recs, ref = [], [], [], []
-    inner, prep0 = get_backend("clarabel"), kernels.prepare_mpc
-
-    def prep(*a):  # marks the start of each MPC step and keeps its warm start
-        marks.append([time.perf_counter(), time.process_time()])
-        out = prep0(*a)
-        warm.append(out[1:3])
-        return out
+    """Window stats of one instance (the driver with B = 1, Clarabel), and the recorded
+    steps (the trajectory around each MPC step, QP pieces)."""
+    recs, ref = [], []
+    inner = get_backend("clarabel")
 
     class Rec:
+        name, form, runs_on = "clarabel", "full", "host"
+
         def solve(self, d):
-            t0 = time.perf_counter()
             sol = inner.solve(d)
-            marks[-1] += [t0, time.perf_counter()]
             recs.append(qp_pieces(d, cp, float(track.half_width)))
             if len(recs) == SKIP + 1:
                 ref.append(d)  # one full QP for the equality check
             return sol
 
-    kernels.prepare_mpc = prep
+    timings: dict = {}
+    solver = Marked(Rec(), timings)
     t0 = time.perf_counter()
-    try:
-        res = run_laps(vp, cp, track, "be_lmpc", n_laps=4, backend=Rec())
-    finally:
-        kernels.prepare_mpc = prep0
-    win = marks[SKIP:-1]
-    stats = dict(wall=marks[-1][0] - marks[SKIP][0], cpu=marks[-1][1] - marks[SKIP][1],
-                 qps=len(win), prep=sum(m[2] - m[0] for m in win),
-                 solve=sum(m[3] - m[2] for m in win), total=time.perf_counter() - t0,
-                 loop_steps=len(res.X) - 1)  # fmt: skip
-    Xw, Uw = (np.array([np.asarray(a[i]) for a in warm]) for i in (0, 1))
-    return stats, Xw, Uw, recs, ref[0], int(np.flatnonzero(res.mode == 1)[0])
+    run = run_batch(vp, cp, track, n_laps=4, backend=solver, timings=timings)
+    (w0, c0, a), (w1, c1, b) = solver.marks[SKIP], solver.marks[-1]
+    d = {k: b[k] - a[k] for k in ("prepare", "solve", "steps")}
+    stats = dict(wall=w1 - w0, cpu=c1 - c0, qps=d["steps"], prep=d["prepare"], solve=d["solve"],
+                 total=time.perf_counter() - t0, loop_steps=int(run.n_samples[0]) - 1)  # fmt: skip
+    X, U, mode = run.rec.X[0], run.rec.U[0], run.rec.mode[0]
+    mpc = np.flatnonzero(mode == 1)[: len(recs)]
+    N = cp.N
+    Xw = np.array([X[k : k + N + 1] for k in mpc])
+    Uw = np.array([U[k : k + N] for k in mpc])
+    return stats, Xw, Uw, recs, ref[0], int(mpc[0])
 
 
 def _fiala(alpha, Fz, Fx, mu, c, eps):
@@ -340,7 +339,7 @@ def peak_rss(B):
 def state_bytes(B):
     cp = jaxdrift.ControllerParams()
     K = 12 * 3000 + cp.N + cp.n_ss + 10
-    st = jax.eval_shape(lambda: engine.init_state(jaxdrift.paper80(), cp, 12, K))
+    st = jax.eval_shape(lambda: loop.init_state(jaxdrift.paper80(), cp, 12, K))
     return B * sum(a.size * a.dtype.itemsize for a in jax.tree_util.tree_leaves(st))
 
 

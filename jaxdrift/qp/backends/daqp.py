@@ -105,7 +105,9 @@ class DaqpBackend:
         primal_tol: primal feasibility tolerance of inactive rows.
         iter_limit: active-set iteration limit (a solve takes ~70).
         N, M: horizon and safe-set size for :meth:`solve`; ``None`` infers them from the
-            shapes (``6(N+1) + 1`` equality rows, ``n = 9N + M + 12``).
+            shapes (:meth:`jaxdrift.qp.layout.Layout.from_full_sizes`).
+        form: what the closed-loop driver hands over: ``"condensed"`` (assembled in JAX,
+            the fast path) or ``"full"`` (condensed here per solve).
 
     Only QPs with the layout of ``build_qp`` can be condensed; :meth:`solve` returns
     ``OTHER`` for any other QP without solving it.
@@ -124,8 +126,14 @@ class DaqpBackend:
         iter_limit: int = 2000,
         N: int | None = None,
         M: int | None = None,
+        form: str = "condensed",
     ) -> None:
         _import_daqp()  # fail at construction, not inside every solve
+        if form not in ("condensed", "full"):
+            raise ValueError(f"DaqpBackend form = {form!r}; allowed: condensed, full")
+        # "full": the driver hands over the full QP and it is condensed here, on the host
+        # (slower; what a generic caller of solve() gets).
+        self.form = form
         self.settings = dict(
             eta_prox=float(eta_prox),
             eps_prox=float(eps_prox),

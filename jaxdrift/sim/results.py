@@ -1,0 +1,333 @@
+"""A batch's final state as one labelled Dataset, in one pass (SPEC section 4).
+
+:func:`batch_dataset` turns a :class:`~jaxdrift.sim.driver.BatchRun` into an
+``xarray.Dataset`` with dims ``instance`` x ``lap`` x ``step``: the record gathered into
+laps with vectorised index arithmetic (no per-instance objects), axle forces from one
+jitted vmapped ``axle_forces`` call at the friction recorded for each sample, the offline
+detector from one ``detect_laps`` call over every lap of every instance, and the per-lap
+metrics the paper reports. Padding follows the schema everywhere: NaN for floats, False
+for flags, -1 for integer codes, "" for strings (:data:`FILL`, :func:`fill_value`).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import fields
+from importlib import metadata
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+
+from jaxdrift.params import ControllerParams, VehicleParams, broadcast, in_axes_of
+from jaxdrift.sim import rules
+from jaxdrift.sim.detector import DetectorParams, detect_laps, first_drift_lap
+from jaxdrift.sim.driver import BatchRun
+from jaxdrift.sim.loop import LapBook, Record
+from jaxdrift.track.geometry import Track
+from jaxdrift.vehicle.plant import axle_forces
+
+FORCE_KEYS = ("a_x", "Fxf", "Fxr", "Fyf", "Fyr", "Fzf", "Fzr", "rho_f", "rho_r", "alpha_f",
+              "alpha_r")  # fmt: skip
+_VERSION_PACKAGES = ("jaxdrift", "jax", "numpy", "xarray", "clarabel", "qpsolvers", "daqp")
+_BUCKET = 4096  # samples; pads the record so runs of similar length share one compile
+
+# name -> (units, long_name)
+TRAJ_META = {
+    "X": ("m", "global x position"),
+    "Y": ("m", "global y position"),
+    "psi": ("rad", "yaw angle"),
+    "v": ("m/s", "speed"),
+    "r": ("rad/s", "yaw rate"),
+    "beta": ("rad", "sideslip angle"),
+    "a_cmd": ("m/s^2", "commanded longitudinal acceleration"),
+    "delta": ("rad", "front steering angle"),
+    "a_x": ("m/s^2", "realised longitudinal acceleration"),
+    "Fxf": ("N", "front axle longitudinal force"),
+    "Fxr": ("N", "rear axle longitudinal force"),
+    "Fyf": ("N", "front axle lateral force"),
+    "Fyr": ("N", "rear axle lateral force"),
+    "Fzf": ("N", "front axle normal load"),
+    "Fzr": ("N", "rear axle normal load"),
+    "rho_f": ("1", "front axle combined utilisation"),
+    "rho_r": ("1", "rear axle combined utilisation"),
+    "alpha_f": ("rad", "front slip angle"),
+    "alpha_r": ("rad", "rear slip angle"),
+    "mu_road": ("1", "tyre-road friction in force over the sample's control period"),
+    "s": ("m", "arc length in the lap's frame"),
+    "e_y": ("m", "lateral offset from the centreline (left positive)"),
+    "time": ("s", "time since the lap's first sample"),
+    "in_drift_set": ("1", "sample in the drift set D (eq. 14)"),
+    "sustained_drift": ("1", "sample of a drift-set run lasting at least T_d"),
+    "qp_status": ("1", "QPStatus code, -1 where no QP was solved"),
+    "mode": ("1", "0 follower, 1 MPC, 2 fallback follower, -1 padding"),
+    "valid": ("1", "real sample (False = padding)"),
+}
+LAP_META = {
+    "lap_time": ("s", "lap time, finish-line crossings interpolated"),
+    "accepted": ("1", "whole-lap acceptance"),
+    "event": ("1", "G grip, D drift, X rejected, '' not driven"),
+    "eta": ("1", "envelope level used on the lap (NaN for path-following laps)"),
+    "max_abs_beta_deg": ("deg", "maximum |sideslip|"),
+    "rms_beta_deg": ("deg", "root-mean-square sideslip"),
+    "max_abs_r": ("rad/s", "maximum |yaw rate|"),
+    "max_rho_r": ("1", "maximum rear axle utilisation"),
+    "max_rho_f": ("1", "maximum front axle utilisation"),
+    "v_max": ("m/s", "peak speed"),
+    "v_min": ("m/s", "minimum speed"),
+    "v_std": ("m/s", "speed standard deviation"),
+    "min_track_margin": ("m", "minimum of half_width - |e_y|"),
+    "fail_fraction": ("1", "fraction of lap samples whose MPC QP failed"),
+    "drift_duration": ("s", "total time in sustained drift-set membership"),
+    "drift_fraction": ("1", "fraction of lap samples in sustained drift"),
+    "reject_bits": ("1", "acceptance rules that failed, as bits (see jaxdrift.sim.rules)"),
+    "reject_reason": ("1", "acceptance rules that failed, empty if accepted"),
+    "n_steps": ("1", "control samples in the lap (-1 where not driven)"),
+    "sample_start": ("1", "index of the lap's first sample in the run (-1 where not driven)"),
+}
+INSTANCE_META = {
+    "first_drift_lap": ("1", "first accepted drift lap (-1 none)"),
+    "failure": ("1", "why the run stopped early: 0 it did not (see jaxdrift.sim.rules.Failure)"),
+    "failure_reason": ("1", "why the run stopped early, empty if it completed"),
+    "laps_done": ("1", "laps the run completed"),
+    "plant_mu": ("1", "the road's friction coefficient (outside any friction map patch)"),
+    "model_mu": ("1", "the friction the controller's model believes"),
+}
+
+
+def fill_value(dtype):
+    """The schema's padding for a dtype: NaN, False, -1 or ''."""
+    kind = np.dtype(dtype).kind
+    return {"f": np.nan, "b": False, "i": -1, "u": 0, "U": "", "S": b"", "O": ""}[kind]
+
+
+def _versions() -> dict:
+    out = {}
+    for name in _VERSION_PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def params_dict(p) -> dict:
+    """Leaves of a parameter pytree as plain JSON values (lists where batched)."""
+    out = {}
+    for f in fields(p):
+        val = np.asarray(getattr(p, f.name))
+        out[f.name] = val.item() if val.ndim == 0 else val.tolist()
+    return out
+
+
+def _forces_one(x, u, mu, p):
+    return axle_forces(x, u, eqx.tree_at(lambda q: q.mu, p, mu))
+
+
+_forces = jax.jit(jax.vmap(jax.vmap(_forces_one, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, 0)))
+
+
+def record_forces(rec: Record, plant_b: VehicleParams) -> dict:
+    """``axle_forces`` at every recorded sample (numpy dict of ``(B, K)``), each at the
+    friction in force for that sample (``plant.mu`` where none was recorded)."""
+    B, K = rec.S.shape
+    n = max(_BUCKET, -(-K // _BUCKET) * _BUCKET)
+    pad = lambda a: np.concatenate([a, np.zeros((B, n - K) + a.shape[2:])], axis=1)  # noqa: E731
+    mu = np.where(np.isfinite(rec.mu), rec.mu, np.asarray(plant_b.mu)[:, None])
+    F = _forces(jnp.asarray(pad(rec.X)), jnp.asarray(pad(rec.U)), jnp.asarray(pad(mu)), plant_b)
+    return {k: np.asarray(F[k])[:, :K] for k in FORCE_KEYS}
+
+
+def _masked(op, a, valid, empty):
+    # Reduction over the valid samples of each lap; NaN inside a lap propagates.
+    return np.where(valid.any(axis=-1), op(np.where(valid, a, empty), axis=-1), np.nan)
+
+
+def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, track: Track,
+                  methods, model: VehicleParams | None = None,
+                  detector: DetectorParams | None = None, config: dict | None = None,
+                  model_friction: str = "scalar") -> xr.Dataset:  # fmt: skip
+    """Per-instance, per-lap padded trajectories and metrics of a batch.
+
+    Args:
+      run: the driver's :class:`BatchRun`. plant, model, cp: the parameters it ran with
+        (scalar or batched leaves). methods: one name, or one per instance.
+      detector: drift thresholds for ``in_drift_set``, ``sustained_drift`` and events;
+        None = the nominal ``DetectorParams()``.
+      config: extra JSON-serialisable settings stored under ``config["run"]``.
+
+    Returns dims ``instance`` (0..B-1), ``lap`` (1..n), ``step``; see the README schema.
+    """
+    detector = DetectorParams() if detector is None else detector
+    book, rec = run.book, run.rec
+    B = rec.S.shape[0]
+    plant_b = broadcast(plant, B)
+    model_b = broadcast(plant if model is None else model, B)
+    names = [methods] * B if isinstance(methods, str) else [str(m) for m in methods]
+    L, Ts, half_width = float(track.length), float(cp.Ts), float(track.half_width)
+
+    laps_done = np.asarray(book.lap, np.int64)
+    n = max(int(laps_done.max()), 1)
+    lap_idx = np.arange(n)
+    driven = lap_idx[None, :] < laps_done[:, None]  # (B, n)
+    starts = np.where(driven, book.lap_start[:, :n], 0).astype(np.int64)
+    ends = np.where(driven, book.lap_end[:, :n], 0).astype(np.int64)
+    n_steps = ends - starts
+    T = max(int(n_steps.max()), 1)
+    step = np.arange(T)
+    valid = step[None, None, :] < n_steps[:, :, None]  # (B, n, T)
+    K = rec.S.shape[1]
+    idx = np.clip(starts[:, :, None] + step, 0, K - 1).reshape(B, n * T)
+
+    def gather(a, fill):
+        out = np.take_along_axis(a, idx, axis=1).reshape(B, n, T)
+        return np.where(valid, out, fill)
+
+    glob = {name: rec.X[..., i] for i, name in enumerate(("X", "Y", "psi", "v", "r", "beta"))}
+    glob["a_cmd"], glob["delta"] = rec.U[..., 0], rec.U[..., 1]
+    glob.update(record_forces(rec, plant_b))
+    glob["mu_road"] = rec.mu
+    glob["e_y"] = rec.EY
+    traj = {k: gather(np.asarray(v, np.float64), np.nan) for k, v in glob.items()}
+    traj["s"] = gather(rec.S, np.nan) - lap_idx[None, :, None] * L
+    traj["time"] = np.where(valid, step * Ts, np.nan)
+    qp_status = gather(rec.status.astype(np.int64), -1)
+    mode = gather(rec.mode.astype(np.int64), -1)
+
+    # Thresholds may differ per instance (a detector sweep axis): vmap over instances.
+    detect = jax.vmap(detect_laps, in_axes=(0, 0, 0, 0, in_axes_of(detector), None))
+    j = jnp.asarray
+    det = detect(j(traj["beta"]), j(traj["r"]), j(traj["rho_r"]), j(valid), detector, Ts)
+    det = {k: np.asarray(v) for k, v in det.items()}
+    accepted = np.asarray(book.accepted[:, :n], bool) & driven
+    is_drift = det["is_drift_lap"].astype(bool) & driven
+    event = np.where(~driven, "", np.where(~accepted, "X", np.where(is_drift, "D", "G")))
+    laps = lap_idx + 1
+    first = np.asarray(first_drift_lap(jnp.asarray(is_drift), jnp.asarray(laps),
+                                       jnp.asarray(accepted)), np.int64)  # fmt: skip
+
+    beta_deg = np.degrees(traj["beta"])
+    n_valid = np.where(driven, np.maximum(n_steps, 1), np.nan)
+    v_mean = np.sum(np.where(valid, traj["v"], 0.0), axis=-1) / n_valid
+    bits = np.where(driven, book.reject[:, :n], -1).astype(np.int64)
+    lapf = lambda a: np.where(driven, a, np.nan)  # noqa: E731
+    per_lap = {
+        "lap_time": lapf(book.lap_time[:, :n]),
+        "accepted": accepted,
+        "event": event.astype("U1"),
+        "eta": lapf(book.eta_lap[:, :n]),
+        "max_abs_beta_deg": _masked(np.max, np.abs(beta_deg), valid, -np.inf),
+        "rms_beta_deg": np.sqrt(np.sum(np.where(valid, beta_deg**2, 0.0), axis=-1) / n_valid),
+        "max_abs_r": _masked(np.max, np.abs(traj["r"]), valid, -np.inf),
+        "max_rho_r": _masked(np.max, traj["rho_r"], valid, -np.inf),
+        "max_rho_f": _masked(np.max, traj["rho_f"], valid, -np.inf),
+        "v_max": _masked(np.max, traj["v"], valid, -np.inf),
+        "v_min": _masked(np.min, traj["v"], valid, np.inf),
+        "v_std": np.sqrt(
+            np.sum(np.where(valid, (traj["v"] - v_mean[..., None]) ** 2, 0.0), axis=-1) / n_valid
+        ),  # fmt: skip
+        "min_track_margin": _masked(np.min, half_width - np.abs(traj["e_y"]), valid, np.inf),
+        "fail_fraction": np.sum(qp_status > 0, axis=-1) / n_valid,
+        "drift_duration": lapf(det["drift_duration_s"].astype(np.float64)),
+        "drift_fraction": lapf(det["drift_fraction"].astype(np.float64)),
+        "reject_bits": bits,
+        "n_steps": np.where(driven, n_steps, -1),
+        "sample_start": np.where(driven, starts, -1),
+    }
+    rho_peak = np.fmax(per_lap["max_rho_r"], per_lap["max_rho_f"])
+    reasons = [[rules.reject_text(b, m, f, r) if b >= 0 else "" for b, m, f, r in
+                zip(*rows, strict=True)] for rows in zip(bits, per_lap["min_track_margin"],
+                per_lap["fail_fraction"], rho_peak, strict=True)]  # fmt: skip
+    per_lap["reject_reason"] = np.array(reasons, dtype=str).reshape(B, n)
+    if per_lap["reject_reason"].dtype.itemsize == 0:
+        per_lap["reject_reason"] = per_lap["reject_reason"].astype("U1")
+
+    dims3, dims2 = ("instance", "lap", "step"), ("instance", "lap")
+    data = {k: (dims3, v) for k, v in traj.items()}
+    data.update(
+        in_drift_set=(dims3, det["member"].astype(bool) & valid),
+        sustained_drift=(dims3, det["sustained"].astype(bool) & valid),
+        qp_status=(dims3, qp_status),
+        mode=(dims3, mode),
+        valid=(dims3, valid),
+    )
+    data.update({k: (dims2, v) for k, v in per_lap.items()})
+    failure = np.asarray(book.failed, np.int64)
+    data.update(
+        first_drift_lap=("instance", first),
+        failure=("instance", failure),
+        failure_reason=("instance", np.array([rules.failure_text(c) for c in failure], str)),
+        laps_done=("instance", laps_done),
+        plant_mu=("instance", np.asarray(plant_b.mu, np.float64)),
+        model_mu=("instance", np.asarray(model_b.mu, np.float64)),
+    )
+    if data["failure_reason"][1].dtype.itemsize == 0:
+        data["failure_reason"] = ("instance", data["failure_reason"][1].astype("U1"))
+    coords = {"instance": np.arange(B), "lap": laps, "step": step,
+              "method": ("instance", np.array(names, dtype=str))}  # fmt: skip
+    ds = xr.Dataset(data, coords=coords)
+    for name, (units, long_name) in {**TRAJ_META, **LAP_META, **INSTANCE_META}.items():
+        ds[name].attrs.update(units=units, long_name=long_name)
+    ds["lap"].attrs.update(units="1", long_name="lap number")
+    ds["step"].attrs.update(units="1", long_name="control sample within the lap")
+    ds["method"].attrs.update(long_name="BE-LMPC variant (be_lmpc, grip, fixed)")
+
+    det_cfg = params_dict(detector)
+    cfg = {
+        "vehicle": params_dict(plant),
+        "model": None if model is None else params_dict(model),
+        "controller": params_dict(cp),
+        "detector": det_cfg,
+        "track": {"name": track.name, "length": L, "half_width": half_width},
+        "model_friction": model_friction,
+        "run": config or {},
+    }
+    ds.attrs.update(
+        track=track.name, Ts=Ts, track_length=L, half_width=half_width,
+        delta_max=float(np.max(np.asarray(cp.delta_max))),
+        **{k: float(np.max(det_cfg[k])) for k in ("beta_th_rad", "r_th", "rho_th", "t_d")},
+        config=json.dumps(cfg, sort_keys=True), versions=json.dumps(_versions(), sort_keys=True),
+        timings=json.dumps({k: float(v) for k, v in dict(run.timings).items()}),
+    )  # fmt: skip
+    return ds
+
+
+def single_run_dataset(ds: xr.Dataset) -> xr.Dataset:
+    """The one instance of a batch of one as a run file: dims ``lap`` x ``step``, with the
+    per-run values (``mu``, ``method``, ``failed``) also in the attrs."""
+    one = ds.isel(instance=0).drop_vars("instance")
+    one = one.isel(lap=slice(0, max(int(one.laps_done), 1)))
+    T = max(int(one.n_steps.max()), 1)
+    one = one.isel(step=slice(0, T))
+    one.attrs.update(
+        method=str(one.method.values),
+        mu=float(one.plant_mu),
+        model_mu=float(one.model_mu),
+        failed=str(one.failure_reason.values),
+    )
+    return one
+
+
+def hand_run(X, U, s_unwrapped, e_y, qp_status, mode, lap_start, lap_end, lap_time, accepted,
+             reject, eta, failed=0, mu=None, timings=None) -> BatchRun:  # fmt: skip
+    """A :class:`BatchRun` of one instance from hand-made arrays (tests, imported data).
+
+    Samples are global (``X (K, 6)``, ...) and laps index into them, as the record does.
+    """
+    n = len(lap_time)
+    K = np.shape(X)[0]
+    f = lambda a, dt=np.float64: np.asarray(a, dt)[None]  # noqa: E731
+    mu = np.full(K, np.nan) if mu is None else mu
+    rec = Record(X=f(X), U=f(U), S=f(s_unwrapped), EY=f(e_y), status=f(qp_status, np.int32),
+                 mode=f(mode, np.int32), mu=f(mu))  # fmt: skip
+    book = LapBook(
+        lap=np.array([n]), lap_fail=np.zeros(1), lap_margin=np.zeros(1), lap_rho=np.zeros(1),
+        lap_finite=np.ones(1, bool), rejected_in_row=np.zeros(1), t_cross_prev=np.zeros(1),
+        acc=np.zeros((1, 2)), done=np.ones(1, bool), failed=np.array([failed]),
+        lap_start=f(np.append(lap_start, lap_end[-1] if n else 0), np.int64),
+        lap_end=f(lap_end, np.int64), lap_time=f(lap_time), accepted=f(accepted, bool),
+        reject=f(reject, np.int64), eta_lap=f(eta),
+    )  # fmt: skip
+    return BatchRun(book, rec, np.array([K]), np.zeros(1, np.int32), dict(timings or {}))

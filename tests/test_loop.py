@@ -1,0 +1,239 @@
+"""The closed loop and its driver: batches equal single runs, plant and model apart,
+friction maps, failure as a value, and the lap rules.
+
+One driver compile serves every run of a shape, so the runs are made once per session.
+"""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdrift
+from jaxdrift.control.lmpc import unpack
+from jaxdrift.qp.layout import layout
+from jaxdrift.sim import kernels, loop, rules
+from jaxdrift.sim.driver import run_batch
+from jaxdrift.sim.results import batch_dataset
+from jaxdrift.track import stadium
+
+CP = jaxdrift.ControllerParams()
+
+
+@pytest.fixture(scope="module")
+def track():
+    return stadium()
+
+
+@pytest.fixture(scope="module")
+def runs(track):
+    """B = 2 (mu 0.6 BE-LMPC, mu 1.0 fixed envelope) and each as a batch of one."""
+    mus, methods = (0.6, 1.0), ("be_lmpc", "fixed")
+    batch = run_batch(jaxdrift.VehicleParams(mu=jnp.array(mus)), CP, track, methods=methods,
+                      n_laps=4, backend="daqp")  # fmt: skip
+    singles = [run_batch(jaxdrift.VehicleParams(mu=mu), CP, track, methods=m, n_laps=4,
+                         backend="daqp") for mu, m in zip(mus, methods, strict=True)]  # fmt: skip
+    return batch, singles
+
+
+def test_batch_instances_equal_single_runs(runs):
+    batch, singles = runs
+    for i, one in enumerate(singles):
+        n = int(one.n_samples[0])
+        assert int(batch.n_samples[i]) == n
+        assert int(batch.book.failed[i]) == int(one.book.failed[0]) == rules.Failure.OK
+        np.testing.assert_array_equal(batch.book.accepted[i], one.book.accepted[0])
+        np.testing.assert_array_equal(batch.book.lap_end[i], one.book.lap_end[0])
+        np.testing.assert_allclose(batch.book.lap_time[i], one.book.lap_time[0], rtol=1e-6)
+        np.testing.assert_array_equal(batch.rec.mode[i, :n], one.rec.mode[0, :n])
+        np.testing.assert_allclose(batch.rec.X[i, :n], one.rec.X[0, :n], atol=1e-6)
+        np.testing.assert_allclose(batch.book.eta_lap[i], one.book.eta_lap[0], equal_nan=True)
+
+
+def test_short_closed_loop_learns_on_a_small_track(runs):
+    """Initial laps plus two learning laps on a 17 m stadium: accepted and faster."""
+    one = runs[1][0]
+    b, r = one.book, one.rec
+    t = b.lap_time[0]
+    assert b.accepted[0].all() and int(b.failed[0]) == 0
+    assert t[2] < 0.9 * t[1] and t[3] < t[2]  # learning laps beat the follower, then improve
+    n = int(one.n_samples[0])
+    mpc = r.mode[0, :n] == rules.MODE_MPC
+    assert mpc.sum() > 100 and np.all(r.status[0, :n][mpc] == 0)
+    # consecutive laps: each starts where the last one crossed the line
+    assert np.array_equal(b.lap_start[0, 1:4], b.lap_end[0, :3])
+    assert np.isclose(t.sum(), (n - 1) * 0.05, atol=0.05)
+    np.testing.assert_allclose(b.eta_lap[0], [np.nan, np.nan, 0.0, 0.2], equal_nan=True)
+
+
+def test_explicit_matched_model_is_bit_identical(track, runs):
+    vp = jaxdrift.VehicleParams(mu=0.6)
+    same = run_batch(vp, CP, track, n_laps=4, backend="daqp", model=jaxdrift.VehicleParams(mu=0.6))
+    ref = runs[1][0]
+    for a, b in zip(same.rec + same.book, ref.rec + ref.book, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_mismatched_model_changes_the_run(track, runs):
+    run = run_batch(jaxdrift.VehicleParams(mu=0.6), CP, track, n_laps=4, backend="daqp",
+                    model=jaxdrift.VehicleParams(mu=0.9))  # fmt: skip
+    ref = runs[1][0]
+    n = int(ref.n_samples[0])
+    # laps 1-2 are the follower's, which never uses mu: identical; learning laps differ
+    end2 = int(ref.book.lap_end[0, 1])
+    np.testing.assert_array_equal(run.rec.X[0, :end2], ref.rec.X[0, :end2])
+    assert not np.array_equal(run.rec.X[0, :n], ref.rec.X[0, :n])
+    np.testing.assert_array_equal(run.rec.mu[0, :n], 0.6)  # the road stays the plant's
+
+
+@pytest.fixture(scope="module")
+def mpc_state(track):
+    """A state at lap 3 with a fresh follower plan and a two-lap safe set from a follower run."""
+    x0 = jnp.array([0.0, 0.0, 0.0, 1.2, 0.0, 0.0])
+    vp = jaxdrift.VehicleParams(mu=0.6)
+    X, S, U = kernels.follower_trajectory(x0, vp, CP, track, 400)
+    st = loop.init_state(track, CP, 4, 1200)
+    rec = st.rec._replace(X=st.rec.X.at[:400].set(X), S=st.rec.S.at[:400].set(S),
+                          U=st.rec.U.at[:400].set(U))  # fmt: skip
+    end = int(np.searchsorted(np.asarray(S), float(track.length)))
+    k = 300
+    plan_X, plan_U = kernels.follower_rollout(X[k], S[k] % track.length, U[k - 1, 1],
+                                              CP.v_follow, vp, CP, track)  # fmt: skip
+    book = st.book._replace(lap=jnp.array(2, jnp.int32), acc=jnp.array([0, 0], jnp.int32),
+                            lap_start=st.book.lap_start.at[1].set(end),
+                            lap_end=st.book.lap_end.at[0].set(end))  # fmt: skip
+    plant = st.plant._replace(x=X[k], k=jnp.array(k, jnp.int32), s_unw=S[k] + 2 * track.length)
+    ctrl = st.ctrl._replace(plan_X=plan_X, plan_U=plan_U, need_plan=jnp.array(False),
+                            delta_prev=U[k - 1, 1])  # fmt: skip
+    return st._replace(plant=plant, ctrl=ctrl, book=book, rec=rec)
+
+
+def test_model_reaches_the_prediction_and_plant_the_world(track, mpc_state):
+    """model.mu changes the linearisation and the warm-start shift, not the plant step;
+    plant.mu changes the plant step, not the prediction."""
+    st, m = mpc_state, jnp.array(0, jnp.int32)
+    lo, hi = jaxdrift.VehicleParams(mu=0.6), jaxdrift.VehicleParams(mu=0.9)
+    qp_lo, Xw_lo, _ = loop.prepare(st, m, lo, CP, track)
+    qp_hi, Xw_hi, _ = loop.prepare(st, m, hi, CP, track)
+    lay = layout(CP)
+    dyn = slice(6, lay.n_states)
+    assert not np.allclose(qp_lo.A[dyn], qp_hi.A[dyn])  # A_k, B_k from the model
+    assert not np.allclose(Xw_lo[-1], Xw_hi[-1])  # terminal state propagated by the model
+    np.testing.assert_array_equal(Xw_lo[:-1], Xw_hi[:-1])  # the rest is the shifted plan
+    # a solved step: the input comes from z, so only the plant decides the next state
+    z = jnp.zeros(lay.n).at[lay.iu : lay.ie].set(jnp.tile(jnp.array([0.5, 0.1]), CP.N))
+    ok = jnp.array(0, jnp.int32)
+    step = lambda plant, model: loop.advance(st, z, ok, Xw_lo, Xw_lo[1:, :2], m, 4, 3000,  # noqa: E731
+                                             plant, model, CP, track).plant.x  # fmt: skip
+    np.testing.assert_array_equal(step(lo, lo), step(lo, hi))
+    assert not np.allclose(step(lo, lo), step(hi, lo))
+    assert np.allclose(unpack(z, CP)[1][0], [0.5, 0.1])
+
+
+def test_batched_controller_fields_reach_the_qp(track, mpc_state):
+    """A controller sweep axis is a batched leaf: each instance's QP gets its own bounds."""
+    import jax
+
+    from jaxdrift.params import in_axes_of
+
+    cp = jaxdrift.ControllerParams(beta_max=jnp.array([0.3, 0.66]), r_max=jnp.array([3.0, 6.0]))
+    st = mpc_state._replace(ctrl=mpc_state.ctrl._replace(eta=jnp.asarray(0.5)))
+    sts = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), st)
+    model = jaxdrift.VehicleParams(mu=0.6)
+    prep = jax.vmap(lambda s, c: loop.prepare(s, jnp.array(0, jnp.int32), model, c, track),
+                    in_axes=(0, in_axes_of(cp)))  # fmt: skip
+    qp, _, _ = prep(sts, cp)
+    lay = layout(CP)
+    ub_x = qp.ub[:, 6 : lay.iu].reshape(2, CP.N, 6)  # bounds of x_1..x_N
+    b0, r0 = float(CP.beta0), float(CP.r0)
+    np.testing.assert_allclose(ub_x[:, :, 5], [[b0 + 0.5 * (0.3 - b0)] * CP.N,
+                                               [b0 + 0.5 * (0.66 - b0)] * CP.N])  # fmt: skip
+    np.testing.assert_allclose(ub_x[:, :, 4], [[r0 + 0.5 * (3.0 - r0)] * CP.N,
+                                               [r0 + 0.5 * (6.0 - r0)] * CP.N])  # fmt: skip
+
+
+def test_constant_friction_map_equals_scalar_mu_bit_for_bit(track, runs):
+    L = float(track.length)
+    mapped = track.with_friction(patches=[(0.0, L, 0.6)])
+    run = run_batch(jaxdrift.VehicleParams(mu=0.6), CP, mapped, n_laps=4, backend="daqp")
+    ref = runs[1][0]
+    for a, b in zip(run.rec + run.book, ref.rec + ref.book, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_friction_patch_is_felt_where_the_car_is(track):
+    L = float(track.length)
+    patched = track.with_friction(patches=[(0.25 * L, 0.5 * L, 0.3)])
+    run = run_batch(jaxdrift.VehicleParams(mu=0.6), CP, patched, n_laps=4, backend="daqp")
+    n = int(run.n_samples[0])
+    s = np.mod(run.rec.S[0, :n], L)
+    mu = run.rec.mu[0, :n]
+    inside = (s >= 0.25 * L) & (s < 0.5 * L)
+    assert inside.any() and np.all(mu[inside] == 0.3) and np.all(mu[~inside] == 0.6)
+    ds = batch_dataset(run, jaxdrift.VehicleParams(mu=0.6), CP, patched, "be_lmpc")
+    valid = ds.valid.values
+    assert set(np.unique(ds.mu_road.values[valid])) == {0.3, 0.6}
+    # utilisation uses the friction in force: rho = |F| / (mu Fz) at each sample's mu
+    rho = np.hypot(ds.Fxr, ds.Fyr) / (ds.mu_road * ds.Fzr)
+    np.testing.assert_allclose(rho.values[valid], ds.rho_r.values[valid], rtol=1e-12)
+
+
+def test_a_failing_instance_is_marked_and_the_rest_finish(track):
+    """mu = 0.05 cannot hold the follower's 1 m/s^2 on the 1.5 m arcs: it slides off, its
+    initial laps are rejected and it stops with a reason; its neighbour is unaffected."""
+    vp = jaxdrift.VehicleParams(mu=jnp.array([0.6, 0.05]))
+    run = run_batch(vp, CP, track, methods=["be_lmpc", "be_lmpc"], n_laps=4, backend="daqp")
+    ds = batch_dataset(run, vp, CP, track, "be_lmpc")
+    good, bad = ds.isel(instance=0), ds.isel(instance=1)
+    assert int(good.failure) == 0 and bool(good.accepted.all()) and int(good.laps_done) == 4
+    assert int(bad.failure) == rules.Failure.INITIAL
+    assert str(bad.failure_reason.values) == "initial laps were not accepted"
+    assert "track margin" in " ".join(bad.reject_reason.values.tolist())
+    # the lap it never drove follows the schema's padding
+    assert int(bad.laps_done) == 2
+    assert list(bad.event.values[2:]) == ["", ""] and list(bad.n_steps.values[2:]) == [-1, -1]
+    assert not bool(bad.accepted[2:].any()) and np.isnan(bad.lap_time.values[2:]).all()
+
+
+def test_driver_rejects_bad_arguments(track):
+    vp = jaxdrift.VehicleParams(mu=jnp.array([0.6, 0.8]))
+    with pytest.raises(ValueError, match="method"):
+        run_batch(vp, CP, track, methods="drifty", n_laps=4)
+    with pytest.raises(ValueError, match="2 instances"):
+        run_batch(vp, CP, track, methods=["be_lmpc"], n_laps=4)
+    with pytest.raises(ValueError, match="n_laps"):
+        run_batch(vp, CP, track, n_laps=2)
+    with pytest.raises(ValueError, match="model_friction"):
+        run_batch(vp, CP, track, n_laps=4, model_friction="psychic")
+    with pytest.raises(ValueError, match="disagree"):
+        run_batch(vp, CP, track, n_laps=4, model=jaxdrift.VehicleParams(mu=jnp.ones(3)))
+
+
+def test_acceptance_bits_and_eta_rules():
+    cp = CP
+    ok = dict(finite=True, margin=-0.0199, fail_fraction=0.15, rho_peak=1.08, aborted=False)
+    assert int(rules.reject_bits(**ok, cp=cp)) == 0  # every limit is inclusive
+    cases = {"track margin": {"margin": -0.0201}, "solver failures": {"fail_fraction": 0.16},
+             "utilisation": {"rho_peak": 1.09}, "non-finite": {"finite": False},
+             "run aborted": {"aborted": True}}  # fmt: skip
+    for word, change in cases.items():
+        bits = int(rules.reject_bits(**{**ok, **change}, cp=cp))
+        assert bits != 0 and word in rules.reject_text(bits)
+    assert int(rules.reject_bits(**{**ok, "rho_peak": math.nan}, cp=cp)) == rules.R_RHO
+    eta, seq = 0.0, []
+    for accepted in (True,) * 6 + (False, True):
+        eta = float(rules.next_eta(eta, accepted, rules.Method.BE_LMPC, cp))
+        seq.append(round(eta, 10))
+    assert seq == [0.2, 0.4, 0.6, 0.8, 1.0, 1.0, 0.9, 1.0]
+    assert float(rules.next_eta(0.05, False, rules.Method.BE_LMPC, cp)) == 0.0
+    assert float(rules.next_eta(0.4, True, rules.Method.FIXED, cp)) == 0.0
+    b0, bm, r0, rm = (float(v) for v in (cp.beta0, cp.beta_max, cp.r0, cp.r_max))
+    for eta in (0.0, 0.4, 1.0):
+        b, r = rules.envelope(eta, rules.Method.BE_LMPC, cp)
+        assert np.isclose(b, b0 + eta * (bm - b0)) and np.isclose(r, r0 + eta * (rm - r0))
+        b, r = rules.envelope(eta, rules.Method.GRIP, cp)  # beta held, r adaptive
+        assert np.isclose(b, b0) and np.isclose(r, r0 + eta * (rm - r0))
+        b, r = rules.envelope(eta, rules.Method.FIXED, cp)
+        assert np.isclose(b, b0) and np.isclose(r, r0)
+    assert rules.METHODS == {"be_lmpc": 0, "grip": 1, "fixed": 2}
