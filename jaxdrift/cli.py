@@ -28,22 +28,35 @@ def _cmd_run(args) -> int:
     matplotlib.use("Agg")
     from tqdm import tqdm
 
+    from jaxdrift import jobs
     from jaxdrift.params import ControllerParams, VehicleParams
-    from jaxdrift.sim import main_job
     from jaxdrift.track import load_track
 
-    vp = VehicleParams(mu=args.mu, lambda_x=args.lambda_x)
-    cp = ControllerParams()
-    track = load_track(args.track)
+    try:
+        vp = VehicleParams(mu=args.mu, lambda_x=args.lambda_x)
+        model = None
+        if args.model_mu is not None:
+            model = VehicleParams(mu=args.model_mu, lambda_x=args.lambda_x)
+        cp = ControllerParams()
+        track = load_track(args.track)
+    except ValueError as err:
+        print(f"jaxdrift run: {err}", file=sys.stderr)
+        return 2
     bar = tqdm(total=args.laps, desc=f"{args.method} mu={args.mu:g}", unit="lap")
 
-    def progress(lap, info):
-        bar.set_postfix(lap=lap, t=f"{info['time']:.2f}s", ok=info["accepted"])
-        bar.update(1)
+    def progress(done, total):
+        bar.update(done - bar.n)
 
-    out = main_job.run_and_report(vp, cp, track, method=args.method, n_laps=args.laps,
+    try:
+        out = jobs.run_and_report(vp, cp, track, method=args.method, n_laps=args.laps,
                                   out_dir=Path(args.out), backend=args.backend,
-                                  progress=progress)  # fmt: skip
+                                  progress=progress, model=model,
+                                  model_friction=args.model_friction,
+                                  stage=lambda text: bar.write(text))  # fmt: skip
+    except KeyboardInterrupt:
+        bar.close()
+        print("jaxdrift run: interrupted", file=sys.stderr)
+        return 130
     bar.close()
     print(out["table"])
     for path in out["paths"]:
@@ -51,75 +64,81 @@ def _cmd_run(args) -> int:
     return 0 if not out["failed"] else 1
 
 
+def _is_int_axis(name: str) -> bool:
+    from jaxdrift.sweep.axes import CONTROLLER_STATIC
+
+    return name.startswith("controller.") and name.split(".", 1)[1] in CONTROLLER_STATIC
+
+
 def _parse_values(text: str, name: str) -> list:
-    """``a:b:n`` (linspace, n points) or a comma list."""
+    """``a:b:n`` (linspace, n points) or a comma list (numbers, or words for ``method``)."""
     try:
         if ":" in text:
             a, b, n = text.split(":")
             import numpy as np
 
+            if int(n) < 1:
+                raise ValueError
             return [float(v) for v in np.linspace(float(a), float(b), int(n))]
-        return [float(v) for v in text.split(",")]
+        out = []
+        for v in text.split(","):
+            v = v.strip()
+            try:
+                out.append(int(v) if _is_int_axis(name) else float(v))
+            except ValueError:
+                out.append(v)  # words (methods); the axis check names bad ones
+        return out
     except ValueError as err:
         raise SystemExit(
-            f"--{name}: expected 'start:stop:count' or 'v1,v2,...', got {text!r}"
+            f"jaxdrift sweep: --{name}: expected 'start:stop:count' (count >= 1) or "
+            f"'v1,v2,...', got {text!r}"
         ) from err
 
 
-def _cmd_sweep(args) -> int:
-    import time
-
-    from tqdm import tqdm
-
-    from jaxdrift.params import ControllerParams, VehicleParams
-    from jaxdrift.sweep import store
-    from jaxdrift.sweep.run import run_sweep, sweep_dataset
-    from jaxdrift.track import load_track
-
-    grid = {"mu": _parse_values(args.mu, "mu")}
+def _sweep_grid(args) -> dict:
+    grid = {"mu": _parse_values(args.mu, "mu")} if args.mu else {}
     if args.lambda_x:
         grid["lambda_x"] = _parse_values(args.lambda_x, "lambda-x")
+    for item in args.set or []:
+        axis, eq, values = item.partition("=")
+        if not eq or not axis or not values:
+            raise SystemExit(f"jaxdrift sweep: --set {item!r}: expected AXIS=VALUES, e.g. "
+                             "--set model.mu=0.4:1.2:5")  # fmt: skip
+        grid[axis.strip()] = _parse_values(values, axis.strip())
     methods = args.method.split(",")
     if len(methods) > 1:
         grid["method"] = methods
-    base = VehicleParams()
-    cp = ControllerParams()
-    n_inst = 1
-    for v in grid.values():
-        n_inst *= len(v)
-    bar = tqdm(total=n_inst, desc="sweep", unit="instance")
-    t0 = time.perf_counter()
-    names, inst, results = run_sweep(
-        grid, track=args.track, base=base, cp=cp, n_laps=args.laps, backend=args.backend,
-        workers=args.workers, progress=lambda done, total: bar.update(done - bar.n),
-    )  # fmt: skip
-    bar.close()
-    wall = time.perf_counter() - t0
-    if len(methods) == 1:
-        for r in results:
-            r.method = methods[0]
-    ds = sweep_dataset(names, inst, results, cp, load_track(args.track), base)
-    ds.attrs["wall_time_s"] = wall
-    path = store.save_dataset(ds, Path(args.out) / "sweep.nc")
-    steps = sum(len(r.X) for r in results)
-    print(f"{n_inst} instances, {steps} instance-steps in {wall:.1f} s "
-          f"({1e3 * wall / steps:.3f} ms wall per instance-step)")  # fmt: skip
-    print(f"wrote {path}")
-    return 0
+    if not grid:
+        raise SystemExit("jaxdrift sweep: nothing to sweep; give --mu or --set AXIS=VALUES")
+    return grid, methods
+
+
+def _cmd_sweep(args) -> int:
+    """A sweep is a study of kind 'sweep' built from the flags: same executors, retries,
+    failure records, resume and report."""
+    args.name = "sweep"
+    grid, methods = _sweep_grid(args)
+    data = dict(name="sweep", kind="sweep", track=args.track, laps=args.laps,
+                backend=args.backend, output=args.out, sweep=grid)  # fmt: skip
+    if len(methods) == 1 and methods[0] != "be_lmpc":
+        grid["method"] = methods
+    if args.workers is not None:
+        data["workers"] = args.workers
+    if args.scheduler:
+        data["scheduler"] = args.scheduler
+    from jaxdrift.sweep.spec import SpecError, parse_spec
+
+    try:
+        spec = parse_spec(data, base_dir=Path.cwd())
+    except SpecError as err:
+        print(f"jaxdrift sweep: {err}", file=sys.stderr)
+        return 2
+    return _run_spec(spec, args, "sweep")
 
 
 def _cmd_study(args) -> int:
-    import json
-    import time
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from tqdm import tqdm
-
     from jaxdrift.sweep.executors import SchedulerError
     from jaxdrift.sweep.spec import SpecError, load_spec
-    from jaxdrift.sweep.study import run_study
 
     try:
         spec = load_spec(args.spec)
@@ -139,6 +158,34 @@ def _cmd_study(args) -> int:
     except (SpecError, SchedulerError) as err:
         print(f"jaxdrift study: {err}", file=sys.stderr)
         return 2
+    return _run_spec(spec, args, "study", executor)
+
+
+def _run_spec(spec, args, cmd: str, executor=None) -> int:
+    """Run (or resume) a study spec with a progress bar, then write its report; exit status
+    1 when instances failed (named on stderr), 130 on Ctrl-C."""
+    import json
+    import time
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import numpy as np
+    from tqdm import tqdm
+
+    from jaxdrift.sweep.executors import SchedulerError, TLSFiles, make_executor
+    from jaxdrift.sweep.spec import SpecError
+    from jaxdrift.sweep.study import run_study
+    from jaxdrift.sweep.worker import default_cache_dir
+
+    if executor is None:
+        try:
+            tls = TLSFiles(args.tls_ca_file or None, args.tls_cert or None, args.tls_key or None)
+            executor = make_executor(spec.scheduler, spec.workers, spec.retries,
+                                     default_cache_dir(), tls=tls)  # fmt: skip
+        except (SpecError, SchedulerError, ValueError) as err:
+            print(f"jaxdrift {cmd}: {err}", file=sys.stderr)
+            return 2
     bar = tqdm(total=spec.n_instances, desc=spec.name, unit="instance")
     t0 = time.perf_counter()
     try:
@@ -146,18 +193,18 @@ def _cmd_study(args) -> int:
                        log=bar.write, executor=executor)  # fmt: skip
     except SpecError as err:
         bar.close()
-        print(f"jaxdrift study: {err}", file=sys.stderr)
+        print(f"jaxdrift {cmd}: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         bar.close()
         stored = len(list((Path(spec.output) / "chunks").glob("chunk_*.nc")))
-        print(f"jaxdrift study: interrupted; {stored} chunks are stored in {spec.output}; "
+        print(f"jaxdrift {cmd}: interrupted; {stored} chunks are stored in {spec.output}; "
               "run the same command again to resume", file=sys.stderr)  # fmt: skip
         return 130
     bar.close()
     failed = json.loads(ds.attrs.get("failed_instances", "[]"))
     if failed:
-        print(f"jaxdrift study: {len(failed)} of {spec.n_instances} instances failed "
+        print(f"jaxdrift {cmd}: {len(failed)} of {spec.n_instances} instances failed "
               f"(instances {failed}; errors in {Path(spec.output) / 'failed.json'}); "
               "results.nc holds the rest; run the same command again to retry them",
               file=sys.stderr)  # fmt: skip
@@ -168,6 +215,19 @@ def _cmd_study(args) -> int:
         print(f"wrote {path}")
     print(f"runtime {time.perf_counter() - t0:.1f} s for {spec.n_instances} instances "
           f"({executor.name})")  # fmt: skip
+    stopped = ds.failure.stack(case=list(ds.failure.dims)) if ds.failure.dims else ds.failure
+    bad = [(dict(zip(stopped.indexes["case"].names, key, strict=True)), str(r))
+           for key, code, r in zip(stopped.indexes["case"], stopped.values,
+                                   ds.failure_reason.stack(case=list(ds.failure.dims)).values,
+                                   strict=True) if code > 0]  # fmt: skip
+    if bad:
+        for where, reason in bad:
+            text = ", ".join(f"{k}={v:g}" if isinstance(v, float | np.floating) else f"{k}={v}"
+                             for k, v in where.items())  # fmt: skip
+            print(f"jaxdrift {cmd}: instance {text} stopped early: {reason}", file=sys.stderr)
+        print(f"jaxdrift {cmd}: {len(bad)} of {spec.n_instances} instances stopped early; "
+              "results.nc keeps their completed laps", file=sys.stderr)  # fmt: skip
+        return 1
     return 0
 
 
@@ -180,12 +240,29 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--laps", type=int, default=12, help="total laps incl. the 2 initial laps")
     run.add_argument("--track", default="paper80", help="'paper80' or a track .toml file")
     run.add_argument("--lambda-x", type=float, default=0.5, help="front share of Fx")
-    run.add_argument("--backend", default="clarabel", help="QP backend (clarabel, piqp)")
+    run.add_argument("--backend", default="clarabel", help="QP backend (clarabel, daqp, piqp)")
+    run.add_argument(
+        "--model-mu",
+        type=float,
+        default=None,
+        help="friction the controller's model believes (default: the road's mu)",
+    )
+    run.add_argument(
+        "--model-friction",
+        default="scalar",
+        choices=["scalar", "map"],
+        help="with a track friction map: does the model know it (map)?",
+    )
     run.add_argument("--out", default="results/main", help="output folder")
     run.set_defaults(func=_cmd_run)
-    sw = sub.add_parser("sweep", help="batched sweep over mu (x lambda_x x method)")
-    sw.add_argument("--mu", default="0.4:1.2:64", help="'start:stop:count' or a comma list")
+    sw = sub.add_parser("sweep", help="batched sweep over any parameters (a study of kind sweep)")
+    sw.add_argument("--mu", default="0.4:1.2:64", help="'start:stop:count' or a comma list "
+                    "(plant and model together); '' for none")  # fmt: skip
     sw.add_argument("--lambda-x", default="", help="optional second axis, same syntax")
+    sw.add_argument("--set", action="append", metavar="AXIS=VALUES",
+                    help="any axis: plant.<field>, model.<field>, controller.<field>, "
+                    "detector.<field> or a vehicle field, e.g. --set model.mu=0.4:1.2:5 "
+                    "(repeatable)")  # fmt: skip
     sw.add_argument("--method", default="be_lmpc", help="one method or a comma list")
     sw.add_argument("--laps", type=int, default=12)
     sw.add_argument("--track", default="paper80")
@@ -196,6 +273,10 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="worker processes (default: one per core; env JAXDRIFT_WORKERS)",
     )
+    sw.add_argument("--scheduler", default="", help="as for 'study' (default: processes)")
+    sw.add_argument("--tls-ca-file", default="")
+    sw.add_argument("--tls-cert", default="")
+    sw.add_argument("--tls-key", default="")
     sw.add_argument("--out", default="results/sweep")
     sw.set_defaults(func=_cmd_sweep)
     st = sub.add_parser("study", help="run a study spec (TOML) with resumable storage")

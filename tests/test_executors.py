@@ -253,13 +253,10 @@ def test_study_instances_carry_their_own_friction(tiny):
 
 def test_in_memory_sweep_gives_the_same_bits_as_the_study_chunk(tiny):
     """``run_sweep`` (``jaxdrift sweep``) batches like a study chunk of one instance."""
-    import jaxdrift
-    from jaxdrift.sweep.run import run_sweep, sweep_dataset
-    from jaxdrift.track import stadium
+    from jaxdrift.sweep.run import run_sweep
 
     _, reference, _ = tiny
-    names, inst, results = run_sweep({"mu": [0.8]}, track="stadium", n_laps=3, workers=1)
-    ds = sweep_dataset(names, inst, results, jaxdrift.ControllerParams(), stadium())
+    ds = run_sweep({"mu": [0.8]}, track="stadium", laps=3)
     for name in ("lap_time", "X", "beta", "qp_status"):
         assert ds[name].sel(mu=0.8).equals(reference[name].sel(mu=0.8)), name
 

@@ -1,107 +1,56 @@
-"""Sweeps: an outer-product grid of vehicle values and methods, run on the batched engine.
+"""Sweep grids and their Datasets: the outer product of axes, chunks grouped by shape, and
+chunk files combined into one Dataset whose padding follows the schema.
 
-Both cores are used by splitting the instances into ``workers`` contiguous shards, each run
-as one vmapped batch in its own process (spawned, so every worker has its own XLA runtime
-and host solver thread). Per step the engine's JAX work is a single vmapped call per
-shard, and the QP solves of a shard run on that shard's core; nothing crosses processes
-until a shard has finished. ``workers=1`` runs in this process.
+Where chunks run is the executors' business (:mod:`jaxdrift.sweep.executors`); what one
+chunk does is :func:`jaxdrift.sweep.chunk.simulate_chunk`.
 """
 
 from __future__ import annotations
 
 import itertools
-import json
-import multiprocessing as mp
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import fields
 
 import numpy as np
 
-from jaxdrift.params import ControllerParams, VehicleParams
+from jaxdrift.sweep.axes import AxisError, check_values, parse_axis, static_key
 
-VEHICLE_FIELDS = tuple(f.name for f in fields(VehicleParams))
+
+def env_workers() -> int | None:
+    """``JAXDRIFT_WORKERS`` as a worker count, or None when unset."""
+    env = os.environ.get("JAXDRIFT_WORKERS")
+    if env is None or env == "":
+        return None
+    try:
+        value = int(env)
+    except ValueError:
+        raise ValueError(f"JAXDRIFT_WORKERS = {env!r}; allowed: integer >= 1") from None
+    if value < 1:
+        raise ValueError(f"JAXDRIFT_WORKERS = {env!r}; allowed: integer >= 1")
+    return value
 
 
 def default_workers() -> int:
     """One worker per available core (``JAXDRIFT_WORKERS`` overrides)."""
-    env = os.environ.get("JAXDRIFT_WORKERS")
-    if env:
-        return max(1, int(env))
-    return max(
-        1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    )
+    env = env_workers()
+    if env is not None:
+        return env
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, cores or 1)
 
 
 def expand_grid(grid: dict) -> tuple[list[str], list[tuple]]:
-    """Outer product of ``{name: values}`` in the given order -> (names, instance tuples)."""
+    """Outer product of ``{axis: values}`` in the given order -> (names, instance tuples).
+
+    Axis names and values are checked (:func:`jaxdrift.sweep.axes.check_values`): unknown
+    names, out-of-range values and duplicates raise ``ValueError`` before any work.
+    """
     names = list(grid)
     for name in names:
-        if name != "method" and name not in VEHICLE_FIELDS:
-            raise ValueError(
-                f"sweep axis {name!r} is not a VehicleParams field or 'method'; allowed: "
-                f"method, {', '.join(VEHICLE_FIELDS)}"
-            )
-        if len(grid[name]) == 0:
-            raise ValueError(f"sweep axis {name!r} has no values")
+        try:
+            check_values(name, list(grid[name]))
+        except AxisError as err:
+            raise ValueError(str(err)) from None
     return names, list(itertools.product(*(list(grid[n]) for n in names)))
-
-
-def batch_params(names, values, base: VehicleParams):
-    """``(vp, methods)`` of one batch: ``values`` holds each instance's swept values in
-    ``names`` order; the swept vehicle leaves of ``base`` get a leading instance axis."""
-    import jax.numpy as jnp
-
-    swept = {n: jnp.asarray(np.array([v[j] for v in values], dtype=np.float64))
-             for j, n in enumerate(names) if n != "method"}  # fmt: skip
-    methods = [v[names.index("method")] for v in values] if "method" in names else "be_lmpc"
-    vp = VehicleParams(**{**{f: getattr(base, f) for f in VEHICLE_FIELDS}, **swept})
-    return vp, methods
-
-
-def _shard_job(args):
-    """Run one shard in a worker process; returns its RunResults (numpy only)."""
-    names, values, base_vp, cp, track_spec, n_laps, backend, max_lap_steps = args
-    import jaxdrift  # noqa: F401  (enables float64 in the worker)
-    from jaxdrift.sim.batch import run_batch
-    from jaxdrift.track import load_track
-
-    track = load_track(track_spec) if isinstance(track_spec, str) else track_spec
-    vp, methods = batch_params(names, values, VehicleParams(**base_vp))
-    return run_batch(vp, cp, track, methods=methods, n_laps=n_laps, backend=backend,
-                     max_lap_steps=max_lap_steps)  # fmt: skip
-
-
-def _job(names, instances, idx, base_vp, cp, track, n_laps, backend, max_lap_steps):
-    values = [instances[i] for i in idx]
-    return (names, values, base_vp, cp, track, n_laps, backend, max_lap_steps)
-
-
-def run_chunks(names, instances, chunks, on_chunk, track="paper80",
-               base: VehicleParams | None = None, cp: ControllerParams | None = None,
-               n_laps: int = 12, backend: str = "daqp", workers: int | None = None,
-               max_lap_steps: int = 3000) -> None:  # fmt: skip
-    """Run each chunk (a list of instance indices) as one vmapped batch on a pool of
-    ``workers`` processes; ``on_chunk(chunk_index, idx, results)`` is called in this
-    process as each chunk finishes (in completion order), so results can be stored at once.
-    """
-    base = base if base is not None else VehicleParams()
-    cp = cp if cp is not None else ControllerParams()
-    base_vp = {f: np.asarray(getattr(base, f)) for f in VEHICLE_FIELDS}
-    workers = default_workers() if workers is None else max(1, int(workers))
-    workers = min(workers, max(len(chunks), 1))
-    args = [_job(names, instances, idx, base_vp, cp, track, n_laps, backend, max_lap_steps)
-            for idx in chunks]  # fmt: skip
-    if workers == 1:
-        for ci, (idx, a) in enumerate(zip(chunks, args, strict=True)):
-            on_chunk(ci, idx, _shard_job(a))
-        return
-    ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = {pool.submit(_shard_job, a): ci for ci, a in enumerate(args)}
-        for fut in as_completed(futures):
-            ci = futures[fut]
-            on_chunk(ci, chunks[ci], fut.result())
 
 
 def split(n: int, size: int) -> list[list[int]]:
@@ -109,75 +58,85 @@ def split(n: int, size: int) -> list[list[int]]:
     return [list(range(i, min(i + size, n))) for i in range(0, n, size)]
 
 
-def run_sweep(grid: dict, track="paper80", base: VehicleParams | None = None,
-              cp: ControllerParams | None = None, n_laps: int = 12, backend: str = "daqp",
-              workers: int | None = None, max_lap_steps: int = 3000, progress=None):  # fmt: skip
-    """Run every instance of ``grid`` in memory and return ``(names, instances, results)``.
-
-    Args:
-      grid: ``{"mu": [...], "method": [...], "lambda_x": [...]}``; any VehicleParams field
-        or ``method``; the outer product is taken in the given order.
-      track: a track name/path (sent to the workers) or a :class:`Track`.
-      base: vehicle values that are not swept. progress: ``progress(done, total)``.
-    """
-    names, instances = expand_grid(grid)
-    workers = default_workers() if workers is None else max(1, int(workers))
-    chunks = split(len(instances), -(-len(instances) // workers))
-    results: list = [None] * len(instances)
-    done = [0]
-
-    def keep(ci, idx, res):
-        for i, r in zip(idx, res, strict=True):
-            results[i] = r
-        done[0] += len(idx)
-        if progress:
-            progress(done[0], len(instances))
-
-    run_chunks(names, instances, chunks, keep, track=track, base=base, cp=cp, n_laps=n_laps,
-               backend=backend, workers=workers, max_lap_steps=max_lap_steps)  # fmt: skip
-    return names, instances, results
-
-
-def chunk_dataset(names, instances, idx, results, cp, track, base: VehicleParams | None = None):
-    """Dataset of some instances along dim ``instance`` (their global indices), with each
-    swept value as an ``instance`` coordinate."""
-    import xarray as xr
-
-    from jaxdrift.sim.metrics import run_to_dataset
-
-    base = base if base is not None else VehicleParams()
-    parts = []
-    for i, res in zip(idx, results, strict=True):
-        over = {n: v for n, v in zip(names, instances[i], strict=True) if n != "method"}
-        vp = VehicleParams(**{**{f: getattr(base, f) for f in VEHICLE_FIELDS}, **over})
-        ds = run_to_dataset(res, vp, cp, track)
-        if not parts:
-            attrs = dict(ds.attrs)
-        parts.append(ds.drop_attrs() if hasattr(ds, "drop_attrs") else ds)
-    out = xr.concat(parts, dim="instance", join="outer", combine_attrs="drop")
-    coords = {n: ("instance", [instances[i][j] for i in idx]) for j, n in enumerate(names)}
-    out = out.assign_coords(instance=np.asarray(idx), **coords)
-    out.attrs.update({k: v for k, v in attrs.items() if k not in ("mu", "method")})
-    # The config attr came from one instance: drop its swept values so nobody reads that
-    # instance's value for all of them (they are the per-instance coordinates).
-    cfg = json.loads(out.attrs.get("config", "{}"))
-    for n in names:
-        cfg.get("vehicle", {}).pop(n, None)
-    cfg["swept"] = list(names)
-    out.attrs["config"] = json.dumps(cfg, sort_keys=True)
-    out.attrs["swept"] = ",".join(names)
+def chunk_layout(names, instances, size: int) -> list[list[int]]:
+    """Chunks of at most ``size`` instances that never mix shape-fixing values (``N``,
+    ``n_ss``, ...), in grid order within each shape group. Depends on the grid alone."""
+    groups: dict[tuple, list[int]] = {}
+    for i, row in enumerate(instances):
+        groups.setdefault(static_key(names, row), []).append(i)
+    out = []
+    for idx in groups.values():
+        out += [idx[a : a + size] for a in range(0, len(idx), size)]
     return out
 
 
+def schema_fill(ds, var: str):
+    """Padding of a variable by the schema: NaN, False, -1 or ''."""
+    from jaxdrift.sim.results import fill_value
+
+    return fill_value(ds[var].dtype)
+
+
+def reindex_schema(ds, **indexers):
+    """``ds.reindex`` with each variable padded by its schema fill (never NaN in an int)."""
+    fills = {v: schema_fill(ds, v) for v in ds.data_vars}
+    out = ds.reindex(indexers, fill_value=fills)
+    for v in ds.data_vars:  # reindex may still promote; restore the schema dtype
+        if out[v].dtype != ds[v].dtype:
+            out[v] = out[v].astype(ds[v].dtype)
+    return out
+
+
+def combine_chunks(parts: list, n_instances: int | None = None):
+    """Concatenate chunk Datasets along ``instance``, padding laps and steps by the schema.
+
+    Chunks may differ in lap count (a failed instance stops early) and step count (laps of
+    different length); every variable is padded to the common extent with its fill. With
+    ``n_instances``, instances no chunk holds (failed chunks) are added, filled likewise.
+    """
+    import xarray as xr
+
+    n_lap = max(int(p.sizes["lap"]) for p in parts)
+    n_step = max(int(p.sizes["step"]) for p in parts)
+    laps, steps = np.arange(1, n_lap + 1), np.arange(n_step)
+    padded = [reindex_schema(p, lap=laps, step=steps) for p in parts]
+    ds = xr.concat(padded, dim="instance", join="outer", combine_attrs="override",
+                   data_vars="all", coords="different", compat="equals")  # fmt: skip
+    ds = ds.sortby("instance")
+    if n_instances is not None and ds.sizes["instance"] != n_instances:
+        ds = reindex_schema(ds, instance=np.arange(n_instances))
+    return ds
+
+
 def by_swept_dims(ds, names):
-    """Turn the ``instance`` dim of a (complete) sweep into the swept names as dims."""
+    """Turn the ``instance`` dim of a complete sweep into the swept axes as dims."""
     ds = ds.sortby("instance")
     if len(names) == 1:
-        return ds.swap_dims(instance=names[0]).drop_vars("instance")
-    return ds.drop_vars("instance").set_index(instance=names).unstack("instance")
+        ds = ds.swap_dims(instance=names[0]).drop_vars("instance")
+    else:
+        ds = ds.drop_vars("instance").set_index(instance=list(names)).unstack("instance")
+    return ds.transpose(*names, ...)  # swept dims first, then lap, step (the README schema)
 
 
-def sweep_dataset(names, instances, results, cp, track, base: VehicleParams | None = None):
-    """One Dataset with the swept names as leading dims (plus ``lap``, ``step``)."""
-    ds = chunk_dataset(names, instances, list(range(len(instances))), results, cp, track, base)
-    return by_swept_dims(ds, names)
+def run_sweep(grid: dict, track="paper80", laps: int = 12, backend: str = "daqp",
+              vehicle: dict | None = None, controller: dict | None = None,
+              model: dict | None = None, chunk_size: int = 16, progress=None):  # fmt: skip
+    """Run every instance of ``grid`` in this process and return the Dataset over the swept
+    dims (for scripts and tests; studies and ``jaxdrift sweep`` use the executors)."""
+    from jaxdrift.sweep.chunk import simulate_chunk
+    from jaxdrift.track import load_track
+
+    names, instances = expand_grid(grid)
+    trk = load_track(track) if isinstance(track, str) else track
+    parts = []
+    for idx in chunk_layout(names, instances, chunk_size):
+        ds, _ = simulate_chunk(names, [instances[i] for i in idx], idx, trk, laps, backend,
+                               vehicle or {}, controller or {}, model)  # fmt: skip
+        parts.append(ds)
+        if progress:
+            progress(sum(p.sizes["instance"] for p in parts), len(instances))
+    return by_swept_dims(combine_chunks(parts, len(instances)), names)
+
+
+__all__ = ["by_swept_dims", "chunk_layout", "combine_chunks", "default_workers",
+           "expand_grid", "parse_axis", "reindex_schema", "run_sweep", "split"]  # fmt: skip

@@ -11,7 +11,9 @@ relabelling grid), laps, backend and output folder::
     [sweep]                          # outer product, in this order
     mu = [0.6, 0.8, 1.0, 1.2]        # a list, or {linspace = [a, b, n]}, {logspace = [a, b, n]}
     method = ["be_lmpc"]
-    [vehicle]                        # fixed VehicleParams overrides
+    "model.mu" = [0.6, 0.8]          # any axis of jaxdrift.sweep.axes (plant./model./...)
+    [vehicle]                        # fixed VehicleParams overrides (plant and model)
+    [model]                          # fixed overrides of the controller's model only
     [controller]                     # fixed ControllerParams overrides
     [detector]                       # nominal thresholds
     [thresholds]                     # relabelling grid (lists or ranges)
@@ -33,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxdrift.params import ControllerParams, VehicleParams
-from jaxdrift.sim.laps import METHODS
+from jaxdrift.sweep.axes import AxisError, check_values, parse_axis
 from jaxdrift.sweep.executors import SchedulerError, parse_scheduler
 from jaxdrift.track import NAMED_TRACKS
 
@@ -41,7 +43,8 @@ KINDS = ("friction_sweep", "method_ablation", "detector_sensitivity", "mu_grid",
          "sweep")  # fmt: skip
 _TOP = {"name", "kind", "track", "laps", "backend", "output", "workers", "chunk_size",
         "scheduler", "retries", "tls_ca_file", "tls_cert", "tls_key",
-        "sweep", "vehicle", "controller", "detector", "thresholds", "reachability"}  # fmt: skip
+        "sweep", "vehicle", "controller", "detector", "thresholds", "reachability", "model",
+        "model_friction"}  # fmt: skip
 _VEHICLE = tuple(f.name for f in fields(VehicleParams))
 _CONTROLLER = tuple(f.name for f in fields(ControllerParams) if not f.metadata.get("static"))
 _DETECTOR = ("beta_th_deg", "r_th", "rho_th", "t_d")
@@ -65,6 +68,8 @@ class StudySpec:
     sweep: dict  # name -> list of values (outer product in this order)
     vehicle: dict = field(default_factory=dict)
     controller: dict = field(default_factory=dict)
+    model: dict = field(default_factory=dict)  # the controller's model, where it differs
+    model_friction: str = "scalar"  # "map": the model knows the track's friction map
     detector: dict = field(default_factory=dict)
     thresholds: dict = field(default_factory=dict)
     reachability: dict = field(default_factory=dict)
@@ -86,7 +91,8 @@ class StudySpec:
         """What the study computes (the chunk layout included), not where it runs."""
         d = {k: getattr(self, k) for k in ("name", "kind", "track", "laps", "backend", "sweep",
                                              "vehicle", "controller", "detector", "thresholds",
-                                             "reachability", "chunk_size")}  # fmt: skip
+                                             "reachability", "chunk_size", "model",
+                                             "model_friction")}  # fmt: skip
         d["output"] = str(self.output)
         return d
 
@@ -190,25 +196,31 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         raise SpecError("[sweep] must name at least one swept value")
     sweep = {}
     for k, raw in sweep_raw.items():
-        vals = _values(f"sweep.{k}", raw)
-        if k == "method":
-            bad = [m for m in vals if m not in METHODS]
-            if bad:
-                raise SpecError(f"sweep.method: {bad[0]!r} unknown; allowed: {', '.join(METHODS)}")
-        elif k in _VEHICLE:
-            vals = _numbers(f"sweep.{k}", vals)
-            _check_params("sweep", VehicleParams, {k: vals}, _VEHICLE)
-        else:
-            raise SpecError(f"[sweep] unknown key {k!r}; allowed: method, {', '.join(_VEHICLE)}")
-        sweep[k] = vals
+        try:
+            parse_axis(k)
+        except AxisError as err:
+            raise SpecError(f"[sweep] unknown key {k!r} ({err})") from None
+        try:
+            sweep[k] = check_values(k, _values(f"sweep.{k}", raw))
+        except AxisError as err:
+            raise SpecError(f"sweep.{err}") from None
     sections = {}
     for section, cls, allowed in (("vehicle", VehicleParams, _VEHICLE),
+                                  ("model", VehicleParams, _VEHICLE),
                                   ("controller", ControllerParams, _CONTROLLER)):  # fmt: skip
         values = data.get(section, {})
         if not isinstance(values, dict):
             raise SpecError(f"[{section}] must be a table")
+        for k, v in values.items():
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                axis = k if section == "vehicle" else f"{section}.{k}"
+                raise SpecError(f"{section}.{k} = {v!r}; expected one number (to sweep it, "
+                                f'list it in [sweep] as "{axis}")')  # fmt: skip
         _check_params(section, cls, values, allowed)
         sections[section] = {k: float(v) for k, v in values.items()}
+    model_friction = data.get("model_friction", "scalar")
+    if model_friction not in ("scalar", "map"):
+        raise SpecError(f"model_friction = {model_friction!r}; allowed: scalar, map")
     detector, thresholds = data.get("detector", {}), data.get("thresholds", {})
     for section, values in (("detector", detector), ("thresholds", thresholds)):
         if not isinstance(values, dict):
@@ -225,10 +237,14 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
     reach = data.get("reachability", {})
     if not isinstance(reach, dict):
         raise SpecError("[reachability] must be a table")
-    output = Path(data.get("output", f"results/{name}"))
+    output = data.get("output", f"results/{name}")
+    if not isinstance(output, str) or not output.strip():
+        raise SpecError(f"output = {output!r}; expected a folder path (a non-empty string)")
+    output = Path(output)
     return StudySpec(
         name=name, kind=kind, track=track, laps=laps, backend=backend, output=output,
         sweep=sweep, vehicle=sections["vehicle"], controller=sections["controller"],
+        model=sections["model"], model_friction=model_friction,
         detector={k: _numbers(k, _values(k, v))[0] for k, v in detector.items()},
         thresholds={k: _numbers(k, _values(k, v)) for k, v in thresholds.items()},
         reachability=reach, workers=workers, chunk_size=chunk, scheduler=scheduler,

@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from jaxdrift.sweep import store
-from jaxdrift.sweep.executors import make_executor
-from jaxdrift.sweep.run import by_swept_dims, expand_grid, split
+from jaxdrift.sweep.executors import TLSFiles, make_executor
+from jaxdrift.sweep.run import by_swept_dims, chunk_layout, combine_chunks, expand_grid
 from jaxdrift.sweep.spec import SpecError, StudySpec
 from jaxdrift.sweep.worker import ChunkTask, default_cache_dir, run_chunk
 
@@ -56,8 +56,9 @@ def study_tasks(spec: StudySpec, cache_dir: str | None = None) -> list[ChunkTask
                   values=tuple(tuple(instances[i]) for i in idx), vehicle=dict(spec.vehicle),
                   controller=dict(spec.controller), track=spec.track, laps=spec.laps,
                   backend=spec.backend, max_lap_steps=3000, path=str(chunk_path(out, ci)),
-                  cache_dir=cache_dir)
-        for ci, idx in enumerate(split(len(instances), size))
+                  cache_dir=cache_dir, model=dict(spec.model) or None,
+                  detector=dict(spec.detector), model_friction=spec.model_friction)
+        for ci, idx in enumerate(chunk_layout(names, instances, size))
     ]
     # fmt: on
 
@@ -80,7 +81,9 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None):
         )
     store.save_text(resolved, spec_file)
     if executor is None:
-        executor = make_executor(spec.scheduler, spec.workers, spec.retries, default_cache_dir())
+        tls = TLSFiles(spec.tls_ca_file, spec.tls_cert, spec.tls_key)
+        executor = make_executor(spec.scheduler, spec.workers, spec.retries, default_cache_dir(),
+                                 tls=tls)  # fmt: skip
     tasks = study_tasks(spec, executor.cache_dir)
     names, instances = expand_grid(spec.sweep)
     pending = [t for t in tasks if not Path(t.path).is_file()]
@@ -115,23 +118,18 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None):
 
 
 def _combine(out: Path, tasks, names, instances, failed):
-    """Stored chunks -> one Dataset over the swept dims; failed instances are missing."""
-    import xarray as xr
-
+    """Stored chunks -> one Dataset over the swept dims; failed instances are missing,
+    every variable padded by the schema (NaN, False, -1, '')."""
     parts = [store.load_dataset(t.path) for t in tasks if t.index not in failed]
     if not parts:
         raise RuntimeError(f"every chunk of the study failed; see {out / 'failed.json'}")
-    ds = xr.concat(parts, dim="instance", join="outer", combine_attrs="override")
-    got = sorted(ds.instance.values.tolist())
+    got = sorted(i for p in parts for i in p.instance.values.tolist())
     lost = sorted(i for f in failed.values() for i in f["instances"])
     if sorted(got + lost) != list(range(len(instances))):
         raise RuntimeError(f"stored chunks in {out} do not cover the study exactly once")
-    if lost:
-        ds = ds.drop_vars(names).reindex(instance=np.arange(len(instances)))
-        for var in ds.variables.values():  # integer codes now hold NaN: store them as floats
-            var.encoding.pop("dtype", None)
-        ds = ds.assign_coords({n: ("instance", [v[j] for v in instances])
-                               for j, n in enumerate(names)})  # fmt: skip
+    ds = combine_chunks([p.drop_vars(names) for p in parts], len(instances))
+    ds = ds.assign_coords({n: ("instance", [v[j] for v in instances])
+                           for j, n in enumerate(names)})  # fmt: skip
     ds["chunk_failed"] = ("instance", np.isin(ds.instance.values, lost))
     ds.attrs["failed_instances"] = json.dumps(lost)
     return by_swept_dims(ds, names)

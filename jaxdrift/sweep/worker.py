@@ -70,9 +70,10 @@ def in_worker(fn, task):
 class ChunkTask:
     """One chunk of a study, in plain values (picklable without importing JAX).
 
-    ``values[i]`` holds the swept values (in ``names`` order) of instance ``instances[i]``;
-    ``vehicle``/``controller`` are the study's fixed overrides; ``path`` is where the chunk
-    is written.
+    ``values[i]`` holds the swept values (in ``names`` order, namespaced axis names) of
+    instance ``instances[i]``; ``vehicle``/``model``/``controller`` are the study's fixed
+    overrides (``model`` only where the controller's model differs from the plant),
+    ``detector`` its nominal thresholds; ``path`` is where the chunk is written.
     """
 
     study: str
@@ -88,6 +89,9 @@ class ChunkTask:
     max_lap_steps: int
     path: str
     cache_dir: str | None = None
+    model: dict | None = None
+    detector: dict | None = None
+    model_friction: str = "scalar"
 
     @property
     def key(self) -> str:
@@ -95,29 +99,22 @@ class ChunkTask:
 
 
 def run_chunk(task: ChunkTask) -> dict:
-    """Run ``task`` on the batched engine, write its chunk file, return a summary."""
+    """Run ``task`` on the closed-loop driver, write its chunk file, return a summary."""
     t0 = time.perf_counter()
     import jaxdrift  # noqa: F401  (float64 on)
-    from jaxdrift.params import ControllerParams, VehicleParams
-    from jaxdrift.sim.batch import run_batch
     from jaxdrift.sweep import store
-    from jaxdrift.sweep.run import batch_params, chunk_dataset
+    from jaxdrift.sweep.chunk import simulate_chunk
     from jaxdrift.track import load_track
 
     track = load_track(task.track)
-    base = VehicleParams(**task.vehicle)
-    cp = ControllerParams(**task.controller)
-    vp, methods = batch_params(task.names, task.values, base)
-    results = run_batch(vp, cp, track, methods=methods, n_laps=task.laps, backend=task.backend,
-                        max_lap_steps=task.max_lap_steps)  # fmt: skip
-    instances = {i: v for i, v in zip(task.instances, task.values, strict=True)}
-    ds = chunk_dataset(list(task.names), instances, list(task.instances), results, cp, track,
-                       base)  # fmt: skip
+    ds, steps = simulate_chunk(task.names, task.values, task.instances, track, task.laps,
+                               task.backend, task.vehicle, task.controller, task.model,
+                               task.detector, task.model_friction, task.max_lap_steps)  # fmt: skip
     store.save_dataset(ds, Path(task.path))
     return {
         "index": task.index,
         "instances": list(task.instances),
-        "steps": int(sum(len(r.X) for r in results)),
+        "steps": steps,
         "seconds": time.perf_counter() - t0,
         "pid": os.getpid(),
         "host": socket.gethostname(),

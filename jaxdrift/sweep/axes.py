@@ -1,0 +1,203 @@
+"""Sweep axes: any parameter of the plant, the controller's model, the controller or the
+detector, named by a namespace and a field.
+
+=======================  ================================================================
+``mu`` (bare field)      a ``VehicleParams`` field for plant and model together (matched)
+``plant.<field>``        the world only: the controller's model keeps its value
+``model.<field>``        the controller's prediction model only
+``controller.<field>``   a ``ControllerParams`` field; floats are batched leaves, the
+                         shape-fixing integers (``N``, ``n_ss``, ...) compile once per value
+``detector.<field>``     an offline drift-detector threshold (``beta_th_deg``, ``r_th``,
+                         ``rho_th``, ``t_d``): relabels the laps, never re-drives them
+``method``               ``be_lmpc``, ``grip`` or ``fixed``
+=======================  ================================================================
+
+An axis keeps its spelling as the result's dimension name (``plant.mu``, ...). Adding a
+parameter field makes it sweepable with no code here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from jaxdrift.params import ControllerParams, VehicleParams
+from jaxdrift.sim.detector import DetectorParams
+from jaxdrift.sim.rules import METHODS
+
+VEHICLE_FIELDS = tuple(f.name for f in fields(VehicleParams))
+CONTROLLER_FLOATS = tuple(f.name for f in fields(ControllerParams) if not f.metadata.get("static"))
+CONTROLLER_STATIC = tuple(f.name for f in fields(ControllerParams) if f.metadata.get("static"))
+# Offline thresholds: name -> (lower, upper) of the allowed values.
+DETECTOR_RANGES = {"beta_th_deg": (0.0, 90.0), "r_th": (0.0, 50.0), "rho_th": (0.0, 2.0),
+                   "t_d": (0.0, 10.0)}  # fmt: skip
+NAMESPACES = ("plant", "model", "controller", "detector")
+
+
+class AxisError(ValueError):
+    """An axis name or value that cannot be swept; the message names it."""
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One parsed axis: ``target`` in vehicle (plant and model), plant, model, controller,
+    detector, method; ``field`` the parameter's name."""
+
+    name: str
+    target: str
+    field: str
+
+    @property
+    def static(self) -> bool:
+        """Changes array shapes (compiled once per value)."""
+        return self.target == "controller" and self.field in CONTROLLER_STATIC
+
+    @property
+    def simulated(self) -> bool:
+        """Changes what is driven (a detector axis only relabels)."""
+        return self.target != "detector"
+
+
+def allowed_names() -> str:
+    return ("method, <vehicle field> (plant and model), plant.<field>, model.<field>, "
+            "controller.<field>, detector.<field>")  # fmt: skip
+
+
+def parse_axis(name: str) -> Axis:
+    """Resolve an axis name; ``AxisError`` lists what is allowed."""
+    if name == "method":
+        return Axis(name, "method", "method")
+    if name in VEHICLE_FIELDS:
+        return Axis(name, "vehicle", name)
+    ns, _, fld = name.partition(".")
+    if ns in ("plant", "model") and fld in VEHICLE_FIELDS:
+        return Axis(name, ns, fld)
+    if ns == "controller" and fld in CONTROLLER_FLOATS + CONTROLLER_STATIC:
+        return Axis(name, ns, fld)
+    if ns == "detector" and fld in DETECTOR_RANGES:
+        return Axis(name, ns, fld)
+    if ns in ("plant", "model"):
+        raise AxisError(f"sweep axis {name!r}: {fld!r} is not a VehicleParams field; allowed: "
+                        f"{', '.join(VEHICLE_FIELDS)}")  # fmt: skip
+    if ns == "controller":
+        raise AxisError(f"sweep axis {name!r}: {fld!r} is not a ControllerParams field; "
+                        f"allowed: {', '.join(CONTROLLER_FLOATS + CONTROLLER_STATIC)}")  # fmt: skip
+    if ns == "detector":
+        raise AxisError(f"sweep axis {name!r}: allowed detector fields: "
+                        f"{', '.join(DETECTOR_RANGES)}")  # fmt: skip
+    raise AxisError(f"sweep axis {name!r} is unknown; allowed: {allowed_names()}")
+
+
+def check_values(name: str, values: list) -> list:
+    """Validate an axis's values (types, ranges, no duplicates); returns them normalised."""
+    ax = parse_axis(name)
+    if not values:
+        raise AxisError(f"sweep axis {name!r} has no values")
+    if ax.target == "method":
+        bad = [m for m in values if m not in METHODS]
+        if bad:
+            raise AxisError(f"{name}: {bad[0]!r} unknown; allowed: {', '.join(METHODS)}")
+        out = list(values)
+    elif ax.static:
+        lo = {"N": 2, "n_substeps": 1, "n_ss": 2, "n_ss_laps": 1, "max_rejections": 1}
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo.get(ax.field, 1):
+                raise AxisError(f"{name}: {v!r}; allowed: integer >= {lo.get(ax.field, 1)}")
+        out = [int(v) for v in values]
+    else:
+        out = []
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise AxisError(f"{name}: {v!r} is not a finite number")
+            out.append(float(v))
+        if ax.target == "detector":
+            lo, hi = DETECTOR_RANGES[ax.field]
+            if any(not lo <= v <= hi for v in out):
+                raise AxisError(f"{name}: values must lie in [{lo:g}, {hi:g}]")
+        else:
+            cls = ControllerParams if ax.target == "controller" else VehicleParams
+            try:
+                cls(**{ax.field: np.asarray(out)})
+            except ValueError as err:
+                raise AxisError(f"{name}: {err}") from None
+    dup = sorted({v for v in out if out.count(v) > 1}, key=str)
+    if dup:
+        raise AxisError(f"{name}: value {dup[0]!r} is listed more than once")
+    return out
+
+
+def static_key(names, row) -> tuple:
+    """The shape-fixing controller values of one instance (chunks never mix them)."""
+    return tuple((n, v) for n, v in zip(names, row, strict=True) if parse_axis(n).static)
+
+
+def sim_key(names, row) -> tuple:
+    """What one instance drives (its detector values left out)."""
+    return tuple(v for n, v in zip(names, row, strict=True) if parse_axis(n).simulated)
+
+
+def batch_params(names, rows, vehicle: dict, controller: dict, model: dict | None = None):
+    """``(plant, model, cp, methods)`` of a batch, one instance per row of swept values.
+
+    ``vehicle``/``controller`` are the fixed overrides (``model`` the model's own, if any);
+    swept float fields become leading-axis leaves, static controller fields must agree over
+    the rows (the caller groups chunks by :func:`static_key`). ``model`` is returned as
+    None when no axis and no override separates it from the plant (the matched case).
+    """
+    axes = [parse_axis(n) for n in names]
+    col = {ax.name: [r[j] for r in rows] for j, ax in enumerate(axes)}
+    plant_kw, model_kw = dict(vehicle), {**vehicle, **(model or {})}
+    ctrl_kw = dict(controller)
+    split = bool(model)
+    for ax in axes:
+        vals = col[ax.name]
+        if ax.target in ("vehicle", "plant", "model"):
+            arr = np.asarray(vals, np.float64)
+            if ax.target in ("vehicle", "plant"):
+                plant_kw[ax.field] = arr
+            if ax.target in ("vehicle", "model"):
+                model_kw[ax.field] = arr
+            split |= ax.target != "vehicle"
+        elif ax.target == "controller":
+            if ax.static:
+                if len(set(vals)) > 1:
+                    raise ValueError(f"a batch mixes {ax.name} values {sorted(set(vals))}")
+                ctrl_kw[ax.field] = int(vals[0])
+            else:
+                ctrl_kw[ax.field] = np.asarray(vals, np.float64)
+    methods = col.get("method", "be_lmpc")
+    plant = VehicleParams(**plant_kw)
+    return (
+        plant,
+        (VehicleParams(**model_kw) if split else None),
+        ControllerParams(**ctrl_kw),
+        methods,
+    )
+
+
+def detector_rows(names, rows, nominal: dict):
+    """Per-instance detector thresholds ``{beta_th_deg, r_th, rho_th, t_d: (B,)}`` or None
+    when no detector axis is swept."""
+    axes = [parse_axis(n) for n in names]
+    if not any(ax.target == "detector" for ax in axes):
+        return None
+    nom = DetectorParams()
+    defaults = {"beta_th_deg": math.degrees(float(nom.beta_th_rad)), "r_th": float(nom.r_th),
+                "rho_th": float(nom.rho_th), "t_d": float(nom.t_d)}  # fmt: skip
+    out = {k: np.full(len(rows), float(nominal.get(k, d))) for k, d in defaults.items()}
+    for j, ax in enumerate(axes):
+        if ax.target == "detector":
+            out[ax.field] = np.asarray([r[j] for r in rows], np.float64)
+    return out
+
+
+def detector_params(rows: dict | None, nominal: dict):
+    """``DetectorParams`` from per-instance rows (batched leaves) or the nominal values."""
+    src = rows if rows is not None else nominal
+    kw = {}
+    if "beta_th_deg" in src:
+        kw["beta_th_rad"] = np.radians(np.asarray(src["beta_th_deg"], np.float64))
+    kw.update({k: np.asarray(src[k], np.float64) for k in ("r_th", "rho_th", "t_d") if k in src})
+    return DetectorParams(**kw)

@@ -1,0 +1,140 @@
+"""Named sweep axes: parsing and validation, chunks grouped by shape, plant x model and
+controller sweeps from a spec and from the command line, offline detector axes."""
+
+import json
+
+import numpy as np
+import pytest
+
+from jaxdrift.sweep import axes
+from jaxdrift.sweep.run import chunk_layout, expand_grid
+from jaxdrift.sweep.spec import SpecError, parse_spec
+from jaxdrift.sweep.study import run_study
+
+
+def test_axis_names_resolve_to_their_targets():
+    cases = {"mu": ("vehicle", "mu"), "plant.mu": ("plant", "mu"), "model.lf": ("model", "lf"),
+             "controller.beta_max": ("controller", "beta_max"),
+             "controller.N": ("controller", "N"), "detector.rho_th": ("detector", "rho_th"),
+             "method": ("method", "method")}  # fmt: skip
+    for name, (target, field) in cases.items():
+        ax = axes.parse_axis(name)
+        assert (ax.target, ax.field) == (target, field)
+    assert axes.parse_axis("controller.N").static and not axes.parse_axis("controller.q_s").static
+    assert not axes.parse_axis("detector.t_d").simulated
+    for bad, word in (("plant.mux", "VehicleParams"), ("controller.Nx", "ControllerParams"),
+                      ("detector.mu", "detector fields"), ("grip", "unknown")):  # fmt: skip
+        with pytest.raises(axes.AxisError, match=word):
+            axes.parse_axis(bad)
+
+
+def test_axis_values_are_checked_before_any_work():
+    with pytest.raises(axes.AxisError, match="more than once"):
+        axes.check_values("mu", [0.6, 0.6])
+    with pytest.raises(axes.AxisError, match=r"VehicleParams\.mu"):
+        axes.check_values("plant.mu", [0.6, -1.0])
+    with pytest.raises(axes.AxisError, match="integer >= 2"):
+        axes.check_values("controller.N", [25, 1])
+    with pytest.raises(axes.AxisError, match=r"\[0, 2\]"):
+        axes.check_values("detector.rho_th", [2.5])
+    with pytest.raises(axes.AxisError, match="beta0 must not exceed"):
+        axes.check_values("controller.beta_max", [0.01])
+    assert axes.check_values("controller.N", [15, 25]) == [15, 25]
+    with pytest.raises(SpecError, match="listed more than once"):
+        parse_spec({"name": "d", "kind": "sweep", "sweep": {"mu": [0.6, 0.6]}})
+    with pytest.raises(SpecError, match="output"):
+        parse_spec({"name": "d", "kind": "sweep", "sweep": {"mu": [0.6]}, "output": ""})
+    with pytest.raises(SpecError, match="vehicle.m = .*one number"):
+        parse_spec({"name": "d", "kind": "sweep", "sweep": {"mu": [0.6]},
+                    "vehicle": {"m": [3.2, 4.0]}})  # fmt: skip
+
+
+def test_chunks_never_mix_shapes():
+    names, inst = expand_grid({"controller.N": [15, 25], "mu": [0.6, 0.8, 1.0]})
+    chunks = chunk_layout(names, inst, 2)
+    assert sorted(i for c in chunks for i in c) == list(range(6))
+    for c in chunks:
+        assert len({inst[i][0] for i in c}) == 1 and len(c) <= 2
+    assert chunk_layout(names, inst, 2) == chunks  # the grid alone decides
+
+
+def test_batch_params_route_each_axis():
+    names = ("plant.mu", "model.mu", "controller.beta_max", "lambda_x")
+    rows = [(0.6, 0.8, 0.5, 0.3), (0.7, 0.9, 0.6, 0.4)]
+    plant, model, cp, methods = axes.batch_params(names, rows, {"m": 3.0}, {"q_s": 100.0})
+    np.testing.assert_array_equal(plant.mu, [0.6, 0.7])
+    np.testing.assert_array_equal(model.mu, [0.8, 0.9])
+    np.testing.assert_array_equal(plant.lambda_x, model.lambda_x)
+    np.testing.assert_array_equal(cp.beta_max, [0.5, 0.6])
+    assert float(cp.q_s) == 100.0 and float(plant.m) == float(model.m) == 3.0
+    assert methods == "be_lmpc"
+    _, matched, _, _ = axes.batch_params(("mu",), [(0.6,), (0.8,)], {}, {})
+    assert matched is None  # no model of its own: the driver uses the plant
+
+
+def _spec(tmp_path, name, sweep, **kw):
+    data = {"name": name, "kind": "sweep", "track": "stadium", "laps": 3, "chunk_size": 1,
+            "output": str(tmp_path / name), "scheduler": "serial", "sweep": sweep}  # fmt: skip
+    data.update(kw)
+    return parse_spec(data)
+
+
+@pytest.fixture(scope="module")
+def mismatch(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("axes")
+    grid = run_study(_spec(tmp, "mm", {"plant.mu": [0.6, 0.8], "model.mu": [0.6, 0.8]}),
+                     log=lambda *_: None)  # fmt: skip
+    matched = run_study(_spec(tmp, "matched", {"mu": [0.6, 0.8]}), log=lambda *_: None)
+    return grid, matched
+
+
+def test_plant_by_model_grid_has_named_dims_and_a_matched_diagonal(mismatch):
+    grid, matched = mismatch
+    assert grid.lap_time.dims[:2] == ("plant.mu", "model.mu")
+    np.testing.assert_array_equal(grid["plant_mu"].sel({"model.mu": 0.8}), [0.6, 0.8])
+    np.testing.assert_array_equal(grid["model_mu"].sel({"plant.mu": 0.6}), [0.6, 0.8])
+    for mu in (0.6, 0.8):
+        cell = grid.sel({"plant.mu": mu, "model.mu": mu})
+        ref = matched.sel(mu=mu)
+        for name in ("X", "beta", "lap_time", "qp_status", "event", "rho_r", "mu_road"):
+            np.testing.assert_array_equal(cell[name].values, ref[name].values, err_msg=name)
+    off = grid.sel({"plant.mu": 0.6, "model.mu": 0.8}).lap_time.values
+    diag = grid.sel({"plant.mu": 0.6, "model.mu": 0.6}).lap_time.values
+    assert not np.array_equal(off, diag)
+    cfg = json.loads(grid.attrs["config"])
+    assert cfg["swept"] == ["plant.mu", "model.mu"] and "mu" not in cfg["vehicle"]
+
+
+def test_controller_axis_from_the_command_line(tmp_path, capsys):
+    from jaxdrift.cli import main
+
+    out = tmp_path / "cli"
+    code = main(["sweep", "--mu", "0.6", "--set", "controller.beta_max=0.3,0.66", "--laps", "4",
+                 "--track", "stadium", "--out", str(out), "--scheduler", "serial"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    from jaxdrift.sweep.store import load_dataset
+
+    ds = load_dataset(out / "results.nc")
+    assert ds.lap_time.dims[:2] == ("mu", "controller.beta_max")
+    lo, hi = (ds.sel({"controller.beta_max": b}).squeeze() for b in (0.3, 0.66))
+    # laps 1-3 run at eta = 0, where the bound is beta0 for both (that beta_max reaches the
+    # QP bounds of a batch is test_loop.py::test_batched_controller_fields_reach_the_qp)
+    np.testing.assert_array_equal(lo.lap_time.values[:3], hi.lap_time.values[:3])
+    assert bool(lo.accepted.all()) and bool(hi.accepted.all())
+    assert "controller.beta_max" in json.loads(ds.attrs["spec"])["sweep"]
+    code = main(["sweep", "--mu", "0.6", "--set", "controller.nope=1", "--out", str(out)])
+    assert code == 2 and "controller.nope" in capsys.readouterr().err
+
+
+def test_detector_axis_relabels_without_driving_again(tmp_path):
+    from jaxdrift.sweep.chunk import simulate_chunk
+    from jaxdrift.track import stadium
+
+    names = ("mu", "detector.beta_th_deg", "detector.r_th", "detector.rho_th")
+    rows = [(0.6, 0.1, 0.01, 0.01), (0.6, 8.0, 0.45, 0.82)]  # very loose, then nominal
+    ds, steps = simulate_chunk(names, rows, [0, 1], stadium(), 3, "daqp", {}, {})
+    loose, nominal = ds.isel(instance=0), ds.isel(instance=1)
+    assert steps == int(loose.valid.sum()) + 1  # one drive (plus its final sample)
+    np.testing.assert_array_equal(loose.X.values, nominal.X.values)
+    assert int(loose.in_drift_set.sum()) > int(nominal.in_drift_set.sum())
+    assert float(ds.attrs["rho_th"]) == 0.82  # attrs name the largest threshold in use
