@@ -160,6 +160,10 @@ class VehicleParams(_Validated):
     tau_kin: jax.Array = _f(0.05)  # relaxation time of beta, r to kinematic values (s)
     load_floor: jax.Array = _f(0.05)  # axle load floor as a fraction of m g
     eps_lat: jax.Array = _f(1e-3)  # floor of the residual lateral capacity (N)
+    # Speed and sideslip equations: False = the paper's (v_dot = a_x, sliding costs no
+    # speed); True = the exact planar kinematics of SPEC section 8 (see plant.dynamics).
+    # Static: each choice is its own compiled graph, switchable for plant and model apart.
+    exact_kinematics: bool = eqx.field(default=False, static=True)
 
     @classmethod
     def _ranges(cls):
@@ -176,6 +180,10 @@ class VehicleParams(_Validated):
 
     def __check_init__(self):
         super().__check_init__()
+        if not isinstance(self.exact_kinematics, bool):
+            raise ValueError(
+                f"VehicleParams.exact_kinematics = {self.exact_kinematics!r}; allowed: True, False"
+            )
         lo, hi = self.v_blend_lo, self.v_blend_hi
         if not (_is_tracer(lo) or _is_tracer(hi)) and np.any(np.asarray(hi) <= np.asarray(lo)):
             raise ValueError(

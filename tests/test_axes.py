@@ -138,3 +138,23 @@ def test_detector_axis_relabels_without_driving_again(tmp_path):
     np.testing.assert_array_equal(loose.X.values, nominal.X.values)
     assert int(loose.in_drift_set.sum()) > int(nominal.in_drift_set.sum())
     assert float(ds.attrs["rho_th"]) == 0.82  # attrs name the largest threshold in use
+
+
+def test_static_vehicle_fields_are_axes_for_plant_and_model_apart():
+    assert axes.parse_axis("plant.exact_kinematics").static
+    assert axes.check_values("model.exact_kinematics", [False, True]) == [False, True]
+    with pytest.raises(axes.AxisError, match="true, false"):
+        axes.check_values("plant.exact_kinematics", [0, 1])
+    names, inst = expand_grid({"plant.exact_kinematics": [False, True], "mu": [0.6, 0.8]})
+    for c in chunk_layout(names, inst, 4):
+        assert len({inst[i][0] for i in c}) == 1
+    plant, model, _, _ = axes.batch_params(
+        ("plant.exact_kinematics", "mu"), [(True, 0.6), (True, 0.8)], {}, {}
+    )
+    assert plant.exact_kinematics is True and model.exact_kinematics is False
+    spec = parse_spec({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]},
+                       "vehicle": {"exact_kinematics": True}})  # fmt: skip
+    assert spec.vehicle == {"exact_kinematics": True}
+    with pytest.raises(SpecError, match="exact_kinematics"):
+        parse_spec({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]},
+                    "vehicle": {"exact_kinematics": 1}})  # fmt: skip

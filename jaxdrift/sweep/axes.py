@@ -28,6 +28,7 @@ from jaxdrift.sim.detector import DetectorParams
 from jaxdrift.sim.rules import METHODS
 
 VEHICLE_FIELDS = tuple(f.name for f in fields(VehicleParams))
+VEHICLE_STATIC = tuple(f.name for f in fields(VehicleParams) if f.metadata.get("static"))
 CONTROLLER_FLOATS = tuple(f.name for f in fields(ControllerParams) if not f.metadata.get("static"))
 CONTROLLER_STATIC = tuple(f.name for f in fields(ControllerParams) if f.metadata.get("static"))
 # Offline thresholds: name -> (lower, upper) of the allowed values.
@@ -52,6 +53,8 @@ class Axis:
     @property
     def static(self) -> bool:
         """Changes array shapes (compiled once per value)."""
+        if self.target in ("vehicle", "plant", "model"):
+            return self.field in VEHICLE_STATIC
         return self.target == "controller" and self.field in CONTROLLER_STATIC
 
     @property
@@ -99,6 +102,11 @@ def check_values(name: str, values: list) -> list:
         bad = [m for m in values if m not in METHODS]
         if bad:
             raise AxisError(f"{name}: {bad[0]!r} unknown; allowed: {', '.join(METHODS)}")
+        out = list(values)
+    elif ax.static and ax.field in VEHICLE_STATIC:
+        bad = [v for v in values if not isinstance(v, bool)]
+        if bad:
+            raise AxisError(f"{name}: {bad[0]!r}; allowed: true, false")
         out = list(values)
     elif ax.static:
         lo = {"N": 2, "n_substeps": 1, "n_ss": 2, "n_ss_laps": 1, "max_rejections": 1}
@@ -154,7 +162,12 @@ def batch_params(names, rows, vehicle: dict, controller: dict, model: dict | Non
     for ax in axes:
         vals = col[ax.name]
         if ax.target in ("vehicle", "plant", "model"):
-            arr = np.asarray(vals, np.float64)
+            if ax.static:
+                if len(set(vals)) > 1:
+                    raise ValueError(f"a batch mixes {ax.name} values {sorted(set(vals))}")
+                arr = bool(vals[0])
+            else:
+                arr = np.asarray(vals, np.float64)
             if ax.target in ("vehicle", "plant"):
                 plant_kw[ax.field] = arr
             if ax.target in ("vehicle", "model"):

@@ -100,6 +100,27 @@ def dynamics(x, u, p: VehicleParams):
     Below ``v_blend_hi`` the beta and r rows blend with a kinematic single-track model whose
     states relax to ``beta_kin = atan(lr tan(delta) / L)`` and ``r_kin = v sin(beta_kin)/lr``
     with time constant ``tau_kin``; nothing divides by v there.
+
+    Speed equation. The paper writes ``v_dot = a_x`` and ``beta_dot = (F_yf cos(delta) +
+    F_yr) / (m v) - r`` (the default). With ``p.exact_kinematics`` the rows are the exact
+    point-mass kinematics of the CG (SPEC section 8). Derivation: the velocity is
+    ``v (cos(psi + beta), sin(psi + beta))`` in the inertial frame and the acceleration is
+    the body-frame force sum ``(F_X, F_Y) / m`` rotated by ``psi``, with
+
+        F_X = F_xf cos(delta) - F_yf sin(delta) + F_xr - F_res,
+        F_Y = F_xf sin(delta) + F_yf cos(delta) + F_yr,
+        F_res = c_rr m g tanh(v / v_rr) + c_d v |v|.
+
+    The speed changes by the acceleration's component along the velocity and the course
+    angle ``psi + beta`` by its normal component over ``v``, so
+
+        v_dot = (F_X cos(beta) + F_Y sin(beta)) / m,
+        beta_dot = (F_Y cos(beta) - F_X sin(beta)) / (m v) - r.
+
+    With small sideslip and steering this is the paper's model; at drift sideslip the
+    ``F_Y sin(beta)`` term makes sliding cost speed. Load transfer keeps the paper's
+    ``a_x`` in both, and the low-speed blend is the same (the exact rows are blended with
+    the kinematic ones exactly as the paper's are).
     """
     check_state_input(x, u, "dynamics")
     psi, v, r, beta = x[2], x[3], x[4], x[5]
@@ -108,12 +129,21 @@ def dynamics(x, u, p: VehicleParams):
     v_d = jnp.maximum(v, p.v_blend_lo)
     cd = jnp.cos(delta)
     r_dot_dyn = (p.lf * F["Fyf"] * cd - p.lr * F["Fyr"]) / p.Iz
-    beta_dot_dyn = (F["Fyf"] * cd + F["Fyr"]) / (p.m * v_d) - r
+    if p.exact_kinematics:
+        sd = jnp.sin(delta)
+        # F_res = F_x - m a_x, so F_X = F_xf cos + F_xr - F_yf sin - (F_xf + F_xr) + m a_x
+        F_X = F["Fxf"] * (cd - 1.0) - F["Fyf"] * sd + p.m * F["a_x"]
+        F_Y = F["Fxf"] * sd + F["Fyf"] * cd + F["Fyr"]
+        cb, sb = jnp.cos(beta), jnp.sin(beta)
+        v_dot_dyn = (F_X * cb + F_Y * sb) / p.m
+        beta_dot_dyn = (F_Y * cb - F_X * sb) / (p.m * v_d) - r
+    else:
+        v_dot_dyn = F["a_x"]
+        beta_dot_dyn = (F["Fyf"] * cd + F["Fyr"]) / (p.m * v_d) - r
     beta_kin = jnp.arctan(p.lr * jnp.tan(delta) / (p.lf + p.lr))
     r_kin = v * jnp.sin(beta_kin) / p.lr
     w = blend_weight(v, p)
     r_dot = w * r_dot_dyn + (1.0 - w) * (r_kin - r) / p.tau_kin
     beta_dot = w * beta_dot_dyn + (1.0 - w) * (beta_kin - beta) / p.tau_kin
-    return jnp.stack(
-        [v * jnp.cos(psi + beta), v * jnp.sin(psi + beta), r, F["a_x"], r_dot, beta_dot]
-    )
+    v_dot = v_dot_dyn if not p.exact_kinematics else w * v_dot_dyn + (1.0 - w) * F["a_x"]
+    return jnp.stack([v * jnp.cos(psi + beta), v * jnp.sin(psi + beta), r, v_dot, r_dot, beta_dot])
