@@ -122,6 +122,9 @@ def test_controller_axis_from_the_command_line(tmp_path, capsys):
     np.testing.assert_array_equal(lo.lap_time.values[:3], hi.lap_time.values[:3])
     assert bool(lo.accepted.all()) and bool(hi.accepted.all())
     assert "controller.beta_max" in json.loads(ds.attrs["spec"])["sweep"]
+    # one report file per value of the split axis (a dotted name must not eat the suffix)
+    for v in ("0p3", "0p66"):
+        assert (out / f"sweep_laps_controller_beta_max{v}.md").is_file()
     code = main(["sweep", "--mu", "0.6", "--set", "controller.nope=1", "--out", str(out)])
     assert code == 2 and "controller.nope" in capsys.readouterr().err
 

@@ -1,6 +1,9 @@
 """Boundary reachability: lateral demand, grip speed and ``R = v_att / v_grip`` (paper
 Sec. 3.3, SPEC section 5).
 
+(Over 300 lines: one concept, whose analytic maps and run-based maps share the same
+speed-bound helpers.)
+
 The three ratio functions are written for one instance and broadcast elementwise; the grid
 helpers vmap them. ``attainable_speed_bound`` is the propulsion/brake-limited speed profile
 of eqs. (5)-(6) along a track, and ``run_reachability`` evaluates the ratios on a stored

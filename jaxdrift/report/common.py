@@ -35,7 +35,8 @@ def split(spec, ds, primary=None, keep=1):
     multi = [d for d in dims if d not in kept and d not in singles]
     for combo in itertools.product(*(range(ds.sizes[d]) for d in multi)):
         sub = ds.isel(dict(zip(multi, combo, strict=True)))
-        suffix = "".join(f"_{d}{safe(sub[d].values.item())}" for d in multi)
+        # axis names may hold dots (plant.mu): a dot would read as the file's suffix
+        suffix = "".join(f"_{d.replace('.', '_')}{safe(sub[d].values.item())}" for d in multi)
         yield suffix, sub
 
 

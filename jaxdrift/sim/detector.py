@@ -1,5 +1,8 @@
 """Offline drift detector (paper eq. 14, Sec. 3.1 and "Sensitivity of the Drift Criterion").
 
+(Just over 300 lines: one concept, the detector, with its thresholds and the vectorised
+relabelling grid that must stay consistent with it.)
+
 A sample is in the drift set D when ``|beta| >= beta_th``, ``|r| >= r_th`` and
 ``rho_r >= rho_th`` (all inclusive, as eq. 14 writes them). A lap is a drift lap when
 membership holds for at least ``n_persist = round(T_d / T_s)`` consecutive valid samples.

@@ -1,5 +1,8 @@
 """The BE-LMPC closed loop, written once: a pure, single-instance step over a composed state.
 
+(Over 300 lines because it is one idea: the state, its two phases and the rules that
+tie them; splitting the phases apart would separate code that must change together.)
+
 The state has four named parts, and each rule reads and writes its own:
 
 - :class:`PlantState`: the world (state, unwrapped arc length, lateral offset, sample index);

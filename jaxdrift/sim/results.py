@@ -1,5 +1,8 @@
 """A batch's final state as one labelled Dataset, in one pass (SPEC section 4).
 
+(Over 300 lines because the schema's metadata tables live beside the one function that
+fills them, so a new variable is added in one place.)
+
 :func:`batch_dataset` turns a :class:`~jaxdrift.sim.driver.BatchRun` into an
 ``xarray.Dataset`` with dims ``instance`` x ``lap`` x ``step``: the record gathered into
 laps with vectorised index arithmetic (no per-instance objects), axle forces from one
@@ -26,6 +29,7 @@ from jaxdrift.sim import rules
 from jaxdrift.sim.detector import DetectorParams, detect_laps, first_drift_lap
 from jaxdrift.sim.driver import BatchRun
 from jaxdrift.sim.loop import LapBook, Record
+from jaxdrift.track.friction import friction_map_table
 from jaxdrift.track.geometry import Track
 from jaxdrift.vehicle.plant import axle_forces
 
@@ -280,7 +284,8 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
         "model": None if model is None else params_dict(model),
         "controller": params_dict(cp),
         "detector": det_cfg,
-        "track": {"name": track.name, "length": L, "half_width": half_width},
+        "track": {"name": track.name, "length": L, "half_width": half_width,
+                  "friction": friction_map_table(track)},
         "model_friction": model_friction,
         "run": config or {},
     }

@@ -1,5 +1,8 @@
 """Closed tracks made of straights and constant-curvature arcs.
 
+(About 400 lines: the Track pytree and its projection are one concept; the friction map's
+logic lives in friction.py, the track library in library.py.)
+
 A :class:`Track` is an ``equinox.Module`` whose leaves are float64 arrays, so it
 can be passed through ``jax.jit`` / ``jax.vmap`` like any other parameter pytree.
 Every method is written for one point (scalar ``s`` or scalar ``X, Y``) and is

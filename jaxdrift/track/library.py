@@ -90,7 +90,15 @@ def paper80() -> Track:
     return track_from_segments(lengths, curvatures, PAPER80_HALF_WIDTH, name="paper80")
 
 
-_TRACK_KEYS = {"name", "half_width", "closure_tol", "segments", "friction", "friction_profile"}
+_TRACK_KEYS = {
+    "name",
+    "half_width",
+    "closure_tol",
+    "segments",
+    "friction",
+    "friction_profile",
+    "base",
+}
 _PATCH_KEYS = ("s_start", "s_end", "mu")
 _PROFILE_KEYS = ("s", "mu")
 
@@ -153,17 +161,29 @@ def track_from_dict(spec: Mapping, default_name: str = "user") -> Track:
     if "track" in spec and isinstance(spec["track"], Mapping):
         spec = spec["track"]
     _unknown(spec, _TRACK_KEYS, "track")
-    segments = spec.get("segments")
-    if not segments or not isinstance(segments, list | tuple):
-        raise ValueError("track definition needs a non-empty 'segments' list")
-    pairs = [_segment(entry, i) for i, entry in enumerate(segments)]
-    track = track_from_segments(
-        [p[0] for p in pairs],
-        [p[1] for p in pairs],
-        half_width=_number(spec, "half_width", "track") if "half_width" in spec else 0.75,
-        name=str(spec.get("name", default_name)),
-        closure_tol=_number(spec, "closure_tol", "track") if "closure_tol" in spec else 1e-6,
-    )
+    if "base" in spec:
+        # A named track's geometry with a friction map of this file's own (friction studies).
+        base = spec["base"]
+        if base not in _NAMED:
+            raise ValueError(f"track: base = {base!r}; allowed: {', '.join(_NAMED)}")
+        if {"segments", "half_width", "closure_tol"} & set(spec):
+            raise ValueError("track: 'base' takes the named track's geometry; drop 'segments', "
+                             "'half_width' and 'closure_tol'")  # fmt: skip
+        geo = _NAMED[base]()
+        track = type(geo)(**{**{f: getattr(geo, f) for f in geo.__dataclass_fields__},
+                             "name": str(spec.get("name", default_name))})  # fmt: skip
+    else:
+        segments = spec.get("segments")
+        if not segments or not isinstance(segments, list | tuple):
+            raise ValueError("track definition needs a non-empty 'segments' list")
+        pairs = [_segment(entry, i) for i, entry in enumerate(segments)]
+        track = track_from_segments(
+            [p[0] for p in pairs],
+            [p[1] for p in pairs],
+            half_width=_number(spec, "half_width", "track") if "half_width" in spec else 0.75,
+            name=str(spec.get("name", default_name)),
+            closure_tol=_number(spec, "closure_tol", "track") if "closure_tol" in spec else 1e-6,
+        )
     if "friction" not in spec and "friction_profile" not in spec:
         return track
     patches = spec.get("friction", [])
