@@ -205,3 +205,22 @@ def test_api_errors_name_the_argument(track):
         track.with_friction(profile=([0.0, 0.0], [1.0, 1.0]))
     with pytest.raises(ValueError, match=r"profile must be a pair"):
         track.with_friction(profile=[0.0, 1.0, 2.0])
+
+
+def test_a_track_file_may_borrow_a_named_geometry(tmp_path):
+    from jaxdrift.track import load_track, paper80
+
+    path = tmp_path / "p.toml"
+    path.write_text('name = "p80_patch"\nbase = "paper80"\n[[friction]]\n'
+                    "s_start = 59.5\ns_end = 66.0\nmu = 0.6\n")  # fmt: skip
+    t, ref = load_track(path), paper80()
+    assert t.name == "p80_patch" and t.has_friction_map and not ref.has_friction_map
+    for f in ("seg_length", "seg_kappa", "seg_x0", "half_width", "length"):
+        np.testing.assert_array_equal(getattr(t, f), getattr(ref, f))
+    assert float(t.friction(60.0, 1.0)) == 0.6 and float(t.friction(10.0, 1.0)) == 1.0
+    path.write_text('base = "paper80"\nhalf_width = 0.5\n')
+    with pytest.raises(ValueError, match="base"):
+        load_track(path)
+    path.write_text('base = "monza"\n')
+    with pytest.raises(ValueError, match="monza"):
+        load_track(path)
