@@ -11,6 +11,8 @@ shapes and compile once per value.
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
 from functools import partial
 from typing import NamedTuple
@@ -80,7 +82,8 @@ def batch_of(plant: VehicleParams, model: VehicleParams | None, cp: ControllerPa
 def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods="be_lmpc",
               n_laps: int = 12, backend="clarabel", model: VehicleParams | None = None,
               model_friction: str = "scalar", max_lap_steps: int = 3000, progress=None,
-              max_steps: int | None = None, timings: dict | None = None) -> BatchRun:  # fmt: skip
+              max_steps: int | None = None, timings: dict | None = None,
+              on_interrupt: str = "raise") -> BatchRun:  # fmt: skip
     """Run every instance of a batch to its last lap (or its failure).
 
     Args:
@@ -93,6 +96,10 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
       progress: ``progress(laps_done_total, B * n_laps)`` after steps that finished a lap.
       max_steps: stop after this many control steps (benchmarks; results are partial).
       timings: dict to accumulate per-phase wall times into.
+      on_interrupt: ``"raise"`` (Ctrl-C raises ``KeyboardInterrupt`` as usual) or
+        ``"stop"``: Ctrl-C ends the loop after the step under way and the batch is
+        returned as it stands, with ``timings["interrupted"] = True`` (its last lap is
+        unfinished). Only in the main thread; elsewhere it acts as ``"raise"``.
     """
     B, plant_b, model_b, cp_b = batch_of(plant, model, cp)
     names = [methods] * B if isinstance(methods, str) else list(methods)
@@ -117,46 +124,73 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     for key in ("prepare", "solve", "advance", "host", "steps", "loop_steps"):
         timings.setdefault(key, 0)
     laps_done = 0
-    while max_steps is None or timings["loop_steps"] < max_steps:
-        th = time.perf_counter()
-        done, need, active, laps = jax.device_get(
-            (state.book.done, state.ctrl.need_plan, loop.mpc_active(state), state.book.lap)
-        )
-        timings["host"] += time.perf_counter() - th
-        if done.all():
-            break
-        timings["loop_steps"] += 1
-        if np.any(need & active):
-            state = refresh(state, model_b, cp_b, track)
-        t0 = time.perf_counter()
-        qp, Xw, Uw = prep(state, codes, model_b, cp_b, track)
-        z = np.zeros((B, n_z))
-        status = np.full(B, -1, np.int32)
-        idx = np.flatnonzero(active)
-        arrays = [np.asarray(a)[idx] for a in qp] if idx.size else []
-        t1 = time.perf_counter()
-        timings["prepare"] += t1 - t0
-        if idx.size:
-            kind = type(qp)
-            for j, i in enumerate(idx):
-                one = kind(*(a[j] for a in arrays))
-                sol = solver.solve_condensed(one) if condensed else solver.solve(QPData(*one))
-                status[i] = int(sol.status)
-                z[i] = np.where(np.isfinite(sol.x), sol.x, 0.0)
-            timings["solve"] += time.perf_counter() - t1
-            timings["steps"] += idx.size
-        t2 = time.perf_counter()
-        state = advance(state, jnp.asarray(z), jnp.asarray(status), Xw, Uw, codes, plant_b,
-                        model_b, cp_b, track)  # fmt: skip
-        state.plant.k.block_until_ready()
-        timings["advance"] += time.perf_counter() - t2
-        if progress is not None:
-            total = int(np.sum(laps))
-            if total != laps_done:
-                laps_done = total
-                progress(laps_done, B * n_laps)
+    if on_interrupt not in ("raise", "stop"):
+        raise ValueError(f"on_interrupt = {on_interrupt!r}; allowed: 'raise', 'stop'")
+    # With "stop", Ctrl-C only sets a flag that the loop reads between steps: an exception
+    # in the middle of a step could leave ``state`` pointing at buffers already donated to
+    # the next phase, and the laps driven so far would be lost with it.
+    interrupted: list[bool] = []
+    previous = None
+    if on_interrupt == "stop" and threading.current_thread() is threading.main_thread():
+
+        def on_sigint(signum, frame):
+            if interrupted:  # a second Ctrl-C: the user will not wait for the step
+                raise KeyboardInterrupt
+            interrupted.append(True)
+
+        previous = signal.signal(signal.SIGINT, on_sigint) or signal.default_int_handler
+    try:
+        idle_warm = (jnp.zeros((B, cp.N + 1, 6)), jnp.zeros((B, cp.N, 2)))
+        while (max_steps is None or timings["loop_steps"] < max_steps) and not interrupted:
+            th = time.perf_counter()
+            done, need, active, laps = jax.device_get(
+                (state.book.done, state.ctrl.need_plan, loop.mpc_active(state), state.book.lap)
+            )
+            timings["host"] += time.perf_counter() - th
+            if done.all():
+                break
+            timings["loop_steps"] += 1
+            if np.any(need & active):
+                state = refresh(state, model_b, cp_b, track)
+            t0 = time.perf_counter()
+            idx = np.flatnonzero(active)
+            if idx.size:
+                qp, Xw, Uw = prep(state, codes, model_b, cp_b, track)
+                arrays = [np.asarray(a)[idx] for a in qp]
+            else:
+                # Nobody runs the MPC (follower laps, a fallback): no QP is assembled, and
+                # advance ignores the warm start of inactive instances.
+                Xw, Uw = idle_warm
+            z = np.zeros((B, n_z))
+            status = np.full(B, -1, np.int32)
+            t1 = time.perf_counter()
+            timings["prepare"] += t1 - t0
+            if idx.size:
+                kind = type(qp)
+                for j, i in enumerate(idx):
+                    one = kind(*(a[j] for a in arrays))
+                    sol = solver.solve_condensed(one) if condensed else solver.solve(QPData(*one))
+                    status[i] = int(sol.status)
+                    z[i] = np.where(np.isfinite(sol.x), sol.x, 0.0)
+                timings["solve"] += time.perf_counter() - t1
+                timings["steps"] += idx.size
+            t2 = time.perf_counter()
+            state = advance(state, jnp.asarray(z), jnp.asarray(status), Xw, Uw, codes, plant_b,
+                            model_b, cp_b, track)  # fmt: skip
+            state.plant.k.block_until_ready()
+            timings["advance"] += time.perf_counter() - t2
+            if progress is not None:
+                total = int(np.sum(laps))
+                if total != laps_done:
+                    laps_done = total
+                    progress(laps_done, B * n_laps)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+    if interrupted:
+        timings["interrupted"] = True
     # One idle step records every instance's final state.
-    qp, Xw, Uw = prep(state, codes, model_b, cp_b, track)
+    Xw, Uw = jnp.zeros((B, cp.N + 1, 6)), jnp.zeros((B, cp.N, 2))
     state = advance(state, jnp.zeros((B, n_z)), jnp.full(B, -1, jnp.int32), Xw, Uw, codes,
                     plant_b, model_b, cp_b, track)  # fmt: skip
     if progress is not None:
