@@ -1,22 +1,80 @@
-"""Command line: parse and dispatch only."""
+"""Command line: parse and dispatch only.
+
+A user's mistake (a value out of range, a missing file, a folder that cannot be written)
+is reported as one line on stderr naming the option or key, with exit status 2, before
+any work; ``--debug`` shows its traceback instead. Ctrl-C exits with status 130.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import re
 import sys
 from pathlib import Path
+
+
+class UsageError(Exception):
+    """A mistake in the command line, a spec or the environment: one line, exit status 2."""
+
+    def __init__(self, message: str, prog: str | None = None):
+        super().__init__(message)
+        self.prog = prog
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse without the multi-line usage dump: an error is one line (see ``main``)."""
+
+    def error(self, message):
+        raise UsageError(message, self.prog)
+
+
+@contextlib.contextmanager
+def _checking():
+    """While the command's input is checked, a ValueError (SpecError, AxisError, a
+    parameter's range, a track file, ...) is the user's mistake, not a bug."""
+    try:
+        yield
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+
+
+def _int_in(lo: int, hi: int | None = None):
+    """An argparse type: an integer in ``[lo, hi]``, refused with the allowed range."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < lo or (hi is not None and value > hi):
+            allowed = f"integer >= {lo}" if hi is None else f"integer in [{lo}, {hi}]"
+            raise argparse.ArgumentTypeError(f"{text}; allowed: {allowed}")
+        return value
+
+    return parse
+
+
+def _backend_names() -> list[str]:
+    from jaxdrift.qp.backends.registry import BACKENDS
+
+    return sorted(BACKENDS)
 
 
 def _cmd_figure(args) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
+    from jaxdrift import jobs
     from jaxdrift.params import VehicleParams
     from jaxdrift.plotting.tire import plot_tire_curves
     from jaxdrift.sweep.store import save_figure
 
+    with _checking():
+        vp = VehicleParams(mu=args.mu)
+        jobs.check_output_dir(args.out)
     if args.name == "tire":
-        fig, _, _ = plot_tire_curves(VehicleParams(mu=args.mu))
+        fig, _, _ = plot_tire_curves(vp)
         for path in save_figure(fig, Path(args.out) / "fig3a_tire"):
             print(f"wrote {path}")
     return 0
@@ -32,16 +90,14 @@ def _cmd_run(args) -> int:
     from jaxdrift.params import ControllerParams, VehicleParams
     from jaxdrift.track import load_track
 
-    try:
+    with _checking():
         vp = VehicleParams(mu=args.mu, lambda_x=args.lambda_x)
         model = None
         if args.model_mu is not None:
             model = VehicleParams(mu=args.model_mu, lambda_x=args.lambda_x)
         cp = ControllerParams()
         track = load_track(args.track)
-    except ValueError as err:
-        print(f"jaxdrift run: {err}", file=sys.stderr)
-        return 2
+        jobs.check_output_dir(args.out)
     bar = tqdm(total=args.laps, desc=f"{args.method} mu={args.mu:g}", unit="lap")
 
     def progress(done, total):
@@ -52,15 +108,19 @@ def _cmd_run(args) -> int:
                                   out_dir=Path(args.out), backend=args.backend,
                                   progress=progress, model=model,
                                   model_friction=args.model_friction,
-                                  stage=lambda text: bar.write(text))  # fmt: skip
-    except KeyboardInterrupt:
+                                  stage=lambda text: bar.write(text),
+                                  on_interrupt="stop")  # fmt: skip
+    finally:
         bar.close()
-        print("jaxdrift run: interrupted", file=sys.stderr)
-        return 130
-    bar.close()
-    print(out["table"])
+    if out["table"]:
+        print(out["table"])
     for path in out["paths"]:
         print(f"wrote {path}")
+    if out["interrupted"]:
+        saved = (f"the completed laps ({out['laps_done']}) are saved, marked partial, in {args.out}"
+                 if out["laps_done"] else "no lap was completed; nothing saved")  # fmt: skip
+        print(f"jaxdrift run: interrupted; {saved}", file=sys.stderr)
+        return 130
     return 0 if not out["failed"] else 1
 
 
@@ -89,9 +149,8 @@ def _parse_values(text: str, name: str) -> list:
                 out.append(v)  # words (methods); the axis check names bad ones
         return out
     except ValueError as err:
-        raise SystemExit(
-            f"jaxdrift sweep: --{name}: expected 'start:stop:count' (count >= 1) or "
-            f"'v1,v2,...', got {text!r}"
+        raise UsageError(
+            f"--{name}: expected 'start:stop:count' (count >= 1) or 'v1,v2,...', got {text!r}"
         ) from err
 
 
@@ -102,14 +161,14 @@ def _sweep_grid(args) -> dict:
     for item in args.set or []:
         axis, eq, values = item.partition("=")
         if not eq or not axis or not values:
-            raise SystemExit(f"jaxdrift sweep: --set {item!r}: expected AXIS=VALUES, e.g. "
+            raise UsageError(f"--set {item!r}: expected AXIS=VALUES, e.g. "
                              "--set model.mu=0.4:1.2:5")  # fmt: skip
         grid[axis.strip()] = _parse_values(values, axis.strip())
     methods = args.method.split(",")
     if len(methods) > 1:
         grid["method"] = methods
     if not grid:
-        raise SystemExit("jaxdrift sweep: nothing to sweep; give --mu or --set AXIS=VALUES")
+        raise UsageError("nothing to sweep; give --mu or --set AXIS=VALUES")
     return grid, methods
 
 
@@ -126,42 +185,91 @@ def _cmd_sweep(args) -> int:
         data["workers"] = args.workers
     if args.scheduler:
         data["scheduler"] = args.scheduler
-    from jaxdrift.sweep.spec import SpecError, parse_spec
+    from jaxdrift.sweep.executors import TLSFiles
+    from jaxdrift.sweep.spec import parse_spec
+    from jaxdrift.track import load_track
 
-    try:
+    with _checking():
+        # Before the spec resolves it to an absolute path: the message shows it as typed.
+        load_track(args.track)
         spec = parse_spec(data, base_dir=Path.cwd())
-    except SpecError as err:
-        print(f"jaxdrift sweep: {err}", file=sys.stderr)
-        return 2
-    return _run_spec(spec, args, "sweep")
+    tls = TLSFiles(args.tls_ca_file or None, args.tls_cert or None, args.tls_key or None)
+    return _run_spec(spec, args, "sweep", _preflight(spec, args, tls, "--out"))
 
 
 def _cmd_study(args) -> int:
-    from jaxdrift.sweep.executors import SchedulerError
-    from jaxdrift.sweep.spec import SpecError, load_spec
+    from jaxdrift.sweep.executors import TLSFiles
+    from jaxdrift.sweep.spec import load_spec
 
-    try:
+    with _checking():
         spec = load_spec(args.spec)
-        if args.out:
-            spec.output = Path(args.out)
-        if args.scheduler:
-            spec.scheduler = args.scheduler
-        if args.workers is not None:
-            spec.workers = args.workers
-        from jaxdrift.sweep.executors import TLSFiles, make_executor
-        from jaxdrift.sweep.worker import default_cache_dir
-
-        tls = TLSFiles(args.tls_ca_file or spec.tls_ca_file, args.tls_cert or spec.tls_cert,
-                       args.tls_key or spec.tls_key)  # fmt: skip
-        executor = make_executor(spec.scheduler, spec.workers, spec.retries, default_cache_dir(),
-                                 tls=tls)  # fmt: skip
-    except (SpecError, SchedulerError) as err:
-        print(f"jaxdrift study: {err}", file=sys.stderr)
-        return 2
-    return _run_spec(spec, args, "study", executor)
+    if args.out:
+        spec.output = Path(args.out)
+    if args.scheduler:
+        spec.scheduler = args.scheduler
+    if args.workers is not None:
+        spec.workers = args.workers
+    tls = TLSFiles(args.tls_ca_file or spec.tls_ca_file, args.tls_cert or spec.tls_cert,
+                   args.tls_key or spec.tls_key)  # fmt: skip
+    option = "--out" if args.out else "output"
+    return _run_spec(spec, args, "study", _preflight(spec, args, tls, option))
 
 
-def _run_spec(spec, args, cmd: str, executor=None) -> int:
+def _duration(seconds: float) -> str:
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 3600:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 48 * 3600:
+        return f"{seconds / 3600:.3g} h"
+    return f"{seconds / 86400:,.0f} days"
+
+
+def _preflight(spec, args, tls, out_option: str):
+    """Check everything the study needs before its first chunk (environment, track, the
+    size of the job, the output folder, the scheduler); returns its executor."""
+    import math
+
+    from jaxdrift import jobs
+    from jaxdrift.params import ControllerParams
+    from jaxdrift.sweep.executors import make_executor, parse_scheduler
+    from jaxdrift.sweep.run import default_workers, env_workers
+    from jaxdrift.sweep.study import default_chunk_size
+    from jaxdrift.sweep.worker import default_cache_dir
+    from jaxdrift.track import load_track
+
+    with _checking():
+        env_workers()  # a bad JAXDRIFT_WORKERS is named here, not deep in an executor
+        track = load_track(spec.track)
+        kind, value = parse_scheduler(spec.scheduler)
+        workers = {"serial": 1, "processes": spec.workers or default_workers(),
+                   "local": value}.get(kind)  # fmt: skip
+        n = spec.n_instances
+        n_chunks = math.ceil(n / (spec.chunk_size or default_chunk_size(n)))
+        stored = Path(spec.output) / "chunks"
+        stored = len(list(stored.glob("chunk_*.nc"))) if stored.is_dir() else 0
+        cp = ControllerParams(**spec.controller)
+        est = jobs.estimate_study(n, spec.laps, float(track.length), spec.backend, workers,
+                                  n_chunks, stored, cp)  # fmt: skip
+    where = (f"on {workers} worker{'s' if workers > 1 else ''}" if workers
+             else "of worker time (divide by the cluster's workers)")  # fmt: skip
+    resumed = f" ({stored} of {n_chunks} chunks stored)" if stored else ""
+    steps = float(f"{est.instance_steps:.3g}")  # an estimate: three figures at most
+    size = (f"{n:,} instances{resumed}, ~{steps:,.0f} instance-steps to run, "
+            f"estimated {_duration(est.wall_s)} {where} with {spec.backend}")  # fmt: skip
+    # Refused before the output folder is made: a refused study leaves nothing behind.
+    if workers and est.wall_s > jobs.CONFIRM_ABOVE_S and not args.yes:
+        raise UsageError(f"{size}: above {_duration(jobs.CONFIRM_ABOVE_S)}; add --yes to "
+                         "start it, or sweep fewer values")  # fmt: skip
+    with _checking():
+        jobs.check_output_dir(spec.output, out_option)
+        executor = make_executor(spec.scheduler, spec.workers, spec.retries,
+                                 default_cache_dir(), tls=tls)  # fmt: skip
+    print(f"{size} (from the timings in README 'Benchmarks'; an estimate)", file=sys.stderr)
+    return executor
+
+
+def _run_spec(spec, args, cmd: str, executor) -> int:
     """Run (or resume) a study spec with a progress bar, then write its report; exit status
     1 when instances failed (named on stderr), 130 on Ctrl-C."""
     import json
@@ -173,19 +281,9 @@ def _run_spec(spec, args, cmd: str, executor=None) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from jaxdrift.sweep.executors import SchedulerError, TLSFiles, make_executor
     from jaxdrift.sweep.spec import SpecError
     from jaxdrift.sweep.study import run_study
-    from jaxdrift.sweep.worker import default_cache_dir
 
-    if executor is None:
-        try:
-            tls = TLSFiles(args.tls_ca_file or None, args.tls_cert or None, args.tls_key or None)
-            executor = make_executor(spec.scheduler, spec.workers, spec.retries,
-                                     default_cache_dir(), tls=tls)  # fmt: skip
-        except (SpecError, SchedulerError, ValueError) as err:
-            print(f"jaxdrift {cmd}: {err}", file=sys.stderr)
-            return 2
     bar = tqdm(total=spec.n_instances, desc=spec.name, unit="instance")
     t0 = time.perf_counter()
     try:
@@ -193,8 +291,7 @@ def _run_spec(spec, args, cmd: str, executor=None) -> int:
                        log=bar.write, executor=executor)  # fmt: skip
     except SpecError as err:
         bar.close()
-        print(f"jaxdrift {cmd}: {err}", file=sys.stderr)
-        return 2
+        raise UsageError(str(err)) from err
     except KeyboardInterrupt:
         bar.close()
         stored = len(list((Path(spec.output) / "chunks").glob("chunk_*.nc")))
@@ -232,15 +329,28 @@ def _run_spec(spec, args, cmd: str, executor=None) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="jaxdrift", description=__doc__)
-    sub = parser.add_subparsers(dest="command")
-    run = sub.add_parser("run", help="BE-LMPC lap run (default: the paper's main case)")
+    parser = _Parser(prog="jaxdrift", description=__doc__,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    parser.add_argument("--debug", action="store_true",
+                        help="show the traceback of any error, a mistake's included")  # fmt: skip
+    # Also accepted after the command; SUPPRESS keeps the sub-parser's default from
+    # overwriting a --debug given before it.
+    debug = _Parser(add_help=False)
+    debug.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                       help="show tracebacks")  # fmt: skip
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
+    backends = _backend_names()
+    run = sub.add_parser("run", help="BE-LMPC lap run (default: the paper's main case)",
+                         parents=[debug])  # fmt: skip
     run.add_argument("--mu", type=float, default=0.6, help="tyre-road friction (default 0.6)")
     run.add_argument("--method", default="be_lmpc", choices=["be_lmpc", "grip", "fixed"])
-    run.add_argument("--laps", type=int, default=12, help="total laps incl. the 2 initial laps")
-    run.add_argument("--track", default="paper80", help="'paper80' or a track .toml file")
+    run.add_argument("--laps", type=_int_in(3, 100), default=12,
+                     help="total laps incl. the 2 initial laps (3-100)")  # fmt: skip
+    run.add_argument("--track", default="paper80",
+                     help="a named track (paper80, stadium) or a track .toml file")  # fmt: skip
     run.add_argument("--lambda-x", type=float, default=0.5, help="front share of Fx")
-    run.add_argument("--backend", default="clarabel", help="QP backend (clarabel, daqp, piqp)")
+    run.add_argument("--backend", default="clarabel", choices=backends,
+                     help=f"QP backend: {', '.join(backends)} (default clarabel)")  # fmt: skip
     run.add_argument(
         "--model-mu",
         type=float,
@@ -255,7 +365,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--out", default="results/main", help="output folder")
     run.set_defaults(func=_cmd_run)
-    sw = sub.add_parser("sweep", help="batched sweep over any parameters (a study of kind sweep)")
+    sw = sub.add_parser("sweep", help="batched sweep over any parameters (a study of kind sweep)",
+                        parents=[debug])  # fmt: skip
     sw.add_argument("--mu", default="0.4:1.2:64", help="'start:stop:count' or a comma list "
                     "(plant and model together); '' for none")  # fmt: skip
     sw.add_argument("--lambda-x", default="", help="optional second axis, same syntax")
@@ -264,22 +375,26 @@ def build_parser() -> argparse.ArgumentParser:
                     "detector.<field> or a vehicle field, e.g. --set model.mu=0.4:1.2:5 "
                     "(repeatable)")  # fmt: skip
     sw.add_argument("--method", default="be_lmpc", help="one method or a comma list")
-    sw.add_argument("--laps", type=int, default=12)
-    sw.add_argument("--track", default="paper80")
-    sw.add_argument("--backend", default="daqp", help="daqp (fast, condensed) or clarabel")
+    sw.add_argument("--laps", type=_int_in(3, 100), default=12, help="3-100 (default 12)")
+    sw.add_argument("--track", default="paper80", help="as for 'run'")
+    sw.add_argument("--backend", default="daqp", choices=backends,
+                    help=f"QP backend: {', '.join(backends)} (default daqp: fast)")  # fmt: skip
     sw.add_argument(
         "--workers",
-        type=int,
+        type=_int_in(1),
         default=None,
         help="worker processes (default: one per core; env JAXDRIFT_WORKERS)",
     )
+    sw.add_argument("--yes", action="store_true",
+                    help="start even if the estimated wall time is above an hour")  # fmt: skip
     sw.add_argument("--scheduler", default="", help="as for 'study' (default: processes)")
     sw.add_argument("--tls-ca-file", default="")
     sw.add_argument("--tls-cert", default="")
     sw.add_argument("--tls-key", default="")
     sw.add_argument("--out", default="results/sweep")
     sw.set_defaults(func=_cmd_sweep)
-    st = sub.add_parser("study", help="run a study spec (TOML) with resumable storage")
+    st = sub.add_parser("study", help="run a study spec (TOML) with resumable storage",
+                        parents=[debug])  # fmt: skip
     st.add_argument("spec", help="studies/<name>.toml")
     st.add_argument("--out", default="", help="override the spec's output folder")
     st.add_argument(
@@ -288,12 +403,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="serial | processes (default) | local[:N] (Dask LocalCluster) | tls://HOST:PORT "
         "(a Dask scheduler over TLS) | tcp://HOST:PORT (trusted networks only)",
     )
-    st.add_argument("--workers", type=int, default=None, help="local worker processes")
+    st.add_argument("--workers", type=_int_in(1), default=None, help="local worker processes")
+    st.add_argument("--yes", action="store_true",
+                    help="start even if the estimated wall time is above an hour")  # fmt: skip
     st.add_argument("--tls-ca-file", default="", help="tls:// scheduler: the cluster's CA (PEM)")
     st.add_argument("--tls-cert", default="", help="tls:// scheduler: this client's certificate")
     st.add_argument("--tls-key", default="", help="tls:// scheduler: its key (if not in the cert)")
     st.set_defaults(func=_cmd_study)
-    fig = sub.add_parser("figure", help="write a stand-alone figure")
+    fig = sub.add_parser("figure", help="write a stand-alone figure", parents=[debug])
     fig.add_argument("name", choices=["tire"], help="tire: paper Fig. 3(a)")
     fig.add_argument("--mu", type=float, default=0.6)
     fig.add_argument("--out", default="results")
@@ -301,13 +418,41 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _dash_hint(argv: list[str], message: str) -> str:
+    """argparse takes ``--mu -1,0.6`` for two options; say how to pass such a value."""
+    m = re.match(r"argument (-[-\w]+)(?:/\S+)?: expected one argument", message)
+    if m and m[1] in argv:
+        i = argv.index(m[1])
+        if i + 1 < len(argv) and re.match(r"-[\d.]", argv[i + 1]):
+            return f"; a value that starts with '-' needs '=': {m[1]}={argv[i + 1]}"
+    return ""
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as err:
+        print(f"{err.prog}: {err}{_dash_hint(argv, str(err))}", file=sys.stderr)
+        return 2
+    except SystemExit as err:  # --help
+        return err.code if isinstance(err.code, int) else 0
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    return args.func(args)
+    try:
+        return args.func(args)
+    except UsageError as err:
+        if args.debug:
+            raise
+        print(f"jaxdrift {args.command}: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print(f"jaxdrift {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

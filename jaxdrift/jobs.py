@@ -1,24 +1,110 @@
-"""The main job: one run through the closed-loop driver, saved with its report."""
+"""The main job: one run through the closed-loop driver, saved with its report; and what a
+command checks and estimates before it starts one."""
 
 from __future__ import annotations
 
+import math
+import tempfile
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.track.geometry import Track
+
+# Wall seconds per instance-step (one control period of one instance: linearise, assemble,
+# solve, plant step) on one worker, from the 2-core machine of README "Benchmarks":
+# daqp: 0.58 ms per instance-step on 2 worker processes at B = 64 (1.16 ms per worker),
+# 1.35 ms with chunks of 2 on one worker (bench_executors.py, worker start included);
+# chunks hold up to 16, hence 1.4 ms. clarabel: ~7 ms, the main case (a batch of one,
+# ~9,300 steps in 61-70 s, compilation included). piqp was not timed in the engine:
+# clarabel's cost less the difference of their QP solves in bench_qp.py (3.9 vs 1.0 ms).
+# Other machines, batch sizes and friction values differ: an estimate.
+STEP_COST_S = {"daqp": 1.4e-3, "clarabel": 7.0e-3, "piqp": 4.0e-3}
+# Learning laps 3-12 of the main case (README "What it finds") as fractions of the
+# follower laps' time (66.99 s): lap times fall as the car learns; later laps as lap 12.
+LAP_TIME_RATIO = (0.731, 0.601, 0.526, 0.483, 0.452, 0.430, 0.412, 0.398, 0.386, 0.375)
+# A study estimated to run longer than this is started only when asked (``--yes``).
+CONFIRM_ABOVE_S = 3600.0
+
+
+class Estimate(NamedTuple):
+    """What a study will cost: ``wall_s`` on ``workers`` (None: a cluster of unknown size,
+    ``wall_s`` is then the worker time in all)."""
+
+    instances: int
+    instance_steps: float
+    wall_s: float
+    workers: int | None
+
+
+def steps_per_instance(track_length_m: float, laps: int, cp: ControllerParams) -> float:
+    """Control steps of one instance: two follower laps at ``cp.v_follow``, then learning
+    laps timed as the main case's (:data:`LAP_TIME_RATIO`)."""
+    learning = list(LAP_TIME_RATIO[: laps - 2])
+    learning += [LAP_TIME_RATIO[-1]] * (laps - 2 - len(learning))
+    follower_lap = track_length_m / float(cp.v_follow) / float(cp.Ts)
+    return follower_lap * (2 + sum(learning))
+
+
+def estimate_study(n_instances: int, laps: int, track_length_m: float, backend: str,
+                   workers: int | None, n_chunks: int, stored_chunks: int = 0,
+                   cp: ControllerParams | None = None) -> Estimate:  # fmt: skip
+    """An estimate of a study's instance-steps and wall time (:data:`STEP_COST_S`).
+
+    Chunks run whole on one worker each, so ``n_chunks`` on ``workers`` take
+    ``ceil(n_chunks / workers)`` rounds; chunks already stored are not run again.
+    """
+    cp = cp if cp is not None else ControllerParams()
+    left = max(n_chunks - stored_chunks, 0)
+    per_chunk = steps_per_instance(track_length_m, laps, cp) * n_instances / max(n_chunks, 1)
+    cost = STEP_COST_S.get(backend, max(STEP_COST_S.values()))
+    if workers is None:
+        wall = left * per_chunk * cost
+    else:
+        wall = math.ceil(left / max(min(workers, left), 1)) * per_chunk * cost
+    return Estimate(n_instances, left * per_chunk, wall, workers)
+
+
+def check_output_dir(path: str | Path, option: str = "--out") -> Path:
+    """Make sure ``path`` is a folder results can be written to, before any work.
+
+    The folder is created if missing and a temporary file is written and removed there:
+    a permission check alone is blind to read-only mounts, ``/proc`` and the like.
+
+    Raises:
+        ValueError: naming ``option``, the path and why it cannot be used.
+    """
+    if not str(path).strip():
+        raise ValueError(f"{option}: expected a folder path, got an empty string")
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{option} {str(path)!r} is a file; the output must be a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as err:
+        why = err.strerror or type(err).__name__
+        raise ValueError(f"{option} {str(path)!r}: cannot write there ({why})") from None
+    return path
 
 
 def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method="be_lmpc",
                    n_laps=12, out_dir=Path("results/main"), backend="clarabel",
                    progress=None, model: VehicleParams | None = None,
-                   model_friction: str = "scalar", stage=None) -> dict:  # fmt: skip
+                   model_friction: str = "scalar", stage=None,
+                   on_interrupt: str = "raise") -> dict:  # fmt: skip
     """Run laps as a batch of one, write ``run.nc``, ``laps.md`` and the figures.
 
     Args:
       progress: ``progress(laps_done, n_laps)`` as laps finish.
       stage: ``stage(text)`` before each post-run step (saving, figures).
-    Returns ``dict(dataset, table, paths, failed)``.
+      on_interrupt: ``"stop"``: Ctrl-C ends the run after the current step and the laps
+        completed so far are saved (``run.nc`` with attrs ``partial = 1``, and
+        ``laps.md``; no figures), nothing at all when no lap was completed. See
+        :func:`jaxdrift.sim.driver.run_batch`.
+    Returns ``dict(dataset, table, paths, failed, interrupted, laps_done)``.
     """
     from jaxdrift.report.main_case import run_summary, write_run_report
     from jaxdrift.sim.driver import run_batch
@@ -28,15 +114,30 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
     stage = stage or (lambda text: None)
     t0 = time.perf_counter()
     run = run_batch(vp, cp, track, methods=method, n_laps=n_laps, backend=backend, model=model,
-                    model_friction=model_friction, progress=progress)  # fmt: skip
+                    model_friction=model_friction, progress=progress,
+                    on_interrupt=on_interrupt)  # fmt: skip
     wall = time.perf_counter() - t0
+    interrupted = bool(run.timings.get("interrupted", False))
     run.timings["plant"] = run.timings["advance"]  # plant step + lap bookkeeping
     ds = run_to_dataset(run, vp, cp, track, method=method, model=model,
                         model_friction=model_friction)  # fmt: skip
     ds.attrs["wall_time_s"] = wall
+    laps_done = int(ds["laps_done"])
+    table = "" if interrupted and not laps_done else run_summary(ds)
+    if interrupted and laps_done:
+        table += f"\n\ninterrupted after {laps_done} of {n_laps} laps (partial run)"
+    out = dict(dataset=ds, table=table, paths=[], failed=ds.attrs["failed"],
+               interrupted=interrupted, laps_done=laps_done)  # fmt: skip
     out_dir = Path(out_dir)
+    if interrupted:
+        if laps_done:
+            ds.attrs["partial"] = 1
+            stage(f"saving the completed laps ({laps_done}) in {out_dir / 'run.nc'}")
+            out["paths"] = [store.save_dataset(ds, out_dir / "run.nc"),
+                            store.save_text(out["table"] + "\n", out_dir / "laps.md")]  # fmt: skip
+        return out
     stage(f"saving {out_dir / 'run.nc'}")
-    paths = [store.save_dataset(ds, out_dir / "run.nc")]
+    out["paths"] = [store.save_dataset(ds, out_dir / "run.nc")]
     stage("writing the lap table and figures")
-    paths += write_run_report(ds, track, out_dir)
-    return dict(dataset=ds, table=run_summary(ds), paths=paths, failed=ds.attrs["failed"])
+    out["paths"] += write_run_report(ds, track, out_dir)
+    return out

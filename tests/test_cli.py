@@ -1,0 +1,243 @@
+"""The command line: a user's mistake is one line on stderr with exit status 2 before any
+work, huge studies are estimated and need --yes, Ctrl-C in `run` keeps the laps driven."""
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from jaxdrift import cli, jobs
+from jaxdrift.qp.backends import registry
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Any simulation started by a test that expects a refusal fails the test."""
+
+    def started(*args, **kwargs):
+        raise AssertionError("work started before the input was checked")
+
+    monkeypatch.setattr("jaxdrift.sim.driver.run_batch", started)
+    monkeypatch.setattr("jaxdrift.sweep.study.run_study", started)
+    monkeypatch.setenv("JAXDRIFT_XLA_CACHE", "off")
+    monkeypatch.delenv("JAXDRIFT_WORKERS", raising=False)
+
+
+def refused(capsys, argv, *expected):
+    """Run the command; assert exit 2 and one stderr line holding every ``expected``."""
+    rc = cli.main(argv)
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1, err
+    for text in expected:
+        assert text in err, err
+    return err
+
+
+@pytest.mark.parametrize(
+    "argv, expected",
+    [
+        (["--mu", "0"], ["mu", "allowed: (0, inf)"]),
+        (["--mu", "-1"], ["mu", "allowed"]),
+        (["--mu", "nan"], ["mu", "finite"]),
+        (["--mu", "abc"], ["--mu", "invalid float"]),
+        (["--laps", "0"], ["--laps", "integer in [3, 100]"]),
+        (["--laps", "-3"], ["--laps", "integer in [3, 100]"]),
+        (["--lambda-x", "2"], ["lambda_x", "allowed"]),
+        (["--model-mu", "0"], ["mu", "allowed"]),
+        (["--backend", "bogus"], ["--backend", "clarabel", "daqp", "piqp"]),
+        (["--method", "drift"], ["--method", "be_lmpc"]),
+        (["--track", "nonexistent"], ["'nonexistent' is neither a known track name", "file"]),
+        (["--out", ""], ["--out", "empty"]),
+    ],
+)
+def test_run_refuses_bad_values_in_one_line(capsys, no_work, argv, expected):
+    refused(capsys, ["run", *argv], "jaxdrift run:", *expected)
+
+
+def test_a_malformed_track_file_is_named_with_its_line(capsys, no_work, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\n[[segments]]\nlength = \n')
+    refused(capsys, ["run", "--track", str(bad)], str(bad), "line 3")
+    refused(capsys, ["sweep", "--mu", "0.6", "--track", str(bad), "--out", str(tmp_path / "o")],
+            str(bad), "line 3")  # fmt: skip
+
+
+@pytest.mark.parametrize("cmd", ["run", "sweep", "study"])
+def test_an_unwritable_output_is_refused_before_any_work(capsys, no_work, tmp_path, cmd):
+    spec = tmp_path / "s.toml"
+    spec.write_text('name = "s"\nkind = "sweep"\ntrack = "stadium"\nlaps = 3\n'
+                    "[sweep]\nmu = [0.6]\n")  # fmt: skip
+    argv = {"run": ["run", "--track", "stadium", "--laps", "3"],
+            "sweep": ["sweep", "--mu", "0.6", "--track", "stadium", "--laps", "3"],
+            "study": ["study", str(spec)]}[cmd]  # fmt: skip
+    a_file = tmp_path / "taken"
+    a_file.write_text("not a folder")
+    refused(capsys, [*argv, "--out", str(a_file)], "--out", str(a_file), "is a file")
+    refused(capsys, [*argv, "--out", "/proc/x"], "--out", "/proc/x", "cannot write")
+    refused(capsys, [*argv, "--out", str(a_file / "sub")], str(a_file / "sub"), "cannot write")
+
+
+@pytest.mark.parametrize(
+    "argv, expected",
+    [
+        (["--mu", "0.4:1.2:0"], ["--mu", "start:stop:count", "count >= 1"]),
+        (["--mu", "0.4:1.2"], ["--mu", "start:stop:count"]),
+        (["--mu=-1,0.6"], ["mu", "allowed"]),
+        (["--mu", "-1,0.6"], ["--mu=-1,0.6", "needs '='"]),
+        (["--mu", "0.6", "--set", "model.mu=-1e-3"], ["model.mu", "allowed"]),
+        (["--mu", "0.6", "--set", "speed=1"], ["speed"]),
+        (["--mu", "0.6", "--set", "model.mu"], ["--set", "AXIS=VALUES"]),
+        (["--mu", "0.6", "--method", "grip,drift"], ["'drift'", "be_lmpc"]),
+        (["--mu", "0.6", "--laps", "2"], ["--laps", "integer in [3, 100]"]),
+        (["--mu", "0.6", "--workers", "0"], ["--workers", "integer >= 1"]),
+        (["--mu", "0.6", "--workers", "-1"], ["--workers", "integer >= 1"]),
+        (["--mu", "0.6", "--backend", "osqp"], ["--backend", "daqp"]),
+        (["--mu", "0.6", "--scheduler", "mpi"], ["scheduler", "allowed"]),
+        (["--mu", ""], ["nothing to sweep"]),
+    ],
+)
+def test_sweep_refuses_bad_values_before_any_instance_runs(capsys, no_work, tmp_path, argv,
+                                                           expected):  # fmt: skip
+    out = tmp_path / "out"
+    refused(capsys, ["sweep", *argv, "--track", "stadium", "--out", str(out)], *expected)
+    assert not out.exists()  # refused before anything was written
+
+
+def test_a_bad_worker_count_in_the_environment_is_named(capsys, no_work, monkeypatch, tmp_path):
+    monkeypatch.setenv("JAXDRIFT_WORKERS", "abc")
+    spec = tmp_path / "s.toml"
+    spec.write_text('name = "s"\nkind = "sweep"\ntrack = "stadium"\nlaps = 3\n'
+                    f'output = "{tmp_path / "o"}"\n[sweep]\nmu = [0.6]\n')  # fmt: skip
+    refused(capsys, ["sweep", "--mu", "0.6", "--out", str(tmp_path / "o")], "JAXDRIFT_WORKERS",
+            "'abc'", "integer >= 1")  # fmt: skip
+    refused(capsys, ["study", str(spec)], "JAXDRIFT_WORKERS", "'abc'")
+    monkeypatch.setenv("JAXDRIFT_WORKERS", "0")
+    refused(capsys, ["study", str(spec)], "JAXDRIFT_WORKERS", "'0'")
+
+
+@pytest.mark.parametrize(
+    "body, expected",
+    [
+        ("[vehicle]\nm = [3.2, 4.0]\n", ["vehicle.m", "one number"]),
+        ("output = 5\n", ["output = 5", "folder"]),
+        ("laps = 1\n", ["laps = 1", "[3, 100]"]),
+        ("laps = = 3\n", ["s.toml", "not valid TOML", "line 4"]),
+    ],
+)
+def test_study_spec_mistakes_name_the_key(capsys, no_work, tmp_path, body, expected):
+    spec = tmp_path / "s.toml"
+    head = 'name = "s"\nkind = "sweep"\ntrack = "stadium"\n'
+    spec.write_text(head + body + ("" if "[sweep]" in body else "[sweep]\nmu = [0.6]\n"))
+    refused(capsys, ["study", str(spec), "--out", str(tmp_path / "o")], "jaxdrift study:",
+            *expected)  # fmt: skip
+
+
+def test_study_option_mistakes(capsys, no_work, tmp_path):
+    refused(capsys, ["study", str(tmp_path / "none.toml")], "none.toml", "not found")
+    spec = tmp_path / "s.toml"
+    spec.write_text('name = "s"\nkind = "sweep"\n[sweep]\nmu = [0.6]\n')
+    refused(capsys, ["study", str(spec), "--workers", "0"], "--workers", "integer >= 1")
+    refused(capsys, ["study", str(spec), "--scheduler", "local:0"], "local:N")
+
+
+def test_figure_tire_refuses_a_bad_mu(capsys, tmp_path):
+    refused(capsys, ["figure", "tire", "--mu=-1", "--out", str(tmp_path)], "mu", "allowed")
+    refused(capsys, ["figure", "tire", "--mu", "-1e-3"], "--mu=-1e-3")
+
+
+def test_debug_shows_the_traceback(capsys, no_work):
+    with pytest.raises(cli.UsageError) as info:
+        cli.main(["--debug", "run", "--mu", "-1"])
+    assert "VehicleParams.mu" in str(info.value.__cause__)
+    with pytest.raises(cli.UsageError):
+        cli.main(["run", "--mu", "-1", "--debug"])
+    refused(capsys, ["run", "--mu", "-1"], "VehicleParams.mu")  # and without it, one line
+
+
+def test_help_lists_every_registered_backend(capsys, monkeypatch):
+    monkeypatch.setitem(registry.BACKENDS, "fakeqp", registry.BACKENDS["daqp"])
+    for cmd in ("run", "sweep"):
+        assert cli.main([cmd, "--help"]) == 0
+        out = capsys.readouterr().out
+        for name in registry.BACKENDS:
+            assert name in out, (cmd, name)
+
+
+def test_the_estimate_matches_the_measured_benchmark():
+    # README "Measured speed-up": 8 friction values x 5 laps on paper80, 41,351 steps.
+    from jaxdrift.track import paper80
+
+    est = jobs.estimate_study(8, 5, float(paper80().length), "daqp", 2, n_chunks=4)
+    assert abs(est.instance_steps / 41_351 - 1) < 0.05
+    # 4 chunks on 2 workers are two rounds; measured 33.3 s (map wall).
+    assert 15 < est.wall_s < 60
+    assert jobs.estimate_study(8, 5, 80.0, "daqp", 2, 4, stored_chunks=4).wall_s == 0
+
+
+def test_a_huge_grid_is_estimated_and_needs_yes(capsys, no_work, monkeypatch, tmp_path):
+    argv = ["sweep", "--mu", "0.4:1.2:1000", "--lambda-x", "0.1:0.9:1000", "--track", "stadium",
+            "--out", str(tmp_path / "big")]  # fmt: skip
+    t0 = time.perf_counter()
+    refused(capsys, argv, "1,000,000 instances", "estimated", "--yes")
+    assert time.perf_counter() - t0 < 20  # refused before the grid is expanded
+    assert not (tmp_path / "big").exists()
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("jaxdrift.sweep.study.run_study", interrupted)
+    assert cli.main([*argv, "--yes"]) == 130
+    err = capsys.readouterr().err
+    assert "1,000,000 instances" in err and "estimated" in err and "workers" in err
+    assert "interrupted" in err and "Traceback" not in err
+
+
+def test_a_small_sweep_prints_its_estimate_and_starts(capsys, no_work, monkeypatch, tmp_path):
+    seen = {}
+
+    def fake_run_study(spec, progress=None, log=print, executor=None):
+        seen["n"] = spec.n_instances
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("jaxdrift.sweep.study.run_study", fake_run_study)
+    rc = cli.main(["sweep", "--mu", "0.6,0.8", "--laps", "3", "--track", "stadium",
+                   "--scheduler", "serial", "--out", str(tmp_path / "o")])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 130 and seen == {"n": 2}
+    assert "2 instances" in err and "estimated" in err and "on 1 worker " in err
+
+
+def test_ctrl_c_in_run_saves_the_completed_laps(tmp_path):
+    from jaxdrift.sweep.store import load_dataset
+
+    out, log = tmp_path / "run", tmp_path / "stderr.txt"
+    with log.open("wb") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "jaxdrift.cli", "run", "--track", "stadium", "--laps", "4",
+             "--backend", "daqp", "--out", str(out)],
+            stdout=subprocess.DEVNULL, stderr=err,
+        )  # fmt: skip
+        try:
+            deadline = time.time() + 120
+            while b"1/4" not in log.read_bytes() and time.time() < deadline:
+                assert proc.poll() is None, log.read_text()
+                time.sleep(0.2)
+            assert b"1/4" in log.read_bytes(), "no lap finished in 120 s"
+            proc.send_signal(signal.SIGINT)
+            proc.wait(120)
+        finally:
+            proc.kill()
+    text = log.read_text()
+    assert proc.returncode == 130, text
+    assert "Traceback" not in text and "KeyboardInterrupt" not in text
+    assert "interrupted" in text and "partial" in text
+    ds = load_dataset(out / "run.nc")
+    assert ds.attrs["partial"] == 1
+    assert 1 <= int(ds.laps_done) < 4 and ds.sizes["lap"] == int(ds.laps_done)
+    assert (out / "laps.md").is_file()
+    assert not list(Path(out).glob("fig5_overview.*"))
