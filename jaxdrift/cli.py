@@ -257,14 +257,15 @@ def _preflight(spec, args, tls, out_option: str):
     steps = float(f"{est.instance_steps:.3g}")  # an estimate: three figures at most
     size = (f"{n:,} instances{resumed}, ~{steps:,.0f} instance-steps to run, "
             f"estimated {_duration(est.wall_s)} {where} with {spec.backend}")  # fmt: skip
-    # Refused before the output folder is made: a refused study leaves nothing behind.
+    # The output folder is made last, so a refused study leaves nothing behind (executors
+    # start their workers only when they map).
     if workers and est.wall_s > jobs.CONFIRM_ABOVE_S and not args.yes:
         raise UsageError(f"{size}: above {_duration(jobs.CONFIRM_ABOVE_S)}; add --yes to "
                          "start it, or sweep fewer values")  # fmt: skip
     with _checking():
-        jobs.check_output_dir(spec.output, out_option)
         executor = make_executor(spec.scheduler, spec.workers, spec.retries,
                                  default_cache_dir(), tls=tls)  # fmt: skip
+        jobs.check_output_dir(spec.output, out_option)
     print(f"{size} (from the timings in README 'Benchmarks'; an estimate)", file=sys.stderr)
     return executor
 

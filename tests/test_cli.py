@@ -99,6 +99,7 @@ def test_an_unwritable_output_is_refused_before_any_work(capsys, no_work, tmp_pa
         (["--mu", "0.6", "--backend", "osqp"], ["--backend", "daqp"]),
         (["--mu", "0.6", "--scheduler", "mpi"], ["scheduler", "allowed"]),
         (["--mu", ""], ["nothing to sweep"]),
+        (["--mu", "0.6", "--scheduler", "tls://localhost:1"], ["--tls-ca-file"]),
     ],
 )
 def test_sweep_refuses_bad_values_before_any_instance_runs(capsys, no_work, tmp_path, argv,
