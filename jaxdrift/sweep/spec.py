@@ -20,7 +20,9 @@ relabelling grid), laps, backend and output folder::
 
 Execution keys (``scheduler``, ``workers``, ``retries``, and ``tls_ca_file``, ``tls_cert``,
 ``tls_key`` for a ``tls://`` scheduler) say where and how a study runs and are not part of
-its identity: a study started serial may be resumed on a Dask cluster.
+its identity: a study started serial may be resumed on a Dask cluster. Report keys
+(``name``, ``kind``, ``[thresholds]``, ``[reachability]``, :data:`REPORT_KEYS`) are not part
+of what is computed either: changing them reuses the stored chunks and rewrites the report.
 
 Unknown keys, wrong types and out-of-range values raise :class:`SpecError` naming the key.
 """
@@ -48,6 +50,11 @@ _TOP = {"name", "kind", "track", "laps", "backend", "output", "workers", "chunk_
 _VEHICLE = tuple(f.name for f in fields(VehicleParams))
 _CONTROLLER = tuple(f.name for f in fields(ControllerParams) if not f.metadata.get("static"))
 _DETECTOR = ("beta_th_deg", "r_th", "rho_th", "t_d")
+# [reachability] (read by jaxdrift.report.reachability): key -> (one value or an axis, unit)
+_REACH = {"v_att": ("one", "m/s"), "kappa_max": ("one", "1/m"), "mu": ("axis", ""),
+          "kappa": ("axis", "1/m"), "v_range": ("axis", "m/s")}  # fmt: skip
+# Keys that only shape the report: changing them reuses every computed chunk.
+REPORT_KEYS = ("name", "kind", "thresholds", "reachability")
 _BACKENDS = ("clarabel", "daqp", "piqp")
 
 
@@ -96,6 +103,17 @@ class StudySpec:
         d["output"] = str(self.output)
         return d
 
+    def report_dict(self) -> dict:
+        """The keys that change only the report (never a computed chunk)."""
+        return {k: getattr(self, k) for k in REPORT_KEYS}
+
+    def simulation_dict(self) -> dict:
+        """The keys that change the computed chunks: every key of :meth:`to_dict` but the
+        report's and the output folder (a key added to ``to_dict`` lands here, the safe
+        side). The track is named, not described: see :mod:`jaxdrift.sweep.identity`."""
+        return {k: v for k, v in self.to_dict().items()
+                if k not in REPORT_KEYS and k != "output"}  # fmt: skip
+
 
 def _values(key: str, raw) -> list:
     """A list, or a ``{linspace|logspace = [a, b, n]}`` table, as a list of values."""
@@ -137,6 +155,26 @@ def _check_params(section: str, cls, values: dict, allowed) -> None:
         if isinstance(err, SpecError):
             raise
         raise SpecError(f"[{section}] {err}") from err
+
+
+def _reachability(raw) -> dict:
+    """``[reachability]``: positive numbers, one per scalar key, two or more per axis."""
+    if not isinstance(raw, dict):
+        raise SpecError("[reachability] must be a table")
+    out = {}
+    for k, v in raw.items():
+        if k not in _REACH:
+            raise SpecError(f"[reachability] unknown key {k!r}; allowed: {', '.join(_REACH)}")
+        what, unit = _REACH[k]
+        vals = _numbers(f"reachability.{k}", _values(f"reachability.{k}", v))
+        if any(x <= 0 for x in vals):
+            raise SpecError(f"reachability.{k}: values must be positive ({unit or 'friction'})")
+        if what == "one" and len(vals) != 1:
+            raise SpecError(f"reachability.{k}: expected one number")
+        if what == "axis" and len(vals) < 2:
+            raise SpecError(f"reachability.{k}: an axis needs two values or more")
+        out[k] = vals[0] if what == "one" else vals
+    return out
 
 
 def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
@@ -234,9 +272,7 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
             lo, hi = {"beta_th_deg": (0, 90), "r_th": (0, 50), "rho_th": (0, 2), "t_d": (0, 10)}[k]
             if any(not lo <= x <= hi for x in vals):
                 raise SpecError(f"{section}.{k}: values must lie in [{lo}, {hi}]")
-    reach = data.get("reachability", {})
-    if not isinstance(reach, dict):
-        raise SpecError("[reachability] must be a table")
+    reach = _reachability(data.get("reachability", {}))
     output = data.get("output", f"results/{name}")
     if not isinstance(output, str) or not output.strip():
         raise SpecError(f"output = {output!r}; expected a folder path (a non-empty string)")
