@@ -12,7 +12,13 @@
 An executor takes picklable tasks and a function, runs each task, and reports each outcome
 to the caller as it arrives: ``on_done(task, summary)`` or, after ``retries`` further tries,
 ``on_failed(task, error_text)``. A worker that dies mid-task costs that task one try;
-the other tasks keep their workers. Dask is imported only here, and only when asked for.
+the other tasks keep their workers. A task that returns
+:class:`~jaxdrift.sweep.worker.Unrecoverable` (a full disk, no permission) is failed at once,
+no further task is started, and ``map`` returns that error (``None`` otherwise): the tasks
+it neither finished nor failed were not run. Workers started here end with their parent,
+even when it is killed (see :func:`~jaxdrift.sweep.worker.die_with_parent`; a LocalCluster's
+workers watch a pipe from their parent for the same purpose). Dask is imported only here,
+and only when asked for.
 """
 
 from __future__ import annotations
@@ -22,7 +28,6 @@ import multiprocessing as mp
 import os
 import socket
 import sys
-import traceback
 import uuid
 from collections import deque
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -33,7 +38,14 @@ from typing import NamedTuple
 from urllib.parse import urlsplit
 
 from jaxdrift.sweep.cache import CacheDirError, enable_compilation_cache, secure_cache_dir
-from jaxdrift.sweep.worker import in_worker, worker_env
+from jaxdrift.sweep.worker import (
+    Unrecoverable,
+    die_with_parent,
+    error_text,
+    guarded,
+    in_worker,
+    worker_env,
+)
 
 LOST = "worker process died during the chunk"
 
@@ -204,14 +216,15 @@ def make_executor(scheduler: str | None, workers: int | None = None, retries: in
 
 
 def _cores() -> int:
-    env = os.environ.get("JAXDRIFT_WORKERS")
-    if env:
-        return max(1, int(env))
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    from jaxdrift.sweep.run import default_workers
+
+    try:
+        return default_workers()
+    except ValueError as err:  # names JAXDRIFT_WORKERS and what it accepts
+        raise SchedulerError(str(err)) from None
 
 
-def _error_text(err: BaseException) -> str:
-    return "".join(traceback.format_exception_only(type(err), err)).strip()
+STOP_NOTE = "not retried (a retry cannot fix it); no further chunk is started"
 
 
 class _Tries:
@@ -231,6 +244,11 @@ class _Tries:
         self.on_failed(task, error)
         return False
 
+    def unrecoverable(self, task, result: Unrecoverable) -> str:
+        self.log(f"chunk {task.index}: {result.error}; {STOP_NOTE}")
+        self.on_failed(task, result.error)
+        return result.error
+
 
 class SerialExecutor:
     """Every task in this process, in order (exceptions are retried like lost workers).
@@ -244,17 +262,22 @@ class SerialExecutor:
     def __init__(self, retries: int = 2, cache_dir: str | None = None):
         self.retries, self.cache_dir = retries, cache_dir
 
-    def map(self, fn, tasks, on_done, on_failed, log=print) -> None:
+    def map(self, fn, tasks, on_done, on_failed, log=print) -> str | None:
         enable_compilation_cache(self.cache_dir)
         tries = _Tries(self.retries, on_failed, log)
         for task in tasks:
             while True:
                 try:
-                    on_done(task, fn(task))
-                    break
+                    result = guarded(fn, task)
                 except Exception as err:  # noqa: BLE001  (recorded, the study goes on)
-                    if not tries.failed(task, _error_text(err)):
+                    if not tries.failed(task, error_text(err)):
                         break
+                    continue
+                if isinstance(result, Unrecoverable):
+                    return tries.unrecoverable(task, result)
+                on_done(task, result)
+                break
+        return None
 
 
 @contextmanager
@@ -288,11 +311,14 @@ class ProcessExecutor:
 
     def _pool(self):
         # Spawn, never fork: the parent may have imported JAX, whose threads fork badly.
-        return ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"))
+        # Its worker ends with this process, however this process ends.
+        spawn = mp.get_context("spawn")
+        return ProcessPoolExecutor(1, spawn, initializer=die_with_parent, initargs=(os.getpid(),))
 
-    def map(self, fn, tasks, on_done, on_failed, log=print) -> None:
+    def map(self, fn, tasks, on_done, on_failed, log=print) -> str | None:
         tries = _Tries(self.retries, on_failed, log)
         queue = deque(tasks)
+        stopped = None
         n = min(self.workers, len(queue))
         with _environ(worker_env(self.cache_dir)):
             pools = [self._pool() for _ in range(n)]
@@ -321,15 +347,22 @@ class ProcessExecutor:
                             pools[slot] = self._pool()
                             error = LOST
                         except Exception as err:  # noqa: BLE001  (recorded, the study goes on)
-                            error = _error_text(err)
+                            error = error_text(err)
                         else:
-                            on_done(task, summary)
+                            if isinstance(summary, Unrecoverable):
+                                stopped = stopped or tries.unrecoverable(task, summary)
+                                queue.clear()  # the chunks in flight still finish
+                            else:
+                                on_done(task, summary)
                             continue
-                        if tries.failed(task, error):
+                        if stopped:
+                            on_failed(task, error)
+                        elif tries.failed(task, error):
                             queue.appendleft(task)
             finally:
                 for pool in pools:
                     pool.shutdown(wait=True, cancel_futures=True)
+        return stopped
 
 
 class DaskExecutor:
@@ -364,12 +397,12 @@ class DaskExecutor:
         ) as cluster, Client(cluster) as client:  # fmt: skip
             yield client
 
-    def map(self, fn, tasks, on_done, on_failed, log=print) -> None:
+    def map(self, fn, tasks, on_done, on_failed, log=print) -> str | None:
         from dask.distributed import as_completed
 
         tasks = list(tasks)
         if not tasks:
-            return
+            return None
         token = uuid.uuid4().hex[:8]  # two runs of one study on one cluster never share keys
         with self._client() as client:
             n = len(client.scheduler_info().get("workers", {}))
@@ -378,12 +411,24 @@ class DaskExecutor:
             run = partial(in_worker, fn)
             futures = {client.submit(run, t, key=f"{t.key}-{token}", retries=self.retries,
                                      pure=False): t for t in tasks}  # fmt: skip
+            stopped = None
             for fut in as_completed(futures):
                 task = futures[fut]
                 if fut.status == "finished":
-                    on_done(task, fut.result())
+                    result = fut.result()
+                    if isinstance(result, Unrecoverable):
+                        if stopped is None:
+                            stopped = _Tries(0, on_failed, log).unrecoverable(task, result)
+                            # Chunks not yet started are dropped; those running may finish.
+                            client.cancel([f for f in futures if not f.done()])
+                        else:
+                            on_failed(task, result.error)
+                    else:
+                        on_done(task, result)
                 elif fut.status == "cancelled":  # e.g. the scheduler dropped it
-                    on_failed(task, "task cancelled by the Dask scheduler")
+                    if stopped is None:
+                        on_failed(task, "task cancelled by the Dask scheduler")
                 else:
-                    on_failed(task, _error_text(fut.exception()))
+                    on_failed(task, error_text(fut.exception()))
                 fut.release()
+        return stopped

@@ -8,16 +8,27 @@ at the shared persistent compilation cache, so that a worker started after the f
 loads the compiled engine from disk instead of compiling it again.
 
 Each task writes its own chunk file (through :mod:`jaxdrift.sweep.store`, atomically) and
-returns only a small summary, so nothing large travels back to the scheduler.
+returns only a small summary, so nothing large travels back to the scheduler. A task that
+meets an error no retry can fix (a full disk, a folder it may not write, a track file that
+changed under the study) returns an :class:`Unrecoverable` instead of raising, so that no
+executor retries it (Dask retries whatever raises).
 """
 
 from __future__ import annotations
 
+import ctypes
+import errno
+import json
 import os
+import signal
 import socket
+import sys
+import threading
 import time
+import traceback
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 # The cache lives in cache.py (with its permission check); these names stay importable here.
 from jaxdrift.sweep.cache import CACHE_ENV as CACHE_ENV
@@ -60,10 +71,75 @@ def prepare_worker(cache_dir: str | None) -> None:
     enable_compilation_cache(cache_dir)
 
 
+class Unrecoverable(NamedTuple):
+    """What a task returns for an error that a retry cannot fix (and that every further
+    chunk of the study would meet): ``error`` is its one-line text."""
+
+    error: str
+
+
+class InputChanged(RuntimeError):
+    """An input of the study changed after it started (e.g. its track file was edited)."""
+
+
+# Storage errors that stay until someone acts: no space, no quota, no permission, read-only.
+_STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS}
+
+
+def error_text(err: BaseException) -> str:
+    return "".join(traceback.format_exception_only(type(err), err)).strip()
+
+
+def is_unrecoverable(err: BaseException) -> bool:
+    """True for errors a retry of the same task cannot fix."""
+    if isinstance(err, InputChanged):
+        return True
+    return isinstance(err, OSError) and err.errno in _STORAGE_ERRNOS
+
+
+def guarded(fn, task):
+    """``fn(task)``, with an unrecoverable error returned as :class:`Unrecoverable`."""
+    try:
+        return fn(task)
+    except Exception as err:
+        if is_unrecoverable(err):
+            return Unrecoverable(error_text(err))
+        raise
+
+
 def in_worker(fn, task):
     """``fn(task)`` in a prepared worker process (what executors other than serial run)."""
     prepare_worker(task.cache_dir)
-    return fn(task)
+    return guarded(fn, task)
+
+
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _watch_parent(parent_pid: int, period_s: float) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(period_s)
+    os._exit(1)
+
+
+def die_with_parent(parent_pid: int, period_s: float = 1.0) -> None:
+    """End this worker process when ``parent_pid`` dies, even by SIGKILL (a pool
+    initializer: an orphaned worker holds its memory and waits forever for tasks).
+
+    On Linux the kernel sends SIGKILL at once (``PR_SET_PDEATHSIG``). That signal follows
+    the *thread* that spawned the worker and is not set on other systems, so a thread also
+    polls the parent pid; it also catches a parent that died before the signal was set.
+    """
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent_pid, period_s), daemon=True,
+                     name="jaxdrift-parent-watch").start()  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -74,6 +150,9 @@ class ChunkTask:
     instance ``instances[i]``; ``vehicle``/``model``/``controller`` are the study's fixed
     overrides (``model`` only where the controller's model differs from the plant),
     ``detector`` its nominal thresholds; ``path`` is where the chunk is written.
+    ``identity`` is the study's identity digest (written into the chunk's attrs) and
+    ``track_digest`` that of the track it was started with (checked against the track the
+    worker loads); empty strings skip both.
     """
 
     study: str
@@ -92,6 +171,8 @@ class ChunkTask:
     model: dict | None = None
     detector: dict | None = None
     model_friction: str = "scalar"
+    identity: str = ""
+    track_digest: str = ""
 
     @property
     def key(self) -> str:
@@ -106,16 +187,27 @@ def run_chunk(task: ChunkTask) -> dict:
     from jaxdrift.sweep.chunk import simulate_chunk
     from jaxdrift.track import load_track
 
-    track = load_track(task.track)
+    # On a track axis the chunk drives its own track (one per chunk), not the spec's.
+    name = task.values[0][task.names.index("track")] if "track" in task.names else task.track
+    try:
+        track = load_track(name)
+    except ValueError as err:
+        if not task.track_digest:
+            raise
+        # It loaded when the study started: a retry would meet the same file again.
+        raise InputChanged(f"track {name!r} no longer loads ({err})") from None
+    if task.track_digest:
+        from jaxdrift.sweep.identity import track_digest
+
+        if track_digest(track) != task.track_digest:
+            raise InputChanged(f"track {name!r} changed since the study started; "
+                               "run the study again")  # fmt: skip
     ds, steps = simulate_chunk(task.names, task.values, task.instances, track, task.laps,
                                task.backend, task.vehicle, task.controller, task.model,
                                task.detector, task.model_friction, task.max_lap_steps)  # fmt: skip
+    run = {"host": socket.gethostname(), "pid": os.getpid(), "steps": steps,
+           "seconds": time.perf_counter() - t0}  # fmt: skip
+    # Kept in the chunk, so a study's record of where its chunks ran survives a resume.
+    ds.attrs.update(study_identity=task.identity, chunk_run=json.dumps(run, sort_keys=True))
     store.save_dataset(ds, Path(task.path))
-    return {
-        "index": task.index,
-        "instances": list(task.instances),
-        "steps": steps,
-        "seconds": time.perf_counter() - t0,
-        "pid": os.getpid(),
-        "host": socket.gethostname(),
-    }
+    return {"index": task.index, "instances": list(task.instances), **run}
