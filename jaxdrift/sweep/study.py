@@ -15,25 +15,41 @@ rounding of the vectorised kernels: ~1e-8 m in the states after three laps, meas
 
 A chunk that keeps failing is recorded in ``<output>/failed.json`` with its error; the
 others finish, ``results.nc`` holds the failed instances as missing (``chunk_failed`` = True),
-and a rerun retries just those chunks. The resolved spec is kept in ``<output>/spec.json``
-and in the result's attrs; a different spec in the same folder is refused.
+and a rerun retries just those chunks. An error no retry can fix (a full disk, no
+permission) stops the study at once, with earlier chunks and ``results.nc`` intact.
+
+Nothing stored is trusted blindly. The study's identity (:mod:`jaxdrift.sweep.identity`:
+the simulation part of the spec, the track's contents, package versions) is kept in
+``<output>/identity.json`` and in every chunk; a changed identity is refused naming what
+changed (or, with ``recompute``, computed afresh), a change of report settings alone reuses
+every chunk, and a chunk file that does not open, holds other instances or another identity
+is computed again. One study at a time holds the folder (:mod:`jaxdrift.sweep.lock`).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
 import numpy as np
 
-from jaxdrift.sweep import store
+from jaxdrift.sweep import lock, store
 from jaxdrift.sweep.executors import TLSFiles, make_executor
+from jaxdrift.sweep.identity import changes, study_identity
 from jaxdrift.sweep.run import by_swept_dims, chunk_layout, combine_chunks, expand_grid
-from jaxdrift.sweep.spec import SpecError, StudySpec
-from jaxdrift.sweep.worker import ChunkTask, default_cache_dir, run_chunk
+from jaxdrift.sweep.spec import REPORT_KEYS, SpecError, StudySpec
+from jaxdrift.sweep.worker import ChunkTask, default_cache_dir, error_text, run_chunk
 
 MAX_CHUNK = 16
+IDENTITY_FILE = "identity.json"
+RECOMPUTE_HINT = "--recompute"  # how a user asks run_study(recompute=True), named in refusals
+
+
+class StudyError(SpecError):
+    """A study that cannot start or go on (its inputs changed, its storage fails); the
+    message is one line that says what to do."""
 
 
 def chunk_path(out: Path, ci: int) -> Path:
@@ -45,11 +61,23 @@ def default_chunk_size(n_instances: int) -> int:
     return max(1, min(MAX_CHUNK, -(-n_instances // 2)))
 
 
-def study_tasks(spec: StudySpec, cache_dir: str | None = None) -> list[ChunkTask]:
-    """The spec's chunks as executor tasks (all of them, stored or not)."""
+def study_tasks(spec: StudySpec, cache_dir: str | None = None,
+                identity: dict | None = None) -> list[ChunkTask]:  # fmt: skip
+    """The spec's chunks as executor tasks (all of them, stored or not); ``identity`` (from
+    :func:`~jaxdrift.sweep.identity.study_identity`) is stamped on each."""
     names, instances = expand_grid(spec.sweep)
     size = spec.chunk_size or default_chunk_size(len(instances))
     out = Path(spec.output).resolve()
+    digest = identity["digest"] if identity else ""
+    simulation = identity["simulation"] if identity else {}
+    swept = simulation.get("swept_tracks", {})
+    at = names.index("track") if "track" in names else None
+
+    def track(idx):  # digest of the track the chunk drives (one per chunk on a track axis)
+        if at is None:
+            return simulation.get("track", "")
+        return swept.get(instances[idx[0]][at], "")
+
     # fmt: off
     return [
         ChunkTask(study=spec.name, index=ci, instances=tuple(idx), names=tuple(names),
@@ -57,46 +85,171 @@ def study_tasks(spec: StudySpec, cache_dir: str | None = None) -> list[ChunkTask
                   controller=dict(spec.controller), track=spec.track, laps=spec.laps,
                   backend=spec.backend, max_lap_steps=3000, path=str(chunk_path(out, ci)),
                   cache_dir=cache_dir, model=dict(spec.model) or None,
-                  detector=dict(spec.detector), model_friction=spec.model_friction)
+                  detector=dict(spec.detector), model_friction=spec.model_friction,
+                  identity=digest, track_digest=track(idx))
         for ci, idx in enumerate(chunk_layout(names, instances, size))
     ]
     # fmt: on
 
 
-def run_study(spec: StudySpec, progress=None, log=print, executor=None):
+def check_output(out: Path) -> None:
+    """Raise :class:`SpecError` unless ``out`` is (or can become) a folder this process can
+    write, with a ``chunks`` folder inside."""
+    for folder in (out, out / "chunks"):
+        if folder.exists() and not folder.is_dir():
+            raise SpecError(f"output {str(folder)!r} is a file, not a folder")
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise SpecError(f"output {str(folder)!r}: cannot create it ({err.strerror})") from None
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise SpecError(f"output {str(folder)!r} is not writable")
+
+
+def _load_track(spec: StudySpec):
+    from jaxdrift.track import load_track
+
+    try:
+        return load_track(spec.track)
+    except ValueError as err:
+        raise SpecError(f"track: {err}") from None
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _settle_identity(out: Path, spec: StudySpec, ident: dict, recompute: bool, log) -> None:
+    """Refuse (or, with ``recompute``, clear) stored results of another identity; record
+    this one in ``identity.json`` and the resolved spec in ``spec.json``."""
+    old = _read_json(out / IDENTITY_FILE)
+    new_simulation = ident["simulation"]
+    if old is None and (out / "spec.json").is_file():
+        # A folder written before identities were recorded: its spec.json is all there is.
+        # Its chunks carry no identity and are recomputed by the chunk check in any case.
+        legacy = _read_json(out / "spec.json") or {}
+        old = {"simulation": {k: v for k, v in legacy.items()
+                              if k not in REPORT_KEYS and k != "output"},
+               "report": {k: legacy.get(k) for k in REPORT_KEYS}}  # fmt: skip
+        new_simulation = spec.simulation_dict()
+    stored = sorted((out / "chunks").glob("chunk_*.nc"))
+    holds = stored or (out / "results.nc").exists()
+    if old is not None:
+        changed = changes(old.get("simulation", {}), new_simulation, track=spec.track)
+        if changed and not holds:
+            log(f"{out}: nothing is stored for its earlier spec; starting this one")
+        elif changed and recompute:
+            log(f"recomputing every chunk: the inputs changed ({'; '.join(changed)})")
+            store.remove(stored)  # results.nc stays until the new one replaces it
+        elif changed:
+            raise StudyError(
+                f"output {str(out)!r} holds results of a different study spec "
+                f"({'; '.join(changed)}); choose another 'output', delete that folder, or "
+                f"compute it afresh ({RECOMPUTE_HINT})"
+            )
+        else:
+            report = changes(old.get("report", {}), ident["report"])
+            if report:
+                log(f"only report settings changed ({'; '.join(report)}): the stored chunks "
+                    "are reused and the report is written again")  # fmt: skip
+    store.save_text(json.dumps(ident, indent=1, sort_keys=True), out / IDENTITY_FILE)
+    store.save_text(json.dumps(spec.to_dict(), sort_keys=True), out / "spec.json")
+
+
+def _unsound(task: ChunkTask) -> str | None:
+    """Why ``task``'s stored chunk cannot be used ('' when there is none), None if sound."""
+    path = Path(task.path)
+    if not path.is_file():
+        return ""
+    try:
+        ds = store.load_dataset(path)
+    except Exception as err:  # noqa: BLE001  (whatever stops it loading, it is not a chunk)
+        return f"does not open ({error_text(err).splitlines()[-1]})"
+    got = ds.instance.values.tolist() if "instance" in ds.coords else None
+    if got != list(task.instances):
+        return f"holds instances {got}, not {list(task.instances)}"
+    stamp = ds.attrs.get("study_identity")
+    if task.identity and stamp != task.identity:
+        return ("carries no study identity (written by an earlier version)" if not stamp
+                else f"was computed under another study identity ({stamp})")  # fmt: skip
+    return None
+
+
+def _pending(tasks, log) -> list[ChunkTask]:
+    pending = []
+    for task in tasks:
+        why = _unsound(task)
+        if why is None:
+            continue
+        if why:
+            log(f"chunk {task.index}: the stored file {why}; computing it again")
+            store.remove([task.path])
+        pending.append(task)
+    return pending
+
+
+def _previous(out: Path, digest: str) -> dict:
+    """Attrs of the results.nc of this identity, if there is one (else {})."""
+    try:
+        attrs = store.load_attrs(out / "results.nc")
+    except Exception:  # noqa: BLE001  (absent or unreadable: nothing to carry over)
+        return {}
+    return attrs if attrs.get("study_identity") == digest else {}
+
+
+def run_study(spec: StudySpec, progress=None, log=print, executor=None, recompute=False):
     """Run (or resume) ``spec``; returns the combined Dataset (also saved as results.nc).
 
     Args:
       executor: an executor from :func:`~jaxdrift.sweep.executors.make_executor`; default
         from the spec's ``scheduler``, ``workers`` and ``retries``.
+      recompute: compute every chunk afresh where the folder holds results of another
+        identity (default: refuse, naming what changed).
     The Dataset's attrs ``failed_instances`` lists instances whose chunk failed every try.
+
+    Raises:
+      SpecError: before any work, for an output folder that cannot be written, a track that
+        does not load; :class:`~jaxdrift.sweep.lock.FolderInUse` when another study holds
+        the folder; :class:`StudyError` for a changed identity, or a storage error that
+        stopped the study (no space, no permission).
     """
     out = Path(spec.output)
-    resolved = json.dumps(spec.to_dict(), sort_keys=True)
-    spec_file = out / "spec.json"
-    if spec_file.exists() and spec_file.read_text() != resolved:
-        raise SpecError(
-            f"output {str(out)!r} holds results of a different study spec; choose another "
-            "'output' or delete that folder"
-        )
-    store.save_text(resolved, spec_file)
-    if executor is None:
-        tls = TLSFiles(spec.tls_ca_file, spec.tls_cert, spec.tls_key)
-        executor = make_executor(spec.scheduler, spec.workers, spec.retries, default_cache_dir(),
-                                 tls=tls)  # fmt: skip
-    tasks = study_tasks(spec, executor.cache_dir)
+    track = _load_track(spec)
+    check_output(out)
+    ident = study_identity(spec, track)
+    try:
+        held = lock.acquire(out, log)
+    except PermissionError as err:
+        raise SpecError(f"output {str(out)!r} is not writable ({err.strerror})") from None
+    with held:
+        for tmp in store.remove_temporaries(out) + store.remove_temporaries(out / "chunks"):
+            log(f"removed {tmp.name}, left by an interrupted write")
+        try:
+            _settle_identity(out, spec, ident, recompute, log)
+        except OSError as err:
+            raise StudyError(f"cannot write in {str(out)!r}: {error_text(err)}") from None
+        if executor is None:
+            tls = TLSFiles(spec.tls_ca_file, spec.tls_cert, spec.tls_key)
+            executor = make_executor(spec.scheduler, spec.workers, spec.retries,
+                                     default_cache_dir(), tls=tls)  # fmt: skip
+        return _run(spec, out, ident, executor, progress, log)
+
+
+def _run(spec, out, ident, executor, progress, log):
+    tasks = study_tasks(spec, executor.cache_dir, ident)
     names, instances = expand_grid(spec.sweep)
-    pending = [t for t in tasks if not Path(t.path).is_file()]
+    pending = _pending(tasks, log)
     if len(pending) < len(tasks):
         log(f"resuming: {len(tasks) - len(pending)} of {len(tasks)} chunks already stored")
     done = [len(instances) - sum(len(t.instances) for t in pending)]
     failed: dict[int, dict] = {}
-    runs: dict[int, dict] = {}  # where and how long each chunk ran in this invocation
     if progress:
         progress(done[0], len(instances))
 
     def finished(task, summary):
-        runs[task.index] = {k: summary[k] for k in ("host", "pid", "seconds", "steps")}
         done[0] += len(task.instances)
         if progress:
             progress(done[0], len(instances))
@@ -106,30 +259,55 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None):
         log(f"chunk {task.index} failed (instances {list(task.instances)}): {error}")
 
     t0 = time.perf_counter()
-    if pending:
-        executor.map(run_chunk, pending, finished, gave_up, log=log)
+    stopped = executor.map(run_chunk, pending, finished, gave_up, log=log) if pending else None
     wall = time.perf_counter() - t0
-    store.save_text(json.dumps(failed, indent=1, sort_keys=True), out / "failed.json")
-    ds = _combine(out, tasks, names, instances, failed)
-    ds.attrs.update(spec=resolved, study=spec.name, executor=executor.name, wall_time_s=wall,
+    try:
+        store.save_text(json.dumps(failed, indent=1, sort_keys=True), out / "failed.json")
+    except OSError as err:
+        log(f"could not update {out / 'failed.json'}: {error_text(err)}")
+    if stopped:
+        stored = sum(Path(t.path).is_file() for t in tasks)  # sound, or written since
+        raise StudyError(
+            f"stopped: {stopped}; {stored} of {len(tasks)} chunks are stored in "
+            f"{out / 'chunks'}; free space (or fix the folder's permissions) and run the same "
+            "command again"
+        )
+    previous = _previous(out, ident["digest"])
+    ds, runs = _combine(out, tasks, names, instances, failed)
+    if not pending and previous:  # nothing ran: what ran before still describes the results
+        wall, executor_name = float(previous.get("wall_time_s", 0.0)), previous.get("executor")
+    else:
+        wall, executor_name = wall + float(previous.get("wall_time_s", 0.0)), executor.name
+    ds.attrs.update(spec=json.dumps(spec.to_dict(), sort_keys=True), study=spec.name,
+                    executor=executor_name or executor.name, wall_time_s=wall,
                     chunk_runs=json.dumps(runs, sort_keys=True))  # fmt: skip
-    store.save_dataset(ds, out / "results.nc")
+    try:
+        store.save_dataset(ds, out / "results.nc")
+    except OSError as err:
+        raise StudyError(
+            f"cannot write {out / 'results.nc'}: {error_text(err)}; every chunk is stored: "
+            "free space and run the same command again to export them"
+        ) from None
     return ds
 
 
 def _combine(out: Path, tasks, names, instances, failed):
-    """Stored chunks -> one Dataset over the swept dims; failed instances are missing,
-    every variable padded by the schema (NaN, False, -1, '')."""
+    """Stored chunks -> one Dataset over the swept dims (failed instances missing, every
+    variable padded by the schema: NaN, False, -1, ''), and where each chunk ran."""
     parts = [store.load_dataset(t.path) for t in tasks if t.index not in failed]
     if not parts:
-        raise RuntimeError(f"every chunk of the study failed; see {out / 'failed.json'}")
+        raise StudyError(f"every chunk of the study failed; see {out / 'failed.json'}")
+    runs = {str(t.index): json.loads(p.attrs["chunk_run"])
+            for t, p in zip([t for t in tasks if t.index not in failed], parts, strict=True)
+            if "chunk_run" in p.attrs}  # fmt: skip
     got = sorted(i for p in parts for i in p.instance.values.tolist())
     lost = sorted(i for f in failed.values() for i in f["instances"])
     if sorted(got + lost) != list(range(len(instances))):
         raise RuntimeError(f"stored chunks in {out} do not cover the study exactly once")
     ds = combine_chunks([p.drop_vars(names) for p in parts], len(instances))
+    ds.attrs.pop("chunk_run", None)
     ds = ds.assign_coords({n: ("instance", [v[j] for v in instances])
                            for j, n in enumerate(names)})  # fmt: skip
     ds["chunk_failed"] = ("instance", np.isin(ds.instance.values, lost))
     ds.attrs["failed_instances"] = json.dumps(lost)
-    return by_swept_dims(ds, names)
+    return by_swept_dims(ds, names), runs

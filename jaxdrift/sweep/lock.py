@@ -1,0 +1,127 @@
+"""One study at a time in an output folder: a lock file that names its holder.
+
+The lock is an ``flock`` on ``<output>/.study.lock``, which the kernel drops when its
+holder dies however it dies (kill -9 included), so a lock left behind is recognised as
+stale without guessing. The file holds the holder's pid, host and start time, for the
+message that refuses a second study. Where the file system has no ``flock``, the recorded
+pid decides: a lock of this host whose process is gone is stale; one of another host is
+honoured (it cannot be checked from here) and the message says which file to delete.
+
+The lock file is bookkeeping of the study's own run, not a result, so it is written here
+rather than through :mod:`jaxdrift.sweep.store`.
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import json
+import os
+import socket
+import time
+from pathlib import Path
+
+from jaxdrift.sweep.spec import SpecError
+
+LOCK_NAME = ".study.lock"
+
+
+class FolderInUse(SpecError):
+    """The output folder is held by another study; the message names its pid and host."""
+
+
+def _describe(holder: dict) -> str:
+    since = holder.get("started")
+    when = time.strftime(" since %Y-%m-%d %H:%M:%S", time.localtime(since)) if since else ""
+    return f"pid {holder.get('pid', '?')} on host {holder.get('host', '?')}{when}"
+
+
+def _read(fd: int) -> dict:
+    try:
+        data = json.loads(os.pread(fd, 4096, 0) or b"{}")
+    except ValueError:
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _alive_here(holder: dict) -> bool:
+    """False only for a holder on this host whose process no longer exists."""
+    if holder.get("host") != socket.gethostname():
+        return True
+    try:
+        os.kill(int(holder.get("pid", -1)), 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, ValueError, OverflowError):
+        return True
+    return True
+
+
+class FolderLock:
+    """A held study lock; :meth:`release` (or leaving the ``with`` block) gives it up."""
+
+    def __init__(self, path: Path, fd: int):
+        self.path, self.fd = path, fd
+
+    def release(self) -> None:
+        if self.fd < 0:
+            return
+        # Unlinked while still locked, so no one can lock this inode after we let go and
+        # believe they hold the folder while a newcomer creates a fresh lock file.
+        self.path.unlink(missing_ok=True)
+        os.close(self.fd)
+        self.fd = -1
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+
+def acquire(folder: str | Path, log=print) -> FolderLock:
+    """Take the lock of ``folder`` (created if missing), or raise :class:`FolderInUse`."""
+    folder = Path(folder)
+    path = folder / LOCK_NAME
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _read(fd)
+            os.close(fd)
+            raise FolderInUse(
+                f"output {str(folder)!r} is in use by another study ({_describe(holder)}); "
+                "wait until it ends, or choose another 'output'"
+            ) from None
+        except OSError as err:
+            if err.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS):
+                os.close(fd)
+                raise
+            holder = _read(fd)  # no flock here: the recorded pid decides
+            if holder and _alive_here(holder) and holder.get("pid") != os.getpid():
+                os.close(fd)
+                raise FolderInUse(
+                    f"output {str(folder)!r} is in use by another study ({_describe(holder)});"
+                    f" if no study runs there, delete {str(path)!r}"
+                ) from None
+        # The holder we waited on may have unlinked this file as it let go: lock the file
+        # that the path names now, not an orphan.
+        try:
+            same = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if not same:
+            os.close(fd)
+            continue
+        holder = _read(fd)
+        if holder:
+            log(f"{path}: a stale lock of {_describe(holder)} (that study ended without "
+                "releasing it); taking it over")  # fmt: skip
+        record = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.time()}
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, json.dumps(record).encode(), 0)
+        except OSError:
+            pass  # e.g. a full disk: the flock alone holds the folder, the record is a nicety
+        return FolderLock(path, fd)
