@@ -1,0 +1,71 @@
+"""Minimum-time solutions cached on disk, keyed by what determines them.
+
+The key hashes the track's geometry and friction map (not its name), every vehicle
+constant, the limits taken from ``ControllerParams``, the mesh and solver settings and
+:data:`FORMULATION`, which changes whenever the transcription does. Floats enter as
+``float.hex`` so equal numbers give equal keys and nothing is lost to printing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from jaxdrift.sweep import store
+
+CACHE_ENV = "JAXDRIFT_BOUND_CACHE"
+# Bump when the NLP changes in a way that changes its solution.
+FORMULATION = "ms-arclength-zoh-1"
+LIMIT_FIELDS = ("delta_max", "ddelta_max", "a_d_max", "a_b_max", "v_max", "beta_max", "r_max")
+
+
+def default_cache_dir() -> Path | None:
+    """``$JAXDRIFT_BOUND_CACHE`` (``off`` disables), else ``~/.cache/jaxdrift/bound``."""
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return None if env.lower() == "off" else Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "jaxdrift" / "bound"
+
+
+def _floats(a) -> list[str]:
+    return [float(v).hex() for v in np.asarray(a, dtype=np.float64).ravel()]
+
+
+def case_key(track, vehicle: dict, cp, options: dict) -> str:
+    """Hex SHA-256 of the content that fixes one minimum-time solution."""
+    content = {
+        "formulation": FORMULATION,
+        "track": {name: _floats(getattr(track, name)) for name in (
+            "seg_length", "seg_kappa", "half_width", "fr_s_start", "fr_s_end", "fr_mu",
+            "fr_prof_s", "fr_prof_mu")},
+        "vehicle": {k: float(v).hex() for k, v in sorted(vehicle.items())},
+        "limits": {k: float(np.asarray(getattr(cp, k))).hex() for k in LIMIT_FIELDS},
+        "options": {k: (float(v).hex() if isinstance(v, float) else v)
+                    for k, v in sorted(options.items())},
+    }  # fmt: skip
+    return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
+
+
+def load(key: str, cache_dir: Path | None):
+    """The cached Dataset for ``key``, or None (also for an unreadable file)."""
+    if cache_dir is None:
+        return None
+    path = Path(cache_dir) / f"{key}.nc"
+    if not path.is_file():
+        return None
+    try:
+        return store.load_dataset(path)
+    except (OSError, ValueError):
+        return None  # a damaged entry is solved again and overwritten
+
+
+def save(key: str, ds, cache_dir: Path | None) -> Path | None:
+    """Store ``ds`` under ``key`` (atomically, see ``store.save_dataset``)."""
+    if cache_dir is None:
+        return None
+    return store.save_dataset(ds, Path(cache_dir) / f"{key}.nc")

@@ -1,0 +1,139 @@
+"""``min_time_lap``: the minimum-time flying lap of the plant model as a labelled Dataset."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+
+from jaxdrift.bound import cache as _cache
+from jaxdrift.bound.model import SPATIAL_STATE_NAMES, vehicle_constants
+from jaxdrift.bound.ocp import BoundOptions, arc_length_mesh, solve_ocp
+from jaxdrift.bound.replay import cartesian_states, replay_solution
+from jaxdrift.params import ControllerParams, VehicleParams
+from jaxdrift.vehicle.plant import axle_forces
+
+
+@jax.jit
+def _forces(vp: VehicleParams, x, u, mu):
+    one = lambda xx, uu, m: axle_forces(xx, uu, eqx.tree_at(lambda p: p.mu, vp, m))  # noqa: E731
+    return jax.vmap(one)(x, u, mu)
+
+
+def _node_forces(vp: VehicleParams, x_nodes, U, mu_nodes) -> dict:
+    """The plant's own forces and utilisations at the nodes, each node with the input of
+    the interval it starts (the last node closes the lap, so it takes the first one)."""
+    m = float(vp.m)
+    u = np.stack([np.concatenate([U[0], U[0, :1]]) / m, np.concatenate([U[1], U[1, :1]])], 1)
+    out = _forces(vp, jnp.asarray(x_nodes), jnp.asarray(u), jnp.asarray(mu_nodes))
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def _dataset(track, vp, sol: dict, rep: dict | None, key: str) -> xr.Dataset:
+    s, Z, U, mu = sol["s"], sol["Z"], sol["U"], sol["mu"]
+    x_nodes = cartesian_states(track, s, Z)
+    F = _node_forces(vp, x_nodes, U, np.concatenate([mu, mu[:1]]))
+    node = {
+        "t": ("s", Z[5], "s"), "e_y": ("s", Z[0], "m"), "e_psi": ("s", Z[1], "rad"),
+        "v": ("s", Z[2], "m/s"), "r": ("s", Z[3], "rad/s"), "beta": ("s", Z[4], "rad"),
+        "X": ("s", x_nodes[:, 0], "m"), "Y": ("s", x_nodes[:, 1], "m"),
+        "psi": ("s", x_nodes[:, 2], "rad"),
+    }  # fmt: skip
+    for name, unit in (("rho_f", "1"), ("rho_r", "1"), ("alpha_f", "rad"), ("alpha_r", "rad"),
+                       ("Fyf", "N"), ("Fyr", "N"), ("Fzf", "N"), ("Fzr", "N")):  # fmt: skip
+        node[name] = ("s", F[name], unit)
+    s_mid = 0.5 * (s[:-1] + s[1:])
+    interval = {
+        "a_cmd": (U[0] / float(vp.m), "m/s^2"), "delta": (U[1], "rad"), "Fx": (U[0], "N"),
+        "dt": (np.diff(Z[5]), "s"), "mu": (mu, "1"), "kappa": (sol["kappa"], "1/m"),
+    }  # fmt: skip
+    data = {k: (dim, val, {"units": unit}) for k, (dim, val, unit) in node.items()}
+    data.update({k: ("s_interval", val, {"units": unit}) for k, (val, unit) in interval.items()})
+    attrs = {
+        "lap_time_s": sol["lap_time"], "solve_time_s": sol["solve_time_s"],
+        "build_time_s": sol["build_time_s"], "ipopt_status": sol["status"],
+        "success": int(sol["success"]), "iterations": sol["iterations"],
+        "n_intervals": int(U.shape[1]), "track": track.name, "mu_base": sol["vehicle"]["mu"],
+        "peak_speed_mps": float(np.max(Z[2])), "max_abs_beta_rad": float(np.max(np.abs(Z[4]))),
+        "max_rho_r": float(np.max(F["rho_r"])), "cache_key": key,
+        "formulation": _cache.FORMULATION,
+    }  # fmt: skip
+    attrs.update({f"option_{k}": (int(v) if isinstance(v, bool) else v)
+                  for k, v in sol["options"].items()})  # fmt: skip
+    if rep is not None:
+        gap = rep["max_state_gap"]
+        attrs.update(
+            replay_lap_time_s=rep["lap_time"],
+            replay_lap_time_error=rep["lap_time_error"],
+            replay_max_position_gap_m=float(max(gap[0], gap[1])),
+            replay_max_speed_gap_mps=float(gap[3]),
+            replay_max_beta_gap_rad=float(gap[5]),
+            replay_max_abs_e_y_m=rep["max_abs_e_y"],
+            open_loop_on_track_m=rep["open_loop_on_track_m"],
+            open_loop_lap_time_s=rep["open_loop_lap_time"],
+            open_loop_max_abs_e_y_m=rep["open_loop_max_abs_e_y"],
+        )
+    return xr.Dataset(data, coords={"s": ("s", s, {"units": "m"}),
+                                    "s_interval": ("s_interval", s_mid, {"units": "m"})},
+                      attrs=attrs)  # fmt: skip
+
+
+def _resampled(init: xr.Dataset, track, opts: BoundOptions) -> tuple:
+    """A previous solution interpolated in ``s`` onto this problem's mesh."""
+    s, _ = arc_length_mesh(track, opts.n_mesh, opts.min_per_segment)
+    s_mid = 0.5 * (s[:-1] + s[1:])
+    s_old = init["s"].values
+    Z0 = np.stack([np.interp(s, s_old, init[k].values) for k in SPATIAL_STATE_NAMES])
+    U0 = np.stack([np.interp(s_mid, init["s_interval"].values, init[k].values,
+                             period=float(track.length)) for k in ("Fx", "delta")])  # fmt: skip
+    return Z0, U0
+
+
+def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
+                 n_mesh: int = 400, substeps: int = 2, exact_speed: bool = False,
+                 envelope: bool = False,
+                 use_cache: bool = True, cache_dir=None, check_replay: bool = True,
+                 init: xr.Dataset | None = None) -> xr.Dataset:  # fmt: skip
+    """Minimum-time flying lap of the plant model on ``track`` for one vehicle.
+
+    Args:
+      track: a ``Track`` (with its friction map, if any). vp: one ``VehicleParams``.
+      cp: the input, rate and speed limits (default ``ControllerParams()``).
+      n_mesh: mesh intervals over the lap (about; see ``BoundOptions``). substeps: RK4
+        steps per interval. exact_speed: SPEC section 8's exact kinematics.
+      use_cache / cache_dir: read and write ``cache_dir`` (default
+        ``~/.cache/jaxdrift/bound``, env ``JAXDRIFT_BOUND_CACHE``; ``off`` disables).
+      check_replay: replay the inputs through ``plant_step`` (see :mod:`.replay`).
+      init: a previous solution to start from (e.g. a coarser mesh or a neighbouring mu),
+        interpolated in ``s`` onto this mesh.
+
+    Returns an ``xarray.Dataset`` over ``s`` (nodes, m) with ``t, v, beta, r, e_y, e_psi,
+    X, Y, psi, rho_f, rho_r, ...`` and over ``s_interval`` (interval centres) with the held
+    inputs ``a_cmd, delta, Fx``; attrs hold ``lap_time_s``, ``solve_time_s``, the IPOPT
+    status, and the replay errors. ``success == 0`` marks a solve IPOPT did not finish.
+    """
+    cp = ControllerParams() if cp is None else cp
+    opts = BoundOptions(
+        n_mesh=n_mesh, substeps=substeps, exact_speed=exact_speed, envelope=envelope
+    )
+    c = vehicle_constants(vp)
+    key = _cache.case_key(track, c, cp, opts.key())
+    where = _cache.default_cache_dir() if cache_dir is None else cache_dir
+    if use_cache:
+        hit = _cache.load(key, where)
+        if hit is not None and (hit.attrs.get("replay_lap_time_s") is not None
+                                or not check_replay):  # fmt: skip
+            hit.attrs["from_cache"] = 1
+            return hit
+    start = None if init is None else _resampled(init, track, opts)
+    sol = solve_ocp(track, vp, cp, opts, init=start)
+    rep = None
+    if check_replay:
+        rep = replay_solution(track, vp, sol["s"], sol["Z"], sol["U"], sol["mu"])
+    ds = _dataset(track, vp, sol, rep, key)
+    if use_cache and sol["success"]:
+        _cache.save(key, ds, where)
+    ds.attrs["from_cache"] = 0
+    return ds

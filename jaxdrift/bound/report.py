@@ -1,0 +1,62 @@
+"""Tables of minimum-time laps and writing them with their profiles."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from jaxdrift.sweep import store
+
+COLUMNS = ("mu", "lap_time_s", "solve_time_s", "peak_speed_mps", "max_abs_beta_deg",
+           "max_rho_r", "n_intervals", "replay_lap_time_error", "success")  # fmt: skip
+
+
+def summary_rows(results) -> list[dict]:
+    """One dict per solved case (``COLUMNS``), from Datasets of ``min_time_lap``."""
+    rows = []
+    for ds in results:
+        a = ds.attrs
+        rows.append(dict(
+            mu=float(a["mu_base"]), lap_time_s=float(a["lap_time_s"]),
+            solve_time_s=float(a["solve_time_s"]), peak_speed_mps=float(a["peak_speed_mps"]),
+            max_abs_beta_deg=math.degrees(float(a["max_abs_beta_rad"])),
+            max_rho_r=float(a["max_rho_r"]), n_intervals=int(a["n_intervals"]),
+            replay_lap_time_error=float(a.get("replay_lap_time_error", math.nan)),
+            success=int(a["success"]),
+        ))  # fmt: skip
+    return rows
+
+
+def markdown_table(rows: list[dict], track_name: str) -> str:
+    head = ("| mu | lap time (s) | solve time (s) | peak speed (m/s) | max abs beta (deg) | "
+            "max rho_r | intervals | replay lap-time error | IPOPT |")  # fmt: skip
+    lines = [f"Minimum-time flying lap on `{track_name}`", "", head, "|" + "---:|" * 9]
+    for r in rows:
+        lines.append(
+            f"| {r['mu']:g} | {r['lap_time_s']:.3f} | {r['solve_time_s']:.1f} | "
+            f"{r['peak_speed_mps']:.2f} | {r['max_abs_beta_deg']:.1f} | {r['max_rho_r']:.3f} | "
+            f"{r['n_intervals']} | {r['replay_lap_time_error']:+.2e} | "
+            f"{'ok' if r['success'] else 'FAILED'} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def csv_table(rows: list[dict]) -> str:
+    lines = [",".join(COLUMNS)]
+    lines += [",".join(repr(r[c]) for c in COLUMNS) for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def write_results(results, out_dir, track_name: str) -> tuple[str, list[Path]]:
+    """Write ``bound.md``, ``bound.csv`` and one ``bound_mu<mu>.nc`` per case into
+    ``out_dir``; returns the Markdown table and the paths written."""
+    out_dir = Path(out_dir)
+    rows = summary_rows(results)
+    table = markdown_table(rows, track_name)
+    paths = [store.save_text(table, out_dir / "bound.md"),
+             store.save_text(csv_table(rows), out_dir / "bound.csv")]  # fmt: skip
+    for ds, r in zip(results, rows, strict=True):
+        clean = ds.copy()
+        clean.attrs.pop("from_cache", None)
+        paths.append(store.save_dataset(clean, out_dir / f"bound_mu{r['mu']:g}.nc"))
+    return table, paths
