@@ -329,6 +329,40 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
     return 0
 
 
+def _cmd_bound(args) -> int:
+    from jaxdrift.params import ControllerParams, VehicleParams
+    from jaxdrift.track import load_track
+
+    try:
+        mus = [float(v) for v in args.mu.split(",") if v.strip()]
+        if not mus:
+            raise ValueError("no value given")
+        vps = [VehicleParams(mu=mu) for mu in mus]
+        cp = ControllerParams()
+        track = load_track(args.track)
+        if args.mesh < 8:
+            raise ValueError(f"--mesh {args.mesh}: need at least 8 intervals")
+    except ValueError as err:
+        print(f"jaxdrift bound: --mu {args.mu!r} / --track / --mesh: {err}", file=sys.stderr)
+        return 2
+    try:
+        from jaxdrift.bound import min_time_lap, write_results
+    except ImportError as err:
+        print(f"jaxdrift bound: {err}", file=sys.stderr)
+        return 2
+    try:
+        results = [min_time_lap(track, vp, cp, n_mesh=args.mesh, exact_speed=args.exact_speed,
+                                use_cache=not args.no_cache) for vp in vps]  # fmt: skip
+    except ImportError as err:
+        print(f"jaxdrift bound: {err}", file=sys.stderr)
+        return 2
+    table, paths = write_results(results, Path(args.out), track.name)
+    print(table)
+    for path in paths:
+        print(f"wrote {path}")
+    return 0 if all(ds.attrs["success"] for ds in results) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="jaxdrift", description=__doc__,
                      formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
@@ -416,6 +450,15 @@ def build_parser() -> argparse.ArgumentParser:
     fig.add_argument("--mu", type=float, default=0.6)
     fig.add_argument("--out", default="results")
     fig.set_defaults(func=_cmd_figure)
+    bd = sub.add_parser("bound", help="minimum-time lap of the plant model (needs the "
+                        "bound extra: pip install -e \".[bound]\")")  # fmt: skip
+    bd.add_argument("--mu", default="0.6", help="friction, one value or a comma list")
+    bd.add_argument("--track", default="paper80", help="'paper80', 'stadium' or a .toml")
+    bd.add_argument("--mesh", type=int, default=400, help="mesh intervals over the lap")
+    bd.add_argument("--exact-speed", action="store_true", help="exact planar kinematics")
+    bd.add_argument("--no-cache", action="store_true", help="solve again, ignore the cache")
+    bd.add_argument("--out", default="results/bound", help="output folder")
+    bd.set_defaults(func=_cmd_bound)
     return parser
 
 
