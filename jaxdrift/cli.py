@@ -289,6 +289,7 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
     t0 = time.perf_counter()
     try:
         ds = run_study(spec, progress=lambda done, total: bar.update(done - bar.n),
+                       recompute=bool(getattr(args, "recompute", False)),
                        log=bar.write, executor=executor)  # fmt: skip
     except SpecError as err:
         bar.close()
@@ -422,6 +423,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sw.add_argument("--yes", action="store_true",
                     help="start even if the estimated wall time is above an hour")  # fmt: skip
+    sw.add_argument("--recompute", action="store_true",
+                    help="when --out holds chunks of other inputs, compute them again")  # fmt: skip
     sw.add_argument("--scheduler", default="", help="as for 'study' (default: processes)")
     sw.add_argument("--tls-ca-file", default="")
     sw.add_argument("--tls-cert", default="")
@@ -441,6 +444,9 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--workers", type=_int_in(1), default=None, help="local worker processes")
     st.add_argument("--yes", action="store_true",
                     help="start even if the estimated wall time is above an hour")  # fmt: skip
+    st.add_argument("--recompute", action="store_true",
+                    help="when the inputs changed since the chunks were stored (track file, "
+                    "overrides, versions), compute them again instead of refusing")  # fmt: skip
     st.add_argument("--tls-ca-file", default="", help="tls:// scheduler: the cluster's CA (PEM)")
     st.add_argument("--tls-cert", default="", help="tls:// scheduler: this client's certificate")
     st.add_argument("--tls-key", default="", help="tls:// scheduler: its key (if not in the cert)")

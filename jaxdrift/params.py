@@ -51,7 +51,7 @@ def _check_field(cls_name: str, name: str, value, rng: _Range) -> None:
     if hi is not None:
         bad |= (arr > hi) if hi_inc else (arr >= hi)
     if np.any(bad):
-        offending = arr[bad].ravel()[0] if arr.ndim else float(arr)
+        offending = float(arr[bad].ravel()[0]) if arr.ndim else float(arr)
         raise ValueError(
             f"{cls_name}.{name} = {offending!r} is out of range; allowed: {_describe(rng)}"
             " and finite"

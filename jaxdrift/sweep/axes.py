@@ -10,6 +10,8 @@ detector, named by a namespace and a field.
 ``detector.<field>``     an offline drift-detector threshold (``beta_th_deg``, ``r_th``,
                          ``rho_th``, ``t_d``): relabels the laps, never re-drives them
 ``method``               ``be_lmpc``, ``grip`` or ``fixed``
+``track``                a named track or a track TOML file (e.g. one friction map each)
+``model_friction``       ``scalar`` (the model believes its mu) or ``map`` (it knows the map)
 =======================  ================================================================
 
 An axis keeps its spelling as the result's dimension name (``plant.mu``, ...). Adding a
@@ -52,7 +54,10 @@ class Axis:
 
     @property
     def static(self) -> bool:
-        """Changes array shapes (compiled once per value)."""
+        """Changes array shapes or the traced graph (compiled once per value; a chunk never
+        mixes two values)."""
+        if self.target in ("track", "model_friction"):
+            return True
         if self.target in ("vehicle", "plant", "model"):
             return self.field in VEHICLE_STATIC
         return self.target == "controller" and self.field in CONTROLLER_STATIC
@@ -64,14 +69,14 @@ class Axis:
 
 
 def allowed_names() -> str:
-    return ("method, <vehicle field> (plant and model), plant.<field>, model.<field>, "
-            "controller.<field>, detector.<field>")  # fmt: skip
+    return ("method, track, model_friction, <vehicle field> (plant and model), "
+            "plant.<field>, model.<field>, controller.<field>, detector.<field>")  # fmt: skip
 
 
 def parse_axis(name: str) -> Axis:
     """Resolve an axis name; ``AxisError`` lists what is allowed."""
-    if name == "method":
-        return Axis(name, "method", "method")
+    if name in ("method", "track", "model_friction"):
+        return Axis(name, name, name)
     if name in VEHICLE_FIELDS:
         return Axis(name, "vehicle", name)
     ns, _, fld = name.partition(".")
@@ -103,6 +108,22 @@ def check_values(name: str, values: list) -> list:
         if bad:
             raise AxisError(f"{name}: {bad[0]!r} unknown; allowed: {', '.join(METHODS)}")
         out = list(values)
+    elif ax.target == "model_friction":
+        bad = [m for m in values if m not in ("scalar", "map")]
+        if bad:
+            raise AxisError(f"{name}: {bad[0]!r} unknown; allowed: scalar, map")
+        out = list(values)
+    elif ax.target == "track":
+        from jaxdrift.track import load_track
+
+        for v in values:
+            if not isinstance(v, str):
+                raise AxisError(f"{name}: {v!r}; expected a track name or a .toml path")
+            try:
+                load_track(v)
+            except ValueError as err:
+                raise AxisError(f"{name}: {err}") from None
+        out = list(values)
     elif ax.static and ax.field in VEHICLE_STATIC:
         bad = [v for v in values if not isinstance(v, bool)]
         if bad:
@@ -130,9 +151,11 @@ def check_values(name: str, values: list) -> list:
                 cls(**{ax.field: np.asarray(out)})
             except ValueError as err:
                 raise AxisError(f"{name}: {err}") from None
-    dup = sorted({v for v in out if out.count(v) > 1}, key=str)
-    if dup:
-        raise AxisError(f"{name}: value {dup[0]!r} is listed more than once")
+    seen: set = set()
+    for v in out:  # linear: a million-point axis must reach the size estimate
+        if v in seen:
+            raise AxisError(f"{name}: value {v!r} is listed more than once")
+        seen.add(v)
     return out
 
 

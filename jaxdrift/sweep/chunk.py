@@ -26,6 +26,13 @@ def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehic
     from jaxdrift.sim.results import batch_dataset
 
     names = list(names)
+    # Static axes that are not parameters: one value per chunk (chunk_layout groups them).
+    if "track" in names:
+        from jaxdrift.track import load_track
+
+        track = load_track(rows[0][names.index("track")])
+    if "model_friction" in names:
+        model_friction = rows[0][names.index("model_friction")]
     keys = [axes.sim_key(names, r) for r in rows]
     unique = list(dict.fromkeys(keys))
     first_row = {k: rows[keys.index(k)] for k in unique}

@@ -37,12 +37,13 @@ from pathlib import Path
 import numpy as np
 
 from jaxdrift.params import ControllerParams, VehicleParams
-from jaxdrift.sweep.axes import AxisError, check_values, parse_axis
+from jaxdrift.sweep.axes import VEHICLE_STATIC, AxisError, check_values, parse_axis
 from jaxdrift.sweep.executors import SchedulerError, parse_scheduler
 from jaxdrift.track import NAMED_TRACKS
 
 KINDS = ("friction_sweep", "method_ablation", "detector_sensitivity", "mu_grid", "reachability",
-         "sweep")  # fmt: skip
+         "sweep", "mismatch", "friction_patch", "envelope_grid", "drivetrain",
+         "speed_equation")  # fmt: skip
 _TOP = {"name", "kind", "track", "laps", "backend", "output", "workers", "chunk_size",
         "scheduler", "retries", "tls_ca_file", "tls_cert", "tls_key",
         "sweep", "vehicle", "controller", "detector", "thresholds", "reachability", "model",
@@ -55,7 +56,6 @@ _REACH = {"v_att": ("one", "m/s"), "kappa_max": ("one", "1/m"), "mu": ("axis", "
           "kappa": ("axis", "1/m"), "v_range": ("axis", "m/s")}  # fmt: skip
 # Keys that only shape the report: changing them reuses every computed chunk.
 REPORT_KEYS = ("name", "kind", "thresholds", "reachability")
-_BACKENDS = ("clarabel", "daqp", "piqp")
 
 
 class SpecError(ValueError):
@@ -194,8 +194,10 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
     if isinstance(laps, bool) or not isinstance(laps, int) or not 3 <= laps <= 100:
         raise SpecError(f"laps = {laps!r}; allowed: integer in [3, 100]")
     backend = data.get("backend", "daqp")
-    if backend not in _BACKENDS:
-        raise SpecError(f"backend = {backend!r}; allowed: {', '.join(_BACKENDS)}")
+    from jaxdrift.qp.backends.registry import BACKENDS  # the registry, not a copy of it
+
+    if backend not in BACKENDS:
+        raise SpecError(f"backend = {backend!r}; allowed: {', '.join(sorted(BACKENDS))}")
     track = data.get("track", "paper80")
     if not isinstance(track, str):
         raise SpecError(f"track: expected one of {', '.join(NAMED_TRACKS)} or a track .toml path")
@@ -238,8 +240,12 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
             parse_axis(k)
         except AxisError as err:
             raise SpecError(f"[sweep] unknown key {k!r} ({err})") from None
+        raw_vals = _values(f"sweep.{k}", raw)
+        if k == "track" and base_dir is not None:  # files relative to the spec, like `track`
+            raw_vals = [v if not isinstance(v, str) or v in NAMED_TRACKS or Path(v).is_absolute()
+                        else str((base_dir / v).resolve()) for v in raw_vals]  # fmt: skip
         try:
-            sweep[k] = check_values(k, _values(f"sweep.{k}", raw))
+            sweep[k] = check_values(k, raw_vals)
         except AxisError as err:
             raise SpecError(f"sweep.{err}") from None
     sections = {}
@@ -249,13 +255,20 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         values = data.get(section, {})
         if not isinstance(values, dict):
             raise SpecError(f"[{section}] must be a table")
+        static = {
+            k: v for k, v in values.items() if k in VEHICLE_STATIC and section != "controller"
+        }
+        for k, v in static.items():
+            if not isinstance(v, bool):
+                raise SpecError(f"{section}.{k} = {v!r}; allowed: true, false")
+        values = {k: v for k, v in values.items() if k not in static}
         for k, v in values.items():
             if isinstance(v, bool) or not isinstance(v, int | float):
                 axis = k if section == "vehicle" else f"{section}.{k}"
                 raise SpecError(f"{section}.{k} = {v!r}; expected one number (to sweep it, "
                                 f'list it in [sweep] as "{axis}")')  # fmt: skip
         _check_params(section, cls, values, allowed)
-        sections[section] = {k: float(v) for k, v in values.items()}
+        sections[section] = {**{k: float(v) for k, v in values.items()}, **static}
     model_friction = data.get("model_friction", "scalar")
     if model_friction not in ("scalar", "map"):
         raise SpecError(f"model_friction = {model_friction!r}; allowed: scalar, map")
