@@ -20,10 +20,15 @@ from pathlib import Path
 
 from jaxdrift.report import (
     detector_sensitivity,
+    drivetrain,
+    envelope_grid,
+    friction_patch,
     friction_sweep,
     method_ablation,
+    mismatch,
     mu_grid,
     reachability,
+    speed_equation,
     sweep,
 )
 from jaxdrift.report.main_case import write_run_report
@@ -38,6 +43,11 @@ KINDS = {
     "mu_grid": mu_grid.write,
     "reachability": reachability.write,
     "sweep": sweep.write,
+    "mismatch": mismatch.write,
+    "friction_patch": friction_patch.write,
+    "envelope_grid": envelope_grid.write,
+    "drivetrain": drivetrain.write,
+    "speed_equation": speed_equation.write,
 }
 
 

@@ -1,0 +1,78 @@
+"""The study kinds beyond the paper (mismatch, friction_patch, envelope_grid, drivetrain,
+speed_equation): every shipped spec validates, and each kind runs end to end on a tiny
+version (stadium, 3 laps, 2 x 2) and writes its tables and figures."""
+
+from pathlib import Path
+
+import pytest
+
+from jaxdrift.report import write_report
+from jaxdrift.sweep.spec import load_spec, parse_spec
+from jaxdrift.sweep.study import run_study
+
+STUDIES = Path(__file__).resolve().parents[1] / "studies"
+NEW = ("mismatch", "friction_patch", "envelope_grid", "drivetrain", "speed_equation")
+
+
+@pytest.mark.parametrize("name", NEW)
+def test_shipped_spec_validates(name):
+    spec = load_spec(STUDIES / f"{name}.toml")
+    assert spec.kind == name and spec.n_instances >= 8
+
+
+def _run(tmp_path, kind, sweep, **extra):
+    data = {"name": kind, "kind": kind, "track": "stadium", "laps": 3, "scheduler": "serial",
+            "chunk_size": 4, "output": str(tmp_path / kind), "sweep": sweep}  # fmt: skip
+    data.update(extra)
+    spec = parse_spec(data, base_dir=tmp_path)
+    ds = run_study(spec, log=lambda *_: None)
+    paths = write_report(spec, ds)
+    return spec, ds, {p.name for p in paths}
+
+
+def test_mismatch_tiny(tmp_path):
+    _, ds, files = _run(tmp_path, "mismatch", {"plant.mu": [0.6, 0.8], "model.mu": [0.6, 0.8]})
+    assert {"mismatch_cells.md", "mismatch_cells.csv", "fig_mismatch.png"} <= files
+    text = (tmp_path / "mismatch" / "mismatch_cells.md").read_text()
+    assert "matched model" in text and text.count("\n| 0.") == 4  # one row per cell
+
+
+def test_envelope_grid_tiny(tmp_path):
+    _, _, files = _run(tmp_path, "envelope_grid", {"mu": [0.6], "controller.beta_max": [0.5, 0.66],
+                       "controller.r_max": [5.0, 6.0]},
+                       thresholds={"beta_th_deg": [6.0, 8.0], "rho_th": [0.6, 0.82]})  # fmt: skip
+    # one set per friction value, the detector maps of the default cell beside them
+    assert {"envelope_cells_mu0p6.md", "fig_envelope_mu0p6.png", "fig_envelope_detector.png",
+            "envelope_detector.md"} <= files  # fmt: skip
+
+
+def test_drivetrain_tiny(tmp_path):
+    _, ds, files = _run(tmp_path, "drivetrain", {"lambda_x": [0.0, 1.0], "mu": [0.6, 0.8]})
+    assert {"drivetrain_cells.md", "fig_drivetrain.png"} <= files
+    assert ds.lap_time.dims[:2] == ("lambda_x", "mu")
+
+
+def test_speed_equation_tiny(tmp_path):
+    sweep = {"mu": [0.6, 0.8], "exact_kinematics": [False, True]}
+    _, ds, files = _run(tmp_path, "speed_equation", sweep)
+    assert {"speed_equation.md", "fig_speed_equation.png"} <= files
+    paper, exact = (ds.sel(exact_kinematics=e, mu=0.6) for e in (False, True))
+    # the follower laps differ too: the exact equation changes the plant itself
+    assert float(paper.lap_time[0]) != float(exact.lap_time[0])
+    assert "exact" in (tmp_path / "speed_equation" / "speed_equation.md").read_text()
+
+
+def test_friction_patch_tiny(tmp_path):
+    (tmp_path / "patch.toml").write_text(
+        'name = "stadium_patch"\nbase = "stadium"\n[[friction]]\ns_start = 5.0\n'
+        "s_end = 9.0\nmu = 0.4\n"
+    )
+    _, ds, files = _run(tmp_path, "friction_patch", {"track": ["patch.toml"],
+                        "model_friction": ["scalar", "map"]}, vehicle={"mu": 0.8})  # fmt: skip
+    assert {"friction_patch.md", "fig_friction_patch.png"} <= files
+    on = ds.isel(track=0).sel(model_friction="scalar")
+    mu = on.mu_road.values[on.valid.values]
+    assert set(mu.tolist()) == {0.4, 0.8}  # the patch is felt, the rest is the base
+    scalar, mapped = (ds.isel(track=0).sel(model_friction=m) for m in ("scalar", "map"))
+    assert float(scalar.lap_time[2]) != float(mapped.lap_time[2])  # knowing the map matters
+    assert "stadium_patch" in (tmp_path / "friction_patch" / "friction_patch.md").read_text()
