@@ -338,7 +338,7 @@ def _cmd_bound(args) -> int:
         mus = [float(v) for v in args.mu.split(",") if v.strip()]
         if not mus:
             raise ValueError("no value given")
-        vps = [VehicleParams(mu=mu) for mu in mus]
+        vps = [VehicleParams(mu=mu, exact_kinematics=args.exact_speed) for mu in mus]
         cp = ControllerParams()
         track = load_track(args.track)
         if args.mesh < 8:
@@ -352,8 +352,8 @@ def _cmd_bound(args) -> int:
         print(f"jaxdrift bound: {err}", file=sys.stderr)
         return 2
     try:
-        results = [min_time_lap(track, vp, cp, n_mesh=args.mesh, exact_speed=args.exact_speed,
-                                use_cache=not args.no_cache) for vp in vps]  # fmt: skip
+        results = [min_time_lap(track, vp, cp, n_mesh=args.mesh, use_cache=not args.no_cache)
+                   for vp in vps]  # fmt: skip
     except ImportError as err:
         print(f"jaxdrift bound: {err}", file=sys.stderr)
         return 2
@@ -461,7 +461,8 @@ def build_parser() -> argparse.ArgumentParser:
     bd.add_argument("--mu", default="0.6", help="friction, one value or a comma list")
     bd.add_argument("--track", default="paper80", help="'paper80', 'stadium' or a .toml")
     bd.add_argument("--mesh", type=int, default=400, help="mesh intervals over the lap")
-    bd.add_argument("--exact-speed", action="store_true", help="exact planar kinematics")
+    bd.add_argument("--exact-speed", action="store_true",
+                    help="exact planar kinematics (VehicleParams.exact_kinematics)")  # fmt: skip
     bd.add_argument("--no-cache", action="store_true", help="solve again, ignore the cache")
     bd.add_argument("--out", default="results/bound", help="output folder")
     bd.set_defaults(func=_cmd_bound)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -58,7 +60,7 @@ def _dataset(track, vp, sol: dict, rep: dict | None, key: str) -> xr.Dataset:
         "n_intervals": int(U.shape[1]), "track": track.name, "mu_base": sol["vehicle"]["mu"],
         "peak_speed_mps": float(np.max(Z[2])), "max_abs_beta_rad": float(np.max(np.abs(Z[4]))),
         "max_rho_r": float(np.max(F["rho_r"])), "cache_key": key,
-        "formulation": _cache.FORMULATION,
+        "formulation": _cache.FORMULATION, "start": sol.get("start", "centreline"),
     }  # fmt: skip
     attrs.update({f"option_{k}": (int(v) if isinstance(v, bool) else v)
                   for k, v in sol["options"].items()})  # fmt: skip
@@ -92,22 +94,24 @@ def _resampled(init: xr.Dataset, track, opts: BoundOptions) -> tuple:
 
 
 def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
-                 n_mesh: int = 400, substeps: int = 2, exact_speed: bool = False,
-                 envelope: bool = False,
+                 n_mesh: int = 400, substeps: int = 2, envelope: bool = False,
                  use_cache: bool = True, cache_dir=None, check_replay: bool = True,
                  init: xr.Dataset | None = None) -> xr.Dataset:  # fmt: skip
     """Minimum-time flying lap of the plant model on ``track`` for one vehicle.
 
     Args:
-      track: a ``Track`` (with its friction map, if any). vp: one ``VehicleParams``.
+      track: a ``Track`` (with its friction map, if any). vp: one ``VehicleParams``; its
+        ``exact_kinematics`` selects the speed equation, as it does for the plant.
       cp: the input, rate and speed limits (default ``ControllerParams()``).
       n_mesh: mesh intervals over the lap (about; see ``BoundOptions``). substeps: RK4
-        steps per interval. exact_speed: SPEC section 8's exact kinematics.
+        steps per interval. envelope: also bound beta and r by ``cp.beta_max``/``r_max``.
       use_cache / cache_dir: read and write ``cache_dir`` (default
         ``~/.cache/jaxdrift/bound``, env ``JAXDRIFT_BOUND_CACHE``; ``off`` disables).
       check_replay: replay the inputs through ``plant_step`` (see :mod:`.replay`).
       init: a previous solution to start from (e.g. a coarser mesh or a neighbouring mu),
-        interpolated in ``s`` onto this mesh.
+        interpolated in ``s`` onto this mesh. Without one the start is the centreline at a
+        constant speed; should that fail with exact kinematics (IPOPT's restoration phase
+        does, on some cases), the solve is repeated from the paper model's solution.
 
     Returns an ``xarray.Dataset`` over ``s`` (nodes, m) with ``t, v, beta, r, e_y, e_psi,
     X, Y, psi, rho_f, rho_r, ...`` and over ``s_interval`` (interval centres) with the held
@@ -115,11 +119,10 @@ def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
     status, and the replay errors. ``success == 0`` marks a solve IPOPT did not finish.
     """
     cp = ControllerParams() if cp is None else cp
-    opts = BoundOptions(
-        n_mesh=n_mesh, substeps=substeps, exact_speed=exact_speed, envelope=envelope
-    )
+    opts = BoundOptions(n_mesh=n_mesh, substeps=substeps, envelope=envelope)
     c = vehicle_constants(vp)
-    key = _cache.case_key(track, c, cp, opts.key())
+    exact = bool(vp.exact_kinematics)
+    key = _cache.case_key(track, c, cp, {**opts.key(), "exact_kinematics": exact})
     where = _cache.default_cache_dir() if cache_dir is None else cache_dir
     if use_cache:
         hit = _cache.load(key, where)
@@ -129,10 +132,19 @@ def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
             return hit
     start = None if init is None else _resampled(init, track, opts)
     sol = solve_ocp(track, vp, cp, opts, init=start)
+    sol["start"] = "given" if init is not None else "centreline"
+    if not sol["success"] and init is None and exact:
+        paper = min_time_lap(track, dataclasses.replace(vp, exact_kinematics=False), cp,
+                             n_mesh, substeps, envelope, use_cache, cache_dir,
+                             check_replay=False)  # fmt: skip
+        retry = solve_ocp(track, vp, cp, opts, init=_resampled(paper, track, opts))
+        retry["solve_time_s"] += sol["solve_time_s"]
+        sol = {**retry, "start": "paper-model solution, after a failed centreline start"}
     rep = None
     if check_replay:
         rep = replay_solution(track, vp, sol["s"], sol["Z"], sol["U"], sol["mu"])
     ds = _dataset(track, vp, sol, rep, key)
+    ds.attrs["exact_kinematics"] = int(exact)
     if use_cache and sol["success"]:
         _cache.save(key, ds, where)
     ds.attrs["from_cache"] = 0

@@ -45,6 +45,8 @@ def vehicle_constants(vp: VehicleParams) -> dict[str, float]:
     """The fields of one (unbatched) ``VehicleParams`` as plain floats."""
     out = {}
     for f in fields(vp):
+        if f.metadata.get("static", False):
+            continue  # switches such as exact_kinematics select the model, not a constant
         value = np.asarray(getattr(vp, f.name))
         if value.ndim:
             raise ValueError(
@@ -112,8 +114,9 @@ def dynamics_fx(ca, x, delta, Fx, c: dict, mu, exact_speed: bool = False):
     """``xdot`` (list of 6 expressions) of the plant for applied force ``Fx`` (N).
 
     ``exact_speed`` selects SPEC section 8's exact planar kinematics for the v and beta rows
-    (load transfer keeps the paper's ``a_x`` either way); the default is the paper's
-    ``v_dot = a_x``.
+    (the plant's ``VehicleParams.exact_kinematics``; load transfer keeps the paper's ``a_x``
+    either way, and below the blend the speed row falls back to ``a_x`` as the plant's
+    does); the default is the paper's ``v_dot = a_x``.
     """
     psi, v, r, beta = x[2], x[3], x[4], x[5]
     F = axle_forces_fx(ca, x, delta, Fx, c, mu)
@@ -134,6 +137,8 @@ def dynamics_fx(ca, x, delta, Fx, c: dict, mu, exact_speed: bool = False):
     w = _blend_weight(ca, v, c)
     r_dot = w * r_dot_dyn + (1.0 - w) * (r_kin - r) / c["tau_kin"]
     beta_dot = w * beta_dot_dyn + (1.0 - w) * (beta_kin - beta) / c["tau_kin"]
+    if exact_speed:
+        v_dot = w * v_dot + (1.0 - w) * F["a_x"]
     return [v * ca.cos(psi + beta), v * ca.sin(psi + beta), r, v_dot, r_dot, beta_dot]
 
 

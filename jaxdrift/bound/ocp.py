@@ -44,15 +44,14 @@ class BoundOptions:
 
     ``n_mesh`` is the requested number of intervals (each segment gets at least
     ``min_per_segment``, so the realised count can be slightly higher); ``substeps`` RK4
-    steps per interval; ``exact_speed`` uses SPEC section 8's exact planar kinematics;
-    ``envelope`` bounds beta and r by ``ControllerParams.beta_max``/``r_max``, otherwise
-    ``|beta| <= beta_guard`` (rad) is the only sideslip bound (see the module doc).
+    steps per interval; ``envelope`` bounds beta and r by ``ControllerParams.beta_max`` and
+    ``r_max``, otherwise ``|beta| <= beta_guard`` (rad) is the only sideslip bound (see the
+    module doc).
     """
 
     n_mesh: int = 400
     substeps: int = 2
     min_per_segment: int = 4
-    exact_speed: bool = False
     envelope: bool = False
     beta_guard: float = 1.45
     tol: float = 1e-8
@@ -107,7 +106,8 @@ def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
 
     Args:
       track: a :class:`jaxdrift.track.Track` (its friction map, if any, is used).
-      vp: one ``VehicleParams`` (not batched). cp: limits (default ``ControllerParams()``).
+      vp: one ``VehicleParams`` (not batched; its ``exact_kinematics`` picks the speed
+        equation, as in the plant). cp: limits (default ``ControllerParams()``).
       opts: mesh and solver settings. init: optional ``(Z (6, N+1), U (2, N))`` start.
 
     Returns a dict with ``s (N+1,)``, ``kappa (N,)``, ``mu (N,)``, ``Z (6, N+1)``
@@ -119,6 +119,7 @@ def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
     cp = ControllerParams() if cp is None else cp
     opts = BoundOptions() if opts is None else opts
     c = M.vehicle_constants(vp)
+    exact = bool(vp.exact_kinematics)
     s, kappa = arc_length_mesh(track, opts.n_mesh, opts.min_per_segment)
     N = kappa.shape[0]
     ds = np.diff(s)
@@ -134,7 +135,7 @@ def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
     h = prm[0] / opts.substeps
 
     def f(zz):
-        rates, _ = M.spatial_dynamics(ca, zz, u[1], u[0], prm[1], c, prm[2], opts.exact_speed)
+        rates, _ = M.spatial_dynamics(ca, zz, u[1], u[0], prm[1], c, prm[2], exact)
         return ca.vertcat(*rates)
 
     zk = z

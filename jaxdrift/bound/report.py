@@ -8,7 +8,8 @@ from pathlib import Path
 from jaxdrift.sweep import store
 
 COLUMNS = ("mu", "lap_time_s", "solve_time_s", "peak_speed_mps", "max_abs_beta_deg",
-           "max_rho_r", "n_intervals", "replay_lap_time_error", "success")  # fmt: skip
+           "max_rho_r", "n_intervals", "replay_lap_time_error", "success",
+           "from_cache")  # fmt: skip
 
 
 def summary_rows(results) -> list[dict]:
@@ -22,7 +23,7 @@ def summary_rows(results) -> list[dict]:
             max_abs_beta_deg=math.degrees(float(a["max_abs_beta_rad"])),
             max_rho_r=float(a["max_rho_r"]), n_intervals=int(a["n_intervals"]),
             replay_lap_time_error=float(a.get("replay_lap_time_error", math.nan)),
-            success=int(a["success"]),
+            success=int(a["success"]), from_cache=int(a.get("from_cache", 0)),
         ))  # fmt: skip
     return rows
 
@@ -30,10 +31,16 @@ def summary_rows(results) -> list[dict]:
 def markdown_table(rows: list[dict], track_name: str) -> str:
     head = ("| mu | lap time (s) | solve time (s) | peak speed (m/s) | max abs beta (deg) | "
             "max rho_r | intervals | replay lap-time error | IPOPT |")  # fmt: skip
-    lines = [f"Minimum-time flying lap on `{track_name}`", "", head, "|" + "---:|" * 9]
+    lines = [
+        f"Minimum-time flying lap on `{track_name}` (jaxdrift bound)",
+        "",
+        head,
+        "|" + "---:|" * 9,
+    ]
     for r in rows:
         lines.append(
-            f"| {r['mu']:g} | {r['lap_time_s']:.3f} | {r['solve_time_s']:.1f} | "
+            f"| {r['mu']:g} | {r['lap_time_s']:.3f} | {r['solve_time_s']:.1f}"
+            f"{' (cached)' if r['from_cache'] else ''} | "
             f"{r['peak_speed_mps']:.2f} | {r['max_abs_beta_deg']:.1f} | {r['max_rho_r']:.3f} | "
             f"{r['n_intervals']} | {r['replay_lap_time_error']:+.2e} | "
             f"{'ok' if r['success'] else 'FAILED'} |"
