@@ -1,0 +1,234 @@
+"""The minimum-time bound: its CasADi model against the plant, a replay of its optimal
+inputs through ``plant_step``, mesh convergence, the cache, the CLI, and SPEC section 7."""
+
+import math
+import sys
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdrift
+from jaxdrift.track import paper80, stadium
+
+ca = pytest.importorskip("casadi", reason='the bound extra: pip install -e ".[bound]"')
+
+from jaxdrift.bound import min_time_lap  # noqa: E402
+from jaxdrift.bound import model as M  # noqa: E402
+from jaxdrift.bound.cache import case_key  # noqa: E402
+from jaxdrift.bound.ocp import arc_length_mesh  # noqa: E402
+
+FORCE_KEYS = ("Fx", "a_x", "Fyf", "Fyr", "Fzf", "Fzr", "alpha_f", "alpha_r", "rho_f", "rho_r")
+
+
+def _random_cases(n, seed=0):
+    """States and inputs over the whole range the plant is defined on: the low-speed blend,
+    sliding tyres, commands beyond every limit, a range of friction."""
+    rng = np.random.default_rng(seed)
+    X = np.stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-4, 4, n),
+                  rng.uniform(0.0, 8.0, n), rng.uniform(-6, 6, n), rng.uniform(-1.0, 1.0, n)],
+                 axis=1)  # fmt: skip
+    U = np.stack([rng.uniform(-8, 8, n), rng.uniform(-0.5, 0.5, n)], axis=1)
+    mu = rng.uniform(0.3, 1.3, n)
+    return X, U, mu
+
+
+def _casadi_functions(exact_speed=False):
+    x = ca.SX.sym("x", 6)
+    u = ca.SX.sym("u", 2)
+    mu = ca.SX.sym("mu")
+    c = M.vehicle_constants(jaxdrift.VehicleParams())
+    f = ca.Function("f", [x, u, mu], [ca.vertcat(*M.dynamics(ca, x, u, c, mu, exact_speed))])
+    Fx = M.longitudinal_force(ca, u[0], x[3], c, mu)
+    F = M.axle_forces_fx(ca, x, u[1], Fx, c, mu)
+    forces = ca.Function("F", [x, u, mu], [ca.vertcat(*[F[k] for k in FORCE_KEYS])])
+    return f, forces
+
+
+def _jax_eval(fun, X, U, mu, exact=False):
+    vp = jaxdrift.VehicleParams(exact_kinematics=exact)
+    one = lambda x, u, m: fun(x, u, eqx.tree_at(lambda p: p.mu, vp, m))  # noqa: E731
+    return jax.vmap(one)(jnp.asarray(X), jnp.asarray(U), jnp.asarray(mu))
+
+
+@pytest.mark.parametrize("exact", [False, True], ids=["paper", "exact_kinematics"])
+def test_casadi_model_matches_plant_dynamics_at_random_states(exact):
+    X, U, mu = _random_cases(400)
+    f, forces = _casadi_functions(exact_speed=exact)
+    got = np.asarray(f.map(len(mu))(X.T, U.T, mu[None, :])).T
+    want = np.asarray(_jax_eval(jaxdrift.dynamics, X, U, mu, exact))
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10)
+    got_F = np.asarray(forces.map(len(mu))(X.T, U.T, mu[None, :])).T
+    F = _jax_eval(jaxdrift.axle_forces, X, U, mu)
+    want_F = np.stack([np.asarray(F[k]) for k in FORCE_KEYS], axis=1)
+    np.testing.assert_allclose(got_F, want_F, rtol=1e-10, atol=1e-10)
+    # The sample must reach the branches the mirror has to get right.
+    assert np.any(X[:, 3] < 0.5) and np.any(np.abs(want_F[:, -1]) > 1.0)
+
+
+def test_mesh_has_every_segment_joint_as_a_node():
+    track = paper80()
+    s, kappa = arc_length_mesh(track, 400)
+    joints = np.concatenate([np.asarray(track.seg_s0), [float(track.length)]])
+    assert all(np.min(np.abs(s - j)) < 1e-12 for j in joints)
+    assert np.all(np.diff(s) > 0) and len(kappa) == len(s) - 1 >= 400
+    mid = 0.5 * (s[:-1] + s[1:])
+    np.testing.assert_array_equal(kappa, np.asarray(track.curvature(jnp.asarray(mid))))
+
+
+def test_missing_casadi_names_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "casadi", None)
+    with pytest.raises(ImportError, match=r"pip install -e \"\.\[bound\]\""):
+        M.import_casadi()
+
+
+COARSE, FINE = 60, 120
+
+
+@pytest.fixture(scope="module")
+def bound_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("bound_cache")
+
+
+@pytest.fixture(scope="module")
+def stadium_coarse(bound_cache):
+    return min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE,
+                        cache_dir=bound_cache)  # fmt: skip
+
+
+def test_stadium_solution_replays_through_the_plant(stadium_coarse):
+    ds = stadium_coarse
+    a = ds.attrs
+    print(
+        f"stadium mu=0.8 N={a['n_intervals']}: lap {a['lap_time_s']:.4f} s, solve "
+        f"{a['solve_time_s']:.2f} s, replay error {a['replay_lap_time_error']:+.2e}"
+    )
+    assert a["success"] == 1
+    # Each interval run through plant_step from the optimal state lands on the next one...
+    assert abs(a["replay_lap_time_error"]) < 0.01
+    assert a["replay_max_position_gap_m"] < 0.01
+    # ... within the track (a centimetre of slack for the interval ends' projection).
+    assert a["replay_max_abs_e_y_m"] <= 0.75 + 0.01
+    assert np.max(np.abs(ds["e_y"].values)) <= 0.75 + 1e-6
+    # The limits hold: steering and its rate, the drive/brake force, the power.
+    vp, cp = jaxdrift.VehicleParams(), jaxdrift.ControllerParams()
+    delta, dt = ds["delta"].values, ds["dt"].values
+    assert np.max(np.abs(delta)) <= float(cp.delta_max) + 1e-6
+    rate = np.abs(np.roll(delta, -1) - delta) / (0.5 * (dt + np.roll(dt, -1)))
+    assert np.max(rate) <= float(cp.ddelta_max) * (1 + 1e-5)
+    v_node = ds["v"].values
+    assert np.max(ds["Fx"].values * v_node[:-1]) <= float(vp.P_max) + 1e-5
+    # The periodic lap closes and it actually moves at racing speed.
+    for k in ("e_y", "e_psi", "v", "r", "beta"):
+        assert abs(ds[k].values[-1] - ds[k].values[0]) < 1e-6
+    assert 2.0 < float(stadium().length) / a["lap_time_s"] < 8.0
+    # Open loop, no feedback: the inputs alone drive the plant round the lap, within the
+    # acceptance rule's 2 cm margin, in the optimal time.
+    assert a["open_loop_on_track_m"] == pytest.approx(float(stadium().length))
+    assert abs(a["open_loop_lap_time_s"] / a["lap_time_s"] - 1) < 0.01
+
+
+def test_envelope_option_bounds_sideslip_and_costs_time(stadium_coarse, bound_cache):
+    cp = jaxdrift.ControllerParams()
+    env = min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE,
+                       envelope=True, cache_dir=bound_cache)  # fmt: skip
+    assert env.attrs["success"] == 1
+    assert np.max(np.abs(env["beta"].values)) <= float(cp.beta_max) + 1e-6
+    assert np.max(np.abs(env["r"].values)) <= float(cp.r_max) + 1e-6
+    # The free optimum slides further than the controller's envelope allows.
+    assert np.max(np.abs(stadium_coarse["beta"].values)) > float(cp.beta_max) + 0.1
+    assert env.attrs["lap_time_s"] > stadium_coarse.attrs["lap_time_s"]
+
+
+def test_exact_kinematics_bound_replays_and_makes_sliding_cost_time(stadium_coarse,
+                                                                     bound_cache):  # fmt: skip
+    exact = min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8, exact_kinematics=True),
+                         n_mesh=COARSE, cache_dir=bound_cache)  # fmt: skip
+    a = exact.attrs
+    assert a["success"] == 1 and a["exact_kinematics"] == 1
+    # The replay runs the plant with exact_kinematics too.
+    assert abs(a["replay_lap_time_error"]) < 0.01 and a["replay_max_position_gap_m"] < 0.01
+    assert a["lap_time_s"] > stadium_coarse.attrs["lap_time_s"]
+    assert a["max_abs_beta_rad"] < stadium_coarse.attrs["max_abs_beta_rad"]
+
+
+def test_coarse_and_fine_mesh_agree(stadium_coarse, bound_cache):
+    # No replay here: it is checked on the coarse mesh, and would compile for a new shape.
+    fine = min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=FINE,
+                        cache_dir=bound_cache, init=stadium_coarse,
+                        check_replay=False)  # fmt: skip
+    t_c, t_f = stadium_coarse.attrs["lap_time_s"], fine.attrs["lap_time_s"]
+    print(
+        f"stadium mu=0.8: N={COARSE} {t_c:.4f} s, N={FINE} {t_f:.4f} s "
+        f"(solve {fine.attrs['solve_time_s']:.2f} s)"
+    )
+    assert fine.attrs["success"] == 1
+    assert abs(t_c / t_f - 1) < 0.005
+
+
+def test_result_is_cached_by_content(stadium_coarse, bound_cache):
+    again = min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE,
+                         cache_dir=bound_cache)  # fmt: skip
+    assert again.attrs["from_cache"] == 1
+    assert again.attrs["lap_time_s"] == stadium_coarse.attrs["lap_time_s"]
+    c = M.vehicle_constants(jaxdrift.VehicleParams(mu=0.8))
+    cp = jaxdrift.ControllerParams()
+    opts = {"n_mesh": COARSE}
+    key = case_key(stadium(), c, cp, opts)
+    assert key == case_key(stadium(), dict(c), cp, dict(opts))
+    assert key != case_key(stadium(), {**c, "mu": 0.8000001}, cp, opts)
+    assert key != case_key(paper80(), c, cp, opts)
+    assert key != case_key(stadium(), c, jaxdrift.ControllerParams(ddelta_max=2.0), opts)
+    assert key != case_key(stadium(), c, cp, {"n_mesh": COARSE + 1})
+
+
+def test_cli_bound_writes_table_and_profiles(stadium_coarse, bound_cache, tmp_path,
+                                             monkeypatch, capsys):  # fmt: skip
+    from jaxdrift.cli import main
+    from jaxdrift.sweep.store import load_dataset
+
+    monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", str(bound_cache))
+    rc = main(["bound", "--mu", "0.8", "--track", "stadium", "--mesh", str(COARSE),
+               "--out", str(tmp_path)])  # fmt: skip
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert f"{stadium_coarse.attrs['lap_time_s']:.3f}" in out
+    csv = (tmp_path / "bound.csv").read_text().splitlines()
+    assert csv[0].startswith("mu,lap_time_s") and len(csv) == 2
+    md = (tmp_path / "bound.md").read_text().splitlines()
+    assert sum(line.startswith("| 0.8 | ") for line in md) == 1
+    ds = load_dataset(tmp_path / "bound_mu0.8.nc")
+    assert ds.attrs["lap_time_s"] == stadium_coarse.attrs["lap_time_s"]
+    assert {"v", "beta", "rho_r", "a_cmd", "delta"} <= set(ds.data_vars)
+
+
+def test_cli_bound_rejects_a_bad_mu_list(capsys):
+    from jaxdrift.cli import main
+
+    assert main(["bound", "--mu", "0.6,abc"]) == 2
+    assert "--mu" in capsys.readouterr().err
+
+
+# SPEC section 7 (an independent model): minimum-time laps on paper80.
+SPEC_LAP_TIMES = {0.6: 13.13, 0.8: 12.31, 1.0: 11.70, 1.2: 11.27}
+
+
+@pytest.mark.slow
+def test_paper80_bound_agrees_with_spec_section_7(tmp_path):
+    for mu, want in SPEC_LAP_TIMES.items():
+        ds = min_time_lap(paper80(), jaxdrift.VehicleParams(mu=mu), cache_dir=tmp_path)
+        a = ds.attrs
+        print(
+            f"paper80 mu={mu}: {a['lap_time_s']:.3f} s (SPEC {want}), N={a['n_intervals']}, "
+            f"solve {a['solve_time_s']:.1f} s, replay error {a['replay_lap_time_error']:+.1e}, "
+            f"open loop on track {a['open_loop_on_track_m']:.1f} m, "
+            f"max beta {math.degrees(a['max_abs_beta_rad']):.0f} deg"
+        )
+        assert a["success"] == 1
+        assert abs(a["replay_lap_time_error"]) < 0.01
+        assert a["replay_max_abs_e_y_m"] <= 0.75 + 0.01
+        # Open loop is reported, not asserted: over 80 m an optimal drift is unstable
+        # enough that a 1e-8 mismatch can grow out of the track near the end of the lap.
+        assert math.isclose(a["lap_time_s"], want, rel_tol=0.01)
