@@ -232,6 +232,7 @@ def _preflight(spec, args, tls, out_option: str):
 
     from jaxdrift import jobs
     from jaxdrift.params import ControllerParams
+    from jaxdrift.sweep.axes import parse_axis
     from jaxdrift.sweep.executors import make_executor, parse_scheduler
     from jaxdrift.sweep.run import default_workers, env_workers
     from jaxdrift.sweep.study import default_chunk_size
@@ -245,7 +246,10 @@ def _preflight(spec, args, tls, out_option: str):
         workers = {"serial": 1, "processes": spec.workers or default_workers(),
                    "local": value}.get(kind)  # fmt: skip
         n = spec.n_instances
-        n_chunks = math.ceil(n / (spec.chunk_size or default_chunk_size(n)))
+        # chunks never mix shape-fixing values: one group per combination of them
+        groups = math.prod(len(v) for k, v in spec.sweep.items() if parse_axis(k).static)
+        size = spec.chunk_size or default_chunk_size(n)
+        n_chunks = groups * math.ceil(n // groups / size)
         stored = Path(spec.output) / "chunks"
         stored = len(list(stored.glob("chunk_*.nc"))) if stored.is_dir() else 0
         cp = ControllerParams(**spec.controller)

@@ -29,7 +29,7 @@ SOURCES = {
     "method_ablation": "method_ablation/fig8_methods.png",
     "detector_sensitivity": "detector_sensitivity/fig_detector_maps.png",
     "mu_grid": "mu_grid/fig_mu_grid.png",
-    "reachability": "reachability/fig_reachability.png",
+    "reachability": "reachability/fig_reach_arc_lap.png",
     "mismatch": "mismatch/fig_mismatch_methodbe_lmpc.png",
     "friction_patch": "friction_patch/fig_friction_patch.png",
     "envelope_grid": "envelope_grid/fig_envelope_mu0p6.png",
@@ -60,15 +60,17 @@ def combined(out: Path) -> bool:
         return False
     drive, mism = (load_dataset(p) for p in paths)
     if "method" in mism.dims:
-        mism = mism.sel(method="be_lmpc")
+        mism = mism.sel({"method": "be_lmpc"})  # sel(method=...) is sel's own argument
     fig, ax = plt.subplots(1, 2, figsize=(11.0, 4.4), squeeze=False)
-    v = StudyView(drive.transpose("mu", "lambda_x", ...))
+    v = StudyView(drive)
     hi = int(v.laps.max())
-    plot_first_drift_map(v.coords["mu"], v.coords["lambda_x"], v.first, (3, hi), ax=ax[0, 0],
+    first = v.first if v.dims[0] == "mu" else v.first.T  # (mu, lambda_x)
+    plot_first_drift_map(v.coords["mu"], v.coords["lambda_x"], first, (3, hi), ax=ax[0, 0],
                          xlabel=r"friction $\mu$ (-)", ylabel=r"front drive share $\lambda_x$ (-)",
                          title="(a) drive split: 0 rear, 1 front drive")  # fmt: skip
-    v = StudyView(mism.transpose("plant.mu", "model.mu", ...))
-    plot_first_drift_map(v.coords["plant.mu"], v.coords["model.mu"], v.first, (3, hi),
+    v = StudyView(mism)
+    first = v.first if v.dims[0] == "plant.mu" else v.first.T  # (plant, model)
+    plot_first_drift_map(v.coords["plant.mu"], v.coords["model.mu"], first, (3, hi),
                          ax=ax[0, 1], xlabel=r"road $\mu$ (plant)",
                          ylabel=r"believed $\hat\mu$ (model)",
                          title="(b) friction mismatch (dashed: matched)")  # fmt: skip

@@ -59,8 +59,14 @@ def thresholds_text(nom, dt, tex=False) -> str:
             f"rho_th = {nom['rho_th']:g}, T_d = {nom['t_d']:.2f} s ({n} samples)")  # fmt: skip
 
 
+def _track(spec, view) -> str:
+    if "track" in getattr(spec, "sweep", {}):
+        return "one per case"  # a track axis: the attrs name only the first chunk's
+    return view.ds.attrs.get("track", spec.track)
+
+
 def header(spec, view, extra="") -> str:
-    track = view.ds.attrs.get("track", spec.track)
+    track = _track(spec, view)
     text = (f"Track `{track}`; method(s) `{view.method()}`; detector thresholds "
             f"{thresholds_text(view.nominal, view.dt)}; {spec.laps} laps (1-2 path follower); "
             f"QP backend `{spec.backend}`.")  # fmt: skip
@@ -68,7 +74,7 @@ def header(spec, view, extra="") -> str:
 
 
 def title(spec, view, what, extra="") -> str:
-    track = view.ds.attrs.get("track", spec.track)
+    track = _track(spec, view)
     bits = [f"{what}: {track}", view.method()] + ([extra] if extra else [])
     return " | ".join(bits) + "\n" + thresholds_text(view.nominal, view.dt, tex=True)
 

@@ -110,7 +110,8 @@ def _figure(spec, view, m, stem, what, x, y, diagonal, fixed):
     plot_value_map(xs, ys, m["rho"], ax=ax[1, 0], clabel=r"max $\rho_r$ (-)",
                    title=r"(c) peak rear utilisation", fmt="{:.2f}", **kw)  # fmt: skip
     bad = (m["rejected"] + (m["failure"] != "")).astype(float)
-    plot_value_map(xs, ys, bad, ax=ax[1, 1], cmap="Reds", vmin=0,
+    # zero is white even when nothing broke (an all-zero map would centre on 0)
+    plot_value_map(xs, ys, bad, ax=ax[1, 1], cmap="Reds", vmin=0, vmax=max(1.0, bad.max()),
                    clabel="rejected laps (+1 if stopped)", title="(d) what broke",
                    fmt="{:.0f}", **kw)  # fmt: skip
     if diagonal:
