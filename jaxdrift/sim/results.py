@@ -284,8 +284,12 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
         "model": None if model is None else params_dict(model),
         "controller": params_dict(cp),
         "detector": det_cfg,
-        "track": {"name": track.name, "length": L, "half_width": half_width,
-                  "friction": friction_map_table(track)},
+        "track": {
+            "name": track.name,
+            "length": L,
+            "half_width": half_width,
+            "friction": friction_map_table(track),
+        },
         "model_friction": model_friction,
         "run": config or {},
     }
