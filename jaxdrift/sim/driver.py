@@ -156,7 +156,8 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
             idx = np.flatnonzero(active)
             if idx.size:
                 qp, Xw, Uw = prep(state, codes, model_b, cp_b, track)
-                arrays = [np.asarray(a)[idx] for a in qp]
+                # one transfer for the whole QP batch; no copy when every instance solves
+                arrays = [a if idx.size == B else a[idx] for a in jax.device_get(qp)]
             else:
                 # Nobody runs the MPC (follower laps, a fallback): no QP is assembled, and
                 # advance ignores the warm start of inactive instances.
@@ -177,7 +178,8 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
             t2 = time.perf_counter()
             state = advance(state, jnp.asarray(z), jnp.asarray(status), Xw, Uw, codes, plant_b,
                             model_b, cp_b, track)  # fmt: skip
-            state.plant.k.block_until_ready()
+            # No sync here: the step runs while the loop goes on to read its flags (that wait
+            # is counted under "host").
             timings["advance"] += time.perf_counter() - t2
             if progress is not None:
                 total = int(np.sum(laps))
