@@ -18,10 +18,6 @@ from jaxdrift.track import load_track
 from jaxdrift.track.friction import describe_friction
 
 
-def _case(value: str) -> str:
-    return Path(value).stem if value.endswith(".toml") else value
-
-
 def write(spec, ds, out: Path) -> list[Path]:
     dims = swept_dims(ds, spec.sweep)
     if "track" not in dims:
@@ -48,7 +44,7 @@ def write(spec, ds, out: Path) -> list[Path]:
             for a, b, _ in patches:
                 inside |= ((s >= a) & (s < b)) if a <= b else ((s >= a) | (s < b))
             n = int(sus.sum())
-            rows.append({"case": _case(str(tv)), "map": describe_friction(trk).split(": ", 1)[1],
+            rows.append({"case": trk.name, "map": describe_friction(trk).split(": ", 1)[1],
                          "model": mode or "-", "time": float(m["final_time"][idx]),
                          "first": int(m["first"][idx]) if m["first"][idx] > 0 else None,
                          "rejected": int(m["rejected"][idx]), "n_drift": n,
@@ -69,7 +65,7 @@ def write(spec, ds, out: Path) -> list[Path]:
             a.set_ylim(0.3, view.laps.max() + 1.4)
             a.set_xlim(-3.5, float(trk.length))
             a.set_ylabel("lap")
-            a.set_title(f"{_case(str(tv))}, model {mode or '-'}", loc="left", fontsize=9)
+            a.set_title(f"{trk.name}, model {mode or '-'}", loc="left", fontsize=9)
     for a in ax[-1]:
         a.set_xlabel("arc length s (m)")
     view = StudyView(ds.isel({d: 0 for d in dims}), spec)
