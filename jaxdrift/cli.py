@@ -1,5 +1,8 @@
 """Command line: parse and dispatch only.
 
+(Over 300 lines: five sub-commands with their arguments, help texts and one-line error
+paths; splitting it per command would spread one parser over several files.)
+
 A user's mistake (a value out of range, a missing file, a folder that cannot be written)
 is reported as one line on stderr naming the option or key, with exit status 2, before
 any work; ``--debug`` shows its traceback instead. Ctrl-C exits with status 130.

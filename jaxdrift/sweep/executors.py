@@ -1,5 +1,8 @@
 """Executors: where the chunks of a study run, behind one interface.
 
+(Over 300 lines: three executors that must keep one contract, retries and failure
+records included; each is short, and they are read side by side.)
+
 ``serial``      every chunk in this process, one after the other;
 ``processes``   the local default: one spawned worker process per core;
 ``local:N``     a ``dask.distributed.LocalCluster`` of N single-threaded worker processes;

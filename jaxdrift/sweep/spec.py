@@ -1,5 +1,8 @@
 """Study specifications: TOML files validated before any work is done.
 
+(Just over 300 lines: every key's validation in one place, so that a message names the
+key wherever it came from.)
+
 A study names its track, swept values, fixed overrides, detector thresholds (nominal and a
 relabelling grid), laps, backend and output folder::
 

@@ -1,5 +1,8 @@
 """Run a study spec on the batched engine with incremental, resumable storage.
 
+(Just over 300 lines: the resume decision, the lock and the export are one concept, a
+study folder's life cycle.)
+
 Instances are grouped in chunks (``chunk_size``); each chunk is one task for an executor
 (:mod:`jaxdrift.sweep.executors`: this process, local worker processes, or a Dask cluster)
 and its worker writes it to ``<output>/chunks/chunk_NNNNN.nc`` (atomically: temporary file,
