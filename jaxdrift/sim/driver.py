@@ -192,7 +192,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     if interrupted:
         timings["interrupted"] = True
     # One idle step records every instance's final state.
-    Xw, Uw = jnp.zeros((B, cp.N + 1, 6)), jnp.zeros((B, cp.N, 2))
+    Xw, Uw = idle_warm
     state = advance(state, jnp.zeros((B, n_z)), jnp.full(B, -1, jnp.int32), Xw, Uw, codes,
                     plant_b, model_b, cp_b, track)  # fmt: skip
     if progress is not None:

@@ -12,7 +12,7 @@ import os
 
 import numpy as np
 
-from jaxdrift.sweep.axes import AxisError, check_values, parse_axis, static_key
+from jaxdrift.sweep.axes import AxisError, check_values, static_key
 
 
 def env_workers() -> int | None:
@@ -53,11 +53,6 @@ def expand_grid(grid: dict) -> tuple[list[str], list[tuple]]:
     return names, list(itertools.product(*(list(grid[n]) for n in names)))
 
 
-def split(n: int, size: int) -> list[list[int]]:
-    """Contiguous chunks of at most ``size`` instance indices."""
-    return [list(range(i, min(i + size, n))) for i in range(0, n, size)]
-
-
 def chunk_layout(names, instances, size: int) -> list[list[int]]:
     """Chunks of at most ``size`` instances that never mix shape-fixing values (``N``,
     ``n_ss``, ...), in grid order within each shape group. Depends on the grid alone."""
@@ -70,16 +65,11 @@ def chunk_layout(names, instances, size: int) -> list[list[int]]:
     return out
 
 
-def schema_fill(ds, var: str):
-    """Padding of a variable by the schema: NaN, False, -1 or ''."""
-    from jaxdrift.sim.results import fill_value
-
-    return fill_value(ds[var].dtype)
-
-
 def reindex_schema(ds, **indexers):
     """``ds.reindex`` with each variable padded by its schema fill (never NaN in an int)."""
-    fills = {v: schema_fill(ds, v) for v in ds.data_vars}
+    from jaxdrift.sim.results import fill_value
+
+    fills = {v: fill_value(ds[v].dtype) for v in ds.data_vars}
     out = ds.reindex(indexers, fill_value=fills)
     for v in ds.data_vars:  # reindex may still promote; restore the schema dtype
         if out[v].dtype != ds[v].dtype:
@@ -139,4 +129,4 @@ def run_sweep(grid: dict, track="paper80", laps: int = 12, backend: str = "daqp"
 
 
 __all__ = ["by_swept_dims", "chunk_layout", "combine_chunks", "default_workers",
-           "expand_grid", "parse_axis", "reindex_schema", "run_sweep", "split"]  # fmt: skip
+           "expand_grid", "reindex_schema", "run_sweep"]  # fmt: skip
