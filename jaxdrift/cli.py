@@ -58,10 +58,34 @@ def _int_in(lo: int, hi: int | None = None):
     return parse
 
 
-def _backend_names() -> list[str]:
-    from jaxdrift.qp.backends.registry import BACKENDS
+# The method names of jaxdrift.sim.rules.METHODS (a test holds them equal): that module
+# loads JAX, which the help path must not.
+METHOD_NAMES = ("be_lmpc", "grip", "fixed")
+_REGISTRY = Path(__file__).parent / "qp" / "backends" / "registry.py"
 
-    return sorted(BACKENDS)
+
+def _backend_names() -> list[str]:
+    """The names in the QP backend registry (``BACKENDS``).
+
+    Importing the registry loads JAX (a backend is jitted), a second and more on every
+    ``--help``; until something has imported it, its names are read from the dict literal
+    in its source, falling back to the import if that literal is not found.
+    """
+    import ast
+
+    loaded = sys.modules.get("jaxdrift.qp.backends.registry")
+    if loaded is None:
+        with contextlib.suppress(OSError, SyntaxError):
+            for node in ast.parse(_REGISTRY.read_text()).body:
+                target = node.target if isinstance(node, ast.AnnAssign) else (
+                    node.targets[0] if isinstance(node, ast.Assign) else None)  # fmt: skip
+                if (isinstance(target, ast.Name) and target.id == "BACKENDS"
+                        and isinstance(node.value, ast.Dict)):  # fmt: skip
+                    keys = [k.value for k in node.value.keys if isinstance(k, ast.Constant)]
+                    if keys and len(keys) == len(node.value.keys):
+                        return sorted(keys)
+        from jaxdrift.qp.backends import registry as loaded
+    return sorted(loaded.BACKENDS)
 
 
 def _cmd_figure(args) -> int:
@@ -371,84 +395,191 @@ def _cmd_bound(args) -> int:
     return 0 if all(ds.attrs["success"] for ds in results) else 1
 
 
+DESCRIPTION = """\
+Simulate BE-LMPC laps of a 1:10 car and study when drift emerges.
+
+'run' drives one case lap by lap, 'sweep' and 'study' run batched grids of cases
+(resumable, on local processes or a Dask cluster); each writes a NetCDF Dataset,
+Markdown and CSV tables and PNG/PDF figures into its output folder."""
+
+EPILOG = """\
+examples:
+  jaxdrift run                                  the paper's main case (mu 0.6, 12 laps)
+  jaxdrift run --mu 0.8 --method grip --out results/grip08
+  jaxdrift sweep --mu 0.4:1.2:9 --laps 8        nine friction values, batched
+  jaxdrift study studies/friction_sweep.toml    a study spec (Table 4, Fig. 7)
+  jaxdrift bound --mu 0.6,1.0                   minimum-time laps (the bound extra)
+  jaxdrift figure tire                          paper Fig. 3(a)
+
+'jaxdrift COMMAND --help' lists a command's options and their defaults."""
+
+RUN_DESCRIPTION = """\
+Drive one case lap by lap: two path-following laps, then BE-LMPC learning laps. Prints
+the lap table and writes run.nc (the Dataset), laps.md and Figs. 5, 6 and 3(b)."""
+RUN_EPILOG = """\
+examples:
+  jaxdrift run                                  the paper's main case
+  jaxdrift run --mu 1.0 --laps 8 --backend daqp
+  jaxdrift run --mu 0.6 --model-mu 0.8          a model that over-estimates friction
+  jaxdrift run --track studies/tracks/patch.toml --model-friction map"""
+
+SWEEP_DESCRIPTION = """\
+A batched sweep over any parameters, run as a study of kind 'sweep': the same executors,
+retries, resume and report. Prints a per-instance summary and writes results.nc, the
+per-lap and summary tables (Markdown, CSV) and the lap maps into --out.
+
+VALUES are 'start:stop:count' (evenly spaced) or a comma list."""
+SWEEP_EPILOG = """\
+examples:
+  jaxdrift sweep --mu 0.4:1.2:9
+  jaxdrift sweep --mu 0.6,1.0 --method be_lmpc,grip,fixed
+  jaxdrift sweep --mu 0.6 --set model.mu=0.4:1.2:5       plant 0.6, model varied
+  jaxdrift sweep --mu '' --set controller.beta_max=0.5,0.66 --laps 8"""
+
+STUDY_DESCRIPTION = """\
+Run a study spec (TOML): its grid in chunks stored as they finish, so the same command
+resumes an interrupted study; then the report of its kind (tables and figures)."""
+STUDY_EPILOG = """\
+examples:
+  jaxdrift study studies/friction_sweep.toml
+  jaxdrift study studies/mu_grid.toml --scheduler local:4
+  jaxdrift study studies/mu_grid.toml --scheduler tls://10.0.0.5:8786 --tls-ca-file ca.pem"""
+
+BOUND_DESCRIPTION = """\
+The minimum-time flying lap of the plant model at each friction value (CasADi + IPOPT),
+replayed through the plant; writes its table (Markdown, CSV) and profiles (NetCDF).
+Needs the bound extra: pip install -e ".[bound]"."""
+BOUND_EPILOG = """\
+examples:
+  jaxdrift bound --mu 0.6
+  jaxdrift bound --mu 0.4,0.6,0.8,1.0 --mesh 200"""
+
+FIGURE_DESCRIPTION = "Write a stand-alone figure (PNG and PDF)."
+FIGURE_EPILOG = """\
+examples:
+  jaxdrift figure tire --mu 0.8"""
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Descriptions and examples as written, and each option's default after its help.
+
+    A default that means "not given" (None, False, "") is not shown: the help text says
+    what happens then.
+    """
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        if ("%(default)" in text or default is argparse.SUPPRESS or default in (None, "")
+                or isinstance(default, bool) or not action.option_strings):  # fmt: skip
+            return text
+        return f"{text} (default: %(default)s)" if text else "default: %(default)s"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="jaxdrift", description=__doc__,
-                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    from jaxdrift import __version__
+
+    parser = _Parser(prog="jaxdrift", description=DESCRIPTION, epilog=EPILOG,
+                     formatter_class=_Formatter)  # fmt: skip
+    parser.add_argument("--version", action="version", version=f"jaxdrift {__version__}")
     parser.add_argument("--debug", action="store_true",
                         help="show the traceback of any error, a mistake's included")  # fmt: skip
     # Also accepted after the command; SUPPRESS keeps the sub-parser's default from
     # overwriting a --debug given before it.
     debug = _Parser(add_help=False)
     debug.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
-                       help="show tracebacks")  # fmt: skip
-    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
+                       help="show the traceback of any error")  # fmt: skip
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
+
+    def command(name, help, description, epilog, parents=(debug,)):  # noqa: A002
+        return sub.add_parser(name, help=help, description=description, epilog=epilog,
+                              parents=list(parents), formatter_class=_Formatter)  # fmt: skip
+
     backends = _backend_names()
-    run = sub.add_parser("run", help="BE-LMPC lap run (default: the paper's main case)",
-                         parents=[debug])  # fmt: skip
-    run.add_argument("--mu", type=float, default=0.6, help="tyre-road friction (default 0.6)")
-    run.add_argument("--method", default="be_lmpc", choices=["be_lmpc", "grip", "fixed"])
+    run = command("run", "one BE-LMPC lap run (default: the paper's main case)",
+                  RUN_DESCRIPTION, RUN_EPILOG)  # fmt: skip
+    run.add_argument("--mu", type=float, default=0.6, help="tyre-road friction coefficient")
+    run.add_argument("--method", default="be_lmpc", choices=METHOD_NAMES,
+                     help="envelope rule: be_lmpc (paper), grip (sideslip bound held), fixed "
+                     "(envelope held)")  # fmt: skip
     run.add_argument("--laps", type=_int_in(3, 100), default=12,
-                     help="total laps incl. the 2 initial laps (3-100)")  # fmt: skip
+                     help="total laps incl. the 2 path-following laps (3-100)")  # fmt: skip
     run.add_argument("--track", default="paper80",
                      help="a named track (paper80, stadium) or a track .toml file")  # fmt: skip
-    run.add_argument("--lambda-x", type=float, default=0.5, help="front share of Fx")
-    run.add_argument("--backend", default="clarabel", choices=backends,
-                     help=f"QP backend: {', '.join(backends)} (default clarabel)")  # fmt: skip
+    run.add_argument("--lambda-x", type=float, default=0.5,
+                     help="front share of the longitudinal force (0-1)")  # fmt: skip
     run.add_argument(
-        "--model-mu",
-        type=float,
-        default=None,
-        help="friction the controller's model believes (default: the road's mu)",
+        "--backend",
+        default="clarabel",
+        choices=backends,
+        help="QP solver: clarabel is the reference, daqp the fast one",
     )
-    run.add_argument(
-        "--model-friction",
-        default="scalar",
-        choices=["scalar", "map"],
-        help="with a track friction map: does the model know it (map)?",
-    )
+    run.add_argument("--model-mu", type=float, default=None,
+                     help="friction the controller's model believes (default: the road's "
+                     "--mu)")  # fmt: skip
+    run.add_argument("--model-friction", default="scalar", choices=["scalar", "map"],
+                     help="with a track friction map: the model believes one value "
+                     "(scalar) or knows the map (map)")  # fmt: skip
     run.add_argument("--out", default="results/main", help="output folder")
     run.set_defaults(func=_cmd_run)
-    sw = sub.add_parser("sweep", help="batched sweep over any parameters (a study of kind sweep)",
-                        parents=[debug])  # fmt: skip
-    sw.add_argument("--mu", default="0.4:1.2:64", help="'start:stop:count' or a comma list "
-                    "(plant and model together); '' for none")  # fmt: skip
-    sw.add_argument("--lambda-x", default="", help="optional second axis, same syntax")
+    sw = command("sweep", "batched sweep over any parameters (a study of kind sweep)",
+                 SWEEP_DESCRIPTION, SWEEP_EPILOG)  # fmt: skip
+    sw.add_argument("--mu", default="0.4:1.2:64", metavar="VALUES",
+                    help="friction of plant and model together; '' for none")  # fmt: skip
+    sw.add_argument(
+        "--lambda-x",
+        default="",
+        metavar="VALUES",
+        help="optional second axis: front share of the longitudinal force",
+    )
     sw.add_argument("--set", action="append", metavar="AXIS=VALUES",
                     help="any axis: plant.<field>, model.<field>, controller.<field>, "
                     "detector.<field> or a vehicle field, e.g. --set model.mu=0.4:1.2:5 "
                     "(repeatable)")  # fmt: skip
-    sw.add_argument("--method", default="be_lmpc", help="one method or a comma list")
-    sw.add_argument("--laps", type=_int_in(3, 100), default=12, help="3-100 (default 12)")
+    sw.add_argument(
+        "--method",
+        default="be_lmpc",
+        help=f"one method or a comma list of {', '.join(METHOD_NAMES)}",
+    )
+    sw.add_argument("--laps", type=_int_in(3, 100), default=12,
+                    help="total laps incl. the 2 path-following laps (3-100)")  # fmt: skip
     sw.add_argument("--track", default="paper80", help="as for 'run'")
     sw.add_argument("--backend", default="daqp", choices=backends,
-                    help=f"QP backend: {', '.join(backends)} (default daqp: fast)")  # fmt: skip
+                    help="QP solver: daqp is the fast one, clarabel the reference")  # fmt: skip
     sw.add_argument(
         "--workers",
         type=_int_in(1),
         default=None,
-        help="worker processes (default: one per core; env JAXDRIFT_WORKERS)",
+        help="worker processes (default: one per core, or env JAXDRIFT_WORKERS)",
     )
     sw.add_argument("--yes", action="store_true",
                     help="start even if the estimated wall time is above an hour")  # fmt: skip
     sw.add_argument("--recompute", action="store_true",
                     help="when --out holds chunks of other inputs, compute them again")  # fmt: skip
-    sw.add_argument("--scheduler", default="", help="as for 'study' (default: processes)")
-    sw.add_argument("--tls-ca-file", default="")
-    sw.add_argument("--tls-cert", default="")
-    sw.add_argument("--tls-key", default="")
-    sw.add_argument("--out", default="results/sweep")
+    sw.add_argument("--scheduler", default="",
+                    help="as for 'study' (default: processes)")  # fmt: skip
+    sw.add_argument("--tls-ca-file", default="", help="tls:// scheduler: the cluster's CA (PEM)")
+    sw.add_argument("--tls-cert", default="", help="tls:// scheduler: this client's certificate")
+    sw.add_argument("--tls-key", default="", help="tls:// scheduler: its key (if not in the cert)")
+    sw.add_argument("--out", default="results/sweep", help="output folder")
     sw.set_defaults(func=_cmd_sweep)
-    st = sub.add_parser("study", help="run a study spec (TOML) with resumable storage",
-                        parents=[debug])  # fmt: skip
-    st.add_argument("spec", help="studies/<name>.toml")
-    st.add_argument("--out", default="", help="override the spec's output folder")
+    st = command("study", "run a study spec (TOML) with resumable storage",
+                 STUDY_DESCRIPTION, STUDY_EPILOG)  # fmt: skip
+    st.add_argument("spec", help="a study spec, e.g. studies/friction_sweep.toml")
+    st.add_argument("--out", default="", help="output folder (default: the spec's 'output')")
     st.add_argument(
         "--scheduler",
         default="",
-        help="serial | processes (default) | local[:N] (Dask LocalCluster) | tls://HOST:PORT "
-        "(a Dask scheduler over TLS) | tcp://HOST:PORT (trusted networks only)",
+        help="serial | processes | local[:N] (Dask LocalCluster) | tls://HOST:PORT "
+        "(a Dask scheduler over TLS) | tcp://HOST:PORT (trusted networks only) (default: "
+        "the spec's 'scheduler', else processes)",
     )
-    st.add_argument("--workers", type=_int_in(1), default=None, help="local worker processes")
+    st.add_argument(
+        "--workers",
+        type=_int_in(1),
+        default=None,
+        help="local worker processes (default: the spec's, else one per core)",
+    )
     st.add_argument("--yes", action="store_true",
                     help="start even if the estimated wall time is above an hour")  # fmt: skip
     st.add_argument("--recompute", action="store_true",
@@ -458,13 +589,13 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--tls-cert", default="", help="tls:// scheduler: this client's certificate")
     st.add_argument("--tls-key", default="", help="tls:// scheduler: its key (if not in the cert)")
     st.set_defaults(func=_cmd_study)
-    fig = sub.add_parser("figure", help="write a stand-alone figure", parents=[debug])
-    fig.add_argument("name", choices=["tire"], help="tire: paper Fig. 3(a)")
-    fig.add_argument("--mu", type=float, default=0.6)
-    fig.add_argument("--out", default="results")
+    fig = command("figure", "write a stand-alone figure", FIGURE_DESCRIPTION, FIGURE_EPILOG)
+    fig.add_argument("name", choices=["tire"], help="tire: paper Fig. 3(a), tyre curves")
+    fig.add_argument("--mu", type=float, default=0.6, help="tyre-road friction coefficient")
+    fig.add_argument("--out", default="results", help="output folder")
     fig.set_defaults(func=_cmd_figure)
-    bd = sub.add_parser("bound", help="minimum-time lap of the plant model (needs the "
-                        "bound extra: pip install -e \".[bound]\")")  # fmt: skip
+    bd = command("bound", "minimum-time lap of the plant model (needs the bound extra)",
+                 BOUND_DESCRIPTION, BOUND_EPILOG, parents=())  # fmt: skip
     bd.add_argument("--mu", default="0.6", help="friction, one value or a comma list")
     bd.add_argument("--track", default="paper80", help="'paper80', 'stadium' or a .toml")
     bd.add_argument("--mesh", type=int, default=400, help="mesh intervals over the lap")
