@@ -139,8 +139,8 @@ def _cmd_run(args) -> int:
                                   on_interrupt="stop")  # fmt: skip
     finally:
         bar.close()
-    if out["table"]:
-        print(out["table"])
+    if out["text"]:
+        print(out["text"])
     for path in out["paths"]:
         print(f"wrote {path}")
     if out["interrupted"]:

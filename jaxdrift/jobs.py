@@ -104,11 +104,12 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
         completed so far are saved (``run.nc`` with attrs ``partial = 1``, and
         ``laps.md``; no figures), nothing at all when no lap was completed. See
         :func:`jaxdrift.sim.driver.run_batch`.
-    Returns ``dict(dataset, table, paths, failed, interrupted, laps_done)``.
+    Returns ``dict(dataset, table, text, paths, failed, interrupted, laps_done)``: ``table``
+    the Markdown summary (``laps.md``), ``text`` the same as a plain table for a terminal.
     """
     from jaxdrift.report.main_case import run_summary, write_run_report
     from jaxdrift.sim.driver import run_batch
-    from jaxdrift.sim.metrics import run_to_dataset
+    from jaxdrift.sim.metrics import lap_table, run_to_dataset
     from jaxdrift.sweep import store
 
     stage = stage or (lambda text: None)
@@ -123,10 +124,16 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
                         model_friction=model_friction)  # fmt: skip
     ds.attrs["wall_time_s"] = wall
     laps_done = int(ds["laps_done"])
-    table = "" if interrupted and not laps_done else run_summary(ds)
+    table = text = ""
+    if laps_done or not interrupted:
+        table, md = run_summary(ds), lap_table(ds)
+        # The summary is the Markdown lap table and its footer; the terminal gets the plain
+        # table with the same footer.
+        text = lap_table(ds, "plain") + table[len(md) :] if table.startswith(md) else table
     if interrupted and laps_done:
-        table += f"\n\ninterrupted after {laps_done} of {n_laps} laps (partial run)"
-    out = dict(dataset=ds, table=table, paths=[], failed=ds.attrs["failed"],
+        note = f"\n\ninterrupted after {laps_done} of {n_laps} laps (partial run)"
+        table, text = table + note, text + note
+    out = dict(dataset=ds, table=table, text=text, paths=[], failed=ds.attrs["failed"],
                interrupted=interrupted, laps_done=laps_done)  # fmt: skip
     out_dir = Path(out_dir)
     if interrupted:

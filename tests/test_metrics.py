@@ -251,7 +251,48 @@ def test_lap_table(setup):
     assert len(lines) == 2 + 3
     assert "time (s)" in lines[0] and "max rho_r" in lines[0] and "eta" in lines[0]
     assert "no (track margin -0.050 m)" in lines[2]
-    assert lines[3].startswith("| 2 | 12.05 | 0.00 | D |") and lines[3].endswith("| yes |")
+    assert lines[3].startswith("| 2 | 12.0500 | 0.00 | D |") and lines[3].endswith("| yes |")
+    assert "\\|beta\\|" in lines[0]  # Markdown escapes the pipes of |beta|
+    assert "bound" not in lines[0]  # no bound in the Dataset: no column for it
+
+
+def test_lap_table_plain_for_the_terminal(setup):
+    *_, ds = setup
+    lines = lap_table(ds, "plain").rstrip("\n").splitlines()
+    assert len(lines) == 2 + 3 and "\\" not in "".join(lines) and "|beta|" in lines[0]
+    assert set(lines[1]) == {"-", " "}
+    # every column starts where its heading does: aligned, right-justified numbers
+    head = lines[0]
+    t_end = head.index("time (s)") + len("time (s)")
+    assert [ln[:t_end].split()[-1] for ln in lines[2:]] == ["10.1000", "12.0500", "9.0000"]
+    assert lines[2].endswith("no (track margin -0.050 m)") and lines[3].endswith("yes")
+    assert len({len(ln) for ln in lines[3:]}) == 1  # the accepted rows line up to the end
+    with pytest.raises(ValueError, match="allowed: markdown, plain"):
+        lap_table(ds, "html")
+
+
+def test_lap_table_four_decimals_tell_close_laps_apart(setup):
+    *_, ds = setup
+    close = ds.copy()
+    close["lap_time"] = ("lap", [66.99393, 66.99412, 48.98])
+    plain = lap_table(close, "plain").splitlines()
+    assert "66.9939" in plain[2] and "66.9941" in plain[3]
+
+
+def test_lap_table_time_over_bound(setup):
+    *_, ds = setup
+    with_bound = ds.assign(lap_time_bound=((), 8.0))
+    md = lap_table(with_bound).splitlines()
+    assert md[0].split(" | ")[2] == "time / bound"
+    ratios = [ln.split(" | ")[2] for ln in md[2:]]
+    assert ratios == [f"{t / 8.0:.2f}" for t in (10.1, 12.05, 9.0)] == ["1.26", "1.51", "1.12"]
+    plain = lap_table(with_bound, "plain").splitlines()
+    assert "time / bound" in plain[0]
+    assert [ln.split()[2] for ln in plain[2:]] == ["1.26", "1.51", "1.12"]
+    rows = lap_table_rows(with_bound)
+    assert rows[1]["time_ratio"] == pytest.approx(12.05 / 8.0)
+    # a bound per lap is not the scalar the column divides by
+    assert "bound" not in lap_table(ds.assign(lap_time_bound=("lap", [8.0] * 3)))
 
 
 def test_figures_render(setup):

@@ -31,40 +31,91 @@ def run_to_dataset(run: BatchRun, vp: VehicleParams, cp: ControllerParams, track
 
 def lap_table_rows(ds: xr.Dataset) -> list[dict]:
     """One dict per lap: lap, lap_time (s), eta, event, max_abs_beta_deg, max_rho_r,
-    accepted, reject_reason."""
+    accepted, reject_reason; and time_ratio (lap time over ``lap_time_bound``) when the
+    Dataset holds that scalar."""
+    bound = _bound(ds)
     rows = []
     for i, lap in enumerate(ds["lap"].values):
-        rows.append(
-            {
-                "lap": int(lap),
-                "lap_time": float(ds["lap_time"].values[i]),
-                "eta": float(ds["eta"].values[i]),
-                "event": str(ds["event"].values[i]),
-                "max_abs_beta_deg": float(ds["max_abs_beta_deg"].values[i]),
-                "max_rho_r": float(ds["max_rho_r"].values[i]),
-                "accepted": bool(ds["accepted"].values[i]),
-                "reject_reason": str(ds["reject_reason"].values[i]),
-            }
-        )
+        row = {
+            "lap": int(lap),
+            "lap_time": float(ds["lap_time"].values[i]),
+            "eta": float(ds["eta"].values[i]),
+            "event": str(ds["event"].values[i]),
+            "max_abs_beta_deg": float(ds["max_abs_beta_deg"].values[i]),
+            "max_rho_r": float(ds["max_rho_r"].values[i]),
+            "accepted": bool(ds["accepted"].values[i]),
+            "reject_reason": str(ds["reject_reason"].values[i]),
+        }
+        if bound is not None:
+            row["time_ratio"] = row["lap_time"] / bound if bound > 0 else math.nan
+        rows.append(row)
     return rows
+
+
+def _bound(ds) -> float | None:
+    """The minimum-time bound of the run's lap (s), when ``ds`` holds it as a scalar."""
+    if "lap_time_bound" not in ds or ds["lap_time_bound"].ndim != 0:
+        return None
+    return float(ds["lap_time_bound"].values)
 
 
 def _fmt(x: float, spec: str) -> str:
     return "-" if not math.isfinite(x) else format(x, spec)
 
 
-def lap_table(ds: xr.Dataset) -> str:
-    """Markdown table of the headline per-lap columns."""
-    head = "| lap | time (s) | eta | event | max \\|beta\\| (deg) | max rho_r | accepted |"
-    lines = [head, "|---:|---:|---:|:---:|---:|---:|:---|"]
-    for row in lap_table_rows(ds):
-        reason = (row["reject_reason"] or "unspecified").replace("|", "\\|")
-        acc = "yes" if row["accepted"] else f"no ({reason})"
-        lines.append(
-            f"| {row['lap']} | {_fmt(row['lap_time'], '.2f')} | {_fmt(row['eta'], '.2f')} "
-            f"| {row['event']} | {_fmt(row['max_abs_beta_deg'], '.2f')} "
-            f"| {_fmt(row['max_rho_r'], '.3f')} | {acc} |"
-        )
+# (row key, heading, format, alignment). Four decimals: the two path-following laps differ
+# in the third or fourth, and fewer made them look copied.
+_COLUMNS = (
+    ("lap", "lap", "d", ">"),
+    ("lap_time", "time (s)", ".4f", ">"),
+    ("time_ratio", "time / bound", ".2f", ">"),
+    ("eta", "eta", ".2f", ">"),
+    ("event", "event", "", "^"),
+    ("max_abs_beta_deg", "max |beta| (deg)", ".4f", ">"),
+    ("max_rho_r", "max rho_r", ".4f", ">"),
+    ("accepted", "accepted", "", "<"),
+)
+
+
+def lap_table(ds: xr.Dataset, style: str = "markdown") -> str:
+    """The headline per-lap columns as a table: ``"markdown"`` (``laps.md``) or
+    ``"plain"`` (the terminal: columns aligned with spaces, nothing escaped).
+
+    A ``time / bound`` column (lap time over the minimum-time bound) is added when ``ds``
+    holds the scalar ``lap_time_bound`` (s).
+    """
+    if style not in ("markdown", "plain"):
+        raise ValueError(f"style = {style!r}; allowed: markdown, plain")
+    rows = lap_table_rows(ds)
+    bound = _bound(ds) is not None
+    cols = [c for c in _COLUMNS if c[0] != "time_ratio" or bound]
+
+    def cell(row, key, spec):
+        if key == "accepted":
+            reason = row["reject_reason"] or "unspecified"
+            return "yes" if row["accepted"] else f"no ({reason})"
+        value = row[key]
+        return value if not spec else (format(value, spec) if spec == "d" else _fmt(value, spec))
+
+    table = [[cell(row, k, spec) for k, _, spec, _ in cols] for row in rows]
+    heads = [h for _, h, _, _ in cols]
+    if style == "markdown":
+        esc = lambda text: str(text).replace("|", "\\|")  # noqa: E731
+        rule = {">": "---:", "^": ":---:", "<": ":---"}
+        lines = ["| " + " | ".join(esc(h) for h in heads) + " |",
+                 "|" + "|".join(rule[a] for *_, a in cols) + "|"]  # fmt: skip
+        lines += ["| " + " | ".join(esc(c) for c in r) + " |" for r in table]
+        return "\n".join(lines) + "\n"
+    widths = [max([len(h)] + [len(r[j]) for r in table]) for j, h in enumerate(heads)]
+    aligns = [a for *_, a in cols]
+    last = len(cols) - 1  # the free-text column is last: no trailing blanks after it
+
+    def line(cells):
+        parts = [format(c, f"{a}{w}") for c, a, w in zip(cells, aligns, widths, strict=True)]
+        parts[last] = parts[last].rstrip()
+        return "  ".join(parts).rstrip()
+
+    lines = [line(heads), "  ".join("-" * w for w in widths)] + [line(r) for r in table]
     return "\n".join(lines) + "\n"
 
 
