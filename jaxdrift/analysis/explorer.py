@@ -19,7 +19,7 @@ import numpy as np
 
 from jaxdrift.analysis.relabel import THRESHOLDS, nominal_thresholds
 from jaxdrift.analysis.study_view import StudyView, lap_events, swept_dims
-from jaxdrift.sim.detector import DetectorParams, detect_lap
+from jaxdrift.sim.detector import DetectorParams, detect_lap, sustained_criterion
 
 __all__ = ["NOMINAL", "RANGES", "THRESHOLDS", "UNITS", "Labels", "SweepExplorer"]
 
@@ -31,6 +31,11 @@ UNITS = {"beta_th_deg": "beta_th (deg)", "r_th": "r_th (rad/s)", "rho_th": "rho_
          "t_d": "T_d (s)"}  # fmt: skip
 # One lap, padded to the study's T: traced thresholds, so a new value reuses the compile.
 _detect_lap = jax.jit(detect_lap)
+
+
+def _params(th: dict) -> DetectorParams:
+    return DetectorParams(beta_th_rad=np.radians(th["beta_th_deg"]), r_th=th["r_th"],
+                          rho_th=th["rho_th"], t_d=th["t_d"])  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -145,13 +150,22 @@ class SweepExplorer(StudyView):
     def criterion(self, labels: Labels) -> dict:
         """Criterion plane of each instance's final recoverable (last accepted) lap.
 
-        Returns ``beta_ratio`` = max|beta| / beta_th and ``rho_ratio`` = max rho_r / rho_th
-        ``(n_inst,)`` (NaN without an accepted lap), that lap's ``events`` and ``labels``.
+        Returns, per instance ``(n_inst,)`` (NaN without an accepted lap):
+        ``state`` and ``rho``, the criteria held over the lap's best ``T_d`` window
+        (``min(|beta|/beta_th, |r|/r_th)`` and ``rho_r/rho_th``, each its minimum over
+        the window; both >= 1 exactly for a drift lap), ``joint`` = ``min(state, rho)``;
+        the lap's peaks ``beta_ratio`` = max|beta| / beta_th and ``rho_ratio`` =
+        max rho_r / rho_th (reached at different moments, so both >= 1 does not make a
+        drift lap); that lap's ``events`` and the instances' ``labels``.
         """
         k = self.flat(self.final_idx)
         rows, kk, ok = np.arange(self.n_instances), np.clip(k, 0, None), k >= 0
         th = labels.thresholds
+        lap = [np.nan_to_num(a[rows, kk]) for a in self.flat_traj]
+        held = sustained_criterion(*lap, self.flat_valid[rows, kk], _params(th), self.dt)
         return {
+            **{key: np.where(ok, np.asarray(held[key]), np.nan)
+               for key in ("state", "rho", "joint")},  # fmt: skip
             "beta_ratio": self.flat(self.final_beta) / th["beta_th_deg"],
             "rho_ratio": self.flat(self.final_rho) / th["rho_th"],
             "events": np.where(ok, labels.events[rows, kk], "X"),
@@ -166,9 +180,7 @@ class SweepExplorer(StudyView):
         scalars ``event``, ``label``, ``lap``.
         """
         i, j = int(instance), int(np.flatnonzero(self.laps == int(lap))[0])
-        params = DetectorParams(beta_th_rad=np.radians(thresholds["beta_th_deg"]),
-                                r_th=thresholds["r_th"], rho_th=thresholds["rho_th"],
-                                t_d=thresholds["t_d"])  # fmt: skip
+        params = _params(thresholds)
         ok = self.flat_valid[i, j]
         det = _detect_lap(*(jnp.asarray(a[i, j]) for a in self.flat_traj), jnp.asarray(ok),
                           params, jnp.asarray(self.dt))  # fmt: skip

@@ -1,11 +1,19 @@
 """Lap outcomes of a study (paper Figs. 7(a), 8(b, c)): the event raster and the
 final-lap criterion plane.
 
+The plane shows what the detector tests, not per-lap peaks: for each lap, the criteria's
+values held over its best ``T_d`` window (:func:`jaxdrift.sim.detector.sustained_criterion`).
+A lap's peaks can each pass their threshold at different moments and the lap still be
+grip; on this plane a marker inside the hatched quadrant is a drift lap and one outside
+is not.
+
 Functions take plain numpy data, optionally the axes to draw into, and return
 ``(fig, ax, artists)`` with ``artists`` a dict.
 """
 
 from __future__ import annotations
+
+import math
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -21,6 +29,7 @@ from jaxdrift.plotting.style import (
     axes_or_new,
     thin_ticks,
 )
+from jaxdrift.sim.detector import DetectorParams, sustained_criterion
 
 
 def plot_event_raster(events, laps, row_labels, ax=None, ylabel="", title=None):
@@ -64,30 +73,86 @@ def plot_event_raster(events, laps, row_labels, ax=None, ylabel="", title=None):
     return fig, ax, art
 
 
-def plot_criterion_plane(beta_ratio, rho_ratio, labels, ax=None, events=None, values=None,
-                         value_label=None, title=None, max_text=8):  # fmt: skip
-    """Final-lap peaks normalised by their thresholds; the joint region (both >= 1) hatched.
+def criterion_values(beta, r, rho_r, valid, lap_index, thresholds, dt=0.05) -> dict:
+    """Criterion-plane coordinates of one lap per instance.
 
     Args:
-        beta_ratio: ``max|beta| / beta_th`` per point ``(n,)``.
-        rho_ratio: ``max rho_r / rho_th`` per point ``(n,)``.
-        labels: text beside each point (only when ``n <= max_text``).
+        beta, r, rho_r, valid: stored trajectories, shape ``(n, n_laps, T)`` (rad, rad/s,
+            -, bool).
+        lap_index: ``(n,)`` index into the lap axis of each instance's lap; < 0 = none.
+        thresholds: ``beta_th_deg``, ``r_th``, ``rho_th``, ``t_d`` (deg, rad/s, -, s).
+        dt: control sample period, s.
+
+    Returns:
+        ``state``, ``rho``, ``joint`` ``(n,)`` as in ``sustained_criterion`` (NaN where
+        ``lap_index < 0``).
+    """
+    k = np.asarray(lap_index, dtype=int)
+    rows, kk = np.arange(k.size), np.clip(k, 0, None)
+    params = DetectorParams(beta_th_rad=math.radians(float(thresholds["beta_th_deg"])),
+                            r_th=float(thresholds["r_th"]), rho_th=float(thresholds["rho_th"]),
+                            t_d=float(thresholds["t_d"]))  # fmt: skip
+    pick = [np.asarray(a)[rows, kk] for a in (beta, r, rho_r)]
+    ok = np.asarray(valid, dtype=bool)[rows, kk]
+    out = sustained_criterion(*(np.nan_to_num(a.astype(float)) for a in pick), ok, params, dt)
+    return {key: np.where(k >= 0, np.asarray(out[key], dtype=float), np.nan)
+            for key in ("state", "rho", "joint")}  # fmt: skip
+
+
+def final_lap_criterion(view, thresholds=None) -> dict:
+    """:func:`criterion_values` of each instance's final recoverable lap of a
+    :class:`~jaxdrift.analysis.study_view.StudyView`, flat over the swept grid, at
+    ``thresholds`` (default the view's nominal ones)."""
+    th = view.nominal if thresholds is None else thresholds
+    return criterion_values(*(view.flat(a) for a in view.traj), view.flat(view.final_idx), th,
+                            view.dt)  # fmt: skip
+
+
+def _groups(x, y, tol):
+    """Indices of points closer than ``tol`` (axes units) to an earlier one, grouped."""
+    groups: list[list[int]] = []
+    for i in range(len(x)):
+        for g in groups:
+            if abs(x[g[0]] - x[i]) <= tol[0] and abs(y[g[0]] - y[i]) <= tol[1]:
+                g.append(i)
+                break
+        else:
+            groups.append([i])
+    return groups
+
+
+def plot_criterion_plane(state_ratio, rho_ratio, labels, ax=None, events=None, values=None,
+                         value_label=None, title=None, max_text=8, t_d=None,
+                         joint=None):  # fmt: skip
+    """The joint drift criterion as the detector tests it, one marker per lap.
+
+    x is ``min(|beta|/beta_th, |r|/r_th)`` and y is ``rho_r/rho_th``, each the minimum
+    over the lap's best window of ``T_d`` (see :func:`criterion_values`), so a marker in
+    the hatched quadrant (both >= 1) is a drift lap and one outside it is not.
+
+    Args:
+        state_ratio: x per point ``(n,)``; rho_ratio: y per point ``(n,)``.
+        labels: one name per point. With at most ``max_text`` points each gets a legend
+            entry in its own colour and marker, and points that coincide are named
+            together beside the marker.
         events: final-lap event per point (marker shape as in the raster); None = circles.
         values: a number per point (e.g. mu) for the colour; a colour bar is added when
             there are more than ``max_text`` points.
+        t_d: persistence time, s, named on the axes when given.
+        joint: ``(n,)`` joint margins, quoted in the legend entries (a point just below a
+            threshold line reads as such).
     """
-    b = np.asarray(beta_ratio, dtype=float)
+    b = np.asarray(state_ratio, dtype=float)
     rh = np.asarray(rho_ratio, dtype=float)
     n = b.size
     fig, ax = axes_or_new(ax, (4.6, 4.0))
     finite = np.isfinite(b) & np.isfinite(rh)
     xmax = max(1.35, 1.12 * float(np.max(b[finite], initial=0.0)))
     ymax = max(1.25, 1.08 * float(np.max(rh[finite], initial=0.0)))
-    xmin = min(0.0, float(np.min(b[finite], initial=0.0)))
     art = {}
     art["region"] = ax.add_patch(Rectangle((1.0, 1.0), xmax - 1.0, ymax - 1.0, facecolor="none",
                                            edgecolor="0.55", hatch="///", lw=0.0, zorder=0,
-                                           label="joint criterion (both $\\geq$ 1)"))  # fmt: skip
+                                           label="drift: all three criteria held"))  # fmt: skip
     art["thresholds"] = [ax.axvline(1.0, color=THRESH, ls=":", lw=1.0),
                          ax.axhline(1.0, color=THRESH, ls=":", lw=1.0)]  # fmt: skip
     events = np.asarray(["G"] * n if events is None else events, dtype=str)
@@ -99,35 +164,92 @@ def plot_criterion_plane(beta_ratio, rho_ratio, labels, ax=None, events=None, va
     else:
         cols = [s[2] for s in LINE_STYLES]
         colours = [cols[i % len(cols)] for i in range(n)]
-    art["points"] = []
-    for i in np.flatnonzero(finite):
+    art["points"], art["labels"], handles = [], [], [art["region"]]
+    word = {"G": "grip", "D": "drift", "X": "rejected"}
+    idx = np.flatnonzero(finite)
+    groups = [idx[g] for g in _groups(b[idx], rh[idx], (0.02 * xmax, 0.02 * ymax))]
+    # Coinciding points become concentric markers, the first innermost and on top, so
+    # none hides another.
+    rank = {int(j): k for g in groups for k, j in enumerate(g)}
+    for i in idx:
         marker = EVENT_STYLE.get(events[i], EVENT_STYLE["G"])[0]
-        filled = events[i] == "D" or many
+        filled = (events[i] == "D" or many) and rank[i] == 0
+        face = [colours[i]] if (filled or marker == "x") else "none"
         art["points"].append(ax.scatter(
-            b[i], rh[i], marker=marker, s=52, zorder=4, linewidths=1.4,
-            facecolors=[colours[i]] if (filled or marker == "x") else "white",
-            edgecolors=[colours[i]]))  # fmt: skip
-    art["labels"] = []
+            b[i], rh[i], marker=marker, s=52 * (1 + 1.4 * rank[i]), zorder=4 - 0.01 * rank[i],
+            linewidths=1.4, facecolors=face, edgecolors=[colours[i]]))  # fmt: skip
+        if not many:
+            handles.append(Line2D([], [], ls="", marker=marker, ms=7, mew=1.4,
+                                  mfc=face[0] if isinstance(face, list) else "white",
+                                  mec=colours[i],
+                                  label=f"{labels[i]}: {word.get(events[i], 'grip')}"
+                                  + ("" if joint is None else f" ({joint[i]:.3f})")))  # fmt: skip
     if not many:
-        for i in np.flatnonzero(finite):
+        for pts in groups:
+            i = pts[0]
             right = b[i] > 0.7 * xmax  # label on the side with room
-            art["labels"].append(ax.annotate(str(labels[i]), (b[i], rh[i]),
-                                             xytext=(-7 if right else 7, 5),
+            text = " = ".join(str(labels[j]) for j in pts)
+            art["labels"].append(ax.annotate(text, (b[i], rh[i]), xytext=(-9 if right else 9, 7),
                                              ha="right" if right else "left",
                                              textcoords="offset points", fontsize=8))  # fmt: skip
-    elif norm is not None:
-        sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
-        art["colorbar"] = fig.colorbar(sm, ax=ax, pad=0.02, label=value_label or "")
-    ax.set_xlim(xmin, xmax)
+    else:
+        handles += [
+            Line2D([], [], ls="", marker=EVENT_STYLE[c][0], mfc="white" if c == "G" else "0.3",
+                   mec="0.3", label=EVENT_LABEL[c].split(" (")[0]) for c in ("G", "D", "X")
+            if c in set(events)
+        ]  # fmt: skip
+        if norm is not None:
+            sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
+            art["colorbar"] = fig.colorbar(sm, ax=ax, pad=0.02, label=value_label or "")
+    ax.set_xlim(0.0, xmax)
     ax.set_ylim(0.0, ymax)
-    ax.set_xlabel(r"final-lap max $|\beta|$ / $\beta_{\rm th}$ (-)")
-    ax.set_ylabel(r"final-lap max $\rho_r$ / $\rho_{\rm th}$ (-)")
-    handles = [art["region"]] + [
-        Line2D([], [], ls="", marker=EVENT_STYLE[c][0], mfc="white" if c == "G" else "0.3",
-               mec="0.3", label=EVENT_LABEL[c].split(" (")[0]) for c in ("G", "D", "X")
-        if c in set(events)
-    ]  # fmt: skip
-    ax.legend(handles=handles, fontsize=7, loc="lower right")
+    held = "held over the best $T_{\\rm d}$" + (f" = {t_d:g} s" if t_d is not None else "")
+    ax.set_xlabel(r"$\min(|\beta|/\beta_{\rm th},\ |r|/r_{\rm th})$, " + held + " (-)")
+    ax.set_ylabel(r"$\rho_r/\rho_{\rm th}$, min over that window (-)")
+    note = "" if joint is None else "\n(joint margin; drift when $\\geq$ 1)"
+    art["legend"] = ax.legend(handles=handles, fontsize=7, loc="best", title_fontsize=7,
+                              title=None if many else "shape: final-lap event" + note,
+                              framealpha=0.9)  # fmt: skip
     if title:
         ax.set_title(title, loc="left", fontsize=9)
     return fig, ax, art
+
+
+def lap_criterion(ds, thresholds=None) -> dict:
+    """Criterion-plane coordinates of every lap of a run Dataset (``lap``, ``step``).
+
+    Args:
+        ds: a run Dataset with ``beta``, ``r``, ``rho_r``, ``valid`` and ``Ts``.
+        thresholds: ``beta_th_deg``, ``r_th``, ``rho_th``, ``t_d``; default the run's own
+            (its ``beta_th_rad``, ``r_th``, ``rho_th``, ``t_d`` attrs).
+
+    Returns:
+        ``lap``, ``state``, ``rho``, ``joint`` ``(n_laps,)``.
+    """
+    if thresholds is None:
+        a = ds.attrs
+        thresholds = {"beta_th_deg": math.degrees(float(a["beta_th_rad"])),
+                      "r_th": float(a["r_th"]), "rho_th": float(a["rho_th"]),
+                      "t_d": float(a["t_d"])}  # fmt: skip
+    ds = ds.transpose("lap", "step", ...)
+    # Each lap as its own instance with one lap: criterion_values picks lap 0 of each.
+    traj = [np.asarray(ds[k].values, dtype=float)[:, None] for k in ("beta", "r", "rho_r")]
+    valid = np.asarray(ds["valid"].fillna(False).values, dtype=bool)[:, None]
+    n_laps = ds.sizes["lap"]
+    c = criterion_values(*traj, valid, np.zeros(n_laps, int), thresholds,
+                         float(ds.attrs.get("Ts", 0.05)))  # fmt: skip
+    return {"lap": np.asarray(ds["lap"].values, dtype=int)} | c
+
+
+def plot_lap_criterion(ds, ax=None, thresholds=None, title=None):
+    """The criterion plane of every lap of a run, coloured by lap (sequential map).
+
+    A marker in the hatched quadrant is a lap the detector labels drift at these
+    thresholds (default the run's own); see :func:`plot_criterion_plane`.
+    """
+    c = lap_criterion(ds, thresholds)
+    event = [str(e) for e in ds["event"].values] if "event" in ds else None
+    t_d = float((thresholds or {}).get("t_d", ds.attrs.get("t_d", 0.3)))
+    return plot_criterion_plane(c["state"], c["rho"], [f"lap {k}" for k in c["lap"]], ax=ax,
+                                events=event, values=c["lap"].astype(float), value_label="lap",
+                                title=title, max_text=0, t_d=t_d)  # fmt: skip

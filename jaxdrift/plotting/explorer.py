@@ -158,11 +158,12 @@ class ExplorerFigure:
             grid = np.unravel_index(np.arange(ex.n_instances), ex.shape)
             values = x[grid[ex.dims.index(ex.heat_dim_x)]]
         n_drift = self.labels.n_drift_laps
-        _, _, art = plot_criterion_plane(c["beta_ratio"], c["rho_ratio"], c["labels"], ax=ax,
+        _, _, art = plot_criterion_plane(c["state"], c["rho"], c["labels"], ax=ax,
                                          events=c["events"], values=values,
-                                         value_label=ex.heat_dim_x,
-                                         title=f"(b) final recoverable lap; {n_drift} drift "
-                                         "laps in the study")  # fmt: skip
+                                         value_label=ex.heat_dim_x, joint=c["joint"],
+                                         t_d=self.labels.thresholds["t_d"],
+                                         title=f"(b) final recoverable lap, joint criterion; "
+                                         f"{n_drift} drift laps in the study")  # fmt: skip
         self.art["plane"] = art
 
     def _draw_lap(self) -> dict:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxdrift.analysis.study_view import StudyView
-from jaxdrift.plotting.events import plot_criterion_plane, plot_event_raster
+from jaxdrift.plotting.events import final_lap_criterion, plot_criterion_plane, plot_event_raster
 from jaxdrift.plotting.style import figure
 from jaxdrift.plotting.sweeps import plot_time_and_speed
 from jaxdrift.report.common import fixed_values, header, save_fig, split, title
@@ -66,12 +66,12 @@ def _fig7(spec, view):
     plot_event_raster(view.events[:, lap_sel], view.laps[lap_sel], [num(m) for m in mu],
                         ax=axes[0, 0], ylabel=r"friction coefficient $\mu$ (-)",
                         title="(a) lap outcomes")  # fmt: skip
-    plot_criterion_plane(view.final_beta / view.nominal["beta_th_deg"],
-                           view.final_rho / view.nominal["rho_th"],
-                           [rf"$\mu$ = {num(m)}" for m in mu], ax=axes[0, 1],
-                           events=view.final_event,
-                           values=mu, value_label=r"$\mu$ (-)",
-                           title="(b) final-lap criterion plane")  # fmt: skip
+    crit = final_lap_criterion(view)
+    plot_criterion_plane(crit["state"], crit["rho"], [rf"$\mu$ = {num(m)}" for m in mu],
+                         ax=axes[0, 1], events=view.final_event.reshape(-1),
+                         values=mu, value_label=r"$\mu$ (-)", t_d=view.nominal["t_d"],
+                         joint=crit["joint"],
+                         title=r"(b) final lap: joint drift criterion over $T_{\rm d}$")  # fmt: skip
     plot_time_and_speed(mu, view.final_time, view.final_vmax, ax=axes[0, 2],
                           title="(c) final recoverable lap")  # fmt: skip
     fig.suptitle(title(spec, view, "Friction sweep"), fontsize=10)

@@ -11,7 +11,7 @@ import numpy as np
 
 from jaxdrift.analysis.study_view import StudyView
 from jaxdrift.params import ControllerParams
-from jaxdrift.plotting.events import plot_criterion_plane, plot_event_raster
+from jaxdrift.plotting.events import final_lap_criterion, plot_criterion_plane, plot_event_raster
 from jaxdrift.plotting.style import figure
 from jaxdrift.plotting.sweeps import plot_lap_convergence
 from jaxdrift.plotting.trajectories import plot_final_trajectories
@@ -96,14 +96,11 @@ def _fig8(spec, view, track, fixed):
     plot_lap_convergence(view.laps[lap_sel], view.lap_var("lap_time")[:, lap_sel], labels,
                            ax=axes[0, 0], first_drift=first_be, events=view.events[:, lap_sel],
                            title="(a) lap-time convergence")  # fmt: skip
-    plot_criterion_plane(
-        view.final_beta / view.nominal["beta_th_deg"],
-        view.final_rho / view.nominal["rho_th"],
-        labels,
-        ax=axes[0, 1],
-        events=view.final_event,
-        title="(b) final-lap criterion plane",
-    )
+    crit = final_lap_criterion(view)
+    plot_criterion_plane(crit["state"], crit["rho"], labels, ax=axes[0, 1],
+                         events=view.final_event.reshape(-1), t_d=view.nominal["t_d"],
+                         joint=crit["joint"],
+                         title=r"(b) final lap: joint drift criterion over $T_{\rm d}$")  # fmt: skip
     plot_event_raster(view.events[:, lap_sel], view.laps[lap_sel], labels, ax=axes[1, 0],
                         ylabel="method", title="(c) lap outcomes")  # fmt: skip
     paths, plabels = [], []

@@ -307,3 +307,69 @@ def relabel_grid(
     mask = jnp.ones((n_laps,), dtype=bool) if lap_mask is None else jnp.asarray(lap_mask, bool)
     traj = (beta, _as_float(r), _as_float(rho_r), jnp.asarray(valid, dtype=bool))
     return _relabel_grid_core(*traj, *leaves, dt, laps, mask)
+
+
+def _ratio(x, th, valid) -> jax.Array:
+    # A zero threshold admits every finite sample, so its ratio is +inf there; padding,
+    # NaN and inf inputs get 0, which no window containing them can beat.
+    x = _as_float(x)
+    th = _as_float(th)
+    ratio = jnp.where(th > 0, x / jnp.where(th > 0, th, 1.0), jnp.inf)
+    return jnp.where(jnp.asarray(valid, dtype=bool) & jnp.isfinite(x), ratio, 0.0)
+
+
+@jax.jit
+def _sustained_core(beta, r, rho_r, valid, params, dt):
+    ratios = jnp.stack(
+        [
+            _ratio(jnp.abs(_as_float(beta)), params.beta_th_rad, valid),
+            _ratio(jnp.abs(_as_float(r)), params.r_th, valid),
+            _ratio(rho_r, params.rho_th, valid),
+        ]
+    )  # (3, ..., T)
+    n_samples = ratios.shape[-1]
+    n = persistence_samples(params.t_d, dt)
+    # Running minimum over the next n samples with a traced n (a while loop), so a new
+    # T_d reuses the compiled function; windows that would run past the lap's end get 0.
+    lows = lax.fori_loop(1, n, lambda j, w: jnp.minimum(w, jnp.roll(ratios, -j, axis=-1)), ratios)
+    lows = jnp.where(jnp.arange(n_samples) <= n_samples - n, lows, 0.0)
+    joint = jnp.min(lows, axis=0)  # (..., T)
+    start = jnp.argmax(joint, axis=-1)
+    at = jnp.take_along_axis(lows, start[None, ..., None], axis=-1)[..., 0]  # (3, ...)
+    return {
+        "beta": at[0],
+        "r": at[1],
+        "rho": at[2],
+        "state": jnp.minimum(at[0], at[1]),
+        "joint": jnp.min(at, axis=0),
+        "start": start,
+    }
+
+
+def sustained_criterion(beta, r, rho_r, valid, params: DetectorParams, dt=0.05) -> dict:
+    """Threshold-normalised values over each lap's best sustained window.
+
+    The detector labels a lap drift when all three criteria hold at once for
+    ``n = persistence_samples(t_d, dt)`` consecutive valid samples. Equivalently, with
+    the per-sample joint margin ``m = min(|beta|/beta_th, |r|/r_th, rho_r/rho_th)``
+    (0 on padding), when some window of ``n`` samples has ``min(m) >= 1``. This returns,
+    for the window that maximises ``min(m)``, the minimum over that window of each ratio;
+    so ``joint >= 1`` exactly when ``detect_lap`` says ``is_drift_lap`` (tested), and a
+    point ``(state, rho)`` lies in the quadrant ``>= 1`` exactly for drift laps.
+
+    Args:
+        beta, r, rho_r: trajectories, rad, rad/s, -, shape (..., T).
+        valid: bool, shape (..., T); False marks padding.
+        params: thresholds with scalar leaves (traced: new values do not recompile).
+        dt: control sample period, s.
+
+    Returns:
+        dict of float arrays of shape (...,):
+        ``beta``, ``r``, ``rho``: the window minimum of ``|beta|/beta_th``, ``|r|/r_th``,
+        ``rho_r/rho_th`` (``inf`` where a threshold is 0);
+        ``state``: ``min(beta, r)``, the sideslip and yaw-rate criteria together;
+        ``joint``: ``min(beta, r, rho)``, >= 1 iff the lap is a drift lap;
+        ``start``: int, index of the window's first sample.
+        A lap with fewer than ``n`` valid samples has every ratio 0.
+    """
+    return _sustained_core(beta, r, rho_r, valid, params, _as_float(dt))
