@@ -71,7 +71,7 @@ def _fig7(spec, view):
                          ax=axes[0, 1], events=view.final_event.reshape(-1),
                          values=mu, value_label=r"$\mu$ (-)", t_d=view.nominal["t_d"],
                          joint=crit["joint"],
-                         title=r"(b) final lap: joint drift criterion over $T_{\rm d}$")  # fmt: skip
+                         title=r"(b) final lap: joint criterion over $T_{\rm d}$")  # fmt: skip
     plot_time_and_speed(mu, view.final_time, view.final_vmax, ax=axes[0, 2],
                           title="(c) final recoverable lap")  # fmt: skip
     fig.suptitle(title(spec, view, "Friction sweep"), fontsize=10)

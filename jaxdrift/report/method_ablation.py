@@ -100,7 +100,7 @@ def _fig8(spec, view, track, fixed):
     plot_criterion_plane(crit["state"], crit["rho"], labels, ax=axes[0, 1],
                          events=view.final_event.reshape(-1), t_d=view.nominal["t_d"],
                          joint=crit["joint"],
-                         title=r"(b) final lap: joint drift criterion over $T_{\rm d}$")  # fmt: skip
+                         title=r"(b) final lap: joint criterion over $T_{\rm d}$")  # fmt: skip
     plot_event_raster(view.events[:, lap_sel], view.laps[lap_sel], labels, ax=axes[1, 0],
                         ylabel="method", title="(c) lap outcomes")  # fmt: skip
     paths, plabels = [], []
