@@ -123,6 +123,11 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
     ds = run_to_dataset(run, vp, cp, track, method=method, model=model,
                         model_friction=model_friction)  # fmt: skip
     ds.attrs["wall_time_s"] = wall
+    if not interrupted:  # the gap to the minimum-time lap (jaxdrift.bound.gap), cached
+        from jaxdrift.bound import gap
+
+        stage("minimum-time bound of this plant (cached after the first solve)")
+        ds = gap.attach_run(ds, track, vp, cp)
     laps_done = int(ds["laps_done"])
     table = text = ""
     if laps_done or not interrupted:

@@ -1,8 +1,14 @@
 """Shared test set-up: float64 with strict promotion, and compiled functions shared
 across tests so each is traced once per session."""
 
+import os
+
 import jax
 import pytest
+
+# Minimum-time bounds (IPOPT, seconds per distinct vehicle) are off for the suite's studies and
+# runs, subprocesses included; tests/test_gap.py turns them on where it checks them.
+os.environ.setdefault("JAXDRIFT_BOUND", "off")
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")

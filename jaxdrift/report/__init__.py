@@ -24,6 +24,8 @@ from jaxdrift.report import (
     envelope_grid,
     friction_patch,
     friction_sweep,
+    learning_rate,
+    long_run,
     method_ablation,
     mismatch,
     mu_grid,
@@ -31,6 +33,7 @@ from jaxdrift.report import (
     speed_equation,
     sweep,
 )
+from jaxdrift.report.common import write_summary
 from jaxdrift.report.main_case import write_run_report
 
 __all__ = ["KINDS", "write_report", "write_run_report"]
@@ -48,7 +51,13 @@ KINDS = {
     "envelope_grid": envelope_grid.write,
     "drivetrain": drivetrain.write,
     "speed_equation": speed_equation.write,
+    "long_run": long_run.write,
+    "learning_rate": learning_rate.write,
 }
+
+# Kinds whose tables are about something other than each instance's outcome: they also get
+# the per-instance summary (lap time, bound, gap, first drift lap) as summary.md/.csv.
+OWN_TABLES_ONLY = ("detector_sensitivity", "reachability")
 
 
 def write_report(spec, ds) -> list[Path]:
@@ -62,4 +71,7 @@ def write_report(spec, ds) -> list[Path]:
     """
     if spec.kind not in KINDS:
         raise ValueError(f"unknown study kind {spec.kind!r}; allowed: {', '.join(KINDS)}")
-    return KINDS[spec.kind](spec, ds, Path(spec.output))
+    paths = KINDS[spec.kind](spec, ds, Path(spec.output))
+    if spec.kind in OWN_TABLES_ONLY:
+        paths += write_summary(spec, ds, Path(spec.output))
+    return paths

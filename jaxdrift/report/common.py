@@ -10,7 +10,15 @@ import numpy as np
 
 from jaxdrift.analysis.study_view import swept_dims
 from jaxdrift.plotting.style import close
-from jaxdrift.report.tables import fmt_value, safe
+from jaxdrift.report.tables import (
+    DEFINITIONS,
+    SUMMARY_COLS,
+    Table,
+    dim_cols,
+    fmt_value,
+    safe,
+    summary_rows,
+)
 from jaxdrift.sim.detector import persistence_samples
 from jaxdrift.sweep import store
 
@@ -88,3 +96,20 @@ def save_fig(fig, stem) -> list[Path]:
 
 def dim_label(d) -> str:
     return DIM_LABEL.get(d, d)
+
+
+def write_summary(spec, ds, out: Path, stem: str = "summary") -> list[Path]:
+    """The per-instance summary (first drift lap, final lap time, bound and gap, ...) of
+    every split of ``ds``: what kinds whose own tables are about something else (detector
+    thresholds, reachability) write beside them."""
+    from jaxdrift.analysis.study_view import StudyView
+
+    dims = swept_dims(ds, spec.sweep)
+    paths = []
+    for suffix, sub in split(spec, ds, dims[0] if dims else None):
+        view = StudyView(sub, spec)
+        fixed = fixed_values(sub, view.dims)
+        table = Table("Summary", header(spec, view, fixed), dim_cols(view) + SUMMARY_COLS,
+                      summary_rows(view), [DEFINITIONS])  # fmt: skip
+        paths += table.write(out / f"{stem}{suffix}")
+    return paths

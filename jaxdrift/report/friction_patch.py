@@ -46,6 +46,7 @@ def write(spec, ds, out: Path) -> list[Path]:
             n = int(sus.sum())
             rows.append({"case": trk.name, "map": describe_friction(trk).split(": ", 1)[1],
                          "model": mode or "-", "time": float(m["final_time"][idx]),
+                         "t_bound": float(m["t_bound"][idx]), "ratio": float(m["ratio"][idx]),
                          "first": int(m["first"][idx]) if m["first"][idx] > 0 else None,
                          "rejected": int(m["rejected"][idx]), "n_drift": n,
                          "inside": (float((sus & inside).sum()) / n) if n else None,
@@ -73,7 +74,8 @@ def write(spec, ds, out: Path) -> list[Path]:
     fig.suptitle(title(spec, view, what), fontsize=10)
     paths = save_fig(fig, out / "fig_friction_patch")
     cols = [("case", "case", ""), ("map", "friction map", ""), ("model", "model friction", ""),
-            ("time", "last-lap time (s)", ".2f"), ("first", "first drift lap", "d"),
+            ("time", "last-lap time (s)", ".2f"), ("t_bound", "bound (s)", ".2f"),
+            ("ratio", "time / bound", ".2f"), ("first", "first drift lap", "d"),
             ("rejected", "rejected laps", "d"), ("n_drift", "sustained-drift samples", "d"),
             ("inside", "share inside a patch", ".2f"),
             ("failure", "stopped early", "")]  # fmt: skip

@@ -13,9 +13,10 @@ from jaxdrift.analysis.study_view import StudyView, swept_dims
 from jaxdrift.plotting.heatmaps import plot_first_drift_map, plot_value_map
 from jaxdrift.plotting.style import MAP, figure
 from jaxdrift.report.common import dim_label, header, save_fig, title
-from jaxdrift.report.tables import Table, fmt_value, safe
+from jaxdrift.report.tables import Table, fmt_value, instance_bounds, safe
 
-CELL_COLS = [("final_time", "last-lap time (s)", ".2f"), ("first", "first drift lap", "d"),
+CELL_COLS = [("final_time", "last-lap time (s)", ".2f"), ("t_bound", "bound (s)", ".2f"),
+             ("ratio", "time / bound", ".2f"), ("first", "first drift lap", "d"),
              ("accepted", "laps accepted", "d"), ("rejected", "laps rejected", "d"),
              ("why", "rejected for", ""), ("fallback", "fallback steps", "d"),
              ("qp_fail", "QP failures", "d"), ("margin", "min track margin (m)", ".3f"),
@@ -40,8 +41,11 @@ def cell_metrics(view: StudyView) -> dict:
     failure = (ds["failure_reason"].values.astype(str) if "failure_reason" in ds
                else np.full(view.shape, ""))  # fmt: skip
     valid = ds["valid"].values
+    bound = instance_bounds(view)
     return {
         "final_time": last,
+        "t_bound": bound,
+        "ratio": last / bound,
         "first": view.first,
         "accepted": view.accepted.sum(axis=-1),
         "rejected": rejected.sum(axis=-1),

@@ -28,10 +28,12 @@ def write(spec, ds, out: Path) -> list[Path]:
             f = int(m["first"][i, j])
             rows.append({"mu": fmt_value(mu), "eq": "exact" if exact else "paper (v_dot = a_x)",
                          "time": float(m["final_time"][i, j]), "first": f if f > 0 else None,
+                         "t_bound": float(m["t_bound"][i, j]), "ratio": float(m["ratio"][i, j]),
                          "beta": float(m["beta"][i, j]), "rho": float(m["rho"][i, j]),
                          "rejected": int(m["rejected"][i, j]),
                          "failure": str(m["failure"][i, j])})  # fmt: skip
     cols = [("mu", "mu", ""), ("eq", "speed equation", ""), ("time", "last-lap time (s)", ".2f"),
+            ("t_bound", "bound (s)", ".2f"), ("ratio", "time / bound", ".2f"),
             ("first", "first drift lap", "d"), ("beta", "max |beta| (deg)", ".1f"),
             ("rho", "max rho_r", ".3f"), ("rejected", "rejected laps", "d"),
             ("failure", "stopped early", "")]  # fmt: skip

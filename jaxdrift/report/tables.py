@@ -14,13 +14,16 @@ import numpy as np
 from jaxdrift.sweep import store
 
 SUMMARY_COLS = [("first", "first drift lap", "d"), ("final", "final recoverable lap", "d"),
-                ("time", "lap time (s)", ".2f"), ("beta", "max |beta| (deg)", ".2f"),
+                ("time", "lap time (s)", ".2f"), ("t_bound", "bound (s)", ".2f"),
+                ("ratio", "time / bound", ".2f"), ("beta", "max |beta| (deg)", ".2f"),
                 ("rho", "max rho_r", ".3f"), ("vmax", "peak speed (m/s)", ".3f"),
                 ("n_drift", "drift laps", "d"), ("n_rejected", "rejected laps", "d"),
                 ("state", "final state", "")]  # fmt: skip
 DEFINITIONS = ("Final values are those of the final recoverable (last accepted) lap; the final "
                "state is that of the last lap driven (Limit grip: max |beta| >= beta_th "
-               "without sustained joint criterion).")  # fmt: skip
+               "without sustained joint criterion). The bound is the minimum-time lap of the "
+               "same plant on the same track (`jaxdrift bound`); '-' where it was not "
+               "computed.")  # fmt: skip
 # Table headings of the drift thresholds (keys of jaxdrift.analysis.relabel.THRESHOLDS).
 THRESH_LABEL = {"beta_th_deg": "beta_th (deg)", "r_th": "r_th (rad/s)", "rho_th": "rho_th",
                 "t_d": "T_d (s)"}  # fmt: skip
@@ -95,12 +98,23 @@ def paren(text: str) -> str:
     return f" ({text})" if text else ""
 
 
+def instance_bounds(view) -> np.ndarray:
+    """Each instance's minimum-time lap (s) over the swept grid; NaN where not computed."""
+    if "lap_time_bound" not in view.ds:
+        return np.full(view.shape, np.nan)
+    ref = view.ds["lap_time"].isel(lap=0, drop=True)
+    return view.ds["lap_time_bound"].broadcast_like(ref).transpose(*view.dims).values
+
+
 def summary_rows(view) -> list[dict]:
     rows = []
+    bound = instance_bounds(view)
     for idx, vals in view.instances():
         row = {d: (str(v) if d == "method" else float(v)) for d, v in vals.items()}
         row.update(first=lap_or_none(view.first[idx]), final=lap_or_none(view.final_lap[idx]),
-                   time=float(view.final_time[idx]), beta=float(view.final_beta[idx]),
+                   time=float(view.final_time[idx]), t_bound=float(bound[idx]),
+                   ratio=float(view.final_time[idx]) / float(bound[idx]),
+                   beta=float(view.final_beta[idx]),
                    rho=float(view.final_rho[idx]), vmax=float(view.final_vmax[idx]),
                    state=str(view.final_state[idx]),
                    n_drift=int(np.sum(view.events[idx] == "D")),

@@ -20,12 +20,14 @@ relabelling grid), laps, backend and output folder::
     [controller]                     # fixed ControllerParams overrides
     [detector]                       # nominal thresholds
     [thresholds]                     # relabelling grid (lists or ranges)
+    bound = true                     # minimum-time lap per instance (jaxdrift.bound.gap)
 
 Execution keys (``scheduler``, ``workers``, ``retries``, and ``tls_ca_file``, ``tls_cert``,
 ``tls_key`` for a ``tls://`` scheduler) say where and how a study runs and are not part of
 its identity: a study started serial may be resumed on a Dask cluster. Report keys
-(``name``, ``kind``, ``[thresholds]``, ``[reachability]``, :data:`REPORT_KEYS`) are not part
-of what is computed either: changing them reuses the stored chunks and rewrites the report.
+(``name``, ``kind``, ``[thresholds]``, ``[reachability]``, ``bound``; :data:`REPORT_KEYS`)
+are not part of what is computed either: changing them reuses the stored chunks and
+rewrites the report.
 
 Unknown keys, wrong types and out-of-range values raise :class:`SpecError` naming the key.
 """
@@ -46,11 +48,11 @@ from jaxdrift.track import NAMED_TRACKS
 
 KINDS = ("friction_sweep", "method_ablation", "detector_sensitivity", "mu_grid", "reachability",
          "sweep", "mismatch", "friction_patch", "envelope_grid", "drivetrain",
-         "speed_equation")  # fmt: skip
+         "speed_equation", "long_run", "learning_rate")  # fmt: skip
 _TOP = {"name", "kind", "track", "laps", "backend", "output", "workers", "chunk_size",
         "scheduler", "retries", "tls_ca_file", "tls_cert", "tls_key",
         "sweep", "vehicle", "controller", "detector", "thresholds", "reachability", "model",
-        "model_friction"}  # fmt: skip
+        "model_friction", "bound"}  # fmt: skip
 _VEHICLE = tuple(f.name for f in fields(VehicleParams))
 _CONTROLLER = tuple(f.name for f in fields(ControllerParams) if not f.metadata.get("static"))
 _DETECTOR = ("beta_th_deg", "r_th", "rho_th", "t_d")
@@ -58,7 +60,7 @@ _DETECTOR = ("beta_th_deg", "r_th", "rho_th", "t_d")
 _REACH = {"v_att": ("one", "m/s"), "kappa_max": ("one", "1/m"), "mu": ("axis", ""),
           "kappa": ("axis", "1/m"), "v_range": ("axis", "m/s")}  # fmt: skip
 # Keys that only shape the report: changing them reuses every computed chunk.
-REPORT_KEYS = ("name", "kind", "thresholds", "reachability")
+REPORT_KEYS = ("name", "kind", "thresholds", "reachability", "bound")
 
 
 class SpecError(ValueError):
@@ -83,6 +85,7 @@ class StudySpec:
     detector: dict = field(default_factory=dict)
     thresholds: dict = field(default_factory=dict)
     reachability: dict = field(default_factory=dict)
+    bound: bool = True  # lap_time_bound and bound_ratio in results.nc (jaxdrift.bound.gap)
     chunk_size: int | None = None  # None: two chunks or more, <= 16 instances each
     # Where it runs (not part of what is computed, so not compared on resume):
     scheduler: str | None = None  # see jaxdrift.sweep.executors.parse_scheduler
@@ -101,7 +104,7 @@ class StudySpec:
         """What the study computes (the chunk layout included), not where it runs."""
         d = {k: getattr(self, k) for k in ("name", "kind", "track", "laps", "backend", "sweep",
                                              "vehicle", "controller", "detector", "thresholds",
-                                             "reachability", "chunk_size", "model",
+                                             "reachability", "chunk_size", "model", "bound",
                                              "model_friction")}  # fmt: skip
         d["output"] = str(self.output)
         return d
@@ -289,6 +292,9 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
             if any(not lo <= x <= hi for x in vals):
                 raise SpecError(f"{section}.{k}: values must lie in [{lo}, {hi}]")
     reach = _reachability(data.get("reachability", {}))
+    bound = data.get("bound", True)
+    if not isinstance(bound, bool):
+        raise SpecError(f"bound = {bound!r}; allowed: true, false")
     output = data.get("output", f"results/{name}")
     if not isinstance(output, str) or not output.strip():
         raise SpecError(f"output = {output!r}; expected a folder path (a non-empty string)")
@@ -299,7 +305,7 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         model=sections["model"], model_friction=model_friction,
         detector={k: _numbers(k, _values(k, v))[0] for k, v in detector.items()},
         thresholds={k: _numbers(k, _values(k, v)) for k, v in thresholds.items()},
-        reachability=reach, workers=workers, chunk_size=chunk, scheduler=scheduler,
+        reachability=reach, bound=bound, workers=workers, chunk_size=chunk, scheduler=scheduler,
         retries=retries, **tls,
     )  # fmt: skip
 

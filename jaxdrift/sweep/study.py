@@ -276,7 +276,9 @@ def _run(spec, out, ident, executor, progress, log):
             "command again"
         )
     previous = _previous(out, ident["digest"])
-    ds, runs = _combine(out, tasks, names, instances, failed)
+    ds, runs = _combine(out, tasks, names, instances, failed,
+                        bounds=(lambda: _bounds(spec, names, instances, log)) if spec.bound
+                        else None)  # fmt: skip
     if not pending and previous:  # nothing ran: what ran before still describes the results
         wall, executor_name = float(previous.get("wall_time_s", 0.0)), previous.get("executor")
     else:
@@ -294,9 +296,38 @@ def _run(spec, out, ident, executor, progress, log):
     return ds
 
 
-def _combine(out: Path, tasks, names, instances, failed):
+def _bounds(spec, names, instances, log):
+    """The minimum-time lap of each instance's plant on its track (see
+    :mod:`jaxdrift.bound.gap`; solved once per distinct case, cached on disk)."""
+    from jaxdrift.bound import gap
+    from jaxdrift.sweep import axes
+
+    tracks: dict = {}
+
+    def track_of(row):
+        name = row[names.index("track")] if "track" in names else spec.track
+        if name not in tracks:
+            tracks[name] = _load_track(spec) if name == spec.track else _named_track(name)
+        return tracks[name]
+
+    cases = []
+    for row in instances:
+        plant, _, cp, _ = axes.batch_params(names, [row], spec.vehicle, spec.controller,
+                                            spec.model)  # fmt: skip
+        cases.append((track_of(row), plant, cp))
+    return gap.lap_time_bounds(cases, log=log)
+
+
+def _named_track(name):
+    from jaxdrift.track import load_track
+
+    return load_track(name)
+
+
+def _combine(out: Path, tasks, names, instances, failed, bounds=None):
     """Stored chunks -> one Dataset over the swept dims (failed instances missing, every
-    variable padded by the schema: NaN, False, -1, ''), and where each chunk ran."""
+    variable padded by the schema: NaN, False, -1, ''), and where each chunk ran.
+    ``bounds()``, if given, returns ``(lap time bound, note)`` per instance."""
     parts = [store.load_dataset(t.path) for t in tasks if t.index not in failed]
     if not parts:
         raise StudyError(f"every chunk of the study failed; see {out / 'failed.json'}")
@@ -313,4 +344,9 @@ def _combine(out: Path, tasks, names, instances, failed):
                            for j, n in enumerate(names)})  # fmt: skip
     ds["chunk_failed"] = ("instance", np.isin(ds.instance.values, lost))
     ds.attrs["failed_instances"] = json.dumps(lost)
+    if bounds is not None:
+        from jaxdrift.bound import gap
+
+        times, notes = bounds()
+        ds = gap.attach(ds, times, notes, dims=("instance",))
     return by_swept_dims(ds, names), runs

@@ -1,0 +1,132 @@
+"""The optimality gap: every learned lap against the minimum-time lap of the same plant.
+
+A study (or a run) gains ``lap_time_bound`` per instance (s) and ``bound_ratio`` per lap
+(lap time / bound). The bound is that of the *plant* (the world the car drives in), on the
+instance's track with its friction map, solved once per distinct (track, vehicle, limits)
+content and cached on disk (:mod:`jaxdrift.bound.cache`), so a threshold or model axis
+costs nothing. A completed lap faster than the bound is impossible for a correct engine and
+raises :class:`BoundViolation` rather than being written.
+
+Bounds are skipped, and stored as NaN with the reason in the variable's ``note`` attribute,
+when CasADi is not installed, when ``JAXDRIFT_BOUND=off`` or when a study sets
+``bound = false``; a failed IPOPT solve is NaN with its status in ``note`` as well.
+"""
+
+from __future__ import annotations
+
+import os
+
+import jax
+import numpy as np
+import xarray as xr
+
+from jaxdrift.params import ControllerParams, VehicleParams
+
+BOUND_ENV = "JAXDRIFT_BOUND"
+# The closed loop measures a lap at the control period (0.05 s) and the bound carries the
+# mesh's discretisation error (< 0.05 % between 400 and 800 intervals); a lap more than this
+# fraction below the bound cannot be explained by either.
+VIOLATION_TOL = 0.01
+# Limits the minimum-time problem reads from the controller when the envelope is off; the
+# envelope fields (beta_max, r_max) are left at their defaults so that an envelope axis does
+# not ask for identical solves.
+_LIMITS = ("delta_max", "ddelta_max", "a_d_max", "a_b_max", "v_max")
+
+
+class BoundViolation(AssertionError):
+    """A completed closed-loop lap faster than the minimum-time lap: a bug, never data."""
+
+
+def enabled() -> tuple[bool, str]:
+    """Whether bounds can be computed here, and why not."""
+    if os.environ.get(BOUND_ENV, "").lower() in ("off", "0", "false", "no"):
+        return False, f"not computed ({BOUND_ENV}=off)"
+    try:
+        import casadi  # noqa: F401
+    except ImportError:
+        from jaxdrift.bound.model import INSTALL_HINT
+
+        return False, f"not computed (needs CasADi: {INSTALL_HINT})"
+    return True, ""
+
+
+def _one(tree):
+    """The first instance of a batched parameter pytree, as plain floats."""
+    return jax.tree_util.tree_map(lambda a: float(np.asarray(a).reshape(-1)[0]), tree)
+
+
+def bound_limits(cp: ControllerParams) -> ControllerParams:
+    """The controller limits that enter the bound (see ``_LIMITS``), nothing else."""
+    cp = _one(cp)
+    return ControllerParams(**{k: getattr(cp, k) for k in _LIMITS})
+
+
+def lap_time_bounds(cases, log=None, n_mesh: int = 400) -> tuple[np.ndarray, list[str]]:
+    """Minimum lap times of ``cases``, a list of ``(track, VehicleParams, ControllerParams)``.
+
+    Equal cases are solved once (through the disk cache). Returns ``(times, notes)``: NaN
+    and a note for a case whose solve failed; all NaN with the reason when bounds are off.
+    """
+    from jaxdrift.bound import min_time_lap
+    from jaxdrift.bound.cache import case_key
+    from jaxdrift.bound.model import vehicle_constants
+
+    ok, why = enabled()
+    if not ok:
+        return np.full(len(cases), np.nan), [why] * len(cases)
+    keyed = []
+    for track, vp, cp in cases:
+        vp, lim = _one(vp), bound_limits(cp)
+        opts = {"n_mesh": n_mesh, "exact_kinematics": bool(vp.exact_kinematics)}
+        keyed.append((case_key(track, vehicle_constants(vp), lim, opts), track, vp, lim))
+    solved: dict[str, tuple[float, str]] = {}
+    distinct = list(dict.fromkeys(k for k, *_ in keyed))
+    for i, key in enumerate(distinct):
+        _, track, vp, lim = next(c for c in keyed if c[0] == key)
+        if log:
+            log(f"minimum-time bound {i + 1}/{len(distinct)} (mu = {vp.mu:g})")
+        ds = min_time_lap(track, vp, lim, n_mesh=n_mesh)
+        if int(ds.attrs.get("success", 0)):
+            solved[key] = (float(ds.attrs["lap_time_s"]), "")
+        else:
+            solved[key] = (np.nan, f"IPOPT did not converge ({ds.attrs.get('ipopt_status', '?')})")
+    times = np.array([solved[k][0] for k, *_ in keyed])
+    return times, [solved[k][1] for k, *_ in keyed]
+
+
+def attach(ds: xr.Dataset, bound, notes, dims=()) -> xr.Dataset:
+    """``ds`` with ``lap_time_bound`` (over ``dims``) and ``bound_ratio`` (lap time / bound).
+
+    Raises:
+      BoundViolation: a completed lap (finite ``lap_time``) below the bound by more than
+        :data:`VIOLATION_TOL`, naming the instance and lap.
+    """
+    bound = xr.DataArray(np.asarray(bound, np.float64), dims=tuple(dims),
+                         coords={d: ds[d] for d in dims})  # fmt: skip
+    note = "; ".join(sorted({n for n in np.ravel(np.asarray(notes, dtype=object)) if n}))
+    bound.attrs.update(units="s", long_name="minimum-time lap of the plant (jaxdrift bound)",
+                       note=note or "IPOPT solution, 400 mesh intervals")  # fmt: skip
+    ratio = ds["lap_time"] / bound
+    ratio.attrs.update(units="1", long_name="lap time / minimum-time lap")
+    low = (ratio < 1.0 - VIOLATION_TOL).values
+    if np.any(low):
+        at = np.argwhere(low)[0]
+        where = {d: ratio[d].values[i].item() for d, i in zip(ratio.dims, at, strict=True)
+                 if d in ratio.coords}  # fmt: skip
+        raise BoundViolation(
+            f"a lap faster than the minimum-time bound at {where}: "
+            f"{float(ds['lap_time'].values[tuple(at)]):.3f} s < "
+            f"{float(bound.broadcast_like(ratio).values[tuple(at)]):.3f} s; the engine or the "
+            "bound is wrong"
+        )
+    return ds.assign(lap_time_bound=bound, bound_ratio=ratio)
+
+
+def attach_run(ds: xr.Dataset, track, vp: VehicleParams, cp: ControllerParams,
+               log=None) -> xr.Dataset:  # fmt: skip
+    """A single run's Dataset with its bound (a scalar) and ratio per lap."""
+    times, notes = lap_time_bounds([(track, vp, cp)], log=log)
+    return attach(ds, times[0], notes)
+
+
+__all__ = ["BOUND_ENV", "BoundViolation", "attach", "attach_run", "enabled", "lap_time_bounds"]
