@@ -79,8 +79,14 @@ angle_deg = 180.0
 """
 
 
+@pytest.fixture(scope="module")
+def bound_cache(tmp_path_factory):
+    """One bound cache for this module: each stadium case is solved once."""
+    return tmp_path_factory.mktemp("bound_cache")
+
+
 def test_a_study_carries_the_bound_of_each_plant_and_its_tables_show_the_gap(
-    tmp_path, monkeypatch
+    tmp_path, monkeypatch, bound_cache
 ):
     """Real IPOPT bounds on a small track: lower friction is a slower bound, every driven
     lap is above it, and the summary table prints the ratio."""
@@ -90,7 +96,7 @@ def test_a_study_carries_the_bound_of_each_plant_and_its_tables_show_the_gap(
     from jaxdrift.sweep.study import run_study
 
     monkeypatch.setenv(gap.BOUND_ENV, "on")
-    monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", str(bound_cache))
     (tmp_path / "stadium.toml").write_text(STADIUM)
     (tmp_path / "tiny.toml").write_text(textwrap.dedent("""
         name = "tiny"
@@ -119,3 +125,56 @@ def test_a_study_carries_the_bound_of_each_plant_and_its_tables_show_the_gap(
     summary = next(p for p in written if p.name.startswith("summary") and p.suffix == ".md")
     text = summary.read_text()
     assert "time / bound" in text and f"{b[0]:.2f}" in text
+
+
+def test_long_run_and_learning_rate_reports_on_a_tiny_study(tmp_path, monkeypatch, bound_cache):
+    """Both kinds end to end (stadium, 3 laps, bounds on); the time-lost split adds up to the
+    lap time, and the learning-rate effects table has one row per factor level."""
+    pytest.importorskip("casadi")
+    from jaxdrift.report import write_report
+    from jaxdrift.report.long_run import time_by_kind
+    from jaxdrift.sweep.spec import parse_spec
+    from jaxdrift.sweep.study import run_study
+
+    monkeypatch.setenv(gap.BOUND_ENV, "on")
+    monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", str(bound_cache))
+    (tmp_path / "stadium.toml").write_text(STADIUM)
+    base = {"track": "stadium.toml", "laps": 3, "scheduler": "serial", "backend": "daqp"}
+    spec = parse_spec({**base, "name": "lr", "kind": "long_run", "output": str(tmp_path / "lr"),
+                       "sweep": {"mu": [0.6, 1.0]}}, base_dir=tmp_path)  # fmt: skip
+    ds = run_study(spec, log=lambda *a: None)
+    files = {p.name for p in write_report(spec, ds)}
+    assert {"long_run.md", "fig_long_run.png", "fig_long_run_profile.png",
+            "long_run_time_lost.md"} <= files  # fmt: skip
+    lost = (tmp_path / "lr" / "long_run_time_lost.csv").read_text().splitlines()
+    assert len(lost) == 3  # header + one row per mu
+    track = load_track(str(tmp_path / "stadium.toml"))
+    from jaxdrift.bound import min_time_lap
+
+    b = min_time_lap(track, VehicleParams(mu=0.6), gap.bound_limits(ControllerParams()))
+    split = time_by_kind(track, b["s"].values, b["t"].values)
+    assert split["straight"] > 0 and split["corner"] > 0
+    np.testing.assert_allclose(split["straight"] + split["corner"], b.attrs["lap_time_s"],
+                               rtol=1e-9)  # fmt: skip
+
+    spec = parse_spec({**base, "name": "rate", "kind": "learning_rate",
+                       "output": str(tmp_path / "rate"),
+                       "sweep": {"controller.q_N": [400.0, 800.0], "mu": [0.6, 1.0]}},
+                      base_dir=tmp_path)  # fmt: skip
+    ds = run_study(spec, log=lambda *a: None)
+    files = {p.name for p in write_report(spec, ds)}
+    assert {"learning_rate_cells.md", "learning_rate_effects.md", "fig_learning_rate.png"} <= files
+    effects = (tmp_path / "rate" / "learning_rate_effects.csv").read_text().splitlines()
+    assert len(effects) == 1 + 2 * 2  # per mu, per q_N value
+    assert "one compile" in (tmp_path / "rate" / "learning_rate_cells.md").read_text()
+
+
+def test_settled_lap_and_laps_to_target():
+    from jaxdrift.report.learning_rate import laps_to
+    from jaxdrift.report.long_run import settled_lap
+
+    laps = np.arange(1, 9)
+    t = np.array([60.0, 60.0, 40.0, 30.0, 25.0, 24.99, 24.985, 24.98])
+    assert settled_lap(t, laps) == 8  # 24.98 vs 25.0 three laps earlier: 0.08 %
+    assert settled_lap(t[:7], laps[:7]) is None
+    assert laps_to(t / 20.0, laps) == 4 and laps_to(t / 10.0, laps) is None  # 30 / 20 = 1.5
