@@ -316,7 +316,8 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
     from jaxdrift.sweep.spec import SpecError
     from jaxdrift.sweep.study import run_study
 
-    bar = tqdm(total=spec.n_instances, desc=spec.name, unit="instance")
+    # counted in instance-laps, inside the chunks in flight (jaxdrift.sweep.progress)
+    bar = tqdm(total=spec.n_instances * spec.laps, desc=spec.name, unit="lap")
     t0 = time.perf_counter()
     try:
         ds = run_study(spec, progress=lambda done, total: bar.update(done - bar.n),

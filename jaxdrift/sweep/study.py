@@ -41,6 +41,7 @@ import numpy as np
 from jaxdrift.sweep import lock, store
 from jaxdrift.sweep.executors import TLSFiles, make_executor
 from jaxdrift.sweep.identity import changes, study_identity
+from jaxdrift.sweep.progress import LapCounter
 from jaxdrift.sweep.run import by_swept_dims, chunk_layout, combine_chunks, expand_grid
 from jaxdrift.sweep.spec import REPORT_KEYS, SpecError, StudySpec
 from jaxdrift.sweep.worker import ChunkTask, default_cache_dir, error_text, run_chunk
@@ -207,6 +208,8 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None, recomput
     """Run (or resume) ``spec``; returns the combined Dataset (also saved as results.nc).
 
     Args:
+      progress: ``progress(done, total)`` in instance-laps, called as laps finish inside the
+        chunks in flight (:mod:`jaxdrift.sweep.progress`), not only as chunks complete.
       executor: an executor from :func:`~jaxdrift.sweep.executors.make_executor`; default
         from the spec's ``scheduler``, ``workers`` and ``retries``.
       recompute: compute every chunk afresh where the folder holds results of another
@@ -247,22 +250,22 @@ def _run(spec, out, ident, executor, progress, log):
     pending = _pending(tasks, log)
     if len(pending) < len(tasks):
         log(f"resuming: {len(tasks) - len(pending)} of {len(tasks)} chunks already stored")
-    done = [len(instances) - sum(len(t.instances) for t in pending)]
     failed: dict[int, dict] = {}
-    if progress:
-        progress(done[0], len(instances))
+    # Progress in instance-laps, from inside the chunks in flight (jaxdrift.sweep.progress).
+    stored_laps = (len(instances) - sum(len(t.instances) for t in pending)) * spec.laps
+    counter = LapCounter(pending, spec.laps, stored_laps, len(instances) * spec.laps,
+                         progress or (lambda done, total: None))  # fmt: skip
 
     def finished(task, summary):
-        done[0] += len(task.instances)
-        if progress:
-            progress(done[0], len(instances))
+        counter.chunk_done(task)
 
     def gave_up(task, error):
         failed[task.index] = {"instances": list(task.instances), "error": error}
         log(f"chunk {task.index} failed (instances {list(task.instances)}): {error}")
 
     t0 = time.perf_counter()
-    stopped = executor.map(run_chunk, pending, finished, gave_up, log=log) if pending else None
+    with counter:
+        stopped = executor.map(run_chunk, pending, finished, gave_up, log=log) if pending else None
     wall = time.perf_counter() - t0
     try:
         store.save_text(json.dumps(failed, indent=1, sort_keys=True), out / "failed.json")

@@ -202,9 +202,15 @@ def run_chunk(task: ChunkTask) -> dict:
         if track_digest(track) != task.track_digest:
             raise InputChanged(f"track {name!r} changed since the study started; "
                                "run the study again")  # fmt: skip
+    from jaxdrift.sweep import progress as lap_progress
+
+    def laps_done(done, total):  # read by the study's lap counter (jaxdrift.sweep.progress)
+        lap_progress.write(task.path, done / total if total else 1.0)
+
     ds, steps = simulate_chunk(task.names, task.values, task.instances, track, task.laps,
                                task.backend, task.vehicle, task.controller, task.model,
-                               task.detector, task.model_friction, task.max_lap_steps)  # fmt: skip
+                               task.detector, task.model_friction, task.max_lap_steps,
+                               progress=laps_done)  # fmt: skip
     run = {"host": socket.gethostname(), "pid": os.getpid(), "steps": steps,
            "seconds": time.perf_counter() - t0}  # fmt: skip
     # Kept in the chunk, so a study's record of where its chunks ran survives a resume.
