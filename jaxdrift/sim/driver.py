@@ -23,7 +23,7 @@ import numpy as np
 
 from jaxdrift.params import ControllerParams, VehicleParams, batch_size, broadcast
 from jaxdrift.qp import QPData, get_backend
-from jaxdrift.qp.backends.registry import declared
+from jaxdrift.qp.backends.registry import declaration
 from jaxdrift.qp.layout import layout
 from jaxdrift.sim import loop
 from jaxdrift.sim.rules import method_code
@@ -111,11 +111,16 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     if model_friction not in MODEL_FRICTION:
         raise ValueError(f"model_friction = {model_friction!r}; allowed: {MODEL_FRICTION}")
     solver = get_backend(backend) if isinstance(backend, str) else backend
-    form, runs_on = declared(solver)
+    form, runs_on, solves = declaration(solver)
     if runs_on != "host":
         raise NotImplementedError(f"backend {solver.name!r} runs on {runs_on!r}; the driver "
                                   "has only the host loop so far")  # fmt: skip
     condensed = form == "condensed"
+    # A batch-solving backend keeps each instance's last working set in `warm` (held here,
+    # one slot per instance); an instance starts afresh when it was not solved at the
+    # previous step (first MPC step, fallback, failure) or its plan or lap changed.
+    warm = solver.warm_starts(B) if solves == "batch" else None
+    solved_before, lap_before = np.zeros(B, bool), np.zeros(B, np.int64)
     K = loop.record_length(cp, n_laps, max_lap_steps)
     state = jax.vmap(lambda _: loop.init_state(track, cp, n_laps, K))(jnp.arange(B))
     n_z = layout(cp).n
@@ -166,7 +171,13 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
             status = np.full(B, -1, np.int32)
             t1 = time.perf_counter()
             timings["prepare"] += t1 - t0
-            if idx.size:
+            if idx.size and warm is not None:
+                fresh = ~solved_before[idx] | need[idx] | (laps[idx] != lap_before[idx])
+                sol = solver.solve_condensed_batch(type(qp)(*arrays), idx, warm, fresh)
+                status[idx], z[idx] = sol.status, sol.z
+                timings["solve"] += time.perf_counter() - t1
+                timings["steps"] += idx.size
+            elif idx.size:
                 kind = type(qp)
                 for j, i in enumerate(idx):
                     one = kind(*(a[j] for a in arrays))
@@ -175,6 +186,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                     z[i] = np.where(np.isfinite(sol.x), sol.x, 0.0)
                 timings["solve"] += time.perf_counter() - t1
                 timings["steps"] += idx.size
+            solved_before, lap_before = status == 0, laps
             t2 = time.perf_counter()
             state = advance(state, jnp.asarray(z), jnp.asarray(status), Xw, Uw, codes, plant_b,
                             model_b, cp_b, track)  # fmt: skip

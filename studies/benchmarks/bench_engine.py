@@ -57,14 +57,19 @@ from dataclasses import fields
 import jax
 import jax.numpy as jnp
 import numpy as np
-import osqp
 import scipy.sparse as sp
+
+try:  # only the baseline row needs it: pip install jaxdrift[bench]
+    import osqp
+except ImportError:
+    osqp = None
 from scipy.linalg import expm
 
 import jaxdrift
 from jaxdrift.control.lmpc import layout
 from jaxdrift.params import batch_size, in_axes_of
 from jaxdrift.qp import get_backend
+from jaxdrift.qp.condense import dynamics_from_qp
 from jaxdrift.sim import loop
 from jaxdrift.sim.driver import run_batch
 from jaxdrift.track import track_from_segments
@@ -92,45 +97,70 @@ def time_linearise(vp, cp, Xw, Uw):
     return statistics.median(ts[1:])
 
 
+# The DAQP variants of the rows: (label, backend name, options)
+DAQP_COLD = ("daqp cold", "daqp", {"warm_start": False})
+DAQP_WARM = ("daqp warm", "daqp", {"warm_start": True})
+DAQP_WARM_THREADS = ("daqp warm, 2 threads", "daqp", {"warm_start": True, "threads": 2})
+CLARABEL = ("clarabel", "clarabel", {})
+
+
 class Marked:
-    """Backend wrapper: (wall, CPU, copy of ``timings``) at each step's first solve."""
+    """Backend wrapper: (wall, CPU, copy of ``timings``) at each step's first solve, and the
+    per-instance results of a batch-solving backend (iterations, tries, times)."""
 
     def __init__(self, inner, timings):
         self.inner, self.timings, self.marks, self._last = inner, timings, [], None
+        self.batches = []
         # the driver dispatches on the declaration: pass the inner backend's through
         self.name = getattr(inner, "name", "marked")
         self.form = getattr(inner, "form", "full")
         self.runs_on = getattr(inner, "runs_on", "host")
-        if hasattr(inner, "solve_condensed"):
+        self.solves = getattr(inner, "solves", "each")
+        if self.form == "condensed":
             self.solve_condensed = lambda cqp: self._mark(inner.solve_condensed, cqp)
+        if self.solves == "batch":
+            self.warm_starts = inner.warm_starts
 
-    def _mark(self, fn, arg):
+    def _mark(self, fn, *args):
         if self.timings["loop_steps"] != self._last:
             self._last = self.timings["loop_steps"]
             self.marks.append((time.perf_counter(), time.process_time(), dict(self.timings)))
-        return fn(arg)
+        return fn(*args)
 
     def solve(self, d):
         return self._mark(self.inner.solve, d)
 
+    def solve_condensed_batch(self, *args):
+        sol = self._mark(self.inner.solve_condensed_batch, *args)
+        self.batches.append(sol)
+        return sol
 
-def measure_batch(B, backend, n_steps, Xw, Uw, barrier=None, mu=None):
-    """Window stats of one ``run_batch`` (in this process or in a worker)."""
+
+def measure_batch(B, spec, n_steps, Xw, Uw, barrier=None, mu=None):
+    """Window stats of one ``run_batch`` (in this process or in a worker); ``spec`` is
+    ``(label, backend name, options)``."""
+    _, name, options = spec
     vp = jaxdrift.VehicleParams(mu=jnp.linspace(*MU, B) if mu is None else jnp.asarray(mu))
     cp, track = jaxdrift.ControllerParams(), stadium()
     lin_s = time_linearise(vp, cp, Xw, Uw)
-    run_batch(vp, cp, track, n_laps=6, backend=backend, max_steps=5)
+    run_batch(vp, cp, track, n_laps=6, backend=get_backend(name, **options), max_steps=5)
     if barrier is not None:
         barrier.wait()
     timings: dict = {}
-    solver = Marked(get_backend(backend), timings)
+    solver = Marked(get_backend(name, **options), timings)
     t0 = time.perf_counter()
     run_batch(vp, cp, track, n_laps=6, backend=solver, max_steps=n_steps, timings=timings)
     (w0, c0, a), (w1, c1, b) = solver.marks[SKIP], solver.marks[-1]
     d = {k: b[k] - a[k] for k in ("prepare", "solve", "steps", "loop_steps")}
-    return dict(wall=w1 - w0, cpu=c1 - c0, qps=d["steps"], lin=lin_s * d["loop_steps"],
-                prep=d["prepare"], solve=d["solve"], total=time.perf_counter() - t0,
-                loop_steps=timings["loop_steps"])  # fmt: skip
+    out = dict(wall=w1 - w0, cpu=c1 - c0, qps=d["steps"], lin=lin_s * d["loop_steps"],
+               prep=d["prepare"], solve=d["solve"], total=time.perf_counter() - t0,
+               loop_steps=timings["loop_steps"])  # fmt: skip
+    # the window's solves: from the SKIP-th step with a QP to the one before the last mark
+    window = solver.batches[SKIP : len(solver.marks) - 1]
+    if window:
+        keys = ("iterations", "tries", "solve_time_s", "warm", "status")
+        out["dist"] = {k: np.concatenate([getattr(s, k) for s in window]) for k in keys}
+    return out
 
 
 def qp_pieces(d, cp, w):
@@ -167,8 +197,11 @@ def measure_single(vp, cp, track):
     stats = dict(wall=w1 - w0, cpu=c1 - c0, qps=d["steps"], prep=d["prepare"], solve=d["solve"],
                  total=time.perf_counter() - t0, loop_steps=int(run.n_samples[0]) - 1)  # fmt: skip
     X, U, mode = run.rec.X[0], run.rec.U[0], run.rec.mode[0]
-    mpc = np.flatnonzero(mode == 1)[: len(recs)]
     N = cp.N
+    # the record ends with the run: the last N MPC steps have no full trajectory after them
+    mpc = np.flatnonzero(mode == 1)[: len(recs)]
+    mpc = mpc[mpc + N + 1 <= len(X)]
+    recs = recs[: len(mpc)]
     Xw = np.array([X[k : k + N + 1] for k in mpc])
     Uw = np.array([U[k : k + N] for k in mpc])
     return stats, Xw, Uw, recs, ref[0], int(mpc[0])
@@ -302,10 +335,19 @@ def measure_baseline(vp, cp, track, Xw, Uw, recs, qp_ref):
         u = rng.uniform([-5, -0.4], [4, 0.4])
         ref = np.asarray(jaxdrift.dynamics(jnp.asarray(x), jnp.asarray(u), vp))
         assert np.allclose(np_dynamics(x, u, p), ref, rtol=1e-10, atol=1e-10), (x, u)
+    # The recorded trajectory is where the plant went, not the warm start the recorded QP
+    # was linearised about, so the two halves are checked apart: the linearisation against
+    # jaxdrift.linearize at the same points, the assembly against build_qp's QP from that
+    # QP's own dynamics.
     r = recs[SKIP]
-    ours = np_assemble(*r[:2], *np_linearise(Xw[SKIP, :-1], Uw[SKIP], p, Ts), *r[2:], c, w, lay)
+    ours_lin = np_linearise(Xw[SKIP, :-1], Uw[SKIP], p, Ts)
+    ref_lin = jaxdrift.linearize(jnp.asarray(Xw[SKIP, :-1]), jnp.asarray(Uw[SKIP]), vp, Ts)
+    err_lin = max(float(np.max(np.abs(a - np.asarray(b)))) for a, b in zip(ours_lin, ref_lin))  # noqa: B905
+    A_k, B_k, c_k, _ = dynamics_from_qp(qp_ref.A, qp_ref.b, N)
+    ours = np_assemble(*r[:2], A_k, B_k, c_k, *r[2:], c, w, lay)
     with np.errstate(invalid="ignore"):  # inf - inf where both bounds are infinite
         err = max(np.max(np.abs(np.nan_to_num(a - b))) for a, b in zip(ours, qp_ref))  # noqa: B905
+    err = max(err, err_lin)
     assert err < 1e-4, f"baseline QP differs from build_qp by {err:g}"
     ph, n_ok, log = np.zeros(5), 0, []
     t_start, c_start = time.perf_counter(), time.process_time()
@@ -356,58 +398,144 @@ def row(name, s, base_ms):
     ms, wall = 1e3 * s["wall"] / s["qps"], s["wall"]
     parts = [s["lin"], s["prep"] - s["lin"], s["solve"], wall - s["prep"] - s["solve"]]
     pct = " | ".join(f"{100 * v / wall:.0f}" for v in parts)
-    return (f"| {name} | {1e3 / ms:,.0f} | {ms:.3f} | {base_ms / ms:.1f}x | {pct} | "
+    vs = f"{base_ms / ms:.1f}x" if base_ms else "-"
+    return (f"| {name} | {1e3 / ms:,.0f} | {ms:.3f} | {vs} | {pct} | "
             f"{100 * s['cpu'] / wall:.0f} |")  # fmt: skip
+
+
+def two_processes(B, spec, n_steps, Xw, Uw):
+    """Two spawned workers with B/2 instances each, released together by a barrier."""
+    ctx, mus = mp.get_context("spawn"), np.array_split(np.linspace(*MU, B), 2)
+    with ctx.Manager() as man, ProcessPoolExecutor(2, mp_context=ctx) as pool:
+        bar = man.Barrier(2)
+        ws = [f.result() for f in [pool.submit(measure_batch, len(m), spec, n_steps, Xw, Uw,
+                                               bar, m) for m in mus]]  # fmt: skip
+    # the workers run side by side: rates and CPU shares add, phase shares are averaged
+    s2 = {k: statistics.mean(w[k] / w["wall"] for w in ws) for k in ("lin", "prep", "solve")}
+    s2.update(wall=1.0, qps=sum(w["qps"] / w["wall"] for w in ws),
+              cpu=sum(w["cpu"] / w["wall"] for w in ws), total=max(w["total"] for w in ws),
+              loop_steps=ws[0]["loop_steps"])  # fmt: skip
+    if all("dist" in w for w in ws):
+        s2["dist"] = {k: np.concatenate([w["dist"][k] for w in ws]) for k in ws[0]["dist"]}
+    return s2
+
+
+def distribution_rows(rows):
+    """Iterations and solve times per QP on the closed loop (the window's solves)."""
+    print("\nper QP on the closed loop (the window's solves; a retry's iterations and time "
+          "are added to its QP):\n")  # fmt: skip
+    print("| run | QPs | iterations p50 / p90 / p99 / max (mean) | tries 1 / 2 / 3 % | "
+          "warm-started % | solve ms p50 / p90 / p99 (mean) | not solved |")  # fmt: skip
+    print("|---|---:|---|---|---:|---|---:|")
+    for name, s in rows:
+        d = s.get("dist")
+        if d is None or not len(d["iterations"]):
+            continue
+        it, ms = d["iterations"], 1e3 * d["solve_time_s"]
+        q_it = " / ".join(f"{v:.0f}" for v in np.percentile(it, [50, 90, 99, 100]))
+        q_ms = " / ".join(f"{v:.3f}" for v in np.percentile(ms, [50, 90, 99]))
+        tries = np.bincount(d["tries"], minlength=4)[1:4] / len(it) * 100
+        print(f"| {name} | {len(it)} | {q_it} ({it.mean():.1f}) | "
+              f"{' / '.join(f'{v:.1f}' for v in tries)} | {100 * d['warm'].mean():.0f} | "
+              f"{q_ms} ({ms.mean():.3f}) | {int(np.sum(d['status'] != 0))} |")  # fmt: skip
+
+
+def sweep_rows(out_root):
+    """Wall time of ``jaxdrift sweep --mu 0.4:1.2:64 --yes`` (12 laps, paper80), cold and
+    warm DAQP, compiles included (no XLA cache), and how far their lap times differ."""
+    import subprocess
+    import sys
+
+    import xarray as xr
+
+    times, laps = {}, {}
+    for label, warm in (("cold", "0"), ("warm", "1")):
+        out = os.path.join(out_root, f"sweep_{label}")
+        env = dict(os.environ, JAXDRIFT_XLA_CACHE="off", JAXDRIFT_DAQP_WARM_START=warm)
+        cmd = [sys.executable, "-m", "jaxdrift", "sweep", "--mu", "0.4:1.2:64", "--yes",
+               "--recompute", "--out", out]  # fmt: skip
+        load0, t0 = os.getloadavg()[0], time.perf_counter()
+        done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+        times[label] = (time.perf_counter() - t0, load0, os.getloadavg()[0])
+        if done.returncode != 0:
+            print(f"sweep ({label}) failed ({done.returncode}):\n{done.stderr[-2000:]}")
+            return
+        with xr.open_dataset(os.path.join(out, "results.nc")) as ds:
+            laps[label] = np.asarray(ds["lap_time"].values, dtype=float)
+    print("\n`jaxdrift sweep --mu 0.4:1.2:64 --yes` (12 laps, paper80, 2 workers, compiles "
+          "included, JAXDRIFT_XLA_CACHE=off):\n")  # fmt: skip
+    for label, (wall, l0, l1) in times.items():
+        print(
+            f"- DAQP {label}: {wall:.0f} s wall (load {l0:.2f} at the start, {l1:.2f} at the end)"
+        )
+    a, b = laps["cold"], laps["warm"]
+    both = np.isfinite(a) & np.isfinite(b)
+    rel = np.abs(a[both] - b[both]) / np.abs(a[both])
+    print(
+        f"- lap times warm vs cold: max relative difference {rel.max():.1e} over {both.sum()} "
+        f"laps; laps finished in one run only: {int(np.sum(np.isfinite(a) != np.isfinite(b)))}"
+    )
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="B = 1 8, a third of the steps")
-    ap.add_argument("--batches", type=int, nargs="+", help="batch sizes (default 1 8 64)")
+    ap.add_argument("--batches", type=int, nargs="+", help="batch sizes (default 1 8 64 256)")
+    ap.add_argument(
+        "--sweep",
+        action="store_true",
+        help="also time the 64-point 12-lap sweep, cold and warm (~10 min)",
+    )
+    ap.add_argument("--sweep-only", action="store_true", help="only the sweep rows")
+    ap.add_argument("--out", default="/tmp/jaxdrift_bench", help="sweep output folders")
     args = ap.parse_args()
-    batches = args.batches or ([1, 8] if args.quick else [1, 8, 64])
+    batches = args.batches or ([1, 8] if args.quick else [1, 8, 64, 256])
     n_mpc, t_run, cpu0 = (100 if args.quick else 300), time.perf_counter(), cpu_seconds()
     with open("/proc/cpuinfo") as f:
         cpu = next((ln.split(":")[1].strip() for ln in f if "model name" in ln), "?")
     print(f"machine: {cpu} | {len(os.sched_getaffinity(0))} cores | load "
           f"{os.getloadavg()[0]:.2f} | python {platform.python_version()} | jax "
-          f"{jax.__version__} | osqp {osqp.__version__}")  # fmt: skip
+          f"{jax.__version__} | osqp {osqp.__version__ if osqp else 'not installed'}")  # fmt: skip
+    if args.sweep_only:
+        sweep_rows(args.out)
+        return
     cp, track, vp1 = jaxdrift.ControllerParams(), stadium(), jaxdrift.VehicleParams(mu=0.9)
     single, Xw, Uw, recs, qp_ref, first_mpc = measure_single(vp1, cp, track)
-    base = measure_baseline(vp1, cp, track, Xw, Uw, recs, qp_ref)
+    rows = []
+    if osqp is None:
+        base = None
+        print("baseline row skipped: osqp is not installed (pip install 'jaxdrift[bench]')")
+    else:
+        base = measure_baseline(vp1, cp, track, Xw, Uw, recs, qp_ref)
+        rows.append(("baseline (numpy FD + scipy expm + OSQP)", base))
     single["lin"] = time_linearise(jaxdrift.VehicleParams(mu=jnp.full(1, 0.9)), cp, Xw, Uw)
     single["lin"] *= single["qps"]
-    rows = [("baseline (numpy FD + scipy expm + OSQP)", base),
-            ("single-instance loop (clarabel)", single)]  # fmt: skip
+    rows.append(("single-instance loop (clarabel)", single))
     for B in batches:
-        for backend in ("clarabel", "daqp"):
-            steps = n_mpc if backend == "daqp" else min(n_mpc, max(30, 6000 // B))
-            rows.append((f"batch B={B} {backend}, 1 process",
-                         measure_batch(B, backend, first_mpc + steps, Xw, Uw)))  # fmt: skip
-    B2 = max(batches)
-    if not args.quick and B2 >= 2:
-        ctx, mus = mp.get_context("spawn"), np.array_split(np.linspace(*MU, B2), 2)
-        with ctx.Manager() as man, ProcessPoolExecutor(2, mp_context=ctx) as pool:
-            bar = man.Barrier(2)
-            ws = [f.result() for f in [pool.submit(measure_batch, len(m), "daqp",
-                  first_mpc + n_mpc, Xw, Uw, bar, m) for m in mus]]  # fmt: skip
-        # the workers run side by side: rates and CPU shares add, phase shares are averaged
-        s2 = {k: statistics.mean(w[k] / w["wall"] for w in ws) for k in ("lin", "prep", "solve")}
-        s2.update(wall=1.0, qps=sum(w["qps"] / w["wall"] for w in ws),
-                  cpu=sum(w["cpu"] / w["wall"] for w in ws), total=max(w["total"] for w in ws),
-                  loop_steps=ws[0]["loop_steps"])  # fmt: skip
-        rows.append((f"batch B={B2} daqp, 2 processes ({len(mus[0])} each)", s2))
-    base_ms = 1e3 * base["wall"] / base["qps"]
-    print(f"\nMPC phase, stadium track, N = {cp.N}; baseline on {N_BASE} recorded steps (OSQP "
-          f"solved {base['ok']}/{N_BASE}; its QP vs build_qp: max diff "
-          f"{base['err']:.1e})\n")  # fmt: skip
+        specs = ([CLARABEL] if B <= 64 else []) + [DAQP_COLD, DAQP_WARM]
+        for spec in specs:
+            steps = n_mpc if spec[1] == "daqp" else min(n_mpc, max(30, 6000 // B))
+            rows.append((f"batch B={B} {spec[0]}, 1 process",
+                         measure_batch(B, spec, first_mpc + steps, Xw, Uw)))  # fmt: skip
+    if not args.quick:
+        for B in [b for b in batches if b >= 64]:
+            threads = measure_batch(B, DAQP_WARM_THREADS, first_mpc + n_mpc, Xw, Uw)
+            rows.append((f"batch B={B} {DAQP_WARM_THREADS[0]}, 1 process", threads))
+            for spec in (DAQP_COLD, DAQP_WARM):
+                rows.append((f"batch B={B} {spec[0]}, 2 processes ({B // 2} each)",
+                             two_processes(B, spec, first_mpc + n_mpc, Xw, Uw)))  # fmt: skip
+    base_ms = 1e3 * base["wall"] / base["qps"] if base else 0.0
+    print(f"\nMPC phase, stadium track, N = {cp.N}"
+          + (f"; baseline on {N_BASE} recorded steps (OSQP solved {base['ok']}/{N_BASE}; its QP "
+             f"vs build_qp: max diff {base['err']:.1e})" if base else "") + "\n")  # fmt: skip
     print("| run | instance-steps/s | ms wall / instance-step | vs baseline | linearise % | "
           "assemble+condense % | solve % | plant+bookkeeping % | CPU % |")  # fmt: skip
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, s in rows:
         print(row(name, s, base_ms))
+    distribution_rows(rows)
     totals = [f"{n.split(',')[0]} {s['total']:.1f} s / {s['loop_steps']} steps"
-              for n, s in rows[1:]]  # fmt: skip
+              for n, s in rows if n.startswith("single") or n.startswith("batch")]  # fmt: skip
     print("\nwhole runs, follower laps included, warm-up not: " + "; ".join(totals))
     print(f"\nmemory, B = 64, paper80, 12 laps, full trajectories: EngineState "
           f"{state_bytes(64) / 2**30:.3f} GiB (analytic)")  # fmt: skip
@@ -416,6 +544,8 @@ def main():
             rss = pool.submit(peak_rss, 64).result()
         print(f"peak RSS of a fresh process running it for 5 steps: {rss / 2**30:.2f} GiB "
               "(target < 4 GiB)")  # fmt: skip
+    if args.sweep:
+        sweep_rows(args.out)
     wall, cpu1 = time.perf_counter() - t_run, cpu_seconds()
     other = (cpu1[0] - cpu0[0] - cpu1[1] + cpu0[1]) / wall
     print(f"\nbenchmark wall time {wall:.0f} s; other processes used {other:.2f} cores on average")

@@ -22,18 +22,37 @@ objective error vs Clarabel, max |x - x_ref| over the states):
   (studies/benchmarks/bench_qp.py; Clarabel 3.9 ms, PIQP 1.0 ms on the full QP).
 
 Hence proximal iterations, no regularisation: the problem solved is the exact one.
+
+Warm starts (:meth:`DaqpBackend.solve_condensed_batch`, what the closed-loop driver calls).
+Consecutive MPC QPs of one instance share almost all their active constraints, so each
+solve starts from the working set the instance's previous solve ended with, shifted one
+stage where the rows are per stage (u and eps bounds, steering-rate, track and envelope
+rows; the last stage keeps its own). The safe-set rows (lambda bounds, terminal rows) are
+kept in place: the window slides by about one sample per step, and shifting lambda by one
+(measured on recorded closed-loop sequences) needs more iterations than keeping it.
+A warm solve can end on the right working set with its iterate a few 1e-9 off the active
+rows (the initial working set is factorised in index order, and the terminal rows are
+ill-conditioned with DAQP's 1e-6 proximal weight on lambda); with multipliers in the
+hundreds that is up to 1e-8 relative in the objective. Each warm solution is therefore
+checked: ``sum |lam_j (a_j'y - b_j)|`` over its active rows bounds the objective error, and
+above ``warm_tol * max(1, |J|)`` the solve is repeated from the same working set with
+DAQP refactorising often (``refactor_tol = 1e-3``, accurate, a few more iterations), then
+from an empty one (the cold start, as without warm starts). A warm solve that does not
+return SOLVED goes straight to the cold start, so robustness is the cold path's.
 """
 
 from __future__ import annotations
 
 import functools
+import os
 import time
+from typing import NamedTuple
 
 import jax
 import numpy as np
 
 from jaxdrift.qp.condense import CondensedQP, condense_qp_arrays, expand
-from jaxdrift.qp.layout import NX, Layout
+from jaxdrift.qp.layout import BOUNDED_STATES, NU, NX, Layout
 from jaxdrift.qp.problem import (
     QPData,
     QPSolution,
@@ -55,12 +74,20 @@ _STATUS = {
     -6: QPStatus.NUMERICAL,  # initial working set overdetermined (degenerate data)
 }
 _EQUALITY = 5  # DAQP sense flag of an equality row
+WARM_START_ENV = "JAXDRIFT_DAQP_WARM_START"
 
 
 def _import_daqp():
     import daqp  # optional dependency: imported on first use, not with jaxdrift.qp
 
     return daqp
+
+
+@functools.lru_cache(maxsize=4)
+def _pool(n_threads: int):
+    from concurrent.futures import ThreadPoolExecutor
+
+    return ThreadPoolExecutor(n_threads, thread_name_prefix="daqp")
 
 
 def _writable(a) -> np.ndarray:
@@ -95,6 +122,76 @@ def _is_mpc_layout(data: QPData, N: int, M: int) -> bool:
     return bool(np.all(rows[eye] == 1.0) and not np.any(rows[~(free | eye)]))
 
 
+_REFINE_REFACTOR_TOL = 1e-3  # the second try of an inaccurate warm solve (module docstring)
+
+
+@functools.lru_cache(maxsize=8)
+def _shift_source(N: int, M: int, n_rows: int, shift: bool) -> np.ndarray:
+    """Where each constraint of the next QP takes its warm-start state from.
+
+    Constraint order is DAQP's: the ``m`` simple bounds on ``y``, then the rows of
+    :func:`jaxdrift.control.condensed.build_condensed_qp`. Per-stage families take stage
+    ``k + 1`` of the previous solve (stage ``N - 1`` keeps its own); everything else, and
+    every constraint when ``shift`` is off or the rows are not that layout, keeps its own.
+    """
+    m = 3 * N + M + NX
+    src = np.arange(m + n_rows)
+    if not shift or n_rows != 6 * N + 2 * NX + 1:
+        return src
+
+    def stages(start: int, width: int) -> None:
+        k = np.minimum(np.arange(N) + 1, N - 1)
+        src[start : start + width * N] = (start + width * k[:, None] + np.arange(width)).ravel()
+
+    stages(0, NU)  # u_0..u_{N-1}
+    stages(NU * N, 1)  # eps_1..eps_N
+    for family in range(3):  # steering rate, track lower side, track upper side
+        stages(m + family * N, 1)
+    stages(m + 3 * N + 2 * NX + 1, len(BOUNDED_STATES))  # envelope of x_1..x_N
+    return src
+
+
+class WarmStarts:
+    """Warm-start state of a batch, one slot per instance (see the module docstring).
+
+    ``sense (B, n_con)``: DAQP sense codes of the working set each slot's last accepted
+    solve ended with (0 inactive, 1 upper side, 3 lower side); ``valid (B,)``: whether
+    that solve succeeded and the driver has not invalidated it since. Held by the caller
+    (the driver), so the backend itself stays stateless and shareable.
+    """
+
+    def __init__(self, n_slots: int) -> None:
+        self.n_slots = int(n_slots)
+        self.sense: np.ndarray | None = None  # allocated at the first solve (shapes)
+        self.valid = np.zeros(self.n_slots, bool)
+
+    def invalidate(self, slots) -> None:
+        self.valid[np.asarray(slots, dtype=np.intp)] = False
+
+
+class BatchSolution(NamedTuple):
+    """Result of :meth:`DaqpBackend.solve_condensed_batch` for ``k`` instances.
+
+    ``z (k, n)`` full decision vectors (zeros where not solved), ``status (k,)``
+    :class:`QPStatus` values, ``iterations (k,)`` active-set iterations of all tries,
+    ``tries (k,)`` solves made (1 = the first was accepted), ``warm (k,)`` whether the
+    first try was warm-started, ``solve_time_s (k,)`` wall time of each instance's tries.
+    """
+
+    z: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    tries: np.ndarray
+    warm: np.ndarray
+    solve_time_s: np.ndarray
+
+
+def _contiguous(a) -> np.ndarray:
+    # DAQP's Cython interface takes writable C-contiguous float64 buffers (JAX-backed
+    # numpy arrays are read-only): one copy of the whole batch, then row views.
+    return np.array(a, dtype=np.float64, order="C", copy=True)
+
+
 class DaqpBackend:
     """Solve the BE-LMPC QP with DAQP after condensing (see the module docstring).
 
@@ -108,15 +205,27 @@ class DaqpBackend:
             shapes (:meth:`jaxdrift.qp.layout.Layout.from_full_sizes`).
         form: what the closed-loop driver hands over: ``"condensed"`` (assembled in JAX,
             the fast path) or ``"full"`` (condensed here per solve).
+        warm_start: start each solve of :meth:`solve_condensed_batch` from the slot's
+            previous working set (``False``: every solve cold, the baseline). ``None``:
+            on unless the environment sets ``JAXDRIFT_DAQP_WARM_START=0`` (so that a
+            sweep's worker processes can run the cold baseline from the command line).
+        shift: shift the per-stage part of that working set by one stage.
+        warm_tol: a warm solution is accepted if ``sum |lam_j (a_j'y - b_j)|`` over its
+            active constraints (a bound on its objective error) is at most
+            ``warm_tol * max(1, |J|)``; otherwise it is solved again (module docstring).
+        threads: threads that share the instances of one batch (DAQP releases the GIL
+            while it solves); 1 = the calling thread only.
 
     Only QPs with the layout of ``build_qp`` can be condensed; :meth:`solve` returns
     ``OTHER`` for any other QP without solving it.
-    The object is picklable and safe to share between threads (no state per solve).
+    The object is picklable and safe to share between threads: the warm-start state of a
+    batch is a :class:`WarmStarts` its caller holds.
     """
 
     name = "daqp"
     form = "condensed"  # the QP it is handed (see registry.QPBackend)
     runs_on = "host"
+    solves = "batch"  # the driver calls solve_condensed_batch (see registry.QPBackend)
 
     def __init__(
         self,
@@ -127,6 +236,10 @@ class DaqpBackend:
         N: int | None = None,
         M: int | None = None,
         form: str = "condensed",
+        warm_start: bool | None = None,
+        shift: bool = True,
+        warm_tol: float = 1e-9,
+        threads: int = 1,
     ) -> None:
         _import_daqp()  # fail at construction, not inside every solve
         if form not in ("condensed", "full"):
@@ -141,9 +254,22 @@ class DaqpBackend:
             iter_limit=int(iter_limit),
         )
         self.N, self.M = N, M
+        if int(threads) < 1:
+            raise ValueError(f"DaqpBackend threads = {threads!r}; allowed: integer >= 1")
+        if warm_start is None:
+            env = os.environ.get(WARM_START_ENV, "1").strip().lower()
+            warm_start = env not in ("0", "off", "false", "no")
+        self.warm_start, self.shift = bool(warm_start), bool(shift)
+        self.warm_tol, self.threads = float(warm_tol), int(threads)
+        self._refine = dict(self.settings, refactor_tol=_REFINE_REFACTOR_TOL)
 
     def __repr__(self) -> str:
-        return f"DaqpBackend({self.settings}, N={self.N}, M={self.M})"
+        return (f"DaqpBackend({self.settings}, N={self.N}, M={self.M}, warm_start="
+                f"{self.warm_start}, shift={self.shift}, threads={self.threads})")  # fmt: skip
+
+    def warm_starts(self, n_slots: int) -> WarmStarts:
+        """An empty warm-start state for a batch of ``n_slots`` instances."""
+        return WarmStarts(n_slots)
 
     def _sizes(self, data: QPData) -> tuple[int, int]:
         lay = Layout.from_full_sizes(data.q.shape[0], data.b.shape[0])
@@ -225,3 +351,121 @@ class DaqpBackend:
             return failed_solution(n, bad, iterations, elapsed)
         objective = float(0.5 * y @ (H @ y) + f @ y + np.asarray(cqp.c0))
         return QPSolution(z, int(status), objective, iterations, elapsed)
+
+    def solve_condensed_batch(self, cqp: CondensedQP, slots=None, warm: WarmStarts | None = None,
+                              fresh=None) -> BatchSolution:  # fmt: skip
+        """Solve ``k`` condensed instances, warm-started per slot; never raises.
+
+        Args:
+            cqp: :class:`CondensedQP` with a leading axis ``k`` on every field (numpy or
+                JAX; copied once to contiguous float64, then handed to DAQP row by row).
+            slots: ``(k,)`` the slot in ``warm`` of each instance (its index in the batch).
+            warm: the batch's :class:`WarmStarts` (read and updated); ``None``, or
+                ``warm_start=False``, solves every instance cold.
+            fresh: ``(k,)`` bool, instances whose slot's warm start no longer applies (its
+                first MPC step, the step after a fallback or a plan refresh, a new lap).
+
+        Returns:
+            :class:`BatchSolution`; ``z`` is the full decision vector of each instance.
+        """
+        start = time.perf_counter()
+        daqp = _import_daqp()
+        f = _contiguous(cqp.f)
+        k, m = f.shape
+        H, A = _contiguous(cqp.H), _contiguous(cqp.Aineq)
+        bu = np.concatenate([np.asarray(cqp.ub, np.float64), np.asarray(cqp.hi, np.float64)], 1)
+        bl = np.concatenate([np.asarray(cqp.lb, np.float64), np.asarray(cqp.lo, np.float64)], 1)
+        n_con = bu.shape[1]
+        cold = np.zeros((k, n_con), np.int32)
+        cold[:, m:][np.broadcast_to(np.asarray(cqp.is_eq, bool), (k, n_con - m))] = _EQUALITY
+        Gx, gx = np.asarray(cqp.Gx, np.float64), np.asarray(cqp.gx, np.float64)
+        c0 = np.broadcast_to(np.asarray(cqp.c0, np.float64), (k,))
+        # NaN anywhere, or an infinity that is not an absent bound, is NONFINITE (as in
+        # problem.nonfinite_input), never handed to DAQP
+        finite = (np.isfinite(H).all(axis=(1, 2)) & np.isfinite(f).all(axis=1)
+                  & np.isfinite(A).all(axis=(1, 2)) & (bu > -np.inf).all(axis=1)
+                  & (bl < np.inf).all(axis=1))  # fmt: skip
+
+        use_warm = self.warm_start and warm is not None and slots is not None
+        if use_warm:
+            slots = np.asarray(slots, dtype=np.intp)
+            if warm.sense is None or warm.sense.shape[1] != n_con:
+                warm.sense = np.zeros((warm.n_slots, n_con), np.int32)
+                warm.valid[:] = False
+            if fresh is not None:
+                warm.valid[slots[np.asarray(fresh, bool)]] = False
+            nu = Gx.shape[-1]
+            N = nu // NU
+            src = _shift_source(N, m - 3 * N - NX, n_con - m, self.shift)
+            S = warm.sense[slots][:, src]
+            # never start a side active that has no bound; equalities stay equalities
+            S = np.where(((S == 1) & (bu < np.inf)) | ((S == 3) & (bl > -np.inf)), S, 0)
+            S = np.where(cold != 0, cold, S).astype(np.int32)
+            is_warm = warm.valid[slots].copy()
+        else:
+            S, is_warm = cold, np.zeros(k, bool)
+
+        Y, L = np.zeros((k, m)), np.zeros((k, n_con))
+        status = np.full(k, int(QPStatus.OTHER), np.int32)
+        iterations, tries = np.zeros(k, np.int64), np.zeros(k, np.int32)
+        times = np.zeros(k)
+
+        def attempt(j, sense, settings):
+            y, _fval, flag, info = daqp.solve(H[j], f[j], A[j], bu[j], bl[j], sense, **settings)
+            tries[j] += 1
+            iterations[j] += int(info.get("iterations", 0))
+            return np.asarray(y), int(flag), np.asarray(info["lam"])
+
+        def accurate(j, y, lam):
+            act = lam != 0
+            r = np.concatenate((y, A[j] @ y))[act]
+            side = np.where(lam[act] > 0, bu[j][act], bl[j][act])
+            J = 0.5 * y @ (H[j] @ y) + f[j] @ y + c0[j]
+            return float(np.abs(lam[act] * (r - side)).sum()) <= self.warm_tol * max(1.0, abs(J))
+
+        def solve_range(lo, hi):
+            for j in range(lo, hi):
+                t0 = time.perf_counter()
+                if not finite[j]:
+                    status[j] = int(QPStatus.NONFINITE)
+                    continue
+                try:
+                    flag = 0
+                    if is_warm[j]:
+                        for settings in (self.settings, self._refine):
+                            y, flag, lam = attempt(j, S[j], settings)
+                            if flag != 1 or accurate(j, y, lam):
+                                break
+                            flag = 0  # neither warm try was accurate: the cold start decides
+                    if flag != 1:
+                        y, flag, lam = attempt(j, cold[j], self.settings)
+                    status[j] = int(_STATUS.get(flag, QPStatus.OTHER))
+                    if flag == 1:
+                        Y[j], L[j] = y, lam
+                except Exception:  # noqa: BLE001  failure is a value, never an exception
+                    status[j] = int(QPStatus.OTHER)
+                times[j] = time.perf_counter() - t0
+
+        if self.threads > 1 and k > 1:
+            bounds = np.linspace(0, k, min(self.threads, k) + 1).astype(int)
+            futures = [
+                _pool(self.threads).submit(solve_range, lo, hi)
+                for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
+            ]
+            for fut in futures:
+                fut.result()
+        else:
+            solve_range(0, k)
+
+        z = np.concatenate([np.matmul(Gx, Y[:, : Gx.shape[-1], None])[..., 0] + gx, Y], axis=1)
+        solved = status == int(QPStatus.SOLVED)
+        bad = solved & ~np.isfinite(z).all(axis=1)
+        status[bad] = int(QPStatus.NONFINITE)
+        solved &= ~bad
+        z[~solved] = 0.0
+        if use_warm:
+            warm.sense[slots] = np.where(L > 0, 1, np.where(L < 0, 3, 0))
+            warm.valid[slots] = solved
+        if k:  # the shared set-up (copies, shift, expansion) spread over the instances
+            times += max(0.0, time.perf_counter() - start - times.sum()) / k
+        return BatchSolution(z, status, iterations, tries, is_warm, times)

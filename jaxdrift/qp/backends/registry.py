@@ -12,6 +12,7 @@ from jaxdrift.qp.problem import QPData, QPSolution
 
 FORMS = ("full", "condensed")
 RUNS_ON = ("host", "jit")
+SOLVES = ("each", "batch")
 
 
 class QPBackend(Protocol):
@@ -26,6 +27,11 @@ class QPBackend(Protocol):
       use).
     - ``runs_on``: ``"host"`` (numpy in, one native call per instance, between two jitted
       phases) or ``"jit"`` (a pure JAX solver the driver can fuse into the step).
+    - ``solves`` (host, condensed): ``"each"`` (default: the driver calls
+      ``solve_condensed`` per instance) or ``"batch"``: the driver holds
+      ``warm_starts(B)`` for the whole run and calls ``solve_condensed_batch(qp, slots,
+      warm, fresh)`` once per step with the active instances, their slots and which of
+      them start afresh (see :meth:`jaxdrift.qp.backends.daqp.DaqpBackend.solve_condensed_batch`).
     """
 
     name: str
@@ -37,18 +43,33 @@ class QPBackend(Protocol):
 
 def declared(backend) -> tuple[str, str]:
     """``(form, runs_on)`` of a backend object, checked against the allowed values."""
+    return declaration(backend)[:2]
+
+
+def declaration(backend) -> tuple[str, str, str]:
+    """``(form, runs_on, solves)`` of a backend object, checked against the allowed values
+    and the methods each declaration needs."""
     form = getattr(backend, "form", "full")
     runs_on = getattr(backend, "runs_on", "host")
-    if form not in FORMS or runs_on not in RUNS_ON:
+    solves = getattr(backend, "solves", "each")
+    if form not in FORMS or runs_on not in RUNS_ON or solves not in SOLVES:
         raise ValueError(
             f"backend {getattr(backend, 'name', backend)!r} declares form={form!r}, "
-            f"runs_on={runs_on!r}; allowed: form in {FORMS}, runs_on in {RUNS_ON}"
+            f"runs_on={runs_on!r}, solves={solves!r}; allowed: form in {FORMS}, runs_on in "
+            f"{RUNS_ON}, solves in {SOLVES}"
         )
     if form == "condensed" and not callable(getattr(backend, "solve_condensed", None)):
         raise ValueError(
             f"backend {backend!r} declares form='condensed' but has no solve_condensed"
         )
-    return form, runs_on
+    if solves == "batch":
+        needs = ("warm_starts", "solve_condensed_batch")
+        if form != "condensed" or not all(callable(getattr(backend, n, None)) for n in needs):
+            raise ValueError(
+                f"backend {backend!r} declares solves='batch', which needs form='condensed', "
+                "warm_starts and solve_condensed_batch"
+            )
+    return form, runs_on, solves
 
 
 # Factories, not instances: every get_backend call gets fresh settings and caches.
