@@ -23,10 +23,13 @@ from jaxdrift.analysis.relabel import THRESHOLDS, nominal_thresholds, relabel
 
 def swept_dims(ds, order=None) -> list[str]:
     """The dims of ``ds`` other than ``lap`` and ``step``: those named in ``order`` first
-    (default: the sweep of the spec stored in ``ds.attrs["spec"]``), then the rest."""
+    (default: the grid order in ``ds.attrs["swept"]``), then the rest."""
     extra = [d for d in ds.dims if d not in ("lap", "step")]
     if order is None:
-        order = list(json.loads(ds.attrs.get("spec", "{}")).get("sweep", {}))
+        # Not the spec attr's sweep: it is stored with sorted keys, not in grid order.
+        swept = str(ds.attrs.get("swept", ""))
+        order = swept.split(",") if swept else list(
+            json.loads(ds.attrs.get("spec", "{}")).get("sweep", {}))  # fmt: skip
     order = list(order)
     return [d for d in order if d in extra] + [d for d in extra if d not in order]
 
@@ -53,6 +56,9 @@ class StudyView:
     """
 
     def __init__(self, ds, spec=None):
+        from jaxdrift.sim.results import upgrade
+
+        ds = upgrade(ds)  # a file of an earlier schema reads as a current one
         self.spec = spec
         self.dims = swept_dims(ds, list(spec.sweep) if spec is not None else None)
         ds = ds.transpose(*self.dims, "lap", "step", ...)
@@ -169,7 +175,11 @@ def track_of(ds):
 
 
 def instance_dataset(ds, **sel):
-    """One instance of a study as a run Dataset (``mu`` attr and config set to its own)."""
+    """One instance of a study as a run Dataset: its swept values (``mu``, ``method``, ...)
+    as scalar coordinates and attrs, and its config set to its own."""
+    from jaxdrift.sim.results import upgrade
+
+    ds = upgrade(ds)
     dims = swept_dims(ds)
     sub = ds
     for d in (d for d in dims if d in sel):
@@ -178,7 +188,8 @@ def instance_dataset(ds, **sel):
     sub = sub.isel({d: 0 for d in dims if d in sub.dims})
     sub.attrs = dict(sub.attrs)
     cfg = json.loads(sub.attrs.get("config", "{}"))
-    for d in dims:
+    scalar = [c for c in ("mu", "method") if c in sub.coords and c not in dims]
+    for d in dims + scalar:
         value = sub[d].values.item()
         sub.attrs[d] = value
         if d in cfg.get("vehicle", {}) or (d in cfg.get("swept", []) and d != "method"):

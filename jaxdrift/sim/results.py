@@ -90,6 +90,7 @@ LAP_META = {
     "reject_reason": ("1", "acceptance rules that failed, empty if accepted"),
     "n_steps": ("1", "control samples in the lap (-1 where not driven)"),
     "sample_start": ("1", "index of the lap's first sample in the run (-1 where not driven)"),
+    "event_code": ("1", "lap event as a code: -1 not driven, 0 grip, 1 drift, 2 rejected"),
 }
 INSTANCE_META = {
     "first_drift_lap": ("1", "first accepted drift lap (-1 none)"),
@@ -99,6 +100,174 @@ INSTANCE_META = {
     "plant_mu": ("1", "the road's friction coefficient (outside any friction map patch)"),
     "model_mu": ("1", "the friction the controller's model believes"),
 }
+
+
+# Trajectory variables stored as coordinates: what a lap's samples are plotted against.
+SAMPLE_COORDS = ("s", "time")
+CONVENTIONS = "CF-1.10"
+# The lap event letters (``event``) and their codes (``event_code``).
+EVENT_CODES = {"": -1, "G": 0, "D": 1, "X": 2}
+# CF categorical attributes: name -> (flag_values, flag_meanings). Strings cannot carry
+# flag_values in CF, hence the integer ``event_code`` beside the letters of ``event``.
+FLAGS = {
+    "event_code": ((-1, 0, 1, 2), "not_driven grip drift rejected"),
+    "mode": ((-1, rules.MODE_FOLLOWER, rules.MODE_MPC, rules.MODE_FALLBACK),
+             "padding path_follower mpc fallback_follower"),
+    "qp_status": ((-1, 0, 1, 2, 3, 4, 5),
+                  "no_qp solved infeasible max_iter numerical nonfinite other"),
+    "failure": (tuple(int(f) for f in rules.Failure),
+                " ".join(f.name.lower() for f in rules.Failure)),
+}  # fmt: skip
+# Bit fields: name -> (flag_masks, flag_meanings); -1 marks a lap not driven.
+MASKS = {"reject_bits": (tuple(b for b, _ in rules.REJECT_TEXT),
+                         " ".join(t.replace(" ", "_") for _, t in rules.REJECT_TEXT))}  # fmt: skip
+
+# Units and long names of the parameters a sweep axis may name (``mu``, ``plant.mu``,
+# ``controller.beta_max``, ``detector.t_d``, ...): field -> (units, long_name).
+VEHICLE_META = {
+    "mu": ("1", "tyre-road friction coefficient"),
+    "m": ("kg", "vehicle mass"),
+    "Iz": ("kg m2", "yaw moment of inertia"),
+    "lf": ("m", "CoG to front axle"),
+    "lr": ("m", "CoG to rear axle"),
+    "h": ("m", "CoG height"),
+    "c_alpha_f": ("rad-1", "front cornering stiffness per unit load"),
+    "c_alpha_r": ("rad-1", "rear cornering stiffness per unit load"),
+    "F_d_max": ("N", "maximum drive force"),
+    "F_b_max": ("N", "maximum brake force"),
+    "P_max": ("W", "maximum drive power"),
+    "v_eps": ("m/s", "speed floor of the power limit"),
+    "c_rr": ("1", "rolling resistance coefficient"),
+    "c_d": ("kg/m", "drag coefficient"),
+    "lambda_x": ("1", "front share of the longitudinal force"),
+    "g": ("m/s^2", "gravitational acceleration"),
+    "v_rr": ("m/s", "rolling-resistance activation speed"),
+    "v_blend_lo": ("m/s", "speed below which the kinematic model applies"),
+    "v_blend_hi": ("m/s", "speed above which the dynamic model applies"),
+    "tau_kin": ("s", "relaxation time to the kinematic sideslip and yaw rate"),
+    "load_floor": ("1", "axle load floor as a fraction of m g"),
+    "eps_lat": ("N", "floor of the residual lateral capacity"),
+    "exact_kinematics": ("1", "exact planar kinematics (True) or the paper's (False)"),
+}
+CONTROLLER_META = {
+    "Ts": ("s", "control period"),
+    "v_max": ("m/s", "speed limit"),
+    "delta_max": ("rad", "steering limit"),
+    "ddelta_max": ("rad/s", "steering rate limit"),
+    "beta0": ("rad", "initial sideslip envelope"),
+    "beta_max": ("rad", "final sideslip envelope"),
+    "r0": ("rad/s", "initial yaw-rate envelope"),
+    "r_max": ("rad/s", "final yaw-rate envelope"),
+    "d_plus": ("1", "envelope step after an accepted lap"),
+    "d_minus": ("1", "envelope step back after a rejected lap"),
+    "eta0": ("1", "initial envelope level"),
+    "a_d_max": ("m/s^2", "maximum commanded acceleration"),
+    "a_b_max": ("m/s^2", "maximum commanded deceleration"),
+    "R_a": ("1", "input weight on the acceleration"),
+    "R_delta": ("1", "input weight on steering"),
+    "q_s": ("1", "slack weight"),
+    "q_N": ("1", "terminal weight"),
+    "accept_margin_min": ("m", "minimum track margin of an accepted lap"),
+    "accept_fail_max": ("1", "largest share of failed QPs in an accepted lap"),
+    "accept_rho_max": ("1", "largest axle utilisation in an accepted lap"),
+    "v_follow": ("m/s", "path-follower speed"),
+    "N": ("1", "prediction horizon (samples)"),
+    "n_substeps": ("1", "plant integration substeps per control period"),
+    "n_ss": ("1", "safe-set points per lap"),
+    "n_ss_laps": ("1", "laps in the safe set"),
+    "max_rejections": ("1", "consecutive rejected laps that stop a run"),
+}
+DETECTOR_META = {
+    "beta_th_deg": ("deg", "drift threshold on |sideslip|"),
+    "r_th": ("rad/s", "drift threshold on |yaw rate|"),
+    "rho_th": ("1", "drift threshold on rear axle utilisation"),
+    "t_d": ("s", "drift persistence time T_d"),
+}
+OTHER_AXES = {
+    "method": (None, "BE-LMPC variant: be_lmpc, grip (sideslip bound held), fixed (envelope held)"),
+    "track": (None, "track name or track file"),
+    "model_friction": (None, "friction the model believes: scalar, or the track's map"),
+}  # fmt: skip
+
+
+def axis_meta(name: str) -> tuple[str | None, str] | None:
+    """``(units, long_name)`` of a sweep axis name (``mu``, ``model.mu``, ``controller.N``,
+    ``detector.t_d``, ``method``, ...); units None for words; None for an unknown name."""
+    if name in OTHER_AXES:
+        return OTHER_AXES[name]
+    if name in VEHICLE_META:
+        return VEHICLE_META[name][0], f"{VEHICLE_META[name][1]} (plant and model)"
+    ns, _, field = name.partition(".")
+    table = {"plant": VEHICLE_META, "model": VEHICLE_META, "controller": CONTROLLER_META,
+             "detector": DETECTOR_META}.get(ns, {})  # fmt: skip
+    if field not in table:
+        return None
+    who = {"plant": "plant: ", "model": "controller's model: "}.get(ns, "")
+    return table[field][0], who + table[field][1]
+
+
+def annotate(ds: xr.Dataset, swept=()) -> xr.Dataset:
+    """Set the schema's attributes on ``ds`` (in place, returned): units and long_name of
+    every known variable and of the ``swept`` coordinates, the CF flag attributes of the
+    categorical variables, and ``Conventions``."""
+    for name, (units, long_name) in {**TRAJ_META, **LAP_META, **INSTANCE_META}.items():
+        if name in ds.variables:
+            ds[name].attrs.update(units=units, long_name=long_name)
+    for name, (values, meanings) in FLAGS.items():
+        if name in ds.variables:
+            ds[name].attrs.update(flag_values=np.asarray(values, ds[name].dtype),
+                                  flag_meanings=meanings)  # fmt: skip
+    for name, (masks, meanings) in MASKS.items():
+        if name in ds.variables:
+            ds[name].attrs.update(flag_masks=np.asarray(masks, ds[name].dtype),
+                                  flag_meanings=meanings)  # fmt: skip
+    if "event" in ds.variables:
+        ds["event"].attrs["comment"] = "codes with CF flag attributes: event_code"
+    if "lap" in ds.coords:
+        ds["lap"].attrs.update(units="1", long_name="lap number")
+    if "step" in ds.coords:
+        ds["step"].attrs.update(units="1", long_name="control sample within the lap")
+    for name in swept:
+        meta = axis_meta(name) if name in ds.coords else None
+        if meta is not None:
+            units, long_name = meta
+            ds[name].attrs.update(long_name=long_name, **({"units": units} if units else {}))
+    ds.attrs["Conventions"] = CONVENTIONS
+    return ds
+
+
+def event_codes(events) -> np.ndarray:
+    """``event_code`` (int8) of an array of event letters; anything else (padding that
+    came back as NaN, say) is -1, not driven."""
+    events = np.asarray(events)
+    code = np.full(events.shape, -1, np.int8)
+    for letter, value in EVENT_CODES.items():
+        if letter:
+            code[events == letter] = value
+    return code
+
+
+def add_history(ds: xr.Dataset, text: str) -> xr.Dataset:
+    """Append a timestamped line to the CF ``history`` attribute (in place, returned)."""
+    import datetime
+
+    now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    old = str(ds.attrs.get("history", ""))
+    ds.attrs["history"] = (old + "\n" if old else "") + f"{now} {text}"
+    return ds
+
+
+def _version() -> str:
+    try:
+        return metadata.version("jaxdrift")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def source_text() -> str:
+    """The CF ``source``: what made the data."""
+    return (f"jaxdrift {_version()}: closed-loop simulation of a 1:10 car (single-track "
+            "plant, combined-slip Fiala tyres) under BE-LMPC, in JAX")  # fmt: skip
 
 
 def fill_value(dtype):
@@ -221,6 +390,7 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
         "lap_time": lapf(book.lap_time[:, :n]),
         "accepted": accepted,
         "event": event.astype("U1"),
+        "event_code": event_codes(event),
         "eta": lapf(book.eta_lap[:, :n]),
         "max_abs_beta_deg": _masked(np.max, np.abs(beta_deg), valid, -np.inf),
         "rms_beta_deg": np.sqrt(np.sum(np.where(valid, beta_deg**2, 0.0), axis=-1) / n_valid),
@@ -271,12 +441,7 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
         data["failure_reason"] = ("instance", data["failure_reason"][1].astype("U1"))
     coords = {"instance": np.arange(B), "lap": laps, "step": step,
               "method": ("instance", np.array(names, dtype=str))}  # fmt: skip
-    ds = xr.Dataset(data, coords=coords)
-    for name, (units, long_name) in {**TRAJ_META, **LAP_META, **INSTANCE_META}.items():
-        ds[name].attrs.update(units=units, long_name=long_name)
-    ds["lap"].attrs.update(units="1", long_name="lap number")
-    ds["step"].attrs.update(units="1", long_name="control sample within the lap")
-    ds["method"].attrs.update(long_name="BE-LMPC variant (be_lmpc, grip, fixed)")
+    ds = annotate(xr.Dataset(data, coords=coords).set_coords(SAMPLE_COORDS), ["method"])
 
     det_cfg = params_dict(detector)
     cfg = {
@@ -299,24 +464,58 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
         **{k: float(np.max(det_cfg[k])) for k in ("beta_th_rad", "r_th", "rho_th", "t_d")},
         config=json.dumps(cfg, sort_keys=True), versions=json.dumps(_versions(), sort_keys=True),
         timings=json.dumps({k: float(v) for k, v in dict(run.timings).items()}),
+        title=f"BE-LMPC laps on {track.name}: {B} instance{'s' if B > 1 else ''}",
+        source=source_text(),
     )  # fmt: skip
-    return ds
+    return add_history(ds, f"jaxdrift {_version()} batch_dataset: {B} instance(s), "
+                           f"{n} lap(s) on {track.name}")  # fmt: skip
 
 
 def single_run_dataset(ds: xr.Dataset) -> xr.Dataset:
-    """The one instance of a batch of one as a run file: dims ``lap`` x ``step``, with the
-    per-run values (``mu``, ``method``, ``failed``) also in the attrs."""
+    """The one instance of a batch of one as a run file: dims ``lap`` x ``step``, with
+    ``mu`` (the road's) and ``method`` as scalar coordinates, so runs concatenate along
+    either (``xr.concat([a, b], dim="mu")``); the per-run values (``mu``, ``method``,
+    ``failed``) are also in the attrs."""
     one = ds.isel(instance=0).drop_vars("instance")
     one = one.isel(lap=slice(0, max(int(one.laps_done), 1)))
     T = max(int(one.n_steps.max()), 1)
     one = one.isel(step=slice(0, T))
+    one = one.assign_coords(mu=float(one.plant_mu))
+    annotate(one, ["mu", "method"])
+    method, mu = str(one.method.values), float(one.plant_mu)
     one.attrs.update(
-        method=str(one.method.values),
-        mu=float(one.plant_mu),
+        method=method,
+        mu=mu,
         model_mu=float(one.model_mu),
         failed=str(one.failure_reason.values),
+        title=f"BE-LMPC run on {one.attrs['track']}: {method}, mu = {mu:g}",
     )
     return one
+
+
+def upgrade(ds: xr.Dataset) -> xr.Dataset:
+    """A Dataset written by an earlier schema in the current one (a current one unchanged):
+    ``s`` and ``time`` as coordinates, ``event_code``, a singleton ``method`` dim made a
+    scalar coordinate, a run's ``mu`` as a scalar coordinate, the CF attributes."""
+    missing = [n for n in SAMPLE_COORDS if n in ds.data_vars]
+    if missing:
+        ds = ds.set_coords(missing)
+    if "event" in ds and "event_code" not in ds:
+        ds = ds.assign(event_code=(ds["event"].dims, event_codes(ds["event"].values)))
+    if "method" in ds.dims and ds.sizes["method"] == 1:
+        ds = ds.isel(method=0)
+    swept = [d for d in ds.dims if d not in ("instance", "lap", "step")]
+    if not swept and "instance" not in ds.dims and "mu" not in ds.coords:
+        mu = ds.attrs.get("mu", float(ds["plant_mu"]) if "plant_mu" in ds else None)
+        if mu is not None:
+            ds = ds.assign_coords(mu=float(mu))
+    ds = annotate(ds.copy(), swept + [c for c in ("mu", "method") if c in ds.coords])
+    if "source" not in ds.attrs:
+        ds.attrs["source"] = source_text()
+    if "title" not in ds.attrs:
+        what = f"study {ds.attrs['study']}" if "study" in ds.attrs else "run"
+        ds.attrs["title"] = f"BE-LMPC {what} on {ds.attrs.get('track', 'a track')}"
+    return ds
 
 
 def hand_run(X, U, s_unwrapped, e_y, qp_status, mode, lap_start, lap_end, lap_time, accepted,

@@ -86,6 +86,9 @@ def combine_chunks(parts: list, n_instances: int | None = None):
     """
     import xarray as xr
 
+    from jaxdrift.sim.results import upgrade
+
+    parts = [upgrade(p) for p in parts]  # chunks stored by an earlier schema combine too
     n_lap = max(int(p.sizes["lap"]) for p in parts)
     n_step = max(int(p.sizes["step"]) for p in parts)
     laps, steps = np.arange(1, n_lap + 1), np.arange(n_step)
@@ -99,13 +102,25 @@ def combine_chunks(parts: list, n_instances: int | None = None):
 
 
 def by_swept_dims(ds, names):
-    """Turn the ``instance`` dim of a complete sweep into the swept axes as dims."""
+    """Turn the ``instance`` dim of a complete sweep into the swept axes as dims, in the
+    README schema: swept dims first (grid order), then ``lap``, ``step``; a ``method``
+    axis of one value beside others a scalar coordinate (it varies nothing); each swept
+    coordinate with its units and long_name."""
+    from jaxdrift.sim.results import add_history, annotate
+
     ds = ds.sortby("instance")
     if len(names) == 1:
         ds = ds.swap_dims(instance=names[0]).drop_vars("instance")
     else:
         ds = ds.drop_vars("instance").set_index(instance=list(names)).unstack("instance")
-    return ds.transpose(*names, ...)  # swept dims first, then lap, step (the README schema)
+    # kept when it is the only axis: a study always has one swept dim
+    dims = [n for n in names if not (n == "method" and ds.sizes[n] == 1 and len(names) > 1)]
+    if len(dims) < len(names):
+        ds = ds.isel(method=0)
+    ds = annotate(ds.transpose(*dims, ...), names)
+    ds.attrs["title"] = f"BE-LMPC laps on {ds.attrs.get('track', 'a track')} over {', '.join(dims)}"
+    shape = " x ".join(str(ds.sizes[d]) for d in dims)
+    return add_history(ds, f"combined into the swept dims {', '.join(dims)} ({shape})")
 
 
 def run_sweep(grid: dict, track="paper80", laps: int = 12, backend: str = "daqp",
