@@ -26,9 +26,8 @@ from jaxdrift.plotting.track import draw_track
 SIDESLIP_MAP = "viridis"
 
 
-def plot_sideslip_path(
-    track, X, Y, beta_deg, ax=None, drift=None, vmax=None, title=None, drift_label="sustained drift"
-):
+def plot_sideslip_path(track, X, Y, beta_deg, ax=None, drift=None, vmax=None, title=None,
+                       drift_label="sustained drift", colorbar=True, legend=True):  # fmt: skip
     """A path on the track coloured by ``|beta|``; ``drift`` samples underlaid in red.
 
     Args:
@@ -37,6 +36,7 @@ def plot_sideslip_path(
         drift: optional bool (n,), e.g. the sustained-drift samples, drawn as a red band
             named ``drift_label`` in the legend.
         vmax: top of the colour scale, deg; default the path's own peak.
+        colorbar, legend: add them (off for panels that share one).
 
     Returns:
         ``(fig, ax, art)``; ``art["path"]`` is the LineCollection (its array: |beta| per
@@ -61,8 +61,10 @@ def plot_sideslip_path(
                            color=DRIFT_MARK, alpha=0.35, lw=9, solid_capstyle="round",
                            zorder=1.5, label=drift_label)  # fmt: skip
     art["start"] = ax.plot(X[:1], Y[:1], "k|", ms=12, mew=2, label="start/finish")
-    art["colorbar"] = fig.colorbar(lc, ax=ax, pad=0.02, label=r"sideslip $|\beta|$ (deg)")
-    ax.legend(fontsize=7, loc="upper right")
+    art["colorbar"] = (fig.colorbar(lc, ax=ax, pad=0.02, label=r"sideslip $|\beta|$ (deg)")
+                       if colorbar else None)  # fmt: skip
+    if legend:
+        ax.legend(fontsize=8, loc="upper right")
     ax.set_xlabel("X (m)")
     ax.set_ylabel("Y (m)")
     ax.autoscale_view()

@@ -1,7 +1,8 @@
 """Lap-wise figures of one run (paper Fig. 3(b), 5 and 6) from a ``run_to_dataset`` dataset.
 
-Over 300 lines as one figure family: the three figures share the lap helpers, and
-ruff's formatting of their many labelled artists takes the room.
+Over 400 lines as one figure family: the three figures share the lap helpers and the
+laps they pick from the run (the first drift lap and its neighbours), and ruff's
+formatting of their many labelled artists takes the room.
 
 Each function takes the dataset (and the track where geometry is drawn), optionally the
 axes to draw into, and returns ``(fig, axes, artists)`` with ``artists`` a dict of named
@@ -16,12 +17,16 @@ import numpy as np
 from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
-from matplotlib.transforms import blended_transform_factory
 
+from jaxdrift.plotting.events import lap_criterion
+from jaxdrift.plotting.explorer import plot_sideslip_path
 from jaxdrift.plotting.style import DRIFT, DRIFT_MARK, GRIP, REJECT, SHADE, THRESH
-from jaxdrift.plotting.track import critical_corner, draw_track, emptiest_corner, track_outline
+from jaxdrift.plotting.track import critical_corner, emptiest_corner, track_outline
+from jaxdrift.plotting.trajectories import _empty_square
 
-PHASE_LAPS = (3, 5, 7, 9, 10, 11, 12)
+# The second lap of a pair: dark orange, apart from GRIP in hue and, dashed, in pattern.
+SECOND = "#b35806"
+PHASE_MAP = "plasma"
 
 
 def _laps(ds) -> np.ndarray:
@@ -44,7 +49,7 @@ def default_lap_pair(ds, accepted_only=True) -> tuple[int, int]:
     """``(last grip lap before the first drift lap, first drift lap)``; without a drift lap,
     the last two accepted laps (``accepted_only``) or simply the last two laps."""
     laps = _laps(ds)
-    first = int(ds["first_drift_lap"].values)
+    first = int(ds["first_drift_lap"].values) if "first_drift_lap" in ds else -1
     events = [_event(ds, int(k)) for k in laps]
     if first > 0:
         grip = [int(k) for k, e in zip(laps, events, strict=True) if e == "G" and k < first]
@@ -62,27 +67,57 @@ def _runs(mask):
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
 
 
+def _phase_laps(ds, n=7) -> list[int]:
+    """Up to ``n`` consecutive laps around the first drift lap (it and the laps before
+    it, where learning brought the car there, then the laps after); without a drift lap,
+    the last ``n`` learning laps."""
+    laps = _laps(ds)
+    eta = np.asarray(ds["eta"].values, dtype=float) if "eta" in ds else np.zeros(laps.size)
+    pool = laps[np.isfinite(eta)] if np.isfinite(eta).any() else laps
+    first = int(ds["first_drift_lap"].values) if "first_drift_lap" in ds else -1
+    if first not in pool:
+        return [int(k) for k in pool[-n:]]
+    i = int(np.flatnonzero(pool == first)[0])
+    lo = max(0, min(i - (n - 1) // 2, pool.size - n))
+    return [int(k) for k in pool[lo : lo + n]]
+
+
+def _corner_box(track, laps, pad=0.6):
+    """``(x_lo, x_hi, y_lo, y_hi)``, m: a square around the critical corner's samples."""
+    s_lo, s_hi, _ = critical_corner(track)
+    pts = [np.column_stack([d["X"], d["Y"]])[(d["s"] >= s_lo) & (d["s"] <= s_hi)] for d in laps]
+    xy = np.concatenate(pts + [np.zeros((0, 2))])
+    if not len(xy):
+        xy = np.column_stack([np.asarray(c) for c in track.centerline(np.linspace(s_lo, s_hi, 9))])
+    (x_lo, y_lo), (x_hi, y_hi) = xy.min(axis=0), xy.max(axis=0)
+    half = 0.5 * max(x_hi - x_lo, y_hi - y_lo) + pad
+    cx, cy = 0.5 * (x_lo + x_hi), 0.5 * (y_lo + y_hi)
+    return cx - half, cx + half, cy - half, cy + half
+
+
 def plot_lap_overview(ds, track, laps=None, axes=None):
-    """Paper Fig. 5: (a) lap times by event with eta labels, (b) track map of two laps with
-    joint-criterion samples in red, (c) threshold-normalised peaks with eta.
+    """Paper Fig. 5: (a) lap times by event with eta labels, (b) the last grip lap and the
+    first drift lap on the track, coloured by sideslip on one scale, sustained drift in
+    red, (c) per-lap peaks and the joint criterion the detector tests, against thresholds.
 
     Args:
         ds: dataset of ``run_to_dataset``.
         track: the run's track.
         laps: laps for panels (a) and (c); default those with a finite eta (the learning
             laps), or all laps when none has one.
-        axes: three Axes, or None for a new figure.
+        axes: four Axes (a, the two maps of b, c), or None for a new figure.
+
+    Returns:
+        ``(fig, (ax_a, ax_b1, ax_b2, ax_c), art)``; ``art["joint"]`` the joint-criterion
+        line, ``art["rejected"]`` one span per rejected lap.
     """
     if axes is None:
-        fig, axes = plt.subplots(
-            1,
-            3,
-            figsize=(13.5, 4.0),
-            constrained_layout=True,
-            gridspec_kw={"width_ratios": [1.0, 1.5, 1.0]},
-        )
+        fig = plt.figure(figsize=(15.0, 5.0), layout="constrained")
+        grid = fig.add_gridspec(2, 3, width_ratios=[0.85, 1.2, 1.0])
+        axes = [fig.add_subplot(grid[:, 0]), fig.add_subplot(grid[0, 1]),
+                fig.add_subplot(grid[1, 1]), fig.add_subplot(grid[:, 2])]  # fmt: skip
     fig = axes[0].figure
-    ax_t, ax_m, ax_c = axes
+    ax_t, ax_ma, ax_mb, ax_c = axes
     all_laps = _laps(ds)
     if laps is None:
         learning = all_laps[np.isfinite(ds["eta"].values)]
@@ -100,147 +135,163 @@ def plot_lap_overview(ds, track, laps=None, axes=None):
             bar.set_hatch("///")
     art["bars"] = list(bars)
     art["eta_labels"] = [
-        ax_t.annotate(
-            "-" if not np.isfinite(h) else f"{h:.1f}",
-            (b.get_x() + b.get_width() / 2, b.get_height()),
-            xytext=(0, 2),
-            textcoords="offset points",
-            ha="center",
-            va="bottom",
-            fontsize=7,
-        )
+        ax_t.annotate("-" if not np.isfinite(h) else f"{h:.1f}",
+                      (b.get_x() + b.get_width() / 2, b.get_height()), xytext=(0, 2),
+                      textcoords="offset points", ha="center", va="bottom", fontsize=8)
         for b, h in zip(bars, eta, strict=True)
-    ]
+    ]  # fmt: skip
     handles = [
         Patch(fc=GRIP, ec="0.2", label="grip (G)"),
         Patch(fc=DRIFT, ec="0.2", label="drift (D)"),
         Patch(fc=REJECT, ec="0.2", hatch="///", label="rejected (X)"),
     ]
-    ax_t.legend(handles=handles, fontsize=7, title=r"bar labels: $\eta$", title_fontsize=7)
+    ax_t.legend(handles=handles, fontsize=8, title=r"bar labels: envelope level $\eta$",
+                title_fontsize=8)  # fmt: skip
     ax_t.set_xlabel("lap")
     ax_t.set_ylabel("lap time (s)")
     ax_t.set_xticks(laps)
-    ax_t.set_ylim(0, 1.12 * float(np.nanmax(sub["lap_time"].values)))
-    ax_t.set_title("(a) lap time", loc="left", fontsize=9)
+    ax_t.set_ylim(0, 1.15 * float(np.nanmax(sub["lap_time"].values)))
+    ax_t.set_title("(a) lap time", loc="left", fontsize=10)
 
     a, b = default_lap_pair(ds, accepted_only=True)
-    art["track"] = draw_track(track, ax_m)
-    art["laps"] = []
-    for lap, col, ls in ((a, GRIP, "-"), (b, "0.15", "--")):
-        d = _lap(ds, lap)
-        art["laps"] += ax_m.plot(
-            d["X"], d["Y"], ls, color=col, lw=1.1, label=f"lap {lap} ({_event(ds, lap)})"
-        )
-    art["drift"] = []
-    for lap in dict.fromkeys((a, b)):
-        d = _lap(ds, lap)
-        for i, j in _runs(d["sustained_drift"]):
-            label = "joint drift criterion" if not art["drift"] else None
-            art["drift"] += ax_m.plot(
-                d["X"][i:j],
-                d["Y"][i:j],
-                "-",
-                color=DRIFT_MARK,
-                lw=3.2,
-                solid_capstyle="round",
-                label=label,
-            )
-    art["start"] = ax_m.plot([0.0], [0.0], "k|", ms=12, mew=2, label="start/finish")
-    ax_m.set_xlabel("X (m)")
-    ax_m.set_ylabel("Y (m)")
-    ax_m.legend(fontsize=7, loc="best")
-    ax_m.set_title(f"(b) trajectories, laps {a} and {b}", loc="left", fontsize=9)
+    # The two laps nearly share one path (cm apart); their sideslip is what differs, so
+    # each gets its own map on one colour scale, its critical corner enlarged.
+    pair = {k: _lap(ds, k) for k in (a, b)}
+    peak = max(float(np.nanmax(np.abs(np.degrees(d["beta"])), initial=1.0)) for d in pair.values())
+    box = _corner_box(track, pair.values())
+    art["track"], art["laps"], art["drift"], art["inset"] = [], [], [], []
+    for ax, (k, d), tag in zip((ax_ma, ax_mb), pair.items(), "12", strict=True):
+        beta_deg = np.degrees(d["beta"])
+        _, _, pa = plot_sideslip_path(track, d["X"], d["Y"], beta_deg, ax=ax,
+                                      drift=d["sustained_drift"], vmax=peak, colorbar=False,
+                                      legend=False)  # fmt: skip
+        art["track"] += pa["track"]
+        art["laps"].append(pa["path"])
+        art["drift"] += [ln for ln in pa["drift"] if np.isfinite(ln.get_xydata()).any()]
+        xy = np.concatenate([ln.get_xydata() for ln in pa["track"]])
+        ax.set_xlim(np.nanmin(xy[:, 0]) - 0.5, np.nanmax(xy[:, 0]) + 0.5)
+        ax.set_ylim(np.nanmin(xy[:, 1]) - 0.5, np.nanmax(xy[:, 1]) + 0.5)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel("X (m)" if tag == "2" else "")
+        ax.set_ylabel("Y (m)")
+        ax.set_title(f"(b{tag}) lap {k} ({_event(ds, k)}), peak $|\\beta|$ = "
+                     f"{np.nanmax(np.abs(beta_deg)):.1f}$^\\circ$", loc="left",
+                     fontsize=10)  # fmt: skip
+        rect, size = _empty_square(ax, pa["track"])
+        ins = ax.inset_axes(rect if size >= 6 else emptiest_corner(ax, pa["track"]))
+        plot_sideslip_path(track, d["X"], d["Y"], beta_deg, ax=ins, drift=d["sustained_drift"],
+                           vmax=peak, colorbar=False, legend=False)  # fmt: skip
+        ins.set_xlim(box[0], box[1])
+        ins.set_ylim(box[2], box[3])
+        ins.set_aspect("equal", adjustable="box")
+        ins.set_xticks([])
+        ins.set_yticks([])
+        ins.set_xlabel("")
+        ins.set_ylabel("")
+        ax.indicate_inset_zoom(ins, edgecolor="0.3")
+        art["inset"].append(ins)
+    ax_mb.legend(handles=[pa["drift"][0], pa["start"][0]], fontsize=8, loc="upper center",
+                 bbox_to_anchor=(0.5, -0.22), ncol=2, frameon=False)  # fmt: skip
+    art["colorbar"] = [fig.colorbar(pa["path"], ax=[ax_ma, ax_mb], pad=0.01, shrink=0.9,
+                                    label=r"sideslip $|\beta|$ (deg)")]  # fmt: skip
 
+    crit = lap_criterion(sub)
     beta_n = sub["max_abs_beta_deg"].values / np.degrees(ds.attrs["beta_th_rad"])
     rho_n = sub["max_rho_r"].values / ds.attrs["rho_th"]
-    art["ratios"] = ax_c.plot(
-        laps, beta_n, "o-", color="0.1", ms=4, label=r"max$|\beta|/\beta_{\rm th}$"
+    art["rejected"] = [
+        ax_c.axvspan(k - 0.5, k + 0.5, facecolor="none", edgecolor=REJECT, hatch="///", lw=0,
+                     zorder=0, label="rejected lap" if i == 0 else None)
+        for i, k in enumerate(laps[~np.asarray(sub["accepted"].values, dtype=bool)])
+    ]  # fmt: skip
+    art["ratios"] = ax_c.plot(laps, beta_n, "o-", color="0.35", ms=4, lw=1.0,
+                              label=r"peak $|\beta|/\beta_{\rm th}$")  # fmt: skip
+    art["ratios"] += ax_c.plot(laps, rho_n, "s--", color=GRIP, mfc="white", ms=4, lw=1.0,
+                               label=r"peak $\rho_r/\rho_{\rm th}$")  # fmt: skip
+    t_d = float(ds.attrs.get("t_d", 0.3))
+    art["joint"] = ax_c.plot(
+        laps,
+        crit["joint"],
+        "-",
+        color=DRIFT_MARK,
+        lw=2.2,
+        label=rf"joint criterion held over $T_{{\rm d}}$ = {t_d:g} s",
     )
-    art["ratios"] += ax_c.plot(
-        laps, rho_n, "s--", color=DRIFT, mfc="white", ms=4, label=r"max$\,\rho_r/\rho_{\rm th}$"
-    )
-    art["threshold"] = [ax_c.axhline(1.0, color=THRESH, ls=":", lw=1.0, label="threshold")]
+    drift = crit["joint"] >= 1.0
+    art["joint"] += ax_c.plot(laps[drift], crit["joint"][drift], "s", color=DRIFT_MARK, ms=6,
+                              label=r"drift lap (joint $\geq$ 1)")  # fmt: skip
+    art["threshold"] = [ax_c.axhline(1.0, color=THRESH, ls=":", lw=1.2, label="threshold")]
     ax_c.set_xlabel("lap")
-    ax_c.set_ylabel("threshold-normalised peak (-)")
+    ax_c.set_ylabel("value / threshold (-)")
     ax_c.set_xticks(laps)
-    ax_c.set_ylim(0, max(1.25, 1.2 * float(np.nanmax(np.r_[beta_n, rho_n, 1.0]))))
-    twin = ax_c.twinx()
-    art["eta"] = twin.plot(laps, eta, "^:", color=GRIP, ms=4, label=r"envelope level $\eta$")
-    twin.set_ylim(0, 1.6)
-    twin.set_ylabel(r"envelope level $\eta$ (-)")
-    trans = blended_transform_factory(ax_c.transData, ax_c.transAxes)
-    art["rx"] = [
-        ax_c.text(
-            k,
-            0.96,
-            "R" if bool(acc) else "X",
-            transform=trans,
-            ha="center",
-            va="top",
-            fontsize=8,
-            fontweight="bold",
-            color="0.1" if bool(acc) else DRIFT_MARK,
-        )
-        for k, acc in zip(laps, sub["accepted"].values, strict=True)
-    ]
-    h1, l1 = ax_c.get_legend_handles_labels()
-    h2, l2 = twin.get_legend_handles_labels()
-    ax_c.legend(
-        h1 + h2,
-        l1 + l2,
-        fontsize=7,
-        loc="lower right",
-        title="R accepted, X rejected",
-        title_fontsize=7,
-    )
-    ax_c.set_title("(c) approach to the drift criterion", loc="left", fontsize=9)
-    return fig, (ax_t, ax_m, ax_c, twin), art
+    ax_c.set_xlim(laps.min() - 0.5, laps.max() + 0.5)
+    top = float(np.nanmax(np.r_[beta_n, rho_n, crit["joint"], 1.0]))
+    ax_c.set_ylim(0, max(1.3, 1.15 * top))
+    ax_c.grid(alpha=0.25)
+    ax_c.legend(fontsize=8, loc="upper left")
+    ax_c.set_title("(c) approach to the drift criterion", loc="left", fontsize=10)
+    return fig, (ax_t, ax_ma, ax_mb, ax_c), art
 
 
-def plot_state_control(ds, laps=None, axes=None):
-    """Paper Fig. 6: speed, sideslip, yaw rate, steering and acceleration vs elapsed time
-    for two laps; light-red spans mark sustained drift of the second lap.
+def _corner_spans(track, s_max):
+    """``(s0, s1)`` of the track's curved segments up to ``s_max``, m."""
+    kappa = np.asarray(track.seg_kappa)
+    s0, ell = np.asarray(track.seg_s0), np.asarray(track.seg_length)
+    return [(float(a), float(min(a + e, s_max))) for a, e, k in zip(s0, ell, kappa, strict=True)
+            if k != 0 and a < s_max]  # fmt: skip
+
+
+def plot_state_control(ds, laps=None, axes=None, x="s", track=None):
+    """Paper Fig. 6: speed, sideslip, yaw rate, steering and acceleration of two laps
+    against arc length (so corners line up) or elapsed time; light-red spans mark the
+    second lap's sustained drift, grey ones the track's corners.
 
     Args:
         ds: dataset of ``run_to_dataset``.
         laps: ``(a, b)``; default the last grip lap and the first drift lap, else the last
             two laps.
         axes: five stacked Axes, or None for a new figure.
+        x: ``"s"`` lap-frame arc length (m) or ``"time"`` elapsed time in the lap (s).
+        track: the run's track, for the corner spans (``x="s"`` only); None = no spans.
     """
+    if x not in ("s", "time"):
+        raise ValueError(f"x = {x!r}; allowed: 's', 'time'")
     pair = default_lap_pair(ds, accepted_only=False) if laps is None else laps
     a, b = int(pair[0]), int(pair[1])
     if axes is None:
-        fig, axes = plt.subplots(5, 1, figsize=(6.4, 9.0), sharex=True, constrained_layout=True)
+        fig, axes = plt.subplots(5, 1, figsize=(8.0, 9.6), sharex=True, layout="constrained")
     fig = axes[0].figure
-    Ts = float(ds.attrs["Ts"])
     dmax = np.degrees(float(ds.attrs["delta_max"]))
-    art: dict[str, list] = {"lines": [], "shade": [], "limits": []}
+    art: dict[str, list] = {"lines": [], "shade": [], "limits": [], "corners": []}
     db = _lap(ds, b)
+    xb = db[x]
+    step = float(ds.attrs["Ts"]) if x == "time" else float(np.nanmedian(np.diff(xb)))
     for i, j in _runs(db["sustained_drift"]):
         for k, ax in enumerate(axes):
             label = f"sustained drift, lap {b}" if (k == 0 and not art["shade"]) else None
-            art["shade"].append(
-                ax.axvspan(
-                    db["time"][i],
-                    db["time"][j - 1] + Ts,
-                    color=SHADE,
-                    alpha=0.8,
-                    lw=0,
-                    label=label,
-                    zorder=0,
-                )
-            )
-    for lap, col, lw in ((a, GRIP, 1.0), (b, DRIFT, 1.4)):
+            art["shade"].append(ax.axvspan(xb[i], xb[j - 1] + step, color=SHADE, alpha=0.9,
+                                           lw=0, label=label, zorder=0.2))  # fmt: skip
+    if x == "s" and track is not None:
+        s_max = float(max(np.nanmax(_lap(ds, lap)["s"]) for lap in (a, b)))
+        for n, (s0, s1) in enumerate(_corner_spans(track, s_max)):
+            for k, ax in enumerate(axes):
+                label = "corner" if (k == 0 and n == 0) else None
+                art["corners"].append(ax.axvspan(s0, s1, color="0.93", lw=0, zorder=0.1,
+                                                 label=label))  # fmt: skip
+    for lap, col, lw, ls in ((a, GRIP, 1.1, "-"), (b, SECOND, 1.4, "--")):
         d = _lap(ds, lap)
-        t, lab = d["time"], f"lap {lap} ({_event(ds, lap)})"
-        art["lines"] += axes[0].plot(t, d["v"], color=col, lw=lw, label=lab)
-        art["lines"] += axes[1].plot(t, np.degrees(d["beta"]), color=col, lw=lw)
-        art["lines"] += axes[2].plot(t, d["r"], color=col, lw=lw)
-        art["lines"] += axes[3].plot(t, np.degrees(d["delta"]), color=col, lw=lw)
+        t, lab = d[x], f"lap {lap} ({_event(ds, lap)})"
+        art["lines"] += axes[0].plot(t, d["v"], ls, color=col, lw=lw, label=lab)
+        art["lines"] += axes[1].plot(t, np.degrees(d["beta"]), ls, color=col, lw=lw)
+        art["lines"] += axes[2].plot(t, d["r"], ls, color=col, lw=lw)
+        art["lines"] += axes[3].plot(t, np.degrees(d["delta"]), ls, color=col, lw=lw)
         art["lines"] += axes[4].plot(t, d["a_cmd"], ":", color=col, lw=lw)
         art["lines"] += axes[4].plot(t, d["a_x"], "-", color=col, lw=lw)
     for y in (dmax, -dmax):
         art["limits"].append(axes[3].axhline(y, color=THRESH, ls=":", lw=1.0))
+    art["limits"].append(axes[3].text(0.995, dmax, rf"steering limit $\pm\delta_{{\max}}$ = "
+                                      rf"$\pm${dmax:.1f}$^\circ$", ha="right", va="bottom",
+                                      transform=axes[3].get_yaxis_transform(), fontsize=8,
+                                      color="0.3"))  # fmt: skip
     labels = (
         "speed $v$ (m/s)",
         r"sideslip $\beta$ (deg)",
@@ -249,35 +300,50 @@ def plot_state_control(ds, laps=None, axes=None):
         r"long. accel. (m/s$^2$)",
     )
     for k, (ax, lab) in enumerate(zip(axes, labels, strict=True)):
-        ax.set_ylabel(lab, fontsize=8)
+        ax.set_ylabel(lab, fontsize=9)
         ax.grid(alpha=0.3)
-        ax.text(0.005, 0.95, f"({'abcde'[k]})", transform=ax.transAxes, va="top", fontsize=8)
-    axes[3].set_ylim(-1.25 * dmax, 1.25 * dmax)
-    axes[0].legend(
-        fontsize=7,
-        ncol=3,
-        loc="lower left",
-        bbox_to_anchor=(0.0, 1.01),
-        borderaxespad=0.0,
-        frameon=False,
-    )
+        ax.text(0.005, 0.95, f"({'abcde'[k]})", transform=ax.transAxes, va="top", fontsize=9)
+    axes[3].set_ylim(-1.3 * dmax, 1.3 * dmax)
+    axes[0].legend(fontsize=8, ncol=4, loc="lower left", bbox_to_anchor=(0.0, 1.01),
+                   borderaxespad=0.0, frameon=False)  # fmt: skip
     styles = [
         Line2D([], [], ls=":", color="0.2", label=r"commanded $a_{\rm cmd}$"),
-        Line2D([], [], ls="-", color="0.2", label=r"realised $a_x$"),
-    ]
-    axes[4].legend(handles=styles, fontsize=7, ncol=2, loc="best", framealpha=0.8)
-    axes[4].set_xlabel("elapsed time in lap (s)")
+        Line2D([], [], ls="-", color="0.2",
+               label=r"realised $a_x$: $a_{\rm cmd}$ less rolling resistance and drag (eq. 6)"),
+    ]  # fmt: skip
+    axes[4].legend(handles=styles, fontsize=8, ncol=2, loc="lower left", framealpha=0.85)
+    lo = float(np.nanmin([np.nanmin(_lap(ds, k)["a_x"]) for k in (a, b)]))
+    axes[4].set_ylim(lo - 0.45 * (float(np.nanmax(db["a_cmd"])) - lo), None)
+    xmax = float(max(np.nanmax(_lap(ds, lap)[x]) for lap in (a, b)))
+    axes[4].set_xlim(0.0, xmax)
+    axes[4].set_xlabel("arc length in the lap, s (m)" if x == "s" else "elapsed time in lap (s)")
     return fig, axes, art
 
 
-def plot_phase_plane(ds, track, laps=None, s_window=None, ax=None, cmap="viridis", inset=True):
+def _corners_by_emptiness(ax, lines, w=0.36, h=0.24, pad=0.02):
+    """``(legend loc, inset rect)`` of the four corners, fewest plotted points first."""
+    pts = [ln.get_xydata() for ln in lines if len(ln.get_xydata())]
+    to_axes = ax.transAxes.inverted().transform
+    xy = to_axes(ax.transData.transform(np.concatenate(pts))) if pts else np.zeros((0, 2))
+    out = []
+    for (x0, y0), loc in (((pad, 1 - pad - h), "upper left"), ((1 - pad - w, 1 - pad - h),
+                          "upper right"), ((pad, pad), "lower left"),
+                          ((1 - pad - w, pad), "lower right")):  # fmt: skip
+        inside = (xy[:, 0] >= x0) & (xy[:, 0] <= x0 + w) & (xy[:, 1] >= y0) & (xy[:, 1] <= y0 + h)
+        out.append((int(inside.sum()), loc, [x0, y0, w, h]))
+    return [(loc, rect) for _, loc, rect in sorted(out, key=lambda t: t[0])]
+
+
+def plot_phase_plane(ds, track, laps=None, s_window=None, ax=None, cmap=PHASE_MAP, inset=True):
     """Paper Fig. 3(b): (beta, r) trajectories through the critical corner, one colour per
-    lap, open circles at mid-corner joined across laps, grey dotted threshold lines.
+    lap (solid: drift lap, dashed: grip), open circles at mid-corner joined across laps,
+    the thresholds as labelled dotted lines.
 
     Args:
         ds: dataset of ``run_to_dataset``.
         track: the run's track.
-        laps: laps to draw; default 3, 5, 7, 9, 10, 11, 12 where present (else all laps).
+        laps: laps to draw; default up to seven consecutive laps centred on the first
+            drift lap (without one, the last seven learning laps).
         s_window: ``(s_lo, s_hi)`` lap-frame arc length, m; default the largest-|curvature|
             segment +- 1 m. The circles sit at its mid-point.
         ax: Axes, or None for a new figure.
@@ -285,12 +351,10 @@ def plot_phase_plane(ds, track, laps=None, s_window=None, ax=None, cmap="viridis
         inset: draw a small track map with the window and the circle location.
     """
     if ax is None:
-        fig, ax = plt.subplots(figsize=(5.2, 4.4), constrained_layout=True)
+        fig, ax = plt.subplots(figsize=(6.0, 4.8), layout="constrained")
     fig = ax.figure
     present = _laps(ds)
-    if laps is None:
-        laps = [k for k in PHASE_LAPS if k in present] or list(present)
-    laps = [int(k) for k in laps]
+    laps = _phase_laps(ds) if laps is None else [int(k) for k in laps if k in present]
     if s_window is None:
         s_lo, s_hi, s_mid = critical_corner(track)
     else:
@@ -300,15 +364,16 @@ def plot_phase_plane(ds, track, laps=None, s_window=None, ax=None, cmap="viridis
     n = len(laps)
     colours = plt.get_cmap(cmap)(np.linspace(0.0, 0.85, n) if n > 1 else [0.45])
     lap_cmap = ListedColormap(colours)
-    bounds = np.arange(n + 1) - 0.5
-    norm = BoundaryNorm(bounds, n)
+    norm = BoundaryNorm(np.arange(n + 1) - 0.5, n)
     art: dict[str, list] = {"curves": [], "marks": [], "thresholds": []}
     marks = []
     for lap, col in zip(laps, colours, strict=True):
         d = _lap(ds, lap)
         win = (d["s"] >= s_lo) & (d["s"] <= s_hi)
         beta, r, s = np.degrees(d["beta"][win]), d["r"][win], d["s"][win]
-        art["curves"] += ax.plot(beta, r, "-", color=col, lw=1.3)
+        drift = _event(ds, lap) == "D"
+        art["curves"] += ax.plot(beta, r, "-" if drift else "--", color=col,
+                                 lw=1.8 if drift else 1.3)  # fmt: skip
         if len(s) >= 2 and s.min() <= s_mid <= s.max():
             order = np.argsort(s)
             marks.append(
@@ -316,36 +381,36 @@ def plot_phase_plane(ds, track, laps=None, s_window=None, ax=None, cmap="viridis
             )
     if marks:
         mb, mr = np.array(marks).T
-        art["marks"] += ax.plot(
-            mb,
-            mr,
-            "o--",
-            color="k",
-            lw=0.9,
-            mfc="white",
-            ms=6,
-            zorder=4,
-            label=f"s = {s_mid:.1f} m",
-        )
+        art["marks"] += ax.plot(mb, mr, "o-", color="k", lw=0.8, mfc="white", ms=6, zorder=4,
+                                label=f"mid-corner, s = {s_mid:.1f} m")  # fmt: skip
     b_th, r_th = np.degrees(float(ds.attrs["beta_th_rad"])), float(ds.attrs["r_th"])
     for x in (b_th, -b_th):
         art["thresholds"].append(ax.axvline(x, color=THRESH, ls=":", lw=1.0))
     for y in (r_th, -r_th):
         art["thresholds"].append(ax.axhline(y, color=THRESH, ls=":", lw=1.0))
+    ax.autoscale_view()
+    xtr = ax.get_xaxis_transform()
+    art["threshold_labels"] = [
+        ax.text(-b_th, 0.01, rf" $-\beta_{{\rm th}}$ = $-${b_th:g}$^\circ$", transform=xtr,
+                ha="left", va="bottom", fontsize=8, color="0.3"),
+        ax.text(0.005, r_th, rf"$r_{{\rm th}}$ = {r_th:g} rad/s", va="bottom", ha="left",
+                transform=ax.get_yaxis_transform(), fontsize=8, color="0.3"),
+    ]  # fmt: skip
     sm = plt.cm.ScalarMappable(norm=norm, cmap=lap_cmap)
     cbar = fig.colorbar(sm, ax=ax, ticks=np.arange(n))
-    cbar.ax.set_yticklabels([str(k) for k in laps])
-    cbar.set_label("lap")
+    cbar.ax.set_yticklabels([f"{k} ({_event(ds, k)})" for k in laps])
+    cbar.set_label("lap (event)")
     art["colorbar"] = [cbar]
+    styles = [Line2D([], [], ls="-", color="0.3", lw=1.8, label="drift lap (D)"),
+              Line2D([], [], ls="--", color="0.3", lw=1.3, label="grip lap")]  # fmt: skip
+    # The inset takes the emptiest corner, the legend the next emptiest.
+    corners = _corners_by_emptiness(ax, art["curves"] + art["marks"])
     ax.set_xlabel(r"sideslip $\beta$ (deg)")
     ax.set_ylabel("yaw rate $r$ (rad/s)")
-    ax.set_title(
-        f"critical corner, s in [{s_lo:.1f}, {s_hi:.1f}] m; open circles at "
-        f"s = {s_mid:.1f} m (star)",
-        fontsize=8,
-    )
+    ax.set_title(f"Critical corner, s in [{s_lo:.1f}, {s_hi:.1f}] m (star on the map)",
+                 fontsize=9)  # fmt: skip
     if inset:
-        ins = ax.inset_axes(emptiest_corner(ax, art["curves"] + art["marks"]))
+        ins = ax.inset_axes(corners.pop(0)[1])
         ins.patch.set_alpha(0.85)
         centre, _, _ = track_outline(track, 600)
         ins.plot(*centre, "-", color="0.5", lw=0.8)
@@ -356,4 +421,5 @@ def plot_phase_plane(ds, track, laps=None, s_window=None, ax=None, cmap="viridis
         ins.set_xticks([])
         ins.set_yticks([])
         art["inset"] = [ins]
+    ax.legend(handles=styles + art["marks"], fontsize=8, loc=corners[0][0])
     return fig, ax, art

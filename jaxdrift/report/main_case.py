@@ -13,7 +13,7 @@ from jaxdrift.sweep import store
 # file stem -> figure of (ds, track)
 FIGURES = {
     "fig5_overview": lambda ds, track: lap_plots.plot_lap_overview(ds, track),
-    "fig6_state_control": lambda ds, track: lap_plots.plot_state_control(ds),
+    "fig6_state_control": lambda ds, track: lap_plots.plot_state_control(ds, track=track),
     "fig3b_phase_plane": lambda ds, track: lap_plots.plot_phase_plane(ds, track),
 }
 
