@@ -5,7 +5,9 @@ recoverable, cuts lap time by at least 40 % from lap 3 to lap 12 and drifts; at 
 it never drifts; the grip-constrained and fixed-envelope variants are slower on lap 12 and
 never drift. The main case must also reproduce, through the closed-loop driver, what the
 former single-instance loop recorded (``data/main_case_reference.json``: lap times within
-1e-6 relative, identical events, acceptance and first drift lap), with Clarabel and DAQP.
+1e-6 relative, identical events, acceptance and first drift lap), with Clarabel and DAQP,
+and DAQP warm-started across steps (the default) and cold must both keep the reference's
+events and its lap times within 0.5 %.
 """
 
 import json
@@ -26,8 +28,11 @@ REFERENCE = json.loads((Path(__file__).parent / "data" / "main_case_reference.js
 def _run(mu, method, backend="clarabel"):
     vp, cp, track = jaxdrift.VehicleParams(mu=mu), jaxdrift.ControllerParams(), jaxdrift.paper80()
     # "daqp-full": DAQP handed the full QP, condensed on the host per solve, as the former
-    # loop did (the reference); "daqp": the fast path, condensed QP assembled in JAX.
-    solver = get_backend("daqp", form="full") if backend == "daqp-full" else backend
+    # loop did (the reference); "daqp": the fast path, condensed QP assembled in JAX, warm
+    # started across steps; "daqp-cold": the same, every solve from an empty working set.
+    daqp = {"daqp-full": {"form": "full"}, "daqp": {"warm_start": True},
+            "daqp-cold": {"warm_start": False}}  # fmt: skip
+    solver = get_backend("daqp", **daqp[backend]) if backend in daqp else backend
     run = run_batch(vp, cp, track, methods=method, n_laps=12, backend=solver)
     ds = run_to_dataset(run, vp, cp, track, method=method)
     print(f"\nmu = {mu}, {method}, {backend}\n{lap_table(ds)}")  # shown with pytest -s
@@ -37,7 +42,7 @@ def _run(mu, method, backend="clarabel"):
 @pytest.fixture(scope="module")
 def runs():
     cases = [(0.6, "be_lmpc", "clarabel"), (0.6, "be_lmpc", "daqp-full"),
-             (0.6, "be_lmpc", "daqp"), (1.2, "be_lmpc", "daqp"),
+             (0.6, "be_lmpc", "daqp"), (0.6, "be_lmpc", "daqp-cold"), (1.2, "be_lmpc", "daqp"),
              (0.6, "grip", "daqp"), (0.6, "fixed", "daqp")]  # fmt: skip
     return {key: _run(*key) for key in cases}
 
@@ -95,3 +100,15 @@ def test_fast_backend_agrees_with_the_reference_solver(runs):
     assert list(fast.event.values) == list(ref.event.values)
     np.testing.assert_array_equal(fast.accepted, ref.accepted)
     np.testing.assert_allclose(fast.lap_time, ref.lap_time, rtol=5e-3)
+
+
+@pytest.mark.parametrize("backend", ["daqp", "daqp-cold"])
+def test_warm_and_cold_daqp_keep_the_clarabel_reference(runs, backend):
+    """Warm starts change only where DAQP stops inside its tolerances: the main case keeps
+    the recorded Clarabel run's events, acceptance, first drift lap and lap times (0.5 %)."""
+    ref, ds = REFERENCE["cases"]["clarabel"], runs[(0.6, "be_lmpc", backend)]
+    assert list(ds.event.values) == ref["event"]
+    assert [bool(a) for a in ds.accepted.values] == ref["accepted"]
+    assert int(ds.first_drift_lap) == ref["first_drift_lap"]
+    assert str(ds.attrs["failed"]) == ref["failed"]
+    np.testing.assert_allclose(ds.lap_time.values, ref["lap_time"], rtol=5e-3)
