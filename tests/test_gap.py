@@ -49,7 +49,7 @@ def test_equal_cases_are_solved_once(monkeypatch):
     monkeypatch.setenv(gap.BOUND_ENV, "on")
     calls = []
 
-    def fake(track, vp, cp, n_mesh):
+    def fake(track, vp, cp, n_mesh, init=None):
         calls.append(float(vp.mu))
         return xr.Dataset(attrs={"success": 1, "lap_time_s": 10.0 / float(vp.mu)})
 
@@ -58,9 +58,13 @@ def test_equal_cases_are_solved_once(monkeypatch):
     cases = [(trk, VehicleParams(mu=0.6), ControllerParams()),
              (trk, VehicleParams(mu=0.6), ControllerParams(beta_max=0.5, q_N=100.0)),
              (trk, VehicleParams(mu=1.0), ControllerParams())]  # fmt: skip
+    monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", "off")
     times, _ = gap.lap_time_bounds(cases)
     assert calls == [0.6, 1.0]
     np.testing.assert_allclose(times, [10 / 0.6, 10 / 0.6, 10.0])
+    # "auto": more new plants than allowed are not solved, and the note says how to ask
+    times, notes = gap.lap_time_bounds(cases, max_new=1)
+    assert calls == [0.6, 1.0] and np.isnan(times).all() and "bound = true" in notes[0]
 
 
 STADIUM = """

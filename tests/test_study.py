@@ -24,6 +24,8 @@ def _with(**over):
     (_with(kind="race"), "kind = 'race'"),
     (_with(laps=2), "laps"),
     (_with(laps="12"), "laps"),
+    (_with(bound="yes"), 'bound = .yes.; allowed: true, false, "auto"'),
+    (_with(bound=1), "bound = 1"),
     (_with(backend="osqp"), "backend"),
     (_with(sweep={"mu": [0.6, -0.1]}), r"VehicleParams\.mu"),
     (_with(sweep={"grip": [1.0]}), "unknown key 'grip'"),

@@ -8,8 +8,11 @@ costs nothing. A completed lap faster than the bound is impossible for a correct
 raises :class:`BoundViolation` rather than being written.
 
 Bounds are skipped, and stored as NaN with the reason in the variable's ``note`` attribute,
-when CasADi is not installed, when ``JAXDRIFT_BOUND=off`` or when a study sets
-``bound = false``; a failed IPOPT solve is NaN with its status in ``note`` as well.
+when CasADi is not installed, when ``JAXDRIFT_BOUND=off``, when a study sets
+``bound = false``, or, with the default ``bound = "auto"``, when more than
+:data:`AUTO_MAX_NEW` plants would need a new solve (a 64-point friction sweep would spend
+minutes on them; ``bound = true`` asks for them); a failed IPOPT solve is NaN with its
+status in ``note`` as well.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import xarray as xr
 from jaxdrift.params import ControllerParams, VehicleParams
 
 BOUND_ENV = "JAXDRIFT_BOUND"
+AUTO_MAX_NEW = 8  # new solves a study makes unasked (bound = "auto"), ~5 s each
 # The closed loop measures a lap at the control period (0.05 s) and the bound carries the
 # mesh's discretisation error (< 0.05 % between 400 and 800 intervals); a lap more than this
 # fraction below the bound cannot be explained by either.
@@ -61,15 +65,19 @@ def bound_limits(cp: ControllerParams) -> ControllerParams:
     return ControllerParams(**{k: getattr(cp, k) for k in _LIMITS})
 
 
-def lap_time_bounds(cases, log=None, n_mesh: int = 400) -> tuple[np.ndarray, list[str]]:
+def lap_time_bounds(cases, log=None, n_mesh: int = 400,
+                    max_new: int | None = None) -> tuple[np.ndarray, list[str]]:  # fmt: skip
     """Minimum lap times of ``cases``, a list of ``(track, VehicleParams, ControllerParams)``.
 
-    Equal cases are solved once (through the disk cache). Returns ``(times, notes)``: NaN
-    and a note for a case whose solve failed; all NaN with the reason when bounds are off.
+    Equal cases are solved once, through the disk cache; each new solve starts from the
+    solved case nearest in friction on the same track (a few IPOPT iterations instead of
+    30-70). ``max_new``: when more than this many distinct cases are not cached yet, none is
+    solved (NaN, and a note saying how to ask for them). Returns ``(times, notes)``: NaN and
+    a note for a case whose solve failed; all NaN with the reason when bounds are off.
     """
+    from jaxdrift.bound import cache as _cache
     from jaxdrift.bound import min_time_lap
-    from jaxdrift.bound.cache import case_key
-    from jaxdrift.bound.model import vehicle_constants
+    from jaxdrift.bound.lap import case_key
 
     ok, why = enabled()
     if not ok:
@@ -77,17 +85,30 @@ def lap_time_bounds(cases, log=None, n_mesh: int = 400) -> tuple[np.ndarray, lis
     keyed = []
     for track, vp, cp in cases:
         vp, lim = _one(vp), bound_limits(cp)
-        opts = {"n_mesh": n_mesh, "exact_kinematics": bool(vp.exact_kinematics)}
-        keyed.append((case_key(track, vehicle_constants(vp), lim, opts), track, vp, lim))
+        keyed.append((case_key(track, vp, lim, n_mesh), track, vp, lim))
+    distinct = {k: (t, v, c) for k, t, v, c in keyed}
+    where = _cache.default_cache_dir()
+    new = [k for k in distinct if _cache.load(k, where) is None]
+    if max_new is not None and len(new) > max_new:
+        note = (f"not computed: {len(new)} new plants to solve (~5 s each); set bound = true in "
+                "the spec to solve them")  # fmt: skip
+        return np.full(len(cases), np.nan), [note] * len(cases)
     solved: dict[str, tuple[float, str]] = {}
-    distinct = list(dict.fromkeys(k for k, *_ in keyed))
-    for i, key in enumerate(distinct):
-        _, track, vp, lim = next(c for c in keyed if c[0] == key)
-        if log:
-            log(f"minimum-time bound {i + 1}/{len(distinct)} (mu = {vp.mu:g})")
-        ds = min_time_lap(track, vp, lim, n_mesh=n_mesh)
+    done: list[tuple[str, object, xr.Dataset]] = []  # (track key, vehicle, solution)
+    order = sorted(distinct, key=lambda k: (k not in new, float(distinct[k][1].mu)))
+    for i, key in enumerate(order):
+        track, vp, lim = distinct[key]
+        same = [d for d in done if d[0] is track and bool(d[1].exact_kinematics)
+                == bool(vp.exact_kinematics)]  # fmt: skip
+        init = min(same, key=lambda d: abs(float(d[1].mu) - float(vp.mu)))[2] if same else None
+        if log and key in new:
+            log(f"minimum-time bound {i + 1}/{len(new)} (mu = {float(vp.mu):g})")
+        ds = min_time_lap(track, vp, lim, n_mesh=n_mesh, init=init if key in new else None)
+        if not int(ds.attrs.get("success", 0)) and init is not None and key in new:
+            ds = min_time_lap(track, vp, lim, n_mesh=n_mesh)  # the neighbour misled IPOPT
         if int(ds.attrs.get("success", 0)):
             solved[key] = (float(ds.attrs["lap_time_s"]), "")
+            done.append((track, vp, ds))
         else:
             solved[key] = (np.nan, f"IPOPT did not converge ({ds.attrs.get('ipopt_status', '?')})")
     times = np.array([solved[k][0] for k, *_ in keyed])

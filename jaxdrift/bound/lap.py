@@ -93,6 +93,16 @@ def _resampled(init: xr.Dataset, track, opts: BoundOptions) -> tuple:
     return Z0, U0
 
 
+def case_key(track, vp: VehicleParams, cp: ControllerParams | None = None, n_mesh: int = 400,
+             substeps: int = 2, envelope: bool = False) -> str:  # fmt: skip
+    """The cache key of :func:`min_time_lap` for these arguments (equal keys, equal laps)."""
+    cp = ControllerParams() if cp is None else cp
+    opts = BoundOptions(n_mesh=n_mesh, substeps=substeps, envelope=envelope)
+    exact = bool(vp.exact_kinematics)
+    return _cache.case_key(track, vehicle_constants(vp), cp,
+                           {**opts.key(), "exact_kinematics": exact})  # fmt: skip
+
+
 def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
                  n_mesh: int = 400, substeps: int = 2, envelope: bool = False,
                  use_cache: bool = True, cache_dir=None, check_replay: bool = True,
@@ -120,9 +130,8 @@ def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
     """
     cp = ControllerParams() if cp is None else cp
     opts = BoundOptions(n_mesh=n_mesh, substeps=substeps, envelope=envelope)
-    c = vehicle_constants(vp)
     exact = bool(vp.exact_kinematics)
-    key = _cache.case_key(track, c, cp, {**opts.key(), "exact_kinematics": exact})
+    key = case_key(track, vp, cp, n_mesh, substeps, envelope)
     where = _cache.default_cache_dir() if cache_dir is None else cache_dir
     if use_cache:
         hit = _cache.load(key, where)

@@ -20,7 +20,7 @@ relabelling grid), laps, backend and output folder::
     [controller]                     # fixed ControllerParams overrides
     [detector]                       # nominal thresholds
     [thresholds]                     # relabelling grid (lists or ranges)
-    bound = true                     # minimum-time lap per instance (jaxdrift.bound.gap)
+    bound = "auto"                   # minimum-time lap per instance: true, false, "auto"
 
 Execution keys (``scheduler``, ``workers``, ``retries``, and ``tls_ca_file``, ``tls_cert``,
 ``tls_key`` for a ``tls://`` scheduler) say where and how a study runs and are not part of
@@ -85,7 +85,8 @@ class StudySpec:
     detector: dict = field(default_factory=dict)
     thresholds: dict = field(default_factory=dict)
     reachability: dict = field(default_factory=dict)
-    bound: bool = True  # lap_time_bound and bound_ratio in results.nc (jaxdrift.bound.gap)
+    # lap_time_bound and bound_ratio in results.nc: True, False or "auto" (jaxdrift.bound.gap)
+    bound: bool | str = "auto"
     chunk_size: int | None = None  # None: two chunks or more, <= 16 instances each
     # Where it runs (not part of what is computed, so not compared on resume):
     scheduler: str | None = None  # see jaxdrift.sweep.executors.parse_scheduler
@@ -292,9 +293,9 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
             if any(not lo <= x <= hi for x in vals):
                 raise SpecError(f"{section}.{k}: values must lie in [{lo}, {hi}]")
     reach = _reachability(data.get("reachability", {}))
-    bound = data.get("bound", True)
-    if not isinstance(bound, bool):
-        raise SpecError(f"bound = {bound!r}; allowed: true, false")
+    bound = data.get("bound", "auto")
+    if bound not in (True, False, "auto") or isinstance(bound, int) and not isinstance(bound, bool):
+        raise SpecError(f'bound = {bound!r}; allowed: true, false, "auto"')
     output = data.get("output", f"results/{name}")
     if not isinstance(output, str) or not output.strip():
         raise SpecError(f"output = {output!r}; expected a folder path (a non-empty string)")

@@ -318,7 +318,9 @@ def _bounds(spec, names, instances, log):
         plant, _, cp, _ = axes.batch_params(names, [row], spec.vehicle, spec.controller,
                                             spec.model)  # fmt: skip
         cases.append((track_of(row), plant, cp))
-    return gap.lap_time_bounds(cases, log=log)
+    return gap.lap_time_bounds(
+        cases, log=log, max_new=gap.AUTO_MAX_NEW if spec.bound == "auto" else None
+    )
 
 
 def _named_track(name):
