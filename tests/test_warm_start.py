@@ -204,6 +204,7 @@ def test_threads_and_a_nonfinite_instance(recorded):
 def test_declarations_and_switches(monkeypatch):
     assert declaration(get_backend("daqp")) == ("condensed", "host", "batch")
     assert declaration(get_backend("clarabel")) == ("full", "host", "each")
+    assert declaration(get_backend("daqp", form="full")) == ("full", "host", "each")
 
     class Half:
         name, form, runs_on, solves = "half", "condensed", "host", "batch"

@@ -245,8 +245,9 @@ class DaqpBackend:
         if form not in ("condensed", "full"):
             raise ValueError(f"DaqpBackend form = {form!r}; allowed: condensed, full")
         # "full": the driver hands over the full QP and it is condensed here, on the host
-        # (slower; what a generic caller of solve() gets).
+        # (slower; what a generic caller of solve() gets), one instance at a time.
         self.form = form
+        self.solves = "batch" if form == "condensed" else "each"
         self.settings = dict(
             eta_prox=float(eta_prox),
             eps_prox=float(eps_prox),
