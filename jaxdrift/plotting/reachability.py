@@ -10,6 +10,7 @@ marked on the colour bar.
 from __future__ import annotations
 
 import numpy as np
+from matplotlib.patches import Rectangle
 
 from jaxdrift.analysis.reachability import critical_segment
 from jaxdrift.plotting.style import MAP, axes_or_new, cell_edges
@@ -21,8 +22,10 @@ R_LABEL = r"$\mathcal{R} = v_{\rm att}/v_{\rm grip}$"
 
 
 def _vmax(R) -> float:
+    """Top of the colour scale: the data's own peak rounded up to 0.05, and at least 1 so
+    the R = 1 mark is on the colour bar."""
     top = float(np.nanmax(R)) if np.any(np.isfinite(R)) else 1.0
-    return max(1.25, np.ceil(top * 20.0) / 20.0)
+    return max(1.0, np.ceil(top * 20.0) / 20.0)
 
 
 def _unit_contour(ax, x, y, R):
@@ -47,7 +50,7 @@ def ratio_on_arc_grid(rds, track, n: int = 1600):
 
     The speed is interpolated linearly in ``s`` and ``R`` is recomputed from the track's
     exact curvature at the grid points, so corner edges stay sharp. Returns ``s (n,)`` [m]
-    and ``R (n_laps, n)`` (NaN outside a lap's sampled span).
+    and ``R (n_laps, n)`` (NaN outside a lap's sampled span and on straights).
     """
     L = float(track.length)
     s_grid = (np.arange(n) + 0.5) * (L / n)
@@ -62,6 +65,9 @@ def ratio_on_arc_grid(rds, track, n: int = 1600):
         order = np.argsort(s, kind="stable")
         v_grid = np.interp(s_grid, s[order], v[order], left=np.nan, right=np.nan)
         R[i] = v_grid * np.sqrt(kappa / (mu * g))
+    # On a straight v_grip is infinite and R = 0 says nothing: masked, not painted as "far
+    # from the limit".
+    R[:, kappa == 0.0] = np.nan
     return s_grid, R
 
 
@@ -76,6 +82,10 @@ def plot_ratio_map_run(rds, track, ax=None, cmap=CMAP):
     fig, ax = axes_or_new(ax, (8.0, 4.2))
     s_grid, R = ratio_on_arc_grid(rds, track)
     laps = np.asarray(rds["lap"].values, dtype=float)
+    straight = ax.add_patch(Rectangle((0.0, 0.0), 1.0, 1.0, transform=ax.transAxes,
+                                      facecolor="0.94", edgecolor="0.7", hatch="//", lw=0,
+                                      zorder=0,
+                                      label=r"straight: $v_{\rm grip}$ unbounded"))  # fmt: skip
     mesh = ax.pcolormesh(
         cell_edges(s_grid), cell_edges(laps), np.ma.masked_invalid(R), cmap=cmap, vmin=0.0,
         vmax=_vmax(R), shading="flat", rasterized=True,
@@ -105,8 +115,16 @@ def plot_ratio_map_run(rds, track, ax=None, cmap=CMAP):
     mu = float(rds.attrs["mu"])
     ax.set_title(f"Reachability along the lap, {track.name}, $\\mu$ = {mu:g}", pad=16)
     cb = _colorbar(fig, ax, mesh)
+    legend = ax.legend(
+        handles=[straight],
+        fontsize=8,
+        loc="upper right",
+        bbox_to_anchor=(1.0, -0.07),
+        borderaxespad=0.0,
+        frameon=False,
+    )
     return fig, ax, dict(mesh=mesh, unit_contour=unit, corner_lines=corner, corner_label=label,
-                         colorbar=cb)  # fmt: skip
+                         colorbar=cb, straight=straight, legend=legend)  # fmt: skip
 
 
 def plot_ratio_grid(mu, kappa, R, ax=None, v_att=None, cmap=CMAP):
