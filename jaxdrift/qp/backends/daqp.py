@@ -407,58 +407,70 @@ class DaqpBackend:
             S, is_warm = cold, np.zeros(k, bool)
 
         Y, L = np.zeros((k, m)), np.zeros((k, n_con))
-        status = np.full(k, int(QPStatus.OTHER), np.int32)
+        fval, flag = np.zeros(k), np.zeros(k, np.int64)
         iterations, tries = np.zeros(k, np.int64), np.zeros(k, np.int32)
         times = np.zeros(k)
 
-        def attempt(j, sense, settings):
-            y, _fval, flag, info = daqp.solve(H[j], f[j], A[j], bu[j], bl[j], sense, **settings)
-            tries[j] += 1
-            iterations[j] += int(info.get("iterations", 0))
-            return np.asarray(y), int(flag), np.asarray(info["lam"])
-
-        def accurate(j, y, lam):
-            act = lam != 0
-            r = np.concatenate((y, A[j] @ y))[act]
-            side = np.where(lam[act] > 0, bu[j][act], bl[j][act])
-            J = 0.5 * y @ (H[j] @ y) + f[j] @ y + c0[j]
-            return float(np.abs(lam[act] * (r - side)).sum()) <= self.warm_tol * max(1.0, abs(J))
-
-        def solve_range(lo, hi):
-            for j in range(lo, hi):
+        def solve_each(js, senses, settings):
+            for j in js:
                 t0 = time.perf_counter()
-                if not finite[j]:
-                    status[j] = int(QPStatus.NONFINITE)
-                    continue
                 try:
-                    flag = 0
-                    if is_warm[j]:
-                        for settings in (self.settings, self._refine):
-                            y, flag, lam = attempt(j, S[j], settings)
-                            if flag != 1 or accurate(j, y, lam):
-                                break
-                            flag = 0  # neither warm try was accurate: the cold start decides
-                    if flag != 1:
-                        y, flag, lam = attempt(j, cold[j], self.settings)
-                    status[j] = int(_STATUS.get(flag, QPStatus.OTHER))
-                    if flag == 1:
-                        Y[j], L[j] = y, lam
+                    y, fval[j], flag[j], info = daqp.solve(H[j], f[j], A[j], bu[j], bl[j],
+                                                           senses[j], **settings)  # fmt: skip
+                    Y[j], L[j] = y, info["lam"]
+                    iterations[j] += int(info.get("iterations", 0))
                 except Exception:  # noqa: BLE001  failure is a value, never an exception
-                    status[j] = int(QPStatus.OTHER)
-                times[j] = time.perf_counter() - t0
+                    flag[j] = 0
+                tries[j] += 1
+                times[j] += time.perf_counter() - t0
 
-        if self.threads > 1 and k > 1:
-            bounds = np.linspace(0, k, min(self.threads, k) + 1).astype(int)
-            futures = [
-                _pool(self.threads).submit(solve_range, lo, hi)
-                for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
-            ]
+        def solve(js, senses, settings):
+            # DAQP releases the GIL while it solves: threads share the instances
+            n = min(self.threads, len(js))
+            if n <= 1:
+                return solve_each(js, senses, settings)
+            futures = [_pool(self.threads).submit(solve_each, part, senses, settings)
+                       for part in np.array_split(js, n)]  # fmt: skip
             for fut in futures:
                 fut.result()
-        else:
-            solve_range(0, k)
 
-        z = np.concatenate([np.matmul(Gx, Y[:, : Gx.shape[-1], None])[..., 0] + gx, Y], axis=1)
+        def rejected(js):
+            """Of warm solves ``js``, those not SOLVED or not accurate (module docstring)."""
+            ok = flag[js] == 1
+            good = js[ok]
+            bound = self.warm_tol * np.maximum(1.0, np.abs(fval[good] + c0[good]))
+            return np.concatenate([js[~ok], good[complementarity(good) > bound]])
+
+        def complementarity(js):
+            # sum |lam_j (a_j'y - b_j)| over the active constraints, on the active rows only
+            Lj, Yj = L[js], Y[js]
+            Ls = Lj[:, :m]
+            gap = np.where(Ls != 0, Yj - np.where(Ls > 0, bu[js, :m], bl[js, :m]), 0.0)
+            comp = np.abs(Ls * gap).sum(axis=1)
+            i, r = np.nonzero(Lj[:, m:])
+            lam = Lj[i, m + r]
+            ay = np.einsum("ij,ij->i", A[js[i], r], Yj[i])
+            side = np.where(lam > 0, bu[js[i], m + r], bl[js[i], m + r])
+            np.add.at(comp, i, np.abs(lam * (ay - side)))
+            return comp
+
+        todo = np.flatnonzero(finite)
+        warm_js, cold_js = todo[is_warm[todo]], todo[~is_warm[todo]]
+        solve(cold_js, cold, self.settings)
+        solve(warm_js, S, self.settings)
+        again = rejected(warm_js)
+        # a SOLVED but inaccurate warm solution is refactorised from the same working set;
+        # a failed one, or one still inaccurate, is solved cold
+        refine, failed = again[flag[again] == 1], again[flag[again] != 1]
+        solve(refine, S, self._refine)
+        solve(np.concatenate([failed, rejected(refine)]), cold, self.settings)
+        status = np.array([int(_STATUS.get(int(v), QPStatus.OTHER)) for v in flag], np.int32)
+        status[~finite] = int(QPStatus.NONFINITE)
+        Y[status != int(QPStatus.SOLVED)] = 0.0
+        L[status != int(QPStatus.SOLVED)] = 0.0
+
+        # einsum, not matmul: no BLAS threads waking up for 64 tiny products on 2 cores
+        z = np.concatenate([np.einsum("kij,kj->ki", Gx, Y[:, : Gx.shape[-1]]) + gx, Y], axis=1)
         solved = status == int(QPStatus.SOLVED)
         bad = solved & ~np.isfinite(z).all(axis=1)
         status[bad] = int(QPStatus.NONFINITE)
