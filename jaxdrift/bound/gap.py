@@ -65,15 +65,17 @@ def bound_limits(cp: ControllerParams) -> ControllerParams:
     return ControllerParams(**{k: getattr(cp, k) for k in _LIMITS})
 
 
-def lap_time_bounds(cases, log=None, n_mesh: int = 400,
-                    max_new: int | None = None) -> tuple[np.ndarray, list[str]]:  # fmt: skip
+def lap_time_bounds(cases, log=None, n_mesh: int = 400, max_new: int | None = None,
+                    solutions: dict | None = None) -> tuple[np.ndarray, list[str]]:  # fmt: skip
     """Minimum lap times of ``cases``, a list of ``(track, VehicleParams, ControllerParams)``.
 
     Equal cases are solved once, through the disk cache; each new solve starts from the
     solved case nearest in friction on the same track (a few IPOPT iterations instead of
     30-70). ``max_new``: when more than this many distinct cases are not cached yet, none is
-    solved (NaN, and a note saying how to ask for them). Returns ``(times, notes)``: NaN and
-    a note for a case whose solve failed; all NaN with the reason when bounds are off.
+    solved (NaN, and a note saying how to ask for them). ``solutions``: a dict that receives
+    each solved case's Dataset (profiles over ``s``) by its cache key. Returns ``(times,
+    notes)``: NaN and a note for a case whose solve failed; all NaN with the reason when
+    bounds are off.
     """
     from jaxdrift.bound import cache as _cache
     from jaxdrift.bound import min_time_lap
@@ -109,6 +111,8 @@ def lap_time_bounds(cases, log=None, n_mesh: int = 400,
         if int(ds.attrs.get("success", 0)):
             solved[key] = (float(ds.attrs["lap_time_s"]), "")
             done.append((track, vp, ds))
+            if solutions is not None:
+                solutions[key] = ds
         else:
             solved[key] = (np.nan, f"IPOPT did not converge ({ds.attrs.get('ipopt_status', '?')})")
     times = np.array([solved[k][0] for k, *_ in keyed])

@@ -318,9 +318,14 @@ def _bounds(spec, names, instances, log):
         plant, _, cp, _ = axes.batch_params(names, [row], spec.vehicle, spec.controller,
                                             spec.model)  # fmt: skip
         cases.append((track_of(row), plant, cp))
-    return gap.lap_time_bounds(
-        cases, log=log, max_new=gap.AUTO_MAX_NEW if spec.bound == "auto" else None
-    )
+    solutions: dict = {}
+    max_new = gap.AUTO_MAX_NEW if spec.bound == "auto" else None
+    out = gap.lap_time_bounds(cases, log=log, max_new=max_new, solutions=solutions)
+    # The profiles (v, beta, rho_r, inputs over s) beside the results, one file per plant.
+    for key, b in solutions.items():
+        mu = f"{float(b.attrs.get('mu_base', np.nan)):g}".replace(".", "p")
+        store.save_dataset(b, Path(spec.output) / "bounds" / f"bound_mu{mu}_{key[:8]}.nc")
+    return out
 
 
 def _named_track(name):
