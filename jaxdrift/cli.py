@@ -344,6 +344,10 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
 
     for path in write_report(spec, ds):
         print(f"wrote {path}")
+    if spec.kind == "sweep":
+        from jaxdrift.report.sweep import summary_text
+
+        print("\n" + summary_text(spec, ds))
     print(f"runtime {time.perf_counter() - t0:.1f} s for {spec.n_instances} instances "
           f"({executor.name})")  # fmt: skip
     stopped = ds.failure.stack(case=list(ds.failure.dims)) if ds.failure.dims else ds.failure

@@ -53,8 +53,9 @@ def _study(batch, grid: dict):
     for i, row in enumerate(rows):
         vp = jaxdrift.VehicleParams(mu=row.get("mu", 0.6))
         ds = batch_dataset(batch, vp, CP, TRACK, row.get("method", "be_lmpc"))
-        coords = {n: ("instance", [row[n]]) for n in names}
-        parts.append(ds.assign_coords(instance=[i], **coords).drop_vars(names, errors="ignore"))
+        if "method" not in names:  # as simulate_chunk: an unswept method is in the config
+            ds = ds.drop_vars("method")
+        parts.append(ds.assign_coords(instance=[i]))
     ds = combine_chunks(parts, len(rows))
     ds = ds.assign_coords({n: ("instance", [r[n] for r in rows]) for n in names})
     ds.attrs["swept"] = ",".join(names)

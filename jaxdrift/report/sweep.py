@@ -20,6 +20,31 @@ from jaxdrift.report.tables import (
     fmt_value,
     summary_rows,
 )
+from jaxdrift.sim.metrics import plain_table
+
+SUMMARY_ROWS_SHOWN = 100  # in the terminal; the files hold every instance
+
+
+def summary_text(spec, ds) -> str:
+    """The per-instance summary (the columns of ``sweep_summary.md`` that hold a value) as
+    a plain aligned table for a terminal; past :data:`SUMMARY_ROWS_SHOWN` rows, a line says
+    how many more the file holds."""
+    view = StudyView(ds, spec)
+    rows = summary_rows(view)
+    # a column missing in every row (the bound, where none was computed) says nothing here
+    cols = [c for c in dim_cols(view) + SUMMARY_COLS
+            if not all(Table._missing(r.get(c[0])) for r in rows)]  # fmt: skip
+
+    def cell(v, fmt):
+        if Table._missing(v):
+            return "-"
+        return format(v, fmt) if fmt else str(v)
+
+    cells = [[cell(r.get(k), f) for k, _, f in cols] for r in rows[:SUMMARY_ROWS_SHOWN]]
+    text = plain_table([h for _, h, _ in cols], cells, [">" if f else "<" for *_, f in cols])
+    if len(rows) > SUMMARY_ROWS_SHOWN:
+        text += f"... and {len(rows) - SUMMARY_ROWS_SHOWN} more instances (sweep_summary.md)\n"
+    return text
 
 
 def write(spec, ds, out: Path) -> list[Path]:

@@ -106,17 +106,21 @@ def lap_table(ds: xr.Dataset, style: str = "markdown") -> str:
                  "|" + "|".join(rule[a] for *_, a in cols) + "|"]  # fmt: skip
         lines += ["| " + " | ".join(esc(c) for c in r) + " |" for r in table]
         return "\n".join(lines) + "\n"
-    widths = [max([len(h)] + [len(r[j]) for r in table]) for j, h in enumerate(heads)]
-    aligns = [a for *_, a in cols]
-    last = len(cols) - 1  # the free-text column is last: no trailing blanks after it
+    return plain_table(heads, table, [a for *_, a in cols])
+
+
+def plain_table(heads, rows, aligns) -> str:
+    """Rows of cell strings as a table for a terminal: columns two spaces apart, aligned
+    by ``aligns`` (``">"``, ``"<"``, ``"^"`` per column), a rule of dashes under the
+    headings, no trailing blanks."""
+    widths = [max([len(h)] + [len(r[j]) for r in rows]) for j, h in enumerate(heads)]
 
     def line(cells):
-        parts = [format(c, f"{a}{w}") for c, a, w in zip(cells, aligns, widths, strict=True)]
-        parts[last] = parts[last].rstrip()
-        return "  ".join(parts).rstrip()
+        return "  ".join(format(c, f"{a}{w}") for c, a, w in
+                         zip(cells, aligns, widths, strict=True)).rstrip()  # fmt: skip
 
-    lines = [line(heads), "  ".join("-" * w for w in widths)] + [line(r) for r in table]
+    lines = [line(heads), "  ".join("-" * w for w in widths)] + [line(r) for r in rows]
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["FORCE_KEYS", "lap_table", "lap_table_rows", "run_to_dataset"]
+__all__ = ["FORCE_KEYS", "lap_table", "lap_table_rows", "plain_table", "run_to_dataset"]

@@ -1,0 +1,82 @@
+"""`jaxdrift sweep` is a study of kind 'sweep': it prints a per-instance summary table and
+writes the files `jaxdrift study` writes for the same grid. The simulation is a stand-in
+(hand-made laps, see test_dataset), so this checks the command and its report only."""
+
+from pathlib import Path
+
+import matplotlib
+import pytest
+from test_dataset import _study
+from test_metrics import _synthetic_run
+
+import jaxdrift
+from jaxdrift import cli
+
+matplotlib.use("Agg")
+
+
+@pytest.fixture
+def stand_in(monkeypatch):
+    batch = _synthetic_run(jaxdrift.paper80()).batch
+    seen = []
+
+    def run_study(spec, progress=None, log=print, executor=None, recompute=False):
+        seen.append(spec)
+        Path(spec.output).mkdir(parents=True, exist_ok=True)
+        ds = _study(batch, spec.sweep)
+        ds.attrs["failed_instances"] = "[]"
+        return ds
+
+    monkeypatch.setattr("jaxdrift.sweep.study.run_study", run_study)
+    monkeypatch.setenv("JAXDRIFT_XLA_CACHE", "off")
+    return seen
+
+
+def _written(out: str) -> set[str]:
+    return {line.split("/")[-1] for line in out.splitlines() if line.startswith("wrote ")}
+
+
+def test_sweep_prints_a_summary_per_instance(capsys, stand_in, tmp_path):
+    rc = cli.main(["sweep", "--mu", "0.6,0.8", "--laps", "3", "--scheduler", "serial",
+                   "--out", str(tmp_path / "sw")])  # fmt: skip
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert stand_in[0].kind == "sweep"
+    lines = out.splitlines()
+    head = next(i for i, ln in enumerate(lines) if ln.split()[:1] == ["mu"] and "first drift" in ln)
+    assert set(lines[head + 1]) == {"-", " "}
+    rows = lines[head + 2 : head + 4]
+    assert [r.split()[0] for r in rows] == ["0.6", "0.8"]
+    assert "\\|" not in "".join(lines[head : head + 4]) and " | " not in lines[head + 2]
+    # columns line up: the first drift lap sits under its heading, right-aligned
+    end = lines[head].index("first drift lap") + len("first drift lap")
+    assert [r[:end].split()[-1] for r in rows] == ["2", "-"]  # mu 0.8 does not drift
+    assert {"sweep_summary.md", "sweep_summary.csv", "sweep_laps.md", "fig_sweep_laps.png",
+            "fig_sweep_laps.pdf"} <= _written(out)  # fmt: skip
+
+
+def test_sweep_writes_what_the_same_study_writes(capsys, stand_in, tmp_path):
+    assert cli.main(["sweep", "--mu", "0.6,0.8", "--laps", "3", "--scheduler", "serial",
+                     "--out", str(tmp_path / "sw")]) == 0  # fmt: skip
+    swept = _written(capsys.readouterr().out)
+    spec = tmp_path / "sweep.toml"
+    spec.write_text('name = "sweep"\nkind = "sweep"\ntrack = "paper80"\nlaps = 3\n'
+                    'backend = "daqp"\nscheduler = "serial"\n'
+                    f'output = "{tmp_path / "st"}"\n[sweep]\nmu = [0.6, 0.8]\n')  # fmt: skip
+    assert cli.main(["study", str(spec)]) == 0
+    out = capsys.readouterr().out
+    assert _written(out) == swept and swept
+    assert "first drift lap" in out  # a study of kind sweep prints the summary too
+    assert stand_in[0].sweep == stand_in[1].sweep == {"mu": [0.6, 0.8]}
+
+
+def test_a_long_summary_is_cut_in_the_terminal(tmp_path, monkeypatch):
+    from jaxdrift.report import sweep
+    from jaxdrift.sweep.spec import parse_spec
+
+    monkeypatch.setattr(sweep, "SUMMARY_ROWS_SHOWN", 1)
+    spec = parse_spec(dict(name="sweep", kind="sweep", track="paper80", laps=3,
+                           output=str(tmp_path), sweep={"mu": [0.6, 0.8]}))  # fmt: skip
+    ds = _study(_synthetic_run(jaxdrift.paper80()).batch, spec.sweep)
+    text = sweep.summary_text(spec, ds).splitlines()
+    assert len(text) == 2 + 1 + 1 and "1 more instances" in text[-1]
