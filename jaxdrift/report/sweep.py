@@ -1,5 +1,6 @@
 """Generic sweep report: per-lap results and a final-lap summary of any swept grid, and
-per-lap maps over the first swept value."""
+lap events and per-lap maps over the first swept value; :func:`summary_text` is the
+summary as the terminal shows it."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxdrift.analysis.study_view import StudyView, swept_dims
+from jaxdrift.plotting.events import plot_event_raster
 from jaxdrift.plotting.heatmaps import plot_lap_map
 from jaxdrift.plotting.style import FRACTION_MAP, figure
 from jaxdrift.report.common import dim_label, fixed_values, header, save_fig, split, title
@@ -71,21 +73,23 @@ def write(spec, ds, out: Path) -> list[Path]:
                         summary_rows(view), [DEFINITIONS])  # fmt: skip
         paths += summary.write(out / f"sweep_summary{suffix}")
         if view.dims:
-            d0, yv = view.dims[0], view.coords[view.dims[0]]
-            sel = np.isin(view.laps, view.learning_laps)
-            fig, ax = figure(1, 2, figsize=(13.0, 4.6))
-            plot_lap_map(
-                view.laps[sel],
-                yv,
-                lt[:, sel],
-                ax=ax[0, 0],
-                ylabel=dim_label(d0),
-                clabel="lap time (s)",
-                title="(a) lap time (learning laps)",
-            )
-            plot_lap_map(view.laps[sel], yv, rho[:, sel], ax=ax[0, 1], ylabel=dim_label(d0),
-                           cmap=FRACTION_MAP, clabel=r"max $\rho_r$ (-)",
-                           title=r"(b) peak rear utilisation (learning laps)")  # fmt: skip
-            fig.suptitle(title(spec, view, f"Sweep over {view.dims[0]}", fixed), fontsize=10)
-            paths += save_fig(fig, out / f"fig_sweep_laps{suffix}")
+            paths += save_fig(_figure(spec, view, fixed, lt, rho), out / f"fig_sweep_laps{suffix}")
     return paths
+
+
+def _figure(spec, view, fixed, lt, rho):
+    """(a) lap events at the nominal thresholds, (b) lap time and (c) peak rear utilisation
+    of the learning laps, over the first swept value (smallest at the bottom in each)."""
+    d0, yv = view.dims[0], view.coords[view.dims[0]]
+    sel = np.isin(view.laps, view.learning_laps)
+    fig, ax = figure(1, 3, figsize=(18.0, 4.8))
+    plot_event_raster(view.events, view.laps, [fmt_value(v) for v in yv], ax=ax[0, 0],
+                      ylabel=dim_label(d0), title="(a) lap events")  # fmt: skip
+    ax[0, 0].invert_yaxis()  # the raster lists rows downwards; the maps' values go up
+    plot_lap_map(view.laps[sel], yv, lt[:, sel], ax=ax[0, 1], ylabel=dim_label(d0),
+                 clabel="lap time (s)", title="(b) lap time (learning laps)")  # fmt: skip
+    plot_lap_map(view.laps[sel], yv, rho[:, sel], ax=ax[0, 2], ylabel=dim_label(d0),
+                 cmap=FRACTION_MAP, clabel=r"max $\rho_r$ (-)",
+                 title=r"(c) peak rear utilisation (learning laps)")  # fmt: skip
+    fig.suptitle(title(spec, view, f"Sweep over {d0}", fixed), fontsize=10)
+    return fig
