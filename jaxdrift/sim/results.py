@@ -1,7 +1,8 @@
 """A batch's final state as one labelled Dataset, in one pass (SPEC section 4).
 
-(Over 300 lines because the schema's metadata tables live beside the one function that
-fills them, so a new variable is added in one place.)
+(Over 300 lines because the schema's metadata tables (variables, CF flags, the units of
+every sweepable parameter) live beside the functions that apply them, so a new variable or
+parameter is described in one place.)
 
 :func:`batch_dataset` turns a :class:`~jaxdrift.sim.driver.BatchRun` into an
 ``xarray.Dataset`` with dims ``instance`` x ``lap`` x ``step``: the record gathered into
@@ -9,7 +10,12 @@ laps with vectorised index arithmetic (no per-instance objects), axle forces fro
 jitted vmapped ``axle_forces`` call at the friction recorded for each sample, the offline
 detector from one ``detect_laps`` call over every lap of every instance, and the per-lap
 metrics the paper reports. Padding follows the schema everywhere: NaN for floats, False
-for flags, -1 for integer codes, "" for strings (:data:`FILL`, :func:`fill_value`).
+for flags, -1 for integer codes, "" for strings (:func:`fill_value`).
+
+The schema is xarray- and CF-minded: ``s`` and ``time`` are coordinates, categorical
+variables carry ``flag_values``/``flag_meanings`` (:func:`annotate`), the file says what
+made it (``Conventions``, ``title``, ``source``, ``history``), and :func:`upgrade` reads a
+Dataset of the earlier schema as a current one.
 """
 
 from __future__ import annotations
