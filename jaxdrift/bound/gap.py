@@ -26,7 +26,7 @@ import xarray as xr
 from jaxdrift.params import ControllerParams, VehicleParams
 
 BOUND_ENV = "JAXDRIFT_BOUND"
-AUTO_MAX_NEW = 8  # new solves a study makes unasked (bound = "auto"), ~5 s each
+AUTO_MAX_NEW = 8  # new solves a study makes unasked (bound = "auto"), 3-40 s each
 # The closed loop measures a lap at the control period (0.05 s) and the bound carries the
 # mesh's discretisation error (< 0.05 % between 400 and 800 intervals); a lap more than this
 # fraction below the bound cannot be explained by either.
@@ -69,10 +69,11 @@ def lap_time_bounds(cases, log=None, n_mesh: int = 400, max_new: int | None = No
                     solutions: dict | None = None) -> tuple[np.ndarray, list[str]]:  # fmt: skip
     """Minimum lap times of ``cases``, a list of ``(track, VehicleParams, ControllerParams)``.
 
-    Equal cases are solved once, through the disk cache; each new solve starts from the
-    solved case nearest in friction on the same track (a few IPOPT iterations instead of
-    30-70). ``max_new``: when more than this many distinct cases are not cached yet, none is
-    solved (NaN, and a note saying how to ask for them). ``solutions``: a dict that receives
+    Equal cases are solved once, through the disk cache, each from the centreline start of
+    :func:`~jaxdrift.bound.min_time_lap` (starting IPOPT from a neighbouring friction's
+    solution was measured slower: 93-862 iterations against 32-71 cold). ``max_new``: when
+    more than this many distinct cases are not cached yet, none is solved (NaN, and a note
+    saying how to ask for them). ``solutions``: a dict that receives
     each solved case's Dataset (profiles over ``s``) by its cache key. Returns ``(times,
     notes)``: NaN and a note for a case whose solve failed; all NaN with the reason when
     bounds are off.
@@ -92,25 +93,17 @@ def lap_time_bounds(cases, log=None, n_mesh: int = 400, max_new: int | None = No
     where = _cache.default_cache_dir()
     new = [k for k in distinct if _cache.load(k, where) is None]
     if max_new is not None and len(new) > max_new:
-        note = (f"not computed: {len(new)} new plants to solve (~5 s each); set bound = true in "
+        note = (f"not computed: {len(new)} new plants to solve (3-40 s each); set bound = true in "
                 "the spec to solve them")  # fmt: skip
         return np.full(len(cases), np.nan), [note] * len(cases)
     solved: dict[str, tuple[float, str]] = {}
-    done: list[tuple[str, object, xr.Dataset]] = []  # (track key, vehicle, solution)
-    order = sorted(distinct, key=lambda k: (k not in new, float(distinct[k][1].mu)))
-    for i, key in enumerate(order):
+    for key in sorted(distinct, key=lambda k: float(distinct[k][1].mu)):
         track, vp, lim = distinct[key]
-        same = [d for d in done if d[0] is track and bool(d[1].exact_kinematics)
-                == bool(vp.exact_kinematics)]  # fmt: skip
-        init = min(same, key=lambda d: abs(float(d[1].mu) - float(vp.mu)))[2] if same else None
         if log and key in new:
-            log(f"minimum-time bound {i + 1}/{len(new)} (mu = {float(vp.mu):g})")
-        ds = min_time_lap(track, vp, lim, n_mesh=n_mesh, init=init if key in new else None)
-        if not int(ds.attrs.get("success", 0)) and init is not None and key in new:
-            ds = min_time_lap(track, vp, lim, n_mesh=n_mesh)  # the neighbour misled IPOPT
+            log(f"minimum-time bound {new.index(key) + 1}/{len(new)} (mu = {float(vp.mu):g})")
+        ds = min_time_lap(track, vp, lim, n_mesh=n_mesh)
         if int(ds.attrs.get("success", 0)):
             solved[key] = (float(ds.attrs["lap_time_s"]), "")
-            done.append((track, vp, ds))
             if solutions is not None:
                 solutions[key] = ds
         else:
