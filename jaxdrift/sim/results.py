@@ -504,6 +504,7 @@ def upgrade(ds: xr.Dataset) -> xr.Dataset:
     ``s`` and ``time`` as coordinates, ``event_code``, a singleton ``method`` dim made a
     scalar coordinate, a run's ``mu`` as a scalar coordinate, the CF attributes."""
     missing = [n for n in SAMPLE_COORDS if n in ds.data_vars]
+    earlier = bool(missing) or ("event" in ds and "event_code" not in ds)
     if missing:
         ds = ds.set_coords(missing)
     if "event" in ds and "event_code" not in ds:
@@ -521,7 +522,7 @@ def upgrade(ds: xr.Dataset) -> xr.Dataset:
     if "title" not in ds.attrs:
         what = f"study {ds.attrs['study']}" if "study" in ds.attrs else "run"
         ds.attrs["title"] = f"BE-LMPC {what} on {ds.attrs.get('track', 'a track')}"
-    return ds
+    return add_history(ds, "read from the earlier schema and upgraded") if earlier else ds
 
 
 def hand_run(X, U, s_unwrapped, e_y, qp_status, mode, lap_start, lap_end, lap_time, accepted,
