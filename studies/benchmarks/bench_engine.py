@@ -50,6 +50,7 @@ import multiprocessing as mp
 import platform
 import resource
 import statistics
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import fields
@@ -444,11 +445,10 @@ def sweep_rows(out_root):
     """Wall time of ``jaxdrift sweep --mu 0.4:1.2:64 --yes`` (12 laps, paper80), cold and
     warm DAQP, compiles included (no XLA cache), and how far their lap times differ."""
     import subprocess
-    import sys
 
     import xarray as xr
 
-    times, laps = {}, {}
+    times, laps, events = {}, {}, {}
     for label, warm in (("cold", "0"), ("warm", "1")):
         out = os.path.join(out_root, f"sweep_{label}")
         env = dict(os.environ, JAXDRIFT_XLA_CACHE="off", JAXDRIFT_DAQP_WARM_START=warm)
@@ -462,6 +462,7 @@ def sweep_rows(out_root):
             return
         with xr.open_dataset(os.path.join(out, "results.nc")) as ds:
             laps[label] = np.asarray(ds["lap_time"].values, dtype=float)
+            events[label] = np.asarray(ds["event"].values) if "event" in ds else None
     print("\n`jaxdrift sweep --mu 0.4:1.2:64 --yes` (12 laps, paper80, 2 workers, compiles "
           "included, JAXDRIFT_XLA_CACHE=off):\n")  # fmt: skip
     for label, (wall, l0, l1) in times.items():
@@ -475,6 +476,9 @@ def sweep_rows(out_root):
         f"- lap times warm vs cold: max relative difference {rel.max():.1e} over {both.sum()} "
         f"laps; laps finished in one run only: {int(np.sum(np.isfinite(a) != np.isfinite(b)))}"
     )
+    if events["cold"] is not None:
+        same = np.asarray(events["cold"] == events["warm"])
+        print(f"- lap events warm vs cold: {int(same.sum())} of {same.size} equal")
 
 
 def main():
@@ -501,7 +505,15 @@ def main():
         return
     cp, track, vp1 = jaxdrift.ControllerParams(), stadium(), jaxdrift.VehicleParams(mu=0.9)
     single, Xw, Uw, recs, qp_ref, first_mpc = measure_single(vp1, cp, track)
-    rows = []
+
+    class Rows(list):
+        def append(self, item):  # progress on stderr: the table comes at the end
+            name, s = item
+            print(f"{name}: {1e3 * s['wall'] / s['qps']:.3f} ms / instance-step "
+                  f"(load {os.getloadavg()[0]:.2f})", file=sys.stderr, flush=True)  # fmt: skip
+            super().append(item)
+
+    rows = Rows()
     if osqp is None:
         base = None
         print("baseline row skipped: osqp is not installed (pip install 'jaxdrift[bench]')")
