@@ -26,9 +26,14 @@ def project_root(start: Path | None = None) -> Path:
     return start
 
 
-def quick_study(out_dir: Path, mu=(0.4, 0.6, 1.0), laps: int = 3) -> Path:
+def quick_study(out_dir: Path, mu=(0.4, 0.6, 1.0), laps: int = 6) -> Path:
     """Run (or find) a small study: ``mu`` values x ``laps`` laps on a 17.4 m stadium,
-    DAQP, one worker per core (about 30 s on 2 cores). Returns the path of its ``results.nc``."""
+    DAQP, one worker per core, no minimum-time bound (about 40 s on 2 cores). Returns the
+    path of its ``results.nc``.
+
+    Six laps, so that the explorer opens on a study that drifts: at the nominal thresholds
+    mu = 0.4 is in sustained drift from lap 5; mu = 0.6 and 1.0 stay in grip.
+    """
     from jaxdrift.sweep.spec import parse_spec
     from jaxdrift.sweep.study import run_study
 
@@ -36,7 +41,7 @@ def quick_study(out_dir: Path, mu=(0.4, 0.6, 1.0), laps: int = 3) -> Path:
     if (out_dir / "results.nc").is_file():
         return out_dir / "results.nc"
     spec = parse_spec({"name": "quick", "kind": "sweep", "track": "stadium", "laps": laps,
-                       "backend": "daqp", "output": str(out_dir),
+                       "backend": "daqp", "output": str(out_dir), "bound": False,
                        "sweep": {"mu": [float(m) for m in mu]}})  # fmt: skip
     run_study(spec)
     return out_dir / "results.nc"

@@ -2,6 +2,8 @@
 # jupyter:
 #   jupytext:
 #     formats: py:percent
+#     notebook_metadata_filter: kernelspec, jupytext, -jupytext.text_representation.format_version,
+#       -jupytext.text_representation.jupytext_version
 #     text_representation:
 #       extension: .py
 #       format_name: percent
@@ -85,7 +87,7 @@ axes[0].set(xlabel="X (m)", ylabel="Y (m)", title="path, mu = 0.6", aspect="equa
 axes[1].plot(t, np.degrees(X[:, 5]), color="0.1", label=r"sideslip $\beta$ (deg)")
 axes[1].plot(t, X[:, 3], "--", color="0.5", label="speed v (m/s)")
 axes[1].set(xlabel="time (s)")
-axes[1].legend()
+_ = axes[1].legend()  # assigned: a bare call would print the Legend object
 
 # %% [markdown]
 # ## Batching: a friction sweep is a leading axis on `mu` only
@@ -124,7 +126,7 @@ axes[1].set(xlabel="friction coefficient mu (-)", ylabel=r"max $|\beta|$ (deg), 
             title="less grip: more sideslip, more rear-axle utilisation")  # fmt: skip
 twin = axes[1].twinx()
 twin.plot(ps.mu, forces["rho_r"].max(axis=1), "s--", color="0.5", mfc="white")
-twin.set_ylabel(r"max $\rho_r$ (-), squares")
+_ = twin.set_ylabel(r"max $\rho_r$ (-), squares")
 
 # %% [markdown]
 # ## Where to go next

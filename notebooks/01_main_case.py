@@ -2,6 +2,8 @@
 # jupyter:
 #   jupytext:
 #     formats: py:percent
+#     notebook_metadata_filter: kernelspec, jupytext, -jupytext.text_representation.format_version,
+#       -jupytext.text_representation.jupytext_version
 #     text_representation:
 #       extension: .py
 #       format_name: percent
@@ -20,12 +22,14 @@
 #
 # Data: the file named by `JAXDRIFT_RUN`, else `results/main/run.nc` (written by
 # `jaxdrift run`, about 70 s), else the mu = 0.6 instance of the small study that
-# `02_sweep_explorer.py` uses (generated on first use, about 30 s: 3 laps on a stadium).
+# `02_sweep_explorer.py` uses (generated on first use, about 40 s: 6 laps on a stadium).
 # Set `RUN_MAIN_CASE = True` below to run the full 12-lap main case here instead.
 
 # %%
 import matplotlib.pyplot as plt
 import numpy as np
+import pandas as pd
+from IPython.display import display
 
 import jaxdrift
 from jaxdrift.notebook_data import project_root, run_dataset
@@ -54,22 +58,31 @@ print(f"run: {source}\ntrack {track.name} ({float(track.length):.2f} m), {ds.siz
 # peaks the drift criterion looks at.
 
 # %%
-print(metrics.lap_table(ds))
+laps_table = pd.DataFrame(metrics.lap_table_rows(ds)).set_index("lap")
+display(laps_table.round({"lap_time": 3, "eta": 2, "max_abs_beta_deg": 2, "max_rho_r": 3}))
 
 # %% [markdown]
 # ## Fig. 5: lap times, the two laps around the first drift lap, approach to the criterion
+# Panel (c) shows the per-lap peaks and, in red, the joint criterion the detector tests
+# (all three criteria held together over `T_d`): a lap whose peaks pass their thresholds
+# at different moments is still a grip lap.
 
 # %%
 fig5, _, _ = lap_plots.plot_lap_overview(ds, track)
 
 # %% [markdown]
-# ## Fig. 6: states and inputs of those two laps against time in the lap
+# ## Fig. 6: states and inputs of those two laps along the lap
+# Against arc length, so the corners (grey) line up; `x="time"` plots against the time in
+# the lap instead. The realised acceleration `a_x` is the command less rolling resistance
+# and drag, which is why holding speed takes a positive `a_cmd` (about 0.3 m/s^2 in the
+# main case).
 
 # %%
-fig6, _, _ = lap_plots.plot_state_control(ds)
+fig6, _, _ = lap_plots.plot_state_control(ds, track=track)
 
 # %% [markdown]
 # ## Phase plane through the critical corner (Fig. 3(b))
+# Up to seven laps around the run's first drift lap (solid: drift laps).
 
 # %%
 fig3b, _, _ = lap_plots.plot_phase_plane(ds, track)
@@ -106,10 +119,11 @@ out = relabel_grid(
     beta_th, np.array([0.45]), rho_th, t_d, dt=float(ds.attrs["Ts"]),
     lap_numbers=ds.lap.values, lap_mask=ds.accepted.values.astype(bool),
 )  # fmt: skip
-first = np.asarray(out["first_drift_lap"])[:, 0]  # (beta, rho, t_d)
-for j, rho in enumerate(rho_th):
-    print(f"rho_th = {rho:.2f}: first drift lap (rows beta_th 6..12 deg, cols T_d 0.2/0.3/0.5 s)")
-    print(first[:, j, :])
+first = np.asarray(out["first_drift_lap"])[:, 0]  # (beta, rho, t_d); -1: no drift lap
+index = pd.MultiIndex.from_product([np.degrees(beta_th).round(1), rho_th],
+                                   names=["beta_th (deg)", "rho_th"])  # fmt: skip
+display(pd.DataFrame(first.reshape(-1, t_d.size), index=index,
+                     columns=pd.Index(t_d, name="T_d (s)")))  # fmt: skip
 
 # %%
 plt.close("all")

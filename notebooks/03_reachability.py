@@ -2,6 +2,8 @@
 # jupyter:
 #   jupytext:
 #     formats: py:percent
+#     notebook_metadata_filter: kernelspec, jupytext, -jupytext.text_representation.format_version,
+#       -jupytext.text_representation.jupytext_version
 #     text_representation:
 #       extension: .py
 #       format_name: percent
@@ -45,23 +47,30 @@ from jaxdrift.plotting.reachability import plot_ratio_map_run
 # %%
 view = ReachabilityFigure(jaxdrift.paper80())
 plt.close(view.fig)
-wide = {"description_width": "initial"}
-mu = widgets.FloatSlider(value=0.6, min=0.3, max=1.3, step=0.05, description="mu",
-                         continuous_update=False)  # fmt: skip
+SLIDER = {"layout": widgets.Layout(width="560px"), "style": {"description_width": "110px"},
+          "continuous_update": False}  # fmt: skip
+mu = widgets.FloatSlider(value=0.6, min=0.3, max=1.3, step=0.05, description="mu", **SLIDER)
 kappa = widgets.FloatSlider(value=round(2 / 3, 3), min=0.05, max=1.0, step=0.01,
-                            description="|kappa| (1/m)", continuous_update=False,
-                            readout_format=".3f", style=wide)  # fmt: skip
+                            description="|kappa| (1/m)", readout_format=".3f",
+                            **SLIDER)  # fmt: skip
 v_att = widgets.FloatSlider(value=2.94, min=0.5, max=6.0, step=0.02, description="v_att (m/s)",
-                            continuous_update=False, style=wide)  # fmt: skip
+                            **SLIDER)  # fmt: skip
 readout = widgets.HTML()
 output = widgets.Output()
+last: dict = {}  # the point of the latest redraw
+
+
+def describe(point) -> str:
+    verdict = "grip boundary reached" if point["R"] >= 1.0 else "below the grip boundary"
+    return (f"R = {point['R']:.3f} ({verdict}); v_grip = {point['v_grip']:.3f} m/s; "
+            f"Lambda_y = {point['Lambda_y']:.3f}")  # fmt: skip
 
 
 def on_change(change=None):
     point = view.update(mu.value, kappa.value, v_att.value)
-    verdict = "grip boundary reached" if point["R"] >= 1.0 else "below the grip boundary"
-    readout.value = (f"R = <b>{point['R']:.3f}</b> ({verdict}); v_grip = "
-                     f"{point['v_grip']:.3f} m/s; Lambda_y = {point['Lambda_y']:.3f}")  # fmt: skip
+    last.update(point)
+    text = describe(point)
+    readout.value = "<b>" + text.replace("; ", "</b>; ", 1)  # the verdict in bold
     with output:
         output.clear_output(wait=True)
         display(view.fig)
@@ -70,9 +79,9 @@ def on_change(change=None):
 
 for w in (mu, kappa, v_att):
     w.observe(on_change, names="value")
-display(widgets.VBox([widgets.HBox([mu, kappa, v_att]), readout, output]))
+display(widgets.VBox([mu, kappa, v_att, readout, output]))
 point = on_change()
-print(readout.value)
+print(describe(point))
 
 # %% [markdown]
 # The `paper80` hairpin (radius 1.5 m) at mu = 0.6: `v_grip` = 2.97 m/s, so the peak
@@ -82,8 +91,9 @@ print(readout.value)
 # %%
 for m in (0.6, 0.8, 1.0, 1.2):
     mu.value = m  # runs the callback, as dragging the slider does
-    print(f"mu = {m:.1f}: {readout.value}")
+    print(f"mu = {m:.1f}: {describe(last)}")
 mu.value = 0.6
+display(view.fig)  # a static copy at mu = 0.6, for saved or exported copies of the notebook
 
 # %% [markdown]
 # ## R along the laps of a stored run
@@ -94,7 +104,7 @@ mu.value = 0.6
 ds, track, source = run_dataset(project_root())
 rds = run_reachability(ds, track)
 print(f"run: {source}; max R per corner and lap:")
-print(rds["R_max"].to_pandas().round(3))
+display(rds["R_max"].to_pandas().round(3))
 fig, _, _ = plot_ratio_map_run(rds, track)
 
 # %%

@@ -1,9 +1,10 @@
 """Notebooks are jupytext scripts; each is executed as a real notebook on small data.
 
-The data are made once per session: a 3-friction x 3-lap study on a stadium (the same
-``quick_study`` the notebooks generate when they find no data) and the hand-built run of
-``test_metrics``. The sweep explorer's callbacks are also called directly, to check that
-moving a threshold or picking another lap changes what is drawn, without recompiling.
+The data are made once per session: a 3-friction x 6-lap study on a stadium (the same
+``quick_study`` the notebooks generate when they find no data; its mu = 0.4 instance
+drifts at the nominal thresholds) and the hand-built run of ``test_metrics``. The sweep
+explorer's callbacks are also called directly, to check that moving a threshold or
+picking another lap changes what is drawn, without recompiling.
 """
 
 import json
@@ -21,8 +22,10 @@ nbclient = pytest.importorskip("nbclient")
 jupytext = pytest.importorskip("jupytext")
 pytest.importorskip("ipywidgets")
 
+from jupytext.config import load_jupytext_config  # noqa: E402
+
 import jaxdrift  # noqa: E402
-from jaxdrift.analysis.explorer import NOMINAL, SweepExplorer  # noqa: E402
+from jaxdrift.analysis.explorer import NOMINAL, UNITS, SweepExplorer  # noqa: E402
 from jaxdrift.analysis.study_view import track_of  # noqa: E402
 from jaxdrift.notebook_data import quick_study, run_dataset  # noqa: E402
 from jaxdrift.sim.metrics import run_to_dataset  # noqa: E402
@@ -32,9 +35,11 @@ matplotlib.use("Agg")
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.py"))
-# Thresholds at which laps of the tiny study drift (its peaks: |beta| ~ 4 deg, rho_r ~ 0.5);
-# at the nominal ones none does.
+# Thresholds at which more laps of the quick study drift than at the nominal ones (its
+# peaks: |beta| 2-13 deg, rho_r 0.2-0.97; at nominal only mu = 0.4 drifts, from lap 5).
 LOOSE = {"beta_th_deg": 1.0, "r_th": 0.3, "rho_th": 0.3, "t_d": 0.3}
+# Reprs a cell prints when its last line returns a matplotlib artist.
+STRAY_REPR = re.compile(r"^\[?<matplotlib\.|^Text\(|^<Figure size|^<Axes")
 
 
 @pytest.fixture(scope="session")
@@ -85,8 +90,14 @@ def _execute(path: Path, cwd: Path):
                                      resources={"metadata": {"path": str(cwd)}})  # fmt: skip
     client.on_cell_start = lambda **_: _poll_shell_in_slices(client.kc.shell_channel)
     client.execute()
-    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
-                   for o in c.get("outputs", []))  # fmt: skip
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    text = "".join(o.get("text", "") for o in outputs)
+    # What each cell shows as text (streams, and results without a picture: a figure's
+    # "<Figure size ...>" stands behind its image), to check none is a stray repr or raw HTML.
+    plain = [o.get("text", "") or o.get("data", {}).get("text/plain", "") for o in outputs
+             if "image/png" not in o.get("data", {})]  # fmt: skip
+    nb.metadata["_plain_outputs"] = plain
+    nb.metadata["_outputs"] = outputs
     return nb, text
 
 
@@ -99,15 +110,20 @@ def test_every_notebook_is_numbered_and_paired():
         assert nb.metadata["jupytext"]["formats"] == "py:percent", p.name
         assert nb.metadata["kernelspec"]["name"] == "python3", p.name
         assert nb.cells[0].cell_type == "markdown" and nb.cells[0].source.startswith("# ")
-        # Saved from Jupyter, a script changes only by jupytext's version stamp.
-        saved = [line for line in jupytext.writes(nb, fmt="py:percent").splitlines()
-                 if "format_version:" not in line and "jupytext_version:" not in line]  # fmt: skip
-        assert saved == p.read_text().splitlines(), p.name
+        # Opened and saved in Jupyter (which stamps the jupytext version and adds kernel
+        # metadata), a script is written back byte for byte, under the checkout's config.
+        rep = nb.metadata["jupytext"]["text_representation"]
+        rep.update(format_version="1.3", jupytext_version=jupytext.__version__)
+        nb.metadata["language_info"] = {"name": "python", "version": "3.11.7"}
+        config = load_jupytext_config(str(p))
+        assert config is not None and config.formats == ["py:percent"]
+        assert jupytext.writes(nb, fmt="py:percent", config=config) == p.read_text(), p.name
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
 def test_notebook_executes(path, data, tmp_path, monkeypatch):
-    monkeypatch.setenv("MPLBACKEND", "Agg")
+    # The kernel's own default (inline), as in Jupyter: figures become images in the outputs.
+    monkeypatch.delenv("MPLBACKEND", raising=False)
     monkeypatch.setenv("JAXDRIFT_STUDY", str(data["study"]))
     # 03 falls back from JAXDRIFT_RUN to the study's mu = 0.6 instance (cwd has no results/).
     if path.stem.startswith("03"):
@@ -116,25 +132,38 @@ def test_notebook_executes(path, data, tmp_path, monkeypatch):
         monkeypatch.setenv("JAXDRIFT_RUN", str(data["run"]))
     nb, text = _execute(path, tmp_path)
     assert not list(tmp_path.iterdir()), "a notebook wrote into its working directory"
+    plain = nb.metadata["_plain_outputs"]
+    assert not [p for p in plain if STRAY_REPR.search(p)], "a cell printed an artist's repr"
+    assert not [p for p in plain if "<b>" in p], "raw HTML in a printed output"
+    html = "".join(o.get("data", {}).get("text/html", "") for o in nb.metadata["_outputs"])
+    images = [o for o in nb.metadata["_outputs"] if "image/png" in o.get("data", {})]
     if path.stem.startswith("00"):
         assert "rejected: VehicleParams.mu" in text
         assert "traces of the batched rollout after two calls: 1" in text
     elif path.stem.startswith("01"):
-        assert "| lap |" in text and "first drift lap" in text and str(data["run"]) in text
+        assert str(data["run"]) in text
+        assert "<table" in html and "max_abs_beta_deg" in html  # the lap table, rendered
+        assert "T_d (s)" in html  # the relabelling grid, rendered
     elif path.stem.startswith("02"):
-        m = re.search(r"drift laps: (\d+) at the nominal thresholds, (\d+) at", text)
+        m = re.search(r"drift laps: (\d+) at the nominal thresholds, (\d+) at .*"
+                      r"back at nominal: (\d+)", text)  # fmt: skip
         assert m is not None, text[-2000:]
-        assert int(m.group(1)) == 0 and int(m.group(2)) > 0
-        assert "panel (c) now shows mu = 1, lap 3" in text
+        nominal, loose, back = (int(g) for g in m.groups())
+        assert 0 < nominal < loose and back == nominal
+        assert "panel (c) showed mu = 1, lap 6; now mu = 0.4, lap 6" in text
+        assert "<table" in html and "first drift lap" in html
+        assert images, "no static figure: an exported copy would show nothing"
+        # Run All leaves the explorer at the nominal thresholds
         state = nb.metadata["widgets"]["application/vnd.jupyter.widget-state+json"]["state"]
         sliders = {m["state"]["description"]: m["state"]["value"] for m in state.values()
                    if m["model_name"] == "FloatSliderModel"}  # fmt: skip
-        assert sliders["beta_th (deg)"] == LOOSE["beta_th_deg"]
-        assert sliders["rho_th (-)"] == LOOSE["rho_th"]
+        assert sliders == {UNITS[k]: pytest.approx(v) for k, v in NOMINAL.items()}
+        ring = [m["state"]["index"] for m in state.values() if m["model_name"] == "DropdownModel"]
+        assert ring == [0]
     elif path.stem.startswith("03"):
-        values = [float(v) for v in re.findall(r"mu = \d\.\d: R = <b>([\d.]+)</b>", text)]
+        values = [float(v) for v in re.findall(r"mu = \d\.\d: R = ([\d.]+) \(", text)]
         assert len(values) == 4 and np.all(np.diff(values) < 0), text[-2000:]
-        assert "(mu = 0.6); max R per corner and lap" in text
+        assert "(mu = 0.6); max R per corner and lap" in text and "<table" in html
 
 
 @pytest.fixture(scope="module")
@@ -173,8 +202,8 @@ def test_threshold_sliders_change_what_is_shown(explorer_view):
     traces = _TraceCounter()
     traces.active = True
     loose = view.update(**LOOSE)
-    assert nominal.n_drift_laps == 0 < loose.n_drift_laps
-    assert np.all(nominal.first == -1) and np.any(loose.first > 0)
+    assert 0 < nominal.n_drift_laps < loose.n_drift_laps
+    assert nominal.first.tolist() == [5, -1, -1] and np.sum(loose.first > 0) > 1
     heat_loose = np.ma.filled(view.art["heat"]["mesh"].get_array(), -1)
     assert heat_loose.shape == heat_nom.shape and not np.array_equal(heat_loose, heat_nom)
     assert not np.array_equal(_plane_colours(view), plane_nom)  # drift laps are filled
@@ -227,7 +256,7 @@ def test_run_dataset_sources(data, tmp_path, monkeypatch):
     assert source.endswith("(mu = 0.6)") and track.name == "stadium"
     assert ds.attrs["mu"] == pytest.approx(0.6) and set(ds.sizes) == {"lap", "step"}
     assert json.loads(ds.attrs["config"])["vehicle"]["mu"] == pytest.approx(0.6)
-    assert int(ds.first_drift_lap) == -1 and ds.sizes["lap"] == 3
+    assert ds.sizes["lap"] == 6
 
 
 def test_explorer_on_a_single_run_agrees_with_the_stored_labels(data):

@@ -73,6 +73,17 @@ def plot_sideslip_path(track, X, Y, beta_deg, ax=None, drift=None, vmax=None, ti
     return fig, ax, art
 
 
+def legible(fig, min_pt=10.0):
+    """Raise every text of ``fig`` smaller than ``min_pt`` to it.
+
+    The shared plot functions size text for printed report figures (7-9 pt); a notebook
+    shows these figures on screen at a fixed width, where that reads as 7 px.
+    """
+    for text in fig.findobj(lambda a: hasattr(a, "get_fontsize") and hasattr(a, "set_fontsize")):
+        if text.get_fontsize() < min_pt:
+            text.set_fontsize(min_pt)
+
+
 def _redraw(ax, old: dict | None):
     """Clear a panel and drop the colour bar its previous drawing added."""
     if old and old.get("colorbar") is not None:
@@ -98,9 +109,13 @@ class ExplorerFigure:
 
     def __init__(self, explorer: SweepExplorer, track, thresholds: dict | None = None):
         self.ex, self.track = explorer, track
-        self.fig, axes = plt.subplots(1, 3, figsize=(17.0, 5.2), layout="constrained",
-                                      gridspec_kw={"width_ratios": [1.0, 0.9, 1.2]})  # fmt: skip
-        self.ax_heat, self.ax_plane, self.ax_lap = axes
+        # Sized for a notebook cell (about 1000 px wide at 100 dpi), so it is shown at its
+        # own size and its text is not scaled down.
+        self.fig = plt.figure(figsize=(10.5, 9.0), layout="constrained")
+        grid = self.fig.add_gridspec(2, 2, height_ratios=[1.0, 0.95])
+        self.ax_heat = self.fig.add_subplot(grid[0, 0])
+        self.ax_plane = self.fig.add_subplot(grid[0, 1])
+        self.ax_lap = self.fig.add_subplot(grid[1, :])
         self.art: dict = {"heat": None, "plane": None, "lap": None}
         self.lap = int(explorer.laps[-1])
         self.labels: Labels | None = None
@@ -112,6 +127,7 @@ class ExplorerFigure:
         self._draw_heat()
         self._draw_plane()
         self._draw_lap()
+        legible(self.fig)
         return self.labels
 
     def select(self, instance: int, lap: int) -> dict:
@@ -119,7 +135,9 @@ class ExplorerFigure:
         the instance when the study has more swept dims than it shows."""
         self.ex.selected, self.lap = int(instance), int(lap)
         self._draw_heat()
-        return self._draw_lap()
+        tr = self._draw_lap()
+        legible(self.fig)
+        return tr
 
     def _draw_heat(self):
         ex, lab, ax = self.ex, self.labels, self.ax_heat
@@ -196,8 +214,11 @@ class ReachabilityFigure:
         self.mu = np.linspace(0.3, 1.3, 41) if mu is None else np.asarray(mu, float)
         self.kappa = np.linspace(0.05, 1.0, 39) if kappa is None else np.asarray(kappa, float)
         self.v_att = np.linspace(0.5, 6.0, 45) if v_att is None else np.asarray(v_att, float)
-        self.fig, axes = plt.subplots(1, 3, figsize=(17.0, 4.8), layout="constrained")
-        self.ax_k, self.ax_v, self.ax_s = axes
+        self.fig = plt.figure(figsize=(10.5, 8.4), layout="constrained")
+        grid = self.fig.add_gridspec(2, 2)
+        self.ax_k = self.fig.add_subplot(grid[0, 0])
+        self.ax_v = self.fig.add_subplot(grid[0, 1])
+        self.ax_s = self.fig.add_subplot(grid[1, :])
         self.art: dict = {"k": None, "v": None, "s": None}
 
     def update(self, mu, kappa, v_att) -> dict:
@@ -219,6 +240,7 @@ class ReachabilityFigure:
                             rf"{kappa:.3g} 1/m (radius {1.0 / kappa:.3g} m)",
                             fontsize=10)  # fmt: skip
         self._draw_bound(mu, v_att)
+        legible(self.fig)
         return {"R": float(reach.reachability_ratio(v_att, kappa, mu)),
                 "v_grip": float(reach.grip_speed(kappa, mu)),
                 "Lambda_y": float(reach.lateral_demand(v_att, kappa, mu))}  # fmt: skip
