@@ -1,15 +1,21 @@
-"""Regenerate the README's thumbnails from the current results, and the combined figure.
+"""Regenerate the README's thumbnails from the current results and the current code.
 
     python studies/make_figures.py            # after `jaxdrift run` and the study commands
+    python studies/make_figures.py --only main_overview friction_sweep
+    python studies/make_figures.py --no-render   # rescale the report PNGs as they are
 
-Each thumbnail is the study's own report figure (written by `jaxdrift study`), scaled to
-900 px wide into studies/figures/, so the README's pictures always come from the code that
-made its numbers. Studies without results are skipped (and named). The combined figure
-shows where drift emerges over (mu, lambda_x) and over (road mu, model mu).
+First each source report is drawn again from its stored data (results/main/run.nc, or
+results/<study>/results.nc with the spec.json beside it), so a figure changed in the code
+shows in the README without rerunning any controller; then each thumbnail is that report
+figure scaled to 900 px wide into studies/figures/. The README's pictures thus always come
+from the code that made its numbers. Studies without results are skipped (and named). The
+combined figure shows where drift emerges over (mu, lambda_x) and over (road mu, model mu).
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -35,6 +41,8 @@ SOURCES = {
     "envelope_grid": "envelope_grid/fig_envelope_mu0p6.png",
     "drivetrain": "drivetrain/fig_drivetrain.png",
     "speed_equation": "speed_equation/fig_speed_equation.png",
+    "long_run": "long_run/fig_long_run.png",
+    "long_run_profile": "long_run/fig_long_run_profile.png",
 }
 
 
@@ -84,23 +92,79 @@ def combined(out: Path) -> bool:
     return True
 
 
-def main() -> int:
+def render(name: str, rel: str) -> bool:
+    """Draw a thumbnail's source report again from its stored data; False when absent."""
+    from jaxdrift.sim.results import upgrade  # files of an earlier schema read as current
+    from jaxdrift.sweep.store import load_dataset
+
+    folder = RESULTS / Path(rel).parent
+    if name == "main_overview":
+        from jaxdrift.analysis.study_view import track_of
+        from jaxdrift.report.main_case import write_run_report
+
+        if not (folder / "run.nc").is_file():
+            return False
+        ds = upgrade(load_dataset(folder / "run.nc"))
+        write_run_report(ds, track_of(ds), folder)
+        return True
+    from jaxdrift.report import write_report
+    from jaxdrift.sweep.spec import parse_spec
+
+    if not ((folder / "results.nc").is_file() and (folder / "spec.json").is_file()):
+        return False
+    data = json.loads((folder / "spec.json").read_text())
+    data["output"] = str(folder)  # stored relative to where the study ran
+    write_report(parse_spec(data, base_dir=ROOT), upgrade(load_dataset(folder / "results.nc")))
+    return True
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(
+        description="Redraw the report figures the README shows from results/ (no controller "
+        "is rerun) and write their thumbnails into studies/figures/.",
+    )
+    parser.add_argument("--only", nargs="+", metavar="NAME", choices=sorted(SOURCES) + [
+        "where_drift_emerges"], help="thumbnails to make (default: all)")  # fmt: skip
+    parser.add_argument("--no-render", action="store_true",
+                        help="scale the report PNGs already in results/ instead of redrawing "
+                        "them from the stored data")  # fmt: skip
+    args = parser.parse_args(argv)
+    wanted = set(args.only or list(SOURCES) + ["where_drift_emerges"])
     FIGURES.mkdir(parents=True, exist_ok=True)
-    missing = []
+    missing, failed = [], []
+    rendered, broken = set(), set()  # a study's report draws all its figures at once
     for name, rel in SOURCES.items():
+        folder = Path(rel).parent
+        if name not in wanted or folder in broken:
+            continue
+        if not args.no_render and folder not in rendered:
+            try:
+                found = render(name, rel)
+            except Exception as err:  # one broken report must not stop the others
+                # Its old thumbnail stays: rescaling the stale PNG would hide the failure.
+                failed.append(f"{name}: {type(err).__name__}: {err}")
+                broken.add(folder)
+                continue
+            if not found:
+                missing.append(rel)
+                continue
+            rendered.add(folder)
         src = RESULTS / rel
         if src.is_file():
             thumbnail(src, FIGURES / f"{name}.png")
             print(f"wrote {FIGURES / name}.png from {src.relative_to(ROOT)}")
-        else:
+        elif rel not in missing:
             missing.append(rel)
-    if combined(FIGURES / "where_drift_emerges.png"):
-        print(f"wrote {FIGURES / 'where_drift_emerges.png'}")
-    else:
-        missing.append("drivetrain and mismatch results (combined figure)")
+    if "where_drift_emerges" in wanted:
+        if combined(FIGURES / "where_drift_emerges.png"):
+            print(f"wrote {FIGURES / 'where_drift_emerges.png'}")
+        else:
+            missing.append("drivetrain and mismatch results (combined figure)")
     for rel in missing:
-        print(f"skipped: results/{rel} not found", file=sys.stderr)
-    return 0
+        print(f"skipped: results/{rel} and its data not found", file=sys.stderr)
+    for line in failed:
+        print(f"failed, thumbnail left as it was: {line}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
