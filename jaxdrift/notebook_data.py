@@ -1,5 +1,5 @@
-"""Where the notebooks find their data, and the small study they generate when there is
-none.
+"""Where the notebooks find their data, the small study they generate when there is
+none, and how to run them headless (``python -m jaxdrift.notebook_data notebooks/0*.py``).
 
 Above :mod:`jaxdrift.analysis` on purpose: finding no data here means running a study
 (:func:`jaxdrift.sweep.study.run_study`), which the analysis layer never does.
@@ -13,7 +13,7 @@ from pathlib import Path
 
 from jaxdrift.analysis.study_view import instance_dataset, track_of
 
-__all__ = ["project_root", "quick_study", "run_dataset", "study_path"]
+__all__ = ["execute_notebook", "project_root", "quick_study", "run_dataset", "study_path"]
 
 
 def project_root(start: Path | None = None) -> Path:
@@ -80,3 +80,89 @@ def run_dataset(root: Path):
     study = study_path(root)
     ds = load_dataset(study)
     return instance_dataset(ds, mu=0.6), track_of(ds), f"{study} (mu = 0.6)"
+
+
+def _poll_shell_in_slices(channel, slice_s: float = 0.5) -> None:
+    """Wait for shell replies in short polls instead of one long one.
+
+    With widgets in a notebook, a reply sometimes arrives without waking the long poll
+    nbclient makes, so the cell stalls until its timeout (jupyter/nbclient#312, and
+    nbconvert's execute, which uses it). Polling in slices picks the reply up within
+    ``slice_s``.
+    """
+    import queue
+    import time
+
+    if getattr(channel, "_jaxdrift_sliced", False):
+        return
+    get_msg = channel.get_msg
+
+    async def sliced(timeout=None):
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if deadline is None else deadline - time.monotonic()
+            try:
+                return await get_msg(
+                    timeout=slice_s if left is None else max(0.0, min(slice_s, left))
+                )
+            except queue.Empty:
+                if left is not None and left <= slice_s:
+                    raise
+
+    channel.get_msg = sliced
+    channel._jaxdrift_sliced = True
+
+
+def execute_notebook(path: Path, cwd: Path, timeout: float = 600.0):
+    """Run a jupytext script as a notebook, every cell in order as Run All does, in a
+    fresh ``python3`` kernel whose working directory is ``cwd``; returns the executed
+    notebook (nbformat). A cell error raises ``nbclient.exceptions.CellExecutionError``.
+
+    Args:
+        path: a ``notebooks/NN_*.py`` script.
+        cwd: the kernel's working directory.
+        timeout: per-cell limit, s; it only bounds a stall.
+    """
+    import jupytext
+    import nbclient
+
+    nb = jupytext.read(Path(path))
+    client = nbclient.NotebookClient(nb, timeout=timeout, kernel_name="python3",
+                                     resources={"metadata": {"path": str(cwd)}})  # fmt: skip
+    client.on_cell_start = lambda **_: _poll_shell_in_slices(client.kc.shell_channel)
+    client.execute()
+    return nb
+
+
+def main(argv=None) -> int:
+    """``python -m jaxdrift.notebook_data notebooks/0*.py``: execute notebooks headless."""
+    import argparse
+    import time
+
+    import nbformat
+
+    parser = argparse.ArgumentParser(
+        prog="python -m jaxdrift.notebook_data",
+        description="Execute notebook scripts headless (as Jupyter's Run All does) and write "
+        "the executed notebooks, outputs included, as .ipynb files.",
+    )
+    parser.add_argument("notebooks", nargs="+", type=Path, help="jupytext scripts to run")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="folder for the .ipynb files, also the kernels' working "
+                        "directory (default: results/notebooks in the checkout)")  # fmt: skip
+    parser.add_argument("--timeout", type=float, default=600.0,
+                        help="per-cell limit in seconds (default: 600)")  # fmt: skip
+    args = parser.parse_args(argv)
+    out = args.out if args.out is not None else project_root() / "results" / "notebooks"
+    out.mkdir(parents=True, exist_ok=True)
+    for path in args.notebooks:
+        t0 = time.monotonic()
+        nb = execute_notebook(path, out.resolve(), timeout=args.timeout)
+        dst = out / f"{path.stem}.ipynb"
+        nbformat.write(nb, dst)
+        print(f"wrote {dst} ({time.monotonic() - t0:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -8,9 +8,7 @@ picking another lap changes what is drawn, without recompiling.
 """
 
 import json
-import queue
 import re
-import time
 from pathlib import Path
 
 import jax
@@ -27,7 +25,7 @@ from jupytext.config import load_jupytext_config  # noqa: E402
 import jaxdrift  # noqa: E402
 from jaxdrift.analysis.explorer import NOMINAL, UNITS, SweepExplorer  # noqa: E402
 from jaxdrift.analysis.study_view import track_of  # noqa: E402
-from jaxdrift.notebook_data import quick_study, run_dataset  # noqa: E402
+from jaxdrift.notebook_data import execute_notebook, quick_study, run_dataset  # noqa: E402
 from jaxdrift.sim.metrics import run_to_dataset  # noqa: E402
 from jaxdrift.sweep.store import load_dataset, save_dataset  # noqa: E402
 
@@ -53,43 +51,12 @@ def data(tmp_path_factory):
     return {"study": study, "run": run}
 
 
-def _poll_shell_in_slices(channel, slice_s: float = 0.5) -> None:
-    """Wait for shell replies in short polls instead of one long one.
-
-    With widgets in a notebook, a reply sometimes arrives without waking the one long poll
-    nbclient makes, so the cell stalls until its timeout and then passes (jupyter/nbclient
-    issue #312). Polling in slices picks the reply up within ``slice_s``.
-    """
-    if getattr(channel, "_jaxdrift_sliced", False):
-        return
-    get_msg = channel.get_msg
-
-    async def sliced(timeout=None):
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while True:
-            left = None if deadline is None else deadline - time.monotonic()
-            try:
-                return await get_msg(
-                    timeout=slice_s if left is None else max(0.0, min(slice_s, left))
-                )
-            except queue.Empty:
-                if left is not None and left <= slice_s:
-                    raise
-
-    channel.get_msg = sliced
-    channel._jaxdrift_sliced = True
-
-
 def _execute(path: Path, cwd: Path):
     """Run a jupytext script as a notebook in ``cwd``; any cell error fails the test.
 
     Every cell takes seconds on this data, so the per-cell limit only bounds a stall.
     """
-    nb = jupytext.read(path)
-    client = nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
-                                     resources={"metadata": {"path": str(cwd)}})  # fmt: skip
-    client.on_cell_start = lambda **_: _poll_shell_in_slices(client.kc.shell_channel)
-    client.execute()
+    nb = execute_notebook(path, cwd, timeout=120)  # the README's headless command
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     text = "".join(o.get("text", "") for o in outputs)
     # What each cell shows as text (streams, and results without a picture: a figure's
@@ -268,3 +235,15 @@ def test_explorer_on_a_single_run_agrees_with_the_stored_labels(data):
     assert labels.events[0].tolist() == [str(e) for e in ds.event.values]
     with pytest.raises(ValueError, match="heat_y"):
         SweepExplorer(ds, heat_y="run")  # already the x axis
+
+
+def test_headless_command_writes_the_executed_notebook(tmp_path, capsys):
+    from jaxdrift.notebook_data import main
+
+    script = tmp_path / "09_tiny.py"
+    script.write_text("# %% [markdown]\n# # Tiny\n\n# %%\nprint(6 * 7)\n")
+    assert main([str(script), "--out", str(tmp_path / "out"), "--timeout", "60"]) == 0
+    written = tmp_path / "out" / "09_tiny.ipynb"
+    assert f"wrote {written}" in capsys.readouterr().out
+    nb = json.loads(written.read_text())
+    assert "".join(nb["cells"][1]["outputs"][0]["text"]) == "42\n"
