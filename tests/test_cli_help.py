@@ -36,6 +36,19 @@ def test_help_and_version_import_no_jax(argv):
     assert got["heavy"] == [], got["heavy"]
 
 
+@pytest.mark.parametrize("argv", [["--help"], ["run", "--help"]])
+def test_the_module_entry_point_imports_no_jax(argv):
+    # python -m jaxdrift runs what the console script runs; -X importtime lists every
+    # module the interpreter loaded, whatever loaded it.
+    out = subprocess.run([sys.executable, "-X", "importtime", "-m", "jaxdrift", *argv],
+                         capture_output=True, text=True, timeout=120, check=True)  # fmt: skip
+    assert "usage: jaxdrift" in out.stdout
+    loaded = [line.rsplit("|", 1)[-1].strip() for line in out.stderr.splitlines()
+              if line.startswith("import time:")]  # fmt: skip
+    assert "jaxdrift.cli" in loaded
+    assert not [m for m in loaded if m.split(".")[0] in ("jax", "jaxlib")]
+
+
 def test_the_probe_sees_jax_when_it_is_imported():
     # The check above would pass vacuously if the probe could not see a loaded JAX.
     code = PROBE.replace("from jaxdrift import cli", "from jaxdrift import cli; import jax")
