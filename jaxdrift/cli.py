@@ -431,7 +431,8 @@ examples:
 SWEEP_DESCRIPTION = """\
 A batched sweep over any parameters, run as a study of kind 'sweep': the same executors,
 retries, resume and report. Prints a per-instance summary and writes results.nc, the
-per-lap and summary tables (Markdown, CSV) and the lap maps into --out.
+per-lap and summary tables (Markdown, CSV) and a figure of lap events, lap times and
+rear-axle utilisation into --out.
 
 VALUES are 'start:stop:count' (evenly spaced) or a comma list."""
 SWEEP_EPILOG = """\
