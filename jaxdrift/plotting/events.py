@@ -121,6 +121,32 @@ def _groups(x, y, tol):
     return groups
 
 
+def _place_labels(ax, texts, points):
+    """Move each point label to the first of four spots around its point where it covers
+    no earlier label and no other point and stays inside the axes."""
+    if not texts:
+        return
+    renderer = ax.figure.canvas.get_renderer()
+    box = ax.get_window_extent(renderer)
+    pts = ax.transData.transform(points)
+    placed = []
+    for t in texts:
+        own = ax.transData.transform(t.xy)
+        others = [p for p in pts if np.hypot(*(p - own)) > 1.0]
+        dx = t.xyann[0]
+        spots = ((dx, 7, "bottom"), (dx, -7, "top"), (-dx, 7, "bottom"), (-dx, -7, "top"))
+        for x, y, va in spots + spots[:1]:  # none clear: back to the first
+            t.set_position((x, y))
+            t.set_va(va)
+            t.set_ha("left" if x > 0 else "right")
+            bb = t.get_window_extent(renderer)
+            if (not any(bb.overlaps(q) for q in placed)
+                    and not any(bb.contains(*p) for p in others)
+                    and box.contains(bb.x0, bb.y0) and box.contains(bb.x1, bb.y1)):  # fmt: skip
+                break
+        placed.append(t.get_window_extent(renderer))
+
+
 def plot_criterion_plane(state_ratio, rho_ratio, labels, ax=None, events=None, values=None,
                          value_label=None, title=None, max_text=8, t_d=None,
                          joint=None):  # fmt: skip
@@ -191,7 +217,8 @@ def plot_criterion_plane(state_ratio, rho_ratio, labels, ax=None, events=None, v
             text = " = ".join(str(labels[j]) for j in pts)
             art["labels"].append(ax.annotate(text, (b[i], rh[i]), xytext=(-9 if right else 9, 7),
                                              ha="right" if right else "left",
-                                             textcoords="offset points", fontsize=8))  # fmt: skip
+                                             textcoords="offset points", fontsize=8,
+                                             zorder=5))  # fmt: skip
     else:
         handles += [
             Line2D([], [], ls="", marker=EVENT_STYLE[c][0], mfc="white" if c == "G" else "0.3",
@@ -206,6 +233,7 @@ def plot_criterion_plane(state_ratio, rho_ratio, labels, ax=None, events=None, v
     held = "held over the best $T_{\\rm d}$" + (f" = {t_d:g} s" if t_d is not None else "")
     ax.set_xlabel(r"$\min(|\beta|/\beta_{\rm th},\ |r|/r_{\rm th})$, " + held + " (-)")
     ax.set_ylabel(r"$\rho_r/\rho_{\rm th}$, min over that window (-)")
+    _place_labels(ax, art["labels"], np.column_stack([b[finite], rh[finite]]))
     note = "" if joint is None else "\n(joint margin; drift when $\\geq$ 1)"
     art["legend"] = ax.legend(handles=handles, fontsize=7, loc="best", title_fontsize=7,
                               title=None if many else "shape: final-lap event" + note,
