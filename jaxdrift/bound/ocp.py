@@ -37,6 +37,13 @@ import numpy as np
 from jaxdrift.bound import model as M
 from jaxdrift.params import ControllerParams, VehicleParams
 
+# IPOPT's limits per solve, CPU seconds (other jobs on the machine do not count) and wall
+# seconds: measured solves take 3-13 s of CPU (30-150 iterations); one past the limit is
+# reported as failed (its bound NaN, with the status) rather than holding a study or a run
+# for its full iteration limit (the library's `stadium` at mu = 0.6 does not converge).
+# Not part of the cache key.
+MAX_CPU_S, MAX_WALL_S = 60.0, 300.0
+
 
 @dataclass(frozen=True)
 class BoundOptions:
@@ -201,7 +208,8 @@ def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
     solver = ca.nlpsol("bound", "ipopt", nlp, {
         "expand": False, "print_time": False,
         "ipopt": {"tol": opts.tol, "max_iter": opts.max_iter, "print_level": 0, "sb": "yes",
-                  "mu_strategy": "adaptive"},
+                  "mu_strategy": "adaptive", "max_cpu_time": MAX_CPU_S,
+                  "max_wall_time": MAX_WALL_S},
     })  # fmt: skip
     build_time = time.perf_counter() - t_build
     t0 = time.perf_counter()
