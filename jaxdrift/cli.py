@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import re
 import sys
 from pathlib import Path
@@ -426,7 +427,7 @@ examples:
   jaxdrift run                                  the paper's main case
   jaxdrift run --mu 1.0 --laps 8 --backend daqp
   jaxdrift run --mu 0.6 --model-mu 0.8          a model that over-estimates friction
-  jaxdrift run --track studies/tracks/patch.toml --model-friction map"""
+  jaxdrift run --track studies/tracks/paper80_patch_hairpin.toml --model-friction map"""
 
 SWEEP_DESCRIPTION = """\
 A batched sweep over any parameters, run as a study of kind 'sweep': the same executors,
@@ -527,6 +528,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="with a track friction map: the model believes one value "
                      "(scalar) or knows the map (map)")  # fmt: skip
     run.add_argument("--out", default="results/main", help="output folder")
+    run.add_argument(
+        "--no-bound",
+        action="store_true",
+        help="skip the minimum-time bound (the 'time / bound' column)",
+    )
     run.set_defaults(func=_cmd_run)
     sw = command("sweep", "batched sweep over any parameters (a study of kind sweep)",
                  SWEEP_DESCRIPTION, SWEEP_EPILOG)  # fmt: skip
@@ -568,6 +574,11 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--tls-cert", default="", help="tls:// scheduler: this client's certificate")
     sw.add_argument("--tls-key", default="", help="tls:// scheduler: its key (if not in the cert)")
     sw.add_argument("--out", default="results/sweep", help="output folder")
+    sw.add_argument(
+        "--no-bound",
+        action="store_true",
+        help="skip the minimum-time bounds (lap_time_bound, the gap columns)",
+    )
     sw.set_defaults(func=_cmd_sweep)
     st = command("study", "run a study spec (TOML) with resumable storage",
                  STUDY_DESCRIPTION, STUDY_EPILOG)  # fmt: skip
@@ -636,6 +647,8 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    if getattr(args, "no_bound", False):  # read by jaxdrift.bound.gap, workers included
+        os.environ["JAXDRIFT_BOUND"] = "off"
     try:
         return args.func(args)
     except UsageError as err:

@@ -182,3 +182,15 @@ def test_settled_lap_and_laps_to_target():
     assert settled_lap(t, laps) == 8  # 24.98 vs 25.0 three laps earlier: 0.08 %
     assert settled_lap(t[:7], laps[:7]) is None
     assert laps_to(t / 20.0, laps) == 4 and laps_to(t / 10.0, laps) is None  # 30 / 20 = 1.5
+
+
+def test_no_bound_flag_turns_bounds_off_for_the_command(monkeypatch):
+    """`--no-bound` reaches jaxdrift.bound.gap (and, through the environment, the workers)."""
+    from jaxdrift import cli
+
+    monkeypatch.setenv(gap.BOUND_ENV, "on")
+    seen = []
+    monkeypatch.setattr(cli, "_cmd_run", lambda args: seen.append(gap.enabled()) or 0)
+    assert cli.main(["run"]) == 0 and seen[-1][0] is not False or "CasADi" in seen[-1][1]
+    assert cli.main(["run", "--no-bound"]) == 0
+    assert seen[-1] == (False, "not computed (JAXDRIFT_BOUND=off)")
