@@ -177,3 +177,21 @@ def test_study_plane_and_explorer_agree_with_the_detector():
     # the peaks put lap 3's instance inside: the plane this replaces misread it
     assert c["beta_ratio"][2] > 1 and c["rho_ratio"][2] > 1 and not final_drift[2]
     matplotlib.pyplot.close("all")
+
+
+def test_labels_placed_on_any_canvas_apart_from_each_other():
+    # Jupyter's inline backend gives figures a plain FigureCanvasBase (no get_renderer).
+    from matplotlib.backend_bases import FigureCanvasBase
+    from matplotlib.figure import Figure
+
+    from jaxdrift.plotting.events import plot_criterion_plane
+
+    fig = Figure(figsize=(4.6, 4.0))
+    FigureCanvasBase(fig)
+    ax = fig.add_subplot()
+    # two points close enough that labels on the same side would overlap
+    _, _, art = plot_criterion_plane([1.2, 1.28, 0.5], [1.1, 1.12, 0.6], ["mu = 0.3", "mu = 0.4",
+                                     "mu = 0.6"], ax=ax)  # fmt: skip
+    boxes = [t.get_window_extent() for t in art["labels"]]
+    assert len(boxes) == 3
+    assert not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1 :])

@@ -163,9 +163,9 @@ class SweepExplorer(StudyView):
         th = labels.thresholds
         lap = [np.nan_to_num(a[rows, kk]) for a in self.flat_traj]
         held = sustained_criterion(*lap, self.flat_valid[rows, kk], _params(th), self.dt)
+        held = {k: np.where(ok, np.asarray(held[k]), np.nan) for k in ("state", "rho", "joint")}
         return {
-            **{key: np.where(ok, np.asarray(held[key]), np.nan)
-               for key in ("state", "rho", "joint")},  # fmt: skip
+            **held,
             "beta_ratio": self.flat(self.final_beta) / th["beta_th_deg"],
             "rho_ratio": self.flat(self.final_rho) / th["rho_th"],
             "events": np.where(ok, labels.events[rows, kk], "X"),

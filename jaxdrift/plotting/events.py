@@ -126,8 +126,8 @@ def _place_labels(ax, texts, points):
     no earlier label and no other point and stays inside the axes."""
     if not texts:
         return
-    renderer = ax.figure.canvas.get_renderer()
-    box = ax.get_window_extent(renderer)
+    # No renderer argument: the figure's own, whatever its canvas (inline, Agg).
+    box = ax.get_window_extent()
     pts = ax.transData.transform(points)
     placed = []
     for t in texts:
@@ -139,12 +139,12 @@ def _place_labels(ax, texts, points):
             t.set_position((x, y))
             t.set_va(va)
             t.set_ha("left" if x > 0 else "right")
-            bb = t.get_window_extent(renderer)
+            bb = t.get_window_extent()
             if (not any(bb.overlaps(q) for q in placed)
                     and not any(bb.contains(*p) for p in others)
                     and box.contains(bb.x0, bb.y0) and box.contains(bb.x1, bb.y1)):  # fmt: skip
                 break
-        placed.append(t.get_window_extent(renderer))
+        placed.append(t.get_window_extent())
 
 
 def plot_criterion_plane(state_ratio, rho_ratio, labels, ax=None, events=None, values=None,
