@@ -647,6 +647,11 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    # numpy's BLAS threads fight the JAX phases for the same two cores: the driver's host
+    # work per instance measured 740 us with OpenBLAS threads, 104 us with one (workers
+    # already run with one). Set before numpy is first imported, which is after this.
+    for var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     if getattr(args, "no_bound", False):  # read by jaxdrift.bound.gap, workers included
         os.environ["JAXDRIFT_BOUND"] = "off"
     try:
