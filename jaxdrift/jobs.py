@@ -90,6 +90,25 @@ def check_output_dir(path: str | Path, option: str = "--out") -> Path:
     return path
 
 
+def _use_compilation_cache(stage) -> None:
+    """The persistent XLA cache studies use, for a run too: a first run in a fresh process
+    spends ~24 s compiling (measured, the same 4 laps twice in one process: 60.5 s, then
+    36.9 s), a later one loads the executables."""
+    from jaxdrift.sweep.cache import (
+        CacheDirError,
+        default_cache_dir,
+        enable_compilation_cache,
+        secure_cache_dir,
+    )
+
+    cache = default_cache_dir()
+    if cache:
+        try:
+            enable_compilation_cache(secure_cache_dir(cache))
+        except CacheDirError as err:  # an unsafe folder is not used, the run goes on
+            stage(f"compilation cache not used: {err}")
+
+
 def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method="be_lmpc",
                    n_laps=12, out_dir=Path("results/main"), backend="clarabel",
                    progress=None, model: VehicleParams | None = None,
@@ -113,6 +132,7 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
     from jaxdrift.sweep import store
 
     stage = stage or (lambda text: None)
+    _use_compilation_cache(stage)
     t0 = time.perf_counter()
     run = run_batch(vp, cp, track, methods=method, n_laps=n_laps, backend=backend, model=model,
                     model_friction=model_friction, progress=progress,
