@@ -43,7 +43,13 @@ def quick_study(out_dir: Path, mu=(0.4, 0.6, 1.0), laps: int = 6) -> Path:
     spec = parse_spec({"name": "quick", "kind": "sweep", "track": "stadium", "laps": laps,
                        "backend": "daqp", "output": str(out_dir), "bound": False,
                        "sweep": {"mu": [float(m) for m in mu]}})  # fmt: skip
-    run_study(spec)
+    from tqdm import tqdm  # text, not a widget: it reads the same in a terminal and a notebook
+
+    bar = tqdm(total=len(mu) * laps, desc="quick study", unit="lap")
+    try:
+        run_study(spec, progress=lambda done, total: bar.update(done - bar.n), log=bar.write)
+    finally:
+        bar.close()
     return out_dir / "results.nc"
 
 
