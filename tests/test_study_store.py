@@ -85,3 +85,33 @@ def test_a_study_whose_instances_stop_early_reads_true_values_only(tmp_path, ord
     assert int(bad.n_steps[2]) == -1 and int(ds.qp_status.min()) == -1 and int(ds.mode.min()) == -1
     assert "failed" not in ds.attrs  # per instance, never one instance's text for all
     assert ds.lap_time.dims == ("mu", "lap")  # swept dims first
+
+
+def test_a_chunk_holding_other_swept_values_is_computed_again(tmp_path):
+    """The same instance indices after the grid's axes were reordered are other instances:
+    a stored chunk is trusted only if its swept values are the task's, value by value."""
+    import xarray as xr
+
+    from jaxdrift.sweep import store
+    from jaxdrift.sweep.study import _unsound
+    from jaxdrift.sweep.worker import ChunkTask
+
+    path = tmp_path / "chunk_00000.nc"
+    ds = xr.Dataset({"lap_time": (("instance", "lap"), np.ones((2, 3)))},
+                    coords={"instance": [0, 1], "mu": ("instance", [0.6, 0.6]),
+                            "method": ("instance", ["be_lmpc", "grip"])},
+                    attrs={"study_identity": "abc"})  # fmt: skip
+    store.save_dataset(ds, path)
+
+    def task(names, values):
+        return ChunkTask(study="s", index=0, instances=(0, 1), names=names, values=values,
+                         vehicle={}, controller={}, track="paper80", laps=3, backend="daqp",
+                         max_lap_steps=3000, path=str(path), cache_dir=None, model=None,
+                         detector={}, model_friction="scalar", identity="abc",
+                         track_digest="")  # fmt: skip
+
+    assert _unsound(task(("mu", "method"), ((0.6, "be_lmpc"), (0.6, "grip")))) is None
+    why = _unsound(task(("method", "mu"), (("be_lmpc", 0.6), ("be_lmpc", 0.8))))
+    assert why == "holds method = ['be_lmpc', 'grip'], not ['be_lmpc', 'be_lmpc']"
+    why = _unsound(task(("mu", "method"), ((0.6, "be_lmpc"), (0.8, "grip"))))
+    assert why == "holds mu = [0.6, 0.6], not [0.6, 0.8]"

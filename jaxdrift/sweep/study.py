@@ -160,7 +160,8 @@ def _settle_identity(out: Path, spec: StudySpec, ident: dict, recompute: bool, l
                 log(f"only report settings changed ({'; '.join(report)}): the stored chunks "
                     "are reused and the report is written again")  # fmt: skip
     store.save_text(json.dumps(ident, indent=1, sort_keys=True), out / IDENTITY_FILE)
-    store.save_text(json.dumps(spec.to_dict(), sort_keys=True), out / "spec.json")
+    # Not sorted: the order of [sweep] is the grid's (its outer product, its dims).
+    store.save_text(json.dumps(spec.to_dict()), out / "spec.json")
 
 
 def _unsound(task: ChunkTask) -> str | None:
@@ -175,6 +176,15 @@ def _unsound(task: ChunkTask) -> str | None:
     got = ds.instance.values.tolist() if "instance" in ds.coords else None
     if got != list(task.instances):
         return f"holds instances {got}, not {list(task.instances)}"
+    # By value too: the same indices mean other instances when the grid's axes were
+    # reordered (the identity compares the spec's keys, not their order).
+    for j, name in enumerate(task.names):
+        if name in ds.coords:
+            stored, wanted = ds[name].values.tolist(), [row[j] for row in task.values]
+            if len(stored) != len(wanted) or any(
+                a != b for a, b in zip(stored, wanted, strict=False)
+            ):
+                return f"holds {name} = {stored}, not {wanted}"
     stamp = ds.attrs.get("study_identity")
     if task.identity and stamp != task.identity:
         return ("carries no study identity (written by an earlier version)" if not stamp
@@ -286,7 +296,7 @@ def _run(spec, out, ident, executor, progress, log):
         wall, executor_name = float(previous.get("wall_time_s", 0.0)), previous.get("executor")
     else:
         wall, executor_name = wall + float(previous.get("wall_time_s", 0.0)), executor.name
-    ds.attrs.update(spec=json.dumps(spec.to_dict(), sort_keys=True), study=spec.name,
+    ds.attrs.update(spec=json.dumps(spec.to_dict()), study=spec.name,
                     executor=executor_name or executor.name, wall_time_s=wall,
                     chunk_runs=json.dumps(runs, sort_keys=True))  # fmt: skip
     try:
