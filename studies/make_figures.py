@@ -43,6 +43,7 @@ SOURCES = {
     "speed_equation": "speed_equation/fig_speed_equation.png",
     "long_run": "long_run/fig_long_run.png",
     "long_run_profile": "long_run/fig_long_run_profile.png",
+    "learning_rate": "learning_rate/fig_learning_rate.png",
 }
 
 
