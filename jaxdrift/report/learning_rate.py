@@ -14,6 +14,7 @@ import itertools
 import math
 from pathlib import Path
 
+import matplotlib.ticker as mticker
 import numpy as np
 
 from jaxdrift.analysis.study_view import StudyView, swept_dims
@@ -139,6 +140,10 @@ def _curves(spec, view, factors, ratio, stem) -> list[Path]:
         a.axhline(TARGET, color="0.5", ls=":", lw=1.0)
         a.set_title(f"mu {fmt_value(mu)}: {f}", loc="left", fontsize=9)
         a.set_yscale("log")
+        # plain ratios at fixed ticks: the log locator labels only 2x10^0-style minor ticks
+        a.yaxis.set_major_locator(mticker.FixedLocator([1.0, 1.25, 1.5, 2.0, 3.0, 4.0, 6.0]))
+        a.yaxis.set_major_formatter(mticker.FormatStrFormatter("%g"))
+        a.yaxis.set_minor_formatter(mticker.NullFormatter())
         a.grid(alpha=0.3)
         a.legend(fontsize=7)
         if i == len(mus) - 1:
