@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 from jax import lax
@@ -38,14 +40,32 @@ def expm_taylor(M, order: int = 10, squarings: int = 6):
 
     Fixed order and squarings keep the graph static; with the plant's ``||Ts A|| <~ 10``
     the scaled norm is below 0.2, so order 10 is accurate to round-off.
+
+    The polynomial is evaluated by Paterson-Stockmeyer (powers up to ``A^3``, then Horner
+    in ``A^3``): 5 matrix products instead of Horner's 10, the same polynomial to
+    round-off, and the squarings are unrolled. On a batch of B = 32 x 25 stages, XLA's
+    cost here is per product, not per flop (a block-triangular form with a third of
+    the flops was slower): 45 against 72 us per instance.
     """
     A = M / (2.0**squarings)
     eye = jnp.eye(M.shape[-1], dtype=M.dtype)
-    # Horner form: I + A (I + A/2 (I + A/3 (...)))
-    E = eye
-    for k in range(order, 0, -1):
-        E = eye + (A @ E) / k
-    return lax.fori_loop(0, squarings, lambda _, X: X @ X, E)
+    chunk = 3
+    powers = [eye, A]
+    for _ in range(chunk - 1):
+        powers.append(powers[-1] @ A)
+    coef = [1.0 / math.factorial(k) for k in range(order + 1)]
+
+    def block(j):  # sum_i coef[j*chunk + i] A^i: the j-th coefficient polynomial
+        return sum(coef[j * chunk + i] * powers[i] for i in range(chunk)
+                   if j * chunk + i <= order)  # fmt: skip
+
+    n_blocks = order // chunk + 1
+    E = block(n_blocks - 1)
+    for j in range(n_blocks - 2, -1, -1):
+        E = block(j) + powers[chunk] @ E
+    for _ in range(squarings):
+        E = E @ E
+    return E
 
 
 def zoh_discretize(A, B, d, Ts):
