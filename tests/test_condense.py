@@ -174,3 +174,15 @@ def test_fused_condensed_assembly_solves_the_same_qp():
     assert ref.status == 0 and sol.status == 0
     assert abs(sol.objective - ref.objective) <= 1e-6 * max(1.0, abs(ref.objective))
     np.testing.assert_allclose(sol.x, ref.x, atol=1e-4)
+    # what the driver sends a batch solver: H as its diagonal, no Gx (expanded on the
+    # JAX side); the same solution, and the expansion is the rollout
+    from jaxdrift.sim.driver import _expand, _lean
+
+    lean, (Gx, gx) = _lean(build_condensed_qp(*args, hessian="diagonal"))
+    np.testing.assert_array_equal(np.diag(np.asarray(lean.H)), np.asarray(cqp.H))
+    batch = type(lean)(*(None if a is None else np.asarray(a)[None] for a in lean))
+    y = get_backend("daqp").solve_condensed_batch(batch).z
+    z = np.asarray(_expand(jnp.asarray(Gx)[None], jnp.asarray(gx)[None], jnp.asarray(y)))[0]
+    np.testing.assert_allclose(z, sol.x, rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="hessian"):
+        build_condensed_qp(*args, hessian="sparse")

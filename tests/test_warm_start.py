@@ -41,7 +41,7 @@ class Recorder:
 
     def solve_condensed_batch(self, cqp, slots, warm, fresh):
         sol = self.inner.solve_condensed_batch(cqp, slots, warm, fresh)
-        qp = CondensedQP(*(np.array(a) for a in cqp))
+        qp = CondensedQP(*(None if a is None else np.array(a) for a in cqp))
         self.steps.append((qp, np.array(slots), np.array(fresh), sol))
         return sol
 
@@ -59,14 +59,19 @@ def recorded():
 
 
 def one(qp: CondensedQP, j: int) -> CondensedQP:
-    return CondensedQP(*(a[j] for a in qp))
+    return CondensedQP(*(None if a is None else a[j] for a in qp))
+
+
+def dense(H):
+    # the driver sends a diagonal Hessian as its diagonal
+    return np.diag(H) if np.ndim(H) == 1 else H
 
 
 def clarabel_objective(c: CondensedQP) -> float:
     """Clarabel on the condensed QP itself (a QP in y): its objective plus c0."""
     eq = np.asarray(c.is_eq, bool)
     m = c.f.shape[0]
-    data = QPData(P=c.H, q=c.f, A=c.Aineq[eq], b=c.lo[eq], C=c.Aineq[~eq], l=c.lo[~eq],
+    data = QPData(P=dense(c.H), q=c.f, A=c.Aineq[eq], b=c.lo[eq], C=c.Aineq[~eq], l=c.lo[~eq],
                   u=c.hi[~eq], lb=c.lb, ub=c.ub)  # fmt: skip
     sol = get_backend("clarabel").solve(QPData(*(np.asarray(a, np.float64) for a in data)))
     assert sol.status == QPStatus.SOLVED and sol.x.shape == (m,)
@@ -74,8 +79,8 @@ def clarabel_objective(c: CondensedQP) -> float:
 
 
 def objective(c: CondensedQP, z) -> float:
-    y = z[c.gx.shape[0] :]
-    return float(0.5 * y @ c.H @ y + c.f @ y + c.c0)
+    y = z[-c.f.shape[0] :]  # z is y itself when the batch came without Gx
+    return float(0.5 * y @ dense(c.H) @ y + c.f @ y + c.c0)
 
 
 @pytest.fixture(scope="module")
@@ -90,9 +95,9 @@ def assert_agree(qp, sol, ref, what):
         c = one(qp, j)
         err = abs(objective(c, sol.z[j]) - r) / max(1.0, abs(r))
         assert err <= REL_OBJ, f"{what}: instance {j} objective off by {err:.1e} (relative)"
-        # the expansion is the rollout of the solved inputs
-        nx, nu = c.Gx.shape
-        np.testing.assert_allclose(sol.z[j][:nx], c.Gx @ sol.z[j][nx : nx + nu] + c.gx)
+        if c.Gx is not None:  # the expansion is the rollout of the solved inputs
+            nx, nu = c.Gx.shape
+            np.testing.assert_allclose(sol.z[j][:nx], c.Gx @ sol.z[j][nx : nx + nu] + c.gx)
 
 
 def test_closed_loop_warm_solutions_agree_with_clarabel(recorded, reference):

@@ -21,9 +21,14 @@ from jaxdrift.track.geometry import Track
 
 
 def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
-                       vp: VehicleParams, cp: ControllerParams,
-                       track: Track, stage_mu=None) -> CondensedQP:  # fmt: skip
-    """Arguments as :func:`~jaxdrift.control.lmpc.build_qp`; returns a :class:`CondensedQP`."""
+                       vp: VehicleParams, cp: ControllerParams, track: Track,
+                       stage_mu=None, hessian: str = "dense") -> CondensedQP:  # fmt: skip
+    """Arguments as :func:`~jaxdrift.control.lmpc.build_qp`; returns a :class:`CondensedQP`.
+
+    ``H`` is diagonal (BE-LMPC has no state cost, so eliminating the states adds nothing
+    to it); ``hessian = "diagonal"`` (static) returns just that diagonal, ``(m,)``, which
+    is what the batch solver takes (the dense ``(m, m)`` is 30 % of a batch's bytes).
+    """
     lay = layout(cp)
     N, M = lay.N, lay.M
     nu, m = NU * N, 3 * N + M + NX
@@ -92,5 +97,8 @@ def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt
                           jnp.zeros(N + M + NX)])  # fmt: skip
     ub = jnp.concatenate([jnp.tile(jnp.stack([cp.a_d_max, cp.delta_max]), N), jnp.full(N, inf),
                           jnp.ones(M), jnp.full(NX, inf)])  # fmt: skip
-    return CondensedQP(H=jnp.diag(diag), f=f, Aineq=Aineq, lo=lo, hi=hi, is_eq=jnp.asarray(is_eq),
+    if hessian not in ("dense", "diagonal"):
+        raise ValueError(f"hessian = {hessian!r}; allowed: 'dense', 'diagonal'")
+    H = jnp.diag(diag) if hessian == "dense" else diag
+    return CondensedQP(H=H, f=f, Aineq=Aineq, lo=lo, hi=hi, is_eq=jnp.asarray(is_eq),
                        lb=lb, ub=ub, Gx=Gx, gx=gx, c0=jnp.asarray(0.0))  # fmt: skip

@@ -50,11 +50,40 @@ class BatchRun(NamedTuple):
 _CACHE: dict = {}
 
 
-def _compiled(n_laps: int, max_lap_steps: int, condensed: bool, model_friction: str):
-    """Jitted, vmapped phases; every pytree argument is batched on all its leaves."""
-    key = (n_laps, max_lap_steps, condensed, model_friction)
+def _lean(qp):
+    """What a batch solver is sent: the condensed QP with ``H`` as its diagonal and
+    without ``Gx``/``gx``, which stay here to expand the solution (:func:`_expand`)."""
+    return qp._replace(Gx=None, gx=None), (qp.Gx, qp.gx)
+
+
+@jax.jit
+def _flags(st: loop.LoopState):
+    """What the host loop reads each step, in one call and one transfer: ``(B, 4)``
+    int32 columns done, need_plan, MPC active, lap (eager ops cost ~0.1 ms a step)."""
+    b = st.book
+    cols = (b.done, st.ctrl.need_plan, loop.mpc_active(st), b.lap)
+    return jnp.stack([c.astype(jnp.int32) for c in cols], axis=1)
+
+
+@jax.jit
+def _expand(Gx, gx, y):
+    """Full decision vectors ``z = [Gx u + gx, y]`` of a batch, from the condensed ``y``."""
+    return jnp.concatenate([jnp.einsum("bij,bj->bi", Gx, y[:, : Gx.shape[-1]]) + gx, y], 1)
+
+
+def _compiled(n_laps: int, max_lap_steps: int, condensed: bool, model_friction: str,
+              lean: bool = False):  # fmt: skip
+    """Jitted, vmapped phases; every pytree argument is batched on all its leaves.
+    ``lean``: prepare returns ``(_lean(qp), Xw, Uw)`` for a batch-solving backend."""
+    key = (n_laps, max_lap_steps, condensed, model_friction, lean)
     if key not in _CACHE:
-        prep = partial(loop.prepare, condensed=condensed, model_friction=model_friction)
+        hessian = "diagonal" if lean else "dense"
+        one = partial(loop.prepare, condensed=condensed, model_friction=model_friction,
+                      hessian=hessian)  # fmt: skip
+
+        def prep(*args):
+            qp, Xw, Uw = one(*args)
+            return (_lean(qp) if lean else qp), Xw, Uw
 
         def adv(st, z, status, Xw, Uw, method, plant, model, cp, track):
             return loop.advance(st, z, status, Xw, Uw, method, n_laps, max_lap_steps, plant,
@@ -124,7 +153,8 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     K = loop.record_length(cp, n_laps, max_lap_steps)
     state = jax.vmap(lambda _: loop.init_state(track, cp, n_laps, K))(jnp.arange(B))
     n_z = layout(cp).n
-    prep, refresh, advance = _compiled(n_laps, max_lap_steps, condensed, model_friction)
+    lean = warm is not None  # the batch solver takes H as its diagonal and no Gx (_lean)
+    prep, refresh, advance = _compiled(n_laps, max_lap_steps, condensed, model_friction, lean)
     timings = timings if timings is not None else {}
     for key in ("prepare", "solve", "advance", "host", "steps", "loop_steps"):
         timings.setdefault(key, 0)
@@ -148,9 +178,9 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         idle_warm = (jnp.zeros((B, cp.N + 1, 6)), jnp.zeros((B, cp.N, 2)))
         while (max_steps is None or timings["loop_steps"] < max_steps) and not interrupted:
             th = time.perf_counter()
-            done, need, active, laps = jax.device_get(
-                (state.book.done, state.ctrl.need_plan, loop.mpc_active(state), state.book.lap)
-            )
+            flags = np.asarray(_flags(state))
+            done, need, active = (flags[:, i].astype(bool) for i in range(3))
+            laps = flags[:, 3].astype(np.int64)
             timings["host"] += time.perf_counter() - th
             if done.all():
                 break
@@ -161,8 +191,10 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
             idx = np.flatnonzero(active)
             if idx.size:
                 qp, Xw, Uw = prep(state, codes, model_b, cp_b, track)
+                if lean:
+                    qp, rollout = qp
                 # one transfer for the whole QP batch; no copy when every instance solves
-                arrays = [a if idx.size == B else a[idx] for a in jax.device_get(qp)]
+                arrays = [a if idx.size == B or a is None else a[idx] for a in jax.device_get(qp)]
             else:
                 # Nobody runs the MPC (follower laps, a fallback): no QP is assembled, and
                 # advance ignores the warm start of inactive instances.
@@ -174,7 +206,9 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
             if idx.size and warm is not None:
                 fresh = ~solved_before[idx] | need[idx] | (laps[idx] != lap_before[idx])
                 sol = solver.solve_condensed_batch(type(qp)(*arrays), idx, warm, fresh)
-                status[idx], z[idx] = sol.status, sol.z
+                y = np.zeros((B, sol.z.shape[1]))
+                status[idx], y[idx] = sol.status, sol.z
+                z = _expand(*rollout, y)  # on the JAX side: Gx never comes to the host
                 timings["solve"] += time.perf_counter() - t1
                 timings["steps"] += idx.size
             elif idx.size:

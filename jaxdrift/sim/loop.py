@@ -28,6 +28,7 @@ ones) -> host or jitted solve -> ``advance`` (input, plant step, bookkeeping). T
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import equinox as eqx
@@ -172,9 +173,11 @@ def stored_laps(book: LapBook):
 
 # ------------------------------------------------------------------------------- the phases
 def prepare(st: LoopState, method, model: VehicleParams, cp: ControllerParams, track: Track,
-            condensed: bool = False, model_friction: str = "scalar"):  # fmt: skip
+            condensed: bool = False, model_friction: str = "scalar",
+            hessian: str = "dense"):  # fmt: skip
     """QP data of this step from the controller's view: the full QP
-    (:class:`~jaxdrift.control.lmpc.QPArrays`) or, with ``condensed``, the condensed one.
+    (:class:`~jaxdrift.control.lmpc.QPArrays`) or, with ``condensed``, the condensed one
+    (``hessian="diagonal"``: its ``H`` as the diagonal, see ``build_condensed_qp``).
     Returns ``(qp, X_warm, U_warm)``."""
     L = track.length
     x, s_unw = st.plant.x, st.plant.s_unw
@@ -188,7 +191,7 @@ def prepare(st: LoopState, method, model: VehicleParams, cp: ControllerParams, t
         return jnp.concatenate([p[0] for p in parts]), jnp.concatenate([p[1] for p in parts])
 
     s_lap = s_unw - st.book.lap.astype(_F) * L
-    build = build_condensed_qp if condensed else build_qp
+    build = partial(build_condensed_qp, hessian=hessian) if condensed else build_qp
     qp, X_w, U_w, _ = kernels.qp_from_warm(x, st.ctrl.delta_prev, X_w, U_w, s_t, s_lap,
                                            st.ctrl.eta, method, select, model, cp, track, build,
                                            model_friction)  # fmt: skip

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
 import time
 from typing import NamedTuple
 
@@ -151,6 +152,15 @@ def _shift_source(N: int, M: int, n_rows: int, shift: bool) -> np.ndarray:
     return src
 
 
+def _horizon(cqp: CondensedQP, n_rows: int) -> int:
+    """The horizon ``N`` of a condensed batch: from ``Gx`` if it came along, else from the
+    row count of :func:`~jaxdrift.control.condensed.build_condensed_qp` (``6N + 13``; any
+    other count gives a horizon that :func:`_shift_source` does not shift)."""
+    if cqp.Gx is not None:
+        return int(np.shape(cqp.Gx)[-1]) // NU
+    return max(1, (n_rows - 2 * NX - 1) // 6)
+
+
 class WarmStarts:
     """Warm-start state of a batch, one slot per instance (see the module docstring).
 
@@ -158,6 +168,12 @@ class WarmStarts:
     solve ended with (0 inactive, 1 upper side, 3 lower side); ``valid (B,)``: whether
     that solve succeeded and the driver has not invalidated it since. Held by the caller
     (the driver), so the backend itself stays stateless and shareable.
+
+    Only the working set is kept, not a ``daqp.Model`` per slot: measured in the closed
+    loop (stadium, B = 32), 64 workspaces of ~0.3 MB each fall out of cache between
+    steps and a solve took 16 % longer than a fresh ``daqp.solve``; one workspace shared
+    by all slots was 7 % faster, but its last iterate (where DAQP's proximal iterations
+    start) would make each instance's result depend on its neighbours in the batch.
     """
 
     def __init__(self, n_slots: int) -> None:
@@ -172,7 +188,8 @@ class WarmStarts:
 class BatchSolution(NamedTuple):
     """Result of :meth:`DaqpBackend.solve_condensed_batch` for ``k`` instances.
 
-    ``z (k, n)`` full decision vectors (zeros where not solved), ``status (k,)``
+    ``z (k, n)`` full decision vectors (zeros where not solved; the condensed ``y (k, m)``
+    when the batch came without ``Gx``, for the caller to expand), ``status (k,)``
     :class:`QPStatus` values, ``iterations (k,)`` active-set iterations of all tries,
     ``tries (k,)`` solves made (1 = the first was accepted), ``warm (k,)`` whether the
     first try was warm-started, ``solve_time_s (k,)`` wall time of each instance's tries.
@@ -360,6 +377,9 @@ class DaqpBackend:
         Args:
             cqp: :class:`CondensedQP` with a leading axis ``k`` on every field (numpy or
                 JAX; copied once to contiguous float64, then handed to DAQP row by row).
+                ``H`` may be ``(k, m)``: the diagonal of a diagonal Hessian (what the
+                driver sends: BE-LMPC has no state cost, so the condensed ``H`` is
+                diagonal). ``Gx`` and ``gx`` may be ``None``: ``z`` is then ``y``.
             slots: ``(k,)`` the slot in ``warm`` of each instance (its index in the batch).
             warm: the batch's :class:`WarmStarts` (read and updated); ``None``, or
                 ``warm_start=False``, solves every instance cold.
@@ -373,19 +393,35 @@ class DaqpBackend:
         daqp = _import_daqp()
         f = _contiguous(cqp.f)
         k, m = f.shape
-        H, A = _contiguous(cqp.H), _contiguous(cqp.Aineq)
+        Hin = np.asarray(cqp.H, np.float64)
+        diagonal = Hin.ndim == 2
+        Hdense = None if diagonal else _contiguous(Hin)
+        diag_idx = np.arange(m)
+        A = _contiguous(cqp.Aineq)
         bu = np.concatenate([np.asarray(cqp.ub, np.float64), np.asarray(cqp.hi, np.float64)], 1)
         bl = np.concatenate([np.asarray(cqp.lb, np.float64), np.asarray(cqp.lo, np.float64)], 1)
         n_con = bu.shape[1]
         cold = np.zeros((k, n_con), np.int32)
         cold[:, m:][np.broadcast_to(np.asarray(cqp.is_eq, bool), (k, n_con - m))] = _EQUALITY
-        Gx, gx = np.asarray(cqp.Gx, np.float64), np.asarray(cqp.gx, np.float64)
         c0 = np.broadcast_to(np.asarray(cqp.c0, np.float64), (k,))
         # NaN anywhere, or an infinity that is not an absent bound, is NONFINITE (as in
         # problem.nonfinite_input), never handed to DAQP
-        finite = (np.isfinite(H).all(axis=(1, 2)) & np.isfinite(f).all(axis=1)
+        finite = (np.isfinite(Hin).reshape(k, -1).all(axis=1) & np.isfinite(f).all(axis=1)
                   & np.isfinite(A).all(axis=(1, 2)) & (bu > -np.inf).all(axis=1)
                   & (bl < np.inf).all(axis=1))  # fmt: skip
+
+        scratch = threading.local()
+
+        def dense_H(j):
+            # DAQP reads H at each solve (it finds it diagonal and keeps 1/sqrt of it):
+            # a diagonal one is written into a zeroed (m, m) buffer of this thread
+            if not diagonal:
+                return Hdense[j]
+            buf = getattr(scratch, "H", None)
+            if buf is None:
+                buf = scratch.H = np.zeros((m, m))
+            buf[diag_idx, diag_idx] = Hin[j]
+            return buf
 
         use_warm = self.warm_start and warm is not None and slots is not None
         if use_warm:
@@ -395,8 +431,7 @@ class DaqpBackend:
                 warm.valid[:] = False
             if fresh is not None:
                 warm.valid[slots[np.asarray(fresh, bool)]] = False
-            nu = Gx.shape[-1]
-            N = nu // NU
+            N = _horizon(cqp, n_con - m)
             src = _shift_source(N, m - 3 * N - NX, n_con - m, self.shift)
             S = warm.sense[slots][:, src]
             # never start a side active that has no bound; equalities stay equalities
@@ -415,7 +450,7 @@ class DaqpBackend:
             for j in js:
                 t0 = time.perf_counter()
                 try:
-                    y, fval[j], flag[j], info = daqp.solve(H[j], f[j], A[j], bu[j], bl[j],
+                    y, fval[j], flag[j], info = daqp.solve(dense_H(j), f[j], A[j], bu[j], bl[j],
                                                            senses[j], **settings)  # fmt: skip
                     Y[j], L[j] = y, info["lam"]
                     iterations[j] += int(info.get("iterations", 0))
@@ -469,8 +504,12 @@ class DaqpBackend:
         Y[status != int(QPStatus.SOLVED)] = 0.0
         L[status != int(QPStatus.SOLVED)] = 0.0
 
-        # einsum, not matmul: no BLAS threads waking up for 64 tiny products on 2 cores
-        z = np.concatenate([np.einsum("kij,kj->ki", Gx, Y[:, : Gx.shape[-1]]) + gx, Y], axis=1)
+        if cqp.Gx is None:
+            z = Y
+        else:
+            Gx, gx = np.asarray(cqp.Gx, np.float64), np.asarray(cqp.gx, np.float64)
+            # einsum, not matmul: no BLAS threads waking up for 64 tiny products on 2 cores
+            z = np.concatenate([np.einsum("kij,kj->ki", Gx, Y[:, : Gx.shape[-1]]) + gx, Y], 1)
         solved = status == int(QPStatus.SOLVED)
         bad = solved & ~np.isfinite(z).all(axis=1)
         status[bad] = int(QPStatus.NONFINITE)
