@@ -345,24 +345,40 @@ class Track(eqx.Module):
         valid = t_lo <= t_hi
         t_lo = jnp.where(valid, t_lo, 0.0)
         t_hi = jnp.where(valid, t_hi, 0.0)
-        col = lambda a: a[:, None]  # noqa: E731
-        t, d2, e_y, rank = self._closest(
-            X, Y, t_lo, t_hi,
-            col(self.seg_x0), col(self.seg_y0), col(self.seg_theta0), col(self.seg_kappa),
-        )  # fmt: skip
-        d2 = jnp.where(valid, d2, jnp.inf).reshape(-1)  # inf when nothing is in the window
-        i = jnp.argmin(jnp.where(valid, rank, jnp.inf).reshape(-1))
-        s_win = self.wrap((base + t).reshape(-1)[i])
+
+        def nearest(base, t_lo, t_hi, valid):
+            """Nearest point on the valid pieces ``(S, c)``: ``(s, e_y, d2)``."""
+            col = lambda a: a[:, None]  # noqa: E731
+            t, d2, e_y, rank = self._closest(
+                X, Y, t_lo, t_hi,
+                col(self.seg_x0), col(self.seg_y0), col(self.seg_theta0), col(self.seg_kappa),
+            )  # fmt: skip
+            d2 = jnp.where(valid, d2, jnp.inf).reshape(-1)  # inf when nothing is in the window
+            i = jnp.argmin(jnp.where(valid, rank, jnp.inf).reshape(-1))
+            return self.wrap((base + t).reshape(-1)[i]), e_y.reshape(-1)[i], d2[i]
+
+        def one_shift(args):
+            # Two shifts of a segment meet the window only if L <= 2w + its length, so
+            # below that the valid pieces are those of one shift per segment: the same
+            # candidates with the same inputs in the same order, a third of the work
+            # (the projection is a third of a step's assembly on the 16-segment paper80).
+            j = jnp.argmax(args[3], axis=1)[:, None]
+            return nearest(*(jnp.take_along_axis(a, j, axis=1) for a in args))
+
+        one = 2.0 * w + jnp.max(self.seg_length) < L * (1.0 - 1e-9)
+        # the same for every point of a track: under vmap this stays a branch, not a select
+        s_win, e_win, d2_win = jax.lax.cond(one, one_shift, lambda a: nearest(*a),
+                                            (base, t_lo, t_hi, valid))  # fmt: skip
         # s_prev was wrong when the windowed answer is far from the centreline, or
         # when it sits on the window's edge (the local minimum lies outside the
         # window) while the global one is nearer: then go global.
         gap = jnp.abs(jnp.mod(s_win - s_c + 0.5 * L, L) - 0.5 * L)
-        on_edge = (gap >= w - 1e-9) & (d2_global < d2[i])
-        use_global = ~(d2[i] <= (2.0 * self.half_width) ** 2) | on_edge
+        on_edge = (gap >= w - 1e-9) & (d2_global < d2_win)
+        use_global = ~(d2_win <= (2.0 * self.half_width) ** 2) | on_edge
         return _nan_unless_finite(
             X, Y,
             jnp.where(use_global, s_global, s_win),
-            jnp.where(use_global, e_global, e_y.reshape(-1)[i]),
+            jnp.where(use_global, e_global, e_win),
         )  # fmt: skip
 
     def project(self, X, Y, s_prev=None, window=3.0):
