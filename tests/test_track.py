@@ -168,6 +168,30 @@ def test_windowed_equals_global_and_falls_back(track):
         np.testing.assert_allclose(e_b, e_g, atol=1e-10)
 
 
+@pytest.mark.parametrize("name", ["paper80", "stadium"])
+def test_one_shift_window_search_is_the_full_search(name, monkeypatch):
+    """Where no segment can meet the window at two shifts, the search on one shift per
+    segment gives bit for bit what the search on all three gives."""
+    from jaxdrift.track import geometry
+
+    tr = paper80() if name == "paper80" else stadium()
+    rng = np.random.default_rng(11)
+    L = float(tr.length)
+    s = rng.uniform(0, L, 4000)
+    s[: tr.num_segments] = np.asarray(tr.seg_s0)  # the joints, the start line among them
+    X, Y = tr.frenet_to_xy(jnp.asarray(s), jnp.asarray(rng.uniform(-1.5, 1.5, s.size)))
+    guess = jnp.asarray(np.mod(s + rng.normal(scale=2.0, size=s.size), L))
+    out = {}
+    for single in (True, False):
+        monkeypatch.setattr(geometry, "_SINGLE_SHIFT", single)
+        for window in (3.0, 6.0):
+            f = jax.jit(jax.vmap(lambda x, y, g, w=window: tr._project_windowed(x, y, g, w)))
+            out[single, window] = [np.asarray(a) for a in f(X, Y, guess)]
+    for window in (3.0, 6.0):
+        for a, b in zip(out[True, window], out[False, window], strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_vmap_jit_and_loop_agree(track):
     rng = np.random.default_rng(3)
     X = jnp.asarray(rng.uniform(-5, 25, 1000))

@@ -365,7 +365,7 @@ class Track(eqx.Module):
             j = jnp.argmax(args[3], axis=1)[:, None]
             return nearest(*(jnp.take_along_axis(a, j, axis=1) for a in args))
 
-        one = 2.0 * w + jnp.max(self.seg_length) < L * (1.0 - 1e-9)
+        one = (2.0 * w + jnp.max(self.seg_length) < L * (1.0 - 1e-9)) & _SINGLE_SHIFT
         # the same for every point of a track: under vmap this stays a branch, not a select
         s_win, e_win, d2_win = jax.lax.cond(one, one_shift, lambda a: nearest(*a),
                                             (base, t_lo, t_hi, valid))  # fmt: skip
@@ -401,6 +401,11 @@ class Track(eqx.Module):
         """Signed track margin ``half_width - |e_y|`` [m]: negative outside the track."""
         _, e_y = self.project(X, Y, s_prev, window)
         return self.half_width - jnp.abs(e_y)
+
+
+# Read when a projection is traced; the tests switch it off to compare the one-shift
+# search with the full one.
+_SINGLE_SHIFT = True
 
 
 def _nan_unless_finite(X, Y, s, e_y):
