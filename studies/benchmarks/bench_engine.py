@@ -442,8 +442,8 @@ def distribution_rows(rows):
 
 
 def sweep_rows(out_root):
-    """Wall time of ``jaxdrift sweep --mu 0.4:1.2:64 --yes`` (12 laps, paper80), cold and
-    warm DAQP, compiles included (no XLA cache), and how far their lap times differ."""
+    """Wall time of ``jaxdrift sweep --mu 0.4:1.2:64 --yes --no-bound`` (12 laps, paper80),
+    cold and warm DAQP, compiles included (no XLA cache), and how far their lap times differ."""
     import subprocess
 
     import xarray as xr
@@ -452,8 +452,10 @@ def sweep_rows(out_root):
     for label, warm in (("cold", "0"), ("warm", "1")):
         out = os.path.join(out_root, f"sweep_{label}")
         env = dict(os.environ, JAXDRIFT_XLA_CACHE="off", JAXDRIFT_DAQP_WARM_START=warm)
+        # --no-bound: the engine's time alone (lap-time bounds are solved once per plant
+        # and cached on disk, so they would be timed on the first run only)
         cmd = [sys.executable, "-m", "jaxdrift", "sweep", "--mu", "0.4:1.2:64", "--yes",
-               "--recompute", "--out", out]  # fmt: skip
+               "--recompute", "--no-bound", "--out", out]  # fmt: skip
         load0, t0 = os.getloadavg()[0], time.perf_counter()
         done = subprocess.run(cmd, env=env, capture_output=True, text=True)
         times[label] = (time.perf_counter() - t0, load0, os.getloadavg()[0])
@@ -463,8 +465,8 @@ def sweep_rows(out_root):
         with xr.open_dataset(os.path.join(out, "results.nc")) as ds:
             laps[label] = np.asarray(ds["lap_time"].values, dtype=float)
             events[label] = np.asarray(ds["event"].values) if "event" in ds else None
-    print("\n`jaxdrift sweep --mu 0.4:1.2:64 --yes` (12 laps, paper80, 2 workers, compiles "
-          "included, JAXDRIFT_XLA_CACHE=off):\n")  # fmt: skip
+    print("\n`jaxdrift sweep --mu 0.4:1.2:64 --yes --no-bound` (12 laps, paper80, 2 workers, "
+          "compiles included, JAXDRIFT_XLA_CACHE=off):\n")  # fmt: skip
     for label, (wall, l0, l1) in times.items():
         print(
             f"- DAQP {label}: {wall:.0f} s wall (load {l0:.2f} at the start, {l1:.2f} at the end)"
