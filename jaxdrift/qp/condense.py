@@ -159,9 +159,13 @@ def condense(qp, N: int, M: int, state_idx: tuple[int, ...] | None = None,
 def expand(y, cqp: CondensedQP):
     """Full decision vector ``z = [Gx u + gx, y]`` (``(n,)``, ready for ``unpack``) from
     a condensed solution ``y (m,)``; one instance, numpy in -> numpy out, JAX -> JAX."""
+    return expand_rollout(cqp.Gx, cqp.gx, y)
+
+
+def expand_rollout(Gx, gx, y):
+    """:func:`expand` from the rollout map alone (``Gx (6(N+1), 2N)``, ``gx``)."""
     xp = jnp if isinstance(y, jax.Array) else np
-    nu = cqp.Gx.shape[-1]
-    return xp.concatenate([xp.asarray(cqp.Gx) @ y[:nu] + xp.asarray(cqp.gx), y])
+    return xp.concatenate([xp.asarray(Gx) @ y[: Gx.shape[-1]] + xp.asarray(gx), y])
 
 
 _STATIC = ("N", "M", "state_idx", "dense_cost")

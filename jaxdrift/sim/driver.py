@@ -24,6 +24,7 @@ import numpy as np
 from jaxdrift.params import ControllerParams, VehicleParams, batch_size, broadcast
 from jaxdrift.qp import QPData, get_backend
 from jaxdrift.qp.backends.registry import declaration
+from jaxdrift.qp.condense import expand_rollout
 from jaxdrift.qp.layout import layout
 from jaxdrift.sim import loop
 from jaxdrift.sim.rules import method_code
@@ -65,10 +66,8 @@ def _flags(st: loop.LoopState):
     return jnp.stack([c.astype(jnp.int32) for c in cols], axis=1)
 
 
-@jax.jit
-def _expand(Gx, gx, y):
-    """Full decision vectors ``z = [Gx u + gx, y]`` of a batch, from the condensed ``y``."""
-    return jnp.concatenate([jnp.einsum("bij,bj->bi", Gx, y[:, : Gx.shape[-1]]) + gx, y], 1)
+# Full decision vectors of a batch from the condensed ``y``, on the JAX side.
+_expand = jax.jit(jax.vmap(expand_rollout))
 
 
 def _compiled(n_laps: int, max_lap_steps: int, condensed: bool, model_friction: str,

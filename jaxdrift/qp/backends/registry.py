@@ -32,6 +32,8 @@ class QPBackend(Protocol):
       ``warm_starts(B)`` for the whole run and calls ``solve_condensed_batch(qp, slots,
       warm, fresh)`` once per step with the active instances, their slots and which of
       them start afresh (see :meth:`jaxdrift.qp.backends.daqp.DaqpBackend.solve_condensed_batch`).
+      The batch it is sent is lean: ``H`` as its diagonal ``(k, m)`` and ``Gx = gx = None``;
+      it returns the condensed ``y`` as ``z``, which the driver expands on the JAX side.
     """
 
     name: str
