@@ -110,11 +110,12 @@ def check_output(out: Path) -> None:
             raise SpecError(f"output {str(folder)!r} is not writable")
 
 
-def _load_track(spec: StudySpec):
+def _load_track(name: str):
+    """The spec's track (or a swept one) by name or path; a bad one is a SpecError."""
     from jaxdrift.track import load_track
 
     try:
-        return load_track(spec.track)
+        return load_track(name)
     except ValueError as err:
         raise SpecError(f"track: {err}") from None
 
@@ -181,9 +182,7 @@ def _unsound(task: ChunkTask) -> str | None:
     for j, name in enumerate(task.names):
         if name in ds.coords:
             stored, wanted = ds[name].values.tolist(), [row[j] for row in task.values]
-            if len(stored) != len(wanted) or any(
-                a != b for a, b in zip(stored, wanted, strict=False)
-            ):
+            if stored != wanted:
                 return f"holds {name} = {stored}, not {wanted}"
     stamp = ds.attrs.get("study_identity")
     if task.identity and stamp != task.identity:
@@ -233,7 +232,7 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None, recomput
         stopped the study (no space, no permission).
     """
     out = Path(spec.output)
-    track = _load_track(spec)
+    track = _load_track(spec.track)
     check_output(out)
     ident = study_identity(spec, track)
     try:
@@ -320,7 +319,7 @@ def _bounds(spec, names, instances, log):
     def track_of(row):
         name = row[names.index("track")] if "track" in names else spec.track
         if name not in tracks:
-            tracks[name] = _load_track(spec) if name == spec.track else _named_track(name)
+            tracks[name] = _load_track(name)
         return tracks[name]
 
     cases = []
@@ -336,12 +335,6 @@ def _bounds(spec, names, instances, log):
         mu = f"{float(b.attrs.get('mu_base', np.nan)):g}".replace(".", "p")
         store.save_dataset(b, Path(spec.output) / "bounds" / f"bound_mu{mu}_{key[:8]}.nc")
     return out
-
-
-def _named_track(name):
-    from jaxdrift.track import load_track
-
-    return load_track(name)
 
 
 def _combine(out: Path, tasks, names, instances, failed, bounds=None):
