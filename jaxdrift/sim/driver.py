@@ -28,6 +28,7 @@ from jaxdrift.qp.condense import expand_rollout
 from jaxdrift.qp.layout import layout
 from jaxdrift.sim import loop
 from jaxdrift.sim.rules import method_code
+from jaxdrift.sim.stop import StopRule
 from jaxdrift.track.geometry import Track
 
 MODEL_FRICTION = ("scalar", "map")
@@ -84,15 +85,15 @@ def _compiled(n_laps: int, max_lap_steps: int, condensed: bool, model_friction: 
             qp, Xw, Uw = one(*args)
             return (_lean(qp) if lean else qp), Xw, Uw
 
-        def adv(st, z, status, Xw, Uw, method, plant, model, cp, track):
+        def adv(st, z, status, Xw, Uw, method, plant, model, cp, track, rule):
             return loop.advance(st, z, status, Xw, Uw, method, n_laps, max_lap_steps, plant,
-                                model, cp, track)  # fmt: skip
+                                model, cp, track, rule)  # fmt: skip
 
         _CACHE[key] = (
             jax.jit(jax.vmap(prep, in_axes=(0, 0, 0, 0, None))),
             jax.jit(jax.vmap(loop.refresh_plan, in_axes=(0, 0, 0, None)), donate_argnums=0),
             # The state is donated so the record is updated in place, not copied.
-            jax.jit(jax.vmap(adv, in_axes=(0,) * 9 + (None,)), donate_argnums=0),
+            jax.jit(jax.vmap(adv, in_axes=(0,) * 9 + (None, 0)), donate_argnums=0),
         )
     return _CACHE[key]
 
@@ -107,12 +108,31 @@ def batch_of(plant: VehicleParams, model: VehicleParams | None, cp: ControllerPa
     return B, broadcast(plant, B), broadcast(model, B), broadcast(cp, B)
 
 
+def _take(tree, idx):
+    return jax.tree_util.tree_map(lambda a: a[idx], tree)
+
+
+@partial(jax.jit, donate_argnums=0)
+def _swap(state: loop.LoopState, lane, fresh: loop.LoopState):
+    """``(what lane held, state with fresh in that lane)``: one compile for every lane."""
+    old = jax.tree_util.tree_map(lambda a: a[lane], state)
+    return old, jax.tree_util.tree_map(lambda a, f: a.at[lane].set(f), state, fresh)
+
+
+def _host_one(lane_state: loop.LoopState):
+    """A finished lane's book and record on the host, the record trimmed to its samples."""
+    book, rec = jax.device_get((lane_state.book, lane_state.rec))
+    n = int(lane_state.plant.k) + 1
+    return loop.LapBook(*map(np.asarray, book)), loop.Record(*(np.asarray(a)[:n] for a in rec)), n
+
+
 def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods="be_lmpc",
               n_laps: int = 12, backend="clarabel", model: VehicleParams | None = None,
               model_friction: str = "scalar", max_lap_steps: int = 3000, progress=None,
               max_steps: int | None = None, timings: dict | None = None,
-              on_interrupt: str = "raise") -> BatchRun:  # fmt: skip
-    """Run every instance of a batch to its last lap (or its failure).
+              on_interrupt: str = "raise", stop: StopRule | None = None,
+              slots: int | None = None, on_finish=None) -> BatchRun:  # fmt: skip
+    """Run every instance of a batch to its last lap (or its failure, or its stop rule).
 
     Args:
       plant: the world's vehicle and road (leading batch axis on swept leaves).
@@ -128,38 +148,76 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         ``"stop"``: Ctrl-C ends the loop after the step under way and the batch is
         returned as it stands, with ``timings["interrupted"] = True`` (its last lap is
         unfinished). Only in the main thread; elsewhere it acts as ``"raise"``.
+      stop: the stop rule (:func:`jaxdrift.sim.stop.make_rule`, scalar or per-instance
+        leaves); None = every instance runs its ``n_laps``.
+      slots: run the ``B`` instances in this many lanes (continuous batching): when an
+        instance is done, the next one not yet started takes its lane at the next step,
+        with a fresh state (record, lap book, safe set, plan, the solver's warm start) and
+        its own parameters, without recompiling. None = ``B`` lanes, all from the start.
+        An instance gives the same bits as in the same lane of a batch of ``slots`` that
+        it started in.
+      on_finish: ``on_finish(i, run_i)`` as instance ``i`` finishes, with ``run_i`` a
+        :class:`BatchRun` of that instance alone (batch axis of one), e.g. to store it.
+
+    ``timings`` gains ``slot_steps`` (lane-steps stepped) and ``busy_slot_steps`` (those
+    whose lane held an unfinished instance): their ratio is the slot occupancy.
     """
     B, plant_b, model_b, cp_b = batch_of(plant, model, cp)
     names = [methods] * B if isinstance(methods, str) else list(methods)
     if len(names) != B:
         raise ValueError(f"methods has {len(names)} entries; the batch has {B} instances")
-    codes = jnp.array([method_code(m) for m in names], jnp.int32)
+    codes_all = jnp.array([method_code(m) for m in names], jnp.int32)
     if not (isinstance(n_laps, int) and n_laps >= 3):
         raise ValueError(f"n_laps = {n_laps!r}; allowed: integer >= 3")
     if model_friction not in MODEL_FRICTION:
         raise ValueError(f"model_friction = {model_friction!r}; allowed: {MODEL_FRICTION}")
+    if slots is not None and (isinstance(slots, bool) or not isinstance(slots, int)
+                              or slots < 1):  # fmt: skip
+        raise ValueError(f"slots = {slots!r}; allowed: integer >= 1 (or None)")
+    S = B if slots is None else min(slots, B)
+    rule_all = broadcast(StopRule() if stop is None else stop, B)
     solver = get_backend(backend) if isinstance(backend, str) else backend
     form, runs_on, solves = declaration(solver)
     if runs_on != "host":
         raise NotImplementedError(f"backend {solver.name!r} runs on {runs_on!r}; the driver "
                                   "has only the host loop so far")  # fmt: skip
     condensed = form == "condensed"
-    # A batch-solving backend keeps each instance's last working set in `warm` (held here,
-    # one slot per instance); an instance starts afresh when it was not solved at the
-    # previous step (first MPC step, fallback, failure) or its plan or lap changed.
-    warm = solver.warm_starts(B) if solves == "batch" else None
-    solved_before, lap_before = np.zeros(B, bool), np.zeros(B, np.int64)
+    # Lane j holds instance lane_of[j]; instances start in index order as lanes free up.
+    lane_of = np.arange(S)
+    next_up = S
+    lane_params = lambda: _take((plant_b, model_b, cp_b, codes_all, rule_all),  # noqa: E731
+                                jnp.asarray(lane_of))  # fmt: skip
+    plant_l, model_l, cp_l, codes, rule_l = lane_params() if S < B else (
+        plant_b, model_b, cp_b, codes_all, rule_all)  # fmt: skip
+    # A batch-solving backend keeps each lane's last working set in `warm` (held here,
+    # one slot per lane); a lane starts afresh when it was not solved at the previous step
+    # (first MPC step, fallback, failure, a new occupant) or its plan or lap changed.
+    warm = solver.warm_starts(S) if solves == "batch" else None
+    solved_before, lap_before = np.zeros(S, bool), np.zeros(S, np.int64)
     K = loop.record_length(cp, n_laps, max_lap_steps)
-    state = jax.vmap(lambda _: loop.init_state(track, cp, n_laps, K))(jnp.arange(B))
+    state = jax.vmap(lambda _: loop.init_state(track, cp, n_laps, K))(jnp.arange(S))
+    fresh_lane = loop.init_state(track, cp, n_laps, K) if S < B else None
     n_z = layout(cp).n
     lean = warm is not None  # the batch solver takes H as its diagonal and no Gx (_lean)
     prep, refresh, advance = _compiled(n_laps, max_lap_steps, condensed, model_friction, lean)
     timings = timings if timings is not None else {}
-    for key in ("prepare", "solve", "advance", "host", "steps", "loop_steps"):
+    for key in ("prepare", "solve", "advance", "host", "steps", "loop_steps", "slot_steps",
+                "busy_slot_steps"):  # fmt: skip
         timings.setdefault(key, 0)
+    finished: dict[int, tuple] = {}  # instance -> (book, record, n_samples) on the host
+    laps_finished = 0  # laps of the instances already handed over
     laps_done = 0
     if on_interrupt not in ("raise", "stop"):
         raise ValueError(f"on_interrupt = {on_interrupt!r}; allowed: 'raise', 'stop'")
+
+    def hand_over(i, one):
+        finished[i] = one
+        if on_finish is not None:
+            book, rec, n = one
+            on_finish(i, BatchRun(type(book)(*(a[None] for a in book)),
+                                  type(rec)(*(a[None] for a in rec)), np.array([n]),
+                                  np.asarray(codes_all[i : i + 1]), {}))  # fmt: skip
+
     # With "stop", Ctrl-C only sets a flag that the loop reads between steps: an exception
     # in the middle of a step could leave ``state`` pointing at buffers already donated to
     # the next phase, and the laps driven so far would be lost with it.
@@ -174,38 +232,59 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
 
         previous = signal.signal(signal.SIGINT, on_sigint) or signal.default_int_handler
     try:
-        idle_warm = (jnp.zeros((B, cp.N + 1, 6)), jnp.zeros((B, cp.N, 2)))
+        idle_warm = (jnp.zeros((S, cp.N + 1, 6)), jnp.zeros((S, cp.N, 2)))
+        was_done = np.zeros(S, bool)
         while (max_steps is None or timings["loop_steps"] < max_steps) and not interrupted:
             th = time.perf_counter()
             flags = np.asarray(_flags(state))
-            done, need, active = (flags[:, i].astype(bool) for i in range(3))
+            done = flags[:, 0].astype(bool)
+            # A lane done since the last step has had one idle step (which records its final
+            # sample): its instance is handed over and the next one takes the lane.
+            swap = np.flatnonzero(done & was_done) if next_up < B else ()
+            for lane in swap:
+                if next_up >= B:
+                    break
+                old, state = _swap(state, jnp.int32(lane), fresh_lane)
+                one = _host_one(old)
+                laps_finished += n_laps  # progress counts a finished instance's budget
+                hand_over(int(lane_of[lane]), one)
+                lane_of[lane], next_up = next_up, next_up + 1
+                solved_before[lane], lap_before[lane] = False, 0
+            if len(swap):
+                plant_l, model_l, cp_l, codes, rule_l = lane_params()
+                flags = np.asarray(_flags(state))
+                done = flags[:, 0].astype(bool)
+            need, active = flags[:, 1].astype(bool), flags[:, 2].astype(bool)
             laps = flags[:, 3].astype(np.int64)
+            was_done = done
             timings["host"] += time.perf_counter() - th
-            if done.all():
+            if done.all() and next_up >= B:
                 break
             timings["loop_steps"] += 1
+            timings["slot_steps"] += S
+            timings["busy_slot_steps"] += int(np.sum(~done))
             if np.any(need & active):
-                state = refresh(state, model_b, cp_b, track)
+                state = refresh(state, model_l, cp_l, track)
             t0 = time.perf_counter()
             idx = np.flatnonzero(active)
             if idx.size:
-                qp, Xw, Uw = prep(state, codes, model_b, cp_b, track)
+                qp, Xw, Uw = prep(state, codes, model_l, cp_l, track)
                 if lean:
                     qp, rollout = qp
                 # one transfer for the whole QP batch; no copy when every instance solves
-                arrays = [a if idx.size == B or a is None else a[idx] for a in jax.device_get(qp)]
+                arrays = [a if idx.size == S or a is None else a[idx] for a in jax.device_get(qp)]
             else:
                 # Nobody runs the MPC (follower laps, a fallback): no QP is assembled, and
                 # advance ignores the warm start of inactive instances.
                 Xw, Uw = idle_warm
-            z = np.zeros((B, n_z))
-            status = np.full(B, -1, np.int32)
+            z = np.zeros((S, n_z))
+            status = np.full(S, -1, np.int32)
             t1 = time.perf_counter()
             timings["prepare"] += t1 - t0
             if idx.size and warm is not None:
                 fresh = ~solved_before[idx] | need[idx] | (laps[idx] != lap_before[idx])
                 sol = solver.solve_condensed_batch(type(qp)(*arrays), idx, warm, fresh)
-                y = np.zeros((B, sol.z.shape[1]))
+                y = np.zeros((S, sol.z.shape[1]))
                 status[idx], y[idx] = sol.status, sol.z
                 z = _expand(*rollout, y)  # on the JAX side: Gx never comes to the host
                 timings["solve"] += time.perf_counter() - t1
@@ -221,13 +300,13 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                 timings["steps"] += idx.size
             solved_before, lap_before = status == 0, laps
             t2 = time.perf_counter()
-            state = advance(state, jnp.asarray(z), jnp.asarray(status), Xw, Uw, codes, plant_b,
-                            model_b, cp_b, track)  # fmt: skip
+            state = advance(state, jnp.asarray(z), jnp.asarray(status), Xw, Uw, codes, plant_l,
+                            model_l, cp_l, track, rule_l)  # fmt: skip
             # No sync here: the step runs while the loop goes on to read its flags (that wait
             # is counted under "host").
             timings["advance"] += time.perf_counter() - t2
             if progress is not None:
-                total = int(np.sum(laps))
+                total = laps_finished + int(np.sum(np.where(done, n_laps, laps)))
                 if total != laps_done:
                     laps_done = total
                     progress(laps_done, B * n_laps)
@@ -238,12 +317,37 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         timings["interrupted"] = True
     # One idle step records every instance's final state.
     Xw, Uw = idle_warm
-    state = advance(state, jnp.zeros((B, n_z)), jnp.full(B, -1, jnp.int32), Xw, Uw, codes,
-                    plant_b, model_b, cp_b, track)  # fmt: skip
+    state = advance(state, jnp.zeros((S, n_z)), jnp.full(S, -1, jnp.int32), Xw, Uw, codes,
+                    plant_l, model_l, cp_l, track, rule_l)  # fmt: skip
     if progress is not None:
-        progress(int(np.sum(np.asarray(state.book.lap))), B * n_laps)
-    n_samples = np.asarray(state.plant.k) + 1
+        b = state.book
+        total = laps_finished + int(np.sum(np.where(np.asarray(b.done), n_laps,
+                                                    np.asarray(b.lap))))  # fmt: skip
+        progress(total, B * n_laps)
+    codes_np = np.asarray(codes_all)
+    if not finished and S == B:  # every instance sat in its own lane from the start
+        n_samples = np.asarray(state.plant.k) + 1
+        used = int(n_samples.max())
+        rec = loop.Record(*(np.asarray(a[:, :used]) for a in state.rec))
+        book = loop.LapBook(*(np.asarray(a) for a in state.book))
+        if on_finish is not None:
+            for i in range(B):
+                on_finish(i, BatchRun(_take(book, slice(i, i + 1)), _take(rec, slice(i, i + 1)),
+                                      n_samples[i : i + 1], codes_np[i : i + 1], {}))  # fmt: skip
+        return BatchRun(book, rec, n_samples, codes_np, dict(timings))
+    for lane in range(S):  # the lanes' last occupants
+        hand_over(int(lane_of[lane]), _host_one(_take(state, lane)))
+    # Instances never started (an interrupt, max_steps) are absent: their lap counter is 0.
+    order = [finished.get(i) for i in range(B)]
+    empty = _host_one(_take(jax.vmap(lambda _: loop.init_state(track, cp, n_laps, K))(
+        jnp.arange(1)), 0))  # fmt: skip
+    order = [o if o is not None else empty for o in order]
+    n_samples = np.array([o[2] for o in order])
     used = int(n_samples.max())
-    rec = loop.Record(*(np.asarray(a[:, :used]) for a in state.rec))
-    book = loop.LapBook(*(np.asarray(a) for a in state.book))
-    return BatchRun(book, rec, n_samples, np.asarray(codes), dict(timings))
+    pad = lambda a, fill: np.concatenate([a, np.full((used - len(a),) + a.shape[1:], fill,  # noqa: E731
+                                                     a.dtype)])  # fmt: skip
+    fills = loop.Record(X=0.0, U=0.0, S=np.inf, EY=0.0, status=-1, mode=0, mu=np.nan)
+    rec = loop.Record(*(np.stack([pad(o[1][f], fills[f]) for o in order])
+                        for f in range(len(fills))))  # fmt: skip
+    book = loop.LapBook(*(np.stack([o[0][f] for o in order]) for f in range(len(order[0][0]))))
+    return BatchRun(book, rec, n_samples, codes_np, dict(timings))

@@ -42,7 +42,9 @@ from jaxdrift.control.lmpc import build_qp, unpack
 from jaxdrift.control.safe_set import align_heading
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.sim import kernels, rules
+from jaxdrift.sim import stop as stop_rules
 from jaxdrift.sim.rules import Failure, Method
+from jaxdrift.sim.stop import StopReason, StopRule
 from jaxdrift.track.geometry import Track
 from jaxdrift.vehicle.plant import axle_forces
 
@@ -83,6 +85,10 @@ class LapBook(NamedTuple):
     accepted: jax.Array  # (n_laps,) bool
     reject: jax.Array  # (n_laps,) rejection bits
     eta_lap: jax.Array  # (n_laps,) envelope level used on the lap (NaN on follower laps)
+    # The stop rules' part (jaxdrift.sim.stop); defaults let hand-made books omit it.
+    drift_run: jax.Array = 0  # consecutive drift-set samples up to now on this lap
+    lap_drift: jax.Array = False  # bool: this lap has held the drift set for T_d
+    stop: jax.Array = 0  # StopReason of a finished instance
 
 
 class Record(NamedTuple):
@@ -125,6 +131,7 @@ def init_state(track: Track, cp: ControllerParams, n_laps: int, K: int) -> LoopS
         failed=jnp.array(Failure.OK, _I), lap_start=jnp.zeros(n_laps + 1, _I),
         lap_end=jnp.zeros(n_laps, _I), lap_time=z(n_laps), accepted=jnp.zeros(n_laps, bool),
         reject=jnp.zeros(n_laps, _I), eta_lap=jnp.full(n_laps, jnp.nan),
+        drift_run=jnp.array(0, _I), lap_drift=jnp.array(False), stop=jnp.array(0, _I),
     )  # fmt: skip
     rec = Record(
         X=z(K, 6), U=z(K, 2), S=jnp.full(K, jnp.inf), EY=z(K), status=jnp.full(K, -1, _I),
@@ -237,9 +244,10 @@ def _control(st: LoopState, z, status, X_w, U_w, model, cp, track):
 
 
 def _close_lap(st: LoopState, k1, s_new, aborted, t_cross, method, n_laps: int,
-               cp: ControllerParams) -> tuple[LapBook, ControllerState]:  # fmt: skip
+               cp: ControllerParams,
+               rule: StopRule) -> tuple[LapBook, ControllerState]:  # fmt: skip
     """Lap rules at a finish-line crossing (or an abort): acceptance, eta, safe-set laps,
-    failure codes. Returns the book and controller state after the lap."""
+    failure codes, stop rules. Returns the book and controller state after the lap."""
     b, lap = st.book, st.book.lap
     learning = lap >= 2
     n_steps = (k1 - b.lap_start[lap]).astype(_F)
@@ -255,15 +263,27 @@ def _close_lap(st: LoopState, k1, s_new, aborted, t_cross, method, n_laps: int,
                        Failure.INITIAL, failed)  # fmt: skip
     failed = jnp.where((rej_row >= cp.max_rejections) & (failed == Failure.OK),
                        Failure.REJECTED, failed)  # fmt: skip
+    lap_time = b.lap_time.at[lap].set(t_cross - b.t_cross_prev)
+    accepted = b.accepted.at[lap].set(acc_ok)
+    # Stop rules (off: both False, and the lap rules are the budget's, bit for bit).
+    drifted = rule.first_drift & b.lap_drift & acc_ok
+    calm = rule.settled & stop_rules.settled(lap_time, accepted, lap, rule)
+    stop = jnp.where(
+        failed != Failure.OK,
+        StopReason.FAILED,
+        jnp.where(
+            drifted, StopReason.FIRST_DRIFT, jnp.where(calm, StopReason.SETTLED, StopReason.BUDGET)
+        ),
+    )
     book = b._replace(
         lap=lap + 1, acc=acc, rejected_in_row=rej_row, failed=failed,
         lap_start=b.lap_start.at[lap + 1].set(k1), lap_end=b.lap_end.at[lap].set(k1),
-        lap_time=b.lap_time.at[lap].set(t_cross - b.t_cross_prev),
-        accepted=b.accepted.at[lap].set(acc_ok), reject=b.reject.at[lap].set(reject),
+        lap_time=lap_time, accepted=accepted, reject=b.reject.at[lap].set(reject),
         eta_lap=b.eta_lap.at[lap].set(jnp.where(learning, st.ctrl.eta, jnp.nan)),
         t_cross_prev=t_cross, lap_fail=jnp.array(0, _I), lap_margin=jnp.array(jnp.inf, _F),
         lap_rho=jnp.array(0.0, _F), lap_finite=jnp.array(True),
-        done=(lap + 1 >= n_laps) | (failed != Failure.OK),
+        drift_run=jnp.array(0, _I), lap_drift=jnp.array(False), stop=stop.astype(_I),
+        done=(lap + 1 >= n_laps) | (stop != StopReason.BUDGET),
     )  # fmt: skip
     # The first learning lap starts the MPC from a fresh follower plan.
     ctrl = st.ctrl._replace(eta=eta, need_plan=st.ctrl.need_plan | (lap + 1 == 2))
@@ -272,20 +292,25 @@ def _close_lap(st: LoopState, k1, s_new, aborted, t_cross, method, n_laps: int,
 
 def advance(st: LoopState, z, status, X_w, U_w, method, n_laps: int, max_lap_steps: int,
             plant: VehicleParams, model: VehicleParams, cp: ControllerParams,
-            track: Track) -> LoopState:  # fmt: skip
+            track: Track, rule: StopRule | None = None) -> LoopState:  # fmt: skip
     """Apply this step's input to the plant and do the lap bookkeeping.
 
     Args:
       z, status: the QP solution of this step (ignored unless the MPC was active).
       X_w, U_w: the warm start from :func:`prepare` (applied when the QP failed).
+      rule: the stop rule (:mod:`jaxdrift.sim.stop`); None = the lap budget alone.
     """
+    rule = StopRule() if rule is None else rule
     L, Ts = track.length, cp.Ts
     p, k = st.plant, st.plant.k
     u, mode, ctrl, failed_qp = _control(st, z, status, X_w, U_w, model, cp, track)
     s_t = jnp.mod(p.s_unw, L)
     world = road(plant, track, s_t)
     F = axle_forces(p.x, u, world)
+    # The detector's persistence count, from the values the offline detector reads.
+    run = jnp.where(stop_rules.member(p.x, F["rho_r"], rule), st.book.drift_run + 1, 0)
     book = st.book._replace(
+        drift_run=run.astype(_I), lap_drift=st.book.lap_drift | (run >= rule.n_persist),
         lap_fail=st.book.lap_fail + failed_qp.astype(_I),
         lap_margin=jnp.minimum(st.book.lap_margin, track.half_width - jnp.abs(p.e_y)),
         lap_rho=jnp.maximum(st.book.lap_rho, jnp.maximum(F["rho_f"], F["rho_r"])),
@@ -304,11 +329,12 @@ def advance(st: LoopState, z, status, X_w, U_w, method, n_laps: int, max_lap_ste
     frac = jnp.clip((lap_f * L - p.s_unw) / jnp.maximum(s_new - p.s_unw, 1e-12), 0.0, 1.0)
     t_cross = (k.astype(_F) + frac) * Ts
     closed_book, closed_ctrl = _close_lap(stepped, k1, s_new, nonfinite | timeout, t_cross,
-                                          method, n_laps, cp)  # fmt: skip
+                                          method, n_laps, cp, rule)  # fmt: skip
     aborted = jnp.where(nonfinite, Failure.NONFINITE, Failure.TIMEOUT).astype(_I)
     closed_book = closed_book._replace(
         failed=jnp.where(nonfinite | timeout, aborted, closed_book.failed),
         done=closed_book.done | nonfinite | timeout,
+        stop=jnp.where(nonfinite | timeout, StopReason.FAILED, closed_book.stop).astype(_I),
     )  # fmt: skip
 
     # The record is written once per step at index k, outside the selects below, so a

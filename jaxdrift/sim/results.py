@@ -35,6 +35,7 @@ from jaxdrift.sim import rules
 from jaxdrift.sim.detector import DetectorParams, detect_laps, first_drift_lap
 from jaxdrift.sim.driver import BatchRun
 from jaxdrift.sim.loop import LapBook, Record
+from jaxdrift.sim.stop import stop_text
 from jaxdrift.track.friction import friction_map_table
 from jaxdrift.track.geometry import Track
 from jaxdrift.vehicle.plant import axle_forces
@@ -103,6 +104,7 @@ INSTANCE_META = {
     "failure": ("1", "why the run stopped early: 0 it did not (see jaxdrift.sim.rules.Failure)"),
     "failure_reason": ("1", "why the run stopped early, empty if it completed"),
     "laps_done": ("1", "laps the run completed"),
+    "stop_reason": ("1", "why the run stopped: budget, first_drift, settled or failed"),
     "plant_mu": ("1", "the road's friction coefficient (outside any friction map patch)"),
     "model_mu": ("1", "the friction the controller's model believes"),
 }
@@ -440,6 +442,13 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
         failure=("instance", failure),
         failure_reason=("instance", np.array([rules.failure_text(c) for c in failure], str)),
         laps_done=("instance", laps_done),
+        stop_reason=(
+            "instance",
+            np.array(
+                [stop_text(c) for c in np.broadcast_to(np.asarray(book.stop, np.int64), (B,))],
+                dtype="U11",
+            ),
+        ),  # fmt: skip
         plant_mu=("instance", np.asarray(plant_b.mu, np.float64)),
         model_mu=("instance", np.asarray(model_b.mu, np.float64)),
     )
