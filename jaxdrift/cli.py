@@ -213,6 +213,12 @@ def _cmd_sweep(args) -> int:
         data["workers"] = args.workers
     if args.scheduler:
         data["scheduler"] = args.scheduler
+    if args.stop:
+        data["stop"] = [r.strip() for r in args.stop.split(",")]
+    if args.settle_tol is not None:
+        data["settle_tol"] = args.settle_tol
+    if args.slots is not None:
+        data["slots"] = args.slots
     from jaxdrift.sweep.executors import TLSFiles
     from jaxdrift.sweep.spec import parse_spec
     from jaxdrift.track import load_track
@@ -260,6 +266,7 @@ def _preflight(spec, args, tls, out_option: str):
 
     from jaxdrift import jobs
     from jaxdrift.params import ControllerParams
+    from jaxdrift.sweep import calibration
     from jaxdrift.sweep.axes import parse_axis
     from jaxdrift.sweep.executors import make_executor, parse_scheduler
     from jaxdrift.sweep.run import default_workers, env_workers
@@ -276,19 +283,27 @@ def _preflight(spec, args, tls, out_option: str):
         n = spec.n_instances
         # chunks never mix shape-fixing values: one group per combination of them
         groups = math.prod(len(v) for k, v in spec.sweep.items() if parse_axis(k).static)
-        size = spec.chunk_size or default_chunk_size(n)
-        n_chunks = groups * math.ceil(n // groups / size)
+        if spec.boundary:  # rounds of batch points per learner, each round in chunks
+            b = spec.boundary
+            per_round = n // b["budget"] * b["batch"]
+            size = spec.chunk_size or default_chunk_size(per_round, spec.slots)
+            n_chunks = math.ceil(b["budget"] / b["batch"]) * math.ceil(per_round / size)
+        else:
+            size = spec.chunk_size or default_chunk_size(n, spec.slots)
+            n_chunks = groups * math.ceil(n // groups / size)
         stored = Path(spec.output) / "chunks"
         stored = len(list(stored.glob("chunk_*.nc"))) if stored.is_dir() else 0
         cp = ControllerParams(**spec.controller)
         est = jobs.estimate_study(n, spec.laps, float(track.length), spec.backend, workers,
-                                  n_chunks, stored, cp)  # fmt: skip
+                                  n_chunks, stored, cp, lanes=spec.slots or size,
+                                  calibration=calibration.load())  # fmt: skip
     where = (f"on {workers} worker{'s' if workers > 1 else ''}" if workers
              else "of worker time (divide by the cluster's workers)")  # fmt: skip
     resumed = f" ({stored} of {n_chunks} chunks stored)" if stored else ""
     steps = float(f"{est.instance_steps:.3g}")  # an estimate: three figures at most
+    most = "at most " if spec.stop or spec.boundary else ""  # stop rules end runs early
     size = (f"{n:,} instances{resumed}, ~{steps:,.0f} instance-steps to run, "
-            f"estimated {_duration(est.wall_s)} {where} with {spec.backend}")  # fmt: skip
+            f"estimated {most}{_duration(est.wall_s)} {where} with {spec.backend}")  # fmt: skip
     # The output folder is made last, so a refused study leaves nothing behind (executors
     # start their workers only when they map).
     if workers and est.wall_s > jobs.CONFIRM_ABOVE_S and not args.yes:
@@ -298,7 +313,7 @@ def _preflight(spec, args, tls, out_option: str):
         executor = make_executor(spec.scheduler, spec.workers, spec.retries,
                                  default_cache_dir(), tls=tls)  # fmt: skip
         jobs.check_output_dir(spec.output, out_option)
-    print(f"{size} (from the timings in README 'Benchmarks'; an estimate)", file=sys.stderr)
+    print(f"{size} ({est.source}; an estimate)", file=sys.stderr)
     return executor
 
 
@@ -564,6 +579,15 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="worker processes (default: one per core, or env JAXDRIFT_WORKERS)",
     )
+    sw.add_argument("--stop", default="", metavar="RULES",
+                    help="when an instance is done before its laps: budget (default), "
+                    "first_drift, settled, or a comma list (first_drift,settled)")  # fmt: skip
+    sw.add_argument("--settle-tol", type=float, default=None, metavar="TOL",
+                    help="'settled': lap time changed by less than TOL (relative) over 3 "
+                    "consecutive laps (default 0.001)")  # fmt: skip
+    sw.add_argument("--slots", type=_int_in(1), default=None, metavar="N",
+                    help="lanes per batch: a finished instance's lane is taken by the next "
+                    "one of its chunk (default: one lane per instance)")  # fmt: skip
     sw.add_argument("--yes", action="store_true",
                     help="start even if the estimated wall time is above an hour")  # fmt: skip
     sw.add_argument("--recompute", action="store_true",

@@ -36,6 +36,7 @@ class Estimate(NamedTuple):
     instance_steps: float
     wall_s: float
     workers: int | None
+    source: str = "from the timings in README 'Benchmarks'"
 
 
 def steps_per_instance(track_length_m: float, laps: int, cp: ControllerParams) -> float:
@@ -49,21 +50,33 @@ def steps_per_instance(track_length_m: float, laps: int, cp: ControllerParams) -
 
 def estimate_study(n_instances: int, laps: int, track_length_m: float, backend: str,
                    workers: int | None, n_chunks: int, stored_chunks: int = 0,
-                   cp: ControllerParams | None = None) -> Estimate:  # fmt: skip
-    """An estimate of a study's instance-steps and wall time (:data:`STEP_COST_S`).
+                   cp: ControllerParams | None = None, lanes: int | None = None,
+                   calibration: dict | None = None) -> Estimate:  # fmt: skip
+    """An estimate of a study's instance-steps and wall time.
 
     Chunks run whole on one worker each, so ``n_chunks`` on ``workers`` take
-    ``ceil(n_chunks / workers)`` rounds; chunks already stored are not run again.
+    ``ceil(n_chunks / workers)`` rounds; chunks already stored are not run again. The cost
+    of an instance-step is this machine's, measured by earlier studies, for the backend,
+    horizon and batch width ``lanes`` (``calibration``, see
+    :mod:`jaxdrift.sweep.calibration`); without one, :data:`STEP_COST_S`.
     """
     cp = cp if cp is not None else ControllerParams()
     left = max(n_chunks - stored_chunks, 0)
     per_chunk = steps_per_instance(track_length_m, laps, cp) * n_instances / max(n_chunks, 1)
     cost = STEP_COST_S.get(backend, max(STEP_COST_S.values()))
+    source = Estimate._field_defaults["source"]
+    if calibration:
+        from jaxdrift.sweep.calibration import step_cost
+
+        width = lanes or max(1, round(n_instances / max(n_chunks, 1)))
+        cost, source = step_cost(backend, cp.N, width, cost, calibration)
+        if source.startswith("from the timings"):
+            cost = STEP_COST_S.get(backend, max(STEP_COST_S.values()))
     if workers is None:
         wall = left * per_chunk * cost
     else:
         wall = math.ceil(left / max(min(workers, left), 1)) * per_chunk * cost
-    return Estimate(n_instances, left * per_chunk, wall, workers)
+    return Estimate(n_instances, left * per_chunk, wall, workers, source)
 
 
 def check_output_dir(path: str | Path, option: str = "--out") -> Path:

@@ -3,12 +3,18 @@ across tests so each is traced once per session."""
 
 import os
 
-import jax
+# One BLAS thread: multithreaded OpenBLAS stalls scipy's Delaunay (the boundary sampler) for
+# up to a second per call on a loaded 2-core machine. Set before numpy is first imported.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import jax  # noqa: E402
 import pytest
 
 # Minimum-time bounds (IPOPT, seconds per distinct vehicle) are off for the suite's studies and
 # runs, subprocesses included; tests/test_gap.py turns them on where it checks them.
 os.environ.setdefault("JAXDRIFT_BOUND", "off")
+# Tiny test chunks would teach the user's step-cost calibration nothing true.
+os.environ.setdefault("JAXDRIFT_CALIBRATION", "off")
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")

@@ -29,6 +29,11 @@ PACKAGE = Path(report.__file__).resolve().parents[1]
 def test_spec_kinds_are_the_registry():
     assert set(spec_module.KINDS) == set(report.KINDS)
     for kind in report.KINDS:
+        if kind == "boundary":  # asks for ranges and a [boundary] table (test_boundary_study)
+            spec_module.parse_spec({"name": kind, "kind": kind, "sweep": {"mu": {"range": [
+                0.4, 1.2]}}, "boundary": {"target": "drift_within", "budget": 16,
+                "resolution": {"mu": 0.01}}})  # fmt: skip
+            continue
         spec_module.parse_spec({"name": kind, "kind": kind, "sweep": {"mu": [0.6]}})
 
 

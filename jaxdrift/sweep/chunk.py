@@ -13,39 +13,11 @@ import numpy as np
 from jaxdrift.sweep import axes
 
 
-def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehicle: dict,
-                   controller: dict, model: dict | None = None, detector: dict | None = None,
-                   model_friction: str = "scalar", max_lap_steps: int = 3000,
-                   progress=None):  # fmt: skip
-    """Dataset of the chunk's instances along dim ``instance`` (their global indices), with
-    each swept value as an ``instance`` coordinate named by its axis.
-
-    Returns ``(dataset, n_samples)``, the latter the instance-steps driven.
-    """
-    from jaxdrift.sim.driver import BatchRun, run_batch
+def _labelled(run, names, rows, instances, track, vehicle, controller, model, detector,
+              model_friction):  # fmt: skip
+    """The Dataset of ``run`` (one entry per row of ``rows``), instances as coordinates."""
     from jaxdrift.sim.results import batch_dataset
 
-    names = list(names)
-    # Static axes that are not parameters: one value per chunk (chunk_layout groups them).
-    if "track" in names:
-        from jaxdrift.track import load_track
-
-        track = load_track(rows[0][names.index("track")])
-    if "model_friction" in names:
-        model_friction = rows[0][names.index("model_friction")]
-    keys = [axes.sim_key(names, r) for r in rows]
-    unique = list(dict.fromkeys(keys))
-    first_row = {k: rows[keys.index(k)] for k in unique}
-    sim_rows = [first_row[k] for k in unique]
-    plant, mdl, cp, methods = axes.batch_params(names, sim_rows, vehicle, controller, model)
-    run = run_batch(plant, cp, track, methods=methods, n_laps=laps, backend=backend, model=mdl,
-                    model_friction=model_friction, max_lap_steps=max_lap_steps,
-                    progress=progress)  # fmt: skip
-    # Expand to one entry per instance (a no-op without detector axes).
-    pick = np.array([unique.index(k) for k in keys])
-    take = lambda tree: type(tree)(*(np.asarray(a)[pick] for a in tree))  # noqa: E731
-    run = BatchRun(take(run.book), take(run.rec), run.n_samples[pick], run.method[pick],
-                   run.timings)  # fmt: skip
     plant, mdl, cp, methods = axes.batch_params(names, rows, vehicle, controller, model)
     det_rows = axes.detector_rows(names, rows, detector or {})
     det = axes.detector_params(det_rows, detector or {})
@@ -66,4 +38,77 @@ def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehic
     cfg["swept"] = names
     ds.attrs["config"] = json.dumps(cfg, sort_keys=True)
     ds.attrs["swept"] = ",".join(names)
-    return ds, int(np.sum(run.n_samples[np.unique(pick, return_index=True)[1]]))
+    return ds
+
+
+def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehicle: dict,
+                   controller: dict, model: dict | None = None, detector: dict | None = None,
+                   model_friction: str = "scalar", max_lap_steps: int = 3000,
+                   progress=None, stop=(), settle_tol: float = 1e-3,
+                   slots: int | None = None, on_instance=None):  # fmt: skip
+    """Dataset of the chunk's instances along dim ``instance`` (their global indices), with
+    each swept value as an ``instance`` coordinate named by its axis.
+
+    ``stop``/``settle_tol``: stop rules (:mod:`jaxdrift.sim.stop`), labelled at the nominal
+    thresholds ``detector``; ``slots``: lanes of the batch (continuous batching).
+    ``on_instance(ds_i)``, if given, receives the Dataset of each instance as it finishes
+    (one instance along ``instance``), and the chunk's Dataset is then their combination,
+    so that it is the same whether its parts were stored on the way or not.
+
+    Returns ``(dataset, n_samples)``, the latter the instance-steps driven; the Dataset's
+    attrs ``slot_use`` (a dict, popped by the worker) holds the lane-steps.
+    """
+    from jaxdrift.sim.driver import BatchRun, run_batch
+    from jaxdrift.sweep.run import combine_chunks
+
+    names = list(names)
+    # Static axes that are not parameters: one value per chunk (chunk_layout groups them).
+    if "track" in names:
+        from jaxdrift.track import load_track
+
+        track = load_track(rows[0][names.index("track")])
+    if "model_friction" in names:
+        model_friction = rows[0][names.index("model_friction")]
+    keys = [axes.sim_key(names, r) for r in rows]
+    unique = list(dict.fromkeys(keys))
+    first_row = {k: rows[keys.index(k)] for k in unique}
+    sim_rows = [first_row[k] for k in unique]
+    plant, mdl, cp, methods = axes.batch_params(names, sim_rows, vehicle, controller, model)
+    pick = np.array([unique.index(k) for k in keys])
+    label = lambda run, js: _labelled(run, names, [rows[j] for j in js],  # noqa: E731
+                                      [instances[j] for j in js], track, vehicle, controller,
+                                      model, detector, model_friction)  # fmt: skip
+    take = lambda tree, at: type(tree)(*(np.asarray(a)[at] for a in tree))  # noqa: E731
+    parts = []
+
+    def finished(u, one):  # every instance that shares simulated row u
+        js = np.flatnonzero(pick == u)
+        ones = np.zeros(len(js), int)
+        ds_u = label(BatchRun(take(one.book, ones), take(one.rec, ones), one.n_samples[ones],
+                              one.method[ones], {}), js)  # fmt: skip
+        for j in range(len(js)):
+            part = ds_u.isel(instance=[j])
+            on_instance(part)
+            parts.append(part)
+
+    rule = None
+    if stop:
+        from jaxdrift.sim.stop import make_rule
+
+        nominal = axes.detector_params(None, detector or {})
+        rule = make_rule(tuple(stop), settle_tol, nominal, float(cp.Ts))
+    run = run_batch(plant, cp, track, methods=methods, n_laps=laps, backend=backend, model=mdl,
+                    model_friction=model_friction, max_lap_steps=max_lap_steps,
+                    progress=progress, stop=rule, slots=slots,
+                    on_finish=finished if on_instance is not None else None)  # fmt: skip
+    use = {k: int(run.timings.get(k, 0)) for k in ("slot_steps", "busy_slot_steps")}
+    steps = int(np.sum(run.n_samples))
+    if on_instance is not None:
+        ds = combine_chunks(parts)
+        ds.attrs["timings"] = json.dumps({k: float(v) for k, v in run.timings.items()})
+    else:
+        # Expand to one entry per instance (a no-op without detector axes).
+        ds = label(BatchRun(take(run.book, pick), take(run.rec, pick), run.n_samples[pick],
+                            run.method[pick], run.timings), range(len(rows)))  # fmt: skip
+    ds.attrs["slot_use"] = use
+    return ds, steps

@@ -48,11 +48,11 @@ from jaxdrift.track import NAMED_TRACKS
 
 KINDS = ("friction_sweep", "method_ablation", "detector_sensitivity", "mu_grid", "reachability",
          "sweep", "mismatch", "friction_patch", "envelope_grid", "drivetrain",
-         "speed_equation", "long_run", "learning_rate")  # fmt: skip
+         "speed_equation", "long_run", "learning_rate", "boundary")  # fmt: skip
 _TOP = {"name", "kind", "track", "laps", "backend", "output", "workers", "chunk_size",
         "scheduler", "retries", "tls_ca_file", "tls_cert", "tls_key",
         "sweep", "vehicle", "controller", "detector", "thresholds", "reachability", "model",
-        "model_friction", "bound"}  # fmt: skip
+        "model_friction", "bound", "stop", "settle_tol", "slots", "boundary"}  # fmt: skip
 _VEHICLE = tuple(f.name for f in fields(VehicleParams))
 _CONTROLLER = tuple(f.name for f in fields(ControllerParams) if not f.metadata.get("static"))
 _DETECTOR = ("beta_th_deg", "r_th", "rho_th", "t_d")
@@ -95,11 +95,20 @@ class StudySpec:
     tls_ca_file: str | None = None  # a tls:// scheduler's CA, this client's cert and key
     tls_cert: str | None = None
     tls_key: str | None = None
+    # Stop rules (jaxdrift.sim.stop): () is the lap budget alone; lanes per batch (None:
+    # a chunk is one batch; n: its instances run n at a time, a finished one's lane refilled)
+    stop: tuple = ()
+    settle_tol: float = 1e-3
+    slots: int | None = None
+    # kind = "boundary": continuous axes, target, budget, ... (jaxdrift.sweep.boundary_spec)
+    boundary: dict = field(default_factory=dict)
     source: str = ""
 
     @property
     def n_instances(self) -> int:
-        return math.prod(len(v) for v in self.sweep.values())
+        """Instances of the grid; for a boundary study, the most it may run."""
+        grid = math.prod(len(v) for v in self.sweep.values())
+        return grid * self.boundary["budget"] if self.boundary else grid
 
     def to_dict(self) -> dict:
         """What the study computes (the chunk layout included), not where it runs."""
@@ -107,6 +116,13 @@ class StudySpec:
                                              "vehicle", "controller", "detector", "thresholds",
                                              "reachability", "chunk_size", "model", "bound",
                                              "model_friction")}  # fmt: skip
+        # Keys added later join only where set, so earlier studies keep their identity.
+        if self.stop:
+            d.update(stop=list(self.stop), settle_tol=self.settle_tol)
+        if self.slots is not None:
+            d["slots"] = self.slots
+        if self.boundary:
+            d["boundary"] = self.boundary
         d["output"] = str(self.output)
         return d
 
@@ -241,6 +257,12 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
     sweep_raw = data["sweep"]
     if not isinstance(sweep_raw, dict) or not sweep_raw:
         raise SpecError("[sweep] must name at least one swept value")
+    from jaxdrift.sweep.boundary_spec import parse_boundary, stop_keys
+
+    stop, settle_tol, slots = stop_keys(data, SpecError)
+    boundary = {}
+    if kind == "boundary" or "boundary" in data:
+        sweep_raw, boundary = parse_boundary(data, sweep_raw, laps, SpecError)
     sweep = {}
     for k, raw in sweep_raw.items():
         try:
@@ -307,7 +329,8 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         detector={k: _numbers(k, _values(k, v))[0] for k, v in detector.items()},
         thresholds={k: _numbers(k, _values(k, v)) for k, v in thresholds.items()},
         reachability=reach, bound=bound, workers=workers, chunk_size=chunk, scheduler=scheduler,
-        retries=retries, **tls,
+        retries=retries, stop=stop, settle_tol=settle_tol, slots=slots, boundary=boundary,
+        **tls,
     )  # fmt: skip
 
 

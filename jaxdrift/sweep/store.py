@@ -118,6 +118,14 @@ def remove(paths) -> None:
         Path(path).unlink(missing_ok=True)
 
 
+def remove_folder(folder: str | Path) -> None:
+    """Delete a folder of files written here (instance parts), and the folder itself."""
+    folder = Path(folder)
+    if folder.is_dir():
+        remove(p for p in folder.iterdir() if p.is_file())
+        folder.rmdir()
+
+
 def load_dataset(path: str | Path):
     """Read a dataset written by ``save_dataset`` fully into memory (file closed after)."""
     import xarray as xr

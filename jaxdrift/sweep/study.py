@@ -47,6 +47,7 @@ from jaxdrift.sweep.spec import REPORT_KEYS, SpecError, StudySpec
 from jaxdrift.sweep.worker import ChunkTask, default_cache_dir, error_text, run_chunk
 
 MAX_CHUNK = 16
+MAX_QUEUE = 256  # instances of a continuously batched chunk (each is stored as it finishes)
 IDENTITY_FILE = "identity.json"
 RECOMPUTE_HINT = "--recompute"  # how a user asks run_study(recompute=True), named in refusals
 
@@ -60,9 +61,14 @@ def chunk_path(out: Path, ci: int) -> Path:
     return out / "chunks" / f"chunk_{ci:05d}.nc"
 
 
-def default_chunk_size(n_instances: int) -> int:
-    """At least two chunks (both cores of a laptop busy), at most 16 instances per batch."""
-    return max(1, min(MAX_CHUNK, -(-n_instances // 2)))
+def default_chunk_size(n_instances: int, slots: int | None = None) -> int:
+    """At least two chunks (both cores of a laptop busy), at most 16 instances per batch;
+    with ``slots`` lanes (continuous batching) a chunk is a queue for its lanes: half the
+    study (at most ``MAX_QUEUE``), never fewer instances than lanes."""
+    half = -(-n_instances // 2)
+    if slots is not None:
+        return max(1, min(n_instances, max(slots, min(MAX_QUEUE, half))))
+    return max(1, min(MAX_CHUNK, half))
 
 
 def study_tasks(spec: StudySpec, cache_dir: str | None = None,
@@ -70,8 +76,17 @@ def study_tasks(spec: StudySpec, cache_dir: str | None = None,
     """The spec's chunks as executor tasks (all of them, stored or not); ``identity`` (from
     :func:`~jaxdrift.sweep.identity.study_identity`) is stamped on each."""
     names, instances = expand_grid(spec.sweep)
-    size = spec.chunk_size or default_chunk_size(len(instances))
+    size = spec.chunk_size or default_chunk_size(len(instances), spec.slots)
+    layout = chunk_layout(names, instances, size)
     out = Path(spec.output).resolve()
+    return make_tasks(spec, names, instances, layout, [chunk_path(out, ci) for ci in
+                      range(len(layout))], cache_dir, identity)  # fmt: skip
+
+
+def make_tasks(spec: StudySpec, names, instances, layout, paths, cache_dir=None,
+               identity=None, first_index: int = 0) -> list[ChunkTask]:  # fmt: skip
+    """Executor tasks for the chunks ``layout`` (lists of indices into ``instances``, the
+    rows of swept values over ``names``), the chunk ``ci`` written to ``paths[ci]``."""
     digest = identity["digest"] if identity else ""
     simulation = identity["simulation"] if identity else {}
     swept = simulation.get("swept_tracks", {})
@@ -84,14 +99,15 @@ def study_tasks(spec: StudySpec, cache_dir: str | None = None,
 
     # fmt: off
     return [
-        ChunkTask(study=spec.name, index=ci, instances=tuple(idx), names=tuple(names),
-                  values=tuple(tuple(instances[i]) for i in idx), vehicle=dict(spec.vehicle),
-                  controller=dict(spec.controller), track=spec.track, laps=spec.laps,
-                  backend=spec.backend, max_lap_steps=3000, path=str(chunk_path(out, ci)),
-                  cache_dir=cache_dir, model=dict(spec.model) or None,
+        ChunkTask(study=spec.name, index=first_index + ci, instances=tuple(idx),
+                  names=tuple(names), values=tuple(tuple(instances[i]) for i in idx),
+                  vehicle=dict(spec.vehicle), controller=dict(spec.controller),
+                  track=spec.track, laps=spec.laps, backend=spec.backend, max_lap_steps=3000,
+                  path=str(paths[ci]), cache_dir=cache_dir, model=dict(spec.model) or None,
                   detector=dict(spec.detector), model_friction=spec.model_friction,
-                  identity=digest, track_digest=track(idx))
-        for ci, idx in enumerate(chunk_layout(names, instances, size))
+                  identity=digest, track_digest=track(idx), stop=tuple(spec.stop),
+                  settle_tol=spec.settle_tol, slots=spec.slots)
+        for ci, idx in enumerate(layout)
     ]
     # fmt: on
 
@@ -250,6 +266,10 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None, recomput
             tls = TLSFiles(spec.tls_ca_file, spec.tls_cert, spec.tls_key)
             executor = make_executor(spec.scheduler, spec.workers, spec.retries,
                                      default_cache_dir(), tls=tls)  # fmt: skip
+        if spec.kind == "boundary":
+            from jaxdrift.sweep.boundary_study import run_boundary
+
+            return run_boundary(spec, out, ident, executor, progress, log)
         return _run(spec, out, ident, executor, progress, log)
 
 
@@ -265,8 +285,19 @@ def _run(spec, out, ident, executor, progress, log):
     counter = LapCounter(pending, spec.laps, stored_laps, len(instances) * spec.laps,
                          progress or (lambda done, total: None))  # fmt: skip
 
+    workers = getattr(executor, "workers", None) or getattr(executor, "n_workers", None) or 1
+    first: list = []
+
     def finished(task, summary):
         counter.chunk_done(task)
+        if not first and summary.get("steps"):  # the estimate, from this machine's figure
+            first.append(summary)
+            cost = summary["seconds"] / summary["steps"]
+            per_lap = summary["steps"] / (len(task.instances) * spec.laps)
+            left = counter.total - counter.count()
+            log(f"first chunk: {cost * 1e3:.2f} ms per instance-step here (compilation "
+                f"included); the rest: ~{max(left, 0) * per_lap * cost / workers / 60:.0f} "
+                f"min on {workers} worker{'s' if workers > 1 else ''}")  # fmt: skip
 
     def gave_up(task, error):
         failed[task.index] = {"instances": list(task.instances), "error": error}
@@ -291,13 +322,20 @@ def _run(spec, out, ident, executor, progress, log):
     ds, runs = _combine(out, tasks, names, instances, failed,
                         bounds=(lambda: _bounds(spec, names, instances, log)) if spec.bound
                         else None)  # fmt: skip
+    learn_costs(spec, pending, runs)
     if not pending and previous:  # nothing ran: what ran before still describes the results
         wall, executor_name = float(previous.get("wall_time_s", 0.0)), previous.get("executor")
     else:
         wall, executor_name = wall + float(previous.get("wall_time_s", 0.0)), executor.name
     ds.attrs.update(spec=json.dumps(spec.to_dict()), study=spec.name,
                     executor=executor_name or executor.name, wall_time_s=wall,
-                    chunk_runs=json.dumps(runs, sort_keys=True))  # fmt: skip
+                    chunk_runs=json.dumps(runs, sort_keys=True),
+                    **work_done(ds, runs))  # fmt: skip
+    if pending:
+        log(
+            f"{ds.attrs['instance_laps']} instance-laps driven; slot occupancy "
+            f"{ds.attrs['slot_occupancy']:.1%} (busy lane-steps / all lane-steps)"
+        )
     try:
         store.save_dataset(ds, out / "results.nc")
     except OSError as err:
@@ -306,6 +344,24 @@ def _run(spec, out, ident, executor, progress, log):
             "free space and run the same command again to export them"
         ) from None
     return ds
+
+
+def learn_costs(spec, ran, runs: dict) -> None:
+    """Keep what the chunks that ran now cost per instance-step, for the next estimate
+    (:mod:`jaxdrift.sweep.calibration`)."""
+    from jaxdrift.sweep import calibration
+
+    mine = {str(t.index): runs[str(t.index)] for t in ran if str(t.index) in runs}
+    calibration.record(mine, spec.backend, {str(t.index): calibration.case_of(t) for t in ran})
+
+
+def work_done(ds, runs: dict) -> dict:
+    """What a study's chunks did: instance-laps driven and the slot occupancy (busy
+    lane-steps over all lane-steps of the batches; NaN where no chunk recorded them)."""
+    slot = sum(r.get("slot_steps", 0) for r in runs.values())
+    busy = sum(r.get("busy_slot_steps", 0) for r in runs.values())
+    laps = int(np.nansum(np.where(ds["laps_done"].values >= 0, ds["laps_done"].values, 0)))
+    return {"instance_laps": laps, "slot_occupancy": busy / slot if slot else float("nan")}
 
 
 def _bounds(spec, names, instances, log):

@@ -173,6 +173,9 @@ class ChunkTask:
     model_friction: str = "scalar"
     identity: str = ""
     track_digest: str = ""
+    stop: tuple = ()  # stop rules (jaxdrift.sim.stop); () = the lap budget
+    settle_tol: float = 1e-3
+    slots: int | None = None  # lanes of the batch (None: one per instance)
 
     @property
     def key(self) -> str:
@@ -204,16 +207,71 @@ def run_chunk(task: ChunkTask) -> dict:
                                "run the study again")  # fmt: skip
     from jaxdrift.sweep import progress as lap_progress
 
-    def laps_done(done, total):  # read by the study's lap counter (jaxdrift.sweep.progress)
-        lap_progress.write(task.path, done / total if total else 1.0)
+    # Continuous batching hands each instance over as it finishes: it is stored at once
+    # beside the chunk, so a rerun after an interruption runs only the instances not stored.
+    parts = parts_folder(task.path) if task.slots is not None else None
+    stored = stored_parts(task, parts) if parts is not None else {}
+    todo = [j for j, i in enumerate(task.instances) if i not in stored]
+    n_all = len(task.instances) * task.laps
 
-    ds, steps = simulate_chunk(task.names, task.values, task.instances, track, task.laps,
-                               task.backend, task.vehicle, task.controller, task.model,
-                               task.detector, task.model_friction, task.max_lap_steps,
-                               progress=laps_done)  # fmt: skip
+    def laps_done(done, total):  # read by the study's lap counter (jaxdrift.sweep.progress)
+        lap_progress.write(task.path, (len(stored) * task.laps + done) / n_all if n_all else 1.0)
+
+    def keep(part):
+        part.attrs["study_identity"] = task.identity
+        store.save_dataset(part, parts / f"instance_{int(part.instance.values[0]):06d}.nc")
+
+    steps, new = 0, []
+    if todo:
+        ds, steps = simulate_chunk(task.names, [task.values[j] for j in todo],
+                                   [task.instances[j] for j in todo], track, task.laps,
+                                   task.backend, task.vehicle, task.controller, task.model,
+                                   task.detector, task.model_friction, task.max_lap_steps,
+                                   progress=laps_done, stop=task.stop,
+                                   settle_tol=task.settle_tol, slots=task.slots,
+                                   on_instance=keep if parts is not None else None)  # fmt: skip
+        new = [ds]
+    use = new[0].attrs.pop("slot_use", {}) if new else {}
+    if stored:
+        from jaxdrift.sweep.run import combine_chunks
+
+        ds = combine_chunks(list(stored.values()) + new)
+        for p in new:  # the attrs of what ran now (config, timings), not of an older part
+            ds.attrs.update({k: v for k, v in p.attrs.items() if k != "study_identity"})
+    if parts is not None:
+        use["resumed_instances"] = len(stored)
     run = {"host": socket.gethostname(), "pid": os.getpid(), "steps": steps,
-           "seconds": time.perf_counter() - t0}  # fmt: skip
+           "seconds": time.perf_counter() - t0, **use}  # fmt: skip
     # Kept in the chunk, so a study's record of where its chunks ran survives a resume.
     ds.attrs.update(study_identity=task.identity, chunk_run=json.dumps(run, sort_keys=True))
     store.save_dataset(ds, Path(task.path))
+    if parts is not None:
+        store.remove_folder(parts)
     return {"index": task.index, "instances": list(task.instances), **run}
+
+
+def parts_folder(chunk_path) -> Path:
+    """Where the instances of a continuously batched chunk are stored as they finish."""
+    return Path(chunk_path).with_suffix(".parts")
+
+
+def stored_parts(task: ChunkTask, folder: Path) -> dict:
+    """The sound instance parts of ``task`` in ``folder``: ``{instance: Dataset}``. A part
+    that does not open, carries another identity or other swept values is not used."""
+    from jaxdrift.sweep import store
+
+    out = {}
+    for j, i in enumerate(task.instances):
+        path = folder / f"instance_{i:06d}.nc"
+        if not path.is_file():
+            continue
+        try:
+            ds = store.load_dataset(path)
+        except Exception:  # noqa: BLE001  (whatever stops it loading, it is computed again)
+            continue
+        same = ds.instance.values.tolist() == [i] and all(
+            n not in ds.coords or ds[n].values.tolist() == [task.values[j][k]]
+            for k, n in enumerate(task.names))  # fmt: skip
+        if same and (not task.identity or ds.attrs.get("study_identity") == task.identity):
+            out[i] = ds
+    return out

@@ -1,0 +1,145 @@
+"""Spec keys of stop rules and of boundary studies, validated before any work.
+
+A boundary study (``kind = "boundary"``) asks where a target crosses a level instead of
+evaluating a dense grid::
+
+    kind = "boundary"
+    laps = 12
+    stop = ["first_drift"]           # the default for drift targets: a drifted run is done
+    [sweep]
+    mu = {range = [0.4, 1.2]}        # a continuous axis (any namespace)
+    lambda_x = {range = [0.0, 1.0]}
+    method = ["be_lmpc"]             # discrete axes stay lists: one learner per value
+    [boundary]
+    target = "drift_within"          # drift_within | first_drift_lap | bound_ratio | reachability
+    budget = 96                      # most instances per learner
+    batch = 16                       # points per round (one batch of the engine's)
+    resolution = {mu = 0.025, lambda_x = 0.1}
+    # level = 0.5                    # the crossing sought (defaults per target)
+    # lap = 12                       # bound_ratio / reachability: the lap read (default last)
+    # method = "auto"                # auto | ksection (1-D) | adaptive
+
+Targets (per instance; :mod:`jaxdrift.sweep.boundary_study` reads them from results):
+``drift_within`` is 1 where an accepted lap drifts within ``laps`` (else 0, level 0.5);
+``first_drift_lap`` is that lap, ``laps + 1`` where none (level ``laps + 0.5``);
+``bound_ratio`` the lap time over the minimum-time bound at ``lap`` (level required);
+``reachability`` R = v_att / v_grip at the critical corner on ``lap`` (level 1).
+"""
+
+from __future__ import annotations
+
+import math
+
+from jaxdrift.sim import stop as stop_rules
+
+TARGETS = ("drift_within", "first_drift_lap", "bound_ratio", "reachability")
+METHODS = ("auto", "ksection", "adaptive")
+_KEYS = ("target", "budget", "batch", "resolution", "level", "lap", "method")
+DEFAULT_BATCH = 16
+
+
+def _int(key, v, lo, hi, err):
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise err(f"{key} = {v!r}; allowed: integer in [{lo}, {hi}]")
+    return v
+
+
+def _num(key, v, err):
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise err(f"{key} = {v!r}; expected a finite number")
+    return float(v)
+
+
+def stop_keys(data: dict, err):
+    """``(stop rules, settle_tol, slots)`` from a spec mapping (see :mod:`jaxdrift.sim.stop`)."""
+    raw = data.get("stop", "budget")
+    if raw == "budget" and data.get("kind") == "boundary" and "stop" not in data:
+        target = (data.get("boundary") or {}).get("target")
+        raw = ["first_drift"] if target in ("drift_within", "first_drift_lap") else "budget"
+    try:
+        rules = stop_rules.parse_rules(raw)
+        tol = stop_rules.check_settle_tol(data.get("settle_tol", stop_rules.DEFAULT_SETTLE_TOL))
+    except ValueError as e:
+        raise err(str(e)) from None
+    slots = data.get("slots")
+    if slots is not None:
+        _int("slots", slots, 1, 4096, err)
+    return rules, tol, slots
+
+
+def parse_boundary(data: dict, sweep_raw: dict, laps: int, err):
+    """Split ``[sweep]`` into discrete axes (returned) and ranges, and validate
+    ``[boundary]``; returns ``(discrete sweep, boundary dict)``."""
+    from jaxdrift.sweep.axes import AxisError, check_values, parse_axis
+
+    if data.get("kind") != "boundary":
+        raise err('[boundary] belongs to kind = "boundary"')
+    raw = data.get("boundary")
+    if not isinstance(raw, dict):
+        raise err('kind = "boundary" needs a [boundary] table (target, budget, resolution)')
+    for k in raw:
+        if k not in _KEYS:
+            raise err(f"[boundary] unknown key {k!r}; allowed: {', '.join(_KEYS)}")
+    discrete, ranges = {}, {}
+    for name, v in sweep_raw.items():
+        if isinstance(v, dict) and "range" in v:
+            if set(v) != {"range"}:
+                raise err(f"sweep.{name}: a continuous axis is {{range = [a, b]}}")
+            r = v["range"]
+            if not (isinstance(r, list) and len(r) == 2):
+                raise err(f"sweep.{name}.range: expected [a, b]")
+            a, b = (_num(f"sweep.{name}.range", x, err) for x in r)
+            if not a < b:
+                raise err(f"sweep.{name}.range = [{a:g}, {b:g}]: needs a < b")
+            try:
+                ax = parse_axis(name)
+                if ax.static or ax.target in ("method", "track", "model_friction"):
+                    raise err(f"sweep.{name}: a range needs a continuous axis, not {name!r}")
+                check_values(name, [a, b])
+            except AxisError as e:
+                raise err(f"sweep.{e}") from None
+            ranges[name] = [a, b]
+        else:
+            discrete[name] = v
+    if not ranges:
+        raise err('kind = "boundary": give at least one [sweep] axis as {range = [a, b]}')
+    if len(ranges) > 2:
+        raise err(f"kind = 'boundary': {len(ranges)} ranges; allowed: 1 or 2 continuous axes")
+    target = raw.get("target")
+    if target not in TARGETS:
+        raise err(f"boundary.target = {target!r}; allowed: {', '.join(TARGETS)}")
+    batch = _int("boundary.batch", raw.get("batch", data.get("chunk_size") or DEFAULT_BATCH),
+                 1, 256, err)  # fmt: skip
+    if "budget" not in raw:
+        raise err("boundary.budget: missing (the most instances to run, at least one batch)")
+    budget = _int("boundary.budget", raw["budget"], 1, 100_000, err)
+    if budget < batch:
+        raise err(f"boundary.budget = {budget} is below one batch (boundary.batch = {batch})")
+    res_raw = raw.get("resolution")
+    if not isinstance(res_raw, dict):
+        raise err(f"boundary.resolution: expected a table {{axis = spacing}} for "
+                  f"{', '.join(ranges)}")  # fmt: skip
+    resolution = {}
+    for k in res_raw:
+        if k not in ranges:
+            raise err(f"boundary.resolution: {k!r} is not a range axis ({', '.join(ranges)})")
+    for name, (a, b) in ranges.items():
+        if name not in res_raw:
+            raise err(f"boundary.resolution.{name}: missing")
+        r = _num(f"boundary.resolution.{name}", res_raw[name], err)
+        if not 0 < r < b - a:
+            raise err(f"boundary.resolution.{name} = {r:g}; allowed: in (0, {b - a:g})")
+        resolution[name] = r
+    lap = _int("boundary.lap", raw.get("lap", laps), 1, laps, err)
+    default_level = {"drift_within": 0.5, "first_drift_lap": laps + 0.5, "reachability": 1.0}
+    if "level" not in raw and target not in default_level:
+        raise err(f"boundary.level: required for target = {target!r}")
+    level = _num("boundary.level", raw.get("level", default_level.get(target)), err)
+    method = raw.get("method", "auto")
+    if method not in METHODS:
+        raise err(f"boundary.method = {method!r}; allowed: {', '.join(METHODS)}")
+    if method == "ksection" and len(ranges) != 1:
+        raise err("boundary.method = 'ksection' needs exactly one range axis")
+    boundary = dict(target=target, budget=budget, batch=batch, ranges=ranges,
+                    resolution=resolution, level=level, lap=lap, method=method)  # fmt: skip
+    return (discrete or {"method": ["be_lmpc"]}), boundary
