@@ -19,6 +19,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from jaxdrift.report import (
+    boundary,
     detector_sensitivity,
     drivetrain,
     envelope_grid,
@@ -53,6 +54,7 @@ KINDS = {
     "speed_equation": speed_equation.write,
     "long_run": long_run.write,
     "learning_rate": learning_rate.write,
+    "boundary": boundary.write,
 }
 
 # Kinds whose tables are about something other than each instance's outcome: they also get

@@ -1,0 +1,136 @@
+"""Boundary-study figures: the interpolated map with the sampled points and the level lines
+(2 axes), or the values along the axis with the crossing marked (1 axis).
+
+Functions take plain numpy data (see ``jaxdrift.sweep.boundary_lines``), optionally the axes
+to draw into, and return ``(fig, ax, artists)`` with ``artists`` a dict.
+"""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.colors import BoundaryNorm, ListedColormap, Normalize
+
+from jaxdrift.plotting.style import (
+    DRIFT_MARK,
+    FRACTION_MAP,
+    MAP,
+    SHADE,
+    THRESH,
+    axes_or_new,
+    cell_edges,
+)
+
+
+def _round_style(round_of):
+    """Discrete round colours (viridis, greyscale-safe) and their norm."""
+    r = np.asarray(round_of, dtype=int)
+    lo, hi = int(r.min()), int(r.max())
+    n = hi - lo + 1
+    cmap = ListedColormap(plt.get_cmap(FRACTION_MAP)(np.linspace(0.0, 1.0, n) if n > 1 else [0.5]))
+    return r, cmap, BoundaryNorm(np.arange(lo, hi + 2) - 0.5, n)
+
+
+def plot_boundary(axes_names, points, values, level, lines, grid=None, ax=None, labels=None,
+                  round_of=None, value_label="value", bracket=None, title=None):  # fmt: skip
+    """The sampled map of a boundary study and its level lines.
+
+    Args:
+        axes_names: the axis names (1 or 2); 1 draws ``plot_boundary_1d``.
+        points: ``(n, d)`` sampled points, values ``(n,)`` (NaN = failed, drawn as crosses).
+        level: the level of the lines.
+        lines: ``boundary_lines`` output (2-D: ``(m, 2)`` arrays; 1-D: ``(1, 1)`` crossings).
+        grid: ``(xs, ys, Z)`` from ``grid_map`` (``Z (nx, ny)``), drawn as the map, or None.
+        labels: axis labels (default the names).
+        round_of: ``(n,)`` round of each point (points coloured by round), or None (by value).
+        bracket: 1-D only, the final ``(lo, hi)`` bracket, shaded.
+    """
+    names = list(axes_names)
+    labels = names if labels is None else list(labels)
+    if len(names) == 1:
+        crossing = float(np.asarray(lines[0]).ravel()[0]) if len(lines) else None
+        return plot_boundary_1d(points, values, level, crossing=crossing, bracket=bracket,
+                                ax=ax, label=labels[0], value_label=value_label,
+                                round_of=round_of, title=title)  # fmt: skip
+    if len(names) != 2:
+        raise ValueError(f"plot_boundary draws 1 or 2 axes, got {len(names)}")
+    P = np.asarray(points, dtype=float).reshape(-1, 2)
+    V = np.asarray(values, dtype=float).ravel()
+    ok = np.isfinite(V)
+    fig, ax = axes_or_new(ax, (5.5, 4.2))
+    art = {"lines": []}
+    finite = V[ok]
+    norm = Normalize(finite.min(), finite.max()) if finite.size else Normalize(0.0, 1.0)
+    if grid is not None:
+        xs, ys, Z = (np.asarray(g, dtype=float) for g in grid)
+        art["mesh"] = ax.pcolormesh(cell_edges(xs), cell_edges(ys), np.ma.masked_invalid(Z.T),
+                                    cmap=MAP, norm=norm, shading="flat", rasterized=True,
+                                    zorder=0)  # fmt: skip
+        art["colorbar"] = fig.colorbar(art["mesh"], ax=ax, pad=0.02, label=value_label)
+    if round_of is not None:
+        r, cmap, rnorm = _round_style(round_of)
+        art["points"] = ax.scatter(P[ok, 0], P[ok, 1], c=r[ok], cmap=cmap, norm=rnorm, s=22,
+                                   edgecolors="black", linewidths=0.6, zorder=3)  # fmt: skip
+        art["round_colorbar"] = fig.colorbar(art["points"], ax=ax, pad=0.01, label="round",
+                                             ticks=np.unique(r))  # fmt: skip
+    else:
+        art["points"] = ax.scatter(P[ok, 0], P[ok, 1], c=V[ok], cmap=MAP, norm=norm, s=22,
+                                   edgecolors="black", linewidths=0.6, zorder=3)  # fmt: skip
+    art["failed"] = ax.scatter(P[~ok, 0], P[~ok, 1], marker="x", s=30, c="black",
+                               linewidths=1.2, zorder=4, label="failed")  # fmt: skip
+    for k, line in enumerate(lines):
+        line = np.asarray(line, dtype=float)
+        # A black casing under the red line keeps it legible on any map colour.
+        ax.plot(line[:, 0], line[:, 1], color="black", lw=3.2, zorder=5)
+        art["lines"] += ax.plot(line[:, 0], line[:, 1], color=DRIFT_MARK, lw=1.6, zorder=6,
+                                label=f"level {level:g}" if k == 0 else None)  # fmt: skip
+    ax.set_xlabel(labels[0])
+    ax.set_ylabel(labels[1])
+    if grid is not None:
+        ax.set_xlim(cell_edges(grid[0])[[0, -1]])
+        ax.set_ylim(cell_edges(grid[1])[[0, -1]])
+    handles = art["lines"][:1] + ([art["failed"]] if (~ok).any() else [])
+    if handles:
+        art["legend"] = ax.legend(handles=handles, fontsize=7, loc="upper right",
+                                  framealpha=0.85)  # fmt: skip
+    if title:
+        ax.set_title(title, loc="left", fontsize=9)
+    return fig, ax, art
+
+
+def plot_boundary_1d(points, values, level, crossing=None, bracket=None, ax=None, label="",
+                     value_label="value", round_of=None, title=None):  # fmt: skip
+    """Values along one axis, the level, the final bracket (shaded) and the crossing estimate.
+
+    Failed points (NaN) are drawn as crosses on the level line.
+    """
+    x = np.asarray(points, dtype=float).ravel()
+    V = np.asarray(values, dtype=float).ravel()
+    ok = np.isfinite(V)
+    fig, ax = axes_or_new(ax, (5.5, 3.2))
+    art = {}
+    order = np.argsort(x[ok], kind="stable")
+    art["trace"] = ax.plot(x[ok][order], V[ok][order], color="0.6", lw=0.8, zorder=1)
+    if round_of is not None:
+        r, cmap, rnorm = _round_style(round_of)
+        art["points"] = ax.scatter(x[ok], V[ok], c=r[ok], cmap=cmap, norm=rnorm, s=18,
+                                   edgecolors="black", linewidths=0.5, zorder=3)  # fmt: skip
+        art["round_colorbar"] = fig.colorbar(art["points"], ax=ax, pad=0.01, label="round",
+                                             ticks=np.unique(r))  # fmt: skip
+    else:
+        art["points"] = ax.scatter(x[ok], V[ok], s=18, c="black", zorder=3)
+    failed_label = "failed" if (~ok).any() else None
+    art["failed"] = ax.scatter(x[~ok], np.full((~ok).sum(), float(level)), marker="x", s=30,
+                               c="black", zorder=4, label=failed_label)  # fmt: skip
+    art["level"] = ax.axhline(level, color=THRESH, ls="--", lw=1.0, label=f"level {level:g}")
+    if bracket is not None:
+        art["bracket"] = ax.axvspan(*bracket, color=SHADE, zorder=0, label="bracket")
+    if crossing is not None:
+        art["crossing"] = ax.axvline(crossing, color=DRIFT_MARK, lw=1.6,
+                                     label=f"crossing {crossing:.4g}")  # fmt: skip
+    ax.set_xlabel(label)
+    ax.set_ylabel(value_label)
+    art["legend"] = ax.legend(fontsize=7, loc="best", framealpha=0.85)
+    if title:
+        ax.set_title(title, loc="left", fontsize=9)
+    return fig, ax, art

@@ -1,0 +1,201 @@
+"""``kind = "boundary"``: where a target crosses a level, found in rounds of batches.
+
+A learner (:class:`~jaxdrift.sweep.boundary.BoundarySampler`) per combination of the
+discrete axes asks a round of points over the continuous axes; the round's instances run
+as ordinary chunks on the study's executor (one task per chunk, as for a grid), their
+targets are read from the stored chunks, and each learner is told its values in the order
+it asked them. The learners therefore see the same values in the same order whatever ran
+the chunks and however many workers there were, and ask the same next round: a study is
+deterministic, and an interrupted one rebuilds its learners by asking again (the points of
+a stored round are the same, so its chunks are found on disk and skipped).
+
+The results are one Dataset over a ``point`` dim (the axes, ``learner`` and ``round`` as
+coordinates, ``target`` the value each learner was told); the report
+(:mod:`jaxdrift.report.boundary`) interpolates maps and draws the boundary.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from jaxdrift.sweep import store
+from jaxdrift.sweep.boundary import Axis, BoundarySampler
+from jaxdrift.sweep.progress import LapCounter
+from jaxdrift.sweep.run import chunk_layout, combine_chunks, expand_grid
+from jaxdrift.sweep.worker import error_text, run_chunk
+
+
+def boundary_axes(spec) -> list[Axis]:
+    b = spec.boundary
+    return [Axis(n, lo, hi, b["resolution"][n]) for n, (lo, hi) in b["ranges"].items()]
+
+
+def learners(spec):
+    """``(discrete names, their rows, the samplers)``: one sampler per discrete row."""
+    names, rows = expand_grid(spec.sweep)
+    b = spec.boundary
+    samplers = [BoundarySampler(boundary_axes(spec), b["level"], b["budget"], b["batch"],
+                                b["method"]) for _ in rows]  # fmt: skip
+    return names, rows, samplers
+
+
+def targets(spec, ds, track=None) -> np.ndarray:
+    """The target of each instance of a chunk Dataset (dim ``instance``), NaN where the
+    instance cannot say (it failed before the answer, or a value is missing)."""
+    t, laps, lap = spec.boundary["target"], spec.laps, spec.boundary["lap"]
+    first = ds["first_drift_lap"].values
+    ok = ds["failure"].values == 0
+    if t == "drift_within":
+        return np.where(first > 0, 1.0, np.where(ok, 0.0, np.nan))
+    if t == "first_drift_lap":
+        return np.where(first > 0, first.astype(float), np.where(ok, laps + 1.0, np.nan))
+    if t == "bound_ratio":
+        if "bound_ratio" not in ds or lap not in ds["lap"].values:
+            return np.full(ds.sizes["instance"], np.nan)
+        return ds["bound_ratio"].sel(lap=lap).values.astype(float)
+    from jaxdrift.analysis.reachability import run_reachability
+
+    out = []
+    for i in range(ds.sizes["instance"]):
+        one = ds.isel(instance=i)
+        if lap not in one["lap"].values or not bool(one["valid"].sel(lap=lap).any()):
+            out.append(np.nan)
+            continue
+        r = run_reachability(one.sel(lap=[lap]), track, mu=float(one["plant_mu"]))
+        out.append(float(r["R_max"].sel(corner=r.attrs["critical_corner"]).values[0]))
+    return np.array(out, float)
+
+
+def run_boundary(spec, out: Path, ident: dict, executor, progress, log):
+    """Run (or resume) a boundary study in rounds; returns the Dataset over ``point``."""
+    from jaxdrift.sweep.study import (
+        StudyError,
+        _bounds,
+        _pending,
+        chunk_path,
+        default_chunk_size,
+        learn_costs,
+        make_tasks,
+        work_done,
+    )
+
+    names_d, rows_d, samplers = learners(spec)
+    cont = list(spec.boundary["ranges"])
+    names = names_d + cont
+    track = None
+    if spec.boundary["target"] == "reachability":
+        from jaxdrift.sweep.study import _load_track
+
+        track = _load_track(spec.track)
+    rows: list[tuple] = []  # every instance asked so far, in order
+    learner_of, round_of = [], []
+    parts, failed, tasks_all, ran = {}, {}, [], []
+    total = spec.n_instances * spec.laps
+    report = progress or (lambda done, total: None)
+    resumed, wall, n_round = 0, 0.0, 0
+    while True:
+        asked = [(li, s.ask()) for li, s in enumerate(samplers) if not s.done]
+        asked = [(li, pts) for li, pts in asked if pts]
+        if not asked:
+            break
+        n_round += 1
+        first = len(rows)
+        for li, pts in asked:
+            for p in pts:
+                rows.append(tuple(rows_d[li]) + tuple(float(x) for x in p))
+                learner_of.append(li)
+                round_of.append(n_round)
+        idx = list(range(first, len(rows)))
+        size = spec.chunk_size or default_chunk_size(len(idx), spec.slots)
+        layout = [[first + j for j in c] for c in
+                  chunk_layout(names, rows[first:], size)]  # fmt: skip
+        n0 = len(tasks_all)
+        paths = [chunk_path(out, n0 + c) for c in range(len(layout))]
+        tasks = make_tasks(spec, names, rows, layout, paths, executor.cache_dir, ident,
+                           first_index=n0)  # fmt: skip
+        tasks_all += tasks
+        pending = _pending(tasks, log)
+        ran += pending
+        resumed += len(tasks) - len(pending)
+        stored_laps = (first + sum(len(t.instances) for t in tasks if t not in pending)) * spec.laps
+        counter = LapCounter(pending, spec.laps, stored_laps, total, report)
+
+        def gave_up(task, error):
+            failed[task.index] = {"instances": list(task.instances), "error": error}
+            log(f"chunk {task.index} failed (instances {list(task.instances)}): {error}")
+
+        def finished(task, summary, counter=counter):
+            counter.chunk_done(task)
+
+        t0 = time.perf_counter()
+        with counter:
+            stopped = (executor.map(run_chunk, pending, finished, gave_up, log=log)
+                       if pending else None)  # fmt: skip
+        wall += time.perf_counter() - t0
+        if stopped:
+            raise StudyError(f"stopped: {stopped}; rounds 1-{n_round - 1} and the chunks of "
+                             f"round {n_round} written so far are stored in {out / 'chunks'}; "
+                             "free space (or fix the permissions) and run the same command "
+                             "again")  # fmt: skip
+        values = np.full(len(rows), np.nan)
+        for t in tasks:
+            if t.index in failed:
+                continue
+            parts[t.index] = store.load_dataset(t.path)
+            values[list(t.instances)] = targets(spec, parts[t.index], track)
+        for li, pts in asked:
+            mine = [i for i in idx if learner_of[i] == li]
+            samplers[li].tell(pts, values[mine])
+    if resumed:
+        log(f"resumed: {resumed} of {len(tasks_all)} chunks were already stored")
+    try:
+        store.save_text(json.dumps(failed, indent=1, sort_keys=True), out / "failed.json")
+    except OSError as err:
+        log(f"could not update {out / 'failed.json'}: {error_text(err)}")
+    if not parts:
+        raise StudyError(f"every chunk of the study failed; see {out / 'failed.json'}")
+    ds = combine_chunks(list(parts.values()), len(rows))
+    lost = sorted(i for f in failed.values() for i in f["instances"])
+    ds = ds.assign_coords({n: ("instance", [r[j] for r in rows]) for j, n in enumerate(names)})
+    ds = ds.assign_coords(learner=("instance", learner_of), round=("instance", round_of))
+    told = np.full(len(rows), np.nan)
+    for li, s in enumerate(samplers):
+        told[[i for i in range(len(rows)) if learner_of[i] == li]] = s.values
+    ds["target"] = ("instance", told)
+    ds["target"].attrs.update(long_name=spec.boundary["target"], level=spec.boundary["level"])
+    ds["chunk_failed"] = ("instance", np.isin(ds.instance.values, lost))
+    if spec.bound is True or spec.boundary["target"] == "bound_ratio":
+        from jaxdrift.bound import gap
+
+        times, notes = _bounds(spec, names, rows, log)
+        ds = gap.attach(ds, times, notes, dims=("instance",))
+    ds = ds.rename({"instance": "point"})
+    runs = {str(t.index): json.loads(p.attrs["chunk_run"]) for t in tasks_all
+            if (p := parts.get(t.index)) is not None and "chunk_run" in p.attrs}  # fmt: skip
+    ds.attrs.pop("chunk_run", None)
+    learn_costs(spec, [t for t in tasks_all if t in ran], runs)
+    ds.attrs.update(
+        spec=json.dumps(spec.to_dict()), study=spec.name, executor=executor.name,
+        wall_time_s=wall, chunk_runs=json.dumps(runs, sort_keys=True),
+        failed_instances=json.dumps(lost), rounds=n_round, learner_axes=",".join(names_d),
+        samplers=json.dumps([{"method": s.method, "describe": s.describe(),
+                              "bracket": s.bracket, "warnings": s.warnings}
+                             for s in samplers]),  # fmt: skip
+        **work_done(ds.rename({"point": "instance"}), runs),
+    )  # fmt: skip
+    log(
+        f"{len(rows)} points in {n_round} rounds; {ds.attrs['instance_laps']} instance-laps; "
+        f"slot occupancy {ds.attrs['slot_occupancy']:.1%}"
+    )
+    try:
+        store.save_dataset(ds, out / "results.nc")
+    except OSError as err:
+        raise StudyError(
+            f"cannot write {out / 'results.nc'}: {error_text(err)}; every chunk "
+            "is stored: free space and run the same command again"
+        ) from None
+    return ds

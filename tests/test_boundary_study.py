@@ -1,0 +1,169 @@
+"""kind = "boundary" end to end: a tiny study (stadium, 3 laps) on worker processes, its
+answer, determinism over worker counts, resume, instance-grained resume of a continuously
+batched chunk, and specs refused before any work."""
+
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from jaxdrift.sweep.spec import SpecError, parse_spec
+from jaxdrift.sweep.store import load_dataset
+
+# Thresholds low enough that the first learning lap (lap 3) drifts on low friction only.
+TINY = {
+    "name": "tiny_boundary", "kind": "boundary", "track": "stadium", "laps": 3,
+    "backend": "daqp", "bound": False, "chunk_size": 4, "slots": 2,
+    "detector": {"beta_th_deg": 1.5, "r_th": 0.3, "rho_th": 0.28},
+    "sweep": {"mu": {"range": [0.3, 1.2]}},
+    "boundary": {"target": "drift_within", "budget": 8, "batch": 4, "resolution": {"mu": 0.05}},
+}  # fmt: skip
+
+
+def _spec(out, **over):
+    return parse_spec({**TINY, "output": str(out), **over})
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    from jaxdrift.sweep.study import run_study
+
+    out = tmp_path_factory.mktemp("boundary") / "out"
+    logs = []
+    spec = _spec(out, workers=2)
+    ds = run_study(spec, log=logs.append)
+    return spec, ds, out, logs
+
+
+def test_the_bracket_holds_the_crossing(study):
+    spec, ds, out, logs = study
+    mu, target = ds["mu"].values, ds["target"].values
+    assert ds.sizes["point"] == 8 and sorted(set(ds["round"].values)) == [1, 2]
+    # round 1 spans the range with its ends; round 2 lies inside the bracket it found
+    np.testing.assert_allclose(mu[:4], np.linspace(0.3, 1.2, 4))
+    drift, grip = mu[target == 1], mu[target == 0]
+    assert drift.size and grip.size and drift.max() < grip.min()  # one monotone step
+    r1 = ds["round"].values == 1
+    lo, hi = mu[r1][target[r1] == 1].max(), mu[r1][target[r1] == 0].min()
+    assert np.all((mu[~r1] > lo) & (mu[~r1] < hi))
+    # the target is the detector's answer; a drifted run stopped on its first drift lap
+    first = ds["first_drift_lap"].values
+    np.testing.assert_array_equal(target, (first > 0).astype(float))
+    stopped = ds["stop_reason"].values == "first_drift"
+    np.testing.assert_array_equal(stopped, first > 0)
+    np.testing.assert_array_equal(ds["laps_done"].values[stopped], first[stopped])
+    assert (ds["laps_done"].values[~stopped] == 3).all()
+    assert 0.5 < ds.attrs["slot_occupancy"] <= 1.0
+    for name in ("boundary.nc", "boundary.csv", "results.nc"):
+        assert (out / name).is_file() or name != "results.nc"
+    assert any("slot occupancy" in line for line in logs)
+
+
+def test_report_draws_and_stores_the_boundary(study):
+    from jaxdrift.report import write_report
+
+    spec, ds, out, _ = study
+    paths = write_report(spec, ds)
+    names = {p.name for p in paths}
+    assert {"boundary.png", "boundary.nc", "boundary.csv", "boundary.md"} <= names
+    lines = load_dataset(out / "boundary.nc")
+    crossing = float(lines["mu"].values[0])
+    mu, target = ds["mu"].values, ds["target"].values
+    assert mu[target == 1].max() < crossing < mu[target == 0].min()
+    assert "crossing" in (out / "boundary.md").read_text()
+
+
+def test_resume_on_one_worker_gives_the_same_study(study, tmp_path):
+    """The last round's chunk and the export are lost; one worker finishes the study: the
+    same points in the same order and the same bits as two workers from the start."""
+    from jaxdrift.sweep.study import run_study
+
+    spec, ds, out, _ = study
+    copy = tmp_path / "out"
+    shutil.copytree(out, copy)
+    chunks = sorted((copy / "chunks").glob("chunk_*.nc"))
+    assert len(chunks) == 2  # one chunk per round of 4 (chunk_size = 4)
+    chunks[-1].unlink()
+    (copy / "results.nc").unlink()
+    logs = []
+    again = run_study(_spec(copy, workers=1), log=logs.append)
+    assert any("resumed: 1 of 2 chunks" in line for line in logs)
+    np.testing.assert_array_equal(again["mu"].values, ds["mu"].values)
+    for name in ("target", "lap_time", "first_drift_lap", "laps_done"):
+        np.testing.assert_array_equal(again[name].values, ds[name].values)
+    np.testing.assert_array_equal(again["v"].values, ds["v"].values)
+
+
+def test_a_continuously_batched_chunk_resumes_per_instance(tmp_path):
+    """A chunk stores each instance as it finishes; after an interruption the rerun reuses
+    the stored instance (same bits) and runs only the others."""
+    from jaxdrift.sweep import chunk as chunk_module
+    from jaxdrift.sweep.identity import study_identity
+    from jaxdrift.sweep.study import make_tasks
+    from jaxdrift.sweep.worker import parts_folder, run_chunk
+    from jaxdrift.track import stadium
+
+    spec = _spec(tmp_path / "out", stop=["first_drift"])
+    rows = [("be_lmpc", 0.3), ("be_lmpc", 1.2), ("be_lmpc", 0.6)]
+    (tmp_path / "out" / "chunks").mkdir(parents=True)
+    ident = study_identity(spec, stadium())
+    path = tmp_path / "out" / "chunks" / "chunk_00000.nc"
+    task = make_tasks(spec, ["method", "mu"], rows, [[0, 1, 2]], [path], identity=ident)[0]
+
+    class Interrupted(Exception):
+        pass
+
+    real = chunk_module.simulate_chunk
+
+    def stop_after_first(*args, on_instance=None, **kw):
+        def keep(part):
+            on_instance(part)
+            raise Interrupted
+
+        return real(*args, on_instance=keep, **kw)
+
+    chunk_module.simulate_chunk = stop_after_first
+    try:
+        with pytest.raises(Interrupted):
+            run_chunk(task)
+    finally:
+        chunk_module.simulate_chunk = real
+    stored = sorted(parts_folder(task.path).glob("instance_*.nc"))
+    assert [p.name for p in stored] == ["instance_000000.nc"]  # mu = 0.3 drifts on lap 1
+    part = load_dataset(stored[0])
+    summary = run_chunk(task)
+    assert summary["resumed_instances"] == 1 and not parts_folder(task.path).exists()
+    ds = load_dataset(task.path)
+    assert ds["instance"].values.tolist() == [0, 1, 2]
+    at = {"instance": [0], "lap": slice(0, part.sizes["lap"]), "step": slice(0, part.sizes["step"])}
+    np.testing.assert_array_equal(ds["v"].isel(at).values, part["v"].values)
+    assert int(ds["laps_done"].values[0]) == 1 and (ds["laps_done"].values[1:] == 3).all()
+
+
+@pytest.mark.parametrize("over,match", [
+    ({"sweep": {"mu": {"range": [1.2, 0.4]}}}, r"sweep.mu.range = \[1.2, 0.4\]: needs a < b"),
+    ({"boundary": {**TINY["boundary"], "target": "speed"}}, "boundary.target = 'speed'"),
+    ({"boundary": {**TINY["boundary"], "budget": 3}}, "boundary.budget = 3 is below one batch"),
+    ({"boundary": {**TINY["boundary"], "resolution": {}}}, "boundary.resolution.mu: missing"),
+    ({"sweep": {"mu": [0.6, 0.8]}}, r"at least one \[sweep\] axis as \{range"),
+    ({"stop": "early"}, "stop = 'early'"),
+    ({"settle_tol": 2.0}, "settle_tol"),
+    ({"slots": 0}, "slots"),
+])  # fmt: skip
+def test_bad_boundary_specs_are_refused_naming_the_key(tmp_path, over, match):
+    with pytest.raises(SpecError, match=match):
+        _spec(tmp_path, **over)
+
+
+def test_the_command_refuses_a_bad_range_in_one_line(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "b"\nkind = "boundary"\n[sweep]\nmu = {range = [0.8, 0.8]}\n'
+                   '[boundary]\ntarget = "drift_within"\nbudget = 16\n'
+                   'resolution = {mu = 0.01}\n')  # fmt: skip
+    cmd = [sys.executable, "-m", "jaxdrift.cli", "study", str(bad)]
+    done = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert done.stderr.strip().count("\n") == 0 and "needs a < b" in done.stderr
+    assert not (tmp_path / "results").exists()  # refused before any work
