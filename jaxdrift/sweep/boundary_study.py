@@ -80,6 +80,7 @@ def run_boundary(spec, out: Path, ident: dict, executor, progress, log):
         default_chunk_size,
         learn_costs,
         make_tasks,
+        save_results,
         work_done,
     )
 
@@ -191,11 +192,4 @@ def run_boundary(spec, out: Path, ident: dict, executor, progress, log):
         f"{len(rows)} points in {n_round} rounds; {ds.attrs['instance_laps']} instance-laps; "
         f"slot occupancy {ds.attrs['slot_occupancy']:.1%}"
     )
-    try:
-        store.save_dataset(ds, out / "results.nc")
-    except OSError as err:
-        raise StudyError(
-            f"cannot write {out / 'results.nc'}: {error_text(err)}; every chunk "
-            "is stored: free space and run the same command again"
-        ) from None
-    return ds
+    return save_results(ds, out)

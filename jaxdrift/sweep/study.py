@@ -336,6 +336,11 @@ def _run(spec, out, ident, executor, progress, log):
             f"{ds.attrs['instance_laps']} instance-laps driven; slot occupancy "
             f"{ds.attrs['slot_occupancy']:.1%} (busy lane-steps / all lane-steps)"
         )
+    return save_results(ds, out)
+
+
+def save_results(ds, out: Path):
+    """Write ``results.nc``; a storage error is one line that says every chunk is kept."""
     try:
         store.save_dataset(ds, out / "results.nc")
     except OSError as err:
