@@ -103,6 +103,26 @@ def test_process_executor_retries_a_killed_worker_and_records_a_failing_chunk(tm
     assert os.getpid() not in {s["pid"] for s in done.values()}
 
 
+def test_process_executor_keeps_its_workers_between_maps_only_when_asked(tmp_path):
+    """A boundary study maps one round at a time; inside ``with executor:`` the same worker
+    processes serve every round (each loads the engine once), and a killed one is replaced
+    for the rounds after it."""
+    good = [FakeTask(i, str(tmp_path / f"m{i}")) for i in (0, 3)]
+    pids = lambda done: {s["pid"] for s in done.values()}  # noqa: E731
+    with ProcessExecutor(workers=2) as ex:
+        first, _, _ = _collect(ex, good)
+        again, _, _ = _collect(ex, good)
+        assert pids(first) == pids(again)
+        killed, _, _ = _collect(ex, [FakeTask(2, str(tmp_path / "k"))])  # dies on its first try
+        after, _, _ = _collect(ex, good)
+        assert sorted(killed) == [2] and len(pids(after) - pids(first)) <= 1
+    assert ex._kept is None
+    plain = ProcessExecutor(workers=2)
+    one, _, _ = _collect(plain, good)
+    two, _, _ = _collect(plain, good)
+    assert not pids(one) & pids(two)  # without it, every map starts its own workers
+
+
 def test_dask_local_cluster_reschedules_a_killed_worker_and_records_a_failing_chunk(tmp_path):
     pytest.importorskip("distributed")
     from jaxdrift.sweep.executors import DaskExecutor

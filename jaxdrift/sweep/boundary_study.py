@@ -16,6 +16,7 @@ coordinates, ``target`` the value each learner was told); the report
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -98,59 +99,64 @@ def run_boundary(spec, out: Path, ident: dict, executor, progress, log):
     total = spec.n_instances * spec.laps
     report = progress or (lambda done, total: None)
     resumed, wall, n_round = 0, 0.0, 0
-    while True:
-        asked = [(li, s.ask()) for li, s in enumerate(samplers) if not s.done]
-        asked = [(li, pts) for li, pts in asked if pts]
-        if not asked:
-            break
-        n_round += 1
-        first = len(rows)
-        for li, pts in asked:
-            for p in pts:
-                rows.append(tuple(rows_d[li]) + tuple(float(x) for x in p))
-                learner_of.append(li)
-                round_of.append(n_round)
-        idx = list(range(first, len(rows)))
-        size = spec.chunk_size or default_chunk_size(len(idx), spec.slots)
-        layout = [[first + j for j in c] for c in
-                  chunk_layout(names, rows[first:], size)]  # fmt: skip
-        n0 = len(tasks_all)
-        paths = [chunk_path(out, n0 + c) for c in range(len(layout))]
-        tasks = make_tasks(spec, names, rows, layout, paths, executor.cache_dir, ident,
-                           first_index=n0)  # fmt: skip
-        tasks_all += tasks
-        pending = _pending(tasks, log)
-        ran += pending
-        resumed += len(tasks) - len(pending)
-        stored_laps = (first + sum(len(t.instances) for t in tasks if t not in pending)) * spec.laps
-        counter = LapCounter(pending, spec.laps, stored_laps, total, report)
+    # An executor that can keep its workers between rounds does (ProcessExecutor), so each
+    # loads the engine once rather than once a round.
+    keep = executor if hasattr(executor, "__enter__") else contextlib.nullcontext()
+    with keep:
+        while True:
+            asked = [(li, s.ask()) for li, s in enumerate(samplers) if not s.done]
+            asked = [(li, pts) for li, pts in asked if pts]
+            if not asked:
+                break
+            n_round += 1
+            first = len(rows)
+            for li, pts in asked:
+                for p in pts:
+                    rows.append(tuple(rows_d[li]) + tuple(float(x) for x in p))
+                    learner_of.append(li)
+                    round_of.append(n_round)
+            idx = list(range(first, len(rows)))
+            size = spec.chunk_size or default_chunk_size(len(idx), spec.slots)
+            layout = [[first + j for j in c] for c in
+                      chunk_layout(names, rows[first:], size)]  # fmt: skip
+            n0 = len(tasks_all)
+            paths = [chunk_path(out, n0 + c) for c in range(len(layout))]
+            tasks = make_tasks(spec, names, rows, layout, paths, executor.cache_dir, ident,
+                               first_index=n0)  # fmt: skip
+            tasks_all += tasks
+            pending = _pending(tasks, log)
+            ran += pending
+            resumed += len(tasks) - len(pending)
+            kept = sum(len(t.instances) for t in tasks if t not in pending)
+            stored_laps = (first + kept) * spec.laps
+            counter = LapCounter(pending, spec.laps, stored_laps, total, report)
 
-        def gave_up(task, error):
-            failed[task.index] = {"instances": list(task.instances), "error": error}
-            log(f"chunk {task.index} failed (instances {list(task.instances)}): {error}")
+            def gave_up(task, error):
+                failed[task.index] = {"instances": list(task.instances), "error": error}
+                log(f"chunk {task.index} failed (instances {list(task.instances)}): {error}")
 
-        def finished(task, summary, counter=counter):
-            counter.chunk_done(task)
+            def finished(task, summary, counter=counter):
+                counter.chunk_done(task)
 
-        t0 = time.perf_counter()
-        with counter:
-            stopped = (executor.map(run_chunk, pending, finished, gave_up, log=log)
-                       if pending else None)  # fmt: skip
-        wall += time.perf_counter() - t0
-        if stopped:
-            raise StudyError(f"stopped: {stopped}; rounds 1-{n_round - 1} and the chunks of "
-                             f"round {n_round} written so far are stored in {out / 'chunks'}; "
-                             "free space (or fix the permissions) and run the same command "
-                             "again")  # fmt: skip
-        values = np.full(len(rows), np.nan)
-        for t in tasks:
-            if t.index in failed:
-                continue
-            parts[t.index] = store.load_dataset(t.path)
-            values[list(t.instances)] = targets(spec, parts[t.index], track)
-        for li, pts in asked:
-            mine = [i for i in idx if learner_of[i] == li]
-            samplers[li].tell(pts, values[mine])
+            t0 = time.perf_counter()
+            with counter:
+                stopped = (executor.map(run_chunk, pending, finished, gave_up, log=log)
+                           if pending else None)  # fmt: skip
+            wall += time.perf_counter() - t0
+            if stopped:
+                raise StudyError(f"stopped: {stopped}; rounds 1-{n_round - 1} and the chunks of "
+                                 f"round {n_round} written so far are stored in {out / 'chunks'}; "
+                                 "free space (or fix the permissions) and run the same command "
+                                 "again")  # fmt: skip
+            values = np.full(len(rows), np.nan)
+            for t in tasks:
+                if t.index in failed:
+                    continue
+                parts[t.index] = store.load_dataset(t.path)
+                values[list(t.instances)] = targets(spec, parts[t.index], track)
+            for li, pts in asked:
+                mine = [i for i in idx if learner_of[i] == li]
+                samplers[li].tell(pts, values[mine])
     if resumed:
         log(f"resumed: {resumed} of {len(tasks_all)} chunks were already stored")
     try:

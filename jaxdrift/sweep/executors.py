@@ -311,6 +311,19 @@ class ProcessExecutor:
 
     def __init__(self, workers: int, retries: int = 2, cache_dir: str | None = None):
         self.workers, self.retries, self.cache_dir = max(1, int(workers)), retries, cache_dir
+        self._kept: list | None = None  # worker pools kept between maps (``with executor:``)
+
+    def __enter__(self):
+        """Keep the workers between calls of :meth:`map` (a boundary study's rounds): each
+        loads the engine once, not once a round."""
+        self._kept = []
+        return self
+
+    def __exit__(self, *exc):
+        kept, self._kept = self._kept or [], None
+        for pool in kept:
+            pool.shutdown(wait=True, cancel_futures=True)
+        return False
 
     def _pool(self):
         # Spawn, never fork: the parent may have imported JAX, whose threads fork badly.
@@ -324,7 +337,11 @@ class ProcessExecutor:
         stopped = None
         n = min(self.workers, len(queue))
         with _environ(worker_env(self.cache_dir)):
-            pools = [self._pool() for _ in range(n)]
+            if self._kept is not None:  # the kept list itself: a replaced pool stays replaced
+                self._kept += [self._pool() for _ in range(n - len(self._kept))]
+                pools = self._kept
+            else:
+                pools = [self._pool() for _ in range(n)]
             idle, running = list(range(n)), {}  # running: future -> (slot, task)
 
             def submit(slot, task):
@@ -363,8 +380,11 @@ class ProcessExecutor:
                         elif tries.failed(task, error):
                             queue.appendleft(task)
             finally:
-                for pool in pools:
-                    pool.shutdown(wait=True, cancel_futures=True)
+                if self._kept is None or stopped:
+                    for pool in pools:
+                        pool.shutdown(wait=True, cancel_futures=True)
+                    if self._kept is not None:
+                        self._kept.clear()
         return stopped
 
 
