@@ -44,6 +44,7 @@ SOURCES = {
     "long_run": "long_run/fig_long_run.png",
     "long_run_profile": "long_run/fig_long_run_profile.png",
     "learning_rate": "learning_rate/fig_learning_rate.png",
+    "drift_boundary": "drift_boundary/boundary.png",
 }
 
 

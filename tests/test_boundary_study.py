@@ -167,3 +167,14 @@ def test_the_command_refuses_a_bad_range_in_one_line(tmp_path):
     assert done.returncode == 2
     assert done.stderr.strip().count("\n") == 0 and "needs a < b" in done.stderr
     assert not (tmp_path / "results").exists()  # refused before any work
+
+
+def test_a_resolved_boundary_spec_reads_back_as_itself(tmp_path):
+    """spec.json (what make_figures and a report redraw read) holds the ranges in
+    [boundary]; it must parse to the same study, with the same identity."""
+    import json
+
+    spec = _spec(tmp_path, sweep={"mu": {"range": [0.3, 1.2]}, "method": ["be_lmpc", "grip"]})
+    again = parse_spec(json.loads(json.dumps(spec.to_dict())))
+    assert again.to_dict() == spec.to_dict() and again.simulation_dict() == spec.simulation_dict()
+    assert spec.n_instances == 2 * 8  # a learner per method, each at most its budget

@@ -77,7 +77,8 @@ def plot_boundary(axes_names, points, values, level, lines, grid=None, ax=None, 
         art["points"] = ax.scatter(P[ok, 0], P[ok, 1], c=V[ok], cmap=MAP, norm=norm, s=22,
                                    edgecolors="black", linewidths=0.6, zorder=3)  # fmt: skip
     art["failed"] = ax.scatter(P[~ok, 0], P[~ok, 1], marker="x", s=30, c="black",
-                               linewidths=1.2, zorder=4, label="failed")  # fmt: skip
+                               linewidths=1.2, zorder=4,
+                               label="no answer" if (~ok).any() else None)  # fmt: skip
     for k, line in enumerate(lines):
         line = np.asarray(line, dtype=float)
         # A black casing under the red line keeps it legible on any map colour.

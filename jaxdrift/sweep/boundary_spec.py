@@ -34,7 +34,7 @@ from jaxdrift.sim import stop as stop_rules
 
 TARGETS = ("drift_within", "first_drift_lap", "bound_ratio", "reachability")
 METHODS = ("auto", "ksection", "adaptive")
-_KEYS = ("target", "budget", "batch", "resolution", "level", "lap", "method")
+_KEYS = ("target", "budget", "batch", "resolution", "level", "lap", "method", "ranges")
 DEFAULT_BATCH = 16
 
 
@@ -81,6 +81,11 @@ def parse_boundary(data: dict, sweep_raw: dict, laps: int, err):
         if k not in _KEYS:
             raise err(f"[boundary] unknown key {k!r}; allowed: {', '.join(_KEYS)}")
     discrete, ranges = {}, {}
+    # A resolved spec (spec.json) keeps the ranges in [boundary]; read them as [sweep]'s.
+    resolved = raw.get("ranges", {})
+    if not isinstance(resolved, dict):
+        raise err("boundary.ranges: expected a table {axis = [a, b]}")
+    sweep_raw = {**{k: {"range": v} for k, v in resolved.items()}, **sweep_raw}
     for name, v in sweep_raw.items():
         if isinstance(v, dict) and "range" in v:
             if set(v) != {"range"}:

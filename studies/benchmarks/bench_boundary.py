@@ -168,8 +168,17 @@ def compare_1d(rerun: bool) -> None:
             f"not from {m[~drift & (m > m[drift].max())].min():.3f}; "
             f"drifting points above the k-section's answer: {int(np.sum(m[drift] > hi))}"
         )
-    mono = np.all(np.diff(target[np.argsort(mu)]) <= 0)
+    order = np.argsort(mu)
+    mono = np.all(np.diff(target[order]) <= 0)
     print(f"label monotone in mu over the k-section's points: {bool(mono)}")
+    if not mono:
+        band = mu[(target == 1) & (mu > hi)]
+        print(
+            f"drifts again above the answer, up to mu = {band.max():.4f}: the 12-lap label "
+            f"changes over a band [{lo:.4f}, {band.max():.4f}], not at one point"
+        )
+    for w in s["warnings"]:
+        print(f"sampler: {w}")
 
 
 def compare_stop(rerun: bool) -> None:
