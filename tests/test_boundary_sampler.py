@@ -337,6 +337,9 @@ def test_plots_return_their_artists():
     fig, ax, art = plot_boundary(["mu"], k.points, k.values, 0.5, crossing, bracket=k.bracket,
                                  round_of=k.round_of)  # fmt: skip
     assert abs(art["crossing"].get_xdata()[0] - THRESHOLD) <= 0.005 and "bracket" in art
+    # the later rounds crowd into the bracket: an inset draws them at their own scale
+    lo, hi = art["inset"].get_xlim()
+    assert k.bracket[0] > lo and k.bracket[1] < hi and hi - lo < 0.1 * MU.span
     plt.close(fig)
     fig, ax, art = plot_boundary_1d(k.points, k.values, 0.5)
     assert "points" in art and "crossing" not in art

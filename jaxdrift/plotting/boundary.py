@@ -128,10 +128,28 @@ def plot_boundary_1d(points, values, level, crossing=None, bracket=None, ax=None
         art["bracket"] = ax.axvspan(*bracket, color=SHADE, zorder=0, label="bracket")
     if crossing is not None:
         art["crossing"] = ax.axvline(crossing, color=DRIFT_MARK, lw=1.6,
-                                     label=f"crossing {crossing:.4g}")  # fmt: skip
+                                     label=f"crossing {crossing:.4f}")  # fmt: skip
     ax.set_xlabel(label)
     ax.set_ylabel(value_label)
-    art["legend"] = ax.legend(fontsize=7, loc="best", framealpha=0.85)
+    later = np.asarray(round_of) > 1 if round_of is not None else np.zeros(len(x), bool)
+    if later.any() and np.ptp(x[later]) < 0.1 * np.ptp(x):
+        # The later rounds crowd into the bracket: an inset shows them (and any non-monotone
+        # stretch they found) at their own scale.
+        lo, hi = x[later].min(), x[later].max()
+        pad = 0.15 * (hi - lo) if hi > lo else 0.01 * np.ptp(x)
+        inset = ax.inset_axes([0.5, 0.38, 0.46, 0.36])
+        near = ok & (x >= lo - pad) & (x <= hi + pad)
+        inset.plot(x[near][np.argsort(x[near])], V[near][np.argsort(x[near])], color="0.6",
+                   lw=0.8)  # fmt: skip
+        inset.scatter(x[near], V[near], s=14, c="black", zorder=3)
+        inset.axhline(level, color=THRESH, ls="--", lw=0.8)
+        if crossing is not None:
+            inset.axvline(crossing, color=DRIFT_MARK, lw=1.2)
+        inset.set_xlim(lo - pad, hi + pad)
+        inset.tick_params(labelsize=6)
+        art["inset"] = inset
+    art["legend"] = ax.legend(fontsize=7, loc="center left" if "inset" in art else "best",
+                              framealpha=0.85)  # fmt: skip
     if title:
         ax.set_title(title, loc="left", fontsize=9)
     return fig, ax, art
