@@ -4,7 +4,7 @@ Run::
 
     python studies/benchmarks/bench_boundary.py            # runs what is not stored, then compares
     python studies/benchmarks/bench_boundary.py --rerun    # runs all six studies afresh
-    python studies/benchmarks/bench_boundary.py --only stop
+    python studies/benchmarks/bench_boundary.py --only 2d --rerun adaptive
 
 1. 2-D: where drift within 12 laps begins over mu in [0.4, 1.2] x lambda_x in [0, 1]
    (paper80, BE-LMPC): the dense 33 x 11 grid at the full budget
@@ -47,14 +47,16 @@ SPECS = {
 GROUPS = {"2d": ("dense", "adaptive"), "1d": ("1d", "dense"), "stop": ("budget", "stop")}
 
 
-def _study(key: str, rerun: bool) -> tuple:
-    """``(results Dataset, process seconds or None when it was stored)``."""
+def _study(key: str, rerun) -> tuple:
+    """``(results Dataset, process seconds or None when it was stored)``; ``rerun``: a
+    set of study keys to run afresh."""
     from jaxdrift.sweep.spec import load_spec
     from jaxdrift.sweep.store import load_dataset
 
     spec = load_spec(SPECS[key])
     out = ROOT / spec.output
     seconds = None
+    rerun = key in rerun
     if rerun or not (out / "results.nc").is_file():
         cmd = [sys.executable, "-m", "jaxdrift.cli", "study", str(SPECS[key]), "--yes",
                "--out", str(out)] + (["--recompute"] if rerun else [])  # fmt: skip
@@ -145,7 +147,7 @@ def compare_1d(rerun: bool) -> None:
     import json
 
     spec, one, t_one = _study("1d", rerun)
-    _, dense, _ = _study("dense", False) if (ROOT / "results/boundary_dense/results.nc").is_file() \
+    _, dense, _ = _study("dense", set()) if (ROOT / "results/boundary_dense/results.nc").is_file() \
         else (None, None, None)  # fmt: skip
     s = json.loads(one.attrs["samplers"])[0]
     mu, target = one["mu"].values, one["target"].values
@@ -199,18 +201,21 @@ def compare_stop(rerun: bool) -> None:
     print(f"wall time ratio stop / full: {ratio:.2f}")
     print(f"first drift laps, full:  {ff.tolist()}")
     print(f"first drift laps, stop:  {fs.tolist()}  identical: {bool(np.array_equal(ff, fs))}")
-    reasons = dict(zip(*np.unique(stop["stop_reason"].values, return_counts=True), strict=True))
+    names, counts = np.unique(stop["stop_reason"].values, return_counts=True)
+    reasons = {str(n): int(c) for n, c in zip(names, counts, strict=True)}
     print(f"stop reasons: {reasons}")
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--rerun", action="store_true", help="run every study afresh")
+    p.add_argument("--rerun", nargs="*", choices=list(SPECS), default=None,
+                   help="run these studies afresh (no names: every one)")  # fmt: skip
     p.add_argument("--only", nargs="*", choices=list(GROUPS), default=list(GROUPS))
     args = p.parse_args()
+    rerun = set() if args.rerun is None else set(args.rerun or SPECS)
     for group in ("2d", "1d", "stop"):
         if group in args.only:
-            {"2d": compare_2d, "1d": compare_1d, "stop": compare_stop}[group](args.rerun)
+            {"2d": compare_2d, "1d": compare_1d, "stop": compare_stop}[group](rerun)
 
 
 if __name__ == "__main__":
