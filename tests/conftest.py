@@ -3,11 +3,7 @@ across tests so each is traced once per session."""
 
 import os
 
-# One BLAS thread: multithreaded OpenBLAS stalls scipy's Delaunay (the boundary sampler) for
-# up to a second per call on a loaded 2-core machine. Set before numpy is first imported.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
-import jax  # noqa: E402
+import jax
 import pytest
 
 # Minimum-time bounds (IPOPT, seconds per distinct vehicle) are off for the suite's studies and
