@@ -67,12 +67,14 @@ def test_report_draws_and_stores_the_boundary(study):
     spec, ds, out, _ = study
     paths = write_report(spec, ds)
     names = {p.name for p in paths}
-    assert {"boundary.png", "boundary.nc", "boundary.csv", "boundary.md"} <= names
+    assert {"boundary.png", "boundary.nc", "boundary.csv", "boundary_summary.md"} <= names
     lines = load_dataset(out / "boundary.nc")
     crossing = float(lines["mu"].values[0])
     mu, target = ds["mu"].values, ds["target"].values
     assert mu[target == 1].max() < crossing < mu[target == 0].min()
-    assert "crossing" in (out / "boundary.md").read_text()
+    assert "crossing" in (out / "boundary_summary.md").read_text()
+    csv = (out / "boundary.csv").read_text().splitlines()  # the lines, not the summary
+    assert csv[0] == "learner,line,mu" and float(csv[1].split(",")[2]) == crossing
 
 
 def test_resume_on_one_worker_gives_the_same_study(study, tmp_path):

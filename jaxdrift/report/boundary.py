@@ -1,6 +1,6 @@
 """Report of a boundary study: the sampled map with the boundary drawn, the boundary as
 lines (``boundary.nc``, ``boundary.csv``), the interpolated maps (``map.nc``) and a table
-of what each learner spent and found (``boundary.md``/``.csv``).
+of what each learner spent and found (``boundary_summary.md``/``.csv``).
 
 One learner per combination of the discrete axes; each is drawn in its own panel.
 """
@@ -103,5 +103,6 @@ def write(spec, ds, out: Path) -> list[Path]:
             f"; budget {b['budget']} per learner in rounds of {b['batch']}; {spec.laps} laps"
             f", stop {', '.join(spec.stop) or 'budget'}; slot occupancy {occ:.1%}")  # fmt: skip
     notes = [w for s in samplers for w in s.get("warnings", [])]
-    paths += Table("Boundary", head, cols, rows, notes).write(out / "boundary")
+    # Not "boundary": boundary.csv holds the lines.
+    paths += Table("Boundary", head, cols, rows, notes).write(out / "boundary_summary")
     return paths
