@@ -325,7 +325,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                                                     np.asarray(b.lap))))  # fmt: skip
         progress(total, B * n_laps)
     codes_np = np.asarray(codes_all)
-    if not finished and S == B:  # every instance sat in its own lane from the start
+    if S == B:  # every instance sat in its own lane from the start
         n_samples = np.asarray(state.plant.k) + 1
         used = int(n_samples.max())
         rec = loop.Record(*(np.asarray(a[:, :used]) for a in state.rec))
@@ -337,17 +337,17 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         return BatchRun(book, rec, n_samples, codes_np, dict(timings))
     for lane in range(S):  # the lanes' last occupants
         hand_over(int(lane_of[lane]), _host_one(_take(state, lane)))
-    # Instances never started (an interrupt, max_steps) are absent: their lap counter is 0.
-    order = [finished.get(i) for i in range(B)]
-    empty = _host_one(_take(jax.vmap(lambda _: loop.init_state(track, cp, n_laps, K))(
-        jnp.arange(1)), 0))  # fmt: skip
-    order = [o if o is not None else empty for o in order]
+    # Instances never started (an interrupt, max_steps) are a fresh state: lap counter 0.
+    empty = _host_one(fresh_lane)
+    order = [finished.get(i, empty) for i in range(B)]
     n_samples = np.array([o[2] for o in order])
     used = int(n_samples.max())
-    pad = lambda a, fill: np.concatenate([a, np.full((used - len(a),) + a.shape[1:], fill,  # noqa: E731
-                                                     a.dtype)])  # fmt: skip
-    fills = loop.Record(X=0.0, U=0.0, S=np.inf, EY=0.0, status=-1, mode=0, mu=np.nan)
-    rec = loop.Record(*(np.stack([pad(o[1][f], fills[f]) for o in order])
-                        for f in range(len(fills))))  # fmt: skip
+
+    # Records are padded with what a fresh record holds (init_state's fill values).
+    def pad(a, fill):
+        return np.concatenate([a, np.broadcast_to(fill, (used - len(a),) + a.shape[1:])])
+
+    rec = loop.Record(*(np.stack([pad(o[1][f], empty[1][f][0]) for o in order])
+                        for f in range(len(empty[1]))))  # fmt: skip
     book = loop.LapBook(*(np.stack([o[0][f] for o in order]) for f in range(len(order[0][0]))))
     return BatchRun(book, rec, n_samples, codes_np, dict(timings))
