@@ -180,3 +180,22 @@ def test_a_resolved_boundary_spec_reads_back_as_itself(tmp_path):
     again = parse_spec(json.loads(json.dumps(spec.to_dict())))
     assert again.to_dict() == spec.to_dict() and again.simulation_dict() == spec.simulation_dict()
     assert spec.n_instances == 2 * 8  # a learner per method, each at most its budget
+
+
+def test_a_bound_ratio_target_reads_the_bound_of_each_instance(study, monkeypatch):
+    """The bound is attached to each round's chunk before its targets are read (a chunk file
+    holds none); the target is the lap time at ``lap`` over it."""
+    import jaxdrift.sweep.study as study_module
+    from jaxdrift.sweep.boundary_study import _with_bounds, targets
+
+    spec, _, out, _ = study
+    part = load_dataset(out / "chunks" / "chunk_00000.nc")
+    n = part.sizes["instance"]
+    monkeypatch.setattr(study_module, "_bounds", lambda *a: (np.full(n, 2.0), [""] * n))
+    ratio = _spec(out, boundary={**TINY["boundary"], "target": "bound_ratio", "level": 2.5,
+                                 "lap": 2})  # fmt: skip
+    rows = [("be_lmpc", float(m)) for m in part["mu"].values]
+    got = targets(ratio, _with_bounds(ratio, ["method", "mu"], rows, part, print))
+    want = part["lap_time"].sel(lap=2).values / 2.0
+    assert np.isfinite(want).sum() >= 2  # (mu = 0.3 stopped on lap 1: NaN, not a ratio)
+    np.testing.assert_allclose(got, want, equal_nan=True)

@@ -71,11 +71,19 @@ def targets(spec, ds, track=None) -> np.ndarray:
     return np.array(out, float)
 
 
+def _with_bounds(spec, names, rows, ds, log):
+    """``ds`` (dim ``instance``, one entry per row) with each plant's minimum-time lap."""
+    from jaxdrift.bound import gap
+    from jaxdrift.sweep.study import _bounds
+
+    times, notes = _bounds(spec, names, rows, log)
+    return gap.attach(ds, times, notes, dims=("instance",))
+
+
 def run_boundary(spec, out: Path, ident: dict, executor, progress, log):
     """Run (or resume) a boundary study in rounds; returns the Dataset over ``point``."""
     from jaxdrift.sweep.study import (
         StudyError,
-        _bounds,
         _pending,
         chunk_path,
         default_chunk_size,
@@ -152,8 +160,11 @@ def run_boundary(spec, out: Path, ident: dict, executor, progress, log):
             for t in tasks:
                 if t.index in failed:
                     continue
-                parts[t.index] = store.load_dataset(t.path)
-                values[list(t.instances)] = targets(spec, parts[t.index], track)
+                part = store.load_dataset(t.path)
+                if spec.boundary["target"] == "bound_ratio":  # the target needs the bound now
+                    part = _with_bounds(spec, names, [rows[i] for i in t.instances], part, log)
+                parts[t.index] = part
+                values[list(t.instances)] = targets(spec, part, track)
             for li, pts in asked:
                 mine = [i for i in idx if learner_of[i] == li]
                 samplers[li].tell(pts, values[mine])
@@ -175,11 +186,8 @@ def run_boundary(spec, out: Path, ident: dict, executor, progress, log):
     ds["target"] = ("instance", told)
     ds["target"].attrs.update(long_name=spec.boundary["target"], level=spec.boundary["level"])
     ds["chunk_failed"] = ("instance", np.isin(ds.instance.values, lost))
-    if spec.bound is True or spec.boundary["target"] == "bound_ratio":
-        from jaxdrift.bound import gap
-
-        times, notes = _bounds(spec, names, rows, log)
-        ds = gap.attach(ds, times, notes, dims=("instance",))
+    if spec.bound is True and "bound_ratio" not in ds:
+        ds = _with_bounds(spec, names, rows, ds, log)
     ds = ds.rename({"instance": "point"})
     runs = {str(t.index): json.loads(p.attrs["chunk_run"]) for t in tasks_all
             if (p := parts.get(t.index)) is not None and "chunk_run" in p.attrs}  # fmt: skip
