@@ -17,6 +17,9 @@ import re
 import sys
 from pathlib import Path
 
+from jaxdrift.vehicle.model import KINEMATICS
+from jaxdrift.vehicle.tires import TIRES
+
 
 class UsageError(Exception):
     """A mistake in the command line, a spec or the environment: one line, exit status 2."""
@@ -62,6 +65,8 @@ def _int_in(lo: int, hi: int | None = None):
 # The method names of jaxdrift.sim.rules.METHODS (a test holds them equal): that module
 # loads JAX, which the help path must not.
 METHOD_NAMES = ("be_lmpc", "grip", "fixed")
+# The tyre registry and the kinematics names load no JAX either.
+TIRE_NAMES, KINEMATICS_NAMES = tuple(TIRES), tuple(KINEMATICS)
 _REGISTRY = Path(__file__).parent / "qp" / "backends" / "registry.py"
 
 
@@ -108,6 +113,17 @@ def _cmd_figure(args) -> int:
     return 0
 
 
+def _model_flags(p) -> None:
+    """The plant's model: tyre law, speed equation, and the magic formula's fall-off."""
+    p.add_argument("--tire", default="fiala", choices=TIRE_NAMES,
+                   help="lateral tyre law (jaxdrift.vehicle.tires)")  # fmt: skip
+    p.add_argument("--kinematics", default="paper", choices=KINEMATICS_NAMES,
+                   help="speed equation: paper (v_dot = a_x) or exact (SPEC sec. 8)")  # fmt: skip
+    p.add_argument("--mf-sliding", type=float, default=1.0,
+                   help="magic formula: force at full sliding over the peak, in (0, 1] "
+                   "(1: no fall-off)")  # fmt: skip
+
+
 def _cmd_run(args) -> int:
     import matplotlib
 
@@ -119,10 +135,15 @@ def _cmd_run(args) -> int:
     from jaxdrift.track import load_track
 
     with _checking():
-        vp = VehicleParams(mu=args.mu, lambda_x=args.lambda_x)
+        world = dict(tire=args.tire, kinematics=args.kinematics, mf_sliding=args.mf_sliding,
+                     lambda_x=args.lambda_x)  # fmt: skip
+        vp = VehicleParams.of(mu=args.mu, **world)
+        belief = {"mu": args.model_mu, "tire": args.model_tire,
+                  "kinematics": args.model_kinematics}  # fmt: skip
         model = None
-        if args.model_mu is not None:
-            model = VehicleParams(mu=args.model_mu, lambda_x=args.lambda_x)
+        if any(v is not None for v in belief.values()):
+            given = {k: v for k, v in belief.items() if v is not None}
+            model = VehicleParams.of(**{**world, "mu": args.mu, **given})
         cp = ControllerParams()
         track = load_track(args.track)
         jobs.check_output_dir(args.out)
@@ -390,7 +411,9 @@ def _cmd_bound(args) -> int:
         mus = [float(v) for v in args.mu.split(",") if v.strip()]
         if not mus:
             raise ValueError("no value given")
-        vps = [VehicleParams(mu=mu, exact_kinematics=args.exact_speed) for mu in mus]
+        kin = "exact" if args.exact_speed else args.kinematics
+        vps = [VehicleParams.of(mu=mu, tire=args.tire, kinematics=kin,
+                                mf_sliding=args.mf_sliding) for mu in mus]  # fmt: skip
         cp = ControllerParams()
         track = load_track(args.track)
         if args.mesh < 8:
@@ -539,6 +562,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--model-mu", type=float, default=None,
                      help="friction the controller's model believes (default: the road's "
                      "--mu)")  # fmt: skip
+    _model_flags(run)
+    run.add_argument("--model-tire", default=None, choices=TIRE_NAMES,
+                     help="tyre law of the controller's model (default: --tire)")  # fmt: skip
+    run.add_argument("--model-kinematics", default=None, choices=KINEMATICS_NAMES,
+                     help="speed equation of the controller's model "
+                     "(default: --kinematics)")  # fmt: skip
     run.add_argument("--model-friction", default="scalar", choices=["scalar", "map"],
                      help="with a track friction map: the model believes one value "
                      "(scalar) or knows the map (map)")  # fmt: skip
@@ -640,8 +669,9 @@ def build_parser() -> argparse.ArgumentParser:
     bd.add_argument("--mu", default="0.6", help="friction, one value or a comma list")
     bd.add_argument("--track", default="paper80", help="'paper80', 'stadium' or a .toml")
     bd.add_argument("--mesh", type=int, default=400, help="mesh intervals over the lap")
+    _model_flags(bd)
     bd.add_argument("--exact-speed", action="store_true",
-                    help="exact planar kinematics (VehicleParams.exact_kinematics)")  # fmt: skip
+                    help="the same as --kinematics exact")  # fmt: skip
     bd.add_argument("--no-cache", action="store_true", help="solve again, ignore the cache")
     bd.add_argument("--out", default="results/bound", help="output folder")
     bd.set_defaults(func=_cmd_bound)

@@ -20,6 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdrift.vehicle.model import DEFAULT as DEFAULT_MODEL
+from jaxdrift.vehicle.model import VehicleModel
+
 G_MPS2 = 9.81
 
 # (lower, upper, lower_inclusive, upper_inclusive); None = unbounded.
@@ -160,10 +163,13 @@ class VehicleParams(_Validated):
     tau_kin: jax.Array = _f(0.05)  # relaxation time of beta, r to kinematic values (s)
     load_floor: jax.Array = _f(0.05)  # axle load floor as a fraction of m g
     eps_lat: jax.Array = _f(1e-3)  # floor of the residual lateral capacity (N)
-    # Speed and sideslip equations: False = the paper's (v_dot = a_x, sliding costs no
-    # speed); True = the exact planar kinematics of SPEC section 8 (see plant.dynamics).
-    # Static: each choice is its own compiled graph, switchable for plant and model apart.
-    exact_kinematics: bool = eqx.field(default=False, static=True)
+    # Magic-formula tyre only (jaxdrift.vehicle.tires.magic_formula): the force at full
+    # sliding as a fraction of the peak (1 = no fall-off), and the curvature factor E.
+    mf_sliding: jax.Array = _f(1.0)
+    mf_E: jax.Array = _f(0.0)
+    # Which equations: tyre law and speed equation (jaxdrift.vehicle.model). Static: each
+    # model is its own compiled graph, and plant and controller model may differ.
+    model: VehicleModel = eqx.field(default=DEFAULT_MODEL, static=True)
 
     @classmethod
     def _ranges(cls):
@@ -175,14 +181,17 @@ class VehicleParams(_Validated):
             h=_NONNEG,
             load_floor=(0.0, 0.5, False, True),
             v_blend_lo=_NONNEG,
+            mf_sliding=(0.0, 1.0, False, True),
+            mf_E=(None, 1.0, False, False),
         )
         return r
 
     def __check_init__(self):
         super().__check_init__()
-        if not isinstance(self.exact_kinematics, bool):
+        if not isinstance(self.model, VehicleModel):
             raise ValueError(
-                f"VehicleParams.exact_kinematics = {self.exact_kinematics!r}; allowed: True, False"
+                f"VehicleParams.model = {self.model!r}; allowed: a VehicleModel, e.g. "
+                "VehicleModel(tire='magic_formula', kinematics='exact')"
             )
         lo, hi = self.v_blend_lo, self.v_blend_hi
         if not (_is_tracer(lo) or _is_tracer(hi)) and np.any(np.asarray(hi) <= np.asarray(lo)):
@@ -194,6 +203,25 @@ class VehicleParams(_Validated):
     @property
     def wheelbase(self) -> jax.Array:
         return self.lf + self.lr
+
+    @classmethod
+    def of(cls, **kw) -> VehicleParams:
+        """``VehicleParams`` from flat keys, the model's choices among them: ``tire`` and
+        ``kinematics`` (``"paper"``/``"exact"``), or the boolean ``exact_kinematics`` (the
+        spelling of earlier studies; true is ``kinematics = "exact"``)."""
+        tire = kw.pop("tire", DEFAULT_MODEL.tire)
+        kin = kw.pop("kinematics", None)
+        if "exact_kinematics" in kw:
+            exact = kw.pop("exact_kinematics")
+            if not isinstance(exact, bool | np.bool_):
+                raise ValueError(f"VehicleParams.exact_kinematics = {exact!r}; allowed: "
+                                 "True, False")  # fmt: skip
+            implied = "exact" if exact else "paper"
+            if kin is not None and kin != implied:
+                raise ValueError(f"kinematics = {kin!r} and exact_kinematics = {bool(exact)} "
+                                 "contradict each other; give one of them")  # fmt: skip
+            kin = implied
+        return cls(**kw, model=VehicleModel(tire=tire, kinematics=kin or DEFAULT_MODEL.kinematics))
 
 
 class ControllerParams(_Validated):

@@ -10,6 +10,7 @@ from jaxdrift.sweep import axes
 from jaxdrift.sweep.run import chunk_layout, expand_grid
 from jaxdrift.sweep.spec import SpecError, parse_spec
 from jaxdrift.sweep.study import run_study
+from jaxdrift.vehicle.model import VehicleModel
 
 
 def test_axis_names_resolve_to_their_targets():
@@ -154,10 +155,38 @@ def test_static_vehicle_fields_are_axes_for_plant_and_model_apart():
     plant, model, _, _ = axes.batch_params(
         ("plant.exact_kinematics", "mu"), [(True, 0.6), (True, 0.8)], {}, {}
     )
-    assert plant.exact_kinematics is True and model.exact_kinematics is False
+    assert plant.model.exact and not model.model.exact
     spec = parse_spec({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]},
                        "vehicle": {"exact_kinematics": True}})  # fmt: skip
     assert spec.vehicle == {"exact_kinematics": True}
     with pytest.raises(SpecError, match="exact_kinematics"):
         parse_spec({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]},
                     "vehicle": {"exact_kinematics": 1}})  # fmt: skip
+
+
+def test_model_choices_are_axes_for_plant_and_model_apart():
+    for name in ("tire", "plant.tire", "model.tire", "kinematics", "plant.kinematics",
+                 "model.kinematics"):  # fmt: skip
+        assert axes.parse_axis(name).static
+    with pytest.raises(axes.AxisError, match="fiala, magic_formula"):
+        axes.check_values("plant.tire", ["pacejka"])
+    with pytest.raises(axes.AxisError, match="paper, exact"):
+        axes.check_values("kinematics", [True])
+    names, inst = expand_grid({"tire": ["fiala", "magic_formula"], "mu": [0.6, 0.8]})
+    for c in chunk_layout(names, inst, 4):
+        assert len({inst[i][0] for i in c}) == 1
+    plant, model, _, _ = axes.batch_params(
+        ("plant.tire", "model.tire", "mu"), [("magic_formula", "fiala", 0.6)], {}, {}
+    )
+    assert plant.model == VehicleModel("magic_formula") and model.model == VehicleModel()
+    plant, model, _, _ = axes.batch_params(("kinematics",), [("exact",)], {"mf_sliding": 0.9}, {})
+    assert model is None and plant.model.exact and float(plant.mf_sliding) == 0.9
+    spec = parse_spec({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]},
+                       "model": {"tire": "fiala"},
+                       "vehicle": {"tire": "magic_formula"}})  # fmt: skip
+    assert spec.vehicle == {"tire": "magic_formula"} and spec.model == {"tire": "fiala"}
+    with pytest.raises(SpecError, match="vehicle.tire.*allowed: fiala, magic_formula"):
+        parse_spec({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]},
+                    "vehicle": {"tire": "brush"}})  # fmt: skip
+    with pytest.raises(ValueError, match="contradict"):
+        axes.batch_params(("kinematics", "exact_kinematics"), [("paper", True)], {}, {})

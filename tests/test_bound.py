@@ -12,6 +12,7 @@ import pytest
 
 import jaxdrift
 from jaxdrift.track import paper80, stadium
+from jaxdrift.vehicle.model import registered_models
 
 ca = pytest.importorskip("casadi", reason='the bound extra: pip install -e ".[bound]"')
 
@@ -35,37 +36,47 @@ def _random_cases(n, seed=0):
     return X, U, mu
 
 
-def _casadi_functions(exact_speed=False):
+def _casadi_functions(vp):
     x = ca.SX.sym("x", 6)
     u = ca.SX.sym("u", 2)
     mu = ca.SX.sym("mu")
-    c = M.vehicle_constants(jaxdrift.VehicleParams())
-    f = ca.Function("f", [x, u, mu], [ca.vertcat(*M.dynamics(ca, x, u, c, mu, exact_speed))])
+    c = M.vehicle_constants(vp)
+    f = ca.Function("f", [x, u, mu], [ca.vertcat(*vp.model.casadi_dynamics(ca, x, u, c, mu))])
     Fx = M.longitudinal_force(ca, u[0], x[3], c, mu)
-    F = M.axle_forces_fx(ca, x, u[1], Fx, c, mu)
+    F = M.axle_forces_fx(ca, x, u[1], Fx, c, mu, vp.model)
     forces = ca.Function("F", [x, u, mu], [ca.vertcat(*[F[k] for k in FORCE_KEYS])])
     return f, forces
 
 
-def _jax_eval(fun, X, U, mu, exact=False):
-    vp = jaxdrift.VehicleParams(exact_kinematics=exact)
+def _jax_eval(fun, X, U, mu, vp):
     one = lambda x, u, m: fun(x, u, eqx.tree_at(lambda p: p.mu, vp, m))  # noqa: E731
     return jax.vmap(one)(jnp.asarray(X), jnp.asarray(U), jnp.asarray(mu))
 
 
-@pytest.mark.parametrize("exact", [False, True], ids=["paper", "exact_kinematics"])
-def test_casadi_model_matches_plant_dynamics_at_random_states(exact):
+MODELS = registered_models()
+
+
+@pytest.mark.parametrize("model", MODELS, ids=[m.name for m in MODELS])
+def test_casadi_model_matches_plant_dynamics_at_random_states(model):
+    # Every registered model: its CasADi form (the bound's) against its JAX form.
     X, U, mu = _random_cases(400)
-    f, forces = _casadi_functions(exact_speed=exact)
+    Xs, Us, mus = _random_cases(100, seed=1)
+    Xs[:, 5] = np.random.default_rng(2).uniform(-3.0, 3.0, 100)  # spinning: |beta| to 172 deg
+    X, U, mu = np.concatenate([X, Xs]), np.concatenate([U, Us]), np.concatenate([mu, mus])
+    vp = jaxdrift.VehicleParams(mf_sliding=0.8, mf_E=-0.5, model=model)
+    f, forces = _casadi_functions(vp)
     got = np.asarray(f.map(len(mu))(X.T, U.T, mu[None, :])).T
-    want = np.asarray(_jax_eval(jaxdrift.dynamics, X, U, mu, exact))
+    want = np.asarray(_jax_eval(jaxdrift.dynamics, X, U, mu, vp))
     np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10)
     got_F = np.asarray(forces.map(len(mu))(X.T, U.T, mu[None, :])).T
-    F = _jax_eval(jaxdrift.axle_forces, X, U, mu)
+    F = _jax_eval(jaxdrift.axle_forces, X, U, mu, vp)
     want_F = np.stack([np.asarray(F[k]) for k in FORCE_KEYS], axis=1)
     np.testing.assert_allclose(got_F, want_F, rtol=1e-10, atol=1e-10)
     # The sample must reach the branches the mirror has to get right.
     assert np.any(X[:, 3] < 0.5) and np.any(np.abs(want_F[:, -1]) > 1.0)
+    # ... slip angles past 90 deg included (the spinning states below)
+    alphas = np.abs(np.stack([np.asarray(F["alpha_f"]), np.asarray(F["alpha_r"])]))
+    assert np.any(alphas > np.pi / 2)
 
 
 def test_mesh_has_every_segment_joint_as_a_node():
@@ -144,7 +155,7 @@ def test_envelope_option_bounds_sideslip_and_costs_time(stadium_coarse, bound_ca
 
 def test_exact_kinematics_bound_replays_and_makes_sliding_cost_time(stadium_coarse,
                                                                      bound_cache):  # fmt: skip
-    exact = min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8, exact_kinematics=True),
+    exact = min_time_lap(stadium(), jaxdrift.VehicleParams.of(mu=0.8, kinematics="exact"),
                          n_mesh=COARSE, cache_dir=bound_cache)  # fmt: skip
     a = exact.attrs
     assert a["success"] == 1 and a["exact_kinematics"] == 1

@@ -16,7 +16,7 @@ import pytest
 import jaxdrift
 from jaxdrift.vehicle.plant import axle_forces, dynamics
 
-EXACT = jaxdrift.VehicleParams(mu=0.6, exact_kinematics=True)
+EXACT = jaxdrift.VehicleParams.of(mu=0.6, kinematics="exact")
 PAPER = jaxdrift.VehicleParams(mu=0.6)
 STATES = [  # v above the low-speed blend, sideslip from grip to drift
     ([0.0, 0.0, 0.3, 2.5, 1.2, -0.05], [0.5, 0.15]),
@@ -87,11 +87,14 @@ def test_the_paper_equation_makes_sliding_free():
 
 
 def test_the_option_is_static_and_validated():
-    assert EXACT.exact_kinematics and not PAPER.exact_kinematics
+    assert EXACT.model.exact and not PAPER.model.exact
     leaves = jax.tree_util.tree_leaves(EXACT)
-    assert all(not isinstance(leaf, bool) for leaf in leaves)  # not a traced leaf
+    assert len(leaves) == len(jax.tree_util.tree_leaves(PAPER))  # static: not a leaf
+    assert jax.tree_util.tree_structure(EXACT) != jax.tree_util.tree_structure(PAPER)
     with pytest.raises(ValueError, match="exact_kinematics"):
-        jaxdrift.VehicleParams(exact_kinematics=1.0)
+        jaxdrift.VehicleParams.of(exact_kinematics=1.0)
+    with pytest.raises(ValueError, match="kinematics = 'exakt'.*allowed: paper, exact"):
+        jaxdrift.VehicleParams.of(kinematics="exakt")
     # below the blend the speed row is the paper's in both (the low-speed model is unchanged)
     slow = jnp.array([0.0, 0.0, 0.0, 0.3, 0.2, 0.1]), jnp.array([0.5, 0.2])
     assert float(dynamics(*slow, EXACT)[3]) == float(dynamics(*slow, PAPER)[3])

@@ -15,12 +15,12 @@ from jaxdrift.bound.model import SPATIAL_STATE_NAMES, vehicle_constants
 from jaxdrift.bound.ocp import BoundOptions, arc_length_mesh, solve_ocp
 from jaxdrift.bound.replay import cartesian_states, replay_solution
 from jaxdrift.params import ControllerParams, VehicleParams
-from jaxdrift.vehicle.plant import axle_forces
+from jaxdrift.vehicle.model import DEFAULT, VehicleModel
 
 
 @jax.jit
 def _forces(vp: VehicleParams, x, u, mu):
-    one = lambda xx, uu, m: axle_forces(xx, uu, eqx.tree_at(lambda p: p.mu, vp, m))  # noqa: E731
+    one = lambda xx, uu, m: vp.model.diagnostics(xx, uu, eqx.tree_at(lambda p: p.mu, vp, m))  # noqa: E731
     return jax.vmap(one)(x, u, mu)
 
 
@@ -98,9 +98,10 @@ def case_key(track, vp: VehicleParams, cp: ControllerParams | None = None, n_mes
     """The cache key of :func:`min_time_lap` for these arguments (equal keys, equal laps)."""
     cp = ControllerParams() if cp is None else cp
     opts = BoundOptions(n_mesh=n_mesh, substeps=substeps, envelope=envelope)
-    exact = bool(vp.exact_kinematics)
-    return _cache.case_key(track, vehicle_constants(vp), cp,
-                           {**opts.key(), "exact_kinematics": exact})  # fmt: skip
+    extra = {"exact_kinematics": vp.model.exact}
+    if vp.model.tire != DEFAULT.tire:  # the Fiala's keys stay what they were
+        extra["tire"] = vp.model.tire
+    return _cache.case_key(track, vehicle_constants(vp), cp, {**opts.key(), **extra})
 
 
 def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
@@ -111,7 +112,7 @@ def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
 
     Args:
       track: a ``Track`` (with its friction map, if any). vp: one ``VehicleParams``; its
-        ``exact_kinematics`` selects the speed equation, as it does for the plant.
+        ``model`` (tyre law, kinematics) is the one the bound optimises, as the plant's.
       cp: the input, rate and speed limits (default ``ControllerParams()``).
       n_mesh: mesh intervals over the lap (about; see ``BoundOptions``). substeps: RK4
         steps per interval. envelope: also bound beta and r by ``cp.beta_max``/``r_max``.
@@ -130,7 +131,7 @@ def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
     """
     cp = ControllerParams() if cp is None else cp
     opts = BoundOptions(n_mesh=n_mesh, substeps=substeps, envelope=envelope)
-    exact = bool(vp.exact_kinematics)
+    exact = vp.model.exact
     key = case_key(track, vp, cp, n_mesh, substeps, envelope)
     where = _cache.default_cache_dir() if cache_dir is None else cache_dir
     if use_cache:
@@ -143,8 +144,8 @@ def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
     sol = solve_ocp(track, vp, cp, opts, init=start)
     sol["start"] = "given" if init is not None else "centreline"
     if not sol["success"] and init is None and exact:
-        paper = min_time_lap(track, dataclasses.replace(vp, exact_kinematics=False), cp,
-                             n_mesh, substeps, envelope, use_cache, cache_dir,
+        paper_vp = dataclasses.replace(vp, model=VehicleModel(vp.model.tire, "paper"))
+        paper = min_time_lap(track, paper_vp, cp, n_mesh, substeps, envelope, use_cache, cache_dir,
                              check_replay=False)  # fmt: skip
         retry = solve_ocp(track, vp, cp, opts, init=_resampled(paper, track, opts))
         retry["solve_time_s"] += sol["solve_time_s"]
@@ -154,6 +155,7 @@ def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
         rep = replay_solution(track, vp, sol["s"], sol["Z"], sol["U"], sol["mu"])
     ds = _dataset(track, vp, sol, rep, key)
     ds.attrs["exact_kinematics"] = int(exact)
+    ds.attrs["model"] = vp.model.name
     if use_cache and sol["success"]:
         _cache.save(key, ds, where)
     ds.attrs["from_cache"] = 0

@@ -113,8 +113,8 @@ def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
 
     Args:
       track: a :class:`jaxdrift.track.Track` (its friction map, if any, is used).
-      vp: one ``VehicleParams`` (not batched; its ``exact_kinematics`` picks the speed
-        equation, as in the plant). cp: limits (default ``ControllerParams()``).
+      vp: one ``VehicleParams`` (not batched; its ``model`` picks the tyre law and the
+        speed equation, as in the plant). cp: limits (default ``ControllerParams()``).
       opts: mesh and solver settings. init: optional ``(Z (6, N+1), U (2, N))`` start.
 
     Returns a dict with ``s (N+1,)``, ``kappa (N,)``, ``mu (N,)``, ``Z (6, N+1)``
@@ -126,7 +126,7 @@ def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
     cp = ControllerParams() if cp is None else cp
     opts = BoundOptions() if opts is None else opts
     c = M.vehicle_constants(vp)
-    exact = bool(vp.exact_kinematics)
+    model = vp.model
     s, kappa = arc_length_mesh(track, opts.n_mesh, opts.min_per_segment)
     N = kappa.shape[0]
     ds = np.diff(s)
@@ -142,7 +142,7 @@ def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
     h = prm[0] / opts.substeps
 
     def f(zz):
-        rates, _ = M.spatial_dynamics(ca, zz, u[1], u[0], prm[1], c, prm[2], exact)
+        rates, _ = M.spatial_dynamics(ca, zz, u[1], u[0], prm[1], c, prm[2], model)
         return ca.vertcat(*rates)
 
     zk = z

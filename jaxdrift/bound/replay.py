@@ -24,7 +24,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdrift.params import VehicleParams
-from jaxdrift.vehicle.integrate import plant_step
 
 
 @jax.jit
@@ -47,7 +46,7 @@ def _with_mu(vp: VehicleParams, mu):
 @partial(jax.jit, static_argnames="n_substeps")
 def _interval_ends(x0, u, mu, dt, vp, n_substeps):
     """Each interval from its own start state ``x0 (N, 6)``: ``(N, 6)`` end states."""
-    step = lambda x, uu, m, T: plant_step(x, uu, _with_mu(vp, m), T, n_substeps)  # noqa: E731
+    step = lambda x, uu, m, T: vp.model.step(x, uu, _with_mu(vp, m), T, n_substeps)  # noqa: E731
     return jax.vmap(step)(x0, u, mu, dt)
 
 
@@ -57,7 +56,7 @@ def _open_loop(x0, u, mu, dt, vp, n_substeps):
 
     def one(x, inputs):
         uu, m, T = inputs
-        x = plant_step(x, uu, _with_mu(vp, m), T, n_substeps)
+        x = vp.model.step(x, uu, _with_mu(vp, m), T, n_substeps)
         return x, x
 
     return jax.lax.scan(one, x0, (u, mu, dt))[1]

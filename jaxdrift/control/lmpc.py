@@ -23,7 +23,6 @@ import jax.numpy as jnp
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.qp.layout import NU, NX, layout
 from jaxdrift.track.geometry import Track
-from jaxdrift.vehicle.integrate import linearize, linearize_point, plant_step
 
 
 class QPArrays(NamedTuple):
@@ -61,8 +60,8 @@ def linearize_plan(Xbar, Ubar, vp: VehicleParams, Ts, stage_mu=None):
     ``Ubar (N, 2)``, with ``vp.mu`` or, given ``stage_mu (N,)``, that friction per stage
     (a model that knows the track's friction map)."""
     if stage_mu is None:
-        return linearize(Xbar[:-1], Ubar, vp, Ts)
-    one = lambda x, u, mu: linearize_point(x, u, eqx.tree_at(lambda p: p.mu, vp, mu), Ts)  # noqa: E731
+        return vp.model.linearize(Xbar[:-1], Ubar, vp, Ts)
+    one = lambda x, u, mu: vp.model.linearize_point(x, u, eqx.tree_at(lambda p: p.mu, vp, mu), Ts)  # noqa: E731
     return jax.vmap(one)(Xbar[:-1], Ubar, stage_mu)
 
 
@@ -164,6 +163,6 @@ def shift_plan(X, U, vp: VehicleParams, cp: ControllerParams, x_t):
     """Warm start for the next step: plan shifted by one step, last input repeated, the
     terminal state propagated through the plant, and ``x_t`` as the first state."""
     U_new = jnp.concatenate([U[1:], U[-1:]], axis=0)
-    x_term = plant_step(X[-1], U[-1], vp, cp.Ts, cp.n_substeps)
+    x_term = vp.model.step(X[-1], U[-1], vp, cp.Ts, cp.n_substeps)
     X_new = jnp.concatenate([x_t[None], X[2:], x_term[None]], axis=0)
     return X_new, U_new

@@ -15,7 +15,6 @@ from jaxdrift.control.safe_set import select_local
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.sim.rules import envelope
 from jaxdrift.track.geometry import Track
-from jaxdrift.vehicle.integrate import plant_step
 
 
 def wrap_delta(ds, L):
@@ -26,7 +25,7 @@ def wrap_delta(ds, L):
 def step_and_project(x, u, s_prev, vp: VehicleParams, cp: ControllerParams, track: Track):
     """Plant step plus projection: ``(x_next, ds_along, e_y)``; ``ds_along`` is the signed
     arc-length progress since ``s_prev`` (so the caller can keep an unwrapped count)."""
-    x_next = plant_step(x, u, vp, cp.Ts, cp.n_substeps)
+    x_next = vp.model.step(x, u, vp, cp.Ts, cp.n_substeps)
     s, e_y = track._project_windowed(x_next[0], x_next[1], jnp.mod(s_prev, track.length), 3.0)
     return x_next, wrap_delta(s - s_prev, track.length), e_y
 
@@ -38,7 +37,7 @@ def follower_rollout(x, s, delta_prev, v_ref, vp, cp, track):
     def body(carry, _):
         xk, sk, dk = carry
         u = follower_input(xk, sk, dk, v_ref, vp, cp, track)
-        xn = plant_step(xk, u, vp, cp.Ts, cp.n_substeps)
+        xn = vp.model.step(xk, u, vp, cp.Ts, cp.n_substeps)
         sn, _ = track._project_windowed(xn[0], xn[1], jnp.mod(sk, track.length), 3.0)
         sn = sk + wrap_delta(sn - sk, track.length)
         return (xn, sn, u[1]), (xn, u)
@@ -104,7 +103,7 @@ def follower_trajectory(x0, vp, cp, track, n_steps: int):
     def body(c, _):
         x, s, d = c
         u = follower_input(x, s, d, cp.v_follow, vp, cp, track)
-        xn = plant_step(x, u, vp, cp.Ts, cp.n_substeps)
+        xn = vp.model.step(x, u, vp, cp.Ts, cp.n_substeps)
         sn, _ = track._project_windowed(xn[0], xn[1], jnp.mod(s, track.length), 3.0)
         return (xn, s + wrap_delta(sn - s, track.length), u[1]), (x, s, u)
 

@@ -46,7 +46,6 @@ from jaxdrift.sim import stop as stop_rules
 from jaxdrift.sim.rules import Failure, Method
 from jaxdrift.sim.stop import StopReason, StopRule
 from jaxdrift.track.geometry import Track
-from jaxdrift.vehicle.plant import axle_forces
 
 _F, _I = jnp.float64, jnp.int32
 
@@ -306,7 +305,7 @@ def advance(st: LoopState, z, status, X_w, U_w, method, n_laps: int, max_lap_ste
     u, mode, ctrl, failed_qp = _control(st, z, status, X_w, U_w, model, cp, track)
     s_t = jnp.mod(p.s_unw, L)
     world = road(plant, track, s_t)
-    F = axle_forces(p.x, u, world)
+    F = world.model.diagnostics(p.x, u, world)
     # The detector's persistence count, from the values the offline detector reads.
     run = jnp.where(stop_rules.member(p.x, F["rho_r"], rule), st.book.drift_run + 1, 0)
     book = st.book._replace(

@@ -38,7 +38,6 @@ from jaxdrift.sim.loop import LapBook, Record
 from jaxdrift.sim.stop import stop_text
 from jaxdrift.track.friction import friction_map_table
 from jaxdrift.track.geometry import Track
-from jaxdrift.vehicle.plant import axle_forces
 
 FORCE_KEYS = ("a_x", "Fxf", "Fxr", "Fyf", "Fyr", "Fzf", "Fzr", "rho_f", "rho_r", "alpha_f",
               "alpha_r")  # fmt: skip
@@ -155,6 +154,10 @@ VEHICLE_META = {
     "tau_kin": ("s", "relaxation time to the kinematic sideslip and yaw rate"),
     "load_floor": ("1", "axle load floor as a fraction of m g"),
     "eps_lat": ("N", "floor of the residual lateral capacity"),
+    "mf_sliding": ("1", "magic-formula force at full sliding over its peak"),
+    "mf_E": ("1", "magic-formula curvature factor E"),
+    "tire": ("", "lateral tyre law (jaxdrift.vehicle.tires)"),
+    "kinematics": ("", "speed equation: the paper's (v_dot = a_x) or the exact one"),
     "exact_kinematics": ("1", "exact planar kinematics (True) or the paper's (False)"),
 }
 CONTROLLER_META = {
@@ -298,13 +301,16 @@ def params_dict(p) -> dict:
     """Leaves of a parameter pytree as plain JSON values (lists where batched)."""
     out = {}
     for f in fields(p):
+        if f.name == "model":  # the vehicle's model, as its spec keys
+            out.update(tire=p.model.tire, kinematics=p.model.kinematics)
+            continue
         val = np.asarray(getattr(p, f.name))
         out[f.name] = val.item() if val.ndim == 0 else val.tolist()
     return out
 
 
 def _forces_one(x, u, mu, p):
-    return axle_forces(x, u, eqx.tree_at(lambda q: q.mu, p, mu))
+    return p.model.diagnostics(x, u, eqx.tree_at(lambda q: q.mu, p, mu))
 
 
 _forces = jax.jit(jax.vmap(jax.vmap(_forces_one, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, 0)))

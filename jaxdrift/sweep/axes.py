@@ -28,9 +28,14 @@ import numpy as np
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.sim.detector import DetectorParams
 from jaxdrift.sim.rules import METHODS
+from jaxdrift.vehicle.model import KINEMATICS
+from jaxdrift.vehicle.tires import TIRES
 
-VEHICLE_FIELDS = tuple(f.name for f in fields(VehicleParams))
-VEHICLE_STATIC = tuple(f.name for f in fields(VehicleParams) if f.metadata.get("static"))
+# The model's choices (jaxdrift.vehicle.model) are axes like any field; exact_kinematics is
+# the boolean spelling of kinematics that earlier studies and their results use.
+MODEL_KEYS = ("tire", "kinematics", "exact_kinematics")
+VEHICLE_FIELDS = tuple(f.name for f in fields(VehicleParams) if f.name != "model") + MODEL_KEYS
+VEHICLE_STATIC = MODEL_KEYS
 CONTROLLER_FLOATS = tuple(f.name for f in fields(ControllerParams) if not f.metadata.get("static"))
 CONTROLLER_STATIC = tuple(f.name for f in fields(ControllerParams) if f.metadata.get("static"))
 # Offline thresholds: name -> (lower, upper) of the allowed values.
@@ -125,10 +130,7 @@ def check_values(name: str, values: list) -> list:
                 raise AxisError(f"{name}: {err}") from None
         out = list(values)
     elif ax.static and ax.field in VEHICLE_STATIC:
-        bad = [v for v in values if not isinstance(v, bool)]
-        if bad:
-            raise AxisError(f"{name}: {bad[0]!r}; allowed: true, false")
-        out = list(values)
+        out = [check_model_value(name, ax.field, v) for v in values]
     elif ax.static:
         lo = {"N": 2, "n_substeps": 1, "n_ss": 2, "n_ss_laps": 1, "max_rejections": 1}
         for v in values:
@@ -157,6 +159,17 @@ def check_values(name: str, values: list) -> list:
             raise AxisError(f"{name}: value {v!r} is listed more than once")
         seen.add(v)
     return out
+
+
+def check_model_value(where: str, key: str, value):
+    """One value of a model choice (``tire``, ``kinematics``, ``exact_kinematics``)."""
+    allowed = {"tire": tuple(TIRES), "kinematics": tuple(KINEMATICS)}.get(key)
+    if allowed is None:
+        if not isinstance(value, bool):
+            raise AxisError(f"{where}: {value!r}; allowed: true, false")
+    elif not isinstance(value, str) or value not in allowed:
+        raise AxisError(f"{where}: {value!r}; allowed: {', '.join(allowed)}")
+    return value
 
 
 def static_key(names, row) -> tuple:
@@ -188,7 +201,7 @@ def batch_params(names, rows, vehicle: dict, controller: dict, model: dict | Non
             if ax.static:
                 if len(set(vals)) > 1:
                     raise ValueError(f"a batch mixes {ax.name} values {sorted(set(vals))}")
-                arr = bool(vals[0])
+                arr = vals[0]
             else:
                 arr = np.asarray(vals, np.float64)
             if ax.target in ("vehicle", "plant"):
@@ -204,10 +217,10 @@ def batch_params(names, rows, vehicle: dict, controller: dict, model: dict | Non
             else:
                 ctrl_kw[ax.field] = np.asarray(vals, np.float64)
     methods = col.get("method", "be_lmpc")
-    plant = VehicleParams(**plant_kw)
+    plant = VehicleParams.of(**plant_kw)
     return (
         plant,
-        (VehicleParams(**model_kw) if split else None),
+        (VehicleParams.of(**model_kw) if split else None),
         ControllerParams(**ctrl_kw),
         methods,
     )

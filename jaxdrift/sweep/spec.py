@@ -42,7 +42,13 @@ from pathlib import Path
 import numpy as np
 
 from jaxdrift.params import ControllerParams, VehicleParams
-from jaxdrift.sweep.axes import VEHICLE_STATIC, AxisError, check_values, parse_axis
+from jaxdrift.sweep.axes import (
+    VEHICLE_STATIC,
+    AxisError,
+    check_model_value,
+    check_values,
+    parse_axis,
+)
 from jaxdrift.sweep.executors import SchedulerError, parse_scheduler
 from jaxdrift.track import NAMED_TRACKS
 
@@ -53,7 +59,7 @@ _TOP = {"name", "kind", "track", "laps", "backend", "output", "workers", "chunk_
         "scheduler", "retries", "tls_ca_file", "tls_cert", "tls_key",
         "sweep", "vehicle", "controller", "detector", "thresholds", "reachability", "model",
         "model_friction", "bound", "stop", "settle_tol", "slots", "boundary"}  # fmt: skip
-_VEHICLE = tuple(f.name for f in fields(VehicleParams))
+_VEHICLE = tuple(f.name for f in fields(VehicleParams) if f.name != "model")
 _CONTROLLER = tuple(f.name for f in fields(ControllerParams) if not f.metadata.get("static"))
 _DETECTOR = ("beta_th_deg", "r_th", "rho_th", "t_d")
 # [reachability] (read by jaxdrift.report.reachability): key -> (one value or an axis, unit)
@@ -288,8 +294,10 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
             k: v for k, v in values.items() if k in VEHICLE_STATIC and section != "controller"
         }
         for k, v in static.items():
-            if not isinstance(v, bool):
-                raise SpecError(f"{section}.{k} = {v!r}; allowed: true, false")
+            try:
+                check_model_value(f"{section}.{k}", k, v)
+            except AxisError as err:
+                raise SpecError(str(err)) from None
         values = {k: v for k, v in values.items() if k not in static}
         for k, v in values.items():
             if isinstance(v, bool) or not isinstance(v, int | float):

@@ -1,10 +1,21 @@
-"""Vehicle model: Fiala tyres, single-track plant, integration and linearisation."""
+"""Vehicle models: tyre laws, the single-track plant, integration and linearisation.
 
-from jaxdrift.vehicle.integrate import linearize, linearize_point, plant_step, rk4_step
-from jaxdrift.vehicle.plant import axle_forces, dynamics
-from jaxdrift.vehicle.tire import fiala_lateral, incremental_stiffness
+The names below load on first use, so that ``jaxdrift.params`` can import
+:mod:`jaxdrift.vehicle.model` without a cycle.
+"""
 
-__all__ = [
-    "axle_forces", "dynamics", "fiala_lateral", "incremental_stiffness",
-    "linearize", "linearize_point", "plant_step", "rk4_step",
-]  # fmt: skip
+from importlib import import_module
+
+_WHERE = {
+    "axle_forces": "plant", "dynamics": "plant", "fiala_lateral": "tire",
+    "incremental_stiffness": "tire", "linearize": "integrate", "linearize_point": "integrate",
+    "plant_step": "integrate", "rk4_step": "integrate", "VehicleModel": "model",
+}  # fmt: skip
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name):
+    if name in _WHERE:
+        return getattr(import_module(f"jaxdrift.vehicle.{_WHERE[name]}"), name)
+    raise AttributeError(f"module 'jaxdrift.vehicle' has no attribute {name!r}")

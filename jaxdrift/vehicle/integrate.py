@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -12,27 +13,27 @@ from jaxdrift.params import VehicleParams
 from jaxdrift.vehicle.plant import NU, NX, check_shape, check_state_input, dynamics
 
 
-def rk4_step(x, u, p: VehicleParams, dt):
+def rk4_step(x, u, p: VehicleParams, dt, model=None):
     """One classical Runge-Kutta step of ``dynamics`` with ``u`` held constant.
 
-    Args: x (6,), u (2,), dt [s]. Returns x (6,).
+    Args: x (6,), u (2,), dt [s]; ``model`` defaults to ``p.model``. Returns x (6,).
     """
     check_state_input(x, u, "rk4_step")
-    k1 = dynamics(x, u, p)
-    k2 = dynamics(x + 0.5 * dt * k1, u, p)
-    k3 = dynamics(x + 0.5 * dt * k2, u, p)
-    k4 = dynamics(x + dt * k3, u, p)
+    k1 = dynamics(x, u, p, model)
+    k2 = dynamics(x + 0.5 * dt * k1, u, p, model)
+    k3 = dynamics(x + 0.5 * dt * k2, u, p, model)
+    k4 = dynamics(x + dt * k3, u, p, model)
     return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-def plant_step(x, u, p: VehicleParams, Ts=0.05, n_substeps: int = 10):
+def plant_step(x, u, p: VehicleParams, Ts=0.05, n_substeps: int = 10, model=None):
     """Advance one control period ``Ts`` (s): ``n_substeps`` RK4 steps, zero-order hold.
 
     Args: x (6,), u (2,). Returns x (6,). One instance: vmap it.
     """
     check_state_input(x, u, "plant_step")
     dt = Ts / n_substeps
-    return lax.fori_loop(0, n_substeps, lambda _, xi: rk4_step(xi, u, p, dt), x)
+    return lax.fori_loop(0, n_substeps, lambda _, xi: rk4_step(xi, u, p, dt, model), x)
 
 
 def expm_taylor(M, order: int = 10, squarings: int = 6):
@@ -81,24 +82,26 @@ def zoh_discretize(A, B, d, Ts):
     return E[:n, :n], E[:n, n : n + m], E[:n, n + m]
 
 
-def linearize_point(x, u, p: VehicleParams, Ts=0.05):
+def linearize_point(x, u, p: VehicleParams, Ts=0.05, model=None):
     """Affine ZOH model ``x+ = A x + B u + c`` of the plant around ``(x, u)``.
 
     Args: x (6,), u (2,), Ts [s]. Returns ``(A (6,6), B (6,2), c (6,))``.
     """
     check_state_input(x, u, "linearize_point")
-    A, B = jax.jacfwd(dynamics, argnums=(0, 1))(x, u, p)
-    d = dynamics(x, u, p) - A @ x - B @ u
+    f = partial(dynamics, model=model)
+    A, B = jax.jacfwd(f, argnums=(0, 1))(x, u, p)
+    d = f(x, u, p) - A @ x - B @ u
     return zoh_discretize(A, B, d, Ts)
 
 
-def linearize(X, U, p: VehicleParams, Ts=0.05):
+def linearize(X, U, p: VehicleParams, Ts=0.05, model=None):
     """Linearise along a trajectory: ``X (N, 6)``, ``U (N, 2)`` -> ``A (N,6,6), B (N,6,2),
     c (N,6)``. Vmapped over the horizon; vmap again over instances."""
     if jnp.ndim(X) != 2 or jnp.shape(X)[1] != NX:
         raise ValueError(f"linearize: X must have shape (N, {NX}), got {jnp.shape(X)}")
     check_shape("U", U, (jnp.shape(X)[0], NU), "linearize", "(one input per state in X)")
-    return jax.vmap(linearize_point, in_axes=(0, 0, None, None))(X, U, p, Ts)
+    one = partial(linearize_point, model=model)
+    return jax.vmap(one, in_axes=(0, 0, None, None))(X, U, p, Ts)
 
 
 __all__ = ["rk4_step", "plant_step", "expm_taylor", "zoh_discretize", "linearize", "NX", "NU"]

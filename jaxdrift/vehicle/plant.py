@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxdrift.params import VehicleParams
-from jaxdrift.vehicle.tire import fiala_lateral
+from jaxdrift.vehicle.ops import JAX
 
 STATE_NAMES = ("X", "Y", "psi", "v", "r", "beta")
 INPUT_NAMES = ("a_cmd", "delta")
@@ -59,14 +59,16 @@ def blend_weight(v, p: VehicleParams):
     return t * t * (3.0 - 2.0 * t)
 
 
-def axle_forces(x, u, p: VehicleParams) -> dict:
+def axle_forces(x, u, p: VehicleParams, model=None) -> dict:
     """Forces, loads, slip angles and utilisations of both axles for one state/input.
 
     Returns a dict of scalars: ``Fx, a_x, Fxf, Fxr, Fyf, Fyr, Fzf, Fzr, alpha_f, alpha_r,
     rho_f, rho_r`` (N, m/s^2, rad). ``rho`` uses the applied (unclipped) axle force, so it
     can exceed 1 when load transfer leaves an axle less capacity than it is asked for.
+    ``model`` (a ``VehicleModel``) defaults to ``p.model``; it picks the tyre law.
     """
     check_state_input(x, u, "axle_forces")
+    tire = (p.model if model is None else model).tire_law
     v, r, beta = x[3], x[4], x[5]
     a_cmd, delta = u[0], u[1]
     L = p.lf + p.lr
@@ -84,8 +86,8 @@ def axle_forces(x, u, p: VehicleParams) -> dict:
     vy = v_d * jnp.sin(beta)
     alpha_f = jnp.arctan2(vy + p.lf * r, vx) - delta
     alpha_r = jnp.arctan2(vy - p.lr * r, vx)
-    Fyf = fiala_lateral(alpha_f, Fzf, Fxf, p.mu, p.c_alpha_f, p.eps_lat)
-    Fyr = fiala_lateral(alpha_r, Fzr, Fxr, p.mu, p.c_alpha_r, p.eps_lat)
+    Fyf = tire.lateral(JAX, alpha_f, Fzf, Fxf, p.mu, p.c_alpha_f, p)
+    Fyr = tire.lateral(JAX, alpha_r, Fzr, Fxr, p.mu, p.c_alpha_r, p)
     rho_f = jnp.sqrt(Fxf**2 + Fyf**2) / (p.mu * Fzf)
     rho_r = jnp.sqrt(Fxr**2 + Fyr**2) / (p.mu * Fzr)
     return dict(
@@ -94,16 +96,17 @@ def axle_forces(x, u, p: VehicleParams) -> dict:
     )  # fmt: skip
 
 
-def dynamics(x, u, p: VehicleParams):
+def dynamics(x, u, p: VehicleParams, model=None):
     """Continuous-time vector field ``xdot = f(x, u)`` (shape (6,)), paper eq. (2).
 
     Below ``v_blend_hi`` the beta and r rows blend with a kinematic single-track model whose
     states relax to ``beta_kin = atan(lr tan(delta) / L)`` and ``r_kin = v sin(beta_kin)/lr``
     with time constant ``tau_kin``; nothing divides by v there.
 
-    Speed equation. The paper writes ``v_dot = a_x`` and ``beta_dot = (F_yf cos(delta) +
-    F_yr) / (m v) - r`` (the default). With ``p.exact_kinematics`` the rows are the exact
-    point-mass kinematics of the CG (SPEC section 8). Derivation: the velocity is
+    ``model`` (a ``VehicleModel``, default ``p.model``) picks the tyre law and the speed
+    equation. The paper writes ``v_dot = a_x`` and ``beta_dot = (F_yf cos(delta) +
+    F_yr) / (m v) - r`` (``kinematics = "paper"``, the default). With ``"exact"`` the rows
+    are the exact point-mass kinematics of the CG (SPEC section 8). Derivation: the velocity is
     ``v (cos(psi + beta), sin(psi + beta))`` in the inertial frame and the acceleration is
     the body-frame force sum ``(F_X, F_Y) / m`` rotated by ``psi``, with
 
@@ -123,13 +126,14 @@ def dynamics(x, u, p: VehicleParams):
     the kinematic ones exactly as the paper's are).
     """
     check_state_input(x, u, "dynamics")
+    model = p.model if model is None else model
     psi, v, r, beta = x[2], x[3], x[4], x[5]
     delta = u[1]
-    F = axle_forces(x, u, p)
+    F = axle_forces(x, u, p, model)
     v_d = jnp.maximum(v, p.v_blend_lo)
     cd = jnp.cos(delta)
     r_dot_dyn = (p.lf * F["Fyf"] * cd - p.lr * F["Fyr"]) / p.Iz
-    if p.exact_kinematics:
+    if model.exact:
         sd = jnp.sin(delta)
         # F_res = F_x - m a_x, so F_X = F_xf cos + F_xr - F_yf sin - (F_xf + F_xr) + m a_x
         F_X = F["Fxf"] * (cd - 1.0) - F["Fyf"] * sd + p.m * F["a_x"]
@@ -145,5 +149,5 @@ def dynamics(x, u, p: VehicleParams):
     w = blend_weight(v, p)
     r_dot = w * r_dot_dyn + (1.0 - w) * (r_kin - r) / p.tau_kin
     beta_dot = w * beta_dot_dyn + (1.0 - w) * (beta_kin - beta) / p.tau_kin
-    v_dot = v_dot_dyn if not p.exact_kinematics else w * v_dot_dyn + (1.0 - w) * F["a_x"]
+    v_dot = v_dot_dyn if not model.exact else w * v_dot_dyn + (1.0 - w) * F["a_x"]
     return jnp.stack([v * jnp.cos(psi + beta), v * jnp.sin(psi + beta), r, v_dot, r_dot, beta_dot])

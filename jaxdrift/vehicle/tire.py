@@ -1,38 +1,31 @@
-"""Combined-slip Fiala lateral tyre force (paper eqs. 10-12), one axle, branch-free."""
+"""Scalar helpers around the Fiala tyre (:mod:`jaxdrift.vehicle.tires.fiala`), for figures
+and tests: the force with its constants as arguments, its incremental stiffness (paper
+eq. 12) and its sliding onset. The plant itself reads the law through its model."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import jax.numpy as jnp
+
+from jaxdrift.vehicle.ops import JAX
+from jaxdrift.vehicle.tires import fiala
 
 
 def residual_capacity(Fz, Fx, mu, eps=1e-3):
-    """Lateral capacity left after the longitudinal force, ``mubar * Fz`` (N).
-
-    Floored at ``eps`` so ``h`` stays finite when the axle is fully used longitudinally.
-    """
-    return jnp.sqrt(jnp.maximum((mu * Fz) ** 2 - Fx**2, eps**2))
+    """Lateral capacity left after the longitudinal force, ``mubar * Fz`` (N)."""
+    return fiala.residual_capacity(JAX, Fz, Fx, mu, eps)
 
 
 def fiala_h(alpha, C_alpha, cap):
     """Normalised slip ``h = C_alpha tan(alpha) / (3 mubar Fz)``; ``|h| >= 1`` is sliding."""
-    return C_alpha * jnp.tan(alpha) / (3.0 * cap)
+    return fiala.normalised_slip(JAX, alpha, C_alpha, cap)
 
 
 def fiala_lateral(alpha, Fz, Fx, mu, c_alpha, eps=1e-3):
-    """Fiala lateral force of one axle (N) for slip angle ``alpha`` (rad).
-
-    Args:
-      alpha: slip angle (rad), scalar.
-      Fz: normal load (N). Fx: longitudinal force on the axle (N).
-      mu: friction coefficient. c_alpha: cornering stiffness per unit load (1/rad).
-
-    Clipping ``h`` to [-1, 1] gives the saturated branch exactly (the cubic equals
-    ``sgn(h)`` there) and keeps the force C1, since its slope ``3 (1-|h|)^2`` vanishes at
-    the clip point. Scalar in, scalar out: vmap it.
-    """
-    cap = residual_capacity(Fz, Fx, mu, eps)
-    hc = jnp.clip(fiala_h(alpha, c_alpha * Fz, cap), -1.0, 1.0)
-    return -cap * (3.0 * hc - 3.0 * jnp.abs(hc) * hc + hc**3)
+    """Fiala lateral force of one axle (N) for slip angle ``alpha`` (rad); ``c_alpha`` is
+    the cornering stiffness per unit load (1/rad). Scalar in, scalar out: vmap it."""
+    return fiala.lateral(JAX, alpha, Fz, Fx, mu, c_alpha, SimpleNamespace(eps_lat=eps))
 
 
 def incremental_stiffness(alpha, Fz, Fx, mu, c_alpha, eps=1e-3):

@@ -1,0 +1,166 @@
+"""The vehicle model as a value: which equations a plant or a controller's model obeys.
+
+A :class:`VehicleModel` names a tyre law (:mod:`jaxdrift.vehicle.tires`) and a
+kinematics choice (:data:`KINEMATICS`). It is frozen and hashable, so it rides on
+``VehicleParams`` as a static field: a batch shares one model, each model is compiled
+once, and a sweep over models is a sweep over shape groups. Everything the closed loop,
+the controller, the results and the bound need from the equations is a method here, so no
+module outside ``vehicle/`` imports the plant's functions by name::
+
+    from jaxdrift.params import VehicleParams
+    from jaxdrift.vehicle.model import VehicleModel
+
+    p = VehicleParams(mu=0.6, model=VehicleModel(tire="magic_formula", kinematics="exact"))
+    xdot = p.model.dynamics(x, u, p)
+
+State ``x = [X, Y, psi, v, r, beta]`` and input ``u = [a_cmd, delta]`` are the same for
+every model here; :meth:`VehicleModel.index` gives positions by name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from jaxdrift.vehicle.tires import TIRES, tire_law
+
+STATE_NAMES = ("X", "Y", "psi", "v", "r", "beta")
+INPUT_NAMES = ("a_cmd", "delta")
+KINEMATICS = {
+    "paper": "the paper's eq. 2: v_dot = a_x, so sliding costs no speed",
+    "exact": "exact planar kinematics of the CG (SPEC section 8)",
+}
+# The states the QP bounds (speed, yaw rate, sideslip: the envelope); X, Y, psi are free.
+BOUNDED_STATES = ("v", "r", "beta")
+
+
+@dataclass(frozen=True)
+class VehicleModel:
+    """A tyre law and a kinematics choice; ``VehicleModel()`` is the paper's model."""
+
+    tire: str = "fiala"
+    kinematics: str = "paper"
+
+    state_names = STATE_NAMES
+    input_names = INPUT_NAMES
+    bounded_states = BOUNDED_STATES
+
+    def __post_init__(self):
+        if not isinstance(self.tire, str) or self.tire not in TIRES:
+            raise ValueError(f"tire = {self.tire!r} is unknown; allowed: {', '.join(TIRES)}")
+        if not isinstance(self.kinematics, str) or self.kinematics not in KINEMATICS:
+            raise ValueError(f"kinematics = {self.kinematics!r} is unknown; allowed: "
+                             f"{', '.join(KINEMATICS)}")  # fmt: skip
+
+    @property
+    def name(self) -> str:
+        """``tire/kinematics``, as :func:`model_from_name` reads it."""
+        return f"{self.tire}/{self.kinematics}"
+
+    def __str__(self) -> str:
+        return self.name
+
+    @property
+    def nx(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def nu(self) -> int:
+        return len(self.input_names)
+
+    @property
+    def exact(self) -> bool:
+        """The exact speed and sideslip equations (SPEC section 8)."""
+        return self.kinematics == "exact"
+
+    @property
+    def tire_law(self):
+        """The tyre module (``lateral(ops, alpha, Fz, Fx, mu, c_alpha, p)``)."""
+        return tire_law(self.tire)
+
+    @classmethod
+    def index(cls, name: str) -> int:
+        """Position of a state by name (``ValueError`` names the states)."""
+        if name not in STATE_NAMES:
+            raise ValueError(f"state {name!r} is unknown; allowed: {', '.join(STATE_NAMES)}")
+        return STATE_NAMES.index(name)
+
+    @classmethod
+    def bounded_index(cls) -> tuple[int, ...]:
+        return tuple(STATE_NAMES.index(n) for n in BOUNDED_STATES)
+
+    # Accessors: what a lap, a detector or a figure reads of a state.
+    @staticmethod
+    def pose(x):
+        """``(X, Y, psi)`` (m, m, rad); works on any leading batch shape."""
+        return x[..., 0], x[..., 1], x[..., 2]
+
+    @staticmethod
+    def speed(x):
+        return x[..., 3]
+
+    @staticmethod
+    def yaw_rate(x):
+        return x[..., 4]
+
+    @staticmethod
+    def sideslip(x):
+        return x[..., 5]
+
+    # The equations (JAX, one instance: vmap them).
+    def dynamics(self, x, u, p):
+        """``xdot = f(x, u)`` (6,): :func:`jaxdrift.vehicle.plant.dynamics` of this model."""
+        from jaxdrift.vehicle.plant import dynamics
+
+        return dynamics(x, u, p, self)
+
+    def diagnostics(self, x, u, p) -> dict:
+        """Axle forces, loads, slip angles and utilisations (the keys of
+        :func:`jaxdrift.vehicle.plant.axle_forces`): what results, lap acceptance and the
+        detector read."""
+        from jaxdrift.vehicle.plant import axle_forces
+
+        return axle_forces(x, u, p, self)
+
+    def step(self, x, u, p, Ts=0.05, n_substeps: int = 10):
+        """One control period under zero-order hold (RK4 substeps)."""
+        from jaxdrift.vehicle.integrate import plant_step
+
+        return plant_step(x, u, p, Ts, n_substeps, self)
+
+    def linearize(self, X, U, p, Ts=0.05):
+        """ZOH-discretised ``(A, B, c)`` along ``X (N, 6)``, ``U (N, 2)``."""
+        from jaxdrift.vehicle.integrate import linearize
+
+        return linearize(X, U, p, Ts, self)
+
+    def linearize_point(self, x, u, p, Ts=0.05):
+        from jaxdrift.vehicle.integrate import linearize_point
+
+        return linearize_point(x, u, p, Ts, self)
+
+    # The CasADi form (for the minimum-time bound).
+    def casadi_dynamics_fx(self, ca, x, delta, Fx, c: dict, mu):
+        """``xdot`` (list of 6) for applied longitudinal force ``Fx``: the bound's form,
+        see :mod:`jaxdrift.vehicle.symbolic`."""
+        from jaxdrift.vehicle.symbolic import dynamics_fx
+
+        return dynamics_fx(ca, x, delta, Fx, c, mu, self)
+
+    def casadi_dynamics(self, ca, x, u, c: dict, mu=None):
+        from jaxdrift.vehicle.symbolic import dynamics
+
+        return dynamics(ca, x, u, c, mu, self)
+
+
+DEFAULT = VehicleModel()
+
+
+def model_from_name(name: str) -> VehicleModel:
+    """``"tire/kinematics"`` or a bare tyre name (paper kinematics) -> the model."""
+    tire, _, kin = str(name).partition("/")
+    return VehicleModel(tire=tire, kinematics=kin or "paper")
+
+
+def registered_models() -> list[VehicleModel]:
+    """Every tyre with every kinematics choice."""
+    return [VehicleModel(t, k) for t in TIRES for k in KINEMATICS]

@@ -1,0 +1,141 @@
+"""Record what the vehicle model produces, and check a later tree against the record.
+
+A change that moves the plant's equations (a new module layout, a new model interface)
+must leave the default model's numbers bit for bit. This script drives closed loops that
+cover each code path the studies use and stores every per-lap and per-sample array:
+
+- the main case (paper80, mu 0.6, 12 laps, Clarabel), as ``jaxdrift run`` drives it;
+- a mismatch batch (plant mu 0.5 / 0.6 / 0.8 under a model at 0.6, DAQP, stadium);
+- the exact speed equation (plant and model), DAQP, stadium;
+- a friction patch the model knows (``model_friction = "map"``), DAQP.
+
+    python studies/benchmarks/model_reference.py record /tmp/model_before.npz
+    python studies/benchmarks/model_reference.py check /tmp/model_before.npz
+
+``check`` reruns the same cases and compares every array for exact equality (NaN equal to
+NaN); it prints the first arrays that differ and exits 1 if any does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+
+
+def _cases():
+    from jaxdrift.params import ControllerParams, VehicleParams
+    from jaxdrift.sweep.axes import batch_params
+    from jaxdrift.track import load_track
+
+    cp = ControllerParams()
+
+    def params(names, rows, vehicle=None):
+        plant, model, cp_b, _ = batch_params(names, rows, vehicle or {}, {})
+        return plant, model, cp_b
+
+    plant, model, cp_m = params(["plant.mu", "model.mu"], [(0.5, 0.6), (0.6, 0.6), (0.8, 0.6)])
+    exact_plant, _, _ = params(["kinematics"], [("exact",)])
+    return [
+        ("main", dict(plant=VehicleParams(mu=0.6), cp=cp, track=load_track("paper80"),
+                      n_laps=12, backend="clarabel")),
+        ("mismatch", dict(plant=plant, model=model, cp=cp_m, track=load_track("stadium"),
+                          n_laps=8, backend="daqp")),
+        ("exact", dict(plant=exact_plant, cp=cp, track=load_track("stadium"), n_laps=8,
+                       backend="daqp")),
+        ("patch", dict(plant=VehicleParams(mu=0.8), cp=cp,
+                       track=load_track("studies/tracks/paper80_patch_corner.toml"),
+                       n_laps=6, backend="daqp", model_friction="map")),
+    ]  # fmt: skip
+
+
+def _arrays(run) -> dict[str, np.ndarray]:
+    out = {}
+    for part, tree in (("book", run.book), ("rec", run.rec)):
+        for name in tree._fields:
+            out[f"{part}.{name}"] = np.asarray(getattr(tree, name))
+    out["n_samples"] = np.asarray(run.n_samples)
+    return out
+
+
+def drive() -> dict[str, np.ndarray]:
+    from jaxdrift.sim.driver import run_batch
+
+    out = {}
+    for name, kw in _cases():
+        t0 = time.perf_counter()
+        run = run_batch(**kw)
+        for k, v in _arrays(run).items():
+            out[f"{name}/{k}"] = v
+        print(f"{name}: {time.perf_counter() - t0:.1f} s", flush=True)
+    return out
+
+
+def reference_points(n: int = 160, seed: int = 7):
+    """Random states and inputs over the envelope the studies reach: speeds from walking
+    pace (the kinematic blend) to 9 m/s, sideslip to 70 deg, both slip angles under 85 deg
+    (past 90 deg the tyre law itself changed on purpose)."""
+    rng = np.random.default_rng(seed)
+    X = np.column_stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-3, 3, n),
+                         rng.uniform(0.2, 9.0, n), rng.uniform(-5, 5, n),
+                         rng.uniform(-1.2, 1.2, n)])  # fmt: skip
+    U = np.column_stack([rng.uniform(-5, 4.5, n), rng.uniform(-0.41, 0.41, n)])
+    lf, lr = 0.16, 0.17
+    vx, vy = X[:, 3] * np.cos(X[:, 5]), X[:, 3] * np.sin(X[:, 5])
+    af = np.arctan2(vy + lf * X[:, 4], vx) - U[:, 1]
+    ar = np.arctan2(vy - lr * X[:, 4], vx)
+    keep = (np.abs(af) < np.radians(85)) & (np.abs(ar) < np.radians(85))
+    return X[keep], U[keep]
+
+
+def model_functions(kinematics: str) -> dict[str, np.ndarray]:
+    """Forces, vector field, one control period and the ZOH linearisation at
+    :func:`reference_points`, for the default tyre and ``kinematics``."""
+    import jax
+
+    from jaxdrift.params import VehicleParams
+    from jaxdrift.vehicle import axle_forces, dynamics, linearize_point, plant_step
+
+    p = VehicleParams.of(mu=0.7, kinematics=kinematics)
+    X, U = reference_points()
+    run = lambda f: jax.jit(jax.vmap(f, in_axes=(0, 0, None)))(X, U, p)  # noqa: E731
+    out = {f"forces.{k}": np.asarray(v) for k, v in run(axle_forces).items()}
+    out["xdot"] = np.asarray(run(dynamics))
+    out["step"] = np.asarray(run(plant_step))
+    A, B, c = run(linearize_point)
+    out.update(A=np.asarray(A), B=np.asarray(B), c=np.asarray(c))
+    return {f"{kinematics}/{k}": v for k, v in out.items()}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("action", choices=["record", "check", "functions"])
+    ap.add_argument("path")
+    args = ap.parse_args(argv)
+    if args.action == "functions":  # the default suite's reference (tests/data)
+        got = {**model_functions("paper"), **model_functions("exact")}
+        np.savez_compressed(args.path, **got)
+        print(f"recorded {len(got)} arrays at {len(reference_points()[0])} points in {args.path}")
+        return 0
+    got = drive()
+    if args.action == "record":
+        np.savez_compressed(args.path, **got)
+        print(f"recorded {len(got)} arrays in {args.path}")
+        return 0
+    ref = dict(np.load(args.path))
+    bad = []
+    for k in sorted(set(ref) | set(got)):
+        if k not in got or k not in ref:
+            bad.append(f"{k}: only in {'record' if k in ref else 'this tree'}")
+        elif ref[k].shape != got[k].shape or not np.array_equal(ref[k], got[k], equal_nan=True):
+            bad.append(f"{k}: differs")
+    print(f"{len(ref)} arrays recorded, {len(got)} driven, {len(bad)} differ")
+    for line in bad[:20]:
+        print("  " + line)
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
