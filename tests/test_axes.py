@@ -190,3 +190,21 @@ def test_model_choices_are_axes_for_plant_and_model_apart():
                     "vehicle": {"tire": "brush"}})  # fmt: skip
     with pytest.raises(ValueError, match="contradict"):
         axes.batch_params(("kinematics", "exact_kinematics"), [("paper", True)], {}, {})
+
+
+def test_a_law_constant_the_laws_do_not_read_is_driven_once():
+    names = ("plant.tire", "model.tire", "mf_sliding", "plant.mf_E")
+    key = lambda row, **kw: axes.sim_key(names, row, **kw)  # noqa: E731
+    assert key(("fiala", "fiala", 0.9, 0.1)) == key(("fiala", "fiala", 0.75, 0.2))
+    assert key(("magic_formula", "fiala", 0.9, 0.1)) != key(("magic_formula", "fiala", 0.75, 0.1))
+    assert key(("fiala", "magic_formula", 0.9, 0.1)) != key(("fiala", "magic_formula", 0.75, 0.1))
+    # plant.mf_E matters to a magic-formula plant only
+    assert key(("fiala", "magic_formula", 0.9, 0.1)) == key(("fiala", "magic_formula", 0.9, 0.3))
+    assert key(("magic_formula", "fiala", 0.9, 0.1)) != key(("magic_formula", "fiala", 0.9, 0.3))
+    # a fixed override names the tyre when no axis does
+    one = lambda v, **kw: axes.sim_key(("mf_sliding",), (v,), **kw)  # noqa: E731
+    assert one(0.9) == one(0.8)
+    assert one(0.9, vehicle={"tire": "magic_formula"}) != one(
+        0.8, vehicle={"tire": "magic_formula"}
+    )
+    assert one(0.9, model={"tire": "magic_formula"}) != one(0.8, model={"tire": "magic_formula"})

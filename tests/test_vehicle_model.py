@@ -35,18 +35,26 @@ def _reference_module():
 def test_default_model_is_bit_for_bit_what_it_was(kinematics):
     # Recorded (studies/benchmarks/model_reference.py functions) before the model became a
     # value; the Fiala tyre and both speed equations must give the very same bits.
+    # The one change on purpose is the tyre force past 90 deg of slip: a control period
+    # that ends there is left out (one state in 156 does, sliding in the exact model).
+    mr = _reference_module()
     ref = np.load(REFERENCE)
-    got = _reference_module().model_functions(kinematics)
+    got = mr.model_functions(kinematics)
     assert set(got) == {k for k in ref.files if k.startswith(kinematics + "/")}
+    X, U = mr.reference_points()
+    step = f"{kinematics}/step"
+    below = np.max(np.abs(mr.slip_angles(ref[step], U)), axis=0) < np.radians(85)
+    assert below.sum() >= len(X) - 2
     for k, v in got.items():
-        np.testing.assert_array_equal(v, ref[k], err_msg=k)
+        want = ref[k]
+        if k == step:
+            v, want = v[below], want[below]
+        np.testing.assert_array_equal(v, want, err_msg=k)
 
 
 def test_registry_names_every_model_and_refuses_unknown_ones():
     assert set(TIRES) == {"fiala", "magic_formula"} and set(KINEMATICS) == {"paper", "exact"}
-    assert {m.name for m in registered_models()} == {
-        f"{t}/{k}" for t in TIRES for k in KINEMATICS
-    }
+    assert {m.name for m in registered_models()} == {f"{t}/{k}" for t in TIRES for k in KINEMATICS}
     assert model_from_name("magic_formula/exact") == VehicleModel("magic_formula", "exact")
     assert model_from_name("fiala") == VehicleModel() == VehicleParams().model
     assert hash(VehicleModel("fiala", "exact")) == hash(model_from_name("fiala/exact"))
@@ -178,14 +186,17 @@ def test_magic_formula_defaults_share_the_fialas_stiffness_and_peak():
     from jaxdrift.vehicle.tires import fiala, magic_formula
 
     alphas = jnp.radians(jnp.linspace(0.0, 89.9, 4000))
+
+    def force(law, a, p):
+        return law.lateral(JAX, a, 10.0, 3.0, p.mu, p.c_alpha_f, p)
+
     for sliding in (1.0, 0.9, 0.75):
         p = VehicleParams(mu=0.8, mf_sliding=sliding)
-        force = lambda law, a: law.lateral(JAX, a, 10.0, 3.0, p.mu, p.c_alpha_f, p)  # noqa: E731
         cap = float(np.sqrt((0.8 * 10.0) ** 2 - 3.0**2))
-        slope = [float(jax.grad(lambda a, law=law: force(law, a))(0.0))
+        slope = [float(jax.grad(force, argnums=1)(law, 0.0, p))
                  for law in (fiala, magic_formula)]  # fmt: skip
         assert slope[1] == pytest.approx(slope[0], rel=1e-12) == -float(p.c_alpha_f) * 10.0
-        mf = -np.asarray(jax.vmap(lambda a: force(magic_formula, a))(alphas))
+        mf = -np.asarray(jax.vmap(force, in_axes=(None, 0, None))(magic_formula, alphas, p))
         if sliding < 1.0:  # a peak at finite slip equal to the Fiala's, then the fall-off
             assert mf.max() == pytest.approx(cap, rel=1e-6)
             assert 0.0 < alphas[mf.argmax()] < np.radians(60)

@@ -32,6 +32,7 @@ from jaxdrift.report import (
     mu_grid,
     reachability,
     speed_equation,
+    tyre_model,
     sweep,
 )
 from jaxdrift.report.common import write_summary
@@ -55,6 +56,7 @@ KINDS = {
     "long_run": long_run.write,
     "learning_rate": learning_rate.write,
     "boundary": boundary.write,
+    "tyre_model": tyre_model.write,
 }
 
 # Kinds whose tables are about something other than each instance's outcome: they also get

@@ -29,7 +29,7 @@ from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.sim.detector import DetectorParams
 from jaxdrift.sim.rules import METHODS
 from jaxdrift.vehicle.model import KINEMATICS
-from jaxdrift.vehicle.tires import TIRES
+from jaxdrift.vehicle.tires import TIRES, law_constants
 
 # The model's choices (jaxdrift.vehicle.model) are axes like any field; exact_kinematics is
 # the boolean spelling of kinematics that earlier studies and their results use.
@@ -177,9 +177,33 @@ def static_key(names, row) -> tuple:
     return tuple((n, v) for n, v in zip(names, row, strict=True) if parse_axis(n).static)
 
 
-def sim_key(names, row) -> tuple:
-    """What one instance drives (its detector values left out)."""
-    return tuple(v for n, v in zip(names, row, strict=True) if parse_axis(n).simulated)
+def sim_key(names, row, vehicle: dict | None = None, model: dict | None = None) -> tuple:
+    """What one instance drives: its detector values left out, and so is a tyre law's own
+    constant (``mf_sliding``, ...) where the law of that side does not read it, so that the
+    Fiala cells of a sweep over the magic formula's fall-off are driven once.
+    ``vehicle``/``model``: the fixed overrides (which may name the tyres)."""
+    laws = side_tires(names, row, vehicle or {}, model or {})
+    own = law_constants()
+    key = []
+    for n, v in zip(names, row, strict=True):
+        ax = parse_axis(n)
+        if not ax.simulated:
+            continue
+        if ax.target in ("vehicle", "plant", "model") and ax.field in own:
+            sides = ("plant", "model") if ax.target == "vehicle" else (ax.target,)
+            if not any(ax.field in TIRES[laws[s]].CONSTANTS for s in sides):
+                v = None
+        key.append(v)
+    return tuple(key)
+
+
+def side_tires(names, row, vehicle: dict, model: dict) -> dict[str, str]:
+    """``{"plant": tire, "model": tire}`` of one instance (axes over fixed overrides)."""
+    values = dict(zip(names, row, strict=True))
+    plant = values.get("plant.tire", values.get("tire", vehicle.get("tire", "fiala")))
+    fixed = model.get("tire", vehicle.get("tire", "fiala"))
+    mdl = values.get("model.tire", values.get("tire", fixed))
+    return {"plant": plant, "model": mdl}
 
 
 def batch_params(names, rows, vehicle: dict, controller: dict, model: dict | None = None):

@@ -69,7 +69,7 @@ def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehic
         track = load_track(rows[0][names.index("track")])
     if "model_friction" in names:
         model_friction = rows[0][names.index("model_friction")]
-    keys = [axes.sim_key(names, r) for r in rows]
+    keys = [axes.sim_key(names, r, vehicle, model) for r in rows]
     unique = list(dict.fromkeys(keys))
     first_row = {k: rows[keys.index(k)] for k in unique}
     sim_rows = [first_row[k] for k in unique]

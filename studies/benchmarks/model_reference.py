@@ -13,7 +13,10 @@ cover each code path the studies use and stores every per-lap and per-sample arr
     python studies/benchmarks/model_reference.py check /tmp/model_before.npz
 
 ``check`` reruns the same cases and compares every array for exact equality (NaN equal to
-NaN); it prints the first arrays that differ and exits 1 if any does.
+NaN); it prints the arrays that differ, and by how much the lap times and states do, and
+exits 1 if any does. ``functions PATH`` writes the default suite's reference
+(``tests/data/default_model_reference.npz``: forces, vector field, one control period and
+the linearisation at 156 states, for both speed equations).
 """
 
 from __future__ import annotations
@@ -82,12 +85,14 @@ def reference_points(n: int = 160, seed: int = 7):
                          rng.uniform(0.2, 9.0, n), rng.uniform(-5, 5, n),
                          rng.uniform(-1.2, 1.2, n)])  # fmt: skip
     U = np.column_stack([rng.uniform(-5, 4.5, n), rng.uniform(-0.41, 0.41, n)])
-    lf, lr = 0.16, 0.17
-    vx, vy = X[:, 3] * np.cos(X[:, 5]), X[:, 3] * np.sin(X[:, 5])
-    af = np.arctan2(vy + lf * X[:, 4], vx) - U[:, 1]
-    ar = np.arctan2(vy - lr * X[:, 4], vx)
-    keep = (np.abs(af) < np.radians(85)) & (np.abs(ar) < np.radians(85))
+    keep = np.max(np.abs(slip_angles(X, U)), axis=0) < np.radians(85)
     return X[keep], U[keep]
+
+
+def slip_angles(X, U, lf=0.16, lr=0.17):
+    """``(alpha_f, alpha_r)`` (rad) of states ``X (n, 6)`` under inputs ``U (n, 2)``."""
+    vx, vy = X[:, 3] * np.cos(X[:, 5]), X[:, 3] * np.sin(X[:, 5])
+    return np.arctan2(vy + lf * X[:, 4], vx) - U[:, 1], np.arctan2(vy - lr * X[:, 4], vx)
 
 
 def model_functions(kinematics: str) -> dict[str, np.ndarray]:
@@ -132,8 +137,15 @@ def main(argv=None) -> int:
         elif ref[k].shape != got[k].shape or not np.array_equal(ref[k], got[k], equal_nan=True):
             bad.append(f"{k}: differs")
     print(f"{len(ref)} arrays recorded, {len(got)} driven, {len(bad)} differ")
-    for line in bad[:20]:
+    for line in bad[:30]:
         print("  " + line)
+    for name, _ in _cases():  # how far apart, where they differ
+        lt, x = (f"{name}/book.lap_time", f"{name}/rec.X")
+        if lt in ref and lt in got and not np.array_equal(ref[lt], got[lt], equal_nan=True):
+            print(
+                f"  {name}: lap times differ by up to {np.nanmax(np.abs(ref[lt] - got[lt])):.2e} s,"
+                f" states by up to {np.nanmax(np.abs(ref[x] - got[x])):.2e}"
+            )
     return 1 if bad else 0
 
 

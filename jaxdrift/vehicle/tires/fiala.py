@@ -15,6 +15,7 @@ NAME = "fiala"
 SUMMARY = "Fiala brush tyre, friction-ellipse combined slip (the paper's)"
 # VehicleParams fields this law reads beyond the shared ones (mu, c_alpha_*, eps_lat).
 CONSTANTS: tuple[str, ...] = ()
+_NEAR_90 = 1.5707963  # rad, 2.7e-8 short of pi/2: tan is 3.7e7 there, h saturated
 
 
 def residual_capacity(ops, Fz, Fx, mu, eps):
@@ -35,8 +36,14 @@ def lateral(ops, alpha, Fz, Fx, mu, c_alpha, p):
 
     Clipping ``h`` to [-1, 1] gives the saturated branch exactly (the cubic equals
     ``sgn(h)`` there) and keeps the force C1, since its slope ``3 (1-|h|)^2`` vanishes at
-    the clip point.
+    the clip point. Past 90 deg ``tan(alpha)`` changes sign while the tyre still slides
+    the same way, so there the saturation takes the sign of ``alpha`` itself: the force
+    keeps opposing the sliding velocity (before, it pushed along it).
     """
     cap = residual_capacity(ops, Fz, Fx, mu, p.eps_lat)
+    # Held just short of 90 deg, where tan(alpha) saturates h with the sign of alpha. (A
+    # select on the slip, not on the force: the graph below it is unchanged, so below
+    # 90 deg the force is bit for bit what it was, fused kernels included.)
+    alpha = ops.where(ops.abs(alpha) < _NEAR_90, alpha, ops.sign(alpha) * _NEAR_90)
     hc = ops.clip(normalised_slip(ops, alpha, c_alpha * Fz, cap), -1.0, 1.0)
     return -cap * (3.0 * hc - 3.0 * ops.abs(hc) * hc + hc**3)
