@@ -32,8 +32,8 @@ from jaxdrift.report import (
     mu_grid,
     reachability,
     speed_equation,
-    tyre_model,
     sweep,
+    tyre_model,
 )
 from jaxdrift.report.common import write_summary
 from jaxdrift.report.main_case import write_run_report

@@ -14,6 +14,7 @@ lateral force curves of the tyres compared.
 from __future__ import annotations
 
 import math
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -166,9 +167,9 @@ def _tyre_figure(spec, ds, out):
                                                            for s in slidings]):  # fmt: skip
         p = VehicleParams(mf_sliding=sliding, model=VehicleModel(tire))
         Fz = float(p.m * p.g * p.lf / (p.lf + p.lr))
-        law = p.model.tire_law
-        Fy = jax.vmap(lambda al, law=law, p=p, Fz=Fz: law.lateral(JAX, al, Fz, 0.0, 1.0,
-                                                                   p.c_alpha_r, p))(alpha)  # fmt: skip
+        lateral = partial(p.model.tire_law.lateral, JAX, Fz=Fz, Fx=0.0, mu=1.0,
+                          c_alpha=p.c_alpha_r, p=p)  # fmt: skip
+        Fy = jax.vmap(lambda al, f=lateral: f(al))(alpha)
         a.plot(np.degrees(alpha), -np.asarray(Fy) / Fz, color=f"C{k}", label=_tyre(tire, sliding))
     a.axvspan(90, 100, color="0.9")
     a.axvspan(-100, -90, color="0.9")
