@@ -101,7 +101,7 @@ def _cmd_figure(args) -> int:
     from jaxdrift import jobs
     from jaxdrift.params import VehicleParams
     from jaxdrift.plotting.tire import plot_tire_curves
-    from jaxdrift.sweep.store import save_figure
+    from jaxdrift.storage.store import save_figure
 
     with _checking():
         vp = VehicleParams(mu=args.mu)
@@ -350,8 +350,9 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
     import numpy as np
     from tqdm import tqdm
 
+    from jaxdrift.jobs import run_study
+    from jaxdrift.storage.lock import FolderInUse
     from jaxdrift.sweep.spec import SpecError
-    from jaxdrift.sweep.study import run_study
 
     # counted in instance-laps, inside the chunks in flight (jaxdrift.sweep.progress)
     bar = tqdm(total=spec.n_instances * spec.laps, desc=spec.name, unit="lap")
@@ -360,7 +361,7 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
         ds = run_study(spec, progress=lambda done, total: bar.update(done - bar.n),
                        recompute=bool(getattr(args, "recompute", False)),
                        log=bar.write, executor=executor)  # fmt: skip
-    except SpecError as err:
+    except (SpecError, FolderInUse) as err:
         bar.close()
         raise UsageError(str(err)) from err
     except KeyboardInterrupt:

@@ -107,7 +107,7 @@ def _use_compilation_cache(stage) -> None:
     """The persistent XLA cache studies use, for a run too: a first run in a fresh process
     spends ~24 s compiling (measured, the same 4 laps twice in one process: 60.5 s, then
     36.9 s), a later one loads the executables."""
-    from jaxdrift.sweep.cache import (
+    from jaxdrift.storage.cache import (
         CacheDirError,
         default_cache_dir,
         enable_compilation_cache,
@@ -120,6 +120,16 @@ def _use_compilation_cache(stage) -> None:
             enable_compilation_cache(secure_cache_dir(cache))
         except CacheDirError as err:  # an unsafe folder is not used, the run goes on
             stage(f"compilation cache not used: {err}")
+
+
+def run_study(spec, **kwargs):
+    """Run (or resume) a study with its minimum-time bounds: the study runner
+    (:func:`jaxdrift.sweep.study.run_study`, which takes the same arguments) given
+    :mod:`jaxdrift.bound.gap` as its bound provider. This layer is the one that knows both."""
+    from jaxdrift.bound import gap
+    from jaxdrift.sweep.study import run_study as run
+
+    return run(spec, bounds=kwargs.pop("bounds", gap), **kwargs)
 
 
 def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method="be_lmpc",
@@ -142,7 +152,7 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
     from jaxdrift.report.main_case import run_summary, write_run_report
     from jaxdrift.sim.driver import run_batch
     from jaxdrift.sim.metrics import lap_table, run_to_dataset
-    from jaxdrift.sweep import store
+    from jaxdrift.storage import store
 
     stage = stage or (lambda text: None)
     _use_compilation_cache(stage)

@@ -34,8 +34,8 @@ def quick_study(out_dir: Path, mu=(0.4, 0.6, 1.0), laps: int = 6) -> Path:
     Six laps, so that the explorer opens on a study that drifts: at the nominal thresholds
     mu = 0.4 is in sustained drift from lap 5; mu = 0.6 and 1.0 stay in grip.
     """
+    from jaxdrift.jobs import run_study
     from jaxdrift.sweep.spec import parse_spec
-    from jaxdrift.sweep.study import run_study
 
     out_dir = Path(out_dir).resolve()
     if (out_dir / "results.nc").is_file():
@@ -77,7 +77,7 @@ def run_dataset(root: Path):
     """``(dataset, track, source)`` of the run the main-case notebooks show:
     ``JAXDRIFT_RUN`` if set (it must exist), else ``results/main/run.nc`` (``jaxdrift run``),
     else the ``mu = 0.6`` instance of :func:`study_path`'s study."""
-    from jaxdrift.sweep.store import load_dataset
+    from jaxdrift.storage.store import load_dataset
 
     path = _env_file("JAXDRIFT_RUN", root) or Path(root) / "results" / "main" / "run.nc"
     if path.is_file():

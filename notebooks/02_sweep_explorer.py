@@ -42,7 +42,7 @@ from jaxdrift.analysis.explorer import NOMINAL, RANGES, UNITS, SweepExplorer
 from jaxdrift.analysis.study_view import track_of
 from jaxdrift.notebook_data import project_root, study_path
 from jaxdrift.plotting.explorer import ExplorerFigure
-from jaxdrift.sweep.store import load_dataset
+from jaxdrift.storage.store import load_dataset
 
 path = study_path(project_root())
 ds = load_dataset(path)

@@ -63,7 +63,7 @@ def combined(out: Path) -> bool:
     """First drift lap over (mu, lambda_x) and over (plant mu, model mu), side by side."""
     from jaxdrift.analysis.study_view import StudyView
     from jaxdrift.plotting.heatmaps import plot_first_drift_map
-    from jaxdrift.sweep.store import load_dataset
+    from jaxdrift.storage.store import load_dataset
 
     paths = [RESULTS / "drivetrain" / "results.nc", RESULTS / "mismatch" / "results.nc"]
     if not all(p.is_file() for p in paths):
@@ -97,7 +97,7 @@ def combined(out: Path) -> bool:
 def render(name: str, rel: str) -> bool:
     """Draw a thumbnail's source report again from its stored data; False when absent."""
     from jaxdrift.sim.results import upgrade  # files of an earlier schema read as current
-    from jaxdrift.sweep.store import load_dataset
+    from jaxdrift.storage.store import load_dataset
 
     folder = RESULTS / Path(rel).parent
     if name == "main_overview":

@@ -113,7 +113,7 @@ def test_controller_axis_from_the_command_line(tmp_path, capsys):
     code = main(["sweep", "--mu", "0.6", "--set", "controller.beta_max=0.3,0.66", "--laps", "4",
                  "--track", "stadium", "--out", str(out), "--scheduler", "serial"])  # fmt: skip
     assert code == 0, capsys.readouterr().err
-    from jaxdrift.sweep.store import load_dataset
+    from jaxdrift.storage.store import load_dataset
 
     ds = load_dataset(out / "results.nc")
     assert ds.lap_time.dims[:2] == ("mu", "controller.beta_max")

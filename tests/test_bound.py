@@ -198,7 +198,7 @@ def test_result_is_cached_by_content(stadium_coarse, bound_cache):
 def test_cli_bound_writes_table_and_profiles(stadium_coarse, bound_cache, tmp_path,
                                              monkeypatch, capsys):  # fmt: skip
     from jaxdrift.cli import main
-    from jaxdrift.sweep.store import load_dataset
+    from jaxdrift.storage.store import load_dataset
 
     monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", str(bound_cache))
     rc = main(["bound", "--mu", "0.8", "--track", "stadium", "--mesh", str(COARSE),

@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
+from jaxdrift.storage.store import load_dataset
 from jaxdrift.sweep.spec import SpecError, parse_spec
-from jaxdrift.sweep.store import load_dataset
 
 # Thresholds low enough that the first learning lap (lap 3) drifts on low friction only.
 TINY = {
@@ -101,8 +101,8 @@ def test_resume_on_one_worker_gives_the_same_study(study, tmp_path):
 def test_a_continuously_batched_chunk_resumes_per_instance(tmp_path):
     """A chunk stores each instance as it finishes; after an interruption the rerun reuses
     the stored instance (same bits) and runs only the others."""
+    from jaxdrift.storage.identity import study_identity
     from jaxdrift.sweep import chunk as chunk_module
-    from jaxdrift.sweep.identity import study_identity
     from jaxdrift.sweep.study import make_tasks
     from jaxdrift.sweep.worker import parts_folder, run_chunk
     from jaxdrift.track import stadium
@@ -191,11 +191,13 @@ def test_a_bound_ratio_target_reads_the_bound_of_each_instance(study, monkeypatc
     spec, _, out, _ = study
     part = load_dataset(out / "chunks" / "chunk_00000.nc")
     n = part.sizes["instance"]
+    from jaxdrift.bound import gap
+
     monkeypatch.setattr(study_module, "_bounds", lambda *a: (np.full(n, 2.0), [""] * n))
     ratio = _spec(out, boundary={**TINY["boundary"], "target": "bound_ratio", "level": 2.5,
                                  "lap": 2})  # fmt: skip
     rows = [("be_lmpc", float(m)) for m in part["mu"].values]
-    got = targets(ratio, _with_bounds(ratio, ["method", "mu"], rows, part, print))
+    got = targets(ratio, _with_bounds(ratio, ["method", "mu"], rows, part, print, gap))
     want = part["lap_time"].sel(lap=2).values / 2.0
     assert np.isfinite(want).sum() >= 2  # (mu = 0.3 stopped on lap 1: NaN, not a ratio)
     np.testing.assert_allclose(got, want, equal_nan=True)

@@ -6,7 +6,12 @@ import stat
 
 import pytest
 
-from jaxdrift.sweep.cache import CacheDirError, check_cache_dir, default_cache_dir, secure_cache_dir
+from jaxdrift.storage.cache import (
+    CacheDirError,
+    check_cache_dir,
+    default_cache_dir,
+    secure_cache_dir,
+)
 from jaxdrift.sweep.executors import SchedulerError, make_executor
 
 OTHER_UID = 4242  # we run as root in CI; as anyone else chown is not ours to do

@@ -214,7 +214,7 @@ def test_a_small_sweep_prints_its_estimate_and_starts(capsys, no_work, monkeypat
 
 
 def test_ctrl_c_in_run_saves_the_completed_laps(tmp_path):
-    from jaxdrift.sweep.store import load_dataset
+    from jaxdrift.storage.store import load_dataset
 
     out, log = tmp_path / "run", tmp_path / "stderr.txt"
     with log.open("wb") as err:

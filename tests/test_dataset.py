@@ -103,7 +103,7 @@ def test_categorical_variables_carry_cf_flags(run_a):
 
 
 def test_global_cf_attributes(run_a, tmp_path):
-    from jaxdrift.sweep.store import save_dataset
+    from jaxdrift.storage.store import save_dataset
 
     for key in ("Conventions", "title", "source", "history"):
         assert run_a.attrs[key], key
@@ -172,7 +172,7 @@ def _as_earlier_schema(ds):
 
 
 def test_files_of_the_earlier_schema_are_upgraded(run_a, batch, tmp_path):
-    from jaxdrift.sweep.store import save_dataset
+    from jaxdrift.storage.store import save_dataset
 
     old = _as_earlier_schema(run_a)
     assert "s" in old.data_vars and "mu" not in old.coords

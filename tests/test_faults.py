@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxdrift.sweep import identity, store
+from jaxdrift.storage import identity, store
+from jaxdrift.storage.lock import LOCK_NAME
 from jaxdrift.sweep.executors import ProcessExecutor, SchedulerError, SerialExecutor, make_executor
-from jaxdrift.sweep.lock import LOCK_NAME
 from jaxdrift.sweep.spec import SpecError, load_spec, parse_spec
 from jaxdrift.sweep.study import StudyError, _unsound, run_study, study_tasks
 
@@ -168,9 +168,9 @@ def test_the_identity_holds_the_contents_of_every_swept_track(tmp_path):
     path.write_text(TRACK)
     spec = parse_spec({"name": "s", "kind": "sweep",
                        "sweep": {"track": ["stadium", str(path)], "mu": [0.8]}})  # fmt: skip
-    before = identity.study_identity(spec, load_track(spec.track))
+    before = identity.study_identity(spec, load_track(spec.track), load_track)
     path.write_text(TRACK.replace("length = 4.0", "length = 8.0"))
-    after = identity.study_identity(spec, load_track(spec.track))
+    after = identity.study_identity(spec, load_track(spec.track), load_track)
     assert before["digest"] != after["digest"]
     changed = identity.changes(before["simulation"], after["simulation"])
     assert len(changed) == 1 and changed[0].startswith(f"swept_tracks.{path}: ")
@@ -395,7 +395,7 @@ def test_workers_end_when_the_study_is_killed(base, tmp_path):
 
 HOLD = """
 import sys, time
-from jaxdrift.sweep.lock import acquire
+from jaxdrift.storage.lock import acquire
 acquire(sys.argv[1])
 print("held", flush=True)
 time.sleep(120)

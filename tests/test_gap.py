@@ -95,9 +95,9 @@ def test_a_study_carries_the_bound_of_each_plant_and_its_tables_show_the_gap(
     """Real IPOPT bounds on a small track: lower friction is a slower bound, every driven
     lap is above it, and the summary table prints the ratio."""
     pytest.importorskip("casadi")
+    from jaxdrift.jobs import run_study
     from jaxdrift.report import write_report
     from jaxdrift.sweep.spec import load_spec
-    from jaxdrift.sweep.study import run_study
 
     monkeypatch.setenv(gap.BOUND_ENV, "on")
     monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", str(bound_cache))
@@ -135,10 +135,10 @@ def test_long_run_and_learning_rate_reports_on_a_tiny_study(tmp_path, monkeypatc
     """Both kinds end to end (stadium, 3 laps, bounds on); the time-lost split adds up to the
     lap time, and the learning-rate effects table has one row per factor level."""
     pytest.importorskip("casadi")
+    from jaxdrift.jobs import run_study
     from jaxdrift.report import write_report
     from jaxdrift.report.long_run import time_by_kind
     from jaxdrift.sweep.spec import parse_spec
-    from jaxdrift.sweep.study import run_study
 
     monkeypatch.setenv(gap.BOUND_ENV, "on")
     monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", str(bound_cache))
@@ -194,3 +194,17 @@ def test_no_bound_flag_turns_bounds_off_for_the_command(monkeypatch):
     assert cli.main(["run"]) == 0 and seen[-1][0] is not False or "CasADi" in seen[-1][1]
     assert cli.main(["run", "--no-bound"]) == 0
     assert seen[-1] == (False, "not computed (JAXDRIFT_BOUND=off)")
+
+
+def test_the_study_runner_needs_a_provider_for_a_bound_it_must_attach(tmp_path):
+    # The runner imports no bound code: bound = true without a provider is refused
+    # before any work; the jobs layer is what hands it jaxdrift.bound.gap.
+    from jaxdrift.sweep.spec import SpecError, parse_spec
+    from jaxdrift.sweep.study import run_study
+
+    spec = parse_spec({"name": "x", "kind": "sweep", "track": "stadium", "laps": 3,
+                       "output": str(tmp_path / "out"), "bound": True,
+                       "sweep": {"mu": [0.6]}})  # fmt: skip
+    with pytest.raises(SpecError, match="bound = true: this run has no bound provider"):
+        run_study(spec, log=lambda *a: None)
+    assert not (tmp_path / "out").exists()

@@ -228,7 +228,7 @@ def test_netcdf_round_trip(setup, tmp_path):
     pytest.importorskip("h5py", reason="h5netcdf needs h5py to write NetCDF-4")
     import xarray as xr
 
-    from jaxdrift.sweep.store import load_dataset, save_dataset
+    from jaxdrift.storage.store import load_dataset, save_dataset
 
     *_, ds = setup
     path = save_dataset(ds, tmp_path / "sub" / "run.nc")

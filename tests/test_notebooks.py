@@ -27,7 +27,7 @@ from jaxdrift.analysis.explorer import NOMINAL, UNITS, SweepExplorer  # noqa: E4
 from jaxdrift.analysis.study_view import track_of  # noqa: E402
 from jaxdrift.notebook_data import execute_notebook, quick_study, run_dataset  # noqa: E402
 from jaxdrift.sim.metrics import run_to_dataset  # noqa: E402
-from jaxdrift.sweep.store import load_dataset, save_dataset  # noqa: E402
+from jaxdrift.storage.store import load_dataset, save_dataset  # noqa: E402
 
 matplotlib.use("Agg")
 

@@ -23,7 +23,7 @@ from jaxdrift import report  # noqa: E402
 from jaxdrift.analysis.relabel import relabel  # noqa: E402
 from jaxdrift.analysis.study_view import StudyView  # noqa: E402
 from jaxdrift.sim.detector import DetectorParams, detect_laps, first_drift_lap  # noqa: E402
-from jaxdrift.sweep import store  # noqa: E402
+from jaxdrift.storage import store  # noqa: E402
 from jaxdrift.sweep.run import by_swept_dims  # noqa: E402
 from jaxdrift.sweep.spec import load_spec, parse_spec  # noqa: E402
 from jaxdrift.track import paper80  # noqa: E402

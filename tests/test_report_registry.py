@@ -20,8 +20,8 @@ from jaxdrift.analysis.explorer import NOMINAL, SweepExplorer  # noqa: E402
 from jaxdrift.analysis.relabel import THRESHOLDS, nominal_thresholds  # noqa: E402
 from jaxdrift.analysis.study_view import StudyView  # noqa: E402
 from jaxdrift.sim.detector import DetectorParams  # noqa: E402
+from jaxdrift.storage import store  # noqa: E402
 from jaxdrift.sweep import spec as spec_module  # noqa: E402
-from jaxdrift.sweep import store  # noqa: E402
 
 PACKAGE = Path(report.__file__).resolve().parents[1]
 
@@ -71,18 +71,44 @@ def _violations(layer: str, forbidden: tuple[str, ...], exempt=()) -> list[str]:
 
 def test_import_checker_sees_function_level_imports(tmp_path):
     f = tmp_path / "m.py"
-    f.write_text("def g():\n    from jaxdrift.sweep import store\n    import jaxdrift.report\n")
-    assert {"jaxdrift.sweep.store", "jaxdrift.report"} <= _imports(f)
+    f.write_text("def g():\n    from jaxdrift.storage import store\n    import jaxdrift.report\n")
+    assert {"jaxdrift.storage.store", "jaxdrift.report"} <= _imports(f)
 
 
 def test_lower_layers_do_not_import_higher_ones():
     upper = ("jaxdrift.plotting", "jaxdrift.report", "jaxdrift.notebook_data")
-    # main_job.py ran and reported the main case from inside sim; it is being replaced by
-    # a job above sim, so it alone is exempt while it exists.
-    bad = _violations("sim", upper + ("jaxdrift.sweep.store", "jaxdrift.analysis"),
-                      exempt=("main_job.py",))  # fmt: skip
+    bad = _violations("sim", upper + ("jaxdrift.storage.store", "jaxdrift.analysis"))
     bad += _violations("analysis", upper + ("jaxdrift.sweep.study", "jaxdrift.sweep.run"))
     bad += _violations("plotting", ("jaxdrift.report", "jaxdrift.notebook_data", "jaxdrift.sweep"))
+    assert not bad, "\n".join(bad)
+
+
+def _package_modules() -> list[str]:
+    return sorted(p.name for p in PACKAGE.iterdir() if p.is_dir() and (p / "__init__.py").exists())
+
+
+@pytest.mark.parametrize(
+    ("layer", "never"),
+    [
+        # the storage floor imports nothing of jaxdrift but itself
+        ("storage", tuple(f"jaxdrift.{m}" for m in _package_modules() if m != "storage")
+         + ("jaxdrift.jobs", "jaxdrift.cli", "jaxdrift.params")),
+        # the study runner and the bound know each other only through jobs.py
+        ("sweep", ("jaxdrift.bound",)),
+        ("bound", ("jaxdrift.sweep",)),
+        # a report reads stored bounds; it never starts a solve
+        ("report", ("jaxdrift.bound",)),
+        # the equations reach sim, control and bound through the model, not by name
+        ("sim", ("jaxdrift.vehicle.plant", "jaxdrift.vehicle.integrate")),
+        ("control", ("jaxdrift.vehicle.plant", "jaxdrift.vehicle.integrate")),
+        ("bound", ("jaxdrift.vehicle.plant", "jaxdrift.vehicle.integrate")),
+        # the vehicle knows no layer above it
+        ("vehicle", ("jaxdrift.sim", "jaxdrift.control", "jaxdrift.qp", "jaxdrift.sweep",
+                     "jaxdrift.bound", "jaxdrift.report", "jaxdrift.storage")),
+    ],
+)  # fmt: skip
+def test_never_rules(layer, never):
+    bad = _violations(layer, never)
     assert not bad, "\n".join(bad)
 
 

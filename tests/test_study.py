@@ -127,7 +127,7 @@ def test_killed_study_resumes_without_loss_or_duplicates(tmp_path):
     assert "resuming" in done.stdout + done.stderr
     for p, t in mtimes.items():  # completed chunks were skipped, not redone
         assert p.stat().st_mtime_ns == t
-    from jaxdrift.sweep.store import load_dataset
+    from jaxdrift.storage.store import load_dataset
 
     ds = load_dataset(tmp_path / "out" / "results.nc")
     assert list(ds.mu.values) == [0.6, 0.8, 1.0]

@@ -92,7 +92,7 @@ def test_a_chunk_holding_other_swept_values_is_computed_again(tmp_path):
     a stored chunk is trusted only if its swept values are the task's, value by value."""
     import xarray as xr
 
-    from jaxdrift.sweep import store
+    from jaxdrift.storage import store
     from jaxdrift.sweep.study import _unsound
     from jaxdrift.sweep.worker import ChunkTask
 

@@ -34,7 +34,7 @@ def open_dataset(path) -> xr.Dataset:
     """Read a run or study file into memory in the current schema (files written by an
     earlier one are upgraded as they are read; see :func:`jaxdrift.sim.results.upgrade`)."""
     from jaxdrift.sim.results import upgrade
-    from jaxdrift.sweep.store import load_dataset
+    from jaxdrift.storage.store import load_dataset
 
     return upgrade(load_dataset(Path(path)))
 

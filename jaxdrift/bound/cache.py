@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxdrift.sweep import store
+from jaxdrift.storage import store
 
 CACHE_ENV = "JAXDRIFT_BOUND_CACHE"
 # Bump when the NLP changes in a way that changes its solution.

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from jaxdrift.sweep import store
+from jaxdrift.storage import store
 
 COLUMNS = ("mu", "lap_time_s", "solve_time_s", "peak_speed_mps", "max_abs_beta_deg",
            "max_rho_r", "n_intervals", "replay_lap_time_error", "success",

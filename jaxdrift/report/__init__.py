@@ -5,7 +5,7 @@ run's lap table and figures (:func:`write_run_report`).
 :func:`write_report` dispatches on ``spec.kind`` through :data:`KINDS`, one module per
 kind. Tables are written as Markdown (with a header line naming track, method(s),
 thresholds, laps and backend) and as CSV; figures as PNG and PDF, all through
-:mod:`jaxdrift.sweep.store`. Lap events are relabelled from the stored trajectories at the
+:mod:`jaxdrift.storage.store`. Lap events are relabelled from the stored trajectories at the
 study's nominal thresholds (the ``DetectorParams`` defaults, overridden by ``[detector]``),
 so a report never depends on the thresholds a run was stored with; see
 :class:`~jaxdrift.analysis.study_view.StudyView` for the definitions every table uses.

@@ -17,7 +17,7 @@ from jaxdrift.plotting.boundary import plot_boundary
 from jaxdrift.plotting.style import figure
 from jaxdrift.report.common import dim_label, save_fig
 from jaxdrift.report.tables import Table
-from jaxdrift.sweep import store
+from jaxdrift.storage import store
 from jaxdrift.sweep.boundary_lines import (
     boundary_csv,
     boundary_dataset,

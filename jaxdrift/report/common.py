@@ -20,7 +20,7 @@ from jaxdrift.report.tables import (
     summary_rows,
 )
 from jaxdrift.sim.detector import persistence_samples
-from jaxdrift.sweep import store
+from jaxdrift.storage import store
 
 DIM_LABEL = {"mu": r"friction coefficient $\mu$ (-)",
              "lambda_x": r"front drive share $\lambda_x$ (-)", "method": "method"}  # fmt: skip

@@ -18,7 +18,7 @@ from jaxdrift.plotting.style import THRESH_SYMBOL, THRESH_TEX, figure
 from jaxdrift.report.common import header, save_fig, title
 from jaxdrift.report.paper import PAPER_TABLE3
 from jaxdrift.report.tables import THRESH_LABEL, Table, csv_text, fmt_value, safe
-from jaxdrift.sweep import store
+from jaxdrift.storage import store
 
 
 def write(spec, ds, out: Path) -> list[Path]:

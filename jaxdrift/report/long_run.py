@@ -40,23 +40,20 @@ def _at(values, laps, lap):
 
 
 def _profiles(spec, view, mus, track):
-    """``{mu: (s, v)}`` of the minimum-time laps (the disk cache makes this a read), or {}
-    when bounds are off or unavailable here."""
-    from jaxdrift.bound import gap, min_time_lap
-    from jaxdrift.params import ControllerParams, VehicleParams
+    """``{mu: (s, v, t)}`` of the minimum-time laps the study stored beside its results
+    (``bounds/``, one file per plant); {} where it stored none. A report reads bounds, it
+    never solves one."""
+    from jaxdrift.storage.store import load_dataset
 
-    if not gap.enabled()[0] or "lap_time_bound" not in view.ds:
+    if "lap_time_bound" not in view.ds:
         return {}
-    lim = gap.bound_limits(ControllerParams(**spec.controller))
     out = {}
-    for mu in mus:
-        b = min_time_lap(track, VehicleParams(**{**spec.vehicle, "mu": float(mu)}), lim)
-        if int(b.attrs.get("success", 0)):
-            out[float(mu)] = (
-                np.asarray(b["s"].values),
-                np.asarray(b["v"].values),
-                np.asarray(b["t"].values),
-            )
+    for path in sorted((Path(spec.output) / "bounds").glob("bound_mu*.nc")):
+        b = load_dataset(path)
+        mu = float(b.attrs.get("mu_base", np.nan))
+        if int(b.attrs.get("success", 0)) and any(np.isclose(mu, float(m)) for m in mus):
+            out[mu] = (np.asarray(b["s"].values), np.asarray(b["v"].values),
+                       np.asarray(b["t"].values))  # fmt: skip
     return out
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 from jaxdrift.plotting import laps as lap_plots
 from jaxdrift.plotting.style import close
 from jaxdrift.sim.metrics import lap_table
-from jaxdrift.sweep import store
+from jaxdrift.storage import store
 
 # file stem -> figure of (ds, track)
 FIGURES = {

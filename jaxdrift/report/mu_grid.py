@@ -22,7 +22,7 @@ from jaxdrift.report.tables import (
     paren,
     summary_rows,
 )
-from jaxdrift.sweep import store
+from jaxdrift.storage import store
 
 
 def write(spec, ds, out: Path) -> list[Path]:

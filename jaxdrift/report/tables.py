@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxdrift.sweep import store
+from jaxdrift.storage import store
 
 SUMMARY_COLS = [("first", "first drift lap", "d"), ("final", "final recoverable lap", "d"),
                 ("time", "lap time (s)", ".2f"), ("t_bound", "bound (s)", ".2f"),

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxdrift.sweep import store
+from jaxdrift.storage import store
 from jaxdrift.sweep.boundary import Axis, BoundarySampler
 from jaxdrift.sweep.progress import LapCounter
 from jaxdrift.sweep.run import chunk_layout, combine_chunks, expand_grid
@@ -71,16 +71,16 @@ def targets(spec, ds, track=None) -> np.ndarray:
     return np.array(out, float)
 
 
-def _with_bounds(spec, names, rows, ds, log):
-    """``ds`` (dim ``instance``, one entry per row) with each plant's minimum-time lap."""
-    from jaxdrift.bound import gap
+def _with_bounds(spec, names, rows, ds, log, provider):
+    """``ds`` (dim ``instance``, one entry per row) with each plant's minimum-time lap
+    from ``provider`` (a ``bound_ratio`` target needs them whatever ``bound`` says)."""
     from jaxdrift.sweep.study import _bounds
 
-    times, notes = _bounds(spec, names, rows, log)
-    return gap.attach(ds, times, notes, dims=("instance",))
+    times, notes = _bounds(spec, names, rows, log, provider)
+    return provider.attach(ds, times, notes, dims=("instance",))
 
 
-def run_boundary(spec, out: Path, ident: dict, executor, progress, log):
+def run_boundary(spec, out: Path, ident: dict, executor, progress, log, bounds=None):
     """Run (or resume) a boundary study in rounds; returns the Dataset over ``point``."""
     from jaxdrift.sweep.study import (
         StudyError,
@@ -162,7 +162,8 @@ def run_boundary(spec, out: Path, ident: dict, executor, progress, log):
                     continue
                 part = store.load_dataset(t.path)
                 if spec.boundary["target"] == "bound_ratio":  # the target needs the bound now
-                    part = _with_bounds(spec, names, [rows[i] for i in t.instances], part, log)
+                    part = _with_bounds(spec, names, [rows[i] for i in t.instances], part,
+                                        log, bounds)  # fmt: skip
                 parts[t.index] = part
                 values[list(t.instances)] = targets(spec, part, track)
             for li, pts in asked:
@@ -187,7 +188,7 @@ def run_boundary(spec, out: Path, ident: dict, executor, progress, log):
     ds["target"].attrs.update(long_name=spec.boundary["target"], level=spec.boundary["level"])
     ds["chunk_failed"] = ("instance", np.isin(ds.instance.values, lost))
     if spec.bound is True and "bound_ratio" not in ds:
-        ds = _with_bounds(spec, names, rows, ds, log)
+        ds = ds if bounds is None else _with_bounds(spec, names, rows, ds, log, bounds)
     ds = ds.rename({"instance": "point"})
     runs = {str(t.index): json.loads(p.attrs["chunk_run"]) for t in tasks_all
             if (p := parts.get(t.index)) is not None and "chunk_run" in p.attrs}  # fmt: skip

@@ -33,7 +33,7 @@ ENV = "JAXDRIFT_CALIBRATION"  # a file to use instead, or "off"
 def calibration_file() -> Path | None:
     """``step_cost.json`` beside the compilation cache (None where the cache is off);
     ``JAXDRIFT_CALIBRATION`` names another file, or ``off``."""
-    from jaxdrift.sweep.cache import default_cache_dir
+    from jaxdrift.storage.cache import default_cache_dir
 
     env = os.environ.get(ENV)
     if env:
@@ -70,7 +70,7 @@ def record(runs: dict, backend: str, cases: dict, path: Path | None = None) -> N
             costs.append(seconds / steps)
             del costs[:-KEEP]
     try:
-        from jaxdrift.sweep import store
+        from jaxdrift.storage import store
 
         path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
         store.save_text(json.dumps(data, indent=1, sort_keys=True), path)

@@ -40,7 +40,7 @@ from functools import partial
 from typing import NamedTuple
 from urllib.parse import urlsplit
 
-from jaxdrift.sweep.cache import CacheDirError, enable_compilation_cache, secure_cache_dir
+from jaxdrift.storage.cache import CacheDirError, enable_compilation_cache, secure_cache_dir
 from jaxdrift.sweep.worker import (
     Unrecoverable,
     die_with_parent,

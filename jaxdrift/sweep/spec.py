@@ -139,7 +139,7 @@ class StudySpec:
     def simulation_dict(self) -> dict:
         """The keys that change the computed chunks: every key of :meth:`to_dict` but the
         report's and the output folder (a key added to ``to_dict`` lands here, the safe
-        side). The track is named, not described: see :mod:`jaxdrift.sweep.identity`."""
+        side). The track is named, not described: see :mod:`jaxdrift.storage.identity`."""
         return {k: v for k, v in self.to_dict().items()
                 if k not in REPORT_KEYS and k != "output"}  # fmt: skip
 

@@ -21,12 +21,12 @@ others finish, ``results.nc`` holds the failed instances as missing (``chunk_fai
 and a rerun retries just those chunks. An error no retry can fix (a full disk, no
 permission) stops the study at once, with earlier chunks and ``results.nc`` intact.
 
-Nothing stored is trusted blindly. The study's identity (:mod:`jaxdrift.sweep.identity`:
+Nothing stored is trusted blindly. The study's identity (:mod:`jaxdrift.storage.identity`:
 the simulation part of the spec, the track's contents, package versions) is kept in
 ``<output>/identity.json`` and in every chunk; a changed identity is refused naming what
 changed (or, with ``recompute``, computed afresh), a change of report settings alone reuses
 every chunk, and a chunk file that does not open, holds other instances or another identity
-is computed again. One study at a time holds the folder (:mod:`jaxdrift.sweep.lock`).
+is computed again. One study at a time holds the folder (:mod:`jaxdrift.storage.lock`).
 """
 
 from __future__ import annotations
@@ -38,9 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxdrift.sweep import lock, store
+from jaxdrift.storage import lock, store
+from jaxdrift.storage.identity import changes, study_identity
 from jaxdrift.sweep.executors import TLSFiles, make_executor
-from jaxdrift.sweep.identity import changes, study_identity
 from jaxdrift.sweep.progress import LapCounter
 from jaxdrift.sweep.run import by_swept_dims, chunk_layout, combine_chunks, expand_grid
 from jaxdrift.sweep.spec import REPORT_KEYS, SpecError, StudySpec
@@ -74,7 +74,7 @@ def default_chunk_size(n_instances: int, slots: int | None = None) -> int:
 def study_tasks(spec: StudySpec, cache_dir: str | None = None,
                 identity: dict | None = None) -> list[ChunkTask]:  # fmt: skip
     """The spec's chunks as executor tasks (all of them, stored or not); ``identity`` (from
-    :func:`~jaxdrift.sweep.identity.study_identity`) is stamped on each."""
+    :func:`~jaxdrift.storage.identity.study_identity`) is stamped on each."""
     names, instances = expand_grid(spec.sweep)
     size = spec.chunk_size or default_chunk_size(len(instances), spec.slots)
     layout = chunk_layout(names, instances, size)
@@ -229,7 +229,8 @@ def _previous(out: Path, digest: str) -> dict:
     return attrs if attrs.get("study_identity") == digest else {}
 
 
-def run_study(spec: StudySpec, progress=None, log=print, executor=None, recompute=False):
+def run_study(spec: StudySpec, progress=None, log=print, executor=None, recompute=False,
+              bounds=None):  # fmt: skip
     """Run (or resume) ``spec``; returns the combined Dataset (also saved as results.nc).
 
     Args:
@@ -239,18 +240,30 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None, recomput
         from the spec's ``scheduler``, ``workers`` and ``retries``.
       recompute: compute every chunk afresh where the folder holds results of another
         identity (default: refuse, naming what changed).
+      bounds: where minimum-time laps come from: a provider with ``lap_time_bounds``,
+        ``attach`` and ``AUTO_MAX_NEW`` (:mod:`jaxdrift.bound.gap`, which
+        :func:`jaxdrift.jobs.run_study` and the command line pass). This runner imports
+        no bound code; without a provider no bound is attached, and a spec with
+        ``bound = true`` is refused before any work.
     The Dataset's attrs ``failed_instances`` lists instances whose chunk failed every try.
 
     Raises:
       SpecError: before any work, for an output folder that cannot be written, a track that
-        does not load; :class:`~jaxdrift.sweep.lock.FolderInUse` when another study holds
+        does not load; :class:`~jaxdrift.storage.lock.FolderInUse` when another study holds
         the folder; :class:`StudyError` for a changed identity, or a storage error that
         stopped the study (no space, no permission).
     """
     out = Path(spec.output)
+    needs = "bound = true" if spec.bound is True else (
+        'target = "bound_ratio"' if spec.kind == "boundary"
+        and spec.boundary.get("target") == "bound_ratio" else None)  # fmt: skip
+    if needs and bounds is None:
+        raise SpecError(f"{needs}: this run has no bound provider; run the study through "
+                        "jaxdrift.jobs.run_study or the command line, or pass "
+                        "bounds=jaxdrift.bound.gap")  # fmt: skip
     track = _load_track(spec.track)
     check_output(out)
-    ident = study_identity(spec, track)
+    ident = study_identity(spec, track, _load_track)
     try:
         held = lock.acquire(out, log)
     except PermissionError as err:
@@ -269,11 +282,26 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None, recomput
         if spec.kind == "boundary":
             from jaxdrift.sweep.boundary_study import run_boundary
 
-            return run_boundary(spec, out, ident, executor, progress, log)
-        return _run(spec, out, ident, executor, progress, log)
+            return run_boundary(spec, out, ident, executor, progress, log, bounds)
+        return _run(spec, out, ident, executor, progress, log, bounds)
 
 
-def _run(spec, out, ident, executor, progress, log):
+def bound_attacher(spec, names, rows, log, provider):
+    """``attach(ds)`` adding each row's minimum-time lap to ``ds`` (dim ``instance``), or
+    None when the spec asks for none or no provider is given."""
+    if not spec.bound or provider is None:
+        if spec.bound and provider is None:
+            log("bounds: not attached (no bound provider in this run)")
+        return None
+
+    def attach(ds):
+        times, notes = _bounds(spec, names, rows, log, provider)
+        return provider.attach(ds, times, notes, dims=("instance",))
+
+    return attach
+
+
+def _run(spec, out, ident, executor, progress, log, bounds=None):
     tasks = study_tasks(spec, executor.cache_dir, ident)
     names, instances = expand_grid(spec.sweep)
     pending = _pending(tasks, log)
@@ -320,8 +348,7 @@ def _run(spec, out, ident, executor, progress, log):
         )
     previous = _previous(out, ident["digest"])
     ds, runs = _combine(out, tasks, names, instances, failed,
-                        bounds=(lambda: _bounds(spec, names, instances, log)) if spec.bound
-                        else None)  # fmt: skip
+                        bound_attacher(spec, names, instances, log, bounds))  # fmt: skip
     learn_costs(spec, pending, runs)
     if not pending and previous:  # nothing ran: what ran before still describes the results
         wall, executor_name = float(previous.get("wall_time_s", 0.0)), previous.get("executor")
@@ -369,10 +396,9 @@ def work_done(ds, runs: dict) -> dict:
     return {"instance_laps": laps, "slot_occupancy": busy / slot if slot else float("nan")}
 
 
-def _bounds(spec, names, instances, log):
-    """The minimum-time lap of each instance's plant on its track (see
-    :mod:`jaxdrift.bound.gap`; solved once per distinct case, cached on disk)."""
-    from jaxdrift.bound import gap
+def _bounds(spec, names, instances, log, gap):
+    """The minimum-time lap of each instance's plant on its track, from the provider
+    ``gap`` (:mod:`jaxdrift.bound.gap`: solved once per distinct case, cached on disk)."""
     from jaxdrift.sweep import axes
 
     tracks: dict = {}
@@ -398,10 +424,10 @@ def _bounds(spec, names, instances, log):
     return out
 
 
-def _combine(out: Path, tasks, names, instances, failed, bounds=None):
+def _combine(out: Path, tasks, names, instances, failed, attach_bounds=None):
     """Stored chunks -> one Dataset over the swept dims (failed instances missing, every
     variable padded by the schema: NaN, False, -1, ''), and where each chunk ran.
-    ``bounds()``, if given, returns ``(lap time bound, note)`` per instance."""
+    ``attach_bounds(ds)``, if given, adds each instance's bound (:func:`bound_attacher`)."""
     parts = [store.load_dataset(t.path) for t in tasks if t.index not in failed]
     if not parts:
         raise StudyError(f"every chunk of the study failed; see {out / 'failed.json'}")
@@ -418,9 +444,6 @@ def _combine(out: Path, tasks, names, instances, failed, bounds=None):
                            for j, n in enumerate(names)})  # fmt: skip
     ds["chunk_failed"] = ("instance", np.isin(ds.instance.values, lost))
     ds.attrs["failed_instances"] = json.dumps(lost)
-    if bounds is not None:
-        from jaxdrift.bound import gap
-
-        times, notes = bounds()
-        ds = gap.attach(ds, times, notes, dims=("instance",))
+    if attach_bounds is not None:
+        ds = attach_bounds(ds)
     return by_swept_dims(ds, names), runs

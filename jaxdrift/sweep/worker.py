@@ -7,7 +7,7 @@ two workers each spinning a thread pool over both cores only contend -- and to p
 at the shared persistent compilation cache, so that a worker started after the first one
 loads the compiled engine from disk instead of compiling it again.
 
-Each task writes its own chunk file (through :mod:`jaxdrift.sweep.store`, atomically) and
+Each task writes its own chunk file (through :mod:`jaxdrift.storage.store`, atomically) and
 returns only a small summary, so nothing large travels back to the scheduler. A task that
 meets an error no retry can fix (a full disk, a folder it may not write, a track file that
 changed under the study) returns an :class:`Unrecoverable` instead of raising, so that no
@@ -31,9 +31,9 @@ from pathlib import Path
 from typing import NamedTuple
 
 # The cache lives in cache.py (with its permission check); these names stay importable here.
-from jaxdrift.sweep.cache import CACHE_ENV as CACHE_ENV
-from jaxdrift.sweep.cache import default_cache_dir as default_cache_dir
-from jaxdrift.sweep.cache import enable_compilation_cache
+from jaxdrift.storage.cache import CACHE_ENV as CACHE_ENV
+from jaxdrift.storage.cache import default_cache_dir as default_cache_dir
+from jaxdrift.storage.cache import enable_compilation_cache
 
 # One thread per worker for XLA's CPU backend and for numpy's BLAS.
 THREAD_ENV = {
@@ -186,7 +186,7 @@ def run_chunk(task: ChunkTask) -> dict:
     """Run ``task`` on the closed-loop driver, write its chunk file, return a summary."""
     t0 = time.perf_counter()
     import jaxdrift  # noqa: F401  (float64 on)
-    from jaxdrift.sweep import store
+    from jaxdrift.storage import store
     from jaxdrift.sweep.chunk import simulate_chunk
     from jaxdrift.track import load_track
 
@@ -200,7 +200,7 @@ def run_chunk(task: ChunkTask) -> dict:
         # It loaded when the study started: a retry would meet the same file again.
         raise InputChanged(f"track {name!r} no longer loads ({err})") from None
     if task.track_digest:
-        from jaxdrift.sweep.identity import track_digest
+        from jaxdrift.storage.identity import track_digest
 
         if track_digest(track) != task.track_digest:
             raise InputChanged(f"track {name!r} changed since the study started; "
@@ -258,7 +258,7 @@ def parts_folder(chunk_path) -> Path:
 def stored_parts(task: ChunkTask, folder: Path) -> dict:
     """The sound instance parts of ``task`` in ``folder``: ``{instance: Dataset}``. A part
     that does not open, carries another identity or other swept values is not used."""
-    from jaxdrift.sweep import store
+    from jaxdrift.storage import store
 
     out = {}
     for j, i in enumerate(task.instances):

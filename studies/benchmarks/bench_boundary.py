@@ -50,8 +50,8 @@ GROUPS = {"2d": ("dense", "adaptive"), "1d": ("1d", "dense"), "stop": ("budget",
 def _study(key: str, rerun) -> tuple:
     """``(results Dataset, process seconds or None when it was stored)``; ``rerun``: a
     set of study keys to run afresh."""
+    from jaxdrift.storage.store import load_dataset
     from jaxdrift.sweep.spec import load_spec
-    from jaxdrift.sweep.store import load_dataset
 
     spec = load_spec(SPECS[key])
     out = ROOT / spec.output

@@ -8,7 +8,7 @@ pid decides: a lock of this host whose process is gone is stale; one of another 
 honoured (it cannot be checked from here) and the message says which file to delete.
 
 The lock file is bookkeeping of the study's own run, not a result, so it is written here
-rather than through :mod:`jaxdrift.sweep.store`.
+rather than through :mod:`jaxdrift.storage.store`.
 """
 
 from __future__ import annotations
@@ -21,12 +21,10 @@ import socket
 import time
 from pathlib import Path
 
-from jaxdrift.sweep.spec import SpecError
-
 LOCK_NAME = ".study.lock"
 
 
-class FolderInUse(SpecError):
+class FolderInUse(ValueError):
     """The output folder is held by another study; the message names its pid and host."""
 
 

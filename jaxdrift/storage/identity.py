@@ -53,15 +53,16 @@ def digest(simulation: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def study_identity(spec, track) -> dict:
+def study_identity(spec, track, load_track=None) -> dict:
     """``{"simulation": ..., "report": ..., "digest": ...}`` of ``spec`` on ``track`` (the
     track it names, loaded); ``digest`` covers the simulation part only. A ``track`` sweep
-    axis adds the digest of each swept track (``swept_tracks``, by value)."""
+    axis adds the digest of each swept track (``swept_tracks``, by value), loaded with
+    ``load_track(name)`` (required then: this floor imports no track code)."""
     simulation = {**spec.simulation_dict(), "track": track_digest(track),
                   "versions": versions(spec.backend)}  # fmt: skip
     if "track" in spec.sweep:
-        from jaxdrift.track import load_track
-
+        if load_track is None:
+            raise ValueError("study_identity: a track axis needs load_track to digest them")
         simulation["swept_tracks"] = {v: track_digest(load_track(v)) for v in spec.sweep["track"]}
     return {"simulation": simulation, "report": spec.report_dict(), "digest": digest(simulation)}
 
