@@ -10,16 +10,18 @@ import pytest
 pytest.importorskip("daqp")
 
 import jaxdrift  # noqa: E402
+from jaxdrift.control.layout import (  # noqa: E402
+    layout,
+    stage_structure,
+    structural_state_idx,
+    structure_from_sizes,
+)
 from jaxdrift.qp import QPData, QPStatus, get_backend, solve_qp  # noqa: E402
 from jaxdrift.qp.condense import (  # noqa: E402
     CondensedQP,
     condense_batch,
     condense_qp_arrays,
     expand,
-)
-from jaxdrift.qp.layout import (
-    layout,  # noqa: E402
-    structural_state_idx,  # noqa: E402
 )
 from jaxdrift.sim import kernels  # noqa: E402
 
@@ -54,7 +56,7 @@ def qps():
 @pytest.fixture(scope="module")
 def solved(qps):
     datas, N, M = qps
-    daqp = get_backend("daqp")
+    daqp = get_backend("daqp", structure=structure_from_sizes)
     return [(d, solve_qp(d, "clarabel"), daqp.solve(d)) for d in datas]
 
 
@@ -72,7 +74,7 @@ def test_condensed_qp_is_the_full_qp(qps):
     equal the full ones (so only the structurally bounded states are dropped)."""
     datas, N, M = qps
     d = datas[0]
-    c = CondensedQP(*(np.asarray(a) for a in condense_qp_arrays(d, N=N, M=M)))
+    c = CondensedQP(*(np.asarray(a) for a in condense_qp_arrays(d, stage_structure(N, M))))
     m, nx = c.f.shape[0], 6 * (N + 1)
     assert c.H.shape == (m, m) == (3 * N + M + 6,) * 2 and c.Aineq.shape == (3 * N + 13 + 3 * N, m)
     y = np.random.default_rng(1).normal(size=m)
@@ -95,7 +97,7 @@ def test_condensed_qp_is_the_full_qp(qps):
     bounded = np.isfinite(d.lb[:nx]) | np.isfinite(d.ub[:nx])
     assert np.flatnonzero(bounded).tolist() == list(structural_state_idx(N))
     # the diagonal-cost shortcut equals the dense formula
-    dense = condense_qp_arrays(d, N=N, M=M, dense_cost=True)
+    dense = condense_qp_arrays(d, stage_structure(N, M), dense_cost=True)
     np.testing.assert_allclose(np.asarray(dense.H), c.H, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(np.asarray(dense.f), c.f, rtol=1e-12, atol=1e-12)
 
@@ -112,10 +114,10 @@ def test_daqp_agrees_with_clarabel(solved):
 def test_batched_condensing_equals_loop_and_solves(qps, solved):
     datas, N, M = qps
     batch = QPData(*(jnp.stack(a) for a in zip(*datas, strict=True)))
-    cb = jax.tree.map(np.asarray, condense_batch(batch, N=N, M=M))
-    daqp = get_backend("daqp")
+    cb = jax.tree.map(np.asarray, condense_batch(batch, stage_structure(N, M)))
+    daqp = get_backend("daqp", structure=structure_from_sizes)
     for i, (d, _ref, sol) in enumerate(solved):
-        one = condense_qp_arrays(d, N=N, M=M)
+        one = condense_qp_arrays(d, stage_structure(N, M))
         ci = CondensedQP(*(a[i] for a in cb))
         for a, b in zip(ci, one, strict=True):
             np.testing.assert_allclose(a, np.asarray(b), rtol=1e-12, atol=1e-12)
@@ -134,7 +136,7 @@ def test_infeasible_nonfinite_and_foreign_qps_are_statuses(qps):
     ub = d.ub.copy()
     ub[6 * 1 + 3] = 60.0
     bad = d._replace(lb=lb, ub=ub)
-    daqp = get_backend("daqp")
+    daqp = get_backend("daqp", structure=structure_from_sizes)
     assert solve_qp(bad, "clarabel").status == QPStatus.INFEASIBLE
     sol = daqp.solve(bad)
     assert sol.status == QPStatus.INFEASIBLE and np.isnan(sol.x).all()

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 import jaxdrift
+from jaxdrift.control.layout import layout
 from jaxdrift.control.lmpc import unpack
 from jaxdrift.control.safe_set import align_heading
 from jaxdrift.qp import QPData, QPStatus, solve_qp
-from jaxdrift.qp.layout import layout
 from jaxdrift.sim import kernels, loop
 
 

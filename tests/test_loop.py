@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import jaxdrift
+from jaxdrift.control.layout import layout
 from jaxdrift.control.lmpc import unpack
-from jaxdrift.qp.layout import layout
 from jaxdrift.sim import kernels, loop, rules
 from jaxdrift.sim.driver import run_batch
 from jaxdrift.sim.results import batch_dataset

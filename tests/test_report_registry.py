@@ -102,6 +102,9 @@ def _package_modules() -> list[str]:
         ("sim", ("jaxdrift.vehicle.plant", "jaxdrift.vehicle.integrate")),
         ("control", ("jaxdrift.vehicle.plant", "jaxdrift.vehicle.integrate")),
         ("bound", ("jaxdrift.vehicle.plant", "jaxdrift.vehicle.integrate")),
+        # the QP layer knows no controller and no vehicle: the structure comes as data
+        ("qp", ("jaxdrift.vehicle", "jaxdrift.control", "jaxdrift.sim", "jaxdrift.sweep",
+                "jaxdrift.bound", "jaxdrift.params")),
         # the vehicle knows no layer above it
         ("vehicle", ("jaxdrift.sim", "jaxdrift.control", "jaxdrift.qp", "jaxdrift.sweep",
                      "jaxdrift.bound", "jaxdrift.report", "jaxdrift.storage")),

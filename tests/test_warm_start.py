@@ -14,16 +14,17 @@ import pytest
 pytest.importorskip("daqp")
 
 import jaxdrift  # noqa: E402
+from jaxdrift.control.layout import layout, stage_structure  # noqa: E402
 from jaxdrift.qp import QPData, QPStatus, get_backend  # noqa: E402
 from jaxdrift.qp.backends import daqp as daqp_module  # noqa: E402
-from jaxdrift.qp.backends.daqp import WarmStarts, _shift_source  # noqa: E402
+from jaxdrift.qp.backends.daqp import WarmStarts  # noqa: E402
 from jaxdrift.qp.backends.registry import declaration  # noqa: E402
 from jaxdrift.qp.condense import CondensedQP  # noqa: E402
-from jaxdrift.qp.layout import layout  # noqa: E402
 from jaxdrift.sim.driver import run_batch  # noqa: E402
 from jaxdrift.track import stadium  # noqa: E402
 
 CP = jaxdrift.ControllerParams()
+STRUCTURE = stage_structure(CP.N, layout(CP).M)  # what the driver hands DAQP's warm starts
 MPC_STEPS = 40  # recorded steps with a QP per instance
 REL_OBJ = 1e-8  # relative objective agreement with Clarabel (issue 15)
 
@@ -135,14 +136,14 @@ def test_wrong_warm_sets_still_give_the_right_answer(recorded, reference):
         n_con = qp.f.shape[1] + qp.lo.shape[1]
         for codes in (rng.choice([0, 1, 3], size=(2, n_con)), np.full((2, n_con), 3),
                       np.full((2, n_con), 1)):  # fmt: skip
-            warm = WarmStarts(2)
+            warm = WarmStarts(2, STRUCTURE)
             warm.sense, warm.valid[:] = codes.astype(np.int32), True
             sol = backend.solve_condensed_batch(qp, slots, warm, np.zeros(2, bool))
             assert sol.warm.all()
             assert_agree(qp, sol, ref, "wrong warm set")
             # the state now holds the accepted working set, not the wrong one
             assert warm.valid.all() and not np.array_equal(warm.sense, codes)
-        swapped = WarmStarts(2)
+        swapped = WarmStarts(2, STRUCTURE)
         backend.solve_condensed_batch(qp, slots, swapped)
         swapped.sense = swapped.sense[::-1].copy()
         assert_agree(qp, backend.solve_condensed_batch(qp, slots, swapped), ref, "swapped")
@@ -152,7 +153,7 @@ def test_a_rejected_warm_solution_is_retried_then_solved_cold(recorded):
     """With an acceptance test no solution passes, every warm solve takes its three tries
     and ends with exactly the cold solution."""
     qp, slots, *_ = recorded[10]
-    strict, warm = get_backend("daqp", warm_tol=-1.0), WarmStarts(2)
+    strict, warm = get_backend("daqp", warm_tol=-1.0), WarmStarts(2, STRUCTURE)
     strict.solve_condensed_batch(qp, slots, warm)
     sol = strict.solve_condensed_batch(qp, slots, warm)
     assert sol.warm.all() and list(sol.tries) == [3, 3]
@@ -163,7 +164,7 @@ def test_a_rejected_warm_solution_is_retried_then_solved_cold(recorded):
 
 def test_invalidated_slots_solve_cold(recorded):
     qp, slots, *_ = recorded[5]
-    backend, warm = get_backend("daqp"), WarmStarts(2)
+    backend, warm = get_backend("daqp"), WarmStarts(2, STRUCTURE)
     backend.solve_condensed_batch(qp, slots, warm)
     assert warm.valid.all()
     again = backend.solve_condensed_batch(qp, slots, warm, fresh=np.array([True, False]))
@@ -177,7 +178,7 @@ def test_shift_moves_stage_rows_and_keeps_the_safe_set():
     lay = layout(CP)
     N, M = lay.N, lay.M
     m, n_rows = lay.m, 6 * N + 13
-    src = _shift_source(N, M, n_rows, True)
+    src = stage_structure(N, M).shift_source(n_rows, True)
     assert src.shape == (m + n_rows,)
     k = np.arange(N - 1)
     np.testing.assert_array_equal(src[2 * k], 2 * (k + 1))  # a_k <- a_{k+1}
@@ -188,19 +189,21 @@ def test_shift_moves_stage_rows_and_keeps_the_safe_set():
     env = m + 3 * N + 13
     assert src[env + 3 * 4 + 2] == env + 3 * 5 + 2  # beta of x_5 <- beta of x_6
     assert src[m + N + 3] == m + N + 4  # track lower side, stage 3 <- 4
-    np.testing.assert_array_equal(_shift_source(N, M, n_rows, False), np.arange(m + n_rows))
+    np.testing.assert_array_equal(stage_structure(N, M).shift_source(n_rows, False),
+                                  np.arange(m + n_rows))  # fmt: skip
     # another row layout (e.g. every bounded state as a row): nothing is shifted
-    np.testing.assert_array_equal(_shift_source(N, M, n_rows + 6, True), np.arange(m + n_rows + 6))
+    np.testing.assert_array_equal(stage_structure(N, M).shift_source(n_rows + 6, True),
+                                  np.arange(m + n_rows + 6))  # fmt: skip
 
 
 def test_threads_and_a_nonfinite_instance(recorded):
     qp, slots, *_ = recorded[3]
-    one_thread = get_backend("daqp").solve_condensed_batch(qp, slots, WarmStarts(2))
-    two = get_backend("daqp", threads=2).solve_condensed_batch(qp, slots, WarmStarts(2))
+    one_thread = get_backend("daqp").solve_condensed_batch(qp, slots, WarmStarts(2, STRUCTURE))
+    two = get_backend("daqp", threads=2).solve_condensed_batch(qp, slots, WarmStarts(2, STRUCTURE))
     np.testing.assert_array_equal(one_thread.z, two.z)
     bad = qp._replace(f=qp.f.copy())
     bad.f[1, 0] = np.nan
-    sol = get_backend("daqp").solve_condensed_batch(bad, slots, WarmStarts(2))
+    sol = get_backend("daqp").solve_condensed_batch(bad, slots, WarmStarts(2, STRUCTURE))
     assert list(sol.status) == [QPStatus.SOLVED, QPStatus.NONFINITE]
     assert np.all(sol.z[1] == 0.0)
     np.testing.assert_array_equal(sol.z[0], one_thread.z[0])

@@ -13,10 +13,10 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdrift.control.layout import BOUNDED_STATES, NU, NX, layout
 from jaxdrift.control.lmpc import linearize_plan, track_rows
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.qp.condense import CondensedQP, rollout_map
-from jaxdrift.qp.layout import BOUNDED_STATES, NU, NX, layout
 from jaxdrift.track.geometry import Track
 
 

@@ -20,8 +20,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from jaxdrift.control.layout import NU, NX, layout
 from jaxdrift.params import ControllerParams, VehicleParams
-from jaxdrift.qp.layout import NU, NX, layout
 from jaxdrift.track.geometry import Track
 
 

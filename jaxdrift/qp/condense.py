@@ -1,19 +1,20 @@
-"""Condensing of the BE-LMPC QP: eliminate the states through the dynamics equalities.
+"""Condensing of a stage-structured QP: eliminate the states through the dynamics rows.
 
-The sparse QP of :func:`jaxdrift.control.lmpc.build_qp` has ``z = [x_0..x_N, y]`` with
-``y = [u_0..u_{N-1}, eps_1..eps_N, lambda_1..lambda_M, e_N]`` (``m = 3N + M + 6``; 113
-for N = 25, M = 32). Its first ``6(N+1)`` equality rows are ``x_0 = x_t`` and
-``x_{k+1} = A_k x_k + B_k u_k + c_k``; rolled forward (a ``lax.scan``, no inverse) they
-give ``x = Gx u + gx``. Substituting yields, up to the constant ``c0``,
+The QP's layout is handed over as data (:class:`jaxdrift.qp.structure.StageStructure`):
+``z = [x_0..x_N, y]`` with ``y = [u_0..u_{N-1}, rest]`` (for BE-LMPC, ``rest = [eps,
+lambda, e_N]`` and ``m = 3N + M + 6``, 113 for N = 25, M = 32). Its first ``nx (N+1)``
+equality rows are ``x_0 = x_t`` and ``x_{k+1} = A_k x_k + B_k u_k + c_k``; rolled forward
+(a ``lax.scan``, no inverse) they give ``x = Gx u + gx``. Substituting yields, up to the
+constant ``c0``,
 
     minimise    0.5 y'Hy + f'y
     subject to  lo <= Aineq y <= hi     (rows: C, other equalities, state bounds)
                 lb <= y <= ub           (the variable bounds of y, kept as simple bounds)
 
-Rows of ``Aineq`` flagged by ``is_eq`` are equalities (``lo == hi``; here
-``sum(lambda) = 1``). Only the state bounds named by ``state_idx`` become rows; by default
-the structurally bounded ones (speed, yaw rate and sideslip of x_1..x_N), a static
-choice, so the shapes never depend on the data. Everything is for one instance and
+Rows of ``Aineq`` flagged by ``is_eq`` are equalities (``lo == hi``; for BE-LMPC
+``sum(lambda) = 1``). Only the state bounds named by the structure's ``state_idx`` become
+rows (for BE-LMPC the speed, yaw rate and sideslip of x_1..x_N), a static choice, so the
+shapes never depend on the data. Everything is for one instance and
 pure: vmap it for a batch (:func:`condense_batch`).
 """
 
@@ -26,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdrift.qp.layout import NU, NX, structural_state_idx
+from jaxdrift.qp.structure import StageStructure
 
 
 class CondensedQP(NamedTuple):
@@ -57,10 +58,11 @@ class CondensedQP(NamedTuple):
     c0: jax.Array
 
 
-def dynamics_from_qp(A, b, N: int):
-    """Read ``A_k (N, 6, 6), B_k (N, 6, 2), c_k (N, 6)`` and ``x_t (6,)`` back out of the
-    equality rows of ``build_qp`` (static slices)."""
-    nx, kk = NX * (N + 1), np.arange(N)
+def dynamics_from_qp(A, b, s: StageStructure):
+    """Read ``A_k (N, nx, nx), B_k (N, nx, nu), c_k (N, nx)`` and ``x_t (nx,)`` back out of
+    the dynamics rows of a QP with structure ``s`` (static slices)."""
+    N, NX, NU = s.N, s.nx, s.nu
+    nx, kk = s.n_states, np.arange(N)
     rows = A[NX:nx]
     A_k = -rows[:, :nx].reshape(N, NX, N + 1, NX)[kk, :, kk, :]
     B_k = -rows[:, nx : nx + NU * N].reshape(N, NX, N, NU)[kk, :, kk, :]
@@ -71,13 +73,13 @@ def rollout_map(A_k, B_k, c_k, x_t):
     """States as an affine map of the inputs, ``x = Gx u + gx``.
 
     Args:
-        A_k (N, 6, 6), B_k (N, 6, 2), c_k (N, 6): the linearised dynamics.
-        x_t: ``(6,)`` initial state.
+        A_k (N, nx, nx), B_k (N, nx, nu), c_k (N, nx): the linearised dynamics.
+        x_t: ``(nx,)`` initial state.
 
     Returns:
-        ``Gx (6(N+1), 2N)``, ``gx (6(N+1),)``; block row k is x_k.
+        ``Gx (nx(N+1), nu N)``, ``gx (nx(N+1),)``; block row k is x_k.
     """
-    N = A_k.shape[0]
+    N, NX, NU = A_k.shape[0], A_k.shape[1], B_k.shape[2]
 
     def step(carry, inputs):
         G, g = carry
@@ -92,28 +94,26 @@ def rollout_map(A_k, B_k, c_k, x_t):
     return Gx, jnp.concatenate([x_t[None], g]).reshape(-1)
 
 
-def condense(qp, N: int, M: int, state_idx: tuple[int, ...] | None = None,
-             dense_cost: bool = False) -> CondensedQP:  # fmt: skip
-    """Condense one ``build_qp`` instance (a ``QPArrays`` or ``QPData``, no batch axis).
+def condense(qp, structure: StageStructure, dense_cost: bool = False) -> CondensedQP:
+    """Condense one QP instance (a ``QPArrays`` or ``QPData``, no batch axis).
 
     Args:
-        qp: fields ``P, q, A, b, C, l, u, lb, ub`` with ``n = 6(N+1) + 3N + M + 6``.
-        N, M: horizon and safe-set size (static).
-        state_idx: static flat indices into ``x_0..x_N`` whose bounds become rows;
-            default :func:`structural_state_idx`. Bounds of other states are dropped.
+        qp: fields ``P, q, A, b, C, l, u, lb, ub`` laid out as ``structure`` says.
+        structure: static; sizes, and ``state_idx``, the flat indices into ``x_0..x_N``
+            whose bounds become rows (bounds of other states are dropped).
         dense_cost: static; ``False`` (default) reads only ``diag(P)``, which is exact
-            for ``build_qp`` (its ``P`` is diagonal); ``True`` uses the full ``P``.
+            for a diagonal ``P`` (BE-LMPC's); ``True`` uses the full ``P``.
 
     Returns:
-        :class:`CondensedQP` with ``m = 3N + M + 6`` variables.
+        :class:`CondensedQP` with ``structure.m`` variables.
     """
     P, q, A, b, C, l, u, lb, ub = (jnp.asarray(a) for a in qp)
-    nx, nu = NX * (N + 1), NU * N
+    nx, nu = structure.n_states, structure.nu * structure.N
     m = q.shape[0] - nx
-    assert m == 3 * N + M + NX, f"q has {q.shape[0]} entries; N={N}, M={M} need {nx + m}"
-    idx = np.asarray(structural_state_idx(N) if state_idx is None else state_idx, dtype=int)
+    assert q.shape[0] == structure.n, f"q has {q.shape[0]} entries; {structure} needs {structure.n}"
+    idx = np.asarray(structure.state_idx, dtype=int)
 
-    Gx, gx = rollout_map(*dynamics_from_qp(A, b, N))
+    Gx, gx = rollout_map(*dynamics_from_qp(A, b, structure))
     # z = T y + t with T = [[Gx, 0], [I]], t = [gx, 0]; only the u columns of T are dense.
     if dense_cost:
         Pxx, Pxy, Pyy = P[:nx, :nx], P[:nx, nx:], P[nx:, nx:]
@@ -163,23 +163,21 @@ def expand(y, cqp: CondensedQP):
 
 
 def expand_rollout(Gx, gx, y):
-    """:func:`expand` from the rollout map alone (``Gx (6(N+1), 2N)``, ``gx``)."""
+    """:func:`expand` from the rollout map alone (``Gx (nx(N+1), nu N)``, ``gx``)."""
     xp = jnp if isinstance(y, jax.Array) else np
     return xp.concatenate([xp.asarray(Gx) @ y[: Gx.shape[-1]] + xp.asarray(gx), y])
 
 
-_STATIC = ("N", "M", "state_idx", "dense_cost")
+_STATIC = ("structure", "dense_cost")
 
 
 @partial(jax.jit, static_argnames=_STATIC)
-def condense_qp_arrays(qp, N: int, M: int, state_idx: tuple[int, ...] | None = None,
-                       dense_cost: bool = False) -> CondensedQP:  # fmt: skip
+def condense_qp_arrays(qp, structure: StageStructure, dense_cost: bool = False) -> CondensedQP:
     """Jitted :func:`condense` of one instance (vmap it, or use :func:`condense_batch`)."""
-    return condense(qp, N, M, state_idx, dense_cost)
+    return condense(qp, structure, dense_cost)
 
 
 @partial(jax.jit, static_argnames=_STATIC)
-def condense_batch(qp, N: int, M: int, state_idx: tuple[int, ...] | None = None,
-                   dense_cost: bool = False) -> CondensedQP:  # fmt: skip
+def condense_batch(qp, structure: StageStructure, dense_cost: bool = False) -> CondensedQP:
     """:func:`condense` vmapped over a leading batch axis ``B`` of every field of ``qp``."""
-    return jax.vmap(partial(condense, N=N, M=M, state_idx=state_idx, dense_cost=dense_cost))(qp)
+    return jax.vmap(partial(condense, structure=structure, dense_cost=dense_cost))(qp)

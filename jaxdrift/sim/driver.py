@@ -11,6 +11,7 @@ shapes and compile once per value.
 
 from __future__ import annotations
 
+import copy
 import signal
 import threading
 import time
@@ -21,11 +22,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdrift.control.layout import layout, stage_structure
 from jaxdrift.params import ControllerParams, VehicleParams, batch_size, broadcast
 from jaxdrift.qp import QPData, get_backend
 from jaxdrift.qp.backends.registry import declaration
 from jaxdrift.qp.condense import expand_rollout
-from jaxdrift.qp.layout import layout
 from jaxdrift.sim import loop
 from jaxdrift.sim.rules import method_code
 from jaxdrift.sim.stop import StopRule
@@ -178,6 +179,13 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     rule_all = broadcast(StopRule() if stop is None else stop, B)
     solver = get_backend(backend) if isinstance(backend, str) else backend
     form, runs_on, solves = declaration(solver)
+    # A structure-exploiting backend is told the QP's stage structure as data (it knows
+    # no controller): for full QPs it condenses, for batches it shifts its warm starts.
+    lay = layout(cp)
+    structure = stage_structure(lay.N, lay.M)
+    if form == "full" and getattr(solver, "structure", False) is None:
+        solver = copy.copy(solver)
+        solver.structure = structure
     if runs_on != "host":
         raise NotImplementedError(f"backend {solver.name!r} runs on {runs_on!r}; the driver "
                                   "has only the host loop so far")  # fmt: skip
@@ -192,7 +200,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     # A batch-solving backend keeps each lane's last working set in `warm` (held here,
     # one slot per lane); a lane starts afresh when it was not solved at the previous step
     # (first MPC step, fallback, failure, a new occupant) or its plan or lap changed.
-    warm = solver.warm_starts(S) if solves == "batch" else None
+    warm = solver.warm_starts(S, structure=structure) if solves == "batch" else None
     solved_before, lap_before = np.zeros(S, bool), np.zeros(S, np.int64)
     K = loop.record_length(cp, n_laps, max_lap_steps)
     state = jax.vmap(lambda _: loop.init_state(track, cp, n_laps, K))(jnp.arange(S))

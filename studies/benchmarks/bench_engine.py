@@ -67,6 +67,7 @@ except ImportError:
 from scipy.linalg import expm
 
 import jaxdrift
+from jaxdrift.control.layout import stage_structure
 from jaxdrift.control.lmpc import layout
 from jaxdrift.params import batch_size, in_axes_of
 from jaxdrift.qp import get_backend
@@ -344,7 +345,7 @@ def measure_baseline(vp, cp, track, Xw, Uw, recs, qp_ref):
     ours_lin = np_linearise(Xw[SKIP, :-1], Uw[SKIP], p, Ts)
     ref_lin = jaxdrift.linearize(jnp.asarray(Xw[SKIP, :-1]), jnp.asarray(Uw[SKIP]), vp, Ts)
     err_lin = max(float(np.max(np.abs(a - np.asarray(b)))) for a, b in zip(ours_lin, ref_lin))  # noqa: B905
-    A_k, B_k, c_k, _ = dynamics_from_qp(qp_ref.A, qp_ref.b, N)
+    A_k, B_k, c_k, _ = dynamics_from_qp(qp_ref.A, qp_ref.b, stage_structure(N, lay.M))
     ours = np_assemble(*r[:2], A_k, B_k, c_k, *r[2:], c, w, lay)
     with np.errstate(invalid="ignore"):  # inf - inf where both bounds are infinite
         err = max(np.max(np.abs(np.nan_to_num(a - b))) for a, b in zip(ours, qp_ref))  # noqa: B905

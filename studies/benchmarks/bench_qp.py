@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxdrift
+from jaxdrift.control.layout import stage_structure
 from jaxdrift.control.lmpc import layout
 from jaxdrift.qp import QPData, QPStatus, get_backend
 from jaxdrift.qp.condense import CondensedQP, condense_batch
@@ -74,11 +75,11 @@ def main():
 
     # condensing in JAX: one vmapped call over B instances
     batch = QPData(*(jnp.stack(a)[np.arange(B) % len(qps)] for a in zip(*qps, strict=True)))
-    jax.block_until_ready(condense_batch(batch, N=N, M=M))  # compile
+    jax.block_until_ready(condense_batch(batch, stage_structure(N, M)))  # compile
     cond_t = []
     for _ in range(20):
         t0 = time.perf_counter()
-        cb = jax.device_get(condense_batch(batch, N=N, M=M))
+        cb = jax.device_get(condense_batch(batch, stage_structure(N, M)))
         cond_t.append((time.perf_counter() - t0) / B)
     cb = CondensedQP(*(np.asarray(a) for a in cb))
 

@@ -53,7 +53,6 @@ import jax
 import numpy as np
 
 from jaxdrift.qp.condense import CondensedQP, condense_qp_arrays, expand
-from jaxdrift.qp.layout import BOUNDED_STATES, NU, NX, Layout
 from jaxdrift.qp.problem import (
     QPData,
     QPSolution,
@@ -62,6 +61,7 @@ from jaxdrift.qp.problem import (
     finish_solution,
     nonfinite_input,
 )
+from jaxdrift.qp.structure import StageStructure
 
 # DAQP exit flags -> QPStatus. Unknown flags fall through to OTHER.
 _STATUS = {
@@ -98,67 +98,35 @@ def _writable(a) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=8)
-def _dynamics_pattern(N: int, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(free, eye) masks of the first 6(N+1) equality rows of build_qp: where A_k and B_k
-    may be anything, and where the identity blocks of x_0 and x_{k+1} sit."""
-    nx = NX * (N + 1)
-    free, eye = np.zeros((nx, n), bool), np.zeros((nx, n), bool)
+def _dynamics_pattern(s: StageStructure) -> tuple[np.ndarray, np.ndarray]:
+    """(free, eye) masks of the first nx(N+1) equality rows of a stage-structured QP:
+    where A_k and B_k may be anything, and where the identity blocks of x_0 and x_{k+1}
+    sit."""
+    NX, NU, nx = s.nx, s.nu, s.n_states
+    free, eye = np.zeros((nx, s.n), bool), np.zeros((nx, s.n), bool)
     eye[:NX, :NX] = np.eye(NX, dtype=bool)
-    for k in range(N):
+    for k in range(s.N):
         r = slice(NX * (k + 1), NX * (k + 2))
         free[r, NX * k : NX * (k + 1)] = True
-        free[r, nx + 2 * k : nx + 2 * k + 2] = True
+        free[r, nx + NU * k : nx + NU * k + NU] = True
         eye[r, NX * (k + 1) : NX * (k + 2)] = np.eye(NX, dtype=bool)
     return free, eye
 
 
-def _is_mpc_layout(data: QPData, N: int, M: int) -> bool:
-    # Condensing assumes the layout of build_qp: x_0 = x_t, then one dynamics block per
+def _has_structure(data: QPData, s: StageStructure | None) -> bool:
+    # Condensing assumes the stage structure: x_0 = x_t, then one dynamics block per
     # step. Any other QP is refused (OTHER), never solved as something it is not.
-    n, nx = data.q.shape[0], NX * (N + 1)
-    if N < 1 or M < 1 or n != Layout(N, M).n or data.A.shape[0] < nx:
+    if s is None:
         return False
-    free, eye = _dynamics_pattern(N, n)
+    n, nx = data.q.shape[0], s.n_states
+    if s.N < 1 or n != s.n or data.A.shape[0] < nx:
+        return False
+    free, eye = _dynamics_pattern(s)
     rows = data.A[:nx]
     return bool(np.all(rows[eye] == 1.0) and not np.any(rows[~(free | eye)]))
 
 
 _REFINE_REFACTOR_TOL = 1e-3  # the second try of an inaccurate warm solve (module docstring)
-
-
-@functools.lru_cache(maxsize=8)
-def _shift_source(N: int, M: int, n_rows: int, shift: bool) -> np.ndarray:
-    """Where each constraint of the next QP takes its warm-start state from.
-
-    Constraint order is DAQP's: the ``m`` simple bounds on ``y``, then the rows of
-    :func:`jaxdrift.control.condensed.build_condensed_qp`. Per-stage families take stage
-    ``k + 1`` of the previous solve (stage ``N - 1`` keeps its own); everything else, and
-    every constraint when ``shift`` is off or the rows are not that layout, keeps its own.
-    """
-    m = 3 * N + M + NX
-    src = np.arange(m + n_rows)
-    if not shift or n_rows != 6 * N + 2 * NX + 1:
-        return src
-
-    def stages(start: int, width: int) -> None:
-        k = np.minimum(np.arange(N) + 1, N - 1)
-        src[start : start + width * N] = (start + width * k[:, None] + np.arange(width)).ravel()
-
-    stages(0, NU)  # u_0..u_{N-1}
-    stages(NU * N, 1)  # eps_1..eps_N
-    for family in range(3):  # steering rate, track lower side, track upper side
-        stages(m + family * N, 1)
-    stages(m + 3 * N + 2 * NX + 1, len(BOUNDED_STATES))  # envelope of x_1..x_N
-    return src
-
-
-def _horizon(cqp: CondensedQP, n_rows: int) -> int:
-    """The horizon ``N`` of a condensed batch: from ``Gx`` if it came along, else from the
-    row count of :func:`~jaxdrift.control.condensed.build_condensed_qp` (``6N + 13``; any
-    other count gives a horizon that :func:`_shift_source` does not shift)."""
-    if cqp.Gx is not None:
-        return int(np.shape(cqp.Gx)[-1]) // NU
-    return max(1, (n_rows - 2 * NX - 1) // 6)
 
 
 class WarmStarts:
@@ -176,8 +144,11 @@ class WarmStarts:
     start) would make each instance's result depend on its neighbours in the batch.
     """
 
-    def __init__(self, n_slots: int) -> None:
+    def __init__(self, n_slots: int, structure: StageStructure | None = None) -> None:
         self.n_slots = int(n_slots)
+        # the QP's stage structure, for the per-stage shift of the working set (none:
+        # every constraint keeps its own)
+        self.structure = structure
         self.sense: np.ndarray | None = None  # allocated at the first solve (shapes)
         self.valid = np.zeros(self.n_slots, bool)
 
@@ -218,8 +189,11 @@ class DaqpBackend:
         eps_prox: DAQP proximal weight; negative (default) = automatic.
         primal_tol: primal feasibility tolerance of inactive rows.
         iter_limit: active-set iteration limit (a solve takes ~70).
-        N, M: horizon and safe-set size for :meth:`solve`; ``None`` infers them from the
-            shapes (:meth:`jaxdrift.qp.layout.Layout.from_full_sizes`).
+        structure: for :meth:`solve` of a full QP, its stage structure: a
+            :class:`~jaxdrift.qp.structure.StageStructure`, or a callable ``(n, n_eq) ->
+            StageStructure`` of the QP's sizes (the controller's, e.g.
+            ``jaxdrift.control.layout.structure_from_sizes``). None: :meth:`solve`
+            refuses full QPs (``OTHER``); condensed ones need none.
         form: what the closed-loop driver hands over: ``"condensed"`` (assembled in JAX,
             the fast path) or ``"full"`` (condensed here per solve).
         warm_start: start each solve of :meth:`solve_condensed_batch` from the slot's
@@ -233,8 +207,9 @@ class DaqpBackend:
         threads: threads that share the instances of one batch (DAQP releases the GIL
             while it solves); 1 = the calling thread only.
 
-    Only QPs with the layout of ``build_qp`` can be condensed; :meth:`solve` returns
-    ``OTHER`` for any other QP without solving it.
+    Only QPs with the given stage structure can be condensed; :meth:`solve` returns
+    ``OTHER`` for any other QP without solving it. The backend knows no controller: the
+    structure and the warm-start shift map are handed to it as data.
     The object is picklable and safe to share between threads: the warm-start state of a
     batch is a :class:`WarmStarts` its caller holds.
     """
@@ -250,8 +225,7 @@ class DaqpBackend:
         eps_prox: float = -1e-6,
         primal_tol: float = 1e-6,
         iter_limit: int = 2000,
-        N: int | None = None,
-        M: int | None = None,
+        structure=None,
         form: str = "condensed",
         warm_start: bool | None = None,
         shift: bool = True,
@@ -271,7 +245,7 @@ class DaqpBackend:
             primal_tol=float(primal_tol),
             iter_limit=int(iter_limit),
         )
-        self.N, self.M = N, M
+        self.structure = structure
         if int(threads) < 1:
             raise ValueError(f"DaqpBackend threads = {threads!r}; allowed: integer >= 1")
         if warm_start is None:
@@ -282,16 +256,19 @@ class DaqpBackend:
         self._refine = dict(self.settings, refactor_tol=_REFINE_REFACTOR_TOL)
 
     def __repr__(self) -> str:
-        return (f"DaqpBackend({self.settings}, N={self.N}, M={self.M}, warm_start="
+        return (f"DaqpBackend({self.settings}, structure={self.structure}, warm_start="
                 f"{self.warm_start}, shift={self.shift}, threads={self.threads})")  # fmt: skip
 
-    def warm_starts(self, n_slots: int) -> WarmStarts:
-        """An empty warm-start state for a batch of ``n_slots`` instances."""
-        return WarmStarts(n_slots)
+    def warm_starts(self, n_slots: int, structure: StageStructure | None = None) -> WarmStarts:
+        """An empty warm-start state for a batch of ``n_slots`` instances; ``structure``
+        (the QP's stage structure) lets the working set shift by one stage per step."""
+        return WarmStarts(n_slots, structure)
 
-    def _sizes(self, data: QPData) -> tuple[int, int]:
-        lay = Layout.from_full_sizes(data.q.shape[0], data.b.shape[0])
-        return (self.N if self.N is not None else lay.N), (self.M if self.M is not None else lay.M)
+    def _structure(self, data: QPData) -> StageStructure | None:
+        s = self.structure
+        if s is None or isinstance(s, StageStructure):
+            return s
+        return s(int(np.shape(data.q)[0]), int(np.shape(data.b)[0]))
 
     def condense(self, data: QPData) -> CondensedQP:
         """Condense one :class:`QPData` (JAX, compiled once per pattern) to numpy.
@@ -299,13 +276,13 @@ class DaqpBackend:
         Every state with a finite bound becomes a row (the pattern is static: it is the
         envelope of ``build_qp``), and ``P`` is used densely only if it is not diagonal.
         """
-        N, M = self._sizes(data)
-        nx = NX * (N + 1)
+        s = self._structure(data)
+        nx = s.n_states
         bounded = np.isfinite(data.lb[:nx]) | np.isfinite(data.ub[:nx])
         P = data.P
         dense_cost = np.count_nonzero(P) != np.count_nonzero(np.diagonal(P))
         cqp = condense_qp_arrays(
-            data, N=N, M=M, state_idx=tuple(np.flatnonzero(bounded).tolist()),
+            data, s._replace(state_idx=tuple(np.flatnonzero(bounded).tolist())),
             dense_cost=dense_cost,
         )  # fmt: skip
         return CondensedQP(*(np.asarray(a) for a in jax.device_get(cqp)))
@@ -317,7 +294,7 @@ class DaqpBackend:
         try:
             if nonfinite_input(data):
                 return failed_solution(n, QPStatus.NONFINITE)
-            if not _is_mpc_layout(data, *self._sizes(data)):
+            if not _has_structure(data, self._structure(data)):
                 return failed_solution(n, QPStatus.OTHER)
             cqp = self.condense(data)
         except Exception:  # noqa: BLE001  failure is a value (e.g. inconsistent shapes)
@@ -431,8 +408,8 @@ class DaqpBackend:
                 warm.valid[:] = False
             if fresh is not None:
                 warm.valid[slots[np.asarray(fresh, bool)]] = False
-            N = _horizon(cqp, n_con - m)
-            src = _shift_source(N, m - 3 * N - NX, n_con - m, self.shift)
+            src = (np.arange(n_con) if warm.structure is None
+                   else warm.structure.shift_source(n_con - m, self.shift))  # fmt: skip
             S = warm.sense[slots][:, src]
             # never start a side active that has no bound; equalities stay equalities
             S = np.where(((S == 1) & (bu < np.inf)) | ((S == 3) & (bl > -np.inf)), S, 0)

@@ -29,7 +29,9 @@ class QPBackend(Protocol):
       phases) or ``"jit"`` (a pure JAX solver the driver can fuse into the step).
     - ``solves`` (host, condensed): ``"each"`` (default: the driver calls
       ``solve_condensed`` per instance) or ``"batch"``: the driver holds
-      ``warm_starts(B)`` for the whole run and calls ``solve_condensed_batch(qp, slots,
+      ``warm_starts(B, structure=...)`` (the QP's
+      :class:`~jaxdrift.qp.structure.StageStructure`, as data) for the whole run and
+      calls ``solve_condensed_batch(qp, slots,
       warm, fresh)`` once per step with the active instances, their slots and which of
       them start afresh (see :meth:`jaxdrift.qp.backends.daqp.DaqpBackend.solve_condensed_batch`).
       The batch it is sent is lean: ``H`` as its diagonal ``(k, m)`` and ``Gx = gx = None``;

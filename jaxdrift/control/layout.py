@@ -6,18 +6,22 @@ Full decision vector (:func:`jaxdrift.control.lmpc.build_qp`)::
          e_N (6)]
 
 Condensed decision vector (:func:`jaxdrift.control.condensed.build_condensed_qp`): the
-same without the states, ``y = z[6(N+1):]``. The assembly code, the condensing code and
-the backends import their offsets and sizes from here, so a change of the QP is made once.
+same without the states, ``y = z[6(N+1):]``. The assembly code imports its offsets and
+sizes from here, so a change of the QP is made once; backends get the part they may use
+as data, :func:`stage_structure` (:class:`jaxdrift.qp.structure.StageStructure`).
 """
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import NamedTuple
 
-from jaxdrift.vehicle.plant import NU, NX
+from jaxdrift.qp.structure import StageStructure
+from jaxdrift.vehicle.model import INPUT_NAMES, STATE_NAMES, VehicleModel
 
+NX, NU = len(STATE_NAMES), len(INPUT_NAMES)
 # v, r, beta carry the envelope and speed bounds; X, Y, psi are free.
-BOUNDED_STATES = (3, 4, 5)
+BOUNDED_STATES = VehicleModel.bounded_index()
 
 
 class Layout(NamedTuple):
@@ -87,4 +91,32 @@ def structural_state_idx(N: int) -> tuple[int, ...]:
     return tuple(NX * k + j for k in range(1, N + 1) for j in BOUNDED_STATES)
 
 
-__all__ = ["BOUNDED_STATES", "Layout", "NU", "NX", "layout", "structural_state_idx"]
+def n_condensed_rows(N: int) -> int:
+    """General rows of :func:`jaxdrift.control.condensed.build_condensed_qp`: steering
+    rate, two track sides, the terminal set (2 NX), sum(lambda) = 1, the envelope (3N)."""
+    return 6 * N + 2 * NX + 1
+
+
+@lru_cache(maxsize=32)
+def stage_structure(N: int, M: int) -> StageStructure:
+    """What a backend may know of the BE-LMPC QP for horizon ``N`` and ``M`` safe-set
+    points: sizes, the bounded states, and the per-stage families its warm start shifts
+    (inputs, slacks, steering-rate and track rows, the envelope rows of x_1..x_N)."""
+    lay = Layout(N, M)
+    m = lay.m
+    shift = ((0, NU), (NU * N, 1), (m, 1), (m + N, 1), (m + 2 * N, 1),
+             (m + 3 * N + 2 * NX + 1, len(BOUNDED_STATES)))  # fmt: skip
+    return StageStructure(nx=NX, nu=NU, N=N, n=lay.n, state_idx=structural_state_idx(N),
+                          shift=shift, n_rows=n_condensed_rows(N))  # fmt: skip
+
+
+def structure_from_sizes(n: int, n_eq: int) -> StageStructure:
+    """:func:`stage_structure` of a full QP with ``n`` variables and ``n_eq`` equalities."""
+    lay = Layout.from_full_sizes(n, n_eq)
+    if lay.N < 1 or lay.M < 1:
+        raise ValueError(f"a QP of {n} variables and {n_eq} equalities is no BE-LMPC QP")
+    return stage_structure(lay.N, lay.M)
+
+
+__all__ = ["BOUNDED_STATES", "Layout", "NU", "NX", "layout", "n_condensed_rows",
+           "stage_structure", "structural_state_idx", "structure_from_sizes"]  # fmt: skip
