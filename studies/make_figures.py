@@ -45,6 +45,8 @@ SOURCES = {
     "long_run_profile": "long_run/fig_long_run_profile.png",
     "learning_rate": "learning_rate/fig_learning_rate.png",
     "drift_boundary": "drift_boundary/boundary.png",
+    "tyre_model": "tyre_model/fig_tyre_model.png",
+    "tyre_curves": "tyre_model/fig_tyre_curves.png",
 }
 
 

@@ -201,7 +201,7 @@ def test_a_huge_grid_is_estimated_and_needs_yes(capsys, no_work, monkeypatch, tm
 def test_a_small_sweep_prints_its_estimate_and_starts(capsys, no_work, monkeypatch, tmp_path):
     seen = {}
 
-    def fake_run_study(spec, progress=None, log=print, executor=None, recompute=False):
+    def fake_run_study(spec, progress=None, log=print, executor=None, recompute=False, bounds=None):
         seen["n"] = spec.n_instances
         raise KeyboardInterrupt
 

@@ -20,7 +20,7 @@ def stand_in(monkeypatch):
     batch = _synthetic_run(jaxdrift.paper80()).batch
     seen = []
 
-    def run_study(spec, progress=None, log=print, executor=None, recompute=False):
+    def run_study(spec, progress=None, log=print, executor=None, recompute=False, bounds=None):
         seen.append(spec)
         Path(spec.output).mkdir(parents=True, exist_ok=True)
         ds = _study(batch, spec.sweep)

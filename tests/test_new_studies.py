@@ -11,7 +11,7 @@ from jaxdrift.sweep.spec import load_spec, parse_spec
 from jaxdrift.sweep.study import run_study
 
 STUDIES = Path(__file__).resolve().parents[1] / "studies"
-NEW = ("mismatch", "friction_patch", "envelope_grid", "drivetrain", "speed_equation")
+NEW = ("mismatch", "friction_patch", "envelope_grid", "drivetrain", "speed_equation", "tyre_model")
 
 
 @pytest.mark.parametrize("name", NEW)
@@ -60,6 +60,24 @@ def test_speed_equation_tiny(tmp_path):
     # the follower laps differ too: the exact equation changes the plant itself
     assert float(paper.lap_time[0]) != float(exact.lap_time[0])
     assert "exact" in (tmp_path / "speed_equation" / "speed_equation.md").read_text()
+
+
+def test_tyre_model_tiny(tmp_path):
+    # A magic-formula world under a Fiala model, at two fall-offs: the fall-off changes
+    # the magic-formula world only; the Fiala-Fiala cells are one row of the table.
+    sweep = {"plant.tire": ["fiala", "magic_formula"], "model.tire": ["fiala"],
+             "mf_sliding": [1.0, 0.75], "kinematics": ["paper"], "mu": [0.6]}  # fmt: skip
+    _, ds, files = _run(tmp_path, "tyre_model", sweep)
+    assert {"tyre_model.md", "fig_tyre_model.png", "fig_tyre_curves.png"} <= files
+    fiala = ds.sel({"plant.tire": "fiala"}).lap_time.squeeze()
+    assert fiala.sizes["mf_sliding"] == 2
+    assert float(fiala.isel(mf_sliding=0)[2]) == float(fiala.isel(mf_sliding=1)[2])
+    mf = ds.sel({"plant.tire": "magic_formula"}).lap_time.squeeze()
+    assert float(mf.isel(mf_sliding=0)[2]) != float(mf.isel(mf_sliding=1)[2])
+    assert float(mf.isel(mf_sliding=0)[2]) != float(fiala.isel(mf_sliding=0)[2])
+    rows = [r for r in (tmp_path / "tyre_model" / "tyre_model.md").read_text().splitlines()
+            if r.startswith("| fiala") or r.startswith("| MF")]  # fmt: skip
+    assert len(rows) == 3 and sum(" | no | " in r for r in rows) == 2
 
 
 def test_friction_patch_tiny(tmp_path):

@@ -138,9 +138,14 @@ def _lap_figure(spec, view, curves, out):
         if row["first"]:
             ax[0, col].plot(row["first"], lt[row["first"] - 1], "*", color=c, ms=9)
         ax[0, col].set_title(f"{row['kinematics']} kinematics, mu {row['mu']}", fontsize=9)
+    # the learning laps, not the path follower's two slow ones, set the scale
+    learning = np.concatenate([lt[2:] for _, lt, _ in curves]) if view.laps.size > 2 else None
     for a in ax[0]:
         a.set_ylabel("lap time (s)")
         a.grid(alpha=0.3)
+        if learning is not None and np.isfinite(learning).any():
+            lo, hi = np.nanmin(learning), np.nanmax(learning)
+            a.set_ylim(lo - 0.03 * (hi - lo), hi + 0.03 * (hi - lo))
     for a in ax[1]:
         a.set(xlabel="lap", ylabel="max |beta| (deg)")
         a.grid(alpha=0.3)
