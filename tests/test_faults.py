@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from jaxdrift.storage import identity, store
-from jaxdrift.storage.lock import LOCK_NAME
+from jaxdrift.storage.lock import LOCK_NAME, FolderInUse
 from jaxdrift.sweep.executors import ProcessExecutor, SchedulerError, SerialExecutor, make_executor
 from jaxdrift.sweep.spec import SpecError, load_spec, parse_spec
 from jaxdrift.sweep.study import StudyError, _unsound, run_study, study_tasks
@@ -409,7 +409,7 @@ def test_a_second_study_on_the_folder_is_refused_and_a_stale_lock_is_taken_over(
                               text=True)  # fmt: skip
     try:
         assert holder.stdout.readline().strip() == "held"
-        with pytest.raises(SpecError, match=rf"in use by another study \(pid {holder.pid} on "):
+        with pytest.raises(FolderInUse, match=rf"in use by another study \(pid {holder.pid} on "):
             run_study(spec_for(out), log=quiet, executor=NoWork())
     finally:
         holder.kill()  # as kill -9 would: its lock file stays behind
