@@ -30,6 +30,7 @@ _EXPORTS = {
     "incremental_stiffness": "jaxdrift.vehicle",
     "linearize": "jaxdrift.vehicle",
     "plant_step": "jaxdrift.vehicle",
+    "VehicleModel": "jaxdrift.vehicle.model",
 }
 
 __all__ = sorted(_EXPORTS)
