@@ -28,6 +28,7 @@ import numpy as np
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.sim.detector import DetectorParams
 from jaxdrift.sim.rules import METHODS
+from jaxdrift.vehicle.model import DEFAULT as DEFAULT_MODEL
 from jaxdrift.vehicle.model import KINEMATICS
 from jaxdrift.vehicle.tires import TIRES, law_constants
 
@@ -200,8 +201,9 @@ def sim_key(names, row, vehicle: dict | None = None, model: dict | None = None) 
 def side_tires(names, row, vehicle: dict, model: dict) -> dict[str, str]:
     """``{"plant": tire, "model": tire}`` of one instance (axes over fixed overrides)."""
     values = dict(zip(names, row, strict=True))
-    plant = values.get("plant.tire", values.get("tire", vehicle.get("tire", "fiala")))
-    fixed = model.get("tire", vehicle.get("tire", "fiala"))
+    base = vehicle.get("tire", DEFAULT_MODEL.tire)
+    plant = values.get("plant.tire", values.get("tire", base))
+    fixed = model.get("tire", base)
     mdl = values.get("model.tire", values.get("tire", fixed))
     return {"plant": plant, "model": mdl}
 

@@ -74,10 +74,9 @@ def targets(spec, ds, track=None) -> np.ndarray:
 def _with_bounds(spec, names, rows, ds, log, provider):
     """``ds`` (dim ``instance``, one entry per row) with each plant's minimum-time lap
     from ``provider`` (a ``bound_ratio`` target needs them whatever ``bound`` says)."""
-    from jaxdrift.sweep.study import _bounds
+    from jaxdrift.sweep.study import attach_bounds
 
-    times, notes = _bounds(spec, names, rows, log, provider)
-    return provider.attach(ds, times, notes, dims=("instance",))
+    return attach_bounds(spec, names, rows, ds, log, provider)
 
 
 def run_boundary(spec, out: Path, ident: dict, executor, progress, log, bounds=None):

@@ -294,11 +294,14 @@ def bound_attacher(spec, names, rows, log, provider):
             log("bounds: not attached (no bound provider in this run)")
         return None
 
-    def attach(ds):
-        times, notes = _bounds(spec, names, rows, log, provider)
-        return provider.attach(ds, times, notes, dims=("instance",))
+    return lambda ds: attach_bounds(spec, names, rows, ds, log, provider)
 
-    return attach
+
+def attach_bounds(spec, names, rows, ds, log, provider):
+    """``ds`` (dim ``instance``, one entry per row) with each row's minimum-time lap from
+    ``provider``, whatever ``spec.bound`` says."""
+    times, notes = _bounds(spec, names, rows, log, provider)
+    return provider.attach(ds, times, notes, dims=("instance",))
 
 
 def _run(spec, out, ident, executor, progress, log, bounds=None):

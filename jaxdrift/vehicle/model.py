@@ -60,14 +60,6 @@ class VehicleModel:
         return self.name
 
     @property
-    def nx(self) -> int:
-        return len(self.state_names)
-
-    @property
-    def nu(self) -> int:
-        return len(self.input_names)
-
-    @property
     def exact(self) -> bool:
         """The exact speed and sideslip equations (SPEC section 8)."""
         return self.kinematics == "exact"

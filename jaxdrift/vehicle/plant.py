@@ -11,11 +11,10 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxdrift.params import VehicleParams
+from jaxdrift.vehicle.model import INPUT_NAMES, STATE_NAMES
 from jaxdrift.vehicle.ops import JAX
 
-STATE_NAMES = ("X", "Y", "psi", "v", "r", "beta")
-INPUT_NAMES = ("a_cmd", "delta")
-NX, NU = 6, 2
+NX, NU = len(STATE_NAMES), len(INPUT_NAMES)
 
 
 def check_shape(name: str, a, want: tuple[int, ...], where: str, meaning: str = "") -> None:
