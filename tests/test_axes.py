@@ -190,6 +190,16 @@ def test_model_choices_are_axes_for_plant_and_model_apart():
                     "vehicle": {"tire": "brush"}})  # fmt: skip
     with pytest.raises(ValueError, match="contradict"):
         axes.batch_params(("kinematics", "exact_kinematics"), [("paper", True)], {}, {})
+    # ... and a spec that names it twice is refused before any work
+    with pytest.raises(SpecError, match="plant's speed equation is given twice"):
+        parse_spec({"name": "x", "kind": "sweep", "sweep": {"kinematics": ["paper"],
+                    "plant.exact_kinematics": [True]}})  # fmt: skip
+    with pytest.raises(SpecError, match="model's speed equation is given twice"):
+        parse_spec({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]},
+                    "vehicle": {"exact_kinematics": True},
+                    "model": {"kinematics": "exact"}})  # fmt: skip
+    parse_spec({"name": "x", "kind": "sweep", "sweep": {"plant.kinematics": ["exact"],
+                "model.exact_kinematics": [False]}})  # fmt: skip
 
 
 def test_a_law_constant_the_laws_do_not_read_is_driven_once():

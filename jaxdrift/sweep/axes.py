@@ -173,6 +173,28 @@ def check_model_value(where: str, key: str, value):
     return value
 
 
+def check_model_keys(names, vehicle: dict, model: dict) -> None:
+    """Refuse a speed equation named twice for one side (``kinematics`` and its boolean
+    spelling ``exact_kinematics``, by axes or fixed overrides): before any work, not in a
+    worker."""
+    named = {"plant": set(), "model": set()}
+    for n in names:
+        ax = parse_axis(n)
+        if ax.target in ("vehicle", "plant", "model"):
+            for side in ("plant", "model") if ax.target == "vehicle" else (ax.target,):
+                named[side].add((ax.field, n))
+    for k in vehicle:
+        named["plant"].add((k, f"vehicle.{k}"))
+        named["model"].add((k, f"vehicle.{k}"))
+    for k in model:
+        named["model"].add((k, f"model.{k}"))
+    for side, keys in named.items():
+        kin = sorted(w for f, w in keys if f in ("kinematics", "exact_kinematics"))
+        if {f for f, _ in keys} >= {"kinematics", "exact_kinematics"}:
+            raise AxisError(f"the {side}'s speed equation is given twice ({', '.join(kin)}); "
+                            "give kinematics or exact_kinematics, not both")  # fmt: skip
+
+
 def static_key(names, row) -> tuple:
     """The shape-fixing controller values of one instance (chunks never mix them)."""
     return tuple((n, v) for n, v in zip(names, row, strict=True) if parse_axis(n).static)

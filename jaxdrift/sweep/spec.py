@@ -45,6 +45,7 @@ from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.sweep.axes import (
     VEHICLE_STATIC,
     AxisError,
+    check_model_keys,
     check_model_value,
     check_values,
     parse_axis,
@@ -306,6 +307,10 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
                                 f'list it in [sweep] as "{axis}")')  # fmt: skip
         _check_params(section, cls, values, allowed)
         sections[section] = {**{k: float(v) for k, v in values.items()}, **static}
+    try:
+        check_model_keys(list(sweep), sections["vehicle"], sections["model"])
+    except AxisError as err:
+        raise SpecError(str(err)) from None
     model_friction = data.get("model_friction", "scalar")
     if model_friction not in ("scalar", "map"):
         raise SpecError(f"model_friction = {model_friction!r}; allowed: scalar, map")
