@@ -203,8 +203,11 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     warm = solver.warm_starts(S, structure=structure) if solves == "batch" else None
     solved_before, lap_before = np.zeros(S, bool), np.zeros(S, np.int64)
     K = loop.record_length(cp, n_laps, max_lap_steps)
-    state = jax.vmap(lambda _: loop.init_state(track, cp, n_laps, K))(jnp.arange(S))
-    fresh_lane = loop.init_state(track, cp, n_laps, K) if S < B else None
+    # Each lane starts from its own instance's parameters: the start speed (v_follow) and
+    # the envelope level (eta0) are per-instance leaves that a sweep may batch.
+    init_one = lambda c: loop.init_state(track, c, n_laps, K)  # noqa: E731
+    state = jax.vmap(init_one)(cp_l)
+    fresh_lane = init_one(_take(cp_b, 0)) if S < B else None
     n_z = layout(cp).n
     lean = warm is not None  # the batch solver takes H as its diagonal and no Gx (_lean)
     prep, refresh, advance = _compiled(n_laps, max_lap_steps, condensed, model_friction, lean)
@@ -252,7 +255,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
             for lane in swap:
                 if next_up >= B:
                     break
-                old, state = _swap(state, jnp.int32(lane), fresh_lane)
+                old, state = _swap(state, jnp.int32(lane), init_one(_take(cp_b, next_up)))
                 one = _host_one(old)
                 laps_finished += n_laps  # progress counts a finished instance's budget
                 hand_over(int(lane_of[lane]), one)
