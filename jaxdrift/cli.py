@@ -144,7 +144,7 @@ def _cmd_run(args) -> int:
         if any(v is not None for v in belief.values()):
             given = {k: v for k, v in belief.items() if v is not None}
             model = VehicleParams.of(**{**world, "mu": args.mu, **given})
-        cp = ControllerParams()
+        cp = ControllerParams(**_bound_limits(args.limit))
         track = load_track(args.track)
         jobs.check_output_dir(args.out)
     bar = tqdm(total=args.laps, desc=f"{args.method} mu={args.mu:g}", unit="lap")
@@ -415,12 +415,20 @@ def _cmd_bound(args) -> int:
         kin = "exact" if args.exact_speed else args.kinematics
         vps = [VehicleParams.of(mu=mu, tire=args.tire, kinematics=kin,
                                 mf_sliding=args.mf_sliding) for mu in mus]  # fmt: skip
-        cp = ControllerParams()
+        cp = ControllerParams(**_bound_limits(args.limit))
         track = load_track(args.track)
         if args.mesh < 8:
             raise ValueError(f"--mesh {args.mesh}: need at least 8 intervals")
     except ValueError as err:
-        print(f"jaxdrift bound: --mu {args.mu!r} / --track / --mesh: {err}", file=sys.stderr)
+        print(f"jaxdrift bound: --mu {args.mu!r} / --track / --mesh / --limit: {err}",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    allowed = ("centreline", "kinematics", "neighbour", "sliding")
+    starts = allowed if args.starts == "all" else tuple(
+        v.strip() for v in args.starts.split(",") if v.strip())  # fmt: skip
+    if not starts or any(v not in allowed for v in starts):
+        print(f"jaxdrift bound: --starts {args.starts!r}; allowed: all, or a comma list of "
+              f"{', '.join(allowed)}", file=sys.stderr)  # fmt: skip
         return 2
     try:
         from jaxdrift.bound import min_time_lap, write_results
@@ -430,6 +438,8 @@ def _cmd_bound(args) -> int:
     try:
         results = [min_time_lap(track, vp, cp, n_mesh=args.mesh, use_cache=not args.no_cache)
                    for vp in vps]  # fmt: skip
+        if starts != ("centreline",):
+            results = _multistart_bounds(track, vps, cp, args, starts, results)
     except ImportError as err:
         print(f"jaxdrift bound: {err}", file=sys.stderr)
         return 2
@@ -438,6 +448,42 @@ def _cmd_bound(args) -> int:
     for path in paths:
         print(f"wrote {path}")
     return 0 if all(ds.attrs["success"] for ds in results) else 1
+
+
+BOUND_LIMITS = ("delta_max", "ddelta_max", "a_d_max", "a_b_max", "v_max")
+
+
+def _bound_limits(items) -> dict:
+    """``--limit NAME=VALUE`` pairs as ControllerParams overrides (validated there)."""
+    out = {}
+    for item in items or ():
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or name not in BOUND_LIMITS:
+            raise ValueError(f"--limit {item!r}: NAME=VALUE with NAME one of "
+                             f"{', '.join(BOUND_LIMITS)}")  # fmt: skip
+        try:
+            out[name] = float(value)
+        except ValueError:
+            raise ValueError(f"--limit {item!r}: {value!r} is not a number") from None
+    return out
+
+
+def _multistart_bounds(track, vps, cp, args, starts, single):
+    """Each friction value solved from ``starts``, its neighbours in ``--mu`` (sorted) as the
+    neighbour starts; one line per start on stderr."""
+    from jaxdrift.bound.multistart import multistart_lap
+
+    order = sorted(range(len(vps)), key=lambda i: float(vps[i].mu))
+    out = list(single)
+    for rank, i in enumerate(order):
+        near = [order[j] for j in (rank - 1, rank + 1) if 0 <= j < len(order)]
+        nbs = [single[j] for j in near if int(single[j].attrs["success"])]
+        print(f"mu = {float(vps[i].mu):g}: {len(starts)} starts", file=sys.stderr)
+        out[i] = multistart_lap(track, vps[i], cp, n_mesh=args.mesh, starts=starts,
+                                neighbours=nbs, use_cache=not args.no_cache,
+                                log=lambda m: print(m, file=sys.stderr))  # fmt: skip
+    return out
 
 
 DESCRIPTION = """\
@@ -673,6 +719,12 @@ def build_parser() -> argparse.ArgumentParser:
     _model_flags(bd)
     bd.add_argument("--exact-speed", action="store_true",
                     help="the same as --kinematics exact")  # fmt: skip
+    bd.add_argument("--starts", default="centreline",
+                    help="IPOPT starts, best kept: 'all' or a comma list of centreline, "
+                         "kinematics, neighbour, sliding (jaxdrift.bound.multistart)")  # fmt: skip
+    bd.add_argument("--limit", action="append", metavar="NAME=VALUE",
+                    help="a controller limit the bound obeys, e.g. ddelta_max=3.0 (rad/s); "
+                         f"NAME: {', '.join(BOUND_LIMITS)}; repeatable")  # fmt: skip
     bd.add_argument("--no-cache", action="store_true", help="solve again, ignore the cache")
     bd.add_argument("--out", default="results/bound", help="output folder")
     bd.set_defaults(func=_cmd_bound)

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import xarray as xr
 
 import jaxdrift
 from jaxdrift.track import paper80, stadium
@@ -213,6 +214,48 @@ def test_cli_bound_writes_table_and_profiles(stadium_coarse, bound_cache, tmp_pa
     ds = load_dataset(tmp_path / "bound_mu0.8.nc")
     assert ds.attrs["lap_time_s"] == stadium_coarse.attrs["lap_time_s"]
     assert {"v", "beta", "rho_r", "a_cmd", "delta"} <= set(ds.data_vars)
+
+
+def test_multistart_reports_the_best_start_and_no_start_beats_it(stadium_coarse, bound_cache):
+    from jaxdrift.bound import gap
+    from jaxdrift.bound.lap import _resampled
+    from jaxdrift.bound.multistart import START_TOL_S, multistart_lap, sliding_guess
+    from jaxdrift.bound.ocp import BoundOptions, solve_ocp
+
+    trk, vp, cp = stadium(), jaxdrift.VehicleParams(mu=0.8), jaxdrift.ControllerParams()
+    nb = min_time_lap(trk, jaxdrift.VehicleParams(mu=1.0), n_mesh=COARSE, cache_dir=bound_cache,
+                      check_replay=False)  # fmt: skip
+    ms = multistart_lap(trk, vp, n_mesh=COARSE, neighbours=[nb], cache_dir=bound_cache)
+    a = ms.attrs
+    assert a["starts"].split(";") == ["centreline", "kinematics", "neighbour mu=1", "sliding"]
+    times, ok = np.asarray(a["start_lap_times_s"]), np.asarray(a["start_success"]) == 1
+    assert ok.all() and a["success"] == 1
+    assert a["lap_time_s"] == pytest.approx(times.min(), abs=0) and a["best_start"] in a["starts"]
+    assert a["spread_s"] == pytest.approx(times.max() - times.min())
+    # The centreline start is the single-start bound, so the best is never above it.
+    assert a["lap_time_s"] <= stadium_coarse.attrs["lap_time_s"] + START_TOL_S
+    # Each start solved again on its own, outside multistart_lap, lands no lower.
+    opts = BoundOptions(n_mesh=COARSE)
+    for init in (sliding_guess(trk, vp, opts), _resampled(nb, trk, opts)):
+        sol = solve_ocp(trk, vp, cp, opts, init=init)
+        assert sol["success"] and sol["lap_time"] >= a["lap_time_s"] - START_TOL_S
+    # The sliding start slides through the corners, against the turn.
+    Z, _ = sliding_guess(trk, vp, opts)
+    _, kappa = arc_length_mesh(trk, COARSE)
+    assert np.all(np.sign(Z[4][:-1][kappa != 0]) == -np.sign(kappa[kappa != 0]))
+    assert abs(a["replay_lap_time_error"]) < 0.01
+    again = multistart_lap(trk, vp, n_mesh=COARSE, neighbours=[nb], cache_dir=bound_cache)
+    assert again.attrs["from_cache"] == 1 and again.attrs["lap_time_s"] == a["lap_time_s"]
+    # A different start set is another cache entry.
+    assert multistart_lap(trk, vp, n_mesh=COARSE, starts=("centreline",),
+                          cache_dir=bound_cache).attrs["from_cache"] == 0  # fmt: skip
+    # A closed-loop lap below the multi-start bound still raises.
+    laps = xr.Dataset({"lap_time": ("lap", [2 * a["lap_time_s"], 0.97 * a["lap_time_s"]])},
+                      coords={"lap": [1, 2]})  # fmt: skip
+    with pytest.raises(gap.BoundViolation, match="faster than the minimum-time bound"):
+        gap.attach(laps, a["lap_time_s"], "")
+    with pytest.raises(ValueError, match="allowed: a non-empty subset"):
+        multistart_lap(trk, vp, n_mesh=COARSE, starts=("random",), cache_dir=bound_cache)
 
 
 def test_cli_bound_rejects_a_bad_mu_list(capsys):

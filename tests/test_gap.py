@@ -208,3 +208,37 @@ def test_the_study_runner_needs_a_provider_for_a_bound_it_must_attach(tmp_path):
     with pytest.raises(SpecError, match="bound = true: this run has no bound provider"):
         run_study(spec, log=lambda *a: None)
     assert not (tmp_path / "out").exists()
+
+
+def test_multistart_bounds_take_the_neighbouring_frictions_of_the_same_plant(monkeypatch):
+    """``starts``: every distinct case solved from the set, its neighbour starts the nearest
+    friction values below and above among the cases that differ from it in mu alone."""
+    pytest.importorskip("casadi")
+    from jaxdrift.vehicle.model import VehicleModel
+
+    monkeypatch.setenv(gap.BOUND_ENV, "on")
+    monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", "off")
+
+    def single(track, vp, cp, n_mesh, init=None):
+        return xr.Dataset(attrs={"success": 1, "lap_time_s": 10.0 / float(vp.mu),
+                                 "mu_base": float(vp.mu), "model": vp.model.name})  # fmt: skip
+
+    seen = {}
+
+    def multi(track, vp, cp, n_mesh, starts, neighbours):
+        seen[(float(vp.mu), vp.model.name)] = sorted(float(n.attrs["mu_base"]) for n in neighbours)
+        assert starts == ("centreline", "kinematics", "neighbour", "sliding")
+        return xr.Dataset(attrs={"success": 1, "lap_time_s": 9.0 / float(vp.mu)})
+
+    monkeypatch.setattr("jaxdrift.bound.min_time_lap", single)
+    monkeypatch.setattr("jaxdrift.bound.multistart.multistart_lap", multi)
+    trk = load_track("stadium")
+    exact = VehicleModel("fiala", "exact")
+    cases = [(trk, VehicleParams(mu=mu), ControllerParams()) for mu in (1.0, 0.6, 0.8)]
+    cases.append((trk, VehicleParams.of(mu=0.8, kinematics="exact"), ControllerParams()))
+    times, notes = gap.lap_time_bounds(cases, starts="all")
+    paper = VehicleParams().model.name
+    assert seen == {(0.6, paper): [0.8], (0.8, paper): [0.6, 1.0], (1.0, paper): [0.8],
+                    (0.8, exact.name): []}  # fmt: skip
+    np.testing.assert_allclose(times, [9.0, 15.0, 11.25, 11.25])
+    assert notes == [""] * 4

@@ -60,6 +60,36 @@ def test_speed_equation_tiny(tmp_path):
     # the follower laps differ too: the exact equation changes the plant itself
     assert float(paper.lap_time[0]) != float(exact.lap_time[0])
     assert "exact" in (tmp_path / "speed_equation" / "speed_equation.md").read_text()
+    _exact_physics_report(tmp_path, ds)
+
+
+def _exact_physics_report(tmp_path, ds):
+    """The exact_physics report of the same grid (a report key: no new simulation), with
+    hand-built optima stored beside it: paper ones that slide for 1 s, exact ones 0.2 s."""
+    from test_optimum import lap
+
+    from jaxdrift.storage.store import save_dataset
+
+    out = tmp_path / "speed_equation"
+    spec = parse_spec({"name": "ep", "kind": "exact_physics", "track": "stadium", "laps": 3,
+                       "output": str(out), "sweep": {"mu": [0.6, 0.8],
+                       "exact_kinematics": [False, True]}}, base_dir=tmp_path)  # fmt: skip
+    for mu in (0.6, 0.8):
+        for exact, slide in ((0, 1.0), (1, 0.2)):
+            save_dataset(
+                lap(slide, mu=mu, exact=exact), out / "bounds" / f"bound_mu{mu}_{exact}.nc"
+            )
+    files = {p.name for p in write_report(spec, ds)}
+    assert {"exact_physics_optimum.md", "exact_physics_runs.md", "fig_optimum_mu0p6.png",
+            "fig_optimum_mu0p8.png", "fig_exact_physics_runs.png"} <= files  # fmt: skip
+    rows = [r for r in (out / "exact_physics_optimum.md").read_text().splitlines()
+            if r.startswith("| paper") or r.startswith("| exact")]  # fmt: skip
+    assert len(rows) == 4
+    assert all(" | yes | " in r for r in rows if r.startswith("| paper"))
+    assert all(" | no | " in r for r in rows if r.startswith("| exact"))
+    assert (out / "exact_physics_runs.md").read_text().count("\n| 25 | ") == 4  # default N
+    with pytest.raises(ValueError, match="exact_physics: sweep exact_kinematics"):
+        write_report(spec, ds.isel(exact_kinematics=0, drop=True))
 
 
 def test_tyre_model_tiny(tmp_path):

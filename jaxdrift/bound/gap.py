@@ -66,7 +66,8 @@ def bound_limits(cp: ControllerParams) -> ControllerParams:
 
 
 def lap_time_bounds(cases, log=None, n_mesh: int = 400, max_new: int | None = None,
-                    solutions: dict | None = None) -> tuple[np.ndarray, list[str]]:  # fmt: skip
+                    solutions: dict | None = None,
+                    starts=None) -> tuple[np.ndarray, list[str]]:  # fmt: skip
     """Minimum lap times of ``cases``, a list of ``(track, VehicleParams, ControllerParams)``.
 
     Equal cases are solved once, through the disk cache, each from the centreline start of
@@ -74,7 +75,10 @@ def lap_time_bounds(cases, log=None, n_mesh: int = 400, max_new: int | None = No
     solution was measured slower: 93-862 iterations against 32-71 cold). ``max_new``: when
     more than this many distinct cases are not cached yet, none is solved (NaN, and a note
     saying how to ask for them). ``solutions``: a dict that receives
-    each solved case's Dataset (profiles over ``s``) by its cache key. Returns ``(times,
+    each solved case's Dataset (profiles over ``s``) by its cache key. ``starts``: solve
+    each case from these starts as well (:func:`~jaxdrift.bound.multistart.multistart_lap`;
+    the ``neighbour`` start takes the cases that differ from it in friction alone, the
+    nearest below and above) and report the best. Returns ``(times,
     notes)``: NaN and a note for a case whose solve failed; all NaN with the reason when
     bounds are off.
     """
@@ -108,8 +112,49 @@ def lap_time_bounds(cases, log=None, n_mesh: int = 400, max_new: int | None = No
                 solutions[key] = ds
         else:
             solved[key] = (np.nan, f"IPOPT did not converge ({ds.attrs.get('ipopt_status', '?')})")
+    if starts == "all":
+        from jaxdrift.bound.multistart import STARTS as starts
+    if starts:
+        solved = _multistart(distinct, solved, starts, n_mesh, log, solutions)
     times = np.array([solved[k][0] for k, *_ in keyed])
     return times, [solved[k][1] for k, *_ in keyed]
+
+
+def _multistart(distinct: dict, single: dict, starts, n_mesh, log, solutions):
+    """Each distinct case solved from ``starts`` (its single-start solve already done)."""
+    from jaxdrift.bound import min_time_lap
+    from jaxdrift.bound.model import vehicle_constants
+    from jaxdrift.bound.multistart import multistart_lap
+
+    def family(key):  # what a neighbouring friction must share: all but mu
+        track, vp, lim = distinct[key]
+        c = {k: v for k, v in vehicle_constants(vp).items() if k != "mu"}
+        return (id(track), vp.model.name, tuple(sorted(c.items())),
+                tuple(float(getattr(lim, f)) for f in _LIMITS))  # fmt: skip
+
+    out = {}
+    keys = sorted(distinct, key=lambda k: float(distinct[k][1].mu))
+    for n, key in enumerate(keys):
+        track, vp, lim = distinct[key]
+        same = [k for k in keys if family(k) == family(key)]
+        i = same.index(key)
+        near = [same[j] for j in (i - 1, i + 1) if 0 <= j < len(same)]
+        nbs = []
+        for k in near:
+            ds = min_time_lap(distinct[k][0], distinct[k][1], distinct[k][2], n_mesh=n_mesh)
+            if int(ds.attrs.get("success", 0)):
+                nbs.append(ds)
+        if log:
+            log(f"minimum-time bound, multi-start {n + 1}/{len(keys)} (mu = {float(vp.mu):g})")
+        ds = multistart_lap(track, vp, lim, n_mesh=n_mesh, starts=starts, neighbours=nbs)
+        if int(ds.attrs.get("success", 0)):
+            out[key] = (float(ds.attrs["lap_time_s"]), "")
+            if solutions is not None:
+                solutions[key] = ds
+        else:
+            out[key] = (np.nan, "IPOPT did not converge from any start "
+                                f"({ds.attrs.get('start_status', '?')})")  # fmt: skip
+    return out
 
 
 def attach(ds: xr.Dataset, bound, notes, dims=()) -> xr.Dataset:

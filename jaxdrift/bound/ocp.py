@@ -41,8 +41,16 @@ from jaxdrift.params import ControllerParams, VehicleParams
 # seconds: measured solves take 3-13 s of CPU (30-150 iterations); one past the limit is
 # reported as failed (its bound NaN, with the status) rather than holding a study or a run
 # for its full iteration limit (the library's `stadium` at mu = 0.6 does not converge).
-# Not part of the cache key.
+# Not part of the cache key. Both scale with the mesh (the cost of an iteration does) and
+# with ``effort``, which a start far from the optimum asks for (jaxdrift.bound.multistart).
 MAX_CPU_S, MAX_WALL_S = 60.0, 300.0
+_REFERENCE_MESH = 400
+
+
+def solve_limits(n_mesh: int, effort: float = 1.0) -> tuple[float, float]:
+    """IPOPT's CPU and wall limits (s) for a mesh of ``n_mesh`` intervals."""
+    scale = max(1.0, n_mesh / _REFERENCE_MESH) * max(1.0, float(effort))
+    return MAX_CPU_S * scale, MAX_WALL_S * scale
 
 
 @dataclass(frozen=True)
@@ -108,7 +116,8 @@ def _initial_guess(s, kappa, c, mu_int):
 
 
 def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
-              opts: BoundOptions | None = None, init: tuple | None = None) -> dict:  # fmt: skip
+              opts: BoundOptions | None = None, init: tuple | None = None,
+              effort: float = 1.0) -> dict:  # fmt: skip
     """Solve the minimum-time lap; returns plain numpy arrays and solver facts.
 
     Args:
@@ -116,6 +125,7 @@ def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
       vp: one ``VehicleParams`` (not batched; its ``model`` picks the tyre law and the
         speed equation, as in the plant). cp: limits (default ``ControllerParams()``).
       opts: mesh and solver settings. init: optional ``(Z (6, N+1), U (2, N))`` start.
+      effort: multiplies IPOPT's time limits (:func:`solve_limits`).
 
     Returns a dict with ``s (N+1,)``, ``kappa (N,)``, ``mu (N,)``, ``Z (6, N+1)``
     (curvilinear states at the nodes), ``U (2, N)`` (``Fx`` [N], ``delta`` [rad]),
@@ -205,11 +215,11 @@ def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
     x0 = np.concatenate([np.asarray(Z0).ravel(order="F"), np.asarray(U0).ravel(order="F")])
     x0 = np.clip(x0, lbx, ubx)
     nlp = {"x": w, "f": Zs[5, N], "g": ca.vertcat(*g)}
+    cpu_s, wall_s = solve_limits(N, effort)
     solver = ca.nlpsol("bound", "ipopt", nlp, {
         "expand": False, "print_time": False,
         "ipopt": {"tol": opts.tol, "max_iter": opts.max_iter, "print_level": 0, "sb": "yes",
-                  "mu_strategy": "adaptive", "max_cpu_time": MAX_CPU_S,
-                  "max_wall_time": MAX_WALL_S},
+                  "mu_strategy": "adaptive", "max_cpu_time": cpu_s, "max_wall_time": wall_s},
     })  # fmt: skip
     build_time = time.perf_counter() - t_build
     t0 = time.perf_counter()

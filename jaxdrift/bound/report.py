@@ -5,11 +5,13 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
+
 from jaxdrift.storage import store
 
 COLUMNS = ("mu", "lap_time_s", "solve_time_s", "peak_speed_mps", "max_abs_beta_deg",
            "max_rho_r", "n_intervals", "replay_lap_time_error", "success",
-           "from_cache")  # fmt: skip
+           "from_cache", "n_starts", "best_start", "spread_s", "n_local_optima")  # fmt: skip
 
 
 def summary_rows(results) -> list[dict]:
@@ -19,11 +21,16 @@ def summary_rows(results) -> list[dict]:
         a = ds.attrs
         rows.append(dict(
             mu=float(a["mu_base"]), lap_time_s=float(a["lap_time_s"]),
-            solve_time_s=float(a["solve_time_s"]), peak_speed_mps=float(a["peak_speed_mps"]),
+            solve_time_s=float(np.sum(a["start_solve_time_s"]) if "start_solve_time_s" in a
+                               else a["solve_time_s"]),
+            peak_speed_mps=float(a["peak_speed_mps"]),
             max_abs_beta_deg=math.degrees(float(a["max_abs_beta_rad"])),
             max_rho_r=float(a["max_rho_r"]), n_intervals=int(a["n_intervals"]),
             replay_lap_time_error=float(a.get("replay_lap_time_error", math.nan)),
             success=int(a["success"]), from_cache=int(a.get("from_cache", 0)),
+            n_starts=len(str(a.get("starts", "centreline")).split(";")),
+            best_start=str(a.get("best_start", a.get("start", "centreline"))),
+            spread_s=float(a.get("spread_s", 0.0)), n_local_optima=int(a.get("n_local_optima", 1)),
         ))  # fmt: skip
     return rows
 
@@ -31,27 +38,38 @@ def summary_rows(results) -> list[dict]:
 def markdown_table(rows: list[dict], track_name: str) -> str:
     head = ("| mu | lap time (s) | solve time (s) | peak speed (m/s) | max abs beta (deg) | "
             "max rho_r | intervals | replay lap-time error | IPOPT |")  # fmt: skip
+    multi = any(r["n_starts"] > 1 for r in rows)
+    if multi:
+        head += " starts | best start | spread of local optima (s) | distinct optima |"
     lines = [
         f"Minimum-time flying lap on `{track_name}` (jaxdrift bound)",
         "",
         head,
-        "|" + "---:|" * 9,
+        "|" + "---:|" * (13 if multi else 9),
     ]
     for r in rows:
+        extra = (f" {r['n_starts']} | {r['best_start']} | {r['spread_s']:.4f} | "
+                 f"{r['n_local_optima']} |") if multi else ""  # fmt: skip
         lines.append(
             f"| {r['mu']:g} | {r['lap_time_s']:.3f} | {r['solve_time_s']:.1f}"
             f"{' (cached)' if r['from_cache'] else ''} | "
             f"{r['peak_speed_mps']:.2f} | {r['max_abs_beta_deg']:.1f} | {r['max_rho_r']:.3f} | "
             f"{r['n_intervals']} | {r['replay_lap_time_error']:+.2e} | "
-            f"{'ok' if r['success'] else 'FAILED'} |"
+            f"{'ok' if r['success'] else 'FAILED'} |{extra}"
         )
     return "\n".join(lines) + "\n"
 
 
 def csv_table(rows: list[dict]) -> str:
     lines = [",".join(COLUMNS)]
-    lines += [",".join(repr(r[c]) for c in COLUMNS) for r in rows]
+    lines += [",".join(_csv(r[c]) for c in COLUMNS) for r in rows]
     return "\n".join(lines) + "\n"
+
+
+def _csv(v) -> str:
+    if isinstance(v, str):
+        return '"' + v.replace('"', '""') + '"' if ("," in v or '"' in v) else v
+    return repr(v)
 
 
 def write_results(results, out_dir, track_name: str) -> tuple[str, list[Path]]:

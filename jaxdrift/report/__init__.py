@@ -23,6 +23,7 @@ from jaxdrift.report import (
     detector_sensitivity,
     drivetrain,
     envelope_grid,
+    exact_physics,
     friction_patch,
     friction_sweep,
     learning_rate,
@@ -57,6 +58,7 @@ KINDS = {
     "learning_rate": learning_rate.write,
     "boundary": boundary.write,
     "tyre_model": tyre_model.write,
+    "exact_physics": exact_physics.write,
 }
 
 # Kinds whose tables are about something other than each instance's outcome: they also get

@@ -186,7 +186,7 @@ def run_boundary(spec, out: Path, ident: dict, executor, progress, log, bounds=N
     ds["target"] = ("instance", told)
     ds["target"].attrs.update(long_name=spec.boundary["target"], level=spec.boundary["level"])
     ds["chunk_failed"] = ("instance", np.isin(ds.instance.values, lost))
-    if spec.bound is True and "bound_ratio" not in ds:
+    if spec.bound in (True, "multistart") and "bound_ratio" not in ds:
         ds = ds if bounds is None else _with_bounds(spec, names, rows, ds, log, bounds)
     ds = ds.rename({"instance": "point"})
     runs = {str(t.index): json.loads(p.attrs["chunk_run"]) for t in tasks_all

@@ -20,7 +20,8 @@ relabelling grid), laps, backend and output folder::
     [controller]                     # fixed ControllerParams overrides
     [detector]                       # nominal thresholds
     [thresholds]                     # relabelling grid (lists or ranges)
-    bound = "auto"                   # minimum-time lap per instance: true, false, "auto"
+    bound = "auto"                   # minimum-time lap per instance: true, false, "auto",
+                                     # "multistart" (the best of several IPOPT starts)
 
 Execution keys (``scheduler``, ``workers``, ``retries``, and ``tls_ca_file``, ``tls_cert``,
 ``tls_key`` for a ``tls://`` scheduler) say where and how a study runs and are not part of
@@ -55,7 +56,8 @@ from jaxdrift.track import NAMED_TRACKS
 
 KINDS = ("friction_sweep", "method_ablation", "detector_sensitivity", "mu_grid", "reachability",
          "sweep", "mismatch", "friction_patch", "envelope_grid", "drivetrain",
-         "speed_equation", "long_run", "learning_rate", "boundary", "tyre_model")  # fmt: skip
+         "speed_equation", "long_run", "learning_rate", "boundary", "tyre_model",
+         "exact_physics")  # fmt: skip
 _TOP = {"name", "kind", "track", "laps", "backend", "output", "workers", "chunk_size",
         "scheduler", "retries", "tls_ca_file", "tls_cert", "tls_key",
         "sweep", "vehicle", "controller", "detector", "thresholds", "reachability", "model",
@@ -329,8 +331,10 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
                 raise SpecError(f"{section}.{k}: values must lie in [{lo}, {hi}]")
     reach = _reachability(data.get("reachability", {}))
     bound = data.get("bound", "auto")
-    if bound not in (True, False, "auto") or isinstance(bound, int) and not isinstance(bound, bool):
-        raise SpecError(f'bound = {bound!r}; allowed: true, false, "auto"')
+    if bound not in (True, False, "auto", "multistart") or (
+        isinstance(bound, int) and not isinstance(bound, bool)
+    ):
+        raise SpecError(f'bound = {bound!r}; allowed: true, false, "auto", "multistart"')
     output = data.get("output", f"results/{name}")
     if not isinstance(output, str) or not output.strip():
         raise SpecError(f"output = {output!r}; expected a folder path (a non-empty string)")

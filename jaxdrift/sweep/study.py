@@ -254,7 +254,8 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None, recomput
         stopped the study (no space, no permission).
     """
     out = Path(spec.output)
-    needs = "bound = true" if spec.bound is True else (
+    asked = {True: "bound = true", "multistart": 'bound = "multistart"'}
+    needs = asked[spec.bound] if spec.bound in (True, "multistart") else (
         'target = "bound_ratio"' if spec.kind == "boundary"
         and spec.boundary.get("target") == "bound_ratio" else None)  # fmt: skip
     if needs and bounds is None:
@@ -419,7 +420,9 @@ def _bounds(spec, names, instances, log, gap):
         cases.append((track_of(row), plant, cp))
     solutions: dict = {}
     max_new = gap.AUTO_MAX_NEW if spec.bound == "auto" else None
-    out = gap.lap_time_bounds(cases, log=log, max_new=max_new, solutions=solutions)
+    starts = "all" if spec.bound == "multistart" else None
+    out = gap.lap_time_bounds(cases, log=log, max_new=max_new, solutions=solutions,
+                              starts=starts)  # fmt: skip
     # The profiles (v, beta, rho_r, inputs over s) beside the results, one file per plant.
     for key, b in solutions.items():
         mu = f"{float(b.attrs.get('mu_base', np.nan)):g}".replace(".", "p")
