@@ -50,6 +50,21 @@ def test_drivetrain_tiny(tmp_path):
     _, ds, files = _run(tmp_path, "drivetrain", {"lambda_x": [0.0, 1.0], "mu": [0.6, 0.8]})
     assert {"drivetrain_cells.md", "fig_drivetrain.png"} <= files
     assert ds.lap_time.dims[:2] == ("lambda_x", "mu")
+    # The same grid read as a factorial (a report key: no new simulation).
+    spec = parse_spec({"name": "g", "kind": "learner_gates", "track": "stadium", "laps": 3,
+                       "output": str(tmp_path / "gates"), "sweep": {"lambda_x": [0.0, 1.0],
+                       "mu": [0.6, 0.8]}}, base_dir=tmp_path)  # fmt: skip
+    files = {p.name for p in write_report(spec, ds)}
+    assert {"learner_gates_cells.md", "learner_gates_factors.csv", "fig_learner_gates.png"} <= files
+    cells = (tmp_path / "gates" / "learner_gates_cells.csv").read_text().splitlines()
+    assert len(cells) == 5  # a header and one row per cell
+    factors = [r.split(",") for r in (tmp_path / "gates" / "learner_gates_factors.csv")
+               .read_text().splitlines()[1:]]  # fmt: skip
+    assert [(f[0], f[1]) for f in factors] == [("lambda_x", "0"), ("lambda_x", "1"),
+                                               ("mu", "0.6"), ("mu", "0.8")]  # fmt: skip
+    # friction changes every lap time: the change column of its first level is positive
+    mu_change = ds.lap_time.sel(mu=0.6) - ds.lap_time.sel(mu=0.8)
+    assert float(factors[2][-1]) == pytest.approx(float(abs(mu_change).max()), rel=0.01)
 
 
 def test_speed_equation_tiny(tmp_path):

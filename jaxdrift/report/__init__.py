@@ -26,6 +26,7 @@ from jaxdrift.report import (
     exact_physics,
     friction_patch,
     friction_sweep,
+    learner_gates,
     learning_rate,
     long_run,
     method_ablation,
@@ -59,6 +60,7 @@ KINDS = {
     "boundary": boundary.write,
     "tyre_model": tyre_model.write,
     "exact_physics": exact_physics.write,
+    "learner_gates": learner_gates.write,
 }
 
 # Kinds whose tables are about something other than each instance's outcome: they also get

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxdrift.analysis.optimum import optimum_drift
+from jaxdrift.analysis.steering import steering_activity
 from jaxdrift.analysis.study_view import StudyView
 from jaxdrift.plotting.style import LINE_STYLES, figure
 from jaxdrift.report.common import header, save_fig, title
@@ -102,6 +103,16 @@ def _optimum_report(spec, view, track, out) -> list[Path]:
     return paths
 
 
+def _steering(spec, view) -> dict:
+    """Per-cell, per-lap steering measures over the view's grid (``(*grid, lap)``)."""
+    from jaxdrift.params import ControllerParams
+
+    rate = float(spec.controller.get("ddelta_max", ControllerParams().ddelta_max))
+    ds = view.ds.transpose(*view.dims, "lap", "step")
+    return steering_activity(ds["delta"].values, ds["valid"].values, rate,
+                             float(ds.attrs.get("Ts", 0.05)))  # fmt: skip
+
+
 def _closed_loop_report(spec, view, out) -> list[Path]:
     kins, mus = view.coords[KIN], view.coords["mu"]
     swept_N = HORIZON in view.coords
@@ -116,6 +127,7 @@ def _closed_loop_report(spec, view, out) -> list[Path]:
     rho = view.lap_var("max_rho_r")
     eta = view.lap_var("eta")
     bound = instance_bounds(view)
+    steer = _steering(spec, view)
     last = int(laps[-1])
     marks = sorted({min(12, last), min(30, last), last})
     rows = []
@@ -129,7 +141,9 @@ def _closed_loop_report(spec, view, out) -> list[Path]:
                        "n_rejected": int(np.sum(view.events[i] == "X")),
                        "settled": settled_lap(lt[i], laps),
                        "beta_peak": float(np.nanmax(beta[i])), "rho_peak": float(np.nanmax(rho[i])),
-                       "eta_last": float(eta[i][-1])}  # fmt: skip
+                       "eta_last": float(eta[i][-1]),
+                       "at_rate": float(steer["at_rate_fraction"][i][-1]),
+                       "reversals": float(steer["reversal_fraction"][i][-1])}  # fmt: skip
                 for lap in marks:
                     k = int(np.flatnonzero(laps == lap)[0])
                     row[f"t{lap}"] = float(lt[i][k])
@@ -148,12 +162,18 @@ def _closed_loop_report(spec, view, out) -> list[Path]:
              ("settled", "settled from lap (< 0.1 % over 3 laps)", "d"),
              ("beta_peak", "peak |beta|, any lap (deg)", ".1f"),
              ("rho_peak", "peak rho_r, any lap", ".3f"),
-             ("eta_last", f"eta, lap {last}", ".2f")]  # fmt: skip
+             ("eta_last", f"eta, lap {last}", ".2f"),
+             ("at_rate", f"steps at the steering-rate limit, lap {last}", ".2f"),
+             ("reversals", f"steering reversals per step, lap {last}", ".2f")]  # fmt: skip
     paths = Table("Long runs under both speed equations", header(spec, view), cols, rows,
-                  ["Bound: the minimum-time lap of the same plant (`jaxdrift bound`)."]).write(
+                  ["Bound: the minimum-time lap of the same plant (`jaxdrift bound`).",
+                   "Steering measures (jaxdrift.analysis.steering): the fraction of steps whose "
+                   "steering change reaches 98 % of ddelta_max Ts, and of steps whose change "
+                   "reverses the one before; a lap near 1 on both is a step-to-step "
+                   "oscillation."]).write(
         out / "exact_physics_runs"
     )  # fmt: skip
-    fig, ax = figure(2, 2, figsize=(12.0, 7.6))
+    fig, ax = figure(3, 2, figsize=(12.0, 10.6))
     colors = [f"C{k}" for k in range(len(mus))]
     for a, N in enumerate(Ns):
         ls = LINE_STYLES[a % len(LINE_STYLES)][0]
@@ -165,12 +185,16 @@ def _closed_loop_report(spec, view, out) -> list[Path]:
                 ax[1, b].plot(laps, beta[i], ls=ls, color=colors[c], lw=1.2)
                 drift = view.events[i] == "D"
                 ax[1, b].plot(laps[drift], beta[i][drift], "s", color=colors[c], ms=4)
+                ax[2, b].plot(laps, steer["at_rate_fraction"][i], ls=ls, color=colors[c], lw=1.2)
             ax[0, b].set(title=f"({'ab'[b]}) {_kin_name(kin)} kinematics: lap time / bound",
                          xlabel="lap", ylabel="lap time / minimum-time lap")  # fmt: skip
             ax[1, b].set(title=f"({'cd'[b]}) {_kin_name(kin)}: peak |beta| per lap "
                          "(squares: drift laps)", xlabel="lap",
                          ylabel="max |beta| (deg)")  # fmt: skip
             ax[1, b].axhline(view.nominal["beta_th_deg"], color="0.5", lw=0.8, ls="--")
+            ax[2, b].set(title=f"({'ef'[b]}) {_kin_name(kin)}: steps at the steering-rate "
+                         "limit", xlabel="lap", ylabel="fraction of steps",
+                         ylim=(-0.02, 1.02))  # fmt: skip
     ax[0, 0].legend(fontsize=7, ncols=2)
     for x in ax.ravel():
         x.grid(alpha=0.3)

@@ -57,7 +57,7 @@ from jaxdrift.track import NAMED_TRACKS
 KINDS = ("friction_sweep", "method_ablation", "detector_sensitivity", "mu_grid", "reachability",
          "sweep", "mismatch", "friction_patch", "envelope_grid", "drivetrain",
          "speed_equation", "long_run", "learning_rate", "boundary", "tyre_model",
-         "exact_physics")  # fmt: skip
+         "exact_physics", "learner_gates")  # fmt: skip
 _TOP = {"name", "kind", "track", "laps", "backend", "output", "workers", "chunk_size",
         "scheduler", "retries", "tls_ca_file", "tls_cert", "tls_key",
         "sweep", "vehicle", "controller", "detector", "thresholds", "reachability", "model",
