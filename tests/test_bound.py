@@ -265,6 +265,21 @@ def test_cli_bound_rejects_a_bad_mu_list(capsys):
     assert "--mu" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(("flags", "says"), [
+    (["--starts", "centreline,random"], "--starts 'centreline,random'; allowed: all, or"),
+    (["--starts", ""], "allowed: all, or a comma list of centreline, kinematics"),
+    (["--limit", "beta_max=0.3"], "NAME one of delta_max, ddelta_max"),
+    (["--limit", "ddelta_max=fast"], "'fast' is not a number"),
+    (["--limit", "ddelta_max=-1"], "ddelta_max = -1.0 is out of range"),
+])  # fmt: skip
+def test_cli_bound_refuses_bad_starts_and_limits_before_solving(flags, says, capsys):
+    from jaxdrift.cli import main
+
+    assert main(["bound", "--mu", "0.6", *flags]) == 2
+    err = capsys.readouterr().err
+    assert says in err and len(err.strip().splitlines()) == 1
+
+
 # SPEC section 7 (an independent model): minimum-time laps on paper80.
 SPEC_LAP_TIMES = {0.6: 13.13, 0.8: 12.31, 1.0: 11.70, 1.2: 11.27}
 
