@@ -47,6 +47,9 @@ SOURCES = {
     "drift_boundary": "drift_boundary/boundary.png",
     "tyre_model": "tyre_model/fig_tyre_model.png",
     "tyre_curves": "tyre_model/fig_tyre_curves.png",
+    "exact_optimum": "exact_physics/fig_optimum_mu0p6.png",
+    "exact_physics_runs": "exact_physics/fig_exact_physics_runs.png",
+    "learner_gates": "learner_gates/fig_learner_gates.png",
 }
 
 

@@ -20,7 +20,7 @@ def test_a_step_to_step_oscillation_at_the_rate_limit_is_counted_as_such():
 
 
 def test_padding_never_counts():
-    delta = np.array([0.0, 0.05, 0.0, 9.0, -9.0])
+    delta = np.array([0.0, 0.05, 0.0, np.nan, np.nan])  # padding holds NaN in results
     valid = np.array([True, True, True, False, False])
     out = steering_activity(delta, valid, ddelta_max=1.0, Ts=0.05)
     assert out["total_variation"] == pytest.approx(0.1)

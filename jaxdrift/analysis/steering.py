@@ -35,7 +35,9 @@ def steering_activity(delta, valid, ddelta_max: float, Ts: float = 0.05,
     at = (np.abs(dd) >= at_limit * float(ddelta_max) * float(Ts)) & ok
     with np.errstate(invalid="ignore", divide="ignore"):
         out = {
-            "total_variation": np.where(n_ok > 1, np.sum(np.abs(dd) * ok, -1), np.nan),
+            "total_variation": np.where(
+                n_ok > 1, np.sum(np.where(ok, np.abs(dd), 0.0), -1), np.nan
+            ),
             "reversal_fraction": np.where(n_both > 0, rev.sum(-1) / n_both, np.nan),
             "at_rate_fraction": np.where(n_ok > 1, at.sum(-1) / n_ok, np.nan),
         }
