@@ -179,6 +179,10 @@ def _is_int_axis(name: str) -> bool:
     return name.startswith("controller.") and name.split(".", 1)[1] in CONTROLLER_STATIC
 
 
+def _is_bool_axis(name: str) -> bool:
+    return name.rsplit(".", 1)[-1] == "exact_kinematics"
+
+
 def _parse_values(text: str, name: str) -> list:
     """``a:b:n`` (linspace, n points) or a comma list (numbers, or words for ``method``)."""
     try:
@@ -188,10 +192,20 @@ def _parse_values(text: str, name: str) -> list:
 
             if int(n) < 1:
                 raise ValueError
-            return [float(v) for v in np.linspace(float(a), float(b), int(n))]
+            vals = [float(v) for v in np.linspace(float(a), float(b), int(n))]
+            if _is_int_axis(name):
+                bad = [v for v in vals if v != round(v)]
+                if bad:
+                    raise UsageError(f"--set {name}={text}: {bad[0]:g} is not an integer; "
+                                     "give a range of integer points or a comma list")  # fmt: skip
+                vals = [int(round(v)) for v in vals]
+            return vals
         out = []
         for v in text.split(","):
             v = v.strip()
+            if _is_bool_axis(name) and v.lower() in ("true", "false"):
+                out.append(v.lower() == "true")
+                continue
             try:
                 out.append(int(v) if _is_int_axis(name) else float(v))
             except ValueError:

@@ -242,3 +242,22 @@ def test_ctrl_c_in_run_saves_the_completed_laps(tmp_path):
     assert 1 <= int(ds.laps_done) < 4 and ds.sizes["lap"] == int(ds.laps_done)
     assert (out / "laps.md").is_file()
     assert not list(Path(out).glob("fig5_overview.*"))
+
+
+def test_boolean_and_integer_axes_parse_from_the_command_line():
+    """``--set exact_kinematics=true,false`` and ``--set controller.N=10:20:2`` reach the
+    spec as booleans and integers (they were refused: "'true'; allowed: true, false")."""
+    from jaxdrift import cli
+    from jaxdrift.sweep.spec import parse_spec
+
+    kin = cli._parse_values("true,False", "exact_kinematics")
+    N = cli._parse_values("10:20:2", "controller.N")
+    assert kin == [True, False] and N == [10, 20] and all(type(n) is int for n in N)
+    spec = parse_spec({"name": "x", "kind": "sweep", "sweep": {"exact_kinematics": kin,
+                       "controller.N": N}})  # fmt: skip
+    assert spec.sweep["exact_kinematics"] == [True, False] and spec.sweep["controller.N"] == [
+        10,
+        20,
+    ]
+    with pytest.raises(cli.UsageError, match=r"controller.N=10:20:4: 13.3333 is not an integer"):
+        cli._parse_values("10:20:4", "controller.N")
