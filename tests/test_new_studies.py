@@ -11,7 +11,16 @@ from jaxdrift.sweep.spec import load_spec, parse_spec
 from jaxdrift.sweep.study import run_study
 
 STUDIES = Path(__file__).resolve().parents[1] / "studies"
-NEW = ("mismatch", "friction_patch", "envelope_grid", "drivetrain", "speed_equation", "tyre_model")
+NEW = (
+    "mismatch",
+    "friction_patch",
+    "envelope_grid",
+    "drivetrain",
+    "speed_equation",
+    "tyre_model",
+    "exact_physics",
+    "learner_gates",
+)
 
 
 @pytest.mark.parametrize("name", NEW)
