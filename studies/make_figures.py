@@ -49,6 +49,7 @@ SOURCES = {
     "tyre_curves": "tyre_model/fig_tyre_curves.png",
     "exact_optimum": "exact_physics/fig_optimum_mu0p6.png",
     "exact_physics_runs": "exact_physics/fig_exact_physics_runs.png",
+    "exact_steering": "exact_physics/fig_exact_steering.png",
     "learner_gates": "learner_gates/fig_learner_gates.png",
 }
 

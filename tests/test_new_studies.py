@@ -105,7 +105,8 @@ def _exact_physics_report(tmp_path, ds):
             )
     files = {p.name for p in write_report(spec, ds)}
     assert {"exact_physics_optimum.md", "exact_physics_runs.md", "fig_optimum_mu0p6.png",
-            "fig_optimum_mu0p8.png", "fig_exact_physics_runs.png"} <= files  # fmt: skip
+            "fig_optimum_mu0p8.png", "fig_exact_physics_runs.png",
+            "fig_exact_steering.png"} <= files  # fmt: skip
     rows = [r for r in (out / "exact_physics_optimum.md").read_text().splitlines()
             if r.startswith("| paper") or r.startswith("| exact")]  # fmt: skip
     assert len(rows) == 4

@@ -200,4 +200,30 @@ def _closed_loop_report(spec, view, out) -> list[Path]:
         x.grid(alpha=0.3)
     fig.suptitle(title(spec, view, "Long runs: paper vs exact kinematics"), fontsize=10)
     paths += save_fig(fig, out / "fig_exact_physics_runs")
+    paths += _steering_figure(spec, view, Ns, kins, at, out)
     return paths
+
+
+def _steering_figure(spec, view, Ns, kins, at, out) -> list[Path]:
+    """The applied steering and speed along the last lap at the lowest friction, one line per
+    horizon and speed equation: a stalled learner's step-to-step oscillation is visible."""
+    fig, ax = figure(2, 1, figsize=(12.0, 6.4))
+    last = len(view.laps) - 1
+    for a, N in enumerate(Ns):
+        for b, kin in enumerate(kins):
+            x = view.lap_samples(at(a, b, 0), last, names=("s", "delta", "v"))
+            if not x.get("s", np.array([])).size:
+                continue
+            ls = LINE_STYLES[(2 * a + b) % len(LINE_STYLES)]
+            lab = f"N {int(N)}, {_kin_name(kin)}"
+            ax[0, 0].plot(x["s"], x["delta"], ls=ls[0], color=ls[2], lw=0.9, label=lab)
+            ax[1, 0].plot(x["s"], x["v"], ls=ls[0], color=ls[2], lw=1.1)
+    mu = fmt_value(view.coords["mu"][0])
+    ax[0, 0].set(ylabel="steering delta (rad)", title=f"(a) applied steering, lap "
+                 f"{int(view.laps[-1])}, mu {mu}")  # fmt: skip
+    ax[1, 0].set(xlabel="arc length s (m)", ylabel="v (m/s)", title="(b) speed")
+    ax[0, 0].legend(fontsize=8, ncols=2)
+    for x in ax.ravel():
+        x.grid(alpha=0.3)
+    fig.suptitle(title(spec, view, "Steering on the last lap"), fontsize=10)
+    return save_fig(fig, out / "fig_exact_steering")
