@@ -144,7 +144,7 @@ def _cmd_run(args) -> int:
         if any(v is not None for v in belief.values()):
             given = {k: v for k, v in belief.items() if v is not None}
             model = VehicleParams.of(**{**world, "mu": args.mu, **given})
-        cp = ControllerParams(**_bound_limits(args.limit))
+        cp = ControllerParams()
         track = load_track(args.track)
         jobs.check_output_dir(args.out)
     bar = tqdm(total=args.laps, desc=f"{args.method} mu={args.mu:g}", unit="lap")
@@ -217,17 +217,40 @@ def _parse_values(text: str, name: str) -> list:
         ) from err
 
 
+DEFAULT_SWEEP_MU = "0.4:1.2:64"
+FRICTION_AXES = ("mu", "plant.mu", "model.mu")
+
+
 def _sweep_grid(args) -> dict:
-    grid = {"mu": _parse_values(args.mu, "mu")} if args.mu else {}
-    if args.lambda_x:
-        grid["lambda_x"] = _parse_values(args.lambda_x, "lambda-x")
+    """The grid of ``jaxdrift sweep``'s flags. An axis given twice (``--mu`` and
+    ``--set mu=``, two ``--set`` of one name, ``--method`` and ``--set method=``) is refused;
+    the default friction grid applies only when no ``--set`` names a friction."""
+    sets = []
     for item in args.set or []:
         axis, eq, values = item.partition("=")
-        if not eq or not axis or not values:
+        if not eq or not axis.strip() or not values:
             raise UsageError(f"--set {item!r}: expected AXIS=VALUES, e.g. "
                              "--set model.mu=0.4:1.2:5")  # fmt: skip
-        grid[axis.strip()] = _parse_values(values, axis.strip())
-    methods = args.method.split(",")
+        sets.append((axis.strip(), values))
+    given = {"mu": "--mu"} if args.mu is not None else {}
+    if args.method is not None:
+        given["method"] = "--method"
+    if args.lambda_x:
+        given["lambda_x"] = "--lambda-x"
+    for axis, _ in sets:
+        if axis in given:
+            raise UsageError(f"axis {axis!r} is given twice ({given[axis]} and --set "
+                             f"{axis}=...); give it once")  # fmt: skip
+        given[axis] = f"--set {axis}=..."
+    mu = args.mu
+    if mu is None and not any(a in FRICTION_AXES for a, _ in sets):
+        mu = DEFAULT_SWEEP_MU
+    grid = {"mu": _parse_values(mu, "mu")} if mu else {}
+    if args.lambda_x:
+        grid["lambda_x"] = _parse_values(args.lambda_x, "lambda-x")
+    for axis, values in sets:
+        grid[axis] = _parse_values(values, axis)
+    methods = (args.method or "be_lmpc").split(",")
     if len(methods) > 1:
         grid["method"] = methods
     if not grid:
@@ -539,7 +562,7 @@ SWEEP_EPILOG = """\
 examples:
   jaxdrift sweep --mu 0.4:1.2:9
   jaxdrift sweep --mu 0.6,1.0 --method be_lmpc,grip,fixed
-  jaxdrift sweep --mu 0.6 --set model.mu=0.4:1.2:5       plant 0.6, model varied
+  jaxdrift sweep --set plant.mu=0.6 --set model.mu=0.4:1.2:5   plant 0.6, model varied
   jaxdrift sweep --mu '' --set controller.beta_max=0.5,0.66 --laps 8"""
 
 STUDY_DESCRIPTION = """\
@@ -641,8 +664,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=_cmd_run)
     sw = command("sweep", "batched sweep over any parameters (a study of kind sweep)",
                  SWEEP_DESCRIPTION, SWEEP_EPILOG)  # fmt: skip
-    sw.add_argument("--mu", default="0.4:1.2:64", metavar="VALUES",
-                    help="friction of plant and model together; '' for none")  # fmt: skip
+    sw.add_argument("--mu", default=None, metavar="VALUES",
+                    help="friction of plant and model together; '' for none (default "
+                    f"{DEFAULT_SWEEP_MU} unless a --set axis names a friction)")  # fmt: skip
     sw.add_argument(
         "--lambda-x",
         default="",
@@ -655,7 +679,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "(repeatable)")  # fmt: skip
     sw.add_argument(
         "--method",
-        default="be_lmpc",
+        default=None,
         help=f"one method or a comma list of {', '.join(METHOD_NAMES)}",
     )
     sw.add_argument("--laps", type=_int_in(3, 100), default=12,

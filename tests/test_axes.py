@@ -2,6 +2,7 @@
 controller sweeps from a spec and from the command line, offline detector axes."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -218,3 +219,25 @@ def test_a_law_constant_the_laws_do_not_read_is_driven_once():
         0.8, vehicle={"tire": "magic_formula"}
     )
     assert one(0.9, model={"tire": "magic_formula"}) != one(0.8, model={"tire": "magic_formula"})
+
+
+@pytest.mark.parametrize(("sweep", "fixed", "says"), [
+    ({"mu": [0.6], "plant.mu": [1.0]}, {}, "mu and plant.mu both set the plant's mu"),
+    ({"mu": [0.6], "model.mu": [0.5, 0.7]}, {}, "mu and model.mu both set the model's mu"),
+    ({"model.mu": [0.5]}, {"vehicle": {"mu": 1.0}}, "model.mu and [vehicle] mu both set"),
+    ({"controller.q_N": [800.0]}, {"controller": {"q_N": 200.0}},
+     "controller.q_N and [controller] q_N"),
+    ({"mu": [0.6], "plant.tire": ["fiala"]}, {"vehicle": {"tire": "magic_formula"}},
+     "plant.tire and [vehicle] tire both set the plant's tire"),
+])  # fmt: skip
+def test_axes_that_set_the_same_field_are_refused_before_any_work(sweep, fixed, says):
+    with pytest.raises(SpecError, match=re.escape(says)):
+        parse_spec({"name": "x", "kind": "sweep", "sweep": sweep, **fixed})
+
+
+def test_axes_on_different_sides_or_layered_overrides_are_not_a_clash():
+    parse_spec({"name": "x", "kind": "sweep", "sweep": {"plant.mu": [0.6], "model.mu": [0.7]}})
+    parse_spec({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]},
+                "vehicle": {"mf_sliding": 0.9}, "model": {"mf_sliding": 1.0}})  # fmt: skip
+    parse_spec({"name": "x", "kind": "sweep", "sweep": {"plant.mu": [0.6]},
+                "model": {"mu": 0.7}})  # fmt: skip

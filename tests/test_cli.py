@@ -261,3 +261,31 @@ def test_boolean_and_integer_axes_parse_from_the_command_line():
     ]
     with pytest.raises(cli.UsageError, match=r"controller.N=10:20:4: 13.3333 is not an integer"):
         cli._parse_values("10:20:4", "controller.N")
+
+
+@pytest.mark.parametrize(("argv", "says"), [
+    (["--mu", "0.6", "--set", "plant.mu=1.0"], "mu and plant.mu both set the plant's mu"),
+    (["--mu", "0.8", "--set", "mu=0.7"], "axis 'mu' is given twice (--mu and --set mu=...)"),
+    (["--set", "mu=0.6", "--set", "mu=0.7"], "axis 'mu' is given twice"),
+    (["--method", "grip", "--set", "method=be_lmpc,fixed"], "axis 'method' is given twice"),
+    (["--set", "plant.mu=0.6,0.8", "--set", "mu=0.6"], "plant.mu and mu both set"),
+])  # fmt: skip
+def test_sweep_axes_that_clash_are_refused_in_one_line_before_any_work(argv, says, tmp_path,
+                                                                         capsys):  # fmt: skip
+    out = tmp_path / "never"
+    assert cli.main(["sweep", *argv, "--laps", "3", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert says in err and len(err.splitlines()) == 1
+    assert not out.exists()
+
+
+def test_the_default_friction_grid_yields_to_a_friction_axis():
+    """Without --mu, a --set that names a friction is the friction: no 64-point mu axis
+    multiplies it (256 instances, 252 duplicates, before)."""
+    args = cli.build_parser().parse_args(["sweep", "--set", "plant.mu=0.6,0.8",
+                                          "--set", "model.mu=0.6,0.8"])  # fmt: skip
+    grid, _ = cli._sweep_grid(args)
+    assert grid == {"plant.mu": [0.6, 0.8], "model.mu": [0.6, 0.8]}
+    args = cli.build_parser().parse_args(["sweep", "--set", "controller.q_N=200,800"])
+    grid, _ = cli._sweep_grid(args)
+    assert len(grid["mu"]) == 64 and grid["controller.q_N"] == [200.0, 800.0]

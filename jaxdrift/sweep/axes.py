@@ -195,6 +195,39 @@ def check_model_keys(names, vehicle: dict, model: dict) -> None:
                             "give kinematics or exact_kinematics, not both")  # fmt: skip
 
 
+def check_clashes(names, vehicle: dict, model: dict, controller: dict) -> None:
+    """Refuse two axes, or an axis and a fixed override, that set the same field of the same
+    side: the result would be labelled with a value that did not run (``mu`` with
+    ``plant.mu``: the plant runs at ``plant.mu`` while the ``mu`` dimension says otherwise).
+    ``mu`` sets plant and model, ``plant.mu`` / ``model.mu`` one side, ``[vehicle]`` both
+    sides, ``[model]`` the model's. Before any work, in one line."""
+    check_model_keys(names, vehicle, model)
+    setters: dict[tuple[str, str], list[str]] = {}
+
+    def add(side, fld, source):
+        setters.setdefault((side, fld), []).append(source)
+
+    for n in names:
+        ax = parse_axis(n)
+        if ax.target == "vehicle":
+            add("plant", ax.field, n)
+            add("model", ax.field, n)
+        elif ax.target in ("plant", "model", "controller", "detector"):
+            add(ax.target, ax.field, n)
+    for k in vehicle:
+        add("plant", k, f"[vehicle] {k}")
+        add("model", k, f"[vehicle] {k}")
+    for k in model:
+        add("model", k, f"[model] {k}")
+    for k in controller:
+        add("controller", k, f"[controller] {k}")
+    for (side, fld), who in setters.items():
+        axes_ = [w for w in who if not w.startswith("[")]
+        if len(who) > 1 and axes_:  # two fixed overrides are layered (vehicle, then model)
+            raise AxisError(f"{who[0]} and {who[1]} both set the {side}'s {fld}; set it once "
+                            "(e.g. plant.mu and model.mu, not mu, for a mismatch)")  # fmt: skip
+
+
 def static_key(names, row) -> tuple:
     """The shape-fixing controller values of one instance (chunks never mix them)."""
     return tuple((n, v) for n, v in zip(names, row, strict=True) if parse_axis(n).static)

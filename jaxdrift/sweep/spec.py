@@ -46,7 +46,7 @@ from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.sweep.axes import (
     VEHICLE_STATIC,
     AxisError,
-    check_model_keys,
+    check_clashes,
     check_model_value,
     check_values,
     parse_axis,
@@ -310,7 +310,8 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         _check_params(section, cls, values, allowed)
         sections[section] = {**{k: float(v) for k, v in values.items()}, **static}
     try:
-        check_model_keys(list(sweep), sections["vehicle"], sections["model"])
+        check_clashes(list(sweep), sections["vehicle"], sections["model"],
+                      sections["controller"])  # fmt: skip
     except AxisError as err:
         raise SpecError(str(err)) from None
     model_friction = data.get("model_friction", "scalar")
