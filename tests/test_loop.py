@@ -153,15 +153,16 @@ def test_batched_controller_fields_reach_the_qp(track, mpc_state):
                                                [r0 + 0.5 * (6.0 - r0)] * CP.N])  # fmt: skip
 
 
-@pytest.mark.parametrize("slots", [None, 1], ids=["lanes", "refilled"])
-def test_batched_start_fields_start_each_instance(track, slots):
+def test_batched_start_fields_start_each_instance(track):
     """eta0 and v_follow set the loop's first state: batched, each lane starts from its own
-    instance's values, a refilled lane too (a batched eta0 used to fail to build the state)."""
-    cp = jaxdrift.ControllerParams(eta0=jnp.array([0.0, 1.0]), v_follow=jnp.array([1.0, 1.3]))
+    instance's values (instances 0, 1), a refilled lane too (instance 2 takes a freed lane);
+    a batched eta0 used to fail to build the state."""
+    cp = jaxdrift.ControllerParams(eta0=jnp.array([0.0, 1.0, 0.5]),
+                                   v_follow=jnp.array([1.0, 1.3, 1.1]))  # fmt: skip
     run = run_batch(jaxdrift.VehicleParams(mu=0.6), cp, track, n_laps=3, backend="daqp",
-                    slots=slots)  # fmt: skip
-    np.testing.assert_array_equal(run.book.eta_lap[:, 2], [0.0, 1.0])  # the first learning lap
-    np.testing.assert_array_equal(run.rec.X[:, 0, 3], [1.0, 1.3])
+                    slots=2)  # fmt: skip
+    np.testing.assert_array_equal(run.book.eta_lap[:, 2], [0.0, 1.0, 0.5])  # first learning lap
+    np.testing.assert_array_equal(run.rec.X[:, 0, 3], [1.0, 1.3, 1.1])
 
 
 def test_constant_friction_map_equals_scalar_mu_bit_for_bit(track, runs):
