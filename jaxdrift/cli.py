@@ -680,7 +680,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument(
         "--method",
         default=None,
-        help=f"one method or a comma list of {', '.join(METHOD_NAMES)}",
+        help=f"one method or a comma list of {', '.join(METHOD_NAMES)} (default be_lmpc)",
     )
     sw.add_argument("--laps", type=_int_in(3, 100), default=12,
                     help="total laps incl. the 2 path-following laps (3-100)")  # fmt: skip
