@@ -133,6 +133,14 @@ def test_tyre_model_tiny(tmp_path):
     rows = [r for r in (tmp_path / "tyre_model" / "tyre_model.md").read_text().splitlines()
             if r.startswith("| fiala") or r.startswith("| MF")]  # fmt: skip
     assert len(rows) == 3 and sum(" | no | " in r for r in rows) == 2
+    # The same grid as a plain sweep: word-valued axes (tyre laws, speed equations) are
+    # columns of words in its summary (a float() of them used to end the report).
+    spec = parse_spec({"name": "s", "kind": "sweep", "track": "stadium", "laps": 3,
+                       "output": str(tmp_path / "as_sweep"), "sweep": sweep},
+                      base_dir=tmp_path)  # fmt: skip
+    write_report(spec, ds)
+    summary = (tmp_path / "as_sweep" / "sweep_summary_mf_sliding1.md").read_text()
+    assert "| magic_formula |" in summary
 
 
 def test_friction_patch_tiny(tmp_path):

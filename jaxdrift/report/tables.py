@@ -110,7 +110,7 @@ def summary_rows(view) -> list[dict]:
     rows = []
     bound = instance_bounds(view)
     for idx, vals in view.instances():
-        row = {d: (str(v) if d == "method" else float(v)) for d, v in vals.items()}
+        row = {d: (str(v) if _is_word(v) or d == "method" else float(v)) for d, v in vals.items()}
         row.update(first=lap_or_none(view.first[idx]), final=lap_or_none(view.final_lap[idx]),
                    time=float(view.final_time[idx]), t_bound=float(bound[idx]),
                    ratio=float(view.final_time[idx]) / float(bound[idx]),
@@ -123,8 +123,15 @@ def summary_rows(view) -> list[dict]:
     return rows
 
 
+def _is_word(v) -> bool:
+    """A string-valued axis value (a tyre law, a speed equation, a method)."""
+    return isinstance(v, str | np.str_)
+
+
 def dim_cols(view):
-    return [(d, d, "" if d == "method" else ".4g") for d in view.dims]
+    """Columns of the swept dims: words as they are, numbers to four digits."""
+    return [(d, d, "" if d == "method" or any(_is_word(v) for v in view.coords[d]) else ".4g")
+            for d in view.dims]  # fmt: skip
 
 
 def csv_text(rows) -> str:
