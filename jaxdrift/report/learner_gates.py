@@ -110,7 +110,6 @@ def _effects(view, dims, lt, best, bound, steer):
 def _figure(spec, view, dims, lt, bound, steer, out) -> list[Path]:
     fig, ax = figure(1, 2, figsize=(12.0, 4.6))
     first, rest = dims[0], dims[1:]
-    grid = list(view.dims)
     colors = {v: f"C{k}" for k, v in enumerate(view.coords[first])}
     for idx, vals in view.instances():
         c = colors[vals[first]]
@@ -126,6 +125,6 @@ def _figure(spec, view, dims, lt, bound, steer, out) -> list[Path]:
     for x in ax.ravel():
         x.grid(alpha=0.3)
     other = ", ".join(rest) if rest else "-"
-    fig.suptitle(title(spec, view, f"Learner gates ({len(grid)} axes; also varied: {other})"),
+    fig.suptitle(title(spec, view, f"Learner gates ({len(dims)} factors; also varied: {other})"),
                  fontsize=10)  # fmt: skip
     return save_fig(fig, out / "fig_learner_gates")
