@@ -113,3 +113,15 @@ def write_summary(spec, ds, out: Path, stem: str = "summary") -> list[Path]:
                       summary_rows(view), [DEFINITIONS])  # fmt: skip
         paths += table.write(out / f"{stem}{suffix}")
     return paths
+
+
+def cell_steering(spec, view) -> dict:
+    """Per-cell, per-lap steering measures (:func:`~jaxdrift.analysis.steering.
+    steering_activity`) over the view's grid, ``(*grid, lap)``, at the spec's steering-rate
+    limit (a swept ``controller.ddelta_max`` is not read per cell)."""
+    from jaxdrift.analysis.steering import steering_activity
+    from jaxdrift.params import ControllerParams
+
+    rate = float(spec.controller.get("ddelta_max", ControllerParams().ddelta_max))
+    ds = view.ds.transpose(*view.dims, "lap", "step")
+    return steering_activity(ds["delta"].values, ds["valid"].values, rate, view.dt)

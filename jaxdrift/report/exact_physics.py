@@ -16,10 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from jaxdrift.analysis.optimum import optimum_drift
-from jaxdrift.analysis.steering import steering_activity
 from jaxdrift.analysis.study_view import StudyView
 from jaxdrift.plotting.style import LINE_STYLES, figure
-from jaxdrift.report.common import header, save_fig, title
+from jaxdrift.report.common import cell_steering, header, save_fig, title
 from jaxdrift.report.long_run import settled_lap
 from jaxdrift.report.tables import Table, fmt_value, instance_bounds, lap_or_none
 
@@ -103,16 +102,6 @@ def _optimum_report(spec, view, track, out) -> list[Path]:
     return paths
 
 
-def _steering(spec, view) -> dict:
-    """Per-cell, per-lap steering measures over the view's grid (``(*grid, lap)``)."""
-    from jaxdrift.params import ControllerParams
-
-    rate = float(spec.controller.get("ddelta_max", ControllerParams().ddelta_max))
-    ds = view.ds.transpose(*view.dims, "lap", "step")
-    return steering_activity(ds["delta"].values, ds["valid"].values, rate,
-                             float(ds.attrs.get("Ts", 0.05)))  # fmt: skip
-
-
 def _closed_loop_report(spec, view, out) -> list[Path]:
     kins, mus = view.coords[KIN], view.coords["mu"]
     swept_N = HORIZON in view.coords
@@ -127,7 +116,7 @@ def _closed_loop_report(spec, view, out) -> list[Path]:
     rho = view.lap_var("max_rho_r")
     eta = view.lap_var("eta")
     bound = instance_bounds(view)
-    steer = _steering(spec, view)
+    steer = cell_steering(spec, view)
     last = int(laps[-1])
     marks = sorted({min(12, last), min(30, last), last})
     rows = []

@@ -14,10 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxdrift.analysis.steering import steering_activity
 from jaxdrift.analysis.study_view import StudyView
 from jaxdrift.plotting.style import figure
-from jaxdrift.report.common import header, save_fig, title
+from jaxdrift.report.common import cell_steering, header, save_fig, title
 from jaxdrift.report.tables import Table, fmt_value, instance_bounds, lap_or_none
 
 
@@ -32,8 +31,6 @@ def _best(lt) -> np.ndarray:
 
 
 def write(spec, ds, out: Path) -> list[Path]:
-    from jaxdrift.params import ControllerParams
-
     view = StudyView(ds, spec)
     dims = [d for d in view.dims if view.ds.sizes[d] > 1]
     if not dims:
@@ -41,10 +38,7 @@ def write(spec, ds, out: Path) -> list[Path]:
     laps = view.laps
     lt = view.lap_var("lap_time")
     bound = instance_bounds(view)
-    rate = float(spec.controller.get("ddelta_max", ControllerParams().ddelta_max))
-    steer = steering_activity(
-        view.ds.transpose(*view.dims, "lap", "step")["delta"].values,
-        view.ds.transpose(*view.dims, "lap", "step")["valid"].values, rate, view.dt)  # fmt: skip
+    steer = cell_steering(spec, view)
     best = _best(lt)
     last = int(laps[-1])
     rows = []
