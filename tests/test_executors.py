@@ -232,6 +232,7 @@ def test_local_processes_survive_a_killed_worker_with_the_same_bits(tiny):
     _assert_same_bits(ds, reference)
 
 
+@pytest.mark.slow  # ~2 min; the processes executor's twin stays in the default suite
 def test_dask_cluster_survives_a_killed_worker_with_the_same_bits(tiny):
     distributed = pytest.importorskip("distributed")
     from jaxdrift.sweep.worker import worker_env
@@ -308,3 +309,119 @@ def test_a_chunk_that_keeps_failing_is_recorded_and_a_rerun_completes_it(tiny):
     assert json.loads((Path(s.output) / "failed.json").read_text()) == {}
     again = again.drop_vars("chunk_failed")
     _assert_same_bits(again, reference.drop_vars("chunk_failed"))
+
+
+# ---- issue 26 item 9: Ctrl-C while chunks are in flight -----------------------------------
+
+INTERRUPTED = textwrap.dedent("""
+    import sys, time
+    from dataclasses import dataclass
+    from pathlib import Path
+    from jaxdrift.sweep.executors import ProcessExecutor, DaskExecutor
+
+    def sleepy(task):
+        time.sleep(4.0)
+        Path(task.marker, f"done{task.index}").write_text("")
+        return {"index": task.index}
+
+    @dataclass(frozen=True)
+    class T:
+        index: int
+        marker: str
+        cache_dir: str = None
+        @property
+        def key(self):
+            return f"t{self.index}"
+
+    if __name__ == "__main__":
+        kind, folder = sys.argv[1], sys.argv[2]
+        ex = ProcessExecutor(2) if kind == "processes" else DaskExecutor(None, 1)
+        tasks = [T(i, folder) for i in range(3)]
+        log = lambda m: print(m, flush=True)
+        try:
+            ex.map(sleepy, tasks, lambda t, s: log(f"stored {t.index}"),
+                   lambda t, e: log(f"failed {t.index}"), log=log)
+            log("finished")
+        except KeyboardInterrupt:
+            log("KeyboardInterrupt")
+""")
+
+
+def interrupt(tmp_path, kind, after, again=None):
+    """Run the executor script in its own process group (as a terminal would), send
+    SIGINT to the group ``after`` seconds after the workers started (and a second one
+    ``again`` s later); returns ``(output lines, seconds from the last SIGINT to exit)``."""
+    import subprocess
+    import sys
+
+    (tmp_path / "interrupted.py").write_text(INTERRUPTED)
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    default_sigint = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
+    proc = subprocess.Popen([sys.executable, str(tmp_path / "interrupted.py"), kind, str(marks)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True, cwd=tmp_path,
+                            preexec_fn=default_sigint)  # fmt: skip
+    time.sleep(after)
+    os.killpg(proc.pid, signal.SIGINT)
+    if again is not None:
+        time.sleep(again)
+        os.killpg(proc.pid, signal.SIGINT)
+    t0 = time.perf_counter()
+    out, _ = proc.communicate(timeout=60)
+    return out.splitlines(), time.perf_counter() - t0, sorted(p.name for p in marks.iterdir())
+
+
+def test_ctrl_c_waits_for_the_chunks_in_flight_and_says_so(tmp_path):
+    lines, _, done = interrupt(tmp_path, "processes", after=2.5)
+    assert "interrupted: waiting for the 2 chunks in flight to be stored (Ctrl-C again to "\
+           "stop at once)" in lines, lines  # fmt: skip
+    assert done == ["done0", "done1"]  # both finished and were stored; the third never ran
+    assert {"stored 0", "stored 1", "KeyboardInterrupt"} <= set(lines), lines
+
+
+def test_a_second_ctrl_c_stops_at_once(tmp_path):
+    lines, took, done = interrupt(tmp_path, "processes", after=2.5, again=0.5)
+    assert "stopping now; the chunks in flight are computed again on the next run" in lines
+    assert lines[-1] == "KeyboardInterrupt" and done == [] and took < 3.0, (lines, took)
+
+
+# ---- issue 26 item 15: a local:N cluster is private to the run ----------------------------
+
+
+INTRUDER = textwrap.dedent("""
+    import gc, os, sys
+    from distributed import Client
+    from distributed.security import Security
+
+    address = sys.argv[1]
+    for other, security in ((address.replace("tls://", "tcp://"), None), (address, None),
+                            (address, Security.temporary())):
+        try:
+            with Client(other, timeout="3s", security=security) as intruder:
+                print("CONNECTED", other, intruder.run(os.getuid), flush=True)
+        except Exception as err:
+            print("refused", other, type(err).__name__, flush=True)
+        gc.collect()  # a failed Client closes in __del__: not in the middle of the next one
+""")
+
+
+def test_a_local_cluster_refuses_clients_without_its_credentials(tmp_path):
+    """Another local user who finds the port (here: another process without the run's
+    credentials) is refused, over plain TCP, TLS without a certificate, and TLS with a
+    certificate of another authority."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("distributed")
+    from jaxdrift.sweep.executors import DaskExecutor
+
+    (tmp_path / "intruder.py").write_text(INTRUDER)
+    with DaskExecutor(None, 1)._client() as client:
+        address = client.scheduler.address
+        assert address.startswith("tls://127.0.0.1:")
+        assert client.submit(sum, [40, 2]).result() == 42  # its own client works
+        done = subprocess.run([sys.executable, str(tmp_path / "intruder.py"), address],
+                              capture_output=True, text=True, timeout=120)  # fmt: skip
+    lines = [line for line in done.stdout.splitlines() if line.strip()]
+    assert len(lines) == 3 and all(line.startswith("refused ") for line in lines), done

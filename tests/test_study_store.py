@@ -101,7 +101,7 @@ def test_a_chunk_holding_other_swept_values_is_computed_again(tmp_path):
                     coords={"instance": [0, 1], "mu": ("instance", [0.6, 0.6]),
                             "method": ("instance", ["be_lmpc", "grip"])},
                     attrs={"study_identity": "abc"})  # fmt: skip
-    store.save_dataset(ds, path)
+    store.save_checked(ds, path)
 
     def task(names, values):
         return ChunkTask(study="s", index=0, instances=(0, 1), names=names, values=values,

@@ -38,29 +38,35 @@ def _others_can_write(mode: int) -> bool:
     return bool(mode & (stat.S_IWGRP | stat.S_IWOTH))
 
 
-def check_cache_dir(path: str) -> None:
+HARM = {"compilation cache": "run code in every worker through it"}
+
+
+def check_cache_dir(path: str, what: str = "compilation cache", env: str = CACHE_ENV) -> None:
     """Raise :class:`CacheDirError` unless only this user (and root) can change ``path``.
 
     Both the path as given and the folder it resolves to are checked, so a symbolic link
     neither hides an unsafe target nor sits in a folder where others could replace it.
+    ``what`` and ``env`` name the cache and the variable that moves it, in the message.
     """
+    CACHE_ENV = env  # noqa: N806  (the messages below name the cache's own variable)
+    harm = HARM.get(what, "plant entries that are read back as results")
     uid = os.geteuid()
     given, real = os.path.abspath(path), os.path.realpath(path)
     st = os.stat(real)
     if not stat.S_ISDIR(st.st_mode):
-        raise CacheDirError(f"compilation cache {path}: not a folder")
+        raise CacheDirError(f"{what} {path}: not a folder")
     if st.st_uid != uid:
         raise CacheDirError(
-            f"compilation cache {path} belongs to uid {st.st_uid}, not to this user "
-            f"(uid {uid}), who could run code in every worker through it; use a folder of "
+            f"{what} {path} belongs to uid {st.st_uid}, not to this user "
+            f"(uid {uid}), who could {harm}; use a folder of "
             f"your own (set {CACHE_ENV}=DIR, or {CACHE_ENV}=off to run without the cache)"
         )
     if _others_can_write(st.st_mode):
         raise CacheDirError(
-            f"compilation cache {path} is writable by other users "
-            f"(mode {stat.S_IMODE(st.st_mode):04o}), who could run code in every worker "
-            f"through it; run `chmod 700 {path}` (and empty it if you do not trust what is "
-            f"there), or choose another folder with {CACHE_ENV}=DIR"
+            f"{what} {path} is writable by other users "
+            f"(mode {stat.S_IMODE(st.st_mode):04o}), who could {harm}; run "
+            f"`chmod 700 {path}` (and empty it if you do not trust what is there), or choose "
+            f"another folder with {CACHE_ENV}=DIR"
         )
     parents = set()
     for start in (given, real):
@@ -76,14 +82,14 @@ def check_cache_dir(path: str) -> None:
             _others_can_write(pst.st_mode) and not pst.st_mode & stat.S_ISVTX
         ):
             raise CacheDirError(
-                f"compilation cache {path}: the folder {parent} above it (uid {pst.st_uid}, "
+                f"{what} {path}: the folder {parent} above it (uid {pst.st_uid}, "
                 f"mode {stat.S_IMODE(pst.st_mode):04o}) lets another user rename the cache "
                 f"and put their own in its place; run `chmod o-w,g-w {parent}` (or "
                 f"`chmod +t {parent}`), or choose another folder with {CACHE_ENV}=DIR"
             )
 
 
-def secure_cache_dir(path: str) -> str:
+def secure_cache_dir(path: str, what: str = "compilation cache", env: str = CACHE_ENV) -> str:
     """Create ``path`` (and any missing folder above it) with mode 0700, then check it.
 
     Returns ``path``; raises :class:`CacheDirError` if other users could change it.
@@ -99,7 +105,7 @@ def secure_cache_dir(path: str) -> str:
         except FileExistsError:  # another worker made it first: checked below all the same
             continue
         os.chmod(folder, 0o700)  # the umask may have taken bits off; never adds them
-    check_cache_dir(path)
+    check_cache_dir(path, what, env)
     return path
 
 

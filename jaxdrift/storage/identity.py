@@ -4,7 +4,8 @@ A stored chunk may be reused only by a study that would compute the same bits. T
 spec's simulation part (:meth:`~jaxdrift.sweep.spec.StudySpec.simulation_dict`), the
 *contents* of its track (a track file edited between two runs is a different study, while
 the same file reached by another path is not), and the versions of the packages whose
-numerics the chunks depend on. The report part (name, kind, relabelling thresholds,
+numerics the chunks depend on, with a digest of the engine's own source (an edited editable
+install keeps its version number). The report part (name, kind, relabelling thresholds,
 ``[reachability]``) never reaches a chunk, so changing it only rewrites the report.
 
 Each chunk file carries the digest of the identity it was computed under; the study folder
@@ -15,7 +16,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+from functools import lru_cache
 from importlib import metadata
+from pathlib import Path
 
 import numpy as np
 
@@ -36,9 +39,32 @@ def track_digest(track) -> str:
     return h.hexdigest()[:16]
 
 
+# Parts of the package that never reach a chunk: what reads, draws or reports stored results,
+# the command line, and the bound (attached to results.nc at export, cached on its own key).
+NOT_ENGINE = ("report", "plotting", "bound", "cli.py", "jobs.py", "notebook_data.py",
+              "__main__.py")  # fmt: skip
+
+
+@lru_cache(maxsize=4)
+def engine_digest(root: str | None = None) -> str:
+    """SHA-256 (hex, 16 digits) of the engine's source files as installed (``root``: the
+    package folder, default this one). An editable install keeps its version number
+    while its code changes, so the version alone cannot tell two engines apart."""
+    base = Path(root) if root else Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for path in sorted(base.rglob("*.py")):
+        rel = path.relative_to(base)
+        if rel.parts[0] in NOT_ENGINE:
+            continue
+        h.update(rel.as_posix().encode() + b"\0")
+        h.update(path.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
 def versions(backend: str) -> dict[str, str]:
-    """Versions of the packages whose numerics a chunk depends on."""
-    out = {}
+    """Versions of the packages whose numerics a chunk depends on, and the digest of the
+    engine's own source (``jaxdrift_source``)."""
+    out = {"jaxdrift_source": engine_digest()}
     for name in ("jaxdrift", "jax", "jaxlib", BACKEND_PACKAGES.get(backend, backend)):
         try:
             out[name] = metadata.version(name)

@@ -82,7 +82,11 @@ def acquire(folder: str | Path, log=print) -> FolderLock:
     folder = Path(folder)
     path = folder / LOCK_NAME
     while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except IsADirectoryError:
+            raise FolderInUse(f"{str(path)!r} is a folder, not the study's lock file; "
+                              "remove it and run again") from None  # fmt: skip
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

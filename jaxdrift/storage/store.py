@@ -12,23 +12,34 @@ before anything is written.
 from __future__ import annotations
 
 import errno
+import hashlib
 import os
 import re
+import tempfile
 import uuid
 from pathlib import Path
+
+import numpy as np
 
 TMP_SUFFIX = ".tmp"
 _TMP_NAME = re.compile(r"^\..+\.\d+\.[0-9a-f]{8}\.tmp$")  # what save_bytes names them
 
 
 def save_figure(fig, stem: str | Path, formats=("png", "pdf"), dpi=150) -> list[Path]:
-    """Write ``fig`` as ``stem.png`` and ``stem.pdf`` (parents created); returns the paths."""
+    """Write ``fig`` as ``stem.png`` and ``stem.pdf`` (parents created); returns the paths.
+
+    Drawn in memory, then written by :func:`save_bytes`: a full disk is an ``OSError``
+    naming the space needed (not an image library's traceback), and a figure is never
+    left half-written."""
+    import io
+
     stem = Path(stem)
-    stem.parent.mkdir(parents=True, exist_ok=True)
     paths = []
     for ext in formats:
         path = stem.with_suffix("." + ext)
-        fig.savefig(path, dpi=dpi)
+        buf = io.BytesIO()
+        fig.savefig(buf, dpi=dpi, format=ext)
+        save_bytes(buf.getbuffer(), path)
         paths.append(path)
     return paths
 
@@ -41,6 +52,28 @@ def free_bytes(folder: str | Path) -> int:
     """Bytes this user may still write in ``folder``'s file system."""
     st = os.statvfs(folder)
     return st.f_bavail * st.f_frsize
+
+
+def folder_problem(folder: str | Path) -> str | None:
+    """Why ``folder`` cannot hold this program's output (it is a file, the root of the
+    file system, cannot be created or written), or None; it is created when missing."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        return f"{str(folder)!r} is a file, not a folder"
+    if folder.resolve() == Path(folder.resolve().anchor):
+        return f"{str(folder)!r} is the root of the file system; name a folder for the results"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        return f"{str(folder)!r}: cannot create it ({err.strerror})"
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return f"{str(folder)!r} is not writable"
+    try:  # a permission check alone is blind to read-only mounts, /proc and the like
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as err:
+        return f"{str(folder)!r} is not writable ({err.strerror or type(err).__name__})"
+    return None
 
 
 def save_bytes(data: bytes | memoryview, path: str | Path) -> Path:
@@ -85,6 +118,46 @@ def save_dataset(ds, path: str | Path) -> Path:
     file stays behind.
     """
     return save_bytes(_netcdf_bytes(ds), path)
+
+
+CHECKSUM_ATTR = "data_sha256"
+
+
+def data_digest(ds) -> str:
+    """SHA-256 (hex) of every variable of ``ds`` (data and coordinates): names, dims and
+    values. NaNs are hashed as one canonical NaN and text as text, so that the digest of a
+    Dataset and of its NetCDF file read back agree; attributes are not covered."""
+    h = hashlib.sha256()
+    for name in sorted(map(str, ds.variables)):
+        var = ds.variables[name]
+        a = np.asarray(var.values)
+        h.update(f"{name}{var.dims}{a.shape}".encode())
+        if a.dtype.kind in "OUS":
+            h.update("\x1f".join(map(str, a.ravel().tolist())).encode())
+            continue
+        if a.dtype.kind in "fc":
+            a = np.where(np.isnan(a), np.nan, a)  # one NaN, whatever its payload or sign
+        h.update(a.dtype.str.encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def save_checked(ds, path: str | Path) -> Path:
+    """:func:`save_dataset` with the digest of the data stored in the file
+    (``attrs[CHECKSUM_ATTR]``), so a later reader can tell whether it changed since."""
+    ds = ds.copy(deep=False)
+    ds.attrs[CHECKSUM_ATTR] = data_digest(ds)
+    return save_dataset(ds, path)
+
+
+def checksum_problem(ds) -> str | None:
+    """Why ``ds`` (read from a :func:`save_checked` file) fails its checksum, or None."""
+    stored = ds.attrs.get(CHECKSUM_ATTR)
+    if not stored:
+        return "carries no checksum (written by an earlier version)"
+    if data_digest(ds) != stored:
+        return "does not match its checksum (its data changed after it was written)"
+    return None
 
 
 def _netcdf_bytes(ds) -> memoryview:

@@ -356,7 +356,11 @@ class ProcessExecutor:
                 while queue or running:
                     while queue and idle:
                         submit(idle.pop(), queue.popleft())
-                    finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                    try:
+                        finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
+                    except KeyboardInterrupt:
+                        _finish_in_flight(running, pools, on_done, log)
+                        raise
                     for fut in finished:
                         slot, task = running.pop(fut)
                         idle.append(slot)
@@ -388,6 +392,43 @@ class ProcessExecutor:
         return stopped
 
 
+def _finish_in_flight(running: dict, pools: list, on_done, log) -> None:
+    """After a first Ctrl-C: let the chunks in flight finish and be stored (say so); a
+    second Ctrl-C ends their workers at once, keeping what is stored."""
+    if not running:
+        return
+    log(f"interrupted: waiting for the {len(running)} chunk{'s' if len(running) > 1 else ''} "
+        "in flight to be stored (Ctrl-C again to stop at once)")  # fmt: skip
+    try:
+        for fut in wait(list(running)).done:
+            slot, task = running.pop(fut)
+            try:
+                summary = fut.result()
+            except Exception:  # noqa: BLE001  (not stored; the next run computes it)
+                continue
+            if not isinstance(summary, Unrecoverable):
+                on_done(task, summary)
+    except KeyboardInterrupt:
+        log("stopping now; the chunks in flight are computed again on the next run")
+        for slot, _ in running.values():
+            for proc in list(getattr(pools[slot], "_processes", {}).values()):
+                proc.terminate()
+        running.clear()
+
+
+def local_security():
+    """Throwaway TLS credentials for a cluster started here (``Security.temporary``: a
+    new CA and key pair per run, never written to disk), so only this process and the
+    workers it starts can reach the scheduler."""
+    try:
+        from distributed.security import Security
+
+        return Security.temporary()
+    except ImportError as err:  # Security.temporary needs the cryptography package
+        raise SchedulerError(f"local:N needs the 'cryptography' package for its private TLS "
+                             f"({err}); pip install -e \".[cluster]\"") from None  # fmt: skip
+
+
 class DaskExecutor:
     """Tasks on a Dask cluster: an existing scheduler, or a ``LocalCluster`` started here.
 
@@ -414,10 +455,15 @@ class DaskExecutor:
                 yield client
             return
         config = {**WORKER_CONFIG, "distributed.scheduler.allowed-failures": self.retries}
+        # Private to this run: mutual TLS with a certificate authority made for it and kept
+        # in memory. Plain TCP on 127.0.0.1 would let any local user connect and run code
+        # in the workers, as this user.
+        security = local_security()
         with dask.config.set(config), LocalCluster(
             n_workers=self.n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-            dashboard_address=None, env=worker_env(self.cache_dir),
-        ) as cluster, Client(cluster) as client:  # fmt: skip
+            dashboard_address=None, env=worker_env(self.cache_dir), security=security,
+            protocol="tls://",
+        ) as cluster, Client(cluster, security=security) as client:  # fmt: skip
             yield client
 
     def map(self, fn, tasks, on_done, on_failed, log=print) -> str | None:

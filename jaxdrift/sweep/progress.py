@@ -43,7 +43,12 @@ def read(chunk_path) -> float:
 
 
 def clear(chunk_path) -> None:
-    marker_path(chunk_path).unlink(missing_ok=True)
+    """Remove a chunk's marker; never raises (a folder made read-only mid-study must not
+    hide the study's own message behind the clean-up's)."""
+    try:
+        marker_path(chunk_path).unlink(missing_ok=True)
+    except OSError:
+        pass
 
 
 class LapCounter:

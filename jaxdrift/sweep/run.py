@@ -96,6 +96,8 @@ def combine_chunks(parts: list, n_instances: int | None = None):
     ds = xr.concat(padded, dim="instance", join="outer", combine_attrs="override",
                    data_vars="all", coords="different", compat="equals")  # fmt: skip
     ds = ds.sortby("instance")
+    # A part's checksum describes that part, never their combination.
+    ds.attrs.pop("data_sha256", None)
     if n_instances is not None and ds.sizes["instance"] != n_instances:
         ds = reindex_schema(ds, instance=np.arange(n_instances))
     return ds

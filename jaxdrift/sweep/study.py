@@ -25,14 +25,14 @@ Nothing stored is trusted blindly. The study's identity (:mod:`jaxdrift.storage.
 the simulation part of the spec, the track's contents, package versions) is kept in
 ``<output>/identity.json`` and in every chunk; a changed identity is refused naming what
 changed (or, with ``recompute``, computed afresh), a change of report settings alone reuses
-every chunk, and a chunk file that does not open, holds other instances or another identity
-is computed again. One study at a time holds the folder (:mod:`jaxdrift.storage.lock`).
+every chunk, and a chunk file that does not open, fails the checksum of its data stored
+with it, holds other instances or another identity is computed again. One study at a time
+holds the folder (:mod:`jaxdrift.storage.lock`).
 """
 
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 
@@ -116,14 +116,9 @@ def check_output(out: Path) -> None:
     """Raise :class:`SpecError` unless ``out`` is (or can become) a folder this process can
     write, with a ``chunks`` folder inside."""
     for folder in (out, out / "chunks"):
-        if folder.exists() and not folder.is_dir():
-            raise SpecError(f"output {str(folder)!r} is a file, not a folder")
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise SpecError(f"output {str(folder)!r}: cannot create it ({err.strerror})") from None
-        if not os.access(folder, os.W_OK | os.X_OK):
-            raise SpecError(f"output {str(folder)!r} is not writable")
+        problem = store.folder_problem(folder)
+        if problem:
+            raise SpecError(f"output {problem}")
 
 
 def _load_track(name: str):
@@ -190,6 +185,10 @@ def _unsound(task: ChunkTask) -> str | None:
         ds = store.load_dataset(path)
     except Exception as err:  # noqa: BLE001  (whatever stops it loading, it is not a chunk)
         return f"does not open ({error_text(err).splitlines()[-1]})"
+    # A bit flipped on disk opens as a sound file: only the stored digest tells.
+    broken = store.checksum_problem(ds)
+    if broken:
+        return broken
     got = ds.instance.values.tolist() if "instance" in ds.coords else None
     if got != list(task.instances):
         return f"holds instances {got}, not {list(task.instances)}"

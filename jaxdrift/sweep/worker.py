@@ -138,6 +138,9 @@ def die_with_parent(parent_pid: int, period_s: float = 1.0) -> None:
             pass
     if os.getppid() != parent_pid:
         os._exit(1)
+    # A terminal's Ctrl-C reaches the whole process group: the parent decides what it
+    # means (finish the chunks in flight, or stop at once), so a worker does not die of it.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=_watch_parent, args=(parent_pid, period_s), daemon=True,
                      name="jaxdrift-parent-watch").start()  # fmt: skip
 
@@ -219,7 +222,7 @@ def run_chunk(task: ChunkTask) -> dict:
 
     def keep(part):
         part.attrs["study_identity"] = task.identity
-        store.save_dataset(part, parts / f"instance_{int(part.instance.values[0]):06d}.nc")
+        store.save_checked(part, parts / f"instance_{int(part.instance.values[0]):06d}.nc")
 
     steps, new = 0, []
     if todo:
@@ -244,7 +247,7 @@ def run_chunk(task: ChunkTask) -> dict:
            "seconds": time.perf_counter() - t0, **use}  # fmt: skip
     # Kept in the chunk, so a study's record of where its chunks ran survives a resume.
     ds.attrs.update(study_identity=task.identity, chunk_run=json.dumps(run, sort_keys=True))
-    store.save_dataset(ds, Path(task.path))
+    store.save_checked(ds, Path(task.path))
     if parts is not None:
         store.remove_folder(parts)
     return {"index": task.index, "instances": list(task.instances), **run}
@@ -257,7 +260,8 @@ def parts_folder(chunk_path) -> Path:
 
 def stored_parts(task: ChunkTask, folder: Path) -> dict:
     """The sound instance parts of ``task`` in ``folder``: ``{instance: Dataset}``. A part
-    that does not open, carries another identity or other swept values is not used."""
+    that does not open, fails its checksum, carries another identity or other swept values
+    is not used."""
     from jaxdrift.storage import store
 
     out = {}
@@ -272,6 +276,7 @@ def stored_parts(task: ChunkTask, folder: Path) -> dict:
         same = ds.instance.values.tolist() == [i] and all(
             n not in ds.coords or ds[n].values.tolist() == [task.values[j][k]]
             for k, n in enumerate(task.names))  # fmt: skip
-        if same and (not task.identity or ds.attrs.get("study_identity") == task.identity):
+        mine = not task.identity or ds.attrs.get("study_identity") == task.identity
+        if same and mine and store.checksum_problem(ds) is None:
             out[i] = ds
     return out
