@@ -166,12 +166,23 @@ def test_batched_start_fields_start_each_instance(track):
 
 
 def test_constant_friction_map_equals_scalar_mu_bit_for_bit(track, runs):
+    """A whole-track patch of 0.6 over a vehicle of mu 1.0 drives bit for bit as a scalar
+    0.6 (issue 26 item 1): for the plant alone (the model told 0.6), and for a model that
+    knows the map (``model_friction="map"``), whose warm start and follower rollouts must
+    predict with the map as its QP does, not with its scalar 1.0. (A patch equal to the
+    vehicle's own mu could not tell the two apart.)"""
     L = float(track.length)
     mapped = track.with_friction(patches=[(0.0, L, 0.6)])
-    run = run_batch(jaxdrift.VehicleParams(mu=0.6), CP, mapped, n_laps=4, backend="daqp")
-    ref = runs[1][0]
-    for a, b in zip(run.rec + run.book, ref.rec + ref.book, strict=True):
-        np.testing.assert_array_equal(a, b)
+    ref = runs[1][0]  # mu = 0.6 on the plain track
+    plant_only = run_batch(jaxdrift.VehicleParams(mu=1.0), CP, mapped, n_laps=4, backend="daqp",
+                           model=jaxdrift.VehicleParams(mu=0.6))  # fmt: skip
+    told = run_batch(jaxdrift.VehicleParams(mu=1.0), CP, mapped, n_laps=4, backend="daqp",
+                     model_friction="map")  # fmt: skip
+    assert float(ref.book.lap_time[0, 3]) > 0  # MPC laps ran
+    for run in (plant_only, told):
+        for name, a, b in zip(run.rec._fields + run.book._fields, run.rec + run.book,
+                              ref.rec + ref.book, strict=True):  # fmt: skip
+            np.testing.assert_array_equal(a, b, err_msg=name)
 
 
 def test_friction_patch_is_felt_where_the_car_is(track):

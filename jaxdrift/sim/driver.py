@@ -90,9 +90,10 @@ def _compiled(n_laps: int, max_lap_steps: int, condensed: bool, model_friction: 
             return loop.advance(st, z, status, Xw, Uw, method, n_laps, max_lap_steps, plant,
                                 model, cp, track, rule)  # fmt: skip
 
+        refresh = partial(loop.refresh_plan, model_friction=model_friction)
         _CACHE[key] = (
             jax.jit(jax.vmap(prep, in_axes=(0, 0, 0, 0, None))),
-            jax.jit(jax.vmap(loop.refresh_plan, in_axes=(0, 0, 0, None)), donate_argnums=0),
+            jax.jit(jax.vmap(refresh, in_axes=(0, 0, 0, None)), donate_argnums=0),
             # The state is donated so the record is updated in place, not copied.
             jax.jit(jax.vmap(adv, in_axes=(0,) * 9 + (None, 0)), donate_argnums=0),
         )

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from functools import partial
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jax import lax
@@ -30,14 +31,24 @@ def step_and_project(x, u, s_prev, vp: VehicleParams, cp: ControllerParams, trac
     return x_next, wrap_delta(s - s_prev, track.length), e_y
 
 
-@jax.jit
-def follower_rollout(x, s, delta_prev, v_ref, vp, cp, track):
-    """Predicted plan ``(X (N+1, 6), U (N, 2))`` of the path follower from ``x``."""
+def believed(vp, track, s, model_friction: str):
+    """The model ``vp`` with the friction it believes at arc length ``s``: the track's map
+    (``model_friction="map"``; ``vp.mu`` where the map is silent) or ``vp.mu`` itself."""
+    if model_friction != "map" or not track.has_friction_map:
+        return vp
+    return eqx.tree_at(lambda p: p.mu, vp, track.friction(s, vp.mu))
+
+
+@partial(jax.jit, static_argnames="model_friction")
+def follower_rollout(x, s, delta_prev, v_ref, vp, cp, track, model_friction: str = "scalar"):
+    """Predicted plan ``(X (N+1, 6), U (N, 2))`` of the path follower from ``x``; each step
+    predicted with the friction the model believes where it starts (``model_friction``)."""
 
     def body(carry, _):
         xk, sk, dk = carry
         u = follower_input(xk, sk, dk, v_ref, vp, cp, track)
-        xn = vp.model.step(xk, u, vp, cp.Ts, cp.n_substeps)
+        vk = believed(vp, track, jnp.mod(sk, track.length), model_friction)
+        xn = vk.model.step(xk, u, vk, cp.Ts, cp.n_substeps)
         sn, _ = track._project_windowed(xn[0], xn[1], jnp.mod(sk, track.length), 3.0)
         sn = sk + wrap_delta(sn - sk, track.length)
         return (xn, sn, u[1]), (xn, u)
@@ -63,8 +74,16 @@ def prepare_mpc(x_t, delta_prev, X_plan, U_plan, fresh, s_t, sigma_t, eta, metho
                                                       cp.n_ss), vp, cp, track)  # fmt: skip
 
 
-def warm_start(X_plan, U_plan, fresh, x_t, vp, cp):
-    """Shifted previous plan, or the plan itself when it was computed at this step."""
+def warm_start(X_plan, U_plan, fresh, x_t, vp, cp, track=None, s_t=None,
+               model_friction: str = "scalar"):  # fmt: skip
+    """Shifted previous plan, or the plan itself when it was computed at this step. With
+    ``model_friction="map"`` (and ``track``, ``s_t``: the wrapped arc length of ``x_t``)
+    the new terminal state is predicted with the friction believed at the old one's."""
+    if model_friction == "map" and track is not None and track.has_friction_map:
+        guess = s_t + jnp.sum(X_plan[1:-1, 3]) * cp.Ts
+        s_end, _ = track._project_windowed(X_plan[-1, 0], X_plan[-1, 1],
+                                           jnp.mod(guess, track.length), 6.0)  # fmt: skip
+        vp = believed(vp, track, s_end, model_friction)
     X_s, U_s = shift_plan(X_plan, U_plan, vp, cp, x_t)
     X_f = X_plan.at[0].set(x_t)
     return jnp.where(fresh, X_f, X_s), jnp.where(fresh, U_plan, U_s)

@@ -189,7 +189,7 @@ def prepare(st: LoopState, method, model: VehicleParams, cp: ControllerParams, t
     x, s_unw = st.plant.x, st.plant.s_unw
     s_t = jnp.mod(s_unw, L)
     X_w, U_w = kernels.warm_start(st.ctrl.plan_X, st.ctrl.plan_U, st.ctrl.need_plan, x, model,
-                                  cp)  # fmt: skip
+                                  cp, track, s_t, model_friction)  # fmt: skip
     laps = stored_laps(st.book)
 
     def select(sig, psi):
@@ -204,11 +204,13 @@ def prepare(st: LoopState, method, model: VehicleParams, cp: ControllerParams, t
     return qp, X_w, U_w
 
 
-def refresh_plan(st: LoopState, model: VehicleParams, cp: ControllerParams,
-                 track: Track) -> LoopState:  # fmt: skip
-    """A follower rollout from the current state where the MPC needs a fresh plan."""
+def refresh_plan(st: LoopState, model: VehicleParams, cp: ControllerParams, track: Track,
+                 model_friction: str = "scalar") -> LoopState:  # fmt: skip
+    """A follower rollout from the current state where the MPC needs a fresh plan, predicted
+    with the friction the model believes (``model_friction``, as in :func:`prepare`)."""
     X, U = kernels.follower_rollout(st.plant.x, jnp.mod(st.plant.s_unw, track.length),
-                                    st.ctrl.delta_prev, cp.v_follow, model, cp, track)  # fmt: skip
+                                    st.ctrl.delta_prev, cp.v_follow, model, cp, track,
+                                    model_friction)  # fmt: skip
     use = st.ctrl.need_plan & mpc_active(st)
     ctrl = st.ctrl._replace(plan_X=jnp.where(use, X, st.ctrl.plan_X),
                             plan_U=jnp.where(use, U, st.ctrl.plan_U))  # fmt: skip
