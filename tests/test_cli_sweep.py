@@ -80,3 +80,25 @@ def test_a_long_summary_is_cut_in_the_terminal(tmp_path, monkeypatch):
     ds = _study(_synthetic_run(jaxdrift.paper80()).batch, spec.sweep)
     text = sweep.summary_text(spec, ds).splitlines()
     assert len(text) == 2 + 1 + 1 and "1 more instances" in text[-1]
+
+
+def test_the_summary_keeps_its_columns_and_a_tidy_table_holds_every_lap(tmp_path):
+    """Issue 24 item 7: the terminal summary has the same columns whether or not anything
+    drifts, and one tidy CSV holds every instance's laps with the axes as columns."""
+    import csv
+
+    from jaxdrift.report import sweep
+    from jaxdrift.sweep.spec import parse_spec
+
+    spec = parse_spec(dict(name="sweep", kind="sweep", track="paper80", laps=3,
+                           output=str(tmp_path), sweep={"mu": [0.8], "lambda_x": [0.0, 1.0]}))  # fmt: skip
+    ds = _study(_synthetic_run(jaxdrift.paper80()).batch, spec.sweep)
+    head = sweep.summary_text(spec, ds).splitlines()[0]
+    assert "first drift lap" in head and "final state" in head  # mu 0.8: nothing drifts
+    sweep.write(spec, ds, tmp_path)
+    with open(tmp_path / "sweep_laps_tidy.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0])[:3] == ["mu", "lambda_x", "lap"]
+    assert len(rows) == 2 * 3  # every instance, every lap driven
+    assert {(r["lambda_x"], r["lap"]) for r in rows} == {(a, str(k)) for a in ("0", "1")
+                                                         for k in (1, 2, 3)}  # fmt: skip

@@ -204,3 +204,44 @@ def test_run_report_writes_the_lap_table_and_three_figures(run_ds, tmp_path, mon
     del ds.attrs["failed"]
     del ds.attrs["wall_time_s"]
     assert report.main_case.run_summary(ds) == lap_table(ds)
+
+
+# ---- issue 26 item 7: a report's grid needs are checked before any work ------------------
+
+
+@pytest.mark.parametrize("kind", sorted(report.GRID_NEEDS))
+def test_a_grid_the_report_cannot_use_is_refused_before_any_work(kind, tmp_path, capsys):
+    from jaxdrift import cli, jobs
+    from jaxdrift.sweep.spec import SpecError, parse_spec
+
+    sweep = {"mu": [0.6]} if kind != "long_run" else {"controller.N": [25]}
+    spec = parse_spec({"name": "k", "kind": kind, "track": "stadium", "laps": 3,
+                       "output": str(tmp_path / "out"), "sweep": sweep})  # fmt: skip
+
+    class NoWork:
+        name, cache_dir = "none", None
+
+        def map(self, *args, **kwargs):
+            raise AssertionError("a chunk was computed")
+
+    with pytest.raises(SpecError, match=rf"^kind = '{kind}' needs a grid that sweeps .+; "
+                                        rf"this spec sweeps {next(iter(sweep))}$"):  # fmt: skip
+        jobs.run_study(spec, log=lambda *_: None, executor=NoWork())
+    assert not (tmp_path / "out").exists()
+    path = tmp_path / "spec.toml"
+    ((axis, values),) = sweep.items()
+    path.write_text(f'name = "k"\nkind = "{kind}"\ntrack = "stadium"\nlaps = 3\n'
+                    f'output = "out"\n[sweep]\n"{axis}" = [{values[0]}]\n')  # fmt: skip
+    assert cli.main(["study", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"kind = '{kind}' needs" in err[0], err
+
+
+def test_every_shipped_study_meets_its_reports_grid_needs():
+    from jaxdrift.sweep.spec import load_spec
+
+    specs = sorted((Path(__file__).parents[1] / "studies").glob("*.toml"))
+    assert len(specs) > 10
+    for path in specs:
+        spec = load_spec(path)
+        assert report.grid_problem(spec) is None, path.name

@@ -2,9 +2,9 @@
 
 :class:`StudyView` orders the swept dims (the study spec's order, then any others), turns
 the padded bool variables back into bools, relabels every stored lap at the nominal
-thresholds and summarises each instance's final laps. The reports
-(:mod:`jaxdrift.report`) read it directly; the sweep explorer
-(:class:`~jaxdrift.analysis.explorer.SweepExplorer`) extends it with slider state.
+thresholds (a swept detector threshold at each cell's own value) and summarises each
+instance's final laps. The reports (:mod:`jaxdrift.report`) read it directly; the sweep
+explorer (:class:`~jaxdrift.analysis.explorer.SweepExplorer`) extends it with slider state.
 
 Definitions: the *final recoverable lap* is the last accepted lap; its lap time, peak
 ``|beta|``, peak ``rho_r`` and peak speed are the "final" values. The *final state* is
@@ -75,15 +75,50 @@ class StudyView:
         self.driven = valid.any(axis=-1)
         self.accepted = ds["accepted"].values & self.driven
         self.traj = tuple(ds[k].values for k in ("beta", "r", "rho_r")) + (valid,)
-        nom = self.relabel_grid(*([self.nominal[k]] for k in THRESHOLDS))
-        drift = nom["is_drift_lap"][0, 0, 0, 0]
-        self.first = nom["first_drift_lap"][0, 0, 0, 0]
+        self.cell_thresholds = self._cell_thresholds()
+        drift, self.first, self.drift_duration = self._label_cells()
         self.events = lap_events(self.driven, self.accepted, drift)
-        self.drift_duration = nom["drift_duration_s"][0, 0, 0, 0]
         eta = ds["eta"].values.astype(float) if "eta" in ds else np.full(self.shape + (1,), 0.0)
         learning = np.isfinite(eta).reshape(-1, eta.shape[-1]).any(axis=0)
         self.learning_laps = self.laps[learning] if learning.any() else self.laps
         self._summary()
+
+    def _cell_thresholds(self) -> dict:
+        """Each cell's thresholds (keys of THRESHOLDS, arrays of the grid's shape): the
+        nominal ones, except along a swept ``detector.<threshold>`` dim, whose value in
+        each cell is the one its laps were labelled at when they ran (and a scalar
+        ``detector.<threshold>`` coordinate, one value of such an axis, everywhere)."""
+        out = {k: np.full(self.shape, float(self.nominal[k])) for k in THRESHOLDS}
+        for name, coord in self.ds.coords.items():  # one value of the axis (a split's part)
+            key = str(name).removeprefix("detector.")
+            if str(name).startswith("detector.") and key in out and coord.ndim == 0:
+                out[key][...] = float(coord.values)
+        for j, d in enumerate(self.dims):
+            key = d.removeprefix("detector.")
+            if d.startswith("detector.") and key in out:
+                along = [1] * len(self.dims)
+                along[j] = -1
+                out[key] = np.broadcast_to(self.coords[d].astype(float).reshape(along),
+                                           self.shape).copy()  # fmt: skip
+        return out
+
+    def _label_cells(self):
+        """``(is_drift_lap, first_drift_lap, drift_duration_s)`` of every cell at its own
+        thresholds (one relabelling per distinct setting: a detector axis of n values
+        costs n)."""
+        th = np.stack([self.cell_thresholds[k].reshape(-1) for k in THRESHOLDS], -1)
+        settings, which = np.unique(th, axis=0, return_inverse=True)
+        which = which.reshape(self.shape)
+        drift = first = duration = None
+        for i, values in enumerate(settings):
+            got = self.relabel_grid(*([v] for v in values))
+            d, f, t = (got[k][0, 0, 0, 0] for k in ("is_drift_lap", "first_drift_lap",
+                                                    "drift_duration_s"))  # fmt: skip
+            if drift is None:
+                drift, first, duration = np.array(d), np.array(f), np.array(t)
+            here = which == i
+            drift[here], first[here], duration[here] = d[here], f[here], t[here]
+        return drift, first, duration
 
     @property
     def n_instances(self) -> int:
@@ -131,7 +166,8 @@ class StudyView:
         last_event = np.take_along_axis(self.events, np.clip(last, 0, None)[..., None], -1)[..., 0]
         last_beta = at(self.lap_var("max_abs_beta_deg"), last)
         state = np.where(last_event == "D", "Drift", np.where(last_event == "X", "Rejected",
-                         np.where(last_beta >= self.nominal["beta_th_deg"], "Limit grip",
+                         np.where(last_beta >= self.cell_thresholds["beta_th_deg"],
+                                  "Limit grip",
                                   "Grip")))  # fmt: skip
         state = np.where(last < 0, "Not run", state)
         stopped = np.char.add(state.astype(str), " (stopped)")

@@ -40,7 +40,7 @@ from jaxdrift.report import (
 from jaxdrift.report.common import write_summary
 from jaxdrift.report.main_case import write_run_report
 
-__all__ = ["KINDS", "write_report", "write_run_report"]
+__all__ = ["GRID_NEEDS", "KINDS", "grid_problem", "write_report", "write_run_report"]
 
 # kind -> writer(spec, ds, out_dir) -> written paths
 KINDS = {
@@ -62,6 +62,45 @@ KINDS = {
     "exact_physics": exact_physics.write,
     "learner_gates": learner_gates.write,
 }
+
+
+def _has(*names):
+    return lambda sweep: all(n in sweep for n in names)
+
+
+# kind -> (what its grid must hold, as a test on the spec's [sweep] {name: values}; the same
+# in words). Checked before any work (grid_problem), so no compute ends in a report that
+# cannot be drawn; each writer still names its need if handed another Dataset.
+GRID_NEEDS = {
+    "method_ablation": (_has("method"), "a method axis (method = [...])"),
+    "mismatch": (_has("plant.mu", "model.mu"), "plant.mu and model.mu"),
+    "friction_patch": (_has("track"), "track over one track file per case"),
+    "envelope_grid": (lambda sw: sum(k.startswith("controller.") for k in sw) >= 2,
+                      "two controller.<field> axes"),
+    "drivetrain": (_has("lambda_x", "mu"), "lambda_x and mu"),
+    "speed_equation": (_has("mu", "exact_kinematics"), "mu and exact_kinematics = [false, true]"),
+    "learning_rate": (lambda sw: any(k != "mu" for k in sw),
+                      "at least one controller setting beside mu"),
+    "tyre_model": (lambda sw: {"kinematics", "mu"} <= set(sw) and bool({"tire", "plant.tire"}
+                                                                      & set(sw)),
+                   "kinematics, mu and tire (or plant.tire and model.tire)"),
+    "exact_physics": (_has("mu", "exact_kinematics"),
+                      "mu and exact_kinematics = [false, true] (optionally controller.N)"),
+    "learner_gates": (lambda sw: any(len(v) > 1 for v in sw.values()),
+                      "at least one axis with two values or more"),
+    "long_run": (_has("mu"), "mu (one value or several)"),
+}  # fmt: skip
+
+
+def grid_problem(spec) -> str | None:
+    """Why the report of ``spec.kind`` cannot be written from ``spec``'s grid (one line
+    naming the kind and what to sweep), or None."""
+    need = GRID_NEEDS.get(spec.kind)
+    if need is None or need[0](dict(spec.sweep)):
+        return None
+    return (f"kind = {spec.kind!r} needs a grid that sweeps {need[1]}; this spec sweeps "
+            f"{', '.join(spec.sweep) or 'nothing'}")  # fmt: skip
+
 
 # Kinds whose tables are about something other than each instance's outcome: they also get
 # the per-instance summary (lap time, bound, gap, first drift lap) as summary.md/.csv.

@@ -1,4 +1,5 @@
-"""The main run's report: its lap table (``laps.md``) and paper Figs. 5, 6 and 3(b)."""
+"""The main run's report: its lap table (``laps.md``, ``laps.csv``) and paper Figs. 5, 6 and
+3(b)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ from pathlib import Path
 
 from jaxdrift.plotting import laps as lap_plots
 from jaxdrift.plotting.style import close
-from jaxdrift.sim.metrics import lap_table
+from jaxdrift.sim.metrics import lap_table, lap_table_rows
 from jaxdrift.storage import store
 
 # file stem -> figure of (ds, track)
@@ -35,9 +36,23 @@ def run_summary(ds) -> str:
     return text + ("\n\nrun stopped: " + failed if failed else "")
 
 
+def laps_csv(ds) -> str:
+    """The lap table as CSV (one row per lap, the columns of ``lap_table_rows``), for a
+    spreadsheet or pandas beside ``laps.md``."""
+    import csv
+    import io
+
+    rows = lap_table_rows(ds)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]) if rows else ["lap"], lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue()
+
+
 def write_run_report(ds, track, out_dir) -> list[Path]:
-    """Write ``laps.md`` (:func:`run_summary`) and the three run figures (PNG + PDF) into
-    ``out_dir``; returns the written paths.
+    """Write ``laps.md`` (:func:`run_summary`), ``laps.csv`` (:func:`laps_csv`) and the three
+    run figures (PNG + PDF) into ``out_dir``; returns the written paths.
 
     Args:
         ds: a run Dataset (``run_to_dataset``; dims ``lap``, ``step``).
@@ -45,7 +60,8 @@ def write_run_report(ds, track, out_dir) -> list[Path]:
         out_dir: output folder.
     """
     out_dir = Path(out_dir)
-    paths = [store.save_text(run_summary(ds) + "\n", out_dir / "laps.md")]
+    paths = [store.save_text(run_summary(ds) + "\n", out_dir / "laps.md"),
+             store.save_text(laps_csv(ds), out_dir / "laps.csv")]  # fmt: skip
     for name, draw in FIGURES.items():
         out = draw(ds, track)
         fig = out[0] if isinstance(out, tuple) else out

@@ -33,9 +33,12 @@ def summary_text(spec, ds) -> str:
     how many more the file holds."""
     view = StudyView(ds, spec)
     rows = summary_rows(view)
-    # a column missing in every row (the bound, where none was computed) says nothing here
-    cols = [c for c in dim_cols(view) + SUMMARY_COLS
-            if not all(Table._missing(r.get(c[0])) for r in rows)]  # fmt: skip
+    # The same columns whatever the results: a column that comes and goes with them (first
+    # drift lap when nothing drifts) reads as a different table. Only the bound's columns
+    # go when no bound was computed for any instance (--no-bound).
+    bound_cols = {"t_bound", "ratio"}
+    no_bound = all(Table._missing(r.get("t_bound")) for r in rows)
+    cols = [c for c in dim_cols(view) + SUMMARY_COLS if not (no_bound and c[0] in bound_cols)]
 
     def cell(v, fmt):
         if Table._missing(v):
@@ -49,11 +52,38 @@ def summary_text(spec, ds) -> str:
     return text
 
 
+def tidy_laps_csv(spec, ds) -> str:
+    """Every instance's laps in one table (one row per instance and lap, each swept axis a
+    column), which the per-split tables cut apart: what pandas or a spreadsheet reads."""
+    import csv
+    import io
+
+    view = StudyView(ds, spec)
+    values = {k: view.lap_var(k) for k in ("lap_time", "max_abs_beta_deg", "max_rho_r")}
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow([*view.dims, "lap", "lap_time_s", "max_abs_beta_deg", "max_rho_r", "event",
+                "accepted", "first_drift_lap"])  # fmt: skip
+    for idx, vals in view.instances():
+        first = int(view.first[idx])
+        for j, lap in enumerate(view.laps):
+            if not view.driven[idx][j]:
+                continue
+            w.writerow([*(fmt_value(vals[d]) for d in view.dims), int(lap),
+                        *(f"{float(values[k][idx][j]):.6f}" for k in values),
+                        str(view.events[idx][j]), int(bool(view.accepted[idx][j])),
+                        first if first > 0 else ""])  # fmt: skip
+    return buf.getvalue()
+
+
 def write(spec, ds, out: Path) -> list[Path]:
-    """Per-lap table, summary and lap maps per split of ``ds`` (the first 16 splits)."""
+    """Per-lap table, summary and lap maps per split of ``ds`` (the first 16 splits), and
+    every lap of every instance in one tidy table (``sweep_laps_tidy.csv``)."""
+    from jaxdrift.storage import store
+
     dims = swept_dims(ds, spec.sweep)
     primary = dims[0] if dims else None
-    paths = []
+    paths = [store.save_text(tidy_laps_csv(spec, ds), out / "sweep_laps_tidy.csv")]
     for suffix, sub in itertools.islice(split(spec, ds, primary), 16):
         view = StudyView(sub, spec)
         fixed = fixed_values(sub, view.dims)
