@@ -301,3 +301,69 @@ def test_paper80_bound_agrees_with_spec_section_7(tmp_path):
         # Open loop is reported, not asserted: over 80 m an optimal drift is unstable
         # enough that a 1e-8 mismatch can grow out of the track near the end of the lap.
         assert math.isclose(a["lap_time_s"], want, rel_tol=0.01)
+
+
+# ---- issue 26 items 10 and 16: failures cached, caches private and checksummed -----------
+
+
+def test_a_failed_bound_is_cached_with_its_reason_and_solved_again_on_request(
+    stadium_coarse, tmp_path, monkeypatch, capsys
+):
+    from jaxdrift.bound import lap as lap_module
+    from jaxdrift.bound import ocp
+    from jaxdrift.bound.gap import failure_note
+    from jaxdrift.cli import main
+
+    cache = tmp_path / "cache"
+    vp = jaxdrift.VehicleParams(mu=0.8)
+    with monkeypatch.context() as m:
+        m.setattr(ocp, "MAX_CPU_S", 0.05)  # IPOPT stops at once: a failure, quickly
+        failed = min_time_lap(stadium(), vp, n_mesh=COARSE, cache_dir=cache)
+    assert int(failed.attrs["success"]) == 0 and failed.attrs["from_cache"] == 0
+    assert failed.attrs["cpu_limit_s"] == pytest.approx(0.05)  # the setting that failed
+    with monkeypatch.context() as m:  # read back, never solved again
+        m.setattr(lap_module, "solve_ocp", lambda *a, **k: pytest.fail("solved again"))
+        again = min_time_lap(stadium(), vp, n_mesh=COARSE, cache_dir=cache)
+    assert again.attrs["from_cache"] == 1 and int(again.attrs["success"]) == 0
+    assert failure_note(again).startswith("failed: IPOPT did not converge (")
+    assert "--retry-failed" in failure_note(again)
+    # The command line says so where the lap time would stand, and retries on request.
+    monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", str(cache))
+    assert main(["bound", "--mu", "0.8", "--track", "stadium", "--mesh", str(COARSE),
+                 "--out", str(tmp_path / "b")]) == 1  # fmt: skip
+    out = capsys.readouterr().out
+    assert "| 0.8 | failed: " in out and "--retry-failed" in out
+    assert main(["bound", "--mu", "0.8", "--track", "stadium", "--mesh", str(COARSE),
+                 "--out", str(tmp_path / "b"), "--retry-failed"]) == 0  # fmt: skip
+    solved = min_time_lap(stadium(), vp, n_mesh=COARSE, cache_dir=cache)
+    assert solved.attrs["from_cache"] == 1 and int(solved.attrs["success"]) == 1
+    assert solved.attrs["lap_time_s"] == pytest.approx(stadium_coarse.attrs["lap_time_s"])
+
+
+def test_the_bound_cache_is_private_and_its_entries_checksummed(stadium_coarse, bound_cache,
+                                                                 tmp_path):  # fmt: skip
+    import os
+
+    from jaxdrift.bound import cache as bound_cache_module
+    from jaxdrift.storage import store
+    from jaxdrift.storage.cache import CacheDirError
+
+    fresh = tmp_path / "new" / "bound"
+    bound_cache_module.save("k", stadium_coarse, fresh)
+    assert os.stat(fresh).st_mode & 0o777 == 0o700
+    assert bound_cache_module.load("k", fresh).attrs["lap_time_s"] == stadium_coarse.attrs[
+        "lap_time_s"]  # fmt: skip
+    # An entry whose data changed is not read back as a bound.
+    path = fresh / "k.nc"
+    ds = store.load_dataset(path)
+    ds["v"] = ds["v"] * 1.5
+    store.save_dataset(ds, path)  # the stored checksum is the old one
+    assert bound_cache_module.load("k", fresh) is None
+    # A folder other users can write is refused, as the compilation cache's rule says.
+    shared = tmp_path / "shared"
+    shared.mkdir(mode=0o777)
+    os.chmod(shared, 0o777)
+    with pytest.raises(CacheDirError, match=r"bound cache .* is writable by other users"):
+        bound_cache_module.load("k", shared)
+    with pytest.raises(CacheDirError, match="JAXDRIFT_BOUND_CACHE"):
+        min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE, cache_dir=shared)

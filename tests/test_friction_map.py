@@ -224,4 +224,3 @@ def test_a_track_file_may_borrow_a_named_geometry(tmp_path):
     path.write_text('base = "monza"\n')
     with pytest.raises(ValueError, match="monza"):
         load_track(path)
-

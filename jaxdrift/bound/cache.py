@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxdrift.storage import store
+from jaxdrift.storage.cache import secure_cache_dir
 
 CACHE_ENV = "JAXDRIFT_BOUND_CACHE"
 # Bump when the NLP changes in a way that changes its solution.
@@ -51,21 +52,36 @@ def case_key(track, vehicle: dict, cp, options: dict) -> str:
     return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
 
 
-def load(key: str, cache_dir: Path | None):
-    """The cached Dataset for ``key``, or None (also for an unreadable file)."""
+def checked(cache_dir: Path | None) -> Path | None:
+    """``cache_dir`` created private (0700) and refused
+    (:class:`~jaxdrift.storage.cache.CacheDirError`) where another user could write it or
+    replace it: an entry planted there would be read back as a bound."""
     if cache_dir is None:
         return None
-    path = Path(cache_dir) / f"{key}.nc"
+    secure_cache_dir(str(cache_dir), what="bound cache", env=CACHE_ENV)
+    return Path(cache_dir)
+
+
+def load(key: str, cache_dir: Path | None):
+    """The cached Dataset for ``key``, or None (also for an entry that does not open or
+    fails the checksum stored with it: it is solved again and overwritten)."""
+    cache_dir = checked(cache_dir)
+    if cache_dir is None:
+        return None
+    path = cache_dir / f"{key}.nc"
     if not path.is_file():
         return None
     try:
-        return store.load_dataset(path)
+        ds = store.load_dataset(path)
     except (OSError, ValueError):
-        return None  # a damaged entry is solved again and overwritten
+        return None
+    return ds if store.checksum_problem(ds) is None else None
 
 
 def save(key: str, ds, cache_dir: Path | None) -> Path | None:
-    """Store ``ds`` under ``key`` (atomically, see ``store.save_dataset``)."""
+    """Store ``ds`` under ``key`` with the checksum of its data (atomically, see
+    ``store.save_checked``)."""
+    cache_dir = checked(cache_dir)
     if cache_dir is None:
         return None
-    return store.save_dataset(ds, Path(cache_dir) / f"{key}.nc")
+    return store.save_checked(ds, cache_dir / f"{key}.nc")

@@ -111,13 +111,25 @@ def lap_time_bounds(cases, log=None, n_mesh: int = 400, max_new: int | None = No
             if solutions is not None:
                 solutions[key] = ds
         else:
-            solved[key] = (np.nan, f"IPOPT did not converge ({ds.attrs.get('ipopt_status', '?')})")
+            solved[key] = (np.nan, failure_note(ds))
     if starts == "all":
         from jaxdrift.bound.multistart import STARTS as starts
     if starts:
         solved = _multistart(distinct, solved, starts, n_mesh, log, solutions)
     times = np.array([solved[k][0] for k, *_ in keyed])
     return times, [solved[k][1] for k, *_ in keyed]
+
+
+def failure_note(ds) -> str:
+    """What a table shows for a bound that failed: ``failed: <IPOPT's status>``, and for a
+    failure read from the cache how to have it solved again."""
+    note = f"failed: IPOPT did not converge ({ds.attrs.get('ipopt_status', '?')})"
+    if int(ds.attrs.get("from_cache", 0)):
+        from jaxdrift.bound.lap import RETRY_ENV
+
+        note += (f"; cached from an earlier solve ({RETRY_ENV}=1 or `jaxdrift bound "
+                 "--retry-failed` solves it again)")  # fmt: skip
+    return note
 
 
 def _multistart(distinct: dict, single: dict, starts, n_mesh, log, solutions):

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import os
+import time
 
 import equinox as eqx
 import jax
@@ -12,10 +14,13 @@ import xarray as xr
 
 from jaxdrift.bound import cache as _cache
 from jaxdrift.bound.model import SPATIAL_STATE_NAMES, vehicle_constants
-from jaxdrift.bound.ocp import BoundOptions, arc_length_mesh, solve_ocp
+from jaxdrift.bound.ocp import BoundOptions, arc_length_mesh, solve_limits, solve_ocp
 from jaxdrift.bound.replay import cartesian_states, replay_solution
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.vehicle.model import DEFAULT, VehicleModel
+
+# Set to 1 to solve again the cases whose failure is cached (e.g. after a loaded machine).
+RETRY_ENV = "JAXDRIFT_BOUND_RETRY"
 
 
 @jax.jit
@@ -107,7 +112,8 @@ def case_key(track, vp: VehicleParams, cp: ControllerParams | None = None, n_mes
 def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
                  n_mesh: int = 400, substeps: int = 2, envelope: bool = False,
                  use_cache: bool = True, cache_dir=None, check_replay: bool = True,
-                 init: xr.Dataset | None = None) -> xr.Dataset:  # fmt: skip
+                 init: xr.Dataset | None = None, retry_failed: bool | None = None,
+                 ) -> xr.Dataset:  # fmt: skip
     """Minimum-time flying lap of the plant model on ``track`` for one vehicle.
 
     Args:
@@ -123,6 +129,9 @@ def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
         interpolated in ``s`` onto this mesh. Without one the start is the centreline at a
         constant speed; should that fail with exact kinematics (IPOPT's restoration phase
         does, on some cases), the solve is repeated from the paper model's solution.
+      retry_failed: a failed solve is cached too (its IPOPT status and the time limits it
+        ran under in its attrs), so the same case does not fail again at full cost on every
+        run; True solves it again (default: ``$JAXDRIFT_BOUND_RETRY`` = 1, else False).
 
     Returns an ``xarray.Dataset`` over ``s`` (nodes, m) with ``t, v, beta, r, e_y, e_psi,
     X, Y, psi, rho_f, rho_r, ...`` and over ``s_interval`` (interval centres) with the held
@@ -134,10 +143,13 @@ def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
     exact = vp.model.exact
     key = case_key(track, vp, cp, n_mesh, substeps, envelope)
     where = _cache.default_cache_dir() if cache_dir is None else cache_dir
+    if retry_failed is None:
+        retry_failed = os.environ.get(RETRY_ENV, "") == "1"
     if use_cache:
         hit = _cache.load(key, where)
         if hit is not None and (hit.attrs.get("replay_lap_time_s") is not None
-                                or not check_replay):  # fmt: skip
+                                or not check_replay) and (int(hit.attrs.get("success", 0))
+                                                          or not retry_failed):  # fmt: skip
             hit.attrs["from_cache"] = 1
             return hit
     start = None if init is None else _resampled(init, track, opts)
@@ -156,7 +168,9 @@ def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
     ds = _dataset(track, vp, sol, rep, key)
     ds.attrs["exact_kinematics"] = int(exact)
     ds.attrs["model"] = vp.model.name
-    if use_cache and sol["success"]:
+    cpu_s, wall_s = solve_limits(opts.n_mesh)
+    ds.attrs.update(cpu_limit_s=cpu_s, wall_limit_s=wall_s, solved_at=time.time())
+    if use_cache and (sol["success"] or init is None):  # a failure from the default start too
         _cache.save(key, ds, where)
     ds.attrs["from_cache"] = 0
     return ds

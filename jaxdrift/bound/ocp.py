@@ -29,7 +29,10 @@ drive with its envelope fully expanded.
 from __future__ import annotations
 
 import math
+import signal
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -51,6 +54,29 @@ def solve_limits(n_mesh: int, effort: float = 1.0) -> tuple[float, float]:
     """IPOPT's CPU and wall limits (s) for a mesh of ``n_mesh`` intervals."""
     scale = max(1.0, n_mesh / _REFERENCE_MESH) * max(1.0, float(effort))
     return MAX_CPU_S * scale, MAX_WALL_S * scale
+
+
+@contextmanager
+def _interruptible():
+    """Ctrl-C during a solve stops it (CasADi ends IPOPT on the KeyboardInterrupt its
+    callbacks meet) and is then raised here: CasADi itself swallows it and returns the
+    status ``NonIpopt_Exception_Thrown``, which would read as a failed bound."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    seen = []
+
+    def on_sigint(signum, frame):
+        seen.append(signum)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if seen:
+        raise KeyboardInterrupt
 
 
 @dataclass(frozen=True)
@@ -223,7 +249,8 @@ def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
     })  # fmt: skip
     build_time = time.perf_counter() - t_build
     t0 = time.perf_counter()
-    sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
+    with _interruptible():
+        sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
     solve_time = time.perf_counter() - t0
     stats = solver.stats()
     xs = np.asarray(sol["x"]).ravel()

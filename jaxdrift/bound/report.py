@@ -11,7 +11,8 @@ from jaxdrift.storage import store
 
 COLUMNS = ("mu", "lap_time_s", "solve_time_s", "peak_speed_mps", "max_abs_beta_deg",
            "max_rho_r", "n_intervals", "replay_lap_time_error", "success",
-           "from_cache", "n_starts", "best_start", "spread_s", "n_local_optima")  # fmt: skip
+           "from_cache", "n_starts", "best_start", "spread_s", "n_local_optima",
+           "ipopt_status")  # fmt: skip
 
 
 def summary_rows(results) -> list[dict]:
@@ -31,6 +32,7 @@ def summary_rows(results) -> list[dict]:
             n_starts=len(str(a.get("starts", "centreline")).split(";")),
             best_start=str(a.get("best_start", a.get("start", "centreline"))),
             spread_s=float(a.get("spread_s", 0.0)), n_local_optima=int(a.get("n_local_optima", 1)),
+            ipopt_status=str(a.get("ipopt_status", "")),
         ))  # fmt: skip
     return rows
 
@@ -50,13 +52,21 @@ def markdown_table(rows: list[dict], track_name: str) -> str:
     for r in rows:
         extra = (f" {r['n_starts']} | {r['best_start']} | {r['spread_s']:.4f} | "
                  f"{r['n_local_optima']} |") if multi else ""  # fmt: skip
+        # A failed solve has no lap time: its reason stands where the number would.
+        lap = f"{r['lap_time_s']:.3f}" if r["success"] else f"failed: {r['ipopt_status'] or '?'}"
         lines.append(
-            f"| {r['mu']:g} | {r['lap_time_s']:.3f} | {r['solve_time_s']:.1f}"
+            f"| {r['mu']:g} | {lap} | {r['solve_time_s']:.1f}"
             f"{' (cached)' if r['from_cache'] else ''} | "
             f"{r['peak_speed_mps']:.2f} | {r['max_abs_beta_deg']:.1f} | {r['max_rho_r']:.3f} | "
             f"{r['n_intervals']} | {r['replay_lap_time_error']:+.2e} | "
             f"{'ok' if r['success'] else 'FAILED'} |{extra}"
         )
+    if any(not r["success"] and r["from_cache"] for r in rows):
+        lines += [
+            "",
+            "A failure read from the cache is not solved again on every run; "
+            "`jaxdrift bound --retry-failed` (or JAXDRIFT_BOUND_RETRY=1) solves it again.",
+        ]
     return "\n".join(lines) + "\n"
 
 
