@@ -333,6 +333,7 @@ def _preflight(spec, args, tls, out_option: str):
     from jaxdrift.track import load_track
 
     with _checking():
+        jobs.check_report(spec)  # a grid its report cannot use: before any estimate
         env_workers()  # a bad JAXDRIFT_WORKERS is named here, not deep in an executor
         track = load_track(spec.track)
         kind, value = parse_scheduler(spec.scheduler)
@@ -441,6 +442,11 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
     return 0
 
 
+# Mesh intervals of `jaxdrift bound`: 8 resolve no corner; past 5000 (12x the default) the
+# NLP's memory and time grow past a laptop's, and no lap here needs that resolution.
+MESH_RANGE = (8, 5000)
+
+
 def _cmd_bound(args) -> int:
     from jaxdrift.params import ControllerParams, VehicleParams
     from jaxdrift.track import load_track
@@ -454,11 +460,16 @@ def _cmd_bound(args) -> int:
                                 mf_sliding=args.mf_sliding) for mu in mus]  # fmt: skip
         cp = ControllerParams(**_bound_limits(args.limit))
         track = load_track(args.track)
-        if args.mesh < 8:
-            raise ValueError(f"--mesh {args.mesh}: need at least 8 intervals")
+        from jaxdrift import jobs
+
+        jobs.check_output_dir(args.out)  # before the solve, not after it
+        if not MESH_RANGE[0] <= args.mesh <= MESH_RANGE[1]:
+            raise ValueError(f"--mesh {args.mesh}; allowed: {MESH_RANGE[0]} to {MESH_RANGE[1]} "
+                             "intervals")  # fmt: skip
     except ValueError as err:
-        print(f"jaxdrift bound: --mu {args.mu!r} / --track / --mesh / --limit: {err}",
-              file=sys.stderr)  # fmt: skip
+        named = str(err) if str(err).startswith(("--out", "--mesh")) else (
+            f"--mu {args.mu!r} / --track / --limit: {err}")  # fmt: skip
+        print(f"jaxdrift bound: {named}", file=sys.stderr)
         return 2
     allowed = ("centreline", "kinematics", "neighbour", "sliding")
     starts = allowed if args.starts == "all" else tuple(
@@ -473,8 +484,8 @@ def _cmd_bound(args) -> int:
         print(f"jaxdrift bound: {err}", file=sys.stderr)
         return 2
     try:
-        results = [min_time_lap(track, vp, cp, n_mesh=args.mesh, use_cache=not args.no_cache)
-                   for vp in vps]  # fmt: skip
+        results = [min_time_lap(track, vp, cp, n_mesh=args.mesh, use_cache=not args.no_cache,
+                                retry_failed=args.retry_failed) for vp in vps]  # fmt: skip
         if starts != ("centreline",):
             results = _multistart_bounds(track, vps, cp, args, starts, results)
     except ImportError as err:
@@ -764,6 +775,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a controller limit the bound obeys, e.g. ddelta_max=3.0 (rad/s); "
                          f"NAME: {', '.join(BOUND_LIMITS)}; repeatable")  # fmt: skip
     bd.add_argument("--no-cache", action="store_true", help="solve again, ignore the cache")
+    bd.add_argument("--retry-failed", action="store_true",
+                    help="solve again the cases whose failure is cached (a failed solve is "
+                         "kept with its reason, so it is not repeated on every run)")  # fmt: skip
     bd.add_argument("--out", default="results/bound", help="output folder")
     bd.set_defaults(func=_cmd_bound)
     return parser
@@ -811,6 +825,13 @@ def main(argv=None) -> int:
             raise
         print(f"jaxdrift {args.command}: interrupted", file=sys.stderr)
         return 130
+    except OSError as err:  # the machine's state (a full disk, a folder made read-only)
+        if args.debug:
+            raise
+        where = f" ({err.filename})" if err.filename else ""
+        print(f"jaxdrift {args.command}: {err.strerror or err}{where}; whatever was written "
+              "before it is kept", file=sys.stderr)  # fmt: skip
+        return 1
 
 
 if __name__ == "__main__":

@@ -93,6 +93,9 @@ def check_output_dir(path: str | Path, option: str = "--out") -> Path:
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ValueError(f"{option} {str(path)!r} is a file; the output must be a folder")
+    if path.resolve() == Path(path.resolve().anchor):
+        raise ValueError(f"{option} {str(path)!r} is the root of the file system; name a "
+                         "folder for the results")  # fmt: skip
     try:
         path.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=path):
@@ -125,11 +128,24 @@ def _use_compilation_cache(stage) -> None:
 def run_study(spec, **kwargs):
     """Run (or resume) a study with its minimum-time bounds: the study runner
     (:func:`jaxdrift.sweep.study.run_study`, which takes the same arguments) given
-    :mod:`jaxdrift.bound.gap` as its bound provider. This layer is the one that knows both."""
+    :mod:`jaxdrift.bound.gap` as its bound provider. This layer is the one that knows both
+    (and the reports: a grid its report cannot use is refused first, :func:`check_report`)."""
     from jaxdrift.bound import gap
     from jaxdrift.sweep.study import run_study as run
 
+    check_report(spec)
     return run(spec, bounds=kwargs.pop("bounds", gap), **kwargs)
+
+
+def check_report(spec) -> None:
+    """Raise :class:`~jaxdrift.sweep.spec.SpecError` (one line, the kind named) when the
+    report of ``spec.kind`` cannot be written from its grid: before any work, not after."""
+    from jaxdrift.report import grid_problem
+    from jaxdrift.sweep.spec import SpecError
+
+    problem = grid_problem(spec)
+    if problem:
+        raise SpecError(problem)
 
 
 def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method="be_lmpc",
@@ -166,11 +182,17 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
     ds = run_to_dataset(run, vp, cp, track, method=method, model=model,
                         model_friction=model_friction)  # fmt: skip
     ds.attrs["wall_time_s"] = wall
+    in_bound = False  # Ctrl-C came during the bound's solve, after every lap
     if not interrupted:  # the gap to the minimum-time lap (jaxdrift.bound.gap), cached
         from jaxdrift.bound import gap
 
         stage("minimum-time bound of this plant (cached after the first solve)")
-        ds = gap.attach_run(ds, track, vp, cp)
+        try:
+            ds = gap.attach_run(ds, track, vp, cp)
+        except KeyboardInterrupt:
+            if on_interrupt != "stop":
+                raise
+            interrupted = in_bound = True
     laps_done = int(ds["laps_done"])
     table = text = ""
     if laps_done or not interrupted:
@@ -179,14 +201,16 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
         # table with the same footer.
         text = lap_table(ds, "plain") + table[len(md) :] if table.startswith(md) else table
     if interrupted and laps_done:
-        note = f"\n\ninterrupted after {laps_done} of {n_laps} laps (partial run)"
+        note = (f"\n\ninterrupted after {laps_done} of {n_laps} laps (partial run)" if not in_bound
+                else "\n\ninterrupted during the minimum-time bound: every lap is complete, no "
+                "bound is attached")  # fmt: skip
         table, text = table + note, text + note
     out = dict(dataset=ds, table=table, text=text, paths=[], failed=ds.attrs["failed"],
                interrupted=interrupted, laps_done=laps_done)  # fmt: skip
     out_dir = Path(out_dir)
     if interrupted:
         if laps_done:
-            ds.attrs["partial"] = 1
+            ds.attrs["partial"] = int(not in_bound)
             stage(f"saving the completed laps ({laps_done}) in {out_dir / 'run.nc'}")
             out["paths"] = [store.save_dataset(ds, out_dir / "run.nc"),
                             store.save_text(out["table"] + "\n", out_dir / "laps.md")]  # fmt: skip

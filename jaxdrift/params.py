@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdrift.track.friction import MU_MAX
 from jaxdrift.vehicle.model import DEFAULT as DEFAULT_MODEL
 from jaxdrift.vehicle.model import VehicleModel
 
@@ -175,6 +176,7 @@ class VehicleParams(_Validated):
     def _ranges(cls):
         r = {f.name: _POS for f in fields(cls)}
         r.update(
+            mu=(0.0, MU_MAX, False, True),
             lambda_x=_UNIT,
             c_rr=_NONNEG,
             c_d=_NONNEG,
@@ -222,6 +224,14 @@ class VehicleParams(_Validated):
                                  "contradict each other; give one of them")  # fmt: skip
             kin = implied
         return cls(**kw, model=VehicleModel(tire=tire, kinematics=kin or DEFAULT_MODEL.kinematics))
+
+
+# The static integers of ControllerParams: (lowest, highest). The upper ends are practical:
+# the condensed QP has 3N + M + 6 variables (M = n_ss n_ss_laps) and its assembly grows
+# with N^2, so a horizon of 200 steps (10 s at Ts = 0.05, longer than most laps) or a safe
+# set of 8192 points is already far past what a study can afford; a larger value is a typo.
+INT_RANGES = {"N": (2, 200), "n_substeps": (1, 100), "n_ss": (2, 1024), "n_ss_laps": (1, 8),
+              "max_rejections": (1, 1000)}  # fmt: skip
 
 
 class ControllerParams(_Validated):
@@ -275,11 +285,11 @@ class ControllerParams(_Validated):
 
     def __check_init__(self):
         super().__check_init__()
-        for name, lo in (("N", 2), ("n_substeps", 1), ("n_ss", 2), ("n_ss_laps", 1),
-                         ("max_rejections", 1)):  # fmt: skip
+        for name, (lo, hi) in INT_RANGES.items():
             val = getattr(self, name)
-            if isinstance(val, bool) or not isinstance(val, int) or val < lo:
-                raise ValueError(f"ControllerParams.{name} = {val!r}; allowed: integer >= {lo}")
+            if isinstance(val, bool) or not isinstance(val, int) or not lo <= val <= hi:
+                raise ValueError(f"ControllerParams.{name} = {val!r}; allowed: integer in "
+                                 f"[{lo}, {hi}]")  # fmt: skip
         pairs = (("beta0", "beta_max"), ("r0", "r_max"))
         for a, b in pairs:
             va, vb = getattr(self, a), getattr(self, b)

@@ -35,7 +35,7 @@ def test_axis_values_are_checked_before_any_work():
         axes.check_values("mu", [0.6, 0.6])
     with pytest.raises(axes.AxisError, match=r"VehicleParams\.mu"):
         axes.check_values("plant.mu", [0.6, -1.0])
-    with pytest.raises(axes.AxisError, match="integer >= 2"):
+    with pytest.raises(axes.AxisError, match=r"integer in \[2, 200\]"):
         axes.check_values("controller.N", [25, 1])
     with pytest.raises(axes.AxisError, match=r"\[0, 2\]"):
         axes.check_values("detector.rho_th", [2.5])

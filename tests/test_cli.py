@@ -41,7 +41,7 @@ def refused(capsys, argv, *expected):
 @pytest.mark.parametrize(
     "argv, expected",
     [
-        (["--mu", "0"], ["mu", "allowed: (0, inf)"]),
+        (["--mu", "0"], ["mu", "allowed: (0, 3]"]),
         (["--mu", "-1"], ["mu", "allowed"]),
         (["--mu", "nan"], ["mu", "finite"]),
         (["--mu", "abc"], ["--mu", "invalid float"]),

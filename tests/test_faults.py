@@ -6,6 +6,7 @@ computed once; most tests work on copies of its output folder, and those that on
 the study's flow store the reference chunks instead of computing them (``CopyExecutor``).
 """
 
+import csv
 import errno
 import json
 import os
@@ -506,3 +507,235 @@ def test_study_spec_file_example_still_parses():
     spec = load_spec(Path(__file__).parents[1] / "studies" / "reachability.toml")
     assert spec.reachability["v_att"] == 2.9 and len(spec.reachability["v_range"]) == 71
     assert np.isclose(spec.reachability["mu"][-1], 1.4)
+
+
+# ---- issue 26 item 3: a stored chunk carries the checksum of its data --------------------
+
+
+def flip_one_bit(path: Path, name: str) -> None:
+    """Flip one mantissa bit of the first value of variable ``name``, in place (the file
+    still opens, as a bit flipped on disk would)."""
+    import h5py
+
+    with h5py.File(path, "r+") as f:
+        values = f[name][...]
+        bits = values.reshape(-1).view(np.uint64)
+        bits[0] ^= np.uint64(1) << np.uint64(40)
+        f[name][...] = values
+
+
+def test_a_chunk_whose_data_changed_on_disk_is_computed_again_and_said_so(base):
+    _, spec_for, reference = base
+    out = clone(base, "bitflip")
+    chunk = out / "chunks" / "chunk_00001.nc"
+    flip_one_bit(chunk, "lap_time")
+    assert store.load_dataset(chunk)["lap_time"].values.ravel()[0] != reference[
+        "lap_time"].sel(mu=1.0).values[0]  # fmt: skip
+    copier, log = CopyExecutor(base), []
+    ds = run_study(spec_for(out), log=log.append, executor=copier)
+    assert copier.calls == [1]
+    assert any(line.startswith("chunk 1: the stored file does not match its checksum")
+               for line in log), log  # fmt: skip
+    same_bits(ds, reference)
+    assert "data_sha256" not in ds.attrs  # results.nc is no part; no stale digest in it
+
+
+def test_a_chunk_without_a_checksum_is_not_trusted(base):
+    _, spec_for, _ = base
+    out = clone(base, "no_checksum")
+    chunk = out / "chunks" / "chunk_00000.nc"
+    ds = store.load_dataset(chunk)
+    del ds.attrs["data_sha256"]
+    store.save_dataset(ds, chunk)
+    spec = spec_for(out)
+    digest = json.loads((out / "identity.json").read_text())["digest"]
+    task = study_tasks(spec, identity={"digest": digest, "simulation": {"track": ""}})[0]
+    assert _unsound(task) == "carries no checksum (written by an earlier version)"
+
+
+def test_the_data_digest_survives_a_round_trip_and_sees_one_bit(base, tmp_path):
+    _, _, reference = base
+    path = store.save_checked(reference, tmp_path / "r.nc")
+    back = store.load_dataset(path)
+    assert store.checksum_problem(back) is None
+    assert store.data_digest(back) == store.data_digest(reference)
+    flip_one_bit(path, "beta")
+    assert "does not match" in store.checksum_problem(store.load_dataset(path))
+
+
+# ---- issue 26 item 4: the engine's source is part of a study's identity ------------------
+
+
+def test_an_edited_engine_is_refused_on_resume_naming_it(base, monkeypatch):
+    _, spec_for, _ = base
+    out = clone(base, "edited_engine")
+    monkeypatch.setattr(identity, "engine_digest", lambda: "0123456789abcdef")
+    with pytest.raises(StudyError, match=r'versions.jaxdrift_source: "[0-9a-f]{16}" -> '
+                                         r'"0123456789abcdef"'):  # fmt: skip
+        run_study(spec_for(out), log=quiet, executor=NoWork())
+
+
+def test_the_engine_digest_follows_engine_files_and_not_report_files(tmp_path):
+    import jaxdrift
+
+    pkg = tmp_path / "jaxdrift"
+    shutil.copytree(Path(jaxdrift.__file__).parent, pkg,
+                    ignore=shutil.ignore_patterns("__pycache__"))  # fmt: skip
+    before = identity.engine_digest(str(pkg))
+    assert before == identity.engine_digest.__wrapped__(None)  # the copy is this engine
+    report = pkg / "report" / "tables.py"
+    report.write_text(report.read_text() + "\n# a report change\n")
+    assert identity.engine_digest.__wrapped__(str(pkg)) == before
+    params = pkg / "params.py"
+    assert "_f(0.6)" in params.read_text()
+    params.write_text(params.read_text().replace("_f(0.6)", "_f(0.61)", 1))
+    assert identity.engine_digest.__wrapped__(str(pkg)) != before
+
+
+# ---- issue 26 item 6: a swept detector threshold reaches the tables -----------------------
+
+LOW = {"beta_th": 0.5, "r_th": 0.05, "rho_th": 0.05, "t_d": 0.05}  # a follower lap "drifts"
+
+
+def detector_grid(reference):
+    """The reference laps over the axes detector.rho_th = [0.05, 0.95] and
+    detector.beta_th_deg = [0.5, 10] (r_th, t_d fixed low in the spec): what a study with
+    those axes stores, since a detector axis only relabels."""
+    import xarray as xr
+
+    rho = xr.concat([reference, reference], dim="detector.rho_th")
+    rho = rho.assign_coords({"detector.rho_th": [0.05, 0.95]})
+    ds = xr.concat([rho, rho], dim="detector.beta_th_deg")
+    ds = ds.assign_coords({"detector.beta_th_deg": [0.5, 10.0]})
+    ds = ds.transpose("mu", "detector.rho_th", "detector.beta_th_deg", "lap", "step")
+    ds.attrs["swept"] = "mu,detector.rho_th,detector.beta_th_deg"
+    return ds
+
+
+def test_reports_label_each_cell_at_its_own_detector_thresholds(base, tmp_path):
+    from jaxdrift.analysis.dataset import relabel
+    from jaxdrift.analysis.study_view import StudyView
+    from jaxdrift.report import sweep as sweep_report
+
+    _, spec_for, reference = base
+    ds = detector_grid(reference)
+    spec = spec_for(tmp_path / "det", detector={"r_th": LOW["r_th"], "t_d": LOW["t_d"]})
+    spec.sweep = {"mu": [0.6, 1.0], "detector.rho_th": [0.05, 0.95],
+                  "detector.beta_th_deg": [0.5, 10.0]}  # fmt: skip
+    view = StudyView(ds, spec)
+    want = (
+        relabel(
+            reference, beta_th=[0.5, 10.0], r_th=LOW["r_th"], rho_th=[0.05, 0.95], t_d=LOW["t_d"]
+        )["first_drift_lap"]
+        .transpose("mu", "rho_th", "beta_th")
+        .values
+    )
+    np.testing.assert_array_equal(view.first, want)
+    assert want.max() >= 1 and want.min() == -1  # the cells differ: the test can fail
+    # Through the tables: the terminal summary and each split's summary file.
+    lines = sweep_report.summary_text(spec, ds).splitlines()[2:]
+    shown = {tuple(map(float, line.split()[:3])): line.split()[3] for line in lines}
+    sweep_report.write(spec, ds, tmp_path)
+    for i, mu in enumerate((0.6, 1.0)):
+        for j, rho in enumerate((0.05, 0.95)):
+            for k, beta in enumerate((0.5, 10.0)):
+                first = str(want[i, j, k]) if want[i, j, k] >= 0 else "-"
+                assert shown[(mu, rho, beta)] == first, lines
+                name = f"sweep_summary_detector_rho_th{rho:g}_detector_beta_th_deg{beta:g}"
+                with open(tmp_path / f"{name.replace('.', 'p')}.csv") as f:
+                    rows = list(csv.DictReader(f))
+                row = next(r for r in rows if float(r["mu"]) == mu)
+                assert row["first drift lap"] == first.replace("-", "")
+
+
+# ---- issue 26 item 8: storage failures are one line, never a traceback -------------------
+
+
+def test_a_full_disk_while_drawing_the_report_is_one_line(base, small_disk, capsys, monkeypatch):
+    from jaxdrift import cli
+
+    root, _, _ = base
+    out = clone(base, "out", parent=small_disk)
+    monkeypatch.setenv("JAXDRIFT_BOUND", "off")
+    # room for results.nc (exported afresh) and the tables, not for the figures
+    size = (out / "results.nc").stat().st_size
+    store.remove([out / "results.nc"])
+    fill(small_disk, leave=size + 30_000)
+    rc = cli.main(["study", str(root / "spec.toml"), "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1
+    assert not any("Traceback" in line for line in err), err
+    assert err[-1].startswith("jaxdrift study: No space left on device") and ".png" in err[-1]
+    assert temporaries(small_disk) == []
+
+
+class ReadOnlyMidway:
+    """Starts the first chunk (its progress marker written), then the chunks folder
+    becomes read-only (a read-only bind mount of itself) and the chunk's write fails."""
+
+    name, cache_dir = "ro", None
+
+    def map(self, fn, tasks, on_done, on_failed, log=print):
+        from jaxdrift.sweep import progress
+
+        progress.write(tasks[0].path, 0.5)
+        chunks = str(Path(tasks[0].path).parent)
+        subprocess.run(["mount", "--bind", chunks, chunks], check=True)
+        subprocess.run(["mount", "-o", "remount,bind,ro", chunks], check=True)
+        return "[Errno 30] Read-only file system: 'chunk_00001.nc'"
+
+
+def test_a_folder_made_read_only_midway_says_stopped(base, small_disk):
+    _, spec_for, _ = base
+    out = clone(base, "out", parent=small_disk)
+    store.remove([out / "chunks" / "chunk_00001.nc"])
+    try:
+        with pytest.raises(StudyError, match=r"^stopped: \[Errno 30\] Read-only file system"):
+            run_study(spec_for(out), log=quiet, executor=ReadOnlyMidway())
+    finally:
+        subprocess.run(["umount", str(out / "chunks")], check=False)
+
+
+def test_a_lock_file_that_is_a_folder_is_named(base):
+    _, spec_for, _ = base
+    out = clone(base, "lock_folder")
+    (out / LOCK_NAME).mkdir()
+    with pytest.raises(FolderInUse, match="is a folder, not the study's lock file; remove it"):
+        run_study(spec_for(out), log=quiet, executor=NoWork())
+
+
+@pytest.mark.parametrize(("argv", "words"), [
+    (["bound", "--mu", "0.8", "--track", "stadium", "--out", "FILE"], ["--out", "is a file"]),
+    (["bound", "--mu", "0.8", "--track", "stadium", "--mesh", "100000000"],
+     ["--mesh 100000000", "allowed: 8 to 5000"]),
+    (["sweep", "--mu", "0.6", "--track", "stadium", "--laps", "3", "--out", "/"],
+     ["root of the file system"]),
+    (["sweep", "--mu", "0.6", "--track", "stadium", "--laps", "3", "--set",
+      "controller.N=100000"], ["controller.N", "integer in [2, 200]"]),
+    (["sweep", "--mu", "1e6", "--track", "stadium", "--laps", "3"], ["mu", "(0, 3]"]),
+    (["run", "--mu", "1e6", "--laps", "3"], ["mu", "(0, 3]"]),
+])  # fmt: skip
+def test_unbounded_or_unusable_inputs_are_refused_in_one_line(argv, words, tmp_path, capsys,
+                                                              monkeypatch):  # fmt: skip
+    from jaxdrift import cli
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "FILE").write_text("")
+    t0 = time.perf_counter()
+    rc = cli.main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert all(w in err[0] for w in words), err
+    assert time.perf_counter() - t0 < 10  # refused, not solved or driven first
+
+
+def test_a_friction_patch_past_the_physical_range_is_refused():
+    from jaxdrift.params import ControllerParams, VehicleParams
+    from jaxdrift.track import friction, stadium
+
+    with pytest.raises(ValueError, match=r"allowed: friction in \(0, 3\]"):
+        friction.attach(stadium(), [(0.0, 5.0, 1e6)])
+    with pytest.raises(ValueError, match=r"VehicleParams.mu = .*allowed"):
+        VehicleParams(mu=1e6)
+    with pytest.raises(ValueError, match=r"ControllerParams.N = 100000; allowed: integer in"):
+        ControllerParams(N=100000)

@@ -25,7 +25,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from jaxdrift.params import ControllerParams, VehicleParams
+from jaxdrift.params import INT_RANGES, ControllerParams, VehicleParams
 from jaxdrift.sim.detector import DetectorParams
 from jaxdrift.sim.rules import METHODS
 from jaxdrift.vehicle.model import DEFAULT as DEFAULT_MODEL
@@ -133,10 +133,11 @@ def check_values(name: str, values: list) -> list:
     elif ax.static and ax.field in VEHICLE_STATIC:
         out = [check_model_value(name, ax.field, v) for v in values]
     elif ax.static:
-        lo = {"N": 2, "n_substeps": 1, "n_ss": 2, "n_ss_laps": 1, "max_rejections": 1}
+        lo, hi = INT_RANGES.get(ax.field, (1, None))
         for v in values:
-            if isinstance(v, bool) or not isinstance(v, int) or v < lo.get(ax.field, 1):
-                raise AxisError(f"{name}: {v!r}; allowed: integer >= {lo.get(ax.field, 1)}")
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo or (hi and v > hi):
+                allowed = f"integer in [{lo}, {hi}]" if hi else f"integer >= {lo}"
+                raise AxisError(f"{name}: {v!r}; allowed: {allowed}")
         out = [int(v) for v in values]
     else:
         out = []

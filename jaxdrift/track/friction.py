@@ -44,10 +44,15 @@ def _arc_length(label: str, value, L: float) -> float:
     return L if s >= L - _S_TOL else max(s, 0.0)
 
 
+# Above any tyre-road pair (racing slicks reach about 2): a larger value is a typo or a
+# unit slip, and the bound's solver and the plant's slip angles misbehave long before.
+MU_MAX = 3.0
+
+
 def _friction(label: str, value) -> np.ndarray:
     mu = _finite_floats(label, value)
-    if np.any(mu <= 0.0):
-        raise ValueError(f"{label} = {value!r} must be positive")
+    if np.any(mu <= 0.0) or np.any(mu > MU_MAX):
+        raise ValueError(f"{label} = {value!r}; allowed: friction in (0, {MU_MAX:g}]")
     return mu
 
 
