@@ -90,8 +90,9 @@ def test_the_summary_keeps_its_columns_and_a_tidy_table_holds_every_lap(tmp_path
     from jaxdrift.report import sweep
     from jaxdrift.sweep.spec import parse_spec
 
+    grid = {"mu": [0.8], "lambda_x": [0.0, 1.0]}
     spec = parse_spec(dict(name="sweep", kind="sweep", track="paper80", laps=3,
-                           output=str(tmp_path), sweep={"mu": [0.8], "lambda_x": [0.0, 1.0]}))  # fmt: skip
+                           output=str(tmp_path), sweep=grid))  # fmt: skip
     ds = _study(_synthetic_run(jaxdrift.paper80()).batch, spec.sweep)
     head = sweep.summary_text(spec, ds).splitlines()[0]
     assert "first drift lap" in head and "final state" in head  # mu 0.8: nothing drifts

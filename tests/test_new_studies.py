@@ -46,6 +46,7 @@ def test_mismatch_tiny(tmp_path):
     assert "matched model" in text and text.count("\n| 0.") == 4  # one row per cell
 
 
+@pytest.mark.slow  # 20-60 s; the grid report's code path runs in test_mismatch_tiny
 def test_envelope_grid_tiny(tmp_path):
     _, _, files = _run(tmp_path, "envelope_grid", {"mu": [0.6], "controller.beta_max": [0.5, 0.66],
                        "controller.r_max": [5.0, 6.0]},
@@ -55,6 +56,7 @@ def test_envelope_grid_tiny(tmp_path):
             "envelope_detector.md"} <= files  # fmt: skip
 
 
+@pytest.mark.slow  # 20-60 s; the grid report's code path runs in test_mismatch_tiny
 def test_drivetrain_tiny(tmp_path):
     _, ds, files = _run(tmp_path, "drivetrain", {"lambda_x": [0.0, 1.0], "mu": [0.6, 0.8]})
     assert {"drivetrain_cells.md", "fig_drivetrain.png"} <= files
@@ -76,6 +78,7 @@ def test_drivetrain_tiny(tmp_path):
     assert float(factors[2][-1]) == pytest.approx(float(abs(mu_change).max()), rel=0.01)
 
 
+@pytest.mark.slow  # 20-60 s; the grid report's code path runs in test_mismatch_tiny
 def test_speed_equation_tiny(tmp_path):
     sweep = {"mu": [0.6, 0.8], "exact_kinematics": [False, True]}
     _, ds, files = _run(tmp_path, "speed_equation", sweep)
@@ -117,6 +120,7 @@ def _exact_physics_report(tmp_path, ds):
         write_report(spec, ds.isel(exact_kinematics=0, drop=True))
 
 
+@pytest.mark.slow  # 20-60 s; the grid report's code path runs in test_mismatch_tiny
 def test_tyre_model_tiny(tmp_path):
     # A magic-formula world under a Fiala model, at two fall-offs: the fall-off changes
     # the magic-formula world only; the Fiala-Fiala cells are one row of the table.

@@ -87,7 +87,13 @@ def test_every_notebook_is_numbered_and_paired():
         assert jupytext.writes(nb, fmt="py:percent", config=config) == p.read_text(), p.name
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+# The first two run in the default suite; the explorer and reachability notebooks (~30-40 s
+# each on 2 cores) are opt-in (-m slow), their code paths covered by the report tests.
+EXECUTED = [pytest.param(p, marks=pytest.mark.slow) if p.stem[:2] in ("02", "03") else p
+            for p in NOTEBOOKS]  # fmt: skip
+
+
+@pytest.mark.parametrize("path", EXECUTED, ids=lambda p: p.stem)
 def test_notebook_executes(path, data, tmp_path, monkeypatch):
     # The kernel's own default (inline), as in Jupyter: figures become images in the outputs.
     monkeypatch.delenv("MPLBACKEND", raising=False)

@@ -194,9 +194,15 @@ def test_run_report_writes_the_lap_table_and_three_figures(run_ds, tmp_path, mon
                                         "steps": 1000.0}))  # fmt: skip
     paths = report.write_run_report(ds, track, tmp_path / "main")
     assert sorted(p.name for p in paths) == sorted(
-        ["laps.md"] + [f"{n}.{e}" for n in ("fig5_overview", "fig6_state_control",
-                                            "fig3b_phase_plane") for e in ("png", "pdf")]
+        ["laps.md", "laps.csv"] + [f"{n}.{e}" for e in ("png", "pdf") for n in (
+            "fig5_overview", "fig6_state_control", "fig3b_phase_plane")]
     )  # fmt: skip
+    import csv
+
+    with open(tmp_path / "main" / "laps.csv") as f:  # issue 24 item 7: the table as CSV
+        rows = list(csv.DictReader(f))
+    assert [int(r["lap"]) for r in rows] == [int(v) for v in ds["lap"].values]
+    assert float(rows[0]["lap_time"]) == float(ds["lap_time"].values[0])
     text = (tmp_path / "main" / "laps.md").read_text()
     assert text == (lap_table(ds) + "\n\nwall 12.3 s; per MPC step: prepare (linearise + "
                     "assemble) 2.00 ms, solve 3.00 ms; plant (all steps) 4.5 s\n\nrun "
