@@ -132,7 +132,7 @@ def _cmd_run(args) -> int:
 
     from jaxdrift import jobs
     from jaxdrift.params import ControllerParams, VehicleParams
-    from jaxdrift.track import load_track
+    from jaxdrift.track import NAMED_TRACKS, load_track
 
     with _checking():
         world = dict(tire=args.tire, kinematics=args.kinematics, mf_sliding=args.mf_sliding,
@@ -146,6 +146,7 @@ def _cmd_run(args) -> int:
             model = VehicleParams.of(**{**world, "mu": args.mu, **given})
         cp = ControllerParams()
         track = load_track(args.track)
+        track_file = None if args.track in NAMED_TRACKS else args.track
         jobs.check_output_dir(args.out)
     bar = tqdm(total=args.laps, desc=f"{args.method} mu={args.mu:g}", unit="lap")
 
@@ -158,7 +159,7 @@ def _cmd_run(args) -> int:
                                   progress=progress, model=model,
                                   model_friction=args.model_friction,
                                   stage=lambda text: bar.write(text),
-                                  on_interrupt="stop")  # fmt: skip
+                                  on_interrupt="stop", track_file=track_file)  # fmt: skip
     finally:
         bar.close()
     if out["text"]:

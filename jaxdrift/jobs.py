@@ -152,8 +152,11 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
                    n_laps=12, out_dir=Path("results/main"), backend="clarabel",
                    progress=None, model: VehicleParams | None = None,
                    model_friction: str = "scalar", stage=None,
-                   on_interrupt: str = "raise") -> dict:  # fmt: skip
+                   on_interrupt: str = "raise", track_file: str | None = None) -> dict:  # fmt: skip
     """Run laps as a batch of one, write ``run.nc``, ``laps.md`` and the figures.
+
+    ``track_file``: the file ``track`` was read from, if any; stored in ``run.nc`` (path
+    and digest) so the run can be drawn later without naming its track again.
 
     Args:
       progress: ``progress(laps_done, n_laps)`` as laps finish.
@@ -182,6 +185,11 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
     ds = run_to_dataset(run, vp, cp, track, method=method, model=model,
                         model_friction=model_friction)  # fmt: skip
     ds.attrs["wall_time_s"] = wall
+    if track_file:
+        from jaxdrift.storage.identity import track_digest
+
+        ds.attrs.update(track_file=str(Path(track_file).resolve()),
+                        track_digest=track_digest(track))  # fmt: skip
     in_bound = False  # Ctrl-C came during the bound's solve, after every lap
     if not interrupted:  # the gap to the minimum-time lap (jaxdrift.bound.gap), cached
         from jaxdrift.bound import gap

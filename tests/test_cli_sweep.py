@@ -103,3 +103,43 @@ def test_the_summary_keeps_its_columns_and_a_tidy_table_holds_every_lap(tmp_path
     assert len(rows) == 2 * 3  # every instance, every lap driven
     assert {(r["lambda_x"], r["lap"]) for r in rows} == {(a, str(k)) for a in ("0", "1")
                                                          for k in (1, 2, 3)}  # fmt: skip
+
+
+def test_a_track_axis_is_described_per_track_and_its_report_is_written(tmp_path):
+    """Issue 26 item 5: a track axis kept the first chunk's track in every attribute, and
+    the sweep report ended in a traceback (a track path through float)."""
+    from jaxdrift.analysis.study_view import track_of
+    from jaxdrift.report import sweep
+    from jaxdrift.sweep.run import with_track_axis
+    from jaxdrift.sweep.spec import parse_spec
+    from jaxdrift.track import load_track
+
+    (tmp_path / "short.toml").write_text('name = "short"\nbase = "stadium"\n')
+    grid = {"track": ["paper80", str(tmp_path / "short.toml")], "mu": [0.6]}
+    spec = parse_spec(dict(name="sweep", kind="sweep", track="paper80", laps=3,
+                           output=str(tmp_path / "out"), sweep=grid))  # fmt: skip
+    ds = with_track_axis(_study(_synthetic_run(jaxdrift.paper80()).batch, spec.sweep), load_track)
+    assert list(ds.track_name.values) == ["paper80", "short"]
+    assert ds.track_length.sel(track=grid["track"][1]) == pytest.approx(
+        float(load_track("stadium").length))  # fmt: skip
+    assert ds.attrs["track"] == "swept: paper80, short" and "track_length" not in ds.attrs
+    assert track_of(ds.sel(track=grid["track"][1])).name == "short"
+    with pytest.raises(ValueError, match="select one first"):
+        track_of(ds)
+    paths = sweep.write(spec, ds, tmp_path / "out")
+    assert any(p.name == "sweep_laps_tidy.csv" for p in paths)
+    text = sweep.summary_text(spec, ds)
+    assert "short.toml" in text and "paper80" in text
+
+
+def test_every_axis_keeps_the_grid_order():
+    """Issue 26 item 14: with two axes or more each was sorted (unstack's order), while a
+    single axis kept the order the grid lists."""
+    grid = {"mu": [1.0, 0.6], "lambda_x": [1.0, 0.0, 0.5]}
+    ds = _study(_synthetic_run(jaxdrift.paper80()).batch, grid)
+    assert ds.mu.values.tolist() == [1.0, 0.6]
+    assert ds.lambda_x.values.tolist() == [1.0, 0.0, 0.5]
+    one = _study(_synthetic_run(jaxdrift.paper80()).batch, {"mu": [1.0, 0.6]})
+    assert one.mu.values.tolist() == [1.0, 0.6]
+    # each instance keeps its values: the plant's mu in the config of instance (0.6, 0.5)
+    assert float(ds.plant_mu.sel(mu=0.6, lambda_x=0.5)) == 0.6

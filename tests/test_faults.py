@@ -461,6 +461,11 @@ def test_a_reexport_keeps_chunk_runs_and_wall_time(base):
     assert ds.attrs["chunk_runs"] == reference.attrs["chunk_runs"]
     assert ds.attrs["wall_time_s"] == reference.attrs["wall_time_s"] > 0
     assert ds.attrs["executor"] == "serial"
+    # Issue 26 item 14: exported again from the chunks alone, it keeps them too.
+    store.remove([out / "results.nc"])
+    again = run_study(spec_for(out), log=quiet, executor=NoWork())
+    assert again.attrs["wall_time_s"] == reference.attrs["wall_time_s"] > 0
+    assert again.attrs["executor"] == "serial"
 
 
 # ---- item 12: everything a study needs is checked before the first chunk -----------------

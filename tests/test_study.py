@@ -141,3 +141,56 @@ def test_killed_study_resumes_without_loss_or_duplicates(tmp_path):
     spec.write_text(spec.read_text().replace("laps = 3", "laps = 4"))
     other = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=200)
     assert other.returncode == 2 and "different study spec" in other.stderr
+
+
+# ---- issue 26 item 14: the smaller ones ----------------------------------------------------
+
+
+def test_a_spec_reads_its_output_like_its_track_and_its_encoding_is_named(tmp_path,
+                                                                          monkeypatch):  # fmt: skip
+    from jaxdrift.sweep.spec import SpecError, load_spec
+
+    folder = tmp_path / "specs"
+    folder.mkdir()
+    text = ('name = "s"\nkind = "sweep"\ntrack = "stadium"\noutput = "out"\n'
+            "[controller]\nN = 15\n[sweep]\nmu = [0.6]\n")  # fmt: skip
+    (folder / "s.toml").write_text(text)
+    monkeypatch.chdir(tmp_path)
+    spec = load_spec(folder / "s.toml")
+    assert spec.output == folder / "out"  # not ./out: the same study from any folder
+    assert spec.controller == {"N": 15}  # a documented field, not an "unknown key"
+    (folder / "bom.toml").write_bytes(b"\xef\xbb\xbf" + text.encode())
+    assert load_spec(folder / "bom.toml").name == "s"
+    (folder / "u16.toml").write_bytes(text.encode("utf-16"))
+    with pytest.raises(SpecError, match="UTF-16 text; TOML is UTF-8"):
+        load_spec(folder / "u16.toml")
+
+
+def test_a_foreign_netcdf_is_refused_not_dressed_up(tmp_path):
+    import xarray as xr
+
+    from jaxdrift.analysis.dataset import open_dataset
+    from jaxdrift.storage import store
+
+    store.save_dataset(xr.Dataset({"temperature": ("time", [1.0, 2.0])}), tmp_path / "f.nc")
+    with pytest.raises(ValueError, match="is not a jaxdrift run or study file"):
+        open_dataset(tmp_path / "f.nc")
+
+
+def test_a_run_on_a_track_file_finds_its_track_again(tmp_path):
+    import xarray as xr
+
+    from jaxdrift.analysis.study_view import track_of
+    from jaxdrift.storage.identity import track_digest
+    from jaxdrift.track import load_track
+
+    path = tmp_path / "mine.toml"
+    patch = "[[friction]]\ns_start = 1.0\ns_end = 2.0\nmu = {}\n"
+    path.write_text('name = "mine"\nbase = "stadium"\n' + patch.format(0.5))
+    track = load_track(path)
+    run = xr.Dataset(attrs={"track": "mine", "track_file": str(path),
+                            "track_digest": track_digest(track)})  # fmt: skip
+    assert track_of(run).name == "mine" and track_of(run).fr_mu.tolist() == [0.5]
+    path.write_text('name = "mine"\nbase = "stadium"\n' + patch.format(0.4))
+    with pytest.raises(ValueError, match="changed since the run"):
+        track_of(run)

@@ -36,7 +36,14 @@ def open_dataset(path) -> xr.Dataset:
     from jaxdrift.sim.results import upgrade
     from jaxdrift.storage.store import load_dataset
 
-    return upgrade(load_dataset(Path(path)))
+    ds = load_dataset(Path(path))
+    # Every schema this reads (runs, studies, earlier ones) has laps with these; a foreign
+    # file would otherwise be "upgraded" into a run with invented attributes.
+    missing = [v for v in ("lap_time", "valid", "beta") if v not in ds.variables]
+    if missing or "lap" not in ds.dims:
+        what = f"no {', '.join(missing)} variable" if missing else "no lap dimension"
+        raise ValueError(f"{path} is not a jaxdrift run or study file ({what})")
+    return upgrade(ds)
 
 
 def nominal(ds) -> dict:

@@ -203,10 +203,27 @@ def lap_events(driven, accepted, drift) -> np.ndarray:
 
 
 def track_of(ds):
-    """The track a run or study used: the study spec's track file, else the ``track`` attr."""
+    """The track a run or study used: one value of a swept ``track`` (a scalar coordinate,
+    e.g. after ``ds.sel(track=...)``), else the study spec's track file, else the run's
+    ``track_file`` (checked against its stored digest), else the ``track`` attr. A Dataset
+    still over a ``track`` dim has no one track (ValueError)."""
     from jaxdrift.track import load_track
 
+    if "track" in ds.coords:
+        if ds["track"].ndim:
+            raise ValueError("the Dataset holds several tracks: select one first "
+                             f"(ds.sel(track=...), one of {list(ds['track'].values)})")  # fmt: skip
+        return load_track(str(ds["track"].values))
     spec_track = json.loads(ds.attrs.get("spec", "{}")).get("track")
+    if not spec_track and ds.attrs.get("track_file"):  # a run on a track file
+        from jaxdrift.storage.identity import track_digest
+
+        track = load_track(ds.attrs["track_file"])
+        stored = ds.attrs.get("track_digest")
+        if stored and track_digest(track) != stored:
+            raise ValueError(f"track file {ds.attrs['track_file']} changed since the run; "
+                             "pass the run's track (track=...)")  # fmt: skip
+        return track
     return load_track(spec_track or ds.attrs.get("track", "paper80"))
 
 

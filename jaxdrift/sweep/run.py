@@ -8,6 +8,7 @@ chunk does is :func:`jaxdrift.sweep.chunk.simulate_chunk`.
 from __future__ import annotations
 
 import itertools
+import json
 import os
 
 import numpy as np
@@ -103,6 +104,34 @@ def combine_chunks(parts: list, n_instances: int | None = None):
     return ds
 
 
+def with_track_axis(ds, load_track):
+    """A study over a ``track`` axis described per track, not by its first chunk's: each
+    track's name, length and half width as variables over ``track`` (``track_name``,
+    ``track_length``, ``track_half_width``), the attrs naming every track; ``ds`` unchanged
+    without such an axis. ``load_track(name)`` loads a swept track by name or path."""
+    if "track" not in ds.dims:
+        return ds
+    values = [str(v) for v in ds["track"].values]
+    tracks = [load_track(v) for v in values]
+    ds = ds.assign(
+        track_name=("track", [t.name for t in tracks]),
+        track_length=("track", [float(t.length) for t in tracks]),
+        track_half_width=("track", [float(t.half_width) for t in tracks]),
+    )
+    ds["track_length"].attrs.update(units="m", long_name="lap length of the track")
+    ds["track_half_width"].attrs.update(units="m", long_name="half width of the track")
+    names = ", ".join(t.name for t in tracks)
+    for key in ("track_length", "half_width"):
+        ds.attrs.pop(key, None)  # one chunk's, not the study's: the variables hold each
+    ds.attrs["track"] = f"swept: {names}"
+    cfg = json.loads(ds.attrs.get("config", "{}") or "{}")
+    cfg["track"] = {"swept": values}
+    ds.attrs["config"] = json.dumps(cfg, sort_keys=True)
+    if "title" in ds.attrs:
+        ds.attrs["title"] = f"BE-LMPC laps on {len(tracks)} tracks ({names})"
+    return ds
+
+
 def by_swept_dims(ds, names):
     """Turn the ``instance`` dim of a complete sweep into the swept axes as dims, in the
     README schema: swept dims first (grid order), then ``lap``, ``step``; a ``method``
@@ -114,7 +143,12 @@ def by_swept_dims(ds, names):
     if len(names) == 1:
         ds = ds.swap_dims(instance=names[0]).drop_vars("instance")
     else:
+        # Instances run in grid order (C order), so each axis's values first appear in the
+        # order the grid lists them; unstack sorts them, and the grid order is put back, as
+        # a single axis keeps it.
+        order = {n: list(dict.fromkeys(ds[n].values.tolist())) for n in names}
         ds = ds.drop_vars("instance").set_index(instance=list(names)).unstack("instance")
+        ds = ds.sel(order)
     # kept when it is the only axis: a study always has one swept dim
     dims = [n for n in names if not (n == "method" and ds.sizes[n] == 1 and len(names) > 1)]
     if len(dims) < len(names):

@@ -10,14 +10,14 @@ relabelling grid), laps, backend and output folder::
     kind = "friction_sweep"          # which tables/figures the report writes
     track = "paper80"
     laps = 12
-    output = "results/friction_sweep"
+    output = "../results/friction_sweep"   # relative to this file's folder, as track is
     [sweep]                          # outer product, in this order
     mu = [0.6, 0.8, 1.0, 1.2]        # a list, or {linspace = [a, b, n]}, {logspace = [a, b, n]}
     method = ["be_lmpc"]
     "model.mu" = [0.6, 0.8]          # any axis of jaxdrift.sweep.axes (plant./model./...)
     [vehicle]                        # fixed VehicleParams overrides (plant and model)
     [model]                          # fixed overrides of the controller's model only
-    [controller]                     # fixed ControllerParams overrides
+    [controller]                     # fixed ControllerParams overrides (N, n_ss too)
     [detector]                       # nominal thresholds
     [thresholds]                     # relabelling grid (lists or ranges)
     bound = "auto"                   # minimum-time lap per instance: true, false, "auto",
@@ -44,6 +44,7 @@ import numpy as np
 
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.sweep.axes import (
+    CONTROLLER_STATIC,
     VEHICLE_STATIC,
     AxisError,
     check_clashes,
@@ -63,7 +64,7 @@ _TOP = {"name", "kind", "track", "laps", "backend", "output", "workers", "chunk_
         "sweep", "vehicle", "controller", "detector", "thresholds", "reachability", "model",
         "model_friction", "bound", "stop", "settle_tol", "slots", "boundary"}  # fmt: skip
 _VEHICLE = tuple(f.name for f in fields(VehicleParams) if f.name != "model")
-_CONTROLLER = tuple(f.name for f in fields(ControllerParams) if not f.metadata.get("static"))
+_CONTROLLER = tuple(f.name for f in fields(ControllerParams))  # the static integers too
 _DETECTOR = ("beta_th_deg", "r_th", "rho_th", "t_d")
 # [reachability] (read by jaxdrift.report.reachability): key -> (one value or an axis, unit)
 _REACH = {"v_att": ("one", "m/s"), "kappa_max": ("one", "1/m"), "mu": ("axis", ""),
@@ -293,12 +294,14 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         values = data.get(section, {})
         if not isinstance(values, dict):
             raise SpecError(f"[{section}] must be a table")
-        static = {
-            k: v for k, v in values.items() if k in VEHICLE_STATIC and section != "controller"
-        }
+        names = CONTROLLER_STATIC if section == "controller" else VEHICLE_STATIC
+        static = {k: v for k, v in values.items() if k in names}
         for k, v in static.items():
             try:
-                check_model_value(f"{section}.{k}", k, v)
+                if section == "controller":  # the shape-fixing integers (N, n_ss, ...)
+                    static[k] = check_values(f"controller.{k}", [v])[0]
+                else:
+                    check_model_value(f"{section}.{k}", k, v)
             except AxisError as err:
                 raise SpecError(str(err)) from None
         values = {k: v for k, v in values.items() if k not in static}
@@ -340,6 +343,10 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
     if not isinstance(output, str) or not output.strip():
         raise SpecError(f"output = {output!r}; expected a folder path (a non-empty string)")
     output = Path(output)
+    if base_dir is not None and "output" in data and not output.is_absolute():
+        # Like the track: relative to the spec's folder, so a spec run from anywhere finds
+        # (and resumes) the same study. The default, results/<name>, is where you run it.
+        output = Path(base_dir) / output
     return StudySpec(
         name=name, kind=kind, track=track, laps=laps, backend=backend, output=output,
         sweep=sweep, vehicle=sections["vehicle"], controller=sections["controller"],
@@ -357,8 +364,15 @@ def load_spec(path: str | Path) -> StudySpec:
     path = Path(path)
     if not path.is_file():
         raise SpecError(f"study file {str(path)!r} not found")
+    raw = path.read_bytes()
+    if raw[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        raise SpecError(f"{path}: the file is UTF-16 text; TOML is UTF-8: save it as UTF-8")
     try:
-        data = tomllib.loads(path.read_text())
+        text = raw.decode("utf-8-sig")  # an editor's UTF-8 byte-order mark is no syntax error
+    except UnicodeDecodeError as err:
+        raise SpecError(f"{path}: not UTF-8 text (byte {err.start}); save it as UTF-8") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise SpecError(f"{path}: not valid TOML: {err}") from err
     return parse_spec(data, base_dir=path.parent)

@@ -42,7 +42,13 @@ from jaxdrift.storage import lock, store
 from jaxdrift.storage.identity import changes, study_identity
 from jaxdrift.sweep.executors import TLSFiles, make_executor
 from jaxdrift.sweep.progress import LapCounter
-from jaxdrift.sweep.run import by_swept_dims, chunk_layout, combine_chunks, expand_grid
+from jaxdrift.sweep.run import (
+    by_swept_dims,
+    chunk_layout,
+    combine_chunks,
+    expand_grid,
+    with_track_axis,
+)
 from jaxdrift.sweep.spec import REPORT_KEYS, SpecError, StudySpec
 from jaxdrift.sweep.worker import ChunkTask, default_cache_dir, error_text, run_chunk
 
@@ -219,12 +225,17 @@ def _pending(tasks, log) -> list[ChunkTask]:
     return pending
 
 
+RECORD_FILE = "run_record.json"  # what the exports so far took, beside results.nc
+
+
 def _previous(out: Path, digest: str) -> dict:
-    """Attrs of the results.nc of this identity, if there is one (else {})."""
+    """What earlier runs of this identity recorded (``wall_time_s``, ``executor``): the
+    attrs of its results.nc, else its run record (a results.nc deleted and exported again
+    from the chunks keeps its wall time); {} when there is neither."""
     try:
         attrs = store.load_attrs(out / "results.nc")
-    except Exception:  # noqa: BLE001  (absent or unreadable: nothing to carry over)
-        return {}
+    except Exception:  # noqa: BLE001  (absent or unreadable: the record may still hold it)
+        attrs = _read_json(out / RECORD_FILE) or {}
     return attrs if attrs.get("study_identity") == digest else {}
 
 
@@ -361,6 +372,11 @@ def _run(spec, out, ident, executor, progress, log, bounds=None):
                     executor=executor_name or executor.name, wall_time_s=wall,
                     chunk_runs=json.dumps(runs, sort_keys=True),
                     **work_done(ds, runs))  # fmt: skip
+    try:
+        store.save_text(json.dumps({"study_identity": ident["digest"], "wall_time_s": wall,
+                                    "executor": ds.attrs["executor"]}), out / RECORD_FILE)  # fmt: skip
+    except OSError as err:
+        log(f"could not update {out / RECORD_FILE}: {error_text(err)}")
     if pending:
         log(
             f"{ds.attrs['instance_laps']} instance-laps driven; slot occupancy "
@@ -451,4 +467,4 @@ def _combine(out: Path, tasks, names, instances, failed, attach_bounds=None):
     ds.attrs["failed_instances"] = json.dumps(lost)
     if attach_bounds is not None:
         ds = attach_bounds(ds)
-    return by_swept_dims(ds, names), runs
+    return with_track_axis(by_swept_dims(ds, names), _load_track), runs
