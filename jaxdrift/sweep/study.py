@@ -373,8 +373,9 @@ def _run(spec, out, ident, executor, progress, log, bounds=None):
                     chunk_runs=json.dumps(runs, sort_keys=True),
                     **work_done(ds, runs))  # fmt: skip
     try:
-        store.save_text(json.dumps({"study_identity": ident["digest"], "wall_time_s": wall,
-                                    "executor": ds.attrs["executor"]}), out / RECORD_FILE)  # fmt: skip
+        record = {"study_identity": ident["digest"], "wall_time_s": wall,
+                  "executor": ds.attrs["executor"]}  # fmt: skip
+        store.save_text(json.dumps(record), out / RECORD_FILE)
     except OSError as err:
         log(f"could not update {out / RECORD_FILE}: {error_text(err)}")
     if pending:
