@@ -1,6 +1,7 @@
 """A study over a TLS Dask scheduler: certificates made here, a loopback cluster that requires
 them, the serial bits from it, clients without a cluster certificate refused, and nothing
-secret in what the study writes."""
+secret in what the study writes. TLS files that cannot work (a key of another certificate,
+a CA file that is no PEM) are refused in one line that names why, before any chunk."""
 
 import datetime
 import ipaddress
@@ -13,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from jaxdrift import cli
+from jaxdrift.sweep import executors
 from jaxdrift.sweep.executors import (
     WORKER_CONFIG,
     SchedulerError,
@@ -105,9 +108,7 @@ def tls_cluster(tmp_path_factory):
                "certs": certs, "cache": cache, "root": root}  # fmt: skip
 
 
-def _spec(root: Path, name: str):
-    from jaxdrift.sweep.spec import load_spec
-
+def _spec_file(root: Path) -> Path:
     path = root / "duo.toml"
     path.write_text(textwrap.dedent("""
         name = "duo"
@@ -118,7 +119,13 @@ def _spec(root: Path, name: str):
         [sweep]
         mu = [0.7, 1.1]
     """))  # fmt: skip
-    spec = load_spec(path)
+    return path
+
+
+def _spec(root: Path, name: str):
+    from jaxdrift.sweep.spec import load_spec
+
+    spec = load_spec(_spec_file(root))
     spec.output = root / name
     return spec
 
@@ -235,8 +242,6 @@ def test_tls_files_with_a_tcp_scheduler_are_refused():
 
 
 def test_a_tcp_scheduler_off_this_host_prints_one_warning(monkeypatch, capsys):
-    from jaxdrift.sweep import executors
-
     reached = []
     monkeypatch.setattr(executors, "check_listening", lambda *a, **k: reached.append(a))
     make_executor("tcp://10.1.2.3:8786")
@@ -270,3 +275,80 @@ def test_study_command_takes_the_tls_flags():
                                       "--tls-ca-file", "ca.pem", "--tls-cert", "c.pem",
                                       "--tls-key", "k.pem"])  # fmt: skip
     assert (args.tls_ca_file, args.tls_cert, args.tls_key) == ("ca.pem", "c.pem", "k.pem")
+
+
+# ---- issue 26 item 12: why a study cannot reach the cluster, in one line -----------------
+
+
+@pytest.fixture
+def no_chunk(monkeypatch):
+    """A study that gets past the checks fails the test: the refusals come before it."""
+
+    def started(*args, **kwargs):
+        raise AssertionError("the study started before the scheduler was checked")
+
+    monkeypatch.setattr("jaxdrift.sweep.study.run_study", started)
+    monkeypatch.setenv("JAXDRIFT_XLA_CACHE", "off")
+    monkeypatch.delenv("JAXDRIFT_WORKERS", raising=False)
+
+
+def study_refused(capsys, root: Path, scheduler: str, tls: TLSFiles | None, *expected) -> str:
+    """``jaxdrift study`` with these TLS files: exit 2, one stderr line holding each
+    ``expected``, and no output folder made."""
+    out = root / "refused"
+    argv = ["study", str(_spec_file(root)), "--out", str(out), "--scheduler", scheduler]
+    for flag, path in zip(("--tls-ca-file", "--tls-cert", "--tls-key"), tls or (), strict=False):
+        argv += [flag, path] if path else []
+    rc = cli.main(argv)
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1, err
+    for text in expected:
+        assert text in err, err
+    assert not out.exists()
+    return err
+
+
+def test_a_key_of_another_certificate_is_named(tls_cluster, capsys, no_chunk, tmp_path):
+    from cryptography.hazmat.primitives import serialization
+
+    files, intruder = tls_cluster["files"], tls_cluster["intruder"]
+    mismatched = TLSFiles(files.ca_file, files.cert, intruder.key)
+    says = f"--tls-key {intruder.key} does not match the certificate {files.cert}"
+    study_refused(capsys, tls_cluster["root"], tls_cluster["address"], mismatched, says)
+    # The same checks, no cluster needed (nothing listens at port 9): a key that is no PEM,
+    # a certificate without its key, one whose appended key is another's, and a key with a
+    # passphrase (Dask would ask for it on the terminal).
+    nowhere = "tls://127.0.0.1:9"
+    both = tmp_path / "both.pem"
+    both.write_text(Path(files.cert).read_text() + Path(intruder.key).read_text())
+    key = serialization.load_pem_private_key(Path(files.key).read_bytes(), None)
+    locked = tmp_path / "locked.key"
+    locked.write_bytes(key.private_bytes(serialization.Encoding.PEM,
+                                         serialization.PrivateFormat.PKCS8,
+                                         serialization.BestAvailableEncryption(b"pw")))  # fmt: skip
+    ca, cert = files.ca_file, files.cert
+    for key, says in [
+        (ca, f"--tls-key {ca} is not a PEM private key"),
+        (None, f"--tls-cert {cert} holds no private key; give it with --tls-key"),
+        (str(locked), f"--tls-key {locked}: the key is encrypted and Dask cannot ask for"),
+    ]:
+        with pytest.raises(SchedulerError) as info:
+            make_executor(nowhere, tls=TLSFiles(ca, cert, key))
+        assert str(info.value).startswith(says), info.value
+    with pytest.raises(SchedulerError, match=f"the key in --tls-cert {both} does not match"):
+        make_executor(nowhere, tls=TLSFiles(ca, str(both)))
+
+
+def test_a_ca_file_that_is_not_pem_is_named(tls_cluster, capsys, no_chunk, tmp_path):
+    files = tls_cluster["files"]
+    garbage = tmp_path / "ca.der"
+    garbage.write_bytes(b"\x30\x82\x01\x0a not a PEM file\n")
+    study_refused(capsys, tls_cluster["root"], tls_cluster["address"],
+                  TLSFiles(str(garbage), files.cert, files.key),
+                  f"--tls-ca-file {garbage} is not a PEM certificate")  # fmt: skip
+    # The key given as the certificate, and a folder given as the CA.
+    with pytest.raises(SchedulerError, match=f"--tls-cert {files.key} is not a PEM certificate"):
+        make_executor("tls://127.0.0.1:9", tls=TLSFiles(files.ca_file, files.key, files.key))
+    with pytest.raises(SchedulerError, match=f"--tls-ca-file {tmp_path}: no such file"):
+        make_executor("tls://127.0.0.1:9", tls=TLSFiles(str(tmp_path), files.cert, files.key))

@@ -30,6 +30,7 @@ import ipaddress
 import multiprocessing as mp
 import os
 import socket
+import ssl
 import sys
 import uuid
 from collections import deque
@@ -127,7 +128,8 @@ def is_loopback(host: str) -> bool:
 
 
 def check_tls_files(tls: TLSFiles | None, address: str) -> TLSFiles:
-    """``tls`` if it names readable CA and certificate files (and key, if given)."""
+    """``tls`` if it names readable CA and certificate files (and key, if given) that are
+    PEM, with a key that matches the certificate; checked here, before any connection."""
     tls = tls or TLSFiles()
     missing = [flag for flag, path in (("--tls-ca-file", tls.ca_file), ("--tls-cert", tls.cert))
                if not path]  # fmt: skip
@@ -139,9 +141,57 @@ def check_tls_files(tls: TLSFiles | None, address: str) -> TLSFiles:
         )
     for flag, path in (("--tls-ca-file", tls.ca_file), ("--tls-cert", tls.cert),
                        ("--tls-key", tls.key)):  # fmt: skip
-        if path and not os.access(path, os.R_OK):
+        if path and not (os.path.isfile(path) and os.access(path, os.R_OK)):
             raise SchedulerError(f"{flag} {path}: no such file, or not readable")
+    _check_pem(tls)
     return tls
+
+
+class _Encrypted(Exception):
+    """Raised by the password callback: the key needs a passphrase."""
+
+
+def _no_passphrase():
+    raise _Encrypted
+
+
+def _check_pem(tls: TLSFiles) -> None:
+    """The CA and certificate load as PEM certificates and the key as the certificate's key
+    (``ssl`` reads them as Dask will, without asking for a passphrase)."""
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    for flag, path in (("--tls-ca-file", tls.ca_file), ("--tls-cert", tls.cert)):
+        try:
+            context.load_verify_locations(cafile=path)
+        except ssl.SSLError as err:
+            raise SchedulerError(
+                f"{flag} {path} is not a PEM certificate{_why(err)}; expected a file with "
+                "'-----BEGIN CERTIFICATE-----' (README 'On a cluster')"
+            ) from None
+    key = tls.key or tls.cert
+    try:
+        context.load_cert_chain(tls.cert, tls.key, password=_no_passphrase)
+    except _Encrypted:
+        raise SchedulerError(
+            f"{'--tls-key' if tls.key else '--tls-cert'} {key}: the key is encrypted and Dask "
+            f"cannot ask for its passphrase; use a copy without one (openssl pkey -in {key} "
+            "-out NEW.key; chmod 600 NEW.key)"
+        ) from None
+    except ssl.SSLError as err:
+        mismatch = err.reason == "KEY_VALUES_MISMATCH"
+        if mismatch and tls.key:
+            message = f"--tls-key {tls.key} does not match the certificate {tls.cert}"
+        elif mismatch:
+            message = f"the key in --tls-cert {tls.cert} does not match its certificate"
+        elif tls.key:
+            message = f"--tls-key {tls.key} is not a PEM private key{_why(err)}"
+        else:
+            message = f"--tls-cert {tls.cert} holds no private key; give it with --tls-key"
+        raise SchedulerError(message) from None
+
+
+def _why(err: ssl.SSLError) -> str:
+    """OpenSSL's reason, if it gave one: ' (no certificate or crl found)'."""
+    return f" ({err.reason.lower().replace('_', ' ')})" if err.reason else ""
 
 
 def check_listening(host: str, port: int, timeout_s: float = 3.0, scheme: str = "tcp",
