@@ -1,14 +1,17 @@
 """A study over a TLS Dask scheduler: certificates made here, a loopback cluster that requires
 them, the serial bits from it, clients without a cluster certificate refused, and nothing
-secret in what the study writes. TLS files that cannot work (a key of another certificate,
-a CA file that is no PEM) are refused in one line that names why, before any chunk."""
+secret in what the study writes. A study that cannot reach the cluster (a key of another
+certificate, a CA file that is no PEM, a client certificate of another CA, tcp:// to a TLS
+scheduler or to an HTTP server) is refused in one line that names why, before any chunk."""
 
 import datetime
+import http.server
 import ipaddress
 import socket
 import ssl
 import textwrap
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -244,6 +247,7 @@ def test_tls_files_with_a_tcp_scheduler_are_refused():
 def test_a_tcp_scheduler_off_this_host_prints_one_warning(monkeypatch, capsys):
     reached = []
     monkeypatch.setattr(executors, "check_listening", lambda *a, **k: reached.append(a))
+    monkeypatch.setattr(executors, "check_scheduler", lambda *a, **k: None)
     make_executor("tcp://10.1.2.3:8786")
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "warning: scheduler tcp://10.1.2.3:8786 is unauth" in err
@@ -309,6 +313,19 @@ def study_refused(capsys, root: Path, scheduler: str, tls: TLSFiles | None, *exp
     return err
 
 
+def test_a_client_certificate_of_another_ca_is_refused_in_one_line(tls_cluster, capsys, no_chunk):
+    address, files, intruder = tls_cluster["address"], tls_cluster["files"], tls_cluster["intruder"]
+    stranger = TLSFiles(files.ca_file, intruder.cert, intruder.key)
+    host, port = address.removeprefix("tls://").split(":")
+    # Under TLS 1.3 the client's side of the handshake completes before the server has
+    # checked the client's certificate: a handshake alone does not see the refusal.
+    context = stranger.security().get_connection_args("client")["ssl_context"]
+    check_listening(host, int(port), scheme="tls", ssl_context=context)
+    study_refused(capsys, tls_cluster["root"], address, stranger,
+                  f"the scheduler at {address} does not accept this client's certificate "
+                  f"{intruder.cert} (signed by another CA?)")  # fmt: skip
+
+
 def test_a_key_of_another_certificate_is_named(tls_cluster, capsys, no_chunk, tmp_path):
     from cryptography.hazmat.primitives import serialization
 
@@ -352,3 +369,42 @@ def test_a_ca_file_that_is_not_pem_is_named(tls_cluster, capsys, no_chunk, tmp_p
         make_executor("tls://127.0.0.1:9", tls=TLSFiles(files.ca_file, files.key, files.key))
     with pytest.raises(SchedulerError, match=f"--tls-ca-file {tmp_path}: no such file"):
         make_executor("tls://127.0.0.1:9", tls=TLSFiles(str(tmp_path), files.cert, files.key))
+
+
+def test_tcp_to_a_tls_scheduler_is_told_to_use_tls(tls_cluster, capsys, no_chunk, monkeypatch):
+    import dask
+
+    address = tls_cluster["address"]
+    tcp = address.replace("tls://", "tcp://")
+    study_refused(capsys, tls_cluster["root"], tcp, None,
+                  f"the scheduler at {tcp} speaks TLS: use {address} with the cluster's "
+                  "certificates")  # fmt: skip
+    # What the README has every node export: Dask reads it when imported (here: already).
+    monkeypatch.setenv("DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION", "True")
+    with dask.config.set({"distributed.comm.require-encryption": True}):
+        study_refused(capsys, tls_cluster["root"], "tcp://127.0.0.1:9", None,
+                      "DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION=True refuses "
+                      "tcp://127.0.0.1:9, which is unencrypted; use tls://127.0.0.1:9")  # fmt: skip
+
+
+def test_an_http_server_on_the_port_is_refused_in_time(tls_cluster, capsys, no_chunk,
+                                                       monkeypatch):  # fmt: skip
+    class Quiet(http.server.BaseHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+    # An HTTP server reads a request line, a Dask client waits for the handshake's reply:
+    # without a deadline on the whole exchange, each waits for the other forever.
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    monkeypatch.setattr(executors, "CONNECT_TIMEOUT_S", 1.0)
+    address = f"tcp://127.0.0.1:{server.server_address[1]}"
+    t0 = time.perf_counter()
+    try:
+        study_refused(capsys, tls_cluster["root"], address, None,
+                      f"nothing at {address} answers as a Dask scheduler within 1 s (an HTTP "
+                      "server")  # fmt: skip
+    finally:
+        server.shutdown()
+        server.server_close()
+    assert time.perf_counter() - t0 < 5

@@ -1,7 +1,8 @@
 """Executors: where the chunks of a study run, behind one interface.
 
 (Over 300 lines: three executors that must keep one contract, retries and failure
-records included; each is short, and they are read side by side.)
+records included; each is short, and they are read side by side. Before them, the checks
+that a scheduler and its TLS files can be used, each refusal one line naming its cause.)
 
 ``serial``      every chunk in this process, one after the other;
 ``processes``   the local default: one spawned worker process per core;
@@ -26,6 +27,7 @@ and only when asked for.
 
 from __future__ import annotations
 
+import asyncio
 import ipaddress
 import multiprocessing as mp
 import os
@@ -34,7 +36,7 @@ import ssl
 import sys
 import uuid
 from collections import deque
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from functools import partial
@@ -64,6 +66,10 @@ WORKER_CONFIG = {
     "distributed.admin.system-monitor.interval": "5s",
     "distributed.worker.memory.monitor-interval": "5s",
 }
+
+# How long a client waits for a scheduler to connect and answer Dask's handshake: the probe
+# before a study (see check_scheduler) and the study's own client.
+CONNECT_TIMEOUT_S = 10.0
 
 
 class SchedulerError(ValueError):
@@ -222,6 +228,102 @@ def check_listening(host: str, port: int, timeout_s: float = 3.0, scheme: str = 
             ) from None
 
 
+def check_scheduler(address: str, tls: TLSFiles | None = None,
+                    timeout_s: float | None = None) -> None:  # fmt: skip
+    """Raise :class:`SchedulerError` unless a Dask scheduler at ``address`` completes Dask's
+    handshake with this client within ``timeout_s`` (default :data:`CONNECT_TIMEOUT_S`; with
+    ``tls``, this client's certificate): a refusal names its likely cause, and nothing
+    waits without end.
+
+    Under TLS 1.3 the server checks the client's certificate after the TLS handshake has
+    completed on the client's side, so only an exchange of data shows a refusal; and a
+    server that is not Dask's (an HTTP server waits for a request line) may never answer.
+    """
+    from distributed.comm import connect
+
+    timeout_s = CONNECT_TIMEOUT_S if timeout_s is None else timeout_s
+    args = tls.security().get_connection_args("client") if tls else {}
+
+    async def handshake():
+        comm = await connect(address, timeout=timeout_s, **args)  # writes and reads a message
+        await comm.close()
+
+    try:
+        with ThreadPoolExecutor(1) as thread:  # its own event loop, even inside a notebook's
+            thread.submit(asyncio.run, asyncio.wait_for(handshake(), timeout_s)).result()
+    except TimeoutError:
+        raise SchedulerError(
+            f"nothing at {address} answers as a Dask scheduler within {timeout_s:g} s (an "
+            "HTTP server, such as its dashboard?); give the address `dask scheduler` prints"
+        ) from None
+    except Exception as err:  # noqa: BLE001  (the connection failed: name why, no traceback)
+        from distributed.comm.core import CommClosedError
+
+        # Closed during Dask's handshake, after the TCP connection (and TLS handshake) were
+        # made: over TLS, the server's check of this client's certificate; over TCP, a TLS
+        # server that cannot read the message.
+        closed = isinstance(err, CommClosedError)
+        if closed and tls:
+            alert = _tls_alert(err)  # what the server said, if it said why (TLS 1.3: it may not)
+            why = ("signed by another CA?" if alert in (None, "TLSV1_ALERT_UNKNOWN_CA")
+                   else f"it says: {alert.lower().replace('_', ' ')}")  # fmt: skip
+            raise SchedulerError(
+                f"the scheduler at {address} does not accept this client's certificate "
+                f"{tls.cert} ({why}); use one the cluster's CA signed"
+            ) from None
+        if closed and _speaks_tls(*parse_scheduler(address)[1]):
+            raise SchedulerError(
+                f"the scheduler at {address} speaks TLS: use tls://"
+                f"{address.removeprefix('tcp://')} with the cluster's certificates "
+                "(--tls-ca-file, --tls-cert, --tls-key)"
+            ) from None
+        raise SchedulerError(
+            f"nothing at {address} answers as a Dask scheduler ({type(err).__name__}: "
+            f"{err}); give the address `dask scheduler` prints"
+        ) from None
+
+
+def _tls_alert(err: BaseException | None) -> str | None:
+    """The reason of the first TLS alert in ``err``'s chain ('TLSV1_ALERT_UNKNOWN_CA')."""
+    while err is not None:
+        if isinstance(err, ssl.SSLError) and "ALERT" in (err.reason or ""):
+            return err.reason
+        err = err.__cause__ or err.__context__
+    return None
+
+
+def _speaks_tls(host: str, port: int, timeout_s: float = 3.0) -> bool:
+    """True if the server there answers a TLS ClientHello with a TLS record."""
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    context.check_hostname, context.verify_mode = False, ssl.CERT_NONE
+    outgoing = ssl.MemoryBIO()
+    hello = context.wrap_bio(ssl.MemoryBIO(), outgoing)
+    try:
+        hello.do_handshake()
+    except ssl.SSLWantReadError:  # the ClientHello is written; the answer is read below
+        pass
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s) as sock:
+            sock.sendall(outgoing.read())
+            reply = sock.recv(3)
+    except OSError:
+        return False
+    # a handshake (22) or alert (21) record, protocol version 3.x
+    return len(reply) == 3 and reply[0] in (21, 22) and reply[1] == 3
+
+
+def _require_encryption() -> str | None:
+    """What forbids unencrypted connections (the variable or the Dask setting), if set."""
+    import dask
+
+    if not dask.config.get("distributed.comm.require-encryption", False):
+        return None
+    var = "DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION"
+    if var in os.environ:
+        return f"{var}={os.environ[var]}"
+    return "the Dask setting distributed.comm.require-encryption"
+
+
 def _warn(message: str) -> None:
     print(f"jaxdrift: warning: {message}", file=sys.stderr)
 
@@ -234,6 +336,9 @@ def make_executor(scheduler: str | None, workers: int | None = None, retries: in
     ``tls`` is used by a ``tls://`` scheduler (and refused with a ``tcp://`` one, where it
     would protect nothing); ``cache_dir`` is created 0700 if missing and refused if other
     users could write it. A ``tcp://`` scheduler that is not on this host gets a warning.
+    A ``tcp://`` or ``tls://`` scheduler is reached once here, through Dask's handshake
+    (:func:`check_listening`, :func:`check_scheduler`): one that would refuse the study's
+    client is a :class:`SchedulerError` naming why, before any chunk.
     """
     kind, value = parse_scheduler(scheduler)
     if cache_dir:
@@ -255,16 +360,24 @@ def make_executor(scheduler: str | None, workers: int | None = None, retries: in
                 f"TLS files were given but scheduler {address} is plain TCP; use "
                 f"tls://{host}:{value[1]} (a scheduler started with --tls-ca-file etc.)"
             )
+        required = _require_encryption()
+        if required:
+            raise SchedulerError(
+                f"{required} refuses {address}, which is unencrypted; use tls://{host}:"
+                f"{value[1]} with the cluster's certificates (README 'On a cluster')"
+            )
         if not is_loopback(value[0]):
             warn(
                 f"scheduler {address} is unauthenticated: anyone who can reach it runs code "
                 "on every worker; use it only among trusted hosts, or use tls://"
             )
-        security = context = None
+        tls = security = context = None
     else:
-        security = check_tls_files(tls, address).security()
+        tls = check_tls_files(tls, address)
+        security = tls.security()
         context = security.get_connection_args("client")["ssl_context"]
     check_listening(*value, scheme=kind, ssl_context=context)
+    check_scheduler(address, tls)
     return DaskExecutor(address, None, retries, cache_dir, security=security)
 
 
@@ -501,7 +614,8 @@ class DaskExecutor:
         from dask.distributed import Client, LocalCluster
 
         if self.address:
-            with Client(self.address, timeout="10s", security=self.security) as client:
+            with Client(self.address, timeout=f"{CONNECT_TIMEOUT_S:g}s",
+                        security=self.security) as client:  # fmt: skip
                 yield client
             return
         config = {**WORKER_CONFIG, "distributed.scheduler.allowed-failures": self.retries}
