@@ -390,6 +390,7 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
 
     from jaxdrift.jobs import run_study
     from jaxdrift.storage.lock import FolderInUse
+    from jaxdrift.sweep.executors import SchedulerError
     from jaxdrift.sweep.spec import SpecError
 
     # counted in instance-laps, inside the chunks in flight (jaxdrift.sweep.progress)
@@ -399,7 +400,7 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
         ds = run_study(spec, progress=lambda done, total: bar.update(done - bar.n),
                        recompute=bool(getattr(args, "recompute", False)),
                        log=bar.write, executor=executor)  # fmt: skip
-    except (SpecError, FolderInUse) as err:
+    except (SpecError, FolderInUse, SchedulerError) as err:  # a refused client, say
         bar.close()
         raise UsageError(str(err)) from err
     except KeyboardInterrupt:

@@ -21,6 +21,7 @@ from jaxdrift import cli
 from jaxdrift.sweep import executors
 from jaxdrift.sweep.executors import (
     WORKER_CONFIG,
+    DaskExecutor,
     SchedulerError,
     SerialExecutor,
     TLSFiles,
@@ -408,3 +409,24 @@ def test_an_http_server_on_the_port_is_refused_in_time(tls_cluster, capsys, no_c
         server.shutdown()
         server.server_close()
     assert time.perf_counter() - t0 < 5
+
+
+def test_a_refused_client_is_one_line_from_the_executor(tls_cluster, capsys, monkeypatch,
+                                                        tmp_path):  # fmt: skip
+    address, files, intruder = tls_cluster["address"], tls_cluster["files"], tls_cluster["intruder"]
+    stranger = TLSFiles(files.ca_file, intruder.cert, intruder.key)
+    executor = DaskExecutor(address, None, security=stranger.security())
+    with pytest.raises(SchedulerError, match=f"the scheduler at {address} refused this client"):
+        executor.map(sum, [[1, 2]], on_done=None, on_failed=None, log=lambda m: None)
+    # Past the checks (here: skipped), the study's own client is refused in one line too.
+    monkeypatch.setattr(executors, "check_scheduler", lambda *a, **k: None)
+    monkeypatch.setenv("JAXDRIFT_XLA_CACHE", "off")
+    monkeypatch.delenv("JAXDRIFT_WORKERS", raising=False)
+    argv = ["study", str(_spec_file(tmp_path)), "--out", str(tmp_path / "out"), "--scheduler",
+            address, "--tls-ca-file", files.ca_file, "--tls-cert", intruder.cert,
+            "--tls-key", intruder.key]  # fmt: skip
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]
+    assert "Traceback" not in err, err
+    assert last.startswith(f"jaxdrift study: the scheduler at {address} refused this client"), err

@@ -614,8 +614,15 @@ class DaskExecutor:
         from dask.distributed import Client, LocalCluster
 
         if self.address:
-            with Client(self.address, timeout=f"{CONNECT_TIMEOUT_S:g}s",
-                        security=self.security) as client:  # fmt: skip
+            try:
+                client = Client(self.address, timeout=f"{CONNECT_TIMEOUT_S:g}s",
+                                security=self.security)  # fmt: skip
+            except Exception as err:  # noqa: BLE001  (one line, no traceback)
+                raise SchedulerError(
+                    f"the scheduler at {self.address} refused this client ({type(err).__name__}"
+                    f": {err}); see README 'On a cluster'"
+                ) from None
+            with client:
                 yield client
             return
         config = {**WORKER_CONFIG, "distributed.scheduler.allowed-failures": self.retries}
