@@ -1,0 +1,547 @@
+"""Structure-exploiting backend: the condensed BE-LMPC QP solved in JAX, with a KKT
+certificate per instance and DAQP as the fallback.
+
+The condensed QP (:func:`jaxdrift.control.condensed.build_condensed_qp`, index layout in
+:mod:`jaxdrift.control.layout`) has a diagonal Hessian ``D`` on ``y = [u (2N), eps (N),
+lambda (M), e (6)]``, zero on lambda. Recorded closed-loop QPs end with about 37 active
+constraints: lambda bounds, the terminal rows and ``sum(lambda) = 1``, and mostly no
+input, track or envelope row (on 752 QPs of the first MPC laps on the stadium, mu = 0.6
+and 1.0, a steering-rate row binds in 18 %, that of the last stage in most of them).
+Relax those rows (keep the terminal set and the simplex); then
+
+- ``eps`` is separable: ``eps = max(0, -f_eps / D_eps)``;
+- ``e >= |r|`` with ``r = G u + g - X lambda`` (the terminal rows, ``G`` their input
+  part, ``X`` the safe-set states, ``g`` the free response) and ``e`` costs ``0.5 q e^2``,
+  so ``e = |r|`` and the terminal cost is the smooth ``0.5 r' Q_e r``;
+- ``u`` is unconstrained: ``u = -D_u^{-1} (f_u + G' pi)`` with the terminal multiplier
+  ``pi = Q_e r``. Substituted, ``pi = S (b - X lambda)`` with ``S = W^{-1}``,
+  ``W = Q_e^{-1} + G D_u^{-1} G'`` (6 x 6) and ``b = g - G D_u^{-1} f_u``;
+- what remains is ``min 0.5 ||C^{-1} (b - X lambda)||^2 + f_lambda' lambda`` over the
+  simplex (``W = C C'``): a QP in M variables whose Hessian has rank <= 6.
+
+That simplex QP is solved by a primal active-set method of fixed shapes (:func:`_simplex`),
+started at the best vertex. Its support ``F`` keeps the lifted points ``[V_j; 1]``
+(``V = C^{-1} X``) linearly independent, so each step's KKT system is regular: at a
+minimiser on ``F`` the index with the most negative reduced gradient ``w_j`` is freed
+along the direction that keeps ``F`` stationary (an exact line search, zero curvature
+included, stopped by the first support index that reaches zero); elsewhere a Newton step
+on ``F`` is taken up to the first blocking index. It is finite without degeneracy and
+capped otherwise (``max_iter``); the cap only costs the instance a fallback.
+
+Exactness is checked, not assumed (:func:`kkt_check`): the solution is tested on the FULL
+condensed QP, every row and bound. The row multipliers are the solver's (``pi`` on the
+terminal rows, the simplex's on the sum row, zero elsewhere); the bound multipliers are
+the ones that make stationarity exact, so what they cannot absorb (a sign no bound allows)
+is the dual residual, and the complementarity sum bounds the objective error of a feasible
+point. A relaxed row that the solution violates fails the primal check; such instances,
+and any other that fails, are solved again by :class:`~jaxdrift.qp.backends.daqp.DaqpBackend`
+(warm-started from the structured active sets of earlier steps).
+
+:func:`solve_one` is pure JAX for one instance (no host work: it can sit inside a jitted
+step); :func:`solve_batch` is its jitted vmap, compiled once per shape and settings.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdrift.qp.backends.daqp import BatchSolution, DaqpBackend, WarmStarts
+from jaxdrift.qp.condense import CondensedQP
+from jaxdrift.qp.problem import (
+    QPData,
+    QPSolution,
+    QPStatus,
+    failed_solution,
+    finish_solution,
+    nonfinite_input,
+)
+from jaxdrift.qp.structure import StageStructure
+
+NX = 6  # terminal rows per side (the state dimension of the layout)
+
+# Acceptance of a structured solution (kkt_check): absolute primal violation, dual
+# residual relative to the gradient's scale, complementarity sum relative to max(1, |J|).
+PRIMAL_TOL = 1e-9
+DUAL_TOL = 1e-9
+GAP_TOL = 1e-10
+# Optimality test of the simplex active set: reduced gradients above -SIMPLEX_TOL * scale.
+SIMPLEX_TOL = 1e-12
+MAX_ITER = 64  # simplex active-set iterations (recorded closed-loop QPs: 4 mean, 11 max)
+
+
+class Sizes(NamedTuple):
+    """Static sizes of a condensed BE-LMPC QP: horizon ``N``, safe-set points ``M``."""
+
+    N: int
+    M: int
+
+    @property
+    def m(self) -> int:
+        return 3 * self.N + self.M + NX
+
+    @property
+    def rows(self) -> int:
+        return 6 * self.N + 2 * NX + 1
+
+    @classmethod
+    def of(cls, m: int, rows: int) -> Sizes:
+        """The sizes of a QP with ``m`` variables and ``rows`` general rows."""
+        N = (rows - 2 * NX - 1) // 6
+        sizes = cls(N, m - 3 * N - NX)
+        if N < 1 or sizes.M < 1 or sizes.rows != rows:
+            raise ValueError(f"a QP of {m} variables and {rows} rows is no BE-LMPC QP")
+        return sizes
+
+
+class StructuredResult(NamedTuple):
+    """One instance's solution (any field may carry a leading batch axis).
+
+    ``y (m,)`` the condensed solution; ``ok`` whether it passed :func:`kkt_check` on the
+    full QP; ``iterations`` simplex active-set iterations; ``converged`` whether the
+    active set stopped before its cap; ``primal``, ``dual``, ``gap``: the residuals of
+    :func:`kkt_check`; ``objective`` ``0.5 y'Hy + f'y + c0``; ``row_mult (k,)`` and
+    ``bound_mult (m,)`` the multipliers (positive on an upper side, negative on a lower
+    one, DAQP's convention); ``support (M,)`` the lambda support.
+    """
+
+    y: jax.Array
+    ok: jax.Array
+    iterations: jax.Array
+    converged: jax.Array
+    primal: jax.Array
+    dual: jax.Array
+    gap: jax.Array
+    objective: jax.Array
+    row_mult: jax.Array
+    bound_mult: jax.Array
+    support: jax.Array
+
+
+class _Simplex(NamedTuple):
+    it: jax.Array
+    idx: jax.Array  # (SLOTS,) the support's points, in slots
+    used: jax.Array  # (SLOTS,) which slots hold one
+    lam: jax.Array  # (SLOTS,) their weights
+    stat: jax.Array  # lam minimises the QP on the support's affine hull
+    done: jax.Array
+    overflow: jax.Array  # a point had to enter with every slot taken
+
+
+# Support slots: affinely independent points of R^6 are at most 7; one more absorbs a
+# point that rounding lets in. A support that would grow beyond them ends the solve
+# unconverged (fallback).
+SLOTS = NX + 2
+
+
+def _simplex(V, bb, fl, max_iter: int):
+    """``min 0.5 ||bb - V lam||^2 + fl' lam`` over the simplex, by a primal active set.
+
+    The support is held in :data:`SLOTS` slots, so each step solves a KKT system of
+    ``SLOTS + 1`` rows whatever ``M`` is (identity rows for empty slots); ``Q = V'V``
+    is never formed. Returns ``(lam (M,), support (M,), mu, iterations, converged)``;
+    ``mu`` is the common reduced gradient on the support (the sum row's multiplier is
+    ``-mu``).
+    """
+    M = fl.shape[0]
+    f64 = V.dtype
+    c = fl - V.T @ bb
+    eye = jnp.eye(SLOTS, dtype=f64)
+    sl = jnp.arange(SLOTS)
+    col2 = jnp.sum(jnp.square(V), axis=0)
+    tol = SIMPLEX_TOL * (1.0 + jnp.max(jnp.abs(c)) + jnp.max(col2))
+    j0 = jnp.argmin(0.5 * col2 + c).astype(jnp.int32)  # the best vertex
+    start = _Simplex(jnp.int32(0), jnp.zeros(SLOTS, jnp.int32).at[0].set(j0), sl == 0,
+                     (sl == 0).astype(f64), jnp.array(True), jnp.array(False),
+                     jnp.array(False))  # fmt: skip
+
+    def gradient(s: _Simplex):
+        lam = jnp.where(s.used, s.lam, 0.0)
+        VK = V[:, s.idx]
+        g = V.T @ (VK @ lam) + c
+        uf = s.used.astype(f64)
+        return VK, lam, uf, g, jnp.sum(g[s.idx] * uf) / jnp.sum(uf)
+
+    def step(s: _Simplex) -> _Simplex:
+        VK, lam, uf, g, mu = gradient(s)
+        w = (g - mu).at[s.idx].max(jnp.where(s.used, jnp.inf, -jnp.inf))  # support: inf
+        j = jnp.argmin(w).astype(jnp.int32)
+        optimal = s.stat & (w[j] >= -tol)
+        # KKT matrix of the QP on the support's affine hull
+        K = jnp.where(s.used[:, None] & s.used[None, :], VK.T @ VK, 0.0) + eye * (1.0 - uf)
+        K = jnp.block([[K, uf[:, None]], [uf[None, :], jnp.zeros((1, 1), f64)]])
+        vj = V[:, j]
+        free_rhs = jnp.concatenate([-(VK.T @ vj) * uf, -jnp.ones(1, f64)])
+        newton_rhs = jnp.concatenate([-c[s.idx] * uf, jnp.ones(1, f64)])
+        x = jnp.linalg.solve(K, jnp.where(s.stat, free_rhs, newton_rhs))[:SLOTS] * uf
+        # at a minimiser: free j along the direction that keeps the support stationary
+        # (slope w_j, d_j = 1); elsewhere: the Newton step to the minimiser on the support
+        d = jnp.where(s.stat, x, x - lam)
+        curv = jnp.sum(jnp.square(VK @ d + jnp.where(s.stat, vj, 0.0)))
+        t_max = jnp.where(s.stat, jnp.where(curv > 0.0, -w[j] / curv, jnp.inf), 1.0)
+        ratio = jnp.where(s.used & (d < 0.0), lam / -jnp.where(d < 0.0, d, -1.0), jnp.inf)
+        i = jnp.argmin(ratio)
+        blocked = ratio[i] < t_max
+        t = jnp.minimum(t_max, ratio[i])
+        t = jnp.where(jnp.isfinite(t), t, 0.0)
+        lam = jnp.where(s.stat | blocked, lam + t * d, x)  # a full Newton step lands on x
+        used = s.used & ~(blocked & (sl == i))
+        free = jnp.argmin(s.used)  # the first empty slot (before i leaves)
+        enter = s.stat & (sl == free)
+        overflow = s.stat & jnp.all(s.used)
+        idx = jnp.where(enter, j, s.idx)
+        lam = jnp.where(enter, t, lam)
+        used = used | enter
+        lam = jnp.where(used, jnp.maximum(lam, 0.0), 0.0)
+        new = _Simplex(s.it + 1, idx, used, lam, ~blocked, overflow, overflow)
+        kept = s._replace(done=jnp.array(True))
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(optimal, a, b), kept, new)
+
+    end = jax.lax.while_loop(lambda s: ~s.done & (s.it < max_iter), step, start)
+    _, lam, uf, _, mu = gradient(end)
+    lam_full = jnp.zeros(M, f64).at[end.idx].add(lam)
+    support = jnp.zeros(M, bool).at[end.idx].max(end.used)
+    return lam_full, support, mu, end.it, end.done & ~end.overflow
+
+
+def _hessian_diag(H):
+    return H if H.ndim == 1 else jnp.diagonal(H)
+
+
+def kkt_check(qp: CondensedQP, y, row_mult, mult_rows: slice | None = None):
+    """KKT residuals of ``y`` and row multipliers ``row_mult`` on the FULL condensed QP.
+
+    ``mult_rows`` (static): the rows outside which ``row_mult`` is zero by construction,
+    so that ``A'nu`` reads those rows only (``A`` is the batch's largest array; the
+    primal check still reads all of it).
+
+    The bound multipliers are chosen to make stationarity exact, ``mu = -(Hy + f + A'nu)``;
+    the dual residual is what no bound can absorb (a positive part where ``ub = inf``, a
+    negative one where ``lb = -inf``, a row multiplier on a side that is absent), relative
+    to the gradient's scale. The gap sums the complementarity products of every bound and
+    row; for a feasible ``y`` with sign-correct multipliers it bounds ``J(y) - J*``.
+
+    Returns ``(primal, dual, gap, mu, objective)``.
+    """
+    H, f, A, lo, hi, lb, ub = qp.H, qp.f, qp.Aineq, qp.lo, qp.hi, qp.lb, qp.ub
+    Hy = H * y if H.ndim == 1 else H @ y
+    Ay = A @ y
+    objective = 0.5 * y @ Hy + f @ y + qp.c0
+    rows = slice(None) if mult_rows is None else mult_rows
+    At_nu = A[rows].T @ row_mult[rows]
+    mu = -(Hy + f + At_nu)
+
+    def violation(v, low, high):
+        return jnp.maximum(jnp.max(jnp.maximum(low - v, 0.0)), jnp.max(jnp.maximum(v - high, 0.0)))
+
+    primal = jnp.maximum(violation(Ay, lo, hi), violation(y, lb, ub))
+    up, down = jnp.maximum(mu, 0.0), jnp.maximum(-mu, 0.0)
+    rup, rdown = jnp.maximum(row_mult, 0.0), jnp.maximum(-row_mult, 0.0)
+    wrong = jnp.concatenate([jnp.where(jnp.isinf(ub), up, 0.0), jnp.where(jnp.isinf(lb), down, 0.0),
+                             jnp.where(jnp.isinf(hi), rup, 0.0),
+                             jnp.where(jnp.isinf(lo), rdown, 0.0)])  # fmt: skip
+    scale = 1.0 + jnp.max(jnp.abs(f)) + jnp.max(jnp.abs(Hy)) + jnp.max(jnp.abs(At_nu))
+    dual = jnp.max(wrong) / scale
+
+    def slack(a, b):  # distance to a side, zero where it is absent
+        return jnp.where(jnp.isfinite(b), jnp.abs(b - a), 0.0)
+
+    gap = (jnp.sum(up * slack(y, ub)) + jnp.sum(down * slack(y, lb))
+           + jnp.sum(rup * slack(Ay, hi)) + jnp.sum(rdown * slack(Ay, lo)))  # fmt: skip
+    return primal, dual, gap, mu, objective
+
+
+def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER) -> StructuredResult:
+    """Solve one condensed BE-LMPC QP (no batch axis; ``H`` diagonal ``(m,)`` or dense) and
+    check the solution on the full QP (module docstring). Pure JAX, static shapes."""
+    sz = Sizes(N, M)
+    nu, ie, il, ie_n, it = 2 * N, 2 * N, 3 * N, 3 * N + M, 3 * N
+    f64 = qp.f.dtype
+    Dg = _hessian_diag(qp.H)
+    f, A = qp.f, qp.Aineq
+    D_u, f_u = Dg[:nu], f[:nu]
+    G = A[it : it + NX, :nu]  # the terminal rows' input part (x_N = G u + g)
+    X = -A[it : it + NX, il:ie_n]  # safe-set states, one column per point
+    g = -qp.lo[it : it + NX]
+    q_e = Dg[ie_n:]
+    # W = Q_e^{-1} + G D_u^{-1} G' = C C'; pi = W^{-1} (b - X lam)
+    GD = G / D_u[None, :]
+    W = jnp.diag(1.0 / q_e) + GD @ G.T
+    C = jnp.linalg.cholesky(W)
+    b = g - GD @ f_u
+    tri = functools.partial(jax.scipy.linalg.solve_triangular, C, lower=True)
+    V, bb = tri(X), tri(b)
+    lam, F, mu_s, iterations, converged = _simplex(V, bb, f[il:ie_n], max_iter)
+    pi = jax.scipy.linalg.solve_triangular(C.T, bb - V @ lam, lower=False)
+    u = -(f_u + G.T @ pi) / D_u
+    eps = jnp.maximum(0.0, -f[ie:il] / Dg[ie:il])
+    r = G @ u + g - X @ lam
+    y = jnp.concatenate([u, eps, lam, jnp.abs(r)])
+    # row multipliers: pi on the terminal side that binds, -mu on the sum row, zero else
+    row_mult = jnp.zeros(sz.rows, f64)
+    row_mult = row_mult.at[it : it + NX].set(jnp.minimum(pi, 0.0))
+    row_mult = row_mult.at[it + NX : it + 2 * NX].set(jnp.maximum(pi, 0.0))
+    row_mult = row_mult.at[it + 2 * NX].set(-mu_s)
+    primal, dual, gap, bound_mult, objective = kkt_check(
+        qp, y, row_mult, slice(it, it + 2 * NX + 1)
+    )
+    finite = jnp.all(jnp.isfinite(y)) & jnp.isfinite(objective)
+    ok = (finite & converged & (primal <= PRIMAL_TOL) & (dual <= DUAL_TOL)
+          & (gap <= GAP_TOL * jnp.maximum(1.0, jnp.abs(objective))))  # fmt: skip
+    return StructuredResult(y, ok, iterations, converged, primal, dual, gap, objective,
+                            row_mult, bound_mult, F)  # fmt: skip
+
+
+_SOLVERS: dict = {}
+
+
+def batch_solver(N: int, M: int, max_iter: int = MAX_ITER):
+    """The jitted vmap of :func:`solve_one` for sizes ``(N, M)``: one compiled function per
+    static setting (module cache), recompiled by JAX only for a new batch shape."""
+    key = (int(N), int(M), int(max_iter))
+    if key not in _SOLVERS:
+        one = functools.partial(solve_one, N=key[0], M=key[1], max_iter=key[2])
+        _SOLVERS[key] = jax.jit(jax.vmap(one))
+    return _SOLVERS[key]
+
+
+def _bucket(k: int) -> int:
+    """The padded batch size of ``k`` instances: the next power of two, so that a batch
+    whose active instances vary from step to step compiles a handful of shapes only."""
+    return 1 << max(0, int(k) - 1).bit_length()
+
+
+# Why an instance went to the fallback (StructuredWarmStarts.reason).
+STRUCTURED, FLAGGED, KKT_FAILED, NONFINITE = 0, 1, 2, 3
+
+
+class StructuredWarmStarts:
+    """Per-batch state held by the caller: the fallback's :class:`WarmStarts` (``daqp``)
+    and what the structured solver did.
+
+    ``counts``: cumulative ``solves`` (instances handed over), ``structured`` (accepted
+    from the structured solve), ``fallbacks`` (solved by DAQP instead), and of those
+    ``flagged`` (a relaxed input, track or envelope row or input bound binds: the
+    structured solution violates it), ``kkt_failures`` (feasible but not certified: dual
+    or complementarity residual above tolerance, or the simplex active set hit its cap)
+    and ``nonfinite`` (NaN or inf in the data). ``reason (n_slots,)``: the last outcome of
+    each slot (``STRUCTURED``, ``FLAGGED``, ``KKT_FAILED``, ``NONFINITE``).
+
+    The DAQP working set of a slot the structured solver solved is its active set (lambda
+    bounds off the support, the binding terminal side), so that a fallback at the next
+    step starts from the working set the QP last had.
+    """
+
+    def __init__(self, n_slots: int, structure: StageStructure | None = None) -> None:
+        self.n_slots = int(n_slots)
+        self.daqp = WarmStarts(n_slots, structure)
+        self.counts = dict.fromkeys(("solves", "structured", "fallbacks", "flagged",
+                                     "kkt_failures", "nonfinite"), 0)  # fmt: skip
+        self.reason = np.zeros(self.n_slots, np.int8)
+
+    def invalidate(self, slots) -> None:
+        self.daqp.invalidate(slots)
+
+
+def _finite(H, f, A, bu, bl) -> np.ndarray:
+    """Instances without NaN and without an infinity that is not an absent bound (as
+    :meth:`DaqpBackend.solve_condensed_batch` judges them)."""
+    k = f.shape[0]
+    return (np.isfinite(H).reshape(k, -1).all(axis=1) & np.isfinite(f).all(axis=1)
+            & np.isfinite(A).all(axis=(1, 2)) & (bu > -np.inf).all(axis=1)
+            & (bl < np.inf).all(axis=1))  # fmt: skip
+
+
+def _take(qp: CondensedQP, rows) -> CondensedQP:
+    """Instances ``rows`` of a batch; ``is_eq`` and ``c0`` may come without a batch axis."""
+    single = {"is_eq": 1, "c0": 0}  # their ndim without a batch axis
+    return CondensedQP(**{k: a if a is None or np.ndim(a) <= single.get(k, -1)
+                          else np.asarray(a)[rows] for k, a in qp._asdict().items()})  # fmt: skip
+
+
+class StructuredBackend:
+    """Solve the condensed BE-LMPC QP with the structured JAX solver, certified by its
+    KKT residuals on the full QP; DAQP solves what is not certified (module docstring).
+
+    Args:
+        max_iter: simplex active-set iterations before an instance is given up (and
+            solved by DAQP); static, part of the compiled function's key.
+        structure: as :class:`DaqpBackend`'s, for :meth:`solve` of a full QP.
+        **daqp_options: settings of the fallback :class:`DaqpBackend` (warm starts,
+            tolerances, threads).
+
+    Picklable and safe to share between threads; the per-batch state is the caller's
+    :class:`StructuredWarmStarts`.
+    """
+
+    name = "structured"
+    form = "condensed"  # the QP it is handed (see registry.QPBackend)
+    runs_on = "host"  # the solver is JAX, but called between two jitted phases
+    solves = "batch"
+
+    def __init__(self, max_iter: int = MAX_ITER, structure=None, **daqp_options) -> None:
+        if int(max_iter) < 1:
+            raise ValueError(f"StructuredBackend max_iter = {max_iter!r}; allowed: integer >= 1")
+        self.max_iter = int(max_iter)
+        self.fallback = DaqpBackend(structure=structure, **daqp_options)
+
+    def __repr__(self) -> str:
+        return f"StructuredBackend(max_iter={self.max_iter}, fallback={self.fallback!r})"
+
+    @property
+    def structure(self):
+        return self.fallback.structure
+
+    @structure.setter
+    def structure(self, value) -> None:
+        self.fallback.structure = value
+
+    def warm_starts(self, n_slots: int, structure: StageStructure | None = None
+                    ) -> StructuredWarmStarts:  # fmt: skip
+        """The per-batch state for ``n_slots`` instances (see :class:`StructuredWarmStarts`)."""
+        return StructuredWarmStarts(n_slots, structure)
+
+    def solve(self, data: QPData) -> QPSolution:
+        """Solve one full :class:`QPData` (condensed by the fallback's JAX condensing)."""
+        start = time.perf_counter()
+        n = int(np.shape(data.q)[0])
+        try:
+            if nonfinite_input(data):
+                return failed_solution(n, QPStatus.NONFINITE)
+            cqp = self.fallback.condense(data)
+        except Exception:  # noqa: BLE001  failure is a value (no structure, bad shapes)
+            return self.fallback.solve(data)
+        return self.solve_condensed(cqp, data, start=start)
+
+    def solve_condensed(self, cqp: CondensedQP, data: QPData | None = None,
+                        start: float | None = None) -> QPSolution:  # fmt: skip
+        """Solve one condensed instance (no batch axis) and return the FULL ``z`` (``y``
+        when ``cqp`` has no ``Gx``), as :meth:`DaqpBackend.solve_condensed`; never raises.
+        ``data``: the full QP, on which the objective is then evaluated."""
+        start = time.perf_counter() if start is None else start
+        one = CondensedQP(*(None if a is None else np.asarray(a)[None] for a in cqp))
+        sol = self.solve_condensed_batch(one)
+        status, z = QPStatus(int(sol.status[0])), sol.z[0]
+        elapsed = time.perf_counter() - start
+        if data is not None:
+            return finish_solution(data, z, status, int(sol.iterations[0]), elapsed)
+        if status != QPStatus.SOLVED or not np.isfinite(z).all():
+            bad = status if status != QPStatus.SOLVED else QPStatus.NONFINITE
+            return failed_solution(z.shape[0], bad, int(sol.iterations[0]), elapsed)
+        y = z[-one.f.shape[1] :]
+        H = np.asarray(cqp.H, np.float64)
+        Hy = H * y if H.ndim == 1 else H @ y
+        objective = float(0.5 * y @ Hy + np.asarray(cqp.f) @ y + np.asarray(cqp.c0))
+        return QPSolution(z, int(status), objective, int(sol.iterations[0]), elapsed)
+
+    def _run(self, qp: CondensedQP, sizes: Sizes, take=None) -> StructuredResult:
+        """The compiled batch solver on instances ``take`` of ``qp`` (all: None), padded
+        to a bucket size; returns their results (device arrays)."""
+        k = qp.f.shape[0] if take is None else len(take)
+        take = np.arange(k) if take is None else np.asarray(take, np.intp)
+        rows = np.concatenate([take, np.full(_bucket(k) - k, take[0], np.intp)])
+        c0 = np.broadcast_to(np.asarray(qp.c0, np.float64), (qp.f.shape[0],))
+        fields = (qp.H, qp.f, qp.Aineq, qp.lo, qp.hi, qp.lb, qp.ub, c0)
+        H, f, A, lo, hi, lb, ub, c0 = (np.asarray(a, np.float64)[rows] for a in fields)
+        lean = CondensedQP(H=H, f=f, Aineq=A, lo=lo, hi=hi, is_eq=None, lb=lb, ub=ub,
+                           Gx=None, gx=None, c0=c0)  # fmt: skip
+        res = batch_solver(sizes.N, sizes.M, self.max_iter)(lean)
+        return jax.tree_util.tree_map(lambda a: a[:k], res)
+
+    def solve_condensed_batch(self, cqp: CondensedQP, slots=None,
+                              warm: StructuredWarmStarts | None = None,
+                              fresh=None) -> BatchSolution:  # fmt: skip
+        """Solve ``k`` condensed instances; the contract of
+        :meth:`DaqpBackend.solve_condensed_batch` (lean batch: ``H (k, m)``, ``Gx = gx =
+        None``; ``z`` is then ``y``); never raises.
+
+        Each instance is solved by the structured solver; those it does not certify go to
+        DAQP (warm-started per slot from ``warm.daqp``). In the result, ``tries`` is 1 for
+        an accepted structured solution and ``1 +`` DAQP's tries for a fallback,
+        ``iterations`` adds the simplex iterations and DAQP's, ``warm`` is DAQP's (false
+        for a structured solution) and ``solve_time_s`` shares the batch call's wall
+        time among the instances and adds the fallback's. ``warm.counts`` accumulates the
+        outcomes (:class:`StructuredWarmStarts`).
+        """
+        start = time.perf_counter()
+        f = np.asarray(cqp.f, np.float64)
+        k, m = f.shape
+        A = np.asarray(cqp.Aineq, np.float64)
+        n_con = m + A.shape[1]
+        H = np.asarray(cqp.H, np.float64)
+        bu = np.concatenate([np.asarray(cqp.ub, np.float64), np.asarray(cqp.hi, np.float64)], 1)
+        bl = np.concatenate([np.asarray(cqp.lb, np.float64), np.asarray(cqp.lo, np.float64)], 1)
+        finite = _finite(H, f, A, bu, bl)
+        ok = np.zeros(k, bool)
+        reason = np.where(finite, KKT_FAILED, NONFINITE).astype(np.int8)
+        Y = np.zeros((k, m))
+        iterations = np.zeros(k, np.int64)
+        try:
+            sizes = Sizes.of(m, A.shape[1])
+        except ValueError:
+            sizes = None
+        if sizes is not None and finite.any():
+            # non-finite instances are replaced by a finite one for the JAX call
+            src = np.where(finite, np.arange(k), np.flatnonzero(finite)[0])
+            res = jax.device_get(self._run(cqp, sizes, src))
+            ok = np.asarray(res.ok, bool) & finite
+            Y[ok] = np.asarray(res.y)[ok]
+            iterations[:] = np.where(finite, np.asarray(res.iterations), 0)
+            flagged = np.asarray(res.primal) > PRIMAL_TOL
+            reason = np.where(ok, STRUCTURED, np.where(~finite, NONFINITE,
+                              np.where(flagged, FLAGGED, KKT_FAILED))).astype(np.int8)  # fmt: skip
+        status = np.where(ok, int(QPStatus.SOLVED), int(QPStatus.OTHER)).astype(np.int32)
+        tried = finite & (sizes is not None)  # a structured solve was made
+        tries = tried.astype(np.int32)
+        warm_flag = np.zeros(k, bool)
+        times = np.zeros(k)
+        use_warm = warm is not None and slots is not None
+        if use_warm:
+            slots = np.asarray(slots, dtype=np.intp)
+            dw = warm.daqp
+            if dw.sense is None or dw.sense.shape[1] != n_con:
+                dw.sense = np.zeros((dw.n_slots, n_con), np.int32)
+                dw.valid[:] = False
+            if ok.any():  # the structured active set is the slot's DAQP working set
+                mult = np.concatenate([np.zeros((k, m)), np.asarray(res.row_mult)], 1)
+                il = 3 * sizes.N
+                mult[:, il : il + sizes.M] = np.where(np.asarray(res.support), 0.0, -1.0)
+                sense = np.where(mult > 0, 1, np.where(mult < 0, 3, 0)).astype(np.int32)
+                dw.sense[slots[ok]] = sense[ok]
+                dw.valid[slots[ok]] = True
+        times += (time.perf_counter() - start) / max(k, 1)
+        back = np.flatnonzero(~ok)
+        if back.size:
+            sub = _take(cqp, back)
+            fb = self.fallback.solve_condensed_batch(
+                sub, None if not use_warm else slots[back], warm.daqp if use_warm else None,
+                None if fresh is None else np.asarray(fresh, bool)[back],
+            )  # fmt: skip
+            status[back] = fb.status
+            iterations[back] += fb.iterations
+            tries[back] += fb.tries
+            warm_flag[back] = fb.warm
+            times[back] += fb.solve_time_s
+            fz = fb.z[:, -m:] if cqp.Gx is not None else fb.z
+            Y[back] = fz
+        if cqp.Gx is None:
+            z = Y
+        else:
+            Gx, gx = np.asarray(cqp.Gx, np.float64), np.asarray(cqp.gx, np.float64)
+            z = np.concatenate([np.einsum("kij,kj->ki", Gx, Y[:, : Gx.shape[-1]]) + gx, Y], 1)
+            z[status != int(QPStatus.SOLVED)] = 0.0
+        if use_warm:
+            warm.reason[slots] = reason
+            c = warm.counts
+            c["solves"] += k
+            c["structured"] += int(ok.sum())
+            c["fallbacks"] += int(back.size)
+            c["flagged"] += int(np.sum(reason == FLAGGED))
+            c["kkt_failures"] += int(np.sum(reason == KKT_FAILED))
+            c["nonfinite"] += int(np.sum(reason == NONFINITE))
+        return BatchSolution(z, status, iterations, tries, warm_flag, times)
