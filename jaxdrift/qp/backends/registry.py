@@ -8,6 +8,7 @@ from typing import Any, Protocol
 from jaxdrift.qp.backends.clarabel import ClarabelBackend
 from jaxdrift.qp.backends.daqp import DaqpBackend
 from jaxdrift.qp.backends.piqp import PiqpBackend
+from jaxdrift.qp.backends.structured import StructuredBackend
 from jaxdrift.qp.problem import QPData, QPSolution
 
 FORMS = ("full", "condensed")
@@ -81,6 +82,7 @@ BACKENDS: dict[str, Callable[..., QPBackend]] = {
     "clarabel": ClarabelBackend,  # reference (SPEC §3 "QP solver")
     "piqp": PiqpBackend,  # independent cross-check
     "daqp": DaqpBackend,  # fast: active set on the condensed QP (needs the daqp package)
+    "structured": StructuredBackend,  # JAX, exploits the BE-LMPC structure; DAQP fallback
 }
 
 
