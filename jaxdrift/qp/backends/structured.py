@@ -173,7 +173,7 @@ def _simplex(V, bb, fl, max_iter: int):
         j = jnp.argmin(w).astype(jnp.int32)
         optimal = s.stat & (w[j] >= -tol)
         # KKT matrix of the QP on the support's affine hull
-        K = jnp.where(s.used[:, None] & s.used[None, :], VK.T @ VK, 0.0) + eye * (1.0 - uf)
+        K = jnp.where(s.used[:, None] & s.used[None, :], VK.T @ VK, 0.0) + eye * (1.0 - uf)[None, :]
         K = jnp.block([[K, uf[:, None]], [uf[None, :], jnp.zeros((1, 1), f64)]])
         vj = V[:, j]
         free_rhs = jnp.concatenate([-(VK.T @ vj) * uf, -jnp.ones(1, f64)])
