@@ -1,0 +1,217 @@
+"""The structured backend (jaxdrift.qp.backends.structured) on recorded BE-LMPC QPs.
+
+The QPs are recorded once per module from a path-follower run on paper80 (the set-up of
+studies/benchmarks/bench_qp.py, every 12th step), condensed in JAX and handed over lean,
+as the driver sends them. Each is compared with Clarabel (tight tolerances, on the
+condensed QP itself) and with DAQP; QPs made to violate a relaxed row must either be
+certified exactly or come back through the DAQP fallback, and the KKT check must refuse
+solutions that are not optimal. Two compiled shapes are shared by all tests (a batch of
+32 and a batch of one).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+pytest.importorskip("daqp")
+
+import jaxdrift  # noqa: E402
+from jaxdrift.control.layout import layout, stage_structure  # noqa: E402
+from jaxdrift.qp import QPData, QPStatus, get_backend  # noqa: E402
+from jaxdrift.qp.backends import structured as st  # noqa: E402
+from jaxdrift.qp.backends.registry import BACKENDS, declaration  # noqa: E402
+from jaxdrift.qp.condense import CondensedQP, condense_batch  # noqa: E402
+from jaxdrift.sim import kernels  # noqa: E402
+
+STEPS = range(6, 390, 12)  # 32 control steps of a 400-step follower run
+REL_OBJ, ABS_U = 1e-8, 1e-6  # agreement with Clarabel and DAQP (issue 25)
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    """``(lean batch, (N, M))``: the condensed QPs with ``H`` as its diagonal, no Gx."""
+    vp, cp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), jaxdrift.paper80()
+    X, S, U = kernels.follower_trajectory(jnp.array([0.0, 0.0, 0.0, 1.2, 0.0, 0.0]), vp, cp,
+                                          track, 400)  # fmt: skip
+    safe_set = kernels.follower_safe_set(X, S, 420)
+    qp_at = jax.jit(lambda k: kernels.follower_mpc_problem(k, X, S, U, safe_set, vp, cp,
+                                                           track)[0])  # fmt: skip
+    qps = [qp_at(k) for k in STEPS]
+    batch = QPData(*(jnp.stack(a) for a in zip(*qps, strict=True)))
+    lay = layout(cp)
+    cqp = jax.device_get(condense_batch(batch, stage_structure(lay.N, lay.M)))
+    cqp = CondensedQP(*(np.asarray(a) for a in cqp))
+    lean = cqp._replace(H=np.diagonal(cqp.H, axis1=1, axis2=2).copy(), Gx=None, gx=None)
+    return lean, (lay.N, lay.M)
+
+
+def one(qp: CondensedQP, j: int) -> CondensedQP:
+    return CondensedQP(*(None if a is None else np.asarray(a)[j] for a in qp))
+
+
+def clarabel(c: CondensedQP):
+    """Clarabel on one condensed QP (a QP in y): ``(objective + c0, y)``."""
+    eq = np.asarray(c.is_eq, bool)
+    data = QPData(P=np.diag(c.H), q=c.f, A=c.Aineq[eq], b=c.lo[eq], C=c.Aineq[~eq],
+                  l=c.lo[~eq], u=c.hi[~eq], lb=c.lb, ub=c.ub)  # fmt: skip
+    sol = get_backend("clarabel").solve(QPData(*(np.asarray(a, np.float64) for a in data)))
+    assert sol.status == QPStatus.SOLVED
+    return float(sol.objective + c.c0), sol.x
+
+
+def objective(c: CondensedQP, y) -> float:
+    return float(0.5 * y @ (c.H * y) + c.f @ y + c.c0)
+
+
+def assert_matches(c: CondensedQP, y, ref, what):
+    J, y_ref = ref
+    err = abs(objective(c, y) - J) / max(1.0, abs(J))
+    assert err <= REL_OBJ, f"{what}: objective off by {err:.1e} (relative)"
+    nu = 2 * st.Sizes.of(c.f.shape[0], c.Aineq.shape[0]).N
+    np.testing.assert_allclose(y[:nu], y_ref[:nu], rtol=0, atol=ABS_U, err_msg=what)
+
+
+@pytest.fixture(scope="module")
+def references(recorded):
+    lean, _ = recorded
+    return [clarabel(one(lean, j)) for j in range(lean.f.shape[0])]
+
+
+@pytest.fixture(scope="module")
+def raw(recorded):
+    """The structured solver's own results on the batch (no fallback)."""
+    lean, (N, M) = recorded
+    return jax.device_get(st.batch_solver(N, M)(lean._replace(is_eq=None)))
+
+
+@pytest.fixture(scope="module")
+def backend():
+    return get_backend("structured")
+
+
+def test_the_backend_is_registered_and_declares_a_condensed_batch_solver(backend):
+    assert BACKENDS["structured"] is st.StructuredBackend
+    assert declaration(backend) == ("condensed", "host", "batch")
+    warm = backend.warm_starts(3, stage_structure(25, 32))
+    assert warm.n_slots == 3 and warm.counts["solves"] == 0
+
+
+def test_structured_solutions_match_clarabel_and_daqp(recorded, references, raw, backend):
+    lean, _ = recorded
+    k = lean.f.shape[0]
+    daqp = get_backend("daqp", warm_start=False)
+    ref_daqp = daqp.solve_condensed_batch(lean, np.arange(k), daqp.warm_starts(k))
+    warm = backend.warm_starts(k)
+    sol = backend.solve_condensed_batch(lean, np.arange(k), warm, np.ones(k, bool))
+    assert np.all(sol.status == QPStatus.SOLVED)
+    certified = np.asarray(raw.ok)
+    assert certified.mean() >= 0.8, f"only {certified.sum()} of {k} certified"
+    # what the structured solver did not certify, it flagged (a relaxed row binds)
+    assert warm.counts["kkt_failures"] == 0 and warm.counts["fallbacks"] == k - certified.sum()
+    np.testing.assert_array_equal(sol.tries, np.where(certified, 1, 2))
+    for j in range(k):
+        c = one(lean, j)
+        assert_matches(c, sol.z[j], references[j], f"QP {j} (certified: {certified[j]})")
+        assert_matches(c, sol.z[j], (objective(c, ref_daqp.z[j]), ref_daqp.z[j]), f"QP {j} DAQP")
+        if certified[j]:  # the certified solution is the batch's answer, bit for bit
+            np.testing.assert_array_equal(sol.z[j], raw.y[j])
+            assert raw.gap[j] <= st.GAP_TOL * max(1.0, abs(raw.objective[j]))
+
+
+def test_a_lambda_optimum_that_mixes_points_is_found_exactly(recorded, backend):
+    """Without a cost-to-go, lambda projects the terminal state onto the safe set's hull:
+    an optimum on an edge, two points or more with weights well inside (0, 1)."""
+    lean, (N, M) = recorded
+    il = 3 * N
+    c = one(lean, 20)
+    c = c._replace(f=c.f.copy())
+    c.f[il : il + M] = 0.0
+    res = backend.solve_condensed(c)
+    assert res.status == QPStatus.SOLVED
+    lam = res.x[il : il + M]
+    assert np.sum(lam > 1e-3) >= 2 and lam.max() < 1 - 1e-3, lam
+    assert_matches(c, res.x, clarabel(c), "mixed lambda")
+    raw1 = jax.device_get(st.batch_solver(N, M)(CondensedQP(*(
+        None if a is None else np.asarray(a)[None] for a in c._replace(is_eq=None)))))  # fmt: skip
+    assert raw1.ok[0] and np.sum(raw1.support[0]) >= 2
+
+
+def tightened(c: CondensedQP, y, family: str, N: int) -> CondensedQP:
+    """``c`` with one relaxed constraint moved past the structured optimum ``y``."""
+    c = CondensedQP(*(None if a is None else np.array(a) for a in c))
+    Ay = c.Aineq @ y
+    if family == "input":  # acceleration of stage 3 capped below its optimum
+        c.ub[2 * 3] = y[2 * 3] - 0.05
+    elif family == "track":  # the left edge of stage 10 moved inwards
+        c.lo[N + 10] = Ay[N + 10] + 0.02
+    elif family == "envelope":  # the speed bound of x_20 below the predicted speed
+        r = 3 * N + 2 * st.NX + 1 + 3 * 19
+        c.hi[r] = Ay[r] - 0.01
+    return c
+
+
+@pytest.mark.parametrize("family", ["input", "track", "envelope"])
+def test_a_binding_relaxed_row_is_flagged_and_solved_exactly_by_the_fallback(
+    recorded, raw, backend, family
+):
+    lean, (N, M) = recorded
+    j = int(np.flatnonzero(raw.ok)[0])
+    c = tightened(one(lean, j), raw.y[j], family, N)
+    check = jax.device_get(st.batch_solver(N, M)(CondensedQP(*(
+        None if a is None else np.asarray(a)[None] for a in c._replace(is_eq=None)))))  # fmt: skip
+    assert not check.ok[0] and check.primal[0] > st.PRIMAL_TOL  # flagged, never accepted
+    batch = CondensedQP(*(None if a is None else np.asarray(a)[None] for a in c))
+    warm = backend.warm_starts(1)
+    sol = backend.solve_condensed_batch(batch, np.arange(1), warm, np.ones(1, bool))
+    assert sol.status[0] == QPStatus.SOLVED and sol.tries[0] >= 2
+    assert warm.counts["flagged"] == 1 and warm.reason[0] == st.FLAGGED
+    ref = clarabel(c)
+    assert_matches(c, sol.z[0], ref, family)
+    assert objective(c, sol.z[0]) > objective(one(lean, j), raw.y[j])  # the row does bind
+
+
+def test_the_kkt_check_refuses_a_solution_that_is_not_optimal(recorded, raw):
+    """Certified solutions, moved along the simplex or given a wrong terminal multiplier,
+    fail the check on the full QP: it is a test that can fail."""
+    lean, (N, M) = recorded
+    il = 3 * N
+    j = int(np.flatnonzero(raw.ok & (np.asarray(raw.support).sum(1) >= 2))[0])
+    c = one(lean, j)
+    y, mult = np.array(raw.y[j]), np.array(raw.row_mult[j])
+    check = jax.jit(st.kkt_check)
+    p, d, gap, _, J = check(c, y, mult)
+    assert p <= st.PRIMAL_TOL and d <= st.DUAL_TOL and gap <= st.GAP_TOL * max(1.0, abs(J))
+    support = np.flatnonzero(raw.support[j])
+    moved = y.copy()  # weight moved from one support point to another: still feasible
+    moved[il + support[0]] -= 0.25 * y[il + support[0]]
+    moved[il + support[1]] += 0.25 * y[il + support[0]]
+    r = c.Aineq[3 * N : 3 * N + st.NX] @ moved - c.lo[3 * N : 3 * N + st.NX]  # e >= |r|
+    moved[-st.NX :] = np.abs(r - moved[-st.NX :])
+    p, d, gap, _, J = check(c, moved, mult)
+    assert p <= st.PRIMAL_TOL and gap > st.GAP_TOL * max(1.0, abs(J))
+    wrong = mult.copy()
+    wrong[3 * N + 2 * st.NX] += 1.0  # the sum row's multiplier off by one
+    p, d, gap, _, J = check(c, y, wrong)
+    assert d > st.DUAL_TOL or gap > st.GAP_TOL * max(1.0, abs(J))
+
+
+def test_vmap_over_the_batch_equals_per_instance_solves(recorded, raw, backend):
+    lean, _ = recorded
+    for j in (0, 7, 20, 31):
+        single = backend.solve_condensed(one(lean, j))
+        assert single.status == QPStatus.SOLVED
+        if raw.ok[j]:
+            np.testing.assert_allclose(single.x, raw.y[j], rtol=0, atol=1e-12)
+
+
+def test_a_nonfinite_instance_is_reported_and_leaves_the_others_alone(recorded, raw, backend):
+    lean, _ = recorded
+    k = lean.f.shape[0]
+    bad = lean._replace(f=lean.f.copy())
+    bad.f[3, 0] = np.nan
+    warm = backend.warm_starts(k)
+    sol = backend.solve_condensed_batch(bad, np.arange(k), warm, np.ones(k, bool))
+    assert sol.status[3] == QPStatus.NONFINITE and warm.counts["nonfinite"] == 1
+    others = np.flatnonzero(np.asarray(raw.ok) & (np.arange(k) != 3))
+    np.testing.assert_array_equal(sol.z[others], np.asarray(raw.y)[others])
