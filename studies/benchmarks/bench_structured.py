@@ -1,0 +1,178 @@
+"""Per-QP time of the structured backend vs DAQP on recorded BE-LMPC QPs, same process.
+
+Run::
+
+    python studies/benchmarks/bench_structured.py [--steps 700]
+
+Two recorded sets (condensed, lean: ``H`` as its diagonal, no ``Gx``, as the driver sends):
+
+- ``follower``: the 50 QPs of ``bench_qp.record_sequence`` (paper80, mu = 0.6, a path
+  follower's plans every 8th step; its safe set is one straight run stored twice);
+- ``closed loop``: what the driver hands its batch solver on the stadium, two instances
+  (mu = 0.6 and 1.0), from the first MPC step to ``--steps`` control steps.
+
+For a batch of B slots, slot s follows one recorded instance's sequence from its own
+offset, and each call advances every slot one recorded step (so warm starts see the
+step-to-step change of the closed loop). Rows, per QP (call time / B, median of the calls):
+
+- ``structured (jit)``: the jitted, vmapped solver alone on device-resident inputs,
+  blocked (KKT check included, no fallback);
+- ``structured (backend)``: ``StructuredBackend.solve_condensed_batch`` with numpy in,
+  transfers and the DAQP fallback included (what the driver pays);
+- ``daqp cold`` / ``daqp warm``: ``DaqpBackend.solve_condensed_batch`` without and with
+  warm starts over the same calls.
+
+Fallbacks and KKT failures are the structured backend's counters over all its calls;
+errors are against cold DAQP on the same QPs (relative objective, max |u - u_daqp|).
+Noisy on a shared machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxdrift
+from jaxdrift.qp import get_backend
+from jaxdrift.qp.backends import structured as st
+from jaxdrift.qp.condense import CondensedQP, condense_batch
+
+CALLS = 24
+
+
+def follower_set():
+    """The follower QPs (lean) and the instance sequences they form (one)."""
+    from bench_qp import record_sequence
+
+    from jaxdrift.control.layout import stage_structure
+    from jaxdrift.qp import QPData
+
+    qps, N, M = record_sequence()
+    batch = QPData(*(jnp.stack(a) for a in zip(*qps, strict=True)))
+    cqp = CondensedQP(*(np.asarray(a) for a in jax.device_get(
+        condense_batch(batch, stage_structure(N, M)))))  # fmt: skip
+    lean = cqp._replace(H=np.diagonal(cqp.H, axis1=1, axis2=2).copy(), Gx=None, gx=None)
+    return lean, [np.arange(lean.f.shape[0])]
+
+
+def closed_loop_set(steps: int):
+    """The QPs the driver hands a batch solver (stadium, two instances), and each
+    instance's sequence of indices into them."""
+    from jaxdrift.sim.driver import run_batch
+    from jaxdrift.track import stadium
+
+    daqp = get_backend("daqp")
+    seen = []
+
+    class Recorder:
+        name, form, runs_on, solves = "daqp", "condensed", "host", "batch"
+        solve, solve_condensed, warm_starts = daqp.solve, daqp.solve_condensed, daqp.warm_starts
+
+        def solve_condensed_batch(self, cqp, slots, warm, fresh):
+            if len(slots) == 2:
+                seen.append(CondensedQP(*(None if a is None else np.array(a) for a in cqp)))
+            return daqp.solve_condensed_batch(cqp, slots, warm, fresh)
+
+    vp = jaxdrift.VehicleParams(mu=jnp.array([0.6, 1.0]))
+    run_batch(vp, jaxdrift.ControllerParams(), stadium(), n_laps=4, backend=Recorder(),
+              max_steps=steps)  # fmt: skip
+
+    def batched(a, single_ndim):  # is_eq and c0 may come without the batch axis
+        a = np.asarray(a)
+        return np.broadcast_to(a, (2, *a.shape)) if a.ndim == single_ndim else a
+
+    single = {"is_eq": 1, "c0": 0}
+    names = ("H", "f", "Aineq", "lo", "hi", "is_eq", "lb", "ub", "c0")
+    fields = {n: np.concatenate([batched(getattr(s, n), single.get(n, -1)) for s in seen])
+              for n in names}  # fmt: skip
+    lean = CondensedQP(**fields, Gx=None, gx=None)
+    k = lean.f.shape[0]
+    return lean, [np.arange(0, k, 2), np.arange(1, k, 2)]
+
+
+def calls(seqs, B: int):
+    """Per call, the QP index of each of the B slots (slot s: sequence s % len, offset)."""
+    out = []
+    for t in range(CALLS):
+        row = []
+        for s in range(B):
+            seq = seqs[s % len(seqs)]
+            row.append(seq[(t + 3 * (s // len(seqs))) % len(seq)])
+        out.append(np.array(row))
+    return out
+
+
+def take(qp: CondensedQP, rows) -> CondensedQP:
+    return CondensedQP(*(None if a is None else np.ascontiguousarray(np.asarray(a)[rows])
+                         for a in qp))  # fmt: skip
+
+
+def bench(lean: CondensedQP, seqs, B: int):
+    N, M = st.Sizes.of(lean.f.shape[1], lean.Aineq.shape[1])
+    plan = calls(seqs, B)
+    batches = [take(lean, rows) for rows in plan]
+    solver = st.batch_solver(N, M)
+    device = [jax.device_put(b._replace(is_eq=None)) for b in batches]
+    jax.block_until_ready(solver(device[0]))  # compile
+    t_jit = []
+    for d in device:
+        t0 = time.perf_counter()
+        jax.block_until_ready(solver(d))
+        t_jit.append(time.perf_counter() - t0)
+
+    def run(backend, warm_state):
+        times, sols = [], []
+        slots = np.arange(B)
+        for t, b in enumerate(batches):
+            fresh = np.full(B, t == 0)
+            t0 = time.perf_counter()
+            sols.append(backend.solve_condensed_batch(b, slots, warm_state, fresh))
+            times.append(time.perf_counter() - t0)
+        return times, sols
+
+    sb = get_backend("structured")
+    run(sb, sb.warm_starts(B))  # the batch call's own first-use costs
+    warm = sb.warm_starts(B)
+    t_sb, sol_sb = run(sb, warm)
+    cold_daqp = get_backend("daqp", warm_start=False)
+    t_cold, sol_cold = run(cold_daqp, cold_daqp.warm_starts(B))
+    warm_daqp = get_backend("daqp")
+    t_warm, _ = run(warm_daqp, warm_daqp.warm_starts(B))
+
+    obj_err, u_err = 0.0, 0.0
+    for b, s, r in zip(batches, sol_sb, sol_cold, strict=True):
+        J = np.einsum("km,km->k", s.z, 0.5 * b.H * s.z + b.f) + b.c0
+        Jr = np.einsum("km,km->k", r.z, 0.5 * b.H * r.z + b.f) + b.c0
+        obj_err = max(obj_err, float(np.max(np.abs(J - Jr) / np.maximum(1.0, np.abs(Jr)))))
+        u_err = max(u_err, float(np.abs(s.z[:, : 2 * N] - r.z[:, : 2 * N]).max()))
+    per = {name: 1e3 * statistics.median(t) / B for name, t in
+           (("structured (jit)", t_jit), ("structured (backend)", t_sb),
+            ("daqp cold", t_cold), ("daqp warm", t_warm))}  # fmt: skip
+    return per, warm.counts, obj_err, u_err
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=700, help="closed-loop control steps")
+    args = parser.parse_args()
+    sets = {"follower": follower_set(), "closed loop": closed_loop_set(args.steps)}
+    print(f"{jax.devices()[0].device_kind}; {CALLS} calls per row, median call time / B\n")
+    print("| set | B | structured (jit) ms | structured (backend) ms | daqp cold ms | "
+          "daqp warm ms | fallbacks | KKT failures | max rel obj err | max u err |")  # fmt: skip
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name, (lean, seqs) in sets.items():
+        for B in (16, 64):
+            per, counts, obj_err, u_err = bench(lean, seqs, B)
+            fb = f"{counts['fallbacks']}/{counts['solves']} ({counts['flagged']} flagged)"
+            print(f"| {name} ({lean.f.shape[0]} QPs) | {B} | " + " | ".join(
+                f"{per[k]:.3f}" for k in per) + f" | {fb} | {counts['kkt_failures']} | "
+                f"{obj_err:.1e} | {u_err:.1e} |")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
