@@ -37,6 +37,11 @@ class QPBackend(Protocol):
       them start afresh (see :meth:`jaxdrift.qp.backends.daqp.DaqpBackend.solve_condensed_batch`).
       The batch it is sent is lean: ``H`` as its diagonal ``(k, m)`` and ``Gx = gx = None``;
       it returns the condensed ``y`` as ``z``, which the driver expands on the JAX side.
+      A batch solver that also has ``solve_condensed_lanes(qp, lanes, warm, fresh)`` is
+      handed the lean batch of every lane as the JAX arrays the prepare phase returned,
+      with the active lanes (also their slots), instead of numpy copies: its QPs need not
+      come to the host (see
+      :meth:`jaxdrift.qp.backends.structured.StructuredBackend.solve_condensed_lanes`).
     """
 
     name: str

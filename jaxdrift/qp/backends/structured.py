@@ -4,20 +4,32 @@ certificate per instance and DAQP as the fallback.
 The condensed QP (:func:`jaxdrift.control.condensed.build_condensed_qp`, index layout in
 :mod:`jaxdrift.control.layout`) has a diagonal Hessian ``D`` on ``y = [u (2N), eps (N),
 lambda (M), e (6)]``, zero on lambda. Recorded closed-loop QPs end with about 37 active
-constraints: lambda bounds, the terminal rows and ``sum(lambda) = 1``, and mostly no
-input, track or envelope row (on 752 QPs of the first MPC laps on the stadium, mu = 0.6
-and 1.0, a steering-rate row binds in 18 %, that of the last stage in most of them).
-Relax those rows (keep the terminal set and the simplex); then
+constraints: lambda bounds, the terminal rows and ``sum(lambda) = 1``, mostly no input,
+track or envelope row, and in 10-20 % of them one or two steering-rate rows (on 752 QPs of
+the first MPC laps on the stadium, mu = 0.6 and 1.0, a rate row binds in 18 %, that of the
+last stage in most of them). Relax the input, track and envelope rows (keep the terminal
+set, the simplex and the steering-rate rows); then
 
 - ``eps`` is separable: ``eps = max(0, -f_eps / D_eps)``;
 - ``e >= |r|`` with ``r = G u + g - X lambda`` (the terminal rows, ``G`` their input
   part, ``X`` the safe-set states, ``g`` the free response) and ``e`` costs ``0.5 q e^2``,
   so ``e = |r|`` and the terminal cost is the smooth ``0.5 r' Q_e r``;
-- ``u`` is unconstrained: ``u = -D_u^{-1} (f_u + G' pi)`` with the terminal multiplier
-  ``pi = Q_e r``. Substituted, ``pi = S (b - X lambda)`` with ``S = W^{-1}``,
-  ``W = Q_e^{-1} + G D_u^{-1} G'`` (6 x 6) and ``b = g - G D_u^{-1} f_u``;
+- with a set ``A`` of steering-rate rows held as equalities (``R_A u = c_A``, each row
+  ``delta_k - delta_{k-1}`` at one of its bounds, the first one from the last applied
+  steering), ``u = -D_u^{-1} (f_u + G' pi + R_A' nu)`` with the terminal multiplier
+  ``pi = Q_e r`` and the rate multipliers ``nu``; eliminating ``nu`` replaces ``D_u^{-1}``
+  by the reduced inverse ``P = D_u^{-1} - D_u^{-1} R_A' S^{-1} R_A D_u^{-1}`` (``S = R_A
+  D_u^{-1} R_A'``, N x N with identity rows off ``A``), and ``pi = W^{-1} (b - X lambda)``
+  with ``W = Q_e^{-1} + G P G'`` (6 x 6) and ``b = g - G P f_u + G D_u^{-1} R_A' S^{-1} c_A``;
 - what remains is ``min 0.5 ||C^{-1} (b - X lambda)||^2 + f_lambda' lambda`` over the
   simplex (``W = C C'``): a QP in M variables whose Hessian has rank <= 6.
+
+The set ``A`` is found by an outer active set of fixed shapes (``N`` flags, at most
+:data:`RATE_ITER` inner solves): start with no rate row; after each inner solve drop the
+held row whose multiplier has the most wrong sign, or else add the most violated row (on
+the side it crosses), and solve again from the previous lambda support. The rate rows
+are thus the solver's own constraints, with its own multipliers; recorded closed-loop QPs
+need one inner solve (no rate row binds) or two or three (one or two rows).
 
 That simplex QP is solved by a primal active-set method of fixed shapes (:func:`_simplex`),
 started at the best vertex. Its support ``F`` keeps the lifted points ``[V_j; 1]``
@@ -29,16 +41,17 @@ on ``F`` is taken up to the first blocking index. It is finite without degenerac
 capped otherwise (``max_iter``); the cap only costs the instance a fallback.
 
 Exactness is checked, not assumed (:func:`kkt_check`): the solution is tested on the FULL
-condensed QP, every row and bound. The row multipliers are the solver's (``pi`` on the
-terminal rows, the simplex's on the sum row, zero elsewhere); the bound multipliers are
-the ones that make stationarity exact, so what they cannot absorb (a sign no bound allows)
-is the dual residual, and the complementarity sum bounds the objective error of a feasible
-point. A relaxed row that the solution violates fails the primal check; such instances,
-and any other that fails, are solved again by :class:`~jaxdrift.qp.backends.daqp.DaqpBackend`
-(warm-started from the structured active sets of earlier steps).
+condensed QP, every row and bound. The row multipliers are the solver's (``nu`` on the
+held rate rows, ``pi`` on the terminal rows, the simplex's on the sum row, zero
+elsewhere); the bound multipliers are the ones that make stationarity exact, so what they
+cannot absorb (a sign no bound allows) is the dual residual, and the complementarity sum
+bounds the objective error of a feasible point. A relaxed row that the solution violates
+fails the primal check; such instances, and any other that fails, are solved again by
+:class:`~jaxdrift.qp.backends.daqp.DaqpBackend` (warm-started from the structured active
+sets of earlier steps).
 
 :func:`solve_one` is pure JAX for one instance (no host work: it can sit inside a jitted
-step); :func:`solve_batch` is its jitted vmap, compiled once per shape and settings.
+step); :func:`batch_solver` is its jitted vmap, compiled once per shape and settings.
 """
 
 from __future__ import annotations
@@ -73,6 +86,13 @@ GAP_TOL = 1e-10
 # Optimality test of the simplex active set: reduced gradients above -SIMPLEX_TOL * scale.
 SIMPLEX_TOL = 1e-12
 MAX_ITER = 64  # simplex active-set iterations (recorded closed-loop QPs: 4 mean, 11 max)
+# The outer active set over the steering-rate rows: inner solves at most (the first one
+# holds no row), a row enters when violated by more than RATE_ADD_TOL (absolute, below
+# PRIMAL_TOL so that what is left passes the check) and leaves when its multiplier has the
+# wrong sign by more than RATE_DROP_TOL times the gradient's scale.
+RATE_ITER = 8
+RATE_ADD_TOL = 1e-11
+RATE_DROP_TOL = 1e-12
 
 
 class Sizes(NamedTuple):
@@ -107,7 +127,9 @@ class StructuredResult(NamedTuple):
     active set stopped before its cap; ``primal``, ``dual``, ``gap``: the residuals of
     :func:`kkt_check`; ``objective`` ``0.5 y'Hy + f'y + c0``; ``row_mult (k,)`` and
     ``bound_mult (m,)`` the multipliers (positive on an upper side, negative on a lower
-    one, DAQP's convention); ``support (M,)`` the lambda support.
+    one, DAQP's convention); ``support (M,)`` the lambda support; ``rate_solves`` the
+    inner solves made by the outer active set over the steering-rate rows, ``rate_active``
+    how many of those rows it holds as equalities at the end.
     """
 
     y: jax.Array
@@ -121,6 +143,8 @@ class StructuredResult(NamedTuple):
     row_mult: jax.Array
     bound_mult: jax.Array
     support: jax.Array
+    rate_solves: jax.Array
+    rate_active: jax.Array
 
 
 class _Simplex(NamedTuple):
@@ -139,12 +163,16 @@ class _Simplex(NamedTuple):
 SLOTS = NX + 2
 
 
-def _simplex(V, bb, fl, max_iter: int):
+def _simplex(V, bb, fl, max_iter: int, warm=None):
     """``min 0.5 ||bb - V lam||^2 + fl' lam`` over the simplex, by a primal active set.
 
     The support is held in :data:`SLOTS` slots, so each step solves a KKT system of
     ``SLOTS + 1`` rows whatever ``M`` is (identity rows for empty slots); ``Q = V'V``
-    is never formed. Returns ``(lam (M,), support (M,), mu, iterations, converged)``;
+    is never formed. ``warm``: ``(idx, used, lam, valid)``, a support to start from where
+    ``valid`` (that of the same QP before a steering-rate row changed the input space: it
+    stays affinely independent, as ``V`` only changes by a linear map); else, or None, the
+    best vertex.
+    Returns ``(lam (M,), support (M,), mu, iterations, converged, (idx, used, lam))``;
     ``mu`` is the common reduced gradient on the support (the sum row's multiplier is
     ``-mu``).
     """
@@ -159,6 +187,11 @@ def _simplex(V, bb, fl, max_iter: int):
     start = _Simplex(jnp.int32(0), jnp.zeros(SLOTS, jnp.int32).at[0].set(j0), sl == 0,
                      (sl == 0).astype(f64), jnp.array(True), jnp.array(False),
                      jnp.array(False))  # fmt: skip
+    if warm is not None:  # not stationary on the new hull: the first step is a Newton step
+        idx, used, lam, valid = warm
+        given = _Simplex(start.it, idx, used, lam, jnp.sum(used) == 1, start.done,
+                         start.overflow)  # fmt: skip
+        start = jax.tree_util.tree_map(lambda a, b: jnp.where(valid, a, b), given, start)
 
     def gradient(s: _Simplex):
         lam = jnp.where(s.used, s.lam, 0.0)
@@ -206,19 +239,19 @@ def _simplex(V, bb, fl, max_iter: int):
     _, lam, uf, _, mu = gradient(end)
     lam_full = jnp.zeros(M, f64).at[end.idx].add(lam)
     support = jnp.zeros(M, bool).at[end.idx].max(end.used)
-    return lam_full, support, mu, end.it, end.done & ~end.overflow
+    return lam_full, support, mu, end.it, end.done & ~end.overflow, (end.idx, end.used, lam)
 
 
 def _hessian_diag(H):
     return H if H.ndim == 1 else jnp.diagonal(H)
 
 
-def kkt_check(qp: CondensedQP, y, row_mult, mult_rows: slice | None = None):
+def kkt_check(qp: CondensedQP, y, row_mult, mult_rows: tuple[slice, ...] | None = None):
     """KKT residuals of ``y`` and row multipliers ``row_mult`` on the FULL condensed QP.
 
-    ``mult_rows`` (static): the rows outside which ``row_mult`` is zero by construction,
-    so that ``A'nu`` reads those rows only (``A`` is the batch's largest array; the
-    primal check still reads all of it).
+    ``mult_rows`` (static): the row ranges outside which ``row_mult`` is zero by
+    construction, so that ``A'nu`` reads those rows only (``A`` is the batch's largest
+    array; the primal check still reads all of it).
 
     The bound multipliers are chosen to make stationarity exact, ``mu = -(Hy + f + A'nu)``;
     the dual residual is what no bound can absorb (a positive part where ``ub = inf``, a
@@ -232,8 +265,8 @@ def kkt_check(qp: CondensedQP, y, row_mult, mult_rows: slice | None = None):
     Hy = H * y if H.ndim == 1 else H @ y
     Ay = A @ y
     objective = 0.5 * y @ Hy + f @ y + qp.c0
-    rows = slice(None) if mult_rows is None else mult_rows
-    At_nu = A[rows].T @ row_mult[rows]
+    ranges = (slice(None),) if mult_rows is None else mult_rows
+    At_nu = sum(A[r].T @ row_mult[r] for r in ranges)
     mu = -(Hy + f + At_nu)
 
     def violation(v, low, high):
@@ -256,58 +289,166 @@ def kkt_check(qp: CondensedQP, y, row_mult, mult_rows: slice | None = None):
     return primal, dual, gap, mu, objective
 
 
-def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER) -> StructuredResult:
+class _Rates(NamedTuple):
+    """The outer active set over the steering-rate rows, and the last inner solution."""
+
+    it: jax.Array  # inner solves made
+    active: jax.Array  # (N,) rate rows held as equalities in the last inner solve
+    upper: jax.Array  # (N,) on their upper side (else the lower one)
+    next_active: jax.Array  # the set the next inner solve holds
+    next_upper: jax.Array
+    done: jax.Array  # the last inner solution needs no change of the set
+    warm: tuple  # the simplex support, to start the next inner solve from
+    lam: jax.Array
+    support: jax.Array
+    mu_s: jax.Array
+    pi: jax.Array
+    nu: jax.Array  # (N,) rate-row multipliers (zero off the active set)
+    u: jax.Array
+    inner_it: jax.Array  # simplex iterations, all inner solves together
+    inner_ok: jax.Array  # every inner solve converged
+
+
+def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
+              rate_iter: int = RATE_ITER) -> StructuredResult:  # fmt: skip
     """Solve one condensed BE-LMPC QP (no batch axis; ``H`` diagonal ``(m,)`` or dense) and
     check the solution on the full QP (module docstring). Pure JAX, static shapes."""
     sz = Sizes(N, M)
-    nu, ie, il, ie_n, it = 2 * N, 2 * N, 3 * N, 3 * N + M, 3 * N
+    nu_, ie, il, ie_n, it = 2 * N, 2 * N, 3 * N, 3 * N + M, 3 * N
     f64 = qp.f.dtype
     Dg = _hessian_diag(qp.H)
     f, A = qp.f, qp.Aineq
-    D_u, f_u = Dg[:nu], f[:nu]
-    G = A[it : it + NX, :nu]  # the terminal rows' input part (x_N = G u + g)
+    D_u, f_u = Dg[:nu_], f[:nu_]
+    G = A[it : it + NX, :nu_]  # the terminal rows' input part (x_N = G u + g)
     X = -A[it : it + NX, il:ie_n]  # safe-set states, one column per point
     g = -qp.lo[it : it + NX]
     q_e = Dg[ie_n:]
-    # W = Q_e^{-1} + G D_u^{-1} G' = C C'; pi = W^{-1} (b - X lam)
+    fl = f[il:ie_n]
+    # steering-rate rows: on u only (rows 0..N-1), two-sided
+    R, r_lo, r_hi = A[:N, :nu_], qp.lo[:N], qp.hi[:N]
+    RD = R / D_u[None, :]
+    S0 = RD @ R.T  # R D_u^{-1} R', N x N
+    K0 = RD @ G.T  # R D_u^{-1} G', N x 6
     GD = G / D_u[None, :]
-    W = jnp.diag(1.0 / q_e) + GD @ G.T
-    C = jnp.linalg.cholesky(W)
-    b = g - GD @ f_u
-    tri = functools.partial(jax.scipy.linalg.solve_triangular, C, lower=True)
-    V, bb = tri(X), tri(b)
-    lam, F, mu_s, iterations, converged = _simplex(V, bb, f[il:ie_n], max_iter)
-    pi = jax.scipy.linalg.solve_triangular(C.T, bb - V @ lam, lower=False)
-    u = -(f_u + G.T @ pi) / D_u
+    W0 = jnp.diag(1.0 / q_e) + GD @ G.T
+    b0 = g - GD @ f_u
+    Rf = RD @ f_u
+    eye_n = jnp.eye(N, dtype=f64)
+
+    def inner(active, upper, warm):
+        """Rate rows ``active`` as equalities (at ``hi`` where ``upper``, else ``lo``):
+        ``u = -D_u^{-1} (f_u + G'pi + R_A' nu)``, so W and b take the reduced inverse
+        ``D_u^{-1} - D_u^{-1} R_A' S_A^{-1} R_A D_u^{-1}`` (``S_A = R_A D_u^{-1} R_A'``)."""
+        a = active.astype(f64)
+        c_a = jnp.where(upper, r_hi, r_lo) * a
+        S = S0 * (a[:, None] * a[None, :]) + eye_n * (1.0 - a)[None, :]  # identity off A
+        L = jnp.linalg.cholesky(S)
+        tri_s = functools.partial(jax.scipy.linalg.solve_triangular, L, lower=True)
+        Kt = tri_s(K0 * a[:, None])
+        h = tri_s((Rf + c_a) * a)
+        W = W0 - Kt.T @ Kt
+        b = b0 + Kt.T @ h
+        C = jnp.linalg.cholesky(W)
+        tri = functools.partial(jax.scipy.linalg.solve_triangular, C, lower=True)
+        V, bb = tri(X), tri(b)
+        lam, F, mu_s, iters, conv, warm = _simplex(V, bb, fl, max_iter, warm)
+        pi = jax.scipy.linalg.solve_triangular(C.T, bb - V @ lam, lower=False)
+        rhs = (RD @ (f_u + G.T @ pi) + c_a) * a
+        nu = -jax.scipy.linalg.cho_solve((L, True), rhs) * a
+        u = -(f_u + G.T @ pi + R.T @ nu) / D_u
+        return lam, F, mu_s, iters, conv, warm, pi, nu, u
+
+    def decide(active, upper, nu, u, pi):
+        """The next rate set: drop the held row whose multiplier has the most wrong sign,
+        or else add the most violated row; ``done`` when neither is left."""
+        v = R @ u
+        over, under = v - r_hi, r_lo - v
+        viol = jnp.where(active, -jnp.inf, jnp.maximum(over, under))
+        wrong = jnp.where(active, jnp.where(upper, -nu, nu), -jnp.inf)
+        scale = 1.0 + jnp.max(jnp.abs(f_u)) + jnp.max(jnp.abs(G.T @ pi))
+        j_drop, j_add = jnp.argmax(wrong), jnp.argmax(viol)
+        drop = wrong[j_drop] > RATE_DROP_TOL * scale
+        add = ~drop & (viol[j_add] > RATE_ADD_TOL)
+        new_active = jnp.where(drop, active.at[j_drop].set(False), active)
+        new_active = jnp.where(add, new_active.at[j_add].set(True), new_active)
+        new_upper = jnp.where(add, upper.at[j_add].set(over[j_add] > under[j_add]), upper)
+        return new_active, new_upper, ~(drop | add)
+
+    def outer(s: _Rates) -> _Rates:
+        active, upper = s.next_active, s.next_upper
+        lam, F, mu_s, iters, conv, warm, pi, nu, u = inner(active, upper, s.warm + (s.it > 0,))
+        nxt, nxt_upper, done = decide(active, upper, nu, u, pi)
+        return _Rates(s.it + 1, active, upper, nxt, nxt_upper, done, warm, lam, F, mu_s, pi,
+                      nu, u, s.inner_it + iters, s.inner_ok & conv)  # fmt: skip
+
+    # the first pass, no rate row held, is the plain relaxed solve (the loop body is the
+    # only inner solve in the graph: one copy of the simplex to compile)
+    none, zero = jnp.zeros(N, bool), jnp.zeros(M, f64)
+    warm0 = (jnp.zeros(SLOTS, jnp.int32), jnp.zeros(SLOTS, bool), jnp.zeros(SLOTS, f64))
+    start = _Rates(jnp.int32(0), none, none, none, none, jnp.array(False), warm0, zero,
+                   jnp.zeros(M, bool), jnp.zeros((), f64), jnp.zeros(NX, f64), jnp.zeros(N, f64),
+                   jnp.zeros(nu_, f64), jnp.int32(0), jnp.array(True))  # fmt: skip
+    end = jax.lax.while_loop(lambda s: ~s.done & (s.it < rate_iter), outer, start)
+    lam, F, mu_s, pi, nu, u = end.lam, end.support, end.mu_s, end.pi, end.nu, end.u
+    converged = end.done & end.inner_ok
     eps = jnp.maximum(0.0, -f[ie:il] / Dg[ie:il])
     r = G @ u + g - X @ lam
     y = jnp.concatenate([u, eps, lam, jnp.abs(r)])
-    # row multipliers: pi on the terminal side that binds, -mu on the sum row, zero else
-    row_mult = jnp.zeros(sz.rows, f64)
+    # row multipliers: nu on the rate rows held, pi on the terminal side that binds, -mu on
+    # the sum row, zero else
+    row_mult = jnp.zeros(sz.rows, f64).at[:N].set(nu)
     row_mult = row_mult.at[it : it + NX].set(jnp.minimum(pi, 0.0))
     row_mult = row_mult.at[it + NX : it + 2 * NX].set(jnp.maximum(pi, 0.0))
     row_mult = row_mult.at[it + 2 * NX].set(-mu_s)
     primal, dual, gap, bound_mult, objective = kkt_check(
-        qp, y, row_mult, slice(it, it + 2 * NX + 1)
+        qp, y, row_mult, (slice(0, N), slice(it, it + 2 * NX + 1))
     )
     finite = jnp.all(jnp.isfinite(y)) & jnp.isfinite(objective)
     ok = (finite & converged & (primal <= PRIMAL_TOL) & (dual <= DUAL_TOL)
           & (gap <= GAP_TOL * jnp.maximum(1.0, jnp.abs(objective))))  # fmt: skip
-    return StructuredResult(y, ok, iterations, converged, primal, dual, gap, objective,
-                            row_mult, bound_mult, F)  # fmt: skip
+    return StructuredResult(y, ok, end.inner_it, converged, primal, dual, gap, objective,
+                            row_mult, bound_mult, F, end.it, jnp.sum(end.active))  # fmt: skip
 
 
 _SOLVERS: dict = {}
 
 
-def batch_solver(N: int, M: int, max_iter: int = MAX_ITER):
+def batch_solver(N: int, M: int, max_iter: int = MAX_ITER, rate_iter: int = RATE_ITER):
     """The jitted vmap of :func:`solve_one` for sizes ``(N, M)``: one compiled function per
     static setting (module cache), recompiled by JAX only for a new batch shape."""
-    key = (int(N), int(M), int(max_iter))
+    key = (int(N), int(M), int(max_iter), int(rate_iter))
     if key not in _SOLVERS:
-        one = functools.partial(solve_one, N=key[0], M=key[1], max_iter=key[2])
+        one = functools.partial(solve_one, N=key[0], M=key[1], max_iter=key[2],
+                                rate_iter=key[3])  # fmt: skip
         _SOLVERS[key] = jax.jit(jax.vmap(one))
     return _SOLVERS[key]
+
+
+def _finite_lanes(qp: CondensedQP):
+    """Per instance of a batch: no NaN and no infinity but an absent bound (as
+    :func:`_finite` judges it on the host)."""
+    k = qp.f.shape[0]
+    every = lambda a: jnp.all(jnp.isfinite(a).reshape(k, -1), axis=1)  # noqa: E731
+    return (every(qp.H) & every(qp.f) & every(qp.Aineq)
+            & jnp.all(jnp.concatenate([qp.ub, qp.hi], 1) > -jnp.inf, axis=1)
+            & jnp.all(jnp.concatenate([qp.lb, qp.lo], 1) < jnp.inf, axis=1))  # fmt: skip
+
+
+@jax.jit
+def _gather_lanes(qp: CondensedQP, rows):
+    """``(finite, picked)``: instances ``rows`` of a lean batch on the device, with their
+    finiteness (:func:`_finite_lanes`); a non-finite instance is replaced by the first
+    finite one asked for (its result is not used), as on the host. A small compile per
+    batch and bucket shape; the solver's (the large one) is :func:`batch_solver`'s, shared
+    with the host path."""
+    k = qp.f.shape[0]
+    qp = qp._replace(c0=jnp.broadcast_to(jnp.asarray(qp.c0, qp.f.dtype), (k,)))
+    finite = _finite_lanes(qp)[rows]
+    src = jnp.where(finite, rows, rows[jnp.argmax(finite)])
+    return finite, CondensedQP(*(None if a is None else a[src] for a in qp))
+
+
+MIN_LANES = 8  # the smallest bucket of solve_condensed_lanes
 
 
 def _bucket(k: int) -> int:
@@ -326,15 +467,15 @@ class StructuredWarmStarts:
 
     ``counts``: cumulative ``solves`` (instances handed over), ``structured`` (accepted
     from the structured solve), ``fallbacks`` (solved by DAQP instead), and of those
-    ``flagged`` (a relaxed input, track or envelope row or input bound binds: the
+    ``flagged`` (a relaxed track or envelope row or an input bound binds: the
     structured solution violates it), ``kkt_failures`` (feasible but not certified: dual
     or complementarity residual above tolerance, or the simplex active set hit its cap)
     and ``nonfinite`` (NaN or inf in the data). ``reason (n_slots,)``: the last outcome of
     each slot (``STRUCTURED``, ``FLAGGED``, ``KKT_FAILED``, ``NONFINITE``).
 
     The DAQP working set of a slot the structured solver solved is its active set (lambda
-    bounds off the support, the binding terminal side), so that a fallback at the next
-    step starts from the working set the QP last had.
+    bounds off the support, the held rate rows, the binding terminal side), so that a
+    fallback at the next step starts from the working set the QP last had.
     """
 
     def __init__(self, n_slots: int, structure: StageStructure | None = None) -> None:
@@ -371,6 +512,8 @@ class StructuredBackend:
     Args:
         max_iter: simplex active-set iterations before an instance is given up (and
             solved by DAQP); static, part of the compiled function's key.
+        rate_iter: inner solves of the outer active set over the steering-rate rows
+            (:data:`RATE_ITER`); likewise static.
         structure: as :class:`DaqpBackend`'s, for :meth:`solve` of a full QP.
         **daqp_options: settings of the fallback :class:`DaqpBackend` (warm starts,
             tolerances, threads).
@@ -384,14 +527,17 @@ class StructuredBackend:
     runs_on = "host"  # the solver is JAX, but called between two jitted phases
     solves = "batch"
 
-    def __init__(self, max_iter: int = MAX_ITER, structure=None, **daqp_options) -> None:
-        if int(max_iter) < 1:
-            raise ValueError(f"StructuredBackend max_iter = {max_iter!r}; allowed: integer >= 1")
-        self.max_iter = int(max_iter)
+    def __init__(self, max_iter: int = MAX_ITER, structure=None, rate_iter: int = RATE_ITER,
+                 **daqp_options) -> None:  # fmt: skip
+        for name, v in (("max_iter", max_iter), ("rate_iter", rate_iter)):
+            if int(v) < 1:
+                raise ValueError(f"StructuredBackend {name} = {v!r}; allowed: integer >= 1")
+        self.max_iter, self.rate_iter = int(max_iter), int(rate_iter)
         self.fallback = DaqpBackend(structure=structure, **daqp_options)
 
     def __repr__(self) -> str:
-        return f"StructuredBackend(max_iter={self.max_iter}, fallback={self.fallback!r})"
+        return (f"StructuredBackend(max_iter={self.max_iter}, rate_iter={self.rate_iter}, "
+                f"fallback={self.fallback!r})")  # fmt: skip
 
     @property
     def structure(self):
@@ -450,7 +596,7 @@ class StructuredBackend:
         H, f, A, lo, hi, lb, ub, c0 = (np.asarray(a, np.float64)[rows] for a in fields)
         lean = CondensedQP(H=H, f=f, Aineq=A, lo=lo, hi=hi, is_eq=None, lb=lb, ub=ub,
                            Gx=None, gx=None, c0=c0)  # fmt: skip
-        res = batch_solver(sizes.N, sizes.M, self.max_iter)(lean)
+        res = batch_solver(sizes.N, sizes.M, self.max_iter, self.rate_iter)(lean)
         return jax.tree_util.tree_map(lambda a: a[:k], res)
 
     def solve_condensed_batch(self, cqp: CondensedQP, slots=None,
@@ -472,23 +618,81 @@ class StructuredBackend:
         f = np.asarray(cqp.f, np.float64)
         k, m = f.shape
         A = np.asarray(cqp.Aineq, np.float64)
-        n_con = m + A.shape[1]
         H = np.asarray(cqp.H, np.float64)
         bu = np.concatenate([np.asarray(cqp.ub, np.float64), np.asarray(cqp.hi, np.float64)], 1)
         bl = np.concatenate([np.asarray(cqp.lb, np.float64), np.asarray(cqp.lo, np.float64)], 1)
         finite = _finite(H, f, A, bu, bl)
-        ok = np.zeros(k, bool)
-        reason = np.where(finite, KKT_FAILED, NONFINITE).astype(np.int8)
-        Y = np.zeros((k, m))
-        iterations = np.zeros(k, np.int64)
         try:
             sizes = Sizes.of(m, A.shape[1])
         except ValueError:
             sizes = None
+        res = None
         if sizes is not None and finite.any():
             # non-finite instances are replaced by a finite one for the JAX call
             src = np.where(finite, np.arange(k), np.flatnonzero(finite)[0])
             res = jax.device_get(self._run(cqp, sizes, src))
+        expand = None if cqp.Gx is None else (cqp.Gx, cqp.gx)
+        return self._finish(res, finite, sizes, m, A.shape[1], lambda rows: _take(cqp, rows),
+                            slots, warm, fresh, expand, start)  # fmt: skip
+
+    def solve_condensed_lanes(self, qp: CondensedQP, lanes,
+                              warm: StructuredWarmStarts | None = None,
+                              fresh=None) -> BatchSolution:  # fmt: skip
+        """:meth:`solve_condensed_batch` for a batch that stays on the JAX side.
+
+        ``qp`` is the lean batch of every lane as JAX arrays (what the driver's prepare
+        phase returns, ``H (S, m)``, no ``Gx``), ``lanes (k,)`` the lanes to solve, which
+        are also their slots in ``warm``. The instances are gathered, checked for
+        non-finite data and solved in one compiled call on the device; only the solution
+        (``y``, multipliers, flags: ~2.4 KB per instance) comes to the host, and the
+        QP itself (``Aineq`` alone is 147 KB per instance) only for the instances sent to
+        the DAQP fallback. The instances are padded to a bucket as on the host, but never
+        to fewer than :data:`MIN_LANES` (or all lanes); where the buckets agree, the
+        compiled solver is the host path's, and the result is that of
+        :meth:`solve_condensed_batch` on ``qp[lanes]`` bit for bit.
+        """
+        start = time.perf_counter()
+        lanes = np.asarray(lanes, np.intp)
+        m, n_rows = int(qp.f.shape[1]), int(qp.Aineq.shape[1])
+        try:
+            sizes = Sizes.of(m, n_rows)
+        except ValueError:  # no BE-LMPC QP: the host path (DAQP alone) decides
+            host = CondensedQP(*(None if a is None else np.asarray(a)[lanes]
+                                 for a in jax.device_get(qp)))  # fmt: skip
+            return self.solve_condensed_batch(host, lanes, warm, fresh)
+        k, n_lanes = len(lanes), int(qp.f.shape[0])
+        # no bucket below MIN_LANES (or every lane, if fewer): a compile of the solver
+        # costs 10-20 s, padding a few instances ~0.1 ms each
+        size = max(_bucket(k), min(_bucket(n_lanes), MIN_LANES))
+        rows = np.concatenate([lanes, np.full(size - k, lanes[0], np.intp)])
+        finite, picked = _gather_lanes(qp._replace(is_eq=None, Gx=None, gx=None),
+                                       jnp.asarray(rows))  # fmt: skip
+        solver = batch_solver(sizes.N, sizes.M, self.max_iter, self.rate_iter)
+        finite, res = jax.device_get((finite, solver(picked)))
+        finite = np.asarray(finite[:k], bool)
+        res = jax.tree_util.tree_map(lambda a: a[:k], res)
+
+        def fetch(back):
+            picked = jnp.asarray(lanes[back])
+            return CondensedQP(*(None if a is None else np.asarray(a) for a in jax.device_get(
+                tuple(None if a is None or a.ndim == 0 else a[picked] for a in qp))))  # fmt: skip
+
+        return self._finish(res if finite.any() else None, finite, sizes, m, n_rows, fetch,
+                            lanes, warm, fresh, None, start)  # fmt: skip
+
+    def _finish(self, res, finite, sizes, m: int, n_rows: int, fetch, slots, warm, fresh,
+                expand, start: float) -> BatchSolution:  # fmt: skip
+        """The batch's answer from the structured results ``res`` (host arrays; None: no
+        structured solve was made): accepted solutions, DAQP on the others (``fetch(rows)``
+        gives their QPs as numpy), warm starts and counters; ``expand = (Gx, gx)`` turns
+        ``y`` into the full ``z`` (None: ``z`` is ``y``)."""
+        k = len(finite)
+        n_con = m + n_rows
+        ok = np.zeros(k, bool)
+        reason = np.where(finite, KKT_FAILED, NONFINITE).astype(np.int8)
+        Y = np.zeros((k, m))
+        iterations = np.zeros(k, np.int64)
+        if res is not None:
             ok = np.asarray(res.ok, bool) & finite
             Y[ok] = np.asarray(res.y)[ok]
             iterations[:] = np.where(finite, np.asarray(res.iterations), 0)
@@ -517,7 +721,7 @@ class StructuredBackend:
         times += (time.perf_counter() - start) / max(k, 1)
         back = np.flatnonzero(~ok)
         if back.size:
-            sub = _take(cqp, back)
+            sub = fetch(back)
             fb = self.fallback.solve_condensed_batch(
                 sub, None if not use_warm else slots[back], warm.daqp if use_warm else None,
                 None if fresh is None else np.asarray(fresh, bool)[back],
@@ -527,12 +731,12 @@ class StructuredBackend:
             tries[back] += fb.tries
             warm_flag[back] = fb.warm
             times[back] += fb.solve_time_s
-            fz = fb.z[:, -m:] if cqp.Gx is not None else fb.z
+            fz = fb.z[:, -m:] if sub.Gx is not None else fb.z
             Y[back] = fz
-        if cqp.Gx is None:
+        if expand is None:
             z = Y
         else:
-            Gx, gx = np.asarray(cqp.Gx, np.float64), np.asarray(cqp.gx, np.float64)
+            Gx, gx = np.asarray(expand[0], np.float64), np.asarray(expand[1], np.float64)
             z = np.concatenate([np.einsum("kij,kj->ki", Gx, Y[:, : Gx.shape[-1]]) + gx, Y], 1)
             z[status != int(QPStatus.SOLVED)] = 0.0
         if use_warm:
