@@ -161,7 +161,9 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         :class:`BatchRun` of that instance alone (batch axis of one), e.g. to store it.
 
     ``timings`` gains ``slot_steps`` (lane-steps stepped) and ``busy_slot_steps`` (those
-    whose lane held an unfinished instance): their ratio is the slot occupancy.
+    whose lane held an unfinished instance): their ratio is the slot occupancy; with a
+    backend whose warm-start state counts its outcomes (``counts``), ``qp_<name>`` of each
+    (e.g. ``qp_solves``, ``qp_fallbacks`` of the structured backend).
     """
     B, plant_b, model_b, cp_b = batch_of(plant, model, cp)
     names = [methods] * B if isinstance(methods, str) else list(methods)
@@ -201,6 +203,10 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     # one slot per lane); a lane starts afresh when it was not solved at the previous step
     # (first MPC step, fallback, failure, a new occupant) or its plan or lap changed.
     warm = solver.warm_starts(S, structure=structure) if solves == "batch" else None
+    # A batch solver with solve_condensed_lanes takes the batch as the JAX arrays prepare
+    # returned (its QPs never come to the host unless it asks for them); the others get
+    # numpy copies of the active instances.
+    on_device = warm is not None and callable(getattr(solver, "solve_condensed_lanes", None))
     solved_before, lap_before = np.zeros(S, bool), np.zeros(S, np.int64)
     K = loop.record_length(cp, n_laps, max_lap_steps)
     # Each lane starts from its own instance's parameters: the start speed (v_follow) and
@@ -282,8 +288,12 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                 qp, Xw, Uw = prep(state, codes, model_l, cp_l, track)
                 if lean:
                     qp, rollout = qp
-                # one transfer for the whole QP batch; no copy when every instance solves
-                arrays = [a if idx.size == S or a is None else a[idx] for a in jax.device_get(qp)]
+                if on_device:
+                    jax.block_until_ready(qp)  # so that "prepare" keeps its own time
+                else:
+                    # one transfer for the whole QP batch; no copy when every instance solves
+                    arrays = [a if idx.size == S or a is None else a[idx]
+                              for a in jax.device_get(qp)]  # fmt: skip
             else:
                 # Nobody runs the MPC (follower laps, a fallback): no QP is assembled, and
                 # advance ignores the warm start of inactive instances.
@@ -294,7 +304,10 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
             timings["prepare"] += t1 - t0
             if idx.size and warm is not None:
                 fresh = ~solved_before[idx] | need[idx] | (laps[idx] != lap_before[idx])
-                sol = solver.solve_condensed_batch(type(qp)(*arrays), idx, warm, fresh)
+                if on_device:
+                    sol = solver.solve_condensed_lanes(qp, idx, warm, fresh)
+                else:
+                    sol = solver.solve_condensed_batch(type(qp)(*arrays), idx, warm, fresh)
                 y = np.zeros((S, sol.z.shape[1]))
                 status[idx], y[idx] = sol.status, sol.z
                 z = _expand(*rollout, y)  # on the JAX side: Gx never comes to the host
@@ -326,6 +339,11 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
             signal.signal(signal.SIGINT, previous)
     if interrupted:
         timings["interrupted"] = True
+    # A backend that counts its outcomes (the structured one: solves, structured,
+    # fallbacks, kkt_failures, ...) reports them as qp_<name>, summed over runs like the
+    # times, so that a run or a study states its fallback rate.
+    for name, count in getattr(warm, "counts", {}).items():
+        timings[f"qp_{name}"] = timings.get(f"qp_{name}", 0) + int(count)
     # One idle step records every instance's final state.
     Xw, Uw = idle_warm
     state = advance(state, jnp.zeros((S, n_z)), jnp.full(S, -1, jnp.int32), Xw, Uw, codes,
