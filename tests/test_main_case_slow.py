@@ -7,7 +7,8 @@ never drift. The main case must also reproduce, through the closed-loop driver, 
 former single-instance loop recorded (``data/main_case_reference.json``: lap times within
 1e-6 relative, identical events, acceptance and first drift lap), with Clarabel and DAQP,
 and DAQP warm-started across steps (the default) and cold must both keep the reference's
-events and its lap times within 0.5 %.
+events and its lap times within 0.5 %; the structured backend its events and its lap times
+within 5e-3 s (a run of its own, ~10 min: ``-m slow -k structured``).
 """
 
 import json
@@ -102,6 +103,26 @@ def test_fast_backend_agrees_with_the_reference_solver(runs):
     assert list(fast.event.values) == list(ref.event.values)
     np.testing.assert_array_equal(fast.accepted, ref.accepted)
     np.testing.assert_allclose(fast.lap_time, ref.lap_time, rtol=5e-3)
+
+
+def test_structured_backend_keeps_the_reference():
+    """The structured backend (issue 25's contract; its own run, so that ``-k structured``
+    makes only this one): the recorded Clarabel run's events, acceptance, first drift lap,
+    and its lap times within 5e-3 s; no solve refused by the KKT check."""
+    vp, cp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), jaxdrift.paper80()
+    timings: dict = {}
+    run = run_batch(vp, cp, track, methods="be_lmpc", n_laps=12, backend="structured",
+                    timings=timings)  # fmt: skip
+    ds = run_to_dataset(run, vp, cp, track, method="be_lmpc")
+    counts = {k: v for k, v in timings.items() if k.startswith("qp_")}
+    print(f"\nmu = 0.6, be_lmpc, structured {counts}\n{lap_table(ds)}")  # shown with pytest -s
+    ref = REFERENCE["cases"]["clarabel"]
+    assert list(ds.event.values) == ref["event"]
+    assert [bool(a) for a in ds.accepted.values] == ref["accepted"]
+    assert int(ds.first_drift_lap) == ref["first_drift_lap"]
+    assert str(ds.attrs["failed"]) == ref["failed"]
+    np.testing.assert_allclose(ds.lap_time.values, ref["lap_time"], rtol=0, atol=5e-3)
+    assert timings["qp_kkt_failures"] == 0 and timings["qp_solves"] == timings["steps"]
 
 
 @pytest.mark.parametrize("backend", ["daqp", "daqp-cold"])

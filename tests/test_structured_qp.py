@@ -6,7 +6,9 @@ as the driver sends them. Each is compared with Clarabel (tight tolerances, on t
 condensed QP itself) and with DAQP; QPs made to violate a relaxed row must either be
 certified exactly or come back through the DAQP fallback, and the KKT check must refuse
 solutions that are not optimal. Two compiled shapes are shared by all tests (a batch of
-32 and a batch of one).
+32 and a batch of one). Binding steering-rate rows are the solver's own constraints: they
+must be certified by the structured solve itself. A short closed loop (stadium, 4 laps,
+two instances) is driven with the structured backend and with DAQP.
 """
 
 import jax
@@ -23,6 +25,9 @@ from jaxdrift.qp.backends import structured as st  # noqa: E402
 from jaxdrift.qp.backends.registry import BACKENDS, declaration  # noqa: E402
 from jaxdrift.qp.condense import CondensedQP, condense_batch  # noqa: E402
 from jaxdrift.sim import kernels  # noqa: E402
+from jaxdrift.sim.driver import run_batch  # noqa: E402
+from jaxdrift.sim.results import batch_dataset  # noqa: E402
+from jaxdrift.track import stadium  # noqa: E402
 
 STEPS = range(6, 390, 12)  # 32 control steps of a 400-step follower run
 REL_OBJ, ABS_U = 1e-8, 1e-6  # agreement with Clarabel and DAQP (issue 25)
@@ -215,3 +220,109 @@ def test_a_nonfinite_instance_is_reported_and_leaves_the_others_alone(recorded, 
     assert sol.status[3] == QPStatus.NONFINITE and warm.counts["nonfinite"] == 1
     others = np.flatnonzero(np.asarray(raw.ok) & (np.arange(k) != 3))
     np.testing.assert_array_equal(sol.z[others], np.asarray(raw.y)[others])
+
+
+def rate_tightened(c: CondensedQP, y, N: int, rows, factor: float) -> CondensedQP:
+    """``c`` with the steering-rate rows ``rows`` (row 0 relative to the last applied
+    steering) narrowed to ``factor`` times their value at ``y``, on the side it is on."""
+    c = CondensedQP(*(None if a is None else np.array(a) for a in c))
+    d = c.Aineq[:N] @ y
+    for r in rows:
+        centre = 0.5 * (c.lo[r] + c.hi[r])  # the last steering for row 0, zero else
+        side = centre + factor * (d[r] - centre)
+        if d[r] > centre:
+            c.hi[r] = side
+        else:
+            c.lo[r] = side
+    return c
+
+
+def single(c: CondensedQP) -> CondensedQP:
+    """A batch of one, as the batch solver takes it."""
+    return CondensedQP(*(None if a is None else np.asarray(a)[None]
+                         for a in c._replace(is_eq=None)))  # fmt: skip
+
+
+@pytest.mark.parametrize("case", ["largest", "first and largest", "two largest"])
+def test_binding_steering_rate_rows_are_solved_by_the_structured_solver(recorded, raw, case):
+    """Rate rows moved past the relaxed optimum bind; the outer active set holds them as
+    equalities, with multipliers of the right sign, and the solution is certified on the
+    full QP and matches Clarabel (no fallback)."""
+    lean, (N, M) = recorded
+    rates = np.abs(np.einsum("kij,kj->ki", lean.Aineq[:, 1:N], raw.y))  # rows 1..N-1
+    free = np.flatnonzero(raw.ok & (raw.rate_active == 0))  # no rate row binds
+    j = int(free[np.argmax(rates[free].max(axis=1))])  # the QP that steers most
+    c0 = one(lean, j)
+    order = 1 + np.argsort(rates[j])[::-1]
+    assert rates[j, order[1] - 1] > 1e-3  # the rows moved are far from zero
+    rows = {"largest": order[:1], "first and largest": [0, order[0]],
+            "two largest": order[:2]}[case]  # fmt: skip
+    c = rate_tightened(c0, raw.y[j], N, rows, 0.5)
+    res = jax.device_get(st.batch_solver(N, M)(single(c)))
+    assert res.ok[0], (res.primal[0], res.dual[0], res.gap[0], res.converged[0])
+    assert res.rate_active[0] >= 1 and res.rate_solves[0] >= 2
+    y, mult = res.y[0], res.row_mult[0]
+    Ay = c.Aineq[:N] @ y
+    held = np.flatnonzero(mult[:N])
+    assert set(rows) <= set(held)
+    up = np.isclose(Ay[held], c.hi[held], rtol=0, atol=1e-9)
+    assert np.all(up | np.isclose(Ay[held], c.lo[held], rtol=0, atol=1e-9))
+    assert np.all(np.where(up, mult[held] > 0, mult[held] < 0))  # DAQP's sign convention
+    assert_matches(c, y, clarabel(c), case)
+    assert objective(c, y) > float(raw.objective[j])  # the rows do bind
+    # a wrong sign on a held rate row is refused by the check on the full QP
+    wrong = mult.copy()
+    wrong[held[0]] = -wrong[held[0]]
+    p, dual, gap, _, J = jax.jit(st.kkt_check)(c, y, wrong)
+    assert dual > st.DUAL_TOL or gap > st.GAP_TOL * max(1.0, abs(J))
+
+
+def test_the_device_path_equals_the_host_path_bit_for_bit(recorded, backend):
+    """solve_condensed_lanes (the batch stays in JAX, lanes picked there) gives the bits
+    and counters of solve_condensed_batch on the same instances copied to the host; a NaN
+    instance is reported NONFINITE on both."""
+    lean, _ = recorded
+    k = lean.f.shape[0]
+    bad = lean._replace(f=lean.f.copy())
+    bad.f[5, 0] = np.nan
+    lanes = np.arange(k)[::-1]  # all of them (the shared compiled shape), reordered
+    on_device = CondensedQP(*(None if a is None else jnp.asarray(a) for a in bad))
+    w_dev, w_host = backend.warm_starts(k), backend.warm_starts(k)
+    fresh = np.ones(len(lanes), bool)
+    dev = backend.solve_condensed_lanes(on_device, lanes, w_dev, fresh)
+    host = backend.solve_condensed_batch(st._take(bad, lanes), lanes, w_host, fresh)
+    for field in ("z", "status", "iterations", "tries", "warm"):
+        np.testing.assert_array_equal(getattr(dev, field), getattr(host, field), err_msg=field)
+    assert dev.status[lanes == 5] == QPStatus.NONFINITE and w_dev.counts == w_host.counts
+    np.testing.assert_array_equal(w_dev.daqp.sense, w_host.daqp.sense)
+
+
+@pytest.fixture(scope="module")
+def closed_loops():
+    """Stadium, 4 laps (two follower laps, two MPC laps), mu 0.6 BE-LMPC and mu 1.0 fixed
+    envelope, with DAQP and with the structured backend. It is the batch of
+    tests/test_loop.py (shapes, n_laps, lean phases), so in one session the driver's phases
+    compile once for it and for both runs here; the structured solver's bucket of two is
+    the one compile of its own."""
+    vp, cp = jaxdrift.VehicleParams(mu=jnp.array([0.6, 1.0])), jaxdrift.ControllerParams()
+    track, methods = stadium(), ["be_lmpc", "fixed"]
+    out = {}
+    for name in ("daqp", "structured"):
+        timings: dict = {}
+        run = run_batch(vp, cp, track, methods=methods, n_laps=4, backend=name, timings=timings)
+        out[name] = (run, batch_dataset(run, vp, cp, track, methods), timings)
+    return out
+
+
+def test_a_closed_loop_with_the_structured_backend_matches_daqp(closed_loops):
+    (a, da, _), (b, db, tb) = closed_loops["daqp"], closed_loops["structured"]
+    assert da.event.values.tolist() == db.event.values.tolist()
+    np.testing.assert_array_equal(a.book.accepted, b.book.accepted)
+    np.testing.assert_array_equal(a.book.failed, b.book.failed)
+    assert np.all(b.book.failed == 0) and b.book.accepted.all()
+    np.testing.assert_allclose(b.book.lap_time, a.book.lap_time, rtol=0, atol=5e-3)
+    # the run reports the backend's counters: every MPC solve, none refused by the check
+    assert tb["qp_solves"] == tb["steps"] > 100
+    assert tb["qp_structured"] + tb["qp_fallbacks"] == tb["qp_solves"]
+    assert tb["qp_kkt_failures"] == 0 and tb["qp_nonfinite"] == 0
+    assert "qp_solves" not in closed_loops["daqp"][2]  # other backends' timings unchanged
