@@ -19,13 +19,14 @@ set, the simplex and the steering-rate rows); then
   steering), ``u = -D_u^{-1} (f_u + G' pi + R_A' nu)`` with the terminal multiplier
   ``pi = Q_e r`` and the rate multipliers ``nu``; eliminating ``nu`` replaces ``D_u^{-1}``
   by the reduced inverse ``P = D_u^{-1} - D_u^{-1} R_A' S^{-1} R_A D_u^{-1}`` (``S = R_A
-  D_u^{-1} R_A'``, N x N with identity rows off ``A``), and ``pi = W^{-1} (b - X lambda)``
+  D_u^{-1} R_A'``, one row per held rate row), and ``pi = W^{-1} (b - X lambda)``
   with ``W = Q_e^{-1} + G P G'`` (6 x 6) and ``b = g - G P f_u + G D_u^{-1} R_A' S^{-1} c_A``;
 - what remains is ``min 0.5 ||C^{-1} (b - X lambda)||^2 + f_lambda' lambda`` over the
   simplex (``W = C C'``): a QP in M variables whose Hessian has rank <= 6.
 
-The set ``A`` is found by an outer active set of fixed shapes (``N`` flags, at most
-:data:`RATE_ITER` inner solves): start with no rate row; after each inner solve drop the
+The set ``A`` is found by an outer active set of fixed shapes (:data:`RATE_SLOTS` slots
+of rows, at most :data:`RATE_ITER` inner solves; an ``S`` of 4 x 4 costs a fifth of what
+one of N x N did, measured): start with no rate row; after each inner solve drop the
 held row whose multiplier has the most wrong sign, or else add the most violated row (on
 the side it crosses), and solve again from the previous lambda support. The rate rows
 are thus the solver's own constraints, with its own multipliers; recorded closed-loop QPs
@@ -91,6 +92,7 @@ MAX_ITER = 64  # simplex active-set iterations (recorded closed-loop QPs: 4 mean
 # PRIMAL_TOL so that what is left passes the check) and leaves when its multiplier has the
 # wrong sign by more than RATE_DROP_TOL times the gradient's scale.
 RATE_ITER = 8
+RATE_SLOTS = 4  # rate rows held at once (recorded closed-loop QPs: 2 at most)
 RATE_ADD_TOL = 1e-11
 RATE_DROP_TOL = 1e-12
 
@@ -290,20 +292,20 @@ def kkt_check(qp: CondensedQP, y, row_mult, mult_rows: tuple[slice, ...] | None 
 
 
 class _Rates(NamedTuple):
-    """The outer active set over the steering-rate rows, and the last inner solution."""
+    """The outer active set over the steering-rate rows (in :data:`RATE_SLOTS` slots: row
+    index, used, on the upper side), and the last inner solution."""
 
     it: jax.Array  # inner solves made
-    active: jax.Array  # (N,) rate rows held as equalities in the last inner solve
-    upper: jax.Array  # (N,) on their upper side (else the lower one)
-    next_active: jax.Array  # the set the next inner solve holds
-    next_upper: jax.Array
+    held: tuple  # (idx, used, upper) of the last inner solve
+    next: tuple  # the set the next inner solve holds
     done: jax.Array  # the last inner solution needs no change of the set
+    full: jax.Array  # a row had to enter with every slot taken
     warm: tuple  # the simplex support, to start the next inner solve from
     lam: jax.Array
     support: jax.Array
     mu_s: jax.Array
     pi: jax.Array
-    nu: jax.Array  # (N,) rate-row multipliers (zero off the active set)
+    nu: jax.Array  # (N,) rate-row multipliers (zero off the held rows)
     u: jax.Array
     inner_it: jax.Array  # simplex iterations, all inner solves together
     inner_ok: jax.Array  # every inner solve converged
@@ -326,69 +328,76 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
     fl = f[il:ie_n]
     # steering-rate rows: on u only (rows 0..N-1), two-sided
     R, r_lo, r_hi = A[:N, :nu_], qp.lo[:N], qp.hi[:N]
-    RD = R / D_u[None, :]
-    S0 = RD @ R.T  # R D_u^{-1} R', N x N
-    K0 = RD @ G.T  # R D_u^{-1} G', N x 6
     GD = G / D_u[None, :]
     W0 = jnp.diag(1.0 / q_e) + GD @ G.T
     b0 = g - GD @ f_u
-    Rf = RD @ f_u
-    eye_n = jnp.eye(N, dtype=f64)
+    eye_r = jnp.eye(RATE_SLOTS, dtype=f64)
 
-    def inner(active, upper, warm):
-        """Rate rows ``active`` as equalities (at ``hi`` where ``upper``, else ``lo``):
+    def inner(held, warm):
+        """Rate rows ``held`` as equalities (at ``hi`` on the upper side, else ``lo``):
         ``u = -D_u^{-1} (f_u + G'pi + R_A' nu)``, so W and b take the reduced inverse
-        ``D_u^{-1} - D_u^{-1} R_A' S_A^{-1} R_A D_u^{-1}`` (``S_A = R_A D_u^{-1} R_A'``)."""
-        a = active.astype(f64)
-        c_a = jnp.where(upper, r_hi, r_lo) * a
-        S = S0 * (a[:, None] * a[None, :]) + eye_n * (1.0 - a)[None, :]  # identity off A
-        L = jnp.linalg.cholesky(S)
+        ``D_u^{-1} - D_u^{-1} R_A' S^{-1} R_A D_u^{-1}`` (``S = R_A D_u^{-1} R_A'``, one row
+        per slot, identity rows for empty slots)."""
+        idx, used, upper = held
+        a = used.astype(f64)
+        R_A = R[idx] * a[:, None]
+        RD = R_A / D_u[None, :]
+        c_a = jnp.where(upper, r_hi[idx], r_lo[idx]) * a
+        L = jnp.linalg.cholesky(RD @ R_A.T + eye_r * (1.0 - a)[None, :])
         tri_s = functools.partial(jax.scipy.linalg.solve_triangular, L, lower=True)
-        Kt = tri_s(K0 * a[:, None])
-        h = tri_s((Rf + c_a) * a)
+        Kt = tri_s(RD @ G.T)
         W = W0 - Kt.T @ Kt
-        b = b0 + Kt.T @ h
+        b = b0 + Kt.T @ tri_s(RD @ f_u + c_a)
         C = jnp.linalg.cholesky(W)
         tri = functools.partial(jax.scipy.linalg.solve_triangular, C, lower=True)
         V, bb = tri(X), tri(b)
         lam, F, mu_s, iters, conv, warm = _simplex(V, bb, fl, max_iter, warm)
         pi = jax.scipy.linalg.solve_triangular(C.T, bb - V @ lam, lower=False)
-        rhs = (RD @ (f_u + G.T @ pi) + c_a) * a
-        nu = -jax.scipy.linalg.cho_solve((L, True), rhs) * a
-        u = -(f_u + G.T @ pi + R.T @ nu) / D_u
-        return lam, F, mu_s, iters, conv, warm, pi, nu, u
+        g_u = f_u + G.T @ pi
+        nu_a = -jax.scipy.linalg.cho_solve((L, True), RD @ g_u + c_a) * a
+        u = -(g_u + R_A.T @ nu_a) / D_u
+        return lam, F, mu_s, iters, conv, warm, pi, nu_a, u
 
-    def decide(active, upper, nu, u, pi):
+    def decide(held, nu_a, u, pi):
         """The next rate set: drop the held row whose multiplier has the most wrong sign,
-        or else add the most violated row; ``done`` when neither is left."""
+        or else add the most violated row (into the first empty slot; ``full`` if there
+        is none); ``done`` when neither is left."""
+        idx, used, upper = held
         v = R @ u
         over, under = v - r_hi, r_lo - v
-        viol = jnp.where(active, -jnp.inf, jnp.maximum(over, under))
-        wrong = jnp.where(active, jnp.where(upper, -nu, nu), -jnp.inf)
+        in_set = jnp.zeros(N, bool).at[idx].max(used)
+        viol = jnp.where(in_set, -jnp.inf, jnp.maximum(over, under))
+        wrong = jnp.where(used, jnp.where(upper, -nu_a, nu_a), -jnp.inf)
         scale = 1.0 + jnp.max(jnp.abs(f_u)) + jnp.max(jnp.abs(G.T @ pi))
-        j_drop, j_add = jnp.argmax(wrong), jnp.argmax(viol)
-        drop = wrong[j_drop] > RATE_DROP_TOL * scale
+        s_drop, j_add = jnp.argmax(wrong), jnp.argmax(viol)
+        drop = wrong[s_drop] > RATE_DROP_TOL * scale
         add = ~drop & (viol[j_add] > RATE_ADD_TOL)
-        new_active = jnp.where(drop, active.at[j_drop].set(False), active)
-        new_active = jnp.where(add, new_active.at[j_add].set(True), new_active)
-        new_upper = jnp.where(add, upper.at[j_add].set(over[j_add] > under[j_add]), upper)
-        return new_active, new_upper, ~(drop | add)
+        free = jnp.argmin(used)
+        full = add & jnp.all(used)
+        new_used = jnp.where(drop, used.at[s_drop].set(False), used)
+        enter = add & ~full
+        new_idx = jnp.where(enter, idx.at[free].set(j_add.astype(jnp.int32)), idx)
+        new_used = jnp.where(enter, new_used.at[free].set(True), new_used)
+        new_upper = jnp.where(enter, upper.at[free].set(over[j_add] > under[j_add]), upper)
+        return (new_idx, new_used, new_upper), ~(drop | add), full
 
     def outer(s: _Rates) -> _Rates:
-        active, upper = s.next_active, s.next_upper
-        lam, F, mu_s, iters, conv, warm, pi, nu, u = inner(active, upper, s.warm + (s.it > 0,))
-        nxt, nxt_upper, done = decide(active, upper, nu, u, pi)
-        return _Rates(s.it + 1, active, upper, nxt, nxt_upper, done, warm, lam, F, mu_s, pi,
-                      nu, u, s.inner_it + iters, s.inner_ok & conv)  # fmt: skip
+        lam, F, mu_s, iters, conv, warm, pi, nu_a, u = inner(s.next, s.warm + (s.it > 0,))
+        nxt, done, full = decide(s.next, nu_a, u, pi)
+        nu = jnp.zeros(N, f64).at[s.next[0]].add(nu_a)
+        return _Rates(s.it + 1, s.next, nxt, done, full, warm, lam, F, mu_s, pi, nu, u,
+                      s.inner_it + iters, s.inner_ok & conv)  # fmt: skip
 
     # the first pass, no rate row held, is the plain relaxed solve (the loop body is the
     # only inner solve in the graph: one copy of the simplex to compile)
-    none, zero = jnp.zeros(N, bool), jnp.zeros(M, f64)
+    slots = (jnp.zeros(RATE_SLOTS, jnp.int32), jnp.zeros(RATE_SLOTS, bool),
+             jnp.zeros(RATE_SLOTS, bool))  # fmt: skip
     warm0 = (jnp.zeros(SLOTS, jnp.int32), jnp.zeros(SLOTS, bool), jnp.zeros(SLOTS, f64))
-    start = _Rates(jnp.int32(0), none, none, none, none, jnp.array(False), warm0, zero,
-                   jnp.zeros(M, bool), jnp.zeros((), f64), jnp.zeros(NX, f64), jnp.zeros(N, f64),
-                   jnp.zeros(nu_, f64), jnp.int32(0), jnp.array(True))  # fmt: skip
-    end = jax.lax.while_loop(lambda s: ~s.done & (s.it < rate_iter), outer, start)
+    start = _Rates(jnp.int32(0), slots, slots, jnp.array(False), jnp.array(False), warm0,
+                   jnp.zeros(M, f64), jnp.zeros(M, bool), jnp.zeros((), f64), jnp.zeros(NX, f64),
+                   jnp.zeros(N, f64), jnp.zeros(nu_, f64), jnp.int32(0),
+                   jnp.array(True))  # fmt: skip
+    end = jax.lax.while_loop(lambda s: ~s.done & ~s.full & (s.it < rate_iter), outer, start)
     lam, F, mu_s, pi, nu, u = end.lam, end.support, end.mu_s, end.pi, end.nu, end.u
     converged = end.done & end.inner_ok
     eps = jnp.maximum(0.0, -f[ie:il] / Dg[ie:il])
@@ -407,7 +416,7 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
     ok = (finite & converged & (primal <= PRIMAL_TOL) & (dual <= DUAL_TOL)
           & (gap <= GAP_TOL * jnp.maximum(1.0, jnp.abs(objective))))  # fmt: skip
     return StructuredResult(y, ok, end.inner_it, converged, primal, dual, gap, objective,
-                            row_mult, bound_mult, F, end.it, jnp.sum(end.active))  # fmt: skip
+                            row_mult, bound_mult, F, end.it, jnp.sum(end.held[1]))  # fmt: skip
 
 
 _SOLVERS: dict = {}
