@@ -18,18 +18,34 @@ step-to-step change of the closed loop). Rows, per QP (call time / B, median of 
 - ``structured (jit)``: the jitted, vmapped solver alone on device-resident inputs,
   blocked (KKT check included, no fallback);
 - ``structured (backend)``: ``StructuredBackend.solve_condensed_batch`` with numpy in,
-  transfers and the DAQP fallback included (what the driver pays);
+  transfers and the DAQP fallback included (the host path);
+- ``structured (lanes)``: ``StructuredBackend.solve_condensed_lanes`` on the same batches
+  left on the device (what the driver pays: gather, solve, the solution to the host, the
+  fallback); its solutions are asserted equal to the host path's, bit for bit;
 - ``daqp cold`` / ``daqp warm``: ``DaqpBackend.solve_condensed_batch`` without and with
   warm starts over the same calls.
 
 Fallbacks and KKT failures are the structured backend's counters over all its calls;
 errors are against cold DAQP on the same QPs (relative objective, max |u - u_daqp|).
-Noisy on a shared machine.
+
+Then closed-loop runs (``--runs``, default B = 16 and 64; the set-up of bench_engine.py:
+stadium, ``mu = linspace(0.6, 1.2, B)``, BE-LMPC, ``n_laps = 6``, stopped ``--mpc-steps``
+control steps into the MPC phase), each backend in this process, one after the other:
+``daqp`` (warm-started, the default), ``structured`` as the driver calls it (the batch
+stays in JAX: ``solve_condensed_lanes``) and ``structured, host path`` (the same backend
+handed numpy copies, ``solve_condensed_batch``). Each is run once up to a few MPC steps
+first, so that its compiles (driver phases, solver buckets) are out of the window. Rows:
+wall time per instance-step over the MPC window (from the ``SKIP``-th step with a solve to
+the last; prepare, solve, plant and host work together), the solve phase's share of it
+(the driver's ``timings``), the ratio to DAQP's, and the run's counters of the structured
+backend (``timings["qp_*"]``: fallbacks / solves, KKT failures). Noisy on a shared machine:
+the load is printed with each row.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -118,6 +134,7 @@ def bench(lean: CondensedQP, seqs, B: int):
     batches = [take(lean, rows) for rows in plan]
     solver = st.batch_solver(N, M)
     device = [jax.device_put(b._replace(is_eq=None)) for b in batches]
+    on_device = [jax.device_put(b) for b in batches]  # as the driver's prepare leaves them
     jax.block_until_ready(solver(device[0]))  # compile
     t_jit = []
     for d in device:
@@ -125,13 +142,14 @@ def bench(lean: CondensedQP, seqs, B: int):
         jax.block_until_ready(solver(d))
         t_jit.append(time.perf_counter() - t0)
 
-    def run(backend, warm_state):
+    def run(backend, warm_state, lanes=False):
         times, sols = [], []
         slots = np.arange(B)
-        for t, b in enumerate(batches):
+        for t, b in enumerate(on_device if lanes else batches):
             fresh = np.full(B, t == 0)
             t0 = time.perf_counter()
-            sols.append(backend.solve_condensed_batch(b, slots, warm_state, fresh))
+            call = backend.solve_condensed_lanes if lanes else backend.solve_condensed_batch
+            sols.append(call(b, slots, warm_state, fresh))
             times.append(time.perf_counter() - t0)
         return times, sols
 
@@ -139,6 +157,9 @@ def bench(lean: CondensedQP, seqs, B: int):
     run(sb, sb.warm_starts(B))  # the batch call's own first-use costs
     warm = sb.warm_starts(B)
     t_sb, sol_sb = run(sb, warm)
+    run(sb, sb.warm_starts(B), lanes=True)
+    t_lanes, sol_lanes = run(sb, sb.warm_starts(B), lanes=True)
+    assert all(np.array_equal(a.z, b.z) for a, b in zip(sol_lanes, sol_sb, strict=True))
     cold_daqp = get_backend("daqp", warm_start=False)
     t_cold, sol_cold = run(cold_daqp, cold_daqp.warm_starts(B))
     warm_daqp = get_backend("daqp")
@@ -152,19 +173,102 @@ def bench(lean: CondensedQP, seqs, B: int):
         u_err = max(u_err, float(np.abs(s.z[:, : 2 * N] - r.z[:, : 2 * N]).max()))
     per = {name: 1e3 * statistics.median(t) / B for name, t in
            (("structured (jit)", t_jit), ("structured (backend)", t_sb),
-            ("daqp cold", t_cold), ("daqp warm", t_warm))}  # fmt: skip
+            ("structured (lanes)", t_lanes), ("daqp cold", t_cold),
+            ("daqp warm", t_warm))}  # fmt: skip
     return per, warm.counts, obj_err, u_err
+
+
+SKIP = 3  # MPC steps left out of each closed-loop window (first calls, plan refresh)
+
+
+class _Stop(Exception):
+    """Ends a warm-up run once its MPC steps have compiled what the timed run needs."""
+
+
+class Timed:
+    """Backend wrapper for the closed-loop rows: at each batch solve, the wall time, the
+    driver's ``timings`` and the number of instances; ``host_path`` hides
+    ``solve_condensed_lanes`` so that the driver sends numpy copies; ``stop_after``: raise
+    :class:`_Stop` after that many solves (warm-up)."""
+
+    def __init__(self, inner, timings, host_path=False, stop_after=None):
+        self.inner, self.timings, self.stop_after, self.marks = inner, timings, stop_after, []
+        self.name, self.form, self.runs_on, self.solves = inner.name, "condensed", "host", "batch"
+        self.solve, self.solve_condensed = inner.solve, inner.solve_condensed
+        self.warm_starts = inner.warm_starts
+        if not host_path and hasattr(inner, "solve_condensed_lanes"):
+            self.solve_condensed_lanes = lambda *a: self._mark(inner.solve_condensed_lanes, *a)
+
+    def _mark(self, fn, qp, slots, *rest):
+        if self.stop_after is not None and len(self.marks) >= self.stop_after:
+            raise _Stop
+        self.marks.append((time.perf_counter(), dict(self.timings), len(slots)))
+        return fn(qp, slots, *rest)
+
+    def solve_condensed_batch(self, *args):
+        return self._mark(self.inner.solve_condensed_batch, *args)
+
+
+def closed_loop_rows(batches, mpc_steps: int):
+    """Per instance-step wall time of closed-loop runs, structured vs DAQP (module doc)."""
+    from jaxdrift.sim.driver import run_batch
+    from jaxdrift.track import stadium
+
+    cp, track = jaxdrift.ControllerParams(), stadium()
+    variants = (("daqp", "daqp", False), ("structured", "structured", False),
+                ("structured, host path", "structured", True))  # fmt: skip
+    print(f"\nclosed loop: stadium, BE-LMPC, mu = linspace(0.6, 1.2, B), {mpc_steps} MPC steps "
+          f"(window from the {SKIP + 1}th), {os.cpu_count()} cores\n")  # fmt: skip
+    print("| B | backend | ms / instance-step | solve % | vs daqp | fallbacks / solves | "
+          "KKT failures | load |")  # fmt: skip
+    print("|---:|---|---:|---:|---:|---:|---:|---:|")
+    for B in batches:
+        vp = jaxdrift.VehicleParams(mu=jnp.linspace(0.6, 1.2, B))
+        first_mpc, base = None, None
+        for label, name, host_path in variants:
+            warm_up: dict = {}
+            probe = Timed(get_backend(name), warm_up, host_path, stop_after=SKIP + 2)
+            try:
+                run_batch(vp, cp, track, n_laps=6, backend=probe, timings=warm_up)
+            except _Stop:
+                pass
+            first_mpc = probe.marks[0][1]["loop_steps"] if first_mpc is None else first_mpc
+            timings: dict = {}
+            solver = Timed(get_backend(name), timings, host_path)
+            run_batch(vp, cp, track, n_laps=6, backend=solver, timings=timings,
+                      max_steps=first_mpc + mpc_steps)  # fmt: skip
+            (t0, a, _), (t1, b, _) = solver.marks[SKIP], solver.marks[-1]
+            qps = sum(k for _, _, k in solver.marks[SKIP:-1])
+            ms = 1e3 * (t1 - t0) / qps
+            solve = 100 * (b["solve"] - a["solve"]) / (t1 - t0)
+            base = ms if base is None else base
+            if "qp_solves" in timings:
+                n, f = timings["qp_solves"], timings["qp_fallbacks"]
+                fb = f"{f} / {n} ({100 * f / max(n, 1):.1f} %)"
+                kkt = str(timings["qp_kkt_failures"])
+            else:
+                fb, kkt = "-", "-"
+            print(f"| {B} | {label} | {ms:.3f} | {solve:.0f} | {base / ms:.2f}x | {fb} | {kkt} | "
+                  f"{os.getloadavg()[0]:.2f} |", flush=True)  # fmt: skip
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=700, help="closed-loop control steps")
+    parser.add_argument("--runs", type=int, nargs="*", default=[16, 64],
+                        help="batch sizes of the closed-loop runs (none: skip them)")  # fmt: skip
+    parser.add_argument("--mpc-steps", type=int, default=100, help="MPC steps of each run")
+    parser.add_argument("--runs-only", action="store_true", help="only the closed-loop runs")
     args = parser.parse_args()
+    if args.runs_only:
+        closed_loop_rows(args.runs, args.mpc_steps)
+        return
     sets = {"follower": follower_set(), "closed loop": closed_loop_set(args.steps)}
     print(f"{jax.devices()[0].device_kind}; {CALLS} calls per row, median call time / B\n")
-    print("| set | B | structured (jit) ms | structured (backend) ms | daqp cold ms | "
-          "daqp warm ms | fallbacks | KKT failures | max rel obj err | max u err |")  # fmt: skip
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| set | B | structured (jit) ms | structured (backend) ms | structured (lanes) ms | "
+          "daqp cold ms | daqp warm ms | fallbacks | KKT failures | max rel obj err | "
+          "max u err |")  # fmt: skip
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, (lean, seqs) in sets.items():
         for B in (16, 64):
             per, counts, obj_err, u_err = bench(lean, seqs, B)
@@ -172,6 +276,8 @@ def main():
             print(f"| {name} ({lean.f.shape[0]} QPs) | {B} | " + " | ".join(
                 f"{per[k]:.3f}" for k in per) + f" | {fb} | {counts['kkt_failures']} | "
                 f"{obj_err:.1e} | {u_err:.1e} |")  # fmt: skip
+    if args.runs:
+        closed_loop_rows(args.runs, args.mpc_steps)
 
 
 if __name__ == "__main__":

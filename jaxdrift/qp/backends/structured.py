@@ -87,12 +87,13 @@ GAP_TOL = 1e-10
 # Optimality test of the simplex active set: reduced gradients above -SIMPLEX_TOL * scale.
 SIMPLEX_TOL = 1e-12
 MAX_ITER = 64  # simplex active-set iterations (recorded closed-loop QPs: 4 mean, 11 max)
-# The outer active set over the steering-rate rows: inner solves at most (the first one
-# holds no row), a row enters when violated by more than RATE_ADD_TOL (absolute, below
-# PRIMAL_TOL so that what is left passes the check) and leaves when its multiplier has the
-# wrong sign by more than RATE_DROP_TOL times the gradient's scale.
+# The outer active set over the steering-rate rows: RATE_ITER inner solves at most (the
+# first one holds no row), RATE_SLOTS rows held at most; a row enters when violated by
+# more than RATE_ADD_TOL (absolute, below PRIMAL_TOL so that what is left passes the
+# check) and leaves when its multiplier has the wrong sign by more than RATE_DROP_TOL
+# times the gradient's scale.
 RATE_ITER = 8
-RATE_SLOTS = 4  # rate rows held at once (recorded closed-loop QPs: 2 at most)
+RATE_SLOTS = 4  # recorded closed-loop QPs hold 2 at most
 RATE_ADD_TOL = 1e-11
 RATE_DROP_TOL = 1e-12
 
