@@ -6,9 +6,9 @@ as the driver sends them. Each is compared with Clarabel (tight tolerances, on t
 condensed QP itself) and with DAQP; QPs made to violate a relaxed row must either be
 certified exactly or come back through the DAQP fallback, and the KKT check must refuse
 solutions that are not optimal. Two compiled shapes are shared by all tests (a batch of
-32 and a batch of one). Binding steering-rate rows are the solver's own constraints: they
-must be certified by the structured solve itself. A short closed loop (stadium, 4 laps,
-two instances) is driven with the structured backend and with DAQP.
+32 and a batch of one). Binding steering-rate and track rows are the solver's own
+constraints: they must be certified by the structured solve itself. A short closed loop
+(stadium, 4 laps, two instances) is driven with the structured backend and with DAQP.
 """
 
 import jax
@@ -156,7 +156,7 @@ def tightened(c: CondensedQP, y, family: str, N: int) -> CondensedQP:
     return c
 
 
-@pytest.mark.parametrize("family", ["input", "track", "envelope"])
+@pytest.mark.parametrize("family", ["input", "envelope"])
 def test_a_binding_relaxed_row_is_flagged_and_solved_exactly_by_the_fallback(
     recorded, raw, backend, family
 ):
@@ -174,6 +174,21 @@ def test_a_binding_relaxed_row_is_flagged_and_solved_exactly_by_the_fallback(
     ref = clarabel(c)
     assert_matches(c, sol.z[0], ref, family)
     assert objective(c, sol.z[0]) > objective(one(lean, j), raw.y[j])  # the row does bind
+
+
+def test_a_binding_track_row_is_held_by_the_structured_solver(recorded, raw):
+    """A track edge moved past the relaxed optimum is a soft row: held, it is crossed by a
+    slack ``|nu| / q_s``; the solution is certified on the full QP and matches Clarabel."""
+    lean, (N, M) = recorded
+    j = int(np.flatnonzero(raw.ok)[0])
+    c = tightened(one(lean, j), raw.y[j], "track", N)
+    res = jax.device_get(st.batch_solver(N, M)(single(c)))
+    assert res.ok[0], (res.primal[0], res.dual[0], res.gap[0], res.converged[0])
+    y, mult = res.y[0], res.row_mult[0]
+    assert res.held_rows[0] >= 1 and mult[N + 10] < 0  # the lower side of stage 10's row
+    assert y[2 * N + 10] > 0  # its slack
+    assert_matches(c, y, clarabel(c), "track")
+    assert objective(c, y) > float(raw.objective[j])
 
 
 def test_the_kkt_check_refuses_a_solution_that_is_not_optimal(recorded, raw):
@@ -250,7 +265,7 @@ def test_binding_steering_rate_rows_are_solved_by_the_structured_solver(recorded
     full QP and matches Clarabel (no fallback)."""
     lean, (N, M) = recorded
     rates = np.abs(np.einsum("kij,kj->ki", lean.Aineq[:, 1:N], raw.y))  # rows 1..N-1
-    free = np.flatnonzero(raw.ok & (raw.rate_active == 0))  # no rate row binds
+    free = np.flatnonzero(raw.ok & (raw.held_rows == 0))  # no rate or track row binds
     j = int(free[np.argmax(rates[free].max(axis=1))])  # the QP that steers most
     c0 = one(lean, j)
     order = 1 + np.argsort(rates[j])[::-1]
@@ -260,7 +275,7 @@ def test_binding_steering_rate_rows_are_solved_by_the_structured_solver(recorded
     c = rate_tightened(c0, raw.y[j], N, rows, 0.5)
     res = jax.device_get(st.batch_solver(N, M)(single(c)))
     assert res.ok[0], (res.primal[0], res.dual[0], res.gap[0], res.converged[0])
-    assert res.rate_active[0] >= 1 and res.rate_solves[0] >= 2
+    assert res.held_rows[0] >= 1 and res.held_solves[0] >= 2
     y, mult = res.y[0], res.row_mult[0]
     Ay = c.Aineq[:N] @ y
     held = np.flatnonzero(mult[:N])

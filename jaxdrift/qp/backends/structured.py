@@ -4,33 +4,37 @@ certificate per instance and DAQP as the fallback.
 The condensed QP (:func:`jaxdrift.control.condensed.build_condensed_qp`, index layout in
 :mod:`jaxdrift.control.layout`) has a diagonal Hessian ``D`` on ``y = [u (2N), eps (N),
 lambda (M), e (6)]``, zero on lambda. Recorded closed-loop QPs end with about 37 active
-constraints: lambda bounds, the terminal rows and ``sum(lambda) = 1``, mostly no input,
-track or envelope row, and in 10-20 % of them one or two steering-rate rows (on 752 QPs of
-the first MPC laps on the stadium, mu = 0.6 and 1.0, a rate row binds in 18 %, that of the
-last stage in most of them). Relax the input, track and envelope rows (keep the terminal
-set, the simplex and the steering-rate rows); then
+constraints: lambda bounds, the terminal rows and ``sum(lambda) = 1``, mostly no input
+bound or envelope row, in 10-20 % of them one or two steering-rate rows (on 752 QPs of the
+first MPC laps on the stadium, mu = 0.6 and 1.0, a rate row binds in 18 %, that of the
+last stage in most of them) and, once the car runs at the track's edges (the drift laps of
+paper80), a few track rows. Relax the input bounds and the envelope rows (keep the
+terminal set, the simplex, the steering-rate and the track rows); then
 
-- ``eps`` is separable: ``eps = max(0, -f_eps / D_eps)``;
-- ``e >= |r|`` with ``r = G u + g - X lambda`` (the terminal rows, ``G`` their input
-  part, ``X`` the safe-set states, ``g`` the free response) and ``e`` costs ``0.5 q e^2``,
-  so ``e = |r|`` and the terminal cost is the smooth ``0.5 r' Q_e r``;
-- with a set ``A`` of steering-rate rows held as equalities (``R_A u = c_A``, each row
-  ``delta_k - delta_{k-1}`` at one of its bounds, the first one from the last applied
-  steering), ``u = -D_u^{-1} (f_u + G' pi + R_A' nu)`` with the terminal multiplier
-  ``pi = Q_e r`` and the rate multipliers ``nu``; eliminating ``nu`` replaces ``D_u^{-1}``
-  by the reduced inverse ``P = D_u^{-1} - D_u^{-1} R_A' S^{-1} R_A D_u^{-1}`` (``S = R_A
-  D_u^{-1} R_A'``, one row per held rate row), and ``pi = W^{-1} (b - X lambda)``
-  with ``W = Q_e^{-1} + G P G'`` (6 x 6) and ``b = g - G P f_u + G D_u^{-1} R_A' S^{-1} c_A``;
+- ``e >= |r|`` with ``r = G z + g - X lambda`` (the terminal rows, ``G`` their input
+  part, ``X`` the safe-set states, ``g`` the free response; ``z = [u, eps]``, ``G`` is
+  zero on eps) and ``e`` costs ``0.5 q e^2``, so ``e = |r|`` and the terminal cost is the
+  smooth ``0.5 r' Q_e r``;
+- with a set ``A`` of steering-rate and track rows held as equalities (``R_A z = c_A``,
+  each at one of its bounds; a rate row is ``delta_k - delta_{k-1}``, the first one from
+  the last applied steering, a track row ``n_k' p_{k+1}(u) +- eps_k``), ``z = -D_z^{-1}
+  (f_z + G' pi + R_A' nu)`` with the terminal multiplier ``pi = Q_e r`` and the row
+  multipliers ``nu``; eliminating ``nu`` replaces ``D_z^{-1}`` by the reduced inverse
+  ``P = D_z^{-1} - D_z^{-1} R_A' S^{-1} R_A D_z^{-1}`` (``S = R_A D_z^{-1} R_A'``, one row
+  per held row), and ``pi = W^{-1} (b - X lambda)`` with ``W = Q_e^{-1} + G P G'`` (6 x
+  6) and ``b = g - G P f_z + G D_z^{-1} R_A' S^{-1} c_A``; a slack is positive only where
+  a held track row needs it (``f_eps = 0``: a soft row that binds is crossed by
+  ``eps = |nu| / q_s``);
 - what remains is ``min 0.5 ||C^{-1} (b - X lambda)||^2 + f_lambda' lambda`` over the
   simplex (``W = C C'``): a QP in M variables whose Hessian has rank <= 6.
 
-The set ``A`` is found by an outer active set of fixed shapes (:data:`RATE_SLOTS` slots
-of rows, at most :data:`RATE_ITER` inner solves; an ``S`` of 4 x 4 costs a fifth of what
-one of N x N did, measured): start with no rate row; after each inner solve drop the
-held row whose multiplier has the most wrong sign, or else add the most violated row (on
-the side it crosses), and solve again from the previous lambda support. The rate rows
-are thus the solver's own constraints, with its own multipliers; recorded closed-loop QPs
-need one inner solve (no rate row binds) or two or three (one or two rows).
+The set ``A`` is found by an outer active set of fixed shapes (:data:`HELD_SLOTS` slots
+of rows, at most :data:`HELD_ITER` inner solves; an ``S`` of a few slots costs a fifth of
+what one of N x N did, measured): start with no row; after each inner solve drop the held
+row whose multiplier has the most wrong sign, or else add the most violated row (on the
+side it crosses), and solve again from the previous lambda support. These rows are thus
+the solver's own constraints, with its own multipliers; recorded stadium QPs need one
+inner solve (no row binds) or two or three (one or two rate rows).
 
 That simplex QP is solved by a primal active-set method of fixed shapes (:func:`_simplex`),
 started at the best vertex. Its support ``F`` keeps the lifted points ``[V_j; 1]``
@@ -43,7 +47,7 @@ capped otherwise (``max_iter``); the cap only costs the instance a fallback.
 
 Exactness is checked, not assumed (:func:`kkt_check`): the solution is tested on the FULL
 condensed QP, every row and bound. The row multipliers are the solver's (``nu`` on the
-held rate rows, ``pi`` on the terminal rows, the simplex's on the sum row, zero
+held rows, ``pi`` on the terminal rows, the simplex's on the sum row, zero
 elsewhere); the bound multipliers are the ones that make stationarity exact, so what they
 cannot absorb (a sign no bound allows) is the dual residual, and the complementarity sum
 bounds the objective error of a feasible point. A relaxed row that the solution violates
@@ -87,15 +91,15 @@ GAP_TOL = 1e-10
 # Optimality test of the simplex active set: reduced gradients above -SIMPLEX_TOL * scale.
 SIMPLEX_TOL = 1e-12
 MAX_ITER = 64  # simplex active-set iterations (recorded closed-loop QPs: 4 mean, 11 max)
-# The outer active set over the steering-rate rows: RATE_ITER inner solves at most (the
-# first one holds no row), RATE_SLOTS rows held at most; a row enters when violated by
-# more than RATE_ADD_TOL (absolute, below PRIMAL_TOL so that what is left passes the
-# check) and leaves when its multiplier has the wrong sign by more than RATE_DROP_TOL
-# times the gradient's scale.
-RATE_ITER = 8
-RATE_SLOTS = 4  # recorded closed-loop QPs hold 2 at most
-RATE_ADD_TOL = 1e-11
-RATE_DROP_TOL = 1e-12
+# The outer active set over the steering-rate and track rows: HELD_ITER inner solves at
+# most (the first one holds no row), HELD_SLOTS rows held at most; a row enters when
+# violated by more than HELD_ADD_TOL (absolute, below PRIMAL_TOL so that what is left
+# passes the check) and leaves when its multiplier has the wrong sign by more than
+# HELD_DROP_TOL times the gradient's scale.
+HELD_ITER = 10
+HELD_SLOTS = 8
+HELD_ADD_TOL = 1e-11
+HELD_DROP_TOL = 1e-12
 
 
 class Sizes(NamedTuple):
@@ -130,9 +134,9 @@ class StructuredResult(NamedTuple):
     active set stopped before its cap; ``primal``, ``dual``, ``gap``: the residuals of
     :func:`kkt_check`; ``objective`` ``0.5 y'Hy + f'y + c0``; ``row_mult (k,)`` and
     ``bound_mult (m,)`` the multipliers (positive on an upper side, negative on a lower
-    one, DAQP's convention); ``support (M,)`` the lambda support; ``rate_solves`` the
-    inner solves made by the outer active set over the steering-rate rows, ``rate_active``
-    how many of those rows it holds as equalities at the end.
+    one, DAQP's convention); ``support (M,)`` the lambda support; ``held_solves`` the
+    inner solves made by the outer active set over the steering-rate and track rows,
+    ``held_rows`` how many of those rows it holds as equalities at the end.
     """
 
     y: jax.Array
@@ -146,8 +150,8 @@ class StructuredResult(NamedTuple):
     row_mult: jax.Array
     bound_mult: jax.Array
     support: jax.Array
-    rate_solves: jax.Array
-    rate_active: jax.Array
+    held_solves: jax.Array
+    held_rows: jax.Array
 
 
 class _Simplex(NamedTuple):
@@ -172,7 +176,7 @@ def _simplex(V, bb, fl, max_iter: int, warm=None):
     The support is held in :data:`SLOTS` slots, so each step solves a KKT system of
     ``SLOTS + 1`` rows whatever ``M`` is (identity rows for empty slots); ``Q = V'V``
     is never formed. ``warm``: ``(idx, used, lam, valid)``, a support to start from where
-    ``valid`` (that of the same QP before a steering-rate row changed the input space: it
+    ``valid`` (that of the same QP before a held row changed the input space: it
     stays affinely independent, as ``V`` only changes by a linear map); else, or None, the
     best vertex.
     Returns ``(lam (M,), support (M,), mu, iterations, converged, (idx, used, lam))``;
@@ -292,9 +296,9 @@ def kkt_check(qp: CondensedQP, y, row_mult, mult_rows: tuple[slice, ...] | None 
     return primal, dual, gap, mu, objective
 
 
-class _Rates(NamedTuple):
-    """The outer active set over the steering-rate rows (in :data:`RATE_SLOTS` slots: row
-    index, used, on the upper side), and the last inner solution."""
+class _Held(NamedTuple):
+    """The outer active set over the steering-rate and track rows (in :data:`HELD_SLOTS`
+    slots: row index, used, on the upper side), and the last inner solution."""
 
     it: jax.Array  # inner solves made
     held: tuple  # (idx, used, upper) of the last inner solve
@@ -306,73 +310,77 @@ class _Rates(NamedTuple):
     support: jax.Array
     mu_s: jax.Array
     pi: jax.Array
-    nu: jax.Array  # (N,) rate-row multipliers (zero off the held rows)
-    u: jax.Array
+    nu: jax.Array  # (3N,) multipliers of the rate and track rows (zero off the held ones)
+    u: jax.Array  # z = [u, eps]
     inner_it: jax.Array  # simplex iterations, all inner solves together
     inner_ok: jax.Array  # every inner solve converged
 
 
 def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
-              rate_iter: int = RATE_ITER) -> StructuredResult:  # fmt: skip
+              held_iter: int = HELD_ITER) -> StructuredResult:  # fmt: skip
     """Solve one condensed BE-LMPC QP (no batch axis; ``H`` diagonal ``(m,)`` or dense) and
     check the solution on the full QP (module docstring). Pure JAX, static shapes."""
     sz = Sizes(N, M)
-    nu_, ie, il, ie_n, it = 2 * N, 2 * N, 3 * N, 3 * N + M, 3 * N
+    nu_, il, ie_n, it = 2 * N, 3 * N, 3 * N + M, 3 * N
     f64 = qp.f.dtype
     Dg = _hessian_diag(qp.H)
     f, A = qp.f, qp.Aineq
-    D_u, f_u = Dg[:nu_], f[:nu_]
-    G = A[it : it + NX, :nu_]  # the terminal rows' input part (x_N = G u + g)
     X = -A[it : it + NX, il:ie_n]  # safe-set states, one column per point
     g = -qp.lo[it : it + NX]
     q_e = Dg[ie_n:]
     fl = f[il:ie_n]
-    # steering-rate rows: on u only (rows 0..N-1), two-sided
-    R, r_lo, r_hi = A[:N, :nu_], qp.lo[:N], qp.hi[:N]
-    GD = G / D_u[None, :]
-    W0 = jnp.diag(1.0 / q_e) + GD @ G.T
-    b0 = g - GD @ f_u
-    eye_r = jnp.eye(RATE_SLOTS, dtype=f64)
+    # the rows that may be held: steering rate (on u) and track (on u and eps), rows 0..3N-1,
+    # on z = [u, eps] (Hessian D_z, diagonal); the terminal rows have no eps part
+    nz = nu_ + N
+    R, r_lo, r_hi = A[:it, :nz], qp.lo[:it], qp.hi[:it]
+    D_z, f_z = Dg[:nz], f[:nz]
+    G_z = A[it : it + NX, :nz]  # the terminal rows' input part (x_N = G u + g)
+    GD = G_z / D_z[None, :]
+    W0 = jnp.diag(1.0 / q_e) + GD @ G_z.T
+    b0 = g - GD @ f_z
+    eye_r = jnp.eye(HELD_SLOTS, dtype=f64)
 
     def inner(held, warm):
-        """Rate rows ``held`` as equalities (at ``hi`` on the upper side, else ``lo``):
-        ``u = -D_u^{-1} (f_u + G'pi + R_A' nu)``, so W and b take the reduced inverse
-        ``D_u^{-1} - D_u^{-1} R_A' S^{-1} R_A D_u^{-1}`` (``S = R_A D_u^{-1} R_A'``, one row
+        """Rows ``held`` as equalities (at ``hi`` on the upper side, else ``lo``):
+        ``z = -D_z^{-1} (f_z + G'pi + R_A' nu)``, so W and b take the reduced inverse
+        ``D_z^{-1} - D_z^{-1} R_A' S^{-1} R_A D_z^{-1}`` (``S = R_A D_z^{-1} R_A'``, one row
         per slot, identity rows for empty slots)."""
         idx, used, upper = held
         a = used.astype(f64)
         R_A = R[idx] * a[:, None]
-        RD = R_A / D_u[None, :]
+        RD = R_A / D_z[None, :]
         c_a = jnp.where(upper, r_hi[idx], r_lo[idx]) * a
         L = jnp.linalg.cholesky(RD @ R_A.T + eye_r * (1.0 - a)[None, :])
         tri_s = functools.partial(jax.scipy.linalg.solve_triangular, L, lower=True)
-        Kt = tri_s(RD @ G.T)
+        Kt = tri_s(RD @ G_z.T)
         W = W0 - Kt.T @ Kt
-        b = b0 + Kt.T @ tri_s(RD @ f_u + c_a)
+        b = b0 + Kt.T @ tri_s(RD @ f_z + c_a)
         C = jnp.linalg.cholesky(W)
         tri = functools.partial(jax.scipy.linalg.solve_triangular, C, lower=True)
         V, bb = tri(X), tri(b)
         lam, F, mu_s, iters, conv, warm = _simplex(V, bb, fl, max_iter, warm)
         pi = jax.scipy.linalg.solve_triangular(C.T, bb - V @ lam, lower=False)
-        g_u = f_u + G.T @ pi
-        nu_a = -jax.scipy.linalg.cho_solve((L, True), RD @ g_u + c_a) * a
-        u = -(g_u + R_A.T @ nu_a) / D_u
-        return lam, F, mu_s, iters, conv, warm, pi, nu_a, u
+        g_z = f_z + G_z.T @ pi
+        nu_a = -jax.scipy.linalg.cho_solve((L, True), RD @ g_z + c_a) * a
+        z = -(g_z + R_A.T @ nu_a) / D_z
+        # a slack is positive where a held track row needs it, else zero (f_eps >= 0)
+        z = jnp.concatenate([z[:nu_], jnp.maximum(z[nu_:], 0.0)])
+        return lam, F, mu_s, iters, conv, warm, pi, nu_a, z
 
     def decide(held, nu_a, u, pi):
-        """The next rate set: drop the held row whose multiplier has the most wrong sign,
+        """The next held set: drop the held row whose multiplier has the most wrong sign,
         or else add the most violated row (into the first empty slot; ``full`` if there
         is none); ``done`` when neither is left."""
         idx, used, upper = held
-        v = R @ u
+        v = R @ u  # u: the inputs and slacks
         over, under = v - r_hi, r_lo - v
-        in_set = jnp.zeros(N, bool).at[idx].max(used)
+        in_set = jnp.zeros(it, bool).at[idx].max(used)
         viol = jnp.where(in_set, -jnp.inf, jnp.maximum(over, under))
         wrong = jnp.where(used, jnp.where(upper, -nu_a, nu_a), -jnp.inf)
-        scale = 1.0 + jnp.max(jnp.abs(f_u)) + jnp.max(jnp.abs(G.T @ pi))
+        scale = 1.0 + jnp.max(jnp.abs(f_z)) + jnp.max(jnp.abs(G_z.T @ pi))
         s_drop, j_add = jnp.argmax(wrong), jnp.argmax(viol)
-        drop = wrong[s_drop] > RATE_DROP_TOL * scale
-        add = ~drop & (viol[j_add] > RATE_ADD_TOL)
+        drop = wrong[s_drop] > HELD_DROP_TOL * scale
+        add = ~drop & (viol[j_add] > HELD_ADD_TOL)
         free = jnp.argmin(used)
         full = add & jnp.all(used)
         new_used = jnp.where(drop, used.at[s_drop].set(False), used)
@@ -382,36 +390,35 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
         new_upper = jnp.where(enter, upper.at[free].set(over[j_add] > under[j_add]), upper)
         return (new_idx, new_used, new_upper), ~(drop | add), full
 
-    def outer(s: _Rates) -> _Rates:
+    def outer(s: _Held) -> _Held:
         lam, F, mu_s, iters, conv, warm, pi, nu_a, u = inner(s.next, s.warm + (s.it > 0,))
         nxt, done, full = decide(s.next, nu_a, u, pi)
-        nu = jnp.zeros(N, f64).at[s.next[0]].add(nu_a)
-        return _Rates(s.it + 1, s.next, nxt, done, full, warm, lam, F, mu_s, pi, nu, u,
+        nu = jnp.zeros(it, f64).at[s.next[0]].add(nu_a)
+        return _Held(s.it + 1, s.next, nxt, done, full, warm, lam, F, mu_s, pi, nu, u,
                       s.inner_it + iters, s.inner_ok & conv)  # fmt: skip
 
-    # the first pass, no rate row held, is the plain relaxed solve (the loop body is the
+    # the first pass, no row held, is the plain relaxed solve (the loop body is the
     # only inner solve in the graph: one copy of the simplex to compile)
-    slots = (jnp.zeros(RATE_SLOTS, jnp.int32), jnp.zeros(RATE_SLOTS, bool),
-             jnp.zeros(RATE_SLOTS, bool))  # fmt: skip
+    slots = (jnp.zeros(HELD_SLOTS, jnp.int32), jnp.zeros(HELD_SLOTS, bool),
+             jnp.zeros(HELD_SLOTS, bool))  # fmt: skip
     warm0 = (jnp.zeros(SLOTS, jnp.int32), jnp.zeros(SLOTS, bool), jnp.zeros(SLOTS, f64))
-    start = _Rates(jnp.int32(0), slots, slots, jnp.array(False), jnp.array(False), warm0,
+    start = _Held(jnp.int32(0), slots, slots, jnp.array(False), jnp.array(False), warm0,
                    jnp.zeros(M, f64), jnp.zeros(M, bool), jnp.zeros((), f64), jnp.zeros(NX, f64),
-                   jnp.zeros(N, f64), jnp.zeros(nu_, f64), jnp.int32(0),
+                   jnp.zeros(it, f64), jnp.zeros(nz, f64), jnp.int32(0),
                    jnp.array(True))  # fmt: skip
-    end = jax.lax.while_loop(lambda s: ~s.done & ~s.full & (s.it < rate_iter), outer, start)
-    lam, F, mu_s, pi, nu, u = end.lam, end.support, end.mu_s, end.pi, end.nu, end.u
+    end = jax.lax.while_loop(lambda s: ~s.done & ~s.full & (s.it < held_iter), outer, start)
+    lam, F, mu_s, pi, nu, z = end.lam, end.support, end.mu_s, end.pi, end.nu, end.u
     converged = end.done & end.inner_ok
-    eps = jnp.maximum(0.0, -f[ie:il] / Dg[ie:il])
-    r = G @ u + g - X @ lam
-    y = jnp.concatenate([u, eps, lam, jnp.abs(r)])
-    # row multipliers: nu on the rate rows held, pi on the terminal side that binds, -mu on
-    # the sum row, zero else
-    row_mult = jnp.zeros(sz.rows, f64).at[:N].set(nu)
+    r = G_z @ z + g - X @ lam
+    y = jnp.concatenate([z, lam, jnp.abs(r)])
+    # row multipliers: nu on the held rows, pi on the terminal side that binds, -mu on the
+    # sum row, zero else
+    row_mult = jnp.zeros(sz.rows, f64).at[:it].set(nu)
     row_mult = row_mult.at[it : it + NX].set(jnp.minimum(pi, 0.0))
     row_mult = row_mult.at[it + NX : it + 2 * NX].set(jnp.maximum(pi, 0.0))
     row_mult = row_mult.at[it + 2 * NX].set(-mu_s)
     primal, dual, gap, bound_mult, objective = kkt_check(
-        qp, y, row_mult, (slice(0, N), slice(it, it + 2 * NX + 1))
+        qp, y, row_mult, (slice(0, it + 2 * NX + 1),)
     )
     finite = jnp.all(jnp.isfinite(y)) & jnp.isfinite(objective)
     ok = (finite & converged & (primal <= PRIMAL_TOL) & (dual <= DUAL_TOL)
@@ -423,13 +430,13 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
 _SOLVERS: dict = {}
 
 
-def batch_solver(N: int, M: int, max_iter: int = MAX_ITER, rate_iter: int = RATE_ITER):
+def batch_solver(N: int, M: int, max_iter: int = MAX_ITER, held_iter: int = HELD_ITER):
     """The jitted vmap of :func:`solve_one` for sizes ``(N, M)``: one compiled function per
     static setting (module cache), recompiled by JAX only for a new batch shape."""
-    key = (int(N), int(M), int(max_iter), int(rate_iter))
+    key = (int(N), int(M), int(max_iter), int(held_iter))
     if key not in _SOLVERS:
         one = functools.partial(solve_one, N=key[0], M=key[1], max_iter=key[2],
-                                rate_iter=key[3])  # fmt: skip
+                                held_iter=key[3])  # fmt: skip
         _SOLVERS[key] = jax.jit(jax.vmap(one))
     return _SOLVERS[key]
 
@@ -477,14 +484,15 @@ class StructuredWarmStarts:
 
     ``counts``: cumulative ``solves`` (instances handed over), ``structured`` (accepted
     from the structured solve), ``fallbacks`` (solved by DAQP instead), and of those
-    ``flagged`` (a relaxed track or envelope row or an input bound binds: the
+    ``flagged`` (a relaxed envelope row or an input bound binds, or more rows than the
+    held set takes: the
     structured solution violates it), ``kkt_failures`` (feasible but not certified: dual
     or complementarity residual above tolerance, or the simplex active set hit its cap)
     and ``nonfinite`` (NaN or inf in the data). ``reason (n_slots,)``: the last outcome of
     each slot (``STRUCTURED``, ``FLAGGED``, ``KKT_FAILED``, ``NONFINITE``).
 
     The DAQP working set of a slot the structured solver solved is its active set (lambda
-    bounds off the support, the held rate rows, the binding terminal side), so that a
+    bounds off the support, the held rows, the binding terminal side), so that a
     fallback at the next step starts from the working set the QP last had.
     """
 
@@ -522,8 +530,8 @@ class StructuredBackend:
     Args:
         max_iter: simplex active-set iterations before an instance is given up (and
             solved by DAQP); static, part of the compiled function's key.
-        rate_iter: inner solves of the outer active set over the steering-rate rows
-            (:data:`RATE_ITER`); likewise static.
+        held_iter: inner solves of the outer active set over the steering-rate and track
+            rows (:data:`HELD_ITER`); likewise static.
         structure: as :class:`DaqpBackend`'s, for :meth:`solve` of a full QP.
         **daqp_options: settings of the fallback :class:`DaqpBackend` (warm starts,
             tolerances, threads).
@@ -537,16 +545,16 @@ class StructuredBackend:
     runs_on = "host"  # the solver is JAX, but called between two jitted phases
     solves = "batch"
 
-    def __init__(self, max_iter: int = MAX_ITER, structure=None, rate_iter: int = RATE_ITER,
+    def __init__(self, max_iter: int = MAX_ITER, structure=None, held_iter: int = HELD_ITER,
                  **daqp_options) -> None:  # fmt: skip
-        for name, v in (("max_iter", max_iter), ("rate_iter", rate_iter)):
+        for name, v in (("max_iter", max_iter), ("held_iter", held_iter)):
             if int(v) < 1:
                 raise ValueError(f"StructuredBackend {name} = {v!r}; allowed: integer >= 1")
-        self.max_iter, self.rate_iter = int(max_iter), int(rate_iter)
+        self.max_iter, self.held_iter = int(max_iter), int(held_iter)
         self.fallback = DaqpBackend(structure=structure, **daqp_options)
 
     def __repr__(self) -> str:
-        return (f"StructuredBackend(max_iter={self.max_iter}, rate_iter={self.rate_iter}, "
+        return (f"StructuredBackend(max_iter={self.max_iter}, held_iter={self.held_iter}, "
                 f"fallback={self.fallback!r})")  # fmt: skip
 
     @property
@@ -606,7 +614,7 @@ class StructuredBackend:
         H, f, A, lo, hi, lb, ub, c0 = (np.asarray(a, np.float64)[rows] for a in fields)
         lean = CondensedQP(H=H, f=f, Aineq=A, lo=lo, hi=hi, is_eq=None, lb=lb, ub=ub,
                            Gx=None, gx=None, c0=c0)  # fmt: skip
-        res = batch_solver(sizes.N, sizes.M, self.max_iter, self.rate_iter)(lean)
+        res = batch_solver(sizes.N, sizes.M, self.max_iter, self.held_iter)(lean)
         return jax.tree_util.tree_map(lambda a: a[:k], res)
 
     def solve_condensed_batch(self, cqp: CondensedQP, slots=None,
@@ -677,7 +685,7 @@ class StructuredBackend:
         rows = np.concatenate([lanes, np.full(size - k, lanes[0], np.intp)])
         finite, picked = _gather_lanes(qp._replace(is_eq=None, Gx=None, gx=None),
                                        jnp.asarray(rows))  # fmt: skip
-        solver = batch_solver(sizes.N, sizes.M, self.max_iter, self.rate_iter)
+        solver = batch_solver(sizes.N, sizes.M, self.max_iter, self.held_iter)
         finite, res = jax.device_get((finite, solver(picked)))
         finite = np.asarray(finite[:k], bool)
         res = jax.tree_util.tree_map(lambda a: a[:k], res)
