@@ -7,7 +7,8 @@ never drift. The main case must also reproduce, through the closed-loop driver, 
 former single-instance loop recorded (``data/main_case_reference.json``: lap times within
 1e-6 relative, identical events, acceptance and first drift lap), with Clarabel and DAQP,
 and DAQP warm-started across steps (the default) and cold must both keep the reference's
-events and its lap times within 0.5 %.
+events and its lap times within 0.5 %, and so must the structured backend (a run of its
+own, ~3 min: ``-m slow -k structured``).
 """
 
 import json
@@ -102,6 +103,32 @@ def test_fast_backend_agrees_with_the_reference_solver(runs):
     assert list(fast.event.values) == list(ref.event.values)
     np.testing.assert_array_equal(fast.accepted, ref.accepted)
     np.testing.assert_allclose(fast.lap_time, ref.lap_time, rtol=5e-3)
+
+
+def test_structured_backend_keeps_the_reference():
+    """The structured backend (its own run, so that ``-k structured`` makes only this one):
+    the recorded Clarabel run's events, acceptance and first drift lap; its lap times within
+    5e-3 s up to lap 10 and within 0.5 % on every lap, as DAQP's. Measured: laps 1-9 within
+    1e-5 s, lap 10 1.3e-3 s, laps 11-12 -0.011 s and +0.039 s (1.6e-3 relative), the same
+    with 15 % of the solves sent to DAQP as with 1.7 %: the exact solutions differ from
+    Clarabel's by up to ~5e-6 in u on drift-lap QPs, and the drifting car amplifies it (DAQP:
+    1.1e-3 relative on laps 10-12). The counters reach the timings; no QP is lost."""
+    vp, cp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), jaxdrift.paper80()
+    timings: dict = {}
+    run = run_batch(vp, cp, track, methods="be_lmpc", n_laps=12, backend="structured",
+                    timings=timings)  # fmt: skip
+    ds = run_to_dataset(run, vp, cp, track, method="be_lmpc")
+    counts = {k: v for k, v in timings.items() if k.startswith("qp_")}
+    print(f"\nmu = 0.6, be_lmpc, structured {counts}\n{lap_table(ds)}")  # shown with pytest -s
+    ref = REFERENCE["cases"]["clarabel"]
+    assert list(ds.event.values) == ref["event"]
+    assert [bool(a) for a in ds.accepted.values] == ref["accepted"]
+    assert int(ds.first_drift_lap) == ref["first_drift_lap"]
+    assert str(ds.attrs["failed"]) == ref["failed"]
+    np.testing.assert_allclose(ds.lap_time.values[:10], ref["lap_time"][:10], rtol=0, atol=5e-3)
+    np.testing.assert_allclose(ds.lap_time.values, ref["lap_time"], rtol=5e-3)
+    assert timings["qp_solves"] == timings["steps"]
+    assert timings["qp_structured"] + timings["qp_fallbacks"] == timings["qp_solves"]
 
 
 @pytest.mark.parametrize("backend", ["daqp", "daqp-cold"])

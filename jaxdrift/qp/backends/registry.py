@@ -8,6 +8,7 @@ from typing import Any, Protocol
 from jaxdrift.qp.backends.clarabel import ClarabelBackend
 from jaxdrift.qp.backends.daqp import DaqpBackend
 from jaxdrift.qp.backends.piqp import PiqpBackend
+from jaxdrift.qp.backends.structured import StructuredBackend
 from jaxdrift.qp.problem import QPData, QPSolution
 
 FORMS = ("full", "condensed")
@@ -36,6 +37,11 @@ class QPBackend(Protocol):
       them start afresh (see :meth:`jaxdrift.qp.backends.daqp.DaqpBackend.solve_condensed_batch`).
       The batch it is sent is lean: ``H`` as its diagonal ``(k, m)`` and ``Gx = gx = None``;
       it returns the condensed ``y`` as ``z``, which the driver expands on the JAX side.
+      A batch solver that also has ``solve_condensed_lanes(qp, lanes, warm, fresh)`` is
+      handed the lean batch of every lane as the JAX arrays the prepare phase returned,
+      with the active lanes (also their slots), instead of numpy copies: its QPs need not
+      come to the host (see
+      :meth:`jaxdrift.qp.backends.structured.StructuredBackend.solve_condensed_lanes`).
     """
 
     name: str
@@ -81,6 +87,7 @@ BACKENDS: dict[str, Callable[..., QPBackend]] = {
     "clarabel": ClarabelBackend,  # reference (SPEC §3 "QP solver")
     "piqp": PiqpBackend,  # independent cross-check
     "daqp": DaqpBackend,  # fast: active set on the condensed QP (needs the daqp package)
+    "structured": StructuredBackend,  # JAX, exploits the BE-LMPC structure; DAQP fallback
 }
 
 
