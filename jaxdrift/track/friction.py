@@ -51,7 +51,9 @@ MU_MAX = 3.0
 
 def _friction(label: str, value) -> np.ndarray:
     mu = _finite_floats(label, value)
-    if np.any(mu <= 0.0) or np.any(mu > MU_MAX):
+    if np.any(mu <= 0.0):
+        raise ValueError(f"{label} = {value!r} must be positive")
+    if np.any(mu > MU_MAX):
         raise ValueError(f"{label} = {value!r}; allowed: friction in (0, {MU_MAX:g}]")
     return mu
 
