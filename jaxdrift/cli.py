@@ -128,10 +128,10 @@ def _cmd_run(args) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
-    from tqdm import tqdm
 
     from jaxdrift import jobs
     from jaxdrift.params import ControllerParams, VehicleParams
+    from jaxdrift.report.progress import LapProgress
     from jaxdrift.track import NAMED_TRACKS, load_track
 
     with _checking():
@@ -148,18 +148,25 @@ def _cmd_run(args) -> int:
         track = load_track(args.track)
         track_file = None if args.track in NAMED_TRACKS else args.track
         jobs.check_output_dir(args.out)
-    bar = tqdm(total=args.laps, desc=f"{args.method} mu={args.mu:g}", unit="lap")
+    # The bar reads the driver's own counters: "compiling" until its first step has run,
+    # then the steps of the lap under way; it closes when the simulation ends.
+    timings: dict = {}
+    follower_lap = float(track.length) / float(cp.v_follow) / float(cp.Ts)
+    bar = LapProgress(args.laps, f"{args.method} mu={args.mu:g}", jobs.lap_weights(args.laps),
+                      compiled=lambda: timings.get("advance", 0) > 0,
+                      steps=lambda: timings.get("steps", 0), lap_steps=follower_lap)  # fmt: skip
 
-    def progress(done, total):
-        bar.update(done - bar.n)
+    def stage(text):
+        bar.close()  # every stage comes after the last lap
+        print(text, file=sys.stderr)
 
     try:
         out = jobs.run_and_report(vp, cp, track, method=args.method, n_laps=args.laps,
                                   out_dir=Path(args.out), backend=args.backend,
-                                  progress=progress, model=model,
-                                  model_friction=args.model_friction,
-                                  stage=lambda text: bar.write(text),
-                                  on_interrupt="stop", track_file=track_file)  # fmt: skip
+                                  progress=bar.update, model=model,
+                                  model_friction=args.model_friction, stage=stage,
+                                  on_interrupt="stop", track_file=track_file,
+                                  timings=timings)  # fmt: skip
     finally:
         bar.close()
     if out["text"]:
@@ -354,9 +361,12 @@ def _preflight(spec, args, tls, out_option: str):
         stored = Path(spec.output) / "chunks"
         stored = len(list(stored.glob("chunk_*.nc"))) if stored.is_dir() else 0
         cp = ControllerParams(**spec.controller)
+        bounds = jobs.bound_plan(spec)
+        bound_s = bounds.new * bounds.each_s if bounds and bounds.solved else 0.0
         est = jobs.estimate_study(n, spec.laps, float(track.length), spec.backend, workers,
                                   n_chunks, stored, cp, lanes=spec.slots or size,
-                                  calibration=calibration.load())  # fmt: skip
+                                  calibration=calibration.load(), shapes=groups,
+                                  bound_s=bound_s)  # fmt: skip
     where = (f"on {workers} worker{'s' if workers > 1 else ''}" if workers
              else "of worker time (divide by the cluster's workers)")  # fmt: skip
     resumed = f" ({stored} of {n_chunks} chunks stored)" if stored else ""
@@ -373,7 +383,9 @@ def _preflight(spec, args, tls, out_option: str):
         executor = make_executor(spec.scheduler, spec.workers, spec.retries,
                                  default_cache_dir(), tls=tls)  # fmt: skip
         jobs.check_output_dir(spec.output, out_option)
-    print(f"{size} ({est.source}; an estimate)", file=sys.stderr)
+    print(f"{size} ({est.parts()}; step cost {est.source}; an estimate)", file=sys.stderr)
+    if bounds is not None:
+        print(bounds.describe(), file=sys.stderr)
     return executor
 
 
@@ -387,18 +399,26 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
 
     matplotlib.use("Agg")
     import numpy as np
-    from tqdm import tqdm
 
-    from jaxdrift.jobs import run_study
+    from jaxdrift.jobs import lap_weights, run_study
+    from jaxdrift.report.progress import LapProgress
     from jaxdrift.storage.lock import FolderInUse
     from jaxdrift.sweep.executors import SchedulerError
     from jaxdrift.sweep.spec import SpecError
 
-    # counted in instance-laps, inside the chunks in flight (jaxdrift.sweep.progress)
-    bar = tqdm(total=spec.n_instances * spec.laps, desc=spec.name, unit="lap")
+    # Counted in instance-laps, inside the chunks in flight (jaxdrift.sweep.progress); the
+    # bar closes when the last lap is in, and the bounds and the export then print lines.
+    bar = LapProgress(spec.n_instances * spec.laps, spec.name, lap_weights(spec.laps),
+                      instances=spec.n_instances, waiting="starting workers and compiling")
+
+    def progress(done, total):
+        bar.update(done)
+        if done >= bar.total:
+            bar.close()
+
     t0 = time.perf_counter()
     try:
-        ds = run_study(spec, progress=lambda done, total: bar.update(done - bar.n),
+        ds = run_study(spec, progress=progress,
                        recompute=bool(getattr(args, "recompute", False)),
                        log=bar.write, executor=executor)  # fmt: skip
     except (SpecError, FolderInUse, SchedulerError) as err:  # a refused client, say

@@ -28,37 +28,76 @@ LAP_TIME_RATIO = (0.731, 0.601, 0.526, 0.483, 0.452, 0.430, 0.412, 0.398, 0.386,
 CONFIRM_ABOVE_S = 3600.0
 
 
+# What a study spends besides its instance-steps, per worker (measured on the 2-core
+# machine, CPU seconds, so that a loaded machine's figure does not stand for an idle one):
+# starting a worker process (importing JAX, the engine and the solvers: 3.7 s), and
+# compiling the step functions for one batch shape (the main case's first run in a fresh
+# process: 60.5 s against 36.9 s for the same laps again, README "Benchmarks"; about a
+# quarter of that when the persistent compilation cache already holds them).
+WORKER_START_S = 4.0
+COMPILE_S = 24.0
+
+
 class Estimate(NamedTuple):
     """What a study will cost: ``wall_s`` on ``workers`` (None: a cluster of unknown size,
-    ``wall_s`` is then the worker time in all)."""
+    ``wall_s`` is then the worker time in all). ``wall_s`` is the sum of the simulation
+    (``sim_s``), starting the workers and compiling on each (``overhead_s``) and the
+    minimum-time bounds solved after it (``bound_s``)."""
 
     instances: int
     instance_steps: float
     wall_s: float
     workers: int | None
     source: str = "from the timings in README 'Benchmarks'"
+    sim_s: float = 0.0
+    overhead_s: float = 0.0
+    bound_s: float = 0.0
+
+    def parts(self) -> str:
+        """The terms of ``wall_s``, for the line a command prints."""
+        out = [f"simulation {_short(self.sim_s)}"]
+        if self.overhead_s:
+            out.append(f"start-up and compilation {_short(self.overhead_s)}")
+        if self.bound_s:
+            out.append(f"bounds {_short(self.bound_s)}")
+        return ", ".join(out)
+
+
+def _short(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.0f} min"
+
+
+def lap_weights(laps: int) -> list[float]:
+    """Expected steps of each lap of an instance over a follower lap's: the two follower
+    laps, then the main case's learning laps (:data:`LAP_TIME_RATIO`, later laps as the
+    last)."""
+    learning = list(LAP_TIME_RATIO[: max(laps - 2, 0)])
+    learning += [LAP_TIME_RATIO[-1]] * (laps - 2 - len(learning))
+    return [1.0] * min(laps, 2) + learning
 
 
 def steps_per_instance(track_length_m: float, laps: int, cp: ControllerParams) -> float:
     """Control steps of one instance: two follower laps at ``cp.v_follow``, then learning
-    laps timed as the main case's (:data:`LAP_TIME_RATIO`)."""
-    learning = list(LAP_TIME_RATIO[: laps - 2])
-    learning += [LAP_TIME_RATIO[-1]] * (laps - 2 - len(learning))
+    laps timed as the main case's (:func:`lap_weights`)."""
     follower_lap = track_length_m / float(cp.v_follow) / float(cp.Ts)
-    return follower_lap * (2 + sum(learning))
+    return follower_lap * sum(lap_weights(laps))
 
 
 def estimate_study(n_instances: int, laps: int, track_length_m: float, backend: str,
                    workers: int | None, n_chunks: int, stored_chunks: int = 0,
                    cp: ControllerParams | None = None, lanes: int | None = None,
-                   calibration: dict | None = None) -> Estimate:  # fmt: skip
+                   calibration: dict | None = None, shapes: int = 1,
+                   bound_s: float = 0.0) -> Estimate:  # fmt: skip
     """An estimate of a study's instance-steps and wall time.
 
     Chunks run whole on one worker each, so ``n_chunks`` on ``workers`` take
     ``ceil(n_chunks / workers)`` rounds; chunks already stored are not run again. The cost
     of an instance-step is this machine's, measured by earlier studies, for the backend,
     horizon and batch width ``lanes`` (``calibration``, see
-    :mod:`jaxdrift.sweep.calibration`); without one, :data:`STEP_COST_S`.
+    :mod:`jaxdrift.sweep.calibration`); without one, :data:`STEP_COST_S`. Each worker that
+    runs a chunk starts once (:data:`WORKER_START_S`) and compiles once for each of the
+    ``shapes`` batch shapes it may meet (:data:`COMPILE_S`, at most one per chunk it runs);
+    ``bound_s``: the bound solves after the simulation (:func:`bound_plan`).
     """
     cp = cp if cp is not None else ControllerParams()
     left = max(n_chunks - stored_chunks, 0)
@@ -72,11 +111,53 @@ def estimate_study(n_instances: int, laps: int, track_length_m: float, backend: 
         cost, source = step_cost(backend, cp.N, width, cost, calibration)
         if source.startswith("from the timings"):
             cost = STEP_COST_S.get(backend, max(STEP_COST_S.values()))
-    if workers is None:
-        wall = left * per_chunk * cost
+    busy = max(min(workers or left, left), 1)  # workers that get a chunk
+    rounds = math.ceil(left / busy) if left else 0
+    compiles = min(max(int(shapes), 1), rounds)
+    overhead = (WORKER_START_S + COMPILE_S * compiles) if left else 0.0
+    if workers is None:  # worker time in all: every busy worker pays its own start-up
+        sim, overhead = left * per_chunk * cost, overhead * busy
     else:
-        wall = math.ceil(left / max(min(workers, left), 1)) * per_chunk * cost
-    return Estimate(n_instances, left * per_chunk, wall, workers, source)
+        sim = rounds * per_chunk * cost
+    return Estimate(n_instances, left * per_chunk, sim + overhead + bound_s, workers, source,
+                    sim, overhead, bound_s)  # fmt: skip
+
+
+# Plants counted against the bound cache before a study starts, at most (a million-cell
+# grid is refused by its estimate, not held up by this count).
+BOUND_PLAN_MAX = 2000
+
+
+def bound_plan(spec):
+    """The minimum-time bound solves a study will make after its simulation
+    (:func:`jaxdrift.bound.gap.plan`), or None: bounds off, not asked for, a boundary study
+    (whose points are not known before it runs), or more than :data:`BOUND_PLAN_MAX`
+    distinct plants. Only the axes a bound depends on are expanded: the plant's, the
+    track and the controller's limits (model, detector and method axes share a bound)."""
+    if not spec.bound or spec.boundary:
+        return None
+    from jaxdrift.bound import gap
+    from jaxdrift.sweep.axes import parse_axis
+    from jaxdrift.sweep.run import expand_grid
+    from jaxdrift.sweep.study import bound_cases
+
+    if not gap.enabled()[0]:
+        return None
+    grid = {}
+    for name, values in spec.sweep.items():
+        axis = parse_axis(name)
+        if axis.target in ("vehicle", "plant", "track") or (
+                axis.target == "controller" and axis.field in gap.LIMITS):  # fmt: skip
+            grid[name] = values
+    if math.prod(len(v) for v in grid.values()) > BOUND_PLAN_MAX:
+        return None
+    names, instances = expand_grid(grid) if grid else ([], [()])
+    found = gap.plan(bound_cases(spec, names, instances), bound=spec.bound)
+    if found is not None and spec.bound == "multistart":
+        from jaxdrift.bound.multistart import STARTS
+
+        found = found._replace(each_s=found.each_s * len(STARTS))
+    return found
 
 
 def check_output_dir(path: str | Path, option: str = "--out") -> Path:
@@ -152,7 +233,8 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
                    n_laps=12, out_dir=Path("results/main"), backend="clarabel",
                    progress=None, model: VehicleParams | None = None,
                    model_friction: str = "scalar", stage=None,
-                   on_interrupt: str = "raise", track_file: str | None = None) -> dict:  # fmt: skip
+                   on_interrupt: str = "raise", track_file: str | None = None,
+                   timings: dict | None = None) -> dict:  # fmt: skip
     """Run laps as a batch of one, write ``run.nc``, ``laps.md`` and the figures.
 
     ``track_file``: the file ``track`` was read from, if any; stored in ``run.nc`` (path
@@ -160,6 +242,8 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
 
     Args:
       progress: ``progress(laps_done, n_laps)`` as laps finish.
+      timings: a dict the driver accumulates its counters into while it runs (``steps``,
+        ``advance``, ...; :func:`~jaxdrift.sim.driver.run_batch`), e.g. for a progress bar.
       stage: ``stage(text)`` before each post-run step (saving, figures).
       on_interrupt: ``"stop"``: Ctrl-C ends the run after the current step and the laps
         completed so far are saved (``run.nc`` with attrs ``partial = 1``, and
@@ -178,7 +262,7 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
     t0 = time.perf_counter()
     run = run_batch(vp, cp, track, methods=method, n_laps=n_laps, backend=backend, model=model,
                     model_friction=model_friction, progress=progress,
-                    on_interrupt=on_interrupt)  # fmt: skip
+                    on_interrupt=on_interrupt, timings=timings)  # fmt: skip
     wall = time.perf_counter() - t0
     interrupted = bool(run.timings.get("interrupted", False))
     run.timings["plant"] = run.timings["advance"]  # plant step + lap bookkeeping

@@ -318,6 +318,7 @@ def test_a_failed_bound_is_cached_with_its_reason_and_solved_again_on_request(
     vp = jaxdrift.VehicleParams(mu=0.8)
     with monkeypatch.context() as m:
         m.setattr(ocp, "MAX_CPU_S", 0.05)  # IPOPT stops at once: a failure, quickly
+        m.setattr(lap_module, "RESUME_BELOW_ITER", 0)  # and is not continued
         failed = min_time_lap(stadium(), vp, n_mesh=COARSE, cache_dir=cache)
     assert int(failed.attrs["success"]) == 0 and failed.attrs["from_cache"] == 0
     assert failed.attrs["cpu_limit_s"] == pytest.approx(0.05)  # the setting that failed
@@ -367,3 +368,21 @@ def test_the_bound_cache_is_private_and_its_entries_checksummed(stadium_coarse, 
         bound_cache_module.load("k", shared)
     with pytest.raises(CacheDirError, match="JAXDRIFT_BOUND_CACHE"):
         min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE, cache_dir=shared)
+
+
+def test_a_solve_a_slow_machine_stopped_early_is_continued_to_the_same_optimum(
+    stadium_coarse, tmp_path, monkeypatch
+):
+    """A time limit that stops IPOPT after a few iterations (as a loaded machine's CPU does:
+    paper80 at mu = 0.7 failed after 158 iterations at load 6.5) is not a failed bound: the
+    solve goes on from its last iterate, with limits sized by its measured time per
+    iteration, to the optimum the unhurried solve finds."""
+    from jaxdrift.bound import ocp
+
+    with monkeypatch.context() as m:
+        m.setattr(ocp, "MAX_CPU_S", 0.3)
+        ds = min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE,
+                          cache_dir=tmp_path / "cache")  # fmt: skip
+    assert int(ds.attrs["resumed"]) == 1, "the short limit did not stop the first solve"
+    assert int(ds.attrs["success"]) == 1, ds.attrs["ipopt_status"]
+    assert ds.attrs["lap_time_s"] == pytest.approx(stadium_coarse.attrs["lap_time_s"], rel=1e-6)

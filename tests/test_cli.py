@@ -180,6 +180,72 @@ def test_the_estimate_matches_the_measured_benchmark():
     assert jobs.estimate_study(8, 5, 80.0, "daqp", 2, 4, stored_chunks=4).wall_s == 0
 
 
+def test_the_estimate_counts_start_up_compilation_and_bounds():
+    """A 2-instance, 3-lap sweep on the stadium was estimated at 1 s (its instance-steps
+    alone) and took 119 s here under load; start-up and compilation were left out. Each
+    worker with a chunk now pays them once per batch shape, and bound solves add theirs."""
+    from jaxdrift.track import stadium
+
+    est = jobs.estimate_study(2, 3, float(stadium().length), "daqp", 2, n_chunks=2)
+    assert est.sim_s < 5 and est.wall_s >= jobs.WORKER_START_S + jobs.COMPILE_S
+    assert est.wall_s == pytest.approx(est.sim_s + est.overhead_s + est.bound_s)
+    assert "start-up and compilation" in est.parts()
+    # Two shapes (a static axis of two values) on one worker: two compilations; bounds add.
+    two = jobs.estimate_study(2, 3, float(stadium().length), "daqp", 1, n_chunks=2, shapes=2,
+                              bound_s=30.0)  # fmt: skip
+    assert two.overhead_s == pytest.approx(jobs.WORKER_START_S + 2 * jobs.COMPILE_S)
+    assert two.bound_s == 30.0 and "bounds 30 s" in two.parts()
+    # A cluster of unknown size: worker time, every busy worker starting once.
+    many = jobs.estimate_study(8, 3, 80.0, "daqp", None, n_chunks=4)
+    assert many.overhead_s == pytest.approx(4 * (jobs.WORKER_START_S + jobs.COMPILE_S))
+
+
+def test_a_sweep_says_how_many_bounds_it_will_solve_before_it_starts(
+    capsys, no_work, monkeypatch, tmp_path
+):
+    """The bound solves of a study are counted before it starts, against the bound cache,
+    with the time one took here (or a typical one)."""
+    import xarray as xr
+
+    from jaxdrift.bound import cache as bound_cache
+    from jaxdrift.bound import gap
+    from jaxdrift.sweep.spec import parse_spec
+
+    pytest.importorskip("casadi")
+    monkeypatch.setenv("JAXDRIFT_BOUND", "on")
+    monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", str(tmp_path / "bc"))
+    base = {"name": "s", "kind": "sweep", "track": "stadium", "laps": 3,
+            "output": str(tmp_path / "o"), "sweep": {"mu": [0.6, 0.8]}}  # fmt: skip
+    spec = parse_spec(base)
+    plan = jobs.bound_plan(spec)
+    assert (plan.distinct, plan.new, plan.solved) == (2, 2, True)
+    assert plan.each_s == gap.TYPICAL_SOLVE_S and "2 new minimum-time bounds" in plan.describe()
+    # One of them solved before (5 s + 1 s to build): counted as cached, its time used.
+    from jaxdrift.sweep.run import expand_grid
+    from jaxdrift.sweep.study import bound_cases
+
+    track, vp, cp = bound_cases(spec, *expand_grid(spec.sweep))[0]
+    from jaxdrift.bound.lap import case_key
+
+    key = case_key(track, gap._one(vp), gap.bound_limits(cp), 400)
+    bound_cache.save(key, xr.Dataset(attrs={"success": 1, "solve_time_s": 5.0,
+                                            "build_time_s": 1.0}), tmp_path / "bc")  # fmt: skip
+    plan = jobs.bound_plan(spec)
+    assert (plan.new, plan.each_s) == (1, 6.0) and "median of 1 solved here" in plan.describe()
+    # "auto" does not solve more than AUTO_MAX_NEW new plants; false asks for none.
+    many = parse_spec({**base, "sweep": {"mu": [0.3 + 0.05 * i for i in range(10)]}})
+    assert not jobs.bound_plan(many).solved and "not solved" in jobs.bound_plan(many).describe()
+    assert jobs.bound_plan(parse_spec({**base, "bound": False})) is None
+    # The command line prints it with the estimate, the bound time included.
+    monkeypatch.setattr("jaxdrift.sweep.study.run_study",
+                        lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))  # fmt: skip
+    assert cli.main(["sweep", "--mu", "0.6,0.8", "--laps", "3", "--track", "stadium",
+                     "--scheduler", "serial", "--out", str(tmp_path / "o")]) == 130  # fmt: skip
+    err = capsys.readouterr().err
+    assert "bounds: 1 new minimum-time bound to solve after the simulation, about 6 s" in err
+    assert "bounds 6 s" in err
+
+
 def test_a_huge_grid_is_estimated_and_needs_yes(capsys, no_work, monkeypatch, tmp_path):
     argv = ["sweep", "--mu", "0.4:1.2:1000", "--lambda-x", "0.1:0.9:1000", "--track", "stadium",
             "--out", str(tmp_path / "big")]  # fmt: skip

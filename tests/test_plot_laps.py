@@ -121,3 +121,32 @@ def test_phase_plane(run):
     assert len(art["marks"][0].get_xdata()) == 3  # one mid-corner circle per lap
     assert "deg" in ax.get_xlabel() and "rad/s" in ax.get_ylabel()
     plt.close(fig)
+
+
+def test_the_run_draws_and_prints_its_minimum_time_lap(run):
+    """Fig. 5(a) draws the bound the run carries as a line at its value, the run's summary
+    states it against the best lap, and a failed bound is named where the number would
+    stand (before: only a `time / bound` column, no value, and nothing in the figure)."""
+    from jaxdrift.bound.gap import attach
+    from jaxdrift.report.main_case import run_summary
+
+    ds, track = run
+    laps = ds["lap_time"].values
+    bound = 0.8 * float(np.nanmin(laps))
+    with_bound = attach(ds, bound, [""])
+    fig, axes, art = lap_plots.plot_lap_overview(with_bound, track)
+    (line,) = art["bound"]
+    assert line.get_ydata()[0] == pytest.approx(bound)
+    assert f"{bound:.2f} s" in line.get_label()
+    assert line in axes[0].get_legend().legend_handles or any(
+        t.get_text() == line.get_label() for t in axes[0].get_legend().get_texts()
+    )
+    plt.close(fig)
+    text = run_summary(with_bound)
+    assert f"minimum-time lap: {bound:.2f} s" in text and "x the bound" in text
+    failed = attach(ds, np.nan, ["failed: IPOPT did not converge (Maximum_CpuTime_Exceeded)"])
+    fig, _, art = lap_plots.plot_lap_overview(failed, track)
+    assert art["bound"] == []
+    plt.close(fig)
+    assert ("minimum-time lap: failed: IPOPT did not converge (Maximum_CpuTime_Exceeded)"
+            in run_summary(failed))  # fmt: skip

@@ -35,3 +35,68 @@ def test_a_study_reports_laps_from_inside_its_chunk_in_a_worker_process(tmp_path
     inside = done[(done > 0) & (done < 6)]
     assert inside.size >= 2, calls  # laps counted before the chunk completed
     assert not list((tmp_path / "p" / "chunks").glob("*.progress"))
+
+
+class _Clock:
+    """A clock the test moves by hand."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def _bar(**kw):
+    import io
+
+    from jaxdrift.report.progress import LapProgress
+
+    out = io.StringIO()
+    return LapProgress(file=out, **kw), out
+
+
+def test_the_bar_says_compiling_and_keeps_its_clock_running_until_the_first_step():
+    """Before: 0/12 [00:00<?] for ~20 s, drawn once. Now redrawn every tick, saying why."""
+    import time
+
+    ready = []
+    bar, out = _bar(total=12, desc="run", compiled=lambda: bool(ready), tick_s=0.02)
+    time.sleep(0.3)
+    frames = out.getvalue().split("\r")
+    assert sum("compiling" in f for f in frames) >= 5, frames[-3:]
+    ready.append(True)
+    time.sleep(0.1)
+    assert "compiling" not in out.getvalue().split("\r")[-1]
+    bar.close()
+
+
+def test_the_time_left_is_measured_after_compilation_and_weighs_shorter_laps():
+    """Laps that cost 1, 1, 0.5, 0.5 (as learning laps get shorter), 30 s of compilation
+    first: after two laps of 10 s each the time left is 10 s. A mean rate over the elapsed
+    time would say 25 s (50 s for 2 laps); equal laps from the measured rate, 20 s."""
+    clock, ready = _Clock(), []
+    bar, out = _bar(total=4, desc="run", weights=[1, 1, 0.5, 0.5], compiled=lambda: bool(ready),
+                    tick_s=60, clock=clock)  # fmt: skip
+    clock.t = 30.0
+    ready.append(True)
+    bar.update(0)  # the first look after compilation starts the measured rate
+    for lap in (1, 2):
+        clock.t += 10.0
+        bar.update(lap)
+    assert bar._postfix() == "~00:10 left", out.getvalue()[-200:]
+    bar.close()
+
+
+def test_a_batch_counts_instance_laps_and_the_bar_closes_once_at_the_end(capsys):
+    """Two instances x 3 laps: 3 instance-laps stand for 1.5 laps of each. After close (the
+    simulation is over) updates are ignored and lines print plainly."""
+    bar, out = _bar(total=6, desc="study", weights=[1, 1, 2], instances=2, tick_s=60)
+    assert bar.fraction(3) == 1.5 / 4
+    bar.update(6)
+    bar.close()
+    bar.update(3)  # late: ignored
+    bar.write("minimum-time bound 1/2")
+    bar.close()
+    assert "6/6" in out.getvalue().split("\r")[-1] and bar.n == 6
+    assert "minimum-time bound 1/2" in capsys.readouterr().err

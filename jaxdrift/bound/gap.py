@@ -18,6 +18,7 @@ status in ``note`` as well.
 from __future__ import annotations
 
 import os
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -34,7 +35,7 @@ VIOLATION_TOL = 0.01
 # Limits the minimum-time problem reads from the controller when the envelope is off; the
 # envelope fields (beta_max, r_max) are left at their defaults so that an envelope axis does
 # not ask for identical solves.
-_LIMITS = ("delta_max", "ddelta_max", "a_d_max", "a_b_max", "v_max")
+LIMITS = ("delta_max", "ddelta_max", "a_d_max", "a_b_max", "v_max")
 
 
 class BoundViolation(AssertionError):
@@ -60,9 +61,9 @@ def _one(tree):
 
 
 def bound_limits(cp: ControllerParams) -> ControllerParams:
-    """The controller limits that enter the bound (see ``_LIMITS``), nothing else."""
+    """The controller limits that enter the bound (see ``LIMITS``), nothing else."""
     cp = _one(cp)
-    return ControllerParams(**{k: getattr(cp, k) for k in _LIMITS})
+    return ControllerParams(**{k: getattr(cp, k) for k in LIMITS})
 
 
 def lap_time_bounds(cases, log=None, n_mesh: int = 400, max_new: int | None = None,
@@ -120,6 +121,62 @@ def lap_time_bounds(cases, log=None, n_mesh: int = 400, max_new: int | None = No
     return times, [solved[k][1] for k, *_ in keyed]
 
 
+# What a new solve costs where this machine has solved none yet: measured solves take
+# 3-13 s of CPU on the 2-core machine (30-150 IPOPT iterations, mesh 400), build included.
+TYPICAL_SOLVE_S = 15.0
+
+
+class BoundPlan(NamedTuple):
+    """The bound solves a study or run will make: ``new`` of its ``distinct`` plants are not
+    cached; ``each_s`` is what one took here (median ``solve_time_s + build_time_s`` of the
+    cached solves, or :data:`TYPICAL_SOLVE_S`); ``solved``: whether they will be solved
+    (False when ``bound = "auto"`` finds more than :data:`AUTO_MAX_NEW`)."""
+
+    distinct: int
+    new: int
+    each_s: float
+    solved: bool
+    source: str
+
+    def describe(self) -> str:
+        if not self.new:
+            return f"bounds: {self.distinct} plant{'s' * (self.distinct != 1)}, all cached"
+        what = f"{self.new} new minimum-time bound{'s' * (self.new != 1)}"
+        if not self.solved:
+            return (f"bounds: {what} not solved (more than {AUTO_MAX_NEW} new; set bound = true "
+                    "to solve them)")  # fmt: skip
+        return (f"bounds: {what} to solve after the simulation, about {self.new * self.each_s:.0f} "
+                f"s ({self.each_s:.0f} s each, {self.source})")  # fmt: skip
+
+
+def plan(cases, n_mesh: int = 400, bound="auto", n_cases_seen: int = 24) -> BoundPlan | None:
+    """What :func:`lap_time_bounds` would solve for ``cases`` (the same keys, the same
+    cache), without solving; None when bounds are off here or not asked for."""
+    from jaxdrift.bound import cache as _cache
+    from jaxdrift.bound.lap import case_key
+
+    if not bound or not enabled()[0]:
+        return None
+    keys = {case_key(t, _one(v), bound_limits(c), n_mesh) for t, v, c in cases}
+    where = _cache.default_cache_dir()
+    new = [k for k in keys if _cache.load(k, where) is None]
+    seen = []
+    folder = _cache.checked(where) if new else None
+    recent = sorted(folder.glob("*.nc"), key=lambda q: q.stat().st_mtime) if folder else []
+    for path in recent[-n_cases_seen:]:
+        ds = _cache.load(path.stem, where)
+        if ds is not None and int(ds.attrs.get("success", 0)) and not int(
+                ds.attrs.get("multistart", 0)):  # fmt: skip
+            seen.append(float(ds.attrs.get("solve_time_s", 0)) +
+                        float(ds.attrs.get("build_time_s", 0)))  # fmt: skip
+    if seen:
+        each, source = sorted(seen)[len(seen) // 2], f"median of {len(seen)} solved here"
+    else:
+        each, source = TYPICAL_SOLVE_S, "a typical solve"
+    solved = not (bound == "auto" and len(new) > AUTO_MAX_NEW)
+    return BoundPlan(len(keys), len(new), each, solved, source)
+
+
 def failure_note(ds) -> str:
     """What a table shows for a bound that failed: ``failed: <IPOPT's status>``, and for a
     failure read from the cache how to have it solved again."""
@@ -142,7 +199,7 @@ def _multistart(distinct: dict, single: dict, starts, n_mesh, log, solutions):
         track, vp, lim = distinct[key]
         c = {k: v for k, v in vehicle_constants(vp).items() if k != "mu"}
         return (id(track), vp.model.name, tuple(sorted(c.items())),
-                tuple(float(getattr(lim, f)) for f in _LIMITS))  # fmt: skip
+                tuple(float(getattr(lim, f)) for f in LIMITS))  # fmt: skip
 
     out = {}
     keys = sorted(distinct, key=lambda k: float(distinct[k][1].mu))
@@ -204,4 +261,13 @@ def attach_run(ds: xr.Dataset, track, vp: VehicleParams, cp: ControllerParams,
     return attach(ds, times[0], notes)
 
 
-__all__ = ["BOUND_ENV", "BoundViolation", "attach", "attach_run", "enabled", "lap_time_bounds"]
+__all__ = [
+    "BOUND_ENV",
+    "BoundPlan",
+    "BoundViolation",
+    "attach",
+    "attach_run",
+    "enabled",
+    "lap_time_bounds",
+    "plan",
+]

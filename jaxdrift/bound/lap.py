@@ -66,6 +66,7 @@ def _dataset(track, vp, sol: dict, rep: dict | None, key: str) -> xr.Dataset:
         "peak_speed_mps": float(np.max(Z[2])), "max_abs_beta_rad": float(np.max(np.abs(Z[4]))),
         "max_rho_r": float(np.max(F["rho_r"])), "cache_key": key,
         "formulation": _cache.FORMULATION, "start": sol.get("start", "centreline"),
+        "resumed": int(sol.get("resumed", 0)),
     }  # fmt: skip
     attrs.update({f"option_{k}": (int(v) if isinstance(v, bool) else v)
                   for k, v in sol["options"].items()})  # fmt: skip
@@ -107,6 +108,32 @@ def case_key(track, vp: VehicleParams, cp: ControllerParams | None = None, n_mes
     if vp.model.tire != DEFAULT.tire:  # the Fiala's keys stay what they were
         extra["tire"] = vp.model.tire
     return _cache.case_key(track, vehicle_constants(vp), cp, {**opts.key(), **extra})
+
+
+# IPOPT's time limits stand for an iteration budget, and a loaded machine spends more CPU
+# per iteration (paper80 at mu = 0.7: 0.38 s per iteration at load 6.5 on 2 cores, ~0.1 s
+# idle; it hit the 60 s cap after 158 iterations). A solve stopped by a time limit before
+# this many iterations (4x the most a converging solve took here, 150) is continued from
+# its last iterate with limits sized by the time per iteration it measured; past it, the
+# problem rather than the machine is slow and the failure stands.
+RESUME_BELOW_ITER = 600
+TIME_LIMITS = ("Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded")
+
+
+def _resumed(sol: dict, track, vp, cp, opts) -> dict:
+    """``sol`` or, when a time limit stopped it early (:data:`RESUME_BELOW_ITER`), the solve
+    continued from its last iterate: iterations and solve times summed, ``resumed`` = 1."""
+    k = int(sol.get("iterations", 0))
+    if sol["success"] or sol.get("status") not in TIME_LIMITS or k >= RESUME_BELOW_ITER:
+        return sol
+    per_iter = sol["solve_time_s"] / max(k, 1)
+    cpu_s, _ = solve_limits(opts.n_mesh)
+    effort = 1.5 * (RESUME_BELOW_ITER - k) * per_iter / cpu_s
+    more = solve_ocp(track, vp, cp, opts, init=(sol["Z"], sol["U"]), effort=effort)
+    more["iterations"] = k + int(more.get("iterations", 0))
+    more["solve_time_s"] += sol["solve_time_s"]
+    more["resumed"] = 1
+    return more
 
 
 def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
@@ -153,7 +180,7 @@ def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
             hit.attrs["from_cache"] = 1
             return hit
     start = None if init is None else _resampled(init, track, opts)
-    sol = solve_ocp(track, vp, cp, opts, init=start)
+    sol = _resumed(solve_ocp(track, vp, cp, opts, init=start), track, vp, cp, opts)
     sol["start"] = "given" if init is not None else "centreline"
     if not sol["success"] and init is None and exact:
         paper_vp = dataclasses.replace(vp, model=VehicleModel(vp.model.tire, "paper"))

@@ -95,6 +95,13 @@ def _corner_box(track, laps, pad=0.6):
     return cx - half, cx + half, cy - half, cy + half
 
 
+def _run_bound(ds) -> float | None:
+    """The run's minimum-time lap (s), when it holds one as a scalar (NaN: failed)."""
+    if "lap_time_bound" not in ds or ds["lap_time_bound"].ndim != 0:
+        return None
+    return float(ds["lap_time_bound"].values)
+
+
 def plot_lap_overview(ds, track, laps=None, axes=None):
     """Paper Fig. 5: (a) lap times by event with eta labels, (b) the last grip lap and the
     first drift lap on the track, coloured by sideslip on one scale, sustained drift in
@@ -109,7 +116,8 @@ def plot_lap_overview(ds, track, laps=None, axes=None):
 
     Returns:
         ``(fig, (ax_a, ax_b1, ax_b2, ax_c), art)``; ``art["joint"]`` the joint-criterion
-        line, ``art["rejected"]`` one span per rejected lap.
+        line, ``art["rejected"]`` one span per rejected lap, ``art["bound"]`` the
+        minimum-time lap's line in (a) (empty when the run holds no finite bound).
     """
     if axes is None:
         fig = plt.figure(figsize=(15.0, 5.0), layout="constrained")
@@ -145,6 +153,14 @@ def plot_lap_overview(ds, track, laps=None, axes=None):
         Patch(fc=DRIFT, ec="0.2", label="drift (D)"),
         Patch(fc=REJECT, ec="0.2", hatch="///", label="rejected (X)"),
     ]
+    # The minimum-time lap of the plant (jaxdrift.bound), when the run carries one: how far
+    # the learning laps are from what the car could do at all.
+    bound = _run_bound(ds)
+    art["bound"] = []
+    if bound is not None and np.isfinite(bound):
+        art["bound"] = [ax_t.axhline(bound, color="0.15", ls="--", lw=1.2, zorder=3,
+                                     label=f"minimum-time lap {bound:.2f} s")]  # fmt: skip
+        handles.append(art["bound"][0])
     ax_t.legend(handles=handles, fontsize=8, title=r"bar labels: envelope level $\eta$",
                 title_fontsize=8)  # fmt: skip
     ax_t.set_xlabel("lap")

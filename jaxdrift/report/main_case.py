@@ -4,7 +4,10 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
+
+import numpy as np
 
 from jaxdrift.plotting import laps as lap_plots
 from jaxdrift.plotting.style import close
@@ -32,8 +35,29 @@ def run_summary(ds) -> str:
             f"{1e3 * timings['solve'] / steps:.2f} ms; plant (all steps) "
             f"{timings['plant']:.1f} s"
         )
+    if "lap_time_bound" in ds and ds["lap_time_bound"].ndim == 0:
+        text += "\n\n" + bound_line(ds)
     failed = str(ds.attrs.get("failed", ""))
     return text + ("\n\nrun stopped: " + failed if failed else "")
+
+
+def bound_line(ds) -> str:
+    """The minimum-time lap of the run's plant and the best lap against it, or why it is
+    missing (the bound's note: failed, not computed)."""
+    bound = _bound(ds)
+    note = str(ds["lap_time_bound"].attrs.get("note", ""))
+    if bound is None or not math.isfinite(bound):
+        return f"minimum-time lap: {note or 'not computed'}"
+    done = ds["lap_time"].values[np.isfinite(ds["lap_time"].values)]
+    best = (f"; best lap {done.min():.2f} s = {done.min() / bound:.3f} x the bound"
+            if done.size else "")  # fmt: skip
+    return f"minimum-time lap: {bound:.2f} s ({note}){best}"
+
+
+def _bound(ds) -> float | None:
+    if "lap_time_bound" not in ds or ds["lap_time_bound"].ndim != 0:
+        return None
+    return float(ds["lap_time_bound"].values)
 
 
 def laps_csv(ds) -> str:

@@ -416,9 +416,8 @@ def work_done(ds, runs: dict) -> dict:
     return {"instance_laps": laps, "slot_occupancy": busy / slot if slot else float("nan")}
 
 
-def _bounds(spec, names, instances, log, gap):
-    """The minimum-time lap of each instance's plant on its track, from the provider
-    ``gap`` (:mod:`jaxdrift.bound.gap`: solved once per distinct case, cached on disk)."""
+def bound_cases(spec, names, instances) -> list:
+    """``(track, plant, controller)`` of each instance, the cases its bound is solved for."""
     from jaxdrift.sweep import axes
 
     tracks: dict = {}
@@ -434,6 +433,13 @@ def _bounds(spec, names, instances, log, gap):
         plant, _, cp, _ = axes.batch_params(names, [row], spec.vehicle, spec.controller,
                                             spec.model)  # fmt: skip
         cases.append((track_of(row), plant, cp))
+    return cases
+
+
+def _bounds(spec, names, instances, log, gap):
+    """The minimum-time lap of each instance's plant on its track, from the provider
+    ``gap`` (:mod:`jaxdrift.bound.gap`: solved once per distinct case, cached on disk)."""
+    cases = bound_cases(spec, names, instances)
     solutions: dict = {}
     max_new = gap.AUTO_MAX_NEW if spec.bound == "auto" else None
     starts = "all" if spec.bound == "multistart" else None

@@ -1,0 +1,160 @@
+"""The terminal progress bar of runs and studies, counted in laps.
+
+tqdm's own estimate divides the laps left by the mean rate so far, which misleads twice
+here: the first laps include compilation (tens of seconds before any lap ends), and laps
+get shorter as the car learns (the main case's lap 12 takes 37 % of a follower lap's
+steps). This bar measures its rate only after compilation, weights each lap by the steps
+it is expected to take (:func:`jaxdrift.jobs.lap_weights`), keeps its clock running while
+nothing finishes (a ticker thread), and says what it is waiting for.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+
+from tqdm import tqdm
+
+# The elapsed clock and the phase (or the time left) in one field: tqdm's own remaining
+# time is left out of the format because its assumptions are the ones above.
+_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} laps [{elapsed}{postfix}]"
+
+
+def _clock(seconds: float) -> str:
+    seconds = max(int(round(seconds)), 0)
+    h, rest = divmod(seconds, 3600)
+    return f"{h}:{rest // 60:02d}:{rest % 60:02d}" if h else f"{rest // 60:02d}:{rest % 60:02d}"
+
+
+class LapProgress:
+    """A bar over ``total`` laps (instance-laps of ``instances`` instances).
+
+    Args:
+      total: laps in all (``instances`` x laps per instance).
+      desc: the label in front of the bar.
+      weights: the expected cost of each lap of one instance, in order (relative; None:
+        equal). With ``instances`` running side by side, ``n`` laps done stand for
+        ``n / instances`` laps of each.
+      instances: how many instances share ``total``.
+      compiled: a callable that turns true once the engine has compiled (None: at the first
+        finished lap); until then the bar says ``waiting`` and measures nothing.
+      steps: a callable giving the instance-steps driven so far, when known (a run):
+        progress between lap ends then follows the steps.
+      lap_steps: the steps a lap of weight 1 is expected to take, for the estimate
+        before the first lap ends (with ``steps``).
+      waiting: what the bar says before ``compiled`` (default ``compiling``).
+      tick_s: how often the clock is redrawn.
+      file, clock: where the bar is drawn (default stderr) and the time it measures by.
+    """
+
+    def __init__(self, total: int, desc: str, weights=None, instances: int = 1, compiled=None,
+                 steps=None, lap_steps: float | None = None, waiting: str = "compiling",
+                 tick_s: float = 1.0, file=None, clock=time.perf_counter):  # fmt: skip
+        self.total = int(total)
+        self.instances = max(int(instances), 1)
+        laps = max(self.total // self.instances, 1)
+        w = [1.0] * laps if weights is None else [float(x) for x in weights][:laps]
+        w += [w[-1] if w else 1.0] * (laps - len(w))
+        self._cum = [0.0]
+        for x in w:
+            self._cum.append(self._cum[-1] + x)
+        self._compiled = compiled
+        self._clock = clock
+        self._steps = steps
+        self._lap_steps = lap_steps
+        self._steps_at_lap = 0.0
+        self._waiting = waiting
+        self._start = None  # (time, work fraction) when the measured rate starts
+        self._lock = threading.Lock()
+        self.closed = False
+        self.bar = tqdm(total=self.total, desc=desc, bar_format=_FORMAT, file=file,
+                        postfix=waiting)  # fmt: skip
+        self.bar.set_postfix_str(waiting, refresh=True)
+        self._stop = threading.Event()
+        self._ticker = threading.Thread(target=self._tick, args=(tick_s,), daemon=True)
+        self._ticker.start()
+
+    @property
+    def n(self) -> int:
+        return self.bar.n
+
+    def fraction(self, n: float | None = None) -> float:
+        """The share of the expected work that ``n`` laps (default: done so far) stand for."""
+        per = (self.bar.n if n is None else n) / self.instances
+        whole = min(int(per), len(self._cum) - 1)
+        part = self._cum[whole]
+        if whole < len(self._cum) - 1:
+            part += (per - whole) * (self._cum[whole + 1] - self._cum[whole])
+        return part / self._cum[-1] if self._cum[-1] else 0.0
+
+    def _work(self) -> float:
+        """The work fraction now: laps done and, for a run that counts its steps, the share
+        of the lap under way its steps stand for (steps per unit of weight from the laps
+        already driven, before the first from ``lap_steps``)."""
+        f = self.fraction()
+        if self._steps is None or self.bar.n >= self.total:
+            return f
+        if self.bar.n % self.instances:  # instances mid-lap in a batch: laps only
+            return f
+        at_lap_end = self._steps_at_lap
+        per_weight = at_lap_end / (f * self._cum[-1]) if f > 0 else self._lap_steps
+        if not per_weight:
+            return f
+        lap = self.bar.n // self.instances
+        lap_w = self._cum[lap + 1] - self._cum[lap]
+        within = (float(self._steps()) / self.instances - at_lap_end) / (per_weight * lap_w)
+        return f + min(max(within, 0.0), 0.99) * lap_w / self._cum[-1]
+
+    def _postfix(self) -> str:
+        now = self._clock()
+        if self._start is None:
+            ready = self._compiled() if self._compiled is not None else self.bar.n > 0
+            if not ready:
+                return self._waiting
+            self._start = (now, self._work())
+            return "estimating"
+        t0, f0 = self._start
+        f = self._work()
+        if f <= f0 + 1e-9 or now - t0 < 1.0:
+            return "estimating"
+        return f"~{_clock((now - t0) / (f - f0) * (1.0 - f))} left"
+
+    def _tick(self, every: float) -> None:
+        while not self._stop.wait(every):
+            with self._lock:
+                if self.closed:
+                    return
+                self.bar.set_postfix_str(self._postfix(), refresh=True)
+
+    def update(self, done: int, total: int | None = None) -> None:
+        """``done`` laps finished in all (the progress callbacks' signature)."""
+        with self._lock:
+            if self.closed:
+                return
+            if self._steps is not None:
+                self._steps_at_lap = float(self._steps()) / self.instances
+            self.bar.update(int(done) - self.bar.n)
+            self.bar.set_postfix_str(self._postfix(), refresh=True)
+
+    def write(self, text: str) -> None:
+        """A line above the bar; after :meth:`close`, a plain line on stderr."""
+        if self.closed:
+            print(text, file=sys.stderr)
+        else:
+            self.bar.write(text)
+
+    def close(self) -> None:
+        """End the bar where it stands (idempotent): the simulation is over, whatever comes
+        after it (the bound, saving, figures) is reported as plain lines."""
+        with self._lock:
+            if self.closed:
+                return
+            self.closed = True
+            self._stop.set()
+            self.bar.set_postfix_str("done" if self.bar.n >= self.total else "stopped",
+                                     refresh=False)  # fmt: skip
+            self.bar.close()
+
+
+__all__ = ["LapProgress"]
