@@ -20,6 +20,7 @@ nbclient = pytest.importorskip("nbclient")
 jupytext = pytest.importorskip("jupytext")
 pytest.importorskip("ipywidgets")
 
+import nbformat  # noqa: E402
 from jupytext.config import load_jupytext_config  # noqa: E402
 
 import jaxdrift  # noqa: E402
@@ -38,6 +39,9 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.py"))
 LOOSE = {"beta_th_deg": 1.0, "r_th": 0.3, "rho_th": 0.3, "t_d": 0.3}
 # Reprs a cell prints when its last line returns a matplotlib artist.
 STRAY_REPR = re.compile(r"^\[?<matplotlib\.|^Text\(|^<Figure size|^<Axes")
+# What JupyterLab 4 writes into a notebook's metadata once ipykernel's python3 kernel runs.
+JUPYTERLAB_KERNELSPEC = {"display_name": "Python 3 (ipykernel)", "language": "python",
+                         "name": "python3"}  # fmt: skip
 
 
 @pytest.fixture(scope="session")
@@ -74,16 +78,18 @@ def test_every_notebook_is_numbered_and_paired():
                          "03_reachability.py"]  # fmt: skip
     for p in NOTEBOOKS:
         nb = jupytext.read(p)
-        assert nb.metadata["jupytext"]["formats"] == "py:percent", p.name
+        assert nb.metadata["jupytext"]["formats"] == "ipynb,py:percent", p.name
         assert nb.metadata["kernelspec"]["name"] == "python3", p.name
         assert nb.cells[0].cell_type == "markdown" and nb.cells[0].source.startswith("# ")
-        # Opened and saved in Jupyter (which stamps the jupytext version and adds kernel
-        # metadata), a script is written back byte for byte, under the checkout's config.
+        # Opened and saved in Jupyter (which stamps the jupytext version and writes the
+        # running kernel's spec and language), a script is written back byte for byte,
+        # under the checkout's config.
         rep = nb.metadata["jupytext"]["text_representation"]
         rep.update(format_version="1.3", jupytext_version=jupytext.__version__)
+        nb.metadata["kernelspec"] = dict(JUPYTERLAB_KERNELSPEC)
         nb.metadata["language_info"] = {"name": "python", "version": "3.11.7"}
         config = load_jupytext_config(str(p))
-        assert config is not None and config.formats == ["py:percent"]
+        assert config is not None and config.formats == ["ipynb,py:percent"]
         assert jupytext.writes(nb, fmt="py:percent", config=config) == p.read_text(), p.name
 
 
@@ -253,3 +259,100 @@ def test_headless_command_writes_the_executed_notebook(tmp_path, capsys):
     assert f"wrote {written}" in capsys.readouterr().out
     nb = json.loads(written.read_text())
     assert "".join(nb["cells"][1]["outputs"][0]["text"]) == "42\n"
+
+
+class _JupyterServer:
+    """A Jupyter server on a free loopback port, as ``jupyter lab`` starts one (jupytext's
+    contents manager included), driven through the REST calls JupyterLab's UI makes."""
+
+    def __init__(self, root: Path):
+        import secrets
+        import socket
+        import subprocess
+        import sys
+
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            self.port = s.getsockname()[1]
+        self.token = secrets.token_hex(16)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "jupyter_server", "--no-browser", "--allow-root",
+             "--ip=127.0.0.1", f"--port={self.port}", "--ServerApp.port_retries=0",
+             f"--ServerApp.root_dir={root}", f"--IdentityProvider.token={self.token}"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # fmt: skip
+
+    def request(self, method: str, path: str, body=None) -> bytes:
+        import urllib.request
+
+        data = None if body is None else json.dumps(body).encode()
+        headers = {"Authorization": f"token {self.token}", "Content-Type": "application/json"}
+        req = urllib.request.Request(f"http://127.0.0.1:{self.port}{path}", data=data,
+                                     method=method, headers=headers)  # fmt: skip
+        with urllib.request.urlopen(req, timeout=60) as resp:
+            return resp.read()
+
+    def wait(self, limit_s: float = 90.0) -> None:
+        import time
+
+        deadline = time.monotonic() + limit_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(self.proc.stderr.read().decode()[-2000:])
+            try:
+                self.request("GET", "/api/status")
+                return
+            except OSError:
+                time.sleep(0.2)
+        raise TimeoutError("the Jupyter server did not answer")
+
+    def close(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=20)
+        except Exception:
+            self.proc.kill()
+
+
+def test_export_from_jupyterlab_keeps_the_figures(tmp_path):
+    """Open, Run All, "Save and Export Notebook As -> HTML", as JupyterLab does it: the HTML
+    holds the figure (the server converts what it reads from disk), the script is written
+    back byte for byte with JupyterLab's kernelspec, and the .ipynb beside it is ignored."""
+    import subprocess
+
+    pytest.importorskip("jupyter_server")
+    pytest.importorskip("nbconvert")
+    # A checkout in small: its jupytext.toml and a notebook with the quick start's header.
+    (tmp_path / "notebooks").mkdir()
+    (tmp_path / "jupytext.toml").write_text((ROOT / "jupytext.toml").read_text())
+    text = NOTEBOOKS[0].read_text()
+    header = text[: text.index("# ---\n", 4) + len("# ---\n")]
+    script = tmp_path / "notebooks" / "09_figure.py"
+    script.write_text(header + "\n# %%\nimport matplotlib.pyplot as plt\n\n"
+                      "fig, ax = plt.subplots()\nax.plot([0, 1, 2], [0, 1, 0])\n")  # fmt: skip
+    committed = script.read_bytes()
+    server = _JupyterServer(tmp_path)
+    try:
+        server.wait()
+        url = "/api/contents/notebooks/09_figure.py"
+        model = json.loads(server.request("GET", url + "?type=notebook"))  # opened
+        nb = nbformat.from_dict(model["content"])
+        where = {"metadata": {"path": str(script.parent)}}
+        client = nbclient.NotebookClient(nb, timeout=120, kernel_name="python3", resources=where)
+        client.execute()  # Run All
+        assert any("image/png" in o.get("data", {}) for o in nb.cells[-1].outputs)
+        nb.metadata["kernelspec"] = dict(JUPYTERLAB_KERNELSPEC)
+        nb.metadata["language_info"] = {"name": "python", "version": "3.11.7"}
+        server.request("PUT", url, {"type": "notebook", "format": "json", "content": nb})  # saved
+        html = server.request("GET", "/nbconvert/html/notebooks/09_figure.py?download=true")
+    finally:
+        server.close()
+    assert re.search(rb'<img[^>]* src="data:image/png;base64,', html), "no figure in the export"
+    assert script.read_bytes() == committed, "saving rewrote the script"
+    paired = tmp_path / "notebooks" / "09_figure.ipynb"
+    assert paired.is_file()
+    assert nbformat.read(paired, as_version=4).metadata["kernelspec"] == JUPYTERLAB_KERNELSPEC
+    # the paired copies of the real notebooks stay out of git
+    for p in NOTEBOOKS:
+        rel = p.with_suffix(".ipynb").relative_to(ROOT)
+        ok = subprocess.run(["git", "check-ignore", "-q", str(rel)], cwd=ROOT)
+        assert ok.returncode == 0, f"{rel} is not ignored by git"
