@@ -31,12 +31,19 @@ _EXPORTS = {
     "linearize": "jaxdrift.vehicle",
     "plant_step": "jaxdrift.vehicle",
     "VehicleModel": "jaxdrift.vehicle.model",
+    # the front door (jaxdrift.api): the commands as functions returning their Dataset
+    "open_dataset": "jaxdrift.api",
+    "relabel": "jaxdrift.analysis.dataset",
+    "run": "jaxdrift.api",
+    "study": "jaxdrift.api",
 }
 
-__all__ = sorted(_EXPORTS)
+__all__ = sorted([*_EXPORTS, "sweep"])
 
 
 def __getattr__(name):
+    if name == "sweep":  # the sweep package, callable as jaxdrift.api.sweep
+        return importlib.import_module("jaxdrift.sweep")
     if name in _EXPORTS:
         value = getattr(importlib.import_module(_EXPORTS[name]), name)
         globals()[name] = value  # later lookups skip this function
@@ -45,4 +52,4 @@ def __getattr__(name):
 
 
 def __dir__():
-    return sorted(set(globals()) | set(_EXPORTS))
+    return sorted(set(globals()) | set(_EXPORTS) | {"sweep"})

@@ -131,22 +131,14 @@ def _cmd_run(args) -> int:
     from tqdm import tqdm
 
     from jaxdrift import jobs
-    from jaxdrift.params import ControllerParams, VehicleParams
-    from jaxdrift.track import NAMED_TRACKS, load_track
 
     with _checking():
-        world = dict(tire=args.tire, kinematics=args.kinematics, mf_sliding=args.mf_sliding,
-                     lambda_x=args.lambda_x)  # fmt: skip
-        vp = VehicleParams.of(mu=args.mu, **world)
-        belief = {"mu": args.model_mu, "tire": args.model_tire,
-                  "kinematics": args.model_kinematics}  # fmt: skip
-        model = None
-        if any(v is not None for v in belief.values()):
-            given = {k: v for k, v in belief.items() if v is not None}
-            model = VehicleParams.of(**{**world, "mu": args.mu, **given})
-        cp = ControllerParams()
-        track = load_track(args.track)
-        track_file = None if args.track in NAMED_TRACKS else args.track
+        controller, detector = _run_overrides(args.set)
+        # shared with jaxdrift.run(): the same checks, in the same words
+        vp, model, cp, det, track, track_file = jobs.run_inputs(
+            args.mu, args.lambda_x, args.track, args.tire, args.kinematics, args.mf_sliding,
+            args.model_mu, args.model_tire, args.model_kinematics, controller, detector,
+        )  # fmt: skip
         jobs.check_output_dir(args.out)
     bar = tqdm(total=args.laps, desc=f"{args.method} mu={args.mu:g}", unit="lap")
 
@@ -159,7 +151,8 @@ def _cmd_run(args) -> int:
                                   progress=progress, model=model,
                                   model_friction=args.model_friction,
                                   stage=lambda text: bar.write(text),
-                                  on_interrupt="stop", track_file=track_file)  # fmt: skip
+                                  on_interrupt="stop", track_file=track_file,
+                                  detector=det)  # fmt: skip
     finally:
         bar.close()
     if out["text"]:
@@ -172,6 +165,30 @@ def _cmd_run(args) -> int:
         print(f"jaxdrift run: interrupted; {saved}", file=sys.stderr)
         return 130
     return 0 if not out["failed"] else 1
+
+
+def _run_overrides(items) -> tuple[dict, dict]:
+    """``run --set controller.<field>=V`` / ``detector.<field>=V``: one value each, parsed
+    as ``sweep --set`` parses a value (jaxdrift.jobs.run_inputs checks its range)."""
+    out = {"controller": {}, "detector": {}}
+    for item in items or []:
+        name, eq, text = item.partition("=")
+        name = name.strip()
+        ns, _, field = name.partition(".")
+        if not eq or not field or not text.strip():
+            raise UsageError(f"--set {item!r}: expected NAME=VALUE, e.g. --set controller.N=40")
+        if ns not in out:
+            raise UsageError(f"--set {name}: run takes controller.<field> and "
+                             "detector.<field>; the vehicle's are --mu, --lambda-x, --tire, "
+                             "...")  # fmt: skip
+        values = _parse_values(text, name)
+        if len(values) != 1:
+            raise UsageError(f"--set {name}={text}: run takes one value; to compare values, "
+                             f"sweep them: jaxdrift sweep --set {name}={text}")  # fmt: skip
+        if field in out[ns]:
+            raise UsageError(f"--set {name} is given twice; give it once")
+        out[ns][field] = values[0]
+    return out["controller"], out["detector"]
 
 
 def _is_int_axis(name: str) -> bool:
@@ -562,6 +579,7 @@ examples:
   jaxdrift run                                  the paper's main case
   jaxdrift run --mu 1.0 --laps 8 --backend daqp
   jaxdrift run --mu 0.6 --model-mu 0.8          a model that over-estimates friction
+  jaxdrift run --set controller.N=40 --set detector.beta_th_deg=10
   jaxdrift run --track studies/tracks/paper80_patch_hairpin.toml --model-friction map"""
 
 SWEEP_DESCRIPTION = """\
@@ -668,6 +686,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--model-friction", default="scalar", choices=["scalar", "map"],
                      help="with a track friction map: the model believes one value "
                      "(scalar) or knows the map (map)")  # fmt: skip
+    run.add_argument("--set", action="append", metavar="NAME=VALUE",
+                     help="a controller or detector setting, e.g. --set controller.N=40 or "
+                     "--set detector.beta_th_deg=10 (repeatable; one value each)")  # fmt: skip
     run.add_argument("--out", default="results/main", help="output folder")
     run.add_argument(
         "--no-bound",

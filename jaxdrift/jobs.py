@@ -152,7 +152,8 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
                    n_laps=12, out_dir=Path("results/main"), backend="clarabel",
                    progress=None, model: VehicleParams | None = None,
                    model_friction: str = "scalar", stage=None,
-                   on_interrupt: str = "raise", track_file: str | None = None) -> dict:  # fmt: skip
+                   on_interrupt: str = "raise", track_file: str | None = None,
+                   detector=None) -> dict:  # fmt: skip
     """Run laps as a batch of one, write ``run.nc``, ``laps.md`` and the figures.
 
     ``track_file``: the file ``track`` was read from, if any; stored in ``run.nc`` (path
@@ -161,6 +162,8 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
     Args:
       progress: ``progress(laps_done, n_laps)`` as laps finish.
       stage: ``stage(text)`` before each post-run step (saving, figures).
+      detector: the drift thresholds the laps are labelled with (``DetectorParams``;
+        None: the nominal ones).
       on_interrupt: ``"stop"``: Ctrl-C ends the run after the current step and the laps
         completed so far are saved (``run.nc`` with attrs ``partial = 1``, and
         ``laps.md``; no figures), nothing at all when no lap was completed. See
@@ -183,7 +186,7 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
     interrupted = bool(run.timings.get("interrupted", False))
     run.timings["plant"] = run.timings["advance"]  # plant step + lap bookkeeping
     ds = run_to_dataset(run, vp, cp, track, method=method, model=model,
-                        model_friction=model_friction)  # fmt: skip
+                        model_friction=model_friction, detector=detector)  # fmt: skip
     ds.attrs["wall_time_s"] = wall
     if track_file:
         from jaxdrift.storage.identity import track_digest
@@ -228,3 +231,58 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
     stage("writing the lap table and figures")
     out["paths"] += write_run_report(ds, track, out_dir)
     return out
+
+
+class RunInputs(NamedTuple):
+    """The checked inputs of one run (``jaxdrift run``, :func:`jaxdrift.run`)."""
+
+    vp: VehicleParams
+    model: VehicleParams | None  # None: the controller's model is the plant (matched)
+    cp: ControllerParams
+    detector: object  # jaxdrift.sim.detector.DetectorParams
+    track: Track
+    track_file: str | None  # the track's file, None for a named track
+
+
+def run_inputs(mu: float = 0.6, lambda_x: float = 0.5, track: str = "paper80",
+               tire: str = "fiala", kinematics: str = "paper", mf_sliding: float = 1.0,
+               model_mu: float | None = None, model_tire: str | None = None,
+               model_kinematics: str | None = None, controller: dict | None = None,
+               detector: dict | None = None) -> RunInputs:  # fmt: skip
+    """Build and check what a run drives, before anything compiles: the command line and
+    the Python API share this, so both refuse the same values with the same words.
+
+    ``controller``: ``ControllerParams`` fields (``{"N": 40}``); ``detector``: the drift
+    thresholds of a study's ``[detector]`` table (``beta_th_deg``, ``r_th``, ``rho_th``,
+    ``t_d``). Each value is checked as a sweep axis of that name (``controller.N``, ...)
+    would be, so a message names the field and its allowed range.
+
+    Raises:
+        ValueError: naming the field (``controller.N: 500; allowed: integer in [2, 200]``).
+    """
+    from jaxdrift.sweep.axes import DETECTOR_RANGES, check_values, detector_params
+    from jaxdrift.track import NAMED_TRACKS, load_track
+
+    checked = {}
+    for ns, given in (("controller", controller or {}), ("detector", detector or {})):
+        if not isinstance(given, dict):
+            raise ValueError(f"{ns}: expected a dict of field -> value, got {given!r}")
+        for field, value in given.items():
+            if ns == "detector" and field not in DETECTOR_RANGES:
+                raise ValueError(f"detector.{field}: unknown; allowed: "
+                                 f"{', '.join(DETECTOR_RANGES)}")  # fmt: skip
+            if isinstance(value, list | tuple):
+                raise ValueError(f"{ns}.{field} = {value!r}: a run takes one value; a list "
+                                 "of values is a sweep")  # fmt: skip
+            checked[(ns, field)] = check_values(f"{ns}.{field}", [value])[0]
+    world = dict(tire=tire, kinematics=kinematics, mf_sliding=mf_sliding, lambda_x=lambda_x)
+    vp = VehicleParams.of(mu=mu, **world)
+    belief = {"mu": model_mu, "tire": model_tire, "kinematics": model_kinematics}
+    model = None
+    if any(v is not None for v in belief.values()):
+        given = {k: v for k, v in belief.items() if v is not None}
+        model = VehicleParams.of(**{**world, "mu": mu, **given})
+    cp = ControllerParams(**{f: v for (ns, f), v in checked.items() if ns == "controller"})
+    det = detector_params(None, {f: v for (ns, f), v in checked.items() if ns == "detector"})
+    loaded = load_track(track)
+    return RunInputs(vp, model, cp, det, loaded, None if track in NAMED_TRACKS else track)

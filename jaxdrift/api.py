@@ -1,0 +1,248 @@
+"""The Python front door: ``jaxdrift.run``, ``jaxdrift.sweep``, ``jaxdrift.study`` and
+``jaxdrift.open_dataset``, each returning the Dataset the command line would write.
+
+They are the commands without the terminal: the same defaults (read from the command
+line's own parser, so the two cannot drift apart), the same checks before any work, the
+same files on disk. A mistake raises ``ValueError`` with the command line's message
+(naming the field and what is allowed); nothing compiles before the inputs are checked.
+
+    import jaxdrift
+    ds = jaxdrift.run(mu=0.6, laps=4, track="stadium", backend="daqp",
+                      controller={"N": 40}, detector={"beta_th_deg": 10})
+    sw = jaxdrift.sweep({"mu": [0.4, 0.8]}, laps=4, track="stadium")
+    st = jaxdrift.study("studies/friction_sweep.toml")
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import warnings
+from pathlib import Path
+
+__all__ = ["open_dataset", "run", "study", "sweep"]
+
+
+def open_dataset(path):
+    """Read a run (``run.nc``) or study (``results.nc``) file in the current schema; see
+    :func:`jaxdrift.analysis.dataset.open_dataset`."""
+    from jaxdrift.analysis.dataset import open_dataset as open_
+
+    return open_(path)
+
+
+def _command(name: str) -> argparse.ArgumentParser:
+    from jaxdrift import cli
+
+    parser = cli.build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices[name]
+
+
+def _options(name: str, given: dict, skip=(), own=()) -> argparse.Namespace:
+    """The command line's defaults for ``jaxdrift <name>``, with ``given`` checked against
+    each option's choices and type (``laps`` in [3, 100], a backend of the registry, ...)."""
+    parser = _command(name)
+    actions = {a.dest: a for a in parser._actions if a.option_strings and a.dest not in skip}
+    args = parser.parse_args([])
+    for key, value in given.items():
+        action = actions.get(key)
+        if action is None or key in ("help", "debug"):
+            allowed = sorted({*own, *(k for k in actions if k not in ("help", "debug"))})
+            raise TypeError(f"{name}() got an unexpected keyword argument {key!r}; allowed: "
+                            f"{', '.join(allowed)}")  # fmt: skip
+        if value is not None and action.choices is not None and value not in action.choices:
+            raise ValueError(f"{key} = {value!r}; allowed: {', '.join(map(str, action.choices))}")
+        if value is not None and action.type is not None:
+            try:
+                if isinstance(value, bool):
+                    raise ValueError(f"{value!r} is not a number")
+                value = action.type(str(value))
+            except (argparse.ArgumentTypeError, ValueError) as err:
+                raise ValueError(f"{key}: {err}") from None
+        setattr(args, key, value)
+    return args
+
+
+@contextlib.contextmanager
+def _bound(on: bool):
+    """``bound=False`` is ``--no-bound``: no minimum-time solve (its workers included)."""
+    from jaxdrift.bound.gap import BOUND_ENV
+
+    before = os.environ.get(BOUND_ENV)
+    if not on:
+        os.environ[BOUND_ENV] = "off"
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(BOUND_ENV, None)
+        else:
+            os.environ[BOUND_ENV] = before
+
+
+def _bar(progress, total: int, desc: str):
+    """``progress``: True for a text bar, a callable ``(done, total)``, or None/False."""
+    if callable(progress):
+        return progress, lambda: None
+    if not progress:
+        return None, lambda: None
+    from tqdm import tqdm  # text, not a widget: the same in a terminal and a notebook
+
+    bar = tqdm(total=total, desc=desc, unit="lap")
+    return (lambda done, _total: bar.update(done - bar.n)), bar.close
+
+
+def run(mu: float = 0.6, *, controller: dict | None = None, detector: dict | None = None,
+        bound: bool = True, progress=True, **options):  # fmt: skip
+    """One closed-loop run, as ``jaxdrift run`` makes it: the laps, then ``run.nc``,
+    ``laps.md`` and the figures in ``out``. Returns the run's Dataset (dims ``lap`` x
+    ``step``).
+
+    Args:
+        mu: tyre-road friction.
+        controller: ``ControllerParams`` fields, e.g. ``{"N": 40}`` (``--set controller.N=40``).
+        detector: drift thresholds, e.g. ``{"beta_th_deg": 10}`` (``--set detector...``).
+        bound: attach the minimum-time bound (False: ``--no-bound``).
+        progress: True for a text progress bar, a callable ``(laps_done, laps)``, or False.
+        **options: the other options of ``jaxdrift run``, by their Python names and with
+            its defaults: ``method`` ("be_lmpc"), ``laps`` (12), ``track`` ("paper80"),
+            ``lambda_x`` (0.5), ``backend`` ("clarabel"), ``model_mu``, ``tire``,
+            ``kinematics``, ``mf_sliding``, ``model_tire``, ``model_kinematics``,
+            ``model_friction`` ("scalar"), ``out`` ("results/main").
+
+    Raises:
+        ValueError: a value the command line refuses, in its words, before any work.
+    """
+    from jaxdrift import jobs
+
+    if "track" in options and isinstance(options["track"], Path):
+        options["track"] = str(options["track"])
+    args = _options("run", {"mu": mu, **options}, skip=("set", "no_bound"),
+                    own=("controller", "detector", "bound", "progress"))  # fmt: skip
+    inputs = jobs.run_inputs(args.mu, args.lambda_x, args.track, args.tire, args.kinematics,
+                             args.mf_sliding, args.model_mu, args.model_tire,
+                             args.model_kinematics, controller, detector)  # fmt: skip
+    jobs.check_output_dir(args.out, "out")
+    step, close = _bar(progress, args.laps, f"{args.method} mu={args.mu:g}")
+    try:
+        with _bound(bound):
+            out = jobs.run_and_report(inputs.vp, inputs.cp, inputs.track, method=args.method,
+                                      n_laps=args.laps, out_dir=Path(args.out),
+                                      backend=args.backend, progress=step, model=inputs.model,
+                                      model_friction=args.model_friction,
+                                      track_file=inputs.track_file,
+                                      detector=inputs.detector)  # fmt: skip
+    finally:
+        close()
+    return out["dataset"]
+
+
+def sweep(axes: dict | None = None, *, controller: dict | None = None,
+          detector: dict | None = None, vehicle: dict | None = None, bound: bool = True,
+          progress=True, yes: bool = False, recompute: bool = False, **options):  # fmt: skip
+    """A batched sweep, as ``jaxdrift sweep`` runs it (a study of kind ``sweep``). Returns
+    the study's Dataset (the swept dims, then ``lap``, ``step``).
+
+    Args:
+        axes: axis name -> values, the names of ``--set`` (``"mu"``, ``"plant.mu"``,
+            ``"controller.N"``, ``"detector.t_d"``, ``"method"``, ...); values a list or
+            the command line's ``"start:stop:count"`` / ``"a,b"`` text. As on the command
+            line, the default friction grid (``mu`` 0.4:1.2:64) is added when no axis
+            names a friction.
+        controller, detector, vehicle: fixed overrides, a study spec's ``[controller]``,
+            ``[detector]`` and ``[vehicle]`` tables.
+        bound, progress, yes, recompute: as for :func:`run` and ``--yes`` /
+            ``--recompute``.
+        **options: ``laps`` (12), ``track`` ("paper80"), ``backend`` ("daqp"), ``out``
+            ("results/sweep"), ``workers``, ``scheduler``, ``stop`` (a list of rules),
+            ``settle_tol``, ``slots``.
+    """
+    from jaxdrift import cli
+
+    stop = options.pop("stop", None)
+    args = _options("sweep", options,
+                    skip=("mu", "lambda_x", "set", "method", "no_bound", "yes", "recompute",
+                          "stop", "tls_ca_file", "tls_cert", "tls_key"),
+                    own=("axes", "controller", "detector", "vehicle", "bound", "progress", "yes",
+                         "recompute", "stop"))  # fmt: skip
+    grid = {}
+    for name, values in (axes or {}).items():
+        if isinstance(values, str):
+            try:
+                values = cli._parse_values(values, name)
+            except cli.UsageError as err:  # its words, less the option's dashes
+                raise ValueError(str(err).replace(f"--{name}", name, 1)) from None
+        grid[name] = list(values) if isinstance(values, list | tuple | range) else values
+    if not any(name in cli.FRICTION_AXES for name in grid):
+        grid = {"mu": cli._parse_values(cli.DEFAULT_SWEEP_MU, "mu"), **grid}
+    data = dict(name="sweep", kind="sweep", track=str(args.track), laps=args.laps,
+                backend=args.backend, output=str(args.out), sweep=grid)  # fmt: skip
+    for key, table in (("controller", controller), ("detector", detector),
+                       ("vehicle", vehicle)):  # fmt: skip
+        if table:
+            data[key] = dict(table)
+    for key in ("workers", "settle_tol", "slots"):
+        if getattr(args, key) is not None:
+            data[key] = getattr(args, key)
+    if args.scheduler:
+        data["scheduler"] = args.scheduler
+    if stop:
+        data["stop"] = [stop] if isinstance(stop, str) else list(stop)
+    return study(data, bound=bound, progress=progress, yes=yes, recompute=recompute)
+
+
+def study(spec, *, out=None, workers: int | None = None, scheduler: str | None = None,
+          bound: bool = True, progress=True, yes: bool = False, recompute: bool = False,
+          report: bool = True):  # fmt: skip
+    """Run (or resume) a study, as ``jaxdrift study`` does: from a spec file (TOML) or the
+    same mapping as a dict (relative paths in it are relative to the working directory).
+    Returns the study's Dataset, also stored as ``<output>/results.nc``; ``report`` writes
+    the study's tables and figures beside it.
+
+    Instances that failed every try are named in a warning (their errors in
+    ``<output>/failed.json``) and no report is written, as on the command line.
+    """
+    from jaxdrift import cli, jobs
+    from jaxdrift.sweep.executors import TLSFiles
+    from jaxdrift.sweep.spec import load_spec, parse_spec
+
+    if isinstance(spec, dict):
+        parsed = parse_spec(spec, base_dir=Path.cwd())
+    else:
+        parsed = load_spec(spec)
+    if out is not None:
+        parsed.output = Path(out)
+    if scheduler:
+        parsed.scheduler = scheduler
+    if workers is not None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers = {workers!r}; allowed: integer >= 1")
+        parsed.workers = workers
+    tls = TLSFiles(parsed.tls_ca_file, parsed.tls_cert, parsed.tls_key)
+    with _bound(bound):
+        try:
+            executor = cli._preflight(parsed, argparse.Namespace(yes=yes), tls,
+                                      "out" if out is not None else "output")  # fmt: skip
+        except cli.UsageError as err:
+            raise ValueError(str(err)) from None
+        step, close = _bar(progress, parsed.n_instances * parsed.laps, parsed.name)
+        try:  # another study in the folder, a refused scheduler: their own exceptions
+            ds = jobs.run_study(parsed, progress=step, recompute=recompute,
+                                log=print if progress else (lambda *_: None),
+                                executor=executor)  # fmt: skip
+        finally:
+            close()
+    failed = json.loads(ds.attrs.get("failed_instances", "[]"))
+    if failed:
+        warnings.warn(f"{len(failed)} of {parsed.n_instances} instances failed (instances "
+                      f"{failed}; errors in {Path(parsed.output) / 'failed.json'}); the "
+                      "Dataset holds the rest; run it again to retry them",
+                      stacklevel=2)  # fmt: skip
+    elif report:
+        from jaxdrift.report import write_report
+
+        write_report(parsed, ds)
+    return ds
