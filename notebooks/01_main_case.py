@@ -36,18 +36,13 @@ from jaxdrift.notebook_data import project_root, run_dataset
 from jaxdrift.plotting import laps as lap_plots
 from jaxdrift.plotting.explorer import plot_sideslip_path
 from jaxdrift.sim import metrics
-from jaxdrift.sim.detector import relabel_grid
 
 ROOT = project_root()
 RUN_MAIN_CASE = False  # True: run mu = 0.6, 12 laps on paper80 (about 70 s; writes results/main)
 
-if RUN_MAIN_CASE:
-    from jaxdrift.jobs import run_and_report
-
-    track = jaxdrift.paper80()
-    out = run_and_report(jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), track,
-                         out_dir=ROOT / "results" / "main")  # fmt: skip
-    ds, source = out["dataset"], "this notebook (results/main/run.nc)"
+if RUN_MAIN_CASE:  # what `jaxdrift run` does, with its defaults and files
+    ds = jaxdrift.run(mu=0.6, out=ROOT / "results" / "main")
+    track, source = jaxdrift.paper80(), "this notebook (results/main/run.nc)"
 else:
     ds, track, source = run_dataset(ROOT)
 print(f"run: {source}\ntrack {track.name} ({float(track.length):.2f} m), {ds.sizes['lap']} laps")
@@ -107,23 +102,17 @@ for ax, (k, lap) in zip(axes[0], laps.items(), strict=True):
 
 # %% [markdown]
 # ## Relabelling: first drift lap over a threshold grid
-# One vectorised call over the outer product of thresholds; the controller is not rerun.
-# (`02_sweep_explorer.py` does this live with sliders, over a whole study.)
+# `jaxdrift.relabel(ds, ...)` labels every stored lap at other drift thresholds (deg,
+# rad/s, -, s; the ones not given stay nominal) in one vectorised call; the controller is
+# not rerun. A list adds a dimension of that name, so one call spans the grid. It takes a
+# study's Dataset the same way (`02_sweep_explorer.py` does this live with sliders).
 
 # %%
-beta_th = np.radians([6.0, 8.0, 10.0, 12.0])
-rho_th = np.array([0.75, 0.82, 0.90])
-t_d = np.array([0.20, 0.30, 0.50])
-out = relabel_grid(
-    ds.beta.values, ds.r.values, ds.rho_r.values, ds.valid.values.astype(bool),
-    beta_th, np.array([0.45]), rho_th, t_d, dt=float(ds.attrs["Ts"]),
-    lap_numbers=ds.lap.values, lap_mask=ds.accepted.values.astype(bool),
-)  # fmt: skip
-first = np.asarray(out["first_drift_lap"])[:, 0]  # (beta, rho, t_d); -1: no drift lap
-index = pd.MultiIndex.from_product([np.degrees(beta_th).round(1), rho_th],
-                                   names=["beta_th (deg)", "rho_th"])  # fmt: skip
-display(pd.DataFrame(first.reshape(-1, t_d.size), index=index,
-                     columns=pd.Index(t_d, name="T_d (s)")))  # fmt: skip
+lab = jaxdrift.relabel(ds, beta_th=[6.0, 8.0, 10.0, 12.0], rho_th=[0.75, 0.82, 0.90],
+                       t_d=[0.20, 0.30, 0.50])  # fmt: skip
+print(f"relabelled: {dict(lab.first_drift_lap.sizes)}; -1: no drift lap")
+first = lab.first_drift_lap.to_series().unstack("t_d")  # rows (beta_th, rho_th)
+display(first.rename_axis(index=["beta_th (deg)", "rho_th"], columns="T_d (s)"))
 
 # %%
 plt.close("all")

@@ -93,6 +93,13 @@ def test_every_notebook_is_numbered_and_paired():
         assert jupytext.writes(nb, fmt="py:percent", config=config) == p.read_text(), p.name
 
 
+def test_the_main_case_notebook_teaches_the_dataset_relabel():
+    """The README's `relabel(ds, ...)`, not the array-level relabel_grid (ten arrays)."""
+    nb = jupytext.read(NOTEBOOKS[1])
+    code = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
+    assert "jaxdrift.relabel(ds," in code and "relabel_grid" not in code
+
+
 # The first two run in the default suite; the explorer and reachability notebooks (~30-40 s
 # each on 2 cores) are opt-in (-m slow), their code paths covered by the report tests.
 EXECUTED = [pytest.param(p, marks=pytest.mark.slow) if p.stem[:2] in ("02", "03") else p
@@ -123,6 +130,7 @@ def test_notebook_executes(path, data, tmp_path, monkeypatch):
         assert str(data["run"]) in text
         assert "<table" in html and "max_abs_beta_deg" in html  # the lap table, rendered
         assert "T_d (s)" in html  # the relabelling grid, rendered
+        assert "relabelled: {'beta_th': 4, 'rho_th': 3, 't_d': 3}" in text  # by relabel(ds)
     elif path.stem.startswith("02"):
         m = re.search(r"drift laps: (\d+) at the nominal thresholds, (\d+) at .*"
                       r"back at nominal: (\d+)", text)  # fmt: skip
