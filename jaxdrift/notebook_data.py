@@ -1,5 +1,6 @@
 """Where the notebooks find their data, the small study they generate when there is
-none, and how to run them headless (``python -m jaxdrift.notebook_data notebooks/0*.py``).
+none, and how to run them headless (``python -m jaxdrift.notebook_data notebooks/0*.py``,
+``--html`` to export them too).
 
 Above :mod:`jaxdrift.analysis` on purpose: finding no data here means running a study
 (:func:`jaxdrift.sweep.study.run_study`), which the analysis layer never does.
@@ -158,7 +159,11 @@ def main(argv=None) -> int:
                         "directory (default: results/notebooks in the checkout)")  # fmt: skip
     parser.add_argument("--timeout", type=float, default=600.0,
                         help="per-cell limit in seconds (default: 600)")  # fmt: skip
+    parser.add_argument("--html", action="store_true",
+                        help="also write each as HTML, figures included (nbconvert)")  # fmt: skip
     args = parser.parse_args(argv)
+    if args.html:  # before any notebook runs: a missing exporter is not found at the end
+        from nbconvert import HTMLExporter
     out = args.out if args.out is not None else project_root() / "results" / "notebooks"
     out.mkdir(parents=True, exist_ok=True)
     for path in args.notebooks:
@@ -167,6 +172,11 @@ def main(argv=None) -> int:
         dst = out / f"{path.stem}.ipynb"
         nbformat.write(nb, dst)
         print(f"wrote {dst} ({time.monotonic() - t0:.0f} s)")
+        if args.html:
+            html, _ = HTMLExporter().from_notebook_node(nb, resources={"metadata": {
+                "name": path.stem}})  # fmt: skip
+            (out / f"{path.stem}.html").write_text(html, encoding="utf-8")
+            print(f"wrote {out / f'{path.stem}.html'}")
     return 0
 
 

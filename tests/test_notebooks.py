@@ -257,16 +257,22 @@ def test_explorer_on_a_single_run_agrees_with_the_stored_labels(data):
         SweepExplorer(ds, heat_y="run")  # already the x axis
 
 
-def test_headless_command_writes_the_executed_notebook(tmp_path, capsys):
+def test_headless_command_writes_the_executed_notebook(tmp_path, capsys, monkeypatch):
     from jaxdrift.notebook_data import main
 
+    pytest.importorskip("nbconvert")
+    monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel's inline default, as in Jupyter
     script = tmp_path / "09_tiny.py"
-    script.write_text("# %% [markdown]\n# # Tiny\n\n# %%\nprint(6 * 7)\n")
-    assert main([str(script), "--out", str(tmp_path / "out"), "--timeout", "60"]) == 0
+    script.write_text("# %% [markdown]\n# # Tiny\n\n# %%\nprint(6 * 7)\n\n# %%\n"
+                      "import matplotlib.pyplot as plt\n\nplt.plot([0, 1], [1, 0]);\n")  # fmt: skip
+    argv = [str(script), "--out", str(tmp_path / "out"), "--timeout", "60", "--html"]
+    assert main(argv) == 0
     written = tmp_path / "out" / "09_tiny.ipynb"
     assert f"wrote {written}" in capsys.readouterr().out
     nb = json.loads(written.read_text())
     assert "".join(nb["cells"][1]["outputs"][0]["text"]) == "42\n"
+    html = (tmp_path / "out" / "09_tiny.html").read_text()  # the export, figure included
+    assert "42" in html and re.search(r'<img[^>]* src="data:image/png;base64,', html)
 
 
 class _JupyterServer:
@@ -321,7 +327,7 @@ class _JupyterServer:
             self.proc.kill()
 
 
-def test_export_from_jupyterlab_keeps_the_figures(tmp_path):
+def test_export_from_jupyterlab_keeps_the_figures(tmp_path, monkeypatch):
     """Open, Run All, "Save and Export Notebook As -> HTML", as JupyterLab does it: the HTML
     holds the figure (the server converts what it reads from disk), the script is written
     back byte for byte with JupyterLab's kernelspec, and the .ipynb beside it is ignored."""
@@ -329,6 +335,7 @@ def test_export_from_jupyterlab_keeps_the_figures(tmp_path):
 
     pytest.importorskip("jupyter_server")
     pytest.importorskip("nbconvert")
+    monkeypatch.delenv("MPLBACKEND", raising=False)
     # A checkout in small: its jupytext.toml and a notebook with the quick start's header.
     (tmp_path / "notebooks").mkdir()
     (tmp_path / "jupytext.toml").write_text((ROOT / "jupytext.toml").read_text())
