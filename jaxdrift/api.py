@@ -191,7 +191,9 @@ def sweep(axes: dict | None = None, *, controller: dict | None = None,
         data["scheduler"] = args.scheduler
     if stop:
         data["stop"] = [stop] if isinstance(stop, str) else list(stop)
-    return study(data, bound=bound, progress=progress, yes=yes, recompute=recompute)
+    # out= again, so that a folder that cannot be written is named as the caller named it
+    return study(data, out=args.out, bound=bound, progress=progress, yes=yes,
+                 recompute=recompute)  # fmt: skip
 
 
 def study(spec, *, out=None, workers: int | None = None, scheduler: str | None = None,

@@ -132,11 +132,12 @@ def test_sweep_builds_the_command_lines_study(monkeypatch, tmp_path):
     ({"mu": "0.4:1.2:x"}, {}, "mu: expected 'start:stop:count'"),
     ({"mu": [0.5]}, {"laps": 200}, "laps: 200; allowed: integer in [3, 100]"),
     ({"mu": [0.5]}, {"workers": 0}, "workers: 0; allowed: integer >= 1"),
+    ({"mu": [0.5]}, {"out": "/proc/nope"}, "out '/proc/nope': cannot write there"),
 ])  # fmt: skip
 def test_sweep_refuses_before_any_work(tmp_path, monkeypatch, axes, kwargs, message):
     monkeypatch.setattr("jaxdrift.jobs.run_study", lambda *a, **k: pytest.fail("it ran"))
     with pytest.raises(ValueError) as err:
-        jaxdrift.sweep(axes, out=tmp_path / "out", **kwargs)
+        jaxdrift.sweep(axes, **{"out": tmp_path / "out", **kwargs})
     assert message in str(err.value)
     assert not (tmp_path / "out").exists()
 
