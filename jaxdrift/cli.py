@@ -424,8 +424,9 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
 
     # Counted in instance-laps, inside the chunks in flight (jaxdrift.sweep.progress); the
     # bar closes when the last lap is in, and the bounds and the export then print lines.
+    waiting = "starting workers and compiling"
     bar = LapProgress(spec.n_instances * spec.laps, spec.name, lap_weights(spec.laps),
-                      instances=spec.n_instances, waiting="starting workers and compiling")  # fmt: skip
+                      instances=spec.n_instances, waiting=waiting)  # fmt: skip
 
     def progress(done, total):
         bar.update(done)
