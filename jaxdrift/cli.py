@@ -146,16 +146,22 @@ def _cmd_run(args) -> int:
     follower_lap = float(track.length) / float(cp.v_follow) / float(cp.Ts)
     bar = LapProgress(args.laps, f"{args.method} mu={args.mu:g}", jobs.lap_weights(args.laps),
                       compiled=lambda: timings.get("advance", 0) > 0,
-                      steps=lambda: timings.get("steps", 0), lap_steps=follower_lap)  # fmt: skip
+                      steps=lambda: timings.get("loop_steps", 0),
+                      lap_steps=follower_lap)  # fmt: skip
+
+    def progress(done, total):
+        bar.update(done)
+        if done >= total:  # the simulation is over: the bar stops counting here
+            bar.close()
 
     def stage(text):
-        bar.close()  # every stage comes after the last lap
+        bar.close()  # every stage comes after the last lap (or a Ctrl-C)
         print(text, file=sys.stderr)
 
     try:
         out = jobs.run_and_report(vp, cp, track, method=args.method, n_laps=args.laps,
                                   out_dir=Path(args.out), backend=args.backend,
-                                  progress=bar.update, model=model,
+                                  progress=progress, model=model,
                                   model_friction=args.model_friction, stage=stage,
                                   on_interrupt="stop", track_file=track_file,
                                   timings=timings, detector=det)  # fmt: skip

@@ -100,3 +100,27 @@ def test_a_batch_counts_instance_laps_and_the_bar_closes_once_at_the_end(capsys)
     bar.close()
     assert "6/6" in out.getvalue().split("\r")[-1] and bar.n == 6
     assert "minimum-time bound 1/2" in capsys.readouterr().err
+
+
+def test_a_run_that_stops_stepping_says_compiling_and_that_time_is_not_measured():
+    """The learning laps compile at lap 2's end (tens of seconds without a step): the bar
+    says so, and its rate leaves that time out (before: the time left grew through it)."""
+    clock, steps = _Clock(), [0]
+    bar, _ = _bar(total=4, desc="run", compiled=lambda: True, steps=lambda: steps[0],
+                  lap_steps=100, tick_s=60, clock=clock)  # fmt: skip
+    bar._postfix()  # compiled: the measured rate starts at t = 0
+    for _ in range(10):  # lap 1: 100 steps in 10 s
+        clock.t += 1.0
+        steps[0] += 10
+        bar._postfix()
+    bar.update(1)
+    left = bar._postfix()
+    for _ in range(30):  # 30 s without a step
+        clock.t += 1.0
+        assert bar._postfix() in ("compiling", left)
+    assert bar._postfix() == "compiling"
+    clock.t += 1.0
+    steps[0] += 10
+    # 10 s measured for 110 steps; 290 to go (the stall and the second after it left out)
+    assert bar._postfix() == "~00:26 left"
+    bar.close()

@@ -18,6 +18,9 @@ from tqdm import tqdm
 
 # The elapsed clock and the phase (or the time left) in one field: tqdm's own remaining
 # time is left out of the format because its assumptions are the ones above.
+# A run whose steps stand still this long is compiling (a step takes milliseconds): the
+# time is not counted in its rate, and the bar says so.
+STALL_S = 2.0
 _FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} laps [{elapsed}{postfix}]"
 
 
@@ -66,6 +69,8 @@ class LapProgress:
         self._steps_at_lap = 0.0
         self._waiting = waiting
         self._start = None  # (time, work fraction) when the measured rate starts
+        self._active = 0.0  # seconds of it in which steps were driven
+        self._stalled = False
         self._lock = threading.Lock()
         self.closed = False
         self.bar = tqdm(total=self.total, desc=desc, bar_format=_FORMAT, file=file,
@@ -113,12 +118,30 @@ class LapProgress:
             if not ready:
                 return self._waiting
             self._start = (now, self._work())
+            self._seen = (now, self._steps() if self._steps is not None else None)
             return "estimating"
-        t0, f0 = self._start
+        stalled = self._account(now)
+        _, f0 = self._start
         f = self._work()
-        if f <= f0 + 1e-9 or now - t0 < 1.0:
+        if stalled:  # later phases compile too (the learning laps' functions at lap 2's end)
+            return self._waiting
+        if f <= f0 + 1e-9 or self._active < 1.0:
             return "estimating"
-        return f"~{_clock((now - t0) / (f - f0) * (1.0 - f))} left"
+        return f"~{_clock(self._active / (f - f0) * (1.0 - f))} left"
+
+    def _account(self, now: float) -> bool:
+        """Add the time since the last look to the measured time, unless steps stood still
+        in it for :data:`STALL_S` or more (a run that counts its steps: then the whole
+        interval up to the next step is left out); True while they stand still."""
+        t_seen, s_seen = self._seen
+        steps = self._steps() if self._steps is not None else None
+        if steps is not None and steps == s_seen:
+            self._stalled = self._stalled or now - t_seen >= STALL_S
+            return self._stalled
+        if not self._stalled:
+            self._active += now - t_seen
+        self._seen, self._stalled = (now, steps), False
+        return False
 
     def _tick(self, every: float) -> None:
         while not self._stop.wait(every):
