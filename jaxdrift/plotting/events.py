@@ -27,6 +27,7 @@ from jaxdrift.plotting.style import (
     LINE_STYLES,
     THRESH,
     axes_or_new,
+    legend_below,
     thin_ticks,
 )
 from jaxdrift.sim.detector import DetectorParams, sustained_criterion
@@ -59,15 +60,14 @@ def plot_event_raster(events, laps, row_labels, ax=None, ylabel="", title=None):
     if r.size:
         art["missing"] = ax.scatter(laps[k], rows[r], marker=".", c="0.6", s=8,
                                     label="not driven")  # fmt: skip
-    ax.set_xticks(laps)
+    ax.set_xticks(laps if laps.size <= 20 else laps[(laps % 5) == 0])  # 40 laps: 5, 10, ...
     ax.set_xlim(laps.min() - 0.6, laps.max() + 0.6)
     ax.set_ylim(n_rows - 0.5, -0.5)
     thin_ticks(ax, rows, [str(x) for x in row_labels])
     ax.set_xlabel("lap")
     ax.set_ylabel(ylabel)
     ax.grid(axis="x", alpha=0.25)
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), borderaxespad=0.0,
-              ncol=4, frameon=False, handletextpad=0.3, columnspacing=1.0)  # fmt: skip
+    art["legend"] = legend_below(ax, ncol=4, handletextpad=0.3, columnspacing=1.0)
     if title:
         ax.set_title(title, loc="left", fontsize=9)
     return fig, ax, art

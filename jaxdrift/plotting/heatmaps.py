@@ -21,8 +21,11 @@ from jaxdrift.plotting.style import (
     NONE_HATCH,
     axes_or_new,
     cell_edges,
+    distinct_format,
+    legend_below,
     luminance,
     thin_ticks,
+    value_ticks,
 )
 
 
@@ -57,7 +60,7 @@ def plot_first_drift_map(x, y, first, lap_range, ax=None, xlabel="", ylabel="", 
     if annotate is None:
         annotate = first.size <= 200
     if annotate:
-        fs = 7 if first.size <= 120 else 6
+        fs = 9 if first.size <= 16 else 7 if first.size <= 120 else 6
         for i, xv in enumerate(x):
             for j, yv in enumerate(y):
                 v = int(first[i, j])
@@ -71,18 +74,24 @@ def plot_first_drift_map(x, y, first, lap_range, ax=None, xlabel="", ylabel="", 
                                  label="nominal")  # fmt: skip
     ax.set_xlim(cell_edges(x)[[0, -1]])
     ax.set_ylim(cell_edges(y)[[0, -1]])
+    value_ticks(ax, x, "x")
+    value_ticks(ax, y, "y")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    if colorbar:
+    art["colorbar"] = None
+    if colorbar and np.any(first >= 0):
         cb = fig.colorbar(mesh, ax=ax, pad=0.02, ticks=np.arange(lo, hi + 1))
         cb.set_label("first drift lap")
         art["colorbar"] = cb
+    elif colorbar:  # a lap scale with no lap on the map would read as laps that drifted
+        box = dict(boxstyle="round,pad=0.3", fc="white", ec="0.35")
+        art["note"] = ax.text(0.5, 0.5, "no drift lap in any cell", transform=ax.transAxes,
+                              ha="center", va="center", fontsize=9, zorder=4, bbox=box)  # fmt: skip
     handles = [Patch(facecolor="white", edgecolor="0.35", hatch=NONE_HATCH, label="no drift lap")]
     if nominal is not None:
         handles.append(Line2D([], [], ls="", marker="o", ms=9, mfc="none", mec=DRIFT, mew=2.0,
                               label="nominal thresholds"))  # fmt: skip
-    ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.16),
-              ncol=2, frameon=False, borderaxespad=0.0)  # fmt: skip
+    art["legend"] = legend_below(ax, handles=handles, ncol=2)
     if title:
         ax.set_title(title, loc="left", fontsize=9)
     return fig, ax, art
@@ -92,7 +101,8 @@ def plot_value_map(x, y, Z, ax=None, xlabel="", ylabel="", clabel="", cmap=FRACT
                    vmin=None, vmax=None, nominal=None, title=None, fmt=None):  # fmt: skip
     """A continuous quantity ``Z (nx, ny)`` over a 2-D grid, with a colour bar.
 
-    ``fmt`` (e.g. ``"{:.0%}"``) writes each value in its cell when the grid is small.
+    ``fmt`` (e.g. ``"{:.0%}"``) writes each value in its cell when the grid is small, with
+    more decimals where ``fmt``'s would print two different cells alike.
     """
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     Z = np.asarray(Z, dtype=float)
@@ -102,6 +112,8 @@ def plot_value_map(x, y, Z, ax=None, xlabel="", ylabel="", clabel="", cmap=FRACT
                          rasterized=True)  # fmt: skip
     art = {"mesh": mesh, "text": []}
     if fmt is not None and Z.size <= 200:
+        fmt = distinct_format(Z, fmt)
+        fs = 9 if Z.size <= 16 else 6  # a 2 x 2 map has room for legible numbers
         cm = mesh.cmap
         for i, xv in enumerate(x):
             for j, yv in enumerate(y):
@@ -109,13 +121,14 @@ def plot_value_map(x, y, Z, ax=None, xlabel="", ylabel="", clabel="", cmap=FRACT
                     continue
                 col = "black" if luminance(cm(mesh.norm(Z[i, j]))) > 0.5 else "white"
                 art["text"].append(ax.text(xv, yv, fmt.format(Z[i, j]), ha="center",
-                                           va="center", fontsize=6, color=col))  # fmt: skip
+                                           va="center", fontsize=fs, color=col))  # fmt: skip
     if nominal is not None:
         art["nominal"] = ax.plot(*nominal, "o", ms=13, mfc="none", mec=DRIFT, mew=2.0,
                                  label="nominal thresholds")  # fmt: skip
-        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.16), frameon=False,
-                  borderaxespad=0.0)  # fmt: skip
+        art["legend"] = legend_below(ax)
     art["colorbar"] = fig.colorbar(mesh, ax=ax, pad=0.02, label=clabel)
+    value_ticks(ax, x, "x")
+    value_ticks(ax, y, "y")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     if title:
@@ -134,6 +147,8 @@ def plot_lap_map(laps, values, Z, ax=None, ylabel="", clabel="", cmap=MAP, title
                          shading="flat", rasterized=True)  # fmt: skip
     if not numeric:
         thin_ticks(ax, yc, [str(v) for v in values])
+    else:
+        value_ticks(ax, yc, "y", max_ticks=16)
     ax.set_xticks(laps)
     ax.set_xlabel("lap")
     ax.set_ylabel(ylabel)

@@ -9,8 +9,11 @@ no colormap value resembles.
 
 from __future__ import annotations
 
+import re
+
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.ticker import NullLocator
 
 GRIP = "#1f4e8c"  # dark blue
 DRIFT = "#e8705a"  # light red: lighter than GRIP in greyscale too
@@ -63,6 +66,66 @@ def thin_ticks(ax, positions, labels, axis="y", max_ticks=16):
     step = max(1, int(np.ceil(len(positions) / max_ticks)))
     setter = ax.set_yticks if axis == "y" else ax.set_xticks
     setter(positions[::step], labels[::step])
+
+
+def value_labels(values, min_digits=2, max_digits=10) -> list[str]:
+    """Tick labels of swept values with the fewest significant digits that keep distinct
+    values distinct (``0``, ``1``; ``0.6``, ``0.8``; ``10.595``, ``10.63``)."""
+    v = np.asarray(values, dtype=float)
+    n_distinct = np.unique(v[np.isfinite(v)]).size
+    for p in range(min_digits, max_digits + 1):
+        # positional, never 8e+02 for a horizon weight of 800
+        labels = [np.format_float_positional(x, precision=p, fractional=False, trim="-")
+                  if np.isfinite(x) else str(x) for x in v]  # fmt: skip
+        if len({t for t, x in zip(labels, v, strict=True) if np.isfinite(x)}) == n_distinct:
+            return labels
+    return labels
+
+
+def distinct_format(values, fmt: str) -> str:
+    """``fmt`` (``"{:.1f}"``, ``"{:.0%}"``) with as many more decimals as distinct values need
+    to read differently: cells of 10.595 s and 10.630 s must not both say 10.6."""
+    m = re.fullmatch(r"\{:\.(\d+)([f%])\}", fmt)
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if m is None or v.size < 2:
+        return fmt
+    distinct = np.unique(v).size
+    for extra in range(0, 5):
+        out = f"{{:.{int(m[1]) + extra}{m[2]}}}"
+        if len({out.format(x) for x in v}) == distinct:
+            return out
+    return out
+
+
+def value_ticks(ax, values, axis="x", max_ticks=12) -> None:
+    """Ticks at the swept values only (every k-th past ``max_ticks``), labelled to differ:
+    a map over two values reads 0 and 1, not -0.5 ... 1.5 in quarter steps."""
+    v = np.asarray(values, dtype=float)
+    step = max(1, int(np.ceil(v.size / max_ticks)))
+    pos = v[::step]
+    labels = value_labels(pos)
+    getattr(ax, f"set_{axis}ticks")(pos, labels)
+    getattr(ax, f"{axis}axis").set_minor_locator(NullLocator())
+
+
+def axis_label(name, long_name=None, units=None) -> str:
+    """``"front share of the longitudinal force, lambda_x (-)"``: the stored ``long_name``
+    and ``units`` attributes of an axis, not only its name; ``"1"`` reads as ``(-)``."""
+    text = name if not long_name else f"{long_name}, {name}"
+    if units is None or units == "":
+        return text
+    return f"{text} ({'-' if units == '1' else units})"
+
+
+def legend_below(ax, gap_pt=34.0, **kw):
+    """A legend a fixed distance below the axes (under its tick labels and x label), whatever
+    the axes' height: one placed in axes fraction lands on the x label of a short axes."""
+    from matplotlib.transforms import offset_copy
+
+    where = offset_copy(ax.transAxes, fig=ax.figure, y=-gap_pt, units="points")
+    kw = {"fontsize": 7, "frameon": False, "borderaxespad": 0.0, **kw}
+    return ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), bbox_transform=where, **kw)
 
 
 def luminance(rgba) -> float:

@@ -7,7 +7,11 @@ Functions take plain numpy data, optionally the axes to draw into, and return
 
 from __future__ import annotations
 
+import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.cm import ScalarMappable
+from matplotlib.colors import Normalize
+from matplotlib.lines import Line2D
 
 from jaxdrift.plotting.style import (
     DRIFT_MARK,
@@ -15,8 +19,11 @@ from jaxdrift.plotting.style import (
     EVENT_STYLE,
     GRIP,
     LINE_STYLES,
+    MAP,
     THRESH,
     axes_or_new,
+    legend_below,
+    value_labels,
 )
 
 
@@ -181,3 +188,75 @@ def plot_metric_line(x, y, ax=None, xlabel="", ylabel="", threshold=None, title=
     if title:
         ax.set_title(title, loc="left", fontsize=9)
     return fig, ax, art
+
+
+def plot_laps_per_case(laps, Y, labels, ax=None, ylabel="lap time (s)", events=None,
+                       values=None, value_label="", title=None, max_legend=8,
+                       legend=True):  # fmt: skip
+    """One line per case of a per-lap quantity (lap time, time / bound) against lap: what a
+    sweep is first looked at for (does it learn, where does it settle, which case is faster).
+
+    Args:
+        laps: ``(n_laps,)``; ``Y``: ``(n_cases, n_laps)``, NaN where a lap was not driven.
+        labels: one name per case (the legend, up to ``max_legend`` cases).
+        events: optional ``(n_cases, n_laps)`` letters: drift laps get a filled square,
+            rejected ones a cross, on their line.
+        values: optional numeric ``(n_cases,)`` (the swept value): past ``max_legend``
+            cases the lines are coloured by it, with a colour bar instead of a legend.
+        legend: False leaves the legend to the caller (``artists["handles"]``: one legend
+            for panels that share their lines).
+    """
+    laps = np.asarray(laps)
+    Y = np.asarray(Y, dtype=float)
+    fig, ax = axes_or_new(ax, (5.0, 3.6))
+    n = Y.shape[0]
+    named = n <= max_legend
+    art = {"lines": [], "drift": [], "rejected": []}
+    if not named:
+        c = np.arange(n, dtype=float) if values is None else np.asarray(values, dtype=float)
+        norm = Normalize(np.nanmin(c), np.nanmax(c) if np.nanmax(c) > np.nanmin(c) else 1.0)
+        cmap = plt.get_cmap(MAP)
+    for i in range(n):
+        if named:
+            ls, mk, col = LINE_STYLES[i % len(LINE_STYLES)]
+            kw = dict(ls=ls, marker=mk, ms=4, mfc="white", lw=1.3)
+        else:
+            col = cmap(norm(c[i]))
+            kw = dict(ls="-", marker="", lw=1.0)
+        art["lines"] += ax.plot(laps, Y[i], color=col, label=str(labels[i]), **kw)
+        if events is not None:
+            ev = np.asarray(events[i]).astype(str)
+            for code, key, mk in (("D", "drift", "s"), ("X", "rejected", "x")):
+                on = (ev == code) & np.isfinite(Y[i])
+                if on.any():
+                    kw = dict(c=DRIFT_MARK) if mk == "s" else dict(c="0.1")
+                    art[key].append(ax.scatter(laps[on], Y[i][on], marker=mk, s=30, zorder=4,
+                                               **kw))  # fmt: skip
+    if laps.size <= 16:
+        ax.set_xticks(laps)
+    ax.set_xlim(laps.min() - 0.3, laps.max() + 0.3)  # the laps driven, no more
+    ax.set_xlabel("lap")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.25)
+    marks = []
+    if art["drift"]:
+        marks.append(Line2D([], [], ls="", marker="s", color=DRIFT_MARK, label="drift lap"))
+    if art["rejected"]:
+        marks.append(Line2D([], [], ls="", marker="x", color="0.1", label="rejected lap"))
+    art["handles"] = (art["lines"] if named else []) + marks
+    if not named:
+        art["colorbar"] = fig.colorbar(ScalarMappable(norm, cmap), ax=ax, pad=0.02,
+                                       label=value_label or "case")  # fmt: skip
+    if legend and art["handles"]:
+        art["legend"] = legend_below(ax, handles=art["handles"], ncol=min(len(art["handles"]), 4))
+    if title:
+        ax.set_title(title, loc="left", fontsize=9)
+    return fig, ax, art
+
+
+def case_labels(values) -> list[str]:
+    """Legend entries of a swept axis' values, with the digits that tell them apart."""
+    v = np.asarray(values)
+    if np.issubdtype(v.dtype, np.number):
+        return value_labels(v)
+    return [str(x) for x in v]
