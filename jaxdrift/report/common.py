@@ -94,8 +94,19 @@ def save_fig(fig, stem) -> list[Path]:
     return paths
 
 
-def dim_label(d) -> str:
-    return DIM_LABEL.get(d, d)
+def dim_label(d, ds=None) -> str:
+    """A swept axis as a figure label: with its meaning and units (the coordinate's stored
+    ``long_name``/``units``, else the schema's), not its bare name."""
+    if d in DIM_LABEL:
+        return DIM_LABEL[d]
+    from jaxdrift.plotting.style import axis_label
+    from jaxdrift.sim.results import axis_meta
+
+    attrs = dict(ds[d].attrs) if ds is not None and d in ds.coords else {}
+    if "long_name" not in attrs and axis_meta(d) is not None:
+        units, long_name = axis_meta(d)
+        attrs = {"long_name": long_name, "units": units}
+    return axis_label(d, attrs.get("long_name"), attrs.get("units"))
 
 
 def write_summary(spec, ds, out: Path, stem: str = "summary") -> list[Path]:

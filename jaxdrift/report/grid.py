@@ -105,12 +105,15 @@ def write_grid(spec, ds, out: Path, name: str, what: str, x: str, y: str,
 def _figure(spec, view, m, stem, what, x, y, diagonal, fixed):
     xs, ys = view.coords[x], view.coords[y]
     fig, ax = figure(2, 2, figsize=(11.0, 8.6))
-    lo, hi = 3, int(view.laps.max())
-    kw = dict(xlabel=dim_label(x), ylabel=dim_label(y))
+    # The lap scale spans the first drift laps that occur: a scale over laps 3-12 for one
+    # cell drifting at lap 9 spends its colours on laps no cell has.
+    drifted = m["first"][m["first"] > 0]
+    lo, hi = (int(drifted.min()), int(drifted.max())) if drifted.size else (3, 3)
+    kw = dict(xlabel=dim_label(x, view.ds), ylabel=dim_label(y, view.ds))
     plot_first_drift_map(xs, ys, m["first"], (lo, hi), ax=ax[0, 0], title="(a) first drift lap",
                          **kw)  # fmt: skip
     plot_value_map(xs, ys, m["final_time"], ax=ax[0, 1], cmap=MAP, clabel="lap time (s)",
-                   title=f"(b) lap-{m['n_laps']} time", fmt="{:.1f}", **kw)  # fmt: skip
+                   title=f"(b) lap-{m['n_laps']} time", fmt="{:.2f}", **kw)  # fmt: skip
     plot_value_map(xs, ys, m["rho"], ax=ax[1, 0], clabel=r"max $\rho_r$ (-)",
                    title=r"(c) peak rear utilisation", fmt="{:.2f}", **kw)  # fmt: skip
     bad = (m["rejected"] + (m["failure"] != "")).astype(float)

@@ -23,8 +23,8 @@ def overview(ds, track=None, spec=None) -> dict:
 
     A run: paper Figs. 5 (lap overview), 6 (states and inputs of two laps) and 3(b)
     (phase plane), as ``jaxdrift run`` writes them. A study: one figure of three panels
-    over every instance and lap: events relabelled at the nominal thresholds, lap time and
-    peak rear utilisation.
+    over every instance and lap: events relabelled at the nominal thresholds, and lap time
+    and lap time over the minimum-time bound against lap, one line per instance.
 
     Args:
         ds: a run or study Dataset. track: the run's track (default: the one ``ds``
@@ -47,30 +47,31 @@ def overview(ds, track=None, spec=None) -> dict:
 
 def _study_figure(view):
     from jaxdrift.plotting.events import plot_event_raster
-    from jaxdrift.plotting.heatmaps import plot_lap_map
-    from jaxdrift.plotting.style import FRACTION_MAP, figure
+    from jaxdrift.plotting.style import figure
+    from jaxdrift.report.common import dim_label
+    from jaxdrift.report.sweep import lap_panels
 
     labels = np.array(_instance_labels(view))
-    rows = max(view.n_instances, 3)
-    fig, ax = figure(1, 3, figsize=(16.0, 2.0 + 0.28 * min(rows, 40)))
-    plot_event_raster(view.flat(view.events), view.laps, labels, ax=ax[0, 0],
+    heading = ""
+    if max(len(t) for t in labels) > 40:  # five named values a row crowd out the panels
+        from jaxdrift.report.sweep import instance_labels
+
+        short, heading = instance_labels(view)
+        labels = np.array(short)
+    rows = min(max(view.n_instances, 3), 40)
+    # Tall enough for its rows and never a strip: at 2.8 in the raster's legend sat on the
+    # lap label and the three panels read as one line of text.
+    fig, ax = figure(1, 3, figsize=(16.0, max(4.6, 1.8 + 0.28 * rows)))
+    plot_event_raster(view.flat(view.events), view.laps, labels, ax=ax[0, 0], ylabel=heading,
                       title="(a) lap events at the nominal thresholds")  # fmt: skip
-    # learning laps only: the two slow path-following laps would set the colour scale
-    sel = np.isin(view.laps, view.learning_laps)
-    plot_lap_map(
-        view.laps[sel],
-        labels,
-        view.flat(view.lap_var("lap_time"))[:, sel],
-        ax=ax[0, 1],
-        clabel="lap time (s)",
-        title="(b) lap time (learning laps)",
-    )
-    plot_lap_map(view.laps[sel], labels, view.flat(view.lap_var("max_rho_r"))[:, sel],
-                 ax=ax[0, 2], cmap=FRACTION_MAP, clabel=r"max $\rho_r$ (-)",
-                 title=r"(c) peak rear utilisation (learning laps)")  # fmt: skip
-    for a in ax[0, 1:]:
-        a.invert_yaxis()  # first instance on top, as in the raster
-        a.set_yticklabels([])  # the rows are named once, in panel (a)
+    d0 = view.dims[0]
+    first = np.asarray(view.coords[d0])
+    values = None
+    if np.issubdtype(first.dtype, np.number):  # colours past 8 cases: the first swept value
+        values = view.flat(np.broadcast_to(first.reshape((-1,) + (1,) * (len(view.dims) - 1)),
+                                           view.shape))  # fmt: skip
+    lap_panels(view, ax[0, 1:], labels, values=values, value_label=dim_label(d0, view.ds),
+               letters="bc")  # fmt: skip
     fig.suptitle(view.ds.attrs.get("title", ""), fontsize=10)
     return fig
 

@@ -12,7 +12,8 @@ import numpy as np
 from jaxdrift.analysis.study_view import StudyView, swept_dims
 from jaxdrift.plotting.events import plot_event_raster
 from jaxdrift.plotting.heatmaps import plot_lap_map
-from jaxdrift.plotting.style import FRACTION_MAP, figure
+from jaxdrift.plotting.style import FRACTION_MAP, THRESH, figure
+from jaxdrift.plotting.sweeps import case_labels, plot_laps_per_case
 from jaxdrift.report.common import dim_label, fixed_values, header, save_fig, split, title
 from jaxdrift.report.tables import (
     DEFINITIONS,
@@ -20,11 +21,14 @@ from jaxdrift.report.tables import (
     Table,
     dim_cols,
     fmt_value,
+    instance_bounds,
     summary_rows,
 )
 from jaxdrift.sim.metrics import plain_table
 
 SUMMARY_ROWS_SHOWN = 100  # in the terminal; the files hold every instance
+# Past this many cases one line each no longer reads: the lap maps are written beside them.
+LINES_MAX = 8
 
 
 def summary_text(spec, ds) -> str:
@@ -84,6 +88,12 @@ def write(spec, ds, out: Path) -> list[Path]:
     dims = swept_dims(ds, spec.sweep)
     primary = dims[0] if dims else None
     paths = [store.save_text(tidy_laps_csv(spec, ds), out / "sweep_laps_tidy.csv")]
+    # A small sweep's cases share one figure (a 2 x 2 sweep is four lines, not two figures
+    # of two); a larger one gets one figure per value of the other axes.
+    whole = StudyView(ds, spec) if dims else None
+    together = whole is not None and len(whole.dims) > 1 and whole.n_instances <= LINES_MAX
+    if together:
+        paths += save_fig(_figure(spec, whole, ""), out / "fig_sweep_laps")
     for suffix, sub in itertools.islice(split(spec, ds, primary), 16):
         view = StudyView(sub, spec)
         fixed = fixed_values(sub, view.dims)
@@ -102,23 +112,105 @@ def write(spec, ds, out: Path) -> list[Path]:
         summary = Table("Summary", header(spec, view, fixed), dim_cols(view) + SUMMARY_COLS,
                         summary_rows(view), [DEFINITIONS])  # fmt: skip
         paths += summary.write(out / f"sweep_summary{suffix}")
-        if view.dims:
-            paths += save_fig(_figure(spec, view, fixed, lt, rho), out / f"fig_sweep_laps{suffix}")
+        if view.dims and not together:
+            paths += save_fig(_figure(spec, view, fixed), out / f"fig_sweep_laps{suffix}")
+            if view.n_instances > LINES_MAX:
+                paths += save_fig(_maps_figure(spec, view, fixed, lt, rho),
+                                  out / f"fig_sweep_maps{suffix}")  # fmt: skip
     return paths
 
 
-def _figure(spec, view, fixed, lt, rho):
+def lap_panels(view, axes, labels, values=None, value_label="", letters="ab", legend_title=""):
+    """Lap time and lap time over the minimum-time bound against lap, one line per instance
+    of ``view`` (flat, C order), into ``axes[0]`` and ``axes[1]``; one legend for both,
+    under the figure.
+
+    Only the learning laps when there are two or more: the path-following laps 1-2 are
+    seconds slower and would flatten every difference between the learning laps."""
+    sel = np.isin(view.laps, view.learning_laps)
+    if sel.sum() < 2:
+        sel[:] = True
+    laps, ev = view.laps[sel], view.flat(view.events)[:, sel]
+    lt = view.flat(view.lap_var("lap_time"))[:, sel]
+    which = "learning laps" if not sel.all() else "every lap"
+    kw = dict(events=ev, values=values, value_label=value_label, max_legend=LINES_MAX, legend=False)
+    art = {"time": plot_laps_per_case(laps, lt, labels, ax=axes[0], title=f"({letters[0]}) "
+                                      f"lap time ({which})", **kw)[2]}  # fmt: skip
+    bound = view.flat(instance_bounds(view))
+    if np.any(np.isfinite(bound)):
+        ratio, t = lt / bound[:, None], f"({letters[1]}) time / bound"
+        art["ratio"] = plot_laps_per_case(
+            laps,
+            ratio,
+            labels,
+            ax=axes[1],
+            title=t,
+            ylabel="lap time / minimum-time bound (-)",
+            **kw,
+        )[2]
+        axes[1].axhline(1.0, color=THRESH, ls=":", lw=1.2)
+    else:  # an empty panel says why, rather than leaving the reader to guess
+        axes[1].set_axis_off()
+        art["ratio"] = {"note": axes[1].text(
+            0.5, 0.5, f"({letters[1]}) time / bound: no minimum-time bound in this result\n"
+            "(computed unless --no-bound or JAXDRIFT_BOUND=off;\nsee 'jaxdrift bound')",
+            transform=axes[1].transAxes, ha="center", va="center", fontsize=9)}  # fmt: skip
+    handles = art["time"]["handles"]
+    if handles:
+        art["legend"] = axes[0].figure.legend(handles=handles, loc="outside lower center",
+                                              ncol=min(len(handles), 5), fontsize=7,
+                                              title=legend_title or None, title_fontsize=7,
+                                              frameon=False)  # fmt: skip
+    return art
+
+
+def instance_labels(view) -> tuple[list[str], str]:
+    """One name per instance of ``view`` (flat, C order) and the heading that reads them:
+    the swept values that vary, with the digits that tell them apart (``0.6 / 1`` under
+    ``mu / lambda_x``): the names repeated in every row crowd out the rows."""
+    varying = [d for d in view.dims if view.ds.sizes[d] > 1] or view.dims
+    text = {d: case_labels(view.coords[d]) for d in varying}
+    labels = [" / ".join(text[d][idx[view.dims.index(d)]] for d in varying)
+              for idx, _ in view.instances()]  # fmt: skip
+    return labels, " / ".join(varying)
+
+
+def _figure(spec, view, fixed):
+    """The figure a sweep is looked at first: (a) lap time and (b) lap time over the bound
+    against lap, one line per case; (c) the lap events of each case."""
+    d0 = view.dims[0]
+    label = dim_label(d0, view.ds)
+    fig, ax = figure(1, 3, figsize=(16.0, 4.8))
+    labels, heading = instance_labels(view)
+    # past LINES_MAX cases the lines are coloured by the first swept value
+    first = np.asarray(view.coords[d0])
+    values = None
+    if np.issubdtype(first.dtype, np.number):
+        values = view.flat(np.broadcast_to(first.reshape((-1,) + (1,) * (len(view.dims) - 1)),
+                                           view.shape))  # fmt: skip
+    one = len(view.dims) == 1
+    lap_panels(view, ax[0, :2], labels, values=values, value_label=label,
+               legend_title=label if one else heading)  # fmt: skip
+    plot_event_raster(view.flat(view.events), view.laps, labels, ax=ax[0, 2],
+                      ylabel=label if one else heading, title="(c) lap events")  # fmt: skip
+    what = f"Sweep over {', '.join(d for d in view.dims if view.ds.sizes[d] > 1) or d0}"
+    fig.suptitle(title(spec, view, what, fixed), fontsize=10)
+    return fig
+
+
+def _maps_figure(spec, view, fixed, lt, rho):
     """(a) lap events at the nominal thresholds, (b) lap time and (c) peak rear utilisation
     of the learning laps, over the first swept value (smallest at the bottom in each)."""
     d0, yv = view.dims[0], view.coords[view.dims[0]]
     sel = np.isin(view.laps, view.learning_laps)
     fig, ax = figure(1, 3, figsize=(18.0, 4.8))
-    plot_event_raster(view.events, view.laps, [fmt_value(v) for v in yv], ax=ax[0, 0],
-                      ylabel=dim_label(d0), title="(a) lap events")  # fmt: skip
+    label = dim_label(d0, view.ds)
+    plot_event_raster(view.events, view.laps, case_labels(yv), ax=ax[0, 0],
+                      ylabel=label, title="(a) lap events")  # fmt: skip
     ax[0, 0].invert_yaxis()  # the raster lists rows downwards; the maps' values go up
-    plot_lap_map(view.laps[sel], yv, lt[:, sel], ax=ax[0, 1], ylabel=dim_label(d0),
+    plot_lap_map(view.laps[sel], yv, lt[:, sel], ax=ax[0, 1], ylabel=label,
                  clabel="lap time (s)", title="(b) lap time (learning laps)")  # fmt: skip
-    plot_lap_map(view.laps[sel], yv, rho[:, sel], ax=ax[0, 2], ylabel=dim_label(d0),
+    plot_lap_map(view.laps[sel], yv, rho[:, sel], ax=ax[0, 2], ylabel=label,
                  cmap=FRACTION_MAP, clabel=r"max $\rho_r$ (-)",
                  title=r"(c) peak rear utilisation (learning laps)")  # fmt: skip
     fig.suptitle(title(spec, view, f"Sweep over {d0}", fixed), fontsize=10)
