@@ -1,0 +1,208 @@
+"""A run's laps as a film: the car on the track, its path coloured by sideslip as it is
+driven, the sustained-drift samples marked when the car reaches them.
+
+:func:`animate_laps` builds the animation (``matplotlib.animation.FuncAnimation``) and
+:func:`save_animation` writes it with a writer matplotlib already has: ``.gif`` through
+``PillowWriter`` (Pillow is a matplotlib dependency, nothing to install), ``.mp4`` through
+``FFMpegWriter`` only when an ``ffmpeg`` executable is found.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib import animation
+from matplotlib.patches import Polygon
+
+from jaxdrift.plotting.style import DRIFT_MARK
+from jaxdrift.plotting.track import draw_track, track_outline
+
+SIDESLIP_MAP = "viridis"  # as plotting.explorer's lap on the track
+WRITERS = {".gif": "pillow", ".mp4": "ffmpeg"}
+
+
+class AnimationError(ValueError):
+    """The animation cannot be made as asked (a lap not driven, a writer missing)."""
+
+
+def lap_samples(ds, laps) -> dict:
+    """The valid samples of ``laps`` of a run, in driving order, as 1-D arrays: ``X``,
+    ``Y``, ``psi`` (rad), ``v`` (m/s), ``beta_deg``, ``drift`` (sustained drift, bool),
+    ``lap`` and ``t`` (s since the first sample shown)."""
+    have = [int(k) for k in ds["lap"].values]
+    missing = [k for k in laps if k not in have]
+    if missing:
+        raise AnimationError(f"lap {missing[0]} is not in the run (laps {have[0]}-{have[-1]})")
+    out = {k: [] for k in ("X", "Y", "psi", "v", "beta_deg", "drift", "lap")}
+    dt = float(ds.attrs.get("Ts", 0.05))
+    for k in laps:
+        lap = ds.sel(lap=k)
+        ok = np.asarray(lap["valid"].values).astype(bool)
+        if not ok.any():
+            raise AnimationError(f"lap {k} was not driven (the run stopped before it)")
+        for name in ("X", "Y", "psi", "v"):
+            out[name].append(np.asarray(lap[name].values, dtype=float)[ok])
+        out["beta_deg"].append(np.degrees(np.asarray(lap["beta"].values, dtype=float)[ok]))
+        drift = lap["sustained_drift"].values if "sustained_drift" in lap else np.zeros(ok.size)
+        out["drift"].append(np.asarray(drift).astype(bool)[ok])
+        out["lap"].append(np.full(int(ok.sum()), k))
+    out = {k: np.concatenate(v) for k, v in out.items()}
+    out["t"] = np.arange(out["X"].size) * dt
+    return out
+
+
+def _car(x, y, psi, length, width):
+    """Corners of the car's body, a rectangle of ``length`` x ``width`` about (x, y)."""
+    c, s = math.cos(psi), math.sin(psi)
+    # a pointed nose: which way the car faces, against which way it moves
+    local = np.array([[0.5, 0.5], [0.68, 0.0], [0.5, -0.5], [-0.5, -0.5], [-0.5, 0.5]])
+    local = local * [length, width]
+    return np.column_stack([x + c * local[:, 0] - s * local[:, 1],
+                            y + s * local[:, 0] + c * local[:, 1]])  # fmt: skip
+
+
+def animate_laps(ds, laps, track=None, max_frames=300, fps=20, vmax=None, car_length=None,
+                 dpi=72):  # fmt: skip
+    """The car driving ``laps`` of the run ``ds``.
+
+    Args:
+        ds: a run Dataset (dims ``lap``, ``step``), e.g. ``run.nc``.
+        laps: lap numbers, driven one after the other (e.g. ``[7, 8]``).
+        track: the run's track (default: the one ``ds`` names).
+        max_frames: at most this many frames: every ``stride``-th sample past it.
+        fps: frames per second of the film (the title says how much faster than real time).
+        vmax: top of the sideslip colour scale, deg (default: the laps' peak |beta|).
+        car_length: drawn length of the car, m (default: 1.4 x its wheelbase lf + lr, or
+            4.5 % of the track's size where that is larger; the legend says how much).
+        dpi: the film's resolution (the frames are drawn at it).
+
+    Returns:
+        ``(fig, anim, art)``; ``art["frames"]`` the sample index of each frame,
+        ``art["update"](i)`` draws frame ``i`` (what the writer calls), ``art["samples"]``
+        the :func:`lap_samples`.
+    """
+    from jaxdrift.analysis.study_view import track_of
+
+    laps = [int(k) for k in laps]
+    track = track if track is not None else track_of(ds)
+    d = lap_samples(ds, laps)
+    n = d["X"].size
+    stride = max(1, math.ceil(n / max_frames))
+    frames = np.arange(0, n, stride)
+    if frames[-1] != n - 1:
+        frames = np.append(frames, n - 1)  # the film ends where the laps end
+    centre, left, right = track_outline(track)
+    xs, ys = np.concatenate([left[0], right[0]]), np.concatenate([left[1], right[1]])
+    span = max(np.ptp(xs), np.ptp(ys))
+    wheelbase = float(ds.attrs.get("lf", 0.16)) + float(ds.attrs.get("lr", 0.17))
+    # A 1:10 car is 1-2 % of the track's size, a dot on screen: drawn larger, and said so.
+    true_length = 1.4 * wheelbase
+    if car_length is None:
+        car_length = max(true_length, 0.045 * span)
+    aspect = np.ptp(ys) / max(np.ptp(xs), 1e-9)
+    fig, ax = plt.subplots(figsize=(9.0, float(np.clip(9.0 * aspect, 3.5, 8.0)) + 1.2),
+                           layout="constrained", dpi=dpi)  # fmt: skip
+    art = {"track": draw_track(track, ax), "frames": frames, "samples": d}
+    b = np.abs(d["beta_deg"])
+    top = vmax if vmax is not None else max(float(b.max(initial=0.0)), 1.0)
+    norm = plt.Normalize(0.0, top)
+    # The whole path, faint, so the viewer sees where the car is going; then the driven part.
+    ax.plot(d["X"], d["Y"], "-", color="0.85", lw=1.0, zorder=1)
+    art["path"] = ax.scatter(d["X"][:1], d["Y"][:1], c=b[:1], cmap=SIDESLIP_MAP, norm=norm,
+                             s=6, zorder=2, linewidths=0)  # fmt: skip
+    art["drift"] = ax.scatter([], [], s=22, facecolors="none", edgecolors=DRIFT_MARK,
+                              linewidths=0.8, zorder=3, label="sustained drift")  # fmt: skip
+    car_label = f"car (drawn {car_length / true_length:.2g}x size)"
+    art["car"] = ax.add_patch(Polygon(_car(d["X"][0], d["Y"][0], d["psi"][0], car_length,
+                                           0.5 * car_length), closed=True, fc="0.15",
+                                      ec="white", lw=0.8, zorder=5, label=car_label))  # fmt: skip
+    # the velocity's direction, psi + beta: the angle between it and the nose is the sideslip
+    art["velocity"] = ax.plot([], [], "-", color=DRIFT_MARK, lw=2.0, zorder=6,
+                              label=r"velocity direction ($\psi + \beta$)")[0]  # fmt: skip
+    art["text"] = ax.text(0.02, 0.98, "", transform=ax.transAxes, va="top", ha="left",
+                          fontsize=9, family="monospace",
+                          bbox=dict(boxstyle="round,pad=0.3", fc="white", ec="0.6",
+                                    alpha=0.85))  # fmt: skip
+    fig.colorbar(art["path"], ax=ax, pad=0.02, label=r"sideslip $|\beta|$ (deg)")
+    ax.legend(fontsize=8, loc="upper right", ncol=2)
+    ax.set_xlabel("X (m)")
+    ax.set_ylabel("Y (m)")
+    dt = float(ds.attrs.get("Ts", 0.05))
+    speedup = stride * dt * fps
+    ax.set_title(f"laps {laps[0]}-{laps[-1]}" if len(laps) > 1 else f"lap {laps[0]}",
+                 loc="left", fontsize=10)  # fmt: skip
+    ax.set_title(f"{speedup:.2g}x real time", loc="right", fontsize=8)
+    xy = np.column_stack([d["X"], d["Y"]])
+
+    def update(i):
+        k = int(frames[i])
+        art["path"].set_offsets(xy[: k + 1])
+        art["path"].set_array(b[: k + 1])
+        art["drift"].set_offsets(xy[: k + 1][d["drift"][: k + 1]].reshape(-1, 2))
+        art["car"].set_xy(_car(d["X"][k], d["Y"][k], d["psi"][k], car_length, 0.5 * car_length))
+        heading = d["psi"][k] + math.radians(d["beta_deg"][k])
+        reach = 1.6 * car_length
+        art["velocity"].set_data([d["X"][k], d["X"][k] + reach * math.cos(heading)],
+                                 [d["Y"][k], d["Y"][k] + reach * math.sin(heading)])  # fmt: skip
+        art["text"].set_text(f"lap {d['lap'][k]:>3d}  t = {d['t'][k]:6.2f} s\n"
+                             f"v = {d['v'][k]:5.2f} m/s  beta = {d['beta_deg'][k]:+6.1f} deg"
+                             + ("  DRIFT" if d["drift"][k] else ""))  # fmt: skip
+        return art["path"], art["drift"], art["car"], art["velocity"], art["text"]
+
+    update(0)
+    _freeze(fig, [art[k] for k in ("path", "drift", "car", "velocity", "text")])
+    art["update"] = update
+    anim = animation.FuncAnimation(fig, update, frames=len(frames), interval=1000.0 / fps,
+                                   blit=False, repeat=False)  # fmt: skip
+    return fig, anim, art
+
+
+def _freeze(fig, moving):
+    """Draw everything but ``moving`` once, as an image behind the axes: a frame then draws
+    five artists, not the track, ticks, legend and colour bar again (text layout was ~0.4 s
+    of every frame on two cores)."""
+    fig.canvas.draw()
+    fig.set_layout_engine("none")  # the layout is fixed from here on
+    for a in moving:
+        a.set_visible(False)
+    fig.canvas.draw()
+    still = np.asarray(fig.canvas.buffer_rgba()).copy()
+    for ax in fig.axes:
+        for child in ax.get_children():
+            if child not in moving:
+                child.set_visible(False)
+    for a in moving:
+        a.set_visible(True)
+    fig.figimage(still, xo=0, yo=0, origin="upper", zorder=-1)
+
+
+def writer_for(path, fps=20):
+    """The matplotlib writer of ``path``'s suffix; :class:`AnimationError` naming what to do
+    when it cannot be had (``.mp4`` without ffmpeg, an unknown suffix)."""
+    suffix = Path(path).suffix.lower()
+    if suffix == ".gif":
+        return animation.PillowWriter(fps=fps)
+    if suffix == ".mp4":
+        if not animation.FFMpegWriter.isAvailable():
+            raise AnimationError("an .mp4 needs ffmpeg, which is not on PATH (matplotlib's "
+                                 "FFMpegWriter runs it); write a .gif instead (PillowWriter, "
+                                 "nothing to install) or install ffmpeg")  # fmt: skip
+        return animation.FFMpegWriter(fps=fps, codec="h264", extra_args=["-pix_fmt", "yuv420p"])
+    raise AnimationError(f"{suffix or path!r}: an animation is written as .gif or .mp4")
+
+
+def save_animation(anim, path, fps=20, dpi=None, progress=None) -> Path:
+    """Write ``anim`` to ``path`` (``.gif`` or ``.mp4``, see :func:`writer_for`) at the
+    figure's dpi (``animate_laps(dpi=...)``: its still parts are an image of that size);
+    ``progress(i, n)`` is called per frame."""
+    path = Path(path)
+    writer = writer_for(path, fps)  # before any frame is drawn: a missing writer costs nothing
+    path.parent.mkdir(parents=True, exist_ok=True)
+    anim.save(path, writer=writer, dpi=dpi, progress_callback=progress)
+    return path
+
+
+__all__ = ["AnimationError", "animate_laps", "lap_samples", "save_animation", "writer_for"]

@@ -1,0 +1,116 @@
+"""A lap you can watch and two runs side by side: the film's frames follow the stored run
+(pose, sideslip colour, drift samples), ``jaxdrift figure animate`` writes a GIF with
+nothing installed and says what an MP4 needs, and ``jaxdrift.plotting.compare`` overlays
+exactly the two runs' values.
+
+The run is ``test_metrics``'s (as in ``test_plot_laps``): lap 1 rejected, lap 2 with a
+sustained drift, lap 3 grip.
+"""
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from matplotlib import animation  # noqa: E402
+from PIL import Image  # noqa: E402
+
+import jaxdrift  # noqa: E402
+import jaxdrift.plotting  # noqa: E402
+from jaxdrift import cli  # noqa: E402
+from jaxdrift.plotting import animate  # noqa: E402
+from jaxdrift.sim.metrics import run_to_dataset  # noqa: E402
+from jaxdrift.storage import store  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def run():
+    from test_metrics import _synthetic_run
+
+    vp, cp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), jaxdrift.paper80()
+    ds = run_to_dataset(_synthetic_run(track).batch, vp, cp, track, config={"study": "unit"})
+    return ds, track
+
+
+def _valid(ds, lap, name):
+    sel = ds.sel(lap=lap)
+    return np.asarray(sel[name].values, dtype=float)[sel["valid"].values.astype(bool)]
+
+
+def test_frames_follow_the_run(run, tmp_path):
+    ds, track = run
+    fig, anim, art = animate.animate_laps(ds, [2, 3], track=track, max_frames=8, dpi=30)
+    X = np.concatenate([_valid(ds, k, "X") for k in (2, 3)])
+    Y = np.concatenate([_valid(ds, k, "Y") for k in (2, 3)])
+    beta = np.degrees(np.concatenate([_valid(ds, k, "beta") for k in (2, 3)]))
+    drift = np.concatenate([_valid(ds, k, "sustained_drift") for k in (2, 3)]).astype(bool)
+    assert drift.any()  # lap 2's planted drift is in the film
+    frames = art["frames"]
+    assert frames[0] == 0 and frames[-1] == X.size - 1 and len(frames) <= 9
+    for i in (0, len(frames) // 2, len(frames) - 1):
+        art["update"](i)
+        k = frames[i]
+        body = art["car"].get_xy()[[0, 2, 3, 4]]  # the corners, not the nose
+        np.testing.assert_allclose(body.mean(axis=0), [X[k], Y[k]], atol=1e-9)
+        np.testing.assert_allclose(art["path"].get_offsets(), np.column_stack([X, Y])[: k + 1])
+        np.testing.assert_allclose(art["path"].get_array(), np.abs(beta[: k + 1]))
+        assert len(art["drift"].get_offsets()) == int(drift[: k + 1].sum())
+    path = animate.save_animation(anim, tmp_path / "laps.gif")
+    with Image.open(path) as im:
+        assert im.n_frames == len(frames)
+    plt.close(fig)
+
+
+def test_a_lap_not_in_the_run_is_named(run):
+    ds, track = run
+    with pytest.raises(animate.AnimationError, match="lap 9 is not in the run"):
+        animate.animate_laps(ds, [2, 9], track=track)
+
+
+def test_mp4_needs_ffmpeg_and_says_so(monkeypatch):
+    monkeypatch.setattr(animation.FFMpegWriter, "isAvailable", classmethod(lambda cls: False))
+    with pytest.raises(animate.AnimationError, match=r"ffmpeg.*\.gif"):
+        animate.writer_for("laps.mp4")
+    assert isinstance(animate.writer_for("laps.gif"), animation.PillowWriter)
+
+
+def test_cli_animate_and_compare(run, tmp_path, monkeypatch, capsys):
+    ds, _ = run
+    f = store.save_dataset(ds, tmp_path / "main" / "run.nc")
+    out = tmp_path / "figs"
+    argv = ["figure", "animate", str(f), "--laps", "2", "3", "--frames", "6", "--out", str(out)]
+    assert cli.main(argv) == 0
+    with Image.open(out / "animation_laps2-3.gif") as im:
+        assert 6 <= im.n_frames <= 7  # every k-th sample and the last
+    monkeypatch.setattr(animation.FFMpegWriter, "isAvailable", classmethod(lambda cls: False))
+    assert cli.main(argv + ["--format", "mp4"]) == 2
+    assert "ffmpeg" in capsys.readouterr().err
+    assert not (out / "animation_laps2-3.mp4").exists()
+    g = store.save_dataset(ds.assign(lap_time=ds.lap_time + 1.0), tmp_path / "slow" / "run.nc")
+    assert cli.main(["figure", "compare", str(f), str(g), "--out", str(out)]) == 0
+    assert (out / "fig_compare.png").is_file()
+    plt.close("all")
+
+
+def test_compare_overlays_both_runs(run):
+    ds, _ = run
+    # a second run: slower laps, its speed 10 % lower, its drift lap rejected
+    other = ds.assign(lap_time=ds.lap_time + 0.7, v=ds.v * 0.9,
+                      accepted=ds.accepted.copy(data=[False, False, True]))  # fmt: skip
+    fig, axes, art = jaxdrift.plotting.compare(ds, other, labels=("base", "slow"))
+    assert art["laps"] == (3, 3)  # each run's last accepted lap
+    for line, d in zip(art["time"], (ds, other), strict=True):
+        np.testing.assert_allclose(line.get_ydata(), d.lap_time.values)
+    for key, name in (("v", "v"), ("beta", "beta")):
+        for line, d in zip(art[key], (ds, other), strict=True):
+            s, y = _valid(d, 3, "s"), _valid(d, 3, name)
+            order = np.argsort(s, kind="stable")
+            want = np.degrees(y[order]) if key == "beta" else y[order]
+            np.testing.assert_allclose(line.get_xdata(), s[order])
+            np.testing.assert_allclose(line.get_ydata(), want)
+    assert [t.get_text() for t in axes[0].get_legend().get_texts()] == ["base", "slow"]
+    fig, _, art = jaxdrift.plotting.compare(ds, other, laps=2)
+    assert art["laps"] == (2, 2)
+    plt.close("all")
