@@ -94,21 +94,71 @@ def _backend_names() -> list[str]:
     return sorted(loaded.BACKENDS)
 
 
+def _figure_runs(args, n):
+    """The ``n`` run files ``figure animate`` / ``compare`` read, checked before any work."""
+    from jaxdrift.analysis.dataset import open_dataset
+    from jaxdrift.analysis.study_view import swept_dims
+
+    if len(args.files) != n:
+        want = "one run file (run.nc)" if n == 1 else "two run files (A/run.nc B/run.nc)"
+        raise UsageError(f"{args.name} reads {want}; got {len(args.files)}")
+    runs = []
+    for f in args.files:
+        if not Path(f).is_file():
+            raise UsageError(f"{f}: no such file")
+        with _checking():
+            ds = open_dataset(f)
+        dims = swept_dims(ds)
+        if dims:
+            raise UsageError(f"{f} is a study over {', '.join(dims)}, not a run: pass a "
+                             "'jaxdrift run' file (run.nc)")  # fmt: skip
+        runs.append(ds)
+    return runs
+
+
 def _cmd_figure(args) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
     from jaxdrift import jobs
-    from jaxdrift.params import VehicleParams
-    from jaxdrift.plotting.tire import plot_tire_curves
     from jaxdrift.storage.store import save_figure
 
     with _checking():
-        vp = VehicleParams(mu=args.mu)
         jobs.check_output_dir(args.out)
     if args.name == "tire":
+        from jaxdrift.params import VehicleParams
+        from jaxdrift.plotting.tire import plot_tire_curves
+
+        with _checking():
+            vp = VehicleParams(mu=args.mu)
         fig, _, _ = plot_tire_curves(vp)
         for path in save_figure(fig, Path(args.out) / "fig3a_tire"):
+            print(f"wrote {path}")
+    elif args.name == "animate":
+        from jaxdrift.plotting import animate
+
+        (ds,) = _figure_runs(args, 1)
+        laps = args.laps or [int(ds["lap"].values[-1])]
+        span = f"{laps[0]}-{laps[-1]}" if len(laps) > 1 else f"{laps[0]}"
+        path = Path(args.out) / f"animation_laps{span}.{args.format}"
+        with _checking():  # an .mp4 without ffmpeg is refused here, before any frame
+            animate.writer_for(path, args.fps)
+            fig, anim, art = animate.animate_laps(ds, laps, max_frames=args.frames,
+                                                  fps=args.fps)  # fmt: skip
+        n = len(art["frames"])
+        print(f"drawing {n} frames of laps {span} ({n / args.fps:.0f} s of film)", flush=True)
+        animate.save_animation(anim, path, fps=args.fps)
+        print(f"wrote {path}")
+    elif args.name == "compare":
+        from jaxdrift.plotting import compare
+
+        a, b = _figure_runs(args, 2)
+        labels = [Path(f).resolve().parent.name or Path(f).stem for f in args.files]
+        if labels[0] == labels[1]:
+            labels = list(args.files)
+        with _checking():
+            fig, _, _ = compare(a, b, labels=labels, laps=args.laps if args.laps else None)
+        for path in save_figure(fig, Path(args.out) / "fig_compare"):
             print(f"wrote {path}")
     return 0
 
@@ -596,10 +646,15 @@ examples:
   jaxdrift bound --mu 0.6
   jaxdrift bound --mu 0.4,0.6,0.8,1.0 --mesh 200"""
 
-FIGURE_DESCRIPTION = "Write a stand-alone figure (PNG and PDF)."
+FIGURE_DESCRIPTION = """\
+Write a stand-alone figure (PNG and PDF), a film of laps of a run (GIF, or MP4 where
+ffmpeg is installed), or two runs overlaid."""
 FIGURE_EPILOG = """\
 examples:
-  jaxdrift figure tire --mu 0.8"""
+  jaxdrift figure tire --mu 0.8
+  jaxdrift figure animate results/main/run.nc --laps 7 8          laps 7 and 8 as a GIF
+  jaxdrift figure animate results/main/run.nc --laps 11 --format mp4   (needs ffmpeg)
+  jaxdrift figure compare results/main/run.nc results/grip/run.nc  lap times, v(s), beta(s)"""
 
 
 class _Formatter(argparse.RawDescriptionHelpFormatter):
@@ -758,8 +813,20 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--tls-key", default="", help="tls:// scheduler: its key (if not in the cert)")
     st.set_defaults(func=_cmd_study)
     fig = command("figure", "write a stand-alone figure", FIGURE_DESCRIPTION, FIGURE_EPILOG)
-    fig.add_argument("name", choices=["tire"], help="tire: paper Fig. 3(a), tyre curves")
-    fig.add_argument("--mu", type=float, default=0.6, help="tyre-road friction coefficient")
+    fig.add_argument("name", choices=["tire", "animate", "compare"],
+                     help="tire: paper Fig. 3(a), tyre curves; animate: the car driving laps "
+                     "of RUN.nc; compare: two runs overlaid")  # fmt: skip
+    fig.add_argument("files", nargs="*", metavar="RUN.nc",
+                     help="animate: one run file; compare: two")  # fmt: skip
+    fig.add_argument("--mu", type=float, default=0.6, help="tire: tyre-road friction coefficient")
+    fig.add_argument("--laps", type=_int_in(1), nargs="+", default=None, metavar="LAP",
+                     help="animate: the laps to drive, e.g. 7 8 (default: the last); "
+                     "compare: the lap of both runs, or one of each")  # fmt: skip
+    fig.add_argument("--format", choices=["gif", "mp4"], default="gif",
+                     help="animate: gif (nothing to install) or mp4 (needs ffmpeg)")  # fmt: skip
+    fig.add_argument("--fps", type=_int_in(1, 60), default=20, help="animate: frames per second")
+    fig.add_argument("--frames", type=_int_in(2), default=300,
+                     help="animate: at most this many frames (every k-th sample past)")  # fmt: skip
     fig.add_argument("--out", default="results", help="output folder")
     fig.set_defaults(func=_cmd_figure)
     bd = command("bound", "minimum-time lap of the plant model (needs the bound extra)",
