@@ -80,7 +80,8 @@ def plot_first_drift_map(x, y, first, lap_range, ax=None, xlabel="", ylabel="", 
     ax.set_ylabel(ylabel)
     art["colorbar"] = None
     if colorbar and np.any(first >= 0):
-        cb = fig.colorbar(mesh, ax=ax, pad=0.02, ticks=np.arange(lo, hi + 1))
+        step = max(1, int(np.ceil((hi - lo + 1) / 12)))  # 23 laps on 4 in: every other one
+        cb = fig.colorbar(mesh, ax=ax, pad=0.02, ticks=np.arange(lo, hi + 1, step))
         cb.set_label("first drift lap")
         art["colorbar"] = cb
     elif colorbar:  # a lap scale with no lap on the map would read as laps that drifted
