@@ -76,6 +76,19 @@ def compare(ds_a, ds_b, labels=("A", "B"), laps=None, title=None):
         if p["drift"].any():  # where that lap drifts, a band under its line
             band = np.where(p["drift"], p["beta_deg"], np.nan)
             c.plot(p["s"], band, "-", color=DRIFT_MARK, alpha=0.3, lw=6, zorder=1)
+    # The path-following laps 1-2 (no envelope level) are seconds slower: they set the scale
+    # of (a) and flatten every difference between the learning laps, so they sit above it.
+    learning = [np.isfinite(np.asarray(ds["eta"].values, dtype=float)) if "eta" in ds
+                else np.ones(ds.sizes["lap"], bool) for ds in runs]  # fmt: skip
+    shown = np.concatenate([np.asarray(ds["lap_time"].values, dtype=float)[m]
+                            for ds, m in zip(runs, learning, strict=True)])  # fmt: skip
+    shown = shown[np.isfinite(shown)]
+    if shown.size >= 2 and not all(m.all() for m in learning):
+        lo, hi = float(shown.min()), float(shown.max())
+        pad = max(0.08 * (hi - lo), 0.05)
+        a.set_ylim(lo - pad, hi + pad)
+        a.text(0.02, 0.02, "laps 1-2 (path following) above the scale", fontsize=7,
+               transform=a.transAxes, va="bottom", color="0.35")  # fmt: skip
     a.set_xlabel("lap")
     a.set_ylabel("lap time (s)")
     a.set_title("(a) lap time", loc="left", fontsize=9)
