@@ -225,13 +225,18 @@ def plot_laps_per_case(laps, Y, labels, ax=None, ylabel="lap time (s)", events=N
             kw = dict(ls="-", marker="", lw=1.0)
         art["lines"] += ax.plot(laps, Y[i], color=col, label=str(labels[i]), **kw)
         if events is not None:
+            # A drift lap fills the line's own marker: red squares on every lap of a study
+            # that drifts throughout hid which line was which.
             ev = np.asarray(events[i]).astype(str)
-            for code, key, mk in (("D", "drift", "s"), ("X", "rejected", "x")):
-                on = (ev == code) & np.isfinite(Y[i])
-                if on.any():
-                    kw = dict(c=DRIFT_MARK) if mk == "s" else dict(c="0.1")
-                    art[key].append(ax.scatter(laps[on], Y[i][on], marker=mk, s=30, zorder=4,
-                                               **kw))  # fmt: skip
+            drift, bad = (ev == "D") & np.isfinite(Y[i]), (ev == "X") & np.isfinite(Y[i])
+            if drift.any():
+                art["drift"].append(ax.scatter(laps[drift], Y[i][drift], s=18 if named else 8,
+                                               marker=kw.get("marker") or "s", zorder=4,
+                                               color=col, edgecolors=DRIFT_MARK,
+                                               linewidths=0.6))  # fmt: skip
+            if bad.any():
+                art["rejected"].append(ax.scatter(laps[bad], Y[i][bad], marker="x", s=30,
+                                                  c="0.1", zorder=5))  # fmt: skip
     if laps.size <= 16:
         ax.set_xticks(laps)
     ax.set_xlim(laps.min() - 0.3, laps.max() + 0.3)  # the laps driven, no more
@@ -240,7 +245,8 @@ def plot_laps_per_case(laps, Y, labels, ax=None, ylabel="lap time (s)", events=N
     ax.grid(alpha=0.25)
     marks = []
     if art["drift"]:
-        marks.append(Line2D([], [], ls="", marker="s", color=DRIFT_MARK, label="drift lap"))
+        marks.append(Line2D([], [], ls="", marker="s", color="0.45", mec=DRIFT_MARK,
+                            label="filled: drift lap"))  # fmt: skip
     if art["rejected"]:
         marks.append(Line2D([], [], ls="", marker="x", color="0.1", label="rejected lap"))
     art["handles"] = (art["lines"] if named else []) + marks
