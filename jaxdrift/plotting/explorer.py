@@ -147,8 +147,10 @@ class ExplorerFigure:
         laps = (int(ex.laps[0]), int(ex.laps[-1]))
         on_threshold = ex.heat_y in THRESHOLDS
         ylabel = UNITS[ex.heat_y] if on_threshold else ex.heat_y
+        # the lap scale stays when a slider leaves no cell drifting: the panels keep their place
         _, _, art = plot_first_drift_map(x, y, lab.heat, laps, ax=ax, xlabel=ex.heat_dim_x,
-                                         ylabel=ylabel, annotate=lab.heat.size <= 200)  # fmt: skip
+                                         ylabel=ylabel, annotate=lab.heat.size <= 200,
+                                         colorbar="always")  # fmt: skip
         sel = np.unravel_index(ex.selected, ex.shape)
         xs = x[sel[ex.dims.index(ex.heat_dim_x)]]
         if on_threshold:

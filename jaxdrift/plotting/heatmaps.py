@@ -45,6 +45,8 @@ def plot_first_drift_map(x, y, first, lap_range, ax=None, xlabel="", ylabel="", 
         lap_range: ``(lo, hi)`` laps the colour bar spans.
         nominal: ``(x0, y0)`` marked with a ring, or None.
         annotate: write the lap in each cell; default when the grid has <= 300 cells.
+        colorbar: True draws the lap scale when a cell drifts (else a note that none does);
+            ``"always"`` draws it anyway (a redrawn panel whose layout must not move).
     """
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     first = np.asarray(first)
@@ -79,7 +81,7 @@ def plot_first_drift_map(x, y, first, lap_range, ax=None, xlabel="", ylabel="", 
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     art["colorbar"] = None
-    if colorbar and np.any(first >= 0):
+    if colorbar == "always" or (colorbar and np.any(first >= 0)):
         step = max(1, int(np.ceil((hi - lo + 1) / 12)))  # 23 laps on 4 in: every other one
         cb = fig.colorbar(mesh, ax=ax, pad=0.02, ticks=np.arange(lo, hi + 1, step))
         cb.set_label("first drift lap")
