@@ -172,3 +172,21 @@ def test_overview_of_a_sweep_is_not_a_strip(friction):
     # panels (b) and (c): lap time and time / bound against lap, one line per case
     assert _panel(fig, "(b)").get_xlabel() == "lap" and _panel(fig, "(c)").get_xlabel() == "lap"
     plt.close(fig)
+
+
+def test_a_two_by_two_sweep_is_one_figure_of_four_lines(tmp_path, captured):
+    ds = _grid([[dict(lap_time0=30.0), dict(lap_time0=30.5)],
+                [dict(lap_time0=31.0), dict(drift={5: 8}, lap_time0=31.5)]])  # fmt: skip
+    spec = spec_for("sweep", tmp_path, {"lambda_x": [0.0, 1.0], "mu": [0.6, 0.8]})
+    sweep_report.write(spec, ds, tmp_path)
+    assert [k for k in captured if k.startswith("fig_sweep_laps")] == ["fig_sweep_laps"]
+    view = StudyView(ds, spec)
+    learning = np.isin(view.laps, view.learning_laps)
+    a = _panel(captured["fig_sweep_laps"], "(a)")
+    lines = [ln for ln in a.get_lines() if len(ln.get_xdata()) == learning.sum()]
+    want = view.flat(view.lap_var("lap_time"))[:, learning]
+    assert len(lines) == 4
+    for ln, y in zip(lines, want, strict=True):
+        np.testing.assert_allclose(ln.get_ydata(), y)
+    texts = [t.get_text() for t in captured["fig_sweep_laps"].legends[0].get_texts()]
+    assert texts[:4] == ["0 / 0.6", "0 / 0.8", "1 / 0.6", "1 / 0.8"]

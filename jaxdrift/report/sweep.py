@@ -90,10 +90,9 @@ def write(spec, ds, out: Path) -> list[Path]:
     paths = [store.save_text(tidy_laps_csv(spec, ds), out / "sweep_laps_tidy.csv")]
     # A small sweep's cases share one figure (a 2 x 2 sweep is four lines, not two figures
     # of two); a larger one gets one figure per value of the other axes.
-    whole = StudyView(ds, spec) if dims else None
-    together = whole is not None and len(whole.dims) > 1 and whole.n_instances <= LINES_MAX
+    together = len(dims) > 1 and int(np.prod([ds.sizes[d] for d in dims])) <= LINES_MAX
     if together:
-        paths += save_fig(_figure(spec, whole, ""), out / "fig_sweep_laps")
+        paths += save_fig(_figure(spec, StudyView(ds, spec), ""), out / "fig_sweep_laps")
     for suffix, sub in itertools.islice(split(spec, ds, primary), 16):
         view = StudyView(sub, spec)
         fixed = fixed_values(sub, view.dims)
