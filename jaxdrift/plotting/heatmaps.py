@@ -152,7 +152,7 @@ def plot_lap_map(laps, values, Z, ax=None, ylabel="", clabel="", cmap=MAP, title
         thin_ticks(ax, yc, [str(v) for v in values])
     else:
         value_ticks(ax, yc, "y", max_ticks=16)
-    ax.set_xticks(laps)
+    ax.set_xticks(laps if laps.size <= 20 else laps[laps % 5 == 0])  # 40 laps: 5, 10, ...
     ax.set_xlabel("lap")
     ax.set_ylabel(ylabel)
     cb = fig.colorbar(mesh, ax=ax, pad=0.02, label=clabel)
