@@ -83,16 +83,27 @@ def _bound(on: bool):
             os.environ[BOUND_ENV] = before
 
 
-def _bar(progress, total: int, desc: str):
-    """``progress``: True for a text bar, a callable ``(done, total)``, or None/False."""
+def _bar(progress, total: int, desc: str, laps: int | None = None):
+    """``progress``: True for a text bar, a callable ``(done, total)``, or None/False. The
+    bar is the command line's (:class:`~jaxdrift.report.progress.LapProgress`: laps weighted
+    as the learning shortens them, closed at the last lap); text, not a widget, so that it
+    is the same in a terminal and a notebook."""
     if callable(progress):
         return progress, lambda: None
     if not progress:
         return None, lambda: None
-    from tqdm import tqdm  # text, not a widget: the same in a terminal and a notebook
+    from jaxdrift.jobs import lap_weights
+    from jaxdrift.report.progress import LapProgress
 
-    bar = tqdm(total=total, desc=desc, unit="lap")
-    return (lambda done, _total: bar.update(done - bar.n)), bar.close
+    laps = laps or total
+    bar = LapProgress(total, desc, lap_weights(laps), instances=max(total // laps, 1))
+
+    def step(done, all_laps):
+        bar.update(done)
+        if done >= all_laps:
+            bar.close()
+
+    return step, bar.close
 
 
 def run(mu: float = 0.6, *, controller: dict | None = None, detector: dict | None = None,
@@ -230,7 +241,7 @@ def study(spec, *, out=None, workers: int | None = None, scheduler: str | None =
                                       "out" if out is not None else "output")  # fmt: skip
         except cli.UsageError as err:
             raise ValueError(str(err)) from None
-        step, close = _bar(progress, parsed.n_instances * parsed.laps, parsed.name)
+        step, close = _bar(progress, parsed.n_instances * parsed.laps, parsed.name, parsed.laps)
         try:  # another study in the folder, a refused scheduler: their own exceptions
             ds = jobs.run_study(parsed, progress=step, recompute=recompute,
                                 log=print if progress else (lambda *_: None),
