@@ -122,13 +122,14 @@ TIME_LIMITS = ("Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded")
 
 def _resumed(sol: dict, track, vp, cp, opts) -> dict:
     """``sol`` or, when a time limit stopped it early (:data:`RESUME_BELOW_ITER`), the solve
-    continued from its last iterate: iterations and solve times summed, ``resumed`` = 1."""
+    continued from its last iterate, given time for the iterations left at the rate the
+    first one managed: iterations and solve times summed, ``resumed`` = 1."""
     k = int(sol.get("iterations", 0))
     if sol["success"] or sol.get("status") not in TIME_LIMITS or k >= RESUME_BELOW_ITER:
         return sol
-    per_iter = sol["solve_time_s"] / max(k, 1)
-    cpu_s, _ = solve_limits(opts.n_mesh)
-    effort = 1.5 * (RESUME_BELOW_ITER - k) * per_iter / cpu_s
+    # The limit that stopped it was spent on k iterations: time for the rest, at that rate,
+    # with a margin (the limits scale together, so the CPU one is what it was, k-fold).
+    effort = 1.5 * (RESUME_BELOW_ITER - k) / max(k, 1)
     more = solve_ocp(track, vp, cp, opts, init=(sol["Z"], sol["U"]), effort=effort)
     more["iterations"] = k + int(more.get("iterations", 0))
     more["solve_time_s"] += sol["solve_time_s"]

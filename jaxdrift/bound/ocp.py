@@ -40,10 +40,12 @@ import numpy as np
 from jaxdrift.bound import model as M
 from jaxdrift.params import ControllerParams, VehicleParams
 
-# IPOPT's limits per solve, CPU seconds (other jobs on the machine do not count) and wall
-# seconds: measured solves take 3-13 s of CPU (30-150 iterations); one past the limit is
+# IPOPT's limits per solve, CPU seconds (less sensitive to other jobs than wall time, not
+# immune: paper80 took 0.38 s of CPU per iteration at load 6.5 on 2 cores, ~0.1 s idle) and
+# wall seconds: measured solves take 3-13 s of CPU (30-150 iterations); one past the limit is
 # reported as failed (its bound NaN, with the status) rather than holding a study or a run
-# for its full iteration limit (the library's `stadium` at mu = 0.6 does not converge).
+# for its full iteration limit; one stopped early by a loaded machine is continued
+# (jaxdrift.bound.lap.RESUME_BELOW_ITER).
 # Not part of the cache key. Both scale with the mesh (the cost of an iteration does) and
 # with ``effort``, which a start far from the optimum asks for (jaxdrift.bound.multistart).
 MAX_CPU_S, MAX_WALL_S = 60.0, 300.0
