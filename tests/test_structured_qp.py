@@ -341,3 +341,45 @@ def test_a_closed_loop_with_the_structured_backend_matches_daqp(closed_loops):
     assert tb["qp_structured"] + tb["qp_fallbacks"] == tb["qp_solves"]
     assert tb["qp_kkt_failures"] == 0 and tb["qp_nonfinite"] == 0
     assert "qp_solves" not in closed_loops["daqp"][2]  # other backends' timings unchanged
+
+
+def test_the_traced_lanes_solve_is_the_host_path_fallbacks_and_warm_starts_included(
+    recorded, raw, backend
+):
+    """solve_lanes_traced (the fused step's solve: every lane in place, the inactive ones
+    skipped, DAQP through a host callback) gives the bits, statuses, counters and DAQP
+    warm starts of solve_condensed_lanes on the active lanes, over two calls (the second
+    warm-started), with flagged and non-finite instances among them."""
+    lean, (N, M) = recorded
+    k = lean.f.shape[0]
+    ok = np.flatnonzero(raw.ok)
+    batch = CondensedQP(*(None if a is None else np.array(a) for a in lean))
+    for j, family in zip(ok[:3], ("input", "envelope", "input"), strict=True):
+        t = tightened(one(lean, j), raw.y[j], family, N)
+        for name in ("lo", "hi", "lb", "ub"):
+            getattr(batch, name)[j] = getattr(t, name)
+    batch.f[ok[3], 0] = np.nan
+    active = np.ones(k, bool)
+    active[[ok[5], ok[6]]] = False  # lanes not under MPC this step
+    lanes = np.flatnonzero(active)
+    on_device = CondensedQP(*(None if a is None else jnp.asarray(a) for a in batch))
+    sizes = st.Sizes(N, M)
+    structure = stage_structure(N, M)
+    traced = jax.jit(lambda qp, a, f, w: backend.jit_solve(qp, a, f, w, structure))
+    warm_j = backend.jit_warm_starts(k, N, M)
+    warm_h = backend.warm_starts(k, structure)
+    for call, fresh in enumerate((np.ones(k, bool), np.arange(k) % 3 == 0)):
+        y, status, warm_j, counts = jax.device_get(traced(on_device, active, fresh, warm_j))
+        host = backend.solve_condensed_lanes(on_device, lanes, warm_h, fresh[lanes])
+        np.testing.assert_array_equal(y[lanes], host.z, err_msg=f"call {call}")
+        np.testing.assert_array_equal(status[lanes], host.status)
+        assert np.all(status[~active] == -1) and not y[~active].any()
+        np.testing.assert_array_equal(warm_j.sense[lanes], warm_h.daqp.sense[lanes])
+        np.testing.assert_array_equal(warm_j.valid[lanes], warm_h.daqp.valid[lanes])
+        totals = dict(zip(st.COUNT_NAMES, counts.tolist(), strict=True))
+        assert totals["flagged"] == 3 and totals["nonfinite"] == 1, totals
+        assert totals["fallbacks"] == 4 and totals["solves"] == len(lanes)
+        assert warm_j.sense.shape == (k, sizes.m + sizes.rows)
+    assert warm_h.counts == {n: 2 * v for n, v in totals.items()}
+    assert status[ok[3]] == QPStatus.NONFINITE and np.all(status[ok[:3]] == QPStatus.SOLVED)
+

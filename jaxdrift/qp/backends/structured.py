@@ -66,6 +66,7 @@ import time
 from typing import NamedTuple
 
 import jax
+import jax.experimental
 import jax.numpy as jnp
 import numpy as np
 
@@ -317,9 +318,13 @@ class _Held(NamedTuple):
 
 
 def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
-              held_iter: int = HELD_ITER) -> StructuredResult:  # fmt: skip
+              held_iter: int = HELD_ITER, skip=None) -> StructuredResult:  # fmt: skip
     """Solve one condensed BE-LMPC QP (no batch axis; ``H`` diagonal ``(m,)`` or dense) and
-    check the solution on the full QP (module docstring). Pure JAX, static shapes."""
+    check the solution on the full QP (module docstring). Pure JAX, static shapes.
+
+    ``skip`` (bool, traced): make no inner solve (the result is not ``ok``). Under vmap a
+    while loop runs until its last lane is done, so a lane whose data is not a QP to solve
+    (an instance not under MPC this step) must not iterate; None: the graph without it."""
     sz = Sizes(N, M)
     nu_, il, ie_n, it = 2 * N, 3 * N, 3 * N + M, 3 * N
     f64 = qp.f.dtype
@@ -406,6 +411,8 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
                    jnp.zeros(M, f64), jnp.zeros(M, bool), jnp.zeros((), f64), jnp.zeros(NX, f64),
                    jnp.zeros(it, f64), jnp.zeros(nz, f64), jnp.int32(0),
                    jnp.array(True))  # fmt: skip
+    if skip is not None:
+        start = start._replace(done=jnp.asarray(skip))
     end = jax.lax.while_loop(lambda s: ~s.done & ~s.full & (s.it < held_iter), outer, start)
     lam, F, mu_s, pi, nu, z = end.lam, end.support, end.mu_s, end.pi, end.nu, end.u
     converged = end.done & end.inner_ok
@@ -423,6 +430,8 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
     finite = jnp.all(jnp.isfinite(y)) & jnp.isfinite(objective)
     ok = (finite & converged & (primal <= PRIMAL_TOL) & (dual <= DUAL_TOL)
           & (gap <= GAP_TOL * jnp.maximum(1.0, jnp.abs(objective))))  # fmt: skip
+    if skip is not None:
+        ok = ok & ~jnp.asarray(skip)
     return StructuredResult(y, ok, end.inner_it, converged, primal, dual, gap, objective,
                             row_mult, bound_mult, F, end.it, jnp.sum(end.held[1]))  # fmt: skip
 
@@ -463,6 +472,90 @@ def _gather_lanes(qp: CondensedQP, rows):
     finite = _finite_lanes(qp)[rows]
     src = jnp.where(finite, rows, rows[jnp.argmax(finite)])
     return finite, CondensedQP(*(None if a is None else a[src] for a in qp))
+
+
+COUNT_NAMES = ("solves", "structured", "fallbacks", "flagged", "kkt_failures", "nonfinite")
+
+
+class JitWarm(NamedTuple):
+    """The fallback's warm starts as the fused step carries them (what
+    :class:`~jaxdrift.qp.backends.daqp.WarmStarts` holds on the host): ``sense (S, n_con)``
+    DAQP sense codes per lane, ``valid (S,)``."""
+
+    sense: jax.Array
+    valid: jax.Array
+
+
+def _daqp_fallback(fallback: DaqpBackend, structure, qp: CondensedQP, back, fresh, sense,
+                   valid):  # fmt: skip
+    """Host side of the fused step's fallback: DAQP on the lanes ``back`` of the lean batch
+    ``qp`` (numpy), warm-started from ``sense``/``valid`` as ``_finish`` does it with the
+    slot's state; returns ``(y, status, sense, valid)`` for every lane (zero elsewhere)."""
+    back = np.flatnonzero(np.asarray(back, bool))
+    S, m = np.shape(qp.f)
+    warm = WarmStarts(S, structure)
+    warm.sense, warm.valid = np.array(sense, np.int32), np.array(valid, bool)
+    sub = CondensedQP(*(None if a is None else np.asarray(a)[back] for a in qp))
+    fb = fallback.solve_condensed_batch(sub, back, warm, np.asarray(fresh, bool)[back])
+    y, status = np.zeros((S, m)), np.zeros(S, np.int32)
+    y[back], status[back] = fb.z, fb.status
+    return y, status, warm.sense.astype(np.int32), warm.valid.copy()
+
+
+def solve_lanes_traced(qp: CondensedQP, active, fresh, warm: JitWarm, fallback: DaqpBackend,
+                       structure, max_iter: int = MAX_ITER,
+                       held_iter: int = HELD_ITER):  # fmt: skip
+    """:meth:`StructuredBackend.solve_condensed_lanes` as a traceable function, for a step
+    that is jitted whole (``runs_on = "jit"``).
+
+    ``qp`` is the lean batch of all ``S`` lanes (``H (S, m)``, no ``Gx``), ``active (S,)``
+    the lanes to solve, ``fresh (S,)`` those whose warm start no longer applies. Every lane
+    is solved in place (no gather: the inactive ones are skipped, see :func:`solve_one`);
+    the lanes not certified go to DAQP through one ``io_callback`` under a ``lax.cond``, so
+    the host is called only at the steps that need it, with the batch's data (``_finish``'s
+    rules: the same warm starts, statuses and counters).
+
+    Returns ``(y (S, m), status (S,) int32 (-1 where not active), warm, counts (6,))``,
+    ``counts`` in the order of :data:`COUNT_NAMES`.
+    """
+    S, m = qp.f.shape
+    sizes = Sizes.of(m, qp.Aineq.shape[1])
+    n_con = m + sizes.rows
+    qp = qp._replace(c0=jnp.broadcast_to(jnp.asarray(qp.c0, qp.f.dtype), (S,)))
+    finite = _finite_lanes(qp)
+    go = active & finite
+    one = functools.partial(solve_one, N=sizes.N, M=sizes.M, max_iter=max_iter,
+                            held_iter=held_iter)  # fmt: skip
+    res = jax.vmap(one)(qp._replace(is_eq=None, Gx=None, gx=None), skip=~go)
+    ok = res.ok & go
+    # the structured active set is the lane's DAQP working set (as in _finish)
+    il = 3 * sizes.N
+    mult = jnp.concatenate([jnp.zeros((S, m), res.row_mult.dtype), res.row_mult], 1)
+    mult = mult.at[:, il : il + sizes.M].set(jnp.where(res.support, 0.0, -1.0))
+    sense = jnp.where(mult > 0, 1, jnp.where(mult < 0, 3, 0)).astype(jnp.int32)
+    warm = JitWarm(jnp.where(ok[:, None], sense, warm.sense), warm.valid | ok)
+    back = active & ~ok
+    y = jnp.where(ok[:, None], res.y, 0.0)
+    status = jnp.where(ok, int(QPStatus.SOLVED), -1).astype(jnp.int32)
+    shapes = (jax.ShapeDtypeStruct((S, m), y.dtype), jax.ShapeDtypeStruct((S,), jnp.int32),
+              jax.ShapeDtypeStruct((S, n_con), jnp.int32),
+              jax.ShapeDtypeStruct((S,), bool))  # fmt: skip
+
+    def host(args):
+        y, status, warm = args
+        data = qp._replace(Gx=None, gx=None)
+        call = functools.partial(_daqp_fallback, fallback, structure)
+        fy, fs, sense, valid = jax.experimental.io_callback(call, shapes, data, back, fresh,
+                                                            warm.sense, warm.valid)  # fmt: skip
+        return (jnp.where(back[:, None], fy, y), jnp.where(back, fs, status),
+                JitWarm(jnp.where(back[:, None], sense, warm.sense),
+                        jnp.where(back, valid, warm.valid)))  # fmt: skip
+
+    y, status, warm = jax.lax.cond(jnp.any(back), host, lambda a: a, (y, status, warm))
+    flagged = back & finite & (res.primal > PRIMAL_TOL)
+    counts = jnp.stack([jnp.sum(c, dtype=jnp.int32) for c in (
+        active, ok, back, flagged, back & finite & ~flagged, active & ~finite)])  # fmt: skip
+    return y, status, warm, counts
 
 
 MIN_LANES = 8  # the smallest bucket of solve_condensed_lanes
@@ -533,6 +626,10 @@ class StructuredBackend:
         held_iter: inner solves of the outer active set over the steering-rate and track
             rows (:data:`HELD_ITER`); likewise static.
         structure: as :class:`DaqpBackend`'s, for :meth:`solve` of a full QP.
+        fused: declare ``runs_on = "jit"``: the driver then fuses prepare, this solve
+            (:meth:`jit_solve`) and advance into one jitted step and runs many steps per
+            call; the DAQP fallback is reached through a host callback. False: the host
+            loop (the solver is JAX, but called between the driver's jitted phases).
         **daqp_options: settings of the fallback :class:`DaqpBackend` (warm starts,
             tolerances, threads).
 
@@ -546,16 +643,37 @@ class StructuredBackend:
     solves = "batch"
 
     def __init__(self, max_iter: int = MAX_ITER, structure=None, held_iter: int = HELD_ITER,
-                 **daqp_options) -> None:  # fmt: skip
+                 fused: bool = False, **daqp_options) -> None:  # fmt: skip
         for name, v in (("max_iter", max_iter), ("held_iter", held_iter)):
             if int(v) < 1:
                 raise ValueError(f"StructuredBackend {name} = {v!r}; allowed: integer >= 1")
+        if not isinstance(fused, bool):
+            raise ValueError(f"StructuredBackend fused = {fused!r}; allowed: True, False")
         self.max_iter, self.held_iter = int(max_iter), int(held_iter)
         self.fallback = DaqpBackend(structure=structure, **daqp_options)
+        if fused:
+            self.runs_on = "jit"
+
+    @property
+    def fused(self) -> bool:
+        return self.runs_on == "jit"
 
     def __repr__(self) -> str:
         return (f"StructuredBackend(max_iter={self.max_iter}, held_iter={self.held_iter}, "
-                f"fallback={self.fallback!r})")  # fmt: skip
+                f"fused={self.fused}, fallback={self.fallback!r})")  # fmt: skip
+
+    def jit_warm_starts(self, n_slots: int, N: int, M: int) -> JitWarm:
+        """The fused step's initial warm starts for ``n_slots`` lanes of QPs of horizon
+        ``N`` and ``M`` safe-set points (none valid, as a fresh :class:`WarmStarts`)."""
+        sizes = Sizes(N, M)
+        return JitWarm(jnp.zeros((n_slots, sizes.m + sizes.rows), jnp.int32),
+                       jnp.zeros(n_slots, bool))  # fmt: skip
+
+    def jit_solve(self, qp: CondensedQP, active, fresh, warm: JitWarm, structure=None):
+        """Traceable solve of a lean batch inside the driver's fused step
+        (:func:`solve_lanes_traced`; ``structure``: that of the warm starts)."""
+        return solve_lanes_traced(qp, active, fresh, warm, self.fallback, structure,
+                                  self.max_iter, self.held_iter)  # fmt: skip
 
     @property
     def structure(self):
