@@ -8,7 +8,9 @@ certified exactly or come back through the DAQP fallback, and the KKT check must
 solutions that are not optimal. Two compiled shapes are shared by all tests (a batch of
 32 and a batch of one). Binding steering-rate and track rows are the solver's own
 constraints: they must be certified by the structured solve itself. A short closed loop
-(stadium, 4 laps, two instances) is driven with the structured backend and with DAQP.
+(stadium, 4 laps, two instances) is driven with the structured backend and with DAQP,
+and with the fused step (``structured_jit``), which must give the host loop's run bit for
+bit (its fallbacks too: a slow test forces them).
 """
 
 import jax
@@ -382,4 +384,29 @@ def test_the_traced_lanes_solve_is_the_host_path_fallbacks_and_warm_starts_inclu
         assert warm_j.sense.shape == (k, sizes.m + sizes.rows)
     assert warm_h.counts == {n: 2 * v for n, v in totals.items()}
     assert status[ok[3]] == QPStatus.NONFINITE and np.all(status[ok[:3]] == QPStatus.SOLVED)
+
+
+@pytest.fixture(scope="module")
+def fused_loop():
+    """The batch of ``closed_loops`` with the fused step (``structured_jit``)."""
+    vp, cp = jaxdrift.VehicleParams(mu=jnp.array([0.6, 1.0])), jaxdrift.ControllerParams()
+    timings: dict = {}
+    run = run_batch(vp, cp, stadium(), methods=["be_lmpc", "fixed"], n_laps=4,
+                    backend="structured_jit", timings=timings)  # fmt: skip
+    return run, timings
+
+
+def test_the_fused_step_drives_the_host_loops_closed_loop_bit_for_bit(closed_loops, fused_loop):
+    """Prepare, solve and advance in one jitted while loop (runs_on = "jit") give the host
+    loop's run with the same solver: every sample, lap and counter, bit for bit."""
+    (host, _, th), (fused, tf) = closed_loops["structured"], fused_loop
+    assert declaration(get_backend("structured_jit")) == ("condensed", "jit", "batch")
+    np.testing.assert_array_equal(fused.n_samples, host.n_samples)
+    for part in ("book", "rec"):
+        for name, a in getattr(host, part)._asdict().items():
+            np.testing.assert_array_equal(getattr(getattr(fused, part), name), a, err_msg=name)
+    names = ["steps", "loop_steps", "slot_steps", "busy_slot_steps"]
+    for name in names + [f"qp_{n}" for n in st.COUNT_NAMES]:
+        assert tf[name] == th[name], name
+    assert tf["fused"] > 0 and tf["prepare"] == tf["solve"] == 0  # one fused phase
 

@@ -4,6 +4,11 @@ Every run goes through here, a batch of one included (``jaxdrift run``). The JAX
 (warm starts, linearisation, safe-set selection, QP assembly, plant steps, lap rules) is
 one jitted, vmapped call per phase; the QPs of the active instances are solved by the
 backend, in the form it declares (:func:`jaxdrift.qp.backends.registry.declared`).
+A backend that runs on ``"jit"`` (``structured_jit``) is fused into the step instead:
+refresh, prepare, solve and advance are one jitted step, a ``lax.while_loop`` runs up to
+:data:`CHUNK_STEPS` of them per call, and the host only looks in between calls (lane
+refills, progress, Ctrl-C, ``max_steps``); the run is the host loop's with the same
+solver, bit for bit (tests/test_structured_qp.py).
 Swept values are batched leaves of the ``plant``, ``model`` and ``controller`` pytrees, so
 changing them never recompiles; the controller's static fields (``N``, ``n_ss``, ...) fix
 shapes and compile once per value.
@@ -21,11 +26,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from jaxdrift.control.layout import layout, stage_structure
 from jaxdrift.params import ControllerParams, VehicleParams, batch_size, broadcast
 from jaxdrift.qp import QPData, get_backend
 from jaxdrift.qp.backends.registry import declaration
+from jaxdrift.qp.backends.structured import COUNT_NAMES, JitWarm
 from jaxdrift.qp.condense import expand_rollout
 from jaxdrift.sim import loop
 from jaxdrift.sim.rules import method_code
@@ -100,6 +107,105 @@ def _compiled(n_laps: int, max_lap_steps: int, condensed: bool, model_friction: 
     return _CACHE[key]
 
 
+# Steps a fused chunk runs at most before the host looks in (Ctrl-C, progress, max_steps);
+# a chunk also ends early where the host has work: a lane to refill, every lane done.
+CHUNK_STEPS = 64
+
+
+class _Fused(NamedTuple):
+    """What the fused step carries besides the loop state (leading axis: lanes): the
+    solver's warm starts, the host loop's per-lane memory (solved at the previous step,
+    its lap then, done at the previous step) and counters (loop steps, busy lane-steps,
+    QPs solved, the backend's counts in the order of ``COUNT_NAMES``)."""
+
+    warm: JitWarm
+    solved_before: jax.Array
+    lap_before: jax.Array
+    was_done: jax.Array
+    loop_steps: jax.Array
+    busy: jax.Array
+    steps: jax.Array
+    counts: jax.Array
+
+
+def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver):
+    """One jitted call that runs up to ``n`` closed-loop steps of every lane, each step the
+    host loop's (flags, plan refresh, prepare, the backend's traceable ``jit_solve``,
+    expansion, advance) in a ``lax.while_loop``; it stops early where the host loop would
+    act: every lane done with no instance left to start, or (``refill``) a lane done since
+    the previous step. The state and the carry are donated (the record is updated in
+    place). Compiled once per shape and backend settings."""
+    key = ("fused", n_laps, max_lap_steps, model_friction, repr(solver))
+    if key in _CACHE:
+        return _CACHE[key]
+    prep_one = partial(loop.prepare, condensed=True, model_friction=model_friction,
+                       hessian="diagonal")  # fmt: skip
+    refresh_one = partial(loop.refresh_plan, model_friction=model_friction)
+
+    def adv_one(st, z, status, Xw, Uw, method, plant, model, cp, track, rule):
+        return loop.advance(st, z, status, Xw, Uw, method, n_laps, max_lap_steps, plant,
+                            model, cp, track, rule)  # fmt: skip
+
+    def chunk(state, aux, n, refill, codes, plant, model, cp, track, rule):
+        lay = layout(cp)
+        structure = stage_structure(lay.N, lay.M)
+        S = codes.shape[0]
+        n_z = lay.n
+
+        def cond(carry):
+            st, a, i = carry
+            done = st.book.done
+            stop = (jnp.all(done) & ~refill) | (refill & jnp.any(done & a.was_done))
+            return (i < n) & ~stop
+
+        def body(carry):
+            st, a, i = carry
+            done, need, lap = st.book.done, st.ctrl.need_plan, st.book.lap
+            active = loop.mpc_active(st)
+            ctrl = lax.cond(jnp.any(need & active),
+                            lambda s: jax.vmap(refresh_one, in_axes=(0, 0, 0, None))(
+                                s, model, cp, track).ctrl,
+                            lambda s: s.ctrl, st._replace(rec=None))  # fmt: skip
+            st = st._replace(ctrl=ctrl)
+
+            def mpc(st):
+                qp, Xw, Uw = jax.vmap(prep_one, in_axes=(0, 0, 0, 0, None))(st, codes, model,
+                                                                           cp, track)  # fmt: skip
+                lean, (Gx, gx) = _lean(qp)
+                fresh = ~a.solved_before | need | (lap != a.lap_before)
+                y, status, warm, counts = solver.jit_solve(lean, active, fresh, a.warm,
+                                                           structure)  # fmt: skip
+                return jax.vmap(expand_rollout)(Gx, gx, y), status, Xw, Uw, warm, counts
+
+            def idle(st):
+                return (jnp.zeros((S, n_z)), jnp.full(S, -1, jnp.int32),
+                        jnp.zeros((S, cp.N + 1, 6)), jnp.zeros((S, cp.N, 2)), a.warm,
+                        jnp.zeros(len(COUNT_NAMES), jnp.int32))  # fmt: skip
+
+            z, status, Xw, Uw, warm, counts = lax.cond(jnp.any(active), mpc, idle, st)
+            st = jax.vmap(adv_one, in_axes=(0,) * 9 + (None, 0))(
+                st, z, status, Xw, Uw, codes, plant, model, cp, track, rule)  # fmt: skip
+            a = _Fused(warm, status == 0, lap, done, a.loop_steps + 1,
+                       a.busy + jnp.sum(~done, dtype=jnp.int32),
+                       a.steps + jnp.sum(active, dtype=jnp.int32),
+                       a.counts + counts)  # fmt: skip
+            return st, a, i + 1
+
+        state, aux, _ = lax.while_loop(cond, body, (state, aux, jnp.int32(0)))
+        return state, aux
+
+    _CACHE[key] = jax.jit(chunk, donate_argnums=(0, 1))
+    return _CACHE[key]
+
+
+@jax.jit
+def _fused_reset(aux: _Fused, lane):
+    """A lane's host-loop memory when a new instance takes it (as the host loop resets
+    ``solved_before`` and ``lap_before``)."""
+    return aux._replace(solved_before=aux.solved_before.at[lane].set(False),
+                        lap_before=aux.lap_before.at[lane].set(0))  # fmt: skip
+
+
 def batch_of(plant: VehicleParams, model: VehicleParams | None, cp: ControllerParams):
     """``(B, plant, model, cp)`` with every leaf given the common leading axis ``B``."""
     model = plant if model is None else model
@@ -162,7 +268,9 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         :class:`BatchRun` of that instance alone (batch axis of one), e.g. to store it.
 
     ``timings`` gains ``slot_steps`` (lane-steps stepped) and ``busy_slot_steps`` (those
-    whose lane held an unfinished instance): their ratio is the slot occupancy; with a
+    whose lane held an unfinished instance): their ratio is the slot occupancy; a fused
+    run (``runs_on = "jit"``) counts its steps' time under ``fused`` (no separate prepare,
+    solve and advance times; progress comes once per call, not per step); with a
     backend whose warm-start state counts its outcomes (``counts``), ``qp_<name>`` of each
     (e.g. ``qp_solves``, ``qp_fallbacks`` of the structured backend).
     """
@@ -189,9 +297,15 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     if form == "full" and getattr(solver, "structure", False) is None:
         solver = copy.copy(solver)
         solver.structure = structure
-    if runs_on != "host":
-        raise NotImplementedError(f"backend {solver.name!r} runs on {runs_on!r}; the driver "
-                                  "has only the host loop so far")  # fmt: skip
+    # runs_on = "jit": prepare, the backend's traceable solve and advance are one jitted
+    # step, and one call runs many of them (_fused_compiled); the host loop below only
+    # refills lanes, reports progress and reads Ctrl-C between those calls.
+    fused = runs_on == "jit"
+    if fused and not (form == "condensed" and solves == "batch"
+                      and callable(getattr(solver, "jit_solve", None))):  # fmt: skip
+        raise NotImplementedError(f"backend {solver.name!r} runs on 'jit' but is no "
+                                  "condensed batch solver with jit_solve; the driver fuses "
+                                  "only those")  # fmt: skip
     condensed = form == "condensed"
     # Lane j holds instance lane_of[j]; instances start in index order as lanes free up.
     lane_of = np.arange(S)
@@ -218,6 +332,18 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     n_z = layout(cp).n
     lean = warm is not None  # the batch solver takes H as its diagonal and no Gx (_lean)
     prep, refresh, advance = _compiled(n_laps, max_lap_steps, condensed, model_friction, lean)
+    if fused:
+        chunk = _fused_compiled(n_laps, max_lap_steps, model_friction, solver)
+        # (distinct buffers: the carry is donated)
+        aux = _Fused(solver.jit_warm_starts(S, lay.N, lay.M), jnp.zeros(S, bool),
+                     jnp.zeros(S, jnp.int32), jnp.zeros(S, bool),
+                     *(jnp.zeros((), jnp.int32) for _ in range(3)),
+                     jnp.zeros(len(COUNT_NAMES), jnp.int32))  # fmt: skip
+        fused_seen = (0, 0, 0, np.zeros(len(COUNT_NAMES), np.int64))
+        # the vmapped init may hand back a parameter's own buffer (eta is cp.eta0): the
+        # donated state must own its buffers
+        state = jax.tree_util.tree_map(lambda a: jnp.array(a, copy=True), state)
+        timings.setdefault("fused", 0)
     timings = timings if timings is not None else {}
     for key in ("prepare", "solve", "advance", "host", "steps", "loop_steps", "slot_steps",
                 "busy_slot_steps"):  # fmt: skip
@@ -268,6 +394,8 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                 hand_over(int(lane_of[lane]), one)
                 lane_of[lane], next_up = next_up, next_up + 1
                 solved_before[lane], lap_before[lane] = False, 0
+                if fused:
+                    aux = _fused_reset(aux, jnp.int32(lane))
             if len(swap):
                 plant_l, model_l, cp_l, codes, rule_l = lane_params()
                 flags = np.asarray(_flags(state))
@@ -278,6 +406,32 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
             timings["host"] += time.perf_counter() - th
             if done.all() and next_up >= B:
                 break
+            if fused:
+                t0 = time.perf_counter()
+                left = CHUNK_STEPS if max_steps is None else min(
+                    CHUNK_STEPS, max_steps - timings["loop_steps"])  # fmt: skip
+                state, aux = chunk(state, aux, jnp.int32(left), jnp.asarray(next_up < B),
+                                   codes, plant_l, model_l, cp_l, track, rule_l)  # fmt: skip
+                seen = jax.device_get((aux.loop_steps, aux.busy, aux.steps, aux.counts,
+                                       aux.was_done))  # fmt: skip
+                was_done = np.asarray(seen[4], bool)
+                delta = [int(a) - int(b) for a, b in zip(seen[:3], fused_seen[:3], strict=True)]
+                if delta[0] <= 0:  # the chunk's stop rule and the loop's disagree
+                    raise RuntimeError("a fused chunk made no step")
+                timings["loop_steps"] += delta[0]
+                timings["slot_steps"] += S * delta[0]
+                timings["busy_slot_steps"] += delta[1]
+                timings["steps"] += delta[2]
+                fused_seen = tuple(int(a) for a in seen[:3]) + (np.asarray(seen[3]),)
+                timings["fused"] += time.perf_counter() - t0
+                if progress is not None:
+                    flags = np.asarray(_flags(state))
+                    done, laps = flags[:, 0].astype(bool), flags[:, 3].astype(np.int64)
+                    total = laps_finished + int(np.sum(np.where(done, n_laps, laps)))
+                    if total != laps_done:
+                        laps_done = total
+                        progress(laps_done, B * n_laps)
+                continue
             timings["loop_steps"] += 1
             timings["slot_steps"] += S
             timings["busy_slot_steps"] += int(np.sum(~done))
@@ -343,7 +497,9 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     # A backend that counts its outcomes (the structured one: solves, structured,
     # fallbacks, kkt_failures, ...) reports them as qp_<name>, summed over runs like the
     # times, so that a run or a study states its fallback rate.
-    for name, count in getattr(warm, "counts", {}).items():
+    counts = (dict(zip(COUNT_NAMES, map(int, fused_seen[3]), strict=True)) if fused
+              else getattr(warm, "counts", {}))  # fmt: skip
+    for name, count in counts.items():
         timings[f"qp_{name}"] = timings.get(f"qp_{name}", 0) + int(count)
     # One idle step records every instance's final state.
     Xw, Uw = idle_warm

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from typing import Any, Protocol
 
 from jaxdrift.qp.backends.clarabel import ClarabelBackend
@@ -27,7 +28,10 @@ class QPBackend(Protocol):
       ``build_condensed_qp``; such a backend still offers ``solve(QPData)`` for one-off
       use).
     - ``runs_on``: ``"host"`` (numpy in, one native call per instance, between two jitted
-      phases) or ``"jit"`` (a pure JAX solver the driver can fuse into the step).
+      phases) or ``"jit"`` (a pure JAX solver the driver fuses into the step: a condensed
+      batch solver that also has ``jit_warm_starts(S, N, M)`` and the traceable
+      ``jit_solve(qp, active, fresh, warm, structure) -> (y, status, warm, counts)``; see
+      :func:`jaxdrift.qp.backends.structured.solve_lanes_traced`).
     - ``solves`` (host, condensed): ``"each"`` (default: the driver calls
       ``solve_condensed`` per instance) or ``"batch"``: the driver holds
       ``warm_starts(B, structure=...)`` (the QP's
@@ -88,6 +92,9 @@ BACKENDS: dict[str, Callable[..., QPBackend]] = {
     "piqp": PiqpBackend,  # independent cross-check
     "daqp": DaqpBackend,  # fast: active set on the condensed QP (needs the daqp package)
     "structured": StructuredBackend,  # JAX, exploits the BE-LMPC structure; DAQP fallback
+    # the same solver fused into the jitted step (runs_on = "jit"): no host round trip
+    # per step, DAQP through a host callback at the steps that need it
+    "structured_jit": partial(StructuredBackend, fused=True),
 }
 
 
