@@ -168,23 +168,37 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
                             lambda s: s.ctrl, st._replace(rec=None))  # fmt: skip
             st = st._replace(ctrl=ctrl)
 
-            def mpc(st):
+            # This step's sample of record.X and record.S (what advance writes at k: the
+            # state before the step, for every lane) is written first, and advance is
+            # handed stand-ins for those two: then prepare reads the record after the only
+            # in-place write of the step. Written after the reads (in advance), the write
+            # had no data dependence on them, and XLA copied both arrays at every step
+            # (measured: 0.5x at B = 64). The samples prepare reads are all before k
+            # (the safe set's windows end at the lap's end plus its overhang, <= k).
+            lanes = jnp.arange(S)
+            rec = st.rec._replace(X=st.rec.X.at[lanes, st.plant.k].set(st.plant.x),
+                                  S=st.rec.S.at[lanes, st.plant.k].set(st.plant.s_unw))  # fmt: skip
+            st = st._replace(rec=rec)
+            fresh = ~a.solved_before | need | (lap != a.lap_before)
+
+            def mpc(st, warm):
                 qp, Xw, Uw = jax.vmap(prep_one, in_axes=(0, 0, 0, 0, None))(st, codes, model,
                                                                            cp, track)  # fmt: skip
                 lean, (Gx, gx) = _lean(qp)
-                fresh = ~a.solved_before | need | (lap != a.lap_before)
-                y, status, warm, counts = solver.jit_solve(lean, active, fresh, a.warm,
-                                                           structure)  # fmt: skip
+                y, status, warm, counts = solver.jit_solve(lean, active, fresh, warm, structure)
                 return jax.vmap(expand_rollout)(Gx, gx, y), status, Xw, Uw, warm, counts
 
-            def idle(st):
+            def idle(st, warm):  # nobody runs the MPC (follower laps): no QP, as on the host
                 return (jnp.zeros((S, n_z)), jnp.full(S, -1, jnp.int32),
-                        jnp.zeros((S, cp.N + 1, 6)), jnp.zeros((S, cp.N, 2)), a.warm,
+                        jnp.zeros((S, cp.N + 1, 6)), jnp.zeros((S, cp.N, 2)), warm,
                         jnp.zeros(len(COUNT_NAMES), jnp.int32))  # fmt: skip
 
-            z, status, Xw, Uw, warm, counts = lax.cond(jnp.any(active), mpc, idle, st)
+            z, status, Xw, Uw, warm, counts = lax.cond(jnp.any(active), mpc, idle, st, a.warm)
+            stand_in = rec._replace(X=jnp.zeros((S, 1, 6)), S=jnp.zeros((S, 1)))
             st = jax.vmap(adv_one, in_axes=(0,) * 9 + (None, 0))(
-                st, z, status, Xw, Uw, codes, plant, model, cp, track, rule)  # fmt: skip
+                st._replace(rec=stand_in), z, status, Xw, Uw, codes, plant, model, cp, track,
+                rule)  # fmt: skip
+            st = st._replace(rec=st.rec._replace(X=rec.X, S=rec.S))
             a = _Fused(warm, status == 0, lap, done, a.loop_steps + 1,
                        a.busy + jnp.sum(~done, dtype=jnp.int32),
                        a.steps + jnp.sum(active, dtype=jnp.int32),
