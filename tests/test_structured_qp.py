@@ -410,3 +410,24 @@ def test_the_fused_step_drives_the_host_loops_closed_loop_bit_for_bit(closed_loo
         assert tf[name] == th[name], name
     assert tf["fused"] > 0 and tf["prepare"] == tf["solve"] == 0  # one fused phase
 
+
+@pytest.mark.slow
+def test_the_fused_steps_fallbacks_are_the_host_loops_bit_for_bit():
+    """With ``held_iter = 1`` no steering-rate or track row is held, so every QP where one
+    binds is flagged and solved by DAQP (measured: 135 of 754 here): the fused step reaches
+    it through its host callback, with the host loop's warm starts, and drives the same
+    run bit for bit. Two compiles of their own (slow)."""
+    vp, cp = jaxdrift.VehicleParams(mu=jnp.array([0.6, 1.0])), jaxdrift.ControllerParams()
+    runs = {}
+    for name in ("structured", "structured_jit"):
+        timings: dict = {}
+        run = run_batch(vp, cp, stadium(), methods=["be_lmpc", "fixed"], n_laps=4,
+                        backend=get_backend(name, held_iter=1), timings=timings)  # fmt: skip
+        runs[name] = (run, timings)
+    (host, th), (fused, tf) = runs["structured"], runs["structured_jit"]
+    assert th["qp_fallbacks"] > 50 and th["qp_flagged"] == th["qp_fallbacks"]
+    for part in ("book", "rec"):
+        for name, a in getattr(host, part)._asdict().items():
+            np.testing.assert_array_equal(getattr(getattr(fused, part), name), a, err_msg=name)
+    for name in ["steps", "loop_steps"] + [f"qp_{n}" for n in st.COUNT_NAMES]:
+        assert tf[name] == th[name], name
