@@ -40,6 +40,11 @@ the last; prepare, solve, plant and host work together), the solve phase's share
 (the driver's ``timings``), the ratio to DAQP's, and the run's counters of the structured
 backend (``timings["qp_*"]``: fallbacks / solves, KKT failures). Noisy on a shared machine:
 the load is printed with each row.
+
+``--fused [B ...]`` (default 16 64) prints only the fused-step rows (:func:`fused_rows`):
+``structured_jit`` (prepare, solve and advance in one jitted while loop, no host round
+trip per step) against the host loop with DAQP and with ``structured``, timed the same
+way for all three (by difference of two runs, so every cost of a step is in it).
 """
 
 from __future__ import annotations
@@ -252,6 +257,64 @@ def closed_loop_rows(batches, mpc_steps: int):
                   f"{os.getloadavg()[0]:.2f} |", flush=True)  # fmt: skip
 
 
+def _run_to(vp, cp, track, name, steps):
+    """Wall time and timings of a run stopped after ``steps`` control steps."""
+    from jaxdrift.sim.driver import run_batch
+
+    timings: dict = {}
+    t0 = time.perf_counter()
+    run_batch(vp, cp, track, n_laps=6, backend=get_backend(name), timings=timings,
+              max_steps=steps)  # fmt: skip
+    return time.perf_counter() - t0, timings
+
+
+def fused_rows(batches, mpc_steps: int):
+    """Per instance-step wall time of the fused step (``structured_jit``: prepare, solve
+    and advance in one jitted while loop, ``runs_on = "jit"``) against the host loop with
+    DAQP and with the structured backend, same process, one batch size after the other.
+
+    Every variant is timed by difference: a run stopped ``SKIP`` steps into the MPC phase
+    and one stopped ``mpc_steps`` later (both after a warm-up run that compiled what they
+    use), so the window's wall time holds every cost of a step (prepare, solve, advance,
+    host glue, transfers, the fallback's callbacks), divided by the QPs solved in it.
+    """
+    from jaxdrift.sim.driver import run_batch
+    from jaxdrift.track import stadium
+
+    cp, track = jaxdrift.ControllerParams(), stadium()
+    variants = (("daqp (host loop)", "daqp"), ("structured (host loop)", "structured"),
+                ("structured_jit (fused)", "structured_jit"))  # fmt: skip
+    print(f"\nfused step: stadium, BE-LMPC, mu = linspace(0.6, 1.2, B), {mpc_steps} MPC steps "
+          f"timed by difference, {os.cpu_count()} cores\n")  # fmt: skip
+    print("| B | backend | ms / instance-step | vs daqp | vs structured | fallbacks / solves | "
+          "load |")  # fmt: skip
+    print("|---:|---|---:|---:|---:|---:|---:|")
+    for B in batches:
+        vp = jaxdrift.VehicleParams(mu=jnp.linspace(0.6, 1.2, B))
+        warm_up: dict = {}
+        probe = Timed(get_backend("daqp"), warm_up, stop_after=1)
+        try:  # the first MPC step (the same for every backend: the follower drives before)
+            run_batch(vp, cp, track, n_laps=6, backend=probe, timings=warm_up)
+        except _Stop:
+            pass
+        first = probe.marks[0][1]["loop_steps"]
+        per = {}
+        for label, name in variants:
+            _run_to(vp, cp, track, name, first + SKIP + 2)  # compiles
+            t_a, a = _run_to(vp, cp, track, name, first + SKIP)
+            t_b, b = _run_to(vp, cp, track, name, first + SKIP + mpc_steps)
+            per[name] = 1e3 * (t_b - t_a) / (b["steps"] - a["steps"])
+            if "qp_solves" in b:
+                n, f = b["qp_solves"], b["qp_fallbacks"]
+                fb = f"{f} / {n} ({100 * f / max(n, 1):.1f} %)"
+            else:
+                fb = "-"
+            rel = [f"{per[k] / per[name]:.2f}x" if k in per else "-"
+                   for k in ("daqp", "structured")]  # fmt: skip
+            print(f"| {B} | {label} | {per[name]:.3f} | {rel[0]} | {rel[1]} | {fb} | "
+                  f"{os.getloadavg()[0]:.2f} |", flush=True)  # fmt: skip
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=700, help="closed-loop control steps")
@@ -259,7 +322,12 @@ def main():
                         help="batch sizes of the closed-loop runs (none: skip them)")  # fmt: skip
     parser.add_argument("--mpc-steps", type=int, default=100, help="MPC steps of each run")
     parser.add_argument("--runs-only", action="store_true", help="only the closed-loop runs")
+    parser.add_argument("--fused", type=int, nargs="*", default=None,
+                        help="only the fused rows, at these batch sizes (none: 16 64)")  # fmt: skip
     args = parser.parse_args()
+    if args.fused is not None:
+        fused_rows(args.fused or [16, 64], args.mpc_steps)
+        return
     if args.runs_only:
         closed_loop_rows(args.runs, args.mpc_steps)
         return
