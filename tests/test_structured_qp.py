@@ -8,7 +8,9 @@ certified exactly or come back through the DAQP fallback, and the KKT check must
 solutions that are not optimal. Two compiled shapes are shared by all tests (a batch of
 32 and a batch of one). Binding steering-rate and track rows are the solver's own
 constraints: they must be certified by the structured solve itself. A short closed loop
-(stadium, 4 laps, two instances) is driven with the structured backend and with DAQP.
+(stadium, 4 laps, two instances) is driven with the structured backend and with DAQP,
+and with the fused step (``structured_jit``), which must give the host loop's run bit for
+bit (its fallbacks too: a slow test forces them).
 """
 
 import jax
@@ -341,3 +343,91 @@ def test_a_closed_loop_with_the_structured_backend_matches_daqp(closed_loops):
     assert tb["qp_structured"] + tb["qp_fallbacks"] == tb["qp_solves"]
     assert tb["qp_kkt_failures"] == 0 and tb["qp_nonfinite"] == 0
     assert "qp_solves" not in closed_loops["daqp"][2]  # other backends' timings unchanged
+
+
+def test_the_traced_lanes_solve_is_the_host_path_fallbacks_and_warm_starts_included(
+    recorded, raw, backend
+):
+    """solve_lanes_traced (the fused step's solve: every lane in place, the inactive ones
+    skipped, DAQP through a host callback) gives the bits, statuses, counters and DAQP
+    warm starts of solve_condensed_lanes on the active lanes, over two calls (the second
+    warm-started), with flagged and non-finite instances among them."""
+    lean, (N, M) = recorded
+    k = lean.f.shape[0]
+    ok = np.flatnonzero(raw.ok)
+    batch = CondensedQP(*(None if a is None else np.array(a) for a in lean))
+    for j, family in zip(ok[:3], ("input", "envelope", "input"), strict=True):
+        t = tightened(one(lean, j), raw.y[j], family, N)
+        for name in ("lo", "hi", "lb", "ub"):
+            getattr(batch, name)[j] = getattr(t, name)
+    batch.f[ok[3], 0] = np.nan
+    active = np.ones(k, bool)
+    active[[ok[5], ok[6]]] = False  # lanes not under MPC this step
+    lanes = np.flatnonzero(active)
+    on_device = CondensedQP(*(None if a is None else jnp.asarray(a) for a in batch))
+    sizes = st.Sizes(N, M)
+    structure = stage_structure(N, M)
+    traced = jax.jit(lambda qp, a, f, w: backend.jit_solve(qp, a, f, w, structure))
+    warm_j = backend.jit_warm_starts(k, N, M)
+    warm_h = backend.warm_starts(k, structure)
+    for call, fresh in enumerate((np.ones(k, bool), np.arange(k) % 3 == 0)):
+        y, status, warm_j, counts = jax.device_get(traced(on_device, active, fresh, warm_j))
+        host = backend.solve_condensed_lanes(on_device, lanes, warm_h, fresh[lanes])
+        np.testing.assert_array_equal(y[lanes], host.z, err_msg=f"call {call}")
+        np.testing.assert_array_equal(status[lanes], host.status)
+        assert np.all(status[~active] == -1) and not y[~active].any()
+        np.testing.assert_array_equal(warm_j.sense[lanes], warm_h.daqp.sense[lanes])
+        np.testing.assert_array_equal(warm_j.valid[lanes], warm_h.daqp.valid[lanes])
+        totals = dict(zip(st.COUNT_NAMES, counts.tolist(), strict=True))
+        assert totals["flagged"] == 3 and totals["nonfinite"] == 1, totals
+        assert totals["fallbacks"] == 4 and totals["solves"] == len(lanes)
+        assert warm_j.sense.shape == (k, sizes.m + sizes.rows)
+    assert warm_h.counts == {n: 2 * v for n, v in totals.items()}
+    assert status[ok[3]] == QPStatus.NONFINITE and np.all(status[ok[:3]] == QPStatus.SOLVED)
+
+
+@pytest.fixture(scope="module")
+def fused_loop():
+    """The batch of ``closed_loops`` with the fused step (``structured_jit``)."""
+    vp, cp = jaxdrift.VehicleParams(mu=jnp.array([0.6, 1.0])), jaxdrift.ControllerParams()
+    timings: dict = {}
+    run = run_batch(vp, cp, stadium(), methods=["be_lmpc", "fixed"], n_laps=4,
+                    backend="structured_jit", timings=timings)  # fmt: skip
+    return run, timings
+
+
+def test_the_fused_step_drives_the_host_loops_closed_loop_bit_for_bit(closed_loops, fused_loop):
+    """Prepare, solve and advance in one jitted while loop (runs_on = "jit") give the host
+    loop's run with the same solver: every sample, lap and counter, bit for bit."""
+    (host, _, th), (fused, tf) = closed_loops["structured"], fused_loop
+    assert declaration(get_backend("structured_jit")) == ("condensed", "jit", "batch")
+    np.testing.assert_array_equal(fused.n_samples, host.n_samples)
+    for part in ("book", "rec"):
+        for name, a in getattr(host, part)._asdict().items():
+            np.testing.assert_array_equal(getattr(getattr(fused, part), name), a, err_msg=name)
+    names = ["steps", "loop_steps", "slot_steps", "busy_slot_steps"]
+    for name in names + [f"qp_{n}" for n in st.COUNT_NAMES]:
+        assert tf[name] == th[name], name
+    assert tf["fused"] > 0 and tf["prepare"] == tf["solve"] == 0  # one fused phase
+
+
+@pytest.mark.slow
+def test_the_fused_steps_fallbacks_are_the_host_loops_bit_for_bit():
+    """With ``held_iter = 1`` no steering-rate or track row is held, so every QP where one
+    binds is flagged and solved by DAQP (measured: 135 of 754 here): the fused step reaches
+    it through its host callback, with the host loop's warm starts, and drives the same
+    run bit for bit. Two compiles of their own (slow)."""
+    vp, cp = jaxdrift.VehicleParams(mu=jnp.array([0.6, 1.0])), jaxdrift.ControllerParams()
+    runs = {}
+    for name in ("structured", "structured_jit"):
+        timings: dict = {}
+        run = run_batch(vp, cp, stadium(), methods=["be_lmpc", "fixed"], n_laps=4,
+                        backend=get_backend(name, held_iter=1), timings=timings)  # fmt: skip
+        runs[name] = (run, timings)
+    (host, th), (fused, tf) = runs["structured"], runs["structured_jit"]
+    assert th["qp_fallbacks"] > 50 and th["qp_flagged"] == th["qp_fallbacks"]
+    for part in ("book", "rec"):
+        for name, a in getattr(host, part)._asdict().items():
+            np.testing.assert_array_equal(getattr(getattr(fused, part), name), a, err_msg=name)
+    for name in ["steps", "loop_steps"] + [f"qp_{n}" for n in st.COUNT_NAMES]:
+        assert tf[name] == th[name], name
