@@ -345,6 +345,7 @@ def test_a_closed_loop_with_the_structured_backend_matches_daqp(closed_loops):
     assert "qp_solves" not in closed_loops["daqp"][2]  # other backends' timings unchanged
 
 
+@pytest.mark.slow  # 60-100 s; the fused closed loop below covers the same path end to end
 def test_the_traced_lanes_solve_is_the_host_path_fallbacks_and_warm_starts_included(
     recorded, raw, backend
 ):

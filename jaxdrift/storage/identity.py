@@ -25,8 +25,10 @@ import numpy as np
 # The leaves of a Track that define it; the others (segment starts, length) follow from them.
 TRACK_LEAVES = ("seg_length", "seg_kappa", "half_width", "fr_s_start", "fr_s_end", "fr_mu",
                 "fr_prof_s", "fr_prof_mu")  # fmt: skip
-# Distribution that solves each backend's QPs (its version can change the bits).
-BACKEND_PACKAGES = {"clarabel": "clarabel", "daqp": "daqp", "piqp": "piqp"}
+# Distribution that solves each backend's QPs (its version can change the bits); the
+# structured backends' own solver is the engine's, their fallback is DAQP.
+BACKEND_PACKAGES = {"clarabel": "clarabel", "daqp": "daqp", "piqp": "piqp", "structured": "daqp",
+                    "structured_jit": "daqp"}  # fmt: skip
 
 
 def track_digest(track) -> str:
