@@ -85,18 +85,17 @@ def _bound(on: bool):
 
 def _bar(progress, total: int, desc: str, laps: int | None = None):
     """``progress``: True for a text bar, a callable ``(done, total)``, or None/False. The
-    bar is the command line's (:class:`~jaxdrift.report.progress.LapProgress`: laps weighted
-    as the learning shortens them, closed at the last lap); text, not a widget, so that it
+    bar is the command line's (:class:`~jaxdrift.report.progress.LapProgress`: rate measured
+    after compilation, closed at the last lap); text, not a widget, so that it
     is the same in a terminal and a notebook."""
     if callable(progress):
         return progress, lambda: None
     if not progress:
         return None, lambda: None
-    from jaxdrift.jobs import lap_weights
     from jaxdrift.report.progress import LapProgress
 
     laps = laps or total
-    bar = LapProgress(total, desc, lap_weights(laps), instances=max(total // laps, 1))
+    bar = LapProgress(total, desc, instances=max(total // laps, 1))  # laps alike, as the CLI's
 
     def step(done, all_laps):
         bar.update(done)

@@ -191,10 +191,12 @@ def _cmd_run(args) -> int:
         )  # fmt: skip
         jobs.check_output_dir(args.out)
     # The bar reads the driver's own counters: "compiling" until its first step has run,
-    # then the steps of the lap under way; it closes when the simulation ends.
+    # then the steps of the lap under way; it closes when the simulation ends. Laps count
+    # alike: the main case's follower laps and learning laps took 12-13 s of wall each,
+    # the learning laps' fewer steps costing more each (the QP).
     timings: dict = {}
     follower_lap = float(track.length) / float(cp.v_follow) / float(cp.Ts)
-    bar = LapProgress(args.laps, f"{args.method} mu={args.mu:g}", jobs.lap_weights(args.laps),
+    bar = LapProgress(args.laps, f"{args.method} mu={args.mu:g}",
                       compiled=lambda: timings.get("advance", 0) > 0,
                       steps=lambda: timings.get("loop_steps", 0),
                       lap_steps=follower_lap)  # fmt: skip
@@ -472,7 +474,7 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
     matplotlib.use("Agg")
     import numpy as np
 
-    from jaxdrift.jobs import lap_weights, run_study
+    from jaxdrift.jobs import run_study
     from jaxdrift.report.progress import LapProgress
     from jaxdrift.storage.lock import FolderInUse
     from jaxdrift.sweep.executors import SchedulerError
@@ -481,8 +483,8 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
     # Counted in instance-laps, inside the chunks in flight (jaxdrift.sweep.progress); the
     # bar closes when the last lap is in, and the bounds and the export then print lines.
     waiting = "starting workers and compiling"
-    bar = LapProgress(spec.n_instances * spec.laps, spec.name, lap_weights(spec.laps),
-                      instances=spec.n_instances, waiting=waiting)  # fmt: skip
+    bar = LapProgress(spec.n_instances * spec.laps, spec.name, instances=spec.n_instances,
+                      waiting=waiting)  # fmt: skip
 
     def progress(done, total):
         bar.update(done)

@@ -1,11 +1,11 @@
 """The terminal progress bar of runs and studies, counted in laps.
 
-tqdm's own estimate divides the laps left by the mean rate so far, which misleads twice
-here: the first laps include compilation (tens of seconds before any lap ends), and laps
-get shorter as the car learns (the main case's lap 12 takes 37 % of a follower lap's
-steps). This bar measures its rate only after compilation, weights each lap by the steps
-it is expected to take (:func:`jaxdrift.jobs.lap_weights`), keeps its clock running while
-nothing finishes (a ticker thread), and says what it is waiting for.
+tqdm's own estimate divides the laps left by the mean rate so far, which includes
+compilation (tens of seconds before the first lap ends, and again when the learning laps
+start). This bar measures its rate only while steps are driven, can weight laps by their
+expected cost (``weights``; the command line counts laps alike, as the main case's took
+12-13 s of wall each, follower and learning), keeps its clock running while nothing
+finishes (a ticker thread), and says what it is waiting for.
 """
 
 from __future__ import annotations
