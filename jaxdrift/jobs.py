@@ -19,8 +19,14 @@ from jaxdrift.track.geometry import Track
 # chunks hold up to 16, hence 1.4 ms. clarabel: ~7 ms, the main case (a batch of one,
 # ~9,300 steps in 61-70 s, compilation included). piqp was not timed in the engine:
 # clarabel's cost less the difference of their QP solves in bench_qp.py (3.9 vs 1.0 ms).
+# structured_jit: daqp's over the ratio of the 64-point 12-lap paper80 sweep's wall times
+# measured in one sitting (2 workers, chunks of 16, compilation included: 245.6 s against
+# 431.2 s); structured (the host loop): daqp's over the closed-loop ratio of
+# bench_structured.py at B = 64 (1.41x; 1.8-2.1x measured since). Without them a
+# structured_jit sweep was estimated at clarabel's cost: 34 min for a 4-minute sweep.
 # Other machines, batch sizes and friction values differ: an estimate.
-STEP_COST_S = {"daqp": 1.4e-3, "clarabel": 7.0e-3, "piqp": 4.0e-3}
+STEP_COST_S = {"daqp": 1.4e-3, "clarabel": 7.0e-3, "piqp": 4.0e-3, "structured": 1.0e-3,
+               "structured_jit": 8.0e-4}  # fmt: skip
 # Learning laps 3-12 of the main case (README "What it finds") as fractions of the
 # follower laps' time (66.99 s): lap times fall as the car learns; later laps as lap 12.
 LAP_TIME_RATIO = (0.731, 0.601, 0.526, 0.483, 0.452, 0.430, 0.412, 0.398, 0.386, 0.375)

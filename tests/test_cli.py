@@ -180,6 +180,17 @@ def test_the_estimate_matches_the_measured_benchmark():
     assert jobs.estimate_study(8, 5, 80.0, "daqp", 2, 4, stored_chunks=4).wall_s == 0
 
 
+def test_every_registered_backend_has_a_step_cost_of_its_own():
+    """A structured_jit sweep of 64 x 12 laps was estimated at 34 min (clarabel's cost, the
+    fallback for a backend without one) and took 4 min: every backend the CLI offers is
+    estimated from its own figure, the fused step below DAQP as measured."""
+    from jaxdrift.cli import _backend_names
+
+    assert set(_backend_names()) <= set(jobs.STEP_COST_S)
+    cost = {b: jobs.estimate_study(64, 12, 80.0, b, 2, 4).sim_s for b in jobs.STEP_COST_S}
+    assert cost["structured_jit"] < cost["structured"] < cost["daqp"] < cost["clarabel"]
+
+
 def test_the_estimate_counts_start_up_compilation_and_bounds():
     """A 2-instance, 3-lap sweep on the stadium was estimated at 1 s (its instance-steps
     alone) and took 119 s here under load; start-up and compilation were left out. Each

@@ -412,6 +412,16 @@ def test_the_fused_step_drives_the_host_loops_closed_loop_bit_for_bit(closed_loo
     assert tf["fused"] > 0 and tf["prepare"] == tf["solve"] == 0  # one fused phase
 
 
+def test_the_fused_step_runs_without_timings_as_a_sweep_calls_it(fused_loop):
+    """A sweep's worker passes no ``timings``: the fused run must not need them (it raised
+    AttributeError on None), and gives the same samples (same compiled chunk)."""
+    vp, cp = jaxdrift.VehicleParams(mu=jnp.array([0.6, 1.0])), jaxdrift.ControllerParams()
+    run = run_batch(vp, cp, stadium(), methods=["be_lmpc", "fixed"], n_laps=4,
+                    backend="structured_jit", max_steps=650)  # fmt: skip
+    full, _ = fused_loop
+    np.testing.assert_array_equal(run.rec.X[:, :600], full.rec.X[:, :600])
+
+
 @pytest.mark.slow
 def test_the_fused_steps_fallbacks_are_the_host_loops_bit_for_bit():
     """With ``held_iter = 1`` no steering-rate or track row is held, so every QP where one

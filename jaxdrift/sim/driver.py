@@ -357,8 +357,9 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         # the vmapped init may hand back a parameter's own buffer (eta is cp.eta0): the
         # donated state must own its buffers
         state = jax.tree_util.tree_map(lambda a: jnp.array(a, copy=True), state)
-        timings.setdefault("fused", 0)
     timings = timings if timings is not None else {}
+    if fused:
+        timings.setdefault("fused", 0)
     for key in ("prepare", "solve", "advance", "host", "steps", "loop_steps", "slot_steps",
                 "busy_slot_steps"):  # fmt: skip
         timings.setdefault(key, 0)

@@ -6,6 +6,7 @@ Run::
     python studies/benchmarks/bench_engine.py                # B = 1 8 64, both backends
     python studies/benchmarks/bench_engine.py --quick        # B = 1 8, a third of the steps
     python studies/benchmarks/bench_engine.py --batches 8 64
+    python studies/benchmarks/bench_engine.py --fused --quick   # the fused step's rows
 
 Track: a 17.4 m stadium (4 m straights, two half circles of radius 1.5 m), so the follower
 laps 1-2 take ~580 steps and the MPC steps come soon; the QP has the paper80 size (N = 25,
@@ -30,6 +31,12 @@ Split: linearise = a separately jitted ``vmap(linearize)`` over B recorded warm 
 (median of 20 calls); assemble+condense = prepare (warm start, safe set, QP, copy to the
 host) minus linearise; solve = host QP solves; plant+bookkeeping = the rest (plant, laps,
 flags, Python). CPU % = process CPU time / wall over the window (200 % = two busy cores).
+``--fused [B ...]`` prints only the fused step's rows (``structured_jit``: prepare, solve
+and advance in one jitted loop, issue 25) against DAQP warm on the host loop in the same
+benchmark: B = 64, 256, 1024 in one process and B = 64 on two (``--fused-two``), each timed
+by difference of two runs (no host solver to mark), with the structured solver's fallbacks
+and KKT failures per 10,000 QPs.
+
 Memory: EngineState bytes of B = 64 on paper80, 12 laps, K = 12*3000 + 51 samples (full
 trajectories), and ru_maxrss of a fresh process running that batch for 5 steps (buffers
 are allocated at init; results are copied out at the end). Noisy on a shared machine.
@@ -422,6 +429,77 @@ def two_processes(B, spec, n_steps, Xw, Uw):
     return s2
 
 
+def window_by_difference(B, name, n_mpc, first_mpc, barrier=None, mu=None):
+    """Wall time, QPs and counters of ``n_mpc`` MPC steps of backend ``name``, timed by
+    difference of two runs (one stopped ``SKIP`` steps into the MPC phase, one ``n_mpc``
+    later, after a run that compiled what they use), so every cost of a step is in it:
+    the fused step (``runs_on = "jit"``) calls no host solver a wrapper could mark."""
+    vp = jaxdrift.VehicleParams(mu=jnp.linspace(*MU, B) if mu is None else jnp.asarray(mu))
+    cp, track = jaxdrift.ControllerParams(), stadium()
+
+    def run(steps):
+        timings: dict = {}
+        c0, t0 = time.process_time(), time.perf_counter()
+        run_batch(vp, cp, track, n_laps=6, backend=get_backend(name), max_steps=steps,
+                  timings=timings)  # fmt: skip
+        return time.perf_counter() - t0, time.process_time() - c0, timings
+
+    run(first_mpc + SKIP + 2)  # compiles
+    if barrier is not None:
+        barrier.wait()
+    (wa, ca, a), (wb, cb, b) = run(first_mpc + SKIP), run(first_mpc + SKIP + n_mpc)
+    counts = {k: b[k] - a.get(k, 0) for k in b if k.startswith("qp_")}
+    return dict(wall=wb - wa, cpu=cb - ca, qps=b["steps"] - a["steps"], counts=counts)
+
+
+def _window_pair(B, name, n_mpc, first_mpc):
+    """``window_by_difference`` in two spawned workers with B/2 instances each."""
+    ctx, mus = mp.get_context("spawn"), np.array_split(np.linspace(*MU, B), 2)
+    with ctx.Manager() as man, ProcessPoolExecutor(2, mp_context=ctx) as pool:
+        bar = man.Barrier(2)
+        ws = [f.result() for f in [pool.submit(window_by_difference, len(m), name, n_mpc,
+                                               first_mpc, bar, m) for m in mus]]  # fmt: skip
+    counts = {k: sum(w["counts"].get(k, 0) for w in ws) for k in ws[0]["counts"]}
+    # side by side: the rates and CPU shares add
+    return dict(wall=1.0, qps=sum(w["qps"] / w["wall"] for w in ws),
+                cpu=sum(w["cpu"] / w["wall"] for w in ws), counts=counts)  # fmt: skip
+
+
+def first_mpc_step(B=2, max_steps=900):
+    """The first control step with a QP (the follower laps end there), on the benchmark's
+    track and batch (the earliest of its instances)."""
+    vp = jaxdrift.VehicleParams(mu=jnp.linspace(*MU, B))
+    run = run_batch(vp, jaxdrift.ControllerParams(), stadium(), n_laps=6, backend="daqp",
+                    max_steps=max_steps)  # fmt: skip
+    return min(int(np.flatnonzero(np.asarray(m) == 1)[0]) for m in run.rec.mode)
+
+
+def fused_rows(batches, n_mpc, first_mpc, two=(64,)):
+    """The fused step (``structured_jit``) against the host loop with DAQP warm (the
+    default) in the same benchmark, one process per batch and two for the sizes in ``two``;
+    the structured solver's fallbacks and KKT failures per 10,000 QPs."""
+    print(f"\nfused step: stadium, BE-LMPC, mu = linspace({MU[0]}, {MU[1]}, B), {n_mpc} MPC "
+          "steps timed by difference (every cost of a step)\n")  # fmt: skip
+    print("| B | processes | backend | ms wall / instance-step | vs daqp warm | CPU % | "
+          "fallbacks per 10,000 QPs | KKT failures per 10,000 QPs | load |")  # fmt: skip
+    print("|---:|---:|---|---:|---:|---:|---:|---:|---:|")
+    jobs = [(B, 1) for B in batches] + [(B, 2) for B in two]
+    for B, procs in jobs:
+        base = None
+        for name in ("daqp", "structured_jit"):
+            w = (window_by_difference(B, name, n_mpc, first_mpc) if procs == 1
+                 else _window_pair(B, name, n_mpc, first_mpc))  # fmt: skip
+            ms = 1e3 * w["wall"] / w["qps"]
+            base = ms if base is None else base
+            c = w["counts"]
+            n = max(c.get("qp_solves", 0), 1)
+            fb = f"{1e4 * c['qp_fallbacks'] / n:.1f}" if "qp_fallbacks" in c else "-"
+            kkt = f"{1e4 * c['qp_kkt_failures'] / n:.1f}" if "qp_kkt_failures" in c else "-"
+            print(f"| {B} | {procs} | {name} | {ms:.3f} | {base / ms:.2f}x | "
+                  f"{100 * w['cpu'] / w['wall']:.0f} | {fb} | {kkt} | "
+                  f"{os.getloadavg()[0]:.2f} |", flush=True)  # fmt: skip
+
+
 def distribution_rows(rows):
     """Iterations and solve times per QP on the closed loop (the window's solves)."""
     print("\nper QP on the closed loop (the window's solves; a retry's iterations and time "
@@ -495,6 +573,11 @@ def main():
     )
     ap.add_argument("--sweep-only", action="store_true", help="only the sweep rows")
     ap.add_argument("--out", default="/tmp/jaxdrift_bench", help="sweep output folders")
+    ap.add_argument("--fused", type=int, nargs="*", default=None,
+                    help="only the fused-step rows (structured_jit vs daqp warm) at these batch "
+                         "sizes in one process (none: 64 256 1024)")  # fmt: skip
+    ap.add_argument("--fused-two", type=int, nargs="*", default=[64],
+                    help="batch sizes of the fused rows on 2 processes (default 64)")  # fmt: skip
     args = ap.parse_args()
     batches = args.batches or ([1, 8] if args.quick else [1, 8, 64, 256])
     n_mpc, t_run, cpu0 = (100 if args.quick else 300), time.perf_counter(), cpu_seconds()
@@ -502,9 +585,13 @@ def main():
         cpu = next((ln.split(":")[1].strip() for ln in f if "model name" in ln), "?")
     print(f"machine: {cpu} | {len(os.sched_getaffinity(0))} cores | load "
           f"{os.getloadavg()[0]:.2f} | python {platform.python_version()} | jax "
-          f"{jax.__version__} | osqp {osqp.__version__ if osqp else 'not installed'}")  # fmt: skip
+          f"{jax.__version__} | osqp {osqp.__version__ if osqp else 'not installed'} | "
+          f"XLA_FLAGS {os.environ.get('XLA_FLAGS', '(none)')!r}")  # fmt: skip
     if args.sweep_only:
         sweep_rows(args.out)
+        return
+    if args.fused is not None:
+        fused_rows(args.fused or [64, 256, 1024], n_mpc, first_mpc_step(), two=args.fused_two)
         return
     cp, track, vp1 = jaxdrift.ControllerParams(), stadium(), jaxdrift.VehicleParams(mu=0.9)
     single, Xw, Uw, recs, qp_ref, first_mpc = measure_single(vp1, cp, track)
