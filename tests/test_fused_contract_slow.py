@@ -1,14 +1,14 @@
 """Issue 25's contract for the fused step (``structured_jit``), opt-in (``pytest -m slow -k
-fused_contract``; two 8-instance 12-lap batches on paper80, ~15 min on 2 cores).
+fused_contract``; two 8-instance 12-lap batches on paper80, 3.5 min on 2 cores).
 
 The cases the issue names, in one batch per backend: the main case (mu 0.6, BE-LMPC), mu
 1.2, the grip-constrained and fixed-envelope variants at mu 0.6, and the mismatch study's
 spinning cells (the road at mu 0.5, a model that believes 0.6, 0.7, 0.8 or 1.0: the car
 slides past 160 deg of sideslip on the last laps and the follower takes over). The fused
 step must give the same events, acceptance and first drift lap as DAQP (the default
-backend) on the same batch, and lap times within 5e-3 relative, as the DAQP path is held
-to against Clarabel; the main case also against the recorded Clarabel reference. Every QP
-is counted (solved by the structured solver or by its DAQP fallback).
+backend) on the same batch, and the accepted laps' times within 5e-3 relative, as the DAQP
+path is held to against Clarabel; the main case also against the recorded Clarabel
+reference. Every QP is counted (solved by the structured solver or by its DAQP fallback).
 """
 
 import json
@@ -63,7 +63,11 @@ def test_the_fused_step_keeps_what_daqp_gives(batches, i):
     assert acc == acc_r
     assert first == first_r
     np.testing.assert_array_equal(np.isfinite(laps), np.isfinite(laps_r))
-    ok = np.isfinite(laps)
+    # Rejected laps are left out: on the spinning cells' last lap (sideslip past 160 deg) the
+    # car either recovers (32-40 s) or runs into the step limit (150 s), and which of the two
+    # is set by differences of 1e-7: Clarabel, DAQP in a batch of 2 and DAQP in this batch of
+    # 8 split both ways on (0.5, 0.6) and (0.5, 0.7) (measured; README, the fused step).
+    ok = np.isfinite(laps) & np.asarray(acc)
     np.testing.assert_allclose(laps[ok], laps_r[ok], rtol=5e-3)
 
 

@@ -208,6 +208,14 @@ def test_run_report_writes_the_lap_table_and_three_figures(run_ds, tmp_path, mon
                     "assemble) 2.00 ms, solve 3.00 ms; plant (all steps) 4.5 s\n\nrun "
                     "stopped: lap 3 exceeded 900 steps\n")  # fmt: skip
     del ds.attrs["failed"]
+    # a fused run (structured_jit) times one jitted loop, not prepare and solve (which it
+    # records as 0 and were printed as 0.00 ms)
+    ds.attrs["timings"] = json.dumps({"fused": 18.0, "prepare": 0.0, "solve": 0.0, "plant": 0.0,
+                                      "loop_steps": 9000, "qp_solves": 6400,
+                                      "qp_fallbacks": 110})  # fmt: skip
+    assert report.main_case.run_summary(ds) == (
+        lap_table(ds) + "\n\nwall 12.3 s; fused step (prepare, solve and plant in one jitted "
+        "loop) 2.00 ms per step; 110 of 6400 QPs went to DAQP")  # fmt: skip
     del ds.attrs["wall_time_s"]
     assert report.main_case.run_summary(ds) == lap_table(ds)
 

@@ -27,7 +27,16 @@ def run_summary(ds) -> str:
     carries them (``wall_time_s``, ``timings`` and ``failed`` attrs)."""
     text = lap_table(ds)
     timings = json.loads(ds.attrs.get("timings", "{}") or "{}")
-    if "wall_time_s" in ds.attrs and {"prepare", "solve", "plant"} <= set(timings):
+    if "wall_time_s" in ds.attrs and timings.get("fused", 0) > 0:
+        # the fused step has no prepare or solve of its own to time: one jitted loop does both
+        per_step = 1e3 * timings["fused"] / max(timings.get("loop_steps", 0), 1)
+        fallbacks, solves = (int(timings.get(k, 0)) for k in ("qp_fallbacks", "qp_solves"))
+        text += (
+            f"\n\nwall {float(ds.attrs['wall_time_s']):.1f} s; fused step (prepare, solve and "
+            f"plant in one jitted loop) {per_step:.2f} ms per step; {fallbacks} of {solves} QPs "
+            "went to DAQP"
+        )
+    elif "wall_time_s" in ds.attrs and {"prepare", "solve", "plant"} <= set(timings):
         steps = max(timings.get("steps", 0), 1)
         text += (
             f"\n\nwall {float(ds.attrs['wall_time_s']):.1f} s; per MPC step: prepare "
