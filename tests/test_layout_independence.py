@@ -187,3 +187,31 @@ def test_workers_run_with_the_callers_instruction_set_cap(monkeypatch):
     flags = worker_env(None)["XLA_FLAGS"].split()
     assert flags[0] == "--xla_cpu_max_isa=AVX"
     assert set(THREAD_ENV["XLA_FLAGS"].split()) <= set(flags)
+
+
+@pytest.mark.slow
+def test_a_worker_and_this_process_give_the_same_bits(tmp_path, track):
+    """A worker runs with the one-thread XLA flags (sweep.worker.THREAD_ENV), a serial study
+    in this process without them: Eigen's threads moved the structured solver's results by
+    3.8e-11 until the engine compiled with one Eigen thread everywhere (qp.lanes). At
+    mu = 0.8 the stadium's MPC lap moves (0.9 happens to keep its bits)."""
+    import os
+    import subprocess
+    import sys
+
+    from jaxdrift.sweep.worker import worker_env
+
+    code = (
+        "import sys, numpy as np, jax.numpy as jnp, jaxdrift\n"
+        "from jaxdrift.sim.driver import run_batch\nfrom jaxdrift.track import stadium\n"
+        "r = run_batch(jaxdrift.VehicleParams(mu=jnp.asarray([0.8])), "
+        f"jaxdrift.ControllerParams(), stadium(), n_laps={LAPS}, backend='structured_jit')\n"
+        "np.savez(sys.argv[1], t=r.book.lap_time[0], X=r.rec.X[0])\n"
+    )  # fmt: skip
+    out = tmp_path / "worker.npz"
+    env = {**os.environ, **worker_env(None), "JAX_PLATFORMS": "cpu"}
+    subprocess.run([sys.executable, "-c", code, str(out)], env=env, check=True, timeout=900)
+    here = _run(track, [0.8], "structured_jit")
+    there = np.load(out)
+    np.testing.assert_array_equal(_bits(there["t"]), _bits(here.book.lap_time[0]))
+    np.testing.assert_array_equal(_bits(there["X"]), _bits(here.rec.X[0]))

@@ -18,6 +18,12 @@ import numpy as np
 # A multiple of the widest float64 vector (AVX-512: 8 lanes, AVX2: 4).
 LANE_WIDTH = 8
 
+# Compile options of every jitted computation whose bits are a result: Eigen's matrix
+# products split their work by the threads they may use, and the structured solver's
+# results moved by 3.8e-11 between a process with Eigen's threads (a serial study, ``jaxdrift
+# run``) and a worker without them (sweep.worker.THREAD_ENV). One thread everywhere.
+COMPILER_OPTIONS = {"xla_cpu_multi_thread_eigen": False}
+
 
 def padded(k: int, width: int = LANE_WIDTH) -> int:
     """``k`` rounded up to whole groups of ``width`` (at least one group)."""

@@ -42,7 +42,7 @@ from jaxdrift.qp import QPData, get_backend
 from jaxdrift.qp.backends.registry import declaration
 from jaxdrift.qp.backends.structured import COUNT_NAMES, JitWarm
 from jaxdrift.qp.condense import expand_rollout
-from jaxdrift.qp.lanes import LANE_WIDTH
+from jaxdrift.qp.lanes import COMPILER_OPTIONS, LANE_WIDTH
 from jaxdrift.sim import loop
 from jaxdrift.sim.rules import method_code
 from jaxdrift.sim.stop import StopRule
@@ -89,7 +89,7 @@ _flags_all = jax.jit(lambda groups: jnp.concatenate([_flag_cols(g) for g in grou
 
 
 # Full decision vectors of a batch from the condensed ``y``, on the JAX side.
-_expand = jax.jit(jax.vmap(expand_rollout))
+_expand = jax.jit(jax.vmap(expand_rollout), compiler_options=COMPILER_OPTIONS)
 
 
 def _compiled(n_laps: int, max_lap_steps: int, condensed: bool, model_friction: str,
@@ -112,10 +112,18 @@ def _compiled(n_laps: int, max_lap_steps: int, condensed: bool, model_friction: 
 
         refresh = partial(loop.refresh_plan, model_friction=model_friction)
         _CACHE[key] = (
-            jax.jit(jax.vmap(prep, in_axes=(0, 0, 0, 0, None))),
-            jax.jit(jax.vmap(refresh, in_axes=(0, 0, 0, None)), donate_argnums=0),
+            jax.jit(jax.vmap(prep, in_axes=(0, 0, 0, 0, None)), compiler_options=COMPILER_OPTIONS),
+            jax.jit(
+                jax.vmap(refresh, in_axes=(0, 0, 0, None)),
+                donate_argnums=0,
+                compiler_options=COMPILER_OPTIONS,
+            ),
             # The state is donated so the record is updated in place, not copied.
-            jax.jit(jax.vmap(adv, in_axes=(0,) * 9 + (None, 0)), donate_argnums=0),
+            jax.jit(
+                jax.vmap(adv, in_axes=(0,) * 9 + (None, 0)),
+                donate_argnums=0,
+                compiler_options=COMPILER_OPTIONS,
+            ),
         )
     return _CACHE[key]
 
@@ -223,7 +231,7 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
         state, aux, _ = lax.while_loop(cond, body, (state, aux, jnp.int32(0)))
         return state, aux
 
-    _CACHE[key] = jax.jit(chunk, donate_argnums=(0, 1))
+    _CACHE[key] = jax.jit(chunk, donate_argnums=(0, 1), compiler_options=COMPILER_OPTIONS)
     return _CACHE[key]
 
 

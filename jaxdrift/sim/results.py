@@ -31,7 +31,7 @@ import numpy as np
 import xarray as xr
 
 from jaxdrift.params import ControllerParams, VehicleParams, broadcast, in_axes_of
-from jaxdrift.qp.lanes import LANE_WIDTH, group_rows
+from jaxdrift.qp.lanes import COMPILER_OPTIONS, LANE_WIDTH, group_rows
 from jaxdrift.sim import rules
 from jaxdrift.sim.detector import DetectorParams, detect_laps, first_drift_lap
 from jaxdrift.sim.driver import BatchRun
@@ -343,7 +343,8 @@ def _forces_one(x, u, mu, p):
     return p.model.diagnostics(x, u, eqx.tree_at(lambda q: q.mu, p, mu))
 
 
-_forces = jax.jit(jax.vmap(jax.vmap(_forces_one, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, 0)))
+_forces = jax.jit(jax.vmap(jax.vmap(_forces_one, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, 0)),
+                  compiler_options=COMPILER_OPTIONS)  # fmt: skip
 
 
 def record_forces(rec: Record, plant_b: VehicleParams) -> dict:

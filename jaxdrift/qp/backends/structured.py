@@ -72,7 +72,7 @@ import numpy as np
 
 from jaxdrift.qp.backends.daqp import BatchSolution, DaqpBackend, WarmStarts
 from jaxdrift.qp.condense import CondensedQP
-from jaxdrift.qp.lanes import group_rows
+from jaxdrift.qp.lanes import COMPILER_OPTIONS, group_rows
 from jaxdrift.qp.problem import (
     QPData,
     QPSolution,
@@ -449,7 +449,7 @@ def batch_solver(N: int, M: int, max_iter: int = MAX_ITER, held_iter: int = HELD
     if key not in _SOLVERS:
         one = functools.partial(solve_one, N=key[0], M=key[1], max_iter=key[2],
                                 held_iter=key[3])  # fmt: skip
-        _SOLVERS[key] = jax.jit(jax.vmap(one))
+        _SOLVERS[key] = jax.jit(jax.vmap(one), compiler_options=COMPILER_OPTIONS)
     return _SOLVERS[key]
 
 
