@@ -7,6 +7,7 @@ Run::
     python studies/benchmarks/bench_engine.py --quick        # B = 1 8, a third of the steps
     python studies/benchmarks/bench_engine.py --batches 8 64
     python studies/benchmarks/bench_engine.py --fused --quick   # the fused step's rows
+    python studies/benchmarks/bench_engine.py --layout --quick  # what the lane groups cost
 
 Track: a 17.4 m stadium (4 m straights, two half circles of radius 1.5 m), so the follower
 laps 1-2 take ~580 steps and the MPC steps come soon; the QP has the paper80 size (N = 25,
@@ -36,6 +37,12 @@ and advance in one jitted loop, issue 25) against DAQP warm on the host loop in 
 benchmark: B = 64, 256, 1024 in one process and B = 64 on two (``--fused-two``), each timed
 by difference of two runs (no host solver to mark), with the structured solver's fallbacks
 and KKT failures per 10,000 QPs.
+
+``--layout [B ...]`` prints only what layout-independent results cost: DAQP warm on the host
+loop (the default) at B = 1, 8, 9, 64 (default), each in groups of ``LANE_WIDTH`` = 8 lanes as
+the driver runs them (the last group padded with idle lanes) and, in the same process right
+after, as one group of exactly B lanes (the layout before the lane groups, whose bits
+depend on B), timed by difference of two runs like the fused rows.
 
 Memory: EngineState bytes of B = 64 on paper80, 12 laps, K = 12*3000 + 51 samples (full
 trajectories), and ru_maxrss of a fresh process running that batch for 5 steps (buffers
@@ -500,6 +507,46 @@ def fused_rows(batches, n_mpc, first_mpc, two=(64,)):
                   f"{os.getloadavg()[0]:.2f} |", flush=True)  # fmt: skip
 
 
+class one_group:
+    """The driver's lane width set to ``width`` for the block: ``width = B`` runs a batch
+    as one vmapped call of B lanes, the unpadded layout whose bits depend on B. Only this
+    benchmark does it, to price the fixed groups; results are never taken this way."""
+
+    def __init__(self, width):
+        self.width = width
+
+    def __enter__(self):
+        from jaxdrift.sim import driver
+
+        self.saved, driver.LANE_WIDTH = driver.LANE_WIDTH, self.width
+
+    def __exit__(self, *exc):
+        from jaxdrift.sim import driver
+
+        driver.LANE_WIDTH = self.saved
+
+
+def layout_rows(batches, n_mpc, first_mpc):
+    """Per instance-step, DAQP warm on the host loop: the driver's groups of LANE_WIDTH
+    lanes against one group of B lanes, the two timed one after the other in this process
+    (``window_by_difference``: every cost of a step)."""
+    from jaxdrift.qp.lanes import LANE_WIDTH
+
+    print(f"\nlane groups: stadium, BE-LMPC, DAQP warm on the host loop, 1 process, "
+          f"{n_mpc} MPC steps timed by difference\n")  # fmt: skip
+    print(f"| B | groups of {LANE_WIDTH} (lanes stepped) | ms / instance-step, groups | "
+          "ms / instance-step, one group of B | groups vs one group | load |")  # fmt: skip
+    print("|---:|---|---:|---:|---:|---:|")
+    for B in batches:
+        g = -(-B // LANE_WIDTH)
+        grouped = window_by_difference(B, "daqp", n_mpc, first_mpc)
+        with one_group(B):
+            single = window_by_difference(B, "daqp", n_mpc, first_mpc)
+        a, b = (1e3 * w["wall"] / w["qps"] for w in (grouped, single))
+        print(f"| {B} | {g} ({g * LANE_WIDTH}) | {a:.3f} | {b:.3f} | {a / b:.2f}x | "
+              f"{os.getloadavg()[0]:.2f} |", flush=True)  # fmt: skip
+
+
 def distribution_rows(rows):
     """Iterations and solve times per QP on the closed loop (the window's solves)."""
     print("\nper QP on the closed loop (the window's solves; a retry's iterations and time "
@@ -576,6 +623,9 @@ def main():
     ap.add_argument("--fused", type=int, nargs="*", default=None,
                     help="only the fused-step rows (structured_jit vs daqp warm) at these batch "
                          "sizes in one process (none: 64 256 1024)")  # fmt: skip
+    ap.add_argument("--layout", type=int, nargs="*", default=None,
+                    help="only the lane-group rows (groups of LANE_WIDTH vs one group of B, "
+                         "DAQP warm) at these batch sizes (none: 1 8 9 64)")  # fmt: skip
     ap.add_argument("--fused-two", type=int, nargs="*", default=[64],
                     help="batch sizes of the fused rows on 2 processes (default 64)")  # fmt: skip
     args = ap.parse_args()
@@ -589,6 +639,9 @@ def main():
           f"XLA_FLAGS {os.environ.get('XLA_FLAGS', '(none)')!r}")  # fmt: skip
     if args.sweep_only:
         sweep_rows(args.out)
+        return
+    if args.layout is not None:
+        layout_rows(args.layout or [1, 8, 9, 64], n_mpc, first_mpc_step())
         return
     if args.fused is not None:
         fused_rows(args.fused or [64, 256, 1024], n_mpc, first_mpc_step(), two=args.fused_two)
