@@ -638,8 +638,8 @@ def _cmd_bound(args) -> int:
         print(f"jaxdrift bound: {err}", file=sys.stderr)
         return 2
     try:
-        results = [min_time_lap(track, vp, cp, n_mesh=args.mesh, use_cache=not args.no_cache,
-                                retry_failed=args.retry_failed) for vp in vps]  # fmt: skip
+        results = [_solve_bound(min_time_lap, track, vp, cp, args, f"{i + 1}/{len(vps)}")
+                   for i, vp in enumerate(vps)]  # fmt: skip
         if starts != ("centreline",):
             results = _multistart_bounds(track, vps, cp, args, starts, results)
     except ImportError as err:
@@ -650,6 +650,28 @@ def _cmd_bound(args) -> int:
     for path in paths:
         print(f"wrote {path}")
     return 0 if all(ds.attrs["success"] for ds in results) else 1
+
+
+def _solve_bound(min_time_lap, track, vp, cp, args, which: str):
+    """One ``jaxdrift bound`` case, with a line on stderr naming the plant before the solve
+    (seconds to minutes) and one with its outcome and time after it."""
+    import time
+
+    from jaxdrift.bound.gap import plant_text
+
+    print(f"minimum-time bound {which}: {plant_text(track, vp, args.mesh)} ...", file=sys.stderr)
+    t0 = time.perf_counter()
+    ds = min_time_lap(track, vp, cp, n_mesh=args.mesh, use_cache=not args.no_cache,
+                      retry_failed=args.retry_failed)  # fmt: skip
+    took = time.perf_counter() - t0
+    cached = " (from the cache)" if int(ds.attrs.get("from_cache", 0)) else ""
+    if int(ds.attrs.get("success", 0)):
+        outcome = f"{float(ds.attrs['lap_time_s']):.3f} s, solved in {took:.0f} s{cached}"
+    else:
+        outcome = (f"failed: IPOPT did not converge ({ds.attrs.get('ipopt_status', '?')}) "
+                   f"after {took:.0f} s{cached}; no lap to report")  # fmt: skip
+    print(f"minimum-time bound {which}: {outcome}", file=sys.stderr)
+    return ds
 
 
 BOUND_LIMITS = ("delta_max", "ddelta_max", "a_d_max", "a_b_max", "v_max")

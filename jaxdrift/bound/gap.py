@@ -7,23 +7,27 @@ content and cached on disk (:mod:`jaxdrift.bound.cache`), so a threshold or mode
 costs nothing. A completed lap faster than the bound is impossible for a correct engine and
 raises :class:`BoundViolation` rather than being written.
 
-Bounds are skipped, and stored as NaN with the reason in the variable's ``note`` attribute,
-when CasADi is not installed, when ``JAXDRIFT_BOUND=off``, when a study sets
+Each instance's ``bound_status`` says whether its bound is there: ``solved``, ``failed:
+<reason>`` or ``not computed: <reason>`` (:mod:`jaxdrift.analysis.bound_status`, which every
+table, figure and CSV reads). Bounds are skipped, NaN with ``not computed: ...``, when CasADi
+is not installed, when ``JAXDRIFT_BOUND=off``, when a study sets
 ``bound = false``, or, with the default ``bound = "auto"``, when more than
 :data:`AUTO_MAX_NEW` plants would need a new solve (a 64-point friction sweep would spend
-minutes on them; ``bound = true`` asks for them); a failed IPOPT solve is NaN with its
-status in ``note`` as well.
+minutes on them; ``bound = true`` asks for them); a failed IPOPT solve is NaN with
+``failed: <IPOPT's status>``. The variable's ``note`` attribute joins the distinct reasons.
 """
 
 from __future__ import annotations
 
 import os
+import time
 from typing import NamedTuple
 
 import jax
 import numpy as np
 import xarray as xr
 
+from jaxdrift.analysis.bound_status import status_of_note
 from jaxdrift.params import ControllerParams, VehicleParams
 
 BOUND_ENV = "JAXDRIFT_BOUND"
@@ -104,8 +108,12 @@ def lap_time_bounds(cases, log=None, n_mesh: int = 400, max_new: int | None = No
     solved: dict[str, tuple[float, str]] = {}
     for key in sorted(distinct, key=lambda k: float(distinct[k][1].mu)):
         track, vp, lim = distinct[key]
-        if log and key in new:
-            log(f"minimum-time bound {new.index(key) + 1}/{len(new)} (mu = {float(vp.mu):g})")
+        what = f"minimum-time bound {new.index(key) + 1}/{len(new)}" if key in new else ""
+        if log and what:
+            # Solves take seconds to minutes each: the terminal names the plant being solved
+            # (a tyre axis makes several of one friction) before it starts.
+            log(f"{what}: {plant_text(track, vp, n_mesh)} ...")
+        t0 = time.perf_counter()
         ds = min_time_lap(track, vp, lim, n_mesh=n_mesh)
         if int(ds.attrs.get("success", 0)):
             solved[key] = (float(ds.attrs["lap_time_s"]), "")
@@ -113,6 +121,11 @@ def lap_time_bounds(cases, log=None, n_mesh: int = 400, max_new: int | None = No
                 solutions[key] = ds
         else:
             solved[key] = (np.nan, failure_note(ds))
+        if log and what:
+            took = time.perf_counter() - t0
+            log(f"{what}: " + (f"{solved[key][0]:.2f} s, solved in {took:.0f} s" if
+                               np.isfinite(solved[key][0]) else
+                               f"{solved[key][1]} (after {took:.0f} s)"))  # fmt: skip
     if starts == "all":
         from jaxdrift.bound.multistart import STARTS as starts
     if starts:
@@ -177,6 +190,17 @@ def plan(cases, n_mesh: int = 400, bound="auto", n_cases_seen: int = 24) -> Boun
     return BoundPlan(len(keys), len(new), each, solved, source)
 
 
+def plant_text(track, vp, n_mesh: int) -> str:
+    """The plant a bound is solved for, as the terminal names it: friction, tyre law (with
+    the magic formula's sliding ratio), speed equation, track and mesh."""
+    model = vp.model
+    tyre = model.tire
+    if tyre != "fiala":
+        tyre += f" (sliding {float(np.asarray(vp.mf_sliding).reshape(-1)[0]):g})"
+    return (f"mu = {float(vp.mu):g}, tyre {tyre}, {model.kinematics} kinematics, "
+            f"{getattr(track, 'name', 'track')}, {n_mesh} intervals")  # fmt: skip
+
+
 def failure_note(ds) -> str:
     """What a table shows for a bound that failed: ``failed: <IPOPT's status>``, and for a
     failure read from the cache how to have it solved again."""
@@ -221,7 +245,7 @@ def _multistart(distinct: dict, single: dict, starts, n_mesh, log, solutions):
             if solutions is not None:
                 solutions[key] = ds
         else:
-            out[key] = (np.nan, "IPOPT did not converge from any start "
+            out[key] = (np.nan, "failed: IPOPT did not converge from any start "
                                 f"({ds.attrs.get('start_status', '?')})")  # fmt: skip
     return out
 
@@ -238,6 +262,14 @@ def attach(ds: xr.Dataset, bound, notes, dims=()) -> xr.Dataset:
     note = "; ".join(sorted({n for n in np.ravel(np.asarray(notes, dtype=object)) if n}))
     bound.attrs.update(units="s", long_name="minimum-time lap of the plant (jaxdrift bound)",
                        note=note or "IPOPT solution, 400 mesh intervals")  # fmt: skip
+    each = np.asarray(notes, dtype=object)
+    each = each.reshape(bound.shape) if each.size == bound.size else np.broadcast_to(
+        each.reshape(-1)[:1], bound.shape)  # fmt: skip
+    status = xr.DataArray(
+        np.vectorize(status_of_note, otypes=[object])(bound.values, each).astype(str),
+        dims=bound.dims, coords=bound.coords,
+        attrs={"long_name": "status of the minimum-time lap: solved, failed: <reason> or "
+               "not computed: <reason>"})  # fmt: skip
     ratio = ds["lap_time"] / bound
     ratio.attrs.update(units="1", long_name="lap time / minimum-time lap")
     low = (ratio < 1.0 - VIOLATION_TOL).values
@@ -251,7 +283,7 @@ def attach(ds: xr.Dataset, bound, notes, dims=()) -> xr.Dataset:
             f"{float(bound.broadcast_like(ratio).values[tuple(at)]):.3f} s; the engine or the "
             "bound is wrong"
         )
-    return ds.assign(lap_time_bound=bound, bound_ratio=ratio)
+    return ds.assign(lap_time_bound=bound, bound_status=status, bound_ratio=ratio)
 
 
 def attach_run(ds: xr.Dataset, track, vp: VehicleParams, cp: ControllerParams,

@@ -12,11 +12,17 @@ from jaxdrift.storage import store
 COLUMNS = ("mu", "lap_time_s", "solve_time_s", "peak_speed_mps", "max_abs_beta_deg",
            "max_rho_r", "n_intervals", "replay_lap_time_error", "success",
            "from_cache", "n_starts", "best_start", "spread_s", "n_local_optima",
-           "ipopt_status")  # fmt: skip
+           "ipopt_status", "model")  # fmt: skip
+
+
+# What a failed solve's last iterate would show: it is no lap, so these stay empty.
+SOLUTION_ONLY = ("lap_time_s", "peak_speed_mps", "max_abs_beta_deg", "max_rho_r",
+                 "replay_lap_time_error", "spread_s")  # fmt: skip
 
 
 def summary_rows(results) -> list[dict]:
-    """One dict per solved case (``COLUMNS``), from Datasets of ``min_time_lap``."""
+    """One dict per solved case (``COLUMNS``), from Datasets of ``min_time_lap``; a failed
+    solve's lap time, peaks and replay error are NaN (IPOPT's last iterate is no lap)."""
     rows = []
     for ds in results:
         a = ds.attrs
@@ -33,8 +39,25 @@ def summary_rows(results) -> list[dict]:
             best_start=str(a.get("best_start", a.get("start", "centreline"))),
             spread_s=float(a.get("spread_s", 0.0)), n_local_optima=int(a.get("n_local_optima", 1)),
             ipopt_status=str(a.get("ipopt_status", "")),
+            model=str(a.get("model", "fiala/paper")),
         ))  # fmt: skip
+        if not rows[-1]["success"]:
+            rows[-1].update({k: math.nan for k in SOLUTION_ONLY})
     return rows
+
+
+def _f(v: float, fmt: str) -> str:
+    return format(v, fmt) if math.isfinite(v) else "-"
+
+
+def plant_heading(rows: list[dict]) -> str:
+    """``tyre fiala, paper kinematics`` when every case shares it, else ``""`` (a column
+    names each)."""
+    models = {r["model"] for r in rows}
+    if len(models) != 1:
+        return ""
+    tyre, _, kin = next(iter(models)).partition("/")
+    return f"tyre {tyre}, {kin or 'paper'} kinematics"
 
 
 def markdown_table(rows: list[dict], track_name: str) -> str:
@@ -43,22 +66,29 @@ def markdown_table(rows: list[dict], track_name: str) -> str:
     multi = any(r["n_starts"] > 1 for r in rows)
     if multi:
         head += " starts | best start | spread of local optima (s) | distinct optima |"
+    plant = plant_heading(rows)
+    if not plant:
+        head = "| plant " + head
     lines = [
-        f"Minimum-time flying lap on `{track_name}` (jaxdrift bound)",
+        f"Minimum-time flying lap on `{track_name}` (jaxdrift bound)"
+        + (f", {plant}" if plant else ""),
         "",
         head,
-        "|" + "---:|" * (13 if multi else 9),
+        "|" + "---:|" * ((13 if multi else 9) + (not plant)),
     ]
     for r in rows:
-        extra = (f" {r['n_starts']} | {r['best_start']} | {r['spread_s']:.4f} | "
+        extra = (f" {r['n_starts']} | {r['best_start']} | {_f(r['spread_s'], '.4f')} | "
                  f"{r['n_local_optima']} |") if multi else ""  # fmt: skip
-        # A failed solve has no lap time: its reason stands where the number would.
+        # A failed solve has no lap: its reason stands where the lap time would, and its
+        # last iterate's speed, sideslip and replay are not shown as if they were a lap's.
         lap = f"{r['lap_time_s']:.3f}" if r["success"] else f"failed: {r['ipopt_status'] or '?'}"
         lines.append(
-            f"| {r['mu']:g} | {lap} | {r['solve_time_s']:.1f}"
+            ("" if plant else f"| {r['model']} ")
+            + f"| {r['mu']:g} | {lap} | {r['solve_time_s']:.1f}"
             f"{' (cached)' if r['from_cache'] else ''} | "
-            f"{r['peak_speed_mps']:.2f} | {r['max_abs_beta_deg']:.1f} | {r['max_rho_r']:.3f} | "
-            f"{r['n_intervals']} | {r['replay_lap_time_error']:+.2e} | "
+            f"{_f(r['peak_speed_mps'], '.2f')} | {_f(r['max_abs_beta_deg'], '.1f')} | "
+            f"{_f(r['max_rho_r'], '.3f')} | {r['n_intervals']} | "
+            f"{_f(r['replay_lap_time_error'], '+.2e')} | "
             f"{'ok' if r['success'] else 'FAILED'} |{extra}"
         )
     if any(not r["success"] and r["from_cache"] for r in rows):
@@ -77,6 +107,8 @@ def csv_table(rows: list[dict]) -> str:
 
 
 def _csv(v) -> str:
+    if isinstance(v, float) and not math.isfinite(v):
+        return ""
     if isinstance(v, str):
         return '"' + v.replace('"', '""') + '"' if ("," in v or '"' in v) else v
     return repr(v)

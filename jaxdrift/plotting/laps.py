@@ -161,6 +161,12 @@ def plot_lap_overview(ds, track, laps=None, axes=None):
         art["bound"] = [ax_t.axhline(bound, color="0.15", ls="--", lw=1.2, zorder=3,
                                      label=f"minimum-time lap {bound:.2f} s")]  # fmt: skip
         handles.append(art["bound"][0])
+    elif bound is not None:  # a bound that failed is named, not silently left out
+        from jaxdrift.analysis.bound_status import bound_status, cell_text
+
+        why = cell_text(str(bound_status(ds).values))
+        art["bound_missing"] = Line2D([], [], ls="none", label=f"no minimum-time lap: {why}")
+        handles.append(art["bound_missing"])
     ax_t.legend(handles=handles, fontsize=8, title=r"bar labels: envelope level $\eta$",
                 title_fontsize=8)  # fmt: skip
     ax_t.set_xlabel("lap")

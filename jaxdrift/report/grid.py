@@ -13,7 +13,15 @@ from jaxdrift.analysis.study_view import StudyView, swept_dims
 from jaxdrift.plotting.heatmaps import plot_first_drift_map, plot_value_map
 from jaxdrift.plotting.style import MAP, figure
 from jaxdrift.report.common import dim_label, header, save_fig, title
-from jaxdrift.report.tables import Table, fmt_value, instance_bounds, safe
+from jaxdrift.report.tables import (
+    Table,
+    fmt_value,
+    instance_bound_status,
+    instance_bounds,
+    instance_name,
+    safe,
+    with_bound_status,
+)
 
 CELL_COLS = [("final_time", "last-lap time (s)", ".2f"), ("t_bound", "bound (s)", ".2f"),
              ("ratio", "time / bound", ".2f"), ("first", "first drift lap", "d"),
@@ -45,6 +53,7 @@ def cell_metrics(view: StudyView) -> dict:
     return {
         "final_time": last,
         "t_bound": bound,
+        "bound_status": instance_bound_status(view),
         "ratio": last / bound,
         "first": view.first,
         "accepted": view.accepted.sum(axis=-1),
@@ -89,7 +98,9 @@ def write_grid(spec, ds, out: Path, name: str, what: str, x: str, y: str,
                 row[key] = int(v) if fmt == "d" else float(v) if fmt else str(v)
                 if key == "first" and row[key] < 0:
                     row[key] = None
-            rows.append(row)
+            status = m["bound_status"]
+            cell = instance_name(view, {x: xs[i], y: ys[j]})
+            rows.append(with_bound_status(row, None if status is None else status[i, j], cell))
         cols = [(x, x, ""), (y, y, "")] + CELL_COLS
         notes = [f"Last-lap time is lap {m['n_laps']}'s (- where the run stopped before it); "
                  "counts are over every lap and control sample driven."]  # fmt: skip

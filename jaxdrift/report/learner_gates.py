@@ -17,7 +17,15 @@ import numpy as np
 from jaxdrift.analysis.study_view import StudyView
 from jaxdrift.plotting.style import figure
 from jaxdrift.report.common import cell_steering, header, save_fig, title
-from jaxdrift.report.tables import Table, fmt_value, instance_bounds, lap_or_none
+from jaxdrift.report.tables import (
+    Table,
+    fmt_value,
+    instance_bound_status,
+    instance_bounds,
+    instance_name,
+    lap_or_none,
+    with_bound_status,
+)
 
 
 def _mean(a) -> float:
@@ -42,6 +50,7 @@ def write(spec, ds, out: Path) -> list[Path]:
     best = _best(lt)
     last = int(laps[-1])
     rows = []
+    status = instance_bound_status(view)
     for idx, vals in view.instances():
         rows.append({**{d: fmt_value(v) for d, v in vals.items() if d in dims},
                      "t_bound": float(bound[idx]), "t_last": float(lt[idx][-1]),
@@ -52,6 +61,8 @@ def write(spec, ds, out: Path) -> list[Path]:
                      "n_rejected": int(np.sum(view.events[idx] == "X")),
                      "beta": float(np.nanmax(view.lap_var("max_abs_beta_deg")[idx])),
                      "at_rate": float(steer["at_rate_fraction"][idx][-1])})  # fmt: skip
+        with_bound_status(rows[-1], None if status is None else status[idx],
+                          instance_name(view, vals))  # fmt: skip
     cols = [(d, d, "") for d in dims] + [
         ("t_bound", "bound (s)", ".3f"), ("t_last", f"lap {last} (s)", ".2f"),
         ("r_last", f"lap {last} / bound", ".3f"), ("best", "best lap (s)", ".2f"),

@@ -21,7 +21,15 @@ from jaxdrift.analysis.study_view import StudyView, swept_dims
 from jaxdrift.params import ControllerParams
 from jaxdrift.plotting.style import figure
 from jaxdrift.report.common import header, save_fig, title
-from jaxdrift.report.tables import Table, fmt_value, instance_bounds, lap_or_none
+from jaxdrift.report.tables import (
+    Table,
+    fmt_value,
+    instance_bound_status,
+    instance_bounds,
+    instance_name,
+    lap_or_none,
+    with_bound_status,
+)
 from jaxdrift.sweep.axes import parse_axis
 
 TARGET = 1.5  # lap time / bound that counts as "learned"
@@ -64,6 +72,7 @@ def write(spec, ds, out: Path) -> list[Path]:
     rows = []
     to_target = np.full(view.shape, np.nan)
     final_ratio = ratio[..., -1]
+    status = instance_bound_status(view)
     for idx, vals in view.instances():
         n = laps_to(ratio[idx], laps)
         to_target[idx] = np.nan if n is None else n
@@ -73,6 +82,8 @@ def write(spec, ds, out: Path) -> list[Path]:
                      "t_bound": float(bound[idx]), "first": lap_or_none(view.first[idx]),
                      "n_rejected": int(np.sum(view.events[idx] == "X")),
                      "failure": failure})  # fmt: skip
+        with_bound_status(rows[-1], None if status is None else status[idx],
+                          instance_name(view, vals))  # fmt: skip
     static = [d for d in factors if parse_axis(d).static]
     n_groups = math.prod(view.ds.sizes[d] for d in static) if static else 1
     compile_note = (f"Shape-fixing settings ({', '.join(static)}) give {n_groups} shape groups: "

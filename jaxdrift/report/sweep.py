@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxdrift.analysis.bound_status import FAILED, NOT_COMPUTED, SOLVED, missing_note
 from jaxdrift.analysis.study_view import StudyView, swept_dims
 from jaxdrift.plotting.events import plot_event_raster
 from jaxdrift.plotting.heatmaps import plot_lap_map
@@ -19,8 +20,10 @@ from jaxdrift.report.tables import (
     DEFINITIONS,
     SUMMARY_COLS,
     Table,
+    cell_text,
     dim_cols,
     fmt_value,
+    instance_bound_status,
     instance_bounds,
     summary_rows,
 )
@@ -44,20 +47,23 @@ def summary_text(spec, ds) -> str:
     rows = summary_rows(view)
     # The same columns whatever the results: a column that comes and goes with them (first
     # drift lap when nothing drifts) reads as a different table. Only the bound's columns
-    # go when no bound was computed for any instance (--no-bound).
+    # go when no bound was asked for any instance (--no-bound): a failed one stays, saying so.
     bound_cols = {"t_bound", "ratio"}
-    no_bound = all(Table._missing(r.get("t_bound")) for r in rows)
+    no_bound = all(Table._missing(r.get("t_bound")) and not str(
+        r.get("bound_status", "")).startswith(FAILED) for r in rows)  # fmt: skip
     cols = [c for c in dim_cols(view) + SUMMARY_COLS if not (no_bound and c[0] in bound_cols)]
-
-    def cell(v, fmt):
-        if Table._missing(v):
-            return "-"
-        return format(v, fmt) if fmt else str(v)
-
-    cells = [[cell(r.get(k), f) for k, _, f in cols] for r in rows[:SUMMARY_ROWS_SHOWN]]
+    cells = [[cell_text(r, k, f) for k, _, f in cols] for r in rows[:SUMMARY_ROWS_SHOWN]]
     text = plain_table([h for _, h, _ in cols], cells, [">" if f else "<" for *_, f in cols])
     if len(rows) > SUMMARY_ROWS_SHOWN:
         text += f"... and {len(rows) - SUMMARY_ROWS_SHOWN} more instances (sweep_summary.md)\n"
+    missing = [r for r in rows if r.get("bound_status", SOLVED) != SOLVED]
+    if missing and not no_bound:
+        text += "".join(
+            f"{n}\n"
+            for n in missing_note(
+                [r["bound_status"] for r in missing], [r["instance_name"] for r in missing]
+            )
+        )
     return text
 
 
@@ -71,18 +77,30 @@ def tidy_laps_csv(spec, ds) -> str:
     values = {k: view.lap_var(k) for k in ("lap_time", "max_abs_beta_deg", "max_rho_r")}
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
+    bound = instance_bounds(view)
+    status = instance_bound_status(view)
     w.writerow([*view.dims, "lap", "lap_time_s", "max_abs_beta_deg", "max_rho_r", "event",
-                "accepted", "first_drift_lap"])  # fmt: skip
+                "accepted", "first_drift_lap", "lap_time_bound_s", "bound_status",
+                "bound_ratio"])  # fmt: skip
     for idx, vals in view.instances():
         first = int(view.first[idx])
+        # the status says why a bound is empty; without one the result asked for none
+        why = NOT_COMPUTED if status is None else str(status[idx])
+        b = float(bound[idx]) if why == SOLVED else float("nan")
         for j, lap in enumerate(view.laps):
             if not view.driven[idx][j]:
                 continue
+            t = float(values["lap_time"][idx][j])
             w.writerow([*(fmt_value(vals[d]) for d in view.dims), int(lap),
                         *(f"{float(values[k][idx][j]):.6f}" for k in values),
                         str(view.events[idx][j]), int(bool(view.accepted[idx][j])),
-                        first if first > 0 else ""])  # fmt: skip
+                        first if first > 0 else "", _number(b), why,
+                        _number(t / b if np.isfinite(b) else float("nan"))])  # fmt: skip
     return buf.getvalue()
+
+
+def _number(v: float) -> str:
+    return f"{v:.6f}" if np.isfinite(v) else ""
 
 
 def write(spec, ds, out: Path) -> list[Path]:
@@ -158,6 +176,10 @@ def lap_panels(view, axes, labels, values=None, value_label="", letters="ab", le
     art = {"time": plot_laps_per_case(laps, lt, labels, ax=axes[0], title=f"({letters[0]}) "
                                       f"lap time ({which})", **kw)[2]}  # fmt: skip
     bound = view.flat(instance_bounds(view))
+    status = instance_bound_status(view)
+    status = view.flat(status) if status is not None else np.full(view.n_instances, "")
+    missing = [(labels[i], status[i] or NOT_COMPUTED) for i in range(view.n_instances)
+               if not np.isfinite(bound[i])]  # fmt: skip
     if np.any(np.isfinite(bound)):
         ratio, t = lt / bound[:, None], f"({letters[1]}) time / bound"
         art["ratio"] = plot_laps_per_case(
@@ -170,12 +192,24 @@ def lap_panels(view, axes, labels, values=None, value_label="", letters="ab", le
             **kw,
         )[2]
         axes[1].axhline(1.0, color=THRESH, ls=":", lw=1.2)
+        if missing:  # a case without its line is named, with why, not left out unseen
+            art["missing"] = axes[1].text(
+                0.02, 0.02, missing_text(missing), transform=axes[1].transAxes, ha="left",
+                va="bottom", fontsize=7, color="0.25", zorder=10,
+                bbox={"facecolor": "white", "edgecolor": "0.7", "alpha": 0.9})  # fmt: skip
     else:  # an empty panel says why, rather than leaving the reader to guess
         axes[1].set_axis_off()
+        failed = any(w.startswith(FAILED) for _, w in missing)
+        why = (
+            missing_text(missing)
+            if failed
+            else "(computed unless --no-bound or JAXDRIFT_BOUND=off;\nsee 'jaxdrift bound')"
+        )
         art["ratio"] = {"note": axes[1].text(
             0.5, 0.5, f"({letters[1]}) time / bound: no minimum-time bound in this result\n"
-            "(computed unless --no-bound or JAXDRIFT_BOUND=off;\nsee 'jaxdrift bound')",
-            transform=axes[1].transAxes, ha="center", va="center", fontsize=9)}  # fmt: skip
+            + why, transform=axes[1].transAxes, ha="center", va="center",
+            fontsize=9)}  # fmt: skip
+        art["missing"] = art["ratio"]["note"]
     handles = art["time"]["handles"]
     if handles:
         art["legend"] = axes[0].figure.legend(handles=handles, loc="outside lower center",
@@ -183,6 +217,27 @@ def lap_panels(view, axes, labels, values=None, value_label="", letters="ab", le
                                               title=legend_title or None, title_fontsize=7,
                                               frameon=False)  # fmt: skip
     return art
+
+
+# Cases a figure's note names one by one; past it, grouped by reason and counted.
+MISSING_NAMED = 6
+
+
+def missing_text(missing) -> str:
+    """The note of a figure whose bound lines are missing for some cases: ``(label,
+    status)`` pairs, each status up to its first ';'."""
+    from jaxdrift.analysis.bound_status import cell_text as short
+
+    if len(missing) <= MISSING_NAMED:
+        return "no bound, so no line, for:\n" + "\n".join(
+            f"{label}: {short(why)}" for label, why in missing
+        )
+    reasons = {}
+    for _, why in missing:
+        reasons[short(why)] = reasons.get(short(why), 0) + 1
+    return f"no bound, so no line, for {len(missing)} cases:\n" + "\n".join(
+        f"{n} {why}" for why, n in reasons.items()
+    )
 
 
 def instance_labels(view) -> tuple[list[str], str]:

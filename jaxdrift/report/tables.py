@@ -22,8 +22,12 @@ SUMMARY_COLS = [("first", "first drift lap", "d"), ("final", "final recoverable 
 DEFINITIONS = ("Final values are those of the final recoverable (last accepted) lap; the final "
                "state is that of the last lap driven (Limit grip: max |beta| >= beta_th "
                "without sustained joint criterion). The bound is the minimum-time lap of the "
-               "same plant on the same track (`jaxdrift bound`); '-' where it was not "
-               "computed.")  # fmt: skip
+               "same plant on the same track (`jaxdrift bound`); where there is none its cell "
+               "says why (`failed: ...` or `not computed: ...`).")  # fmt: skip
+# A row's bound status (jaxdrift.analysis.bound_status) stands in the bound's cell when
+# there is no number, and gets a column of its own in the CSV, whose bound column stays numeric.
+BOUND_KEY, STATUS_KEY = "t_bound", "bound_status"
+STATUS_COL = (STATUS_KEY, "bound status", "")
 # Table headings of the drift thresholds (keys of jaxdrift.analysis.relabel.THRESHOLDS).
 THRESH_LABEL = {"beta_th_deg": "beta_th (deg)", "r_th": "r_th (rad/s)", "rho_th": "rho_th",
                 "t_d": "T_d (s)"}  # fmt: skip
@@ -44,26 +48,43 @@ class Table:
         return v is None or (isinstance(v, float) and not math.isfinite(v))
 
     def markdown(self) -> str:
-        def cell(v, fmt):
-            if self._missing(v):
-                return "-"
-            return format(v, fmt) if fmt else str(v).replace("|", "\\|")
-
         heads = [h.replace("|", "\\|") for _, h, _ in self.columns]
         align = "|" + "|".join("---:" if f else ":---" for _, _, f in self.columns) + "|"
         lines = [f"# {self.title}", "", self.header, "", "| " + " | ".join(heads) + " |", align]
         for row in self.rows:
-            lines.append("| " + " | ".join(cell(row.get(k), f) for k, _, f in self.columns) + " |")
-        if self.notes:
-            lines += [""] + [f"- {n}" for n in self.notes]
+            cells = [cell_text(row, k, f).replace("|", "\\|") for k, _, f in self.columns]
+            lines.append("| " + " | ".join(cells) + " |")
+        notes = self.notes + self._bound_notes()
+        if notes:
+            lines += [""] + [f"- {n}" for n in notes]
         return "\n".join(lines) + "\n"
+
+    def _bound_notes(self) -> list[str]:
+        """The full reason of every missing bound the rows show (their cells show it up to
+        its first ';'), when a bound column is shown."""
+        if not any(k == BOUND_KEY for k, _, _ in self.columns):
+            return []
+        from jaxdrift.analysis.bound_status import SOLVED, missing_note
+
+        rows = [r for r in self.rows if r.get(STATUS_KEY, SOLVED) != SOLVED]
+        return missing_note([r[STATUS_KEY] for r in rows],
+                            [r.get("instance_name", "") for r in rows])  # fmt: skip
+
+    def csv_columns(self) -> list:
+        """The columns of the CSV: the table's, and the bound status beside its bound."""
+        keys = [k for k, _, _ in self.columns]
+        if BOUND_KEY not in keys or STATUS_KEY in keys:
+            return self.columns
+        at = keys.index(BOUND_KEY) + 1
+        return self.columns[:at] + [STATUS_COL] + self.columns[at:]
 
     def csv(self) -> str:
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
-        w.writerow([h for _, h, _ in self.columns])
+        cols = self.csv_columns()
+        w.writerow([h for _, h, _ in cols])
         for row in self.rows:
-            vals = [row.get(k) for k, _, _ in self.columns]
+            vals = [row.get(k) for k, _, _ in cols]
             w.writerow(["" if self._missing(v) else (round(v, 6) if isinstance(v, float) else v)
                         for v in vals])  # fmt: skip
         return buf.getvalue()
@@ -71,6 +92,20 @@ class Table:
     def write(self, stem: Path) -> list[Path]:
         return [store.save_text(self.markdown(), stem.with_suffix(".md")),
                 store.save_text(self.csv(), stem.with_suffix(".csv"))]  # fmt: skip
+
+
+def cell_text(row: dict, key: str, fmt: str) -> str:
+    """One cell of ``row`` as text: ``-`` where the value is missing, except a bound, where
+    the row's bound status says why."""
+    v = row.get(key)
+    if Table._missing(v):
+        status = row.get(STATUS_KEY)
+        if key == BOUND_KEY and status is not None:
+            from jaxdrift.analysis.bound_status import cell_text as status_cell
+
+            return status_cell(status)
+        return "-"
+    return format(v, fmt) if fmt else str(v)
 
 
 def lap_or_none(v):
@@ -106,9 +141,40 @@ def instance_bounds(view) -> np.ndarray:
     return view.ds["lap_time_bound"].broadcast_like(ref).transpose(*view.dims).values
 
 
+def instance_bound_status(view) -> np.ndarray | None:
+    """Each instance's bound status over the swept grid (:mod:`jaxdrift.analysis.
+    bound_status`), or None when the result holds no bound."""
+    from jaxdrift.analysis.bound_status import bound_status
+
+    status = bound_status(view.ds)
+    if status is None:
+        return None
+    ref = view.ds["lap_time"].isel(lap=0, drop=True)
+    return status.broadcast_like(ref).transpose(*view.dims).values.astype(str)
+
+
+def instance_name(view, vals: dict) -> str:
+    """``mu = 0.8, plant.tire = magic_formula``: the values of the dims that vary."""
+    varying = [d for d in view.dims if view.ds.sizes[d] > 1] or view.dims
+    return ", ".join(f"{d} = {fmt_value(vals[d])}" for d in varying)
+
+
+def with_bound_status(row: dict, status, name: str = "") -> dict:
+    """``row`` with its instance's bound status (None: the result holds no bound); a bound
+    that is not solved has no ratio."""
+    if status is None:
+        return row
+    row.update(bound_status=str(status), instance_name=name)
+    if status != "solved":
+        for key in (k for k in ("t_bound", "ratio") if k in row):
+            row[key] = float("nan")
+    return row
+
+
 def summary_rows(view) -> list[dict]:
     rows = []
     bound = instance_bounds(view)
+    status = instance_bound_status(view)
     for idx, vals in view.instances():
         row = {d: (str(v) if _is_word(v) or d == "method" else float(v)) for d, v in vals.items()}
         row.update(first=lap_or_none(view.first[idx]), final=lap_or_none(view.final_lap[idx]),
@@ -119,7 +185,8 @@ def summary_rows(view) -> list[dict]:
                    state=str(view.final_state[idx]),
                    n_drift=int(np.sum(view.events[idx] == "D")),
                    n_rejected=int(np.sum(view.events[idx] == "X")))  # fmt: skip
-        rows.append(row)
+        rows.append(with_bound_status(row, None if status is None else status[idx],
+                                      instance_name(view, vals)))  # fmt: skip
     return rows
 
 

@@ -23,7 +23,7 @@ from jaxdrift.analysis.study_view import StudyView, swept_dims, track_of
 from jaxdrift.plotting.style import figure
 from jaxdrift.report.common import header, save_fig, title
 from jaxdrift.report.grid import cell_metrics
-from jaxdrift.report.tables import Table, fmt_value
+from jaxdrift.report.tables import Table, fmt_value, instance_name, with_bound_status
 
 LAST_LAPS = 5  # "where": the sustained drift of the budget's last laps
 
@@ -98,7 +98,9 @@ def write(spec, ds, out: Path) -> list[Path]:
                "where": ", ".join(labels[i] for i in where) or "-",
                "rejected": int(m["rejected"][idx]),
                "failure": str(m["failure"][idx])}  # fmt: skip
-        rows.append(row)
+        status = m["bound_status"]
+        rows.append(with_bound_status(row, None if status is None else status[idx],
+                                      instance_name(view, vals)))  # fmt: skip
         curves.append((row, view.lap_var("lap_time")[idx], view.lap_var("max_abs_beta_deg")[idx]))
     cols = [("plant", "plant tyre", ""), ("model", "model tyre", ""), ("matched", "matched", ""),
             ("kinematics", "kinematics", ""), ("mu", "mu", ""),
