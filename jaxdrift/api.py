@@ -204,13 +204,14 @@ def sweep(axes: dict | None = None, *, controller: dict | None = None,
     Args:
         axes: axis name -> values, the names of ``--set`` (``"mu"``, ``"plant.mu"``,
             ``"controller.N"``, ``"detector.t_d"``, ``"method"``, ...); values a list or
-            the command line's ``"start:stop:count"`` / ``"a,b"`` text. As on the command
-            line, the default friction grid (``mu`` 0.4:1.2:64) is added when no axis
-            names a friction.
+            the command line's ``"start:stop:count"`` / ``"a,b"`` text. Without axes the
+            sweep is the default friction grid (``mu`` 0.4:1.2:64); axes none of which
+            names a friction are refused (ValueError naming the grid it would add and the
+            sweep's size) unless ``yes=True`` adds that grid to them.
         controller, detector, vehicle: fixed overrides, a study spec's ``[controller]``,
             ``[detector]`` and ``[vehicle]`` tables.
         bound, progress, yes, recompute: as for :func:`run` and ``--yes`` /
-            ``--recompute``.
+            ``--recompute`` (``yes`` also starts a sweep the default friction grid grows).
         perturbation: with ``replicates``, a study spec's ``[perturbation]`` table
             (``field``, ``size``, ``seed``; default the path follower's speed at 1e-5,
             seed 0).
@@ -244,6 +245,7 @@ def sweep(axes: dict | None = None, *, controller: dict | None = None,
             except cli.UsageError as err:  # its words, less the option's dashes
                 raise ValueError(str(err).replace(f"--{name}", name, 1)) from None
         grid[name] = list(values) if isinstance(values, list | tuple | range) else values
+    grows = bool(grid) and not any(name in cli.FRICTION_AXES for name in grid)
     if not any(name in cli.FRICTION_AXES for name in grid):
         grid = {"mu": cli._parse_values(cli.DEFAULT_SWEEP_MU, "mu"), **grid}
     data = dict(name="sweep", kind="sweep", track=str(args.track), laps=args.laps,
@@ -264,9 +266,28 @@ def sweep(axes: dict | None = None, *, controller: dict | None = None,
     if perturbation is not None:  # the spec refuses a bad one (or one without replicates)
         is_table = isinstance(perturbation, dict)
         data["perturbation"] = dict(perturbation) if is_table else perturbation
+    if grows and not yes:
+        _refuse_default_axis(data)
     # out= again, so that a folder that cannot be written is named as the caller named it
     return study(data, out=args.out, bound=bound, progress=progress, yes=yes,
                  recompute=recompute)  # fmt: skip
+
+
+def _refuse_default_axis(data: dict) -> None:
+    """The ValueError of a sweep whose axes the default friction grid would multiply
+    unasked, after the spec's own checks (a bad value is named first, as on the command
+    line)."""
+    from jaxdrift import cli
+    from jaxdrift.sweep.spec import parse_spec
+
+    parse_spec(dict(data), base_dir=Path.cwd())
+    axes = {k: v for k, v in data["sweep"].items() if k != "mu"}
+    cells = 1
+    for values in axes.values():
+        cells *= len(values) if isinstance(values, list) else 1
+    note = cli.default_axis_note(list(axes), cells, len(data["sweep"]["mu"]))
+    raise ValueError(f"{note}; give a friction axis (e.g. {{'mu': [0.6], ...}}) to sweep "
+                     "without it, or yes=True to add it")  # fmt: skip
 
 
 def study(spec, *, out=None, workers: int | None = None, scheduler: str | None = None,

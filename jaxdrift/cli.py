@@ -193,7 +193,7 @@ def _cmd_run(args) -> int:
     from jaxdrift.storage.cache import CacheDirError
 
     with _checking():
-        controller, detector = _run_overrides(args.set)
+        controller, detector = _run_overrides(args.set, args.mu)
         # shared with jaxdrift.run(): the same checks, in the same words
         vp, model, cp, det, track, track_file = jobs.run_inputs(
             args.mu, args.lambda_x, args.track, args.tire, args.kinematics, args.mf_sliding,
@@ -244,9 +244,11 @@ def _cmd_run(args) -> int:
     return 0 if not out["failed"] else 1
 
 
-def _run_overrides(items) -> tuple[dict, dict]:
+def _run_overrides(items, mu: float = 0.6) -> tuple[dict, dict]:
     """``run --set controller.<field>=V`` / ``detector.<field>=V``: one value each, parsed
-    as ``sweep --set`` parses a value (jaxdrift.jobs.run_inputs checks its range)."""
+    as ``sweep --set`` parses a value (jaxdrift.jobs.run_inputs checks its range). The sweep
+    it suggests for several values keeps the run's friction (without ``--mu`` that sweep
+    would be refused, the default friction grid multiplying it)."""
     out = {"controller": {}, "detector": {}}
     for item in items or []:
         name, eq, text = item.partition("=")
@@ -261,7 +263,8 @@ def _run_overrides(items) -> tuple[dict, dict]:
         values = _parse_values(text, name)
         if len(values) != 1:
             raise UsageError(f"--set {name}={text}: run takes one value; to compare values, "
-                             f"sweep them: jaxdrift sweep --set {name}={text}")  # fmt: skip
+                             f"sweep them: jaxdrift sweep --mu {mu:g} "
+                             f"--set {name}={text}")  # fmt: skip
         if field in out[ns]:
             raise UsageError(f"--set {name} is given twice; give it once")
         out[ns][field] = values[0]
@@ -319,6 +322,61 @@ def _parse_values(text: str, name: str) -> list:
 
 DEFAULT_SWEEP_MU = "0.4:1.2:64"
 FRICTION_AXES = ("mu", "plant.mu", "model.mu")
+
+
+def default_axis_note(named, n_named: int, n_default: int) -> str:
+    """What adding the default friction grid to the axes ``named`` (``n_named`` cells) does
+    to a sweep's size, in words: the text of the CLI's question and of the refusal in
+    :func:`jaxdrift.sweep`."""
+    return (f"no axis names a friction, so the default friction grid mu = {DEFAULT_SWEEP_MU} "
+            f"({n_default} values) would be added to {', '.join(named)}: {n_named} x "
+            f"{n_default} = {n_named * n_default} instances")  # fmt: skip
+
+
+def _confirm_default_axis(grid: dict, args) -> None:
+    """A sweep the default friction grid would grow (``--set controller.N=20,40`` becomes
+    2 x 64 runs) is said so before any work, then run with ``--yes``, asked on a terminal,
+    refused otherwise (exit status 2). A sweep of no axis at all is the default grid."""
+    if not _adds_default_mu(args):
+        return
+    if not _named_axes(args):  # the bare command: the default grid is the sweep asked for
+        print(f"jaxdrift sweep: no axis given: sweeping the default friction grid mu = "
+              f"{DEFAULT_SWEEP_MU} ({len(grid['mu'])} values)", file=sys.stderr)  # fmt: skip
+        return
+    n_named = math.prod(len(v) for a, v in grid.items() if a != "mu")
+    note = default_axis_note(_named_axes(args), n_named, len(grid["mu"]))
+    if args.yes:
+        print(f"jaxdrift sweep: {note.replace('would be added', 'is added')} (--yes)",
+              file=sys.stderr)  # fmt: skip
+        return
+    hint = "give --mu (e.g. --mu 0.6) to sweep without it"
+    if not _interactive():
+        raise UsageError(f"{note}; add --yes to run them, or {hint}")
+    print(f"jaxdrift sweep: {note}; {hint}.", file=sys.stderr)
+    print("Run all of them? [y/N] ", end="", file=sys.stderr, flush=True)
+    answer = sys.stdin.readline().strip().lower()
+    if answer not in ("y", "yes"):
+        raise UsageError(f"not started ({note}); {hint}, or add --yes")
+
+
+def _interactive() -> bool:
+    try:
+        return sys.stdin is not None and sys.stdin.isatty()
+    except (AttributeError, ValueError):  # a closed or replaced stdin
+        return False
+
+
+def _adds_default_mu(args) -> bool:
+    """Whether ``jaxdrift sweep``'s flags leave the friction to the default grid."""
+    sets = [item.partition("=")[0].strip() for item in args.set or []]
+    return args.mu is None and not any(a in FRICTION_AXES for a in sets)
+
+
+def _named_axes(args) -> list[str]:
+    """The axes the flags name (one value included: ``--set controller.N=40`` asks for one
+    run, not 64)."""
+    named = [item.partition("=")[0].strip() for item in args.set or []]
+    return (["lambda_x"] if args.lambda_x else []) + (["method"] if args.method else []) + named
 
 
 def _sweep_grid(args) -> dict:
@@ -387,6 +445,8 @@ def _cmd_sweep(args) -> int:
         # Before the spec resolves it to an absolute path: the message shows it as typed.
         load_track(args.track)
         spec = parse_spec(data, base_dir=Path.cwd())
+    # After the values are checked (a typo is named first) and before anything is made.
+    _confirm_default_axis(grid, args)
     tls = TLSFiles(args.tls_ca_file or None, args.tls_cert or None, args.tls_key or None)
     return _run_spec(spec, args, "sweep", _preflight(spec, args, tls, "--out"))
 
@@ -944,7 +1004,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "speed (the initial speed) x (1 + 1e-5 z_k), the same z_k at every cell: "
                     "drift probability per cell, 95%% Wilson interval")  # fmt: skip
     sw.add_argument("--yes", action="store_true",
-                    help="start even if the estimated wall time is above an hour")  # fmt: skip
+                    help="start even if the estimated wall time is above an hour, or if the "
+                    "default friction grid (no --mu) multiplies the axes given")  # fmt: skip
     sw.add_argument("--recompute", action="store_true",
                     help="when --out holds chunks of other inputs, compute them again")  # fmt: skip
     sw.add_argument("--scheduler", default="",

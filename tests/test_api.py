@@ -113,10 +113,10 @@ def test_sweep_builds_the_command_lines_study(monkeypatch, tmp_path):
     seen = []
     monkeypatch.setattr("jaxdrift.api.study", lambda data, **kw: seen.append((data, kw)))
     jaxdrift.sweep({"controller.N": [20, 40]}, laps=4, track="stadium", out=tmp_path,
-                   detector={"t_d": 0.5}, bound=False)  # fmt: skip
+                   detector={"t_d": 0.5}, bound=False, yes=True)  # fmt: skip
     jaxdrift.sweep({"plant.mu": "0.6", "model.mu": "0.4:0.8:3"}, stop=["first_drift"])
     (data, kw), (other, _) = seen
-    # no axis names a friction: the default grid, as `jaxdrift sweep`
+    # no axis names a friction: the default grid, added as asked (yes=True)
     assert data["sweep"]["mu"] == cli._parse_values(cli.DEFAULT_SWEEP_MU, "mu")
     assert data["sweep"]["controller.N"] == [20, 40] and data["detector"] == {"t_d": 0.5}
     assert data["laps"] == 4 and data["backend"] == "daqp" and kw["bound"] is False
