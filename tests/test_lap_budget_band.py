@@ -1,0 +1,86 @@
+"""The lap-budget band study (studies/lap_budget_band.py) on hand-made cells: the counts
+table, one fitted band per budget with its width (or only a bound), the common-width test,
+the figure and the table; and, slow, a tiny stored study read back from disk."""
+
+import importlib.util
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+PATH = Path(__file__).resolve().parents[1] / "studies" / "lap_budget_band.py"
+
+
+@pytest.fixture(scope="module")
+def lb():
+    spec = importlib.util.spec_from_file_location("lap_budget_band", PATH)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def cell(mu, laps, y, first_lap=None):
+    y = np.asarray(y, float)
+    first = np.where(y > 0, first_lap or laps, 0)
+    return dict(mu=mu, laps=laps, y=y, k=int(np.nansum(y)), n=int(np.isfinite(y).sum()),
+                first=first, wall=None)  # fmt: skip
+
+
+def data():
+    # 12 laps: mixed cells (a width resolved); 20 laps: none mixed (a bound only)
+    d12 = {m: cell(m, 12, [1] * k + [0] * (16 - k))
+           for m, k in [(0.78, 16), (0.795, 12), (0.805, 6), (0.815, 2), (0.83, 0)]}  # fmt: skip
+    d20 = {m: cell(m, 20, [1] * k + [0] * (8 - k)) for m, k in [(1.0, 8), (1.025, 8), (1.05, 0)]}
+    return {12: d12, 20: d20}
+
+
+def args(tmp_path):
+    return SimpleNamespace(track="paper80", backend="daqp", size=1e-5, out=str(tmp_path))
+
+
+def test_each_budget_gets_a_band_and_a_bound_where_no_cell_is_mixed(lb, tmp_path, capsys):
+    rows = lb.report(args(tmp_path), data())
+    out = capsys.readouterr().out
+    r12, r20 = rows
+    assert r12["laps"] == 12 and r12["instances"] == 80 and r12["width_lo"] > 0
+    assert 0.01 < r12["width"] < 0.06 and 0.795 < r12["c"] < 0.815
+    assert r20["width_lo"] == 0.0 and np.isfinite(r20["width_hi"])
+    assert "| 12 | 0.805 | 6 / 16 | 0.38" in out
+    assert "at most" in out and "width not resolved" in out
+    assert "one width for L = 12, 20" in out and "likelihood-ratio p" in out
+
+
+def test_a_budget_whose_answers_are_all_alike_has_no_band(lb, tmp_path, capsys):
+    d = data()
+    d[30] = {m: cell(m, 30, [0] * 8) for m in (1.2, 1.25)}
+    rows = lb.report(args(tmp_path), d)
+    assert rows[-1]["laps"] == 30 and "every answer is the same" in rows[-1]["error"]
+    assert "| 30 | 2 | 16 | - | - | every answer is the same" in capsys.readouterr().out
+
+
+def test_the_figure_and_table_are_written(lb, tmp_path):
+    d = data()
+    rows = lb.summary(d)
+    lb.figure(d, rows, tmp_path / "fig.png")
+    lb.write_table(rows, tmp_path / "band.csv")
+    assert (tmp_path / "fig.png").stat().st_size > 10_000
+    text = (tmp_path / "band.csv").read_text().splitlines()
+    assert text[0].startswith("laps,cells,instances,c,") and len(text) == 3
+
+
+@pytest.mark.slow
+def test_a_tiny_stored_study_is_run_resumed_and_read_back(lb, tmp_path, capsys):
+    out = tmp_path / "out"
+    argv = ["--track", "stadium", "--laps", "3", "--replicates", "2", "--mu", "0.6",
+            "--out", str(out), "--figure", str(tmp_path / "f.png"),
+            "--table", str(tmp_path / "t.csv")]  # fmt: skip
+    assert lb.main(argv) == 0
+    stored = out / "laps_3" / "mu_0.6000"
+    assert (stored / "results.nc").is_file() and (stored / "walls.json").is_file()
+    d = lb.load(out)
+    c = d[3][0.6]
+    assert c["n"] == 2 and c["y"].shape == (2,)
+    # a second run reads the stored cell instead of running it again
+    assert lb.run_cell(SimpleNamespace(out=str(out), laps=3), 0.6) == 0.0
+    assert "| 3 | 0.6 |" in capsys.readouterr().out
