@@ -640,6 +640,12 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
         from jaxdrift.report.sweep import summary_text
 
         print("\n" + summary_text(spec, ds))
+    elif spec.kind == "boundary":  # the crossing to the digits its bracket supports, warnings
+        from jaxdrift.report.boundary import summary_text
+
+        text = summary_text(spec, ds)
+        if text:
+            print("\n" + text)
     print(f"runtime {time.perf_counter() - t0:.1f} s for {spec.n_instances} instances "
           f"({executor.name})")  # fmt: skip
     stopped = ds.failure.stack(case=list(ds.failure.dims)) if ds.failure.dims else ds.failure

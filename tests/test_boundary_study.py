@@ -201,3 +201,39 @@ def test_a_bound_ratio_target_reads_the_bound_of_each_instance(study, monkeypatc
     want = part["lap_time"].sel(lap=2).values / 2.0
     assert np.isfinite(want).sum() >= 2  # (mu = 0.3 stopped on lap 1: NaN, not a ratio)
     np.testing.assert_allclose(got, want, equal_nan=True)
+
+
+def test_overview_of_a_boundary_result_names_its_points_and_draws_the_boundary(study):
+    """overview() said "2 instances" for 8 points (the chunk dim), labelled rows point=0..7
+    and drew no boundary."""
+    import matplotlib.pyplot as plt
+
+    from jaxdrift.report.overview import overview
+
+    spec, ds, _, _ = study
+    fig = overview(ds)["study_overview"]
+    assert "8 points in 2 rounds, 1 learner" in fig._suptitle.get_text()
+    rows = [t.get_text() for t in fig.axes[0].get_yticklabels()]
+    assert "mu = 0.3, round 1" in rows and not any("point=" in r for r in rows)
+    legends = [t.get_text() for a in fig.axes if a.get_legend() for t in a.get_legend().texts]
+    assert any(t.startswith("drift boundary (p = 0.5): mu = ") for t in legends), legends
+    plt.close(fig)
+
+
+def test_the_terminal_shows_the_crossing_and_the_last_lap_warning(study, monkeypatch, capsys):
+    """What `jaxdrift study` prints after a boundary study (the run itself replaced by the
+    stored result): each learner's crossing to its bracket's digits, then the warning for the
+    points that first drifted on the budget's last lap (here lap 3 of 3)."""
+    import argparse
+    import types
+
+    from jaxdrift import cli
+
+    spec, ds, _, _ = study
+    monkeypatch.setattr("jaxdrift.jobs.run_study", lambda *a, **k: ds)
+    args = argparse.Namespace(recompute=False)
+    assert cli._run_spec(spec, args, "study", types.SimpleNamespace(name="processes")) == 0
+    out = capsys.readouterr().out
+    assert "method = be_lmpc: 8 points in 2 rounds; drift boundary (p = 0.5) at mu = " in out
+    assert "(bracket [" in out
+    assert "decided on the budget's last lap (first drift on lap 3 of 3)" in out

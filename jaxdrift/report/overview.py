@@ -24,7 +24,9 @@ def overview(ds, track=None, spec=None) -> dict:
     A run: paper Figs. 5 (lap overview), 6 (states and inputs of two laps) and 3(b)
     (phase plane), as ``jaxdrift run`` writes them. A study: one figure of three panels
     over every instance and lap: events relabelled at the nominal thresholds, and lap time
-    and lap time over the minimum-time bound against lap, one line per instance.
+    and lap time over the minimum-time bound against lap, one line per instance. A
+    boundary study: the same over its evaluated points (rows named by their axis values
+    and round), and each learner's boundary as its report draws it.
 
     Args:
         ds: a run or study Dataset. track: the run's track (default: the one ``ds``
@@ -42,7 +44,74 @@ def overview(ds, track=None, spec=None) -> dict:
             out = draw(ds, track)
             figs[name] = out[0] if isinstance(out, tuple) else out
         return figs
+    if "point" in ds.dims and {"learner", "round"} <= set(ds.coords):
+        spec = spec if spec is not None else _spec_of(ds)
+        return {"study_overview": _boundary_figure(StudyView(ds, spec), spec)}
     return {"study_overview": _study_figure(StudyView(ds, spec))}
+
+
+def _spec_of(ds):
+    """The study spec a result stores (``spec`` attr), parsed as the study read it."""
+    import json
+
+    from jaxdrift.sweep.spec import parse_spec
+
+    return parse_spec(json.loads(ds.attrs["spec"]))
+
+
+def _boundary_labels(view, spec) -> list[str]:
+    """One row name per evaluated point: its axis values and round (and learner, when
+    there are several): ``mu = 0.5625, round 2``."""
+    from jaxdrift.report.boundary import learner_labels
+    from jaxdrift.sweep.boundary_study import boundary_axes
+
+    axes = boundary_axes(spec)
+    learners = learner_labels(spec)
+    ds = view.ds
+    out = []
+    for i in range(ds.sizes["point"]):
+        bits = [f"{a.name} = {float(ds[a.name].values[i]):.4g}" for a in axes]
+        bits.append(f"round {int(ds['round'].values[i])}")
+        if len(learners) > 1:
+            bits.append(learners[int(ds["learner"].values[i])])
+        out.append(", ".join(bits))
+    return out
+
+
+def _boundary_figure(view, spec):
+    """A boundary result: (a) the lap events of every evaluated point (rows named by their
+    axis values and round), (b) lap time and (c) lap time over the bound against lap, lines
+    coloured by the first boundary axis, then each learner's boundary as its report draws it."""
+    import json
+
+    from jaxdrift.plotting.events import plot_event_raster
+    from jaxdrift.plotting.style import figure
+    from jaxdrift.report.boundary import draw, learner_labels
+    from jaxdrift.report.common import dim_label
+    from jaxdrift.report.sweep import lap_panels
+    from jaxdrift.sweep.boundary_study import boundary_axes
+
+    ds = view.ds
+    n = ds.sizes["point"]
+    rounds = int(np.max(ds["round"].values, initial=0))
+    learners = learner_labels(spec)
+    band = any(s.get("method") == "band" for s in json.loads(ds.attrs.get("samplers", "[]")))
+    panels = 3 + (0 if band else len(learners))
+    rows = min(max(n, 3), 40)
+    fig, ax = figure(1, panels, figsize=(5.4 * panels, max(4.6, 1.8 + 0.28 * rows)))
+    labels = np.array(_boundary_labels(view, spec))
+    plot_event_raster(view.flat(view.events), view.laps, labels, ax=ax[0, 0],
+                      title="(a) lap events at the nominal thresholds")  # fmt: skip
+    first = boundary_axes(spec)[0].name
+    lap_panels(view, ax[0, 1:3], labels, values=np.asarray(ds[first].values, float),
+               value_label=dim_label(first, ds), letters="bc")  # fmt: skip
+    if not band:
+        draw(spec, ds, list(ax[0, 3:]))
+    what = "instances" if band else "points"
+    fig.suptitle(f"Boundary study {spec.name}: {n} {what} in {rounds} round"
+                 f"{'s' * (rounds != 1)}, {len(learners)} learner"
+                 f"{'s' * (len(learners) != 1)}", fontsize=10)  # fmt: skip
+    return fig
 
 
 def _study_figure(view):

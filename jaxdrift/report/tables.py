@@ -95,8 +95,11 @@ class Table:
 
 
 def cell_text(row: dict, key: str, fmt: str) -> str:
-    """One cell of ``row`` as text: ``-`` where the value is missing, except a bound, where
-    the row's bound status says why."""
+    """One cell of ``row`` as text: ``row[key + ":text"]`` where the row gives one (a value
+    written with the digits its uncertainty supports; the CSV keeps the value), ``-`` where
+    the value is missing, except a bound, where the row's bound status says why."""
+    if row.get(f"{key}:text") is not None:
+        return str(row[f"{key}:text"])
     v = row.get(key)
     if Table._missing(v):
         status = row.get(STATUS_KEY)
