@@ -32,9 +32,11 @@ _EXPORTS = {
     "plant_step": "jaxdrift.vehicle",
     "VehicleModel": "jaxdrift.vehicle.model",
     # the front door (jaxdrift.api): the commands as functions returning their Dataset
+    "instances": "jaxdrift.api",
     "open_dataset": "jaxdrift.api",
     "relabel": "jaxdrift.analysis.dataset",
     "run": "jaxdrift.api",
+    "select": "jaxdrift.api",
     "study": "jaxdrift.api",
 }
 

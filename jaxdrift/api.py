@@ -11,6 +11,8 @@ same files on disk. A mistake raises ``ValueError`` with the command line's mess
                       controller={"N": 40}, detector={"beta_th_deg": 10})
     sw = jaxdrift.sweep({"mu": [0.4, 0.8]}, laps=4, track="stadium")
     st = jaxdrift.study("studies/friction_sweep.toml")
+    df = jaxdrift.instances(st)                     # one row per instance (instances.csv)
+    one = jaxdrift.select(sw, mu=0.8)               # plant.mu=... reads plant_mu=...
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
-__all__ = ["open_dataset", "run", "study", "sweep"]
+__all__ = ["instances", "open_dataset", "run", "select", "study", "sweep"]
 
 
 def open_dataset(path):
@@ -32,6 +34,102 @@ def open_dataset(path):
     from jaxdrift.analysis.dataset import open_dataset as open_
 
     return open_(path)
+
+
+def _result(result):
+    """A Dataset as given, or read from a file or from a folder holding ``results.nc`` (a
+    study) or ``run.nc`` (a run)."""
+    import xarray as xr
+
+    if isinstance(result, xr.Dataset):
+        return result
+    if isinstance(result, str | os.PathLike) and Path(result).is_dir():
+        for name in ("results.nc", "run.nc"):
+            if (Path(result) / name).is_file():
+                return open_dataset(Path(result) / name)
+        raise ValueError(f"{result}: holds no results.nc or run.nc")
+    return open_dataset(result)
+
+
+def _spec_of(ds):
+    """The study spec a result stores (None for a run)."""
+    if "spec" not in ds.attrs:
+        return None
+    from jaxdrift.sweep.spec import parse_spec
+
+    return parse_spec(json.loads(ds.attrs["spec"]))
+
+
+def instances(result):
+    """One row per instance of a study (or the one of a run) as a pandas DataFrame: every
+    axis, ``first_drift_lap``, ``stop_reason``, ``laps_done``, ``final_lap_time_s``,
+    ``final_state``, ``lap_time_bound_s``, ``bound_status``, ``bound_ratio``; the table
+    every study writes as ``instances.csv``.
+
+    Args:
+        result: a Dataset, a ``results.nc`` / ``run.nc`` file or the folder holding one.
+
+    The axes keep the study's names (``plant.mu``): ``df["plant.mu"]``, or
+    ``df.query("`plant.mu` == 0.6")``.
+    """
+    import pandas as pd
+
+    from jaxdrift.report.instances import instance_rows
+
+    ds = _result(result)
+    header, rows = instance_rows(_spec_of(ds), ds)
+    df = pd.DataFrame(rows, columns=header)
+    for name in ("first_drift_lap", "laps_done"):  # laps stay integers beside their gaps
+        df[name] = df[name].astype("Int64")
+    return df
+
+
+def keyword_name(dim: str) -> str:
+    """A dim's name as a Python keyword: ``plant.mu`` -> ``plant_mu`` (dots to underscores)."""
+    return dim.replace(".", "_")
+
+
+def select(result, **where):
+    """The part of a result at the given axis values, by keyword: ``select(ds, mu=0.8)``,
+    ``select(ds, plant_mu=0.6, plant_tire="fiala")`` (a dotted axis by its name with ``_``
+    for ``.``, or ``**{"plant.mu": 0.6}``). A numeric value matches the axis value within
+    1e-9 (relative), so a value of a ``start:stop:count`` grid may be typed as printed;
+    a boundary study's points are picked by their coordinates. The selected dims are
+    dropped; give every axis for one instance.
+
+    Raises ValueError naming the keyword and what is allowed: an unknown axis, or a value
+    the axis does not hold (its values listed).
+    """
+    import numpy as np
+
+    ds = _result(result)
+    along = {n: c.dims[0] for n, c in ds.coords.items()
+             if c.ndim == 1 and n not in ("lap", "step")}  # fmt: skip
+    names = {**{keyword_name(n): n for n in along}, **{n: n for n in along}}
+    for key, value in where.items():
+        name = names.get(key)
+        if name is None:
+            allowed = sorted(keyword_name(n) for n in along if n not in ("point",))
+            raise ValueError(f"select: no axis {key!r}; allowed: {', '.join(allowed)}")
+        values = np.asarray(ds[name].values)
+        if values.dtype.kind in "fiu" and not isinstance(value, str | bool):
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"select: {key} = {value!r}; allowed: a number") from None
+            hit = np.isclose(values.astype(float), v, rtol=1e-9, atol=1e-12)
+        else:
+            hit = values.astype(str) == str(value)
+        if not hit.any():
+            shown = ", ".join(f"{x:g}" if values.dtype.kind == "f" else str(x)
+                              for x in np.unique(values).tolist())  # fmt: skip
+            raise ValueError(f"select: {key} = {value!r}; allowed: one of {shown}")
+        dim = along[name]
+        ds = ds.isel({dim: np.flatnonzero(hit)})
+        if ds.sizes[dim] == 1:
+            ds = ds.isel({dim: 0})
+            along = {n: d for n, d in along.items() if d != dim}
+    return ds
 
 
 def _path(key: str, value, allowed: str = "a folder path (str or os.PathLike)") -> str:

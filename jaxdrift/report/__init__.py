@@ -14,6 +14,10 @@ A replicated study (``replicates = K``) adds, whatever its kind, the probability
 over each cell's replicates as a table and a map (:mod:`jaxdrift.report.replicates`); the
 ``sweep`` kind's summary is that table, the other kinds' own tables describe replicate 0.
 
+Every kind also gets ``instances.csv`` (:mod:`jaxdrift.report.instances`): one row per
+instance with every axis, first drift lap, stop reason, final lap time, bound, its status
+and the ratio.
+
 A new study kind is one module here with ``write(spec, ds, out) -> list[Path]``, one entry
 in :data:`KINDS` and its name in ``jaxdrift.sweep.spec.KINDS`` (a test holds the two equal).
 """
@@ -30,6 +34,7 @@ from jaxdrift.report import (
     exact_physics,
     friction_patch,
     friction_sweep,
+    instances,
     learner_gates,
     learning_rate,
     long_run,
@@ -133,8 +138,9 @@ def write_report(spec, ds) -> list[Path]:
         paths = KINDS[spec.kind](spec, base, out)
         if spec.kind in OWN_TABLES_ONLY:
             paths += write_summary(spec, base, out)
-        return paths + replicates.write(spec, ds, out)
+        return paths + replicates.write(spec, ds, out) + instances.write(spec, ds, out)
     paths = KINDS[spec.kind](spec, ds, out)
     if spec.kind in OWN_TABLES_ONLY:
         paths += write_summary(spec, ds, out)
-    return paths
+    # every kind: one row per instance, every axis a column (jaxdrift.instances)
+    return paths + instances.write(spec, ds, out)
