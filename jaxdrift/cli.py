@@ -1103,13 +1103,56 @@ def _dash_hint(argv: list[str], message: str) -> str:
     return ""
 
 
+def _subcommand(parser, argv: list[str]):
+    """The (sub)parser ``argv`` reaches (``figure animate`` included), and its prog."""
+    for word in argv:
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if not subs or word.startswith("-"):
+            continue
+        if word not in subs[0].choices:
+            break
+        parser = subs[0].choices[word]
+    return parser
+
+
+def _near_hint(parser, argv: list[str], err: UsageError) -> tuple[str, str]:
+    """``(prog, hint)`` for an option or a choice that is not there: an unknown option is
+    named by the subcommand it was given to (argparse names only ``jaxdrift``) with the
+    nearest option of that subcommand, an invalid choice with the nearest allowed one."""
+    import difflib
+
+    message, prog = str(err), err.prog
+    if message.startswith("unrecognized arguments:"):
+        sub = _subcommand(parser, argv)
+        prog = sub.prog
+        known = [o for a in sub._actions for o in a.option_strings if o.startswith("--")]
+        near = {}
+        for word in message.split(":", 1)[1].split():
+            if word.startswith("-"):
+                name = word.split("=")[0]
+                match = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+                near.update({name: match[0]} if match else {})
+        one = len(near) == 1 and len(re.findall(r"(?:^|\s)-", message.split(":", 1)[1])) == 1
+        hint = (f"; did you mean {next(iter(near.values()))}?" if one else
+                "; did you mean " + ", ".join(f"{m} for {w}" for w, m in near.items()) + "?"
+                if near else "")  # fmt: skip
+        return prog, hint + f" ('{prog} --help' lists its options)"
+    m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+    if m:
+        allowed = re.findall(r"'([^']*)'", m[2])
+        match = difflib.get_close_matches(m[1], allowed, n=1, cutoff=0.6)
+        return prog, f"; did you mean '{match[0]}'?" if match else ""
+    return prog, ""
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
     except UsageError as err:
-        print(f"{err.prog}: {err}{_dash_hint(argv, str(err))}", file=sys.stderr)
+        prog, near = _near_hint(parser, argv, err)
+        print(f"{prog}: {err}{_dash_hint(argv, str(err))}{near}", file=sys.stderr)
         return 2
     except SystemExit as err:  # --help
         return err.code if isinstance(err.code, int) else 0
