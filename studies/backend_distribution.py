@@ -28,6 +28,10 @@ The test, per cell and pair of backends:
   overlap. They agree where no cell rejects. Over all cells at once: a permutation test
   that shuffles the backend labels of each cell's answers within the cell (the sum over
   cells of the difference in drift fraction; :mod:`jaxdrift.analysis.noise_band`).
+  Beside them, not part of the verdict: how many replicates keep their verdict across the
+  backends (replicate k is the same perturbation under each) and the exact McNemar p of
+  the pairs that disagree, which is sharper than Fisher where the backends' difference is
+  too small for the closed loop to amplify fully within the budget.
 - lap times, away from the edge (cells where both backends give every replicate the
   same verdict, all drift or none): each replicate's accepted lap times against the
   same replicate's under the other backend (paired by z_k), |a - b| / b over every lap;
@@ -134,6 +138,7 @@ def decided(c) -> bool:
 
 
 def report(args, data) -> bool:
+    from jaxdrift.analysis.noise_band import mcnemar_p
     from jaxdrift.analysis.replicates import wilson_interval
 
     names = [b for b in BACKENDS if data.get(b)]
@@ -165,9 +170,10 @@ def report(args, data) -> bool:
     )
     print(
         "| backend | mu | replicates compared | Fisher p | intervals overlap | "
-        "lap times: max rel. diff (p99) over accepted laps | verdicts paired equal |"
+        "lap times: max rel. diff (p99) over accepted laps | verdicts paired equal | "
+        "McNemar p (paired) |"
     )
-    print("|---|---:|---:|---:|---|---|---:|")
+    print("|---|---:|---:|---:|---|---|---:|---:|")
     worst = {}
     for b in names:
         if b == "daqp" or "daqp" not in names:
@@ -190,8 +196,9 @@ def report(args, data) -> bool:
             r = min(len(a["y"]), len(ref["y"]))
             same = int(np.sum(a["y"][:r] == ref["y"][:r]))
             ok &= p >= 0.05
+            pm = mcnemar_p(a["y"], ref["y"])
             print(f"| {LABEL[b]} | {mu:g} | {r} | {p:.2f} | {'yes' if overlap else 'NO'} | "
-                  f"{lap} | {same} / {r} |")  # fmt: skip
+                  f"{lap} | {same} / {r} | {pm:.2f} |")  # fmt: skip
     from jaxdrift.analysis.noise_band import stratified_permutation_p
 
     for b in names:

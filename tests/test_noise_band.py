@@ -72,3 +72,11 @@ def test_fisher_and_the_permutation_test_over_cells():
     assert nb.stratified_permutation_p([(3, 16, 8, 16)]) == pytest.approx(
         nb.fisher_p(3, 16, 8, 16), abs=0.02
     )
+
+
+def test_mcnemar_counts_only_the_pairs_that_disagree():
+    assert nb.mcnemar_p([1, 0, 1], [1, 0, 1]) == 1.0
+    # 8 pairs one way, none the other: 2 / 2^8
+    assert nb.mcnemar_p([1] * 8 + [0] * 8, [0] * 16) == pytest.approx(2 / 256)
+    # a missing answer leaves its pair out; a longer second source is cut to the first
+    assert nb.mcnemar_p([1, np.nan], [0, 1, 1, 1]) == pytest.approx(1.0)

@@ -199,3 +199,21 @@ def stratified_permutation_p(pairs, draws: int = 20000, seed: int = 0) -> float:
         sims += np.abs(a / n1 - (k1 + k2 - a) / n2)
     # a small tolerance: equal statistics computed in another order must count as equal
     return float((1 + np.sum(sims >= obs - 1e-12)) / (draws + 1))
+
+
+def mcnemar_p(y1, y2) -> float:
+    """Exact two-sided McNemar p for paired answers (replicate k of one source against
+    replicate k of the other, the same perturbation): under equal probabilities the pairs
+    that disagree split evenly between the two ways. Pairs with a missing answer are left
+    out; 1.0 where no pair disagrees."""
+    from scipy.stats import binomtest
+
+    y1, y2 = np.asarray(y1, np.float64), np.asarray(y2, np.float64)
+    r = min(y1.size, y2.size)
+    y1, y2 = y1[:r], y2[:r]
+    both = np.isfinite(y1) & np.isfinite(y2)
+    up = int(np.sum((y1 == 1) & (y2 == 0) & both))
+    down = int(np.sum((y1 == 0) & (y2 == 1) & both))
+    if up + down == 0:
+        return 1.0
+    return float(binomtest(up, up + down, 0.5).pvalue)
