@@ -92,15 +92,19 @@ def keyword_name(dim: str) -> str:
 def select(result, **where):
     """The part of a result at the given axis values, by keyword: ``select(ds, mu=0.8)``,
     ``select(ds, plant_mu=0.6, plant_tire="fiala")`` (a dotted axis by its name with ``_``
-    for ``.``, or ``**{"plant.mu": 0.6}``). A numeric value matches the axis value within
-    1e-9 (relative), so a value of a ``start:stop:count`` grid may be typed as printed;
-    a boundary study's points are picked by their coordinates. The selected dims are
-    dropped; give every axis for one instance.
+    for ``.``, or ``**{"plant.mu": 0.6}``). A numeric value (or its text, ``"0.8"``)
+    matches the axis value within 1e-9 (relative), so a value of a ``start:stop:count``
+    grid may be typed as printed; a boundary study's points are picked by their
+    coordinates. The selected dims are dropped. Where one instance is left it reads as a
+    run (``jaxdrift figure animate`` / ``compare`` and the plotting functions take it): its
+    laps are those it drove, ``mu`` and ``method`` are in its attrs.
 
     Raises ValueError naming the keyword and what is allowed: an unknown axis, or a value
     the axis does not hold (its values listed).
     """
     import numpy as np
+
+    from jaxdrift.analysis.study_view import swept_dims
 
     ds = _result(result)
     along = {n: c.dims[0] for n, c in ds.coords.items()
@@ -109,27 +113,67 @@ def select(result, **where):
     for key, value in where.items():
         name = names.get(key)
         if name is None:
-            allowed = sorted(keyword_name(n) for n in along if n not in ("point",))
-            raise ValueError(f"select: no axis {key!r}; allowed: {', '.join(allowed)}")
-        values = np.asarray(ds[name].values)
-        if values.dtype.kind in "fiu" and not isinstance(value, str | bool):
-            try:
-                v = float(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"select: {key} = {value!r}; allowed: a number") from None
-            hit = np.isclose(values.astype(float), v, rtol=1e-9, atol=1e-12)
-        else:
-            hit = values.astype(str) == str(value)
+            allowed = sorted(n for n in along if n != "point")
+            dotted = [f"{keyword_name(n)} for {n}" for n in allowed if "." in n]
+            also = f" (as keywords: {', '.join(dotted)})" if dotted else ""
+            raise ValueError(f"select: no axis {key!r}; allowed: {', '.join(allowed)}{also}")
+        values = np.atleast_1d(np.asarray(ds[name].values))
+        hit = _matches(values, value)
         if not hit.any():
             shown = ", ".join(f"{x:g}" if values.dtype.kind == "f" else str(x)
                               for x in np.unique(values).tolist())  # fmt: skip
-            raise ValueError(f"select: {key} = {value!r}; allowed: one of {shown}")
+            typed = value if isinstance(value, str) and _number(value) else repr(value)
+            raise ValueError(f"select: {key} = {typed}; allowed: one of {shown}")
+        if name not in along:  # fixed by an earlier keyword (a boundary point's coords)
+            continue
         dim = along[name]
         ds = ds.isel({dim: np.flatnonzero(hit)})
         if ds.sizes[dim] == 1:
             ds = ds.isel({dim: 0})
             along = {n: d for n, d in along.items() if d != dim}
-    return ds
+    # an axis of one value holds one instance along it: nothing to pick
+    ds = ds.isel({d: 0 for d in swept_dims(ds) if ds.sizes[d] == 1})
+    return _as_run(ds) if not swept_dims(ds) else ds
+
+
+def _number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _matches(values, value):
+    """Which of an axis's ``values`` equal ``value`` (numbers within 1e-9 relative, words
+    and booleans by their text: ``"true"`` is True)."""
+    import numpy as np
+
+    if values.dtype.kind == "b":
+        return values.astype(str) == str(value).capitalize()
+    if values.dtype.kind in "fiu" and not isinstance(value, bool):
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            return np.zeros(values.shape, bool)
+        return np.isclose(values.astype(float), v, rtol=1e-9, atol=1e-12)
+    return values.astype(str) == str(value)
+
+
+def _as_run(one):
+    """One instance of a study read as a run: the laps it drove (a stop rule leaves the
+    rest empty), ``mu`` and ``method`` in the attrs as a run file has them."""
+    import numpy as np
+
+    done = int(one["laps_done"]) if "laps_done" in one and one["laps_done"].ndim == 0 else 0
+    if done > 0:
+        one = one.isel(lap=slice(0, done))
+    attrs = {}
+    if "plant_mu" in one and one["plant_mu"].ndim == 0:
+        attrs["mu"] = float(one["plant_mu"])
+    if "method" in one.coords and one["method"].ndim == 0:
+        attrs["method"] = str(np.asarray(one["method"].values).item())
+    return one.assign_attrs(**attrs)
 
 
 def _path(key: str, value, allowed: str = "a folder path (str or os.PathLike)") -> str:

@@ -95,24 +95,103 @@ def _backend_names() -> list[str]:
     return sorted(loaded.BACKENDS)
 
 
+def _parse_select(text: str) -> dict:
+    """``--select mu=0.4,plant.tire=fiala`` -> ``{"mu": "0.4", "plant.tire": "fiala"}``."""
+    out = {}
+    for item in text.split(","):
+        axis, eq, value = item.partition("=")
+        if not eq or not axis.strip() or not value.strip():
+            raise UsageError(f"--select {text!r}: expected AXIS=VALUE,..., e.g. --select "
+                             "mu=0.4,plant.tire=fiala")  # fmt: skip
+        if axis.strip() in out:
+            raise UsageError(f"--select {text!r}: {axis.strip()} is given twice")
+        out[axis.strip()] = value.strip()
+    return out
+
+
 def _figure_runs(args, n):
-    """The ``n`` run files ``figure animate`` / ``compare`` read, checked before any work."""
+    """The ``n`` runs ``figure animate`` / ``compare`` read, checked before any work, each
+    with the ``{axis: value}`` it was selected by (empty for a run file). A study file
+    (results.nc) gives one of its instances with ``--select``: one for every file, one per
+    file, or (compare) two of one file."""
+    from jaxdrift import api
     from jaxdrift.analysis.dataset import open_dataset
     from jaxdrift.analysis.study_view import swept_dims
 
-    if len(args.files) != n:
+    selects = [_parse_select(t) for t in args.select or []]
+    files = list(args.files)
+    if n == 2 and len(files) == 1 and len(selects) == 2:  # two instances of one study
+        files = files * 2
+    if len(files) != n:
         want = "one run file (run.nc)" if n == 1 else "two run files (A/run.nc B/run.nc)"
-        raise UsageError(f"{args.name} reads {want}; got {len(args.files)}")
+        also = (" or one study file with an instance (results.nc --select AXIS=VALUE,...)"
+                if n == 1 else " or one study file with two --select")  # fmt: skip
+        raise UsageError(f"{args.name} reads {want}{also}; got {len(args.files)}")
+    if len(selects) not in (0, 1, n):
+        raise UsageError(f"{args.name}: {len(selects)} --select for {n} files; give one for "
+                         f"every file or one per file")  # fmt: skip
+    selects = selects * n if len(selects) == 1 else selects or [{}] * n
     runs = []
-    for f in args.files:
+    for f, where in zip(files, selects, strict=True):
         with _checking():  # a missing file, a folder, one that is no NetCDF-4: named
             ds = open_dataset(f)
+        if where and not swept_dims(ds):
+            raise UsageError(f"--select {_select_text(where)}: {f} is a run, not a study; "
+                             "--select picks an instance of a study file (results.nc)")  # fmt: skip
+        if where or swept_dims(ds):  # an axis of one value is picked without asking
+            try:
+                ds = api.select(ds, **where)
+            except ValueError as err:
+                why = str(err).removeprefix("select: ")
+                raise UsageError(f"--select {_select_text(where)}: {f}: {why}") from None
         dims = swept_dims(ds)
         if dims:
-            raise UsageError(f"{f} is a study over {', '.join(dims)}, not a run: pass a "
-                             "'jaxdrift run' file (run.nc)")  # fmt: skip
-        runs.append(ds)
+            left = "; ".join(f"{d} in {', '.join(_value_text(v) for v in ds[d].values)}"
+                             for d in dims)  # fmt: skip
+            first = f"{dims[0]}={_value_text(ds[dims[0]].values[0])}"
+            how = (f"add them to --select (e.g. {first})" if where else
+                   f"pick one instance with --select, e.g. --select {first}")  # fmt: skip
+            raise UsageError(f"{f} is a study over {', '.join(dims)}, not a run"
+                             f"{' once ' + _select_text(where) + ' is picked' if where else ''}"
+                             f" ({left}): {how}")  # fmt: skip
+        runs.append((ds, where))
     return runs
+
+
+def _select_text(where: dict) -> str:
+    return ",".join(f"{k}={v}" for k, v in where.items())
+
+
+def _value_text(v) -> str:
+    import numpy as np
+
+    return f"{float(v):g}" if isinstance(v, float | np.floating) else str(v)
+
+
+def _compare_labels(files, wheres) -> list[str]:
+    """Legend names: the values that differ between the selections (``mu = 0.4`` against
+    ``mu = 0.8``), after the folder names where the files differ."""
+    keys = [k for k in dict.fromkeys(k for w in wheres for k in w)
+            if len({str(w.get(k)) for w in wheres}) > 1]  # fmt: skip
+    paths = [Path(f).resolve() for f in files]
+    folders = [p.parent.name or p.stem for p in paths]
+    if len(set(folders)) < len(set(paths)):
+        folders = [str(f) for f in files]
+    names = []
+    for folder, w in zip(folders, wheres, strict=True):
+        bits = ([folder] if len(set(paths)) > 1 else []) + [f"{k} = {w[k]}" for k in keys
+                                                              if k in w]  # fmt: skip
+        names.append(", ".join(bits) or folder)
+    return names
+
+
+def _file_part(text: str) -> str:
+    """A label as part of a file name, without dots (a figure's stem loses what follows its
+    last dot to the suffix): ``mu = 0.4, plant.tire = fiala`` -> ``mu0p4_plant_tire-fiala``."""
+    text = re.sub(r"\s*=\s*", "=", text.replace(", ", "_"))
+    text = re.sub(r"(\d)\.(\d)", r"\1p\2", text).replace(".", "_")
+    text = re.sub(r"=(?=\d)", "", text).replace("=", "-")
+    return re.sub(r"[^\w+-]+", "-", text).strip("-")
 
 
 def _cmd_figure(args) -> int:
@@ -146,10 +225,13 @@ def _cmd_figure(args) -> int:
     elif args.name == "animate":
         from jaxdrift.plotting import animate
 
-        (ds,) = _figure_runs(args, 1)
+        ((ds, where),) = _figure_runs(args, 1)
         laps = args.laps or [int(ds["lap"].values[-1])]
         span = animate.lap_span(laps)
-        path = Path(args.out) / f"animation_laps{span}.{args.format}"
+        # an instance of a study is named in its film's file: another one does not
+        # overwrite it
+        which = f"_{_file_part(_select_text(where))}" if where else ""
+        path = Path(args.out) / f"animation{which}_laps{span}.{args.format}"
         with _checking():  # an .mp4 without ffmpeg is refused here, before any frame
             animate.writer_for(path, args.fps)
             fig, anim, art = animate.animate_laps(ds, laps, max_frames=args.frames,
@@ -161,13 +243,14 @@ def _cmd_figure(args) -> int:
     elif args.name == "compare":
         from jaxdrift.plotting import compare
 
-        a, b = _figure_runs(args, 2)
-        labels = [Path(f).resolve().parent.name or Path(f).stem for f in args.files]
-        if labels[0] == labels[1]:
-            labels = list(args.files)
+        (a, wa), (b, wb) = _figure_runs(args, 2)
+        files = args.files * 2 if len(args.files) == 1 else args.files
+        labels = _compare_labels(files, [wa, wb])
         with _checking():
             fig, _, _ = compare(a, b, labels=labels, laps=args.laps if args.laps else None)
-        for path in save_figure(fig, Path(args.out) / "fig_compare"):
+        # named by what it compares: the next comparison does not overwrite this one
+        stem = "fig_compare_" + "_vs_".join(_file_part(x) for x in labels)
+        for path in save_figure(fig, Path(args.out) / stem):
             print(f"wrote {path}")
     return 0
 
@@ -1057,7 +1140,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="tire: paper Fig. 3(a), tyre curves; animate: the car driving laps "
                      "of RUN.nc; compare: two runs overlaid")  # fmt: skip
     fig.add_argument("files", nargs="*", metavar="RUN.nc",
-                     help="animate: one run file; compare: two")  # fmt: skip
+                     help="animate: one run file (or a study's results.nc with --select); "
+                     "compare: two")  # fmt: skip
+    fig.add_argument("--select", action="append", metavar="AXIS=VALUE,...",
+                     help="animate, compare: the instance of a study file (results.nc) to "
+                     "draw, e.g. mu=0.4,plant.tire=fiala; one for every file, one per file, "
+                     "or two with one file (compare)")  # fmt: skip
     fig.add_argument("--mu", type=float, default=0.6, help="tire: tyre-road friction coefficient")
     fig.add_argument("--laps", type=_int_in(1), nargs="+", default=None, metavar="LAP",
                      help="animate: the laps to drive, e.g. 7 8 (default: the last); "

@@ -57,7 +57,8 @@ def test_select_takes_dotted_axes_as_keywords(tyre_sweep):  # noqa: F811
 
 
 @pytest.mark.parametrize(("where", "says"), [
-    (dict(plant_tyre="fiala"), "select: no axis 'plant_tyre'; allowed: mu, plant_tire"),
+    (dict(plant_tyre="fiala"), "select: no axis 'plant_tyre'; allowed: mu, plant.tire (as "
+                                  "keywords: plant_tire for plant.tire)"),
     (dict(mu=0.5), "select: mu = 0.5; allowed: one of 0.4, 0.8"),
     (dict(plant_tire="pacejka"), "allowed: one of fiala, magic_formula"),
 ])  # fmt: skip

@@ -14,6 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+import xarray as xr  # noqa: E402
 from matplotlib import animation  # noqa: E402
 from PIL import Image  # noqa: E402
 
@@ -90,8 +91,53 @@ def test_cli_animate_and_compare(run, tmp_path, monkeypatch, capsys):
     assert not (out / "animation_laps2-3.mp4").exists()
     g = store.save_dataset(ds.assign(lap_time=ds.lap_time + 1.0), tmp_path / "slow" / "run.nc")
     assert cli.main(["figure", "compare", str(f), str(g), "--out", str(out)]) == 0
-    assert (out / "fig_compare.png").is_file()
+    assert (out / "fig_compare_main_vs_slow.png").is_file()  # named by what it compares
     plt.close("all")
+
+
+@pytest.fixture
+def study_file(run, tmp_path):
+    """A study over mu of two instances (the run, and the run 1 s slower per lap)."""
+    ds, _ = run
+    one = ds.drop_vars("mu", errors="ignore")
+    two = [one, one.assign(lap_time=one.lap_time + 1.0)]
+    study = xr.concat(two, dim="mu").assign_coords(mu=[0.4, 0.8])
+    return store.save_dataset(study, tmp_path / "sweep" / "results.nc"), tmp_path / "figs"
+
+
+def test_select_picks_an_instance_of_a_study_to_animate_or_compare(study_file, capsys):
+    f, out = study_file
+    argv = ["figure", "animate", str(f), "--select", "mu=0.4", "--laps", "2", "--frames", "6",
+            "--out", str(out)]  # fmt: skip
+    assert cli.main(argv) == 0
+    assert (out / "animation_mu0p4_laps2.gif").is_file()  # another instance: another film
+    assert cli.main(["figure", "compare", str(f), "--select", "mu=0.4", "--select", "mu=0.8",
+                     "--out", str(out)]) == 0  # fmt: skip
+    assert (out / "fig_compare_mu0p4_vs_mu0p8.png").is_file()
+    plt.close("all")
+
+
+@pytest.mark.parametrize(("argv", "says"), [
+    ([], "is a study over mu, not a run (mu in 0.4, 0.8): pick one instance with --select, "
+         "e.g. --select mu=0.4"),
+    (["--select", "mu=0.5"], "--select mu=0.5: {f}: mu = 0.5; allowed: one of 0.4, 0.8"),
+    (["--select", "mu"], "--select 'mu': expected AXIS=VALUE,..., e.g. --select "
+                         "mu=0.4,plant.tire=fiala"),
+    (["--select", "plant.tyre=fiala"], "no axis 'plant.tyre'; allowed: mu"),
+])  # fmt: skip
+def test_select_names_what_is_wrong_in_one_line(study_file, capsys, argv, says):
+    f, out = study_file
+    assert cli.main(["figure", "animate", str(f), *argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert says.format(f=f) in err and len(err.splitlines()) == 1, err
+    assert not out.exists() or not list(out.iterdir())
+
+
+def test_select_on_a_run_file_is_refused(run, tmp_path, capsys):
+    ds, _ = run
+    f = store.save_dataset(ds, tmp_path / "main" / "run.nc")
+    assert cli.main(["figure", "animate", str(f), "--select", "mu=0.6"]) == 2
+    assert "is a run, not a study" in capsys.readouterr().err
 
 
 def test_compare_overlays_both_runs(run):
@@ -114,3 +160,12 @@ def test_compare_overlays_both_runs(run):
     fig, _, art = jaxdrift.plotting.compare(ds, other, laps=2)
     assert art["laps"] == (2, 2)
     plt.close("all")
+
+
+def test_compare_legends_name_what_differs():
+    same = ["s/results.nc", "s/results.nc"]
+    wheres = [{"mu": "0.4", "plant.tire": "fiala"}, {"mu": "0.8", "plant.tire": "fiala"}]
+    assert cli._compare_labels(same, wheres) == ["mu = 0.4", "mu = 0.8"]
+    assert cli._compare_labels(["a/run.nc", "b/run.nc"], [{}, {}]) == ["a", "b"]
+    assert cli._compare_labels(["a/results.nc", "b/results.nc"],
+                               [{"mu": "0.4"}, {"mu": "0.4"}]) == ["a", "b"]  # fmt: skip
