@@ -772,28 +772,25 @@ def _cmd_bound(args) -> int:
     except ValueError as err:
         named = str(err) if str(err).startswith(("--out", "--mesh", "--limit", "--mu")) else (
             f"--mu {args.mu!r} / --track / --limit: {err}")  # fmt: skip
-        print(f"jaxdrift bound: {named}", file=sys.stderr)
-        return 2
+        # raised, not printed: main prints it in one line, or its traceback with --debug
+        raise UsageError(named) from err
     allowed = ("centreline", "kinematics", "neighbour", "sliding")
     starts = allowed if args.starts == "all" else tuple(
         v.strip() for v in args.starts.split(",") if v.strip())  # fmt: skip
     if not starts or any(v not in allowed for v in starts):
-        print(f"jaxdrift bound: --starts {args.starts!r}; allowed: all, or a comma list of "
-              f"{', '.join(allowed)}", file=sys.stderr)  # fmt: skip
-        return 2
+        raise UsageError(f"--starts {args.starts!r}; allowed: all, or a comma list of "
+                         f"{', '.join(allowed)}")  # fmt: skip
     try:
         from jaxdrift.bound import min_time_lap, write_results
     except ImportError as err:
-        print(f"jaxdrift bound: {err}", file=sys.stderr)
-        return 2
+        raise UsageError(str(err)) from err
     try:
         results = [_solve_bound(min_time_lap, track, vp, cp, args, f"{i + 1}/{len(vps)}")
                    for i, vp in enumerate(vps)]  # fmt: skip
         if starts != ("centreline",):
             results = _multistart_bounds(track, vps, cp, args, starts, results)
     except ImportError as err:
-        print(f"jaxdrift bound: {err}", file=sys.stderr)
-        return 2
+        raise UsageError(str(err)) from err
     table, paths = write_results(results, Path(args.out), track.name)
     print(table)
     for path in paths:
@@ -1158,7 +1155,7 @@ def build_parser() -> argparse.ArgumentParser:
     fig.add_argument("--out", default="results", help="output folder")
     fig.set_defaults(func=_cmd_figure)
     bd = command("bound", "minimum-time lap of the plant model (needs the bound extra)",
-                 BOUND_DESCRIPTION, BOUND_EPILOG, parents=())  # fmt: skip
+                 BOUND_DESCRIPTION, BOUND_EPILOG)  # fmt: skip
     bd.add_argument("--mu", default="0.6", action=_Once,
                     help="friction, one value or a comma list")  # fmt: skip
     bd.add_argument("--track", default="paper80", help="'paper80', 'stadium' or a .toml")
