@@ -121,7 +121,7 @@ def test_axis_labels_carry_long_name_and_units(tmp_path, captured):
     sweep_report.write(spec, ds, tmp_path)
     fig = captured["fig_sweep_laps"]
     attrs = ds["controller.beta_max"].attrs
-    label = _panel(fig, "(c)").get_ylabel()
+    label = _panel(fig, "(b)").get_ylabel()  # the events: no bound, no time / bound panel
     assert attrs["long_name"] in label and f"({attrs['units']})" in label
 
 

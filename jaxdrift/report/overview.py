@@ -88,7 +88,7 @@ def _boundary_figure(view, spec):
     from jaxdrift.plotting.style import figure
     from jaxdrift.report.boundary import draw, learner_labels
     from jaxdrift.report.common import dim_label
-    from jaxdrift.report.sweep import lap_panels
+    from jaxdrift.report.sweep import bound_panel_wanted, lap_panels
     from jaxdrift.sweep.boundary_study import boundary_axes
 
     ds = view.ds
@@ -96,17 +96,18 @@ def _boundary_figure(view, spec):
     rounds = int(np.max(ds["round"].values, initial=0))
     learners = learner_labels(spec)
     band = any(s.get("method") == "band" for s in json.loads(ds.attrs.get("samplers", "[]")))
-    panels = 3 + (0 if band else len(learners))
+    k = 2 if bound_panel_wanted(view) else 1  # lap-time panels
+    panels = 1 + k + (0 if band else len(learners))
     rows = min(max(n, 3), 40)
     fig, ax = figure(1, panels, figsize=(5.4 * panels, max(4.6, 1.8 + 0.28 * rows)))
     labels = np.array(_boundary_labels(view, spec))
     plot_event_raster(view.flat(view.events), view.laps, labels, ax=ax[0, 0],
                       title="(a) lap events at the nominal thresholds")  # fmt: skip
     first = boundary_axes(spec)[0].name
-    lap_panels(view, ax[0, 1:3], labels, values=np.asarray(ds[first].values, float),
+    lap_panels(view, ax[0, 1 : 1 + k], labels, values=np.asarray(ds[first].values, float),
                value_label=dim_label(first, ds), letters="bc")  # fmt: skip
     if not band:
-        draw(spec, ds, list(ax[0, 3:]))
+        draw(spec, ds, list(ax[0, 1 + k :]))
     what = "instances" if band else "points"
     fig.suptitle(f"Boundary study {spec.name}: {n} {what} in {rounds} round"
                  f"{'s' * (rounds != 1)}, {len(learners)} learner"
@@ -118,7 +119,7 @@ def _study_figure(view):
     from jaxdrift.plotting.events import plot_event_raster
     from jaxdrift.plotting.style import figure
     from jaxdrift.report.common import dim_label
-    from jaxdrift.report.sweep import lap_panels
+    from jaxdrift.report.sweep import bound_panel_wanted, lap_panels
 
     labels = np.array(_instance_labels(view))
     heading = ""
@@ -130,7 +131,8 @@ def _study_figure(view):
     rows = min(max(view.n_instances, 3), 40)
     # Tall enough for its rows and never a strip: at 2.8 in the raster's legend sat on the
     # lap label and the three panels read as one line of text.
-    fig, ax = figure(1, 3, figsize=(16.0, max(4.6, 1.8 + 0.28 * rows)))
+    k = 2 if bound_panel_wanted(view) else 1  # lap-time panels
+    fig, ax = figure(1, k + 1, figsize=(16.0 if k == 2 else 11.0, max(4.6, 1.8 + 0.28 * rows)))
     plot_event_raster(view.flat(view.events), view.laps, labels, ax=ax[0, 0], ylabel=heading,
                       title="(a) lap events at the nominal thresholds")  # fmt: skip
     d0 = view.dims[0]

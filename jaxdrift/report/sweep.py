@@ -159,10 +159,21 @@ def _write_splits(spec, ds, out: Path, summary: bool = True) -> list[Path]:
     return paths
 
 
+def bound_panel_wanted(view) -> bool:
+    """Whether a time / bound panel has anything to show: a bound, or a failed one to name.
+    Where none was asked for (``--no-bound``, ``bound = false``) the panel would be empty
+    but for its note; the figures leave it out and say so in the lap-time panel."""
+    if np.any(np.isfinite(instance_bounds(view))):
+        return True
+    status = instance_bound_status(view)
+    return status is not None and any(str(s).startswith(FAILED) for s in np.ravel(status))
+
+
 def lap_panels(view, axes, labels, values=None, value_label="", letters="ab", legend_title=""):
     """Lap time and lap time over the minimum-time bound against lap, one line per instance
     of ``view`` (flat, C order), into ``axes[0]`` and ``axes[1]``; one legend for both,
-    under the figure.
+    under the figure. Given one Axes (:func:`bound_panel_wanted` false), the lap time
+    alone, its title saying no bound was computed.
 
     Only the learning laps when there are two or more: the path-following laps 1-2 are
     seconds slower and would flatten every difference between the learning laps."""
@@ -173,8 +184,12 @@ def lap_panels(view, axes, labels, values=None, value_label="", letters="ab", le
     lt = view.flat(view.lap_var("lap_time"))[:, sel]
     which = "learning laps" if not sel.all() else "every lap"
     kw = dict(events=ev, values=values, value_label=value_label, max_legend=LINES_MAX, legend=False)
+    # no bound panel: said in the title (a note inside the panel sat on the lines)
+    none = "; no minimum-time bound computed" if len(axes) == 1 else ""
     art = {"time": plot_laps_per_case(laps, lt, labels, ax=axes[0], title=f"({letters[0]}) "
-                                      f"lap time ({which})", **kw)[2]}  # fmt: skip
+                                      f"lap time ({which}){none}", **kw)[2]}  # fmt: skip
+    if len(axes) == 1:
+        return _legend(art, axes, legend_title)
     bound = view.flat(instance_bounds(view))
     status = instance_bound_status(view)
     status = view.flat(status) if status is not None else np.full(view.n_instances, "")
@@ -210,6 +225,10 @@ def lap_panels(view, axes, labels, values=None, value_label="", letters="ab", le
             + why, transform=axes[1].transAxes, ha="center", va="center",
             fontsize=9)}  # fmt: skip
         art["missing"] = art["ratio"]["note"]
+    return _legend(art, axes, legend_title)
+
+
+def _legend(art, axes, legend_title):
     handles = art["time"]["handles"]
     if handles:
         art["legend"] = axes[0].figure.legend(handles=handles, loc="outside lower center",
@@ -256,7 +275,8 @@ def _figure(spec, view, fixed):
     against lap, one line per case; (c) the lap events of each case."""
     d0 = view.dims[0]
     label = dim_label(d0, view.ds)
-    fig, ax = figure(1, 3, figsize=(16.0, 4.8))
+    k = 2 if bound_panel_wanted(view) else 1  # lap-time panels
+    fig, ax = figure(1, k + 1, figsize=(16.0 if k == 2 else 11.0, 4.8))
     labels, heading = instance_labels(view)
     # past LINES_MAX cases the lines are coloured by the first swept value
     first = np.asarray(view.coords[d0])
@@ -265,10 +285,11 @@ def _figure(spec, view, fixed):
         values = view.flat(np.broadcast_to(first.reshape((-1,) + (1,) * (len(view.dims) - 1)),
                                            view.shape))  # fmt: skip
     one = len(view.dims) == 1
-    lap_panels(view, ax[0, :2], labels, values=values, value_label=label,
+    lap_panels(view, ax[0, :k], labels, values=values, value_label=label,
                legend_title=label if one else heading)  # fmt: skip
-    plot_event_raster(view.flat(view.events), view.laps, labels, ax=ax[0, 2],
-                      ylabel=label if one else heading, title="(c) lap events")  # fmt: skip
+    plot_event_raster(view.flat(view.events), view.laps, labels, ax=ax[0, k],
+                      ylabel=label if one else heading,
+                      title=f"({'abc'[k]}) lap events")  # fmt: skip
     what = f"Sweep over {', '.join(d for d in view.dims if view.ds.sizes[d] > 1) or d0}"
     fig.suptitle(title(spec, view, what, fixed), fontsize=10)
     return fig
