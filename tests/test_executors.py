@@ -147,7 +147,7 @@ def test_serial_executor_retries_exceptions(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
+def tiny(tmp_path_factory, xla_cache):
     """A 4-instance, 3-lap study on a small track; the serial run is the reference."""
     from jaxdrift.sweep.spec import load_spec
     from jaxdrift.sweep.study import run_study
@@ -162,8 +162,8 @@ def tiny(tmp_path_factory):
         [sweep]
         mu = [0.6, 0.8, 1.0, 1.2]
     """))  # fmt: skip
-    # One cache for the session's workers (test_tls's too): each shape compiles once.
-    cache = str(tmp_path_factory.getbasetemp() / "xla_cache")
+    # The session's cache (conftest.py): workers load what earlier workers compiled.
+    cache = xla_cache
 
     def spec(name):
         s = load_spec(root / "tiny.toml")

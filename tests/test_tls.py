@@ -88,7 +88,7 @@ def cluster_security(files: TLSFiles):
 
 
 @pytest.fixture(scope="module")
-def tls_cluster(tmp_path_factory):
+def tls_cluster(tmp_path_factory, xla_cache):
     """A loopback Dask cluster that accepts only TLS clients with a certificate of its CA."""
     distributed = pytest.importorskip("distributed")
     import dask
@@ -100,8 +100,8 @@ def tls_cluster(tmp_path_factory):
     certs.mkdir(mode=0o700)
     files = make_certificates(certs, "cluster")
     intruder = make_certificates(certs, "intruder")
-    # The session's shared cache (see test_executors): a worker loads what others compiled.
-    cache = str(tmp_path_factory.getbasetemp() / "xla_cache")
+    # The session's shared cache (conftest.py): a worker loads what others compiled.
+    cache = xla_cache
     env = {**worker_env(cache), "JAXDRIFT_TEST_SECRET": SECRET}
     with dask.config.set(WORKER_CONFIG), distributed.LocalCluster(
         n_workers=1, threads_per_worker=1, processes=True, protocol="tls", host="127.0.0.1",
