@@ -84,10 +84,19 @@ def run_dataset(root: Path):
     path = _env_file("JAXDRIFT_RUN", root) or Path(root) / "results" / "main" / "run.nc"
     if path.is_file():
         ds = load_dataset(path)
-        return ds, track_of(ds), str(path)
+        return ds, track_of(ds), shown_path(path, root)
     study = study_path(root)
     ds = load_dataset(study)
-    return instance_dataset(ds, mu=0.6), track_of(ds), f"{study} (mu = 0.6)"
+    return instance_dataset(ds, mu=0.6), track_of(ds), f"{shown_path(study, root)} (mu = 0.6)"
+
+
+def shown_path(path, root) -> str:
+    """A file as a notebook prints it: relative to the project (an absolute path is this
+    machine's, and a saved or exported notebook would carry it); as given outside it."""
+    try:
+        return str(Path(path).resolve().relative_to(Path(root).resolve()))
+    except ValueError:
+        return str(path)
 
 
 def _poll_shell_in_slices(channel, slice_s: float = 0.5) -> None:

@@ -40,7 +40,7 @@ from IPython.display import display
 
 from jaxdrift.analysis.explorer import NOMINAL, RANGES, UNITS, SweepExplorer
 from jaxdrift.analysis.study_view import track_of
-from jaxdrift.notebook_data import project_root, study_path
+from jaxdrift.notebook_data import project_root, shown_path, study_path
 from jaxdrift.plotting.explorer import ExplorerFigure
 from jaxdrift.storage.store import load_dataset
 
@@ -48,7 +48,7 @@ path = study_path(project_root())
 ds = load_dataset(path)
 explorer = SweepExplorer(ds)
 track = track_of(ds)
-print(f"study {ds.attrs.get('study', '?')!r} from {path}")
+print(f"study {ds.attrs.get('study', '?')!r} from {shown_path(path, project_root())}")
 print(f"swept: {dict(zip(explorer.dims, explorer.shape, strict=True))}, {explorer.laps.size} laps,"
       f" track {track.name}")  # fmt: skip
 
