@@ -150,3 +150,17 @@ def test_the_run_draws_and_prints_its_minimum_time_lap(run):
     plt.close(fig)
     assert ("minimum-time lap: failed: IPOPT did not converge (Maximum_CpuTime_Exceeded)"
             in run_summary(failed))  # fmt: skip
+
+
+def test_fig6_panel_letters_stay_off_the_steering_limit(run):
+    """The "(d)" of the steering panel sat on its +delta_max line."""
+    ds, track = run
+    fig, axes, _ = lap_plots.plot_state_control(ds, track=track)
+    fig.canvas.draw()
+    ax = axes[3]
+    (letter,) = [t for t in ax.texts if t.get_text() == "(d)"]
+    box = letter.get_window_extent()
+    dmax = np.degrees(float(ds.attrs["delta_max"]))
+    y_line = ax.transData.transform((0.0, dmax))[1]
+    assert box.y0 > y_line, (box.y0, y_line)
+    plt.close(fig)

@@ -325,7 +325,9 @@ def plot_state_control(ds, laps=None, axes=None, x="s", track=None):
         ax.set_ylabel(lab, fontsize=9)
         ax.grid(alpha=0.3)
         ax.text(0.005, 0.95, f"({'abcde'[k]})", transform=ax.transAxes, va="top", fontsize=9)
-    axes[3].set_ylim(-1.3 * dmax, 1.3 * dmax)
+    # headroom above the limit line for the panel's letter and the limit's label (at 1.3
+    # the "(d)" sat on the +delta_max line)
+    axes[3].set_ylim(-1.6 * dmax, 1.6 * dmax)
     axes[0].legend(fontsize=8, ncol=4, loc="lower left", bbox_to_anchor=(0.0, 1.01),
                    borderaxespad=0.0, frameon=False)  # fmt: skip
     styles = [
