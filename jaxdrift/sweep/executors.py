@@ -29,12 +29,16 @@ from __future__ import annotations
 
 import asyncio
 import ipaddress
+import logging
 import multiprocessing as mp
 import os
+import signal
 import socket
 import ssl
 import sys
+import threading
 import uuid
+import warnings
 from collections import deque
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -579,6 +583,107 @@ def _finish_in_flight(running: dict, pools: list, on_done, log) -> None:
         running.clear()
 
 
+# Imported by each worker of a LocalCluster started here: its dask_setup ignores SIGINT.
+WORKER_PRELOAD = "jaxdrift.sweep.worker"
+
+
+def _start_deaf(start):
+    """``(start(), pressed)``: ``start()`` (it starts a LocalCluster) run in a thread that
+    blocks SIGINT, and whether Ctrl-C was pressed meanwhile.
+
+    A terminal's Ctrl-C reaches the whole process group, workers included, and a worker
+    that takes it dies printing distributed's tracebacks. The signal mask is inherited by
+    the threads a thread starts and, through fork and exec, by the processes it spawns:
+    the cluster's event loop, which spawns (and respawns) the workers, runs in threads
+    that ``start`` starts, so every worker begins with SIGINT blocked and no Ctrl-C reaches
+    it, even while it imports, before its preload (:data:`WORKER_PRELOAD`) makes it ignore
+    the signal. This thread keeps the signal, so a Ctrl-C while the workers start is heard
+    here and acted on once they are up. (Ignoring SIGINT in this process while they spawn,
+    which they would inherit too, can lose it: a signal ignored is discarded by whichever
+    of this process's threads the kernel hands it to.)
+    """
+    out: dict = {}
+    done = threading.Event()
+
+    def run():
+        try:
+            out["value"] = start()
+        except BaseException as err:  # noqa: BLE001  (raised again in the caller's thread)
+            out["error"] = err
+        finally:
+            done.set()
+
+    if not hasattr(signal, "pthread_sigmask"):  # Windows: no signal masks
+        return start(), False
+    # multiprocessing's resource tracker, when it is first launched, unblocks SIGINT in the
+    # thread that launched it (it blocks it for its own child, then unblocks rather than
+    # restores): a worker spawned from that thread would take Ctrl-C. Launched here, it
+    # is left running, and no later spawn touches a mask.
+    from multiprocessing import resource_tracker
+
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, ())
+    try:
+        resource_tracker.ensure_running()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+    thread = threading.Thread(target=run, name="jaxdrift-cluster-start", daemon=True)
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        thread.start()  # it begins with this thread's mask
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+    pressed = False
+    # Not thread.join: in Python 3.11 a KeyboardInterrupt inside join() can mark a thread
+    # that still runs as stopped. A timeout, so a signal another thread took is seen too.
+    while True:
+        try:
+            while not done.wait(0.1):
+                pass
+            break
+        except KeyboardInterrupt:
+            pressed = True
+    if "error" in out:
+        raise out["error"]
+    return out["value"], pressed
+
+
+_NOISY_LOGGERS = ("distributed", "tornado", "asyncio")
+
+
+@contextmanager
+def _hushed():
+    """Yield ``hush()``, which silences distributed's loggers in this process until the block
+    ends (each keeps its own level, so every one of them is set, then restored)."""
+    saved: dict[str, int] = {}
+
+    def hush():
+        names = [n for n in list(logging.root.manager.loggerDict)
+                 if n.split(".")[0] in _NOISY_LOGGERS]  # fmt: skip
+        for name in {*_NOISY_LOGGERS, *names}:
+            logger = logging.getLogger(name)
+            saved.setdefault(name, logger.level)
+            logger.setLevel(logging.CRITICAL + 1)
+
+    try:
+        yield hush
+    finally:
+        for name, level in saved.items():
+            logging.getLogger(name).setLevel(level)
+
+
+def _end_workers(cluster) -> None:
+    """Kill the worker processes of ``cluster`` (a LocalCluster) now: they ignore Ctrl-C and
+    would finish their chunks, and the cluster's close waits seconds per busy worker before
+    it kills them itself. What they computed is not stored; the next run computes it."""
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        pid = getattr(nanny, "pid", None)
+        if pid:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+
+
 def local_security():
     """Throwaway TLS credentials for a cluster started here (``Security.temporary``: a
     new CA and key pair per run, never written to disk), so only this process and the
@@ -630,12 +735,40 @@ class DaskExecutor:
         # in memory. Plain TCP on 127.0.0.1 would let any local user connect and run code
         # in the workers, as this user.
         security = local_security()
-        with dask.config.set(config), LocalCluster(
-            n_workers=self.n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-            dashboard_address=None, env=worker_env(self.cache_dir), security=security,
-            protocol="tls://",
-        ) as cluster, Client(cluster, security=security) as client:  # fmt: skip
-            yield client
+        start = partial(
+            LocalCluster, n_workers=self.n_workers, threads_per_worker=1, processes=True,
+            host="127.0.0.1", dashboard_address=None, env=worker_env(self.cache_dir),
+            security=security, protocol="tls://", preload=[WORKER_PRELOAD],
+        )  # fmt: skip
+        with _hushed() as hush, dask.config.set(config):
+            with warnings.catch_warnings():
+                # The scheduler's HTTP server takes another port when 8787 is in use (another
+                # Dask on this machine) and warns; no one is told its port either way.
+                warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
+                cluster, pressed = _start_deaf(start)
+
+            def stop():
+                # The study stops at once (the CLI says so in one line); what the cluster
+                # logs as it is torn down mid-task (closed comms, cancelled tasks, workers
+                # killed) is no news to the user who pressed Ctrl-C.
+                hush()
+                _end_workers(cluster)
+
+            with cluster:
+                if pressed:
+                    stop()
+                    raise KeyboardInterrupt
+                with Client(cluster, security=security) as client:
+                    try:
+                        yield client
+                    except KeyboardInterrupt:
+                        stop()
+                        raise
+                    finally:
+                        # Every result is in (or the study stops): the teardown's records
+                        # (a worker slow to exit is killed after 4 s, with a warning) are
+                        # no news either.
+                        hush()
 
     def map(self, fn, tasks, on_done, on_failed, log=print) -> str | None:
         from dask.distributed import as_completed

@@ -26,8 +26,9 @@ the simulation part of the spec, the track's contents, package versions) is kept
 ``<output>/identity.json`` and in every chunk; a changed identity is refused naming what
 changed (or, with ``recompute``, computed afresh), a change of report settings alone reuses
 every chunk, and a chunk file that does not open, fails the checksum of its data stored
-with it, holds other instances or another identity is computed again. One study at a time
-holds the folder (:mod:`jaxdrift.storage.lock`).
+with it, holds other instances or another identity is computed again, and so is such an
+instance part of an interrupted, continuously batched chunk; the log names each, and why.
+One study at a time holds the folder (:mod:`jaxdrift.storage.lock`).
 """
 
 from __future__ import annotations
@@ -54,7 +55,14 @@ from jaxdrift.sweep.run import (
     with_track_axis,
 )
 from jaxdrift.sweep.spec import REPORT_KEYS, SpecError, StudySpec
-from jaxdrift.sweep.worker import ChunkTask, default_cache_dir, error_text, run_chunk
+from jaxdrift.sweep.worker import (
+    ChunkTask,
+    default_cache_dir,
+    error_text,
+    parts_folder,
+    run_chunk,
+    stored_parts,
+)
 
 MAX_CHUNK = 16
 MAX_QUEUE = 256  # instances of a continuously batched chunk (each is stored as it finishes)
@@ -226,8 +234,22 @@ def _pending(tasks, log) -> list[ChunkTask]:
         if why:
             log(f"chunk {task.index}: the stored file {why}; computing it again")
             store.remove([task.path])
+        if task.slots is not None:
+            _drop_unsound_parts(task, log)
         pending.append(task)
     return pending
+
+
+def _drop_unsound_parts(task: ChunkTask, log) -> None:
+    """Name and delete each instance part that an interrupted, continuously batched chunk
+    stored and that cannot be used: the worker would compute it again, but its words do not
+    reach the study's log, and it runs after the others have been said."""
+    _, rejected = stored_parts(task, parts_folder(task.path))
+    out = Path(task.path).parents[1]
+    for path, why in rejected.items():
+        log(f"chunk {task.index}: the stored part {path.relative_to(out)} {why}; computing "
+            "it again")  # fmt: skip
+        store.remove([path])
 
 
 RECORD_FILE = "run_record.json"  # what the exports so far took, beside results.nc

@@ -225,7 +225,7 @@ def run_chunk(task: ChunkTask) -> dict:
     # Continuous batching hands each instance over as it finishes: it is stored at once
     # beside the chunk, so a rerun after an interruption runs only the instances not stored.
     parts = parts_folder(task.path) if task.slots is not None else None
-    stored = stored_parts(task, parts) if parts is not None else {}
+    stored = stored_parts(task, parts)[0] if parts is not None else {}
     todo = [j for j, i in enumerate(task.instances) if i not in stored]
     n_all = len(task.instances) * task.laps
 
@@ -270,25 +270,60 @@ def parts_folder(chunk_path) -> Path:
     return Path(chunk_path).with_suffix(".parts")
 
 
-def stored_parts(task: ChunkTask, folder: Path) -> dict:
-    """The sound instance parts of ``task`` in ``folder``: ``{instance: Dataset}``. A part
-    that does not open, fails its checksum, carries another identity or other swept values
-    is not used."""
+def stored_parts(task: ChunkTask, folder: Path) -> tuple[dict, dict]:
+    """The instance parts of ``task`` stored in ``folder``: ``({instance: Dataset}, {path:
+    why})``, the sound ones and, for each part file that is not used, why (it does not
+    open, fails its checksum, holds another instance, other swept values or another study
+    identity). The study names the rejected ones in its log before the chunk runs."""
     from jaxdrift.storage import store
 
-    out = {}
+    out, rejected = {}, {}
     for j, i in enumerate(task.instances):
         path = folder / f"instance_{i:06d}.nc"
         if not path.is_file():
             continue
         try:
             ds = store.load_dataset(path)
-        except Exception:  # noqa: BLE001  (whatever stops it loading, it is computed again)
+        except Exception as err:  # noqa: BLE001  (whatever stops it loading, it is not a part)
+            rejected[path] = f"does not open ({error_text(err).splitlines()[-1]})"
             continue
-        same = ds.instance.values.tolist() == [i] and all(
-            n not in ds.coords or ds[n].values.tolist() == [task.values[j][k]]
-            for k, n in enumerate(task.names))  # fmt: skip
-        mine = not task.identity or ds.attrs.get("study_identity") == task.identity
-        if same and mine and store.checksum_problem(ds) is None:
+        why = _part_problem(task, j, ds)
+        if why is None:
             out[i] = ds
-    return out
+        else:
+            rejected[path] = why
+    return out, rejected
+
+
+def _part_problem(task: ChunkTask, j: int, ds) -> str | None:
+    """Why ``ds``, read as the part of instance ``task.instances[j]``, cannot be used."""
+    from jaxdrift.storage import store
+
+    # A bit flipped on disk opens as a sound file: only the stored digest tells.
+    broken = store.checksum_problem(ds)
+    if broken:
+        return broken
+    i = task.instances[j]
+    got = ds.instance.values.tolist() if "instance" in ds.coords else None
+    if got != [i]:
+        return f"holds instances {got}, not [{i}]"
+    for k, name in enumerate(task.names):
+        if name in ds.coords:
+            stored, wanted = ds[name].values.tolist(), [task.values[j][k]]
+            if stored != wanted:
+                return f"holds {name} = {stored}, not {wanted}"
+    stamp = ds.attrs.get("study_identity")
+    if task.identity and stamp != task.identity:
+        return ("carries no study identity (written by an earlier version)" if not stamp
+                else f"was computed under another study identity ({stamp})")  # fmt: skip
+    return None
+
+
+def dask_setup(worker) -> None:
+    """Preload of the workers of a LocalCluster the engine starts (distributed calls it in
+    the worker's main thread as the worker starts). A terminal's Ctrl-C reaches the whole
+    process group; the study decides what it means, and a worker that takes it dies
+    printing distributed's tracebacks, so it ignores the signal (as :func:`die_with_parent`
+    makes the processes executor's workers do)."""
+    del worker
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
