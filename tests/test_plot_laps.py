@@ -164,3 +164,15 @@ def test_fig6_panel_letters_stay_off_the_steering_limit(run):
     y_line = ax.transData.transform((0.0, dmax))[1]
     assert box.y0 > y_line, (box.y0, y_line)
     plt.close(fig)
+
+
+def test_fig5_colour_scale_reaches_the_drift_threshold(run):
+    """A grip-only run's sideslip map was scaled to its own peak (2 deg read as a drift's
+    colours); the scale now reaches beta_th at least, marked on the colour bar."""
+    ds, track = run
+    grip = ds.assign(beta=ds.beta * 0.05)  # every lap far below the threshold
+    fig, _, art = lap_plots.plot_lap_overview(grip, track)
+    beta_th = np.degrees(float(ds.attrs["beta_th_rad"]))
+    assert art["laps"][0].norm.vmax >= beta_th
+    assert art["beta_th"].get_ydata()[0] == pytest.approx(beta_th)
+    plt.close(fig)

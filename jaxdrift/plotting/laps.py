@@ -180,6 +180,10 @@ def plot_lap_overview(ds, track, laps=None, axes=None):
     # each gets its own map on one colour scale, its critical corner enlarged.
     pair = {k: _lap(ds, k) for k in (a, b)}
     peak = max(float(np.nanmax(np.abs(np.degrees(d["beta"])), initial=1.0)) for d in pair.values())
+    # The scale reaches the drift threshold at least: scaled to its own peak, a grip-only
+    # run's 2 deg wore the colours of a drift. The threshold is marked on the colour bar.
+    beta_th = float(np.degrees(ds.attrs["beta_th_rad"]))
+    peak = max(peak, beta_th)
     box = _corner_box(track, pair.values())
     art["track"], art["laps"], art["drift"], art["inset"] = [], [], [], []
     for ax, (k, d), tag in zip((ax_ma, ax_mb), pair.items(), "12", strict=True):
@@ -214,8 +218,10 @@ def plot_lap_overview(ds, track, laps=None, axes=None):
         art["inset"].append(ins)
     ax_mb.legend(handles=[pa["drift"][0], pa["start"][0]], fontsize=8, loc="upper center",
                  bbox_to_anchor=(0.5, -0.22), ncol=2, frameon=False)  # fmt: skip
+    label = rf"sideslip $|\beta|$ (deg); line: $\beta_{{\rm th}}$ = {beta_th:g}$^\circ$"
     art["colorbar"] = [fig.colorbar(pa["path"], ax=[ax_ma, ax_mb], pad=0.01, shrink=0.9,
-                                    label=r"sideslip $|\beta|$ (deg)")]  # fmt: skip
+                                    label=label)]  # fmt: skip
+    art["beta_th"] = art["colorbar"][0].ax.axhline(beta_th, color="black", lw=1.4)
 
     crit = lap_criterion(sub)
     beta_n = sub["max_abs_beta_deg"].values / np.degrees(ds.attrs["beta_th_rad"])
