@@ -44,22 +44,21 @@ def _is_tracer(value) -> bool:
     return isinstance(value, jax.core.Tracer)
 
 
-def _check_field(cls_name: str, name: str, value, rng: _Range) -> None:
+def _check_field(cls_name: str, name: str, value, rng: _Range, inf_ok: bool = False) -> None:
+    """``inf_ok``: +inf is allowed (a bound that is absent by default)."""
     if _is_tracer(value):
         return
     arr = np.asarray(value, dtype=np.float64)
     lo, hi, lo_inc, hi_inc = rng
-    bad = ~np.isfinite(arr)
+    bad = np.isnan(arr) | (arr == -np.inf) if inf_ok else ~np.isfinite(arr)
     if lo is not None:
         bad |= (arr < lo) if lo_inc else (arr <= lo)
     if hi is not None:
         bad |= (arr > hi) if hi_inc else (arr >= hi)
     if np.any(bad):
         offending = float(arr[bad].ravel()[0]) if arr.ndim else float(arr)
-        raise ValueError(
-            f"{cls_name}.{name} = {offending!r} is out of range; allowed: {_describe(rng)}"
-            " and finite"
-        )
+        allowed = _describe(rng)[:-4] + "inf]" if inf_ok else _describe(rng) + " and finite"
+        raise ValueError(f"{cls_name}.{name} = {offending!r} is out of range; allowed: {allowed}")
 
 
 def _check_shapes(cls_name: str, values: dict) -> None:
@@ -103,11 +102,16 @@ class _Validated(eqx.Module):
                 raise ValueError(f"{cls_name}.{name} = {value.raw!r} is not a number")
         _check_shapes(cls_name, floats)
         for name, value in floats.items():
-            _check_field(cls_name, name, value, ranges[name])
+            _check_field(cls_name, name, value, ranges[name], name in type(self)._inf_ok())
 
     @classmethod
     def _ranges(cls) -> dict[str, _Range]:
         raise NotImplementedError
+
+    @classmethod
+    def _inf_ok(cls) -> frozenset[str]:
+        """Fields that may be +inf (an absent bound)."""
+        return frozenset()
 
 
 class _NotANumber:
@@ -289,6 +293,16 @@ class ControllerParams(_Validated):
     a_b_max: jax.Array = _f(4.97)
     R_a: jax.Array = _f(1.5)
     R_delta: jax.Array = _f(18.0)
+    # Input-rate cost, 0.5 R (u_k - u_{k-1})^2 summed over the horizon, u_{-1} the input
+    # applied at the previous step (racing-LMPC practice; the paper has none: default 0).
+    R_da: jax.Array = _f(0.0)
+    R_ddelta: jax.Array = _f(0.0)
+    # Trust region of the linearisation: |delta_k - delta_bar_k| <= delta_trust around the
+    # warm start's steering, where the model is linearised (rad; inf: none, the paper's).
+    delta_trust: jax.Array = _f(math.inf)
+    # Scale of the linearised speed row's sensitivity to yaw rate, sideslip and steering
+    # (1: the model's own; 0: dropped, as the paper's v_dot = a_x has none; issue 37).
+    speed_sensitivity: jax.Array = _f(1.0)
     q_s: jax.Array = _f(3000.0)
     q_N: jax.Array = _f(800.0)
     # Whole-lap acceptance (paper Sec. 4.2).
@@ -313,8 +327,15 @@ class ControllerParams(_Validated):
             d_minus=_UNIT,
             accept_margin_min=(None, None, False, False),
             accept_fail_max=_UNIT,
+            R_da=_NONNEG,
+            R_ddelta=_NONNEG,
+            speed_sensitivity=_UNIT,
         )
         return r
+
+    @classmethod
+    def _inf_ok(cls):
+        return frozenset({"delta_trust"})
 
     def __check_init__(self):
         super().__check_init__()

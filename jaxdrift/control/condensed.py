@@ -14,7 +14,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdrift.control.layout import BOUNDED_STATES, NU, NX, layout
-from jaxdrift.control.lmpc import linearize_plan, track_rows
+from jaxdrift.control.lmpc import (
+    input_bounds,
+    linearize_plan,
+    rate_linear,
+    rate_weights,
+    track_rows,
+)
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.qp.condense import CondensedQP, rollout_map
 from jaxdrift.track.geometry import Track
@@ -22,18 +28,23 @@ from jaxdrift.track.geometry import Track
 
 def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
                        vp: VehicleParams, cp: ControllerParams, track: Track,
-                       stage_mu=None, hessian: str = "dense") -> CondensedQP:  # fmt: skip
+                       stage_mu=None, hessian: str = "dense", a_prev=0.0,
+                       rate_cost: bool = True) -> CondensedQP:  # fmt: skip
     """Arguments as :func:`~jaxdrift.control.lmpc.build_qp`; returns a :class:`CondensedQP`.
 
     ``H`` is diagonal (BE-LMPC has no state cost, so eliminating the states adds nothing
     to it); ``hessian = "diagonal"`` (static) returns just that diagonal, ``(m,)``, which
-    is what the batch solver takes (the dense ``(m, m)`` is 30 % of a batch's bytes).
+    is what the batch solver takes (the dense ``(m, m)`` is 30 % of a batch's bytes). The
+    input-rate cost, which couples neighbouring stages, is the ``rate`` field in either form,
+    never part of ``H``. ``rate_cost`` (static) False: no such cost and ``rate = None``
+    whatever ``cp`` holds (the driver's choice where no instance has one: the solvers then
+    compile their rate-free graphs, which cost a Cholesky factor less per QP).
     """
     lay = layout(cp)
     N, M = lay.N, lay.M
     nu, m = NU * N, 3 * N + M + NX
     ie, il, ieN = nu, nu + N, nu + N + M  # blocks after the nu inputs
-    A_k, B_k, c_k = linearize_plan(Xbar, Ubar, vp, cp.Ts, stage_mu)
+    A_k, B_k, c_k = linearize_plan(Xbar, Ubar, vp, cp.Ts, stage_mu, cp.speed_sensitivity)
     Gx, gx = rollout_map(A_k, B_k, c_k, x_t)
     G3 = Gx.reshape(N + 1, NX, nu)
     g3 = gx.reshape(N + 1, NX)
@@ -93,12 +104,14 @@ def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt
     diag = jnp.concatenate([jnp.tile(jnp.stack([cp.R_a, cp.R_delta]), N), jnp.full(N, cp.q_s),
                             jnp.zeros(M), jnp.full(NX, cp.q_N)])  # fmt: skip
     f = jnp.zeros(m, f64).at[il:ieN].set(Qt)
-    lb = jnp.concatenate([jnp.tile(jnp.stack([-cp.a_b_max, -cp.delta_max]), N),
-                          jnp.zeros(N + M + NX)])  # fmt: skip
-    ub = jnp.concatenate([jnp.tile(jnp.stack([cp.a_d_max, cp.delta_max]), N), jnp.full(N, inf),
-                          jnp.ones(M), jnp.full(NX, inf)])  # fmt: skip
+    if rate_cost:
+        f = f.at[:NU].add(rate_linear(cp, a_prev, delta_prev))
+    u_lo, u_hi = input_bounds(Ubar, cp)
+    lb = jnp.concatenate([u_lo, jnp.zeros(N + M + NX)])
+    ub = jnp.concatenate([u_hi, jnp.full(N, inf), jnp.ones(M), jnp.full(NX, inf)])
     if hessian not in ("dense", "diagonal"):
         raise ValueError(f"hessian = {hessian!r}; allowed: 'dense', 'diagonal'")
     H = jnp.diag(diag) if hessian == "dense" else diag
     return CondensedQP(H=H, f=f, Aineq=Aineq, lo=lo, hi=hi, is_eq=jnp.asarray(is_eq),
-                       lb=lb, ub=ub, Gx=Gx, gx=gx, c0=jnp.asarray(0.0))  # fmt: skip
+                       lb=lb, ub=ub, Gx=Gx, gx=gx, c0=jnp.asarray(0.0),
+                       rate=rate_weights(cp, N) if rate_cost else None)  # fmt: skip

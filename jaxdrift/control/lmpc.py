@@ -3,11 +3,16 @@
 Decision vector ``z = [x_0..x_N, u_0..u_{N-1}, eps_1..eps_N, lambda_1..lambda_M, e_N]``
 (``6(N+1) + 2N + N + M + 6`` entries; 269 for N = 25, M = 32). The QP is
 
-    min  1/2 sum u'Ru + sum lambda_i Qt_i + q_s/2 sum eps^2 + q_N/2 |e_N|^2
+    min  1/2 sum u'Ru + 1/2 sum du'R_d du + sum lambda_i Qt_i + q_s/2 sum eps^2
+         + q_N/2 |e_N|^2
     s.t. x_0 = x_t,  x_{k+1} = A_k x_k + B_k u_k + c_k,  sum lambda = 1,
          steering rate (from the last applied steering), track half-planes with slack,
          -e_N <= x_N - sum lambda_i x_i <= e_N,
-         envelope on x_1..x_N, input bounds, eps, lambda, e_N >= 0.
+         envelope on x_1..x_N, input bounds, eps, lambda, e_N >= 0,
+
+with ``du_k = u_k - u_{k-1}`` (``u_{-1}`` the input applied at the previous step; weights
+``R_da``, ``R_ddelta``, zero by default) and the steering also within ``delta_trust`` of the
+warm start's, where the model is linearised (inf by default).
 
 Everything here is for one instance and pure: vmap it for a batch.
 """
@@ -19,9 +24,11 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxdrift.control.layout import NU, NX, layout
 from jaxdrift.params import ControllerParams, VehicleParams
+from jaxdrift.qp.condense import rate_hessian
 from jaxdrift.track.geometry import Track
 
 
@@ -55,23 +62,75 @@ def track_rows(Xbar, s_t, track: Track, Ts):
     return normals, jnp.sum(normals * centres, axis=-1), s
 
 
-def linearize_plan(Xbar, Ubar, vp: VehicleParams, Ts, stage_mu=None):
+def linearize_plan(Xbar, Ubar, vp: VehicleParams, Ts, stage_mu=None, speed_sensitivity=None):
     """Affine models ``(A (N,6,6), B (N,6,2), c (N,6))`` along a plan ``Xbar (N+1, 6)``,
     ``Ubar (N, 2)``, with ``vp.mu`` or, given ``stage_mu (N,)``, that friction per stage
-    (a model that knows the track's friction map)."""
+    (a model that knows the track's friction map). ``speed_sensitivity``: see
+    :func:`scale_speed_row` (None: the models as linearised)."""
     if stage_mu is None:
-        return vp.model.linearize(Xbar[:-1], Ubar, vp, Ts)
-    one = lambda x, u, mu: vp.model.linearize_point(x, u, eqx.tree_at(lambda p: p.mu, vp, mu), Ts)  # noqa: E731
-    return jax.vmap(one)(Xbar[:-1], Ubar, stage_mu)
+        ABc = vp.model.linearize(Xbar[:-1], Ubar, vp, Ts)
+    else:
+
+        def one(x, u, mu):
+            return vp.model.linearize_point(x, u, eqx.tree_at(lambda p: p.mu, vp, mu), Ts)
+
+        ABc = jax.vmap(one)(Xbar[:-1], Ubar, stage_mu)
+    if speed_sensitivity is None:
+        return ABc
+    return scale_speed_row(*ABc, Xbar[:-1], Ubar, speed_sensitivity)
+
+
+# The speed row's lateral entries: yaw rate and sideslip in the state, steering in the input.
+_V, _LAT_X, _LAT_U = 3, np.array([4, 5]), np.array([1])
+
+
+def scale_speed_row(A, B, c, X, U, k):
+    """The affine models with the next speed's sensitivity to yaw rate, sideslip and
+    steering scaled by ``k`` (``controller.speed_sensitivity``), the offset moved so that
+    each still predicts the same next state at its linearisation point ``X (N, 6)``,
+    ``U (N, 2)``. ``k = 0`` is the paper's ``v_dot = a_x`` speed row (no lateral terms) on
+    the exact model's other rows; ``k = 1`` returns the models unchanged, bit for bit."""
+    A2 = A.at[:, _V, _LAT_X].multiply(k)
+    B2 = B.at[:, _V, _LAT_U].multiply(k)
+    shift = jnp.einsum("nj,nj->n", (A - A2)[:, _V], X) + jnp.einsum("nj,nj->n", (B - B2)[:, _V], U)
+    c2 = c.at[:, _V].add(shift)
+    keep = k == 1.0
+    return (jnp.where(keep, A, A2), jnp.where(keep, B, B2), jnp.where(keep, c, c2))
+
+
+def rate_weights(cp: ControllerParams, N: int):
+    """``(N, 2)`` weights of the input-rate cost per stage and input (a, delta)."""
+    return jnp.broadcast_to(jnp.stack([cp.R_da, cp.R_ddelta]), (N, 2))
+
+
+def input_bounds(Ubar, cp: ControllerParams):
+    """``(lo, hi)``, each ``(2N,)``: the input limits, the steering also within
+    ``delta_trust`` of the warm start's ``Ubar[:, 1]`` (an infinite trust region leaves the
+    limits as they are, bit for bit, whatever ``Ubar`` holds, NaN included)."""
+    N = Ubar.shape[0]
+    # the centre clipped to the limits, so that lo <= hi for any warm start
+    centre = jnp.clip(Ubar[:, 1], -cp.delta_max, cp.delta_max)
+    none = jnp.isinf(cp.delta_trust)
+    lo_d = jnp.where(none, -cp.delta_max, jnp.maximum(-cp.delta_max, centre - cp.delta_trust))
+    hi_d = jnp.where(none, cp.delta_max, jnp.minimum(cp.delta_max, centre + cp.delta_trust))
+    lo = jnp.stack([jnp.broadcast_to(-cp.a_b_max, (N,)), lo_d], axis=1).reshape(-1)
+    hi = jnp.stack([jnp.broadcast_to(cp.a_d_max, (N,)), hi_d], axis=1).reshape(-1)
+    return lo, hi
+
+
+def rate_linear(cp: ControllerParams, a_prev, delta_prev):
+    """``(2,)``: the linear cost on u_0 of the first input change, ``-R u_{-1}``."""
+    return -jnp.stack([cp.R_da * a_prev, cp.R_ddelta * delta_prev])
 
 
 def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
              vp: VehicleParams, cp: ControllerParams, track: Track,
-             stage_mu=None) -> QPArrays:  # fmt: skip
+             stage_mu=None, a_prev=0.0) -> QPArrays:  # fmt: skip
     """Assemble the BE-LMPC QP around the warm start.
 
     Args:
-      x_t: measured state (6,). delta_prev: last applied steering (rad).
+      x_t: measured state (6,). delta_prev, a_prev: last applied steering (rad) and
+        acceleration (m/s^2), where the steering-rate rows and the rate cost start.
       Xbar (N+1, 6), Ubar (N, 2): warm-start trajectory (Xbar[0] = x_t).
       s_t: arc length of x_t on the track (m). beta_bar, r_bar: envelope bounds (rad, rad/s).
       Xs (M, 6), Qt (M,): local safe set and its shifted cost-to-go.
@@ -79,7 +138,7 @@ def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
     """
     lay = layout(cp)
     N, M, n = lay.N, lay.M, lay.n
-    A_k, B_k, c_k = linearize_plan(Xbar, Ubar, vp, cp.Ts, stage_mu)
+    A_k, B_k, c_k = linearize_plan(Xbar, Ubar, vp, cp.Ts, stage_mu, cp.speed_sensitivity)
     f64 = jnp.float64
     kk = jnp.arange(N)
 
@@ -134,18 +193,18 @@ def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
     big = jnp.full(NX, inf)
     x_lo = jnp.array([-inf, -inf, -inf, 0.0, -r_bar, -beta_bar])
     x_hi = jnp.array([inf, inf, inf, cp.v_max, r_bar, beta_bar])
-    lb = jnp.concatenate([-big, jnp.tile(x_lo, N),
-                          jnp.tile(jnp.stack([-cp.a_b_max, -cp.delta_max]), N),
-                          jnp.zeros(N + M + NX)])  # fmt: skip
-    ub = jnp.concatenate([big, jnp.tile(x_hi, N),
-                          jnp.tile(jnp.stack([cp.a_d_max, cp.delta_max]), N),
-                          jnp.full(N, inf), jnp.ones(M), jnp.full(NX, inf)])  # fmt: skip
+    u_lo, u_hi = input_bounds(Ubar, cp)
+    lb = jnp.concatenate([-big, jnp.tile(x_lo, N), u_lo, jnp.zeros(N + M + NX)])
+    ub = jnp.concatenate([big, jnp.tile(x_hi, N), u_hi, jnp.full(N, inf), jnp.ones(M),
+                          jnp.full(NX, inf)])  # fmt: skip
 
     # ---- objective
     diag = jnp.concatenate([jnp.zeros(NX * (N + 1)), jnp.tile(jnp.stack([cp.R_a, cp.R_delta]), N),
                             jnp.full(N, cp.q_s), jnp.zeros(M), jnp.full(NX, cp.q_N)])  # fmt: skip
-    P = jnp.diag(diag)
+    # the rate cost couples neighbouring stages; at zero weight it adds zeros (same bits)
+    P = jnp.diag(diag).at[lay.iu : lay.ie, lay.iu : lay.ie].add(rate_hessian(rate_weights(cp, N)))
     q = jnp.zeros(n, f64).at[lay.il : lay.ieN].set(Qt)
+    q = q.at[lay.iu : lay.iu + NU].add(rate_linear(cp, a_prev, delta_prev))
     return QPArrays(P, q, Aeq, beq, C, l, u, lb, ub)
 
 

@@ -7,7 +7,7 @@ equality rows are ``x_0 = x_t`` and ``x_{k+1} = A_k x_k + B_k u_k + c_k``; rolle
 (a ``lax.scan``, no inverse) they give ``x = Gx u + gx``. Substituting yields, up to the
 constant ``c0``,
 
-    minimise    0.5 y'Hy + f'y
+    minimise    0.5 y'Hy + f'y  (+ an input-rate cost, ``rate``)
     subject to  lo <= Aineq y <= hi     (rows: C, other equalities, state bounds)
                 lb <= y <= ub           (the variable bounds of y, kept as simple bounds)
 
@@ -43,6 +43,12 @@ class CondensedQP(NamedTuple):
         lb, ub: ``(m,)`` simple bounds on ``y``.
         Gx: ``(6(N+1), 2N)`` and gx: ``(6(N+1),)``: the states ``x = Gx u + gx``.
         c0: ``()`` constant, so that ``0.5 y'Hy + f'y + c0`` is the full objective.
+        rate: ``(N, nu)`` weights of an input-rate cost ``0.5 sum_kj rate_kj (u_kj -
+            u_(k-1)j)^2`` on the inputs ``u = y[:nu N]`` (stage 0 from an input fixed
+            before the horizon, whose linear part is in ``f``), which ``H`` leaves out:
+            the Hessian is ``H`` plus :func:`rate_hessian` on the u block. Kept apart so
+            that ``H`` stays diagonal for the batch solvers (a rate cost couples
+            neighbouring stages). None or zero: no such cost.
     """
 
     H: jax.Array
@@ -56,6 +62,48 @@ class CondensedQP(NamedTuple):
     Gx: jax.Array
     gx: jax.Array
     c0: jax.Array
+    rate: jax.Array | None = None
+
+
+def _xp(*arrays):
+    return jnp if any(isinstance(a, jax.Array) for a in arrays) else np
+
+
+def rate_times(rate, u):
+    """``E' diag(rate) E u``: the rate cost's Hessian (:func:`rate_hessian`) times the inputs
+    ``u (nu N,)`` without forming it; ``rate (N, nu)``. numpy in -> numpy out, JAX -> JAX."""
+    xp = _xp(rate, u)
+    N, nu = rate.shape
+    U = u.reshape(N, nu)
+    w = rate * xp.concatenate([U[:1], U[1:] - U[:-1]])  # weighted changes, stage 0 from u_-1
+    return (w - xp.concatenate([w[1:], xp.zeros_like(w[:1])])).reshape(-1)
+
+
+def rate_hessian(rate):
+    """The rate cost's Hessian on the inputs, ``(nu N, nu N)`` for ``rate (N, nu)``: per
+    input j, ``rate_kj + rate_(k+1)j`` on the diagonal (the last stage has no successor) and
+    ``-rate_(k+1)j`` between stages k and k+1, interleaved as ``u`` is (stage-major)."""
+    xp = _xp(rate)
+    N, nu = rate.shape
+    nxt = xp.concatenate([rate[1:], xp.zeros_like(rate[:1])])
+    Hr = xp.diag((rate + nxt).reshape(-1))
+    off = xp.diag((-rate[1:]).reshape(-1), nu)  # stage k, input j -> stage k+1, input j
+    return Hr + off + off.T
+
+
+def hessian_times(qp: CondensedQP, y):
+    """The condensed objective's Hessian times ``y``: ``H`` (diagonal or dense) and the
+    rate cost. One instance; numpy or JAX as ``y``."""
+    Hy = qp.H * y if qp.H.ndim == 1 else qp.H @ y
+    if qp.rate is None:
+        return Hy
+    nu = qp.rate.shape[0] * qp.rate.shape[1]
+    r = rate_times(qp.rate, y[:nu])
+    if isinstance(Hy, jax.Array):
+        return Hy.at[:nu].add(r)
+    Hy = np.array(Hy, dtype=np.float64)
+    Hy[:nu] += r
+    return Hy
 
 
 def dynamics_from_qp(A, b, s: StageStructure):
@@ -153,6 +201,8 @@ def condense(qp, structure: StageStructure, dense_cost: bool = False) -> Condens
         Gx=Gx,
         gx=gx,
         c0=c0,
+        # whatever P couples is in H (dense_cost), so no separate rate cost
+        rate=jnp.zeros((structure.N, structure.nu), P.dtype),
     )
 
 

@@ -92,15 +92,22 @@ _flags_all = jax.jit(lambda groups: jnp.concatenate([_flag_cols(g) for g in grou
 _expand = jax.jit(jax.vmap(expand_rollout), compiler_options=COMPILER_OPTIONS)
 
 
+def has_rate_cost(cp) -> bool:
+    """Whether any instance of ``cp`` (concrete leaves) weighs the change of its inputs."""
+    return bool(np.any(np.asarray(cp.R_da) != 0.0) or np.any(np.asarray(cp.R_ddelta) != 0.0))
+
+
 def _compiled(n_laps: int, max_lap_steps: int, condensed: bool, model_friction: str,
-              lean: bool = False):  # fmt: skip
+              lean: bool = False, rate_cost: bool = True):  # fmt: skip
     """Jitted, vmapped phases; every pytree argument is batched on all its leaves.
-    ``lean``: prepare returns ``(_lean(qp), Xw, Uw)`` for a batch-solving backend."""
-    key = (n_laps, max_lap_steps, condensed, model_friction, lean)
+    ``lean``: prepare returns ``(_lean(qp), Xw, Uw)`` for a batch-solving backend.
+    ``rate_cost`` False (no instance has one): the condensed QP has no ``rate`` field, so
+    the solvers compile the graphs they had before the cost existed."""
+    key = (n_laps, max_lap_steps, condensed, model_friction, lean, rate_cost)
     if key not in _CACHE:
         hessian = "diagonal" if lean else "dense"
         one = partial(loop.prepare, condensed=condensed, model_friction=model_friction,
-                      hessian=hessian)  # fmt: skip
+                      hessian=hessian, rate_cost=rate_cost)  # fmt: skip
 
         def prep(*args):
             qp, Xw, Uw = one(*args)
@@ -149,7 +156,8 @@ class _Fused(NamedTuple):
     counts: jax.Array
 
 
-def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver):
+def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver,
+                    rate_cost: bool = True):  # fmt: skip
     """One jitted call that runs up to ``n`` closed-loop steps of every lane, each step the
     host loop's (flags, plan refresh, prepare, the backend's traceable ``jit_solve``,
     expansion, advance) in a ``lax.while_loop``; it stops early where the host loop would
@@ -157,11 +165,11 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
     (one that holds an instance) done since the previous step. The state and the carry are
     donated (the record is updated in place). Compiled once per shape and backend
     settings; the driver calls it on one group of :data:`LANE_WIDTH` lanes at a time."""
-    key = ("fused", n_laps, max_lap_steps, model_friction, repr(solver))
+    key = ("fused", n_laps, max_lap_steps, model_friction, repr(solver), rate_cost)
     if key in _CACHE:
         return _CACHE[key]
     prep_one = partial(loop.prepare, condensed=True, model_friction=model_friction,
-                       hessian="diagonal")  # fmt: skip
+                       hessian="diagonal", rate_cost=rate_cost)  # fmt: skip
     refresh_one = partial(loop.refresh_plan, model_friction=model_friction)
 
     def adv_one(st, z, status, Xw, Uw, method, plant, model, cp, track, rule):
@@ -386,9 +394,12 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     fresh_lane = init_one(_take(cp_b, 0)) if S < B else None
     n_z = layout(cp).n
     lean = warm is not None  # the batch solver takes H as its diagonal and no Gx (_lean)
-    prep, refresh, advance = _compiled(n_laps, max_lap_steps, condensed, model_friction, lean)
+    # the default controller (no rate cost anywhere) keeps the rate-free solver graphs
+    rate_cost = has_rate_cost(cp_b)
+    prep, refresh, advance = _compiled(n_laps, max_lap_steps, condensed, model_friction, lean,
+                                       rate_cost)  # fmt: skip
     if fused:
-        chunk = _fused_compiled(n_laps, max_lap_steps, model_friction, solver)
+        chunk = _fused_compiled(n_laps, max_lap_steps, model_friction, solver, rate_cost)
         # (distinct buffers: the carry is donated)
         aux = [_Fused(solver.jit_warm_starts(W, lay.N, lay.M), jnp.zeros(W, bool),
                       jnp.zeros(W, jnp.int32), jnp.zeros(W, bool),

@@ -90,7 +90,8 @@ def warm_start(X_plan, U_plan, fresh, x_t, vp, cp, track=None, s_t=None,
 
 
 def qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code, select, vp, cp,
-                 track, builder=build_qp, model_friction: str = "scalar"):  # fmt: skip
+                 track, builder=build_qp, model_friction: str = "scalar",
+                 a_prev=0.0):  # fmt: skip
     """Terminal arc length, local safe set (``select(sigma_N, psi_N)``) and QP data.
 
     ``vp`` is the controller's model. ``model_friction`` (static): ``"scalar"`` predicts
@@ -108,7 +109,7 @@ def qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code, sele
         s_stage = jnp.concatenate([jnp.reshape(s_t, (1,)), s_pred[:-1]])  # s of x_0..x_{N-1}
         stage_mu = jax.vmap(track.friction, in_axes=(0, None))(s_stage, vp.mu)
     qp = builder(x_t, delta_prev, X_w, U_w, s_t, beta_bar, r_bar, Xs, Qt, vp, cp, track,
-                 stage_mu=stage_mu)  # fmt: skip
+                 stage_mu=stage_mu, a_prev=a_prev)  # fmt: skip
     return qp, X_w, U_w, sigma_N
 
 

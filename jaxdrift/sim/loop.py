@@ -62,6 +62,7 @@ class ControllerState(NamedTuple):
     plan_U: jax.Array  # (N, 2)
     need_plan: jax.Array  # bool: the next MPC step starts from a fresh follower plan
     delta_prev: jax.Array  # last applied steering (rad)
+    a_prev: jax.Array  # last applied acceleration (m/s^2), where its rate cost starts
     eta: jax.Array  # envelope level
     fails_in_row: jax.Array  # consecutive failed QPs
     fallback_left: jax.Array  # follower steps left after repeated failures
@@ -120,7 +121,7 @@ def init_state(track: Track, cp: ControllerParams, n_laps: int, K: int) -> LoopS
     plant = PlantState(x=x, k=jnp.array(0, _I), s_unw=z(), e_y=track.project(0.0, 0.0)[1])
     ctrl = ControllerState(
         plan_X=z(N + 1, 6), plan_U=z(N, 2), need_plan=jnp.array(True), delta_prev=z(),
-        eta=jnp.asarray(cp.eta0, _F), fails_in_row=jnp.array(0, _I),
+        a_prev=z(), eta=jnp.asarray(cp.eta0, _F), fails_in_row=jnp.array(0, _I),
         fallback_left=jnp.array(0, _I),
     )  # fmt: skip
     book = LapBook(
@@ -180,10 +181,11 @@ def stored_laps(book: LapBook):
 # ------------------------------------------------------------------------------- the phases
 def prepare(st: LoopState, method, model: VehicleParams, cp: ControllerParams, track: Track,
             condensed: bool = False, model_friction: str = "scalar",
-            hessian: str = "dense"):  # fmt: skip
+            hessian: str = "dense", rate_cost: bool = True):  # fmt: skip
     """QP data of this step from the controller's view: the full QP
     (:class:`~jaxdrift.control.lmpc.QPArrays`) or, with ``condensed``, the condensed one
-    (``hessian="diagonal"``: its ``H`` as the diagonal, see ``build_condensed_qp``).
+    (``hessian="diagonal"``: its ``H`` as the diagonal; ``rate_cost`` False: no input-rate
+    cost, whatever ``cp`` says; see ``build_condensed_qp``).
     Returns ``(qp, X_warm, U_warm)``."""
     L = track.length
     x, s_unw = st.plant.x, st.plant.s_unw
@@ -197,10 +199,11 @@ def prepare(st: LoopState, method, model: VehicleParams, cp: ControllerParams, t
         return jnp.concatenate([p[0] for p in parts]), jnp.concatenate([p[1] for p in parts])
 
     s_lap = s_unw - st.book.lap.astype(_F) * L
-    build = partial(build_condensed_qp, hessian=hessian) if condensed else build_qp
+    build = (partial(build_condensed_qp, hessian=hessian, rate_cost=rate_cost) if condensed
+             else build_qp)  # fmt: skip
     qp, X_w, U_w, _ = kernels.qp_from_warm(x, st.ctrl.delta_prev, X_w, U_w, s_t, s_lap,
                                            st.ctrl.eta, method, select, model, cp, track, build,
-                                           model_friction)  # fmt: skip
+                                           model_friction, a_prev=st.ctrl.a_prev)  # fmt: skip
     return qp, X_w, U_w
 
 
@@ -239,7 +242,7 @@ def _control(st: LoopState, z, status, X_w, U_w, model, cp, track):
     mode = jnp.where(active, rules.MODE_MPC,
                      jnp.where(learning, rules.MODE_FALLBACK, rules.MODE_FOLLOWER))  # fmt: skip
     ctrl = c._replace(plan_X=plan_X, plan_U=plan_U, need_plan=need_plan, delta_prev=u[1],
-                      fails_in_row=fails, fallback_left=fallback_left)  # fmt: skip
+                      a_prev=u[0], fails_in_row=fails, fallback_left=fallback_left)  # fmt: skip
     failed_qp = active & ~ok
     return u, mode, ctrl, failed_qp
 

@@ -52,7 +52,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from jaxdrift.qp.condense import CondensedQP, condense_qp_arrays, expand
+from jaxdrift.qp.condense import CondensedQP, condense_qp_arrays, expand, rate_hessian
 from jaxdrift.qp.problem import (
     QPData,
     QPSolution,
@@ -95,6 +95,21 @@ def _writable(a) -> np.ndarray:
     # DAQP's Cython interface needs writable C-contiguous float64 buffers; JAX-backed
     # numpy views are read-only.
     return np.require(a, np.float64, ["C", "W"])
+
+
+def _with_rate(H: np.ndarray, rate) -> np.ndarray:
+    """The dense Hessian of one instance: ``H`` (diagonal ``(m,)`` or ``(m, m)``) with the
+    input-rate cost added on the u block. ``H`` itself, untouched, when there is none, so
+    that a QP without one is handed to DAQP exactly as before."""
+    if rate is None or np.asarray(rate).dtype == object:  # np.asarray(None) of a copy
+        return H
+    r = np.asarray(rate, np.float64)
+    if not r.any():
+        return H
+    out = np.diag(H) if H.ndim == 1 else np.array(H, np.float64)
+    nu = r.size
+    out[:nu, :nu] += rate_hessian(r)
+    return out
 
 
 @functools.lru_cache(maxsize=8)
@@ -323,6 +338,7 @@ class DaqpBackend:
             H, f, Aineq, lo, hi, lb, ub = (
                 _writable(a) for a in (cqp.H, cqp.f, cqp.Aineq, cqp.lo, cqp.hi, cqp.lb, cqp.ub)
             )
+            H = _writable(_with_rate(H, cqp.rate))
             if not all(np.isfinite(a).all() for a in (H, f, Aineq)):
                 return failed_solution(n, QPStatus.NONFINITE)
             m = f.shape[0]
@@ -356,7 +372,8 @@ class DaqpBackend:
                 JAX; copied once to contiguous float64, then handed to DAQP row by row).
                 ``H`` may be ``(k, m)``: the diagonal of a diagonal Hessian (what the
                 driver sends: BE-LMPC has no state cost, so the condensed ``H`` is
-                diagonal). ``Gx`` and ``gx`` may be ``None``: ``z`` is then ``y``.
+                diagonal). ``Gx`` and ``gx`` may be ``None``: ``z`` is then ``y``. An
+                instance with a nonzero ``rate`` is given its dense Hessian.
             slots: ``(k,)`` the slot in ``warm`` of each instance (its index in the batch).
             warm: the batch's :class:`WarmStarts` (read and updated); ``None``, or
                 ``warm_start=False``, solves every instance cold.
@@ -373,6 +390,11 @@ class DaqpBackend:
         Hin = np.asarray(cqp.H, np.float64)
         diagonal = Hin.ndim == 2
         Hdense = None if diagonal else _contiguous(Hin)
+        # instances with an input-rate cost get their own dense Hessian (it couples stages)
+        rate = (None if cqp.rate is None or np.asarray(cqp.rate).dtype == object
+                else np.asarray(cqp.rate, np.float64))  # fmt: skip
+        coupled = (np.zeros(k, bool) if rate is None
+                   else rate.reshape(k, -1).any(axis=1))  # fmt: skip
         diag_idx = np.arange(m)
         A = _contiguous(cqp.Aineq)
         bu = np.concatenate([np.asarray(cqp.ub, np.float64), np.asarray(cqp.hi, np.float64)], 1)
@@ -384,6 +406,7 @@ class DaqpBackend:
         # NaN anywhere, or an infinity that is not an absent bound, is NONFINITE (as in
         # problem.nonfinite_input), never handed to DAQP
         finite = (np.isfinite(Hin).reshape(k, -1).all(axis=1) & np.isfinite(f).all(axis=1)
+                  & (True if rate is None else np.isfinite(rate).reshape(k, -1).all(axis=1))
                   & np.isfinite(A).all(axis=(1, 2)) & (bu > -np.inf).all(axis=1)
                   & (bl < np.inf).all(axis=1))  # fmt: skip
 
@@ -392,6 +415,8 @@ class DaqpBackend:
         def dense_H(j):
             # DAQP reads H at each solve (it finds it diagonal and keeps 1/sqrt of it):
             # a diagonal one is written into a zeroed (m, m) buffer of this thread
+            if coupled[j]:
+                return _writable(_with_rate(Hin[j], rate[j]))
             if not diagonal:
                 return Hdense[j]
             buf = getattr(scratch, "H", None)

@@ -39,7 +39,8 @@ class QPBackend(Protocol):
       calls ``solve_condensed_batch(qp, slots,
       warm, fresh)`` once per step with the active instances, their slots and which of
       them start afresh (see :meth:`jaxdrift.qp.backends.daqp.DaqpBackend.solve_condensed_batch`).
-      The batch it is sent is lean: ``H`` as its diagonal ``(k, m)`` and ``Gx = gx = None``;
+      The batch it is sent is lean: ``H`` as its diagonal ``(k, m)``, the input-rate cost
+      apart in ``rate (k, N, nu)`` (a backend must add it) and ``Gx = gx = None``;
       it returns the condensed ``y`` as ``z``, which the driver expands on the JAX side.
       A batch solver that also has ``solve_condensed_lanes(qp, lanes, warm, fresh)`` is
       handed the lean batch of every lane as the JAX arrays the prepare phase returned,

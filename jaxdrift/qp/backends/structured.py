@@ -36,6 +36,24 @@ side it crosses), and solve again from the previous lambda support. These rows a
 the solver's own constraints, with its own multipliers; recorded stadium QPs need one
 inner solve (no row binds) or two or three (one or two rate rows).
 
+The input-rate cost (``R_da``, ``R_ddelta``; the ``rate`` field of the condensed QP) couples
+each input with its neighbours in time, so the Hessian on u is ``D_u + E' diag(rate) E``
+(``E`` the change from one stage to the next, stage 0 from the last applied input):
+tridiagonal per input, no longer diagonal. Nothing above needs ``D_z`` diagonal, only
+products ``X D_z^{-1}`` of a few rows (the terminal rows' G, the held rows, one vector);
+with the cost they are ``X H_z^{-1}``, by the Woodbury identity on ``F = diag(sqrt(rate))
+E`` (one Cholesky factor of ``I + F D^{-1} F'``, 2N rows, per QP; :func:`_inverse_rows`).
+The inputs stay the decision variables and the layout stays as it is. At zero weight the
+correction is an exact zero (the same bits), but the factor costs time: on 8 recorded
+paper80 QPs a batch took 4.0 ms at best with ``rate`` zeros against 0.55 ms without, so
+the driver sends ``rate = None`` where no instance has a rate cost
+(:func:`~jaxdrift.sim.driver.has_rate_cost`) and the default controller runs the graph it
+ran before. A dense ``H`` (a full QP condensed by :meth:`DaqpBackend.condense`) is read the same
+way: its coupling between consecutive stages of an input is taken as a rate cost, and any
+other coupling fails the check below (the fallback then solves it). A trust region on the
+steering (``delta_trust``) narrows the input bounds, which are relaxed here: where it
+binds, the instance is flagged and solved by the fallback.
+
 That simplex QP is solved by a primal active-set method of fixed shapes (:func:`_simplex`),
 started at the best vertex. Its support ``F`` keeps the lifted points ``[V_j; 1]``
 (``V = C^{-1} X``) linearly independent, so each step's KKT system is regular: at a
@@ -71,7 +89,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdrift.qp.backends.daqp import BatchSolution, DaqpBackend, WarmStarts
-from jaxdrift.qp.condense import CondensedQP
+from jaxdrift.qp.condense import CondensedQP, hessian_times
 from jaxdrift.qp.lanes import COMPILER_OPTIONS, group_rows
 from jaxdrift.qp.problem import (
     QPData,
@@ -255,6 +273,42 @@ def _hessian_diag(H):
     return H if H.ndim == 1 else jnp.diagonal(H)
 
 
+def _stage_coupling(H, N: int):
+    """``(N, NU)`` rate weights read off a dense ``H``: minus its entries between an input
+    at stage k-1 and the same input at stage k (zero at stage 0, whose weight is only a
+    diagonal term), the way a rate cost couples the stages. Any other coupling is not
+    read, and the check on the full QP refuses what it changes."""
+    nu = 2
+    idx = nu * np.arange(N - 1)[:, None] + np.arange(nu)
+    return jnp.concatenate([jnp.zeros((1, nu), H.dtype), -H[idx, idx + nu]])
+
+
+def _inverse_rows(D_z, rate, N: int):
+    """``X -> X H_z^{-1}`` for rows ``X (k, nz)`` on ``z = [u, eps]``, with ``H_z`` the
+    diagonal ``D_z`` plus the input-rate cost ``E' diag(rate) E`` on u (``rate (N, NU)`` or
+    None). The cost couples each input with its neighbours in time, so ``H_z`` is
+    tridiagonal per input, not diagonal; with ``F = diag(sqrt(rate)) E`` (2N x 2N),
+    ``(D + F'F)^{-1} = D^{-1} - D^{-1} F' (I + F D^{-1} F')^{-1} F D^{-1}`` (Woodbury), one
+    Cholesky factor of 2N rows per QP. At zero weight ``F = 0`` and the correction is an
+    exact zero: the rows are those of the diagonal solver, bit for bit."""
+    if rate is None:
+        return lambda X: X / D_z[None, :]
+    nu_ = 2 * N
+    E = np.kron(np.eye(N) - np.eye(N, k=-1), np.eye(2))  # u_k - u_{k-1}, u_{-1} fixed
+    F = jnp.sqrt(jnp.maximum(rate, 0.0)).reshape(-1)[:, None] * E
+    D_u = D_z[:nu_]
+    FD = F / D_u[None, :]
+    Mc = jnp.linalg.cholesky(jnp.eye(nu_, dtype=F.dtype) + FD @ F.T)
+    MFD = jax.scipy.linalg.cho_solve((Mc, True), FD)
+
+    def rows(X):
+        XD = X / D_z[None, :]
+        XD_u = XD[:, :nu_]
+        return jnp.concatenate([XD_u - (XD_u @ F.T) @ MFD, XD[:, nu_:]], axis=1)
+
+    return rows
+
+
 def kkt_check(qp: CondensedQP, y, row_mult, mult_rows: tuple[slice, ...] | None = None):
     """KKT residuals of ``y`` and row multipliers ``row_mult`` on the FULL condensed QP.
 
@@ -270,8 +324,8 @@ def kkt_check(qp: CondensedQP, y, row_mult, mult_rows: tuple[slice, ...] | None 
 
     Returns ``(primal, dual, gap, mu, objective)``.
     """
-    H, f, A, lo, hi, lb, ub = qp.H, qp.f, qp.Aineq, qp.lo, qp.hi, qp.lb, qp.ub
-    Hy = H * y if H.ndim == 1 else H @ y
+    f, A, lo, hi, lb, ub = qp.f, qp.Aineq, qp.lo, qp.hi, qp.lb, qp.ub
+    Hy = hessian_times(qp, y)
     Ay = A @ y
     objective = 0.5 * y @ Hy + f @ y + qp.c0
     ranges = (slice(None),) if mult_rows is None else mult_rows
@@ -339,9 +393,16 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
     # on z = [u, eps] (Hessian D_z, diagonal); the terminal rows have no eps part
     nz = nu_ + N
     R, r_lo, r_hi = A[:it, :nz], qp.lo[:it], qp.hi[:it]
+    rate = qp.rate
+    if qp.H.ndim == 2:  # a dense H (a full QP condensed): its stage coupling is a rate cost
+        extra = _stage_coupling(qp.H, N)
+        nxt = jnp.concatenate([extra[1:], jnp.zeros_like(extra[:1])])
+        Dg = Dg.at[:nu_].add(-(extra + nxt).reshape(-1))
+        rate = extra if rate is None else rate + extra
     D_z, f_z = Dg[:nz], f[:nz]
+    hinv = _inverse_rows(D_z, rate, N)  # rows times H_z^{-1}
     G_z = A[it : it + NX, :nz]  # the terminal rows' input part (x_N = G u + g)
-    GD = G_z / D_z[None, :]
+    GD = hinv(G_z)
     W0 = jnp.diag(1.0 / q_e) + GD @ G_z.T
     b0 = g - GD @ f_z
     eye_r = jnp.eye(HELD_SLOTS, dtype=f64)
@@ -354,7 +415,7 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
         idx, used, upper = held
         a = used.astype(f64)
         R_A = R[idx] * a[:, None]
-        RD = R_A / D_z[None, :]
+        RD = hinv(R_A)
         c_a = jnp.where(upper, r_hi[idx], r_lo[idx]) * a
         L = jnp.linalg.cholesky(RD @ R_A.T + eye_r * (1.0 - a)[None, :])
         tri_s = functools.partial(jax.scipy.linalg.solve_triangular, L, lower=True)
@@ -368,7 +429,7 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
         pi = jax.scipy.linalg.solve_triangular(C.T, bb - V @ lam, lower=False)
         g_z = f_z + G_z.T @ pi
         nu_a = -jax.scipy.linalg.cho_solve((L, True), RD @ g_z + c_a) * a
-        z = -(g_z + R_A.T @ nu_a) / D_z
+        z = -hinv((g_z + R_A.T @ nu_a)[None, :])[0]
         # a slack is positive where a held track row needs it, else zero (f_eps >= 0)
         z = jnp.concatenate([z[:nu_], jnp.maximum(z[nu_:], 0.0)])
         return lam, F, mu_s, iters, conv, warm, pi, nu_a, z
@@ -623,6 +684,13 @@ class StructuredWarmStarts:
         self.daqp.invalidate(slots)
 
 
+def _rate_or_none(rate):
+    """A rate field as float64 numpy, or None (also for ``np.asarray(None)`` of a copy)."""
+    if rate is None or np.asarray(rate).dtype == object:
+        return None
+    return np.asarray(rate, np.float64)
+
+
 def _finite(H, f, A, bu, bl) -> np.ndarray:
     """Instances without NaN and without an infinity that is not an absent bound (as
     :meth:`DaqpBackend.solve_condensed_batch` judges them)."""
@@ -739,8 +807,8 @@ class StructuredBackend:
             bad = status if status != QPStatus.SOLVED else QPStatus.NONFINITE
             return failed_solution(z.shape[0], bad, int(sol.iterations[0]), elapsed)
         y = z[-one.f.shape[1] :]
-        H = np.asarray(cqp.H, np.float64)
-        Hy = H * y if H.ndim == 1 else H @ y
+        host = cqp._replace(H=np.asarray(cqp.H, np.float64), rate=_rate_or_none(cqp.rate))
+        Hy = hessian_times(host, y)
         objective = float(0.5 * y @ Hy + np.asarray(cqp.f) @ y + np.asarray(cqp.c0))
         return QPSolution(z, int(status), objective, int(sol.iterations[0]), elapsed)
 
@@ -752,11 +820,13 @@ class StructuredBackend:
         c0 = np.broadcast_to(np.asarray(qp.c0, np.float64), (qp.f.shape[0],))
         fields = (qp.H, qp.f, qp.Aineq, qp.lo, qp.hi, qp.lb, qp.ub, c0)
         host = [np.asarray(a, np.float64) for a in fields]
+        rate = _rate_or_none(qp.rate)
         groups = []
         for rows in group_rows(take):
             H, f, A, lo, hi, lb, ub, c = (a[rows] for a in host)
             groups.append(CondensedQP(H=H, f=f, Aineq=A, lo=lo, hi=hi, is_eq=None, lb=lb,
-                                      ub=ub, Gx=None, gx=None, c0=c))  # fmt: skip
+                                      ub=ub, Gx=None, gx=None, c0=c,
+                                      rate=None if rate is None else rate[rows]))  # fmt: skip
         res = solve_groups(batch_solver(sizes.N, sizes.M, self.max_iter, self.held_iter),
                            groups)  # fmt: skip
         return jax.tree_util.tree_map(lambda a: a[:k], res)
