@@ -67,10 +67,16 @@ def plot_event_raster(events, laps, row_labels, ax=None, ylabel="", title=None):
     ax.set_xlabel("lap")
     ax.set_ylabel(ylabel)
     ax.grid(axis="x", alpha=0.25)
-    art["legend"] = legend_below(ax, ncol=4, handletextpad=0.3, columnspacing=1.0)
+    # what "recoverable" means, where the symbols are read (the paper's Fig. 7 caption)
+    art["legend"] = legend_below(ax, ncol=4, handletextpad=0.3, columnspacing=1.0,
+                                 title=RECOVERABLE, title_fontsize=7)  # fmt: skip
     if title:
         ax.set_title(title, loc="left", fontsize=9)
     return fig, ax, art
+
+
+RECOVERABLE = ("recoverable: the complete lap is accepted into the safe set; "
+               "rejected: it is not")  # fmt: skip
 
 
 def criterion_values(beta, r, rho_r, valid, lap_index, thresholds, dt=0.05) -> dict:
