@@ -1019,8 +1019,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--backend",
         default="clarabel",
         choices=backends,
-        help="QP solver: clarabel is the reference, daqp fast, structured_jit fastest (the "
-        "whole step in one jitted loop)",
+        help="QP solver: clarabel is the reference, daqp fast, structured_jit fastest per "
+        "step (the whole step in one jitted loop, compiled first: it pays off only for long "
+        "runs)",
     )
     run.add_argument("--model-mu", type=float, default=None,
                      help="friction the controller's model believes (default: the road's "
@@ -1068,8 +1069,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="total laps incl. the 2 path-following laps (3-100)")  # fmt: skip
     sw.add_argument("--track", default="paper80", help="as for 'run'")
     sw.add_argument("--backend", default="daqp", choices=backends,
-                    help="QP solver: daqp, structured_jit (faster: the whole step in one "
-                    "jitted loop), clarabel (the reference)")  # fmt: skip
+                    help="QP solver: daqp, structured_jit (faster per step: the whole step "
+                    "in one jitted loop, whose compilation comes first, so it pays off only "
+                    "for long or large sweeps), clarabel (the reference)")  # fmt: skip
     sw.add_argument(
         "--workers",
         type=_int_in(1),

@@ -118,3 +118,11 @@ def test_method_names_are_the_rules_methods():
     from jaxdrift.sim.rules import METHODS
 
     assert list(cli.METHOD_NAMES) == list(METHODS)
+
+
+@pytest.mark.parametrize("command", ["run", "sweep"])
+def test_backend_help_says_when_the_fused_step_pays_off(command, capsys):
+    """--backend structured_jit read "faster" and spent its first minute compiling."""
+    assert cli.main([command, "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "pays off only for long" in text
