@@ -70,7 +70,9 @@ def _segment_start_poses(lengths: np.ndarray, kappas: np.ndarray):
 class Track(eqx.Module):
     """A closed loop of straights and arcs, with its geometric services.
 
-    Attributes (all float64 arrays, ``S`` segments):
+    All fields are float64 arrays; ``S`` is the number of segments.
+
+    Attributes:
         seg_length: ``(S,)`` segment lengths [m].
         seg_kappa: ``(S,)`` segment curvatures [1/m], positive = left turn.
         seg_s0: ``(S,)`` arc length at each segment start [m].

@@ -107,14 +107,14 @@ def dynamics(x, u, p: VehicleParams, model=None):
     F_yr) / (m v) - r`` (``kinematics = "paper"``, the default). With ``"exact"`` the rows
     are the exact point-mass kinematics of the CG (SPEC section 8). Derivation: the velocity is
     ``v (cos(psi + beta), sin(psi + beta))`` in the inertial frame and the acceleration is
-    the body-frame force sum ``(F_X, F_Y) / m`` rotated by ``psi``, with
+    the body-frame force sum ``(F_X, F_Y) / m`` rotated by ``psi``, with::
 
         F_X = F_xf cos(delta) - F_yf sin(delta) + F_xr - F_res,
         F_Y = F_xf sin(delta) + F_yf cos(delta) + F_yr,
         F_res = c_rr m g tanh(v / v_rr) + c_d v |v|.
 
     The speed changes by the acceleration's component along the velocity and the course
-    angle ``psi + beta`` by its normal component over ``v``, so
+    angle ``psi + beta`` by its normal component over ``v``, so::
 
         v_dot = (F_X cos(beta) + F_Y sin(beta)) / m,
         beta_dot = (F_Y cos(beta) - F_X sin(beta)) / (m v) - r.

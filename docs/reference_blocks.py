@@ -1,0 +1,182 @@
+"""A Sphinx extension: the reference pages are generated from the code at build time.
+
+A page asks for a generated block with a marker comment on a line of its own,
+``<!-- jaxdrift:NAME -->``; :data:`BLOCKS` maps each NAME to the function that writes it.
+So the CLI reference is the parser's own help, the spec keys are the spec reader's tables
+with the parameter classes' defaults and ranges, and the Dataset schema is the variable
+table that :mod:`jaxdrift.sim.results` writes into every file: none of it is a copy that
+could fall behind.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MARKER = re.compile(r"^<!-- jaxdrift:([a-z_]+) -->$", re.MULTILINE)
+HELP_WIDTH = "96"  # argparse wraps at $COLUMNS; fixed, so the page is the same everywhere
+
+
+def _table(header: tuple[str, ...], rows) -> str:
+    def cell(x) -> str:
+        return str(x).replace("|", "\\|").replace("\n", " ")
+
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cell(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _subcommands(parser):
+    import argparse
+
+    for action in parser._actions:  # argparse keeps its subparsers only here
+        if isinstance(action, argparse._SubParsersAction):
+            yield from action.choices.items()
+
+
+def cli_reference() -> str:
+    """Every subcommand's ``--help``, nested ones included, as the parser prints it."""
+    from jaxdrift.cli import build_parser
+
+    old = os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = HELP_WIDTH
+    try:
+        root = build_parser()
+        out = ["## jaxdrift", "", "```text", root.format_help().rstrip(), "```", ""]
+        todo = [(f"jaxdrift {name}", sub) for name, sub in _subcommands(root)]
+        while todo:
+            name, parser = todo.pop(0)
+            out += [f"## {name}", "", "```text", parser.format_help().rstrip(), "```", ""]
+            todo[:0] = [(f"{name} {n}", s) for n, s in _subcommands(parser)]
+    finally:
+        if old is None:
+            os.environ.pop("COLUMNS", None)
+        else:
+            os.environ["COLUMNS"] = old
+    return "\n".join(out)
+
+
+def _default(value) -> str:
+    import numpy as np
+
+    arr = np.asarray(value)
+    if arr.dtype.kind in "fc" and arr.ndim == 0:
+        v = float(arr)
+        return "inf" if math.isinf(v) else f"{v:g}"
+    return str(value.item() if hasattr(value, "item") and arr.ndim == 0 else value)
+
+
+def _param_rows(cls, meta: dict, int_ranges: dict) -> list[tuple]:
+    from jaxdrift.params import _describe
+
+    ranges = cls._ranges()
+    inf_ok = cls._inf_ok() if hasattr(cls, "_inf_ok") else frozenset()
+    default = cls()
+    rows = []
+    for f in dataclasses.fields(cls):
+        if f.name == "model":
+            continue
+        units, text = meta.get(f.name, ("", ""))
+        if f.name in int_ranges:
+            lo, hi = int_ranges[f.name]
+            allowed = f"integer {lo}..{hi}"
+        elif f.name in ranges:
+            allowed = _describe(ranges[f.name])
+            if f.name in inf_ok:
+                allowed = allowed[:-4] + "inf] (inf: none)"
+        else:
+            allowed = ""
+        rows.append((f"`{f.name}`", units, text, _default(getattr(default, f.name)), allowed))
+    return rows
+
+
+def spec_reference() -> str:
+    """The study file's keys: top level (with :class:`StudySpec`'s defaults), kinds, and the
+    parameter sections with each field's unit, meaning, default and allowed range."""
+    from jaxdrift.params import INT_RANGES, ControllerParams, VehicleParams
+    from jaxdrift.sim.detector import DetectorParams
+    from jaxdrift.sim.results import CONTROLLER_META, DETECTOR_META, VEHICLE_META
+    from jaxdrift.sweep import spec
+
+    fields = {f.name: f for f in dataclasses.fields(spec.StudySpec)}
+
+    def top_default(name: str) -> str:
+        f = fields.get(name)
+        if f is None:
+            return "(section)" if name in {"sweep", "vehicle", "controller", "detector",
+                                           "thresholds", "reachability", "model", "boundary",
+                                           "perturbation"} else ""  # fmt: skip
+        if f.default is not dataclasses.MISSING:
+            return repr(f.default)
+        if f.default_factory is not dataclasses.MISSING:
+            return repr(f.default_factory())
+        return "required"
+
+    out = ["## Top-level keys", "",
+           _table(("key", "default"), [(f"`{k}`", top_default(k)) for k in sorted(spec._TOP)]),
+           "", "## kind", "", ", ".join(f"`{k}`" for k in spec.KINDS), "",
+           "## [vehicle] (and [model], the controller's model)", "",
+           _table(("key", "unit", "meaning", "default", "allowed"),
+                  _param_rows(VehicleParams, VEHICLE_META, {})),
+           "", "## [controller]", "",
+           _table(("key", "unit", "meaning", "default", "allowed"),
+                  _param_rows(ControllerParams, CONTROLLER_META, INT_RANGES)),
+           "", "## [detector]", ""]  # fmt: skip
+    det = DetectorParams()
+
+    def det_default(key: str) -> str:  # the spec takes the sideslip threshold in degrees
+        if key == "beta_th_deg":
+            return f"{math.degrees(float(det.beta_th_rad)):g}"
+        return _default(getattr(det, key))
+
+    out.append(_table(("key", "unit", "meaning", "default"),
+                      [(f"`{k}`", *DETECTOR_META[k], det_default(k))
+                       for k in spec._DETECTOR]))  # fmt: skip
+    reach = [(f"`{k}`", kind, unit) for k, (kind, unit) in spec._REACH.items()]
+    out += ["", "## [reachability]", "", _table(("key", "one value or an axis", "unit"), reach)]
+    return "\n".join(out) + "\n"
+
+
+def schema_reference() -> str:
+    """The variables :mod:`jaxdrift.sim.results` writes, with units and long names."""
+    from jaxdrift.sim import results as R
+
+    out = []
+    for title, meta in (("Per sample (dims: instance, sample)", R.TRAJ_META),
+                        ("Per lap (dims: instance, lap)", R.LAP_META),
+                        ("Per instance", R.INSTANCE_META),
+                        ("Per replicate", R.REPLICATE_META)):  # fmt: skip
+        rows = [(f"`{k}`", *(v if isinstance(v, tuple) else (v,))) for k, v in meta.items()]
+        width = max(len(r) for r in rows)
+        header = ("variable", "unit", "long name", "", "")[:width]
+        out += [f"## {title}", "", _table(header, [r + ("",) * (width - len(r)) for r in rows]),
+                ""]  # fmt: skip
+    return "\n".join(out)
+
+
+BLOCKS = {"cli": cli_reference, "spec_keys": spec_reference, "schema": schema_reference}
+
+
+def fill_blocks(text: str, where: str = "") -> str:
+    """``text`` with every marker replaced by its generated block."""
+
+    def fill(match: re.Match) -> str:
+        name = match.group(1)
+        if name not in BLOCKS:
+            raise ValueError(f"{where}: unknown block {name!r}; known: {', '.join(sorted(BLOCKS))}")
+        return BLOCKS[name]()
+
+    return MARKER.sub(fill, text)
+
+
+def _source_read(app, docname, source):
+    source[0] = fill_blocks(source[0], docname)
+
+
+def setup(app):
+    app.connect("source-read", _source_read)
+    return {"parallel_read_safe": True, "parallel_write_safe": True}
