@@ -255,6 +255,42 @@ def _cmd_figure(args) -> int:
     return 0
 
 
+def _cmd_figures(args) -> int:
+    """Redraw a result's tables and figures from its results.nc (a study: the report of its
+    kind, from the spec it stores) or run.nc (a run: laps.md and Figs. 5, 6, 3(b)), into
+    its folder or ``--out``; nothing is simulated."""
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from jaxdrift import api, jobs
+
+    src = Path(args.result)
+    with _checking():
+        ds = api._result(src)  # a file, or a folder holding results.nc / run.nc
+    out = Path(args.out) if args.out else (src if src.is_dir() else src.parent)
+    with _checking():
+        jobs.check_output_dir(out, "out")
+    if "spec" in ds.attrs:
+        from jaxdrift.report import write_report
+        from jaxdrift.sweep.spec import parse_spec
+
+        with _checking():  # a spec of another version names what it no longer reads
+            spec = parse_spec({**json.loads(ds.attrs["spec"]), "output": str(out)})
+        paths = write_report(spec, ds)
+    else:
+        from jaxdrift.analysis.study_view import track_of
+        from jaxdrift.report.main_case import write_run_report
+
+        with _checking():
+            track = track_of(ds)
+        paths = write_run_report(ds, track, out)
+    for path in paths:
+        print(f"wrote {path}")
+    return 0
+
+
 def _model_flags(p) -> None:
     """The plant's model: tyre law, speed equation, and the magic formula's fall-off."""
     p.add_argument("--tire", default="fiala", choices=TIRE_NAMES,
@@ -910,6 +946,7 @@ examples:
   jaxdrift study studies/friction_sweep.toml    a study spec (Table 4, Fig. 7)
   jaxdrift bound --mu 0.6,1.0                   minimum-time laps (the bound extra)
   jaxdrift figure tire                          paper Fig. 3(a)
+  jaxdrift figures results/sweep                redraw a stored result's tables and figures
 
 'jaxdrift COMMAND --help' lists a command's options and their defaults."""
 
@@ -965,6 +1002,15 @@ examples:
   jaxdrift figure animate results/main/run.nc --laps 7 8          laps 7 and 8 as a GIF
   jaxdrift figure animate results/main/run.nc --laps 11 --format mp4   (needs ffmpeg)
   jaxdrift figure compare results/main/run.nc results/grip/run.nc  lap times, v(s), beta(s)"""
+
+
+FIGURES_DESCRIPTION = """\
+Redraw the tables and figures of a stored result with this version's report: a study's
+(from results.nc and the spec it stores) or a run's (run.nc). Nothing is simulated."""
+FIGURES_EPILOG = """\
+examples:
+  jaxdrift figures results/sweep                 the sweep's report, again, in its folder
+  jaxdrift figures results/main/run.nc --out figs   a run's laps.md and Figs. 5, 6, 3(b)"""
 
 
 class _Formatter(argparse.RawDescriptionHelpFormatter):
@@ -1156,6 +1202,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="animate: at most this many frames (every k-th sample past)")  # fmt: skip
     fig.add_argument("--out", default="results", help="output folder")
     fig.set_defaults(func=_cmd_figure)
+    figs = command("figures", "redraw a result's tables and figures (nothing is simulated)",
+                   FIGURES_DESCRIPTION, FIGURES_EPILOG)  # fmt: skip
+    figs.add_argument("result", metavar="RESULT",
+                      help="a result folder (with results.nc or run.nc), or the file")  # fmt: skip
+    figs.add_argument("--out", default="", help="write them here (default: beside the result)")
+    figs.set_defaults(func=_cmd_figures)
     bd = command("bound", "minimum-time lap of the plant model (needs the bound extra)",
                  BOUND_DESCRIPTION, BOUND_EPILOG)  # fmt: skip
     bd.add_argument("--mu", default="0.6", action=_Once,

@@ -10,7 +10,7 @@ import pytest
 
 from jaxdrift import cli
 
-COMMANDS = ("run", "sweep", "study", "figure", "bound")
+COMMANDS = ("run", "sweep", "study", "figure", "figures", "bound")
 
 # Runs the CLI's help in a fresh interpreter and reports which modules it loaded.
 PROBE = """

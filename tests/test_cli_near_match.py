@@ -17,7 +17,7 @@ from jaxdrift import cli
     (["bound", "--zzz"], "jaxdrift bound: unrecognized arguments: --zzz ('jaxdrift bound "
      "--help' lists its options)"),
     (["swep"], "invalid choice: 'swep' (choose from 'run', 'sweep', 'study', 'figure', "
-     "'bound'); did you mean 'sweep'?"),
+     "'figures', 'bound'); did you mean 'sweep'?"),
     (["run", "--tire", "fialaa"], "jaxdrift run: argument --tire: invalid choice: 'fialaa' "
      "(choose from 'fiala', 'magic_formula'); did you mean 'fiala'?"),
 ])  # fmt: skip
