@@ -13,7 +13,7 @@ from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.track.geometry import Track
 
 # Wall seconds per instance-step (one control period of one instance: linearise, assemble,
-# solve, plant step) on one worker, from the 2-core machine of README "Benchmarks":
+# solve, plant step) on one worker, from the 2-core machine of docs/benchmarks.md:
 # daqp: 0.58 ms per instance-step on 2 worker processes at B = 64 (1.16 ms per worker),
 # 1.35 ms with chunks of 2 on one worker (bench_executors.py, worker start included);
 # chunks hold up to 16, hence 1.4 ms. clarabel: ~7 ms, the main case (a batch of one,
@@ -27,7 +27,7 @@ from jaxdrift.track.geometry import Track
 # Other machines, batch sizes and friction values differ: an estimate.
 STEP_COST_S = {"daqp": 1.4e-3, "clarabel": 7.0e-3, "piqp": 4.0e-3, "structured": 1.0e-3,
                "structured_jit": 8.0e-4}  # fmt: skip
-# Learning laps 3-12 of the main case (README "What it finds") as fractions of the
+# Learning laps 3-12 of the main case (docs/findings/index.md) as fractions of the
 # follower laps' time (66.99 s): lap times fall as the car learns; later laps as lap 12.
 LAP_TIME_RATIO = (0.731, 0.601, 0.526, 0.483, 0.452, 0.430, 0.412, 0.398, 0.386, 0.375)
 # A study estimated to run longer than this is started only when asked (``--yes``).
@@ -38,7 +38,7 @@ CONFIRM_ABOVE_S = 3600.0
 # machine, CPU seconds, so that a loaded machine's figure does not stand for an idle one):
 # starting a worker process (importing JAX, the engine and the solvers: 3.7 s), and
 # compiling the step functions for one batch shape (the main case's first run in a fresh
-# process: 60.5 s against 36.9 s for the same laps again, README "Benchmarks"; about a
+# process: 60.5 s against 36.9 s for the same laps again, docs/benchmarks.md; about a
 # quarter of that when the persistent compilation cache already holds them).
 WORKER_START_S = 4.0
 COMPILE_S = 24.0
@@ -54,7 +54,7 @@ class Estimate(NamedTuple):
     instance_steps: float
     wall_s: float
     workers: int | None
-    source: str = "from the timings in README 'Benchmarks'"
+    source: str = "from the timings in docs/benchmarks.md"
     sim_s: float = 0.0
     overhead_s: float = 0.0
     bound_s: float = 0.0

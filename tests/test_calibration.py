@@ -30,7 +30,7 @@ def test_another_case_is_scaled_from_the_nearest_measured_one():
     w = calibration._width_factor
     assert cost == pytest.approx(1e-3 * w(1) / w(8)) and cost > 1e-3  # narrow batches cost more
     cost, source = calibration.step_cost("piqp", 25, 8, 4e-3, data)
-    assert "README" in source
+    assert "docs/benchmarks.md" in source
 
 
 def test_the_study_estimate_uses_the_calibration():
@@ -42,7 +42,7 @@ def test_the_study_estimate_uses_the_calibration():
                                    calibration=data)  # fmt: skip
     assert measured.sim_s == pytest.approx(2 * plain.sim_s)
     assert measured.wall_s - measured.sim_s == pytest.approx(plain.wall_s - plain.sim_s)
-    assert "measured here" in measured.source and "README" in plain.source
+    assert "measured here" in measured.source and "docs/benchmarks.md" in plain.source
 
 
 def test_calibration_can_be_switched_off_or_moved(monkeypatch, tmp_path):

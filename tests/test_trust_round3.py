@@ -289,11 +289,11 @@ def test_a_step_cost_file_of_the_wrong_shape_is_ignored(tmp_path, text, capsys):
 
 
 def test_calibration_and_the_estimate_agree_with_a_direct_dict():
-    # step_cost itself never trusts what it is given: a bad dict is the README's figure.
+    # step_cost itself never trusts what it is given: a bad dict is the documented figure.
     for data in ({"daqp|N=25|B=16": [0.0]}, {"daqp|N=25|B=16": "x"},
                  {"daqp|N=25|B=16": {"a": 1}}, {"daqp|N=25|B=16": [1e-3, "x"]}):  # fmt: skip
         cost, source = calibration.step_cost("daqp", 25, 16, 1.4e-3, data)
-        assert calibration.MIN_STEP_S <= cost and ("README" in source or cost == 1e-3), data
+        assert calibration.MIN_STEP_S <= cost and ("docs/benchmarks.md" in source or cost == 1e-3), data
 
 
 def test_a_step_cost_file_others_can_write_is_ignored(tmp_path, capsys):

@@ -402,7 +402,7 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
         None = the nominal ``DetectorParams()``.
       config: extra JSON-serialisable settings stored under ``config["run"]``.
 
-    Returns dims ``instance`` (0..B-1), ``lap`` (1..n), ``step``; see the README schema.
+    Returns dims ``instance`` (0..B-1), ``lap`` (1..n), ``step``; see docs/reference/schema.md.
     """
     detector = DetectorParams() if detector is None else detector
     book, rec = run.book, run.rec

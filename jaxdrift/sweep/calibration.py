@@ -7,9 +7,9 @@ next estimate reads them (:func:`step_cost`): the cost a worker saw, with the ot
 workers busy beside it and the first chunk's compilation included, as a user will see it.
 
 Where this machine has no figure for the case, the nearest measured one is scaled by the
-batch-width curve of README "Benchmarks" (per instance-step ~ ``a + b / B``: 2.38, 0.95
+batch-width curve of docs/benchmarks.md (per instance-step ~ ``a + b / B``: 2.38, 0.95
 and 0.73 ms at B = 1, 8, 64 on one process) and linearly in ``N``; with nothing measured
-at all, the README's figure for the backend (``jobs.STEP_COST_S``) is scaled the same way.
+at all, the documented figure for the backend (``jobs.STEP_COST_S``) is scaled the same way.
 
 The file decides whether a long study starts unasked, so it is read as untrusted input:
 it is ignored (with a warning) where another user wrote it or could replace it (the
@@ -28,7 +28,7 @@ import sys
 from pathlib import Path
 
 KEEP = 24  # measurements kept per case (the newest)
-_A, _B = 0.746, 1.634  # ms per instance-step ~ a + b / B, one process (README "Benchmarks")
+_A, _B = 0.746, 1.634  # ms per instance-step ~ a + b / B, one process (docs/benchmarks.md)
 README_B, README_N = 16, 25  # the case jobs.STEP_COST_S describes
 
 
@@ -57,7 +57,7 @@ def _key(backend: str, N: int, B: int) -> str:
 
 _KEY = re.compile(r"^(\w+)\|N=([1-9]\d*)\|B=([1-9]\d*)$")
 # Plausible seconds per instance-step: the fastest measured here is the fused step's 0.26 ms
-# (B = 256, README "Benchmarks"), the slowest clarabel's ~7 ms at B = 1. A tenth of the one
+# (B = 256, docs/benchmarks.md), the slowest clarabel's ~7 ms at B = 1. A tenth of the one
 # and 140 times the other leave room for faster and slower machines; a figure outside is a
 # damaged or planted file (a cost of 0 made a 6-hour sweep start unasked as "28 s").
 MIN_STEP_S, MAX_STEP_S = 2e-5, 1.0
@@ -182,7 +182,7 @@ def step_cost(backend: str, N: int, B: int, default_s: float, data: dict | None 
         scaled = med * _width_factor(B) / _width_factor(w) * N / n
         return scaled, f"scaled from N = {n}, B = {w} measured here"
     scaled = default_s * _width_factor(B) / _width_factor(README_B) * N / README_N
-    return scaled, "from the timings in README 'Benchmarks'"
+    return scaled, "from the timings in docs/benchmarks.md"
 
 
 def case_of(task) -> tuple[int, int]:
