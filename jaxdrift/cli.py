@@ -113,19 +113,20 @@ def _figure_runs(args, n):
     """The ``n`` runs ``figure animate`` / ``compare`` read, checked before any work, each
     with the ``{axis: value}`` it was selected by (empty for a run file). A study file
     (results.nc) gives one of its instances with ``--select``: one for every file, one per
-    file, or (compare) two of one file."""
+    file, or (compare) one per instance of one file."""
     from jaxdrift import api
     from jaxdrift.analysis.dataset import open_dataset
     from jaxdrift.analysis.study_view import swept_dims
 
     selects = [_parse_select(t) for t in args.select or []]
     files = list(args.files)
-    if n == 2 and len(files) == 1 and len(selects) == 2:  # two instances of one study
-        files = files * 2
-    if len(files) != n:
-        want = "one run file (run.nc)" if n == 1 else "two run files (A/run.nc B/run.nc)"
+    if n >= 2 and len(files) == 1 and len(selects) == n:  # instances of one study
+        files = files * n
+    if len(files) != n or n < 1:
+        want = ("one run file (run.nc)" if n == 1 else
+                "two run files or more (A/run.nc B/run.nc ...)")  # fmt: skip
         also = (" or one study file with an instance (results.nc --select AXIS=VALUE,...)"
-                if n == 1 else " or one study file with two --select")  # fmt: skip
+                if n == 1 else " or one study file with a --select for each instance")  # fmt: skip
         raise UsageError(f"{args.name} reads {want}{also}; got {len(args.files)}")
     if len(selects) not in (0, 1, n):
         raise UsageError(f"{args.name}: {len(selects)} --select for {n} files; give one for "
@@ -243,11 +244,14 @@ def _cmd_figure(args) -> int:
     elif args.name == "compare":
         from jaxdrift.plotting import compare
 
-        (a, wa), (b, wb) = _figure_runs(args, 2)
-        files = args.files * 2 if len(args.files) == 1 else args.files
-        labels = _compare_labels(files, [wa, wb])
+        # N files, or one study file and a --select per instance
+        n = len(args.files) if len(args.files) != 1 else max(len(args.select or []), 2)
+        runs = _figure_runs(args, n)
+        files = args.files * n if len(args.files) == 1 else args.files
+        labels = _compare_labels(files, [w for _, w in runs])
         with _checking():
-            fig, _, _ = compare(a, b, labels=labels, laps=args.laps if args.laps else None)
+            fig, _, _ = compare(*(ds for ds, _ in runs), labels=labels,
+                                laps=args.laps if args.laps else None)  # fmt: skip
         # named by what it compares: the next comparison does not overwrite this one
         stem = "fig_compare_" + "_vs_".join(_file_part(x) for x in labels)
         for path in save_figure(fig, Path(args.out) / stem):
@@ -1183,18 +1187,18 @@ def build_parser() -> argparse.ArgumentParser:
     fig = command("figure", "write a stand-alone figure", FIGURE_DESCRIPTION, FIGURE_EPILOG)
     fig.add_argument("name", choices=["tire", "animate", "compare"],
                      help="tire: paper Fig. 3(a), tyre curves; animate: the car driving laps "
-                     "of RUN.nc; compare: two runs overlaid")  # fmt: skip
+                     "of RUN.nc; compare: two runs or more overlaid")  # fmt: skip
     fig.add_argument("files", nargs="*", metavar="RUN.nc",
                      help="animate: one run file (or a study's results.nc with --select); "
-                     "compare: two")  # fmt: skip
+                     "compare: two or more")  # fmt: skip
     fig.add_argument("--select", action="append", metavar="AXIS=VALUE,...",
                      help="animate, compare: the instance of a study file (results.nc) to "
                      "draw, e.g. mu=0.4,plant.tire=fiala; one for every file, one per file, "
-                     "or two with one file (compare)")  # fmt: skip
+                     "or (compare) one per instance with one file")  # fmt: skip
     fig.add_argument("--mu", type=float, default=0.6, help="tire: tyre-road friction coefficient")
     fig.add_argument("--laps", type=_int_in(1), nargs="+", default=None, metavar="LAP",
                      help="animate: the laps to drive, e.g. 7 8 (default: the last); "
-                     "compare: the lap of both runs, or one of each")  # fmt: skip
+                     "compare: the lap of every run, or one of each")  # fmt: skip
     fig.add_argument("--format", choices=["gif", "mp4"], default="gif",
                      help="animate: gif (nothing to install) or mp4 (needs ffmpeg)")  # fmt: skip
     fig.add_argument("--fps", type=_int_in(1, 60), default=20, help="animate: frames per second")

@@ -169,3 +169,21 @@ def test_compare_legends_name_what_differs():
     assert cli._compare_labels(["a/run.nc", "b/run.nc"], [{}, {}]) == ["a", "b"]
     assert cli._compare_labels(["a/results.nc", "b/results.nc"],
                                [{"mu": "0.4"}, {"mu": "0.4"}]) == ["a", "b"]  # fmt: skip
+
+
+def test_compare_takes_three_runs_or_more(run, tmp_path, capsys):
+    ds, _ = run
+    runs = [ds.assign(lap_time=ds.lap_time + dt) for dt in (0.0, 0.5, 1.0)]
+    fig, _, art = jaxdrift.plotting.compare(*runs, laps=3)
+    assert len(art["time"]) == 3 and art["laps"] == (3, 3, 3)
+    assert [ln.get_label() for ln in art["time"]] == ["A", "B", "C"]
+    plt.close(fig)
+    with pytest.raises(ValueError, match=r"laps = 2 3; allowed: one lap for all runs or one "
+                                         r"per run \(3\)"):  # fmt: skip
+        jaxdrift.plotting.compare(*runs, laps=[2, 3])
+    files = [store.save_dataset(r, tmp_path / name / "run.nc")
+             for r, name in zip(runs, ("a", "b", "c"), strict=True)]  # fmt: skip
+    out = tmp_path / "figs"
+    assert cli.main(["figure", "compare", *map(str, files), "--out", str(out)]) == 0
+    assert (out / "fig_compare_a_vs_b_vs_c.png").is_file()
+    plt.close("all")

@@ -1,5 +1,5 @@
-"""Two runs side by side: lap times, and speed and sideslip along the lap, on shared axes
-(:func:`compare`)."""
+"""Runs side by side, two or more: lap times, and speed and sideslip along the lap, on
+shared axes (:func:`compare`)."""
 
 from __future__ import annotations
 
@@ -34,14 +34,15 @@ def _profile(ds, lap) -> dict:
     return out
 
 
-def compare(ds_a, ds_b, labels=("A", "B"), laps=None, title=None):
-    """Overlay two runs: (a) lap time against lap, (b) speed ``v(s)`` and (c) sideslip
-    ``beta(s)`` along one lap of each.
+def compare(*runs, labels=None, laps=None, title=None):
+    """Overlay two runs or more: (a) lap time against lap, (b) speed ``v(s)`` and (c)
+    sideslip ``beta(s)`` along one lap of each.
 
     Args:
-        ds_a, ds_b: run Datasets (dims ``lap``, ``step``), e.g. two ``run.nc``.
-        labels: their names in the legend.
-        laps: the lap of each shown in (b, c): one number for both, a pair, or None for
+        runs: run Datasets (dims ``lap``, ``step``), e.g. two ``run.nc``, or instances of a
+            study (:func:`jaxdrift.select`).
+        labels: their names in the legend (default A, B, C, ...).
+        laps: the lap of each shown in (b, c): one number for all, one per run, or None for
             each run's final recoverable lap (:func:`final_lap`).
         title: the figure's title.
 
@@ -49,11 +50,20 @@ def compare(ds_a, ds_b, labels=("A", "B"), laps=None, title=None):
         ``(fig, axes, art)``: ``art["time"]``, ``art["v"]``, ``art["beta"]`` one line per
         run; ``art["laps"]`` the laps shown.
     """
-    runs = (ds_a, ds_b)
+    if len(runs) < 2:
+        raise ValueError(f"compare draws two runs or more; got {len(runs)}")
+    labels = [chr(ord("A") + i) for i in range(len(runs))] if labels is None else list(labels)
+    if len(labels) != len(runs):
+        raise ValueError(f"labels = {labels!r}; allowed: one per run ({len(runs)})")
     if laps is None:
         laps = tuple(final_lap(ds) for ds in runs)
     elif np.ndim(laps) == 0:
-        laps = (int(laps), int(laps))
+        laps = (int(laps),) * len(runs)
+    elif len(laps) == 1:
+        laps = (int(laps[0]),) * len(runs)
+    if len(laps) != len(runs):
+        raise ValueError(f"laps = {' '.join(map(str, laps))}; allowed: one lap for all runs "
+                         f"or one per run ({len(runs)})")  # fmt: skip
     laps = tuple(int(k) for k in laps)
     fig, ax = figure(1, 3, figsize=(15.0, 4.2))
     a, b, c = ax[0]
