@@ -177,6 +177,9 @@ def _quiet(stderr: str, rc: int) -> None:
     assert stderr.rstrip().splitlines()[-1].startswith("jaxdrift study: interrupted; "), stderr
 
 
+# 140-210 s on 2 shared cores (both workers compile the engine, then the resume runs the
+# rest and writes the report); the start-up test below is its twin in the default suite.
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="reads /proc")
 def test_ctrl_c_of_a_local_cluster_keeps_what_is_stored_and_the_resume_completes(
         tmp_path, xla_cache):  # fmt: skip
