@@ -110,10 +110,11 @@ def select(result, **where):
     along = {n: c.dims[0] for n, c in ds.coords.items()
              if c.ndim == 1 and n not in ("lap", "step")}  # fmt: skip
     names = {**{keyword_name(n): n for n in along}, **{n: n for n in along}}
+    every = sorted(n for n in along if n != "point")  # named in full, whatever was picked
     for key, value in where.items():
         name = names.get(key)
         if name is None:
-            allowed = sorted(n for n in along if n != "point")
+            allowed = every
             dotted = [f"{keyword_name(n)} for {n}" for n in allowed if "." in n]
             also = f" (as keywords: {', '.join(dotted)})" if dotted else ""
             raise ValueError(f"select: no axis {key!r}; allowed: {', '.join(allowed)}{also}")

@@ -61,6 +61,8 @@ def test_select_takes_dotted_axes_as_keywords(tyre_sweep):  # noqa: F811
                                   "keywords: plant_tire for plant.tire)"),
     (dict(mu=0.5), "select: mu = 0.5; allowed: one of 0.4, 0.8"),
     (dict(plant_tire="pacejka"), "allowed: one of fiala, magic_formula"),
+    # every axis is named, the one picked before the mistake too
+    (dict(mu=0.8, tire="fiala"), "select: no axis 'tire'; allowed: mu, plant.tire"),
 ])  # fmt: skip
 def test_select_names_what_it_cannot_find(tyre_sweep, where, says):  # noqa: F811
     _, ds = tyre_sweep
