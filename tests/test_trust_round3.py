@@ -293,7 +293,8 @@ def test_calibration_and_the_estimate_agree_with_a_direct_dict():
     for data in ({"daqp|N=25|B=16": [0.0]}, {"daqp|N=25|B=16": "x"},
                  {"daqp|N=25|B=16": {"a": 1}}, {"daqp|N=25|B=16": [1e-3, "x"]}):  # fmt: skip
         cost, source = calibration.step_cost("daqp", 25, 16, 1.4e-3, data)
-        assert calibration.MIN_STEP_S <= cost and ("docs/benchmarks.md" in source or cost == 1e-3), data
+        documented = "docs/benchmarks.md" in source
+        assert calibration.MIN_STEP_S <= cost and (documented or cost == 1e-3), data
 
 
 def test_a_step_cost_file_others_can_write_is_ignored(tmp_path, capsys):

@@ -270,9 +270,9 @@ def with_track_axis(ds, load_track):
 
 def by_swept_dims(ds, names):
     """Turn the ``instance`` dim of a complete sweep into the swept axes as dims, in the
-    schema (docs/reference/schema.md): swept dims first (grid order), then ``lap``, ``step``; a ``method``
-    axis of one value beside others a scalar coordinate (it varies nothing); each swept
-    coordinate with its units and long_name."""
+    schema (docs/reference/schema.md): swept dims first (grid order), then ``lap``,
+    ``step``; a ``method`` axis of one value beside others a scalar coordinate (it varies
+    nothing); each swept coordinate with its units and long_name."""
     from jaxdrift.sim.results import add_history, annotate
 
     ds = ds.sortby("instance")
