@@ -13,7 +13,8 @@ whether the remedies remove it. Prints its figures; paper80, mu = 0.6, N = 40.
         linearised speed row without its lateral entries (speed_sensitivity 0, the
         intervention that tests the mechanism); per lap, the lap time, the steering
         activity (jaxdrift.analysis.steering) and the sideslip (peak, where, shares above
-        10 and 20 deg). --only picks remedies by name.
+        10 and 20 deg). --only picks remedies by name; --kinematics paper runs them with
+        the paper's speed equation in plant and model (does its drift survive them?).
 """
 
 from __future__ import annotations
@@ -95,14 +96,15 @@ REMEDIES = (
 )
 
 
-def remedies(laps: int, N: int, mu: float, backend: str, only: str = "", save: str = "") -> None:
+def remedies(laps: int, N: int, mu: float, backend: str, only: str = "", save: str = "",
+             kinematics: str = "exact") -> None:  # fmt: skip
     import jax.numpy as jnp
 
     chosen = [r for r in REMEDIES if not only or r[0] in only.split(",")]
     fields = ("R_ddelta", "delta_trust", "speed_sensitivity")
     cols = {name: jnp.array([r[j] for r in chosen]) for j, name in enumerate(fields, 1)}
     cp = jaxdrift.ControllerParams(N=N, **cols)
-    plant = jaxdrift.VehicleParams.of(mu=mu, kinematics="exact")
+    plant = jaxdrift.VehicleParams.of(mu=mu, kinematics=kinematics)  # the model is the plant
     timings: dict = {}
     t0 = time.time()
     run = run_batch(plant, cp, jaxdrift.paper80(), n_laps=laps, backend=backend,
@@ -136,11 +138,13 @@ def main() -> None:
     ap.add_argument("--backend", default="structured_jit")
     ap.add_argument("--only", default="", help="remedies by name, comma-separated")
     ap.add_argument("--save", default="", help="a folder to keep the runs in (.npz)")
+    ap.add_argument("--kinematics", default="exact", choices=("exact", "paper"),
+                    help="remedies: the speed equation of plant and model")  # fmt: skip
     a = ap.parse_args()
     if a.what == "mechanism":
         mechanism(a.laps, a.N, a.mu, a.save)
     else:
-        remedies(a.laps, a.N, a.mu, a.backend, a.only, a.save)
+        remedies(a.laps, a.N, a.mu, a.backend, a.only, a.save, a.kinematics)
 
 
 if __name__ == "__main__":
