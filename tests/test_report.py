@@ -320,10 +320,15 @@ def test_generic_sweep_report(friction_ds, tmp_path):
     assert len(read_csv(Path(spec.output) / "sweep_laps.csv")) == 4 * N_LAPS
 
 
+TUTORIAL_SPECS = {"first_boundary"}  # docs/tutorials/boundary-study.md
+
+
 @pytest.mark.parametrize("path", sorted(STUDIES.glob("*.toml")), ids=lambda p: p.name)
 def test_study_specs_load(path):
+    """The recorded studies run on paper80; a tutorial's own spec may take a small track."""
     spec = load_spec(path)
-    assert spec.backend == "daqp" and spec.track == "paper80"
+    assert spec.backend == "daqp"
+    assert spec.track == "paper80" or path.stem in TUTORIAL_SPECS, spec.track
 
 
 def test_expected_study_specs_exist():

@@ -81,7 +81,10 @@ def _tree_at(rev: str, where: Path) -> Path:
         subprocess.run(["git", "archive", "--format=tar", rev], cwd=ROOT, stdout=f, check=True)
     tree = where / "tree"
     with tarfile.open(archive) as tar:
-        members = [m for m in tar.getmembers() if not m.name.startswith("jaxdrift/")]
+        # the folder's own entry too: an empty jaxdrift/ in the working directory would be
+        # a namespace package shadowing the installed one
+        members = [m for m in tar.getmembers()
+                   if m.name != "jaxdrift" and not m.name.startswith("jaxdrift/")]  # fmt: skip
         tar.extractall(tree, members=members, filter="data")
     archive.unlink()
     return tree
