@@ -13,6 +13,17 @@ is the best of the local optima found from the starts of :data:`STARTS`:
   ``beta = -sign(kappa) SLIDE_BETA`` and the heading turned so the velocity stays on the
   track (``e_psi = -beta``).
 
+Two further starts, asked for by name (not in the default set, whose cached bounds they
+would otherwise all invalidate; :data:`EXTRA_STARTS`):
+
+- ``continuation``: the solution of the same problem with the steering-rate limit relaxed
+  :data:`RELAX_RATE` times (solved from the centreline, cached under its own key), tightened
+  back: its lap is the start of the real problem. The relaxed problem is the easier one
+  (its optimum is lower: a bound on the real one from below) and its slides need not be
+  reachable under the real limit, so this is a start, not a bound.
+- ``deep_sliding``: the sliding start at ``DEEP_SLIDE_BETA`` (40 deg, the exact optimum's
+  sideslip at the hairpin entry) instead of 20 deg.
+
 The result is the best start's Dataset (replayed through the plant as usual) with the whole
 set in its attributes: ``starts``, ``start_lap_times_s``, ``start_success``,
 ``start_iterations``, ``start_solve_time_s``, ``best_start``, ``reached_best`` (the starts
@@ -29,6 +40,7 @@ import hashlib
 import json
 import time
 
+import equinox as eqx
 import numpy as np
 import xarray as xr
 
@@ -41,7 +53,10 @@ from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.vehicle.model import VehicleModel
 
 STARTS = ("centreline", "kinematics", "neighbour", "sliding")
+EXTRA_STARTS = ("continuation", "deep_sliding")
 SLIDE_BETA = 0.35  # rad (20 deg): beyond the detector's 8 deg, short of the 38 deg envelope
+DEEP_SLIDE_BETA = 0.70  # rad (40 deg): the exact optimum's sideslip entering paper80's hairpin
+RELAX_RATE = 4.0  # the continuation start's relaxed steering-rate limit, times the real one
 # Lap times of converged starts closer than this are one optimum (IPOPT's tol is 1e-8 on a
 # scaled problem; measured repeat solves agree to ~1e-7 s).
 SAME_OPTIMUM_S = 1e-4
@@ -68,6 +83,11 @@ def sliding_guess(track, vp: VehicleParams, opts: BoundOptions, beta: float = SL
     return Z, U
 
 
+def relaxed_rate(cp: ControllerParams, factor: float = RELAX_RATE) -> ControllerParams:
+    """The same controller limits with the steering-rate limit ``factor`` times wider."""
+    return eqx.tree_at(lambda c: c.ddelta_max, cp, cp.ddelta_max * factor)
+
+
 def other_kinematics(vp: VehicleParams) -> VehicleParams:
     """The same vehicle with the other speed equation (paper <-> exact)."""
     kin = "paper" if vp.model.exact else "exact"
@@ -87,7 +107,7 @@ def multistart_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
     Args:
       track, vp, cp, n_mesh: as :func:`~jaxdrift.bound.min_time_lap` (substeps 2, no
         envelope).
-      starts: a subset of :data:`STARTS`.
+      starts: a subset of :data:`STARTS` and :data:`EXTRA_STARTS`.
       neighbours: solutions (Datasets of ``min_time_lap``) of the same plant at other
         friction values, for the ``neighbour`` start; none given, that start is skipped.
       use_cache / cache_dir: as ``min_time_lap``; the single-start solutions the starts
@@ -98,9 +118,10 @@ def multistart_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
     doc; ``success == 0`` only when no start converged (then the centreline's). Cached only
     when every start converged, so a start that hit IPOPT's limits is tried again.
     """
-    unknown = [s for s in starts if s not in STARTS]
+    allowed = STARTS + EXTRA_STARTS
+    unknown = [s for s in starts if s not in allowed]
     if unknown or not starts:
-        raise ValueError(f"starts {list(starts)!r}; allowed: a non-empty subset of {STARTS}")
+        raise ValueError(f"starts {list(starts)!r}; allowed: a non-empty subset of {allowed}")
     cp = ControllerParams() if cp is None else cp
     opts = BoundOptions(n_mesh=n_mesh)
     where = _cache.default_cache_dir() if cache_dir is None else cache_dir
@@ -118,6 +139,11 @@ def multistart_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
                          str(nb.attrs.get("cache_key", "")), nb))  # fmt: skip
     if "sliding" in starts:
         plan.append(("sliding", "sliding", "sliding"))
+    if "continuation" in starts:
+        rcp = relaxed_rate(cp)
+        plan.append(("continuation", case_key(track, vp, rcp, n_mesh), rcp))
+    if "deep_sliding" in starts:
+        plan.append(("deep_sliding", f"sliding beta={DEEP_SLIDE_BETA!r}", "deep_sliding"))
     key = _key(base_key, [(label, src) for label, src, _ in plan])
     if use_cache:
         hit = _cache.load(key, where)
@@ -136,6 +162,12 @@ def multistart_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
         else:
             if how == "sliding":
                 init = sliding_guess(track, vp, opts)
+            elif how == "deep_sliding":
+                init = sliding_guess(track, vp, opts, DEEP_SLIDE_BETA)
+            elif isinstance(how, ControllerParams):  # the relaxed problem's lap, tightened
+                relaxed = min_time_lap(track, vp, how, n_mesh, use_cache=use_cache,
+                                       cache_dir=cache_dir, check_replay=False)  # fmt: skip
+                init = _resampled(relaxed, track, opts)
             elif isinstance(how, VehicleParams):
                 other = min_time_lap(track, how, cp, n_mesh, use_cache=use_cache,
                                      cache_dir=cache_dir, check_replay=False)  # fmt: skip
@@ -193,5 +225,6 @@ def _solution_of(ds: xr.Dataset) -> dict:
     )  # fmt: skip
 
 
-__all__ = ["SAME_OPTIMUM_S", "SLIDE_BETA", "STARTS", "multistart_lap", "other_kinematics",
+__all__ = ["DEEP_SLIDE_BETA", "EXTRA_STARTS", "RELAX_RATE", "SAME_OPTIMUM_S", "SLIDE_BETA",
+           "STARTS", "multistart_lap", "other_kinematics", "relaxed_rate",
            "sliding_guess"]  # fmt: skip
