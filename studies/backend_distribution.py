@@ -55,7 +55,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 BACKENDS = ("daqp", "structured_jit", "clarabel")
 LABEL = {"daqp": "DAQP", "structured_jit": "structured_jit", "clarabel": "Clarabel"}
-FLOOR = 1e-10  # where the figure draws equal lap times
+FLOOR = 1e-13  # where the figure draws equal lap times (below the first differences, ~1e-12)
 COLOR = {"daqp": "tab:blue", "structured_jit": "tab:orange", "clarabel": "tab:green"}
 
 
@@ -137,6 +137,40 @@ def decided(c) -> bool:
     return c["n"] > 0 and c["k"] in (0, c["n"])
 
 
+def growth(args, data, names, mus):
+    """How far the same replicate under two backends has moved apart by lap, at every cell
+    (edge cells included): the paired relative lap-time difference's median and max at a
+    few laps, beside the replicates' own spread of the last lap (the scale the verdict
+    noise saturates at)."""
+    if "daqp" not in names:
+        return
+    last = args.laps
+    laps = sorted({3, max(3, last // 2), max(3, last - 3), last})
+    print("\nthe same replicate under both backends, |lap time - DAQP's| / DAQP's by lap "
+          "(median / max over the replicates)\n")  # fmt: skip
+    head = " | ".join(f"lap {lap}" for lap in laps)
+    print(f"| backend | mu | {head} | last lap, replicate std (DAQP; s) |")
+    print("|---|---:|" + "---|" * len(laps) + "---:|")
+    for b in names:
+        if b == "daqp":
+            continue
+        for mu in mus:
+            a, ref = data[b].get(mu), data["daqp"].get(mu)
+            if a is None or ref is None:
+                continue
+            rel = paired_rel(a, ref)
+            cols = []
+            for lap in laps:
+                col = rel[:, lap - 1] if lap <= rel.shape[1] else np.array([np.nan])
+                if np.isfinite(col).any():
+                    cols.append(f"{np.nanmedian(col):.1e} / {np.nanmax(col):.1e}")
+                else:
+                    cols.append("-")
+            t = ref["times"][:, -1]
+            std = f"{np.nanstd(t, ddof=1):.3f}" if np.isfinite(t).sum() > 1 else "-"
+            print(f"| {LABEL[b]} | {mu:g} | " + " | ".join(cols) + f" | {std} |")
+
+
 def report(args, data) -> bool:
     from jaxdrift.analysis.noise_band import mcnemar_p
     from jaxdrift.analysis.replicates import wilson_interval
@@ -212,6 +246,7 @@ def report(args, data) -> bool:
             print(f"\n{LABEL[b]} vs DAQP over {len(pairs)} cells: permutation p = {p:.3f} "
                   "(labels shuffled within each cell; sum of |drift fraction "
                   "difference|)")  # fmt: skip
+    growth(args, data, names, mus)
     for b, m in worst.items():
         print(f"\n{LABEL[b]} vs DAQP away from the edge: largest paired lap-time difference "
               f"{m:.1e} relative ({'within' if m <= args.lap_tol else 'ABOVE'} "
@@ -257,29 +292,29 @@ def figure(args, data, path: Path):
     ax.set_title("(a) drift probability over the edge")
     ax.legend(fontsize=8, loc="upper right")
     if "daqp" in names:
+        cmap = plt.get_cmap("viridis")
         for b in names:
             if b == "daqp":
                 continue
-            for mu, c in sorted(data[b].items()):
-                ref = data["daqp"].get(mu)
-                if ref is None or not (decided(c) and decided(ref)):
+            cells = [(mu, c) for mu, c in sorted(data[b].items()) if mu in data["daqp"]]
+            for i, (mu, c) in enumerate(cells):
+                rel = paired_rel(c, data["daqp"][mu])
+                if not np.isfinite(rel).any():
                     continue
-                if c["k"] / c["n"] != ref["k"] / ref["n"]:
-                    continue
-                rel = paired_rel(c, ref)
                 laps = np.arange(1, rel.shape[1] + 1)
-                for r in rel:
-                    # equal lap times (the follower laps: no QP) at the floor
-                    bx.semilogy(laps, np.maximum(r, FLOOR), ".", ms=3, color=COLOR[b],
-                                alpha=0.5)  # fmt: skip
-                bx.semilogy([], [], ".", color=COLOR[b], label=f"{LABEL[b]} vs DAQP")
+                col = cmap(i / max(1, len(cells) - 1))
+                # equal lap times (the follower laps: no QP) drawn at the floor
+                with np.errstate(all="ignore"):
+                    med = np.maximum(np.nanmedian(rel, axis=0), FLOOR)
+                    top = np.maximum(np.nanmax(rel, axis=0), FLOOR)
+                bx.semilogy(laps, med, "-o", ms=3, color=col,
+                            label=f"{LABEL[b]}, mu = {mu:g} ({len(rel)} replicates)")  # fmt: skip
+                bx.semilogy(laps, top, ":", color=col)
         bx.axhline(args.lap_tol, color="k", lw=0.8, ls="--", label=f"{args.lap_tol:g}")
-        h, lab = bx.get_legend_handles_labels()
-        uniq = dict(zip(lab, h, strict=True))
-        bx.legend(uniq.values(), uniq.keys(), fontsize=8, loc="lower right")
+        bx.legend(fontsize=7, loc="upper left")
     bx.set_xlabel("lap")
-    bx.set_ylabel(f"|lap time - DAQP's| / DAQP's, same replicate (0 at {FLOOR:g})")
-    bx.set_title("(b) lap times where every replicate agrees on the verdict")
+    bx.set_ylabel(f"|lap time - DAQP's| / DAQP's (0 drawn at {FLOOR:g})")
+    bx.set_title("(b) one replicate, two backends (median; dotted: max)")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

@@ -175,11 +175,13 @@ def report(args, data) -> list[dict]:
         got = [c["wall"] for c in data[laps].values() if c["wall"]]
         if got:
             print(f"L = {laps}: {len(got)} cells run here, {sum(got):.0f} s of study wall time "
-                  "(serial, nice 10, shared machine)")  # fmt: skip
+                  "(serial executor)")  # fmt: skip
     return rows
 
 
 def figure(data, rows, path: Path):
+    """(a) the probability per cell over mu, each budget with its fitted curve and band;
+    (b) the same against mu minus each budget's fitted centre, so the widths compare."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -187,7 +189,7 @@ def figure(data, rows, path: Path):
 
     from jaxdrift.analysis.replicates import wilson_interval
 
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2))
     fits = {r["laps"]: r for r in rows if "error" not in r}
     for laps in sorted(data):
         mus = np.array(sorted(data[laps]))
@@ -196,20 +198,30 @@ def figure(data, rows, path: Path):
         lo, hi = wilson_interval(k, n)
         p = k / n
         col = COLOR.get(laps, "k")
-        ax.errorbar(mus, p, yerr=[p - lo, hi - p], fmt="o", capsize=3, color=col,
-                    label=f"L = {laps} ({int(n.max())} replicates per cell)")  # fmt: skip
+        err = [p - lo, hi - p]
+        reps = f"{int(n.min())}-{int(n.max())}" if n.min() < n.max() else f"{int(n.max())}"
+        ax.errorbar(mus, p, yerr=err, fmt="o", capsize=3, color=col,
+                    label=f"L = {laps} ({reps} replicates per cell)")  # fmt: skip
         r = fits.get(laps)
-        if r and r["width_lo"] > 0:
-            xs = np.linspace(mus.min(), mus.max(), 200)
-            ax.plot(xs, 1 / (1 + np.exp(-r["s"] * (xs - r["c"]))), color=col, lw=1)
-            ax.axvspan(r["lower"], r["upper"], color=col, alpha=0.12, lw=0)
-    for lev in (0.05, 0.95):
-        ax.axhline(lev, color="0.7", lw=0.8, ls=":")
+        if r is None:
+            continue
+        bx.errorbar(mus - r["c"], p, yerr=err, fmt="o", capsize=3, color=col,
+                    label=f"L = {laps}: width {width_text(r)}")  # fmt: skip
+        if r["width_lo"] > 0:  # a resolved width: the curve and its band
+            for a, off in ((ax, 0.0), (bx, r["c"])):
+                xs = np.linspace(mus.min(), mus.max(), 200)
+                a.plot(xs - off, 1 / (1 + np.exp(-r["s"] * (xs - r["c"]))), color=col, lw=1)
+                a.axvspan(r["lower"] - off, r["upper"] - off, color=col, alpha=0.12, lw=0)
+    for a in (ax, bx):
+        for lev in (0.05, 0.95):
+            a.axhline(lev, color="0.7", lw=0.8, ls=":")
+        a.set_ylim(-0.04, 1.04)
+        a.legend(fontsize=7, loc="upper right")
     ax.set_xlabel("mu")
     ax.set_ylabel("P(drift within L laps), 95 % Wilson")
-    ax.set_ylim(-0.04, 1.04)
-    ax.set_title("paper80, lambda_x 0.5: the noise band per lap budget (shaded: fitted band)")
-    ax.legend(fontsize=8)
+    ax.set_title("(a) paper80, lambda_x 0.5 (shaded: fitted 0.05-0.95 band)")
+    bx.set_xlabel("mu - fitted centre of its budget")
+    bx.set_title("(b) the budgets side by side")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
