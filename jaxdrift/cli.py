@@ -743,9 +743,8 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
         raise UsageError(str(err)) from err
     except KeyboardInterrupt:
         bar.close()
-        stored = len(list((Path(spec.output) / "chunks").glob("chunk_*.nc")))
-        print(f"jaxdrift {cmd}: interrupted; {stored} chunks are stored in {spec.output}; "
-              "run the same command again to resume", file=sys.stderr)  # fmt: skip
+        print(f"jaxdrift {cmd}: interrupted; {_stored_work(Path(spec.output))} in "
+              f"{spec.output}; run the same command again to resume", file=sys.stderr)  # fmt: skip
         return 130
     bar.close()
     failed = json.loads(ds.attrs.get("failed_instances", "[]"))
@@ -1031,6 +1030,17 @@ class _Formatter(argparse.RawDescriptionHelpFormatter):
                 or isinstance(default, bool) or not action.option_strings):  # fmt: skip
             return text
         return f"{text} (default: %(default)s)" if text else "default: %(default)s"
+
+
+def _stored_work(out: Path) -> str:
+    """What an interrupted study keeps: whole chunks and, of the chunks that were running
+    with ``slots``, the instances they had stored (chunks/chunk_NNNNN.parts/)."""
+    chunks = len(list((out / "chunks").glob("chunk_*.nc")))
+    parts = len(list((out / "chunks").glob("chunk_*.parts/instance_*.nc")))
+    text = f"{chunks} chunk{'' if chunks == 1 else 's'} stored"
+    if parts:
+        text += f" and {parts} instance{'' if parts == 1 else 's'} of unfinished chunks"
+    return text
 
 
 def build_parser() -> argparse.ArgumentParser:
