@@ -31,7 +31,13 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse without the multi-line usage dump: an error is one line (see ``main``)."""
+    """argparse without the multi-line usage dump: an error is one line (see ``main``), and
+    without prefixes of options (``--lap 3`` read as ``--laps 3`` started a 12-lap default
+    run unasked; an unknown option is named with its nearest match instead)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message):
         raise UsageError(message, self.prog)
