@@ -34,6 +34,11 @@ def test_spec_kinds_are_the_registry():
                 0.4, 1.2]}}, "boundary": {"target": "drift_within", "budget": 16,
                 "resolution": {"mu": 0.01}}})  # fmt: skip
             continue
+        if kind == "sensitivity":  # factors as ranges and a [sensitivity] table (its own tests)
+            spec_module.parse_spec({"name": kind, "kind": kind, "sweep": {"mu": {"range": [
+                0.4, 1.2]}}, "sensitivity": {"method": "morris", "samples": 2,
+                "outputs": ["first_drift_lap"]}})  # fmt: skip
+            continue
         spec_module.parse_spec({"name": kind, "kind": kind, "sweep": {"mu": [0.6]}})
 
 

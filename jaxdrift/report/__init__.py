@@ -43,6 +43,7 @@ from jaxdrift.report import (
     mu_grid,
     reachability,
     replicates,
+    sensitivity,
     speed_equation,
     sweep,
     tyre_model,
@@ -71,6 +72,7 @@ KINDS = {
     "tyre_model": tyre_model.write,
     "exact_physics": exact_physics.write,
     "learner_gates": learner_gates.write,
+    "sensitivity": sensitivity.write,
 }
 
 
@@ -142,5 +144,7 @@ def write_report(spec, ds) -> list[Path]:
     paths = KINDS[spec.kind](spec, ds, out)
     if spec.kind in OWN_TABLES_ONLY:
         paths += write_summary(spec, ds, out)
+    if spec.kind == "sensitivity":  # its indices' dims (output, factor) are not swept
+        ds = sensitivity.runs(ds)
     # every kind: one row per instance, every axis a column (jaxdrift.instances)
     return paths + instances.write(spec, ds, out)

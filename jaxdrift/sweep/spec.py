@@ -58,12 +58,12 @@ from jaxdrift.track import NAMED_TRACKS
 KINDS = ("friction_sweep", "method_ablation", "detector_sensitivity", "mu_grid", "reachability",
          "sweep", "mismatch", "friction_patch", "envelope_grid", "drivetrain",
          "speed_equation", "long_run", "learning_rate", "boundary", "tyre_model",
-         "exact_physics", "learner_gates")  # fmt: skip
+         "exact_physics", "learner_gates", "sensitivity")  # fmt: skip
 _TOP = {"name", "kind", "track", "laps", "backend", "output", "workers", "chunk_size",
         "scheduler", "retries", "tls_ca_file", "tls_cert", "tls_key",
         "sweep", "vehicle", "controller", "detector", "thresholds", "reachability", "model",
         "model_friction", "bound", "stop", "settle_tol", "slots", "boundary", "replicates",
-        "perturbation"}  # fmt: skip
+        "perturbation", "sensitivity"}  # fmt: skip
 _VEHICLE = tuple(f.name for f in fields(VehicleParams) if f.name != "model")
 _CONTROLLER = tuple(f.name for f in fields(ControllerParams))  # the static integers too
 _DETECTOR = ("beta_th_deg", "r_th", "rho_th", "t_d")
@@ -117,12 +117,18 @@ class StudySpec:
     # field, size, seed); 1 is one run per cell and no replicate dim
     replicates: int = 1
     perturbation: dict = field(default_factory=dict)
+    # kind = "sensitivity": factors, design and outputs (jaxdrift.sweep.sensitivity_spec)
+    sensitivity: dict = field(default_factory=dict)
     source: str = ""
 
     @property
     def n_instances(self) -> int:
         """Instances of the grid; for a boundary study, the most it may run."""
         grid = math.prod(len(v) for v in self.sweep.values())
+        if self.sensitivity:
+            from jaxdrift.sweep.sensitivity_spec import n_runs
+
+            return grid * n_runs(self.sensitivity)
         return grid * self.boundary["budget"] if self.boundary else grid * self.replicates
 
     def to_dict(self) -> dict:
@@ -138,6 +144,8 @@ class StudySpec:
             d["slots"] = self.slots
         if self.boundary:
             d["boundary"] = self.boundary
+        if self.sensitivity:
+            d["sensitivity"] = self.sensitivity
         if self.replicates > 1:
             d.update(replicates=self.replicates, perturbation=dict(self.perturbation))
         d["output"] = str(self.output)
@@ -159,6 +167,11 @@ class StudySpec:
                if k not in REPORT_KEYS and k != "output"}  # fmt: skip
         if "boundary" in sim:
             sim["boundary"] = {k: v for k, v in sim["boundary"].items() if k != "budget"}
+        if "sensitivity" in sim:  # outputs and intervals are read from the runs, not run
+            from jaxdrift.sweep.sensitivity_spec import DESIGN_KEYS
+
+            sim["sensitivity"] = {k: v for k, v in sim["sensitivity"].items()
+                                  if k in DESIGN_KEYS}  # fmt: skip
         return sim
 
 
@@ -367,6 +380,11 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
     boundary = {}
     if kind == "boundary" or "boundary" in data:
         sweep_raw, boundary = parse_boundary(data, sweep_raw, laps, SpecError)
+    sensitivity = {}
+    if kind == "sensitivity" or "sensitivity" in data:
+        from jaxdrift.sweep.sensitivity_spec import parse_sensitivity
+
+        sweep_raw, sensitivity = parse_sensitivity(data, sweep_raw, laps, SpecError)
     sweep = {}
     for k, raw in sweep_raw.items():
         try:
@@ -407,7 +425,8 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         _check_params(section, cls, values, allowed)
         sections[section] = {**{k: float(v) for k, v in values.items()}, **static}
     try:  # a boundary study's range axes set their fields as a grid axis does
-        check_clashes(list(sweep) + list(boundary.get("ranges", {})), sections["vehicle"],
+        check_clashes(list(sweep) + list(boundary.get("ranges", {}))
+                      + list(sensitivity.get("ranges", {})), sections["vehicle"],
                       sections["model"], sections["controller"])  # fmt: skip
     except AxisError as err:
         raise SpecError(str(err)) from None
@@ -429,7 +448,8 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
                 raise SpecError(f"{section}.{k}: values must lie in [{lo}, {hi}]")
     replicates, perturbation = _replicates(data, sweep, sections, boundary.get("ranges"))
     reach = _reachability(data.get("reachability", {}))
-    bound = data.get("bound", "auto")
+    # A sensitivity study's samples are each their own plant: bounds only where asked.
+    bound = data.get("bound", False if sensitivity else "auto")
     if bound not in (True, False, "auto", "multistart") or (
         isinstance(bound, int) and not isinstance(bound, bool)
     ):
@@ -450,7 +470,7 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         thresholds={k: _numbers(k, _values(k, v)) for k, v in thresholds.items()},
         reachability=reach, bound=bound, workers=workers, chunk_size=chunk, scheduler=scheduler,
         retries=retries, stop=stop, settle_tol=settle_tol, slots=slots, boundary=boundary,
-        replicates=replicates, perturbation=perturbation, **tls,
+        replicates=replicates, perturbation=perturbation, sensitivity=sensitivity, **tls,
     )  # fmt: skip
 
 

@@ -321,6 +321,10 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None, recomput
             from jaxdrift.sweep.boundary_study import run_boundary
 
             return run_boundary(spec, out, ident, executor, progress, log, bounds)
+        if spec.kind == "sensitivity":
+            from jaxdrift.sweep.sensitivity_study import run_sensitivity
+
+            return run_sensitivity(spec, out, ident, executor, progress, log, bounds)
         return _run(spec, out, ident, executor, progress, log, bounds)
 
 
