@@ -80,7 +80,11 @@ def read_cell(path: Path) -> dict:
     failure = view.ds["failure"].transpose(*view.dims).values
     y = outcomes(view.first, failure)[0]
     walls = path.parent / "walls.json"
-    return dict(mu=round(float(view.coords["mu"][0]), 6), laps=int(view.ds.sizes["lap"]),
+    # the budget is the spec's: with the first_drift rule a cell whose every replicate
+    # drifted before the last lap stores fewer laps than it was allowed
+    spec = path.parent / "spec.json"
+    laps = json.loads(spec.read_text())["laps"] if spec.is_file() else view.ds.sizes["lap"]
+    return dict(mu=round(float(view.coords["mu"][0]), 6), laps=int(laps),
                 y=y, k=int(np.nansum(y)), n=int(np.isfinite(y).sum()),
                 first=np.asarray(view.first[0]),
                 wall=sum(w["wall_s"] for w in json.loads(walls.read_text()))

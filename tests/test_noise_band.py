@@ -23,7 +23,8 @@ def test_a_known_curves_width_and_centre_are_recovered_within_their_intervals():
     b = nb.band(x, k, n)
     assert b["width_lo"] < 0.02 < b["width_hi"]
     assert b["width"] == pytest.approx(0.02, rel=0.1)
-    assert b["c_lo"] <= b["c"] <= b["c_hi"] and b["c"] == pytest.approx(0.805, abs=1e-3)
+    assert b["c_lo"] < 0.805 < b["c_hi"] and b["c"] == pytest.approx(0.805, abs=1e-3)
+    assert b["c_lo"] <= b["c"] <= b["c_hi"] < b["c_lo"] + 0.005
     assert b["lower"] == pytest.approx(b["c"] - b["width"] / 2) and not b["step"]
     # the level is what the width is measured between: [0.25, 0.75] is a narrower band
     assert nb.band(x, k, n, level=0.25)["width"] < 0.5 * b["width"]

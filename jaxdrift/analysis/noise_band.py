@@ -101,8 +101,8 @@ def band(x, k, n, level: float = BAND_LEVEL) -> dict:
     where the supremum lies at a step), ``c`` (the centre there), ``lower`` / ``upper``
     (the band's ends, ``c -+ width / 2``), ``width_lo`` / ``width_hi`` (its 95 %
     profile-likelihood interval; ``width_lo`` 0 where a step fits within it, ``width_hi``
-    infinite where the cells cannot bound it), ``c_lo`` / ``c_hi`` (the range of the best
-    centres over the widths in that interval), ``step`` (True where the best fit is a step:
+    infinite where the cells cannot bound it), ``c_lo`` / ``c_hi`` (the centre's 95 %
+    profile-likelihood interval, the width free), ``step`` (True where the best fit is a step:
     no width is resolved, only an upper bound), ``nll``, ``s`` (the steepness at ``width``)
     and ``sign`` (its sign).
     Refused (ValueError): fewer than two cells with answers, or answers all one way.
@@ -135,10 +135,37 @@ def band(x, k, n, level: float = BAND_LEVEL) -> dict:
 
     w_lo = 0.0 if inside[0] else edge(lo_i - 1, lo_i)
     w_hi = math.inf if inside[-1] else edge(hi_i, hi_i + 1)
+    c_lo, c_hi = _centre_interval(xa, ka, na, sign, logit, cut)
     return dict(width=w_best, c=c_best, lower=c_best - w_best / 2, upper=c_best + w_best / 2,
-                width_lo=w_lo, width_hi=w_hi, c_lo=float(min(cs[inside].min(), c_best)),
-                c_hi=float(max(cs[inside].max(), c_best)), step=bool(i == 0),
-                nll=nll_best, sign=sign, s=sign * 2.0 * logit / w_best)  # fmt: skip
+                width_lo=w_lo, width_hi=w_hi, c_lo=min(c_lo, c_best), c_hi=max(c_hi, c_best),
+                step=bool(i == 0), nll=nll_best, sign=sign,
+                s=sign * 2.0 * logit / w_best)  # fmt: skip
+
+
+def _centre_interval(x, k, n, sign, logit, cut):
+    """The profile-likelihood interval of the centre: the centres whose best fit over the
+    width (the same width range as :func:`profile`) stays within ``cut``; the axis' span
+    beyond the outermost cells is where it stops looking."""
+    from scipy.optimize import brentq, minimize_scalar
+
+    span = float(x.max() - x.min())
+    lw_lo, lw_hi = np.log(_widths(span)[[0, -1]])
+
+    def prof(c):  # best negative log likelihood at centre c (unimodal in log width)
+        res = minimize_scalar(lambda lw: _nll(c, sign * 2.0 * logit / math.exp(lw), x, k, n),
+                              method="bounded", bounds=(lw_lo, lw_hi))  # fmt: skip
+        return float(res.fun)
+
+    grid = np.linspace(x.min() - span, x.max() + span, 601)
+    vals = np.array([prof(c) for c in grid])
+    inside = vals <= cut
+    if not inside.any():  # the grid missed a narrow optimum: the best grid point alone
+        j = int(np.argmin(vals))
+        return float(grid[j]), float(grid[j])
+    a, b = int(np.argmax(inside)), int(grid.size - 1 - np.argmax(inside[::-1]))
+    lo = grid[a] if a == 0 else brentq(lambda c: prof(c) - cut, grid[a - 1], grid[a])
+    hi = grid[b] if b == grid.size - 1 else brentq(lambda c: prof(c) - cut, grid[b], grid[b + 1])
+    return float(lo), float(hi)
 
 
 def common_width_p(groups, level: float = BAND_LEVEL) -> float:
