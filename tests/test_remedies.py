@@ -316,3 +316,16 @@ def test_the_rate_cost_calms_the_steering_of_a_short_closed_loop():
         act.append(steering_activity(d, np.ones_like(d, bool), float(cp.ddelta_max)))
     assert act[1]["reversal_fraction"] < act[0]["reversal_fraction"], act
     assert act[1]["total_variation"] < act[0]["total_variation"], act
+
+
+def test_the_exact_learner_study_loads_from_its_spec():
+    """studies/exact_learner.toml: the remedies crossed, N, mu, exact kinematics, 60 laps."""
+    from pathlib import Path
+
+    from jaxdrift.sweep.spec import load_spec
+
+    spec = load_spec(Path(__file__).parents[1] / "studies" / "exact_learner.toml")
+    assert spec.laps == 60 and spec.replicates == 2 and spec.n_instances == 96
+    assert spec.sweep["controller.speed_sensitivity"] == [1.0, 0.0]
+    # 1 rad of trust region is none: it leaves the steering limits as they are
+    assert 1.0 > 2 * float(jaxdrift.ControllerParams().delta_max)
