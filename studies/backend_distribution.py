@@ -283,8 +283,9 @@ def figure(args, data, path: Path):
         lo, hi = wilson_interval(k, n)
         p = k / n
         x = np.array(mus) + offs[b]
+        reps = f"{int(n.min())}-{int(n.max())}" if n.min() < n.max() else f"{int(n.max())}"
         ax.errorbar(x, p, yerr=[p - lo, hi - p], fmt="o", capsize=3, color=COLOR[b],
-                    label=f"{LABEL[b]} ({int(n.max())} replicates)")  # fmt: skip
+                    label=f"{LABEL[b]} ({reps} replicates per cell)")  # fmt: skip
     ax.axhline(0.5, color="0.7", lw=0.8, ls=":")
     ax.set_xlabel("mu")
     ax.set_ylabel(f"P(drift within {args.laps} laps), 95 % Wilson")

@@ -220,7 +220,8 @@ def figure(data, rows, path: Path):
         for lev in (0.05, 0.95):
             a.axhline(lev, color="0.7", lw=0.8, ls=":")
         a.set_ylim(-0.04, 1.04)
-        a.legend(fontsize=7, loc="upper right")
+        if a.get_legend_handles_labels()[0]:  # panel (b) is empty where no budget has a fit
+            a.legend(fontsize=7, loc="upper right")
     ax.set_xlabel("mu")
     ax.set_ylabel("P(drift within L laps), 95 % Wilson")
     ax.set_title("(a) paper80, lambda_x 0.5 (shaded: fitted 0.05-0.95 band)")
