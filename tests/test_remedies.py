@@ -10,6 +10,8 @@ trust region the QPs and the structured solver's results are the rate-free ones 
 bit.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -35,29 +37,41 @@ REL_OBJ, ABS_U = 1e-8, 1e-6  # agreement with Clarabel (as tests/test_structured
 RATE = dict(R_ddelta=40.0, R_da=3.0)
 
 
-def _qps(cp, vp, track, X, S, U, safe_set, builder, warm=False):
-    """The QP of each of ``STEPS`` (the follower's plan as warm start, its last input as
-    the previous one), stacked; ``builder`` is build_qp or build_condensed_qp. ``warm``:
-    also the warm starts' inputs ``(steps, N, 2)``, where the model is linearised."""
+def _cond(*args, **kwargs):
+    """The lean condensed QP the batch solvers are sent."""
+    return build_condensed_qp(*args, hessian="diagonal", **kwargs)
+
+
+def _cond_no_rate(*args, **kwargs):
+    """As the driver builds it where no instance has a rate cost: no ``rate`` field."""
+    return build_condensed_qp(*args, hessian="diagonal", rate_cost=False, **kwargs)
+
+
+@functools.partial(jax.jit, static_argnames="builder")
+def _qp_at(k, cp, vp, track, X, S, U, safe_set, builder):
+    """The QP at follower step ``k`` (its plan as warm start, its last input as the previous
+    one) and the warm start's inputs. One compile per builder: the parameters are arguments,
+    so the tests' controllers (a rate cost, a trust region, the defaults) share it."""
     ss_X, ss_sigma, ss_Q, ss_count = safe_set
+    plan = kernels.follower_rollout(X[k - 5], S[k - 5] % track.length, U[k - 6, 1],
+                                    cp.v_follow, vp, cp, track)  # fmt: skip
+    Xw, Uw = kernels.warm_start(plan[0], plan[1], False, X[k - 4], vp, cp)
 
-    def at(k):
-        plan = kernels.follower_rollout(X[k - 5], S[k - 5] % track.length, U[k - 6, 1],
-                                        cp.v_follow, vp, cp, track)  # fmt: skip
-        Xw, Uw = kernels.warm_start(plan[0], plan[1], False, X[k - 4], vp, cp)
+    def select(sig, psi):
+        from jaxdrift.control.safe_set import select_local
 
-        def select(sig, psi):
-            from jaxdrift.control.safe_set import select_local
+        return select_local(ss_X, ss_sigma, ss_Q, ss_count, sig, psi, cp.n_ss)
 
-            return select_local(ss_X, ss_sigma, ss_Q, ss_count, sig, psi, cp.n_ss)
+    qp, *_ = kernels.qp_from_warm(X[k - 4], U[k - 5, 1], Xw, Uw, S[k - 4], S[k - 4], 0.0, 0,
+                                  select, vp, cp, track, builder, a_prev=U[k - 5, 0])  # fmt: skip
+    return qp, Uw
 
-        qp, *_ = kernels.qp_from_warm(X[k - 4], U[k - 5, 1], Xw, Uw, S[k - 4], S[k - 4], 0.0, 0,
-                                      select, vp, cp, track, builder,
-                                      a_prev=U[k - 5, 0])  # fmt: skip
-        return qp, Uw
 
-    one = jax.jit(at)
-    out = [one(k) for k in STEPS]
+def _qps(cp, vp, track, X, S, U, safe_set, builder, warm=False):
+    """The QP of each of ``STEPS``, stacked; ``builder`` is build_qp, _cond or _cond_no_rate.
+    ``warm``: also the warm starts' inputs ``(steps, N, 2)``, where the model is
+    linearised."""
+    out = [_qp_at(k, cp, vp, track, X, S, U, safe_set, builder) for k in STEPS]
     qps = [o[0] for o in out]
     stacked = type(qps[0])(*(None if a[0] is None else np.stack([np.asarray(x) for x in a])
                              for a in zip(*qps, strict=True)))  # fmt: skip
@@ -83,8 +97,7 @@ def rate_qps(follower):
     vp, track, X, S, U, ss = follower
     cp = jaxdrift.ControllerParams(**RATE)
     full = _qps(cp, vp, track, X, S, U, ss, build_qp)
-    cond = _qps(cp, vp, track, X, S, U, ss, lambda *a, **k: build_condensed_qp(
-        *a, hessian="diagonal", **k))  # fmt: skip
+    cond = _qps(cp, vp, track, X, S, U, ss, _cond)
     clar = get_backend("clarabel")
     refs = [clar.solve(QPData(*(a[j] for a in full))) for j in range(len(STEPS))]
     assert all(r.status == QPStatus.SOLVED for r in refs)
@@ -171,18 +184,15 @@ def test_zero_weights_and_no_trust_region_leave_the_qp_and_its_solution_bit_for_
     solver's Woodbury path at zero weight gives the diagonal path's bits."""
     vp, track, X, S, U, ss = follower
     cp = jaxdrift.ControllerParams()
-    cond = _lean(_qps(cp, vp, track, X, S, U, ss, lambda *a, **k: build_condensed_qp(
-        *a, hessian="diagonal", **k)))  # fmt: skip
+    cond = _lean(_qps(cp, vp, track, X, S, U, ss, _cond))
     assert not np.asarray(cond.rate).any()
     wide = jaxdrift.ControllerParams(delta_trust=2.0 * float(cp.delta_max) + 0.01)
-    same = _lean(_qps(wide, vp, track, X, S, U, ss, lambda *a, **k: build_condensed_qp(
-        *a, hessian="diagonal", **k)))  # fmt: skip
+    same = _lean(_qps(wide, vp, track, X, S, U, ss, _cond))
     for a, b in zip(cond, same, strict=True):
         if a is not None:
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     # what the driver builds where no instance has a rate cost: no rate field, the same data
-    gated = _lean(_qps(cp, vp, track, X, S, U, ss, lambda *a, **k: build_condensed_qp(
-        *a, hessian="diagonal", rate_cost=False, **k)))  # fmt: skip
+    gated = _lean(_qps(cp, vp, track, X, S, U, ss, _cond_no_rate))
     assert gated.rate is None and not has_rate_cost(cp)
     assert has_rate_cost(jaxdrift.ControllerParams(R_da=jnp.array([0.0, 1e-3])))
     for a, b in zip(cond._replace(rate=None), gated, strict=True):
@@ -201,8 +211,7 @@ def test_the_trust_region_bounds_the_steering_around_the_linearisation_point(fol
     trust = 0.01
     cp = jaxdrift.ControllerParams(delta_trust=trust)
     full, Uw = _qps(cp, vp, track, X, S, U, ss, build_qp, warm=True)
-    cond = _lean(_qps(cp, vp, track, X, S, U, ss, lambda *a, **k: build_condensed_qp(
-        *a, hessian="diagonal", **k)))  # fmt: skip
+    cond = _lean(_qps(cp, vp, track, X, S, U, ss, _cond))
     free = _qps(jaxdrift.ControllerParams(), vp, track, X, S, U, ss, build_qp)
     lay = layout(cp)
     k = len(STEPS)
@@ -248,7 +257,7 @@ def test_the_speed_sensitivity_scales_the_speed_rows_lateral_entries(follower):
         np.testing.assert_array_equal(A[:, :3], np.asarray(ref[0][:, :3]))  # other rows kept
         np.testing.assert_allclose(pred(A, B, c), pred(*ref), atol=1e-12)
     cp = jaxdrift.ControllerParams(speed_sensitivity=0.0)
-    qp = build_qp(Xb[0], Ub[0, 1], Xb, Ub, S[330], 0.3, 3.0, jnp.tile(Xb[-1], (32, 1)),
+    qp = jax.jit(build_qp)(Xb[0], Ub[0, 1], Xb, Ub, S[330], 0.3, 3.0, jnp.tile(Xb[-1], (32, 1)),
                   jnp.zeros(32), vp, cp, track)  # fmt: skip
     lay = layout(cp)
     v_rows = 6 * (np.arange(cp.N) + 1) + 3  # dynamics rows of v_1..v_N
