@@ -46,13 +46,15 @@ _KEYS = ("target", "budget", "batch", "resolution", "level", "lap", "method", "r
 DEFAULT_BATCH = 16
 
 
-def _int(key, v, lo, hi, err):
+def check_int(key, v, lo, hi, err):
+    """``v`` if it is an integer in ``[lo, hi]`` (not a bool), else ``err`` naming ``key``."""
     if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
         raise err(f"{key} = {v!r}; allowed: integer in [{lo}, {hi}]")
     return v
 
 
-def _num(key, v, err):
+def check_number(key, v, err):
+    """``v`` as a float if it is a finite number (not a bool), else ``err`` naming ``key``."""
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
         raise err(f"{key} = {v!r}; expected a finite number")
     return float(v)
@@ -71,7 +73,7 @@ def stop_keys(data: dict, err):
         raise err(str(e)) from None
     slots = data.get("slots")
     if slots is not None:
-        _int("slots", slots, 1, 4096, err)
+        check_int("slots", slots, 1, 4096, err)
     return rules, tol, slots
 
 
@@ -101,7 +103,7 @@ def parse_boundary(data: dict, sweep_raw: dict, laps: int, err):
             r = v["range"]
             if not (isinstance(r, list) and len(r) == 2):
                 raise err(f"sweep.{name}.range: expected [a, b]")
-            a, b = (_num(f"sweep.{name}.range", x, err) for x in r)
+            a, b = (check_number(f"sweep.{name}.range", x, err) for x in r)
             if not a < b:
                 raise err(f"sweep.{name}.range = [{a:g}, {b:g}]: needs a < b")
             try:
@@ -127,14 +129,14 @@ def parse_boundary(data: dict, sweep_raw: dict, laps: int, err):
     key = "boundary.batch"
     batch = raw.get("batch", DEFAULT_BATCH)
     corners = 2 ** len(ranges)
-    _int(key, batch, 1, 256, err)
+    check_int(key, batch, 1, 256, err)
     if batch < corners:
         what = "both ends of the range" if corners == 2 else f"the {corners} corners of the ranges"
         raise err(f"{key} = {batch!r}; allowed: integer in [{corners}, 256] (round one asks "
                   f"{what} in one batch)")  # fmt: skip
     if "budget" not in raw:
         raise err("boundary.budget: missing (the most instances to run, at least one batch)")
-    budget = _int("boundary.budget", raw["budget"], 1, 100_000, err)
+    budget = check_int("boundary.budget", raw["budget"], 1, 100_000, err)
     if budget < batch:
         raise err(f"boundary.budget = {budget} is below one batch (boundary.batch = {batch})")
     res_raw = raw.get("resolution")
@@ -148,15 +150,15 @@ def parse_boundary(data: dict, sweep_raw: dict, laps: int, err):
     for name, (a, b) in ranges.items():
         if name not in res_raw:
             raise err(f"boundary.resolution.{name}: missing")
-        r = _num(f"boundary.resolution.{name}", res_raw[name], err)
+        r = check_number(f"boundary.resolution.{name}", res_raw[name], err)
         if not 0 < r < b - a:
             raise err(f"boundary.resolution.{name} = {r:g}; allowed: in (0, {b - a:g})")
         resolution[name] = r
-    lap = _int("boundary.lap", raw.get("lap", laps), 1, laps, err)
+    lap = check_int("boundary.lap", raw.get("lap", laps), 1, laps, err)
     default_level = {"drift_within": 0.5, "first_drift_lap": laps + 0.5, "reachability": 1.0}
     if "level" not in raw and target not in default_level:
         raise err(f"boundary.level: required for target = {target!r}")
-    level = _num("boundary.level", raw.get("level", default_level.get(target)), err)
+    level = check_number("boundary.level", raw.get("level", default_level.get(target)), err)
     method = raw.get("method", "auto")
     if method not in METHODS:
         raise err(f"boundary.method = {method!r}; allowed: {', '.join(METHODS)}")
@@ -201,7 +203,7 @@ def _band(data: dict, raw: dict, ranges: dict, target: str, budget: int, batch: 
     half = raw.get("half_width", BAND_HALF_WIDTH)
     if isinstance(half, bool) or not isinstance(half, int | float) or not 0 < half <= 0.5:
         raise err(f"boundary.half_width = {half!r}; allowed: a number in (0, 0.5]")
-    start = _int("boundary.start", raw.get("start", min(BAND_START, k)), 2, k, err)
+    start = check_int("boundary.start", raw.get("start", min(BAND_START, k)), 2, k, err)
     if budget < batch * start:
         raise err(f"boundary.budget = {budget} is below round one's {batch} points x "
                   f"{start} replicates (boundary.batch x boundary.start)")  # fmt: skip

@@ -28,8 +28,7 @@ reuses every stored chunk.
 
 from __future__ import annotations
 
-import math
-
+from jaxdrift.sweep.boundary_spec import check_int, check_number
 from jaxdrift.sweep.sensitivity import METHODS, SCALES, Design, Factor
 
 # output -> what it is, per instance (jaxdrift.sweep.sensitivity_study.outputs reads them)
@@ -48,18 +47,6 @@ MAX_FACTORS = 64
 _WHOLE_BUDGET = ("lap_time", "bound_ratio", "max_abs_beta_deg", "share_above")
 
 
-def _int(key, v, lo, hi, err):
-    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-        raise err(f"{key} = {v!r}; allowed: integer in [{lo}, {hi}]")
-    return v
-
-
-def _num(key, v, err):
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise err(f"{key} = {v!r}; expected a finite number")
-    return float(v)
-
-
 def _factor(name, v, err) -> list:
     """``[low, high, scale]`` of a ``{range = [a, b], scale = ...}`` table."""
     from jaxdrift.sweep.axes import AxisError, check_values, parse_axis
@@ -70,7 +57,7 @@ def _factor(name, v, err) -> list:
     r = v["range"]
     if not (isinstance(r, list) and len(r) == 2):
         raise err(f"sweep.{name}.range: expected [a, b]")
-    a, b = (_num(f"sweep.{name}.range", x, err) for x in r)
+    a, b = (check_number(f"sweep.{name}.range", x, err) for x in r)
     if not a < b:
         raise err(f"sweep.{name}.range = [{a:g}, {b:g}]: needs a < b")
     scale = v.get("scale", "linear")
@@ -127,7 +114,7 @@ def parse_sensitivity(data: dict, sweep_raw: dict, laps: int, err):
         raise err(f"sensitivity.samples: missing (the {method} design's {what})")
     samples = raw["samples"]
     if method == "morris":
-        _int("sensitivity.samples", samples, 2, MAX_SAMPLES, err)
+        check_int("sensitivity.samples", samples, 2, MAX_SAMPLES, err)
     elif (isinstance(samples, bool) or not isinstance(samples, int) or samples < 2
           or samples > MAX_SAMPLES or samples & (samples - 1)):  # fmt: skip
         raise err(f"sensitivity.samples = {samples!r}; allowed: a power of 2 in [2, "
@@ -146,7 +133,7 @@ def parse_sensitivity(data: dict, sweep_raw: dict, laps: int, err):
         raise err(f"sensitivity.second_order = {second!r}; allowed: true, false")
     if second and method != "sobol":
         raise err('sensitivity.second_order: belongs to method = "sobol"')
-    seed = _int("sensitivity.seed", raw.get("seed", 0), 0, 2**32 - 1, err)
+    seed = check_int("sensitivity.seed", raw.get("seed", 0), 0, 2**32 - 1, err)
     outputs = raw.get("outputs")
     if not isinstance(outputs, list) or not outputs:
         raise err(f"sensitivity.outputs: expected a list of {', '.join(OUTPUTS)}")
@@ -155,17 +142,17 @@ def parse_sensitivity(data: dict, sweep_raw: dict, laps: int, err):
             raise err(f"sensitivity.outputs: {o!r} is unknown; allowed: {', '.join(OUTPUTS)}")
     if len(set(outputs)) < len(outputs):
         raise err("sensitivity.outputs: an output is named twice")
-    lap = _int("sensitivity.lap", raw.get("lap", laps), 3, laps, err)
+    lap = check_int("sensitivity.lap", raw.get("lap", laps), 3, laps, err)
     level = raw.get("beta_level_deg")
     if level is None:
         level = (data.get("detector") or {}).get("beta_th_deg", 8.0)
-    level = _num("sensitivity.beta_level_deg", level, err)
+    level = check_number("sensitivity.beta_level_deg", level, err)
     if not 0 < level < 90:
         raise err(f"sensitivity.beta_level_deg = {level:g}; allowed: in (0, 90) deg")
-    conf = _num("sensitivity.confidence", raw.get("confidence", 0.95), err)
+    conf = check_number("sensitivity.confidence", raw.get("confidence", 0.95), err)
     if not 0.5 <= conf < 1:
         raise err(f"sensitivity.confidence = {conf:g}; allowed: in [0.5, 1)")
-    resamples = _int("sensitivity.resamples", raw.get("resamples", 1000), 10, 100_000, err)
+    resamples = check_int("sensitivity.resamples", raw.get("resamples", 1000), 10, 100_000, err)
     if "bound_ratio" in outputs and data.get("bound", "auto") not in (True, "multistart"):
         raise err(f"sensitivity.outputs: bound_ratio needs bound = true (or \"multistart\"): "
                   f"every sample is its own plant; bound = {data.get('bound', 'auto')!r} "
