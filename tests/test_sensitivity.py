@@ -204,7 +204,8 @@ def study(tmp_path_factory):
     return spec, ds, out, logs, write_report(spec, ds)
 
 
-@pytest.mark.slow  # 30-40 s on 2 shared cores, compilation included
+# in the default suite: the only test that drives a sensitivity study end to end (its
+# resume twin is opt-in); a stadium 3-lap chunk shares its compiled loop with other tests
 def test_the_study_stores_samples_outputs_and_indices(study):
     from jaxdrift.storage.store import load_dataset
 
