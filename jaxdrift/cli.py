@@ -1086,8 +1086,9 @@ def build_parser() -> argparse.ArgumentParser:
         default="clarabel",
         choices=backends,
         help="QP solver: clarabel is the reference, daqp fast, structured_jit fastest per "
-        "step (the whole step in one jitted loop, compiled first: it pays off only for long "
-        "runs)",
+        "step (the whole step in one jitted loop; its first run compiles it for 15-20 s, "
+        "later runs load it from the compilation cache: it pays off only for long runs or "
+        "once cached)",
     )
     run.add_argument("--model-mu", type=float, default=None,
                      help="friction the controller's model believes (default: the road's "
@@ -1136,8 +1137,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--track", default="paper80", help="as for 'run'")
     sw.add_argument("--backend", default="daqp", choices=backends,
                     help="QP solver: daqp, structured_jit (faster per step: the whole step "
-                    "in one jitted loop, whose compilation comes first, so it pays off only "
-                    "for long or large sweeps), clarabel (the reference)")  # fmt: skip
+                    "in one jitted loop, compiled for 15-20 s on its first run and loaded from "
+                    "the compilation cache later, so it pays off only for long or large "
+                    "sweeps or once cached), clarabel (the reference)")  # fmt: skip
     sw.add_argument(
         "--workers",
         type=_int_in(1),

@@ -125,4 +125,4 @@ def test_backend_help_says_when_the_fused_step_pays_off(command, capsys):
     """--backend structured_jit read "faster" and spent its first minute compiling."""
     assert cli.main([command, "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
-    assert "pays off only for long" in text
+    assert "pays off only for long" in text and "compilation cache" in text

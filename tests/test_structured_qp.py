@@ -350,9 +350,10 @@ def test_the_traced_lanes_solve_is_the_host_path_fallbacks_and_warm_starts_inclu
     recorded, raw, backend
 ):
     """solve_lanes_traced (the fused step's solve: every lane in place, the inactive ones
-    skipped, DAQP through a host callback) gives the bits, statuses, counters and DAQP
-    warm starts of solve_condensed_lanes on the active lanes, over two calls (the second
-    warm-started), with flagged and non-finite instances among them."""
+    skipped) with jit_fallback (DAQP on the host for the lanes it hands back) gives the
+    bits, statuses, counters and DAQP warm starts of solve_condensed_lanes on the active
+    lanes, over two calls (the second warm-started), with flagged and non-finite instances
+    among them."""
     lean, (N, M) = recorded
     k = lean.f.shape[0]
     ok = np.flatnonzero(raw.ok)
@@ -372,7 +373,10 @@ def test_the_traced_lanes_solve_is_the_host_path_fallbacks_and_warm_starts_inclu
     warm_j = backend.jit_warm_starts(k, N, M)
     warm_h = backend.warm_starts(k, structure)
     for call, fresh in enumerate((np.ones(k, bool), np.arange(k) % 3 == 0)):
-        y, status, warm_j, counts = jax.device_get(traced(on_device, active, fresh, warm_j))
+        y, status, warm_j, counts, back = jax.device_get(traced(on_device, active, fresh, warm_j))
+        assert back.sum() == 4 and np.all(status[back] == -1)
+        y, status, warm_j = backend.jit_fallback(on_device, y, status, warm_j, back, fresh,
+                                                 structure)  # fmt: skip
         host = backend.solve_condensed_lanes(on_device, lanes, warm_h, fresh[lanes])
         np.testing.assert_array_equal(y[lanes], host.z, err_msg=f"call {call}")
         np.testing.assert_array_equal(status[lanes], host.status)
@@ -410,6 +414,19 @@ def test_the_fused_step_drives_the_host_loops_closed_loop_bit_for_bit(closed_loo
     for name in names + [f"qp_{n}" for n in st.COUNT_NAMES]:
         assert tf[name] == th[name], name
     assert tf["fused"] > 0 and tf["prepare"] == tf["solve"] == 0  # one fused phase
+
+
+def test_the_persistent_cache_keeps_the_fused_step(fused_loop, xla_cache):
+    """The fused step's DAQP fallback was a host callback inside the jitted chunk, and JAX
+    keeps no executable with a callback on disk: every process compiled the chunk again
+    (12.6 s of a 14.9 s stadium run with a warm cache). The fallback now ends the chunk
+    and runs on the host, so the session's cache holds the chunk once it has run."""
+    if xla_cache is None:
+        pytest.skip("the suite runs with the compilation cache off")
+    from pathlib import Path
+
+    names = [p.name for p in Path(xla_cache).iterdir()]
+    assert any(n.startswith("jit_chunk") for n in names), sorted(names)[:20]
 
 
 def test_the_fused_step_runs_without_timings_as_a_sweep_calls_it(fused_loop):

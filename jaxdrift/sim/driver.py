@@ -154,6 +154,22 @@ class _Fused(NamedTuple):
     busy: jax.Array
     steps: jax.Array
     counts: jax.Array
+    pending: _Pending
+
+
+class _Pending(NamedTuple):
+    """The last fused step's QPs and what its held lanes need to finish the step after the
+    host's fallback solve (:func:`_fused_finish`): the lean batch, the rollout that expands
+    its solution, the warm-start plan, the lanes' ``fresh`` and the held lanes ``back``.
+    Written at every step (the step makes them anyway), read only where ``back``."""
+
+    qp: object
+    Gx: jax.Array
+    gx: jax.Array
+    Xw: jax.Array
+    Uw: jax.Array
+    fresh: jax.Array
+    back: jax.Array
 
 
 def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver,
@@ -172,9 +188,9 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
                        hessian="diagonal", rate_cost=rate_cost)  # fmt: skip
     refresh_one = partial(loop.refresh_plan, model_friction=model_friction)
 
-    def adv_one(st, z, status, Xw, Uw, method, plant, model, cp, track, rule):
+    def adv_one(st, z, status, Xw, Uw, method, plant, model, cp, track, rule, hold):
         return loop.advance(st, z, status, Xw, Uw, method, n_laps, max_lap_steps, plant,
-                            model, cp, track, rule)  # fmt: skip
+                            model, cp, track, rule, hold)  # fmt: skip
 
     def chunk(state, aux, n, refill, live, codes, plant, model, cp, track, rule):
         lay = layout(cp)
@@ -187,7 +203,8 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
             done = st.book.done
             # live: the lanes that hold an instance (the others pad the group, idle)
             stop = (jnp.all(done) & ~refill) | (refill & jnp.any(done & a.was_done & live))
-            return (i < n) & ~stop
+            # a lane held for the host's fallback solve ends the chunk
+            return (i < n) & ~stop & ~jnp.any(a.pending.back)
 
         def body(carry):
             st, a, i = carry
@@ -212,28 +229,37 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
             st = st._replace(rec=rec)
             fresh = ~a.solved_before | need | (lap != a.lap_before)
 
-            def mpc(st, warm):
+            def mpc(st, warm, pend):
                 qp, Xw, Uw = jax.vmap(prep_one, in_axes=(0, 0, 0, 0, None))(st, codes, model,
                                                                            cp, track)  # fmt: skip
                 lean, (Gx, gx) = _lean(qp)
-                y, status, warm, counts = solver.jit_solve(lean, active, fresh, warm, structure)
-                return jax.vmap(expand_rollout)(Gx, gx, y), status, Xw, Uw, warm, counts
+                y, status, warm, counts, back = solver.jit_solve(lean, active, fresh, warm,
+                                                                 structure)  # fmt: skip
+                # the QPs are kept only at a step that needs the host (copying them into
+                # the carry at every step cost about a tenth of the step)
+                pend = lax.cond(jnp.any(back),
+                                lambda p: _Pending(lean, Gx, gx, Xw, Uw, fresh, back),
+                                lambda p: p, pend)  # fmt: skip
+                return jax.vmap(expand_rollout)(Gx, gx, y), status, Xw, Uw, warm, counts, pend
 
-            def idle(st, warm):  # nobody runs the MPC (follower laps): no QP, as on the host
+            def idle(st, warm, pend):  # nobody runs the MPC (follower laps): no QP, as on the host
                 return (jnp.zeros((S, n_z)), jnp.full(S, -1, jnp.int32),
                         jnp.zeros((S, cp.N + 1, 6)), jnp.zeros((S, cp.N, 2)), warm,
-                        jnp.zeros(len(COUNT_NAMES), jnp.int32))  # fmt: skip
+                        jnp.zeros(len(COUNT_NAMES), jnp.int32), pend)  # fmt: skip
 
-            z, status, Xw, Uw, warm, counts = lax.cond(jnp.any(active), mpc, idle, st, a.warm)
+            z, status, Xw, Uw, warm, counts, pend = lax.cond(jnp.any(active), mpc, idle, st,
+                                                             a.warm, a.pending)  # fmt: skip
             stand_in = rec._replace(X=jnp.zeros((S, 1, 6)), S=jnp.zeros((S, 1)))
-            st = jax.vmap(adv_one, in_axes=(0,) * 9 + (None, 0))(
+            # the lanes in pend.back wait for the host (_fused_finish) and stay as they are;
+            # pend.back is all False unless this step set it (finish clears it)
+            st = jax.vmap(adv_one, in_axes=(0,) * 9 + (None, 0, 0))(
                 st._replace(rec=stand_in), z, status, Xw, Uw, codes, plant, model, cp, track,
-                rule)  # fmt: skip
+                rule, pend.back)  # fmt: skip
             st = st._replace(rec=st.rec._replace(X=rec.X, S=rec.S))
             a = _Fused(warm, status == 0, lap, done, a.loop_steps + 1,
                        a.busy + jnp.sum(~done, dtype=jnp.int32),
                        a.steps + jnp.sum(active, dtype=jnp.int32),
-                       a.counts + counts)  # fmt: skip
+                       a.counts + counts, pend)  # fmt: skip
             return st, a, i + 1
 
         state, aux, _ = lax.while_loop(cond, body, (state, aux, jnp.int32(0)))
@@ -241,6 +267,43 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
 
     _CACHE[key] = jax.jit(chunk, donate_argnums=(0, 1), compiler_options=COMPILER_OPTIONS)
     return _CACHE[key]
+
+
+def _fused_finish(n_laps: int, max_lap_steps: int):
+    """The rest of a fused step whose lanes ``aux.pending.back`` waited for the host's
+    fallback: their solution ``y``/``status`` expanded and applied (advance, every other lane
+    held), the fallback's warm starts and ``solved_before`` stored, nothing pending after.
+    The held lanes' record sample at ``k`` was written by the chunk; advance writes the same
+    values again. Donates the state and the carry, as the chunk does."""
+    key = ("fused_finish", n_laps, max_lap_steps)
+    if key in _CACHE:
+        return _CACHE[key]
+
+    def adv_one(st, z, status, Xw, Uw, method, plant, model, cp, track, rule, hold):
+        return loop.advance(st, z, status, Xw, Uw, method, n_laps, max_lap_steps, plant,
+                            model, cp, track, rule, hold)  # fmt: skip
+
+    def finish(state, aux, y, status, warm, codes, plant, model, cp, track, rule):
+        p = aux.pending
+        z = jax.vmap(expand_rollout)(p.Gx, p.gx, y)
+        held = ~p.back
+        state = jax.vmap(adv_one, in_axes=(0,) * 9 + (None, 0, 0))(
+            state, z, status, p.Xw, p.Uw, codes, plant, model, cp, track, rule, held
+        )
+        return state, aux._replace(
+            warm=warm, solved_before=jnp.where(p.back, status == 0, aux.solved_before),
+            pending=p._replace(back=jnp.zeros_like(p.back)))  # fmt: skip
+
+    _CACHE[key] = jax.jit(finish, donate_argnums=(0, 1), compiler_options=COMPILER_OPTIONS)
+    return _CACHE[key]
+
+
+def _pending_zeros(prep, st, codes, model, cp, track, W: int) -> _Pending:
+    """Zeros in the shapes of a group's :class:`_Pending` (no step taken yet)."""
+    (lean, (Gx, gx)), Xw, Uw = jax.eval_shape(prep, st, codes, model, cp, track)
+    zero = lambda a: None if a is None else jnp.zeros(a.shape, a.dtype)  # noqa: E731
+    return _Pending(type(lean)(*(zero(a) for a in lean)), zero(Gx), zero(gx), zero(Xw),
+                    zero(Uw), jnp.zeros(W, bool), jnp.zeros(W, bool))  # fmt: skip
 
 
 @jax.jit
@@ -400,11 +463,14 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                                        rate_cost)  # fmt: skip
     if fused:
         chunk = _fused_compiled(n_laps, max_lap_steps, model_friction, solver, rate_cost)
+        finish = _fused_finish(n_laps, max_lap_steps)
         # (distinct buffers: the carry is donated)
         aux = [_Fused(solver.jit_warm_starts(W, lay.N, lay.M), jnp.zeros(W, bool),
                       jnp.zeros(W, jnp.int32), jnp.zeros(W, bool),
                       *(jnp.zeros((), jnp.int32) for _ in range(3)),
-                      jnp.zeros(len(COUNT_NAMES), jnp.int32)) for _ in range(G)]  # fmt: skip
+                      jnp.zeros(len(COUNT_NAMES), jnp.int32),
+                      _pending_zeros(prep, groups[g], params[g][3], params[g][1],
+                                     params[g][2], track, W)) for g in range(G)]  # fmt: skip
         fused_seen = [(0, 0, 0, np.zeros(len(COUNT_NAMES), np.int64)) for _ in range(G)]
         # each group's loop steps, and whether it has nothing left to do
         g_steps, g_over = np.zeros(G, np.int64), np.zeros(G, bool)
@@ -506,6 +572,16 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                     groups[g], aux[g] = chunk(groups[g], aux[g], jnp.int32(left), refill,
                                               live_g[g], codes_g, plant_g, model_g, cp_g,
                                               track, rule_g)  # fmt: skip
+                    p = aux[g].pending
+                    if bool(jnp.any(p.back)):  # the chunk ended at a step with fallbacks
+                        # (the other lanes are held by finish: their y and status unused)
+                        y, status, w = solver.jit_fallback(
+                            p.qp, np.zeros(p.qp.f.shape), np.full(W, -1, np.int32),
+                            jax.device_get(aux[g].warm), np.asarray(p.back),
+                            np.asarray(p.fresh), structure)  # fmt: skip
+                        groups[g], aux[g] = finish(groups[g], aux[g], y, status, w,
+                                                   codes_g, plant_g, model_g, cp_g, track,
+                                                   rule_g)  # fmt: skip
                     a = aux[g]
                     seen = jax.device_get((a.loop_steps, a.busy, a.steps, a.counts,
                                            a.was_done))  # fmt: skip

@@ -296,13 +296,16 @@ def _close_lap(st: LoopState, k1, s_new, aborted, t_cross, method, n_laps: int,
 
 def advance(st: LoopState, z, status, X_w, U_w, method, n_laps: int, max_lap_steps: int,
             plant: VehicleParams, model: VehicleParams, cp: ControllerParams,
-            track: Track, rule: StopRule | None = None) -> LoopState:  # fmt: skip
+            track: Track, rule: StopRule | None = None, hold=None) -> LoopState:  # fmt: skip
     """Apply this step's input to the plant and do the lap bookkeeping.
 
     Args:
       z, status: the QP solution of this step (ignored unless the MPC was active).
       X_w, U_w: the warm start from :func:`prepare` (applied when the QP failed).
       rule: the stop rule (:mod:`jaxdrift.sim.stop`); None = the lap budget alone.
+      hold: True where the step is not taken now (the fused step's lanes whose QP waits
+        for the host's fallback solve): state and record stay exactly as they are, and the
+        step is taken later from the same state. None = no lane is held.
     """
     rule = StopRule() if rule is None else rule
     L, Ts = track.length, cp.Ts
@@ -346,17 +349,20 @@ def advance(st: LoopState, z, status, X_w, U_w, method, n_laps: int, max_lap_ste
     idle = st.book.done
     active = mpc_active(st)
     r = st.rec
+    # a held lane writes back what its record holds at k (read, not copied: one sample)
+    kept = (lambda a, v: v) if hold is None else (lambda a, v: jnp.where(hold, a[k], v))
     rec = Record(
-        X=r.X.at[k].set(p.x), U=r.U.at[k].set(jnp.where(idle, 0.0, u)),
-        S=r.S.at[k].set(p.s_unw), EY=r.EY.at[k].set(p.e_y),
-        status=r.status.at[k].set(jnp.where(active & ~idle, status, -1).astype(_I)),
-        mode=r.mode.at[k].set(jnp.where(idle, 0, mode).astype(_I)),
-        mu=r.mu.at[k].set(world.mu),
+        X=r.X.at[k].set(kept(r.X, p.x)), U=r.U.at[k].set(kept(r.U, jnp.where(idle, 0.0, u))),
+        S=r.S.at[k].set(kept(r.S, p.s_unw)), EY=r.EY.at[k].set(kept(r.EY, p.e_y)),
+        status=r.status.at[k].set(
+            kept(r.status, jnp.where(active & ~idle, status, -1).astype(_I))),
+        mode=r.mode.at[k].set(kept(r.mode, jnp.where(idle, 0, mode).astype(_I))),
+        mu=r.mu.at[k].set(kept(r.mu, world.mu)),
     )  # fmt: skip
     pick = lambda c, a, b: jax.tree_util.tree_map(lambda q, w: jnp.where(c, q, w), a, b)  # noqa: E731
     new = stepped._replace(rec=None)
     new = pick(end, new._replace(book=closed_book, ctrl=closed_ctrl), new)
-    new = pick(idle, st._replace(rec=None), new)
+    new = pick(idle if hold is None else idle | hold, st._replace(rec=None), new)
     return new._replace(rec=rec)
 
 

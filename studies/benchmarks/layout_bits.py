@@ -419,7 +419,9 @@ def solver_rows(name, qps, S, cp0):
                 qp = qp._replace(Gx=None, gx=None, is_eq=lean[0].is_eq, c0=np.zeros(len(r)))
                 jw = solver.jit_warm_starts(len(r), lay.N, lay.M)
                 on = jnp.ones(len(r), bool)
-                y, status, _, _ = jax.device_get(f(qp, on, on, jw))
+                y, status, jw, _, back = jax.device_get(f(qp, on, on, jw))
+                y, status, _ = solver.jit_fallback(qp, y, status, jw, back, np.ones(len(r), bool),
+                                                   structure)  # fmt: skip
                 ys.append(y)
                 sts.append(status)
             out = (np.concatenate(ys)[lane], np.concatenate(sts)[lane])

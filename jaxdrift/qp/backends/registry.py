@@ -30,7 +30,8 @@ class QPBackend(Protocol):
     - ``runs_on``: ``"host"`` (numpy in, one native call per instance, between two jitted
       phases) or ``"jit"`` (a pure JAX solver the driver fuses into the step: a condensed
       batch solver that also has ``jit_warm_starts(S, N, M)`` and the traceable
-      ``jit_solve(qp, active, fresh, warm, structure) -> (y, status, warm, counts)``; see
+      ``jit_solve(qp, active, fresh, warm, structure) -> (y, status, warm, counts, back)``
+      with the host's ``jit_fallback`` for the lanes ``back`` it leaves unsolved; see
       :func:`jaxdrift.qp.backends.structured.solve_lanes_traced`).
     - ``solves`` (host, condensed): ``"each"`` (default: the driver calls
       ``solve_condensed`` per instance) or ``"batch"``: the driver holds
@@ -94,7 +95,7 @@ BACKENDS: dict[str, Callable[..., QPBackend]] = {
     "daqp": DaqpBackend,  # fast: active set on the condensed QP (needs the daqp package)
     "structured": StructuredBackend,  # JAX, exploits the BE-LMPC structure; DAQP fallback
     # the same solver fused into the jitted step (runs_on = "jit"): no host round trip
-    # per step, DAQP through a host callback at the steps that need it
+    # per step; a step that needs DAQP ends the jitted call and is finished on the host
     "structured_jit": partial(StructuredBackend, fused=True),
 }
 

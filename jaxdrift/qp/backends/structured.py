@@ -84,7 +84,6 @@ import time
 from typing import NamedTuple
 
 import jax
-import jax.experimental
 import jax.numpy as jnp
 import numpy as np
 
@@ -581,9 +580,9 @@ class JitWarm(NamedTuple):
 
 def _daqp_fallback(fallback: DaqpBackend, structure, qp: CondensedQP, back, fresh, sense,
                    valid):  # fmt: skip
-    """Host side of the fused step's fallback: DAQP on the lanes ``back`` of the lean batch
-    ``qp`` (numpy), warm-started from ``sense``/``valid`` as ``_finish`` does it with the
-    slot's state; returns ``(y, status, sense, valid)`` for every lane (zero elsewhere)."""
+    """DAQP on the lanes ``back`` of the lean batch ``qp`` (numpy), warm-started from
+    ``sense``/``valid`` as ``_finish`` does it with the slot's state; returns ``(y, status,
+    sense, valid)`` for every lane (zero elsewhere)."""
     back = np.flatnonzero(np.asarray(back, bool))
     S, m = np.shape(qp.f)
     warm = WarmStarts(S, structure)
@@ -595,25 +594,26 @@ def _daqp_fallback(fallback: DaqpBackend, structure, qp: CondensedQP, back, fres
     return y, status, warm.sense.astype(np.int32), warm.valid.copy()
 
 
-def solve_lanes_traced(qp: CondensedQP, active, fresh, warm: JitWarm, fallback: DaqpBackend,
-                       structure, max_iter: int = MAX_ITER,
+def solve_lanes_traced(qp: CondensedQP, active, fresh, warm: JitWarm, max_iter: int = MAX_ITER,
                        held_iter: int = HELD_ITER):  # fmt: skip
     """:meth:`StructuredBackend.solve_condensed_lanes` as a traceable function, for a step
-    that is jitted whole (``runs_on = "jit"``).
+    that is jitted whole (``runs_on = "jit"``), without its fallback.
 
     ``qp`` is the lean batch of all ``S`` lanes (``H (S, m)``, no ``Gx``), ``active (S,)``
     the lanes to solve, ``fresh (S,)`` those whose warm start no longer applies. Every lane
-    is solved in place (no gather: the inactive ones are skipped, see :func:`solve_one`);
-    the lanes not certified go to DAQP through one ``io_callback`` under a ``lax.cond``, so
-    the host is called only at the steps that need it, with the batch's data (``_finish``'s
-    rules: the same warm starts, statuses and counters).
+    is solved in place (no gather: the inactive ones are skipped, see :func:`solve_one`).
+    The lanes not certified, ``back``, are left to the host's DAQP
+    (:meth:`StructuredBackend.jit_fallback`, ``_finish``'s rules: the same warm starts,
+    statuses and counters): a host callback inside the jitted step would keep its
+    executable out of the persistent compilation cache, so the step is compiled anew in
+    every process.
 
-    Returns ``(y (S, m), status (S,) int32 (-1 where not active), warm, counts (6,))``,
-    ``counts`` in the order of :data:`COUNT_NAMES`.
+    Returns ``(y (S, m), status (S,) int32 (-1 where not active or in back), warm, counts
+    (6,), back (S,))``, ``counts`` in the order of :data:`COUNT_NAMES` (the fallbacks
+    counted as such).
     """
     S, m = qp.f.shape
     sizes = Sizes.of(m, qp.Aineq.shape[1])
-    n_con = m + sizes.rows
     qp = qp._replace(c0=jnp.broadcast_to(jnp.asarray(qp.c0, qp.f.dtype), (S,)))
     finite = _finite_lanes(qp)
     go = active & finite
@@ -630,25 +630,10 @@ def solve_lanes_traced(qp: CondensedQP, active, fresh, warm: JitWarm, fallback: 
     back = active & ~ok
     y = jnp.where(ok[:, None], res.y, 0.0)
     status = jnp.where(ok, int(QPStatus.SOLVED), -1).astype(jnp.int32)
-    shapes = (jax.ShapeDtypeStruct((S, m), y.dtype), jax.ShapeDtypeStruct((S,), jnp.int32),
-              jax.ShapeDtypeStruct((S, n_con), jnp.int32),
-              jax.ShapeDtypeStruct((S,), bool))  # fmt: skip
-
-    def host(args):
-        y, status, warm = args
-        data = qp._replace(Gx=None, gx=None)
-        call = functools.partial(_daqp_fallback, fallback, structure)
-        fy, fs, sense, valid = jax.experimental.io_callback(call, shapes, data, back, fresh,
-                                                            warm.sense, warm.valid)  # fmt: skip
-        return (jnp.where(back[:, None], fy, y), jnp.where(back, fs, status),
-                JitWarm(jnp.where(back[:, None], sense, warm.sense),
-                        jnp.where(back, valid, warm.valid)))  # fmt: skip
-
-    y, status, warm = jax.lax.cond(jnp.any(back), host, lambda a: a, (y, status, warm))
     flagged = back & finite & (res.primal > PRIMAL_TOL)
     counts = jnp.stack([jnp.sum(c, dtype=jnp.int32) for c in (
         active, ok, back, flagged, back & finite & ~flagged, active & ~finite)])  # fmt: skip
-    return y, status, warm, counts
+    return y, status, warm, counts, back
 
 
 # Why an instance went to the fallback (StructuredWarmStarts.reason).
@@ -719,7 +704,8 @@ class StructuredBackend:
         structure: as :class:`DaqpBackend`'s, for :meth:`solve` of a full QP.
         fused: declare ``runs_on = "jit"``: the driver then fuses prepare, this solve
             (:meth:`jit_solve`) and advance into one jitted step and runs many steps per
-            call; the DAQP fallback is reached through a host callback. False: the host
+            call; a step whose QPs need the DAQP fallback ends that call, DAQP solves them
+            on the host (:meth:`jit_fallback`) and the driver finishes the step. False: the host
             loop (the solver is JAX, but called between the driver's jitted phases).
         **daqp_options: settings of the fallback :class:`DaqpBackend` (warm starts,
             tolerances, threads).
@@ -762,9 +748,28 @@ class StructuredBackend:
 
     def jit_solve(self, qp: CondensedQP, active, fresh, warm: JitWarm, structure=None):
         """Traceable solve of a lean batch inside the driver's fused step
-        (:func:`solve_lanes_traced`; ``structure``: that of the warm starts)."""
-        return solve_lanes_traced(qp, active, fresh, warm, self.fallback, structure,
-                                  self.max_iter, self.held_iter)  # fmt: skip
+        (:func:`solve_lanes_traced`); the lanes it returns as ``back`` go to
+        :meth:`jit_fallback` on the host."""
+        return solve_lanes_traced(qp, active, fresh, warm, self.max_iter, self.held_iter)
+
+    def jit_fallback(self, qp: CondensedQP, y, status, warm: JitWarm, back, fresh,
+                     structure=None):  # fmt: skip
+        """The host half of :meth:`jit_solve`: DAQP on the lanes ``back`` of the lean batch
+        ``qp`` (host or device arrays), warm-started from ``warm`` as the host path does;
+        returns ``(y, status, warm)`` with those lanes filled in, as numpy arrays
+        (``structure``: that of the warm starts)."""
+        y, status, back = np.array(y), np.array(status), np.asarray(back, bool)
+        if back.any():
+            data = CondensedQP(*(None if a is None else np.asarray(a)
+                                 for a in qp._replace(Gx=None, gx=None)))  # fmt: skip
+            fy, fs, sense, valid = _daqp_fallback(self.fallback, structure, data, back,
+                                                  fresh, warm.sense, warm.valid)  # fmt: skip
+            y[back], status[back] = fy[back], fs[back]
+            warm = JitWarm(np.where(back[:, None], sense, np.asarray(warm.sense)),
+                           np.where(back, valid, np.asarray(warm.valid)))  # fmt: skip
+        else:
+            warm = JitWarm(np.asarray(warm.sense), np.asarray(warm.valid))
+        return y, status, warm
 
     @property
     def structure(self):
