@@ -186,6 +186,9 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
         return _CACHE[key]
     prep_one = partial(loop.prepare, condensed=True, model_friction=model_friction,
                        hessian="diagonal", rate_cost=rate_cost)  # fmt: skip
+    # jitted on its own so that its trace is made once: the driver asks it for the shapes
+    # of the carried QPs (_pending_zeros) before the chunk is traced (0.8 s a trace)
+    prep_all = jax.jit(jax.vmap(prep_one, in_axes=(0, 0, 0, 0, None)))
     refresh_one = partial(loop.refresh_plan, model_friction=model_friction)
 
     def adv_one(st, z, status, Xw, Uw, method, plant, model, cp, track, rule, hold):
@@ -230,8 +233,7 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
             fresh = ~a.solved_before | need | (lap != a.lap_before)
 
             def mpc(st, warm, pend):
-                qp, Xw, Uw = jax.vmap(prep_one, in_axes=(0, 0, 0, 0, None))(st, codes, model,
-                                                                           cp, track)  # fmt: skip
+                qp, Xw, Uw = prep_all(st, codes, model, cp, track)
                 lean, (Gx, gx) = _lean(qp)
                 y, status, warm, counts, back = solver.jit_solve(lean, active, fresh, warm,
                                                                  structure)  # fmt: skip
@@ -265,16 +267,20 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
         state, aux, _ = lax.while_loop(cond, body, (state, aux, jnp.int32(0)))
         return state, aux
 
-    _CACHE[key] = jax.jit(chunk, donate_argnums=(0, 1), compiler_options=COMPILER_OPTIONS)
+    _CACHE[key] = (jax.jit(chunk, donate_argnums=(0, 1), compiler_options=COMPILER_OPTIONS),
+                   prep_all)  # fmt: skip
     return _CACHE[key]
 
 
 def _fused_finish(n_laps: int, max_lap_steps: int):
-    """The rest of a fused step whose lanes ``aux.pending.back`` waited for the host's
-    fallback: their solution ``y``/``status`` expanded and applied (advance, every other lane
-    held), the fallback's warm starts and ``solved_before`` stored, nothing pending after.
-    The held lanes' record sample at ``k`` was written by the chunk; advance writes the same
-    values again. Donates the state and the carry, as the chunk does."""
+    """A step of the lanes ``take`` outside the chunk, with the solution ``y``/``status``
+    and warm-start plan ``Xw``/``Uw`` given (expanded with the carried rollout), every
+    other lane held; the warm starts become ``warm`` and ``solved_before`` is stored for
+    those lanes, and nothing is pending after. It finishes a chunk's step whose lanes
+    ``aux.pending.back`` waited for the host's fallback (their record sample at ``k`` was
+    written by the chunk, advance writes the same values again), and takes the run's last,
+    idle step. Donates the state (the record is updated in place); not the carry, of which
+    parts come in as arguments."""
     key = ("fused_finish", n_laps, max_lap_steps)
     if key in _CACHE:
         return _CACHE[key]
@@ -283,24 +289,24 @@ def _fused_finish(n_laps: int, max_lap_steps: int):
         return loop.advance(st, z, status, Xw, Uw, method, n_laps, max_lap_steps, plant,
                             model, cp, track, rule, hold)  # fmt: skip
 
-    def finish(state, aux, y, status, warm, codes, plant, model, cp, track, rule):
+    def finish(state, aux, y, status, warm, Xw, Uw, take, codes, plant, model, cp, track, rule):
         p = aux.pending
         z = jax.vmap(expand_rollout)(p.Gx, p.gx, y)
-        held = ~p.back
         state = jax.vmap(adv_one, in_axes=(0,) * 9 + (None, 0, 0))(
-            state, z, status, p.Xw, p.Uw, codes, plant, model, cp, track, rule, held
+            state, z, status, Xw, Uw, codes, plant, model, cp, track, rule, ~take
         )
         return state, aux._replace(
-            warm=warm, solved_before=jnp.where(p.back, status == 0, aux.solved_before),
+            warm=warm, solved_before=jnp.where(take, status == 0, aux.solved_before),
             pending=p._replace(back=jnp.zeros_like(p.back)))  # fmt: skip
 
-    _CACHE[key] = jax.jit(finish, donate_argnums=(0, 1), compiler_options=COMPILER_OPTIONS)
+    _CACHE[key] = jax.jit(finish, donate_argnums=0, compiler_options=COMPILER_OPTIONS)
     return _CACHE[key]
 
 
-def _pending_zeros(prep, st, codes, model, cp, track, W: int) -> _Pending:
+def _pending_zeros(prep_all, st, codes, model, cp, track, W: int) -> _Pending:
     """Zeros in the shapes of a group's :class:`_Pending` (no step taken yet)."""
-    (lean, (Gx, gx)), Xw, Uw = jax.eval_shape(prep, st, codes, model, cp, track)
+    qp, Xw, Uw = jax.eval_shape(prep_all, st, codes, model, cp, track)
+    lean, (Gx, gx) = _lean(qp)
     zero = lambda a: None if a is None else jnp.zeros(a.shape, a.dtype)  # noqa: E731
     return _Pending(type(lean)(*(zero(a) for a in lean)), zero(Gx), zero(gx), zero(Xw),
                     zero(Uw), jnp.zeros(W, bool), jnp.zeros(W, bool))  # fmt: skip
@@ -462,14 +468,15 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     prep, refresh, advance = _compiled(n_laps, max_lap_steps, condensed, model_friction, lean,
                                        rate_cost)  # fmt: skip
     if fused:
-        chunk = _fused_compiled(n_laps, max_lap_steps, model_friction, solver, rate_cost)
+        chunk, prep_all = _fused_compiled(n_laps, max_lap_steps, model_friction, solver,
+                                          rate_cost)  # fmt: skip
         finish = _fused_finish(n_laps, max_lap_steps)
         # (distinct buffers: the carry is donated)
         aux = [_Fused(solver.jit_warm_starts(W, lay.N, lay.M), jnp.zeros(W, bool),
                       jnp.zeros(W, jnp.int32), jnp.zeros(W, bool),
                       *(jnp.zeros((), jnp.int32) for _ in range(3)),
                       jnp.zeros(len(COUNT_NAMES), jnp.int32),
-                      _pending_zeros(prep, groups[g], params[g][3], params[g][1],
+                      _pending_zeros(prep_all, groups[g], params[g][3], params[g][1],
                                      params[g][2], track, W)) for g in range(G)]  # fmt: skip
         fused_seen = [(0, 0, 0, np.zeros(len(COUNT_NAMES), np.int64)) for _ in range(G)]
         # each group's loop steps, and whether it has nothing left to do
@@ -579,9 +586,9 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                             p.qp, np.zeros(p.qp.f.shape), np.full(W, -1, np.int32),
                             jax.device_get(aux[g].warm), np.asarray(p.back),
                             np.asarray(p.fresh), structure)  # fmt: skip
-                        groups[g], aux[g] = finish(groups[g], aux[g], y, status, w,
-                                                   codes_g, plant_g, model_g, cp_g, track,
-                                                   rule_g)  # fmt: skip
+                        groups[g], aux[g] = finish(groups[g], aux[g], y, status, w, p.Xw,
+                                                   p.Uw, p.back, codes_g, plant_g, model_g,
+                                                   cp_g, track, rule_g)  # fmt: skip
                     a = aux[g]
                     seen = jax.device_get((a.loop_steps, a.busy, a.steps, a.counts,
                                            a.was_done))  # fmt: skip
@@ -693,10 +700,17 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         counts = getattr(warm, "counts", {})
     for name, count in counts.items():
         timings[f"qp_{name}"] = timings.get(f"qp_{name}", 0) + int(count)
-    # One idle step records every instance's final state.
+    # One idle step records every instance's final state (fused: with the chunk's finishing
+    # step, so that no host-loop phase is compiled for it).
     Xw, Uw = idle_warm
     for g in range(G):
         codes_g, plant_g, model_g, cp_g, rule_g = params[g][3], *params[g][:3], params[g][4]
+        if fused:
+            groups[g], aux[g] = finish(groups[g], aux[g], jnp.zeros((W, n_z)),
+                                       jnp.full(W, -1, jnp.int32), aux[g].warm, Xw, Uw,
+                                       jnp.ones(W, bool), codes_g, plant_g, model_g, cp_g,
+                                       track, rule_g)  # fmt: skip
+            continue
         groups[g] = advance(groups[g], jnp.zeros((W, n_z)), jnp.full(W, -1, jnp.int32), Xw, Uw,
                             codes_g, plant_g, model_g, cp_g, track, rule_g)  # fmt: skip
     lanes_host = lambda leaf: np.concatenate([np.asarray(leaf(st)) for st in groups])[:S]  # noqa: E731
