@@ -145,7 +145,7 @@ def bound_plan(spec):
     from jaxdrift.bound import gap
     from jaxdrift.sweep.axes import parse_axis
     from jaxdrift.sweep.run import expand_grid
-    from jaxdrift.sweep.study import bound_cases
+    from jaxdrift.sweep.study_parts import bound_cases
 
     if not gap.enabled()[0]:
         return None

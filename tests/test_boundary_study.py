@@ -103,7 +103,7 @@ def test_a_continuously_batched_chunk_resumes_per_instance(tmp_path):
     the stored instance (same bits) and runs only the others."""
     from jaxdrift.storage.identity import study_identity
     from jaxdrift.sweep import chunk as chunk_module
-    from jaxdrift.sweep.study import make_tasks
+    from jaxdrift.sweep.study_parts import make_tasks
     from jaxdrift.sweep.worker import parts_folder, run_chunk
     from jaxdrift.track import stadium
 
@@ -185,7 +185,7 @@ def test_a_resolved_boundary_spec_reads_back_as_itself(tmp_path):
 def test_a_bound_ratio_target_reads_the_bound_of_each_instance(study, monkeypatch):
     """The bound is attached to each round's chunk before its targets are read (a chunk file
     holds none); the target is the lap time at ``lap`` over it."""
-    import jaxdrift.sweep.study as study_module
+    import jaxdrift.sweep.study_parts as parts_module
     from jaxdrift.sweep.boundary_study import _with_bounds, targets
 
     spec, _, out, _ = study
@@ -193,7 +193,7 @@ def test_a_bound_ratio_target_reads_the_bound_of_each_instance(study, monkeypatc
     n = part.sizes["instance"]
     from jaxdrift.bound import gap
 
-    monkeypatch.setattr(study_module, "_bounds", lambda *a: (np.full(n, 2.0), [""] * n))
+    monkeypatch.setattr(parts_module, "solve_bounds", lambda *a: (np.full(n, 2.0), [""] * n))
     ratio = _spec(out, boundary={**TINY["boundary"], "target": "bound_ratio", "level": 2.5,
                                  "lap": 2})  # fmt: skip
     rows = [("be_lmpc", float(m)) for m in part["mu"].values]

@@ -233,7 +233,7 @@ def test_a_sweep_says_how_many_bounds_it_will_solve_before_it_starts(
     assert plan.each_s == gap.TYPICAL_SOLVE_S and "2 new minimum-time bounds" in plan.describe()
     # One of them solved before (5 s + 1 s to build): counted as cached, its time used.
     from jaxdrift.sweep.run import expand_grid
-    from jaxdrift.sweep.study import bound_cases
+    from jaxdrift.sweep.study_parts import bound_cases
 
     track, vp, cp = bound_cases(spec, *expand_grid(spec.sweep))[0]
     from jaxdrift.bound.lap import case_key

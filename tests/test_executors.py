@@ -274,7 +274,7 @@ def test_study_instances_carry_their_own_friction(tiny):
 
 def test_in_memory_sweep_gives_the_same_bits_as_the_study_chunk(tiny):
     """``run_sweep`` (``jaxdrift sweep``) batches like a study chunk of one instance."""
-    from jaxdrift.sweep.run import run_sweep
+    from jaxdrift.sweep.chunk import run_sweep
 
     _, reference, _ = tiny
     ds = run_sweep({"mu": [0.8]}, track="stadium", laps=3)

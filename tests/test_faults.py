@@ -25,7 +25,8 @@ from jaxdrift.storage import identity, store
 from jaxdrift.storage.lock import LOCK_NAME, FolderInUse
 from jaxdrift.sweep.executors import ProcessExecutor, SchedulerError, SerialExecutor, make_executor
 from jaxdrift.sweep.spec import SpecError, load_spec, parse_spec
-from jaxdrift.sweep.study import StudyError, _unsound, run_study, study_tasks
+from jaxdrift.sweep.study import StudyError, run_study, study_tasks
+from jaxdrift.sweep.study_parts import unsound
 
 TRACK = """
 name = "my_track"
@@ -212,11 +213,11 @@ def test_a_chunk_of_other_instances_or_another_identity_is_not_trusted(base):
     spec = spec_for(out)
     digest = json.loads((out / "identity.json").read_text())["digest"]
     tasks = study_tasks(spec, identity={"digest": digest, "simulation": {"track": ""}})
-    assert [_unsound(t) for t in tasks] == [None, None]
+    assert [unsound(t) for t in tasks] == [None, None]
     shutil.copy(out / "chunks" / "chunk_00000.nc", out / "chunks" / "chunk_00001.nc")
-    assert _unsound(tasks[1]) == "holds instances [0], not [1]"
+    assert unsound(tasks[1]) == "holds instances [0], not [1]"
     other = study_tasks(spec, identity={"digest": "elsewhere", "simulation": {"track": ""}})
-    assert "another study identity" in _unsound(other[0])
+    assert "another study identity" in unsound(other[0])
 
 
 # ---- item 7: a full disk -------------------------------------------------------------------
@@ -555,7 +556,7 @@ def test_a_chunk_without_a_checksum_is_not_trusted(base):
     spec = spec_for(out)
     digest = json.loads((out / "identity.json").read_text())["digest"]
     task = study_tasks(spec, identity={"digest": digest, "simulation": {"track": ""}})[0]
-    assert _unsound(task) == "carries no checksum (written by an earlier version)"
+    assert unsound(task) == "carries no checksum (written by an earlier version)"
 
 
 def test_the_data_digest_survives_a_round_trip_and_sees_one_bit(base, tmp_path):

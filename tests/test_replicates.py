@@ -18,6 +18,7 @@ from jaxdrift.analysis.replicates import (
     wilson_interval,
     with_summary,
 )
+from jaxdrift.analysis.study_view import StudyView
 from jaxdrift.sweep.run import Perturbation, replicate_rows, study_grid
 from jaxdrift.sweep.spec import SpecError, parse_spec
 
@@ -218,7 +219,7 @@ def test_the_dataset_and_relabel_carry_the_answer(tmp_path):
     from jaxdrift.analysis.dataset import relabel
 
     spec, ds = _hand_made(tmp_path)
-    got = with_summary(ds, spec)
+    got = with_summary(ds, StudyView(ds, spec))
     assert got["drift_probability"].dims == ("mu",)
     assert got["drift_probability"].values.tolist() == [0.5, 1.0]
     assert got["replicates_answered"].values.tolist() == [4, 3]
@@ -251,7 +252,7 @@ def test_reports_show_the_probability_in_tables_csvs_and_maps(tmp_path, monkeypa
         monkeypatch.setattr(module, "save_fig", drop)
 
     spec, ds = _hand_made(tmp_path)
-    paths = write_report(spec, with_summary(ds, spec))
+    paths = write_report(spec, with_summary(ds, StudyView(ds, spec)))
     names = {p.name for p in paths}
     assert {"sweep_summary.md", "sweep_summary.csv", "fig_drift_probability.png",
             "sweep_laps_tidy.csv"} <= names  # fmt: skip

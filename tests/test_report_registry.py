@@ -120,6 +120,53 @@ def test_never_rules(layer, never):
     assert not bad, "\n".join(bad)
 
 
+# Import circles still in the package, each with why it is there; the test fails on any
+# other circle, and on one of these once it is gone (take it off the list).
+KNOWN_CIRCLES = {
+    frozenset({"jaxdrift.api", "jaxdrift.cli"}):
+        "the API reads its defaults and checks from the command line's parser, and the "
+        "command line calls the API's checked operations",
+    frozenset({"jaxdrift.params", "jaxdrift.vehicle.integrate", "jaxdrift.vehicle.model",
+               "jaxdrift.vehicle.plant", "jaxdrift.vehicle.symbolic"}):
+        "VehicleParams lives above the vehicle it parametrises, and the model's CasADi form "
+        "imports the model",
+}  # fmt: skip
+
+
+def _circles() -> set[frozenset]:
+    """The package's import circles: strongly connected sets of two or more modules of the
+    graph with files as nodes and every import (function-level ones included) as an edge."""
+    import grimp
+    import networkx as nx
+
+    graph = grimp.build_graph("jaxdrift", include_external_packages=False)
+    edges = [(m, t) for m in graph.modules for t in graph.find_modules_directly_imported_by(m)]
+    return {frozenset(c) for c in nx.strongly_connected_components(nx.DiGraph(edges))
+            if len(c) > 1}  # fmt: skip
+
+
+def test_the_import_graph_has_no_circle_but_the_documented_ones():
+    found = _circles()
+    new = [sorted(c) for c in found - set(KNOWN_CIRCLES)]
+    assert not new, f"import circles: {new}"
+    gone = [sorted(c) for c in set(KNOWN_CIRCLES) - found]
+    assert not gone, f"no longer circles (take them off KNOWN_CIRCLES): {gone}"
+
+
+def test_the_circle_finder_sees_a_function_level_circle(tmp_path, monkeypatch):
+    pkg = tmp_path / "circ"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("def f():\n    from circ import b\n")
+    (pkg / "b.py").write_text("from circ.a import f\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import grimp
+
+    graph = grimp.build_graph("circ")
+    assert graph.find_modules_directly_imported_by("circ.a") == {"circ.b"}
+    assert graph.find_modules_directly_imported_by("circ.b") == {"circ.a"}
+
+
 def test_nominal_thresholds_are_the_detector_defaults():
     p = DetectorParams()
     expected = {"beta_th_deg": math.degrees(float(p.beta_th_rad)), "r_th": float(p.r_th),

@@ -93,7 +93,7 @@ def test_a_chunk_holding_other_swept_values_is_computed_again(tmp_path):
     import xarray as xr
 
     from jaxdrift.storage import store
-    from jaxdrift.sweep.study import _unsound
+    from jaxdrift.sweep.study_parts import unsound
     from jaxdrift.sweep.worker import ChunkTask
 
     path = tmp_path / "chunk_00000.nc"
@@ -110,8 +110,8 @@ def test_a_chunk_holding_other_swept_values_is_computed_again(tmp_path):
                          detector={}, model_friction="scalar", identity="abc",
                          track_digest="")  # fmt: skip
 
-    assert _unsound(task(("mu", "method"), ((0.6, "be_lmpc"), (0.6, "grip")))) is None
-    why = _unsound(task(("method", "mu"), (("be_lmpc", 0.6), ("be_lmpc", 0.8))))
+    assert unsound(task(("mu", "method"), ((0.6, "be_lmpc"), (0.6, "grip")))) is None
+    why = unsound(task(("method", "mu"), (("be_lmpc", 0.6), ("be_lmpc", 0.8))))
     assert why == "holds method = ['be_lmpc', 'grip'], not ['be_lmpc', 'be_lmpc']"
-    why = _unsound(task(("mu", "method"), ((0.6, "be_lmpc"), (0.8, "grip"))))
+    why = unsound(task(("mu", "method"), ((0.6, "be_lmpc"), (0.8, "grip"))))
     assert why == "holds mu = [0.6, 0.6], not [0.6, 0.8]"

@@ -125,16 +125,14 @@ def view_summary(view) -> dict:
     return summarise(view.first, failure, view.final_time, axis=axis)
 
 
-def replicate_summary(ds, spec=None, view=None):
-    """The replicate summary of a replicated study as a Dataset over its cells' dims (CF
+def replicate_summary(view):
+    """The replicate summary of a replicated study, given as its
+    :class:`~jaxdrift.analysis.study_view.StudyView`, as a Dataset over its cells' dims (CF
     ``units``/``long_name`` on every variable; :data:`SUMMARY_VARS`)."""
     import xarray as xr
 
-    from jaxdrift.analysis.study_view import StudyView
     from jaxdrift.sim.results import annotate
 
-    if view is None:
-        view = StudyView(ds, spec)
     if REPLICATE not in view.dims:
         raise ValueError("no replicate dim: a study with replicates = K >= 2 has one")
     cells = [d for d in view.dims if d != REPLICATE]
@@ -146,10 +144,10 @@ def replicate_summary(ds, spec=None, view=None):
     return annotate(out, cells)
 
 
-def with_summary(ds, spec=None):
-    """``ds`` (a replicated study) with the variables of :func:`replicate_summary` added
-    over its cells' dims, as ``results.nc`` stores them."""
-    summary = replicate_summary(ds, spec)
+def with_summary(ds, view):
+    """``ds`` (a replicated study; ``view`` its StudyView) with the variables of
+    :func:`replicate_summary` added over its cells' dims, as ``results.nc`` stores them."""
+    summary = replicate_summary(view)
     ds = ds.assign({k: summary[k] for k in SUMMARY_VARS})
     ds.attrs.update(interval=summary.attrs["interval"], wilson_z=WILSON_Z)
     return ds

@@ -27,6 +27,18 @@ from jaxdrift.storage import store
 from jaxdrift.sweep.boundary import Axis, BoundarySampler
 from jaxdrift.sweep.progress import LapCounter
 from jaxdrift.sweep.run import chunk_layout, combine_chunks, expand_grid
+from jaxdrift.sweep.study_parts import (
+    StudyError,
+    attach_bounds,
+    chunk_path,
+    default_chunk_size,
+    learn_costs,
+    load_study_track,
+    make_tasks,
+    pending_tasks,
+    save_results,
+    work_done,
+)
 from jaxdrift.sweep.worker import error_text, run_chunk
 
 
@@ -74,24 +86,11 @@ def targets(spec, ds, track=None) -> np.ndarray:
 def _with_bounds(spec, names, rows, ds, log, provider):
     """``ds`` (dim ``instance``, one entry per row) with each plant's minimum-time lap
     from ``provider`` (a ``bound_ratio`` target needs them whatever ``bound`` says)."""
-    from jaxdrift.sweep.study import attach_bounds
-
     return attach_bounds(spec, names, rows, ds, log, provider)
 
 
 def run_boundary(spec, out: Path, ident: dict, executor, progress, log, bounds=None):
     """Run (or resume) a boundary study in rounds; returns the Dataset over ``point``."""
-    from jaxdrift.sweep.study import (
-        StudyError,
-        _pending,
-        chunk_path,
-        default_chunk_size,
-        learn_costs,
-        make_tasks,
-        save_results,
-        work_done,
-    )
-
     if spec.replicates > 1:
         return run_band(spec, out, ident, executor, progress, log)
     names_d, rows_d, samplers = learners(spec)
@@ -99,9 +98,7 @@ def run_boundary(spec, out: Path, ident: dict, executor, progress, log, bounds=N
     names = names_d + cont
     track = None
     if spec.boundary["target"] == "reachability":
-        from jaxdrift.sweep.study import _load_track
-
-        track = _load_track(spec.track)
+        track = load_study_track(spec.track)
     rows: list[tuple] = []  # every instance asked so far, in order
     learner_of, round_of = [], []
     parts, failed, tasks_all, ran = {}, {}, [], []
@@ -133,7 +130,7 @@ def run_boundary(spec, out: Path, ident: dict, executor, progress, log, bounds=N
             tasks = make_tasks(spec, names, rows, layout, paths, executor.cache_dir, ident,
                                first_index=n0)  # fmt: skip
             tasks_all += tasks
-            pending = _pending(tasks, log)
+            pending = pending_tasks(tasks, log)
             ran += pending
             resumed += len(tasks) - len(pending)
             kept = sum(len(t.instances) for t in tasks if t not in pending)
@@ -253,16 +250,6 @@ def run_band(spec, out: Path, ident: dict, executor, progress, log):
     :class:`~jaxdrift.sweep.boundary.BandSampler` requests; returns the Dataset over
     ``point`` (one entry per point-replicate, ``replicate`` a coordinate)."""
     from jaxdrift.sweep.run import REPLICATE
-    from jaxdrift.sweep.study import (
-        StudyError,
-        _pending,
-        chunk_path,
-        default_chunk_size,
-        learn_costs,
-        make_tasks,
-        save_results,
-        work_done,
-    )
 
     names_d, rows_d, samplers = band_learners(spec)
     rows: list[tuple] = []
@@ -301,7 +288,7 @@ def run_band(spec, out: Path, ident: dict, executor, progress, log):
             tasks = make_tasks(spec, names, rows, layout, paths, executor.cache_dir, ident,
                                first_index=n0)  # fmt: skip
             tasks_all += tasks
-            pending = _pending(tasks, log)
+            pending = pending_tasks(tasks, log)
             ran += pending
             resumed += len(tasks) - len(pending)
             kept = sum(len(t.instances) for t in tasks if t not in pending)

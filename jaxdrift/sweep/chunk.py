@@ -112,3 +112,23 @@ def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehic
                             run.method[pick], run.timings), range(len(rows)))  # fmt: skip
     ds.attrs["slot_use"] = use
     return ds, steps
+
+
+def run_sweep(grid: dict, track="paper80", laps: int = 12, backend: str = "daqp",
+              vehicle: dict | None = None, controller: dict | None = None,
+              model: dict | None = None, chunk_size: int = 16, progress=None):  # fmt: skip
+    """Run every instance of ``grid`` in this process and return the Dataset over the swept
+    dims (for scripts and tests; studies and ``jaxdrift sweep`` use the executors)."""
+    from jaxdrift.sweep.run import by_swept_dims, chunk_layout, combine_chunks, expand_grid
+    from jaxdrift.track import load_track
+
+    names, instances = expand_grid(grid)
+    trk = load_track(track) if isinstance(track, str) else track
+    parts = []
+    for idx in chunk_layout(names, instances, chunk_size):
+        ds, _ = simulate_chunk(names, [instances[i] for i in idx], idx, trk, laps, backend,
+                               vehicle or {}, controller or {}, model)  # fmt: skip
+        parts.append(ds)
+        if progress:
+            progress(sum(p.sizes["instance"] for p in parts), len(instances))
+    return by_swept_dims(combine_chunks(parts, len(instances)), names)

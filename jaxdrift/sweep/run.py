@@ -297,26 +297,6 @@ def by_swept_dims(ds, names):
     return add_history(ds, f"combined into the swept dims {', '.join(dims)} ({shape})")
 
 
-def run_sweep(grid: dict, track="paper80", laps: int = 12, backend: str = "daqp",
-              vehicle: dict | None = None, controller: dict | None = None,
-              model: dict | None = None, chunk_size: int = 16, progress=None):  # fmt: skip
-    """Run every instance of ``grid`` in this process and return the Dataset over the swept
-    dims (for scripts and tests; studies and ``jaxdrift sweep`` use the executors)."""
-    from jaxdrift.sweep.chunk import simulate_chunk
-    from jaxdrift.track import load_track
-
-    names, instances = expand_grid(grid)
-    trk = load_track(track) if isinstance(track, str) else track
-    parts = []
-    for idx in chunk_layout(names, instances, chunk_size):
-        ds, _ = simulate_chunk(names, [instances[i] for i in idx], idx, trk, laps, backend,
-                               vehicle or {}, controller or {}, model)  # fmt: skip
-        parts.append(ds)
-        if progress:
-            progress(sum(p.sizes["instance"] for p in parts), len(instances))
-    return by_swept_dims(combine_chunks(parts, len(instances)), names)
-
-
 __all__ = ["REPLICATE", "Perturbation", "by_swept_dims", "chunk_layout", "combine_chunks",
-           "default_workers", "expand_grid", "reindex_schema", "replicate_rows", "run_sweep",
+           "default_workers", "expand_grid", "reindex_schema", "replicate_rows",
            "study_grid"]  # fmt: skip

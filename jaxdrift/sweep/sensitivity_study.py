@@ -28,6 +28,18 @@ from jaxdrift.sweep.progress import LapCounter
 from jaxdrift.sweep.run import chunk_layout, combine_chunks, expand_grid
 from jaxdrift.sweep.sensitivity import CONFIDENCE_OF, INDICES, analyse
 from jaxdrift.sweep.sensitivity_spec import OUTPUTS, design_of
+from jaxdrift.sweep.study_parts import (
+    StudyError,
+    attach_bounds,
+    chunk_path,
+    default_chunk_size,
+    learn_costs,
+    make_tasks,
+    pending_tasks,
+    previous_record,
+    save_results,
+    work_done,
+)
 from jaxdrift.sweep.worker import error_text, run_chunk
 
 LEARNING_FROM = 3  # laps 1-2 follow the path: they never explore the envelope
@@ -143,25 +155,12 @@ def with_analysis(spec, ds, design, X) -> xr.Dataset:
 
 def run_sensitivity(spec, out: Path, ident: dict, executor, progress, log, bounds=None):
     """Run (or resume) a sensitivity study; returns the Dataset over ``sample``."""
-    from jaxdrift.sweep.study import (
-        StudyError,
-        _pending,
-        _previous,
-        attach_bounds,
-        chunk_path,
-        default_chunk_size,
-        learn_costs,
-        make_tasks,
-        save_results,
-        work_done,
-    )
-
     design, names, rows, X = design_rows(spec)
     size = spec.chunk_size or default_chunk_size(len(rows), spec.slots)
     layout = chunk_layout(names, rows, size)
     paths = [chunk_path(out, ci) for ci in range(len(layout))]
     tasks = make_tasks(spec, names, rows, layout, paths, executor.cache_dir, ident)
-    pending = _pending(tasks, log)
+    pending = pending_tasks(tasks, log)
     if len(pending) < len(tasks):
         log(f"resuming: {len(tasks) - len(pending)} of {len(tasks)} chunks already stored")
     failed: dict[int, dict] = {}
@@ -205,7 +204,7 @@ def run_sensitivity(spec, out: Path, ident: dict, executor, progress, log, bound
         ds = attach_bounds(spec, names, rows, ds, log, bounds)
     learn_costs(spec, pending, runs)
     work = work_done(ds, runs)
-    previous = _previous(out, ident["digest"])
+    previous = previous_record(out, ident["digest"])
     if not pending and previous:  # nothing ran: what ran before still describes the results
         wall = float(previous.get("wall_time_s", 0.0))
     else:

@@ -55,38 +55,30 @@ from jaxdrift.sweep.run import (
     with_track_axis,
 )
 from jaxdrift.sweep.spec import REPORT_KEYS, SpecError, StudySpec
+from jaxdrift.sweep.study_parts import (
+    RECORD_FILE,
+    StudyError,
+    attach_bounds,
+    chunk_path,
+    default_chunk_size,
+    learn_costs,
+    load_study_track,
+    make_tasks,
+    pending_tasks,
+    previous_record,
+    read_json,
+    save_results,
+    work_done,
+)
 from jaxdrift.sweep.worker import (
     ChunkTask,
     default_cache_dir,
     error_text,
-    parts_folder,
     run_chunk,
-    stored_parts,
 )
 
-MAX_CHUNK = 16
-MAX_QUEUE = 256  # instances of a continuously batched chunk (each is stored as it finishes)
 IDENTITY_FILE = "identity.json"
 RECOMPUTE_HINT = "--recompute"  # how a user asks run_study(recompute=True), named in refusals
-
-
-class StudyError(SpecError):
-    """A study that cannot start or go on (its inputs changed, its storage fails); the
-    message is one line that says what to do."""
-
-
-def chunk_path(out: Path, ci: int) -> Path:
-    return out / "chunks" / f"chunk_{ci:05d}.nc"
-
-
-def default_chunk_size(n_instances: int, slots: int | None = None) -> int:
-    """At least two chunks (both cores of a laptop busy), at most 16 instances per batch;
-    with ``slots`` lanes (continuous batching) a chunk is a queue for its lanes: half the
-    study (at most ``MAX_QUEUE``), never fewer instances than lanes."""
-    half = -(-n_instances // 2)
-    if slots is not None:
-        return max(1, min(n_instances, max(slots, min(MAX_QUEUE, half))))
-    return max(1, min(MAX_CHUNK, half))
 
 
 def study_tasks(spec: StudySpec, cache_dir: str | None = None,
@@ -101,33 +93,6 @@ def study_tasks(spec: StudySpec, cache_dir: str | None = None,
     return make_tasks(spec, names, instances, layout, [chunk_path(out, ci) for ci in
                       range(len(layout))], cache_dir, identity)  # fmt: skip
 
-
-def make_tasks(spec: StudySpec, names, instances, layout, paths, cache_dir=None,
-               identity=None, first_index: int = 0) -> list[ChunkTask]:  # fmt: skip
-    """Executor tasks for the chunks ``layout`` (lists of indices into ``instances``, the
-    rows of swept values over ``names``), the chunk ``ci`` written to ``paths[ci]``."""
-    digest = identity["digest"] if identity else ""
-    simulation = identity["simulation"] if identity else {}
-    swept = simulation.get("swept_tracks", {})
-    at = names.index("track") if "track" in names else None
-
-    def track(idx):  # digest of the track the chunk drives (one per chunk on a track axis)
-        if at is None:
-            return simulation.get("track", "")
-        return swept.get(instances[idx[0]][at], "")
-
-    # fmt: off
-    return [
-        ChunkTask(study=spec.name, index=first_index + ci, instances=tuple(idx),
-                  names=tuple(names), values=tuple(tuple(instances[i]) for i in idx),
-                  vehicle=dict(spec.vehicle), controller=dict(spec.controller),
-                  track=spec.track, laps=spec.laps, backend=spec.backend, max_lap_steps=3000,
-                  path=str(paths[ci]), cache_dir=cache_dir, model=dict(spec.model) or None,
-                  detector=dict(spec.detector), model_friction=spec.model_friction,
-                  identity=digest, track_digest=track(idx), stop=tuple(spec.stop),
-                  settle_tol=spec.settle_tol, slots=spec.slots)
-        for ci, idx in enumerate(layout)
-    ]
     # fmt: on
 
 
@@ -140,32 +105,15 @@ def check_output(out: Path) -> None:
             raise SpecError(f"output {problem}")
 
 
-def _load_track(name: str):
-    """The spec's track (or a swept one) by name or path; a bad one is a SpecError."""
-    from jaxdrift.track import load_track
-
-    try:
-        return load_track(name)
-    except ValueError as err:
-        raise SpecError(f"track: {err}") from None
-
-
-def _read_json(path: Path):
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def _settle_identity(out: Path, spec: StudySpec, ident: dict, recompute: bool, log) -> None:
     """Refuse (or, with ``recompute``, clear) stored results of another identity; record
     this one in ``identity.json`` and the resolved spec in ``spec.json``."""
-    old = _read_json(out / IDENTITY_FILE)
+    old = read_json(out / IDENTITY_FILE)
     new_simulation = ident["simulation"]
     if old is None and (out / "spec.json").is_file():
         # A folder written before identities were recorded: its spec.json is all there is.
         # Its chunks carry no identity and are recomputed by the chunk check in any case.
-        legacy = _read_json(out / "spec.json") or {}
+        legacy = read_json(out / "spec.json") or {}
         old = {"simulation": {k: v for k, v in legacy.items()
                               if k not in REPORT_KEYS and k != "output"},
                "report": {k: legacy.get(k) for k in REPORT_KEYS}}  # fmt: skip
@@ -193,77 +141,6 @@ def _settle_identity(out: Path, spec: StudySpec, ident: dict, recompute: bool, l
     store.save_text(json.dumps(ident, indent=1, sort_keys=True), out / IDENTITY_FILE)
     # Not sorted: the order of [sweep] is the grid's (its outer product, its dims).
     store.save_text(json.dumps(spec.to_dict()), out / "spec.json")
-
-
-def _unsound(task: ChunkTask) -> str | None:
-    """Why ``task``'s stored chunk cannot be used ('' when there is none), None if sound."""
-    path = Path(task.path)
-    if not path.is_file():
-        return ""
-    try:
-        ds = store.load_dataset(path)
-    except Exception as err:  # noqa: BLE001  (whatever stops it loading, it is not a chunk)
-        return f"does not open ({error_text(err).splitlines()[-1]})"
-    # A bit flipped on disk opens as a sound file: only the stored digest tells.
-    broken = store.checksum_problem(ds)
-    if broken:
-        return broken
-    got = ds.instance.values.tolist() if "instance" in ds.coords else None
-    if got != list(task.instances):
-        return f"holds instances {got}, not {list(task.instances)}"
-    # By value too: the same indices mean other instances when the grid's axes were
-    # reordered (the identity compares the spec's keys, not their order).
-    for j, name in enumerate(task.names):
-        if name in ds.coords:
-            stored, wanted = ds[name].values.tolist(), [row[j] for row in task.values]
-            if stored != wanted:
-                return f"holds {name} = {stored}, not {wanted}"
-    stamp = ds.attrs.get("study_identity")
-    if task.identity and stamp != task.identity:
-        return ("carries no study identity (written by an earlier version)" if not stamp
-                else f"was computed under another study identity ({stamp})")  # fmt: skip
-    return None
-
-
-def _pending(tasks, log) -> list[ChunkTask]:
-    pending = []
-    for task in tasks:
-        why = _unsound(task)
-        if why is None:
-            continue
-        if why:
-            log(f"chunk {task.index}: the stored file {why}; computing it again")
-            store.remove([task.path])
-        if task.slots is not None:
-            _drop_unsound_parts(task, log)
-        pending.append(task)
-    return pending
-
-
-def _drop_unsound_parts(task: ChunkTask, log) -> None:
-    """Name and delete each instance part that an interrupted, continuously batched chunk
-    stored and that cannot be used: the worker would compute it again, but its words do not
-    reach the study's log, and it runs after the others have been said."""
-    _, rejected = stored_parts(task, parts_folder(task.path))
-    out = Path(task.path).parents[1]
-    for path, why in rejected.items():
-        log(f"chunk {task.index}: the stored part {path.relative_to(out)} {why}; computing "
-            "it again")  # fmt: skip
-        store.remove([path])
-
-
-RECORD_FILE = "run_record.json"  # what the exports so far took, beside results.nc
-
-
-def _previous(out: Path, digest: str) -> dict:
-    """What earlier runs of this identity recorded (``wall_time_s``, ``executor``): the
-    attrs of its results.nc, else its run record (a results.nc deleted and exported again
-    from the chunks keeps its wall time); {} when there is neither."""
-    try:
-        attrs = store.load_attrs(out / "results.nc")
-    except Exception:  # noqa: BLE001  (absent or unreadable: the record may still hold it)
-        attrs = _read_json(out / RECORD_FILE) or {}
-    return attrs if attrs.get("study_identity") == digest else {}
 
 
 def run_study(spec: StudySpec, progress=None, log=print, executor=None, recompute=False,
@@ -299,9 +176,9 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None, recomput
         raise SpecError(f"{needs}: this run has no bound provider; run the study through "
                         "jaxdrift.jobs.run_study or the command line, or pass "
                         "bounds=jaxdrift.bound.gap")  # fmt: skip
-    track = _load_track(spec.track)
+    track = load_study_track(spec.track)
     check_output(out)
-    ident = study_identity(spec, track, _load_track)
+    ident = study_identity(spec, track, load_study_track)
     try:
         held = lock.acquire(out, log)
     except PermissionError as err:
@@ -317,6 +194,8 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None, recomput
             tls = TLSFiles(spec.tls_ca_file, spec.tls_cert, spec.tls_key)
             executor = make_executor(spec.scheduler, spec.workers, spec.retries,
                                      default_cache_dir(), tls=tls)  # fmt: skip
+        # the other kinds' runners are imported when asked for (the boundary sampler's
+        # scipy modules cost 0.7 s of start-up)
         if spec.kind == "boundary":
             from jaxdrift.sweep.boundary_study import run_boundary
 
@@ -340,22 +219,10 @@ def bound_attacher(spec, names, rows, log, provider, repeat: int = 1):
     return lambda ds: attach_bounds(spec, names, rows, ds, log, provider, repeat)
 
 
-def attach_bounds(spec, names, rows, ds, log, provider, repeat: int = 1):
-    """``ds`` (dim ``instance``, ``repeat`` entries per row) with each row's minimum-time
-    lap from ``provider``, whatever ``spec.bound`` says. The replicates of a cell share the
-    bound of its unperturbed plant: a perturbation of a plant's field by 1e-6 moves its
-    bound by less than the solver's tolerance, and one solve per replicate would cost K."""
-    times, notes = _bounds(spec, names, rows, log, provider)
-    if repeat > 1:
-        times = np.repeat(np.asarray(times, np.float64), repeat)
-        notes = np.repeat(np.asarray(notes, dtype=object), repeat)
-    return provider.attach(ds, times, notes, dims=("instance",))
-
-
 def _run(spec, out, ident, executor, progress, log, bounds=None):
     tasks = study_tasks(spec, executor.cache_dir, ident)
     cell_names, cells, names, instances, values = study_grid(spec)
-    pending = _pending(tasks, log)
+    pending = pending_tasks(tasks, log)
     if len(pending) < len(tasks):
         log(f"resuming: {len(tasks) - len(pending)} of {len(tasks)} chunks already stored")
     failed: dict[int, dict] = {}
@@ -397,7 +264,7 @@ def _run(spec, out, ident, executor, progress, log, bounds=None):
             f"{out / 'chunks'}; free space (or fix the folder's permissions) and run the same "
             "command again"
         )
-    previous = _previous(out, ident["digest"])
+    previous = previous_record(out, ident["digest"])
     replicated = None
     if spec.replicates > 1:
         replicated = (cell_names, cells, spec.replicates, Perturbation(**spec.perturbation),
@@ -407,8 +274,9 @@ def _run(spec, out, ident, executor, progress, log, bounds=None):
                         replicated)  # fmt: skip
     if replicated is not None:
         from jaxdrift.analysis.replicates import with_summary
+        from jaxdrift.analysis.study_view import StudyView
 
-        ds = with_summary(ds, spec)
+        ds = with_summary(ds, StudyView(ds, spec))
     learn_costs(spec, pending, runs)
     if not pending and previous:  # nothing ran: what ran before still describes the results
         wall, executor_name = float(previous.get("wall_time_s", 0.0)), previous.get("executor")
@@ -430,72 +298,6 @@ def _run(spec, out, ident, executor, progress, log, bounds=None):
             f"{ds.attrs['slot_occupancy']:.1%} (busy lane-steps / all lane-steps)"
         )
     return save_results(ds, out)
-
-
-def save_results(ds, out: Path):
-    """Write ``results.nc``; a storage error is one line that says every chunk is kept."""
-    try:
-        store.save_dataset(ds, out / "results.nc")
-    except OSError as err:
-        raise StudyError(
-            f"cannot write {out / 'results.nc'}: {error_text(err)}; every chunk is stored: "
-            "free space and run the same command again to export them"
-        ) from None
-    return ds
-
-
-def learn_costs(spec, ran, runs: dict) -> None:
-    """Keep what the chunks that ran now cost per instance-step, for the next estimate
-    (:mod:`jaxdrift.sweep.calibration`)."""
-    from jaxdrift.sweep import calibration
-
-    mine = {str(t.index): runs[str(t.index)] for t in ran if str(t.index) in runs}
-    calibration.record(mine, spec.backend, {str(t.index): calibration.case_of(t) for t in ran})
-
-
-def work_done(ds, runs: dict) -> dict:
-    """What a study's chunks did: instance-laps driven and the slot occupancy (busy
-    lane-steps over all lane-steps of the batches; NaN where no chunk recorded them)."""
-    slot = sum(r.get("slot_steps", 0) for r in runs.values())
-    busy = sum(r.get("busy_slot_steps", 0) for r in runs.values())
-    laps = int(np.nansum(np.where(ds["laps_done"].values >= 0, ds["laps_done"].values, 0)))
-    return {"instance_laps": laps, "slot_occupancy": busy / slot if slot else float("nan")}
-
-
-def bound_cases(spec, names, instances) -> list:
-    """``(track, plant, controller)`` of each instance, the cases its bound is solved for."""
-    from jaxdrift.sweep import axes
-
-    tracks: dict = {}
-
-    def track_of(row):
-        name = row[names.index("track")] if "track" in names else spec.track
-        if name not in tracks:
-            tracks[name] = _load_track(name)
-        return tracks[name]
-
-    cases = []
-    for row in instances:
-        plant, _, cp, _ = axes.batch_params(names, [row], spec.vehicle, spec.controller,
-                                            spec.model)  # fmt: skip
-        cases.append((track_of(row), plant, cp))
-    return cases
-
-
-def _bounds(spec, names, instances, log, gap):
-    """The minimum-time lap of each instance's plant on its track, from the provider
-    ``gap`` (:mod:`jaxdrift.bound.gap`: solved once per distinct case, cached on disk)."""
-    cases = bound_cases(spec, names, instances)
-    solutions: dict = {}
-    max_new = gap.AUTO_MAX_NEW if spec.bound == "auto" else None
-    starts = "all" if spec.bound == "multistart" else None
-    out = gap.lap_time_bounds(cases, log=log, max_new=max_new, solutions=solutions,
-                              starts=starts)  # fmt: skip
-    # The profiles (v, beta, rho_r, inputs over s) beside the results, one file per plant.
-    for key, b in solutions.items():
-        mu = f"{float(b.attrs.get('mu_base', np.nan)):g}".replace(".", "p")
-        store.save_dataset(b, Path(spec.output) / "bounds" / f"bound_mu{mu}_{key[:8]}.nc")
-    return out
 
 
 def _combine(out: Path, tasks, names, instances, failed, attach_bounds=None, replicated=None):
@@ -531,7 +333,7 @@ def _combine(out: Path, tasks, names, instances, failed, attach_bounds=None, rep
     ds.attrs["failed_instances"] = json.dumps(lost)
     if attach_bounds is not None:
         ds = attach_bounds(ds)
-    ds = with_track_axis(by_swept_dims(ds, dims), _load_track)
+    ds = with_track_axis(by_swept_dims(ds, dims), load_study_track)
     if replicated is not None:
         ds = add_perturbation_z(ds, replicated[2], replicated[3])
     return ds, runs
