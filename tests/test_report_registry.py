@@ -126,20 +126,18 @@ KNOWN_CIRCLES = {
     frozenset({"jaxdrift.api", "jaxdrift.cli"}):
         "the API reads its defaults and checks from the command line's parser, and the "
         "command line calls the API's checked operations",
-    frozenset({"jaxdrift.params", "jaxdrift.vehicle.integrate", "jaxdrift.vehicle.model",
-               "jaxdrift.vehicle.plant", "jaxdrift.vehicle.symbolic"}):
-        "VehicleParams lives above the vehicle it parametrises, and the model's CasADi form "
-        "imports the model",
 }  # fmt: skip
 
 
 def _circles() -> set[frozenset]:
     """The package's import circles: strongly connected sets of two or more modules of the
-    graph with files as nodes and every import (function-level ones included) as an edge."""
+    graph with files as nodes and every import (function-level ones included) as an edge,
+    but those under ``if TYPE_CHECKING:`` (annotations only, never run)."""
     import grimp
     import networkx as nx
 
-    graph = grimp.build_graph("jaxdrift", include_external_packages=False)
+    graph = grimp.build_graph("jaxdrift", include_external_packages=False,
+                              exclude_type_checking_imports=True)  # fmt: skip
     edges = [(m, t) for m in graph.modules for t in graph.find_modules_directly_imported_by(m)]
     return {frozenset(c) for c in nx.strongly_connected_components(nx.DiGraph(edges))
             if len(c) > 1}  # fmt: skip

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import math
 from functools import partial
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
 from jax import lax
 
-from jaxdrift.params import VehicleParams
 from jaxdrift.vehicle.plant import NU, NX, check_shape, check_state_input, dynamics
+
+if TYPE_CHECKING:  # annotations only: the parameters live above the equations
+    from jaxdrift.params import VehicleParams
 
 
 def rk4_step(x, u, p: VehicleParams, dt, model=None):

@@ -21,16 +21,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from jaxdrift.vehicle.names import BOUNDED_STATES, INPUT_NAMES, STATE_NAMES
 from jaxdrift.vehicle.tires import TIRES, tire_law
 
-STATE_NAMES = ("X", "Y", "psi", "v", "r", "beta")
-INPUT_NAMES = ("a_cmd", "delta")
 KINEMATICS = {
     "paper": "the paper's eq. 2: v_dot = a_x, so sliding costs no speed",
     "exact": "exact planar kinematics of the CG (SPEC section 8)",
 }
-# The states the QP bounds (speed, yaw rate, sideslip: the envelope); X, Y, psi are free.
-BOUNDED_STATES = ("v", "r", "beta")
 
 
 @dataclass(frozen=True)
@@ -136,12 +133,12 @@ class VehicleModel:
         see :mod:`jaxdrift.vehicle.symbolic`."""
         from jaxdrift.vehicle.symbolic import dynamics_fx
 
-        return dynamics_fx(ca, x, delta, Fx, c, mu, self)
+        return dynamics_fx(ca, x, delta, Fx, c, mu, model=self)
 
     def casadi_dynamics(self, ca, x, u, c: dict, mu=None):
         from jaxdrift.vehicle.symbolic import dynamics
 
-        return dynamics(ca, x, u, c, mu, self)
+        return dynamics(ca, x, u, c, mu, model=self)
 
 
 DEFAULT = VehicleModel()

@@ -8,11 +8,15 @@ vmap it over states and parameters together. Passing any other shape raises a
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax.numpy as jnp
 
-from jaxdrift.params import VehicleParams
-from jaxdrift.vehicle.model import INPUT_NAMES, STATE_NAMES
+from jaxdrift.vehicle.names import INPUT_NAMES, STATE_NAMES
 from jaxdrift.vehicle.ops import JAX
+
+if TYPE_CHECKING:  # annotations only: the parameters live above the equations
+    from jaxdrift.params import VehicleParams
 
 NX, NU = len(STATE_NAMES), len(INPUT_NAMES)
 

@@ -20,9 +20,12 @@ points differ only in what they take as given:
 from __future__ import annotations
 
 from types import SimpleNamespace
+from typing import TYPE_CHECKING
 
-from jaxdrift.vehicle.model import DEFAULT, VehicleModel
 from jaxdrift.vehicle.ops import casadi_ops
+
+if TYPE_CHECKING:  # annotations only: the model dispatches to these equations
+    from jaxdrift.vehicle.model import VehicleModel
 
 
 def longitudinal_force(ca, a_cmd, v, c: dict, mu):
@@ -35,7 +38,7 @@ def longitudinal_force(ca, a_cmd, v, c: dict, mu):
     return ca.if_else(a_cmd >= 0.0, drive, brake)
 
 
-def axle_forces_fx(ca, x, delta, Fx, c: dict, mu, model: VehicleModel = DEFAULT) -> dict:
+def axle_forces_fx(ca, x, delta, Fx, c: dict, mu, model: VehicleModel) -> dict:
     """Axle forces, loads, slips and utilisations for applied force ``Fx`` (N).
 
     ``x`` is any indexable of the plant state ``[X, Y, psi, v, r, beta]`` (only v, r, beta
@@ -73,7 +76,7 @@ def _blend_weight(ca, v, c):
     return t * t * (3.0 - 2.0 * t)
 
 
-def dynamics_fx(ca, x, delta, Fx, c: dict, mu, model: VehicleModel = DEFAULT):
+def dynamics_fx(ca, x, delta, Fx, c: dict, mu, model: VehicleModel):
     """``xdot`` (list of 6 expressions) of ``model`` for applied force ``Fx`` (N).
 
     ``model.kinematics == "exact"`` selects SPEC section 8's exact planar kinematics for the
@@ -106,9 +109,9 @@ def dynamics_fx(ca, x, delta, Fx, c: dict, mu, model: VehicleModel = DEFAULT):
     return [v * ca.cos(psi + beta), v * ca.sin(psi + beta), r, v_dot, r_dot, beta_dot]
 
 
-def dynamics(ca, x, u, c: dict, mu=None, model: VehicleModel = DEFAULT):
+def dynamics(ca, x, u, c: dict, mu=None, *, model: VehicleModel):
     """``xdot`` (list of 6) for the plant's own input ``u = [a_cmd, delta]``; the mirror of
     ``jaxdrift.vehicle.plant.dynamics``. ``mu`` defaults to ``c["mu"]``."""
     mu = c["mu"] if mu is None else mu
     Fx = longitudinal_force(ca, u[0], x[3], c, mu)
-    return dynamics_fx(ca, x, u[1], Fx, c, mu, model)
+    return dynamics_fx(ca, x, u[1], Fx, c, mu, model=model)
