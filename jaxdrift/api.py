@@ -36,7 +36,7 @@ def open_dataset(path):
     return open_(path)
 
 
-def _result(result):
+def result_dataset(result):
     """A Dataset as given, or read from a file or from a folder holding ``results.nc`` (a
     study) or ``run.nc`` (a run)."""
     import xarray as xr
@@ -76,7 +76,7 @@ def instances(result):
 
     from jaxdrift.report.instances import instance_rows
 
-    ds = _result(result)
+    ds = result_dataset(result)
     header, rows = instance_rows(_spec_of(ds), ds)
     df = pd.DataFrame(rows, columns=header)
     for name in ("first_drift_lap", "laps_done"):  # laps stay integers beside their gaps
@@ -106,7 +106,7 @@ def select(result, **where):
 
     from jaxdrift.analysis.study_view import swept_dims
 
-    ds = _result(result)
+    ds = result_dataset(result)
     along = {n: c.dims[0] for n, c in ds.coords.items()
              if c.ndim == 1 and n not in ("lap", "step")}  # fmt: skip
     names = {**{keyword_name(n): n for n in along}, **{n: n for n in along}}
@@ -218,9 +218,9 @@ def _progress(value):
 
 
 def _command(name: str) -> argparse.ArgumentParser:
-    from jaxdrift import cli
+    from jaxdrift import commands
 
-    parser = cli.build_parser()
+    parser = commands.build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     return sub.choices[name]
 
@@ -363,7 +363,7 @@ def sweep(axes: dict | None = None, *, controller: dict | None = None,
             ``settle_tol``, ``slots``, ``replicates`` (1; K >= 2 runs K replicates of each
             cell and adds the ``replicate`` dim and the drift probability per cell).
     """
-    from jaxdrift import cli
+    from jaxdrift import commands
 
     if axes is not None and not isinstance(axes, Mapping):
         raise ValueError(f"axes = {axes!r}; allowed: a dict of axis name -> values, e.g. "
@@ -384,13 +384,13 @@ def sweep(axes: dict | None = None, *, controller: dict | None = None,
     for name, values in (axes or {}).items():
         if isinstance(values, str):
             try:
-                values = cli._parse_values(values, name)
-            except cli.UsageError as err:  # its words, less the option's dashes
+                values = commands.parse_values(values, name)
+            except commands.UsageError as err:  # its words, less the option's dashes
                 raise ValueError(str(err).replace(f"--{name}", name, 1)) from None
         grid[name] = list(values) if isinstance(values, list | tuple | range) else values
-    grows = bool(grid) and not any(name in cli.FRICTION_AXES for name in grid)
-    if not any(name in cli.FRICTION_AXES for name in grid):
-        grid = {"mu": cli._parse_values(cli.DEFAULT_SWEEP_MU, "mu"), **grid}
+    grows = bool(grid) and not any(name in commands.FRICTION_AXES for name in grid)
+    if not any(name in commands.FRICTION_AXES for name in grid):
+        grid = {"mu": commands.parse_values(commands.DEFAULT_SWEEP_MU, "mu"), **grid}
     data = dict(name="sweep", kind="sweep", track=str(args.track), laps=args.laps,
                 backend=args.backend, output=str(args.out), sweep=grid)  # fmt: skip
     for key, table in (("controller", controller), ("detector", detector),
@@ -420,7 +420,7 @@ def _refuse_default_axis(data: dict) -> None:
     """The ValueError of a sweep whose axes the default friction grid would multiply
     unasked, after the spec's own checks (a bad value is named first, as on the command
     line)."""
-    from jaxdrift import cli
+    from jaxdrift import commands
     from jaxdrift.sweep.spec import parse_spec
 
     parse_spec(dict(data), base_dir=Path.cwd())
@@ -428,7 +428,7 @@ def _refuse_default_axis(data: dict) -> None:
     cells = 1
     for values in axes.values():
         cells *= len(values) if isinstance(values, list) else 1
-    note = cli.default_axis_note(list(axes), cells, len(data["sweep"]["mu"]))
+    note = commands.default_axis_note(list(axes), cells, len(data["sweep"]["mu"]))
     raise ValueError(f"{note}; give a friction axis (e.g. {{'mu': [0.6], ...}}) to sweep "
                      "without it, or yes=True to add it")  # fmt: skip
 
@@ -444,7 +444,7 @@ def study(spec, *, out=None, workers: int | None = None, scheduler: str | None =
     Instances that failed every try are named in a warning (their errors in
     ``<output>/failed.json``) and no report is written, as on the command line.
     """
-    from jaxdrift import cli, jobs
+    from jaxdrift import commands, jobs
     from jaxdrift.sweep.executors import TLSFiles
     from jaxdrift.sweep.spec import load_spec, parse_spec
 
@@ -471,9 +471,9 @@ def study(spec, *, out=None, workers: int | None = None, scheduler: str | None =
     tls = TLSFiles(parsed.tls_ca_file, parsed.tls_cert, parsed.tls_key)
     with _bound(bound):
         try:
-            executor = cli._preflight(parsed, argparse.Namespace(yes=yes), tls,
+            executor = commands.preflight(parsed, argparse.Namespace(yes=yes), tls,
                                       "out" if out is not None else "output")  # fmt: skip
-        except cli.UsageError as err:
+        except commands.UsageError as err:
             raise ValueError(str(err)) from None
         step, close = _bar(progress, parsed.n_instances * parsed.laps, parsed.name, parsed.laps)
         try:  # another study in the folder, a refused scheduler: their own exceptions

@@ -1,7 +1,8 @@
-"""Command line: parse and dispatch only.
+"""Command line: dispatch and print only.
 
-(Over 300 lines: five sub-commands with their arguments, help texts and one-line error
-paths; splitting it per command would spread one parser over several files.)
+The grammar (every sub-command, option and help text) and the checks the API shares are
+in :mod:`jaxdrift.commands`; here each sub-command gets its handler, which checks what is
+its own, calls the engine and prints.
 
 A user's mistake (a value out of range, a missing file, a folder that cannot be written)
 is reported as one line on stderr naming the option or key, with exit status 2, before
@@ -11,94 +12,23 @@ any work; ``--debug`` shows its traceback instead. Ctrl-C exits with status 130.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
 import os
 import re
 import sys
 from pathlib import Path
 
-from jaxdrift.vehicle.model import KINEMATICS
-from jaxdrift.vehicle.tires import TIRES
-
-
-class UsageError(Exception):
-    """A mistake in the command line, a spec or the environment: one line, exit status 2."""
-
-    def __init__(self, message: str, prog: str | None = None):
-        super().__init__(message)
-        self.prog = prog
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse without the multi-line usage dump: an error is one line (see ``main``), and
-    without prefixes of options (``--lap 3`` read as ``--laps 3`` started a 12-lap default
-    run unasked; an unknown option is named with its nearest match instead)."""
-
-    def __init__(self, *args, **kwargs):
-        kwargs.setdefault("allow_abbrev", False)
-        super().__init__(*args, **kwargs)
-
-    def error(self, message):
-        raise UsageError(message, self.prog)
-
-
-@contextlib.contextmanager
-def _checking():
-    """While the command's input is checked, a ValueError (SpecError, AxisError, a
-    parameter's range, a track file, ...) is the user's mistake, not a bug."""
-    try:
-        yield
-    except ValueError as err:
-        raise UsageError(str(err)) from err
-
-
-def _int_in(lo: int, hi: int | None = None):
-    """An argparse type: an integer in ``[lo, hi]``, refused with the allowed range."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            value = None
-        if value is None or value < lo or (hi is not None and value > hi):
-            allowed = f"integer >= {lo}" if hi is None else f"integer in [{lo}, {hi}]"
-            raise argparse.ArgumentTypeError(f"{text}; allowed: {allowed}")
-        return value
-
-    return parse
-
-
-# The method names of jaxdrift.sim.rules.METHODS (a test holds them equal): that module
-# loads JAX, which the help path must not.
-METHOD_NAMES = ("be_lmpc", "grip", "fixed")
-# The tyre registry and the kinematics names load no JAX either.
-TIRE_NAMES, KINEMATICS_NAMES = tuple(TIRES), tuple(KINEMATICS)
-_REGISTRY = Path(__file__).parent / "qp" / "backends" / "registry.py"
-
-
-def _backend_names() -> list[str]:
-    """The names in the QP backend registry (``BACKENDS``).
-
-    Importing the registry loads JAX (a backend is jitted), a second and more on every
-    ``--help``; until something has imported it, its names are read from the dict literal
-    in its source, falling back to the import if that literal is not found.
-    """
-    import ast
-
-    loaded = sys.modules.get("jaxdrift.qp.backends.registry")
-    if loaded is None:
-        with contextlib.suppress(OSError, SyntaxError):
-            for node in ast.parse(_REGISTRY.read_text()).body:
-                target = node.target if isinstance(node, ast.AnnAssign) else (
-                    node.targets[0] if isinstance(node, ast.Assign) else None)  # fmt: skip
-                if (isinstance(target, ast.Name) and target.id == "BACKENDS"
-                        and isinstance(node.value, ast.Dict)):  # fmt: skip
-                    keys = [k.value for k in node.value.keys if isinstance(k, ast.Constant)]
-                    if keys and len(keys) == len(node.value.keys):
-                        return sorted(keys)
-        from jaxdrift.qp.backends import registry as loaded
-    return sorted(loaded.BACKENDS)
+from jaxdrift.commands import (
+    BOUND_LIMITS,
+    DEFAULT_SWEEP_MU,
+    FRICTION_AXES,
+    UsageError,
+    checking,
+    default_axis_note,
+    parse_values,
+    preflight,
+)
+from jaxdrift.commands import build_parser as build_grammar
 
 
 def _parse_select(text: str) -> dict:
@@ -140,7 +70,7 @@ def _figure_runs(args, n):
     selects = selects * n if len(selects) == 1 else selects or [{}] * n
     runs = []
     for f, where in zip(files, selects, strict=True):
-        with _checking():  # a missing file, a folder, one that is no NetCDF-4: named
+        with checking():  # a missing file, a folder, one that is no NetCDF-4: named
             ds = open_dataset(f)
         if where and not swept_dims(ds):
             raise UsageError(f"--select {_select_text(where)}: {f} is a run, not a study; "
@@ -218,13 +148,13 @@ def _cmd_figure(args) -> int:
         if twice is not None:
             raise UsageError(f"--laps {' '.join(map(str, args.laps))}: lap {twice} is given "
                              "twice; give each lap once")  # fmt: skip
-    with _checking():
+    with checking():
         jobs.check_output_dir(args.out)
     if args.name == "tire":
         from jaxdrift.params import VehicleParams
         from jaxdrift.plotting.tire import plot_tire_curves
 
-        with _checking():
+        with checking():
             vp = VehicleParams(mu=args.mu)
         fig, _, _ = plot_tire_curves(vp)
         for path in save_figure(fig, Path(args.out) / "fig3a_tire"):
@@ -239,7 +169,7 @@ def _cmd_figure(args) -> int:
         # overwrite it
         which = f"_{_file_part(_select_text(where))}" if where else ""
         path = Path(args.out) / f"animation{which}_laps{span}.{args.format}"
-        with _checking():  # an .mp4 without ffmpeg is refused here, before any frame
+        with checking():  # an .mp4 without ffmpeg is refused here, before any frame
             animate.writer_for(path, args.fps)
             fig, anim, art = animate.animate_laps(ds, laps, max_frames=args.frames,
                                                   fps=args.fps)  # fmt: skip
@@ -255,7 +185,7 @@ def _cmd_figure(args) -> int:
         runs = _figure_runs(args, n)
         files = args.files * n if len(args.files) == 1 else args.files
         labels = _compare_labels(files, [w for _, w in runs])
-        with _checking():
+        with checking():
             fig, _, _ = compare(*(ds for ds, _ in runs), labels=labels,
                                 laps=args.laps if args.laps else None)  # fmt: skip
         # named by what it compares: the next comparison does not overwrite this one
@@ -277,39 +207,28 @@ def _cmd_figures(args) -> int:
     from jaxdrift import api, jobs
 
     src = Path(args.result)
-    with _checking():
-        ds = api._result(src)  # a file, or a folder holding results.nc / run.nc
+    with checking():
+        ds = api.result_dataset(src)  # a file, or a folder holding results.nc / run.nc
     out = Path(args.out) if args.out else (src if src.is_dir() else src.parent)
-    with _checking():
+    with checking():
         jobs.check_output_dir(out, "out")
     if "spec" in ds.attrs:
         from jaxdrift.report import write_report
         from jaxdrift.sweep.spec import parse_spec
 
-        with _checking():  # a spec of another version names what it no longer reads
+        with checking():  # a spec of another version names what it no longer reads
             spec = parse_spec({**json.loads(ds.attrs["spec"]), "output": str(out)})
         paths = write_report(spec, ds)
     else:
         from jaxdrift.analysis.study_view import track_of
         from jaxdrift.report.main_case import write_run_report
 
-        with _checking():
+        with checking():
             track = track_of(ds)
         paths = write_run_report(ds, track, out)
     for path in paths:
         print(f"wrote {path}")
     return 0
-
-
-def _model_flags(p) -> None:
-    """The plant's model: tyre law, speed equation, and the magic formula's fall-off."""
-    p.add_argument("--tire", default="fiala", choices=TIRE_NAMES,
-                   help="lateral tyre law (jaxdrift.vehicle.tires)")  # fmt: skip
-    p.add_argument("--kinematics", default="paper", choices=KINEMATICS_NAMES,
-                   help="speed equation: paper (v_dot = a_x) or exact (SPEC sec. 8)")  # fmt: skip
-    p.add_argument("--mf-sliding", type=float, default=1.0,
-                   help="magic formula: force at full sliding over the peak, in (0, 1] "
-                   "(1: no fall-off)")  # fmt: skip
 
 
 def _cmd_run(args) -> int:
@@ -321,7 +240,7 @@ def _cmd_run(args) -> int:
     from jaxdrift.report.progress import LapProgress
     from jaxdrift.storage.cache import CacheDirError
 
-    with _checking():
+    with checking():
         controller, detector = _run_overrides(args.set, args.mu)
         # shared with jaxdrift.run(): the same checks, in the same words
         vp, model, cp, det, track, track_file = jobs.run_inputs(
@@ -389,7 +308,7 @@ def _run_overrides(items, mu: float = 0.6) -> tuple[dict, dict]:
             raise UsageError(f"--set {name}: run takes controller.<field> and "
                              "detector.<field>; the vehicle's are --mu, --lambda-x, --tire, "
                              "...")  # fmt: skip
-        values = _parse_values(text, name)
+        values = parse_values(text, name)
         if len(values) != 1:
             raise UsageError(f"--set {name}={text}: run takes one value; to compare values, "
                              f"sweep them: jaxdrift sweep --mu {mu:g} "
@@ -398,68 +317,6 @@ def _run_overrides(items, mu: float = 0.6) -> tuple[dict, dict]:
             raise UsageError(f"--set {name} is given twice; give it once")
         out[ns][field] = values[0]
     return out["controller"], out["detector"]
-
-
-def _is_int_axis(name: str) -> bool:
-    from jaxdrift.sweep.axes import CONTROLLER_STATIC
-
-    return name.startswith("controller.") and name.split(".", 1)[1] in CONTROLLER_STATIC
-
-
-def _is_bool_axis(name: str) -> bool:
-    return name.rsplit(".", 1)[-1] == "exact_kinematics"
-
-
-def _parse_values(text: str, name: str) -> list:
-    """``a:b:n`` (linspace, n points) or a comma list (numbers, or words for ``method``)."""
-    try:
-        if ":" in text:
-            a, b, n = text.split(":")
-            import numpy as np
-
-            if int(n) < 1:
-                raise ValueError
-            with np.errstate(all="ignore"):  # a span past the float range: named below
-                vals = [float(v) for v in np.linspace(float(a), float(b), int(n))]
-            ends = (float(a), float(b))
-            if all(map(math.isfinite, ends)) and not all(map(math.isfinite, vals)):
-                raise UsageError(f"--{name} {text}: the distance from start to stop overflows "
-                                 "a float; allowed: a range of finite width")  # fmt: skip
-            if _is_int_axis(name):
-                bad = [v for v in vals if v != round(v)]
-                if bad:
-                    raise UsageError(f"--set {name}={text}: {bad[0]:g} is not an integer; "
-                                     "give a range of integer points or a comma list")  # fmt: skip
-                vals = [int(round(v)) for v in vals]
-            return vals
-        out = []
-        for v in text.split(","):
-            v = v.strip()
-            if _is_bool_axis(name) and v.lower() in ("true", "false"):
-                out.append(v.lower() == "true")
-                continue
-            try:
-                out.append(int(v) if _is_int_axis(name) else float(v))
-            except ValueError:
-                out.append(v)  # words (methods); the axis check names bad ones
-        return out
-    except ValueError as err:
-        raise UsageError(
-            f"--{name}: expected 'start:stop:count' (count >= 1) or 'v1,v2,...', got {text!r}"
-        ) from err
-
-
-DEFAULT_SWEEP_MU = "0.4:1.2:64"
-FRICTION_AXES = ("mu", "plant.mu", "model.mu")
-
-
-def default_axis_note(named, n_named: int, n_default: int) -> str:
-    """What adding the default friction grid to the axes ``named`` (``n_named`` cells) does
-    to a sweep's size, in words: the text of the CLI's question and of the refusal in
-    :func:`jaxdrift.sweep`."""
-    return (f"no axis names a friction, so the default friction grid mu = {DEFAULT_SWEEP_MU} "
-            f"({n_default} values) would be added to {', '.join(named)}: {n_named} x "
-            f"{n_default} = {n_named * n_default} instances")  # fmt: skip
 
 
 def _confirm_default_axis(grid: dict, args) -> None:
@@ -532,11 +389,11 @@ def _sweep_grid(args) -> dict:
     mu = args.mu
     if mu is None and not any(a in FRICTION_AXES for a, _ in sets):
         mu = DEFAULT_SWEEP_MU
-    grid = {"mu": _parse_values(mu, "mu")} if mu else {}
+    grid = {"mu": parse_values(mu, "mu")} if mu else {}
     if args.lambda_x:
-        grid["lambda_x"] = _parse_values(args.lambda_x, "lambda-x")
+        grid["lambda_x"] = parse_values(args.lambda_x, "lambda-x")
     for axis, values in sets:
-        grid[axis] = _parse_values(values, axis)
+        grid[axis] = parse_values(values, axis)
     methods = (args.method or "be_lmpc").split(",")
     if len(methods) > 1:
         grid["method"] = methods
@@ -570,21 +427,21 @@ def _cmd_sweep(args) -> int:
     from jaxdrift.sweep.spec import parse_spec
     from jaxdrift.track import load_track
 
-    with _checking():
+    with checking():
         # Before the spec resolves it to an absolute path: the message shows it as typed.
         load_track(args.track)
         spec = parse_spec(data, base_dir=Path.cwd())
     # After the values are checked (a typo is named first) and before anything is made.
     _confirm_default_axis(grid, args)
     tls = TLSFiles(args.tls_ca_file or None, args.tls_cert or None, args.tls_key or None)
-    return _run_spec(spec, args, "sweep", _preflight(spec, args, tls, "--out"))
+    return _run_spec(spec, args, "sweep", preflight(spec, args, tls, "--out"))
 
 
 def _cmd_study(args) -> int:
     from jaxdrift.sweep.executors import TLSFiles
     from jaxdrift.sweep.spec import load_spec
 
-    with _checking():
+    with checking():
         spec = load_spec(args.spec)
     if args.out:
         spec.output = Path(args.out)
@@ -595,120 +452,7 @@ def _cmd_study(args) -> int:
     tls = TLSFiles(args.tls_ca_file or spec.tls_ca_file, args.tls_cert or spec.tls_cert,
                    args.tls_key or spec.tls_key)  # fmt: skip
     option = "--out" if args.out else "output"
-    return _run_spec(spec, args, "study", _preflight(spec, args, tls, option))
-
-
-def _duration(seconds: float) -> str:
-    if seconds < 90:
-        return f"{seconds:.0f} s"
-    if seconds < 3600:
-        return f"{seconds / 60:.0f} min"
-    if seconds < 48 * 3600:
-        return f"{seconds / 3600:.3g} h"
-    return f"{seconds / 86400:,.0f} days"
-
-
-def _check_settle_tol(spec, args) -> None:
-    """A settling tolerance without the 'settled' rule would be ignored: refused, naming the
-    flag (``sweep --settle-tol``) or the spec key. A spec's own value is told apart from the
-    default it is filled with (spec.json stores that default beside any stop rule)."""
-    from jaxdrift.sim.stop import DEFAULT_SETTLE_TOL
-
-    if "settled" in spec.stop:
-        return
-    flag = getattr(args, "settle_tol", None)
-    if flag is not None:
-        raise UsageError(f"--settle-tol {flag:g} applies to the 'settled' stop rule only; add "
-                         "--stop settled (or --stop first_drift,settled), or drop it")  # fmt: skip
-    if spec.settle_tol != DEFAULT_SETTLE_TOL:
-        raise UsageError(f"settle_tol = {spec.settle_tol:g} applies to the 'settled' stop rule "
-                         'only; add it to stop (stop = ["settled"] or ["first_drift", '
-                         '"settled"]), or drop settle_tol')  # fmt: skip
-
-
-def _warn_open_key(tls) -> None:
-    """A warning when the TLS client key (or the certificate holding it) can be read by
-    other users of this machine: whoever reads it can act as this client on the cluster.
-    Dask takes such a key; the study goes on."""
-    key = tls and (tls.key or tls.cert)
-    try:
-        mode = os.stat(key).st_mode if key else 0
-        if mode and not tls.key:  # a certificate is public; one holding its key is not
-            with open(key, "rb") as f:
-                mode = mode if b"PRIVATE KEY-----" in f.read(1 << 20) else 0
-    except OSError:
-        return  # a missing or unreadable file is named by the TLS checks that follow
-    if mode & 0o044:  # group or others may read it
-        print(f"jaxdrift: warning: the TLS key {key} can be read by other users (mode "
-              f"{mode & 0o7777:04o}); anyone who reads it can act as this client on the "
-              f"cluster: chmod 600 {key}", file=sys.stderr)  # fmt: skip
-
-
-def _preflight(spec, args, tls, out_option: str):
-    """Check everything the study needs before its first chunk (environment, track, the
-    size of the job, the output folder, the scheduler); returns its executor."""
-    import math
-
-    from jaxdrift import jobs
-    from jaxdrift.params import ControllerParams
-    from jaxdrift.sweep import calibration
-    from jaxdrift.sweep.axes import parse_axis
-    from jaxdrift.sweep.executors import make_executor, parse_scheduler
-    from jaxdrift.sweep.run import default_workers, env_workers
-    from jaxdrift.sweep.study_parts import default_chunk_size
-    from jaxdrift.sweep.worker import default_cache_dir
-    from jaxdrift.track import load_track
-
-    _check_settle_tol(spec, args)
-    with _checking():
-        jobs.check_report(spec)  # a grid its report cannot use: before any estimate
-        env_workers()  # a bad JAXDRIFT_WORKERS is named here, not deep in an executor
-        track = load_track(spec.track)
-        kind, value = parse_scheduler(spec.scheduler)
-        if kind == "tls":
-            _warn_open_key(tls)
-        workers = {"serial": 1, "processes": spec.workers or default_workers(),
-                   "local": value}.get(kind)  # fmt: skip
-        n = spec.n_instances
-        # chunks never mix shape-fixing values: one group per combination of them
-        groups = math.prod(len(v) for k, v in spec.sweep.items() if parse_axis(k).static)
-        if spec.boundary:  # rounds of batch points per learner, each round in chunks
-            b = spec.boundary
-            per_round = n // b["budget"] * b["batch"]
-            size = spec.chunk_size or default_chunk_size(per_round, spec.slots)
-            n_chunks = math.ceil(b["budget"] / b["batch"]) * math.ceil(per_round / size)
-        else:
-            size = spec.chunk_size or default_chunk_size(n, spec.slots)
-            n_chunks = groups * math.ceil(n // groups / size)
-        stored = Path(spec.output) / "chunks"
-        stored = len(list(stored.glob("chunk_*.nc"))) if stored.is_dir() else 0
-        cp = ControllerParams(**spec.controller)
-        bounds = jobs.bound_plan(spec)
-        bound_s = bounds.new * bounds.each_s if bounds and bounds.solved else 0.0
-        est = jobs.estimate_study(n, spec.laps, float(track.length), spec.backend, workers,
-                                  n_chunks, stored, cp, lanes=spec.slots or size,
-                                  calibration=calibration.load(), shapes=groups,
-                                  bound_s=bound_s)  # fmt: skip
-    where = (f"on {workers} worker{'s' if workers > 1 else ''}" if workers
-             else "of worker time (divide by the cluster's workers)")  # fmt: skip
-    resumed = f" ({stored} of {n_chunks} chunks stored)" if stored else ""
-    steps = float(f"{est.instance_steps:.3g}")  # an estimate: three figures at most
-    most = "at most " if spec.stop or spec.boundary else ""  # stop rules end runs early
-    size = (f"{n:,} instances{resumed}, ~{steps:,.0f} instance-steps to run, "
-            f"estimated {most}{_duration(est.wall_s)} {where} with {spec.backend}")  # fmt: skip
-    # The output folder is made last, so a refused study leaves nothing behind (executors
-    # start their workers only when they map).
-    if workers and est.wall_s > jobs.CONFIRM_ABOVE_S and not args.yes:
-        raise UsageError(f"{size}: above {_duration(jobs.CONFIRM_ABOVE_S)}; add --yes to "
-                         "start it, or sweep fewer values")  # fmt: skip
-    with _checking():
-        executor = make_executor(spec.scheduler, spec.workers, spec.retries,
-                                 default_cache_dir(), tls=tls)  # fmt: skip
-        jobs.check_output_dir(spec.output, out_option)
-    print(f"{size} ({est.parts()}; step cost {est.source}; an estimate)", file=sys.stderr)
-    if bounds is not None:
-        print(bounds.describe(), file=sys.stderr)
-    return executor
+    return _run_spec(spec, args, "study", preflight(spec, args, tls, option))
 
 
 def _run_spec(spec, args, cmd: str, executor) -> int:
@@ -865,7 +609,6 @@ def _solve_bound(min_time_lap, track, vp, cp, args, which: str):
     return ds
 
 
-BOUND_LIMITS = ("delta_max", "ddelta_max", "a_d_max", "a_b_max", "v_max")
 # The steering limit stays below 90 deg: the kinematic blend of the plant takes tan(delta),
 # which has its pole there, and no front axle steers that far.
 DELTA_MAX_BELOW = math.pi / 2
@@ -910,19 +653,6 @@ def _bound_frictions(text: str) -> list[float]:
     return mus
 
 
-class _Once(argparse.Action):
-    """An option that takes one value and refuses a second (argparse keeps the last one
-    silently): ``bound --mu 0.6 --mu 0.8`` would solve 0.8 alone."""
-
-    def __call__(self, parser, namespace, values, option_string=None):
-        seen, first = f"_{self.dest}_given", getattr(namespace, self.dest)
-        if getattr(namespace, seen, False):
-            hint = f"give one comma list: {option_string} {first},{values}"
-            raise argparse.ArgumentError(self, f"given twice ({first}, then {values}); {hint}")
-        setattr(namespace, seen, True)
-        setattr(namespace, self.dest, values)
-
-
 def _multistart_bounds(track, vps, cp, args, starts, single):
     """Each friction value solved from ``starts``, its neighbours in ``--mu`` (sorted) as the
     neighbour starts; one line per start on stderr."""
@@ -940,104 +670,6 @@ def _multistart_bounds(track, vps, cp, args, starts, single):
     return out
 
 
-DESCRIPTION = """\
-Simulate BE-LMPC laps of a 1:10 car and study when drift emerges.
-
-'run' drives one case lap by lap, 'sweep' and 'study' run batched grids of cases
-(resumable, on local processes or a Dask cluster); each writes a NetCDF Dataset,
-Markdown and CSV tables and PNG/PDF figures into its output folder."""
-
-EPILOG = """\
-examples:
-  jaxdrift run                                  the paper's main case (mu 0.6, 12 laps)
-  jaxdrift run --mu 0.8 --method grip --out results/grip08
-  jaxdrift sweep --mu 0.4:1.2:9 --laps 8        nine friction values, batched
-  jaxdrift study studies/friction_sweep.toml    a study spec (Table 4, Fig. 7)
-  jaxdrift bound --mu 0.6,1.0                   minimum-time laps (the bound extra)
-  jaxdrift figure tire                          paper Fig. 3(a)
-  jaxdrift figures results/sweep                redraw a stored result's tables and figures
-
-'jaxdrift COMMAND --help' lists a command's options and their defaults."""
-
-RUN_DESCRIPTION = """\
-Drive one case lap by lap: two path-following laps, then BE-LMPC learning laps. Prints
-the lap table and writes run.nc (the Dataset), laps.md and Figs. 5, 6 and 3(b)."""
-RUN_EPILOG = """\
-examples:
-  jaxdrift run                                  the paper's main case
-  jaxdrift run --mu 1.0 --laps 8 --backend daqp
-  jaxdrift run --mu 0.6 --model-mu 0.8          a model that over-estimates friction
-  jaxdrift run --set controller.N=40 --set detector.beta_th_deg=10
-  jaxdrift run --track studies/tracks/paper80_patch_hairpin.toml --model-friction map"""
-
-SWEEP_DESCRIPTION = """\
-A batched sweep over any parameters, run as a study of kind 'sweep': the same executors,
-retries, resume and report. Prints a per-instance summary and writes results.nc, the
-per-lap and summary tables (Markdown, CSV) and a figure of lap events, lap times and
-rear-axle utilisation into --out.
-
-VALUES are 'start:stop:count' (evenly spaced) or a comma list."""
-SWEEP_EPILOG = """\
-examples:
-  jaxdrift sweep --mu 0.4:1.2:9
-  jaxdrift sweep --mu 0.6,1.0 --method be_lmpc,grip,fixed
-  jaxdrift sweep --set plant.mu=0.6 --set model.mu=0.4:1.2:5   plant 0.6, model varied
-  jaxdrift sweep --mu '' --set controller.beta_max=0.5,0.66 --laps 8"""
-
-STUDY_DESCRIPTION = """\
-Run a study spec (TOML): its grid in chunks stored as they finish, so the same command
-resumes an interrupted study; then the report of its kind (tables and figures)."""
-STUDY_EPILOG = """\
-examples:
-  jaxdrift study studies/friction_sweep.toml
-  jaxdrift study studies/mu_grid.toml --scheduler local:4
-  jaxdrift study studies/mu_grid.toml --scheduler tls://10.0.0.5:8786 --tls-ca-file ca.pem"""
-
-BOUND_DESCRIPTION = """\
-The minimum-time flying lap of the plant model at each friction value (CasADi + IPOPT),
-replayed through the plant; writes its table (Markdown, CSV) and profiles (NetCDF).
-Needs the bound extra: pip install -e ".[bound]"."""
-BOUND_EPILOG = """\
-examples:
-  jaxdrift bound --mu 0.6
-  jaxdrift bound --mu 0.4,0.6,0.8,1.0 --mesh 200"""
-
-FIGURE_DESCRIPTION = """\
-Write a stand-alone figure (PNG and PDF), a film of laps of a run (GIF, or MP4 where
-ffmpeg is installed), or two runs overlaid."""
-FIGURE_EPILOG = """\
-examples:
-  jaxdrift figure tire --mu 0.8
-  jaxdrift figure animate results/main/run.nc --laps 7 8          laps 7 and 8 as a GIF
-  jaxdrift figure animate results/main/run.nc --laps 11 --format mp4   (needs ffmpeg)
-  jaxdrift figure compare results/main/run.nc results/grip/run.nc  lap times, v(s), beta(s)"""
-
-
-FIGURES_DESCRIPTION = """\
-Redraw the tables and figures of a stored result with this version's report: a study's
-(from results.nc and the spec it stores) or a run's (run.nc). Nothing is simulated."""
-FIGURES_EPILOG = """\
-examples:
-  jaxdrift figures results/sweep                 the sweep's report, again, in its folder
-  jaxdrift figures results/main/run.nc --out figs   a run's laps.md and Figs. 5, 6, 3(b)"""
-
-
-class _Formatter(argparse.RawDescriptionHelpFormatter):
-    """Descriptions and examples as written, and each option's default after its help.
-
-    A default that means "not given" (None, False, "") is not shown: the help text says
-    what happens then.
-    """
-
-    def _get_help_string(self, action):
-        text = action.help or ""
-        default = action.default
-        if ("%(default)" in text or default is argparse.SUPPRESS or default in (None, "")
-                or isinstance(default, bool) or not action.option_strings):  # fmt: skip
-            return text
-        return f"{text} (default: %(default)s)" if text else "default: %(default)s"
-
-
 def _stored_work(out: Path) -> str:
     """What an interrupted study keeps: whole chunks and, of the chunks that were running
     with ``slots``, the instances they had stored (chunks/chunk_NNNNN.parts/)."""
@@ -1047,211 +679,6 @@ def _stored_work(out: Path) -> str:
     if parts:
         text += f" and {parts} instance{'' if parts == 1 else 's'} of unfinished chunks"
     return text
-
-
-def build_parser() -> argparse.ArgumentParser:
-    from jaxdrift import __version__
-
-    parser = _Parser(prog="jaxdrift", description=DESCRIPTION, epilog=EPILOG,
-                     formatter_class=_Formatter)  # fmt: skip
-    parser.add_argument("--version", action="version", version=f"jaxdrift {__version__}")
-    parser.add_argument("--debug", action="store_true",
-                        help="show the traceback of any error, a mistake's included")  # fmt: skip
-    # Also accepted after the command; SUPPRESS keeps the sub-parser's default from
-    # overwriting a --debug given before it.
-    debug = _Parser(add_help=False)
-    debug.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
-                       help="show the traceback of any error")  # fmt: skip
-    sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
-
-    def command(name, help, description, epilog, parents=(debug,)):  # noqa: A002
-        return sub.add_parser(name, help=help, description=description, epilog=epilog,
-                              parents=list(parents), formatter_class=_Formatter)  # fmt: skip
-
-    backends = _backend_names()
-    run = command("run", "one BE-LMPC lap run (default: the paper's main case)",
-                  RUN_DESCRIPTION, RUN_EPILOG)  # fmt: skip
-    run.add_argument("--mu", type=float, default=0.6, help="tyre-road friction coefficient")
-    run.add_argument("--method", default="be_lmpc", choices=METHOD_NAMES,
-                     help="envelope rule: be_lmpc (paper), grip (sideslip bound held), fixed "
-                     "(envelope held)")  # fmt: skip
-    run.add_argument("--laps", type=_int_in(3, 100), default=12,
-                     help="total laps incl. the 2 path-following laps (3-100)")  # fmt: skip
-    run.add_argument("--track", default="paper80",
-                     help="a named track (paper80, stadium) or a track .toml file")  # fmt: skip
-    run.add_argument("--lambda-x", type=float, default=0.5,
-                     help="front share of the longitudinal force (0-1)")  # fmt: skip
-    run.add_argument(
-        "--backend",
-        default="clarabel",
-        choices=backends,
-        help="QP solver: clarabel is the reference, daqp fast, structured_jit fastest per "
-        "step (the whole step in one jitted loop; its first run compiles it for 15-20 s, "
-        "later runs load it from the compilation cache: it pays off only for long runs or "
-        "once cached)",
-    )
-    run.add_argument("--model-mu", type=float, default=None,
-                     help="friction the controller's model believes (default: the road's "
-                     "--mu)")  # fmt: skip
-    _model_flags(run)
-    run.add_argument("--model-tire", default=None, choices=TIRE_NAMES,
-                     help="tyre law of the controller's model (default: --tire)")  # fmt: skip
-    run.add_argument("--model-kinematics", default=None, choices=KINEMATICS_NAMES,
-                     help="speed equation of the controller's model "
-                     "(default: --kinematics)")  # fmt: skip
-    run.add_argument("--model-friction", default="scalar", choices=["scalar", "map"],
-                     help="with a track friction map: the model believes one value "
-                     "(scalar) or knows the map (map)")  # fmt: skip
-    run.add_argument("--set", action="append", metavar="NAME=VALUE",
-                     help="a controller or detector setting, e.g. --set controller.N=40 or "
-                     "--set detector.beta_th_deg=10 (repeatable; one value each)")  # fmt: skip
-    run.add_argument("--out", default="results/main", help="output folder")
-    run.add_argument(
-        "--no-bound",
-        action="store_true",
-        help="skip the minimum-time bound (the 'time / bound' column)",
-    )
-    run.set_defaults(func=_cmd_run)
-    sw = command("sweep", "batched sweep over any parameters (a study of kind sweep)",
-                 SWEEP_DESCRIPTION, SWEEP_EPILOG)  # fmt: skip
-    sw.add_argument("--mu", default=None, metavar="VALUES",
-                    help="friction of plant and model together; '' for none (default "
-                    f"{DEFAULT_SWEEP_MU} unless a --set axis names a friction)")  # fmt: skip
-    sw.add_argument(
-        "--lambda-x",
-        default="",
-        metavar="VALUES",
-        help="optional second axis: front share of the longitudinal force",
-    )
-    sw.add_argument("--set", action="append", metavar="AXIS=VALUES",
-                    help="any axis: plant.<field>, model.<field>, controller.<field>, "
-                    "detector.<field> or a vehicle field, e.g. --set model.mu=0.4:1.2:5 "
-                    "(repeatable)")  # fmt: skip
-    sw.add_argument(
-        "--method",
-        default=None,
-        help=f"one method or a comma list of {', '.join(METHOD_NAMES)} (default be_lmpc)",
-    )
-    sw.add_argument("--laps", type=_int_in(3, 100), default=12,
-                    help="total laps incl. the 2 path-following laps (3-100)")  # fmt: skip
-    sw.add_argument("--track", default="paper80", help="as for 'run'")
-    sw.add_argument("--backend", default="daqp", choices=backends,
-                    help="QP solver: daqp, structured_jit (faster per step: the whole step "
-                    "in one jitted loop, compiled for 15-20 s on its first run and loaded from "
-                    "the compilation cache later, so it pays off only for long or large "
-                    "sweeps or once cached), clarabel (the reference)")  # fmt: skip
-    sw.add_argument(
-        "--workers",
-        type=_int_in(1),
-        default=None,
-        help="worker processes (default: one per core, or env JAXDRIFT_WORKERS)",
-    )
-    sw.add_argument("--stop", default="", metavar="RULES",
-                    help="when an instance is done before its laps: budget (default), "
-                    "first_drift, settled, or a comma list (first_drift,settled)")  # fmt: skip
-    sw.add_argument("--settle-tol", type=float, default=None, metavar="TOL",
-                    help="'settled': lap time changed by less than TOL (relative) over 3 "
-                    "consecutive laps (default 0.001)")  # fmt: skip
-    sw.add_argument("--slots", type=_int_in(1), default=None, metavar="N",
-                    help="lanes per batch: a finished instance's lane is taken by the next "
-                    "one of its chunk (default: one lane per instance)")  # fmt: skip
-    sw.add_argument("--replicates", type=_int_in(1, 1000), default=1, metavar="K",
-                    help="K runs of each cell, replicate k > 0 with the path follower's "
-                    "speed (the initial speed) x (1 + 1e-5 z_k), the same z_k at every cell: "
-                    "drift probability per cell, 95%% Wilson interval")  # fmt: skip
-    sw.add_argument("--yes", action="store_true",
-                    help="start even if the estimated wall time is above an hour, or if the "
-                    "default friction grid (no --mu) multiplies the axes given")  # fmt: skip
-    sw.add_argument("--recompute", action="store_true",
-                    help="when --out holds chunks of other inputs, compute them again")  # fmt: skip
-    sw.add_argument("--scheduler", default="",
-                    help="as for 'study' (default: processes)")  # fmt: skip
-    sw.add_argument("--tls-ca-file", default="", help="tls:// scheduler: the cluster's CA (PEM)")
-    sw.add_argument("--tls-cert", default="", help="tls:// scheduler: this client's certificate")
-    sw.add_argument("--tls-key", default="", help="tls:// scheduler: its key (if not in the cert)")
-    sw.add_argument("--out", default="results/sweep", help="output folder")
-    sw.add_argument(
-        "--no-bound",
-        action="store_true",
-        help="skip the minimum-time bounds (lap_time_bound, the gap columns)",
-    )
-    sw.set_defaults(func=_cmd_sweep)
-    st = command("study", "run a study spec (TOML) with resumable storage",
-                 STUDY_DESCRIPTION, STUDY_EPILOG)  # fmt: skip
-    st.add_argument("spec", help="a study spec, e.g. studies/friction_sweep.toml")
-    st.add_argument("--out", default="", help="output folder (default: the spec's 'output')")
-    st.add_argument(
-        "--scheduler",
-        default="",
-        help="serial | processes | local[:N] (Dask LocalCluster) | tls://HOST:PORT "
-        "(a Dask scheduler over TLS) | tcp://HOST:PORT (trusted networks only) (default: "
-        "the spec's 'scheduler', else processes)",
-    )
-    st.add_argument(
-        "--workers",
-        type=_int_in(1),
-        default=None,
-        help="local worker processes (default: the spec's, else one per core)",
-    )
-    st.add_argument("--yes", action="store_true",
-                    help="start even if the estimated wall time is above an hour")  # fmt: skip
-    st.add_argument("--recompute", action="store_true",
-                    help="when the inputs changed since the chunks were stored (track file, "
-                    "overrides, versions), compute them again instead of refusing")  # fmt: skip
-    st.add_argument("--tls-ca-file", default="", help="tls:// scheduler: the cluster's CA (PEM)")
-    st.add_argument("--tls-cert", default="", help="tls:// scheduler: this client's certificate")
-    st.add_argument("--tls-key", default="", help="tls:// scheduler: its key (if not in the cert)")
-    st.set_defaults(func=_cmd_study)
-    fig = command("figure", "write a stand-alone figure", FIGURE_DESCRIPTION, FIGURE_EPILOG)
-    fig.add_argument("name", choices=["tire", "animate", "compare"],
-                     help="tire: paper Fig. 3(a), tyre curves; animate: the car driving laps "
-                     "of RUN.nc; compare: two runs or more overlaid")  # fmt: skip
-    fig.add_argument("files", nargs="*", metavar="RUN.nc",
-                     help="animate: one run file (or a study's results.nc with --select); "
-                     "compare: two or more")  # fmt: skip
-    fig.add_argument("--select", action="append", metavar="AXIS=VALUE,...",
-                     help="animate, compare: the instance of a study file (results.nc) to "
-                     "draw, e.g. mu=0.4,plant.tire=fiala; one for every file, one per file, "
-                     "or (compare) one per instance with one file")  # fmt: skip
-    fig.add_argument("--mu", type=float, default=0.6, help="tire: tyre-road friction coefficient")
-    fig.add_argument("--laps", type=_int_in(1), nargs="+", default=None, metavar="LAP",
-                     help="animate: the laps to drive, e.g. 7 8 (default: the last); "
-                     "compare: the lap of every run, or one of each")  # fmt: skip
-    fig.add_argument("--format", choices=["gif", "mp4"], default="gif",
-                     help="animate: gif (nothing to install) or mp4 (needs ffmpeg)")  # fmt: skip
-    fig.add_argument("--fps", type=_int_in(1, 60), default=20, help="animate: frames per second")
-    fig.add_argument("--frames", type=_int_in(2), default=300,
-                     help="animate: at most this many frames (every k-th sample past)")  # fmt: skip
-    fig.add_argument("--out", default="results", help="output folder")
-    fig.set_defaults(func=_cmd_figure)
-    figs = command("figures", "redraw a result's tables and figures (nothing is simulated)",
-                   FIGURES_DESCRIPTION, FIGURES_EPILOG)  # fmt: skip
-    figs.add_argument("result", metavar="RESULT",
-                      help="a result folder (with results.nc or run.nc), or the file")  # fmt: skip
-    figs.add_argument("--out", default="", help="write them here (default: beside the result)")
-    figs.set_defaults(func=_cmd_figures)
-    bd = command("bound", "minimum-time lap of the plant model (needs the bound extra)",
-                 BOUND_DESCRIPTION, BOUND_EPILOG)  # fmt: skip
-    bd.add_argument("--mu", default="0.6", action=_Once,
-                    help="friction, one value or a comma list")  # fmt: skip
-    bd.add_argument("--track", default="paper80", help="'paper80', 'stadium' or a .toml")
-    bd.add_argument("--mesh", type=int, default=400, help="mesh intervals over the lap")
-    _model_flags(bd)
-    bd.add_argument("--exact-speed", action="store_true",
-                    help="the same as --kinematics exact")  # fmt: skip
-    bd.add_argument("--starts", default="centreline",
-                    help="IPOPT starts, best kept: 'all' or a comma list of centreline, "
-                         "kinematics, neighbour, sliding (jaxdrift.bound.multistart)")  # fmt: skip
-    bd.add_argument("--limit", action="append", metavar="NAME=VALUE",
-                    help="a controller limit the bound obeys, e.g. ddelta_max=3.0 (rad/s); "
-                         f"NAME: {', '.join(BOUND_LIMITS)}; repeatable")  # fmt: skip
-    bd.add_argument("--no-cache", action="store_true", help="solve again, ignore the cache")
-    bd.add_argument("--retry-failed", action="store_true",
-                    help="solve again the cases whose failure is cached (a failed solve is "
-                         "kept with its reason, so it is not repeated on every run)")  # fmt: skip
-    bd.add_argument("--out", default="results/bound", help="output folder")
-    bd.set_defaults(func=_cmd_bound)
-    return parser
 
 
 def _dash_hint(argv: list[str], message: str) -> str:
@@ -1304,6 +731,21 @@ def _near_hint(parser, argv: list[str], err: UsageError) -> tuple[str, str]:
         match = difflib.get_close_matches(m[1], allowed, n=1, cutoff=0.6)
         return prog, f"; did you mean '{match[0]}'?" if match else ""
     return prog, ""
+
+
+# The handler of each sub-command (figure and figures included).
+HANDLERS = {"run": "_cmd_run", "sweep": "_cmd_sweep", "study": "_cmd_study",
+            "figure": "_cmd_figure", "figures": "_cmd_figures", "bound": "_cmd_bound"}  # fmt: skip
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The grammar (:func:`jaxdrift.commands.build_parser`) with each sub-command's
+    handler as its ``func`` (looked up when the parser is built)."""
+    parser = build_grammar()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for name, handler in HANDLERS.items():
+        sub.choices[name].set_defaults(func=globals()[handler])
+    return parser
 
 
 def main(argv=None) -> int:

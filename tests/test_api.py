@@ -15,7 +15,7 @@ import xarray as xr
 from test_metrics import _synthetic_run
 
 import jaxdrift
-from jaxdrift import cli
+from jaxdrift import cli, commands
 
 matplotlib.use("Agg")
 
@@ -117,7 +117,7 @@ def test_sweep_builds_the_command_lines_study(monkeypatch, tmp_path):
     jaxdrift.sweep({"plant.mu": "0.6", "model.mu": "0.4:0.8:3"}, stop=["first_drift"])
     (data, kw), (other, _) = seen
     # no axis names a friction: the default grid, added as asked (yes=True)
-    assert data["sweep"]["mu"] == cli._parse_values(cli.DEFAULT_SWEEP_MU, "mu")
+    assert data["sweep"]["mu"] == commands.parse_values(commands.DEFAULT_SWEEP_MU, "mu")
     assert data["sweep"]["controller.N"] == [20, 40] and data["detector"] == {"t_d": 0.5}
     assert data["laps"] == 4 and data["backend"] == "daqp" and kw["bound"] is False
     assert "mu" not in other["sweep"] and other["sweep"]["plant.mu"] == [0.6]

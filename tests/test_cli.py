@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from jaxdrift import cli, jobs
+from jaxdrift import cli, commands, jobs
 from jaxdrift.qp.backends import registry
 
 
@@ -152,10 +152,10 @@ def test_figure_tire_refuses_a_bad_mu(capsys, tmp_path):
 
 
 def test_debug_shows_the_traceback(capsys, no_work):
-    with pytest.raises(cli.UsageError) as info:
+    with pytest.raises(commands.UsageError) as info:
         cli.main(["--debug", "run", "--mu", "-1"])
     assert "VehicleParams.mu" in str(info.value.__cause__)
-    with pytest.raises(cli.UsageError):
+    with pytest.raises(commands.UsageError):
         cli.main(["run", "--mu", "-1", "--debug"])
     refused(capsys, ["run", "--mu", "-1"], "VehicleParams.mu")  # and without it, one line
 
@@ -184,9 +184,9 @@ def test_every_registered_backend_has_a_step_cost_of_its_own():
     """A structured_jit sweep of 64 x 12 laps was estimated at 34 min (clarabel's cost, the
     fallback for a backend without one) and took 4 min: every backend the CLI offers is
     estimated from its own figure, the fused step below DAQP as measured."""
-    from jaxdrift.cli import _backend_names
+    from jaxdrift.commands import backend_names
 
-    assert set(_backend_names()) <= set(jobs.STEP_COST_S)
+    assert set(backend_names()) <= set(jobs.STEP_COST_S)
     cost = {b: jobs.estimate_study(64, 12, 80.0, b, 2, 4).sim_s for b in jobs.STEP_COST_S}
     assert cost["structured_jit"] < cost["structured"] < cost["daqp"] < cost["clarabel"]
 
@@ -324,11 +324,10 @@ def test_ctrl_c_in_run_saves_the_completed_laps(tmp_path):
 def test_boolean_and_integer_axes_parse_from_the_command_line():
     """``--set exact_kinematics=true,false`` and ``--set controller.N=10:20:2`` reach the
     spec as booleans and integers (they were refused: "'true'; allowed: true, false")."""
-    from jaxdrift import cli
     from jaxdrift.sweep.spec import parse_spec
 
-    kin = cli._parse_values("true,False", "exact_kinematics")
-    N = cli._parse_values("10:20:2", "controller.N")
+    kin = commands.parse_values("true,False", "exact_kinematics")
+    N = commands.parse_values("10:20:2", "controller.N")
     assert kin == [True, False] and N == [10, 20] and all(type(n) is int for n in N)
     spec = parse_spec({"name": "x", "kind": "sweep", "sweep": {"exact_kinematics": kin,
                        "controller.N": N}})  # fmt: skip
@@ -336,8 +335,10 @@ def test_boolean_and_integer_axes_parse_from_the_command_line():
         10,
         20,
     ]
-    with pytest.raises(cli.UsageError, match=r"controller.N=10:20:4: 13.3333 is not an integer"):
-        cli._parse_values("10:20:4", "controller.N")
+    with pytest.raises(
+        commands.UsageError, match=r"controller.N=10:20:4: 13.3333 is not an integer"
+    ):
+        commands.parse_values("10:20:4", "controller.N")
 
 
 @pytest.mark.parametrize(("argv", "says"), [

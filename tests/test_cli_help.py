@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from jaxdrift import cli
+from jaxdrift import cli, commands
 
 COMMANDS = ("run", "sweep", "study", "figure", "figures", "bound")
 
@@ -107,17 +107,17 @@ def test_backend_names_read_from_the_registry_source(monkeypatch):
     from jaxdrift.qp.backends import registry
 
     monkeypatch.delitem(sys.modules, "jaxdrift.qp.backends.registry")
-    assert cli._backend_names() == sorted(registry.BACKENDS)
+    assert commands.backend_names() == sorted(registry.BACKENDS)
     # a registry whose literal cannot be read: the import answers instead
-    monkeypatch.setattr(cli, "_REGISTRY", cli._REGISTRY.with_name("no_such_file.py"))
+    monkeypatch.setattr(commands, "REGISTRY", commands.REGISTRY.with_name("no_such_file.py"))
     monkeypatch.setitem(registry.BACKENDS, "fakeqp", registry.BACKENDS["daqp"])
-    assert "fakeqp" in cli._backend_names()
+    assert "fakeqp" in commands.backend_names()
 
 
 def test_method_names_are_the_rules_methods():
     from jaxdrift.sim.rules import METHODS
 
-    assert list(cli.METHOD_NAMES) == list(METHODS)
+    assert list(commands.METHOD_NAMES) == list(METHODS)
 
 
 @pytest.mark.parametrize("command", ["run", "sweep"])

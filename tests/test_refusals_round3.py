@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import jaxdrift
-from jaxdrift import cli
+from jaxdrift import cli, commands
 from jaxdrift.analysis.dataset import open_dataset
 from jaxdrift.sweep.executors import TLSFiles
 from jaxdrift.sweep.spec import parse_spec
@@ -57,23 +57,23 @@ def _spec(tmp_path, **keys):
 def test_settle_tol_without_the_settled_rule_is_refused_naming_the_flag(tmp_path, capsys,
                                                                        no_work):  # fmt: skip
     spec = _spec(tmp_path, settle_tol=0.01)
-    with pytest.raises(cli.UsageError) as err:
-        cli._preflight(spec, Namespace(yes=True, settle_tol=0.01), None, "--out")
+    with pytest.raises(commands.UsageError) as err:
+        commands.preflight(spec, Namespace(yes=True, settle_tol=0.01), None, "--out")
     msg = str(err.value)
     assert msg.startswith("--settle-tol 0.01 applies to the 'settled' stop rule only")
     assert "--stop settled" in msg and "\n" not in msg
-    with pytest.raises(cli.UsageError, match=r"^settle_tol = 0.01 applies to the 'settled'"):
-        cli._preflight(spec, Namespace(yes=True), None, "output")  # a spec's (or the API's)
+    with pytest.raises(commands.UsageError, match=r"^settle_tol = 0.01 applies to the 'settled'"):
+        commands.preflight(spec, Namespace(yes=True), None, "output")  # a spec's (or the API's)
     assert not (tmp_path / "out").exists()
 
 
 def test_settle_tol_with_the_settled_rule_or_a_resolved_spec_passes(tmp_path, capsys, no_work):
     for stop in (["settled"], ["first_drift", "settled"]):
-        cli._preflight(_spec(tmp_path, stop=stop, settle_tol=0.01), Namespace(yes=True), None,
+        commands.preflight(_spec(tmp_path, stop=stop, settle_tol=0.01), Namespace(yes=True), None,
                        "output")  # fmt: skip
     # spec.json keeps the default tolerance beside any stop rule: read back, it is no mistake
     resolved = _spec(tmp_path, stop=["first_drift"], settle_tol=1e-3)
-    cli._preflight(resolved, Namespace(yes=True), None, "output")
+    commands.preflight(resolved, Namespace(yes=True), None, "output")
 
 
 def test_sweep_settle_tol_without_settled_exits_2_in_one_line(tmp_path, capsys, no_work):
@@ -271,7 +271,9 @@ def test_figure_tire_refuses_a_file_and_laps(tmp_path, capsys):
 
 
 def test_bound_refuses_a_repeated_mu_and_a_value_listed_twice(tmp_path, capsys):
-    with pytest.raises(cli.UsageError, match=r"argument --mu: given twice \(0\.6, then 0\.8\)"):
+    with pytest.raises(
+        commands.UsageError, match=r"argument --mu: given twice \(0\.6, then 0\.8\)"
+    ):
         cli.build_parser().parse_args(["bound", "--mu", "0.6", "--mu", "0.8"])
     with pytest.raises(ValueError, match=r"^--mu '0\.6,0\.8,0\.6': 0\.6 is listed twice"):
         cli._bound_frictions("0.6,0.8,0.6")
@@ -312,8 +314,8 @@ def test_a_tls_key_others_can_read_is_warned_about(tmp_path, capsys, no_work, mo
     key.chmod(mode)
     tls = TLSFiles(str(tmp_path / "ca.pem"), str(tmp_path / "cert.pem"), str(key))
     spec = _spec(tmp_path, scheduler="tls://127.0.0.1:8786")
-    with pytest.raises(cli.UsageError, match="is not a PEM certificate"):  # refused after it
-        cli._preflight(spec, Namespace(yes=True), tls, "output")
+    with pytest.raises(commands.UsageError, match="is not a PEM certificate"):  # refused after it
+        commands.preflight(spec, Namespace(yes=True), tls, "output")
     err = capsys.readouterr().err
     line = (f"jaxdrift: warning: the TLS key {key} can be read by other users (mode "
             f"{stat.S_IMODE(key.stat().st_mode):04o}); anyone who reads it can act as this "
@@ -325,8 +327,8 @@ def test_a_tls_key_others_can_read_is_warned_about(tmp_path, capsys, no_work, mo
     for text, warned in (("-----BEGIN CERTIFICATE-----\n", False),
                          ("-----BEGIN PRIVATE KEY-----\n", True)):  # fmt: skip
         cert.write_text(text)
-        with pytest.raises(cli.UsageError):
-            cli._preflight(spec, Namespace(yes=True), tls._replace(key=None), "output")
+        with pytest.raises(commands.UsageError):
+            commands.preflight(spec, Namespace(yes=True), tls._replace(key=None), "output")
         assert (f"the TLS key {cert} can be read" in capsys.readouterr().err) is warned
 
 
@@ -337,14 +339,14 @@ def test_a_tls_key_others_can_read_is_warned_about(tmp_path, capsys, no_work, mo
 def test_a_range_whose_span_overflows_is_one_line_without_a_numpy_warning(text):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        with pytest.raises(cli.UsageError) as err:
-            cli._parse_values(text, "mu")
+        with pytest.raises(commands.UsageError) as err:
+            commands.parse_values(text, "mu")
     assert str(err.value) == (f"--mu {text}: the distance from start to stop overflows a float; "
                               "allowed: a range of finite width")  # fmt: skip
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert cli._parse_values("0.4:1.2:3", "mu") == pytest.approx([0.4, 0.8, 1.2])
-        assert all(not math.isfinite(v) for v in cli._parse_values("nan:1:2", "mu")[:1])
+        assert commands.parse_values("0.4:1.2:3", "mu") == pytest.approx([0.4, 0.8, 1.2])
+        assert all(not math.isfinite(v) for v in commands.parse_values("nan:1:2", "mu")[:1])
 
 
 # ---- a raised boundary budget resumes on the stored rounds ---------------------------------

@@ -120,15 +120,6 @@ def test_never_rules(layer, never):
     assert not bad, "\n".join(bad)
 
 
-# Import circles still in the package, each with why it is there; the test fails on any
-# other circle, and on one of these once it is gone (take it off the list).
-KNOWN_CIRCLES = {
-    frozenset({"jaxdrift.api", "jaxdrift.cli"}):
-        "the API reads its defaults and checks from the command line's parser, and the "
-        "command line calls the API's checked operations",
-}  # fmt: skip
-
-
 def _circles() -> set[frozenset]:
     """The package's import circles: strongly connected sets of two or more modules of the
     graph with files as nodes and every import (function-level ones included) as an edge,
@@ -143,12 +134,11 @@ def _circles() -> set[frozenset]:
             if len(c) > 1}  # fmt: skip
 
 
-def test_the_import_graph_has_no_circle_but_the_documented_ones():
-    found = _circles()
-    new = [sorted(c) for c in found - set(KNOWN_CIRCLES)]
-    assert not new, f"import circles: {new}"
-    gone = [sorted(c) for c in set(KNOWN_CIRCLES) - found]
-    assert not gone, f"no longer circles (take them off KNOWN_CIRCLES): {gone}"
+def test_the_import_graph_has_no_circle():
+    """Files as nodes, imports as edges: the study runners borrowed study.py's private
+    names and study.py called them, the API read the command line's parser and the command
+    line called the API, VehicleParams sat above the equations that import it."""
+    assert not _circles(), [sorted(c) for c in _circles()]
 
 
 def test_the_circle_finder_sees_a_function_level_circle(tmp_path, monkeypatch):

@@ -21,7 +21,7 @@ def started(monkeypatch):
         specs.append(spec)
         return 0
 
-    monkeypatch.setattr(cli, "_preflight", lambda *a, **k: None)
+    monkeypatch.setattr(cli, "preflight", lambda *a, **k: None)
     monkeypatch.setattr(cli, "_run_spec", run_spec)
     return specs
 
