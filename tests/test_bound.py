@@ -375,14 +375,53 @@ def test_a_solve_a_slow_machine_stopped_early_is_continued_to_the_same_optimum(
 ):
     """A time limit that stops IPOPT after a few iterations (as a loaded machine's CPU does:
     paper80 at mu = 0.7 failed after 158 iterations at load 6.5) is not a failed bound: the
-    solve goes on from its last iterate, with limits sized by its measured time per
-    iteration, to the optimum the unhurried solve finds."""
+    solve goes on from its last iterate to the optimum the unhurried solve finds. Only the
+    first solve gets the short limit: with it on both, the continuation's own budget (sized
+    by the first solve's rate, tested below) ran out too now and then in a loaded suite, on
+    unchanged code (why is not pinned down)."""
+    from jaxdrift.bound import lap as lap_module
     from jaxdrift.bound import ocp
 
-    with monkeypatch.context() as m:
-        m.setattr(ocp, "MAX_CPU_S", 0.3)
-        ds = min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE,
-                          cache_dir=tmp_path / "cache")  # fmt: skip
+    calls = []
+
+    def first_one_short(*args, **kwargs):
+        calls.append(kwargs.get("effort", 1.0))
+        with monkeypatch.context() as m:
+            if len(calls) == 1:
+                m.setattr(ocp, "MAX_CPU_S", 0.3)
+            return ocp.solve_ocp(*args, **kwargs)
+
+    monkeypatch.setattr(lap_module, "solve_ocp", first_one_short)
+    ds = min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE,
+                      cache_dir=tmp_path / "cache")  # fmt: skip
     assert int(ds.attrs["resumed"]) == 1, "the short limit did not stop the first solve"
+    assert len(calls) == 2 and calls[1] > 1.0  # continued, with a budget for the rest
     assert int(ds.attrs["success"]) == 1, ds.attrs["ipopt_status"]
     assert ds.attrs["lap_time_s"] == pytest.approx(stadium_coarse.attrs["lap_time_s"], rel=1e-6)
+
+
+def test_a_continued_solve_gets_time_for_the_iterations_left_at_the_rate_measured():
+    """The continuation's limits stand for the iterations left (RESUME_BELOW_ITER - k) at
+    the rate the stopped solve managed, with a margin; it starts from the last iterate and
+    its iterations and times add up. Solves that converged, failed otherwise or ran past
+    RESUME_BELOW_ITER iterations stand as they are."""
+    from jaxdrift.bound import lap as lap_module
+
+    seen = {}
+
+    def fake(track, vp, cp, opts, init=None, effort=1.0):
+        seen.update(init=init, effort=effort)
+        return {"success": True, "iterations": 40, "solve_time_s": 2.0, "status": "ok"}
+
+    stopped = {"success": False, "status": "Maximum_CpuTime_Exceeded", "iterations": 20,
+               "solve_time_s": 0.5, "Z": "Z", "U": "U"}  # fmt: skip
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(lap_module, "solve_ocp", fake)
+        got = lap_module._resumed(dict(stopped), None, None, None, None)
+        assert seen == {"init": ("Z", "U"),
+                        "effort": 1.5 * (lap_module.RESUME_BELOW_ITER - 20) / 20}  # fmt: skip
+        assert got["iterations"] == 60 and got["solve_time_s"] == 2.5 and got["resumed"] == 1
+        for sol in ({**stopped, "success": True}, {**stopped, "status": "Infeasible"},
+                    {**stopped, "iterations": lap_module.RESUME_BELOW_ITER}):  # fmt: skip
+            seen.clear()
+            assert lap_module._resumed(sol, None, None, None, None) is sol and not seen
