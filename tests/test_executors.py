@@ -306,7 +306,8 @@ def test_a_chunk_that_keeps_failing_is_recorded_and_a_rerun_completes_it(tiny):
     log.clear()
     again = run_study(s, log=log.append, executor=SerialExecutor(retries=1))
     assert any("3 of 4 chunks already stored" in line for line in log)
-    assert json.loads((Path(s.output) / "failed.json").read_text()) == {}
+    # nothing failed: no failed.json (the one the failing run wrote is gone)
+    assert not (Path(s.output) / "failed.json").exists()
     again = again.drop_vars("chunk_failed")
     _assert_same_bits(again, reference.drop_vars("chunk_failed"))
 

@@ -286,11 +286,11 @@ def test_a_full_disk_while_exporting_keeps_the_old_results(base, small_disk, mon
     assert (out / "results.nc").read_bytes() == results
     assert temporaries(small_disk) == []
 
-    failed = (out / "failed.json").read_bytes()
+    assert not (out / "failed.json").exists()  # the study succeeded: nothing failed
     fill(small_disk, leave=0)  # not a byte left: refused before anything is rewritten
     with pytest.raises(StudyError, match="No space left on device"):
         run_study(spec_for(out), log=quiet, executor=NoWork())
-    assert (out / "failed.json").read_bytes() == failed
+    assert not (out / "failed.json").exists()
     assert (out / "results.nc").read_bytes() == results
     assert temporaries(small_disk) == []
 

@@ -171,8 +171,8 @@ def test_a_study_over_tls_gives_the_serial_bits_and_records_no_secret(tls_cluste
     # What the study wrote names hosts and pids, never the TLS files, their contents, or the
     # environment the client and its workers ran with.
     out = Path(spec.output)
-    written = [out / "results.nc", out / "spec.json", out / "failed.json",
-               *sorted((out / "chunks").glob("*.nc"))]  # fmt: skip
+    assert not (out / "failed.json").exists()  # nothing failed
+    written = [out / "results.nc", out / "spec.json", *sorted((out / "chunks").glob("*.nc"))]
     pem = [Path(p).read_bytes() for p in tls_cluster["files"]]
     forbidden = [SECRET.encode(), str(tls_cluster["certs"]).encode(), b"-----BEGIN",
                  *(line for text in pem for line in text.splitlines()[1:-1])]  # fmt: skip

@@ -36,10 +36,11 @@ from jaxdrift.sweep.study_parts import (
     load_study_track,
     make_tasks,
     pending_tasks,
+    record_failures,
     save_results,
     work_done,
 )
-from jaxdrift.sweep.worker import error_text, run_chunk
+from jaxdrift.sweep.worker import run_chunk
 
 
 def boundary_axes(spec) -> list[Axis]:
@@ -169,10 +170,7 @@ def run_boundary(spec, out: Path, ident: dict, executor, progress, log, bounds=N
                 samplers[li].tell(pts, values[mine])
     if resumed:
         log(f"resumed: {resumed} of {len(tasks_all)} chunks were already stored")
-    try:
-        store.save_text(json.dumps(failed, indent=1, sort_keys=True), out / "failed.json")
-    except OSError as err:
-        log(f"could not update {out / 'failed.json'}: {error_text(err)}")
+    record_failures(out, failed, log)
     if not parts:
         raise StudyError(f"every chunk of the study failed; see {out / 'failed.json'}")
     ds = combine_chunks(list(parts.values()), len(rows))
@@ -326,10 +324,7 @@ def run_band(spec, out: Path, ident: dict, executor, progress, log):
                 + (f"; {len(done)} of {len(samplers)} learners done" if done else ""))  # fmt: skip
     if resumed:
         log(f"resumed: {resumed} of {len(tasks_all)} chunks were already stored")
-    try:
-        store.save_text(json.dumps(failed, indent=1, sort_keys=True), out / "failed.json")
-    except OSError as err:
-        log(f"could not update {out / 'failed.json'}: {error_text(err)}")
+    record_failures(out, failed, log)
     if not parts:
         raise StudyError(f"every chunk of the study failed; see {out / 'failed.json'}")
     ds = combine_chunks([p.drop_vars([n for n in names if n in p.coords])

@@ -37,10 +37,11 @@ from jaxdrift.sweep.study_parts import (
     make_tasks,
     pending_tasks,
     previous_record,
+    record_failures,
     save_results,
     work_done,
 )
-from jaxdrift.sweep.worker import error_text, run_chunk
+from jaxdrift.sweep.worker import run_chunk
 
 LEARNING_FROM = 3  # laps 1-2 follow the path: they never explore the envelope
 UNITS = {"lap_time": "s", "bound_ratio": "1", "max_abs_beta_deg": "deg", "share_above": "1",
@@ -179,10 +180,7 @@ def run_sensitivity(spec, out: Path, ident: dict, executor, progress, log, bound
     with counter:
         stopped = executor.map(run_chunk, pending, finished, gave_up, log=log) if pending else None
     wall = time.perf_counter() - t0
-    try:
-        store.save_text(json.dumps(failed, indent=1, sort_keys=True), out / "failed.json")
-    except OSError as err:
-        log(f"could not update {out / 'failed.json'}: {error_text(err)}")
+    record_failures(out, failed, log)
     if stopped:
         done = sum(Path(t.path).is_file() for t in tasks)
         raise StudyError(f"stopped: {stopped}; {done} of {len(tasks)} chunks are stored in "

@@ -67,6 +67,7 @@ from jaxdrift.sweep.study_parts import (
     pending_tasks,
     previous_record,
     read_json,
+    record_failures,
     save_results,
     work_done,
 )
@@ -253,10 +254,7 @@ def _run(spec, out, ident, executor, progress, log, bounds=None):
     with counter:
         stopped = executor.map(run_chunk, pending, finished, gave_up, log=log) if pending else None
     wall = time.perf_counter() - t0
-    try:
-        store.save_text(json.dumps(failed, indent=1, sort_keys=True), out / "failed.json")
-    except OSError as err:
-        log(f"could not update {out / 'failed.json'}: {error_text(err)}")
+    record_failures(out, failed, log)
     if stopped:
         stored = sum(Path(t.path).is_file() for t in tasks)  # sound, or written since
         raise StudyError(

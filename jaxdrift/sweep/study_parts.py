@@ -235,3 +235,20 @@ def solve_bounds(spec, names, instances, log, gap):
         mu = f"{float(b.attrs.get('mu_base', np.nan)):g}".replace(".", "p")
         store.save_dataset(b, Path(spec.output) / "bounds" / f"bound_mu{mu}_{key[:8]}.nc")
     return out
+
+
+FAILED_FILE = "failed.json"
+
+
+def record_failures(out: Path, failed: dict, log) -> None:
+    """``<out>/failed.json``: the chunks that failed every try, with their errors; none
+    when nothing failed (a stale one from an earlier run is removed, so that the file's
+    presence means a failure). A storage error is logged, not raised."""
+    path = out / FAILED_FILE
+    try:
+        if failed:
+            store.save_text(json.dumps(failed, indent=1, sort_keys=True), path)
+        elif path.exists():
+            store.remove([path])
+    except OSError as err:
+        log(f"could not update {path}: {error_text(err)}")
