@@ -518,8 +518,12 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
         text = summary_text(spec, ds)
         if text:
             print("\n" + text)
+    # results.nc's (and run_record.json's) wall_time_s is the simulation's, summed over
+    # every run of the study; this command also solved bounds and wrote the report
+    sim = float(ds.attrs.get("wall_time_s", float("nan")))
     print(f"runtime {time.perf_counter() - t0:.1f} s for {spec.n_instances} instances "
-          f"({executor.name})")  # fmt: skip
+          f"({executor.name}); simulation {sim:.1f} s over every run of this study "
+          "(wall_time_s in results.nc and run_record.json)")  # fmt: skip
     stopped = ds.failure.stack(case=list(ds.failure.dims)) if ds.failure.dims else ds.failure
     bad = [(dict(zip(stopped.indexes["case"].names, key, strict=True)), str(r))
            for key, code, r in zip(stopped.indexes["case"], stopped.values,

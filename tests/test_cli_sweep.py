@@ -25,6 +25,7 @@ def stand_in(monkeypatch):
         Path(spec.output).mkdir(parents=True, exist_ok=True)
         ds = _study(batch, spec.sweep)
         ds.attrs["failed_instances"] = "[]"
+        ds.attrs["wall_time_s"] = 12.34
         return ds
 
     monkeypatch.setattr("jaxdrift.sweep.study.run_study", run_study)
@@ -53,6 +54,10 @@ def test_sweep_prints_a_summary_per_instance(capsys, stand_in, tmp_path):
     assert [r[:end].split()[-1] for r in rows] == ["2", "-"]  # mu 0.8 does not drift
     assert {"sweep_summary.md", "sweep_summary.csv", "sweep_laps.md", "fig_sweep_laps.png",
             "fig_sweep_laps.pdf"} <= _written(out)  # fmt: skip
+    # the runtime line's simulation time is the one results.nc and run_record.json keep
+    # (it printed the command's wall time alone, which also holds bounds and the report)
+    runtime = next(ln for ln in lines if ln.startswith("runtime "))
+    assert "simulation 12.3 s over every run of this study" in runtime, runtime
 
 
 def test_sweep_writes_what_the_same_study_writes(capsys, stand_in, tmp_path):

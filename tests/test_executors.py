@@ -308,6 +308,8 @@ def test_a_chunk_that_keeps_failing_is_recorded_and_a_rerun_completes_it(tiny):
     assert any("3 of 4 chunks already stored" in line for line in log)
     # nothing failed: no failed.json (the one the failing run wrote is gone)
     assert not (Path(s.output) / "failed.json").exists()
+    record = json.loads((Path(s.output) / "run_record.json").read_text())
+    assert record["wall_time_s"] == again.attrs["wall_time_s"] > 0  # what the CLI prints
     again = again.drop_vars("chunk_failed")
     _assert_same_bits(again, reference.drop_vars("chunk_failed"))
 
