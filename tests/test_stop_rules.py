@@ -157,3 +157,33 @@ def test_bad_rules_are_refused_naming_the_key():
             make_rule("settled", settle_tol=tol)
     assert parse_rules(["settled", "first_drift"]) == ("first_drift", "settled")
     assert parse_rules("budget") == ()
+
+
+def test_the_stop_rule_reads_the_detectors_thresholds_and_its_drift_set_test():
+    """The first-drift rule kept its own copy of the nominal thresholds and of eq. 14's
+    test; both are now the detector's (one definition each), checked here by value on
+    samples at, above and below every threshold, NaN included, and in the source."""
+    import ast
+    import math
+    from pathlib import Path
+
+    from jaxdrift.sim import stop
+    from jaxdrift.sim.detector import in_drift_set, persistence_samples
+
+    rule, det = StopRule(), DetectorParams()
+    for name in ("beta_th_rad", "r_th", "rho_th"):
+        assert float(getattr(rule, name)) == float(getattr(det, name)), name
+    assert int(rule.n_persist) == int(persistence_samples(det.t_d))
+    b, r, rho = float(det.beta_th_rad), float(det.r_th), float(det.rho_th)
+    grid = np.array(np.meshgrid(*[[0.0, v * (1 - 1e-12), v, 2 * v, np.nan] for v in (b, r, rho)]))
+    beta, yaw, util = (a.ravel() for a in grid)
+    x = np.zeros((beta.size, 6))
+    x[:, 5], x[:, 4] = -beta, yaw  # |beta|: the sign does not matter
+    got = np.array([bool(stop.member(jnp.asarray(xi), jnp.asarray(u), rule))
+                    for xi, u in zip(x, util, strict=True)])  # fmt: skip
+    np.testing.assert_array_equal(got, np.asarray(in_drift_set(beta, yaw, util, det)))
+    assert got.any() and not got.all()
+    nominal = {round(v, 12) for v in (b, math.degrees(b), r, rho, float(det.t_d))}
+    literals = [n.value for n in ast.walk(ast.parse(Path(stop.__file__).read_text()))
+                if isinstance(n, ast.Constant) and isinstance(n.value, float)]  # fmt: skip
+    assert not [v for v in literals if round(v, 12) in nominal], literals

@@ -106,14 +106,17 @@ def persistence_samples(t_d, dt=0.05) -> jax.Array:
     return jnp.maximum(n, 1)
 
 
+def drift_member(beta, r, rho_r, beta_th, r_th, rho_th, valid=None) -> jax.Array:
+    """The drift-set test of eq. 14 (inclusive thresholds), written once for the offline
+    detector and the run-time stop rule (:func:`jaxdrift.sim.stop.member`); ``valid``: a
+    mask of samples that may count (None: all). NaN compares False, so non-finite samples
+    never count as drift."""
+    inside = (jnp.abs(beta) >= beta_th) & (jnp.abs(r) >= r_th) & (rho_r >= rho_th)
+    return inside if valid is None else inside & jnp.asarray(valid, dtype=bool)
+
+
 def _member(beta, r, rho_r, valid, beta_th, r_th, rho_th) -> jax.Array:
-    # NaN compares False, so non-finite samples never count as drift.
-    return (
-        (jnp.abs(beta) >= beta_th)
-        & (jnp.abs(r) >= r_th)
-        & (rho_r >= rho_th)
-        & jnp.asarray(valid, dtype=bool)
-    )
+    return drift_member(beta, r, rho_r, beta_th, r_th, rho_th, valid)
 
 
 def in_drift_set(beta, r, rho_r, params: DetectorParams) -> jax.Array:

@@ -20,12 +20,15 @@ instance stopped is a code (:class:`StopReason`) that travels to the Dataset as
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+
+from jaxdrift.sim.detector import DetectorParams, drift_member, persistence_samples
 
 RULES = ("budget", "first_drift", "settled")
 SETTLE_LAPS = 3  # consecutive lap-to-lap changes below settle_tol
@@ -82,6 +85,10 @@ def _f(x):
     return jnp.asarray(x, jnp.float64)
 
 
+# The nominal thresholds are DetectorParams' field defaults, their one definition.
+_NOMINAL = {f.name: f.default for f in dataclasses.fields(DetectorParams)}
+
+
 class StopRule(eqx.Module):
     """A stop rule as leaves: which rules are on, the settling tolerance and the detector
     thresholds the first-drift rule labels laps with (scalars, or one value per instance).
@@ -92,18 +99,19 @@ class StopRule(eqx.Module):
     first_drift: jax.Array = eqx.field(default=False, converter=lambda x: jnp.asarray(x, bool))
     settled: jax.Array = eqx.field(default=False, converter=lambda x: jnp.asarray(x, bool))
     settle_tol: jax.Array = eqx.field(default=DEFAULT_SETTLE_TOL, converter=_f)
-    beta_th_rad: jax.Array = eqx.field(default=math.radians(8.0), converter=_f)
-    r_th: jax.Array = eqx.field(default=0.45, converter=_f)
-    rho_th: jax.Array = eqx.field(default=0.82, converter=_f)
-    n_persist: jax.Array = eqx.field(default=6, converter=lambda x: jnp.asarray(x, jnp.int32))
+    beta_th_rad: jax.Array = eqx.field(default=_NOMINAL["beta_th_rad"], converter=_f)
+    r_th: jax.Array = eqx.field(default=_NOMINAL["r_th"], converter=_f)
+    rho_th: jax.Array = eqx.field(default=_NOMINAL["rho_th"], converter=_f)
+    n_persist: jax.Array = eqx.field(
+        default_factory=lambda: persistence_samples(_NOMINAL["t_d"]),
+        converter=lambda x: jnp.asarray(x, jnp.int32),
+    )
 
 
 def make_rule(stop="budget", settle_tol: float = DEFAULT_SETTLE_TOL, detector=None,
               Ts: float = 0.05) -> StopRule:  # fmt: skip
     """The rule ``stop`` (see :func:`parse_rules`) with the thresholds of ``detector`` (a
     :class:`~jaxdrift.sim.detector.DetectorParams`; None = the nominal ones)."""
-    from jaxdrift.sim.detector import DetectorParams, persistence_samples
-
     names = parse_rules(stop)
     det = DetectorParams() if detector is None else detector
     return StopRule(first_drift="first_drift" in names, settled="settled" in names,
@@ -113,10 +121,10 @@ def make_rule(stop="budget", settle_tol: float = DEFAULT_SETTLE_TOL, detector=No
 
 
 def member(x, rho_r, rule: StopRule):
-    """This sample is in the drift set (eq. 14, inclusive; NaN is never a member)."""
-    return (
-        (jnp.abs(x[5]) >= rule.beta_th_rad) & (jnp.abs(x[4]) >= rule.r_th) & (rho_r >= rule.rho_th)
-    )
+    """This sample is in the drift set (eq. 14, inclusive; NaN is never a member): the
+    offline detector's test (:func:`~jaxdrift.sim.detector.drift_member`) at the rule's
+    thresholds."""
+    return drift_member(x[5], x[4], rho_r, rule.beta_th_rad, rule.r_th, rule.rho_th)
 
 
 def settled(lap_time, accepted, lap, rule: StopRule):
