@@ -172,6 +172,17 @@ class _Pending(NamedTuple):
     back: jax.Array
 
 
+def _held_advance(n_laps: int, max_lap_steps: int):
+    """One lane's :func:`~jaxdrift.sim.loop.advance` with its ``hold`` mask, as the fused
+    chunk and its finishing step both vmap it."""
+
+    def adv_one(st, z, status, Xw, Uw, method, plant, model, cp, track, rule, hold):
+        return loop.advance(st, z, status, Xw, Uw, method, n_laps, max_lap_steps, plant,
+                            model, cp, track, rule, hold)  # fmt: skip
+
+    return adv_one
+
+
 def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver,
                     rate_cost: bool = True):  # fmt: skip
     """One jitted call that runs up to ``n`` closed-loop steps of every lane, each step the
@@ -191,9 +202,7 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
     prep_all = jax.jit(jax.vmap(prep_one, in_axes=(0, 0, 0, 0, None)))
     refresh_one = partial(loop.refresh_plan, model_friction=model_friction)
 
-    def adv_one(st, z, status, Xw, Uw, method, plant, model, cp, track, rule, hold):
-        return loop.advance(st, z, status, Xw, Uw, method, n_laps, max_lap_steps, plant,
-                            model, cp, track, rule, hold)  # fmt: skip
+    adv_one = _held_advance(n_laps, max_lap_steps)
 
     def chunk(state, aux, n, refill, live, codes, plant, model, cp, track, rule):
         lay = layout(cp)
@@ -285,9 +294,7 @@ def _fused_finish(n_laps: int, max_lap_steps: int):
     if key in _CACHE:
         return _CACHE[key]
 
-    def adv_one(st, z, status, Xw, Uw, method, plant, model, cp, track, rule, hold):
-        return loop.advance(st, z, status, Xw, Uw, method, n_laps, max_lap_steps, plant,
-                            model, cp, track, rule, hold)  # fmt: skip
+    adv_one = _held_advance(n_laps, max_lap_steps)
 
     def finish(state, aux, y, status, warm, Xw, Uw, take, codes, plant, model, cp, track, rule):
         p = aux.pending

@@ -16,7 +16,13 @@ import numpy as np
 
 from jaxdrift.storage import store
 from jaxdrift.sweep.spec import SpecError, StudySpec
-from jaxdrift.sweep.worker import ChunkTask, error_text, parts_folder, stored_parts
+from jaxdrift.sweep.worker import (
+    ChunkTask,
+    error_text,
+    parts_folder,
+    stored_parts,
+    stored_problem,
+)
 
 MAX_CHUNK = 16
 
@@ -97,25 +103,7 @@ def unsound(task: ChunkTask) -> str | None:
         ds = store.load_dataset(path)
     except Exception as err:  # noqa: BLE001  (whatever stops it loading, it is not a chunk)
         return f"does not open ({error_text(err).splitlines()[-1]})"
-    # A bit flipped on disk opens as a sound file: only the stored digest tells.
-    broken = store.checksum_problem(ds)
-    if broken:
-        return broken
-    got = ds.instance.values.tolist() if "instance" in ds.coords else None
-    if got != list(task.instances):
-        return f"holds instances {got}, not {list(task.instances)}"
-    # By value too: the same indices mean other instances when the grid's axes were
-    # reordered (the identity compares the spec's keys, not their order).
-    for j, name in enumerate(task.names):
-        if name in ds.coords:
-            stored, wanted = ds[name].values.tolist(), [row[j] for row in task.values]
-            if stored != wanted:
-                return f"holds {name} = {stored}, not {wanted}"
-    stamp = ds.attrs.get("study_identity")
-    if task.identity and stamp != task.identity:
-        return ("carries no study identity (written by an earlier version)" if not stamp
-                else f"was computed under another study identity ({stamp})")  # fmt: skip
-    return None
+    return stored_problem(ds, task, task.instances, task.values)
 
 
 def pending_tasks(tasks, log) -> list[ChunkTask]:

@@ -297,19 +297,28 @@ def stored_parts(task: ChunkTask, folder: Path) -> tuple[dict, dict]:
 
 def _part_problem(task: ChunkTask, j: int, ds) -> str | None:
     """Why ``ds``, read as the part of instance ``task.instances[j]``, cannot be used."""
+    return stored_problem(ds, task, [task.instances[j]], [task.values[j]])
+
+
+def stored_problem(ds, task: ChunkTask, instances, rows) -> str | None:
+    """Why a stored Dataset ``ds`` cannot stand for ``instances`` (their rows of swept
+    values ``rows`` over ``task.names``) of ``task``'s study, None if it can: its checksum,
+    its instances, each swept value (the same indices mean other instances when the grid's
+    axes were reordered: the identity compares the spec's keys, not their order) and the
+    study identity it was computed under. A whole chunk and an instance's part are judged
+    alike."""
     from jaxdrift.storage import store
 
     # A bit flipped on disk opens as a sound file: only the stored digest tells.
     broken = store.checksum_problem(ds)
     if broken:
         return broken
-    i = task.instances[j]
     got = ds.instance.values.tolist() if "instance" in ds.coords else None
-    if got != [i]:
-        return f"holds instances {got}, not [{i}]"
+    if got != list(instances):
+        return f"holds instances {got}, not {list(instances)}"
     for k, name in enumerate(task.names):
         if name in ds.coords:
-            stored, wanted = ds[name].values.tolist(), [task.values[j][k]]
+            stored, wanted = ds[name].values.tolist(), [row[k] for row in rows]
             if stored != wanted:
                 return f"holds {name} = {stored}, not {wanted}"
     stamp = ds.attrs.get("study_identity")
