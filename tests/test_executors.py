@@ -428,3 +428,31 @@ def test_a_local_cluster_refuses_clients_without_its_credentials(tmp_path):
                               capture_output=True, text=True, timeout=120)  # fmt: skip
     lines = [line for line in done.stdout.splitlines() if line.strip()]
     assert len(lines) == 3 and all(line.startswith("refused ") for line in lines), done
+
+
+def test_an_interrupted_study_keeps_its_simulation_time_for_the_run_that_completes_it(tiny):
+    """Interrupted after its chunks were stored, a study wrote no run record, and the run
+    that exported them said 'simulation 0.0 s' (results.nc's wall_time_s 0): the
+    interrupted run's time is now kept in run_record.json and counted."""
+    import json
+
+    from jaxdrift.sweep.study import run_study
+
+    spec, reference, _ = tiny
+    s = spec("interrupted")
+
+    class StopsAfterAll(SerialExecutor):
+        def map(self, *args, **kwargs):
+            time.sleep(0.2)  # a run that took time before Ctrl-C
+            super().map(*args, **kwargs)
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_study(s, log=lambda m: None, executor=StopsAfterAll())
+    record = json.loads((Path(s.output) / "run_record.json").read_text())
+    assert record["wall_time_s"] > 0.2
+    log: list[str] = []
+    ds = run_study(s, log=log.append, executor=SerialExecutor())
+    assert any("4 of 4 chunks already stored" in line for line in log), log
+    assert ds.attrs["wall_time_s"] == record["wall_time_s"]
+    _assert_same_bits(ds, reference)

@@ -58,6 +58,7 @@ from jaxdrift.sweep.spec import REPORT_KEYS, SpecError, StudySpec
 from jaxdrift.sweep.study_parts import (
     RECORD_FILE,
     StudyError,
+    add_to_record,
     attach_bounds,
     chunk_path,
     default_chunk_size,
@@ -251,8 +252,14 @@ def _run(spec, out, ident, executor, progress, log, bounds=None):
         log(f"chunk {task.index} failed (instances {list(task.instances)}): {error}")
 
     t0 = time.perf_counter()
-    with counter:
-        stopped = executor.map(run_chunk, pending, finished, gave_up, log=log) if pending else None
+    try:
+        with counter:
+            stopped = None
+            if pending:
+                stopped = executor.map(run_chunk, pending, finished, gave_up, log=log)
+    except KeyboardInterrupt:  # the chunks it stored keep their time in the run record
+        add_to_record(out, ident["digest"], time.perf_counter() - t0, executor.name, log)
+        raise
     wall = time.perf_counter() - t0
     record_failures(out, failed, log)
     if stopped:

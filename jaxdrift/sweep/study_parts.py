@@ -137,14 +137,31 @@ RECORD_FILE = "run_record.json"  # what the exports so far took, beside results.
 
 
 def previous_record(out: Path, digest: str) -> dict:
-    """What earlier runs of this identity recorded (``wall_time_s``, ``executor``): the
-    attrs of its results.nc, else its run record (a results.nc deleted and exported again
-    from the chunks keeps its wall time); {} when there is neither."""
+    """What earlier runs of this identity recorded (``wall_time_s``, ``executor``): its run
+    record (written with every results.nc, and by an interrupted run, which writes no
+    results.nc), else the attrs of its results.nc (a study stored before run records
+    existed); {} when there is neither."""
+    record = read_json(out / RECORD_FILE) or {}
+    if record.get("study_identity") == digest:
+        return record
     try:
         attrs = store.load_attrs(out / "results.nc")
-    except Exception:  # noqa: BLE001  (absent or unreadable: the record may still hold it)
-        attrs = read_json(out / RECORD_FILE) or {}
+    except Exception:  # noqa: BLE001  (absent or unreadable: nothing was recorded)
+        return {}
     return attrs if attrs.get("study_identity") == digest else {}
+
+
+def add_to_record(out: Path, digest: str, seconds: float, executor: str, log) -> None:
+    """Add ``seconds`` of simulation to the run record of this identity (an interrupted
+    run: what it simulated is stored, and the next run's wall time counts it)."""
+    before = previous_record(out, digest)
+    record = {"study_identity": digest,
+              "wall_time_s": float(before.get("wall_time_s", 0.0)) + seconds,
+              "executor": before.get("executor") or executor}  # fmt: skip
+    try:
+        store.save_text(json.dumps(record), out / RECORD_FILE)
+    except OSError as err:
+        log(f"could not update {out / RECORD_FILE}: {error_text(err)}")
 
 
 def attach_bounds(spec, names, rows, ds, log, provider, repeat: int = 1):
