@@ -293,29 +293,32 @@ def figure(args, data, path: Path):
     ax.set_title("(a) drift probability over the edge")
     ax.legend(fontsize=8, loc="upper right")
     if "daqp" in names:
-        cmap = plt.get_cmap("viridis")
+        # one colour per backend (what the panel compares), one line per friction cell
         for b in names:
             if b == "daqp":
                 continue
             cells = [(mu, c) for mu, c in sorted(data[b].items()) if mu in data["daqp"]]
-            for i, (mu, c) in enumerate(cells):
+            drawn = 0
+            for mu, c in cells:
                 rel = paired_rel(c, data["daqp"][mu])
                 if not np.isfinite(rel).any():
                     continue
                 laps = np.arange(1, rel.shape[1] + 1)
-                col = cmap(i / max(1, len(cells) - 1))
                 # equal lap times (the follower laps: no QP) drawn at the floor
                 with np.errstate(all="ignore"):
                     med = np.maximum(np.nanmedian(rel, axis=0), FLOOR)
                     top = np.maximum(np.nanmax(rel, axis=0), FLOOR)
-                bx.semilogy(laps, med, "-o", ms=3, color=col,
-                            label=f"{LABEL[b]}, mu = {mu:g} ({len(rel)} replicates)")  # fmt: skip
-                bx.semilogy(laps, top, ":", color=col)
+                label = (f"{LABEL[b]}: {len(cells)} cells, mu {cells[0][0]:g}-{cells[-1][0]:g}"
+                         if drawn == 0 else None)  # fmt: skip
+                bx.semilogy(laps, med, "-o", ms=2.5, lw=1.2, color=COLOR[b], alpha=0.8,
+                            label=label)  # fmt: skip
+                bx.semilogy(laps, top, ":", lw=0.9, color=COLOR[b], alpha=0.6)
+                drawn += 1
         bx.axhline(args.lap_tol, color="k", lw=0.8, ls="--", label=f"{args.lap_tol:g}")
-        bx.legend(fontsize=7, loc="upper left")
+        bx.legend(fontsize=8, loc="upper left")
     bx.set_xlabel("lap")
     bx.set_ylabel(f"|lap time - DAQP's| / DAQP's (0 drawn at {FLOOR:g})")
-    bx.set_title("(b) one replicate, two backends (median; dotted: max)")
+    bx.set_title("(b) same replicate vs DAQP, per cell (median; dotted: max)")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
