@@ -1,9 +1,11 @@
-"""The noise band of the paper80 drift edge against the lap budget: how wide is the friction
-range where drift within L laps is neither certain nor excluded, at L = 12, 20, 30?
+"""The noise band of the paper80 drift edge against the lap budget and the drive split: how
+wide is the friction range where drift within L laps is neither certain nor excluded, at
+L = 12, 20, 30, and at another front/rear split?
 
 Run (one process, the serial executor; each cell's study is stored and resumed)::
 
     python studies/lap_budget_band.py --laps 20 --mu 1.0,1.025,1.05 --replicates 8
+    python studies/lap_budget_band.py --laps 12 --lambda-x 0 --mu 0.8,0.815 --replicates 16
     python studies/lap_budget_band.py                  # the table and figure of what is stored
 
 Each budget L and friction value is one replicated study of kind ``sweep`` in
@@ -13,14 +15,17 @@ the laps after it are not driven), K replicates with the default perturbation
 (``controller.v_follow`` x (1 + 1e-5 z_k), seed 0: replicate k is the same draw in every
 cell and every budget). ``--with DIR`` adds stored 12-lap cells of the same spec but every
 lap driven (``studies/backend_distribution.py``'s DAQP cells, the same replicates): the
-answer "drift within 12 laps" is read the same way from either.
+answer "drift within 12 laps" is read the same way from either. ``--lambda-x X`` (the
+front share of the drive force; 0 is rear drive) puts the cells in
+``<out>/lambda_x_<X>/laps_<L>/mu_<mu>`` with ``vehicle.lambda_x = X`` fixed; every other
+key is the same, so the groups differ only in the split.
 
-Per budget: the counts per cell with their Wilson intervals; a logistic curve in mu
+Per group (budget and split): the counts per cell with their Wilson intervals; a logistic curve in mu
 fitted to every replicate (:mod:`jaxdrift.analysis.noise_band`), the band where it lies
 in [0.05, 0.95] with its width and the 95 % profile-likelihood interval of that width;
-and the first drift lap's range over the replicates of each cell. Whether the budgets share
-one width: the likelihood-ratio test of one common width (each budget its own centre)
-against one width each (:func:`jaxdrift.analysis.noise_band.common_width_p`).
+and the first drift lap's range over the replicates of each cell. Whether the groups share
+one width: the likelihood-ratio test of one common width (each group its own centre)
+against one width each, over every group and over the splits of one budget (:func:`jaxdrift.analysis.noise_band.common_width_p`).
 """
 
 from __future__ import annotations
@@ -37,14 +42,26 @@ ROOT = Path(__file__).resolve().parents[1]
 COLOR = {12: "tab:blue", 20: "tab:orange", 30: "tab:green"}
 
 
-def cell_dir(out, laps: int, mu: float) -> Path:
-    return Path(out) / f"laps_{laps}" / f"mu_{mu:.4f}"
+LAMBDA_X = 0.5  # the paper's drive split, whose cells sit directly under <out>/laps_<L>
+
+
+def cell_dir(out, laps: int, mu: float, lambda_x: float = LAMBDA_X) -> Path:
+    base = Path(out) if lambda_x == LAMBDA_X else Path(out) / f"lambda_x_{lambda_x:.2f}"
+    return base / f"laps_{laps}" / f"mu_{mu:.4f}"
+
+
+def group_name(key) -> str:
+    laps, lx = key
+    return f"L = {laps}" + ("" if lx == LAMBDA_X else f", lambda_x {lx:g}")
 
 
 def spec_of(args, mu: float) -> dict:
+    lx = getattr(args, "lambda_x", LAMBDA_X)
     return dict(name=f"lap_budget_band_{args.laps}", kind="sweep", track=args.track,
-                laps=args.laps, backend=args.backend, output=str(cell_dir(args.out, args.laps, mu)),
+                laps=args.laps, backend=args.backend,
+                output=str(cell_dir(args.out, args.laps, mu, lx)),
                 sweep={"mu": [float(mu)]}, replicates=args.replicates,
+                vehicle={} if lx == LAMBDA_X else {"lambda_x": float(lx)},
                 perturbation={"field": "controller.v_follow", "size": args.size, "seed": 0},
                 stop="first_drift", bound=False, scheduler="serial",
                 chunk_size=args.chunk_size)  # fmt: skip
@@ -54,7 +71,7 @@ def run_cell(args, mu: float) -> float:
     """Runs (or resumes) one cell's study; its wall time, also kept in ``walls.json``."""
     import jaxdrift
 
-    out = cell_dir(args.out, args.laps, mu)
+    out = cell_dir(args.out, args.laps, mu, getattr(args, "lambda_x", LAMBDA_X))
     if (out / "results.nc").is_file():
         return 0.0
     t0 = time.perf_counter()
@@ -83,8 +100,10 @@ def read_cell(path: Path) -> dict:
     # the budget is the spec's: with the first_drift rule a cell whose every replicate
     # drifted before the last lap stores fewer laps than it was allowed
     spec = path.parent / "spec.json"
-    laps = json.loads(spec.read_text())["laps"] if spec.is_file() else view.ds.sizes["lap"]
-    return dict(mu=round(float(view.coords["mu"][0]), 6), laps=int(laps),
+    spec = json.loads(spec.read_text()) if spec.is_file() else {}
+    laps = spec.get("laps", view.ds.sizes["lap"])
+    lx = float(spec.get("vehicle", {}).get("lambda_x", LAMBDA_X))
+    return dict(mu=round(float(view.coords["mu"][0]), 6), laps=int(laps), lambda_x=lx,
                 y=y, k=int(np.nansum(y)), n=int(np.isfinite(y).sum()),
                 first=np.asarray(view.first[0]),
                 wall=sum(w["wall_s"] for w in json.loads(walls.read_text()))
@@ -92,34 +111,38 @@ def read_cell(path: Path) -> dict:
 
 
 def load(out, extra=()) -> dict:
-    """``{laps: {mu: cell}}`` from ``<out>/laps_*/mu_*`` and the ``extra`` folders' cells
-    (a cell of the same budget and mu in both: the one under ``out`` is kept)."""
+    """``{(laps, lambda_x): {mu: cell}}`` from ``<out>/laps_*/mu_*``,
+    ``<out>/lambda_x_*/laps_*/mu_*`` and the ``extra`` folders' cells (a cell of the same
+    group and mu in both: the one under ``out`` is kept)."""
     data: dict = {}
-    paths = [*sorted(Path(out).glob("laps_*/mu_*/results.nc"))]
+    paths = [*sorted(Path(out).glob("laps_*/mu_*/results.nc")),
+             *sorted(Path(out).glob("lambda_x_*/laps_*/mu_*/results.nc"))]  # fmt: skip
     for d in extra:
         paths += sorted(Path(d).glob("mu_*/results.nc"))
     for p in paths:
         c = read_cell(p)
-        data.setdefault(c["laps"], {}).setdefault(c["mu"], c)
+        data.setdefault((c["laps"], c["lambda_x"]), {}).setdefault(c["mu"], c)
     return data
 
 
 def summary(data) -> list[dict]:
-    """Per budget: the fitted band (or why there is none)."""
+    """Per group (budget and drive split): the fitted band (or why there is none)."""
     from jaxdrift.analysis.noise_band import band
 
     rows = []
-    for laps in sorted(data):
-        cells = [data[laps][m] for m in sorted(data[laps])]
+    for key in sorted(data):
+        laps, lx = key
+        cells = [data[key][m] for m in sorted(data[key])]
         x = [c["mu"] for c in cells]
         k = [c["k"] for c in cells]
         n = [c["n"] for c in cells]
         try:
             b = band(x, k, n)
         except ValueError as e:
-            rows.append(dict(laps=laps, cells=len(cells), instances=sum(n), error=str(e)))
+            rows.append(dict(laps=laps, lambda_x=lx, cells=len(cells), instances=sum(n),
+                             error=str(e)))  # fmt: skip
             continue
-        rows.append(dict(laps=laps, cells=len(cells), instances=sum(n), **b))
+        rows.append(dict(laps=laps, lambda_x=lx, cells=len(cells), instances=sum(n), **b))
     return rows
 
 
@@ -137,55 +160,73 @@ def band_text(r) -> str:
     return f"{r['lower']:.4f}-{r['upper']:.4f}"
 
 
+def common_width_lines(data, rows) -> list[str]:
+    """The likelihood-ratio test of one common width over every fitted group, and over the
+    drive splits of each budget that has more than one."""
+    from jaxdrift.analysis.noise_band import common_width_p
+
+    fitted = [(r["laps"], r["lambda_x"]) for r in rows if "error" not in r]
+    sets = [("every group", fitted)] if len(fitted) >= 2 else []
+    for laps in sorted({k[0] for k in fitted}):
+        same = [k for k in fitted if k[0] == laps]
+        if 2 <= len(same) < len(fitted):
+            sets.append((f"the drive splits at L = {laps}", same))
+    out = []
+    for what, keys in sets:
+        groups = [tuple(np.array([[c["mu"], c["k"], c["n"]] for c in data[k].values()]).T)
+                  for k in keys]  # fmt: skip
+        p = common_width_p(groups)
+        out.append(f"one width for {what} ({'; '.join(group_name(k) for k in keys)}), each "
+                   f"its own centre, against one each: likelihood-ratio p = {p:.3f}")  # fmt: skip
+    return out
+
+
 def report(args, data) -> list[dict]:
     from jaxdrift.analysis.replicates import wilson_interval
 
-    print(f"{args.track}, {args.backend}, lambda_x 0.5, perturbation controller.v_follow x "
+    print(f"{args.track}, {args.backend}, perturbation controller.v_follow x "
           f"(1 + {args.size:g} z_k), seed 0; drift within L laps at the nominal "
           "thresholds\n")  # fmt: skip
-    print("| L (laps) | mu | drifted / answered | p [95 % Wilson] | first drift laps (min-max) |")
-    print("|---:|---:|---:|---|---|")
-    for laps in sorted(data):
-        for mu in sorted(data[laps]):
-            c = data[laps][mu]
+    print("| L (laps) | lambda_x | mu | drifted / answered | p [95 % Wilson] "
+          "| first drift laps (min-max) |")  # fmt: skip
+    print("|---:|---:|---:|---:|---|---|")
+    for key in sorted(data):
+        for mu in sorted(data[key]):
+            c = data[key][mu]
             lo, hi = wilson_interval(c["k"], c["n"])
             f = c["first"][c["first"] > 0]
             lap = f"{int(f.min())}-{int(f.max())}" if f.size else "none"
-            print(f"| {laps} | {mu:g} | {c['k']} / {c['n']} | {c['k'] / c['n']:.2f} "
-                  f"[{lo:.2f}, {hi:.2f}] | {lap} |")  # fmt: skip
+            print(f"| {key[0]} | {key[1]:g} | {mu:g} | {c['k']} / {c['n']} | "
+                  f"{c['k'] / c['n']:.2f} [{lo:.2f}, {hi:.2f}] | {lap} |")  # fmt: skip
     rows = summary(data)
-    print("\nlogistic fit over mu per budget; band: P(drift within L) in [0.05, 0.95]\n")
-    print("| L (laps) | cells | instances | centre mu (95 %) | band in mu | width (95 %) |")
-    print("|---:|---:|---:|---|---|---|")
+    print("\nlogistic fit over mu per group; band: P(drift within L) in [0.05, 0.95]\n")
+    print("| L (laps) | lambda_x | cells | instances | centre mu (95 %) | band in mu "
+          "| width (95 %) |")  # fmt: skip
+    print("|---:|---:|---:|---:|---|---|---|")
     for r in rows:
+        head = f"| {r['laps']} | {r['lambda_x']:g} | {r['cells']} | {r['instances']} |"
         if "error" in r:
-            print(f"| {r['laps']} | {r['cells']} | {r['instances']} | - | - | {r['error']} |")
+            print(f"{head} - | - | {r['error']} |")
             continue
-        print(
-            f"| {r['laps']} | {r['cells']} | {r['instances']} | {r['c']:.4f} "
-            f"[{r['c_lo']:.4f}, {r['c_hi']:.4f}] | {band_text(r)} | {width_text(r)} |"
-        )
-    fitted = [laps for laps in sorted(data) if any(r["laps"] == laps and "error" not in r
-                                                    for r in rows)]  # fmt: skip
-    if len(fitted) >= 2:
-        from jaxdrift.analysis.noise_band import common_width_p
-
-        groups = [tuple(np.array([[c["mu"], c["k"], c["n"]] for c in data[laps].values()]).T)
-                  for laps in fitted]  # fmt: skip
-        p = common_width_p(groups)
-        print(f"\none width for L = {', '.join(map(str, fitted))} (each its own centre) against "
-              f"one each: likelihood-ratio p = {p:.3f}")  # fmt: skip
-    for laps in sorted(data):
-        got = [c["wall"] for c in data[laps].values() if c["wall"]]
+        print(f"{head} {r['c']:.4f} [{r['c_lo']:.4f}, {r['c_hi']:.4f}] | {band_text(r)} "
+              f"| {width_text(r)} |")  # fmt: skip
+    lines = common_width_lines(data, rows)
+    if lines:
+        print()
+    for line in lines:
+        print(line)
+    for key in sorted(data):
+        got = [c["wall"] for c in data[key].values() if c["wall"]]
         if got:
-            print(f"L = {laps}: {len(got)} cells run here, {sum(got):.0f} s of study wall time "
-                  "(serial executor)")  # fmt: skip
+            print(f"{group_name(key)}: {len(got)} cells run here, {sum(got):.0f} s of study "
+                  "wall time (serial executor)")  # fmt: skip
     return rows
 
 
 def figure(data, rows, path: Path):
-    """(a) the probability per cell over mu, each budget with its fitted curve and band;
-    (b) the same against mu minus each budget's fitted centre, so the widths compare."""
+    """(a) the probability per cell over mu, each group (budget and drive split) with its
+    fitted curve and band; (b) the same against mu minus each group's fitted centre, so the
+    widths compare."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -194,39 +235,46 @@ def figure(data, rows, path: Path):
     from jaxdrift.analysis.replicates import wilson_interval
 
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2))
-    fits = {r["laps"]: r for r in rows if "error" not in r}
-    for laps in sorted(data):
-        mus = np.array(sorted(data[laps]))
-        k = np.array([data[laps][m]["k"] for m in mus])
-        n = np.array([data[laps][m]["n"] for m in mus])
+    fits = {(r["laps"], r["lambda_x"]): r for r in rows if "error" not in r}
+    # the paper's split keeps its colour per budget; other splits are told by marker and line
+    markers = {}
+    for key in sorted(data):
+        laps, lx = key
+        mus = np.array(sorted(data[key]))
+        k = np.array([data[key][m]["k"] for m in mus])
+        n = np.array([data[key][m]["n"] for m in mus])
         lo, hi = wilson_interval(k, n)
         p = k / n
         col = COLOR.get(laps, "k")
+        mk = markers.setdefault(lx, "osD^v"[len(markers) % 5])
+        ls = "-" if lx == LAMBDA_X else "--"
         err = [p - lo, hi - p]
         reps = f"{int(n.min())}-{int(n.max())}" if n.min() < n.max() else f"{int(n.max())}"
-        ax.errorbar(mus, p, yerr=err, fmt="o", capsize=3, color=col,
-                    label=f"L = {laps} ({reps} replicates per cell)")  # fmt: skip
-        r = fits.get(laps)
+        ax.errorbar(mus, p, yerr=err, fmt=mk, capsize=3, color=col,
+                    label=f"{group_name(key)} ({reps} replicates per cell)")  # fmt: skip
+        r = fits.get(key)
         if r is None:
             continue
-        bx.errorbar(mus - r["c"], p, yerr=err, fmt="o", capsize=3, color=col,
-                    label=f"L = {laps}: width {width_text(r)}")  # fmt: skip
+        bx.errorbar(mus - r["c"], p, yerr=err, fmt=mk, capsize=3, color=col,
+                    label=f"{group_name(key)}: width {width_text(r)}")  # fmt: skip
         if r["width_lo"] > 0:  # a resolved width: the curve and its band
             for a, off in ((ax, 0.0), (bx, r["c"])):
                 xs = np.linspace(mus.min(), mus.max(), 200)
-                a.plot(xs - off, 1 / (1 + np.exp(-r["s"] * (xs - r["c"]))), color=col, lw=1)
+                a.plot(xs - off, 1 / (1 + np.exp(-r["s"] * (xs - r["c"]))), color=col, lw=1,
+                       ls=ls)  # fmt: skip
                 a.axvspan(r["lower"] - off, r["upper"] - off, color=col, alpha=0.12, lw=0)
     for a in (ax, bx):
         for lev in (0.05, 0.95):
             a.axhline(lev, color="0.7", lw=0.8, ls=":")
         a.set_ylim(-0.04, 1.04)
-        if a.get_legend_handles_labels()[0]:  # panel (b) is empty where no budget has a fit
+        if a.get_legend_handles_labels()[0]:  # panel (b) is empty where no group has a fit
             a.legend(fontsize=7, loc="upper right")
     ax.set_xlabel("mu")
     ax.set_ylabel("P(drift within L laps), 95 % Wilson")
-    ax.set_title("(a) paper80, lambda_x 0.5 (shaded: fitted 0.05-0.95 band)")
-    bx.set_xlabel("mu - fitted centre of its budget")
-    bx.set_title("(b) the budgets side by side")
+    ax.set_title("(a) paper80, lambda_x 0.5 unless named (shaded: fitted 0.05-0.95 band)",
+                 fontsize=9)  # fmt: skip
+    bx.set_xlabel("mu - fitted centre of its group")
+    bx.set_title("(b) the groups side by side", fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -237,7 +285,7 @@ def figure(data, rows, path: Path):
 def write_table(rows, path: Path):
     import csv
 
-    keys = ["laps", "cells", "instances", "c", "c_lo", "c_hi", "lower", "upper", "width",
+    keys = ["laps", "lambda_x", "cells", "instances", "c", "c_lo", "c_hi", "lower", "upper", "width",
             "width_lo", "width_hi", "step", "error"]  # fmt: skip
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as f:
@@ -255,6 +303,8 @@ def main(argv=None) -> int:
     ap.add_argument("--replicates", type=int, default=16)
     ap.add_argument("--track", default="paper80")
     ap.add_argument("--backend", default="daqp")
+    ap.add_argument("--lambda-x", type=float, default=LAMBDA_X,
+                    help="the drive split of the cells --mu runs (front share; 0.5 the paper's)")
     ap.add_argument("--size", type=float, default=1e-5, help="relative perturbation size")
     ap.add_argument("--chunk-size", type=int, default=8)
     ap.add_argument("--with", dest="extra", action="append", default=[],
@@ -266,7 +316,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     for mu in [float(m) for m in args.mu.split(",") if m]:
         wall = run_cell(args, mu)
-        print(f"L = {args.laps}: mu = {mu:g}, {args.replicates} replicates, "
+        print(f"{group_name((args.laps, args.lambda_x))}: mu = {mu:g}, "
+              f"{args.replicates} replicates, "
               + (f"{wall:.0f} s" if wall else "stored"), file=sys.stderr)  # fmt: skip
     data = load(args.out, args.extra)
     if not data:

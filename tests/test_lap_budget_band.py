@@ -20,11 +20,11 @@ def lb():
     return mod
 
 
-def cell(mu, laps, y, first_lap=None):
+def cell(mu, laps, y, first_lap=None, lambda_x=0.5):
     y = np.asarray(y, float)
     first = np.where(y > 0, first_lap or laps, 0)
-    return dict(mu=mu, laps=laps, y=y, k=int(np.nansum(y)), n=int(np.isfinite(y).sum()),
-                first=first, wall=None)  # fmt: skip
+    return dict(mu=mu, laps=laps, lambda_x=lambda_x, y=y, k=int(np.nansum(y)),
+                n=int(np.isfinite(y).sum()), first=first, wall=None)  # fmt: skip
 
 
 def data():
@@ -32,7 +32,7 @@ def data():
     d12 = {m: cell(m, 12, [1] * k + [0] * (16 - k))
            for m, k in [(0.78, 16), (0.795, 12), (0.805, 6), (0.815, 2), (0.83, 0)]}  # fmt: skip
     d20 = {m: cell(m, 20, [1] * k + [0] * (8 - k)) for m, k in [(1.0, 8), (1.025, 8), (1.05, 0)]}
-    return {12: d12, 20: d20}
+    return {(12, 0.5): d12, (20, 0.5): d20}
 
 
 def args(tmp_path):
@@ -46,17 +46,45 @@ def test_each_budget_gets_a_band_and_a_bound_where_no_cell_is_mixed(lb, tmp_path
     assert r12["laps"] == 12 and r12["instances"] == 80 and r12["width_lo"] > 0
     assert 0.01 < r12["width"] < 0.06 and 0.795 < r12["c"] < 0.815
     assert r20["width_lo"] == 0.0 and np.isfinite(r20["width_hi"])
-    assert "| 12 | 0.805 | 6 / 16 | 0.38" in out
+    assert "| 12 | 0.5 | 0.805 | 6 / 16 | 0.38" in out
     assert "at most" in out and "width not resolved" in out
-    assert "one width for L = 12, 20" in out and "likelihood-ratio p" in out
+    assert "one width for every group (L = 12; L = 20)" in out and "likelihood-ratio p" in out
+
+
+def test_a_second_drive_split_is_its_own_group_and_its_width_is_compared(lb, tmp_path, capsys):
+    d = data()
+    # the same counts at a shifted centre: the same width, so the test must not reject
+    d[(12, 0.0)] = {round(m + 0.02, 4): cell(round(m + 0.02, 4), 12, c["y"], lambda_x=0.0)
+                    for m, c in d[(12, 0.5)].items()}  # fmt: skip
+    rows = lb.report(args(tmp_path), d)
+    out = capsys.readouterr().out
+    r0 = next(r for r in rows if r["lambda_x"] == 0.0)
+    r5 = next(r for r in rows if r["lambda_x"] == 0.5 and r["laps"] == 12)
+    assert abs(r0["c"] - r5["c"] - 0.02) < 1e-4 and abs(r0["width"] - r5["width"]) < 1e-4
+    assert "| 12 | 0 | 0.835 | 2 / 16 |" in out
+    line = next(x for x in out.splitlines() if x.startswith("one width for the drive splits"))
+    assert "L = 12, lambda_x 0; L = 12" in line and float(line.rsplit("=", 1)[1]) > 0.9
+    lb.figure(d, rows, tmp_path / "fig.png")
+    assert (tmp_path / "fig.png").stat().st_size > 10_000
+
+
+def test_a_drive_split_study_is_specified_and_stored_apart(lb, tmp_path):
+    a = SimpleNamespace(out=str(tmp_path), laps=12, lambda_x=0.0, track="paper80",
+                        backend="daqp", replicates=4, size=1e-5, chunk_size=4)  # fmt: skip
+    spec = lb.spec_of(a, 0.81)
+    assert spec["vehicle"] == {"lambda_x": 0.0}
+    assert spec["output"] == str(tmp_path / "lambda_x_0.00" / "laps_12" / "mu_0.8100")
+    a.lambda_x = 0.5
+    assert lb.spec_of(a, 0.81)["vehicle"] == {}
+    assert lb.spec_of(a, 0.81)["output"] == str(tmp_path / "laps_12" / "mu_0.8100")
 
 
 def test_a_budget_whose_answers_are_all_alike_has_no_band(lb, tmp_path, capsys):
     d = data()
-    d[30] = {m: cell(m, 30, [0] * 8) for m in (1.2, 1.25)}
+    d[(30, 0.5)] = {m: cell(m, 30, [0] * 8) for m in (1.2, 1.25)}
     rows = lb.report(args(tmp_path), d)
     assert rows[-1]["laps"] == 30 and "every answer is the same" in rows[-1]["error"]
-    assert "| 30 | 2 | 16 | - | - | every answer is the same" in capsys.readouterr().out
+    assert "| 30 | 0.5 | 2 | 16 | - | - | every answer is the same" in capsys.readouterr().out
 
 
 def test_the_figure_and_table_are_written(lb, tmp_path):
@@ -66,7 +94,7 @@ def test_the_figure_and_table_are_written(lb, tmp_path):
     lb.write_table(rows, tmp_path / "band.csv")
     assert (tmp_path / "fig.png").stat().st_size > 10_000
     text = (tmp_path / "band.csv").read_text().splitlines()
-    assert text[0].startswith("laps,cells,instances,c,") and len(text) == 3
+    assert text[0].startswith("laps,lambda_x,cells,instances,c,") and len(text) == 3
 
 
 @pytest.mark.slow
@@ -79,7 +107,7 @@ def test_a_tiny_stored_study_is_run_resumed_and_read_back(lb, tmp_path, capsys):
     stored = out / "laps_3" / "mu_0.6000"
     assert (stored / "results.nc").is_file() and (stored / "walls.json").is_file()
     d = lb.load(out)
-    c = d[3][0.6]
+    c = d[(3, 0.5)][0.6]
     assert c["n"] == 2 and c["y"].shape == (2,)
     # a second run reads the stored cell instead of running it again
     assert lb.run_cell(SimpleNamespace(out=str(out), laps=3), 0.6) == 0.0
