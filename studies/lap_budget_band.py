@@ -20,12 +20,13 @@ front share of the drive force; 0 is rear drive) puts the cells in
 ``<out>/lambda_x_<X>/laps_<L>/mu_<mu>`` with ``vehicle.lambda_x = X`` fixed; every other
 key is the same, so the groups differ only in the split.
 
-Per group (budget and split): the counts per cell with their Wilson intervals; a logistic curve in mu
-fitted to every replicate (:mod:`jaxdrift.analysis.noise_band`), the band where it lies
-in [0.05, 0.95] with its width and the 95 % profile-likelihood interval of that width;
-and the first drift lap's range over the replicates of each cell. Whether the groups share
-one width: the likelihood-ratio test of one common width (each group its own centre)
-against one width each, over every group and over the splits of one budget (:func:`jaxdrift.analysis.noise_band.common_width_p`).
+Per group (budget and split): the counts per cell with their Wilson intervals; a logistic
+curve in mu fitted to every replicate (:mod:`jaxdrift.analysis.noise_band`), the band where
+it lies in [0.05, 0.95] with its width and the 95 % profile-likelihood interval of that
+width; and the first drift lap's range over the replicates of each cell. Whether the groups
+share one width: the likelihood-ratio test of one common width (each group its own centre)
+against one width each, over every group and over the splits of one budget
+(:func:`jaxdrift.analysis.noise_band.common_width_p`).
 """
 
 from __future__ import annotations
@@ -285,8 +286,8 @@ def figure(data, rows, path: Path):
 def write_table(rows, path: Path):
     import csv
 
-    keys = ["laps", "lambda_x", "cells", "instances", "c", "c_lo", "c_hi", "lower", "upper", "width",
-            "width_lo", "width_hi", "step", "error"]  # fmt: skip
+    keys = ["laps", "lambda_x", "cells", "instances", "c", "c_lo", "c_hi", "lower", "upper",
+            "width", "width_lo", "width_hi", "step", "error"]  # fmt: skip
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as f:
         w = csv.DictWriter(f, keys, extrasaction="ignore")
@@ -303,8 +304,12 @@ def main(argv=None) -> int:
     ap.add_argument("--replicates", type=int, default=16)
     ap.add_argument("--track", default="paper80")
     ap.add_argument("--backend", default="daqp")
-    ap.add_argument("--lambda-x", type=float, default=LAMBDA_X,
-                    help="the drive split of the cells --mu runs (front share; 0.5 the paper's)")
+    ap.add_argument(
+        "--lambda-x",
+        type=float,
+        default=LAMBDA_X,
+        help="the drive split of the cells --mu runs (front share; 0.5 the paper's)",
+    )
     ap.add_argument("--size", type=float, default=1e-5, help="relative perturbation size")
     ap.add_argument("--chunk-size", type=int, default=8)
     ap.add_argument("--with", dest="extra", action="append", default=[],

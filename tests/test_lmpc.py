@@ -78,7 +78,10 @@ def test_stored_lap_is_continuous_across_the_finish_line(setup):
     lap0 = jnp.array(0, jnp.int32)
     prev = None
     for q in np.linspace(L - 0.5, L + 0.5, 41):
-        Xs, Qt = (np.asarray(a) for a in loop._select_lap(st, lap0, q, 0.0, cp.n_ss, L))
+        Xs, Qt = (
+            np.asarray(a)
+            for a in loop._select_lap(st, lap0, q, 0.0, cp.n_ss, L, vp.model.index("psi"))
+        )
         start = int(np.flatnonzero(np.all(X[:, :2] == Xs[0, :2], axis=1))[0])
         assert np.array_equal(Qt, np.arange(cp.n_ss - 1, -1, -1.0))
         assert np.array_equal(Xs[:, :2], X[start : start + cp.n_ss, :2])

@@ -5,6 +5,7 @@ import ast
 import dataclasses
 import json
 import math
+import re
 from pathlib import Path
 
 import matplotlib
@@ -117,6 +118,78 @@ def _package_modules() -> list[str]:
 )  # fmt: skip
 def test_never_rules(layer, never):
     bad = _violations(layer, never)
+    assert not bad, "\n".join(bad)
+
+
+# What names a state or input array in the code: a single vector (x, x_t, x_next, u, ...),
+# whose int index is a state, and a trajectory (X, Xbar, X_w, U, plan_X, rec.X, ...), whose
+# last index is one. An int on a trajectory's leading axis is a time and is allowed.
+_VECTOR = re.compile(r"^(x|u)(n|k|t|0|_t|_next|_prev)?$")
+_TRAJECTORY = re.compile(r"^(X|U)(s|bar|p|_\w+)?$|^(plan|ss)_(X|U)$")
+_SHAPERS = {"zeros", "ones", "full", "empty", "reshape", "broadcast_to"}
+# The layout by position is owned by vehicle/. Two others keep a layout of their own for
+# now: the bound transcribes the model in curvilinear coordinates (bound/model.py's
+# SPATIAL_STATE_NAMES, inputs [Fx, delta]), and the fused QP solver is written for the
+# single-track model's sizes (it refuses another layout: structured.check_layout).
+_OWN_LAYOUT = ("vehicle/", "bound/", "qp/backends/structured.py")
+
+
+def _int(node) -> bool:
+    return isinstance(node, ast.Constant) and type(node.value) is int
+
+
+def literal_layout(source: str) -> list[tuple[int, str]]:
+    """Where ``source`` reads a state or input by position or writes a state count: ``x[5]``,
+    ``X[:, 3]``, ``U[..., 1]``, ``rec.X[k, 0]``, ``Xs.at[:, 2]``, ``zeros((N, 6))``, ``NX = 6``."""
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Subscript):
+            v = node.value.value if (isinstance(node.value, ast.Attribute)
+                                     and node.value.attr == "at") else node.value  # fmt: skip
+            # a vector is a plain name (data.u is a QP's bound, not an input); a trajectory
+            # may be a field (rec.X)
+            name = v.id if isinstance(v, ast.Name) else getattr(v, "attr", None)
+            sl = node.slice
+            column = isinstance(sl, ast.Tuple) and bool(sl.elts) and _int(sl.elts[-1])
+            vector = isinstance(v, ast.Name) and _VECTOR.match(name)
+            if name and ((vector and (_int(sl) or column))
+                         or (_TRAJECTORY.match(name) and column)):  # fmt: skip
+                out.append((node.lineno, ast.unparse(node)))
+        elif isinstance(node, ast.Call):
+            f = node.func
+            fname = f.id if isinstance(f, ast.Name) else getattr(f, "attr", None)
+            if fname in _SHAPERS and any(isinstance(a, ast.Tuple) and a.elts
+                                         and _int(a.elts[-1]) and a.elts[-1].value == 6
+                                         for a in node.args[:2]):  # fmt: skip
+                out.append((node.lineno, ast.unparse(node)))
+        elif isinstance(node, ast.Assign) and _int(node.value):
+            if any(isinstance(t, ast.Name) and t.id in ("NX", "NU", "nx", "nu")
+                   for t in node.targets):  # fmt: skip
+                out.append((node.lineno, ast.unparse(node)))
+    return out
+
+
+def test_the_layout_checker_finds_each_kind_of_literal():
+    src = (
+        "a = x[5]\nb = X[:, 3]\nc = rec.U[..., 1]\nd = Xs.at[:, 2].set(0)\n"
+        "e = jnp.zeros((N, 6))\nNX = 6\n"
+        # allowed: a time index, a named position, a count that is no state count
+        "f = X_plan.at[0].set(x)\ng = x[vm.index('v')]\nh = np.zeros((0, 2))\n"
+    )
+    found = sorted(line for line, _ in literal_layout(src))
+    assert found == [1, 2, 3, 4, 5, 6]
+
+
+def test_no_state_is_read_by_position_outside_the_vehicle():
+    """The never-rule of the model's layout: outside vehicle/ a state or input is read by
+    name (``model.index``, the accessors, ``state_names``), never by a literal position,
+    and no state count is written down (see ``_OWN_LAYOUT`` for the two that wait)."""
+    bad = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = path.relative_to(PACKAGE).as_posix()
+        if rel.startswith(_OWN_LAYOUT):
+            continue
+        bad += [f"{rel}:{line}: {text}" for line, text in literal_layout(path.read_text())]
     assert not bad, "\n".join(bad)
 
 

@@ -45,8 +45,9 @@ def _dataset(track, vp, sol: dict, rep: dict | None, key: str) -> xr.Dataset:
     node = {
         "t": ("s", Z[5], "s"), "e_y": ("s", Z[0], "m"), "e_psi": ("s", Z[1], "rad"),
         "v": ("s", Z[2], "m/s"), "r": ("s", Z[3], "rad/s"), "beta": ("s", Z[4], "rad"),
-        "X": ("s", x_nodes[:, 0], "m"), "Y": ("s", x_nodes[:, 1], "m"),
-        "psi": ("s", x_nodes[:, 2], "rad"),
+        "X": ("s", vp.model.position(x_nodes)[0], "m"),
+        "Y": ("s", vp.model.position(x_nodes)[1], "m"),
+        "psi": ("s", vp.model.heading(x_nodes), "rad"),
     }  # fmt: skip
     for name, unit in (("rho_f", "1"), ("rho_r", "1"), ("alpha_f", "rad"), ("alpha_r", "rad"),
                        ("Fyf", "N"), ("Fyr", "N"), ("Fzf", "N"), ("Fzr", "N")):  # fmt: skip

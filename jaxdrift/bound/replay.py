@@ -67,10 +67,10 @@ def _signed_gap(track, s_target, s_got):
     return (np.asarray(s_target) - np.asarray(s_got) + 0.5 * L) % L - 0.5 * L
 
 
-def _s_rate(track, x, s, e_y):
-    chi = x[:, 2] + x[:, 5] - np.asarray(track.heading(jnp.asarray(s)))
+def _s_rate(track, x, s, e_y, vm):
+    chi = vm.heading(x) + vm.sideslip(x) - np.asarray(track.heading(jnp.asarray(s)))
     kappa = np.asarray(track.curvature(jnp.asarray(s)))
-    return x[:, 3] * np.cos(chi) / (1.0 - kappa * e_y)
+    return vm.speed(x) * np.cos(chi) / (1.0 - kappa * e_y)
 
 
 def replay_solution(track, vp: VehicleParams, s, Z, U, mu, n_substeps: int = 10) -> dict:
@@ -96,27 +96,31 @@ def replay_solution(track, vp: VehicleParams, s, Z, U, mu, n_substeps: int = 10)
     x_end = np.asarray(_interval_ends(jnp.asarray(x_nodes[:-1]), jnp.asarray(u), mu,
                                       jnp.asarray(dt), vp, n_substeps))  # fmt: skip
     s_next = np.asarray(track.wrap(jnp.asarray(s[1:])))
-    s_end, e_end = (np.asarray(a) for a in track.project(x_end[:, 0], x_end[:, 1], s_next))
+    vm = vp.model
+    s_end, e_end = (np.asarray(a) for a in track.project(*vm.position(x_end), s_next))
     gap = _signed_gap(track, s_next, s_end)
-    lap_time = float(np.sum(dt + gap / _s_rate(track, x_end, s_end, e_end)))
+    lap_time = float(np.sum(dt + gap / _s_rate(track, x_end, s_end, e_end, vm)))
     diff = x_end - x_nodes[1:]
-    diff[:, 2] = (diff[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    i_psi = vm.index("psi")
+    diff[:, i_psi] = (diff[:, i_psi] + np.pi) % (2 * np.pi) - np.pi
 
     x_ol = _open_loop(jnp.asarray(x_nodes[0]), jnp.asarray(u), mu, jnp.asarray(dt), vp,
                       n_substeps)  # fmt: skip
     x_ol = np.asarray(x_ol)
     finite = np.all(np.isfinite(x_ol), axis=1)
-    _, e_ol = (np.asarray(a) for a in track.project(x_ol[:, 0], x_ol[:, 1], s_next))
+    _, e_ol = (np.asarray(a) for a in track.project(*vm.position(x_ol), s_next))
     off = ~finite | ~(np.abs(e_ol) <= float(track.half_width) + 0.02)
     first_off = int(np.argmax(off)) if off.any() else len(off)
     covered = float(s[first_off]) if off.any() else float(s[-1])
     ol_lap_time = np.nan
     if not off.any():
         s_last, e_last = (
-            np.asarray(a) for a in track.project(x_ol[-1:, 0], x_ol[-1:, 1], s_next[-1:])
+            np.asarray(a) for a in track.project(*vm.position(x_ol[-1:]), s_next[-1:])
         )
         gap_last = _signed_gap(track, s_next[-1:], s_last)
-        ol_lap_time = float(np.sum(dt) + gap_last[0] / _s_rate(track, x_ol[-1:], s_last, e_last)[0])
+        ol_lap_time = float(
+            np.sum(dt) + gap_last[0] / _s_rate(track, x_ol[-1:], s_last, e_last, vm)[0]
+        )
     return dict(
         lap_time=lap_time,
         lap_time_error=lap_time / float(Z[5, -1]) - 1.0,

@@ -13,7 +13,16 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdrift.control.layout import BOUNDED_STATES, NU, NX, layout
+from jaxdrift.control.layout import (
+    BOUNDED_NAMES,
+    BOUNDED_STATES,
+    I_DELTA,
+    NU,
+    NX,
+    POSITION,
+    layout,
+    per_input,
+)
 from jaxdrift.control.lmpc import (
     input_bounds,
     linearize_plan,
@@ -59,16 +68,16 @@ def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt
 
     # steering rate (first row from the last applied steering)
     rate = cp.ddelta_max * cp.Ts
-    R_rate = jnp.zeros((N, nu), f64).at[kk, NU * kk + 1].set(1.0)
-    R_rate = R_rate.at[kk[1:], NU * kk[:-1] + 1].set(-1.0)
+    R_rate = jnp.zeros((N, nu), f64).at[kk, NU * kk + I_DELTA].set(1.0)
+    R_rate = R_rate.at[kk[1:], NU * kk[:-1] + I_DELTA].set(-1.0)
     lo_rate = jnp.full(N, -rate).at[0].add(delta_prev)
     hi_rate = jnp.full(N, rate).at[0].add(delta_prev)
 
     # track: n_k . p_{k+1} +- eps_k within n . c +- w
     normals, offsets, _ = track_rows(Xbar, s_t, track, cp.Ts)
     w = track.half_width
-    Np = jnp.einsum("kj,kju->ku", normals, G3[1:, :2])
-    np_off = jnp.sum(normals * g3[1:, :2], axis=1)
+    Np = jnp.einsum("kj,kju->ku", normals, G3[1:, POSITION])
+    np_off = jnp.sum(normals * g3[1:, POSITION], axis=1)
     eps_cols = jnp.zeros((N, m - nu), f64).at[kk, ie - nu + kk].set(1.0)
     T_lo = rows(Np, eps_cols)
     T_hi = rows(Np, -eps_cols)
@@ -86,11 +95,13 @@ def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt
     # sum(lambda) = 1
     Sum = jnp.zeros((1, m), f64).at[0, il:ieN].set(1.0)
 
-    # envelope on v, r, beta of x_1..x_N
+    # envelope on the bounded states (v, r, beta) of x_1..x_N
     bs = np.array(BOUNDED_STATES)
     Env = G3[1:, bs].reshape(N * len(bs), nu)
-    env_lo = jnp.stack([jnp.asarray(0.0), -r_bar, -beta_bar])
-    env_hi = jnp.stack([cp.v_max, r_bar, beta_bar])
+    lo_of = {"v": jnp.asarray(0.0), "r": -r_bar, "beta": -beta_bar}
+    hi_of = {"v": cp.v_max, "r": r_bar, "beta": beta_bar}
+    env_lo = jnp.stack([lo_of[n] for n in BOUNDED_NAMES])
+    env_hi = jnp.stack([hi_of[n] for n in BOUNDED_NAMES])
     g_env = g3[1:, bs].reshape(-1)
     lo_env = jnp.tile(env_lo, N) - g_env
     hi_env = jnp.tile(env_hi, N) - g_env
@@ -101,7 +112,8 @@ def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt
     is_eq = np.zeros(Aineq.shape[0], bool)
     is_eq[3 * N + 2 * NX] = True
 
-    diag = jnp.concatenate([jnp.tile(jnp.stack([cp.R_a, cp.R_delta]), N), jnp.full(N, cp.q_s),
+    diag = jnp.concatenate([jnp.tile(jnp.stack(per_input(cp.R_a, cp.R_delta)), N),
+                            jnp.full(N, cp.q_s),
                             jnp.zeros(M), jnp.full(NX, cp.q_N)])  # fmt: skip
     f = jnp.zeros(m, f64).at[il:ieN].set(Qt)
     if rate_cost:

@@ -14,19 +14,22 @@ from jaxdrift.track.geometry import Track
 
 def follower_input(x, s, delta_prev, v_ref, vp: VehicleParams, cp: ControllerParams,
                    track: Track, lookahead=0.6, k_v=2.0):  # fmt: skip
-    """Input ``u = [a_cmd, delta]`` that tracks the centreline at speed ``v_ref`` (m/s).
+    """Input ``u = [a_cmd, delta]`` (in the order of ``vp.model.input_names``) that tracks the
+    centreline at speed ``v_ref`` (m/s).
 
     Args:
-      x: state (6,). s: its arc length on the track (m). delta_prev: last applied steering.
+      x: state (nx,). s: its arc length on the track (m). delta_prev: last applied steering.
       lookahead: pure-pursuit look-ahead distance (m) beyond the projection.
 
     The speed loop is proportional with a model feed-forward of rolling resistance and drag,
     so it holds ``v_ref`` without an integrator state (the plant's resistance is known).
     Steering respects the same angle and rate limits as the MPC.
     """
-    X, Y, psi, v = x[0], x[1], x[2], x[3]
+    vm = vp.model
+    X, Y, psi = vm.pose(x)
+    v = vm.speed(x)
     tx, ty = track.centerline(s + lookahead)
-    course = psi + x[5]
+    course = psi + vm.sideslip(x)
     dx, dy = tx - X, ty - Y
     # target bearing relative to the velocity direction, wrapped to (-pi, pi]
     alpha = jnp.arctan2(dy, dx) - course
@@ -38,4 +41,5 @@ def follower_input(x, s, delta_prev, v_ref, vp: VehicleParams, cp: ControllerPar
     delta = jnp.clip(delta, -cp.delta_max, cp.delta_max)
     resist = vp.c_rr * vp.g * jnp.tanh(v / vp.v_rr) + vp.c_d * v * jnp.abs(v) / vp.m
     a_cmd = jnp.clip(resist + k_v * (v_ref - v), -cp.a_b_max, cp.a_d_max)
-    return jnp.stack([a_cmd, delta])
+    named = {"a_cmd": a_cmd, "delta": delta}
+    return jnp.stack([named[n] for n in vm.input_names])

@@ -22,6 +22,27 @@ from jaxdrift.vehicle.model import INPUT_NAMES, STATE_NAMES, VehicleModel
 NX, NU = len(STATE_NAMES), len(INPUT_NAMES)
 # v, r, beta carry the envelope and speed bounds; X, Y, psi are free.
 BOUNDED_STATES = VehicleModel.bounded_index()
+# Where the QP's rows read the state and input: the position (track rows), the heading
+# (safe-set alignment), the speed (arc-length guesses) and the steering (rate rows).
+I_X, I_Y, I_PSI, I_V = (VehicleModel.index(n) for n in ("X", "Y", "psi", "v"))
+I_A, I_DELTA = VehicleModel.input_index("a_cmd"), VehicleModel.input_index("delta")
+POSITION = slice(I_X, I_Y + 1)  # (X, Y): the track rows read them as one pair
+assert I_Y == I_X + 1, "the track rows read X and Y as neighbours"
+BOUNDED_NAMES = VehicleModel.bounded_states
+
+
+def per_input(a_cmd, delta) -> list:
+    """The two values in the order of the inputs (for ``jnp.stack``)."""
+    named = {"a_cmd": a_cmd, "delta": delta}
+    return [named[n] for n in INPUT_NAMES]
+
+
+def per_state(default, **values) -> list:
+    """One value per state in the state order: ``values`` by name, ``default`` elsewhere."""
+    unknown = set(values) - set(STATE_NAMES)
+    if unknown:
+        raise ValueError(f"states {sorted(unknown)} are unknown; allowed: {STATE_NAMES}")
+    return [values.get(n, default) for n in STATE_NAMES]
 
 
 class Layout(NamedTuple):
@@ -93,8 +114,9 @@ def structural_state_idx(N: int) -> tuple[int, ...]:
 
 def n_condensed_rows(N: int) -> int:
     """General rows of :func:`jaxdrift.control.condensed.build_condensed_qp`: steering
-    rate, two track sides, the terminal set (2 NX), sum(lambda) = 1, the envelope (3N)."""
-    return 6 * N + 2 * NX + 1
+    rate, two track sides, the terminal set (2 NX), sum(lambda) = 1, the envelope (one row
+    per bounded state and stage)."""
+    return (3 + len(BOUNDED_STATES)) * N + 2 * NX + 1
 
 
 @lru_cache(maxsize=32)
@@ -118,5 +140,7 @@ def structure_from_sizes(n: int, n_eq: int) -> StageStructure:
     return stage_structure(lay.N, lay.M)
 
 
-__all__ = ["BOUNDED_STATES", "Layout", "NU", "NX", "layout", "n_condensed_rows",
-           "stage_structure", "structural_state_idx", "structure_from_sizes"]  # fmt: skip
+__all__ = ["BOUNDED_NAMES", "BOUNDED_STATES", "I_A", "I_DELTA", "I_PSI", "I_V", "I_X", "I_Y",
+           "Layout", "NU", "NX", "POSITION", "layout", "n_condensed_rows", "per_input",
+           "per_state", "stage_structure", "structural_state_idx",
+           "structure_from_sizes"]  # fmt: skip

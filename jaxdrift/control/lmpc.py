@@ -1,7 +1,8 @@
 """BE-LMPC quadratic program (paper eqs. 17-20), assembled in JAX with fixed shapes.
 
 Decision vector ``z = [x_0..x_N, u_0..u_{N-1}, eps_1..eps_N, lambda_1..lambda_M, e_N]``
-(``6(N+1) + 2N + N + M + 6`` entries; 269 for N = 25, M = 32). The QP is
+(``nx(N+1) + nu N + N + M + nx`` entries; 269 for N = 25, M = 32 and the single-track
+model's 6 states and 2 inputs). The QP is
 
     min  1/2 sum u'Ru + 1/2 sum du'R_d du + sum lambda_i Qt_i + q_s/2 sum eps^2
          + q_N/2 |e_N|^2
@@ -26,7 +27,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdrift.control.layout import NU, NX, layout
+from jaxdrift.control.layout import (
+    I_DELTA,
+    I_V,
+    I_X,
+    I_Y,
+    NU,
+    NX,
+    STATE_NAMES,
+    layout,
+    per_input,
+    per_state,
+)
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.qp.condense import rate_hessian
 from jaxdrift.track.geometry import Track
@@ -53,9 +65,9 @@ def track_rows(Xbar, s_t, track: Track, Ts):
     lengths ``(N,)``. Each point is projected in a window around a guess that advances
     with the warm-start speed, so hairpins never snap to the wrong leg.
     """
-    guess = s_t + jnp.cumsum(jnp.maximum(Xbar[:-1, 3], 0.0)) * Ts
+    guess = s_t + jnp.cumsum(jnp.maximum(Xbar[:-1, I_V], 0.0)) * Ts
     s, _ = jax.vmap(track._project_windowed, in_axes=(0, 0, 0, None))(
-        Xbar[1:, 0], Xbar[1:, 1], guess, 3.0
+        Xbar[1:, I_X], Xbar[1:, I_Y], guess, 3.0
     )
     normals = jax.vmap(track.normal)(s)
     centres = jnp.stack(jax.vmap(track.centerline)(s), axis=-1)
@@ -63,8 +75,8 @@ def track_rows(Xbar, s_t, track: Track, Ts):
 
 
 def linearize_plan(Xbar, Ubar, vp: VehicleParams, Ts, stage_mu=None, speed_sensitivity=None):
-    """Affine models ``(A (N,6,6), B (N,6,2), c (N,6))`` along a plan ``Xbar (N+1, 6)``,
-    ``Ubar (N, 2)``, with ``vp.mu`` or, given ``stage_mu (N,)``, that friction per stage
+    """Affine models ``(A (N,nx,nx), B (N,nx,nu), c (N,nx))`` along a plan ``Xbar (N+1, nx)``,
+    ``Ubar (N, nu)``, with ``vp.mu`` or, given ``stage_mu (N,)``, that friction per stage
     (a model that knows the track's friction map). ``speed_sensitivity``: see
     :func:`scale_speed_row` (None: the models as linearised)."""
     if stage_mu is None:
@@ -81,14 +93,16 @@ def linearize_plan(Xbar, Ubar, vp: VehicleParams, Ts, stage_mu=None, speed_sensi
 
 
 # The speed row's lateral entries: yaw rate and sideslip in the state, steering in the input.
-_V, _LAT_X, _LAT_U = 3, np.array([4, 5]), np.array([1])
+_V = I_V
+_LAT_X = np.array([STATE_NAMES.index("r"), STATE_NAMES.index("beta")])
+_LAT_U = np.array([I_DELTA])
 
 
 def scale_speed_row(A, B, c, X, U, k):
     """The affine models with the next speed's sensitivity to yaw rate, sideslip and
     steering scaled by ``k`` (``controller.speed_sensitivity``), the offset moved so that
-    each still predicts the same next state at its linearisation point ``X (N, 6)``,
-    ``U (N, 2)``. ``k = 0`` is the paper's ``v_dot = a_x`` speed row (no lateral terms) on
+    each still predicts the same next state at its linearisation point ``X (N, nx)``,
+    ``U (N, nu)``. ``k = 0`` is the paper's ``v_dot = a_x`` speed row (no lateral terms) on
     the exact model's other rows; ``k = 1`` returns the models unchanged, bit for bit."""
     A2 = A.at[:, _V, _LAT_X].multiply(k)
     B2 = B.at[:, _V, _LAT_U].multiply(k)
@@ -99,28 +113,28 @@ def scale_speed_row(A, B, c, X, U, k):
 
 
 def rate_weights(cp: ControllerParams, N: int):
-    """``(N, 2)`` weights of the input-rate cost per stage and input (a, delta)."""
-    return jnp.broadcast_to(jnp.stack([cp.R_da, cp.R_ddelta]), (N, 2))
+    """``(N, nu)`` weights of the input-rate cost per stage and input."""
+    return jnp.broadcast_to(jnp.stack(per_input(cp.R_da, cp.R_ddelta)), (N, NU))
 
 
 def input_bounds(Ubar, cp: ControllerParams):
     """``(lo, hi)``, each ``(2N,)``: the input limits, the steering also within
-    ``delta_trust`` of the warm start's ``Ubar[:, 1]`` (an infinite trust region leaves the
+    ``delta_trust`` of the warm start's steering (an infinite trust region leaves the
     limits as they are, bit for bit, whatever ``Ubar`` holds, NaN included)."""
     N = Ubar.shape[0]
     # the centre clipped to the limits, so that lo <= hi for any warm start
-    centre = jnp.clip(Ubar[:, 1], -cp.delta_max, cp.delta_max)
+    centre = jnp.clip(Ubar[:, I_DELTA], -cp.delta_max, cp.delta_max)
     none = jnp.isinf(cp.delta_trust)
     lo_d = jnp.where(none, -cp.delta_max, jnp.maximum(-cp.delta_max, centre - cp.delta_trust))
     hi_d = jnp.where(none, cp.delta_max, jnp.minimum(cp.delta_max, centre + cp.delta_trust))
-    lo = jnp.stack([jnp.broadcast_to(-cp.a_b_max, (N,)), lo_d], axis=1).reshape(-1)
-    hi = jnp.stack([jnp.broadcast_to(cp.a_d_max, (N,)), hi_d], axis=1).reshape(-1)
+    lo = jnp.stack(per_input(jnp.broadcast_to(-cp.a_b_max, (N,)), lo_d), axis=1).reshape(-1)
+    hi = jnp.stack(per_input(jnp.broadcast_to(cp.a_d_max, (N,)), hi_d), axis=1).reshape(-1)
     return lo, hi
 
 
 def rate_linear(cp: ControllerParams, a_prev, delta_prev):
-    """``(2,)``: the linear cost on u_0 of the first input change, ``-R u_{-1}``."""
-    return -jnp.stack([cp.R_da * a_prev, cp.R_ddelta * delta_prev])
+    """``(nu,)``: the linear cost on u_0 of the first input change, ``-R u_{-1}``."""
+    return -jnp.stack(per_input(cp.R_da * a_prev, cp.R_ddelta * delta_prev))
 
 
 def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
@@ -129,11 +143,11 @@ def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
     """Assemble the BE-LMPC QP around the warm start.
 
     Args:
-      x_t: measured state (6,). delta_prev, a_prev: last applied steering (rad) and
+      x_t: measured state (nx,). delta_prev, a_prev: last applied steering (rad) and
         acceleration (m/s^2), where the steering-rate rows and the rate cost start.
-      Xbar (N+1, 6), Ubar (N, 2): warm-start trajectory (Xbar[0] = x_t).
+      Xbar (N+1, nx), Ubar (N, nu): warm-start trajectory (Xbar[0] = x_t).
       s_t: arc length of x_t on the track (m). beta_bar, r_bar: envelope bounds (rad, rad/s).
-      Xs (M, 6), Qt (M,): local safe set and its shifted cost-to-go.
+      Xs (M, nx), Qt (M,): local safe set and its shifted cost-to-go.
       stage_mu: ``(N,)`` friction the model assumes at each stage, or None for ``vp.mu``.
     """
     lay = layout(cp)
@@ -157,7 +171,7 @@ def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
     # ---- inequalities l <= C z <= u
     C = jnp.zeros((lay.n_ineq, n), f64)
     rate = cp.ddelta_max * cp.Ts
-    i_delta = lay.iu + NU * kk + 1
+    i_delta = lay.iu + NU * kk + I_DELTA
     C = C.at[kk, i_delta].set(1.0)
     C = C.at[kk[1:], i_delta[:-1]].set(-1.0)
     lo_rate = jnp.full(N, -rate).at[0].add(delta_prev)
@@ -167,11 +181,11 @@ def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
     w = track.half_width
     r0 = N
     rows_lo, rows_hi = r0 + kk, r0 + N + kk
-    i_X = NX * (kk + 1)
+    i_x = NX * (kk + 1)  # where x_{k+1} starts
     i_eps = lay.ie + kk
     for rows in (rows_lo, rows_hi):
-        C = C.at[rows, i_X].set(normals[:, 0])
-        C = C.at[rows, i_X + 1].set(normals[:, 1])
+        C = C.at[rows, i_x + I_X].set(normals[:, 0])
+        C = C.at[rows, i_x + I_Y].set(normals[:, 1])
     C = C.at[rows_lo, i_eps].set(1.0)  # n.p + eps >= n.c - w
     C = C.at[rows_hi, i_eps].set(-1.0)  # n.p - eps <= n.c + w
     inf = jnp.inf
@@ -191,16 +205,17 @@ def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
 
     # ---- variable bounds (envelope never on x_0: a measured state may sit outside it)
     big = jnp.full(NX, inf)
-    x_lo = jnp.array([-inf, -inf, -inf, 0.0, -r_bar, -beta_bar])
-    x_hi = jnp.array([inf, inf, inf, cp.v_max, r_bar, beta_bar])
+    x_lo = jnp.array(per_state(-inf, v=0.0, r=-r_bar, beta=-beta_bar))
+    x_hi = jnp.array(per_state(inf, v=cp.v_max, r=r_bar, beta=beta_bar))
     u_lo, u_hi = input_bounds(Ubar, cp)
     lb = jnp.concatenate([-big, jnp.tile(x_lo, N), u_lo, jnp.zeros(N + M + NX)])
     ub = jnp.concatenate([big, jnp.tile(x_hi, N), u_hi, jnp.full(N, inf), jnp.ones(M),
                           jnp.full(NX, inf)])  # fmt: skip
 
     # ---- objective
-    diag = jnp.concatenate([jnp.zeros(NX * (N + 1)), jnp.tile(jnp.stack([cp.R_a, cp.R_delta]), N),
-                            jnp.full(N, cp.q_s), jnp.zeros(M), jnp.full(NX, cp.q_N)])  # fmt: skip
+    R_u = jnp.stack(per_input(cp.R_a, cp.R_delta))
+    diag = jnp.concatenate([jnp.zeros(NX * (N + 1)), jnp.tile(R_u, N), jnp.full(N, cp.q_s),
+                            jnp.zeros(M), jnp.full(NX, cp.q_N)])  # fmt: skip
     # the rate cost couples neighbouring stages; at zero weight it adds zeros (same bits)
     P = jnp.diag(diag).at[lay.iu : lay.ie, lay.iu : lay.ie].add(rate_hessian(rate_weights(cp, N)))
     q = jnp.zeros(n, f64).at[lay.il : lay.ieN].set(Qt)
@@ -209,8 +224,8 @@ def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
 
 
 def unpack(z, cp: ControllerParams):
-    """Split a solution vector into ``X (N+1, 6)``, ``U (N, 2)``, ``eps (N,)``,
-    ``lam (M,)``, ``e_N (6,)``."""
+    """Split a solution vector into ``X (N+1, nx)``, ``U (N, nu)``, ``eps (N,)``,
+    ``lam (M,)``, ``e_N (nx,)``."""
     lay = layout(cp)
     N = lay.N
     X = z[: lay.iu].reshape(N + 1, NX)

@@ -1,6 +1,6 @@
 """Local empirical safe set (paper eqs. 15-17, SPEC section 3).
 
-A stored lap is a fixed-size buffer: states ``X (K, 6)``, lap arc length ``sigma (K,)``
+A stored lap is a fixed-size buffer: states ``X (K, nx)``, lap arc length ``sigma (K,)``
 (metres from that lap's start line; the overhang continues past ``L``), cost-to-go
 ``Q (K,)`` (remaining control steps; negative in the overhang) and a fill count. Laps are
 stacked on a leading axis ``(n_laps, K, ...)``. Everything is one instance: vmap it.
@@ -14,7 +14,10 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from jaxdrift.vehicle.model import VehicleModel
+
 TWO_PI = 2.0 * math.pi
+I_PSI = VehicleModel.index("psi")  # the paper's model; another model passes its own
 
 
 def align_heading(psi, psi_ref):
@@ -37,10 +40,11 @@ def nearest_index(sigma, count, sigma_query):
     return jnp.clip(jnp.where(lower_nearer, i - 1, i), 0, jnp.maximum(count - 1, 0))
 
 
-def select_lap(X, sigma, Q, count, sigma_query, psi_query, n_ss: int):
-    """Window of ``n_ss`` samples (7 before, 8 after the nearest for n_ss = 16) of one lap.
+def select_lap(X, sigma, Q, count, sigma_query, psi_query, n_ss: int, i_psi: int = I_PSI):
+    """Window of ``n_ss`` samples (7 before, 8 after the nearest for n_ss = 16) of one lap;
+    ``i_psi`` is the heading's position in the state.
 
-    Returns ``Xs (n_ss, 6)`` with headings aligned to ``psi_query``, ``Qt (n_ss,)`` the
+    Returns ``Xs (n_ss, nx)`` with headings aligned to ``psi_query``, ``Qt (n_ss,)`` the
     cost-to-go shifted so its minimum in the window is zero, and ``start`` (int).
     """
     count = jnp.asarray(count).astype(jnp.int32)
@@ -49,14 +53,14 @@ def select_lap(X, sigma, Q, count, sigma_query, psi_query, n_ss: int):
     start = jnp.clip(i - before, 0, jnp.maximum(count - n_ss, 0))
     Xs = lax.dynamic_slice_in_dim(X, start, n_ss, axis=0)
     Qs = lax.dynamic_slice_in_dim(Q, start, n_ss, axis=0)
-    Xs = Xs.at[:, 2].set(align_heading(Xs[:, 2], psi_query))
+    Xs = Xs.at[:, i_psi].set(align_heading(Xs[:, i_psi], psi_query))
     return Xs, Qs - jnp.min(Qs), start
 
 
 def select_local(ss_X, ss_sigma, ss_Q, ss_count, sigma_query, psi_query, n_ss: int):
     """Local safe set from every stored lap: ``Xs (n_laps * n_ss, 6)``, ``Qt (n_laps * n_ss,)``.
 
-    Args: ss_X (n_laps, K, 6), ss_sigma (n_laps, K), ss_Q (n_laps, K), ss_count (n_laps,).
+    Args: ss_X (n_laps, K, nx), ss_sigma (n_laps, K), ss_Q (n_laps, K), ss_count (n_laps,).
     """
     Xs, Qt, _ = jax.vmap(select_lap, in_axes=(0, 0, 0, 0, None, None, None))(
         ss_X, ss_sigma, ss_Q, ss_count, sigma_query, psi_query, n_ss

@@ -255,12 +255,13 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
 
             def idle(st, warm, pend):  # nobody runs the MPC (follower laps): no QP, as on the host
                 return (jnp.zeros((S, n_z)), jnp.full(S, -1, jnp.int32),
-                        jnp.zeros((S, cp.N + 1, 6)), jnp.zeros((S, cp.N, 2)), warm,
+                        jnp.zeros((S, cp.N + 1, plant.model.nx)),
+                        jnp.zeros((S, cp.N, plant.model.nu)), warm,
                         jnp.zeros(len(COUNT_NAMES), jnp.int32), pend)  # fmt: skip
 
             z, status, Xw, Uw, warm, counts, pend = lax.cond(jnp.any(active), mpc, idle, st,
                                                              a.warm, a.pending)  # fmt: skip
-            stand_in = rec._replace(X=jnp.zeros((S, 1, 6)), S=jnp.zeros((S, 1)))
+            stand_in = rec._replace(X=jnp.zeros((S, 1, plant.model.nx)), S=jnp.zeros((S, 1)))
             # the lanes in pend.back wait for the host (_fused_finish) and stay as they are;
             # pend.back is all False unless this step set it (finish clears it)
             st = jax.vmap(adv_one, in_axes=(0,) * 9 + (None, 0, 0))(
@@ -398,6 +399,15 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     (e.g. ``qp_solves``, ``qp_fallbacks`` of the structured backend).
     """
     B, plant_b, model_b, cp_b = batch_of(plant, model, cp)
+    if (plant_b.model.state_names, plant_b.model.input_names) != (
+        model_b.model.state_names,
+        model_b.model.input_names,
+    ):
+        raise ValueError(
+            f"the plant's model {plant_b.model} and the controller's model "
+            f"{model_b.model} lay out their states or inputs differently; the "
+            "controller predicts the plant's state, so they must agree"
+        )
     names = [methods] * B if isinstance(methods, str) else list(methods)
     if len(names) != B:
         raise ValueError(f"methods has {len(names)} entries; the batch has {B} instances")
@@ -458,7 +468,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     K = loop.record_length(cp, n_laps, max_lap_steps)
     # Each lane starts from its own instance's parameters: the start speed (v_follow) and
     # the envelope level (eta0) are per-instance leaves that a sweep may batch.
-    init_one = lambda c: loop.init_state(track, c, n_laps, K)  # noqa: E731
+    init_one = lambda c: loop.init_state(track, c, n_laps, K, plant.model)  # noqa: E731
     # Padding lanes are done from the start: they idle, solve no QP and are never reported.
     live = np.arange(S_pad) < S
     groups = []
@@ -538,7 +548,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
 
         previous = signal.signal(signal.SIGINT, on_sigint) or signal.default_int_handler
     try:
-        idle_warm = (jnp.zeros((W, cp.N + 1, 6)), jnp.zeros((W, cp.N, 2)))
+        idle_warm = (jnp.zeros((W, cp.N + 1, plant.model.nx)), jnp.zeros((W, cp.N, plant.model.nu)))
         was_done = np.zeros(S, bool)
         while steps_left() and not interrupted:
             th = time.perf_counter()

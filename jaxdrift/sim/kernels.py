@@ -27,7 +27,8 @@ def step_and_project(x, u, s_prev, vp: VehicleParams, cp: ControllerParams, trac
     """Plant step plus projection: ``(x_next, ds_along, e_y)``; ``ds_along`` is the signed
     arc-length progress since ``s_prev`` (so the caller can keep an unwrapped count)."""
     x_next = vp.model.step(x, u, vp, cp.Ts, cp.n_substeps)
-    s, e_y = track._project_windowed(x_next[0], x_next[1], jnp.mod(s_prev, track.length), 3.0)
+    s, e_y = track._project_windowed(*vp.model.position(x_next), jnp.mod(s_prev, track.length),
+                                     3.0)  # fmt: skip
     return x_next, wrap_delta(s - s_prev, track.length), e_y
 
 
@@ -41,7 +42,7 @@ def believed(vp, track, s, model_friction: str):
 
 @partial(jax.jit, static_argnames="model_friction")
 def follower_rollout(x, s, delta_prev, v_ref, vp, cp, track, model_friction: str = "scalar"):
-    """Predicted plan ``(X (N+1, 6), U (N, 2))`` of the path follower from ``x``; each step
+    """Predicted plan ``(X (N+1, nx), U (N, nu))`` of the path follower from ``x``; each step
     predicted with the friction the model believes where it starts (``model_friction``)."""
 
     def body(carry, _):
@@ -49,9 +50,9 @@ def follower_rollout(x, s, delta_prev, v_ref, vp, cp, track, model_friction: str
         u = follower_input(xk, sk, dk, v_ref, vp, cp, track)
         vk = believed(vp, track, jnp.mod(sk, track.length), model_friction)
         xn = vk.model.step(xk, u, vk, cp.Ts, cp.n_substeps)
-        sn, _ = track._project_windowed(xn[0], xn[1], jnp.mod(sk, track.length), 3.0)
+        sn, _ = track._project_windowed(*vp.model.position(xn), jnp.mod(sk, track.length), 3.0)
         sn = sk + wrap_delta(sn - sk, track.length)
-        return (xn, sn, u[1]), (xn, u)
+        return (xn, sn, u[vp.model.input_index("delta")]), (xn, u)
 
     _, (Xn, U) = lax.scan(body, (x, s, delta_prev), None, length=cp.N)
     return jnp.concatenate([x[None], Xn], axis=0), U
@@ -63,7 +64,7 @@ def prepare_mpc(x_t, delta_prev, X_plan, U_plan, fresh, s_t, sigma_t, eta, metho
     """Warm start, local safe set and QP data for one control step.
 
     Args:
-      X_plan, U_plan: the plan applied at the previous step (N+1, 6), (N, 2), or, when
+      X_plan, U_plan: the plan applied at the previous step (N+1, nx), (N, nu), or, when
         ``fresh``, a plan computed from ``x_t`` at this step (used as it is, not shifted).
       s_t: wrapped arc length of x_t (m); sigma_t: its arc length in this lap's frame.
     Returns ``(qp, X_warm, U_warm, sigma_N)``.
@@ -80,8 +81,8 @@ def warm_start(X_plan, U_plan, fresh, x_t, vp, cp, track=None, s_t=None,
     ``model_friction="map"`` (and ``track``, ``s_t``: the wrapped arc length of ``x_t``)
     the new terminal state is predicted with the friction believed at the old one's."""
     if model_friction == "map" and track is not None and track.has_friction_map:
-        guess = s_t + jnp.sum(X_plan[1:-1, 3]) * cp.Ts
-        s_end, _ = track._project_windowed(X_plan[-1, 0], X_plan[-1, 1],
+        guess = s_t + jnp.sum(vp.model.speed(X_plan[1:-1])) * cp.Ts
+        s_end, _ = track._project_windowed(*vp.model.position(X_plan[-1]),
                                            jnp.mod(guess, track.length), 6.0)  # fmt: skip
         vp = believed(vp, track, s_end, model_friction)
     X_s, U_s = shift_plan(X_plan, U_plan, vp, cp, x_t)
@@ -98,10 +99,11 @@ def qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code, sele
     with ``vp.mu`` everywhere; ``"map"`` with the track's friction map at each stage's
     predicted arc length (the warm start's projections), ``vp.mu`` where the map is silent.
     """
-    s_N, _ = track._project_windowed(X_w[-1, 0], X_w[-1, 1],
-                                     s_t + jnp.sum(X_w[:-1, 3]) * cp.Ts, 6.0)  # fmt: skip
+    vm = vp.model
+    s_N, _ = track._project_windowed(*vm.position(X_w[-1]),
+                                     s_t + jnp.sum(vm.speed(X_w[:-1])) * cp.Ts, 6.0)  # fmt: skip
     sigma_N = sigma_t + jnp.maximum(wrap_delta(s_N - s_t, track.length), 0.0)
-    Xs, Qt = select(sigma_N, X_w[-1, 2])
+    Xs, Qt = select(sigma_N, vm.heading(X_w[-1]))
     beta_bar, r_bar = envelope(eta, method_code, cp)
     stage_mu = None
     if model_friction == "map" and track.has_friction_map:
@@ -117,15 +119,19 @@ def qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code, sele
 def follower_trajectory(x0, vp, cp, track, n_steps: int):
     """Closed-loop path-follower run of ``n_steps`` from ``x0`` at s = 0 (test data, demos).
 
-    Returns ``X (n, 6)``, unwrapped ``s (n,)`` and ``U (n, 2)`` at each control instant.
+    Returns ``X (n, nx)``, unwrapped ``s (n,)`` and ``U (n, nu)`` at each control instant.
     """
 
     def body(c, _):
         x, s, d = c
         u = follower_input(x, s, d, cp.v_follow, vp, cp, track)
         xn = vp.model.step(x, u, vp, cp.Ts, cp.n_substeps)
-        sn, _ = track._project_windowed(xn[0], xn[1], jnp.mod(s, track.length), 3.0)
-        return (xn, s + wrap_delta(sn - s, track.length), u[1]), (x, s, u)
+        sn, _ = track._project_windowed(*vp.model.position(xn), jnp.mod(s, track.length), 3.0)
+        return (xn, s + wrap_delta(sn - s, track.length), u[vp.model.input_index("delta")]), (
+            x,
+            s,
+            u,
+        )
 
     zero = jnp.zeros((), x0.dtype)
     return lax.scan(body, (x0, zero, zero), None, length=n_steps)[1]
@@ -134,8 +140,8 @@ def follower_trajectory(x0, vp, cp, track, n_steps: int):
 def follower_safe_set(X, S, K: int):
     """Safe-set buffers holding one follower run twice (test data, benchmarks).
 
-    ``X (n, 6)``, ``S (n,)`` from :func:`follower_trajectory`, ``K >= n`` the buffer length.
-    Returns ``(ss_X (2, K, 6), ss_sigma (2, K), ss_Q (2, K), ss_count (2,))``: the last state
+    ``X (n, nx)``, ``S (n,)`` from :func:`follower_trajectory`, ``K >= n`` the buffer length.
+    Returns ``(ss_X (2, K, nx), ss_sigma (2, K), ss_Q (2, K), ss_count (2,))``: the last state
     repeated as padding, sigma = inf and cost-to-go 0 past the run, cost-to-go = steps left.
     """
     n = X.shape[0]
@@ -151,8 +157,10 @@ def follower_mpc_problem(k, X, S, U, safe_set, vp, cp, track, dx=0.0, dQ=0.0):
     The warm start is the follower's plan from one sample earlier; ``dx`` perturbs the
     measured state and ``dQ`` the safe set's cost-to-go. Returns what prepare_mpc returns.
     """
-    plan = follower_rollout(X[k - 5], S[k - 5] % track.length, U[k - 6, 1], cp.v_follow,
+    i_delta = vp.model.input_index("delta")
+    plan = follower_rollout(X[k - 5], S[k - 5] % track.length, U[k - 6, i_delta], cp.v_follow,
                             vp, cp, track)  # fmt: skip
     ss_X, ss_sigma, ss_Q, ss_count = safe_set
-    return prepare_mpc(X[k - 4] + dx, U[k - 5, 1], plan[0], plan[1], False, S[k - 4], S[k - 4],
-                       0.0, 0, ss_X, ss_sigma, ss_Q + dQ, ss_count, vp, cp, track)  # fmt: skip
+    return prepare_mpc(X[k - 4] + dx, U[k - 5, i_delta], plan[0], plan[1], False, S[k - 4],
+                       S[k - 4], 0.0, 0, ss_X, ss_sigma, ss_Q + dQ, ss_count, vp, cp,
+                       track)  # fmt: skip

@@ -46,20 +46,22 @@ from jaxdrift.sim import stop as stop_rules
 from jaxdrift.sim.rules import Failure, Method
 from jaxdrift.sim.stop import StopReason, StopRule
 from jaxdrift.track.geometry import Track
+from jaxdrift.vehicle.model import DEFAULT as DEFAULT_MODEL
+from jaxdrift.vehicle.model import VehicleModel
 
 _F, _I = jnp.float64, jnp.int32
 
 
 class PlantState(NamedTuple):
-    x: jax.Array  # (6,) state at sample k
+    x: jax.Array  # (nx,) state at sample k
     k: jax.Array  # sample index of x (the record's write index)
     s_unw: jax.Array  # unwrapped arc length of x (m)
     e_y: jax.Array  # lateral offset of x (m)
 
 
 class ControllerState(NamedTuple):
-    plan_X: jax.Array  # (N+1, 6) plan applied at the last MPC step
-    plan_U: jax.Array  # (N, 2)
+    plan_X: jax.Array  # (N+1, nx) plan applied at the last MPC step
+    plan_U: jax.Array  # (N, nu)
     need_plan: jax.Array  # bool: the next MPC step starts from a fresh follower plan
     delta_prev: jax.Array  # last applied steering (rad)
     a_prev: jax.Array  # last applied acceleration (m/s^2), where its rate cost starts
@@ -92,8 +94,8 @@ class LapBook(NamedTuple):
 
 
 class Record(NamedTuple):
-    X: jax.Array  # (K, 6)
-    U: jax.Array  # (K, 2) input applied from each sample (0 where idle)
+    X: jax.Array  # (K, nx)
+    U: jax.Array  # (K, nu) input applied from each sample (0 where idle)
     S: jax.Array  # (K,) unwrapped arc length, +inf where not yet written
     EY: jax.Array  # (K,)
     status: jax.Array  # (K,) QPStatus, -1 where no QP was solved
@@ -113,14 +115,16 @@ def record_length(cp: ControllerParams, n_laps: int, max_lap_steps: int) -> int:
     return n_laps * max_lap_steps + cp.N + cp.n_ss + 10
 
 
-def init_state(track: Track, cp: ControllerParams, n_laps: int, K: int) -> LoopState:
-    """Start at s = 0 on the centreline, heading along it, at the follower speed."""
-    x = jnp.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0]).at[3].set(cp.v_follow)
-    N = cp.N
+def init_state(track: Track, cp: ControllerParams, n_laps: int, K: int,
+               model: VehicleModel = DEFAULT_MODEL) -> LoopState:  # fmt: skip
+    """Start at s = 0 on the centreline, heading along it, at the follower speed; the plan
+    and the record are laid out as ``model`` (the plant's, which the controller shares)."""
+    x = model.initial_state(cp.v_follow)
+    N, nx, nu = cp.N, model.nx, model.nu
     z = lambda *shape: jnp.zeros(shape, _F)  # noqa: E731
     plant = PlantState(x=x, k=jnp.array(0, _I), s_unw=z(), e_y=track.project(0.0, 0.0)[1])
     ctrl = ControllerState(
-        plan_X=z(N + 1, 6), plan_U=z(N, 2), need_plan=jnp.array(True), delta_prev=z(),
+        plan_X=z(N + 1, nx), plan_U=z(N, nu), need_plan=jnp.array(True), delta_prev=z(),
         a_prev=z(), eta=jnp.asarray(cp.eta0, _F), fails_in_row=jnp.array(0, _I),
         fallback_left=jnp.array(0, _I),
     )  # fmt: skip
@@ -134,7 +138,7 @@ def init_state(track: Track, cp: ControllerParams, n_laps: int, K: int) -> LoopS
         drift_run=jnp.array(0, _I), lap_drift=jnp.array(False), stop=jnp.array(0, _I),
     )  # fmt: skip
     rec = Record(
-        X=z(K, 6), U=z(K, 2), S=jnp.full(K, jnp.inf), EY=z(K), status=jnp.full(K, -1, _I),
+        X=z(K, nx), U=z(K, nu), S=jnp.full(K, jnp.inf), EY=z(K), status=jnp.full(K, -1, _I),
         mode=jnp.zeros(K, _I), mu=jnp.full(K, jnp.nan),
     )  # fmt: skip
     return LoopState(plant, ctrl, book, rec)
@@ -153,8 +157,9 @@ def road(plant: VehicleParams, track: Track, s):
 
 
 # ------------------------------------------------------------------ safe set from the record
-def _select_lap(st: LoopState, lap_idx, sigma_query, psi_query, n_ss: int, L):
-    """Window of ``n_ss`` samples of a stored lap, read straight from the record."""
+def _select_lap(st: LoopState, lap_idx, sigma_query, psi_query, n_ss: int, L, i_psi: int):
+    """Window of ``n_ss`` samples of a stored lap, read straight from the record (``i_psi``:
+    the heading's position in the state)."""
     overhang = st.ctrl.plan_U.shape[0] + n_ss  # N + n_ss samples past the lap's end
     a_s = st.book.lap_start[lap_idx]
     a_e = st.book.lap_end[lap_idx]
@@ -167,7 +172,7 @@ def _select_lap(st: LoopState, lap_idx, sigma_query, psi_query, n_ss: int, L):
     i = jnp.clip(jnp.where(lower, i - 1, i), a_s, lim - 1)
     start = jnp.clip(i - (n_ss - 1) // 2, a_s, jnp.maximum(lim - n_ss, a_s))
     Xs = lax.dynamic_slice_in_dim(st.rec.X, start, n_ss, axis=0)
-    Xs = Xs.at[:, 2].set(align_heading(Xs[:, 2], psi_query))
+    Xs = Xs.at[:, i_psi].set(align_heading(Xs[:, i_psi], psi_query))
     Q = (a_e - 1 - (start + jnp.arange(n_ss, dtype=_I))).astype(_F)
     return Xs, Q - jnp.min(Q)
 
@@ -193,9 +198,11 @@ def prepare(st: LoopState, method, model: VehicleParams, cp: ControllerParams, t
     X_w, U_w = kernels.warm_start(st.ctrl.plan_X, st.ctrl.plan_U, st.ctrl.need_plan, x, model,
                                   cp, track, s_t, model_friction)  # fmt: skip
     laps = stored_laps(st.book)
+    i_psi = model.model.index("psi")
 
     def select(sig, psi):
-        parts = [_select_lap(st, laps[j], sig, psi, cp.n_ss, L) for j in range(laps.shape[0])]
+        parts = [_select_lap(st, laps[j], sig, psi, cp.n_ss, L, i_psi)
+                 for j in range(laps.shape[0])]  # fmt: skip
         return jnp.concatenate([p[0] for p in parts]), jnp.concatenate([p[1] for p in parts])
 
     s_lap = s_unw - st.book.lap.astype(_F) * L
@@ -239,10 +246,12 @@ def _control(st: LoopState, z, status, X_w, U_w, model, cp, track):
     s_t = jnp.mod(st.plant.s_unw, track.length)
     u_follow = follower_input(st.plant.x, s_t, c.delta_prev, cp.v_follow, model, cp, track)
     u = jnp.where(active, plan_U[0], u_follow)
+    i_a, i_delta = model.model.input_index("a_cmd"), model.model.input_index("delta")
     mode = jnp.where(active, rules.MODE_MPC,
                      jnp.where(learning, rules.MODE_FALLBACK, rules.MODE_FOLLOWER))  # fmt: skip
-    ctrl = c._replace(plan_X=plan_X, plan_U=plan_U, need_plan=need_plan, delta_prev=u[1],
-                      a_prev=u[0], fails_in_row=fails, fallback_left=fallback_left)  # fmt: skip
+    ctrl = c._replace(plan_X=plan_X, plan_U=plan_U, need_plan=need_plan,
+                      delta_prev=u[i_delta], a_prev=u[i_a], fails_in_row=fails,
+                      fallback_left=fallback_left)  # fmt: skip
     failed_qp = active & ~ok
     return u, mode, ctrl, failed_qp
 
@@ -315,7 +324,8 @@ def advance(st: LoopState, z, status, X_w, U_w, method, n_laps: int, max_lap_ste
     world = road(plant, track, s_t)
     F = world.model.diagnostics(p.x, u, world)
     # The detector's persistence count, from the values the offline detector reads.
-    run = jnp.where(stop_rules.member(p.x, F["rho_r"], rule), st.book.drift_run + 1, 0)
+    run = jnp.where(stop_rules.member(p.x, F["rho_r"], rule, world.model),
+                    st.book.drift_run + 1, 0)  # fmt: skip
     book = st.book._replace(
         drift_run=run.astype(_I), lap_drift=st.book.lap_drift | (run >= rule.n_persist),
         lap_fail=st.book.lap_fail + failed_qp.astype(_I),

@@ -429,8 +429,9 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
         out = np.take_along_axis(a, idx, axis=1).reshape(B, n, T)
         return np.where(valid, out, fill)
 
-    glob = {name: rec.X[..., i] for i, name in enumerate(("X", "Y", "psi", "v", "r", "beta"))}
-    glob["a_cmd"], glob["delta"] = rec.U[..., 0], rec.U[..., 1]
+    vm = plant_b.model
+    glob = {name: rec.X[..., i] for i, name in enumerate(vm.state_names)}
+    glob.update({name: rec.U[..., i] for i, name in enumerate(vm.input_names)})
     glob.update(record_forces(rec, plant_b))
     glob["mu_road"] = rec.mu
     glob["e_y"] = rec.EY

@@ -29,6 +29,8 @@ import jax
 import jax.numpy as jnp
 
 from jaxdrift.sim.detector import DetectorParams, drift_member, persistence_samples
+from jaxdrift.vehicle.model import DEFAULT as DEFAULT_MODEL
+from jaxdrift.vehicle.model import VehicleModel
 
 RULES = ("budget", "first_drift", "settled")
 SETTLE_LAPS = 3  # consecutive lap-to-lap changes below settle_tol
@@ -120,11 +122,12 @@ def make_rule(stop="budget", settle_tol: float = DEFAULT_SETTLE_TOL, detector=No
                     n_persist=persistence_samples(det.t_d, Ts))  # fmt: skip
 
 
-def member(x, rho_r, rule: StopRule):
+def member(x, rho_r, rule: StopRule, model: VehicleModel = DEFAULT_MODEL):
     """This sample is in the drift set (eq. 14, inclusive; NaN is never a member): the
     offline detector's test (:func:`~jaxdrift.sim.detector.drift_member`) at the rule's
-    thresholds."""
-    return drift_member(x[5], x[4], rho_r, rule.beta_th_rad, rule.r_th, rule.rho_th)
+    thresholds, reading sideslip and yaw rate where ``model`` keeps them."""
+    return drift_member(model.sideslip(x), model.yaw_rate(x), rho_r, rule.beta_th_rad,
+                        rule.r_th, rule.rho_th)  # fmt: skip
 
 
 def settled(lap_time, accepted, lap, rule: StopRule):

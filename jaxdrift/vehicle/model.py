@@ -66,34 +66,69 @@ class VehicleModel:
         """The tyre module (``lateral(ops, alpha, Fz, Fx, mu, c_alpha, p)``)."""
         return tire_law(self.tire)
 
+    @property
+    def nx(self) -> int:
+        """Number of states."""
+        return len(self.state_names)
+
+    @property
+    def nu(self) -> int:
+        """Number of inputs."""
+        return len(self.input_names)
+
     @classmethod
     def index(cls, name: str) -> int:
         """Position of a state by name (``ValueError`` names the states)."""
-        if name not in STATE_NAMES:
-            raise ValueError(f"state {name!r} is unknown; allowed: {', '.join(STATE_NAMES)}")
-        return STATE_NAMES.index(name)
+        if name not in cls.state_names:
+            raise ValueError(f"state {name!r} is unknown; allowed: {', '.join(cls.state_names)}")
+        return cls.state_names.index(name)
+
+    @classmethod
+    def input_index(cls, name: str) -> int:
+        """Position of an input by name (``ValueError`` names the inputs)."""
+        if name not in cls.input_names:
+            raise ValueError(f"input {name!r} is unknown; allowed: {', '.join(cls.input_names)}")
+        return cls.input_names.index(name)
 
     @classmethod
     def bounded_index(cls) -> tuple[int, ...]:
-        return tuple(STATE_NAMES.index(n) for n in BOUNDED_STATES)
+        return tuple(cls.index(n) for n in cls.bounded_states)
 
-    # Accessors: what a lap, a detector or a figure reads of a state.
-    @staticmethod
-    def pose(x):
-        """``(X, Y, psi)`` (m, m, rad); works on any leading batch shape."""
-        return x[..., 0], x[..., 1], x[..., 2]
+    # Accessors: what a lap, a detector or a figure reads of a state; any leading batch
+    # shape. Positions come from the names, so a model with another layout keeps them.
+    @classmethod
+    def pose(cls, x):
+        """``(X, Y, psi)`` (m, m, rad)."""
+        return x[..., cls.index("X")], x[..., cls.index("Y")], x[..., cls.index("psi")]
 
-    @staticmethod
-    def speed(x):
-        return x[..., 3]
+    @classmethod
+    def position(cls, x):
+        """``(X, Y)`` (m)."""
+        return x[..., cls.index("X")], x[..., cls.index("Y")]
 
-    @staticmethod
-    def yaw_rate(x):
-        return x[..., 4]
+    @classmethod
+    def heading(cls, x):
+        return x[..., cls.index("psi")]
 
-    @staticmethod
-    def sideslip(x):
-        return x[..., 5]
+    @classmethod
+    def speed(cls, x):
+        return x[..., cls.index("v")]
+
+    @classmethod
+    def yaw_rate(cls, x):
+        return x[..., cls.index("r")]
+
+    @classmethod
+    def sideslip(cls, x):
+        return x[..., cls.index("beta")]
+
+    @classmethod
+    def initial_state(cls, v0):
+        """The state on the start line, heading +X, at speed ``v0`` (m/s): zero everywhere
+        but the speed (a JAX array; ``v0`` may be traced)."""
+        import jax.numpy as jnp
+
+        return jnp.zeros(len(cls.state_names), jnp.float64).at[cls.index("v")].set(v0)
 
     # The equations (JAX, one instance: vmap them).
     def dynamics(self, x, u, p):

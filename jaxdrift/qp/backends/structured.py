@@ -100,7 +100,10 @@ from jaxdrift.qp.problem import (
 )
 from jaxdrift.qp.structure import StageStructure
 
-NX = 6  # terminal rows per side (the state dimension of the layout)
+# The layout this solver is written for (the single-track model's BE-LMPC QP): states
+# (terminal rows per side), inputs per stage, and states the envelope bounds. The block
+# sizes follow from them; a structure of another layout is refused (check_layout).
+NX, NU, NB = 6, 2, 3
 
 # Acceptance of a structured solution (kkt_check): absolute primal violation, dual
 # residual relative to the gradient's scale, complementarity sum relative to max(1, |J|).
@@ -121,6 +124,15 @@ HELD_ADD_TOL = 1e-11
 HELD_DROP_TOL = 1e-12
 
 
+def check_layout(structure: StageStructure | None) -> None:
+    """Refuse a QP laid out for another model (its state or input count): the solver reads
+    the terminal rows and the input blocks at the single-track model's sizes."""
+    if structure is not None and (structure.nx, structure.nu) != (NX, NU):
+        raise ValueError(f"the structured backend solves QPs of {NX} states and {NU} inputs "
+                         f"per stage; this one has {structure.nx} and {structure.nu} (use "
+                         "--backend daqp or clarabel for this model)")  # fmt: skip
+
+
 class Sizes(NamedTuple):
     """Static sizes of a condensed BE-LMPC QP: horizon ``N``, safe-set points ``M``."""
 
@@ -129,17 +141,27 @@ class Sizes(NamedTuple):
 
     @property
     def m(self) -> int:
-        return 3 * self.N + self.M + NX
+        return (NU + 1) * self.N + self.M + NX
+
+    @property
+    def il(self) -> int:
+        """Where lambda starts: after the inputs and the slacks (``z = [u, eps]``)."""
+        return (NU + 1) * self.N
+
+    @property
+    def it(self) -> int:
+        """Where the terminal rows start: after the steering-rate and the two track rows."""
+        return 3 * self.N
 
     @property
     def rows(self) -> int:
-        return 6 * self.N + 2 * NX + 1
+        return (3 + NB) * self.N + 2 * NX + 1
 
     @classmethod
     def of(cls, m: int, rows: int) -> Sizes:
         """The sizes of a QP with ``m`` variables and ``rows`` general rows."""
-        N = (rows - 2 * NX - 1) // 6
-        sizes = cls(N, m - 3 * N - NX)
+        N = (rows - 2 * NX - 1) // (3 + NB)
+        sizes = cls(N, m - (NU + 1) * N - NX)
         if N < 1 or sizes.M < 1 or sizes.rows != rows:
             raise ValueError(f"a QP of {m} variables and {rows} rows is no BE-LMPC QP")
         return sizes
@@ -277,7 +299,7 @@ def _stage_coupling(H, N: int):
     at stage k-1 and the same input at stage k (zero at stage 0, whose weight is only a
     diagonal term), the way a rate cost couples the stages. Any other coupling is not
     read, and the check on the full QP refuses what it changes."""
-    nu = 2
+    nu = NU
     idx = nu * np.arange(N - 1)[:, None] + np.arange(nu)
     return jnp.concatenate([jnp.zeros((1, nu), H.dtype), -H[idx, idx + nu]])
 
@@ -292,8 +314,8 @@ def _inverse_rows(D_z, rate, N: int):
     exact zero: the rows are those of the diagonal solver, bit for bit."""
     if rate is None:
         return lambda X: X / D_z[None, :]
-    nu_ = 2 * N
-    E = np.kron(np.eye(N) - np.eye(N, k=-1), np.eye(2))  # u_k - u_{k-1}, u_{-1} fixed
+    nu_ = NU * N
+    E = np.kron(np.eye(N) - np.eye(N, k=-1), np.eye(NU))  # u_k - u_{k-1}, u_{-1} fixed
     F = jnp.sqrt(jnp.maximum(rate, 0.0)).reshape(-1)[:, None] * E
     D_u = D_z[:nu_]
     FD = F / D_u[None, :]
@@ -380,7 +402,7 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
     while loop runs until its last lane is done, so a lane whose data is not a QP to solve
     (an instance not under MPC this step) must not iterate; None: the graph without it."""
     sz = Sizes(N, M)
-    nu_, il, ie_n, it = 2 * N, 3 * N, 3 * N + M, 3 * N
+    nu_, il, ie_n, it = NU * N, sz.il, sz.il + M, sz.it
     f64 = qp.f.dtype
     Dg = _hessian_diag(qp.H)
     f, A = qp.f, qp.Aineq
@@ -622,7 +644,7 @@ def solve_lanes_traced(qp: CondensedQP, active, fresh, warm: JitWarm, max_iter: 
     res = jax.vmap(one)(qp._replace(is_eq=None, Gx=None, gx=None), skip=~go)
     ok = res.ok & go
     # the structured active set is the lane's DAQP working set (as in _finish)
-    il = 3 * sizes.N
+    il = sizes.il
     mult = jnp.concatenate([jnp.zeros((S, m), res.row_mult.dtype), res.row_mult], 1)
     mult = mult.at[:, il : il + sizes.M].set(jnp.where(res.support, 0.0, -1.0))
     sense = jnp.where(mult > 0, 1, jnp.where(mult < 0, 3, 0)).astype(jnp.int32)
@@ -750,6 +772,7 @@ class StructuredBackend:
         """Traceable solve of a lean batch inside the driver's fused step
         (:func:`solve_lanes_traced`); the lanes it returns as ``back`` go to
         :meth:`jit_fallback` on the host."""
+        check_layout(structure)
         return solve_lanes_traced(qp, active, fresh, warm, self.max_iter, self.held_iter)
 
     def jit_fallback(self, qp: CondensedQP, y, status, warm: JitWarm, back, fresh,
@@ -782,6 +805,7 @@ class StructuredBackend:
     def warm_starts(self, n_slots: int, structure: StageStructure | None = None
                     ) -> StructuredWarmStarts:  # fmt: skip
         """The per-batch state for ``n_slots`` instances (see :class:`StructuredWarmStarts`)."""
+        check_layout(structure)
         return StructuredWarmStarts(n_slots, structure)
 
     def solve(self, data: QPData) -> QPSolution:
@@ -945,7 +969,7 @@ class StructuredBackend:
                 dw.valid[:] = False
             if ok.any():  # the structured active set is the slot's DAQP working set
                 mult = np.concatenate([np.zeros((k, m)), np.asarray(res.row_mult)], 1)
-                il = 3 * sizes.N
+                il = sizes.il
                 mult[:, il : il + sizes.M] = np.where(np.asarray(res.support), 0.0, -1.0)
                 sense = np.where(mult > 0, 1, np.where(mult < 0, 3, 0)).astype(np.int32)
                 dw.sense[slots[ok]] = sense[ok]
