@@ -13,16 +13,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdrift.control.layout import (
-    BOUNDED_NAMES,
-    BOUNDED_STATES,
-    I_DELTA,
-    NU,
-    NX,
-    POSITION,
-    layout,
-    per_input,
-)
+from jaxdrift.control.layout import layout
 from jaxdrift.control.lmpc import (
     input_bounds,
     linearize_plan,
@@ -49,9 +40,10 @@ def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt
     whatever ``cp`` holds (the driver's choice where no instance has one: the solvers then
     compile their rate-free graphs, which cost a Cholesky factor less per QP).
     """
-    lay = layout(cp)
-    N, M = lay.N, lay.M
-    nu, m = NU * N, 3 * N + M + NX
+    vm = vp.model
+    lay = layout(cp, vm)
+    N, M, NX, NU = lay.N, lay.M, lay.nx, lay.nu
+    nu, m = NU * N, lay.m
     ie, il, ieN = nu, nu + N, nu + N + M  # blocks after the nu inputs
     A_k, B_k, c_k = linearize_plan(Xbar, Ubar, vp, cp.Ts, stage_mu, cp.speed_sensitivity)
     Gx, gx = rollout_map(A_k, B_k, c_k, x_t)
@@ -68,16 +60,20 @@ def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt
 
     # steering rate (first row from the last applied steering)
     rate = cp.ddelta_max * cp.Ts
-    R_rate = jnp.zeros((N, nu), f64).at[kk, NU * kk + I_DELTA].set(1.0)
-    R_rate = R_rate.at[kk[1:], NU * kk[:-1] + I_DELTA].set(-1.0)
+    i_delta = lay.input("delta")
+    R_rate = jnp.zeros((N, nu), f64).at[kk, NU * kk + i_delta].set(1.0)
+    R_rate = R_rate.at[kk[1:], NU * kk[:-1] + i_delta].set(-1.0)
     lo_rate = jnp.full(N, -rate).at[0].add(delta_prev)
     hi_rate = jnp.full(N, rate).at[0].add(delta_prev)
 
     # track: n_k . p_{k+1} +- eps_k within n . c +- w
-    normals, offsets, _ = track_rows(Xbar, s_t, track, cp.Ts)
+    normals, offsets, _ = track_rows(Xbar, s_t, track, cp.Ts, vm)
     w = track.half_width
-    Np = jnp.einsum("kj,kju->ku", normals, G3[1:, POSITION])
-    np_off = jnp.sum(normals * g3[1:, POSITION], axis=1)
+    # the position (X, Y) is a neighbouring pair in every model's state
+    pos = slice(lay.state("X"), lay.state("X") + 2)
+    assert lay.state("Y") == lay.state("X") + 1, "X and Y must be neighbours in the state"
+    Np = jnp.einsum("kj,kju->ku", normals, G3[1:, pos])
+    np_off = jnp.sum(normals * g3[1:, pos], axis=1)
     eps_cols = jnp.zeros((N, m - nu), f64).at[kk, ie - nu + kk].set(1.0)
     T_lo = rows(Np, eps_cols)
     T_hi = rows(Np, -eps_cols)
@@ -96,12 +92,12 @@ def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt
     Sum = jnp.zeros((1, m), f64).at[0, il:ieN].set(1.0)
 
     # envelope on the bounded states (v, r, beta) of x_1..x_N
-    bs = np.array(BOUNDED_STATES)
+    bs = np.array(lay.bounded)
     Env = G3[1:, bs].reshape(N * len(bs), nu)
     lo_of = {"v": jnp.asarray(0.0), "r": -r_bar, "beta": -beta_bar}
     hi_of = {"v": cp.v_max, "r": r_bar, "beta": beta_bar}
-    env_lo = jnp.stack([lo_of[n] for n in BOUNDED_NAMES])
-    env_hi = jnp.stack([hi_of[n] for n in BOUNDED_NAMES])
+    env_lo = jnp.stack([lo_of[n] for n in vm.bounded_states])
+    env_hi = jnp.stack([hi_of[n] for n in vm.bounded_states])
     g_env = g3[1:, bs].reshape(-1)
     lo_env = jnp.tile(env_lo, N) - g_env
     hi_env = jnp.tile(env_hi, N) - g_env
@@ -112,13 +108,13 @@ def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt
     is_eq = np.zeros(Aineq.shape[0], bool)
     is_eq[3 * N + 2 * NX] = True
 
-    diag = jnp.concatenate([jnp.tile(jnp.stack(per_input(cp.R_a, cp.R_delta)), N),
+    diag = jnp.concatenate([jnp.tile(jnp.stack(lay.per_input(a_cmd=cp.R_a, delta=cp.R_delta)), N),
                             jnp.full(N, cp.q_s),
                             jnp.zeros(M), jnp.full(NX, cp.q_N)])  # fmt: skip
     f = jnp.zeros(m, f64).at[il:ieN].set(Qt)
     if rate_cost:
-        f = f.at[:NU].add(rate_linear(cp, a_prev, delta_prev))
-    u_lo, u_hi = input_bounds(Ubar, cp)
+        f = f.at[:NU].add(rate_linear(cp, a_prev, delta_prev, vm))
+    u_lo, u_hi = input_bounds(Ubar, cp, vm)
     lb = jnp.concatenate([u_lo, jnp.zeros(N + M + NX)])
     ub = jnp.concatenate([u_hi, jnp.full(N, inf), jnp.ones(M), jnp.full(NX, inf)])
     if hessian not in ("dense", "diagonal"):
@@ -126,4 +122,4 @@ def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt
     H = jnp.diag(diag) if hessian == "dense" else diag
     return CondensedQP(H=H, f=f, Aineq=Aineq, lo=lo, hi=hi, is_eq=jnp.asarray(is_eq),
                        lb=lb, ub=ub, Gx=Gx, gx=gx, c0=jnp.asarray(0.0),
-                       rate=rate_weights(cp, N) if rate_cost else None)  # fmt: skip
+                       rate=rate_weights(cp, N, vm) if rate_cost else None)  # fmt: skip

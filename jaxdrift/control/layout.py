@@ -17,39 +17,55 @@ from functools import lru_cache
 from typing import NamedTuple
 
 from jaxdrift.qp.structure import StageStructure
+from jaxdrift.vehicle.model import DEFAULT as DEFAULT_MODEL
 from jaxdrift.vehicle.model import INPUT_NAMES, STATE_NAMES, VehicleModel
 
+# The paper's single-track model's counts, for code that handles only its QPs (the recorded
+# QP analyses); everything else asks its Layout (layout(cp, model)).
 NX, NU = len(STATE_NAMES), len(INPUT_NAMES)
-# v, r, beta carry the envelope and speed bounds; X, Y, psi are free.
 BOUNDED_STATES = VehicleModel.bounded_index()
-# Where the QP's rows read the state and input: the position (track rows), the heading
-# (safe-set alignment), the speed (arc-length guesses) and the steering (rate rows).
-I_X, I_Y, I_PSI, I_V = (VehicleModel.index(n) for n in ("X", "Y", "psi", "v"))
-I_A, I_DELTA = VehicleModel.input_index("a_cmd"), VehicleModel.input_index("delta")
-POSITION = slice(I_X, I_Y + 1)  # (X, Y): the track rows read them as one pair
-assert I_Y == I_X + 1, "the track rows read X and Y as neighbours"
-BOUNDED_NAMES = VehicleModel.bounded_states
-
-
-def per_input(a_cmd, delta) -> list:
-    """The two values in the order of the inputs (for ``jnp.stack``)."""
-    named = {"a_cmd": a_cmd, "delta": delta}
-    return [named[n] for n in INPUT_NAMES]
-
-
-def per_state(default, **values) -> list:
-    """One value per state in the state order: ``values`` by name, ``default`` elsewhere."""
-    unknown = set(values) - set(STATE_NAMES)
-    if unknown:
-        raise ValueError(f"states {sorted(unknown)} are unknown; allowed: {STATE_NAMES}")
-    return [values.get(n, default) for n in STATE_NAMES]
 
 
 class Layout(NamedTuple):
-    """Static index layout of the full QP for horizon ``N`` and ``M`` safe-set points."""
+    """Static index layout of the full QP for horizon ``N``, ``M`` safe-set points and the
+    states and inputs of ``model`` (the paper's single-track model by default)."""
 
     N: int
     M: int
+    model: VehicleModel = DEFAULT_MODEL
+
+    @property
+    def nx(self) -> int:
+        return self.model.nx
+
+    @property
+    def nu(self) -> int:
+        return self.model.nu
+
+    @property
+    def bounded(self) -> tuple[int, ...]:
+        """Positions of the states the envelope and speed bound (v, r, beta)."""
+        return self.model.bounded_index()
+
+    def state(self, name: str) -> int:
+        """Position of a state in ``x_k`` by name."""
+        return self.model.index(name)
+
+    def input(self, name: str) -> int:
+        """Position of an input in ``u_k`` by name."""
+        return self.model.input_index(name)
+
+    def per_input(self, **values) -> list:
+        """One value per input, in the input order (for ``jnp.stack``)."""
+        return [values[n] for n in self.model.input_names]
+
+    def per_state(self, default, **values) -> list:
+        """One value per state in the state order: ``values`` by name, ``default`` elsewhere."""
+        unknown = set(values) - set(self.model.state_names)
+        if unknown:
+            raise ValueError(f"states {sorted(unknown)} are unknown; allowed: "
+                             f"{self.model.state_names}")  # fmt: skip
+        return [values.get(n, default) for n in self.model.state_names]
 
     @property
     def ix(self) -> int:
@@ -57,11 +73,11 @@ class Layout(NamedTuple):
 
     @property
     def iu(self) -> int:
-        return NX * (self.N + 1)
+        return self.nx * (self.N + 1)
 
     @property
     def ie(self) -> int:
-        return self.iu + NU * self.N
+        return self.iu + self.nu * self.N
 
     @property
     def il(self) -> int:
@@ -74,17 +90,17 @@ class Layout(NamedTuple):
     @property
     def n(self) -> int:
         """Variables of the full QP."""
-        return self.ieN + NX
+        return self.ieN + self.nx
 
     @property
     def n_eq(self) -> int:
         """Equality rows: x_0, the dynamics, sum(lambda) = 1."""
-        return NX * (self.N + 1) + 1
+        return self.nx * (self.N + 1) + 1
 
     @property
     def n_ineq(self) -> int:
-        """Two-sided rows: steering rate (N), track (2N), terminal set (2 NX)."""
-        return 3 * self.N + 2 * NX
+        """Two-sided rows: steering rate (N), track (2N), terminal set (2 nx)."""
+        return 3 * self.N + 2 * self.nx
 
     @property
     def m(self) -> int:
@@ -93,43 +109,51 @@ class Layout(NamedTuple):
 
     @property
     def n_states(self) -> int:
-        return NX * (self.N + 1)
+        return self.nx * (self.N + 1)
+
+    @property
+    def n_condensed_rows(self) -> int:
+        """General rows of :func:`jaxdrift.control.condensed.build_condensed_qp`: steering
+        rate, two track sides, the terminal set (2 nx), sum(lambda) = 1, the envelope (one
+        row per bounded state and stage)."""
+        return (3 + len(self.bounded)) * self.N + 2 * self.nx + 1
 
     @classmethod
-    def from_full_sizes(cls, n: int, n_eq: int) -> Layout:
-        """The layout of a full QP with ``n`` variables and ``n_eq`` equality rows."""
-        N = (n_eq - 1) // NX - 1
-        return cls(N=N, M=n - (NX * (N + 1) + 3 * N + NX))
+    def from_full_sizes(cls, n: int, n_eq: int, model: VehicleModel = DEFAULT_MODEL) -> Layout:
+        """The layout of a full QP of ``model`` with ``n`` variables and ``n_eq`` equality
+        rows."""
+        nx, nu = model.nx, model.nu
+        N = (n_eq - 1) // nx - 1
+        return cls(N=N, M=n - (nx * (N + 1) + (nu + 1) * N + nx), model=model)
 
 
-def layout(cp) -> Layout:
-    """Layout of the QP that ``ControllerParams`` ``cp`` produce."""
-    return Layout(N=cp.N, M=cp.n_ss * cp.n_ss_laps)
+def layout(cp, model: VehicleModel = DEFAULT_MODEL) -> Layout:
+    """Layout of the QP that ``ControllerParams`` ``cp`` produce for ``model``."""
+    return Layout(N=cp.N, M=cp.n_ss * cp.n_ss_laps, model=model)
 
 
-def structural_state_idx(N: int) -> tuple[int, ...]:
+def structural_state_idx(N: int, model: VehicleModel = DEFAULT_MODEL) -> tuple[int, ...]:
     """Flat indices into ``x_0..x_N`` of the bounded states (v, r, beta of x_1..x_N)."""
-    return tuple(NX * k + j for k in range(1, N + 1) for j in BOUNDED_STATES)
+    return tuple(model.nx * k + j for k in range(1, N + 1) for j in model.bounded_index())
 
 
-def n_condensed_rows(N: int) -> int:
-    """General rows of :func:`jaxdrift.control.condensed.build_condensed_qp`: steering
-    rate, two track sides, the terminal set (2 NX), sum(lambda) = 1, the envelope (one row
-    per bounded state and stage)."""
-    return (3 + len(BOUNDED_STATES)) * N + 2 * NX + 1
+def n_condensed_rows(N: int, model: VehicleModel = DEFAULT_MODEL) -> int:
+    """:attr:`Layout.n_condensed_rows` for horizon ``N``."""
+    return Layout(N, 1, model).n_condensed_rows
 
 
 @lru_cache(maxsize=32)
-def stage_structure(N: int, M: int) -> StageStructure:
-    """What a backend may know of the BE-LMPC QP for horizon ``N`` and ``M`` safe-set
-    points: sizes, the bounded states, and the per-stage families its warm start shifts
-    (inputs, slacks, steering-rate and track rows, the envelope rows of x_1..x_N)."""
-    lay = Layout(N, M)
-    m = lay.m
-    shift = ((0, NU), (NU * N, 1), (m, 1), (m + N, 1), (m + 2 * N, 1),
-             (m + 3 * N + 2 * NX + 1, len(BOUNDED_STATES)))  # fmt: skip
-    return StageStructure(nx=NX, nu=NU, N=N, n=lay.n, state_idx=structural_state_idx(N),
-                          shift=shift, n_rows=n_condensed_rows(N))  # fmt: skip
+def stage_structure(N: int, M: int, model: VehicleModel = DEFAULT_MODEL) -> StageStructure:
+    """What a backend may know of the BE-LMPC QP for horizon ``N``, ``M`` safe-set points
+    and ``model``'s layout: sizes, the bounded states, and the per-stage families its warm
+    start shifts (inputs, slacks, steering-rate and track rows, the envelope rows of
+    x_1..x_N)."""
+    lay = Layout(N, M, model)
+    m, nx, nu = lay.m, lay.nx, lay.nu
+    shift = ((0, nu), (nu * N, 1), (m, 1), (m + N, 1), (m + 2 * N, 1),
+             (m + 3 * N + 2 * nx + 1, len(lay.bounded)))  # fmt: skip
+    return StageStructure(nx=nx, nu=nu, N=N, n=lay.n, state_idx=structural_state_idx(N, model),
+                          shift=shift, n_rows=lay.n_condensed_rows)  # fmt: skip
 
 
 def structure_from_sizes(n: int, n_eq: int) -> StageStructure:
@@ -140,7 +164,5 @@ def structure_from_sizes(n: int, n_eq: int) -> StageStructure:
     return stage_structure(lay.N, lay.M)
 
 
-__all__ = ["BOUNDED_NAMES", "BOUNDED_STATES", "I_A", "I_DELTA", "I_PSI", "I_V", "I_X", "I_Y",
-           "Layout", "NU", "NX", "POSITION", "layout", "n_condensed_rows", "per_input",
-           "per_state", "stage_structure", "structural_state_idx",
-           "structure_from_sizes"]  # fmt: skip
+__all__ = ["BOUNDED_STATES", "DEFAULT_MODEL", "Layout", "NU", "NX", "layout", "n_condensed_rows",
+           "stage_structure", "structural_state_idx", "structure_from_sizes"]  # fmt: skip

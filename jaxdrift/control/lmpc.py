@@ -27,18 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdrift.control.layout import (
-    I_DELTA,
-    I_V,
-    I_X,
-    I_Y,
-    NU,
-    NX,
-    STATE_NAMES,
-    layout,
-    per_input,
-    per_state,
-)
+from jaxdrift.control.layout import DEFAULT_MODEL, Layout, layout
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.qp.condense import rate_hessian
 from jaxdrift.track.geometry import Track
@@ -58,16 +47,16 @@ class QPArrays(NamedTuple):
     ub: jax.Array
 
 
-def track_rows(Xbar, s_t, track: Track, Ts):
+def track_rows(Xbar, s_t, track: Track, Ts, model=DEFAULT_MODEL):
     """Half-plane data of the corridor at the warm-start positions ``Xbar[1:]``.
 
     Returns normals ``(N, 2)``, centre offsets ``n . c (N,)`` and the projected arc
     lengths ``(N,)``. Each point is projected in a window around a guess that advances
     with the warm-start speed, so hairpins never snap to the wrong leg.
     """
-    guess = s_t + jnp.cumsum(jnp.maximum(Xbar[:-1, I_V], 0.0)) * Ts
+    guess = s_t + jnp.cumsum(jnp.maximum(model.speed(Xbar[:-1]), 0.0)) * Ts
     s, _ = jax.vmap(track._project_windowed, in_axes=(0, 0, 0, None))(
-        Xbar[1:, I_X], Xbar[1:, I_Y], guess, 3.0
+        *model.position(Xbar[1:]), guess, 3.0
     )
     normals = jax.vmap(track.normal)(s)
     centres = jnp.stack(jax.vmap(track.centerline)(s), axis=-1)
@@ -89,21 +78,19 @@ def linearize_plan(Xbar, Ubar, vp: VehicleParams, Ts, stage_mu=None, speed_sensi
         ABc = jax.vmap(one)(Xbar[:-1], Ubar, stage_mu)
     if speed_sensitivity is None:
         return ABc
-    return scale_speed_row(*ABc, Xbar[:-1], Ubar, speed_sensitivity)
+    return scale_speed_row(*ABc, Xbar[:-1], Ubar, speed_sensitivity, vp.model)
 
 
-# The speed row's lateral entries: yaw rate and sideslip in the state, steering in the input.
-_V = I_V
-_LAT_X = np.array([STATE_NAMES.index("r"), STATE_NAMES.index("beta")])
-_LAT_U = np.array([I_DELTA])
-
-
-def scale_speed_row(A, B, c, X, U, k):
+def scale_speed_row(A, B, c, X, U, k, model=DEFAULT_MODEL):
     """The affine models with the next speed's sensitivity to yaw rate, sideslip and
     steering scaled by ``k`` (``controller.speed_sensitivity``), the offset moved so that
     each still predicts the same next state at its linearisation point ``X (N, nx)``,
     ``U (N, nu)``. ``k = 0`` is the paper's ``v_dot = a_x`` speed row (no lateral terms) on
     the exact model's other rows; ``k = 1`` returns the models unchanged, bit for bit."""
+    # the speed row's lateral entries: yaw rate and sideslip in the state, steering in the input
+    _V = model.index("v")
+    _LAT_X = np.array([model.index("r"), model.index("beta")])
+    _LAT_U = np.array([model.input_index("delta")])
     A2 = A.at[:, _V, _LAT_X].multiply(k)
     B2 = B.at[:, _V, _LAT_U].multiply(k)
     shift = jnp.einsum("nj,nj->n", (A - A2)[:, _V], X) + jnp.einsum("nj,nj->n", (B - B2)[:, _V], U)
@@ -112,29 +99,33 @@ def scale_speed_row(A, B, c, X, U, k):
     return (jnp.where(keep, A, A2), jnp.where(keep, B, B2), jnp.where(keep, c, c2))
 
 
-def rate_weights(cp: ControllerParams, N: int):
+def rate_weights(cp: ControllerParams, N: int, model=DEFAULT_MODEL):
     """``(N, nu)`` weights of the input-rate cost per stage and input."""
-    return jnp.broadcast_to(jnp.stack(per_input(cp.R_da, cp.R_ddelta)), (N, NU))
+    w = Layout(N, 1, model).per_input(a_cmd=cp.R_da, delta=cp.R_ddelta)
+    return jnp.broadcast_to(jnp.stack(w), (N, model.nu))
 
 
-def input_bounds(Ubar, cp: ControllerParams):
+def input_bounds(Ubar, cp: ControllerParams, model=DEFAULT_MODEL):
     """``(lo, hi)``, each ``(2N,)``: the input limits, the steering also within
     ``delta_trust`` of the warm start's steering (an infinite trust region leaves the
     limits as they are, bit for bit, whatever ``Ubar`` holds, NaN included)."""
     N = Ubar.shape[0]
+    lay = Layout(N, 1, model)
     # the centre clipped to the limits, so that lo <= hi for any warm start
-    centre = jnp.clip(Ubar[:, I_DELTA], -cp.delta_max, cp.delta_max)
+    centre = jnp.clip(Ubar[:, lay.input("delta")], -cp.delta_max, cp.delta_max)
     none = jnp.isinf(cp.delta_trust)
     lo_d = jnp.where(none, -cp.delta_max, jnp.maximum(-cp.delta_max, centre - cp.delta_trust))
     hi_d = jnp.where(none, cp.delta_max, jnp.minimum(cp.delta_max, centre + cp.delta_trust))
-    lo = jnp.stack(per_input(jnp.broadcast_to(-cp.a_b_max, (N,)), lo_d), axis=1).reshape(-1)
-    hi = jnp.stack(per_input(jnp.broadcast_to(cp.a_d_max, (N,)), hi_d), axis=1).reshape(-1)
+    lo = lay.per_input(a_cmd=jnp.broadcast_to(-cp.a_b_max, (N,)), delta=lo_d)
+    hi = lay.per_input(a_cmd=jnp.broadcast_to(cp.a_d_max, (N,)), delta=hi_d)
+    lo, hi = (jnp.stack(b, axis=1).reshape(-1) for b in (lo, hi))
     return lo, hi
 
 
-def rate_linear(cp: ControllerParams, a_prev, delta_prev):
+def rate_linear(cp: ControllerParams, a_prev, delta_prev, model=DEFAULT_MODEL):
     """``(nu,)``: the linear cost on u_0 of the first input change, ``-R u_{-1}``."""
-    return -jnp.stack(per_input(cp.R_da * a_prev, cp.R_ddelta * delta_prev))
+    w = Layout(1, 1, model).per_input(a_cmd=cp.R_da * a_prev, delta=cp.R_ddelta * delta_prev)
+    return -jnp.stack(w)
 
 
 def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
@@ -150,8 +141,10 @@ def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
       Xs (M, nx), Qt (M,): local safe set and its shifted cost-to-go.
       stage_mu: ``(N,)`` friction the model assumes at each stage, or None for ``vp.mu``.
     """
-    lay = layout(cp)
+    vm = vp.model
+    lay = layout(cp, vm)
     N, M, n = lay.N, lay.M, lay.n
+    NX, NU = lay.nx, lay.nu
     A_k, B_k, c_k = linearize_plan(Xbar, Ubar, vp, cp.Ts, stage_mu, cp.speed_sensitivity)
     f64 = jnp.float64
     kk = jnp.arange(N)
@@ -171,21 +164,21 @@ def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
     # ---- inequalities l <= C z <= u
     C = jnp.zeros((lay.n_ineq, n), f64)
     rate = cp.ddelta_max * cp.Ts
-    i_delta = lay.iu + NU * kk + I_DELTA
+    i_delta = lay.iu + NU * kk + lay.input("delta")
     C = C.at[kk, i_delta].set(1.0)
     C = C.at[kk[1:], i_delta[:-1]].set(-1.0)
     lo_rate = jnp.full(N, -rate).at[0].add(delta_prev)
     hi_rate = jnp.full(N, rate).at[0].add(delta_prev)
 
-    normals, offsets, _ = track_rows(Xbar, s_t, track, cp.Ts)
+    normals, offsets, _ = track_rows(Xbar, s_t, track, cp.Ts, vm)
     w = track.half_width
     r0 = N
     rows_lo, rows_hi = r0 + kk, r0 + N + kk
     i_x = NX * (kk + 1)  # where x_{k+1} starts
     i_eps = lay.ie + kk
     for rows in (rows_lo, rows_hi):
-        C = C.at[rows, i_x + I_X].set(normals[:, 0])
-        C = C.at[rows, i_x + I_Y].set(normals[:, 1])
+        C = C.at[rows, i_x + lay.state("X")].set(normals[:, 0])
+        C = C.at[rows, i_x + lay.state("Y")].set(normals[:, 1])
     C = C.at[rows_lo, i_eps].set(1.0)  # n.p + eps >= n.c - w
     C = C.at[rows_hi, i_eps].set(-1.0)  # n.p - eps <= n.c + w
     inf = jnp.inf
@@ -205,31 +198,32 @@ def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
 
     # ---- variable bounds (envelope never on x_0: a measured state may sit outside it)
     big = jnp.full(NX, inf)
-    x_lo = jnp.array(per_state(-inf, v=0.0, r=-r_bar, beta=-beta_bar))
-    x_hi = jnp.array(per_state(inf, v=cp.v_max, r=r_bar, beta=beta_bar))
-    u_lo, u_hi = input_bounds(Ubar, cp)
+    x_lo = jnp.array(lay.per_state(-inf, v=0.0, r=-r_bar, beta=-beta_bar))
+    x_hi = jnp.array(lay.per_state(inf, v=cp.v_max, r=r_bar, beta=beta_bar))
+    u_lo, u_hi = input_bounds(Ubar, cp, vm)
     lb = jnp.concatenate([-big, jnp.tile(x_lo, N), u_lo, jnp.zeros(N + M + NX)])
     ub = jnp.concatenate([big, jnp.tile(x_hi, N), u_hi, jnp.full(N, inf), jnp.ones(M),
                           jnp.full(NX, inf)])  # fmt: skip
 
     # ---- objective
-    R_u = jnp.stack(per_input(cp.R_a, cp.R_delta))
+    R_u = jnp.stack(lay.per_input(a_cmd=cp.R_a, delta=cp.R_delta))
     diag = jnp.concatenate([jnp.zeros(NX * (N + 1)), jnp.tile(R_u, N), jnp.full(N, cp.q_s),
                             jnp.zeros(M), jnp.full(NX, cp.q_N)])  # fmt: skip
     # the rate cost couples neighbouring stages; at zero weight it adds zeros (same bits)
-    P = jnp.diag(diag).at[lay.iu : lay.ie, lay.iu : lay.ie].add(rate_hessian(rate_weights(cp, N)))
+    rate_H = rate_hessian(rate_weights(cp, N, vm))
+    P = jnp.diag(diag).at[lay.iu : lay.ie, lay.iu : lay.ie].add(rate_H)
     q = jnp.zeros(n, f64).at[lay.il : lay.ieN].set(Qt)
-    q = q.at[lay.iu : lay.iu + NU].add(rate_linear(cp, a_prev, delta_prev))
+    q = q.at[lay.iu : lay.iu + NU].add(rate_linear(cp, a_prev, delta_prev, vm))
     return QPArrays(P, q, Aeq, beq, C, l, u, lb, ub)
 
 
-def unpack(z, cp: ControllerParams):
+def unpack(z, cp: ControllerParams, model=DEFAULT_MODEL):
     """Split a solution vector into ``X (N+1, nx)``, ``U (N, nu)``, ``eps (N,)``,
     ``lam (M,)``, ``e_N (nx,)``."""
-    lay = layout(cp)
+    lay = layout(cp, model)
     N = lay.N
-    X = z[: lay.iu].reshape(N + 1, NX)
-    U = z[lay.iu : lay.ie].reshape(N, NU)
+    X = z[: lay.iu].reshape(N + 1, lay.nx)
+    U = z[lay.iu : lay.ie].reshape(N, lay.nu)
     return X, U, z[lay.ie : lay.il], z[lay.il : lay.ieN], z[lay.ieN : lay.n]
 
 

@@ -205,8 +205,8 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
     adv_one = _held_advance(n_laps, max_lap_steps)
 
     def chunk(state, aux, n, refill, live, codes, plant, model, cp, track, rule):
-        lay = layout(cp)
-        structure = stage_structure(lay.N, lay.M)
+        lay = layout(cp, plant.model)
+        structure = stage_structure(lay.N, lay.M, lay.model)
         S = codes.shape[0]
         n_z = lay.n
 
@@ -431,8 +431,8 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     form, runs_on, solves = declaration(solver)
     # A structure-exploiting backend is told the QP's stage structure as data (it knows
     # no controller): for full QPs it condenses, for batches it shifts its warm starts.
-    lay = layout(cp)
-    structure = stage_structure(lay.N, lay.M)
+    lay = layout(cp, plant_b.model)
+    structure = stage_structure(lay.N, lay.M, lay.model)
     if form == "full" and getattr(solver, "structure", False) is None:
         solver = copy.copy(solver)
         solver.structure = structure
@@ -478,7 +478,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
             done=st.book.done | jnp.asarray(~live[g * W : (g + 1) * W]))))  # fmt: skip
     live_g = [jnp.asarray(a) for a in groups_of(live)]
     fresh_lane = init_one(_take(cp_b, 0)) if S < B else None
-    n_z = layout(cp).n
+    n_z = layout(cp, plant_b.model).n
     lean = warm is not None  # the batch solver takes H as its diagonal and no Gx (_lean)
     # the default controller (no rate cost anywhere) keeps the rate-free solver graphs
     rate_cost = has_rate_cost(cp_b)

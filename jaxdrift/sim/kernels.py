@@ -107,7 +107,7 @@ def qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code, sele
     beta_bar, r_bar = envelope(eta, method_code, cp)
     stage_mu = None
     if model_friction == "map" and track.has_friction_map:
-        _, _, s_pred = track_rows(X_w, s_t, track, cp.Ts)  # s of x_1..x_N
+        _, _, s_pred = track_rows(X_w, s_t, track, cp.Ts, vm)  # s of x_1..x_N
         s_stage = jnp.concatenate([jnp.reshape(s_t, (1,)), s_pred[:-1]])  # s of x_0..x_{N-1}
         stage_mu = jax.vmap(track.friction, in_axes=(0, None))(s_stage, vp.mu)
     qp = builder(x_t, delta_prev, X_w, U_w, s_t, beta_bar, r_bar, Xs, Qt, vp, cp, track,

@@ -233,7 +233,7 @@ def _control(st: LoopState, z, status, X_w, U_w, model, cp, track):
     learning = st.book.lap >= 2
     active = mpc_active(st)
     ok = status == 0
-    Xp, Up, *_ = unpack(jnp.where(ok, z, 0.0), cp)
+    Xp, Up, *_ = unpack(jnp.where(ok, z, 0.0), cp, model.model)
     plan_X = jnp.where(active, jnp.where(ok, Xp, X_w), c.plan_X)
     plan_U = jnp.where(active, jnp.where(ok, Up, U_w), c.plan_U)
     # QP failure: apply the shifted plan; after N/2 in a row the follower drives N steps.

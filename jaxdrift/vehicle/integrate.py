@@ -10,31 +10,43 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from jaxdrift.vehicle.plant import NU, NX, check_shape, check_state_input, dynamics
+from jaxdrift.vehicle.plant import NU, NX, check_shape
 
 if TYPE_CHECKING:  # annotations only: the parameters live above the equations
     from jaxdrift.params import VehicleParams
 
 
-def rk4_step(x, u, p: VehicleParams, dt, model=None):
-    """One classical Runge-Kutta step of ``dynamics`` with ``u`` held constant.
+def _model(p, model):
+    return p.model if model is None else model
 
-    Args: x (6,), u (2,), dt [s]; ``model`` defaults to ``p.model``. Returns x (6,).
+
+def _check(x, u, model, where: str) -> None:
+    """Static check that ``x`` is one state and ``u`` one input of ``model``'s layout."""
+    check_shape("x", x, (model.nx,), where, f"[{', '.join(model.state_names)}]")
+    check_shape("u", u, (model.nu,), where, f"[{', '.join(model.input_names)}]")
+
+
+def rk4_step(x, u, p: VehicleParams, dt, model=None):
+    """One classical Runge-Kutta step of the model's ``dynamics`` with ``u`` held constant.
+
+    Args: x (nx,), u (nu,), dt [s]; ``model`` defaults to ``p.model``. Returns x (nx,).
     """
-    check_state_input(x, u, "rk4_step")
-    k1 = dynamics(x, u, p, model)
-    k2 = dynamics(x + 0.5 * dt * k1, u, p, model)
-    k3 = dynamics(x + 0.5 * dt * k2, u, p, model)
-    k4 = dynamics(x + dt * k3, u, p, model)
+    model = _model(p, model)
+    _check(x, u, model, "rk4_step")
+    f = model.dynamics
+    k1 = f(x, u, p)
+    k2 = f(x + 0.5 * dt * k1, u, p)
+    k3 = f(x + 0.5 * dt * k2, u, p)
+    k4 = f(x + dt * k3, u, p)
     return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 def plant_step(x, u, p: VehicleParams, Ts=0.05, n_substeps: int = 10, model=None):
     """Advance one control period ``Ts`` (s): ``n_substeps`` RK4 steps, zero-order hold.
 
-    Args: x (6,), u (2,). Returns x (6,). One instance: vmap it.
+    Args: x (nx,), u (nu,). Returns x (nx,). One instance: vmap it.
     """
-    check_state_input(x, u, "plant_step")
+    _check(x, u, _model(p, model), "plant_step")
     dt = Ts / n_substeps
     return lax.fori_loop(0, n_substeps, lambda _, xi: rk4_step(xi, u, p, dt, model), x)
 
@@ -88,21 +100,23 @@ def zoh_discretize(A, B, d, Ts):
 def linearize_point(x, u, p: VehicleParams, Ts=0.05, model=None):
     """Affine ZOH model ``x+ = A x + B u + c`` of the plant around ``(x, u)``.
 
-    Args: x (6,), u (2,), Ts [s]. Returns ``(A (6,6), B (6,2), c (6,))``.
+    Args: x (nx,), u (nu,), Ts [s]. Returns ``(A (nx,nx), B (nx,nu), c (nx,))``.
     """
-    check_state_input(x, u, "linearize_point")
-    f = partial(dynamics, model=model)
+    model = _model(p, model)
+    _check(x, u, model, "linearize_point")
+    f = model.dynamics
     A, B = jax.jacfwd(f, argnums=(0, 1))(x, u, p)
     d = f(x, u, p) - A @ x - B @ u
     return zoh_discretize(A, B, d, Ts)
 
 
 def linearize(X, U, p: VehicleParams, Ts=0.05, model=None):
-    """Linearise along a trajectory: ``X (N, 6)``, ``U (N, 2)`` -> ``A (N,6,6), B (N,6,2),
-    c (N,6)``. Vmapped over the horizon; vmap again over instances."""
-    if jnp.ndim(X) != 2 or jnp.shape(X)[1] != NX:
-        raise ValueError(f"linearize: X must have shape (N, {NX}), got {jnp.shape(X)}")
-    check_shape("U", U, (jnp.shape(X)[0], NU), "linearize", "(one input per state in X)")
+    """Linearise along a trajectory: ``X (N, nx)``, ``U (N, nu)`` -> ``A (N,nx,nx),
+    B (N,nx,nu), c (N,nx)``. Vmapped over the horizon; vmap again over instances."""
+    nx, nu = _model(p, model).nx, _model(p, model).nu
+    if jnp.ndim(X) != 2 or jnp.shape(X)[1] != nx:
+        raise ValueError(f"linearize: X must have shape (N, {nx}), got {jnp.shape(X)}")
+    check_shape("U", U, (jnp.shape(X)[0], nu), "linearize", "(one input per state in X)")
     one = partial(linearize_point, model=model)
     return jax.vmap(one, in_axes=(0, 0, None, None))(X, U, p, Ts)
 
