@@ -164,21 +164,27 @@ def band_text(r) -> str:
 def common_width_lines(data, rows) -> list[str]:
     """The likelihood-ratio test of one common width over every fitted group, and over the
     drive splits of each budget that has more than one."""
-    from jaxdrift.analysis.noise_band import common_width_p
+    from jaxdrift.analysis.noise_band import common_centre_p, common_width_p
 
     fitted = [(r["laps"], r["lambda_x"]) for r in rows if "error" not in r]
-    sets = [("every group", fitted)] if len(fitted) >= 2 else []
+    sets = [("every group", fitted, False)] if len(fitted) >= 2 else []
     for laps in sorted({k[0] for k in fitted}):
         same = [k for k in fitted if k[0] == laps]
         if 2 <= len(same) < len(fitted):
-            sets.append((f"the drive splits at L = {laps}", same))
+            # the splits of one budget may also share a centre (the budgets cannot)
+            sets.append((f"the drive splits at L = {laps}", same, True))
     out = []
-    for what, keys in sets:
+    for what, keys, centre in sets:
         groups = [tuple(np.array([[c["mu"], c["k"], c["n"]] for c in data[k].values()]).T)
                   for k in keys]  # fmt: skip
+        names = "; ".join(group_name(k) for k in keys)
         p = common_width_p(groups)
-        out.append(f"one width for {what} ({'; '.join(group_name(k) for k in keys)}), each "
-                   f"its own centre, against one each: likelihood-ratio p = {p:.3f}")  # fmt: skip
+        out.append(f"one width for {what} ({names}), each its own centre, against one each: "
+                   f"likelihood-ratio p = {p:.3f}")  # fmt: skip
+        if centre:
+            p = common_centre_p(groups)
+            out.append(f"one centre for {what} ({names}), each its own width, against one "
+                       f"each: likelihood-ratio p = {p:.2g}")  # fmt: skip
     return out
 
 
@@ -235,19 +241,26 @@ def figure(data, rows, path: Path):
 
     from jaxdrift.analysis.replicates import wilson_interval
 
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2))
+    # a budget measured at several drive splits gets a panel of its own, zoomed on its edge
+    split_budgets = sorted({k[0] for k in data if sum(j[0] == k[0] for j in data) > 1})
+    n_panels = 2 + bool(split_budgets)
+    fig, axs = plt.subplots(1, n_panels, figsize=(5.5 * n_panels, 4.2))
+    ax, bx = axs[0], axs[1]
     fits = {(r["laps"], r["lambda_x"]): r for r in rows if "error" not in r}
     # the paper's split keeps its colour per budget; other splits are told by marker and line
     markers = {}
     for key in sorted(data):
         laps, lx = key
+        markers.setdefault(lx, "osD^v"[len(markers) % 5])
+        if split_budgets and lx != LAMBDA_X:  # drawn in panel (c)
+            continue
         mus = np.array(sorted(data[key]))
         k = np.array([data[key][m]["k"] for m in mus])
         n = np.array([data[key][m]["n"] for m in mus])
         lo, hi = wilson_interval(k, n)
         p = k / n
         col = COLOR.get(laps, "k")
-        mk = markers.setdefault(lx, "osD^v"[len(markers) % 5])
+        mk = markers[lx]
         ls = "-" if lx == LAMBDA_X else "--"
         err = [p - lo, hi - p]
         reps = f"{int(n.min())}-{int(n.max())}" if n.min() < n.max() else f"{int(n.max())}"
@@ -264,11 +277,36 @@ def figure(data, rows, path: Path):
                 a.plot(xs - off, 1 / (1 + np.exp(-r["s"] * (xs - r["c"]))), color=col, lw=1,
                        ls=ls)  # fmt: skip
                 a.axvspan(r["lower"] - off, r["upper"] - off, color=col, alpha=0.12, lw=0)
-    for a in (ax, bx):
+    if split_budgets:
+        cx = axs[2]
+        laps = split_budgets[0]
+        split_colour = dict(zip(sorted(k[1] for k in data if k[0] == laps),
+                                ["tab:red", "tab:blue", "tab:purple", "tab:brown", "tab:olive"],
+                                strict=False))  # fmt: skip
+        for key in sorted(k for k in data if k[0] == laps):
+            mus = np.array(sorted(data[key]))
+            k = np.array([data[key][m]["k"] for m in mus])
+            n = np.array([data[key][m]["n"] for m in mus])
+            lo, hi = wilson_interval(k, n)
+            col = split_colour[key[1]]
+            r = fits.get(key)
+            label = f"lambda_x {key[1]:g}" + (f": centre {r['c']:.4f}, width {width_text(r)}"
+                                               if r else "")  # fmt: skip
+            cx.errorbar(mus, k / n, yerr=[k / n - lo, hi - k / n], fmt=markers[key[1]],
+                        capsize=3, color=col, label=label)  # fmt: skip
+            if r is not None and r["width_lo"] > 0:
+                xs = np.linspace(mus.min(), mus.max(), 200)
+                cx.plot(xs, 1 / (1 + np.exp(-r["s"] * (xs - r["c"]))), color=col, lw=1)
+                cx.axvline(r["c"], color=col, lw=0.8, ls="--")
+        cx.set_xlabel("mu")
+        cx.legend(fontsize=7, loc="lower left")
+        cx.set_title(f"(c) L = {laps}: the drive split (0 rear, 1 front drive)", fontsize=9)
+    for a in axs:
         for lev in (0.05, 0.95):
             a.axhline(lev, color="0.7", lw=0.8, ls=":")
         a.set_ylim(-0.04, 1.04)
-        if a.get_legend_handles_labels()[0]:  # panel (b) is empty where no group has a fit
+        own_legend = split_budgets and a is axs[2]  # panel (c) placed its own
+        if not own_legend and a.get_legend_handles_labels()[0]:  # (b) is empty without a fit
             a.legend(fontsize=7, loc="upper right")
     ax.set_xlabel("mu")
     ax.set_ylabel("P(drift within L laps), 95 % Wilson")

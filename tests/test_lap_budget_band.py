@@ -64,6 +64,9 @@ def test_a_second_drive_split_is_its_own_group_and_its_width_is_compared(lb, tmp
     assert "| 12 | 0 | 0.835 | 2 / 16 |" in out
     line = next(x for x in out.splitlines() if x.startswith("one width for the drive splits"))
     assert "L = 12, lambda_x 0; L = 12" in line and float(line.rsplit("=", 1)[1]) > 0.9
+    # ... but not its centre: the copy is 0.02 (about a width) away
+    line = next(x for x in out.splitlines() if x.startswith("one centre for the drive splits"))
+    assert float(line.rsplit("=", 1)[1]) < 1e-3
     lb.figure(d, rows, tmp_path / "fig.png")
     assert (tmp_path / "fig.png").stat().st_size > 10_000
 

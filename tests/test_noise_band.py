@@ -60,6 +60,22 @@ def test_one_width_is_accepted_for_a_shifted_copy_and_refused_for_another_width(
     assert nb.common_width_p([(x, k, n), (x2, k2, n)]) < 1e-6
 
 
+def test_one_centre_is_accepted_for_another_width_and_refused_for_a_shift():
+    rng = np.random.default_rng(7)
+    x = np.linspace(0.78, 0.83, 11)
+    n = np.full(x.size, 200)
+    k = rng.binomial(n, curve(x, 0.805, 0.02))
+    # the same centre at another width is one centre; the same data twice, exactly
+    assert nb.common_centre_p([(x, k, n), (x, k, n)]) == pytest.approx(1.0)
+    wide = rng.binomial(n, curve(x, 0.805, 0.04))
+    assert nb.common_centre_p([(x, k, n), (x, wide, n)]) > 0.01
+    # a copy moved by a quarter of the width is another centre
+    shifted = rng.binomial(n, curve(x, 0.810, 0.02))
+    assert nb.common_centre_p([(x, k, n), (x, shifted, n)]) < 1e-6
+    with pytest.raises(ValueError, match="at least two data sets"):
+        nb.common_centre_p([(x, k, n)])
+
+
 def test_fisher_and_the_permutation_test_over_cells():
     assert nb.fisher_p(5, 16, 5, 16) == pytest.approx(1.0)
     assert nb.fisher_p(0, 16, 16, 16) < 1e-6

@@ -194,6 +194,47 @@ def common_width_p(groups, level: float = BAND_LEVEL) -> float:
     return float(chi2.sf(max(dev, 0.0), len(arrs) - 1))
 
 
+def _nll_over_widths(c, steep, x, k, n):
+    """``_nll`` at centre ``c`` for every steepness in ``steep`` at once."""
+    eta = steep[:, None] * (x[None, :] - c)
+    return np.sum(n * np.logaddexp(0.0, eta) - k * eta, axis=1)
+
+
+def common_centre_p(groups, level: float = BAND_LEVEL) -> float:
+    """The likelihood-ratio test that several data sets (``groups``: a list of ``(x, k,
+    n)``, e.g. one per drive split) share one centre, each with its own width: the deviance
+    between one centre for all and a centre each, against a chi-square with one degree of
+    freedom fewer than the groups. Widths range over :func:`profile`'s grid (over the widest
+    span); the common centre is found on a grid over the groups' cells, then refined."""
+    from scipy.optimize import minimize_scalar
+    from scipy.stats import chi2
+
+    if len(groups) < 2:
+        raise ValueError("a comparison needs at least two data sets")
+    arrs = [_arrays(*g) for g in groups]
+    span = max(float(x.max() - x.min()) for x, _, _ in arrs)
+    logit = math.log((1.0 - level) / level)
+    steep = [_sign(x, k, n) * 2.0 * logit / _widths(span) for x, k, n in arrs]
+    sep = sum(
+        min(_best_c(sv, x, k, n)[1] for sv in st) for st, (x, k, n) in zip(steep, arrs, strict=True)
+    )
+
+    def joint(c):  # every group at its best width, all at centre c
+        return sum(float(_nll_over_widths(c, st, x, k, n).min())
+                   for st, (x, k, n) in zip(steep, arrs, strict=True))  # fmt: skip
+
+    lo = min(float(x.min()) for x, _, _ in arrs)
+    hi = max(float(x.max()) for x, _, _ in arrs)
+    grid = np.linspace(lo, hi, 401)
+    i = int(np.argmin([joint(c) for c in grid]))
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+    res = minimize_scalar(joint, method="bounded", bounds=(a, b),
+                          options=dict(xatol=1e-9 * span))  # fmt: skip
+    null = min(float(res.fun), joint(grid[i]))
+    dev = 2.0 * (null - sep)
+    return float(chi2.sf(max(dev, 0.0), len(arrs) - 1))
+
+
 def fisher_p(k1: int, n1: int, k2: int, n2: int) -> float:
     """Two-sided p of Fisher's exact test that ``k1`` of ``n1`` and ``k2`` of ``n2`` come
     from one probability (the 2 x 2 table of drift / no drift by source)."""
