@@ -188,6 +188,30 @@ def common_width_lines(data, rows) -> list[str]:
     return out
 
 
+def compare_lines(data, other, name: str) -> list[str]:
+    """The cells stored in both ``data`` and ``other`` (another perturbation size, say):
+    counts side by side, Fisher's p per cell and the permutation p over the shared cells of
+    each group (:mod:`jaxdrift.analysis.noise_band`)."""
+    from jaxdrift.analysis.noise_band import fisher_p, stratified_permutation_p
+
+    out = []
+    for key in sorted(set(data) & set(other)):
+        mus = sorted(set(data[key]) & set(other[key]))
+        if not mus:
+            continue
+
+        pairs = [(other[key][m]["k"], other[key][m]["n"], data[key][m]["k"], data[key][m]["n"])
+                 for m in mus]  # fmt: skip
+        cells = ", ".join(
+            f"mu {m:g}: {a} / {b} against {c} / {d} (Fisher p {fisher_p(a, b, c, d):.2f})"
+            for m, (a, b, c, d) in zip(mus, pairs, strict=True)
+        )
+        p = stratified_permutation_p(pairs)
+        out.append(f"{name} against these cells, {group_name(key)}: {cells}; "
+                   f"permutation p over the {len(mus)} cells = {p:.3f}")  # fmt: skip
+    return out
+
+
 def report(args, data) -> list[dict]:
     from jaxdrift.analysis.replicates import wilson_interval
 
@@ -353,6 +377,9 @@ def main(argv=None) -> int:
     ap.add_argument("--with", dest="extra", action="append", default=[],
                     help="more stored cells (a folder of mu_* studies), e.g. "
                          "results/backend_distribution/daqp")  # fmt: skip
+    ap.add_argument("--against", action="append", default=[],
+                    help="another --out folder (e.g. another --size): its cells that match "
+                         "stored ones are compared, cell by cell and over the cells")  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "results" / "lap_budget_band"))
     ap.add_argument("--figure", default=str(ROOT / "studies" / "figures" / "lap_budget_band.png"))
     ap.add_argument("--table", default=str(ROOT / "results" / "lap_budget_band" / "band.csv"))
@@ -367,6 +394,9 @@ def main(argv=None) -> int:
         print("no stored study: run with --mu first", file=sys.stderr)
         return 1
     rows = report(args, data)
+    for other in args.against:
+        for line in compare_lines(data, load(other), other):
+            print(line)
     figure(data, rows, Path(args.figure))
     write_table(rows, Path(args.table))
     return 0

@@ -115,3 +115,15 @@ def test_a_tiny_stored_study_is_run_resumed_and_read_back(lb, tmp_path, capsys):
     # a second run reads the stored cell instead of running it again
     assert lb.run_cell(SimpleNamespace(out=str(out), laps=3), 0.6) == 0.0
     assert "| 3 | 0.6 |" in capsys.readouterr().out
+
+
+def test_cells_of_another_perturbation_are_compared_cell_by_cell(lb):
+    d = data()
+    other = {(12, 0.5): {0.805: cell(0.805, 12, [1] * 15 + [0]), 0.9: cell(0.9, 12, [0] * 16)}}
+    lines = lb.compare_lines(d, other, "size_1e-3")
+    assert len(lines) == 1  # only the 12-lap group shares a cell
+    line = lines[0]
+    assert line.startswith("size_1e-3 against these cells, L = 12:")
+    assert "mu 0.805: 15 / 16 against 6 / 16" in line and "0.9" not in line
+    # 15 / 16 against 6 / 16 is a real difference
+    assert float(line.rsplit("=", 1)[1]) < 0.01
