@@ -330,6 +330,12 @@ class ControllerParams(_Validated):
             R_da=_NONNEG,
             R_ddelta=_NONNEG,
             speed_sensitivity=_UNIT,
+            # below a millisecond no lap fits the step limit (3000 steps: 3 s) and the RK4
+            # substeps underflow; above a second the horizon spans most of a lap
+            Ts=(1e-3, 1.0, True, True),
+            # a steered wheel turns less than a quarter turn: the kinematic blend's
+            # tan(delta) is infinite at pi/2
+            delta_max=(0.0, math.pi / 2, False, False),
         )
         return r
 

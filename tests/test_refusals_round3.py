@@ -6,6 +6,7 @@ before any simulation (the driver and ``run_study`` are stand-ins that fail the 
 
 import math
 import os
+import re
 import stat
 import warnings
 from argparse import Namespace
@@ -387,3 +388,24 @@ def test_a_raised_boundary_budget_resumes_on_the_stored_rounds(tmp_path, monkeyp
     # the first budget's rounds were found on disk: none of them was driven again
     assert calls[: len(asked)] == asked and not set(calls[len(asked) :]) & set(asked)
     np.testing.assert_array_equal(big["mu"].values[:8], small["mu"].values)
+
+
+# --- the control period and the steering limit: physical ranges -----------------------------
+
+
+@pytest.mark.parametrize("field, value, allowed", [
+    ("Ts", 1e-320, "[0.001, 1]"), ("Ts", 2.0, "[0.001, 1]"),
+    ("delta_max", 3.0, "(0, 1.5708)"), ("delta_max", math.pi / 2, "(0, 1.5708)"),
+])  # fmt: skip
+def test_a_control_period_or_steering_limit_out_of_its_range_is_refused(field, value, allowed):
+    want = f"ControllerParams.{field} = {value!r} is out of range; allowed: {allowed}"
+    with pytest.raises(ValueError, match=re.escape(want)):
+        jaxdrift.ControllerParams(**{field: value})
+
+
+def test_run_with_a_subnormal_control_period_exits_2_in_one_line(tmp_path, capsys, no_work):
+    rc = cli.main(["run", "--set", "controller.Ts=1e-320", "--laps", "3", "--no-bound",
+                   "--out", str(tmp_path / "o")])  # fmt: skip
+    one_line(capsys, rc, "jaxdrift run: controller.Ts: ControllerParams.Ts = 1e-320 is out of "
+                         "range; allowed: [0.001, 1]")  # fmt: skip
+    assert not (tmp_path / "o").exists()
