@@ -19,7 +19,8 @@ same parameters (Pacejka eq. 4.50, ``BCD`` is the cornering stiffness):
   ``mf_sliding D``: ``mf_sliding = 1`` is no fall-off (``C = 1``, the force rises to the
   peak at 90 deg), 0.9 a moderate and 0.75 a strong one (a peak at finite slip, then the
   loss of force past it that real tyres show);
-- ``E = mf_E`` (curvature, < 1; 0 by default).
+- ``E = mf_E`` (curvature: above ``params.mf_E_floor(mf_sliding)``, between -3 and -1.5,
+  and below 1; 0 by default).
 
 Past 90 deg the tyre slides backwards-sideways: the force is the sliding force
 ``-mf_sliding D sgn(alpha)``, opposing the sliding velocity, as for every tyre here.
