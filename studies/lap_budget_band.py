@@ -168,6 +168,12 @@ def common_width_lines(data, rows) -> list[str]:
 
     fitted = [(r["laps"], r["lambda_x"]) for r in rows if "error" not in r]
     sets = [("every group", fitted, False)] if len(fitted) >= 2 else []
+    budgets = [k for k in fitted if k[1] == LAMBDA_X]
+    if 2 <= len(budgets) < len(fitted):
+        sets.append((f"the budgets at lambda_x {LAMBDA_X:g}", budgets, False))
+    if len(budgets) >= 3:  # which budgets differ: every pair
+        sets += [(f"{group_name(a)} and {group_name(b)}", [a, b], False)
+                 for i, a in enumerate(budgets) for b in budgets[i + 1 :]]  # fmt: skip
     for laps in sorted({k[0] for k in fitted}):
         same = [k for k in fitted if k[0] == laps]
         if 2 <= len(same) < len(fitted):

@@ -2,7 +2,7 @@
 more state, a first-order lag of the acceleration command that feeds back into nothing.
 Everything outside ``vehicle/`` reads the layout from the model (the never-rule in
 test_report_registry), so the loop, the QP, its condensing, DAQP and the results take the
-seventh state without a change; the fused solver refuses it by name."""
+seventh state without a change, the fused solver included."""
 
 import math
 from dataclasses import dataclass
@@ -109,11 +109,18 @@ def test_the_results_name_the_extra_state(run, track):
     assert np.isfinite(lag).any() and np.nanmax(np.abs(lag)) > 0.1
 
 
-def test_the_fused_solver_refuses_another_layout(track):
-    plant = jaxdrift.VehicleParams(mu=0.6, model=LagModel())
-    with pytest.raises(ValueError, match="6 states and 2 inputs per stage; this one has 7"):
-        run_batch(plant, jaxdrift.ControllerParams(), track, n_laps=LAPS,
-                  backend="structured_jit")  # fmt: skip
+def test_the_fused_solver_reads_the_layout_from_the_structure(run, track):
+    """structured_jit takes its sizes from the QP's StageStructure: every one of the seven-
+    state QPs is solved by the structured solver itself (no DAQP fallback), and the run
+    follows DAQP's (different solvers to their tolerances, amplified by the loop)."""
+    plant, cp, r = run
+    fused = run_batch(plant, cp, track, n_laps=LAPS, backend="structured_jit")
+    t = fused.timings
+    assert t["qp_solves"] > 400 and t["qp_structured"] == t["qp_solves"]
+    assert t["qp_fallbacks"] == 0
+    np.testing.assert_allclose(np.asarray(fused.rec.X), np.asarray(r.rec.X), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(fused.book.lap_time), np.asarray(r.book.lap_time),
+                               rtol=1e-7)  # fmt: skip
 
 
 def test_plant_and_controller_model_must_share_a_layout(track):

@@ -127,10 +127,10 @@ def test_never_rules(layer, never):
 _VECTOR = re.compile(r"^(x|u)(n|k|t|0|_t|_next|_prev)?$")
 _TRAJECTORY = re.compile(r"^(X|U)(s|bar|p|_\w+)?$|^(plan|ss)_(X|U)$")
 _SHAPERS = {"zeros", "ones", "full", "empty", "reshape", "broadcast_to"}
-# The layout by position is owned by vehicle/. Two others keep a layout of their own for
-# now: the bound transcribes the model in curvilinear coordinates (bound/model.py's
-# SPATIAL_STATE_NAMES, inputs [Fx, delta]), and the fused QP solver is written for the
-# single-track model's sizes (it refuses another layout: structured.check_layout).
+# The layout by position is owned by vehicle/. Two others keep a layout of their own: the
+# bound transcribes the model in curvilinear coordinates (bound/model.py's
+# SPATIAL_STATE_NAMES, inputs [Fx, delta]), and the fused QP solver assumes the single-track
+# model's sizes for a QP handed over without its StageStructure (with one, they are its).
 _OWN_LAYOUT = ("vehicle/", "bound/", "qp/backends/structured.py")
 
 

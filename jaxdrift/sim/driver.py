@@ -489,7 +489,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                                           rate_cost)  # fmt: skip
         finish = _fused_finish(n_laps, max_lap_steps)
         # (distinct buffers: the carry is donated)
-        aux = [_Fused(solver.jit_warm_starts(W, lay.N, lay.M), jnp.zeros(W, bool),
+        aux = [_Fused(solver.jit_warm_starts(W, lay.N, lay.M, structure), jnp.zeros(W, bool),
                       jnp.zeros(W, jnp.int32), jnp.zeros(W, bool),
                       *(jnp.zeros((), jnp.int32) for _ in range(3)),
                       jnp.zeros(len(COUNT_NAMES), jnp.int32),

@@ -100,9 +100,9 @@ from jaxdrift.qp.problem import (
 )
 from jaxdrift.qp.structure import StageStructure
 
-# The layout this solver is written for (the single-track model's BE-LMPC QP): states
-# (terminal rows per side), inputs per stage, and states the envelope bounds. The block
-# sizes follow from them; a structure of another layout is refused (check_layout).
+# The layout of a QP whose structure is not given (the single-track model's BE-LMPC QP):
+# states (terminal rows per side), inputs per stage, and states the envelope bounds. With a
+# StageStructure the sizes are its own (Sizes.of): any model's QP is solved.
 NX, NU, NB = 6, 2, 3
 
 # Acceptance of a structured solution (kkt_check): absolute primal violation, dual
@@ -124,29 +124,24 @@ HELD_ADD_TOL = 1e-11
 HELD_DROP_TOL = 1e-12
 
 
-def check_layout(structure: StageStructure | None) -> None:
-    """Refuse a QP laid out for another model (its state or input count): the solver reads
-    the terminal rows and the input blocks at the single-track model's sizes."""
-    if structure is not None and (structure.nx, structure.nu) != (NX, NU):
-        raise ValueError(f"the structured backend solves QPs of {NX} states and {NU} inputs "
-                         f"per stage; this one has {structure.nx} and {structure.nu} (use "
-                         "--backend daqp or clarabel for this model)")  # fmt: skip
-
-
 class Sizes(NamedTuple):
-    """Static sizes of a condensed BE-LMPC QP: horizon ``N``, safe-set points ``M``."""
+    """Static sizes of a condensed BE-LMPC QP: horizon ``N``, safe-set points ``M``, and the
+    model's states ``nx``, inputs ``nu`` and bounded states ``nb``."""
 
     N: int
     M: int
+    nx: int = NX
+    nu: int = NU
+    nb: int = NB
 
     @property
     def m(self) -> int:
-        return (NU + 1) * self.N + self.M + NX
+        return (self.nu + 1) * self.N + self.M + self.nx
 
     @property
     def il(self) -> int:
         """Where lambda starts: after the inputs and the slacks (``z = [u, eps]``)."""
-        return (NU + 1) * self.N
+        return (self.nu + 1) * self.N
 
     @property
     def it(self) -> int:
@@ -155,13 +150,29 @@ class Sizes(NamedTuple):
 
     @property
     def rows(self) -> int:
-        return (3 + NB) * self.N + 2 * NX + 1
+        return (3 + self.nb) * self.N + 2 * self.nx + 1
+
+    @property
+    def slots(self) -> int:
+        """The simplex's support slots: affinely independent points of R^nx are at most
+        nx + 1; one more absorbs a point that rounding lets in."""
+        return self.nx + 2
+
+    @property
+    def layout(self) -> tuple[int, int, int]:
+        return self.nx, self.nu, self.nb
 
     @classmethod
-    def of(cls, m: int, rows: int) -> Sizes:
-        """The sizes of a QP with ``m`` variables and ``rows`` general rows."""
-        N = (rows - 2 * NX - 1) // (3 + NB)
-        sizes = cls(N, m - (NU + 1) * N - NX)
+    def of(cls, m: int, rows: int, structure: StageStructure | None = None) -> Sizes:
+        """The sizes of a QP with ``m`` variables and ``rows`` general rows, laid out as
+        ``structure`` says (None: the single-track model's layout)."""
+        if structure is None:
+            nx, nu, nb = NX, NU, NB
+        else:
+            nx, nu = structure.nx, structure.nu
+            nb = len(structure.state_idx) // max(structure.N, 1)
+        N = (rows - 2 * nx - 1) // (3 + nb)
+        sizes = cls(N, m - (nu + 1) * N - nx, nx, nu, nb)
         if N < 1 or sizes.M < 1 or sizes.rows != rows:
             raise ValueError(f"a QP of {m} variables and {rows} rows is no BE-LMPC QP")
         return sizes
@@ -205,17 +216,16 @@ class _Simplex(NamedTuple):
     overflow: jax.Array  # a point had to enter with every slot taken
 
 
-# Support slots: affinely independent points of R^6 are at most 7; one more absorbs a
-# point that rounding lets in. A support that would grow beyond them ends the solve
-# unconverged (fallback).
-SLOTS = NX + 2
+# Support slots: affinely independent points of R^nx are at most nx + 1; one more absorbs a
+# point that rounding lets in (Sizes.slots). A support that would grow beyond them ends the
+# solve unconverged (fallback).
 
 
 def _simplex(V, bb, fl, max_iter: int, warm=None):
     """``min 0.5 ||bb - V lam||^2 + fl' lam`` over the simplex, by a primal active set.
 
-    The support is held in :data:`SLOTS` slots, so each step solves a KKT system of
-    ``SLOTS + 1`` rows whatever ``M`` is (identity rows for empty slots); ``Q = V'V``
+    The support is held in ``nx + 2`` slots (``V`` is ``(nx, M)``), so each step solves a
+    KKT system of ``nx + 3`` rows whatever ``M`` is (identity rows for empty slots); ``Q = V'V``
     is never formed. ``warm``: ``(idx, used, lam, valid)``, a support to start from where
     ``valid`` (that of the same QP before a held row changed the input space: it
     stays affinely independent, as ``V`` only changes by a linear map); else, or None, the
@@ -225,6 +235,7 @@ def _simplex(V, bb, fl, max_iter: int, warm=None):
     ``-mu``).
     """
     M = fl.shape[0]
+    SLOTS = V.shape[0] + 2  # Sizes.slots
     f64 = V.dtype
     c = fl - V.T @ bb
     eye = jnp.eye(SLOTS, dtype=f64)
@@ -294,19 +305,18 @@ def _hessian_diag(H):
     return H if H.ndim == 1 else jnp.diagonal(H)
 
 
-def _stage_coupling(H, N: int):
-    """``(N, NU)`` rate weights read off a dense ``H``: minus its entries between an input
+def _stage_coupling(H, N: int, nu: int = NU):
+    """``(N, nu)`` rate weights read off a dense ``H``: minus its entries between an input
     at stage k-1 and the same input at stage k (zero at stage 0, whose weight is only a
     diagonal term), the way a rate cost couples the stages. Any other coupling is not
     read, and the check on the full QP refuses what it changes."""
-    nu = NU
     idx = nu * np.arange(N - 1)[:, None] + np.arange(nu)
     return jnp.concatenate([jnp.zeros((1, nu), H.dtype), -H[idx, idx + nu]])
 
 
-def _inverse_rows(D_z, rate, N: int):
+def _inverse_rows(D_z, rate, N: int, nu: int = NU):
     """``X -> X H_z^{-1}`` for rows ``X (k, nz)`` on ``z = [u, eps]``, with ``H_z`` the
-    diagonal ``D_z`` plus the input-rate cost ``E' diag(rate) E`` on u (``rate (N, NU)`` or
+    diagonal ``D_z`` plus the input-rate cost ``E' diag(rate) E`` on u (``rate (N, nu)`` or
     None). The cost couples each input with its neighbours in time, so ``H_z`` is
     tridiagonal per input, not diagonal; with ``F = diag(sqrt(rate)) E`` (2N x 2N),
     ``(D + F'F)^{-1} = D^{-1} - D^{-1} F' (I + F D^{-1} F')^{-1} F D^{-1}`` (Woodbury), one
@@ -314,8 +324,8 @@ def _inverse_rows(D_z, rate, N: int):
     exact zero: the rows are those of the diagonal solver, bit for bit."""
     if rate is None:
         return lambda X: X / D_z[None, :]
-    nu_ = NU * N
-    E = np.kron(np.eye(N) - np.eye(N, k=-1), np.eye(NU))  # u_k - u_{k-1}, u_{-1} fixed
+    nu_ = nu * N
+    E = np.kron(np.eye(N) - np.eye(N, k=-1), np.eye(nu))  # u_k - u_{k-1}, u_{-1} fixed
     F = jnp.sqrt(jnp.maximum(rate, 0.0)).reshape(-1)[:, None] * E
     D_u = D_z[:nu_]
     FD = F / D_u[None, :]
@@ -394,20 +404,23 @@ class _Held(NamedTuple):
 
 
 def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
-              held_iter: int = HELD_ITER, skip=None) -> StructuredResult:  # fmt: skip
+              held_iter: int = HELD_ITER, skip=None,
+              layout: tuple[int, int, int] = (NX, NU, NB)) -> StructuredResult:  # fmt: skip
     """Solve one condensed BE-LMPC QP (no batch axis; ``H`` diagonal ``(m,)`` or dense) and
     check the solution on the full QP (module docstring). Pure JAX, static shapes.
 
     ``skip`` (bool, traced): make no inner solve (the result is not ``ok``). Under vmap a
     while loop runs until its last lane is done, so a lane whose data is not a QP to solve
-    (an instance not under MPC this step) must not iterate; None: the graph without it."""
-    sz = Sizes(N, M)
-    nu_, il, ie_n, it = NU * N, sz.il, sz.il + M, sz.it
+    (an instance not under MPC this step) must not iterate; None: the graph without it.
+    ``layout``: the model's ``(nx, nu, nb)`` (:attr:`Sizes.layout`)."""
+    sz = Sizes(N, M, *layout)
+    nx = sz.nx
+    nu_, il, ie_n, it = sz.nu * N, sz.il, sz.il + M, sz.it
     f64 = qp.f.dtype
     Dg = _hessian_diag(qp.H)
     f, A = qp.f, qp.Aineq
-    X = -A[it : it + NX, il:ie_n]  # safe-set states, one column per point
-    g = -qp.lo[it : it + NX]
+    X = -A[it : it + nx, il:ie_n]  # safe-set states, one column per point
+    g = -qp.lo[it : it + nx]
     q_e = Dg[ie_n:]
     fl = f[il:ie_n]
     # the rows that may be held: steering rate (on u) and track (on u and eps), rows 0..3N-1,
@@ -416,13 +429,13 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
     R, r_lo, r_hi = A[:it, :nz], qp.lo[:it], qp.hi[:it]
     rate = qp.rate
     if qp.H.ndim == 2:  # a dense H (a full QP condensed): its stage coupling is a rate cost
-        extra = _stage_coupling(qp.H, N)
+        extra = _stage_coupling(qp.H, N, sz.nu)
         nxt = jnp.concatenate([extra[1:], jnp.zeros_like(extra[:1])])
         Dg = Dg.at[:nu_].add(-(extra + nxt).reshape(-1))
         rate = extra if rate is None else rate + extra
     D_z, f_z = Dg[:nz], f[:nz]
-    hinv = _inverse_rows(D_z, rate, N)  # rows times H_z^{-1}
-    G_z = A[it : it + NX, :nz]  # the terminal rows' input part (x_N = G u + g)
+    hinv = _inverse_rows(D_z, rate, N, sz.nu)  # rows times H_z^{-1}
+    G_z = A[it : it + nx, :nz]  # the terminal rows' input part (x_N = G u + g)
     GD = hinv(G_z)
     W0 = jnp.diag(1.0 / q_e) + GD @ G_z.T
     b0 = g - GD @ f_z
@@ -489,9 +502,10 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
     # only inner solve in the graph: one copy of the simplex to compile)
     slots = (jnp.zeros(HELD_SLOTS, jnp.int32), jnp.zeros(HELD_SLOTS, bool),
              jnp.zeros(HELD_SLOTS, bool))  # fmt: skip
-    warm0 = (jnp.zeros(SLOTS, jnp.int32), jnp.zeros(SLOTS, bool), jnp.zeros(SLOTS, f64))
+    warm0 = (jnp.zeros(sz.slots, jnp.int32), jnp.zeros(sz.slots, bool),
+             jnp.zeros(sz.slots, f64))  # fmt: skip
     start = _Held(jnp.int32(0), slots, slots, jnp.array(False), jnp.array(False), warm0,
-                   jnp.zeros(M, f64), jnp.zeros(M, bool), jnp.zeros((), f64), jnp.zeros(NX, f64),
+                   jnp.zeros(M, f64), jnp.zeros(M, bool), jnp.zeros((), f64), jnp.zeros(nx, f64),
                    jnp.zeros(it, f64), jnp.zeros(nz, f64), jnp.int32(0),
                    jnp.array(True))  # fmt: skip
     if skip is not None:
@@ -504,11 +518,11 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
     # row multipliers: nu on the held rows, pi on the terminal side that binds, -mu on the
     # sum row, zero else
     row_mult = jnp.zeros(sz.rows, f64).at[:it].set(nu)
-    row_mult = row_mult.at[it : it + NX].set(jnp.minimum(pi, 0.0))
-    row_mult = row_mult.at[it + NX : it + 2 * NX].set(jnp.maximum(pi, 0.0))
-    row_mult = row_mult.at[it + 2 * NX].set(-mu_s)
+    row_mult = row_mult.at[it : it + nx].set(jnp.minimum(pi, 0.0))
+    row_mult = row_mult.at[it + nx : it + 2 * nx].set(jnp.maximum(pi, 0.0))
+    row_mult = row_mult.at[it + 2 * nx].set(-mu_s)
     primal, dual, gap, bound_mult, objective = kkt_check(
-        qp, y, row_mult, (slice(0, it + 2 * NX + 1),)
+        qp, y, row_mult, (slice(0, it + 2 * nx + 1),)
     )
     finite = jnp.all(jnp.isfinite(y)) & jnp.isfinite(objective)
     ok = (finite & converged & (primal <= PRIMAL_TOL) & (dual <= DUAL_TOL)
@@ -522,15 +536,17 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
 _SOLVERS: dict = {}
 
 
-def batch_solver(N: int, M: int, max_iter: int = MAX_ITER, held_iter: int = HELD_ITER):
-    """The jitted vmap of :func:`solve_one` for sizes ``(N, M)``: one compiled function per
+def batch_solver(N: int, M: int, max_iter: int = MAX_ITER, held_iter: int = HELD_ITER,
+                 layout: tuple[int, int, int] = (NX, NU, NB)):  # fmt: skip
+    """The jitted vmap of :func:`solve_one` for sizes ``(N, M)`` and the model's ``layout``
+    (``(nx, nu, nb)``): one compiled function per
     static setting (module cache), recompiled by JAX only for a new batch shape. The
     backend calls it on groups of :data:`~jaxdrift.qp.lanes.LANE_WIDTH` instances only
     (:func:`solve_groups`), so that an instance's bits do not depend on the batch."""
-    key = (int(N), int(M), int(max_iter), int(held_iter))
+    key = (int(N), int(M), int(max_iter), int(held_iter), tuple(int(v) for v in layout))
     if key not in _SOLVERS:
         one = functools.partial(solve_one, N=key[0], M=key[1], max_iter=key[2],
-                                held_iter=key[3])  # fmt: skip
+                                held_iter=key[3], layout=key[4])  # fmt: skip
         _SOLVERS[key] = jax.jit(jax.vmap(one), compiler_options=COMPILER_OPTIONS)
     return _SOLVERS[key]
 
@@ -617,7 +633,8 @@ def _daqp_fallback(fallback: DaqpBackend, structure, qp: CondensedQP, back, fres
 
 
 def solve_lanes_traced(qp: CondensedQP, active, fresh, warm: JitWarm, max_iter: int = MAX_ITER,
-                       held_iter: int = HELD_ITER):  # fmt: skip
+                       held_iter: int = HELD_ITER,
+                       structure: StageStructure | None = None):  # fmt: skip
     """:meth:`StructuredBackend.solve_condensed_lanes` as a traceable function, for a step
     that is jitted whole (``runs_on = "jit"``), without its fallback.
 
@@ -635,12 +652,12 @@ def solve_lanes_traced(qp: CondensedQP, active, fresh, warm: JitWarm, max_iter: 
     counted as such).
     """
     S, m = qp.f.shape
-    sizes = Sizes.of(m, qp.Aineq.shape[1])
+    sizes = Sizes.of(m, qp.Aineq.shape[1], structure)
     qp = qp._replace(c0=jnp.broadcast_to(jnp.asarray(qp.c0, qp.f.dtype), (S,)))
     finite = _finite_lanes(qp)
     go = active & finite
     one = functools.partial(solve_one, N=sizes.N, M=sizes.M, max_iter=max_iter,
-                            held_iter=held_iter)  # fmt: skip
+                            held_iter=held_iter, layout=sizes.layout)  # fmt: skip
     res = jax.vmap(one)(qp._replace(is_eq=None, Gx=None, gx=None), skip=~go)
     ok = res.ok & go
     # the structured active set is the lane's DAQP working set (as in _finish)
@@ -761,10 +778,13 @@ class StructuredBackend:
         return (f"StructuredBackend(max_iter={self.max_iter}, held_iter={self.held_iter}, "
                 f"fused={self.fused}, fallback={self.fallback!r})")  # fmt: skip
 
-    def jit_warm_starts(self, n_slots: int, N: int, M: int) -> JitWarm:
+    def jit_warm_starts(self, n_slots: int, N: int, M: int,
+                        structure: StageStructure | None = None) -> JitWarm:  # fmt: skip
         """The fused step's initial warm starts for ``n_slots`` lanes of QPs of horizon
-        ``N`` and ``M`` safe-set points (none valid, as a fresh :class:`WarmStarts`)."""
-        sizes = Sizes(N, M)
+        ``N`` and ``M`` safe-set points, laid out as ``structure`` (None: the single-track
+        model's layout); none valid, as a fresh :class:`WarmStarts`."""
+        sizes = Sizes(N, M) if structure is None else Sizes.of(structure.m, structure.n_rows,
+                                                               structure)  # fmt: skip
         return JitWarm(jnp.zeros((n_slots, sizes.m + sizes.rows), jnp.int32),
                        jnp.zeros(n_slots, bool))  # fmt: skip
 
@@ -772,8 +792,8 @@ class StructuredBackend:
         """Traceable solve of a lean batch inside the driver's fused step
         (:func:`solve_lanes_traced`); the lanes it returns as ``back`` go to
         :meth:`jit_fallback` on the host."""
-        check_layout(structure)
-        return solve_lanes_traced(qp, active, fresh, warm, self.max_iter, self.held_iter)
+        return solve_lanes_traced(qp, active, fresh, warm, self.max_iter, self.held_iter,
+                                  structure)  # fmt: skip
 
     def jit_fallback(self, qp: CondensedQP, y, status, warm: JitWarm, back, fresh,
                      structure=None):  # fmt: skip
@@ -794,6 +814,12 @@ class StructuredBackend:
             warm = JitWarm(np.asarray(warm.sense), np.asarray(warm.valid))
         return y, status, warm
 
+    def _structure(self, warm) -> StageStructure | None:
+        """The QP's layout: the backend's structure, or else that of the warm starts."""
+        if self.structure is not None:
+            return self.structure
+        return getattr(getattr(warm, "daqp", None), "structure", None)
+
     @property
     def structure(self):
         return self.fallback.structure
@@ -805,7 +831,6 @@ class StructuredBackend:
     def warm_starts(self, n_slots: int, structure: StageStructure | None = None
                     ) -> StructuredWarmStarts:  # fmt: skip
         """The per-batch state for ``n_slots`` instances (see :class:`StructuredWarmStarts`)."""
-        check_layout(structure)
         return StructuredWarmStarts(n_slots, structure)
 
     def solve(self, data: QPData) -> QPSolution:
@@ -856,7 +881,8 @@ class StructuredBackend:
             groups.append(CondensedQP(H=H, f=f, Aineq=A, lo=lo, hi=hi, is_eq=None, lb=lb,
                                       ub=ub, Gx=None, gx=None, c0=c,
                                       rate=None if rate is None else rate[rows]))  # fmt: skip
-        res = solve_groups(batch_solver(sizes.N, sizes.M, self.max_iter, self.held_iter),
+        res = solve_groups(batch_solver(sizes.N, sizes.M, self.max_iter, self.held_iter,
+                                        sizes.layout),
                            groups)  # fmt: skip
         return jax.tree_util.tree_map(lambda a: a[:k], res)
 
@@ -884,7 +910,7 @@ class StructuredBackend:
         bl = np.concatenate([np.asarray(cqp.lb, np.float64), np.asarray(cqp.lo, np.float64)], 1)
         finite = _finite(H, f, A, bu, bl)
         try:
-            sizes = Sizes.of(m, A.shape[1])
+            sizes = Sizes.of(m, A.shape[1], self._structure(warm))
         except ValueError:
             sizes = None
         res = None
@@ -917,14 +943,14 @@ class StructuredBackend:
         m, n_rows = int(parts[0].f.shape[1]), int(parts[0].Aineq.shape[1])
         lean = tuple(p._replace(is_eq=None, Gx=None, gx=None) for p in parts)
         try:
-            sizes = Sizes.of(m, n_rows)
+            sizes = Sizes.of(m, n_rows, self._structure(warm))
         except ValueError:  # no BE-LMPC QP: the host path (DAQP alone) decides
             host = CondensedQP(*(None if a is None else np.asarray(a) for a in jax.device_get(
                 _pick_lanes(parts, jnp.asarray(lanes)))))  # fmt: skip
             return self.solve_condensed_batch(host, lanes, warm, fresh)
         k = len(lanes)
         finite, picked = _gather_lanes(lean, jnp.asarray(group_rows(lanes)))
-        solver = batch_solver(sizes.N, sizes.M, self.max_iter, self.held_iter)
+        solver = batch_solver(sizes.N, sizes.M, self.max_iter, self.held_iter, sizes.layout)
         res = solve_groups(solver, picked)
         finite = np.asarray(jax.device_get(finite)[:k], bool)
         res = jax.tree_util.tree_map(lambda a: a[:k], res)
