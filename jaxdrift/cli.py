@@ -455,6 +455,14 @@ def _cmd_study(args) -> int:
     return _run_spec(spec, args, "study", preflight(spec, args, tls, option))
 
 
+def instances_run(spec, ds) -> int:
+    """The instances the study's results hold: a boundary study's evaluated points (its
+    ``n_instances`` is the budget it may spend), times the replicates where it has them."""
+    if spec.kind == "boundary" and "point" in ds.dims:
+        return int(ds.sizes["point"]) * int(ds.sizes.get("replicate", 1))
+    return spec.n_instances
+
+
 def _run_spec(spec, args, cmd: str, executor) -> int:
     """Run (or resume) a study spec with a progress bar, then write its report; exit status
     1 when instances failed (named on stderr), 130 on Ctrl-C."""
@@ -521,7 +529,7 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
     # results.nc's (and run_record.json's) wall_time_s is the simulation's, summed over
     # every run of the study; this command also solved bounds and wrote the report
     sim = float(ds.attrs.get("wall_time_s", float("nan")))
-    print(f"runtime {time.perf_counter() - t0:.1f} s for {spec.n_instances} instances "
+    print(f"runtime {time.perf_counter() - t0:.1f} s for {instances_run(spec, ds)} instances "
           f"({executor.name}); simulation {sim:.1f} s over every run of this study "
           "(wall_time_s in results.nc and run_record.json)")  # fmt: skip
     stopped = ds.failure.stack(case=list(ds.failure.dims)) if ds.failure.dims else ds.failure

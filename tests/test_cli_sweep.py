@@ -148,3 +148,20 @@ def test_every_axis_keeps_the_grid_order():
     assert one.mu.values.tolist() == [1.0, 0.6]
     # each instance keeps its values: the plant's mu in the config of instance (0.6, 0.5)
     assert float(ds.plant_mu.sel(mu=0.6, lambda_x=0.5)) == 0.6
+
+
+def test_the_runtime_line_counts_a_boundary_studys_points_not_its_budget():
+    import numpy as np
+    import xarray as xr
+
+    from jaxdrift.sweep.spec import parse_spec
+
+    spec = parse_spec({"name": "b", "kind": "boundary", "sweep": {"mu": {"range": [0.4, 1.2]}},
+                       "boundary": {"target": "drift_within", "budget": 24,
+                                    "resolution": {"mu": 0.01}}})  # fmt: skip
+    ran = xr.Dataset({"failure": (("point",), np.zeros(16, int))})
+    assert spec.n_instances == 24 and cli.instances_run(spec, ran) == 16
+    reps = xr.Dataset({"failure": (("point", "replicate"), np.zeros((5, 4), int))})
+    assert cli.instances_run(spec, reps) == 20
+    sweep = parse_spec({"name": "s", "kind": "sweep", "sweep": {"mu": [0.6, 0.8]}})
+    assert cli.instances_run(sweep, ran) == 2
