@@ -109,6 +109,7 @@ def test_the_results_name_the_extra_state(run, track):
     assert np.isfinite(lag).any() and np.nanmax(np.abs(lag)) > 0.1
 
 
+@pytest.mark.slow  # a fused compile of its own (~35 s): opt-in
 def test_the_fused_solver_reads_the_layout_from_the_structure(run, track):
     """structured_jit takes its sizes from the QP's StageStructure: every one of the seven-
     state QPs is solved by the structured solver itself (no DAQP fallback), and the run
