@@ -196,6 +196,22 @@ def test_result_is_cached_by_content(stadium_coarse, bound_cache):
     assert key != case_key(stadium(), c, cp, {"n_mesh": COARSE + 1})
 
 
+def test_a_width_profile_bounds_each_side_at_every_node(stadium_coarse, bound_cache):
+    """The outer (right) side of the stadium's left-hand corners narrowed to 0.3 m: the
+    optimum keeps -right(s) <= e_y <= left(s) at every node, uses the narrowed side to its
+    limit, and is slower than with 0.75 m on both sides; the cache tells the two apart."""
+    narrow = stadium().with_width([0.0], [0.75], [0.3])
+    ds = min_time_lap(narrow, jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE,
+                      cache_dir=bound_cache)  # fmt: skip
+    assert ds.attrs["success"] == 1 and ds.attrs["from_cache"] == 0
+    e_y = ds["e_y"].values
+    assert e_y.min() >= -0.3 - 1e-6 and e_y.max() <= 0.75 + 1e-6
+    assert e_y.min() < -0.3 + 1e-3  # the narrowed side is where the optimum wants to be
+    assert stadium_coarse["e_y"].values.min() < -0.3 - 0.1  # ... and went without it
+    assert ds.attrs["lap_time_s"] > stadium_coarse.attrs["lap_time_s"] + 0.01
+    assert ds.attrs["replay_lap_time_error"] == pytest.approx(0.0, abs=0.01)
+
+
 def test_cli_bound_writes_table_and_profiles(stadium_coarse, bound_cache, tmp_path,
                                              monkeypatch, capsys):  # fmt: skip
     from jaxdrift.cli import main

@@ -41,9 +41,7 @@ def case_key(track, vehicle: dict, cp, options: dict) -> str:
     """Hex SHA-256 of the content that fixes one minimum-time solution."""
     content = {
         "formulation": FORMULATION,
-        "track": {name: _floats(getattr(track, name)) for name in (
-            "seg_length", "seg_kappa", "half_width", "fr_s_start", "fr_s_end", "fr_mu",
-            "fr_prof_s", "fr_prof_mu")},
+        "track": {name: _floats(getattr(track, name)) for name in track.defining_leaves()},
         "vehicle": {k: float(v).hex() for k, v in sorted(vehicle.items())},
         "limits": {k: float(np.asarray(getattr(cp, k))).hex() for k in LIMIT_FIELDS},
         "options": {k: (float(v).hex() if isinstance(v, float) else v)

@@ -8,7 +8,8 @@ the steering angle ``delta``. The curvilinear state ``[e_y, e_psi, v, r, beta, t
 carried from node to node by ``substeps`` RK4 steps in ``s`` of
 :func:`jaxdrift.bound.model.spatial_dynamics`, and the gaps are equality constraints.
 
-Constraints: ``|e_y| <= half_width`` at the nodes; ``|delta| <= delta_max``; the steering
+Constraints: ``-right(s) <= e_y <= left(s)`` at the nodes (``|e_y| <= half_width`` on a
+constant-width track); ``|delta| <= delta_max``; the steering
 rate ``|delta_{k+1} - delta_k| <= ddelta_max`` times the time between the two interval
 centres (the closed loop's ``ddelta_max Ts`` for intervals of one period);
 ``v <= v_max``; eq. 5's limits on ``Fx`` (drive, brake, ``a_d_max m``, ``a_b_max m``,
@@ -226,6 +227,9 @@ def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
     lbz = np.tile(z_lo[:, None], (1, N + 1))
     ubz = np.tile(z_hi[:, None], (1, N + 1))
     ubz[5, 0] = 0.0
+    if track.has_width_profile:  # the corridor -right(s) <= e_y <= left(s) at every node
+        lbz[0] = -np.asarray(track.width_right(s))
+        ubz[0] = np.asarray(track.width_left(s))
     weight = mu_int * c["m"] * c["g"]
     f_lo = np.maximum.reduce([np.full(N, -c["F_b_max"]), -weight,
                               np.full(N, -float(cp.a_b_max) * c["m"])])  # fmt: skip

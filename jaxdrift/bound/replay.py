@@ -108,8 +108,8 @@ def replay_solution(track, vp: VehicleParams, s, Z, U, mu, n_substeps: int = 10)
                       n_substeps)  # fmt: skip
     x_ol = np.asarray(x_ol)
     finite = np.all(np.isfinite(x_ol), axis=1)
-    _, e_ol = (np.asarray(a) for a in track.project(*vm.position(x_ol), s_next))
-    off = ~finite | ~(np.abs(e_ol) <= float(track.half_width) + 0.02)
+    s_ol, e_ol = (np.asarray(a) for a in track.project(*vm.position(x_ol), s_next))
+    off = ~finite | ~(np.asarray(track.side_margin(s_ol, e_ol)) >= -0.02)
     first_off = int(np.argmax(off)) if off.any() else len(off)
     covered = float(s[first_off]) if off.any() else float(s[-1])
     ol_lap_time = np.nan

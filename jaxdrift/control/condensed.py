@@ -66,9 +66,9 @@ def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt
     lo_rate = jnp.full(N, -rate).at[0].add(delta_prev)
     hi_rate = jnp.full(N, rate).at[0].add(delta_prev)
 
-    # track: n_k . p_{k+1} +- eps_k within n . c +- w
-    normals, offsets, _ = track_rows(Xbar, s_t, track, cp.Ts, vm)
-    w = track.half_width
+    # track: n_k . p_{k+1} +- eps_k within [n . c - right, n . c + left]
+    normals, offsets, s_rows = track_rows(Xbar, s_t, track, cp.Ts, vm)
+    w_lo, w_hi = track.width_right(s_rows), track.width_left(s_rows)
     # the position (X, Y) is a neighbouring pair in every model's state
     pos = slice(lay.state("X"), lay.state("X") + 2)
     assert lay.state("Y") == lay.state("X") + 1, "X and Y must be neighbours in the state"
@@ -77,8 +77,8 @@ def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt
     eps_cols = jnp.zeros((N, m - nu), f64).at[kk, ie - nu + kk].set(1.0)
     T_lo = rows(Np, eps_cols)
     T_hi = rows(Np, -eps_cols)
-    lo_tr = jnp.concatenate([offsets - w - np_off, jnp.full(N, -inf)])
-    hi_tr = jnp.concatenate([jnp.full(N, inf), offsets + w - np_off])
+    lo_tr = jnp.concatenate([offsets - w_lo - np_off, jnp.full(N, -inf)])
+    hi_tr = jnp.concatenate([jnp.full(N, inf), offsets + w_hi - np_off])
 
     # terminal: -e <= x_N - Xs' lambda <= e
     lam = jnp.zeros((NX, m - nu), f64).at[:, il - nu : ieN - nu].set(-Xs.T)

@@ -170,8 +170,10 @@ def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
     lo_rate = jnp.full(N, -rate).at[0].add(delta_prev)
     hi_rate = jnp.full(N, rate).at[0].add(delta_prev)
 
-    normals, offsets, _ = track_rows(Xbar, s_t, track, cp.Ts, vm)
-    w = track.half_width
+    normals, offsets, s_rows = track_rows(Xbar, s_t, track, cp.Ts, vm)
+    # the corridor -right <= e_y <= left at each row's arc length (one scalar on a
+    # constant-width track, the operands it always had)
+    w_lo, w_hi = track.width_right(s_rows), track.width_left(s_rows)
     r0 = N
     rows_lo, rows_hi = r0 + kk, r0 + N + kk
     i_x = NX * (kk + 1)  # where x_{k+1} starts
@@ -179,11 +181,11 @@ def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
     for rows in (rows_lo, rows_hi):
         C = C.at[rows, i_x + lay.state("X")].set(normals[:, 0])
         C = C.at[rows, i_x + lay.state("Y")].set(normals[:, 1])
-    C = C.at[rows_lo, i_eps].set(1.0)  # n.p + eps >= n.c - w
-    C = C.at[rows_hi, i_eps].set(-1.0)  # n.p - eps <= n.c + w
+    C = C.at[rows_lo, i_eps].set(1.0)  # n.p + eps >= n.c - right
+    C = C.at[rows_hi, i_eps].set(-1.0)  # n.p - eps <= n.c + left
     inf = jnp.inf
-    lo_track = jnp.concatenate([offsets - w, jnp.full(N, -inf)])
-    hi_track = jnp.concatenate([jnp.full(N, inf), offsets + w])
+    lo_track = jnp.concatenate([offsets - w_lo, jnp.full(N, -inf)])
+    hi_track = jnp.concatenate([jnp.full(N, inf), offsets + w_hi])
 
     r1 = 3 * N
     jj = jnp.arange(NX)

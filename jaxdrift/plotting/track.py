@@ -6,22 +6,27 @@ import numpy as np
 
 
 def track_outline(track, n=1200):
+    """Centreline, left and right border as ``(x, y)`` pairs of ``n`` points (more on a
+    long track: one every 0.1 m)."""
+    n = max(n, int(float(track.length) / 0.1))
     s = np.linspace(0.0, float(track.length), n)
     cx, cy = (np.asarray(a) for a in track.centerline(s))
     nrm = np.asarray(track.normal(s))
-    hw = float(track.half_width)
+    left, right = (np.broadcast_to(np.asarray(w(s)), s.shape)
+                   for w in (track.width_left, track.width_right))  # fmt: skip
     return (
         (cx, cy),
-        (cx + hw * nrm[:, 0], cy + hw * nrm[:, 1]),
-        (cx - hw * nrm[:, 0], cy - hw * nrm[:, 1]),
+        (cx + left * nrm[:, 0], cy + left * nrm[:, 1]),
+        (cx - right * nrm[:, 0], cy - right * nrm[:, 1]),
     )
 
 
 def draw_track(track, ax):
-    """Centreline (dashed) and borders at +-half_width (solid); returns the lines."""
+    """Centreline (dashed) and borders (solid); returns the lines."""
     centre, left, right = track_outline(track)
+    label = "border" if track.has_width_profile else r"border ($\pm$half width)"
     out = ax.plot(*centre, "--", color="0.6", lw=0.7, label="centreline")
-    out += ax.plot(*left, "-", color="0.25", lw=0.9, label=r"border ($\pm$half width)")
+    out += ax.plot(*left, "-", color="0.25", lw=0.9, label=label)
     out += ax.plot(*right, "-", color="0.25", lw=0.9)
     ax.set_aspect("equal", adjustable="datalim")
     return out
@@ -53,3 +58,53 @@ def emptiest_corner(ax, lines, w=0.36, h=0.24, pad=0.02):
             if best is None or inside < best:
                 best, rect = inside, [x0, y0, w, h]
     return rect
+
+
+def plot_track(track):
+    """A track on its own: (a) the plan with its borders, the centreline coloured by
+    curvature, the start line and the direction of travel; (b) curvature and the left and
+    right half-widths along the lap. Returns ``(fig, axes)``."""
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    centre, left, right = track_outline(track)
+    L = float(track.length)
+    s = np.linspace(0.0, L, len(centre[0]))
+    kappa = np.asarray(track.curvature(np.minimum(s, np.nextafter(L, 0.0))))
+    fig, (ax, axk) = plt.subplots(1, 2, figsize=(12, 5.2), width_ratios=(1.15, 1))
+    ax.plot(*left, "-", color="0.25", lw=0.9, label="border")
+    ax.plot(*right, "-", color="0.25", lw=0.9)
+    pts = np.stack(centre, axis=1)
+    segs = np.stack([pts[:-1], pts[1:]], axis=1)
+    lim = max(float(np.max(np.abs(kappa))), 1e-9)
+    lc = LineCollection(segs, cmap="coolwarm", norm=plt.Normalize(-lim, lim), lw=2.0)
+    lc.set_array(kappa[:-1])
+    ax.add_collection(lc)
+    fig.colorbar(lc, ax=ax, shrink=0.8, label=r"curvature $\kappa$ [1/m] (+ left)")
+    (x0, y0), th0 = (float(v) for v in track.centerline(0.0)), float(track.heading(0.0))
+    w0l, w0r = float(track.width_left(0.0)), float(track.width_right(0.0))
+    nx, ny = -np.sin(th0), np.cos(th0)
+    ax.plot([x0 - w0r * nx, x0 + w0l * nx], [y0 - w0r * ny, y0 + w0l * ny], "k-", lw=2.5,
+            label="start line")  # fmt: skip
+    span = 0.04 * max(np.ptp(pts[:, 0]), np.ptp(pts[:, 1]))
+    ax.annotate("", xy=(x0 + span * np.cos(th0), y0 + span * np.sin(th0)), xytext=(x0, y0),
+                arrowprops={"arrowstyle": "-|>", "color": "k", "lw": 1.5})  # fmt: skip
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.autoscale_view()
+    ax.set(xlabel="X [m]", ylabel="Y [m]",
+           title=f"(a) {track.name}: {L:.2f} m, {track.num_segments} pieces")  # fmt: skip
+    ax.legend(loc="best", fontsize=8)
+    axk.plot(s, kappa, color="C3", lw=1.0, label=r"$\kappa(s)$")
+    axk.set(xlabel="s [m]", ylabel=r"curvature [1/m]", xlim=(0.0, L),
+            title="(b) curvature and half-widths along the lap")  # fmt: skip
+    axw = axk.twinx()
+    wl = np.broadcast_to(np.asarray(track.width_left(s)), s.shape)
+    wr = np.broadcast_to(np.asarray(track.width_right(s)), s.shape)
+    axw.plot(s, wl, color="C0", lw=1.0, label="left half-width")
+    axw.plot(s, wr, color="C2", lw=1.0, ls="--", label="right half-width")
+    axw.set_ylabel("half-width [m]")
+    axw.set_ylim(0.0, 1.6 * max(float(wl.max()), float(wr.max())))
+    lines = axk.get_lines() + axw.get_lines()
+    axk.legend(lines, [ln.get_label() for ln in lines], loc="upper right", fontsize=8)
+    fig.tight_layout()
+    return fig, (ax, axk, axw)

@@ -329,7 +329,7 @@ def advance(st: LoopState, z, status, X_w, U_w, method, n_laps: int, max_lap_ste
     book = st.book._replace(
         drift_run=run.astype(_I), lap_drift=st.book.lap_drift | (run >= rule.n_persist),
         lap_fail=st.book.lap_fail + failed_qp.astype(_I),
-        lap_margin=jnp.minimum(st.book.lap_margin, track.half_width - jnp.abs(p.e_y)),
+        lap_margin=jnp.minimum(st.book.lap_margin, track.side_margin(s_t, p.e_y)),
         lap_rho=jnp.maximum(st.book.lap_rho, jnp.maximum(F["rho_f"], F["rho_r"])),
         lap_finite=st.book.lap_finite & jnp.all(jnp.isfinite(p.x)),
     )  # fmt: skip

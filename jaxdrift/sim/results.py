@@ -40,6 +40,7 @@ from jaxdrift.sim.stop import stop_text
 from jaxdrift.storage.scope import numerics_scope
 from jaxdrift.track.friction import friction_map_table
 from jaxdrift.track.geometry import Track
+from jaxdrift.track.width import width_table
 
 FORCE_KEYS = ("a_x", "Fxf", "Fxr", "Fyf", "Fyr", "Fzf", "Fzr", "rho_f", "rho_r", "alpha_f",
               "alpha_r")  # fmt: skip
@@ -389,6 +390,15 @@ def _masked(op, a, valid, empty):
     return np.where(valid.any(axis=-1), op(np.where(valid, a, empty), axis=-1), np.nan)
 
 
+def _side_margin(track: Track, traj: dict) -> np.ndarray:
+    """Distance to the nearer border at every sample (m): ``half_width - |e_y|`` on a
+    constant-width track (the numbers it always stored), the profile's otherwise."""
+    if not track.has_width_profile:
+        return float(track.half_width) - np.abs(traj["e_y"])
+    s = np.nan_to_num(traj["s"])  # a padded sample's s is NaN; its e_y keeps it NaN
+    return np.asarray(track.side_margin(s, traj["e_y"]))
+
+
 def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, track: Track,
                   methods, model: VehicleParams | None = None,
                   detector: DetectorParams | None = None, config: dict | None = None,
@@ -472,7 +482,7 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
         "v_max": _masked(np.max, traj["v"], valid, -np.inf),
         "v_min": _masked(np.min, traj["v"], valid, np.inf),
         "v_std": np.sqrt(_lap_sum((traj["v"] - v_mean[..., None]) ** 2, valid) / n_valid),
-        "min_track_margin": _masked(np.min, half_width - np.abs(traj["e_y"]), valid, np.inf),
+        "min_track_margin": _masked(np.min, _side_margin(track, traj), valid, np.inf),
         "fail_fraction": np.sum(qp_status > 0, axis=-1) / n_valid,
         "drift_duration": lapf(det["drift_duration_s"].astype(np.float64)),
         "drift_fraction": lapf(det["drift_fraction"].astype(np.float64)),
@@ -530,6 +540,7 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
             "name": track.name,
             "length": L,
             "half_width": half_width,
+            "width": width_table(track),
             "friction": friction_map_table(track),
         },
         "model_friction": model_friction,

@@ -24,9 +24,6 @@ import numpy as np
 
 from jaxdrift.storage.scope import numerics_scope
 
-# The leaves of a Track that define it; the others (segment starts, length) follow from them.
-TRACK_LEAVES = ("seg_length", "seg_kappa", "half_width", "fr_s_start", "fr_s_end", "fr_mu",
-                "fr_prof_s", "fr_prof_mu")  # fmt: skip
 # Distribution that solves each backend's QPs (its version can change the bits); the
 # structured backends' own solver is the engine's, their fallback is DAQP.
 BACKEND_PACKAGES = {"clarabel": "clarabel", "daqp": "daqp", "piqp": "piqp", "structured": "daqp",
@@ -36,7 +33,7 @@ BACKEND_PACKAGES = {"clarabel": "clarabel", "daqp": "daqp", "piqp": "piqp", "str
 def track_digest(track) -> str:
     """SHA-256 (hex, 16 digits) of a track's segments, width and friction map, in float64."""
     h = hashlib.sha256()
-    for name in TRACK_LEAVES:
+    for name in track.defining_leaves():
         leaf = np.ascontiguousarray(np.asarray(getattr(track, name), dtype=np.float64))
         h.update(f"{name}{leaf.shape}".encode())
         h.update(leaf.tobytes())

@@ -84,20 +84,22 @@ def validate_patches(patches: Sequence, L: float, label: str = "patches"):
     return arr[:, 0].copy(), arr[:, 1].copy(), arr[:, 2].copy()
 
 
-def validate_profile(s, mu, L: float, label: str = "profile"):
-    """Profile knots ``s (Q,)`` [m], ``mu (Q,)`` -> two float64 arrays with ``s`` in ``[0, L)``.
+def validate_knots(s, values: dict, L: float, label: str):
+    """Periodic knots ``s (Q,)`` [m] and their value lists -> float64 arrays, ``s`` in ``[0, L)``.
 
-    ``s`` must be strictly increasing within ``[0, L]``; a knot at ``s = L`` is the knot at
-    ``s = 0`` of the next lap, so it must repeat ``mu[0]`` when both are given (and is moved
-    to ``0`` otherwise).
+    ``values`` maps each value list's name to ``(list, checker)``, where ``checker(label,
+    list)`` returns the validated float64 array. ``s`` must be strictly increasing within
+    ``[0, L]``; a knot at ``s = L`` is the knot at ``s = 0`` of the next lap, so it must
+    repeat the values at ``s = 0`` when both are given (and is moved to ``0`` otherwise).
+    Returns ``(s, {name: values})``.
     """
     s = np.atleast_1d(_finite_floats(f"{label}.s", s))
-    mu = np.atleast_1d(_friction(f"{label}.mu", mu))
-    if s.ndim != 1 or mu.ndim != 1 or s.size != mu.size or s.size == 0:
-        raise ValueError(
-            f"{label}.s and {label}.mu must be 1-D lists of one equal, non-zero length; "
-            f"got shapes {s.shape} and {mu.shape}"
-        )
+    vals = {k: np.atleast_1d(check(f"{label}.{k}", v)) for k, (v, check) in values.items()}
+    if s.ndim != 1 or s.size == 0 or any(v.ndim != 1 or v.size != s.size for v in vals.values()):
+        names = " and ".join(f"{label}.{k}" for k in ("s", *vals))
+        shapes = " and ".join(str(a.shape) for a in (s, *vals.values()))
+        raise ValueError(f"{names} must be 1-D lists of one equal, non-zero length; "
+                         f"got shapes {shapes}")  # fmt: skip
     if np.any(np.diff(s) <= 0.0):
         raise ValueError(f"{label}.s must be strictly increasing, got {s.tolist()}")
     for j in (0, -1):
@@ -105,17 +107,26 @@ def validate_profile(s, mu, L: float, label: str = "profile"):
     s = np.clip(s, 0.0, L)
     if s.size > 1 and s[-1] >= L - _S_TOL:
         if s[0] == 0.0:
-            if mu[-1] != mu[0]:
-                raise ValueError(
-                    f"{label}: the knot at s = L ({mu[-1]:g}) must repeat the one at s = 0 "
-                    f"({mu[0]:g}); the profile is periodic"
-                )
-            s, mu = s[:-1], mu[:-1]
+            for k, v in vals.items():
+                if v[-1] != v[0]:
+                    raise ValueError(
+                        f"{label}: the knot at s = L ({k} {v[-1]:g}) must repeat the one at "
+                        f"s = 0 ({v[0]:g}); the profile is periodic"
+                    )
+            s, vals = s[:-1], {k: v[:-1] for k, v in vals.items()}
         else:
-            s, mu = np.concatenate([[0.0], s[:-1]]), np.concatenate([[mu[-1]], mu[:-1]])
+            s = np.concatenate([[0.0], s[:-1]])
+            vals = {k: np.concatenate([[v[-1]], v[:-1]]) for k, v in vals.items()}
     elif s[-1] >= L - _S_TOL:  # a single knot at L
         s = np.zeros(1)
-    return s.copy(), mu.copy()
+    return s.copy(), {k: v.copy() for k, v in vals.items()}
+
+
+def validate_profile(s, mu, L: float, label: str = "profile"):
+    """Profile knots ``s (Q,)`` [m], ``mu (Q,)`` -> two float64 arrays with ``s`` in ``[0, L)``
+    (:func:`validate_knots` with friction values)."""
+    s, vals = validate_knots(s, {"mu": (mu, _friction)}, L, label)
+    return s, vals["mu"]
 
 
 def attach(track, patches: Sequence = (), profile=None, labels=("patches", "profile")):
@@ -204,5 +215,5 @@ def describe_friction(track) -> str:
 
 __all__ = [
     "attach", "describe_friction", "friction_map_table", "patch_value", "profile_value",
-    "validate_patches", "validate_profile",
+    "validate_knots", "validate_patches", "validate_profile",
 ]  # fmt: skip

@@ -16,7 +16,10 @@ from 0 to the total turn, 2 pi for a counter-clockwise loop), lateral offset
 (curvature, heading, position, projection), never a plausible finite answer.
 
 A track may carry a friction map ``mu(s)`` (:mod:`jaxdrift.track.friction`), read with
-:meth:`Track.friction`; a track without one behaves as if it had none, bit for bit.
+:meth:`Track.friction`, and a width profile (:mod:`jaxdrift.track.width`: left and right
+half-widths along ``s``), read with :meth:`Track.width_left` / :meth:`Track.width_right`;
+a track without either behaves as it did before they existed, bit for bit (each service
+takes a static branch on the map's shape).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdrift.track import friction as _fr
+from jaxdrift.track import width as _wd
 
 _TWO_PI = 2.0 * math.pi
 # Closure tolerance cap (m and rad): looser would let an open path pass for a loop.
@@ -79,12 +83,17 @@ class Track(eqx.Module):
         seg_x0, seg_y0: ``(S,)`` segment start point [m].
         seg_theta0: ``(S,)`` heading at each segment start [rad], unwrapped.
         length: ``()`` lap length ``L`` [m].
-        half_width: ``()`` half of the drivable width [m].
+        half_width: ``()`` half of the drivable width [m]; on a track with a width profile,
+            the largest half-width on either side (what the projection's search radius needs;
+            the corridor itself is read with :meth:`width_left` / :meth:`width_right`).
         fr_s_start, fr_s_end, fr_mu: ``(P,)`` friction patches: arc-length interval [m]
             (``s_start > s_end`` crosses the start line) and friction coefficient.
         fr_prof_s, fr_prof_mu: ``(Q,)`` tabulated friction profile: knots in ``[0, L)``
             [m], strictly increasing, and values; periodic, piecewise-linear.
             ``P = 0`` / ``Q = 0``: no patches / no profile.
+        wd_s, wd_left, wd_right: ``(K,)`` width profile: knots in ``[0, L)`` [m], strictly
+            increasing, and the half-widths to the left and right of the centreline there
+            [m]; periodic, piecewise-linear. ``K = 0``: ``half_width`` on both sides.
         name: the track's name (static, so it never becomes a tracer).
     """
 
@@ -101,6 +110,9 @@ class Track(eqx.Module):
     fr_mu: jax.Array
     fr_prof_s: jax.Array
     fr_prof_mu: jax.Array
+    wd_s: jax.Array
+    wd_left: jax.Array
+    wd_right: jax.Array
     name: str = eqx.field(static=True, default="track")
 
     # ------------------------------------------------------------ construction
@@ -112,8 +124,12 @@ class Track(eqx.Module):
         half_width: float = 0.75,
         name: str = "track",
         closure_tol: float = 1e-6,
+        width: tuple[Sequence[float], Sequence[float], Sequence[float]] | None = None,
     ) -> Track:
         """Build and validate a track from segment lengths [m] and curvatures [1/m].
+
+        ``width``: a width profile ``(s, left, right)`` (:func:`width.attach`), which then
+        replaces ``half_width`` (not checked, not used).
 
         Raises:
             ValueError: on non-positive or non-finite lengths, a segment turning
@@ -147,10 +163,12 @@ class Track(eqx.Module):
         over = np.flatnonzero(np.abs(kap * ell) > _TWO_PI * (1.0 + 1e-12))
         if over.size:
             raise ValueError(f"track {name!r}: segments {over.tolist()} turn more than 2 pi")
+        if width is not None:
+            half_width = 1.0  # replaced by the profile's, which is checked corner by corner
         if not (math.isfinite(half_width) and half_width > 0.0):
             raise ValueError(f"track {name!r}: half_width must be positive, got {half_width}")
         arcs = np.flatnonzero(kap != 0.0)
-        if arcs.size:
+        if arcs.size and width is None:
             tight = arcs[np.argmax(np.abs(kap[arcs]))]
             r_min = 1.0 / abs(float(kap[tight]))
             if half_width >= r_min:
@@ -178,7 +196,7 @@ class Track(eqx.Module):
             )
         f64 = lambda a: jnp.asarray(a, dtype=jnp.float64)  # noqa: E731
         none = np.zeros(0)
-        return cls(
+        track = cls(
             seg_length=f64(ell),
             seg_kappa=f64(kap),
             seg_s0=f64(s0),
@@ -192,8 +210,17 @@ class Track(eqx.Module):
             fr_mu=f64(none),
             fr_prof_s=f64(none),
             fr_prof_mu=f64(none),
+            wd_s=f64(none),
+            wd_left=f64(none),
+            wd_right=f64(none),
             name=name,
         )
+        if width is None:
+            return track
+        try:
+            return _wd.attach(track, *width)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"track {name!r}: {e}") from None
 
     def with_friction(
         self,
@@ -202,6 +229,22 @@ class Track(eqx.Module):
     ) -> Track:
         """This track with its friction map replaced; see :func:`friction.attach`."""
         return _fr.attach(self, patches, profile)
+
+    def with_width(self, s: Sequence[float], left: Sequence[float],
+                   right: Sequence[float]) -> Track:  # fmt: skip
+        """This track with a width profile; see :func:`width.attach`."""
+        return _wd.attach(self, s, left, right)
+
+    @property
+    def has_width_profile(self) -> bool:
+        """Whether the width varies along the track (static: decided by the profile's shape)."""
+        return self.wd_s.shape[0] > 0
+
+    def defining_leaves(self) -> tuple[str, ...]:
+        """Names of the leaves that define this track (the others follow from them), for
+        content digests: a width profile's only where there is one, so a constant-width
+        track's digests are the ones it always had."""
+        return DEFINING_LEAVES + (WIDTH_LEAVES if self.has_width_profile else ())
 
     @property
     def num_segments(self) -> int:
@@ -271,6 +314,28 @@ class Track(eqx.Module):
         if self.fr_mu.shape[0]:
             mu = _fr.patch_value(sw, self.fr_s_start, self.fr_s_end, self.fr_mu, mu)
         return jnp.where(jnp.isfinite(s), mu, jnp.nan)
+
+    def width_left(self, s):
+        """Drivable half-width to the left of the centreline at ``s`` [m]: ``half_width``
+        itself (the scalar leaf, not a copy) on a track without a width profile."""
+        if not self.has_width_profile:
+            return self.half_width
+        return _fr.profile_value(self.wrap(s), self.wd_s, self.wd_left, self.length)
+
+    def width_right(self, s):
+        """Drivable half-width to the right of the centreline at ``s`` [m] (see
+        :meth:`width_left`)."""
+        if not self.has_width_profile:
+            return self.half_width
+        return _fr.profile_value(self.wrap(s), self.wd_s, self.wd_right, self.length)
+
+    def side_margin(self, s, e_y):
+        """Signed distance [m] from the offset ``e_y`` at ``s`` to the nearer border:
+        ``half_width - |e_y|`` without a width profile, else ``min(left - e_y, right + e_y)``;
+        negative outside the track."""
+        if not self.has_width_profile:
+            return self.half_width - jnp.abs(e_y)
+        return jnp.minimum(self.width_left(s) - e_y, self.width_right(s) + e_y)
 
     def tangent(self, s):
         """Unit tangent at ``s`` -> shape ``s.shape + (2,)``."""
@@ -400,9 +465,16 @@ class Track(eqx.Module):
         return _project_windowed_jit(self, X, Y, jnp.asarray(s_prev, jnp.float64), window)
 
     def margin(self, X, Y, s_prev=None, window=3.0):
-        """Signed track margin ``half_width - |e_y|`` [m]: negative outside the track."""
-        _, e_y = self.project(X, Y, s_prev, window)
-        return self.half_width - jnp.abs(e_y)
+        """Signed track margin [m] of ``(X, Y)`` (:meth:`side_margin` at its projection):
+        negative outside the track."""
+        s, e_y = self.project(X, Y, s_prev, window)
+        return self.side_margin(s, e_y)
+
+
+# See Track.defining_leaves.
+DEFINING_LEAVES = ("seg_length", "seg_kappa", "half_width", "fr_s_start", "fr_s_end", "fr_mu",
+                   "fr_prof_s", "fr_prof_mu")  # fmt: skip
+WIDTH_LEAVES = ("wd_s", "wd_left", "wd_right")
 
 
 # Read when a projection is traced; the tests switch it off to compare the one-shift

@@ -23,6 +23,12 @@ A user track is a mapping (a TOML file, or the same keys as a dict)::
     s = [0.0, 20.0, 40.0]        # base mu where no patch applies (m, strictly increasing)
     mu = [0.9, 0.7, 0.9]
 
+    # Optional width profile (jaxdrift.track.width), instead of half_width:
+    [width]                      # half-widths left and right of the centreline, linear
+    s = [0.0, 30.0, 60.0]        # and periodic in s (m, strictly increasing)
+    left = [0.75, 0.5, 0.9]      # m; on every arc the inner side stays below its radius
+    right = [0.75, 0.6, 0.9]     # m
+
 Arcs given by ``radius``/``angle_deg`` get their length as angle x radius in full
 precision, which is what lets a hand-written loop close to round-off. Unknown keys, in
 any table, are errors: a misspelt ``widht`` would otherwise be dropped without a word.
@@ -75,13 +81,15 @@ def track_from_segments(
     half_width: float = 0.75,
     name: str = "user",
     closure_tol: float = 1e-6,
+    width=None,
 ) -> Track:
     """Track from segment lengths ``(S,)`` [m] and curvatures ``(S,)`` [1/m].
 
-    Starts at the origin heading +X. Raises ``ValueError`` if a length is not
-    positive or the loop does not close to ``closure_tol`` (m and rad).
+    Starts at the origin heading +X. ``width``: ``(s, left, right)`` knots and half-widths
+    [m] instead of ``half_width``. Raises ``ValueError`` if a length is not positive, the
+    loop does not close to ``closure_tol`` (m and rad), or a width is refused.
     """
-    return Track.from_segments(lengths, curvatures, half_width, name, closure_tol)
+    return Track.from_segments(lengths, curvatures, half_width, name, closure_tol, width)
 
 
 def paper80() -> Track:
@@ -97,8 +105,10 @@ _TRACK_KEYS = {
     "segments",
     "friction",
     "friction_profile",
+    "width",
     "base",
 }
+_WIDTH_KEYS = ("s", "left", "right")
 _PATCH_KEYS = ("s_start", "s_end", "mu")
 _PROFILE_KEYS = ("s", "mu")
 
@@ -166,9 +176,9 @@ def track_from_dict(spec: Mapping, default_name: str = "user") -> Track:
         base = spec["base"]
         if base not in _NAMED:
             raise ValueError(f"track: base = {base!r}; allowed: {', '.join(_NAMED)}")
-        if {"segments", "half_width", "closure_tol"} & set(spec):
+        if {"segments", "half_width", "closure_tol", "width"} & set(spec):
             raise ValueError("track: 'base' takes the named track's geometry; drop 'segments', "
-                             "'half_width' and 'closure_tol'")  # fmt: skip
+                             "'half_width', 'width' and 'closure_tol'")  # fmt: skip
         geo = _NAMED[base]()
         track = type(geo)(**{**{f: getattr(geo, f) for f in geo.__dataclass_fields__},
                              "name": str(spec.get("name", default_name))})  # fmt: skip
@@ -177,12 +187,22 @@ def track_from_dict(spec: Mapping, default_name: str = "user") -> Track:
         if not segments or not isinstance(segments, list | tuple):
             raise ValueError("track definition needs a non-empty 'segments' list")
         pairs = [_segment(entry, i) for i, entry in enumerate(segments)]
+        width = None
+        if "width" in spec:
+            table = _table(spec["width"], "width")
+            _unknown(table, _WIDTH_KEYS, "width")
+            if set(table) != set(_WIDTH_KEYS):
+                raise ValueError("width: needs the lists 's', 'left' and 'right' (m)")
+            if "half_width" in spec:
+                raise ValueError("track: give 'half_width' or a [width] profile, not both")
+            width = tuple(table[k] for k in _WIDTH_KEYS)
         track = track_from_segments(
             [p[0] for p in pairs],
             [p[1] for p in pairs],
             half_width=_number(spec, "half_width", "track") if "half_width" in spec else 0.75,
             name=str(spec.get("name", default_name)),
             closure_tol=_number(spec, "closure_tol", "track") if "closure_tol" in spec else 1e-6,
+            width=width,
         )
     if "friction" not in spec and "friction_profile" not in spec:
         return track
