@@ -219,6 +219,20 @@ def test_a_failing_instance_is_marked_and_the_rest_finish(track):
     assert not bool(bad.accepted[2:].any()) and np.isnan(bad.lap_time.values[2:]).all()
 
 
+def test_lap_step_limit_is_each_instances_own(track):
+    """3000 steps on a short track; on a long one twice the follower lap at the instance's own
+    v_follow and Ts (a 200 m loop at 1.2 m/s and 0.05 s: 6667), one per instance, so a lap
+    times out at the same step whatever batch it runs in."""
+    from jaxdrift.track import track_from_segments
+
+    assert float(loop.lap_step_limit(track, CP)) == loop.LAP_STEPS_MIN
+    ring = track_from_segments([200.0], [2.0 * math.pi / 200.0], name="ring")
+    assert float(loop.lap_step_limit(ring, CP)) == math.ceil(2 * 200.0 / (1.2 * 0.05))
+    both = jaxdrift.ControllerParams(v_follow=jnp.array([1.2, 2.4, 9.0]))
+    limits = np.asarray(loop.lap_step_limit(ring, both))
+    assert limits.tolist() == [6667.0, 3334.0, 3000.0]
+
+
 def test_driver_rejects_bad_arguments(track):
     vp = jaxdrift.VehicleParams(mu=jnp.array([0.6, 0.8]))
     with pytest.raises(ValueError, match="method"):

@@ -358,7 +358,7 @@ def _host_one(lane_state: loop.LoopState):
 
 def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods="be_lmpc",
               n_laps: int = 12, backend="clarabel", model: VehicleParams | None = None,
-              model_friction: str = "scalar", max_lap_steps: int = 3000, progress=None,
+              model_friction: str = "scalar", max_lap_steps: int | None = None, progress=None,
               max_steps: int | None = None, timings: dict | None = None,
               on_interrupt: str = "raise", stop: StopRule | None = None,
               slots: int | None = None, on_finish=None) -> BatchRun:  # fmt: skip
@@ -372,6 +372,10 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
       model_friction: ``"scalar"`` (the model believes ``model.mu`` everywhere) or
         ``"map"`` (it knows the track's friction map); see :mod:`jaxdrift.sim.loop`.
       progress: ``progress(laps_done_total, B * n_laps)`` after steps that finished a lap.
+      max_lap_steps: the most control steps any lap may take (the record's size); each
+        instance's lap times out at the lower of this and its own
+        :func:`loop.lap_step_limit` (at least 3000; twice what its path follower needs on
+        this track). None: the largest of the batch's own limits.
       max_steps: stop after this many control steps (benchmarks; results are partial).
       timings: dict to accumulate per-phase wall times into.
       on_interrupt: ``"raise"`` (Ctrl-C raises ``KeyboardInterrupt`` as usual) or
@@ -465,6 +469,8 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     # numpy copies of the active instances.
     on_device = warm is not None and callable(getattr(solver, "solve_condensed_lanes", None))
     solved_before, lap_before = np.zeros(S, bool), np.zeros(S, np.int64)
+    if max_lap_steps is None:
+        max_lap_steps = int(np.max(np.asarray(loop.lap_step_limit(track, cp))))
     K = loop.record_length(cp, n_laps, max_lap_steps)
     # Each lane starts from its own instance's parameters: the start speed (v_follow) and
     # the envelope level (eta0) are per-instance leaves that a sweep may batch.

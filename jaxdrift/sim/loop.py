@@ -110,6 +110,21 @@ class LoopState(NamedTuple):
     rec: Record
 
 
+# A lap that takes longer than this many steps times out (150 s at the default Ts), or
+# longer on a long track (lap_step_limit).
+LAP_STEPS_MIN = 3000
+
+
+def lap_step_limit(track: Track, cp: ControllerParams) -> jax.Array:
+    """Control steps an instance's lap may take before it times out: :data:`LAP_STEPS_MIN`,
+    or on a long track twice what its path follower needs at its ``v_follow``, so the
+    initial laps finish on a real circuit too. Each instance's own (batched leaves give one
+    per instance), so a lap's timeout never depends on the batch it runs in; the driver
+    sizes the record for the largest."""
+    steps = jnp.ceil(2.0 * track.length / (cp.v_follow * cp.Ts))
+    return jnp.maximum(float(LAP_STEPS_MIN), steps)
+
+
 def record_length(cp: ControllerParams, n_laps: int, max_lap_steps: int) -> int:
     """Samples the record holds: every lap at its step limit plus the safe-set overhang."""
     return n_laps * max_lap_steps + cp.N + cp.n_ss + 10
@@ -340,7 +355,9 @@ def advance(st: LoopState, z, status, X_w, U_w, method, n_laps: int, max_lap_ste
                           book=book)  # fmt: skip
 
     nonfinite = ~jnp.all(jnp.isfinite(x_next))
-    timeout = (k1 - book.lap_start[book.lap]) > max_lap_steps
+    # max_lap_steps sizes the record; an instance's own limit may be lower (lap_step_limit)
+    limit = jnp.minimum(float(max_lap_steps), lap_step_limit(track, cp)).astype(k1.dtype)
+    timeout = (k1 - book.lap_start[book.lap]) > limit
     lap_f = (book.lap + 1).astype(_F)
     end = (s_new >= lap_f * L) | nonfinite | timeout
     frac = jnp.clip((lap_f * L - p.s_unw) / jnp.maximum(s_new - p.s_unw, 1e-12), 0.0, 1.0)

@@ -43,7 +43,7 @@ def _labelled(run, names, rows, instances, track, vehicle, controller, model, de
 
 def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehicle: dict,
                    controller: dict, model: dict | None = None, detector: dict | None = None,
-                   model_friction: str = "scalar", max_lap_steps: int = 3000,
+                   model_friction: str = "scalar", max_lap_steps: int | None = None,
                    progress=None, stop=(), settle_tol: float = 1e-3,
                    slots: int | None = None, on_instance=None):  # fmt: skip
     """Dataset of the chunk's instances along dim ``instance`` (their global indices), with

@@ -180,7 +180,7 @@ class ChunkTask:
     track: str
     laps: int
     backend: str
-    max_lap_steps: int
+    max_lap_steps: int | None  # None: the largest loop.lap_step_limit of its instances
     path: str
     cache_dir: str | None = None
     model: dict | None = None
