@@ -138,6 +138,8 @@ def _cmd_figure(args) -> int:
     from jaxdrift import jobs
     from jaxdrift.storage.store import save_figure
 
+    if args.name == "track":
+        return _figure_track(args)
     if args.name == "tire" and args.files:
         raise UsageError(f"tire draws the tyre law at --mu and reads no file; got "
                          f"{' '.join(args.files)}")  # fmt: skip
@@ -192,6 +194,56 @@ def _cmd_figure(args) -> int:
         stem = "fig_compare_" + "_vs_".join(_file_part(x) for x in labels)
         for path in save_figure(fig, Path(args.out) / stem):
             print(f"wrote {path}")
+    return 0
+
+
+def _figure_track(args) -> int:
+    from jaxdrift import jobs
+    from jaxdrift.plotting.track import plot_track
+    from jaxdrift.storage.store import save_figure
+    from jaxdrift.track import load_track
+
+    if len(args.files) != 1:
+        raise UsageError(f"track draws one track file or name; got {len(args.files)}")
+    if args.laps or args.select:
+        raise UsageError("track draws a track, not a run; --laps and --select are for "
+                         "animate and compare")  # fmt: skip
+    with checking():
+        jobs.check_output_dir(args.out)
+        track = load_track(args.files[0])
+    fig, _ = plot_track(track)
+    for path in save_figure(fig, Path(args.out) / f"track_{_file_part(track.name)}"):
+        print(f"wrote {path}")
+    return 0
+
+
+def _cmd_track(args) -> int:
+    """``jaxdrift track import``: a centreline file to a track file, then one line on what
+    it became (length, pieces, tightest corner, widths)."""
+    import numpy as np
+
+    from jaxdrift.track.importer import import_track, write_track
+
+    out = Path(args.out)
+    if out.suffix != ".toml":
+        raise UsageError(f"--out {args.out}: a track file ends in .toml")
+    if out.is_dir():
+        raise UsageError(f"--out {args.out} is a directory; give the track file to write")
+    with checking():
+        track = import_track(args.file, args.format, scale=args.scale, ds=args.ds,
+                             smoothing=args.smooth, half_width=args.half_width,
+                             name=args.name)  # fmt: skip
+    kappa = np.abs(np.asarray(track.seg_kappa))
+    widths = np.concatenate([np.asarray(track.wd_left), np.asarray(track.wd_right)])
+    turn = "counter-clockwise" if float(track.total_turn) > 0 else "clockwise"
+    print(f"{track.name}: {float(track.length):.2f} m, {track.num_segments} pieces, {turn}, "
+          f"tightest corner radius {1.0 / kappa.max():.3g} m, half-widths "
+          f"{widths.min():.3g}-{widths.max():.3g} m")  # fmt: skip
+    source = (f"imported by `jaxdrift track import` from {Path(args.file).name} "
+              f"(format {args.format}, scale {args.scale:g}, ds {args.ds:g} m, smooth "
+              f"{args.smooth:g} m)")  # fmt: skip
+    out.parent.mkdir(parents=True, exist_ok=True)
+    print(f"wrote {write_track(track, out, source=source)}")
     return 0
 
 
@@ -747,7 +799,8 @@ def _near_hint(parser, argv: list[str], err: UsageError) -> tuple[str, str]:
 
 # The handler of each sub-command (figure and figures included).
 HANDLERS = {"run": "_cmd_run", "sweep": "_cmd_sweep", "study": "_cmd_study",
-            "figure": "_cmd_figure", "figures": "_cmd_figures", "bound": "_cmd_bound"}  # fmt: skip
+            "figure": "_cmd_figure", "figures": "_cmd_figures", "bound": "_cmd_bound",
+            "track": "_cmd_track"}  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -21,6 +21,10 @@ from pathlib import Path
 from jaxdrift.vehicle.model import KINEMATICS
 from jaxdrift.vehicle.tires import TIRES
 
+# jaxdrift.track.importer.FORMATS, spelt here so the parser loads no jax (jaxdrift.track's
+# package imports its geometry); a test keeps the two equal.
+TRACK_FORMATS = ("tum", "f1tenth")
+
 
 class UsageError(Exception):
     """A mistake in the command line, a spec or the environment: one line, exit status 2."""
@@ -387,7 +391,29 @@ examples:
 
 FIGURE_DESCRIPTION = """\
 Write a stand-alone figure (PNG and PDF), a film of laps of a run (GIF, or MP4 where
-ffmpeg is installed), or two runs overlaid."""
+ffmpeg is installed), two runs overlaid, or a track with its widths and curvature."""
+
+
+TRACK_DESCRIPTION = """\
+Import a circuit from a centreline file into a track file of this project's own format
+(TOML), usable wherever a track is (--track FILE, a study's track, a track axis, the
+bound). The centreline is scaled, fitted with a periodic smoothing spline, resampled into
+pieces of constant curvature that close the loop to round-off, and its left and right
+widths become a width profile. Refused in one line: too few points, an open line, a track
+that overlaps itself (a figure-of-eight), a corner whose inner border crosses itself or
+that is tighter than the car can steer.
+
+formats:
+  tum      TUM racetrack-database tracks/*.csv: x_m, y_m, w_tr_right_m, w_tr_left_m
+  f1tenth  F1TENTH racetracks: *_centerline.csv (the same four columns) or a raceline
+           s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2 (give --half-width)"""
+
+
+TRACK_EPILOG = """\
+examples:
+  jaxdrift track import Spielberg.csv --format tum --scale 0.1 --out spielberg.toml
+  jaxdrift figure track spielberg.toml
+  jaxdrift run --track spielberg.toml --laps 4 --mu 0.8"""
 
 
 FIGURE_EPILOG = """\
@@ -395,7 +421,8 @@ examples:
   jaxdrift figure tire --mu 0.8
   jaxdrift figure animate results/main/run.nc --laps 7 8          laps 7 and 8 as a GIF
   jaxdrift figure animate results/main/run.nc --laps 11 --format mp4   (needs ffmpeg)
-  jaxdrift figure compare results/main/run.nc results/grip/run.nc  lap times, v(s), beta(s)"""
+  jaxdrift figure compare results/main/run.nc results/grip/run.nc  lap times, v(s), beta(s)
+  jaxdrift figure track spielberg.toml                 a track, its widths and curvature"""
 
 
 FIGURES_DESCRIPTION = """\
@@ -576,12 +603,13 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--tls-cert", default="", help="tls:// scheduler: this client's certificate")
     st.add_argument("--tls-key", default="", help="tls:// scheduler: its key (if not in the cert)")
     fig = command("figure", "write a stand-alone figure", FIGURE_DESCRIPTION, FIGURE_EPILOG)
-    fig.add_argument("name", choices=["tire", "animate", "compare"],
+    fig.add_argument("name", choices=["tire", "animate", "compare", "track"],
                      help="tire: paper Fig. 3(a), tyre curves; animate: the car driving laps "
-                     "of RUN.nc; compare: two runs or more overlaid")  # fmt: skip
+                     "of RUN.nc; compare: two runs or more overlaid; track: a track file or "
+                     "name with its widths and curvature")  # fmt: skip
     fig.add_argument("files", nargs="*", metavar="RUN.nc",
                      help="animate: one run file (or a study's results.nc with --select); "
-                     "compare: two or more")  # fmt: skip
+                     "compare: two or more; track: one track file or name")  # fmt: skip
     fig.add_argument("--select", action="append", metavar="AXIS=VALUE,...",
                      help="animate, compare: the instance of a study file (results.nc) to "
                      "draw, e.g. mu=0.4,plant.tire=fiala; one for every file, one per file, "
@@ -601,6 +629,26 @@ def build_parser() -> argparse.ArgumentParser:
     figs.add_argument("result", metavar="RESULT",
                       help="a result folder (with results.nc or run.nc), or the file")  # fmt: skip
     figs.add_argument("--out", default="", help="write them here (default: beside the result)")
+    tk = command("track", "import a circuit from a centreline file (TUM, F1TENTH)",
+                 TRACK_DESCRIPTION, TRACK_EPILOG)  # fmt: skip
+    tk.add_argument("action", choices=["import"], help="import: write a track file")
+    tk.add_argument("file", metavar="FILE", help="the centreline file (CSV)")
+    tk.add_argument("--format", choices=list(TRACK_FORMATS), required=True,
+                    help="the file's format (see above)")  # fmt: skip
+    tk.add_argument("--scale", type=float, default=1.0,
+                    help="factor on coordinates and widths (0.1: a full-scale circuit for the "
+                    "1/10-scale car)")  # fmt: skip
+    tk.add_argument("--ds", type=float, default=0.5,
+                    help="length of the constant-curvature pieces, m after scaling")  # fmt: skip
+    tk.add_argument("--smooth", type=float, default=0.0,
+                    help="RMS distance the spline may keep from the points, m after scaling "
+                    "(0: through every point)")  # fmt: skip
+    tk.add_argument("--half-width", type=float, default=None,
+                    help="one half-width on both sides, m of the file (replaces its widths; "
+                    "needed for an F1TENTH raceline)")  # fmt: skip
+    tk.add_argument("--name", default=None, help="the track's name (default: the file's stem)")
+    tk.add_argument("--out", required=True, metavar="TRACK_FILE",
+                    help="the track file to write (.toml)")  # fmt: skip
     bd = command("bound", "minimum-time lap of the plant model (needs the bound extra)",
                  BOUND_DESCRIPTION, BOUND_EPILOG)  # fmt: skip
     bd.add_argument("--mu", default="0.6", action=Once,

@@ -17,7 +17,7 @@ from jaxdrift import cli
     (["bound", "--zzz"], "jaxdrift bound: unrecognized arguments: --zzz ('jaxdrift bound "
      "--help' lists its options)"),
     (["swep"], "invalid choice: 'swep' (choose from 'run', 'sweep', 'study', 'figure', "
-     "'figures', 'bound'); did you mean 'sweep'?"),
+     "'figures', 'track', 'bound'); did you mean 'sweep'?"),
     # a prefix of an option is not taken for it: --lap 3 started a 12-lap run as --laps 3
     (["run", "--lap", "3"], "jaxdrift run: unrecognized arguments: --lap 3; did you mean "
      "--laps?"),
