@@ -192,6 +192,63 @@ def test_one_shift_window_search_is_the_full_search(name, monkeypatch):
             np.testing.assert_array_equal(a, b)
 
 
+def _subdivided_paper80(piece=0.5):
+    """paper80 cut into pieces of about ``piece`` m (161 segments): a track large enough for
+    the gathered window search, with a known geometry."""
+    from jaxdrift.track import PAPER80_SEGMENTS, track_from_segments
+
+    lengths, kappas = [], []
+    for seg in PAPER80_SEGMENTS:
+        ell, k = seg
+        n = max(1, round(ell / piece))
+        lengths += [ell / n] * n
+        kappas += [k] * n
+    return track_from_segments(lengths, kappas, name="paper80_fine")
+
+
+def test_gathered_window_search_is_the_full_search():
+    """On a track of many segments the window search tries only the window_pieces segments
+    from the one before the window on: every segment that meets a window is among them, and
+    the projections (the global fallback's too) are bit for bit the search over all."""
+    import dataclasses
+
+    from jaxdrift.track import geometry
+
+    tr = _subdivided_paper80()
+    full = dataclasses.replace(tr, window_pieces=0)
+    assert tr.num_segments > geometry.GATHER_MIN and 0 < tr.window_pieces < tr.num_segments
+    L, S, K = float(tr.length), tr.num_segments, tr.window_pieces
+    rng = np.random.default_rng(5)
+    s0, ell = np.asarray(tr.seg_s0), np.asarray(tr.seg_length)
+    for c in rng.uniform(0.0, L, 500):
+        first = int(tr.segment_index(c - geometry.WINDOW_MAX)) - 1
+        picked = {(first + m) % S for m in range(K)}
+        ends = [(s0[i] + ell[i] - (c - geometry.WINDOW_MAX)) % L for i in range(S)]
+        meets = {i for i in range(S)
+                 if ((s0[i] - (c - geometry.WINDOW_MAX)) % L < 2 * geometry.WINDOW_MAX)
+                 or 0 < ends[i] <= ell[i]}  # fmt: skip
+        assert meets <= picked
+    s = rng.uniform(0, L, 3000)
+    s[:S] = s0  # the joints, the start line among them
+    e = rng.uniform(-1.5, 1.5, s.size)
+    X, Y = tr.frenet_to_xy(jnp.asarray(s), jnp.asarray(e))
+    # guesses near the point, and a tenth of them far off (the global fallback)
+    off = np.where(np.arange(s.size) % 10 == 0, rng.uniform(8.0, 30.0, s.size),
+                   rng.normal(scale=2.0, size=s.size))  # fmt: skip
+    guess = jnp.asarray(np.mod(s + off, L))
+    for window in (3.0, 6.0):
+        got, want = (
+            [np.asarray(a) for a in jax.jit(jax.vmap(
+                lambda x, y, g, t=t, w=window: t._project_windowed(x, y, g, w)))(X, Y, guess)]
+            for t in (tr, full)
+        )  # fmt: skip
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b)
+        # the far guesses were answered by the global search: the true foot point
+        far = np.arange(s.size) % 10 == 0
+        np.testing.assert_allclose(got[1][far], e[far], atol=1e-9)
+
+
 def test_vmap_jit_and_loop_agree(track):
     rng = np.random.default_rng(3)
     X = jnp.asarray(rng.uniform(-5, 25, 1000))

@@ -71,6 +71,26 @@ def _segment_start_poses(lengths: np.ndarray, kappas: np.ndarray):
     return (x0, y0, th0, s0), (x, y, th, s)
 
 
+# Projection windows on tracks of more segments than this search only the segments near
+# the window (window_pieces of them) instead of all: an imported circuit has ~800.
+GATHER_MIN = 64
+WINDOW_MAX = 6.0  # m, the widest window the engine projects with
+
+
+def _window_pieces(lengths: np.ndarray, s0: np.ndarray, total: float) -> int:
+    """``Track.window_pieces``: the most segments a window of ``2 * WINDOW_MAX`` m meets
+    (starting in any segment, counted around the loop), plus the one before it; 0 where
+    that is every segment or the track is small."""
+    S = lengths.shape[0]
+    if S <= GATHER_MIN:
+        return 0
+    ext = np.concatenate([s0, s0 + total, s0 + 2.0 * total])
+    # a window starting in segment i meets i and every segment starting before its end
+    reach = np.searchsorted(ext, s0 + lengths + 2.0 * WINDOW_MAX, side="left") - np.arange(S)
+    k = int(reach.max()) + 2
+    return 0 if k >= S else k
+
+
 class Track(eqx.Module):
     """A closed loop of straights and arcs, with its geometric services.
 
@@ -114,6 +134,9 @@ class Track(eqx.Module):
     wd_left: jax.Array
     wd_right: jax.Array
     name: str = eqx.field(static=True, default="track")
+    # Segments a projection window (up to WINDOW_MAX m each way) can meet, plus one; 0: the
+    # window search tries every segment (every track of GATHER_MIN segments or fewer).
+    window_pieces: int = eqx.field(static=True, default=0)
 
     # ------------------------------------------------------------ construction
     @classmethod
@@ -214,6 +237,7 @@ class Track(eqx.Module):
             wd_left=f64(none),
             wd_right=f64(none),
             name=name,
+            window_pieces=_window_pieces(ell, s0, total),
         )
         if width is None:
             return track
@@ -400,15 +424,23 @@ class Track(eqx.Module):
         return _nan_unless_finite(X, Y, s, e_y)
 
     def _project_windowed(self, X, Y, s_prev, window):
-        s_global, e_global, d2_global = self._nearest_global(X, Y)
         L = self.length
         w = jnp.minimum(window, L)
+        s_c = self.wrap(s_prev)
+        if self.window_pieces and isinstance(window, (int, float)) and window <= WINDOW_MAX:
+            # only the segments from the one before the window's start on can meet it: the
+            # same candidates (each with the same inputs) as the search over all of them
+            first = self.segment_index(s_c - w) - 1
+            pick = jnp.mod(first + jnp.arange(self.window_pieces, dtype=first.dtype),
+                           self.num_segments)  # fmt: skip
+            seg = lambda a: a[pick]  # noqa: E731
+        else:
+            seg = lambda a: a  # noqa: E731
         # Each segment is tried at shifts -L, 0, +L so the window can straddle the
         # start/finish line; the piece inside the window is [t_lo, t_hi] (S, 3).
-        base = self.seg_s0[:, None] + jnp.stack([-L, 0.0 * L, L])[None, :]
-        s_c = self.wrap(s_prev)
+        base = seg(self.seg_s0)[:, None] + jnp.stack([-L, 0.0 * L, L])[None, :]
         t_lo = jnp.maximum(0.0, s_c - w - base)
-        t_hi = jnp.minimum(self.seg_length[:, None], s_c + w - base)
+        t_hi = jnp.minimum(seg(self.seg_length)[:, None], s_c + w - base)
         valid = t_lo <= t_hi
         t_lo = jnp.where(valid, t_lo, 0.0)
         t_hi = jnp.where(valid, t_hi, 0.0)
@@ -418,7 +450,8 @@ class Track(eqx.Module):
             col = lambda a: a[:, None]  # noqa: E731
             t, d2, e_y, rank = self._closest(
                 X, Y, t_lo, t_hi,
-                col(self.seg_x0), col(self.seg_y0), col(self.seg_theta0), col(self.seg_kappa),
+                col(seg(self.seg_x0)), col(seg(self.seg_y0)), col(seg(self.seg_theta0)),
+                col(seg(self.seg_kappa)),
             )  # fmt: skip
             d2 = jnp.where(valid, d2, jnp.inf).reshape(-1)  # inf when nothing is in the window
             i = jnp.argmin(jnp.where(valid, rank, jnp.inf).reshape(-1))
@@ -440,8 +473,23 @@ class Track(eqx.Module):
         # when it sits on the window's edge (the local minimum lies outside the
         # window) while the global one is nearer: then go global.
         gap = jnp.abs(jnp.mod(s_win - s_c + 0.5 * L, L) - 0.5 * L)
+        far = ~(d2_win <= (2.0 * self.half_width) ** 2)
+
+        # The global search is needed only then; as a loop of zero or one pass it runs only
+        # when some point needs it (under vmap, a batched cond would run it for every point,
+        # and on a circuit of 800 pieces it costs ~6x the rest of the projection). The
+        # body reads the pass count (x - 0 * passes: exact, -0.0 included): a body of
+        # loop-invariant inputs alone would be hoisted out of the loop, and run every time.
+        def global_pass(c):
+            zero = c[0].astype(X.dtype) * 0.0
+            return c[0] + 1, *self._nearest_global(X - zero, Y - zero), jnp.asarray(False)
+
+        s_global, e_global, d2_global = jax.lax.while_loop(
+            lambda c: c[4], global_pass,
+            (jnp.zeros((), jnp.int32), s_win, e_win, d2_win, far | (gap >= w - 1e-9)),
+        )[1:4]  # fmt: skip
         on_edge = (gap >= w - 1e-9) & (d2_global < d2_win)
-        use_global = ~(d2_win <= (2.0 * self.half_width) ** 2) | on_edge
+        use_global = far | on_edge
         return _nan_unless_finite(
             X, Y,
             jnp.where(use_global, s_global, s_win),
