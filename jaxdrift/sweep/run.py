@@ -255,7 +255,9 @@ def with_track_axis(ds, load_track):
         track_half_width=("track", [float(t.half_width) for t in tracks]),
     )
     ds["track_length"].attrs.update(units="m", long_name="lap length of the track")
-    ds["track_half_width"].attrs.update(units="m", long_name="half width of the track")
+    ds["track_half_width"].attrs.update(
+        units="m", long_name="half width of the track (with a width profile: its widest)"
+    )
     names = ", ".join(t.name for t in tracks)
     for key in ("track_length", "half_width"):
         ds.attrs.pop(key, None)  # one chunk's, not the study's: the variables hold each
