@@ -249,7 +249,7 @@ def preflight(spec, args, tls, out_option: str):
     with checking():
         jobs.check_report(spec)  # a grid its report cannot use: before any estimate
         env_workers()  # a bad JAXDRIFT_WORKERS is named here, not deep in an executor
-        track = load_track(spec.track)
+        load_track(spec.track)  # a bad track is named before anything runs
         kind, value = parse_scheduler(spec.scheduler)
         if kind == "tls":
             warn_open_key(tls)
@@ -271,8 +271,9 @@ def preflight(spec, args, tls, out_option: str):
         cp = ControllerParams(**spec.controller)
         bounds = jobs.bound_plan(spec)
         bound_s = bounds.new * bounds.each_s if bounds and bounds.solved else 0.0
-        est = jobs.estimate_study(n, spec.laps, float(track.length), spec.backend, workers,
-                                  n_chunks, stored, cp, lanes=spec.slots or size,
+        # a track axis of real circuits runs 5x paper80's laps: its lengths, not the base's
+        est = jobs.estimate_study(n, spec.laps, jobs.mean_track_length(spec), spec.backend,
+                                  workers, n_chunks, stored, cp, lanes=spec.slots or size,
                                   calibration=calibration.load(), shapes=groups,
                                   bound_s=bound_s)  # fmt: skip
     where = (f"on {workers} worker{'s' if workers > 1 else ''}" if workers

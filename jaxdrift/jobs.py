@@ -89,6 +89,15 @@ def steps_per_instance(track_length_m: float, laps: int, cp: ControllerParams) -
     return follower_lap * sum(lap_weights(laps))
 
 
+def mean_track_length(spec) -> float:
+    """The lap length [m] a study's instances run on, on average: its track's, or the mean
+    of a ``track`` axis' (every value takes the same share of the instances)."""
+    from jaxdrift.track import load_track
+
+    names = spec.sweep.get("track") or [spec.track]
+    return sum(float(load_track(v).length) for v in names) / len(names)
+
+
 def estimate_study(n_instances: int, laps: int, track_length_m: float, backend: str,
                    workers: int | None, n_chunks: int, stored_chunks: int = 0,
                    cp: ControllerParams | None = None, lanes: int | None = None,

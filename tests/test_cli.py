@@ -211,6 +211,20 @@ def test_the_estimate_counts_start_up_compilation_and_bounds():
     assert many.overhead_s == pytest.approx(4 * (jobs.WORKER_START_S + jobs.COMPILE_S))
 
 
+def test_the_estimate_runs_on_the_tracks_of_a_track_axis(tmp_path):
+    """A study of three 400 m circuits on a paper80 base was estimated from paper80's 80 m
+    laps (2 min; it ran about an hour): a track axis' lengths are used, each its share."""
+    from jaxdrift.sweep.spec import parse_spec
+    from jaxdrift.track import paper80, stadium
+
+    base = {"name": "s", "kind": "sweep", "track": "paper80", "laps": 3,
+            "output": str(tmp_path / "o"), "sweep": {"mu": [0.6, 0.8]}}  # fmt: skip
+    assert jobs.mean_track_length(parse_spec(base)) == float(paper80().length)
+    base["sweep"]["track"] = ["stadium", "paper80"]
+    want = (float(stadium().length) + float(paper80().length)) / 2
+    assert jobs.mean_track_length(parse_spec(base)) == pytest.approx(want, rel=1e-15)
+
+
 def test_a_sweep_says_how_many_bounds_it_will_solve_before_it_starts(
     capsys, no_work, monkeypatch, tmp_path
 ):
