@@ -30,3 +30,30 @@ def write_chunk(task, first_drift_lap, laps: int = 6):
 def column(task, name: str) -> np.ndarray:
     """The values of axis ``name`` over ``task``'s instances."""
     return np.array([r[task.names.index(name)] for r in task.values])
+
+
+def load_shipped_spec(path, tmp_path):
+    """``load_spec(path)`` for a study of ``studies/``; one whose track files are downloaded
+    data (studies/tracks/real/, absent from a clone until ``real_circuits.py import``) is
+    loaded from a copy in ``tmp_path`` beside stadium stand-ins of those files."""
+    import shutil
+    import tomllib
+    from pathlib import Path
+
+    from jaxdrift.sweep.spec import load_spec
+    from jaxdrift.track import stadium
+    from jaxdrift.track.importer import write_track
+
+    path = Path(path)
+    raw = tomllib.loads(path.read_text())
+    files = [t for t in [raw.get("track"), *raw.get("sweep", {}).get("track", [])]
+             if isinstance(t, str) and t.endswith(".toml")]  # fmt: skip
+    missing = [t for t in files if not (path.parent / t).is_file()]
+    if not missing:
+        return load_spec(path)
+    copy = tmp_path / path.name
+    shutil.copy(path, copy)
+    for t in missing:
+        (tmp_path / t).parent.mkdir(parents=True, exist_ok=True)
+        write_track(stadium(), tmp_path / t, source="stand-in")
+    return load_spec(copy)

@@ -324,9 +324,11 @@ TUTORIAL_SPECS = {"first_boundary"}  # docs/tutorials/boundary-study.md
 
 
 @pytest.mark.parametrize("path", sorted(STUDIES.glob("*.toml")), ids=lambda p: p.name)
-def test_study_specs_load(path):
+def test_study_specs_load(path, tmp_path):
     """The recorded studies run on paper80; a tutorial's own spec may take a small track."""
-    spec = load_spec(path)
+    from stand_in import load_shipped_spec
+
+    spec = load_shipped_spec(path, tmp_path)
     assert spec.backend == "daqp"
     assert spec.track == "paper80" or path.stem in TUTORIAL_SPECS, spec.track
 

@@ -364,11 +364,11 @@ def test_a_grid_the_report_cannot_use_is_refused_before_any_work(kind, tmp_path,
     assert len(err) == 1 and f"kind = '{kind}' needs" in err[0], err
 
 
-def test_every_shipped_study_meets_its_reports_grid_needs():
-    from jaxdrift.sweep.spec import load_spec
+def test_every_shipped_study_meets_its_reports_grid_needs(tmp_path):
+    from stand_in import load_shipped_spec
 
     specs = sorted((Path(__file__).parents[1] / "studies").glob("*.toml"))
     assert len(specs) > 10
     for path in specs:
-        spec = load_spec(path)
+        spec = load_shipped_spec(path, tmp_path)
         assert report.grid_problem(spec) is None, path.name
