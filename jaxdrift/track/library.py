@@ -132,6 +132,15 @@ def _unknown(table: Mapping, allowed, where: str) -> None:
         raise ValueError(f"{where}: unknown keys {extra}; allowed: {sorted(allowed)}")
 
 
+def _lists(spec: Mapping, key: str, keys: tuple, need: str) -> tuple:
+    """The lists of table ``spec[key]``, one per name of ``keys`` (all of them, no other)."""
+    table = _table(spec[key], key)
+    _unknown(table, keys, key)
+    if set(table) != set(keys):
+        raise ValueError(f"{key}: needs {need}")
+    return tuple(table[k] for k in keys)
+
+
 def _segment(entry, i: int) -> tuple[float, float]:
     where = f"segments[{i}]"
     keys = set(_table(entry, where))
@@ -189,13 +198,9 @@ def track_from_dict(spec: Mapping, default_name: str = "user") -> Track:
         pairs = [_segment(entry, i) for i, entry in enumerate(segments)]
         width = None
         if "width" in spec:
-            table = _table(spec["width"], "width")
-            _unknown(table, _WIDTH_KEYS, "width")
-            if set(table) != set(_WIDTH_KEYS):
-                raise ValueError("width: needs the lists 's', 'left' and 'right' (m)")
+            width = _lists(spec, "width", _WIDTH_KEYS, "the lists 's', 'left' and 'right' (m)")
             if "half_width" in spec:
                 raise ValueError("track: give 'half_width' or a [width] profile, not both")
-            width = tuple(table[k] for k in _WIDTH_KEYS)
         track = track_from_segments(
             [p[0] for p in pairs],
             [p[1] for p in pairs],
@@ -211,11 +216,7 @@ def track_from_dict(spec: Mapping, default_name: str = "user") -> Track:
         raise ValueError("friction: expected a list of patches ([[friction]] tables)")
     profile = None
     if "friction_profile" in spec:
-        prof = _table(spec["friction_profile"], "friction_profile")
-        _unknown(prof, _PROFILE_KEYS, "friction_profile")
-        if set(prof) != set(_PROFILE_KEYS):
-            raise ValueError("friction_profile: needs both 's' and 'mu' lists")
-        profile = (prof["s"], prof["mu"])
+        profile = _lists(spec, "friction_profile", _PROFILE_KEYS, "both 's' and 'mu' lists")
     patches = [_patch(e, i) for i, e in enumerate(patches)]
     return fr.attach(track, patches, profile, labels=("friction", "friction_profile"))
 

@@ -22,12 +22,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import statistics
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from bench_assembly import median_s  # beside this script: the same timing
 
 from jaxdrift.track import PAPER80_SEGMENTS, load_track, stadium, track_from_segments
 from jaxdrift.track import paper80 as paper80_track
@@ -49,14 +48,8 @@ def named(spec: str):
     return builtin[spec]() if spec in builtin else load_track(spec)
 
 
-def median_us(fn, *args, n: int = 30) -> float:
-    jax.block_until_ready(fn(*args))
-    times = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) / POINTS * 1e6
+def median_us(fn, *args) -> float:
+    return median_s(fn, *args) / POINTS * 1e6
 
 
 def rows(track, window: float):
