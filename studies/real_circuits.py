@@ -165,6 +165,9 @@ def report(results: Path, figure: Path) -> None:
 
     from jaxdrift.plotting.track import track_outline
 
+    if not results.is_file():
+        sys.exit(f"{results}: not found; run the study first: jaxdrift study "
+                 "studies/real_circuits.toml")  # fmt: skip
     ds = xr.open_dataset(results)
     if "method" in ds.dims:
         ds = ds.isel(method=0)
