@@ -57,3 +57,15 @@ def load_shipped_spec(path, tmp_path):
         (tmp_path / t).parent.mkdir(parents=True, exist_ok=True)
         write_track(stadium(), tmp_path / t, source="stand-in")
     return load_spec(copy)
+
+
+def study_script(name: str):
+    """The module of ``studies/<name>.py`` (a script, not a package), loaded from its file."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "studies" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

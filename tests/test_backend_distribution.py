@@ -2,22 +2,17 @@
 Fisher test and interval overlap per cell, lap times compared replicate by replicate only
 where both backends decided every replicate alike, the verdict, and the figure."""
 
-import importlib.util
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-PATH = Path(__file__).resolve().parents[1] / "studies" / "backend_distribution.py"
-
 
 @pytest.fixture(scope="module")
 def bd():
-    spec = importlib.util.spec_from_file_location("backend_distribution", PATH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from stand_in import study_script
+
+    return study_script("backend_distribution")
 
 
 def cell(y, times, first=None):

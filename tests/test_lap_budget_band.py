@@ -2,22 +2,17 @@
 table, one fitted band per budget with its width (or only a bound), the common-width test,
 the figure and the table; and, slow, a tiny stored study read back from disk."""
 
-import importlib.util
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-PATH = Path(__file__).resolve().parents[1] / "studies" / "lap_budget_band.py"
-
 
 @pytest.fixture(scope="module")
 def lb():
-    spec = importlib.util.spec_from_file_location("lap_budget_band", PATH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from stand_in import study_script
+
+    return study_script("lap_budget_band")
 
 
 def cell(mu, laps, y, first_lap=None, lambda_x=0.5):

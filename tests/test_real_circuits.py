@@ -1,24 +1,19 @@
 """The real-circuit study's corner finder (studies/real_circuits.py) on tracks whose corners
 are known in closed form."""
 
-import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from jaxdrift.track import stadium, track_from_segments
 
-PATH = Path(__file__).resolve().parents[1] / "studies" / "real_circuits.py"
-
 
 @pytest.fixture(scope="module")
 def rc():
-    spec = importlib.util.spec_from_file_location("real_circuits", PATH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from stand_in import study_script
+
+    return study_script("real_circuits")
 
 
 def test_the_stadium_has_two_hairpins_where_its_half_circles_are(rc):
