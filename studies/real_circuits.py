@@ -19,6 +19,11 @@ sustained drift and the corner it starts in, and the lap times, peak speed, larg
 sideslip and the tightest corner's rear demand. Corners are the runs of the lap where the
 centreline's radius is below 15 m, by their tightest radius: hairpins below 2.5 m, medium
 corners 2.5-6 m, fast bends beyond.
+
+``import`` also writes two circuits held out of the study (:data:`HELD_OUT`), on which the
+study's demand rule was checked: ``demand RESULTS`` prints each circuit's most demanding
+corner in a stored sweep, its rear demand D at the sweep's highest friction and the
+frictions the rule names (docs/findings/real-circuits.md has the commands).
 """
 
 from __future__ import annotations
@@ -35,7 +40,12 @@ TRACKS = ROOT / "studies" / "tracks" / "real"
 # database file stem -> track name (the names the study's track axis uses)
 CIRCUITS = {"Oschersleben": "oschersleben", "BrandsHatch": "brands_hatch",
             "Spielberg": "spielberg"}  # fmt: skip
+# two more, held out of the study: the demand rule it found was checked on them
+HELD_OUT = {"Budapest": "budapest", "Zandvoort": "zandvoort"}
 SCALE, DS, SMOOTHING = 0.1, 0.5, 0.02
+# the rule's threshold of demand over friction: the midpoint of the study's nearest miss
+# (0.851: no drift within 12 laps) and nearest hit (0.878: drift on lap 12)
+EDGE_RATIO = 0.865
 # kinds of corner by their tightest centreline radius [m] at 1/10 scale
 KINDS = (("hairpin", 0.0, 2.5), ("medium", 2.5, 6.0), ("fast bend", 6.0, np.inf))
 
@@ -49,7 +59,7 @@ def import_circuits(db: Path) -> None:
     except (OSError, subprocess.CalledProcessError):
         commit = "unknown commit"
     TRACKS.mkdir(parents=True, exist_ok=True)
-    for stem, name in CIRCUITS.items():
+    for stem, name in {**CIRCUITS, **HELD_OUT}.items():
         src = db / "tracks" / f"{stem}.csv"
         if not src.is_file():
             sys.exit(f"{src}: not found; the argument is a clone of "
@@ -275,6 +285,30 @@ def report(results: Path, figure: Path) -> None:
                   f"{row['in_set'] or '-'} |")  # fmt: skip
 
 
+def demand(results: Path) -> None:
+    """Each circuit's most demanding corner in a stored sweep (track and mu axes), its peak
+    rear demand D at the sweep's highest friction, and what the study's rule predicts: the
+    12-lap edge at mu = D / EDGE_RATIO, drift at D / 0.92, none at D / 0.82."""
+    import xarray as xr
+
+    if not results.is_file():
+        sys.exit(f"{results}: not found")
+    ds = xr.open_dataset(results)
+    if "method" in ds.dims:
+        ds = ds.isel(method=0)
+    top = float(ds["mu"].values.max())
+    print(f"| circuit | corner at s [m] | kind | r [m] | D at mu = {top:g} | predicted edge | "
+          "drift at (D / 0.92) | none at (D / 0.82) |")  # fmt: skip
+    print("|---|---:|---|---:|---:|---:|---:|---:|")
+    for path in ds["track"].values:
+        c = summarise(ds.sel(mu=[top]), str(path))
+        d = np.asarray(c["mu"][top]["demand"])
+        j = int(np.nanargmax(d))
+        a, _, r = c["corners"][j]
+        print(f"| {c['name']} | {a:.0f} | {kind_of(r)} | {r:.2f} | {d[j]:.3f} | "
+              f"{d[j] / EDGE_RATIO:.3f} | {d[j] / 0.92:.3f} | {d[j] / 0.82:.3f} |")  # fmt: skip
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="action", required=True)
@@ -285,9 +319,13 @@ def main(argv=None) -> None:
                      default=ROOT / "results" / "real_circuits" / "results.nc")  # fmt: skip
     rep.add_argument("--figure", type=Path,
                      default=ROOT / "studies" / "figures" / "real_circuits.png")  # fmt: skip
+    dem = sub.add_parser("demand", help="each circuit's demand and the edge the rule predicts")
+    dem.add_argument("results", type=Path, help="results.nc of a sweep over track and mu")
     args = ap.parse_args(argv)
     if args.action == "import":
         import_circuits(args.db)
+    elif args.action == "demand":
+        demand(args.results)
     else:
         report(args.results, args.figure)
 
