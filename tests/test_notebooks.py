@@ -39,6 +39,10 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.py"))
 LOOSE = {"beta_th_deg": 1.0, "r_th": 0.3, "rho_th": 0.3, "t_d": 0.3}
 # Reprs a cell prints when its last line returns a matplotlib artist.
 STRAY_REPR = re.compile(r"^\[?<matplotlib\.|^Text\(|^<Figure size|^<Axes")
+# Tags of rendered Markdown and of a DataFrame's table, as a sanitized HTML export shows them
+# (escaped into text: nbconvert's allow-list holds none of them).
+ESCAPED_TAG = re.compile(r"&lt;(/?(?:p|h[1-6]|th|thead|tbody))\b")
+PNG_IMG = re.compile(r'<img[^>]* src="data:image/png;base64,')
 # What JupyterLab 4 writes into a notebook's metadata once ipykernel's python3 kernel runs.
 JUPYTERLAB_KERNELSPEC = {"display_name": "Python 3 (ipykernel)", "language": "python",
                          "name": "python3"}  # fmt: skip
@@ -272,7 +276,57 @@ def test_headless_command_writes_the_executed_notebook(tmp_path, capsys, monkeyp
     nb = json.loads(written.read_text())
     assert "".join(nb["cells"][1]["outputs"][0]["text"]) == "42\n"
     html = (tmp_path / "out" / "09_tiny.html").read_text()  # the export, figure included
-    assert "42" in html and re.search(r'<img[^>]* src="data:image/png;base64,', html)
+    assert "42" in html and PNG_IMG.search(html)
+    assert "<h1" in html and not ESCAPED_TAG.search(html), "the headless export sanitized"
+
+
+def _executed_copy():
+    """The quick start's own Markdown cells with the outputs an executed copy holds (a
+    figure, a DataFrame, printed text) after its first code cell, built without a kernel."""
+    import base64
+    import io
+
+    import matplotlib.pyplot as plt
+    import pandas as pd
+    from nbformat.v4 import new_output
+
+    nb = jupytext.read(NOTEBOOKS[0])
+    fig, ax = plt.subplots(figsize=(2, 2))
+    ax.plot([0, 1], [1, 0])
+    png = io.BytesIO()
+    fig.savefig(png, format="png")
+    plt.close(fig)
+    table = pd.DataFrame({"first drift lap": [5, None]}, index=["mu = 0.4", "mu = 1"])
+    code = next(c for c in nb.cells if c.cell_type == "code")
+    code.outputs = [
+        new_output("stream", name="stdout", text="drift laps: 3\n"),
+        new_output("display_data", data={"image/png": base64.b64encode(png.getvalue()).decode(),
+                                         "text/plain": "<Figure size 200x200>"}),
+        new_output("execute_result", data={"text/html": table.to_html(),
+                                           "text/plain": str(table)}, execution_count=1),
+    ]  # fmt: skip
+    return nb
+
+
+def test_html_export_escapes_the_markdown_only_when_sanitized():
+    """The notebooks page: exported with "Sanitize HTML output" unticked (and headless) the
+    Markdown and tables render; ticked, as JupyterLab's dialog has it by default, they show
+    as literal tags and only code, text and figures come through. Should nbconvert's
+    allow-list change, this fails and the page is to be rewritten."""
+    nbconvert = pytest.importorskip("nbconvert")
+    page = (ROOT / "docs" / "tutorials" / "notebooks.md").read_text()
+    assert 'Untick "Sanitize HTML output"' in page and "does not sanitize" in page
+    nb = _executed_copy()
+    markdown = sum(c.cell_type == "markdown" for c in nb.cells)
+    plain, _ = nbconvert.HTMLExporter(sanitize_html=False).from_notebook_node(nb)
+    assert not ESCAPED_TAG.search(plain)
+    assert plain.count("<h1") == 1 and plain.count("<h2") == markdown - 1 and "<th" in plain
+    assert len(PNG_IMG.findall(plain)) == 1 and "drift laps: 3" in plain
+    clean, _ = nbconvert.HTMLExporter(sanitize_html=True).from_notebook_node(nb)
+    escaped = set(ESCAPED_TAG.findall(clean))
+    assert {"h1", "/h1", "h2", "p", "/p", "th", "thead", "tbody"} <= escaped, escaped
+    assert "<h1" not in clean and "<th" not in clean
+    assert len(PNG_IMG.findall(clean)) == 1 and "drift laps: 3" in clean
 
 
 class _JupyterServer:
@@ -342,7 +396,8 @@ def test_export_from_jupyterlab_keeps_the_figures(tmp_path, monkeypatch):
     text = NOTEBOOKS[0].read_text()
     header = text[: text.index("# ---\n", 4) + len("# ---\n")]
     script = tmp_path / "notebooks" / "09_figure.py"
-    script.write_text(header + "\n# %%\nimport matplotlib.pyplot as plt\n\n"
+    script.write_text(header + "\n# %% [markdown]\n# # A figure\n\n# %%\n"
+                      "import matplotlib.pyplot as plt\n\n"
                       "fig, ax = plt.subplots()\nax.plot([0, 1, 2], [0, 1, 0])\n")  # fmt: skip
     committed = script.read_bytes()
     server = _JupyterServer(tmp_path)
@@ -358,10 +413,15 @@ def test_export_from_jupyterlab_keeps_the_figures(tmp_path, monkeypatch):
         nb.metadata["kernelspec"] = dict(JUPYTERLAB_KERNELSPEC)
         nb.metadata["language_info"] = {"name": "python", "version": "3.11.7"}
         server.request("PUT", url, {"type": "notebook", "format": "json", "content": nb})  # saved
-        html = server.request("GET", "/nbconvert/html/notebooks/09_figure.py?download=true")
+        export = "/nbconvert/html/notebooks/09_figure.py?download=true"
+        html = server.request("GET", export).decode()
+        # what the export dialog asks for with "Sanitize HTML output" ticked, its default
+        sanitized = server.request("GET", export + "&sanitize_html=true").decode()
     finally:
         server.close()
-    assert re.search(rb'<img[^>]* src="data:image/png;base64,', html), "no figure in the export"
+    assert PNG_IMG.search(html), "no figure in the export"
+    assert "<h1" in html and not ESCAPED_TAG.search(html)
+    assert "&lt;h1" in sanitized and PNG_IMG.search(sanitized)
     assert script.read_bytes() == committed, "saving rewrote the script"
     paired = tmp_path / "notebooks" / "09_figure.ipynb"
     assert paired.is_file()
