@@ -280,13 +280,7 @@ def _bar(progress, total: int, desc: str, laps: int | None = None):
 
     laps = laps or total
     bar = LapProgress(total, desc, instances=max(total // laps, 1))  # laps alike, as the CLI's
-
-    def step(done, all_laps):
-        bar.update(done)
-        if done >= all_laps:
-            bar.close()
-
-    return step, bar.close
+    return bar, bar.close  # the bar is the callback (a study also feeds it its steps)
 
 
 def run(mu: float = 0.6, *, controller: dict | None = None, detector: dict | None = None,

@@ -532,20 +532,15 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
     from jaxdrift.sweep.executors import SchedulerError
     from jaxdrift.sweep.spec import SpecError
 
-    # Counted in instance-laps, inside the chunks in flight (jaxdrift.sweep.progress); the
-    # bar closes when the last lap is in, and the bounds and the export then print lines.
+    # Counted in instance-laps, inside the chunks in flight (jaxdrift.sweep.progress), whose
+    # steps tell the bar when they stand still (compiling); the bar closes when the last
+    # lap is in, and the bounds and the export then print lines.
     waiting = "starting workers and compiling"
     bar = LapProgress(spec.n_instances * spec.laps, spec.name, instances=spec.n_instances,
                       waiting=waiting)  # fmt: skip
-
-    def progress(done, total):
-        bar.update(done)
-        if done >= bar.total:
-            bar.close()
-
     t0 = time.perf_counter()
     try:
-        ds = run_study(spec, progress=progress,
+        ds = run_study(spec, progress=bar,
                        recompute=bool(getattr(args, "recompute", False)),
                        log=bar.write, executor=executor)  # fmt: skip
     except (SpecError, FolderInUse, SchedulerError) as err:  # a refused client, say

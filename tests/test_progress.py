@@ -1,6 +1,7 @@
 """Study progress moves inside a chunk: workers report finished laps, not just chunks."""
 
 import numpy as np
+import pytest
 
 from jaxdrift.sweep import progress as lap_progress
 from jaxdrift.sweep.spec import parse_spec
@@ -124,3 +125,97 @@ def test_a_run_that_stops_stepping_says_compiling_and_that_time_is_not_measured(
     # 10 s measured for 110 steps; 290 to go (the stall and the second after it left out)
     assert bar._postfix() == "~00:26 left"
     bar.close()
+
+
+def test_a_study_bar_says_compiling_while_its_chunks_stand_still_and_leaves_it_out():
+    """A study's bar counted every second after its first lap: a 4-instance, 5-lap stadium
+    sweep's chunks stood still 26 s while the learning laps compiled and the time left
+    climbed 0:15 -> 3:28 through it (the job ended 8 s later). The chunks' steps now tell
+    it when they stand still: it says compiling and leaves that time out."""
+    clock = _Clock()
+    bar, out = _bar(total=20, desc="study", instances=4, tick_s=60, clock=clock,
+                    waiting="starting workers and compiling")  # fmt: skip
+    assert bar._postfix() == "starting workers and compiling"
+    steps = 400
+    bar.driven(steps)
+    clock.t = 16.0
+    bar(4, 20)  # every instance's first lap: the measured rate starts here
+    for _ in range(4):  # 4 s of steps for the second laps
+        clock.t += 1.0
+        steps += 100
+        bar.driven(steps)
+        bar._postfix()
+    bar(8, 20)
+    assert bar._postfix() == "~00:12 left"  # 4 s for 0.2 of the work, 0.6 to go
+    for _ in range(26):  # the learning laps compile: no step anywhere
+        clock.t += 1.0
+        bar._postfix()
+    assert bar._postfix() == "compiling", out.getvalue()[-200:]
+    clock.t += 1.0
+    bar.driven(steps + 100)
+    bar(12, 20)
+    # 4 s measured for 0.4 of the work (before: 31 s, so ~00:31 left)
+    assert bar._postfix() == "~00:04 left"
+    bar(20, 20)  # the study's callback: the bar closes at its last lap
+    assert bar.closed and "done" in out.getvalue().split("\r")[-1]
+
+
+def test_between_a_study_s_lap_ends_the_time_left_counts_down():
+    """A study's work moves only when laps end; the time left divided the measured time by
+    the work done at the last lap end, so it climbed until the next one (0:07 -> 0:20 in
+    4.5 s of a stadium sweep, then 0:07 again). It now counts down from the estimate made
+    at the lap end, to no less than the laps after the one under way take."""
+    clock = _Clock()
+    bar, _ = _bar(total=5, desc="study", tick_s=60, clock=clock)
+    bar.update(1)  # the measured rate starts at the first lap's end
+    clock.t = 10.0
+    bar.update(2)  # 10 s per lap: 30 s left
+    assert bar._postfix() == "~00:30 left"
+    clock.t = 15.0
+    assert bar._postfix() == "~00:25 left"  # before: ~00:45
+    clock.t = 28.0
+    assert bar._postfix() == "~00:20 left"  # the two laps after the one under way
+    clock.t = 30.0
+    bar.update(3)
+    assert bar._postfix() == "~00:30 left"  # 15 s per lap, measured
+    bar.close()
+
+
+def test_a_chunk_s_marker_carries_its_steps_to_the_study_bar(tmp_path):
+    """The worker's marker holds the steps its batch has driven, rewritten while they move;
+    the lap counter hands their sum, finished chunks included, to a report that takes it."""
+    import time
+    from types import SimpleNamespace
+
+    a, b = (SimpleNamespace(index=i, path=tmp_path / f"chunk_{i:05d}.nc", instances=[0, 1])
+            for i in (0, 1))  # fmt: skip
+    fed = []
+
+    class Report:
+        def __call__(self, done, total):
+            pass
+
+        def driven(self, steps):
+            fed.append(steps)
+
+    counter = lap_progress.LapCounter([a, b], 3, 0, 12, Report())
+    driven = [0]
+    with lap_progress.ChunkMarker(a.path, lambda: driven[0], every=0.01) as marker:
+        marker.laps(1 / 3)
+        assert lap_progress.read_marker(a.path) == (pytest.approx(1 / 3, abs=1e-6), 0)
+        driven[0] = 250
+        deadline = time.monotonic() + 5.0
+        while lap_progress.read_marker(a.path)[1] != 250 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert lap_progress.read_marker(a.path)[1] == 250  # written while steps moved
+    lap_progress.write(b.path, 0.0, 40)
+    counter._emit()
+    assert counter.count() == 2 and fed[-1] == 290
+    counter.chunk_done(a)  # its marker is gone; its steps stay counted
+    assert fed[-1] == 290 and counter.count() == 6
+    lap_progress.write(b.path, 0.5, 90)
+    counter._emit()
+    assert fed[-1] == 340 and counter.count() == 9
+    assert lap_progress.read(tmp_path / "none.nc") == 0.0
+    lap_progress.write(b.path, 0.5)  # a marker without steps (a worker of an older version)
+    assert lap_progress.read_marker(b.path) == (0.5, None)

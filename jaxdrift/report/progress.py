@@ -5,7 +5,8 @@ compilation (tens of seconds before the first lap ends, and again when the learn
 start). This bar measures its rate only while steps are driven, can weight laps by their
 expected cost (``weights``; the command line counts laps alike, as the main case's took
 12-13 s of wall each, follower and learning), keeps its clock running while nothing
-finishes (a ticker thread), and says what it is waiting for.
+finishes (a ticker thread), and says what it is waiting for. A study's bar learns whether
+its chunks are stepping from the steps their markers carry (:meth:`LapProgress.driven`).
 """
 
 from __future__ import annotations
@@ -43,17 +44,20 @@ class LapProgress:
       compiled: a callable that turns true once the engine has compiled (None: at the first
         finished lap); until then the bar says ``waiting`` and measures nothing.
       steps: a callable giving the instance-steps driven so far, when known (a run):
-        progress between lap ends then follows the steps.
+        progress between lap ends then follows the steps. A study feeds its steps to
+        :meth:`driven` instead, which only tells stepping from standing still.
       lap_steps: the steps a lap of weight 1 is expected to take, for the estimate
         before the first lap ends (with ``steps``).
       waiting: what the bar says before ``compiled`` (default ``compiling``).
+      stalled: what it says while steps stand still later on (default ``compiling``).
       tick_s: how often the clock is redrawn.
       file, clock: where the bar is drawn (default stderr) and the time it measures by.
     """
 
     def __init__(self, total: int, desc: str, weights=None, instances: int = 1, compiled=None,
                  steps=None, lap_steps: float | None = None, waiting: str = "compiling",
-                 tick_s: float = 1.0, file=None, clock=time.perf_counter):  # fmt: skip
+                 stalled: str = "compiling", tick_s: float = 1.0, file=None,
+                 clock=time.perf_counter):  # fmt: skip
         self.total = int(total)
         self.instances = max(int(instances), 1)
         laps = max(self.total // self.instances, 1)
@@ -68,8 +72,11 @@ class LapProgress:
         self._lap_steps = lap_steps
         self._steps_at_lap = 0.0
         self._waiting = waiting
+        self._stalled_text = stalled
+        self._driven = None  # the steps a study's chunks have driven, as last fed
         self._start = None  # (time, work fraction) when the measured rate starts
         self._active = 0.0  # seconds of it in which steps were driven
+        self._moved = None  # (measured seconds, work fraction) when the fraction last moved
         self._stalled = False
         self._lock = threading.Lock()
         self.closed = False
@@ -111,6 +118,17 @@ class LapProgress:
         within = (float(self._steps()) / self.instances - at_lap_end) / (per_weight * lap_w)
         return f + min(max(within, 0.0), 0.99) * lap_w / self._cum[-1]
 
+    def _activity(self):
+        """The steps driven so far (a run's counter, or what a study fed), or None."""
+        return self._steps() if self._steps is not None else self._driven
+
+    def driven(self, steps: int) -> None:
+        """The steps a study's chunks have driven so far (:class:`~jaxdrift.sweep.progress.
+        LapCounter`): while they stand still the bar says ``stalled`` and leaves that time
+        out of its rate, as a run's bar does from its own counter."""
+        with self._lock:
+            self._driven = steps
+
     def _postfix(self) -> str:
         now = self._clock()
         if self._start is None:
@@ -118,23 +136,36 @@ class LapProgress:
             if not ready:
                 return self._waiting
             self._start = (now, self._work())
-            self._seen = (now, self._steps() if self._steps is not None else None)
+            self._seen = (now, self._activity())
             return "estimating"
         stalled = self._account(now)
         _, f0 = self._start
         f = self._work()
         if stalled:  # later phases compile too (the learning laps' functions at lap 2's end)
-            return self._waiting
+            return self._stalled_text
         if f <= f0 + 1e-9 or self._active < 1.0:
             return "estimating"
-        return f"~{_clock(self._active / (f - f0) * (1.0 - f))} left"
+        return f"~{_clock(self._left(f, f0))} left"
+
+    def _left(self, f: float, f0: float) -> float:
+        """Seconds left: the measured rate when the work fraction last moved, times the work
+        left then, less the measured time since, and never less than the laps after the one
+        under way take at that rate. A study's fraction moves only at lap ends: the rate
+        over all the measured time would climb between them."""
+        if self._moved is None or f != self._moved[1]:
+            self._moved = (self._active, f)
+        active, at = self._moved
+        rate = active / (at - f0)
+        after = next((c / self._cum[-1] for c in self._cum[1:] if c / self._cum[-1] > at + 1e-12),
+                     1.0)  # fmt: skip
+        return max(rate * (1.0 - at) - (self._active - active), rate * (1.0 - after))
 
     def _account(self, now: float) -> bool:
         """Add the time since the last look to the measured time, unless steps stood still
-        in it for :data:`STALL_S` or more (a run that counts its steps: then the whole
-        interval up to the next step is left out); True while they stand still."""
+        in it for :data:`STALL_S` or more (a bar that knows the steps, :meth:`_activity`: then
+        the whole interval up to the next step is left out); True while they stand still."""
         t_seen, s_seen = self._seen
-        steps = self._steps() if self._steps is not None else None
+        steps = self._activity()
         if steps is not None and steps == s_seen:
             self._stalled = self._stalled or now - t_seen >= STALL_S
             return self._stalled
@@ -149,6 +180,13 @@ class LapProgress:
                 if self.closed:
                     return
                 self.bar.set_postfix_str(self._postfix(), refresh=True)
+
+    def __call__(self, done: int, total: int | None = None) -> None:
+        """The progress callback of a run or study: :meth:`update`, and :meth:`close` once
+        the bar's last lap is in (the simulation is over: what follows prints plain lines)."""
+        self.update(done)
+        if int(done) >= self.total:
+            self.close()
 
     def update(self, done: int, total: int | None = None) -> None:
         """``done`` laps finished in all (the progress callbacks' signature)."""

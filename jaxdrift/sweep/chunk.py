@@ -45,7 +45,8 @@ def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehic
                    controller: dict, model: dict | None = None, detector: dict | None = None,
                    model_friction: str = "scalar", max_lap_steps: int | None = None,
                    progress=None, stop=(), settle_tol: float = 1e-3,
-                   slots: int | None = None, on_instance=None):  # fmt: skip
+                   slots: int | None = None, on_instance=None,
+                   timings: dict | None = None):  # fmt: skip
     """Dataset of the chunk's instances along dim ``instance`` (their global indices), with
     each swept value as an ``instance`` coordinate named by its axis.
 
@@ -53,7 +54,8 @@ def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehic
     thresholds ``detector``; ``slots``: lanes of the batch (continuous batching).
     ``on_instance(ds_i)``, if given, receives the Dataset of each instance as it finishes
     (one instance along ``instance``), and the chunk's Dataset is then their combination,
-    so that it is the same whether its parts were stored on the way or not.
+    so that it is the same whether its parts were stored on the way or not. ``timings``: a
+    dict the driver keeps its counters in while it runs (``loop_steps``, ...).
 
     Returns ``(dataset, n_samples)``, the latter the instance-steps driven; the Dataset's
     attrs ``slot_use`` (a dict, popped by the worker) holds the lane-steps.
@@ -99,7 +101,7 @@ def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehic
         rule = make_rule(tuple(stop), settle_tol, nominal, float(cp.Ts))
     run = run_batch(plant, cp, track, methods=methods, n_laps=laps, backend=backend, model=mdl,
                     model_friction=model_friction, max_lap_steps=max_lap_steps,
-                    progress=progress, stop=rule, slots=slots,
+                    progress=progress, stop=rule, slots=slots, timings=timings,
                     on_finish=finished if on_instance is not None else None)  # fmt: skip
     use = {k: int(run.timings.get(k, 0)) for k in ("slot_steps", "busy_slot_steps")}
     steps = int(np.sum(run.n_samples))

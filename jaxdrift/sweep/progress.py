@@ -7,6 +7,11 @@ chunks in flight and reports ``instance-laps done / instance-laps in all``. File
 than a queue because they work the same for every executor and cannot block a worker: a
 marker the study cannot read (a Dask worker without the study's file system) just leaves
 that chunk counted when it finishes, as before.
+
+While its chunk runs the worker also rewrites the marker every :data:`POLL_S` with the
+steps its batch has driven (:class:`ChunkMarker`): laps alone cannot tell a chunk that
+compiles (no lap for tens of seconds when the learning laps' functions are compiled) from
+one that drives a long lap, and the study's bar leaves the compiling out of its rate.
 """
 
 from __future__ import annotations
@@ -23,26 +28,86 @@ def marker_path(chunk_path) -> Path:
     return Path(chunk_path).with_suffix(SUFFIX)
 
 
-def write(chunk_path, share: float) -> None:
-    """Record that ``share`` (0..1) of a chunk is done; never raises (progress is optional)."""
+def write(chunk_path, share: float, steps: int | None = None) -> None:
+    """Record that ``share`` (0..1) of a chunk is done and, if given, the ``steps`` its batch
+    has driven; never raises (progress is optional)."""
     path = marker_path(chunk_path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}")
+    text = f"{min(max(float(share), 0.0), 1.0):.6f}"
+    if steps is not None:
+        text += f" {max(int(steps), 0)}"
     try:  # made new, never written through a link someone left at that name
         tmp.unlink(missing_ok=True)
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
         with open(fd, "w") as f:
-            f.write(f"{min(max(float(share), 0.0), 1.0):.6f}\n")
+            f.write(text + "\n")
         os.replace(tmp, path)
     except OSError:
         tmp.unlink(missing_ok=True)
 
 
+def read_marker(chunk_path) -> tuple[float, int | None]:
+    """The share and the steps recorded for a chunk: ``(0, None)`` when there is no
+    readable marker, steps None when the marker holds none."""
+    try:
+        fields = marker_path(chunk_path).read_text().split()
+        share = min(max(float(fields[0]), 0.0), 1.0)
+    except (OSError, ValueError, IndexError):
+        return 0.0, None
+    try:
+        return share, int(fields[1]) if len(fields) > 1 else None
+    except ValueError:
+        return share, None
+
+
 def read(chunk_path) -> float:
     """The share recorded for a chunk (0 when there is no readable marker)."""
-    try:
-        return min(max(float(marker_path(chunk_path).read_text()), 0.0), 1.0)
-    except (OSError, ValueError):
-        return 0.0
+    return read_marker(chunk_path)[0]
+
+
+class ChunkMarker:
+    """The marker of a chunk, kept by the worker that runs it: :meth:`laps` records the share
+    done as laps finish, and while it is entered a thread rewrites it every ``every``
+    seconds in which ``steps()`` (the steps the batch has driven) moved. One lock orders
+    the writes of both threads (they share the temporary file's name)."""
+
+    def __init__(self, chunk_path, steps, share: float = 0.0, every: float = POLL_S):
+        self.path, self.steps, self.share, self.every = chunk_path, steps, float(share), every
+        self.lock = threading.Lock()
+        self.written = None
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._beat, daemon=True, name="chunk-marker")
+
+    def laps(self, share: float) -> None:
+        with self.lock:
+            self.share = float(share)
+            self._write(self._steps())
+
+    def _steps(self) -> int | None:
+        try:
+            return int(self.steps())
+        except Exception:  # noqa: BLE001  (a counter that cannot be read: laps alone)
+            return None
+
+    def _write(self, steps: int | None) -> None:
+        write(self.path, self.share, steps)
+        self.written = steps
+
+    def _beat(self) -> None:
+        while not self.stop.wait(self.every):
+            with self.lock:
+                steps = self._steps()
+                if steps != self.written:
+                    self._write(steps)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join(timeout=5.0)
+        return False
 
 
 def clear(chunk_path) -> None:
@@ -57,14 +122,18 @@ def clear(chunk_path) -> None:
 class LapCounter:
     """Instance-laps done over a study, from finished chunks and the markers of the others.
 
-    ``report(done, total)`` is called from a polling thread whenever the count changes, and
-    once more by :meth:`finish`; call :meth:`chunk_done` as each chunk completes.
+    ``report(done, total)`` is called from a polling thread whenever the count changes
+    (and from :meth:`chunk_done`, to be called as each chunk completes). A report
+    with a ``driven`` method (:class:`~jaxdrift.report.progress.LapProgress`) is also given
+    the steps the chunks have driven (:meth:`steps`) at every poll.
     """
 
     def __init__(self, tasks, laps: int, done_laps: int, total_laps: int, report):
         self.laps, self.total, self.report = laps, total_laps, report
         self.base = done_laps
         self.running = {t.index: t for t in tasks}
+        # steps of the finished chunks, and the last recorded by each chunk in flight
+        self.base_steps, self.steps_seen = 0, {}
         self.last = -1
         self.lock = threading.Lock()
         self.emitting = threading.Lock()  # one report at a time, never a smaller count
@@ -89,6 +158,7 @@ class LapCounter:
         with self.lock:
             if self.running.pop(task.index, None) is not None:
                 self.base += len(task.instances) * self.laps
+                self.base_steps += self.steps_seen.pop(task.index, 0)
         clear(task.path)
         self._emit()
 
@@ -96,8 +166,22 @@ class LapCounter:
         with self.lock:
             running = list(self.running.values())
             base = self.base
-        partial = sum(read(t.path) * len(t.instances) * self.laps for t in running)
-        return min(base + int(partial), self.total)
+        partial = 0
+        for t in running:
+            share, steps = read_marker(t.path)
+            # whole instance-laps, the share written to six digits (1/3 of 6 reads 1.999998)
+            n = len(t.instances) * self.laps
+            partial += int(share * n + 1e-6 * n)
+            if steps is not None:
+                with self.lock:
+                    if t.index in self.running:
+                        self.steps_seen[t.index] = max(steps, self.steps_seen.get(t.index, 0))
+        return min(base + partial, self.total)
+
+    def steps(self) -> int:
+        """Steps driven so far by the chunks of this count (as their markers last said)."""
+        with self.lock:
+            return self.base_steps + sum(self.steps_seen.values())
 
     def _emit(self) -> None:
         with self.emitting:
@@ -105,6 +189,10 @@ class LapCounter:
             if n > self.last:
                 self.last = n
                 self.report(n, self.total)
+            # a report that can tell stepping from standing still (LapProgress.driven)
+            driven = getattr(self.report, "driven", None)
+            if driven is not None:
+                driven(self.steps())
 
     def _poll(self) -> None:
         while not self.stop.wait(POLL_S):

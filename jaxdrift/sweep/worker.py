@@ -229,8 +229,12 @@ def run_chunk(task: ChunkTask) -> dict:
     todo = [j for j, i in enumerate(task.instances) if i not in stored]
     n_all = len(task.instances) * task.laps
 
+    timings: dict = {}  # the driver's live counters: the marker carries its steps
+    share = len(stored) / len(task.instances) if n_all else 1.0
+    marker = lap_progress.ChunkMarker(task.path, lambda: timings.get("loop_steps", 0), share)
+
     def laps_done(done, total):  # read by the study's lap counter (jaxdrift.sweep.progress)
-        lap_progress.write(task.path, (len(stored) * task.laps + done) / n_all if n_all else 1.0)
+        marker.laps((len(stored) * task.laps + done) / n_all if n_all else 1.0)
 
     def keep(part):
         part.attrs["study_identity"] = task.identity
@@ -238,13 +242,15 @@ def run_chunk(task: ChunkTask) -> dict:
 
     steps, new = 0, []
     if todo:
-        ds, steps = simulate_chunk(task.names, [task.values[j] for j in todo],
-                                   [task.instances[j] for j in todo], track, task.laps,
-                                   task.backend, task.vehicle, task.controller, task.model,
-                                   task.detector, task.model_friction, task.max_lap_steps,
-                                   progress=laps_done, stop=task.stop,
-                                   settle_tol=task.settle_tol, slots=task.slots,
-                                   on_instance=keep if parts is not None else None)  # fmt: skip
+        with marker:
+            ds, steps = simulate_chunk(task.names, [task.values[j] for j in todo],
+                                       [task.instances[j] for j in todo], track, task.laps,
+                                       task.backend, task.vehicle, task.controller, task.model,
+                                       task.detector, task.model_friction, task.max_lap_steps,
+                                       progress=laps_done, stop=task.stop,
+                                       settle_tol=task.settle_tol, slots=task.slots,
+                                       on_instance=keep if parts is not None else None,
+                                       timings=timings)  # fmt: skip
         new = [ds]
     use = new[0].attrs.pop("slot_use", {}) if new else {}
     if stored:
