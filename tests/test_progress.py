@@ -181,6 +181,28 @@ def test_between_a_study_s_lap_ends_the_time_left_counts_down():
     bar.close()
 
 
+def test_nothing_claims_time_left_once_the_last_lap_is_in(capsys):
+    """The last update drew '5/5 laps [00:12, ~00:00 left]' before the bar closed with
+    'done', and a study whose first chunk was its last logged 'the rest: ~0 min'."""
+    clock = _Clock()
+    bar, out = _bar(total=5, desc="run", tick_s=60, clock=clock)
+    bar.bar.mininterval = 0  # every update draws, as one a lap apart does
+    for lap in range(1, 6):
+        clock.t += 3.0
+        bar.update(lap)
+    bar.close()
+    frames = [f for f in out.getvalue().split("\r") if "5/5" in f]
+    assert frames and not any("left" in f for f in frames), frames
+    assert "done" in frames[-1]
+    assert "~00:06 left" in out.getvalue()  # before the last lap it did say so
+
+    done = lap_progress.first_chunk_note(10.0, 2000, 0, 100.0, 2)
+    assert "rest" not in done and "left" not in done and "min" not in done
+    assert done.startswith("first chunk: 5.00 ms per instance-step")
+    more = lap_progress.first_chunk_note(10.0, 2000, 40, 100.0, 2)
+    assert more.endswith("the rest: ~10 s on 2 workers")
+
+
 def test_a_chunk_s_marker_carries_its_steps_to_the_study_bar(tmp_path):
     """The worker's marker holds the steps its batch has driven, rewritten while they move;
     the lap counter hands their sum, finished chunks included, to a report that takes it."""

@@ -131,6 +131,8 @@ class LapProgress:
 
     def _postfix(self) -> str:
         now = self._clock()
+        if self.bar.n >= self.total:  # nothing is left once every lap is in
+            return "done"
         if self._start is None:
             ready = self._compiled() if self._compiled is not None else self.bar.n > 0
             if not ready:
@@ -195,7 +197,9 @@ class LapProgress:
                 return
             if self._steps is not None:
                 self._steps_at_lap = float(self._steps()) / self.instances
-            self.bar.update(int(done) - self.bar.n)
+            # the count and its postfix in one frame: tqdm's update draws the new count
+            # beside the old postfix (a last lap beside the time that was left before it)
+            self.bar.n = int(done)
             self.bar.set_postfix_str(self._postfix(), refresh=True)
 
     def write(self, text: str) -> None:

@@ -24,6 +24,20 @@ SUFFIX = ".progress"
 POLL_S = 0.5
 
 
+def first_chunk_note(seconds: float, steps: int, laps_left: int, steps_per_lap: float,
+                     workers: int) -> str:  # fmt: skip
+    """The line a study logs when its first chunk completes: this machine's cost of an
+    instance-step (compilation included) and, while instance-laps are left, what they will
+    take at that cost; nothing of time left once every lap is in."""
+    cost = seconds / steps
+    line = f"first chunk: {cost * 1e3:.2f} ms per instance-step here (compilation included)"
+    if laps_left <= 0:
+        return line
+    rest = laps_left * steps_per_lap * cost / workers
+    rest_text = f"{rest:.0f} s" if rest < 90 else f"{rest / 60:.0f} min"
+    return f"{line}; the rest: ~{rest_text} on {workers} worker{'s' if workers > 1 else ''}"
+
+
 def marker_path(chunk_path) -> Path:
     return Path(chunk_path).with_suffix(SUFFIX)
 

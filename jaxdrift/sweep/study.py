@@ -42,7 +42,7 @@ import numpy as np
 from jaxdrift.storage import lock, store
 from jaxdrift.storage.identity import changes, study_identity
 from jaxdrift.sweep.executors import TLSFiles, make_executor
-from jaxdrift.sweep.progress import LapCounter
+from jaxdrift.sweep.progress import LapCounter, first_chunk_note
 from jaxdrift.sweep.run import (
     REPLICATE,
     Perturbation,
@@ -240,12 +240,9 @@ def _run(spec, out, ident, executor, progress, log, bounds=None):
         counter.chunk_done(task)
         if not first and summary.get("steps"):  # the estimate, from this machine's figure
             first.append(summary)
-            cost = summary["seconds"] / summary["steps"]
             per_lap = summary["steps"] / (len(task.instances) * spec.laps)
-            left = counter.total - counter.count()
-            log(f"first chunk: {cost * 1e3:.2f} ms per instance-step here (compilation "
-                f"included); the rest: ~{max(left, 0) * per_lap * cost / workers / 60:.0f} "
-                f"min on {workers} worker{'s' if workers > 1 else ''}")  # fmt: skip
+            log(first_chunk_note(summary["seconds"], summary["steps"],
+                                 counter.total - counter.count(), per_lap, workers))  # fmt: skip
 
     def gave_up(task, error):
         failed[task.index] = {"instances": list(task.instances), "error": error}
