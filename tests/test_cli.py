@@ -256,7 +256,7 @@ def test_a_sweep_says_how_many_bounds_it_will_solve_before_it_starts(
     bound_cache.save(key, xr.Dataset(attrs={"success": 1, "solve_time_s": 5.0,
                                             "build_time_s": 1.0}), tmp_path / "bc")  # fmt: skip
     plan = jobs.bound_plan(spec)
-    assert (plan.new, plan.each_s) == (1, 6.0) and "median of 1 solved here" in plan.describe()
+    assert (plan.new, plan.each_s) == (1, 6.0) and "median of 1 solve of other" in plan.describe()
     # "auto" does not solve more than AUTO_MAX_NEW new plants; false asks for none.
     many = parse_spec({**base, "sweep": {"mu": [0.3 + 0.05 * i for i in range(10)]}})
     assert not jobs.bound_plan(many).solved and "not solved" in jobs.bound_plan(many).describe()

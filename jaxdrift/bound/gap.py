@@ -137,13 +137,27 @@ def lap_time_bounds(cases, log=None, n_mesh: int = 400, max_new: int | None = No
 # What a new solve costs where this machine has solved none yet: measured solves take
 # 3-13 s of CPU on the 2-core machine (30-150 IPOPT iterations, mesh 400), build included.
 TYPICAL_SOLVE_S = 15.0
+# Cached solves read for their times, the most recent first (their attributes alone).
+PAST_SOLVES_READ = 200
+# Which past solves stand for a new one, in the order they are tried: a solve's cost
+# depends most on its track and mesh (the same IPOPT problem size on paper80 and on a
+# 400 m circuit took 5 s and 40-190 s), then on the tyre law and speed equation; other
+# tracks at the same mesh, then any solve, say only how fast this machine is.
+SOLVE_MATCHES = (
+    (("track", "mesh", "model"), "of this track, mesh and model"),
+    (("track", "mesh"), "of this track and mesh"),
+    (("mesh",), "at this mesh on other tracks"),
+    ((), "of other meshes"),
+)
 
 
 class BoundPlan(NamedTuple):
     """The bound solves a study or run will make: ``new`` of its ``distinct`` plants are not
-    cached; ``each_s`` is what one took here (median ``solve_time_s + build_time_s`` of the
-    cached solves, or :data:`TYPICAL_SOLVE_S`); ``solved``: whether they will be solved
-    (False when ``bound = "auto"`` finds more than :data:`AUTO_MAX_NEW`)."""
+    cached; ``each_s`` is what one is expected to take here (the mean over the new plants of
+    the median time of the past solves most like each, :data:`SOLVE_MATCHES`, or
+    :data:`TYPICAL_SOLVE_S`); ``source`` says which past solves were used; ``solved``:
+    whether they will be solved (False when ``bound = "auto"`` finds more than
+    :data:`AUTO_MAX_NEW`)."""
 
     distinct: int
     new: int
@@ -162,32 +176,78 @@ class BoundPlan(NamedTuple):
                 f"s ({self.each_s:.0f} s each, {self.source})")  # fmt: skip
 
 
-def plan(cases, n_mesh: int = 400, bound="auto", n_cases_seen: int = 24) -> BoundPlan | None:
+def past_solves(where, n: int = PAST_SOLVES_READ) -> list[dict]:
+    """What the ``n`` most recent single-start solves in the bound cache ``where`` took:
+    ``dict(track, intervals, mesh, model, seconds)`` (solve and build time, whether IPOPT
+    converged or not: a failed solve costs its time too)."""
+    from jaxdrift.bound import cache as _cache
+    from jaxdrift.storage.store import load_attrs
+
+    folder = _cache.checked(where)
+    if folder is None:
+        return []
+    paths = sorted(folder.glob("*.nc"), key=lambda q: q.stat().st_mtime, reverse=True)
+    out = []
+    for path in paths[:n]:
+        try:
+            a = load_attrs(path)
+            if int(a.get("multistart", 0)) or "solve_time_s" not in a:
+                continue
+            mesh = a.get("option_n_mesh")
+            out.append(dict(track=a.get("track"), intervals=a.get("n_intervals"),
+                            mesh=None if mesh is None else int(mesh), model=a.get("model"),
+                            seconds=float(a["solve_time_s"]) +
+                            float(a.get("build_time_s", 0.0))))  # fmt: skip
+        except (OSError, ValueError, TypeError, KeyError):  # unreadable: not a timing
+            continue
+    return out
+
+
+def solve_estimate(track, vp, n_mesh: int, seen: list[dict]) -> tuple[float, str]:
+    """Seconds a new solve of ``(track, vp)`` at ``n_mesh`` is expected to take here, and
+    which past solves say so: the median of those ``seen`` (:func:`past_solves`) that match
+    it best, in the order of :data:`SOLVE_MATCHES`; :data:`TYPICAL_SOLVE_S` without any."""
+    from jaxdrift.bound.ocp import arc_length_mesh
+
+    this = dict(track=getattr(track, "name", None), mesh=int(n_mesh), model=vp.model.name,
+                intervals=len(arc_length_mesh(track, n_mesh)[1]))  # fmt: skip
+
+    def same(past, field):
+        if field == "track":  # a name and its mesh: two files may share a name
+            return past["track"] == this["track"] and past["intervals"] == this["intervals"]
+        return past[field] == this[field]
+
+    for fields, words in SOLVE_MATCHES:
+        times = sorted(p["seconds"] for p in seen if all(same(p, f) for f in fields))
+        if times:
+            return times[len(times) // 2], f"median of {len(times)} solve" + (
+                "s" * (len(times) != 1)) + f" {words} here"  # fmt: skip
+    return TYPICAL_SOLVE_S, "a typical solve"
+
+
+def plan(cases, n_mesh: int = 400, bound="auto") -> BoundPlan | None:
     """What :func:`lap_time_bounds` would solve for ``cases`` (the same keys, the same
-    cache), without solving; None when bounds are off here or not asked for."""
+    cache), without solving; None when bounds are off here or not asked for. Each new
+    plant is timed from the past solves most like it (:func:`solve_estimate`)."""
     from jaxdrift.bound import cache as _cache
     from jaxdrift.bound.lap import case_key
 
     if not bound or not enabled()[0]:
         return None
-    keys = {case_key(t, _one(v), bound_limits(c), n_mesh) for t, v, c in cases}
+    keyed = {case_key(t, _one(v), bound_limits(c), n_mesh): (t, _one(v)) for t, v, c in cases}
     where = _cache.default_cache_dir()
-    new = [k for k in keys if _cache.load(k, where) is None]
-    seen = []
-    folder = _cache.checked(where) if new else None
-    recent = sorted(folder.glob("*.nc"), key=lambda q: q.stat().st_mtime) if folder else []
-    for path in recent[-n_cases_seen:]:
-        ds = _cache.load(path.stem, where)
-        if ds is not None and int(ds.attrs.get("success", 0)) and not int(
-                ds.attrs.get("multistart", 0)):  # fmt: skip
-            seen.append(float(ds.attrs.get("solve_time_s", 0)) +
-                        float(ds.attrs.get("build_time_s", 0)))  # fmt: skip
-    if seen:
-        each, source = sorted(seen)[len(seen) // 2], f"median of {len(seen)} solved here"
-    else:
-        each, source = TYPICAL_SOLVE_S, "a typical solve"
+    new = [k for k in keyed if _cache.load(k, where) is None]
+    seen = past_solves(where) if new else []
+    each = [solve_estimate(*keyed[k], n_mesh, seen) for k in new]
+    sources = {}
+    for _, source in each:
+        sources[source] = sources.get(source, 0) + 1
+    source = ", ".join(sources) or "nothing to solve"
+    if len(sources) > 1:
+        source = "the mean of: " + ", ".join(f"{w} for {n}" for w, n in sources.items())
+    mean = sum(t for t, _ in each) / len(each) if each else TYPICAL_SOLVE_S
     solved = not (bound == "auto" and len(new) > AUTO_MAX_NEW)
-    return BoundPlan(len(keys), len(new), each, solved, source)
+    return BoundPlan(len(keyed), len(new), mean, solved, source)
 
 
 def plant_text(track, vp, n_mesh: int) -> str:
