@@ -149,7 +149,9 @@ def schema_reference() -> str:
     for title, meta in (("Per sample (dims: instance, sample)", R.TRAJ_META),
                         ("Per lap (dims: instance, lap)", R.LAP_META),
                         ("Per instance", R.INSTANCE_META),
-                        ("Per replicate", R.REPLICATE_META)):  # fmt: skip
+                        ("Per replicate", R.REPLICATE_META),
+                        ("Plans, with --record-plans (dims: lap, step, node, state)",
+                         R.PLAN_META)):  # fmt: skip
         rows = [(f"`{k}`", *(v if isinstance(v, tuple) else (v,))) for k, v in meta.items()]
         width = max(len(r) for r in rows)
         header = ("variable", "unit", "long name", "", "")[:width]

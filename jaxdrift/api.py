@@ -105,10 +105,11 @@ def select(result, **where):
     import numpy as np
 
     from jaxdrift.analysis.study_view import swept_dims
+    from jaxdrift.sim.results import PLAN_DIMS
 
     ds = result_dataset(result)
     along = {n: c.dims[0] for n, c in ds.coords.items()
-             if c.ndim == 1 and n not in ("lap", "step")}  # fmt: skip
+             if c.ndim == 1 and n not in ("lap", "step", *PLAN_DIMS)}  # fmt: skip
     names = {**{keyword_name(n): n for n in along}, **{n: n for n in along}}
     every = sorted(n for n in along if n != "point")  # named in full, whatever was picked
     for key, value in where.items():
@@ -237,6 +238,8 @@ def _options(name: str, given: dict, skip=(), own=()) -> argparse.Namespace:
             allowed = sorted({*own, *(k for k in actions if k not in ("help", "debug"))})
             raise TypeError(f"{name}() got an unexpected keyword argument {key!r}; allowed: "
                             f"{', '.join(allowed)}")  # fmt: skip
+        if action.nargs == 0 and not isinstance(value, bool):  # a flag: True or False only
+            raise ValueError(f"{key} = {value!r}; allowed: True, False")
         if value is not None and action.choices is not None and value not in action.choices:
             raise ValueError(f"{key} = {value!r}; allowed: {', '.join(map(str, action.choices))}")
         if value is not None and action.type is not None:
@@ -299,7 +302,8 @@ def run(mu: float = 0.6, *, controller: dict | None = None, detector: dict | Non
             its defaults: ``method`` ("be_lmpc"), ``laps`` (12), ``track`` ("paper80"),
             ``lambda_x`` (0.5), ``backend`` ("clarabel"), ``model_mu``, ``tire``,
             ``kinematics``, ``mf_sliding``, ``model_tire``, ``model_kinematics``,
-            ``model_friction`` ("scalar"), ``out`` ("results/main").
+            ``model_friction`` ("scalar"), ``out`` ("results/main"), ``record_plans``
+            (False; True keeps every step's plan in ``run.nc`` for the film).
 
     Raises:
         ValueError: a value the command line refuses, in its words, before any work.
@@ -325,7 +329,8 @@ def run(mu: float = 0.6, *, controller: dict | None = None, detector: dict | Non
                                       backend=args.backend, progress=step, model=inputs.model,
                                       model_friction=args.model_friction,
                                       track_file=inputs.track_file,
-                                      detector=inputs.detector)  # fmt: skip
+                                      detector=inputs.detector,
+                                      record_plans=args.record_plans)  # fmt: skip
     finally:
         close()
     return out["dataset"]

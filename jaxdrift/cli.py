@@ -179,6 +179,9 @@ def _cmd_figure(args) -> int:
         print(f"drawing {n} frames of laps {span} ({n / args.fps:.0f} s of film)", flush=True)
         animate.save_animation(anim, path, fps=args.fps)
         print(f"wrote {path}")
+        if "plans" not in art:
+            print("(the run holds no plans: run it with --record-plans to see the "
+                  "controller's plan and safe set in the film)")  # fmt: skip
     elif args.name == "compare":
         from jaxdrift.plotting import compare
 
@@ -327,7 +330,8 @@ def _cmd_run(args) -> int:
                                   progress=progress, model=model,
                                   model_friction=args.model_friction, stage=stage,
                                   on_interrupt="stop", track_file=track_file,
-                                  timings=timings, detector=det)  # fmt: skip
+                                  timings=timings, detector=det,
+                                  record_plans=args.record_plans)  # fmt: skip
     except CacheDirError as err:  # made unsafe while the laps ran: they are saved (the note)
         raise UsageError("; ".join([str(err), *getattr(err, "__notes__", [])])) from err
     finally:

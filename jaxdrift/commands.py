@@ -515,6 +515,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="skip the minimum-time bound (the 'time / bound' column)",
     )
+    run.add_argument("--record-plans", action="store_true",
+                     help="keep in run.nc the plan the controller made at every step (N+1 "
+                     "states a sample) and where its safe set was read: the film "
+                     "(jaxdrift figure animate) then draws the plan and the local safe "
+                     "set")  # fmt: skip
     sw = command("sweep", "batched sweep over any parameters (a study of kind sweep)",
                  SWEEP_DESCRIPTION, SWEEP_EPILOG)  # fmt: skip
     sw.add_argument("--mu", default=None, metavar="VALUES",

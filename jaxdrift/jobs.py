@@ -262,7 +262,8 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
                    progress=None, model: VehicleParams | None = None,
                    model_friction: str = "scalar", stage=None,
                    on_interrupt: str = "raise", track_file: str | None = None,
-                   timings: dict | None = None, detector=None) -> dict:  # fmt: skip
+                   timings: dict | None = None, detector=None,
+                   record_plans: bool = False) -> dict:  # fmt: skip
     """Run laps as a batch of one, write ``run.nc``, ``laps.md`` and the figures.
 
     ``track_file``: the file ``track`` was read from, if any; stored in ``run.nc`` (path
@@ -280,6 +281,7 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
       stage: ``stage(text)`` before each post-run step (saving, figures).
       detector: the drift thresholds the laps are labelled with (``DetectorParams``;
         None: the nominal ones).
+      record_plans: keep every step's plan in ``run.nc`` (``run_batch(record_plans=)``).
       on_interrupt: ``"stop"``: Ctrl-C ends the run after the current step and the laps
         completed so far are saved (``run.nc`` with attrs ``partial = 1``, and
         ``laps.md``; no figures), nothing at all when no lap was completed. See
@@ -298,7 +300,8 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
     t0 = time.perf_counter()
     run = run_batch(vp, cp, track, methods=method, n_laps=n_laps, backend=backend, model=model,
                     model_friction=model_friction, progress=progress,
-                    on_interrupt=on_interrupt, timings=timings)  # fmt: skip
+                    on_interrupt=on_interrupt, timings=timings,
+                    record_plans=record_plans)  # fmt: skip
     wall = time.perf_counter() - t0
     interrupted = bool(run.timings.get("interrupted", False))
     run.timings["plant"] = run.timings["advance"]  # plant step + lap bookkeeping

@@ -6,6 +6,7 @@ One driver compile serves every run of a shape, so the runs are made once per se
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -274,3 +275,72 @@ def test_acceptance_bits_and_eta_rules():
         b, r = rules.envelope(eta, rules.Method.FIXED, cp)
         assert np.isclose(b, b0) and np.isclose(r, r0)
     assert rules.METHODS == {"be_lmpc": 0, "grip": 1, "fixed": 2}
+
+
+def test_recorded_plans_change_nothing_and_hold_what_the_controller_read(track, runs, tmp_path):
+    """``record_plans``: the rest of the run stays the same bits; each MPC step's plan starts
+    at the measured state and ends where its safe set was read; the run file gives back the
+    safe set the loop selected (its own selection, on the run's own record)."""
+    from types import SimpleNamespace
+
+    from jaxdrift.analysis import plans
+    from jaxdrift.sim.metrics import run_to_dataset
+    from jaxdrift.storage import store
+
+    vp = jaxdrift.VehicleParams(mu=0.6)
+    got = run_batch(vp, CP, track, n_laps=4, backend="daqp", record_plans=True)
+    ref = runs[1][0]
+    for name in ref.rec._fields + ref.book._fields:
+        part = "rec" if name in ref.rec._fields else "book"
+        want = getattr(getattr(ref, part), name)
+        if want is not None:
+            np.testing.assert_array_equal(getattr(getattr(got, part), name), want, err_msg=name)
+    n = int(got.n_samples[0])
+    mpc = got.rec.mode[0, :n] == rules.MODE_MPC
+    plan, sigma = got.rec.plan[0, :n], got.rec.sigma_N[0, :n]
+    assert mpc.sum() > 100 and np.isnan(plan[~mpc]).all() and np.isnan(sigma[~mpc]).all()
+    np.testing.assert_array_equal(plan[mpc, 0], got.rec.X[0, :n][mpc])  # x_0 = x_t
+    # the safe set's query is the one the loop's kernels make from the previous step's plan
+    # shifted to this step (the warm start), at every step that follows an MPC step
+    lap = np.searchsorted(got.book.lap_start[0], np.arange(n), side="right") - 1
+    S, L = got.rec.S[0, :n], float(track.length)
+    k = np.flatnonzero(mpc[1:] & mpc[:-1]) + 1
+    assert k.size > 100
+
+    def query(X_prev, U_prev, x, s_unw, lap_k):
+        X_w, _ = kernels.warm_start(X_prev, U_prev, False, x, vp, CP)
+        return kernels.terminal_query(X_w, jnp.mod(s_unw, L), s_unw - lap_k * L, CP, track,
+                                      vp.model)  # fmt: skip
+
+    again = jax.jit(jax.vmap(query))(plan[k - 1], got.rec.plan_U[0, k - 1], got.rec.X[0, k],
+                                     S[k], lap[k].astype(float))  # fmt: skip
+    np.testing.assert_allclose(sigma[k], again, rtol=1e-12, atol=1e-12)
+    # the input applied is the plan's first
+    np.testing.assert_array_equal(got.rec.plan_U[0, :n][mpc, 0], got.rec.U[0, :n][mpc])
+
+    store.save_dataset(run_to_dataset(got, vp, CP, track), tmp_path / "run.nc")
+    ds = jaxdrift.open_dataset(tmp_path / "run.nc")
+    assert plans.has_plans(ds)
+    # the safe set the lap rules held at the end, from the accepted laps alone
+    np.testing.assert_array_equal(
+        plans.stored_laps_before(ds["accepted"].values, int(got.book.lap[0]), CP.n_ss_laps),
+        np.where(got.book.acc[0] >= 0, got.book.acc[0], got.book.acc[0][0]),
+    )
+    rec = SimpleNamespace(S=jnp.asarray(got.rec.S[0]), X=jnp.asarray(got.rec.X[0]))
+    book = SimpleNamespace(lap_start=jnp.asarray(got.book.lap_start[0]),
+                           lap_end=jnp.asarray(got.book.lap_end[0]))  # fmt: skip
+    for k in (3, 4):
+        sx, sy = plans.safe_set_points(ds, k)
+        a = int(got.book.lap_start[0, k - 1])
+        stored = plans.stored_laps_before(ds["accepted"].values, k - 1, CP.n_ss_laps)
+        steps = np.flatnonzero(np.isfinite(ds["sigma_N"].sel(lap=k).values))
+        for j in steps[:: max(len(steps) // 12, 1)]:
+            st = SimpleNamespace(rec=rec, book=book, plant=SimpleNamespace(k=jnp.int32(a + j)),
+                                 ctrl=SimpleNamespace(plan_U=jnp.zeros((CP.N, 2))))  # fmt: skip
+            pts = np.concatenate([np.asarray(loop._select_lap(
+                st, jnp.int32(s), sigma[a + j], 0.0, CP.n_ss, track.length,
+                vp.model.index("psi"))[0])
+                for s in stored])  # fmt: skip
+            np.testing.assert_array_equal(np.column_stack([sx[j], sy[j]]), pts[:, :2])
+        px, _ = plans.plan_positions(ds, k)
+        np.testing.assert_array_equal(px[steps], plan[a + steps, :, 0])

@@ -7,6 +7,8 @@ The run is ``test_metrics``'s (as in ``test_plot_laps``): lap 1 rejected, lap 2 
 sustained drift, lap 3 grip.
 """
 
+import json
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -50,17 +52,70 @@ def test_frames_follow_the_run(run, tmp_path):
     assert drift.any()  # lap 2's planted drift is in the film
     frames = art["frames"]
     assert frames[0] == 0 and frames[-1] == X.size - 1 and len(frames) <= 9
+    first3 = _valid(ds, 2, "X").size  # lap 3's first sample in the film
+    Ts = float(ds.attrs["Ts"])
     for i in (0, len(frames) // 2, len(frames) - 1):
         art["update"](i)
         k = frames[i]
         body = art["car"].get_xy()[[0, 2, 3, 4]]  # the corners, not the nose
         np.testing.assert_allclose(body.mean(axis=0), [X[k], Y[k]], atol=1e-9)
-        np.testing.assert_allclose(art["path"].get_offsets(), np.column_stack([X, Y])[: k + 1])
-        np.testing.assert_allclose(art["path"].get_array(), np.abs(beta[: k + 1]))
-        assert len(art["drift"].get_offsets()) == int(drift[: k + 1].sum())
+        # the lap under way in colour; the earlier lap a grey line up to where it began
+        a = first3 if k >= first3 else 0
+        np.testing.assert_allclose(art["path"].get_offsets(), np.column_stack([X, Y])[a : k + 1])
+        np.testing.assert_allclose(art["path"].get_array(), np.abs(beta[a : k + 1]))
+        np.testing.assert_allclose(np.column_stack(art["past"].get_data()),
+                                   np.column_stack([X, Y])[: a + 1])  # fmt: skip
+        assert len(art["drift"].get_offsets()) == int(drift[a : k + 1].sum())
+        # the time is the lap's, with the lap's time beside it
+        lap = 3 if k >= first3 else 2
+        assert f"t = {(k - a) * Ts:6.2f} s of {float(ds.lap_time.sel(lap=lap)):.2f} s" in (
+            art["text"].get_text())  # fmt: skip
+    assert "plans" not in art  # the run holds none
     path = animate.save_animation(anim, tmp_path / "laps.gif")
     with Image.open(path) as im:
         assert im.n_frames == len(frames)
+    plt.close(fig)
+
+
+def _with_plans(ds):
+    """The run with plans of its own making: the plan at each sample is the next N+1
+    samples of its lap, and its safe set is read at the arc length of the plan's end."""
+    N = json.loads(ds.attrs["config"])["controller"]["N"]
+    names = ["X", "Y", "psi", "v", "r", "beta"]
+    X = np.stack([ds[n].values for n in names], axis=-1)  # (lap, step, state)
+    T = X.shape[1]
+    take = np.minimum(np.arange(T)[:, None] + np.arange(N + 1), T - 1)
+    plan = X[:, take]  # (lap, step, node, state)
+    s = ds["s"].values
+    sigma = s[:, take[:, -1]]
+    plan[:2], sigma[:2] = np.nan, np.nan  # the follower laps make no plan
+    return ds.assign(plan=(("lap", "step", "node", "state"), plan),
+                     sigma_N=(("lap", "step"), sigma)).assign_coords(state=names)  # fmt: skip
+
+
+def test_the_film_draws_the_plan_and_the_safe_set_of_each_step(run):
+    from jaxdrift.analysis import plans
+
+    ds, track = run
+    ds = _with_plans(ds)
+    fig, anim, art = animate.animate_laps(ds, [2, 3], track=track, max_frames=8, dpi=30)
+    n2 = _valid(ds, 2, "X").size
+    px, py = plans.plan_positions(ds, 3)
+    sx, sy = plans.safe_set_points(ds, 3)
+    assert np.isfinite(sx[5]).all() and sx.shape[1] == 32  # 2 laps of 16 points
+    seen = 0
+    for i, k in enumerate(art["frames"]):
+        art["update"](i)
+        drawn = np.column_stack(art["plan"].get_data())
+        if k < n2:  # a follower lap: nothing planned, nothing drawn
+            assert np.isnan(drawn).all() and len(art["safe_set"].get_offsets()) == 0
+            continue
+        j = k - n2
+        np.testing.assert_array_equal(drawn, np.column_stack([px[j], py[j]]))
+        ss = np.column_stack([sx[j], sy[j]])
+        np.testing.assert_array_equal(art["safe_set"].get_offsets(), ss[np.isfinite(ss[:, 0])])
+        seen += np.isfinite(ss).all()
+    assert seen >= 3
     plt.close(fig)
 
 

@@ -22,9 +22,12 @@ from jaxdrift.analysis.relabel import THRESHOLDS, nominal_thresholds, relabel
 
 
 def swept_dims(ds, order=None) -> list[str]:
-    """The dims of ``ds`` other than ``lap`` and ``step``: those named in ``order`` first
-    (default: the grid order in ``ds.attrs["swept"]``), then the rest."""
-    extra = [d for d in ds.dims if d not in ("lap", "step")]
+    """The dims of ``ds`` other than ``lap`` and ``step`` (and a recorded plan's): those
+    named in ``order`` first (default: the grid order in ``ds.attrs["swept"]``), then the
+    rest."""
+    from jaxdrift.sim.results import PLAN_DIMS
+
+    extra = [d for d in ds.dims if d not in ("lap", "step", *PLAN_DIMS)]
     if order is None:
         # Not the spec attr's sweep: it is stored with sorted keys, not in grid order.
         swept = str(ds.attrs.get("swept", ""))

@@ -1,5 +1,8 @@
 """A run's laps as a film: the car on the track, its path coloured by sideslip as it is
-driven, the sustained-drift samples marked when the car reaches them.
+driven, the sustained-drift samples marked when the car reaches them, earlier laps of the
+film faded beneath the lap being driven, and, for a run recorded with its plans
+(``jaxdrift run --record-plans``), the controller at each step: the plan it made over its
+horizon and the local safe set that held the plan's end (:mod:`jaxdrift.analysis.plans`).
 
 :func:`animate_laps` builds the animation (``matplotlib.animation.FuncAnimation``) and
 :func:`save_animation` writes it with a writer matplotlib already has: ``.gif`` through
@@ -17,10 +20,11 @@ import numpy as np
 from matplotlib import animation
 from matplotlib.patches import Polygon
 
-from jaxdrift.plotting.style import DRIFT_MARK
+from jaxdrift.plotting.style import DRIFT_MARK, GRIP
 from jaxdrift.plotting.track import draw_track, track_outline
 
 SIDESLIP_MAP = "viridis"  # as plotting.explorer's lap on the track
+PLAN_COLOUR = "#d9822b"  # orange: apart from viridis' blues and greens, and from DRIFT_MARK
 WRITERS = {".gif": "pillow", ".mp4": "ffmpeg"}
 
 
@@ -31,7 +35,8 @@ class AnimationError(ValueError):
 def lap_samples(ds, laps) -> dict:
     """The valid samples of ``laps`` of a run, in driving order, as 1-D arrays: ``X``,
     ``Y``, ``psi`` (rad), ``v`` (m/s), ``beta_deg``, ``drift`` (sustained drift, bool),
-    ``lap`` and ``t`` (s since the first sample shown)."""
+    ``lap``, ``t`` (s since the first sample shown), ``t_lap`` (s since its lap began) and
+    ``step`` (its index in its lap)."""
     have = [int(k) for k in ds["lap"].values]
     twice = next((k for i, k in enumerate(laps) if k in laps[:i]), None)
     if twice is not None:
@@ -40,7 +45,7 @@ def lap_samples(ds, laps) -> dict:
     missing = [k for k in laps if k not in have]
     if missing:
         raise AnimationError(f"lap {missing[0]} is not in the run (laps {have[0]}-{have[-1]})")
-    out = {k: [] for k in ("X", "Y", "psi", "v", "beta_deg", "drift", "lap")}
+    out = {k: [] for k in ("X", "Y", "psi", "v", "beta_deg", "drift", "lap", "step")}
     dt = float(ds.attrs.get("Ts", 0.05))
     for k in laps:
         lap = ds.sel(lap=k)
@@ -53,8 +58,10 @@ def lap_samples(ds, laps) -> dict:
         drift = lap["sustained_drift"].values if "sustained_drift" in lap else np.zeros(ok.size)
         out["drift"].append(np.asarray(drift).astype(bool)[ok])
         out["lap"].append(np.full(int(ok.sum()), k))
+        out["step"].append(np.flatnonzero(ok))
     out = {k: np.concatenate(v) for k, v in out.items()}
     out["t"] = np.arange(out["X"].size) * dt
+    out["t_lap"] = out["step"] * dt
     return out
 
 
@@ -95,8 +102,11 @@ def animate_laps(ds, laps, track=None, max_frames=300, fps=20, vmax=None, car_le
     Returns:
         ``(fig, anim, art)``; ``art["frames"]`` the sample index of each frame,
         ``art["update"](i)`` draws frame ``i`` (what the writer calls), ``art["samples"]``
-        the :func:`lap_samples`.
+        the :func:`lap_samples`; with recorded plans, ``art["plans"]`` the plan's and the
+        safe set's positions of every sample (``plan_X``, ``plan_Y``: ``(n, N+1)``;
+        ``ss_X``, ``ss_Y``: ``(n, M)``), drawn as ``art["plan"]`` and ``art["safe_set"]``.
     """
+    from jaxdrift.analysis import plans
     from jaxdrift.analysis.study_view import track_of
 
     laps = [int(k) for k in laps]
@@ -126,10 +136,31 @@ def animate_laps(ds, laps, track=None, max_frames=300, fps=20, vmax=None, car_le
     b = np.abs(d["beta_deg"])
     top = vmax if vmax is not None else max(float(b.max(initial=0.0)), 1.0)
     norm = plt.Normalize(0.0, top)
-    # The whole path, faint, so the viewer sees where the car is going; then the driven part.
+    # The whole path, faint, so the viewer sees where the car is going; then the driven part:
+    # the lap under way in sideslip colours, the film's earlier laps as a grey line beneath
+    # it (drawn over each other in colour, the laps hid one another).
     ax.plot(d["X"], d["Y"], "-", color="0.85", lw=1.0, zorder=1)
+    lap_first = {k: int(np.flatnonzero(d["lap"] == k)[0]) for k in laps}
+    art["past"] = ax.plot([], [], "-", color="0.45", lw=1.0, alpha=0.7, zorder=1.5,
+                          label="earlier laps" if len(laps) > 1 else None)[0]  # fmt: skip
     art["path"] = ax.scatter(d["X"][:1], d["Y"][:1], c=b[:1], cmap=SIDESLIP_MAP, norm=norm,
                              s=6, zorder=2, linewidths=0)  # fmt: skip
+    moving = ["past", "path", "drift", "car", "velocity", "text"]
+    if plans.has_plans(ds):
+        got = {"plan_X": [], "plan_Y": [], "ss_X": [], "ss_Y": []}
+        for k in laps:
+            rows = d["step"][d["lap"] == k]
+            for key, arr in zip(got, (*plans.plan_positions(ds, k),
+                                      *plans.safe_set_points(ds, k)), strict=True):  # fmt: skip
+                got[key].append(arr[rows])
+        art["plans"] = {key: np.concatenate(v) for key, v in got.items()}
+        horizon = art["plans"]["plan_X"].shape[1] - 1
+        art["safe_set"] = ax.scatter([], [], marker="s", s=16, facecolors="none",
+                                     edgecolors=GRIP, linewidths=0.8, zorder=3.5,
+                                     label="local safe set")  # fmt: skip
+        art["plan"] = ax.plot([], [], "-o", color=PLAN_COLOUR, lw=1.3, ms=2.2, zorder=7,
+                              label=f"plan (N = {horizon})")[0]  # fmt: skip
+        moving += ["safe_set", "plan"]
     art["drift"] = ax.scatter([], [], s=22, facecolors="none", edgecolors=DRIFT_MARK,
                               linewidths=0.8, zorder=3, label="sustained drift")  # fmt: skip
     car_label = f"car (drawn {car_length / true_length:.2g}x size)"
@@ -154,23 +185,36 @@ def animate_laps(ds, laps, track=None, max_frames=300, fps=20, vmax=None, car_le
     ax.set_title(f"{speedup:.2g}x real time", loc="right", fontsize=8)
     xy = np.column_stack([d["X"], d["Y"]])
 
+    lap_time = {k: float(ds["lap_time"].sel(lap=k)) if "lap_time" in ds else float("nan")
+                for k in laps}  # fmt: skip
+
     def update(i):
         k = int(frames[i])
-        art["path"].set_offsets(xy[: k + 1])
-        art["path"].set_array(b[: k + 1])
-        art["drift"].set_offsets(xy[: k + 1][d["drift"][: k + 1]].reshape(-1, 2))
+        a = lap_first[int(d["lap"][k])]
+        art["past"].set_data(d["X"][: a + 1], d["Y"][: a + 1])
+        art["path"].set_offsets(xy[a : k + 1])
+        art["path"].set_array(b[a : k + 1])
+        art["drift"].set_offsets(xy[a : k + 1][d["drift"][a : k + 1]].reshape(-1, 2))
+        if "plans" in art:
+            p = art["plans"]
+            art["plan"].set_data(p["plan_X"][k], p["plan_Y"][k])
+            ss = np.column_stack([p["ss_X"][k], p["ss_Y"][k]])
+            art["safe_set"].set_offsets(ss[np.isfinite(ss).all(1)].reshape(-1, 2))
         art["car"].set_xy(_car(d["X"][k], d["Y"][k], d["psi"][k], car_length, 0.5 * car_length))
         heading = d["psi"][k] + math.radians(d["beta_deg"][k])
         reach = 1.6 * car_length
         art["velocity"].set_data([d["X"][k], d["X"][k] + reach * math.cos(heading)],
                                  [d["Y"][k], d["Y"][k] + reach * math.sin(heading)])  # fmt: skip
-        art["text"].set_text(f"lap {d['lap'][k]:>3d}  t = {d['t'][k]:6.2f} s\n"
+        # the time in the lap under way (and the lap's time): laps are compared by it
+        total = lap_time[int(d["lap"][k])]
+        of = f" of {total:.2f} s" if math.isfinite(total) else ""
+        art["text"].set_text(f"lap {d['lap'][k]:>3d}  t = {d['t_lap'][k]:6.2f} s{of}\n"
                              f"v = {d['v'][k]:5.2f} m/s  beta = {d['beta_deg'][k]:+6.1f} deg"
                              + ("  DRIFT" if d["drift"][k] else ""))  # fmt: skip
-        return art["path"], art["drift"], art["car"], art["velocity"], art["text"]
+        return tuple(art[m] for m in moving)
 
     update(0)
-    _freeze(fig, [art[k] for k in ("path", "drift", "car", "velocity", "text")])
+    _freeze(fig, [art[m] for m in moving])
     art["update"] = update
     anim = animation.FuncAnimation(fig, update, frames=len(frames), interval=1000.0 / fps,
                                    blit=False, repeat=False)  # fmt: skip
@@ -179,8 +223,8 @@ def animate_laps(ds, laps, track=None, max_frames=300, fps=20, vmax=None, car_le
 
 def _freeze(fig, moving):
     """Draw everything but ``moving`` once, as an image behind the axes: a frame then draws
-    five artists, not the track, ticks, legend and colour bar again (text layout was ~0.4 s
-    of every frame on two cores)."""
+    the moving artists only, not the track, ticks, legend and colour bar again (text layout
+    was ~0.4 s of every frame on two cores)."""
     fig.canvas.draw()
     fig.set_layout_engine("none")  # the layout is fixed from here on
     for a in moving:

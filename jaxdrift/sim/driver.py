@@ -353,7 +353,9 @@ def _host_one(lane_state: loop.LoopState):
     """A finished lane's book and record on the host, the record trimmed to its samples."""
     book, rec = jax.device_get((lane_state.book, lane_state.rec))
     n = int(lane_state.plant.k) + 1
-    return loop.LapBook(*map(np.asarray, book)), loop.Record(*(np.asarray(a)[:n] for a in rec)), n
+    # tree_map: the fields a record does not keep (None) stay None
+    trimmed = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], rec)
+    return loop.LapBook(*map(np.asarray, book)), trimmed, n
 
 
 def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods="be_lmpc",
@@ -361,7 +363,8 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
               model_friction: str = "scalar", max_lap_steps: int | None = None, progress=None,
               max_steps: int | None = None, timings: dict | None = None,
               on_interrupt: str = "raise", stop: StopRule | None = None,
-              slots: int | None = None, on_finish=None) -> BatchRun:  # fmt: skip
+              slots: int | None = None, on_finish=None,
+              record_plans: bool = False) -> BatchRun:  # fmt: skip
     """Run every instance of a batch to its last lap (or its failure, or its stop rule).
 
     Args:
@@ -392,6 +395,11 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         (the phases run on groups of :data:`LANE_WIDTH` lanes, module docstring).
       on_finish: ``on_finish(i, run_i)`` as instance ``i`` finishes, with ``run_i`` a
         :class:`BatchRun` of that instance alone (batch axis of one), e.g. to store it.
+      record_plans: the record also keeps every step's plan (``rec.plan``, ``rec.plan_U``;
+        NaN where the MPC did not drive) and the arc length its safe set was read at
+        (``rec.sigma_N``):
+        what the film draws (:mod:`jaxdrift.analysis.plans`). Off: the loop is the same
+        computation, bit for bit.
 
     ``timings`` gains ``slot_steps`` (lane-steps stepped, the lanes that pad the last group
     to :data:`LANE_WIDTH` not counted) and ``busy_slot_steps`` (those whose lane held an
@@ -474,7 +482,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     K = loop.record_length(cp, n_laps, max_lap_steps)
     # Each lane starts from its own instance's parameters: the start speed (v_follow) and
     # the envelope level (eta0) are per-instance leaves that a sweep may batch.
-    init_one = lambda c: loop.init_state(track, c, n_laps, K, plant.model)  # noqa: E731
+    init_one = lambda c: loop.init_state(track, c, n_laps, K, plant.model, record_plans)  # noqa: E731
     # Padding lanes are done from the start: they idle, solve no QP and are never reported.
     live = np.arange(S_pad) < S
     groups = []
@@ -744,8 +752,9 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     if S == B:  # every instance sat in its own lane from the start
         n_samples = lanes_host(lambda st: st.plant.k) + 1
         used = int(n_samples.max())
-        rec = loop.Record(*(lanes_host(lambda st, f=f: st.rec[f][:, :used])
-                            for f in range(len(groups[0].rec))))  # fmt: skip
+        rec = jax.tree_util.tree_map(
+            lambda *parts: np.concatenate([np.asarray(a)[:, :used] for a in parts])[:S],
+            *(st.rec for st in groups))  # fmt: skip
         book = loop.LapBook(*(lanes_host(lambda st, f=f: st.book[f])
                               for f in range(len(groups[0].book))))  # fmt: skip
         if on_finish is not None:
@@ -766,7 +775,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     def pad(a, fill):
         return np.concatenate([a, np.broadcast_to(fill, (used - len(a),) + a.shape[1:])])
 
-    rec = loop.Record(*(np.stack([pad(o[1][f], empty[1][f][0]) for o in order])
-                        for f in range(len(empty[1]))))  # fmt: skip
+    rec = jax.tree_util.tree_map(lambda fill, *mine: np.stack([pad(a, fill[0]) for a in mine]),
+                                 empty[1], *(o[1] for o in order))  # fmt: skip
     book = loop.LapBook(*(np.stack([o[0][f] for o in order]) for f in range(len(order[0][0]))))
     return BatchRun(book, rec, n_samples, codes_np, dict(timings))

@@ -90,6 +90,15 @@ def warm_start(X_plan, U_plan, fresh, x_t, vp, cp, track=None, s_t=None,
     return jnp.where(fresh, X_f, X_s), jnp.where(fresh, U_plan, U_s)
 
 
+def terminal_query(X_w, s_t, sigma_t, cp, track, vm):
+    """The lap arc length ``sigma_N`` at which the local safe set is read: the warm start's
+    terminal state projected near where its speeds carry it from ``s_t`` (``sigma_t``: the
+    arc length of ``x_t`` on its lap), never behind ``sigma_t``."""
+    s_N, _ = track._project_windowed(*vm.position(X_w[-1]),
+                                     s_t + jnp.sum(vm.speed(X_w[:-1])) * cp.Ts, 6.0)  # fmt: skip
+    return sigma_t + jnp.maximum(wrap_delta(s_N - s_t, track.length), 0.0)
+
+
 def qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code, select, vp, cp,
                  track, builder=build_qp, model_friction: str = "scalar",
                  a_prev=0.0):  # fmt: skip
@@ -100,9 +109,7 @@ def qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code, sele
     predicted arc length (the warm start's projections), ``vp.mu`` where the map is silent.
     """
     vm = vp.model
-    s_N, _ = track._project_windowed(*vm.position(X_w[-1]),
-                                     s_t + jnp.sum(vm.speed(X_w[:-1])) * cp.Ts, 6.0)  # fmt: skip
-    sigma_N = sigma_t + jnp.maximum(wrap_delta(s_N - s_t, track.length), 0.0)
+    sigma_N = terminal_query(X_w, s_t, sigma_t, cp, track, vm)
     Xs, Qt = select(sigma_N, vm.heading(X_w[-1]))
     beta_bar, r_bar = envelope(eta, method_code, cp)
     stage_mu = None

@@ -101,6 +101,12 @@ class Record(NamedTuple):
     status: jax.Array  # (K,) QPStatus, -1 where no QP was solved
     mode: jax.Array  # (K,) rules.MODE_*
     mu: jax.Array  # (K,) road friction in force over the sample's control period
+    # Kept only when asked (init_state's record_plans; None otherwise, so the default loop
+    # carries and compiles nothing more): the plan the MPC made at each sample, NaN where it
+    # did not drive, and the lap arc length its local safe set was read at.
+    plan: jax.Array | None = None  # (K, N+1, nx)
+    plan_U: jax.Array | None = None  # (K, N, nu)
+    sigma_N: jax.Array | None = None  # (K,)
 
 
 class LoopState(NamedTuple):
@@ -131,9 +137,12 @@ def record_length(cp: ControllerParams, n_laps: int, max_lap_steps: int) -> int:
 
 
 def init_state(track: Track, cp: ControllerParams, n_laps: int, K: int,
-               model: VehicleModel = DEFAULT_MODEL) -> LoopState:  # fmt: skip
+               model: VehicleModel = DEFAULT_MODEL,
+               record_plans: bool = False) -> LoopState:  # fmt: skip
     """Start at s = 0 on the centreline, heading along it, at the follower speed; the plan
-    and the record are laid out as ``model`` (the plant's, which the controller shares)."""
+    and the record are laid out as ``model`` (the plant's, which the controller shares).
+    ``record_plans``: the record also keeps each step's plan and safe-set query
+    (:class:`Record`'s ``plan``, ``plan_U`` and ``sigma_N``)."""
     x = model.initial_state(cp.v_follow)
     N, nx, nu = cp.N, model.nx, model.nu
     z = lambda *shape: jnp.zeros(shape, _F)  # noqa: E731
@@ -156,6 +165,12 @@ def init_state(track: Track, cp: ControllerParams, n_laps: int, K: int,
         X=z(K, nx), U=z(K, nu), S=jnp.full(K, jnp.inf), EY=z(K), status=jnp.full(K, -1, _I),
         mode=jnp.zeros(K, _I), mu=jnp.full(K, jnp.nan),
     )  # fmt: skip
+    if record_plans:
+        rec = rec._replace(
+            plan=jnp.full((K, N + 1, nx), jnp.nan),
+            plan_U=jnp.full((K, N, nu), jnp.nan),
+            sigma_N=jnp.full(K, jnp.nan),
+        )
     return LoopState(plant, ctrl, book, rec)
 
 
@@ -386,6 +401,15 @@ def advance(st: LoopState, z, status, X_w, U_w, method, n_laps: int, max_lap_ste
         mode=r.mode.at[k].set(kept(r.mode, jnp.where(idle, 0, mode).astype(_I))),
         mu=r.mu.at[k].set(kept(r.mu, world.mu)),
     )  # fmt: skip
+    if r.plan is not None:  # static: the record's layout, not a traced value
+        drove = active & ~idle
+        sigma_N = kernels.terminal_query(X_w, s_t, p.s_unw - st.book.lap.astype(_F) * L, cp,
+                                         track, model.model)  # fmt: skip
+        rec = rec._replace(
+            plan=r.plan.at[k].set(kept(r.plan, jnp.where(drove, ctrl.plan_X, jnp.nan))),
+            plan_U=r.plan_U.at[k].set(kept(r.plan_U, jnp.where(drove, ctrl.plan_U, jnp.nan))),
+            sigma_N=r.sigma_N.at[k].set(kept(r.sigma_N, jnp.where(drove, sigma_N, jnp.nan))),
+        )  # fmt: skip
     pick = lambda c, a, b: jax.tree_util.tree_map(lambda q, w: jnp.where(c, q, w), a, b)  # noqa: E731
     new = stepped._replace(rec=None)
     new = pick(end, new._replace(book=closed_book, ctrl=closed_ctrl), new)

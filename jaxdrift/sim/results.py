@@ -135,6 +135,19 @@ REPLICATE_META = {
     "lap_time_std": ("s", "sample standard deviation (ddof 1) over the replicates of the "
                           "final recoverable lap time"),
 }  # fmt: skip
+# A run with its plans recorded (``jaxdrift run --record-plans``): what the controller
+# predicted at each step (jaxdrift.analysis.plans reads them; the film draws them).
+PLAN_META = {
+    "plan": ("", "the MPC's plan made at this sample: predicted states x_0..x_N (dims node, "
+                 "state; each state in its own unit), NaN where the MPC did not drive"),
+    "plan_input": ("", "the plan's inputs u_0..u_{N-1} (dims stage, input; u_0 is the "
+                       "input applied), NaN where the MPC did not drive"),
+    "sigma_N": ("m", "lap arc length at which this sample's local safe set was read (the "
+                     "plan's terminal query), NaN where the MPC did not drive"),
+}  # fmt: skip
+
+# The dims of a recorded plan, beside a sample's (lap, step): no sweep axis.
+PLAN_DIMS = ("node", "stage", "state", "input")
 
 # Trajectory variables stored as coordinates: what a lap's samples are plotted against.
 SAMPLE_COORDS = ("s", "time")
@@ -255,7 +268,7 @@ def annotate(ds: xr.Dataset, swept=()) -> xr.Dataset:
     every known variable and of the ``swept`` coordinates, the CF flag attributes of the
     categorical variables, and ``Conventions``."""
     for name, (units, long_name) in {**TRAJ_META, **LAP_META, **INSTANCE_META,
-                                     **REPLICATE_META}.items():  # fmt: skip
+                                     **REPLICATE_META, **PLAN_META}.items():  # fmt: skip
         if name in ds.variables:
             ds[name].attrs.update(units=units, long_name=long_name)
     for name, (values, meanings) in FLAGS.items():
@@ -500,6 +513,19 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
 
     dims3, dims2 = ("instance", "lap", "step"), ("instance", "lap")
     data = {k: (dims3, v) for k, v in traj.items()}
+    extra_coords = {}
+    if rec.plan is not None:
+        plan = np.asarray(rec.plan, np.float64)
+        plan = plan[np.arange(B)[:, None], idx].reshape(B, n, T, *plan.shape[2:])
+        data["plan"] = (dims3 + ("node", "state"), np.where(valid[..., None, None], plan, np.nan))
+        plan_u = np.asarray(rec.plan_U, np.float64)
+        plan_u = plan_u[np.arange(B)[:, None], idx].reshape(B, n, T, *plan_u.shape[2:])
+        data["plan_input"] = (dims3 + ("stage", "input"),
+                              np.where(valid[..., None, None], plan_u, np.nan))  # fmt: skip
+        data["sigma_N"] = (dims3, gather(np.asarray(rec.sigma_N, np.float64), np.nan))
+        extra_coords = {"node": np.arange(plan.shape[3]), "stage": np.arange(plan_u.shape[3]),
+                        "state": np.array(vm.state_names, dtype=str),
+                        "input": np.array(vm.input_names, dtype=str)}  # fmt: skip
     data.update(
         in_drift_set=(dims3, det["member"].astype(bool) & valid),
         sustained_drift=(dims3, det["sustained"].astype(bool) & valid),
@@ -527,7 +553,7 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
     if data["failure_reason"][1].dtype.itemsize == 0:
         data["failure_reason"] = ("instance", data["failure_reason"][1].astype("U1"))
     coords = {"instance": np.arange(B), "lap": laps, "step": step,
-              "method": ("instance", np.array(names, dtype=str))}  # fmt: skip
+              "method": ("instance", np.array(names, dtype=str)), **extra_coords}  # fmt: skip
     ds = annotate(xr.Dataset(data, coords=coords).set_coords(SAMPLE_COORDS), ["method"])
 
     det_cfg = params_dict(detector)
