@@ -42,6 +42,15 @@ CONFIRM_ABOVE_S = 3600.0
 # quarter of that when the persistent compilation cache already holds them).
 WORKER_START_S = 4.0
 COMPILE_S = 24.0
+# The fused step (structured_jit) compiles its whole chunk before the first step, the
+# learning laps' work included: 30-34 CPU seconds per worker in a 2-instance stadium sweep
+# where DAQP's phases took 19 (cold, 2 workers; bench_compile.py, one process: 1.5x DAQP's).
+BACKEND_COMPILE_S = {"structured_jit": 40.0}
+
+
+def compile_s(backend: str) -> float:
+    """Seconds a worker spends compiling the step functions of one batch shape."""
+    return BACKEND_COMPILE_S.get(backend, COMPILE_S)
 
 
 class Estimate(NamedTuple):
@@ -111,7 +120,7 @@ def estimate_study(n_instances: int, laps: int, track_length_m: float, backend: 
     horizon and batch width ``lanes`` (``calibration``, see
     :mod:`jaxdrift.sweep.calibration`); without one, :data:`STEP_COST_S`. Each worker that
     runs a chunk starts once (:data:`WORKER_START_S`) and compiles once for each of the
-    ``shapes`` batch shapes it may meet (:data:`COMPILE_S`, at most one per chunk it runs);
+    ``shapes`` batch shapes it may meet (:func:`compile_s`, at most one per chunk it runs);
     ``bound_s``: the bound solves after the simulation (:func:`bound_plan`).
     """
     cp = cp if cp is not None else ControllerParams()
@@ -129,7 +138,7 @@ def estimate_study(n_instances: int, laps: int, track_length_m: float, backend: 
     busy = max(min(workers or left, left), 1)  # workers that get a chunk
     rounds = math.ceil(left / busy) if left else 0
     compiles = min(max(int(shapes), 1), rounds)
-    overhead = (WORKER_START_S + COMPILE_S * compiles) if left else 0.0
+    overhead = (WORKER_START_S + compile_s(backend) * compiles) if left else 0.0
     if workers is None:  # worker time in all: every busy worker pays its own start-up
         sim, overhead = left * per_chunk * cost, overhead * busy
     else:

@@ -70,3 +70,23 @@ def test_a_bound_is_timed_from_solves_of_its_own_track_and_mesh(monkeypatch, tmp
     each, source = gap.solve_estimate(track, fiala, 800, gap.past_solves(folder))
     assert (each, source) == (30.0, "median of 1 solve at this mesh on other tracks here")
     assert gap.solve_estimate(track, fiala, 400, []) == (gap.TYPICAL_SOLVE_S, "a typical solve")
+
+
+def test_the_fused_step_s_compilation_is_counted_as_its_own():
+    """`--backend structured_jit` on a 2-instance, 3-lap stadium sweep was estimated at 29 s
+    (DAQP's 24 s of compilation) and compiled for 65 s: its chunk is compiled whole before
+    the first step (about 32 CPU seconds per worker against DAQP's 19, measured cold on 2
+    workers). Each backend's compilation is its own; the others keep DAQP's."""
+    from jaxdrift.track import stadium
+
+    length = float(stadium().length)
+    daqp = jobs.estimate_study(2, 3, length, "daqp", 2, n_chunks=2)
+    fused = jobs.estimate_study(2, 3, length, "structured_jit", 2, n_chunks=2)
+    assert daqp.overhead_s == pytest.approx(jobs.WORKER_START_S + jobs.COMPILE_S)
+    assert fused.overhead_s == pytest.approx(jobs.WORKER_START_S + 40.0)
+    assert fused.wall_s > 40 and "start-up and compilation 44 s" in fused.parts()
+    # two batch shapes: two compilations of the fused chunk on the one worker
+    two = jobs.estimate_study(2, 3, length, "structured_jit", 1, n_chunks=2, shapes=2)
+    assert two.overhead_s == pytest.approx(jobs.WORKER_START_S + 2 * 40.0)
+    assert {b: jobs.compile_s(b) for b in ("clarabel", "piqp", "structured")} == dict.fromkeys(
+        ("clarabel", "piqp", "structured"), jobs.COMPILE_S)  # fmt: skip
