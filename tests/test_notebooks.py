@@ -2,7 +2,8 @@
 
 The data are made once per session: a 3-friction x 6-lap study on a stadium (the same
 ``quick_study`` the notebooks generate when they find no data; its mu = 0.4 instance
-drifts at the nominal thresholds) and the hand-built run of ``test_metrics``. The sweep
+drifts at the nominal thresholds) and the hand-built run of ``test_metrics``; the
+boundary notebook runs its own small boundary study and model-axis sweep. The sweep
 explorer's callbacks are also called directly, to check that moving a threshold or
 picking another lap changes what is drawn, without recompiling.
 """
@@ -26,7 +27,13 @@ from jupytext.config import load_jupytext_config  # noqa: E402
 import jaxdrift  # noqa: E402
 from jaxdrift.analysis.explorer import NOMINAL, UNITS, SweepExplorer  # noqa: E402
 from jaxdrift.analysis.study_view import track_of  # noqa: E402
-from jaxdrift.notebook_data import execute_notebook, quick_study, run_dataset  # noqa: E402
+from jaxdrift.notebook_data import (  # noqa: E402
+    execute_notebook,
+    quick_boundary_spec,
+    quick_study,
+    run_dataset,
+    stored_points,
+)
 from jaxdrift.sim.metrics import run_to_dataset  # noqa: E402
 from jaxdrift.storage.store import load_dataset, save_dataset  # noqa: E402
 
@@ -78,8 +85,8 @@ def _execute(path: Path, cwd: Path):
 
 def test_every_notebook_is_numbered_and_paired():
     names = [p.name for p in NOTEBOOKS]
-    assert names[:4] == ["00_quickstart.py", "01_main_case.py", "02_sweep_explorer.py",
-                         "03_reachability.py"]  # fmt: skip
+    assert names[:5] == ["00_quickstart.py", "01_main_case.py", "02_sweep_explorer.py",
+                         "03_reachability.py", "04_boundary.py"]  # fmt: skip
     for p in NOTEBOOKS:
         nb = jupytext.read(p)
         assert nb.metadata["jupytext"]["formats"] == "ipynb,py:percent", p.name
@@ -105,16 +112,21 @@ def test_the_main_case_notebook_teaches_the_dataset_relabel():
 
 
 # The first two run in the default suite; the explorer and reachability notebooks (~30-40 s
-# each on 2 cores) are opt-in (-m slow), their code paths covered by the report tests.
-EXECUTED = [pytest.param(p, marks=pytest.mark.slow) if p.stem[:2] in ("02", "03") else p
+# each on 2 cores) and the boundary notebook (it runs a 12-point boundary study and a
+# 2-instance sweep that compiles a second model: 90-172 s in this test on 2 shared cores,
+# after the session's quick study) are opt-in (-m slow), their code paths covered by the report tests and, for the
+# boundary notebook's live view, by test_the_boundary_notebook_reads_its_study_as_it_runs.
+EXECUTED = [pytest.param(p, marks=pytest.mark.slow) if p.stem[:2] in ("02", "03", "04") else p
             for p in NOTEBOOKS]  # fmt: skip
 
 
 @pytest.mark.parametrize("path", EXECUTED, ids=lambda p: p.stem)
-def test_notebook_executes(path, data, tmp_path, monkeypatch):
+def test_notebook_executes(path, data, tmp_path, tmp_path_factory, monkeypatch):
     # The kernel's own default (inline), as in Jupyter: figures become images in the outputs.
     monkeypatch.delenv("MPLBACKEND", raising=False)
     monkeypatch.setenv("JAXDRIFT_STUDY", str(data["study"]))
+    generated = tmp_path_factory.mktemp("generated")  # the studies a notebook runs itself
+    monkeypatch.setenv("JAXDRIFT_NOTEBOOK_DATA", str(generated))
     # 03 falls back from JAXDRIFT_RUN to the study's mu = 0.6 instance (cwd has no results/).
     if path.stem.startswith("03"):
         monkeypatch.delenv("JAXDRIFT_RUN", raising=False)
@@ -155,6 +167,79 @@ def test_notebook_executes(path, data, tmp_path, monkeypatch):
         values = [float(v) for v in re.findall(r"mu = \d\.\d: R = ([\d.]+) \(", text)]
         assert len(values) == 4 and np.all(np.diff(values) < 0), text[-2000:]
         assert "(mu = 0.6); max R per corner and lap" in text and "<table" in html
+    elif path.stem.startswith("04"):
+        spec = quick_boundary_spec(generated / "quick_boundary")
+        ds = load_dataset(generated / "quick_boundary" / "results.nc")
+        n, rounds = ds.sizes["point"], int(ds["round"].max())
+        assert rounds >= 2 and n == spec["boundary"]["batch"] * rounds  # full rounds
+        # the live view redrew as chunks came in, before the study had ended
+        m = re.search(r"points stored at each redraw while the study ran: ([\d, ]+)\n", text)
+        assert m is not None, text[-2000:]
+        live = [int(k) for k in m.group(1).split(", ")]
+        assert len([k for k in live if 0 < k < n]) >= 1 and live == sorted(live), live
+        assert f"done: {n} points in {rounds} rounds stored" in text
+        # its rounds, read from the chunks, are the ones the study recorded
+        stored = stored_points(spec)
+        assert stored["round"].tolist() == ds["round"].values.tolist()
+        np.testing.assert_array_equal(stored["target"], ds["target"].values)
+        assert re.search(rf"method = be_lmpc: {n} points in {rounds} rounds; drift boundary "
+                         r"\(p = 0\.5\) at mu = 0\.\d+ \(bracket", text), text[-2000:]  # fmt: skip
+        assert "first drift lap" in html and "decided on the last lap" in html  # the points
+        assert "model.tire" in html and "magic_formula" in html  # the model axis's table
+        assert re.search(r"magic-formula model: lap times [\d., ]+ s; first drift lap", text)
+        assert len(images) >= 3  # the live view, the boundary's overview, the sweep's
+
+
+def _chunk(points, mu, first, failure=None):
+    """A stored chunk as the study writes one, in the variables a live view reads."""
+    import xarray as xr
+
+    n = len(points)
+    failure = [0] * n if failure is None else failure
+    return xr.Dataset(
+        {"first_drift_lap": ("instance", np.array(first, np.int64)),
+         "failure": ("instance", np.array(failure, np.int64)),
+         "laps_done": ("instance", np.where(np.array(first) > 0, first, 6).astype(np.int64))},
+        coords={"instance": np.array(points, np.int64), "mu": ("instance", np.array(mu))},
+    )  # fmt: skip
+
+
+def test_the_boundary_notebook_reads_its_study_as_it_runs(tmp_path):
+    """What the boundary notebook's live view rests on, without running its study (the run
+    itself is test_notebook_executes[04_boundary], opt-in): its spec is a valid boundary
+    study of one axis and one learner in full rounds, and stored_points reads the chunks
+    stored so far, rounds and targets as the study has them, whatever order they came in."""
+    from jaxdrift.sweep.boundary_study import learners
+    from jaxdrift.sweep.spec import parse_spec
+
+    nb = jupytext.read(NOTEBOOKS[4])
+    code = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
+    assert "quick_boundary_spec(data_dir(root)" in code and "stored_points(spec)" in code
+    spec = quick_boundary_spec(tmp_path / "quick_boundary")
+    parsed = parse_spec(spec)
+    b = parsed.boundary
+    assert parsed.kind == "boundary" and list(b["ranges"]) == ["mu"] and not parsed.bound
+    assert len(learners(parsed)[1]) == 1 and b["budget"] % b["batch"] == 0
+    assert stored_points(spec).empty  # before the first chunk
+    chunks = tmp_path / "quick_boundary" / "chunks"
+    # round 2's second chunk is in before its first; a failed instance cannot answer
+    save_dataset(_chunk([6, 7], [0.44, 0.49], [6, -1], failure=[0, 3]),
+                 chunks / "chunk_00003.nc")  # fmt: skip
+    save_dataset(_chunk([0, 1], [0.3, 0.53], [5, -1]), chunks / "chunk_00000.nc")
+    save_dataset(_chunk([2, 3], [0.77, 1.0], [-1, -1]), chunks / "chunk_00001.nc")
+    (chunks / ".chunk_00002.nc.123.0123abcd.tmp").write_bytes(b"half")  # being written
+    got = stored_points(spec)
+    assert got["point"].tolist() == [0, 1, 2, 3, 6, 7]
+    assert got["round"].tolist() == [1, 1, 1, 1, 2, 2]
+    np.testing.assert_array_equal(got["target"], [1.0, 0.0, 0.0, 0.0, 1.0, np.nan])
+    assert got["mu"].tolist() == [0.3, 0.53, 0.77, 1.0, 0.44, 0.49]
+    save_dataset(_chunk([4, 5], [0.35, 0.4], [5, 5]), chunks / "chunk_00002.nc")
+    assert stored_points(spec)["point"].tolist() == [0, 1, 2, 3, 4, 5, 6, 7]
+    resolution = {"mu": 0.02, "lambda_x": 0.1}
+    two = {**spec, "sweep": {"mu": {"range": [0.3, 1.0]}, "lambda_x": {"range": [0.0, 1.0]}},
+           "boundary": {**spec["boundary"], "resolution": resolution}}  # fmt: skip
+    with pytest.raises(ValueError, match="one axis and one learner"):
+        stored_points(two)
 
 
 @pytest.fixture(scope="module")
