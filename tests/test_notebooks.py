@@ -114,8 +114,9 @@ def test_the_main_case_notebook_teaches_the_dataset_relabel():
 # The first two run in the default suite; the explorer and reachability notebooks (~30-40 s
 # each on 2 cores) and the boundary notebook (it runs a 12-point boundary study and a
 # 2-instance sweep that compiles a second model: 90-172 s in this test on 2 shared cores,
-# after the session's quick study) are opt-in (-m slow), their code paths covered by the report tests and, for the
-# boundary notebook's live view, by test_the_boundary_notebook_reads_its_study_as_it_runs.
+# after the session's quick study) are opt-in (-m slow), their code paths covered by the
+# report tests and, for the boundary notebook's live view, by
+# test_the_boundary_notebook_reads_its_study_as_it_runs.
 EXECUTED = [pytest.param(p, marks=pytest.mark.slow) if p.stem[:2] in ("02", "03", "04") else p
             for p in NOTEBOOKS]  # fmt: skip
 
