@@ -293,6 +293,7 @@ def _cmd_run(args) -> int:
 
     from jaxdrift import jobs
     from jaxdrift.report.progress import LapProgress
+    from jaxdrift.sim.timings import Timings
     from jaxdrift.storage.cache import CacheDirError
 
     with checking():
@@ -308,11 +309,11 @@ def _cmd_run(args) -> int:
     # then the steps of the lap under way; it closes when the simulation ends. Laps count
     # alike: the main case's follower laps and learning laps took 12-13 s of wall each,
     # the learning laps' fewer steps costing more each (the QP).
-    timings: dict = {}
+    timings = Timings()
     follower_lap = float(track.length) / float(cp.v_follow) / float(cp.Ts)
     bar = LapProgress(args.laps, f"{args.method} mu={args.mu:g}",
-                      compiled=lambda: timings.get("advance", 0) > 0,
-                      steps=lambda: timings.get("loop_steps", 0),
+                      compiled=lambda: timings.warmup > 0,
+                      steps=lambda: timings.loop_steps,
                       lap_steps=follower_lap)  # fmt: skip
 
     def progress(done, total):

@@ -271,7 +271,7 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
                    progress=None, model: VehicleParams | None = None,
                    model_friction: str = "scalar", stage=None,
                    on_interrupt: str = "raise", track_file: str | None = None,
-                   timings: dict | None = None, detector=None,
+                   timings=None, detector=None,
                    record_plans: bool = False) -> dict:  # fmt: skip
     """Run laps as a batch of one, write ``run.nc``, ``laps.md`` and the figures.
 
@@ -285,8 +285,8 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
 
     Args:
       progress: ``progress(laps_done, n_laps)`` as laps finish.
-      timings: a dict the driver accumulates its counters into while it runs (``steps``,
-        ``advance``, ...; :func:`~jaxdrift.sim.driver.run_batch`), e.g. for a progress bar.
+      timings: a :class:`~jaxdrift.sim.timings.Timings` the driver adds its counters to
+        while it runs (:func:`~jaxdrift.sim.driver.run_batch`), e.g. for a progress bar.
       stage: ``stage(text)`` before each post-run step (saving, figures).
       detector: the drift thresholds the laps are labelled with (``DetectorParams``;
         None: the nominal ones).
@@ -312,8 +312,7 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
                     on_interrupt=on_interrupt, timings=timings,
                     record_plans=record_plans)  # fmt: skip
     wall = time.perf_counter() - t0
-    interrupted = bool(run.timings.get("interrupted", False))
-    run.timings["plant"] = run.timings["advance"]  # plant step + lap bookkeeping
+    interrupted = run.timings.interrupted
     ds = run_to_dataset(run, vp, cp, track, method=method, model=model,
                         model_friction=model_friction, detector=detector)  # fmt: skip
     ds.attrs["wall_time_s"] = wall

@@ -29,6 +29,7 @@ import jaxdrift
 from jaxdrift.analysis.oscillation import lap_summary, plan_measures, speed_error, trace_plans
 from jaxdrift.analysis.steering import steering_activity
 from jaxdrift.sim.driver import run_batch
+from jaxdrift.sim.timings import Timings
 
 
 def _activity(run, i, cp, length=None):
@@ -105,7 +106,7 @@ def remedies(laps: int, N: int, mu: float, backend: str, only: str = "", save: s
     cols = {name: jnp.array([r[j] for r in chosen]) for j, name in enumerate(fields, 1)}
     cp = jaxdrift.ControllerParams(N=N, **cols)
     plant = jaxdrift.VehicleParams.of(mu=mu, kinematics=kinematics)  # the model is the plant
-    timings: dict = {}
+    timings = Timings()
     t0 = time.time()
     run = run_batch(plant, cp, jaxdrift.paper80(), n_laps=laps, backend=backend,
                     timings=timings)  # fmt: skip
@@ -114,7 +115,7 @@ def remedies(laps: int, N: int, mu: float, backend: str, only: str = "", save: s
                  lap_time=run.book.lap_time, U=run.rec.U, X=run.rec.X, S=run.rec.S,
                  lap_start=run.book.lap_start, lap_end=run.book.lap_end)  # fmt: skip
     print(f"# {time.time() - t0:.0f} s; QP counts:",
-          {k: v for k, v in timings.items() if k.startswith("qp_")})  # fmt: skip
+          timings.qp)  # fmt: skip
     track = jaxdrift.paper80()
     for i, (name, *_) in enumerate(chosen):
         rows = _activity(run, i, cp, float(track.length))

@@ -16,6 +16,7 @@ from test_metrics import _synthetic_run
 
 import jaxdrift
 from jaxdrift import cli, commands
+from jaxdrift.sim.timings import Timings
 
 matplotlib.use("Agg")
 
@@ -24,7 +25,7 @@ matplotlib.use("Agg")
 def driver(monkeypatch):
     """The driver's stand-in; ``calls`` holds the keyword arguments of each call."""
     batch = _synthetic_run(jaxdrift.paper80()).batch
-    batch.timings.update(advance=0.5, prepare=0.25, steps=420)
+    batch = batch._replace(timings=Timings(advance=0.5, prepare=0.25, steps=420, timed_steps=420))
     calls = []
 
     def run_batch(plant, cp, track, **kwargs):

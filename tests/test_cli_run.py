@@ -9,6 +9,7 @@ from test_metrics import _synthetic_run
 
 import jaxdrift
 from jaxdrift import cli
+from jaxdrift.sim.timings import Timings
 
 matplotlib.use("Agg")
 
@@ -16,7 +17,7 @@ matplotlib.use("Agg")
 @pytest.fixture
 def stand_ins(monkeypatch):
     batch = _synthetic_run(jaxdrift.paper80()).batch
-    batch.timings.update(advance=0.5, prepare=0.25, steps=420)
+    batch = batch._replace(timings=Timings(advance=0.5, prepare=0.25, steps=420, timed_steps=420))
 
     def run_batch(*args, **kwargs):
         return batch

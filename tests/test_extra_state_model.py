@@ -117,8 +117,8 @@ def test_the_fused_solver_reads_the_layout_from_the_structure(run, track):
     plant, cp, r = run
     fused = run_batch(plant, cp, track, n_laps=LAPS, backend="structured_jit")
     t = fused.timings
-    assert t["qp_solves"] > 400 and t["qp_structured"] == t["qp_solves"]
-    assert t["qp_fallbacks"] == 0
+    assert t.qp["solves"] > 400 and t.qp["structured"] == t.qp["solves"]
+    assert t.qp["fallbacks"] == 0
     np.testing.assert_allclose(np.asarray(fused.rec.X), np.asarray(r.rec.X), rtol=0, atol=1e-6)
     np.testing.assert_allclose(np.asarray(fused.book.lap_time), np.asarray(r.book.lap_time),
                                rtol=1e-7)  # fmt: skip

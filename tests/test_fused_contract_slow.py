@@ -21,6 +21,7 @@ import pytest
 import jaxdrift
 from jaxdrift.sim.driver import run_batch
 from jaxdrift.sim.results import batch_dataset
+from jaxdrift.sim.timings import Timings
 
 pytestmark = pytest.mark.slow
 REFERENCE = json.loads((Path(__file__).parent / "data" / "main_case_reference.json").read_text())
@@ -38,7 +39,7 @@ def batches():
     cp, track = jaxdrift.ControllerParams(), jaxdrift.paper80()
     out = {}
     for name in ("daqp", "structured_jit"):
-        timings: dict = {}
+        timings = Timings()
         run = run_batch(plant, cp, track, methods=methods, n_laps=12, backend=name,
                         model=model, timings=timings)  # fmt: skip
         out[name] = (batch_dataset(run, plant, cp, track, methods, model=model), timings)
@@ -79,5 +80,5 @@ def test_the_fused_main_case_keeps_the_clarabel_reference(batches):
     assert first == ref["first_drift_lap"]
     np.testing.assert_allclose(laps, ref["lap_time"], rtol=5e-3)
     # every QP is accounted for: solved by the structured solver or by DAQP
-    assert timings["qp_structured"] + timings["qp_fallbacks"] == timings["qp_solves"]
-    assert timings["qp_solves"] == timings["steps"]
+    assert timings.qp["structured"] + timings.qp["fallbacks"] == timings.qp["solves"]
+    assert timings.qp["solves"] == timings.steps

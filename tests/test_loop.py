@@ -344,3 +344,16 @@ def test_recorded_plans_change_nothing_and_hold_what_the_controller_read(track, 
             np.testing.assert_array_equal(np.column_stack([sx[j], sy[j]]), pts[:, :2])
         px, _ = plans.plan_positions(ds, k)
         np.testing.assert_array_equal(px[steps], plan[a + steps, :, 0])
+
+
+def test_timings_keep_the_first_calls_apart(runs):
+    """The phases' first calls (tracing, compiling or loading them) are warmup: the timed
+    counts leave out the first loop step (advance) and the first MPC step (prepare, solve),
+    so a per-step figure is the steady state's; the value stores and reads back whole."""
+    from jaxdrift.sim.timings import Timings
+
+    t = runs[1][0].timings  # a batch of one
+    assert t.warmup > 0 and t.loop_steps > 500 and t.steps > 100
+    assert t.timed_loop_steps == t.loop_steps - 1 and t.timed_steps == t.steps - 1
+    assert t.advance > 0 and t.prepare > 0 and t.solve > 0
+    assert Timings.from_dict(t.as_dict()) == t

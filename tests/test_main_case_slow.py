@@ -21,6 +21,7 @@ import jaxdrift
 from jaxdrift.qp import get_backend
 from jaxdrift.sim.driver import run_batch
 from jaxdrift.sim.metrics import lap_table, run_to_dataset
+from jaxdrift.sim.timings import Timings
 
 pytestmark = pytest.mark.slow
 REFERENCE = json.loads((Path(__file__).parent / "data" / "main_case_reference.json").read_text())
@@ -114,11 +115,11 @@ def test_structured_backend_keeps_the_reference():
     Clarabel's by up to ~5e-6 in u on drift-lap QPs, and the drifting car amplifies it (DAQP:
     1.1e-3 relative on laps 10-12). The counters reach the timings; no QP is lost."""
     vp, cp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), jaxdrift.paper80()
-    timings: dict = {}
+    timings = Timings()
     run = run_batch(vp, cp, track, methods="be_lmpc", n_laps=12, backend="structured",
                     timings=timings)  # fmt: skip
     ds = run_to_dataset(run, vp, cp, track, method="be_lmpc")
-    counts = {k: v for k, v in timings.items() if k.startswith("qp_")}
+    counts = timings.qp
     print(f"\nmu = 0.6, be_lmpc, structured {counts}\n{lap_table(ds)}")  # shown with pytest -s
     ref = REFERENCE["cases"]["clarabel"]
     assert list(ds.event.values) == ref["event"]
@@ -127,8 +128,8 @@ def test_structured_backend_keeps_the_reference():
     assert str(ds.attrs["failed"]) == ref["failed"]
     np.testing.assert_allclose(ds.lap_time.values[:10], ref["lap_time"][:10], rtol=0, atol=5e-3)
     np.testing.assert_allclose(ds.lap_time.values, ref["lap_time"], rtol=5e-3)
-    assert timings["qp_solves"] == timings["steps"]
-    assert timings["qp_structured"] + timings["qp_fallbacks"] == timings["qp_solves"]
+    assert timings.qp["solves"] == timings.steps
+    assert timings.qp["structured"] + timings.qp["fallbacks"] == timings.qp["solves"]
 
 
 @pytest.mark.parametrize("backend", ["daqp", "daqp-cold"])

@@ -321,6 +321,14 @@ def test_run_report_writes_the_lap_table_and_three_figures(run_ds, tmp_path, mon
                     "assemble) 2.00 ms, solve 3.00 ms; plant (all steps) 4.5 s\n\nrun "
                     "stopped: lap 3 exceeded 900 steps\n")  # fmt: skip
     del ds.attrs["failed"]
+    # per step: the steady state's; the first calls (compiling or loading the phases) apart
+    from jaxdrift.sim.timings import Timings
+
+    t = Timings(prepare=2.0, solve=3.0, advance=4.5, warmup=21.0, steps=1007, timed_steps=1000)
+    ds.attrs["timings"] = json.dumps(t.as_dict())
+    assert report.main_case.run_summary(ds) == (
+        lap_table(ds) + "\n\nwall 12.3 s; compiling or loading the step 21.0 s; per MPC step: "
+        "prepare (linearise + assemble) 2.00 ms, solve 3.00 ms; plant (all steps) 4.5 s")
     # a fused run (structured_jit) times one jitted loop, not prepare and solve (which it
     # records as 0 and were printed as 0.00 ms)
     ds.attrs["timings"] = json.dumps({"fused": 18.0, "prepare": 0.0, "solve": 0.0, "plant": 0.0,

@@ -144,7 +144,7 @@ def test_refilled_lane_equals_the_same_lane_from_the_start(track, first_drift):
     # The first occupant is the first-drift run of its own (lane 0 from the start).
     n0 = int(first_drift.n_samples[0])
     np.testing.assert_array_equal(run.rec.X[0, :n0], first_drift.rec.X[0, :n0])
-    occupancy = run.timings["busy_slot_steps"] / run.timings["slot_steps"]
+    occupancy = run.timings.busy_slot_steps / run.timings.slot_steps
     assert 0.5 < occupancy <= 1.0
 
 

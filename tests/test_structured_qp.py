@@ -29,6 +29,7 @@ from jaxdrift.qp.condense import CondensedQP, condense_batch  # noqa: E402
 from jaxdrift.sim import kernels  # noqa: E402
 from jaxdrift.sim.driver import run_batch  # noqa: E402
 from jaxdrift.sim.results import batch_dataset  # noqa: E402
+from jaxdrift.sim.timings import Timings
 from jaxdrift.track import stadium  # noqa: E402
 
 STEPS = range(6, 390, 12)  # 32 control steps of a 400-step follower run
@@ -325,9 +326,9 @@ def closed_loops():
     track, methods = stadium(), ["be_lmpc", "fixed"]
     out = {}
     for name in ("daqp", "structured"):
-        timings: dict = {}
+        timings = Timings()
         run = run_batch(vp, cp, track, methods=methods, n_laps=4, backend=name, timings=timings)
-        out[name] = (run, batch_dataset(run, vp, cp, track, methods), timings)
+        out[name] = (run, batch_dataset(run, vp, cp, track, methods), timings.as_dict())
     return out
 
 
@@ -395,10 +396,10 @@ def test_the_traced_lanes_solve_is_the_host_path_fallbacks_and_warm_starts_inclu
 def fused_loop():
     """The batch of ``closed_loops`` with the fused step (``structured_jit``)."""
     vp, cp = jaxdrift.VehicleParams(mu=jnp.array([0.6, 1.0])), jaxdrift.ControllerParams()
-    timings: dict = {}
+    timings = Timings()
     run = run_batch(vp, cp, stadium(), methods=["be_lmpc", "fixed"], n_laps=4,
                     backend="structured_jit", timings=timings)  # fmt: skip
-    return run, timings
+    return run, timings.as_dict()
 
 
 def test_the_fused_step_drives_the_host_loops_closed_loop_bit_for_bit(closed_loops, fused_loop):
@@ -448,10 +449,10 @@ def test_the_fused_steps_fallbacks_are_the_host_loops_bit_for_bit():
     vp, cp = jaxdrift.VehicleParams(mu=jnp.array([0.6, 1.0])), jaxdrift.ControllerParams()
     runs = {}
     for name in ("structured", "structured_jit"):
-        timings: dict = {}
+        timings = Timings()
         run = run_batch(vp, cp, stadium(), methods=["be_lmpc", "fixed"], n_laps=4,
                         backend=get_backend(name, held_iter=1), timings=timings)  # fmt: skip
-        runs[name] = (run, timings)
+        runs[name] = (run, timings.as_dict())
     (host, th), (fused, tf) = runs["structured"], runs["structured_jit"]
     assert th["qp_fallbacks"] > 50 and th["qp_flagged"] == th["qp_fallbacks"]
     for part in ("book", "rec"):

@@ -13,6 +13,7 @@ import uuid
 import pytest
 
 from jaxdrift import cli, jobs
+from jaxdrift.sim.timings import Timings
 from jaxdrift.storage import lock, store
 from jaxdrift.sweep import calibration
 
@@ -396,7 +397,7 @@ def driven():
     import jaxdrift
 
     batch = _synthetic_run(jaxdrift.paper80()).batch
-    batch.timings.update(advance=0.5, prepare=0.25, steps=420)
+    batch = batch._replace(timings=Timings(advance=0.5, prepare=0.25, steps=420, timed_steps=420))
     return jobs.run_inputs(), batch
 
 

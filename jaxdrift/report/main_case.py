@@ -12,6 +12,7 @@ import numpy as np
 from jaxdrift.plotting import laps as lap_plots
 from jaxdrift.plotting.style import close
 from jaxdrift.sim.metrics import lap_table, lap_table_rows
+from jaxdrift.sim.timings import Timings
 from jaxdrift.storage import store
 
 # file stem -> figure of (ds, track)
@@ -26,23 +27,24 @@ def run_summary(ds) -> str:
     """The lap table of a run, then its timing line and why it stopped, when the Dataset
     carries them (``wall_time_s``, ``timings`` and ``failed`` attrs)."""
     text = lap_table(ds)
-    timings = json.loads(ds.attrs.get("timings", "{}") or "{}")
-    if "wall_time_s" in ds.attrs and timings.get("fused", 0) > 0:
+    stored = json.loads(ds.attrs.get("timings", "{}") or "{}")
+    t, wall = Timings.from_dict(stored), ds.attrs.get("wall_time_s")
+    # per step: the steady state's (the phases' first calls, which compile them, apart)
+    per = t.per_step_ms()
+    warm = f"; compiling or loading the step {t.warmup:.1f} s" if t.warmup else ""
+    if wall is not None and stored.get("fused", 0) > 0:
         # the fused step has no prepare or solve of its own to time: one jitted loop does both
-        per_step = 1e3 * timings["fused"] / max(timings.get("loop_steps", 0), 1)
-        fallbacks, solves = (int(timings.get(k, 0)) for k in ("qp_fallbacks", "qp_solves"))
         text += (
-            f"\n\nwall {float(ds.attrs['wall_time_s']):.1f} s; fused step (prepare, solve and "
-            f"plant in one jitted loop) {per_step:.2f} ms per step; {fallbacks} of {solves} QPs "
-            "went to DAQP"
+            f"\n\nwall {float(wall):.1f} s{warm}; fused step (prepare, solve and plant in one "
+            f"jitted loop) {per['fused']:.2f} ms per step; {t.qp.get('fallbacks', 0)} of "
+            f"{t.qp.get('solves', 0)} QPs went to DAQP"
         )
-    elif "wall_time_s" in ds.attrs and {"prepare", "solve", "plant"} <= set(timings):
-        steps = max(timings.get("steps", 0), 1)
+    elif wall is not None and {"prepare", "solve"} <= set(stored):
+        plant = stored.get("plant", t.advance)  # results stored before warmup named it so
         text += (
-            f"\n\nwall {float(ds.attrs['wall_time_s']):.1f} s; per MPC step: prepare "
-            f"(linearise + assemble) {1e3 * timings['prepare'] / steps:.2f} ms, solve "
-            f"{1e3 * timings['solve'] / steps:.2f} ms; plant (all steps) "
-            f"{timings['plant']:.1f} s"
+            f"\n\nwall {float(wall):.1f} s{warm}; per MPC step: prepare (linearise + "
+            f"assemble) {per['prepare']:.2f} ms, solve {per['solve']:.2f} ms; plant (all "
+            f"steps) {plant:.1f} s"
         )
     if "lap_time_bound" in ds and ds["lap_time_bound"].ndim == 0:
         text += "\n\n" + bound_line(ds)

@@ -28,6 +28,7 @@ import copy
 import signal
 import threading
 import time
+from dataclasses import replace
 from functools import partial
 from typing import NamedTuple
 
@@ -46,6 +47,7 @@ from jaxdrift.qp.lanes import COMPILER_OPTIONS, LANE_WIDTH
 from jaxdrift.sim import loop
 from jaxdrift.sim.rules import method_code
 from jaxdrift.sim.stop import StopRule
+from jaxdrift.sim.timings import Timings
 from jaxdrift.track.geometry import Track
 
 MODEL_FRICTION = ("scalar", "map")
@@ -63,7 +65,15 @@ class BatchRun(NamedTuple):
     rec: loop.Record
     n_samples: np.ndarray
     method: np.ndarray
-    timings: dict
+    timings: Timings
+
+
+def fresh_start(solved_before, need, lap, lap_before):
+    """The warm-start rule of both loops: a lane's solver starts afresh (no working set from
+    the step before) when it was not solved at the previous step (first MPC step, fallback,
+    failure, a new occupant), its plan was just refreshed or its lap changed. numpy or JAX
+    arrays alike; a loop then remembers ``status == 0`` and the lap of the step."""
+    return ~solved_before | need | (lap != lap_before)
 
 
 _CACHE: dict = {}
@@ -239,7 +249,7 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
             rec = st.rec._replace(X=st.rec.X.at[lanes, st.plant.k].set(st.plant.x),
                                   S=st.rec.S.at[lanes, st.plant.k].set(st.plant.s_unw))  # fmt: skip
             st = st._replace(rec=rec)
-            fresh = ~a.solved_before | need | (lap != a.lap_before)
+            fresh = fresh_start(a.solved_before, need, lap, a.lap_before)
 
             def mpc(st, warm, pend):
                 qp, Xw, Uw = prep_all(st, codes, model, cp, track)
@@ -361,7 +371,7 @@ def _host_one(lane_state: loop.LoopState):
 def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods="be_lmpc",
               n_laps: int = 12, backend="clarabel", model: VehicleParams | None = None,
               model_friction: str = "scalar", max_lap_steps: int | None = None, progress=None,
-              max_steps: int | None = None, timings: dict | None = None,
+              max_steps: int | None = None, timings: Timings | None = None,
               on_interrupt: str = "raise", stop: StopRule | None = None,
               slots: int | None = None, on_finish=None,
               record_plans: bool = False) -> BatchRun:  # fmt: skip
@@ -380,10 +390,12 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         :func:`loop.lap_step_limit` (at least 3000; twice what its path follower needs on
         this track). None: the largest of the batch's own limits.
       max_steps: stop after this many control steps (benchmarks; results are partial).
-      timings: dict to accumulate per-phase wall times into.
+      timings: a :class:`~jaxdrift.sim.timings.Timings` this run's are added to (a
+        caller may read it while the run goes on, as a progress bar does); None: a new
+        one. The returned run holds a copy.
       on_interrupt: ``"raise"`` (Ctrl-C raises ``KeyboardInterrupt`` as usual) or
         ``"stop"``: Ctrl-C ends the loop after the step under way and the batch is
-        returned as it stands, with ``timings["interrupted"] = True`` (its last lap is
+        returned as it stands, with ``timings.interrupted = True`` (its last lap is
         unfinished). Only in the main thread; elsewhere it acts as ``"raise"``.
       stop: the stop rule (:func:`jaxdrift.sim.stop.make_rule`, scalar or per-instance
         leaves); None = every instance runs its ``n_laps``.
@@ -397,18 +409,17 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         :class:`BatchRun` of that instance alone (batch axis of one), e.g. to store it.
       record_plans: the record also keeps every step's plan (``rec.plan``, ``rec.plan_U``;
         NaN where the MPC did not drive) and the arc length its safe set was read at
-        (``rec.sigma_N``):
-        what the film draws (:mod:`jaxdrift.analysis.plans`). Off: the loop is the same
-        computation, bit for bit.
+        (``rec.sigma_N``): what the film draws (:mod:`jaxdrift.analysis.plans`). Off: the
+        loop is the same computation, bit for bit.
 
-    ``timings`` gains ``slot_steps`` (lane-steps stepped, the lanes that pad the last group
-    to :data:`LANE_WIDTH` not counted) and ``busy_slot_steps`` (those whose lane held an
-    unfinished instance): their ratio is the slot occupancy; ``lane_width`` and
-    ``lane_groups`` (the groups of ``slots`` lanes) say how the phases ran; a fused
-    run (``runs_on = "jit"``) counts its steps' time under ``fused`` (no separate prepare,
-    solve and advance times; progress comes once per call, not per step); with a
-    backend whose warm-start state counts its outcomes (``counts``), ``qp_<name>`` of each
-    (e.g. ``qp_solves``, ``qp_fallbacks`` of the structured backend).
+    ``timings`` (:class:`~jaxdrift.sim.timings.Timings`): the host loop times ``prepare``
+    (fresh follower plans, linearisation, assembly), ``solve`` and ``advance``; a fused
+    run (``runs_on = "jit"``) its calls under ``fused`` (progress comes once per call, not
+    per step); the phases' first calls under ``warmup``. ``slot_steps`` counts lane-steps
+    (the lanes that pad the last group to :data:`LANE_WIDTH` not counted),
+    ``busy_slot_steps`` those whose lane held an unfinished instance; ``lane_width`` and
+    ``lane_groups`` say how the phases ran; ``qp`` holds the outcome counts of a backend
+    whose warm-start state keeps them (``solves``, ``fallbacks`` of the structured one).
     """
     B, plant_b, model_b, cp_b = batch_of(plant, model, cp)
     if (plant_b.model.state_names, plant_b.model.input_names) != (
@@ -516,16 +527,26 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         # donated state must own its buffers
         groups = [jax.tree_util.tree_map(lambda a: jnp.array(a, copy=True), st)
                   for st in groups]  # fmt: skip
-    timings = timings if timings is not None else {}
-    if fused:
-        timings.setdefault("fused", 0)
-    for key in ("prepare", "solve", "advance", "host", "steps", "loop_steps", "slot_steps",
-                "busy_slot_steps"):  # fmt: skip
-        timings.setdefault(key, 0)
-    timings["lane_width"], timings["lane_groups"] = W, G
+    timings = Timings() if timings is None else timings
+    timings.lane_width, timings.lane_groups = W, G
+    # the phases' first calls trace and compile them (or load them from the cache): that
+    # time is warmup, and the steps it covered are not timed (Timings)
+    first = {"advance": True, "prepare": True, "chunk": True, "finish": True}
     finished: dict[int, tuple] = {}  # instance -> (book, record, n_samples) on the host
     laps_finished = 0  # laps of the instances already handed over
     laps_done = 0
+
+    def report(done, laps, always=False):
+        """Progress, from one place for both loops: the laps of the instances handed over
+        (their budget) and those of the lanes (a done lane counts its budget), when the
+        count moved."""
+        nonlocal laps_done
+        total = laps_finished + int(np.sum(np.where(np.asarray(done, bool), n_laps,
+                                                    np.asarray(laps, np.int64))))  # fmt: skip
+        if total != laps_done or always:
+            laps_done = total
+            progress(laps_done, B * n_laps)
+
     if on_interrupt not in ("raise", "stop"):
         raise ValueError(f"on_interrupt = {on_interrupt!r}; allowed: 'raise', 'stop'")
 
@@ -533,9 +554,9 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         finished[i] = one
         if on_finish is not None:
             book, rec, n = one
-            on_finish(i, BatchRun(type(book)(*(a[None] for a in book)),
-                                  type(rec)(*(a[None] for a in rec)), np.array([n]),
-                                  np.asarray(codes_all[i : i + 1]), {}))  # fmt: skip
+            rec1 = jax.tree_util.tree_map(lambda a: a[None], rec)  # None fields stay None
+            on_finish(i, BatchRun(type(book)(*(a[None] for a in book)), rec1, np.array([n]),
+                                  np.asarray(codes_all[i : i + 1]), Timings()))  # fmt: skip
 
     def read_flags():
         return np.asarray(_flags_all(groups))[:S]
@@ -546,7 +567,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         if fused:  # the groups step apart: the one furthest behind decides
             behind = g_steps[~g_over]
             return behind.size == 0 or int(behind.min()) < max_steps
-        return timings["loop_steps"] < max_steps
+        return timings.loop_steps < max_steps
 
     # With "stop", Ctrl-C only sets a flag that the loop reads between steps: an exception
     # in the middle of a step could leave ``state`` pointing at buffers already donated to
@@ -591,11 +612,12 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
             need, active = flags[:, 1].astype(bool), flags[:, 2].astype(bool)
             laps = flags[:, 3].astype(np.int64)
             was_done = done
-            timings["host"] += time.perf_counter() - th
+            timings.host += time.perf_counter() - th
             if done.all() and next_up >= B:
                 break
             if fused:
                 t0 = time.perf_counter()
+                compile_s = 0.0  # a finishing step compiled here, within this pass
                 refill = jnp.asarray(next_up < B)
                 gdone = np.concatenate([done, np.ones(S_pad - S, bool)]).reshape(G, W).all(1)
                 g_over |= gdone & (next_up >= B)  # nothing left to run in these groups
@@ -617,9 +639,13 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                             p.qp, np.zeros(p.qp.f.shape), np.full(W, -1, np.int32),
                             jax.device_get(aux[g].warm), np.asarray(p.back),
                             np.asarray(p.fresh), structure)  # fmt: skip
+                        tf = time.perf_counter()
                         groups[g], aux[g] = finish(groups[g], aux[g], y, status, w, p.Xw,
                                                    p.Uw, p.back, codes_g, plant_g, model_g,
                                                    cp_g, track, rule_g)  # fmt: skip
+                        if first["finish"]:
+                            jax.block_until_ready(aux[g].warm)
+                            compile_s, first["finish"] = time.perf_counter() - tf, False
                     a = aux[g]
                     seen = jax.device_get((a.loop_steps, a.busy, a.steps, a.counts,
                                            a.was_done))  # fmt: skip
@@ -630,29 +656,32 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                     if delta[0] <= 0:  # the chunk's stop rule and the loop's disagree
                         raise RuntimeError("a fused chunk made no step")
                     g_steps[g] += delta[0]
-                    timings["slot_steps"] += (lanes.stop - lanes.start) * delta[0]
-                    timings["busy_slot_steps"] += delta[1]
-                    timings["steps"] += delta[2]
+                    timings.slot_steps += (lanes.stop - lanes.start) * delta[0]
+                    timings.busy_slot_steps += delta[1]
+                    timings.steps += delta[2]
                     fused_seen[g] = tuple(int(x) for x in seen[:3]) + (np.asarray(seen[3]),)
                 # the loop's steps are those of the group that ran longest
-                timings["loop_steps"] += int(g_steps.max()) - base
-                timings["fused"] += time.perf_counter() - t0
+                made, spent = int(g_steps.max()) - base, time.perf_counter() - t0
+                timings.loop_steps += made
+                if first["chunk"]:  # the chunk was compiled by this pass's first call
+                    timings.warmup += spent
+                    first["chunk"] = False
+                else:
+                    timings.warmup += compile_s
+                    timings.fused += spent - compile_s
+                    timings.timed_loop_steps += made
                 if progress is not None:
                     flags = read_flags()
-                    done, laps = flags[:, 0].astype(bool), flags[:, 3].astype(np.int64)
-                    total = laps_finished + int(np.sum(np.where(done, n_laps, laps)))
-                    if total != laps_done:
-                        laps_done = total
-                        progress(laps_done, B * n_laps)
+                    report(flags[:, 0], flags[:, 3])
                 continue
-            timings["loop_steps"] += 1
-            timings["slot_steps"] += S
-            timings["busy_slot_steps"] += int(np.sum(~done))
+            timings.loop_steps += 1
+            timings.slot_steps += S
+            timings.busy_slot_steps += int(np.sum(~done))
+            t0 = time.perf_counter()
             # the padding lanes (done from the start) never need a plan nor run the MPC
             need_g = np.concatenate([need & active, np.zeros(S_pad - S, bool)]).reshape(G, W)
             for g in np.flatnonzero(need_g.any(axis=1)):
                 groups[g] = refresh(groups[g], params[g][1], params[g][2], track)
-            t0 = time.perf_counter()
             idx = np.flatnonzero(active)
             if idx.size:
                 out = [prep(groups[g], params[g][3], params[g][1], params[g][2], track)
@@ -675,10 +704,9 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
             z = np.zeros((S_pad, n_z))
             status = np.full(S_pad, -1, np.int32)
             t1 = time.perf_counter()
-            timings["prepare"] += t1 - t0
             z_g = None
             if idx.size and warm is not None:
-                fresh = ~solved_before[idx] | need[idx] | (laps[idx] != lap_before[idx])
+                fresh = fresh_start(solved_before[idx], need[idx], laps[idx], lap_before[idx])
                 if on_device:
                     sol = solver.solve_condensed_lanes(qps, idx, warm, fresh)
                 else:
@@ -688,8 +716,6 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                 # on the JAX side: Gx never comes to the host
                 z_g = [_expand(*rollouts[g], jnp.asarray(y[g * W : (g + 1) * W]))
                        for g in range(G)]  # fmt: skip
-                timings["solve"] += time.perf_counter() - t1
-                timings["steps"] += idx.size
             elif idx.size:
                 kind = type(qps[0])
                 for j, i in enumerate(idx):
@@ -697,8 +723,15 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                     sol = solver.solve_condensed(one) if condensed else solver.solve(QPData(*one))
                     status[i] = int(sol.status)
                     z[i] = np.where(np.isfinite(sol.x), sol.x, 0.0)
-                timings["solve"] += time.perf_counter() - t1
-                timings["steps"] += idx.size
+            t_solved = time.perf_counter()
+            if idx.size and first["prepare"]:  # refresh, prepare and solve compiled here
+                timings.warmup += t_solved - t0
+                first["prepare"] = False
+            elif idx.size:
+                timings.prepare += t1 - t0
+                timings.solve += t_solved - t1
+                timings.timed_steps += idx.size
+            timings.steps += idx.size
             solved_before, lap_before = status[:S] == 0, laps
             t2 = time.perf_counter()
             z_g = [jnp.asarray(a) for a in groups_of(z)] if z_g is None else z_g
@@ -709,18 +742,20 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                 groups[g] = advance(groups[g], z_g[g], status_g[g], Xw_g[g], Uw_g[g], codes_g,
                                     plant_g, model_g, cp_g, track, rule_g)  # fmt: skip
             # No sync here: the step runs while the loop goes on to read its flags (that wait
-            # is counted under "host").
-            timings["advance"] += time.perf_counter() - t2
+            # is counted under "host"); a first call is traced and compiled before it returns.
+            if first["advance"]:
+                timings.warmup += time.perf_counter() - t2
+                first["advance"] = False
+            else:
+                timings.advance += time.perf_counter() - t2
+                timings.timed_loop_steps += 1
             if progress is not None:
-                total = laps_finished + int(np.sum(np.where(done, n_laps, laps)))
-                if total != laps_done:
-                    laps_done = total
-                    progress(laps_done, B * n_laps)
+                report(done, laps)
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
     if interrupted:
-        timings["interrupted"] = True
+        timings.interrupted = True
     # A backend that counts its outcomes (the structured one: solves, structured,
     # fallbacks, kkt_failures, ...) reports them as qp_<name>, summed over runs like the
     # times, so that a run or a study states its fallback rate.
@@ -729,8 +764,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         counts = dict(zip(COUNT_NAMES, map(int, total_counts), strict=True))
     else:
         counts = getattr(warm, "counts", {})
-    for name, count in counts.items():
-        timings[f"qp_{name}"] = timings.get(f"qp_{name}", 0) + int(count)
+    timings.count_qp(counts)
     # One idle step records every instance's final state (fused: with the chunk's finishing
     # step, so that no host-loop phase is compiled for it).
     Xw, Uw = idle_warm
@@ -747,7 +781,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     lanes_host = lambda leaf: np.concatenate([np.asarray(leaf(st)) for st in groups])[:S]  # noqa: E731
     if progress is not None:
         done_end, lap_end = lanes_host(lambda st: st.book.done), lanes_host(lambda st: st.book.lap)
-        progress(laps_finished + int(np.sum(np.where(done_end, n_laps, lap_end))), B * n_laps)
+        report(done_end, lap_end, always=True)
     codes_np = np.asarray(codes_all)
     if S == B:  # every instance sat in its own lane from the start
         n_samples = lanes_host(lambda st: st.plant.k) + 1
@@ -759,9 +793,9 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                               for f in range(len(groups[0].book))))  # fmt: skip
         if on_finish is not None:
             for i in range(B):
-                on_finish(i, BatchRun(_take(book, slice(i, i + 1)), _take(rec, slice(i, i + 1)),
-                                      n_samples[i : i + 1], codes_np[i : i + 1], {}))  # fmt: skip
-        return BatchRun(book, rec, n_samples, codes_np, dict(timings))
+                one = (_take(book, slice(i, i + 1)), _take(rec, slice(i, i + 1)))
+                on_finish(i, BatchRun(*one, n_samples[i : i + 1], codes_np[i : i + 1], Timings()))
+        return BatchRun(book, rec, n_samples, codes_np, replace(timings, qp=dict(timings.qp)))
     for lane in range(S):  # the lanes' last occupants
         g, j = divmod(lane, W)
         hand_over(int(lane_of[lane]), _host_one(_take(groups[g], j)))
@@ -778,4 +812,4 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     rec = jax.tree_util.tree_map(lambda fill, *mine: np.stack([pad(a, fill[0]) for a in mine]),
                                  empty[1], *(o[1] for o in order))  # fmt: skip
     book = loop.LapBook(*(np.stack([o[0][f] for o in order]) for f in range(len(order[0][0]))))
-    return BatchRun(book, rec, n_samples, codes_np, dict(timings))
+    return BatchRun(book, rec, n_samples, codes_np, replace(timings, qp=dict(timings.qp)))

@@ -37,6 +37,7 @@ from jaxdrift.sim.detector import DetectorParams, detect_laps, first_drift_lap
 from jaxdrift.sim.driver import BatchRun
 from jaxdrift.sim.loop import LapBook, Record
 from jaxdrift.sim.stop import stop_text
+from jaxdrift.sim.timings import Timings
 from jaxdrift.storage.scope import numerics_scope
 from jaxdrift.track.friction import friction_map_table
 from jaxdrift.track.geometry import Track
@@ -577,7 +578,7 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
         delta_max=float(np.max(np.asarray(cp.delta_max))),
         **{k: float(np.max(det_cfg[k])) for k in ("beta_th_rad", "r_th", "rho_th", "t_d")},
         config=json.dumps(cfg, sort_keys=True), versions=json.dumps(_versions(), sort_keys=True),
-        timings=json.dumps({k: float(v) for k, v in dict(run.timings).items()}),
+        timings=json.dumps(run.timings.as_dict()),
         title=f"BE-LMPC laps on {track.name}: {B} instance{'s' if B > 1 else ''}",
         source=source_text(),
     )  # fmt: skip
@@ -653,4 +654,5 @@ def hand_run(X, U, s_unwrapped, e_y, qp_status, mode, lap_start, lap_end, lap_ti
         lap_end=f(lap_end, np.int64), lap_time=f(lap_time), accepted=f(accepted, bool),
         reject=f(reject, np.int64), eta_lap=f(eta),
     )  # fmt: skip
-    return BatchRun(book, rec, np.array([K]), np.zeros(1, np.int32), dict(timings or {}))
+    return BatchRun(book, rec, np.array([K]), np.zeros(1, np.int32),
+                    Timings.from_dict(timings or {}))  # fmt: skip

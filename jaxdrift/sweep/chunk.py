@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import json
 
+import jax
 import numpy as np
 
+from jaxdrift.sim.timings import Timings
 from jaxdrift.sweep import axes
 
 
@@ -46,7 +48,7 @@ def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehic
                    model_friction: str = "scalar", max_lap_steps: int | None = None,
                    progress=None, stop=(), settle_tol: float = 1e-3,
                    slots: int | None = None, on_instance=None,
-                   timings: dict | None = None):  # fmt: skip
+                   timings: Timings | None = None):  # fmt: skip
     """Dataset of the chunk's instances along dim ``instance`` (their global indices), with
     each swept value as an ``instance`` coordinate named by its axis.
 
@@ -80,7 +82,8 @@ def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehic
     label = lambda run, js: _labelled(run, names, [rows[j] for j in js],  # noqa: E731
                                       [instances[j] for j in js], track, vehicle, controller,
                                       model, detector, model_friction)  # fmt: skip
-    take = lambda tree, at: type(tree)(*(np.asarray(a)[at] for a in tree))  # noqa: E731
+    # tree_map: a record's fields it does not keep (None) stay None
+    take = lambda tree, at: jax.tree_util.tree_map(lambda a: np.asarray(a)[at], tree)  # noqa: E731
     parts = []
 
     def finished(u, one):  # every instance that shares simulated row u
@@ -103,11 +106,11 @@ def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehic
                     model_friction=model_friction, max_lap_steps=max_lap_steps,
                     progress=progress, stop=rule, slots=slots, timings=timings,
                     on_finish=finished if on_instance is not None else None)  # fmt: skip
-    use = {k: int(run.timings.get(k, 0)) for k in ("slot_steps", "busy_slot_steps")}
+    use = {"slot_steps": run.timings.slot_steps, "busy_slot_steps": run.timings.busy_slot_steps}
     steps = int(np.sum(run.n_samples))
     if on_instance is not None:
         ds = combine_chunks(parts)
-        ds.attrs["timings"] = json.dumps({k: float(v) for k, v in run.timings.items()})
+        ds.attrs["timings"] = json.dumps(run.timings.as_dict())
     else:
         # Expand to one entry per instance (a no-op without detector axes).
         ds = label(BatchRun(take(run.book, pick), take(run.rec, pick), run.n_samples[pick],

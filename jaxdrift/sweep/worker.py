@@ -220,6 +220,7 @@ def run_chunk(task: ChunkTask) -> dict:
         if track_digest(track) != task.track_digest:
             raise InputChanged(f"track {name!r} changed since the study started; "
                                "run the study again")  # fmt: skip
+    from jaxdrift.sim.timings import Timings
     from jaxdrift.sweep import progress as lap_progress
 
     # Continuous batching hands each instance over as it finishes: it is stored at once
@@ -229,9 +230,9 @@ def run_chunk(task: ChunkTask) -> dict:
     todo = [j for j, i in enumerate(task.instances) if i not in stored]
     n_all = len(task.instances) * task.laps
 
-    timings: dict = {}  # the driver's live counters: the marker carries its steps
+    timings = Timings()  # the driver's live counters: the marker carries its steps
     share = len(stored) / len(task.instances) if n_all else 1.0
-    marker = lap_progress.ChunkMarker(task.path, lambda: timings.get("loop_steps", 0), share)
+    marker = lap_progress.ChunkMarker(task.path, lambda: timings.loop_steps, share)
 
     def laps_done(done, total):  # read by the study's lap counter (jaxdrift.sweep.progress)
         marker.laps((len(stored) * task.laps + done) / n_all if n_all else 1.0)

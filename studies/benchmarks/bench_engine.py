@@ -88,6 +88,7 @@ from jaxdrift.qp import get_backend
 from jaxdrift.qp.condense import dynamics_from_qp
 from jaxdrift.sim import loop
 from jaxdrift.sim.driver import run_batch
+from jaxdrift.sim.timings import Timings
 from jaxdrift.track import track_from_segments
 
 SKIP = 3  # MPC steps left out of each window (first solver calls, plan-refresh compile)
@@ -138,9 +139,9 @@ class Marked:
             self.warm_starts = inner.warm_starts
 
     def _mark(self, fn, *args):
-        if self.timings["loop_steps"] != self._last:
-            self._last = self.timings["loop_steps"]
-            self.marks.append((time.perf_counter(), time.process_time(), dict(self.timings)))
+        if self.timings.loop_steps != self._last:
+            self._last = self.timings.loop_steps
+            self.marks.append((time.perf_counter(), time.process_time(), self.timings.as_dict()))
         return fn(*args)
 
     def solve(self, d):
@@ -162,7 +163,7 @@ def measure_batch(B, spec, n_steps, Xw, Uw, barrier=None, mu=None):
     run_batch(vp, cp, track, n_laps=6, backend=get_backend(name, **options), max_steps=5)
     if barrier is not None:
         barrier.wait()
-    timings: dict = {}
+    timings = Timings()
     solver = Marked(get_backend(name, **options), timings)
     t0 = time.perf_counter()
     run_batch(vp, cp, track, n_laps=6, backend=solver, max_steps=n_steps, timings=timings)
@@ -170,7 +171,7 @@ def measure_batch(B, spec, n_steps, Xw, Uw, barrier=None, mu=None):
     d = {k: b[k] - a[k] for k in ("prepare", "solve", "steps", "loop_steps")}
     out = dict(wall=w1 - w0, cpu=c1 - c0, qps=d["steps"], lin=lin_s * d["loop_steps"],
                prep=d["prepare"], solve=d["solve"], total=time.perf_counter() - t0,
-               loop_steps=timings["loop_steps"])  # fmt: skip
+               loop_steps=timings.loop_steps)  # fmt: skip
     # the window's solves: from the SKIP-th step with a QP to the one before the last mark
     window = solver.batches[SKIP : len(solver.marks) - 1]
     if window:
@@ -204,7 +205,7 @@ def measure_single(vp, cp, track):
                 ref.append(d)  # one full QP for the equality check
             return sol
 
-    timings: dict = {}
+    timings = Timings()
     solver = Marked(Rec(), timings)
     t0 = time.perf_counter()
     run = run_batch(vp, cp, track, n_laps=4, backend=solver, timings=timings)
@@ -445,7 +446,7 @@ def window_by_difference(B, name, n_mpc, first_mpc, barrier=None, mu=None):
     cp, track = jaxdrift.ControllerParams(), stadium()
 
     def run(steps):
-        timings: dict = {}
+        timings = Timings()
         c0, t0 = time.process_time(), time.perf_counter()
         run_batch(vp, cp, track, n_laps=6, backend=get_backend(name), max_steps=steps,
                   timings=timings)  # fmt: skip

@@ -38,7 +38,7 @@ first, so that its compiles (driver phases, solver buckets) are out of the windo
 wall time per instance-step over the MPC window (from the ``SKIP``-th step with a solve to
 the last; prepare, solve, plant and host work together), the solve phase's share of it
 (the driver's ``timings``), the ratio to DAQP's, and the run's counters of the structured
-backend (``timings["qp_*"]``: fallbacks / solves, KKT failures). Noisy on a shared machine:
+backend (``timings.qp``: fallbacks / solves, KKT failures). Noisy on a shared machine:
 the load is printed with each row.
 
 ``--fused [B ...]`` (default 16 64) prints only the fused-step rows (:func:`fused_rows`):
@@ -62,6 +62,7 @@ import jaxdrift
 from jaxdrift.qp import get_backend
 from jaxdrift.qp.backends import structured as st
 from jaxdrift.qp.condense import CondensedQP, condense_batch
+from jaxdrift.sim.timings import Timings
 
 CALLS = 24
 
@@ -207,7 +208,7 @@ class Timed:
     def _mark(self, fn, qp, slots, *rest):
         if self.stop_after is not None and len(self.marks) >= self.stop_after:
             raise _Stop
-        self.marks.append((time.perf_counter(), dict(self.timings), len(slots)))
+        self.marks.append((time.perf_counter(), self.timings.as_dict(), len(slots)))
         return fn(qp, slots, *rest)
 
     def solve_condensed_batch(self, *args):
@@ -238,7 +239,7 @@ def closed_loop_rows(batches, mpc_steps: int):
             except _Stop:
                 pass
             first_mpc = probe.marks[0][1]["loop_steps"] if first_mpc is None else first_mpc
-            timings: dict = {}
+            timings = Timings()
             solver = Timed(get_backend(name), timings, host_path)
             run_batch(vp, cp, track, n_laps=6, backend=solver, timings=timings,
                       max_steps=first_mpc + mpc_steps)  # fmt: skip
@@ -248,9 +249,9 @@ def closed_loop_rows(batches, mpc_steps: int):
             solve = 100 * (b["solve"] - a["solve"]) / (t1 - t0)
             base = ms if base is None else base
             if "qp_solves" in timings:
-                n, f = timings["qp_solves"], timings["qp_fallbacks"]
+                n, f = timings.qp["solves"], timings.qp["fallbacks"]
                 fb = f"{f} / {n} ({100 * f / max(n, 1):.1f} %)"
-                kkt = str(timings["qp_kkt_failures"])
+                kkt = str(timings.qp["kkt_failures"])
             else:
                 fb, kkt = "-", "-"
             print(f"| {B} | {label} | {ms:.3f} | {solve:.0f} | {base / ms:.2f}x | {fb} | {kkt} | "
@@ -261,7 +262,7 @@ def _run_to(vp, cp, track, name, steps):
     """Wall time and timings of a run stopped after ``steps`` control steps."""
     from jaxdrift.sim.driver import run_batch
 
-    timings: dict = {}
+    timings = Timings()
     t0 = time.perf_counter()
     run_batch(vp, cp, track, n_laps=6, backend=get_backend(name), timings=timings,
               max_steps=steps)  # fmt: skip

@@ -42,6 +42,7 @@ import jax.numpy as jnp  # noqa: E402
 import jaxdrift  # noqa: E402
 from jaxdrift.qp import get_backend  # noqa: E402
 from jaxdrift.sim.driver import run_batch  # noqa: E402
+from jaxdrift.sim.timings import Timings  # noqa: E402
 from jaxdrift.track import stadium  # noqa: E402
 
 SKIP = 3
@@ -118,7 +119,7 @@ def main():
     vp = jaxdrift.VehicleParams(mu=jnp.linspace(0.6, 1.2, B))
 
     def run(steps, trace=None):
-        timings: dict = {}
+        timings = Timings()
         if trace:
             jax.profiler.start_trace(trace)
         t0 = time.perf_counter()
