@@ -328,7 +328,8 @@ def test_run_report_writes_the_lap_table_and_three_figures(run_ds, tmp_path, mon
     ds.attrs["timings"] = json.dumps(t.as_dict())
     assert report.main_case.run_summary(ds) == (
         lap_table(ds) + "\n\nwall 12.3 s; compiling or loading the step 21.0 s; per MPC step: "
-        "prepare (linearise + assemble) 2.00 ms, solve 3.00 ms; plant (all steps) 4.5 s")
+        "prepare (linearise + assemble) 2.00 ms, solve 3.00 ms; plant (all steps) 4.5 s"
+    )
     # a fused run (structured_jit) times one jitted loop, not prepare and solve (which it
     # records as 0 and were printed as 0.00 ms)
     ds.attrs["timings"] = json.dumps({"fused": 18.0, "prepare": 0.0, "solve": 0.0, "plant": 0.0,
