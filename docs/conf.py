@@ -5,6 +5,7 @@ the CLI, spec-key and schema references generated from the code (reference_block
 Build: ``sphinx-build -W -b html docs docs/_build/html``; ``-D nb_execution_mode=off``
 renders the notebooks without running them (seconds instead of minutes)."""
 
+import os
 import sys
 from pathlib import Path
 
@@ -34,6 +35,8 @@ exclude_patterns = [
     "notebooks/.ipynb_checkpoints",
 ]
 nb_custom_formats = {".py": ["jupytext.reads", {"fmt": "py:percent"}]}
+# the notebooks' progress bars as text: a rendered page holds no widget state
+os.environ.setdefault("JAXDRIFT_PROGRESS", "text")
 nb_execution_mode = "auto"  # run the notebooks that have no outputs: all of them
 nb_execution_timeout = 900
 nb_execution_raise_on_error = True  # a notebook that fails is a failed build

@@ -271,10 +271,10 @@ def _bound(on: bool):
 
 
 def _bar(progress, total: int, desc: str, laps: int | None = None):
-    """``progress``: True for a text bar, a callable ``(done, total)``, or None/False. The
-    bar is the command line's (:class:`~jaxdrift.report.progress.LapProgress`: rate measured
-    after compilation, closed at the last lap); text, not a widget, so that it
-    is the same in a terminal and a notebook."""
+    """``progress``: True for a bar, a callable ``(done, total)``, or None/False. The bar is
+    the command line's (:class:`~jaxdrift.report.progress.LapProgress`: rate measured after
+    compilation, closed at the last lap), drawn as a widget in a live Jupyter kernel
+    (:func:`~jaxdrift.report.progress.bar_class`)."""
     if callable(progress):
         return progress, lambda: None
     if not progress:
@@ -297,7 +297,8 @@ def run(mu: float = 0.6, *, controller: dict | None = None, detector: dict | Non
         controller: ``ControllerParams`` fields, e.g. ``{"N": 40}`` (``--set controller.N=40``).
         detector: drift thresholds, e.g. ``{"beta_th_deg": 10}`` (``--set detector...``).
         bound: attach the minimum-time bound (False: ``--no-bound``).
-        progress: True for a text progress bar, a callable ``(laps_done, laps)``, or False.
+        progress: True for a progress bar (a widget in a Jupyter kernel), a callable
+            ``(laps_done, laps)``, or False.
         **options: the other options of ``jaxdrift run``, by their Python names and with
             its defaults: ``method`` ("be_lmpc"), ``laps`` (12), ``track`` ("paper80"),
             ``lambda_x`` (0.5), ``backend`` ("clarabel"), ``model_mu``, ``tire``,

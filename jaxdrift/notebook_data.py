@@ -47,9 +47,9 @@ def quick_study(out_dir: Path, mu=(0.4, 0.6, 1.0), laps: int = 6) -> Path:
     spec = parse_spec({"name": "quick", "kind": "sweep", "track": "stadium", "laps": laps,
                        "backend": "daqp", "output": str(out_dir), "bound": False,
                        "sweep": {"mu": [float(m) for m in mu]}})  # fmt: skip
-    from tqdm import tqdm  # text, not a widget: it reads the same in a terminal and a notebook
+    from jaxdrift.report.progress import bar_class
 
-    bar = tqdm(total=len(mu) * laps, desc="quick study", unit="lap")
+    bar = bar_class()(total=len(mu) * laps, desc="quick study", unit="lap")
     try:
         run_study(spec, progress=lambda done, total: bar.update(done - bar.n), log=bar.write)
     finally:
@@ -225,6 +225,10 @@ def execute_notebook(path: Path, cwd: Path, timeout: float = 600.0):
 def _execute(nb, cwd: Path, timeout: float):
     import nbclient
 
+    from jaxdrift.report.progress import PROGRESS_ENV
+
+    # the kernel inherits it: text bars, so the saved outputs and exports hold no widget state
+    os.environ.setdefault(PROGRESS_ENV, "text")
     client = nbclient.NotebookClient(nb, timeout=timeout, kernel_name="python3",
                                      resources={"metadata": {"path": str(cwd)}})  # fmt: skip
     client.on_cell_start = lambda **_: _poll_shell_in_slices(client.kc.shell_channel)

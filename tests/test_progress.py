@@ -241,3 +241,32 @@ def test_a_chunk_s_marker_carries_its_steps_to_the_study_bar(tmp_path):
     assert lap_progress.read(tmp_path / "none.nc") == 0.0
     lap_progress.write(b.path, 0.5)  # a marker without steps (a worker of an older version)
     assert lap_progress.read_marker(b.path) == (0.5, None)
+
+
+def test_the_bar_is_a_widget_in_a_live_jupyter_kernel_and_text_elsewhere(monkeypatch):
+    """JupyterLab shows tqdm's widget as a bar (its text bar is a wall of stderr lines
+    there); a terminal, a given file and the headless runs (JAXDRIFT_PROGRESS=text, which
+    keeps widget state out of saved outputs) get the text bar."""
+    import sys
+    import types
+
+    import tqdm
+    import tqdm.notebook
+
+    from jaxdrift.report.progress import PROGRESS_ENV, bar_class
+
+    class ZMQInteractiveShell:  # what ipykernel's shell is called
+        pass
+
+    fake = types.SimpleNamespace(get_ipython=lambda: ZMQInteractiveShell())
+    monkeypatch.delenv(PROGRESS_ENV, raising=False)
+    monkeypatch.setitem(sys.modules, "IPython", fake)
+    assert bar_class() is tqdm.notebook.tqdm
+    assert bar_class(file=sys.stderr) is tqdm.tqdm
+    monkeypatch.setenv(PROGRESS_ENV, "text")
+    assert bar_class() is tqdm.tqdm
+    monkeypatch.delenv(PROGRESS_ENV)
+    fake.get_ipython = lambda: None  # IPython imported, no kernel (a terminal)
+    assert bar_class() is tqdm.tqdm
+    monkeypatch.delitem(sys.modules, "IPython")
+    assert bar_class() is tqdm.tqdm

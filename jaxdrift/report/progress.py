@@ -11,6 +11,7 @@ its chunks are stepping from the steps their markers carry (:meth:`LapProgress.d
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
@@ -23,6 +24,28 @@ from tqdm import tqdm
 # time is not counted in its rate, and the bar says so.
 STALL_S = 2.0
 _FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} laps [{elapsed}{postfix}]"
+
+
+def bar_class(file=None):
+    """The tqdm bar to draw: its widget (``tqdm.notebook``) in a live Jupyter kernel that
+    has ipywidgets, where JupyterLab shows it as a bar; its text bar in a terminal, when a
+    ``file`` is given, and wherever ``JAXDRIFT_PROGRESS=text`` (the headless notebook runs
+    set it, so that their saved outputs and HTML exports hold text, not widget state)."""
+    if file is not None or os.environ.get(PROGRESS_ENV, "") == "text":
+        return tqdm
+    ipython = sys.modules.get("IPython")
+    shell = ipython.get_ipython() if ipython is not None else None
+    if type(shell).__name__ != "ZMQInteractiveShell":  # no kernel (a terminal, IPython)
+        return tqdm
+    try:
+        import ipywidgets  # noqa: F401
+        from tqdm.notebook import tqdm as widget
+    except ImportError:
+        return tqdm
+    return widget
+
+
+PROGRESS_ENV = "JAXDRIFT_PROGRESS"
 
 
 def _clock(seconds: float) -> str:
@@ -80,8 +103,8 @@ class LapProgress:
         self._stalled = False
         self._lock = threading.Lock()
         self.closed = False
-        self.bar = tqdm(total=self.total, desc=desc, bar_format=_FORMAT, file=file,
-                        postfix=waiting)  # fmt: skip
+        self.bar = bar_class(file)(total=self.total, desc=desc, bar_format=_FORMAT, file=file,
+                                   postfix=waiting)  # fmt: skip
         self.bar.set_postfix_str(waiting, refresh=True)
         self._stop = threading.Event()
         self._ticker = threading.Thread(target=self._tick, args=(tick_s,), daemon=True)
