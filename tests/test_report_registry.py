@@ -114,6 +114,9 @@ def _package_modules() -> list[str]:
         # the vehicle knows no layer above it
         ("vehicle", ("jaxdrift.sim", "jaxdrift.control", "jaxdrift.qp", "jaxdrift.sweep",
                      "jaxdrift.bound", "jaxdrift.report", "jaxdrift.storage")),
+        # the loop knows backends by their declarations (registry), none by its module
+        ("sim", tuple(f"jaxdrift.qp.backends.{m}" for m in ("clarabel", "daqp", "piqp",
+                                                            "structured"))),
     ],
 )  # fmt: skip
 def test_never_rules(layer, never):

@@ -233,3 +233,30 @@ def test_declarations_and_switches(monkeypatch):
     assert get_backend("daqp").warm_start
     with pytest.raises(ValueError, match="threads"):
         get_backend("daqp", threads=0)
+
+
+def test_capabilities_are_declared_and_checked():
+    """What the driver uses beyond a backend's declaration is a declared attribute, checked
+    against the method it needs (no getattr probes in the driver)."""
+    from jaxdrift.qp.backends.registry import Capabilities, capabilities
+
+    assert capabilities(get_backend("clarabel")) == Capabilities(False, False, ())
+    assert capabilities(get_backend("daqp")) == Capabilities(True, False, ())
+    s = capabilities(get_backend("structured_jit"))
+    assert s.takes_structure and s.lanes_on_device and "fallbacks" in s.count_names
+
+    class Claims:
+        name, form, runs_on = "claims", "full", "host"
+        lanes_on_device = True
+
+        def solve(self, data):
+            raise AssertionError
+
+    with pytest.raises(ValueError, match="lanes_on_device but has no solve_condensed_lanes"):
+        capabilities(Claims())
+
+    class Fuses(Claims):
+        runs_on, lanes_on_device = "jit", False
+
+    with pytest.raises(ValueError, match="runs_on='jit', which needs"):
+        declaration(Fuses())

@@ -40,8 +40,7 @@ from jax import lax
 from jaxdrift.control.layout import layout, stage_structure
 from jaxdrift.params import ControllerParams, VehicleParams, batch_size, broadcast
 from jaxdrift.qp import QPData, get_backend
-from jaxdrift.qp.backends.registry import declaration
-from jaxdrift.qp.backends.structured import COUNT_NAMES, JitWarm
+from jaxdrift.qp.backends.registry import capabilities, declaration
 from jaxdrift.qp.condense import expand_rollout
 from jaxdrift.qp.lanes import COMPILER_OPTIONS, LANE_WIDTH
 from jaxdrift.sim import loop
@@ -154,9 +153,9 @@ class _Fused(NamedTuple):
     """What the fused step carries besides the loop state (leading axis: lanes): the
     solver's warm starts, the host loop's per-lane memory (solved at the previous step,
     its lap then, done at the previous step) and counters (loop steps, busy lane-steps,
-    QPs solved, the backend's counts in the order of ``COUNT_NAMES``)."""
+    QPs solved, the backend's counts in the order of its ``count_names``)."""
 
-    warm: JitWarm
+    warm: object  # the fused backend's warm-start state (its jit_warm_starts)
     solved_before: jax.Array
     lap_before: jax.Array
     was_done: jax.Array
@@ -267,7 +266,7 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
                 return (jnp.zeros((S, n_z)), jnp.full(S, -1, jnp.int32),
                         jnp.zeros((S, cp.N + 1, plant.model.nx)),
                         jnp.zeros((S, cp.N, plant.model.nu)), warm,
-                        jnp.zeros(len(COUNT_NAMES), jnp.int32), pend)  # fmt: skip
+                        jnp.zeros(len(solver.count_names), jnp.int32), pend)  # fmt: skip
 
             z, status, Xw, Uw, warm, counts, pend = lax.cond(jnp.any(active), mpc, idle, st,
                                                              a.warm, a.pending)  # fmt: skip
@@ -451,23 +450,20 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     groups_of = lambda a: [a[g * W : (g + 1) * W] for g in range(G)]  # noqa: E731
     rule_all = broadcast(StopRule() if stop is None else stop, B)
     solver = get_backend(backend) if isinstance(backend, str) else backend
-    form, runs_on, solves = declaration(solver)
+    form, runs_on, solves = declaration(solver)  # refused here if it lacks what it declares
+    caps = capabilities(solver)
     # A structure-exploiting backend is told the QP's stage structure as data (it knows
     # no controller): for full QPs it condenses, for batches it shifts its warm starts.
     lay = layout(cp, plant_b.model)
     structure = stage_structure(lay.N, lay.M, lay.model)
-    if form == "full" and getattr(solver, "structure", False) is None:
+    if form == "full" and caps.takes_structure and solver.structure is None:
         solver = copy.copy(solver)
         solver.structure = structure
     # runs_on = "jit": prepare, the backend's traceable solve and advance are one jitted
     # step, and one call runs many of them (_fused_compiled); the host loop below only
     # refills lanes, reports progress and reads Ctrl-C between those calls.
     fused = runs_on == "jit"
-    if fused and not (form == "condensed" and solves == "batch"
-                      and callable(getattr(solver, "jit_solve", None))):  # fmt: skip
-        raise NotImplementedError(f"backend {solver.name!r} runs on 'jit' but is no "
-                                  "condensed batch solver with jit_solve; the driver fuses "
-                                  "only those")  # fmt: skip
+    n_counts = len(caps.count_names)
     condensed = form == "condensed"
     # Lane j holds instance lane_of[j]; instances start in index order as lanes free up.
     lane_of = np.arange(S)
@@ -486,7 +482,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     # A batch solver with solve_condensed_lanes takes the batch as the JAX arrays prepare
     # returned (its QPs never come to the host unless it asks for them); the others get
     # numpy copies of the active instances.
-    on_device = warm is not None and callable(getattr(solver, "solve_condensed_lanes", None))
+    on_device = warm is not None and caps.lanes_on_device
     solved_before, lap_before = np.zeros(S, bool), np.zeros(S, np.int64)
     if max_lap_steps is None:
         max_lap_steps = int(np.max(np.asarray(loop.lap_step_limit(track, cp))))
@@ -517,10 +513,10 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         aux = [_Fused(solver.jit_warm_starts(W, lay.N, lay.M, structure), jnp.zeros(W, bool),
                       jnp.zeros(W, jnp.int32), jnp.zeros(W, bool),
                       *(jnp.zeros((), jnp.int32) for _ in range(3)),
-                      jnp.zeros(len(COUNT_NAMES), jnp.int32),
+                      jnp.zeros(n_counts, jnp.int32),
                       _pending_zeros(prep_all, groups[g], params[g][3], params[g][1],
                                      params[g][2], track, W)) for g in range(G)]  # fmt: skip
-        fused_seen = [(0, 0, 0, np.zeros(len(COUNT_NAMES), np.int64)) for _ in range(G)]
+        fused_seen = [(0, 0, 0, np.zeros(n_counts, np.int64)) for _ in range(G)]
         # each group's loop steps, and whether it has nothing left to do
         g_steps, g_over = np.zeros(G, np.int64), np.zeros(G, bool)
         # the vmapped init may hand back a parameter's own buffer (eta is cp.eta0): the
@@ -761,9 +757,9 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     # times, so that a run or a study states its fallback rate.
     if fused:
         total_counts = np.sum([f[3] for f in fused_seen], axis=0)
-        counts = dict(zip(COUNT_NAMES, map(int, total_counts), strict=True))
+        counts = dict(zip(caps.count_names, map(int, total_counts), strict=True))
     else:
-        counts = getattr(warm, "counts", {})
+        counts = warm.counts if warm is not None else {}
     timings.count_qp(counts)
     # One idle step records every instance's final state (fused: with the chunk's finishing
     # step, so that no host-loop phase is compiled for it).

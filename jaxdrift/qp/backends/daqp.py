@@ -170,6 +170,11 @@ class WarmStarts:
     def invalidate(self, slots) -> None:
         self.valid[np.asarray(slots, dtype=np.intp)] = False
 
+    @property
+    def counts(self) -> dict:
+        """Outcome counts: none kept (the structured backend's warm starts keep them)."""
+        return {}
+
 
 class BatchSolution(NamedTuple):
     """Result of :meth:`DaqpBackend.solve_condensed_batch` for ``k`` instances.
@@ -233,6 +238,7 @@ class DaqpBackend:
     form = "condensed"  # the QP it is handed (see registry.QPBackend)
     runs_on = "host"
     solves = "batch"  # the driver calls solve_condensed_batch (see registry.QPBackend)
+    takes_structure = True  # a full QP is condensed with the structure set (Capabilities)
 
     def __init__(
         self,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import partial
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 from jaxdrift.qp.backends.clarabel import ClarabelBackend
 from jaxdrift.qp.backends.daqp import DaqpBackend
@@ -57,6 +57,39 @@ class QPBackend(Protocol):
     def solve(self, data: QPData) -> QPSolution: ...
 
 
+class Capabilities(NamedTuple):
+    """What a backend offers the driver beyond its declaration, each a declared attribute
+    (class attributes; a backend that declares none offers none of them):
+
+    - ``takes_structure``: a full-form solve condenses with the
+      :class:`~jaxdrift.qp.structure.StageStructure` the driver sets as its ``structure``
+      (None until set);
+    - ``lanes_on_device``: a batch solver with ``solve_condensed_lanes``, handed the lean
+      batch as the JAX arrays prepare returned (see :class:`QPBackend`);
+    - ``count_names``: a fused solver's outcome counts, in the order its ``jit_solve``
+      returns them (``()``: none).
+    """
+
+    takes_structure: bool
+    lanes_on_device: bool
+    count_names: tuple[str, ...]
+
+
+def capabilities(backend) -> Capabilities:
+    """The :class:`Capabilities` a backend declares, checked against the methods each
+    needs (a declaration without them is refused, naming what is missing)."""
+    name = getattr(backend, "name", backend)
+    caps = Capabilities(bool(getattr(backend, "takes_structure", False)),
+                        bool(getattr(backend, "lanes_on_device", False)),
+                        tuple(getattr(backend, "count_names", ())))  # fmt: skip
+    if caps.takes_structure and not hasattr(backend, "structure"):
+        raise ValueError(f"backend {name!r} declares takes_structure but has no structure")
+    if caps.lanes_on_device and not callable(getattr(backend, "solve_condensed_lanes", None)):
+        raise ValueError(f"backend {name!r} declares lanes_on_device but has no "
+                         "solve_condensed_lanes")  # fmt: skip
+    return caps
+
+
 def declared(backend) -> tuple[str, str]:
     """``(form, runs_on)`` of a backend object, checked against the allowed values."""
     return declaration(backend)[:2]
@@ -78,6 +111,15 @@ def declaration(backend) -> tuple[str, str, str]:
         raise ValueError(
             f"backend {backend!r} declares form='condensed' but has no solve_condensed"
         )
+    if runs_on == "jit":
+        needs = ("jit_warm_starts", "jit_solve", "jit_fallback")
+        if (form, solves) != ("condensed", "batch") or not all(
+                callable(getattr(backend, n, None)) for n in needs):  # fmt: skip
+            raise ValueError(
+                f"backend {backend!r} declares runs_on='jit', which needs form='condensed', "
+                "solves='batch', jit_warm_starts, jit_solve and jit_fallback (the driver "
+                "fuses only those)"
+            )
     if solves == "batch":
         needs = ("warm_starts", "solve_condensed_batch")
         if form != "condensed" or not all(callable(getattr(backend, n, None)) for n in needs):

@@ -757,6 +757,10 @@ class StructuredBackend:
     form = "condensed"  # the QP it is handed (see registry.QPBackend)
     runs_on = "host"  # the solver is JAX, but called between two jitted phases
     solves = "batch"
+    # (registry.Capabilities)
+    takes_structure = True
+    lanes_on_device = True
+    count_names = COUNT_NAMES
 
     def __init__(self, max_iter: int = MAX_ITER, structure=None, held_iter: int = HELD_ITER,
                  fused: bool = False, **daqp_options) -> None:  # fmt: skip
