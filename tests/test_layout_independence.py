@@ -50,6 +50,8 @@ def assert_same_lane(run, lane, ref, ref_lane=0):
     for name, a, b in zip(ref.book._fields, ref.book, run.book, strict=True):
         np.testing.assert_array_equal(_bits(b[lane]), _bits(a[ref_lane]), err_msg=f"book.{name}")
     for name, a, b in zip(ref.rec._fields, ref.rec, run.rec, strict=True):
+        if a is None and b is None:  # a field the record does not keep (plans)
+            continue
         np.testing.assert_array_equal(_bits(b[lane, :n]), _bits(a[ref_lane, :n]),
                                       err_msg=f"record.{name}")  # fmt: skip
 

@@ -90,7 +90,7 @@ def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehic
         js = np.flatnonzero(pick == u)
         ones = np.zeros(len(js), int)
         ds_u = label(BatchRun(take(one.book, ones), take(one.rec, ones), one.n_samples[ones],
-                              one.method[ones], {}), js)  # fmt: skip
+                              one.method[ones], one.timings), js)  # fmt: skip
         for j in range(len(js)):
             part = ds_u.isel(instance=[j])
             on_instance(part)

@@ -462,7 +462,8 @@ def closed_loops(backends, n_laps, widths=(2, 3, 8, 16), dump=None):
             one = {"n_samples": run.n_samples[lane]}
             one.update({f"book.{k}": np.asarray(v[lane]) for k, v in run.book._asdict().items()})
             n = int(run.n_samples[lane])
-            one.update({f"rec.{k}": np.asarray(v[lane, :n]) for k, v in run.rec._asdict().items()})
+            one.update({f"rec.{k}": np.asarray(v[lane, :n]) for k, v in run.rec._asdict().items()
+                        if v is not None})  # fmt: skip
             saved[f"{name}/{w}/{lane}"] = one
             laps = " ".join(f"{t:.9f}" for t in run.book.lap_time[lane])
             if ref is None:
