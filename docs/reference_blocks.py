@@ -107,9 +107,22 @@ def spec_reference() -> str:
     def top_default(name: str) -> str:
         f = fields.get(name)
         if f is None:
-            return "(section)" if name in {"sweep", "vehicle", "controller", "detector",
-                                           "thresholds", "reachability", "model", "boundary",
-                                           "perturbation"} else ""  # fmt: skip
+            return (
+                "(section)"
+                if name
+                in {
+                    "sweep",
+                    "vehicle",
+                    "controller",
+                    "detector",
+                    "thresholds",
+                    "reachability",
+                    "model",
+                    "boundary",
+                    "perturbation",
+                }
+                else ""
+            )
         if f.default is not dataclasses.MISSING:
             return repr(f.default)
         if f.default_factory is not dataclasses.MISSING:
@@ -133,9 +146,12 @@ def spec_reference() -> str:
             return f"{math.degrees(float(det.beta_th_rad)):g}"
         return _default(getattr(det, key))
 
-    out.append(_table(("key", "unit", "meaning", "default"),
-                      [(f"`{k}`", *DETECTOR_META[k], det_default(k))
-                       for k in spec._DETECTOR]))  # fmt: skip
+    out.append(
+        _table(
+            ("key", "unit", "meaning", "default"),
+            [(f"`{k}`", *DETECTOR_META[k], det_default(k)) for k in spec._DETECTOR],
+        )
+    )
     reach = [(f"`{k}`", kind, unit) for k, (kind, unit) in spec._REACH.items()]
     out += ["", "## [reachability]", "", _table(("key", "one value or an axis", "unit"), reach)]
     return "\n".join(out) + "\n"
@@ -146,17 +162,17 @@ def schema_reference() -> str:
     from jaxdrift.sim import results as R
 
     out = []
-    for title, meta in (("Per sample (dims: instance, sample)", R.TRAJ_META),
-                        ("Per lap (dims: instance, lap)", R.LAP_META),
-                        ("Per instance", R.INSTANCE_META),
-                        ("Per replicate", R.REPLICATE_META),
-                        ("Plans, with --record-plans (dims: lap, step, node, state)",
-                         R.PLAN_META)):  # fmt: skip
+    for title, meta in (
+        ("Per sample (dims: instance, sample)", R.TRAJ_META),
+        ("Per lap (dims: instance, lap)", R.LAP_META),
+        ("Per instance", R.INSTANCE_META),
+        ("Per replicate", R.REPLICATE_META),
+        ("Plans, with --record-plans (dims: lap, step, node, state)", R.PLAN_META),
+    ):
         rows = [(f"`{k}`", *(v if isinstance(v, tuple) else (v,))) for k, v in meta.items()]
         width = max(len(r) for r in rows)
         header = ("variable", "unit", "long name", "", "")[:width]
-        out += [f"## {title}", "", _table(header, [r + ("",) * (width - len(r)) for r in rows]),
-                ""]  # fmt: skip
+        out += [f"## {title}", "", _table(header, [r + ("",) * (width - len(r)) for r in rows]), ""]
     return "\n".join(out)
 
 

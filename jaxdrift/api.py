@@ -108,8 +108,11 @@ def select(result, **where):
     from jaxdrift.sim.results import PLAN_DIMS
 
     ds = result_dataset(result)
-    along = {n: c.dims[0] for n, c in ds.coords.items()
-             if c.ndim == 1 and n not in ("lap", "step", *PLAN_DIMS)}  # fmt: skip
+    along = {
+        n: c.dims[0]
+        for n, c in ds.coords.items()
+        if c.ndim == 1 and n not in ("lap", "step", *PLAN_DIMS)
+    }
     names = {**{keyword_name(n): n for n in along}, **{n: n for n in along}}
     every = sorted(n for n in along if n != "point")  # named in full, whatever was picked
     for key, value in where.items():
@@ -122,8 +125,9 @@ def select(result, **where):
         values = np.atleast_1d(np.asarray(ds[name].values))
         hit = _matches(values, value)
         if not hit.any():
-            shown = ", ".join(f"{x:g}" if values.dtype.kind == "f" else str(x)
-                              for x in np.unique(values).tolist())  # fmt: skip
+            shown = ", ".join(
+                f"{x:g}" if values.dtype.kind == "f" else str(x) for x in np.unique(values).tolist()
+            )
             typed = value if isinstance(value, str) and _number(value) else repr(value)
             raise ValueError(f"select: {key} = {typed}; allowed: one of {shown}")
         if name not in along:  # fixed by an earlier keyword (a boundary point's coords)
@@ -207,15 +211,18 @@ def _table(key: str, value) -> dict | None:
     """A table argument (``controller={"N": 40}``): a mapping or None."""
     if value is None or isinstance(value, Mapping):
         return value
-    raise ValueError(f"{key} = {value!r}; allowed: a dict of field -> value, e.g. "
-                     f"{key}={{...}}, or None")  # fmt: skip
+    raise ValueError(
+        f"{key} = {value!r}; allowed: a dict of field -> value, e.g. {key}={{...}}, or None"
+    )
 
 
 def _progress(value):
     if value is None or isinstance(value, bool) or callable(value):
         return value
-    raise ValueError(f"progress = {value!r}; allowed: True (a text bar), False, None, or a "
-                     "callable (done, total)")  # fmt: skip
+    raise ValueError(
+        f"progress = {value!r}; allowed: True (a text bar), False, None, or a "
+        "callable (done, total)"
+    )
 
 
 def _command(name: str) -> argparse.ArgumentParser:
@@ -236,8 +243,10 @@ def _options(name: str, given: dict, skip=(), own=()) -> argparse.Namespace:
         action = actions.get(key)
         if action is None or key in ("help", "debug"):
             allowed = sorted({*own, *(k for k in actions if k not in ("help", "debug"))})
-            raise TypeError(f"{name}() got an unexpected keyword argument {key!r}; allowed: "
-                            f"{', '.join(allowed)}")  # fmt: skip
+            raise TypeError(
+                f"{name}() got an unexpected keyword argument {key!r}; allowed: "
+                f"{', '.join(allowed)}"
+            )
         if action.nargs == 0 and not isinstance(value, bool):  # a flag: True or False only
             raise ValueError(f"{key} = {value!r}; allowed: True, False")
         if value is not None and action.choices is not None and value not in action.choices:
@@ -286,8 +295,15 @@ def _bar(progress, total: int, desc: str, laps: int | None = None):
     return bar, bar.close  # the bar is the callback (a study also feeds it its steps)
 
 
-def run(mu: float = 0.6, *, controller: dict | None = None, detector: dict | None = None,
-        bound: bool = True, progress=True, **options):  # fmt: skip
+def run(
+    mu: float = 0.6,
+    *,
+    controller: dict | None = None,
+    detector: dict | None = None,
+    bound: bool = True,
+    progress=True,
+    **options,
+):
     """One closed-loop run, as ``jaxdrift run`` makes it: the laps, then ``run.nc``,
     ``laps.md`` and the figures in ``out``. Returns the run's Dataset (dims ``lap`` x
     ``step``).
@@ -316,31 +332,62 @@ def run(mu: float = 0.6, *, controller: dict | None = None, detector: dict | Non
     for key in ("track", "out"):
         if key in options:
             options[key] = _path(key, options[key], _PATHS[key])
-    args = _options("run", {"mu": mu, **options}, skip=("set", "no_bound"),
-                    own=("controller", "detector", "bound", "progress"))  # fmt: skip
-    inputs = jobs.run_inputs(args.mu, args.lambda_x, args.track, args.tire, args.kinematics,
-                             args.mf_sliding, args.model_mu, args.model_tire,
-                             args.model_kinematics, controller, detector)  # fmt: skip
+    args = _options(
+        "run",
+        {"mu": mu, **options},
+        skip=("set", "no_bound"),
+        own=("controller", "detector", "bound", "progress"),
+    )
+    inputs = jobs.run_inputs(
+        args.mu,
+        args.lambda_x,
+        args.track,
+        args.tire,
+        args.kinematics,
+        args.mf_sliding,
+        args.model_mu,
+        args.model_tire,
+        args.model_kinematics,
+        controller,
+        detector,
+    )
     jobs.check_output_dir(args.out, "out")
     step, close = _bar(progress, args.laps, f"{args.method} mu={args.mu:g}")
     try:
         with _bound(bound):
-            out = jobs.run_and_report(inputs.vp, inputs.cp, inputs.track, method=args.method,
-                                      n_laps=args.laps, out_dir=Path(args.out),
-                                      backend=args.backend, progress=step, model=inputs.model,
-                                      model_friction=args.model_friction,
-                                      track_file=inputs.track_file,
-                                      detector=inputs.detector,
-                                      record_plans=args.record_plans)  # fmt: skip
+            out = jobs.run_and_report(
+                inputs.vp,
+                inputs.cp,
+                inputs.track,
+                method=args.method,
+                n_laps=args.laps,
+                out_dir=Path(args.out),
+                backend=args.backend,
+                progress=step,
+                model=inputs.model,
+                model_friction=args.model_friction,
+                track_file=inputs.track_file,
+                detector=inputs.detector,
+                record_plans=args.record_plans,
+            )
     finally:
         close()
     return out["dataset"]
 
 
-def sweep(axes: dict | None = None, *, controller: dict | None = None,
-          detector: dict | None = None, vehicle: dict | None = None, bound: bool = True,
-          progress=True, yes: bool = False, recompute: bool = False,
-          perturbation: dict | None = None, **options):  # fmt: skip
+def sweep(
+    axes: dict | None = None,
+    *,
+    controller: dict | None = None,
+    detector: dict | None = None,
+    vehicle: dict | None = None,
+    bound: bool = True,
+    progress=True,
+    yes: bool = False,
+    recompute: bool = False,
+    perturbation: dict | None = None,
+    **options,
+):
     """A batched sweep, as ``jaxdrift sweep`` runs it (a study of kind ``sweep``). Returns
     the study's Dataset (the swept dims, then ``lap``, ``step``).
 
@@ -366,8 +413,10 @@ def sweep(axes: dict | None = None, *, controller: dict | None = None,
     from jaxdrift import commands
 
     if axes is not None and not isinstance(axes, Mapping):
-        raise ValueError(f"axes = {axes!r}; allowed: a dict of axis name -> values, e.g. "
-                         '{"mu": [0.4, 0.8]} or {"mu": "0.4:1.2:9"}')  # fmt: skip
+        raise ValueError(
+            f"axes = {axes!r}; allowed: a dict of axis name -> values, e.g. "
+            '{"mu": [0.4, 0.8]} or {"mu": "0.4:1.2:9"}'
+        )
     controller, detector = _table("controller", controller), _table("detector", detector)
     vehicle, perturbation = _table("vehicle", vehicle), _table("perturbation", perturbation)
     bound, yes, recompute = _flag("bound", bound), _flag("yes", yes), _flag("recompute", recompute)
@@ -375,11 +424,35 @@ def sweep(axes: dict | None = None, *, controller: dict | None = None,
         if key in options:
             options[key] = _path(key, options[key], _PATHS[key])
     stop = options.pop("stop", None)
-    args = _options("sweep", options,
-                    skip=("mu", "lambda_x", "set", "method", "no_bound", "yes", "recompute",
-                          "stop", "tls_ca_file", "tls_cert", "tls_key"),
-                    own=("axes", "controller", "detector", "vehicle", "bound", "progress", "yes",
-                         "recompute", "stop", "perturbation"))  # fmt: skip
+    args = _options(
+        "sweep",
+        options,
+        skip=(
+            "mu",
+            "lambda_x",
+            "set",
+            "method",
+            "no_bound",
+            "yes",
+            "recompute",
+            "stop",
+            "tls_ca_file",
+            "tls_cert",
+            "tls_key",
+        ),
+        own=(
+            "axes",
+            "controller",
+            "detector",
+            "vehicle",
+            "bound",
+            "progress",
+            "yes",
+            "recompute",
+            "stop",
+            "perturbation",
+        ),
+    )
     grid = {}
     for name, values in (axes or {}).items():
         if isinstance(values, str):
@@ -391,10 +464,16 @@ def sweep(axes: dict | None = None, *, controller: dict | None = None,
     grows = bool(grid) and not any(name in commands.FRICTION_AXES for name in grid)
     if not any(name in commands.FRICTION_AXES for name in grid):
         grid = {"mu": commands.parse_values(commands.DEFAULT_SWEEP_MU, "mu"), **grid}
-    data = dict(name="sweep", kind="sweep", track=str(args.track), laps=args.laps,
-                backend=args.backend, output=str(args.out), sweep=grid)  # fmt: skip
-    for key, table in (("controller", controller), ("detector", detector),
-                       ("vehicle", vehicle)):  # fmt: skip
+    data = dict(
+        name="sweep",
+        kind="sweep",
+        track=str(args.track),
+        laps=args.laps,
+        backend=args.backend,
+        output=str(args.out),
+        sweep=grid,
+    )
+    for key, table in (("controller", controller), ("detector", detector), ("vehicle", vehicle)):
         if table:
             data[key] = dict(table)
     for key in ("workers", "settle_tol", "slots"):
@@ -412,8 +491,7 @@ def sweep(axes: dict | None = None, *, controller: dict | None = None,
     if grows and not yes:
         _refuse_default_axis(data)
     # out= again, so that a folder that cannot be written is named as the caller named it
-    return study(data, out=args.out, bound=bound, progress=progress, yes=yes,
-                 recompute=recompute)  # fmt: skip
+    return study(data, out=args.out, bound=bound, progress=progress, yes=yes, recompute=recompute)
 
 
 def _refuse_default_axis(data: dict) -> None:
@@ -429,13 +507,24 @@ def _refuse_default_axis(data: dict) -> None:
     for values in axes.values():
         cells *= len(values) if isinstance(values, list) else 1
     note = commands.default_axis_note(list(axes), cells, len(data["sweep"]["mu"]))
-    raise ValueError(f"{note}; give a friction axis (e.g. {{'mu': [0.6], ...}}) to sweep "
-                     "without it, or yes=True to add it")  # fmt: skip
+    raise ValueError(
+        f"{note}; give a friction axis (e.g. {{'mu': [0.6], ...}}) to sweep "
+        "without it, or yes=True to add it"
+    )
 
 
-def study(spec, *, out=None, workers: int | None = None, scheduler: str | None = None,
-          bound: bool = True, progress=True, yes: bool = False, recompute: bool = False,
-          report: bool = True):  # fmt: skip
+def study(
+    spec,
+    *,
+    out=None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    bound: bool = True,
+    progress=True,
+    yes: bool = False,
+    recompute: bool = False,
+    report: bool = True,
+):
     """Run (or resume) a study, as ``jaxdrift study`` does: from a spec file (TOML) or the
     same mapping as a dict (relative paths in it are relative to the working directory).
     Returns the study's Dataset, also stored as ``<output>/results.nc``; ``report`` writes
@@ -455,13 +544,14 @@ def study(spec, *, out=None, workers: int | None = None, scheduler: str | None =
     if isinstance(spec, Mapping):
         parsed = parse_spec(dict(spec), base_dir=Path.cwd())
     else:
-        parsed = load_spec(_path("spec", spec, "a spec file path (str or os.PathLike) or a "
-                                 "dict"))  # fmt: skip
+        parsed = load_spec(_path("spec", spec, "a spec file path (str or os.PathLike) or a dict"))
     if out is not None:
         parsed.output = Path(out)
     if scheduler is not None and not isinstance(scheduler, str):
-        raise ValueError(f"scheduler = {scheduler!r}; allowed: a scheduler string, e.g. "
-                         "'serial', 'processes', 'local:2', 'tls://HOST:PORT'")  # fmt: skip
+        raise ValueError(
+            f"scheduler = {scheduler!r}; allowed: a scheduler string, e.g. "
+            "'serial', 'processes', 'local:2', 'tls://HOST:PORT'"
+        )
     if scheduler:
         parsed.scheduler = scheduler
     if workers is not None:
@@ -471,23 +561,30 @@ def study(spec, *, out=None, workers: int | None = None, scheduler: str | None =
     tls = TLSFiles(parsed.tls_ca_file, parsed.tls_cert, parsed.tls_key)
     with _bound(bound):
         try:
-            executor = commands.preflight(parsed, argparse.Namespace(yes=yes), tls,
-                                      "out" if out is not None else "output")  # fmt: skip
+            executor = commands.preflight(
+                parsed, argparse.Namespace(yes=yes), tls, "out" if out is not None else "output"
+            )
         except commands.UsageError as err:
             raise ValueError(str(err)) from None
         step, close = _bar(progress, parsed.n_instances * parsed.laps, parsed.name, parsed.laps)
         try:  # another study in the folder, a refused scheduler: their own exceptions
-            ds = jobs.run_study(parsed, progress=step, recompute=recompute,
-                                log=print if progress else (lambda *_: None),
-                                executor=executor)  # fmt: skip
+            ds = jobs.run_study(
+                parsed,
+                progress=step,
+                recompute=recompute,
+                log=print if progress else (lambda *_: None),
+                executor=executor,
+            )
         finally:
             close()
     failed = json.loads(ds.attrs.get("failed_instances", "[]"))
     if failed:
-        warnings.warn(f"{len(failed)} of {parsed.n_instances} instances failed (instances "
-                      f"{failed}; errors in {Path(parsed.output) / 'failed.json'}); the "
-                      "Dataset holds the rest; run it again to retry them",
-                      stacklevel=2)  # fmt: skip
+        warnings.warn(
+            f"{len(failed)} of {parsed.n_instances} instances failed (instances "
+            f"{failed}; errors in {Path(parsed.output) / 'failed.json'}); the "
+            "Dataset holds the rest; run it again to retry them",
+            stacklevel=2,
+        )
     elif report:
         from jaxdrift.report import write_report
 

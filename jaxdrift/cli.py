@@ -37,8 +37,9 @@ def _parse_select(text: str) -> dict:
     for item in text.split(","):
         axis, eq, value = item.partition("=")
         if not eq or not axis.strip() or not value.strip():
-            raise UsageError(f"--select {text!r}: expected AXIS=VALUE,..., e.g. --select "
-                             "mu=0.4,plant.tire=fiala")  # fmt: skip
+            raise UsageError(
+                f"--select {text!r}: expected AXIS=VALUE,..., e.g. --select mu=0.4,plant.tire=fiala"
+            )
         if axis.strip() in out:
             raise UsageError(f"--select {text!r}: {axis.strip()} is given twice")
         out[axis.strip()] = value.strip()
@@ -59,22 +60,30 @@ def _figure_runs(args, n):
     if n >= 2 and len(files) == 1 and len(selects) == n:  # instances of one study
         files = files * n
     if len(files) != n or n < 1:
-        want = ("one run file (run.nc)" if n == 1 else
-                "two run files or more (A/run.nc B/run.nc ...)")  # fmt: skip
-        also = (" or one study file with an instance (results.nc --select AXIS=VALUE,...)"
-                if n == 1 else " or one study file with a --select for each instance")  # fmt: skip
+        want = (
+            "one run file (run.nc)" if n == 1 else "two run files or more (A/run.nc B/run.nc ...)"
+        )
+        also = (
+            " or one study file with an instance (results.nc --select AXIS=VALUE,...)"
+            if n == 1
+            else " or one study file with a --select for each instance"
+        )
         raise UsageError(f"{args.name} reads {want}{also}; got {len(args.files)}")
     if len(selects) not in (0, 1, n):
-        raise UsageError(f"{args.name}: {len(selects)} --select for {n} files; give one for "
-                         f"every file or one per file")  # fmt: skip
+        raise UsageError(
+            f"{args.name}: {len(selects)} --select for {n} files; give one for "
+            f"every file or one per file"
+        )
     selects = selects * n if len(selects) == 1 else selects or [{}] * n
     runs = []
     for f, where in zip(files, selects, strict=True):
         with checking():  # a missing file, a folder, one that is no NetCDF-4: named
             ds = open_dataset(f)
         if where and not swept_dims(ds):
-            raise UsageError(f"--select {_select_text(where)}: {f} is a run, not a study; "
-                             "--select picks an instance of a study file (results.nc)")  # fmt: skip
+            raise UsageError(
+                f"--select {_select_text(where)}: {f} is a run, not a study; "
+                "--select picks an instance of a study file (results.nc)"
+            )
         if where or swept_dims(ds):  # an axis of one value is picked without asking
             try:
                 ds = api.select(ds, **where)
@@ -83,14 +92,20 @@ def _figure_runs(args, n):
                 raise UsageError(f"--select {_select_text(where)}: {f}: {why}") from None
         dims = swept_dims(ds)
         if dims:
-            left = "; ".join(f"{d} in {', '.join(_value_text(v) for v in ds[d].values)}"
-                             for d in dims)  # fmt: skip
+            left = "; ".join(
+                f"{d} in {', '.join(_value_text(v) for v in ds[d].values)}" for d in dims
+            )
             first = f"{dims[0]}={_value_text(ds[dims[0]].values[0])}"
-            how = (f"add them to --select (e.g. {first})" if where else
-                   f"pick one instance with --select, e.g. --select {first}")  # fmt: skip
-            raise UsageError(f"{f} is a study over {', '.join(dims)}, not a run"
-                             f"{' once ' + _select_text(where) + ' is picked' if where else ''}"
-                             f" ({left}): {how}")  # fmt: skip
+            how = (
+                f"add them to --select (e.g. {first})"
+                if where
+                else f"pick one instance with --select, e.g. --select {first}"
+            )
+            raise UsageError(
+                f"{f} is a study over {', '.join(dims)}, not a run"
+                f"{' once ' + _select_text(where) + ' is picked' if where else ''}"
+                f" ({left}): {how}"
+            )
         runs.append((ds, where))
     return runs
 
@@ -108,16 +123,18 @@ def _value_text(v) -> str:
 def _compare_labels(files, wheres) -> list[str]:
     """Legend names: the values that differ between the selections (``mu = 0.4`` against
     ``mu = 0.8``), after the folder names where the files differ."""
-    keys = [k for k in dict.fromkeys(k for w in wheres for k in w)
-            if len({str(w.get(k)) for w in wheres}) > 1]  # fmt: skip
+    keys = [
+        k
+        for k in dict.fromkeys(k for w in wheres for k in w)
+        if len({str(w.get(k)) for w in wheres}) > 1
+    ]
     paths = [Path(f).resolve() for f in files]
     folders = [p.parent.name or p.stem for p in paths]
     if len(set(folders)) < len(set(paths)):
         folders = [str(f) for f in files]
     names = []
     for folder, w in zip(folders, wheres, strict=True):
-        bits = ([folder] if len(set(paths)) > 1 else []) + [f"{k} = {w[k]}" for k in keys
-                                                              if k in w]  # fmt: skip
+        bits = ([folder] if len(set(paths)) > 1 else []) + [f"{k} = {w[k]}" for k in keys if k in w]
         names.append(", ".join(bits) or folder)
     return names
 
@@ -141,15 +158,18 @@ def _cmd_figure(args) -> int:
     if args.name == "track":
         return _figure_track(args)
     if args.name == "tire" and args.files:
-        raise UsageError(f"tire draws the tyre law at --mu and reads no file; got "
-                         f"{' '.join(args.files)}")  # fmt: skip
+        raise UsageError(
+            f"tire draws the tyre law at --mu and reads no file; got {' '.join(args.files)}"
+        )
     if args.name == "tire" and args.laps:
         raise UsageError("tire has no laps; --laps is for animate and compare")
     if args.name == "animate" and args.laps:
         twice = next((k for i, k in enumerate(args.laps) if k in args.laps[:i]), None)
         if twice is not None:
-            raise UsageError(f"--laps {' '.join(map(str, args.laps))}: lap {twice} is given "
-                             "twice; give each lap once")  # fmt: skip
+            raise UsageError(
+                f"--laps {' '.join(map(str, args.laps))}: lap {twice} is given "
+                "twice; give each lap once"
+            )
     with checking():
         jobs.check_output_dir(args.out)
     if args.name == "tire":
@@ -173,15 +193,16 @@ def _cmd_figure(args) -> int:
         path = Path(args.out) / f"animation{which}_laps{span}.{args.format}"
         with checking():  # an .mp4 without ffmpeg is refused here, before any frame
             animate.writer_for(path, args.fps)
-            fig, anim, art = animate.animate_laps(ds, laps, max_frames=args.frames,
-                                                  fps=args.fps)  # fmt: skip
+            fig, anim, art = animate.animate_laps(ds, laps, max_frames=args.frames, fps=args.fps)
         n = len(art["frames"])
         print(f"drawing {n} frames of laps {span} ({n / args.fps:.0f} s of film)", flush=True)
         animate.save_animation(anim, path, fps=args.fps)
         print(f"wrote {path}")
         if "plans" not in art:
-            print("(the run holds no plans: run it with --record-plans to see the "
-                  "controller's plan and safe set in the film)")  # fmt: skip
+            print(
+                "(the run holds no plans: run it with --record-plans to see the "
+                "controller's plan and safe set in the film)"
+            )
     elif args.name == "compare":
         from jaxdrift.plotting import compare
 
@@ -191,8 +212,9 @@ def _cmd_figure(args) -> int:
         files = args.files * n if len(args.files) == 1 else args.files
         labels = _compare_labels(files, [w for _, w in runs])
         with checking():
-            fig, _, _ = compare(*(ds for ds, _ in runs), labels=labels,
-                                laps=args.laps if args.laps else None)  # fmt: skip
+            fig, _, _ = compare(
+                *(ds for ds, _ in runs), labels=labels, laps=args.laps if args.laps else None
+            )
         # named by what it compares: the next comparison does not overwrite this one
         stem = "fig_compare_" + "_vs_".join(_file_part(x) for x in labels)
         for path in save_figure(fig, Path(args.out) / stem):
@@ -209,8 +231,9 @@ def _figure_track(args) -> int:
     if len(args.files) != 1:
         raise UsageError(f"track draws one track file or name; got {len(args.files)}")
     if args.laps or args.select:
-        raise UsageError("track draws a track, not a run; --laps and --select are for "
-                         "animate and compare")  # fmt: skip
+        raise UsageError(
+            "track draws a track, not a run; --laps and --select are for animate and compare"
+        )
     with checking():
         jobs.check_output_dir(args.out)
         track = load_track(args.files[0])
@@ -233,18 +256,28 @@ def _cmd_track(args) -> int:
     if out.is_dir():
         raise UsageError(f"--out {args.out} is a directory; give the track file to write")
     with checking():
-        track = import_track(args.file, args.format, scale=args.scale, ds=args.ds,
-                             smoothing=args.smooth, half_width=args.half_width,
-                             name=args.name)  # fmt: skip
+        track = import_track(
+            args.file,
+            args.format,
+            scale=args.scale,
+            ds=args.ds,
+            smoothing=args.smooth,
+            half_width=args.half_width,
+            name=args.name,
+        )
     kappa = np.abs(np.asarray(track.seg_kappa))
     widths = np.concatenate([np.asarray(track.wd_left), np.asarray(track.wd_right)])
     turn = "counter-clockwise" if float(track.total_turn) > 0 else "clockwise"
-    print(f"{track.name}: {float(track.length):.2f} m, {track.num_segments} pieces, {turn}, "
-          f"tightest corner radius {1.0 / kappa.max():.3g} m, half-widths "
-          f"{widths.min():.3g}-{widths.max():.3g} m")  # fmt: skip
-    source = (f"imported by `jaxdrift track import` from {Path(args.file).name} "
-              f"(format {args.format}, scale {args.scale:g}, ds {args.ds:g} m, smooth "
-              f"{args.smooth:g} m)")  # fmt: skip
+    print(
+        f"{track.name}: {float(track.length):.2f} m, {track.num_segments} pieces, {turn}, "
+        f"tightest corner radius {1.0 / kappa.max():.3g} m, half-widths "
+        f"{widths.min():.3g}-{widths.max():.3g} m"
+    )
+    source = (
+        f"imported by `jaxdrift track import` from {Path(args.file).name} "
+        f"(format {args.format}, scale {args.scale:g}, ds {args.ds:g} m, smooth "
+        f"{args.smooth:g} m)"
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     print(f"wrote {write_track(track, out, source=source)}")
     return 0
@@ -300,9 +333,18 @@ def _cmd_run(args) -> int:
         controller, detector = _run_overrides(args.set, args.mu)
         # shared with jaxdrift.run(): the same checks, in the same words
         vp, model, cp, det, track, track_file = jobs.run_inputs(
-            args.mu, args.lambda_x, args.track, args.tire, args.kinematics, args.mf_sliding,
-            args.model_mu, args.model_tire, args.model_kinematics, controller, detector,
-        )  # fmt: skip
+            args.mu,
+            args.lambda_x,
+            args.track,
+            args.tire,
+            args.kinematics,
+            args.mf_sliding,
+            args.model_mu,
+            args.model_tire,
+            args.model_kinematics,
+            controller,
+            detector,
+        )
         jobs.check_run_caches()  # before the first step, not after the last lap
         jobs.check_output_dir(args.out)
     # The bar reads the driver's own counters: "compiling" until its first step has run,
@@ -311,10 +353,13 @@ def _cmd_run(args) -> int:
     # the learning laps' fewer steps costing more each (the QP).
     timings = Timings()
     follower_lap = float(track.length) / float(cp.v_follow) / float(cp.Ts)
-    bar = LapProgress(args.laps, f"{args.method} mu={args.mu:g}",
-                      compiled=lambda: timings.warmup > 0,
-                      steps=lambda: timings.loop_steps,
-                      lap_steps=follower_lap)  # fmt: skip
+    bar = LapProgress(
+        args.laps,
+        f"{args.method} mu={args.mu:g}",
+        compiled=lambda: timings.warmup > 0,
+        steps=lambda: timings.loop_steps,
+        lap_steps=follower_lap,
+    )
 
     def progress(done, total):
         bar.update(done)
@@ -326,13 +371,24 @@ def _cmd_run(args) -> int:
         print(text, file=sys.stderr)
 
     try:
-        out = jobs.run_and_report(vp, cp, track, method=args.method, n_laps=args.laps,
-                                  out_dir=Path(args.out), backend=args.backend,
-                                  progress=progress, model=model,
-                                  model_friction=args.model_friction, stage=stage,
-                                  on_interrupt="stop", track_file=track_file,
-                                  timings=timings, detector=det,
-                                  record_plans=args.record_plans)  # fmt: skip
+        out = jobs.run_and_report(
+            vp,
+            cp,
+            track,
+            method=args.method,
+            n_laps=args.laps,
+            out_dir=Path(args.out),
+            backend=args.backend,
+            progress=progress,
+            model=model,
+            model_friction=args.model_friction,
+            stage=stage,
+            on_interrupt="stop",
+            track_file=track_file,
+            timings=timings,
+            detector=det,
+            record_plans=args.record_plans,
+        )
     except CacheDirError as err:  # made unsafe while the laps ran: they are saved (the note)
         raise UsageError("; ".join([str(err), *getattr(err, "__notes__", [])])) from err
     finally:
@@ -342,8 +398,11 @@ def _cmd_run(args) -> int:
     for path in out["paths"]:
         print(f"wrote {path}")
     if out["interrupted"]:
-        saved = (f"the completed laps ({out['laps_done']}) are saved, marked partial, in {args.out}"
-                 if out["laps_done"] else "no lap was completed; nothing saved")  # fmt: skip
+        saved = (
+            f"the completed laps ({out['laps_done']}) are saved, marked partial, in {args.out}"
+            if out["laps_done"]
+            else "no lap was completed; nothing saved"
+        )
         print(f"jaxdrift run: interrupted; {saved}", file=sys.stderr)
         return 130
     return 0 if not out["failed"] else 1
@@ -362,14 +421,18 @@ def _run_overrides(items, mu: float = 0.6) -> tuple[dict, dict]:
         if not eq or not field or not text.strip():
             raise UsageError(f"--set {item!r}: expected NAME=VALUE, e.g. --set controller.N=40")
         if ns not in out:
-            raise UsageError(f"--set {name}: run takes controller.<field> and "
-                             "detector.<field>; the vehicle's are --mu, --lambda-x, --tire, "
-                             "...")  # fmt: skip
+            raise UsageError(
+                f"--set {name}: run takes controller.<field> and "
+                "detector.<field>; the vehicle's are --mu, --lambda-x, --tire, "
+                "..."
+            )
         values = parse_values(text, name)
         if len(values) != 1:
-            raise UsageError(f"--set {name}={text}: run takes one value; to compare values, "
-                             f"sweep them: jaxdrift sweep --mu {mu:g} "
-                             f"--set {name}={text}")  # fmt: skip
+            raise UsageError(
+                f"--set {name}={text}: run takes one value; to compare values, "
+                f"sweep them: jaxdrift sweep --mu {mu:g} "
+                f"--set {name}={text}"
+            )
         if field in out[ns]:
             raise UsageError(f"--set {name} is given twice; give it once")
         out[ns][field] = values[0]
@@ -383,14 +446,18 @@ def _confirm_default_axis(grid: dict, args) -> None:
     if not _adds_default_mu(args):
         return
     if not _named_axes(args):  # the bare command: the default grid is the sweep asked for
-        print(f"jaxdrift sweep: no axis given: sweeping the default friction grid mu = "
-              f"{DEFAULT_SWEEP_MU} ({len(grid['mu'])} values)", file=sys.stderr)  # fmt: skip
+        print(
+            f"jaxdrift sweep: no axis given: sweeping the default friction grid mu = "
+            f"{DEFAULT_SWEEP_MU} ({len(grid['mu'])} values)",
+            file=sys.stderr,
+        )
         return
     n_named = math.prod(len(v) for a, v in grid.items() if a != "mu")
     note = default_axis_note(_named_axes(args), n_named, len(grid["mu"]))
     if args.yes:
-        print(f"jaxdrift sweep: {note.replace('would be added', 'is added')} (--yes)",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"jaxdrift sweep: {note.replace('would be added', 'is added')} (--yes)", file=sys.stderr
+        )
         return
     hint = "give --mu (e.g. --mu 0.6) to sweep without it"
     if not _interactive():
@@ -430,8 +497,7 @@ def _sweep_grid(args) -> dict:
     for item in args.set or []:
         axis, eq, values = item.partition("=")
         if not eq or not axis.strip() or not values:
-            raise UsageError(f"--set {item!r}: expected AXIS=VALUES, e.g. "
-                             "--set model.mu=0.4:1.2:5")  # fmt: skip
+            raise UsageError(f"--set {item!r}: expected AXIS=VALUES, e.g. --set model.mu=0.4:1.2:5")
         sets.append((axis.strip(), values))
     given = {"mu": "--mu"} if args.mu is not None else {}
     if args.method is not None:
@@ -440,8 +506,9 @@ def _sweep_grid(args) -> dict:
         given["lambda_x"] = "--lambda-x"
     for axis, _ in sets:
         if axis in given:
-            raise UsageError(f"axis {axis!r} is given twice ({given[axis]} and --set "
-                             f"{axis}=...); give it once")  # fmt: skip
+            raise UsageError(
+                f"axis {axis!r} is given twice ({given[axis]} and --set {axis}=...); give it once"
+            )
         given[axis] = f"--set {axis}=..."
     mu = args.mu
     if mu is None and not any(a in FRICTION_AXES for a, _ in sets):
@@ -464,8 +531,15 @@ def _cmd_sweep(args) -> int:
     failure records, resume and report."""
     args.name = "sweep"
     grid, methods = _sweep_grid(args)
-    data = dict(name="sweep", kind="sweep", track=args.track, laps=args.laps,
-                backend=args.backend, output=args.out, sweep=grid)  # fmt: skip
+    data = dict(
+        name="sweep",
+        kind="sweep",
+        track=args.track,
+        laps=args.laps,
+        backend=args.backend,
+        output=args.out,
+        sweep=grid,
+    )
     if len(methods) == 1 and methods[0] != "be_lmpc":
         grid["method"] = methods
     if args.workers is not None:
@@ -506,8 +580,11 @@ def _cmd_study(args) -> int:
         spec.scheduler = args.scheduler
     if args.workers is not None:
         spec.workers = args.workers
-    tls = TLSFiles(args.tls_ca_file or spec.tls_ca_file, args.tls_cert or spec.tls_cert,
-                   args.tls_key or spec.tls_key)  # fmt: skip
+    tls = TLSFiles(
+        args.tls_ca_file or spec.tls_ca_file,
+        args.tls_cert or spec.tls_cert,
+        args.tls_key or spec.tls_key,
+    )
     option = "--out" if args.out else "output"
     return _run_spec(spec, args, "study", preflight(spec, args, tls, option))
 
@@ -541,28 +618,38 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
     # steps tell the bar when they stand still (compiling); the bar closes when the last
     # lap is in, and the bounds and the export then print lines.
     waiting = "starting workers and compiling"
-    bar = LapProgress(spec.n_instances * spec.laps, spec.name, instances=spec.n_instances,
-                      waiting=waiting)  # fmt: skip
+    bar = LapProgress(
+        spec.n_instances * spec.laps, spec.name, instances=spec.n_instances, waiting=waiting
+    )
     t0 = time.perf_counter()
     try:
-        ds = run_study(spec, progress=bar,
-                       recompute=bool(getattr(args, "recompute", False)),
-                       log=bar.write, executor=executor)  # fmt: skip
+        ds = run_study(
+            spec,
+            progress=bar,
+            recompute=bool(getattr(args, "recompute", False)),
+            log=bar.write,
+            executor=executor,
+        )
     except (SpecError, FolderInUse, SchedulerError) as err:  # a refused client, say
         bar.close()
         raise UsageError(str(err)) from err
     except KeyboardInterrupt:
         bar.close()
-        print(f"jaxdrift {cmd}: interrupted; {_stored_work(Path(spec.output))} in "
-              f"{spec.output}; run the same command again to resume", file=sys.stderr)  # fmt: skip
+        print(
+            f"jaxdrift {cmd}: interrupted; {_stored_work(Path(spec.output))} in "
+            f"{spec.output}; run the same command again to resume",
+            file=sys.stderr,
+        )
         return 130
     bar.close()
     failed = json.loads(ds.attrs.get("failed_instances", "[]"))
     if failed:
-        print(f"jaxdrift {cmd}: {len(failed)} of {spec.n_instances} instances failed "
-              f"(instances {failed}; errors in {Path(spec.output) / 'failed.json'}); "
-              "results.nc holds the rest; run the same command again to retry them",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"jaxdrift {cmd}: {len(failed)} of {spec.n_instances} instances failed "
+            f"(instances {failed}; errors in {Path(spec.output) / 'failed.json'}); "
+            "results.nc holds the rest; run the same command again to retry them",
+            file=sys.stderr,
+        )
         return 1
     from jaxdrift.report import write_report
 
@@ -581,21 +668,34 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
     # results.nc's (and run_record.json's) wall_time_s is the simulation's, summed over
     # every run of the study; this command also solved bounds and wrote the report
     sim = float(ds.attrs.get("wall_time_s", float("nan")))
-    print(f"runtime {time.perf_counter() - t0:.1f} s for {instances_run(spec, ds)} instances "
-          f"({executor.name}); simulation {sim:.1f} s over every run of this study "
-          "(wall_time_s in results.nc and run_record.json)")  # fmt: skip
+    print(
+        f"runtime {time.perf_counter() - t0:.1f} s for {instances_run(spec, ds)} instances "
+        f"({executor.name}); simulation {sim:.1f} s over every run of this study "
+        "(wall_time_s in results.nc and run_record.json)"
+    )
     stopped = ds.failure.stack(case=list(ds.failure.dims)) if ds.failure.dims else ds.failure
-    bad = [(dict(zip(stopped.indexes["case"].names, key, strict=True)), str(r))
-           for key, code, r in zip(stopped.indexes["case"], stopped.values,
-                                   ds.failure_reason.stack(case=list(ds.failure.dims)).values,
-                                   strict=True) if code > 0]  # fmt: skip
+    bad = [
+        (dict(zip(stopped.indexes["case"].names, key, strict=True)), str(r))
+        for key, code, r in zip(
+            stopped.indexes["case"],
+            stopped.values,
+            ds.failure_reason.stack(case=list(ds.failure.dims)).values,
+            strict=True,
+        )
+        if code > 0
+    ]
     if bad:
         for where, reason in bad:
-            text = ", ".join(f"{k}={v:g}" if isinstance(v, float | np.floating) else f"{k}={v}"
-                             for k, v in where.items())  # fmt: skip
+            text = ", ".join(
+                f"{k}={v:g}" if isinstance(v, float | np.floating) else f"{k}={v}"
+                for k, v in where.items()
+            )
             print(f"jaxdrift {cmd}: instance {text} stopped early: {reason}", file=sys.stderr)
-        print(f"jaxdrift {cmd}: {len(bad)} of {spec.n_instances} instances stopped early; "
-              "results.nc keeps their completed laps", file=sys.stderr)  # fmt: skip
+        print(
+            f"jaxdrift {cmd}: {len(bad)} of {spec.n_instances} instances stopped early; "
+            "results.nc keeps their completed laps",
+            file=sys.stderr,
+        )
         return 1
     return 0
 
@@ -612,34 +712,46 @@ def _cmd_bound(args) -> int:
     try:
         mus = _bound_frictions(args.mu)
         kin = "exact" if args.exact_speed else args.kinematics
-        vps = [VehicleParams.of(mu=mu, tire=args.tire, kinematics=kin,
-                                mf_sliding=args.mf_sliding) for mu in mus]  # fmt: skip
+        vps = [
+            VehicleParams.of(mu=mu, tire=args.tire, kinematics=kin, mf_sliding=args.mf_sliding)
+            for mu in mus
+        ]
         cp = ControllerParams(**_bound_limits(args.limit))
         track = load_track(args.track)
         from jaxdrift import jobs
 
         jobs.check_output_dir(args.out)  # before the solve, not after it
         if not MESH_RANGE[0] <= args.mesh <= MESH_RANGE[1]:
-            raise ValueError(f"--mesh {args.mesh}; allowed: {MESH_RANGE[0]} to {MESH_RANGE[1]} "
-                             "intervals")  # fmt: skip
+            raise ValueError(
+                f"--mesh {args.mesh}; allowed: {MESH_RANGE[0]} to {MESH_RANGE[1]} intervals"
+            )
     except ValueError as err:
-        named = str(err) if str(err).startswith(("--out", "--mesh", "--limit", "--mu")) else (
-            f"--mu {args.mu!r} / --track / --limit: {err}")  # fmt: skip
+        named = (
+            str(err)
+            if str(err).startswith(("--out", "--mesh", "--limit", "--mu"))
+            else (f"--mu {args.mu!r} / --track / --limit: {err}")
+        )
         # raised, not printed: main prints it in one line, or its traceback with --debug
         raise UsageError(named) from err
     allowed = ("centreline", "kinematics", "neighbour", "sliding")
-    starts = allowed if args.starts == "all" else tuple(
-        v.strip() for v in args.starts.split(",") if v.strip())  # fmt: skip
+    starts = (
+        allowed
+        if args.starts == "all"
+        else tuple(v.strip() for v in args.starts.split(",") if v.strip())
+    )
     if not starts or any(v not in allowed for v in starts):
-        raise UsageError(f"--starts {args.starts!r}; allowed: all, or a comma list of "
-                         f"{', '.join(allowed)}")  # fmt: skip
+        raise UsageError(
+            f"--starts {args.starts!r}; allowed: all, or a comma list of {', '.join(allowed)}"
+        )
     try:
         from jaxdrift.bound import min_time_lap, write_results
     except ImportError as err:
         raise UsageError(str(err)) from err
     try:
-        results = [_solve_bound(min_time_lap, track, vp, cp, args, f"{i + 1}/{len(vps)}")
-                   for i, vp in enumerate(vps)]  # fmt: skip
+        results = [
+            _solve_bound(min_time_lap, track, vp, cp, args, f"{i + 1}/{len(vps)}")
+            for i, vp in enumerate(vps)
+        ]
         if starts != ("centreline",):
             results = _multistart_bounds(track, vps, cp, args, starts, results)
     except ImportError as err:
@@ -660,15 +772,18 @@ def _solve_bound(min_time_lap, track, vp, cp, args, which: str):
 
     print(f"minimum-time bound {which}: {plant_text(track, vp, args.mesh)} ...", file=sys.stderr)
     t0 = time.perf_counter()
-    ds = min_time_lap(track, vp, cp, n_mesh=args.mesh, use_cache=not args.no_cache,
-                      retry_failed=args.retry_failed)  # fmt: skip
+    ds = min_time_lap(
+        track, vp, cp, n_mesh=args.mesh, use_cache=not args.no_cache, retry_failed=args.retry_failed
+    )
     took = time.perf_counter() - t0
     cached = " (from the cache)" if int(ds.attrs.get("from_cache", 0)) else ""
     if int(ds.attrs.get("success", 0)):
         outcome = f"{float(ds.attrs['lap_time_s']):.3f} s, solved in {took:.0f} s{cached}"
     else:
-        outcome = (f"failed: IPOPT did not converge ({ds.attrs.get('ipopt_status', '?')}) "
-                   f"after {took:.0f} s{cached}; no lap to report")  # fmt: skip
+        outcome = (
+            f"failed: IPOPT did not converge ({ds.attrs.get('ipopt_status', '?')}) "
+            f"after {took:.0f} s{cached}; no lap to report"
+        )
     print(f"minimum-time bound {which}: {outcome}", file=sys.stderr)
     return ds
 
@@ -686,8 +801,9 @@ def _bound_limits(items) -> dict:
         name, sep, value = item.partition("=")
         name = name.strip()
         if not sep or name not in BOUND_LIMITS:
-            raise ValueError(f"--limit {item!r}: NAME=VALUE with NAME one of "
-                             f"{', '.join(BOUND_LIMITS)}")  # fmt: skip
+            raise ValueError(
+                f"--limit {item!r}: NAME=VALUE with NAME one of {', '.join(BOUND_LIMITS)}"
+            )
         if name in out:
             raise ValueError(f"--limit {name} is given twice; give it once")
         try:
@@ -695,9 +811,11 @@ def _bound_limits(items) -> dict:
         except ValueError:
             raise ValueError(f"--limit {item!r}: {value!r} is not a number") from None
         if name == "delta_max" and not 0 < v < DELTA_MAX_BELOW:
-            raise ValueError(f"--limit {name}={value.strip()}: {v:g} rad; allowed: "
-                             f"(0, {DELTA_MAX_BELOW:.4g}) rad, a steering angle below "
-                             "90 deg")  # fmt: skip
+            raise ValueError(
+                f"--limit {name}={value.strip()}: {v:g} rad; allowed: "
+                f"(0, {DELTA_MAX_BELOW:.4g}) rad, a steering angle below "
+                "90 deg"
+            )
         out[name] = v  # the others: positive and finite, checked by ControllerParams
     return out
 
@@ -728,9 +846,16 @@ def _multistart_bounds(track, vps, cp, args, starts, single):
         near = [order[j] for j in (rank - 1, rank + 1) if 0 <= j < len(order)]
         nbs = [single[j] for j in near if int(single[j].attrs["success"])]
         print(f"mu = {float(vps[i].mu):g}: {len(starts)} starts", file=sys.stderr)
-        out[i] = multistart_lap(track, vps[i], cp, n_mesh=args.mesh, starts=starts,
-                                neighbours=nbs, use_cache=not args.no_cache,
-                                log=lambda m: print(m, file=sys.stderr))  # fmt: skip
+        out[i] = multistart_lap(
+            track,
+            vps[i],
+            cp,
+            n_mesh=args.mesh,
+            starts=starts,
+            neighbours=nbs,
+            use_cache=not args.no_cache,
+            log=lambda m: print(m, file=sys.stderr),
+        )
     return out
 
 
@@ -785,9 +910,13 @@ def _near_hint(parser, argv: list[str], err: UsageError) -> tuple[str, str]:
                 match = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
                 near.update({name: match[0]} if match else {})
         one = len(near) == 1 and len(re.findall(r"(?:^|\s)-", message.split(":", 1)[1])) == 1
-        hint = (f"; did you mean {next(iter(near.values()))}?" if one else
-                "; did you mean " + ", ".join(f"{m} for {w}" for w, m in near.items()) + "?"
-                if near else "")  # fmt: skip
+        hint = (
+            f"; did you mean {next(iter(near.values()))}?"
+            if one
+            else "; did you mean " + ", ".join(f"{m} for {w}" for w, m in near.items()) + "?"
+            if near
+            else ""
+        )
         return prog, hint + f" ('{prog} --help' lists its options)"
     m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
     if m:
@@ -850,8 +979,11 @@ def main(argv=None) -> int:
         if args.debug:
             raise
         where = f" ({err.filename})" if err.filename else ""
-        print(f"jaxdrift {args.command}: {err.strerror or err}{where}; whatever was written "
-              "before it is kept", file=sys.stderr)  # fmt: skip
+        print(
+            f"jaxdrift {args.command}: {err.strerror or err}{where}; whatever was written "
+            "before it is kept",
+            file=sys.stderr,
+        )
         return 1
 
 

@@ -98,10 +98,16 @@ def backend_names() -> list[str]:
     if loaded is None:
         with contextlib.suppress(OSError, SyntaxError):
             for node in ast.parse(REGISTRY.read_text()).body:
-                target = node.target if isinstance(node, ast.AnnAssign) else (
-                    node.targets[0] if isinstance(node, ast.Assign) else None)  # fmt: skip
-                if (isinstance(target, ast.Name) and target.id == "BACKENDS"
-                        and isinstance(node.value, ast.Dict)):  # fmt: skip
+                target = (
+                    node.target
+                    if isinstance(node, ast.AnnAssign)
+                    else (node.targets[0] if isinstance(node, ast.Assign) else None)
+                )
+                if (
+                    isinstance(target, ast.Name)
+                    and target.id == "BACKENDS"
+                    and isinstance(node.value, ast.Dict)
+                ):
                     keys = [k.value for k in node.value.keys if isinstance(k, ast.Constant)]
                     if keys and len(keys) == len(node.value.keys):
                         return sorted(keys)
@@ -111,13 +117,24 @@ def backend_names() -> list[str]:
 
 def model_flags(p) -> None:
     """The plant's model: tyre law, speed equation, and the magic formula's fall-off."""
-    p.add_argument("--tire", default="fiala", choices=TIRE_NAMES,
-                   help="lateral tyre law (jaxdrift.vehicle.tires)")  # fmt: skip
-    p.add_argument("--kinematics", default="paper", choices=KINEMATICS_NAMES,
-                   help="speed equation: paper (v_dot = a_x) or exact (SPEC sec. 8)")  # fmt: skip
-    p.add_argument("--mf-sliding", type=float, default=1.0,
-                   help="magic formula: force at full sliding over the peak, in (0, 1] "
-                   "(1: no fall-off)")  # fmt: skip
+    p.add_argument(
+        "--tire",
+        default="fiala",
+        choices=TIRE_NAMES,
+        help="lateral tyre law (jaxdrift.vehicle.tires)",
+    )
+    p.add_argument(
+        "--kinematics",
+        default="paper",
+        choices=KINEMATICS_NAMES,
+        help="speed equation: paper (v_dot = a_x) or exact (SPEC sec. 8)",
+    )
+    p.add_argument(
+        "--mf-sliding",
+        type=float,
+        default=1.0,
+        help="magic formula: force at full sliding over the peak, in (0, 1] (1: no fall-off)",
+    )
 
 
 def is_int_axis(name: str) -> bool:
@@ -143,13 +160,17 @@ def parse_values(text: str, name: str) -> list:
                 vals = [float(v) for v in np.linspace(float(a), float(b), int(n))]
             ends = (float(a), float(b))
             if all(map(math.isfinite, ends)) and not all(map(math.isfinite, vals)):
-                raise UsageError(f"--{name} {text}: the distance from start to stop overflows "
-                                 "a float; allowed: a range of finite width")  # fmt: skip
+                raise UsageError(
+                    f"--{name} {text}: the distance from start to stop overflows "
+                    "a float; allowed: a range of finite width"
+                )
             if is_int_axis(name):
                 bad = [v for v in vals if v != round(v)]
                 if bad:
-                    raise UsageError(f"--set {name}={text}: {bad[0]:g} is not an integer; "
-                                     "give a range of integer points or a comma list")  # fmt: skip
+                    raise UsageError(
+                        f"--set {name}={text}: {bad[0]:g} is not an integer; "
+                        "give a range of integer points or a comma list"
+                    )
                 vals = [int(round(v)) for v in vals]
             return vals
         out = []
@@ -179,9 +200,11 @@ def default_axis_note(named, n_named: int, n_default: int) -> str:
     """What adding the default friction grid to the axes ``named`` (``n_named`` cells) does
     to a sweep's size, in words: the text of the CLI's question and of the refusal in
     :func:`jaxdrift.sweep`."""
-    return (f"no axis names a friction, so the default friction grid mu = {DEFAULT_SWEEP_MU} "
-            f"({n_default} values) would be added to {', '.join(named)}: {n_named} x "
-            f"{n_default} = {n_named * n_default} instances")  # fmt: skip
+    return (
+        f"no axis names a friction, so the default friction grid mu = {DEFAULT_SWEEP_MU} "
+        f"({n_default} values) would be added to {', '.join(named)}: {n_named} x "
+        f"{n_default} = {n_named * n_default} instances"
+    )
 
 
 def duration(seconds: float) -> str:
@@ -204,12 +227,16 @@ def check_settle_tol(spec, args) -> None:
         return
     flag = getattr(args, "settle_tol", None)
     if flag is not None:
-        raise UsageError(f"--settle-tol {flag:g} applies to the 'settled' stop rule only; add "
-                         "--stop settled (or --stop first_drift,settled), or drop it")  # fmt: skip
+        raise UsageError(
+            f"--settle-tol {flag:g} applies to the 'settled' stop rule only; add "
+            "--stop settled (or --stop first_drift,settled), or drop it"
+        )
     if spec.settle_tol != DEFAULT_SETTLE_TOL:
-        raise UsageError(f"settle_tol = {spec.settle_tol:g} applies to the 'settled' stop rule "
-                         'only; add it to stop (stop = ["settled"] or ["first_drift", '
-                         '"settled"]), or drop settle_tol')  # fmt: skip
+        raise UsageError(
+            f"settle_tol = {spec.settle_tol:g} applies to the 'settled' stop rule "
+            'only; add it to stop (stop = ["settled"] or ["first_drift", '
+            '"settled"]), or drop settle_tol'
+        )
 
 
 def warn_open_key(tls) -> None:
@@ -225,9 +252,12 @@ def warn_open_key(tls) -> None:
     except OSError:
         return  # a missing or unreadable file is named by the TLS checks that follow
     if mode & 0o044:  # group or others may read it
-        print(f"jaxdrift: warning: the TLS key {key} can be read by other users (mode "
-              f"{mode & 0o7777:04o}); anyone who reads it can act as this client on the "
-              f"cluster: chmod 600 {key}", file=sys.stderr)  # fmt: skip
+        print(
+            f"jaxdrift: warning: the TLS key {key} can be read by other users (mode "
+            f"{mode & 0o7777:04o}); anyone who reads it can act as this client on the "
+            f"cluster: chmod 600 {key}",
+            file=sys.stderr,
+        )
 
 
 def preflight(spec, args, tls, out_option: str):
@@ -253,8 +283,9 @@ def preflight(spec, args, tls, out_option: str):
         kind, value = parse_scheduler(spec.scheduler)
         if kind == "tls":
             warn_open_key(tls)
-        workers = {"serial": 1, "processes": spec.workers or default_workers(),
-                   "local": value}.get(kind)  # fmt: skip
+        workers = {"serial": 1, "processes": spec.workers or default_workers(), "local": value}.get(
+            kind
+        )
         n = spec.n_instances
         # chunks never mix shape-fixing values: one group per combination of them
         groups = math.prod(len(v) for k, v in spec.sweep.items() if parse_axis(k).static)
@@ -272,25 +303,43 @@ def preflight(spec, args, tls, out_option: str):
         bounds = jobs.bound_plan(spec)
         bound_s = bounds.new * bounds.each_s if bounds and bounds.solved else 0.0
         # a track axis of real circuits runs 5x paper80's laps: its lengths, not the base's
-        est = jobs.estimate_study(n, spec.laps, jobs.mean_track_length(spec), spec.backend,
-                                  workers, n_chunks, stored, cp, lanes=spec.slots or size,
-                                  calibration=calibration.load(), shapes=groups,
-                                  bound_s=bound_s)  # fmt: skip
-    where = (f"on {workers} worker{'s' if workers > 1 else ''}" if workers
-             else "of worker time (divide by the cluster's workers)")  # fmt: skip
+        est = jobs.estimate_study(
+            n,
+            spec.laps,
+            jobs.mean_track_length(spec),
+            spec.backend,
+            workers,
+            n_chunks,
+            stored,
+            cp,
+            lanes=spec.slots or size,
+            calibration=calibration.load(),
+            shapes=groups,
+            bound_s=bound_s,
+        )
+    where = (
+        f"on {workers} worker{'s' if workers > 1 else ''}"
+        if workers
+        else "of worker time (divide by the cluster's workers)"
+    )
     resumed = f" ({stored} of {n_chunks} chunks stored)" if stored else ""
     steps = float(f"{est.instance_steps:.3g}")  # an estimate: three figures at most
     most = "at most " if spec.stop or spec.boundary else ""  # stop rules end runs early
-    size = (f"{n:,} instances{resumed}, ~{steps:,.0f} instance-steps to run, "
-            f"estimated {most}{duration(est.wall_s)} {where} with {spec.backend}")  # fmt: skip
+    size = (
+        f"{n:,} instances{resumed}, ~{steps:,.0f} instance-steps to run, "
+        f"estimated {most}{duration(est.wall_s)} {where} with {spec.backend}"
+    )
     # The output folder is made last, so a refused study leaves nothing behind (executors
     # start their workers only when they map).
     if workers and est.wall_s > jobs.CONFIRM_ABOVE_S and not args.yes:
-        raise UsageError(f"{size}: above {duration(jobs.CONFIRM_ABOVE_S)}; add --yes to "
-                         "start it, or sweep fewer values")  # fmt: skip
+        raise UsageError(
+            f"{size}: above {duration(jobs.CONFIRM_ABOVE_S)}; add --yes to "
+            "start it, or sweep fewer values"
+        )
     with checking():
-        executor = make_executor(spec.scheduler, spec.workers, spec.retries,
-                                 default_cache_dir(), tls=tls)  # fmt: skip
+        executor = make_executor(
+            spec.scheduler, spec.workers, spec.retries, default_cache_dir(), tls=tls
+        )
         jobs.check_output_dir(spec.output, out_option)
     print(f"{size} ({est.parts()}; step cost {est.source}; an estimate)", file=sys.stderr)
     if bounds is not None:
@@ -447,8 +496,13 @@ class Formatter(argparse.RawDescriptionHelpFormatter):
     def _get_help_string(self, action):
         text = action.help or ""
         default = action.default
-        if ("%(default)" in text or default is argparse.SUPPRESS or default in (None, "")
-                or isinstance(default, bool) or not action.option_strings):  # fmt: skip
+        if (
+            "%(default)" in text
+            or default is argparse.SUPPRESS
+            or default in (None, "")
+            or isinstance(default, bool)
+            or not action.option_strings
+        ):
             return text
         return f"{text} (default: %(default)s)" if text else "default: %(default)s"
 
@@ -456,35 +510,57 @@ class Formatter(argparse.RawDescriptionHelpFormatter):
 def build_parser() -> argparse.ArgumentParser:
     from jaxdrift import __version__
 
-    parser = Parser(prog="jaxdrift", description=DESCRIPTION, epilog=EPILOG,
-                     formatter_class=Formatter)  # fmt: skip
+    parser = Parser(
+        prog="jaxdrift", description=DESCRIPTION, epilog=EPILOG, formatter_class=Formatter
+    )
     parser.add_argument("--version", action="version", version=f"jaxdrift {__version__}")
-    parser.add_argument("--debug", action="store_true",
-                        help="show the traceback of any error, a mistake's included")  # fmt: skip
+    parser.add_argument(
+        "--debug", action="store_true", help="show the traceback of any error, a mistake's included"
+    )
     # Also accepted after the command; SUPPRESS keeps the sub-parser's default from
     # overwriting a --debug given before it.
     debug = Parser(add_help=False)
-    debug.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
-                       help="show the traceback of any error")  # fmt: skip
+    debug.add_argument(
+        "--debug",
+        action="store_true",
+        default=argparse.SUPPRESS,
+        help="show the traceback of any error",
+    )
     sub = parser.add_subparsers(dest="command", parser_class=Parser, metavar="COMMAND")
 
     def command(name, help, description, epilog, parents=(debug,)):  # noqa: A002
-        return sub.add_parser(name, help=help, description=description, epilog=epilog,
-                              parents=list(parents), formatter_class=Formatter)  # fmt: skip
+        return sub.add_parser(
+            name,
+            help=help,
+            description=description,
+            epilog=epilog,
+            parents=list(parents),
+            formatter_class=Formatter,
+        )
 
     backends = backend_names()
-    run = command("run", "one BE-LMPC lap run (default: the paper's main case)",
-                  RUN_DESCRIPTION, RUN_EPILOG)  # fmt: skip
+    run = command(
+        "run", "one BE-LMPC lap run (default: the paper's main case)", RUN_DESCRIPTION, RUN_EPILOG
+    )
     run.add_argument("--mu", type=float, default=0.6, help="tyre-road friction coefficient")
-    run.add_argument("--method", default="be_lmpc", choices=METHOD_NAMES,
-                     help="envelope rule: be_lmpc (paper), grip (sideslip bound held), fixed "
-                     "(envelope held)")  # fmt: skip
-    run.add_argument("--laps", type=int_in(3, 100), default=12,
-                     help="total laps incl. the 2 path-following laps (3-100)")  # fmt: skip
-    run.add_argument("--track", default="paper80",
-                     help="a named track (paper80, stadium) or a track .toml file")  # fmt: skip
-    run.add_argument("--lambda-x", type=float, default=0.5,
-                     help="front share of the longitudinal force (0-1)")  # fmt: skip
+    run.add_argument(
+        "--method",
+        default="be_lmpc",
+        choices=METHOD_NAMES,
+        help="envelope rule: be_lmpc (paper), grip (sideslip bound held), fixed (envelope held)",
+    )
+    run.add_argument(
+        "--laps",
+        type=int_in(3, 100),
+        default=12,
+        help="total laps incl. the 2 path-following laps (3-100)",
+    )
+    run.add_argument(
+        "--track", default="paper80", help="a named track (paper80, stadium) or a track .toml file"
+    )
+    run.add_argument(
+        "--lambda-x", type=float, default=0.5, help="front share of the longitudinal force (0-1)"
+    )
     run.add_argument(
         "--backend",
         default="clarabel",
@@ -494,86 +570,151 @@ def build_parser() -> argparse.ArgumentParser:
         "later runs load it from the compilation cache: it pays off only for long runs or "
         "once cached)",
     )
-    run.add_argument("--model-mu", type=float, default=None,
-                     help="friction the controller's model believes (default: the road's "
-                     "--mu)")  # fmt: skip
+    run.add_argument(
+        "--model-mu",
+        type=float,
+        default=None,
+        help="friction the controller's model believes (default: the road's --mu)",
+    )
     model_flags(run)
-    run.add_argument("--model-tire", default=None, choices=TIRE_NAMES,
-                     help="tyre law of the controller's model (default: --tire)")  # fmt: skip
-    run.add_argument("--model-kinematics", default=None, choices=KINEMATICS_NAMES,
-                     help="speed equation of the controller's model "
-                     "(default: --kinematics)")  # fmt: skip
-    run.add_argument("--model-friction", default="scalar", choices=["scalar", "map"],
-                     help="with a track friction map: the model believes one value "
-                     "(scalar) or knows the map (map)")  # fmt: skip
-    run.add_argument("--set", action="append", metavar="NAME=VALUE",
-                     help="a controller or detector setting, e.g. --set controller.N=40 or "
-                     "--set detector.beta_th_deg=10 (repeatable; one value each)")  # fmt: skip
+    run.add_argument(
+        "--model-tire",
+        default=None,
+        choices=TIRE_NAMES,
+        help="tyre law of the controller's model (default: --tire)",
+    )
+    run.add_argument(
+        "--model-kinematics",
+        default=None,
+        choices=KINEMATICS_NAMES,
+        help="speed equation of the controller's model (default: --kinematics)",
+    )
+    run.add_argument(
+        "--model-friction",
+        default="scalar",
+        choices=["scalar", "map"],
+        help="with a track friction map: the model believes one value "
+        "(scalar) or knows the map (map)",
+    )
+    run.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="a controller or detector setting, e.g. --set controller.N=40 or "
+        "--set detector.beta_th_deg=10 (repeatable; one value each)",
+    )
     run.add_argument("--out", default="results/main", help="output folder")
     run.add_argument(
         "--no-bound",
         action="store_true",
         help="skip the minimum-time bound (the 'time / bound' column)",
     )
-    run.add_argument("--record-plans", action="store_true",
-                     help="keep in run.nc the plan the controller made at every step (N+1 "
-                     "states a sample) and where its safe set was read: the film "
-                     "(jaxdrift figure animate) then draws the plan and the local safe "
-                     "set")  # fmt: skip
-    sw = command("sweep", "batched sweep over any parameters (a study of kind sweep)",
-                 SWEEP_DESCRIPTION, SWEEP_EPILOG)  # fmt: skip
-    sw.add_argument("--mu", default=None, metavar="VALUES",
-                    help="friction of plant and model together; '' for none (default "
-                    f"{DEFAULT_SWEEP_MU} unless a --set axis names a friction)")  # fmt: skip
+    run.add_argument(
+        "--record-plans",
+        action="store_true",
+        help="keep in run.nc the plan the controller made at every step (N+1 "
+        "states a sample) and where its safe set was read: the film "
+        "(jaxdrift figure animate) then draws the plan and the local safe "
+        "set",
+    )
+    sw = command(
+        "sweep",
+        "batched sweep over any parameters (a study of kind sweep)",
+        SWEEP_DESCRIPTION,
+        SWEEP_EPILOG,
+    )
+    sw.add_argument(
+        "--mu",
+        default=None,
+        metavar="VALUES",
+        help="friction of plant and model together; '' for none (default "
+        f"{DEFAULT_SWEEP_MU} unless a --set axis names a friction)",
+    )
     sw.add_argument(
         "--lambda-x",
         default="",
         metavar="VALUES",
         help="optional second axis: front share of the longitudinal force",
     )
-    sw.add_argument("--set", action="append", metavar="AXIS=VALUES",
-                    help="any axis: plant.<field>, model.<field>, controller.<field>, "
-                    "detector.<field> or a vehicle field, e.g. --set model.mu=0.4:1.2:5 "
-                    "(repeatable)")  # fmt: skip
+    sw.add_argument(
+        "--set",
+        action="append",
+        metavar="AXIS=VALUES",
+        help="any axis: plant.<field>, model.<field>, controller.<field>, "
+        "detector.<field> or a vehicle field, e.g. --set model.mu=0.4:1.2:5 "
+        "(repeatable)",
+    )
     sw.add_argument(
         "--method",
         default=None,
         help=f"one method or a comma list of {', '.join(METHOD_NAMES)} (default be_lmpc)",
     )
-    sw.add_argument("--laps", type=int_in(3, 100), default=12,
-                    help="total laps incl. the 2 path-following laps (3-100)")  # fmt: skip
+    sw.add_argument(
+        "--laps",
+        type=int_in(3, 100),
+        default=12,
+        help="total laps incl. the 2 path-following laps (3-100)",
+    )
     sw.add_argument("--track", default="paper80", help="as for 'run'")
-    sw.add_argument("--backend", default="daqp", choices=backends,
-                    help="QP solver: daqp, structured_jit (faster per step: the whole step "
-                    "in one jitted loop, compiled for 15-20 s on its first run and loaded from "
-                    "the compilation cache later, so it pays off only for long or large "
-                    "sweeps or once cached), clarabel (the reference)")  # fmt: skip
+    sw.add_argument(
+        "--backend",
+        default="daqp",
+        choices=backends,
+        help="QP solver: daqp, structured_jit (faster per step: the whole step "
+        "in one jitted loop, compiled for 15-20 s on its first run and loaded from "
+        "the compilation cache later, so it pays off only for long or large "
+        "sweeps or once cached), clarabel (the reference)",
+    )
     sw.add_argument(
         "--workers",
         type=int_in(1),
         default=None,
         help="worker processes (default: one per core, or env JAXDRIFT_WORKERS)",
     )
-    sw.add_argument("--stop", default="", metavar="RULES",
-                    help="when an instance is done before its laps: budget (default), "
-                    "first_drift, settled, or a comma list (first_drift,settled)")  # fmt: skip
-    sw.add_argument("--settle-tol", type=float, default=None, metavar="TOL",
-                    help="'settled': lap time changed by less than TOL (relative) over 3 "
-                    "consecutive laps (default 0.001)")  # fmt: skip
-    sw.add_argument("--slots", type=int_in(1), default=None, metavar="N",
-                    help="lanes per batch: a finished instance's lane is taken by the next "
-                    "one of its chunk (default: one lane per instance)")  # fmt: skip
-    sw.add_argument("--replicates", type=int_in(1, 1000), default=1, metavar="K",
-                    help="K runs of each cell, replicate k > 0 with the path follower's "
-                    "speed (the initial speed) x (1 + 1e-5 z_k), the same z_k at every cell: "
-                    "drift probability per cell, 95%% Wilson interval")  # fmt: skip
-    sw.add_argument("--yes", action="store_true",
-                    help="start even if the estimated wall time is above an hour, or if the "
-                    "default friction grid (no --mu) multiplies the axes given")  # fmt: skip
-    sw.add_argument("--recompute", action="store_true",
-                    help="when --out holds chunks of other inputs, compute them again")  # fmt: skip
-    sw.add_argument("--scheduler", default="",
-                    help="as for 'study' (default: processes)")  # fmt: skip
+    sw.add_argument(
+        "--stop",
+        default="",
+        metavar="RULES",
+        help="when an instance is done before its laps: budget (default), "
+        "first_drift, settled, or a comma list (first_drift,settled)",
+    )
+    sw.add_argument(
+        "--settle-tol",
+        type=float,
+        default=None,
+        metavar="TOL",
+        help="'settled': lap time changed by less than TOL (relative) over 3 "
+        "consecutive laps (default 0.001)",
+    )
+    sw.add_argument(
+        "--slots",
+        type=int_in(1),
+        default=None,
+        metavar="N",
+        help="lanes per batch: a finished instance's lane is taken by the next "
+        "one of its chunk (default: one lane per instance)",
+    )
+    sw.add_argument(
+        "--replicates",
+        type=int_in(1, 1000),
+        default=1,
+        metavar="K",
+        help="K runs of each cell, replicate k > 0 with the path follower's "
+        "speed (the initial speed) x (1 + 1e-5 z_k), the same z_k at every cell: "
+        "drift probability per cell, 95%% Wilson interval",
+    )
+    sw.add_argument(
+        "--yes",
+        action="store_true",
+        help="start even if the estimated wall time is above an hour, or if the "
+        "default friction grid (no --mu) multiplies the axes given",
+    )
+    sw.add_argument(
+        "--recompute",
+        action="store_true",
+        help="when --out holds chunks of other inputs, compute them again",
+    )
+    sw.add_argument("--scheduler", default="", help="as for 'study' (default: processes)")
     sw.add_argument("--tls-ca-file", default="", help="tls:// scheduler: the cluster's CA (PEM)")
     sw.add_argument("--tls-cert", default="", help="tls:// scheduler: this client's certificate")
     sw.add_argument("--tls-key", default="", help="tls:// scheduler: its key (if not in the cert)")
@@ -583,8 +724,9 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="skip the minimum-time bounds (lap_time_bound, the gap columns)",
     )
-    st = command("study", "run a study spec (TOML) with resumable storage",
-                 STUDY_DESCRIPTION, STUDY_EPILOG)  # fmt: skip
+    st = command(
+        "study", "run a study spec (TOML) with resumable storage", STUDY_DESCRIPTION, STUDY_EPILOG
+    )
     st.add_argument("spec", help="a study spec, e.g. studies/friction_sweep.toml")
     st.add_argument("--out", default="", help="output folder (default: the spec's 'output')")
     st.add_argument(
@@ -600,79 +742,146 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="local worker processes (default: the spec's, else one per core)",
     )
-    st.add_argument("--yes", action="store_true",
-                    help="start even if the estimated wall time is above an hour")  # fmt: skip
-    st.add_argument("--recompute", action="store_true",
-                    help="when the inputs changed since the chunks were stored (track file, "
-                    "overrides, versions), compute them again instead of refusing")  # fmt: skip
+    st.add_argument(
+        "--yes", action="store_true", help="start even if the estimated wall time is above an hour"
+    )
+    st.add_argument(
+        "--recompute",
+        action="store_true",
+        help="when the inputs changed since the chunks were stored (track file, "
+        "overrides, versions), compute them again instead of refusing",
+    )
     st.add_argument("--tls-ca-file", default="", help="tls:// scheduler: the cluster's CA (PEM)")
     st.add_argument("--tls-cert", default="", help="tls:// scheduler: this client's certificate")
     st.add_argument("--tls-key", default="", help="tls:// scheduler: its key (if not in the cert)")
     fig = command("figure", "write a stand-alone figure", FIGURE_DESCRIPTION, FIGURE_EPILOG)
-    fig.add_argument("name", choices=["tire", "animate", "compare", "track"],
-                     help="tire: paper Fig. 3(a), tyre curves; animate: the car driving laps "
-                     "of RUN.nc; compare: two runs or more overlaid; track: a track file or "
-                     "name with its widths and curvature")  # fmt: skip
-    fig.add_argument("files", nargs="*", metavar="RUN.nc",
-                     help="animate: one run file (or a study's results.nc with --select); "
-                     "compare: two or more; track: one track file or name")  # fmt: skip
-    fig.add_argument("--select", action="append", metavar="AXIS=VALUE,...",
-                     help="animate, compare: the instance of a study file (results.nc) to "
-                     "draw, e.g. mu=0.4,plant.tire=fiala; one for every file, one per file, "
-                     "or (compare) one per instance with one file")  # fmt: skip
+    fig.add_argument(
+        "name",
+        choices=["tire", "animate", "compare", "track"],
+        help="tire: paper Fig. 3(a), tyre curves; animate: the car driving laps "
+        "of RUN.nc; compare: two runs or more overlaid; track: a track file or "
+        "name with its widths and curvature",
+    )
+    fig.add_argument(
+        "files",
+        nargs="*",
+        metavar="RUN.nc",
+        help="animate: one run file (or a study's results.nc with --select); "
+        "compare: two or more; track: one track file or name",
+    )
+    fig.add_argument(
+        "--select",
+        action="append",
+        metavar="AXIS=VALUE,...",
+        help="animate, compare: the instance of a study file (results.nc) to "
+        "draw, e.g. mu=0.4,plant.tire=fiala; one for every file, one per file, "
+        "or (compare) one per instance with one file",
+    )
     fig.add_argument("--mu", type=float, default=0.6, help="tire: tyre-road friction coefficient")
-    fig.add_argument("--laps", type=int_in(1), nargs="+", default=None, metavar="LAP",
-                     help="animate: the laps to drive, e.g. 7 8 (default: the last); "
-                     "compare: the lap of every run, or one of each")  # fmt: skip
-    fig.add_argument("--format", choices=["gif", "mp4"], default="gif",
-                     help="animate: gif (nothing to install) or mp4 (needs ffmpeg)")  # fmt: skip
+    fig.add_argument(
+        "--laps",
+        type=int_in(1),
+        nargs="+",
+        default=None,
+        metavar="LAP",
+        help="animate: the laps to drive, e.g. 7 8 (default: the last); "
+        "compare: the lap of every run, or one of each",
+    )
+    fig.add_argument(
+        "--format",
+        choices=["gif", "mp4"],
+        default="gif",
+        help="animate: gif (nothing to install) or mp4 (needs ffmpeg)",
+    )
     fig.add_argument("--fps", type=int_in(1, 60), default=20, help="animate: frames per second")
-    fig.add_argument("--frames", type=int_in(2), default=300,
-                     help="animate: at most this many frames (every k-th sample past)")  # fmt: skip
+    fig.add_argument(
+        "--frames",
+        type=int_in(2),
+        default=300,
+        help="animate: at most this many frames (every k-th sample past)",
+    )
     fig.add_argument("--out", default="results", help="output folder")
-    figs = command("figures", "redraw a result's tables and figures (nothing is simulated)",
-                   FIGURES_DESCRIPTION, FIGURES_EPILOG)  # fmt: skip
-    figs.add_argument("result", metavar="RESULT",
-                      help="a result folder (with results.nc or run.nc), or the file")  # fmt: skip
+    figs = command(
+        "figures",
+        "redraw a result's tables and figures (nothing is simulated)",
+        FIGURES_DESCRIPTION,
+        FIGURES_EPILOG,
+    )
+    figs.add_argument(
+        "result", metavar="RESULT", help="a result folder (with results.nc or run.nc), or the file"
+    )
     figs.add_argument("--out", default="", help="write them here (default: beside the result)")
-    tk = command("track", "import a circuit from a centreline file (TUM, F1TENTH)",
-                 TRACK_DESCRIPTION, TRACK_EPILOG)  # fmt: skip
+    tk = command(
+        "track",
+        "import a circuit from a centreline file (TUM, F1TENTH)",
+        TRACK_DESCRIPTION,
+        TRACK_EPILOG,
+    )
     tk.add_argument("action", choices=["import"], help="import: write a track file")
     tk.add_argument("file", metavar="FILE", help="the centreline file (CSV)")
-    tk.add_argument("--format", choices=list(TRACK_FORMATS), required=True,
-                    help="the file's format (see above)")  # fmt: skip
-    tk.add_argument("--scale", type=float, default=1.0,
-                    help="factor on coordinates and widths (0.1: a full-scale circuit for the "
-                    "1/10-scale car)")  # fmt: skip
-    tk.add_argument("--ds", type=float, default=0.5,
-                    help="length of the constant-curvature pieces, m after scaling")  # fmt: skip
-    tk.add_argument("--smooth", type=float, default=0.0,
-                    help="RMS distance the spline may keep from the points, m after scaling "
-                    "(0: through every point)")  # fmt: skip
-    tk.add_argument("--half-width", type=float, default=None,
-                    help="one half-width on both sides, m of the file (replaces its widths; "
-                    "needed for an F1TENTH raceline)")  # fmt: skip
+    tk.add_argument(
+        "--format", choices=list(TRACK_FORMATS), required=True, help="the file's format (see above)"
+    )
+    tk.add_argument(
+        "--scale",
+        type=float,
+        default=1.0,
+        help="factor on coordinates and widths (0.1: a full-scale circuit for the 1/10-scale car)",
+    )
+    tk.add_argument(
+        "--ds",
+        type=float,
+        default=0.5,
+        help="length of the constant-curvature pieces, m after scaling",
+    )
+    tk.add_argument(
+        "--smooth",
+        type=float,
+        default=0.0,
+        help="RMS distance the spline may keep from the points, m after scaling "
+        "(0: through every point)",
+    )
+    tk.add_argument(
+        "--half-width",
+        type=float,
+        default=None,
+        help="one half-width on both sides, m of the file (replaces its widths; "
+        "needed for an F1TENTH raceline)",
+    )
     tk.add_argument("--name", default=None, help="the track's name (default: the file's stem)")
-    tk.add_argument("--out", required=True, metavar="TRACK_FILE",
-                    help="the track file to write (.toml)")  # fmt: skip
-    bd = command("bound", "minimum-time lap of the plant model (needs the bound extra)",
-                 BOUND_DESCRIPTION, BOUND_EPILOG)  # fmt: skip
-    bd.add_argument("--mu", default="0.6", action=Once,
-                    help="friction, one value or a comma list")  # fmt: skip
+    tk.add_argument(
+        "--out", required=True, metavar="TRACK_FILE", help="the track file to write (.toml)"
+    )
+    bd = command(
+        "bound",
+        "minimum-time lap of the plant model (needs the bound extra)",
+        BOUND_DESCRIPTION,
+        BOUND_EPILOG,
+    )
+    bd.add_argument("--mu", default="0.6", action=Once, help="friction, one value or a comma list")
     bd.add_argument("--track", default="paper80", help="'paper80', 'stadium' or a .toml")
     bd.add_argument("--mesh", type=int, default=400, help="mesh intervals over the lap")
     model_flags(bd)
-    bd.add_argument("--exact-speed", action="store_true",
-                    help="the same as --kinematics exact")  # fmt: skip
-    bd.add_argument("--starts", default="centreline",
-                    help="IPOPT starts, best kept: 'all' or a comma list of centreline, "
-                         "kinematics, neighbour, sliding (jaxdrift.bound.multistart)")  # fmt: skip
-    bd.add_argument("--limit", action="append", metavar="NAME=VALUE",
-                    help="a controller limit the bound obeys, e.g. ddelta_max=3.0 (rad/s); "
-                         f"NAME: {', '.join(BOUND_LIMITS)}; repeatable")  # fmt: skip
+    bd.add_argument("--exact-speed", action="store_true", help="the same as --kinematics exact")
+    bd.add_argument(
+        "--starts",
+        default="centreline",
+        help="IPOPT starts, best kept: 'all' or a comma list of centreline, "
+        "kinematics, neighbour, sliding (jaxdrift.bound.multistart)",
+    )
+    bd.add_argument(
+        "--limit",
+        action="append",
+        metavar="NAME=VALUE",
+        help="a controller limit the bound obeys, e.g. ddelta_max=3.0 (rad/s); "
+        f"NAME: {', '.join(BOUND_LIMITS)}; repeatable",
+    )
     bd.add_argument("--no-cache", action="store_true", help="solve again, ignore the cache")
-    bd.add_argument("--retry-failed", action="store_true",
-                    help="solve again the cases whose failure is cached (a failed solve is "
-                         "kept with its reason, so it is not repeated on every run)")  # fmt: skip
+    bd.add_argument(
+        "--retry-failed",
+        action="store_true",
+        help="solve again the cases whose failure is cached (a failed solve is "
+        "kept with its reason, so it is not repeated on every run)",
+    )
     bd.add_argument("--out", default="results/bound", help="output folder")
     return parser

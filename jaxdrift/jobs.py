@@ -107,11 +107,20 @@ def mean_track_length(spec) -> float:
     return sum(float(load_track(v).length) for v in names) / len(names)
 
 
-def estimate_study(n_instances: int, laps: int, track_length_m: float, backend: str,
-                   workers: int | None, n_chunks: int, stored_chunks: int = 0,
-                   cp: ControllerParams | None = None, lanes: int | None = None,
-                   calibration: dict | None = None, shapes: int = 1,
-                   bound_s: float = 0.0) -> Estimate:  # fmt: skip
+def estimate_study(
+    n_instances: int,
+    laps: int,
+    track_length_m: float,
+    backend: str,
+    workers: int | None,
+    n_chunks: int,
+    stored_chunks: int = 0,
+    cp: ControllerParams | None = None,
+    lanes: int | None = None,
+    calibration: dict | None = None,
+    shapes: int = 1,
+    bound_s: float = 0.0,
+) -> Estimate:
     """An estimate of a study's instance-steps and wall time.
 
     Chunks run whole on one worker each, so ``n_chunks`` on ``workers`` take
@@ -143,8 +152,16 @@ def estimate_study(n_instances: int, laps: int, track_length_m: float, backend: 
         sim, overhead = left * per_chunk * cost, overhead * busy
     else:
         sim = rounds * per_chunk * cost
-    return Estimate(n_instances, left * per_chunk, sim + overhead + bound_s, workers, source,
-                    sim, overhead, bound_s)  # fmt: skip
+    return Estimate(
+        n_instances,
+        left * per_chunk,
+        sim + overhead + bound_s,
+        workers,
+        source,
+        sim,
+        overhead,
+        bound_s,
+    )
 
 
 # Plants counted against the bound cache before a study starts, at most (a million-cell
@@ -171,7 +188,8 @@ def bound_plan(spec):
     for name, values in spec.sweep.items():
         axis = parse_axis(name)
         if axis.target in ("vehicle", "plant", "track") or (
-                axis.target == "controller" and axis.field in gap.LIMITS):  # fmt: skip
+            axis.target == "controller" and axis.field in gap.LIMITS
+        ):
             grid[name] = values
     if math.prod(len(v) for v in grid.values()) > BOUND_PLAN_MAX:
         return None
@@ -206,8 +224,9 @@ def check_output_dir(path: str | Path, option: str = "--out") -> Path:
     if path.exists() and not path.is_dir():
         raise ValueError(f"{option} {str(path)!r} is a file; the output must be a folder")
     if path.resolve() == Path(path.resolve().anchor):
-        raise ValueError(f"{option} {str(path)!r} is the root of the file system; name a "
-                         "folder for the results")  # fmt: skip
+        raise ValueError(
+            f"{option} {str(path)!r} is the root of the file system; name a folder for the results"
+        )
     check_output_folder(path, option)  # a CacheDirError is a ValueError, in these words
     try:
         make_folders(path, OUTPUT_MODE)
@@ -266,13 +285,24 @@ def check_report(spec) -> None:
         raise SpecError(problem)
 
 
-def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method="be_lmpc",
-                   n_laps=12, out_dir=Path("results/main"), backend="clarabel",
-                   progress=None, model: VehicleParams | None = None,
-                   model_friction: str = "scalar", stage=None,
-                   on_interrupt: str = "raise", track_file: str | None = None,
-                   timings=None, detector=None,
-                   record_plans: bool = False) -> dict:  # fmt: skip
+def run_and_report(
+    vp: VehicleParams,
+    cp: ControllerParams,
+    track: Track,
+    method="be_lmpc",
+    n_laps=12,
+    out_dir=Path("results/main"),
+    backend="clarabel",
+    progress=None,
+    model: VehicleParams | None = None,
+    model_friction: str = "scalar",
+    stage=None,
+    on_interrupt: str = "raise",
+    track_file: str | None = None,
+    timings=None,
+    detector=None,
+    record_plans: bool = False,
+) -> dict:
     """Run laps as a batch of one, write ``run.nc``, ``laps.md`` and the figures.
 
     ``track_file``: the file ``track`` was read from, if any; stored in ``run.nc`` (path
@@ -307,20 +337,39 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
     check_run_caches()
     _use_compilation_cache(stage)
     t0 = time.perf_counter()
-    run = run_batch(vp, cp, track, methods=method, n_laps=n_laps, backend=backend, model=model,
-                    model_friction=model_friction, progress=progress,
-                    on_interrupt=on_interrupt, timings=timings,
-                    record_plans=record_plans)  # fmt: skip
+    run = run_batch(
+        vp,
+        cp,
+        track,
+        methods=method,
+        n_laps=n_laps,
+        backend=backend,
+        model=model,
+        model_friction=model_friction,
+        progress=progress,
+        on_interrupt=on_interrupt,
+        timings=timings,
+        record_plans=record_plans,
+    )
     wall = time.perf_counter() - t0
     interrupted = run.timings.interrupted
-    ds = run_to_dataset(run, vp, cp, track, method=method, model=model,
-                        model_friction=model_friction, detector=detector)  # fmt: skip
+    ds = run_to_dataset(
+        run,
+        vp,
+        cp,
+        track,
+        method=method,
+        model=model,
+        model_friction=model_friction,
+        detector=detector,
+    )
     ds.attrs["wall_time_s"] = wall
     if track_file:
         from jaxdrift.storage.identity import track_digest
 
-        ds.attrs.update(track_file=str(Path(track_file).resolve()),
-                        track_digest=track_digest(track))  # fmt: skip
+        ds.attrs.update(
+            track_file=str(Path(track_file).resolve()), track_digest=track_digest(track)
+        )
     out_dir = Path(out_dir)
     if interrupted:
         return _save_partial(ds, n_laps, out_dir, stage, in_bound=False)
@@ -331,9 +380,11 @@ def run_and_report(vp: VehicleParams, cp: ControllerParams, track: Track, method
     try:
         return _finish_run(ds, track, vp, cp, out_dir, stage, on_interrupt, n_laps)
     except Exception as err:
-        err.add_note(f"the {int(ds['laps_done'])} completed laps are saved in "
-                     f"{out_dir / 'run.nc'} and {out_dir / 'laps.md'} (without what failed "
-                     "after them)")  # fmt: skip
+        err.add_note(
+            f"the {int(ds['laps_done'])} completed laps are saved in "
+            f"{out_dir / 'run.nc'} and {out_dir / 'laps.md'} (without what failed "
+            "after them)"
+        )
         raise
 
 
@@ -362,8 +413,15 @@ def _summaries(ds) -> tuple[str, str]:
 
 
 def _result(ds, table, text, interrupted, paths=()) -> dict:
-    return dict(dataset=ds, table=table, text=text, paths=list(paths), failed=ds.attrs["failed"],
-                interrupted=interrupted, laps_done=int(ds["laps_done"]))  # fmt: skip
+    return dict(
+        dataset=ds,
+        table=table,
+        text=text,
+        paths=list(paths),
+        failed=ds.attrs["failed"],
+        interrupted=interrupted,
+        laps_done=int(ds["laps_done"]),
+    )
 
 
 def _save_partial(ds, n_laps, out_dir, stage, in_bound: bool) -> dict:
@@ -374,9 +432,12 @@ def _save_partial(ds, n_laps, out_dir, stage, in_bound: bool) -> dict:
     laps_done = int(ds["laps_done"])
     if not laps_done:
         return _result(ds, "", "", True)
-    note = (f"\n\ninterrupted after {laps_done} of {n_laps} laps (partial run)" if not in_bound
-            else "\n\ninterrupted during the minimum-time bound: every lap is complete, no "
-            "bound is attached")  # fmt: skip
+    note = (
+        f"\n\ninterrupted after {laps_done} of {n_laps} laps (partial run)"
+        if not in_bound
+        else "\n\ninterrupted during the minimum-time bound: every lap is complete, no "
+        "bound is attached"
+    )
     table, text = (part + note for part in _summaries(ds))
     ds.attrs["partial"] = int(not in_bound)
     stage(f"saving the completed laps ({laps_done}) in {out_dir / 'run.nc'}")
@@ -418,11 +479,19 @@ class RunInputs(NamedTuple):
     track_file: str | None  # the track's file, None for a named track
 
 
-def run_inputs(mu: float = 0.6, lambda_x: float = 0.5, track: str = "paper80",
-               tire: str = "fiala", kinematics: str = "paper", mf_sliding: float = 1.0,
-               model_mu: float | None = None, model_tire: str | None = None,
-               model_kinematics: str | None = None, controller: dict | None = None,
-               detector: dict | None = None) -> RunInputs:  # fmt: skip
+def run_inputs(
+    mu: float = 0.6,
+    lambda_x: float = 0.5,
+    track: str = "paper80",
+    tire: str = "fiala",
+    kinematics: str = "paper",
+    mf_sliding: float = 1.0,
+    model_mu: float | None = None,
+    model_tire: str | None = None,
+    model_kinematics: str | None = None,
+    controller: dict | None = None,
+    detector: dict | None = None,
+) -> RunInputs:
     """Build and check what a run drives, before anything compiles: the command line and
     the Python API share this, so both refuse the same values with the same words.
 
@@ -443,11 +512,13 @@ def run_inputs(mu: float = 0.6, lambda_x: float = 0.5, track: str = "paper80",
             raise ValueError(f"{ns}: expected a dict of field -> value, got {given!r}")
         for field, value in given.items():
             if ns == "detector" and field not in DETECTOR_RANGES:
-                raise ValueError(f"detector.{field}: unknown; allowed: "
-                                 f"{', '.join(DETECTOR_RANGES)}")  # fmt: skip
+                raise ValueError(
+                    f"detector.{field}: unknown; allowed: {', '.join(DETECTOR_RANGES)}"
+                )
             if isinstance(value, list | tuple):
-                raise ValueError(f"{ns}.{field} = {value!r}: a run takes one value; a list "
-                                 "of values is a sweep")  # fmt: skip
+                raise ValueError(
+                    f"{ns}.{field} = {value!r}: a run takes one value; a list of values is a sweep"
+                )
             checked[(ns, field)] = check_values(f"{ns}.{field}", [value])[0]
     world = dict(tire=tire, kinematics=kinematics, mf_sliding=mf_sliding, lambda_x=lambda_x)
     vp = VehicleParams.of(mu=mu, **world)

@@ -44,9 +44,18 @@ def quick_study(out_dir: Path, mu=(0.4, 0.6, 1.0), laps: int = 6) -> Path:
     out_dir = Path(out_dir).resolve()
     if (out_dir / "results.nc").is_file():
         return out_dir / "results.nc"
-    spec = parse_spec({"name": "quick", "kind": "sweep", "track": "stadium", "laps": laps,
-                       "backend": "daqp", "output": str(out_dir), "bound": False,
-                       "sweep": {"mu": [float(m) for m in mu]}})  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "quick",
+            "kind": "sweep",
+            "track": "stadium",
+            "laps": laps,
+            "backend": "daqp",
+            "output": str(out_dir),
+            "bound": False,
+            "sweep": {"mu": [float(m) for m in mu]},
+        }
+    )
     from jaxdrift.report.progress import bar_class
 
     bar = bar_class()(total=len(mu) * laps, desc="quick study", unit="lap")
@@ -91,11 +100,22 @@ def quick_boundary_spec(out_dir: Path) -> dict:
     resolution 0.02: three rounds of two chunks, 43 s on 2 busy cores with the compilation
     cache warm, 113 s with it cold; the crossing lands at mu = 0.519.
     """
-    return {"name": "quick_boundary", "kind": "boundary", "track": "stadium", "laps": 6,
-            "backend": "daqp", "bound": False, "output": str(Path(out_dir).resolve()),
-            "sweep": {"mu": {"range": [0.3, 1.0]}},
-            "boundary": {"target": "drift_within", "budget": 12, "batch": 4,
-                         "resolution": {"mu": 0.02}}}  # fmt: skip
+    return {
+        "name": "quick_boundary",
+        "kind": "boundary",
+        "track": "stadium",
+        "laps": 6,
+        "backend": "daqp",
+        "bound": False,
+        "output": str(Path(out_dir).resolve()),
+        "sweep": {"mu": {"range": [0.3, 1.0]}},
+        "boundary": {
+            "target": "drift_within",
+            "budget": 12,
+            "batch": 4,
+            "resolution": {"mu": 0.02},
+        },
+    }
 
 
 # Rows of the chunk files stored_points has read, by (path, mtime, size): a live view reads
@@ -127,9 +147,11 @@ def stored_points(spec: dict):
     parsed = parse_spec(dict(spec))
     axes = list(parsed.boundary["ranges"])
     if len(axes) != 1 or len(learners(parsed)[1]) != 1:
-        raise ValueError(f"stored_points reads studies of one axis and one learner; "
-                         f"{parsed.name!r} has axes {axes} and {len(learners(parsed)[1])} "
-                         "learners")  # fmt: skip
+        raise ValueError(
+            f"stored_points reads studies of one axis and one learner; "
+            f"{parsed.name!r} has axes {axes} and {len(learners(parsed)[1])} "
+            "learners"
+        )
     batch = parsed.boundary["batch"]
     columns = ["point", "round", axes[0], "target", "first_drift_lap", "laps_done"]
     frames = []
@@ -141,11 +163,16 @@ def stored_points(spec: dict):
             # opened, not loaded: the few per-instance values are read, not the trajectories
             with xr.open_dataset(path, engine="h5netcdf") as part:
                 point = part["instance"].values.astype(int)
-                _CHUNK_ROWS[key] = pd.DataFrame({
-                    "point": point, "round": point // batch + 1, axes[0]: part[axes[0]].values,
-                    "target": targets(parsed, part),
-                    "first_drift_lap": part["first_drift_lap"].values,
-                    "laps_done": part["laps_done"].values})  # fmt: skip
+                _CHUNK_ROWS[key] = pd.DataFrame(
+                    {
+                        "point": point,
+                        "round": point // batch + 1,
+                        axes[0]: part[axes[0]].values,
+                        "target": targets(parsed, part),
+                        "first_drift_lap": part["first_drift_lap"].values,
+                        "laps_done": part["laps_done"].values,
+                    }
+                )
         frames.append(_CHUNK_ROWS[key])
     if not frames:
         return pd.DataFrame({c: pd.Series(dtype=float) for c in columns})
@@ -229,8 +256,9 @@ def _execute(nb, cwd: Path, timeout: float):
 
     # the kernel inherits it: text bars, so the saved outputs and exports hold no widget state
     os.environ.setdefault(PROGRESS_ENV, "text")
-    client = nbclient.NotebookClient(nb, timeout=timeout, kernel_name="python3",
-                                     resources={"metadata": {"path": str(cwd)}})  # fmt: skip
+    client = nbclient.NotebookClient(
+        nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(cwd)}}
+    )
     client.on_cell_start = lambda **_: _poll_shell_in_slices(client.kc.shell_channel)
     client.execute()
     return nb
@@ -256,14 +284,18 @@ def read_notebook(path: Path):
     try:
         return jupytext.read(path)
     except UnicodeDecodeError:
-        raise InputError(f"{str(path)!r} is not a text file (not UTF-8); give a jupytext "
-                         "script (.py) or a notebook (.ipynb)") from None  # fmt: skip
+        raise InputError(
+            f"{str(path)!r} is not a text file (not UTF-8); give a jupytext "
+            "script (.py) or a notebook (.ipynb)"
+        ) from None
     except OSError as err:
         raise InputError(f"{str(path)!r}: cannot read it ({err.strerror})") from None
     except Exception as err:  # jupytext's and nbformat's own errors: a file that is no notebook
         why = " ".join(str(err).split()).split(". ")[0][:200] or type(err).__name__
-        raise InputError(f"{str(path)!r} is not a notebook ({why}); give a jupytext script "
-                         "(.py) or a notebook (.ipynb)") from None  # fmt: skip
+        raise InputError(
+            f"{str(path)!r} is not a notebook ({why}); give a jupytext script "
+            "(.py) or a notebook (.ipynb)"
+        ) from None
 
 
 def main(argv=None) -> int:
@@ -294,13 +326,19 @@ def _main(argv) -> int:
         "the executed notebooks, outputs included, as .ipynb files.",
     )
     parser.add_argument("notebooks", nargs="+", type=Path, help="jupytext scripts to run")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="folder for the .ipynb files, also the kernels' working "
-                        "directory (default: results/notebooks in the checkout)")  # fmt: skip
-    parser.add_argument("--timeout", type=float, default=600.0,
-                        help="per-cell limit in seconds (default: 600)")  # fmt: skip
-    parser.add_argument("--html", action="store_true",
-                        help="also write each as HTML, figures included (nbconvert)")  # fmt: skip
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="folder for the .ipynb files, also the kernels' working "
+        "directory (default: results/notebooks in the checkout)",
+    )
+    parser.add_argument(
+        "--timeout", type=float, default=600.0, help="per-cell limit in seconds (default: 600)"
+    )
+    parser.add_argument(
+        "--html", action="store_true", help="also write each as HTML, figures included (nbconvert)"
+    )
     args = parser.parse_args(argv)
     if args.html:  # before any notebook runs: a missing exporter is not found at the end
         from nbconvert import HTMLExporter
@@ -316,12 +354,14 @@ def _main(argv) -> int:
         t0 = time.monotonic()
         nb = _execute(nb, out.resolve(), timeout=args.timeout)
         text = nbformat.writes(nb)  # as nbformat.write has it: ending in a newline
-        dst = store.save_text(text if text.endswith("\n") else text + "\n",
-                              out / f"{path.stem}.ipynb")  # fmt: skip
+        dst = store.save_text(
+            text if text.endswith("\n") else text + "\n", out / f"{path.stem}.ipynb"
+        )
         print(f"wrote {dst} ({time.monotonic() - t0:.0f} s)")
         if args.html:
-            html, _ = HTMLExporter().from_notebook_node(nb, resources={"metadata": {
-                "name": path.stem}})  # fmt: skip
+            html, _ = HTMLExporter().from_notebook_node(
+                nb, resources={"metadata": {"name": path.stem}}
+            )
             print(f"wrote {store.save_text(html, out / f'{path.stem}.html')}")
     return 0
 

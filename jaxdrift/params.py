@@ -94,8 +94,11 @@ class _Validated(eqx.Module):
     def __check_init__(self):
         cls_name = type(self).__name__
         ranges = type(self)._ranges()
-        floats = {f.name: getattr(self, f.name) for f in fields(self)
-                  if not f.metadata.get("static", False)}  # fmt: skip
+        floats = {
+            f.name: getattr(self, f.name)
+            for f in fields(self)
+            if not f.metadata.get("static", False)
+        }
         for name, value in floats.items():
             # The converter leaves what is not a real number as it came, to be named here.
             if isinstance(value, _NotANumber):
@@ -236,12 +239,15 @@ class VehicleParams(_Validated):
         if "exact_kinematics" in kw:
             exact = kw.pop("exact_kinematics")
             if not isinstance(exact, bool | np.bool_):
-                raise ValueError(f"VehicleParams.exact_kinematics = {exact!r}; allowed: "
-                                 "True, False")  # fmt: skip
+                raise ValueError(
+                    f"VehicleParams.exact_kinematics = {exact!r}; allowed: True, False"
+                )
             implied = "exact" if exact else "paper"
             if kin is not None and kin != implied:
-                raise ValueError(f"kinematics = {kin!r} and exact_kinematics = {bool(exact)} "
-                                 "contradict each other; give one of them")  # fmt: skip
+                raise ValueError(
+                    f"kinematics = {kin!r} and exact_kinematics = {bool(exact)} "
+                    "contradict each other; give one of them"
+                )
             kin = implied
         return cls(**kw, model=VehicleModel(tire=tire, kinematics=kin or DEFAULT_MODEL.kinematics))
 
@@ -348,8 +354,9 @@ class ControllerParams(_Validated):
         for name, (lo, hi) in INT_RANGES.items():
             val = getattr(self, name)
             if isinstance(val, bool) or not isinstance(val, int) or not lo <= val <= hi:
-                raise ValueError(f"ControllerParams.{name} = {val!r}; allowed: integer in "
-                                 f"[{lo}, {hi}]")  # fmt: skip
+                raise ValueError(
+                    f"ControllerParams.{name} = {val!r}; allowed: integer in [{lo}, {hi}]"
+                )
         pairs = (("beta0", "beta_max"), ("r0", "r_max"))
         for a, b in pairs:
             va, vb = getattr(self, a), getattr(self, b)

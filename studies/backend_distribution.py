@@ -66,12 +66,21 @@ def cell_dir(args, backend: str, mu: float) -> Path:
 def spec_of(args, backend: str, mu: float, replicates: int) -> dict:
     # One study per cell: a backend as slow as Clarabel can be run cell by cell, and each
     # cell resumes on its own (a study's identity holds its grid).
-    return dict(name=f"backend_distribution_{backend}", kind="sweep", track=args.track,
-                laps=args.laps, backend=backend, output=str(cell_dir(args, backend, mu)),
-                sweep={"mu": [float(mu)]}, replicates=replicates,
-                perturbation={"field": "controller.v_follow", "size": args.size, "seed": 0},
-                stop="budget", bound=False, scheduler="serial",
-                chunk_size=args.chunk_size)  # fmt: skip
+    return dict(
+        name=f"backend_distribution_{backend}",
+        kind="sweep",
+        track=args.track,
+        laps=args.laps,
+        backend=backend,
+        output=str(cell_dir(args, backend, mu)),
+        sweep={"mu": [float(mu)]},
+        replicates=replicates,
+        perturbation={"field": "controller.v_follow", "size": args.size, "seed": 0},
+        stop="budget",
+        bound=False,
+        scheduler="serial",
+        chunk_size=args.chunk_size,
+    )
 
 
 def run_cell(args, backend: str, mu: float, replicates: int) -> float:
@@ -82,13 +91,13 @@ def run_cell(args, backend: str, mu: float, replicates: int) -> float:
     if (out / "results.nc").is_file():
         return 0.0
     t0 = time.perf_counter()
-    jaxdrift.study(spec_of(args, backend, mu, replicates), yes=True, progress=True,
-                   report=False)  # fmt: skip
+    jaxdrift.study(spec_of(args, backend, mu, replicates), yes=True, progress=True, report=False)
     wall = time.perf_counter() - t0
     log = out / "walls.json"
     walls = json.loads(log.read_text()) if log.is_file() else []
-    walls.append({"wall_s": wall, "replicates": replicates,
-                  "finished": time.strftime("%Y-%m-%d %H:%M:%S")})  # fmt: skip
+    walls.append(
+        {"wall_s": wall, "replicates": replicates, "finished": time.strftime("%Y-%m-%d %H:%M:%S")}
+    )
     log.write_text(json.dumps(walls, indent=1))
     return wall
 
@@ -109,11 +118,15 @@ def load(args, backend: str):
         times = view.ds["lap_time"].transpose("mu", "replicate", "lap").values[0]
         walls = path.parent / "walls.json"
         cells[round(float(view.coords["mu"][0]), 6)] = dict(
-            k=int(np.nansum(y)), n=int(np.isfinite(y).sum()), y=y,
+            k=int(np.nansum(y)),
+            n=int(np.isfinite(y).sum()),
+            y=y,
             first=np.asarray(view.first[0]),
             times=np.where(view.accepted[0], times.astype(float), np.nan),
             wall=sum(w["wall_s"] for w in json.loads(walls.read_text()))
-            if walls.is_file() else None)  # fmt: skip
+            if walls.is_file()
+            else None,
+        )
     return cells
 
 
@@ -146,8 +159,10 @@ def growth(args, data, names, mus):
         return
     last = args.laps
     laps = sorted({3, max(3, last // 2), max(3, last - 3), last})
-    print("\nthe same replicate under both backends, |lap time - DAQP's| / DAQP's by lap "
-          "(median / max over the replicates)\n")  # fmt: skip
+    print(
+        "\nthe same replicate under both backends, |lap time - DAQP's| / DAQP's by lap "
+        "(median / max over the replicates)\n"
+    )
     head = " | ".join(f"lap {lap}" for lap in laps)
     print(f"| backend | mu | {head} | last lap, replicate std (DAQP; s) |")
     print("|---|---:|" + "---|" * len(laps) + "---:|")
@@ -177,9 +192,11 @@ def report(args, data) -> bool:
 
     names = [b for b in BACKENDS if data.get(b)]
     mus = sorted({m for b in names for m in data[b]})
-    print(f"{args.track}, lambda_x 0.5, {args.laps} laps, perturbation controller.v_follow "
-          f"x (1 + {args.size:g} z_k), seed 0; drift within the budget at the nominal "
-          "thresholds\n")  # fmt: skip
+    print(
+        f"{args.track}, lambda_x 0.5, {args.laps} laps, perturbation controller.v_follow "
+        f"x (1 + {args.size:g} z_k), seed 0; drift within the budget at the nominal "
+        "thresholds\n"
+    )
     head = " | ".join(f"{LABEL[b]} drifted / answered, p [95 % Wilson]" for b in names)
     print(f"| mu | {head} | first drift lap (each backend) |")
     print("|---:|" + "---|" * len(names) + "---|")
@@ -231,29 +248,40 @@ def report(args, data) -> bool:
             same = int(np.sum(a["y"][:r] == ref["y"][:r]))
             ok &= p >= 0.05
             pm = mcnemar_p(a["y"], ref["y"])
-            print(f"| {LABEL[b]} | {mu:g} | {r} | {p:.2f} | {'yes' if overlap else 'NO'} | "
-                  f"{lap} | {same} / {r} | {pm:.2f} |")  # fmt: skip
+            print(
+                f"| {LABEL[b]} | {mu:g} | {r} | {p:.2f} | {'yes' if overlap else 'NO'} | "
+                f"{lap} | {same} / {r} | {pm:.2f} |"
+            )
     from jaxdrift.analysis.noise_band import stratified_permutation_p
 
     for b in names:
         if b == "daqp" or "daqp" not in names:
             continue
-        pairs = [(data[b][m]["k"], data[b][m]["n"], data["daqp"][m]["k"], data["daqp"][m]["n"])
-                 for m in mus if m in data[b] and m in data["daqp"]]  # fmt: skip
+        pairs = [
+            (data[b][m]["k"], data[b][m]["n"], data["daqp"][m]["k"], data["daqp"][m]["n"])
+            for m in mus
+            if m in data[b] and m in data["daqp"]
+        ]
         if pairs:
             p = stratified_permutation_p(pairs)
             ok &= p >= 0.05
-            print(f"\n{LABEL[b]} vs DAQP over {len(pairs)} cells: permutation p = {p:.3f} "
-                  "(labels shuffled within each cell; sum of |drift fraction "
-                  "difference|)")  # fmt: skip
+            print(
+                f"\n{LABEL[b]} vs DAQP over {len(pairs)} cells: permutation p = {p:.3f} "
+                "(labels shuffled within each cell; sum of |drift fraction "
+                "difference|)"
+            )
     growth(args, data, names, mus)
     for b, m in worst.items():
-        print(f"\n{LABEL[b]} vs DAQP away from the edge: largest paired lap-time difference "
-              f"{m:.1e} relative ({'within' if m <= args.lap_tol else 'ABOVE'} "
-              f"{args.lap_tol:g})")  # fmt: skip
-    print(f"\nverdict: {'the distributions agree' if ok else 'they DIFFER'} (Fisher p >= 0.05 "
-          f"at every cell and over all cells, lap times within {args.lap_tol:g} where "
-          "decided)")  # fmt: skip
+        print(
+            f"\n{LABEL[b]} vs DAQP away from the edge: largest paired lap-time difference "
+            f"{m:.1e} relative ({'within' if m <= args.lap_tol else 'ABOVE'} "
+            f"{args.lap_tol:g})"
+        )
+    print(
+        f"\nverdict: {'the distributions agree' if ok else 'they DIFFER'} (Fisher p >= 0.05 "
+        f"at every cell and over all cells, lap times within {args.lap_tol:g} where "
+        "decided)"
+    )
     for b in names:
         got = [c["wall"] for c in data[b].values() if c["wall"]]
         n = sum(c["n"] for c in data[b].values())
@@ -284,8 +312,15 @@ def figure(args, data, path: Path):
         p = k / n
         x = np.array(mus) + offs[b]
         reps = f"{int(n.min())}-{int(n.max())}" if n.min() < n.max() else f"{int(n.max())}"
-        ax.errorbar(x, p, yerr=[p - lo, hi - p], fmt="o", capsize=3, color=COLOR[b],
-                    label=f"{LABEL[b]} ({reps} replicates per cell)")  # fmt: skip
+        ax.errorbar(
+            x,
+            p,
+            yerr=[p - lo, hi - p],
+            fmt="o",
+            capsize=3,
+            color=COLOR[b],
+            label=f"{LABEL[b]} ({reps} replicates per cell)",
+        )
     ax.axhline(0.5, color="0.7", lw=0.8, ls=":")
     ax.set_xlabel("mu")
     ax.set_ylabel(f"P(drift within {args.laps} laps), 95 % Wilson")
@@ -308,10 +343,12 @@ def figure(args, data, path: Path):
                 with np.errstate(all="ignore"):
                     med = np.maximum(np.nanmedian(rel, axis=0), FLOOR)
                     top = np.maximum(np.nanmax(rel, axis=0), FLOOR)
-                label = (f"{LABEL[b]}: {len(cells)} cells, mu {cells[0][0]:g}-{cells[-1][0]:g}"
-                         if drawn == 0 else None)  # fmt: skip
-                bx.semilogy(laps, med, "-o", ms=2.5, lw=1.2, color=COLOR[b], alpha=0.8,
-                            label=label)  # fmt: skip
+                label = (
+                    f"{LABEL[b]}: {len(cells)} cells, mu {cells[0][0]:g}-{cells[-1][0]:g}"
+                    if drawn == 0
+                    else None
+                )
+                bx.semilogy(laps, med, "-o", ms=2.5, lw=1.2, color=COLOR[b], alpha=0.8, label=label)
                 bx.semilogy(laps, top, ":", lw=0.9, color=COLOR[b], alpha=0.6)
                 drawn += 1
         bx.axhline(args.lap_tol, color="k", lw=0.8, ls="--", label=f"{args.lap_tol:g}")
@@ -334,12 +371,17 @@ def main(argv=None) -> int:
     ap.add_argument("--laps", type=int, default=12)
     ap.add_argument("--track", default="paper80")
     ap.add_argument("--size", type=float, default=1e-5, help="relative perturbation size")
-    ap.add_argument("--chunk-size", type=int, default=8,
-                    help="instances per chunk (resume granularity; one lane group)")  # fmt: skip
+    ap.add_argument(
+        "--chunk-size",
+        type=int,
+        default=8,
+        help="instances per chunk (resume granularity; one lane group)",
+    )
     ap.add_argument("--lap-tol", type=float, default=5e-3)
     ap.add_argument("--out", default=str(ROOT / "results" / "backend_distribution"))
-    ap.add_argument("--figure", default=str(ROOT / "studies" / "figures"
-                                            / "backend_distribution.png"))  # fmt: skip
+    ap.add_argument(
+        "--figure", default=str(ROOT / "studies" / "figures" / "backend_distribution.png")
+    )
     args = ap.parse_args(argv)
     mus = [float(m) for m in args.mu.split(",")]
     backends = list(filter(None, args.backends.split(",")))
@@ -350,8 +392,11 @@ def main(argv=None) -> int:
     for mu in mus:
         for b in backends:
             wall = run_cell(args, b, mu, args.replicates)
-            print(f"{b}: mu = {mu:g}, {args.replicates} replicates, "
-                  + (f"{wall:.0f} s" if wall else "stored"), file=sys.stderr)  # fmt: skip
+            print(
+                f"{b}: mu = {mu:g}, {args.replicates} replicates, "
+                + (f"{wall:.0f} s" if wall else "stored"),
+                file=sys.stderr,
+            )
     data = {b: load(args, b) for b in BACKENDS}
     if not any(data.values()):
         print("no stored study: run with --backends first", file=sys.stderr)

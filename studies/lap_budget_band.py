@@ -58,14 +58,22 @@ def group_name(key) -> str:
 
 def spec_of(args, mu: float) -> dict:
     lx = getattr(args, "lambda_x", LAMBDA_X)
-    return dict(name=f"lap_budget_band_{args.laps}", kind="sweep", track=args.track,
-                laps=args.laps, backend=args.backend,
-                output=str(cell_dir(args.out, args.laps, mu, lx)),
-                sweep={"mu": [float(mu)]}, replicates=args.replicates,
-                vehicle={} if lx == LAMBDA_X else {"lambda_x": float(lx)},
-                perturbation={"field": "controller.v_follow", "size": args.size, "seed": 0},
-                stop="first_drift", bound=False, scheduler="serial",
-                chunk_size=args.chunk_size)  # fmt: skip
+    return dict(
+        name=f"lap_budget_band_{args.laps}",
+        kind="sweep",
+        track=args.track,
+        laps=args.laps,
+        backend=args.backend,
+        output=str(cell_dir(args.out, args.laps, mu, lx)),
+        sweep={"mu": [float(mu)]},
+        replicates=args.replicates,
+        vehicle={} if lx == LAMBDA_X else {"lambda_x": float(lx)},
+        perturbation={"field": "controller.v_follow", "size": args.size, "seed": 0},
+        stop="first_drift",
+        bound=False,
+        scheduler="serial",
+        chunk_size=args.chunk_size,
+    )
 
 
 def run_cell(args, mu: float) -> float:
@@ -80,8 +88,13 @@ def run_cell(args, mu: float) -> float:
     wall = time.perf_counter() - t0
     log = out / "walls.json"
     walls = json.loads(log.read_text()) if log.is_file() else []
-    walls.append({"wall_s": wall, "replicates": args.replicates,
-                  "finished": time.strftime("%Y-%m-%d %H:%M:%S")})  # fmt: skip
+    walls.append(
+        {
+            "wall_s": wall,
+            "replicates": args.replicates,
+            "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+        }
+    )
     log.write_text(json.dumps(walls, indent=1))
     return wall
 
@@ -104,11 +117,16 @@ def read_cell(path: Path) -> dict:
     spec = json.loads(spec.read_text()) if spec.is_file() else {}
     laps = spec.get("laps", view.ds.sizes["lap"])
     lx = float(spec.get("vehicle", {}).get("lambda_x", LAMBDA_X))
-    return dict(mu=round(float(view.coords["mu"][0]), 6), laps=int(laps), lambda_x=lx,
-                y=y, k=int(np.nansum(y)), n=int(np.isfinite(y).sum()),
-                first=np.asarray(view.first[0]),
-                wall=sum(w["wall_s"] for w in json.loads(walls.read_text()))
-                if walls.is_file() else None)  # fmt: skip
+    return dict(
+        mu=round(float(view.coords["mu"][0]), 6),
+        laps=int(laps),
+        lambda_x=lx,
+        y=y,
+        k=int(np.nansum(y)),
+        n=int(np.isfinite(y).sum()),
+        first=np.asarray(view.first[0]),
+        wall=sum(w["wall_s"] for w in json.loads(walls.read_text())) if walls.is_file() else None,
+    )
 
 
 def load(out, extra=()) -> dict:
@@ -140,8 +158,9 @@ def summary(data) -> list[dict]:
         try:
             b = band(x, k, n)
         except ValueError as e:
-            rows.append(dict(laps=laps, lambda_x=lx, cells=len(cells), instances=sum(n),
-                             error=str(e)))  # fmt: skip
+            rows.append(
+                dict(laps=laps, lambda_x=lx, cells=len(cells), instances=sum(n), error=str(e))
+            )
             continue
         rows.append(dict(laps=laps, lambda_x=lx, cells=len(cells), instances=sum(n), **b))
     return rows
@@ -172,8 +191,11 @@ def common_width_lines(data, rows) -> list[str]:
     if 2 <= len(budgets) < len(fitted):
         sets.append((f"the budgets at lambda_x {LAMBDA_X:g}", budgets, False))
     if len(budgets) >= 3:  # which budgets differ: every pair
-        sets += [(f"{group_name(a)} and {group_name(b)}", [a, b], False)
-                 for i, a in enumerate(budgets) for b in budgets[i + 1 :]]  # fmt: skip
+        sets += [
+            (f"{group_name(a)} and {group_name(b)}", [a, b], False)
+            for i, a in enumerate(budgets)
+            for b in budgets[i + 1 :]
+        ]
     for laps in sorted({k[0] for k in fitted}):
         same = [k for k in fitted if k[0] == laps]
         if 2 <= len(same) < len(fitted):
@@ -181,16 +203,21 @@ def common_width_lines(data, rows) -> list[str]:
             sets.append((f"the drive splits at L = {laps}", same, True))
     out = []
     for what, keys, centre in sets:
-        groups = [tuple(np.array([[c["mu"], c["k"], c["n"]] for c in data[k].values()]).T)
-                  for k in keys]  # fmt: skip
+        groups = [
+            tuple(np.array([[c["mu"], c["k"], c["n"]] for c in data[k].values()]).T) for k in keys
+        ]
         names = "; ".join(group_name(k) for k in keys)
         p = common_width_p(groups)
-        out.append(f"one width for {what} ({names}), each its own centre, against one each: "
-                   f"likelihood-ratio p = {p:.3f}")  # fmt: skip
+        out.append(
+            f"one width for {what} ({names}), each its own centre, against one each: "
+            f"likelihood-ratio p = {p:.3f}"
+        )
         if centre:
             p = common_centre_p(groups)
-            out.append(f"one centre for {what} ({names}), each its own width, against one "
-                       f"each: likelihood-ratio p = {p:.2g}")  # fmt: skip
+            out.append(
+                f"one centre for {what} ({names}), each its own width, against one "
+                f"each: likelihood-ratio p = {p:.2g}"
+            )
     return out
 
 
@@ -206,26 +233,34 @@ def compare_lines(data, other, name: str) -> list[str]:
         if not mus:
             continue
 
-        pairs = [(other[key][m]["k"], other[key][m]["n"], data[key][m]["k"], data[key][m]["n"])
-                 for m in mus]  # fmt: skip
+        pairs = [
+            (other[key][m]["k"], other[key][m]["n"], data[key][m]["k"], data[key][m]["n"])
+            for m in mus
+        ]
         cells = ", ".join(
             f"mu {m:g}: {a} / {b} against {c} / {d} (Fisher p {fisher_p(a, b, c, d):.2f})"
             for m, (a, b, c, d) in zip(mus, pairs, strict=True)
         )
         p = stratified_permutation_p(pairs)
-        out.append(f"{name} against these cells, {group_name(key)}: {cells}; "
-                   f"permutation p over the {len(mus)} cells = {p:.3f}")  # fmt: skip
+        out.append(
+            f"{name} against these cells, {group_name(key)}: {cells}; "
+            f"permutation p over the {len(mus)} cells = {p:.3f}"
+        )
     return out
 
 
 def report(args, data) -> list[dict]:
     from jaxdrift.analysis.replicates import wilson_interval
 
-    print(f"{args.track}, {args.backend}, perturbation controller.v_follow x "
-          f"(1 + {args.size:g} z_k), seed 0; drift within L laps at the nominal "
-          "thresholds\n")  # fmt: skip
-    print("| L (laps) | lambda_x | mu | drifted / answered | p [95 % Wilson] "
-          "| first drift laps (min-max) |")  # fmt: skip
+    print(
+        f"{args.track}, {args.backend}, perturbation controller.v_follow x "
+        f"(1 + {args.size:g} z_k), seed 0; drift within L laps at the nominal "
+        "thresholds\n"
+    )
+    print(
+        "| L (laps) | lambda_x | mu | drifted / answered | p [95 % Wilson] "
+        "| first drift laps (min-max) |"
+    )
     print("|---:|---:|---:|---:|---|---|")
     for key in sorted(data):
         for mu in sorted(data[key]):
@@ -233,20 +268,25 @@ def report(args, data) -> list[dict]:
             lo, hi = wilson_interval(c["k"], c["n"])
             f = c["first"][c["first"] > 0]
             lap = f"{int(f.min())}-{int(f.max())}" if f.size else "none"
-            print(f"| {key[0]} | {key[1]:g} | {mu:g} | {c['k']} / {c['n']} | "
-                  f"{c['k'] / c['n']:.2f} [{lo:.2f}, {hi:.2f}] | {lap} |")  # fmt: skip
+            print(
+                f"| {key[0]} | {key[1]:g} | {mu:g} | {c['k']} / {c['n']} | "
+                f"{c['k'] / c['n']:.2f} [{lo:.2f}, {hi:.2f}] | {lap} |"
+            )
     rows = summary(data)
     print("\nlogistic fit over mu per group; band: P(drift within L) in [0.05, 0.95]\n")
-    print("| L (laps) | lambda_x | cells | instances | centre mu (95 %) | band in mu "
-          "| width (95 %) |")  # fmt: skip
+    print(
+        "| L (laps) | lambda_x | cells | instances | centre mu (95 %) | band in mu | width (95 %) |"
+    )
     print("|---:|---:|---:|---:|---|---|---|")
     for r in rows:
         head = f"| {r['laps']} | {r['lambda_x']:g} | {r['cells']} | {r['instances']} |"
         if "error" in r:
             print(f"{head} - | - | {r['error']} |")
             continue
-        print(f"{head} {r['c']:.4f} [{r['c_lo']:.4f}, {r['c_hi']:.4f}] | {band_text(r)} "
-              f"| {width_text(r)} |")  # fmt: skip
+        print(
+            f"{head} {r['c']:.4f} [{r['c_lo']:.4f}, {r['c_hi']:.4f}] | {band_text(r)} "
+            f"| {width_text(r)} |"
+        )
     lines = common_width_lines(data, rows)
     if lines:
         print()
@@ -255,8 +295,10 @@ def report(args, data) -> list[dict]:
     for key in sorted(data):
         got = [c["wall"] for c in data[key].values() if c["wall"]]
         if got:
-            print(f"{group_name(key)}: {len(got)} cells run here, {sum(got):.0f} s of study "
-                  "wall time (serial executor)")  # fmt: skip
+            print(
+                f"{group_name(key)}: {len(got)} cells run here, {sum(got):.0f} s of study "
+                "wall time (serial executor)"
+            )
     return rows
 
 
@@ -294,25 +336,42 @@ def figure(data, rows, path: Path):
         ls = "-" if lx == LAMBDA_X else "--"
         err = [p - lo, hi - p]
         reps = f"{int(n.min())}-{int(n.max())}" if n.min() < n.max() else f"{int(n.max())}"
-        ax.errorbar(mus, p, yerr=err, fmt=mk, capsize=3, color=col,
-                    label=f"{group_name(key)} ({reps} replicates per cell)")  # fmt: skip
+        ax.errorbar(
+            mus,
+            p,
+            yerr=err,
+            fmt=mk,
+            capsize=3,
+            color=col,
+            label=f"{group_name(key)} ({reps} replicates per cell)",
+        )
         r = fits.get(key)
         if r is None:
             continue
-        bx.errorbar(mus - r["c"], p, yerr=err, fmt=mk, capsize=3, color=col,
-                    label=f"{group_name(key)}: width {width_text(r)}")  # fmt: skip
+        bx.errorbar(
+            mus - r["c"],
+            p,
+            yerr=err,
+            fmt=mk,
+            capsize=3,
+            color=col,
+            label=f"{group_name(key)}: width {width_text(r)}",
+        )
         if r["width_lo"] > 0:  # a resolved width: the curve and its band
             for a, off in ((ax, 0.0), (bx, r["c"])):
                 xs = np.linspace(mus.min(), mus.max(), 200)
-                a.plot(xs - off, 1 / (1 + np.exp(-r["s"] * (xs - r["c"]))), color=col, lw=1,
-                       ls=ls)  # fmt: skip
+                a.plot(xs - off, 1 / (1 + np.exp(-r["s"] * (xs - r["c"]))), color=col, lw=1, ls=ls)
                 a.axvspan(r["lower"] - off, r["upper"] - off, color=col, alpha=0.12, lw=0)
     if split_budgets:
         cx = axs[2]
         laps = split_budgets[0]
-        split_colour = dict(zip(sorted(k[1] for k in data if k[0] == laps),
-                                ["tab:red", "tab:blue", "tab:purple", "tab:brown", "tab:olive"],
-                                strict=False))  # fmt: skip
+        split_colour = dict(
+            zip(
+                sorted(k[1] for k in data if k[0] == laps),
+                ["tab:red", "tab:blue", "tab:purple", "tab:brown", "tab:olive"],
+                strict=False,
+            )
+        )
         for key in sorted(k for k in data if k[0] == laps):
             mus = np.array(sorted(data[key]))
             k = np.array([data[key][m]["k"] for m in mus])
@@ -320,10 +379,18 @@ def figure(data, rows, path: Path):
             lo, hi = wilson_interval(k, n)
             col = split_colour[key[1]]
             r = fits.get(key)
-            label = f"lambda_x {key[1]:g}" + (f": centre {r['c']:.4f}, width {width_text(r)}"
-                                               if r else "")  # fmt: skip
-            cx.errorbar(mus, k / n, yerr=[k / n - lo, hi - k / n], fmt=markers[key[1]],
-                        capsize=3, color=col, label=label)  # fmt: skip
+            label = f"lambda_x {key[1]:g}" + (
+                f": centre {r['c']:.4f}, width {width_text(r)}" if r else ""
+            )
+            cx.errorbar(
+                mus,
+                k / n,
+                yerr=[k / n - lo, hi - k / n],
+                fmt=markers[key[1]],
+                capsize=3,
+                color=col,
+                label=label,
+            )
             if r is not None and r["width_lo"] > 0:
                 xs = np.linspace(mus.min(), mus.max(), 200)
                 cx.plot(xs, 1 / (1 + np.exp(-r["s"] * (xs - r["c"]))), color=col, lw=1)
@@ -340,8 +407,9 @@ def figure(data, rows, path: Path):
             a.legend(fontsize=7, loc="upper right")
     ax.set_xlabel("mu")
     ax.set_ylabel("P(drift within L laps), 95 % Wilson")
-    ax.set_title("(a) paper80, lambda_x 0.5 unless named (shaded: fitted 0.05-0.95 band)",
-                 fontsize=9)  # fmt: skip
+    ax.set_title(
+        "(a) paper80, lambda_x 0.5 unless named (shaded: fitted 0.05-0.95 band)", fontsize=9
+    )
     bx.set_xlabel("mu - fitted centre of its group")
     bx.set_title("(b) the groups side by side", fontsize=9)
     fig.tight_layout()
@@ -380,21 +448,31 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--size", type=float, default=1e-5, help="relative perturbation size")
     ap.add_argument("--chunk-size", type=int, default=8)
-    ap.add_argument("--with", dest="extra", action="append", default=[],
-                    help="more stored cells (a folder of mu_* studies), e.g. "
-                         "results/backend_distribution/daqp")  # fmt: skip
-    ap.add_argument("--against", action="append", default=[],
-                    help="another --out folder (e.g. another --size): its cells that match "
-                         "stored ones are compared, cell by cell and over the cells")  # fmt: skip
+    ap.add_argument(
+        "--with",
+        dest="extra",
+        action="append",
+        default=[],
+        help="more stored cells (a folder of mu_* studies), e.g. results/backend_distribution/daqp",
+    )
+    ap.add_argument(
+        "--against",
+        action="append",
+        default=[],
+        help="another --out folder (e.g. another --size): its cells that match "
+        "stored ones are compared, cell by cell and over the cells",
+    )
     ap.add_argument("--out", default=str(ROOT / "results" / "lap_budget_band"))
     ap.add_argument("--figure", default=str(ROOT / "studies" / "figures" / "lap_budget_band.png"))
     ap.add_argument("--table", default=str(ROOT / "results" / "lap_budget_band" / "band.csv"))
     args = ap.parse_args(argv)
     for mu in [float(m) for m in args.mu.split(",") if m]:
         wall = run_cell(args, mu)
-        print(f"{group_name((args.laps, args.lambda_x))}: mu = {mu:g}, "
-              f"{args.replicates} replicates, "
-              + (f"{wall:.0f} s" if wall else "stored"), file=sys.stderr)  # fmt: skip
+        print(
+            f"{group_name((args.laps, args.lambda_x))}: mu = {mu:g}, "
+            f"{args.replicates} replicates, " + (f"{wall:.0f} s" if wall else "stored"),
+            file=sys.stderr,
+        )
     data = load(args.out, args.extra)
     if not data:
         print("no stored study: run with --mu first", file=sys.stderr)

@@ -81,19 +81,35 @@ def combined(out: Path) -> bool:
     v = StudyView(drive)
     hi = int(v.laps.max())
     first = v.first if v.dims[0] == "mu" else v.first.T  # (mu, lambda_x)
-    plot_first_drift_map(v.coords["mu"], v.coords["lambda_x"], first, (3, hi), ax=ax[0, 0],
-                         xlabel=r"friction $\mu$ (-)", ylabel=r"front drive share $\lambda_x$ (-)",
-                         title="(a) drive split: 0 rear, 1 front drive")  # fmt: skip
+    plot_first_drift_map(
+        v.coords["mu"],
+        v.coords["lambda_x"],
+        first,
+        (3, hi),
+        ax=ax[0, 0],
+        xlabel=r"friction $\mu$ (-)",
+        ylabel=r"front drive share $\lambda_x$ (-)",
+        title="(a) drive split: 0 rear, 1 front drive",
+    )
     v = StudyView(mism)
     first = v.first if v.dims[0] == "plant.mu" else v.first.T  # (plant, model)
-    plot_first_drift_map(v.coords["plant.mu"], v.coords["model.mu"], first, (3, hi),
-                         ax=ax[0, 1], xlabel=r"road $\mu$ (plant)",
-                         ylabel=r"believed $\hat\mu$ (model)",
-                         title="(b) friction mismatch (dashed: matched)")  # fmt: skip
+    plot_first_drift_map(
+        v.coords["plant.mu"],
+        v.coords["model.mu"],
+        first,
+        (3, hi),
+        ax=ax[0, 1],
+        xlabel=r"road $\mu$ (plant)",
+        ylabel=r"believed $\hat\mu$ (model)",
+        title="(b) friction mismatch (dashed: matched)",
+    )
     both = np.intersect1d(v.coords["plant.mu"], v.coords["model.mu"])
     ax[0, 1].plot(both, both, "k--", lw=1.2)
-    fig.suptitle(f"Where BE-LMPC drift emerges within {hi} laps on paper80 "
-                 "(first accepted drift lap; hatched: none)", fontsize=10)  # fmt: skip
+    fig.suptitle(
+        f"Where BE-LMPC drift emerges within {hi} laps on paper80 "
+        "(first accepted drift lap; hatched: none)",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(out, dpi=100)
     plt.close(fig)
@@ -131,11 +147,19 @@ def main(argv=None) -> int:
         description="Redraw the report figures the README shows from results/ (no controller "
         "is rerun) and write their thumbnails into studies/figures/.",
     )
-    parser.add_argument("--only", nargs="+", metavar="NAME", choices=sorted(SOURCES) + [
-        "where_drift_emerges"], help="thumbnails to make (default: all)")  # fmt: skip
-    parser.add_argument("--no-render", action="store_true",
-                        help="scale the report PNGs already in results/ instead of redrawing "
-                        "them from the stored data")  # fmt: skip
+    parser.add_argument(
+        "--only",
+        nargs="+",
+        metavar="NAME",
+        choices=sorted(SOURCES) + ["where_drift_emerges"],
+        help="thumbnails to make (default: all)",
+    )
+    parser.add_argument(
+        "--no-render",
+        action="store_true",
+        help="scale the report PNGs already in results/ instead of redrawing "
+        "them from the stored data",
+    )
     args = parser.parse_args(argv)
     wanted = set(args.only or list(SOURCES) + ["where_drift_emerges"])
     FIGURES.mkdir(parents=True, exist_ok=True)

@@ -46,8 +46,12 @@ def _activity(run, i, cp, length=None):
         if length is not None:
             beta = np.degrees(np.abs(np.asarray(run.rec.X[i, s:e, 5])))
             j = int(np.argmax(beta))
-            row += (float(beta[j]), float(np.asarray(run.rec.S[i, s + j]) % length),
-                    float(np.mean(beta > 10.0)), float(np.mean(beta > 20.0)))  # fmt: skip
+            row += (
+                float(beta[j]),
+                float(np.asarray(run.rec.S[i, s + j]) % length),
+                float(np.mean(beta > 10.0)),
+                float(np.mean(beta > 20.0)),
+            )
         rows.append(row)
     return rows
 
@@ -83,8 +87,13 @@ def mechanism(laps: int, N: int, mu: float, save: str = "") -> None:
             vals = " | ".join(f"{s[c][lap]:.3f}" for c in cols)
             print(f"{lap} | {t:.2f} | {at:.2f} | {rev:.2f} | {vals}")
         if save:  # every plan and reading, for analysis beyond the table
-            np.savez(f"{save}/oscillation_{name}_N{N}_mu{mu}.npz", **tr._asdict(),
-                     speed_error=err, speed_promise=promise, **m)  # fmt: skip
+            np.savez(
+                f"{save}/oscillation_{name}_N{N}_mu{mu}.npz",
+                **tr._asdict(),
+                speed_error=err,
+                speed_promise=promise,
+                **m,
+            )
 
 
 # name, R_ddelta, delta_trust (rad), speed_sensitivity
@@ -97,8 +106,15 @@ REMEDIES = (
 )
 
 
-def remedies(laps: int, N: int, mu: float, backend: str, only: str = "", save: str = "",
-             kinematics: str = "exact") -> None:  # fmt: skip
+def remedies(
+    laps: int,
+    N: int,
+    mu: float,
+    backend: str,
+    only: str = "",
+    save: str = "",
+    kinematics: str = "exact",
+) -> None:
     import jax.numpy as jnp
 
     chosen = [r for r in REMEDIES if not only or r[0] in only.split(",")]
@@ -108,26 +124,34 @@ def remedies(laps: int, N: int, mu: float, backend: str, only: str = "", save: s
     plant = jaxdrift.VehicleParams.of(mu=mu, kinematics=kinematics)  # the model is the plant
     timings = Timings()
     t0 = time.time()
-    run = run_batch(plant, cp, jaxdrift.paper80(), n_laps=laps, backend=backend,
-                    timings=timings)  # fmt: skip
+    run = run_batch(plant, cp, jaxdrift.paper80(), n_laps=laps, backend=backend, timings=timings)
     if save:
-        np.savez(f"{save}/remedies_N{N}_mu{mu}_{len(chosen)}x{laps}.npz",
-                 lap_time=run.book.lap_time, U=run.rec.U, X=run.rec.X, S=run.rec.S,
-                 lap_start=run.book.lap_start, lap_end=run.book.lap_end)  # fmt: skip
-    print(f"# {time.time() - t0:.0f} s; QP counts:",
-          timings.qp)  # fmt: skip
+        np.savez(
+            f"{save}/remedies_N{N}_mu{mu}_{len(chosen)}x{laps}.npz",
+            lap_time=run.book.lap_time,
+            U=run.rec.U,
+            X=run.rec.X,
+            S=run.rec.S,
+            lap_start=run.book.lap_start,
+            lap_end=run.book.lap_end,
+        )
+    print(f"# {time.time() - t0:.0f} s; QP counts:", timings.qp)
     track = jaxdrift.paper80()
     for i, (name, *_) in enumerate(chosen):
         rows = _activity(run, i, cp, float(track.length))
-        print(f"\n## {name} (failed {int(run.book.failed[i])}, accepted "
-              f"{int(np.sum(run.book.accepted[i]))}/{laps})")  # fmt: skip
+        print(
+            f"\n## {name} (failed {int(run.book.failed[i])}, accepted "
+            f"{int(np.sum(run.book.accepted[i]))}/{laps})"
+        )
         print(
             "lap | time (s) | at rate | reversals | travel (rad) | peak |beta| (deg) | at s "
             "(m) | > 10 deg | > 20 deg"
         )
         for lap, (t, at, rev, tv, pk, s_pk, f10, f20) in enumerate(rows):
-            print(f"{lap} | {t:.2f} | {at:.3f} | {rev:.2f} | {tv:.2f} | {pk:.1f} | {s_pk:.1f} | "
-                  f"{f10:.2f} | {f20:.2f}")  # fmt: skip
+            print(
+                f"{lap} | {t:.2f} | {at:.3f} | {rev:.2f} | {tv:.2f} | {pk:.1f} | {s_pk:.1f} | "
+                f"{f10:.2f} | {f20:.2f}"
+            )
 
 
 def main() -> None:
@@ -139,8 +163,12 @@ def main() -> None:
     ap.add_argument("--backend", default="structured_jit")
     ap.add_argument("--only", default="", help="remedies by name, comma-separated")
     ap.add_argument("--save", default="", help="a folder to keep the runs in (.npz)")
-    ap.add_argument("--kinematics", default="exact", choices=("exact", "paper"),
-                    help="remedies: the speed equation of plant and model")  # fmt: skip
+    ap.add_argument(
+        "--kinematics",
+        default="exact",
+        choices=("exact", "paper"),
+        help="remedies: the speed equation of plant and model",
+    )
     a = ap.parse_args()
     if a.what == "mechanism":
         mechanism(a.laps, a.N, a.mu, a.save)

@@ -54,19 +54,24 @@ def import_circuits(db: Path) -> None:
     from jaxdrift.track.importer import import_track, write_track
 
     try:
-        commit = subprocess.run(["git", "-C", str(db), "rev-parse", "HEAD"], check=True,
-                                capture_output=True, text=True).stdout.strip()  # fmt: skip
+        commit = subprocess.run(
+            ["git", "-C", str(db), "rev-parse", "HEAD"], check=True, capture_output=True, text=True
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         commit = "unknown commit"
     TRACKS.mkdir(parents=True, exist_ok=True)
     for stem, name in {**CIRCUITS, **HELD_OUT}.items():
         src = db / "tracks" / f"{stem}.csv"
         if not src.is_file():
-            sys.exit(f"{src}: not found; the argument is a clone of "
-                     "https://github.com/TUMFTM/racetrack-database")  # fmt: skip
+            sys.exit(
+                f"{src}: not found; the argument is a clone of "
+                "https://github.com/TUMFTM/racetrack-database"
+            )
         track = import_track(src, "tum", scale=SCALE, ds=DS, smoothing=SMOOTHING, name=name)
-        source = (f"TUM racetrack-database tracks/{stem}.csv ({commit}), scale {SCALE}, "
-                  f"ds {DS} m, smoothing {SMOOTHING} m")  # fmt: skip
+        source = (
+            f"TUM racetrack-database tracks/{stem}.csv ({commit}), scale {SCALE}, "
+            f"ds {DS} m, smoothing {SMOOTHING} m"
+        )
         write_track(track, TRACKS / f"{name}.toml", source=source)
         r_min = 1.0 / float(np.max(np.abs(np.asarray(track.seg_kappa))))
         print(
@@ -149,14 +154,16 @@ def summarise(ds, path: str) -> dict:
         if row["first"] is not None:
             k = row["first"] - 1
             where = corner_of(s[k][sustained[k]], cs, L)
-            row["drift_corner"] = cs[int(np.bincount(where + 1).argmax()) - 1] if (
-                where >= 0).any() else None  # fmt: skip
+            row["drift_corner"] = (
+                cs[int(np.bincount(where + 1).argmax()) - 1] if (where >= 0).any() else None
+            )
         last = int(one["laps_done"].values) - 1
         ok = np.isfinite(s[last]) & np.isfinite(rho[last])
         at = corner_of(s[last][ok], cs, L)
         demand = rho[last][ok] * float(mu)
-        row["demand"] = [float(demand[at == j].max()) if (at == j).any() else np.nan
-                         for j in range(len(cs))]  # fmt: skip
+        row["demand"] = [
+            float(demand[at == j].max()) if (at == j).any() else np.nan for j in range(len(cs))
+        ]
         row["v_max"] = float(np.nanmax(np.where(valid[last], one["v"].values[last], np.nan)))
         out["mu"][float(mu)] = row
     return out
@@ -176,8 +183,9 @@ def report(results: Path, figure: Path) -> None:
     from jaxdrift.plotting.track import track_outline
 
     if not results.is_file():
-        sys.exit(f"{results}: not found; run the study first: jaxdrift study "
-                 "studies/real_circuits.toml")  # fmt: skip
+        sys.exit(
+            f"{results}: not found; run the study first: jaxdrift study studies/real_circuits.toml"
+        )
     ds = xr.open_dataset(results)
     if "method" in ds.dims:
         ds = ds.isel(method=0)
@@ -208,8 +216,11 @@ def report(results: Path, figure: Path) -> None:
         ax.set_yticks([])
         r_min = min(r for _, _, r in c["corners"])
         firsts = ", ".join(f"{m:g}: {c['mu'][m]['first'] or '-'}" for m in mus)
-        ax.set_title(f"(a) {c['name']} ({c['length']:.0f} m, tightest r {r_min:.1f} m)\n"
-                     f"first drift lap by mu: {firsts}", fontsize=8)  # fmt: skip
+        ax.set_title(
+            f"(a) {c['name']} ({c['length']:.0f} m, tightest r {r_min:.1f} m)\n"
+            f"first drift lap by mu: {firsts}",
+            fontsize=8,
+        )
         if j == 0:
             ax.legend(loc="lower left", fontsize=7, markerscale=2)
     label = f"(a) rear-axle utilisation rho_r, last lap, mu = {show_mu:g}"
@@ -217,8 +228,9 @@ def report(results: Path, figure: Path) -> None:
     ax = fig.add_subplot(bottoms[0, 0])
     for c in circuits:
         r = np.array([cr for _, _, cr in c["corners"]])
-        ax.scatter(r, c["mu"][top]["demand"], color=COLOURS.get(c["name"], "0.4"), s=18,
-                   label=c["name"])  # fmt: skip
+        ax.scatter(
+            r, c["mu"][top]["demand"], color=COLOURS.get(c["name"], "0.4"), s=18, label=c["name"]
+        )
     ax.set_xscale("log")
     ax.set_xlabel("corner's tightest centreline radius [m]")
     ax.set_ylabel(f"peak rear demand rho_r * mu, last lap, mu = {top:g}")
@@ -247,8 +259,11 @@ def report(results: Path, figure: Path) -> None:
     figure.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(figure, dpi=110)
     print(f"wrote {figure}\n")
-    print("| circuit | length [m] | corners (hairpin / medium / fast) | tightest r [m] | "
-          + " | ".join(f"mu {m:g}" for m in mus) + " |")  # fmt: skip
+    print(
+        "| circuit | length [m] | corners (hairpin / medium / fast) | tightest r [m] | "
+        + " | ".join(f"mu {m:g}" for m in mus)
+        + " |"
+    )
     print("|---|---:|---|---:|" + "---|" * len(mus))
     for c in circuits:
         kinds = [kind_of(r) for _, _, r in c["corners"]]
@@ -263,8 +278,11 @@ def report(results: Path, figure: Path) -> None:
             where = f" ({kind_of(dc[2])}, r {dc[2]:.1f} m, s {dc[0]:.0f} m)" if dc else ""
             cells.append(f"lap {row['first']}{where}")
         r_min = min(r for _, _, r in c["corners"])
-        print(f"| {c['name']} | {c['length']:.1f} | {split} | {r_min:.2f} | "
-              + " | ".join(cells) + " |")  # fmt: skip
+        print(
+            f"| {c['name']} | {c['length']:.1f} | {split} | {r_min:.2f} | "
+            + " | ".join(cells)
+            + " |"
+        )
     print(f"\nThe corner that asks most of the rear tyres on the last lap at mu = {top:g}:\n")
     print("| circuit | corner at s [m] | kind | tightest r [m] | peak rear demand |")
     print("|---|---:|---|---:|---:|")
@@ -273,16 +291,20 @@ def report(results: Path, figure: Path) -> None:
         j = int(np.nanargmax(demand))
         a, _, r = c["corners"][j]
         print(f"| {c['name']} | {a:.0f} | {kind_of(r)} | {r:.2f} | {demand[j]:.3f} |")
-    print("\n| circuit | mu | lap 3 / last lap [s] | peak speed, last lap [m/s] | max abs(beta) "
-          "[deg] | peak rear demand, last lap | first lap in the drift set |")  # fmt: skip
+    print(
+        "\n| circuit | mu | lap 3 / last lap [s] | peak speed, last lap [m/s] | max abs(beta) "
+        "[deg] | peak rear demand, last lap | first lap in the drift set |"
+    )
     print("|---|---:|---|---:|---:|---:|---:|")
     for c in circuits:
         for m in mus:
             row = c["mu"][m]
             t = row["lap_time"]
-            print(f"| {c['name']} | {m:g} | {t[2]:.2f} / {t[-1]:.2f} | {row['v_max']:.2f} | "
-                  f"{row['beta']:.1f} | {np.nanmax(row['demand']):.3f} | "
-                  f"{row['in_set'] or '-'} |")  # fmt: skip
+            print(
+                f"| {c['name']} | {m:g} | {t[2]:.2f} / {t[-1]:.2f} | {row['v_max']:.2f} | "
+                f"{row['beta']:.1f} | {np.nanmax(row['demand']):.3f} | "
+                f"{row['in_set'] or '-'} |"
+            )
 
 
 def demand(results: Path) -> None:
@@ -297,16 +319,20 @@ def demand(results: Path) -> None:
     if "method" in ds.dims:
         ds = ds.isel(method=0)
     top = float(ds["mu"].values.max())
-    print(f"| circuit | corner at s [m] | kind | r [m] | D at mu = {top:g} | predicted edge | "
-          "drift at (D / 0.92) | none at (D / 0.82) |")  # fmt: skip
+    print(
+        f"| circuit | corner at s [m] | kind | r [m] | D at mu = {top:g} | predicted edge | "
+        "drift at (D / 0.92) | none at (D / 0.82) |"
+    )
     print("|---|---:|---|---:|---:|---:|---:|---:|")
     for path in ds["track"].values:
         c = summarise(ds.sel(mu=[top]), str(path))
         d = np.asarray(c["mu"][top]["demand"])
         j = int(np.nanargmax(d))
         a, _, r = c["corners"][j]
-        print(f"| {c['name']} | {a:.0f} | {kind_of(r)} | {r:.2f} | {d[j]:.3f} | "
-              f"{d[j] / EDGE_RATIO:.3f} | {d[j] / 0.92:.3f} | {d[j] / 0.82:.3f} |")  # fmt: skip
+        print(
+            f"| {c['name']} | {a:.0f} | {kind_of(r)} | {r:.2f} | {d[j]:.3f} | "
+            f"{d[j] / EDGE_RATIO:.3f} | {d[j] / 0.92:.3f} | {d[j] / 0.82:.3f} |"
+        )
 
 
 def main(argv=None) -> None:
@@ -315,10 +341,12 @@ def main(argv=None) -> None:
     imp = sub.add_parser("import", help="import the circuits from a racetrack-database clone")
     imp.add_argument("db", type=Path, help="a clone of TUMFTM/racetrack-database")
     rep = sub.add_parser("report", help="the figure and table of the stored study")
-    rep.add_argument("--results", type=Path,
-                     default=ROOT / "results" / "real_circuits" / "results.nc")  # fmt: skip
-    rep.add_argument("--figure", type=Path,
-                     default=ROOT / "studies" / "figures" / "real_circuits.png")  # fmt: skip
+    rep.add_argument(
+        "--results", type=Path, default=ROOT / "results" / "real_circuits" / "results.nc"
+    )
+    rep.add_argument(
+        "--figure", type=Path, default=ROOT / "studies" / "figures" / "real_circuits.png"
+    )
     dem = sub.add_parser("demand", help="each circuit's demand and the edge the rule predicts")
     dem.add_argument("results", type=Path, help="results.nc of a sweep over track and mu")
     args = ap.parse_args(argv)

@@ -14,15 +14,21 @@ def write_chunk(task, first_drift_lap, laps: int = 6):
     ``first_drift_lap (n,)`` (-1: none), as a worker would; the summary run_chunk returns."""
     n = len(task.instances)
     ds = xr.Dataset(
-        {"first_drift_lap": ("instance", np.asarray(first_drift_lap)),
-         "failure": ("instance", np.zeros(n, int)), "laps_done": ("instance", np.full(n, laps)),
-         "lap_time": (("instance", "lap"), np.full((n, laps), 5.0)),
-         "valid": (("instance", "lap", "step"), np.ones((n, laps, 2), bool))},
-        coords={"instance": list(task.instances), "lap": np.arange(1, laps + 1), "step": [0, 1],
-                **{m: ("instance", [r[j] for r in task.values])
-                   for j, m in enumerate(task.names)}},
+        {
+            "first_drift_lap": ("instance", np.asarray(first_drift_lap)),
+            "failure": ("instance", np.zeros(n, int)),
+            "laps_done": ("instance", np.full(n, laps)),
+            "lap_time": (("instance", "lap"), np.full((n, laps), 5.0)),
+            "valid": (("instance", "lap", "step"), np.ones((n, laps, 2), bool)),
+        },
+        coords={
+            "instance": list(task.instances),
+            "lap": np.arange(1, laps + 1),
+            "step": [0, 1],
+            **{m: ("instance", [r[j] for r in task.values]) for j, m in enumerate(task.names)},
+        },
         attrs={"study_identity": task.identity, "chunk_run": json.dumps({"steps": 0})},
-    )  # fmt: skip
+    )
     store.save_checked(ds, task.path)
     return {"index": task.index, "instances": list(task.instances)}
 
@@ -46,8 +52,11 @@ def load_shipped_spec(path, tmp_path):
 
     path = Path(path)
     raw = tomllib.loads(path.read_text())
-    files = [t for t in [raw.get("track"), *raw.get("sweep", {}).get("track", [])]
-             if isinstance(t, str) and t.endswith(".toml")]  # fmt: skip
+    files = [
+        t
+        for t in [raw.get("track"), *raw.get("sweep", {}).get("track", [])]
+        if isinstance(t, str) and t.endswith(".toml")
+    ]
     missing = [t for t in files if not (path.parent / t).is_file()]
     if not missing:
         return load_spec(path)

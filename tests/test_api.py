@@ -50,8 +50,14 @@ def test_the_front_door_is_at_the_top_level():
 
 
 def test_run_returns_the_dataset_with_the_overrides(driver, tmp_path):
-    ds = jaxdrift.run(0.7, laps=3, out=tmp_path, controller={"N": 40, "v_max": 9.0},
-                      detector={"beta_th_deg": 10.0, "t_d": 0.5}, progress=False)  # fmt: skip
+    ds = jaxdrift.run(
+        0.7,
+        laps=3,
+        out=tmp_path,
+        controller={"N": 40, "v_max": 9.0},
+        detector={"beta_th_deg": 10.0, "t_d": 0.5},
+        progress=False,
+    )
     assert isinstance(ds, xr.Dataset) and ds.sizes["lap"] == 3
     (call,) = driver
     assert call["cp"].N == 40 and float(call["cp"].v_max) == 9.0
@@ -67,23 +73,37 @@ def test_run_returns_the_dataset_with_the_overrides(driver, tmp_path):
 
 
 def test_run_set_reaches_the_controller_and_the_detector(driver, tmp_path, capsys):
-    rc = cli.main(["run", "--laps", "3", "--out", str(tmp_path), "--set", "controller.N=40",
-                   "--set", "detector.beta_th_deg=10"])  # fmt: skip
+    rc = cli.main(
+        [
+            "run",
+            "--laps",
+            "3",
+            "--out",
+            str(tmp_path),
+            "--set",
+            "controller.N=40",
+            "--set",
+            "detector.beta_th_deg=10",
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     assert driver[0]["cp"].N == 40
     config = json.loads(jaxdrift.open_dataset(tmp_path / "run.nc").attrs["config"])
     assert config["detector"]["beta_th_rad"] == pytest.approx(math.radians(10.0))
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--set", "controller.N=500"], "controller.N: 500; allowed: integer in [2, 200]"),
-    (["--set", "controller.v_max=-1"], "controller.v_max: ControllerParams.v_max"),
-    (["--set", "detector.beta_th_deg=100"], "detector.beta_th_deg: values must lie in [0, 90]"),
-    (["--set", "detector.beta_th=10"], "allowed: beta_th_deg, r_th, rho_th, t_d"),
-    (["--set", "controller.N=20,40"], "run takes one value"),
-    (["--set", "plant.mu=0.5"], "run takes controller.<field> and detector.<field>"),
-    (["--set", "controller.N"], "expected NAME=VALUE"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--set", "controller.N=500"], "controller.N: 500; allowed: integer in [2, 200]"),
+        (["--set", "controller.v_max=-1"], "controller.v_max: ControllerParams.v_max"),
+        (["--set", "detector.beta_th_deg=100"], "detector.beta_th_deg: values must lie in [0, 90]"),
+        (["--set", "detector.beta_th=10"], "allowed: beta_th_deg, r_th, rho_th, t_d"),
+        (["--set", "controller.N=20,40"], "run takes one value"),
+        (["--set", "plant.mu=0.5"], "run takes controller.<field> and detector.<field>"),
+        (["--set", "controller.N"], "expected NAME=VALUE"),
+    ],
+)
 def test_run_set_refuses_in_one_line(driver, tmp_path, capsys, argv, message):
     rc = cli.main(["run", "--laps", "3", "--out", str(tmp_path), *argv])
     err = capsys.readouterr().err
@@ -91,18 +111,21 @@ def test_run_set_refuses_in_one_line(driver, tmp_path, capsys, argv, message):
     assert not driver, "the driver ran"
 
 
-@pytest.mark.parametrize("kwargs, error, message", [
-    (dict(laps=2), ValueError, "laps: 2; allowed: integer in [3, 100]"),
-    (dict(laps=4.5), ValueError, "laps: 4.5; allowed: integer in [3, 100]"),
-    (dict(backend="osqp"), ValueError, "backend = 'osqp'; allowed: clarabel, daqp"),
-    (dict(method="drift"), ValueError, "method = 'drift'; allowed: be_lmpc, grip, fixed"),
-    (dict(mu=-1), ValueError, "VehicleParams.mu = -1.0 is out of range"),
-    (dict(controller={"N": 1}), ValueError, "controller.N: 1; allowed: integer in [2, 200]"),
-    (dict(controller={"N": [20, 40]}), ValueError, "a run takes one value"),
-    (dict(detector={"rho_th": 3}), ValueError, "detector.rho_th: values must lie in [0, 2]"),
-    (dict(track="nowhere.toml"), ValueError, "neither a known track name"),
-    (dict(lap=4), TypeError, "unexpected keyword argument 'lap'; allowed: backend, bound"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "kwargs, error, message",
+    [
+        (dict(laps=2), ValueError, "laps: 2; allowed: integer in [3, 100]"),
+        (dict(laps=4.5), ValueError, "laps: 4.5; allowed: integer in [3, 100]"),
+        (dict(backend="osqp"), ValueError, "backend = 'osqp'; allowed: clarabel, daqp"),
+        (dict(method="drift"), ValueError, "method = 'drift'; allowed: be_lmpc, grip, fixed"),
+        (dict(mu=-1), ValueError, "VehicleParams.mu = -1.0 is out of range"),
+        (dict(controller={"N": 1}), ValueError, "controller.N: 1; allowed: integer in [2, 200]"),
+        (dict(controller={"N": [20, 40]}), ValueError, "a run takes one value"),
+        (dict(detector={"rho_th": 3}), ValueError, "detector.rho_th: values must lie in [0, 2]"),
+        (dict(track="nowhere.toml"), ValueError, "neither a known track name"),
+        (dict(lap=4), TypeError, "unexpected keyword argument 'lap'; allowed: backend, bound"),
+    ],
+)
 def test_run_refuses_before_the_driver(driver, tmp_path, kwargs, error, message):
     with pytest.raises(error) as err:
         jaxdrift.run(**{"out": tmp_path, **kwargs})
@@ -113,8 +136,15 @@ def test_run_refuses_before_the_driver(driver, tmp_path, kwargs, error, message)
 def test_sweep_builds_the_command_lines_study(monkeypatch, tmp_path):
     seen = []
     monkeypatch.setattr("jaxdrift.api.study", lambda data, **kw: seen.append((data, kw)))
-    jaxdrift.sweep({"controller.N": [20, 40]}, laps=4, track="stadium", out=tmp_path,
-                   detector={"t_d": 0.5}, bound=False, yes=True)  # fmt: skip
+    jaxdrift.sweep(
+        {"controller.N": [20, 40]},
+        laps=4,
+        track="stadium",
+        out=tmp_path,
+        detector={"t_d": 0.5},
+        bound=False,
+        yes=True,
+    )
     jaxdrift.sweep({"plant.mu": "0.6", "model.mu": "0.4:0.8:3"}, stop=["first_drift"])
     (data, kw), (other, _) = seen
     # no axis names a friction: the default grid, added as asked (yes=True)
@@ -127,14 +157,17 @@ def test_sweep_builds_the_command_lines_study(monkeypatch, tmp_path):
     assert other["stop"] == ["first_drift"]
 
 
-@pytest.mark.parametrize("axes, kwargs, message", [
-    ({"mu": [0.4, 0.4]}, {}, "sweep.mu: value 0.4 is listed more than once"),
-    ({"controller.N": [1]}, {}, "sweep.controller.N: 1; allowed: integer in [2, 200]"),
-    ({"mu": "0.4:1.2:x"}, {}, "mu: expected 'start:stop:count'"),
-    ({"mu": [0.5]}, {"laps": 200}, "laps: 200; allowed: integer in [3, 100]"),
-    ({"mu": [0.5]}, {"workers": 0}, "workers: 0; allowed: integer >= 1"),
-    ({"mu": [0.5]}, {"out": "/proc/nope"}, "out '/proc/nope': cannot write there"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "axes, kwargs, message",
+    [
+        ({"mu": [0.4, 0.4]}, {}, "sweep.mu: value 0.4 is listed more than once"),
+        ({"controller.N": [1]}, {}, "sweep.controller.N: 1; allowed: integer in [2, 200]"),
+        ({"mu": "0.4:1.2:x"}, {}, "mu: expected 'start:stop:count'"),
+        ({"mu": [0.5]}, {"laps": 200}, "laps: 200; allowed: integer in [3, 100]"),
+        ({"mu": [0.5]}, {"workers": 0}, "workers: 0; allowed: integer >= 1"),
+        ({"mu": [0.5]}, {"out": "/proc/nope"}, "out '/proc/nope': cannot write there"),
+    ],
+)
 def test_sweep_refuses_before_any_work(tmp_path, monkeypatch, axes, kwargs, message):
     monkeypatch.setattr("jaxdrift.jobs.run_study", lambda *a, **k: pytest.fail("it ran"))
     with pytest.raises(ValueError) as err:

@@ -33,9 +33,16 @@ def _one_point_calls(p):
 )
 @pytest.mark.parametrize(
     "x_shape,u_shape,arg",
-    [((6,), (1,), "u"), ((6,), (3,), "u"), ((6,), (), "u"), ((5,), (2,), "x"),
-     ((7,), (2,), "x"), ((1, 6), (2,), "x"), ((6,), (1, 2), "u")],
-)  # fmt: skip
+    [
+        ((6,), (1,), "u"),
+        ((6,), (3,), "u"),
+        ((6,), (), "u"),
+        ((5,), (2,), "x"),
+        ((7,), (2,), "x"),
+        ((1, 6), (2,), "x"),
+        ((6,), (1, 2), "u"),
+    ],
+)
 def test_wrong_state_or_input_shape_names_the_argument(vehicle, fn, x_shape, u_shape, arg):
     call = _one_point_calls(vehicle)[fn]
     x, u = jnp.ones(x_shape), jnp.ones(u_shape)

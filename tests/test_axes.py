@@ -24,8 +24,12 @@ def test_axis_names_resolve_to_their_targets():
         assert (ax.target, ax.field) == (target, field)
     assert axes.parse_axis("controller.N").static and not axes.parse_axis("controller.q_s").static
     assert not axes.parse_axis("detector.t_d").simulated
-    for bad, word in (("plant.mux", "VehicleParams"), ("controller.Nx", "ControllerParams"),
-                      ("detector.mu", "detector fields"), ("grip", "unknown")):  # fmt: skip
+    for bad, word in (
+        ("plant.mux", "VehicleParams"),
+        ("controller.Nx", "ControllerParams"),
+        ("detector.mu", "detector fields"),
+        ("grip", "unknown"),
+    ):
         with pytest.raises(axes.AxisError, match=word):
             axes.parse_axis(bad)
 
@@ -47,8 +51,9 @@ def test_axis_values_are_checked_before_any_work():
     with pytest.raises(SpecError, match="output"):
         parse_spec({"name": "d", "kind": "sweep", "sweep": {"mu": [0.6]}, "output": ""})
     with pytest.raises(SpecError, match="vehicle.m = .*one number"):
-        parse_spec({"name": "d", "kind": "sweep", "sweep": {"mu": [0.6]},
-                    "vehicle": {"m": [3.2, 4.0]}})  # fmt: skip
+        parse_spec(
+            {"name": "d", "kind": "sweep", "sweep": {"mu": [0.6]}, "vehicle": {"m": [3.2, 4.0]}}
+        )
 
 
 def test_chunks_never_mix_shapes():
@@ -84,8 +89,9 @@ def _spec(tmp_path, name, sweep, **kw):
 @pytest.fixture(scope="module")
 def mismatch(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("axes")
-    grid = run_study(_spec(tmp, "mm", {"plant.mu": [0.6, 0.8], "model.mu": [0.6, 0.8]}),
-                     log=lambda *_: None)  # fmt: skip
+    grid = run_study(
+        _spec(tmp, "mm", {"plant.mu": [0.6, 0.8], "model.mu": [0.6, 0.8]}), log=lambda *_: None
+    )
     matched = run_study(_spec(tmp, "matched", {"mu": [0.6, 0.8]}), log=lambda *_: None)
     return grid, matched
 
@@ -111,8 +117,23 @@ def test_controller_axis_from_the_command_line(tmp_path, capsys):
     from jaxdrift.cli import main
 
     out = tmp_path / "cli"
-    code = main(["sweep", "--mu", "0.6", "--set", "controller.beta_max=0.3,0.66", "--laps", "4",
-                 "--track", "stadium", "--out", str(out), "--scheduler", "serial"])  # fmt: skip
+    code = main(
+        [
+            "sweep",
+            "--mu",
+            "0.6",
+            "--set",
+            "controller.beta_max=0.3,0.66",
+            "--laps",
+            "4",
+            "--track",
+            "stadium",
+            "--out",
+            str(out),
+            "--scheduler",
+            "serial",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     from jaxdrift.storage.store import load_dataset
 
@@ -157,17 +178,35 @@ def test_static_vehicle_fields_are_axes_for_plant_and_model_apart():
         ("plant.exact_kinematics", "mu"), [(True, 0.6), (True, 0.8)], {}, {}
     )
     assert plant.model.exact and not model.model.exact
-    spec = parse_spec({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]},
-                       "vehicle": {"exact_kinematics": True}})  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "x",
+            "kind": "sweep",
+            "sweep": {"mu": [0.6]},
+            "vehicle": {"exact_kinematics": True},
+        }
+    )
     assert spec.vehicle == {"exact_kinematics": True}
     with pytest.raises(SpecError, match="exact_kinematics"):
-        parse_spec({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]},
-                    "vehicle": {"exact_kinematics": 1}})  # fmt: skip
+        parse_spec(
+            {
+                "name": "x",
+                "kind": "sweep",
+                "sweep": {"mu": [0.6]},
+                "vehicle": {"exact_kinematics": 1},
+            }
+        )
 
 
 def test_model_choices_are_axes_for_plant_and_model_apart():
-    for name in ("tire", "plant.tire", "model.tire", "kinematics", "plant.kinematics",
-                 "model.kinematics"):  # fmt: skip
+    for name in (
+        "tire",
+        "plant.tire",
+        "model.tire",
+        "kinematics",
+        "plant.kinematics",
+        "model.kinematics",
+    ):
         assert axes.parse_axis(name).static
     with pytest.raises(axes.AxisError, match="fiala, magic_formula"):
         axes.check_values("plant.tire", ["pacejka"])
@@ -182,25 +221,48 @@ def test_model_choices_are_axes_for_plant_and_model_apart():
     assert plant.model == VehicleModel("magic_formula") and model.model == VehicleModel()
     plant, model, _, _ = axes.batch_params(("kinematics",), [("exact",)], {"mf_sliding": 0.9}, {})
     assert model is None and plant.model.exact and float(plant.mf_sliding) == 0.9
-    spec = parse_spec({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]},
-                       "model": {"tire": "fiala"},
-                       "vehicle": {"tire": "magic_formula"}})  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "x",
+            "kind": "sweep",
+            "sweep": {"mu": [0.6]},
+            "model": {"tire": "fiala"},
+            "vehicle": {"tire": "magic_formula"},
+        }
+    )
     assert spec.vehicle == {"tire": "magic_formula"} and spec.model == {"tire": "fiala"}
     with pytest.raises(SpecError, match="vehicle.tire.*allowed: fiala, magic_formula"):
-        parse_spec({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]},
-                    "vehicle": {"tire": "brush"}})  # fmt: skip
+        parse_spec(
+            {"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]}, "vehicle": {"tire": "brush"}}
+        )
     with pytest.raises(ValueError, match="contradict"):
         axes.batch_params(("kinematics", "exact_kinematics"), [("paper", True)], {}, {})
     # ... and a spec that names it twice is refused before any work
     with pytest.raises(SpecError, match="plant's speed equation is given twice"):
-        parse_spec({"name": "x", "kind": "sweep", "sweep": {"kinematics": ["paper"],
-                    "plant.exact_kinematics": [True]}})  # fmt: skip
+        parse_spec(
+            {
+                "name": "x",
+                "kind": "sweep",
+                "sweep": {"kinematics": ["paper"], "plant.exact_kinematics": [True]},
+            }
+        )
     with pytest.raises(SpecError, match="model's speed equation is given twice"):
-        parse_spec({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]},
-                    "vehicle": {"exact_kinematics": True},
-                    "model": {"kinematics": "exact"}})  # fmt: skip
-    parse_spec({"name": "x", "kind": "sweep", "sweep": {"plant.kinematics": ["exact"],
-                "model.exact_kinematics": [False]}})  # fmt: skip
+        parse_spec(
+            {
+                "name": "x",
+                "kind": "sweep",
+                "sweep": {"mu": [0.6]},
+                "vehicle": {"exact_kinematics": True},
+                "model": {"kinematics": "exact"},
+            }
+        )
+    parse_spec(
+        {
+            "name": "x",
+            "kind": "sweep",
+            "sweep": {"plant.kinematics": ["exact"], "model.exact_kinematics": [False]},
+        }
+    )
 
 
 def test_a_law_constant_the_laws_do_not_read_is_driven_once():
@@ -221,15 +283,24 @@ def test_a_law_constant_the_laws_do_not_read_is_driven_once():
     assert one(0.9, model={"tire": "magic_formula"}) != one(0.8, model={"tire": "magic_formula"})
 
 
-@pytest.mark.parametrize(("sweep", "fixed", "says"), [
-    ({"mu": [0.6], "plant.mu": [1.0]}, {}, "mu and plant.mu both set the plant's mu"),
-    ({"mu": [0.6], "model.mu": [0.5, 0.7]}, {}, "mu and model.mu both set the model's mu"),
-    ({"model.mu": [0.5]}, {"vehicle": {"mu": 1.0}}, "model.mu and [vehicle] mu both set"),
-    ({"controller.q_N": [800.0]}, {"controller": {"q_N": 200.0}},
-     "controller.q_N and [controller] q_N"),
-    ({"mu": [0.6], "plant.tire": ["fiala"]}, {"vehicle": {"tire": "magic_formula"}},
-     "plant.tire and [vehicle] tire both set the plant's tire"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("sweep", "fixed", "says"),
+    [
+        ({"mu": [0.6], "plant.mu": [1.0]}, {}, "mu and plant.mu both set the plant's mu"),
+        ({"mu": [0.6], "model.mu": [0.5, 0.7]}, {}, "mu and model.mu both set the model's mu"),
+        ({"model.mu": [0.5]}, {"vehicle": {"mu": 1.0}}, "model.mu and [vehicle] mu both set"),
+        (
+            {"controller.q_N": [800.0]},
+            {"controller": {"q_N": 200.0}},
+            "controller.q_N and [controller] q_N",
+        ),
+        (
+            {"mu": [0.6], "plant.tire": ["fiala"]},
+            {"vehicle": {"tire": "magic_formula"}},
+            "plant.tire and [vehicle] tire both set the plant's tire",
+        ),
+    ],
+)
 def test_axes_that_set_the_same_field_are_refused_before_any_work(sweep, fixed, says):
     with pytest.raises(SpecError, match=re.escape(says)):
         parse_spec({"name": "x", "kind": "sweep", "sweep": sweep, **fixed})
@@ -237,7 +308,13 @@ def test_axes_that_set_the_same_field_are_refused_before_any_work(sweep, fixed, 
 
 def test_axes_on_different_sides_or_layered_overrides_are_not_a_clash():
     parse_spec({"name": "x", "kind": "sweep", "sweep": {"plant.mu": [0.6], "model.mu": [0.7]}})
-    parse_spec({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]},
-                "vehicle": {"mf_sliding": 0.9}, "model": {"mf_sliding": 1.0}})  # fmt: skip
-    parse_spec({"name": "x", "kind": "sweep", "sweep": {"plant.mu": [0.6]},
-                "model": {"mu": 0.7}})  # fmt: skip
+    parse_spec(
+        {
+            "name": "x",
+            "kind": "sweep",
+            "sweep": {"mu": [0.6]},
+            "vehicle": {"mf_sliding": 0.9},
+            "model": {"mf_sliding": 1.0},
+        }
+    )
+    parse_spec({"name": "x", "kind": "sweep", "sweep": {"plant.mu": [0.6]}, "model": {"mu": 0.7}})

@@ -20,10 +20,12 @@ def _instances(grid: dict) -> xr.Dataset:
     rows = list(itertools.product(*grid.values()))
     n = len(rows)
     ds = xr.Dataset(
-        {"which": ("instance", np.arange(n)),
-         "lap_time": (("instance", "lap"), np.arange(n)[:, None] * 10.0 + np.arange(1, 4))},
+        {
+            "which": ("instance", np.arange(n)),
+            "lap_time": (("instance", "lap"), np.arange(n)[:, None] * 10.0 + np.arange(1, 4)),
+        },
         coords={"instance": np.arange(n), "lap": np.arange(1, 4)},
-    )  # fmt: skip
+    )
     return ds.assign_coords({k: ("instance", [r[j] for r in rows]) for j, k in enumerate(names)})
 
 
@@ -79,20 +81,47 @@ def _boundary(sweep: dict, resolution: dict, **over):
     return parse_spec({**BOUNDARY, "sweep": sweep, "boundary": boundary, **over})
 
 
-@pytest.mark.parametrize("sweep,res,over,match", [
-    ({"mu": {"range": [0.4, 1.2]}, "plant.mu": [0.6]}, {"mu": 0.05}, {},
-     "plant.mu and mu both set the plant's mu"),
-    ({"model.mu": {"range": [0.4, 1.2]}, "mu": [0.6]}, {"model.mu": 0.05}, {},
-     "mu and model.mu both set the model's mu"),
-    ({"mu": {"range": [0.4, 1.2]}}, {"mu": 0.05}, {"vehicle": {"mu": 0.8}},
-     r"mu and \[vehicle\] mu both set the plant's mu"),
-    ({"model.mu": {"range": [0.4, 1.2]}}, {"model.mu": 0.05}, {"model": {"mu": 0.8}},
-     r"model.mu and \[model\] mu both set the model's mu"),
-    ({"mu": {"range": [0.4, 1.2]}, "plant.mu": {"range": [0.5, 1.0]}},
-     {"mu": 0.05, "plant.mu": 0.05}, {}, "mu and plant.mu both set the plant's mu"),
-    ({"controller.q_s": {"range": [1.0, 9.0]}}, {"controller.q_s": 0.5},
-     {"controller": {"q_s": 4.0}}, r"controller.q_s and \[controller\] q_s both set"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "sweep,res,over,match",
+    [
+        (
+            {"mu": {"range": [0.4, 1.2]}, "plant.mu": [0.6]},
+            {"mu": 0.05},
+            {},
+            "plant.mu and mu both set the plant's mu",
+        ),
+        (
+            {"model.mu": {"range": [0.4, 1.2]}, "mu": [0.6]},
+            {"model.mu": 0.05},
+            {},
+            "mu and model.mu both set the model's mu",
+        ),
+        (
+            {"mu": {"range": [0.4, 1.2]}},
+            {"mu": 0.05},
+            {"vehicle": {"mu": 0.8}},
+            r"mu and \[vehicle\] mu both set the plant's mu",
+        ),
+        (
+            {"model.mu": {"range": [0.4, 1.2]}},
+            {"model.mu": 0.05},
+            {"model": {"mu": 0.8}},
+            r"model.mu and \[model\] mu both set the model's mu",
+        ),
+        (
+            {"mu": {"range": [0.4, 1.2]}, "plant.mu": {"range": [0.5, 1.0]}},
+            {"mu": 0.05, "plant.mu": 0.05},
+            {},
+            "mu and plant.mu both set the plant's mu",
+        ),
+        (
+            {"controller.q_s": {"range": [1.0, 9.0]}},
+            {"controller.q_s": 0.5},
+            {"controller": {"q_s": 4.0}},
+            r"controller.q_s and \[controller\] q_s both set",
+        ),
+    ],
+)
 def test_a_range_axis_that_clashes_is_refused(sweep, res, over, match):
     with pytest.raises(SpecError, match=match):
         _boundary(sweep, res, **over)
@@ -108,8 +137,11 @@ def test_a_resolved_spec_keeps_the_clash_check():
 
 
 def test_ranges_on_different_sides_or_fields_still_parse():
-    spec = _boundary({"plant.mu": {"range": [0.4, 1.2]}, "model.mu": [0.6, 0.8]},
-                     {"plant.mu": 0.05}, vehicle={"lambda_x": 0.4})  # fmt: skip
+    spec = _boundary(
+        {"plant.mu": {"range": [0.4, 1.2]}, "model.mu": [0.6, 0.8]},
+        {"plant.mu": 0.05},
+        vehicle={"lambda_x": 0.4},
+    )
     assert spec.boundary["ranges"] == {"plant.mu": [0.4, 1.2]}
     assert spec.sweep == {"model.mu": [0.6, 0.8]} and spec.vehicle == {"lambda_x": 0.4}
 
@@ -122,9 +154,17 @@ def test_a_batch_below_two_to_the_axes_is_refused_at_parse(ranges, batch):
     names = ["mu", "lambda_x"][:ranges]
     sweep = {"mu": {"range": [0.4, 1.2]}, "lambda_x": {"range": [0.1, 0.9]}}
     with pytest.raises(SpecError) as err:
-        parse_spec({**BOUNDARY, "sweep": {k: sweep[k] for k in names},
-                    "boundary": {**BOUNDARY["boundary"], "batch": batch,
-                                 "resolution": {k: 0.05 for k in names}}})  # fmt: skip
+        parse_spec(
+            {
+                **BOUNDARY,
+                "sweep": {k: sweep[k] for k in names},
+                "boundary": {
+                    **BOUNDARY["boundary"],
+                    "batch": batch,
+                    "resolution": {k: 0.05 for k in names},
+                },
+            }
+        )
     msg = str(err.value)
     assert msg.count("\n") == 0
     assert f"boundary.batch = {batch}; allowed: integer in [{2**ranges}, 256]" in msg
@@ -147,8 +187,10 @@ def test_chunk_size_neither_sets_nor_refuses_a_boundary_batch(chunk_size):
 def test_the_smallest_batch_builds_its_samplers():
     from jaxdrift.sweep.boundary_study import learners
 
-    spec = _boundary({"mu": {"range": [0.4, 1.2]}, "lambda_x": {"range": [0.1, 0.9]}},
-                     {"mu": 0.05, "lambda_x": 0.05})  # fmt: skip
+    spec = _boundary(
+        {"mu": {"range": [0.4, 1.2]}, "lambda_x": {"range": [0.1, 0.9]}},
+        {"mu": 0.05, "lambda_x": 0.05},
+    )
     assert spec.boundary["batch"] == 4
     _, _, samplers = learners(spec)
     assert len(samplers[0].ask()) == 4  # round one: the four corners
@@ -224,8 +266,16 @@ def test_speed_equation_rows_name_their_own_cells(synthetic_batch, no_figure_fil
     from jaxdrift.report import write_report
 
     ds, rows = _report_study(synthetic_batch, grid)
-    spec = parse_spec({"name": "se", "kind": "speed_equation", "laps": 3, "bound": False,
-                       "output": str(tmp_path), "sweep": grid})  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "se",
+            "kind": "speed_equation",
+            "laps": 3,
+            "bound": False,
+            "output": str(tmp_path),
+            "sweep": grid,
+        }
+    )
     write_report(spec, ds)
     got = {(r[0], r[1]): r[2] for r in _table_rows(tmp_path / "speed_equation.md")}
     want = {}
@@ -236,17 +286,29 @@ def test_speed_equation_rows_name_their_own_cells(synthetic_batch, no_figure_fil
     assert got == want
 
 
-@pytest.mark.parametrize("grid", [
-    {"controller.N": [10, 15], "exact_kinematics": [False, True], "mu": [0.6, 0.8, 1.0]},
-    {"mu": [0.6, 0.8, 1.0], "exact_kinematics": [False, True]},
-    {"mu": [0.6, 0.8], "controller.N": [15, 10], "exact_kinematics": [True, False]},
-], ids=["shipped order", "speed_equation's order", "square, shuffled"])  # fmt: skip
+@pytest.mark.parametrize(
+    "grid",
+    [
+        {"controller.N": [10, 15], "exact_kinematics": [False, True], "mu": [0.6, 0.8, 1.0]},
+        {"mu": [0.6, 0.8, 1.0], "exact_kinematics": [False, True]},
+        {"mu": [0.6, 0.8], "controller.N": [15, 10], "exact_kinematics": [True, False]},
+    ],
+    ids=["shipped order", "speed_equation's order", "square, shuffled"],
+)
 def test_exact_physics_rows_name_their_own_cells(synthetic_batch, no_figure_files, tmp_path, grid):
     from jaxdrift.report import write_report
 
     ds, rows = _report_study(synthetic_batch, grid)
-    spec = parse_spec({"name": "ep", "kind": "exact_physics", "laps": 3, "bound": False,
-                       "output": str(tmp_path), "sweep": grid})  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "ep",
+            "kind": "exact_physics",
+            "laps": 3,
+            "bound": False,
+            "output": str(tmp_path),
+            "sweep": grid,
+        }
+    )
     write_report(spec, ds)
     got = {(r[0], r[1], r[2]): r[4] for r in _table_rows(tmp_path / "exact_physics_runs.md")}
     want = {}
@@ -263,7 +325,15 @@ def test_a_third_axis_the_speed_equation_reports_do_not_show_is_refused(syntheti
     grid = {"mu": [0.6], "exact_kinematics": [False, True], "lambda_x": [0.3, 0.5]}
     ds, _ = _report_study(synthetic_batch, grid)
     for kind in ("speed_equation", "exact_physics"):
-        spec = parse_spec({"name": kind, "kind": kind, "laps": 3, "bound": False,
-                           "output": str(tmp_path), "sweep": grid})  # fmt: skip
+        spec = parse_spec(
+            {
+                "name": kind,
+                "kind": kind,
+                "laps": 3,
+                "bound": False,
+                "output": str(tmp_path),
+                "sweep": grid,
+            }
+        )
         with pytest.raises(ValueError, match=f"^{kind}: lambda_x is swept"):
             write_report(spec, ds)

@@ -18,13 +18,20 @@ def bd():
 def cell(y, times, first=None):
     y = np.asarray(y, float)
     first = np.where(y > 0, 12, 0) if first is None else np.asarray(first)
-    return dict(k=int(np.nansum(y)), n=int(np.isfinite(y).sum()), y=y, first=first,
-                times=np.asarray(times, float), wall=None)  # fmt: skip
+    return dict(
+        k=int(np.nansum(y)),
+        n=int(np.isfinite(y).sum()),
+        y=y,
+        first=first,
+        times=np.asarray(times, float),
+        wall=None,
+    )
 
 
 def args(tmp_path, **kw):
-    return SimpleNamespace(track="paper80", laps=3, size=1e-5, lap_tol=5e-3, out=str(tmp_path),
-                           **kw)  # fmt: skip
+    return SimpleNamespace(
+        track="paper80", laps=3, size=1e-5, lap_tol=5e-3, out=str(tmp_path), **kw
+    )
 
 
 def test_fisher_p_is_one_for_equal_counts_and_small_for_opposite_ones(bd):
@@ -91,8 +98,12 @@ def test_cells_run_friction_by_friction_each_backend_in_turn(bd, tmp_path, monke
     monkeypatch.setattr(bd, "load", lambda a, b: {})
     argv = ["--backends", "daqp,structured_jit", "--mu", "0.805,0.78", "--out", str(tmp_path)]
     assert bd.main(argv) == 1  # nothing stored to report
-    assert ran == [(0.805, "daqp"), (0.805, "structured_jit"), (0.78, "daqp"),
-                   (0.78, "structured_jit")]  # fmt: skip
+    assert ran == [
+        (0.805, "daqp"),
+        (0.805, "structured_jit"),
+        (0.78, "daqp"),
+        (0.78, "structured_jit"),
+    ]
     with pytest.raises(SystemExit):
         bd.main(["--backends", "osqp", "--out", str(tmp_path)])
 

@@ -29,9 +29,17 @@ def _random_cases(n, seed=0):
     """States and inputs over the whole range the plant is defined on: the low-speed blend,
     sliding tyres, commands beyond every limit, a range of friction."""
     rng = np.random.default_rng(seed)
-    X = np.stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-4, 4, n),
-                  rng.uniform(0.0, 8.0, n), rng.uniform(-6, 6, n), rng.uniform(-1.0, 1.0, n)],
-                 axis=1)  # fmt: skip
+    X = np.stack(
+        [
+            rng.uniform(-5, 5, n),
+            rng.uniform(-5, 5, n),
+            rng.uniform(-4, 4, n),
+            rng.uniform(0.0, 8.0, n),
+            rng.uniform(-6, 6, n),
+            rng.uniform(-1.0, 1.0, n),
+        ],
+        axis=1,
+    )
     U = np.stack([rng.uniform(-8, 8, n), rng.uniform(-0.5, 0.5, n)], axis=1)
     mu = rng.uniform(0.3, 1.3, n)
     return X, U, mu
@@ -106,8 +114,9 @@ def bound_cache(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def stadium_coarse(bound_cache):
-    return min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE,
-                        cache_dir=bound_cache)  # fmt: skip
+    return min_time_lap(
+        stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE, cache_dir=bound_cache
+    )
 
 
 def test_stadium_solution_replays_through_the_plant(stadium_coarse):
@@ -144,8 +153,13 @@ def test_stadium_solution_replays_through_the_plant(stadium_coarse):
 
 def test_envelope_option_bounds_sideslip_and_costs_time(stadium_coarse, bound_cache):
     cp = jaxdrift.ControllerParams()
-    env = min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE,
-                       envelope=True, cache_dir=bound_cache)  # fmt: skip
+    env = min_time_lap(
+        stadium(),
+        jaxdrift.VehicleParams(mu=0.8),
+        n_mesh=COARSE,
+        envelope=True,
+        cache_dir=bound_cache,
+    )
     assert env.attrs["success"] == 1
     assert np.max(np.abs(env["beta"].values)) <= float(cp.beta_max) + 1e-6
     assert np.max(np.abs(env["r"].values)) <= float(cp.r_max) + 1e-6
@@ -154,10 +168,13 @@ def test_envelope_option_bounds_sideslip_and_costs_time(stadium_coarse, bound_ca
     assert env.attrs["lap_time_s"] > stadium_coarse.attrs["lap_time_s"]
 
 
-def test_exact_kinematics_bound_replays_and_makes_sliding_cost_time(stadium_coarse,
-                                                                     bound_cache):  # fmt: skip
-    exact = min_time_lap(stadium(), jaxdrift.VehicleParams.of(mu=0.8, kinematics="exact"),
-                         n_mesh=COARSE, cache_dir=bound_cache)  # fmt: skip
+def test_exact_kinematics_bound_replays_and_makes_sliding_cost_time(stadium_coarse, bound_cache):
+    exact = min_time_lap(
+        stadium(),
+        jaxdrift.VehicleParams.of(mu=0.8, kinematics="exact"),
+        n_mesh=COARSE,
+        cache_dir=bound_cache,
+    )
     a = exact.attrs
     assert a["success"] == 1 and a["exact_kinematics"] == 1
     # The replay runs the plant with exact_kinematics too.
@@ -168,9 +185,14 @@ def test_exact_kinematics_bound_replays_and_makes_sliding_cost_time(stadium_coar
 
 def test_coarse_and_fine_mesh_agree(stadium_coarse, bound_cache):
     # No replay here: it is checked on the coarse mesh, and would compile for a new shape.
-    fine = min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=FINE,
-                        cache_dir=bound_cache, init=stadium_coarse,
-                        check_replay=False)  # fmt: skip
+    fine = min_time_lap(
+        stadium(),
+        jaxdrift.VehicleParams(mu=0.8),
+        n_mesh=FINE,
+        cache_dir=bound_cache,
+        init=stadium_coarse,
+        check_replay=False,
+    )
     t_c, t_f = stadium_coarse.attrs["lap_time_s"], fine.attrs["lap_time_s"]
     print(
         f"stadium mu=0.8: N={COARSE} {t_c:.4f} s, N={FINE} {t_f:.4f} s "
@@ -181,8 +203,9 @@ def test_coarse_and_fine_mesh_agree(stadium_coarse, bound_cache):
 
 
 def test_result_is_cached_by_content(stadium_coarse, bound_cache):
-    again = min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE,
-                         cache_dir=bound_cache)  # fmt: skip
+    again = min_time_lap(
+        stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE, cache_dir=bound_cache
+    )
     assert again.attrs["from_cache"] == 1
     assert again.attrs["lap_time_s"] == stadium_coarse.attrs["lap_time_s"]
     c = M.vehicle_constants(jaxdrift.VehicleParams(mu=0.8))
@@ -201,8 +224,7 @@ def test_a_width_profile_bounds_each_side_at_every_node(stadium_coarse, bound_ca
     optimum keeps -right(s) <= e_y <= left(s) at every node, uses the narrowed side to its
     limit, and is slower than with 0.75 m on both sides; the cache tells the two apart."""
     narrow = stadium().with_width([0.0], [0.75], [0.3])
-    ds = min_time_lap(narrow, jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE,
-                      cache_dir=bound_cache)  # fmt: skip
+    ds = min_time_lap(narrow, jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE, cache_dir=bound_cache)
     assert ds.attrs["success"] == 1 and ds.attrs["from_cache"] == 0
     e_y = ds["e_y"].values
     assert e_y.min() >= -0.3 - 1e-6 and e_y.max() <= 0.75 + 1e-6
@@ -212,14 +234,26 @@ def test_a_width_profile_bounds_each_side_at_every_node(stadium_coarse, bound_ca
     assert ds.attrs["replay_lap_time_error"] == pytest.approx(0.0, abs=0.01)
 
 
-def test_cli_bound_writes_table_and_profiles(stadium_coarse, bound_cache, tmp_path,
-                                             monkeypatch, capsys):  # fmt: skip
+def test_cli_bound_writes_table_and_profiles(
+    stadium_coarse, bound_cache, tmp_path, monkeypatch, capsys
+):
     from jaxdrift.cli import main
     from jaxdrift.storage.store import load_dataset
 
     monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", str(bound_cache))
-    rc = main(["bound", "--mu", "0.8", "--track", "stadium", "--mesh", str(COARSE),
-               "--out", str(tmp_path)])  # fmt: skip
+    rc = main(
+        [
+            "bound",
+            "--mu",
+            "0.8",
+            "--track",
+            "stadium",
+            "--mesh",
+            str(COARSE),
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert rc == 0
     out = capsys.readouterr().out
     assert f"{stadium_coarse.attrs['lap_time_s']:.3f}" in out
@@ -239,8 +273,13 @@ def test_multistart_reports_the_best_start_and_no_start_beats_it(stadium_coarse,
     from jaxdrift.bound.ocp import BoundOptions, solve_ocp
 
     trk, vp, cp = stadium(), jaxdrift.VehicleParams(mu=0.8), jaxdrift.ControllerParams()
-    nb = min_time_lap(trk, jaxdrift.VehicleParams(mu=1.0), n_mesh=COARSE, cache_dir=bound_cache,
-                      check_replay=False)  # fmt: skip
+    nb = min_time_lap(
+        trk,
+        jaxdrift.VehicleParams(mu=1.0),
+        n_mesh=COARSE,
+        cache_dir=bound_cache,
+        check_replay=False,
+    )
     ms = multistart_lap(trk, vp, n_mesh=COARSE, neighbours=[nb], cache_dir=bound_cache)
     a = ms.attrs
     assert a["starts"].split(";") == ["centreline", "kinematics", "neighbour mu=1", "sliding"]
@@ -263,11 +302,16 @@ def test_multistart_reports_the_best_start_and_no_start_beats_it(stadium_coarse,
     again = multistart_lap(trk, vp, n_mesh=COARSE, neighbours=[nb], cache_dir=bound_cache)
     assert again.attrs["from_cache"] == 1 and again.attrs["lap_time_s"] == a["lap_time_s"]
     # A different start set is another cache entry.
-    assert multistart_lap(trk, vp, n_mesh=COARSE, starts=("centreline",),
-                          cache_dir=bound_cache).attrs["from_cache"] == 0  # fmt: skip
+    assert (
+        multistart_lap(trk, vp, n_mesh=COARSE, starts=("centreline",), cache_dir=bound_cache).attrs[
+            "from_cache"
+        ]
+        == 0
+    )
     # A closed-loop lap below the multi-start bound still raises.
-    laps = xr.Dataset({"lap_time": ("lap", [2 * a["lap_time_s"], 0.97 * a["lap_time_s"]])},
-                      coords={"lap": [1, 2]})  # fmt: skip
+    laps = xr.Dataset(
+        {"lap_time": ("lap", [2 * a["lap_time_s"], 0.97 * a["lap_time_s"]])}, coords={"lap": [1, 2]}
+    )
     with pytest.raises(gap.BoundViolation, match="faster than the minimum-time bound"):
         gap.attach(laps, a["lap_time_s"], "")
     with pytest.raises(ValueError, match="allowed: a non-empty subset"):
@@ -281,13 +325,16 @@ def test_cli_bound_rejects_a_bad_mu_list(capsys):
     assert "--mu" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize(("flags", "says"), [
-    (["--starts", "centreline,random"], "--starts 'centreline,random'; allowed: all, or"),
-    (["--starts", ""], "allowed: all, or a comma list of centreline, kinematics"),
-    (["--limit", "beta_max=0.3"], "NAME one of delta_max, ddelta_max"),
-    (["--limit", "ddelta_max=fast"], "'fast' is not a number"),
-    (["--limit", "ddelta_max=-1"], "ddelta_max = -1.0 is out of range"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("flags", "says"),
+    [
+        (["--starts", "centreline,random"], "--starts 'centreline,random'; allowed: all, or"),
+        (["--starts", ""], "allowed: all, or a comma list of centreline, kinematics"),
+        (["--limit", "beta_max=0.3"], "NAME one of delta_max, ddelta_max"),
+        (["--limit", "ddelta_max=fast"], "'fast' is not a number"),
+        (["--limit", "ddelta_max=-1"], "ddelta_max = -1.0 is out of range"),
+    ],
+)
 def test_cli_bound_refuses_bad_starts_and_limits_before_solving(flags, says, capsys):
     from jaxdrift.cli import main
 
@@ -346,19 +393,49 @@ def test_a_failed_bound_is_cached_with_its_reason_and_solved_again_on_request(
     assert "--retry-failed" in failure_note(again)
     # The command line says so where the lap time would stand, and retries on request.
     monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", str(cache))
-    assert main(["bound", "--mu", "0.8", "--track", "stadium", "--mesh", str(COARSE),
-                 "--out", str(tmp_path / "b")]) == 1  # fmt: skip
+    assert (
+        main(
+            [
+                "bound",
+                "--mu",
+                "0.8",
+                "--track",
+                "stadium",
+                "--mesh",
+                str(COARSE),
+                "--out",
+                str(tmp_path / "b"),
+            ]
+        )
+        == 1
+    )
     out = capsys.readouterr().out
     assert "| 0.8 | failed: " in out and "--retry-failed" in out
-    assert main(["bound", "--mu", "0.8", "--track", "stadium", "--mesh", str(COARSE),
-                 "--out", str(tmp_path / "b"), "--retry-failed"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "bound",
+                "--mu",
+                "0.8",
+                "--track",
+                "stadium",
+                "--mesh",
+                str(COARSE),
+                "--out",
+                str(tmp_path / "b"),
+                "--retry-failed",
+            ]
+        )
+        == 0
+    )
     solved = min_time_lap(stadium(), vp, n_mesh=COARSE, cache_dir=cache)
     assert solved.attrs["from_cache"] == 1 and int(solved.attrs["success"]) == 1
     assert solved.attrs["lap_time_s"] == pytest.approx(stadium_coarse.attrs["lap_time_s"])
 
 
-def test_the_bound_cache_is_private_and_its_entries_checksummed(stadium_coarse, bound_cache,
-                                                                 tmp_path):  # fmt: skip
+def test_the_bound_cache_is_private_and_its_entries_checksummed(
+    stadium_coarse, bound_cache, tmp_path
+):
     import os
 
     from jaxdrift.bound import cache as bound_cache_module
@@ -368,8 +445,10 @@ def test_the_bound_cache_is_private_and_its_entries_checksummed(stadium_coarse, 
     fresh = tmp_path / "new" / "bound"
     bound_cache_module.save("k", stadium_coarse, fresh)
     assert os.stat(fresh).st_mode & 0o777 == 0o700
-    assert bound_cache_module.load("k", fresh).attrs["lap_time_s"] == stadium_coarse.attrs[
-        "lap_time_s"]  # fmt: skip
+    assert (
+        bound_cache_module.load("k", fresh).attrs["lap_time_s"]
+        == stadium_coarse.attrs["lap_time_s"]
+    )
     # An entry whose data changed is not read back as a bound.
     path = fresh / "k.nc"
     ds = store.load_dataset(path)
@@ -412,8 +491,9 @@ def test_a_solve_a_slow_machine_stopped_early_is_continued_to_the_same_optimum(
             return ocp.solve_ocp(*args, **kwargs)
 
     monkeypatch.setattr(lap_module, "solve_ocp", first_one_short)
-    ds = min_time_lap(stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE,
-                      cache_dir=tmp_path / "cache")  # fmt: skip
+    ds = min_time_lap(
+        stadium(), jaxdrift.VehicleParams(mu=0.8), n_mesh=COARSE, cache_dir=tmp_path / "cache"
+    )
     assert int(ds.attrs["resumed"]) == 1, "the short limit did not stop the first solve"
     assert len(calls) == 2 and calls[1] > 1.0  # continued, with a budget for the rest
     assert int(ds.attrs["success"]) == 1, ds.attrs["ipopt_status"]
@@ -438,10 +518,15 @@ def test_a_continued_solve_gets_time_for_the_iterations_left_at_the_rate_measure
     with pytest.MonkeyPatch.context() as m:
         m.setattr(lap_module, "solve_ocp", fake)
         got = lap_module._resumed(dict(stopped), None, None, None, None)
-        assert seen == {"init": ("Z", "U"),
-                        "effort": 1.5 * (lap_module.RESUME_BELOW_ITER - 20) / 20}  # fmt: skip
+        assert seen == {
+            "init": ("Z", "U"),
+            "effort": 1.5 * (lap_module.RESUME_BELOW_ITER - 20) / 20,
+        }
         assert got["iterations"] == 60 and got["solve_time_s"] == 2.5 and got["resumed"] == 1
-        for sol in ({**stopped, "success": True}, {**stopped, "status": "Infeasible"},
-                    {**stopped, "iterations": lap_module.RESUME_BELOW_ITER}):  # fmt: skip
+        for sol in (
+            {**stopped, "success": True},
+            {**stopped, "status": "Infeasible"},
+            {**stopped, "iterations": lap_module.RESUME_BELOW_ITER},
+        ):
             seen.clear()
             assert lap_module._resumed(sol, None, None, None, None) is sol and not seen

@@ -32,9 +32,16 @@ CACHED = "; cached from an earlier solve (JAXDRIFT_BOUND_RETRY=1 or ...)"
 @pytest.fixture
 def tyre_sweep(tmp_path):
     """mu x plant.tire, 2 x 2; the bound of (magic_formula, 0.8) failed (from the cache)."""
-    ds = _grid([[dict(lap_time0=30.0), dict(lap_time0=30.5)],
-                [dict(lap_time0=31.0), dict(lap_time0=31.5)]],
-               x="plant.tire", xs=("fiala", "magic_formula"), y="mu", ys=(0.4, 0.8))  # fmt: skip
+    ds = _grid(
+        [
+            [dict(lap_time0=30.0), dict(lap_time0=30.5)],
+            [dict(lap_time0=31.0), dict(lap_time0=31.5)],
+        ],
+        x="plant.tire",
+        xs=("fiala", "magic_formula"),
+        y="mu",
+        ys=(0.4, 0.8),
+    )
     bound = np.array([[12.0, 11.0], [12.5, np.nan]])
     notes = np.array([["", ""], ["", FAILED + CACHED]], dtype=object)
     ds = gap.attach(ds, bound, notes, dims=("plant.tire", "mu"))
@@ -103,8 +110,11 @@ def test_the_terminal_summary_keeps_a_failed_bound_in_view(tyre_sweep):
 
 
 def _missing_note(fig):
-    ratio = _panel(fig, "(b)") if any(a.get_title(loc="left").startswith("(b) time")
-                                      for a in fig.axes) else _panel(fig, "(c)")  # fmt: skip
+    ratio = (
+        _panel(fig, "(b)")
+        if any(a.get_title(loc="left").startswith("(b) time") for a in fig.axes)
+        else _panel(fig, "(c)")
+    )
     return ratio, [t.get_text() for t in ratio.texts]
 
 
@@ -114,8 +124,11 @@ def test_the_sweep_figure_names_the_case_it_draws_no_ratio_line_for(tyre_sweep, 
     fig = captured["fig_sweep_laps"]
     ratio, texts = _missing_note(fig)
     learning = 4  # laps 3-6
-    drawn = [ln for ln in ratio.get_lines() if len(ln.get_xdata()) == learning
-             and np.isfinite(ln.get_ydata()).any()]  # fmt: skip
+    drawn = [
+        ln
+        for ln in ratio.get_lines()
+        if len(ln.get_xdata()) == learning and np.isfinite(ln.get_ydata()).any()
+    ]
     assert len(drawn) == 3  # four cases, one without a bound
     note = next(t for t in texts if "no bound" in t)
     assert "0.8 / magic_formula" in note and SHORT in note and "cached" not in note
@@ -147,11 +160,22 @@ def test_a_run_whose_bound_failed_names_it_in_fig5():
 def _failed_solve(track, vp, cp=None, n_mesh=400, **kw):
     """A Dataset as min_time_lap returns for a solve IPOPT stopped: its last iterate's peaks
     are in the attrs, and must not be reported as a lap."""
-    return xr.Dataset(attrs={
-        "success": 0, "lap_time_s": 7.777, "solve_time_s": 40.0, "ipopt_status":
-        "Maximum_CpuTime_Exceeded", "mu_base": float(vp.mu), "peak_speed_mps": 9.876,
-        "max_abs_beta_rad": 0.4321, "max_rho_r": 0.5432, "n_intervals": n_mesh,
-        "replay_lap_time_error": 0.123, "model": vp.model.name, "from_cache": 0})  # fmt: skip
+    return xr.Dataset(
+        attrs={
+            "success": 0,
+            "lap_time_s": 7.777,
+            "solve_time_s": 40.0,
+            "ipopt_status": "Maximum_CpuTime_Exceeded",
+            "mu_base": float(vp.mu),
+            "peak_speed_mps": 9.876,
+            "max_abs_beta_rad": 0.4321,
+            "max_rho_r": 0.5432,
+            "n_intervals": n_mesh,
+            "replay_lap_time_error": 0.123,
+            "model": vp.model.name,
+            "from_cache": 0,
+        }
+    )
 
 
 def test_bound_on_a_failed_solve_reports_no_lap(monkeypatch, tmp_path, capsys):
@@ -159,8 +183,21 @@ def test_bound_on_a_failed_solve_reports_no_lap(monkeypatch, tmp_path, capsys):
 
     monkeypatch.setattr("jaxdrift.bound.min_time_lap", _failed_solve)
     monkeypatch.setattr("jaxdrift.bound.report.store.save_dataset", lambda ds, p: p)
-    rc = cli.main(["bound", "--mu", "0.6", "--tire", "magic_formula", "--track", "stadium",
-                   "--mesh", "40", "--out", str(tmp_path)])  # fmt: skip
+    rc = cli.main(
+        [
+            "bound",
+            "--mu",
+            "0.6",
+            "--tire",
+            "magic_formula",
+            "--track",
+            "stadium",
+            "--mesh",
+            "40",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     out, err = capsys.readouterr()
     assert rc == 1
     # the iterate's peak speed, sideslip, utilisation and replay error are not a solution's
@@ -191,8 +228,10 @@ def test_a_study_names_each_plant_it_solves_and_how_long_it_took(monkeypatch):
 
     monkeypatch.setattr("jaxdrift.bound.min_time_lap", solve)
     trk = load_track("stadium")
-    cases = [(trk, VehicleParams.of(mu=0.6, tire=t), ControllerParams())
-             for t in ("fiala", "magic_formula")]  # fmt: skip
+    cases = [
+        (trk, VehicleParams.of(mu=0.6, tire=t), ControllerParams())
+        for t in ("fiala", "magic_formula")
+    ]
     lines = []
     times, notes = gap.lap_time_bounds(cases, log=lines.append)
     assert np.isfinite(times[0]) and np.isnan(times[1]) and notes[1].startswith("failed:")

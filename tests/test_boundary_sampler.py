@@ -209,9 +209,13 @@ print(json.dumps(out))
 def test_same_inputs_give_float_identical_rounds_in_a_fresh_process():
     f = label(BOUNDARIES["parabola"])
     here = run(BoundarySampler(AXES_2D, level=0.5, budget=90, batch=16), f)
-    done = subprocess.run([sys.executable, "-c", REPLAY_SCRIPT], capture_output=True,
-                          text=True, env=os.environ | {"PYTHONHASHSEED": "12345"},
-                          timeout=120)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-c", REPLAY_SCRIPT],
+        capture_output=True,
+        text=True,
+        env=os.environ | {"PYTHONHASHSEED": "12345"},
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     there = json.loads(done.stdout)
     assert there == [[[m.hex(), l.hex()] for m, l in r] for r in here]
@@ -253,13 +257,12 @@ def test_replay_rebuilds_the_sampler_round_by_round(axes):
         (lambda: BoundarySampler(AXES_2D, 0.5, budget=48, batch=3), "batch"),
         (lambda: BoundarySampler([MU], 0.5, budget=48.0, batch=16), "budget"),
         (lambda: BoundarySampler([MU], 0.5, budget=48, batch=16, method="grid"), "method"),
-        (lambda: BoundarySampler(AXES_2D, 0.5, budget=48, batch=16, method="ksection"),
-         "method"),
+        (lambda: BoundarySampler(AXES_2D, 0.5, budget=48, batch=16, method="ksection"), "method"),
         (lambda: BoundarySampler([MU], 0.5, budget=48, batch=16, method="adaptive"), "method"),
         (lambda: BoundarySampler([MU], float("nan"), budget=48, batch=16), "level"),
         (lambda: BoundarySampler([MU, MU], 0.5, budget=48, batch=16), "names"),
     ],
-)  # fmt: skip
+)
 def test_invalid_settings_are_refused_naming_the_field(make, field):
     with pytest.raises(ValueError, match=field):
         make()
@@ -297,7 +300,8 @@ def test_lines_distance_is_directed_and_scaled():
     assert lines_distance(short, long, (1.0, 0.1)) == pytest.approx(0.5)
     assert lines_distance(long, short, (1.0, 0.1)) == pytest.approx(np.hypot(0.5, 0.5))
     assert lines_distance(long, short, (1.0, 0.1), symmetric=True) == pytest.approx(
-        np.hypot(0.5, 0.5))  # fmt: skip
+        np.hypot(0.5, 0.5)
+    )
     assert lines_distance(long, [], (1.0, 1.0)) == np.inf and lines_distance([], long, (1, 1)) == 0
 
 
@@ -325,8 +329,16 @@ def test_plots_return_their_artists():
     grid = grid_map(AXES_2D, s.points, values)
     lines = boundary_lines(AXES_2D, s.points, values, 0.5)
     labels = [r"$\mu$", r"$\lambda_x$"]
-    fig, ax, art = plot_boundary(["mu", "lambda_x"], s.points, values, 0.5, lines, grid=grid,
-                                 labels=labels, round_of=s.round_of)  # fmt: skip
+    fig, ax, art = plot_boundary(
+        ["mu", "lambda_x"],
+        s.points,
+        values,
+        0.5,
+        lines,
+        grid=grid,
+        labels=labels,
+        round_of=s.round_of,
+    )
     assert {"mesh", "points", "failed", "lines", "colorbar", "round_colorbar"} <= set(art)
     assert len(art["lines"]) == len(lines) and art["failed"].get_offsets().shape == (1, 2)
     assert ax.get_xlabel() == r"$\mu$"
@@ -334,8 +346,9 @@ def test_plots_return_their_artists():
     k = BoundarySampler([MU], level=0.5, budget=48, batch=16)
     run(k, lambda m: float(m >= THRESHOLD))
     crossing = boundary_lines([MU], k.points, k.values, 0.5)
-    fig, ax, art = plot_boundary(["mu"], k.points, k.values, 0.5, crossing, bracket=k.bracket,
-                                 round_of=k.round_of)  # fmt: skip
+    fig, ax, art = plot_boundary(
+        ["mu"], k.points, k.values, 0.5, crossing, bracket=k.bracket, round_of=k.round_of
+    )
     assert abs(art["crossing"].get_xdata()[0] - THRESHOLD) <= 0.005 and "bracket" in art
     # the later rounds crowd into the bracket: an inset draws them at their own scale
     lo, hi = art["inset"].get_xlim()

@@ -144,16 +144,19 @@ def test_a_continuously_batched_chunk_resumes_per_instance(tmp_path):
     assert int(ds["laps_done"].values[0]) == 1 and (ds["laps_done"].values[1:] == 3).all()
 
 
-@pytest.mark.parametrize("over,match", [
-    ({"sweep": {"mu": {"range": [1.2, 0.4]}}}, r"sweep.mu.range = \[1.2, 0.4\]: needs a < b"),
-    ({"boundary": {**TINY["boundary"], "target": "speed"}}, "boundary.target = 'speed'"),
-    ({"boundary": {**TINY["boundary"], "budget": 3}}, "boundary.budget = 3 is below one batch"),
-    ({"boundary": {**TINY["boundary"], "resolution": {}}}, "boundary.resolution.mu: missing"),
-    ({"sweep": {"mu": [0.6, 0.8]}}, r"at least one \[sweep\] axis as \{range"),
-    ({"stop": "early"}, "stop = 'early'"),
-    ({"settle_tol": 2.0}, "settle_tol"),
-    ({"slots": 0}, "slots"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "over,match",
+    [
+        ({"sweep": {"mu": {"range": [1.2, 0.4]}}}, r"sweep.mu.range = \[1.2, 0.4\]: needs a < b"),
+        ({"boundary": {**TINY["boundary"], "target": "speed"}}, "boundary.target = 'speed'"),
+        ({"boundary": {**TINY["boundary"], "budget": 3}}, "boundary.budget = 3 is below one batch"),
+        ({"boundary": {**TINY["boundary"], "resolution": {}}}, "boundary.resolution.mu: missing"),
+        ({"sweep": {"mu": [0.6, 0.8]}}, r"at least one \[sweep\] axis as \{range"),
+        ({"stop": "early"}, "stop = 'early'"),
+        ({"settle_tol": 2.0}, "settle_tol"),
+        ({"slots": 0}, "slots"),
+    ],
+)
 def test_bad_boundary_specs_are_refused_naming_the_key(tmp_path, over, match):
     with pytest.raises(SpecError, match=match):
         _spec(tmp_path, **over)
@@ -161,9 +164,11 @@ def test_bad_boundary_specs_are_refused_naming_the_key(tmp_path, over, match):
 
 def test_the_command_refuses_a_bad_range_in_one_line(tmp_path):
     bad = tmp_path / "bad.toml"
-    bad.write_text('name = "b"\nkind = "boundary"\n[sweep]\nmu = {range = [0.8, 0.8]}\n'
-                   '[boundary]\ntarget = "drift_within"\nbudget = 16\n'
-                   'resolution = {mu = 0.01}\n')  # fmt: skip
+    bad.write_text(
+        'name = "b"\nkind = "boundary"\n[sweep]\nmu = {range = [0.8, 0.8]}\n'
+        '[boundary]\ntarget = "drift_within"\nbudget = 16\n'
+        "resolution = {mu = 0.01}\n"
+    )
     cmd = [sys.executable, "-m", "jaxdrift.cli", "study", str(bad)]
     done = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
@@ -194,8 +199,9 @@ def test_a_bound_ratio_target_reads_the_bound_of_each_instance(study, monkeypatc
     from jaxdrift.bound import gap
 
     monkeypatch.setattr(parts_module, "solve_bounds", lambda *a: (np.full(n, 2.0), [""] * n))
-    ratio = _spec(out, boundary={**TINY["boundary"], "target": "bound_ratio", "level": 2.5,
-                                 "lap": 2})  # fmt: skip
+    ratio = _spec(
+        out, boundary={**TINY["boundary"], "target": "bound_ratio", "level": 2.5, "lap": 2}
+    )
     rows = [("be_lmpc", float(m)) for m in part["mu"].values]
     got = targets(ratio, _with_bounds(ratio, ["method", "mu"], rows, part, print, gap))
     want = part["lap_time"].sel(lap=2).values / 2.0

@@ -38,8 +38,9 @@ def test_the_study_estimate_uses_the_calibration():
 
     plain = jobs.estimate_study(8, 5, 80.0, "daqp", 2, 4, cp=ControllerParams())
     data = {"daqp|N=25|B=2": [2 * jobs.STEP_COST_S["daqp"]]}
-    measured = jobs.estimate_study(8, 5, 80.0, "daqp", 2, 4, cp=ControllerParams(), lanes=2,
-                                   calibration=data)  # fmt: skip
+    measured = jobs.estimate_study(
+        8, 5, 80.0, "daqp", 2, 4, cp=ControllerParams(), lanes=2, calibration=data
+    )
     assert measured.sim_s == pytest.approx(2 * plain.sim_s)
     assert measured.wall_s - measured.sim_s == pytest.approx(plain.wall_s - plain.sim_s)
     assert "measured here" in measured.source and "docs/benchmarks.md" in plain.source

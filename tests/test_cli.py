@@ -63,18 +63,25 @@ def test_a_malformed_track_file_is_named_with_its_line(capsys, no_work, tmp_path
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\n[[segments]]\nlength = \n')
     refused(capsys, ["run", "--track", str(bad)], str(bad), "line 3")
-    refused(capsys, ["sweep", "--mu", "0.6", "--track", str(bad), "--out", str(tmp_path / "o")],
-            str(bad), "line 3")  # fmt: skip
+    refused(
+        capsys,
+        ["sweep", "--mu", "0.6", "--track", str(bad), "--out", str(tmp_path / "o")],
+        str(bad),
+        "line 3",
+    )
 
 
 @pytest.mark.parametrize("cmd", ["run", "sweep", "study"])
 def test_an_unwritable_output_is_refused_before_any_work(capsys, no_work, tmp_path, cmd):
     spec = tmp_path / "s.toml"
-    spec.write_text('name = "s"\nkind = "sweep"\ntrack = "stadium"\nlaps = 3\n'
-                    "[sweep]\nmu = [0.6]\n")  # fmt: skip
-    argv = {"run": ["run", "--track", "stadium", "--laps", "3"],
-            "sweep": ["sweep", "--mu", "0.6", "--track", "stadium", "--laps", "3"],
-            "study": ["study", str(spec)]}[cmd]  # fmt: skip
+    spec.write_text(
+        'name = "s"\nkind = "sweep"\ntrack = "stadium"\nlaps = 3\n[sweep]\nmu = [0.6]\n'
+    )
+    argv = {
+        "run": ["run", "--track", "stadium", "--laps", "3"],
+        "sweep": ["sweep", "--mu", "0.6", "--track", "stadium", "--laps", "3"],
+        "study": ["study", str(spec)],
+    }[cmd]
     a_file = tmp_path / "taken"
     a_file.write_text("not a folder")
     refused(capsys, [*argv, "--out", str(a_file)], "--out", str(a_file), "is a file")
@@ -102,8 +109,9 @@ def test_an_unwritable_output_is_refused_before_any_work(capsys, no_work, tmp_pa
         (["--mu", "0.6", "--scheduler", "tls://localhost:1"], ["--tls-ca-file"]),
     ],
 )
-def test_sweep_refuses_bad_values_before_any_instance_runs(capsys, no_work, tmp_path, argv,
-                                                           expected):  # fmt: skip
+def test_sweep_refuses_bad_values_before_any_instance_runs(
+    capsys, no_work, tmp_path, argv, expected
+):
     out = tmp_path / "out"
     refused(capsys, ["sweep", *argv, "--track", "stadium", "--out", str(out)], *expected)
     assert not out.exists()  # refused before anything was written
@@ -112,10 +120,17 @@ def test_sweep_refuses_bad_values_before_any_instance_runs(capsys, no_work, tmp_
 def test_a_bad_worker_count_in_the_environment_is_named(capsys, no_work, monkeypatch, tmp_path):
     monkeypatch.setenv("JAXDRIFT_WORKERS", "abc")
     spec = tmp_path / "s.toml"
-    spec.write_text('name = "s"\nkind = "sweep"\ntrack = "stadium"\nlaps = 3\n'
-                    f'output = "{tmp_path / "o"}"\n[sweep]\nmu = [0.6]\n')  # fmt: skip
-    refused(capsys, ["sweep", "--mu", "0.6", "--out", str(tmp_path / "o")], "JAXDRIFT_WORKERS",
-            "'abc'", "integer >= 1")  # fmt: skip
+    spec.write_text(
+        'name = "s"\nkind = "sweep"\ntrack = "stadium"\nlaps = 3\n'
+        f'output = "{tmp_path / "o"}"\n[sweep]\nmu = [0.6]\n'
+    )
+    refused(
+        capsys,
+        ["sweep", "--mu", "0.6", "--out", str(tmp_path / "o")],
+        "JAXDRIFT_WORKERS",
+        "'abc'",
+        "integer >= 1",
+    )
     refused(capsys, ["study", str(spec)], "JAXDRIFT_WORKERS", "'abc'")
     monkeypatch.setenv("JAXDRIFT_WORKERS", "0")
     refused(capsys, ["study", str(spec)], "JAXDRIFT_WORKERS", "'0'")
@@ -134,8 +149,9 @@ def test_study_spec_mistakes_name_the_key(capsys, no_work, tmp_path, body, expec
     spec = tmp_path / "s.toml"
     head = 'name = "s"\nkind = "sweep"\ntrack = "stadium"\n'
     spec.write_text(head + body + ("" if "[sweep]" in body else "[sweep]\nmu = [0.6]\n"))
-    refused(capsys, ["study", str(spec), "--out", str(tmp_path / "o")], "jaxdrift study:",
-            *expected)  # fmt: skip
+    refused(
+        capsys, ["study", str(spec), "--out", str(tmp_path / "o")], "jaxdrift study:", *expected
+    )
 
 
 def test_study_option_mistakes(capsys, no_work, tmp_path):
@@ -202,8 +218,9 @@ def test_the_estimate_counts_start_up_compilation_and_bounds():
     assert est.wall_s == pytest.approx(est.sim_s + est.overhead_s + est.bound_s)
     assert "start-up and compilation" in est.parts()
     # Two shapes (a static axis of two values) on one worker: two compilations; bounds add.
-    two = jobs.estimate_study(2, 3, float(stadium().length), "daqp", 1, n_chunks=2, shapes=2,
-                              bound_s=30.0)  # fmt: skip
+    two = jobs.estimate_study(
+        2, 3, float(stadium().length), "daqp", 1, n_chunks=2, shapes=2, bound_s=30.0
+    )
     assert two.overhead_s == pytest.approx(jobs.WORKER_START_S + 2 * jobs.COMPILE_S)
     assert two.bound_s == 30.0 and "bounds 30 s" in two.parts()
     # A cluster of unknown size: worker time, every busy worker starting once.
@@ -253,8 +270,11 @@ def test_a_sweep_says_how_many_bounds_it_will_solve_before_it_starts(
     from jaxdrift.bound.lap import case_key
 
     key = case_key(track, gap._one(vp), gap.bound_limits(cp), 400)
-    bound_cache.save(key, xr.Dataset(attrs={"success": 1, "solve_time_s": 5.0,
-                                            "build_time_s": 1.0}), tmp_path / "bc")  # fmt: skip
+    bound_cache.save(
+        key,
+        xr.Dataset(attrs={"success": 1, "solve_time_s": 5.0, "build_time_s": 1.0}),
+        tmp_path / "bc",
+    )
     plan = jobs.bound_plan(spec)
     assert (plan.new, plan.each_s) == (1, 6.0) and "median of 1 solve of other" in plan.describe()
     # "auto" does not solve more than AUTO_MAX_NEW new plants; false asks for none.
@@ -262,10 +282,27 @@ def test_a_sweep_says_how_many_bounds_it_will_solve_before_it_starts(
     assert not jobs.bound_plan(many).solved and "not solved" in jobs.bound_plan(many).describe()
     assert jobs.bound_plan(parse_spec({**base, "bound": False})) is None
     # The command line prints it with the estimate, the bound time included.
-    monkeypatch.setattr("jaxdrift.sweep.study.run_study",
-                        lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))  # fmt: skip
-    assert cli.main(["sweep", "--mu", "0.6,0.8", "--laps", "3", "--track", "stadium",
-                     "--scheduler", "serial", "--out", str(tmp_path / "o")]) == 130  # fmt: skip
+    monkeypatch.setattr(
+        "jaxdrift.sweep.study.run_study", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt)
+    )
+    assert (
+        cli.main(
+            [
+                "sweep",
+                "--mu",
+                "0.6,0.8",
+                "--laps",
+                "3",
+                "--track",
+                "stadium",
+                "--scheduler",
+                "serial",
+                "--out",
+                str(tmp_path / "o"),
+            ]
+        )
+        == 130
+    )
     err = capsys.readouterr().err
     assert "bounds: 1 new minimum-time bound to solve after the simulation, about 6 s" in err
     assert "bounds 6 s" in err
@@ -297,8 +334,21 @@ def test_a_small_sweep_prints_its_estimate_and_starts(capsys, no_work, monkeypat
         raise KeyboardInterrupt
 
     monkeypatch.setattr("jaxdrift.sweep.study.run_study", fake_run_study)
-    rc = cli.main(["sweep", "--mu", "0.6,0.8", "--laps", "3", "--track", "stadium",
-                   "--scheduler", "serial", "--out", str(tmp_path / "o")])  # fmt: skip
+    rc = cli.main(
+        [
+            "sweep",
+            "--mu",
+            "0.6,0.8",
+            "--laps",
+            "3",
+            "--track",
+            "stadium",
+            "--scheduler",
+            "serial",
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 130 and seen == {"n": 2}
     assert "2 instances" in err and "estimated" in err and "on 1 worker " in err
@@ -310,10 +360,23 @@ def test_ctrl_c_in_run_saves_the_completed_laps(tmp_path):
     out, log = tmp_path / "run", tmp_path / "stderr.txt"
     with log.open("wb") as err:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "jaxdrift.cli", "run", "--track", "stadium", "--laps", "4",
-             "--backend", "daqp", "--out", str(out)],
-            stdout=subprocess.DEVNULL, stderr=err,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "jaxdrift.cli",
+                "run",
+                "--track",
+                "stadium",
+                "--laps",
+                "4",
+                "--backend",
+                "daqp",
+                "--out",
+                str(out),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+        )
         try:
             deadline = time.time() + 120
             while b"1/4" not in log.read_bytes() and time.time() < deadline:
@@ -343,8 +406,9 @@ def test_boolean_and_integer_axes_parse_from_the_command_line():
     kin = commands.parse_values("true,False", "exact_kinematics")
     N = commands.parse_values("10:20:2", "controller.N")
     assert kin == [True, False] and N == [10, 20] and all(type(n) is int for n in N)
-    spec = parse_spec({"name": "x", "kind": "sweep", "sweep": {"exact_kinematics": kin,
-                       "controller.N": N}})  # fmt: skip
+    spec = parse_spec(
+        {"name": "x", "kind": "sweep", "sweep": {"exact_kinematics": kin, "controller.N": N}}
+    )
     assert spec.sweep["exact_kinematics"] == [True, False] and spec.sweep["controller.N"] == [
         10,
         20,
@@ -355,15 +419,19 @@ def test_boolean_and_integer_axes_parse_from_the_command_line():
         commands.parse_values("10:20:4", "controller.N")
 
 
-@pytest.mark.parametrize(("argv", "says"), [
-    (["--mu", "0.6", "--set", "plant.mu=1.0"], "mu and plant.mu both set the plant's mu"),
-    (["--mu", "0.8", "--set", "mu=0.7"], "axis 'mu' is given twice (--mu and --set mu=...)"),
-    (["--set", "mu=0.6", "--set", "mu=0.7"], "axis 'mu' is given twice"),
-    (["--method", "grip", "--set", "method=be_lmpc,fixed"], "axis 'method' is given twice"),
-    (["--set", "plant.mu=0.6,0.8", "--set", "mu=0.6"], "plant.mu and mu both set"),
-])  # fmt: skip
-def test_sweep_axes_that_clash_are_refused_in_one_line_before_any_work(argv, says, tmp_path,
-                                                                         capsys):  # fmt: skip
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        (["--mu", "0.6", "--set", "plant.mu=1.0"], "mu and plant.mu both set the plant's mu"),
+        (["--mu", "0.8", "--set", "mu=0.7"], "axis 'mu' is given twice (--mu and --set mu=...)"),
+        (["--set", "mu=0.6", "--set", "mu=0.7"], "axis 'mu' is given twice"),
+        (["--method", "grip", "--set", "method=be_lmpc,fixed"], "axis 'method' is given twice"),
+        (["--set", "plant.mu=0.6,0.8", "--set", "mu=0.6"], "plant.mu and mu both set"),
+    ],
+)
+def test_sweep_axes_that_clash_are_refused_in_one_line_before_any_work(
+    argv, says, tmp_path, capsys
+):
     out = tmp_path / "never"
     assert cli.main(["sweep", *argv, "--laps", "3", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
@@ -374,8 +442,9 @@ def test_sweep_axes_that_clash_are_refused_in_one_line_before_any_work(argv, say
 def test_the_default_friction_grid_yields_to_a_friction_axis():
     """Without --mu, a --set that names a friction is the friction: no 64-point mu axis
     multiplies it (256 instances, 252 duplicates, before)."""
-    args = cli.build_parser().parse_args(["sweep", "--set", "plant.mu=0.6,0.8",
-                                          "--set", "model.mu=0.6,0.8"])  # fmt: skip
+    args = cli.build_parser().parse_args(
+        ["sweep", "--set", "plant.mu=0.6,0.8", "--set", "model.mu=0.6,0.8"]
+    )
     grid, _ = cli._sweep_grid(args)
     assert grid == {"plant.mu": [0.6, 0.8], "model.mu": [0.6, 0.8]}
     args = cli.build_parser().parse_args(["sweep", "--set", "controller.q_N=200,800"])

@@ -25,8 +25,9 @@ def sweep_dir(tmp_path):
 def test_a_study_is_redrawn_in_its_folder(sweep_dir, capsys, monkeypatch):
     # the figures are drawn; only their files are cheapened
     save = store.save_figure
-    monkeypatch.setattr(store, "save_figure", lambda fig, stem: save(fig, stem, formats=("png",),
-                                                                     dpi=30))  # fmt: skip
+    monkeypatch.setattr(
+        store, "save_figure", lambda fig, stem: save(fig, stem, formats=("png",), dpi=30)
+    )
     assert cli.main(["figures", str(sweep_dir)]) == 0
     out = capsys.readouterr().out
     assert f"wrote {sweep_dir / 'instances.csv'}" in out
@@ -37,8 +38,9 @@ def test_a_study_is_redrawn_in_its_folder(sweep_dir, capsys, monkeypatch):
 def test_a_run_file_gets_the_run_report(tmp_path, monkeypatch, capsys):
     f = store.save_dataset(make_run(), tmp_path / "main" / "run.nc")
     seen = []
-    monkeypatch.setattr(main_case, "write_run_report",
-                        lambda ds, track, out: seen.append(out) or [out / "laps.md"])  # fmt: skip
+    monkeypatch.setattr(
+        main_case, "write_run_report", lambda ds, track, out: seen.append(out) or [out / "laps.md"]
+    )
     monkeypatch.setattr("jaxdrift.analysis.study_view.track_of", lambda ds: None)
     assert cli.main(["figures", str(f), "--out", str(tmp_path / "figs")]) == 0
     assert seen == [tmp_path / "figs"]

@@ -23,13 +23,19 @@ print(json.dumps({"rc": rc, "heavy": heavy}))
 
 
 def _probe(*argv):
-    out = subprocess.run([sys.executable, "-c", PROBE, *argv], capture_output=True, text=True,
-                         timeout=120, check=True)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", PROBE, *argv],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["run", "--help"], ["sweep", "--help"],
-                                  ["--version"]])  # fmt: skip
+@pytest.mark.parametrize(
+    "argv", [["--help"], ["run", "--help"], ["sweep", "--help"], ["--version"]]
+)
 def test_help_and_version_import_no_jax(argv):
     got = _probe(*argv)
     assert got["rc"] == 0
@@ -40,11 +46,19 @@ def test_help_and_version_import_no_jax(argv):
 def test_the_module_entry_point_imports_no_jax(argv):
     # python -m jaxdrift runs what the console script runs; -X importtime lists every
     # module the interpreter loaded, whatever loaded it.
-    out = subprocess.run([sys.executable, "-X", "importtime", "-m", "jaxdrift", *argv],
-                         capture_output=True, text=True, timeout=120, check=True)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "jaxdrift", *argv],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
     assert "usage: jaxdrift" in out.stdout
-    loaded = [line.rsplit("|", 1)[-1].strip() for line in out.stderr.splitlines()
-              if line.startswith("import time:")]  # fmt: skip
+    loaded = [
+        line.rsplit("|", 1)[-1].strip()
+        for line in out.stderr.splitlines()
+        if line.startswith("import time:")
+    ]
     assert "jaxdrift.cli" in loaded
     assert not [m for m in loaded if m.split(".")[0] in ("jax", "jaxlib")]
 
@@ -52,21 +66,35 @@ def test_the_module_entry_point_imports_no_jax(argv):
 def test_the_probe_sees_jax_when_it_is_imported():
     # The check above would pass vacuously if the probe could not see a loaded JAX.
     code = PROBE.replace("from jaxdrift import cli", "from jaxdrift import cli; import jax")
-    out = subprocess.run([sys.executable, "-c", code, "--help"], capture_output=True,
-                         text=True, timeout=120, check=True)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", code, "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
     assert "jax" in json.loads(out.stdout.strip().splitlines()[-1])["heavy"]
 
 
 def test_the_package_still_runs_in_float64():
-    code = ("import jaxdrift, jax.numpy as jnp; "
-            "print(jaxdrift.VehicleParams().mu.dtype, jnp.zeros(1).dtype)")  # fmt: skip
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=120, check=True)  # fmt: skip
+    code = (
+        "import jaxdrift, jax.numpy as jnp; "
+        "print(jaxdrift.VehicleParams().mu.dtype, jnp.zeros(1).dtype)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
     assert out.stdout.split() == ["float64", "float64"]
     # jax imported before jaxdrift: the flag is set on the loaded module instead
     code = "import jax; import jaxdrift, jax.numpy as jnp; print(jnp.zeros(1).dtype)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=120, check=True, env={"PATH": "/usr/bin:/bin"})  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+        env={"PATH": "/usr/bin:/bin"},
+    )
     assert out.stdout.strip() == "float64"
 
 

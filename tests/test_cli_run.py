@@ -23,8 +23,9 @@ def stand_ins(monkeypatch):
         return batch
 
     monkeypatch.setattr("jaxdrift.sim.driver.run_batch", run_batch)
-    monkeypatch.setattr("jaxdrift.bound.gap.attach_run",
-                        lambda ds, *a, **k: ds.assign(lap_time_bound=((), 8.0)))  # fmt: skip
+    monkeypatch.setattr(
+        "jaxdrift.bound.gap.attach_run", lambda ds, *a, **k: ds.assign(lap_time_bound=((), 8.0))
+    )
     monkeypatch.setattr("jaxdrift.report.main_case.FIGURES", {})
 
 
@@ -37,8 +38,11 @@ def test_run_prints_a_plain_table_and_writes_markdown(capsys, stand_ins, tmp_pat
     assert "|" not in lines[head].replace("|beta|", "") and "\\|" not in out
     assert set(lines[head + 1]) == {"-", " "}
     rows = lines[head + 2 : head + 5]
-    assert [r.split()[:3] for r in rows] == [["1", "10.1000", "1.26"], ["2", "12.0500", "1.51"],
-                                             ["3", "9.0000", "1.12"]]  # fmt: skip
+    assert [r.split()[:3] for r in rows] == [
+        ["1", "10.1000", "1.26"],
+        ["2", "12.0500", "1.51"],
+        ["3", "9.0000", "1.12"],
+    ]
     assert "time / bound" in lines[head]
     assert "wall " in out and "solve" in out  # the summary's footer follows the table
     md = (tmp_path / "laps.md").read_text().splitlines()

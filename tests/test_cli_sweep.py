@@ -38,8 +38,19 @@ def _written(out: str) -> set[str]:
 
 
 def test_sweep_prints_a_summary_per_instance(capsys, stand_in, tmp_path):
-    rc = cli.main(["sweep", "--mu", "0.6,0.8", "--laps", "3", "--scheduler", "serial",
-                   "--out", str(tmp_path / "sw")])  # fmt: skip
+    rc = cli.main(
+        [
+            "sweep",
+            "--mu",
+            "0.6,0.8",
+            "--laps",
+            "3",
+            "--scheduler",
+            "serial",
+            "--out",
+            str(tmp_path / "sw"),
+        ]
+    )
     out = capsys.readouterr().out
     assert rc == 0, out
     assert stand_in[0].kind == "sweep"
@@ -52,8 +63,13 @@ def test_sweep_prints_a_summary_per_instance(capsys, stand_in, tmp_path):
     # columns line up: the first drift lap sits under its heading, right-aligned
     end = lines[head].index("first drift lap") + len("first drift lap")
     assert [r[:end].split()[-1] for r in rows] == ["2", "-"]  # mu 0.8 does not drift
-    assert {"sweep_summary.md", "sweep_summary.csv", "sweep_laps.md", "fig_sweep_laps.png",
-            "fig_sweep_laps.pdf"} <= _written(out)  # fmt: skip
+    assert {
+        "sweep_summary.md",
+        "sweep_summary.csv",
+        "sweep_laps.md",
+        "fig_sweep_laps.png",
+        "fig_sweep_laps.pdf",
+    } <= _written(out)
     # the runtime line's simulation time is the one results.nc and run_record.json keep
     # (it printed the command's wall time alone, which also holds bounds and the report)
     runtime = next(ln for ln in lines if ln.startswith("runtime "))
@@ -61,13 +77,29 @@ def test_sweep_prints_a_summary_per_instance(capsys, stand_in, tmp_path):
 
 
 def test_sweep_writes_what_the_same_study_writes(capsys, stand_in, tmp_path):
-    assert cli.main(["sweep", "--mu", "0.6,0.8", "--laps", "3", "--scheduler", "serial",
-                     "--out", str(tmp_path / "sw")]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "sweep",
+                "--mu",
+                "0.6,0.8",
+                "--laps",
+                "3",
+                "--scheduler",
+                "serial",
+                "--out",
+                str(tmp_path / "sw"),
+            ]
+        )
+        == 0
+    )
     swept = _written(capsys.readouterr().out)
     spec = tmp_path / "sweep.toml"
-    spec.write_text('name = "sweep"\nkind = "sweep"\ntrack = "paper80"\nlaps = 3\n'
-                    'backend = "daqp"\nscheduler = "serial"\n'
-                    f'output = "{tmp_path / "st"}"\n[sweep]\nmu = [0.6, 0.8]\n')  # fmt: skip
+    spec.write_text(
+        'name = "sweep"\nkind = "sweep"\ntrack = "paper80"\nlaps = 3\n'
+        'backend = "daqp"\nscheduler = "serial"\n'
+        f'output = "{tmp_path / "st"}"\n[sweep]\nmu = [0.6, 0.8]\n'
+    )
     assert cli.main(["study", str(spec)]) == 0
     out = capsys.readouterr().out
     assert _written(out) == swept and swept
@@ -80,8 +112,16 @@ def test_a_long_summary_is_cut_in_the_terminal(tmp_path, monkeypatch):
     from jaxdrift.sweep.spec import parse_spec
 
     monkeypatch.setattr(sweep, "SUMMARY_ROWS_SHOWN", 1)
-    spec = parse_spec(dict(name="sweep", kind="sweep", track="paper80", laps=3,
-                           output=str(tmp_path), sweep={"mu": [0.6, 0.8]}))  # fmt: skip
+    spec = parse_spec(
+        dict(
+            name="sweep",
+            kind="sweep",
+            track="paper80",
+            laps=3,
+            output=str(tmp_path),
+            sweep={"mu": [0.6, 0.8]},
+        )
+    )
     ds = _study(_synthetic_run(jaxdrift.paper80()).batch, spec.sweep)
     text = sweep.summary_text(spec, ds).splitlines()
     assert len(text) == 2 + 1 + 1 and "1 more instances" in text[-1]
@@ -96,8 +136,9 @@ def test_the_summary_keeps_its_columns_and_a_tidy_table_holds_every_lap(tmp_path
     from jaxdrift.sweep.spec import parse_spec
 
     grid = {"mu": [0.8], "lambda_x": [0.0, 1.0]}
-    spec = parse_spec(dict(name="sweep", kind="sweep", track="paper80", laps=3,
-                           output=str(tmp_path), sweep=grid))  # fmt: skip
+    spec = parse_spec(
+        dict(name="sweep", kind="sweep", track="paper80", laps=3, output=str(tmp_path), sweep=grid)
+    )
     ds = _study(_synthetic_run(jaxdrift.paper80()).batch, spec.sweep)
     head = sweep.summary_text(spec, ds).splitlines()[0]
     assert "first drift lap" in head and "final state" in head  # mu 0.8: nothing drifts
@@ -106,8 +147,9 @@ def test_the_summary_keeps_its_columns_and_a_tidy_table_holds_every_lap(tmp_path
         rows = list(csv.DictReader(f))
     assert list(rows[0])[:3] == ["mu", "lambda_x", "lap"]
     assert len(rows) == 2 * 3  # every instance, every lap driven
-    assert {(r["lambda_x"], r["lap"]) for r in rows} == {(a, str(k)) for a in ("0", "1")
-                                                         for k in (1, 2, 3)}  # fmt: skip
+    assert {(r["lambda_x"], r["lap"]) for r in rows} == {
+        (a, str(k)) for a in ("0", "1") for k in (1, 2, 3)
+    }
 
 
 def test_a_track_axis_is_described_per_track_and_its_report_is_written(tmp_path):
@@ -121,12 +163,21 @@ def test_a_track_axis_is_described_per_track_and_its_report_is_written(tmp_path)
 
     (tmp_path / "short.toml").write_text('name = "short"\nbase = "stadium"\n')
     grid = {"track": ["paper80", str(tmp_path / "short.toml")], "mu": [0.6]}
-    spec = parse_spec(dict(name="sweep", kind="sweep", track="paper80", laps=3,
-                           output=str(tmp_path / "out"), sweep=grid))  # fmt: skip
+    spec = parse_spec(
+        dict(
+            name="sweep",
+            kind="sweep",
+            track="paper80",
+            laps=3,
+            output=str(tmp_path / "out"),
+            sweep=grid,
+        )
+    )
     ds = with_track_axis(_study(_synthetic_run(jaxdrift.paper80()).batch, spec.sweep), load_track)
     assert list(ds.track_name.values) == ["paper80", "short"]
     assert ds.track_length.sel(track=grid["track"][1]) == pytest.approx(
-        float(load_track("stadium").length))  # fmt: skip
+        float(load_track("stadium").length)
+    )
     assert ds.attrs["track"] == "swept: paper80, short" and "track_length" not in ds.attrs
     assert track_of(ds.sel(track=grid["track"][1])).name == "short"
     with pytest.raises(ValueError, match="select one first"):
@@ -156,9 +207,14 @@ def test_the_runtime_line_counts_a_boundary_studys_points_not_its_budget():
 
     from jaxdrift.sweep.spec import parse_spec
 
-    spec = parse_spec({"name": "b", "kind": "boundary", "sweep": {"mu": {"range": [0.4, 1.2]}},
-                       "boundary": {"target": "drift_within", "budget": 24,
-                                    "resolution": {"mu": 0.01}}})  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "b",
+            "kind": "boundary",
+            "sweep": {"mu": {"range": [0.4, 1.2]}},
+            "boundary": {"target": "drift_within", "budget": 24, "resolution": {"mu": 0.01}},
+        }
+    )
     ran = xr.Dataset({"failure": (("point",), np.zeros(16, int))})
     assert spec.n_instances == 24 and cli.instances_run(spec, ran) == 16
     reps = xr.Dataset({"failure": (("point", "replicate"), np.zeros((5, 4), int))})

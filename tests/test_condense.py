@@ -64,9 +64,11 @@ def _max_violation(d: QPData, z):
     Cz = d.C @ z
     return max(
         np.abs(d.A @ z - d.b).max(),
-        np.maximum(d.l - Cz, 0).max(), np.maximum(Cz - d.u, 0).max(),
-        np.maximum(d.lb - z, 0).max(), np.maximum(z - d.ub, 0).max(),
-    )  # fmt: skip
+        np.maximum(d.l - Cz, 0).max(),
+        np.maximum(Cz - d.u, 0).max(),
+        np.maximum(d.lb - z, 0).max(),
+        np.maximum(z - d.ub, 0).max(),
+    )
 
 
 def test_condensed_qp_is_the_full_qp(qps):

@@ -47,8 +47,10 @@ def _study(batch, grid: dict):
     """What run_study combines: one chunk per instance (its swept values as instance
     coordinates), combined and turned into the swept dims."""
     names = list(grid)
-    rows = [dict(zip(names, vals, strict=True)) for vals in __import__("itertools").product(
-        *grid.values())]  # fmt: skip
+    rows = [
+        dict(zip(names, vals, strict=True))
+        for vals in __import__("itertools").product(*grid.values())
+    ]
     parts = []
     for i, row in enumerate(rows):
         vp = jaxdrift.VehicleParams(mu=row.get("mu", 0.6))
@@ -99,7 +101,10 @@ def test_categorical_variables_carry_cf_flags(run_a):
     meaning = run_a.event_code.attrs["flag_meanings"].split()
     flags = run_a.event_code.attrs["flag_values"].tolist()
     assert [meaning[flags.index(c)] for c in run_a.event_code.values] == [
-        "rejected", "drift", "grip"]  # fmt: skip
+        "rejected",
+        "drift",
+        "grip",
+    ]
 
 
 def test_global_cf_attributes(run_a, tmp_path):
@@ -166,8 +171,9 @@ def _as_earlier_schema(ds):
     for v in old.variables.values():
         for key in ("flag_values", "flag_meanings", "flag_masks"):
             v.attrs.pop(key, None)
-    old.attrs = {k: v for k, v in old.attrs.items()
-                 if k not in ("Conventions", "title", "source", "history")}  # fmt: skip
+    old.attrs = {
+        k: v for k, v in old.attrs.items() if k not in ("Conventions", "title", "source", "history")
+    }
     return old
 
 
@@ -198,7 +204,8 @@ def test_chunks_of_both_schemas_combine(batch):
     vp = jaxdrift.VehicleParams()
     new = batch_dataset(batch, vp, CP, TRACK, "be_lmpc").assign_coords(instance=[0])
     old = _as_earlier_schema(batch_dataset(batch, vp, CP, TRACK, "be_lmpc")).assign_coords(
-        instance=[1])  # fmt: skip
+        instance=[1]
+    )
     ds = combine_chunks([new, old], 2)
     assert "s" in ds.coords and ds.s.dims == ("instance", "lap", "step")
     assert ds.event_code.values.tolist() == [[2, 1, 0]] * 2
@@ -254,8 +261,11 @@ def test_overview_of_a_study(batch):
     axes = fig.get_axes()
     assert axes[0].get_title(loc="left").startswith("(a)")
     assert [t.get_text() for t in axes[0].get_yticklabels()] == [
-        "method=be_lmpc, mu=0.6", "method=be_lmpc, mu=0.8", "method=grip, mu=0.6",
-        "method=grip, mu=0.8"]  # fmt: skip
+        "method=be_lmpc, mu=0.6",
+        "method=be_lmpc, mu=0.8",
+        "method=grip, mu=0.6",
+        "method=grip, mu=0.8",
+    ]
     fig.canvas.draw()
     plt.close(fig)
 

@@ -20,16 +20,41 @@ def test_the_site_builds_with_warnings_as_errors(tmp_path):
     pytest.importorskip("sphinx")
     pytest.importorskip("myst_nb")
     # the notebooks rendered without running them: test_notebooks runs them
-    done = subprocess.run([sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b",
-                           "html", "-D", "nb_execution_mode=off", str(DOCS),
-                           str(tmp_path / "html")],
-                          capture_output=True, text=True, cwd=ROOT)  # fmt: skip
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sphinx",
+            "-W",
+            "--keep-going",
+            "-q",
+            "-b",
+            "html",
+            "-D",
+            "nb_execution_mode=off",
+            str(DOCS),
+            str(tmp_path / "html"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert done.returncode == 0, done.stderr[-4000:]
     html = tmp_path / "html"
-    for page in ("index", "tutorials/main-case", "tutorials/boundary-study", "reference/cli",
-                 "reference/spec-keys", "reference/api", "reference/schema",
-                 "explanation/spec", "findings/exact-physics", "benchmarks",
-                 "notebooks/00_quickstart", "notebooks/03_reachability"):  # fmt: skip
+    for page in (
+        "index",
+        "tutorials/main-case",
+        "tutorials/boundary-study",
+        "reference/cli",
+        "reference/spec-keys",
+        "reference/api",
+        "reference/schema",
+        "explanation/spec",
+        "findings/exact-physics",
+        "benchmarks",
+        "notebooks/00_quickstart",
+        "notebooks/03_reachability",
+    ):
         assert (html / f"{page}.html").is_file(), page
     # the figures the pages show are copied into the site, not left as broken links
     assert (html / "_images" / "main_overview.png").is_file()

@@ -26,18 +26,21 @@ from jaxdrift.sweep.executors import (
 # ---- scheduler strings -------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("text,match", [
-    ("tcp://", "tcp://HOST:PORT"),
-    ("tcp://host", "tcp://HOST:PORT"),
-    ("tcp://host:99999", "port 1-65535"),
-    ("tcp://host:abc", "tcp://HOST:PORT"),
-    ("tls://host", "tls://HOST:PORT"),
-    ("tls://host:0", "port 1-65535"),
-    ("tls:/host:8786", "allowed: 'serial'"),
-    ("local:0", "N >= 1"),
-    ("local:two", "N >= 1"),
-    ("slurm", "allowed: 'serial'"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("tcp://", "tcp://HOST:PORT"),
+        ("tcp://host", "tcp://HOST:PORT"),
+        ("tcp://host:99999", "port 1-65535"),
+        ("tcp://host:abc", "tcp://HOST:PORT"),
+        ("tls://host", "tls://HOST:PORT"),
+        ("tls://host:0", "port 1-65535"),
+        ("tls:/host:8786", "allowed: 'serial'"),
+        ("local:0", "N >= 1"),
+        ("local:two", "N >= 1"),
+        ("slurm", "allowed: 'serial'"),
+    ],
+)
 def test_bad_scheduler_strings_are_refused(text, match):
     with pytest.raises(SchedulerError, match=match):
         parse_scheduler(text)
@@ -86,8 +89,13 @@ def fake_chunk(task: FakeTask) -> dict:
 
 def _collect(executor, tasks):
     done, failed, log = {}, {}, []
-    executor.map(fake_chunk, tasks, lambda t, s: done.__setitem__(t.index, s),
-                 lambda t, e: failed.__setitem__(t.index, e), log=log.append)  # fmt: skip
+    executor.map(
+        fake_chunk,
+        tasks,
+        lambda t, s: done.__setitem__(t.index, s),
+        lambda t, e: failed.__setitem__(t.index, e),
+        log=log.append,
+    )
     return done, failed, log
 
 
@@ -153,7 +161,8 @@ def tiny(tmp_path_factory, xla_cache):
     from jaxdrift.sweep.study import run_study
 
     root = tmp_path_factory.mktemp("tiny")
-    (root / "tiny.toml").write_text(textwrap.dedent("""
+    (root / "tiny.toml").write_text(
+        textwrap.dedent("""
         name = "tiny"
         kind = "sweep"
         track = "stadium"
@@ -161,7 +170,8 @@ def tiny(tmp_path_factory, xla_cache):
         chunk_size = 1
         [sweep]
         mu = [0.6, 0.8, 1.0, 1.2]
-    """))  # fmt: skip
+    """)
+    )
     # The session's cache (conftest.py): workers load what earlier workers compiled.
     cache = xla_cache
 
@@ -238,18 +248,28 @@ def test_dask_cluster_survives_a_killed_worker_with_the_same_bits(tiny):
     from jaxdrift.sweep.worker import worker_env
 
     spec, reference, cache = tiny
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address=None,
-                                  env=worker_env(cache)) as cluster, \
-            distributed.Client(cluster) as client:  # fmt: skip
+    with (
+        distributed.LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            env=worker_env(cache),
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
         s = spec("dask")
         log: list[str] = []
         executor = make_executor(cluster.scheduler_address, retries=2)
         executor.cache_dir = cache
         thread, out = _run_in_thread(s, executor, log)
         _wait_for(Path(s.output) / "chunks" / "chunk_00000.nc", thread)
-        busy = {w: keys for w, keys in client.processing().items()
-                if any(str(k).startswith("jaxdrift-tiny-chunk") for k in keys)}  # fmt: skip
+        busy = {
+            w: keys
+            for w, keys in client.processing().items()
+            if any(str(k).startswith("jaxdrift-tiny-chunk") for k in keys)
+        }
         assert busy, "no worker is running a chunk"
         worker = next(iter(busy))
         pid = client.run(os.getpid, workers=[worker])[worker]
@@ -361,10 +381,15 @@ def interrupt(tmp_path, kind, after, again=None):
     marks = tmp_path / "marks"
     marks.mkdir()
     default_sigint = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
-    proc = subprocess.Popen([sys.executable, str(tmp_path / "interrupted.py"), kind, str(marks)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True, cwd=tmp_path,
-                            preexec_fn=default_sigint)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, str(tmp_path / "interrupted.py"), kind, str(marks)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+        cwd=tmp_path,
+        preexec_fn=default_sigint,
+    )
     time.sleep(after)
     os.killpg(proc.pid, signal.SIGINT)
     if again is not None:
@@ -377,8 +402,10 @@ def interrupt(tmp_path, kind, after, again=None):
 
 def test_ctrl_c_waits_for_the_chunks_in_flight_and_says_so(tmp_path):
     lines, _, done = interrupt(tmp_path, "processes", after=2.5)
-    assert "interrupted: waiting for the 2 chunks in flight to be stored (Ctrl-C again to "\
-           "stop at once)" in lines, lines  # fmt: skip
+    assert (
+        "interrupted: waiting for the 2 chunks in flight to be stored (Ctrl-C again to "
+        "stop at once)" in lines
+    ), lines
     assert done == ["done0", "done1"]  # both finished and were stored; the third never ran
     assert {"stored 0", "stored 1", "KeyboardInterrupt"} <= set(lines), lines
 
@@ -424,8 +451,12 @@ def test_a_local_cluster_refuses_clients_without_its_credentials(tmp_path):
         address = client.scheduler.address
         assert address.startswith("tls://127.0.0.1:")
         assert client.submit(sum, [40, 2]).result() == 42  # its own client works
-        done = subprocess.run([sys.executable, str(tmp_path / "intruder.py"), address],
-                              capture_output=True, text=True, timeout=120)  # fmt: skip
+        done = subprocess.run(
+            [sys.executable, str(tmp_path / "intruder.py"), address],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
     lines = [line for line in done.stdout.splitlines() if line.strip()]
     assert len(lines) == 3 and all(line.startswith("refused ") for line in lines), done
 

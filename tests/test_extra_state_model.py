@@ -120,15 +120,22 @@ def test_the_fused_solver_reads_the_layout_from_the_structure(run, track):
     assert t.qp["solves"] > 400 and t.qp["structured"] == t.qp["solves"]
     assert t.qp["fallbacks"] == 0
     np.testing.assert_allclose(np.asarray(fused.rec.X), np.asarray(r.rec.X), rtol=0, atol=1e-6)
-    np.testing.assert_allclose(np.asarray(fused.book.lap_time), np.asarray(r.book.lap_time),
-                               rtol=1e-7)  # fmt: skip
+    np.testing.assert_allclose(
+        np.asarray(fused.book.lap_time), np.asarray(r.book.lap_time), rtol=1e-7
+    )
 
 
 def test_plant_and_controller_model_must_share_a_layout(track):
     plant = jaxdrift.VehicleParams(mu=0.6, model=LagModel())
     with pytest.raises(ValueError, match="lay out their states or inputs differently"):
-        run_batch(plant, jaxdrift.ControllerParams(), track, n_laps=LAPS, backend="daqp",
-                  model=jaxdrift.VehicleParams(mu=0.6))  # fmt: skip
+        run_batch(
+            plant,
+            jaxdrift.ControllerParams(),
+            track,
+            n_laps=LAPS,
+            backend="daqp",
+            model=jaxdrift.VehicleParams(mu=0.6),
+        )
 
 
 def test_jax_sees_one_static_model():

@@ -143,11 +143,13 @@ def test_an_edited_track_file_is_refused_naming_it_and_recomputed_on_request(bas
     assert (out / "chunks" / "chunk_00000.nc").is_file() and (out / "results.nc").is_file()
 
     log, copier = [], CopyExecutor(base)
-    run_study(spec_for("track_edit", track=str(moved)), log=log.append, executor=copier,
-              recompute=True)  # fmt: skip
+    run_study(
+        spec_for("track_edit", track=str(moved)), log=log.append, executor=copier, recompute=True
+    )
     assert copier.calls == [0, 1]
-    assert any(line.startswith("recomputing every chunk") and "contents of track" in line
-               for line in log)  # fmt: skip
+    assert any(
+        line.startswith("recomputing every chunk") and "contents of track" in line for line in log
+    )
 
 
 def test_changed_overrides_and_versions_are_refused_naming_them(base, monkeypatch):
@@ -168,8 +170,9 @@ def test_the_identity_holds_the_contents_of_every_swept_track(tmp_path):
 
     path = tmp_path / "swept.toml"
     path.write_text(TRACK)
-    spec = parse_spec({"name": "s", "kind": "sweep",
-                       "sweep": {"track": ["stadium", str(path)], "mu": [0.8]}})  # fmt: skip
+    spec = parse_spec(
+        {"name": "s", "kind": "sweep", "sweep": {"track": ["stadium", str(path)], "mu": [0.8]}}
+    )
     before = identity.study_identity(spec, load_track(spec.track), load_track)
     path.write_text(TRACK.replace("length = 4.0", "length = 8.0"))
     after = identity.study_identity(spec, load_track(spec.track), load_track)
@@ -184,8 +187,10 @@ def test_a_worker_refuses_a_track_that_changed_since_the_study_started(base):
     from jaxdrift.sweep.worker import InputChanged, Unrecoverable, guarded, run_chunk
 
     root, spec_for, _ = base
-    task = study_tasks(spec_for(root / "unused"), identity={"digest": "d", "simulation": {
-        "track": "0123456789abcdef"}})[0]  # fmt: skip
+    task = study_tasks(
+        spec_for(root / "unused"),
+        identity={"digest": "d", "simulation": {"track": "0123456789abcdef"}},
+    )[0]
     with pytest.raises(InputChanged, match="changed since the study started"):
         run_chunk(task)
     assert isinstance(guarded(run_chunk, task), Unrecoverable)  # never retried
@@ -228,8 +233,9 @@ def small_disk(tmp_path):
     """A 4 MB tmpfs (needs root; skipped otherwise), unmounted after the test."""
     mnt = tmp_path / "small"
     mnt.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(mnt)],
-                          capture_output=True, text=True)  # fmt: skip
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(mnt)], capture_output=True, text=True
+    )
     if done.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs to fill ({done.stderr.strip() or 'not root'})")
     try:
@@ -326,8 +332,12 @@ def test_the_processes_executor_never_retries_a_full_disk(tmp_path):
     tasks = [MarkedTask(i, str(tmp_path)) for i in range(4)]
     done, failed, log = {}, {}, []
     stopped = ProcessExecutor(workers=1, retries=2).map(
-        no_space_on_1, tasks, lambda t, s: done.__setitem__(t.index, s),
-        lambda t, e: failed.__setitem__(t.index, e), log=log.append)  # fmt: skip
+        no_space_on_1,
+        tasks,
+        lambda t, s: done.__setitem__(t.index, s),
+        lambda t, e: failed.__setitem__(t.index, e),
+        log=log.append,
+    )
     tries = sorted(p.name.split(".")[0] for p in tmp_path.glob("try*"))
     assert tries == ["try0", "try1"]  # chunk 1 once; chunks 2 and 3 never started
     assert sorted(done) == [0] and list(failed) == [1]
@@ -367,8 +377,14 @@ def test_workers_end_when_the_study_is_killed(base, tmp_path):
     spec.write_text(text.replace('scheduler = "serial"', 'scheduler = "processes"\nworkers = 2'))
     env = {**os.environ, "JAXDRIFT_XLA_CACHE": "off", "PYTHONUNBUFFERED": "1"}
     cmd = [sys.executable, "-m", "jaxdrift.cli", "study", str(spec)]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
+    proc = subprocess.Popen(
+        cmd,
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     study = psutil.Process(proc.pid)
     workers = []
     try:
@@ -407,8 +423,9 @@ time.sleep(120)
 def test_a_second_study_on_the_folder_is_refused_and_a_stale_lock_is_taken_over(base):
     _, spec_for, reference = base
     out = clone(base, "locked")
-    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(out)], stdout=subprocess.PIPE,
-                              text=True)  # fmt: skip
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD, str(out)], stdout=subprocess.PIPE, text=True
+    )
     try:
         assert holder.stdout.readline().strip() == "held"
         with pytest.raises(FolderInUse, match=rf"in use by another study \(pid {holder.pid} on "):
@@ -430,8 +447,9 @@ def test_a_second_study_on_the_folder_is_refused_and_a_stale_lock_is_taken_over(
 def test_report_only_changes_reuse_every_chunk_and_rewrite_the_results(base):
     _, spec_for, reference = base
     out = clone(base, "report_only")
-    spec = spec_for(out, kind="reachability", thresholds={"rho_th": [0.7, 0.8]},
-                    reachability={"v_att": 3.1})  # fmt: skip
+    spec = spec_for(
+        out, kind="reachability", thresholds={"rho_th": [0.7, 0.8]}, reachability={"v_att": 3.1}
+    )
     log = []
     ds = run_study(spec, log=log.append, executor=NoWork())
     note = next(line for line in log if line.startswith("only report settings changed"))
@@ -478,26 +496,33 @@ def test_output_and_track_are_checked_before_the_first_chunk(base, tmp_path):
     with pytest.raises(SpecError, match="is a file, not a folder"):
         run_study(spec_for(tmp_path / "a_file"), log=quiet, executor=NoWork())
     with pytest.raises(SpecError, match="track: .*neither a known track"):
-        run_study(spec_for(tmp_path / "o1", track=str(tmp_path / "gone.toml")), log=quiet,
-                  executor=NoWork())  # fmt: skip
+        run_study(
+            spec_for(tmp_path / "o1", track=str(tmp_path / "gone.toml")),
+            log=quiet,
+            executor=NoWork(),
+        )
     open_track = tmp_path / "open.toml"
     open_track.write_text(TRACK.replace("angle_deg = 180.0", "angle_deg = 170.0", 1))
     with pytest.raises(SpecError, match="track: .*does not close"):
         run_study(spec_for(tmp_path / "o2", track=str(open_track)), log=quiet, executor=NoWork())
 
 
-@pytest.mark.parametrize("section,match", [
-    ({"colour": 1}, r"\[reachability\] unknown key 'colour'"),
-    ({"v_att": "fast"}, r"reachability.v_att: 'fast' is not a finite number"),
-    ({"v_att": [2.0, 3.0]}, "reachability.v_att: expected one number"),
-    ({"mu": [0.8]}, "reachability.mu: an axis needs two values"),
-    ({"kappa_max": -1.0}, "reachability.kappa_max: values must be positive"),
-    ({"v_range": {"linspace": [0.0, 4.0, 5]}}, "reachability.v_range: values must be positive"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "section,match",
+    [
+        ({"colour": 1}, r"\[reachability\] unknown key 'colour'"),
+        ({"v_att": "fast"}, r"reachability.v_att: 'fast' is not a finite number"),
+        ({"v_att": [2.0, 3.0]}, "reachability.v_att: expected one number"),
+        ({"mu": [0.8]}, "reachability.mu: an axis needs two values"),
+        ({"kappa_max": -1.0}, "reachability.kappa_max: values must be positive"),
+        ({"v_range": {"linspace": [0.0, 4.0, 5]}}, "reachability.v_range: values must be positive"),
+    ],
+)
 def test_reachability_section_is_validated(section, match):
     with pytest.raises(SpecError, match=match):
-        parse_spec({"name": "r", "kind": "reachability", "sweep": {"mu": [0.8]},
-                    "reachability": section})  # fmt: skip
+        parse_spec(
+            {"name": "r", "kind": "reachability", "sweep": {"mu": [0.8]}, "reachability": section}
+        )
 
 
 def test_a_bad_worker_count_in_the_environment_is_named(monkeypatch):
@@ -535,13 +560,16 @@ def test_a_chunk_whose_data_changed_on_disk_is_computed_again_and_said_so(base):
     out = clone(base, "bitflip")
     chunk = out / "chunks" / "chunk_00001.nc"
     flip_one_bit(chunk, "lap_time")
-    assert store.load_dataset(chunk)["lap_time"].values.ravel()[0] != reference[
-        "lap_time"].sel(mu=1.0).values[0]  # fmt: skip
+    assert (
+        store.load_dataset(chunk)["lap_time"].values.ravel()[0]
+        != reference["lap_time"].sel(mu=1.0).values[0]
+    )
     copier, log = CopyExecutor(base), []
     ds = run_study(spec_for(out), log=log.append, executor=copier)
     assert copier.calls == [1]
-    assert any(line.startswith("chunk 1: the stored file does not match its checksum")
-               for line in log), log  # fmt: skip
+    assert any(
+        line.startswith("chunk 1: the stored file does not match its checksum") for line in log
+    ), log
     same_bits(ds, reference)
     assert "data_sha256" not in ds.attrs  # results.nc is no part; no stale digest in it
 
@@ -576,8 +604,11 @@ def test_an_edited_engine_is_refused_on_resume_naming_it(base, monkeypatch):
     _, spec_for, _ = base
     out = clone(base, "edited_engine")
     monkeypatch.setattr(identity, "engine_digest", lambda: "0123456789abcdef")
-    with pytest.raises(StudyError, match=r'versions.jaxdrift_source: "[0-9a-f]{16}" -> '
-                                         r'"0123456789abcdef"'):  # fmt: skip
+    with pytest.raises(
+        StudyError,
+        match=r'versions.jaxdrift_source: "[0-9a-f]{16}" -> '
+        r'"0123456789abcdef"',
+    ):
         run_study(spec_for(out), log=quiet, executor=NoWork())
 
 
@@ -585,8 +616,9 @@ def test_the_engine_digest_follows_engine_files_and_not_report_files(tmp_path):
     import jaxdrift
 
     pkg = tmp_path / "jaxdrift"
-    shutil.copytree(Path(jaxdrift.__file__).parent, pkg,
-                    ignore=shutil.ignore_patterns("__pycache__"))  # fmt: skip
+    shutil.copytree(
+        Path(jaxdrift.__file__).parent, pkg, ignore=shutil.ignore_patterns("__pycache__")
+    )
     before = identity.engine_digest(str(pkg))
     assert before == identity.engine_digest.__wrapped__(None)  # the copy is this engine
     report = pkg / "report" / "tables.py"
@@ -710,19 +742,39 @@ def test_a_lock_file_that_is_a_folder_is_named(base):
         run_study(spec_for(out), log=quiet, executor=NoWork())
 
 
-@pytest.mark.parametrize(("argv", "words"), [
-    (["bound", "--mu", "0.8", "--track", "stadium", "--out", "FILE"], ["--out", "is a file"]),
-    (["bound", "--mu", "0.8", "--track", "stadium", "--mesh", "100000000"],
-     ["--mesh 100000000", "allowed: 8 to 5000"]),
-    (["sweep", "--mu", "0.6", "--track", "stadium", "--laps", "3", "--out", "/"],
-     ["root of the file system"]),
-    (["sweep", "--mu", "0.6", "--track", "stadium", "--laps", "3", "--set",
-      "controller.N=100000"], ["controller.N", "integer in [2, 200]"]),
-    (["sweep", "--mu", "1e6", "--track", "stadium", "--laps", "3"], ["mu", "(0, 3]"]),
-    (["run", "--mu", "1e6", "--laps", "3"], ["mu", "(0, 3]"]),
-])  # fmt: skip
-def test_unbounded_or_unusable_inputs_are_refused_in_one_line(argv, words, tmp_path, capsys,
-                                                              monkeypatch):  # fmt: skip
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["bound", "--mu", "0.8", "--track", "stadium", "--out", "FILE"], ["--out", "is a file"]),
+        (
+            ["bound", "--mu", "0.8", "--track", "stadium", "--mesh", "100000000"],
+            ["--mesh 100000000", "allowed: 8 to 5000"],
+        ),
+        (
+            ["sweep", "--mu", "0.6", "--track", "stadium", "--laps", "3", "--out", "/"],
+            ["root of the file system"],
+        ),
+        (
+            [
+                "sweep",
+                "--mu",
+                "0.6",
+                "--track",
+                "stadium",
+                "--laps",
+                "3",
+                "--set",
+                "controller.N=100000",
+            ],
+            ["controller.N", "integer in [2, 200]"],
+        ),
+        (["sweep", "--mu", "1e6", "--track", "stadium", "--laps", "3"], ["mu", "(0, 3]"]),
+        (["run", "--mu", "1e6", "--laps", "3"], ["mu", "(0, 3]"]),
+    ],
+)
+def test_unbounded_or_unusable_inputs_are_refused_in_one_line(
+    argv, words, tmp_path, capsys, monkeypatch
+):
     from jaxdrift import cli
 
     monkeypatch.chdir(tmp_path)

@@ -87,8 +87,26 @@ def test_constant_map_equals_scalar_bit_for_bit(track, s_grid):
 def test_patches_override_in_order_and_wrap(track):
     L = float(track.length)
     tr = track.with_friction([(58.0, 68.0, 0.6), (60.0, 62.0, 0.4), (79.0, 1.5, 0.3)])
-    s = jnp.asarray([57.999, 58.0, 59.0, 60.0, 61.9, 62.0, 67.99, 68.0, 78.9, 79.0, L - 1e-9,
-                     0.0, 1.49, 1.5, 79.5 - L, 59.0 + 3 * L])  # fmt: skip
+    s = jnp.asarray(
+        [
+            57.999,
+            58.0,
+            59.0,
+            60.0,
+            61.9,
+            62.0,
+            67.99,
+            68.0,
+            78.9,
+            79.0,
+            L - 1e-9,
+            0.0,
+            1.49,
+            1.5,
+            79.5 - L,
+            59.0 + 3 * L,
+        ]
+    )
     want = [MU, 0.6, 0.6, 0.4, 0.4, 0.6, 0.6, MU, MU, 0.3, 0.3, 0.3, 0.3, MU, 0.3, 0.6]
     np.testing.assert_array_equal(friction_vmap(tr, s, MU), want)
     np.testing.assert_array_equal(friction_jit(tr, s, MU), want)
@@ -161,36 +179,64 @@ def _spec(**extra):
 @pytest.mark.parametrize(
     "extra,match",
     [
-        ({"friction": [{"s_start": 1.0, "s_end": 2.0, "mu": 0.5, "mu_": 1}]},
-         r"friction\[0\]: unknown keys \['mu_'\]"),
+        (
+            {"friction": [{"s_start": 1.0, "s_end": 2.0, "mu": 0.5, "mu_": 1}]},
+            r"friction\[0\]: unknown keys \['mu_'\]",
+        ),
         ({"friction": [{"s_start": 1.0, "s_end": 2.0}]}, r"friction\[0\]: missing keys \['mu'\]"),
-        ({"friction": [{"s_start": 1.0, "s_end": 2.0, "mu": -0.1}]},
-         r"friction\[0\]\.mu = -0\.1 must be positive"),
-        ({"friction": [{"s_start": 1.0, "s_end": 2.0, "mu": math.inf}]},
-         r"friction\[0\]\.mu = inf must be finite"),
-        ({"friction": [{"s_start": 1.0, "s_end": 2.0, "mu": 0.5},
-                       {"s_start": 1.0, "s_end": 99.0, "mu": 0.5}]},
-         r"friction\[1\]\.s_end = 99\.0 m is outside the lap \[0, 17\.42"),
-        ({"friction": [{"s_start": -1.0, "s_end": 2.0, "mu": 0.5}]},
-         r"friction\[0\]\.s_start = -1\.0 m is outside"),
+        (
+            {"friction": [{"s_start": 1.0, "s_end": 2.0, "mu": -0.1}]},
+            r"friction\[0\]\.mu = -0\.1 must be positive",
+        ),
+        (
+            {"friction": [{"s_start": 1.0, "s_end": 2.0, "mu": math.inf}]},
+            r"friction\[0\]\.mu = inf must be finite",
+        ),
+        (
+            {
+                "friction": [
+                    {"s_start": 1.0, "s_end": 2.0, "mu": 0.5},
+                    {"s_start": 1.0, "s_end": 99.0, "mu": 0.5},
+                ]
+            },
+            r"friction\[1\]\.s_end = 99\.0 m is outside the lap \[0, 17\.42",
+        ),
+        (
+            {"friction": [{"s_start": -1.0, "s_end": 2.0, "mu": 0.5}]},
+            r"friction\[0\]\.s_start = -1\.0 m is outside",
+        ),
         ({"friction": [{"s_start": 3.0, "s_end": 3.0, "mu": 0.5}]}, r"friction\[0\].*ambiguous"),
-        ({"friction": [{"s_start": "a", "s_end": 3.0, "mu": 0.5}]},
-         r"friction\[0\]\.s_start = 'a' is not a number"),
+        (
+            {"friction": [{"s_start": "a", "s_end": 3.0, "mu": 0.5}]},
+            r"friction\[0\]\.s_start = 'a' is not a number",
+        ),
         ({"friction": {"s_start": 1.0}}, r"friction: expected a list"),
-        ({"friction_profile": {"s": [0.0, 5.0, 4.0], "mu": [1.0, 0.8, 0.9]}},
-         r"friction_profile\.s must be strictly increasing"),
-        ({"friction_profile": {"s": [0.0, 5.0], "mu": [1.0, 0.8, 0.9]}},
-         r"friction_profile\.s and friction_profile\.mu must be 1-D lists of one equal"),
-        ({"friction_profile": {"s": [0.0, 5.0], "mu": [1.0, 0.0]}},
-         r"friction_profile\.mu = \[1\.0, 0\.0\] must be positive"),
-        ({"friction_profile": {"s": [0.0, 30.0], "mu": [1.0, 0.9]}},
-         r"friction_profile\.s\[1\] = 30\.0 m is outside the lap"),
-        ({"friction_profile": {"s": [0.0], "mu": [1.0], "ds": 1.0}},
-         r"friction_profile: unknown keys \['ds'\]"),
-        ({"friction_profile": {"s": [0.0, 17.42477796076938], "mu": [1.0, 0.9]}},
-         r"friction_profile: the knot at s = L .* must repeat"),
+        (
+            {"friction_profile": {"s": [0.0, 5.0, 4.0], "mu": [1.0, 0.8, 0.9]}},
+            r"friction_profile\.s must be strictly increasing",
+        ),
+        (
+            {"friction_profile": {"s": [0.0, 5.0], "mu": [1.0, 0.8, 0.9]}},
+            r"friction_profile\.s and friction_profile\.mu must be 1-D lists of one equal",
+        ),
+        (
+            {"friction_profile": {"s": [0.0, 5.0], "mu": [1.0, 0.0]}},
+            r"friction_profile\.mu = \[1\.0, 0\.0\] must be positive",
+        ),
+        (
+            {"friction_profile": {"s": [0.0, 30.0], "mu": [1.0, 0.9]}},
+            r"friction_profile\.s\[1\] = 30\.0 m is outside the lap",
+        ),
+        (
+            {"friction_profile": {"s": [0.0], "mu": [1.0], "ds": 1.0}},
+            r"friction_profile: unknown keys \['ds'\]",
+        ),
+        (
+            {"friction_profile": {"s": [0.0, 17.42477796076938], "mu": [1.0, 0.9]}},
+            r"friction_profile: the knot at s = L .* must repeat",
+        ),
     ],
-)  # fmt: skip
+)
 def test_bad_friction_maps_name_the_key(extra, match):
     with pytest.raises(ValueError, match=match):
         track_from_dict(_spec(**extra))
@@ -211,8 +257,10 @@ def test_a_track_file_may_borrow_a_named_geometry(tmp_path):
     from jaxdrift.track import load_track, paper80
 
     path = tmp_path / "p.toml"
-    path.write_text('name = "p80_patch"\nbase = "paper80"\n[[friction]]\n'
-                    "s_start = 59.5\ns_end = 66.0\nmu = 0.6\n")  # fmt: skip
+    path.write_text(
+        'name = "p80_patch"\nbase = "paper80"\n[[friction]]\n'
+        "s_start = 59.5\ns_end = 66.0\nmu = 0.6\n"
+    )
     t, ref = load_track(path), paper80()
     assert t.name == "p80_patch" and t.has_friction_map and not ref.has_friction_map
     for f in ("seg_length", "seg_kappa", "seg_x0", "half_width", "length"):

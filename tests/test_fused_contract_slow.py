@@ -40,16 +40,21 @@ def batches():
     out = {}
     for name in ("daqp", "structured_jit"):
         timings = Timings()
-        run = run_batch(plant, cp, track, methods=methods, n_laps=12, backend=name,
-                        model=model, timings=timings)  # fmt: skip
+        run = run_batch(
+            plant, cp, track, methods=methods, n_laps=12, backend=name, model=model, timings=timings
+        )
         out[name] = (batch_dataset(run, plant, cp, track, methods, model=model), timings)
     return out
 
 
 def _case(ds, i):
     d = ds.isel(instance=i)
-    return (list(map(str, d.event.values)), list(map(bool, d.accepted.values)),
-            int(d.first_drift_lap), np.asarray(d.lap_time.values, float))  # fmt: skip
+    return (
+        list(map(str, d.event.values)),
+        list(map(bool, d.accepted.values)),
+        int(d.first_drift_lap),
+        np.asarray(d.lap_time.values, float),
+    )
 
 
 @pytest.mark.parametrize("i", range(len(CASES)), ids=[f"{a}-{b}-{m}" for a, b, m in CASES])
@@ -57,9 +62,11 @@ def test_the_fused_step_keeps_what_daqp_gives(batches, i):
     (ref_ds, _), (ds, _) = batches["daqp"], batches["structured_jit"]
     ev, acc, first, laps = _case(ds, i)
     ev_r, acc_r, first_r, laps_r = _case(ref_ds, i)
-    print(f"\n{CASES[i]}: fused {ev} first drift {first}\n{' ' * len(str(CASES[i]))}  daqp  "
-          f"{ev_r} first drift {first_r}\nlap time rel diff "
-          f"{np.array2string(np.abs(laps - laps_r) / laps_r, precision=1)}")  # fmt: skip
+    print(
+        f"\n{CASES[i]}: fused {ev} first drift {first}\n{' ' * len(str(CASES[i]))}  daqp  "
+        f"{ev_r} first drift {first_r}\nlap time rel diff "
+        f"{np.array2string(np.abs(laps - laps_r) / laps_r, precision=1)}"
+    )
     assert ev == ev_r
     assert acc == acc_r
     assert first == first_r

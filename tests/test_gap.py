@@ -13,14 +13,19 @@ from jaxdrift.track import load_track
 
 def _laps(times):
     times = np.asarray(times, float)
-    return xr.Dataset({"lap_time": (("instance", "lap"), times)},
-                      coords={"instance": np.arange(times.shape[0]),
-                              "lap": np.arange(1, times.shape[1] + 1)})  # fmt: skip
+    return xr.Dataset(
+        {"lap_time": (("instance", "lap"), times)},
+        coords={"instance": np.arange(times.shape[0]), "lap": np.arange(1, times.shape[1] + 1)},
+    )
 
 
 def test_ratio_is_lap_time_over_the_instance_bound_and_unfinished_laps_stay_missing():
-    ds = gap.attach(_laps([[30.0, 20.0, np.nan], [40.0, 15.0, 12.0]]), [10.0, 12.0],
-                    ["", ""], dims=("instance",))  # fmt: skip
+    ds = gap.attach(
+        _laps([[30.0, 20.0, np.nan], [40.0, 15.0, 12.0]]),
+        [10.0, 12.0],
+        ["", ""],
+        dims=("instance",),
+    )
     np.testing.assert_allclose(ds.bound_ratio.values[0, :2], [3.0, 2.0])
     np.testing.assert_allclose(ds.bound_ratio.values[1], [40 / 12, 15 / 12, 1.0])
     assert np.isnan(ds.bound_ratio.values[0, 2])
@@ -29,8 +34,7 @@ def test_ratio_is_lap_time_over_the_instance_bound_and_unfinished_laps_stay_miss
 
 def test_a_lap_faster_than_the_bound_fails_loudly():
     with pytest.raises(gap.BoundViolation, match=r"instance.: 1.*11\.000 s < 12\.500 s"):
-        gap.attach(_laps([[30.0, 20.0], [40.0, 11.0]]), [10.0, 12.5], ["", ""],
-                   dims=("instance",))  # fmt: skip
+        gap.attach(_laps([[30.0, 20.0], [40.0, 11.0]]), [10.0, 12.5], ["", ""], dims=("instance",))
     # within the tolerance (sample resolution, mesh error) it is accepted
     gap.attach(_laps([[30.0, 12.45]]), [12.5], [""], dims=("instance",))
 
@@ -102,7 +106,8 @@ def test_a_study_carries_the_bound_of_each_plant_and_its_tables_show_the_gap(
     monkeypatch.setenv(gap.BOUND_ENV, "on")
     monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", str(bound_cache))
     (tmp_path / "stadium.toml").write_text(STADIUM)
-    (tmp_path / "tiny.toml").write_text(textwrap.dedent("""
+    (tmp_path / "tiny.toml").write_text(
+        textwrap.dedent("""
         name = "tiny"
         kind = "detector_sensitivity"
         track = "stadium.toml"
@@ -113,7 +118,8 @@ def test_a_study_carries_the_bound_of_each_plant_and_its_tables_show_the_gap(
         [sweep]
         mu = [0.6, 1.0]
         "detector.rho_th" = [0.7, 0.82]
-    """))  # fmt: skip
+    """)
+    )
     spec = load_spec(tmp_path / "tiny.toml")
     spec.output = tmp_path / "out"
     ds = run_study(spec, log=lambda *a: None)
@@ -144,12 +150,24 @@ def test_long_run_and_learning_rate_reports_on_a_tiny_study(tmp_path, monkeypatc
     monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", str(bound_cache))
     (tmp_path / "stadium.toml").write_text(STADIUM)
     base = {"track": "stadium.toml", "laps": 3, "scheduler": "serial", "backend": "daqp"}
-    spec = parse_spec({**base, "name": "lr", "kind": "long_run", "output": str(tmp_path / "lr"),
-                       "sweep": {"mu": [0.6, 1.0]}}, base_dir=tmp_path)  # fmt: skip
+    spec = parse_spec(
+        {
+            **base,
+            "name": "lr",
+            "kind": "long_run",
+            "output": str(tmp_path / "lr"),
+            "sweep": {"mu": [0.6, 1.0]},
+        },
+        base_dir=tmp_path,
+    )
     ds = run_study(spec, log=lambda *a: None)
     files = {p.name for p in write_report(spec, ds)}
-    assert {"long_run.md", "fig_long_run.png", "fig_long_run_profile.png",
-            "long_run_time_lost.md"} <= files  # fmt: skip
+    assert {
+        "long_run.md",
+        "fig_long_run.png",
+        "fig_long_run_profile.png",
+        "long_run_time_lost.md",
+    } <= files
     lost = (tmp_path / "lr" / "long_run_time_lost.csv").read_text().splitlines()
     assert len(lost) == 3  # header + one row per mu
     track = load_track(str(tmp_path / "stadium.toml"))
@@ -158,13 +176,20 @@ def test_long_run_and_learning_rate_reports_on_a_tiny_study(tmp_path, monkeypatc
     b = min_time_lap(track, VehicleParams(mu=0.6), gap.bound_limits(ControllerParams()))
     split = time_by_kind(track, b["s"].values, b["t"].values)
     assert split["straight"] > 0 and split["corner"] > 0
-    np.testing.assert_allclose(split["straight"] + split["corner"], b.attrs["lap_time_s"],
-                               rtol=1e-9)  # fmt: skip
+    np.testing.assert_allclose(
+        split["straight"] + split["corner"], b.attrs["lap_time_s"], rtol=1e-9
+    )
 
-    spec = parse_spec({**base, "name": "rate", "kind": "learning_rate",
-                       "output": str(tmp_path / "rate"),
-                       "sweep": {"controller.q_N": [400.0, 800.0], "mu": [0.6, 1.0]}},
-                      base_dir=tmp_path)  # fmt: skip
+    spec = parse_spec(
+        {
+            **base,
+            "name": "rate",
+            "kind": "learning_rate",
+            "output": str(tmp_path / "rate"),
+            "sweep": {"controller.q_N": [400.0, 800.0], "mu": [0.6, 1.0]},
+        },
+        base_dir=tmp_path,
+    )
     ds = run_study(spec, log=lambda *a: None)
     files = {p.name for p in write_report(spec, ds)}
     assert {"learning_rate_cells.md", "learning_rate_effects.md", "fig_learning_rate.png"} <= files
@@ -202,9 +227,17 @@ def test_the_study_runner_needs_a_provider_for_a_bound_it_must_attach(tmp_path):
     from jaxdrift.sweep.spec import SpecError, parse_spec
     from jaxdrift.sweep.study import run_study
 
-    spec = parse_spec({"name": "x", "kind": "sweep", "track": "stadium", "laps": 3,
-                       "output": str(tmp_path / "out"), "bound": True,
-                       "sweep": {"mu": [0.6]}})  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "x",
+            "kind": "sweep",
+            "track": "stadium",
+            "laps": 3,
+            "output": str(tmp_path / "out"),
+            "bound": True,
+            "sweep": {"mu": [0.6]},
+        }
+    )
     with pytest.raises(SpecError, match="bound = true: this run has no bound provider"):
         run_study(spec, log=lambda *a: None)
     assert not (tmp_path / "out").exists()
@@ -220,8 +253,14 @@ def test_multistart_bounds_take_the_neighbouring_frictions_of_the_same_plant(mon
     monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", "off")
 
     def single(track, vp, cp, n_mesh, init=None):
-        return xr.Dataset(attrs={"success": 1, "lap_time_s": 10.0 / float(vp.mu),
-                                 "mu_base": float(vp.mu), "model": vp.model.name})  # fmt: skip
+        return xr.Dataset(
+            attrs={
+                "success": 1,
+                "lap_time_s": 10.0 / float(vp.mu),
+                "mu_base": float(vp.mu),
+                "model": vp.model.name,
+            }
+        )
 
     seen = {}
 
@@ -238,7 +277,11 @@ def test_multistart_bounds_take_the_neighbouring_frictions_of_the_same_plant(mon
     cases.append((trk, VehicleParams.of(mu=0.8, kinematics="exact"), ControllerParams()))
     times, notes = gap.lap_time_bounds(cases, starts="all")
     paper = VehicleParams().model.name
-    assert seen == {(0.6, paper): [0.8], (0.8, paper): [0.6, 1.0], (1.0, paper): [0.8],
-                    (0.8, exact.name): []}  # fmt: skip
+    assert seen == {
+        (0.6, paper): [0.8],
+        (0.8, paper): [0.6, 1.0],
+        (1.0, paper): [0.8],
+        (0.8, exact.name): [],
+    }
     np.testing.assert_allclose(times, [9.0, 15.0, 11.25, 11.25])
     assert notes == [""] * 4

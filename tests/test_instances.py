@@ -22,9 +22,18 @@ def test_every_study_writes_one_row_per_instance(tyre_sweep, monkeypatch):  # no
     paths = report.write_report(spec, ds)
     assert [p.name for p in paths] == ["instances.csv"]
     rows = list(csv.DictReader(paths[0].open()))
-    assert list(rows[0]) == ["mu", "plant.tire", "first_drift_lap", "stop_reason", "laps_done",
-                             "final_lap_time_s", "final_state", "lap_time_bound_s",
-                             "bound_status", "bound_ratio"]  # fmt: skip
+    assert list(rows[0]) == [
+        "mu",
+        "plant.tire",
+        "first_drift_lap",
+        "stop_reason",
+        "laps_done",
+        "final_lap_time_s",
+        "final_state",
+        "lap_time_bound_s",
+        "bound_status",
+        "bound_ratio",
+    ]
     assert len(rows) == 4
     failed = next(r for r in rows if (r["mu"], r["plant.tire"]) == ("0.8", "magic_formula"))
     assert failed["lap_time_bound_s"] == "" and failed["bound_ratio"] == ""
@@ -56,14 +65,20 @@ def test_select_takes_dotted_axes_as_keywords(tyre_sweep):  # noqa: F811
     assert row.sizes["mu"] == 2
 
 
-@pytest.mark.parametrize(("where", "says"), [
-    (dict(plant_tyre="fiala"), "select: no axis 'plant_tyre'; allowed: mu, plant.tire (as "
-                                  "keywords: plant_tire for plant.tire)"),
-    (dict(mu=0.5), "select: mu = 0.5; allowed: one of 0.4, 0.8"),
-    (dict(plant_tire="pacejka"), "allowed: one of fiala, magic_formula"),
-    # every axis is named, the one picked before the mistake too
-    (dict(mu=0.8, tire="fiala"), "select: no axis 'tire'; allowed: mu, plant.tire"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("where", "says"),
+    [
+        (
+            dict(plant_tyre="fiala"),
+            "select: no axis 'plant_tyre'; allowed: mu, plant.tire (as "
+            "keywords: plant_tire for plant.tire)",
+        ),
+        (dict(mu=0.5), "select: mu = 0.5; allowed: one of 0.4, 0.8"),
+        (dict(plant_tire="pacejka"), "allowed: one of fiala, magic_formula"),
+        # every axis is named, the one picked before the mistake too
+        (dict(mu=0.8, tire="fiala"), "select: no axis 'tire'; allowed: mu, plant.tire"),
+    ],
+)
 def test_select_names_what_it_cannot_find(tyre_sweep, where, says):  # noqa: F811
     _, ds = tyre_sweep
     with pytest.raises(ValueError) as err:

@@ -10,8 +10,9 @@ from jaxdrift.bound import gap
 from jaxdrift.sweep.spec import parse_spec
 
 
-def _solved(folder, name, track, seconds, mesh=400, intervals=400, model="fiala/paper",
-            success=1, **more):  # fmt: skip
+def _solved(
+    folder, name, track, seconds, mesh=400, intervals=400, model="fiala/paper", success=1, **more
+):
     """A cached solve's attributes as min_time_lap writes them (its data left out)."""
     attrs = {"success": success, "solve_time_s": seconds - 1.0, "build_time_s": 1.0,
              "track": track, "n_intervals": intervals, "option_n_mesh": mesh, "model": model,
@@ -38,20 +39,24 @@ def test_a_bound_is_timed_from_solves_of_its_own_track_and_mesh(monkeypatch, tmp
     assert (plan.distinct, plan.new) == (2, 2)
     assert plan.each_s == 150.0, plan  # before: 6 s, the median of every recent solve
     assert "(150 s each, median of 2 solves of this track, mesh and model here)" in (
-        plan.describe())  # fmt: skip
+        plan.describe()
+    )
 
     # A tyre of its own: its solves come first, the other tyre's stand in without them.
     tyres = {**base, "sweep": {"mu": [0.6], "tire": ["fiala", "magic_formula"]}}
     plan = jobs.bound_plan(parse_spec(tyres))
     assert plan.each_s == 150.0 and plan.new == 2
     assert plan.source.startswith("the mean of: ") and "of this track and mesh here for 1" in (
-        plan.source)  # fmt: skip
+        plan.source
+    )
     _solved(folder, "g", "stadium", 60.0, model="magic_formula/paper")
     plan = jobs.bound_plan(parse_spec(tyres))
     assert plan.each_s == pytest.approx((60.0 + 150.0) / 2)
-    assert plan.source == ("the mean of: median of 2 solves of this track, mesh and model "
-                           "here for 1, median of 1 solve of this track, mesh and model here "
-                           "for 1")  # fmt: skip
+    assert plan.source == (
+        "the mean of: median of 2 solves of this track, mesh and model "
+        "here for 1, median of 1 solve of this track, mesh and model here "
+        "for 1"
+    )
 
     # Another track: the solves at its mesh on other tracks, then any, then a typical one.
     from jaxdrift.track import load_track
@@ -89,4 +94,5 @@ def test_the_fused_step_s_compilation_is_counted_as_its_own():
     two = jobs.estimate_study(2, 3, length, "structured_jit", 1, n_chunks=2, shapes=2)
     assert two.overhead_s == pytest.approx(jobs.WORKER_START_S + 2 * 40.0)
     assert {b: jobs.compile_s(b) for b in ("clarabel", "piqp", "structured")} == dict.fromkeys(
-        ("clarabel", "piqp", "structured"), jobs.COMPILE_S)  # fmt: skip
+        ("clarabel", "piqp", "structured"), jobs.COMPILE_S
+    )

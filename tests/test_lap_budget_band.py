@@ -18,14 +18,24 @@ def lb():
 def cell(mu, laps, y, first_lap=None, lambda_x=0.5):
     y = np.asarray(y, float)
     first = np.where(y > 0, first_lap or laps, 0)
-    return dict(mu=mu, laps=laps, lambda_x=lambda_x, y=y, k=int(np.nansum(y)),
-                n=int(np.isfinite(y).sum()), first=first, wall=None)  # fmt: skip
+    return dict(
+        mu=mu,
+        laps=laps,
+        lambda_x=lambda_x,
+        y=y,
+        k=int(np.nansum(y)),
+        n=int(np.isfinite(y).sum()),
+        first=first,
+        wall=None,
+    )
 
 
 def data():
     # 12 laps: mixed cells (a width resolved); 20 laps: none mixed (a bound only)
-    d12 = {m: cell(m, 12, [1] * k + [0] * (16 - k))
-           for m, k in [(0.78, 16), (0.795, 12), (0.805, 6), (0.815, 2), (0.83, 0)]}  # fmt: skip
+    d12 = {
+        m: cell(m, 12, [1] * k + [0] * (16 - k))
+        for m, k in [(0.78, 16), (0.795, 12), (0.805, 6), (0.815, 2), (0.83, 0)]
+    }
     d20 = {m: cell(m, 20, [1] * k + [0] * (8 - k)) for m, k in [(1.0, 8), (1.025, 8), (1.05, 0)]}
     return {(12, 0.5): d12, (20, 0.5): d20}
 
@@ -49,8 +59,10 @@ def test_each_budget_gets_a_band_and_a_bound_where_no_cell_is_mixed(lb, tmp_path
 def test_a_second_drive_split_is_its_own_group_and_its_width_is_compared(lb, tmp_path, capsys):
     d = data()
     # the same counts at a shifted centre: the same width, so the test must not reject
-    d[(12, 0.0)] = {round(m + 0.02, 4): cell(round(m + 0.02, 4), 12, c["y"], lambda_x=0.0)
-                    for m, c in d[(12, 0.5)].items()}  # fmt: skip
+    d[(12, 0.0)] = {
+        round(m + 0.02, 4): cell(round(m + 0.02, 4), 12, c["y"], lambda_x=0.0)
+        for m, c in d[(12, 0.5)].items()
+    }
     rows = lb.report(args(tmp_path), d)
     out = capsys.readouterr().out
     r0 = next(r for r in rows if r["lambda_x"] == 0.0)
@@ -67,8 +79,16 @@ def test_a_second_drive_split_is_its_own_group_and_its_width_is_compared(lb, tmp
 
 
 def test_a_drive_split_study_is_specified_and_stored_apart(lb, tmp_path):
-    a = SimpleNamespace(out=str(tmp_path), laps=12, lambda_x=0.0, track="paper80",
-                        backend="daqp", replicates=4, size=1e-5, chunk_size=4)  # fmt: skip
+    a = SimpleNamespace(
+        out=str(tmp_path),
+        laps=12,
+        lambda_x=0.0,
+        track="paper80",
+        backend="daqp",
+        replicates=4,
+        size=1e-5,
+        chunk_size=4,
+    )
     spec = lb.spec_of(a, 0.81)
     assert spec["vehicle"] == {"lambda_x": 0.0}
     assert spec["output"] == str(tmp_path / "lambda_x_0.00" / "laps_12" / "mu_0.8100")

@@ -34,8 +34,9 @@ def track():
 
 
 def _run(track, mus, backend="daqp", **kw):
-    return run_batch(jaxdrift.VehicleParams(mu=jnp.asarray(mus)), CP, track, n_laps=LAPS,
-                     backend=backend, **kw)  # fmt: skip
+    return run_batch(
+        jaxdrift.VehicleParams(mu=jnp.asarray(mus)), CP, track, n_laps=LAPS, backend=backend, **kw
+    )
 
 
 def _bits(a):
@@ -52,8 +53,9 @@ def assert_same_lane(run, lane, ref, ref_lane=0):
     for name, a, b in zip(ref.rec._fields, ref.rec, run.rec, strict=True):
         if a is None and b is None:  # a field the record does not keep (plans)
             continue
-        np.testing.assert_array_equal(_bits(b[lane, :n]), _bits(a[ref_lane, :n]),
-                                      err_msg=f"record.{name}")  # fmt: skip
+        np.testing.assert_array_equal(
+            _bits(b[lane, :n]), _bits(a[ref_lane, :n]), err_msg=f"record.{name}"
+        )
 
 
 def assert_same_instance(ds, ref, instance=None):
@@ -102,8 +104,9 @@ def test_chunks_of_two_sizes_give_the_same_dataset(track, chunk_alone):
 
 
 def test_the_dataset_of_a_wide_batch_labels_each_lane_as_alone(track, wide, chunk_alone):
-    ds = batch_dataset(wide, jaxdrift.VehicleParams(mu=jnp.asarray([MU, *OTHERS, MU])), CP,
-                       track, "be_lmpc")  # fmt: skip
+    ds = batch_dataset(
+        wide, jaxdrift.VehicleParams(mu=jnp.asarray([MU, *OTHERS, MU])), CP, track, "be_lmpc"
+    )
     assert_same_instance(ds, chunk_alone, instance=0)
     assert_same_instance(ds, chunk_alone, instance=WIDE - 1)
 
@@ -114,10 +117,21 @@ def test_a_resumed_chunk_recomputes_an_instance_with_its_bits(tmp_path, chunk_al
     from jaxdrift.storage.store import load_dataset
     from jaxdrift.sweep.worker import ChunkTask, parts_folder, run_chunk
 
-    task = ChunkTask(study="t", index=0, instances=(0, 1, 2), names=("mu",),
-                     values=((OTHERS[0],), (OTHERS[-1],), (MU,)), vehicle={}, controller={},
-                     track="stadium", laps=LAPS, backend="daqp", max_lap_steps=3000,
-                     path=str(tmp_path / "chunk_00000.nc"), slots=2)  # fmt: skip
+    task = ChunkTask(
+        study="t",
+        index=0,
+        instances=(0, 1, 2),
+        names=("mu",),
+        values=((OTHERS[0],), (OTHERS[-1],), (MU,)),
+        vehicle={},
+        controller={},
+        track="stadium",
+        laps=LAPS,
+        backend="daqp",
+        max_lap_steps=3000,
+        path=str(tmp_path / "chunk_00000.nc"),
+        slots=2,
+    )
 
     class Interrupted(Exception):
         pass
@@ -209,7 +223,7 @@ def test_a_worker_and_this_process_give_the_same_bits(tmp_path, track):
         "r = run_batch(jaxdrift.VehicleParams(mu=jnp.asarray([0.8])), "
         f"jaxdrift.ControllerParams(), stadium(), n_laps={LAPS}, backend='structured_jit')\n"
         "np.savez(sys.argv[1], t=r.book.lap_time[0], X=r.rec.X[0])\n"
-    )  # fmt: skip
+    )
     out = tmp_path / "worker.npz"
     env = {**os.environ, **worker_env(None), "JAX_PLATFORMS": "cpu"}
     subprocess.run([sys.executable, "-c", code, str(out)], env=env, check=True, timeout=900)

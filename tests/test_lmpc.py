@@ -72,8 +72,9 @@ def test_stored_lap_is_continuous_across_the_finish_line(setup):
     end = int(np.searchsorted(S, L))
     st = loop.init_state(track, cp, 3, 420)
     rec = st.rec._replace(X=st.rec.X.at[:400].set(X), S=st.rec.S.at[:400].set(S))
-    book = st.book._replace(lap_start=st.book.lap_start.at[1].set(end),
-                            lap_end=st.book.lap_end.at[0].set(end))  # fmt: skip
+    book = st.book._replace(
+        lap_start=st.book.lap_start.at[1].set(end), lap_end=st.book.lap_end.at[0].set(end)
+    )
     st = st._replace(rec=rec, book=book, plant=st.plant._replace(k=jnp.array(400, jnp.int32)))
     lap0 = jnp.array(0, jnp.int32)
     prev = None

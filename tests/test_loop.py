@@ -31,10 +31,18 @@ def track():
 def runs(track):
     """B = 2 (mu 0.6 BE-LMPC, mu 1.0 fixed envelope) and each as a batch of one."""
     mus, methods = (0.6, 1.0), ("be_lmpc", "fixed")
-    batch = run_batch(jaxdrift.VehicleParams(mu=jnp.array(mus)), CP, track, methods=methods,
-                      n_laps=4, backend="daqp")  # fmt: skip
-    singles = [run_batch(jaxdrift.VehicleParams(mu=mu), CP, track, methods=m, n_laps=4,
-                         backend="daqp") for mu, m in zip(mus, methods, strict=True)]  # fmt: skip
+    batch = run_batch(
+        jaxdrift.VehicleParams(mu=jnp.array(mus)),
+        CP,
+        track,
+        methods=methods,
+        n_laps=4,
+        backend="daqp",
+    )
+    singles = [
+        run_batch(jaxdrift.VehicleParams(mu=mu), CP, track, methods=m, n_laps=4, backend="daqp")
+        for mu, m in zip(mus, methods, strict=True)
+    ]
     return batch, singles
 
 
@@ -77,8 +85,14 @@ def test_explicit_matched_model_is_bit_identical(track, runs):
 
 
 def test_mismatched_model_changes_the_run(track, runs):
-    run = run_batch(jaxdrift.VehicleParams(mu=0.6), CP, track, n_laps=4, backend="daqp",
-                    model=jaxdrift.VehicleParams(mu=0.9))  # fmt: skip
+    run = run_batch(
+        jaxdrift.VehicleParams(mu=0.6),
+        CP,
+        track,
+        n_laps=4,
+        backend="daqp",
+        model=jaxdrift.VehicleParams(mu=0.9),
+    )
     ref = runs[1][0]
     n = int(ref.n_samples[0])
     # laps 1-2 are the follower's, which never uses mu: identical; learning laps differ
@@ -95,18 +109,24 @@ def mpc_state(track):
     vp = jaxdrift.VehicleParams(mu=0.6)
     X, S, U = kernels.follower_trajectory(x0, vp, CP, track, 400)
     st = loop.init_state(track, CP, 4, 1200)
-    rec = st.rec._replace(X=st.rec.X.at[:400].set(X), S=st.rec.S.at[:400].set(S),
-                          U=st.rec.U.at[:400].set(U))  # fmt: skip
+    rec = st.rec._replace(
+        X=st.rec.X.at[:400].set(X), S=st.rec.S.at[:400].set(S), U=st.rec.U.at[:400].set(U)
+    )
     end = int(np.searchsorted(np.asarray(S), float(track.length)))
     k = 300
-    plan_X, plan_U = kernels.follower_rollout(X[k], S[k] % track.length, U[k - 1, 1],
-                                              CP.v_follow, vp, CP, track)  # fmt: skip
-    book = st.book._replace(lap=jnp.array(2, jnp.int32), acc=jnp.array([0, 0], jnp.int32),
-                            lap_start=st.book.lap_start.at[1].set(end),
-                            lap_end=st.book.lap_end.at[0].set(end))  # fmt: skip
+    plan_X, plan_U = kernels.follower_rollout(
+        X[k], S[k] % track.length, U[k - 1, 1], CP.v_follow, vp, CP, track
+    )
+    book = st.book._replace(
+        lap=jnp.array(2, jnp.int32),
+        acc=jnp.array([0, 0], jnp.int32),
+        lap_start=st.book.lap_start.at[1].set(end),
+        lap_end=st.book.lap_end.at[0].set(end),
+    )
     plant = st.plant._replace(x=X[k], k=jnp.array(k, jnp.int32), s_unw=S[k] + 2 * track.length)
-    ctrl = st.ctrl._replace(plan_X=plan_X, plan_U=plan_U, need_plan=jnp.array(False),
-                            delta_prev=U[k - 1, 1])  # fmt: skip
+    ctrl = st.ctrl._replace(
+        plan_X=plan_X, plan_U=plan_U, need_plan=jnp.array(False), delta_prev=U[k - 1, 1]
+    )
     return st._replace(plant=plant, ctrl=ctrl, book=book, rec=rec)
 
 
@@ -125,8 +145,12 @@ def test_model_reaches_the_prediction_and_plant_the_world(track, mpc_state):
     # a solved step: the input comes from z, so only the plant decides the next state
     z = jnp.zeros(lay.n).at[lay.iu : lay.ie].set(jnp.tile(jnp.array([0.5, 0.1]), CP.N))
     ok = jnp.array(0, jnp.int32)
-    step = lambda plant, model: loop.advance(st, z, ok, Xw_lo, Xw_lo[1:, :2], m, 4, 3000,  # noqa: E731
-                                             plant, model, CP, track).plant.x  # fmt: skip
+
+    def step(plant, model):
+        return loop.advance(
+            st, z, ok, Xw_lo, Xw_lo[1:, :2], m, 4, 3000, plant, model, CP, track
+        ).plant.x
+
     np.testing.assert_array_equal(step(lo, lo), step(lo, hi))
     assert not np.allclose(step(lo, lo), step(hi, lo))
     assert np.allclose(unpack(z, CP)[1][0], [0.5, 0.1])
@@ -142,26 +166,30 @@ def test_batched_controller_fields_reach_the_qp(track, mpc_state):
     st = mpc_state._replace(ctrl=mpc_state.ctrl._replace(eta=jnp.asarray(0.5)))
     sts = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), st)
     model = jaxdrift.VehicleParams(mu=0.6)
-    prep = jax.vmap(lambda s, c: loop.prepare(s, jnp.array(0, jnp.int32), model, c, track),
-                    in_axes=(0, in_axes_of(cp)))  # fmt: skip
+    prep = jax.vmap(
+        lambda s, c: loop.prepare(s, jnp.array(0, jnp.int32), model, c, track),
+        in_axes=(0, in_axes_of(cp)),
+    )
     qp, _, _ = prep(sts, cp)
     lay = layout(CP)
     ub_x = qp.ub[:, 6 : lay.iu].reshape(2, CP.N, 6)  # bounds of x_1..x_N
     b0, r0 = float(CP.beta0), float(CP.r0)
-    np.testing.assert_allclose(ub_x[:, :, 5], [[b0 + 0.5 * (0.3 - b0)] * CP.N,
-                                               [b0 + 0.5 * (0.66 - b0)] * CP.N])  # fmt: skip
-    np.testing.assert_allclose(ub_x[:, :, 4], [[r0 + 0.5 * (3.0 - r0)] * CP.N,
-                                               [r0 + 0.5 * (6.0 - r0)] * CP.N])  # fmt: skip
+    np.testing.assert_allclose(
+        ub_x[:, :, 5], [[b0 + 0.5 * (0.3 - b0)] * CP.N, [b0 + 0.5 * (0.66 - b0)] * CP.N]
+    )
+    np.testing.assert_allclose(
+        ub_x[:, :, 4], [[r0 + 0.5 * (3.0 - r0)] * CP.N, [r0 + 0.5 * (6.0 - r0)] * CP.N]
+    )
 
 
 def test_batched_start_fields_start_each_instance(track):
     """eta0 and v_follow set the loop's first state: batched, each lane starts from its own
     instance's values (instances 0, 1), a refilled lane too (instance 2 takes a freed lane);
     a batched eta0 used to fail to build the state."""
-    cp = jaxdrift.ControllerParams(eta0=jnp.array([0.0, 1.0, 0.5]),
-                                   v_follow=jnp.array([1.0, 1.3, 1.1]))  # fmt: skip
-    run = run_batch(jaxdrift.VehicleParams(mu=0.6), cp, track, n_laps=3, backend="daqp",
-                    slots=2)  # fmt: skip
+    cp = jaxdrift.ControllerParams(
+        eta0=jnp.array([0.0, 1.0, 0.5]), v_follow=jnp.array([1.0, 1.3, 1.1])
+    )
+    run = run_batch(jaxdrift.VehicleParams(mu=0.6), cp, track, n_laps=3, backend="daqp", slots=2)
     np.testing.assert_array_equal(run.book.eta_lap[:, 2], [0.0, 1.0, 0.5])  # first learning lap
     np.testing.assert_array_equal(run.rec.X[:, 0, 3], [1.0, 1.3, 1.1])
 
@@ -175,14 +203,22 @@ def test_constant_friction_map_equals_scalar_mu_bit_for_bit(track, runs):
     L = float(track.length)
     mapped = track.with_friction(patches=[(0.0, L, 0.6)])
     ref = runs[1][0]  # mu = 0.6 on the plain track
-    plant_only = run_batch(jaxdrift.VehicleParams(mu=1.0), CP, mapped, n_laps=4, backend="daqp",
-                           model=jaxdrift.VehicleParams(mu=0.6))  # fmt: skip
-    told = run_batch(jaxdrift.VehicleParams(mu=1.0), CP, mapped, n_laps=4, backend="daqp",
-                     model_friction="map")  # fmt: skip
+    plant_only = run_batch(
+        jaxdrift.VehicleParams(mu=1.0),
+        CP,
+        mapped,
+        n_laps=4,
+        backend="daqp",
+        model=jaxdrift.VehicleParams(mu=0.6),
+    )
+    told = run_batch(
+        jaxdrift.VehicleParams(mu=1.0), CP, mapped, n_laps=4, backend="daqp", model_friction="map"
+    )
     assert float(ref.book.lap_time[0, 3]) > 0  # MPC laps ran
     for run in (plant_only, told):
-        for name, a, b in zip(run.rec._fields + run.book._fields, run.rec + run.book,
-                              ref.rec + ref.book, strict=True):  # fmt: skip
+        for name, a, b in zip(
+            run.rec._fields + run.book._fields, run.rec + run.book, ref.rec + ref.book, strict=True
+        ):
             np.testing.assert_array_equal(a, b, err_msg=name)
 
 
@@ -309,11 +345,13 @@ def test_recorded_plans_change_nothing_and_hold_what_the_controller_read(track, 
 
     def query(X_prev, U_prev, x, s_unw, lap_k):
         X_w, _ = kernels.warm_start(X_prev, U_prev, False, x, vp, CP)
-        return kernels.terminal_query(X_w, jnp.mod(s_unw, L), s_unw - lap_k * L, CP, track,
-                                      vp.model)  # fmt: skip
+        return kernels.terminal_query(
+            X_w, jnp.mod(s_unw, L), s_unw - lap_k * L, CP, track, vp.model
+        )
 
-    again = jax.jit(jax.vmap(query))(plan[k - 1], got.rec.plan_U[0, k - 1], got.rec.X[0, k],
-                                     S[k], lap[k].astype(float))  # fmt: skip
+    again = jax.jit(jax.vmap(query))(
+        plan[k - 1], got.rec.plan_U[0, k - 1], got.rec.X[0, k], S[k], lap[k].astype(float)
+    )
     np.testing.assert_allclose(sigma[k], again, rtol=1e-12, atol=1e-12)
     # the input applied is the plan's first
     np.testing.assert_array_equal(got.rec.plan_U[0, :n][mpc, 0], got.rec.U[0, :n][mpc])
@@ -327,20 +365,37 @@ def test_recorded_plans_change_nothing_and_hold_what_the_controller_read(track, 
         np.where(got.book.acc[0] >= 0, got.book.acc[0], got.book.acc[0][0]),
     )
     rec = SimpleNamespace(S=jnp.asarray(got.rec.S[0]), X=jnp.asarray(got.rec.X[0]))
-    book = SimpleNamespace(lap_start=jnp.asarray(got.book.lap_start[0]),
-                           lap_end=jnp.asarray(got.book.lap_end[0]))  # fmt: skip
+    book = SimpleNamespace(
+        lap_start=jnp.asarray(got.book.lap_start[0]), lap_end=jnp.asarray(got.book.lap_end[0])
+    )
     for k in (3, 4):
         sx, sy = plans.safe_set_points(ds, k)
         a = int(got.book.lap_start[0, k - 1])
         stored = plans.stored_laps_before(ds["accepted"].values, k - 1, CP.n_ss_laps)
         steps = np.flatnonzero(np.isfinite(ds["sigma_N"].sel(lap=k).values))
         for j in steps[:: max(len(steps) // 12, 1)]:
-            st = SimpleNamespace(rec=rec, book=book, plant=SimpleNamespace(k=jnp.int32(a + j)),
-                                 ctrl=SimpleNamespace(plan_U=jnp.zeros((CP.N, 2))))  # fmt: skip
-            pts = np.concatenate([np.asarray(loop._select_lap(
-                st, jnp.int32(s), sigma[a + j], 0.0, CP.n_ss, track.length,
-                vp.model.index("psi"))[0])
-                for s in stored])  # fmt: skip
+            st = SimpleNamespace(
+                rec=rec,
+                book=book,
+                plant=SimpleNamespace(k=jnp.int32(a + j)),
+                ctrl=SimpleNamespace(plan_U=jnp.zeros((CP.N, 2))),
+            )
+            pts = np.concatenate(
+                [
+                    np.asarray(
+                        loop._select_lap(
+                            st,
+                            jnp.int32(s),
+                            sigma[a + j],
+                            0.0,
+                            CP.n_ss,
+                            track.length,
+                            vp.model.index("psi"),
+                        )[0]
+                    )
+                    for s in stored
+                ]
+            )
             np.testing.assert_array_equal(np.column_stack([sx[j], sy[j]]), pts[:, :2])
         px, _ = plans.plan_positions(ds, k)
         np.testing.assert_array_equal(px[steps], plan[a + steps, :, 0])

@@ -116,8 +116,9 @@ def test_structured_backend_keeps_the_reference():
     1.1e-3 relative on laps 10-12). The counters reach the timings; no QP is lost."""
     vp, cp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), jaxdrift.paper80()
     timings = Timings()
-    run = run_batch(vp, cp, track, methods="be_lmpc", n_laps=12, backend="structured",
-                    timings=timings)  # fmt: skip
+    run = run_batch(
+        vp, cp, track, methods="be_lmpc", n_laps=12, backend="structured", timings=timings
+    )
     ds = run_to_dataset(run, vp, cp, track, method="be_lmpc")
     counts = timings.qp
     print(f"\nmu = 0.6, be_lmpc, structured {counts}\n{lap_table(ds)}")  # shown with pytest -s

@@ -221,8 +221,18 @@ def test_attrs(setup):
     assert cfg["detector"]["rho_th"] == pytest.approx(0.82)
     assert cfg["run"] == {"study": "unit"}
     versions = json.loads(ds.attrs["versions"])
-    assert set(versions) == {"jaxdrift", "jax", "jaxlib", "numpy", "xarray", "clarabel",
-                             "qpsolvers", "daqp", "machine", "isa"}  # fmt: skip
+    assert set(versions) == {
+        "jaxdrift",
+        "jax",
+        "jaxlib",
+        "numpy",
+        "xarray",
+        "clarabel",
+        "qpsolvers",
+        "daqp",
+        "machine",
+        "isa",
+    }
     # Where the bits were computed: the instruction set XLA compiled for on this CPU.
     from jaxdrift.storage.scope import effective_isa, host_isa, isa_cap
 

@@ -33,14 +33,20 @@ def test_the_extra_starts_are_named_not_default():
 @pytest.mark.slow  # three IPOPT solves on a coarse mesh
 def test_the_continuation_start_solves_the_real_problem_from_the_relaxed_one(tmp_path):
     trk, vp, cp = stadium(), jaxdrift.VehicleParams(mu=0.8), jaxdrift.ControllerParams()
-    ms = multistart_lap(trk, vp, n_mesh=COARSE, starts=("centreline", "continuation",
-                        "deep_sliding"), cache_dir=tmp_path)  # fmt: skip
+    ms = multistart_lap(
+        trk,
+        vp,
+        n_mesh=COARSE,
+        starts=("centreline", "continuation", "deep_sliding"),
+        cache_dir=tmp_path,
+    )
     a = ms.attrs
     assert a["starts"].split(";") == ["centreline", "continuation", "deep_sliding"]
     times, ok = np.asarray(a["start_lap_times_s"]), np.asarray(a["start_success"]) == 1
     assert ok.all() and a["lap_time_s"] == times.min()
-    relaxed = min_time_lap(trk, vp, relaxed_rate(cp), n_mesh=COARSE, cache_dir=tmp_path,
-                           check_replay=False)  # fmt: skip
+    relaxed = min_time_lap(
+        trk, vp, relaxed_rate(cp), n_mesh=COARSE, cache_dir=tmp_path, check_replay=False
+    )
     # the relaxed problem is a relaxation: its optimum is no slower than any real lap
     assert float(relaxed.attrs["lap_time_s"]) <= times.min() + 1e-6
     # every start's lap keeps the real steering-rate limit (the ocp's rows, wrapping

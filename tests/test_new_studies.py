@@ -48,12 +48,19 @@ def test_mismatch_tiny(tmp_path):
 
 @pytest.mark.slow  # 20-60 s; the grid report's code path runs in test_mismatch_tiny
 def test_envelope_grid_tiny(tmp_path):
-    _, _, files = _run(tmp_path, "envelope_grid", {"mu": [0.6], "controller.beta_max": [0.5, 0.66],
-                       "controller.r_max": [5.0, 6.0]},
-                       thresholds={"beta_th_deg": [6.0, 8.0], "rho_th": [0.6, 0.82]})  # fmt: skip
+    _, _, files = _run(
+        tmp_path,
+        "envelope_grid",
+        {"mu": [0.6], "controller.beta_max": [0.5, 0.66], "controller.r_max": [5.0, 6.0]},
+        thresholds={"beta_th_deg": [6.0, 8.0], "rho_th": [0.6, 0.82]},
+    )
     # one set per friction value, the detector maps of the default cell beside them
-    assert {"envelope_cells_mu0p6.md", "fig_envelope_mu0p6.png", "fig_envelope_detector.png",
-            "envelope_detector.md"} <= files  # fmt: skip
+    assert {
+        "envelope_cells_mu0p6.md",
+        "fig_envelope_mu0p6.png",
+        "fig_envelope_detector.png",
+        "envelope_detector.md",
+    } <= files
 
 
 @pytest.mark.slow  # 20-60 s; the grid report's code path runs in test_mismatch_tiny
@@ -62,17 +69,31 @@ def test_drivetrain_tiny(tmp_path):
     assert {"drivetrain_cells.md", "fig_drivetrain.png"} <= files
     assert ds.lap_time.dims[:2] == ("lambda_x", "mu")
     # The same grid read as a factorial (a report key: no new simulation).
-    spec = parse_spec({"name": "g", "kind": "learner_gates", "track": "stadium", "laps": 3,
-                       "output": str(tmp_path / "gates"), "sweep": {"lambda_x": [0.0, 1.0],
-                       "mu": [0.6, 0.8]}}, base_dir=tmp_path)  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "g",
+            "kind": "learner_gates",
+            "track": "stadium",
+            "laps": 3,
+            "output": str(tmp_path / "gates"),
+            "sweep": {"lambda_x": [0.0, 1.0], "mu": [0.6, 0.8]},
+        },
+        base_dir=tmp_path,
+    )
     files = {p.name for p in write_report(spec, ds)}
     assert {"learner_gates_cells.md", "learner_gates_factors.csv", "fig_learner_gates.png"} <= files
     cells = (tmp_path / "gates" / "learner_gates_cells.csv").read_text().splitlines()
     assert len(cells) == 5  # a header and one row per cell
-    factors = [r.split(",") for r in (tmp_path / "gates" / "learner_gates_factors.csv")
-               .read_text().splitlines()[1:]]  # fmt: skip
-    assert [(f[0], f[1]) for f in factors] == [("lambda_x", "0"), ("lambda_x", "1"),
-                                               ("mu", "0.6"), ("mu", "0.8")]  # fmt: skip
+    factors = [
+        r.split(",")
+        for r in (tmp_path / "gates" / "learner_gates_factors.csv").read_text().splitlines()[1:]
+    ]
+    assert [(f[0], f[1]) for f in factors] == [
+        ("lambda_x", "0"),
+        ("lambda_x", "1"),
+        ("mu", "0.6"),
+        ("mu", "0.8"),
+    ]
     # friction changes every lap time: the change column of its first level is positive
     mu_change = ds.lap_time.sel(mu=0.6) - ds.lap_time.sel(mu=0.8)
     assert float(factors[2][-1]) == pytest.approx(float(abs(mu_change).max()), rel=0.01)
@@ -98,20 +119,36 @@ def _exact_physics_report(tmp_path, ds):
     from jaxdrift.storage.store import save_dataset
 
     out = tmp_path / "speed_equation"
-    spec = parse_spec({"name": "ep", "kind": "exact_physics", "track": "stadium", "laps": 3,
-                       "output": str(out), "sweep": {"mu": [0.6, 0.8],
-                       "exact_kinematics": [False, True]}}, base_dir=tmp_path)  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "ep",
+            "kind": "exact_physics",
+            "track": "stadium",
+            "laps": 3,
+            "output": str(out),
+            "sweep": {"mu": [0.6, 0.8], "exact_kinematics": [False, True]},
+        },
+        base_dir=tmp_path,
+    )
     for mu in (0.6, 0.8):
         for exact, slide in ((0, 1.0), (1, 0.2)):
             save_dataset(
                 lap(slide, mu=mu, exact=exact), out / "bounds" / f"bound_mu{mu}_{exact}.nc"
             )
     files = {p.name for p in write_report(spec, ds)}
-    assert {"exact_physics_optimum.md", "exact_physics_runs.md", "fig_optimum_mu0p6.png",
-            "fig_optimum_mu0p8.png", "fig_exact_physics_runs.png",
-            "fig_exact_steering.png"} <= files  # fmt: skip
-    rows = [r for r in (out / "exact_physics_optimum.md").read_text().splitlines()
-            if r.startswith("| paper") or r.startswith("| exact")]  # fmt: skip
+    assert {
+        "exact_physics_optimum.md",
+        "exact_physics_runs.md",
+        "fig_optimum_mu0p6.png",
+        "fig_optimum_mu0p8.png",
+        "fig_exact_physics_runs.png",
+        "fig_exact_steering.png",
+    } <= files
+    rows = [
+        r
+        for r in (out / "exact_physics_optimum.md").read_text().splitlines()
+        if r.startswith("| paper") or r.startswith("| exact")
+    ]
     assert len(rows) == 4
     assert all(" | yes | " in r for r in rows if r.startswith("| paper"))
     assert all(" | no | " in r for r in rows if r.startswith("| exact"))
@@ -134,14 +171,25 @@ def test_tyre_model_tiny(tmp_path):
     mf = ds.sel({"plant.tire": "magic_formula"}).lap_time.squeeze()
     assert float(mf.isel(mf_sliding=0)[2]) != float(mf.isel(mf_sliding=1)[2])
     assert float(mf.isel(mf_sliding=0)[2]) != float(fiala.isel(mf_sliding=0)[2])
-    rows = [r for r in (tmp_path / "tyre_model" / "tyre_model.md").read_text().splitlines()
-            if r.startswith("| fiala") or r.startswith("| MF")]  # fmt: skip
+    rows = [
+        r
+        for r in (tmp_path / "tyre_model" / "tyre_model.md").read_text().splitlines()
+        if r.startswith("| fiala") or r.startswith("| MF")
+    ]
     assert len(rows) == 3 and sum(" | no | " in r for r in rows) == 2
     # The same grid as a plain sweep: word-valued axes (tyre laws, speed equations) are
     # columns of words in its summary (a float() of them used to end the report).
-    spec = parse_spec({"name": "s", "kind": "sweep", "track": "stadium", "laps": 3,
-                       "output": str(tmp_path / "as_sweep"), "sweep": sweep},
-                      base_dir=tmp_path)  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "s",
+            "kind": "sweep",
+            "track": "stadium",
+            "laps": 3,
+            "output": str(tmp_path / "as_sweep"),
+            "sweep": sweep,
+        },
+        base_dir=tmp_path,
+    )
     write_report(spec, ds)
     summary = (tmp_path / "as_sweep" / "sweep_summary_mf_sliding1.md").read_text()
     assert "| magic_formula |" in summary
@@ -152,8 +200,12 @@ def test_friction_patch_tiny(tmp_path):
         'name = "stadium_patch"\nbase = "stadium"\n[[friction]]\ns_start = 5.0\n'
         "s_end = 9.0\nmu = 0.4\n"
     )
-    _, ds, files = _run(tmp_path, "friction_patch", {"track": ["patch.toml"],
-                        "model_friction": ["scalar", "map"]}, vehicle={"mu": 0.8})  # fmt: skip
+    _, ds, files = _run(
+        tmp_path,
+        "friction_patch",
+        {"track": ["patch.toml"], "model_friction": ["scalar", "map"]},
+        vehicle={"mu": 0.8},
+    )
     assert {"friction_patch.md", "fig_friction_patch.png"} <= files
     on = ds.isel(track=0).sel(model_friction="scalar")
     mu = on.mu_road.values[on.valid.values]

@@ -23,13 +23,16 @@ def _titles(fig):
 def test_without_a_bound_the_panel_is_left_out_and_said(tmp_path):
     ds = stack([make_run(), make_run(lap_time0=41.0)], "mu", [0.6, 0.8])
     spec = spec_for("sweep", tmp_path, {"mu": [0.6, 0.8]})
-    for fig in (sweep_report._figure(spec, StudyView(ds, spec), {}),
-                overview(ds, spec=spec)["study_overview"]):  # fmt: skip
+    for fig in (
+        sweep_report._figure(spec, StudyView(ds, spec), {}),
+        overview(ds, spec=spec)["study_overview"],
+    ):
         titles = _titles(fig)
         assert len(titles) == 2 and "time / bound" not in " ".join(titles), titles
         assert len(fig.axes) == 2  # no panel turned off to hold a note
         assert titles[0 if "lap time" in titles[0] else 1].endswith(
-            "; no minimum-time bound computed")  # fmt: skip
+            "; no minimum-time bound computed"
+        )
         plt.close(fig)
 
 

@@ -76,8 +76,11 @@ def _execute(path: Path, cwd: Path):
     text = "".join(o.get("text", "") for o in outputs)
     # What each cell shows as text (streams, and results without a picture: a figure's
     # "<Figure size ...>" stands behind its image), to check none is a stray repr or raw HTML.
-    plain = [o.get("text", "") or o.get("data", {}).get("text/plain", "") for o in outputs
-             if "image/png" not in o.get("data", {})]  # fmt: skip
+    plain = [
+        o.get("text", "") or o.get("data", {}).get("text/plain", "")
+        for o in outputs
+        if "image/png" not in o.get("data", {})
+    ]
     nb.metadata["_plain_outputs"] = plain
     nb.metadata["_outputs"] = outputs
     return nb, text
@@ -85,8 +88,13 @@ def _execute(path: Path, cwd: Path):
 
 def test_every_notebook_is_numbered_and_paired():
     names = [p.name for p in NOTEBOOKS]
-    assert names[:5] == ["00_quickstart.py", "01_main_case.py", "02_sweep_explorer.py",
-                         "03_reachability.py", "04_boundary.py"]  # fmt: skip
+    assert names[:5] == [
+        "00_quickstart.py",
+        "01_main_case.py",
+        "02_sweep_explorer.py",
+        "03_reachability.py",
+        "04_boundary.py",
+    ]
     for p in NOTEBOOKS:
         nb = jupytext.read(p)
         assert nb.metadata["jupytext"]["formats"] == "ipynb,py:percent", p.name
@@ -117,8 +125,10 @@ def test_the_main_case_notebook_teaches_the_dataset_relabel():
 # after the session's quick study) are opt-in (-m slow), their code paths covered by the
 # report tests and, for the boundary notebook's live view, by
 # test_the_boundary_notebook_reads_its_study_as_it_runs.
-EXECUTED = [pytest.param(p, marks=pytest.mark.slow) if p.stem[:2] in ("02", "03", "04") else p
-            for p in NOTEBOOKS]  # fmt: skip
+EXECUTED = [
+    pytest.param(p, marks=pytest.mark.slow) if p.stem[:2] in ("02", "03", "04") else p
+    for p in NOTEBOOKS
+]
 
 
 @pytest.mark.parametrize("path", EXECUTED, ids=lambda p: p.stem)
@@ -149,8 +159,11 @@ def test_notebook_executes(path, data, tmp_path, tmp_path_factory, monkeypatch):
         assert "T_d (s)" in html  # the relabelling grid, rendered
         assert "relabelled: {'beta_th': 4, 'rho_th': 3, 't_d': 3}" in text  # by relabel(ds)
     elif path.stem.startswith("02"):
-        m = re.search(r"drift laps: (\d+) at the nominal thresholds, (\d+) at .*"
-                      r"back at nominal: (\d+)", text)  # fmt: skip
+        m = re.search(
+            r"drift laps: (\d+) at the nominal thresholds, (\d+) at .*"
+            r"back at nominal: (\d+)",
+            text,
+        )
         assert m is not None, text[-2000:]
         nominal, loose, back = (int(g) for g in m.groups())
         assert 0 < nominal < loose and back == nominal
@@ -159,8 +172,11 @@ def test_notebook_executes(path, data, tmp_path, tmp_path_factory, monkeypatch):
         assert images, "no static figure: an exported copy would show nothing"
         # Run All leaves the explorer at the nominal thresholds
         state = nb.metadata["widgets"]["application/vnd.jupyter.widget-state+json"]["state"]
-        sliders = {m["state"]["description"]: m["state"]["value"] for m in state.values()
-                   if m["model_name"] == "FloatSliderModel"}  # fmt: skip
+        sliders = {
+            m["state"]["description"]: m["state"]["value"]
+            for m in state.values()
+            if m["model_name"] == "FloatSliderModel"
+        }
         assert sliders == {UNITS[k]: pytest.approx(v) for k, v in NOMINAL.items()}
         ring = [m["state"]["index"] for m in state.values() if m["model_name"] == "DropdownModel"]
         assert ring == [0]
@@ -183,8 +199,11 @@ def test_notebook_executes(path, data, tmp_path, tmp_path_factory, monkeypatch):
         stored = stored_points(spec)
         assert stored["round"].tolist() == ds["round"].values.tolist()
         np.testing.assert_array_equal(stored["target"], ds["target"].values)
-        assert re.search(rf"method = be_lmpc: {n} points in {rounds} rounds; drift boundary "
-                         r"\(p = 0\.5\) at mu = 0\.\d+ \(bracket", text), text[-2000:]  # fmt: skip
+        assert re.search(
+            rf"method = be_lmpc: {n} points in {rounds} rounds; drift boundary "
+            r"\(p = 0\.5\) at mu = 0\.\d+ \(bracket",
+            text,
+        ), text[-2000:]
         assert "first drift lap" in html and "decided on the last lap" in html  # the points
         assert "model.tire" in html and "magic_formula" in html  # the model axis's table
         assert re.search(r"magic-formula model: lap times [\d., ]+ s; first drift lap", text)
@@ -198,11 +217,13 @@ def _chunk(points, mu, first, failure=None):
     n = len(points)
     failure = [0] * n if failure is None else failure
     return xr.Dataset(
-        {"first_drift_lap": ("instance", np.array(first, np.int64)),
-         "failure": ("instance", np.array(failure, np.int64)),
-         "laps_done": ("instance", np.where(np.array(first) > 0, first, 6).astype(np.int64))},
+        {
+            "first_drift_lap": ("instance", np.array(first, np.int64)),
+            "failure": ("instance", np.array(failure, np.int64)),
+            "laps_done": ("instance", np.where(np.array(first) > 0, first, 6).astype(np.int64)),
+        },
         coords={"instance": np.array(points, np.int64), "mu": ("instance", np.array(mu))},
-    )  # fmt: skip
+    )
 
 
 def test_the_boundary_notebook_reads_its_study_as_it_runs(tmp_path):
@@ -224,8 +245,7 @@ def test_the_boundary_notebook_reads_its_study_as_it_runs(tmp_path):
     assert stored_points(spec).empty  # before the first chunk
     chunks = tmp_path / "quick_boundary" / "chunks"
     # round 2's second chunk is in before its first; a failed instance cannot answer
-    save_dataset(_chunk([6, 7], [0.44, 0.49], [6, -1], failure=[0, 3]),
-                 chunks / "chunk_00003.nc")  # fmt: skip
+    save_dataset(_chunk([6, 7], [0.44, 0.49], [6, -1], failure=[0, 3]), chunks / "chunk_00003.nc")
     save_dataset(_chunk([0, 1], [0.3, 0.53], [5, -1]), chunks / "chunk_00000.nc")
     save_dataset(_chunk([2, 3], [0.77, 1.0], [-1, -1]), chunks / "chunk_00001.nc")
     (chunks / ".chunk_00002.nc.123.0123abcd.tmp").write_bytes(b"half")  # being written
@@ -353,8 +373,10 @@ def test_headless_command_writes_the_executed_notebook(tmp_path, capsys, monkeyp
     pytest.importorskip("nbconvert")
     monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel's inline default, as in Jupyter
     script = tmp_path / "09_tiny.py"
-    script.write_text("# %% [markdown]\n# # Tiny\n\n# %%\nprint(6 * 7)\n\n# %%\n"
-                      "import matplotlib.pyplot as plt\n\nplt.plot([0, 1], [1, 0]);\n")  # fmt: skip
+    script.write_text(
+        "# %% [markdown]\n# # Tiny\n\n# %%\nprint(6 * 7)\n\n# %%\n"
+        "import matplotlib.pyplot as plt\n\nplt.plot([0, 1], [1, 0]);\n"
+    )
     argv = [str(script), "--out", str(tmp_path / "out"), "--timeout", "60", "--html"]
     assert main(argv) == 0
     written = tmp_path / "out" / "09_tiny.ipynb"
@@ -430,18 +452,30 @@ class _JupyterServer:
             self.port = s.getsockname()[1]
         self.token = secrets.token_hex(16)
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "jupyter_server", "--no-browser", "--allow-root",
-             "--ip=127.0.0.1", f"--port={self.port}", "--ServerApp.port_retries=0",
-             f"--ServerApp.root_dir={root}", f"--IdentityProvider.token={self.token}"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "jupyter_server",
+                "--no-browser",
+                "--allow-root",
+                "--ip=127.0.0.1",
+                f"--port={self.port}",
+                "--ServerApp.port_retries=0",
+                f"--ServerApp.root_dir={root}",
+                f"--IdentityProvider.token={self.token}",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
 
     def request(self, method: str, path: str, body=None) -> bytes:
         import urllib.request
 
         data = None if body is None else json.dumps(body).encode()
         headers = {"Authorization": f"token {self.token}", "Content-Type": "application/json"}
-        req = urllib.request.Request(f"http://127.0.0.1:{self.port}{path}", data=data,
-                                     method=method, headers=headers)  # fmt: skip
+        req = urllib.request.Request(
+            f"http://127.0.0.1:{self.port}{path}", data=data, method=method, headers=headers
+        )
         with urllib.request.urlopen(req, timeout=60) as resp:
             return resp.read()
 
@@ -482,9 +516,11 @@ def test_export_from_jupyterlab_keeps_the_figures(tmp_path, monkeypatch):
     text = NOTEBOOKS[0].read_text()
     header = text[: text.index("# ---\n", 4) + len("# ---\n")]
     script = tmp_path / "notebooks" / "09_figure.py"
-    script.write_text(header + "\n# %% [markdown]\n# # A figure\n\n# %%\n"
-                      "import matplotlib.pyplot as plt\n\n"
-                      "fig, ax = plt.subplots()\nax.plot([0, 1, 2], [0, 1, 0])\n")  # fmt: skip
+    script.write_text(
+        header + "\n# %% [markdown]\n# # A figure\n\n# %%\n"
+        "import matplotlib.pyplot as plt\n\n"
+        "fig, ax = plt.subplots()\nax.plot([0, 1, 2], [0, 1, 0])\n"
+    )
     committed = script.read_bytes()
     server = _JupyterServer(tmp_path)
     try:

@@ -19,8 +19,14 @@ from jaxdrift.track import stadium  # noqa: E402
 V = 4.0  # m/s, constant
 
 
-def lap(slide_s: float, beta_deg: float = 20.0, length: float = 40.0, start: float = 10.0,
-         mu: float = 0.6, exact: int = 0) -> xr.Dataset:  # fmt: skip
+def lap(
+    slide_s: float,
+    beta_deg: float = 20.0,
+    length: float = 40.0,
+    start: float = 10.0,
+    mu: float = 0.6,
+    exact: int = 0,
+) -> xr.Dataset:
     """A lap at constant speed on a mesh of 0.05 m, sliding at ``beta_deg`` (yaw rate 1
     rad/s, rear utilisation 0.95) for ``slide_s`` seconds from arc length ``start``."""
     s = np.linspace(0.0, length, 801)
@@ -35,9 +41,11 @@ def lap(slide_s: float, beta_deg: float = 20.0, length: float = 40.0, start: flo
                 "delta": 0.1 * np.sin(mid), "dt": np.diff(t), "Fx": np.zeros_like(mid)}  # fmt: skip
     data = {k: ("s", v) for k, v in node.items()}
     data.update({k: ("s_interval", v) for k, v in interval.items()})
-    return xr.Dataset(data, coords={"s": s, "s_interval": mid},
-                      attrs={"lap_time_s": float(t[-1]), "mu_base": mu, "success": 1,
-                             "exact_kinematics": exact})  # fmt: skip
+    return xr.Dataset(
+        data,
+        coords={"s": s, "s_interval": mid},
+        attrs={"lap_time_s": float(t[-1]), "mu_base": mu, "success": 1, "exact_kinematics": exact},
+    )
 
 
 def test_a_slide_longer_than_the_persistence_time_is_a_drift_of_its_length():

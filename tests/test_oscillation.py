@@ -24,10 +24,17 @@ K_QP = 400  # the follower step of the recorded QP
 def _trace(U, delta_prev, lap=None):
     T, N = U.shape[:2]
     z = np.zeros((T, N))
-    return PlanTrace(X=np.zeros((T, N + 1, 6)), U=U, delta_prev=np.asarray(delta_prev),
-                     rate=np.full(T, RATE), dv_dbeta=z, dv_ddelta=z,
-                     status=np.zeros(T, int), sample=np.arange(T),
-                     lap=np.zeros(T, int) if lap is None else lap)  # fmt: skip
+    return PlanTrace(
+        X=np.zeros((T, N + 1, 6)),
+        U=U,
+        delta_prev=np.asarray(delta_prev),
+        rate=np.full(T, RATE),
+        dv_dbeta=z,
+        dv_ddelta=z,
+        status=np.zeros(T, int),
+        sample=np.arange(T),
+        lap=np.zeros(T, int) if lap is None else lap,
+    )
 
 
 def test_a_plan_that_zigzags_at_the_limit_is_read_as_such():
@@ -64,12 +71,14 @@ def test_smooth_plans_overturned_by_the_next_one_are_a_conflict_not_a_zigzag():
 def _qp(kinematics):
     vp = jaxdrift.VehicleParams.of(mu=0.6, kinematics=kinematics)
     cp, track = jaxdrift.ControllerParams(), jaxdrift.paper80()
-    X, S, U = kernels.follower_trajectory(jnp.array([0.0, 0.0, 0.0, 1.2, 0.0, 0.0]), vp, cp,
-                                          track, 420)  # fmt: skip
+    X, S, U = kernels.follower_trajectory(
+        jnp.array([0.0, 0.0, 0.0, 1.2, 0.0, 0.0]), vp, cp, track, 420
+    )
     # step 400 is in paper80's first curve (on the straight before it, sideslip, steering
     # and lateral force are zero, and so are the speed's sensitivities to them)
-    qp = kernels.follower_mpc_problem(K_QP, X, S, U, kernels.follower_safe_set(X, S, 440), vp,
-                                      cp, track)[0]  # fmt: skip
+    qp = kernels.follower_mpc_problem(
+        K_QP, X, S, U, kernels.follower_safe_set(X, S, 440), vp, cp, track
+    )[0]
     return QPData(*(np.asarray(a) for a in qp)), U, cp
 
 
@@ -122,8 +131,9 @@ def test_speed_error_reads_a_plan_that_promises_speed_its_inputs_do_not_give():
     X = np.zeros((T, N + 1, 6))
     X[:, 0, 3] = 5.0
     for k in range(N):  # the model's own rollout: nothing promised
-        X[:, k + 1] = np.asarray(vp.model.step(jnp.asarray(X[0, k]), jnp.asarray(U[0, k]), vp,
-                                               cp.Ts, cp.n_substeps))  # fmt: skip
+        X[:, k + 1] = np.asarray(
+            vp.model.step(jnp.asarray(X[0, k]), jnp.asarray(U[0, k]), vp, cp.Ts, cp.n_substeps)
+        )
     X[1, -1, 3] += 0.5  # the second plan predicts 0.5 m/s more at the end
     tr = _trace(U, np.zeros(T))._replace(X=X)
     np.testing.assert_allclose(speed_error(tr, vp, cp, signed=True), [0.0, 0.5], atol=1e-9)

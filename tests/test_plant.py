@@ -68,9 +68,10 @@ def test_mirror_symmetry(vehicle):
         x = np.array([*rng.normal(size=3), rng.uniform(0.3, 3), *rng.normal(scale=0.5, size=2)])
         u = np.array([rng.normal(), rng.uniform(-0.4, 0.4)])
         np.testing.assert_allclose(
-            dynamics(flip_x * x, flip_u * u, vehicle), flip_x * dynamics(x, u, vehicle),
+            dynamics(flip_x * x, flip_u * u, vehicle),
+            flip_x * dynamics(x, u, vehicle),
             atol=1e-12,
-        )  # fmt: skip
+        )
         np.testing.assert_allclose(
             step(flip_x * x, flip_u * u, vehicle), flip_x * step(x, u, vehicle), atol=1e-12
         )
@@ -100,8 +101,12 @@ def test_expm_taylor_matches_scipy():
     rng = np.random.default_rng(3)
     for scale in (0.01, 1.0, 8.0):
         M = rng.normal(size=(9, 9)) * scale
-        np.testing.assert_allclose(expm_taylor(jnp.asarray(M)), scipy.linalg.expm(M),
-                                   rtol=1e-11, atol=1e-11 * np.exp(9 * scale))  # fmt: skip
+        np.testing.assert_allclose(
+            expm_taylor(jnp.asarray(M)),
+            scipy.linalg.expm(M),
+            rtol=1e-11,
+            atol=1e-11 * np.exp(9 * scale),
+        )
 
 
 def test_zoh_exact_for_linear_system():
@@ -112,8 +117,9 @@ def test_zoh_exact_for_linear_system():
     x0, u, Ts = rng.normal(size=6), rng.normal(size=2), 0.05
     Ad, Bd, cd = zoh_discretize(jnp.asarray(A), jnp.asarray(B), jnp.asarray(d), Ts)
     np.testing.assert_allclose(Ad, scipy.linalg.expm(A * Ts), rtol=1e-12, atol=1e-13)
-    sol = scipy.integrate.solve_ivp(lambda t, x: A @ x + B @ u + d, (0, Ts), x0,
-                                    rtol=1e-13, atol=1e-13)  # fmt: skip
+    sol = scipy.integrate.solve_ivp(
+        lambda t, x: A @ x + B @ u + d, (0, Ts), x0, rtol=1e-13, atol=1e-13
+    )
     np.testing.assert_allclose(Ad @ x0 + Bd @ u + cd, sol.y[:, -1], rtol=1e-10, atol=1e-11)
 
 

@@ -63,13 +63,15 @@ def test_frames_follow_the_run(run, tmp_path):
         a = first3 if k >= first3 else 0
         np.testing.assert_allclose(art["path"].get_offsets(), np.column_stack([X, Y])[a : k + 1])
         np.testing.assert_allclose(art["path"].get_array(), np.abs(beta[a : k + 1]))
-        np.testing.assert_allclose(np.column_stack(art["past"].get_data()),
-                                   np.column_stack([X, Y])[: a + 1])  # fmt: skip
+        np.testing.assert_allclose(
+            np.column_stack(art["past"].get_data()), np.column_stack([X, Y])[: a + 1]
+        )
         assert len(art["drift"].get_offsets()) == int(drift[a : k + 1].sum())
         # the time is the lap's, with the lap's time beside it
         lap = 3 if k >= first3 else 2
         assert f"t = {(k - a) * Ts:6.2f} s of {float(ds.lap_time.sel(lap=lap)):.2f} s" in (
-            art["text"].get_text())  # fmt: skip
+            art["text"].get_text()
+        )
     assert "plans" not in art  # the run holds none
     path = animate.save_animation(anim, tmp_path / "laps.gif")
     with Image.open(path) as im:
@@ -89,8 +91,9 @@ def _with_plans(ds):
     s = ds["s"].values
     sigma = s[:, take[:, -1]]
     plan[:2], sigma[:2] = np.nan, np.nan  # the follower laps make no plan
-    return ds.assign(plan=(("lap", "step", "node", "state"), plan),
-                     sigma_N=(("lap", "step"), sigma)).assign_coords(state=names)  # fmt: skip
+    return ds.assign(
+        plan=(("lap", "step", "node", "state"), plan), sigma_N=(("lap", "step"), sigma)
+    ).assign_coords(state=names)
 
 
 def test_the_film_draws_the_plan_and_the_safe_set_of_each_step(run):
@@ -166,20 +169,42 @@ def test_select_picks_an_instance_of_a_study_to_animate_or_compare(study_file, c
             "--out", str(out)]  # fmt: skip
     assert cli.main(argv) == 0
     assert (out / "animation_mu0p4_laps2.gif").is_file()  # another instance: another film
-    assert cli.main(["figure", "compare", str(f), "--select", "mu=0.4", "--select", "mu=0.8",
-                     "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "figure",
+                "compare",
+                str(f),
+                "--select",
+                "mu=0.4",
+                "--select",
+                "mu=0.8",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert (out / "fig_compare_mu0p4_vs_mu0p8.png").is_file()
     plt.close("all")
 
 
-@pytest.mark.parametrize(("argv", "says"), [
-    ([], "is a study over mu, not a run (mu in 0.4, 0.8): pick one instance with --select, "
-         "e.g. --select mu=0.4"),
-    (["--select", "mu=0.5"], "--select mu=0.5: {f}: mu = 0.5; allowed: one of 0.4, 0.8"),
-    (["--select", "mu"], "--select 'mu': expected AXIS=VALUE,..., e.g. --select "
-                         "mu=0.4,plant.tire=fiala"),
-    (["--select", "plant.tyre=fiala"], "no axis 'plant.tyre'; allowed: mu"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        (
+            [],
+            "is a study over mu, not a run (mu in 0.4, 0.8): pick one instance with --select, "
+            "e.g. --select mu=0.4",
+        ),
+        (["--select", "mu=0.5"], "--select mu=0.5: {f}: mu = 0.5; allowed: one of 0.4, 0.8"),
+        (
+            ["--select", "mu"],
+            "--select 'mu': expected AXIS=VALUE,..., e.g. --select mu=0.4,plant.tire=fiala",
+        ),
+        (["--select", "plant.tyre=fiala"], "no axis 'plant.tyre'; allowed: mu"),
+    ],
+)
 def test_select_names_what_is_wrong_in_one_line(study_file, capsys, argv, says):
     f, out = study_file
     assert cli.main(["figure", "animate", str(f), *argv, "--out", str(out)]) == 2
@@ -198,8 +223,11 @@ def test_select_on_a_run_file_is_refused(run, tmp_path, capsys):
 def test_compare_overlays_both_runs(run):
     ds, _ = run
     # a second run: slower laps, its speed 10 % lower, its drift lap rejected
-    other = ds.assign(lap_time=ds.lap_time + 0.7, v=ds.v * 0.9,
-                      accepted=ds.accepted.copy(data=[False, False, True]))  # fmt: skip
+    other = ds.assign(
+        lap_time=ds.lap_time + 0.7,
+        v=ds.v * 0.9,
+        accepted=ds.accepted.copy(data=[False, False, True]),
+    )
     fig, axes, art = jaxdrift.plotting.compare(ds, other, labels=("base", "slow"))
     assert art["laps"] == (3, 3)  # each run's last accepted lap
     for line, d in zip(art["time"], (ds, other), strict=True):
@@ -222,8 +250,9 @@ def test_compare_legends_name_what_differs():
     wheres = [{"mu": "0.4", "plant.tire": "fiala"}, {"mu": "0.8", "plant.tire": "fiala"}]
     assert cli._compare_labels(same, wheres) == ["mu = 0.4", "mu = 0.8"]
     assert cli._compare_labels(["a/run.nc", "b/run.nc"], [{}, {}]) == ["a", "b"]
-    assert cli._compare_labels(["a/results.nc", "b/results.nc"],
-                               [{"mu": "0.4"}, {"mu": "0.4"}]) == ["a", "b"]  # fmt: skip
+    assert cli._compare_labels(
+        ["a/results.nc", "b/results.nc"], [{"mu": "0.4"}, {"mu": "0.4"}]
+    ) == ["a", "b"]
 
 
 def test_compare_takes_three_runs_or_more(run, tmp_path, capsys):
@@ -233,11 +262,16 @@ def test_compare_takes_three_runs_or_more(run, tmp_path, capsys):
     assert len(art["time"]) == 3 and art["laps"] == (3, 3, 3)
     assert [ln.get_label() for ln in art["time"]] == ["A", "B", "C"]
     plt.close(fig)
-    with pytest.raises(ValueError, match=r"laps = 2 3; allowed: one lap for all runs or one "
-                                         r"per run \(3\)"):  # fmt: skip
+    with pytest.raises(
+        ValueError,
+        match=r"laps = 2 3; allowed: one lap for all runs or one "
+        r"per run \(3\)",
+    ):
         jaxdrift.plotting.compare(*runs, laps=[2, 3])
-    files = [store.save_dataset(r, tmp_path / name / "run.nc")
-             for r, name in zip(runs, ("a", "b", "c"), strict=True)]  # fmt: skip
+    files = [
+        store.save_dataset(r, tmp_path / name / "run.nc")
+        for r, name in zip(runs, ("a", "b", "c"), strict=True)
+    ]
     out = tmp_path / "figs"
     assert cli.main(["figure", "compare", *map(str, files), "--out", str(out)]) == 0
     assert (out / "fig_compare_a_vs_b_vs_c.png").is_file()

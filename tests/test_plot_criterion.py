@@ -52,13 +52,23 @@ def run_dataset():
     laps = np.arange(1, beta.shape[0] + 1)
     dims = ("lap", "step")
     return xr.Dataset(
-        {"beta": (dims, beta), "r": (dims, r), "rho_r": (dims, rho), "valid": (dims, valid),
-         "max_abs_beta_deg": ("lap", np.degrees(np.abs(beta)).max(axis=1)),
-         "max_rho_r": ("lap", rho.max(axis=1))},
+        {
+            "beta": (dims, beta),
+            "r": (dims, r),
+            "rho_r": (dims, rho),
+            "valid": (dims, valid),
+            "max_abs_beta_deg": ("lap", np.degrees(np.abs(beta)).max(axis=1)),
+            "max_rho_r": ("lap", rho.max(axis=1)),
+        },
         coords={"lap": laps, "step": np.arange(beta.shape[1])},
-        attrs={"Ts": DT, "beta_th_rad": math.radians(8.0), "r_th": 0.45, "rho_th": 0.82,
-               "t_d": 0.3},
-    )  # fmt: skip
+        attrs={
+            "Ts": DT,
+            "beta_th_rad": math.radians(8.0),
+            "r_th": 0.45,
+            "rho_th": 0.82,
+            "t_d": 0.3,
+        },
+    )
 
 
 def test_joint_margin_is_the_detector_label_on_planted_laps():
@@ -91,8 +101,12 @@ def test_joint_margin_is_the_detector_label_on_random_laps(seed):
     r = level(0.0, 1.0, 0.05)
     rho = level(0.5, 1.1, 0.03)
     valid = np.arange(shape[1]) < rng.integers(5, shape[1], shape[0])[:, None]
-    for b_th, r_th, rho_th, t_d in ((8.0, 0.45, 0.82, 0.3), (6.0, 0.5, 0.9, 0.05),
-                                    (5.0, 0.0, 0.75, 0.5), (0.0, 0.3, 0.6, 0.15)):  # fmt: skip
+    for b_th, r_th, rho_th, t_d in (
+        (8.0, 0.45, 0.82, 0.3),
+        (6.0, 0.5, 0.9, 0.05),
+        (5.0, 0.0, 0.75, 0.5),
+        (0.0, 0.3, 0.6, 0.15),
+    ):
         p = DetectorParams(beta_th_rad=math.radians(b_th), r_th=r_th, rho_th=rho_th, t_d=t_d)
         det = np.asarray(detect_laps(beta, r, rho, valid, p, DT)["is_drift_lap"])
         held = sustained_criterion(beta, r, rho, valid, p, DT)
@@ -145,8 +159,9 @@ def test_markers_inside_the_region_are_the_detector_drift_laps():
     # at looser thresholds lap 2 (5 samples) becomes drift, and the plane follows
     loose = {"beta_th_deg": 8.0, "r_th": 0.45, "rho_th": 0.82, "t_d": 0.25}
     c = lap_criterion(ds, loose)
-    det = detect_laps(ds.beta.values, ds.r.values, ds.rho_r.values, ds.valid.values,
-                      DetectorParams(t_d=0.25), DT)  # fmt: skip
+    det = detect_laps(
+        ds.beta.values, ds.r.values, ds.rho_r.values, ds.valid.values, DetectorParams(t_d=0.25), DT
+    )
     assert bool(det["is_drift_lap"][1])
     np.testing.assert_array_equal((c["state"] >= 1) & (c["rho"] >= 1), det["is_drift_lap"])
     matplotlib.pyplot.close(fig)
@@ -171,8 +186,9 @@ def test_study_plane_and_explorer_agree_with_the_detector():
     final_drift = labels.is_drift[np.arange(6), np.arange(6)]
     assert final_drift.tolist() == [True, False, False, True, False, False]
     assert np.array_equal(c["events"] == "D", final_drift)
-    _, _, art = plot_criterion_plane(c["state"], c["rho"], c["labels"], events=c["events"],
-                                     joint=c["joint"])  # fmt: skip
+    _, _, art = plot_criterion_plane(
+        c["state"], c["rho"], c["labels"], events=c["events"], joint=c["joint"]
+    )
     np.testing.assert_array_equal(_inside(art), final_drift)
     # the peaks put lap 3's instance inside: the plane this replaces misread it
     assert c["beta_ratio"][2] > 1 and c["rho_ratio"][2] > 1 and not final_drift[2]
@@ -190,8 +206,9 @@ def test_labels_placed_on_any_canvas_apart_from_each_other():
     FigureCanvasBase(fig)
     ax = fig.add_subplot()
     # two points close enough that labels on the same side would overlap
-    _, _, art = plot_criterion_plane([1.2, 1.28, 0.5], [1.1, 1.12, 0.6], ["mu = 0.3", "mu = 0.4",
-                                     "mu = 0.6"], ax=ax)  # fmt: skip
+    _, _, art = plot_criterion_plane(
+        [1.2, 1.28, 0.5], [1.1, 1.12, 0.6], ["mu = 0.3", "mu = 0.4", "mu = 0.6"], ax=ax
+    )
     boxes = [t.get_window_extent() for t in art["labels"]]
     assert len(boxes) == 3
     assert not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1 :])

@@ -52,8 +52,14 @@ def test_lap_overview(run):
     assert art["bars"][0].get_hatch() == "///"
     assert len(art["rejected"]) == 1  # lap 1
     joint = art["joint"][0].get_ydata()
-    det = detect_laps(ds.beta.values, ds.r.values, ds.rho_r.values, ds.valid.values,
-                      DetectorParams(), float(ds.attrs["Ts"]))  # fmt: skip
+    det = detect_laps(
+        ds.beta.values,
+        ds.r.values,
+        ds.rho_r.values,
+        ds.valid.values,
+        DetectorParams(),
+        float(ds.attrs["Ts"]),
+    )
     # lap 1 drifts but is rejected; the joint line says what the detector says
     np.testing.assert_array_equal(joint >= 1.0, det["is_drift_lap"])
     assert list(art["joint"][1].get_xdata()) == [1, 2]
@@ -89,8 +95,10 @@ def test_state_control_against_arc_length_and_time(run):
 def _run_with_events(events, first):
     laps = np.arange(1, len(events) + 1)
     eta = np.where(laps >= 3, 1.0, np.nan)
-    return xr.Dataset({"event": ("lap", list(events)), "eta": ("lap", eta),
-                       "first_drift_lap": ((), first)}, coords={"lap": laps})  # fmt: skip
+    return xr.Dataset(
+        {"event": ("lap", list(events)), "eta": ("lap", eta), "first_drift_lap": ((), first)},
+        coords={"lap": laps},
+    )
 
 
 def test_phase_plane_laps_come_from_the_run():
@@ -148,8 +156,10 @@ def test_the_run_draws_and_prints_its_minimum_time_lap(run):
     fig, _, art = lap_plots.plot_lap_overview(failed, track)
     assert art["bound"] == []
     plt.close(fig)
-    assert ("minimum-time lap: failed: IPOPT did not converge (Maximum_CpuTime_Exceeded)"
-            in run_summary(failed))  # fmt: skip
+    assert (
+        "minimum-time lap: failed: IPOPT did not converge (Maximum_CpuTime_Exceeded)"
+        in run_summary(failed)
+    )
 
 
 def test_fig6_panel_letters_stay_off_the_steering_limit(run):

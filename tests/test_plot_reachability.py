@@ -17,10 +17,14 @@ def _rds(track, v):
     s = np.linspace(0.0, float(track.length), 800)
     dims = ("lap", "step")
     return xr.Dataset(
-        {"s": (dims, np.tile(s, (2, 1))), "v": (dims, np.outer(v, np.ones(s.size))),
-         "valid": (dims, np.ones((2, s.size), bool))},
-        coords={"lap": [1, 2]}, attrs={"mu": 0.6, "g": 9.81},
-    )  # fmt: skip
+        {
+            "s": (dims, np.tile(s, (2, 1))),
+            "v": (dims, np.outer(v, np.ones(s.size))),
+            "valid": (dims, np.ones((2, s.size), bool)),
+        },
+        coords={"lap": [1, 2]},
+        attrs={"mu": 0.6, "g": 9.81},
+    )
 
 
 def test_straights_are_masked_and_the_scale_ends_at_the_data():

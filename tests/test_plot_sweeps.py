@@ -28,10 +28,12 @@ from jaxdrift.sim.results import annotate  # noqa: E402
 def _grid_fields(run):
     """The per-sample and per-lap fields a grid report counts (nothing failed)."""
     n = run.sizes["lap"], run.sizes["step"]
-    return run.assign(mode=(("lap", "step"), np.ones(n, np.int64)),
-                      qp_status=(("lap", "step"), np.zeros(n, np.int64)),
-                      reject_reason=("lap", np.where(run.accepted.values, "", "track margin")),
-                      min_track_margin=("lap", np.full(n[0], 0.2)))  # fmt: skip
+    return run.assign(
+        mode=(("lap", "step"), np.ones(n, np.int64)),
+        qp_status=(("lap", "step"), np.zeros(n, np.int64)),
+        reject_reason=("lap", np.where(run.accepted.values, "", "track margin")),
+        min_track_margin=("lap", np.full(n[0], 0.2)),
+    )
 
 
 def _grid(cells, x="lambda_x", xs=(0.0, 1.0), y="mu", ys=(0.6, 0.8)):
@@ -90,8 +92,10 @@ def test_two_by_two_grid_reads_as_its_values(tmp_path, captured):
     # (b): the lap times differ, so do their labels, and each label is its cell's value
     b = _panel(fig, "(b)")
     last = view.lap_var("lap_time")[..., -1]
-    labels = {(round(t.get_position()[0], 6), round(t.get_position()[1], 6)): t.get_text()
-              for t in b.texts}  # fmt: skip
+    labels = {
+        (round(t.get_position()[0], 6), round(t.get_position()[1], 6)): t.get_text()
+        for t in b.texts
+    }
     assert len(set(labels.values())) == np.unique(last).size == 4
     for i, lx in enumerate(view.coords["lambda_x"]):
         for j, mu in enumerate(view.coords["mu"]):
@@ -115,8 +119,10 @@ def test_first_drift_scale_spans_the_laps_that_drift(tmp_path, captured):
 
 def test_axis_labels_carry_long_name_and_units(tmp_path, captured):
     # an axis the report has no label of its own for: the stored attributes name it
-    ds = annotate(stack([make_run(lap_time0=t) for t in (30.0, 31.0)], "controller.beta_max",
-                        [0.5, 0.66]), swept=("controller.beta_max",))  # fmt: skip
+    ds = annotate(
+        stack([make_run(lap_time0=t) for t in (30.0, 31.0)], "controller.beta_max", [0.5, 0.66]),
+        swept=("controller.beta_max",),
+    )
     spec = spec_for("sweep", tmp_path, {"controller.beta_max": [0.5, 0.66]})
     sweep_report.write(spec, ds, tmp_path)
     fig = captured["fig_sweep_laps"]
@@ -175,8 +181,12 @@ def test_overview_of_a_sweep_is_not_a_strip(friction):
 
 
 def test_a_two_by_two_sweep_is_one_figure_of_four_lines(tmp_path, captured):
-    ds = _grid([[dict(lap_time0=30.0), dict(lap_time0=30.5)],
-                [dict(lap_time0=31.0), dict(drift={5: 8}, lap_time0=31.5)]])  # fmt: skip
+    ds = _grid(
+        [
+            [dict(lap_time0=30.0), dict(lap_time0=30.5)],
+            [dict(lap_time0=31.0), dict(drift={5: 8}, lap_time0=31.5)],
+        ]
+    )
     spec = spec_for("sweep", tmp_path, {"lambda_x": [0.0, 1.0], "mu": [0.6, 0.8]})
     sweep_report.write(spec, ds, tmp_path)
     assert [k for k in captured if k.startswith("fig_sweep_laps")] == ["fig_sweep_laps"]

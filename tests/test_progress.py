@@ -24,10 +24,21 @@ def test_a_study_reports_laps_from_inside_its_chunk_in_a_worker_process(tmp_path
     """One chunk of two instances, three laps each, in a worker process: the callback sees
     laps finish one by one (more calls than chunks), counts never go down, and it ends at
     instance-laps in all; no marker is left behind."""
-    spec = parse_spec({"name": "p", "kind": "sweep", "track": "stadium", "laps": 3,
-                       "backend": "daqp", "scheduler": "processes", "workers": 1,
-                       "chunk_size": 2, "bound": False, "output": str(tmp_path / "p"),
-                       "sweep": {"mu": [0.6, 1.0]}})  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "p",
+            "kind": "sweep",
+            "track": "stadium",
+            "laps": 3,
+            "backend": "daqp",
+            "scheduler": "processes",
+            "workers": 1,
+            "chunk_size": 2,
+            "bound": False,
+            "output": str(tmp_path / "p"),
+            "sweep": {"mu": [0.6, 1.0]},
+        }
+    )
     calls = []
     run_study(spec, progress=lambda done, total: calls.append((done, total)), log=lambda *a: None)
     done = np.array([c[0] for c in calls])
@@ -77,8 +88,14 @@ def test_the_time_left_is_measured_after_compilation_and_weighs_shorter_laps():
     first: after two laps of 10 s each the time left is 10 s. A mean rate over the elapsed
     time would say 25 s (50 s for 2 laps); equal laps from the measured rate, 20 s."""
     clock, ready = _Clock(), []
-    bar, out = _bar(total=4, desc="run", weights=[1, 1, 0.5, 0.5], compiled=lambda: bool(ready),
-                    tick_s=60, clock=clock)  # fmt: skip
+    bar, out = _bar(
+        total=4,
+        desc="run",
+        weights=[1, 1, 0.5, 0.5],
+        compiled=lambda: bool(ready),
+        tick_s=60,
+        clock=clock,
+    )
     clock.t = 30.0
     ready.append(True)
     bar.update(0)  # the first look after compilation starts the measured rate
@@ -107,8 +124,15 @@ def test_a_run_that_stops_stepping_says_compiling_and_that_time_is_not_measured(
     """The learning laps compile at lap 2's end (tens of seconds without a step): the bar
     says so, and its rate leaves that time out (before: the time left grew through it)."""
     clock, steps = _Clock(), [0]
-    bar, _ = _bar(total=4, desc="run", compiled=lambda: True, steps=lambda: steps[0],
-                  lap_steps=100, tick_s=60, clock=clock)  # fmt: skip
+    bar, _ = _bar(
+        total=4,
+        desc="run",
+        compiled=lambda: True,
+        steps=lambda: steps[0],
+        lap_steps=100,
+        tick_s=60,
+        clock=clock,
+    )
     bar._postfix()  # compiled: the measured rate starts at t = 0
     for _ in range(10):  # lap 1: 100 steps in 10 s
         clock.t += 1.0
@@ -133,8 +157,14 @@ def test_a_study_bar_says_compiling_while_its_chunks_stand_still_and_leaves_it_o
     climbed 0:15 -> 3:28 through it (the job ended 8 s later). The chunks' steps now tell
     it when they stand still: it says compiling and leaves that time out."""
     clock = _Clock()
-    bar, out = _bar(total=20, desc="study", instances=4, tick_s=60, clock=clock,
-                    waiting="starting workers and compiling")  # fmt: skip
+    bar, out = _bar(
+        total=20,
+        desc="study",
+        instances=4,
+        tick_s=60,
+        clock=clock,
+        waiting="starting workers and compiling",
+    )
     assert bar._postfix() == "starting workers and compiling"
     steps = 400
     bar.driven(steps)
@@ -209,8 +239,10 @@ def test_a_chunk_s_marker_carries_its_steps_to_the_study_bar(tmp_path):
     import time
     from types import SimpleNamespace
 
-    a, b = (SimpleNamespace(index=i, path=tmp_path / f"chunk_{i:05d}.nc", instances=[0, 1])
-            for i in (0, 1))  # fmt: skip
+    a, b = (
+        SimpleNamespace(index=i, path=tmp_path / f"chunk_{i:05d}.nc", instances=[0, 1])
+        for i in (0, 1)
+    )
     fed = []
 
     class Report:

@@ -69,8 +69,10 @@ def test_grids_monotonic_in_mu():
 
 def _drive_rhs(vp):
     # Independent numpy transcription of eqs. (5)-(6) at full drive, as d(v^2)/ds.
-    p = {k: float(getattr(vp, k)) for k in ("mu", "m", "g", "F_d_max", "P_max", "v_eps",
-                                             "c_rr", "c_d", "v_rr")}  # fmt: skip
+    p = {
+        k: float(getattr(vp, k))
+        for k in ("mu", "m", "g", "F_d_max", "P_max", "v_eps", "c_rr", "c_d", "v_rr")
+    }
 
     def rhs(s, w):
         v = math.sqrt(max(w[0], 0.0))
@@ -85,8 +87,15 @@ def test_straight_matches_ode(track, vehicle, bound):
     seg_end = float(track.seg_length[0])  # start/finish straight, 18.6 m
     s = np.asarray(bound.s)
     on = s <= seg_end + 1e-12  # the last node is the joint, capped by the corner
-    sol = solve_ivp(_drive_rhs(vehicle), (0.0, seg_end), [0.5**2], t_eval=s[on],
-                    rtol=1e-11, atol=1e-12, method="LSODA")  # fmt: skip
+    sol = solve_ivp(
+        _drive_rhs(vehicle),
+        (0.0, seg_end),
+        [0.5**2],
+        t_eval=s[on],
+        rtol=1e-11,
+        atol=1e-12,
+        method="LSODA",
+    )
     v_ref = np.sqrt(sol.y[0])
     np.testing.assert_allclose(np.asarray(bound.v_forward)[on][:-1], v_ref[:-1], rtol=2e-6)
     assert float(bound.v_forward[int(on.sum()) - 1]) == pytest.approx(
@@ -134,8 +143,9 @@ def test_vmap_over_mu_equals_loop(track, vehicle):
     batched = rc.speed_bound_over_mu(track, vehicle, mu, v_entry=1.0, ds=0.05)
     vp_b = jaxdrift.VehicleParams(mu=mu)
     in_axes = jaxdrift.params.in_axes_of(vp_b)
-    direct = jax.vmap(lambda p: rc.attainable_speed_bound(track, p, 1.0, ds=0.05),
-                      in_axes=(in_axes,))(vp_b)  # fmt: skip
+    direct = jax.vmap(
+        lambda p: rc.attainable_speed_bound(track, p, 1.0, ds=0.05), in_axes=(in_axes,)
+    )(vp_b)
     for i, m in enumerate(mu):
         one = rc.attainable_speed_bound(track, jaxdrift.VehicleParams(mu=m), 1.0, ds=0.05)
         for name in ("v_bound", "seg_v_entry", "seg_ratio"):
@@ -161,12 +171,16 @@ def _fake_run(track, mu=0.6, n_laps=4, T=420):
         valid[i, :n] = True
     cfg = {"vehicle": {"mu": mu, "g": G}, "controller": {"v_max": 10.0}}
     return xr.Dataset(
-        {"v": (("lap", "step"), v), "s": (("lap", "step"), s), "valid": (("lap", "step"), valid),
-         "accepted": (("lap",), np.ones(n_laps, bool)),
-         "event": (("lap",), np.array(["G"] * n_laps))},
+        {
+            "v": (("lap", "step"), v),
+            "s": (("lap", "step"), s),
+            "valid": (("lap", "step"), valid),
+            "accepted": (("lap",), np.ones(n_laps, bool)),
+            "event": (("lap",), np.array(["G"] * n_laps)),
+        },
         coords={"lap": np.arange(1, n_laps + 1), "step": np.arange(T)},
         attrs={"mu": mu, "config": json.dumps(cfg)},
-    )  # fmt: skip
+    )
 
 
 def test_run_reachability(track):
@@ -205,8 +219,9 @@ def test_plots_return_artists(track):
     fig2, ax2, art2 = pr.plot_ratio_grid(mu, kappa, rc.ratio_grid(mu, kappa, 2.9), v_att=2.9)
     assert art2["unit_contour"] is not None and "(1/m)" in ax2.get_ylabel()
     v = jnp.linspace(2.0, 4.0, 41)
-    fig3, ax3, art3 = pr.plot_unit_contour(mu, v, rc.ratio_grid_mu_v(mu, v, HAIRPIN),
-                                           v_marks=(2.9, 3.04))  # fmt: skip
+    fig3, ax3, art3 = pr.plot_unit_contour(
+        mu, v, rc.ratio_grid_mu_v(mu, v, HAIRPIN), v_marks=(2.9, 3.04)
+    )
     assert art3["unit_contour"] is not None and "0.667" in ax3.get_title()
     assert len(art3["marks"]) == 4
     for f in (fig, fig2, fig3):

@@ -39,7 +39,9 @@ def test_corners_closer_than_the_gap_are_one(rc):
     assert [rc.kind_of(r) for _, _, r in joined] == ["medium", "medium"]
     assert joined[0][1] - joined[0][0] == pytest.approx(2 * q + 1.0, abs=0.01)
     # the start line inside a corner: the run across it is still one corner
-    shifted = track_from_segments([0.5 * q, 1.0, q, 4.0, q, 1.0, q, 4.0, 0.5 * q],
-                                  [1 / 3, 0, 1 / 3, 0, 1 / 3, 0, 1 / 3, 0, 1 / 3])  # fmt: skip
+    shifted = track_from_segments(
+        [0.5 * q, 1.0, q, 4.0, q, 1.0, q, 4.0, 0.5 * q],
+        [1 / 3, 0, 1 / 3, 0, 1 / 3, 0, 1 / 3, 0, 1 / 3],
+    )
     cs = rc.corners(shifted)
     assert len(cs) == 2 and cs[0][1] < cs[0][0]  # the first wraps across the line

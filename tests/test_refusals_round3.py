@@ -47,16 +47,23 @@ def no_work(monkeypatch):
 
 
 def _spec(tmp_path, **keys):
-    data = dict(name="r3", kind="sweep", track="stadium", laps=3, scheduler="serial",
-                bound=False, output=str(tmp_path / "out"), sweep={"mu": [0.6]})  # fmt: skip
+    data = dict(
+        name="r3",
+        kind="sweep",
+        track="stadium",
+        laps=3,
+        scheduler="serial",
+        bound=False,
+        output=str(tmp_path / "out"),
+        sweep={"mu": [0.6]},
+    )
     return parse_spec({**data, **keys})
 
 
 # --- --settle-tol / settle_tol without the 'settled' rule -----------------------------------
 
 
-def test_settle_tol_without_the_settled_rule_is_refused_naming_the_flag(tmp_path, capsys,
-                                                                       no_work):  # fmt: skip
+def test_settle_tol_without_the_settled_rule_is_refused_naming_the_flag(tmp_path, capsys, no_work):
     spec = _spec(tmp_path, settle_tol=0.01)
     with pytest.raises(commands.UsageError) as err:
         commands.preflight(spec, Namespace(yes=True, settle_tol=0.01), None, "--out")
@@ -70,16 +77,32 @@ def test_settle_tol_without_the_settled_rule_is_refused_naming_the_flag(tmp_path
 
 def test_settle_tol_with_the_settled_rule_or_a_resolved_spec_passes(tmp_path, capsys, no_work):
     for stop in (["settled"], ["first_drift", "settled"]):
-        commands.preflight(_spec(tmp_path, stop=stop, settle_tol=0.01), Namespace(yes=True), None,
-                       "output")  # fmt: skip
+        commands.preflight(
+            _spec(tmp_path, stop=stop, settle_tol=0.01), Namespace(yes=True), None, "output"
+        )
     # spec.json keeps the default tolerance beside any stop rule: read back, it is no mistake
     resolved = _spec(tmp_path, stop=["first_drift"], settle_tol=1e-3)
     commands.preflight(resolved, Namespace(yes=True), None, "output")
 
 
 def test_sweep_settle_tol_without_settled_exits_2_in_one_line(tmp_path, capsys, no_work):
-    rc = cli.main(["sweep", "--mu", "0.6", "--settle-tol", "0.01", "--track", "stadium", "--laps",
-                   "3", "--scheduler", "serial", "--out", str(tmp_path / "o")])  # fmt: skip
+    rc = cli.main(
+        [
+            "sweep",
+            "--mu",
+            "0.6",
+            "--settle-tol",
+            "0.01",
+            "--track",
+            "stadium",
+            "--laps",
+            "3",
+            "--scheduler",
+            "serial",
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
     one_line(capsys, rc, "jaxdrift sweep: --settle-tol 0.01 applies to the 'settled' stop rule")
     assert not (tmp_path / "o").exists()
 
@@ -123,31 +146,49 @@ def test_mf_E_below_every_bound_and_in_a_sweep_axis_is_refused():
 # --- the Python API: paths, axes and flags of the wrong type --------------------------------
 
 
-@pytest.mark.parametrize("call, message", [
-    (lambda out: jaxdrift.open_dataset(123), "path = 123; allowed: a file path"),
-    (lambda out: jaxdrift.open_dataset(None), "path = None; allowed: a file path"),
-    (lambda out: jaxdrift.study(123), "spec = 123; allowed: a spec file path"),
-    (lambda out: jaxdrift.study(["a.toml"]), "spec = ['a.toml']; allowed: a spec file path"),
-    (lambda out: jaxdrift.study({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]}},
-                                out=123), "out = 123; allowed: a folder path"),
-    (lambda out: jaxdrift.run(out=123), "out = 123; allowed: a folder path"),
-    (lambda out: jaxdrift.run(out=out, track=123), "track = 123; allowed: a track name"),
-    (lambda out: jaxdrift.run(out=out, track=None), "track = None; allowed: a track name"),
-    (lambda out: jaxdrift.sweep("mu", out=out), "axes = 'mu'; allowed: a dict of axis name"),
-    (lambda out: jaxdrift.sweep(["mu"], out=out), "axes = ['mu']; allowed: a dict"),
-    (lambda out: jaxdrift.sweep({"mu": [0.6]}, out=123), "out = 123; allowed: a folder path"),
-    (lambda out: jaxdrift.sweep({"mu": [0.6]}, out=out, controller="N"),
-     "controller = 'N'; allowed: a dict"),
-    (lambda out: jaxdrift.run(out=out, bound="no"), "bound = 'no'; allowed: True, False"),
-    (lambda out: jaxdrift.sweep({"mu": [0.6]}, out=out, bound="no"),
-     "bound = 'no'; allowed: True, False"),
-    (lambda out: jaxdrift.sweep({"mu": [0.6]}, out=out, yes="no"),
-     "yes = 'no'; allowed: True, False"),
-    (lambda out: jaxdrift.study({"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]}},
-                                out=out, recompute=1), "recompute = 1; allowed: True, False"),
-])  # fmt: skip
-def test_the_api_refuses_wrong_types_with_a_value_error_naming_them(call, message, tmp_path,
-                                                                    no_work):  # fmt: skip
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda out: jaxdrift.open_dataset(123), "path = 123; allowed: a file path"),
+        (lambda out: jaxdrift.open_dataset(None), "path = None; allowed: a file path"),
+        (lambda out: jaxdrift.study(123), "spec = 123; allowed: a spec file path"),
+        (lambda out: jaxdrift.study(["a.toml"]), "spec = ['a.toml']; allowed: a spec file path"),
+        (
+            lambda out: jaxdrift.study(
+                {"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]}}, out=123
+            ),
+            "out = 123; allowed: a folder path",
+        ),
+        (lambda out: jaxdrift.run(out=123), "out = 123; allowed: a folder path"),
+        (lambda out: jaxdrift.run(out=out, track=123), "track = 123; allowed: a track name"),
+        (lambda out: jaxdrift.run(out=out, track=None), "track = None; allowed: a track name"),
+        (lambda out: jaxdrift.sweep("mu", out=out), "axes = 'mu'; allowed: a dict of axis name"),
+        (lambda out: jaxdrift.sweep(["mu"], out=out), "axes = ['mu']; allowed: a dict"),
+        (lambda out: jaxdrift.sweep({"mu": [0.6]}, out=123), "out = 123; allowed: a folder path"),
+        (
+            lambda out: jaxdrift.sweep({"mu": [0.6]}, out=out, controller="N"),
+            "controller = 'N'; allowed: a dict",
+        ),
+        (lambda out: jaxdrift.run(out=out, bound="no"), "bound = 'no'; allowed: True, False"),
+        (
+            lambda out: jaxdrift.sweep({"mu": [0.6]}, out=out, bound="no"),
+            "bound = 'no'; allowed: True, False",
+        ),
+        (
+            lambda out: jaxdrift.sweep({"mu": [0.6]}, out=out, yes="no"),
+            "yes = 'no'; allowed: True, False",
+        ),
+        (
+            lambda out: jaxdrift.study(
+                {"name": "x", "kind": "sweep", "sweep": {"mu": [0.6]}}, out=out, recompute=1
+            ),
+            "recompute = 1; allowed: True, False",
+        ),
+    ],
+)
+def test_the_api_refuses_wrong_types_with_a_value_error_naming_them(
+    call, message, tmp_path, no_work
+):
     with pytest.raises(ValueError) as err:
         call(tmp_path / "out")
     assert str(err.value).startswith(message) and "\n" not in str(err.value)
@@ -179,14 +220,17 @@ def bad_files(tmp_path):
     return tmp_path
 
 
-@pytest.mark.parametrize("name, words", [
-    ("garbage.nc", "is not a NetCDF-4 (HDF5) file"),
-    ("empty.nc", "is not a NetCDF-4 (HDF5) file"),
-    ("truncated.nc", "cannot be read as NetCDF-4 (truncated file"),
-    ("folder.nc", "is a folder, not a run or study file"),
-    ("missing.nc", "no such file"),
-    ("plain.h5", "is not a jaxdrift run or study file"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "name, words",
+    [
+        ("garbage.nc", "is not a NetCDF-4 (HDF5) file"),
+        ("empty.nc", "is not a NetCDF-4 (HDF5) file"),
+        ("truncated.nc", "cannot be read as NetCDF-4 (truncated file"),
+        ("folder.nc", "is a folder, not a run or study file"),
+        ("missing.nc", "no such file"),
+        ("plain.h5", "is not a jaxdrift run or study file"),
+    ],
+)
 def test_open_dataset_names_the_file_in_its_own_words(bad_files, name, words):
     path = bad_files / name
     with warnings.catch_warnings():
@@ -223,9 +267,11 @@ def run_file(tmp_path_factory):
     data = {"X": 3.0 * np.cos(ring), "Y": 1.5 * np.sin(ring), "psi": ring + np.pi / 2,
             "v": same(1.2), "beta": same(0.05), "valid": same(True),
             "sustained_drift": same(False)}  # fmt: skip
-    ds = xr.Dataset({k: (("lap", "step"), v) for k, v in data.items()},
-                    coords={"lap": laps, "step": np.arange(steps)},
-                    attrs={"track": "stadium", "Ts": 0.05})  # fmt: skip
+    ds = xr.Dataset(
+        {k: (("lap", "step"), v) for k, v in data.items()},
+        coords={"lap": laps, "step": np.arange(steps)},
+        attrs={"track": "stadium", "Ts": 0.05},
+    )
     ds["lap_time"] = ("lap", np.full(len(laps), steps * 0.05))
     path = tmp_path_factory.mktemp("run") / "run.nc"
     store.save_dataset(ds, path)
@@ -253,16 +299,32 @@ def test_animate_refuses_a_lap_given_twice(run_file, tmp_path, capsys):
     ds, track, path = run_file
     with pytest.raises(animate.AnimationError, match=r"^lap 3 is listed twice in laps \[3, 3\]"):
         animate.animate_laps(ds, [3, 3], track=track, max_frames=2, dpi=20)
-    rc = cli.main(["figure", "animate", str(path), "--laps", "3", "3", "--frames", "2",
-                   "--out", str(tmp_path / "fig")])  # fmt: skip
+    rc = cli.main(
+        [
+            "figure",
+            "animate",
+            str(path),
+            "--laps",
+            "3",
+            "3",
+            "--frames",
+            "2",
+            "--out",
+            str(tmp_path / "fig"),
+        ]
+    )
     one_line(capsys, rc, "jaxdrift figure: --laps 3 3: lap 3 is given twice; give each lap once")
     assert not (tmp_path / "fig").exists() or not list((tmp_path / "fig").iterdir())
 
 
 def test_figure_tire_refuses_a_file_and_laps(tmp_path, capsys):
     rc = cli.main(["figure", "tire", "results/main/run.nc", "--out", str(tmp_path / "f")])
-    one_line(capsys, rc, "jaxdrift figure: tire draws the tyre law at --mu and reads no file; "
-             "got results/main/run.nc")  # fmt: skip
+    one_line(
+        capsys,
+        rc,
+        "jaxdrift figure: tire draws the tyre law at --mu and reads no file; "
+        "got results/main/run.nc",
+    )
     rc = cli.main(["figure", "tire", "--laps", "3", "--out", str(tmp_path / "f")])
     one_line(capsys, rc, "jaxdrift figure: tire has no laps; --laps is for animate and compare")
     assert not (tmp_path / "f").exists() or not list((tmp_path / "f").iterdir())
@@ -280,19 +342,27 @@ def test_bound_refuses_a_repeated_mu_and_a_value_listed_twice(tmp_path, capsys):
         cli._bound_frictions("0.6,0.8,0.6")
     assert cli._bound_frictions("0.6, 0.8") == [0.6, 0.8]
     # (--mesh 3 is refused too, later: the repeated --mu is refused as it is parsed)
-    rc = cli.main(["bound", "--mu", "0.6", "--mu", "0.8", "--mesh", "3", "--out",
-                   str(tmp_path / "b")])  # fmt: skip
-    one_line(capsys, rc, "jaxdrift bound: argument --mu: given twice (0.6, then 0.8); give one "
-             "comma list: --mu 0.6,0.8")  # fmt: skip
+    rc = cli.main(
+        ["bound", "--mu", "0.6", "--mu", "0.8", "--mesh", "3", "--out", str(tmp_path / "b")]
+    )
+    one_line(
+        capsys,
+        rc,
+        "jaxdrift bound: argument --mu: given twice (0.6, then 0.8); give one "
+        "comma list: --mu 0.6,0.8",
+    )
 
 
-@pytest.mark.parametrize("items, words", [
-    (["delta_max=100"], "--limit delta_max=100: 100 rad; allowed: (0, 1.571) rad"),
-    (["delta_max=1.5708"], "allowed: (0, 1.571) rad"),
-    (["delta_max=-0.1"], "allowed: (0, 1.571) rad"),
-    (["delta_max=nan"], "--limit delta_max=nan: nan rad; allowed: (0, 1.571) rad"),
-    (["delta_max=0.3", "delta_max=0.4"], "--limit delta_max is given twice; give it once"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "items, words",
+    [
+        (["delta_max=100"], "--limit delta_max=100: 100 rad; allowed: (0, 1.571) rad"),
+        (["delta_max=1.5708"], "allowed: (0, 1.571) rad"),
+        (["delta_max=-0.1"], "allowed: (0, 1.571) rad"),
+        (["delta_max=nan"], "--limit delta_max=nan: nan rad; allowed: (0, 1.571) rad"),
+        (["delta_max=0.3", "delta_max=0.4"], "--limit delta_max is given twice; give it once"),
+    ],
+)
 def test_bound_limits_outside_their_range_are_refused(items, words):
     with pytest.raises(ValueError) as err:
         cli._bound_limits(items)
@@ -318,15 +388,19 @@ def test_a_tls_key_others_can_read_is_warned_about(tmp_path, capsys, no_work, mo
     with pytest.raises(commands.UsageError, match="is not a PEM certificate"):  # refused after it
         commands.preflight(spec, Namespace(yes=True), tls, "output")
     err = capsys.readouterr().err
-    line = (f"jaxdrift: warning: the TLS key {key} can be read by other users (mode "
-            f"{stat.S_IMODE(key.stat().st_mode):04o}); anyone who reads it can act as this "
-            f"client on the cluster: chmod 600 {key}")  # fmt: skip
+    line = (
+        f"jaxdrift: warning: the TLS key {key} can be read by other users (mode "
+        f"{stat.S_IMODE(key.stat().st_mode):04o}); anyone who reads it can act as this "
+        f"client on the cluster: chmod 600 {key}"
+    )
     assert (line in err) is warned, err
     # a certificate without --tls-key: public, unless the key is appended to it
     cert = tmp_path / "cert.pem"
     cert.chmod(0o644)
-    for text, warned in (("-----BEGIN CERTIFICATE-----\n", False),
-                         ("-----BEGIN PRIVATE KEY-----\n", True)):  # fmt: skip
+    for text, warned in (
+        ("-----BEGIN CERTIFICATE-----\n", False),
+        ("-----BEGIN PRIVATE KEY-----\n", True),
+    ):
         cert.write_text(text)
         with pytest.raises(commands.UsageError):
             commands.preflight(spec, Namespace(yes=True), tls._replace(key=None), "output")
@@ -342,8 +416,10 @@ def test_a_range_whose_span_overflows_is_one_line_without_a_numpy_warning(text):
         warnings.simplefilter("error")
         with pytest.raises(commands.UsageError) as err:
             commands.parse_values(text, "mu")
-    assert str(err.value) == (f"--mu {text}: the distance from start to stop overflows a float; "
-                              "allowed: a range of finite width")  # fmt: skip
+    assert str(err.value) == (
+        f"--mu {text}: the distance from start to stop overflows a float; "
+        "allowed: a range of finite width"
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert commands.parse_values("0.4:1.2:3", "mu") == pytest.approx([0.4, 0.8, 1.2])
@@ -373,11 +449,23 @@ def test_a_raised_boundary_budget_resumes_on_the_stored_rounds(tmp_path, monkeyp
     monkeypatch.setattr(boundary_study, "run_chunk", chunk)
 
     def spec(budget):
-        return parse_spec({"name": "edge", "kind": "boundary", "laps": 6, "track": "stadium",
-                           "output": str(tmp_path), "bound": False,
-                           "sweep": {"mu": {"range": [0.4, 0.6]}},
-                           "boundary": {"target": "drift_within", "budget": budget, "batch": 4,
-                                        "resolution": {"mu": 0.001}}})  # fmt: skip
+        return parse_spec(
+            {
+                "name": "edge",
+                "kind": "boundary",
+                "laps": 6,
+                "track": "stadium",
+                "output": str(tmp_path),
+                "bound": False,
+                "sweep": {"mu": {"range": [0.4, 0.6]}},
+                "boundary": {
+                    "target": "drift_within",
+                    "budget": budget,
+                    "batch": 4,
+                    "resolution": {"mu": 0.001},
+                },
+            }
+        )
 
     assert spec(8).simulation_dict() == spec(16).simulation_dict()
     small = run_study(spec(8), log=lambda *a: None, executor=make_executor("serial"))
@@ -393,10 +481,15 @@ def test_a_raised_boundary_budget_resumes_on_the_stored_rounds(tmp_path, monkeyp
 # --- the control period and the steering limit: physical ranges -----------------------------
 
 
-@pytest.mark.parametrize("field, value, allowed", [
-    ("Ts", 1e-320, "[0.001, 1]"), ("Ts", 2.0, "[0.001, 1]"),
-    ("delta_max", 3.0, "(0, 1.5708)"), ("delta_max", math.pi / 2, "(0, 1.5708)"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "field, value, allowed",
+    [
+        ("Ts", 1e-320, "[0.001, 1]"),
+        ("Ts", 2.0, "[0.001, 1]"),
+        ("delta_max", 3.0, "(0, 1.5708)"),
+        ("delta_max", math.pi / 2, "(0, 1.5708)"),
+    ],
+)
 def test_a_control_period_or_steering_limit_out_of_its_range_is_refused(field, value, allowed):
     want = f"ControllerParams.{field} = {value!r} is out of range; allowed: {allowed}"
     with pytest.raises(ValueError, match=re.escape(want)):
@@ -404,8 +497,22 @@ def test_a_control_period_or_steering_limit_out_of_its_range_is_refused(field, v
 
 
 def test_run_with_a_subnormal_control_period_exits_2_in_one_line(tmp_path, capsys, no_work):
-    rc = cli.main(["run", "--set", "controller.Ts=1e-320", "--laps", "3", "--no-bound",
-                   "--out", str(tmp_path / "o")])  # fmt: skip
-    one_line(capsys, rc, "jaxdrift run: controller.Ts: ControllerParams.Ts = 1e-320 is out of "
-                         "range; allowed: [0.001, 1]")  # fmt: skip
+    rc = cli.main(
+        [
+            "run",
+            "--set",
+            "controller.Ts=1e-320",
+            "--laps",
+            "3",
+            "--no-bound",
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
+    one_line(
+        capsys,
+        rc,
+        "jaxdrift run: controller.Ts: ControllerParams.Ts = 1e-320 is out of "
+        "range; allowed: [0.001, 1]",
+    )
     assert not (tmp_path / "o").exists()

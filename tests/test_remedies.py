@@ -53,8 +53,9 @@ def _qp_at(k, cp, vp, track, X, S, U, safe_set, builder):
     one) and the warm start's inputs. One compile per builder: the parameters are arguments,
     so the tests' controllers (a rate cost, a trust region, the defaults) share it."""
     ss_X, ss_sigma, ss_Q, ss_count = safe_set
-    plan = kernels.follower_rollout(X[k - 5], S[k - 5] % track.length, U[k - 6, 1],
-                                    cp.v_follow, vp, cp, track)  # fmt: skip
+    plan = kernels.follower_rollout(
+        X[k - 5], S[k - 5] % track.length, U[k - 6, 1], cp.v_follow, vp, cp, track
+    )
     Xw, Uw = kernels.warm_start(plan[0], plan[1], False, X[k - 4], vp, cp)
 
     def select(sig, psi):
@@ -62,8 +63,22 @@ def _qp_at(k, cp, vp, track, X, S, U, safe_set, builder):
 
         return select_local(ss_X, ss_sigma, ss_Q, ss_count, sig, psi, cp.n_ss)
 
-    qp, *_ = kernels.qp_from_warm(X[k - 4], U[k - 5, 1], Xw, Uw, S[k - 4], S[k - 4], 0.0, 0,
-                                  select, vp, cp, track, builder, a_prev=U[k - 5, 0])  # fmt: skip
+    qp, *_ = kernels.qp_from_warm(
+        X[k - 4],
+        U[k - 5, 1],
+        Xw,
+        Uw,
+        S[k - 4],
+        S[k - 4],
+        0.0,
+        0,
+        select,
+        vp,
+        cp,
+        track,
+        builder,
+        a_prev=U[k - 5, 0],
+    )
     return qp, Uw
 
 
@@ -73,8 +88,12 @@ def _qps(cp, vp, track, X, S, U, safe_set, builder, warm=False):
     linearised."""
     out = [_qp_at(k, cp, vp, track, X, S, U, safe_set, builder) for k in STEPS]
     qps = [o[0] for o in out]
-    stacked = type(qps[0])(*(None if a[0] is None else np.stack([np.asarray(x) for x in a])
-                             for a in zip(*qps, strict=True)))  # fmt: skip
+    stacked = type(qps[0])(
+        *(
+            None if a[0] is None else np.stack([np.asarray(x) for x in a])
+            for a in zip(*qps, strict=True)
+        )
+    )
     return (stacked, np.stack([np.asarray(o[1]) for o in out])) if warm else stacked
 
 
@@ -82,8 +101,9 @@ def _qps(cp, vp, track, X, S, U, safe_set, builder, warm=False):
 def follower():
     vp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.paper80()
     cp = jaxdrift.ControllerParams()
-    X, S, U = kernels.follower_trajectory(jnp.array([0.0, 0.0, 0.0, 1.2, 0.0, 0.0]), vp, cp,
-                                          track, N_RUN)  # fmt: skip
+    X, S, U = kernels.follower_trajectory(
+        jnp.array([0.0, 0.0, 0.0, 1.2, 0.0, 0.0]), vp, cp, track, N_RUN
+    )
     return vp, track, X, S, U, kernels.follower_safe_set(X, S, N_RUN + 20)
 
 
@@ -114,8 +134,9 @@ def _agree(z, ref, full_j, what):
     J = float(0.5 * z @ (full_j.P @ z) + full_j.q @ z)
     err = abs(J - ref.objective) / max(1.0, abs(ref.objective))
     assert err <= REL_OBJ, f"{what}: objective off by {err:.1e}"
-    np.testing.assert_allclose(z[lay.iu : lay.ie], ref.x[lay.iu : lay.ie], rtol=0, atol=ABS_U,
-                               err_msg=what)  # fmt: skip
+    np.testing.assert_allclose(
+        z[lay.iu : lay.ie], ref.x[lay.iu : lay.ie], rtol=0, atol=ABS_U, err_msg=what
+    )
 
 
 def test_the_rate_cost_is_the_same_in_the_full_and_the_condensed_qp(rate_qps):
@@ -126,8 +147,7 @@ def test_the_rate_cost_is_the_same_in_the_full_and_the_condensed_qp(rate_qps):
     P_u = full.P[0, lay.iu : lay.ie, lay.iu : lay.ie]
     R = np.asarray(cond.rate[0])
     np.testing.assert_allclose(R, np.broadcast_to([RATE["R_da"], RATE["R_ddelta"]], R.shape))
-    np.testing.assert_allclose(P_u, np.diag(cond.H[0, : 2 * lay.N])
-                               + rate_hessian(R), rtol=1e-15)  # fmt: skip
+    np.testing.assert_allclose(P_u, np.diag(cond.H[0, : 2 * lay.N]) + rate_hessian(R), rtol=1e-15)
     assert P_u[1, 3] == -RATE["R_ddelta"] and P_u[0, 2] == -RATE["R_da"]
     np.testing.assert_allclose(cond.f[:, :2], full.q[:, lay.iu : lay.iu + 2])
     assert np.all(cond.f[:, 1] != 0.0)  # the previous steering is not zero on these steps
@@ -152,14 +172,19 @@ def test_every_backend_agrees_with_clarabel_on_qps_with_a_rate_cost(rate_qps):
     full_st = get_backend("structured", structure=structure)
     for j in range(k):
         fj, cj = _instance(full, j), _instance(cond, j)
-        expand = lambda y, c=cj: np.concatenate([np.asarray(c.Gx) @ y[: 2 * N]  # noqa: E731
-                                                 + np.asarray(c.gx), y])  # fmt: skip
+
+        def expand(y, c=cj):
+            return np.concatenate([np.asarray(c.Gx) @ y[: 2 * N] + np.asarray(c.gx), y])
+
         _agree(expand(by_daqp.z[j]), refs[j], fj, f"daqp batch, QP {j}")
         _agree(expand(by_st.z[j]), refs[j], fj, f"structured batch, QP {j}")
         np.testing.assert_array_equal(by_st.z[j], raw.y[j])
         # one-off solves of the full QP: condensed with its band (a dense H, no rate field)
-        for name, be in (("daqp full", full_daqp), ("structured full", full_st),
-                         ("piqp", get_backend("piqp"))):  # fmt: skip
+        for name, be in (
+            ("daqp full", full_daqp),
+            ("structured full", full_st),
+            ("piqp", get_backend("piqp")),
+        ):
             sol = be.solve(QPData(*fj))
             assert sol.status == QPStatus.SOLVED, name
             _agree(sol.x, refs[j], fj, f"{name}, QP {j}")
@@ -174,9 +199,9 @@ def test_every_backend_agrees_with_clarabel_on_qps_with_a_rate_cost(rate_qps):
 def _dense_batch(backend, full):
     """The full QPs condensed with their band in a dense H (what solve(QPData) makes)."""
     parts = [backend.fallback.condense(QPData(*_instance(full, j))) for j in range(len(STEPS))]
-    return CondensedQP(*(None if f[0] is None else np.stack(f)
-                         for f in zip(*parts, strict=True)))._replace(is_eq=None, Gx=None,
-                                                                      gx=None)  # fmt: skip
+    return CondensedQP(
+        *(None if f[0] is None else np.stack(f) for f in zip(*parts, strict=True))
+    )._replace(is_eq=None, Gx=None, gx=None)
 
 
 def test_zero_weights_and_no_trust_region_leave_the_qp_and_its_solution_bit_for_bit(follower):
@@ -202,8 +227,9 @@ def test_zero_weights_and_no_trust_region_leave_the_qp_and_its_solution_bit_for_
     with_rate = jax.device_get(st.batch_solver(N, M)(cond._replace(is_eq=None)))
     without = jax.device_get(st.batch_solver(N, M)(cond._replace(is_eq=None, rate=None)))
     for name in ("y", "ok", "iterations", "objective", "row_mult", "support"):
-        np.testing.assert_array_equal(getattr(with_rate, name), getattr(without, name),
-                                      err_msg=name)  # fmt: skip
+        np.testing.assert_array_equal(
+            getattr(with_rate, name), getattr(without, name), err_msg=name
+        )
 
 
 def test_the_trust_region_bounds_the_steering_around_the_linearisation_point(follower):
@@ -257,8 +283,20 @@ def test_the_speed_sensitivity_scales_the_speed_rows_lateral_entries(follower):
         np.testing.assert_array_equal(A[:, :3], np.asarray(ref[0][:, :3]))  # other rows kept
         np.testing.assert_allclose(pred(A, B, c), pred(*ref), atol=1e-12)
     cp = jaxdrift.ControllerParams(speed_sensitivity=0.0)
-    qp = jax.jit(build_qp)(Xb[0], Ub[0, 1], Xb, Ub, S[330], 0.3, 3.0, jnp.tile(Xb[-1], (32, 1)),
-                  jnp.zeros(32), vp, cp, track)  # fmt: skip
+    qp = jax.jit(build_qp)(
+        Xb[0],
+        Ub[0, 1],
+        Xb,
+        Ub,
+        S[330],
+        0.3,
+        3.0,
+        jnp.tile(Xb[-1], (32, 1)),
+        jnp.zeros(32),
+        vp,
+        cp,
+        track,
+    )
     lay = layout(cp)
     v_rows = 6 * (np.arange(cp.N) + 1) + 3  # dynamics rows of v_1..v_N
     B_cols = lay.iu + 2 * np.arange(cp.N) + 1
@@ -270,14 +308,27 @@ def test_hessian_times_adds_the_rate_cost():
     rate = rng.random((5, 2))
     H = rng.random(13)
     y = rng.standard_normal(13)
-    qp = CondensedQP(H=H, f=None, Aineq=None, lo=None, hi=None, is_eq=None, lb=None, ub=None,
-                     Gx=None, gx=None, c0=None, rate=rate)  # fmt: skip
+    qp = CondensedQP(
+        H=H,
+        f=None,
+        Aineq=None,
+        lo=None,
+        hi=None,
+        is_eq=None,
+        lb=None,
+        ub=None,
+        Gx=None,
+        gx=None,
+        c0=None,
+        rate=rate,
+    )
     full = np.diag(H)
     full[:10, :10] += rate_hessian(rate)
     np.testing.assert_allclose(hessian_times(qp, y), full @ y, rtol=1e-14)
     on_jax = qp._replace(H=jnp.asarray(H), rate=jnp.asarray(rate))
-    np.testing.assert_allclose(np.asarray(hessian_times(on_jax, jnp.asarray(y))), full @ y,
-                               rtol=1e-14)  # fmt: skip
+    np.testing.assert_allclose(
+        np.asarray(hessian_times(on_jax, jnp.asarray(y))), full @ y, rtol=1e-14
+    )
 
 
 @pytest.mark.parametrize(

@@ -75,8 +75,7 @@ def test_common_random_numbers_pair_the_cells_and_replicate_zero_is_the_cell():
     assert np.array_equal(v, np.broadcast_to(1.5 * pert.factors(5), (3, 5)))
     assert [r[0] for r in rows] == [c[0] for c in cells for _ in range(5)]
     # a swept field: each cell's own value is perturbed by the same factors
-    names, rows, values = replicate_rows(["mu"], cells, 4, Perturbation("mu", 1e-3, 1), {},
-                                         {}, {})  # fmt: skip
+    names, rows, values = replicate_rows(["mu"], cells, 4, Perturbation("mu", 1e-3, 1), {}, {}, {})
     assert names == ["mu"]
     v = values.reshape(3, 4)
     assert np.array_equal(v[:, 0], [0.6, 0.7, 0.8])
@@ -86,12 +85,14 @@ def test_common_random_numbers_pair_the_cells_and_replicate_zero_is_the_cell():
 def test_replicate_zero_hands_the_engine_the_unreplicated_values():
     from jaxdrift.sweep.axes import batch_params
 
-    spec = _spec(sweep={"mu": [0.6, 0.8], "controller.beta_max": [0.5, 0.6]},
-                 controller={"r_max": 5.0})  # fmt: skip
+    spec = _spec(
+        sweep={"mu": [0.6, 0.8], "controller.beta_max": [0.5, 0.6]}, controller={"r_max": 5.0}
+    )
     names, cells, eng_names, rows, _ = study_grid(spec)
     plain = batch_params(names, cells, spec.vehicle, spec.controller, spec.model)
-    first = batch_params(eng_names, rows[:: spec.replicates], spec.vehicle, spec.controller,
-                         spec.model)  # fmt: skip
+    first = batch_params(
+        eng_names, rows[:: spec.replicates], spec.vehicle, spec.controller, spec.model
+    )
     for a, b in ((plain[0], first[0]), (plain[2], first[2])):  # plant, controller
         for leaf in type(a).__dataclass_fields__:
             x, y = getattr(a, leaf), getattr(b, leaf)
@@ -102,30 +103,40 @@ def test_replicate_zero_hands_the_engine_the_unreplicated_values():
             assert np.array_equal(x, np.broadcast_to(y, x.shape)), leaf  # bit for bit
     assert plain[1] is None and first[1] is None and plain[3] == first[3]
     # and the others differ from it in the field alone
-    later = batch_params(eng_names, rows[1 :: spec.replicates], spec.vehicle, spec.controller,
-                         spec.model)  # fmt: skip
+    later = batch_params(
+        eng_names, rows[1 :: spec.replicates], spec.vehicle, spec.controller, spec.model
+    )
     assert np.all(np.asarray(later[2].v_follow) != 1.2)
     assert np.array_equal(np.asarray(later[0].mu), np.asarray(first[0].mu))
 
 
 # ------------------------------------------------------------------ spec keys
-@pytest.mark.parametrize("over,match", [
-    (dict(replicates=0), r"replicates = 0; allowed: integer in \[1, 1000\]"),
-    (dict(replicates=1001), r"replicates = 1001; allowed: integer in \[1, 1000\]"),
-    (dict(replicates=2.0), r"replicates = 2.0; allowed"),
-    (dict(replicates=True), r"replicates = True; allowed"),
-    (dict(perturbation={"size": 0.02}), r"perturbation.size = 0.02; allowed: a number in \(0, "),
-    (dict(perturbation={"size": 0}), r"perturbation.size = 0; allowed"),
-    (dict(perturbation={"seed": -1}), r"perturbation.seed = -1; allowed: integer >= 0"),
-    (dict(perturbation={"field": "controller.N"}), "perturbation.field = 'controller.N'; allowed"),
-    (dict(perturbation={"field": "detector.t_d"}), "perturbation.field = 'detector.t_d'"),
-    (dict(perturbation={"field": "tire"}), "perturbation.field = 'tire'; allowed"),
-    (dict(perturbation={"field": "plant.mu"}), "mu and plant.mu both set the plant's mu"),
-    (dict(perturbation={"field": "controller.eta0"}), "is 0 in some cells"),
-    (dict(perturbation={"colour": 1}), r"\[perturbation\] unknown key 'colour'"),
-    (dict(perturbation=3), r"\[perturbation\] must be a table"),
-    (dict(replicates=None, perturbation={"size": 1e-3}), "set replicates = K"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "over,match",
+    [
+        (dict(replicates=0), r"replicates = 0; allowed: integer in \[1, 1000\]"),
+        (dict(replicates=1001), r"replicates = 1001; allowed: integer in \[1, 1000\]"),
+        (dict(replicates=2.0), r"replicates = 2.0; allowed"),
+        (dict(replicates=True), r"replicates = True; allowed"),
+        (
+            dict(perturbation={"size": 0.02}),
+            r"perturbation.size = 0.02; allowed: a number in \(0, ",
+        ),
+        (dict(perturbation={"size": 0}), r"perturbation.size = 0; allowed"),
+        (dict(perturbation={"seed": -1}), r"perturbation.seed = -1; allowed: integer >= 0"),
+        (
+            dict(perturbation={"field": "controller.N"}),
+            "perturbation.field = 'controller.N'; allowed",
+        ),
+        (dict(perturbation={"field": "detector.t_d"}), "perturbation.field = 'detector.t_d'"),
+        (dict(perturbation={"field": "tire"}), "perturbation.field = 'tire'; allowed"),
+        (dict(perturbation={"field": "plant.mu"}), "mu and plant.mu both set the plant's mu"),
+        (dict(perturbation={"field": "controller.eta0"}), "is 0 in some cells"),
+        (dict(perturbation={"colour": 1}), r"\[perturbation\] unknown key 'colour'"),
+        (dict(perturbation=3), r"\[perturbation\] must be a table"),
+        (dict(replicates=None, perturbation={"size": 1e-3}), "set replicates = K"),
+    ],
+)
 def test_spec_refuses_bad_replicate_keys_in_one_line(over, match):
     with pytest.raises(SpecError, match=match) as err:
         _spec(**over)
@@ -174,8 +185,9 @@ def test_summary_of_hand_made_replicates():
     assert got["first_drift_lap_min"].tolist() == [3.0, 3.0]
     assert got["first_drift_lap_max"].tolist() == [4.0, 4.0]
     assert got["lap_time_mean"] == pytest.approx([10.15, 9.25])
-    assert got["lap_time_std"] == pytest.approx([np.std([10, 10.1, 10.2, 10.3], ddof=1),
-                                                 np.std([9.0, 9.5, 9.25], ddof=1)])  # fmt: skip
+    assert got["lap_time_std"] == pytest.approx(
+        [np.std([10, 10.1, 10.2, 10.3], ddof=1), np.std([9.0, 9.5, 9.25], ddof=1)]
+    )
     # along another axis, the same numbers
     again = summarise(first.T, failure.T, time.T, axis=0)
     assert all(np.array_equal(again[k], got[k], equal_nan=True) for k in got)
@@ -201,16 +213,32 @@ def _hand_made(tmp_path):
     eta = np.where(np.arange(L) >= 2, 0.2, np.nan) + np.zeros((2, K, L))
     dims4, dims3 = ("mu", "replicate", "lap", "step"), ("mu", "replicate", "lap")
     ds = xr.Dataset(
-        {"beta": (dims4, beta), "r": (dims4, r), "rho_r": (dims4, rho),
-         "valid": (dims4, np.ones(shape, bool)), "accepted": (dims3, np.ones((2, K, L), bool)),
-         "lap_time": (dims3, lap_time), "eta": (dims3, eta),
-         "failure": (("mu", "replicate"), failure),
-         "first_drift_lap": (("mu", "replicate"), np.full((2, K), -1))},
-        coords={"mu": [0.6, 0.8], "replicate": np.arange(K), "lap": np.arange(1, L + 1),
-                "step": np.arange(T)},
-        attrs={"Ts": 0.05, "swept": "mu", "track": "stadium", "perturbation_field":
-               "controller.v_follow", "perturbation_size": 1e-6, "perturbation_seed": 0},
-    )  # fmt: skip
+        {
+            "beta": (dims4, beta),
+            "r": (dims4, r),
+            "rho_r": (dims4, rho),
+            "valid": (dims4, np.ones(shape, bool)),
+            "accepted": (dims3, np.ones((2, K, L), bool)),
+            "lap_time": (dims3, lap_time),
+            "eta": (dims3, eta),
+            "failure": (("mu", "replicate"), failure),
+            "first_drift_lap": (("mu", "replicate"), np.full((2, K), -1)),
+        },
+        coords={
+            "mu": [0.6, 0.8],
+            "replicate": np.arange(K),
+            "lap": np.arange(1, L + 1),
+            "step": np.arange(T),
+        },
+        attrs={
+            "Ts": 0.05,
+            "swept": "mu",
+            "track": "stadium",
+            "perturbation_field": "controller.v_follow",
+            "perturbation_size": 1e-6,
+            "perturbation_seed": 0,
+        },
+    )
     spec = _spec(laps=4, output=str(tmp_path))
     return spec, ds
 
@@ -254,8 +282,12 @@ def test_reports_show_the_probability_in_tables_csvs_and_maps(tmp_path, monkeypa
     spec, ds = _hand_made(tmp_path)
     paths = write_report(spec, with_summary(ds, StudyView(ds, spec)))
     names = {p.name for p in paths}
-    assert {"sweep_summary.md", "sweep_summary.csv", "fig_drift_probability.png",
-            "sweep_laps_tidy.csv"} <= names  # fmt: skip
+    assert {
+        "sweep_summary.md",
+        "sweep_summary.csv",
+        "fig_drift_probability.png",
+        "sweep_laps_tidy.csv",
+    } <= names
     rows = list(csv.DictReader(open(tmp_path / "sweep_summary.csv")))
     assert [float(r["drift_probability"]) for r in rows] == [0.5, 1.0]
     lo, hi = wilson_interval([2, 3], [4, 3])
@@ -291,8 +323,10 @@ def test_the_map_marks_exactly_the_undecided_cells():
     lo = np.array([[0.0, 0.3], [0.7, 0.55]])
     hi = np.array([[0.2, 0.7], [1.0, 0.6]])
     fig, ax, art = plot_probability_map([0.6, 0.8], ["be_lmpc", "grip"], p, lo, hi)
-    marked = sorted((round(r.get_x() + r.get_width() / 2, 3), round(r.get_y() + 0.5, 3))
-                    for r in art["undecided"])  # fmt: skip
+    marked = sorted(
+        (round(r.get_x() + r.get_width() / 2, 3), round(r.get_y() + 0.5, 3))
+        for r in art["undecided"]
+    )
     assert marked == [(0.6, 1.0)]  # only (0.6, grip): 0.55-0.6 at (0.8, grip) excludes 0.5
     assert art["mesh"].norm.vmin == 0.0 and art["mesh"].norm.vmax == 1.0
     assert [t.get_text() for t in ax.get_yticklabels()] == ["be_lmpc", "grip"]
@@ -306,8 +340,15 @@ def replicated(tmp_path_factory):
     import jaxdrift
 
     out = tmp_path_factory.mktemp("replicated")
-    ds = jaxdrift.sweep({"mu": [0.6, 0.8]}, laps=3, track="stadium", replicates=3,
-                        bound=False, progress=False, out=str(out))  # fmt: skip
+    ds = jaxdrift.sweep(
+        {"mu": [0.6, 0.8]},
+        laps=3,
+        track="stadium",
+        replicates=3,
+        bound=False,
+        progress=False,
+        out=str(out),
+    )
     return out, ds
 
 
@@ -329,8 +370,14 @@ def test_a_replicated_sweep_end_to_end(replicated):
     assert np.all(lt[:, 1:] != lt[:, :1])
     assert np.max(np.abs(lt[:, 1:] - lt[:, :1])) < 1e-3 < abs(lt[0, 0] - lt[1, 0])
     stored = jaxdrift.open_dataset(out / "results.nc")
-    for name in ("drift_probability", "drift_probability_lower", "drift_probability_upper",
-                 "lap_time_mean", "lap_time_std", "first_drift_lap_median"):  # fmt: skip
+    for name in (
+        "drift_probability",
+        "drift_probability_lower",
+        "drift_probability_upper",
+        "lap_time_mean",
+        "lap_time_std",
+        "first_drift_lap_median",
+    ):
         assert stored[name].dims == ("mu",), name
         np.testing.assert_array_equal(stored[name].values, ds[name].values)
     assert stored["replicates_answered"].values.tolist() == [3, 3]
@@ -349,9 +396,19 @@ def _band_run(budget=400, seed=0):
     asked = []
     while req := s.ask():
         asked.append(req)
-        s.tell(req, [[float(np.random.default_rng([round(x * 1e6), k, seed]).random()
-                            < 1 / (1 + np.exp((x - 0.8) / 0.01))) for k in range(k0, k1)]
-                     for x, k0, k1 in req])  # fmt: skip
+        s.tell(
+            req,
+            [
+                [
+                    float(
+                        np.random.default_rng([round(x * 1e6), k, seed]).random()
+                        < 1 / (1 + np.exp((x - 0.8) / 0.01))
+                    )
+                    for k in range(k0, k1)
+                ]
+                for x, k0, k1 in req
+            ],
+        )
     return s, asked
 
 
@@ -368,9 +425,13 @@ def test_band_replicates_only_where_an_interval_straddles_a_level():
     replay.tell(asked[0], outcomes)
     t = replay.table()
     holds = ((t["lower"] <= 0.05) & (t["upper"] >= 0.05)) | (
-        (t["lower"] <= 0.95) & (t["upper"] >= 0.95))  # fmt: skip
-    want = [(x, 4, 8) for x, h, lo, hi in zip(t["x"], holds, t["lower"], t["upper"], strict=True)
-            if h and (hi - lo) / 2 > 0.1]  # fmt: skip
+        (t["lower"] <= 0.95) & (t["upper"] >= 0.95)
+    )
+    want = [
+        (x, 4, 8)
+        for x, h, lo, hi in zip(t["x"], holds, t["lower"], t["upper"], strict=True)
+        if h and (hi - lo) / 2 > 0.1
+    ]
     assert replay.ask() == asked[1] == want
     # deterministic, within its budget, and no point past its cap
     again, asked_again = _band_run()
@@ -418,11 +479,22 @@ def test_band_edges_of_hand_told_points():
 def test_band_rows_perturb_from_the_point_and_leave_replicate_zero():
     from jaxdrift.sweep.boundary_study import band_rows
 
-    spec = parse_spec({"name": "b", "kind": "boundary", "laps": 6, "replicates": 8,
-                       "sweep": {"mu": {"range": [0.5, 0.53]}},
-                       "perturbation": {"field": "mu", "size": 1e-3},
-                       "boundary": {"target": "drift_within", "budget": 48, "batch": 4,
-                                    "resolution": {"mu": 0.005}}})  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "b",
+            "kind": "boundary",
+            "laps": 6,
+            "replicates": 8,
+            "sweep": {"mu": {"range": [0.5, 0.53]}},
+            "perturbation": {"field": "mu", "size": 1e-3},
+            "boundary": {
+                "target": "drift_within",
+                "budget": 48,
+                "batch": 4,
+                "resolution": {"mu": 0.005},
+            },
+        }
+    )
     names, rows, values = band_rows(spec, ["method"], ("be_lmpc",), 0.51, 2, 5)
     f = Perturbation("mu", 1e-3, 0).factors(5)
     assert names == ["method", "mu"] and values == [0.51 * f[k] for k in (2, 3, 4)]
@@ -433,15 +505,18 @@ def test_band_rows_perturb_from_the_point_and_leave_replicate_zero():
     assert [r[1] for r in rows] == [0.51] * 3 and rows[0][2] == 1.2
 
 
-@pytest.mark.parametrize("over,match", [
-    (dict(bound=True), "a band study .* attaches no minimum-time bound"),
-    (dict(replicates=1, boundary={"band": [0.1, 0.9]}), "boundary.band: belongs to a band"),
-    (dict(boundary={"band": [0.9, 0.1]}), r"boundary.band = \[0.9, 0.1\]; allowed"),
-    (dict(boundary={"half_width": 0.6}), r"boundary.half_width = 0.6; allowed: a number in"),
-    (dict(boundary={"start": 9}), r"boundary.start = 9; allowed: integer in \[2, 8\]"),
-    (dict(boundary={"budget": 8}), "below round one's 4 points x 4 replicates"),
-    (dict(boundary={"target": "first_drift_lap", "level": 6.5}), "allowed: drift_within"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "over,match",
+    [
+        (dict(bound=True), "a band study .* attaches no minimum-time bound"),
+        (dict(replicates=1, boundary={"band": [0.1, 0.9]}), "boundary.band: belongs to a band"),
+        (dict(boundary={"band": [0.9, 0.1]}), r"boundary.band = \[0.9, 0.1\]; allowed"),
+        (dict(boundary={"half_width": 0.6}), r"boundary.half_width = 0.6; allowed: a number in"),
+        (dict(boundary={"start": 9}), r"boundary.start = 9; allowed: integer in \[2, 8\]"),
+        (dict(boundary={"budget": 8}), "below round one's 4 points x 4 replicates"),
+        (dict(boundary={"target": "first_drift_lap", "level": 6.5}), "allowed: drift_within"),
+    ],
+)
 def test_band_keys_are_refused_in_one_line(over, match):
     base = {"name": "b", "kind": "boundary", "laps": 6, "replicates": 8,
             "sweep": {"mu": {"range": [0.5, 0.53]}},
@@ -464,15 +539,28 @@ def test_the_band_report_lists_points_and_edges_with_their_ranges(tmp_path, monk
 
     monkeypatch.setattr(report, "save_fig", lambda fig, stem: plt.close(fig) or [])
     s, _ = _band_run()
-    spec = parse_spec({"name": "b", "kind": "boundary", "laps": 6, "replicates": 32,
-                       "output": str(tmp_path), "sweep": {"mu": {"range": [0.6, 1.0]}},
-                       "boundary": {"target": "drift_within", "budget": 400, "batch": 8,
-                                    "resolution": {"mu": 0.005}}})  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "b",
+            "kind": "boundary",
+            "laps": 6,
+            "replicates": 32,
+            "output": str(tmp_path),
+            "sweep": {"mu": {"range": [0.6, 1.0]}},
+            "boundary": {
+                "target": "drift_within",
+                "budget": 400,
+                "batch": 8,
+                "resolution": {"mu": 0.005},
+            },
+        }
+    )
     n = s.used
-    ds = xr.Dataset({"laps_done": ("point", np.full(n, 6))},
-                    coords={"learner": ("point", np.zeros(n, int)),
-                            "round": ("point", np.ones(n, int))},
-                    attrs={"samplers": json.dumps([band_record(s)])})  # fmt: skip
+    ds = xr.Dataset(
+        {"laps_done": ("point", np.full(n, 6))},
+        coords={"learner": ("point", np.zeros(n, int)), "round": ("point", np.ones(n, int))},
+        attrs={"samplers": json.dumps([band_record(s)])},
+    )
     names = {p.name for p in report.write(spec, ds, tmp_path)}
     assert {"band_points.csv", "band_edges.csv", "boundary_summary.csv"} <= names
     edges = list(csv.DictReader(open(tmp_path / "band_edges.csv")))
@@ -511,12 +599,26 @@ def test_a_band_study_runs_in_rounds_and_resumes(tmp_path, monkeypatch):
         return _stand_in_chunk(task)
 
     monkeypatch.setattr(boundary_study, "run_chunk", chunk)
-    spec = parse_spec({"name": "band", "kind": "boundary", "laps": 6, "track": "stadium",
-                       "output": str(tmp_path), "replicates": 16, "bound": False,
-                       "perturbation": {"size": 1e-3}, "chunk_size": 256,
-                       "sweep": {"mu": {"range": [0.48, 0.55]}},
-                       "boundary": {"target": "drift_within", "budget": 400, "batch": 8,
-                                    "resolution": {"mu": 0.0025}}})  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "band",
+            "kind": "boundary",
+            "laps": 6,
+            "track": "stadium",
+            "output": str(tmp_path),
+            "replicates": 16,
+            "bound": False,
+            "perturbation": {"size": 1e-3},
+            "chunk_size": 256,
+            "sweep": {"mu": {"range": [0.48, 0.55]}},
+            "boundary": {
+                "target": "drift_within",
+                "budget": 400,
+                "batch": 8,
+                "resolution": {"mu": 0.0025},
+            },
+        }
+    )
     ds = run_study(spec, log=lambda *a: None, executor=make_executor("serial"))
     (rec,) = json.loads(ds.attrs["samplers"])
     assert rec["method"] == "band" and ds.sizes["point"] <= 400

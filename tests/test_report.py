@@ -49,8 +49,16 @@ def _quick_figures(monkeypatch, request):
     )
 
 
-def make_run(drift=None, rejected=(), T=60, lap_time0=40.0, rho_peak=0.6, beta_peak_deg=6.0,
-             v_peak=2.5, offset=0.0):  # fmt: skip
+def make_run(
+    drift=None,
+    rejected=(),
+    T=60,
+    lap_time0=40.0,
+    rho_peak=0.6,
+    beta_peak_deg=6.0,
+    v_peak=2.5,
+    offset=0.0,
+):
     """One run of N_LAPS laps, ``T - lap`` valid samples per lap (so laps differ in length).
 
     ``drift`` maps lap number -> length (samples) of a drift-set run planted at sample 10
@@ -89,17 +97,35 @@ def make_run(drift=None, rejected=(), T=60, lap_time0=40.0, rho_peak=0.6, beta_p
     beta_deg = np.degrees(np.abs(beta))
     dims, lp = ("lap", "step"), ("lap",)
     ds = xr.Dataset(
-        {"X": (dims, X), "Y": (dims, Y), "s": (dims, s), "e_y": (dims, e_y), "v": (dims, v),
-         "beta": (dims, beta), "r": (dims, r), "rho_r": (dims, rho), "valid": (dims, valid),
-         "accepted": (lp, accepted), "lap_time": (lp, lap_time), "eta": (lp, eta),
-         "event": (lp, np.where(accepted, "G", "X")),
-         "max_abs_beta_deg": (lp, np.nanmax(beta_deg, axis=1)),
-         "max_rho_r": (lp, np.nanmax(rho, axis=1)), "v_max": (lp, np.nanmax(v, axis=1)),
-         "first_drift_lap": ((), np.int64(-1))},
+        {
+            "X": (dims, X),
+            "Y": (dims, Y),
+            "s": (dims, s),
+            "e_y": (dims, e_y),
+            "v": (dims, v),
+            "beta": (dims, beta),
+            "r": (dims, r),
+            "rho_r": (dims, rho),
+            "valid": (dims, valid),
+            "accepted": (lp, accepted),
+            "lap_time": (lp, lap_time),
+            "eta": (lp, eta),
+            "event": (lp, np.where(accepted, "G", "X")),
+            "max_abs_beta_deg": (lp, np.nanmax(beta_deg, axis=1)),
+            "max_rho_r": (lp, np.nanmax(rho, axis=1)),
+            "v_max": (lp, np.nanmax(v, axis=1)),
+            "first_drift_lap": ((), np.int64(-1)),
+        },
         coords={"lap": laps, "step": np.arange(K)},
-        attrs={"track": "paper80", "Ts": DT, "beta_th_rad": math.radians(8.0), "r_th": 0.45,
-               "rho_th": 0.82, "t_d": 0.3},
-    )  # fmt: skip
+        attrs={
+            "track": "paper80",
+            "Ts": DT,
+            "beta_th_rad": math.radians(8.0),
+            "r_th": 0.45,
+            "rho_th": 0.82,
+            "t_d": 0.3,
+        },
+    )
     return ds
 
 
@@ -154,8 +180,13 @@ def test_friction_report_tables(friction_ds, tmp_path, full_figures):
     paths = report.write_report(spec, friction_ds)
     out = Path(spec.output)
     names = {p.name for p in paths}
-    assert {"table4_friction.md", "table4_friction.csv", "fig7_friction.png",
-            "fig7_friction.pdf", "table4_paper_vs_jaxdrift.md"} <= names  # fmt: skip
+    assert {
+        "table4_friction.md",
+        "table4_friction.csv",
+        "fig7_friction.png",
+        "fig7_friction.pdf",
+        "table4_paper_vs_jaxdrift.md",
+    } <= names
     rows = read_csv(out / "table4_friction.csv")
     assert [r["first drift lap"] for r in rows] == ["4", "", "", ""]
     assert [r["final recoverable lap"] for r in rows] == ["6", "6", "5", "6"]
@@ -209,8 +240,9 @@ def test_single_relabel_call_equals_loop(friction_ds, tmp_path):
         p = DetectorParams(beta_th_rad=math.radians(b[ib]), r_th=r[ir], rho_th=rho[ih], t_d=td[it])
         for m in range(4):
             d = detect(beta[m], rr[m], rh[m], valid[m], p, DT)
-            first = first_drift_lap(d["is_drift_lap"], jnp.asarray(view.laps),
-                                    jnp.asarray(view.accepted[m]))  # fmt: skip
+            first = first_drift_lap(
+                d["is_drift_lap"], jnp.asarray(view.laps), jnp.asarray(view.accepted[m])
+            )
             assert int(first) == grid["first_drift_lap"][ib, ir, ih, it, m]
             np.testing.assert_array_equal(
                 d["is_drift_lap"], grid["is_drift_lap"][ib, ir, ih, it, m]
@@ -226,8 +258,9 @@ def test_method_ablation_report(tmp_path):
             make_run(lap_time0=31.0, beta_peak_deg=8.6, offset=-0.1),
             make_run(lap_time0=31.5, beta_peak_deg=9.1, offset=0.0)]  # fmt: skip
     ds = stack(runs, "method", ["be_lmpc", "grip", "fixed"]).expand_dims(mu=[0.6])
-    spec = spec_for("method_ablation", tmp_path, {"mu": [0.6], "method": ["be_lmpc", "grip",
-                                                                          "fixed"]})  # fmt: skip
+    spec = spec_for(
+        "method_ablation", tmp_path, {"mu": [0.6], "method": ["be_lmpc", "grip", "fixed"]}
+    )
     names = {p.name for p in report.write_report(spec, ds)}
     assert {"table5_methods.csv", "table5_paper_vs_jaxdrift.md", "fig8_methods.png"} <= names
     rows = read_csv(Path(spec.output) / "table5_methods.csv")
@@ -246,12 +279,24 @@ def test_detector_sensitivity_single_run(tmp_path, full_figures):
     # Lap 3: run of 4 samples (drift at T_d 0.2), lap 4: 6 (T_d 0.3), lap 5: 10 (T_d 0.5).
     ds = make_run(drift={3: 4, 4: 6, 5: 10})
     ds["rho_r"] = ds["rho_r"].where(~((ds.lap == 4) & (ds.step >= 10) & (ds.step < 16)), 0.86)
-    spec = spec_for("detector_sensitivity", tmp_path, {"mu": [0.6]},
-                    thresholds={"beta_th_deg": [6, 8, 10, 12], "rho_th": [0.75, 0.82, 0.9],
-                                "t_d": [0.2, 0.3, 0.5]})  # fmt: skip
+    spec = spec_for(
+        "detector_sensitivity",
+        tmp_path,
+        {"mu": [0.6]},
+        thresholds={
+            "beta_th_deg": [6, 8, 10, 12],
+            "rho_th": [0.75, 0.82, 0.9],
+            "t_d": [0.2, 0.3, 0.5],
+        },
+    )
     names = {p.name for p in report.write_report(spec, ds)}
-    assert {"table3_detector.md", "table3_detector.csv", "detector_maps.csv",
-            "fig_detector_maps.png", "fig_detector_maps.pdf"} <= names  # fmt: skip
+    assert {
+        "table3_detector.md",
+        "table3_detector.csv",
+        "detector_maps.csv",
+        "fig_detector_maps.png",
+        "fig_detector_maps.pdf",
+    } <= names
     rows = {r["varied parameter"]: r for r in read_csv(Path(spec.output) / "table3_detector.csv")}
     assert rows["beta_th (deg)"]["first drift lap"] == "4, 4, 4, 4"
     assert rows["rho_th"]["first drift lap"] == "4, 4, 5"  # lap 4's run peaks at 0.86
@@ -273,14 +318,19 @@ def test_mu_grid_report(tmp_path):
           "t_d": [0.1, 0.2, 0.3, 0.4, 0.5]}  # fmt: skip
     spec = spec_for("mu_grid", tmp_path, {"mu": [float(m) for m in mus]}, thresholds=th)
     names = {p.name for p in report.write_report(spec, ds)}
-    assert {"mu_grid_results.csv", "mu_grid_thresholds.csv", "fig_mu_grid.png",
-            "fig_mu_grid_thresholds.png"} <= names  # fmt: skip
+    assert {
+        "mu_grid_results.csv",
+        "mu_grid_thresholds.csv",
+        "fig_mu_grid.png",
+        "fig_mu_grid_thresholds.png",
+    } <= names
     rows = read_csv(Path(spec.output) / "mu_grid_results.csv")
     assert [r["first drift lap"] for r in rows] == ["4", "4", "", "", ""]
     grid = read_csv(Path(spec.output) / "mu_grid_thresholds.csv")
     assert len(grid) == 9 * 9 * 5
-    nominal = [g for g in grid if g["beta_th_deg"] == "8.5" and g["rho_th"] == "0.82"
-               and g["t_d"] == "0.3"]  # fmt: skip
+    nominal = [
+        g for g in grid if g["beta_th_deg"] == "8.5" and g["rho_th"] == "0.82" and g["t_d"] == "0.3"
+    ]
     assert nominal and float(nominal[0]["fraction_drifting"]) == pytest.approx(0.4)
     assert nominal[0]["largest_mu_drifting"] == "0.6"
 
@@ -295,20 +345,29 @@ def test_mu_grid_two_axes(tmp_path):
 
 
 def test_reachability_report(friction_ds, tmp_path):
-    spec = spec_for("reachability", tmp_path, {"mu": [0.6, 0.8, 1.0, 1.2]},
-                    reachability={"v_att": 2.9, "mu": {"linspace": [0.4, 1.4, 11]},
-                                  "kappa_max": 1.0})  # fmt: skip
+    spec = spec_for(
+        "reachability",
+        tmp_path,
+        {"mu": [0.6, 0.8, 1.0, 1.2]},
+        reachability={"v_att": 2.9, "mu": {"linspace": [0.4, 1.4, 11]}, "kappa_max": 1.0},
+    )
     names = {p.name for p in report.write_report(spec, friction_ds)}
-    assert {"table_reachability.md", "table_reachability.csv", "fig_reach_arc_lap.png",
-            "fig_reach_mu_kappa.png", "fig_reach_mu_vatt.png"} <= names  # fmt: skip
+    assert {
+        "table_reachability.md",
+        "table_reachability.csv",
+        "fig_reach_arc_lap.png",
+        "fig_reach_mu_kappa.png",
+        "fig_reach_mu_vatt.png",
+    } <= names
     rows = read_csv(Path(spec.output) / "table_reachability.csv")
     g = 9.81
     for row, mu in zip(rows, [0.6, 0.8, 1.0, 1.2], strict=True):
         assert float(row["v_grip (m/s)"]) == pytest.approx(math.sqrt(mu * g * 1.5), abs=1e-3)
         v = float(row["v_att achieved, final lap (m/s)"])
         assert v == pytest.approx(2.0)  # speed peaks at sample 30 are outside the hairpin
-        assert float(row["R achieved, final lap"]) == pytest.approx(v / math.sqrt(mu * g * 1.5),
-                                                                   abs=1e-3)  # fmt: skip
+        assert float(row["R achieved, final lap"]) == pytest.approx(
+            v / math.sqrt(mu * g * 1.5), abs=1e-3
+        )
         assert float(row["v_att bound, eqs. (5)-(6) (m/s)"]) > 0
     assert "propulsion/brake-limited" in (Path(spec.output) / "table_reachability.md").read_text()
 
@@ -335,8 +394,13 @@ def test_study_specs_load(path, tmp_path):
 
 def test_expected_study_specs_exist():
     names = {p.stem for p in STUDIES.glob("*.toml")}
-    assert {"friction_sweep", "method_ablation", "detector_sensitivity", "mu_grid",
-            "reachability"} <= names  # fmt: skip
+    assert {
+        "friction_sweep",
+        "method_ablation",
+        "detector_sensitivity",
+        "mu_grid",
+        "reachability",
+    } <= names
     mu_grid = load_spec(STUDIES / "mu_grid.toml")
     assert len(mu_grid.sweep["mu"]) >= 33
     th = mu_grid.thresholds

@@ -31,14 +31,32 @@ def test_spec_kinds_are_the_registry():
     assert set(spec_module.KINDS) == set(report.KINDS)
     for kind in report.KINDS:
         if kind == "boundary":  # asks for ranges and a [boundary] table (test_boundary_study)
-            spec_module.parse_spec({"name": kind, "kind": kind, "sweep": {"mu": {"range": [
-                0.4, 1.2]}}, "boundary": {"target": "drift_within", "budget": 16,
-                "resolution": {"mu": 0.01}}})  # fmt: skip
+            spec_module.parse_spec(
+                {
+                    "name": kind,
+                    "kind": kind,
+                    "sweep": {"mu": {"range": [0.4, 1.2]}},
+                    "boundary": {
+                        "target": "drift_within",
+                        "budget": 16,
+                        "resolution": {"mu": 0.01},
+                    },
+                }
+            )
             continue
         if kind == "sensitivity":  # factors as ranges and a [sensitivity] table (its own tests)
-            spec_module.parse_spec({"name": kind, "kind": kind, "sweep": {"mu": {"range": [
-                0.4, 1.2]}}, "sensitivity": {"method": "morris", "samples": 2,
-                "outputs": ["first_drift_lap"]}})  # fmt: skip
+            spec_module.parse_spec(
+                {
+                    "name": kind,
+                    "kind": kind,
+                    "sweep": {"mu": {"range": [0.4, 1.2]}},
+                    "sensitivity": {
+                        "method": "morris",
+                        "samples": 2,
+                        "outputs": ["first_drift_lap"],
+                    },
+                }
+            )
             continue
         spec_module.parse_spec({"name": kind, "kind": kind, "sweep": {"mu": [0.6]}})
 
@@ -97,8 +115,11 @@ def _package_modules() -> list[str]:
     ("layer", "never"),
     [
         # the storage floor imports nothing of jaxdrift but itself
-        ("storage", tuple(f"jaxdrift.{m}" for m in _package_modules() if m != "storage")
-         + ("jaxdrift.jobs", "jaxdrift.cli", "jaxdrift.params")),
+        (
+            "storage",
+            tuple(f"jaxdrift.{m}" for m in _package_modules() if m != "storage")
+            + ("jaxdrift.jobs", "jaxdrift.cli", "jaxdrift.params"),
+        ),
         # the study runner and the bound know each other only through jobs.py
         ("sweep", ("jaxdrift.bound",)),
         ("bound", ("jaxdrift.sweep",)),
@@ -109,16 +130,37 @@ def _package_modules() -> list[str]:
         ("control", ("jaxdrift.vehicle.plant", "jaxdrift.vehicle.integrate")),
         ("bound", ("jaxdrift.vehicle.plant", "jaxdrift.vehicle.integrate")),
         # the QP layer knows no controller and no vehicle: the structure comes as data
-        ("qp", ("jaxdrift.vehicle", "jaxdrift.control", "jaxdrift.sim", "jaxdrift.sweep",
-                "jaxdrift.bound", "jaxdrift.params")),
+        (
+            "qp",
+            (
+                "jaxdrift.vehicle",
+                "jaxdrift.control",
+                "jaxdrift.sim",
+                "jaxdrift.sweep",
+                "jaxdrift.bound",
+                "jaxdrift.params",
+            ),
+        ),
         # the vehicle knows no layer above it
-        ("vehicle", ("jaxdrift.sim", "jaxdrift.control", "jaxdrift.qp", "jaxdrift.sweep",
-                     "jaxdrift.bound", "jaxdrift.report", "jaxdrift.storage")),
+        (
+            "vehicle",
+            (
+                "jaxdrift.sim",
+                "jaxdrift.control",
+                "jaxdrift.qp",
+                "jaxdrift.sweep",
+                "jaxdrift.bound",
+                "jaxdrift.report",
+                "jaxdrift.storage",
+            ),
+        ),
         # the loop knows backends by their declarations (registry), none by its module
-        ("sim", tuple(f"jaxdrift.qp.backends.{m}" for m in ("clarabel", "daqp", "piqp",
-                                                            "structured"))),
+        (
+            "sim",
+            tuple(f"jaxdrift.qp.backends.{m}" for m in ("clarabel", "daqp", "piqp", "structured")),
+        ),
     ],
-)  # fmt: skip
+)
 def test_never_rules(layer, never):
     bad = _violations(layer, never)
     assert not bad, "\n".join(bad)
@@ -147,27 +189,31 @@ def literal_layout(source: str) -> list[tuple[int, str]]:
     out = []
     for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Subscript):
-            v = node.value.value if (isinstance(node.value, ast.Attribute)
-                                     and node.value.attr == "at") else node.value  # fmt: skip
+            v = (
+                node.value.value
+                if (isinstance(node.value, ast.Attribute) and node.value.attr == "at")
+                else node.value
+            )
             # a vector is a plain name (data.u is a QP's bound, not an input); a trajectory
             # may be a field (rec.X)
             name = v.id if isinstance(v, ast.Name) else getattr(v, "attr", None)
             sl = node.slice
             column = isinstance(sl, ast.Tuple) and bool(sl.elts) and _int(sl.elts[-1])
             vector = isinstance(v, ast.Name) and _VECTOR.match(name)
-            if name and ((vector and (_int(sl) or column))
-                         or (_TRAJECTORY.match(name) and column)):  # fmt: skip
+            if name and ((vector and (_int(sl) or column)) or (_TRAJECTORY.match(name) and column)):
                 out.append((node.lineno, ast.unparse(node)))
         elif isinstance(node, ast.Call):
             f = node.func
             fname = f.id if isinstance(f, ast.Name) else getattr(f, "attr", None)
-            if fname in _SHAPERS and any(isinstance(a, ast.Tuple) and a.elts
-                                         and _int(a.elts[-1]) and a.elts[-1].value == 6
-                                         for a in node.args[:2]):  # fmt: skip
+            if fname in _SHAPERS and any(
+                isinstance(a, ast.Tuple) and a.elts and _int(a.elts[-1]) and a.elts[-1].value == 6
+                for a in node.args[:2]
+            ):
                 out.append((node.lineno, ast.unparse(node)))
         elif isinstance(node, ast.Assign) and _int(node.value):
-            if any(isinstance(t, ast.Name) and t.id in ("NX", "NU", "nx", "nu")
-                   for t in node.targets):  # fmt: skip
+            if any(
+                isinstance(t, ast.Name) and t.id in ("NX", "NU", "nx", "nu") for t in node.targets
+            ):
                 out.append((node.lineno, ast.unparse(node)))
     return out
 
@@ -203,11 +249,11 @@ def _circles() -> set[frozenset]:
     import grimp
     import networkx as nx
 
-    graph = grimp.build_graph("jaxdrift", include_external_packages=False,
-                              exclude_type_checking_imports=True)  # fmt: skip
+    graph = grimp.build_graph(
+        "jaxdrift", include_external_packages=False, exclude_type_checking_imports=True
+    )
     edges = [(m, t) for m in graph.modules for t in graph.find_modules_directly_imported_by(m)]
-    return {frozenset(c) for c in nx.strongly_connected_components(nx.DiGraph(edges))
-            if len(c) > 1}  # fmt: skip
+    return {frozenset(c) for c in nx.strongly_connected_components(nx.DiGraph(edges)) if len(c) > 1}
 
 
 def test_the_import_graph_has_no_circle():
@@ -257,16 +303,16 @@ def test_nominal_thresholds_are_written_down_once():
     # The DetectorParams field defaults are the only definition; a nominal table anywhere
     # else in the package (as report and explorer each had) would drift from them.
     assert dataclasses.fields(DetectorParams)[2].default == 0.82  # the checker's premise
-    found = {str(p.relative_to(PACKAGE)): _threshold_literals(p)
-             for p in PACKAGE.rglob("*.py")}  # fmt: skip
+    found = {str(p.relative_to(PACKAGE)): _threshold_literals(p) for p in PACKAGE.rglob("*.py")}
     assert not {p: n for p, n in found.items() if n}
 
 
 def test_explorer_is_the_report_view(tmp_path):
     from test_report import make_run, spec_for, stack
 
-    ds = stack([make_run(drift={4: 6, 5: 8}), make_run(), make_run(drift={5: 3})], "mu",
-               [0.6, 0.8, 1.0])  # fmt: skip
+    ds = stack(
+        [make_run(drift={4: 6, 5: 8}), make_run(), make_run(drift={5: 3})], "mu", [0.6, 0.8, 1.0]
+    )
     view = StudyView(ds, spec_for("friction_sweep", tmp_path, {"mu": [0.6, 0.8, 1.0]}))
     ex = SweepExplorer(ds)
     assert isinstance(ex, StudyView) and ex.dims == view.dims == ["mu"]
@@ -289,11 +335,13 @@ def run_ds():
     zeros = xr.zeros_like(ds["v"])
     ds = ds.assign(
         time=xr.where(ds["valid"], xr.DataArray(steps, dims="step"), np.nan),
-        delta=zeros + 0.1, a_cmd=zeros + 0.5, a_x=zeros + 0.4,
+        delta=zeros + 0.1,
+        a_cmd=zeros + 0.5,
+        a_x=zeros + 0.4,
         sustained_drift=ds["valid"] & (ds["beta"] > 0.2),
         reject_reason=("lap", np.where(ds["accepted"].values, "", "left the track")),
         first_drift_lap=((), np.int64(4)),
-    )  # fmt: skip
+    )
     ds["event"] = ds["event"].where(ds["lap"] < 4, "D").where(ds["accepted"], "X")
     ds.attrs["delta_max"] = 0.4
     return ds, TRACK
@@ -305,14 +353,20 @@ def test_run_report_writes_the_lap_table_and_three_figures(run_ds, tmp_path, mon
     ds, track = run_ds
     save = store.save_figure
     monkeypatch.setattr(store, "save_figure", lambda fig, stem: save(fig, stem, dpi=40))
-    ds.attrs.update(wall_time_s=12.34, failed="lap 3 exceeded 900 steps",
-                    timings=json.dumps({"prepare": 2.0, "solve": 3.0, "plant": 4.5,
-                                        "steps": 1000.0}))  # fmt: skip
+    ds.attrs.update(
+        wall_time_s=12.34,
+        failed="lap 3 exceeded 900 steps",
+        timings=json.dumps({"prepare": 2.0, "solve": 3.0, "plant": 4.5, "steps": 1000.0}),
+    )
     paths = report.write_run_report(ds, track, tmp_path / "main")
     assert sorted(p.name for p in paths) == sorted(
-        ["laps.md", "laps.csv"] + [f"{n}.{e}" for e in ("png", "pdf") for n in (
-            "fig5_overview", "fig6_state_control", "fig3b_phase_plane")]
-    )  # fmt: skip
+        ["laps.md", "laps.csv"]
+        + [
+            f"{n}.{e}"
+            for e in ("png", "pdf")
+            for n in ("fig5_overview", "fig6_state_control", "fig3b_phase_plane")
+        ]
+    )
     import csv
 
     with open(tmp_path / "main" / "laps.csv") as f:  # issue 24 item 7: the table as CSV
@@ -320,9 +374,11 @@ def test_run_report_writes_the_lap_table_and_three_figures(run_ds, tmp_path, mon
     assert [int(r["lap"]) for r in rows] == [int(v) for v in ds["lap"].values]
     assert float(rows[0]["lap_time"]) == float(ds["lap_time"].values[0])
     text = (tmp_path / "main" / "laps.md").read_text()
-    assert text == (lap_table(ds) + "\n\nwall 12.3 s; per MPC step: prepare (linearise + "
-                    "assemble) 2.00 ms, solve 3.00 ms; plant (all steps) 4.5 s\n\nrun "
-                    "stopped: lap 3 exceeded 900 steps\n")  # fmt: skip
+    assert text == (
+        lap_table(ds) + "\n\nwall 12.3 s; per MPC step: prepare (linearise + "
+        "assemble) 2.00 ms, solve 3.00 ms; plant (all steps) 4.5 s\n\nrun "
+        "stopped: lap 3 exceeded 900 steps\n"
+    )
     del ds.attrs["failed"]
     # per step: the steady state's; the first calls (compiling or loading the phases) apart
     from jaxdrift.sim.timings import Timings
@@ -335,12 +391,21 @@ def test_run_report_writes_the_lap_table_and_three_figures(run_ds, tmp_path, mon
     )
     # a fused run (structured_jit) times one jitted loop, not prepare and solve (which it
     # records as 0 and were printed as 0.00 ms)
-    ds.attrs["timings"] = json.dumps({"fused": 18.0, "prepare": 0.0, "solve": 0.0, "plant": 0.0,
-                                      "loop_steps": 9000, "qp_solves": 6400,
-                                      "qp_fallbacks": 110})  # fmt: skip
+    ds.attrs["timings"] = json.dumps(
+        {
+            "fused": 18.0,
+            "prepare": 0.0,
+            "solve": 0.0,
+            "plant": 0.0,
+            "loop_steps": 9000,
+            "qp_solves": 6400,
+            "qp_fallbacks": 110,
+        }
+    )
     assert report.main_case.run_summary(ds) == (
         lap_table(ds) + "\n\nwall 12.3 s; fused step (prepare, solve and plant in one jitted "
-        "loop) 2.00 ms per step; 110 of 6400 QPs went to DAQP")  # fmt: skip
+        "loop) 2.00 ms per step; 110 of 6400 QPs went to DAQP"
+    )
     del ds.attrs["wall_time_s"]
     assert report.main_case.run_summary(ds) == lap_table(ds)
 
@@ -354,8 +419,16 @@ def test_a_grid_the_report_cannot_use_is_refused_before_any_work(kind, tmp_path,
     from jaxdrift.sweep.spec import SpecError, parse_spec
 
     sweep = {"mu": [0.6]} if kind != "long_run" else {"controller.N": [25]}
-    spec = parse_spec({"name": "k", "kind": kind, "track": "stadium", "laps": 3,
-                       "output": str(tmp_path / "out"), "sweep": sweep})  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "k",
+            "kind": kind,
+            "track": "stadium",
+            "laps": 3,
+            "output": str(tmp_path / "out"),
+            "sweep": sweep,
+        }
+    )
 
     class NoWork:
         name, cache_dir = "none", None
@@ -363,14 +436,19 @@ def test_a_grid_the_report_cannot_use_is_refused_before_any_work(kind, tmp_path,
         def map(self, *args, **kwargs):
             raise AssertionError("a chunk was computed")
 
-    with pytest.raises(SpecError, match=rf"^kind = '{kind}' needs a grid that sweeps .+; "
-                                        rf"this spec sweeps {next(iter(sweep))}$"):  # fmt: skip
+    with pytest.raises(
+        SpecError,
+        match=rf"^kind = '{kind}' needs a grid that sweeps .+; "
+        rf"this spec sweeps {next(iter(sweep))}$",
+    ):
         jobs.run_study(spec, log=lambda *_: None, executor=NoWork())
     assert not (tmp_path / "out").exists()
     path = tmp_path / "spec.toml"
     ((axis, values),) = sweep.items()
-    path.write_text(f'name = "k"\nkind = "{kind}"\ntrack = "stadium"\nlaps = 3\n'
-                    f'output = "out"\n[sweep]\n"{axis}" = [{values[0]}]\n')  # fmt: skip
+    path.write_text(
+        f'name = "k"\nkind = "{kind}"\ntrack = "stadium"\nlaps = 3\n'
+        f'output = "out"\n[sweep]\n"{axis}" = [{values[0]}]\n'
+    )
     assert cli.main(["study", str(path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"kind = '{kind}' needs" in err[0], err

@@ -32,13 +32,20 @@ def _stand_in_chunk(lap_time: float, asked: list, interrupt: bool = False):
         parts = []
         for row, i in zip(rows, instances, strict=True):
             part = xr.Dataset(
-                {"first_drift_lap": ("instance", [-1]), "failure": ("instance", [0]),
-                 "laps_done": ("instance", [laps]),
-                 "lap_time": (("instance", "lap"), np.full((1, laps), lap_time)),
-                 "valid": (("instance", "lap", "step"), np.ones((1, laps, 2), bool))},
-                coords={"instance": [i], "lap": np.arange(1, laps + 1), "step": [0, 1],
-                        **{n: ("instance", [row[j]]) for j, n in enumerate(names)}},
-            )  # fmt: skip
+                {
+                    "first_drift_lap": ("instance", [-1]),
+                    "failure": ("instance", [0]),
+                    "laps_done": ("instance", [laps]),
+                    "lap_time": (("instance", "lap"), np.full((1, laps), lap_time)),
+                    "valid": (("instance", "lap", "step"), np.ones((1, laps, 2), bool)),
+                },
+                coords={
+                    "instance": [i],
+                    "lap": np.arange(1, laps + 1),
+                    "step": [0, 1],
+                    **{n: ("instance", [row[j]]) for j, n in enumerate(names)},
+                },
+            )
             on_instance(part)
             parts.append(part)
         if interrupt:
@@ -59,9 +66,19 @@ def test_a_tampered_or_unreadable_part_is_named_and_computed_again(tmp_path, mon
     from jaxdrift.sweep.study import run_study
     from jaxdrift.sweep.worker import parts_folder
 
-    spec = parse_spec({"name": "parts", "kind": "sweep", "track": "stadium", "laps": 3,
-                       "bound": False, "output": str(tmp_path / "out"), "slots": 2,
-                       "chunk_size": 3, "sweep": {"mu": [0.6, 0.8, 1.0]}})  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "parts",
+            "kind": "sweep",
+            "track": "stadium",
+            "laps": 3,
+            "bound": False,
+            "output": str(tmp_path / "out"),
+            "slots": 2,
+            "chunk_size": 3,
+            "sweep": {"mu": [0.6, 0.8, 1.0]},
+        }
+    )
     first: list = []
     monkeypatch.setattr(chunk, "simulate_chunk", _stand_in_chunk(5.0, first, interrupt=True))
     with pytest.raises(KeyboardInterrupt):
@@ -82,8 +99,9 @@ def test_a_tampered_or_unreadable_part_is_named_and_computed_again(tmp_path, mon
         "chunk 0: the stored part chunks/chunk_00000.parts/instance_000001.nc does not match "
         "its checksum (its data changed after it was written); computing it again"
     ), log
-    assert said[1].startswith("chunk 0: the stored part chunks/chunk_00000.parts/"
-                              "instance_000002.nc does not open ("), log  # fmt: skip
+    assert said[1].startswith(
+        "chunk 0: the stored part chunks/chunk_00000.parts/instance_000002.nc does not open ("
+    ), log
     assert said[1].endswith("); computing it again") and len(said) == 2, log
     assert again == [1, 2]  # the sound part was used, the two others computed again
     np.testing.assert_array_equal(ds["lap_time"].sel(lap=1).values, [5.0, 7.0, 7.0])
@@ -126,8 +144,15 @@ def _study(tmp_path, xla_cache, press=None, timeout=300):
     with said.open("wb") as stdout, log.open("wb") as stderr:
         # A shell's background job (and so a test run from one) ignores SIGINT, and an
         # ignored SIGINT is inherited: the study must start with the default, as in a terminal.
-        proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=stdout, stderr=stderr,
-                                start_new_session=True, preexec_fn=_default_sigint)  # fmt: skip
+        proc = subprocess.Popen(
+            cmd,
+            cwd=tmp_path,
+            env=env,
+            stdout=stdout,
+            stderr=stderr,
+            start_new_session=True,
+            preexec_fn=_default_sigint,
+        )
         try:
             deadline = time.time() + timeout
             while press and proc.poll() is None and time.time() < deadline:
@@ -182,13 +207,15 @@ def _quiet(stderr: str, rc: int) -> None:
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="reads /proc")
 def test_ctrl_c_of_a_local_cluster_keeps_what_is_stored_and_the_resume_completes(
-        tmp_path, xla_cache):  # fmt: skip
+    tmp_path, xla_cache
+):
     """Ctrl-C once a chunk is stored: the study stops at once in one line, no worker
     outlives it, and the same command then computes only the chunks that were not stored."""
     pytest.importorskip("distributed")
     chunks = tmp_path / "out" / "chunks"
-    rc, _, stderr, left = _study(tmp_path, xla_cache,
-                                 press=lambda _: any(chunks.glob("chunk_*.nc")))  # fmt: skip
+    rc, _, stderr, left = _study(
+        tmp_path, xla_cache, press=lambda _: any(chunks.glob("chunk_*.nc"))
+    )
     _quiet(stderr, rc)
     assert not left, left
     stored = {p.name: p.stat().st_mtime_ns for p in chunks.glob("chunk_*.nc")}
@@ -212,8 +239,9 @@ def test_ctrl_c_while_the_local_cluster_starts_is_heard(tmp_path, xla_cache):
     pytest.importorskip("distributed")
     # The workers' command line, not the resource tracker's (which ignores the signal).
     workers = "from multiprocessing.spawn import spawn_main"
-    rc, stdout, stderr, left = _study(tmp_path, xla_cache,
-                                      press=lambda pgid: _group(pgid, command=workers))  # fmt: skip
+    rc, stdout, stderr, left = _study(
+        tmp_path, xla_cache, press=lambda pgid: _group(pgid, command=workers)
+    )
     _quiet(stderr, rc)
     assert "dask: 2 workers" not in stdout, stdout  # stopped before the first chunk was sent
     assert not left, left

@@ -13,12 +13,17 @@ ARM = "processor\t: 0\nFeatures\t: fp asimd sve\n"
 
 @pytest.mark.parametrize(
     "cpuinfo, machine, want",
-    [(AVX512, "x86_64", "AVX512"), (AVX2, "x86_64", "AVX2"),
-     ("flags : sse4_2 avx", "x86_64", "AVX"),
-     ("flags : sse4_2 avx avx2", "x86_64", "AVX"),  # AVX2 without FMA is not XLA's AVX2 tier
-     ("", "x86_64", "x86_64"), (ARM, "aarch64", "SVE"), ("", "arm64", "NEON"),
-     ("", "riscv64", "riscv64")],
-)  # fmt: skip
+    [
+        (AVX512, "x86_64", "AVX512"),
+        (AVX2, "x86_64", "AVX2"),
+        ("flags : sse4_2 avx", "x86_64", "AVX"),
+        ("flags : sse4_2 avx avx2", "x86_64", "AVX"),  # AVX2 without FMA is not XLA's AVX2 tier
+        ("", "x86_64", "x86_64"),
+        (ARM, "aarch64", "SVE"),
+        ("", "arm64", "NEON"),
+        ("", "riscv64", "riscv64"),
+    ],
+)
 def test_host_isa_reads_the_widest_instruction_set_the_cpu_flags_name(cpuinfo, machine, want):
     assert host_isa(cpuinfo, machine) == want
 

@@ -28,8 +28,10 @@ def test_morris_of_a_linear_function_is_its_slopes_times_the_ranges():
     assert res["groups_used"] == 6 and res["index_note"] == ""
     # the same seed draws the same design; another seed another one
     np.testing.assert_array_equal(d.sample()[0], X)
-    assert not np.array_equal(_design("morris", [("a", 0, 1)] * 1, 6, seed=1).sample()[0],
-                              _design("morris", [("a", 0, 1)] * 1, 6).sample()[0])  # fmt: skip
+    assert not np.array_equal(
+        _design("morris", [("a", 0, 1)] * 1, 6, seed=1).sample()[0],
+        _design("morris", [("a", 0, 1)] * 1, 6).sample()[0],
+    )
 
 
 def test_a_log_factor_is_sampled_and_read_in_log10():
@@ -71,8 +73,9 @@ def test_sobol_of_the_ishigami_function():
     # Ishigami (a = 7, b = 0.1) on [-pi, pi]^3: S1 = 0.3139, 0.4424, 0;
     # ST = 0.5576, 0.4424, 0.2437 (Saltelli et al., Global Sensitivity Analysis, 2008)
     pi = np.pi
-    d = _design("sobol", [("x1", -pi, pi), ("x2", -pi, pi), ("x3", -pi, pi)], 4096,
-                second_order=True)  # fmt: skip
+    d = _design(
+        "sobol", [("x1", -pi, pi), ("x2", -pi, pi), ("x3", -pi, pi)], 4096, second_order=True
+    )
     X, v = d.sample()
     assert X.shape == (4096 * 8, 3)
     Y = np.sin(v[:, 0]) + 7.0 * np.sin(v[:, 1]) ** 2 + 0.1 * v[:, 2] ** 4 * np.sin(v[:, 0])
@@ -121,16 +124,19 @@ def test_a_spec_resolves_its_design_and_keeps_it_when_stored():
     spec = parse_spec(BASE)
     assert spec.n_instances == 4 * 4 and spec.bound is False
     assert spec.sweep == {"method": ["be_lmpc"]}
-    assert spec.sensitivity["ranges"]["controller.R_delta"] == {"range": [6.0, 54.0],
-                                                                "scale": "log"}  # fmt: skip
+    assert spec.sensitivity["ranges"]["controller.R_delta"] == {
+        "range": [6.0, 54.0],
+        "scale": "log",
+    }
     again = parse_spec(json.loads(json.dumps(spec.to_dict())))
     assert again.sensitivity == spec.sensitivity and again.sweep == spec.sweep
     # what is read from the runs is no part of what runs
     other = parse_spec(_with(sensitivity__outputs=["lap_time"], sensitivity__lap=3))
     assert other.simulation_dict() == spec.simulation_dict()
     assert parse_spec(_with(sensitivity__seed=1)).simulation_dict() != spec.simulation_dict()
-    sobol = parse_spec(_with(sensitivity__method="sobol", sensitivity__samples=8,
-                             sensitivity__second_order=True))  # fmt: skip
+    sobol = parse_spec(
+        _with(sensitivity__method="sobol", sensitivity__samples=8, sensitivity__second_order=True)
+    )
     assert sobol.n_instances == 8 * (2 * 3 + 2)
 
 
@@ -142,27 +148,36 @@ def test_a_spec_resolves_its_design_and_keeps_it_when_stored():
         ({"sweep": {"mu": {"linspace": [0.5, 1.0, 3]}}}, "sweep.mu: a factor is {range"),
         ({"sweep": {"mu": {"range": [1.0, 0.5]}}}, "sweep.mu.range = [1, 0.5]: needs a < b"),
         ({"sweep": {"mu": {"range": [0.5, 1.0], "scale": "ln"}}}, "sweep.mu.scale = 'ln'"),
-        ({"sweep": {"lambda_x": {"range": [0.0, 1.0], "scale": "log"}}},
-         "sweep.lambda_x.range = [0, 1]: a log factor needs a > 0"),
+        (
+            {"sweep": {"lambda_x": {"range": [0.0, 1.0], "scale": "log"}}},
+            "sweep.lambda_x.range = [0, 1]: a log factor needs a > 0",
+        ),
         ({"sweep": {"method": ["be_lmpc"]}}, "give at least one [sweep] factor"),
         ({"sweep": {"controller.N": {"range": [10, 20]}}}, "a factor needs a continuous axis"),
-        ({"sensitivity__outputs": ["max_beta"]}, "sensitivity.outputs: 'max_beta' is unknown; "
-         "allowed: lap_time, bound_ratio, max_abs_beta_deg, share_above, first_drift_lap"),
+        (
+            {"sensitivity__outputs": ["max_beta"]},
+            "sensitivity.outputs: 'max_beta' is unknown; "
+            "allowed: lap_time, bound_ratio, max_abs_beta_deg, share_above, first_drift_lap",
+        ),
         ({"sensitivity__samples": 1}, "sensitivity.samples = 1; allowed: integer in [2, 65536]"),
         ({"sensitivity__samples": None}, "sensitivity.samples: missing"),
-        ({"sensitivity__method": "sobol", "sensitivity__samples": 12},
-         "sensitivity.samples = 12; allowed: a power of 2"),
+        (
+            {"sensitivity__method": "sobol", "sensitivity__samples": 12},
+            "sensitivity.samples = 12; allowed: a power of 2",
+        ),
         ({"sensitivity__levels": 5}, "sensitivity.levels = 5; allowed: an even integer"),
         ({"sensitivity__second_order": True}, "sensitivity.second_order: belongs to"),
         ({"sensitivity__outputs": ["bound_ratio"]}, "bound_ratio needs bound = true"),
         ({"sensitivity__lap": 2}, "sensitivity.lap = 2; allowed: integer in [3, 3]"),
         ({"sensitivity__budget": 4}, "[sensitivity] unknown key 'budget'"),
-        ({"stop": ["first_drift"]}, "stop = ['first_drift']: outputs max_abs_beta_deg, "
-         "share_above read laps"),
+        (
+            {"stop": ["first_drift"]},
+            "stop = ['first_drift']: outputs max_abs_beta_deg, share_above read laps",
+        ),
         ({"sensitivity": None}, 'kind = "sensitivity" needs a [sensitivity] table'),
         ({"sweep": {"mu": {"range": [0.5, 1.0]}, "plant.mu": {"range": [0.5, 1.0]}}}, "mu"),
     ],
-)  # fmt: skip
+)
 def test_bad_specs_are_refused_in_one_line_naming_the_key(over, words):
     data = _with(**{k: v for k, v in over.items() if k != "sensitivity"})
     if "sensitivity" in over:
@@ -220,20 +235,25 @@ def test_the_study_stores_samples_outputs_and_indices(study):
     )
     # the outputs are those of the runs: the last lap's time, the learning laps' |beta|
     y = ds["output_value"]
-    np.testing.assert_array_equal(y.sel(output="lap_time").values,
-                                  ds["lap_time"].sel(lap=3).values)  # fmt: skip
-    np.testing.assert_array_equal(y.sel(output="max_abs_beta_deg").values,
-                                  ds["max_abs_beta_deg"].sel(lap=3).values)  # fmt: skip
+    np.testing.assert_array_equal(y.sel(output="lap_time").values, ds["lap_time"].sel(lap=3).values)
+    np.testing.assert_array_equal(
+        y.sel(output="max_abs_beta_deg").values, ds["max_abs_beta_deg"].sel(lap=3).values
+    )
     first = ds["first_drift_lap"].values
-    np.testing.assert_array_equal(y.sel(output="first_drift_lap").values,
-                                  np.where(first > 0, first, 4))  # fmt: skip
+    np.testing.assert_array_equal(
+        y.sel(output="first_drift_lap").values, np.where(first > 0, first, 4)
+    )
     share = y.sel(output="share_above").values
     assert np.all((share >= 0) & (share <= 1))
     # the indices are the analysis layer's of those outputs
     from jaxdrift.sweep.sensitivity_spec import design_of
 
-    redo = analyse(design_of(spec.sensitivity), ds["sample_x"].values,
-                   y.sel(output="lap_time").values, resamples=50)  # fmt: skip
+    redo = analyse(
+        design_of(spec.sensitivity),
+        ds["sample_x"].values,
+        y.sel(output="lap_time").values,
+        resamples=50,
+    )
     np.testing.assert_array_equal(ds["mu_star"].sel(output="lap_time").values, redo["mu_star"])
     assert np.isfinite(ds["mu_star_conf"].values).all()
     assert (ds["groups_used"].values == 2).all()
@@ -241,15 +261,28 @@ def test_the_study_stores_samples_outputs_and_indices(study):
     stored = load_dataset(out / "results.nc")
     np.testing.assert_array_equal(stored["mu_star"].values, ds["mu_star"].values)
     names = {p.name for p in paths}
-    assert {"sensitivity.csv", "sensitivity.md", "sensitivity_samples.csv", "sensitivity.nc",
-            "sensitivity.png", "sensitivity.pdf", "instances.csv"} <= names  # fmt: skip
+    assert {
+        "sensitivity.csv",
+        "sensitivity.md",
+        "sensitivity_samples.csv",
+        "sensitivity.nc",
+        "sensitivity.png",
+        "sensitivity.pdf",
+        "instances.csv",
+    } <= names
     csv = (out / "sensitivity.csv").read_text().splitlines()
     assert csv[0].startswith("output,factor,rank,mu*,mu* +-") and len(csv) == 1 + 4 * 2
     side = load_dataset(out / "sensitivity.nc")
     assert "step" not in side.dims and side.sizes["sample"] == 6 and "mu_star_conf" in side
     samples = (out / "sensitivity_samples.csv").read_text().splitlines()
-    assert samples[0] == ("sample,group,mu,controller.R_delta,max_abs_beta_deg,share_above,"
-                          "first_drift_lap,lap_time") and len(samples) == 7  # fmt: skip
+    assert (
+        samples[0]
+        == (
+            "sample,group,mu,controller.R_delta,max_abs_beta_deg,share_above,"
+            "first_drift_lap,lap_time"
+        )
+        and len(samples) == 7
+    )
 
 
 @pytest.mark.slow
@@ -277,5 +310,6 @@ def test_the_study_resumes_and_rereads_other_outputs_without_running(study):
     third = run_study(other, log=logs.append)
     assert any("resuming: 2 of 2 chunks already stored" in line for line in logs)
     assert third["output"].values.tolist() == ["lap_time"]
-    np.testing.assert_array_equal(third["mu_star"].sel(output="lap_time").values,
-                                  ds["mu_star"].sel(output="lap_time").values)  # fmt: skip
+    np.testing.assert_array_equal(
+        third["mu_star"].sel(output="lap_time").values, ds["mu_star"].sel(output="lap_time").values
+    )

@@ -45,8 +45,12 @@ def _run(track, mus, **kw):
 def _take(run: BatchRun, rows) -> BatchRun:
     """Instances ``rows`` of a batch run, as the run of those instances alone."""
     pick = lambda tree: jax.tree.map(lambda a: np.asarray(a)[rows], tree)  # noqa: E731
-    return run._replace(book=pick(run.book), rec=pick(run.rec), n_samples=run.n_samples[rows],
-                        method=run.method[rows])  # fmt: skip
+    return run._replace(
+        book=pick(run.book),
+        rec=pick(run.rec),
+        n_samples=run.n_samples[rows],
+        method=run.method[rows],
+    )
 
 
 @pytest.fixture(scope="module")
@@ -81,13 +85,15 @@ def test_first_drift_stops_on_the_detectors_first_drift_lap(budget, first_drift)
     first = ds.first_drift_lap.values
     assert first[0] > 2 and first[1] == -1  # the case has one drifting instance
     np.testing.assert_array_equal(first_drift.book.lap[:2], [first[0], LAPS])
-    np.testing.assert_array_equal(first_drift.book.stop[:2], [StopReason.FIRST_DRIFT,
-                                                              StopReason.BUDGET])  # fmt: skip
+    np.testing.assert_array_equal(
+        first_drift.book.stop[:2], [StopReason.FIRST_DRIFT, StopReason.BUDGET]
+    )
     # Up to its stop the run is the budget run's, bit for bit; the other instance is unchanged.
     n = int(first_drift.n_samples[0])
     np.testing.assert_array_equal(first_drift.rec.X[0, : n - 1], full.rec.X[0, : n - 1])
-    np.testing.assert_array_equal(first_drift.book.lap_time[0, : first[0]],
-                                  full.book.lap_time[0, : first[0]])  # fmt: skip
+    np.testing.assert_array_equal(
+        first_drift.book.lap_time[0, : first[0]], full.book.lap_time[0, : first[0]]
+    )
     m = int(full.n_samples[1])
     np.testing.assert_array_equal(first_drift.rec.X[1, :m], full.rec.X[1, :m])
 
@@ -97,8 +103,9 @@ def test_in_loop_drift_labels_match_the_offline_detector(track, budget, side_by_
     a rule at thresholds that make every learning lap of the mu = 0.9 run drift (and the
     offline detector at the same thresholds) stops at the same lap."""
     full, ds = budget
-    offline = batch_dataset(full, jaxdrift.VehicleParams(mu=jnp.array(MUS)), CP, track,
-                            "be_lmpc", detector=LOOSE).first_drift_lap.values  # fmt: skip
+    offline = batch_dataset(
+        full, jaxdrift.VehicleParams(mu=jnp.array(MUS)), CP, track, "be_lmpc", detector=LOOSE
+    ).first_drift_lap.values
     assert np.all(offline > 0)
     np.testing.assert_array_equal(side_by_side["loose"].book.lap, offline)
 
@@ -179,11 +186,18 @@ def test_the_stop_rule_reads_the_detectors_thresholds_and_its_drift_set_test():
     beta, yaw, util = (a.ravel() for a in grid)
     x = np.zeros((beta.size, 6))
     x[:, 5], x[:, 4] = -beta, yaw  # |beta|: the sign does not matter
-    got = np.array([bool(stop.member(jnp.asarray(xi), jnp.asarray(u), rule))
-                    for xi, u in zip(x, util, strict=True)])  # fmt: skip
+    got = np.array(
+        [
+            bool(stop.member(jnp.asarray(xi), jnp.asarray(u), rule))
+            for xi, u in zip(x, util, strict=True)
+        ]
+    )
     np.testing.assert_array_equal(got, np.asarray(in_drift_set(beta, yaw, util, det)))
     assert got.any() and not got.all()
     nominal = {round(v, 12) for v in (b, math.degrees(b), r, rho, float(det.t_d))}
-    literals = [n.value for n in ast.walk(ast.parse(Path(stop.__file__).read_text()))
-                if isinstance(n, ast.Constant) and isinstance(n.value, float)]  # fmt: skip
+    literals = [
+        n.value
+        for n in ast.walk(ast.parse(Path(stop.__file__).read_text()))
+        if isinstance(n, ast.Constant) and isinstance(n.value, float)
+    ]
     assert not [v for v in literals if round(v, 12) in nominal], literals

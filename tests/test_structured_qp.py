@@ -40,11 +40,11 @@ REL_OBJ, ABS_U = 1e-8, 1e-6  # agreement with Clarabel and DAQP (issue 25)
 def recorded():
     """``(lean batch, (N, M))``: the condensed QPs with ``H`` as its diagonal, no Gx."""
     vp, cp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), jaxdrift.paper80()
-    X, S, U = kernels.follower_trajectory(jnp.array([0.0, 0.0, 0.0, 1.2, 0.0, 0.0]), vp, cp,
-                                          track, 400)  # fmt: skip
+    X, S, U = kernels.follower_trajectory(
+        jnp.array([0.0, 0.0, 0.0, 1.2, 0.0, 0.0]), vp, cp, track, 400
+    )
     safe_set = kernels.follower_safe_set(X, S, 420)
-    qp_at = jax.jit(lambda k: kernels.follower_mpc_problem(k, X, S, U, safe_set, vp, cp,
-                                                           track)[0])  # fmt: skip
+    qp_at = jax.jit(lambda k: kernels.follower_mpc_problem(k, X, S, U, safe_set, vp, cp, track)[0])
     qps = [qp_at(k) for k in STEPS]
     batch = QPData(*(jnp.stack(a) for a in zip(*qps, strict=True)))
     lay = layout(cp)
@@ -61,8 +61,17 @@ def one(qp: CondensedQP, j: int) -> CondensedQP:
 def clarabel(c: CondensedQP):
     """Clarabel on one condensed QP (a QP in y): ``(objective + c0, y)``."""
     eq = np.asarray(c.is_eq, bool)
-    data = QPData(P=np.diag(c.H), q=c.f, A=c.Aineq[eq], b=c.lo[eq], C=c.Aineq[~eq],
-                  l=c.lo[~eq], u=c.hi[~eq], lb=c.lb, ub=c.ub)  # fmt: skip
+    data = QPData(
+        P=np.diag(c.H),
+        q=c.f,
+        A=c.Aineq[eq],
+        b=c.lo[eq],
+        C=c.Aineq[~eq],
+        l=c.lo[~eq],
+        u=c.hi[~eq],
+        lb=c.lb,
+        ub=c.ub,
+    )
     sol = get_backend("clarabel").solve(QPData(*(np.asarray(a, np.float64) for a in data)))
     assert sol.status == QPStatus.SOLVED
     return float(sol.objective + c.c0), sol.x
@@ -140,8 +149,13 @@ def test_a_lambda_optimum_that_mixes_points_is_found_exactly(recorded, backend):
     lam = res.x[il : il + M]
     assert np.sum(lam > 1e-3) >= 2 and lam.max() < 1 - 1e-3, lam
     assert_matches(c, res.x, clarabel(c), "mixed lambda")
-    raw1 = jax.device_get(st.batch_solver(N, M)(CondensedQP(*(
-        None if a is None else np.asarray(a)[None] for a in c._replace(is_eq=None)))))  # fmt: skip
+    raw1 = jax.device_get(
+        st.batch_solver(N, M)(
+            CondensedQP(
+                *(None if a is None else np.asarray(a)[None] for a in c._replace(is_eq=None))
+            )
+        )
+    )
     assert raw1.ok[0] and np.sum(raw1.support[0]) >= 2
 
 
@@ -166,8 +180,13 @@ def test_a_binding_relaxed_row_is_flagged_and_solved_exactly_by_the_fallback(
     lean, (N, M) = recorded
     j = int(np.flatnonzero(raw.ok)[0])
     c = tightened(one(lean, j), raw.y[j], family, N)
-    check = jax.device_get(st.batch_solver(N, M)(CondensedQP(*(
-        None if a is None else np.asarray(a)[None] for a in c._replace(is_eq=None)))))  # fmt: skip
+    check = jax.device_get(
+        st.batch_solver(N, M)(
+            CondensedQP(
+                *(None if a is None else np.asarray(a)[None] for a in c._replace(is_eq=None))
+            )
+        )
+    )
     assert not check.ok[0] and check.primal[0] > st.PRIMAL_TOL  # flagged, never accepted
     batch = CondensedQP(*(None if a is None else np.asarray(a)[None] for a in c))
     warm = backend.warm_starts(1)
@@ -257,8 +276,9 @@ def rate_tightened(c: CondensedQP, y, N: int, rows, factor: float) -> CondensedQ
 
 def single(c: CondensedQP) -> CondensedQP:
     """A batch of one, as the batch solver takes it."""
-    return CondensedQP(*(None if a is None else np.asarray(a)[None]
-                         for a in c._replace(is_eq=None)))  # fmt: skip
+    return CondensedQP(
+        *(None if a is None else np.asarray(a)[None] for a in c._replace(is_eq=None))
+    )
 
 
 @pytest.mark.parametrize("case", ["largest", "first and largest", "two largest"])
@@ -273,8 +293,9 @@ def test_binding_steering_rate_rows_are_solved_by_the_structured_solver(recorded
     c0 = one(lean, j)
     order = 1 + np.argsort(rates[j])[::-1]
     assert rates[j, order[1] - 1] > 1e-3  # the rows moved are far from zero
-    rows = {"largest": order[:1], "first and largest": [0, order[0]],
-            "two largest": order[:2]}[case]  # fmt: skip
+    rows = {"largest": order[:1], "first and largest": [0, order[0]], "two largest": order[:2]}[
+        case
+    ]
     c = rate_tightened(c0, raw.y[j], N, rows, 0.5)
     res = jax.device_get(st.batch_solver(N, M)(single(c)))
     assert res.ok[0], (res.primal[0], res.dual[0], res.gap[0], res.converged[0])
@@ -376,8 +397,9 @@ def test_the_traced_lanes_solve_is_the_host_path_fallbacks_and_warm_starts_inclu
     for call, fresh in enumerate((np.ones(k, bool), np.arange(k) % 3 == 0)):
         y, status, warm_j, counts, back = jax.device_get(traced(on_device, active, fresh, warm_j))
         assert back.sum() == 4 and np.all(status[back] == -1)
-        y, status, warm_j = backend.jit_fallback(on_device, y, status, warm_j, back, fresh,
-                                                 structure)  # fmt: skip
+        y, status, warm_j = backend.jit_fallback(
+            on_device, y, status, warm_j, back, fresh, structure
+        )
         host = backend.solve_condensed_lanes(on_device, lanes, warm_h, fresh[lanes])
         np.testing.assert_array_equal(y[lanes], host.z, err_msg=f"call {call}")
         np.testing.assert_array_equal(status[lanes], host.status)
@@ -397,8 +419,15 @@ def fused_loop():
     """The batch of ``closed_loops`` with the fused step (``structured_jit``)."""
     vp, cp = jaxdrift.VehicleParams(mu=jnp.array([0.6, 1.0])), jaxdrift.ControllerParams()
     timings = Timings()
-    run = run_batch(vp, cp, stadium(), methods=["be_lmpc", "fixed"], n_laps=4,
-                    backend="structured_jit", timings=timings)  # fmt: skip
+    run = run_batch(
+        vp,
+        cp,
+        stadium(),
+        methods=["be_lmpc", "fixed"],
+        n_laps=4,
+        backend="structured_jit",
+        timings=timings,
+    )
     return run, timings.as_dict()
 
 
@@ -434,8 +463,15 @@ def test_the_fused_step_runs_without_timings_as_a_sweep_calls_it(fused_loop):
     """A sweep's worker passes no ``timings``: the fused run must not need them (it raised
     AttributeError on None), and gives the same samples (same compiled chunk)."""
     vp, cp = jaxdrift.VehicleParams(mu=jnp.array([0.6, 1.0])), jaxdrift.ControllerParams()
-    run = run_batch(vp, cp, stadium(), methods=["be_lmpc", "fixed"], n_laps=4,
-                    backend="structured_jit", max_steps=650)  # fmt: skip
+    run = run_batch(
+        vp,
+        cp,
+        stadium(),
+        methods=["be_lmpc", "fixed"],
+        n_laps=4,
+        backend="structured_jit",
+        max_steps=650,
+    )
     full, _ = fused_loop
     np.testing.assert_array_equal(run.rec.X[:, :600], full.rec.X[:, :600])
 
@@ -450,8 +486,15 @@ def test_the_fused_steps_fallbacks_are_the_host_loops_bit_for_bit():
     runs = {}
     for name in ("structured", "structured_jit"):
         timings = Timings()
-        run = run_batch(vp, cp, stadium(), methods=["be_lmpc", "fixed"], n_laps=4,
-                        backend=get_backend(name, held_iter=1), timings=timings)  # fmt: skip
+        run = run_batch(
+            vp,
+            cp,
+            stadium(),
+            methods=["be_lmpc", "fixed"],
+            n_laps=4,
+            backend=get_backend(name, held_iter=1),
+            timings=timings,
+        )
         runs[name] = (run, timings.as_dict())
     (host, th), (fused, tf) = runs["structured"], runs["structured_jit"]
     assert th["qp_fallbacks"] > 50 and th["qp_flagged"] == th["qp_fallbacks"]

@@ -19,44 +19,51 @@ def _with(**over):
     return {k: v for k, v in d.items() if v is not None}
 
 
-@pytest.mark.parametrize("data,match", [
-    (_with(colour="red"), "unknown key 'colour'"),
-    (_with(kind="race"), "kind = 'race'"),
-    (_with(laps=2), "laps"),
-    (_with(laps="12"), "laps"),
-    (_with(bound="yes"), 'bound = .yes.; allowed: true, false, "auto"'),
-    (_with(bound=1), "bound = 1"),
-    (_with(backend="osqp"), "backend"),
-    (_with(sweep={"mu": [0.6, -0.1]}), r"VehicleParams\.mu"),
-    (_with(sweep={"grip": [1.0]}), "unknown key 'grip'"),
-    (_with(sweep={"method": ["be_lmpc", "drift"]}), "sweep.method"),
-    (_with(sweep={"mu": {"linspace": [0.4, 1.2]}}), "sweep.mu.linspace"),
-    (_with(sweep={"mu": {"arange": [0.4, 1.2, 3]}}), "sweep.mu"),
-    (_with(sweep={"mu": ["a"]}), "sweep.mu"),
-    (_with(sweep={}), r"\[sweep\]"),
-    (_with(sweep=None), "missing required key 'sweep'"),
-    (_with(vehicle={"lambda_x": 1.5}), "lambda_x"),
-    (_with(vehicle={"wheels": 4}), r"\[vehicle\] unknown key 'wheels'"),
-    (_with(controller={"q_s": -1.0}), "q_s"),
-    (_with(detector={"rho_th": 3.0}), "detector.rho_th"),
-    (_with(thresholds={"t_d": [0.2, -0.1]}), "thresholds.t_d"),
-    (_with(thresholds={"speed": [1.0]}), r"\[thresholds\] unknown key 'speed'"),
-    (_with(workers=0), "workers"),
-    (_with(chunk_size=0), "chunk_size"),
-    (_with(retries=-1), "retries"),
-    (_with(retries=True), "retries"),
-    (_with(scheduler="tcp://nohost"), "tcp://HOST:PORT"),
-    (_with(scheduler="cluster"), "scheduler = 'cluster'"),
-    (_with(scheduler=3), "scheduler"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "data,match",
+    [
+        (_with(colour="red"), "unknown key 'colour'"),
+        (_with(kind="race"), "kind = 'race'"),
+        (_with(laps=2), "laps"),
+        (_with(laps="12"), "laps"),
+        (_with(bound="yes"), 'bound = .yes.; allowed: true, false, "auto"'),
+        (_with(bound=1), "bound = 1"),
+        (_with(backend="osqp"), "backend"),
+        (_with(sweep={"mu": [0.6, -0.1]}), r"VehicleParams\.mu"),
+        (_with(sweep={"grip": [1.0]}), "unknown key 'grip'"),
+        (_with(sweep={"method": ["be_lmpc", "drift"]}), "sweep.method"),
+        (_with(sweep={"mu": {"linspace": [0.4, 1.2]}}), "sweep.mu.linspace"),
+        (_with(sweep={"mu": {"arange": [0.4, 1.2, 3]}}), "sweep.mu"),
+        (_with(sweep={"mu": ["a"]}), "sweep.mu"),
+        (_with(sweep={}), r"\[sweep\]"),
+        (_with(sweep=None), "missing required key 'sweep'"),
+        (_with(vehicle={"lambda_x": 1.5}), "lambda_x"),
+        (_with(vehicle={"wheels": 4}), r"\[vehicle\] unknown key 'wheels'"),
+        (_with(controller={"q_s": -1.0}), "q_s"),
+        (_with(detector={"rho_th": 3.0}), "detector.rho_th"),
+        (_with(thresholds={"t_d": [0.2, -0.1]}), "thresholds.t_d"),
+        (_with(thresholds={"speed": [1.0]}), r"\[thresholds\] unknown key 'speed'"),
+        (_with(workers=0), "workers"),
+        (_with(chunk_size=0), "chunk_size"),
+        (_with(retries=-1), "retries"),
+        (_with(retries=True), "retries"),
+        (_with(scheduler="tcp://nohost"), "tcp://HOST:PORT"),
+        (_with(scheduler="cluster"), "scheduler = 'cluster'"),
+        (_with(scheduler=3), "scheduler"),
+    ],
+)
 def test_spec_rejects_bad_input_naming_the_key(data, match):
     with pytest.raises(SpecError, match=match):
         parse_spec(data)
 
 
 def test_spec_expands_ranges():
-    spec = parse_spec(_with(sweep={"mu": {"linspace": [0.4, 1.2, 33]}, "method": ["grip", "fixed"]},
-                            thresholds={"rho_th": {"linspace": [0.7, 0.9, 9]}}))  # fmt: skip
+    spec = parse_spec(
+        _with(
+            sweep={"mu": {"linspace": [0.4, 1.2, 33]}, "method": ["grip", "fixed"]},
+            thresholds={"rho_th": {"linspace": [0.7, 0.9, 9]}},
+        )
+    )
     assert len(spec.sweep["mu"]) == 33 and spec.sweep["mu"][-1] == 1.2
     assert spec.n_instances == 66
     assert len(spec.thresholds["rho_th"]) == 9
@@ -89,7 +96,8 @@ angle_deg = 180.0
 
 def _spec(tmp_path):
     (tmp_path / "stadium.toml").write_text(STADIUM)
-    (tmp_path / "tiny.toml").write_text(textwrap.dedent("""
+    (tmp_path / "tiny.toml").write_text(
+        textwrap.dedent("""
         name = "tiny"
         kind = "sweep"
         track = "stadium.toml"
@@ -100,7 +108,8 @@ def _spec(tmp_path):
         output = "out"
         [sweep]
         mu = [0.6, 0.8, 1.0]
-    """))  # fmt: skip
+    """)
+    )
     return tmp_path / "tiny.toml"
 
 
@@ -109,8 +118,14 @@ def test_killed_study_resumes_without_loss_or_duplicates(tmp_path):
     spec = _spec(tmp_path)
     cmd = [sys.executable, "-m", "jaxdrift.cli", "study", str(spec), "--out", str(tmp_path / "out")]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
+    proc = subprocess.Popen(
+        cmd,
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     first = tmp_path / "out" / "chunks" / "chunk_00000.nc"
     deadline = time.time() + 240
     while not first.exists() and time.time() < deadline and proc.poll() is None:
@@ -146,14 +161,15 @@ def test_killed_study_resumes_without_loss_or_duplicates(tmp_path):
 # ---- issue 26 item 14: the smaller ones ----------------------------------------------------
 
 
-def test_a_spec_reads_its_output_like_its_track_and_its_encoding_is_named(tmp_path,
-                                                                          monkeypatch):  # fmt: skip
+def test_a_spec_reads_its_output_like_its_track_and_its_encoding_is_named(tmp_path, monkeypatch):
     from jaxdrift.sweep.spec import SpecError, load_spec
 
     folder = tmp_path / "specs"
     folder.mkdir()
-    text = ('name = "s"\nkind = "sweep"\ntrack = "stadium"\noutput = "out"\n'
-            "[controller]\nN = 15\n[sweep]\nmu = [0.6]\n")  # fmt: skip
+    text = (
+        'name = "s"\nkind = "sweep"\ntrack = "stadium"\noutput = "out"\n'
+        "[controller]\nN = 15\n[sweep]\nmu = [0.6]\n"
+    )
     (folder / "s.toml").write_text(text)
     monkeypatch.chdir(tmp_path)
     spec = load_spec(folder / "s.toml")
@@ -188,8 +204,9 @@ def test_a_run_on_a_track_file_finds_its_track_again(tmp_path):
     patch = "[[friction]]\ns_start = 1.0\ns_end = 2.0\nmu = {}\n"
     path.write_text('name = "mine"\nbase = "stadium"\n' + patch.format(0.5))
     track = load_track(path)
-    run = xr.Dataset(attrs={"track": "mine", "track_file": str(path),
-                            "track_digest": track_digest(track)})  # fmt: skip
+    run = xr.Dataset(
+        attrs={"track": "mine", "track_file": str(path), "track_digest": track_digest(track)}
+    )
     assert track_of(run).name == "mine" and track_of(run).fr_mu.tolist() == [0.5]
     path.write_text('name = "mine"\nbase = "stadium"\n' + patch.format(0.4))
     with pytest.raises(ValueError, match="changed since the run"):

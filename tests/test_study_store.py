@@ -17,15 +17,26 @@ def _chunk(lengths, instance, mu):
     K = sum(lengths) + 1
     starts = np.cumsum((0,) + tuple(lengths[:-1]))
     ends = starts + np.array(lengths)
-    s = np.concatenate([i * L + np.linspace(0, L, n, endpoint=False)
-                        for i, n in enumerate(lengths)] + [[len(lengths) * L]])  # fmt: skip
+    s = np.concatenate(
+        [i * L + np.linspace(0, L, n, endpoint=False) for i, n in enumerate(lengths)]
+        + [[len(lengths) * L]]
+    )
     X = np.zeros((K, 6))
     X[:, 3] = 2.0
-    run = hand_run(X=X, U=np.zeros((K, 2)), s_unwrapped=s, e_y=np.zeros(K),
-                   qp_status=np.zeros(K, int), mode=np.ones(K, int), lap_start=starts,
-                   lap_end=ends, lap_time=np.full(len(lengths), 5.0),
-                   accepted=np.ones(len(lengths), bool), reject=np.zeros(len(lengths), int),
-                   eta=np.zeros(len(lengths)))  # fmt: skip
+    run = hand_run(
+        X=X,
+        U=np.zeros((K, 2)),
+        s_unwrapped=s,
+        e_y=np.zeros(K),
+        qp_status=np.zeros(K, int),
+        mode=np.ones(K, int),
+        lap_start=starts,
+        lap_end=ends,
+        lap_time=np.full(len(lengths), 5.0),
+        accepted=np.ones(len(lengths), bool),
+        reject=np.zeros(len(lengths), int),
+        eta=np.zeros(len(lengths)),
+    )
     vp = jaxdrift.VehicleParams(mu=mu)
     ds = batch_dataset(run, vp, jaxdrift.ControllerParams(), track, "be_lmpc")
     return ds.assign_coords(instance=[instance], mu=("instance", [mu]))
@@ -69,9 +80,17 @@ def test_a_study_whose_instances_stop_early_reads_true_values_only(tmp_path, ord
     from jaxdrift.sweep.spec import parse_spec
     from jaxdrift.sweep.study import run_study
 
-    spec = parse_spec({"name": "lowmu", "kind": "sweep", "track": "stadium", "laps": 3,
-                       "output": str(tmp_path / "s"), "scheduler": "serial",
-                       "sweep": {"mu": list(order)}})  # fmt: skip
+    spec = parse_spec(
+        {
+            "name": "lowmu",
+            "kind": "sweep",
+            "track": "stadium",
+            "laps": 3,
+            "output": str(tmp_path / "s"),
+            "scheduler": "serial",
+            "sweep": {"mu": list(order)},
+        }
+    )
     ds = run_study(spec, log=lambda *_: None)
     assert not bool((ds.valid & np.isnan(ds.X)).any())
     for flag in ("valid", "sustained_drift", "in_drift_set"):
@@ -97,18 +116,38 @@ def test_a_chunk_holding_other_swept_values_is_computed_again(tmp_path):
     from jaxdrift.sweep.worker import ChunkTask
 
     path = tmp_path / "chunk_00000.nc"
-    ds = xr.Dataset({"lap_time": (("instance", "lap"), np.ones((2, 3)))},
-                    coords={"instance": [0, 1], "mu": ("instance", [0.6, 0.6]),
-                            "method": ("instance", ["be_lmpc", "grip"])},
-                    attrs={"study_identity": "abc"})  # fmt: skip
+    ds = xr.Dataset(
+        {"lap_time": (("instance", "lap"), np.ones((2, 3)))},
+        coords={
+            "instance": [0, 1],
+            "mu": ("instance", [0.6, 0.6]),
+            "method": ("instance", ["be_lmpc", "grip"]),
+        },
+        attrs={"study_identity": "abc"},
+    )
     store.save_checked(ds, path)
 
     def task(names, values):
-        return ChunkTask(study="s", index=0, instances=(0, 1), names=names, values=values,
-                         vehicle={}, controller={}, track="paper80", laps=3, backend="daqp",
-                         max_lap_steps=3000, path=str(path), cache_dir=None, model=None,
-                         detector={}, model_friction="scalar", identity="abc",
-                         track_digest="")  # fmt: skip
+        return ChunkTask(
+            study="s",
+            index=0,
+            instances=(0, 1),
+            names=names,
+            values=values,
+            vehicle={},
+            controller={},
+            track="paper80",
+            laps=3,
+            backend="daqp",
+            max_lap_steps=3000,
+            path=str(path),
+            cache_dir=None,
+            model=None,
+            detector={},
+            model_friction="scalar",
+            identity="abc",
+            track_digest="",
+        )
 
     assert unsound(task(("mu", "method"), ((0.6, "be_lmpc"), (0.6, "grip")))) is None
     why = unsound(task(("method", "mu"), (("be_lmpc", 0.6), ("be_lmpc", 0.8))))

@@ -27,16 +27,22 @@ def started(monkeypatch):
 
 
 def _sweep(tmp_path, *argv):
-    return cli.main(["sweep", *argv, "--laps", "3", "--track", "stadium",
-                     "--out", str(tmp_path / "out")])  # fmt: skip
+    return cli.main(
+        ["sweep", *argv, "--laps", "3", "--track", "stadium", "--out", str(tmp_path / "out")]
+    )
 
 
 def test_a_grown_sweep_is_refused_off_a_terminal_before_any_work(tmp_path, started, capsys):
     assert _sweep(tmp_path, "--set", "controller.N=20,40") == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1, err
-    for text in ("default friction grid mu = 0.4:1.2:64 (64 values)", "controller.N",
-                 "2 x 64 = 128 instances", "--yes", "--mu"):  # fmt: skip
+    for text in (
+        "default friction grid mu = 0.4:1.2:64 (64 values)",
+        "controller.N",
+        "2 x 64 = 128 instances",
+        "--yes",
+        "--mu",
+    ):
         assert text in err, err
     assert not started and not (tmp_path / "out").exists()
     # one value of an axis asks for one run, not 64: asked about too
@@ -64,9 +70,14 @@ def test_on_a_terminal_it_asks(tmp_path, started, capsys, monkeypatch, answer, r
     assert len(started) == (rc == 0)
 
 
-@pytest.mark.parametrize("argv", [["--mu", "0.6", "--set", "controller.N=20,40"],
-                                  ["--set", "plant.mu=0.6,0.8", "--set", "model.mu=0.6"],
-                                  ["--set", "mu=0.6", "--set", "controller.N=20,40"]])  # fmt: skip
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--mu", "0.6", "--set", "controller.N=20,40"],
+        ["--set", "plant.mu=0.6,0.8", "--set", "model.mu=0.6"],
+        ["--set", "mu=0.6", "--set", "controller.N=20,40"],
+    ],
+)
 def test_a_friction_axis_asks_nothing(tmp_path, started, capsys, argv):
     assert _sweep(tmp_path, *argv) == 0
     assert "default friction grid" not in capsys.readouterr().err
@@ -77,7 +88,8 @@ def test_no_axis_at_all_is_the_default_grid_said_aloud(tmp_path, started, capsys
     assert _sweep(tmp_path) == 0
     assert len(started[0].sweep["mu"]) == 64
     assert "no axis given: sweeping the default friction grid mu = 0.4:1.2:64" in (
-        capsys.readouterr().err)  # fmt: skip
+        capsys.readouterr().err
+    )
 
 
 def test_the_python_sweep_refuses_the_same_growth(tmp_path, monkeypatch):
@@ -85,8 +97,13 @@ def test_the_python_sweep_refuses_the_same_growth(tmp_path, monkeypatch):
     monkeypatch.setattr("jaxdrift.api.study", lambda data, **kw: ran.append(data))
     with pytest.raises(ValueError) as err:
         jaxdrift.sweep({"controller.N": [20, 40]}, laps=3, track="stadium", out=tmp_path / "o")
-    for text in ("default friction grid mu = 0.4:1.2:64 (64 values)", "controller.N",
-                 "2 x 64 = 128 instances", "yes=True", "{'mu': [0.6], ...}"):  # fmt: skip
+    for text in (
+        "default friction grid mu = 0.4:1.2:64 (64 values)",
+        "controller.N",
+        "2 x 64 = 128 instances",
+        "yes=True",
+        "{'mu': [0.6], ...}",
+    ):
         assert text in str(err.value), err.value
     assert not ran and not (tmp_path / "o").exists()
     jaxdrift.sweep({"controller.N": [20, 40]}, laps=3, track="stadium", yes=True)

@@ -81,10 +81,16 @@ def cluster_security(files: TLSFiles):
     """What the scheduler and workers of the test cluster use: one certificate for all."""
     from distributed import Security
 
-    return Security(tls_ca_file=files.ca_file, tls_scheduler_cert=files.cert,
-                    tls_scheduler_key=files.key, tls_worker_cert=files.cert,
-                    tls_worker_key=files.key, tls_client_cert=files.cert,
-                    tls_client_key=files.key, require_encryption=True)  # fmt: skip
+    return Security(
+        tls_ca_file=files.ca_file,
+        tls_scheduler_cert=files.cert,
+        tls_scheduler_key=files.key,
+        tls_worker_cert=files.cert,
+        tls_worker_key=files.key,
+        tls_client_cert=files.cert,
+        tls_client_key=files.key,
+        require_encryption=True,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -103,18 +109,34 @@ def tls_cluster(tmp_path_factory, xla_cache):
     # The session's shared cache (conftest.py): a worker loads what others compiled.
     cache = xla_cache
     env = {**worker_env(cache), "JAXDRIFT_TEST_SECRET": SECRET}
-    with dask.config.set(WORKER_CONFIG), distributed.LocalCluster(
-        n_workers=1, threads_per_worker=1, processes=True, protocol="tls", host="127.0.0.1",
-        dashboard_address=None, security=cluster_security(files), env=env,
-    ) as cluster:  # fmt: skip
+    with (
+        dask.config.set(WORKER_CONFIG),
+        distributed.LocalCluster(
+            n_workers=1,
+            threads_per_worker=1,
+            processes=True,
+            protocol="tls",
+            host="127.0.0.1",
+            dashboard_address=None,
+            security=cluster_security(files),
+            env=env,
+        ) as cluster,
+    ):
         assert cluster.scheduler_address.startswith("tls://127.0.0.1:")
-        yield {"address": cluster.scheduler_address, "files": files, "intruder": intruder,
-               "certs": certs, "cache": cache, "root": root}  # fmt: skip
+        yield {
+            "address": cluster.scheduler_address,
+            "files": files,
+            "intruder": intruder,
+            "certs": certs,
+            "cache": cache,
+            "root": root,
+        }
 
 
 def _spec_file(root: Path) -> Path:
     path = root / "duo.toml"
-    path.write_text(textwrap.dedent("""
+    path.write_text(
+        textwrap.dedent("""
         name = "duo"
         kind = "sweep"
         track = "stadium"
@@ -122,7 +144,8 @@ def _spec_file(root: Path) -> Path:
         chunk_size = 1
         [sweep]
         mu = [0.7, 1.1]
-    """))  # fmt: skip
+    """)
+    )
     return path
 
 
@@ -139,8 +162,9 @@ def test_a_study_over_tls_gives_the_serial_bits_and_records_no_secret(tls_cluste
 
     root = tls_cluster["root"]
     monkeypatch.setenv("JAXDRIFT_TEST_SECRET", SECRET)
-    executor = make_executor(tls_cluster["address"], retries=1, cache_dir=tls_cluster["cache"],
-                             tls=tls_cluster["files"])  # fmt: skip
+    executor = make_executor(
+        tls_cluster["address"], retries=1, cache_dir=tls_cluster["cache"], tls=tls_cluster["files"]
+    )
     assert executor.address.startswith("tls://")
     log: list[str] = []
     spec = _spec(root, "tls")
@@ -224,8 +248,13 @@ def test_a_scheduler_of_another_ca_is_named_before_the_study_starts(tls_cluster)
         s.listen()
         port = s.getsockname()[1]
         with pytest.raises(SchedulerError, match="TLS handshake failed"):
-            check_listening("127.0.0.1", port, timeout_s=1.0, scheme="tls",
-                            ssl_context=ssl.create_default_context())  # fmt: skip
+            check_listening(
+                "127.0.0.1",
+                port,
+                timeout_s=1.0,
+                scheme="tls",
+                ssl_context=ssl.create_default_context(),
+            )
 
 
 def test_a_tls_scheduler_needs_readable_certificate_files(tmp_path):
@@ -263,8 +292,9 @@ def test_spec_tls_keys_are_execution_keys_relative_to_the_spec(tmp_path):
     from jaxdrift.sweep.spec import SpecError, parse_spec
 
     base = {"name": "s", "kind": "sweep", "sweep": {"mu": [0.8]}, "scheduler": "tls://h:8786"}
-    spec = parse_spec({**base, "tls_ca_file": "certs/ca.pem", "tls_cert": "/abs/c.pem"},
-                      base_dir=tmp_path)  # fmt: skip
+    spec = parse_spec(
+        {**base, "tls_ca_file": "certs/ca.pem", "tls_cert": "/abs/c.pem"}, base_dir=tmp_path
+    )
     assert spec.tls_ca_file == str(tmp_path / "certs" / "ca.pem")
     assert spec.tls_cert == "/abs/c.pem" and spec.tls_key is None
     plain = parse_spec(base, base_dir=tmp_path)
@@ -276,9 +306,20 @@ def test_spec_tls_keys_are_execution_keys_relative_to_the_spec(tmp_path):
 def test_study_command_takes_the_tls_flags():
     from jaxdrift.cli import build_parser
 
-    args = build_parser().parse_args(["study", "s.toml", "--scheduler", "tls://h:8786",
-                                      "--tls-ca-file", "ca.pem", "--tls-cert", "c.pem",
-                                      "--tls-key", "k.pem"])  # fmt: skip
+    args = build_parser().parse_args(
+        [
+            "study",
+            "s.toml",
+            "--scheduler",
+            "tls://h:8786",
+            "--tls-ca-file",
+            "ca.pem",
+            "--tls-cert",
+            "c.pem",
+            "--tls-key",
+            "k.pem",
+        ]
+    )
     assert (args.tls_ca_file, args.tls_cert, args.tls_key) == ("ca.pem", "c.pem", "k.pem")
 
 
@@ -322,9 +363,14 @@ def test_a_client_certificate_of_another_ca_is_refused_in_one_line(tls_cluster, 
     # checked the client's certificate: a handshake alone does not see the refusal.
     context = stranger.security().get_connection_args("client")["ssl_context"]
     check_listening(host, int(port), scheme="tls", ssl_context=context)
-    study_refused(capsys, tls_cluster["root"], address, stranger,
-                  f"the scheduler at {address} does not accept this client's certificate "
-                  f"{intruder.cert} (signed by another CA?)")  # fmt: skip
+    study_refused(
+        capsys,
+        tls_cluster["root"],
+        address,
+        stranger,
+        f"the scheduler at {address} does not accept this client's certificate "
+        f"{intruder.cert} (signed by another CA?)",
+    )
 
 
 def test_a_key_of_another_certificate_is_named(tls_cluster, capsys, no_chunk, tmp_path):
@@ -342,9 +388,13 @@ def test_a_key_of_another_certificate_is_named(tls_cluster, capsys, no_chunk, tm
     both.write_text(Path(files.cert).read_text() + Path(intruder.key).read_text())
     key = serialization.load_pem_private_key(Path(files.key).read_bytes(), None)
     locked = tmp_path / "locked.key"
-    locked.write_bytes(key.private_bytes(serialization.Encoding.PEM,
-                                         serialization.PrivateFormat.PKCS8,
-                                         serialization.BestAvailableEncryption(b"pw")))  # fmt: skip
+    locked.write_bytes(
+        key.private_bytes(
+            serialization.Encoding.PEM,
+            serialization.PrivateFormat.PKCS8,
+            serialization.BestAvailableEncryption(b"pw"),
+        )
+    )
     ca, cert = files.ca_file, files.cert
     for key, says in [
         (ca, f"--tls-key {ca} is not a PEM private key"),
@@ -362,9 +412,13 @@ def test_a_ca_file_that_is_not_pem_is_named(tls_cluster, capsys, no_chunk, tmp_p
     files = tls_cluster["files"]
     garbage = tmp_path / "ca.der"
     garbage.write_bytes(b"\x30\x82\x01\x0a not a PEM file\n")
-    study_refused(capsys, tls_cluster["root"], tls_cluster["address"],
-                  TLSFiles(str(garbage), files.cert, files.key),
-                  f"--tls-ca-file {garbage} is not a PEM certificate")  # fmt: skip
+    study_refused(
+        capsys,
+        tls_cluster["root"],
+        tls_cluster["address"],
+        TLSFiles(str(garbage), files.cert, files.key),
+        f"--tls-ca-file {garbage} is not a PEM certificate",
+    )
     # The key given as the certificate, and a folder given as the CA.
     with pytest.raises(SchedulerError, match=f"--tls-cert {files.key} is not a PEM certificate"):
         make_executor("tls://127.0.0.1:9", tls=TLSFiles(files.ca_file, files.key, files.key))
@@ -377,19 +431,27 @@ def test_tcp_to_a_tls_scheduler_is_told_to_use_tls(tls_cluster, capsys, no_chunk
 
     address = tls_cluster["address"]
     tcp = address.replace("tls://", "tcp://")
-    study_refused(capsys, tls_cluster["root"], tcp, None,
-                  f"the scheduler at {tcp} speaks TLS: use {address} with the cluster's "
-                  "certificates")  # fmt: skip
+    study_refused(
+        capsys,
+        tls_cluster["root"],
+        tcp,
+        None,
+        f"the scheduler at {tcp} speaks TLS: use {address} with the cluster's certificates",
+    )
     # What the README has every node export: Dask reads it when imported (here: already).
     monkeypatch.setenv("DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION", "True")
     with dask.config.set({"distributed.comm.require-encryption": True}):
-        study_refused(capsys, tls_cluster["root"], "tcp://127.0.0.1:9", None,
-                      "DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION=True refuses "
-                      "tcp://127.0.0.1:9, which is unencrypted; use tls://127.0.0.1:9")  # fmt: skip
+        study_refused(
+            capsys,
+            tls_cluster["root"],
+            "tcp://127.0.0.1:9",
+            None,
+            "DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION=True refuses "
+            "tcp://127.0.0.1:9, which is unencrypted; use tls://127.0.0.1:9",
+        )
 
 
-def test_an_http_server_on_the_port_is_refused_in_time(tls_cluster, capsys, no_chunk,
-                                                       monkeypatch):  # fmt: skip
+def test_an_http_server_on_the_port_is_refused_in_time(tls_cluster, capsys, no_chunk, monkeypatch):
     class Quiet(http.server.BaseHTTPRequestHandler):
         def log_message(self, *args):
             pass
@@ -402,17 +464,20 @@ def test_an_http_server_on_the_port_is_refused_in_time(tls_cluster, capsys, no_c
     address = f"tcp://127.0.0.1:{server.server_address[1]}"
     t0 = time.perf_counter()
     try:
-        study_refused(capsys, tls_cluster["root"], address, None,
-                      f"nothing at {address} answers as a Dask scheduler within 1 s (an HTTP "
-                      "server")  # fmt: skip
+        study_refused(
+            capsys,
+            tls_cluster["root"],
+            address,
+            None,
+            f"nothing at {address} answers as a Dask scheduler within 1 s (an HTTP server",
+        )
     finally:
         server.shutdown()
         server.server_close()
     assert time.perf_counter() - t0 < 5
 
 
-def test_a_refused_client_is_one_line_from_the_executor(tls_cluster, capsys, monkeypatch,
-                                                        tmp_path):  # fmt: skip
+def test_a_refused_client_is_one_line_from_the_executor(tls_cluster, capsys, monkeypatch, tmp_path):
     address, files, intruder = tls_cluster["address"], tls_cluster["files"], tls_cluster["intruder"]
     stranger = TLSFiles(files.ca_file, intruder.cert, intruder.key)
     executor = DaskExecutor(address, None, security=stranger.security())

@@ -224,24 +224,34 @@ def test_gathered_window_search_is_the_full_search():
         first = int(tr.segment_index(c - geometry.WINDOW_MAX)) - 1
         picked = {(first + m) % S for m in range(K)}
         ends = [(s0[i] + ell[i] - (c - geometry.WINDOW_MAX)) % L for i in range(S)]
-        meets = {i for i in range(S)
-                 if ((s0[i] - (c - geometry.WINDOW_MAX)) % L < 2 * geometry.WINDOW_MAX)
-                 or 0 < ends[i] <= ell[i]}  # fmt: skip
+        meets = {
+            i
+            for i in range(S)
+            if ((s0[i] - (c - geometry.WINDOW_MAX)) % L < 2 * geometry.WINDOW_MAX)
+            or 0 < ends[i] <= ell[i]
+        }
         assert meets <= picked
     s = rng.uniform(0, L, 3000)
     s[:S] = s0  # the joints, the start line among them
     e = rng.uniform(-1.5, 1.5, s.size)
     X, Y = tr.frenet_to_xy(jnp.asarray(s), jnp.asarray(e))
     # guesses near the point, and a tenth of them far off (the global fallback)
-    off = np.where(np.arange(s.size) % 10 == 0, rng.uniform(8.0, 30.0, s.size),
-                   rng.normal(scale=2.0, size=s.size))  # fmt: skip
+    off = np.where(
+        np.arange(s.size) % 10 == 0,
+        rng.uniform(8.0, 30.0, s.size),
+        rng.normal(scale=2.0, size=s.size),
+    )
     guess = jnp.asarray(np.mod(s + off, L))
     for window in (3.0, 6.0):
         got, want = (
-            [np.asarray(a) for a in jax.jit(jax.vmap(
-                lambda x, y, g, t=t, w=window: t._project_windowed(x, y, g, w)))(X, Y, guess)]
+            [
+                np.asarray(a)
+                for a in jax.jit(
+                    jax.vmap(lambda x, y, g, t=t, w=window: t._project_windowed(x, y, g, w))
+                )(X, Y, guess)
+            ]
             for t in (tr, full)
-        )  # fmt: skip
+        )
         for a, b in zip(got, want, strict=True):
             np.testing.assert_array_equal(a, b)
         # the far guesses were answered by the global search: the true foot point
@@ -365,8 +375,11 @@ def test_unknown_and_non_numeric_keys_are_rejected():
 
 def test_half_width_must_stay_inside_the_tightest_corner():
     spec = {"segments": RING, "half_width": 2.0}
-    with pytest.raises(ValueError, match=r"half_width = 2 m must be below the smallest corner "
-                                         r"radius, 2 m \(segment 0\)"):  # fmt: skip
+    with pytest.raises(
+        ValueError,
+        match=r"half_width = 2 m must be below the smallest corner "
+        r"radius, 2 m \(segment 0\)",
+    ):
         track_from_dict(spec)
     with pytest.raises(ValueError, match=r"corner radius, 1\.5 m \(segment 10\)"):
         lengths, kappas = zip(*PAPER80_SEGMENTS, strict=True)

@@ -23,9 +23,12 @@ from jaxdrift.track.importer import import_track, write_track
 
 
 def _write_tum(path, x, y, right, left):
-    rows = "\n".join(f"{a:.9f},{b:.9f},{r:.6f},{w:.6f}" for a, b, r, w in
-                     zip(x, y, np.broadcast_to(right, x.shape), np.broadcast_to(left, x.shape),
-                         strict=True))  # fmt: skip
+    rows = "\n".join(
+        f"{a:.9f},{b:.9f},{r:.6f},{w:.6f}"
+        for a, b, r, w in zip(
+            x, y, np.broadcast_to(right, x.shape), np.broadcast_to(left, x.shape), strict=True
+        )
+    )
     path.write_text("# x_m,y_m,w_tr_right_m,w_tr_left_m\n" + rows + "\n")
     return path
 
@@ -60,8 +63,9 @@ def test_circle_length_curvature_and_widths(circle):
 
 def test_clockwise_file_gives_a_clockwise_track(tmp_path):
     _, x, y = _circle(120, 20.0)
-    tr = import_track(_write_tum(tmp_path / "cw.csv", x[::-1], y[::-1], 3.0, 3.0), "tum",
-                      scale=0.1, ds=0.05)  # fmt: skip
+    tr = import_track(
+        _write_tum(tmp_path / "cw.csv", x[::-1], y[::-1], 3.0, 3.0), "tum", scale=0.1, ds=0.05
+    )
     assert float(tr.total_turn) == pytest.approx(-2 * np.pi, abs=1e-9)
     assert np.allclose(np.asarray(tr.seg_kappa), -0.5, rtol=1e-4)
 
@@ -86,8 +90,7 @@ def test_ellipse_perimeter_and_curvature_at_the_axes(tmp_path):
 def test_varying_width_follows_the_file(tmp_path):
     t, x, y = _circle(240, 30.0)
     left, right = 3.0 + 1.0 * np.cos(t), 4.0 - 1.5 * np.sin(t)
-    tr = import_track(_write_tum(tmp_path / "w.csv", x, y, right, left), "tum", scale=0.1,
-                      ds=0.05)  # fmt: skip
+    tr = import_track(_write_tum(tmp_path / "w.csv", x, y, right, left), "tum", scale=0.1, ds=0.05)
     assert tr.has_width_profile
     s = np.linspace(0.0, float(tr.length), 50, endpoint=False)
     angle = s / 3.0  # the circle's angle from the start point
@@ -118,8 +121,9 @@ def test_f1tenth_centreline_and_raceline(tmp_path):
     assert float(tr.length) == pytest.approx(2 * np.pi * 2.5, rel=1e-6)
     assert float(tr.width_left(1.0)) == pytest.approx(0.6) and float(tr.width_right(1.0)) == 0.5
     s = 2.5 * np.arange(150) * 2 * np.pi / 150
-    race = "\n".join(f"{a:.6f}; {b:.8f}; {c:.8f}; 0.0; 0.4; 3.0; 0.0"
-                     for a, b, c in zip(s, x, y, strict=True))  # fmt: skip
+    race = "\n".join(
+        f"{a:.6f}; {b:.8f}; {c:.8f}; 0.0; 0.4; 3.0; 0.0" for a, b, c in zip(s, x, y, strict=True)
+    )
     line = tmp_path / "loop_raceline.csv"
     line.write_text("# s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2\n" + race + "\n")
     with pytest.raises(ValueError, match="raceline has no widths; give half_width"):
@@ -170,8 +174,9 @@ def test_what_cannot_be_driven_is_refused_in_one_line(tmp_path, case, match):
     elif case == "near_parts":
         # a C-shaped loop whose two ends face each other 3.4 m apart, each 2 m wide
         arcs = [(340.0, 30.0), (180.0, 3.0), (-340.0, 24.0), (180.0, 3.0)]
-        c = track_from_segments([math.radians(abs(a)) * r for a, r in arcs],
-                                [math.copysign(1 / r, a) for a, r in arcs])  # fmt: skip
+        c = track_from_segments(
+            [math.radians(abs(a)) * r for a, r in arcs], [math.copysign(1 / r, a) for a, r in arcs]
+        )
         s = np.arange(0.0, float(c.length), 0.5)
         x, y = (np.asarray(v) for v in c.centerline(s))
         _write_tum(p, x, y, 2.0, 2.0)
@@ -195,16 +200,19 @@ def test_what_cannot_be_driven_is_refused_in_one_line(tmp_path, case, match):
 def test_track_file_width_profile_refusals(tmp_path):
     base = {"name": "w", "segments": stadium_segments()}
     with pytest.raises(ValueError, match="give 'half_width' or a \\[width\\] profile, not both"):
-        track_from_dict({**base, "half_width": 0.5,
-                         "width": {"s": [0.0], "left": [0.5], "right": [0.5]}})  # fmt: skip
+        track_from_dict(
+            {**base, "half_width": 0.5, "width": {"s": [0.0], "left": [0.5], "right": [0.5]}}
+        )
     with pytest.raises(ValueError, match="width: needs the lists 's', 'left' and 'right'"):
         track_from_dict({**base, "width": {"s": [0.0], "left": [0.5]}})
     with pytest.raises(ValueError, match=r"width.right = \[0.5, -0.1\]; allowed: half-widths"):
-        track_from_dict({**base, "width": {"s": [0.0, 5.0], "left": [0.5, 0.5],
-                                           "right": [0.5, -0.1]}})  # fmt: skip
+        track_from_dict(
+            {**base, "width": {"s": [0.0, 5.0], "left": [0.5, 0.5], "right": [0.5, -0.1]}}
+        )
     with pytest.raises(ValueError, match="width.s must be strictly increasing"):
-        track_from_dict({**base, "width": {"s": [5.0, 1.0], "left": [0.5, 0.5],
-                                           "right": [0.5, 0.5]}})  # fmt: skip
+        track_from_dict(
+            {**base, "width": {"s": [5.0, 1.0], "left": [0.5, 0.5], "right": [0.5, 0.5]}}
+        )
     # the inner (left) side of the 1.5 m half circles must stay below 1.5 m
     with pytest.raises(ValueError, match="left half-width reaches 1.6 m on segment 1"):
         track_from_dict({**base, "width": {"s": [0.0], "left": [1.6], "right": [0.5]}})
@@ -213,8 +221,12 @@ def test_track_file_width_profile_refusals(tmp_path):
 
 
 def stadium_segments():
-    return [{"length": 4.0}, {"radius": 1.5, "angle_deg": 180.0},
-            {"length": 4.0}, {"radius": 1.5, "angle_deg": 180.0}]  # fmt: skip
+    return [
+        {"length": 4.0},
+        {"radius": 1.5, "angle_deg": 180.0},
+        {"length": 4.0},
+        {"radius": 1.5, "angle_deg": 180.0},
+    ]
 
 
 def test_constant_profile_gives_the_constant_corridor_bit_for_bit():
@@ -275,8 +287,12 @@ def test_cli_track_import_and_figure(tmp_path):
     _, x, y = _circle(120, 30.0)
     src = _write_tum(tmp_path / "ring.csv", x, y, 3.0, 4.0)
     out = tmp_path / "ring.toml"
-    run = lambda *a: subprocess.run([sys.executable, "-m", "jaxdrift", *a], cwd=tmp_path,  # noqa: E731
-                                    capture_output=True, text=True)  # fmt: skip
+
+    def run(*a):
+        return subprocess.run(
+            [sys.executable, "-m", "jaxdrift", *a], cwd=tmp_path, capture_output=True, text=True
+        )
+
     r = run("track", "import", str(src), "--format", "tum", "--scale", "0.1", "--out", str(out))
     assert r.returncode == 0, r.stderr
     assert "ring: 18.85 m" in r.stdout and "wrote" in r.stdout

@@ -222,8 +222,22 @@ def test_the_cli_refuses_a_linked_lock_in_one_line(tmp_path, capsys, monkeypatch
     out.mkdir()
     victim = _victim(tmp_path)
     (out / lock.LOCK_NAME).symlink_to(victim)
-    rc = cli.main(["sweep", "--mu", "0.6", "--track", "stadium", "--laps", "3", "--no-bound",
-                   "--scheduler", "serial", "--out", str(out)])  # fmt: skip
+    rc = cli.main(
+        [
+            "sweep",
+            "--mu",
+            "0.6",
+            "--track",
+            "stadium",
+            "--laps",
+            "3",
+            "--no-bound",
+            "--scheduler",
+            "serial",
+            "--out",
+            str(out),
+        ]
+    )
     err = capsys.readouterr().err  # the estimate's line, then the refusal
     assert rc == 2 and "Traceback" not in err, err
     assert "jaxdrift sweep:" in err.splitlines()[-1] and "symbolic link" in err, err
@@ -235,9 +249,21 @@ def test_the_cli_refuses_a_foreign_output_folder_before_any_work(tmp_path, capsy
     out = tmp_path / "theirs"
     out.mkdir()
     os.chown(out, OTHER_UID, -1)
-    for argv in (["run", "--track", "stadium", "--laps", "3", "--no-bound", "--out", str(out)],
-                 ["sweep", "--mu", "0.6", "--track", "stadium", "--laps", "3", "--no-bound",
-                  "--out", str(out)]):  # fmt: skip
+    for argv in (
+        ["run", "--track", "stadium", "--laps", "3", "--no-bound", "--out", str(out)],
+        [
+            "sweep",
+            "--mu",
+            "0.6",
+            "--track",
+            "stadium",
+            "--laps",
+            "3",
+            "--no-bound",
+            "--out",
+            str(out),
+        ],
+    ):
         rc = cli.main(argv)
         one_line_refusal(capsys, rc, f"--out '{out}' belongs to uid {OTHER_UID}")
 
@@ -258,9 +284,22 @@ GOOD = [1.2e-3, 1.4e-3]
 
 @pytest.mark.parametrize(
     "bad",
-    [[0.0], [-1e-3], [math.nan], [math.inf], [1e-12], [5e3], "fast", {"a": 1e-3}, 1e-3,
-     [True], [None], [[1e-3]], ["1e-3"]],
-)  # fmt: skip
+    [
+        [0.0],
+        [-1e-3],
+        [math.nan],
+        [math.inf],
+        [1e-12],
+        [5e3],
+        "fast",
+        {"a": 1e-3},
+        1e-3,
+        [True],
+        [None],
+        [[1e-3]],
+        ["1e-3"],
+    ],
+)
 def test_hostile_step_costs_are_ignored_with_a_warning(tmp_path, bad, capsys):
     path = _cost_file(tmp_path, {"daqp|N=25|B=8": bad, "daqp|N=25|B=16": GOOD})
     data = calibration.load(path)
@@ -281,8 +320,10 @@ def test_a_mixed_list_keeps_its_plausible_figures(tmp_path, capsys):
     assert "5 of 7" in err and "daqp|N=25|B=8" in err, err
 
 
-@pytest.mark.parametrize("text", ["[1, 2]", '"x"', "not json", "\x00\xff", '{"daqp|N=x|B=8": [1]}',
-                                  '{"nonsense": [0.001]}'])  # fmt: skip
+@pytest.mark.parametrize(
+    "text",
+    ["[1, 2]", '"x"', "not json", "\x00\xff", '{"daqp|N=x|B=8": [1]}', '{"nonsense": [0.001]}'],
+)
 def test_a_step_cost_file_of_the_wrong_shape_is_ignored(tmp_path, text, capsys):
     path = _cost_file(tmp_path, text)
     assert calibration.load(path) == {}
@@ -291,8 +332,12 @@ def test_a_step_cost_file_of_the_wrong_shape_is_ignored(tmp_path, text, capsys):
 
 def test_calibration_and_the_estimate_agree_with_a_direct_dict():
     # step_cost itself never trusts what it is given: a bad dict is the documented figure.
-    for data in ({"daqp|N=25|B=16": [0.0]}, {"daqp|N=25|B=16": "x"},
-                 {"daqp|N=25|B=16": {"a": 1}}, {"daqp|N=25|B=16": [1e-3, "x"]}):  # fmt: skip
+    for data in (
+        {"daqp|N=25|B=16": [0.0]},
+        {"daqp|N=25|B=16": "x"},
+        {"daqp|N=25|B=16": {"a": 1}},
+        {"daqp|N=25|B=16": [1e-3, "x"]},
+    ):
         cost, source = calibration.step_cost("daqp", 25, 16, 1.4e-3, data)
         documented = "docs/benchmarks.md" in source
         assert calibration.MIN_STEP_S <= cost and (documented or cost == 1e-3), data
@@ -338,13 +383,15 @@ def test_record_writes_nothing_into_a_folder_others_can_write(tmp_path):
     shared = tmp_path / "shared"
     shared.mkdir()
     shared.chmod(0o777)
-    calibration.record({"0": {"steps": 1000, "seconds": 2.0}}, "daqp", {"0": (25, 8)},
-                       shared / "step_cost.json")  # fmt: skip
+    calibration.record(
+        {"0": {"steps": 1000, "seconds": 2.0}}, "daqp", {"0": (25, 8)}, shared / "step_cost.json"
+    )
     assert not (shared / "step_cost.json").exists()
 
 
-def test_a_hostile_step_cost_does_not_start_a_long_sweep_unasked(tmp_path, capsys, no_work,
-                                                                monkeypatch):  # fmt: skip
+def test_a_hostile_step_cost_does_not_start_a_long_sweep_unasked(
+    tmp_path, capsys, no_work, monkeypatch
+):
     # 128 friction values x 12 laps on paper80 with clarabel: hours by the README's figures.
     argv = ["sweep", "--mu", "0.4:1.2:128", "--backend", "clarabel", "--workers", "1",
             "--no-bound", "--out", str(tmp_path / "out")]  # fmt: skip
@@ -372,19 +419,22 @@ def unsafe_bound_cache(tmp_path, monkeypatch):
     return shared
 
 
-def test_run_refuses_an_unsafe_bound_cache_before_the_first_step(tmp_path, capsys, no_work,
-                                                                 unsafe_bound_cache):  # fmt: skip
+def test_run_refuses_an_unsafe_bound_cache_before_the_first_step(
+    tmp_path, capsys, no_work, unsafe_bound_cache
+):
     rc = cli.main(["run", "--track", "stadium", "--laps", "3", "--out", str(tmp_path / "o")])
-    one_line_refusal(capsys, rc, "jaxdrift run: bound cache", "writable by other users",
-                     "JAXDRIFT_BOUND_CACHE")  # fmt: skip
+    one_line_refusal(
+        capsys, rc, "jaxdrift run: bound cache", "writable by other users", "JAXDRIFT_BOUND_CACHE"
+    )
     import jaxdrift
 
     with pytest.raises(ValueError, match="bound cache .* writable by other users"):
         jaxdrift.run(track="stadium", laps=3, out=str(tmp_path / "o"), progress=False)
 
 
-def test_no_bound_runs_without_looking_at_the_bound_cache(tmp_path, monkeypatch,
-                                                          unsafe_bound_cache):  # fmt: skip
+def test_no_bound_runs_without_looking_at_the_bound_cache(
+    tmp_path, monkeypatch, unsafe_bound_cache
+):
     monkeypatch.setenv("JAXDRIFT_BOUND", "off")
     jobs.check_run_caches()  # nothing to refuse: the cache is not used
 
@@ -408,8 +458,9 @@ def _replay(monkeypatch, driven):
     return inputs
 
 
-@pytest.mark.parametrize("where", ["jaxdrift.bound.gap.attach_run",
-                                   "jaxdrift.report.main_case.write_run_report"])  # fmt: skip
+@pytest.mark.parametrize(
+    "where", ["jaxdrift.bound.gap.attach_run", "jaxdrift.report.main_case.write_run_report"]
+)
 def test_a_failure_after_the_laps_keeps_them(tmp_path, monkeypatch, driven, where):
     inputs = _replay(monkeypatch, driven)
 
@@ -436,8 +487,9 @@ def test_ctrl_c_during_the_bound_keeps_every_lap_unmarked(tmp_path, monkeypatch,
 
     monkeypatch.setattr("jaxdrift.bound.gap.attach_run", interrupted)
     out = tmp_path / "out"
-    res = jobs.run_and_report(inputs.vp, inputs.cp, inputs.track, n_laps=3, out_dir=out,
-                              on_interrupt="stop")  # fmt: skip
+    res = jobs.run_and_report(
+        inputs.vp, inputs.cp, inputs.track, n_laps=3, out_dir=out, on_interrupt="stop"
+    )
     assert res["interrupted"] and res["laps_done"] == 3
     assert store.load_dataset(out / "run.nc").attrs["partial"] == 0
     assert "interrupted during the minimum-time bound" in (out / "laps.md").read_text()

@@ -70,8 +70,13 @@ def test_the_scope_tolerance_holds_on_another_instruction_set_and_catches_a_chan
         pytest.skip("the cap to SSE4.2 is another instruction set on x86-64 hosts above it")
     env = {**os.environ, "XLA_FLAGS": "--xla_cpu_max_isa=SSE4_2", "JAX_PLATFORMS": "cpu"}
     script = Path(__file__).resolve().parents[1] / "studies" / "benchmarks" / "model_reference.py"
-    out = subprocess.run([sys.executable, str(script), "verify", str(REFERENCE)], env=env,
-                         capture_output=True, text=True, timeout=600)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, str(script), "verify", str(REFERENCE)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert out.returncode == 0, out.stdout + out.stderr
     assert f"within 1e-12 (isa: {scope['isa']} -> SSE4_2): 0 fail" in out.stdout, out.stdout
     got = {k: v for k, v in ref.items() if k.startswith("paper/")}
@@ -84,8 +89,9 @@ def test_the_scope_tolerance_holds_on_another_instruction_set_and_catches_a_chan
     from jaxdrift.storage.scope import numerics_scope
 
     here = {**ref, mr.SCOPE_KEY: np.array(json.dumps(numerics_scope()))}
-    assert mr.compare_functions(here, got, "paper")[1] == ["paper/A: 1 of 5616 elements "
-                                                           "differ in their bits"]  # fmt: skip
+    assert mr.compare_functions(here, got, "paper")[1] == [
+        "paper/A: 1 of 5616 elements differ in their bits"
+    ]
 
 
 def test_registry_names_every_model_and_refuses_unknown_ones():
@@ -128,9 +134,16 @@ def _states(n, seed):
     """Smooth-region states for finite differences: away from the low-speed blend and
     the drive/brake limits (kinks of the vector field by design)."""
     rng = np.random.default_rng(seed)
-    X = np.column_stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-3, 3, n),
-                         rng.uniform(1.5, 8.0, n), rng.uniform(-3, 3, n),
-                         rng.uniform(-0.6, 0.6, n)])  # fmt: skip
+    X = np.column_stack(
+        [
+            rng.uniform(-5, 5, n),
+            rng.uniform(-5, 5, n),
+            rng.uniform(-3, 3, n),
+            rng.uniform(1.5, 8.0, n),
+            rng.uniform(-3, 3, n),
+            rng.uniform(-0.6, 0.6, n),
+        ]
+    )
     U = np.column_stack([rng.uniform(-1.0, 1.0, n), rng.uniform(-0.4, 0.4, n)])
     return X, U
 
@@ -193,8 +206,9 @@ def test_steady_cornering_matches_the_linear_single_track_closed_form(model):
         a_y = v * v / R
         assert delta - L / R == pytest.approx(K * a_y, rel=0.03)
         # and the rear slip is what carries the rear's share of the lateral force
-        assert beta - float(p.lr) * v / R / v == pytest.approx(-m * a_y * float(p.lf) / L / C_r,
-                                                               rel=0.03)  # fmt: skip
+        assert beta - float(p.lr) * v / R / v == pytest.approx(
+            -m * a_y * float(p.lf) / L / C_r, rel=0.03
+        )
 
 
 @pytest.mark.parametrize("tire", list(TIRES))
@@ -229,8 +243,7 @@ def test_magic_formula_defaults_share_the_fialas_stiffness_and_peak():
     for sliding in (1.0, 0.9, 0.75):
         p = VehicleParams(mu=0.8, mf_sliding=sliding)
         cap = float(np.sqrt((0.8 * 10.0) ** 2 - 3.0**2))
-        slope = [float(jax.grad(force, argnums=1)(law, 0.0, p))
-                 for law in (fiala, magic_formula)]  # fmt: skip
+        slope = [float(jax.grad(force, argnums=1)(law, 0.0, p)) for law in (fiala, magic_formula)]
         assert slope[1] == pytest.approx(slope[0], rel=1e-12) == -float(p.c_alpha_f) * 10.0
         mf = -np.asarray(jax.vmap(force, in_axes=(None, 0, None))(magic_formula, alphas, p))
         if sliding < 1.0:  # a peak at finite slip equal to the Fiala's, then the fall-off

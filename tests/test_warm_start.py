@@ -72,8 +72,17 @@ def clarabel_objective(c: CondensedQP) -> float:
     """Clarabel on the condensed QP itself (a QP in y): its objective plus c0."""
     eq = np.asarray(c.is_eq, bool)
     m = c.f.shape[0]
-    data = QPData(P=dense(c.H), q=c.f, A=c.Aineq[eq], b=c.lo[eq], C=c.Aineq[~eq], l=c.lo[~eq],
-                  u=c.hi[~eq], lb=c.lb, ub=c.ub)  # fmt: skip
+    data = QPData(
+        P=dense(c.H),
+        q=c.f,
+        A=c.Aineq[eq],
+        b=c.lo[eq],
+        C=c.Aineq[~eq],
+        l=c.lo[~eq],
+        u=c.hi[~eq],
+        lb=c.lb,
+        ub=c.ub,
+    )
     sol = get_backend("clarabel").solve(QPData(*(np.asarray(a, np.float64) for a in data)))
     assert sol.status == QPStatus.SOLVED and sol.x.shape == (m,)
     return float(sol.objective + c.c0)
@@ -86,8 +95,7 @@ def objective(c: CondensedQP, z) -> float:
 
 @pytest.fixture(scope="module")
 def reference(recorded):
-    return [[clarabel_objective(one(qp, j)) for j in range(qp.f.shape[0])]
-            for qp, *_ in recorded]  # fmt: skip
+    return [[clarabel_objective(one(qp, j)) for j in range(qp.f.shape[0])] for qp, *_ in recorded]
 
 
 def assert_agree(qp, sol, ref, what):
@@ -134,8 +142,11 @@ def test_wrong_warm_sets_still_give_the_right_answer(recorded, reference):
     rng = np.random.default_rng(0)
     for (qp, slots, _fresh, _sol), ref in list(zip(recorded, reference, strict=True))[::8]:
         n_con = qp.f.shape[1] + qp.lo.shape[1]
-        for codes in (rng.choice([0, 1, 3], size=(2, n_con)), np.full((2, n_con), 3),
-                      np.full((2, n_con), 1)):  # fmt: skip
+        for codes in (
+            rng.choice([0, 1, 3], size=(2, n_con)),
+            np.full((2, n_con), 3),
+            np.full((2, n_con), 1),
+        ):
             warm = WarmStarts(2, STRUCTURE)
             warm.sense, warm.valid[:] = codes.astype(np.int32), True
             sol = backend.solve_condensed_batch(qp, slots, warm, np.zeros(2, bool))
@@ -189,11 +200,13 @@ def test_shift_moves_stage_rows_and_keeps_the_safe_set():
     env = m + 3 * N + 13
     assert src[env + 3 * 4 + 2] == env + 3 * 5 + 2  # beta of x_5 <- beta of x_6
     assert src[m + N + 3] == m + N + 4  # track lower side, stage 3 <- 4
-    np.testing.assert_array_equal(stage_structure(N, M).shift_source(n_rows, False),
-                                  np.arange(m + n_rows))  # fmt: skip
+    np.testing.assert_array_equal(
+        stage_structure(N, M).shift_source(n_rows, False), np.arange(m + n_rows)
+    )
     # another row layout (e.g. every bounded state as a row): nothing is shifted
-    np.testing.assert_array_equal(stage_structure(N, M).shift_source(n_rows + 6, True),
-                                  np.arange(m + n_rows + 6))  # fmt: skip
+    np.testing.assert_array_equal(
+        stage_structure(N, M).shift_source(n_rows + 6, True), np.arange(m + n_rows + 6)
+    )
 
 
 def test_threads_and_a_nonfinite_instance(recorded):

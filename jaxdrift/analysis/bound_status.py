@@ -47,8 +47,9 @@ def bound_status(ds) -> xr.DataArray | None:
     bound = ds["lap_time_bound"]
     note = str(bound.attrs.get("note", ""))
     # one joined note for every instance: a finite bound was solved whatever it says
-    values = np.vectorize(lambda b: status_of_note(b, "" if np.isfinite(b) else note),
-                          otypes=[object])(bound.values.astype(float))  # fmt: skip
+    values = np.vectorize(
+        lambda b: status_of_note(b, "" if np.isfinite(b) else note), otypes=[object]
+    )(bound.values.astype(float))
     return xr.DataArray(values.astype(str), dims=bound.dims, coords=bound.coords)
 
 

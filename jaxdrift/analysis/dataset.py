@@ -73,8 +73,7 @@ def _load(path: Path) -> xr.Dataset:
         if err.errno is not None:  # the system's (EACCES, EIO, ...): not the file's content
             raise OSError(err.errno, os.strerror(err.errno), str(path)) from err
         text = str(err)
-        reason = re.sub(r"^Unable to (synchronously )?open file \((.*)\)$", r"\2", text,
-                        flags=re.S)  # fmt: skip
+        reason = re.sub(r"^Unable to (synchronously )?open file \((.*)\)$", r"\2", text, flags=re.S)
         if "signature not found" in text:
             raise ValueError(
                 f"{path} is not a NetCDF-4 (HDF5) file, so no jaxdrift run or study file"
@@ -115,8 +114,10 @@ def relabel(ds, beta_th=None, r_th=None, rho_th=None, t_d=None) -> xr.Dataset:
     ds = ds.transpose(*dims, "lap", "step")
     given = {"beta_th": beta_th, "r_th": r_th, "rho_th": rho_th, "t_d": t_d}
     nom = nominal(ds)
-    values = {k: np.atleast_1d(np.asarray(nom[_THRESHOLD_ARGS[k][0]] if v is None else v,
-                                          dtype=float)) for k, v in given.items()}  # fmt: skip
+    values = {
+        k: np.atleast_1d(np.asarray(nom[_THRESHOLD_ARGS[k][0]] if v is None else v, dtype=float))
+        for k, v in given.items()
+    }
     for k, v in values.items():
         if v.ndim != 1 or v.size == 0:
             raise ValueError(f"{k}: expected a number or a 1-D list of numbers")
@@ -125,9 +126,16 @@ def relabel(ds, beta_th=None, r_th=None, rho_th=None, t_d=None) -> xr.Dataset:
     driven = valid.any(axis=-1)
     accepted = ds["accepted"].fillna(False).astype(bool).values & driven
     laps = ds["lap"].values
-    out = relabel_arrays(ds["beta"].values, ds["r"].values, ds["rho_r"].values, valid,
-                         accepted, laps, float(ds.attrs.get("Ts", 0.05)),
-                         *(values[k] for k in _THRESHOLD_ARGS))  # fmt: skip
+    out = relabel_arrays(
+        ds["beta"].values,
+        ds["r"].values,
+        ds["rho_r"].values,
+        valid,
+        accepted,
+        laps,
+        float(ds.attrs.get("Ts", 0.05)),
+        *(values[k] for k in _THRESHOLD_ARGS),
+    )
     thresh_dims = list(_THRESHOLD_ARGS)
     drift = out["is_drift_lap"].astype(bool)
     events = lap_events(driven, accepted, drift)
@@ -142,8 +150,9 @@ def relabel(ds, beta_th=None, r_th=None, rho_th=None, t_d=None) -> xr.Dataset:
 
         cells = [d for d in dims if d != "replicate"]
         axis = len(thresh_dims) + dims.index("replicate")
-        failure = np.broadcast_to(ds["failure"].transpose(*dims).values,
-                                  out["first_drift_lap"].shape)  # fmt: skip
+        failure = np.broadcast_to(
+            ds["failure"].transpose(*dims).values, out["first_drift_lap"].shape
+        )
         time = np.broadcast_to(final_lap_time(ds["lap_time"].values, accepted), failure.shape)
         got = summarise(out["first_drift_lap"], failure, time, axis=axis)
         data.update({k: (thresh_dims + cells, got[k]) for k in SUMMARY_VARS})

@@ -34,8 +34,12 @@ _detect_lap = jax.jit(detect_lap)
 
 
 def _params(th: dict) -> DetectorParams:
-    return DetectorParams(beta_th_rad=np.radians(th["beta_th_deg"]), r_th=th["r_th"],
-                          rho_th=th["rho_th"], t_d=th["t_d"])  # fmt: skip
+    return DetectorParams(
+        beta_th_rad=np.radians(th["beta_th_deg"]),
+        r_th=th["r_th"],
+        rho_th=th["rho_th"],
+        t_d=th["t_d"],
+    )
 
 
 @dataclass(frozen=True)
@@ -94,8 +98,10 @@ class SweepExplorer(StudyView):
         self.flat_traj = tuple(self.flat(a).astype(float) for a in self.traj[:3])
         self.flat_valid = self.flat(self.traj[3])
         named = {d: self.coords[d] for d in varying}  # singleton dims say nothing per instance
-        self.names = [_instance_name(named, tuple(idx[dims.index(d)] for d in varying))
-                      for idx in np.ndindex(*self.shape)]  # fmt: skip
+        self.names = [
+            _instance_name(named, tuple(idx[dims.index(d)] for d in varying))
+            for idx in np.ndindex(*self.shape)
+        ]
         if self.heat_y == "t_d":  # persistence counts whole samples: multiples of dt
             self.heat_grid = np.arange(1, int(round(RANGES["t_d"][1] / self.dt)) + 1) * self.dt
         elif self.heat_y in THRESHOLDS:
@@ -138,8 +144,10 @@ class SweepExplorer(StudyView):
             heat, y = first[:-1, cols].T, self.heat_grid
         else:
             ny = self.shape[self.dims.index(self.heat_y)]
-            cells = [[self._flat(**{self.heat_dim_x: i, self.heat_y: j}) for j in range(ny)]
-                     for i in range(nx)]  # fmt: skip
+            cells = [
+                [self._flat(**{self.heat_dim_x: i, self.heat_y: j}) for j in range(ny)]
+                for i in range(nx)
+            ]
             heat, y = first[-1][np.asarray(cells)], self.coords[self.heat_y]
         return Labels(th, first[-1], drift, events, self.coords[self.heat_dim_x], y, heat)
 
@@ -182,8 +190,12 @@ class SweepExplorer(StudyView):
         i, j = int(instance), int(np.flatnonzero(self.laps == int(lap))[0])
         params = _params(thresholds)
         ok = self.flat_valid[i, j]
-        det = _detect_lap(*(jnp.asarray(a[i, j]) for a in self.flat_traj), jnp.asarray(ok),
-                          params, jnp.asarray(self.dt))  # fmt: skip
+        det = _detect_lap(
+            *(jnp.asarray(a[i, j]) for a in self.flat_traj),
+            jnp.asarray(ok),
+            params,
+            jnp.asarray(self.dt),
+        )
         event = "" if not ok.any() else "X" if not self.flat(self.accepted)[i, j] else "G"
         if event == "G" and bool(det["is_drift_lap"]):
             event = "D"

@@ -53,9 +53,12 @@ def _best_c(s, x, k, n):
     from scipy.optimize import minimize_scalar
 
     span = float(x.max() - x.min())
-    res = minimize_scalar(lambda c: _nll(c, s, x, k, n), method="bounded",
-                          bounds=(x.min() - span, x.max() + span),
-                          options=dict(xatol=1e-9 * span))  # fmt: skip
+    res = minimize_scalar(
+        lambda c: _nll(c, s, x, k, n),
+        method="bounded",
+        bounds=(x.min() - span, x.max() + span),
+        options=dict(xatol=1e-9 * span),
+    )
     return float(res.x), float(res.fun)
 
 
@@ -121,8 +124,9 @@ def band(x, k, n, level: float = BAND_LEVEL) -> dict:
     lws = np.log(ws)
     w_best, c_best, nll_best = float(ws[i]), float(cs[i]), float(nl[i])
     if 0 < i < ws.size - 1:  # refine between the grid neighbours
-        res = minimize_scalar(lambda lw: prof(lw)[1], method="bounded",
-                              bounds=(lws[i - 1], lws[i + 1]))  # fmt: skip
+        res = minimize_scalar(
+            lambda lw: prof(lw)[1], method="bounded", bounds=(lws[i - 1], lws[i + 1])
+        )
         if res.fun < nll_best:
             w_best, nll_best = math.exp(res.x), float(res.fun)
             c_best = prof(res.x)[0]
@@ -136,10 +140,20 @@ def band(x, k, n, level: float = BAND_LEVEL) -> dict:
     w_lo = 0.0 if inside[0] else edge(lo_i - 1, lo_i)
     w_hi = math.inf if inside[-1] else edge(hi_i, hi_i + 1)
     c_lo, c_hi = _centre_interval(xa, ka, na, sign, logit, cut)
-    return dict(width=w_best, c=c_best, lower=c_best - w_best / 2, upper=c_best + w_best / 2,
-                width_lo=w_lo, width_hi=w_hi, c_lo=min(c_lo, c_best), c_hi=max(c_hi, c_best),
-                step=bool(i == 0), nll=nll_best, sign=sign,
-                s=sign * 2.0 * logit / w_best)  # fmt: skip
+    return dict(
+        width=w_best,
+        c=c_best,
+        lower=c_best - w_best / 2,
+        upper=c_best + w_best / 2,
+        width_lo=w_lo,
+        width_hi=w_hi,
+        c_lo=min(c_lo, c_best),
+        c_hi=max(c_hi, c_best),
+        step=bool(i == 0),
+        nll=nll_best,
+        sign=sign,
+        s=sign * 2.0 * logit / w_best,
+    )
 
 
 def _centre_interval(x, k, n, sign, logit, cut):
@@ -152,8 +166,11 @@ def _centre_interval(x, k, n, sign, logit, cut):
     lw_lo, lw_hi = np.log(_widths(span)[[0, -1]])
 
     def prof(c):  # best negative log likelihood at centre c (unimodal in log width)
-        res = minimize_scalar(lambda lw: _nll(c, sign * 2.0 * logit / math.exp(lw), x, k, n),
-                              method="bounded", bounds=(lw_lo, lw_hi))  # fmt: skip
+        res = minimize_scalar(
+            lambda lw: _nll(c, sign * 2.0 * logit / math.exp(lw), x, k, n),
+            method="bounded",
+            bounds=(lw_lo, lw_hi),
+        )
         return float(res.fun)
 
     grid = np.linspace(x.min() - span, x.max() + span, 601)
@@ -220,16 +237,17 @@ def common_centre_p(groups, level: float = BAND_LEVEL) -> float:
     )
 
     def joint(c):  # every group at its best width, all at centre c
-        return sum(float(_nll_over_widths(c, st, x, k, n).min())
-                   for st, (x, k, n) in zip(steep, arrs, strict=True))  # fmt: skip
+        return sum(
+            float(_nll_over_widths(c, st, x, k, n).min())
+            for st, (x, k, n) in zip(steep, arrs, strict=True)
+        )
 
     lo = min(float(x.min()) for x, _, _ in arrs)
     hi = max(float(x.max()) for x, _, _ in arrs)
     grid = np.linspace(lo, hi, 401)
     i = int(np.argmin([joint(c) for c in grid]))
     a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
-    res = minimize_scalar(joint, method="bounded", bounds=(a, b),
-                          options=dict(xatol=1e-9 * span))  # fmt: skip
+    res = minimize_scalar(joint, method="bounded", bounds=(a, b), options=dict(xatol=1e-9 * span))
     null = min(float(res.fun), joint(grid[i]))
     dev = 2.0 * (null - sep)
     return float(chi2.sf(max(dev, 0.0), len(arrs) - 1))

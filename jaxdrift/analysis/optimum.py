@@ -41,8 +41,9 @@ def segment_of(track, s) -> np.ndarray:
     return np.clip(np.searchsorted(ends, np.asarray(s), side="right"), 0, ends.size - 1)
 
 
-def optimum_drift(ds: xr.Dataset, track=None, params: DetectorParams | None = None,
-                  dt: float = 0.05) -> dict:  # fmt: skip
+def optimum_drift(
+    ds: xr.Dataset, track=None, params: DetectorParams | None = None, dt: float = 0.05
+) -> dict:
     """What the drift detector says of a minimum-time lap, with the quantities around it.
 
     Returns a dict of floats: ``lap_time_s``; ``max_abs_beta_deg`` and where (``s_max_beta``
@@ -58,8 +59,14 @@ def optimum_drift(ds: xr.Dataset, track=None, params: DetectorParams | None = No
     p = DetectorParams() if params is None else params
     x = in_time(ds, dt)
     valid = np.ones_like(x["t"], bool)
-    det = detect_lap(jnp.asarray(x["beta"]), jnp.asarray(x["r"]), jnp.asarray(x["rho_r"]),
-                     jnp.asarray(valid), p, dt)  # fmt: skip
+    det = detect_lap(
+        jnp.asarray(x["beta"]),
+        jnp.asarray(x["r"]),
+        jnp.asarray(x["rho_r"]),
+        jnp.asarray(valid),
+        p,
+        dt,
+    )
     sustained, member = np.asarray(det["sustained"]), np.asarray(det["member"])
     b = np.abs(ds["beta"].values)
     i = int(np.argmax(b))
@@ -95,8 +102,14 @@ def drift_samples(ds: xr.Dataset, params: DetectorParams | None = None, dt: floa
     criterion holds, for drawing."""
     p = DetectorParams() if params is None else params
     x = in_time(ds, dt)
-    det = detect_lap(jnp.asarray(x["beta"]), jnp.asarray(x["r"]), jnp.asarray(x["rho_r"]),
-                     jnp.ones(x["t"].shape, bool), p, dt)  # fmt: skip
+    det = detect_lap(
+        jnp.asarray(x["beta"]),
+        jnp.asarray(x["r"]),
+        jnp.asarray(x["rho_r"]),
+        jnp.ones(x["t"].shape, bool),
+        p,
+        dt,
+    )
     return x["s"], np.asarray(det["sustained"])
 
 

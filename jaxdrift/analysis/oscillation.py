@@ -177,11 +177,20 @@ def plan_measures(tr: PlanTrace, at_limit: float = 0.98, still: float = 1e-4) ->
     reverses[1:] = first[1:] * first[:-1] < 0
     both = np.zeros_like(ok)
     both[1:] = pair[:-1] & moved[1:] & moved[:-1]
-    return {"zigzag": zigzag & ok, "overturned": overturned & pair, "pair": pair,
-            "plan_reversals": np.where(ok, plan_rev, np.nan), "valid": ok,
-            "first_move": first, "second_move": second, "moved": moved,
-            "along_gain": along & moved, "gain_flip": flip & both, "reverses": reverses & both,
-            "pair_back": both}  # fmt: skip
+    return {
+        "zigzag": zigzag & ok,
+        "overturned": overturned & pair,
+        "pair": pair,
+        "plan_reversals": np.where(ok, plan_rev, np.nan),
+        "valid": ok,
+        "first_move": first,
+        "second_move": second,
+        "moved": moved,
+        "along_gain": along & moved,
+        "gain_flip": flip & both,
+        "reverses": reverses & both,
+        "pair_back": both,
+    }
 
 
 def speed_error(tr: PlanTrace, model, cp, signed: bool = False) -> np.ndarray:
@@ -204,8 +213,9 @@ def speed_error(tr: PlanTrace, model, cp, signed: bool = False) -> np.ndarray:
     f = jax.jit(jax.vmap(one))
     X = np.nan_to_num(tr.X)
     U = np.nan_to_num(tr.U)
-    out = np.concatenate([np.asarray(f(X[i : i + 256], U[i : i + 256]))
-                          for i in range(0, len(X), 256)])  # fmt: skip
+    out = np.concatenate(
+        [np.asarray(f(X[i : i + 256], U[i : i + 256])) for i in range(0, len(X), 256)]
+    )
     return np.where(np.asarray(tr.status) == 0, out, np.nan)
 
 

@@ -29,9 +29,11 @@ def has_plans(ds) -> bool:
 
 def _require(ds):
     if not has_plans(ds):
-        raise NoPlans("this run holds no plans; run it again with --record-plans "
-                      "(jaxdrift.run(..., record_plans=True)) to see what the controller "
-                      "planned")  # fmt: skip
+        raise NoPlans(
+            "this run holds no plans; run it again with --record-plans "
+            "(jaxdrift.run(..., record_plans=True)) to see what the controller "
+            "planned"
+        )
 
 
 def plan_positions(ds, lap: int):
@@ -39,8 +41,10 @@ def plan_positions(ds, lap: int):
     where the MPC did not drive (follower laps, fallback steps)."""
     _require(ds)
     plan = ds["plan"].sel(lap=lap)
-    return (np.asarray(plan.sel(state="X").values, float),
-            np.asarray(plan.sel(state="Y").values, float))  # fmt: skip
+    return (
+        np.asarray(plan.sel(state="X").values, float),
+        np.asarray(plan.sel(state="Y").values, float),
+    )
 
 
 def _controller(ds) -> dict:
@@ -97,15 +101,20 @@ def safe_set_points(ds, lap: int):
     i_psi = states.index("psi")
 
     def one(k, sig, ps, lap_idx):
-        st = SimpleNamespace(rec=rec, book=book, ctrl=SimpleNamespace(plan_U=plan_U),
-                             plant=SimpleNamespace(k=k))  # fmt: skip
+        st = SimpleNamespace(
+            rec=rec, book=book, ctrl=SimpleNamespace(plan_U=plan_U), plant=SimpleNamespace(k=k)
+        )
         return loop._select_lap(st, lap_idx, sig, ps, n_ss, L, i_psi)[0]
 
     ok = np.isfinite(sigma)
     sig_in, psi_in = np.where(ok, sigma, 0.0), np.where(np.isfinite(psi), psi, 0.0)
     pick = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, None)))
-    parts = [np.asarray(pick(jnp.asarray(k_glob), jnp.asarray(sig_in), jnp.asarray(psi_in),
-                             jnp.int32(j))) for j in stored]  # fmt: skip
+    parts = [
+        np.asarray(
+            pick(jnp.asarray(k_glob), jnp.asarray(sig_in), jnp.asarray(psi_in), jnp.int32(j))
+        )
+        for j in stored
+    ]
     pts = np.concatenate(parts, axis=1)  # (step, M, nx)
     pts[~ok] = np.nan
     return pts[..., states.index("X")], pts[..., states.index("Y")]

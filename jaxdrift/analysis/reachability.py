@@ -346,12 +346,21 @@ def run_reachability(
             "corner_radius": ("corner", 1.0 / np.abs(seg_kappa[corners]), {"units": "m"}),
             "corner_s0": ("corner", np.asarray(track.seg_s0)[corners], {"units": "m"}),
             "corner_length": ("corner", np.asarray(track.seg_length)[corners], {"units": "m"}),
-            "corner_v_grip": ("corner", np.sqrt(mu * g * np.abs(1.0 / seg_kappa[corners])),
-                              {"units": "m/s"}),
-        },  # fmt: skip
-        attrs=dict(mu=mu, g=g, track=track.name, critical_corner=critical_segment(track),
-                   v_entry=v_entry, v_max=v_max),
-    )  # fmt: skip
+            "corner_v_grip": (
+                "corner",
+                np.sqrt(mu * g * np.abs(1.0 / seg_kappa[corners])),
+                {"units": "m/s"},
+            ),
+        },
+        attrs=dict(
+            mu=mu,
+            g=g,
+            track=track.name,
+            critical_corner=critical_segment(track),
+            v_entry=v_entry,
+            v_max=v_max,
+        ),
+    )
     out["corner"].attrs.update(units="1", long_name="segment index of the corner")
     for name in ("accepted", "event"):
         if name in ds and ds[name].dims == ("lap",):

@@ -50,13 +50,16 @@ def compact_samples(beta, r, rho_r, valid, beta_min, r_min, rho_min):
     T = max(int(n_keep.max(initial=0)), 1)
     order = np.argsort(~keep, axis=-1, kind="stable")[..., :T]
     new_valid = np.arange(T) < n_keep[..., None]
-    out = [np.where(new_valid, np.take_along_axis(np.asarray(a, float), order, -1), 0.0)
-           for a in (beta, r, rho_r)]  # fmt: skip
+    out = [
+        np.where(new_valid, np.take_along_axis(np.asarray(a, float), order, -1), 0.0)
+        for a in (beta, r, rho_r)
+    ]
     return (*out, new_valid)
 
 
-def relabel(beta, r, rho_r, valid, accepted, laps, dt, beta_th_deg, r_th, rho_th, t_d,
-            compact=True) -> dict:  # fmt: skip
+def relabel(
+    beta, r, rho_r, valid, accepted, laps, dt, beta_th_deg, r_th, rho_th, t_d, compact=True
+) -> dict:
     """One :func:`relabel_grid` call over the outer product of the threshold lists.
 
     Args:
@@ -78,9 +81,16 @@ def relabel(beta, r, rho_r, valid, accepted, laps, dt, beta_th_deg, r_th, rho_th
             np.asarray(valid, bool))  # fmt: skip
     if compact:
         traj = compact_samples(*traj, b_rad.min(), r_th.min(), rho_th.min())
-    out = relabel_grid(*traj, b_rad, r_th, rho_th, np.asarray(t_d, dtype=float), dt=dt,
-                       lap_numbers=np.asarray(laps, dtype=np.int64),
-                       lap_mask=np.asarray(accepted, dtype=bool))  # fmt: skip
+    out = relabel_grid(
+        *traj,
+        b_rad,
+        r_th,
+        rho_th,
+        np.asarray(t_d, dtype=float),
+        dt=dt,
+        lap_numbers=np.asarray(laps, dtype=np.int64),
+        lap_mask=np.asarray(accepted, dtype=bool),
+    )
     return {k: np.asarray(v) for k, v in out.items()}
 
 

@@ -82,8 +82,7 @@ def summarise(first, failure, lap_time, axis: int = -1, z: float = WILSON_Z) -> 
     """
     first = np.asarray(first)
     failure = np.moveaxis(np.broadcast_to(np.asarray(failure), first.shape), axis, -1)
-    lap_time = np.moveaxis(np.broadcast_to(np.asarray(lap_time, np.float64), first.shape),
-                           axis, -1)  # fmt: skip
+    lap_time = np.moveaxis(np.broadcast_to(np.asarray(lap_time, np.float64), first.shape), axis, -1)
     first = np.moveaxis(first, axis, -1)
     y = outcomes(first, failure)
     n = np.sum(np.isfinite(y), axis=-1)
@@ -137,10 +136,15 @@ def replicate_summary(view):
         raise ValueError("no replicate dim: a study with replicates = K >= 2 has one")
     cells = [d for d in view.dims if d != REPLICATE]
     got = view_summary(view)
-    out = xr.Dataset({k: (cells, got[k]) for k in SUMMARY_VARS},
-                     coords={d: view.ds[d] for d in cells})  # fmt: skip
-    out.attrs.update(replicates=int(view.ds.sizes[REPLICATE]), interval="Wilson score, 95 %",
-                     wilson_z=WILSON_Z, decision=DECISION)  # fmt: skip
+    out = xr.Dataset(
+        {k: (cells, got[k]) for k in SUMMARY_VARS}, coords={d: view.ds[d] for d in cells}
+    )
+    out.attrs.update(
+        replicates=int(view.ds.sizes[REPLICATE]),
+        interval="Wilson score, 95 %",
+        wilson_z=WILSON_Z,
+        decision=DECISION,
+    )
     return annotate(out, cells)
 
 

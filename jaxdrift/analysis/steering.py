@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def steering_activity(delta, valid, ddelta_max: float, Ts: float = 0.05,
-                      at_limit: float = 0.98) -> dict:  # fmt: skip
+def steering_activity(
+    delta, valid, ddelta_max: float, Ts: float = 0.05, at_limit: float = 0.98
+) -> dict:
     """Per-lap steering measures of recorded laps.
 
     Args:

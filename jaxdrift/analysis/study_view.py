@@ -31,8 +31,11 @@ def swept_dims(ds, order=None) -> list[str]:
     if order is None:
         # Not the spec attr's sweep: it is stored with sorted keys, not in grid order.
         swept = str(ds.attrs.get("swept", ""))
-        order = swept.split(",") if swept else list(
-            json.loads(ds.attrs.get("spec", "{}")).get("sweep", {}))  # fmt: skip
+        order = (
+            swept.split(",")
+            if swept
+            else list(json.loads(ds.attrs.get("spec", "{}")).get("sweep", {}))
+        )
     order = list(order)
     return [d for d in order if d in extra] + [d for d in extra if d not in order]
 
@@ -101,8 +104,9 @@ class StudyView:
             if d.startswith("detector.") and key in out:
                 along = [1] * len(self.dims)
                 along[j] = -1
-                out[key] = np.broadcast_to(self.coords[d].astype(float).reshape(along),
-                                           self.shape).copy()  # fmt: skip
+                out[key] = np.broadcast_to(
+                    self.coords[d].astype(float).reshape(along), self.shape
+                ).copy()
         return out
 
     def _label_cells(self):
@@ -115,8 +119,9 @@ class StudyView:
         drift = first = duration = None
         for i, values in enumerate(settings):
             got = self.relabel_grid(*([v] for v in values))
-            d, f, t = (got[k][0, 0, 0, 0] for k in ("is_drift_lap", "first_drift_lap",
-                                                    "drift_duration_s"))  # fmt: skip
+            d, f, t = (
+                got[k][0, 0, 0, 0] for k in ("is_drift_lap", "first_drift_lap", "drift_duration_s")
+            )
             if drift is None:
                 drift, first, duration = np.array(d), np.array(f), np.array(t)
             here = which == i
@@ -165,8 +170,17 @@ class StudyView:
     def relabel_grid(self, beta_th_deg, r_th, rho_th, t_d, compact=True) -> dict:
         """Every stored lap relabelled over the outer product of the threshold lists
         (deg, rad/s, -, s); see :func:`jaxdrift.analysis.relabel.relabel`."""
-        return relabel(*self.traj, self.accepted, self.laps, self.dt, beta_th_deg, r_th,
-                       rho_th, t_d, compact=compact)  # fmt: skip
+        return relabel(
+            *self.traj,
+            self.accepted,
+            self.laps,
+            self.dt,
+            beta_th_deg,
+            r_th,
+            rho_th,
+            t_d,
+            compact=compact,
+        )
 
     def relabel(self, beta_th_deg, r_th, rho_th, t_d) -> np.ndarray:
         """First accepted drift lap of every instance at one threshold setting (deg,
@@ -198,15 +212,21 @@ class StudyView:
         self.final_vmax = at(self.lap_var("v_max"), final)
         last_event = np.take_along_axis(self.events, np.clip(last, 0, None)[..., None], -1)[..., 0]
         last_beta = at(self.lap_var("max_abs_beta_deg"), last)
-        state = np.where(last_event == "D", "Drift", np.where(last_event == "X", "Rejected",
-                         np.where(last_beta >= self.cell_thresholds["beta_th_deg"],
-                                  "Limit grip",
-                                  "Grip")))  # fmt: skip
+        state = np.where(
+            last_event == "D",
+            "Drift",
+            np.where(
+                last_event == "X",
+                "Rejected",
+                np.where(last_beta >= self.cell_thresholds["beta_th_deg"], "Limit grip", "Grip"),
+            ),
+        )
         state = np.where(last < 0, "Not run", state)
         stopped = np.char.add(state.astype(str), " (stopped)")
         self.final_state = np.where((last >= 0) & (last < n - 1), stopped, state)
-        self.final_event = np.take_along_axis(self.events, np.clip(final, 0, None)[..., None],
-                                              -1)[..., 0]  # fmt: skip
+        self.final_event = np.take_along_axis(self.events, np.clip(final, 0, None)[..., None], -1)[
+            ..., 0
+        ]
 
     def instances(self):
         """``(index tuple, {dim: value})`` for every instance, C order."""
@@ -244,8 +264,10 @@ def track_of(ds):
 
     if "track" in ds.coords:
         if ds["track"].ndim:
-            raise ValueError("the Dataset holds several tracks: select one first "
-                             f"(ds.sel(track=...), one of {list(ds['track'].values)})")  # fmt: skip
+            raise ValueError(
+                "the Dataset holds several tracks: select one first "
+                f"(ds.sel(track=...), one of {list(ds['track'].values)})"
+            )
         return load_track(str(ds["track"].values))
     spec_track = json.loads(ds.attrs.get("spec", "{}")).get("track")
     if not spec_track and ds.attrs.get("track_file"):  # a run on a track file
@@ -254,8 +276,10 @@ def track_of(ds):
         track = load_track(ds.attrs["track_file"])
         stored = ds.attrs.get("track_digest")
         if stored and track_digest(track) != stored:
-            raise ValueError(f"track file {ds.attrs['track_file']} changed since the run; "
-                             "pass the run's track (track=...)")  # fmt: skip
+            raise ValueError(
+                f"track file {ds.attrs['track_file']} changed since the run; "
+                "pass the run's track (track=...)"
+            )
         return track
     return load_track(spec_track or ds.attrs.get("track", "paper80"))
 

@@ -70,9 +70,14 @@ def bound_limits(cp: ControllerParams) -> ControllerParams:
     return ControllerParams(**{k: getattr(cp, k) for k in LIMITS})
 
 
-def lap_time_bounds(cases, log=None, n_mesh: int = 400, max_new: int | None = None,
-                    solutions: dict | None = None,
-                    starts=None) -> tuple[np.ndarray, list[str]]:  # fmt: skip
+def lap_time_bounds(
+    cases,
+    log=None,
+    n_mesh: int = 400,
+    max_new: int | None = None,
+    solutions: dict | None = None,
+    starts=None,
+) -> tuple[np.ndarray, list[str]]:
     """Minimum lap times of ``cases``, a list of ``(track, VehicleParams, ControllerParams)``.
 
     Equal cases are solved once, through the disk cache, each from the centreline start of
@@ -102,8 +107,10 @@ def lap_time_bounds(cases, log=None, n_mesh: int = 400, max_new: int | None = No
     where = _cache.default_cache_dir()
     new = [k for k in distinct if _cache.load(k, where) is None]
     if max_new is not None and len(new) > max_new:
-        note = (f"not computed: {len(new)} new plants to solve (3-40 s each); set bound = true in "
-                "the spec to solve them")  # fmt: skip
+        note = (
+            f"not computed: {len(new)} new plants to solve (3-40 s each); set bound = true in "
+            "the spec to solve them"
+        )
         return np.full(len(cases), np.nan), [note] * len(cases)
     solved: dict[str, tuple[float, str]] = {}
     for key in sorted(distinct, key=lambda k: float(distinct[k][1].mu)):
@@ -123,9 +130,14 @@ def lap_time_bounds(cases, log=None, n_mesh: int = 400, max_new: int | None = No
             solved[key] = (np.nan, failure_note(ds))
         if log and what:
             took = time.perf_counter() - t0
-            log(f"{what}: " + (f"{solved[key][0]:.2f} s, solved in {took:.0f} s" if
-                               np.isfinite(solved[key][0]) else
-                               f"{solved[key][1]} (after {took:.0f} s)"))  # fmt: skip
+            log(
+                f"{what}: "
+                + (
+                    f"{solved[key][0]:.2f} s, solved in {took:.0f} s"
+                    if np.isfinite(solved[key][0])
+                    else f"{solved[key][1]} (after {took:.0f} s)"
+                )
+            )
     if starts == "all":
         from jaxdrift.bound.multistart import STARTS as starts
     if starts:
@@ -170,10 +182,14 @@ class BoundPlan(NamedTuple):
             return f"bounds: {self.distinct} plant{'s' * (self.distinct != 1)}, all cached"
         what = f"{self.new} new minimum-time bound{'s' * (self.new != 1)}"
         if not self.solved:
-            return (f"bounds: {what} not solved (more than {AUTO_MAX_NEW} new; set bound = true "
-                    "to solve them)")  # fmt: skip
-        return (f"bounds: {what} to solve after the simulation, about {self.new * self.each_s:.0f} "
-                f"s ({self.each_s:.0f} s each, {self.source})")  # fmt: skip
+            return (
+                f"bounds: {what} not solved (more than {AUTO_MAX_NEW} new; set bound = true "
+                "to solve them)"
+            )
+        return (
+            f"bounds: {what} to solve after the simulation, about {self.new * self.each_s:.0f} "
+            f"s ({self.each_s:.0f} s each, {self.source})"
+        )
 
 
 def past_solves(where, n: int = PAST_SOLVES_READ) -> list[dict]:
@@ -194,10 +210,15 @@ def past_solves(where, n: int = PAST_SOLVES_READ) -> list[dict]:
             if int(a.get("multistart", 0)) or "solve_time_s" not in a:
                 continue
             mesh = a.get("option_n_mesh")
-            out.append(dict(track=a.get("track"), intervals=a.get("n_intervals"),
-                            mesh=None if mesh is None else int(mesh), model=a.get("model"),
-                            seconds=float(a["solve_time_s"]) +
-                            float(a.get("build_time_s", 0.0))))  # fmt: skip
+            out.append(
+                dict(
+                    track=a.get("track"),
+                    intervals=a.get("n_intervals"),
+                    mesh=None if mesh is None else int(mesh),
+                    model=a.get("model"),
+                    seconds=float(a["solve_time_s"]) + float(a.get("build_time_s", 0.0)),
+                )
+            )
         except (OSError, ValueError, TypeError, KeyError):  # unreadable: not a timing
             continue
     return out
@@ -209,8 +230,12 @@ def solve_estimate(track, vp, n_mesh: int, seen: list[dict]) -> tuple[float, str
     it best, in the order of :data:`SOLVE_MATCHES`; :data:`TYPICAL_SOLVE_S` without any."""
     from jaxdrift.bound.ocp import arc_length_mesh
 
-    this = dict(track=getattr(track, "name", None), mesh=int(n_mesh), model=vp.model.name,
-                intervals=len(arc_length_mesh(track, n_mesh)[1]))  # fmt: skip
+    this = dict(
+        track=getattr(track, "name", None),
+        mesh=int(n_mesh),
+        model=vp.model.name,
+        intervals=len(arc_length_mesh(track, n_mesh)[1]),
+    )
 
     def same(past, field):
         if field == "track":  # a name and its mesh: two files may share a name
@@ -221,7 +246,8 @@ def solve_estimate(track, vp, n_mesh: int, seen: list[dict]) -> tuple[float, str
         times = sorted(p["seconds"] for p in seen if all(same(p, f) for f in fields))
         if times:
             return times[len(times) // 2], f"median of {len(times)} solve" + (
-                "s" * (len(times) != 1)) + f" {words} here"  # fmt: skip
+                "s" * (len(times) != 1)
+            ) + f" {words} here"
     return TYPICAL_SOLVE_S, "a typical solve"
 
 
@@ -257,8 +283,10 @@ def plant_text(track, vp, n_mesh: int) -> str:
     tyre = model.tire
     if tyre != "fiala":
         tyre += f" (sliding {float(np.asarray(vp.mf_sliding).reshape(-1)[0]):g})"
-    return (f"mu = {float(vp.mu):g}, tyre {tyre}, {model.kinematics} kinematics, "
-            f"{getattr(track, 'name', 'track')}, {n_mesh} intervals")  # fmt: skip
+    return (
+        f"mu = {float(vp.mu):g}, tyre {tyre}, {model.kinematics} kinematics, "
+        f"{getattr(track, 'name', 'track')}, {n_mesh} intervals"
+    )
 
 
 def failure_note(ds) -> str:
@@ -268,8 +296,10 @@ def failure_note(ds) -> str:
     if int(ds.attrs.get("from_cache", 0)):
         from jaxdrift.bound.lap import RETRY_ENV
 
-        note += (f"; cached from an earlier solve ({RETRY_ENV}=1 or `jaxdrift bound "
-                 "--retry-failed` solves it again)")  # fmt: skip
+        note += (
+            f"; cached from an earlier solve ({RETRY_ENV}=1 or `jaxdrift bound "
+            "--retry-failed` solves it again)"
+        )
     return note
 
 
@@ -282,8 +312,12 @@ def _multistart(distinct: dict, single: dict, starts, n_mesh, log, solutions):
     def family(key):  # what a neighbouring friction must share: all but mu
         track, vp, lim = distinct[key]
         c = {k: v for k, v in vehicle_constants(vp).items() if k != "mu"}
-        return (id(track), vp.model.name, tuple(sorted(c.items())),
-                tuple(float(getattr(lim, f)) for f in LIMITS))  # fmt: skip
+        return (
+            id(track),
+            vp.model.name,
+            tuple(sorted(c.items())),
+            tuple(float(getattr(lim, f)) for f in LIMITS),
+        )
 
     out = {}
     keys = sorted(distinct, key=lambda k: float(distinct[k][1].mu))
@@ -317,26 +351,40 @@ def attach(ds: xr.Dataset, bound, notes, dims=()) -> xr.Dataset:
       BoundViolation: a completed lap (finite ``lap_time``) below the bound by more than
         :data:`VIOLATION_TOL`, naming the instance and lap.
     """
-    bound = xr.DataArray(np.asarray(bound, np.float64), dims=tuple(dims),
-                         coords={d: ds[d] for d in dims})  # fmt: skip
+    bound = xr.DataArray(
+        np.asarray(bound, np.float64), dims=tuple(dims), coords={d: ds[d] for d in dims}
+    )
     note = "; ".join(sorted({n for n in np.ravel(np.asarray(notes, dtype=object)) if n}))
-    bound.attrs.update(units="s", long_name="minimum-time lap of the plant (jaxdrift bound)",
-                       note=note or "IPOPT solution, 400 mesh intervals")  # fmt: skip
+    bound.attrs.update(
+        units="s",
+        long_name="minimum-time lap of the plant (jaxdrift bound)",
+        note=note or "IPOPT solution, 400 mesh intervals",
+    )
     each = np.asarray(notes, dtype=object)
-    each = each.reshape(bound.shape) if each.size == bound.size else np.broadcast_to(
-        each.reshape(-1)[:1], bound.shape)  # fmt: skip
+    each = (
+        each.reshape(bound.shape)
+        if each.size == bound.size
+        else np.broadcast_to(each.reshape(-1)[:1], bound.shape)
+    )
     status = xr.DataArray(
         np.vectorize(status_of_note, otypes=[object])(bound.values, each).astype(str),
-        dims=bound.dims, coords=bound.coords,
-        attrs={"long_name": "status of the minimum-time lap: solved, failed: <reason> or "
-               "not computed: <reason>"})  # fmt: skip
+        dims=bound.dims,
+        coords=bound.coords,
+        attrs={
+            "long_name": "status of the minimum-time lap: solved, failed: <reason> or "
+            "not computed: <reason>"
+        },
+    )
     ratio = ds["lap_time"] / bound
     ratio.attrs.update(units="1", long_name="lap time / minimum-time lap")
     low = (ratio < 1.0 - VIOLATION_TOL).values
     if np.any(low):
         at = np.argwhere(low)[0]
-        where = {d: ratio[d].values[i].item() for d, i in zip(ratio.dims, at, strict=True)
-                 if d in ratio.coords}  # fmt: skip
+        where = {
+            d: ratio[d].values[i].item()
+            for d, i in zip(ratio.dims, at, strict=True)
+            if d in ratio.coords
+        }
         raise BoundViolation(
             f"a lap faster than the minimum-time bound at {where}: "
             f"{float(ds['lap_time'].values[tuple(at)]):.3f} s < "
@@ -346,8 +394,9 @@ def attach(ds: xr.Dataset, bound, notes, dims=()) -> xr.Dataset:
     return ds.assign(lap_time_bound=bound, bound_status=status, bound_ratio=ratio)
 
 
-def attach_run(ds: xr.Dataset, track, vp: VehicleParams, cp: ControllerParams,
-               log=None) -> xr.Dataset:  # fmt: skip
+def attach_run(
+    ds: xr.Dataset, track, vp: VehicleParams, cp: ControllerParams, log=None
+) -> xr.Dataset:
     """A single run's Dataset with its bound (a scalar) and ratio per lap."""
     times, notes = lap_time_bounds([(track, vp, cp)], log=log)
     return attach(ds, times[0], notes)

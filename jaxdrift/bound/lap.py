@@ -49,8 +49,16 @@ def _dataset(track, vp, sol: dict, rep: dict | None, key: str) -> xr.Dataset:
         "Y": ("s", vp.model.position(x_nodes)[1], "m"),
         "psi": ("s", vp.model.heading(x_nodes), "rad"),
     }  # fmt: skip
-    for name, unit in (("rho_f", "1"), ("rho_r", "1"), ("alpha_f", "rad"), ("alpha_r", "rad"),
-                       ("Fyf", "N"), ("Fyr", "N"), ("Fzf", "N"), ("Fzr", "N")):  # fmt: skip
+    for name, unit in (
+        ("rho_f", "1"),
+        ("rho_r", "1"),
+        ("alpha_f", "rad"),
+        ("alpha_r", "rad"),
+        ("Fyf", "N"),
+        ("Fyr", "N"),
+        ("Fzf", "N"),
+        ("Fzr", "N"),
+    ):
         node[name] = ("s", F[name], unit)
     s_mid = 0.5 * (s[:-1] + s[1:])
     interval = {
@@ -69,8 +77,9 @@ def _dataset(track, vp, sol: dict, rep: dict | None, key: str) -> xr.Dataset:
         "formulation": _cache.FORMULATION, "start": sol.get("start", "centreline"),
         "resumed": int(sol.get("resumed", 0)),
     }  # fmt: skip
-    attrs.update({f"option_{k}": (int(v) if isinstance(v, bool) else v)
-                  for k, v in sol["options"].items()})  # fmt: skip
+    attrs.update(
+        {f"option_{k}": (int(v) if isinstance(v, bool) else v) for k, v in sol["options"].items()}
+    )
     if rep is not None:
         gap = rep["max_state_gap"]
         attrs.update(
@@ -84,9 +93,11 @@ def _dataset(track, vp, sol: dict, rep: dict | None, key: str) -> xr.Dataset:
             open_loop_lap_time_s=rep["open_loop_lap_time"],
             open_loop_max_abs_e_y_m=rep["open_loop_max_abs_e_y"],
         )
-    return xr.Dataset(data, coords={"s": ("s", s, {"units": "m"}),
-                                    "s_interval": ("s_interval", s_mid, {"units": "m"})},
-                      attrs=attrs)  # fmt: skip
+    return xr.Dataset(
+        data,
+        coords={"s": ("s", s, {"units": "m"}), "s_interval": ("s_interval", s_mid, {"units": "m"})},
+        attrs=attrs,
+    )
 
 
 def _resampled(init: xr.Dataset, track, opts: BoundOptions) -> tuple:
@@ -95,13 +106,23 @@ def _resampled(init: xr.Dataset, track, opts: BoundOptions) -> tuple:
     s_mid = 0.5 * (s[:-1] + s[1:])
     s_old = init["s"].values
     Z0 = np.stack([np.interp(s, s_old, init[k].values) for k in SPATIAL_STATE_NAMES])
-    U0 = np.stack([np.interp(s_mid, init["s_interval"].values, init[k].values,
-                             period=float(track.length)) for k in ("Fx", "delta")])  # fmt: skip
+    U0 = np.stack(
+        [
+            np.interp(s_mid, init["s_interval"].values, init[k].values, period=float(track.length))
+            for k in ("Fx", "delta")
+        ]
+    )
     return Z0, U0
 
 
-def case_key(track, vp: VehicleParams, cp: ControllerParams | None = None, n_mesh: int = 400,
-             substeps: int = 2, envelope: bool = False) -> str:  # fmt: skip
+def case_key(
+    track,
+    vp: VehicleParams,
+    cp: ControllerParams | None = None,
+    n_mesh: int = 400,
+    substeps: int = 2,
+    envelope: bool = False,
+) -> str:
     """The cache key of :func:`min_time_lap` for these arguments (equal keys, equal laps)."""
     cp = ControllerParams() if cp is None else cp
     opts = BoundOptions(n_mesh=n_mesh, substeps=substeps, envelope=envelope)
@@ -138,11 +159,19 @@ def _resumed(sol: dict, track, vp, cp, opts) -> dict:
     return more
 
 
-def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
-                 n_mesh: int = 400, substeps: int = 2, envelope: bool = False,
-                 use_cache: bool = True, cache_dir=None, check_replay: bool = True,
-                 init: xr.Dataset | None = None, retry_failed: bool | None = None,
-                 ) -> xr.Dataset:  # fmt: skip
+def min_time_lap(
+    track,
+    vp: VehicleParams,
+    cp: ControllerParams | None = None,
+    n_mesh: int = 400,
+    substeps: int = 2,
+    envelope: bool = False,
+    use_cache: bool = True,
+    cache_dir=None,
+    check_replay: bool = True,
+    init: xr.Dataset | None = None,
+    retry_failed: bool | None = None,
+) -> xr.Dataset:
     """Minimum-time flying lap of the plant model on ``track`` for one vehicle.
 
     Args:
@@ -176,9 +205,11 @@ def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
         retry_failed = os.environ.get(RETRY_ENV, "") == "1"
     if use_cache:
         hit = _cache.load(key, where)
-        if hit is not None and (hit.attrs.get("replay_lap_time_s") is not None
-                                or not check_replay) and (int(hit.attrs.get("success", 0))
-                                                          or not retry_failed):  # fmt: skip
+        if (
+            hit is not None
+            and (hit.attrs.get("replay_lap_time_s") is not None or not check_replay)
+            and (int(hit.attrs.get("success", 0)) or not retry_failed)
+        ):
             hit.attrs["from_cache"] = 1
             return hit
     start = None if init is None else _resampled(init, track, opts)
@@ -186,8 +217,17 @@ def min_time_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
     sol["start"] = "given" if init is not None else "centreline"
     if not sol["success"] and init is None and exact:
         paper_vp = dataclasses.replace(vp, model=VehicleModel(vp.model.tire, "paper"))
-        paper = min_time_lap(track, paper_vp, cp, n_mesh, substeps, envelope, use_cache, cache_dir,
-                             check_replay=False)  # fmt: skip
+        paper = min_time_lap(
+            track,
+            paper_vp,
+            cp,
+            n_mesh,
+            substeps,
+            envelope,
+            use_cache,
+            cache_dir,
+            check_replay=False,
+        )
         retry = solve_ocp(track, vp, cp, opts, init=_resampled(paper, track, opts))
         retry["solve_time_s"] += sol["solve_time_s"]
         sol = {**retry, "start": "paper-model solution, after a failed centreline start"}

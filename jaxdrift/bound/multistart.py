@@ -99,9 +99,17 @@ def _key(base: str, sources: list[tuple[str, str]]) -> str:
     return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
 
 
-def multistart_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
-                   n_mesh: int = 400, starts=STARTS, neighbours=(), use_cache: bool = True,
-                   cache_dir=None, log=None) -> xr.Dataset:  # fmt: skip
+def multistart_lap(
+    track,
+    vp: VehicleParams,
+    cp: ControllerParams | None = None,
+    n_mesh: int = 400,
+    starts=STARTS,
+    neighbours=(),
+    use_cache: bool = True,
+    cache_dir=None,
+    log=None,
+) -> xr.Dataset:
     """The best minimum-time lap of ``vp`` on ``track`` over the starts ``starts``.
 
     Args:
@@ -135,8 +143,13 @@ def multistart_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
         plan.append(("kinematics", case_key(track, ovp, cp, n_mesh), ovp))
     if "neighbour" in starts:
         for nb in neighbours:
-            plan.append((f"neighbour mu={float(nb.attrs['mu_base']):g}",
-                         str(nb.attrs.get("cache_key", "")), nb))  # fmt: skip
+            plan.append(
+                (
+                    f"neighbour mu={float(nb.attrs['mu_base']):g}",
+                    str(nb.attrs.get("cache_key", "")),
+                    nb,
+                )
+            )
     if "sliding" in starts:
         plan.append(("sliding", "sliding", "sliding"))
     if "continuation" in starts:
@@ -156,8 +169,9 @@ def multistart_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
         t0 = time.perf_counter()
         if how is None:
             # The cached single-start solution, when there is one, is this start's result.
-            ds = min_time_lap(track, vp, cp, n_mesh, use_cache=use_cache, cache_dir=cache_dir,
-                              check_replay=False)  # fmt: skip
+            ds = min_time_lap(
+                track, vp, cp, n_mesh, use_cache=use_cache, cache_dir=cache_dir, check_replay=False
+            )
             sol = _solution_of(ds)
         else:
             if how == "sliding":
@@ -165,12 +179,26 @@ def multistart_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
             elif how == "deep_sliding":
                 init = sliding_guess(track, vp, opts, DEEP_SLIDE_BETA)
             elif isinstance(how, ControllerParams):  # the relaxed problem's lap, tightened
-                relaxed = min_time_lap(track, vp, how, n_mesh, use_cache=use_cache,
-                                       cache_dir=cache_dir, check_replay=False)  # fmt: skip
+                relaxed = min_time_lap(
+                    track,
+                    vp,
+                    how,
+                    n_mesh,
+                    use_cache=use_cache,
+                    cache_dir=cache_dir,
+                    check_replay=False,
+                )
                 init = _resampled(relaxed, track, opts)
             elif isinstance(how, VehicleParams):
-                other = min_time_lap(track, how, cp, n_mesh, use_cache=use_cache,
-                                     cache_dir=cache_dir, check_replay=False)  # fmt: skip
+                other = min_time_lap(
+                    track,
+                    how,
+                    cp,
+                    n_mesh,
+                    use_cache=use_cache,
+                    cache_dir=cache_dir,
+                    check_replay=False,
+                )
                 init = _resampled(other, track, opts)
             else:
                 init = _resampled(how, track, opts)
@@ -180,8 +208,10 @@ def multistart_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
         labels.append(label)
         if log:
             state = "ok" if sol["success"] else f"failed ({sol['status']})"
-            log(f"  start {label}: {sol['lap_time']:.4f} s, {state}, "
-                f"{time.perf_counter() - t0:.1f} s")  # fmt: skip
+            log(
+                f"  start {label}: {sol['lap_time']:.4f} s, {state}, "
+                f"{time.perf_counter() - t0:.1f} s"
+            )
 
     ok = [i for i, s in enumerate(sols) if s["success"]]
     best = min(ok, key=lambda i: sols[i]["lap_time"]) if ok else 0
@@ -191,17 +221,24 @@ def multistart_lap(track, vp: VehicleParams, cp: ControllerParams | None = None,
     times = np.array([s["lap_time"] for s in sols], np.float64)
     conv = np.sort(times[ok]) if ok else np.array([])
     ds.attrs.update(
-        exact_kinematics=int(vp.model.exact), model=vp.model.name, single_start_key=base_key,
-        starts=";".join(labels), start_lap_times_s=times,
+        exact_kinematics=int(vp.model.exact),
+        model=vp.model.name,
+        single_start_key=base_key,
+        starts=";".join(labels),
+        start_lap_times_s=times,
         start_success=np.array([int(s["success"]) for s in sols]),
         start_iterations=np.array([s["iterations"] for s in sols]),
         start_solve_time_s=np.array([s["solve_time_s"] for s in sols], np.float64),
-        start_status=";".join(s["status"] for s in sols), best_start=labels[best],
-        reached_best=";".join(lab for lab, s in zip(labels, sols, strict=True) if s["success"]
-                              and s["lap_time"] <= sol["lap_time"] + SAME_OPTIMUM_S),
+        start_status=";".join(s["status"] for s in sols),
+        best_start=labels[best],
+        reached_best=";".join(
+            lab
+            for lab, s in zip(labels, sols, strict=True)
+            if s["success"] and s["lap_time"] <= sol["lap_time"] + SAME_OPTIMUM_S
+        ),
         spread_s=float(conv[-1] - conv[0]) if conv.size else float("nan"),
         n_local_optima=int(1 + np.sum(np.diff(conv) > SAME_OPTIMUM_S)) if conv.size else 0,
-    )  # fmt: skip
+    )
     if use_cache and len(ok) == len(sols):  # a start that failed is tried again next time
         _cache.save(key, ds, where)
     ds.attrs["from_cache"] = 0
@@ -214,15 +251,20 @@ def _solution_of(ds: xr.Dataset) -> dict:
 
     a = ds.attrs
     return dict(
-        s=ds["s"].values, kappa=ds["kappa"].values, mu=ds["mu"].values,
+        s=ds["s"].values,
+        kappa=ds["kappa"].values,
+        mu=ds["mu"].values,
         Z=np.stack([ds[k].values for k in SPATIAL_STATE_NAMES]),
-        U=np.stack([ds["Fx"].values, ds["delta"].values]), lap_time=float(a["lap_time_s"]),
-        solve_time_s=float(a["solve_time_s"]), build_time_s=float(a["build_time_s"]),
-        status=str(a["ipopt_status"]), success=bool(int(a["success"])),
+        U=np.stack([ds["Fx"].values, ds["delta"].values]),
+        lap_time=float(a["lap_time_s"]),
+        solve_time_s=float(a["solve_time_s"]),
+        build_time_s=float(a["build_time_s"]),
+        status=str(a["ipopt_status"]),
+        success=bool(int(a["success"])),
         iterations=int(a["iterations"]),
         vehicle={"mu": float(a["mu_base"])},
-        options={k[len("option_"):]: v for k, v in a.items() if k.startswith("option_")},
-    )  # fmt: skip
+        options={k[len("option_") :]: v for k, v in a.items() if k.startswith("option_")},
+    )
 
 
 __all__ = ["DEEP_SLIDE_BETA", "EXTRA_STARTS", "RELAX_RATE", "SAME_OPTIMUM_S", "SLIDE_BETA",

@@ -144,9 +144,14 @@ def _initial_guess(s, kappa, c, mu_int):
     return Z, U
 
 
-def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
-              opts: BoundOptions | None = None, init: tuple | None = None,
-              effort: float = 1.0) -> dict:  # fmt: skip
+def solve_ocp(
+    track,
+    vp: VehicleParams,
+    cp: ControllerParams | None = None,
+    opts: BoundOptions | None = None,
+    init: tuple | None = None,
+    effort: float = 1.0,
+) -> dict:
     """Solve the minimum-time lap; returns plain numpy arrays and solver facts.
 
     Args:
@@ -231,10 +236,12 @@ def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
         lbz[0] = -np.asarray(track.width_right(s))
         ubz[0] = np.asarray(track.width_left(s))
     weight = mu_int * c["m"] * c["g"]
-    f_lo = np.maximum.reduce([np.full(N, -c["F_b_max"]), -weight,
-                              np.full(N, -float(cp.a_b_max) * c["m"])])  # fmt: skip
-    f_hi = np.minimum.reduce([np.full(N, c["F_d_max"]), weight,
-                              np.full(N, float(cp.a_d_max) * c["m"])])  # fmt: skip
+    f_lo = np.maximum.reduce(
+        [np.full(N, -c["F_b_max"]), -weight, np.full(N, -float(cp.a_b_max) * c["m"])]
+    )
+    f_hi = np.minimum.reduce(
+        [np.full(N, c["F_d_max"]), weight, np.full(N, float(cp.a_d_max) * c["m"])]
+    )
     dm = float(cp.delta_max)
     lbu = np.stack([f_lo, np.full(N, -dm)])
     ubu = np.stack([f_hi, np.full(N, dm)])
@@ -248,11 +255,24 @@ def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
     x0 = np.clip(x0, lbx, ubx)
     nlp = {"x": w, "f": Zs[5, N], "g": ca.vertcat(*g)}
     cpu_s, wall_s = solve_limits(N, effort)
-    solver = ca.nlpsol("bound", "ipopt", nlp, {
-        "expand": False, "print_time": False,
-        "ipopt": {"tol": opts.tol, "max_iter": opts.max_iter, "print_level": 0, "sb": "yes",
-                  "mu_strategy": "adaptive", "max_cpu_time": cpu_s, "max_wall_time": wall_s},
-    })  # fmt: skip
+    solver = ca.nlpsol(
+        "bound",
+        "ipopt",
+        nlp,
+        {
+            "expand": False,
+            "print_time": False,
+            "ipopt": {
+                "tol": opts.tol,
+                "max_iter": opts.max_iter,
+                "print_level": 0,
+                "sb": "yes",
+                "mu_strategy": "adaptive",
+                "max_cpu_time": cpu_s,
+                "max_wall_time": wall_s,
+            },
+        },
+    )
     build_time = time.perf_counter() - t_build
     t0 = time.perf_counter()
     with _interruptible():
@@ -264,9 +284,19 @@ def solve_ocp(track, vp: VehicleParams, cp: ControllerParams | None = None,
     Z = xs[:nz].reshape((6, N + 1), order="F")
     U = xs[nz:].reshape((2, N), order="F")
     return dict(
-        s=s, kappa=kappa, mu=mu_int, Z=Z, U=U, lap_time=float(Z[5, N]),
-        solve_time_s=solve_time, build_time_s=build_time, status=stats["return_status"],
-        success=bool(stats["success"]), iterations=int(stats["iter_count"]),
-        vehicle=c, half_width=hw, options=opts.key(),
+        s=s,
+        kappa=kappa,
+        mu=mu_int,
+        Z=Z,
+        U=U,
+        lap_time=float(Z[5, N]),
+        solve_time_s=solve_time,
+        build_time_s=build_time,
+        status=stats["return_status"],
+        success=bool(stats["success"]),
+        iterations=int(stats["iter_count"]),
+        vehicle=c,
+        half_width=hw,
+        options=opts.key(),
         timings={k: v for k, v in stats.items() if k.startswith("t_wall")},
-    )  # fmt: skip
+    )

@@ -34,8 +34,10 @@ def _cartesian(track, s, e_y, e_psi):
 
 def cartesian_states(track, s, Z) -> np.ndarray:
     """Plant states ``(n, 6)`` = ``[X, Y, psi, v, r, beta]`` from curvilinear ``Z (6, n)``."""
-    X, Y, psi = (np.asarray(a) for a in _cartesian(track, jnp.asarray(s), jnp.asarray(Z[0]),
-                                                     jnp.asarray(Z[1])))  # fmt: skip
+    X, Y, psi = (
+        np.asarray(a)
+        for a in _cartesian(track, jnp.asarray(s), jnp.asarray(Z[0]), jnp.asarray(Z[1]))
+    )
     return np.stack([X, Y, psi, Z[2], Z[3], Z[4]], axis=1)
 
 
@@ -93,8 +95,11 @@ def replay_solution(track, vp: VehicleParams, s, Z, U, mu, n_substeps: int = 10)
     x_nodes = cartesian_states(track, s, Z)
     u = np.stack([U[0] / m, U[1]], axis=1)
     mu = jnp.asarray(mu)
-    x_end = np.asarray(_interval_ends(jnp.asarray(x_nodes[:-1]), jnp.asarray(u), mu,
-                                      jnp.asarray(dt), vp, n_substeps))  # fmt: skip
+    x_end = np.asarray(
+        _interval_ends(
+            jnp.asarray(x_nodes[:-1]), jnp.asarray(u), mu, jnp.asarray(dt), vp, n_substeps
+        )
+    )
     s_next = np.asarray(track.wrap(jnp.asarray(s[1:])))
     vm = vp.model
     s_end, e_end = (np.asarray(a) for a in track.project(*vm.position(x_end), s_next))
@@ -104,8 +109,7 @@ def replay_solution(track, vp: VehicleParams, s, Z, U, mu, n_substeps: int = 10)
     i_psi = vm.index("psi")
     diff[:, i_psi] = (diff[:, i_psi] + np.pi) % (2 * np.pi) - np.pi
 
-    x_ol = _open_loop(jnp.asarray(x_nodes[0]), jnp.asarray(u), mu, jnp.asarray(dt), vp,
-                      n_substeps)  # fmt: skip
+    x_ol = _open_loop(jnp.asarray(x_nodes[0]), jnp.asarray(u), mu, jnp.asarray(dt), vp, n_substeps)
     x_ol = np.asarray(x_ol)
     finite = np.all(np.isfinite(x_ol), axis=1)
     s_ol, e_ol = (np.asarray(a) for a in track.project(*vm.position(x_ol), s_next))

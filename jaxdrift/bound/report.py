@@ -26,21 +26,30 @@ def summary_rows(results) -> list[dict]:
     rows = []
     for ds in results:
         a = ds.attrs
-        rows.append(dict(
-            mu=float(a["mu_base"]), lap_time_s=float(a["lap_time_s"]),
-            solve_time_s=float(np.sum(a["start_solve_time_s"]) if "start_solve_time_s" in a
-                               else a["solve_time_s"]),
-            peak_speed_mps=float(a["peak_speed_mps"]),
-            max_abs_beta_deg=math.degrees(float(a["max_abs_beta_rad"])),
-            max_rho_r=float(a["max_rho_r"]), n_intervals=int(a["n_intervals"]),
-            replay_lap_time_error=float(a.get("replay_lap_time_error", math.nan)),
-            success=int(a["success"]), from_cache=int(a.get("from_cache", 0)),
-            n_starts=len(str(a.get("starts", "centreline")).split(";")),
-            best_start=str(a.get("best_start", a.get("start", "centreline"))),
-            spread_s=float(a.get("spread_s", 0.0)), n_local_optima=int(a.get("n_local_optima", 1)),
-            ipopt_status=str(a.get("ipopt_status", "")),
-            model=str(a.get("model", "fiala/paper")),
-        ))  # fmt: skip
+        rows.append(
+            dict(
+                mu=float(a["mu_base"]),
+                lap_time_s=float(a["lap_time_s"]),
+                solve_time_s=float(
+                    np.sum(a["start_solve_time_s"])
+                    if "start_solve_time_s" in a
+                    else a["solve_time_s"]
+                ),
+                peak_speed_mps=float(a["peak_speed_mps"]),
+                max_abs_beta_deg=math.degrees(float(a["max_abs_beta_rad"])),
+                max_rho_r=float(a["max_rho_r"]),
+                n_intervals=int(a["n_intervals"]),
+                replay_lap_time_error=float(a.get("replay_lap_time_error", math.nan)),
+                success=int(a["success"]),
+                from_cache=int(a.get("from_cache", 0)),
+                n_starts=len(str(a.get("starts", "centreline")).split(";")),
+                best_start=str(a.get("best_start", a.get("start", "centreline"))),
+                spread_s=float(a.get("spread_s", 0.0)),
+                n_local_optima=int(a.get("n_local_optima", 1)),
+                ipopt_status=str(a.get("ipopt_status", "")),
+                model=str(a.get("model", "fiala/paper")),
+            )
+        )
         if not rows[-1]["success"]:
             rows[-1].update({k: math.nan for k in SOLUTION_ONLY})
     return rows
@@ -61,8 +70,10 @@ def plant_heading(rows: list[dict]) -> str:
 
 
 def markdown_table(rows: list[dict], track_name: str) -> str:
-    head = ("| mu | lap time (s) | solve time (s) | peak speed (m/s) | max abs beta (deg) | "
-            "max rho_r | intervals | replay lap-time error | IPOPT |")  # fmt: skip
+    head = (
+        "| mu | lap time (s) | solve time (s) | peak speed (m/s) | max abs beta (deg) | "
+        "max rho_r | intervals | replay lap-time error | IPOPT |"
+    )
     multi = any(r["n_starts"] > 1 for r in rows)
     if multi:
         head += " starts | best start | spread of local optima (s) | distinct optima |"
@@ -77,8 +88,14 @@ def markdown_table(rows: list[dict], track_name: str) -> str:
         "|" + "---:|" * ((13 if multi else 9) + (not plant)),
     ]
     for r in rows:
-        extra = (f" {r['n_starts']} | {r['best_start']} | {_f(r['spread_s'], '.4f')} | "
-                 f"{r['n_local_optima']} |") if multi else ""  # fmt: skip
+        extra = (
+            (
+                f" {r['n_starts']} | {r['best_start']} | {_f(r['spread_s'], '.4f')} | "
+                f"{r['n_local_optima']} |"
+            )
+            if multi
+            else ""
+        )
         # A failed solve has no lap: its reason stands where the lap time would, and its
         # last iterate's speed, sideslip and replay are not shown as if they were a lap's.
         lap = f"{r['lap_time_s']:.3f}" if r["success"] else f"failed: {r['ipopt_status'] or '?'}"

@@ -26,10 +26,24 @@ from jaxdrift.qp.condense import CondensedQP, rollout_map
 from jaxdrift.track.geometry import Track
 
 
-def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
-                       vp: VehicleParams, cp: ControllerParams, track: Track,
-                       stage_mu=None, hessian: str = "dense", a_prev=0.0,
-                       rate_cost: bool = True) -> CondensedQP:  # fmt: skip
+def build_condensed_qp(
+    x_t,
+    delta_prev,
+    Xbar,
+    Ubar,
+    s_t,
+    beta_bar,
+    r_bar,
+    Xs,
+    Qt,
+    vp: VehicleParams,
+    cp: ControllerParams,
+    track: Track,
+    stage_mu=None,
+    hessian: str = "dense",
+    a_prev=0.0,
+    rate_cost: bool = True,
+) -> CondensedQP:
     """Arguments as :func:`~jaxdrift.control.lmpc.build_qp`; returns a :class:`CondensedQP`.
 
     ``H`` is diagonal (BE-LMPC has no state cost, so eliminating the states adds nothing
@@ -108,9 +122,14 @@ def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt
     is_eq = np.zeros(Aineq.shape[0], bool)
     is_eq[3 * N + 2 * NX] = True
 
-    diag = jnp.concatenate([jnp.tile(jnp.stack(lay.per_input(a_cmd=cp.R_a, delta=cp.R_delta)), N),
-                            jnp.full(N, cp.q_s),
-                            jnp.zeros(M), jnp.full(NX, cp.q_N)])  # fmt: skip
+    diag = jnp.concatenate(
+        [
+            jnp.tile(jnp.stack(lay.per_input(a_cmd=cp.R_a, delta=cp.R_delta)), N),
+            jnp.full(N, cp.q_s),
+            jnp.zeros(M),
+            jnp.full(NX, cp.q_N),
+        ]
+    )
     f = jnp.zeros(m, f64).at[il:ieN].set(Qt)
     if rate_cost:
         f = f.at[:NU].add(rate_linear(cp, a_prev, delta_prev, vm))
@@ -120,6 +139,17 @@ def build_condensed_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt
     if hessian not in ("dense", "diagonal"):
         raise ValueError(f"hessian = {hessian!r}; allowed: 'dense', 'diagonal'")
     H = jnp.diag(diag) if hessian == "dense" else diag
-    return CondensedQP(H=H, f=f, Aineq=Aineq, lo=lo, hi=hi, is_eq=jnp.asarray(is_eq),
-                       lb=lb, ub=ub, Gx=Gx, gx=gx, c0=jnp.asarray(0.0),
-                       rate=rate_weights(cp, N, vm) if rate_cost else None)  # fmt: skip
+    return CondensedQP(
+        H=H,
+        f=f,
+        Aineq=Aineq,
+        lo=lo,
+        hi=hi,
+        is_eq=jnp.asarray(is_eq),
+        lb=lb,
+        ub=ub,
+        Gx=Gx,
+        gx=gx,
+        c0=jnp.asarray(0.0),
+        rate=rate_weights(cp, N, vm) if rate_cost else None,
+    )

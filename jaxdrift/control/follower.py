@@ -12,8 +12,17 @@ from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.track.geometry import Track
 
 
-def follower_input(x, s, delta_prev, v_ref, vp: VehicleParams, cp: ControllerParams,
-                   track: Track, lookahead=0.6, k_v=2.0):  # fmt: skip
+def follower_input(
+    x,
+    s,
+    delta_prev,
+    v_ref,
+    vp: VehicleParams,
+    cp: ControllerParams,
+    track: Track,
+    lookahead=0.6,
+    k_v=2.0,
+):
     """Input ``u = [a_cmd, delta]`` (in the order of ``vp.model.input_names``) that tracks the
     centreline at speed ``v_ref`` (m/s).
 

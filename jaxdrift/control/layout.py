@@ -63,8 +63,9 @@ class Layout(NamedTuple):
         """One value per state in the state order: ``values`` by name, ``default`` elsewhere."""
         unknown = set(values) - set(self.model.state_names)
         if unknown:
-            raise ValueError(f"states {sorted(unknown)} are unknown; allowed: "
-                             f"{self.model.state_names}")  # fmt: skip
+            raise ValueError(
+                f"states {sorted(unknown)} are unknown; allowed: {self.model.state_names}"
+            )
         return [values.get(n, default) for n in self.model.state_names]
 
     @property
@@ -152,8 +153,15 @@ def stage_structure(N: int, M: int, model: VehicleModel = DEFAULT_MODEL) -> Stag
     m, nx, nu = lay.m, lay.nx, lay.nu
     shift = ((0, nu), (nu * N, 1), (m, 1), (m + N, 1), (m + 2 * N, 1),
              (m + 3 * N + 2 * nx + 1, len(lay.bounded)))  # fmt: skip
-    return StageStructure(nx=nx, nu=nu, N=N, n=lay.n, state_idx=structural_state_idx(N, model),
-                          shift=shift, n_rows=lay.n_condensed_rows)  # fmt: skip
+    return StageStructure(
+        nx=nx,
+        nu=nu,
+        N=N,
+        n=lay.n,
+        state_idx=structural_state_idx(N, model),
+        shift=shift,
+        n_rows=lay.n_condensed_rows,
+    )
 
 
 def structure_from_sizes(n: int, n_eq: int) -> StageStructure:

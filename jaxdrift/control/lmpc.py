@@ -128,9 +128,22 @@ def rate_linear(cp: ControllerParams, a_prev, delta_prev, model=DEFAULT_MODEL):
     return -jnp.stack(w)
 
 
-def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
-             vp: VehicleParams, cp: ControllerParams, track: Track,
-             stage_mu=None, a_prev=0.0) -> QPArrays:  # fmt: skip
+def build_qp(
+    x_t,
+    delta_prev,
+    Xbar,
+    Ubar,
+    s_t,
+    beta_bar,
+    r_bar,
+    Xs,
+    Qt,
+    vp: VehicleParams,
+    cp: ControllerParams,
+    track: Track,
+    stage_mu=None,
+    a_prev=0.0,
+) -> QPArrays:
     """Assemble the BE-LMPC QP around the warm start.
 
     Args:
@@ -204,13 +217,21 @@ def build_qp(x_t, delta_prev, Xbar, Ubar, s_t, beta_bar, r_bar, Xs, Qt,
     x_hi = jnp.array(lay.per_state(inf, v=cp.v_max, r=r_bar, beta=beta_bar))
     u_lo, u_hi = input_bounds(Ubar, cp, vm)
     lb = jnp.concatenate([-big, jnp.tile(x_lo, N), u_lo, jnp.zeros(N + M + NX)])
-    ub = jnp.concatenate([big, jnp.tile(x_hi, N), u_hi, jnp.full(N, inf), jnp.ones(M),
-                          jnp.full(NX, inf)])  # fmt: skip
+    ub = jnp.concatenate(
+        [big, jnp.tile(x_hi, N), u_hi, jnp.full(N, inf), jnp.ones(M), jnp.full(NX, inf)]
+    )
 
     # ---- objective
     R_u = jnp.stack(lay.per_input(a_cmd=cp.R_a, delta=cp.R_delta))
-    diag = jnp.concatenate([jnp.zeros(NX * (N + 1)), jnp.tile(R_u, N), jnp.full(N, cp.q_s),
-                            jnp.zeros(M), jnp.full(NX, cp.q_N)])  # fmt: skip
+    diag = jnp.concatenate(
+        [
+            jnp.zeros(NX * (N + 1)),
+            jnp.tile(R_u, N),
+            jnp.full(N, cp.q_s),
+            jnp.zeros(M),
+            jnp.full(NX, cp.q_N),
+        ]
+    )
     # the rate cost couples neighbouring stages; at zero weight it adds zeros (same bits)
     rate_H = rate_hessian(rate_weights(cp, N, vm))
     P = jnp.diag(diag).at[lay.iu : lay.ie, lay.iu : lay.ie].add(rate_H)

@@ -40,8 +40,9 @@ def lap_samples(ds, laps) -> dict:
     have = [int(k) for k in ds["lap"].values]
     twice = next((k for i, k in enumerate(laps) if k in laps[:i]), None)
     if twice is not None:
-        raise AnimationError(f"lap {twice} is listed twice in laps {list(laps)}; give each "
-                             "lap once")  # fmt: skip
+        raise AnimationError(
+            f"lap {twice} is listed twice in laps {list(laps)}; give each lap once"
+        )
     missing = [k for k in laps if k not in have]
     if missing:
         raise AnimationError(f"lap {missing[0]} is not in the run (laps {have[0]}-{have[-1]})")
@@ -80,12 +81,12 @@ def _car(x, y, psi, length, width):
     # a pointed nose: which way the car faces, against which way it moves
     local = np.array([[0.5, 0.5], [0.68, 0.0], [0.5, -0.5], [-0.5, -0.5], [-0.5, 0.5]])
     local = local * [length, width]
-    return np.column_stack([x + c * local[:, 0] - s * local[:, 1],
-                            y + s * local[:, 0] + c * local[:, 1]])  # fmt: skip
+    return np.column_stack(
+        [x + c * local[:, 0] - s * local[:, 1], y + s * local[:, 0] + c * local[:, 1]]
+    )
 
 
-def animate_laps(ds, laps, track=None, max_frames=300, fps=20, vmax=None, car_length=None,
-                 dpi=72):  # fmt: skip
+def animate_laps(ds, laps, track=None, max_frames=300, fps=20, vmax=None, car_length=None, dpi=72):
     """The car driving ``laps`` of the run ``ds``.
 
     Args:
@@ -112,8 +113,9 @@ def animate_laps(ds, laps, track=None, max_frames=300, fps=20, vmax=None, car_le
     laps = [int(k) for k in laps]
     whole = isinstance(max_frames, int | np.integer) and not isinstance(max_frames, bool)
     if not whole or max_frames < 2:
-        raise AnimationError(f"max_frames = {max_frames!r}; allowed: integer >= 2 (the first "
-                             "and the last sample)")  # fmt: skip
+        raise AnimationError(
+            f"max_frames = {max_frames!r}; allowed: integer >= 2 (the first and the last sample)"
+        )
     track = track if track is not None else track_of(ds)
     d = lap_samples(ds, laps)
     n = d["X"].size
@@ -130,8 +132,9 @@ def animate_laps(ds, laps, track=None, max_frames=300, fps=20, vmax=None, car_le
     if car_length is None:
         car_length = max(true_length, 0.045 * span)
     aspect = np.ptp(ys) / max(np.ptp(xs), 1e-9)
-    fig, ax = plt.subplots(figsize=(9.0, float(np.clip(9.0 * aspect, 3.5, 8.0)) + 1.2),
-                           layout="constrained", dpi=dpi)  # fmt: skip
+    fig, ax = plt.subplots(
+        figsize=(9.0, float(np.clip(9.0 * aspect, 3.5, 8.0)) + 1.2), layout="constrained", dpi=dpi
+    )
     art = {"track": draw_track(track, ax), "frames": frames, "samples": d}
     b = np.abs(d["beta_deg"])
     top = vmax if vmax is not None else max(float(b.max(initial=0.0)), 1.0)
@@ -141,52 +144,101 @@ def animate_laps(ds, laps, track=None, max_frames=300, fps=20, vmax=None, car_le
     # it (drawn over each other in colour, the laps hid one another).
     ax.plot(d["X"], d["Y"], "-", color="0.85", lw=1.0, zorder=1)
     lap_first = {k: int(np.flatnonzero(d["lap"] == k)[0]) for k in laps}
-    art["past"] = ax.plot([], [], "-", color="0.45", lw=1.0, alpha=0.7, zorder=1.5,
-                          label="earlier laps" if len(laps) > 1 else None)[0]  # fmt: skip
-    art["path"] = ax.scatter(d["X"][:1], d["Y"][:1], c=b[:1], cmap=SIDESLIP_MAP, norm=norm,
-                             s=6, zorder=2, linewidths=0)  # fmt: skip
+    art["past"] = ax.plot(
+        [],
+        [],
+        "-",
+        color="0.45",
+        lw=1.0,
+        alpha=0.7,
+        zorder=1.5,
+        label="earlier laps" if len(laps) > 1 else None,
+    )[0]
+    art["path"] = ax.scatter(
+        d["X"][:1], d["Y"][:1], c=b[:1], cmap=SIDESLIP_MAP, norm=norm, s=6, zorder=2, linewidths=0
+    )
     moving = ["past", "path", "drift", "car", "velocity", "text"]
     if plans.has_plans(ds):
         got = {"plan_X": [], "plan_Y": [], "ss_X": [], "ss_Y": []}
         for k in laps:
             rows = d["step"][d["lap"] == k]
-            for key, arr in zip(got, (*plans.plan_positions(ds, k),
-                                      *plans.safe_set_points(ds, k)), strict=True):  # fmt: skip
+            for key, arr in zip(
+                got, (*plans.plan_positions(ds, k), *plans.safe_set_points(ds, k)), strict=True
+            ):
                 got[key].append(arr[rows])
         art["plans"] = {key: np.concatenate(v) for key, v in got.items()}
         horizon = art["plans"]["plan_X"].shape[1] - 1
-        art["safe_set"] = ax.scatter([], [], marker="s", s=16, facecolors="none",
-                                     edgecolors=GRIP, linewidths=0.8, zorder=3.5,
-                                     label="local safe set")  # fmt: skip
-        art["plan"] = ax.plot([], [], "-o", color=PLAN_COLOUR, lw=1.3, ms=2.2, zorder=7,
-                              label=f"plan (N = {horizon})")[0]  # fmt: skip
+        art["safe_set"] = ax.scatter(
+            [],
+            [],
+            marker="s",
+            s=16,
+            facecolors="none",
+            edgecolors=GRIP,
+            linewidths=0.8,
+            zorder=3.5,
+            label="local safe set",
+        )
+        art["plan"] = ax.plot(
+            [], [], "-o", color=PLAN_COLOUR, lw=1.3, ms=2.2, zorder=7, label=f"plan (N = {horizon})"
+        )[0]
         moving += ["safe_set", "plan"]
-    art["drift"] = ax.scatter([], [], s=22, facecolors="none", edgecolors=DRIFT_MARK,
-                              linewidths=0.8, zorder=3, label="sustained drift")  # fmt: skip
+    art["drift"] = ax.scatter(
+        [],
+        [],
+        s=22,
+        facecolors="none",
+        edgecolors=DRIFT_MARK,
+        linewidths=0.8,
+        zorder=3,
+        label="sustained drift",
+    )
     car_label = f"car (drawn {car_length / true_length:.2g}x size)"
-    art["car"] = ax.add_patch(Polygon(_car(d["X"][0], d["Y"][0], d["psi"][0], car_length,
-                                           0.5 * car_length), closed=True, fc="0.15",
-                                      ec="white", lw=0.8, zorder=5, label=car_label))  # fmt: skip
+    art["car"] = ax.add_patch(
+        Polygon(
+            _car(d["X"][0], d["Y"][0], d["psi"][0], car_length, 0.5 * car_length),
+            closed=True,
+            fc="0.15",
+            ec="white",
+            lw=0.8,
+            zorder=5,
+            label=car_label,
+        )
+    )
     # the velocity's direction, psi + beta: the angle between it and the nose is the sideslip
-    art["velocity"] = ax.plot([], [], "-", color=DRIFT_MARK, lw=2.0, zorder=6,
-                              label=r"velocity direction ($\psi + \beta$)")[0]  # fmt: skip
-    art["text"] = ax.text(0.02, 0.98, "", transform=ax.transAxes, va="top", ha="left",
-                          fontsize=9, family="monospace",
-                          bbox=dict(boxstyle="round,pad=0.3", fc="white", ec="0.6",
-                                    alpha=0.85))  # fmt: skip
+    art["velocity"] = ax.plot(
+        [],
+        [],
+        "-",
+        color=DRIFT_MARK,
+        lw=2.0,
+        zorder=6,
+        label=r"velocity direction ($\psi + \beta$)",
+    )[0]
+    art["text"] = ax.text(
+        0.02,
+        0.98,
+        "",
+        transform=ax.transAxes,
+        va="top",
+        ha="left",
+        fontsize=9,
+        family="monospace",
+        bbox=dict(boxstyle="round,pad=0.3", fc="white", ec="0.6", alpha=0.85),
+    )
     fig.colorbar(art["path"], ax=ax, pad=0.02, label=r"sideslip $|\beta|$ (deg)")
     ax.legend(fontsize=8, loc="upper right", ncol=2)
     ax.set_xlabel("X (m)")
     ax.set_ylabel("Y (m)")
     dt = float(ds.attrs.get("Ts", 0.05))
     speedup = stride * dt * fps
-    ax.set_title(f"lap{'s' if len(laps) > 1 else ''} {lap_span(laps)}", loc="left",
-                 fontsize=10)  # fmt: skip
+    ax.set_title(f"lap{'s' if len(laps) > 1 else ''} {lap_span(laps)}", loc="left", fontsize=10)
     ax.set_title(f"{speedup:.2g}x real time", loc="right", fontsize=8)
     xy = np.column_stack([d["X"], d["Y"]])
 
-    lap_time = {k: float(ds["lap_time"].sel(lap=k)) if "lap_time" in ds else float("nan")
-                for k in laps}  # fmt: skip
+    lap_time = {
+        k: float(ds["lap_time"].sel(lap=k)) if "lap_time" in ds else float("nan") for k in laps
+    }
 
     def update(i):
         k = int(frames[i])
@@ -203,21 +255,26 @@ def animate_laps(ds, laps, track=None, max_frames=300, fps=20, vmax=None, car_le
         art["car"].set_xy(_car(d["X"][k], d["Y"][k], d["psi"][k], car_length, 0.5 * car_length))
         heading = d["psi"][k] + math.radians(d["beta_deg"][k])
         reach = 1.6 * car_length
-        art["velocity"].set_data([d["X"][k], d["X"][k] + reach * math.cos(heading)],
-                                 [d["Y"][k], d["Y"][k] + reach * math.sin(heading)])  # fmt: skip
+        art["velocity"].set_data(
+            [d["X"][k], d["X"][k] + reach * math.cos(heading)],
+            [d["Y"][k], d["Y"][k] + reach * math.sin(heading)],
+        )
         # the time in the lap under way (and the lap's time): laps are compared by it
         total = lap_time[int(d["lap"][k])]
         of = f" of {total:.2f} s" if math.isfinite(total) else ""
-        art["text"].set_text(f"lap {d['lap'][k]:>3d}  t = {d['t_lap'][k]:6.2f} s{of}\n"
-                             f"v = {d['v'][k]:5.2f} m/s  beta = {d['beta_deg'][k]:+6.1f} deg"
-                             + ("  DRIFT" if d["drift"][k] else ""))  # fmt: skip
+        art["text"].set_text(
+            f"lap {d['lap'][k]:>3d}  t = {d['t_lap'][k]:6.2f} s{of}\n"
+            f"v = {d['v'][k]:5.2f} m/s  beta = {d['beta_deg'][k]:+6.1f} deg"
+            + ("  DRIFT" if d["drift"][k] else "")
+        )
         return tuple(art[m] for m in moving)
 
     update(0)
     _freeze(fig, [art[m] for m in moving])
     art["update"] = update
-    anim = animation.FuncAnimation(fig, update, frames=len(frames), interval=1000.0 / fps,
-                                   blit=False, repeat=False)  # fmt: skip
+    anim = animation.FuncAnimation(
+        fig, update, frames=len(frames), interval=1000.0 / fps, blit=False, repeat=False
+    )
     return fig, anim, art
 
 
@@ -248,9 +305,11 @@ def writer_for(path, fps=20):
         return animation.PillowWriter(fps=fps)
     if suffix == ".mp4":
         if not animation.FFMpegWriter.isAvailable():
-            raise AnimationError("an .mp4 needs ffmpeg, which is not on PATH (matplotlib's "
-                                 "FFMpegWriter runs it); write a .gif instead (PillowWriter, "
-                                 "nothing to install) or install ffmpeg")  # fmt: skip
+            raise AnimationError(
+                "an .mp4 needs ffmpeg, which is not on PATH (matplotlib's "
+                "FFMpegWriter runs it); write a .gif instead (PillowWriter, "
+                "nothing to install) or install ffmpeg"
+            )
         return animation.FFMpegWriter(fps=fps, codec="h264", extra_args=["-pix_fmt", "yuv420p"])
     raise AnimationError(f"{suffix or path!r}: an animation is written as .gif or .mp4")
 

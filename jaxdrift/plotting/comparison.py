@@ -62,8 +62,10 @@ def compare(*runs, labels=None, laps=None, title=None):
     elif len(laps) == 1:
         laps = (int(laps[0]),) * len(runs)
     if len(laps) != len(runs):
-        raise ValueError(f"laps = {' '.join(map(str, laps))}; allowed: one lap for all runs "
-                         f"or one per run ({len(runs)})")  # fmt: skip
+        raise ValueError(
+            f"laps = {' '.join(map(str, laps))}; allowed: one lap for all runs "
+            f"or one per run ({len(runs)})"
+        )
     laps = tuple(int(k) for k in laps)
     fig, ax = figure(1, 3, figsize=(15.0, 4.2))
     a, b, c = ax[0]
@@ -72,13 +74,15 @@ def compare(*runs, labels=None, laps=None, title=None):
         ls, mk, col = LINE_STYLES[i % len(LINE_STYLES)]
         lap_no = np.asarray(ds["lap"].values)
         t = np.asarray(ds["lap_time"].values, dtype=float)
-        art["time"] += a.plot(lap_no, t, ls=ls, marker=mk, ms=4, mfc="white", color=col,
-                              label=str(name))  # fmt: skip
+        art["time"] += a.plot(
+            lap_no, t, ls=ls, marker=mk, ms=4, mfc="white", color=col, label=str(name)
+        )
         if "event" in ds:  # drift laps filled, as in the sweep figures
             on = (np.asarray(ds["event"].values).astype(str) == "D") & np.isfinite(t)
             if on.any():
-                art["drift"].append(a.scatter(lap_no[on], t[on], marker="s", s=26, zorder=4,
-                                              c=DRIFT_MARK))  # fmt: skip
+                art["drift"].append(
+                    a.scatter(lap_no[on], t[on], marker="s", s=26, zorder=4, c=DRIFT_MARK)
+                )
         p = _profile(ds, lap)
         tag = f"{name}, lap {lap}"
         art["v"] += b.plot(p["s"], p["v"], ls=ls, color=col, lw=1.3, label=tag)
@@ -88,17 +92,32 @@ def compare(*runs, labels=None, laps=None, title=None):
             c.plot(p["s"], band, "-", color=DRIFT_MARK, alpha=0.3, lw=6, zorder=1)
     # The path-following laps 1-2 (no envelope level) are seconds slower: they set the scale
     # of (a) and flatten every difference between the learning laps, so they sit above it.
-    learning = [np.isfinite(np.asarray(ds["eta"].values, dtype=float)) if "eta" in ds
-                else np.ones(ds.sizes["lap"], bool) for ds in runs]  # fmt: skip
-    shown = np.concatenate([np.asarray(ds["lap_time"].values, dtype=float)[m]
-                            for ds, m in zip(runs, learning, strict=True)])  # fmt: skip
+    learning = [
+        np.isfinite(np.asarray(ds["eta"].values, dtype=float))
+        if "eta" in ds
+        else np.ones(ds.sizes["lap"], bool)
+        for ds in runs
+    ]
+    shown = np.concatenate(
+        [
+            np.asarray(ds["lap_time"].values, dtype=float)[m]
+            for ds, m in zip(runs, learning, strict=True)
+        ]
+    )
     shown = shown[np.isfinite(shown)]
     if shown.size >= 2 and not all(m.all() for m in learning):
         lo, hi = float(shown.min()), float(shown.max())
         pad = max(0.08 * (hi - lo), 0.05)
         a.set_ylim(lo - pad, hi + pad)
-        a.text(0.02, 0.02, "laps 1-2 (path following) above the scale", fontsize=7,
-               transform=a.transAxes, va="bottom", color="0.35")  # fmt: skip
+        a.text(
+            0.02,
+            0.02,
+            "laps 1-2 (path following) above the scale",
+            fontsize=7,
+            transform=a.transAxes,
+            va="bottom",
+            color="0.35",
+        )
     a.set_xlabel("lap")
     a.set_ylabel("lap time (s)")
     a.set_title("(a) lap time", loc="left", fontsize=9)

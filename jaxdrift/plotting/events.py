@@ -54,12 +54,12 @@ def plot_event_raster(events, laps, row_labels, ax=None, ylabel="", title=None):
         if marker == "x":
             art[code] = ax.scatter(laps[k], rows[r], c=fc, linewidths=1.6, **kw)
         else:
-            art[code] = ax.scatter(laps[k], rows[r], facecolors=fc, edgecolors=ec,
-                                   linewidths=1.3, **kw)  # fmt: skip
+            art[code] = ax.scatter(
+                laps[k], rows[r], facecolors=fc, edgecolors=ec, linewidths=1.3, **kw
+            )
     r, k = np.nonzero(events == "")
     if r.size:
-        art["missing"] = ax.scatter(laps[k], rows[r], marker=".", c="0.6", s=8,
-                                    label="not driven")  # fmt: skip
+        art["missing"] = ax.scatter(laps[k], rows[r], marker=".", c="0.6", s=8, label="not driven")
     ax.set_xticks(laps if laps.size <= 20 else laps[(laps % 5) == 0])  # 40 laps: 5, 10, ...
     ax.set_xlim(laps.min() - 0.6, laps.max() + 0.6)
     ax.set_ylim(n_rows - 0.5, -0.5)
@@ -68,15 +68,15 @@ def plot_event_raster(events, laps, row_labels, ax=None, ylabel="", title=None):
     ax.set_ylabel(ylabel)
     ax.grid(axis="x", alpha=0.25)
     # what "recoverable" means, where the symbols are read (the paper's Fig. 7 caption)
-    art["legend"] = legend_below(ax, ncol=4, handletextpad=0.3, columnspacing=1.0,
-                                 title=RECOVERABLE, title_fontsize=7)  # fmt: skip
+    art["legend"] = legend_below(
+        ax, ncol=4, handletextpad=0.3, columnspacing=1.0, title=RECOVERABLE, title_fontsize=7
+    )
     if title:
         ax.set_title(title, loc="left", fontsize=9)
     return fig, ax, art
 
 
-RECOVERABLE = ("recoverable: the complete lap is accepted into the safe set; "
-               "rejected: it is not")  # fmt: skip
+RECOVERABLE = "recoverable: the complete lap is accepted into the safe set; rejected: it is not"
 
 
 def criterion_values(beta, r, rho_r, valid, lap_index, thresholds, dt=0.05) -> dict:
@@ -95,14 +95,19 @@ def criterion_values(beta, r, rho_r, valid, lap_index, thresholds, dt=0.05) -> d
     """
     k = np.asarray(lap_index, dtype=int)
     rows, kk = np.arange(k.size), np.clip(k, 0, None)
-    params = DetectorParams(beta_th_rad=math.radians(float(thresholds["beta_th_deg"])),
-                            r_th=float(thresholds["r_th"]), rho_th=float(thresholds["rho_th"]),
-                            t_d=float(thresholds["t_d"]))  # fmt: skip
+    params = DetectorParams(
+        beta_th_rad=math.radians(float(thresholds["beta_th_deg"])),
+        r_th=float(thresholds["r_th"]),
+        rho_th=float(thresholds["rho_th"]),
+        t_d=float(thresholds["t_d"]),
+    )
     pick = [np.asarray(a)[rows, kk] for a in (beta, r, rho_r)]
     ok = np.asarray(valid, dtype=bool)[rows, kk]
     out = sustained_criterion(*(np.nan_to_num(a.astype(float)) for a in pick), ok, params, dt)
-    return {key: np.where(k >= 0, np.asarray(out[key], dtype=float), np.nan)
-            for key in ("state", "rho", "joint")}  # fmt: skip
+    return {
+        key: np.where(k >= 0, np.asarray(out[key], dtype=float), np.nan)
+        for key in ("state", "rho", "joint")
+    }
 
 
 def final_lap_criterion(view, thresholds=None) -> dict:
@@ -110,8 +115,9 @@ def final_lap_criterion(view, thresholds=None) -> dict:
     :class:`~jaxdrift.analysis.study_view.StudyView`, flat over the swept grid, at
     ``thresholds`` (default the view's nominal ones)."""
     th = view.nominal if thresholds is None else thresholds
-    return criterion_values(*(view.flat(a) for a in view.traj), view.flat(view.final_idx), th,
-                            view.dt)  # fmt: skip
+    return criterion_values(
+        *(view.flat(a) for a in view.traj), view.flat(view.final_idx), th, view.dt
+    )
 
 
 def _groups(x, y, tol):
@@ -146,16 +152,29 @@ def _place_labels(ax, texts, points):
             t.set_va(va)
             t.set_ha("left" if x > 0 else "right")
             bb = t.get_window_extent()
-            if (not any(bb.overlaps(q) for q in placed)
-                    and not any(bb.contains(*p) for p in others)
-                    and box.contains(bb.x0, bb.y0) and box.contains(bb.x1, bb.y1)):  # fmt: skip
+            if (
+                not any(bb.overlaps(q) for q in placed)
+                and not any(bb.contains(*p) for p in others)
+                and box.contains(bb.x0, bb.y0)
+                and box.contains(bb.x1, bb.y1)
+            ):
                 break
         placed.append(t.get_window_extent())
 
 
-def plot_criterion_plane(state_ratio, rho_ratio, labels, ax=None, events=None, values=None,
-                         value_label=None, title=None, max_text=8, t_d=None,
-                         joint=None):  # fmt: skip
+def plot_criterion_plane(
+    state_ratio,
+    rho_ratio,
+    labels,
+    ax=None,
+    events=None,
+    values=None,
+    value_label=None,
+    title=None,
+    max_text=8,
+    t_d=None,
+    joint=None,
+):
     """The joint drift criterion as the detector tests it, one marker per lap.
 
     x is ``min(|beta|/beta_th, |r|/r_th)`` and y is ``rho_r/rho_th``, each the minimum
@@ -182,9 +201,19 @@ def plot_criterion_plane(state_ratio, rho_ratio, labels, ax=None, events=None, v
     xmax = max(1.35, 1.12 * float(np.max(b[finite], initial=0.0)))
     ymax = max(1.25, 1.08 * float(np.max(rh[finite], initial=0.0)))
     art = {}
-    art["region"] = ax.add_patch(Rectangle((1.0, 1.0), xmax - 1.0, ymax - 1.0, facecolor="none",
-                                           edgecolor="0.55", hatch="///", lw=0.0, zorder=0,
-                                           label="drift: all three criteria held"))  # fmt: skip
+    art["region"] = ax.add_patch(
+        Rectangle(
+            (1.0, 1.0),
+            xmax - 1.0,
+            ymax - 1.0,
+            facecolor="none",
+            edgecolor="0.55",
+            hatch="///",
+            lw=0.0,
+            zorder=0,
+            label="drift: all three criteria held",
+        )
+    )
     art["thresholds"] = [ax.axvline(1.0, color=THRESH, ls=":", lw=1.0),
                          ax.axhline(1.0, color=THRESH, ls=":", lw=1.0)]  # fmt: skip
     events = np.asarray(["G"] * n if events is None else events, dtype=str)
@@ -207,30 +236,63 @@ def plot_criterion_plane(state_ratio, rho_ratio, labels, ax=None, events=None, v
         marker = EVENT_STYLE.get(events[i], EVENT_STYLE["G"])[0]
         filled = (events[i] == "D" or many) and rank[i] == 0
         face = [colours[i]] if (filled or marker == "x") else "none"
-        art["points"].append(ax.scatter(
-            b[i], rh[i], marker=marker, s=52 * (1 + 1.4 * rank[i]), zorder=4 - 0.01 * rank[i],
-            linewidths=1.4, facecolors=face, edgecolors=[colours[i]]))  # fmt: skip
+        art["points"].append(
+            ax.scatter(
+                b[i],
+                rh[i],
+                marker=marker,
+                s=52 * (1 + 1.4 * rank[i]),
+                zorder=4 - 0.01 * rank[i],
+                linewidths=1.4,
+                facecolors=face,
+                edgecolors=[colours[i]],
+            )
+        )
         if not many:
-            handles.append(Line2D([], [], ls="", marker=marker, ms=7, mew=1.4,
-                                  mfc=face[0] if isinstance(face, list) else "white",
-                                  mec=colours[i],
-                                  label=f"{labels[i]}: {word.get(events[i], 'grip')}"
-                                  + ("" if joint is None else f" ({joint[i]:.3f})")))  # fmt: skip
+            handles.append(
+                Line2D(
+                    [],
+                    [],
+                    ls="",
+                    marker=marker,
+                    ms=7,
+                    mew=1.4,
+                    mfc=face[0] if isinstance(face, list) else "white",
+                    mec=colours[i],
+                    label=f"{labels[i]}: {word.get(events[i], 'grip')}"
+                    + ("" if joint is None else f" ({joint[i]:.3f})"),
+                )
+            )
     if not many:
         for pts in groups:
             i = pts[0]
             right = b[i] > 0.7 * xmax  # label on the side with room
             text = " = ".join(str(labels[j]) for j in pts)
-            art["labels"].append(ax.annotate(text, (b[i], rh[i]), xytext=(-9 if right else 9, 7),
-                                             ha="right" if right else "left",
-                                             textcoords="offset points", fontsize=8,
-                                             zorder=5))  # fmt: skip
+            art["labels"].append(
+                ax.annotate(
+                    text,
+                    (b[i], rh[i]),
+                    xytext=(-9 if right else 9, 7),
+                    ha="right" if right else "left",
+                    textcoords="offset points",
+                    fontsize=8,
+                    zorder=5,
+                )
+            )
     else:
         handles += [
-            Line2D([], [], ls="", marker=EVENT_STYLE[c][0], mfc="white" if c == "G" else "0.3",
-                   mec="0.3", label=EVENT_LABEL[c].split(" (")[0]) for c in ("G", "D", "X")
+            Line2D(
+                [],
+                [],
+                ls="",
+                marker=EVENT_STYLE[c][0],
+                mfc="white" if c == "G" else "0.3",
+                mec="0.3",
+                label=EVENT_LABEL[c].split(" (")[0],
+            )
+            for c in ("G", "D", "X")
             if c in set(events)
-        ]  # fmt: skip
+        ]
         if norm is not None:
             sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
             art["colorbar"] = fig.colorbar(sm, ax=ax, pad=0.02, label=value_label or "")
@@ -241,9 +303,14 @@ def plot_criterion_plane(state_ratio, rho_ratio, labels, ax=None, events=None, v
     ax.set_ylabel(r"$\rho_r/\rho_{\rm th}$, min over that window (-)")
     _place_labels(ax, art["labels"], np.column_stack([b[finite], rh[finite]]))
     note = "" if joint is None else "\n(joint margin; drift when $\\geq$ 1)"
-    art["legend"] = ax.legend(handles=handles, fontsize=7, loc="best", title_fontsize=7,
-                              title=None if many else "shape: final-lap event" + note,
-                              framealpha=0.9)  # fmt: skip
+    art["legend"] = ax.legend(
+        handles=handles,
+        fontsize=7,
+        loc="best",
+        title_fontsize=7,
+        title=None if many else "shape: final-lap event" + note,
+        framealpha=0.9,
+    )
     if title:
         ax.set_title(title, loc="left", fontsize=9)
     return fig, ax, art
@@ -270,8 +337,9 @@ def lap_criterion(ds, thresholds=None) -> dict:
     traj = [np.asarray(ds[k].values, dtype=float)[:, None] for k in ("beta", "r", "rho_r")]
     valid = np.asarray(ds["valid"].fillna(False).values, dtype=bool)[:, None]
     n_laps = ds.sizes["lap"]
-    c = criterion_values(*traj, valid, np.zeros(n_laps, int), thresholds,
-                         float(ds.attrs.get("Ts", 0.05)))  # fmt: skip
+    c = criterion_values(
+        *traj, valid, np.zeros(n_laps, int), thresholds, float(ds.attrs.get("Ts", 0.05))
+    )
     return {"lap": np.asarray(ds["lap"].values, dtype=int)} | c
 
 
@@ -284,6 +352,15 @@ def plot_lap_criterion(ds, ax=None, thresholds=None, title=None):
     c = lap_criterion(ds, thresholds)
     event = [str(e) for e in ds["event"].values] if "event" in ds else None
     t_d = float((thresholds or {}).get("t_d", ds.attrs.get("t_d", 0.3)))
-    return plot_criterion_plane(c["state"], c["rho"], [f"lap {k}" for k in c["lap"]], ax=ax,
-                                events=event, values=c["lap"].astype(float), value_label="lap",
-                                title=title, max_text=0, t_d=t_d)  # fmt: skip
+    return plot_criterion_plane(
+        c["state"],
+        c["rho"],
+        [f"lap {k}" for k in c["lap"]],
+        ax=ax,
+        events=event,
+        values=c["lap"].astype(float),
+        value_label="lap",
+        title=title,
+        max_text=0,
+        t_d=t_d,
+    )

@@ -26,8 +26,19 @@ from jaxdrift.plotting.track import draw_track
 SIDESLIP_MAP = "viridis"
 
 
-def plot_sideslip_path(track, X, Y, beta_deg, ax=None, drift=None, vmax=None, title=None,
-                       drift_label="sustained drift", colorbar=True, legend=True):  # fmt: skip
+def plot_sideslip_path(
+    track,
+    X,
+    Y,
+    beta_deg,
+    ax=None,
+    drift=None,
+    vmax=None,
+    title=None,
+    drift_label="sustained drift",
+    colorbar=True,
+    legend=True,
+):
     """A path on the track coloured by ``|beta|``; ``drift`` samples underlaid in red.
 
     Args:
@@ -57,12 +68,21 @@ def plot_sideslip_path(track, X, Y, beta_deg, ax=None, drift=None, vmax=None, ti
     art["path"] = ax.add_collection(lc)
     mask = np.zeros(len(X), bool) if drift is None else np.asarray(drift, dtype=bool)
     # A translucent band under the path: the sideslip colours stay readable inside it.
-    art["drift"] = ax.plot(np.where(mask, X, np.nan), np.where(mask, Y, np.nan), "-",
-                           color=DRIFT_MARK, alpha=0.35, lw=9, solid_capstyle="round",
-                           zorder=1.5, label=drift_label)  # fmt: skip
+    art["drift"] = ax.plot(
+        np.where(mask, X, np.nan),
+        np.where(mask, Y, np.nan),
+        "-",
+        color=DRIFT_MARK,
+        alpha=0.35,
+        lw=9,
+        solid_capstyle="round",
+        zorder=1.5,
+        label=drift_label,
+    )
     art["start"] = ax.plot(X[:1], Y[:1], "k|", ms=12, mew=2, label="start/finish")
-    art["colorbar"] = (fig.colorbar(lc, ax=ax, pad=0.02, label=r"sideslip $|\beta|$ (deg)")
-                       if colorbar else None)  # fmt: skip
+    art["colorbar"] = (
+        fig.colorbar(lc, ax=ax, pad=0.02, label=r"sideslip $|\beta|$ (deg)") if colorbar else None
+    )
     if legend:
         ax.legend(fontsize=8, loc="upper right")
     ax.set_xlabel("X (m)")
@@ -148,9 +168,17 @@ class ExplorerFigure:
         on_threshold = ex.heat_y in THRESHOLDS
         ylabel = UNITS[ex.heat_y] if on_threshold else ex.heat_y
         # the lap scale stays when a slider leaves no cell drifting: the panels keep their place
-        _, _, art = plot_first_drift_map(x, y, lab.heat, laps, ax=ax, xlabel=ex.heat_dim_x,
-                                         ylabel=ylabel, annotate=lab.heat.size <= 200,
-                                         colorbar="always")  # fmt: skip
+        _, _, art = plot_first_drift_map(
+            x,
+            y,
+            lab.heat,
+            laps,
+            ax=ax,
+            xlabel=ex.heat_dim_x,
+            ylabel=ylabel,
+            annotate=lab.heat.size <= 200,
+            colorbar="always",
+        )
         sel = np.unravel_index(ex.selected, ex.shape)
         xs = x[sel[ex.dims.index(ex.heat_dim_x)]]
         if on_threshold:
@@ -163,11 +191,17 @@ class ExplorerFigure:
             ax.set_xticks(x, xt)
         if yt is not None:
             ax.set_yticks(y, yt)
-        held = ", ".join(f"{UNITS[k].split(' (')[0]} = {lab.thresholds[k]:g}" for k in THRESHOLDS
-                         if k != ex.heat_y)  # fmt: skip
-        ax.set_title(f"(a) first drift lap; {held}\nring: picked instance"
-                     + ("; dashed: current value" if on_threshold else ""), loc="left",
-                     fontsize=9)  # fmt: skip
+        held = ", ".join(
+            f"{UNITS[k].split(' (')[0]} = {lab.thresholds[k]:g}"
+            for k in THRESHOLDS
+            if k != ex.heat_y
+        )
+        ax.set_title(
+            f"(a) first drift lap; {held}\nring: picked instance"
+            + ("; dashed: current value" if on_threshold else ""),
+            loc="left",
+            fontsize=9,
+        )
         self.art["heat"] = art
 
     def _draw_plane(self):
@@ -180,12 +214,18 @@ class ExplorerFigure:
             grid = np.unravel_index(np.arange(ex.n_instances), ex.shape)
             values = x[grid[ex.dims.index(ex.heat_dim_x)]]
         n_drift = self.labels.n_drift_laps
-        _, _, art = plot_criterion_plane(c["state"], c["rho"], c["labels"], ax=ax,
-                                         events=c["events"], values=values,
-                                         value_label=ex.heat_dim_x, joint=c["joint"],
-                                         t_d=self.labels.thresholds["t_d"],
-                                         title=f"(b) final recoverable lap, joint criterion; "
-                                         f"{n_drift} drift laps in the study")  # fmt: skip
+        _, _, art = plot_criterion_plane(
+            c["state"],
+            c["rho"],
+            c["labels"],
+            ax=ax,
+            events=c["events"],
+            values=values,
+            value_label=ex.heat_dim_x,
+            joint=c["joint"],
+            t_d=self.labels.thresholds["t_d"],
+            title=f"(b) final recoverable lap, joint criterion; {n_drift} drift laps in the study",
+        )
         self.art["plane"] = art
 
     def _draw_lap(self) -> dict:
@@ -193,10 +233,17 @@ class ExplorerFigure:
         _redraw(ax, self.art["lap"])
         tr = ex.lap_trajectory(ex.selected, self.lap, self.labels.thresholds)
         title = f"(c) {tr['label']}, lap {tr['lap']} ({tr['event'] or 'not driven'})"
-        _, _, art = plot_sideslip_path(self.track, tr["X"], tr["Y"], tr["beta_deg"], ax=ax,
-                                       drift=tr["sustained"], vmax=ex.beta_peak_deg,
-                                       title=title, drift_label="sustained drift (these "
-                                       "thresholds)")  # fmt: skip
+        _, _, art = plot_sideslip_path(
+            self.track,
+            tr["X"],
+            tr["Y"],
+            tr["beta_deg"],
+            ax=ax,
+            drift=tr["sustained"],
+            vmax=ex.beta_peak_deg,
+            title=title,
+            drift_label="sustained drift (these thresholds)",
+        )
         self.art["lap"] = art
         return tr
 
@@ -228,24 +275,32 @@ class ReachabilityFigure:
         mu, kappa, v_att = float(mu), abs(float(kappa)), float(v_att)
         _redraw(self.ax_k, self.art["k"])
         R = np.asarray(reach.ratio_grid(self.mu, self.kappa, v_att))
-        _, _, self.art["k"] = reach_plots.plot_ratio_grid(self.mu, self.kappa, R, ax=self.ax_k,
-                                                          v_att=v_att)  # fmt: skip
-        self.art["k"]["point"] = self.ax_k.plot([mu], [kappa], "o", ms=10, mfc="none",
-                                                mec=DRIFT_MARK, mew=2.0)  # fmt: skip
+        _, _, self.art["k"] = reach_plots.plot_ratio_grid(
+            self.mu, self.kappa, R, ax=self.ax_k, v_att=v_att
+        )
+        self.art["k"]["point"] = self.ax_k.plot(
+            [mu], [kappa], "o", ms=10, mfc="none", mec=DRIFT_MARK, mew=2.0
+        )
         _redraw(self.ax_v, self.art["v"])
         R2 = np.asarray(reach.ratio_grid_mu_v(self.mu, self.v_att, kappa))
-        _, _, self.art["v"] = reach_plots.plot_unit_contour(self.mu, self.v_att, R2,
-                                                            ax=self.ax_v, kappa=kappa)  # fmt: skip
-        self.art["v"]["point"] = self.ax_v.plot([mu], [v_att], "o", ms=10, mfc="none",
-                                                mec=DRIFT_MARK, mew=2.0)  # fmt: skip
-        self.ax_v.set_title(rf"$\mathcal{{R}}$ over friction and speed, $|\kappa|$ = "
-                            rf"{kappa:.3g} 1/m (radius {1.0 / kappa:.3g} m)",
-                            fontsize=10)  # fmt: skip
+        _, _, self.art["v"] = reach_plots.plot_unit_contour(
+            self.mu, self.v_att, R2, ax=self.ax_v, kappa=kappa
+        )
+        self.art["v"]["point"] = self.ax_v.plot(
+            [mu], [v_att], "o", ms=10, mfc="none", mec=DRIFT_MARK, mew=2.0
+        )
+        self.ax_v.set_title(
+            rf"$\mathcal{{R}}$ over friction and speed, $|\kappa|$ = "
+            rf"{kappa:.3g} 1/m (radius {1.0 / kappa:.3g} m)",
+            fontsize=10,
+        )
         self._draw_bound(mu, v_att)
         legible(self.fig)
-        return {"R": float(reach.reachability_ratio(v_att, kappa, mu)),
-                "v_grip": float(reach.grip_speed(kappa, mu)),
-                "Lambda_y": float(reach.lateral_demand(v_att, kappa, mu))}  # fmt: skip
+        return {
+            "R": float(reach.reachability_ratio(v_att, kappa, mu)),
+            "v_grip": float(reach.grip_speed(kappa, mu)),
+            "Lambda_y": float(reach.lateral_demand(v_att, kappa, mu)),
+        }
 
     def _draw_bound(self, mu, v_att):
         import equinox as eqx
@@ -258,8 +313,14 @@ class ReachabilityFigure:
         art = {"bound": ax.plot(s, np.asarray(b.v_bound), "-", color="0.05", lw=1.4,
                                 label="attainable bound (drive + brake)")}  # fmt: skip
         v_grip = np.asarray(reach.grip_speed(self.track.curvature(s), mu))
-        art["grip"] = ax.plot(s, np.where(np.isfinite(v_grip), v_grip, np.nan), "--", color=GRIP,
-                              lw=1.2, label=r"$v_{\rm grip}$ on corners")  # fmt: skip
+        art["grip"] = ax.plot(
+            s,
+            np.where(np.isfinite(v_grip), v_grip, np.nan),
+            "--",
+            color=GRIP,
+            lw=1.2,
+            label=r"$v_{\rm grip}$ on corners",
+        )
         art["v_att"] = [ax.axhline(v_att, color=DRIFT_MARK, ls=":", lw=1.2,
                                    label=r"chosen $v_{\rm att}$")]  # fmt: skip
         ax.set_xlim(0.0, float(s[-1]))

@@ -35,8 +35,19 @@ def _lap_cmap(lo: int, hi: int):
     return ListedColormap(colours), BoundaryNorm(np.arange(lo, hi + 2) - 0.5, n)
 
 
-def plot_first_drift_map(x, y, first, lap_range, ax=None, xlabel="", ylabel="", nominal=None,
-                         title=None, annotate=None, colorbar=True):  # fmt: skip
+def plot_first_drift_map(
+    x,
+    y,
+    first,
+    lap_range,
+    ax=None,
+    xlabel="",
+    ylabel="",
+    nominal=None,
+    title=None,
+    annotate=None,
+    colorbar=True,
+):
     """First drift lap over a 2-D threshold grid; discrete lap colours, "none" hatched.
 
     Args:
@@ -54,10 +65,30 @@ def plot_first_drift_map(x, y, first, lap_range, ax=None, xlabel="", ylabel="", 
     lo, hi = int(lap_range[0]), int(lap_range[1])
     cmap, norm = _lap_cmap(lo, hi)
     Z = np.ma.masked_less(first.T.astype(float), 0)
-    ax.add_patch(Rectangle((0, 0), 1, 1, transform=ax.transAxes, facecolor="white",
-                           edgecolor="0.35", hatch=NONE_HATCH, lw=0, zorder=0))  # fmt: skip
-    mesh = ax.pcolormesh(cell_edges(x), cell_edges(y), Z, cmap=cmap, norm=norm, shading="flat",
-                         edgecolors="face", zorder=1, rasterized=True)  # fmt: skip
+    ax.add_patch(
+        Rectangle(
+            (0, 0),
+            1,
+            1,
+            transform=ax.transAxes,
+            facecolor="white",
+            edgecolor="0.35",
+            hatch=NONE_HATCH,
+            lw=0,
+            zorder=0,
+        )
+    )
+    mesh = ax.pcolormesh(
+        cell_edges(x),
+        cell_edges(y),
+        Z,
+        cmap=cmap,
+        norm=norm,
+        shading="flat",
+        edgecolors="face",
+        zorder=1,
+        rasterized=True,
+    )
     art = {"mesh": mesh, "text": []}
     if annotate is None:
         annotate = first.size <= 200
@@ -69,11 +100,15 @@ def plot_first_drift_map(x, y, first, lap_range, ax=None, xlabel="", ylabel="", 
                 if v < 0:
                     continue
                 col = "black" if luminance(cmap(norm(v))) > 0.5 else "white"
-                art["text"].append(ax.text(xv, yv, str(v), ha="center", va="center",
-                                           fontsize=fs, color=col, zorder=2))  # fmt: skip
+                art["text"].append(
+                    ax.text(
+                        xv, yv, str(v), ha="center", va="center", fontsize=fs, color=col, zorder=2
+                    )
+                )
     if nominal is not None:
-        art["nominal"] = ax.plot(*nominal, "o", ms=13, mfc="none", mec=DRIFT, mew=2.0, zorder=3,
-                                 label="nominal")  # fmt: skip
+        art["nominal"] = ax.plot(
+            *nominal, "o", ms=13, mfc="none", mec=DRIFT, mew=2.0, zorder=3, label="nominal"
+        )
     ax.set_xlim(cell_edges(x)[[0, -1]])
     ax.set_ylim(cell_edges(y)[[0, -1]])
     value_ticks(ax, x, "x")
@@ -88,20 +123,53 @@ def plot_first_drift_map(x, y, first, lap_range, ax=None, xlabel="", ylabel="", 
         art["colorbar"] = cb
     elif colorbar:  # a lap scale with no lap on the map would read as laps that drifted
         box = dict(boxstyle="round,pad=0.3", fc="white", ec="0.35")
-        art["note"] = ax.text(0.5, 0.5, "no drift lap in any cell", transform=ax.transAxes,
-                              ha="center", va="center", fontsize=9, zorder=4, bbox=box)  # fmt: skip
+        art["note"] = ax.text(
+            0.5,
+            0.5,
+            "no drift lap in any cell",
+            transform=ax.transAxes,
+            ha="center",
+            va="center",
+            fontsize=9,
+            zorder=4,
+            bbox=box,
+        )
     handles = [Patch(facecolor="white", edgecolor="0.35", hatch=NONE_HATCH, label="no drift lap")]
     if nominal is not None:
-        handles.append(Line2D([], [], ls="", marker="o", ms=9, mfc="none", mec=DRIFT, mew=2.0,
-                              label="nominal thresholds"))  # fmt: skip
+        handles.append(
+            Line2D(
+                [],
+                [],
+                ls="",
+                marker="o",
+                ms=9,
+                mfc="none",
+                mec=DRIFT,
+                mew=2.0,
+                label="nominal thresholds",
+            )
+        )
     art["legend"] = legend_below(ax, handles=handles, ncol=2)
     if title:
         ax.set_title(title, loc="left", fontsize=9)
     return fig, ax, art
 
 
-def plot_value_map(x, y, Z, ax=None, xlabel="", ylabel="", clabel="", cmap=FRACTION_MAP,
-                   vmin=None, vmax=None, nominal=None, title=None, fmt=None):  # fmt: skip
+def plot_value_map(
+    x,
+    y,
+    Z,
+    ax=None,
+    xlabel="",
+    ylabel="",
+    clabel="",
+    cmap=FRACTION_MAP,
+    vmin=None,
+    vmax=None,
+    nominal=None,
+    title=None,
+    fmt=None,
+):
     """A continuous quantity ``Z (nx, ny)`` over a 2-D grid, with a colour bar.
 
     ``fmt`` (e.g. ``"{:.0%}"``) writes each value in its cell when the grid is small, with
@@ -110,9 +178,17 @@ def plot_value_map(x, y, Z, ax=None, xlabel="", ylabel="", clabel="", cmap=FRACT
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     Z = np.asarray(Z, dtype=float)
     fig, ax = axes_or_new(ax, (5.0, 4.0))
-    mesh = ax.pcolormesh(cell_edges(x), cell_edges(y), np.ma.masked_invalid(Z.T), cmap=cmap,
-                         vmin=vmin, vmax=vmax, shading="flat", edgecolors="face",
-                         rasterized=True)  # fmt: skip
+    mesh = ax.pcolormesh(
+        cell_edges(x),
+        cell_edges(y),
+        np.ma.masked_invalid(Z.T),
+        cmap=cmap,
+        vmin=vmin,
+        vmax=vmax,
+        shading="flat",
+        edgecolors="face",
+        rasterized=True,
+    )
     art = {"mesh": mesh, "text": []}
     if fmt is not None and Z.size <= 200:
         fmt = distinct_format(Z, fmt)
@@ -123,11 +199,21 @@ def plot_value_map(x, y, Z, ax=None, xlabel="", ylabel="", clabel="", cmap=FRACT
                 if not np.isfinite(Z[i, j]):
                     continue
                 col = "black" if luminance(cm(mesh.norm(Z[i, j]))) > 0.5 else "white"
-                art["text"].append(ax.text(xv, yv, fmt.format(Z[i, j]), ha="center",
-                                           va="center", fontsize=fs, color=col))  # fmt: skip
+                art["text"].append(
+                    ax.text(
+                        xv,
+                        yv,
+                        fmt.format(Z[i, j]),
+                        ha="center",
+                        va="center",
+                        fontsize=fs,
+                        color=col,
+                    )
+                )
     if nominal is not None:
-        art["nominal"] = ax.plot(*nominal, "o", ms=13, mfc="none", mec=DRIFT, mew=2.0,
-                                 label="nominal thresholds")  # fmt: skip
+        art["nominal"] = ax.plot(
+            *nominal, "o", ms=13, mfc="none", mec=DRIFT, mew=2.0, label="nominal thresholds"
+        )
         art["legend"] = legend_below(ax)
     art["colorbar"] = fig.colorbar(mesh, ax=ax, pad=0.02, label=clabel)
     value_ticks(ax, x, "x")
@@ -151,8 +237,9 @@ def _positions(v):
     return np.arange(v.size, dtype=float), [str(x) for x in v]
 
 
-def plot_probability_map(x, y, p, lower, upper, ax=None, xlabel="", ylabel="", title=None,
-                         decision=0.5, annotate=None):  # fmt: skip
+def plot_probability_map(
+    x, y, p, lower, upper, ax=None, xlabel="", ylabel="", title=None, decision=0.5, annotate=None
+):
     """A probability ``p (nx, ny)`` over a 2-D grid on a fixed 0-1 scale, the cells whose
     interval ``[lower, upper]`` contains ``decision`` hatched and outlined: there the
     replicates do not tell the answer, and its colour alone must not read as one.
@@ -163,16 +250,35 @@ def plot_probability_map(x, y, p, lower, upper, ax=None, xlabel="", ylabel="", t
     (xc, xt), (yc, yt) = _positions(x), _positions(y)
     p, lower, upper = (np.asarray(a, dtype=float) for a in (p, lower, upper))
     fig, ax = axes_or_new(ax, (5.0, 4.0))
-    mesh = ax.pcolormesh(cell_edges(xc), cell_edges(yc), np.ma.masked_invalid(p.T),
-                         cmap=FRACTION_MAP, vmin=0.0, vmax=1.0, shading="flat",
-                         edgecolors="face", rasterized=True)  # fmt: skip
+    mesh = ax.pcolormesh(
+        cell_edges(xc),
+        cell_edges(yc),
+        np.ma.masked_invalid(p.T),
+        cmap=FRACTION_MAP,
+        vmin=0.0,
+        vmax=1.0,
+        shading="flat",
+        edgecolors="face",
+        rasterized=True,
+    )
     undecided = (lower <= decision) & (upper >= decision)
     ex, ey = cell_edges(xc), cell_edges(yc)
     art = {"mesh": mesh, "undecided": [], "text": []}
     for i, j in np.argwhere(undecided):
-        art["undecided"].append(ax.add_patch(Rectangle(
-            (ex[i], ey[j]), ex[i + 1] - ex[i], ey[j + 1] - ey[j], facecolor="none",
-            edgecolor="white", hatch=UNDECIDED_HATCH, lw=1.2, zorder=2)))  # fmt: skip
+        art["undecided"].append(
+            ax.add_patch(
+                Rectangle(
+                    (ex[i], ey[j]),
+                    ex[i + 1] - ex[i],
+                    ey[j + 1] - ey[j],
+                    facecolor="none",
+                    edgecolor="white",
+                    hatch=UNDECIDED_HATCH,
+                    lw=1.2,
+                    zorder=2,
+                )
+            )
+        )
     if annotate is None:
         annotate = p.size <= 200
     if annotate:
@@ -182,8 +288,18 @@ def plot_probability_map(x, y, p, lower, upper, ax=None, xlabel="", ylabel="", t
                 if not np.isfinite(p[i, j]):
                     continue
                 col = "black" if luminance(mesh.cmap(mesh.norm(p[i, j]))) > 0.5 else "white"
-                art["text"].append(ax.text(xv, yv, f"{p[i, j]:.2f}", ha="center", va="center",
-                                           fontsize=fs, color=col, zorder=3))  # fmt: skip
+                art["text"].append(
+                    ax.text(
+                        xv,
+                        yv,
+                        f"{p[i, j]:.2f}",
+                        ha="center",
+                        va="center",
+                        fontsize=fs,
+                        color=col,
+                        zorder=3,
+                    )
+                )
     for axis, c, t in (("x", xc, xt), ("y", yc, yt)):
         if t is None:
             value_ticks(ax, c, axis)
@@ -209,8 +325,14 @@ def plot_lap_map(laps, values, Z, ax=None, ylabel="", clabel="", cmap=MAP, title
     fig, ax = axes_or_new(ax, (6.0, 4.0))
     numeric = np.issubdtype(values.dtype, np.number)
     yc = values.astype(float) if numeric else np.arange(values.size, dtype=float)
-    mesh = ax.pcolormesh(cell_edges(laps), cell_edges(yc), np.ma.masked_invalid(Z), cmap=cmap,
-                         shading="flat", rasterized=True)  # fmt: skip
+    mesh = ax.pcolormesh(
+        cell_edges(laps),
+        cell_edges(yc),
+        np.ma.masked_invalid(Z),
+        cmap=cmap,
+        shading="flat",
+        rasterized=True,
+    )
     if not numeric:
         thin_ticks(ax, yc, [str(v) for v in values])
     else:
@@ -226,8 +348,17 @@ def plot_lap_map(laps, values, Z, ax=None, ylabel="", clabel="", cmap=MAP, title
 
 def overlay_points(ax, x, y, label, marker="o", filled=True, loc="lower right"):
     """Scatter reference points (e.g. achieved hairpin speeds) on an existing map."""
-    pts = ax.scatter(x, y, marker=marker, s=46, zorder=5, linewidths=1.4, edgecolors="black",
-                     facecolors=DRIFT if filled else "white", label=label)  # fmt: skip
+    pts = ax.scatter(
+        x,
+        y,
+        marker=marker,
+        s=46,
+        zorder=5,
+        linewidths=1.4,
+        edgecolors="black",
+        facecolors=DRIFT if filled else "white",
+        label=label,
+    )
     ax.legend(fontsize=7, loc=loc, framealpha=0.85)
     return pts
 

@@ -143,11 +143,17 @@ def plot_lap_overview(ds, track, laps=None, axes=None):
             bar.set_hatch("///")
     art["bars"] = list(bars)
     art["eta_labels"] = [
-        ax_t.annotate("-" if not np.isfinite(h) else f"{h:.1f}",
-                      (b.get_x() + b.get_width() / 2, b.get_height()), xytext=(0, 2),
-                      textcoords="offset points", ha="center", va="bottom", fontsize=8)
+        ax_t.annotate(
+            "-" if not np.isfinite(h) else f"{h:.1f}",
+            (b.get_x() + b.get_width() / 2, b.get_height()),
+            xytext=(0, 2),
+            textcoords="offset points",
+            ha="center",
+            va="bottom",
+            fontsize=8,
+        )
         for b, h in zip(bars, eta, strict=True)
-    ]  # fmt: skip
+    ]
     handles = [
         Patch(fc=GRIP, ec="0.2", label="grip (G)"),
         Patch(fc=DRIFT, ec="0.2", label="drift (D)"),
@@ -167,8 +173,9 @@ def plot_lap_overview(ds, track, laps=None, axes=None):
         why = cell_text(str(bound_status(ds).values))
         art["bound_missing"] = Line2D([], [], ls="none", label=f"no minimum-time lap: {why}")
         handles.append(art["bound_missing"])
-    ax_t.legend(handles=handles, fontsize=8, title=r"bar labels: envelope level $\eta$",
-                title_fontsize=8)  # fmt: skip
+    ax_t.legend(
+        handles=handles, fontsize=8, title=r"bar labels: envelope level $\eta$", title_fontsize=8
+    )
     ax_t.set_xlabel("lap")
     ax_t.set_ylabel("lap time (s)")
     ax_t.set_xticks(laps)
@@ -188,9 +195,17 @@ def plot_lap_overview(ds, track, laps=None, axes=None):
     art["track"], art["laps"], art["drift"], art["inset"] = [], [], [], []
     for ax, (k, d), tag in zip((ax_ma, ax_mb), pair.items(), "12", strict=True):
         beta_deg = np.degrees(d["beta"])
-        _, _, pa = plot_sideslip_path(track, d["X"], d["Y"], beta_deg, ax=ax,
-                                      drift=d["sustained_drift"], vmax=peak, colorbar=False,
-                                      legend=False)  # fmt: skip
+        _, _, pa = plot_sideslip_path(
+            track,
+            d["X"],
+            d["Y"],
+            beta_deg,
+            ax=ax,
+            drift=d["sustained_drift"],
+            vmax=peak,
+            colorbar=False,
+            legend=False,
+        )
         art["track"] += pa["track"]
         art["laps"].append(pa["path"])
         art["drift"] += [ln for ln in pa["drift"] if np.isfinite(ln.get_xydata()).any()]
@@ -200,13 +215,25 @@ def plot_lap_overview(ds, track, laps=None, axes=None):
         ax.set_aspect("equal", adjustable="box")
         ax.set_xlabel("X (m)" if tag == "2" else "")
         ax.set_ylabel("Y (m)")
-        ax.set_title(f"(b{tag}) lap {k} ({_event(ds, k)}), peak $|\\beta|$ = "
-                     f"{np.nanmax(np.abs(beta_deg)):.1f}$^\\circ$", loc="left",
-                     fontsize=10)  # fmt: skip
+        ax.set_title(
+            f"(b{tag}) lap {k} ({_event(ds, k)}), peak $|\\beta|$ = "
+            f"{np.nanmax(np.abs(beta_deg)):.1f}$^\\circ$",
+            loc="left",
+            fontsize=10,
+        )
         rect, size = _empty_square(ax, pa["track"])
         ins = ax.inset_axes(rect if size >= 6 else emptiest_corner(ax, pa["track"]))
-        plot_sideslip_path(track, d["X"], d["Y"], beta_deg, ax=ins, drift=d["sustained_drift"],
-                           vmax=peak, colorbar=False, legend=False)  # fmt: skip
+        plot_sideslip_path(
+            track,
+            d["X"],
+            d["Y"],
+            beta_deg,
+            ax=ins,
+            drift=d["sustained_drift"],
+            vmax=peak,
+            colorbar=False,
+            legend=False,
+        )
         ins.set_xlim(box[0], box[1])
         ins.set_ylim(box[2], box[3])
         ins.set_aspect("equal", adjustable="box")
@@ -216,8 +243,14 @@ def plot_lap_overview(ds, track, laps=None, axes=None):
         ins.set_ylabel("")
         ax.indicate_inset_zoom(ins, edgecolor="0.3")
         art["inset"].append(ins)
-    ax_mb.legend(handles=[pa["drift"][0], pa["start"][0]], fontsize=8, loc="upper center",
-                 bbox_to_anchor=(0.5, -0.22), ncol=2, frameon=False)  # fmt: skip
+    ax_mb.legend(
+        handles=[pa["drift"][0], pa["start"][0]],
+        fontsize=8,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.22),
+        ncol=2,
+        frameon=False,
+    )
     label = rf"sideslip $|\beta|$ (deg); line: $\beta_{{\rm th}}$ = {beta_th:g}$^\circ$"
     art["colorbar"] = [fig.colorbar(pa["path"], ax=[ax_ma, ax_mb], pad=0.01, shrink=0.9,
                                     label=label)]  # fmt: skip
@@ -227,14 +260,31 @@ def plot_lap_overview(ds, track, laps=None, axes=None):
     beta_n = sub["max_abs_beta_deg"].values / np.degrees(ds.attrs["beta_th_rad"])
     rho_n = sub["max_rho_r"].values / ds.attrs["rho_th"]
     art["rejected"] = [
-        ax_c.axvspan(k - 0.5, k + 0.5, facecolor="none", edgecolor=REJECT, hatch="///", lw=0,
-                     zorder=0, label="rejected lap" if i == 0 else None)
+        ax_c.axvspan(
+            k - 0.5,
+            k + 0.5,
+            facecolor="none",
+            edgecolor=REJECT,
+            hatch="///",
+            lw=0,
+            zorder=0,
+            label="rejected lap" if i == 0 else None,
+        )
         for i, k in enumerate(laps[~np.asarray(sub["accepted"].values, dtype=bool)])
-    ]  # fmt: skip
-    art["ratios"] = ax_c.plot(laps, beta_n, "o-", color="0.35", ms=4, lw=1.0,
-                              label=r"peak $|\beta|/\beta_{\rm th}$")  # fmt: skip
-    art["ratios"] += ax_c.plot(laps, rho_n, "s--", color=GRIP, mfc="white", ms=4, lw=1.0,
-                               label=r"peak $\rho_r/\rho_{\rm th}$")  # fmt: skip
+    ]
+    art["ratios"] = ax_c.plot(
+        laps, beta_n, "o-", color="0.35", ms=4, lw=1.0, label=r"peak $|\beta|/\beta_{\rm th}$"
+    )
+    art["ratios"] += ax_c.plot(
+        laps,
+        rho_n,
+        "s--",
+        color=GRIP,
+        mfc="white",
+        ms=4,
+        lw=1.0,
+        label=r"peak $\rho_r/\rho_{\rm th}$",
+    )
     t_d = float(ds.attrs.get("t_d", 0.3))
     art["joint"] = ax_c.plot(
         laps,
@@ -245,8 +295,14 @@ def plot_lap_overview(ds, track, laps=None, axes=None):
         label=rf"joint criterion held over $T_{{\rm d}}$ = {t_d:g} s",
     )
     drift = crit["joint"] >= 1.0
-    art["joint"] += ax_c.plot(laps[drift], crit["joint"][drift], "s", color=DRIFT_MARK, ms=6,
-                              label=r"drift lap (joint $\geq$ 1)")  # fmt: skip
+    art["joint"] += ax_c.plot(
+        laps[drift],
+        crit["joint"][drift],
+        "s",
+        color=DRIFT_MARK,
+        ms=6,
+        label=r"drift lap (joint $\geq$ 1)",
+    )
     art["threshold"] = [ax_c.axhline(1.0, color=THRESH, ls=":", lw=1.2, label="threshold")]
     ax_c.set_xlabel("lap")
     ax_c.set_ylabel("value / threshold (-)")
@@ -264,8 +320,11 @@ def _corner_spans(track, s_max):
     """``(s0, s1)`` of the track's curved segments up to ``s_max``, m."""
     kappa = np.asarray(track.seg_kappa)
     s0, ell = np.asarray(track.seg_s0), np.asarray(track.seg_length)
-    return [(float(a), float(min(a + e, s_max))) for a, e, k in zip(s0, ell, kappa, strict=True)
-            if k != 0 and a < s_max]  # fmt: skip
+    return [
+        (float(a), float(min(a + e, s_max)))
+        for a, e, k in zip(s0, ell, kappa, strict=True)
+        if k != 0 and a < s_max
+    ]
 
 
 def plot_state_control(ds, laps=None, axes=None, x="s", track=None):
@@ -296,15 +355,19 @@ def plot_state_control(ds, laps=None, axes=None, x="s", track=None):
     for i, j in _runs(db["sustained_drift"]):
         for k, ax in enumerate(axes):
             label = f"sustained drift, lap {b}" if (k == 0 and not art["shade"]) else None
-            art["shade"].append(ax.axvspan(xb[i], xb[j - 1] + step, color=SHADE, alpha=0.9,
-                                           lw=0, label=label, zorder=0.2))  # fmt: skip
+            art["shade"].append(
+                ax.axvspan(
+                    xb[i], xb[j - 1] + step, color=SHADE, alpha=0.9, lw=0, label=label, zorder=0.2
+                )
+            )
     if x == "s" and track is not None:
         s_max = float(max(np.nanmax(_lap(ds, lap)["s"]) for lap in (a, b)))
         for n, (s0, s1) in enumerate(_corner_spans(track, s_max)):
             for k, ax in enumerate(axes):
                 label = "corner" if (k == 0 and n == 0) else None
-                art["corners"].append(ax.axvspan(s0, s1, color="0.93", lw=0, zorder=0.1,
-                                                 label=label))  # fmt: skip
+                art["corners"].append(
+                    ax.axvspan(s0, s1, color="0.93", lw=0, zorder=0.1, label=label)
+                )
     for lap, col, lw, ls in ((a, GRIP, 1.1, "-"), (b, SECOND, 1.4, "--")):
         d = _lap(ds, lap)
         t, lab = d[x], f"lap {lap} ({_event(ds, lap)})"
@@ -316,10 +379,19 @@ def plot_state_control(ds, laps=None, axes=None, x="s", track=None):
         art["lines"] += axes[4].plot(t, d["a_x"], "-", color=col, lw=lw)
     for y in (dmax, -dmax):
         art["limits"].append(axes[3].axhline(y, color=THRESH, ls=":", lw=1.0))
-    art["limits"].append(axes[3].text(0.995, dmax, rf"steering limit $\pm\delta_{{\max}}$ = "
-                                      rf"$\pm${dmax:.1f}$^\circ$", ha="right", va="bottom",
-                                      transform=axes[3].get_yaxis_transform(), fontsize=8,
-                                      color="0.3"))  # fmt: skip
+    art["limits"].append(
+        axes[3].text(
+            0.995,
+            dmax,
+            rf"steering limit $\pm\delta_{{\max}}$ = "
+            rf"$\pm${dmax:.1f}$^\circ$",
+            ha="right",
+            va="bottom",
+            transform=axes[3].get_yaxis_transform(),
+            fontsize=8,
+            color="0.3",
+        )
+    )
     labels = (
         "speed $v$ (m/s)",
         r"sideslip $\beta$ (deg)",
@@ -334,8 +406,14 @@ def plot_state_control(ds, laps=None, axes=None, x="s", track=None):
     # headroom above the limit line for the panel's letter and the limit's label (at 1.3
     # the "(d)" sat on the +delta_max line)
     axes[3].set_ylim(-1.6 * dmax, 1.6 * dmax)
-    axes[0].legend(fontsize=8, ncol=4, loc="lower left", bbox_to_anchor=(0.0, 1.01),
-                   borderaxespad=0.0, frameon=False)  # fmt: skip
+    axes[0].legend(
+        fontsize=8,
+        ncol=4,
+        loc="lower left",
+        bbox_to_anchor=(0.0, 1.01),
+        borderaxespad=0.0,
+        frameon=False,
+    )
     styles = [
         Line2D([], [], ls=":", color="0.2", label=r"commanded $a_{\rm cmd}$"),
         Line2D([], [], ls="-", color="0.2",
@@ -356,9 +434,12 @@ def _corners_by_emptiness(ax, lines, w=0.36, h=0.24, pad=0.02):
     to_axes = ax.transAxes.inverted().transform
     xy = to_axes(ax.transData.transform(np.concatenate(pts))) if pts else np.zeros((0, 2))
     out = []
-    for (x0, y0), loc in (((pad, 1 - pad - h), "upper left"), ((1 - pad - w, 1 - pad - h),
-                          "upper right"), ((pad, pad), "lower left"),
-                          ((1 - pad - w, pad), "lower right")):  # fmt: skip
+    for (x0, y0), loc in (
+        ((pad, 1 - pad - h), "upper left"),
+        ((1 - pad - w, 1 - pad - h), "upper right"),
+        ((pad, pad), "lower left"),
+        ((1 - pad - w, pad), "lower right"),
+    ):
         inside = (xy[:, 0] >= x0) & (xy[:, 0] <= x0 + w) & (xy[:, 1] >= y0) & (xy[:, 1] <= y0 + h)
         out.append((int(inside.sum()), loc, [x0, y0, w, h]))
     return [(loc, rect) for _, loc, rect in sorted(out, key=lambda t: t[0])]
@@ -402,8 +483,9 @@ def plot_phase_plane(ds, track, laps=None, s_window=None, ax=None, cmap=PHASE_MA
         win = (d["s"] >= s_lo) & (d["s"] <= s_hi)
         beta, r, s = np.degrees(d["beta"][win]), d["r"][win], d["s"][win]
         drift = _event(ds, lap) == "D"
-        art["curves"] += ax.plot(beta, r, "-" if drift else "--", color=col,
-                                 lw=1.8 if drift else 1.3)  # fmt: skip
+        art["curves"] += ax.plot(
+            beta, r, "-" if drift else "--", color=col, lw=1.8 if drift else 1.3
+        )
         if len(s) >= 2 and s.min() <= s_mid <= s.max():
             order = np.argsort(s)
             marks.append(
@@ -411,8 +493,17 @@ def plot_phase_plane(ds, track, laps=None, s_window=None, ax=None, cmap=PHASE_MA
             )
     if marks:
         mb, mr = np.array(marks).T
-        art["marks"] += ax.plot(mb, mr, "o-", color="k", lw=0.8, mfc="white", ms=6, zorder=4,
-                                label=f"mid-corner, s = {s_mid:.1f} m")  # fmt: skip
+        art["marks"] += ax.plot(
+            mb,
+            mr,
+            "o-",
+            color="k",
+            lw=0.8,
+            mfc="white",
+            ms=6,
+            zorder=4,
+            label=f"mid-corner, s = {s_mid:.1f} m",
+        )
     b_th, r_th = np.degrees(float(ds.attrs["beta_th_rad"])), float(ds.attrs["r_th"])
     for x in (b_th, -b_th):
         art["thresholds"].append(ax.axvline(x, color=THRESH, ls=":", lw=1.0))
@@ -437,8 +528,7 @@ def plot_phase_plane(ds, track, laps=None, s_window=None, ax=None, cmap=PHASE_MA
     corners = _corners_by_emptiness(ax, art["curves"] + art["marks"])
     ax.set_xlabel(r"sideslip $\beta$ (deg)")
     ax.set_ylabel("yaw rate $r$ (rad/s)")
-    ax.set_title(f"Critical corner, s in [{s_lo:.1f}, {s_hi:.1f}] m (star on the map)",
-                 fontsize=9)  # fmt: skip
+    ax.set_title(f"Critical corner, s in [{s_lo:.1f}, {s_hi:.1f}] m (star on the map)", fontsize=9)
     if inset:
         ins = ax.inset_axes(corners.pop(0)[1])
         ins.patch.set_alpha(0.85)

@@ -42,12 +42,17 @@ def optimum_profiles(laps: dict, track, detector=None, axes=None, dt: float = 0.
         s = ds["s"].values
         t = ds.attrs.get("lap_time_s", float(ds["t"].values[-1]))
         name = f"{label} ({t:.2f} s)"
-        axes[0].plot(s, np.degrees(np.abs(ds["beta"].values)), ls=ls, color=col, lw=1.2,
-                     label=name)  # fmt: skip
+        axes[0].plot(s, np.degrees(np.abs(ds["beta"].values)), ls=ls, color=col, lw=1.2, label=name)
         ss, sustained = drift_samples(ds, p, dt)
         b_at = np.degrees(np.abs(np.interp(ss, s, ds["beta"].values)))
-        axes[0].plot(ss[sustained], b_at[sustained], ".", color=DRIFT_MARK, ms=3,
-                     label="detector: sustained drift" if k == 0 else None)  # fmt: skip
+        axes[0].plot(
+            ss[sustained],
+            b_at[sustained],
+            ".",
+            color=DRIFT_MARK,
+            ms=3,
+            label="detector: sustained drift" if k == 0 else None,
+        )
         axes[1].plot(s, ds["rho_r"].values, ls=ls, color=col, lw=1.2)
         axes[2].plot(s, ds["v"].values, ls=ls, color=col, lw=1.2)
         delta, dts = ds["delta"].values, ds["dt"].values

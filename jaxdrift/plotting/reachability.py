@@ -82,14 +82,30 @@ def plot_ratio_map_run(rds, track, ax=None, cmap=CMAP):
     fig, ax = axes_or_new(ax, (8.0, 4.2))
     s_grid, R = ratio_on_arc_grid(rds, track)
     laps = np.asarray(rds["lap"].values, dtype=float)
-    straight = ax.add_patch(Rectangle((0.0, 0.0), 1.0, 1.0, transform=ax.transAxes,
-                                      facecolor="0.94", edgecolor="0.7", hatch="//", lw=0,
-                                      zorder=0,
-                                      label=r"straight: $v_{\rm grip}$ unbounded"))  # fmt: skip
+    straight = ax.add_patch(
+        Rectangle(
+            (0.0, 0.0),
+            1.0,
+            1.0,
+            transform=ax.transAxes,
+            facecolor="0.94",
+            edgecolor="0.7",
+            hatch="//",
+            lw=0,
+            zorder=0,
+            label=r"straight: $v_{\rm grip}$ unbounded",
+        )
+    )
     mesh = ax.pcolormesh(
-        cell_edges(s_grid), cell_edges(laps), np.ma.masked_invalid(R), cmap=cmap, vmin=0.0,
-        vmax=_vmax(R), shading="flat", rasterized=True,
-    )  # fmt: skip
+        cell_edges(s_grid),
+        cell_edges(laps),
+        np.ma.masked_invalid(R),
+        cmap=cmap,
+        vmin=0.0,
+        vmax=_vmax(R),
+        shading="flat",
+        rasterized=True,
+    )
     unit = _unit_contour(ax, s_grid, laps, R)
     k = critical_segment(track)
     s0, ell = float(track.seg_s0[k]), float(track.seg_length[k])
@@ -123,8 +139,19 @@ def plot_ratio_map_run(rds, track, ax=None, cmap=CMAP):
         borderaxespad=0.0,
         frameon=False,
     )
-    return fig, ax, dict(mesh=mesh, unit_contour=unit, corner_lines=corner, corner_label=label,
-                         colorbar=cb, straight=straight, legend=legend)  # fmt: skip
+    return (
+        fig,
+        ax,
+        dict(
+            mesh=mesh,
+            unit_contour=unit,
+            corner_lines=corner,
+            corner_label=label,
+            colorbar=cb,
+            straight=straight,
+            legend=legend,
+        ),
+    )
 
 
 def plot_ratio_grid(mu, kappa, R, ax=None, v_att=None, cmap=CMAP):
@@ -159,8 +186,9 @@ def plot_unit_contour(mu, v_att, R, ax=None, kappa=2.0 / 3.0, v_marks=(), cmap=C
     marks = []
     for v in v_marks:
         marks.append(ax.axhline(v, color="0.1", ls=":", lw=1.0))
-        marks.append(ax.text(mu[0], v, f" {v:g} m/s", va="bottom", ha="left", fontsize=8,
-                             color="0.1"))  # fmt: skip
+        marks.append(
+            ax.text(mu[0], v, f" {v:g} m/s", va="bottom", ha="left", fontsize=8, color="0.1")
+        )
     ax.set_xlabel(r"friction coefficient $\mu$ (-)")
     ax.set_ylabel(r"attainable speed $v_{\rm att}$ (m/s)")
     radius = 1.0 / abs(float(kappa))

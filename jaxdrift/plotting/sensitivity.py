@@ -23,8 +23,16 @@ def plot_indices(ax, factors, series, title: str = "", ylabel: str = ""):
         values = np.asarray(values, float)
         half = np.asarray(half, float)
         err = np.where(np.isfinite(half), half, 0.0)
-        bars.append(ax.bar(x + (k - (len(series) - 1) / 2) * width, np.nan_to_num(values),
-                           width, yerr=err, capsize=3, label=label))  # fmt: skip
+        bars.append(
+            ax.bar(
+                x + (k - (len(series) - 1) / 2) * width,
+                np.nan_to_num(values),
+                width,
+                yerr=err,
+                capsize=3,
+                label=label,
+            )
+        )
     ax.set_xticks(x, list(factors), rotation=30, ha="right")
     ax.axhline(0.0, color="0.3", lw=0.6)
     if title:

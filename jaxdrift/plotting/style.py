@@ -75,8 +75,12 @@ def value_labels(values, min_digits=2, max_digits=10) -> list[str]:
     n_distinct = np.unique(v[np.isfinite(v)]).size
     for p in range(min_digits, max_digits + 1):
         # positional, never 8e+02 for a horizon weight of 800
-        labels = [np.format_float_positional(x, precision=p, fractional=False, trim="-")
-                  if np.isfinite(x) else str(x) for x in v]  # fmt: skip
+        labels = [
+            np.format_float_positional(x, precision=p, fractional=False, trim="-")
+            if np.isfinite(x)
+            else str(x)
+            for x in v
+        ]
         if len({t for t, x in zip(labels, v, strict=True) if np.isfinite(x)}) == n_distinct:
             return labels
     return labels
@@ -135,6 +139,7 @@ def luminance(rgba) -> float:
 
 def figure(nrows=1, ncols=1, figsize=(12.0, 4.0), **kw):
     """A constrained-layout figure and its axes array (for multi-panel study figures)."""
-    fig, axes = plt.subplots(nrows, ncols, figsize=figsize, layout="constrained", squeeze=False,
-                             **kw)  # fmt: skip
+    fig, axes = plt.subplots(
+        nrows, ncols, figsize=figsize, layout="constrained", squeeze=False, **kw
+    )
     return fig, axes

@@ -27,8 +27,9 @@ from jaxdrift.plotting.style import (
 )
 
 
-def plot_time_and_speed(x, lap_time, v_peak, ax=None, xlabel=r"friction coefficient $\mu$ (-)",
-                        title=None):  # fmt: skip
+def plot_time_and_speed(
+    x, lap_time, v_peak, ax=None, xlabel=r"friction coefficient $\mu$ (-)", title=None
+):
     """Final recoverable lap time (solid circles, left axis) and its peak speed (dashed
     triangles, right axis) against a swept value."""
     x = np.asarray(x, dtype=float)
@@ -36,8 +37,7 @@ def plot_time_and_speed(x, lap_time, v_peak, ax=None, xlabel=r"friction coeffici
     art = {}
     art["time"] = ax.plot(x, lap_time, "-o", color="0.05", ms=6, label="final lap time")
     twin = ax.twinx()
-    art["speed"] = twin.plot(x, v_peak, "--^", color=GRIP, mfc="white", ms=6,
-                             label="peak speed")  # fmt: skip
+    art["speed"] = twin.plot(x, v_peak, "--^", color=GRIP, mfc="white", ms=6, label="peak speed")
     ax.set_xlabel(xlabel)
     ax.set_ylabel("final recoverable lap time (s)")
     twin.set_ylabel("peak speed on that lap (m/s)", color=GRIP)
@@ -60,8 +60,9 @@ def plot_time_and_speed(x, lap_time, v_peak, ax=None, xlabel=r"friction coeffici
     return fig, ax, art
 
 
-def plot_lap_convergence(laps, times, labels, ax=None, first_drift=None, events=None,
-                         title=None, zoom_laps=4):  # fmt: skip
+def plot_lap_convergence(
+    laps, times, labels, ax=None, first_drift=None, events=None, title=None, zoom_laps=4
+):
     """Lap time per lap for several methods; a dash-dotted line at ``first_drift``.
 
     Args:
@@ -81,8 +82,17 @@ def plot_lap_convergence(laps, times, labels, ax=None, first_drift=None, events=
     for i, lab in enumerate(labels):
         ls, mk, col = LINE_STYLES[i % len(LINE_STYLES)]
         for a, sel in ((ax, slice(None)),) + (((ins, tail),) if zoomed else ()):
-            lines = a.plot(laps[sel], times[i, sel], ls=ls, marker=mk, color=col, ms=4, lw=1.4,
-                           mfc="white", label=lab)  # fmt: skip
+            lines = a.plot(
+                laps[sel],
+                times[i, sel],
+                ls=ls,
+                marker=mk,
+                color=col,
+                ms=4,
+                lw=1.4,
+                mfc="white",
+                label=lab,
+            )
             if a is ax:
                 art["lines"] += lines
             if events is not None:
@@ -92,9 +102,17 @@ def plot_lap_convergence(laps, times, labels, ax=None, first_drift=None, events=
         ok = np.flatnonzero(np.isfinite(times[i]))
         if ok.size:  # end labels where the lines end: in the enlargement when there is one
             k = ok[-1]
-            art["end_labels"].append((ins if zoomed else ax).annotate(
-                f"{times[i, k]:.2f} s", (laps[k], times[i, k]), xytext=(6, 0),
-                textcoords="offset points", fontsize=7, color=col, va="center"))  # fmt: skip
+            art["end_labels"].append(
+                (ins if zoomed else ax).annotate(
+                    f"{times[i, k]:.2f} s",
+                    (laps[k], times[i, k]),
+                    xytext=(6, 0),
+                    textcoords="offset points",
+                    fontsize=7,
+                    color=col,
+                    va="center",
+                )
+            )
     _spread_labels(ins if zoomed else ax, art["end_labels"])
     if first_drift is not None and first_drift > 0:
         label = f"first BE-LMPC drift lap ({first_drift})"
@@ -148,10 +166,18 @@ def plot_first_drift_line(x, first, n_laps, ax=None, xlabel="", title=None, labe
     none_y = n_laps + 1
     yes = first > 0
     art = {}
-    art["drift"] = ax.plot(x[yes], first[yes], "s", color=DRIFT_MARK, ms=5,
-                           label=label or "first drift lap")  # fmt: skip
-    art["none"] = ax.plot(x[~yes], np.full((~yes).sum(), none_y), "o", mfc="white", mec=GRIP,
-                          ms=5, label="no drift lap")  # fmt: skip
+    art["drift"] = ax.plot(
+        x[yes], first[yes], "s", color=DRIFT_MARK, ms=5, label=label or "first drift lap"
+    )
+    art["none"] = ax.plot(
+        x[~yes],
+        np.full((~yes).sum(), none_y),
+        "o",
+        mfc="white",
+        mec=GRIP,
+        ms=5,
+        label="no drift lap",
+    )
     ticks = list(range(1, n_laps + 1)) + [none_y]
     ax.set_yticks(ticks, [str(t) for t in ticks[:-1]] + ["none"])
     ax.set_ylim(0.5, none_y + 0.5)
@@ -164,8 +190,17 @@ def plot_first_drift_line(x, first, n_laps, ax=None, xlabel="", title=None, labe
     return fig, ax, art
 
 
-def plot_metric_line(x, y, ax=None, xlabel="", ylabel="", threshold=None, title=None,
-                     events=None, threshold_label="threshold"):  # fmt: skip
+def plot_metric_line(
+    x,
+    y,
+    ax=None,
+    xlabel="",
+    ylabel="",
+    threshold=None,
+    title=None,
+    events=None,
+    threshold_label="threshold",
+):
     """One final-lap metric against a swept value; optional dotted threshold line; marker
     shape per final-lap event when ``events`` is given."""
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
@@ -175,12 +210,20 @@ def plot_metric_line(x, y, ax=None, xlabel="", ylabel="", threshold=None, title=
     for code, (marker, fc, ec, size) in EVENT_STYLE.items():
         sel = events == code
         if sel.any():
-            art[code] = ax.scatter(x[sel], y[sel], marker=marker, s=size * 0.6, zorder=3,
-                                   facecolors=fc, edgecolors=ec if marker != "x" else None,
-                                   label=EVENT_LABEL[code])  # fmt: skip
+            art[code] = ax.scatter(
+                x[sel],
+                y[sel],
+                marker=marker,
+                s=size * 0.6,
+                zorder=3,
+                facecolors=fc,
+                edgecolors=ec if marker != "x" else None,
+                label=EVENT_LABEL[code],
+            )
     if threshold is not None:
-        art["threshold"] = ax.axhline(threshold, color=THRESH, ls=":", lw=1.2,
-                                      label=threshold_label)  # fmt: skip
+        art["threshold"] = ax.axhline(
+            threshold, color=THRESH, ls=":", lw=1.2, label=threshold_label
+        )
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.25)
@@ -190,9 +233,19 @@ def plot_metric_line(x, y, ax=None, xlabel="", ylabel="", threshold=None, title=
     return fig, ax, art
 
 
-def plot_laps_per_case(laps, Y, labels, ax=None, ylabel="lap time (s)", events=None,
-                       values=None, value_label="", title=None, max_legend=8,
-                       legend=True):  # fmt: skip
+def plot_laps_per_case(
+    laps,
+    Y,
+    labels,
+    ax=None,
+    ylabel="lap time (s)",
+    events=None,
+    values=None,
+    value_label="",
+    title=None,
+    max_legend=8,
+    legend=True,
+):
     """One line per case of a per-lap quantity (lap time, time / bound) against lap: what a
     sweep is first looked at for (does it learn, where does it settle, which case is faster).
 
@@ -230,13 +283,22 @@ def plot_laps_per_case(laps, Y, labels, ax=None, ylabel="lap time (s)", events=N
             ev = np.asarray(events[i]).astype(str)
             drift, bad = (ev == "D") & np.isfinite(Y[i]), (ev == "X") & np.isfinite(Y[i])
             if drift.any():
-                art["drift"].append(ax.scatter(laps[drift], Y[i][drift], s=18 if named else 8,
-                                               marker=kw.get("marker") or "s", zorder=4,
-                                               color=col, edgecolors=DRIFT_MARK,
-                                               linewidths=0.6))  # fmt: skip
+                art["drift"].append(
+                    ax.scatter(
+                        laps[drift],
+                        Y[i][drift],
+                        s=18 if named else 8,
+                        marker=kw.get("marker") or "s",
+                        zorder=4,
+                        color=col,
+                        edgecolors=DRIFT_MARK,
+                        linewidths=0.6,
+                    )
+                )
             if bad.any():
-                art["rejected"].append(ax.scatter(laps[bad], Y[i][bad], marker="x", s=30,
-                                                  c="0.1", zorder=5))  # fmt: skip
+                art["rejected"].append(
+                    ax.scatter(laps[bad], Y[i][bad], marker="x", s=30, c="0.1", zorder=5)
+                )
     if laps.size <= 16:
         ax.set_xticks(laps)
     ax.set_xlim(laps.min() - 0.3, laps.max() + 0.3)  # the laps driven, no more
@@ -245,14 +307,18 @@ def plot_laps_per_case(laps, Y, labels, ax=None, ylabel="lap time (s)", events=N
     ax.grid(alpha=0.25)
     marks = []
     if art["drift"]:
-        marks.append(Line2D([], [], ls="", marker="s", color="0.45", mec=DRIFT_MARK,
-                            label="filled: drift lap"))  # fmt: skip
+        marks.append(
+            Line2D(
+                [], [], ls="", marker="s", color="0.45", mec=DRIFT_MARK, label="filled: drift lap"
+            )
+        )
     if art["rejected"]:
         marks.append(Line2D([], [], ls="", marker="x", color="0.1", label="rejected lap"))
     art["handles"] = (art["lines"] if named else []) + marks
     if not named:
-        art["colorbar"] = fig.colorbar(ScalarMappable(norm, cmap), ax=ax, pad=0.02,
-                                       label=value_label or "case")  # fmt: skip
+        art["colorbar"] = fig.colorbar(
+            ScalarMappable(norm, cmap), ax=ax, pad=0.02, label=value_label or "case"
+        )
     if legend and art["handles"]:
         art["legend"] = legend_below(ax, handles=art["handles"], ncol=min(len(art["handles"]), 4))
     if title:
@@ -268,8 +334,9 @@ def case_labels(values) -> list[str]:
     return [str(x) for x in v]
 
 
-def plot_probability_curve(x, p, lower, upper, ax=None, xlabel="", title=None, decision=0.5,
-                           label=None):  # fmt: skip
+def plot_probability_curve(
+    x, p, lower, upper, ax=None, xlabel="", title=None, decision=0.5, label=None
+):
     """A probability against one swept value with its interval as error bars; the points
     whose interval contains ``decision`` drawn open (there the replicates do not tell the
     answer). ``x`` may be words (drawn at 0, 1, ... with their names). Call again on the
@@ -281,8 +348,9 @@ def plot_probability_curve(x, p, lower, upper, ax=None, xlabel="", title=None, d
     fig, ax = axes_or_new(ax, (5.0, 3.6))
     undecided = (lower <= decision) & (upper >= decision)
     err = np.stack([p - lower, upper - p])
-    bars = ax.errorbar(xc, p, yerr=np.where(np.isfinite(err), err, 0.0), fmt="-", lw=1.2,
-                       capsize=3, label=label)  # fmt: skip
+    bars = ax.errorbar(
+        xc, p, yerr=np.where(np.isfinite(err), err, 0.0), fmt="-", lw=1.2, capsize=3, label=label
+    )
     colour = bars[0].get_color()
     art = {"bars": bars,
            "decided": ax.plot(xc[~undecided], p[~undecided], "o", color=colour, ms=6),

@@ -27,11 +27,16 @@ def tire_curves(params: VehicleParams, chi_x=(0.0, 0.5, 0.8), alpha_max_deg=60.0
     over_alpha = jax.vmap(lambda a, fx: fiala_lateral(a, Fz, fx, mu, c), (0, None))
     over_chi = jax.vmap(over_alpha, (None, 0))
     force = -over_chi(alpha, Fx) / (mu * Fz)
-    stiff = jax.vmap(jax.vmap(lambda a, fx: incremental_stiffness(a, Fz, fx, mu, c), (0, None)),
-                     (None, 0))(alpha, Fx) / (c * Fz)  # fmt: skip
+    stiff = jax.vmap(
+        jax.vmap(lambda a, fx: incremental_stiffness(a, Fz, fx, mu, c), (0, None)), (None, 0)
+    )(alpha, Fx) / (c * Fz)
     onset = jax.vmap(lambda fx: sliding_onset(Fz, fx, mu, c))(Fx)
-    return (np.degrees(np.asarray(alpha)), np.asarray(force), np.asarray(stiff),
-            np.degrees(np.asarray(onset)))  # fmt: skip
+    return (
+        np.degrees(np.asarray(alpha)),
+        np.asarray(force),
+        np.asarray(stiff),
+        np.degrees(np.asarray(onset)),
+    )
 
 
 def plot_tire_curves(params: VehicleParams, chi_x=(0.0, 0.5, 0.8), axes=None):
@@ -50,8 +55,9 @@ def plot_tire_curves(params: VehicleParams, chi_x=(0.0, 0.5, 0.8), axes=None):
         j = np.searchsorted(alpha, onset[i])
         f_on = np.sqrt(max(1.0 - chi**2, 0.0))
         artists += axes[0].plot([onset[i]], [f_on], "o", mfc="none", color=col, ms=7)
-        artists += axes[1].plot([onset[i]], [stiff[i, min(j, len(alpha) - 1)]], "o", mfc="none",
-                                color=col, ms=7)  # fmt: skip
+        artists += axes[1].plot(
+            [onset[i]], [stiff[i, min(j, len(alpha) - 1)]], "o", mfc="none", color=col, ms=7
+        )
     axes[0].set_ylabel(r"$|F_y| / (\mu F_z)$  (-)")
     axes[1].set_ylabel(r"$C_t / C_\alpha$  (-)")
     axes[1].set_xlabel(r"slip angle $|\alpha|$ (deg)")

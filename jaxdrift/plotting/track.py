@@ -12,8 +12,9 @@ def track_outline(track, n=1200):
     s = np.linspace(0.0, float(track.length), n)
     cx, cy = (np.asarray(a) for a in track.centerline(s))
     nrm = np.asarray(track.normal(s))
-    left, right = (np.broadcast_to(np.asarray(w(s)), s.shape)
-                   for w in (track.width_left, track.width_right))  # fmt: skip
+    left, right = (
+        np.broadcast_to(np.asarray(w(s)), s.shape) for w in (track.width_left, track.width_right)
+    )
     return (
         (cx, cy),
         (cx + left * nrm[:, 0], cy + left * nrm[:, 1]),
@@ -85,19 +86,35 @@ def plot_track(track):
     (x0, y0), th0 = (float(v) for v in track.centerline(0.0)), float(track.heading(0.0))
     w0l, w0r = float(track.width_left(0.0)), float(track.width_right(0.0))
     nx, ny = -np.sin(th0), np.cos(th0)
-    ax.plot([x0 - w0r * nx, x0 + w0l * nx], [y0 - w0r * ny, y0 + w0l * ny], "k-", lw=2.5,
-            label="start line")  # fmt: skip
+    ax.plot(
+        [x0 - w0r * nx, x0 + w0l * nx],
+        [y0 - w0r * ny, y0 + w0l * ny],
+        "k-",
+        lw=2.5,
+        label="start line",
+    )
     span = 0.04 * max(np.ptp(pts[:, 0]), np.ptp(pts[:, 1]))
-    ax.annotate("", xy=(x0 + span * np.cos(th0), y0 + span * np.sin(th0)), xytext=(x0, y0),
-                arrowprops={"arrowstyle": "-|>", "color": "k", "lw": 1.5})  # fmt: skip
+    ax.annotate(
+        "",
+        xy=(x0 + span * np.cos(th0), y0 + span * np.sin(th0)),
+        xytext=(x0, y0),
+        arrowprops={"arrowstyle": "-|>", "color": "k", "lw": 1.5},
+    )
     ax.set_aspect("equal", adjustable="datalim")
     ax.autoscale_view()
-    ax.set(xlabel="X [m]", ylabel="Y [m]",
-           title=f"(a) {track.name}: {L:.2f} m, {track.num_segments} pieces")  # fmt: skip
+    ax.set(
+        xlabel="X [m]",
+        ylabel="Y [m]",
+        title=f"(a) {track.name}: {L:.2f} m, {track.num_segments} pieces",
+    )
     ax.legend(loc="best", fontsize=8)
     axk.plot(s, kappa, color="C3", lw=1.0, label=r"$\kappa(s)$")
-    axk.set(xlabel="s [m]", ylabel=r"curvature [1/m]", xlim=(0.0, L),
-            title="(b) curvature and half-widths along the lap")  # fmt: skip
+    axk.set(
+        xlabel="s [m]",
+        ylabel=r"curvature [1/m]",
+        xlim=(0.0, L),
+        title="(b) curvature and half-widths along the lap",
+    )
     axw = axk.twinx()
     wl = np.broadcast_to(np.asarray(track.width_left(s)), s.shape)
     wr = np.broadcast_to(np.asarray(track.width_right(s)), s.shape)

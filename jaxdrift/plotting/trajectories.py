@@ -88,8 +88,7 @@ def plot_final_trajectories(track, paths, labels, ax=None, title=None, zoom=None
     half = zoom if zoom is not None else max(0.9, 2.5 * sep)
     ax.set_xlabel("X (m)")
     ax.set_ylabel("Y (m)")
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3,
-              frameon=False)  # fmt: skip
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, frameon=False)
     xy = np.concatenate([ln.get_xydata() for ln in art["track"]])
     pad = 1.0
     ax.set_xlim(np.nanmin(xy[:, 0]) - pad, np.nanmax(xy[:, 0]) + pad)
@@ -107,9 +106,15 @@ def plot_final_trajectories(track, paths, labels, ax=None, title=None, zoom=None
     ins.set_ylim(cy - half, cy + half)
     ins.set_aspect("equal", adjustable="box")
     ins.tick_params(labelsize=6)
-    ins.text(0.03, 0.97, f"s = {s_sep:.1f} m\nlargest spread {100 * sep:.0f} cm",
-             transform=ins.transAxes, fontsize=7, va="top",
-             bbox=dict(fc="white", ec="none", alpha=0.8, pad=1.0))  # fmt: skip
+    ins.text(
+        0.03,
+        0.97,
+        f"s = {s_sep:.1f} m\nlargest spread {100 * sep:.0f} cm",
+        transform=ins.transAxes,
+        fontsize=7,
+        va="top",
+        bbox=dict(fc="white", ec="none", alpha=0.8, pad=1.0),
+    )
     art["inset"] = ins
     art["indicator"] = ax.indicate_inset_zoom(ins, edgecolor="0.3")
     art["s_sep"], art["separation"] = s_sep, sep

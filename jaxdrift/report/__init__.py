@@ -110,8 +110,10 @@ def grid_problem(spec) -> str | None:
     need = GRID_NEEDS.get(spec.kind)
     if need is None or need[0](dict(spec.sweep)):
         return None
-    return (f"kind = {spec.kind!r} needs a grid that sweeps {need[1]}; this spec sweeps "
-            f"{', '.join(spec.sweep) or 'nothing'}")  # fmt: skip
+    return (
+        f"kind = {spec.kind!r} needs a grid that sweeps {need[1]}; this spec sweeps "
+        f"{', '.join(spec.sweep) or 'nothing'}"
+    )
 
 
 # Kinds whose tables are about something other than each instance's outcome: they also get

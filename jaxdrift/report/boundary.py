@@ -99,8 +99,10 @@ def crossings(axes, P, V, level) -> list[dict]:
     if len(axes) != 1:
         return []
     found = crossings_1d(P[:, 0], V, level)
-    return [{"crossing": 0.5 * (a + b), "lo": a, "hi": b,
-             "text": crossing_text(0.5 * (a + b), (a, b))} for a, b in found]  # fmt: skip
+    return [
+        {"crossing": 0.5 * (a + b), "lo": a, "hi": b, "text": crossing_text(0.5 * (a + b), (a, b))}
+        for a, b in found
+    ]
 
 
 def _fmt(v) -> str:
@@ -123,13 +125,16 @@ def last_lap_warnings(spec, ds, per=None) -> list[str]:
         where = []
         for p in P[mine]:
             at = ", ".join(f"{a.name} = {_fmt(x)}" for a, x in zip(axes, p, strict=True))
-            where.append(at + (" (next to the crossing)" if len(axes) == 1 and p[0] in ends
-                               else ""))  # fmt: skip
+            where.append(
+                at + (" (next to the crossing)" if len(axes) == 1 and p[0] in ends else "")
+            )
         n = int(mine.sum())
-        out.append(f"{label}: {n} point{'s' * (n != 1)} decided on the budget's last lap "
-                   f"(first drift on lap {spec.laps} of {spec.laps}): {'; '.join(where)}; one "
-                   "lap less reads each as no drift, and points without drift may drift with "
-                   "more laps, so the boundary near them depends on the lap budget")  # fmt: skip
+        out.append(
+            f"{label}: {n} point{'s' * (n != 1)} decided on the budget's last lap "
+            f"(first drift on lap {spec.laps} of {spec.laps}): {'; '.join(where)}; one "
+            "lap less reads each as no drift, and points without drift may drift with "
+            "more laps, so the boundary near them depends on the lap budget"
+        )
     return out
 
 
@@ -154,11 +159,19 @@ def point_rows(spec, ds) -> tuple[list, list[dict]]:
                "last_lap": "yes" if late[i] else "no"}  # fmt: skip
         row.update({a.name: float(ds[a.name].values[i]) for a in axes})
         rows.append(row)
-    cols = ([("learner", "learner", "")] + [(a.name, a.name, ".6g") for a in axes]
-            + [("round", "round", "d"), ("target", "target", ".6g"),
-               ("first", "first drift lap", "d"), ("laps", "laps driven", "d"),
-               ("stop", "stop reason", ""), ("failure", "failure", ""),
-               ("last_lap", "decided on the last lap", "")])  # fmt: skip
+    cols = (
+        [("learner", "learner", "")]
+        + [(a.name, a.name, ".6g") for a in axes]
+        + [
+            ("round", "round", "d"),
+            ("target", "target", ".6g"),
+            ("first", "first drift lap", "d"),
+            ("laps", "laps driven", "d"),
+            ("stop", "stop reason", ""),
+            ("failure", "failure", ""),
+            ("last_lap", "decided on the last lap", ""),
+        ]
+    )
     return cols, rows
 
 
@@ -173,9 +186,14 @@ def summary_text(spec, ds) -> str:
     lines = []
     for label, P, V, R, _ in per:
         found = crossings(axes, P, V, b["level"])
-        what = (f"{line_label(b['target'], b['level'])} at {axes[0].name} = "
-                + ", ".join(c["text"] for c in found)) if found else (
-                    "no crossing" if len(axes) == 1 else "see boundary.png")  # fmt: skip
+        what = (
+            (
+                f"{line_label(b['target'], b['level'])} at {axes[0].name} = "
+                + ", ".join(c["text"] for c in found)
+            )
+            if found
+            else ("no crossing" if len(axes) == 1 else "see boundary.png")
+        )
         lines.append(f"{label}: {len(V)} points in {int(R.max(initial=0))} rounds; {what}")
     warn = [w for s in samplers for w in s.get("warnings", [])]
     warn += last_lap_warnings(spec, ds, (axes, per))
@@ -198,16 +216,28 @@ def draw(spec, ds, axs, per=None, samplers=None) -> list:
         info = samplers[li] if li < len(samplers) else {}
         found = crossings(axes, P, V, b["level"])
         _, _, art = plot_boundary(
-            names, P, V, b["level"], lines, grid=grid, ax=axs[li],
-            labels=[dim_label(a) for a in names], round_of=R,
-            value_label=VALUE_LABEL[b["target"]], bracket=info.get("bracket"),
+            names,
+            P,
+            V,
+            b["level"],
+            lines,
+            grid=grid,
+            ax=axs[li],
+            labels=[dim_label(a) for a in names],
+            round_of=R,
+            value_label=VALUE_LABEL[b["target"]],
+            bracket=info.get("bracket"),
             title=f"{label}: {len(V)} points, {R.max(initial=0)} rounds",
             # 1-D: the level is a value, the crossing is the boundary
             line_label=line_label(b["target"], b["level"]) if len(axes) == 2 else None,
-            crossing_label=(f"{line_label(b['target'], b['level'])}: {axes[0].name} = "
-                            f"{found[0]['text']}") if found else None,
+            crossing_label=(
+                f"{line_label(b['target'], b['level'])}: {axes[0].name} = {found[0]['text']}"
+            )
+            if found
+            else None,
             late=late[learner == li],
-            late_label=f"decided on the last lap ({spec.laps})")  # fmt: skip
+            late_label=f"decided on the last lap ({spec.laps})",
+        )
         out.append((lines, grid, found, art))
     return out
 
@@ -225,7 +255,8 @@ def write(spec, ds, out: Path) -> list[Path]:
     drawn = draw(spec, ds, axs[0], (axes, per), samplers)
     rows = []
     for li, ((label, _, V, R, laps), (lines, grid, found, _)) in enumerate(
-            zip(per, drawn, strict=True)):  # fmt: skip
+        zip(per, drawn, strict=True)
+    ):
         info = samplers[li] if li < len(samplers) else {}
         one = boundary_dataset(axes, lines, level, b["target"])
         lines_ds.append(one.assign_coords(learner=("vertex", np.full(one.sizes["vertex"], li))))
@@ -234,28 +265,47 @@ def write(spec, ds, out: Path) -> list[Path]:
             xs, ys, Z = grid
             maps.append(xr.DataArray(Z, dims=names, coords={names[0]: xs, names[1]: ys}))
         first = found[0] if found else {}
-        rows.append({"learner": label, "points": len(V), "rounds": int(R.max(initial=0)),
-                     "laps": laps, "failed": int(np.sum(~np.isfinite(V))),
-                     "lines": len(lines), "crossing": first.get("crossing"),
-                     "crossing:text": first.get("text"), "bracket_lo": first.get("lo"),
-                     "bracket_hi": first.get("hi"),
-                     "method": info.get("describe", "")})  # fmt: skip
+        rows.append(
+            {
+                "learner": label,
+                "points": len(V),
+                "rounds": int(R.max(initial=0)),
+                "laps": laps,
+                "failed": int(np.sum(~np.isfinite(V))),
+                "lines": len(lines),
+                "crossing": first.get("crossing"),
+                "crossing:text": first.get("text"),
+                "bracket_lo": first.get("lo"),
+                "bracket_hi": first.get("hi"),
+                "method": info.get("describe", ""),
+            }
+        )
     paths += save_fig(fig, out / "boundary")
     bds = xr.concat(lines_ds, dim="vertex") if lines_ds else xr.Dataset()
-    bds.attrs.update(level=level, target=b["target"], learners=json.dumps([r["learner"]
-                     for r in rows]))  # fmt: skip
+    bds.attrs.update(
+        level=level, target=b["target"], learners=json.dumps([r["learner"] for r in rows])
+    )
     paths.append(store.save_dataset(bds, out / "boundary.nc"))
     paths.append(store.save_text(_lines_csv(axes, csv_parts), out / "boundary.csv"))
     pcols, prow = point_rows(spec, ds)
-    paths += Table("Boundary: evaluated points", _head(spec, ds, axes), pcols, prow,
-                   ["target: the value each learner was told (NaN: no answer); decided on "
-                    "the last lap: its first drift lap is the budget's last."]).write(
-        out / "boundary_points")  # fmt: skip
+    paths += Table(
+        "Boundary: evaluated points",
+        _head(spec, ds, axes),
+        pcols,
+        prow,
+        [
+            "target: the value each learner was told (NaN: no answer); decided on "
+            "the last lap: its first drift lap is the budget's last."
+        ],
+    ).write(out / "boundary_points")
     if maps:
         mds = xr.concat(maps, dim="learner").to_dataset(name="target")
-        mds.attrs.update(level=level, target=b["target"],
-                         note="linear interpolation of the sampled points (nearest outside "
-                         "their hull); the points themselves are in results.nc")  # fmt: skip
+        mds.attrs.update(
+            level=level,
+            target=b["target"],
+            note="linear interpolation of the sampled points (nearest outside "
+            "their hull); the points themselves are in results.nc",
+        )
         paths.append(store.save_dataset(mds, out / "map.nc"))
     cols = [("learner", "learner", ""), ("points", "points", "d"), ("rounds", "rounds", "d"),
             ("laps", "instance-laps", "d"), ("failed", "no answer", "d"),
@@ -267,23 +317,29 @@ def write(spec, ds, out: Path) -> list[Path]:
     notes = [w for s in samplers for w in s.get("warnings", [])]
     notes += [f"warning: {w}" for w in last_lap_warnings(spec, ds, (axes, per))]
     if len(axes) == 1:
-        notes.append("The crossing is the midpoint of its bracket (the neighbouring points on "
-                     "either side of the level), written with the digits the bracket's width "
-                     "supports; the CSV holds it in full.")  # fmt: skip
+        notes.append(
+            "The crossing is the midpoint of its bracket (the neighbouring points on "
+            "either side of the level), written with the digits the bracket's width "
+            "supports; the CSV holds it in full."
+        )
     # Not "boundary": boundary.csv holds the lines.
     paths += Table("Boundary", _head(spec, ds, axes), cols, rows, notes).write(
-        out / "boundary_summary")  # fmt: skip
+        out / "boundary_summary"
+    )
     return paths
 
 
 def _head(spec, ds, axes) -> str:
     b = spec.boundary
     occ = ds.attrs.get("slot_occupancy", float("nan"))
-    over = " x ".join(f"{a.name} in [{a.lo:g}, {a.hi:g}] (resolution {a.resolution:g})"
-                      for a in axes)  # fmt: skip
-    return (f"target {b['target']} at level {b['level']:g} over {over}; budget {b['budget']} "
-            f"per learner in rounds of {b['batch']}; {spec.laps} laps, stop "
-            f"{', '.join(spec.stop) or 'budget'}; slot occupancy {occ:.1%}")  # fmt: skip
+    over = " x ".join(
+        f"{a.name} in [{a.lo:g}, {a.hi:g}] (resolution {a.resolution:g})" for a in axes
+    )
+    return (
+        f"target {b['target']} at level {b['level']:g} over {over}; budget {b['budget']} "
+        f"per learner in rounds of {b['batch']}; {spec.laps} laps, stop "
+        f"{', '.join(spec.stop) or 'budget'}; slot occupancy {occ:.1%}"
+    )
 
 
 def _lines_csv(axes, parts) -> str:
@@ -322,13 +378,23 @@ def write_band(spec, ds, out: Path, samplers) -> list[Path]:
     for li, (label, rec) in enumerate(zip(labels, samplers, strict=True)):
         t = {k: np.asarray([_num(v) for v in vals]) for k, vals in rec["points"].items()}
         for i in range(t["x"].size):
-            points.append({"learner": label, "x": t["x"][i], "replicates": int(t["replicates"][i]),
-                           "n": int(t["n"][i]), "k": int(t["k"][i]), "p": t["p"][i],
-                           "lower": t["lower"][i], "upper": t["upper"][i]})  # fmt: skip
+            points.append(
+                {
+                    "learner": label,
+                    "x": t["x"][i],
+                    "replicates": int(t["replicates"][i]),
+                    "n": int(t["n"][i]),
+                    "k": int(t["k"][i]),
+                    "p": t["p"][i],
+                    "lower": t["lower"][i],
+                    "upper": t["upper"][i],
+                }
+            )
         a = axs[0][li]
         what = f"{label}: {t['x'].size} points, {int(t['replicates'].sum())} instances"
-        plot_probability_curve(t["x"], t["p"], t["lower"], t["upper"], ax=a,
-                               xlabel=dim_label(axis.name), title=what)  # fmt: skip
+        plot_probability_curve(
+            t["x"], t["p"], t["lower"], t["upper"], ax=a, xlabel=dim_label(axis.name), title=what
+        )
         for q in rec["band"]:
             a.axhline(q, color="0.35", ls="--", lw=0.9)
         found = rec["edges"]
@@ -338,33 +404,52 @@ def write_band(spec, ds, out: Path, samplers) -> list[Path]:
             a.axvspan(lo, hi, facecolor="none", edgecolor="0.5", hatch="//", lw=0, zorder=0)
             a.axvline(e["estimate"], color="#c0001a", lw=1.2)
             (b0, b1) = e["bracket"]
-            edges.append({"learner": label, "level": e["level"], "estimate": e["estimate"],
-                          "low": _num(e["low"]), "high": _num(e["high"]), "bracket_lo": b0,
-                          "bracket_hi": b1})  # fmt: skip
+            edges.append(
+                {
+                    "learner": label,
+                    "level": e["level"],
+                    "estimate": e["estimate"],
+                    "low": _num(e["low"]),
+                    "high": _num(e["high"]),
+                    "bracket_lo": b0,
+                    "bracket_hi": b1,
+                }
+            )
         if found:
-            a.axvspan(found[0]["estimate"], found[-1]["estimate"], color="#f8c8c0", alpha=0.5,
-                      zorder=0)  # fmt: skip
+            a.axvspan(
+                found[0]["estimate"], found[-1]["estimate"], color="#f8c8c0", alpha=0.5, zorder=0
+            )
         mine = ds["learner"].values == li
-        summary.append({"learner": label, "points": int(t["x"].size),
-                        "instances": int(t["replicates"].sum()),
-                        "rounds": int(ds["round"].values[mine].max(initial=0)),
-                        "laps": int(laps[mine].sum()),
-                        "failed": int(t["replicates"].sum() - t["n"].sum()),
-                        "band_lo": found[0]["estimate"] if found else None,
-                        "band_hi": found[-1]["estimate"] if found else None,
-                        "crossings": len(found), "method": rec.get("describe", "")})  # fmt: skip
+        summary.append(
+            {
+                "learner": label,
+                "points": int(t["x"].size),
+                "instances": int(t["replicates"].sum()),
+                "rounds": int(ds["round"].values[mine].max(initial=0)),
+                "laps": int(laps[mine].sum()),
+                "failed": int(t["replicates"].sum() - t["n"].sum()),
+                "band_lo": found[0]["estimate"] if found else None,
+                "band_hi": found[-1]["estimate"] if found else None,
+                "crossings": len(found),
+                "method": rec.get("describe", ""),
+            }
+        )
     paths = save_fig(fig, out / "boundary")
     x = axis.name
-    head = (f"probability of drift within {spec.laps} laps between {b['band'][0]:g} and "
-            f"{b['band'][1]:g} over {x} in [{axis.lo:g}, {axis.hi:g}] (resolution "
-            f"{axis.resolution:g}); {b['start']} replicates a new point, more while its 95 % "
-            f"Wilson interval straddles a level and is wider than +-{b['half_width']:g}, at "
-            f"most {spec.replicates}; budget {b['budget']} instances per learner; "
-            f"{spec.perturbation['field']} x (1 + {spec.perturbation['size']:g} z_k), seed "
-            f"{spec.perturbation['seed']}")  # fmt: skip
-    open_note = ("An empty end of an edge's range: no point on that side has a 95 % interval "
-                 "that excludes the level (showing p < 0.05 takes about 73 of 73 replicates "
-                 "without a drift), so the edge may lie anywhere out to the axis end.")  # fmt: skip
+    head = (
+        f"probability of drift within {spec.laps} laps between {b['band'][0]:g} and "
+        f"{b['band'][1]:g} over {x} in [{axis.lo:g}, {axis.hi:g}] (resolution "
+        f"{axis.resolution:g}); {b['start']} replicates a new point, more while its 95 % "
+        f"Wilson interval straddles a level and is wider than +-{b['half_width']:g}, at "
+        f"most {spec.replicates}; budget {b['budget']} instances per learner; "
+        f"{spec.perturbation['field']} x (1 + {spec.perturbation['size']:g} z_k), seed "
+        f"{spec.perturbation['seed']}"
+    )
+    open_note = (
+        "An empty end of an edge's range: no point on that side has a 95 % interval "
+        "that excludes the level (showing p < 0.05 takes about 73 of 73 replicates "
+        "without a drift), so the edge may lie anywhere out to the axis end."
+    )
     cols_p = [("learner", "learner", ""), ("x", x, ".5g"), ("replicates", "replicates", "d"),
               ("n", "replicates_answered", "d"), ("k", "drift_count", "d"),
               ("p", "drift_probability", ".3f"), ("lower", "drift_probability_lower", ".3f"),
@@ -387,8 +472,10 @@ def write_band(spec, ds, out: Path, samplers) -> list[Path]:
     warn = [w for s in samplers for w in s.get("warnings", [])]
     multi = [r["learner"] for r in summary if r["crossings"] > 2]
     if multi:
-        warn.append(f"{', '.join(multi)}: the estimated probability crosses the levels more "
-                    "than twice; the band spans the outermost crossings (band_edges lists "
-                    "each)")  # fmt: skip
+        warn.append(
+            f"{', '.join(multi)}: the estimated probability crosses the levels more "
+            "than twice; the band spans the outermost crossings (band_edges lists "
+            "each)"
+        )
     paths += Table("Boundary band", head, cols_s, summary, warn).write(out / "boundary_summary")
     return paths

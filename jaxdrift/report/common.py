@@ -52,8 +52,11 @@ def split(spec, ds, primary=None, keep=1):
 def fixed_values(sub, dims) -> str:
     """``"lambda_x = 0.5"`` for scalar swept coordinates of a split sub-dataset."""
     skip = set(dims) | {"lap", "step", "method"}  # the method is named on its own
-    bits = [f"{k} = {fmt_value(np.asarray(v.values).item())}" for k, v in sub.coords.items()
-            if k not in skip and np.ndim(v.values) == 0]  # fmt: skip
+    bits = [
+        f"{k} = {fmt_value(np.asarray(v.values).item())}"
+        for k, v in sub.coords.items()
+        if k not in skip and np.ndim(v.values) == 0
+    ]
     return ", ".join(bits)
 
 
@@ -61,11 +64,15 @@ def thresholds_text(nom, dt, tex=False) -> str:
     """The nominal thresholds as text (``tex``: for a figure title)."""
     n = int(persistence_samples(nom["t_d"], dt))
     if tex:
-        return (rf"$\beta_{{\rm th}}$ = {nom['beta_th_deg']:g}$^\circ$, $r_{{\rm th}}$ = "
-                rf"{nom['r_th']:g} rad/s, $\rho_{{\rm th}}$ = {nom['rho_th']:g}, "
-                rf"$T_{{\rm d}}$ = {nom['t_d']:.2f} s")  # fmt: skip
-    return (f"beta_th = {nom['beta_th_deg']:g} deg, r_th = {nom['r_th']:g} rad/s, "
-            f"rho_th = {nom['rho_th']:g}, T_d = {nom['t_d']:.2f} s ({n} samples)")  # fmt: skip
+        return (
+            rf"$\beta_{{\rm th}}$ = {nom['beta_th_deg']:g}$^\circ$, $r_{{\rm th}}$ = "
+            rf"{nom['r_th']:g} rad/s, $\rho_{{\rm th}}$ = {nom['rho_th']:g}, "
+            rf"$T_{{\rm d}}$ = {nom['t_d']:.2f} s"
+        )
+    return (
+        f"beta_th = {nom['beta_th_deg']:g} deg, r_th = {nom['r_th']:g} rad/s, "
+        f"rho_th = {nom['rho_th']:g}, T_d = {nom['t_d']:.2f} s ({n} samples)"
+    )
 
 
 def _track(spec, view) -> str:
@@ -76,9 +83,11 @@ def _track(spec, view) -> str:
 
 def header(spec, view, extra="") -> str:
     track = _track(spec, view)
-    text = (f"Track `{track}`; method(s) `{view.method()}`; detector thresholds "
-            f"{thresholds_text(view.nominal, view.dt)}; {spec.laps} laps (1-2 path follower); "
-            f"QP backend `{spec.backend}`.")  # fmt: skip
+    text = (
+        f"Track `{track}`; method(s) `{view.method()}`; detector thresholds "
+        f"{thresholds_text(view.nominal, view.dt)}; {spec.laps} laps (1-2 path follower); "
+        f"QP backend `{spec.backend}`."
+    )
     return text + (f" {extra}" if extra else "")
 
 
@@ -121,8 +130,13 @@ def write_summary(spec, ds, out: Path, stem: str = "summary") -> list[Path]:
     for suffix, sub in split(spec, ds, dims[0] if dims else None):
         view = StudyView(sub, spec)
         fixed = fixed_values(sub, view.dims)
-        table = Table("Summary", header(spec, view, fixed), dim_cols(view) + SUMMARY_COLS,
-                      summary_rows(view), [DEFINITIONS])  # fmt: skip
+        table = Table(
+            "Summary",
+            header(spec, view, fixed),
+            dim_cols(view) + SUMMARY_COLS,
+            summary_rows(view),
+            [DEFINITIONS],
+        )
         paths += table.write(out / f"{stem}{suffix}")
     return paths
 

@@ -27,8 +27,10 @@ def write(spec, ds, out: Path) -> list[Path]:
     view = StudyView(ds, spec)
     nom = view.nominal
     names = THRESHOLDS
-    lists = {k: spec.thresholds.get(k, PAPER_TABLE3[k][0] if k in PAPER_TABLE3 else [nom[k]])
-             for k in names}  # fmt: skip
+    lists = {
+        k: spec.thresholds.get(k, PAPER_TABLE3[k][0] if k in PAPER_TABLE3 else [nom[k]])
+        for k in names
+    }
     axes, res = detector_grid(view, lists)
     first = res["first_drift_lap"]  # (n_b, n_r, n_rho, n_td, *shape)
     i_nom = {k: nearest_index(axes[k], nom[k]) for k in names}
@@ -52,21 +54,34 @@ def write(spec, ds, out: Path) -> list[Path]:
         for j, (idx, _) in enumerate(inst):
             laps = [sl(**{k: nearest_index(axes[k], v)})[idx] for v in vals]
             row[f"i{j}"] = ", ".join(str(int(x)) if x > 0 else "-" for x in laps)
-        if k in PAPER_TABLE3 and np.allclose(vals, PAPER_TABLE3[k][0]) and len(vals) == len(
-                PAPER_TABLE3[k][0]):  # fmt: skip
+        if (
+            k in PAPER_TABLE3
+            and np.allclose(vals, PAPER_TABLE3[k][0])
+            and len(vals) == len(PAPER_TABLE3[k][0])
+        ):
             row["paper"] = ", ".join("-" if x is None else str(x) for x in PAPER_TABLE3[k][1])
             paper_ok = True
         rows.append(row)
     if paper_ok:
         cols.append(("paper", "paper (mu = 0.6, BE-LMPC)", ""))
     held = ", ".join(f"{THRESH_LABEL[k]} = {nom[k]:g}" for k in names)
-    t3 = Table("Table 3: first drift lap under detector-threshold changes",
-               header(spec, view, "Relabelled offline from stored trajectories (controller not "
-                       f"rerun); one threshold varied at a time, the others nominal ({held})."),
-               cols, rows, ["'-': no accepted drift lap.",
-                            f"Grid of the one relabelling call: {len(axes['beta_th_deg'])} x "
-                            f"{len(axes['r_th'])} x {len(axes['rho_th'])} x {len(axes['t_d'])} "
-                            "(beta_th x r_th x rho_th x T_d)."])  # fmt: skip
+    t3 = Table(
+        "Table 3: first drift lap under detector-threshold changes",
+        header(
+            spec,
+            view,
+            "Relabelled offline from stored trajectories (controller not "
+            f"rerun); one threshold varied at a time, the others nominal ({held}).",
+        ),
+        cols,
+        rows,
+        [
+            "'-': no accepted drift lap.",
+            f"Grid of the one relabelling call: {len(axes['beta_th_deg'])} x "
+            f"{len(axes['r_th'])} x {len(axes['rho_th'])} x {len(axes['t_d'])} "
+            "(beta_th x r_th x rho_th x T_d).",
+        ],
+    )
     paths = t3.write(out / "table3_detector")
     paths += _detector_maps_csv(spec, view, axes, first, i_nom, inst, out)
     lo = int(first[first > 0].min()) if np.any(first > 0) else int(view.laps[-1])
@@ -88,21 +103,33 @@ def write(spec, ds, out: Path) -> list[Path]:
                 title=f"({letter}) {_held_text(names, xk, yk, nom)}",
             )
         lab = inst_label[j]
-        fig.suptitle(title(spec, view, "Detector sensitivity (first drift lap, relabelled "
-                            "offline)", lab), fontsize=10)  # fmt: skip
+        fig.suptitle(
+            title(spec, view, "Detector sensitivity (first drift lap, relabelled offline)", lab),
+            fontsize=10,
+        )
         suffix = "" if len(inst) == 1 else "".join(f"_{d}{safe(v)}" for d, v in inst[j][1].items())
         paths += save_fig(fig, out / f"fig_detector_maps{suffix}")
     if len(inst) > 1:
         fig, ax = figure(1, 3, figsize=(16.5, 5.2))
         for a, (xk, yk, letter) in zip(ax[0], panels, strict=True):
             Z = _slice2(first, names, i_nom, xk, yk).reshape(len(axes[xk]), len(axes[yk]), -1)
-            plot_value_map(axes[xk], axes[yk], np.mean(Z > 0, axis=-1), ax=a,
-                             xlabel=THRESH_TEX[xk], ylabel=THRESH_TEX[yk],
-                             clabel="fraction of instances with a drift lap", vmin=0, vmax=1,
-                             nominal=(nom[xk], nom[yk]), fmt="{:.0%}",
-                             title=f"({letter}) {_held_text(names, xk, yk, nom)}")  # fmt: skip
-        fig.suptitle(title(spec, view, f"Detector sensitivity over {len(inst)} instances"),
-                     fontsize=10)  # fmt: skip
+            plot_value_map(
+                axes[xk],
+                axes[yk],
+                np.mean(Z > 0, axis=-1),
+                ax=a,
+                xlabel=THRESH_TEX[xk],
+                ylabel=THRESH_TEX[yk],
+                clabel="fraction of instances with a drift lap",
+                vmin=0,
+                vmax=1,
+                nominal=(nom[xk], nom[yk]),
+                fmt="{:.0%}",
+                title=f"({letter}) {_held_text(names, xk, yk, nom)}",
+            )
+        fig.suptitle(
+            title(spec, view, f"Detector sensitivity over {len(inst)} instances"), fontsize=10
+        )
         paths += save_fig(fig, out / "fig_detector_fraction")
     return paths
 
@@ -138,7 +165,9 @@ def _detector_maps_csv(spec, view, axes, first, i_nom, inst, out) -> list[Path]:
                     continue
                 seen.add(key)
                 for idx, vals in inst:
-                    rows.append([fmt_value(v) for v in vals.values()]
-                                + [f"{axes[k][ix[k]]:g}" for k in names]
-                                + [int(first[key][idx])])  # fmt: skip
+                    rows.append(
+                        [fmt_value(v) for v in vals.values()]
+                        + [f"{axes[k][ix[k]]:g}" for k in names]
+                        + [int(first[key][idx])]
+                    )
     return [store.save_text(csv_text(rows), out / "detector_maps.csv")]

@@ -9,5 +9,6 @@ from jaxdrift.report.grid import write_grid
 
 
 def write(spec, ds, out: Path) -> list[Path]:
-    return write_grid(spec, ds, out, "drivetrain", "Drive split (lambda_x) vs friction",
-                      "lambda_x", "mu")  # fmt: skip
+    return write_grid(
+        spec, ds, out, "drivetrain", "Drive split (lambda_x) vs friction", "lambda_x", "mu"
+    )

@@ -24,8 +24,9 @@ from jaxdrift.report.tables import Table, fmt_value, safe
 def _axes(spec, ds):
     ctrl = [d for d in swept_dims(ds, spec.sweep) if d.startswith("controller.")]
     if len(ctrl) < 2:
-        raise ValueError("envelope_grid: sweep two controller.<field> axes (found "
-                         f"{ctrl or 'none'})")  # fmt: skip
+        raise ValueError(
+            f"envelope_grid: sweep two controller.<field> axes (found {ctrl or 'none'})"
+        )
     return ctrl[0], ctrl[1]
 
 
@@ -60,10 +61,17 @@ def _detector_maps(spec, ds, out, x, y):
         grid = view.relabel_grid(beta, [nom["r_th"]], rho, [nom["t_d"]])["first_drift_lap"]
         first = grid[:, 0, :, 0]  # (beta, rho)
         label = ", ".join(f"{d} = {fmt_value(sub[d].values.item())}" for d in others)
-        plot_first_drift_map(beta, rho, first, (3, int(view.laps.max())), ax=ax[0, k],
-                             xlabel=r"$\beta_{\rm th}$ (deg)", ylabel=r"$\rho_{\rm th}$ (-)",
-                             nominal=(nom["beta_th_deg"], nom["rho_th"]),
-                             title=f"detector thresholds, {label}")  # fmt: skip
+        plot_first_drift_map(
+            beta,
+            rho,
+            first,
+            (3, int(view.laps.max())),
+            ax=ax[0, k],
+            xlabel=r"$\beta_{\rm th}$ (deg)",
+            ylabel=r"$\rho_{\rm th}$ (-)",
+            nominal=(nom["beta_th_deg"], nom["rho_th"]),
+            title=f"detector thresholds, {label}",
+        )
         for i, b in enumerate(beta):
             for j, r in enumerate(rho):
                 f = int(first[i, j])
@@ -75,8 +83,14 @@ def _detector_maps(spec, ds, out, x, y):
     paths += save_fig(fig, out / "fig_envelope_detector")
     cols = [("case", "case", ""), ("beta", "beta_th (deg)", ".1f"), ("rho", "rho_th", ".2f"),
             ("first", "first drift lap", "d")]  # fmt: skip
-    paths += Table(what, header(spec, view), cols, rows,
-                   ["Detector thresholds only relabel the stored laps; the controller "
-                    "thresholds on the other maps change what is driven."]).write(
-        out / f"envelope_detector{safe('')}")  # fmt: skip
+    paths += Table(
+        what,
+        header(spec, view),
+        cols,
+        rows,
+        [
+            "Detector thresholds only relabel the stored laps; the controller "
+            "thresholds on the other maps change what is driven."
+        ],
+    ).write(out / f"envelope_detector{safe('')}")
     return paths

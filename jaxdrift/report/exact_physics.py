@@ -52,8 +52,10 @@ def write(spec, ds, out: Path) -> list[Path]:
 
     missing = [d for d in ("mu", KIN) if d not in ds.dims]
     if missing:
-        raise ValueError(f"exact_physics: sweep {' and '.join(missing)} "
-                         f"(mu, {KIN} = [false, true], optionally {HORIZON})")  # fmt: skip
+        raise ValueError(
+            f"exact_physics: sweep {' and '.join(missing)} "
+            f"(mu, {KIN} = [false, true], optionally {HORIZON})"
+        )
     view = StudyView(ds, spec)  # its arrays in the spec's axis order: cells by name (cell_at)
     at = cell_at(view, (HORIZON, KIN, "mu"), "exact_physics")  # an unswept horizon: N of spec
     track = load_track(spec.track)
@@ -69,10 +71,16 @@ def _optimum_report(spec, view, track, out) -> list[Path]:
     rows = []
     for (kin, mu), b in sorted(optima.items()):
         o = optimum_drift(b, track)
-        rows.append({"kin": kin, "mu": fmt_value(mu), **o,
-                     "best_start": b.attrs.get("best_start", b.attrs.get("start", "")),
-                     "spread": float(b.attrs.get("spread_s", np.nan)),
-                     "drift": "yes" if o["drift_lap"] else "no"})  # fmt: skip
+        rows.append(
+            {
+                "kin": kin,
+                "mu": fmt_value(mu),
+                **o,
+                "best_start": b.attrs.get("best_start", b.attrs.get("start", "")),
+                "spread": float(b.attrs.get("spread_s", np.nan)),
+                "drift": "yes" if o["drift_lap"] else "no",
+            }
+        )
     cols = [("kin", "speed equation", ""), ("mu", "mu", ""), ("lap_time_s", "bound (s)", ".3f"),
             ("max_abs_beta_deg", "max |beta| (deg)", ".1f"), ("s_max_beta", "at s (m)", ".1f"),
             ("segment_max_beta", "segment", "d"), ("radius_max_beta", "radius (m)", ".2f"),
@@ -88,17 +96,22 @@ def _optimum_report(spec, view, track, out) -> list[Path]:
              "study's nominal thresholds (jaxdrift.analysis.optimum).",
              "Spread: largest minus smallest converged lap time over the IPOPT starts "
              "(bound = \"multistart\"); '-' for a single-start bound."]  # fmt: skip
-    paths = Table("The minimum-time lap through the drift detector", header(spec, view), cols,
-                  rows, notes).write(out / "exact_physics_optimum")  # fmt: skip
+    paths = Table(
+        "The minimum-time lap through the drift detector", header(spec, view), cols, rows, notes
+    ).write(out / "exact_physics_optimum")
     from jaxdrift.plotting.optimum import optimum_profiles
 
     mus = sorted({mu for _, mu in optima})
     for mu in (mus[0], mus[-1]) if len(mus) > 1 else mus:
-        laps = {f"{kin}, mu {mu:g}": optima[(kin, mu)] for kin in ("paper", "exact")
-                if (kin, mu) in optima}  # fmt: skip
+        laps = {
+            f"{kin}, mu {mu:g}": optima[(kin, mu)]
+            for kin in ("paper", "exact")
+            if (kin, mu) in optima
+        }
         fig = optimum_profiles(laps, track)
-        fig.suptitle(f"Minimum-time lap on {track.name}, mu {mu:g}: paper vs exact "
-                     "kinematics", fontsize=10)  # fmt: skip
+        fig.suptitle(
+            f"Minimum-time lap on {track.name}, mu {mu:g}: paper vs exact kinematics", fontsize=10
+        )
         paths += save_fig(fig, out / f"fig_optimum_mu{fmt_value(mu).replace('.', 'p')}")
     return paths
 
@@ -144,22 +157,30 @@ def _closed_loop_report(spec, view, out, at) -> list[Path]:
     ]
     for lap in marks:
         cols += [(f"t{lap}", f"lap {lap} (s)", ".2f"), (f"r{lap}", f"lap {lap} / bound", ".3f")]
-    cols += [("first", "first drift lap", "d"), ("n_drift", "drift laps", "d"),
-             ("n_rejected", "rejected laps", "d"),
-             ("settled", "settled from lap (< 0.1 % over 3 laps)", "d"),
-             ("beta_peak", "peak |beta|, any lap (deg)", ".1f"),
-             ("rho_peak", "peak rho_r, any lap", ".3f"),
-             ("eta_last", f"eta, lap {last}", ".2f"),
-             ("at_rate", f"steps at the steering-rate limit, lap {last}", ".2f"),
-             ("reversals", f"steering reversals per step, lap {last}", ".2f")]  # fmt: skip
-    paths = Table("Long runs under both speed equations", header(spec, view), cols, rows,
-                  ["Bound: the minimum-time lap of the same plant (`jaxdrift bound`).",
-                   "Steering measures (jaxdrift.analysis.steering): the fraction of steps whose "
-                   "steering change reaches 98 % of ddelta_max Ts, and of steps whose change "
-                   "reverses the one before; a lap near 1 on both is a step-to-step "
-                   "oscillation."]).write(
-        out / "exact_physics_runs"
-    )  # fmt: skip
+    cols += [
+        ("first", "first drift lap", "d"),
+        ("n_drift", "drift laps", "d"),
+        ("n_rejected", "rejected laps", "d"),
+        ("settled", "settled from lap (< 0.1 % over 3 laps)", "d"),
+        ("beta_peak", "peak |beta|, any lap (deg)", ".1f"),
+        ("rho_peak", "peak rho_r, any lap", ".3f"),
+        ("eta_last", f"eta, lap {last}", ".2f"),
+        ("at_rate", f"steps at the steering-rate limit, lap {last}", ".2f"),
+        ("reversals", f"steering reversals per step, lap {last}", ".2f"),
+    ]
+    paths = Table(
+        "Long runs under both speed equations",
+        header(spec, view),
+        cols,
+        rows,
+        [
+            "Bound: the minimum-time lap of the same plant (`jaxdrift bound`).",
+            "Steering measures (jaxdrift.analysis.steering): the fraction of steps whose "
+            "steering change reaches 98 % of ddelta_max Ts, and of steps whose change "
+            "reverses the one before; a lap near 1 on both is a step-to-step "
+            "oscillation.",
+        ],
+    ).write(out / "exact_physics_runs")
     fig, ax = figure(3, 2, figsize=(12.0, 10.6))
     colors = [f"C{k}" for k in range(len(mus))]
     for a, N in enumerate(Ns):
@@ -173,15 +194,23 @@ def _closed_loop_report(spec, view, out, at) -> list[Path]:
                 drift = view.events[i] == "D"
                 ax[1, b].plot(laps[drift], beta[i][drift], "s", color=colors[c], ms=4)
                 ax[2, b].plot(laps, steer["at_rate_fraction"][i], ls=ls, color=colors[c], lw=1.2)
-            ax[0, b].set(title=f"({'ab'[b]}) {_kin_name(kin)} kinematics: lap time / bound",
-                         xlabel="lap", ylabel="lap time / minimum-time lap")  # fmt: skip
-            ax[1, b].set(title=f"({'cd'[b]}) {_kin_name(kin)}: peak |beta| per lap "
-                         "(squares: drift laps)", xlabel="lap",
-                         ylabel="max |beta| (deg)")  # fmt: skip
+            ax[0, b].set(
+                title=f"({'ab'[b]}) {_kin_name(kin)} kinematics: lap time / bound",
+                xlabel="lap",
+                ylabel="lap time / minimum-time lap",
+            )
+            ax[1, b].set(
+                title=f"({'cd'[b]}) {_kin_name(kin)}: peak |beta| per lap (squares: drift laps)",
+                xlabel="lap",
+                ylabel="max |beta| (deg)",
+            )
             ax[1, b].axhline(view.nominal["beta_th_deg"], color="0.5", lw=0.8, ls="--")
-            ax[2, b].set(title=f"({'ef'[b]}) {_kin_name(kin)}: steps at the steering-rate "
-                         "limit", xlabel="lap", ylabel="fraction of steps",
-                         ylim=(-0.02, 1.02))  # fmt: skip
+            ax[2, b].set(
+                title=f"({'ef'[b]}) {_kin_name(kin)}: steps at the steering-rate limit",
+                xlabel="lap",
+                ylabel="fraction of steps",
+                ylim=(-0.02, 1.02),
+            )
     ax[0, 0].legend(fontsize=7, ncols=2)
     for x in ax.ravel():
         x.grid(alpha=0.3)
@@ -206,8 +235,10 @@ def _steering_figure(spec, view, Ns, kins, at, out) -> list[Path]:
             ax[0, 0].plot(x["s"], x["delta"], ls=ls[0], color=ls[2], lw=0.9, label=lab)
             ax[1, 0].plot(x["s"], x["v"], ls=ls[0], color=ls[2], lw=1.1)
     mu = fmt_value(view.coords["mu"][0])
-    ax[0, 0].set(ylabel="steering delta (rad)", title=f"(a) applied steering, lap "
-                 f"{int(view.laps[-1])}, mu {mu}")  # fmt: skip
+    ax[0, 0].set(
+        ylabel="steering delta (rad)",
+        title=f"(a) applied steering, lap {int(view.laps[-1])}, mu {mu}",
+    )
     ax[1, 0].set(xlabel="arc length s (m)", ylabel="v (m/s)", title="(b) speed")
     ax[0, 0].legend(fontsize=8, ncols=2)
     for x in ax.ravel():

@@ -25,12 +25,19 @@ def write(spec, ds, out: Path) -> list[Path]:
     modes = list(ds["model_friction"].values) if "model_friction" in dims else [None]
     tracks = list(ds["track"].values)
     rows = []
-    fig, ax = figure(len(tracks), len(modes), figsize=(6.2 * len(modes), 2.3 * len(tracks)),
-                     sharex=True)  # fmt: skip
+    fig, ax = figure(
+        len(tracks), len(modes), figsize=(6.2 * len(modes), 2.3 * len(tracks)), sharex=True
+    )
     for i, tv in enumerate(tracks):
         trk = load_track(str(tv))
-        patches = list(zip(np.asarray(trk.fr_s_start), np.asarray(trk.fr_s_end),
-                           np.asarray(trk.fr_mu), strict=True))  # fmt: skip
+        patches = list(
+            zip(
+                np.asarray(trk.fr_s_start),
+                np.asarray(trk.fr_s_end),
+                np.asarray(trk.fr_mu),
+                strict=True,
+            )
+        )
         for j, mode in enumerate(modes):
             sel = {"track": tv} if mode is None else {"track": tv, "model_friction": mode}
             sub = ds.sel(sel)
@@ -44,20 +51,34 @@ def write(spec, ds, out: Path) -> list[Path]:
             for a, b, _ in patches:
                 inside |= ((s >= a) & (s < b)) if a <= b else ((s >= a) | (s < b))
             n = int(sus.sum())
-            rows.append({"case": trk.name, "map": describe_friction(trk).split(": ", 1)[1],
-                         "model": mode or "-", "time": float(m["final_time"][idx]),
-                         "t_bound": float(m["t_bound"][idx]), "ratio": float(m["ratio"][idx]),
-                         "first": int(m["first"][idx]) if m["first"][idx] > 0 else None,
-                         "rejected": int(m["rejected"][idx]), "n_drift": n,
-                         "inside": (float((sus & inside).sum()) / n) if n else None,
-                         "failure": str(m["failure"][idx])})  # fmt: skip
+            rows.append(
+                {
+                    "case": trk.name,
+                    "map": describe_friction(trk).split(": ", 1)[1],
+                    "model": mode or "-",
+                    "time": float(m["final_time"][idx]),
+                    "t_bound": float(m["t_bound"][idx]),
+                    "ratio": float(m["ratio"][idx]),
+                    "first": int(m["first"][idx]) if m["first"][idx] > 0 else None,
+                    "rejected": int(m["rejected"][idx]),
+                    "n_drift": n,
+                    "inside": (float((sus & inside).sum()) / n) if n else None,
+                    "failure": str(m["failure"][idx]),
+                }
+            )
             a = ax[i, j]
             for lo, hi, mu in patches:
                 spans = [(lo, hi)] if lo <= hi else [(lo, float(trk.length)), (0.0, hi)]
                 for p, q in spans:
                     a.axvspan(p, q, color="0.85", zorder=0)
-                a.text(0.5 * (lo + hi) if lo <= hi else lo, view.laps.max() + 0.6,
-                       f"mu {mu:g}", fontsize=7, ha="center", va="bottom")  # fmt: skip
+                a.text(
+                    0.5 * (lo + hi) if lo <= hi else lo,
+                    view.laps.max() + 0.6,
+                    f"mu {mu:g}",
+                    fontsize=7,
+                    ha="center",
+                    va="bottom",
+                )
             for k, lap in enumerate(view.laps):
                 ev = str(view.events[idx][k])
                 pts = s[0, k][sus[0, k]]

@@ -24,9 +24,13 @@ def write(spec, ds, out: Path) -> list[Path]:
         view = StudyView(sub, spec)
         fixed = fixed_values(sub, view.dims)
         rows = summary_rows(view)
-        t4 = Table(f"Table 4: friction sweep{paren(fixed)}",
-                   header(spec, view, fixed), [("mu", "mu", ".2f")] + SUMMARY_COLS, rows,
-                   [DEFINITIONS])  # fmt: skip
+        t4 = Table(
+            f"Table 4: friction sweep{paren(fixed)}",
+            header(spec, view, fixed),
+            [("mu", "mu", ".2f")] + SUMMARY_COLS,
+            rows,
+            [DEFINITIONS],
+        )
         paths += t4.write(out / f"table4_friction{suffix}")
         paper = _paper_table4(spec, view, rows)
         if paper is not None:
@@ -42,37 +46,75 @@ def _paper_table4(spec, view, rows):
         if key is None:
             continue
         p = PAPER_TABLE4[key]
-        matched.append({"mu": row["mu"], "p_first": p[0], "first": row["first"], "p_final": p[1],
-                        "final": row["final"], "p_time": p[2], "time": row["time"],
-                        "p_beta": p[3], "beta": row["beta"], "p_rho": p[4], "rho": row["rho"],
-                        "p_state": p[5], "state": row["state"]})  # fmt: skip
+        matched.append(
+            {
+                "mu": row["mu"],
+                "p_first": p[0],
+                "first": row["first"],
+                "p_final": p[1],
+                "final": row["final"],
+                "p_time": p[2],
+                "time": row["time"],
+                "p_beta": p[3],
+                "beta": row["beta"],
+                "p_rho": p[4],
+                "rho": row["rho"],
+                "p_state": p[5],
+                "state": row["state"],
+            }
+        )
     if not matched:
         return None
     cols = [("mu", "mu", ".2f")]
-    for key, head, fmt in (("first", "first drift lap", "d"), ("final", "final lap", "d"),
-                           ("time", "lap time (s)", ".2f"), ("beta", "max |beta| (deg)", ".2f"),
-                           ("rho", "max rho_r", ".3f"), ("state", "final state", "")):  # fmt: skip
+    for key, head, fmt in (
+        ("first", "first drift lap", "d"),
+        ("final", "final lap", "d"),
+        ("time", "lap time (s)", ".2f"),
+        ("beta", "max |beta| (deg)", ".2f"),
+        ("rho", "max rho_r", ".3f"),
+        ("state", "final state", ""),
+    ):
         cols += [(f"p_{key}", f"{head}, paper", fmt), (key, f"{head}, jaxdrift", fmt)]
-    return Table("Table 4: paper vs jaxdrift", header(spec, view), cols, matched,
-                 ["Paper values: Table 4 of the paper (SPEC section 6: its absolute numbers cannot "
-                  "all hold at once; compare the pattern). jaxdrift values: this study.",
-                  DEFINITIONS])  # fmt: skip
+    return Table(
+        "Table 4: paper vs jaxdrift",
+        header(spec, view),
+        cols,
+        matched,
+        [
+            "Paper values: Table 4 of the paper (SPEC section 6: its absolute numbers cannot "
+            "all hold at once; compare the pattern). jaxdrift values: this study.",
+            DEFINITIONS,
+        ],
+    )
 
 
 def _fig7(spec, view):
     mu = np.asarray(view.coords["mu"], dtype=float)
     lap_sel = np.isin(view.laps, view.learning_laps)
     fig, axes = figure(1, 3, figsize=(16.0, 4.8), width_ratios=[1.25, 1.0, 1.0])
-    plot_event_raster(view.events[:, lap_sel], view.laps[lap_sel], [num(m) for m in mu],
-                        ax=axes[0, 0], ylabel=r"friction coefficient $\mu$ (-)",
-                        title="(a) lap outcomes")  # fmt: skip
+    plot_event_raster(
+        view.events[:, lap_sel],
+        view.laps[lap_sel],
+        [num(m) for m in mu],
+        ax=axes[0, 0],
+        ylabel=r"friction coefficient $\mu$ (-)",
+        title="(a) lap outcomes",
+    )
     crit = final_lap_criterion(view)
-    plot_criterion_plane(crit["state"], crit["rho"], [rf"$\mu$ = {num(m)}" for m in mu],
-                         ax=axes[0, 1], events=view.final_event.reshape(-1),
-                         values=mu, value_label=r"$\mu$ (-)", t_d=view.nominal["t_d"],
-                         joint=crit["joint"],
-                         title=r"(b) final lap: joint criterion over $T_{\rm d}$")  # fmt: skip
-    plot_time_and_speed(mu, view.final_time, view.final_vmax, ax=axes[0, 2],
-                          title="(c) final recoverable lap")  # fmt: skip
+    plot_criterion_plane(
+        crit["state"],
+        crit["rho"],
+        [rf"$\mu$ = {num(m)}" for m in mu],
+        ax=axes[0, 1],
+        events=view.final_event.reshape(-1),
+        values=mu,
+        value_label=r"$\mu$ (-)",
+        t_d=view.nominal["t_d"],
+        joint=crit["joint"],
+        title=r"(b) final lap: joint criterion over $T_{\rm d}$",
+    )
+    plot_time_and_speed(
+        mu, view.final_time, view.final_vmax, ax=axes[0, 2], title="(c) final recoverable lap"
+    )
     fig.suptitle(title(spec, view, "Friction sweep"), fontsize=10)
     return fig

@@ -44,10 +44,19 @@ def cell_metrics(view: StudyView) -> dict:
     for idx in np.ndindex(*view.shape):
         rules = {w for r in reasons[idx][rejected[idx]] for w in r.split("; ") if w}
         # "track margin -0.031 m" -> "track margin": the rule, not the value
-        why[idx] = ", ".join(sorted({" ".join(w.split(" ")[:2]) if w.startswith("track")
-                                     else w.split(" ")[0] for w in rules}))  # fmt: skip
-    failure = (ds["failure_reason"].values.astype(str) if "failure_reason" in ds
-               else np.full(view.shape, ""))  # fmt: skip
+        why[idx] = ", ".join(
+            sorted(
+                {
+                    " ".join(w.split(" ")[:2]) if w.startswith("track") else w.split(" ")[0]
+                    for w in rules
+                }
+            )
+        )
+    failure = (
+        ds["failure_reason"].values.astype(str)
+        if "failure_reason" in ds
+        else np.full(view.shape, "")
+    )
     valid = ds["valid"].values
     bound = instance_bounds(view)
     return {
@@ -63,7 +72,7 @@ def cell_metrics(view: StudyView) -> dict:
         "qp_fail": ((ds["qp_status"].values > 0) & valid).sum(axis=(-2, -1)),
         "margin": np.nanmin(
             np.where(view.driven, view.lap_var("min_track_margin"), np.nan), axis=-1
-        ),  # fmt: skip
+        ),
         "beta": np.nanmax(view.lap_var("max_abs_beta_deg"), axis=-1),
         "rho": np.nanmax(view.lap_var("max_rho_r"), axis=-1),
         "failure": failure,
@@ -80,8 +89,9 @@ def _splits(ds, dims, x, y):
         yield suffix, fixed, sub
 
 
-def write_grid(spec, ds, out: Path, name: str, what: str, x: str, y: str,
-               diagonal: bool = False) -> list[Path]:  # fmt: skip
+def write_grid(
+    spec, ds, out: Path, name: str, what: str, x: str, y: str, diagonal: bool = False
+) -> list[Path]:
     """Table and heatmaps of a grid over axes ``x`` (rows of the table, x of the maps) and
     ``y``; ``diagonal`` marks the cells where the two axes are equal (matched model)."""
     dims = swept_dims(ds, spec.sweep)
@@ -121,17 +131,45 @@ def _figure(spec, view, m, stem, what, x, y, diagonal, fixed):
     drifted = m["first"][m["first"] > 0]
     lo, hi = (int(drifted.min()), int(drifted.max())) if drifted.size else (3, 3)
     kw = dict(xlabel=dim_label(x, view.ds), ylabel=dim_label(y, view.ds))
-    plot_first_drift_map(xs, ys, m["first"], (lo, hi), ax=ax[0, 0], title="(a) first drift lap",
-                         **kw)  # fmt: skip
-    plot_value_map(xs, ys, m["final_time"], ax=ax[0, 1], cmap=MAP, clabel="lap time (s)",
-                   title=f"(b) lap-{m['n_laps']} time", fmt="{:.2f}", **kw)  # fmt: skip
-    plot_value_map(xs, ys, m["rho"], ax=ax[1, 0], clabel=r"max $\rho_r$ (-)",
-                   title=r"(c) peak rear utilisation", fmt="{:.2f}", **kw)  # fmt: skip
+    plot_first_drift_map(
+        xs, ys, m["first"], (lo, hi), ax=ax[0, 0], title="(a) first drift lap", **kw
+    )
+    plot_value_map(
+        xs,
+        ys,
+        m["final_time"],
+        ax=ax[0, 1],
+        cmap=MAP,
+        clabel="lap time (s)",
+        title=f"(b) lap-{m['n_laps']} time",
+        fmt="{:.2f}",
+        **kw,
+    )
+    plot_value_map(
+        xs,
+        ys,
+        m["rho"],
+        ax=ax[1, 0],
+        clabel=r"max $\rho_r$ (-)",
+        title=r"(c) peak rear utilisation",
+        fmt="{:.2f}",
+        **kw,
+    )
     bad = (m["rejected"] + (m["failure"] != "")).astype(float)
     # zero is white even when nothing broke (an all-zero map would centre on 0)
-    plot_value_map(xs, ys, bad, ax=ax[1, 1], cmap="Reds", vmin=0, vmax=max(1.0, bad.max()),
-                   clabel="rejected laps (+1 if stopped)", title="(d) what broke",
-                   fmt="{:.0f}", **kw)  # fmt: skip
+    plot_value_map(
+        xs,
+        ys,
+        bad,
+        ax=ax[1, 1],
+        cmap="Reds",
+        vmin=0,
+        vmax=max(1.0, bad.max()),
+        clabel="rejected laps (+1 if stopped)",
+        title="(d) what broke",
+        fmt="{:.0f}",
+        **kw,
+    )
     if diagonal:
         both = np.intersect1d(xs, ys)
         for a in ax.ravel():

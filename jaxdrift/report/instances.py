@@ -64,23 +64,31 @@ def instance_rows(spec, ds) -> tuple[list[str], list[list]]:
         along["learner"] = np.asarray(learner_labels(spec))[along["learner"]]
     bound = instance_bounds(view)
     status = instance_bound_status(view)
-    per = {k: (view.ds[k].transpose(*view.dims).values if k in view.ds else None)
-           for k in ("stop_reason", "laps_done")}  # fmt: skip
+    per = {
+        k: (view.ds[k].transpose(*view.dims).values if k in view.ds else None)
+        for k in ("stop_reason", "laps_done")
+    }
     rows = []
     for idx, vals in view.instances():
         where = dict(zip(view.dims, idx, strict=True))
-        cells = [_value(vals[name]) if d is None else _value(along[name][where[d]])
-                 for name, d in axes]  # fmt: skip
+        cells = [
+            _value(vals[name]) if d is None else _value(along[name][where[d]]) for name, d in axes
+        ]
         why = NOT_COMPUTED if status is None else str(status[idx])
         b = float(bound[idx]) if why == SOLVED else float("nan")
         t = float(view.final_time[idx])
         first = int(view.first[idx])
         stop, done = per["stop_reason"], per["laps_done"]
-        cells += [first if first > 0 else None,
-                  str(stop[idx]) if stop is not None else "",
-                  int(done[idx]) if done is not None and done[idx] >= 0 else None,
-                  t, str(view.final_state[idx]), b, why,
-                  t / b if np.isfinite(b) else float("nan")]  # fmt: skip
+        cells += [
+            first if first > 0 else None,
+            str(stop[idx]) if stop is not None else "",
+            int(done[idx]) if done is not None and done[idx] >= 0 else None,
+            t,
+            str(view.final_state[idx]),
+            b,
+            why,
+            t / b if np.isfinite(b) else float("nan"),
+        ]
         rows.append(cells)
     return [name for name, _ in axes] + [c for c, _ in COLUMNS], rows
 

@@ -52,29 +52,44 @@ def write(spec, ds, out: Path) -> list[Path]:
     rows = []
     status = instance_bound_status(view)
     for idx, vals in view.instances():
-        rows.append({**{d: fmt_value(v) for d, v in vals.items() if d in dims},
-                     "t_bound": float(bound[idx]), "t_last": float(lt[idx][-1]),
-                     "r_last": float(lt[idx][-1] / bound[idx]), "best": float(best[idx]),
-                     "r_best": float(best[idx] / bound[idx]),
-                     "first": lap_or_none(view.first[idx]),
-                     "n_drift": int(np.sum(view.events[idx] == "D")),
-                     "n_rejected": int(np.sum(view.events[idx] == "X")),
-                     "beta": float(np.nanmax(view.lap_var("max_abs_beta_deg")[idx])),
-                     "at_rate": float(steer["at_rate_fraction"][idx][-1])})  # fmt: skip
-        with_bound_status(rows[-1], None if status is None else status[idx],
-                          instance_name(view, vals))  # fmt: skip
+        rows.append(
+            {
+                **{d: fmt_value(v) for d, v in vals.items() if d in dims},
+                "t_bound": float(bound[idx]),
+                "t_last": float(lt[idx][-1]),
+                "r_last": float(lt[idx][-1] / bound[idx]),
+                "best": float(best[idx]),
+                "r_best": float(best[idx] / bound[idx]),
+                "first": lap_or_none(view.first[idx]),
+                "n_drift": int(np.sum(view.events[idx] == "D")),
+                "n_rejected": int(np.sum(view.events[idx] == "X")),
+                "beta": float(np.nanmax(view.lap_var("max_abs_beta_deg")[idx])),
+                "at_rate": float(steer["at_rate_fraction"][idx][-1]),
+            }
+        )
+        with_bound_status(
+            rows[-1], None if status is None else status[idx], instance_name(view, vals)
+        )
     cols = [(d, d, "") for d in dims] + [
-        ("t_bound", "bound (s)", ".3f"), ("t_last", f"lap {last} (s)", ".2f"),
-        ("r_last", f"lap {last} / bound", ".3f"), ("best", "best lap (s)", ".2f"),
-        ("r_best", "best / bound", ".3f"), ("first", "first drift lap", "d"),
-        ("n_drift", "drift laps", "d"), ("n_rejected", "rejected laps", "d"),
+        ("t_bound", "bound (s)", ".3f"),
+        ("t_last", f"lap {last} (s)", ".2f"),
+        ("r_last", f"lap {last} / bound", ".3f"),
+        ("best", "best lap (s)", ".2f"),
+        ("r_best", "best / bound", ".3f"),
+        ("first", "first drift lap", "d"),
+        ("n_drift", "drift laps", "d"),
+        ("n_rejected", "rejected laps", "d"),
         ("beta", "peak |beta| (deg)", ".1f"),
-        ("at_rate", f"steps at the steering-rate limit, lap {last}", ".2f")]  # fmt: skip
+        ("at_rate", f"steps at the steering-rate limit, lap {last}", ".2f"),
+    ]
     paths = Table("Learner gates: every cell", header(spec, view), cols, rows).write(
         out / "learner_gates_cells"
     )
-    paths += Table("Learner gates: each factor", header(spec, view), *_effects(view, dims, lt, best,
-                   bound, steer)).write(out / "learner_gates_factors")  # fmt: skip
+    paths += Table(
+        "Learner gates: each factor",
+        header(spec, view),
+        *_effects(view, dims, lt, best, bound, steer),
+    ).write(out / "learner_gates_factors")
     paths += _figure(spec, view, dims, lt, bound, steer, out)
     return paths
 
@@ -94,12 +109,18 @@ def _effects(view, dims, lt, best, bound, steer):
             diffs.append(float(np.max(np.abs(ta - tb)[both])) if both.any() else np.nan)
         for k, v in enumerate(vals):
             sel = lambda a, k=k, ax=ax: np.take(a, k, axis=ax)  # noqa: E731
-            rows.append({"factor": d, "level": fmt_value(v),
-                         "r_best": _mean(sel(best / bound)),
-                         "r_last": _mean(sel(lt[..., -1] / bound)),
-                         "drifting": int(np.sum(sel(drift))), "cells": int(sel(drift).size),
-                         "at_rate": _mean(sel(steer["at_rate_fraction"][..., -1])),
-                         "change": max(diffs) if k == 0 and diffs else None})  # fmt: skip
+            rows.append(
+                {
+                    "factor": d,
+                    "level": fmt_value(v),
+                    "r_best": _mean(sel(best / bound)),
+                    "r_last": _mean(sel(lt[..., -1] / bound)),
+                    "drifting": int(np.sum(sel(drift))),
+                    "cells": int(sel(drift).size),
+                    "at_rate": _mean(sel(steer["at_rate_fraction"][..., -1])),
+                    "change": max(diffs) if k == 0 and diffs else None,
+                }
+            )
     cols = [("factor", "factor", ""), ("level", "level", ""),
             ("r_best", "mean best / bound", ".3f"), ("r_last", "mean last lap / bound", ".3f"),
             ("drifting", "cells with a drift lap", "d"), ("cells", "cells", "d"),
@@ -123,13 +144,21 @@ def _figure(spec, view, dims, lt, bound, steer, out) -> list[Path]:
     for v, c in colors.items():
         ax[0, 0].plot([], [], color=c, label=f"{first} = {fmt_value(v)}")
     ax[0, 0].legend(fontsize=8)
-    ax[0, 0].set(xlabel="lap", ylabel="lap time / minimum-time lap",
-                 title=f"(a) every cell, coloured by {first}")  # fmt: skip
-    ax[0, 1].set(xlabel="lap", ylabel="fraction of steps", ylim=(-0.02, 1.02),
-                 title="(b) steps at the steering-rate limit")  # fmt: skip
+    ax[0, 0].set(
+        xlabel="lap",
+        ylabel="lap time / minimum-time lap",
+        title=f"(a) every cell, coloured by {first}",
+    )
+    ax[0, 1].set(
+        xlabel="lap",
+        ylabel="fraction of steps",
+        ylim=(-0.02, 1.02),
+        title="(b) steps at the steering-rate limit",
+    )
     for x in ax.ravel():
         x.grid(alpha=0.3)
     other = ", ".join(rest) if rest else "-"
-    fig.suptitle(title(spec, view, f"Learner gates ({len(dims)} factors; also varied: {other})"),
-                 fontsize=10)  # fmt: skip
+    fig.suptitle(
+        title(spec, view, f"Learner gates ({len(dims)} factors; also varied: {other})"), fontsize=10
+    )
     return save_fig(fig, out / "fig_learner_gates")

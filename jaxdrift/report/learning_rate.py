@@ -77,36 +77,61 @@ def write(spec, ds, out: Path) -> list[Path]:
         n = laps_to(ratio[idx], laps)
         to_target[idx] = np.nan if n is None else n
         failure = str(view.ds["failure_reason"].values[idx]) if "failure_reason" in view.ds else ""
-        rows.append({**{d: fmt_value(v) for d, v in vals.items()}, "to_target": n,
-                     "t_last": float(lt[idx][-1]), "r_last": float(final_ratio[idx]),
-                     "t_bound": float(bound[idx]), "first": lap_or_none(view.first[idx]),
-                     "n_rejected": int(np.sum(view.events[idx] == "X")),
-                     "failure": failure})  # fmt: skip
-        with_bound_status(rows[-1], None if status is None else status[idx],
-                          instance_name(view, vals))  # fmt: skip
+        rows.append(
+            {
+                **{d: fmt_value(v) for d, v in vals.items()},
+                "to_target": n,
+                "t_last": float(lt[idx][-1]),
+                "r_last": float(final_ratio[idx]),
+                "t_bound": float(bound[idx]),
+                "first": lap_or_none(view.first[idx]),
+                "n_rejected": int(np.sum(view.events[idx] == "X")),
+                "failure": failure,
+            }
+        )
+        with_bound_status(
+            rows[-1], None if status is None else status[idx], instance_name(view, vals)
+        )
     static = [d for d in factors if parse_axis(d).static]
     n_groups = math.prod(view.ds.sizes[d] for d in static) if static else 1
-    compile_note = (f"Shape-fixing settings ({', '.join(static)}) give {n_groups} shape groups: "
-                    "each compiled once, its other settings batched within it."
-                    if static else "No shape-fixing setting is swept: one compile.")  # fmt: skip
+    compile_note = (
+        f"Shape-fixing settings ({', '.join(static)}) give {n_groups} shape groups: "
+        "each compiled once, its other settings batched within it."
+        if static
+        else "No shape-fixing setting is swept: one compile."
+    )
     cols = [(d, d, "") for d in view.dims] + [
-        ("to_target", f"laps to {TARGET:g} x bound", "d"), ("t_last", f"lap {last} (s)", ".2f"),
-        ("t_bound", "bound (s)", ".2f"), ("r_last", f"lap {last} / bound", ".3f"),
-        ("first", "first drift lap", "d"), ("n_rejected", "rejected laps", "d"),
-        ("failure", "stopped early", "")]  # fmt: skip
-    paths = Table("Learning rate: every setting", header(spec, view, compile_note), cols, rows,
-                  ["'-' in laps-to-target: not reached within the budget."]).write(
-                      out / "learning_rate_cells")  # fmt: skip
+        ("to_target", f"laps to {TARGET:g} x bound", "d"),
+        ("t_last", f"lap {last} (s)", ".2f"),
+        ("t_bound", "bound (s)", ".2f"),
+        ("r_last", f"lap {last} / bound", ".3f"),
+        ("first", "first drift lap", "d"),
+        ("n_rejected", "rejected laps", "d"),
+        ("failure", "stopped early", ""),
+    ]
+    paths = Table(
+        "Learning rate: every setting",
+        header(spec, view, compile_note),
+        cols,
+        rows,
+        ["'-' in laps-to-target: not reached within the budget."],
+    ).write(out / "learning_rate_cells")
     effects = _main_effects(view, factors, final_ratio, to_target)
     ecols = [("mu", "mu", ""), ("factor", "setting", ""), ("level", "value", ""),
              ("r_last", f"mean lap {last} / bound", ".3f"),
              ("reached", f"share reaching {TARGET:g} x bound", ".2f"),
              ("to_target", f"mean laps to {TARGET:g} x (where reached)", ".1f"),
              ("spread", f"range of the mean lap-{last} ratio over the values", ".3f")]  # fmt: skip
-    paths += Table("Learning rate: main effects", header(spec, view, compile_note), ecols,
-                   effects, ["Each value's mean over every combination of the other settings; "
-                             "the setting with the largest range matters most."]).write(
-                       out / "learning_rate_effects")  # fmt: skip
+    paths += Table(
+        "Learning rate: main effects",
+        header(spec, view, compile_note),
+        ecols,
+        effects,
+        [
+            "Each value's mean over every combination of the other settings; "
+            "the setting with the largest range matters most."
+        ],
+    ).write(out / "learning_rate_effects")
     paths += _curves(spec, view, factors, ratio, out / "fig_learning_rate")
     return paths
 
@@ -123,10 +148,16 @@ def _main_effects(view, factors, final_ratio, to_target) -> list[dict]:
                 sl[ax] = j
                 r, n = final_ratio[tuple(sl)], to_target[tuple(sl)]
                 means.append(float(np.nanmean(r)) if np.isfinite(r).any() else np.nan)
-                block.append({"mu": fmt_value(mu), "factor": f, "level": fmt_value(level),
-                              "r_last": means[-1], "reached": float(np.mean(np.isfinite(n))),
-                              "to_target": float(np.nanmean(n)) if np.isfinite(n).any()
-                              else np.nan})  # fmt: skip
+                block.append(
+                    {
+                        "mu": fmt_value(mu),
+                        "factor": f,
+                        "level": fmt_value(level),
+                        "r_last": means[-1],
+                        "reached": float(np.mean(np.isfinite(n))),
+                        "to_target": float(np.nanmean(n)) if np.isfinite(n).any() else np.nan,
+                    }
+                )
             ok = np.isfinite(means).any()
             spread = float(np.nanmax(means) - np.nanmin(means)) if ok else np.nan
             for b in block:
@@ -161,6 +192,8 @@ def _curves(spec, view, factors, ratio, stem) -> list[Path]:
             a.set_xlabel("lap")
         if c == 0:
             a.set_ylabel("lap time / bound")
-    fig.suptitle(title(spec, view, "Learning rate (others at their defaults; dotted: "
-                                   f"{TARGET:g} x bound)"), fontsize=10)  # fmt: skip
+    fig.suptitle(
+        title(spec, view, f"Learning rate (others at their defaults; dotted: {TARGET:g} x bound)"),
+        fontsize=10,
+    )
     return save_fig(fig, stem)

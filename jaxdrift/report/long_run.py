@@ -92,24 +92,35 @@ def _write_one(spec, view, track, out, suffix) -> list[Path]:
             row[f"t{lap}"], row[f"r{lap}"] = t, t / float(bound[i])
         rows.append(row)
         for k, lap in enumerate(laps):
-            lap_rows.append({"mu": float(mu), "lap": int(lap), "time": float(lt[i, k]),
-                             "ratio": float(lt[i, k] / bound[i]), "eta": float(eta[i, k]),
-                             "event": str(view.events[i, k]) or "-",
-                             "vmax": float(vmax[i, k])})  # fmt: skip
+            lap_rows.append(
+                {
+                    "mu": float(mu),
+                    "lap": int(lap),
+                    "time": float(lt[i, k]),
+                    "ratio": float(lt[i, k] / bound[i]),
+                    "eta": float(eta[i, k]),
+                    "event": str(view.events[i, k]) or "-",
+                    "vmax": float(vmax[i, k]),
+                }
+            )
     cols = [("mu", "mu", ".2f"), ("t_bound", "bound (s)", ".3f")]
     for lap in marks:
         cols += [(f"t{lap}", f"lap {lap} (s)", ".2f"), (f"r{lap}", f"lap {lap} / bound", ".3f")]
-    cols += [("first_12", f"first drift lap, {budget}-lap budget", "d"),
-             ("first_all", f"first drift lap, {int(laps[-1])}-lap budget", "d"),
-             ("settled", "settled from lap (< 0.1 % over 3 laps)", "d"),
-             ("vmax", f"peak speed, lap {int(laps[-1])} (m/s)", ".2f"),
-             ("n_drift", "drift laps", "d"), ("n_rejected", "rejected laps", "d")]  # fmt: skip
+    cols += [
+        ("first_12", f"first drift lap, {budget}-lap budget", "d"),
+        ("first_all", f"first drift lap, {int(laps[-1])}-lap budget", "d"),
+        ("settled", "settled from lap (< 0.1 % over 3 laps)", "d"),
+        ("vmax", f"peak speed, lap {int(laps[-1])} (m/s)", ".2f"),
+        ("n_drift", "drift laps", "d"),
+        ("n_rejected", "rejected laps", "d"),
+    ]
     notes = [f"The {budget}-lap column reads the first {budget} laps of this run: they equal a "
              f"{budget}-lap run exactly (no rule looks at the budget).",
              "Bound: the minimum-time lap of the same plant (`jaxdrift bound`); '-' where it "
              "was not computed."]  # fmt: skip
-    paths = Table(f"Learning to convergence{suffix.replace('_', ' ')}", header(spec, view),
-                  cols, rows, notes).write(out / f"long_run{suffix}")  # fmt: skip
+    paths = Table(
+        f"Learning to convergence{suffix.replace('_', ' ')}", header(spec, view), cols, rows, notes
+    ).write(out / f"long_run{suffix}")
     lap_cols = [("mu", "mu", ".2f"), ("lap", "lap", "d"), ("time", "lap time (s)", ".3f"),
                 ("ratio", "time / bound", ".3f"), ("eta", "eta", ".2f"), ("event", "event", ""),
                 ("vmax", "peak speed (m/s)", ".3f")]  # fmt: skip
@@ -155,21 +166,37 @@ def _time_lost_table(spec, view, profiles, track, stem) -> list[Path]:
         got, best = time_by_kind(track, s, t), time_by_kind(track, s_b, t_b)
         lost = {key: got[key] - best[key] for key in got}
         total = lost["straight"] + lost["corner"]
-        rows.append({"mu": float(mu), "lap": int(view.laps[k]),
-                     "ts": got["straight"], "tsb": best["straight"], "ls": lost["straight"],
-                     "tc": got["corner"], "tcb": best["corner"], "lc": lost["corner"],
-                     "share": lost["straight"] / total if total else np.nan})  # fmt: skip
+        rows.append(
+            {
+                "mu": float(mu),
+                "lap": int(view.laps[k]),
+                "ts": got["straight"],
+                "tsb": best["straight"],
+                "ls": lost["straight"],
+                "tc": got["corner"],
+                "tcb": best["corner"],
+                "lc": lost["corner"],
+                "share": lost["straight"] / total if total else np.nan,
+            }
+        )
     cols = [("mu", "mu", ".2f"), ("lap", "lap", "d"),
             ("ts", "straights, learned (s)", ".2f"), ("tsb", "straights, bound (s)", ".2f"),
             ("ls", "lost on straights (s)", ".2f"), ("tc", "corners, learned (s)", ".2f"),
             ("tcb", "corners, bound (s)", ".2f"), ("lc", "lost in corners (s)", ".2f"),
             ("share", "share of the gap on straights", ".2f")]  # fmt: skip
     straight_m = float(np.sum(np.asarray(track.seg_length)[np.asarray(track.seg_kappa) == 0]))
-    note = (f"Straights: the track's zero-curvature segments ({straight_m:.1f} of "
-            f"{float(track.length):.1f} m); time from the lap's samples interpolated at the "
-            "segment joints.")  # fmt: skip
-    return Table("Where the time is lost (last lap vs minimum-time lap)", header(spec, view),
-                 cols, rows, [note]).write(stem)  # fmt: skip
+    note = (
+        f"Straights: the track's zero-curvature segments ({straight_m:.1f} of "
+        f"{float(track.length):.1f} m); time from the lap's samples interpolated at the "
+        "segment joints."
+    )
+    return Table(
+        "Where the time is lost (last lap vs minimum-time lap)",
+        header(spec, view),
+        cols,
+        rows,
+        [note],
+    ).write(stem)
 
 
 def _convergence_figure(spec, view, rows, bound, stem) -> list[Path]:
@@ -198,19 +225,37 @@ def _convergence_figure(spec, view, rows, bound, stem) -> list[Path]:
     ax[0, 1].legend(fontsize=8)
     n = int(laps[-1])
     budget = min(PAPER_BUDGET, n)
-    for key, lab, mk in (("first_12", f"{budget}-lap budget", "s"),
-                         ("first_all", f"{n}-lap budget", "o")):  # fmt: skip
+    for key, lab, mk in (
+        ("first_12", f"{budget}-lap budget", "s"),
+        ("first_all", f"{n}-lap budget", "o"),
+    ):
         y = [r[key] if r[key] is not None else np.nan for r in rows]
-        ax[0, 2].plot(mus, y, marker=mk, ls="-" if key == "first_all" else "none", ms=9 if
-                      key == "first_12" else 6, mfc="none" if key == "first_12" else None,
-                      color="k" if key == "first_12" else "C3", label=lab)  # fmt: skip
+        ax[0, 2].plot(
+            mus,
+            y,
+            marker=mk,
+            ls="-" if key == "first_all" else "none",
+            ms=9 if key == "first_12" else 6,
+            mfc="none" if key == "first_12" else None,
+            color="k" if key == "first_12" else "C3",
+            label=lab,
+        )
     none12 = [mu for mu, r in zip(mus, rows, strict=True) if r["first_12"] is None]
     if none12:
-        ax[0, 2].plot(none12, [budget + 0.5] * len(none12), "^", color="0.5", ms=7,
-                      label=f"none within {budget} laps")  # fmt: skip
+        ax[0, 2].plot(
+            none12,
+            [budget + 0.5] * len(none12),
+            "^",
+            color="0.5",
+            ms=7,
+            label=f"none within {budget} laps",
+        )
     ax[0, 2].axhline(budget + 0.5, color="0.5", ls=":", lw=1.0)
-    ax[0, 2].set(xlabel=r"friction coefficient $\mu$ (-)", ylabel="first drift lap",
-                 title="(c) first drift lap vs budget")  # fmt: skip
+    ax[0, 2].set(
+        xlabel=r"friction coefficient $\mu$ (-)",
+        ylabel="first drift lap",
+        title="(c) first drift lap vs budget",
+    )
     ax[0, 2].legend(fontsize=8)
     for a in ax.ravel():
         a.grid(alpha=0.3)
@@ -221,8 +266,7 @@ def _convergence_figure(spec, view, rows, bound, stem) -> list[Path]:
 def _profile_figure(spec, view, profiles, stem) -> list[Path]:
     """Speed along the lap, learned last lap over the minimum-time lap, per friction."""
     mus = [m for m in view.coords["mu"] if float(m) in profiles]
-    fig, ax = figure(len(mus), 1, figsize=(13.0, 2.3 * len(mus) + 0.8), sharex=True,
-                     sharey=True)  # fmt: skip
+    fig, ax = figure(len(mus), 1, figsize=(13.0, 2.3 * len(mus) + 0.8), sharex=True, sharey=True)
     last = int(view.last_idx.reshape(-1)[0]) if view.last_idx.size else -1
     for r, mu in enumerate(mus):
         i = int(np.flatnonzero(view.coords["mu"] == mu)[0])
@@ -235,14 +279,13 @@ def _profile_figure(spec, view, profiles, stem) -> list[Path]:
         a.plot(s_b, v_b, color="0.2", ls="--", lw=1.2, label="minimum-time lap")
         a.plot(s, v, color=f"C{i}", lw=1.4, label=f"learned, lap {int(view.laps[k])}")
         slow = np.interp(s, s_b, v_b) > v
-        a.fill_between(s, v, np.interp(s, s_b, v_b), where=slow, color=f"C{i}", alpha=0.15,
-                       lw=0)  # fmt: skip
+        a.fill_between(s, v, np.interp(s, s_b, v_b), where=slow, color=f"C{i}", alpha=0.15, lw=0)
         a.set_ylabel("v (m/s)")
-        a.set_title(f"mu {mu:g}: shaded where the learned lap is slower", loc="left",
-                    fontsize=9)  # fmt: skip
+        a.set_title(f"mu {mu:g}: shaded where the learned lap is slower", loc="left", fontsize=9)
         a.legend(fontsize=8, loc="lower right")
         a.grid(alpha=0.3)
     ax[-1, 0].set_xlabel("arc length s (m)")
-    fig.suptitle(title(spec, view, "Speed profile: last learned lap vs minimum-time lap"),
-                 fontsize=10)  # fmt: skip
+    fig.suptitle(
+        title(spec, view, "Speed profile: last learned lap vs minimum-time lap"), fontsize=10
+    )
     return save_fig(fig, stem)

@@ -60,8 +60,9 @@ def bound_line(ds) -> str:
     if bound is None or not math.isfinite(bound):
         return f"minimum-time lap: {note or 'not computed'}"
     done = ds["lap_time"].values[np.isfinite(ds["lap_time"].values)]
-    best = (f"; best lap {done.min():.2f} s = {done.min() / bound:.3f} x the bound"
-            if done.size else "")  # fmt: skip
+    best = (
+        f"; best lap {done.min():.2f} s = {done.min() / bound:.3f} x the bound" if done.size else ""
+    )
     return f"minimum-time lap: {bound:.2f} s ({note}){best}"
 
 

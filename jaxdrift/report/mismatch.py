@@ -13,5 +13,13 @@ from jaxdrift.report.grid import write_grid
 
 
 def write(spec, ds, out: Path) -> list[Path]:
-    return write_grid(spec, ds, out, "mismatch", "Friction mismatch (road mu vs model mu)",
-                      "plant.mu", "model.mu", diagonal=True)  # fmt: skip
+    return write_grid(
+        spec,
+        ds,
+        out,
+        "mismatch",
+        "Friction mismatch (road mu vs model mu)",
+        "plant.mu",
+        "model.mu",
+        diagonal=True,
+    )

@@ -33,9 +33,13 @@ def write(spec, ds, out: Path) -> list[Path]:
         view = StudyView(sub, spec)
         fixed = fixed_values(sub, view.dims)
         rows = summary_rows(view)
-        t = Table(f"Friction grid results{paren(fixed)}",
-                  header(spec, view, fixed), dim_cols(view) + SUMMARY_COLS, rows,
-                  [DEFINITIONS])  # fmt: skip
+        t = Table(
+            f"Friction grid results{paren(fixed)}",
+            header(spec, view, fixed),
+            dim_cols(view) + SUMMARY_COLS,
+            rows,
+            [DEFINITIONS],
+        )
         paths += t.write(out / f"mu_grid_results{suffix}")
         paths += save_fig(_mu_grid_metrics(spec, view, fixed), out / f"fig_mu_grid{suffix}")
         paths += _mu_grid_thresholds(spec, view, fixed, out, suffix)
@@ -49,8 +53,9 @@ def _mu_grid_metrics(spec, view, fixed):
     n_laps = int(view.laps[-1])
     xl = r"friction coefficient $\mu$ (-)"
     if len(view.dims) == 1:
-        plot_first_drift_line(mu, view.first, n_laps, ax=ax[0, 0], xlabel=xl,
-                                title="(a) first drift lap")  # fmt: skip
+        plot_first_drift_line(
+            mu, view.first, n_laps, ax=ax[0, 0], xlabel=xl, title="(a) first drift lap"
+        )
         plot_metric_line(
             mu,
             view.final_time,
@@ -60,20 +65,42 @@ def _mu_grid_metrics(spec, view, fixed):
             ylabel="final recoverable lap time (s)",
             title="(b) final lap time",
         )
-        plot_metric_line(mu, view.final_rho, ax=ax[1, 0], xlabel=xl, events=view.final_event,
-                           ylabel=r"final-lap max $\rho_r$ (-)", threshold=nom["rho_th"],
-                           threshold_label=rf"$\rho_{{\rm th}}$ = {nom['rho_th']:g}",
-                           title=r"(c) final-lap peak rear utilisation")  # fmt: skip
-        plot_metric_line(mu, view.final_beta, ax=ax[1, 1], xlabel=xl, events=view.final_event,
-                           ylabel=r"final-lap max $|\beta|$ (deg)", threshold=nom["beta_th_deg"],
-                           threshold_label=rf"$\beta_{{\rm th}}$ = {nom['beta_th_deg']:g}$^\circ$",
-                           title=r"(d) final-lap peak sideslip")  # fmt: skip
+        plot_metric_line(
+            mu,
+            view.final_rho,
+            ax=ax[1, 0],
+            xlabel=xl,
+            events=view.final_event,
+            ylabel=r"final-lap max $\rho_r$ (-)",
+            threshold=nom["rho_th"],
+            threshold_label=rf"$\rho_{{\rm th}}$ = {nom['rho_th']:g}",
+            title=r"(c) final-lap peak rear utilisation",
+        )
+        plot_metric_line(
+            mu,
+            view.final_beta,
+            ax=ax[1, 1],
+            xlabel=xl,
+            events=view.final_event,
+            ylabel=r"final-lap max $|\beta|$ (deg)",
+            threshold=nom["beta_th_deg"],
+            threshold_label=rf"$\beta_{{\rm th}}$ = {nom['beta_th_deg']:g}$^\circ$",
+            title=r"(d) final-lap peak sideslip",
+        )
     else:
         d2 = view.dims[1]
         y = np.asarray(view.coords[d2], dtype=float)
         lo = int(view.first[view.first > 0].min()) if np.any(view.first > 0) else n_laps
-        plot_first_drift_map(mu, y, view.first, (lo, n_laps), ax=ax[0, 0], xlabel=xl,
-                               ylabel=dim_label(d2), title="(a) first drift lap")  # fmt: skip
+        plot_first_drift_map(
+            mu,
+            y,
+            view.first,
+            (lo, n_laps),
+            ax=ax[0, 0],
+            xlabel=xl,
+            ylabel=dim_label(d2),
+            title="(a) first drift lap",
+        )
         for a, Z, lab, t in (
             (ax[0, 1], view.final_time, "final lap time (s)", "(b)"),
             (ax[1, 0], view.final_rho, r"final-lap max $\rho_r$ (-)", "(c)"),
@@ -107,16 +134,25 @@ def _mu_grid_thresholds(spec, view, fixed, out, suffix) -> list[Path]:
     n_inst = int(np.prod(view.shape))
     drifts = (first > 0).reshape(*first.shape[:4], n_inst)
     frac = drifts.mean(axis=-1)  # (n_b, n_r, n_rho, n_td)
-    mu = np.broadcast_to(np.asarray(view.coords["mu"], float).reshape(
-        (-1,) + (1,) * (len(view.shape) - 1)), view.shape).reshape(-1)  # fmt: skip
+    mu = np.broadcast_to(
+        np.asarray(view.coords["mu"], float).reshape((-1,) + (1,) * (len(view.shape) - 1)),
+        view.shape,
+    ).reshape(-1)
     mu_top = np.where(drifts, mu, -np.inf).max(axis=-1)
     mu_top = np.where(np.isfinite(mu_top), mu_top, np.nan)
     rows = [["beta_th_deg", "r_th", "rho_th", "t_d", "fraction_drifting", "largest_mu_drifting"]]
     for ib, irr, ih, it in np.ndindex(*frac.shape):
         top = mu_top[ib, irr, ih, it]
-        rows.append([f"{b[ib]:g}", f"{r[irr]:g}", f"{rho[ih]:g}", f"{td[it]:g}",
-                     round(float(frac[ib, irr, ih, it]), 6),
-                     "" if np.isnan(top) else f"{top:g}"])  # fmt: skip
+        rows.append(
+            [
+                f"{b[ib]:g}",
+                f"{r[irr]:g}",
+                f"{rho[ih]:g}",
+                f"{td[it]:g}",
+                round(float(frac[ib, irr, ih, it]), 6),
+                "" if np.isnan(top) else f"{top:g}",
+            ]
+        )
     paths = [store.save_text(csv_text(rows), out / f"mu_grid_thresholds{suffix}.csv")]
     fig, ax = figure(1, 2, figsize=(12.5, 5.0))
     nominal = (nom["beta_th_deg"], nom["rho_th"])
@@ -136,10 +172,28 @@ def _mu_grid_thresholds(spec, view, fixed, out, suffix) -> list[Path]:
         fmt="{:.0%}",
         title=f"(a) drifting instances; {held}",
     )
-    plot_value_map(b, rho, mu_top[:, ir, :, itd], ax=ax[0, 1], xlabel=bt, ylabel=rt,
-                     clabel=r"largest $\mu$ with a drift lap (-)", cmap=MAP, nominal=nominal,
-                     fmt="{:.2f}", title=f"(b) drift boundary in $\\mu$; {held}")  # fmt: skip
-    fig.suptitle(title(spec, view, f"Friction grid relabelled over {len(b)} x {len(r)} x "
-                        f"{len(rho)} x {len(td)} thresholds", fixed), fontsize=10)  # fmt: skip
+    plot_value_map(
+        b,
+        rho,
+        mu_top[:, ir, :, itd],
+        ax=ax[0, 1],
+        xlabel=bt,
+        ylabel=rt,
+        clabel=r"largest $\mu$ with a drift lap (-)",
+        cmap=MAP,
+        nominal=nominal,
+        fmt="{:.2f}",
+        title=f"(b) drift boundary in $\\mu$; {held}",
+    )
+    fig.suptitle(
+        title(
+            spec,
+            view,
+            f"Friction grid relabelled over {len(b)} x {len(r)} x "
+            f"{len(rho)} x {len(td)} thresholds",
+            fixed,
+        ),
+        fontsize=10,
+    )
     paths += save_fig(fig, out / f"fig_mu_grid_thresholds{suffix}")
     return paths

@@ -12,8 +12,10 @@ def _instance_labels(view) -> list[str]:
     varying = [d for d in view.dims if view.ds.sizes[d] > 1] or view.dims
     labels = []
     for _, vals in view.instances():
-        bits = [f"{d}={vals[d]:g}" if isinstance(vals[d], float | np.floating) else
-                f"{d}={vals[d]}" for d in varying]  # fmt: skip
+        bits = [
+            f"{d}={vals[d]:g}" if isinstance(vals[d], float | np.floating) else f"{d}={vals[d]}"
+            for d in varying
+        ]
         labels.append(", ".join(bits))
     return labels
 
@@ -101,17 +103,31 @@ def _boundary_figure(view, spec):
     rows = min(max(n, 3), 40)
     fig, ax = figure(1, panels, figsize=(5.4 * panels, max(4.6, 1.8 + 0.28 * rows)))
     labels = np.array(_boundary_labels(view, spec))
-    plot_event_raster(view.flat(view.events), view.laps, labels, ax=ax[0, 0],
-                      title="(a) lap events at the nominal thresholds")  # fmt: skip
+    plot_event_raster(
+        view.flat(view.events),
+        view.laps,
+        labels,
+        ax=ax[0, 0],
+        title="(a) lap events at the nominal thresholds",
+    )
     first = boundary_axes(spec)[0].name
-    lap_panels(view, ax[0, 1 : 1 + k], labels, values=np.asarray(ds[first].values, float),
-               value_label=dim_label(first, ds), letters="bc")  # fmt: skip
+    lap_panels(
+        view,
+        ax[0, 1 : 1 + k],
+        labels,
+        values=np.asarray(ds[first].values, float),
+        value_label=dim_label(first, ds),
+        letters="bc",
+    )
     if not band:
         draw(spec, ds, list(ax[0, 1 + k :]))
     what = "instances" if band else "points"
-    fig.suptitle(f"Boundary study {spec.name}: {n} {what} in {rounds} round"
-                 f"{'s' * (rounds != 1)}, {len(learners)} learner"
-                 f"{'s' * (len(learners) != 1)}", fontsize=10)  # fmt: skip
+    fig.suptitle(
+        f"Boundary study {spec.name}: {n} {what} in {rounds} round"
+        f"{'s' * (rounds != 1)}, {len(learners)} learner"
+        f"{'s' * (len(learners) != 1)}",
+        fontsize=10,
+    )
     return fig
 
 
@@ -133,16 +149,24 @@ def _study_figure(view):
     # lap label and the three panels read as one line of text.
     k = 2 if bound_panel_wanted(view) else 1  # lap-time panels
     fig, ax = figure(1, k + 1, figsize=(16.0 if k == 2 else 11.0, max(4.6, 1.8 + 0.28 * rows)))
-    plot_event_raster(view.flat(view.events), view.laps, labels, ax=ax[0, 0], ylabel=heading,
-                      title="(a) lap events at the nominal thresholds")  # fmt: skip
+    plot_event_raster(
+        view.flat(view.events),
+        view.laps,
+        labels,
+        ax=ax[0, 0],
+        ylabel=heading,
+        title="(a) lap events at the nominal thresholds",
+    )
     d0 = view.dims[0]
     first = np.asarray(view.coords[d0])
     values = None
     if np.issubdtype(first.dtype, np.number):  # colours past 8 cases: the first swept value
-        values = view.flat(np.broadcast_to(first.reshape((-1,) + (1,) * (len(view.dims) - 1)),
-                                           view.shape))  # fmt: skip
-    lap_panels(view, ax[0, 1:], labels, values=values, value_label=dim_label(d0, view.ds),
-               letters="bc")  # fmt: skip
+        values = view.flat(
+            np.broadcast_to(first.reshape((-1,) + (1,) * (len(view.dims) - 1)), view.shape)
+        )
+    lap_panels(
+        view, ax[0, 1:], labels, values=values, value_label=dim_label(d0, view.ds), letters="bc"
+    )
     fig.suptitle(view.ds.attrs.get("title", ""), fontsize=10)
     return fig
 

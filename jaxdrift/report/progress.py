@@ -77,10 +77,21 @@ class LapProgress:
       file, clock: where the bar is drawn (default stderr) and the time it measures by.
     """
 
-    def __init__(self, total: int, desc: str, weights=None, instances: int = 1, compiled=None,
-                 steps=None, lap_steps: float | None = None, waiting: str = "compiling",
-                 stalled: str = "compiling", tick_s: float = 1.0, file=None,
-                 clock=time.perf_counter):  # fmt: skip
+    def __init__(
+        self,
+        total: int,
+        desc: str,
+        weights=None,
+        instances: int = 1,
+        compiled=None,
+        steps=None,
+        lap_steps: float | None = None,
+        waiting: str = "compiling",
+        stalled: str = "compiling",
+        tick_s: float = 1.0,
+        file=None,
+        clock=time.perf_counter,
+    ):
         self.total = int(total)
         self.instances = max(int(instances), 1)
         laps = max(self.total // self.instances, 1)
@@ -103,8 +114,9 @@ class LapProgress:
         self._stalled = False
         self._lock = threading.Lock()
         self.closed = False
-        self.bar = bar_class(file)(total=self.total, desc=desc, bar_format=_FORMAT, file=file,
-                                   postfix=waiting)  # fmt: skip
+        self.bar = bar_class(file)(
+            total=self.total, desc=desc, bar_format=_FORMAT, file=file, postfix=waiting
+        )
         self.bar.set_postfix_str(waiting, refresh=True)
         self._stop = threading.Event()
         self._ticker = threading.Thread(target=self._tick, args=(tick_s,), daemon=True)
@@ -181,8 +193,9 @@ class LapProgress:
             self._moved = (self._active, f)
         active, at = self._moved
         rate = active / (at - f0)
-        after = next((c / self._cum[-1] for c in self._cum[1:] if c / self._cum[-1] > at + 1e-12),
-                     1.0)  # fmt: skip
+        after = next(
+            (c / self._cum[-1] for c in self._cum[1:] if c / self._cum[-1] > at + 1e-12), 1.0
+        )
         return max(rate * (1.0 - at) - (self._active - active), rate * (1.0 - after))
 
     def _account(self, now: float) -> bool:
@@ -240,8 +253,9 @@ class LapProgress:
                 return
             self.closed = True
             self._stop.set()
-            self.bar.set_postfix_str("done" if self.bar.n >= self.total else "stopped",
-                                     refresh=False)  # fmt: skip
+            self.bar.set_postfix_str(
+                "done" if self.bar.n >= self.total else "stopped", refresh=False
+            )
             self.bar.close()
 
 

@@ -46,15 +46,17 @@ def definitions(view) -> str:
     k = int(ds.sizes[REPLICATE])
     field = ds.attrs.get("perturbation_field", "?")
     size, seed = ds.attrs.get("perturbation_size", float("nan")), ds.attrs.get("perturbation_seed")
-    return (f"{k} replicates per cell: replicate 0 runs the cell as it is, replicate k > 0 with "
-            f"{field} x (1 + {float(size):g} z_k), z_k standard normals of seed {seed}, the same "
-            f"z_k at every cell (perturbation_z in results.nc). A replicate answers 1 where an "
-            f"accepted lap drifts within {laps} laps, 0 where it completed without failure and "
-            "did not, and not at all where it failed first; drift_probability is the fraction "
-            "of the answering replicates that drift, with its 95 % Wilson score interval "
-            f"(lower, upper); 'interval holds {DECISION:g}' marks cells the replicates do not "
-            "decide. The first drift lap is over the replicates that drift; the lap time is "
-            "that of the final recoverable lap (mean and sample standard deviation).")  # fmt: skip
+    return (
+        f"{k} replicates per cell: replicate 0 runs the cell as it is, replicate k > 0 with "
+        f"{field} x (1 + {float(size):g} z_k), z_k standard normals of seed {seed}, the same "
+        f"z_k at every cell (perturbation_z in results.nc). A replicate answers 1 where an "
+        f"accepted lap drifts within {laps} laps, 0 where it completed without failure and "
+        "did not, and not at all where it failed first; drift_probability is the fraction "
+        "of the answering replicates that drift, with its 95 % Wilson score interval "
+        f"(lower, upper); 'interval holds {DECISION:g}' marks cells the replicates do not "
+        "decide. The first drift lap is over the replicates that drift; the lap time is "
+        "that of the final recoverable lap (mean and sample standard deviation)."
+    )
 
 
 def rows(view) -> list[dict]:
@@ -62,9 +64,15 @@ def rows(view) -> list[dict]:
     got = view.replicates
     out = []
     for idx, vals in view.cells():
-        row = {d: (float(v) if isinstance(v, float | np.floating | int | np.integer)
-                   and not isinstance(v, bool | np.bool_) else str(v))
-               for d, v in vals.items()}  # fmt: skip
+        row = {
+            d: (
+                float(v)
+                if isinstance(v, float | np.floating | int | np.integer)
+                and not isinstance(v, bool | np.bool_)
+                else str(v)
+            )
+            for d, v in vals.items()
+        }
         for key, _, fmt in COLS:
             if key == "undecided":
                 row[key] = "yes" if bool(got["drift_undecided"][idx]) else ""
@@ -82,8 +90,9 @@ def columns(view) -> list:
 
 
 def table(spec, view, fixed="", title_text="Drift probability over replicates") -> Table:
-    return Table(title_text, header(spec, view, fixed), columns(view), rows(view),
-                 [definitions(view)])  # fmt: skip
+    return Table(
+        title_text, header(spec, view, fixed), columns(view), rows(view), [definitions(view)]
+    )
 
 
 def text(spec, ds) -> str:
@@ -116,22 +125,39 @@ def probability_figure(spec, view, fixed=""):
         order = [view.cell_dims.index(d) for d in (x, y)]
         rest = [i for i in range(len(view.cell_dims)) if i not in order]
         pick = lambda k: np.transpose(got[k], order + rest)[(...,) + (0,) * len(rest)]  # noqa: E731
-        plot_probability_map(view.coords[x], view.coords[y], pick("drift_probability"),
-                             pick("drift_probability_lower"), pick("drift_probability_upper"),
-                             ax=a, xlabel=dim_label(x, view.ds), ylabel=dim_label(y, view.ds),
-                             decision=DECISION)  # fmt: skip
+        plot_probability_map(
+            view.coords[x],
+            view.coords[y],
+            pick("drift_probability"),
+            pick("drift_probability_lower"),
+            pick("drift_probability_upper"),
+            ax=a,
+            xlabel=dim_label(x, view.ds),
+            ylabel=dim_label(y, view.ds),
+            decision=DECISION,
+        )
     elif varying:
         x = varying[0]
         j = view.cell_dims.index(x)
         pick = lambda k: np.moveaxis(got[k], j, 0).reshape(got[k].shape[j], -1)[:, 0]  # noqa: E731
-        plot_probability_curve(view.coords[x], pick("drift_probability"),
-                               pick("drift_probability_lower"), pick("drift_probability_upper"),
-                               ax=a, xlabel=dim_label(x, view.ds), decision=DECISION)  # fmt: skip
+        plot_probability_curve(
+            view.coords[x],
+            pick("drift_probability"),
+            pick("drift_probability_lower"),
+            pick("drift_probability_upper"),
+            ax=a,
+            xlabel=dim_label(x, view.ds),
+            decision=DECISION,
+        )
     else:  # one cell: its probability as one point
-        plot_probability_curve(np.array(["this cell"]), np.ravel(got["drift_probability"])[:1],
-                               np.ravel(got["drift_probability_lower"])[:1],
-                               np.ravel(got["drift_probability_upper"])[:1], ax=a,
-                               decision=DECISION)  # fmt: skip
+        plot_probability_curve(
+            np.array(["this cell"]),
+            np.ravel(got["drift_probability"])[:1],
+            np.ravel(got["drift_probability_lower"])[:1],
+            np.ravel(got["drift_probability_upper"])[:1],
+            ax=a,
+            decision=DECISION,
+        )
     fig.suptitle(title(spec, view, what, fixed), fontsize=10)
     return fig
 
@@ -142,10 +168,12 @@ def write(spec, ds, out: Path, stem: str = "replicates_summary") -> list[Path]:
     view = StudyView(ds, spec)
     paths = table(spec, view).write(out / stem)
     dims = [d for d in swept_dims(ds, spec.sweep) if d != REPLICATE]
-    for suffix, sub in itertools.islice(split(spec, ds, dims[0] if dims else None, keep=2),
-                                        MAPS_MAX):  # fmt: skip
+    for suffix, sub in itertools.islice(
+        split(spec, ds, dims[0] if dims else None, keep=2), MAPS_MAX
+    ):
         sub_view = StudyView(sub, spec)
         fixed = fixed_values(sub, sub_view.dims)
-        paths += save_fig(probability_figure(spec, sub_view, fixed),
-                          out / f"fig_drift_probability{suffix}")  # fmt: skip
+        paths += save_fig(
+            probability_figure(spec, sub_view, fixed), out / f"fig_drift_probability{suffix}"
+        )
     return paths

@@ -31,10 +31,18 @@ _SIDECAR = ("sample_x", "factor_value", "output_value", "output_units", "output_
 
 def _columns(method: str, second: bool) -> list:
     if method == "morris":
-        return [("mu_star", "mu*", ".4g"), ("mu_star_conf", "mu* +-", ".2g"),
-                ("mu_signed", "mu", ".4g"), ("sigma", "sigma", ".4g")]  # fmt: skip
-    return [("S1", "S1", ".3f"), ("S1_conf", "S1 +-", ".2g"), ("ST", "ST", ".3f"),
-            ("ST_conf", "ST +-", ".2g")]  # fmt: skip
+        return [
+            ("mu_star", "mu*", ".4g"),
+            ("mu_star_conf", "mu* +-", ".2g"),
+            ("mu_signed", "mu", ".4g"),
+            ("sigma", "sigma", ".4g"),
+        ]
+    return [
+        ("S1", "S1", ".3f"),
+        ("S1_conf", "S1 +-", ".2g"),
+        ("ST", "ST", ".3f"),
+        ("ST_conf", "ST +-", ".2g"),
+    ]
 
 
 def index_rows(spec, ds) -> list[dict]:
@@ -78,8 +86,12 @@ def table(spec, ds) -> Table:
     method = spec.sensitivity["method"]
     cols = [("output", "output", ""), ("factor", "factor", ""), ("rank", "rank", "d")]
     cols += _columns(method, False)
-    cols += [("low", "low", ".4g"), ("high", "high", ".4g"), ("scale", "scale", ""),
-             ("groups_used", "groups", "d")]  # fmt: skip
+    cols += [
+        ("low", "low", ".4g"),
+        ("high", "high", ".4g"),
+        ("scale", "scale", ""),
+        ("groups_used", "groups", "d"),
+    ]
     notes = [
         f"{o}: {n}"
         for o, n in zip(ds["output"].values.tolist(), ds["index_note"].values.tolist(), strict=True)
@@ -90,8 +102,9 @@ def table(spec, ds) -> Table:
             "mu* and mu: change of the output per whole range of the factor (a log "
             "factor: per whole range of its log10); sigma: the effects' spread"
         )
-    return Table(f"Global sensitivity: {spec.name}", header(spec, ds), cols,
-                 index_rows(spec, ds), notes)  # fmt: skip
+    return Table(
+        f"Global sensitivity: {spec.name}", header(spec, ds), cols, index_rows(spec, ds), notes
+    )
 
 
 def samples_csv(ds) -> str:
@@ -99,8 +112,11 @@ def samples_csv(ds) -> str:
     rows = [["sample", "group", *factors, *outs]]
     fv, ov = ds["factor_value"].values, ds["output_value"].values
     for i in range(ds.sizes["sample"]):
-        rows.append([i, int(ds["group"].values[i])] + [f"{v:.15g}" for v in fv[i]]
-                    + ["" if not np.isfinite(v) else f"{v:.15g}" for v in ov[i]])  # fmt: skip
+        rows.append(
+            [i, int(ds["group"].values[i])]
+            + [f"{v:.15g}" for v in fv[i]]
+            + ["" if not np.isfinite(v) else f"{v:.15g}" for v in ov[i]]
+        )
     return csv_text(rows)
 
 
@@ -108,8 +124,9 @@ def sidecar(ds):
     """The design, outputs and indices without the trajectories (the study's attrs kept)."""
     keep = [v for v in _SIDECAR if v in ds]
     small = ds[keep]
-    return small.drop_vars([c for c in small.coords if "step" in small[c].dims
-                            or "lap" in small[c].dims])  # fmt: skip
+    return small.drop_vars(
+        [c for c in small.coords if "step" in small[c].dims or "lap" in small[c].dims]
+    )
 
 
 def runs(ds):
@@ -131,8 +148,7 @@ def draw(spec, ds):
     for k, o in enumerate(outs):
         ax = axes[k // ncols, k % ncols]
         sub = ds.sel(output=o)
-        order = np.argsort(-np.nan_to_num(sub[RANK_BY[method]].values, nan=-np.inf),
-                           kind="stable")  # fmt: skip
+        order = np.argsort(-np.nan_to_num(sub[RANK_BY[method]].values, nan=-np.inf), kind="stable")
         names = [ds["factor"].values[j] for j in order]
         if method == "morris":
             series = [("mu*", sub["mu_star"].values[order], sub["mu_star_conf"].values[order])]
@@ -150,9 +166,11 @@ def draw(spec, ds):
     for k in range(len(outs), nrows * ncols):
         axes[k // ncols, k % ncols].set_visible(False)
     conf = spec.sensitivity["confidence"]
-    fig.suptitle(f"{spec.name}: {method} indices on {spec.track}, {spec.laps} laps "
-                 f"({ds.sizes['sample']} instances; bars: {conf:.0%} intervals)",
-                 fontsize=11)  # fmt: skip
+    fig.suptitle(
+        f"{spec.name}: {method} indices on {spec.track}, {spec.laps} laps "
+        f"({ds.sizes['sample']} instances; bars: {conf:.0%} intervals)",
+        fontsize=11,
+    )
     return fig
 
 
@@ -170,8 +188,10 @@ def summary_text(spec, ds) -> str:
 
 def write(spec, ds, out: Path) -> list[Path]:
     if "output_value" not in ds or not spec.sensitivity:
-        raise ValueError("kind = 'sensitivity' reads a sensitivity study's results (dims "
-                         "sample, output, factor): run the study first")  # fmt: skip
+        raise ValueError(
+            "kind = 'sensitivity' reads a sensitivity study's results (dims "
+            "sample, output, factor): run the study first"
+        )
     out = Path(out)
     paths = table(spec, ds).write(out / "sensitivity")
     paths.append(store.save_text(samples_csv(ds), out / "sensitivity_samples.csv"))

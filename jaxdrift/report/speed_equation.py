@@ -22,8 +22,10 @@ def cell_at(view, dims: tuple[str, ...], kind: str):
     refused (its cells would be left out of the tables)."""
     extra = [d for d in view.dims if d not in dims and view.ds.sizes[d] > 1]
     if extra:
-        raise ValueError(f"{kind}: {extra[0]} is swept ({view.ds.sizes[extra[0]]} values); "
-                         f"allowed swept dims: {', '.join(dims)}")  # fmt: skip
+        raise ValueError(
+            f"{kind}: {extra[0]} is swept ({view.ds.sizes[extra[0]]} values); "
+            f"allowed swept dims: {', '.join(dims)}"
+        )
 
     def at(*pos):
         named = dict(zip(dims, pos, strict=True))
@@ -45,12 +47,20 @@ def write(spec, ds, out: Path) -> list[Path]:
         for j, exact in enumerate(eqs):
             c = at(i, j)
             f = int(m["first"][c])
-            rows.append({"mu": fmt_value(mu), "eq": "exact" if exact else "paper (v_dot = a_x)",
-                         "time": float(m["final_time"][c]), "first": f if f > 0 else None,
-                         "t_bound": float(m["t_bound"][c]), "ratio": float(m["ratio"][c]),
-                         "beta": float(m["beta"][c]), "rho": float(m["rho"][c]),
-                         "rejected": int(m["rejected"][c]),
-                         "failure": str(m["failure"][c])})  # fmt: skip
+            rows.append(
+                {
+                    "mu": fmt_value(mu),
+                    "eq": "exact" if exact else "paper (v_dot = a_x)",
+                    "time": float(m["final_time"][c]),
+                    "first": f if f > 0 else None,
+                    "t_bound": float(m["t_bound"][c]),
+                    "ratio": float(m["ratio"][c]),
+                    "beta": float(m["beta"][c]),
+                    "rho": float(m["rho"][c]),
+                    "rejected": int(m["rejected"][c]),
+                    "failure": str(m["failure"][c]),
+                }
+            )
     cols = [("mu", "mu", ""), ("eq", "speed equation", ""), ("time", "last-lap time (s)", ".2f"),
             ("t_bound", "bound (s)", ".2f"), ("ratio", "time / bound", ".2f"),
             ("first", "first drift lap", "d"), ("beta", "max |beta| (deg)", ".1f"),
@@ -63,11 +73,21 @@ def write(spec, ds, out: Path) -> list[Path]:
     colors = [f"C{i}" for i in range(len(mus))]
     for i, mu in enumerate(mus):
         for j, exact in enumerate(eqs):
-            ax[0, 0].plot(view.laps, lt[at(i, j)], ls="-" if exact else "--", marker="o",
-                          ms=3, color=colors[i], label=f"mu {fmt_value(mu)}, "
-                          f"{'exact' if exact else 'paper'}")  # fmt: skip
-            ax[0, 1].plot(view.laps, view.lap_var("max_abs_beta_deg")[at(i, j)],
-                          ls="-" if exact else "--", color=colors[i])  # fmt: skip
+            ax[0, 0].plot(
+                view.laps,
+                lt[at(i, j)],
+                ls="-" if exact else "--",
+                marker="o",
+                ms=3,
+                color=colors[i],
+                label=f"mu {fmt_value(mu)}, {'exact' if exact else 'paper'}",
+            )
+            ax[0, 1].plot(
+                view.laps,
+                view.lap_var("max_abs_beta_deg")[at(i, j)],
+                ls="-" if exact else "--",
+                color=colors[i],
+            )
     ax[0, 0].set(xlabel="lap", ylabel="lap time (s)", title="(a) lap time")
     ax[0, 1].set(xlabel="lap", ylabel="max |beta| (deg)", title="(b) peak sideslip")
     ax[0, 0].legend(fontsize=7, ncol=2)

@@ -49,8 +49,10 @@ def summary_text(spec, ds) -> str:
     # drift lap when nothing drifts) reads as a different table. Only the bound's columns
     # go when no bound was asked for any instance (--no-bound): a failed one stays, saying so.
     bound_cols = {"t_bound", "ratio"}
-    no_bound = all(Table._missing(r.get("t_bound")) and not str(
-        r.get("bound_status", "")).startswith(FAILED) for r in rows)  # fmt: skip
+    no_bound = all(
+        Table._missing(r.get("t_bound")) and not str(r.get("bound_status", "")).startswith(FAILED)
+        for r in rows
+    )
     cols = [c for c in dim_cols(view) + SUMMARY_COLS if not (no_bound and c[0] in bound_cols)]
     cells = [[cell_text(r, k, f) for k, _, f in cols] for r in rows[:SUMMARY_ROWS_SHOWN]]
     text = plain_table([h for _, h, _ in cols], cells, [">" if f else "<" for *_, f in cols])
@@ -79,9 +81,21 @@ def tidy_laps_csv(spec, ds) -> str:
     w = csv.writer(buf, lineterminator="\n")
     bound = instance_bounds(view)
     status = instance_bound_status(view)
-    w.writerow([*view.dims, "lap", "lap_time_s", "max_abs_beta_deg", "max_rho_r", "event",
-                "accepted", "first_drift_lap", "lap_time_bound_s", "bound_status",
-                "bound_ratio"])  # fmt: skip
+    w.writerow(
+        [
+            *view.dims,
+            "lap",
+            "lap_time_s",
+            "max_abs_beta_deg",
+            "max_rho_r",
+            "event",
+            "accepted",
+            "first_drift_lap",
+            "lap_time_bound_s",
+            "bound_status",
+            "bound_ratio",
+        ]
+    )
     for idx, vals in view.instances():
         first = int(view.first[idx])
         # the status says why a bound is empty; without one the result asked for none
@@ -91,11 +105,19 @@ def tidy_laps_csv(spec, ds) -> str:
             if not view.driven[idx][j]:
                 continue
             t = float(values["lap_time"][idx][j])
-            w.writerow([*(fmt_value(vals[d]) for d in view.dims), int(lap),
-                        *(f"{float(values[k][idx][j]):.6f}" for k in values),
-                        str(view.events[idx][j]), int(bool(view.accepted[idx][j])),
-                        first if first > 0 else "", _number(b), why,
-                        _number(t / b if np.isfinite(b) else float("nan"))])  # fmt: skip
+            w.writerow(
+                [
+                    *(fmt_value(vals[d]) for d in view.dims),
+                    int(lap),
+                    *(f"{float(values[k][idx][j]):.6f}" for k in values),
+                    str(view.events[idx][j]),
+                    int(bool(view.accepted[idx][j])),
+                    first if first > 0 else "",
+                    _number(b),
+                    why,
+                    _number(t / b if np.isfinite(b) else float("nan")),
+                ]
+            )
     return buf.getvalue()
 
 
@@ -139,23 +161,39 @@ def _write_splits(spec, ds, out: Path, summary: bool = True) -> list[Path]:
         lt, rho = view.lap_var("lap_time"), view.lap_var("max_rho_r")
         for idx, vals in view.instances():
             for j, lap in enumerate(view.laps):
-                rows.append({**{d: fmt_value(v) for d, v in vals.items()}, "lap": int(lap),
-                             "time": float(lt[idx][j]), "rho": float(rho[idx][j]),
-                             "event": str(view.events[idx][j])})  # fmt: skip
-        cols = [(d, d, "") for d in view.dims] + [("lap", "lap", "d"), ("time", "lap time (s)",
-                ".2f"), ("rho", "max rho_r", ".3f"), ("event", "event", "")]  # fmt: skip
+                rows.append(
+                    {
+                        **{d: fmt_value(v) for d, v in vals.items()},
+                        "lap": int(lap),
+                        "time": float(lt[idx][j]),
+                        "rho": float(rho[idx][j]),
+                        "event": str(view.events[idx][j]),
+                    }
+                )
+        cols = [(d, d, "") for d in view.dims] + [
+            ("lap", "lap", "d"),
+            ("time", "lap time (s)", ".2f"),
+            ("rho", "max rho_r", ".3f"),
+            ("event", "event", ""),
+        ]
         paths += Table("Per-lap results", header(spec, view, fixed), cols, rows).write(
             out / f"sweep_laps{suffix}"
         )
         if summary:
-            table = Table("Summary", header(spec, view, fixed), dim_cols(view) + SUMMARY_COLS,
-                          summary_rows(view), [DEFINITIONS])  # fmt: skip
+            table = Table(
+                "Summary",
+                header(spec, view, fixed),
+                dim_cols(view) + SUMMARY_COLS,
+                summary_rows(view),
+                [DEFINITIONS],
+            )
             paths += table.write(out / f"sweep_summary{suffix}")
         if view.dims and not together:
             paths += save_fig(_figure(spec, view, fixed), out / f"fig_sweep_laps{suffix}")
             if view.n_instances > LINES_MAX:
-                paths += save_fig(_maps_figure(spec, view, fixed, lt, rho),
-                                  out / f"fig_sweep_maps{suffix}")  # fmt: skip
+                paths += save_fig(
+                    _maps_figure(spec, view, fixed, lt, rho), out / f"fig_sweep_maps{suffix}"
+                )
     return paths
 
 
@@ -193,8 +231,11 @@ def lap_panels(view, axes, labels, values=None, value_label="", letters="ab", le
     bound = view.flat(instance_bounds(view))
     status = instance_bound_status(view)
     status = view.flat(status) if status is not None else np.full(view.n_instances, "")
-    missing = [(labels[i], status[i] or NOT_COMPUTED) for i in range(view.n_instances)
-               if not np.isfinite(bound[i])]  # fmt: skip
+    missing = [
+        (labels[i], status[i] or NOT_COMPUTED)
+        for i in range(view.n_instances)
+        if not np.isfinite(bound[i])
+    ]
     if np.any(np.isfinite(bound)):
         ratio, t = lt / bound[:, None], f"({letters[1]}) time / bound"
         art["ratio"] = plot_laps_per_case(
@@ -209,9 +250,17 @@ def lap_panels(view, axes, labels, values=None, value_label="", letters="ab", le
         axes[1].axhline(1.0, color=THRESH, ls=":", lw=1.2)
         if missing:  # a case without its line is named, with why, not left out unseen
             art["missing"] = axes[1].text(
-                0.02, 0.02, missing_text(missing), transform=axes[1].transAxes, ha="left",
-                va="bottom", fontsize=7, color="0.25", zorder=10,
-                bbox={"facecolor": "white", "edgecolor": "0.7", "alpha": 0.9})  # fmt: skip
+                0.02,
+                0.02,
+                missing_text(missing),
+                transform=axes[1].transAxes,
+                ha="left",
+                va="bottom",
+                fontsize=7,
+                color="0.25",
+                zorder=10,
+                bbox={"facecolor": "white", "edgecolor": "0.7", "alpha": 0.9},
+            )
     else:  # an empty panel says why, rather than leaving the reader to guess
         axes[1].set_axis_off()
         failed = any(w.startswith(FAILED) for _, w in missing)
@@ -231,10 +280,15 @@ def lap_panels(view, axes, labels, values=None, value_label="", letters="ab", le
 def _legend(art, axes, legend_title):
     handles = art["time"]["handles"]
     if handles:
-        art["legend"] = axes[0].figure.legend(handles=handles, loc="outside lower center",
-                                              ncol=min(len(handles), 5), fontsize=7,
-                                              title=legend_title or None, title_fontsize=7,
-                                              frameon=False)  # fmt: skip
+        art["legend"] = axes[0].figure.legend(
+            handles=handles,
+            loc="outside lower center",
+            ncol=min(len(handles), 5),
+            fontsize=7,
+            title=legend_title or None,
+            title_fontsize=7,
+            frameon=False,
+        )
     return art
 
 
@@ -265,8 +319,9 @@ def instance_labels(view) -> tuple[list[str], str]:
     ``mu / lambda_x``): the names repeated in every row crowd out the rows."""
     varying = [d for d in view.dims if view.ds.sizes[d] > 1] or view.dims
     text = {d: case_labels(view.coords[d]) for d in varying}
-    labels = [" / ".join(text[d][idx[view.dims.index(d)]] for d in varying)
-              for idx, _ in view.instances()]  # fmt: skip
+    labels = [
+        " / ".join(text[d][idx[view.dims.index(d)]] for d in varying) for idx, _ in view.instances()
+    ]
     return labels, " / ".join(varying)
 
 
@@ -282,14 +337,26 @@ def _figure(spec, view, fixed):
     first = np.asarray(view.coords[d0])
     values = None
     if np.issubdtype(first.dtype, np.number):
-        values = view.flat(np.broadcast_to(first.reshape((-1,) + (1,) * (len(view.dims) - 1)),
-                                           view.shape))  # fmt: skip
+        values = view.flat(
+            np.broadcast_to(first.reshape((-1,) + (1,) * (len(view.dims) - 1)), view.shape)
+        )
     one = len(view.dims) == 1
-    lap_panels(view, ax[0, :k], labels, values=values, value_label=label,
-               legend_title=label if one else heading)  # fmt: skip
-    plot_event_raster(view.flat(view.events), view.laps, labels, ax=ax[0, k],
-                      ylabel=label if one else heading,
-                      title=f"({'abc'[k]}) lap events")  # fmt: skip
+    lap_panels(
+        view,
+        ax[0, :k],
+        labels,
+        values=values,
+        value_label=label,
+        legend_title=label if one else heading,
+    )
+    plot_event_raster(
+        view.flat(view.events),
+        view.laps,
+        labels,
+        ax=ax[0, k],
+        ylabel=label if one else heading,
+        title=f"({'abc'[k]}) lap events",
+    )
     what = f"Sweep over {', '.join(d for d in view.dims if view.ds.sizes[d] > 1) or d0}"
     fig.suptitle(title(spec, view, what, fixed), fontsize=10)
     return fig
@@ -302,13 +369,28 @@ def _maps_figure(spec, view, fixed, lt, rho):
     sel = np.isin(view.laps, view.learning_laps)
     fig, ax = figure(1, 3, figsize=(18.0, 4.8))
     label = dim_label(d0, view.ds)
-    plot_event_raster(view.events, view.laps, case_labels(yv), ax=ax[0, 0],
-                      ylabel=label, title="(a) lap events")  # fmt: skip
+    plot_event_raster(
+        view.events, view.laps, case_labels(yv), ax=ax[0, 0], ylabel=label, title="(a) lap events"
+    )
     ax[0, 0].invert_yaxis()  # the raster lists rows downwards; the maps' values go up
-    plot_lap_map(view.laps[sel], yv, lt[:, sel], ax=ax[0, 1], ylabel=label,
-                 clabel="lap time (s)", title="(b) lap time (learning laps)")  # fmt: skip
-    plot_lap_map(view.laps[sel], yv, rho[:, sel], ax=ax[0, 2], ylabel=label,
-                 cmap=FRACTION_MAP, clabel=r"max $\rho_r$ (-)",
-                 title=r"(c) peak rear utilisation (learning laps)")  # fmt: skip
+    plot_lap_map(
+        view.laps[sel],
+        yv,
+        lt[:, sel],
+        ax=ax[0, 1],
+        ylabel=label,
+        clabel="lap time (s)",
+        title="(b) lap time (learning laps)",
+    )
+    plot_lap_map(
+        view.laps[sel],
+        yv,
+        rho[:, sel],
+        ax=ax[0, 2],
+        ylabel=label,
+        cmap=FRACTION_MAP,
+        clabel=r"max $\rho_r$ (-)",
+        title=r"(c) peak rear utilisation (learning laps)",
+    )
     fig.suptitle(title(spec, view, f"Sweep over {d0}", fixed), fontsize=10)
     return fig

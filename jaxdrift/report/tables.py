@@ -19,11 +19,13 @@ SUMMARY_COLS = [("first", "first drift lap", "d"), ("final", "final recoverable 
                 ("rho", "max rho_r", ".3f"), ("vmax", "peak speed (m/s)", ".3f"),
                 ("n_drift", "drift laps", "d"), ("n_rejected", "rejected laps", "d"),
                 ("state", "final state", "")]  # fmt: skip
-DEFINITIONS = ("Final values are those of the final recoverable (last accepted) lap; the final "
-               "state is that of the last lap driven (Limit grip: max |beta| >= beta_th "
-               "without sustained joint criterion). The bound is the minimum-time lap of the "
-               "same plant on the same track (`jaxdrift bound`); where there is none its cell "
-               "says why (`failed: ...` or `not computed: ...`).")  # fmt: skip
+DEFINITIONS = (
+    "Final values are those of the final recoverable (last accepted) lap; the final "
+    "state is that of the last lap driven (Limit grip: max |beta| >= beta_th "
+    "without sustained joint criterion). The bound is the minimum-time lap of the "
+    "same plant on the same track (`jaxdrift bound`); where there is none its cell "
+    "says why (`failed: ...` or `not computed: ...`)."
+)
 # A row's bound status (jaxdrift.analysis.bound_status) stands in the bound's cell when
 # there is no number, and gets a column of its own in the CSV, whose bound column stays numeric.
 BOUND_KEY, STATUS_KEY = "t_bound", "bound_status"
@@ -67,8 +69,9 @@ class Table:
         from jaxdrift.analysis.bound_status import SOLVED, missing_note
 
         rows = [r for r in self.rows if r.get(STATUS_KEY, SOLVED) != SOLVED]
-        return missing_note([r[STATUS_KEY] for r in rows],
-                            [r.get("instance_name", "") for r in rows])  # fmt: skip
+        return missing_note(
+            [r[STATUS_KEY] for r in rows], [r.get("instance_name", "") for r in rows]
+        )
 
     def csv_columns(self) -> list:
         """The columns of the CSV: the table's, and the bound status beside its bound."""
@@ -85,13 +88,19 @@ class Table:
         w.writerow([h for _, h, _ in cols])
         for row in self.rows:
             vals = [row.get(k) for k, _, _ in cols]
-            w.writerow(["" if self._missing(v) else (round(v, 6) if isinstance(v, float) else v)
-                        for v in vals])  # fmt: skip
+            w.writerow(
+                [
+                    "" if self._missing(v) else (round(v, 6) if isinstance(v, float) else v)
+                    for v in vals
+                ]
+            )
         return buf.getvalue()
 
     def write(self, stem: Path) -> list[Path]:
-        return [store.save_text(self.markdown(), stem.with_suffix(".md")),
-                store.save_text(self.csv(), stem.with_suffix(".csv"))]  # fmt: skip
+        return [
+            store.save_text(self.markdown(), stem.with_suffix(".md")),
+            store.save_text(self.csv(), stem.with_suffix(".csv")),
+        ]
 
 
 def cell_text(row: dict, key: str, fmt: str) -> str:
@@ -180,16 +189,24 @@ def summary_rows(view) -> list[dict]:
     status = instance_bound_status(view)
     for idx, vals in view.instances():
         row = {d: (str(v) if _is_word(v) or d == "method" else float(v)) for d, v in vals.items()}
-        row.update(first=lap_or_none(view.first[idx]), final=lap_or_none(view.final_lap[idx]),
-                   time=float(view.final_time[idx]), t_bound=float(bound[idx]),
-                   ratio=float(view.final_time[idx]) / float(bound[idx]),
-                   beta=float(view.final_beta[idx]),
-                   rho=float(view.final_rho[idx]), vmax=float(view.final_vmax[idx]),
-                   state=str(view.final_state[idx]),
-                   n_drift=int(np.sum(view.events[idx] == "D")),
-                   n_rejected=int(np.sum(view.events[idx] == "X")))  # fmt: skip
-        rows.append(with_bound_status(row, None if status is None else status[idx],
-                                      instance_name(view, vals)))  # fmt: skip
+        row.update(
+            first=lap_or_none(view.first[idx]),
+            final=lap_or_none(view.final_lap[idx]),
+            time=float(view.final_time[idx]),
+            t_bound=float(bound[idx]),
+            ratio=float(view.final_time[idx]) / float(bound[idx]),
+            beta=float(view.final_beta[idx]),
+            rho=float(view.final_rho[idx]),
+            vmax=float(view.final_vmax[idx]),
+            state=str(view.final_state[idx]),
+            n_drift=int(np.sum(view.events[idx] == "D")),
+            n_rejected=int(np.sum(view.events[idx] == "X")),
+        )
+        rows.append(
+            with_bound_status(
+                row, None if status is None else status[idx], instance_name(view, vals)
+            )
+        )
     return rows
 
 
@@ -200,8 +217,10 @@ def _is_word(v) -> bool:
 
 def dim_cols(view):
     """Columns of the swept dims: words as they are, numbers to four digits."""
-    return [(d, d, "" if d == "method" or any(_is_word(v) for v in view.coords[d]) else ".4g")
-            for d in view.dims]  # fmt: skip
+    return [
+        (d, d, "" if d == "method" or any(_is_word(v) for v in view.coords[d]) else ".4g")
+        for d in view.dims
+    ]
 
 
 def csv_text(rows) -> str:

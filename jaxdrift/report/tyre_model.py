@@ -52,8 +52,9 @@ def _cells(ds, dims):
 def segment_labels(track) -> list[str]:
     """A short label per segment: its index and turn (``"10 (180 deg, R 1.5)"``)."""
     out = []
-    for i, (ell, kap) in enumerate(zip(np.asarray(track.seg_length),
-                                       np.asarray(track.seg_kappa), strict=True)):  # fmt: skip
+    for i, (ell, kap) in enumerate(
+        zip(np.asarray(track.seg_length), np.asarray(track.seg_kappa), strict=True)
+    ):
         if abs(kap) < 1e-12:
             out.append(f"{i} (straight)")
         else:
@@ -75,8 +76,10 @@ def write(spec, ds, out: Path) -> list[Path]:
     dims = swept_dims(ds, spec.sweep)
     need = {"kinematics", "mu"}
     if not need <= set(dims) or not ({"tire", "plant.tire"} & set(dims)):
-        raise ValueError("tyre_model: sweep kinematics, mu and tire (or plant.tire and "
-                         "model.tire), optionally mf_sliding")  # fmt: skip
+        raise ValueError(
+            "tyre_model: sweep kinematics, mu and tire (or plant.tire and "
+            "model.tire), optionally mf_sliding"
+        )
     view = StudyView(ds.transpose(*dims, ...), spec)
     m = cell_metrics(view)
     track = track_of(ds)
@@ -99,8 +102,11 @@ def write(spec, ds, out: Path) -> list[Path]:
                "rejected": int(m["rejected"][idx]),
                "failure": str(m["failure"][idx])}  # fmt: skip
         status = m["bound_status"]
-        rows.append(with_bound_status(row, None if status is None else status[idx],
-                                      instance_name(view, vals)))  # fmt: skip
+        rows.append(
+            with_bound_status(
+                row, None if status is None else status[idx], instance_name(view, vals)
+            )
+        )
         curves.append((row, view.lap_var("lap_time")[idx], view.lap_var("max_abs_beta_deg")[idx]))
     cols = [("plant", "plant tyre", ""), ("model", "model tyre", ""), ("matched", "matched", ""),
             ("kinematics", "kinematics", ""), ("mu", "mu", ""),
@@ -113,8 +119,9 @@ def write(spec, ds, out: Path) -> list[Path]:
         "MF x: the magic formula with force at full sliding x times its peak (1: no "
         "fall-off). Bound: the minimum-time lap of the same plant."
     )
-    paths = Table("Tyre model and drift emergence", header(spec, view, extra), cols,
-                  rows).write(out / "tyre_model")  # fmt: skip
+    paths = Table("Tyre model and drift emergence", header(spec, view, extra), cols, rows).write(
+        out / "tyre_model"
+    )
     paths += _lap_figure(spec, view, curves, out)
     paths += _tyre_figure(spec, ds, out)
     return paths
@@ -123,8 +130,9 @@ def write(spec, ds, out: Path) -> list[Path]:
 def _lap_figure(spec, view, curves, out):
     kins = list(dict.fromkeys(r["kinematics"] for r, _, _ in curves))
     mus = list(dict.fromkeys(r["mu"] for r, _, _ in curves))
-    fig, ax = figure(2, len(kins) * len(mus), figsize=(4.2 * len(kins) * len(mus), 7.0),
-                     sharex=True)  # fmt: skip
+    fig, ax = figure(
+        2, len(kins) * len(mus), figsize=(4.2 * len(kins) * len(mus), 7.0), sharex=True
+    )
     styles = {}
     for row, lt, beta in curves:
         col = kins.index(row["kinematics"]) * len(mus) + mus.index(row["mu"])
@@ -165,17 +173,22 @@ def _tyre_figure(spec, ds, out):
     from jaxdrift.vehicle.model import VehicleModel
     from jaxdrift.vehicle.ops import JAX
 
-    slidings = [float(v) for v in np.atleast_1d(ds["mf_sliding"].values)] if (
-        "mf_sliding" in ds.dims) else [1.0]  # fmt: skip
+    slidings = (
+        [float(v) for v in np.atleast_1d(ds["mf_sliding"].values)]
+        if ("mf_sliding" in ds.dims)
+        else [1.0]
+    )
     alpha = jnp.radians(jnp.linspace(-100.0, 100.0, 801))
     fig, ax = figure(1, 1, figsize=(6.4, 4.0))
     a = ax[0, 0]
-    for k, (tire, sliding) in enumerate([("fiala", 1.0)] + [("magic_formula", s)
-                                                           for s in slidings]):  # fmt: skip
+    for k, (tire, sliding) in enumerate(
+        [("fiala", 1.0)] + [("magic_formula", s) for s in slidings]
+    ):
         p = VehicleParams(mf_sliding=sliding, model=VehicleModel(tire))
         Fz = float(p.m * p.g * p.lf / (p.lf + p.lr))
-        lateral = partial(p.model.tire_law.lateral, JAX, Fz=Fz, Fx=0.0, mu=1.0,
-                          c_alpha=p.c_alpha_r, p=p)  # fmt: skip
+        lateral = partial(
+            p.model.tire_law.lateral, JAX, Fz=Fz, Fx=0.0, mu=1.0, c_alpha=p.c_alpha_r, p=p
+        )
         Fy = jax.vmap(lambda al, f=lateral: f(al))(alpha)
         a.plot(np.degrees(alpha), -np.asarray(Fy) / Fz, color=f"C{k}", label=_tyre(tire, sliding))
     a.axvspan(90, 100, color="0.9")

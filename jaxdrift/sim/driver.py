@@ -106,8 +106,14 @@ def has_rate_cost(cp) -> bool:
     return bool(np.any(np.asarray(cp.R_da) != 0.0) or np.any(np.asarray(cp.R_ddelta) != 0.0))
 
 
-def _compiled(n_laps: int, max_lap_steps: int, condensed: bool, model_friction: str,
-              lean: bool = False, rate_cost: bool = True):  # fmt: skip
+def _compiled(
+    n_laps: int,
+    max_lap_steps: int,
+    condensed: bool,
+    model_friction: str,
+    lean: bool = False,
+    rate_cost: bool = True,
+):
     """Jitted, vmapped phases; every pytree argument is batched on all its leaves.
     ``lean``: prepare returns ``(_lean(qp), Xw, Uw)`` for a batch-solving backend.
     ``rate_cost`` False (no instance has one): the condensed QP has no ``rate`` field, so
@@ -115,16 +121,22 @@ def _compiled(n_laps: int, max_lap_steps: int, condensed: bool, model_friction: 
     key = (n_laps, max_lap_steps, condensed, model_friction, lean, rate_cost)
     if key not in _CACHE:
         hessian = "diagonal" if lean else "dense"
-        one = partial(loop.prepare, condensed=condensed, model_friction=model_friction,
-                      hessian=hessian, rate_cost=rate_cost)  # fmt: skip
+        one = partial(
+            loop.prepare,
+            condensed=condensed,
+            model_friction=model_friction,
+            hessian=hessian,
+            rate_cost=rate_cost,
+        )
 
         def prep(*args):
             qp, Xw, Uw = one(*args)
             return (_lean(qp) if lean else qp), Xw, Uw
 
         def adv(st, z, status, Xw, Uw, method, plant, model, cp, track, rule):
-            return loop.advance(st, z, status, Xw, Uw, method, n_laps, max_lap_steps, plant,
-                                model, cp, track, rule)  # fmt: skip
+            return loop.advance(
+                st, z, status, Xw, Uw, method, n_laps, max_lap_steps, plant, model, cp, track, rule
+            )
 
         refresh = partial(loop.refresh_plan, model_friction=model_friction)
         _CACHE[key] = (
@@ -186,14 +198,29 @@ def _held_advance(n_laps: int, max_lap_steps: int):
     chunk and its finishing step both vmap it."""
 
     def adv_one(st, z, status, Xw, Uw, method, plant, model, cp, track, rule, hold):
-        return loop.advance(st, z, status, Xw, Uw, method, n_laps, max_lap_steps, plant,
-                            model, cp, track, rule, hold)  # fmt: skip
+        return loop.advance(
+            st,
+            z,
+            status,
+            Xw,
+            Uw,
+            method,
+            n_laps,
+            max_lap_steps,
+            plant,
+            model,
+            cp,
+            track,
+            rule,
+            hold,
+        )
 
     return adv_one
 
 
-def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver,
-                    rate_cost: bool = True):  # fmt: skip
+def _fused_compiled(
+    n_laps: int, max_lap_steps: int, model_friction: str, solver, rate_cost: bool = True
+):
     """One jitted call that runs up to ``n`` closed-loop steps of every lane, each step the
     host loop's (flags, plan refresh, prepare, the backend's traceable ``jit_solve``,
     expansion, advance) in a ``lax.while_loop``; it stops early where the host loop would
@@ -204,8 +231,13 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
     key = ("fused", n_laps, max_lap_steps, model_friction, repr(solver), rate_cost)
     if key in _CACHE:
         return _CACHE[key]
-    prep_one = partial(loop.prepare, condensed=True, model_friction=model_friction,
-                       hessian="diagonal", rate_cost=rate_cost)  # fmt: skip
+    prep_one = partial(
+        loop.prepare,
+        condensed=True,
+        model_friction=model_friction,
+        hessian="diagonal",
+        rate_cost=rate_cost,
+    )
     # jitted on its own so that its trace is made once: the driver asks it for the shapes
     # of the carried QPs (_pending_zeros) before the chunk is traced (0.8 s a trace)
     prep_all = jax.jit(jax.vmap(prep_one, in_axes=(0, 0, 0, 0, None)))
@@ -231,10 +263,12 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
             st, a, i = carry
             done, need, lap = st.book.done, st.ctrl.need_plan, st.book.lap
             active = loop.mpc_active(st)
-            ctrl = lax.cond(jnp.any(need & active),
-                            lambda s: jax.vmap(refresh_one, in_axes=(0, 0, 0, None))(
-                                s, model, cp, track).ctrl,
-                            lambda s: s.ctrl, st._replace(rec=None))  # fmt: skip
+            ctrl = lax.cond(
+                jnp.any(need & active),
+                lambda s: jax.vmap(refresh_one, in_axes=(0, 0, 0, None))(s, model, cp, track).ctrl,
+                lambda s: s.ctrl,
+                st._replace(rec=None),
+            )
             st = st._replace(ctrl=ctrl)
 
             # This step's sample of record.X and record.S (what advance writes at k: the
@@ -245,42 +279,72 @@ def _fused_compiled(n_laps: int, max_lap_steps: int, model_friction: str, solver
             # (measured: 0.5x at B = 64). The samples prepare reads are all before k
             # (the safe set's windows end at the lap's end plus its overhang, <= k).
             lanes = jnp.arange(S)
-            rec = st.rec._replace(X=st.rec.X.at[lanes, st.plant.k].set(st.plant.x),
-                                  S=st.rec.S.at[lanes, st.plant.k].set(st.plant.s_unw))  # fmt: skip
+            rec = st.rec._replace(
+                X=st.rec.X.at[lanes, st.plant.k].set(st.plant.x),
+                S=st.rec.S.at[lanes, st.plant.k].set(st.plant.s_unw),
+            )
             st = st._replace(rec=rec)
             fresh = fresh_start(a.solved_before, need, lap, a.lap_before)
 
             def mpc(st, warm, pend):
                 qp, Xw, Uw = prep_all(st, codes, model, cp, track)
                 lean, (Gx, gx) = _lean(qp)
-                y, status, warm, counts, back = solver.jit_solve(lean, active, fresh, warm,
-                                                                 structure)  # fmt: skip
+                y, status, warm, counts, back = solver.jit_solve(
+                    lean, active, fresh, warm, structure
+                )
                 # the QPs are kept only at a step that needs the host (copying them into
                 # the carry at every step cost about a tenth of the step)
-                pend = lax.cond(jnp.any(back),
-                                lambda p: _Pending(lean, Gx, gx, Xw, Uw, fresh, back),
-                                lambda p: p, pend)  # fmt: skip
+                pend = lax.cond(
+                    jnp.any(back),
+                    lambda p: _Pending(lean, Gx, gx, Xw, Uw, fresh, back),
+                    lambda p: p,
+                    pend,
+                )
                 return jax.vmap(expand_rollout)(Gx, gx, y), status, Xw, Uw, warm, counts, pend
 
             def idle(st, warm, pend):  # nobody runs the MPC (follower laps): no QP, as on the host
-                return (jnp.zeros((S, n_z)), jnp.full(S, -1, jnp.int32),
-                        jnp.zeros((S, cp.N + 1, plant.model.nx)),
-                        jnp.zeros((S, cp.N, plant.model.nu)), warm,
-                        jnp.zeros(len(solver.count_names), jnp.int32), pend)  # fmt: skip
+                return (
+                    jnp.zeros((S, n_z)),
+                    jnp.full(S, -1, jnp.int32),
+                    jnp.zeros((S, cp.N + 1, plant.model.nx)),
+                    jnp.zeros((S, cp.N, plant.model.nu)),
+                    warm,
+                    jnp.zeros(len(solver.count_names), jnp.int32),
+                    pend,
+                )
 
-            z, status, Xw, Uw, warm, counts, pend = lax.cond(jnp.any(active), mpc, idle, st,
-                                                             a.warm, a.pending)  # fmt: skip
+            z, status, Xw, Uw, warm, counts, pend = lax.cond(
+                jnp.any(active), mpc, idle, st, a.warm, a.pending
+            )
             stand_in = rec._replace(X=jnp.zeros((S, 1, plant.model.nx)), S=jnp.zeros((S, 1)))
             # the lanes in pend.back wait for the host (_fused_finish) and stay as they are;
             # pend.back is all False unless this step set it (finish clears it)
             st = jax.vmap(adv_one, in_axes=(0,) * 9 + (None, 0, 0))(
-                st._replace(rec=stand_in), z, status, Xw, Uw, codes, plant, model, cp, track,
-                rule, pend.back)  # fmt: skip
+                st._replace(rec=stand_in),
+                z,
+                status,
+                Xw,
+                Uw,
+                codes,
+                plant,
+                model,
+                cp,
+                track,
+                rule,
+                pend.back,
+            )
             st = st._replace(rec=st.rec._replace(X=rec.X, S=rec.S))
-            a = _Fused(warm, status == 0, lap, done, a.loop_steps + 1,
-                       a.busy + jnp.sum(~done, dtype=jnp.int32),
-                       a.steps + jnp.sum(active, dtype=jnp.int32),
-                       a.counts + counts, pend)  # fmt: skip
+            a = _Fused(
+                warm,
+                status == 0,
+                lap,
+                done,
+                a.loop_steps + 1,
+                a.busy + jnp.sum(~done, dtype=jnp.int32),
+                a.steps + jnp.sum(active, dtype=jnp.int32),
+                a.counts + counts,
+                pend,
+            )
             return st, a, i + 1
 
         state, aux, _ = lax.while_loop(cond, body, (state, aux, jnp.int32(0)))
@@ -313,8 +377,10 @@ def _fused_finish(n_laps: int, max_lap_steps: int):
             state, z, status, Xw, Uw, codes, plant, model, cp, track, rule, ~take
         )
         return state, aux._replace(
-            warm=warm, solved_before=jnp.where(take, status == 0, aux.solved_before),
-            pending=p._replace(back=jnp.zeros_like(p.back)))  # fmt: skip
+            warm=warm,
+            solved_before=jnp.where(take, status == 0, aux.solved_before),
+            pending=p._replace(back=jnp.zeros_like(p.back)),
+        )
 
     _CACHE[key] = jax.jit(finish, donate_argnums=0, compiler_options=COMPILER_OPTIONS)
     return _CACHE[key]
@@ -325,16 +391,25 @@ def _pending_zeros(prep_all, st, codes, model, cp, track, W: int) -> _Pending:
     qp, Xw, Uw = jax.eval_shape(prep_all, st, codes, model, cp, track)
     lean, (Gx, gx) = _lean(qp)
     zero = lambda a: None if a is None else jnp.zeros(a.shape, a.dtype)  # noqa: E731
-    return _Pending(type(lean)(*(zero(a) for a in lean)), zero(Gx), zero(gx), zero(Xw),
-                    zero(Uw), jnp.zeros(W, bool), jnp.zeros(W, bool))  # fmt: skip
+    return _Pending(
+        type(lean)(*(zero(a) for a in lean)),
+        zero(Gx),
+        zero(gx),
+        zero(Xw),
+        zero(Uw),
+        jnp.zeros(W, bool),
+        jnp.zeros(W, bool),
+    )
 
 
 @jax.jit
 def _fused_reset(aux: _Fused, lane):
     """A lane's host-loop memory when a new instance takes it (as the host loop resets
     ``solved_before`` and ``lap_before``)."""
-    return aux._replace(solved_before=aux.solved_before.at[lane].set(False),
-                        lap_before=aux.lap_before.at[lane].set(0))  # fmt: skip
+    return aux._replace(
+        solved_before=aux.solved_before.at[lane].set(False),
+        lap_before=aux.lap_before.at[lane].set(0),
+    )
 
 
 def batch_of(plant: VehicleParams, model: VehicleParams | None, cp: ControllerParams):
@@ -367,13 +442,25 @@ def _host_one(lane_state: loop.LoopState):
     return loop.LapBook(*map(np.asarray, book)), trimmed, n
 
 
-def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods="be_lmpc",
-              n_laps: int = 12, backend="clarabel", model: VehicleParams | None = None,
-              model_friction: str = "scalar", max_lap_steps: int | None = None, progress=None,
-              max_steps: int | None = None, timings: Timings | None = None,
-              on_interrupt: str = "raise", stop: StopRule | None = None,
-              slots: int | None = None, on_finish=None,
-              record_plans: bool = False) -> BatchRun:  # fmt: skip
+def run_batch(
+    plant: VehicleParams,
+    cp: ControllerParams,
+    track: Track,
+    methods="be_lmpc",
+    n_laps: int = 12,
+    backend="clarabel",
+    model: VehicleParams | None = None,
+    model_friction: str = "scalar",
+    max_lap_steps: int | None = None,
+    progress=None,
+    max_steps: int | None = None,
+    timings: Timings | None = None,
+    on_interrupt: str = "raise",
+    stop: StopRule | None = None,
+    slots: int | None = None,
+    on_finish=None,
+    record_plans: bool = False,
+) -> BatchRun:
     """Run every instance of a batch to its last lap (or its failure, or its stop rule).
 
     Args:
@@ -438,8 +525,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         raise ValueError(f"n_laps = {n_laps!r}; allowed: integer >= 3")
     if model_friction not in MODEL_FRICTION:
         raise ValueError(f"model_friction = {model_friction!r}; allowed: {MODEL_FRICTION}")
-    if slots is not None and (isinstance(slots, bool) or not isinstance(slots, int)
-                              or slots < 1):  # fmt: skip
+    if slots is not None and (isinstance(slots, bool) or not isinstance(slots, int) or slots < 1):
         raise ValueError(f"slots = {slots!r}; allowed: integer >= 1 (or None)")
     S = B if slots is None else min(slots, B)
     # The S lanes run as G groups of W, the last one padded with idle lanes: lane j is
@@ -495,34 +581,44 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     groups = []
     for g, (_, _, cp_g, _, _) in enumerate(params):
         st = jax.vmap(init_one)(cp_g)
-        groups.append(st._replace(book=st.book._replace(
-            done=st.book.done | jnp.asarray(~live[g * W : (g + 1) * W]))))  # fmt: skip
+        groups.append(
+            st._replace(
+                book=st.book._replace(done=st.book.done | jnp.asarray(~live[g * W : (g + 1) * W]))
+            )
+        )
     live_g = [jnp.asarray(a) for a in groups_of(live)]
     fresh_lane = init_one(_take(cp_b, 0)) if S < B else None
     n_z = layout(cp, plant_b.model).n
     lean = warm is not None  # the batch solver takes H as its diagonal and no Gx (_lean)
     # the default controller (no rate cost anywhere) keeps the rate-free solver graphs
     rate_cost = has_rate_cost(cp_b)
-    prep, refresh, advance = _compiled(n_laps, max_lap_steps, condensed, model_friction, lean,
-                                       rate_cost)  # fmt: skip
+    prep, refresh, advance = _compiled(
+        n_laps, max_lap_steps, condensed, model_friction, lean, rate_cost
+    )
     if fused:
-        chunk, prep_all = _fused_compiled(n_laps, max_lap_steps, model_friction, solver,
-                                          rate_cost)  # fmt: skip
+        chunk, prep_all = _fused_compiled(n_laps, max_lap_steps, model_friction, solver, rate_cost)
         finish = _fused_finish(n_laps, max_lap_steps)
         # (distinct buffers: the carry is donated)
-        aux = [_Fused(solver.jit_warm_starts(W, lay.N, lay.M, structure), jnp.zeros(W, bool),
-                      jnp.zeros(W, jnp.int32), jnp.zeros(W, bool),
-                      *(jnp.zeros((), jnp.int32) for _ in range(3)),
-                      jnp.zeros(n_counts, jnp.int32),
-                      _pending_zeros(prep_all, groups[g], params[g][3], params[g][1],
-                                     params[g][2], track, W)) for g in range(G)]  # fmt: skip
+        aux = [
+            _Fused(
+                solver.jit_warm_starts(W, lay.N, lay.M, structure),
+                jnp.zeros(W, bool),
+                jnp.zeros(W, jnp.int32),
+                jnp.zeros(W, bool),
+                *(jnp.zeros((), jnp.int32) for _ in range(3)),
+                jnp.zeros(n_counts, jnp.int32),
+                _pending_zeros(
+                    prep_all, groups[g], params[g][3], params[g][1], params[g][2], track, W
+                ),
+            )
+            for g in range(G)
+        ]
         fused_seen = [(0, 0, 0, np.zeros(n_counts, np.int64)) for _ in range(G)]
         # each group's loop steps, and whether it has nothing left to do
         g_steps, g_over = np.zeros(G, np.int64), np.zeros(G, bool)
         # the vmapped init may hand back a parameter's own buffer (eta is cp.eta0): the
         # donated state must own its buffers
-        groups = [jax.tree_util.tree_map(lambda a: jnp.array(a, copy=True), st)
-                  for st in groups]  # fmt: skip
+        groups = [jax.tree_util.tree_map(lambda a: jnp.array(a, copy=True), st) for st in groups]
     timings = Timings() if timings is None else timings
     timings.lane_width, timings.lane_groups = W, G
     # the phases' first calls trace and compile them (or load them from the cache): that
@@ -537,8 +633,9 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         (their budget) and those of the lanes (a done lane counts its budget), when the
         count moved."""
         nonlocal laps_done
-        total = laps_finished + int(np.sum(np.where(np.asarray(done, bool), n_laps,
-                                                    np.asarray(laps, np.int64))))  # fmt: skip
+        total = laps_finished + int(
+            np.sum(np.where(np.asarray(done, bool), n_laps, np.asarray(laps, np.int64)))
+        )
         if total != laps_done or always:
             laps_done = total
             progress(laps_done, B * n_laps)
@@ -551,8 +648,16 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         if on_finish is not None:
             book, rec, n = one
             rec1 = jax.tree_util.tree_map(lambda a: a[None], rec)  # None fields stay None
-            on_finish(i, BatchRun(type(book)(*(a[None] for a in book)), rec1, np.array([n]),
-                                  np.asarray(codes_all[i : i + 1]), Timings()))  # fmt: skip
+            on_finish(
+                i,
+                BatchRun(
+                    type(book)(*(a[None] for a in book)),
+                    rec1,
+                    np.array([n]),
+                    np.asarray(codes_all[i : i + 1]),
+                    Timings(),
+                ),
+            )
 
     def read_flags():
         return np.asarray(_flags_all(groups))[:S]
@@ -619,36 +724,67 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                 g_over |= gdone & (next_up >= B)  # nothing left to run in these groups
                 base = int(g_steps.max())
                 for g in range(G):
-                    left = CHUNK_STEPS if max_steps is None else min(
-                        CHUNK_STEPS, max_steps - int(g_steps[g]))  # fmt: skip
+                    left = (
+                        CHUNK_STEPS
+                        if max_steps is None
+                        else min(CHUNK_STEPS, max_steps - int(g_steps[g]))
+                    )
                     if g_over[g] or left <= 0:
                         continue
                     codes_g, plant_g, model_g, cp_g, rule_g = (params[g][3], *params[g][:3],
                                                                params[g][4])  # fmt: skip
-                    groups[g], aux[g] = chunk(groups[g], aux[g], jnp.int32(left), refill,
-                                              live_g[g], codes_g, plant_g, model_g, cp_g,
-                                              track, rule_g)  # fmt: skip
+                    groups[g], aux[g] = chunk(
+                        groups[g],
+                        aux[g],
+                        jnp.int32(left),
+                        refill,
+                        live_g[g],
+                        codes_g,
+                        plant_g,
+                        model_g,
+                        cp_g,
+                        track,
+                        rule_g,
+                    )
                     p = aux[g].pending
                     if bool(jnp.any(p.back)):  # the chunk ended at a step with fallbacks
                         # (the other lanes are held by finish: their y and status unused)
                         y, status, w = solver.jit_fallback(
-                            p.qp, np.zeros(p.qp.f.shape), np.full(W, -1, np.int32),
-                            jax.device_get(aux[g].warm), np.asarray(p.back),
-                            np.asarray(p.fresh), structure)  # fmt: skip
+                            p.qp,
+                            np.zeros(p.qp.f.shape),
+                            np.full(W, -1, np.int32),
+                            jax.device_get(aux[g].warm),
+                            np.asarray(p.back),
+                            np.asarray(p.fresh),
+                            structure,
+                        )
                         tf = time.perf_counter()
-                        groups[g], aux[g] = finish(groups[g], aux[g], y, status, w, p.Xw,
-                                                   p.Uw, p.back, codes_g, plant_g, model_g,
-                                                   cp_g, track, rule_g)  # fmt: skip
+                        groups[g], aux[g] = finish(
+                            groups[g],
+                            aux[g],
+                            y,
+                            status,
+                            w,
+                            p.Xw,
+                            p.Uw,
+                            p.back,
+                            codes_g,
+                            plant_g,
+                            model_g,
+                            cp_g,
+                            track,
+                            rule_g,
+                        )
                         if first["finish"]:
                             jax.block_until_ready(aux[g].warm)
                             compile_s, first["finish"] = time.perf_counter() - tf, False
                     a = aux[g]
-                    seen = jax.device_get((a.loop_steps, a.busy, a.steps, a.counts,
-                                           a.was_done))  # fmt: skip
+                    seen = jax.device_get((a.loop_steps, a.busy, a.steps, a.counts, a.was_done))
                     lanes = slice(g * W, min((g + 1) * W, S))
                     was_done[lanes] = np.asarray(seen[4], bool)[: lanes.stop - lanes.start]
-                    delta = [int(x) - int(y) for x, y in zip(seen[:3], fused_seen[g][:3],
-                                                              strict=True)]  # fmt: skip
+                    delta = [
+                        int(x) - int(y) for x, y in zip(seen[:3], fused_seen[g][:3], strict=True)
+                    ]
                     if delta[0] <= 0:  # the chunk's stop rule and the loop's disagree
                         raise RuntimeError("a fused chunk made no step")
                     g_steps[g] += delta[0]
@@ -680,8 +816,10 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                 groups[g] = refresh(groups[g], params[g][1], params[g][2], track)
             idx = np.flatnonzero(active)
             if idx.size:
-                out = [prep(groups[g], params[g][3], params[g][1], params[g][2], track)
-                       for g in range(G)]  # fmt: skip
+                out = [
+                    prep(groups[g], params[g][3], params[g][1], params[g][2], track)
+                    for g in range(G)
+                ]
                 qps, Xw_g, Uw_g = (list(t) for t in zip(*out, strict=True))
                 if lean:
                     rollouts = [q[1] for q in qps]
@@ -691,8 +829,10 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                 else:
                     # one transfer for the whole QP batch
                     parts = jax.device_get(qps)
-                    arrays = [None if f[0] is None else np.concatenate(f)[:S][idx]
-                              for f in zip(*parts, strict=True)]  # fmt: skip
+                    arrays = [
+                        None if f[0] is None else np.concatenate(f)[:S][idx]
+                        for f in zip(*parts, strict=True)
+                    ]
             else:
                 # Nobody runs the MPC (follower laps, a fallback): no QP is assembled, and
                 # advance ignores the warm start of inactive instances.
@@ -710,8 +850,7 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
                 y = np.zeros((S_pad, sol.z.shape[1]))
                 status[idx], y[idx] = sol.status, sol.z
                 # on the JAX side: Gx never comes to the host
-                z_g = [_expand(*rollouts[g], jnp.asarray(y[g * W : (g + 1) * W]))
-                       for g in range(G)]  # fmt: skip
+                z_g = [_expand(*rollouts[g], jnp.asarray(y[g * W : (g + 1) * W])) for g in range(G)]
             elif idx.size:
                 kind = type(qps[0])
                 for j, i in enumerate(idx):
@@ -735,8 +874,19 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
             for g in range(G):
                 codes_g, plant_g, model_g, cp_g, rule_g = (params[g][3], *params[g][:3],
                                                            params[g][4])  # fmt: skip
-                groups[g] = advance(groups[g], z_g[g], status_g[g], Xw_g[g], Uw_g[g], codes_g,
-                                    plant_g, model_g, cp_g, track, rule_g)  # fmt: skip
+                groups[g] = advance(
+                    groups[g],
+                    z_g[g],
+                    status_g[g],
+                    Xw_g[g],
+                    Uw_g[g],
+                    codes_g,
+                    plant_g,
+                    model_g,
+                    cp_g,
+                    track,
+                    rule_g,
+                )
             # No sync here: the step runs while the loop goes on to read its flags (that wait
             # is counted under "host"); a first call is traced and compiled before it returns.
             if first["advance"]:
@@ -767,13 +917,36 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     for g in range(G):
         codes_g, plant_g, model_g, cp_g, rule_g = params[g][3], *params[g][:3], params[g][4]
         if fused:
-            groups[g], aux[g] = finish(groups[g], aux[g], jnp.zeros((W, n_z)),
-                                       jnp.full(W, -1, jnp.int32), aux[g].warm, Xw, Uw,
-                                       jnp.ones(W, bool), codes_g, plant_g, model_g, cp_g,
-                                       track, rule_g)  # fmt: skip
+            groups[g], aux[g] = finish(
+                groups[g],
+                aux[g],
+                jnp.zeros((W, n_z)),
+                jnp.full(W, -1, jnp.int32),
+                aux[g].warm,
+                Xw,
+                Uw,
+                jnp.ones(W, bool),
+                codes_g,
+                plant_g,
+                model_g,
+                cp_g,
+                track,
+                rule_g,
+            )
             continue
-        groups[g] = advance(groups[g], jnp.zeros((W, n_z)), jnp.full(W, -1, jnp.int32), Xw, Uw,
-                            codes_g, plant_g, model_g, cp_g, track, rule_g)  # fmt: skip
+        groups[g] = advance(
+            groups[g],
+            jnp.zeros((W, n_z)),
+            jnp.full(W, -1, jnp.int32),
+            Xw,
+            Uw,
+            codes_g,
+            plant_g,
+            model_g,
+            cp_g,
+            track,
+            rule_g,
+        )
     lanes_host = lambda leaf: np.concatenate([np.asarray(leaf(st)) for st in groups])[:S]  # noqa: E731
     if progress is not None:
         done_end, lap_end = lanes_host(lambda st: st.book.done), lanes_host(lambda st: st.book.lap)
@@ -784,9 +957,11 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
         used = int(n_samples.max())
         rec = jax.tree_util.tree_map(
             lambda *parts: np.concatenate([np.asarray(a)[:, :used] for a in parts])[:S],
-            *(st.rec for st in groups))  # fmt: skip
-        book = loop.LapBook(*(lanes_host(lambda st, f=f: st.book[f])
-                              for f in range(len(groups[0].book))))  # fmt: skip
+            *(st.rec for st in groups),
+        )
+        book = loop.LapBook(
+            *(lanes_host(lambda st, f=f: st.book[f]) for f in range(len(groups[0].book)))
+        )
         if on_finish is not None:
             for i in range(B):
                 one = (_take(book, slice(i, i + 1)), _take(rec, slice(i, i + 1)))
@@ -805,7 +980,10 @@ def run_batch(plant: VehicleParams, cp: ControllerParams, track: Track, methods=
     def pad(a, fill):
         return np.concatenate([a, np.broadcast_to(fill, (used - len(a),) + a.shape[1:])])
 
-    rec = jax.tree_util.tree_map(lambda fill, *mine: np.stack([pad(a, fill[0]) for a in mine]),
-                                 empty[1], *(o[1] for o in order))  # fmt: skip
+    rec = jax.tree_util.tree_map(
+        lambda fill, *mine: np.stack([pad(a, fill[0]) for a in mine]),
+        empty[1],
+        *(o[1] for o in order),
+    )
     book = loop.LapBook(*(np.stack([o[0][f] for o in order]) for f in range(len(order[0][0]))))
     return BatchRun(book, rec, n_samples, codes_np, replace(timings, qp=dict(timings.qp)))

@@ -27,8 +27,7 @@ def step_and_project(x, u, s_prev, vp: VehicleParams, cp: ControllerParams, trac
     """Plant step plus projection: ``(x_next, ds_along, e_y)``; ``ds_along`` is the signed
     arc-length progress since ``s_prev`` (so the caller can keep an unwrapped count)."""
     x_next = vp.model.step(x, u, vp, cp.Ts, cp.n_substeps)
-    s, e_y = track._project_windowed(*vp.model.position(x_next), jnp.mod(s_prev, track.length),
-                                     3.0)  # fmt: skip
+    s, e_y = track._project_windowed(*vp.model.position(x_next), jnp.mod(s_prev, track.length), 3.0)
     return x_next, wrap_delta(s - s_prev, track.length), e_y
 
 
@@ -59,8 +58,24 @@ def follower_rollout(x, s, delta_prev, v_ref, vp, cp, track, model_friction: str
 
 
 @jax.jit
-def prepare_mpc(x_t, delta_prev, X_plan, U_plan, fresh, s_t, sigma_t, eta, method_code,
-                ss_X, ss_sigma, ss_Q, ss_count, vp, cp, track):  # fmt: skip
+def prepare_mpc(
+    x_t,
+    delta_prev,
+    X_plan,
+    U_plan,
+    fresh,
+    s_t,
+    sigma_t,
+    eta,
+    method_code,
+    ss_X,
+    ss_sigma,
+    ss_Q,
+    ss_count,
+    vp,
+    cp,
+    track,
+):
     """Warm start, local safe set and QP data for one control step.
 
     Args:
@@ -70,20 +85,33 @@ def prepare_mpc(x_t, delta_prev, X_plan, U_plan, fresh, s_t, sigma_t, eta, metho
     Returns ``(qp, X_warm, U_warm, sigma_N)``.
     """
     X_w, U_w = warm_start(X_plan, U_plan, fresh, x_t, vp, cp)
-    return qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code,
-                        lambda sig, psi: select_local(ss_X, ss_sigma, ss_Q, ss_count, sig, psi,
-                                                      cp.n_ss), vp, cp, track)  # fmt: skip
+    return qp_from_warm(
+        x_t,
+        delta_prev,
+        X_w,
+        U_w,
+        s_t,
+        sigma_t,
+        eta,
+        method_code,
+        lambda sig, psi: select_local(ss_X, ss_sigma, ss_Q, ss_count, sig, psi, cp.n_ss),
+        vp,
+        cp,
+        track,
+    )
 
 
-def warm_start(X_plan, U_plan, fresh, x_t, vp, cp, track=None, s_t=None,
-               model_friction: str = "scalar"):  # fmt: skip
+def warm_start(
+    X_plan, U_plan, fresh, x_t, vp, cp, track=None, s_t=None, model_friction: str = "scalar"
+):
     """Shifted previous plan, or the plan itself when it was computed at this step. With
     ``model_friction="map"`` (and ``track``, ``s_t``: the wrapped arc length of ``x_t``)
     the new terminal state is predicted with the friction believed at the old one's."""
     if model_friction == "map" and track is not None and track.has_friction_map:
         guess = s_t + jnp.sum(vp.model.speed(X_plan[1:-1])) * cp.Ts
-        s_end, _ = track._project_windowed(*vp.model.position(X_plan[-1]),
-                                           jnp.mod(guess, track.length), 6.0)  # fmt: skip
+        s_end, _ = track._project_windowed(
+            *vp.model.position(X_plan[-1]), jnp.mod(guess, track.length), 6.0
+        )
         vp = believed(vp, track, s_end, model_friction)
     X_s, U_s = shift_plan(X_plan, U_plan, vp, cp, x_t)
     X_f = X_plan.at[0].set(x_t)
@@ -94,14 +122,29 @@ def terminal_query(X_w, s_t, sigma_t, cp, track, vm):
     """The lap arc length ``sigma_N`` at which the local safe set is read: the warm start's
     terminal state projected near where its speeds carry it from ``s_t`` (``sigma_t``: the
     arc length of ``x_t`` on its lap), never behind ``sigma_t``."""
-    s_N, _ = track._project_windowed(*vm.position(X_w[-1]),
-                                     s_t + jnp.sum(vm.speed(X_w[:-1])) * cp.Ts, 6.0)  # fmt: skip
+    s_N, _ = track._project_windowed(
+        *vm.position(X_w[-1]), s_t + jnp.sum(vm.speed(X_w[:-1])) * cp.Ts, 6.0
+    )
     return sigma_t + jnp.maximum(wrap_delta(s_N - s_t, track.length), 0.0)
 
 
-def qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code, select, vp, cp,
-                 track, builder=build_qp, model_friction: str = "scalar",
-                 a_prev=0.0):  # fmt: skip
+def qp_from_warm(
+    x_t,
+    delta_prev,
+    X_w,
+    U_w,
+    s_t,
+    sigma_t,
+    eta,
+    method_code,
+    select,
+    vp,
+    cp,
+    track,
+    builder=build_qp,
+    model_friction: str = "scalar",
+    a_prev=0.0,
+):
     """Terminal arc length, local safe set (``select(sigma_N, psi_N)``) and QP data.
 
     ``vp`` is the controller's model. ``model_friction`` (static): ``"scalar"`` predicts
@@ -117,8 +160,22 @@ def qp_from_warm(x_t, delta_prev, X_w, U_w, s_t, sigma_t, eta, method_code, sele
         _, _, s_pred = track_rows(X_w, s_t, track, cp.Ts, vm)  # s of x_1..x_N
         s_stage = jnp.concatenate([jnp.reshape(s_t, (1,)), s_pred[:-1]])  # s of x_0..x_{N-1}
         stage_mu = jax.vmap(track.friction, in_axes=(0, None))(s_stage, vp.mu)
-    qp = builder(x_t, delta_prev, X_w, U_w, s_t, beta_bar, r_bar, Xs, Qt, vp, cp, track,
-                 stage_mu=stage_mu, a_prev=a_prev)  # fmt: skip
+    qp = builder(
+        x_t,
+        delta_prev,
+        X_w,
+        U_w,
+        s_t,
+        beta_bar,
+        r_bar,
+        Xs,
+        Qt,
+        vp,
+        cp,
+        track,
+        stage_mu=stage_mu,
+        a_prev=a_prev,
+    )
     return qp, X_w, U_w, sigma_N
 
 
@@ -165,9 +222,25 @@ def follower_mpc_problem(k, X, S, U, safe_set, vp, cp, track, dx=0.0, dQ=0.0):
     measured state and ``dQ`` the safe set's cost-to-go. Returns what prepare_mpc returns.
     """
     i_delta = vp.model.input_index("delta")
-    plan = follower_rollout(X[k - 5], S[k - 5] % track.length, U[k - 6, i_delta], cp.v_follow,
-                            vp, cp, track)  # fmt: skip
+    plan = follower_rollout(
+        X[k - 5], S[k - 5] % track.length, U[k - 6, i_delta], cp.v_follow, vp, cp, track
+    )
     ss_X, ss_sigma, ss_Q, ss_count = safe_set
-    return prepare_mpc(X[k - 4] + dx, U[k - 5, i_delta], plan[0], plan[1], False, S[k - 4],
-                       S[k - 4], 0.0, 0, ss_X, ss_sigma, ss_Q + dQ, ss_count, vp, cp,
-                       track)  # fmt: skip
+    return prepare_mpc(
+        X[k - 4] + dx,
+        U[k - 5, i_delta],
+        plan[0],
+        plan[1],
+        False,
+        S[k - 4],
+        S[k - 4],
+        0.0,
+        0,
+        ss_X,
+        ss_sigma,
+        ss_Q + dQ,
+        ss_count,
+        vp,
+        cp,
+        track,
+    )

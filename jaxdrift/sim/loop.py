@@ -136,9 +136,14 @@ def record_length(cp: ControllerParams, n_laps: int, max_lap_steps: int) -> int:
     return n_laps * max_lap_steps + cp.N + cp.n_ss + 10
 
 
-def init_state(track: Track, cp: ControllerParams, n_laps: int, K: int,
-               model: VehicleModel = DEFAULT_MODEL,
-               record_plans: bool = False) -> LoopState:  # fmt: skip
+def init_state(
+    track: Track,
+    cp: ControllerParams,
+    n_laps: int,
+    K: int,
+    model: VehicleModel = DEFAULT_MODEL,
+    record_plans: bool = False,
+) -> LoopState:
     """Start at s = 0 on the centreline, heading along it, at the follower speed; the plan
     and the record are laid out as ``model`` (the plant's, which the controller shares).
     ``record_plans``: the record also keeps each step's plan and safe-set query
@@ -148,23 +153,45 @@ def init_state(track: Track, cp: ControllerParams, n_laps: int, K: int,
     z = lambda *shape: jnp.zeros(shape, _F)  # noqa: E731
     plant = PlantState(x=x, k=jnp.array(0, _I), s_unw=z(), e_y=track.project(0.0, 0.0)[1])
     ctrl = ControllerState(
-        plan_X=z(N + 1, nx), plan_U=z(N, nu), need_plan=jnp.array(True), delta_prev=z(),
-        a_prev=z(), eta=jnp.asarray(cp.eta0, _F), fails_in_row=jnp.array(0, _I),
+        plan_X=z(N + 1, nx),
+        plan_U=z(N, nu),
+        need_plan=jnp.array(True),
+        delta_prev=z(),
+        a_prev=z(),
+        eta=jnp.asarray(cp.eta0, _F),
+        fails_in_row=jnp.array(0, _I),
         fallback_left=jnp.array(0, _I),
-    )  # fmt: skip
+    )
     book = LapBook(
-        lap=jnp.array(0, _I), lap_fail=jnp.array(0, _I), lap_margin=jnp.array(jnp.inf, _F),
-        lap_rho=z(), lap_finite=jnp.array(True), rejected_in_row=jnp.array(0, _I),
-        t_cross_prev=z(), acc=jnp.full(cp.n_ss_laps, -1, _I), done=jnp.array(False),
-        failed=jnp.array(Failure.OK, _I), lap_start=jnp.zeros(n_laps + 1, _I),
-        lap_end=jnp.zeros(n_laps, _I), lap_time=z(n_laps), accepted=jnp.zeros(n_laps, bool),
-        reject=jnp.zeros(n_laps, _I), eta_lap=jnp.full(n_laps, jnp.nan),
-        drift_run=jnp.array(0, _I), lap_drift=jnp.array(False), stop=jnp.array(0, _I),
-    )  # fmt: skip
+        lap=jnp.array(0, _I),
+        lap_fail=jnp.array(0, _I),
+        lap_margin=jnp.array(jnp.inf, _F),
+        lap_rho=z(),
+        lap_finite=jnp.array(True),
+        rejected_in_row=jnp.array(0, _I),
+        t_cross_prev=z(),
+        acc=jnp.full(cp.n_ss_laps, -1, _I),
+        done=jnp.array(False),
+        failed=jnp.array(Failure.OK, _I),
+        lap_start=jnp.zeros(n_laps + 1, _I),
+        lap_end=jnp.zeros(n_laps, _I),
+        lap_time=z(n_laps),
+        accepted=jnp.zeros(n_laps, bool),
+        reject=jnp.zeros(n_laps, _I),
+        eta_lap=jnp.full(n_laps, jnp.nan),
+        drift_run=jnp.array(0, _I),
+        lap_drift=jnp.array(False),
+        stop=jnp.array(0, _I),
+    )
     rec = Record(
-        X=z(K, nx), U=z(K, nu), S=jnp.full(K, jnp.inf), EY=z(K), status=jnp.full(K, -1, _I),
-        mode=jnp.zeros(K, _I), mu=jnp.full(K, jnp.nan),
-    )  # fmt: skip
+        X=z(K, nx),
+        U=z(K, nu),
+        S=jnp.full(K, jnp.inf),
+        EY=z(K),
+        status=jnp.full(K, -1, _I),
+        mode=jnp.zeros(K, _I),
+        mu=jnp.full(K, jnp.nan),
+    )
     if record_plans:
         rec = rec._replace(
             plan=jnp.full((K, N + 1, nx), jnp.nan),
@@ -214,9 +241,17 @@ def stored_laps(book: LapBook):
 
 
 # ------------------------------------------------------------------------------- the phases
-def prepare(st: LoopState, method, model: VehicleParams, cp: ControllerParams, track: Track,
-            condensed: bool = False, model_friction: str = "scalar",
-            hessian: str = "dense", rate_cost: bool = True):  # fmt: skip
+def prepare(
+    st: LoopState,
+    method,
+    model: VehicleParams,
+    cp: ControllerParams,
+    track: Track,
+    condensed: bool = False,
+    model_friction: str = "scalar",
+    hessian: str = "dense",
+    rate_cost: bool = True,
+):
     """QP data of this step from the controller's view: the full QP
     (:class:`~jaxdrift.control.lmpc.QPArrays`) or, with ``condensed``, the condensed one
     (``hessian="diagonal"``: its ``H`` as the diagonal; ``rate_cost`` False: no input-rate
@@ -225,35 +260,65 @@ def prepare(st: LoopState, method, model: VehicleParams, cp: ControllerParams, t
     L = track.length
     x, s_unw = st.plant.x, st.plant.s_unw
     s_t = jnp.mod(s_unw, L)
-    X_w, U_w = kernels.warm_start(st.ctrl.plan_X, st.ctrl.plan_U, st.ctrl.need_plan, x, model,
-                                  cp, track, s_t, model_friction)  # fmt: skip
+    X_w, U_w = kernels.warm_start(
+        st.ctrl.plan_X, st.ctrl.plan_U, st.ctrl.need_plan, x, model, cp, track, s_t, model_friction
+    )
     laps = stored_laps(st.book)
     i_psi = model.model.index("psi")
 
     def select(sig, psi):
-        parts = [_select_lap(st, laps[j], sig, psi, cp.n_ss, L, i_psi)
-                 for j in range(laps.shape[0])]  # fmt: skip
+        parts = [
+            _select_lap(st, laps[j], sig, psi, cp.n_ss, L, i_psi) for j in range(laps.shape[0])
+        ]
         return jnp.concatenate([p[0] for p in parts]), jnp.concatenate([p[1] for p in parts])
 
     s_lap = s_unw - st.book.lap.astype(_F) * L
-    build = (partial(build_condensed_qp, hessian=hessian, rate_cost=rate_cost) if condensed
-             else build_qp)  # fmt: skip
-    qp, X_w, U_w, _ = kernels.qp_from_warm(x, st.ctrl.delta_prev, X_w, U_w, s_t, s_lap,
-                                           st.ctrl.eta, method, select, model, cp, track, build,
-                                           model_friction, a_prev=st.ctrl.a_prev)  # fmt: skip
+    build = (
+        partial(build_condensed_qp, hessian=hessian, rate_cost=rate_cost) if condensed else build_qp
+    )
+    qp, X_w, U_w, _ = kernels.qp_from_warm(
+        x,
+        st.ctrl.delta_prev,
+        X_w,
+        U_w,
+        s_t,
+        s_lap,
+        st.ctrl.eta,
+        method,
+        select,
+        model,
+        cp,
+        track,
+        build,
+        model_friction,
+        a_prev=st.ctrl.a_prev,
+    )
     return qp, X_w, U_w
 
 
-def refresh_plan(st: LoopState, model: VehicleParams, cp: ControllerParams, track: Track,
-                 model_friction: str = "scalar") -> LoopState:  # fmt: skip
+def refresh_plan(
+    st: LoopState,
+    model: VehicleParams,
+    cp: ControllerParams,
+    track: Track,
+    model_friction: str = "scalar",
+) -> LoopState:
     """A follower rollout from the current state where the MPC needs a fresh plan, predicted
     with the friction the model believes (``model_friction``, as in :func:`prepare`)."""
-    X, U = kernels.follower_rollout(st.plant.x, jnp.mod(st.plant.s_unw, track.length),
-                                    st.ctrl.delta_prev, cp.v_follow, model, cp, track,
-                                    model_friction)  # fmt: skip
+    X, U = kernels.follower_rollout(
+        st.plant.x,
+        jnp.mod(st.plant.s_unw, track.length),
+        st.ctrl.delta_prev,
+        cp.v_follow,
+        model,
+        cp,
+        track,
+        model_friction,
+    )
     use = st.ctrl.need_plan & mpc_active(st)
-    ctrl = st.ctrl._replace(plan_X=jnp.where(use, X, st.ctrl.plan_X),
-                            plan_U=jnp.where(use, U, st.ctrl.plan_U))  # fmt: skip
+    ctrl = st.ctrl._replace(
+        plan_X=jnp.where(use, X, st.ctrl.plan_X), plan_U=jnp.where(use, U, st.ctrl.plan_U)
+    )
     return st._replace(ctrl=ctrl)
 
 
@@ -277,35 +342,53 @@ def _control(st: LoopState, z, status, X_w, U_w, model, cp, track):
     u_follow = follower_input(st.plant.x, s_t, c.delta_prev, cp.v_follow, model, cp, track)
     u = jnp.where(active, plan_U[0], u_follow)
     i_a, i_delta = model.model.input_index("a_cmd"), model.model.input_index("delta")
-    mode = jnp.where(active, rules.MODE_MPC,
-                     jnp.where(learning, rules.MODE_FALLBACK, rules.MODE_FOLLOWER))  # fmt: skip
-    ctrl = c._replace(plan_X=plan_X, plan_U=plan_U, need_plan=need_plan,
-                      delta_prev=u[i_delta], a_prev=u[i_a], fails_in_row=fails,
-                      fallback_left=fallback_left)  # fmt: skip
+    mode = jnp.where(
+        active, rules.MODE_MPC, jnp.where(learning, rules.MODE_FALLBACK, rules.MODE_FOLLOWER)
+    )
+    ctrl = c._replace(
+        plan_X=plan_X,
+        plan_U=plan_U,
+        need_plan=need_plan,
+        delta_prev=u[i_delta],
+        a_prev=u[i_a],
+        fails_in_row=fails,
+        fallback_left=fallback_left,
+    )
     failed_qp = active & ~ok
     return u, mode, ctrl, failed_qp
 
 
-def _close_lap(st: LoopState, k1, s_new, aborted, t_cross, method, n_laps: int,
-               cp: ControllerParams,
-               rule: StopRule) -> tuple[LapBook, ControllerState]:  # fmt: skip
+def _close_lap(
+    st: LoopState,
+    k1,
+    s_new,
+    aborted,
+    t_cross,
+    method,
+    n_laps: int,
+    cp: ControllerParams,
+    rule: StopRule,
+) -> tuple[LapBook, ControllerState]:
     """Lap rules at a finish-line crossing (or an abort): acceptance, eta, safe-set laps,
     failure codes, stop rules. Returns the book and controller state after the lap."""
     b, lap = st.book, st.book.lap
     learning = lap >= 2
     n_steps = (k1 - b.lap_start[lap]).astype(_F)
-    reject = rules.reject_bits(b.lap_finite, b.lap_margin, b.lap_fail.astype(_F) / n_steps,
-                               b.lap_rho, aborted, cp)  # fmt: skip
+    reject = rules.reject_bits(
+        b.lap_finite, b.lap_margin, b.lap_fail.astype(_F) / n_steps, b.lap_rho, aborted, cp
+    )
     acc_ok = reject == 0
     eta = jnp.where(learning, rules.next_eta(st.ctrl.eta, acc_ok, method, cp), st.ctrl.eta)
     acc = jnp.where(acc_ok, jnp.concatenate([lap[None], b.acc[:-1]]), b.acc)
     rej_row = jnp.where(learning, jnp.where(acc_ok, 0, b.rejected_in_row + 1), 0).astype(_I)
     failed = b.failed
     need = min(2, cp.n_ss_laps) - 1  # the initial laps must fill this many slots
-    failed = jnp.where((lap + 1 == 2) & (acc[need] < 0) & (failed == Failure.OK),
-                       Failure.INITIAL, failed)  # fmt: skip
-    failed = jnp.where((rej_row >= cp.max_rejections) & (failed == Failure.OK),
-                       Failure.REJECTED, failed)  # fmt: skip
+    failed = jnp.where(
+        (lap + 1 == 2) & (acc[need] < 0) & (failed == Failure.OK), Failure.INITIAL, failed
+    )
+    failed = jnp.where(
+        (rej_row >= cp.max_rejections) & (failed == Failure.OK), Failure.REJECTED, failed
+    )
     lap_time = b.lap_time.at[lap].set(t_cross - b.t_cross_prev)
     accepted = b.accepted.at[lap].set(acc_ok)
     # Stop rules (off: both False, and the lap rules are the budget's, bit for bit).
@@ -319,23 +402,47 @@ def _close_lap(st: LoopState, k1, s_new, aborted, t_cross, method, n_laps: int,
         ),
     )
     book = b._replace(
-        lap=lap + 1, acc=acc, rejected_in_row=rej_row, failed=failed,
-        lap_start=b.lap_start.at[lap + 1].set(k1), lap_end=b.lap_end.at[lap].set(k1),
-        lap_time=lap_time, accepted=accepted, reject=b.reject.at[lap].set(reject),
+        lap=lap + 1,
+        acc=acc,
+        rejected_in_row=rej_row,
+        failed=failed,
+        lap_start=b.lap_start.at[lap + 1].set(k1),
+        lap_end=b.lap_end.at[lap].set(k1),
+        lap_time=lap_time,
+        accepted=accepted,
+        reject=b.reject.at[lap].set(reject),
         eta_lap=b.eta_lap.at[lap].set(jnp.where(learning, st.ctrl.eta, jnp.nan)),
-        t_cross_prev=t_cross, lap_fail=jnp.array(0, _I), lap_margin=jnp.array(jnp.inf, _F),
-        lap_rho=jnp.array(0.0, _F), lap_finite=jnp.array(True),
-        drift_run=jnp.array(0, _I), lap_drift=jnp.array(False), stop=stop.astype(_I),
+        t_cross_prev=t_cross,
+        lap_fail=jnp.array(0, _I),
+        lap_margin=jnp.array(jnp.inf, _F),
+        lap_rho=jnp.array(0.0, _F),
+        lap_finite=jnp.array(True),
+        drift_run=jnp.array(0, _I),
+        lap_drift=jnp.array(False),
+        stop=stop.astype(_I),
         done=(lap + 1 >= n_laps) | (stop != StopReason.BUDGET),
-    )  # fmt: skip
+    )
     # The first learning lap starts the MPC from a fresh follower plan.
     ctrl = st.ctrl._replace(eta=eta, need_plan=st.ctrl.need_plan | (lap + 1 == 2))
     return book, ctrl
 
 
-def advance(st: LoopState, z, status, X_w, U_w, method, n_laps: int, max_lap_steps: int,
-            plant: VehicleParams, model: VehicleParams, cp: ControllerParams,
-            track: Track, rule: StopRule | None = None, hold=None) -> LoopState:  # fmt: skip
+def advance(
+    st: LoopState,
+    z,
+    status,
+    X_w,
+    U_w,
+    method,
+    n_laps: int,
+    max_lap_steps: int,
+    plant: VehicleParams,
+    model: VehicleParams,
+    cp: ControllerParams,
+    track: Track,
+    rule: StopRule | None = None,
+    hold=None,
+) -> LoopState:
     """Apply this step's input to the plant and do the lap bookkeeping.
 
     Args:
@@ -354,20 +461,21 @@ def advance(st: LoopState, z, status, X_w, U_w, method, n_laps: int, max_lap_ste
     world = road(plant, track, s_t)
     F = world.model.diagnostics(p.x, u, world)
     # The detector's persistence count, from the values the offline detector reads.
-    run = jnp.where(stop_rules.member(p.x, F["rho_r"], rule, world.model),
-                    st.book.drift_run + 1, 0)  # fmt: skip
+    run = jnp.where(stop_rules.member(p.x, F["rho_r"], rule, world.model), st.book.drift_run + 1, 0)
     book = st.book._replace(
-        drift_run=run.astype(_I), lap_drift=st.book.lap_drift | (run >= rule.n_persist),
+        drift_run=run.astype(_I),
+        lap_drift=st.book.lap_drift | (run >= rule.n_persist),
         lap_fail=st.book.lap_fail + failed_qp.astype(_I),
         lap_margin=jnp.minimum(st.book.lap_margin, track.side_margin(s_t, p.e_y)),
         lap_rho=jnp.maximum(st.book.lap_rho, jnp.maximum(F["rho_f"], F["rho_r"])),
         lap_finite=st.book.lap_finite & jnp.all(jnp.isfinite(p.x)),
-    )  # fmt: skip
+    )
     x_next, ds, e_y = kernels.step_and_project(p.x, u, s_t, world, cp, track)
     s_new = p.s_unw + ds
     k1 = k + 1
-    stepped = st._replace(plant=PlantState(x=x_next, k=k1, s_unw=s_new, e_y=e_y), ctrl=ctrl,
-                          book=book)  # fmt: skip
+    stepped = st._replace(
+        plant=PlantState(x=x_next, k=k1, s_unw=s_new, e_y=e_y), ctrl=ctrl, book=book
+    )
 
     nonfinite = ~jnp.all(jnp.isfinite(x_next))
     # max_lap_steps sizes the record; an instance's own limit may be lower (lap_step_limit)
@@ -377,14 +485,15 @@ def advance(st: LoopState, z, status, X_w, U_w, method, n_laps: int, max_lap_ste
     end = (s_new >= lap_f * L) | nonfinite | timeout
     frac = jnp.clip((lap_f * L - p.s_unw) / jnp.maximum(s_new - p.s_unw, 1e-12), 0.0, 1.0)
     t_cross = (k.astype(_F) + frac) * Ts
-    closed_book, closed_ctrl = _close_lap(stepped, k1, s_new, nonfinite | timeout, t_cross,
-                                          method, n_laps, cp, rule)  # fmt: skip
+    closed_book, closed_ctrl = _close_lap(
+        stepped, k1, s_new, nonfinite | timeout, t_cross, method, n_laps, cp, rule
+    )
     aborted = jnp.where(nonfinite, Failure.NONFINITE, Failure.TIMEOUT).astype(_I)
     closed_book = closed_book._replace(
         failed=jnp.where(nonfinite | timeout, aborted, closed_book.failed),
         done=closed_book.done | nonfinite | timeout,
         stop=jnp.where(nonfinite | timeout, StopReason.FAILED, closed_book.stop).astype(_I),
-    )  # fmt: skip
+    )
 
     # The record is written once per step at index k, outside the selects below, so a
     # donated state updates it in place. A finished instance keeps rewriting its last sample.
@@ -394,22 +503,24 @@ def advance(st: LoopState, z, status, X_w, U_w, method, n_laps: int, max_lap_ste
     # a held lane writes back what its record holds at k (read, not copied: one sample)
     kept = (lambda a, v: v) if hold is None else (lambda a, v: jnp.where(hold, a[k], v))
     rec = Record(
-        X=r.X.at[k].set(kept(r.X, p.x)), U=r.U.at[k].set(kept(r.U, jnp.where(idle, 0.0, u))),
-        S=r.S.at[k].set(kept(r.S, p.s_unw)), EY=r.EY.at[k].set(kept(r.EY, p.e_y)),
-        status=r.status.at[k].set(
-            kept(r.status, jnp.where(active & ~idle, status, -1).astype(_I))),
+        X=r.X.at[k].set(kept(r.X, p.x)),
+        U=r.U.at[k].set(kept(r.U, jnp.where(idle, 0.0, u))),
+        S=r.S.at[k].set(kept(r.S, p.s_unw)),
+        EY=r.EY.at[k].set(kept(r.EY, p.e_y)),
+        status=r.status.at[k].set(kept(r.status, jnp.where(active & ~idle, status, -1).astype(_I))),
         mode=r.mode.at[k].set(kept(r.mode, jnp.where(idle, 0, mode).astype(_I))),
         mu=r.mu.at[k].set(kept(r.mu, world.mu)),
-    )  # fmt: skip
+    )
     if r.plan is not None:  # static: the record's layout, not a traced value
         drove = active & ~idle
-        sigma_N = kernels.terminal_query(X_w, s_t, p.s_unw - st.book.lap.astype(_F) * L, cp,
-                                         track, model.model)  # fmt: skip
+        sigma_N = kernels.terminal_query(
+            X_w, s_t, p.s_unw - st.book.lap.astype(_F) * L, cp, track, model.model
+        )
         rec = rec._replace(
             plan=r.plan.at[k].set(kept(r.plan, jnp.where(drove, ctrl.plan_X, jnp.nan))),
             plan_U=r.plan_U.at[k].set(kept(r.plan_U, jnp.where(drove, ctrl.plan_U, jnp.nan))),
             sigma_N=r.sigma_N.at[k].set(kept(r.sigma_N, jnp.where(drove, sigma_N, jnp.nan))),
-        )  # fmt: skip
+        )
     pick = lambda c, a, b: jax.tree_util.tree_map(lambda q, w: jnp.where(c, q, w), a, b)  # noqa: E731
     new = stepped._replace(rec=None)
     new = pick(end, new._replace(book=closed_book, ctrl=closed_ctrl), new)

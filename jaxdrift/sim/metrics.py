@@ -18,14 +18,30 @@ from jaxdrift.sim.results import FORCE_KEYS, batch_dataset, single_run_dataset
 from jaxdrift.track.geometry import Track
 
 
-def run_to_dataset(run: BatchRun, vp: VehicleParams, cp: ControllerParams, track: Track,
-                   detector: DetectorParams | None = None, config: dict | None = None,
-                   method: str = "be_lmpc", model: VehicleParams | None = None,
-                   model_friction: str = "scalar") -> xr.Dataset:  # fmt: skip
+def run_to_dataset(
+    run: BatchRun,
+    vp: VehicleParams,
+    cp: ControllerParams,
+    track: Track,
+    detector: DetectorParams | None = None,
+    config: dict | None = None,
+    method: str = "be_lmpc",
+    model: VehicleParams | None = None,
+    model_friction: str = "scalar",
+) -> xr.Dataset:
     """The Dataset of a run of one instance (a :class:`BatchRun` with ``B = 1``): dims
     ``lap`` (1..n) x ``step``; per-run values as scalar variables and attrs."""
-    ds = batch_dataset(run, vp, cp, track, method, model=model, detector=detector,
-                       config=config, model_friction=model_friction)  # fmt: skip
+    ds = batch_dataset(
+        run,
+        vp,
+        cp,
+        track,
+        method,
+        model=model,
+        detector=detector,
+        config=config,
+        model_friction=model_friction,
+    )
     return single_run_dataset(ds)
 
 
@@ -116,8 +132,9 @@ def plain_table(heads, rows, aligns) -> str:
     widths = [max([len(h)] + [len(r[j]) for r in rows]) for j, h in enumerate(heads)]
 
     def line(cells):
-        return "  ".join(format(c, f"{a}{w}") for c, a, w in
-                         zip(cells, aligns, widths, strict=True)).rstrip()  # fmt: skip
+        return "  ".join(
+            format(c, f"{a}{w}") for c, a, w in zip(cells, aligns, widths, strict=True)
+        ).rstrip()
 
     lines = [line(heads), "  ".join("-" * w for w in widths)] + [line(r) for r in rows]
     return "\n".join(lines) + "\n"

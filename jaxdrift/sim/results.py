@@ -256,8 +256,12 @@ def axis_meta(name: str) -> tuple[str | None, str] | None:
     if name in VEHICLE_META:
         return VEHICLE_META[name][0], f"{VEHICLE_META[name][1]} (plant and model)"
     ns, _, field = name.partition(".")
-    table = {"plant": VEHICLE_META, "model": VEHICLE_META, "controller": CONTROLLER_META,
-             "detector": DETECTOR_META}.get(ns, {})  # fmt: skip
+    table = {
+        "plant": VEHICLE_META,
+        "model": VEHICLE_META,
+        "controller": CONTROLLER_META,
+        "detector": DETECTOR_META,
+    }.get(ns, {})
     if field not in table:
         return None
     who = {"plant": "plant: ", "model": "controller's model: "}.get(ns, "")
@@ -268,18 +272,25 @@ def annotate(ds: xr.Dataset, swept=()) -> xr.Dataset:
     """Set the schema's attributes on ``ds`` (in place, returned): units and long_name of
     every known variable and of the ``swept`` coordinates, the CF flag attributes of the
     categorical variables, and ``Conventions``."""
-    for name, (units, long_name) in {**TRAJ_META, **LAP_META, **INSTANCE_META,
-                                     **REPLICATE_META, **PLAN_META}.items():  # fmt: skip
+    for name, (units, long_name) in {
+        **TRAJ_META,
+        **LAP_META,
+        **INSTANCE_META,
+        **REPLICATE_META,
+        **PLAN_META,
+    }.items():
         if name in ds.variables:
             ds[name].attrs.update(units=units, long_name=long_name)
     for name, (values, meanings) in FLAGS.items():
         if name in ds.variables:
-            ds[name].attrs.update(flag_values=np.asarray(values, ds[name].dtype),
-                                  flag_meanings=meanings)  # fmt: skip
+            ds[name].attrs.update(
+                flag_values=np.asarray(values, ds[name].dtype), flag_meanings=meanings
+            )
     for name, (masks, meanings) in MASKS.items():
         if name in ds.variables:
-            ds[name].attrs.update(flag_masks=np.asarray(masks, ds[name].dtype),
-                                  flag_meanings=meanings)  # fmt: skip
+            ds[name].attrs.update(
+                flag_masks=np.asarray(masks, ds[name].dtype), flag_meanings=meanings
+            )
     if "event" in ds.variables:
         ds["event"].attrs["comment"] = "codes with CF flag attributes: event_code"
     if "lap" in ds.coords:
@@ -325,8 +336,10 @@ def _version() -> str:
 
 def source_text() -> str:
     """The CF ``source``: what made the data."""
-    return (f"jaxdrift {_version()}: closed-loop simulation of a 1:10 car (single-track "
-            "plant, combined-slip Fiala tyres) under BE-LMPC, in JAX")  # fmt: skip
+    return (
+        f"jaxdrift {_version()}: closed-loop simulation of a 1:10 car (single-track "
+        "plant, combined-slip Fiala tyres) under BE-LMPC, in JAX"
+    )
 
 
 def fill_value(dtype):
@@ -362,8 +375,10 @@ def _forces_one(x, u, mu, p):
     return p.model.diagnostics(x, u, eqx.tree_at(lambda q: q.mu, p, mu))
 
 
-_forces = jax.jit(jax.vmap(jax.vmap(_forces_one, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, 0)),
-                  compiler_options=COMPILER_OPTIONS)  # fmt: skip
+_forces = jax.jit(
+    jax.vmap(jax.vmap(_forces_one, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, 0)),
+    compiler_options=COMPILER_OPTIONS,
+)
 
 
 def record_forces(rec: Record, plant_b: VehicleParams) -> dict:
@@ -385,8 +400,12 @@ def record_forces(rec: Record, plant_b: VehicleParams) -> dict:
         p = jax.tree_util.tree_map(lambda a, r=rows: a[r], plant_b)
         for b in range(0, n, _BUCKET):
             cols = slice(b, b + _BUCKET)
-            F = _forces(jnp.asarray(X[rows, cols]), jnp.asarray(U[rows, cols]),
-                        jnp.asarray(mu[rows, cols]), p)  # fmt: skip
+            F = _forces(
+                jnp.asarray(X[rows, cols]),
+                jnp.asarray(U[rows, cols]),
+                jnp.asarray(mu[rows, cols]),
+                p,
+            )
             for k in FORCE_KEYS:
                 out[k][real, cols] = np.asarray(F[k])[: real.stop - real.start]
     return {k: v[:, :K] for k, v in out.items()}
@@ -413,10 +432,17 @@ def _side_margin(track: Track, traj: dict) -> np.ndarray:
     return np.asarray(track.side_margin(s, traj["e_y"]))
 
 
-def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, track: Track,
-                  methods, model: VehicleParams | None = None,
-                  detector: DetectorParams | None = None, config: dict | None = None,
-                  model_friction: str = "scalar") -> xr.Dataset:  # fmt: skip
+def batch_dataset(
+    run: BatchRun,
+    plant: VehicleParams,
+    cp: ControllerParams,
+    track: Track,
+    methods,
+    model: VehicleParams | None = None,
+    detector: DetectorParams | None = None,
+    config: dict | None = None,
+    model_friction: str = "scalar",
+) -> xr.Dataset:
     """Per-instance, per-lap padded trajectories and metrics of a batch.
 
     Args:
@@ -474,8 +500,9 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
     is_drift = det["is_drift_lap"].astype(bool) & driven
     event = np.where(~driven, "", np.where(~accepted, "X", np.where(is_drift, "D", "G")))
     laps = lap_idx + 1
-    first = np.asarray(first_drift_lap(jnp.asarray(is_drift), jnp.asarray(laps),
-                                       jnp.asarray(accepted)), np.int64)  # fmt: skip
+    first = np.asarray(
+        first_drift_lap(jnp.asarray(is_drift), jnp.asarray(laps), jnp.asarray(accepted)), np.int64
+    )
 
     beta_deg = np.degrees(traj["beta"])
     n_valid = np.where(driven, np.maximum(n_steps, 1), np.nan)
@@ -505,9 +532,12 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
         "sample_start": np.where(driven, starts, -1),
     }
     rho_peak = np.fmax(per_lap["max_rho_r"], per_lap["max_rho_f"])
-    reasons = [[rules.reject_text(b, m, f, r) if b >= 0 else "" for b, m, f, r in
-                zip(*rows, strict=True)] for rows in zip(bits, per_lap["min_track_margin"],
-                per_lap["fail_fraction"], rho_peak, strict=True)]  # fmt: skip
+    reasons = [
+        [rules.reject_text(b, m, f, r) if b >= 0 else "" for b, m, f, r in zip(*rows, strict=True)]
+        for rows in zip(
+            bits, per_lap["min_track_margin"], per_lap["fail_fraction"], rho_peak, strict=True
+        )
+    ]
     per_lap["reject_reason"] = np.array(reasons, dtype=str).reshape(B, n)
     if per_lap["reject_reason"].dtype.itemsize == 0:
         per_lap["reject_reason"] = per_lap["reject_reason"].astype("U1")
@@ -547,7 +577,7 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
                 [stop_text(c) for c in np.broadcast_to(np.asarray(book.stop, np.int64), (B,))],
                 dtype="U11",
             ),
-        ),  # fmt: skip
+        ),
         plant_mu=("instance", np.asarray(plant_b.mu, np.float64)),
         model_mu=("instance", np.asarray(model_b.mu, np.float64)),
     )
@@ -574,16 +604,21 @@ def batch_dataset(run: BatchRun, plant: VehicleParams, cp: ControllerParams, tra
         "run": config or {},
     }
     ds.attrs.update(
-        track=track.name, Ts=Ts, track_length=L, half_width=half_width,
+        track=track.name,
+        Ts=Ts,
+        track_length=L,
+        half_width=half_width,
         delta_max=float(np.max(np.asarray(cp.delta_max))),
         **{k: float(np.max(det_cfg[k])) for k in ("beta_th_rad", "r_th", "rho_th", "t_d")},
-        config=json.dumps(cfg, sort_keys=True), versions=json.dumps(_versions(), sort_keys=True),
+        config=json.dumps(cfg, sort_keys=True),
+        versions=json.dumps(_versions(), sort_keys=True),
         timings=json.dumps(run.timings.as_dict()),
         title=f"BE-LMPC laps on {track.name}: {B} instance{'s' if B > 1 else ''}",
         source=source_text(),
-    )  # fmt: skip
-    return add_history(ds, f"jaxdrift {_version()} batch_dataset: {B} instance(s), "
-                           f"{n} lap(s) on {track.name}")  # fmt: skip
+    )
+    return add_history(
+        ds, f"jaxdrift {_version()} batch_dataset: {B} instance(s), {n} lap(s) on {track.name}"
+    )
 
 
 def single_run_dataset(ds: xr.Dataset) -> xr.Dataset:
@@ -634,8 +669,23 @@ def upgrade(ds: xr.Dataset) -> xr.Dataset:
     return add_history(ds, "read from the earlier schema and upgraded") if earlier else ds
 
 
-def hand_run(X, U, s_unwrapped, e_y, qp_status, mode, lap_start, lap_end, lap_time, accepted,
-             reject, eta, failed=0, mu=None, timings=None) -> BatchRun:  # fmt: skip
+def hand_run(
+    X,
+    U,
+    s_unwrapped,
+    e_y,
+    qp_status,
+    mode,
+    lap_start,
+    lap_end,
+    lap_time,
+    accepted,
+    reject,
+    eta,
+    failed=0,
+    mu=None,
+    timings=None,
+) -> BatchRun:
     """A :class:`BatchRun` of one instance from hand-made arrays (tests, imported data).
 
     Samples are global (``X (K, 6)``, ...) and laps index into them, as the record does.
@@ -644,15 +694,33 @@ def hand_run(X, U, s_unwrapped, e_y, qp_status, mode, lap_start, lap_end, lap_ti
     K = np.shape(X)[0]
     f = lambda a, dt=np.float64: np.asarray(a, dt)[None]  # noqa: E731
     mu = np.full(K, np.nan) if mu is None else mu
-    rec = Record(X=f(X), U=f(U), S=f(s_unwrapped), EY=f(e_y), status=f(qp_status, np.int32),
-                 mode=f(mode, np.int32), mu=f(mu))  # fmt: skip
+    rec = Record(
+        X=f(X),
+        U=f(U),
+        S=f(s_unwrapped),
+        EY=f(e_y),
+        status=f(qp_status, np.int32),
+        mode=f(mode, np.int32),
+        mu=f(mu),
+    )
     book = LapBook(
-        lap=np.array([n]), lap_fail=np.zeros(1), lap_margin=np.zeros(1), lap_rho=np.zeros(1),
-        lap_finite=np.ones(1, bool), rejected_in_row=np.zeros(1), t_cross_prev=np.zeros(1),
-        acc=np.zeros((1, 2)), done=np.ones(1, bool), failed=np.array([failed]),
+        lap=np.array([n]),
+        lap_fail=np.zeros(1),
+        lap_margin=np.zeros(1),
+        lap_rho=np.zeros(1),
+        lap_finite=np.ones(1, bool),
+        rejected_in_row=np.zeros(1),
+        t_cross_prev=np.zeros(1),
+        acc=np.zeros((1, 2)),
+        done=np.ones(1, bool),
+        failed=np.array([failed]),
         lap_start=f(np.append(lap_start, lap_end[-1] if n else 0), np.int64),
-        lap_end=f(lap_end, np.int64), lap_time=f(lap_time), accepted=f(accepted, bool),
-        reject=f(reject, np.int64), eta_lap=f(eta),
-    )  # fmt: skip
-    return BatchRun(book, rec, np.array([K]), np.zeros(1, np.int32),
-                    Timings.from_dict(timings or {}))  # fmt: skip
+        lap_end=f(lap_end, np.int64),
+        lap_time=f(lap_time),
+        accepted=f(accepted, bool),
+        reject=f(reject, np.int64),
+        eta_lap=f(eta),
+    )
+    return BatchRun(
+        book, rec, np.array([K]), np.zeros(1, np.int32), Timings.from_dict(timings or {})
+    )

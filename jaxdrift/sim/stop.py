@@ -70,8 +70,9 @@ def parse_rules(value) -> tuple[str, ...]:
         if n not in RULES:
             raise ValueError(f"stop = {n!r}; allowed: {', '.join(RULES)} or a list of them")
     if "budget" in names and len(names) > 1:
-        raise ValueError(f"stop = {value!r}: 'budget' is the absence of a rule and does not "
-                         "combine with others")  # fmt: skip
+        raise ValueError(
+            f"stop = {value!r}: 'budget' is the absence of a rule and does not combine with others"
+        )
     return tuple(sorted(set(names) - {"budget"}))
 
 
@@ -110,24 +111,31 @@ class StopRule(eqx.Module):
     )
 
 
-def make_rule(stop="budget", settle_tol: float = DEFAULT_SETTLE_TOL, detector=None,
-              Ts: float = 0.05) -> StopRule:  # fmt: skip
+def make_rule(
+    stop="budget", settle_tol: float = DEFAULT_SETTLE_TOL, detector=None, Ts: float = 0.05
+) -> StopRule:
     """The rule ``stop`` (see :func:`parse_rules`) with the thresholds of ``detector`` (a
     :class:`~jaxdrift.sim.detector.DetectorParams`; None = the nominal ones)."""
     names = parse_rules(stop)
     det = DetectorParams() if detector is None else detector
-    return StopRule(first_drift="first_drift" in names, settled="settled" in names,
-                    settle_tol=check_settle_tol(settle_tol), beta_th_rad=det.beta_th_rad,
-                    r_th=det.r_th, rho_th=det.rho_th,
-                    n_persist=persistence_samples(det.t_d, Ts))  # fmt: skip
+    return StopRule(
+        first_drift="first_drift" in names,
+        settled="settled" in names,
+        settle_tol=check_settle_tol(settle_tol),
+        beta_th_rad=det.beta_th_rad,
+        r_th=det.r_th,
+        rho_th=det.rho_th,
+        n_persist=persistence_samples(det.t_d, Ts),
+    )
 
 
 def member(x, rho_r, rule: StopRule, model: VehicleModel = DEFAULT_MODEL):
     """This sample is in the drift set (eq. 14, inclusive; NaN is never a member): the
     offline detector's test (:func:`~jaxdrift.sim.detector.drift_member`) at the rule's
     thresholds, reading sideslip and yaw rate where ``model`` keeps them."""
-    return drift_member(model.sideslip(x), model.yaw_rate(x), rho_r, rule.beta_th_rad,
-                        rule.r_th, rule.rho_th)  # fmt: skip
+    return drift_member(
+        model.sideslip(x), model.yaw_rate(x), rho_r, rule.beta_th_rad, rule.r_th, rule.rho_th
+    )
 
 
 def settled(lap_time, accepted, lap, rule: StopRule):

@@ -62,9 +62,19 @@ class Timings:
         """The value :meth:`as_dict` stored (keys it does not know are ignored; results
         stored before ``warmup`` existed read with every step timed)."""
         known = {f.name for f in fields(cls)} - {"qp"}
-        t = cls(**{k: (int(v) if k in _COUNTS or k.startswith("lane") else
-                       bool(v) if k == "interrupted" else float(v))
-                   for k, v in d.items() if k in known})  # fmt: skip
+        t = cls(
+            **{
+                k: (
+                    int(v)
+                    if k in _COUNTS or k.startswith("lane")
+                    else bool(v)
+                    if k == "interrupted"
+                    else float(v)
+                )
+                for k, v in d.items()
+                if k in known
+            }
+        )
         if "timed_steps" not in d:
             t.timed_steps, t.timed_loop_steps = t.steps, t.loop_steps
         t.qp = {k[3:]: int(v) for k, v in d.items() if k.startswith("qp_")}
@@ -75,10 +85,12 @@ class Timings:
         ``advance`` and ``fused`` per loop step (NaN where nothing was timed)."""
         nan = float("nan")
         per = lambda s, n: 1e3 * s / n if n else nan  # noqa: E731
-        return {"prepare": per(self.prepare, self.timed_steps),
-                "solve": per(self.solve, self.timed_steps),
-                "advance": per(self.advance, self.timed_loop_steps),
-                "fused": per(self.fused, self.timed_loop_steps)}  # fmt: skip
+        return {
+            "prepare": per(self.prepare, self.timed_steps),
+            "solve": per(self.solve, self.timed_steps),
+            "advance": per(self.advance, self.timed_loop_steps),
+            "fused": per(self.fused, self.timed_loop_steps),
+        }
 
 
 __all__ = ["Timings"]

@@ -61,8 +61,15 @@ def _folders_above(*paths: str) -> list[str]:
     return sorted(parents, key=len)
 
 
-def _check(path: str, label: str, harm: str, own_hint: str, chmod_hint: str, move_hint: str,
-           kind: str = "folder") -> None:  # fmt: skip
+def _check(
+    path: str,
+    label: str,
+    harm: str,
+    own_hint: str,
+    chmod_hint: str,
+    move_hint: str,
+    kind: str = "folder",
+) -> None:
     """The one rule for what the engine trusts on disk (see the module's docstring).
 
     ``path`` (a folder, or a regular file for ``kind="file"``) must belong to this user and
@@ -119,12 +126,15 @@ def check_cache_dir(path: str, what: str = "compilation cache", env: str = CACHE
     """
     label = f"{what} {path}"
     harm = HARM.get(what, "plant entries that are read back as results")
-    _check(path, label, harm,
-           own_hint=f"use a folder of your own (set {env}=DIR, or {env}=off to run without "
-           "the cache)",
-           chmod_hint=f"run `chmod 700 {path}` (and empty it if you do not trust what is "
-           f"there), or choose another folder with {env}=DIR",
-           move_hint=f"choose another folder with {env}=DIR")  # fmt: skip
+    _check(
+        path,
+        label,
+        harm,
+        own_hint=f"use a folder of your own (set {env}=DIR, or {env}=off to run without the cache)",
+        chmod_hint=f"run `chmod 700 {path}` (and empty it if you do not trust what is "
+        f"there), or choose another folder with {env}=DIR",
+        move_hint=f"choose another folder with {env}=DIR",
+    )
 
 
 def check_cache_file(path: str, what: str, env: str) -> None:
@@ -132,11 +142,16 @@ def check_cache_file(path: str, what: str, env: str) -> None:
     ``path``: the cache folders' rule for a single file (``step_cost.json``), read back as
     a measurement. ``what`` and ``env`` name it and the variable that moves it."""
     label = f"{what} {path}"
-    _check(path, label, "plant figures that are read back as measurements",
-           own_hint=f"delete it (it is written again) or set {env}=FILE or {env}=off",
-           chmod_hint=f"run `chmod go-w {path}` (or delete it: it is written again), or set "
-           f"{env}=FILE",
-           move_hint=f"set {env}=FILE or {env}=off", kind="file")  # fmt: skip
+    _check(
+        path,
+        label,
+        "plant figures that are read back as measurements",
+        own_hint=f"delete it (it is written again) or set {env}=FILE or {env}=off",
+        chmod_hint=f"run `chmod go-w {path}` (or delete it: it is written again), or set "
+        f"{env}=FILE",
+        move_hint=f"set {env}=FILE or {env}=off",
+        kind="file",
+    )
 
 
 def check_output_folder(path, option: str = "output", label: str | None = None) -> None:
@@ -151,8 +166,14 @@ def check_output_folder(path, option: str = "output", label: str | None = None) 
     if not os.path.exists(path):  # only what is above it, before it is made there
         check_above(str(path), label, move)
         return
-    _check(str(path), label, OUTPUT_HARM, own_hint=f"use a folder of your own ({move})",
-           chmod_hint=f"run `chmod go-w {path}`, or {move}", move_hint=move)  # fmt: skip
+    _check(
+        str(path),
+        label,
+        OUTPUT_HARM,
+        own_hint=f"use a folder of your own ({move})",
+        chmod_hint=f"run `chmod go-w {path}`, or {move}",
+        move_hint=move,
+    )
 
 
 def make_folders(path: str, mode: int = 0o700) -> None:

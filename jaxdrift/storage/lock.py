@@ -109,19 +109,23 @@ def acquire(folder: str | Path, log=print) -> FolderLock:
         try:
             fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
         except IsADirectoryError:
-            raise FolderInUse(f"{str(path)!r} is a folder, not the study's lock file; "
-                              "remove it and run again") from None  # fmt: skip
+            raise FolderInUse(
+                f"{str(path)!r} is a folder, not the study's lock file; remove it and run again"
+            ) from None
         except OSError as err:
             if err.errno != errno.ELOOP:
                 raise
-            raise FolderInUse(f"{str(path)!r} is a symbolic link, not the study's lock file "
-                              "(a study never writes through one); remove it and run "
-                              "again") from None  # fmt: skip
+            raise FolderInUse(
+                f"{str(path)!r} is a symbolic link, not the study's lock file "
+                "(a study never writes through one); remove it and run "
+                "again"
+            ) from None
         problem = _not_a_lock(path, fd)
         if problem:
             os.close(fd)
-            raise FolderInUse(f"{str(path)!r} {problem}; it is not the study's lock file: "
-                              "remove it and run again")  # fmt: skip
+            raise FolderInUse(
+                f"{str(path)!r} {problem}; it is not the study's lock file: remove it and run again"
+            )
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -153,8 +157,10 @@ def acquire(folder: str | Path, log=print) -> FolderLock:
             continue
         holder = _read(fd)
         if holder:
-            log(f"{path}: a stale lock of {_describe(holder)} (that study ended without "
-                "releasing it); taking it over")  # fmt: skip
+            log(
+                f"{path}: a stale lock of {_describe(holder)} (that study ended without "
+                "releasing it); taking it over"
+            )
         record = {"pid": os.getpid(), "host": socket.gethostname(), "started": time.time()}
         try:
             os.ftruncate(fd, 0)

@@ -92,8 +92,11 @@ def scope_differences(recorded: dict, current: dict | None = None) -> list[str]:
     """``key: recorded -> current`` for each part of the scope that differs (empty: the
     recorded bits are this machine's bits)."""
     current = numerics_scope() if current is None else current
-    return [f"{k}: {recorded.get(k)} -> {current.get(k)}" for k in sorted(set(recorded) |
-            set(current)) if recorded.get(k) != current.get(k)]  # fmt: skip
+    return [
+        f"{k}: {recorded.get(k)} -> {current.get(k)}"
+        for k in sorted(set(recorded) | set(current))
+        if recorded.get(k) != current.get(k)
+    ]
 
 
 __all__ = ["X86_ISAS", "effective_isa", "host_isa", "isa_cap", "numerics_scope",

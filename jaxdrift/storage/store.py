@@ -112,8 +112,11 @@ def save_bytes(data: bytes | memoryview, path: str | Path, mode: int = 0o666) ->
     size = memoryview(data).nbytes
     free = free_bytes(path.parent)
     if size > free:
-        raise OSError(errno.ENOSPC, f"No space left on device: {_mb(size)} needed, "
-                      f"{_mb(free)} free", str(path))  # fmt: skip
+        raise OSError(
+            errno.ENOSPC,
+            f"No space left on device: {_mb(size)} needed, {_mb(free)} free",
+            str(path),
+        )
     # Same folder, so the rename stays on one file system and is atomic.
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}{TMP_SUFFIX}")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, mode)

@@ -75,8 +75,10 @@ class Axis:
 
 
 def allowed_names() -> str:
-    return ("method, track, model_friction, <vehicle field> (plant and model), "
-            "plant.<field>, model.<field>, controller.<field>, detector.<field>")  # fmt: skip
+    return (
+        "method, track, model_friction, <vehicle field> (plant and model), "
+        "plant.<field>, model.<field>, controller.<field>, detector.<field>"
+    )
 
 
 def parse_axis(name: str) -> Axis:
@@ -93,14 +95,19 @@ def parse_axis(name: str) -> Axis:
     if ns == "detector" and fld in DETECTOR_RANGES:
         return Axis(name, ns, fld)
     if ns in ("plant", "model"):
-        raise AxisError(f"sweep axis {name!r}: {fld!r} is not a VehicleParams field; allowed: "
-                        f"{', '.join(VEHICLE_FIELDS)}")  # fmt: skip
+        raise AxisError(
+            f"sweep axis {name!r}: {fld!r} is not a VehicleParams field; allowed: "
+            f"{', '.join(VEHICLE_FIELDS)}"
+        )
     if ns == "controller":
-        raise AxisError(f"sweep axis {name!r}: {fld!r} is not a ControllerParams field; "
-                        f"allowed: {', '.join(CONTROLLER_FLOATS + CONTROLLER_STATIC)}")  # fmt: skip
+        raise AxisError(
+            f"sweep axis {name!r}: {fld!r} is not a ControllerParams field; "
+            f"allowed: {', '.join(CONTROLLER_FLOATS + CONTROLLER_STATIC)}"
+        )
     if ns == "detector":
-        raise AxisError(f"sweep axis {name!r}: allowed detector fields: "
-                        f"{', '.join(DETECTOR_RANGES)}")  # fmt: skip
+        raise AxisError(
+            f"sweep axis {name!r}: allowed detector fields: {', '.join(DETECTOR_RANGES)}"
+        )
     raise AxisError(f"sweep axis {name!r} is unknown; allowed: {allowed_names()}")
 
 
@@ -192,8 +199,10 @@ def check_model_keys(names, vehicle: dict, model: dict) -> None:
     for side, keys in named.items():
         kin = sorted(w for f, w in keys if f in ("kinematics", "exact_kinematics"))
         if {f for f, _ in keys} >= {"kinematics", "exact_kinematics"}:
-            raise AxisError(f"the {side}'s speed equation is given twice ({', '.join(kin)}); "
-                            "give kinematics or exact_kinematics, not both")  # fmt: skip
+            raise AxisError(
+                f"the {side}'s speed equation is given twice ({', '.join(kin)}); "
+                "give kinematics or exact_kinematics, not both"
+            )
 
 
 def check_clashes(names, vehicle: dict, model: dict, controller: dict) -> None:
@@ -225,8 +234,10 @@ def check_clashes(names, vehicle: dict, model: dict, controller: dict) -> None:
     for (side, fld), who in setters.items():
         axes_ = [w for w in who if not w.startswith("[")]
         if len(who) > 1 and axes_:  # two fixed overrides are layered (vehicle, then model)
-            raise AxisError(f"{who[0]} and {who[1]} both set the {side}'s {fld}; set it once "
-                            "(e.g. plant.mu and model.mu, not mu, for a mismatch)")  # fmt: skip
+            raise AxisError(
+                f"{who[0]} and {who[1]} both set the {side}'s {fld}; set it once "
+                "(e.g. plant.mu and model.mu, not mu, for a mismatch)"
+            )
 
 
 def static_key(names, row) -> tuple:

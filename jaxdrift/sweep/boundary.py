@@ -46,8 +46,9 @@ class Axis:
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
             raise ValueError(f"axis {self.name!r}: lo must be < hi (finite), got [{lo}, {hi}]")
         if not (math.isfinite(res) and 0.0 < res < hi - lo):
-            raise ValueError(f"axis {self.name!r}: resolution must be in (0, hi - lo = "
-                             f"{hi - lo:g}), got {res}")  # fmt: skip
+            raise ValueError(
+                f"axis {self.name!r}: resolution must be in (0, hi - lo = {hi - lo:g}), got {res}"
+            )
         for field, v in (("lo", lo), ("hi", hi), ("resolution", res)):
             object.__setattr__(self, field, v)
 
@@ -117,9 +118,11 @@ class BoundarySampler:
         d = len(axes)
         for field, v, lo in (("batch", batch, 2**d), ("budget", budget, batch)):
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
-                raise ValueError(f"{field} must be an integer >= {lo} ("
-                                 + ("2**number of axes" if field == "batch" else "batch")
-                                 + f"), got {v!r}")  # fmt: skip
+                raise ValueError(
+                    f"{field} must be an integer >= {lo} ("
+                    + ("2**number of axes" if field == "batch" else "batch")
+                    + f"), got {v!r}"
+                )
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if method == "auto":
@@ -195,8 +198,9 @@ class BoundarySampler:
         self.rounds += 1
         self._round_of += [self.rounds] * len(asked)
         if n_bad := int(np.isnan(V).sum()):
-            self.warnings.append(f"round {self.rounds}: {n_bad} of {V.size} evaluations failed "
-                                 "(NaN) and are ignored")  # fmt: skip
+            self.warnings.append(
+                f"round {self.rounds}: {n_bad} of {V.size} evaluations failed (NaN) and are ignored"
+            )
         if self._method == "ksection":
             self._tell_ksection()
         else:
@@ -210,22 +214,33 @@ class BoundarySampler:
             a = self.axes[0]
             head = f"Batched k-section on {a.name} over [{a.lo:g}, {a.hi:g}]"
             if self.rounds and self.bracket is None:
-                return (f"{head}: the {n} points of round 1 do not bracket a crossing of "
-                        f"level {lv} (all on one side), so it stopped after round 1.")  # fmt: skip
-            where = "" if self.bracket is None else (
-                f"; the crossing of level {lv} lies in [{self.bracket[0]:.6g}, "
-                f"{self.bracket[1]:.6g}], estimate {sum(self.bracket) / 2:.6g}")  # fmt: skip
-            return (f"{head}: round 1 spaces {b} points equally incl. the ends, each later "
-                    f"round up to {b} equally inside the bracket ({b + 1}-fold narrower), until "
-                    f"it is <= 2 x resolution = {2 * a.resolution:g} wide or the budget "
-                    f"{self.budget} is spent; stopped because {stop} after {n} points in {r} "
-                    f"rounds{where}.")  # fmt: skip
+                return (
+                    f"{head}: the {n} points of round 1 do not bracket a crossing of "
+                    f"level {lv} (all on one side), so it stopped after round 1."
+                )
+            where = (
+                ""
+                if self.bracket is None
+                else (
+                    f"; the crossing of level {lv} lies in [{self.bracket[0]:.6g}, "
+                    f"{self.bracket[1]:.6g}], estimate {sum(self.bracket) / 2:.6g}"
+                )
+            )
+            return (
+                f"{head}: round 1 spaces {b} points equally incl. the ends, each later "
+                f"round up to {b} equally inside the bracket ({b + 1}-fold narrower), until "
+                f"it is <= 2 x resolution = {2 * a.resolution:g} wide or the budget "
+                f"{self.budget} is spent; stopped because {stop} after {n} points in {r} "
+                f"rounds{where}."
+            )
         kind = "Learner2D" if len(self.axes) == 2 else "LearnerND"
-        return (f"adaptive.{kind} over {' x '.join(a.name for a in self.axes)}: a regular grid, "
-                f"then rounds of up to {b} points by an isoline loss (longest edge, in "
-                f"resolution units, of simplices whose values straddle level {lv}; zero at <= 1 "
-                f"resolution), until that loss is zero or the budget {self.budget} is spent; "
-                f"stopped because {stop} after {n} points in {r} rounds.")  # fmt: skip
+        return (
+            f"adaptive.{kind} over {' x '.join(a.name for a in self.axes)}: a regular grid, "
+            f"then rounds of up to {b} points by an isoline loss (longest edge, in "
+            f"resolution units, of simplices whose values straddle level {lv}; zero at <= 1 "
+            f"resolution), until that loss is zero or the budget {self.budget} is spent; "
+            f"stopped because {stop} after {n} points in {r} rounds."
+        )
 
     # -- round one and k-section -----------------------------------------------------------------
     def _round_one(self, n: int) -> list[tuple[float, ...]]:
@@ -237,17 +252,18 @@ class BoundarySampler:
     def _tell_ksection(self) -> None:
         found = crossings_1d(self.points, self._values, self.level)
         if len(found) > 1 and len(found) != self._n_cross:
-            self.warnings.append(f"non-monotone target: {len(found)} crossings of level "
-                                 f"{self.level:g} seen after round {self.rounds}; the lowest "
-                                 f"is refined")  # fmt: skip
+            self.warnings.append(
+                f"non-monotone target: {len(found)} crossings of level "
+                f"{self.level:g} seen after round {self.rounds}; the lowest "
+                f"is refined"
+            )
         self._n_cross = len(found)
         if not found:  # only after round 1: a bracket's finite ends always keep a crossing
             self._stop = "round 1 does not bracket a crossing"
             return
         previous, self.bracket = self.bracket, found[0]
         if previous == self.bracket:
-            self.warnings.append(f"round {self.rounds} failed inside the bracket (NaN); "
-                                 "stopping")  # fmt: skip
+            self.warnings.append(f"round {self.rounds} failed inside the bracket (NaN); stopping")
             self._stop = "a round failed inside the bracket"
         elif self.bracket[1] - self.bracket[0] <= 2 * self.axes[0].resolution * (1 + 1e-12):
             self._stop = "the bracket is <= 2 x resolution wide"
@@ -329,8 +345,11 @@ class BoundarySampler:
         if self._learner.loss() <= 0:
             A = self.values[np.isfinite(self.values)]
             one_side = A.size == 0 or (A >= self.level).all() or (A < self.level).all()
-            self._stop = ("no value lies across the level: no crossing found" if one_side
-                          else "every straddling simplex is below the resolution")  # fmt: skip
+            self._stop = (
+                "no value lies across the level: no crossing found"
+                if one_side
+                else "every straddling simplex is below the resolution"
+            )
 
 
 # -- a probability band along one axis, from replicated points ------------------------------
@@ -358,8 +377,16 @@ class BandSampler:
     outcomes (1 drift, 0 none, NaN no answer) in the order asked.
     """
 
-    def __init__(self, axis: Axis, budget: int, batch: int, start: int = BAND_START,
-                 cap: int = 64, band=BAND, half_width: float = BAND_HALF_WIDTH):  # fmt: skip
+    def __init__(
+        self,
+        axis: Axis,
+        budget: int,
+        batch: int,
+        start: int = BAND_START,
+        cap: int = 64,
+        band=BAND,
+        half_width: float = BAND_HALF_WIDTH,
+    ):
         lo, hi = (float(b) for b in band)
         if not 0.0 < lo < hi < 1.0:
             raise ValueError(f"band must be two levels 0 < low < high < 1, got {band!r}")
@@ -409,10 +436,15 @@ class BandSampler:
 
     def _more_replicates(self, t) -> list[tuple[float, int, int]]:
         half = (t["upper"] - t["lower"]) / 2
-        need = self._straddles(t["lower"], t["upper"]) & ~(half <= self.half_width) & (
-            t["replicates"] < self.cap)  # fmt: skip
-        return [(float(x), int(r), int(min(2 * r, self.cap)))
-                for x, r in zip(t["x"][need], t["replicates"][need], strict=True)]  # fmt: skip
+        need = (
+            self._straddles(t["lower"], t["upper"])
+            & ~(half <= self.half_width)
+            & (t["replicates"] < self.cap)
+        )
+        return [
+            (float(x), int(r), int(min(2 * r, self.cap)))
+            for x, r in zip(t["x"][need], t["replicates"][need], strict=True)
+        ]
 
     def brackets(self, t=None) -> dict:
         """``{level: [(a, b), ...]}``: brackets between neighbouring points whose estimated
@@ -446,8 +478,10 @@ class BandSampler:
             if not req:
                 req = self._new_points(t)
                 if not req:
-                    self._stop = ("every edge bracket is <= 2 x resolution wide and no "
-                                  "point's interval needs more replicates")  # fmt: skip
+                    self._stop = (
+                        "every edge bracket is <= 2 x resolution wide and no "
+                        "point's interval needs more replicates"
+                    )
                     return []
         left, out = self.budget - self.used, []
         for x, k0, k1 in req:  # as many as the budget holds, in order
@@ -480,8 +514,9 @@ class BandSampler:
             self.round_of.setdefault(x, self.rounds)
             bad += int(np.sum(~np.isfinite(ys)))
         if bad:
-            self.warnings.append(f"round {self.rounds}: {bad} replicates failed (no answer) "
-                                 "and are left out")  # fmt: skip
+            self.warnings.append(
+                f"round {self.rounds}: {bad} replicates failed (no answer) and are left out"
+            )
         self._asked = None
         if self.used >= self.budget:
             self._stop = "the budget is spent"
@@ -507,9 +542,15 @@ class BandSampler:
                 while right < x.size and holds[right]:
                     right += 1
                 nan = float("nan")
-                out.append({"level": q, "estimate": float(est), "bracket": (a, b),
-                            "low": float(x[left]) if left >= 0 else nan,
-                            "high": float(x[right]) if right < x.size else nan})  # fmt: skip
+                out.append(
+                    {
+                        "level": q,
+                        "estimate": float(est),
+                        "bracket": (a, b),
+                        "low": float(x[left]) if left >= 0 else nan,
+                        "high": float(x[right]) if right < x.size else nan,
+                    }
+                )
         return sorted(out, key=lambda e: e["estimate"])
 
     def band_extent(self) -> tuple[float, float] | None:
@@ -522,14 +563,16 @@ class BandSampler:
         a, (ql, qh) = self.axis, self.band
         stop = self._stop or "not finished"
         pts, used = len(self.sites), self.used
-        head = (f"Probability band {ql:g} < p < {qh:g} on {a.name} over [{a.lo:g}, {a.hi:g}]: "
-                f"round 1 spaces {self.batch} points incl. the ends with {self.start} "
-                f"replicates each; a point whose 95 % Wilson interval straddles a level and is "
-                f"wider than +-{self.half_width:g} gets twice its replicates (at most "
-                f"{self.cap}); then up to {self.batch} new points go into the outer brackets "
-                f"of each level, until they are <= 2 x resolution = {2 * a.resolution:g} wide "
-                f"or {self.budget} instances are spent; stopped because {stop} after {pts} "
-                f"points, {used} instances, {self.rounds} rounds")  # fmt: skip
+        head = (
+            f"Probability band {ql:g} < p < {qh:g} on {a.name} over [{a.lo:g}, {a.hi:g}]: "
+            f"round 1 spaces {self.batch} points incl. the ends with {self.start} "
+            f"replicates each; a point whose 95 % Wilson interval straddles a level and is "
+            f"wider than +-{self.half_width:g} gets twice its replicates (at most "
+            f"{self.cap}); then up to {self.batch} new points go into the outer brackets "
+            f"of each level, until they are <= 2 x resolution = {2 * a.resolution:g} wide "
+            f"or {self.budget} instances are spent; stopped because {stop} after {pts} "
+            f"points, {used} instances, {self.rounds} rounds"
+        )
         ext = self.band_extent()
         if ext is None:
             return head + "; the estimated probability crosses neither level."

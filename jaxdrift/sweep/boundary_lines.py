@@ -122,8 +122,10 @@ def lines_distance(lines_a, lines_b, scale, symmetric: bool = False, step: float
     A = [np.asarray(x, dtype=float).reshape(-1, scale.size) / scale for x in lines_a]
     B = [np.asarray(x, dtype=float).reshape(-1, scale.size) / scale for x in lines_b]
     if symmetric:
-        return max(lines_distance(lines_a, lines_b, scale, step=step),
-                   lines_distance(lines_b, lines_a, scale, step=step))  # fmt: skip
+        return max(
+            lines_distance(lines_a, lines_b, scale, step=step),
+            lines_distance(lines_b, lines_a, scale, step=step),
+        )
     A = [x for x in A if len(x)]
     B = [x for x in B if len(x)]
     if not A:
@@ -151,11 +153,15 @@ def boundary_dataset(axes, lines, level: float, target: str) -> xr.Dataset:
         raise ValueError("axes: an axis named 'line' clashes with the line id variable")
     arrays = [np.asarray(x, dtype=float).reshape(-1, len(axes)) for x in lines]
     V = np.concatenate(arrays) if arrays else np.zeros((0, len(axes)))
-    ids = np.concatenate([np.full(len(x), i, dtype=np.int64) for i, x in enumerate(arrays)]
-                         ) if arrays else np.zeros(0, dtype=np.int64)  # fmt: skip
+    ids = (
+        np.concatenate([np.full(len(x), i, dtype=np.int64) for i, x in enumerate(arrays)])
+        if arrays
+        else np.zeros(0, dtype=np.int64)
+    )
     data = {"line": ("vertex", ids)} | {n: ("vertex", V[:, k]) for k, n in enumerate(names)}
-    return xr.Dataset(data, attrs={"level": float(level), "target": str(target),
-                                   "n_lines": len(arrays)})  # fmt: skip
+    return xr.Dataset(
+        data, attrs={"level": float(level), "target": str(target), "n_lines": len(arrays)}
+    )
 
 
 def boundary_csv(axes, lines) -> str:

@@ -132,8 +132,10 @@ def parse_boundary(data: dict, sweep_raw: dict, laps: int, err):
     check_int(key, batch, 1, 256, err)
     if batch < corners:
         what = "both ends of the range" if corners == 2 else f"the {corners} corners of the ranges"
-        raise err(f"{key} = {batch!r}; allowed: integer in [{corners}, 256] (round one asks "
-                  f"{what} in one batch)")  # fmt: skip
+        raise err(
+            f"{key} = {batch!r}; allowed: integer in [{corners}, 256] (round one asks "
+            f"{what} in one batch)"
+        )
     if "budget" not in raw:
         raise err("boundary.budget: missing (the most instances to run, at least one batch)")
     budget = check_int("boundary.budget", raw["budget"], 1, 100_000, err)
@@ -141,8 +143,9 @@ def parse_boundary(data: dict, sweep_raw: dict, laps: int, err):
         raise err(f"boundary.budget = {budget} is below one batch (boundary.batch = {batch})")
     res_raw = raw.get("resolution")
     if not isinstance(res_raw, dict):
-        raise err(f"boundary.resolution: expected a table {{axis = spacing}} for "
-                  f"{', '.join(ranges)}")  # fmt: skip
+        raise err(
+            f"boundary.resolution: expected a table {{axis = spacing}} for {', '.join(ranges)}"
+        )
     resolution = {}
     for k in res_raw:
         if k not in ranges:
@@ -165,10 +168,20 @@ def parse_boundary(data: dict, sweep_raw: dict, laps: int, err):
     if method == "ksection" and len(ranges) != 1:
         raise err("boundary.method = 'ksection' needs exactly one range axis")
     if method == "adaptive" and len(ranges) != 2:
-        raise err("boundary.method = 'adaptive' needs two range axes; one range uses "
-                  "'ksection' (or 'auto')")  # fmt: skip
-    boundary = dict(target=target, budget=budget, batch=batch, ranges=ranges,
-                    resolution=resolution, level=level, lap=lap, method=method)  # fmt: skip
+        raise err(
+            "boundary.method = 'adaptive' needs two range axes; one range uses "
+            "'ksection' (or 'auto')"
+        )
+    boundary = dict(
+        target=target,
+        budget=budget,
+        batch=batch,
+        ranges=ranges,
+        resolution=resolution,
+        level=level,
+        lap=lap,
+        method=method,
+    )
     boundary.update(_band(data, raw, ranges, target, budget, batch, err))
     return (discrete or {"method": ["be_lmpc"]}), boundary
 
@@ -183,18 +196,26 @@ def _band(data: dict, raw: dict, ranges: dict, target: str, budget: int, batch: 
     given = [key for key in BAND_KEYS if key in raw]
     if not isinstance(k, int) or isinstance(k, bool) or k < 2:
         if given:
-            raise err(f"boundary.{given[0]}: belongs to a band, asked with replicates = K "
-                      "(an integer in [2, 1000], the most replicates of a point)")  # fmt: skip
+            raise err(
+                f"boundary.{given[0]}: belongs to a band, asked with replicates = K "
+                "(an integer in [2, 1000], the most replicates of a point)"
+            )
         return {}
     if len(ranges) != 1:
-        raise err(f"replicates = {k} on a boundary study asks for a probability band along "
-                  f"one range axis; this spec has {len(ranges)} (allowed: 1)")  # fmt: skip
+        raise err(
+            f"replicates = {k} on a boundary study asks for a probability band along "
+            f"one range axis; this spec has {len(ranges)} (allowed: 1)"
+        )
     if target != "drift_within":
-        raise err(f"replicates = {k} on a boundary study: target = {target!r}; allowed: "
-                  "drift_within (the band of its probability)")  # fmt: skip
+        raise err(
+            f"replicates = {k} on a boundary study: target = {target!r}; allowed: "
+            "drift_within (the band of its probability)"
+        )
     if data.get("bound", "auto") in (True, "multistart"):
-        raise err(f"bound = {data['bound']!r}: a band study (replicates = {k}) attaches no "
-                  "minimum-time bound; allowed: false, \"auto\"")  # fmt: skip
+        raise err(
+            f"bound = {data['bound']!r}: a band study (replicates = {k}) attaches no "
+            'minimum-time bound; allowed: false, "auto"'
+        )
     band = raw.get("band", list(BAND))
     number = lambda b: isinstance(b, int | float) and not isinstance(b, bool)  # noqa: E731
     ok = isinstance(band, list) and len(band) == 2 and all(map(number, band))
@@ -205,6 +226,8 @@ def _band(data: dict, raw: dict, ranges: dict, target: str, budget: int, batch: 
         raise err(f"boundary.half_width = {half!r}; allowed: a number in (0, 0.5]")
     start = check_int("boundary.start", raw.get("start", min(BAND_START, k)), 2, k, err)
     if budget < batch * start:
-        raise err(f"boundary.budget = {budget} is below round one's {batch} points x "
-                  f"{start} replicates (boundary.batch x boundary.start)")  # fmt: skip
+        raise err(
+            f"boundary.budget = {budget} is below round one's {batch} points x "
+            f"{start} replicates (boundary.batch x boundary.start)"
+        )
     return {"band": [float(band[0]), float(band[1])], "half_width": float(half), "start": start}

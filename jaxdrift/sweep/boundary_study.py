@@ -52,8 +52,10 @@ def learners(spec):
     """``(discrete names, their rows, the samplers)``: one sampler per discrete row."""
     names, rows = expand_grid(spec.sweep)
     b = spec.boundary
-    samplers = [BoundarySampler(boundary_axes(spec), b["level"], b["budget"], b["batch"],
-                                b["method"]) for _ in rows]  # fmt: skip
+    samplers = [
+        BoundarySampler(boundary_axes(spec), b["level"], b["budget"], b["batch"], b["method"])
+        for _ in rows
+    ]
     return names, rows, samplers
 
 
@@ -124,12 +126,12 @@ def run_boundary(spec, out: Path, ident: dict, executor, progress, log, bounds=N
                     round_of.append(n_round)
             idx = list(range(first, len(rows)))
             size = spec.chunk_size or default_chunk_size(len(idx), spec.slots)
-            layout = [[first + j for j in c] for c in
-                      chunk_layout(names, rows[first:], size)]  # fmt: skip
+            layout = [[first + j for j in c] for c in chunk_layout(names, rows[first:], size)]
             n0 = len(tasks_all)
             paths = [chunk_path(out, n0 + c) for c in range(len(layout))]
-            tasks = make_tasks(spec, names, rows, layout, paths, executor.cache_dir, ident,
-                               first_index=n0)  # fmt: skip
+            tasks = make_tasks(
+                spec, names, rows, layout, paths, executor.cache_dir, ident, first_index=n0
+            )
             tasks_all += tasks
             pending = pending_tasks(tasks, log)
             ran += pending
@@ -147,22 +149,28 @@ def run_boundary(spec, out: Path, ident: dict, executor, progress, log, bounds=N
 
             t0 = time.perf_counter()
             with counter:
-                stopped = (executor.map(run_chunk, pending, finished, gave_up, log=log)
-                           if pending else None)  # fmt: skip
+                stopped = (
+                    executor.map(run_chunk, pending, finished, gave_up, log=log)
+                    if pending
+                    else None
+                )
             wall += time.perf_counter() - t0
             if stopped:
-                raise StudyError(f"stopped: {stopped}; rounds 1-{n_round - 1} and the chunks of "
-                                 f"round {n_round} written so far are stored in {out / 'chunks'}; "
-                                 "free space (or fix the permissions) and run the same command "
-                                 "again")  # fmt: skip
+                raise StudyError(
+                    f"stopped: {stopped}; rounds 1-{n_round - 1} and the chunks of "
+                    f"round {n_round} written so far are stored in {out / 'chunks'}; "
+                    "free space (or fix the permissions) and run the same command "
+                    "again"
+                )
             values = np.full(len(rows), np.nan)
             for t in tasks:
                 if t.index in failed:
                     continue
                 part = store.load_dataset(t.path)
                 if spec.boundary["target"] == "bound_ratio":  # the target needs the bound now
-                    part = _with_bounds(spec, names, [rows[i] for i in t.instances], part,
-                                        log, bounds)  # fmt: skip
+                    part = _with_bounds(
+                        spec, names, [rows[i] for i in t.instances], part, log, bounds
+                    )
                 parts[t.index] = part
                 values[list(t.instances)] = targets(spec, part, track)
             for li, pts in asked:
@@ -186,19 +194,35 @@ def run_boundary(spec, out: Path, ident: dict, executor, progress, log, bounds=N
     if spec.bound in (True, "multistart") and "bound_ratio" not in ds:
         ds = ds if bounds is None else _with_bounds(spec, names, rows, ds, log, bounds)
     ds = ds.rename({"instance": "point"})
-    runs = {str(t.index): json.loads(p.attrs["chunk_run"]) for t in tasks_all
-            if (p := parts.get(t.index)) is not None and "chunk_run" in p.attrs}  # fmt: skip
+    runs = {
+        str(t.index): json.loads(p.attrs["chunk_run"])
+        for t in tasks_all
+        if (p := parts.get(t.index)) is not None and "chunk_run" in p.attrs
+    }
     ds.attrs.pop("chunk_run", None)
     learn_costs(spec, [t for t in tasks_all if t in ran], runs)
     ds.attrs.update(
-        spec=json.dumps(spec.to_dict()), study=spec.name, executor=executor.name,
-        wall_time_s=wall, chunk_runs=json.dumps(runs, sort_keys=True),
-        failed_instances=json.dumps(lost), rounds=n_round, learner_axes=",".join(names_d),
-        samplers=json.dumps([{"method": s.method, "describe": s.describe(),
-                              "bracket": s.bracket, "warnings": s.warnings}
-                             for s in samplers]),  # fmt: skip
+        spec=json.dumps(spec.to_dict()),
+        study=spec.name,
+        executor=executor.name,
+        wall_time_s=wall,
+        chunk_runs=json.dumps(runs, sort_keys=True),
+        failed_instances=json.dumps(lost),
+        rounds=n_round,
+        learner_axes=",".join(names_d),
+        samplers=json.dumps(
+            [
+                {
+                    "method": s.method,
+                    "describe": s.describe(),
+                    "bracket": s.bracket,
+                    "warnings": s.warnings,
+                }
+                for s in samplers
+            ]
+        ),
         **work_done(ds.rename({"point": "instance"}), runs),
-    )  # fmt: skip
+    )
     log(
         f"{len(rows)} points in {n_round} rounds; {ds.attrs['instance_laps']} instance-laps; "
         f"slot occupancy {ds.attrs['slot_occupancy']:.1%}"
@@ -213,8 +237,18 @@ def band_learners(spec):
     names, rows = expand_grid(spec.sweep)
     b = spec.boundary
     (axis,) = boundary_axes(spec)
-    samplers = [BandSampler(axis, b["budget"], b["batch"], b["start"], spec.replicates,
-                            tuple(b["band"]), b["half_width"]) for _ in rows]  # fmt: skip
+    samplers = [
+        BandSampler(
+            axis,
+            b["budget"],
+            b["batch"],
+            b["start"],
+            spec.replicates,
+            tuple(b["band"]),
+            b["half_width"],
+        )
+        for _ in rows
+    ]
     return names, rows, samplers
 
 
@@ -279,12 +313,12 @@ def run_band(spec, out: Path, ident: dict, executor, progress, log):
                     replicate_of += list(range(k0, k1))
                     site_of += [float(x)] * len(new)
             size = spec.chunk_size or default_chunk_size(len(rows) - first, spec.slots)
-            layout = [[first + j for j in c] for c in
-                      chunk_layout(names, rows[first:], size)]  # fmt: skip
+            layout = [[first + j for j in c] for c in chunk_layout(names, rows[first:], size)]
             n0 = len(tasks_all)
             paths = [chunk_path(out, n0 + c) for c in range(len(layout))]
-            tasks = make_tasks(spec, names, rows, layout, paths, executor.cache_dir, ident,
-                               first_index=n0)  # fmt: skip
+            tasks = make_tasks(
+                spec, names, rows, layout, paths, executor.cache_dir, ident, first_index=n0
+            )
             tasks_all += tasks
             pending = pending_tasks(tasks, log)
             ran += pending
@@ -301,14 +335,19 @@ def run_band(spec, out: Path, ident: dict, executor, progress, log):
 
             t0 = time.perf_counter()
             with counter:
-                stopped = (executor.map(run_chunk, pending, finished, gave_up, log=log)
-                           if pending else None)  # fmt: skip
+                stopped = (
+                    executor.map(run_chunk, pending, finished, gave_up, log=log)
+                    if pending
+                    else None
+                )
             wall += time.perf_counter() - t0
             if stopped:
-                raise StudyError(f"stopped: {stopped}; rounds 1-{n_round - 1} and the chunks of "
-                                 f"round {n_round} written so far are stored in {out / 'chunks'}; "
-                                 "free space (or fix the permissions) and run the same command "
-                                 "again")  # fmt: skip
+                raise StudyError(
+                    f"stopped: {stopped}; rounds 1-{n_round - 1} and the chunks of "
+                    f"round {n_round} written so far are stored in {out / 'chunks'}; "
+                    "free space (or fix the permissions) and run the same command "
+                    "again"
+                )
             answers = np.full(len(rows), np.nan)
             for t in tasks:
                 if t.index in failed:
@@ -320,23 +359,33 @@ def run_band(spec, out: Path, ident: dict, executor, progress, log):
                 mine = [(r, idx) for l2, r, idx in spans if l2 == li]
                 samplers[li].tell([r for r, _ in mine], [answers[idx] for _, idx in mine])
             done = [s.describe() for li, s in enumerate(samplers) if s.done]
-            log(f"round {n_round}: {len(rows) - first} instances; {len(rows)} in all"
-                + (f"; {len(done)} of {len(samplers)} learners done" if done else ""))  # fmt: skip
+            log(
+                f"round {n_round}: {len(rows) - first} instances; {len(rows)} in all"
+                + (f"; {len(done)} of {len(samplers)} learners done" if done else "")
+            )
     if resumed:
         log(f"resumed: {resumed} of {len(tasks_all)} chunks were already stored")
     record_failures(out, failed, log)
     if not parts:
         raise StudyError(f"every chunk of the study failed; see {out / 'failed.json'}")
-    ds = combine_chunks([p.drop_vars([n for n in names if n in p.coords])
-                         for p in parts.values()], len(rows))  # fmt: skip
+    ds = combine_chunks(
+        [p.drop_vars([n for n in names if n in p.coords]) for p in parts.values()], len(rows)
+    )
     lost = sorted(i for f in failed.values() for i in f["instances"])
     cont = list(spec.boundary["ranges"])
     cells = list(names_d) + cont
     # the range axis holds each instance's point, never a perturbed value of it
-    ds = ds.assign_coords({n: ("instance", site_of if n == cont[0] else [r[j] for r in rows])
-                           for j, n in enumerate(cells)})  # fmt: skip
-    ds = ds.assign_coords(learner=("instance", learner_of), round=("instance", round_of),
-                          **{REPLICATE: ("instance", replicate_of)})  # fmt: skip
+    ds = ds.assign_coords(
+        {
+            n: ("instance", site_of if n == cont[0] else [r[j] for r in rows])
+            for j, n in enumerate(cells)
+        }
+    )
+    ds = ds.assign_coords(
+        learner=("instance", learner_of),
+        round=("instance", round_of),
+        **{REPLICATE: ("instance", replicate_of)},
+    )
     told = np.full(len(rows), np.nan)
     for li, s in enumerate(samplers):
         for x, ys in s.sites.items():
@@ -347,22 +396,34 @@ def run_band(spec, out: Path, ident: dict, executor, progress, log):
     ds["perturbed_value"] = ("instance", np.asarray(values_of, np.float64))
     ds["chunk_failed"] = ("instance", np.isin(ds.instance.values, lost))
     ds = ds.rename({"instance": "point"})
-    runs = {str(t.index): json.loads(p.attrs["chunk_run"]) for t in tasks_all
-            if (p := parts.get(t.index)) is not None and "chunk_run" in p.attrs}  # fmt: skip
+    runs = {
+        str(t.index): json.loads(p.attrs["chunk_run"])
+        for t in tasks_all
+        if (p := parts.get(t.index)) is not None and "chunk_run" in p.attrs
+    }
     ds.attrs.pop("chunk_run", None)
     learn_costs(spec, [t for t in tasks_all if t in ran], runs)
     pert = spec.perturbation
     ds.attrs.update(
-        spec=json.dumps(spec.to_dict()), study=spec.name, executor=executor.name,
-        wall_time_s=wall, chunk_runs=json.dumps(runs, sort_keys=True),
-        failed_instances=json.dumps(lost), rounds=n_round, learner_axes=",".join(names_d),
-        perturbation_field=pert["field"], perturbation_size=pert["size"],
-        perturbation_seed=pert["seed"], replicates=spec.replicates,
+        spec=json.dumps(spec.to_dict()),
+        study=spec.name,
+        executor=executor.name,
+        wall_time_s=wall,
+        chunk_runs=json.dumps(runs, sort_keys=True),
+        failed_instances=json.dumps(lost),
+        rounds=n_round,
+        learner_axes=",".join(names_d),
+        perturbation_field=pert["field"],
+        perturbation_size=pert["size"],
+        perturbation_seed=pert["seed"],
+        replicates=spec.replicates,
         samplers=json.dumps([band_record(s) for s in samplers]),
         **work_done(ds.rename({"point": "instance"}), runs),
-    )  # fmt: skip
-    log(f"{len(rows)} instances at {sum(len(s.sites) for s in samplers)} points in {n_round} "
-        f"rounds; {ds.attrs['instance_laps']} instance-laps")  # fmt: skip
+    )
+    log(
+        f"{len(rows)} instances at {sum(len(s.sites) for s in samplers)} points in {n_round} "
+        f"rounds; {ds.attrs['instance_laps']} instance-laps"
+    )
     return save_results(ds, out)
 
 
@@ -370,9 +431,18 @@ def band_record(s) -> dict:
     """What the report reads of a band sampler (JSON): its sentence, points, edges."""
     t = s.table()
     nan = lambda v: None if not np.isfinite(v) else float(v)  # noqa: E731
-    return {"method": "band", "describe": s.describe(), "warnings": s.warnings,
-            "band": list(s.band), "half_width": s.half_width, "bracket": None,
-            "points": {k: [nan(v) if k in ("p", "lower", "upper") else v for v in t[k].tolist()]
-                       for k in t},
-            "edges": [{**e, "low": nan(e["low"]), "high": nan(e["high"]),
-                       "bracket": list(e["bracket"])} for e in s.edges()]}  # fmt: skip
+    return {
+        "method": "band",
+        "describe": s.describe(),
+        "warnings": s.warnings,
+        "band": list(s.band),
+        "half_width": s.half_width,
+        "bracket": None,
+        "points": {
+            k: [nan(v) if k in ("p", "lower", "upper") else v for v in t[k].tolist()] for k in t
+        },
+        "edges": [
+            {**e, "low": nan(e["low"]), "high": nan(e["high"]), "bracket": list(e["bracket"])}
+            for e in s.edges()
+        ],
+    }

@@ -73,8 +73,12 @@ def _quiet(message: str) -> None:
 
 
 def _plausible(value) -> bool:
-    return (isinstance(value, int | float) and not isinstance(value, bool)
-            and math.isfinite(value) and MIN_STEP_S <= value <= MAX_STEP_S)  # fmt: skip
+    return (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and MIN_STEP_S <= value <= MAX_STEP_S
+    )
 
 
 def _shown(value) -> str:
@@ -87,8 +91,10 @@ def clean(data, where: str = "step_cost.json", warn=_warn) -> dict:
     a list of plausible costs (:data:`ALLOWED`). The rest is left out, each with one line
     to ``warn`` that names ``where`` and the entry."""
     if not isinstance(data, dict):
-        warn(f"{where}: expected an object of 'backend|N=..|B=..' -> [{ALLOWED}], got "
-             f"{_shown(data)}; ignored")  # fmt: skip
+        warn(
+            f"{where}: expected an object of 'backend|N=..|B=..' -> [{ALLOWED}], got "
+            f"{_shown(data)}; ignored"
+        )
         return {}
     out = {}
     for key, costs in data.items():
@@ -96,14 +102,17 @@ def clean(data, where: str = "step_cost.json", warn=_warn) -> dict:
             warn(f"{where}: entry {_shown(key)} is not 'backend|N=<int>|B=<int>'; ignored")
             continue
         if not isinstance(costs, list):
-            warn(f"{where}: entry {key!r} is {_shown(costs)}; allowed: a list of {ALLOWED}; "
-                 "ignored")  # fmt: skip
+            warn(
+                f"{where}: entry {key!r} is {_shown(costs)}; allowed: a list of {ALLOWED}; ignored"
+            )
             continue
         good = [float(v) for v in costs if _plausible(v)]
         if len(good) < len(costs):
             bad = next(v for v in costs if not _plausible(v))
-            warn(f"{where}: entry {key!r}: {len(costs) - len(good)} of {len(costs)} figures "
-                 f"ignored (e.g. {_shown(bad)}); allowed: {ALLOWED}")  # fmt: skip
+            warn(
+                f"{where}: entry {key!r}: {len(costs) - len(good)} of {len(costs)} figures "
+                f"ignored (e.g. {_shown(bad)}); allowed: {ALLOWED}"
+            )
         if good:
             out[key] = good
     return out

@@ -15,16 +15,18 @@ from jaxdrift.sim.timings import Timings
 from jaxdrift.sweep import axes
 
 
-def _labelled(run, names, rows, instances, track, vehicle, controller, model, detector,
-              model_friction):  # fmt: skip
+def _labelled(
+    run, names, rows, instances, track, vehicle, controller, model, detector, model_friction
+):
     """The Dataset of ``run`` (one entry per row of ``rows``), instances as coordinates."""
     from jaxdrift.sim.results import batch_dataset
 
     plant, mdl, cp, methods = axes.batch_params(names, rows, vehicle, controller, model)
     det_rows = axes.detector_rows(names, rows, detector or {})
     det = axes.detector_params(det_rows, detector or {})
-    ds = batch_dataset(run, plant, cp, track, methods, model=mdl, detector=det,
-                       model_friction=model_friction)  # fmt: skip
+    ds = batch_dataset(
+        run, plant, cp, track, methods, model=mdl, detector=det, model_friction=model_friction
+    )
     coords = {n: ("instance", [r[j] for r in rows]) for j, n in enumerate(names)}
     ds = ds.assign_coords(instance=np.asarray(instances), **coords)
     if "method" not in names:
@@ -32,9 +34,13 @@ def _labelled(run, names, rows, instances, track, vehicle, controller, model, de
     # The config holds the fixed values; swept ones are the per-instance coordinates.
     cfg = json.loads(ds.attrs["config"])
     for ax in map(axes.parse_axis, names):
-        for section in {"vehicle": ("vehicle", "model"), "plant": ("vehicle",),
-                        "model": ("model",), "controller": ("controller",),
-                        "detector": ()}.get(ax.target, ()):  # fmt: skip
+        for section in {
+            "vehicle": ("vehicle", "model"),
+            "plant": ("vehicle",),
+            "model": ("model",),
+            "controller": ("controller",),
+            "detector": (),
+        }.get(ax.target, ()):
             if isinstance(cfg.get(section), dict):
                 cfg[section].pop(ax.field, None)
     cfg["swept"] = names
@@ -43,12 +49,26 @@ def _labelled(run, names, rows, instances, track, vehicle, controller, model, de
     return ds
 
 
-def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehicle: dict,
-                   controller: dict, model: dict | None = None, detector: dict | None = None,
-                   model_friction: str = "scalar", max_lap_steps: int | None = None,
-                   progress=None, stop=(), settle_tol: float = 1e-3,
-                   slots: int | None = None, on_instance=None,
-                   timings: Timings | None = None):  # fmt: skip
+def simulate_chunk(
+    names,
+    rows,
+    instances,
+    track,
+    laps: int,
+    backend: str,
+    vehicle: dict,
+    controller: dict,
+    model: dict | None = None,
+    detector: dict | None = None,
+    model_friction: str = "scalar",
+    max_lap_steps: int | None = None,
+    progress=None,
+    stop=(),
+    settle_tol: float = 1e-3,
+    slots: int | None = None,
+    on_instance=None,
+    timings: Timings | None = None,
+):
     """Dataset of the chunk's instances along dim ``instance`` (their global indices), with
     each swept value as an ``instance`` coordinate named by its axis.
 
@@ -79,9 +99,21 @@ def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehic
     sim_rows = [first_row[k] for k in unique]
     plant, mdl, cp, methods = axes.batch_params(names, sim_rows, vehicle, controller, model)
     pick = np.array([unique.index(k) for k in keys])
-    label = lambda run, js: _labelled(run, names, [rows[j] for j in js],  # noqa: E731
-                                      [instances[j] for j in js], track, vehicle, controller,
-                                      model, detector, model_friction)  # fmt: skip
+
+    def label(run, js):
+        return _labelled(
+            run,
+            names,
+            [rows[j] for j in js],
+            [instances[j] for j in js],
+            track,
+            vehicle,
+            controller,
+            model,
+            detector,
+            model_friction,
+        )
+
     # tree_map: a record's fields it does not keep (None) stay None
     take = lambda tree, at: jax.tree_util.tree_map(lambda a: np.asarray(a)[at], tree)  # noqa: E731
     parts = []
@@ -89,8 +121,16 @@ def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehic
     def finished(u, one):  # every instance that shares simulated row u
         js = np.flatnonzero(pick == u)
         ones = np.zeros(len(js), int)
-        ds_u = label(BatchRun(take(one.book, ones), take(one.rec, ones), one.n_samples[ones],
-                              one.method[ones], one.timings), js)  # fmt: skip
+        ds_u = label(
+            BatchRun(
+                take(one.book, ones),
+                take(one.rec, ones),
+                one.n_samples[ones],
+                one.method[ones],
+                one.timings,
+            ),
+            js,
+        )
         for j in range(len(js)):
             part = ds_u.isel(instance=[j])
             on_instance(part)
@@ -102,10 +142,22 @@ def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehic
 
         nominal = axes.detector_params(None, detector or {})
         rule = make_rule(tuple(stop), settle_tol, nominal, float(cp.Ts))
-    run = run_batch(plant, cp, track, methods=methods, n_laps=laps, backend=backend, model=mdl,
-                    model_friction=model_friction, max_lap_steps=max_lap_steps,
-                    progress=progress, stop=rule, slots=slots, timings=timings,
-                    on_finish=finished if on_instance is not None else None)  # fmt: skip
+    run = run_batch(
+        plant,
+        cp,
+        track,
+        methods=methods,
+        n_laps=laps,
+        backend=backend,
+        model=mdl,
+        model_friction=model_friction,
+        max_lap_steps=max_lap_steps,
+        progress=progress,
+        stop=rule,
+        slots=slots,
+        timings=timings,
+        on_finish=finished if on_instance is not None else None,
+    )
     use = {"slot_steps": run.timings.slot_steps, "busy_slot_steps": run.timings.busy_slot_steps}
     steps = int(np.sum(run.n_samples))
     if on_instance is not None:
@@ -113,15 +165,31 @@ def simulate_chunk(names, rows, instances, track, laps: int, backend: str, vehic
         ds.attrs["timings"] = json.dumps(run.timings.as_dict())
     else:
         # Expand to one entry per instance (a no-op without detector axes).
-        ds = label(BatchRun(take(run.book, pick), take(run.rec, pick), run.n_samples[pick],
-                            run.method[pick], run.timings), range(len(rows)))  # fmt: skip
+        ds = label(
+            BatchRun(
+                take(run.book, pick),
+                take(run.rec, pick),
+                run.n_samples[pick],
+                run.method[pick],
+                run.timings,
+            ),
+            range(len(rows)),
+        )
     ds.attrs["slot_use"] = use
     return ds, steps
 
 
-def run_sweep(grid: dict, track="paper80", laps: int = 12, backend: str = "daqp",
-              vehicle: dict | None = None, controller: dict | None = None,
-              model: dict | None = None, chunk_size: int = 16, progress=None):  # fmt: skip
+def run_sweep(
+    grid: dict,
+    track="paper80",
+    laps: int = 12,
+    backend: str = "daqp",
+    vehicle: dict | None = None,
+    controller: dict | None = None,
+    model: dict | None = None,
+    chunk_size: int = 16,
+    progress=None,
+):
     """Run every instance of ``grid`` in this process and return the Dataset over the swept
     dims (for scripts and tests; studies and ``jaxdrift sweep`` use the executors)."""
     from jaxdrift.sweep.run import by_swept_dims, chunk_layout, combine_chunks, expand_grid
@@ -131,8 +199,17 @@ def run_sweep(grid: dict, track="paper80", laps: int = 12, backend: str = "daqp"
     trk = load_track(track) if isinstance(track, str) else track
     parts = []
     for idx in chunk_layout(names, instances, chunk_size):
-        ds, _ = simulate_chunk(names, [instances[i] for i in idx], idx, trk, laps, backend,
-                               vehicle or {}, controller or {}, model)  # fmt: skip
+        ds, _ = simulate_chunk(
+            names,
+            [instances[i] for i in idx],
+            idx,
+            trk,
+            laps,
+            backend,
+            vehicle or {},
+            controller or {},
+            model,
+        )
         parts.append(ds)
         if progress:
             progress(sum(p.sizes["instance"] for p in parts), len(instances))

@@ -93,8 +93,12 @@ class TLSFiles(NamedTuple):
         """The ``distributed.Security`` of a client of the cluster (encryption required)."""
         from distributed import Security
 
-        return Security(tls_ca_file=self.ca_file, tls_client_cert=self.cert,
-                        tls_client_key=self.key, require_encryption=True)  # fmt: skip
+        return Security(
+            tls_ca_file=self.ca_file,
+            tls_client_cert=self.cert,
+            tls_client_key=self.key,
+            require_encryption=True,
+        )
 
 
 def parse_scheduler(text: str | None) -> tuple[str, object]:
@@ -141,16 +145,22 @@ def check_tls_files(tls: TLSFiles | None, address: str) -> TLSFiles:
     """``tls`` if it names readable CA and certificate files (and key, if given) that are
     PEM, with a key that matches the certificate; checked here, before any connection."""
     tls = tls or TLSFiles()
-    missing = [flag for flag, path in (("--tls-ca-file", tls.ca_file), ("--tls-cert", tls.cert))
-               if not path]  # fmt: skip
+    missing = [
+        flag
+        for flag, path in (("--tls-ca-file", tls.ca_file), ("--tls-cert", tls.cert))
+        if not path
+    ]
     if missing:
         raise SchedulerError(
             f"scheduler {address} needs {' and '.join(missing)} (spec keys tls_ca_file, "
             "tls_cert, tls_key): the cluster's CA and a certificate it signed, see README "
             "'On a cluster'"
         )
-    for flag, path in (("--tls-ca-file", tls.ca_file), ("--tls-cert", tls.cert),
-                       ("--tls-key", tls.key)):  # fmt: skip
+    for flag, path in (
+        ("--tls-ca-file", tls.ca_file),
+        ("--tls-cert", tls.cert),
+        ("--tls-key", tls.key),
+    ):
         if path and not (os.path.isfile(path) and os.access(path, os.R_OK)):
             raise SchedulerError(f"{flag} {path}: no such file, or not readable")
     _check_pem(tls)
@@ -204,8 +214,9 @@ def _why(err: ssl.SSLError) -> str:
     return f" ({err.reason.lower().replace('_', ' ')})" if err.reason else ""
 
 
-def check_listening(host: str, port: int, timeout_s: float = 3.0, scheme: str = "tcp",
-                    ssl_context=None) -> None:  # fmt: skip
+def check_listening(
+    host: str, port: int, timeout_s: float = 3.0, scheme: str = "tcp", ssl_context=None
+) -> None:
     """Raise :class:`SchedulerError` unless something accepts connections there (and, with
     ``ssl_context``, completes a TLS handshake with it)."""
     try:
@@ -232,8 +243,9 @@ def check_listening(host: str, port: int, timeout_s: float = 3.0, scheme: str = 
             ) from None
 
 
-def check_scheduler(address: str, tls: TLSFiles | None = None,
-                    timeout_s: float | None = None) -> None:  # fmt: skip
+def check_scheduler(
+    address: str, tls: TLSFiles | None = None, timeout_s: float | None = None
+) -> None:
     """Raise :class:`SchedulerError` unless a Dask scheduler at ``address`` completes Dask's
     handshake with this client within ``timeout_s`` (default :data:`CONNECT_TIMEOUT_S`; with
     ``tls``, this client's certificate): a refusal names its likely cause, and nothing
@@ -269,8 +281,11 @@ def check_scheduler(address: str, tls: TLSFiles | None = None,
         closed = isinstance(err, CommClosedError)
         if closed and tls:
             alert = _tls_alert(err)  # what the server said, if it said why (TLS 1.3: it may not)
-            why = ("signed by another CA?" if alert in (None, "TLSV1_ALERT_UNKNOWN_CA")
-                   else f"it says: {alert.lower().replace('_', ' ')}")  # fmt: skip
+            why = (
+                "signed by another CA?"
+                if alert in (None, "TLSV1_ALERT_UNKNOWN_CA")
+                else f"it says: {alert.lower().replace('_', ' ')}"
+            )
             raise SchedulerError(
                 f"the scheduler at {address} does not accept this client's certificate "
                 f"{tls.cert} ({why}); use one the cluster's CA signed"
@@ -332,9 +347,14 @@ def _warn(message: str) -> None:
     print(f"jaxdrift: warning: {message}", file=sys.stderr)
 
 
-def make_executor(scheduler: str | None, workers: int | None = None, retries: int = 2,
-                  cache_dir: str | None = None, tls: TLSFiles | None = None,
-                  warn=_warn):  # fmt: skip
+def make_executor(
+    scheduler: str | None,
+    workers: int | None = None,
+    retries: int = 2,
+    cache_dir: str | None = None,
+    tls: TLSFiles | None = None,
+    warn=_warn,
+):
     """The executor a scheduler string names (``workers`` sizes ``processes``).
 
     ``tls`` is used by a ``tls://`` scheduler (and refused with a ``tcp://`` one, where it
@@ -408,8 +428,10 @@ class _Tries:
         """Record a failed try; True if the task should run again."""
         n = self.count[task.index] = self.count.get(task.index, 0) + 1
         if n <= self.retries:
-            self.log(f"chunk {task.index}: {error.splitlines()[-1]} (try {n} of "
-                     f"{self.retries + 1}); retrying")  # fmt: skip
+            self.log(
+                f"chunk {task.index}: {error.splitlines()[-1]} (try {n} of "
+                f"{self.retries + 1}); retrying"
+            )
             return True
         self.on_failed(task, error)
         return False
@@ -564,8 +586,10 @@ def _finish_in_flight(running: dict, pools: list, on_done, log) -> None:
     second Ctrl-C ends their workers at once, keeping what is stored."""
     if not running:
         return
-    log(f"interrupted: waiting for the {len(running)} chunk{'s' if len(running) > 1 else ''} "
-        "in flight to be stored (Ctrl-C again to stop at once)")  # fmt: skip
+    log(
+        f"interrupted: waiting for the {len(running)} chunk{'s' if len(running) > 1 else ''} "
+        "in flight to be stored (Ctrl-C again to stop at once)"
+    )
     try:
         for fut in wait(list(running)).done:
             slot, task = running.pop(fut)
@@ -657,8 +681,9 @@ def _hushed():
     saved: dict[str, int] = {}
 
     def hush():
-        names = [n for n in list(logging.root.manager.loggerDict)
-                 if n.split(".")[0] in _NOISY_LOGGERS]  # fmt: skip
+        names = [
+            n for n in list(logging.root.manager.loggerDict) if n.split(".")[0] in _NOISY_LOGGERS
+        ]
         for name in {*_NOISY_LOGGERS, *names}:
             logger = logging.getLogger(name)
             saved.setdefault(name, logger.level)
@@ -693,8 +718,10 @@ def local_security():
 
         return Security.temporary()
     except ImportError as err:  # Security.temporary needs the cryptography package
-        raise SchedulerError(f"local:N needs the 'cryptography' package for its private TLS "
-                             f"({err}); pip install -e \".[cluster]\"") from None  # fmt: skip
+        raise SchedulerError(
+            f"local:N needs the 'cryptography' package for its private TLS "
+            f'({err}); pip install -e ".[cluster]"'
+        ) from None
 
 
 class DaskExecutor:
@@ -708,8 +735,14 @@ class DaskExecutor:
 
     name = "dask"
 
-    def __init__(self, address: str | None, n_workers: int | None, retries: int = 2,
-                 cache_dir: str | None = None, security=None):  # fmt: skip
+    def __init__(
+        self,
+        address: str | None,
+        n_workers: int | None,
+        retries: int = 2,
+        cache_dir: str | None = None,
+        security=None,
+    ):
         self.address, self.n_workers = address, n_workers
         self.retries, self.cache_dir, self.security = retries, cache_dir, security
 
@@ -720,8 +753,9 @@ class DaskExecutor:
 
         if self.address:
             try:
-                client = Client(self.address, timeout=f"{CONNECT_TIMEOUT_S:g}s",
-                                security=self.security)  # fmt: skip
+                client = Client(
+                    self.address, timeout=f"{CONNECT_TIMEOUT_S:g}s", security=self.security
+                )
             except Exception as err:  # noqa: BLE001  (one line, no traceback)
                 raise SchedulerError(
                     f"the scheduler at {self.address} refused this client ({type(err).__name__}"
@@ -736,10 +770,17 @@ class DaskExecutor:
         # in the workers, as this user.
         security = local_security()
         start = partial(
-            LocalCluster, n_workers=self.n_workers, threads_per_worker=1, processes=True,
-            host="127.0.0.1", dashboard_address=None, env=worker_env(self.cache_dir),
-            security=security, protocol="tls://", preload=[WORKER_PRELOAD],
-        )  # fmt: skip
+            LocalCluster,
+            n_workers=self.n_workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            env=worker_env(self.cache_dir),
+            security=security,
+            protocol="tls://",
+            preload=[WORKER_PRELOAD],
+        )
         with _hushed() as hush, dask.config.set(config):
             with warnings.catch_warnings():
                 # The scheduler's HTTP server takes another port when 8787 is in use (another
@@ -779,11 +820,15 @@ class DaskExecutor:
         token = uuid.uuid4().hex[:8]  # two runs of one study on one cluster never share keys
         with self._client() as client:
             n = len(client.scheduler_info().get("workers", {}))
-            log(f"dask: {n} workers at {client.scheduler.address}"
-                + ("; the chunks wait until workers join" if n == 0 else ""))  # fmt: skip
+            log(
+                f"dask: {n} workers at {client.scheduler.address}"
+                + ("; the chunks wait until workers join" if n == 0 else "")
+            )
             run = partial(in_worker, fn)
-            futures = {client.submit(run, t, key=f"{t.key}-{token}", retries=self.retries,
-                                     pure=False): t for t in tasks}  # fmt: skip
+            futures = {
+                client.submit(run, t, key=f"{t.key}-{token}", retries=self.retries, pure=False): t
+                for t in tasks
+            }
             stopped = None
             for fut in as_completed(futures):
                 task = futures[fut]

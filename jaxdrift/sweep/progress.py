@@ -24,8 +24,9 @@ SUFFIX = ".progress"
 POLL_S = 0.5
 
 
-def first_chunk_note(seconds: float, steps: int, laps_left: int, steps_per_lap: float,
-                     workers: int) -> str:  # fmt: skip
+def first_chunk_note(
+    seconds: float, steps: int, laps_left: int, steps_per_lap: float, workers: int
+) -> str:
     """The line a study logs when its first chunk completes: this machine's cost of an
     instance-step (compilation included) and, while instance-laps are left, what they will
     take at that cost; nothing of time left once every lap is in."""

@@ -117,8 +117,15 @@ def base_value(name: str, names, row, vehicle: dict, model: dict, controller: di
     return float(table[ax.field]) if ax.field in table else field_default(name)
 
 
-def replicate_rows(names, cells, replicates: int, perturbation: Perturbation,
-                   vehicle: dict, model: dict, controller: dict):  # fmt: skip
+def replicate_rows(
+    names,
+    cells,
+    replicates: int,
+    perturbation: Perturbation,
+    vehicle: dict,
+    model: dict,
+    controller: dict,
+):
     """The instances a replicated grid hands to the engine.
 
     Returns ``(names, rows, values)``: ``names`` the grid's axes, with the perturbed field
@@ -153,8 +160,9 @@ def study_grid(spec):
     if k <= 1:
         return names, cells, names, cells, None
     pert = Perturbation(**spec.perturbation)
-    eng_names, rows, values = replicate_rows(names, cells, k, pert, spec.vehicle, spec.model,
-                                             spec.controller)  # fmt: skip
+    eng_names, rows, values = replicate_rows(
+        names, cells, k, pert, spec.vehicle, spec.model, spec.controller
+    )
     return names, cells, eng_names, rows, values
 
 
@@ -169,13 +177,18 @@ def with_replicates(ds, names, replicates: int, perturbation: Perturbation, valu
     k = np.arange(n) % replicates
     ds = ds.assign_coords({REPLICATE: ("instance", k)})
     ds["perturbed_value"] = ("instance", np.asarray(values, np.float64))
-    ds.attrs.update(perturbation_field=perturbation.field,
-                    perturbation_size=float(perturbation.size),
-                    perturbation_seed=int(perturbation.seed), replicates=int(replicates),
-                    perturbation=(f"replicate k > 0 runs {perturbation.field} x (1 + size * "
-                                  "z[k]), z = numpy.random.default_rng(seed)."
-                                  "standard_normal(replicates - 1) after z[0] = 0; the "
-                                  "same z at every cell"))  # fmt: skip
+    ds.attrs.update(
+        perturbation_field=perturbation.field,
+        perturbation_size=float(perturbation.size),
+        perturbation_seed=int(perturbation.seed),
+        replicates=int(replicates),
+        perturbation=(
+            f"replicate k > 0 runs {perturbation.field} x (1 + size * "
+            "z[k]), z = numpy.random.default_rng(seed)."
+            "standard_normal(replicates - 1) after z[0] = 0; the "
+            "same z at every cell"
+        ),
+    )
     return ds
 
 
@@ -230,8 +243,15 @@ def combine_chunks(parts: list, n_instances: int | None = None):
     n_step = max(int(p.sizes["step"]) for p in parts)
     laps, steps = np.arange(1, n_lap + 1), np.arange(n_step)
     padded = [reindex_schema(p, lap=laps, step=steps) for p in parts]
-    ds = xr.concat(padded, dim="instance", join="outer", combine_attrs="override",
-                   data_vars="all", coords="different", compat="equals")  # fmt: skip
+    ds = xr.concat(
+        padded,
+        dim="instance",
+        join="outer",
+        combine_attrs="override",
+        data_vars="all",
+        coords="different",
+        compat="equals",
+    )
     ds = ds.sortby("instance")
     # A part's checksum describes that part, never their combination.
     ds.attrs.pop("data_sha256", None)

@@ -88,8 +88,11 @@ class Design:
         return self.samples * self.group_size
 
     def problem(self) -> dict:
-        return {"num_vars": len(self.factors), "names": self.names,
-                "bounds": [f.bounds() for f in self.factors]}  # fmt: skip
+        return {
+            "num_vars": len(self.factors),
+            "names": self.names,
+            "bounds": [f.bounds() for f in self.factors],
+        }
 
     def sample(self) -> tuple[np.ndarray, np.ndarray]:
         """``(X, values)``, both ``(n_runs, D)``: SALib's points and the factors' values
@@ -97,13 +100,13 @@ class Design:
         if self.method == "morris":
             from SALib.sample import morris
 
-            X = morris.sample(self.problem(), self.samples, num_levels=self.levels,
-                              seed=self.seed)  # fmt: skip
+            X = morris.sample(self.problem(), self.samples, num_levels=self.levels, seed=self.seed)
         else:
             from SALib.sample import sobol
 
-            X = sobol.sample(self.problem(), self.samples, calc_second_order=self.second_order,
-                             seed=self.seed)  # fmt: skip
+            X = sobol.sample(
+                self.problem(), self.samples, calc_second_order=self.second_order, seed=self.seed
+            )
         X = np.asarray(X, np.float64)
         values = np.stack([f.value(X[:, j]) for j, f in enumerate(self.factors)], axis=1)
         return X, values
@@ -114,8 +117,9 @@ def _plain(a) -> np.ndarray:
     return np.ma.filled(np.ma.asarray(a, dtype=np.float64), np.nan)
 
 
-def analyse(design: Design, X: np.ndarray, Y: np.ndarray, confidence: float = 0.95,
-            resamples: int = 1000) -> dict:  # fmt: skip
+def analyse(
+    design: Design, X: np.ndarray, Y: np.ndarray, confidence: float = 0.95, resamples: int = 1000
+) -> dict:
     """The indices of one output ``Y`` (``(n_runs,)``, NaN where missing) over ``X``.
 
     Returns a dict of arrays over the factors (``(D,)``; ``S2``/``S2_conf`` ``(D, D)``,
@@ -125,20 +129,26 @@ def analyse(design: Design, X: np.ndarray, Y: np.ndarray, confidence: float = 0.
     X, Y = np.asarray(X, np.float64), np.asarray(Y, np.float64)
     d, g = len(design.factors), design.group_size
     if Y.shape != (design.n_runs,) or X.shape != (design.n_runs, d):
-        raise ValueError(f"analyse: expected {design.n_runs} points of {d} factors, got "
-                         f"X {X.shape} and Y {Y.shape}")  # fmt: skip
+        raise ValueError(
+            f"analyse: expected {design.n_runs} points of {d} factors, got "
+            f"X {X.shape} and Y {Y.shape}"
+        )
     keep = np.all(np.isfinite(Y.reshape(-1, g)), axis=1)
     rows = np.repeat(keep, g)
     names = INDICES[design.method]
-    out = {k: np.full(d, np.nan) for k in names + tuple(CONFIDENCE_OF[k] for k in names
-                                                        if k in CONFIDENCE_OF)}  # fmt: skip
+    out = {
+        k: np.full(d, np.nan)
+        for k in names + tuple(CONFIDENCE_OF[k] for k in names if k in CONFIDENCE_OF)
+    }
     if design.method == "sobol" and design.second_order:
         out.update(S2=np.full((d, d), np.nan), S2_conf=np.full((d, d), np.nan))
     out["groups_used"] = int(keep.sum())
     out["index_note"] = ""
     if keep.sum() < MIN_GROUPS:
-        out["index_note"] = (f"{int(keep.sum())} of {design.samples} groups have every output; "
-                       f"at least {MIN_GROUPS} are needed")  # fmt: skip
+        out["index_note"] = (
+            f"{int(keep.sum())} of {design.samples} groups have every output; "
+            f"at least {MIN_GROUPS} are needed"
+        )
         return out
     Xk, Yk = X[rows], Y[rows]
     seed = design.seed
@@ -148,9 +158,15 @@ def analyse(design: Design, X: np.ndarray, Y: np.ndarray, confidence: float = 0.
         if design.method == "morris":
             from SALib.analyze import morris
 
-            res = morris.analyze(design.problem(), Xk, Yk, num_resamples=resamples,
-                                 conf_level=confidence, num_levels=design.levels,
-                                 seed=seed)  # fmt: skip
+            res = morris.analyze(
+                design.problem(),
+                Xk,
+                Yk,
+                num_resamples=resamples,
+                conf_level=confidence,
+                num_levels=design.levels,
+                seed=seed,
+            )
         else:
             if not np.ptp(Yk) > 0:
                 out["index_note"] = (
@@ -159,9 +175,14 @@ def analyse(design: Design, X: np.ndarray, Y: np.ndarray, confidence: float = 0.
                 return out
             from SALib.analyze import sobol
 
-            res = sobol.analyze(design.problem(), Yk, calc_second_order=design.second_order,
-                                num_resamples=resamples, conf_level=confidence,
-                                seed=seed)  # fmt: skip
+            res = sobol.analyze(
+                design.problem(),
+                Yk,
+                calc_second_order=design.second_order,
+                num_resamples=resamples,
+                conf_level=confidence,
+                seed=seed,
+            )
     for k in out:
         if SALIB_NAME.get(k, k) in res:
             out[k] = _plain(res[SALIB_NAME.get(k, k)])

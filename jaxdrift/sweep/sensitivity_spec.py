@@ -52,8 +52,10 @@ def _factor(name, v, err) -> list:
     from jaxdrift.sweep.axes import AxisError, check_values, parse_axis
 
     if not isinstance(v, dict) or "range" not in v or not set(v) <= {"range", "scale"}:
-        raise err(f"sweep.{name}: a factor is {{range = [a, b]}} (optionally scale = "
-                  f"\"log\"); discrete axes take one value")  # fmt: skip
+        raise err(
+            f"sweep.{name}: a factor is {{range = [a, b]}} (optionally scale = "
+            f'"log"); discrete axes take one value'
+        )
     r = v["range"]
     if not (isinstance(r, list) and len(r) == 2):
         raise err(f"sweep.{name}.range: expected [a, b]")
@@ -95,9 +97,11 @@ def parse_sensitivity(data: dict, sweep_raw: dict, laps: int, err):
         if isinstance(v, dict) and not ({"linspace", "logspace"} & set(v)):
             ranges[name] = _factor(name, v, err)
         elif isinstance(v, list) and len(v) > 1:
-            raise err(f"sweep.{name}: {len(v)} values; a sensitivity study's discrete axes "
-                      f"take one value (give {name} as {{range = [a, b]}} to make it a "
-                      "factor, or run one study per value)")  # fmt: skip
+            raise err(
+                f"sweep.{name}: {len(v)} values; a sensitivity study's discrete axes "
+                f"take one value (give {name} as {{range = [a, b]}} to make it a "
+                "factor, or run one study per value)"
+            )
         elif isinstance(v, dict):
             raise err(f"sweep.{name}: a factor is {{range = [a, b]}}, not a grid")
         else:
@@ -115,15 +119,26 @@ def parse_sensitivity(data: dict, sweep_raw: dict, laps: int, err):
     samples = raw["samples"]
     if method == "morris":
         check_int("sensitivity.samples", samples, 2, MAX_SAMPLES, err)
-    elif (isinstance(samples, bool) or not isinstance(samples, int) or samples < 2
-          or samples > MAX_SAMPLES or samples & (samples - 1)):  # fmt: skip
-        raise err(f"sensitivity.samples = {samples!r}; allowed: a power of 2 in [2, "
-                  f"{MAX_SAMPLES}] (Sobol' points keep their balance only then)")  # fmt: skip
+    elif (
+        isinstance(samples, bool)
+        or not isinstance(samples, int)
+        or samples < 2
+        or samples > MAX_SAMPLES
+        or samples & (samples - 1)
+    ):
+        raise err(
+            f"sensitivity.samples = {samples!r}; allowed: a power of 2 in [2, "
+            f"{MAX_SAMPLES}] (Sobol' points keep their balance only then)"
+        )
     levels = raw.get("levels", 4)
     if "levels" in raw and method != "morris":
         raise err('sensitivity.levels: belongs to method = "morris"')
-    if isinstance(levels, bool) or not isinstance(levels, int) or not 2 <= levels <= 16 or (
-            levels % 2):  # fmt: skip
+    if (
+        isinstance(levels, bool)
+        or not isinstance(levels, int)
+        or not 2 <= levels <= 16
+        or (levels % 2)
+    ):
         raise err(
             f"sensitivity.levels = {levels!r}; allowed: an even integer in [2, 16] "
             "(Morris's step spans levels/2 grid intervals: an odd count puts it off the grid)"
@@ -154,20 +169,31 @@ def parse_sensitivity(data: dict, sweep_raw: dict, laps: int, err):
         raise err(f"sensitivity.confidence = {conf:g}; allowed: in [0.5, 1)")
     resamples = check_int("sensitivity.resamples", raw.get("resamples", 1000), 10, 100_000, err)
     if "bound_ratio" in outputs and data.get("bound", "auto") not in (True, "multistart"):
-        raise err(f"sensitivity.outputs: bound_ratio needs bound = true (or \"multistart\"): "
-                  f"every sample is its own plant; bound = {data.get('bound', 'auto')!r} "
-                  "solves few or none")  # fmt: skip
+        raise err(
+            f'sensitivity.outputs: bound_ratio needs bound = true (or "multistart"): '
+            f"every sample is its own plant; bound = {data.get('bound', 'auto')!r} "
+            "solves few or none"
+        )
     stop = data.get("stop", "budget")
     if stop not in ("budget", ["budget"], []) and set(outputs) & set(_WHOLE_BUDGET):
-        raise err(f"stop = {stop!r}: outputs {', '.join(o for o in outputs if o in _WHOLE_BUDGET)} "
-                  "read laps a stopped run never drives; allowed: \"budget\" (or only "
-                  "first_drift_lap as the output)")  # fmt: skip
+        raise err(
+            f"stop = {stop!r}: outputs {', '.join(o for o in outputs if o in _WHOLE_BUDGET)} "
+            'read laps a stopped run never drives; allowed: "budget" (or only '
+            "first_drift_lap as the output)"
+        )
     if data.get("replicates", 1) != 1:
         raise err("replicates: a sensitivity study samples its own points; allowed: 1")
-    sens = dict(method=method, samples=samples, seed=seed,
-                ranges={n: {"range": [a, b], "scale": s} for n, (a, b, s) in ranges.items()},
-                outputs=list(outputs), lap=lap, beta_level_deg=level, confidence=conf,
-                resamples=resamples)  # fmt: skip
+    sens = dict(
+        method=method,
+        samples=samples,
+        seed=seed,
+        ranges={n: {"range": [a, b], "scale": s} for n, (a, b, s) in ranges.items()},
+        outputs=list(outputs),
+        lap=lap,
+        beta_level_deg=level,
+        confidence=conf,
+        resamples=resamples,
+    )
     if method == "morris":
         sens["levels"] = levels
     else:
@@ -177,10 +203,17 @@ def parse_sensitivity(data: dict, sweep_raw: dict, laps: int, err):
 
 def design_of(sens: dict) -> Design:
     """The :class:`~jaxdrift.sweep.sensitivity.Design` of a resolved ``[sensitivity]``."""
-    factors = tuple(Factor(n, *v["range"], v.get("scale", "linear"))
-                    for n, v in sens["ranges"].items())  # fmt: skip
-    return Design(sens["method"], factors, sens["samples"], sens.get("levels", 4),
-                  sens.get("second_order", False), sens.get("seed", 0))  # fmt: skip
+    factors = tuple(
+        Factor(n, *v["range"], v.get("scale", "linear")) for n, v in sens["ranges"].items()
+    )
+    return Design(
+        sens["method"],
+        factors,
+        sens["samples"],
+        sens.get("levels", 4),
+        sens.get("second_order", False),
+        sens.get("seed", 0),
+    )
 
 
 def n_runs(sens: dict) -> int:

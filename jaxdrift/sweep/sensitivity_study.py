@@ -112,8 +112,10 @@ def indices_dataset(design, X, Y: dict, confidence: float, resamples: int) -> xr
     ds = xr.Dataset(data, coords=coords)
     for k, v in CONFIDENCE_OF.items():
         if v in ds:
-            ds[v].attrs.update(long_name=f"half-width of the {confidence:.0%} bootstrap "
-                               f"interval of {k} ({resamples} resamples)")  # fmt: skip
+            ds[v].attrs.update(
+                long_name=f"half-width of the {confidence:.0%} bootstrap "
+                f"interval of {k} ({resamples} resamples)"
+            )
     long = {"mu_star": "Morris mu*: mean |elementary effect| per whole range of the factor",
             "mu_signed": "Morris mu: mean signed elementary effect per whole range",
             "sigma": "Morris sigma: spread of the elementary effects",
@@ -124,15 +126,21 @@ def indices_dataset(design, X, Y: dict, confidence: float, resamples: int) -> xr
             ds[k].attrs["long_name"] = text
     ds["groups_used"].attrs["long_name"] = (
         f"{'trajectories' if design.method == 'morris' else 'blocks'} with every point's "
-        f"output, of {design.samples}")  # fmt: skip
+        f"output, of {design.samples}"
+    )
     return ds
 
 
 def with_analysis(spec, ds, design, X) -> xr.Dataset:
     """``ds`` (dim ``sample``) with the design, the outputs and their indices."""
     sens = spec.sensitivity
-    Y = outputs(ds.rename({"sample": "instance"}), spec.laps, sens["lap"],
-                sens["beta_level_deg"], sens["outputs"])  # fmt: skip
+    Y = outputs(
+        ds.rename({"sample": "instance"}),
+        spec.laps,
+        sens["lap"],
+        sens["beta_level_deg"],
+        sens["outputs"],
+    )
     idx = indices_dataset(design, X, Y, sens["confidence"], sens["resamples"])
     values = np.stack([ds[n].values for n in design.names], axis=1).astype(float)
     ds = ds.assign_coords(factor=design.names, output=list(Y))
@@ -145,12 +153,12 @@ def with_analysis(spec, ds, design, X) -> xr.Dataset:
     ds["output_meaning"] = ("output", np.array([OUTPUTS[o] for o in Y], dtype=object))
     ds = ds.merge(idx.drop_vars([c for c in ("output", "factor") if c in idx.coords]))
     ds.attrs.update(
-        sensitivity_method=design.method, sensitivity_samples=design.samples,
+        sensitivity_method=design.method,
+        sensitivity_samples=design.samples,
         sensitivity_group_size=design.group_size,
-        sensitivity_indices=",".join(INDICES[design.method]
-                                     + (("S2",) if "S2" in idx else ())),
+        sensitivity_indices=",".join(INDICES[design.method] + (("S2",) if "S2" in idx else ())),
         factor_scales=json.dumps({f.name: f.scale for f in design.factors}),
-    )  # fmt: skip
+    )
     return ds
 
 
@@ -166,8 +174,13 @@ def run_sensitivity(spec, out: Path, ident: dict, executor, progress, log, bound
         log(f"resuming: {len(tasks) - len(pending)} of {len(tasks)} chunks already stored")
     failed: dict[int, dict] = {}
     stored_laps = (len(rows) - sum(len(t.instances) for t in pending)) * spec.laps
-    counter = LapCounter(pending, spec.laps, stored_laps, len(rows) * spec.laps,
-                         progress or (lambda done, total: None))  # fmt: skip
+    counter = LapCounter(
+        pending,
+        spec.laps,
+        stored_laps,
+        len(rows) * spec.laps,
+        progress or (lambda done, total: None),
+    )
 
     def gave_up(task, error):
         failed[task.index] = {"instances": list(task.instances), "error": error}
@@ -183,16 +196,20 @@ def run_sensitivity(spec, out: Path, ident: dict, executor, progress, log, bound
     record_failures(out, failed, log)
     if stopped:
         done = sum(Path(t.path).is_file() for t in tasks)
-        raise StudyError(f"stopped: {stopped}; {done} of {len(tasks)} chunks are stored in "
-                         f"{out / 'chunks'}; free space (or fix the folder's permissions) and "
-                         "run the same command again")  # fmt: skip
+        raise StudyError(
+            f"stopped: {stopped}; {done} of {len(tasks)} chunks are stored in "
+            f"{out / 'chunks'}; free space (or fix the folder's permissions) and "
+            "run the same command again"
+        )
     parts = {t.index: store.load_dataset(t.path) for t in tasks if t.index not in failed}
     if not parts:
         raise StudyError(f"every chunk of the study failed; see {out / 'failed.json'}")
-    runs = {str(i): json.loads(p.attrs["chunk_run"]) for i, p in parts.items()
-            if "chunk_run" in p.attrs}  # fmt: skip
-    ds = combine_chunks([p.drop_vars([n for n in names if n in p.coords])
-                         for p in parts.values()], len(rows))  # fmt: skip
+    runs = {
+        str(i): json.loads(p.attrs["chunk_run"]) for i, p in parts.items() if "chunk_run" in p.attrs
+    }
+    ds = combine_chunks(
+        [p.drop_vars([n for n in names if n in p.coords]) for p in parts.values()], len(rows)
+    )
     ds.attrs.pop("chunk_run", None)
     lost = sorted(i for f in failed.values() for i in f["instances"])
     ds = ds.assign_coords({n: ("instance", [r[j] for r in rows]) for j, n in enumerate(names)})
@@ -208,10 +225,18 @@ def run_sensitivity(spec, out: Path, ident: dict, executor, progress, log, bound
     else:
         wall += float(previous.get("wall_time_s", 0.0))
     ds = with_analysis(spec, ds.rename({"instance": "sample"}), design, X)
-    ds.attrs.update(spec=json.dumps(spec.to_dict()), study=spec.name, executor=executor.name,
-                    wall_time_s=wall, chunk_runs=json.dumps(runs, sort_keys=True),
-                    failed_instances=json.dumps(lost), **work)  # fmt: skip
-    log(f"{len(rows)} samples ({design.method}, {design.samples} "
+    ds.attrs.update(
+        spec=json.dumps(spec.to_dict()),
+        study=spec.name,
+        executor=executor.name,
+        wall_time_s=wall,
+        chunk_runs=json.dumps(runs, sort_keys=True),
+        failed_instances=json.dumps(lost),
+        **work,
+    )
+    log(
+        f"{len(rows)} samples ({design.method}, {design.samples} "
         f"{'trajectories' if design.method == 'morris' else 'base points'} of "
-        f"{design.group_size}); {work['instance_laps']} instance-laps")  # fmt: skip
+        f"{design.group_size}); {work['instance_laps']} instance-laps"
+    )
     return save_results(ds, out)

@@ -133,10 +133,26 @@ class StudySpec:
 
     def to_dict(self) -> dict:
         """What the study computes (the chunk layout included), not where it runs."""
-        d = {k: getattr(self, k) for k in ("name", "kind", "track", "laps", "backend", "sweep",
-                                             "vehicle", "controller", "detector", "thresholds",
-                                             "reachability", "chunk_size", "model", "bound",
-                                             "model_friction")}  # fmt: skip
+        d = {
+            k: getattr(self, k)
+            for k in (
+                "name",
+                "kind",
+                "track",
+                "laps",
+                "backend",
+                "sweep",
+                "vehicle",
+                "controller",
+                "detector",
+                "thresholds",
+                "reachability",
+                "chunk_size",
+                "model",
+                "bound",
+                "model_friction",
+            )
+        }
         # Keys added later join only where set, so earlier studies keep their identity.
         if self.stop:
             d.update(stop=list(self.stop), settle_tol=self.settle_tol)
@@ -163,15 +179,13 @@ class StudySpec:
         rounds asked before it are the same under a larger one, so a raised budget resumes
         on the stored rounds (a round the smaller budget cut short asks other points, which
         the chunk check computes)."""
-        sim = {k: v for k, v in self.to_dict().items()
-               if k not in REPORT_KEYS and k != "output"}  # fmt: skip
+        sim = {k: v for k, v in self.to_dict().items() if k not in REPORT_KEYS and k != "output"}
         if "boundary" in sim:
             sim["boundary"] = {k: v for k, v in sim["boundary"].items() if k != "budget"}
         if "sensitivity" in sim:  # outputs and intervals are read from the runs, not run
             from jaxdrift.sweep.sensitivity_spec import DESIGN_KEYS
 
-            sim["sensitivity"] = {k: v for k, v in sim["sensitivity"].items()
-                                  if k in DESIGN_KEYS}  # fmt: skip
+            sim["sensitivity"] = {k: v for k, v in sim["sensitivity"].items() if k in DESIGN_KEYS}
         return sim
 
 
@@ -260,11 +274,14 @@ def _replicates(data: dict, sweep: dict, sections: dict, ranges=None) -> tuple[i
         raise SpecError("[perturbation] must be a table (field, size, seed)")
     for key in raw:
         if key not in _PERTURBATION:
-            raise SpecError(f"[perturbation] unknown key {key!r}; allowed: "
-                            f"{', '.join(_PERTURBATION)}")  # fmt: skip
+            raise SpecError(
+                f"[perturbation] unknown key {key!r}; allowed: {', '.join(_PERTURBATION)}"
+            )
     if raw and k == 1:
-        raise SpecError("[perturbation] perturbs replicates 1..K-1: set replicates = K "
-                        f"(an integer in [2, {MAX_REPLICATES}]) or drop the table")  # fmt: skip
+        raise SpecError(
+            "[perturbation] perturbs replicates 1..K-1: set replicates = K "
+            f"(an integer in [2, {MAX_REPLICATES}]) or drop the table"
+        )
     if k == 1:
         return 1, {}
     default = Perturbation()
@@ -275,13 +292,17 @@ def _replicates(data: dict, sweep: dict, sections: dict, ranges=None) -> tuple[i
     except AxisError:
         ax = None
     if ax is None or ax.static or ax.target not in ("vehicle", "plant", "model", "controller"):
-        raise SpecError(f"perturbation.field = {fld!r}; allowed: a float parameter axis "
-                        f"({floats})")  # fmt: skip
+        raise SpecError(f"perturbation.field = {fld!r}; allowed: a float parameter axis ({floats})")
     size = raw.get("size", default.size)
-    if isinstance(size, bool) or not isinstance(size, int | float) or not (
-            0 < size <= MAX_PERTURBATION):  # fmt: skip
-        raise SpecError(f"perturbation.size = {size!r}; allowed: a number in (0, "
-                        f"{MAX_PERTURBATION:g}] (relative)")  # fmt: skip
+    if (
+        isinstance(size, bool)
+        or not isinstance(size, int | float)
+        or not (0 < size <= MAX_PERTURBATION)
+    ):
+        raise SpecError(
+            f"perturbation.size = {size!r}; allowed: a number in (0, "
+            f"{MAX_PERTURBATION:g}] (relative)"
+        )
     seed = raw.get("seed", default.seed)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise SpecError(f"perturbation.seed = {seed!r}; allowed: integer >= 0")
@@ -295,9 +316,11 @@ def _replicates(data: dict, sweep: dict, sections: dict, ranges=None) -> tuple[i
         except AxisError as err:
             raise SpecError(f"perturbation.field = {fld!r}: {err}") from None
         if ax.target == "vehicle" and ax.field in model:
-            raise SpecError(f"perturbation.field = {fld!r} sets plant and model, but [model] "
-                            f"{ax.field} sets the model's apart; perturb plant.{ax.field} "
-                            f"or model.{ax.field}")  # fmt: skip
+            raise SpecError(
+                f"perturbation.field = {fld!r} sets plant and model, but [model] "
+                f"{ax.field} sets the model's apart; perturb plant.{ax.field} "
+                f"or model.{ax.field}"
+            )
     pert = Perturbation(fld, float(size), seed)
     names, cells = expand_grid({fld: sweep[fld]}) if fld in sweep else ([], [()])
     bases = sorted({base_value(fld, names, c, vehicle, model, controller) for c in cells})
@@ -305,15 +328,18 @@ def _replicates(data: dict, sweep: dict, sections: dict, ranges=None) -> tuple[i
         lo, hi = ranges[fld]
         bases = [lo, hi] if lo * hi > 0 else [0.0]
     if 0.0 in bases:
-        raise SpecError(f"perturbation.field = {fld!r} is 0 in some cells: a relative "
-                        "perturbation of 0 changes nothing; perturb another field")  # fmt: skip
+        raise SpecError(
+            f"perturbation.field = {fld!r} is 0 in some cells: a relative "
+            "perturbation of 0 changes nothing; perturb another field"
+        )
     factors = pert.factors(k)
     cls = ControllerParams if ax.target == "controller" else VehicleParams
     try:  # every perturbed value within the field's range (a bound it sits on, say)
         cls(**{ax.field: np.asarray([b * f for b in bases for f in factors])})
     except ValueError as err:
-        raise SpecError(f"perturbation: {err} (size {size:g} moves {fld} out of its "
-                        "range)") from None  # fmt: skip
+        raise SpecError(
+            f"perturbation: {err} (size {size:g} moves {fld} out of its range)"
+        ) from None
     return k, pert.as_dict()
 
 
@@ -393,16 +419,22 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
             raise SpecError(f"[sweep] unknown key {k!r} ({err})") from None
         raw_vals = _values(f"sweep.{k}", raw)
         if k == "track" and base_dir is not None:  # files relative to the spec, like `track`
-            raw_vals = [v if not isinstance(v, str) or v in NAMED_TRACKS or Path(v).is_absolute()
-                        else str((base_dir / v).resolve()) for v in raw_vals]  # fmt: skip
+            raw_vals = [
+                v
+                if not isinstance(v, str) or v in NAMED_TRACKS or Path(v).is_absolute()
+                else str((base_dir / v).resolve())
+                for v in raw_vals
+            ]
         try:
             sweep[k] = check_values(k, raw_vals)
         except AxisError as err:
             raise SpecError(f"sweep.{err}") from None
     sections = {}
-    for section, cls, allowed in (("vehicle", VehicleParams, _VEHICLE),
-                                  ("model", VehicleParams, _VEHICLE),
-                                  ("controller", ControllerParams, _CONTROLLER)):  # fmt: skip
+    for section, cls, allowed in (
+        ("vehicle", VehicleParams, _VEHICLE),
+        ("model", VehicleParams, _VEHICLE),
+        ("controller", ControllerParams, _CONTROLLER),
+    ):
         values = data.get(section, {})
         if not isinstance(values, dict):
             raise SpecError(f"[{section}] must be a table")
@@ -420,14 +452,19 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         for k, v in values.items():
             if isinstance(v, bool) or not isinstance(v, int | float):
                 axis = k if section == "vehicle" else f"{section}.{k}"
-                raise SpecError(f"{section}.{k} = {v!r}; expected one number (to sweep it, "
-                                f'list it in [sweep] as "{axis}")')  # fmt: skip
+                raise SpecError(
+                    f"{section}.{k} = {v!r}; expected one number (to sweep it, "
+                    f'list it in [sweep] as "{axis}")'
+                )
         _check_params(section, cls, values, allowed)
         sections[section] = {**{k: float(v) for k, v in values.items()}, **static}
     try:  # a boundary study's range axes set their fields as a grid axis does
-        check_clashes(list(sweep) + list(boundary.get("ranges", {}))
-                      + list(sensitivity.get("ranges", {})), sections["vehicle"],
-                      sections["model"], sections["controller"])  # fmt: skip
+        check_clashes(
+            list(sweep) + list(boundary.get("ranges", {})) + list(sensitivity.get("ranges", {})),
+            sections["vehicle"],
+            sections["model"],
+            sections["controller"],
+        )
     except AxisError as err:
         raise SpecError(str(err)) from None
     model_friction = data.get("model_friction", "scalar")
@@ -463,15 +500,34 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         # (and resumes) the same study. The default, results/<name>, is where you run it.
         output = Path(base_dir) / output
     return StudySpec(
-        name=name, kind=kind, track=track, laps=laps, backend=backend, output=output,
-        sweep=sweep, vehicle=sections["vehicle"], controller=sections["controller"],
-        model=sections["model"], model_friction=model_friction,
+        name=name,
+        kind=kind,
+        track=track,
+        laps=laps,
+        backend=backend,
+        output=output,
+        sweep=sweep,
+        vehicle=sections["vehicle"],
+        controller=sections["controller"],
+        model=sections["model"],
+        model_friction=model_friction,
         detector={k: _numbers(k, _values(k, v))[0] for k, v in detector.items()},
         thresholds={k: _numbers(k, _values(k, v)) for k, v in thresholds.items()},
-        reachability=reach, bound=bound, workers=workers, chunk_size=chunk, scheduler=scheduler,
-        retries=retries, stop=stop, settle_tol=settle_tol, slots=slots, boundary=boundary,
-        replicates=replicates, perturbation=perturbation, sensitivity=sensitivity, **tls,
-    )  # fmt: skip
+        reachability=reach,
+        bound=bound,
+        workers=workers,
+        chunk_size=chunk,
+        scheduler=scheduler,
+        retries=retries,
+        stop=stop,
+        settle_tol=settle_tol,
+        slots=slots,
+        boundary=boundary,
+        replicates=replicates,
+        perturbation=perturbation,
+        sensitivity=sensitivity,
+        **tls,
+    )
 
 
 def load_spec(path: str | Path) -> StudySpec:

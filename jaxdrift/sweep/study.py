@@ -83,8 +83,9 @@ IDENTITY_FILE = "identity.json"
 RECOMPUTE_HINT = "--recompute"  # how a user asks run_study(recompute=True), named in refusals
 
 
-def study_tasks(spec: StudySpec, cache_dir: str | None = None,
-                identity: dict | None = None) -> list[ChunkTask]:  # fmt: skip
+def study_tasks(
+    spec: StudySpec, cache_dir: str | None = None, identity: dict | None = None
+) -> list[ChunkTask]:
     """The spec's chunks as executor tasks (all of them, stored or not); ``identity`` (from
     :func:`~jaxdrift.storage.identity.study_identity`) is stamped on each. A replicated
     spec's chunks hold its (cell, replicate) rows (:func:`~jaxdrift.sweep.run.study_grid`)."""
@@ -92,8 +93,15 @@ def study_tasks(spec: StudySpec, cache_dir: str | None = None,
     size = spec.chunk_size or default_chunk_size(len(instances), spec.slots)
     layout = chunk_layout(names, instances, size)
     out = Path(spec.output).resolve()
-    return make_tasks(spec, names, instances, layout, [chunk_path(out, ci) for ci in
-                      range(len(layout))], cache_dir, identity)  # fmt: skip
+    return make_tasks(
+        spec,
+        names,
+        instances,
+        layout,
+        [chunk_path(out, ci) for ci in range(len(layout))],
+        cache_dir,
+        identity,
+    )
 
     # fmt: on
 
@@ -138,15 +146,18 @@ def _settle_identity(out: Path, spec: StudySpec, ident: dict, recompute: bool, l
         else:
             report = changes(old.get("report", {}), ident["report"])
             if report:
-                log(f"only report settings changed ({'; '.join(report)}): the stored chunks "
-                    "are reused and the report is written again")  # fmt: skip
+                log(
+                    f"only report settings changed ({'; '.join(report)}): the stored chunks "
+                    "are reused and the report is written again"
+                )
     store.save_text(json.dumps(ident, indent=1, sort_keys=True), out / IDENTITY_FILE)
     # Not sorted: the order of [sweep] is the grid's (its outer product, its dims).
     store.save_text(json.dumps(spec.to_dict()), out / "spec.json")
 
 
-def run_study(spec: StudySpec, progress=None, log=print, executor=None, recompute=False,
-              bounds=None):  # fmt: skip
+def run_study(
+    spec: StudySpec, progress=None, log=print, executor=None, recompute=False, bounds=None
+):
     """Run (or resume) ``spec``; returns the combined Dataset (also saved as results.nc).
 
     Args:
@@ -171,13 +182,21 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None, recomput
     """
     out = Path(spec.output)
     asked = {True: "bound = true", "multistart": 'bound = "multistart"'}
-    needs = asked[spec.bound] if spec.bound in (True, "multistart") else (
-        'target = "bound_ratio"' if spec.kind == "boundary"
-        and spec.boundary.get("target") == "bound_ratio" else None)  # fmt: skip
+    needs = (
+        asked[spec.bound]
+        if spec.bound in (True, "multistart")
+        else (
+            'target = "bound_ratio"'
+            if spec.kind == "boundary" and spec.boundary.get("target") == "bound_ratio"
+            else None
+        )
+    )
     if needs and bounds is None:
-        raise SpecError(f"{needs}: this run has no bound provider; run the study through "
-                        "jaxdrift.jobs.run_study or the command line, or pass "
-                        "bounds=jaxdrift.bound.gap")  # fmt: skip
+        raise SpecError(
+            f"{needs}: this run has no bound provider; run the study through "
+            "jaxdrift.jobs.run_study or the command line, or pass "
+            "bounds=jaxdrift.bound.gap"
+        )
     track = load_study_track(spec.track)
     check_output(out)
     ident = study_identity(spec, track, load_study_track)
@@ -194,8 +213,9 @@ def run_study(spec: StudySpec, progress=None, log=print, executor=None, recomput
             raise StudyError(f"cannot write in {str(out)!r}: {error_text(err)}") from None
         if executor is None:
             tls = TLSFiles(spec.tls_ca_file, spec.tls_cert, spec.tls_key)
-            executor = make_executor(spec.scheduler, spec.workers, spec.retries,
-                                     default_cache_dir(), tls=tls)  # fmt: skip
+            executor = make_executor(
+                spec.scheduler, spec.workers, spec.retries, default_cache_dir(), tls=tls
+            )
         # the other kinds' runners are imported when asked for (the boundary sampler's
         # scipy modules cost 0.7 s of start-up)
         if spec.kind == "boundary":
@@ -230,8 +250,13 @@ def _run(spec, out, ident, executor, progress, log, bounds=None):
     failed: dict[int, dict] = {}
     # Progress in instance-laps, from inside the chunks in flight (jaxdrift.sweep.progress).
     stored_laps = (len(instances) - sum(len(t.instances) for t in pending)) * spec.laps
-    counter = LapCounter(pending, spec.laps, stored_laps, len(instances) * spec.laps,
-                         progress or (lambda done, total: None))  # fmt: skip
+    counter = LapCounter(
+        pending,
+        spec.laps,
+        stored_laps,
+        len(instances) * spec.laps,
+        progress or (lambda done, total: None),
+    )
 
     workers = getattr(executor, "workers", None) or getattr(executor, "n_workers", None) or 1
     first: list = []
@@ -241,8 +266,15 @@ def _run(spec, out, ident, executor, progress, log, bounds=None):
         if not first and summary.get("steps"):  # the estimate, from this machine's figure
             first.append(summary)
             per_lap = summary["steps"] / (len(task.instances) * spec.laps)
-            log(first_chunk_note(summary["seconds"], summary["steps"],
-                                 counter.total - counter.count(), per_lap, workers))  # fmt: skip
+            log(
+                first_chunk_note(
+                    summary["seconds"],
+                    summary["steps"],
+                    counter.total - counter.count(),
+                    per_lap,
+                    workers,
+                )
+            )
 
     def gave_up(task, error):
         failed[task.index] = {"instances": list(task.instances), "error": error}
@@ -271,9 +303,15 @@ def _run(spec, out, ident, executor, progress, log, bounds=None):
     if spec.replicates > 1:
         replicated = (cell_names, cells, spec.replicates, Perturbation(**spec.perturbation),
                       values)  # fmt: skip
-    ds, runs = _combine(out, tasks, names, instances, failed,
-                        bound_attacher(spec, cell_names, cells, log, bounds, spec.replicates),
-                        replicated)  # fmt: skip
+    ds, runs = _combine(
+        out,
+        tasks,
+        names,
+        instances,
+        failed,
+        bound_attacher(spec, cell_names, cells, log, bounds, spec.replicates),
+        replicated,
+    )
     if replicated is not None:
         from jaxdrift.analysis.replicates import with_summary
         from jaxdrift.analysis.study_view import StudyView
@@ -284,10 +322,14 @@ def _run(spec, out, ident, executor, progress, log, bounds=None):
         wall, executor_name = float(previous.get("wall_time_s", 0.0)), previous.get("executor")
     else:
         wall, executor_name = wall + float(previous.get("wall_time_s", 0.0)), executor.name
-    ds.attrs.update(spec=json.dumps(spec.to_dict()), study=spec.name,
-                    executor=executor_name or executor.name, wall_time_s=wall,
-                    chunk_runs=json.dumps(runs, sort_keys=True),
-                    **work_done(ds, runs))  # fmt: skip
+    ds.attrs.update(
+        spec=json.dumps(spec.to_dict()),
+        study=spec.name,
+        executor=executor_name or executor.name,
+        wall_time_s=wall,
+        chunk_runs=json.dumps(runs, sort_keys=True),
+        **work_done(ds, runs),
+    )
     try:
         record = {"study_identity": ident["digest"], "wall_time_s": wall,
                   "executor": ds.attrs["executor"]}  # fmt: skip
@@ -312,9 +354,11 @@ def _combine(out: Path, tasks, names, instances, failed, attach_bounds=None, rep
     parts = [store.load_dataset(t.path) for t in tasks if t.index not in failed]
     if not parts:
         raise StudyError(f"every chunk of the study failed; see {out / 'failed.json'}")
-    runs = {str(t.index): json.loads(p.attrs["chunk_run"])
-            for t, p in zip([t for t in tasks if t.index not in failed], parts, strict=True)
-            if "chunk_run" in p.attrs}  # fmt: skip
+    runs = {
+        str(t.index): json.loads(p.attrs["chunk_run"])
+        for t, p in zip([t for t in tasks if t.index not in failed], parts, strict=True)
+        if "chunk_run" in p.attrs
+    }
     got = sorted(i for p in parts for i in p.instance.values.tolist())
     lost = sorted(i for f in failed.values() for i in f["instances"])
     if sorted(got + lost) != list(range(len(instances))):
@@ -323,12 +367,17 @@ def _combine(out: Path, tasks, names, instances, failed, attach_bounds=None, rep
     ds.attrs.pop("chunk_run", None)
     dims = names
     if replicated is None:
-        ds = ds.assign_coords({n: ("instance", [v[j] for v in instances])
-                               for j, n in enumerate(names)})  # fmt: skip
+        ds = ds.assign_coords(
+            {n: ("instance", [v[j] for v in instances]) for j, n in enumerate(names)}
+        )
     else:
         cell_names, cells, k, pert, values = replicated
-        ds = ds.assign_coords({n: ("instance", [cells[i // k][j] for i in range(len(instances))])
-                               for j, n in enumerate(cell_names)})  # fmt: skip
+        ds = ds.assign_coords(
+            {
+                n: ("instance", [cells[i // k][j] for i in range(len(instances))])
+                for j, n in enumerate(cell_names)
+            }
+        )
         ds = with_replicates(ds, cell_names, k, pert, values)
         dims = list(cell_names) + [REPLICATE]
     ds["chunk_failed"] = ("instance", np.isin(ds.instance.values, lost))

@@ -49,8 +49,16 @@ def default_chunk_size(n_instances: int, slots: int | None = None) -> int:
     return max(1, min(MAX_CHUNK, half))
 
 
-def make_tasks(spec: StudySpec, names, instances, layout, paths, cache_dir=None,
-               identity=None, first_index: int = 0) -> list[ChunkTask]:  # fmt: skip
+def make_tasks(
+    spec: StudySpec,
+    names,
+    instances,
+    layout,
+    paths,
+    cache_dir=None,
+    identity=None,
+    first_index: int = 0,
+) -> list[ChunkTask]:
     """Executor tasks for the chunks ``layout`` (lists of indices into ``instances``, the
     rows of swept values over ``names``), the chunk ``ci`` written to ``paths[ci]``."""
     digest = identity["digest"] if identity else ""
@@ -128,8 +136,9 @@ def drop_unsound_parts(task: ChunkTask, log) -> None:
     _, rejected = stored_parts(task, parts_folder(task.path))
     out = Path(task.path).parents[1]
     for path, why in rejected.items():
-        log(f"chunk {task.index}: the stored part {path.relative_to(out)} {why}; computing "
-            "it again")  # fmt: skip
+        log(
+            f"chunk {task.index}: the stored part {path.relative_to(out)} {why}; computing it again"
+        )
         store.remove([path])
 
 
@@ -220,8 +229,7 @@ def bound_cases(spec, names, instances) -> list:
 
     cases = []
     for row in instances:
-        plant, _, cp, _ = axes.batch_params(names, [row], spec.vehicle, spec.controller,
-                                            spec.model)  # fmt: skip
+        plant, _, cp, _ = axes.batch_params(names, [row], spec.vehicle, spec.controller, spec.model)
         cases.append((track_of(row), plant, cp))
     return cases
 
@@ -233,8 +241,7 @@ def solve_bounds(spec, names, instances, log, gap):
     solutions: dict = {}
     max_new = gap.AUTO_MAX_NEW if spec.bound == "auto" else None
     starts = "all" if spec.bound == "multistart" else None
-    out = gap.lap_time_bounds(cases, log=log, max_new=max_new, solutions=solutions,
-                              starts=starts)  # fmt: skip
+    out = gap.lap_time_bounds(cases, log=log, max_new=max_new, solutions=solutions, starts=starts)
     # The profiles (v, beta, rho_r, inputs over s) beside the results, one file per plant.
     for key, b in solutions.items():
         mu = f"{float(b.attrs.get('mu_base', np.nan)):g}".replace(".", "p")

@@ -59,12 +59,14 @@ def worker_env(cache_dir: str | None) -> dict[str, str]:
     and the compilation cache."""
     env = dict(THREAD_ENV, XLA_FLAGS=worker_xla_flags(os.environ.get("XLA_FLAGS")))
     if cache_dir:
-        env.update({
-            "JAX_COMPILATION_CACHE_DIR": cache_dir,
-            # Cache every compiled phase: the engine's are few, and all are worth keeping.
-            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
-            "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "-1",
-        })  # fmt: skip
+        env.update(
+            {
+                "JAX_COMPILATION_CACHE_DIR": cache_dir,
+                # Cache every compiled phase: the engine's are few, and all are worth keeping.
+                "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+                "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "-1",
+            }
+        )
     return env
 
 
@@ -153,8 +155,9 @@ def die_with_parent(parent_pid: int, period_s: float = 1.0) -> None:
     # A terminal's Ctrl-C reaches the whole process group: the parent decides what it
     # means (finish the chunks in flight, or stop at once), so a worker does not die of it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    threading.Thread(target=_watch_parent, args=(parent_pid, period_s), daemon=True,
-                     name="jaxdrift-parent-watch").start()  # fmt: skip
+    threading.Thread(
+        target=_watch_parent, args=(parent_pid, period_s), daemon=True, name="jaxdrift-parent-watch"
+    ).start()
 
 
 @dataclass(frozen=True)
@@ -218,8 +221,9 @@ def run_chunk(task: ChunkTask) -> dict:
         from jaxdrift.storage.identity import track_digest
 
         if track_digest(track) != task.track_digest:
-            raise InputChanged(f"track {name!r} changed since the study started; "
-                               "run the study again")  # fmt: skip
+            raise InputChanged(
+                f"track {name!r} changed since the study started; run the study again"
+            )
     from jaxdrift.sim.timings import Timings
     from jaxdrift.sweep import progress as lap_progress
 
@@ -244,14 +248,26 @@ def run_chunk(task: ChunkTask) -> dict:
     steps, new = 0, []
     if todo:
         with marker:
-            ds, steps = simulate_chunk(task.names, [task.values[j] for j in todo],
-                                       [task.instances[j] for j in todo], track, task.laps,
-                                       task.backend, task.vehicle, task.controller, task.model,
-                                       task.detector, task.model_friction, task.max_lap_steps,
-                                       progress=laps_done, stop=task.stop,
-                                       settle_tol=task.settle_tol, slots=task.slots,
-                                       on_instance=keep if parts is not None else None,
-                                       timings=timings)  # fmt: skip
+            ds, steps = simulate_chunk(
+                task.names,
+                [task.values[j] for j in todo],
+                [task.instances[j] for j in todo],
+                track,
+                task.laps,
+                task.backend,
+                task.vehicle,
+                task.controller,
+                task.model,
+                task.detector,
+                task.model_friction,
+                task.max_lap_steps,
+                progress=laps_done,
+                stop=task.stop,
+                settle_tol=task.settle_tol,
+                slots=task.slots,
+                on_instance=keep if parts is not None else None,
+                timings=timings,
+            )
         new = [ds]
     use = new[0].attrs.pop("slot_use", {}) if new else {}
     if stored:
@@ -330,8 +346,11 @@ def stored_problem(ds, task: ChunkTask, instances, rows) -> str | None:
                 return f"holds {name} = {stored}, not {wanted}"
     stamp = ds.attrs.get("study_identity")
     if task.identity and stamp != task.identity:
-        return ("carries no study identity (written by an earlier version)" if not stamp
-                else f"was computed under another study identity ({stamp})")  # fmt: skip
+        return (
+            "carries no study identity (written by an earlier version)"
+            if not stamp
+            else f"was computed under another study identity ({stamp})"
+        )
     return None
 
 

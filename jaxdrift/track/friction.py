@@ -98,8 +98,9 @@ def validate_knots(s, values: dict, L: float, label: str):
     if s.ndim != 1 or s.size == 0 or any(v.ndim != 1 or v.size != s.size for v in vals.values()):
         names = " and ".join(f"{label}.{k}" for k in ("s", *vals))
         shapes = " and ".join(str(a.shape) for a in (s, *vals.values()))
-        raise ValueError(f"{names} must be 1-D lists of one equal, non-zero length; "
-                         f"got shapes {shapes}")  # fmt: skip
+        raise ValueError(
+            f"{names} must be 1-D lists of one equal, non-zero length; got shapes {shapes}"
+        )
     if np.any(np.diff(s) <= 0.0):
         raise ValueError(f"{label}.s must be strictly increasing, got {s.tolist()}")
     for j in (0, -1):
@@ -158,9 +159,13 @@ def attach(track, patches: Sequence = (), profile=None, labels=("patches", "prof
         prof_s, prof_mu = validate_profile(knots_s, knots_mu, L, labels[1])
     f64 = lambda a: jnp.asarray(a, dtype=jnp.float64)  # noqa: E731
     return dataclasses.replace(
-        track, fr_s_start=f64(s_start), fr_s_end=f64(s_end), fr_mu=f64(mu),
-        fr_prof_s=f64(prof_s), fr_prof_mu=f64(prof_mu),
-    )  # fmt: skip
+        track,
+        fr_s_start=f64(s_start),
+        fr_s_end=f64(s_end),
+        fr_mu=f64(mu),
+        fr_prof_s=f64(prof_s),
+        fr_prof_mu=f64(prof_mu),
+    )
 
 
 def profile_value(s, knots_s, knots_mu, L):
@@ -193,9 +198,13 @@ def friction_map_table(track) -> dict:
     """
     patches = [
         {"s_start": float(a), "s_end": float(b), "mu": float(m), "wraps": bool(a > b)}
-        for a, b, m in zip(np.asarray(track.fr_s_start), np.asarray(track.fr_s_end),
-                           np.asarray(track.fr_mu), strict=True)
-    ]  # fmt: skip
+        for a, b, m in zip(
+            np.asarray(track.fr_s_start),
+            np.asarray(track.fr_s_end),
+            np.asarray(track.fr_mu),
+            strict=True,
+        )
+    ]
     profile = [
         {"s": float(a), "mu": float(m)}
         for a, m in zip(np.asarray(track.fr_prof_s), np.asarray(track.fr_prof_mu), strict=True)

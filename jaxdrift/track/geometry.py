@@ -254,8 +254,9 @@ class Track(eqx.Module):
         """This track with its friction map replaced; see :func:`friction.attach`."""
         return _fr.attach(self, patches, profile)
 
-    def with_width(self, s: Sequence[float], left: Sequence[float],
-                   right: Sequence[float]) -> Track:  # fmt: skip
+    def with_width(
+        self, s: Sequence[float], left: Sequence[float], right: Sequence[float]
+    ) -> Track:
         """This track with a width profile; see :func:`width.attach`."""
         return _wd.attach(self, s, left, right)
 
@@ -413,9 +414,15 @@ class Track(eqx.Module):
 
     def _nearest_global(self, X, Y):
         t, d2, e_y, rank = self._closest(
-            X, Y, 0.0, self.seg_length,
-            self.seg_x0, self.seg_y0, self.seg_theta0, self.seg_kappa,
-        )  # fmt: skip
+            X,
+            Y,
+            0.0,
+            self.seg_length,
+            self.seg_x0,
+            self.seg_y0,
+            self.seg_theta0,
+            self.seg_kappa,
+        )
         i = jnp.argmin(rank)
         return self.wrap(self.seg_s0[i] + t[i]), e_y[i], d2[i]
 
@@ -431,8 +438,9 @@ class Track(eqx.Module):
             # only the segments from the one before the window's start on can meet it: the
             # same candidates (each with the same inputs) as the search over all of them
             first = self.segment_index(s_c - w) - 1
-            pick = jnp.mod(first + jnp.arange(self.window_pieces, dtype=first.dtype),
-                           self.num_segments)  # fmt: skip
+            pick = jnp.mod(
+                first + jnp.arange(self.window_pieces, dtype=first.dtype), self.num_segments
+            )
             seg = lambda a: a[pick]  # noqa: E731
         else:
             seg = lambda a: a  # noqa: E731
@@ -449,10 +457,15 @@ class Track(eqx.Module):
             """Nearest point on the valid pieces ``(S, c)``: ``(s, e_y, d2)``."""
             col = lambda a: a[:, None]  # noqa: E731
             t, d2, e_y, rank = self._closest(
-                X, Y, t_lo, t_hi,
-                col(seg(self.seg_x0)), col(seg(self.seg_y0)), col(seg(self.seg_theta0)),
+                X,
+                Y,
+                t_lo,
+                t_hi,
+                col(seg(self.seg_x0)),
+                col(seg(self.seg_y0)),
+                col(seg(self.seg_theta0)),
                 col(seg(self.seg_kappa)),
-            )  # fmt: skip
+            )
             d2 = jnp.where(valid, d2, jnp.inf).reshape(-1)  # inf when nothing is in the window
             i = jnp.argmin(jnp.where(valid, rank, jnp.inf).reshape(-1))
             return self.wrap((base + t).reshape(-1)[i]), e_y.reshape(-1)[i], d2[i]
@@ -467,8 +480,9 @@ class Track(eqx.Module):
 
         one = (2.0 * w + jnp.max(self.seg_length) < L * (1.0 - 1e-9)) & _SINGLE_SHIFT
         # the same for every point of a track: under vmap this stays a branch, not a select
-        s_win, e_win, d2_win = jax.lax.cond(one, one_shift, lambda a: nearest(*a),
-                                            (base, t_lo, t_hi, valid))  # fmt: skip
+        s_win, e_win, d2_win = jax.lax.cond(
+            one, one_shift, lambda a: nearest(*a), (base, t_lo, t_hi, valid)
+        )
         # s_prev was wrong when the windowed answer is far from the centreline, or
         # when it sits on the window's edge (the local minimum lies outside the
         # window) while the global one is nearer: then go global.
@@ -485,16 +499,18 @@ class Track(eqx.Module):
             return c[0] + 1, *self._nearest_global(X - zero, Y - zero), jnp.asarray(False)
 
         s_global, e_global, d2_global = jax.lax.while_loop(
-            lambda c: c[4], global_pass,
+            lambda c: c[4],
+            global_pass,
             (jnp.zeros((), jnp.int32), s_win, e_win, d2_win, far | (gap >= w - 1e-9)),
-        )[1:4]  # fmt: skip
+        )[1:4]
         on_edge = (gap >= w - 1e-9) & (d2_global < d2_win)
         use_global = far | on_edge
         return _nan_unless_finite(
-            X, Y,
+            X,
+            Y,
             jnp.where(use_global, s_global, s_win),
             jnp.where(use_global, e_global, e_win),
-        )  # fmt: skip
+        )
 
     def project(self, X, Y, s_prev=None, window=3.0):
         """Closest centreline point of ``(X, Y)`` [m] -> ``(s, e_y)`` [m].

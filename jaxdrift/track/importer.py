@@ -87,8 +87,10 @@ def read_centreline(path, fmt: str, half_width: float | None = None) -> Centreli
     cols = a.shape[1] if a.size else 0
     if fmt == "f1tenth" and cols == 7:  # a raceline: s, x, y, psi, kappa, vx, ax
         if half_width is None:
-            raise ValueError(f"{path}: an F1TENTH raceline has no widths; give half_width "
-                             "(--half-width) in metres of the file")  # fmt: skip
+            raise ValueError(
+                f"{path}: an F1TENTH raceline has no widths; give half_width "
+                "(--half-width) in metres of the file"
+            )
         x, y = a[:, 1], a[:, 2]
         right = left = np.full(x.shape, float(half_width))
     elif cols == 4:
@@ -193,9 +195,16 @@ def _overlaps(xy_centre, s, widths, length):
     return None
 
 
-def import_track(path, fmt: str, scale: float = 1.0, ds: float = 0.5, smoothing: float = 0.0,
-                 half_width: float | None = None, name: str | None = None,
-                 kappa_max: float | None = None):  # fmt: skip
+def import_track(
+    path,
+    fmt: str,
+    scale: float = 1.0,
+    ds: float = 0.5,
+    smoothing: float = 0.0,
+    half_width: float | None = None,
+    name: str | None = None,
+    kappa_max: float | None = None,
+):
     """A :class:`~jaxdrift.track.geometry.Track` from a centreline file (module doc).
 
     Args:
@@ -219,15 +228,17 @@ def import_track(path, fmt: str, scale: float = 1.0, ds: float = 0.5, smoothing:
     path = Path(path)
     name = path.stem if name is None else name
     for label, value, lo in (("scale", scale, 0.0), ("ds", ds, 0.0), ("smoothing", smoothing, -1)):
-        if isinstance(value, bool) or not (isinstance(value, int | float) and math.isfinite(value)
-                                           and value > lo):  # fmt: skip
+        if isinstance(value, bool) or not (
+            isinstance(value, int | float) and math.isfinite(value) and value > lo
+        ):
             allowed = "a number >= 0" if label == "smoothing" else "a positive number"
             raise ValueError(f"{path}: {label} = {value!r}; allowed: {allowed}")
     if half_width is not None and not (math.isfinite(half_width) and half_width > 0):
         raise ValueError(f"{path}: half_width = {half_width!r}; allowed: a positive number")
     try:
-        return _build(path, fmt, float(scale), float(ds), float(smoothing), half_width, name,
-                      kappa_max)  # fmt: skip
+        return _build(
+            path, fmt, float(scale), float(ds), float(smoothing), half_width, name, kappa_max
+        )
     except ValueError as e:
         msg = str(e)
         raise ValueError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None
@@ -256,9 +267,11 @@ def _build(path, fmt, scale, ds, smoothing, half_width, name, kappa_max):
     turn_spline = theta[-1] - theta[0]
     turn = 2.0 * math.pi * round(turn_spline / (2.0 * math.pi))
     if turn == 0.0 or abs(turn) > 2.0 * math.pi:
-        raise ValueError(f"the centreline turns {round(turn_spline / (2 * math.pi))} full "
-                         "turns; a circuit turns once (a figure-of-eight, or a line that "
-                         "crosses itself, turns 0 or 2)")  # fmt: skip
+        raise ValueError(
+            f"the centreline turns {round(turn_spline / (2 * math.pi))} full "
+            "turns; a circuit turns once (a figure-of-eight, or a line that "
+            "crosses itself, turns 0 or 2)"
+        )
     lengths = np.diff(s_knots)
     kappas = np.diff(theta) / lengths
     kappas = _closing_correction(lengths, kappas, turn)
@@ -277,8 +290,12 @@ def _build(path, fmt, scale, ds, smoothing, half_width, name, kappa_max):
     # widths at the joints, from the points' own parameter values
     u_pts = u[:-1]
     s_pts = np.interp(u_pts, grid, arc)
-    period = lambda v: np.interp(s_knots[:-1], np.concatenate([s_pts, [length]]),  # noqa: E731
-                                 np.concatenate([v, v[:1]]))  # fmt: skip
+
+    def period(v):
+        return np.interp(
+            s_knots[:-1], np.concatenate([s_pts, [length]]), np.concatenate([v, v[:1]])
+        )
+
     w_left, w_right = period(left), period(right)
 
     px, py = splev(u_knots[:-1], tck)
@@ -291,8 +308,9 @@ def _build(path, fmt, scale, ds, smoothing, half_width, name, kappa_max):
             f"the plane, less than their widths ({reach:.4g} m); a figure-of-eight or a "
             "bridge cannot be driven in the plane"
         )
-    return Track.from_segments(lengths, kappas, name=name, closure_tol=1e-6,
-                               width=(s_knots[:-1], w_left, w_right))  # fmt: skip
+    return Track.from_segments(
+        lengths, kappas, name=name, closure_tol=1e-6, width=(s_knots[:-1], w_left, w_right)
+    )
 
 
 def write_track(track, path, source: str = "") -> Path:

@@ -186,11 +186,17 @@ def track_from_dict(spec: Mapping, default_name: str = "user") -> Track:
         if base not in _NAMED:
             raise ValueError(f"track: base = {base!r}; allowed: {', '.join(_NAMED)}")
         if {"segments", "half_width", "closure_tol", "width"} & set(spec):
-            raise ValueError("track: 'base' takes the named track's geometry; drop 'segments', "
-                             "'half_width', 'width' and 'closure_tol'")  # fmt: skip
+            raise ValueError(
+                "track: 'base' takes the named track's geometry; drop 'segments', "
+                "'half_width', 'width' and 'closure_tol'"
+            )
         geo = _NAMED[base]()
-        track = type(geo)(**{**{f: getattr(geo, f) for f in geo.__dataclass_fields__},
-                             "name": str(spec.get("name", default_name))})  # fmt: skip
+        track = type(geo)(
+            **{
+                **{f: getattr(geo, f) for f in geo.__dataclass_fields__},
+                "name": str(spec.get("name", default_name)),
+            }
+        )
     else:
         segments = spec.get("segments")
         if not segments or not isinstance(segments, list | tuple):

@@ -28,16 +28,19 @@ WIDTH_MAX = 50.0
 def _half_width(label: str, value) -> np.ndarray:
     w = _fr._finite_floats(label, value)
     if np.any(w <= 0.0) or np.any(w > WIDTH_MAX):
-        raise ValueError(f"{label} = {np.asarray(value).tolist()!r}; allowed: half-widths in "
-                         f"(0, {WIDTH_MAX:g}] m")  # fmt: skip
+        raise ValueError(
+            f"{label} = {np.asarray(value).tolist()!r}; allowed: half-widths in "
+            f"(0, {WIDTH_MAX:g}] m"
+        )
     return w
 
 
 def _max_on(s_knots, w_knots, a: float, b: float, L: float) -> float:
     """Largest value of the periodic piecewise-linear profile on ``[a, b]`` (within one lap)."""
     inside = w_knots[(s_knots >= a) & (s_knots <= b)]
-    ends = np.interp([a, b], np.concatenate([s_knots - L, s_knots, s_knots + L]),
-                     np.tile(w_knots, 3))  # fmt: skip
+    ends = np.interp(
+        [a, b], np.concatenate([s_knots - L, s_knots, s_knots + L]), np.tile(w_knots, 3)
+    )
     return float(np.max(np.concatenate([inside, ends])))
 
 
@@ -48,8 +51,14 @@ def check_inner_edges(track, s_knots, left, right, label: str = "width") -> None
     Raises ``ValueError`` naming the segment, the side, the width and the radius.
     """
     L = float(track.length)
-    for i, (s0, ell, k) in enumerate(zip(np.asarray(track.seg_s0), np.asarray(track.seg_length),
-                                         np.asarray(track.seg_kappa), strict=True)):  # fmt: skip
+    for i, (s0, ell, k) in enumerate(
+        zip(
+            np.asarray(track.seg_s0),
+            np.asarray(track.seg_length),
+            np.asarray(track.seg_kappa),
+            strict=True,
+        )
+    ):
         if k == 0.0:
             continue
         side, w = ("left", left) if k > 0.0 else ("right", right)
@@ -62,8 +71,9 @@ def check_inner_edges(track, s_knots, left, right, label: str = "width") -> None
             )
 
 
-def attach(track, s: Sequence[float], left: Sequence[float], right: Sequence[float],
-           label: str = "width"):  # fmt: skip
+def attach(
+    track, s: Sequence[float], left: Sequence[float], right: Sequence[float], label: str = "width"
+):
     """``track`` with the width profile ``(s, left, right)`` (new Track; geometry and
     friction kept). ``half_width`` becomes the largest half-width on either side.
 
@@ -73,13 +83,19 @@ def attach(track, s: Sequence[float], left: Sequence[float], right: Sequence[flo
             not in ``(0, WIDTH_MAX]`` m, or an inner edge that crosses itself in a corner.
     """
     L = float(track.length)
-    knots, vals = _fr.validate_knots(s, {"left": (left, _half_width),
-                                         "right": (right, _half_width)}, L, label)  # fmt: skip
+    knots, vals = _fr.validate_knots(
+        s, {"left": (left, _half_width), "right": (right, _half_width)}, L, label
+    )
     check_inner_edges(track, knots, vals["left"], vals["right"], label)
     f64 = lambda a: jnp.asarray(a, dtype=jnp.float64)  # noqa: E731
     widest = max(float(np.max(vals["left"])), float(np.max(vals["right"])))
-    return dataclasses.replace(track, half_width=f64(widest), wd_s=f64(knots),
-                               wd_left=f64(vals["left"]), wd_right=f64(vals["right"]))  # fmt: skip
+    return dataclasses.replace(
+        track,
+        half_width=f64(widest),
+        wd_s=f64(knots),
+        wd_left=f64(vals["left"]),
+        wd_right=f64(vals["right"]),
+    )
 
 
 def width_table(track) -> dict:

@@ -72,8 +72,7 @@ def expm_taylor(M, order: int = 10, squarings: int = 6):
     coef = [1.0 / math.factorial(k) for k in range(order + 1)]
 
     def block(j):  # sum_i coef[j*chunk + i] A^i: the j-th coefficient polynomial
-        return sum(coef[j * chunk + i] * powers[i] for i in range(chunk)
-                   if j * chunk + i <= order)  # fmt: skip
+        return sum(coef[j * chunk + i] * powers[i] for i in range(chunk) if j * chunk + i <= order)
 
     n_blocks = order // chunk + 1
     E = block(n_blocks - 1)

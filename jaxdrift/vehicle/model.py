@@ -45,8 +45,9 @@ class VehicleModel:
         if not isinstance(self.tire, str) or self.tire not in TIRES:
             raise ValueError(f"tire = {self.tire!r} is unknown; allowed: {', '.join(TIRES)}")
         if not isinstance(self.kinematics, str) or self.kinematics not in KINEMATICS:
-            raise ValueError(f"kinematics = {self.kinematics!r} is unknown; allowed: "
-                             f"{', '.join(KINEMATICS)}")  # fmt: skip
+            raise ValueError(
+                f"kinematics = {self.kinematics!r} is unknown; allowed: {', '.join(KINEMATICS)}"
+            )
 
     @property
     def name(self) -> str:

@@ -13,17 +13,36 @@ from types import SimpleNamespace
 import jax.numpy as jnp
 
 JAX = SimpleNamespace(
-    sqrt=jnp.sqrt, tan=jnp.tan, arcsin=jnp.arcsin, sin=jnp.sin, cos=jnp.cos,
-    arctan=jnp.arctan, abs=jnp.abs, sign=jnp.sign, maximum=jnp.maximum,
-    minimum=jnp.minimum, clip=jnp.clip, where=jnp.where, pi=jnp.pi,
-)  # fmt: skip
+    sqrt=jnp.sqrt,
+    tan=jnp.tan,
+    arcsin=jnp.arcsin,
+    sin=jnp.sin,
+    cos=jnp.cos,
+    arctan=jnp.arctan,
+    abs=jnp.abs,
+    sign=jnp.sign,
+    maximum=jnp.maximum,
+    minimum=jnp.minimum,
+    clip=jnp.clip,
+    where=jnp.where,
+    pi=jnp.pi,
+)
 
 
 def casadi_ops(ca) -> SimpleNamespace:
     """The same namespace over CasADi symbolics (``ca`` is the ``casadi`` module)."""
     return SimpleNamespace(
-        sqrt=ca.sqrt, tan=ca.tan, arcsin=ca.asin, sin=ca.sin, cos=ca.cos, arctan=ca.atan,
-        abs=ca.fabs, sign=ca.sign, maximum=ca.fmax, minimum=ca.fmin,
+        sqrt=ca.sqrt,
+        tan=ca.tan,
+        arcsin=ca.asin,
+        sin=ca.sin,
+        cos=ca.cos,
+        arctan=ca.atan,
+        abs=ca.fabs,
+        sign=ca.sign,
+        maximum=ca.fmax,
+        minimum=ca.fmin,
         clip=lambda a, lo, hi: ca.fmin(ca.fmax(a, lo), hi),
-        where=lambda c, a, b: ca.if_else(c, a, b), pi=ca.pi,
-    )  # fmt: skip
+        where=lambda c, a, b: ca.if_else(c, a, b),
+        pi=ca.pi,
+    )

@@ -94,9 +94,19 @@ def axle_forces(x, u, p: VehicleParams, model=None) -> dict:
     rho_f = jnp.sqrt(Fxf**2 + Fyf**2) / (p.mu * Fzf)
     rho_r = jnp.sqrt(Fxr**2 + Fyr**2) / (p.mu * Fzr)
     return dict(
-        Fx=Fx, a_x=a_x, Fxf=Fxf, Fxr=Fxr, Fyf=Fyf, Fyr=Fyr, Fzf=Fzf, Fzr=Fzr,
-        alpha_f=alpha_f, alpha_r=alpha_r, rho_f=rho_f, rho_r=rho_r,
-    )  # fmt: skip
+        Fx=Fx,
+        a_x=a_x,
+        Fxf=Fxf,
+        Fxr=Fxr,
+        Fyf=Fyf,
+        Fyr=Fyr,
+        Fzf=Fzf,
+        Fzr=Fzr,
+        alpha_f=alpha_f,
+        alpha_r=alpha_r,
+        rho_f=rho_f,
+        rho_r=rho_r,
+    )
 
 
 def dynamics(x, u, p: VehicleParams, model=None):

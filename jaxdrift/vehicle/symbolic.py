@@ -65,9 +65,19 @@ def axle_forces_fx(ca, x, delta, Fx, c: dict, mu, model: VehicleModel) -> dict:
     rho_f = ca.sqrt(Fxf**2 + Fyf**2) / (mu * Fzf)
     rho_r = ca.sqrt(Fxr**2 + Fyr**2) / (mu * Fzr)
     return dict(
-        Fx=Fx, a_x=a_x, Fxf=Fxf, Fxr=Fxr, Fyf=Fyf, Fyr=Fyr, Fzf=Fzf, Fzr=Fzr,
-        alpha_f=alpha_f, alpha_r=alpha_r, rho_f=rho_f, rho_r=rho_r,
-    )  # fmt: skip
+        Fx=Fx,
+        a_x=a_x,
+        Fxf=Fxf,
+        Fxr=Fxr,
+        Fyf=Fyf,
+        Fyr=Fyr,
+        Fzf=Fzf,
+        Fzr=Fzr,
+        alpha_f=alpha_f,
+        alpha_r=alpha_r,
+        rho_f=rho_f,
+        rho_r=rho_r,
+    )
 
 
 def _blend_weight(ca, v, c):

@@ -124,13 +124,16 @@ def rows(B: int, track) -> list[tuple[str, float]]:
 
     def select(st, cp):
         laps = loop.stored_laps(st.book)
-        parts = [loop._select_lap(st, laps[j], 3.0, 0.1, cp.n_ss, tr.length)
-                 for j in range(laps.shape[0])]  # fmt: skip
+        parts = [
+            loop._select_lap(st, laps[j], 3.0, 0.1, cp.n_ss, tr.length)
+            for j in range(laps.shape[0])
+        ]
         return jnp.concatenate([p[0] for p in parts]), jnp.concatenate([p[1] for p in parts])
 
     out.append(("  safe-set selection", median_s(jax.jit(jax.vmap(select)), st, cp_b)))
-    dense_prep = jax.jit(jax.vmap(partial(loop.prepare, condensed=True),
-                                  in_axes=(0, 0, 0, 0, None)))  # fmt: skip
+    dense_prep = jax.jit(
+        jax.vmap(partial(loop.prepare, condensed=True), in_axes=(0, 0, 0, 0, None))
+    )
     dense = dense_prep(st, codes, model_b, cp_b, tr)[0]
     for name, q in (("MB to the host per step, dense QP", dense), ("MB, lean QP", qp[0])):
         out.append((name, sum(np.asarray(a).nbytes for a in jax.device_get(q) if a is not None)))
@@ -143,8 +146,10 @@ def main() -> None:
     ap.add_argument("--track", choices=["paper80", "stadium"], default="paper80")
     args = ap.parse_args()
     track = jaxdrift.paper80() if args.track == "paper80" else stadium()
-    print(f"track {args.track} ({track.num_segments} segments), N = 25, state of MPC step "
-          f"{CAPTURE}; us per instance (median of 30 calls)\n")  # fmt: skip
+    print(
+        f"track {args.track} ({track.num_segments} segments), N = 25, state of MPC step "
+        f"{CAPTURE}; us per instance (median of 30 calls)\n"
+    )
     results = {B: rows(B, track) for B in args.batches}
     names = [name for name, _ in results[args.batches[0]]]
     print("| piece | " + " | ".join(f"B = {B}" for B in args.batches) + " |")

@@ -58,8 +58,16 @@ def _study(key: str, rerun) -> tuple:
     seconds = None
     rerun = key in rerun
     if rerun or not (out / "results.nc").is_file():
-        cmd = [sys.executable, "-m", "jaxdrift.cli", "study", str(SPECS[key]), "--yes",
-               "--out", str(out)] + (["--recompute"] if rerun else [])  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "jaxdrift.cli",
+            "study",
+            str(SPECS[key]),
+            "--yes",
+            "--out",
+            str(out),
+        ] + (["--recompute"] if rerun else [])
         if rerun and out.exists():
             import shutil
 
@@ -127,15 +135,28 @@ def _figure(axes, P, V, R, lines_a, Pd, Vd, lines_d) -> None:
     from jaxdrift.plotting.boundary import plot_boundary
     from jaxdrift.sweep.boundary_lines import grid_map
 
-    fig, ax, _ = plot_boundary([a.name for a in axes], P, V, 0.5, lines_a,
-                               grid=grid_map(axes, Pd, Vd), round_of=R,
-                               labels=["mu", "lambda_x (front share of drive)"],
-                               value_label="drifts within 12 laps (dense grid)",
-                               title="boundary study (points, red) over the dense grid "
-                               "(map, dashed)")  # fmt: skip
+    fig, ax, _ = plot_boundary(
+        [a.name for a in axes],
+        P,
+        V,
+        0.5,
+        lines_a,
+        grid=grid_map(axes, Pd, Vd),
+        round_of=R,
+        labels=["mu", "lambda_x (front share of drive)"],
+        value_label="drifts within 12 laps (dense grid)",
+        title="boundary study (points, red) over the dense grid (map, dashed)",
+    )
     for k, line in enumerate(lines_d):
-        ax.plot(line[:, 0], line[:, 1], color="white", lw=1.4, ls="--", zorder=7,
-                label="dense 33 x 11" if k == 0 else None)  # fmt: skip
+        ax.plot(
+            line[:, 0],
+            line[:, 1],
+            color="white",
+            lw=1.4,
+            ls="--",
+            zorder=7,
+            label="dense 33 x 11" if k == 0 else None,
+        )
     ax.legend(fontsize=7, loc="upper right", framealpha=0.85)
     path = ROOT / "results" / "bench_boundary.png"
     path.parent.mkdir(exist_ok=True)
@@ -147,8 +168,11 @@ def compare_1d(rerun: bool) -> None:
     import json
 
     spec, one, t_one = _study("1d", rerun)
-    _, dense, _ = _study("dense", set()) if (ROOT / "results/boundary_dense/results.nc").is_file() \
-        else (None, None, None)  # fmt: skip
+    _, dense, _ = (
+        _study("dense", set())
+        if (ROOT / "results/boundary_dense/results.nc").is_file()
+        else (None, None, None)
+    )
     s = json.loads(one.attrs["samplers"])[0]
     mu, target = one["mu"].values, one["target"].values
     lo, hi = s["bracket"] if s["bracket"] else (np.nan, np.nan)
@@ -208,8 +232,13 @@ def compare_stop(rerun: bool) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--rerun", nargs="*", choices=list(SPECS), default=None,
-                   help="run these studies afresh (no names: every one)")  # fmt: skip
+    p.add_argument(
+        "--rerun",
+        nargs="*",
+        choices=list(SPECS),
+        default=None,
+        help="run these studies afresh (no names: every one)",
+    )
     p.add_argument("--only", nargs="*", choices=list(GROUPS), default=list(GROUPS))
     args = p.parse_args()
     rerun = set() if args.rerun is None else set(args.rerun or SPECS)

@@ -51,8 +51,10 @@ r = run_batch(jaxdrift.VehicleParams(mu=jnp.asarray([0.8])), jaxdrift.Controller
 print("WALL", time.perf_counter() - t0, "LAP", float(r.book.lap_time[0][-1]))
 """
 
-LOG = re.compile(r"Finished (tracing|jaxpr to MLIR module conversion|XLA compilation) "
-                 r"(?:of )?(?:jit\()?([\w<>]+)\)?(?: for jit)? in ([0-9.e-]+) sec")  # fmt: skip
+LOG = re.compile(
+    r"Finished (tracing|jaxpr to MLIR module conversion|XLA compilation) "
+    r"(?:of )?(?:jit\()?([\w<>]+)\)?(?: for jit)? in ([0-9.e-]+) sec"
+)
 
 
 def load() -> str:
@@ -63,8 +65,9 @@ def small(backend: str, cache: str) -> dict:
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     env.pop("JAXDRIFT_XLA_CACHE", None)
     t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-c", SMALL, backend, cache], env=env,
-                          capture_output=True, text=True)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-c", SMALL, backend, cache], env=env, capture_output=True, text=True
+    )
     wall = time.perf_counter() - t0
     if done.returncode:
         raise SystemExit(f"{backend}: small run failed\n{done.stderr[-3000:]}")
@@ -74,8 +77,14 @@ def small(backend: str, cache: str) -> dict:
     run_wall = float(done.stdout.split("WALL")[1].split()[0])
     lap = float(done.stdout.split("LAP")[1].split()[0])
     top = max(per, key=per.get) if per else "-"
-    return {"process": wall, "run": run_wall, "compile": sum(per.values()), "top": top,
-            "top_s": per.get(top, 0.0), "lap": lap}  # fmt: skip
+    return {
+        "process": wall,
+        "run": run_wall,
+        "compile": sum(per.values()),
+        "top": top,
+        "top_s": per.get(top, 0.0),
+        "lap": lap,
+    }
 
 
 def main_job(backend: str, cache: str, out: str) -> float:
@@ -92,8 +101,11 @@ def main_job(backend: str, cache: str, out: str) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--small", action="store_true", help="the small run only")
-    ap.add_argument("--backends", default="daqp,structured_jit",
-                    help=f"comma-separated, of {', '.join(BACKENDS)}")  # fmt: skip
+    ap.add_argument(
+        "--backends",
+        default="daqp,structured_jit",
+        help=f"comma-separated, of {', '.join(BACKENDS)}",
+    )
     args = ap.parse_args(argv)
     backends = [b for b in args.backends.split(",") if b]
     for b in backends:
@@ -101,12 +113,15 @@ def main(argv=None) -> int:
             ap.error(f"--backends: {b!r}; allowed: {', '.join(BACKENDS)}")
     import jax
 
-    print(f"machine: {platform.processor() or platform.machine()} | "
-          f"{len(os.sched_getaffinity(0))} cores | python {platform.python_version()} | "
-          f"jax {jax.__version__}\n")  # fmt: skip
+    print(
+        f"machine: {platform.processor() or platform.machine()} | "
+        f"{len(os.sched_getaffinity(0))} cores | python {platform.python_version()} | "
+        f"jax {jax.__version__}\n"
+    )
     print("Small run (stadium, 1 instance, 3 laps), a fresh process per row:\n")
-    print("| backend | cache | compile (s) | largest | run (s) | process (s) | "
-          "last lap (s) | load |")  # fmt: skip
+    print(
+        "| backend | cache | compile (s) | largest | run (s) | process (s) | last lap (s) | load |"
+    )
     print("|---|---|---:|---|---:|---:|---:|---|")
     with tempfile.TemporaryDirectory() as tmp:
         laps = {}
@@ -116,21 +131,24 @@ def main(argv=None) -> int:
                 l0 = load()
                 r = small(b, cache)
                 laps.setdefault(b, r["lap"])
-                print(f"| {b} | {label} | {r['compile']:.1f} | {r['top']} {r['top_s']:.1f} | "
-                      f"{r['run']:.1f} | {r['process']:.1f} | {r['lap']:.6f} | "
-                      f"{l0}-{load()} |", flush=True)  # fmt: skip
+                print(
+                    f"| {b} | {label} | {r['compile']:.1f} | {r['top']} {r['top_s']:.1f} | "
+                    f"{r['run']:.1f} | {r['process']:.1f} | {r['lap']:.6f} | "
+                    f"{l0}-{load()} |",
+                    flush=True,
+                )
         if not args.small:
-            print("\nMain job (`jaxdrift run --no-bound`: paper80, mu = 0.6, 12 laps, report "
-                  "and figures), wall time of the command:\n")  # fmt: skip
+            print(
+                "\nMain job (`jaxdrift run --no-bound`: paper80, mu = 0.6, 12 laps, report "
+                "and figures), wall time of the command:\n"
+            )
             print("| backend | cold (s) | cached (s) | load |")
             print("|---|---:|---:|---|")
             for b in backends:
                 cache = os.path.join(tmp, f"main_{b}")
                 l0 = load()
-                walls = [main_job(b, cache, os.path.join(tmp, f"run_{b}_{i}"))
-                         for i in range(2)]  # fmt: skip
-                print(f"| {b} | {walls[0]:.1f} | {walls[1]:.1f} | {l0}-{load()} |",
-                      flush=True)  # fmt: skip
+                walls = [main_job(b, cache, os.path.join(tmp, f"run_{b}_{i}")) for i in range(2)]
+                print(f"| {b} | {walls[0]:.1f} | {walls[1]:.1f} | {l0}-{load()} |", flush=True)
     return 0
 
 

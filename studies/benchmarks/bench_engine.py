@@ -169,9 +169,16 @@ def measure_batch(B, spec, n_steps, Xw, Uw, barrier=None, mu=None):
     run_batch(vp, cp, track, n_laps=6, backend=solver, max_steps=n_steps, timings=timings)
     (w0, c0, a), (w1, c1, b) = solver.marks[SKIP], solver.marks[-1]
     d = {k: b[k] - a[k] for k in ("prepare", "solve", "steps", "loop_steps")}
-    out = dict(wall=w1 - w0, cpu=c1 - c0, qps=d["steps"], lin=lin_s * d["loop_steps"],
-               prep=d["prepare"], solve=d["solve"], total=time.perf_counter() - t0,
-               loop_steps=timings.loop_steps)  # fmt: skip
+    out = dict(
+        wall=w1 - w0,
+        cpu=c1 - c0,
+        qps=d["steps"],
+        lin=lin_s * d["loop_steps"],
+        prep=d["prepare"],
+        solve=d["solve"],
+        total=time.perf_counter() - t0,
+        loop_steps=timings.loop_steps,
+    )
     # the window's solves: from the SKIP-th step with a QP to the one before the last mark
     window = solver.batches[SKIP : len(solver.marks) - 1]
     if window:
@@ -185,8 +192,16 @@ def qp_pieces(d, cp, w):
     offsets, safe set, its cost-to-go, envelope bounds (beta, r)."""
     N, il, ieN, k = cp.N, layout(cp).il, layout(cp).ieN, np.arange(cp.N)
     nrm = np.stack([d.C[N + k, 6 * (k + 1)], d.C[N + k, 6 * (k + 1) + 1]], 1)
-    return (d.b[:6].copy(), d.l[0] + float(cp.ddelta_max * cp.Ts), nrm, d.l[N : 2 * N] + w,
-            -d.C[3 * N : 3 * N + 6, il:ieN].T, d.q[il:ieN].copy(), d.ub[11], d.ub[10])  # fmt: skip
+    return (
+        d.b[:6].copy(),
+        d.l[0] + float(cp.ddelta_max * cp.Ts),
+        nrm,
+        d.l[N : 2 * N] + w,
+        -d.C[3 * N : 3 * N + 6, il:ieN].T,
+        d.q[il:ieN].copy(),
+        d.ub[11],
+        d.ub[10],
+    )
 
 
 def measure_single(vp, cp, track):
@@ -211,8 +226,15 @@ def measure_single(vp, cp, track):
     run = run_batch(vp, cp, track, n_laps=4, backend=solver, timings=timings)
     (w0, c0, a), (w1, c1, b) = solver.marks[SKIP], solver.marks[-1]
     d = {k: b[k] - a[k] for k in ("prepare", "solve", "steps")}
-    stats = dict(wall=w1 - w0, cpu=c1 - c0, qps=d["steps"], prep=d["prepare"], solve=d["solve"],
-                 total=time.perf_counter() - t0, loop_steps=int(run.n_samples[0]) - 1)  # fmt: skip
+    stats = dict(
+        wall=w1 - w0,
+        cpu=c1 - c0,
+        qps=d["steps"],
+        prep=d["prepare"],
+        solve=d["solve"],
+        total=time.perf_counter() - t0,
+        loop_steps=int(run.n_samples[0]) - 1,
+    )
     X, U, mode = run.rec.X[0], run.rec.U[0], run.rec.mode[0]
     N = cp.N
     # the record ends with the run: the last N MPC steps have no full trajectory after them
@@ -254,9 +276,16 @@ def np_dynamics(x, u, p):
     r_kin = v * math.sin(b_kin) / lr
     t = min(max((v - p["v_blend_lo"]) / (p["v_blend_hi"] - p["v_blend_lo"]), 0.0), 1.0)
     w, tau = t * t * (3.0 - 2.0 * t), p["tau_kin"]
-    return np.array([v * math.cos(psi + beta), v * math.sin(psi + beta), r, a_x,
-                     w * r_dyn + (1 - w) * (r_kin - r) / tau,
-                     w * b_dyn + (1 - w) * (b_kin - beta) / tau])  # fmt: skip
+    return np.array(
+        [
+            v * math.cos(psi + beta),
+            v * math.sin(psi + beta),
+            r,
+            a_x,
+            w * r_dyn + (1 - w) * (r_kin - r) / tau,
+            w * b_dyn + (1 - w) * (b_kin - beta) / tau,
+        ]
+    )
 
 
 def np_plant_step(x, u, p, Ts, n_sub=10):
@@ -278,8 +307,10 @@ def np_linearise(X, U, p, Ts, h=1e-6):
         for i in range(8):
             e = np.zeros(8)
             e[i] = h
-            M[:6, i] = (np_dynamics(X[k] + e[:6], U[k] + e[6:], p)
-                        - np_dynamics(X[k] - e[:6], U[k] - e[6:], p)) / (2 * h)  # fmt: skip
+            M[:6, i] = (
+                np_dynamics(X[k] + e[:6], U[k] + e[6:], p)
+                - np_dynamics(X[k] - e[:6], U[k] - e[6:], p)
+            ) / (2 * h)
         M[:6, 8] = np_dynamics(X[k], U[k], p) - M[:6, :6] @ X[k] - M[:6, 6:8] @ U[k]
         E = expm(Ts * M)
         Ad[k], Bd[k], cd[k] = E[:6, :6], E[:6, 6:8], E[:6, 8]
@@ -334,8 +365,14 @@ def np_assemble(x_t, dprev, Ad, Bd, cd, nrm, off, Xs, Qt, beta_bar, r_bar, c, w,
 def np_osqp(P, q, Aeq, beq, C, lo, hi, lb, ub):
     A = sp.csc_matrix(np.vstack([Aeq, C, np.eye(len(q))]))
     prob = osqp.OSQP()
-    prob.setup(sp.triu(sp.csc_matrix(P), format="csc"), q, A, np.concatenate([beq, lo, lb]),
-               np.concatenate([beq, hi, ub]), verbose=False)  # fmt: skip
+    prob.setup(
+        sp.triu(sp.csc_matrix(P), format="csc"),
+        q,
+        A,
+        np.concatenate([beq, lo, lb]),
+        np.concatenate([beq, hi, ub]),
+        verbose=False,
+    )
     res = prob.solve()
     return res.x, res.info.status == "solved"
 
@@ -343,8 +380,21 @@ def np_osqp(P, q, Aeq, beq, C, lo, hi, lb, ub):
 def measure_baseline(vp, cp, track, Xw, Uw, recs, qp_ref):
     """Phases of the sequential baseline over N_BASE recorded steps."""
     p = {f.name: float(getattr(vp, f.name)) for f in fields(vp) if f.name != "model"}
-    c = {k: float(getattr(cp, k)) for k in ("Ts", "ddelta_max", "v_max", "a_b_max", "a_d_max",
-         "delta_max", "R_a", "R_delta", "q_s", "q_N")}  # fmt: skip
+    c = {
+        k: float(getattr(cp, k))
+        for k in (
+            "Ts",
+            "ddelta_max",
+            "v_max",
+            "a_b_max",
+            "a_d_max",
+            "delta_max",
+            "R_a",
+            "R_delta",
+            "q_s",
+            "q_N",
+        )
+    }
     lay, w, N, Ts = layout(cp), float(track.half_width), cp.N, c["Ts"]
     rng = np.random.default_rng(0)
     for _ in range(20):
@@ -383,9 +433,16 @@ def measure_baseline(vp, cp, track, Xw, Uw, recs, qp_ref):
         log.append((x_next, U[0], np.vstack([x_next, X_shift]), U))  # trajectory, next plan
         n_ok += ok
         ph += np.array([t1 - t0, t2 - t1, t3 - t2, t4 - t3, time.perf_counter() - t4])
-    return dict(wall=time.perf_counter() - t_start, cpu=time.process_time() - c_start,
-                qps=N_BASE, lin=ph[0], prep=ph[0] + ph[1], solve=ph[2], ok=n_ok,
-                err=err)  # fmt: skip
+    return dict(
+        wall=time.perf_counter() - t_start,
+        cpu=time.process_time() - c_start,
+        qps=N_BASE,
+        lin=ph[0],
+        prep=ph[0] + ph[1],
+        solve=ph[2],
+        ok=n_ok,
+        err=err,
+    )
 
 
 def peak_rss(B):
@@ -416,8 +473,7 @@ def row(name, s, base_ms):
     parts = [s["lin"], s["prep"] - s["lin"], s["solve"], wall - s["prep"] - s["solve"]]
     pct = " | ".join(f"{100 * v / wall:.0f}" for v in parts)
     vs = f"{base_ms / ms:.1f}x" if base_ms else "-"
-    return (f"| {name} | {1e3 / ms:,.0f} | {ms:.3f} | {vs} | {pct} | "
-            f"{100 * s['cpu'] / wall:.0f} |")  # fmt: skip
+    return f"| {name} | {1e3 / ms:,.0f} | {ms:.3f} | {vs} | {pct} | {100 * s['cpu'] / wall:.0f} |"
 
 
 def two_processes(B, spec, n_steps, Xw, Uw):
@@ -425,13 +481,21 @@ def two_processes(B, spec, n_steps, Xw, Uw):
     ctx, mus = mp.get_context("spawn"), np.array_split(np.linspace(*MU, B), 2)
     with ctx.Manager() as man, ProcessPoolExecutor(2, mp_context=ctx) as pool:
         bar = man.Barrier(2)
-        ws = [f.result() for f in [pool.submit(measure_batch, len(m), spec, n_steps, Xw, Uw,
-                                               bar, m) for m in mus]]  # fmt: skip
+        ws = [
+            f.result()
+            for f in [
+                pool.submit(measure_batch, len(m), spec, n_steps, Xw, Uw, bar, m) for m in mus
+            ]
+        ]
     # the workers run side by side: rates and CPU shares add, phase shares are averaged
     s2 = {k: statistics.mean(w[k] / w["wall"] for w in ws) for k in ("lin", "prep", "solve")}
-    s2.update(wall=1.0, qps=sum(w["qps"] / w["wall"] for w in ws),
-              cpu=sum(w["cpu"] / w["wall"] for w in ws), total=max(w["total"] for w in ws),
-              loop_steps=ws[0]["loop_steps"])  # fmt: skip
+    s2.update(
+        wall=1.0,
+        qps=sum(w["qps"] / w["wall"] for w in ws),
+        cpu=sum(w["cpu"] / w["wall"] for w in ws),
+        total=max(w["total"] for w in ws),
+        loop_steps=ws[0]["loop_steps"],
+    )
     if all("dist" in w for w in ws):
         s2["dist"] = {k: np.concatenate([w["dist"][k] for w in ws]) for k in ws[0]["dist"]}
     return s2
@@ -448,8 +512,9 @@ def window_by_difference(B, name, n_mpc, first_mpc, barrier=None, mu=None):
     def run(steps):
         timings = Timings()
         c0, t0 = time.process_time(), time.perf_counter()
-        run_batch(vp, cp, track, n_laps=6, backend=get_backend(name), max_steps=steps,
-                  timings=timings)  # fmt: skip
+        run_batch(
+            vp, cp, track, n_laps=6, backend=get_backend(name), max_steps=steps, timings=timings
+        )
         return time.perf_counter() - t0, time.process_time() - c0, timings
 
     run(first_mpc + SKIP + 2)  # compiles
@@ -465,20 +530,30 @@ def _window_pair(B, name, n_mpc, first_mpc):
     ctx, mus = mp.get_context("spawn"), np.array_split(np.linspace(*MU, B), 2)
     with ctx.Manager() as man, ProcessPoolExecutor(2, mp_context=ctx) as pool:
         bar = man.Barrier(2)
-        ws = [f.result() for f in [pool.submit(window_by_difference, len(m), name, n_mpc,
-                                               first_mpc, bar, m) for m in mus]]  # fmt: skip
+        ws = [
+            f.result()
+            for f in [
+                pool.submit(window_by_difference, len(m), name, n_mpc, first_mpc, bar, m)
+                for m in mus
+            ]
+        ]
     counts = {k: sum(w["counts"].get(k, 0) for w in ws) for k in ws[0]["counts"]}
     # side by side: the rates and CPU shares add
-    return dict(wall=1.0, qps=sum(w["qps"] / w["wall"] for w in ws),
-                cpu=sum(w["cpu"] / w["wall"] for w in ws), counts=counts)  # fmt: skip
+    return dict(
+        wall=1.0,
+        qps=sum(w["qps"] / w["wall"] for w in ws),
+        cpu=sum(w["cpu"] / w["wall"] for w in ws),
+        counts=counts,
+    )
 
 
 def first_mpc_step(B=2, max_steps=900):
     """The first control step with a QP (the follower laps end there), on the benchmark's
     track and batch (the earliest of its instances)."""
     vp = jaxdrift.VehicleParams(mu=jnp.linspace(*MU, B))
-    run = run_batch(vp, jaxdrift.ControllerParams(), stadium(), n_laps=6, backend="daqp",
-                    max_steps=max_steps)  # fmt: skip
+    run = run_batch(
+        vp, jaxdrift.ControllerParams(), stadium(), n_laps=6, backend="daqp", max_steps=max_steps
+    )
     return min(int(np.flatnonzero(np.asarray(m) == 1)[0]) for m in run.rec.mode)
 
 
@@ -486,26 +561,36 @@ def fused_rows(batches, n_mpc, first_mpc, two=(64,)):
     """The fused step (``structured_jit``) against the host loop with DAQP warm (the
     default) in the same benchmark, one process per batch and two for the sizes in ``two``;
     the structured solver's fallbacks and KKT failures per 10,000 QPs."""
-    print(f"\nfused step: stadium, BE-LMPC, mu = linspace({MU[0]}, {MU[1]}, B), {n_mpc} MPC "
-          "steps timed by difference (every cost of a step)\n")  # fmt: skip
-    print("| B | processes | backend | ms wall / instance-step | vs daqp warm | CPU % | "
-          "fallbacks per 10,000 QPs | KKT failures per 10,000 QPs | load |")  # fmt: skip
+    print(
+        f"\nfused step: stadium, BE-LMPC, mu = linspace({MU[0]}, {MU[1]}, B), {n_mpc} MPC "
+        "steps timed by difference (every cost of a step)\n"
+    )
+    print(
+        "| B | processes | backend | ms wall / instance-step | vs daqp warm | CPU % | "
+        "fallbacks per 10,000 QPs | KKT failures per 10,000 QPs | load |"
+    )
     print("|---:|---:|---|---:|---:|---:|---:|---:|---:|")
     jobs = [(B, 1) for B in batches] + [(B, 2) for B in two]
     for B, procs in jobs:
         base = None
         for name in ("daqp", "structured_jit"):
-            w = (window_by_difference(B, name, n_mpc, first_mpc) if procs == 1
-                 else _window_pair(B, name, n_mpc, first_mpc))  # fmt: skip
+            w = (
+                window_by_difference(B, name, n_mpc, first_mpc)
+                if procs == 1
+                else _window_pair(B, name, n_mpc, first_mpc)
+            )
             ms = 1e3 * w["wall"] / w["qps"]
             base = ms if base is None else base
             c = w["counts"]
             n = max(c.get("qp_solves", 0), 1)
             fb = f"{1e4 * c['qp_fallbacks'] / n:.1f}" if "qp_fallbacks" in c else "-"
             kkt = f"{1e4 * c['qp_kkt_failures'] / n:.1f}" if "qp_kkt_failures" in c else "-"
-            print(f"| {B} | {procs} | {name} | {ms:.3f} | {base / ms:.2f}x | "
-                  f"{100 * w['cpu'] / w['wall']:.0f} | {fb} | {kkt} | "
-                  f"{os.getloadavg()[0]:.2f} |", flush=True)  # fmt: skip
+            print(
+                f"| {B} | {procs} | {name} | {ms:.3f} | {base / ms:.2f}x | "
+                f"{100 * w['cpu'] / w['wall']:.0f} | {fb} | {kkt} | "
+                f"{os.getloadavg()[0]:.2f} |",
+                flush=True,
+            )
 
 
 class one_group:
@@ -533,10 +618,14 @@ def layout_rows(batches, n_mpc, first_mpc):
     (``window_by_difference``: every cost of a step)."""
     from jaxdrift.qp.lanes import LANE_WIDTH
 
-    print(f"\nlane groups: stadium, BE-LMPC, DAQP warm on the host loop, 1 process, "
-          f"{n_mpc} MPC steps timed by difference\n")  # fmt: skip
-    print(f"| B | groups of {LANE_WIDTH} (lanes stepped) | ms / instance-step, groups | "
-          "ms / instance-step, one group of B | groups vs one group | load |")  # fmt: skip
+    print(
+        f"\nlane groups: stadium, BE-LMPC, DAQP warm on the host loop, 1 process, "
+        f"{n_mpc} MPC steps timed by difference\n"
+    )
+    print(
+        f"| B | groups of {LANE_WIDTH} (lanes stepped) | ms / instance-step, groups | "
+        "ms / instance-step, one group of B | groups vs one group | load |"
+    )
     print("|---:|---|---:|---:|---:|---:|")
     for B in batches:
         g = -(-B // LANE_WIDTH)
@@ -544,16 +633,23 @@ def layout_rows(batches, n_mpc, first_mpc):
         with one_group(B):
             single = window_by_difference(B, "daqp", n_mpc, first_mpc)
         a, b = (1e3 * w["wall"] / w["qps"] for w in (grouped, single))
-        print(f"| {B} | {g} ({g * LANE_WIDTH}) | {a:.3f} | {b:.3f} | {a / b:.2f}x | "
-              f"{os.getloadavg()[0]:.2f} |", flush=True)  # fmt: skip
+        print(
+            f"| {B} | {g} ({g * LANE_WIDTH}) | {a:.3f} | {b:.3f} | {a / b:.2f}x | "
+            f"{os.getloadavg()[0]:.2f} |",
+            flush=True,
+        )
 
 
 def distribution_rows(rows):
     """Iterations and solve times per QP on the closed loop (the window's solves)."""
-    print("\nper QP on the closed loop (the window's solves; a retry's iterations and time "
-          "are added to its QP):\n")  # fmt: skip
-    print("| run | QPs | iterations p50 / p90 / p99 / max (mean) | tries 1 / 2 / 3 % | "
-          "warm-started % | solve ms p50 / p90 / p99 (mean) | not solved |")  # fmt: skip
+    print(
+        "\nper QP on the closed loop (the window's solves; a retry's iterations and time "
+        "are added to its QP):\n"
+    )
+    print(
+        "| run | QPs | iterations p50 / p90 / p99 / max (mean) | tries 1 / 2 / 3 % | "
+        "warm-started % | solve ms p50 / p90 / p99 (mean) | not solved |"
+    )
     print("|---|---:|---|---|---:|---|---:|")
     for name, s in rows:
         d = s.get("dist")
@@ -563,9 +659,11 @@ def distribution_rows(rows):
         q_it = " / ".join(f"{v:.0f}" for v in np.percentile(it, [50, 90, 99, 100]))
         q_ms = " / ".join(f"{v:.3f}" for v in np.percentile(ms, [50, 90, 99]))
         tries = np.bincount(d["tries"], minlength=4)[1:4] / len(it) * 100
-        print(f"| {name} | {len(it)} | {q_it} ({it.mean():.1f}) | "
-              f"{' / '.join(f'{v:.1f}' for v in tries)} | {100 * d['warm'].mean():.0f} | "
-              f"{q_ms} ({ms.mean():.3f}) | {int(np.sum(d['status'] != 0))} |")  # fmt: skip
+        print(
+            f"| {name} | {len(it)} | {q_it} ({it.mean():.1f}) | "
+            f"{' / '.join(f'{v:.1f}' for v in tries)} | {100 * d['warm'].mean():.0f} | "
+            f"{q_ms} ({ms.mean():.3f}) | {int(np.sum(d['status'] != 0))} |"
+        )
 
 
 def sweep_rows(out_root):
@@ -592,8 +690,10 @@ def sweep_rows(out_root):
         with xr.open_dataset(os.path.join(out, "results.nc")) as ds:
             laps[label] = np.asarray(ds["lap_time"].values, dtype=float)
             events[label] = np.asarray(ds["event"].values) if "event" in ds else None
-    print("\n`jaxdrift sweep --mu 0.4:1.2:64 --yes --no-bound` (12 laps, paper80, 2 workers, "
-          "compiles included, JAXDRIFT_XLA_CACHE=off):\n")  # fmt: skip
+    print(
+        "\n`jaxdrift sweep --mu 0.4:1.2:64 --yes --no-bound` (12 laps, paper80, 2 workers, "
+        "compiles included, JAXDRIFT_XLA_CACHE=off):\n"
+    )
     for label, (wall, l0, l1) in times.items():
         print(
             f"- DAQP {label}: {wall:.0f} s wall (load {l0:.2f} at the start, {l1:.2f} at the end)"
@@ -621,23 +721,40 @@ def main():
     )
     ap.add_argument("--sweep-only", action="store_true", help="only the sweep rows")
     ap.add_argument("--out", default="/tmp/jaxdrift_bench", help="sweep output folders")
-    ap.add_argument("--fused", type=int, nargs="*", default=None,
-                    help="only the fused-step rows (structured_jit vs daqp warm) at these batch "
-                         "sizes in one process (none: 64 256 1024)")  # fmt: skip
-    ap.add_argument("--layout", type=int, nargs="*", default=None,
-                    help="only the lane-group rows (groups of LANE_WIDTH vs one group of B, "
-                         "DAQP warm) at these batch sizes (none: 1 8 9 64)")  # fmt: skip
-    ap.add_argument("--fused-two", type=int, nargs="*", default=[64],
-                    help="batch sizes of the fused rows on 2 processes (default 64)")  # fmt: skip
+    ap.add_argument(
+        "--fused",
+        type=int,
+        nargs="*",
+        default=None,
+        help="only the fused-step rows (structured_jit vs daqp warm) at these batch "
+        "sizes in one process (none: 64 256 1024)",
+    )
+    ap.add_argument(
+        "--layout",
+        type=int,
+        nargs="*",
+        default=None,
+        help="only the lane-group rows (groups of LANE_WIDTH vs one group of B, "
+        "DAQP warm) at these batch sizes (none: 1 8 9 64)",
+    )
+    ap.add_argument(
+        "--fused-two",
+        type=int,
+        nargs="*",
+        default=[64],
+        help="batch sizes of the fused rows on 2 processes (default 64)",
+    )
     args = ap.parse_args()
     batches = args.batches or ([1, 8] if args.quick else [1, 8, 64, 256])
     n_mpc, t_run, cpu0 = (100 if args.quick else 300), time.perf_counter(), cpu_seconds()
     with open("/proc/cpuinfo") as f:
         cpu = next((ln.split(":")[1].strip() for ln in f if "model name" in ln), "?")
-    print(f"machine: {cpu} | {len(os.sched_getaffinity(0))} cores | load "
-          f"{os.getloadavg()[0]:.2f} | python {platform.python_version()} | jax "
-          f"{jax.__version__} | osqp {osqp.__version__ if osqp else 'not installed'} | "
-          f"XLA_FLAGS {os.environ.get('XLA_FLAGS', '(none)')!r}")  # fmt: skip
+    print(
+        f"machine: {cpu} | {len(os.sched_getaffinity(0))} cores | load "
+        f"{os.getloadavg()[0]:.2f} | python {platform.python_version()} | jax "
+        f"{jax.__version__} | osqp {osqp.__version__ if osqp else 'not installed'} | "
+        f"XLA_FLAGS {os.environ.get('XLA_FLAGS', '(none)')!r}"
+    )
     if args.sweep_only:
         sweep_rows(args.out)
         return
@@ -653,8 +770,12 @@ def main():
     class Rows(list):
         def append(self, item):  # progress on stderr: the table comes at the end
             name, s = item
-            print(f"{name}: {1e3 * s['wall'] / s['qps']:.3f} ms / instance-step "
-                  f"(load {os.getloadavg()[0]:.2f})", file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"{name}: {1e3 * s['wall'] / s['qps']:.3f} ms / instance-step "
+                f"(load {os.getloadavg()[0]:.2f})",
+                file=sys.stderr,
+                flush=True,
+            )
             super().append(item)
 
     rows = Rows()
@@ -671,35 +792,59 @@ def main():
         specs = ([CLARABEL] if B <= 64 else []) + [DAQP_COLD, DAQP_WARM]
         for spec in specs:
             steps = n_mpc if spec[1] == "daqp" else min(n_mpc, max(30, 6000 // B))
-            rows.append((f"batch B={B} {spec[0]}, 1 process",
-                         measure_batch(B, spec, first_mpc + steps, Xw, Uw)))  # fmt: skip
+            rows.append(
+                (
+                    f"batch B={B} {spec[0]}, 1 process",
+                    measure_batch(B, spec, first_mpc + steps, Xw, Uw),
+                )
+            )
     if not args.quick:
         for B in [b for b in batches if b >= 64]:
             threads = measure_batch(B, DAQP_WARM_THREADS, first_mpc + n_mpc, Xw, Uw)
             rows.append((f"batch B={B} {DAQP_WARM_THREADS[0]}, 1 process", threads))
             for spec in (DAQP_COLD, DAQP_WARM):
-                rows.append((f"batch B={B} {spec[0]}, 2 processes ({B // 2} each)",
-                             two_processes(B, spec, first_mpc + n_mpc, Xw, Uw)))  # fmt: skip
+                rows.append(
+                    (
+                        f"batch B={B} {spec[0]}, 2 processes ({B // 2} each)",
+                        two_processes(B, spec, first_mpc + n_mpc, Xw, Uw),
+                    )
+                )
     base_ms = 1e3 * base["wall"] / base["qps"] if base else 0.0
-    print(f"\nMPC phase, stadium track, N = {cp.N}"
-          + (f"; baseline on {N_BASE} recorded steps (OSQP solved {base['ok']}/{N_BASE}; its QP "
-             f"vs build_qp: max diff {base['err']:.1e})" if base else "") + "\n")  # fmt: skip
-    print("| run | instance-steps/s | ms wall / instance-step | vs baseline | linearise % | "
-          "assemble+condense % | solve % | plant+bookkeeping % | CPU % |")  # fmt: skip
+    print(
+        f"\nMPC phase, stadium track, N = {cp.N}"
+        + (
+            f"; baseline on {N_BASE} recorded steps (OSQP solved {base['ok']}/{N_BASE}; its QP "
+            f"vs build_qp: max diff {base['err']:.1e})"
+            if base
+            else ""
+        )
+        + "\n"
+    )
+    print(
+        "| run | instance-steps/s | ms wall / instance-step | vs baseline | linearise % | "
+        "assemble+condense % | solve % | plant+bookkeeping % | CPU % |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, s in rows:
         print(row(name, s, base_ms))
     distribution_rows(rows)
-    totals = [f"{n.split(',')[0]} {s['total']:.1f} s / {s['loop_steps']} steps"
-              for n, s in rows if n.startswith("single") or n.startswith("batch")]  # fmt: skip
+    totals = [
+        f"{n.split(',')[0]} {s['total']:.1f} s / {s['loop_steps']} steps"
+        for n, s in rows
+        if n.startswith("single") or n.startswith("batch")
+    ]
     print("\nwhole runs, follower laps included, warm-up not: " + "; ".join(totals))
-    print(f"\nmemory, B = 64, paper80, 12 laps, full trajectories: EngineState "
-          f"{state_bytes(64) / 2**30:.3f} GiB (analytic)")  # fmt: skip
+    print(
+        f"\nmemory, B = 64, paper80, 12 laps, full trajectories: EngineState "
+        f"{state_bytes(64) / 2**30:.3f} GiB (analytic)"
+    )
     if not args.quick:
         with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
             rss = pool.submit(peak_rss, 64).result()
-        print(f"peak RSS of a fresh process running it for 5 steps: {rss / 2**30:.2f} GiB "
-              "(target < 4 GiB)")  # fmt: skip
+        print(
+            f"peak RSS of a fresh process running it for 5 steps: {rss / 2**30:.2f} GiB "
+            "(target < 4 GiB)"
+        )
     if args.sweep:
         sweep_rows(args.out)
     wall, cpu1 = time.perf_counter() - t_run, cpu_seconds()

@@ -40,7 +40,8 @@ def _spec(root: Path, quick: bool) -> Path:
     track = "stadium" if quick else "paper80"
     laps = 3 if quick else 5
     path = root / "bench.toml"
-    path.write_text(textwrap.dedent(f"""
+    path.write_text(
+        textwrap.dedent(f"""
         name = "bench_executors"
         kind = "sweep"
         track = "{track}"
@@ -48,7 +49,8 @@ def _spec(root: Path, quick: bool) -> Path:
         chunk_size = 2
         [sweep]
         mu = {{linspace = [0.5, 1.2, 8]}}
-    """))  # fmt: skip
+    """)
+    )
     return path
 
 
@@ -67,9 +69,15 @@ def _run(spec: Path, out: Path, scheduler: str, workers: int, env: dict) -> dict
     steps = int(np.nansum(ds.n_steps.values))
     runs = json.loads(ds.attrs["chunk_runs"]).values()
     per_worker = sorted(collections.Counter(r["pid"] for r in runs).values(), reverse=True)
-    return {"map": float(ds.attrs["wall_time_s"]), "process": wall, "cpu": 100 * cpu / wall,
-            "steps": steps, "ds": ds, "split": "/".join(map(str, per_worker)),
-            "chunk_s": float(np.mean([r["seconds"] for r in runs]))}  # fmt: skip
+    return {
+        "map": float(ds.attrs["wall_time_s"]),
+        "process": wall,
+        "cpu": 100 * cpu / wall,
+        "steps": steps,
+        "ds": ds,
+        "split": "/".join(map(str, per_worker)),
+        "chunk_s": float(np.mean([r["seconds"] for r in runs])),
+    }
 
 
 def _same_bits(a, b) -> bool:
@@ -92,20 +100,23 @@ def main() -> None:
     res = {}
     for scheduler, workers in rows:
         name = scheduler if scheduler != "local" else f"local:{workers}"
-        res[(scheduler, workers)] = _run(spec, root / f"{scheduler}{workers}", name, workers,
-                                         env)  # fmt: skip
+        res[(scheduler, workers)] = _run(spec, root / f"{scheduler}{workers}", name, workers, env)
     ref = res[("serial", 1)]
     print(f"\n{ref['steps']} instance-steps per run\n")
-    print("| executor | workers | map wall s | process wall s | vs 1 worker | CPU % | "
-          "chunks per worker | mean chunk s | same bits as serial |")  # fmt: skip
+    print(
+        "| executor | workers | map wall s | process wall s | vs 1 worker | CPU % | "
+        "chunks per worker | mean chunk s | same bits as serial |"
+    )
     print("|---|---:|---:|---:|---:|---:|---|---:|---|")
     for scheduler, workers in rows:
         r = res[(scheduler, workers)]
         one = res.get((scheduler, 1), r)
         speedup = one["map"] / r["map"]
-        print(f"| {scheduler} | {workers} | {r['map']:.1f} | {r['process']:.1f} | "
-              f"{speedup:.2f}x | {r['cpu']:.0f} | {r['split']} | {r['chunk_s']:.1f} | "
-              f"{_same_bits(r['ds'], ref['ds'])} |")  # fmt: skip
+        print(
+            f"| {scheduler} | {workers} | {r['map']:.1f} | {r['process']:.1f} | "
+            f"{speedup:.2f}x | {r['cpu']:.0f} | {r['split']} | {r['chunk_s']:.1f} | "
+            f"{_same_bits(r['ds'], ref['ds'])} |"
+        )
 
 
 if __name__ == "__main__":

@@ -113,8 +113,16 @@ def child(mode, batches, repeats, min_repeat_s):
             ("linearize", lin, (X, U, params), B * HORIZON),
         ):
             compile_s, call_s, cpu = _time_calls(jax.jit(fn, **jit_kw), args, repeats, min_repeat_s)
-            row = dict(mode=mode, fn=name, B=B, compile_s=compile_s, call_s=call_s,
-                       points=points, cpu=cpu, devices=ndev)  # fmt: skip
+            row = dict(
+                mode=mode,
+                fn=name,
+                B=B,
+                compile_s=compile_s,
+                call_s=call_s,
+                points=points,
+                cpu=cpu,
+                devices=ndev,
+            )
             print("ROW " + json.dumps(row), flush=True)
 
 
@@ -137,9 +145,11 @@ def _table(rows):
     print("|---|---|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         rate = r["points"] / r["call_s"]
-        print(f"| {r['fn']} | {r['mode']} | {r['B']} | {r['compile_s']:.2f} "
-              f"| {1e6 * r['call_s']:,.1f} | {rate:,.0f} | {1e6 / rate:.3f} "
-              f"| {100 * r['cpu']:.0f} |")  # fmt: skip
+        print(
+            f"| {r['fn']} | {r['mode']} | {r['B']} | {r['compile_s']:.2f} "
+            f"| {1e6 * r['call_s']:,.1f} | {rate:,.0f} | {1e6 / rate:.3f} "
+            f"| {100 * r['cpu']:.0f} |"
+        )
 
 
 def main():
@@ -161,11 +171,15 @@ def main():
 
     import jax
 
-    print(f"# bench_plant: os.cpu_count()={os.cpu_count()}, "
-          f"affinity={len(os.sched_getaffinity(0))} cores, jax {jax.__version__}, "
-          f"backend {jax.default_backend()}, load avg {os.getloadavg()[0]:.2f}")  # fmt: skip
-    print(f"# repeats={args.repeats}, >= {args.min_repeat_s * 1e3:.0f} ms per repeat; plant_step"
-          " = 1 period (10 RK4 substeps); linearize counts B*25 horizon points\n")  # fmt: skip
+    print(
+        f"# bench_plant: os.cpu_count()={os.cpu_count()}, "
+        f"affinity={len(os.sched_getaffinity(0))} cores, jax {jax.__version__}, "
+        f"backend {jax.default_backend()}, load avg {os.getloadavg()[0]:.2f}"
+    )
+    print(
+        f"# repeats={args.repeats}, >= {args.min_repeat_s * 1e3:.0f} ms per repeat; plant_step"
+        " = 1 period (10 RK4 substeps); linearize counts B*25 horizon points\n"
+    )
     # One process per (B, mode), B-major, so the modes of one B run close together in time.
     rows = [r for B in args.batches for mode in args.modes for r in _spawn(mode, B, args)]
     rows.sort(key=lambda r: (r["fn"] != "plant_step", r["B"], MODES.index(r["mode"])))
@@ -173,8 +187,10 @@ def main():
     print(f"\n# load avg after the run: {os.getloadavg()[0]:.2f} (> 0 means other jobs competed)")
 
     by = {(r["fn"], r["mode"], r["B"]): r for r in rows}
-    print("\nThroughput ratios (> 1: the first mode is faster); linearize per instance-horizon"
-          " (25 points), µs, as default / 1-core / 2-dev:\n")  # fmt: skip
+    print(
+        "\nThroughput ratios (> 1: the first mode is faster); linearize per instance-horizon"
+        " (25 points), µs, as default / 1-core / 2-dev:\n"
+    )
     print("| fn | B | default / 1-core | 2-dev / default | µs/instance-horizon |")
     print("|---|---:|---:|---:|---:|")
     for fn in ("plant_step", "linearize"):

@@ -75,8 +75,12 @@ def rows(track, window: float):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--tracks", nargs="+", default=["paper80", "stadium", "fine80"],
-                    help="paper80, stadium, fine80 or a track file")  # fmt: skip
+    ap.add_argument(
+        "--tracks",
+        nargs="+",
+        default=["paper80", "stadium", "fine80"],
+        help="paper80, stadium, fine80 or a track file",
+    )
     ap.add_argument("--window", type=float, default=3.0)
     args = ap.parse_args()
     print(f"{POINTS} points, window {args.window:g} m; us per point (median of 30 calls)\n")
@@ -86,8 +90,10 @@ def main() -> None:
         track = named(spec)
         cells = rows(track, args.window)
         gathered = track.window_pieces or "all"
-        print(f"| {track.name} | {track.num_segments} | {gathered} | {cells[0]:.2f} "
-              f"(every segment: {cells[1]:.2f}) | {cells[2]:.2f} | {cells[3]:.2f} |")  # fmt: skip
+        print(
+            f"| {track.name} | {track.num_segments} | {gathered} | {cells[0]:.2f} "
+            f"(every segment: {cells[1]:.2f}) | {cells[2]:.2f} | {cells[3]:.2f} |"
+        )
 
 
 if __name__ == "__main__":

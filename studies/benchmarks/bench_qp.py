@@ -106,15 +106,21 @@ def main():
             x_err.append(np.abs(sol.x[: 6 * (N + 1)] - ref.x[: 6 * (N + 1)]).max())
 
     ms = 1e3
-    print(f"{len(qps)} QPs, n = {qps[0].q.shape[0]} (full), {cb.f.shape[-1]} (condensed), "
-          f"{cb.Aineq.shape[-2]} general rows; {jax.devices()[0].device_kind}\n")  # fmt: skip
+    print(
+        f"{len(qps)} QPs, n = {qps[0].q.shape[0]} (full), {cb.f.shape[-1]} (condensed), "
+        f"{cb.Aineq.shape[-2]} general rows; {jax.devices()[0].device_kind}\n"
+    )
     print("| backend | median ms | mean ms | max ms | max rel obj err | max abs x err |")
     print("|---|---:|---:|---:|---:|---:|")
     for name, (times, obj_err, x_err) in rows.items():
-        print(f"| {name} | {ms * statistics.median(times):.3f} | {ms * np.mean(times):.3f} | "
-              f"{ms * max(times):.3f} | {max(obj_err):.1e} | {max(x_err):.1e} |")  # fmt: skip
-    print(f"| condense (JAX, vmap B={B}), per instance | {ms * statistics.median(cond_t):.3f} | "
-          f"{ms * np.mean(cond_t):.3f} | {ms * max(cond_t):.3f} | - | - |")  # fmt: skip
+        print(
+            f"| {name} | {ms * statistics.median(times):.3f} | {ms * np.mean(times):.3f} | "
+            f"{ms * max(times):.3f} | {max(obj_err):.1e} | {max(x_err):.1e} |"
+        )
+    print(
+        f"| condense (JAX, vmap B={B}), per instance | {ms * statistics.median(cond_t):.3f} | "
+        f"{ms * np.mean(cond_t):.3f} | {ms * max(cond_t):.3f} | - | - |"
+    )
 
 
 if __name__ == "__main__":

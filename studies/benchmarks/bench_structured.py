@@ -76,8 +76,9 @@ def follower_set():
 
     qps, N, M = record_sequence()
     batch = QPData(*(jnp.stack(a) for a in zip(*qps, strict=True)))
-    cqp = CondensedQP(*(np.asarray(a) for a in jax.device_get(
-        condense_batch(batch, stage_structure(N, M)))))  # fmt: skip
+    cqp = CondensedQP(
+        *(np.asarray(a) for a in jax.device_get(condense_batch(batch, stage_structure(N, M))))
+    )
     lean = cqp._replace(H=np.diagonal(cqp.H, axis1=1, axis2=2).copy(), Gx=None, gx=None)
     return lean, [np.arange(lean.f.shape[0])]
 
@@ -101,8 +102,9 @@ def closed_loop_set(steps: int):
             return daqp.solve_condensed_batch(cqp, slots, warm, fresh)
 
     vp = jaxdrift.VehicleParams(mu=jnp.array([0.6, 1.0]))
-    run_batch(vp, jaxdrift.ControllerParams(), stadium(), n_laps=4, backend=Recorder(),
-              max_steps=steps)  # fmt: skip
+    run_batch(
+        vp, jaxdrift.ControllerParams(), stadium(), n_laps=4, backend=Recorder(), max_steps=steps
+    )
 
     def batched(a, single_ndim):  # is_eq and c0 may come without the batch axis
         a = np.asarray(a)
@@ -110,8 +112,9 @@ def closed_loop_set(steps: int):
 
     single = {"is_eq": 1, "c0": 0}
     names = ("H", "f", "Aineq", "lo", "hi", "is_eq", "lb", "ub", "c0")
-    fields = {n: np.concatenate([batched(getattr(s, n), single.get(n, -1)) for s in seen])
-              for n in names}  # fmt: skip
+    fields = {
+        n: np.concatenate([batched(getattr(s, n), single.get(n, -1)) for s in seen]) for n in names
+    }
     lean = CondensedQP(**fields, Gx=None, gx=None)
     k = lean.f.shape[0]
     return lean, [np.arange(0, k, 2), np.arange(1, k, 2)]
@@ -130,8 +133,9 @@ def calls(seqs, B: int):
 
 
 def take(qp: CondensedQP, rows) -> CondensedQP:
-    return CondensedQP(*(None if a is None else np.ascontiguousarray(np.asarray(a)[rows])
-                         for a in qp))  # fmt: skip
+    return CondensedQP(
+        *(None if a is None else np.ascontiguousarray(np.asarray(a)[rows]) for a in qp)
+    )
 
 
 def bench(lean: CondensedQP, seqs, B: int):
@@ -177,10 +181,16 @@ def bench(lean: CondensedQP, seqs, B: int):
         Jr = np.einsum("km,km->k", r.z, 0.5 * b.H * r.z + b.f) + b.c0
         obj_err = max(obj_err, float(np.max(np.abs(J - Jr) / np.maximum(1.0, np.abs(Jr)))))
         u_err = max(u_err, float(np.abs(s.z[:, : 2 * N] - r.z[:, : 2 * N]).max()))
-    per = {name: 1e3 * statistics.median(t) / B for name, t in
-           (("structured (jit)", t_jit), ("structured (backend)", t_sb),
-            ("structured (lanes)", t_lanes), ("daqp cold", t_cold),
-            ("daqp warm", t_warm))}  # fmt: skip
+    per = {
+        name: 1e3 * statistics.median(t) / B
+        for name, t in (
+            ("structured (jit)", t_jit),
+            ("structured (backend)", t_sb),
+            ("structured (lanes)", t_lanes),
+            ("daqp cold", t_cold),
+            ("daqp warm", t_warm),
+        )
+    }
     return per, warm.counts, obj_err, u_err
 
 
@@ -223,10 +233,14 @@ def closed_loop_rows(batches, mpc_steps: int):
     cp, track = jaxdrift.ControllerParams(), stadium()
     variants = (("daqp", "daqp", False), ("structured", "structured", False),
                 ("structured, host path", "structured", True))  # fmt: skip
-    print(f"\nclosed loop: stadium, BE-LMPC, mu = linspace(0.6, 1.2, B), {mpc_steps} MPC steps "
-          f"(window from the {SKIP + 1}th), {os.cpu_count()} cores\n")  # fmt: skip
-    print("| B | backend | ms / instance-step | solve % | vs daqp | fallbacks / solves | "
-          "KKT failures | load |")  # fmt: skip
+    print(
+        f"\nclosed loop: stadium, BE-LMPC, mu = linspace(0.6, 1.2, B), {mpc_steps} MPC steps "
+        f"(window from the {SKIP + 1}th), {os.cpu_count()} cores\n"
+    )
+    print(
+        "| B | backend | ms / instance-step | solve % | vs daqp | fallbacks / solves | "
+        "KKT failures | load |"
+    )
     print("|---:|---|---:|---:|---:|---:|---:|---:|")
     for B in batches:
         vp = jaxdrift.VehicleParams(mu=jnp.linspace(0.6, 1.2, B))
@@ -241,8 +255,15 @@ def closed_loop_rows(batches, mpc_steps: int):
             first_mpc = probe.marks[0][1]["loop_steps"] if first_mpc is None else first_mpc
             timings = Timings()
             solver = Timed(get_backend(name), timings, host_path)
-            run_batch(vp, cp, track, n_laps=6, backend=solver, timings=timings,
-                      max_steps=first_mpc + mpc_steps)  # fmt: skip
+            run_batch(
+                vp,
+                cp,
+                track,
+                n_laps=6,
+                backend=solver,
+                timings=timings,
+                max_steps=first_mpc + mpc_steps,
+            )
             (t0, a, _), (t1, b, _) = solver.marks[SKIP], solver.marks[-1]
             qps = sum(k for _, _, k in solver.marks[SKIP:-1])
             ms = 1e3 * (t1 - t0) / qps
@@ -254,8 +275,11 @@ def closed_loop_rows(batches, mpc_steps: int):
                 kkt = str(timings.qp["kkt_failures"])
             else:
                 fb, kkt = "-", "-"
-            print(f"| {B} | {label} | {ms:.3f} | {solve:.0f} | {base / ms:.2f}x | {fb} | {kkt} | "
-                  f"{os.getloadavg()[0]:.2f} |", flush=True)  # fmt: skip
+            print(
+                f"| {B} | {label} | {ms:.3f} | {solve:.0f} | {base / ms:.2f}x | {fb} | {kkt} | "
+                f"{os.getloadavg()[0]:.2f} |",
+                flush=True,
+            )
 
 
 def _run_to(vp, cp, track, name, steps):
@@ -264,8 +288,7 @@ def _run_to(vp, cp, track, name, steps):
 
     timings = Timings()
     t0 = time.perf_counter()
-    run_batch(vp, cp, track, n_laps=6, backend=get_backend(name), timings=timings,
-              max_steps=steps)  # fmt: skip
+    run_batch(vp, cp, track, n_laps=6, backend=get_backend(name), timings=timings, max_steps=steps)
     return time.perf_counter() - t0, timings
 
 
@@ -285,10 +308,13 @@ def fused_rows(batches, mpc_steps: int):
     cp, track = jaxdrift.ControllerParams(), stadium()
     variants = (("daqp (host loop)", "daqp"), ("structured (host loop)", "structured"),
                 ("structured_jit (fused)", "structured_jit"))  # fmt: skip
-    print(f"\nfused step: stadium, BE-LMPC, mu = linspace(0.6, 1.2, B), {mpc_steps} MPC steps "
-          f"timed by difference, {os.cpu_count()} cores\n")  # fmt: skip
-    print("| B | backend | ms / instance-step | vs daqp | vs structured | fallbacks / solves | "
-          "load |")  # fmt: skip
+    print(
+        f"\nfused step: stadium, BE-LMPC, mu = linspace(0.6, 1.2, B), {mpc_steps} MPC steps "
+        f"timed by difference, {os.cpu_count()} cores\n"
+    )
+    print(
+        "| B | backend | ms / instance-step | vs daqp | vs structured | fallbacks / solves | load |"
+    )
     print("|---:|---|---:|---:|---:|---:|---:|")
     for B in batches:
         vp = jaxdrift.VehicleParams(mu=jnp.linspace(0.6, 1.2, B))
@@ -310,21 +336,35 @@ def fused_rows(batches, mpc_steps: int):
                 fb = f"{f} / {n} ({100 * f / max(n, 1):.1f} %)"
             else:
                 fb = "-"
-            rel = [f"{per[k] / per[name]:.2f}x" if k in per else "-"
-                   for k in ("daqp", "structured")]  # fmt: skip
-            print(f"| {B} | {label} | {per[name]:.3f} | {rel[0]} | {rel[1]} | {fb} | "
-                  f"{os.getloadavg()[0]:.2f} |", flush=True)  # fmt: skip
+            rel = [
+                f"{per[k] / per[name]:.2f}x" if k in per else "-" for k in ("daqp", "structured")
+            ]
+            print(
+                f"| {B} | {label} | {per[name]:.3f} | {rel[0]} | {rel[1]} | {fb} | "
+                f"{os.getloadavg()[0]:.2f} |",
+                flush=True,
+            )
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=700, help="closed-loop control steps")
-    parser.add_argument("--runs", type=int, nargs="*", default=[16, 64],
-                        help="batch sizes of the closed-loop runs (none: skip them)")  # fmt: skip
+    parser.add_argument(
+        "--runs",
+        type=int,
+        nargs="*",
+        default=[16, 64],
+        help="batch sizes of the closed-loop runs (none: skip them)",
+    )
     parser.add_argument("--mpc-steps", type=int, default=100, help="MPC steps of each run")
     parser.add_argument("--runs-only", action="store_true", help="only the closed-loop runs")
-    parser.add_argument("--fused", type=int, nargs="*", default=None,
-                        help="only the fused rows, at these batch sizes (none: 16 64)")  # fmt: skip
+    parser.add_argument(
+        "--fused",
+        type=int,
+        nargs="*",
+        default=None,
+        help="only the fused rows, at these batch sizes (none: 16 64)",
+    )
     args = parser.parse_args()
     if args.fused is not None:
         fused_rows(args.fused or [16, 64], args.mpc_steps)
@@ -334,17 +374,22 @@ def main():
         return
     sets = {"follower": follower_set(), "closed loop": closed_loop_set(args.steps)}
     print(f"{jax.devices()[0].device_kind}; {CALLS} calls per row, median call time / B\n")
-    print("| set | B | structured (jit) ms | structured (backend) ms | structured (lanes) ms | "
-          "daqp cold ms | daqp warm ms | fallbacks | KKT failures | max rel obj err | "
-          "max u err |")  # fmt: skip
+    print(
+        "| set | B | structured (jit) ms | structured (backend) ms | structured (lanes) ms | "
+        "daqp cold ms | daqp warm ms | fallbacks | KKT failures | max rel obj err | "
+        "max u err |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, (lean, seqs) in sets.items():
         for B in (16, 64):
             per, counts, obj_err, u_err = bench(lean, seqs, B)
             fb = f"{counts['fallbacks']}/{counts['solves']} ({counts['flagged']} flagged)"
-            print(f"| {name} ({lean.f.shape[0]} QPs) | {B} | " + " | ".join(
-                f"{per[k]:.3f}" for k in per) + f" | {fb} | {counts['kkt_failures']} | "
-                f"{obj_err:.1e} | {u_err:.1e} |")  # fmt: skip
+            print(
+                f"| {name} ({lean.f.shape[0]} QPs) | {B} | "
+                + " | ".join(f"{per[k]:.3f}" for k in per)
+                + f" | {fb} | {counts['kkt_failures']} | "
+                f"{obj_err:.1e} | {u_err:.1e} |"
+            )
     if args.runs:
         closed_loop_rows(args.runs, args.mpc_steps)
 

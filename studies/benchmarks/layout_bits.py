@@ -165,8 +165,9 @@ def collect_states(n_laps=4, max_lap_steps=3000, mpc_after=(10,), follower_at=(3
                 first_mpc = k
             (qp, rollout), Xw, Uw = prep(state, codes, model, cp_b, track)
             fresh = ~solved_before[idx] | need[idx] | (laps[idx] != lap_before[idx])
-            arrays = type(qp)(*(None if a is None else np.asarray(a)[idx]
-                                for a in jax.device_get(qp)))  # fmt: skip
+            arrays = type(qp)(
+                *(None if a is None else np.asarray(a)[idx] for a in jax.device_get(qp))
+            )
             sol = solver.solve_condensed_batch(arrays, idx, warm, fresh)
             y = np.zeros((B, sol.z.shape[1]))
             status[idx], y[idx] = sol.status, sol.z
@@ -179,8 +180,19 @@ def collect_states(n_laps=4, max_lap_steps=3000, mpc_after=(10,), follower_at=(3
         if snap:
             out[snap] = (jax.device_get(state), np.asarray(z), status.copy())
         solved_before, lap_before = status == 0, laps
-        state = adv(state, jnp.asarray(z), jnp.asarray(status), Xw, Uw, codes, plant, model,
-                    cp_b, track, rule)  # fmt: skip
+        state = adv(
+            state,
+            jnp.asarray(z),
+            jnp.asarray(status),
+            Xw,
+            Uw,
+            codes,
+            plant,
+            model,
+            cp_b,
+            track,
+            rule,
+        )
         k += 1
         if first_mpc is not None and k - first_mpc > last:
             break
@@ -205,8 +217,9 @@ def measure(name, fn, batched_args, unbatched=(), widths=WIDTHS, show=True):
     target instance's outputs compared with its outputs alone and with those at lane 0 of
     the narrowest batch (``widths[0]``). Returns the table rows."""
     nb = len(batched_args)
-    f = jax.jit(jax.vmap(lambda *a: fn(*a[:nb], *a[nb:]),
-                         in_axes=(0,) * nb + (None,) * len(unbatched)))  # fmt: skip
+    f = jax.jit(
+        jax.vmap(lambda *a: fn(*a[:nb], *a[nb:]), in_axes=(0,) * nb + (None,) * len(unbatched))
+    )
     outs = {}
     for w, lane in layouts(widths):
         idx = lane_indices(w, lane)
@@ -214,8 +227,10 @@ def measure(name, fn, batched_args, unbatched=(), widths=WIDTHS, show=True):
             idx = group_rows(idx).reshape(-1)
         args = [_take(a, idx) for a in batched_args]
         if GROUPED:
-            parts = [f(*_take(args, slice(g, g + LANE_WIDTH)), *unbatched)
-                     for g in range(0, len(idx), LANE_WIDTH)]  # fmt: skip
+            parts = [
+                f(*_take(args, slice(g, g + LANE_WIDTH)), *unbatched)
+                for g in range(0, len(idx), LANE_WIDTH)
+            ]
             out = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *jax.device_get(parts))
         else:
             out = jax.device_get(f(*args, *unbatched))
@@ -229,8 +244,11 @@ def measure(name, fn, batched_args, unbatched=(), widths=WIDTHS, show=True):
 def table_rows(outs, widths=WIDTHS):
     """Rows ``(w, lane, equal, ulp, rel, n_leaves, equal to the narrowest batch)``."""
     ref, wide = outs[1, 0], outs[widths[0], 0]
-    return [(w, lane) + compare_trees(ref, out) + (compare_trees(wide, out)[0],)
-            for (w, lane), out in outs.items() if w > 1]  # fmt: skip
+    return [
+        (w, lane) + compare_trees(ref, out) + (compare_trees(wide, out)[0],)
+        for (w, lane), out in outs.items()
+        if w > 1
+    ]
 
 
 def print_rows(name, rows):
@@ -239,8 +257,11 @@ def print_rows(name, rows):
     ulp = max((r[3] for r in rows), default=0)
     rel = max((r[4] for r in rows), default=0.0)
     among = all(r[6] for r in rows)
-    print(f"| {name} | {'yes' if eq else 'no'} | {ulp if not eq else 0} | {rel:.1e} | "
-          f"{', '.join(moved) or '-'} | {'yes' if among else 'no'} |", flush=True)  # fmt: skip
+    print(
+        f"| {name} | {'yes' if eq else 'no'} | {ulp if not eq else 0} | {rel:.1e} | "
+        f"{', '.join(moved) or '-'} | {'yes' if among else 'no'} |",
+        flush=True,
+    )
 
 
 # ----------------------------------------------------------------------------- families
@@ -248,49 +269,102 @@ def families(states, params, backends=("daqp", "clarabel", "structured", "struct
     plant, model, cp_b, codes, rule, track = params
     cp0 = _take(cp_b, 0)
     n_laps, mls = 4, 3000
-    print("\nper operation family: the target instance alone against lane 0 and the last "
-          f"lane of batches of width {', '.join(map(str, WIDTHS))} (w/lane listed where its "
-          "bits moved)\n")  # fmt: skip
-    print("| family | equal bits | max ulp | max rel. diff | layouts that moved | "
-          f"batches of width >= {WIDTHS[0]} equal |")  # fmt: skip
+    print(
+        "\nper operation family: the target instance alone against lane 0 and the last "
+        f"lane of batches of width {', '.join(map(str, WIDTHS))} (w/lane listed where its "
+        "bits moved)\n"
+    )
+    print(
+        "| family | equal bits | max ulp | max rel. diff | layouts that moved | "
+        f"batches of width >= {WIDTHS[0]} equal |"
+    )
     print("|---|---|---:|---:|---|---|")
     for label, (state, z, status) in states.items():
         S = state
         mpc = label.startswith("MPC")
         print(f"| **{label}** | | | | | |")
         if mpc:
-            measure("refresh_plan (follower rollout)",
-                    lambda s, m, c, t: loop.refresh_plan(s._replace(
-                        ctrl=s.ctrl._replace(need_plan=jnp.array(True))), m, c, t).ctrl,
-                    (S, model, cp_b), (track,))  # fmt: skip
+            measure(
+                "refresh_plan (follower rollout)",
+                lambda s, m, c, t: (
+                    loop.refresh_plan(
+                        s._replace(ctrl=s.ctrl._replace(need_plan=jnp.array(True))), m, c, t
+                    ).ctrl
+                ),
+                (S, model, cp_b),
+                (track,),
+            )
         else:
-            measure("follower input",
-                    lambda s, m, c, t: kernels.follower_input(
-                        s.plant.x, jnp.mod(s.plant.s_unw, t.length), s.ctrl.delta_prev,
-                        c.v_follow, m, c, t), (S, model, cp_b), (track,))  # fmt: skip
-        measure("plant step (RK4, 10 substeps)",
-                lambda s, p, c: p.model.step(s.plant.x, jnp.array([0.3, 0.05]), p, c.Ts,
-                                             c.n_substeps), (S, plant, cp_b))  # fmt: skip
-        measure("track projection (windowed)",
-                lambda s, t: t._project_windowed(s.plant.x[0] + 0.1, s.plant.x[1] - 0.05,
-                                                 jnp.mod(s.plant.s_unw, t.length), 3.0),
-                (S,), (track,))  # fmt: skip
-        measure("plant step + projection",
-                lambda s, p, c, t: kernels.step_and_project(
-                    s.plant.x, jnp.array([0.3, 0.05]), jnp.mod(s.plant.s_unw, t.length), p, c,
-                    t), (S, plant, cp_b), (track,))  # fmt: skip
+            measure(
+                "follower input",
+                lambda s, m, c, t: kernels.follower_input(
+                    s.plant.x,
+                    jnp.mod(s.plant.s_unw, t.length),
+                    s.ctrl.delta_prev,
+                    c.v_follow,
+                    m,
+                    c,
+                    t,
+                ),
+                (S, model, cp_b),
+                (track,),
+            )
+        measure(
+            "plant step (RK4, 10 substeps)",
+            lambda s, p, c: p.model.step(s.plant.x, jnp.array([0.3, 0.05]), p, c.Ts, c.n_substeps),
+            (S, plant, cp_b),
+        )
+        measure(
+            "track projection (windowed)",
+            lambda s, t: t._project_windowed(
+                s.plant.x[0] + 0.1, s.plant.x[1] - 0.05, jnp.mod(s.plant.s_unw, t.length), 3.0
+            ),
+            (S,),
+            (track,),
+        )
+        measure(
+            "plant step + projection",
+            lambda s, p, c, t: kernels.step_and_project(
+                s.plant.x, jnp.array([0.3, 0.05]), jnp.mod(s.plant.s_unw, t.length), p, c, t
+            ),
+            (S, plant, cp_b),
+            (track,),
+        )
         if not mpc:
-            measure("advance (follower step, whole)",
-                    lambda s, z, st, m, p, c, r, t: loop.advance(
-                        s, z, st, jnp.zeros((cp0.N + 1, 6)), jnp.zeros((cp0.N, 2)), 0, n_laps,
-                        mls, p, m, c, t, r), (S, z, status, model, plant, cp_b, rule),
-                    (track,))  # fmt: skip
+            measure(
+                "advance (follower step, whole)",
+                lambda s, z, st, m, p, c, r, t: loop.advance(
+                    s,
+                    z,
+                    st,
+                    jnp.zeros((cp0.N + 1, 6)),
+                    jnp.zeros((cp0.N, 2)),
+                    0,
+                    n_laps,
+                    mls,
+                    p,
+                    m,
+                    c,
+                    t,
+                    r,
+                ),
+                (S, z, status, model, plant, cp_b, rule),
+                (track,),
+            )
             continue
 
         def warm(s, m, c, t):
             st = s.plant
-            return kernels.warm_start(s.ctrl.plan_X, s.ctrl.plan_U, s.ctrl.need_plan, st.x, m,
-                                      c, t, jnp.mod(st.s_unw, t.length))  # fmt: skip
+            return kernels.warm_start(
+                s.ctrl.plan_X,
+                s.ctrl.plan_U,
+                s.ctrl.need_plan,
+                st.x,
+                m,
+                c,
+                t,
+                jnp.mod(st.s_unw, t.length),
+            )
 
         measure("warm start (plan shift)", warm, (S, model, cp_b), (track,))
         Xw, Uw = jax.jit(jax.vmap(warm, in_axes=(0, 0, 0, None)))(S, model, cp_b, track)
@@ -312,36 +386,60 @@ def families(states, params, backends=("daqp", "clarabel", "structured", "struct
                 lambda w, m, c: jax.vmap(lambda x, u: _zoh_matrix(x, u, m, c.Ts))(w[0][:-1], w[1])
             )
         )(W, model, cp_b)
-        measure("  ZOH exponential (expm_taylor)", lambda M: jax.vmap(expm_taylor)(M),
-                (np.asarray(Ms),))  # fmt: skip
+        measure(
+            "  ZOH exponential (expm_taylor)", lambda M: jax.vmap(expm_taylor)(M), (np.asarray(Ms),)
+        )
         lin = jax.jit(jax.vmap(lambda w, m, c: m.model.linearize(w[0][:-1], w[1], m, c.Ts)))
         ABc = jax.device_get(lin(W, model, cp_b))
         from jaxdrift.qp.condense import rollout_map
 
-        measure("  rollout map (condensing x = Gx u + gx)",
-                lambda abc, s: rollout_map(*abc, s.plant.x), (ABc, S))  # fmt: skip
+        measure(
+            "  rollout map (condensing x = Gx u + gx)",
+            lambda abc, s: rollout_map(*abc, s.plant.x),
+            (ABc, S),
+        )
 
         def select(s, c, t):
             L = t.length
             laps = loop.stored_laps(s.book)
             sig = s.plant.s_unw - s.book.lap.astype(jnp.float64) * L + 1.0
-            parts = [loop._select_lap(s, laps[j], sig, 0.3, c.n_ss, L)
-                     for j in range(laps.shape[0])]  # fmt: skip
+            parts = [
+                loop._select_lap(s, laps[j], sig, 0.3, c.n_ss, L) for j in range(laps.shape[0])
+            ]
             return parts
 
         measure("safe-set selection", select, (S, cp_b), (track,))
-        measure("QP assembly + condensing (prepare, whole)",
-                lambda s, code, m, c, t: loop.prepare(s, code, m, c, t, condensed=True,
-                                                      hessian="diagonal"),
-                (S, codes, model, cp_b), (track,))  # fmt: skip
-        measure("advance (MPC step, whole)",
-                lambda s, z, stt, w, m, p, c, r, t: loop.advance(
-                    s, z, stt, w[0], w[1], 0, n_laps, mls, p, m, c, t, r),
-                (S, z, status, W, model, plant, cp_b, rule), (track,))  # fmt: skip
-        measure("lap rules (close a lap)",
-                lambda s, c, r: loop._close_lap(s, s.plant.k + 1, s.plant.s_unw, False,
-                                                0.05 * s.plant.k.astype(jnp.float64), 0,
-                                                n_laps, c, r), (S, cp_b, rule))  # fmt: skip
+        measure(
+            "QP assembly + condensing (prepare, whole)",
+            lambda s, code, m, c, t: loop.prepare(
+                s, code, m, c, t, condensed=True, hessian="diagonal"
+            ),
+            (S, codes, model, cp_b),
+            (track,),
+        )
+        measure(
+            "advance (MPC step, whole)",
+            lambda s, z, stt, w, m, p, c, r, t: loop.advance(
+                s, z, stt, w[0], w[1], 0, n_laps, mls, p, m, c, t, r
+            ),
+            (S, z, status, W, model, plant, cp_b, rule),
+            (track,),
+        )
+        measure(
+            "lap rules (close a lap)",
+            lambda s, c, r: loop._close_lap(
+                s,
+                s.plant.k + 1,
+                s.plant.s_unw,
+                False,
+                0.05 * s.plant.k.astype(jnp.float64),
+                0,
+                n_laps,
+                c,
+                r,
+            ),
+            (S, cp_b, rule),
+        )
         qps = _prepared(S, codes, model, cp_b, track)
         for name in backends:
             solver_rows(name, qps, S, cp0)
@@ -420,8 +518,9 @@ def solver_rows(name, qps, S, cp0):
                 jw = solver.jit_warm_starts(len(r), lay.N, lay.M)
                 on = jnp.ones(len(r), bool)
                 y, status, jw, _, back = jax.device_get(f(qp, on, on, jw))
-                y, status, _ = solver.jit_fallback(qp, y, status, jw, back, np.ones(len(r), bool),
-                                                   structure)  # fmt: skip
+                y, status, _ = solver.jit_fallback(
+                    qp, y, status, jw, back, np.ones(len(r), bool), structure
+                )
                 ys.append(y)
                 sts.append(status)
             out = (np.concatenate(ys)[lane], np.concatenate(sts)[lane])
@@ -435,8 +534,11 @@ def solver_rows(name, qps, S, cp0):
                 solver.solve(jaxdrift.qp.QPData(*dense[i]))
         after = solver.solve(jaxdrift.qp.QPData(*dense[TARGET]))
         eq, ulp, rel, _ = compare_trees(alone.x, after.x)
-        print(f"| QP solve: clarabel, after 15 other QPs on the same object | "
-              f"{'yes' if eq else 'no'} | {ulp} | {rel:.1e} | - | - |", flush=True)  # fmt: skip
+        print(
+            f"| QP solve: clarabel, after 15 other QPs on the same object | "
+            f"{'yes' if eq else 'no'} | {ulp} | {rel:.1e} | - | - |",
+            flush=True,
+        )
 
 
 # ----------------------------------------------------------------------------- closed loops
@@ -447,8 +549,10 @@ def closed_loops(backends, n_laps, widths=(2, 3, 8, 16), dump=None):
         f"\nclosed loops: stadium, {n_laps} laps, instance mu = {mus[TARGET]:.3f} alone "
         "and at lane 0 / the last lane of wider batches of other instances\n"
     )
-    print("| backend | layout | equal bits (book, record, n) | max ulp | max rel. diff | "
-          "lap times (s) | fields that moved | wall s |")  # fmt: skip
+    print(
+        "| backend | layout | equal bits (book, record, n) | max ulp | max rel. diff | "
+        "lap times (s) | fields that moved | wall s |"
+    )
     print("|---|---|---|---:|---:|---|---|---:|")
     saved = {}
     for name in backends:
@@ -456,14 +560,24 @@ def closed_loops(backends, n_laps, widths=(2, 3, 8, 16), dump=None):
         for w, lane in layouts(widths):
             idx = lane_indices(w, lane)
             t0 = time.perf_counter()
-            run = driver.run_batch(jaxdrift.VehicleParams(mu=jnp.asarray(mus[idx])), cp, track,
-                                   n_laps=n_laps, backend=name)  # fmt: skip
+            run = driver.run_batch(
+                jaxdrift.VehicleParams(mu=jnp.asarray(mus[idx])),
+                cp,
+                track,
+                n_laps=n_laps,
+                backend=name,
+            )
             wall = time.perf_counter() - t0
             one = {"n_samples": run.n_samples[lane]}
             one.update({f"book.{k}": np.asarray(v[lane]) for k, v in run.book._asdict().items()})
             n = int(run.n_samples[lane])
-            one.update({f"rec.{k}": np.asarray(v[lane, :n]) for k, v in run.rec._asdict().items()
-                        if v is not None})  # fmt: skip
+            one.update(
+                {
+                    f"rec.{k}": np.asarray(v[lane, :n])
+                    for k, v in run.rec._asdict().items()
+                    if v is not None
+                }
+            )
             saved[f"{name}/{w}/{lane}"] = one
             laps = " ".join(f"{t:.9f}" for t in run.book.lap_time[lane])
             if ref is None:
@@ -471,13 +585,19 @@ def closed_loops(backends, n_laps, widths=(2, 3, 8, 16), dump=None):
                 print(f"| {name} | alone | (reference) | | | {laps} | | {wall:.0f} |", flush=True)
                 continue
             moved = [k for k in ref if k not in one or not same_bits(ref[k], one[k])]
-            ulp = max((ulp_diff(ref[k], one[k]) for k in moved
-                       if np.shape(ref[k]) == np.shape(one[k])), default=0)  # fmt: skip
-            rel = max((rel_diff(ref[k], one[k]) for k in moved
-                       if np.shape(ref[k]) == np.shape(one[k])), default=0.0)  # fmt: skip
-            print(f"| {name} | B={w} lane {lane} | {'yes' if not moved else 'no'} | {ulp} | "
-                  f"{rel:.1e} | {laps} | {', '.join(moved[:6]) or '-'} | {wall:.0f} |",
-                  flush=True)  # fmt: skip
+            ulp = max(
+                (ulp_diff(ref[k], one[k]) for k in moved if np.shape(ref[k]) == np.shape(one[k])),
+                default=0,
+            )
+            rel = max(
+                (rel_diff(ref[k], one[k]) for k in moved if np.shape(ref[k]) == np.shape(one[k])),
+                default=0.0,
+            )
+            print(
+                f"| {name} | B={w} lane {lane} | {'yes' if not moved else 'no'} | {ulp} | "
+                f"{rel:.1e} | {laps} | {', '.join(moved[:6]) or '-'} | {wall:.0f} |",
+                flush=True,
+            )
     if dump:
         np.savez(dump, **{f"{k}|{f}": v for k, d in saved.items() for f, v in d.items()})
         print(f"\nsaved {dump}")
@@ -571,8 +691,10 @@ def header():
         info = f.read()
     cpu = next((ln.split(":")[1].strip() for ln in info.splitlines() if "model name" in ln), "?")
     have = [x for x in ("avx512f", "avx2", "fma", "avx", "sse4_2") if f" {x} " in info]
-    print(f"machine: {cpu} | {' '.join(have)} | python {platform.python_version()} | jax "
-          f"{jax.__version__} | XLA_FLAGS {flags!r}")  # fmt: skip
+    print(
+        f"machine: {cpu} | {' '.join(have)} | python {platform.python_version()} | jax "
+        f"{jax.__version__} | XLA_FLAGS {flags!r}"
+    )
 
 
 def main():
@@ -585,8 +707,13 @@ def main():
         help="closed loops only, with these backends (none: daqp structured_jit)",
     )
     ap.add_argument("--laps", type=int, default=3)
-    ap.add_argument("--widths", type=int, nargs="+", default=[2, 3, 8, 16, 64],
-                    help="batch widths of the closed loops")  # fmt: skip
+    ap.add_argument(
+        "--widths",
+        type=int,
+        nargs="+",
+        default=[2, 3, 8, 16, 64],
+        help="batch widths of the closed loops",
+    )
     ap.add_argument("--probes", action="store_true", help="small XLA op probes only")
     ap.add_argument("--grouped", action="store_true", help="families in groups of LANE_WIDTH rows")
     ap.add_argument("--dump", help="save the closed loops' results to this npz")
@@ -606,8 +733,9 @@ def main():
         states, params = collect_states()
         families(states, params)
     if args.loops is not None or everything:
-        closed_loops(args.loops or ["daqp", "structured_jit"], args.laps, tuple(args.widths),
-                     args.dump)  # fmt: skip
+        closed_loops(
+            args.loops or ["daqp", "structured_jit"], args.laps, tuple(args.widths), args.dump
+        )
     print(f"\nwall time {time.perf_counter() - t0:.0f} s", file=sys.stderr)
 
 

@@ -58,16 +58,43 @@ def _cases():
     plant, model, cp_m = params(["plant.mu", "model.mu"], [(0.5, 0.6), (0.6, 0.6), (0.8, 0.6)])
     exact_plant, _, _ = params(["kinematics"], [("exact",)])
     return [
-        ("main", dict(plant=VehicleParams(mu=0.6), cp=cp, track=load_track("paper80"),
-                      n_laps=12, backend="clarabel")),
-        ("mismatch", dict(plant=plant, model=model, cp=cp_m, track=load_track("stadium"),
-                          n_laps=8, backend="daqp")),
-        ("exact", dict(plant=exact_plant, cp=cp, track=load_track("stadium"), n_laps=8,
-                       backend="daqp")),
-        ("patch", dict(plant=VehicleParams(mu=0.8), cp=cp,
-                       track=load_track("studies/tracks/paper80_patch_corner.toml"),
-                       n_laps=6, backend="daqp", model_friction="map")),
-    ]  # fmt: skip
+        (
+            "main",
+            dict(
+                plant=VehicleParams(mu=0.6),
+                cp=cp,
+                track=load_track("paper80"),
+                n_laps=12,
+                backend="clarabel",
+            ),
+        ),
+        (
+            "mismatch",
+            dict(
+                plant=plant,
+                model=model,
+                cp=cp_m,
+                track=load_track("stadium"),
+                n_laps=8,
+                backend="daqp",
+            ),
+        ),
+        (
+            "exact",
+            dict(plant=exact_plant, cp=cp, track=load_track("stadium"), n_laps=8, backend="daqp"),
+        ),
+        (
+            "patch",
+            dict(
+                plant=VehicleParams(mu=0.8),
+                cp=cp,
+                track=load_track("studies/tracks/paper80_patch_corner.toml"),
+                n_laps=6,
+                backend="daqp",
+                model_friction="map",
+            ),
+        ),
+    ]
 
 
 def _arrays(run) -> dict[str, np.ndarray]:
@@ -97,9 +124,16 @@ def reference_points(n: int = 160, seed: int = 7):
     pace (the kinematic blend) to 9 m/s, sideslip to 70 deg, both slip angles under 85 deg
     (past 90 deg the tyre law itself changed on purpose)."""
     rng = np.random.default_rng(seed)
-    X = np.column_stack([rng.uniform(-5, 5, n), rng.uniform(-5, 5, n), rng.uniform(-3, 3, n),
-                         rng.uniform(0.2, 9.0, n), rng.uniform(-5, 5, n),
-                         rng.uniform(-1.2, 1.2, n)])  # fmt: skip
+    X = np.column_stack(
+        [
+            rng.uniform(-5, 5, n),
+            rng.uniform(-5, 5, n),
+            rng.uniform(-3, 3, n),
+            rng.uniform(0.2, 9.0, n),
+            rng.uniform(-5, 5, n),
+            rng.uniform(-1.2, 1.2, n),
+        ]
+    )
     U = np.column_stack([rng.uniform(-5, 4.5, n), rng.uniform(-0.41, 0.41, n)])
     keep = np.max(np.abs(slip_angles(X, U)), axis=0) < np.radians(85)
     return X[keep], U[keep]
@@ -148,8 +182,9 @@ def compare_functions(ref, got: dict, kinematics: str | None = None):
     mode = "bits" if not moved else f"within {SCOPE_RTOL:g} ({'; '.join(moved)})"
     X, U = reference_points()
     failures = []
-    names = [k for k in ref if k != SCOPE_KEY and (kinematics is None or
-             k.startswith(kinematics + "/"))]  # fmt: skip
+    names = [
+        k for k in ref if k != SCOPE_KEY and (kinematics is None or k.startswith(kinematics + "/"))
+    ]
     for k in sorted(set(names) | set(got)):
         if k not in got or k not in names:
             failures.append(f"{k}: only in {'the reference' if k in names else 'this tree'}")
@@ -188,8 +223,10 @@ def main(argv=None) -> int:
 
         scope = json.dumps(numerics_scope(), sort_keys=True)
         np.savez_compressed(args.path, **got, **{SCOPE_KEY: np.array(scope)})
-        print(f"recorded {len(got)} arrays at {len(reference_points()[0])} points in "
-              f"{args.path}, scope {scope}")  # fmt: skip
+        print(
+            f"recorded {len(got)} arrays at {len(reference_points()[0])} points in "
+            f"{args.path}, scope {scope}"
+        )
         return 0
     if args.action == "verify":
         mode, failures = compare_functions(dict(np.load(args.path)), got)

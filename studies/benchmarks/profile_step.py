@@ -32,9 +32,10 @@ import time
 
 DUMP = tempfile.mkdtemp(prefix="jaxdrift_hlo_")
 # the dump must be asked for before JAX starts its backend
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --xla_dump_to={DUMP} "
-                           "--xla_dump_hlo_as_text --xla_dump_hlo_module_re=.*chunk.*|.*prep.*"
-                           ).strip()  # fmt: skip
+os.environ["XLA_FLAGS"] = (
+    os.environ.get("XLA_FLAGS", "") + f" --xla_dump_to={DUMP} "
+    "--xla_dump_hlo_as_text --xla_dump_hlo_module_re=.*chunk.*|.*prep.*"
+).strip()
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -94,8 +95,10 @@ def self_times(trace_dir: str) -> collections.Counter:
         for line in plane.lines:
             if "XLAEigen" not in line.name:
                 continue
-            events = sorted(((e.start_ns, e.start_ns + e.duration_ns, e.name)
-                             for e in line.events), key=lambda e: (e[0], -e[1]))  # fmt: skip
+            events = sorted(
+                ((e.start_ns, e.start_ns + e.duration_ns, e.name) for e in line.events),
+                key=lambda e: (e[0], -e[1]),
+            )
             stack: list = []
             for start, end, name in events:
                 while stack and stack[-1][1] <= start:
@@ -123,8 +126,15 @@ def main():
         if trace:
             jax.profiler.start_trace(trace)
         t0 = time.perf_counter()
-        out = run_batch(vp, cp, track, n_laps=6, backend=get_backend(args.backend),
-                        timings=timings, max_steps=steps)  # fmt: skip
+        out = run_batch(
+            vp,
+            cp,
+            track,
+            n_laps=6,
+            backend=get_backend(args.backend),
+            timings=timings,
+            max_steps=steps,
+        )
         wall = time.perf_counter() - t0
         if trace:
             jax.profiler.stop_trace()
@@ -149,10 +159,14 @@ def main():
     for fn, ns in by_fn.items():
         by_file[fn.split(":")[0]] += ns
     per = lambda ns: f"{ns / 1e6 / qps:7.4f} ms {100 * ns / total:5.1f} %"  # noqa: E731
-    print(f"{args.backend}, B = {B}, {args.steps} MPC steps ({qps} QPs), load "
-          f"{os.getloadavg()[0]:.2f}, XLA_FLAGS {os.environ['XLA_FLAGS']!r}")  # fmt: skip
-    print(f"wall by difference: {1e3 * (wb - wa) / qps:.3f} ms / instance-step; XLA threads' "
-          f"self time: {total / 1e6 / qps:.3f} ms / instance-step\n")  # fmt: skip
+    print(
+        f"{args.backend}, B = {B}, {args.steps} MPC steps ({qps} QPs), load "
+        f"{os.getloadavg()[0]:.2f}, XLA_FLAGS {os.environ['XLA_FLAGS']!r}"
+    )
+    print(
+        f"wall by difference: {1e3 * (wb - wa) / qps:.3f} ms / instance-step; XLA threads' "
+        f"self time: {total / 1e6 / qps:.3f} ms / instance-step\n"
+    )
     for fn, ns in by_file.most_common(12):
         print(f"{per(ns)}  {fn}")
     print()

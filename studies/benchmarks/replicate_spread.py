@@ -45,11 +45,19 @@ def run_one(args, size: float):
     out = Path(args.out) / f"size_{size:.0e}"
     if (out / "results.nc").is_file():
         return open_dataset(out / "results.nc"), 0.0
-    spec = dict(name="replicate_spread", kind="sweep", track=args.track, laps=args.laps,
-                backend=args.backend, output=str(out), sweep={"mu": [args.mu]},
-                replicates=args.replicates, stop=args.stop.split(",") if args.stop else [],
-                perturbation={"field": args.field, "size": size, "seed": args.seed},
-                bound=False)  # fmt: skip
+    spec = dict(
+        name="replicate_spread",
+        kind="sweep",
+        track=args.track,
+        laps=args.laps,
+        backend=args.backend,
+        output=str(out),
+        sweep={"mu": [args.mu]},
+        replicates=args.replicates,
+        stop=args.stop.split(",") if args.stop else [],
+        perturbation={"field": args.field, "size": size, "seed": args.seed},
+        bound=False,
+    )
     if args.workers:
         spec["workers"] = args.workers
     t0 = time.perf_counter()
@@ -62,17 +70,25 @@ def describe(ds) -> dict:
 
     view = StudyView(ds)
     got = {k: float(np.ravel(v)[0]) for k, v in view.replicates.items()}
-    lt = view.ds["lap_time"].transpose("replicate", "lap", ...).values.reshape(
-        ds.sizes["replicate"], -1)  # fmt: skip
+    lt = (
+        view.ds["lap_time"]
+        .transpose("replicate", "lap", ...)
+        .values.reshape(ds.sizes["replicate"], -1)
+    )
     driven = np.isfinite(lt).all(axis=0)
     laps = view.laps
     common = laps[driven]
     first_learning = int(view.learning_laps.min()) if view.learning_laps.size else int(laps[0])
     last = int(common.max()) if common.size else first_learning
-    mid = int(common[np.argmin(np.abs(common - (first_learning + last) / 2))]) if common.size \
-        else first_learning  # fmt: skip
-    spread = {lap: float(np.std(lt[:, list(laps).index(lap)], ddof=1))
-              for lap in dict.fromkeys((first_learning, mid, last))}  # fmt: skip
+    mid = (
+        int(common[np.argmin(np.abs(common - (first_learning + last) / 2))])
+        if common.size
+        else first_learning
+    )
+    spread = {
+        lap: float(np.std(lt[:, list(laps).index(lap)], ddof=1))
+        for lap in dict.fromkeys((first_learning, mid, last))
+    }
     verdict = np.where(np.ravel(view.first) > 0, 1, 0)
     return {**got, "spread": spread, "verdict": verdict, "first": np.ravel(view.first)}
 
@@ -93,26 +109,37 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     sizes = [float(s) for s in args.sizes.split(",")]
     stop = args.stop or "budget"
-    print(f"{args.track}, mu = {args.mu:g}, {args.laps} laps, {args.replicates} replicates, "
-          f"{args.field} x (1 + size z_k), seed {args.seed}, stop {stop}")  # fmt: skip
+    print(
+        f"{args.track}, mu = {args.mu:g}, {args.laps} laps, {args.replicates} replicates, "
+        f"{args.field} x (1 + size z_k), seed {args.seed}, stop {stop}"
+    )
     rows = []
     for size in sizes:
         ds, wall = run_one(args, size)
         rows.append((size, describe(ds), wall))
-        print(f"  size {size:.0e} done ({wall:.0f} s)" if wall else f"  size {size:.0e} stored",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"  size {size:.0e} done ({wall:.0f} s)" if wall else f"  size {size:.0e} stored",
+            file=sys.stderr,
+        )
     print()
-    print("| size | drifted / answered | drift_probability | 95 % Wilson interval | first drift "
-          "lap median [min, max] | lap-time std (s) by lap |")  # fmt: skip
+    print(
+        "| size | drifted / answered | drift_probability | 95 % Wilson interval | first drift "
+        "lap median [min, max] | lap-time std (s) by lap |"
+    )
     print("|---:|---:|---:|---|---|---|")
     for size, d, _ in rows:
-        first = ("-" if not np.isfinite(d["first_drift_lap_median"]) else
-                 f"{d['first_drift_lap_median']:g} [{d['first_drift_lap_min']:g}, "
-                 f"{d['first_drift_lap_max']:g}]")  # fmt: skip
+        first = (
+            "-"
+            if not np.isfinite(d["first_drift_lap_median"])
+            else f"{d['first_drift_lap_median']:g} [{d['first_drift_lap_min']:g}, "
+            f"{d['first_drift_lap_max']:g}]"
+        )
         spread = ", ".join(f"lap {lap}: {s:.2e}" for lap, s in d["spread"].items())
-        print(f"| {size:.0e} | {int(d['drift_count'])} / {int(d['replicates_answered'])} | "
-              f"{d['drift_probability']:.3f} | [{d['drift_probability_lower']:.3f}, "
-              f"{d['drift_probability_upper']:.3f}] | {first} | {spread} |")  # fmt: skip
+        print(
+            f"| {size:.0e} | {int(d['drift_count'])} / {int(d['replicates_answered'])} | "
+            f"{d['drift_probability']:.3f} | [{d['drift_probability_lower']:.3f}, "
+            f"{d['drift_probability_upper']:.3f}] | {first} | {spread} |"
+        )
     print()
     verdicts = np.stack([d["verdict"] for _, d, _ in rows])
     print("verdict per replicate (1 drift within the budget), rows by size, replicate 0 first:")

@@ -66,8 +66,9 @@ def _changed_tests(rev: str) -> list[str]:
     """Test files of this checkout that differ from ``rev`` (added ones included)."""
 
     def git(*args):
-        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True,
-                              check=True).stdout.split()  # fmt: skip
+        return subprocess.run(
+            ["git", *args], cwd=ROOT, capture_output=True, text=True, check=True
+        ).stdout.split()
 
     diff = git("diff", "--name-only", rev, "--", "tests")
     new = git("ls-files", "--others", "--exclude-standard", "tests")
@@ -83,8 +84,11 @@ def _tree_at(rev: str, where: Path) -> Path:
     with tarfile.open(archive) as tar:
         # the folder's own entry too: an empty jaxdrift/ in the working directory would be
         # a namespace package shadowing the installed one
-        members = [m for m in tar.getmembers()
-                   if m.name != "jaxdrift" and not m.name.startswith("jaxdrift/")]  # fmt: skip
+        members = [
+            m
+            for m in tar.getmembers()
+            if m.name != "jaxdrift" and not m.name.startswith("jaxdrift/")
+        ]
         tar.extractall(tree, members=members, filter="data")
     archive.unlink()
     return tree
@@ -99,9 +103,13 @@ def run(args) -> int:
     if args.rev:
         root = _tree_at(args.rev, data_dir)
         if args.only_changed:
-            old = subprocess.run(["git", "ls-tree", "-r", "--name-only", args.rev, "tests"],
-                                 cwd=ROOT, capture_output=True, text=True,
-                                 check=True).stdout.split()  # fmt: skip
+            old = subprocess.run(
+                ["git", "ls-tree", "-r", "--name-only", args.rev, "tests"],
+                cwd=ROOT,
+                capture_output=True,
+                text=True,
+                check=True,
+            ).stdout.split()
             tests = [p for p in _changed_tests(args.rev) if p in old]
     env = {**os.environ, "COVERAGE_RCFILE": str(rc_path)}
     # The package is this checkout's (an editable install): in a tree from --rev there is
@@ -118,11 +126,17 @@ def run(args) -> int:
     cov = [sys.executable, "-m", "coverage"]
     subprocess.run([*cov, "combine", "-q", f"--rcfile={rc_path}"], cwd=root, env=env, check=True)
     report = OUT / f"{args.name}.json"
-    subprocess.run([*cov, "json", "-q", f"--rcfile={rc_path}", "-o", str(report)], cwd=root,
-                   env=env, check=True)  # fmt: skip
+    subprocess.run(
+        [*cov, "json", "-q", f"--rcfile={rc_path}", "-o", str(report)],
+        cwd=root,
+        env=env,
+        check=True,
+    )
     total = json.loads(report.read_text())["totals"]
-    print(f"{args.name}: {total['covered_lines']} of {total['num_statements']} statements "
-          f"({total['percent_covered']:.1f} %) -> {report}")  # fmt: skip
+    print(
+        f"{args.name}: {total['covered_lines']} of {total['num_statements']} statements "
+        f"({total['percent_covered']:.1f} %) -> {report}"
+    )
     return done.returncode
 
 
@@ -161,8 +175,11 @@ def main(argv=None) -> int:
     r.add_argument("-m", dest="marks", default="not slow", help="pytest marker expression")
     r.add_argument("-k", default=None, help="pytest -k expression")
     r.add_argument("--rev", default=None, help="the tests of this commit")
-    r.add_argument("--only-changed", action="store_true",
-                   help="with --rev: only the test files changed since it")  # fmt: skip
+    r.add_argument(
+        "--only-changed",
+        action="store_true",
+        help="with --rev: only the test files changed since it",
+    )
     r.add_argument("--tests", nargs="*", default=None, help="test files or ids")
     c = sub.add_parser("compare", help="lines A reaches that none of B reach")
     c.add_argument("a")

@@ -277,8 +277,10 @@ class DaqpBackend:
         self._refine = dict(self.settings, refactor_tol=_REFINE_REFACTOR_TOL)
 
     def __repr__(self) -> str:
-        return (f"DaqpBackend({self.settings}, structure={self.structure}, warm_start="
-                f"{self.warm_start}, shift={self.shift}, threads={self.threads})")  # fmt: skip
+        return (
+            f"DaqpBackend({self.settings}, structure={self.structure}, warm_start="
+            f"{self.warm_start}, shift={self.shift}, threads={self.threads})"
+        )
 
     def warm_starts(self, n_slots: int, structure: StageStructure | None = None) -> WarmStarts:
         """An empty warm-start state for a batch of ``n_slots`` instances; ``structure``
@@ -303,9 +305,10 @@ class DaqpBackend:
         P = data.P
         dense_cost = np.count_nonzero(P) != np.count_nonzero(np.diagonal(P))
         cqp = condense_qp_arrays(
-            data, s._replace(state_idx=tuple(np.flatnonzero(bounded).tolist())),
+            data,
+            s._replace(state_idx=tuple(np.flatnonzero(bounded).tolist())),
             dense_cost=dense_cost,
-        )  # fmt: skip
+        )
         return CondensedQP(*(np.asarray(a) for a in jax.device_get(cqp)))
 
     def solve(self, data: QPData) -> QPSolution:
@@ -351,9 +354,14 @@ class DaqpBackend:
             sense = np.zeros(m + lo.shape[0], dtype=np.int32)
             sense[m:][np.asarray(cqp.is_eq, bool)] = _EQUALITY
             y, _fval, flag, info = _import_daqp().solve(
-                H, f, Aineq, np.concatenate([ub, hi]), np.concatenate([lb, lo]), sense,
+                H,
+                f,
+                Aineq,
+                np.concatenate([ub, hi]),
+                np.concatenate([lb, lo]),
+                sense,
                 **self.settings,
-            )  # fmt: skip
+            )
             status = _STATUS.get(int(flag), QPStatus.OTHER)
             iterations = int(info.get("iterations", -1))
             y = np.array(y, dtype=np.float64)
@@ -369,8 +377,9 @@ class DaqpBackend:
         objective = float(0.5 * y @ (H @ y) + f @ y + np.asarray(cqp.c0))
         return QPSolution(z, int(status), objective, iterations, elapsed)
 
-    def solve_condensed_batch(self, cqp: CondensedQP, slots=None, warm: WarmStarts | None = None,
-                              fresh=None) -> BatchSolution:  # fmt: skip
+    def solve_condensed_batch(
+        self, cqp: CondensedQP, slots=None, warm: WarmStarts | None = None, fresh=None
+    ) -> BatchSolution:
         """Solve ``k`` condensed instances, warm-started per slot; never raises.
 
         Args:
@@ -397,10 +406,12 @@ class DaqpBackend:
         diagonal = Hin.ndim == 2
         Hdense = None if diagonal else _contiguous(Hin)
         # instances with an input-rate cost get their own dense Hessian (it couples stages)
-        rate = (None if cqp.rate is None or np.asarray(cqp.rate).dtype == object
-                else np.asarray(cqp.rate, np.float64))  # fmt: skip
-        coupled = (np.zeros(k, bool) if rate is None
-                   else rate.reshape(k, -1).any(axis=1))  # fmt: skip
+        rate = (
+            None
+            if cqp.rate is None or np.asarray(cqp.rate).dtype == object
+            else np.asarray(cqp.rate, np.float64)
+        )
+        coupled = np.zeros(k, bool) if rate is None else rate.reshape(k, -1).any(axis=1)
         diag_idx = np.arange(m)
         A = _contiguous(cqp.Aineq)
         bu = np.concatenate([np.asarray(cqp.ub, np.float64), np.asarray(cqp.hi, np.float64)], 1)
@@ -411,10 +422,14 @@ class DaqpBackend:
         c0 = np.broadcast_to(np.asarray(cqp.c0, np.float64), (k,))
         # NaN anywhere, or an infinity that is not an absent bound, is NONFINITE (as in
         # problem.nonfinite_input), never handed to DAQP
-        finite = (np.isfinite(Hin).reshape(k, -1).all(axis=1) & np.isfinite(f).all(axis=1)
-                  & (True if rate is None else np.isfinite(rate).reshape(k, -1).all(axis=1))
-                  & np.isfinite(A).all(axis=(1, 2)) & (bu > -np.inf).all(axis=1)
-                  & (bl < np.inf).all(axis=1))  # fmt: skip
+        finite = (
+            np.isfinite(Hin).reshape(k, -1).all(axis=1)
+            & np.isfinite(f).all(axis=1)
+            & (True if rate is None else np.isfinite(rate).reshape(k, -1).all(axis=1))
+            & np.isfinite(A).all(axis=(1, 2))
+            & (bu > -np.inf).all(axis=1)
+            & (bl < np.inf).all(axis=1)
+        )
 
         scratch = threading.local()
 
@@ -439,8 +454,11 @@ class DaqpBackend:
                 warm.valid[:] = False
             if fresh is not None:
                 warm.valid[slots[np.asarray(fresh, bool)]] = False
-            src = (np.arange(n_con) if warm.structure is None
-                   else warm.structure.shift_source(n_con - m, self.shift))  # fmt: skip
+            src = (
+                np.arange(n_con)
+                if warm.structure is None
+                else warm.structure.shift_source(n_con - m, self.shift)
+            )
             S = warm.sense[slots][:, src]
             # never start a side active that has no bound; equalities stay equalities
             S = np.where(((S == 1) & (bu < np.inf)) | ((S == 3) & (bl > -np.inf)), S, 0)
@@ -458,8 +476,9 @@ class DaqpBackend:
             for j in js:
                 t0 = time.perf_counter()
                 try:
-                    y, fval[j], flag[j], info = daqp.solve(dense_H(j), f[j], A[j], bu[j], bl[j],
-                                                           senses[j], **settings)  # fmt: skip
+                    y, fval[j], flag[j], info = daqp.solve(
+                        dense_H(j), f[j], A[j], bu[j], bl[j], senses[j], **settings
+                    )
                     Y[j], L[j] = y, info["lam"]
                     iterations[j] += int(info.get("iterations", 0))
                 except Exception:  # noqa: BLE001  failure is a value, never an exception
@@ -472,8 +491,10 @@ class DaqpBackend:
             n = min(self.threads, len(js))
             if n <= 1:
                 return solve_each(js, senses, settings)
-            futures = [_pool(self.threads).submit(solve_each, part, senses, settings)
-                       for part in np.array_split(js, n)]  # fmt: skip
+            futures = [
+                _pool(self.threads).submit(solve_each, part, senses, settings)
+                for part in np.array_split(js, n)
+            ]
             for fut in futures:
                 fut.result()
 

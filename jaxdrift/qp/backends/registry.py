@@ -79,14 +79,17 @@ def capabilities(backend) -> Capabilities:
     """The :class:`Capabilities` a backend declares, checked against the methods each
     needs (a declaration without them is refused, naming what is missing)."""
     name = getattr(backend, "name", backend)
-    caps = Capabilities(bool(getattr(backend, "takes_structure", False)),
-                        bool(getattr(backend, "lanes_on_device", False)),
-                        tuple(getattr(backend, "count_names", ())))  # fmt: skip
+    caps = Capabilities(
+        bool(getattr(backend, "takes_structure", False)),
+        bool(getattr(backend, "lanes_on_device", False)),
+        tuple(getattr(backend, "count_names", ())),
+    )
     if caps.takes_structure and not hasattr(backend, "structure"):
         raise ValueError(f"backend {name!r} declares takes_structure but has no structure")
     if caps.lanes_on_device and not callable(getattr(backend, "solve_condensed_lanes", None)):
-        raise ValueError(f"backend {name!r} declares lanes_on_device but has no "
-                         "solve_condensed_lanes")  # fmt: skip
+        raise ValueError(
+            f"backend {name!r} declares lanes_on_device but has no solve_condensed_lanes"
+        )
     return caps
 
 
@@ -114,7 +117,8 @@ def declaration(backend) -> tuple[str, str, str]:
     if runs_on == "jit":
         needs = ("jit_warm_starts", "jit_solve", "jit_fallback")
         if (form, solves) != ("condensed", "batch") or not all(
-                callable(getattr(backend, n, None)) for n in needs):  # fmt: skip
+            callable(getattr(backend, n, None)) for n in needs
+        ):
             raise ValueError(
                 f"backend {backend!r} declares runs_on='jit', which needs form='condensed', "
                 "solves='batch', jit_warm_starts, jit_solve and jit_fallback (the driver "

@@ -243,13 +243,18 @@ def _simplex(V, bb, fl, max_iter: int, warm=None):
     col2 = jnp.sum(jnp.square(V), axis=0)
     tol = SIMPLEX_TOL * (1.0 + jnp.max(jnp.abs(c)) + jnp.max(col2))
     j0 = jnp.argmin(0.5 * col2 + c).astype(jnp.int32)  # the best vertex
-    start = _Simplex(jnp.int32(0), jnp.zeros(SLOTS, jnp.int32).at[0].set(j0), sl == 0,
-                     (sl == 0).astype(f64), jnp.array(True), jnp.array(False),
-                     jnp.array(False))  # fmt: skip
+    start = _Simplex(
+        jnp.int32(0),
+        jnp.zeros(SLOTS, jnp.int32).at[0].set(j0),
+        sl == 0,
+        (sl == 0).astype(f64),
+        jnp.array(True),
+        jnp.array(False),
+        jnp.array(False),
+    )
     if warm is not None:  # not stationary on the new hull: the first step is a Newton step
         idx, used, lam, valid = warm
-        given = _Simplex(start.it, idx, used, lam, jnp.sum(used) == 1, start.done,
-                         start.overflow)  # fmt: skip
+        given = _Simplex(start.it, idx, used, lam, jnp.sum(used) == 1, start.done, start.overflow)
         start = jax.tree_util.tree_map(lambda a, b: jnp.where(valid, a, b), given, start)
 
     def gradient(s: _Simplex):
@@ -369,17 +374,26 @@ def kkt_check(qp: CondensedQP, y, row_mult, mult_rows: tuple[slice, ...] | None 
     primal = jnp.maximum(violation(Ay, lo, hi), violation(y, lb, ub))
     up, down = jnp.maximum(mu, 0.0), jnp.maximum(-mu, 0.0)
     rup, rdown = jnp.maximum(row_mult, 0.0), jnp.maximum(-row_mult, 0.0)
-    wrong = jnp.concatenate([jnp.where(jnp.isinf(ub), up, 0.0), jnp.where(jnp.isinf(lb), down, 0.0),
-                             jnp.where(jnp.isinf(hi), rup, 0.0),
-                             jnp.where(jnp.isinf(lo), rdown, 0.0)])  # fmt: skip
+    wrong = jnp.concatenate(
+        [
+            jnp.where(jnp.isinf(ub), up, 0.0),
+            jnp.where(jnp.isinf(lb), down, 0.0),
+            jnp.where(jnp.isinf(hi), rup, 0.0),
+            jnp.where(jnp.isinf(lo), rdown, 0.0),
+        ]
+    )
     scale = 1.0 + jnp.max(jnp.abs(f)) + jnp.max(jnp.abs(Hy)) + jnp.max(jnp.abs(At_nu))
     dual = jnp.max(wrong) / scale
 
     def slack(a, b):  # distance to a side, zero where it is absent
         return jnp.where(jnp.isfinite(b), jnp.abs(b - a), 0.0)
 
-    gap = (jnp.sum(up * slack(y, ub)) + jnp.sum(down * slack(y, lb))
-           + jnp.sum(rup * slack(Ay, hi)) + jnp.sum(rdown * slack(Ay, lo)))  # fmt: skip
+    gap = (
+        jnp.sum(up * slack(y, ub))
+        + jnp.sum(down * slack(y, lb))
+        + jnp.sum(rup * slack(Ay, hi))
+        + jnp.sum(rdown * slack(Ay, lo))
+    )
     return primal, dual, gap, mu, objective
 
 
@@ -403,9 +417,15 @@ class _Held(NamedTuple):
     inner_ok: jax.Array  # every inner solve converged
 
 
-def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
-              held_iter: int = HELD_ITER, skip=None,
-              layout: tuple[int, int, int] = (NX, NU, NB)) -> StructuredResult:  # fmt: skip
+def solve_one(
+    qp: CondensedQP,
+    N: int,
+    M: int,
+    max_iter: int = MAX_ITER,
+    held_iter: int = HELD_ITER,
+    skip=None,
+    layout: tuple[int, int, int] = (NX, NU, NB),
+) -> StructuredResult:
     """Solve one condensed BE-LMPC QP (no batch axis; ``H`` diagonal ``(m,)`` or dense) and
     check the solution on the full QP (module docstring). Pure JAX, static shapes.
 
@@ -495,8 +515,22 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
         lam, F, mu_s, iters, conv, warm, pi, nu_a, u = inner(s.next, s.warm + (s.it > 0,))
         nxt, done, full = decide(s.next, nu_a, u, pi)
         nu = jnp.zeros(it, f64).at[s.next[0]].add(nu_a)
-        return _Held(s.it + 1, s.next, nxt, done, full, warm, lam, F, mu_s, pi, nu, u,
-                      s.inner_it + iters, s.inner_ok & conv)  # fmt: skip
+        return _Held(
+            s.it + 1,
+            s.next,
+            nxt,
+            done,
+            full,
+            warm,
+            lam,
+            F,
+            mu_s,
+            pi,
+            nu,
+            u,
+            s.inner_it + iters,
+            s.inner_ok & conv,
+        )
 
     # the first pass, no row held, is the plain relaxed solve (the loop body is the
     # only inner solve in the graph: one copy of the simplex to compile)
@@ -504,10 +538,22 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
              jnp.zeros(HELD_SLOTS, bool))  # fmt: skip
     warm0 = (jnp.zeros(sz.slots, jnp.int32), jnp.zeros(sz.slots, bool),
              jnp.zeros(sz.slots, f64))  # fmt: skip
-    start = _Held(jnp.int32(0), slots, slots, jnp.array(False), jnp.array(False), warm0,
-                   jnp.zeros(M, f64), jnp.zeros(M, bool), jnp.zeros((), f64), jnp.zeros(nx, f64),
-                   jnp.zeros(it, f64), jnp.zeros(nz, f64), jnp.int32(0),
-                   jnp.array(True))  # fmt: skip
+    start = _Held(
+        jnp.int32(0),
+        slots,
+        slots,
+        jnp.array(False),
+        jnp.array(False),
+        warm0,
+        jnp.zeros(M, f64),
+        jnp.zeros(M, bool),
+        jnp.zeros((), f64),
+        jnp.zeros(nx, f64),
+        jnp.zeros(it, f64),
+        jnp.zeros(nz, f64),
+        jnp.int32(0),
+        jnp.array(True),
+    )
     if skip is not None:
         start = start._replace(done=jnp.asarray(skip))
     end = jax.lax.while_loop(lambda s: ~s.done & ~s.full & (s.it < held_iter), outer, start)
@@ -525,19 +571,42 @@ def solve_one(qp: CondensedQP, N: int, M: int, max_iter: int = MAX_ITER,
         qp, y, row_mult, (slice(0, it + 2 * nx + 1),)
     )
     finite = jnp.all(jnp.isfinite(y)) & jnp.isfinite(objective)
-    ok = (finite & converged & (primal <= PRIMAL_TOL) & (dual <= DUAL_TOL)
-          & (gap <= GAP_TOL * jnp.maximum(1.0, jnp.abs(objective))))  # fmt: skip
+    ok = (
+        finite
+        & converged
+        & (primal <= PRIMAL_TOL)
+        & (dual <= DUAL_TOL)
+        & (gap <= GAP_TOL * jnp.maximum(1.0, jnp.abs(objective)))
+    )
     if skip is not None:
         ok = ok & ~jnp.asarray(skip)
-    return StructuredResult(y, ok, end.inner_it, converged, primal, dual, gap, objective,
-                            row_mult, bound_mult, F, end.it, jnp.sum(end.held[1]))  # fmt: skip
+    return StructuredResult(
+        y,
+        ok,
+        end.inner_it,
+        converged,
+        primal,
+        dual,
+        gap,
+        objective,
+        row_mult,
+        bound_mult,
+        F,
+        end.it,
+        jnp.sum(end.held[1]),
+    )
 
 
 _SOLVERS: dict = {}
 
 
-def batch_solver(N: int, M: int, max_iter: int = MAX_ITER, held_iter: int = HELD_ITER,
-                 layout: tuple[int, int, int] = (NX, NU, NB)):  # fmt: skip
+def batch_solver(
+    N: int,
+    M: int,
+    max_iter: int = MAX_ITER,
+    held_iter: int = HELD_ITER,
+    layout: tuple[int, int, int] = (NX, NU, NB),
+):
     """The jitted vmap of :func:`solve_one` for sizes ``(N, M)`` and the model's ``layout``
     (``(nx, nu, nb)``): one compiled function per
     static setting (module cache), recompiled by JAX only for a new batch shape. The
@@ -545,8 +614,9 @@ def batch_solver(N: int, M: int, max_iter: int = MAX_ITER, held_iter: int = HELD
     (:func:`solve_groups`), so that an instance's bits do not depend on the batch."""
     key = (int(N), int(M), int(max_iter), int(held_iter), tuple(int(v) for v in layout))
     if key not in _SOLVERS:
-        one = functools.partial(solve_one, N=key[0], M=key[1], max_iter=key[2],
-                                held_iter=key[3], layout=key[4])  # fmt: skip
+        one = functools.partial(
+            solve_one, N=key[0], M=key[1], max_iter=key[2], held_iter=key[3], layout=key[4]
+        )
         _SOLVERS[key] = jax.jit(jax.vmap(one), compiler_options=COMPILER_OPTIONS)
     return _SOLVERS[key]
 
@@ -563,9 +633,13 @@ def _finite_lanes(qp: CondensedQP):
     :func:`_finite` judges it on the host)."""
     k = qp.f.shape[0]
     every = lambda a: jnp.all(jnp.isfinite(a).reshape(k, -1), axis=1)  # noqa: E731
-    return (every(qp.H) & every(qp.f) & every(qp.Aineq)
-            & jnp.all(jnp.concatenate([qp.ub, qp.hi], 1) > -jnp.inf, axis=1)
-            & jnp.all(jnp.concatenate([qp.lb, qp.lo], 1) < jnp.inf, axis=1))  # fmt: skip
+    return (
+        every(qp.H)
+        & every(qp.f)
+        & every(qp.Aineq)
+        & jnp.all(jnp.concatenate([qp.ub, qp.hi], 1) > -jnp.inf, axis=1)
+        & jnp.all(jnp.concatenate([qp.lb, qp.lo], 1) < jnp.inf, axis=1)
+    )
 
 
 def _joined(parts, field: str):
@@ -575,8 +649,10 @@ def _joined(parts, field: str):
     if arrays[0] is None:
         return None
     if field == "c0":
-        arrays = [jnp.broadcast_to(jnp.asarray(a, p.f.dtype), p.f.shape[:1])
-                  for a, p in zip(arrays, parts, strict=True)]  # fmt: skip
+        arrays = [
+            jnp.broadcast_to(jnp.asarray(a, p.f.dtype), p.f.shape[:1])
+            for a, p in zip(arrays, parts, strict=True)
+        ]
     return arrays[0] if len(arrays) == 1 else jnp.concatenate(arrays)
 
 
@@ -592,8 +668,9 @@ def _gather_lanes(parts, rows):
     flat = rows.reshape(-1)
     finite = _finite_lanes(qp)[flat]
     src = jnp.where(finite, flat, flat[jnp.argmax(finite)]).reshape(rows.shape)
-    groups = tuple(CondensedQP(*(None if a is None else a[src[g]] for a in qp))
-                   for g in range(rows.shape[0]))  # fmt: skip
+    groups = tuple(
+        CondensedQP(*(None if a is None else a[src[g]] for a in qp)) for g in range(rows.shape[0])
+    )
     return finite, groups
 
 
@@ -616,8 +693,7 @@ class JitWarm(NamedTuple):
     valid: jax.Array
 
 
-def _daqp_fallback(fallback: DaqpBackend, structure, qp: CondensedQP, back, fresh, sense,
-                   valid):  # fmt: skip
+def _daqp_fallback(fallback: DaqpBackend, structure, qp: CondensedQP, back, fresh, sense, valid):
     """DAQP on the lanes ``back`` of the lean batch ``qp`` (numpy), warm-started from
     ``sense``/``valid`` as ``_finish`` does it with the slot's state; returns ``(y, status,
     sense, valid)`` for every lane (zero elsewhere)."""
@@ -632,9 +708,15 @@ def _daqp_fallback(fallback: DaqpBackend, structure, qp: CondensedQP, back, fres
     return y, status, warm.sense.astype(np.int32), warm.valid.copy()
 
 
-def solve_lanes_traced(qp: CondensedQP, active, fresh, warm: JitWarm, max_iter: int = MAX_ITER,
-                       held_iter: int = HELD_ITER,
-                       structure: StageStructure | None = None):  # fmt: skip
+def solve_lanes_traced(
+    qp: CondensedQP,
+    active,
+    fresh,
+    warm: JitWarm,
+    max_iter: int = MAX_ITER,
+    held_iter: int = HELD_ITER,
+    structure: StageStructure | None = None,
+):
     """:meth:`StructuredBackend.solve_condensed_lanes` as a traceable function, for a step
     that is jitted whole (``runs_on = "jit"``), without its fallback.
 
@@ -656,8 +738,9 @@ def solve_lanes_traced(qp: CondensedQP, active, fresh, warm: JitWarm, max_iter: 
     qp = qp._replace(c0=jnp.broadcast_to(jnp.asarray(qp.c0, qp.f.dtype), (S,)))
     finite = _finite_lanes(qp)
     go = active & finite
-    one = functools.partial(solve_one, N=sizes.N, M=sizes.M, max_iter=max_iter,
-                            held_iter=held_iter, layout=sizes.layout)  # fmt: skip
+    one = functools.partial(
+        solve_one, N=sizes.N, M=sizes.M, max_iter=max_iter, held_iter=held_iter, layout=sizes.layout
+    )
     res = jax.vmap(one)(qp._replace(is_eq=None, Gx=None, gx=None), skip=~go)
     ok = res.ok & go
     # the structured active set is the lane's DAQP working set (as in _finish)
@@ -670,8 +753,12 @@ def solve_lanes_traced(qp: CondensedQP, active, fresh, warm: JitWarm, max_iter: 
     y = jnp.where(ok[:, None], res.y, 0.0)
     status = jnp.where(ok, int(QPStatus.SOLVED), -1).astype(jnp.int32)
     flagged = back & finite & (res.primal > PRIMAL_TOL)
-    counts = jnp.stack([jnp.sum(c, dtype=jnp.int32) for c in (
-        active, ok, back, flagged, back & finite & ~flagged, active & ~finite)])  # fmt: skip
+    counts = jnp.stack(
+        [
+            jnp.sum(c, dtype=jnp.int32)
+            for c in (active, ok, back, flagged, back & finite & ~flagged, active & ~finite)
+        ]
+    )
     return y, status, warm, counts, back
 
 
@@ -700,8 +787,9 @@ class StructuredWarmStarts:
     def __init__(self, n_slots: int, structure: StageStructure | None = None) -> None:
         self.n_slots = int(n_slots)
         self.daqp = WarmStarts(n_slots, structure)
-        self.counts = dict.fromkeys(("solves", "structured", "fallbacks", "flagged",
-                                     "kkt_failures", "nonfinite"), 0)  # fmt: skip
+        self.counts = dict.fromkeys(
+            ("solves", "structured", "fallbacks", "flagged", "kkt_failures", "nonfinite"), 0
+        )
         self.reason = np.zeros(self.n_slots, np.int8)
 
     def invalidate(self, slots) -> None:
@@ -719,16 +807,24 @@ def _finite(H, f, A, bu, bl) -> np.ndarray:
     """Instances without NaN and without an infinity that is not an absent bound (as
     :meth:`DaqpBackend.solve_condensed_batch` judges them)."""
     k = f.shape[0]
-    return (np.isfinite(H).reshape(k, -1).all(axis=1) & np.isfinite(f).all(axis=1)
-            & np.isfinite(A).all(axis=(1, 2)) & (bu > -np.inf).all(axis=1)
-            & (bl < np.inf).all(axis=1))  # fmt: skip
+    return (
+        np.isfinite(H).reshape(k, -1).all(axis=1)
+        & np.isfinite(f).all(axis=1)
+        & np.isfinite(A).all(axis=(1, 2))
+        & (bu > -np.inf).all(axis=1)
+        & (bl < np.inf).all(axis=1)
+    )
 
 
 def _take(qp: CondensedQP, rows) -> CondensedQP:
     """Instances ``rows`` of a batch; ``is_eq`` and ``c0`` may come without a batch axis."""
     single = {"is_eq": 1, "c0": 0}  # their ndim without a batch axis
-    return CondensedQP(**{k: a if a is None or np.ndim(a) <= single.get(k, -1)
-                          else np.asarray(a)[rows] for k, a in qp._asdict().items()})  # fmt: skip
+    return CondensedQP(
+        **{
+            k: a if a is None or np.ndim(a) <= single.get(k, -1) else np.asarray(a)[rows]
+            for k, a in qp._asdict().items()
+        }
+    )
 
 
 class StructuredBackend:
@@ -762,8 +858,14 @@ class StructuredBackend:
     lanes_on_device = True
     count_names = COUNT_NAMES
 
-    def __init__(self, max_iter: int = MAX_ITER, structure=None, held_iter: int = HELD_ITER,
-                 fused: bool = False, **daqp_options) -> None:  # fmt: skip
+    def __init__(
+        self,
+        max_iter: int = MAX_ITER,
+        structure=None,
+        held_iter: int = HELD_ITER,
+        fused: bool = False,
+        **daqp_options,
+    ) -> None:
         for name, v in (("max_iter", max_iter), ("held_iter", held_iter)):
             if int(v) < 1:
                 raise ValueError(f"StructuredBackend {name} = {v!r}; allowed: integer >= 1")
@@ -779,41 +881,48 @@ class StructuredBackend:
         return self.runs_on == "jit"
 
     def __repr__(self) -> str:
-        return (f"StructuredBackend(max_iter={self.max_iter}, held_iter={self.held_iter}, "
-                f"fused={self.fused}, fallback={self.fallback!r})")  # fmt: skip
+        return (
+            f"StructuredBackend(max_iter={self.max_iter}, held_iter={self.held_iter}, "
+            f"fused={self.fused}, fallback={self.fallback!r})"
+        )
 
-    def jit_warm_starts(self, n_slots: int, N: int, M: int,
-                        structure: StageStructure | None = None) -> JitWarm:  # fmt: skip
+    def jit_warm_starts(
+        self, n_slots: int, N: int, M: int, structure: StageStructure | None = None
+    ) -> JitWarm:
         """The fused step's initial warm starts for ``n_slots`` lanes of QPs of horizon
         ``N`` and ``M`` safe-set points, laid out as ``structure`` (None: the single-track
         model's layout); none valid, as a fresh :class:`WarmStarts`."""
-        sizes = Sizes(N, M) if structure is None else Sizes.of(structure.m, structure.n_rows,
-                                                               structure)  # fmt: skip
-        return JitWarm(jnp.zeros((n_slots, sizes.m + sizes.rows), jnp.int32),
-                       jnp.zeros(n_slots, bool))  # fmt: skip
+        sizes = (
+            Sizes(N, M) if structure is None else Sizes.of(structure.m, structure.n_rows, structure)
+        )
+        return JitWarm(
+            jnp.zeros((n_slots, sizes.m + sizes.rows), jnp.int32), jnp.zeros(n_slots, bool)
+        )
 
     def jit_solve(self, qp: CondensedQP, active, fresh, warm: JitWarm, structure=None):
         """Traceable solve of a lean batch inside the driver's fused step
         (:func:`solve_lanes_traced`); the lanes it returns as ``back`` go to
         :meth:`jit_fallback` on the host."""
-        return solve_lanes_traced(qp, active, fresh, warm, self.max_iter, self.held_iter,
-                                  structure)  # fmt: skip
+        return solve_lanes_traced(qp, active, fresh, warm, self.max_iter, self.held_iter, structure)
 
-    def jit_fallback(self, qp: CondensedQP, y, status, warm: JitWarm, back, fresh,
-                     structure=None):  # fmt: skip
+    def jit_fallback(self, qp: CondensedQP, y, status, warm: JitWarm, back, fresh, structure=None):
         """The host half of :meth:`jit_solve`: DAQP on the lanes ``back`` of the lean batch
         ``qp`` (host or device arrays), warm-started from ``warm`` as the host path does;
         returns ``(y, status, warm)`` with those lanes filled in, as numpy arrays
         (``structure``: that of the warm starts)."""
         y, status, back = np.array(y), np.array(status), np.asarray(back, bool)
         if back.any():
-            data = CondensedQP(*(None if a is None else np.asarray(a)
-                                 for a in qp._replace(Gx=None, gx=None)))  # fmt: skip
-            fy, fs, sense, valid = _daqp_fallback(self.fallback, structure, data, back,
-                                                  fresh, warm.sense, warm.valid)  # fmt: skip
+            data = CondensedQP(
+                *(None if a is None else np.asarray(a) for a in qp._replace(Gx=None, gx=None))
+            )
+            fy, fs, sense, valid = _daqp_fallback(
+                self.fallback, structure, data, back, fresh, warm.sense, warm.valid
+            )
             y[back], status[back] = fy[back], fs[back]
-            warm = JitWarm(np.where(back[:, None], sense, np.asarray(warm.sense)),
-                           np.where(back, valid, np.asarray(warm.valid)))  # fmt: skip
+            warm = JitWarm(
+                np.where(back[:, None], sense, np.asarray(warm.sense)),
+                np.where(back, valid, np.asarray(warm.valid)),
+            )
         else:
             warm = JitWarm(np.asarray(warm.sense), np.asarray(warm.valid))
         return y, status, warm
@@ -832,8 +941,9 @@ class StructuredBackend:
     def structure(self, value) -> None:
         self.fallback.structure = value
 
-    def warm_starts(self, n_slots: int, structure: StageStructure | None = None
-                    ) -> StructuredWarmStarts:  # fmt: skip
+    def warm_starts(
+        self, n_slots: int, structure: StageStructure | None = None
+    ) -> StructuredWarmStarts:
         """The per-batch state for ``n_slots`` instances (see :class:`StructuredWarmStarts`)."""
         return StructuredWarmStarts(n_slots, structure)
 
@@ -849,8 +959,9 @@ class StructuredBackend:
             return self.fallback.solve(data)
         return self.solve_condensed(cqp, data, start=start)
 
-    def solve_condensed(self, cqp: CondensedQP, data: QPData | None = None,
-                        start: float | None = None) -> QPSolution:  # fmt: skip
+    def solve_condensed(
+        self, cqp: CondensedQP, data: QPData | None = None, start: float | None = None
+    ) -> QPSolution:
         """Solve one condensed instance (no batch axis) and return the FULL ``z`` (``y``
         when ``cqp`` has no ``Gx``), as :meth:`DaqpBackend.solve_condensed`; never raises.
         ``data``: the full QP, on which the objective is then evaluated."""
@@ -882,17 +993,30 @@ class StructuredBackend:
         groups = []
         for rows in group_rows(take):
             H, f, A, lo, hi, lb, ub, c = (a[rows] for a in host)
-            groups.append(CondensedQP(H=H, f=f, Aineq=A, lo=lo, hi=hi, is_eq=None, lb=lb,
-                                      ub=ub, Gx=None, gx=None, c0=c,
-                                      rate=None if rate is None else rate[rows]))  # fmt: skip
-        res = solve_groups(batch_solver(sizes.N, sizes.M, self.max_iter, self.held_iter,
-                                        sizes.layout),
-                           groups)  # fmt: skip
+            groups.append(
+                CondensedQP(
+                    H=H,
+                    f=f,
+                    Aineq=A,
+                    lo=lo,
+                    hi=hi,
+                    is_eq=None,
+                    lb=lb,
+                    ub=ub,
+                    Gx=None,
+                    gx=None,
+                    c0=c,
+                    rate=None if rate is None else rate[rows],
+                )
+            )
+        res = solve_groups(
+            batch_solver(sizes.N, sizes.M, self.max_iter, self.held_iter, sizes.layout), groups
+        )
         return jax.tree_util.tree_map(lambda a: a[:k], res)
 
-    def solve_condensed_batch(self, cqp: CondensedQP, slots=None,
-                              warm: StructuredWarmStarts | None = None,
-                              fresh=None) -> BatchSolution:  # fmt: skip
+    def solve_condensed_batch(
+        self, cqp: CondensedQP, slots=None, warm: StructuredWarmStarts | None = None, fresh=None
+    ) -> BatchSolution:
         """Solve ``k`` condensed instances; the contract of
         :meth:`DaqpBackend.solve_condensed_batch` (lean batch: ``H (k, m)``, ``Gx = gx =
         None``; ``z`` is then ``y``); never raises.
@@ -923,11 +1047,23 @@ class StructuredBackend:
             src = np.where(finite, np.arange(k), np.flatnonzero(finite)[0])
             res = self._run(cqp, sizes, src)
         expand = None if cqp.Gx is None else (cqp.Gx, cqp.gx)
-        return self._finish(res, finite, sizes, m, A.shape[1], lambda rows: _take(cqp, rows),
-                            slots, warm, fresh, expand, start)  # fmt: skip
+        return self._finish(
+            res,
+            finite,
+            sizes,
+            m,
+            A.shape[1],
+            lambda rows: _take(cqp, rows),
+            slots,
+            warm,
+            fresh,
+            expand,
+            start,
+        )
 
-    def solve_condensed_lanes(self, qp, lanes, warm: StructuredWarmStarts | None = None,
-                              fresh=None) -> BatchSolution:  # fmt: skip
+    def solve_condensed_lanes(
+        self, qp, lanes, warm: StructuredWarmStarts | None = None, fresh=None
+    ) -> BatchSolution:
         """:meth:`solve_condensed_batch` for a batch that stays on the JAX side.
 
         ``qp`` is the lean batch of every lane as JAX arrays (what the driver's prepare
@@ -949,8 +1085,12 @@ class StructuredBackend:
         try:
             sizes = Sizes.of(m, n_rows, self._structure(warm))
         except ValueError:  # no BE-LMPC QP: the host path (DAQP alone) decides
-            host = CondensedQP(*(None if a is None else np.asarray(a) for a in jax.device_get(
-                _pick_lanes(parts, jnp.asarray(lanes)))))  # fmt: skip
+            host = CondensedQP(
+                *(
+                    None if a is None else np.asarray(a)
+                    for a in jax.device_get(_pick_lanes(parts, jnp.asarray(lanes)))
+                )
+            )
             return self.solve_condensed_batch(host, lanes, warm, fresh)
         k = len(lanes)
         finite, picked = _gather_lanes(lean, jnp.asarray(group_rows(lanes)))
@@ -960,14 +1100,41 @@ class StructuredBackend:
         res = jax.tree_util.tree_map(lambda a: a[:k], res)
 
         def fetch(back):
-            return CondensedQP(*(None if a is None else np.asarray(a) for a in jax.device_get(
-                _pick_lanes(parts, jnp.asarray(lanes[back])))))  # fmt: skip
+            return CondensedQP(
+                *(
+                    None if a is None else np.asarray(a)
+                    for a in jax.device_get(_pick_lanes(parts, jnp.asarray(lanes[back])))
+                )
+            )
 
-        return self._finish(res if finite.any() else None, finite, sizes, m, n_rows, fetch,
-                            lanes, warm, fresh, None, start)  # fmt: skip
+        return self._finish(
+            res if finite.any() else None,
+            finite,
+            sizes,
+            m,
+            n_rows,
+            fetch,
+            lanes,
+            warm,
+            fresh,
+            None,
+            start,
+        )
 
-    def _finish(self, res, finite, sizes, m: int, n_rows: int, fetch, slots, warm, fresh,
-                expand, start: float) -> BatchSolution:  # fmt: skip
+    def _finish(
+        self,
+        res,
+        finite,
+        sizes,
+        m: int,
+        n_rows: int,
+        fetch,
+        slots,
+        warm,
+        fresh,
+        expand,
+        start: float,
+    ) -> BatchSolution:
         """The batch's answer from the structured results ``res`` (host arrays; None: no
         structured solve was made): accepted solutions, DAQP on the others (``fetch(rows)``
         gives their QPs as numpy), warm starts and counters; ``expand = (Gx, gx)`` turns
@@ -983,8 +1150,9 @@ class StructuredBackend:
             Y[ok] = np.asarray(res.y)[ok]
             iterations[:] = np.where(finite, np.asarray(res.iterations), 0)
             flagged = np.asarray(res.primal) > PRIMAL_TOL
-            reason = np.where(ok, STRUCTURED, np.where(~finite, NONFINITE,
-                              np.where(flagged, FLAGGED, KKT_FAILED))).astype(np.int8)  # fmt: skip
+            reason = np.where(
+                ok, STRUCTURED, np.where(~finite, NONFINITE, np.where(flagged, FLAGGED, KKT_FAILED))
+            ).astype(np.int8)
         status = np.where(ok, int(QPStatus.SOLVED), int(QPStatus.OTHER)).astype(np.int32)
         tried = finite & (sizes is not None)  # a structured solve was made
         tries = tried.astype(np.int32)
@@ -1009,9 +1177,11 @@ class StructuredBackend:
         if back.size:
             sub = fetch(back)
             fb = self.fallback.solve_condensed_batch(
-                sub, None if not use_warm else slots[back], warm.daqp if use_warm else None,
+                sub,
+                None if not use_warm else slots[back],
+                warm.daqp if use_warm else None,
                 None if fresh is None else np.asarray(fresh, bool)[back],
-            )  # fmt: skip
+            )
             status[back] = fb.status
             iterations[back] += fb.iterations
             tries[back] += fb.tries

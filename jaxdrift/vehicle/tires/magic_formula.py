@@ -49,6 +49,7 @@ def lateral(ops, alpha, Fz, Fx, mu, c_alpha, p):
     forward = ops.cos(alpha) > 0.0
     # tan(alpha) only where it is the slip; past 90 deg the argument is its limit.
     x = B * ops.tan(ops.where(forward, alpha, 0.0))
-    phi = ops.where(forward, ops.arctan(x - p.mf_E * (x - ops.arctan(x))),
-                    ops.sign(alpha) * (ops.pi / 2.0))  # fmt: skip
+    phi = ops.where(
+        forward, ops.arctan(x - p.mf_E * (x - ops.arctan(x))), ops.sign(alpha) * (ops.pi / 2.0)
+    )
     return -D * ops.sin(C * phi)
