@@ -453,7 +453,8 @@ def _finish_run(ds, track, vp, cp, out_dir, stage, on_interrupt, n_laps) -> dict
     from jaxdrift.report.main_case import write_run_report
     from jaxdrift.storage import store
 
-    stage("minimum-time bound of this plant (cached after the first solve)")
+    if gap.enabled()[0]:  # (--no-bound: nothing is solved, and nothing is announced)
+        stage("minimum-time bound of this plant (cached after the first solve)")
     try:
         ds = gap.attach_run(ds, track, vp, cp)
     except KeyboardInterrupt:

@@ -48,3 +48,15 @@ def test_run_prints_a_plain_table_and_writes_markdown(capsys, stand_ins, tmp_pat
     md = (tmp_path / "laps.md").read_text().splitlines()
     assert md[0].startswith("| lap | time (s) | time / bound |") and "\\|beta\\|" in md[0]
     assert md[3].startswith("| 2 | 12.0500 | 1.51 | 0.00 | D |")
+
+
+def test_a_run_without_a_bound_announces_no_bound_solve(capsys, stand_ins, tmp_path, monkeypatch):
+    """--no-bound: the stages name no minimum-time solve (one was announced, then 'not
+    computed' printed after it); with the bound on, the stage is announced."""
+    monkeypatch.setenv("JAXDRIFT_BOUND", "off")  # (what --no-bound sets; restored after)
+    assert cli.main(["run", "--laps", "3", "--no-bound", "--out", str(tmp_path / "a")]) == 0
+    err = capsys.readouterr().err
+    assert "saving" in err and "minimum-time bound of this plant" not in err
+    monkeypatch.setattr("jaxdrift.bound.gap.enabled", lambda: (True, ""))  # (solve: a stand-in)
+    assert cli.main(["run", "--laps", "3", "--out", str(tmp_path / "b")]) == 0
+    assert "minimum-time bound of this plant" in capsys.readouterr().err
