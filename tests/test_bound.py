@@ -268,7 +268,7 @@ def test_cli_bound_writes_table_and_profiles(
 
 def test_multistart_reports_the_best_start_and_no_start_beats_it(stadium_coarse, bound_cache):
     from jaxdrift.bound import gap
-    from jaxdrift.bound.lap import _resampled
+    from jaxdrift.bound.lap import resampled_guess
     from jaxdrift.bound.multistart import START_TOL_S, multistart_lap, sliding_guess
     from jaxdrift.bound.ocp import BoundOptions, solve_ocp
 
@@ -291,7 +291,7 @@ def test_multistart_reports_the_best_start_and_no_start_beats_it(stadium_coarse,
     assert a["lap_time_s"] <= stadium_coarse.attrs["lap_time_s"] + START_TOL_S
     # Each start solved again on its own, outside multistart_lap, lands no lower.
     opts = BoundOptions(n_mesh=COARSE)
-    for init in (sliding_guess(trk, vp, opts), _resampled(nb, trk, opts)):
+    for init in (sliding_guess(trk, vp, opts), resampled_guess(nb, trk, opts)):
         sol = solve_ocp(trk, vp, cp, opts, init=init)
         assert sol["success"] and sol["lap_time"] >= a["lap_time_s"] - START_TOL_S
     # The sliding start slides through the corners, against the turn.

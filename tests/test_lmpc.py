@@ -81,7 +81,7 @@ def test_stored_lap_is_continuous_across_the_finish_line(setup):
     for q in np.linspace(L - 0.5, L + 0.5, 41):
         Xs, Qt = (
             np.asarray(a)
-            for a in loop._select_lap(st, lap0, q, 0.0, cp.n_ss, L, vp.model.index("psi"))
+            for a in loop.record_window(st, lap0, q, 0.0, cp.n_ss, L, vp.model.index("psi"))
         )
         start = int(np.flatnonzero(np.all(X[:, :2] == Xs[0, :2], axis=1))[0])
         assert np.array_equal(Qt, np.arange(cp.n_ss - 1, -1, -1.0))

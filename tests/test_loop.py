@@ -383,7 +383,7 @@ def test_recorded_plans_change_nothing_and_hold_what_the_controller_read(track, 
             pts = np.concatenate(
                 [
                     np.asarray(
-                        loop._select_lap(
+                        loop.record_window(
                             st,
                             jnp.int32(s),
                             sigma[a + j],

@@ -3,6 +3,7 @@ thresholds; the main run's report from a hand-built run."""
 
 import ast
 import dataclasses
+import importlib.util
 import json
 import math
 import re
@@ -462,3 +463,47 @@ def test_every_shipped_study_meets_its_reports_grid_needs(tmp_path):
     for path in specs:
         spec = load_shipped_spec(path, tmp_path)
         assert report.grid_problem(spec) is None, path.name
+
+
+def _private_crossings(path: Path) -> list[str]:
+    """Where a file uses another jaxdrift module's private name: ``from jaxdrift.m import
+    _f`` or ``m._f`` with ``m`` a jaxdrift module it imported (a name's leading underscore
+    says no other module relies on it)."""
+    tree = ast.parse(path.read_text())
+    modules, out = {}, []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            if not node.module.startswith("jaxdrift"):
+                continue
+            for alias in node.names:
+                full = f"{node.module}.{alias.name}"
+                if alias.name.startswith("_") and not alias.name.startswith("__"):
+                    out.append(f"{node.lineno}: from {node.module} import {alias.name}")
+                modules[alias.asname or alias.name] = full
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.startswith("jaxdrift"):
+                    modules[alias.asname or alias.name.split(".")[0]] = alias.name
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                and node.value.id in modules and node.attr.startswith("_")
+                and not node.attr.startswith("__")):  # fmt: skip
+            if _is_module(modules[node.value.id]):
+                out.append(f"{node.lineno}: {node.value.id}.{node.attr}")
+    return out
+
+
+def _is_module(name: str) -> bool:
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def test_no_module_uses_another_modules_private_names():
+    """A private name stays in its module: what other modules use is public (renamed when
+    it was needed elsewhere), so a change to a private helper never breaks another file."""
+    bad = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        bad += [f"{path.relative_to(PACKAGE)}:{line}" for line in _private_crossings(path)]
+    assert not bad, "\n".join(bad)

@@ -4,7 +4,7 @@ and the local safe set its terminal state was held to.
 
 The plan is stored as it was made (``plan``: lap x step x node x state). The safe set is not
 stored: it is read again from the run's own record, by the loop's own selection
-(:func:`jaxdrift.sim.loop._select_lap`) at the arc length the step read it at (``sigma_N``,
+(:func:`jaxdrift.sim.loop.record_window`) at the arc length the step read it at (``sigma_N``,
 stored), with the laps the safe set held then (the accepted laps before, newest first, as
 the lap rules keep them). The record a run file holds is the loop's record cut into laps, so
 the windows are the same samples the controller read.
@@ -104,7 +104,7 @@ def safe_set_points(ds, lap: int):
         st = SimpleNamespace(
             rec=rec, book=book, ctrl=SimpleNamespace(plan_U=plan_U), plant=SimpleNamespace(k=k)
         )
-        return loop._select_lap(st, lap_idx, sig, ps, n_ss, L, i_psi)[0]
+        return loop.record_window(st, lap_idx, sig, ps, n_ss, L, i_psi)[0]
 
     ok = np.isfinite(sigma)
     sig_in, psi_in = np.where(ok, sigma, 0.0), np.where(np.isfinite(psi), psi, 0.0)

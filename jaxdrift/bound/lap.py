@@ -38,7 +38,7 @@ def _node_forces(vp: VehicleParams, x_nodes, U, mu_nodes) -> dict:
     return {k: np.asarray(v) for k, v in out.items()}
 
 
-def _dataset(track, vp, sol: dict, rep: dict | None, key: str) -> xr.Dataset:
+def bound_dataset(track, vp, sol: dict, rep: dict | None, key: str) -> xr.Dataset:
     s, Z, U, mu = sol["s"], sol["Z"], sol["U"], sol["mu"]
     x_nodes = cartesian_states(track, s, Z)
     F = _node_forces(vp, x_nodes, U, np.concatenate([mu, mu[:1]]))
@@ -100,7 +100,7 @@ def _dataset(track, vp, sol: dict, rep: dict | None, key: str) -> xr.Dataset:
     )
 
 
-def _resampled(init: xr.Dataset, track, opts: BoundOptions) -> tuple:
+def resampled_guess(init: xr.Dataset, track, opts: BoundOptions) -> tuple:
     """A previous solution interpolated in ``s`` onto this problem's mesh."""
     s, _ = arc_length_mesh(track, opts.n_mesh, opts.min_per_segment)
     s_mid = 0.5 * (s[:-1] + s[1:])
@@ -212,7 +212,7 @@ def min_time_lap(
         ):
             hit.attrs["from_cache"] = 1
             return hit
-    start = None if init is None else _resampled(init, track, opts)
+    start = None if init is None else resampled_guess(init, track, opts)
     sol = _resumed(solve_ocp(track, vp, cp, opts, init=start), track, vp, cp, opts)
     sol["start"] = "given" if init is not None else "centreline"
     if not sol["success"] and init is None and exact:
@@ -228,13 +228,13 @@ def min_time_lap(
             cache_dir,
             check_replay=False,
         )
-        retry = solve_ocp(track, vp, cp, opts, init=_resampled(paper, track, opts))
+        retry = solve_ocp(track, vp, cp, opts, init=resampled_guess(paper, track, opts))
         retry["solve_time_s"] += sol["solve_time_s"]
         sol = {**retry, "start": "paper-model solution, after a failed centreline start"}
     rep = None
     if check_replay:
         rep = replay_solution(track, vp, sol["s"], sol["Z"], sol["U"], sol["mu"])
-    ds = _dataset(track, vp, sol, rep, key)
+    ds = bound_dataset(track, vp, sol, rep, key)
     ds.attrs["exact_kinematics"] = int(exact)
     ds.attrs["model"] = vp.model.name
     cpu_s, wall_s = solve_limits(opts.n_mesh)

@@ -45,9 +45,9 @@ import numpy as np
 import xarray as xr
 
 from jaxdrift.bound import cache as _cache
-from jaxdrift.bound.lap import _dataset, _resampled, case_key, min_time_lap
+from jaxdrift.bound.lap import bound_dataset, case_key, min_time_lap, resampled_guess
 from jaxdrift.bound.model import vehicle_constants
-from jaxdrift.bound.ocp import BoundOptions, _initial_guess, arc_length_mesh, solve_ocp
+from jaxdrift.bound.ocp import BoundOptions, arc_length_mesh, initial_guess, solve_ocp
 from jaxdrift.bound.replay import replay_solution
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.vehicle.model import VehicleModel
@@ -76,7 +76,7 @@ def sliding_guess(track, vp: VehicleParams, opts: BoundOptions, beta: float = SL
     s, kappa = arc_length_mesh(track, opts.n_mesh, opts.min_per_segment)
     s_mid = 0.5 * (s[:-1] + s[1:])
     mu_int = np.broadcast_to(np.asarray(track.friction(s_mid, c["mu"]), np.float64), kappa.shape)
-    Z, U = _initial_guess(s, kappa, c, mu_int)
+    Z, U = initial_guess(s, kappa, c, mu_int)
     turn = -np.sign(np.concatenate([kappa, kappa[:1]]))
     Z[4] = beta * turn
     Z[1] = -Z[4]  # the velocity, at psi + beta, stays along the centreline
@@ -188,7 +188,7 @@ def multistart_lap(
                     cache_dir=cache_dir,
                     check_replay=False,
                 )
-                init = _resampled(relaxed, track, opts)
+                init = resampled_guess(relaxed, track, opts)
             elif isinstance(how, VehicleParams):
                 other = min_time_lap(
                     track,
@@ -199,9 +199,9 @@ def multistart_lap(
                     cache_dir=cache_dir,
                     check_replay=False,
                 )
-                init = _resampled(other, track, opts)
+                init = resampled_guess(other, track, opts)
             else:
-                init = _resampled(how, track, opts)
+                init = resampled_guess(how, track, opts)
             sol = solve_ocp(track, vp, cp, opts, init=init, effort=START_EFFORT)
         sol["start"] = label
         sols.append(sol)
@@ -217,7 +217,7 @@ def multistart_lap(
     best = min(ok, key=lambda i: sols[i]["lap_time"]) if ok else 0
     sol = sols[best]
     rep = replay_solution(track, vp, sol["s"], sol["Z"], sol["U"], sol["mu"])
-    ds = _dataset(track, vp, sol, rep, key)
+    ds = bound_dataset(track, vp, sol, rep, key)
     times = np.array([s["lap_time"] for s in sols], np.float64)
     conv = np.sort(times[ok]) if ok else np.array([])
     ds.attrs.update(
@@ -246,7 +246,7 @@ def multistart_lap(
 
 
 def _solution_of(ds: xr.Dataset) -> dict:
-    """The ``solve_ocp`` dict of a stored solution (what ``_dataset`` needs to rebuild it)."""
+    """The ``solve_ocp`` dict of a stored solution (what ``bound_dataset`` needs to rebuild it)."""
     from jaxdrift.bound.model import SPATIAL_STATE_NAMES
 
     a = ds.attrs

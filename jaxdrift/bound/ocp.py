@@ -129,7 +129,7 @@ def arc_length_mesh(track, n_mesh: int, min_per_segment: int = 4):
     return s, np.asarray(kappa)
 
 
-def _initial_guess(s, kappa, c, mu_int):
+def initial_guess(s, kappa, c, mu_int):
     """Centreline at a constant speed that the tightest corner can about hold."""
     k_max = max(float(np.max(np.abs(kappa))), 1e-3)
     v0 = 0.8 * math.sqrt(float(np.min(mu_int)) * c["g"] / k_max)
@@ -250,7 +250,7 @@ def solve_ocp(
     w = ca.vertcat(ca.vec(Zs), ca.vec(Us))
     lbx = np.concatenate([lbz.ravel(order="F"), lbu.ravel(order="F")])
     ubx = np.concatenate([ubz.ravel(order="F"), ubu.ravel(order="F")])
-    Z0, U0 = _initial_guess(s, kappa, c, mu_int) if init is None else init
+    Z0, U0 = initial_guess(s, kappa, c, mu_int) if init is None else init
     x0 = np.concatenate([np.asarray(Z0).ravel(order="F"), np.asarray(U0).ravel(order="F")])
     x0 = np.clip(x0, lbx, ubx)
     nlp = {"x": w, "f": Zs[5, N], "g": ca.vertcat(*g)}

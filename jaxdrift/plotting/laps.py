@@ -22,7 +22,7 @@ from jaxdrift.plotting.events import lap_criterion
 from jaxdrift.plotting.explorer import plot_sideslip_path
 from jaxdrift.plotting.style import DRIFT, DRIFT_MARK, GRIP, REJECT, SHADE, THRESH
 from jaxdrift.plotting.track import critical_corner, emptiest_corner, track_outline
-from jaxdrift.plotting.trajectories import _empty_square
+from jaxdrift.plotting.trajectories import empty_square
 
 # The second lap of a pair: dark orange, apart from GRIP in hue and, dashed, in pattern.
 SECOND = "#b35806"
@@ -221,7 +221,7 @@ def plot_lap_overview(ds, track, laps=None, axes=None):
             loc="left",
             fontsize=10,
         )
-        rect, size = _empty_square(ax, pa["track"])
+        rect, size = empty_square(ax, pa["track"])
         ins = ax.inset_axes(rect if size >= 6 else emptiest_corner(ax, pa["track"]))
         plot_sideslip_path(
             track,

@@ -32,7 +32,7 @@ def max_separation(paths, n=2000):
     return float(grid[k]), float(spread[k])
 
 
-def _empty_square(ax, lines, n=28, margin=1):
+def empty_square(ax, lines, n=28, margin=1):
     """Largest square (in data units of an equal-aspect axes with fixed limits) free of
     the lines' points; returns ``[x0, y0, w, h]`` in axes fraction and its side in cells."""
     (x_lo, x_hi), (y_lo, y_hi) = ax.get_xlim(), ax.get_ylim()
@@ -94,7 +94,7 @@ def plot_final_trajectories(track, paths, labels, ax=None, title=None, zoom=None
     ax.set_xlim(np.nanmin(xy[:, 0]) - pad, np.nanmax(xy[:, 0]) + pad)
     ax.set_ylim(np.nanmin(xy[:, 1]) - pad, np.nanmax(xy[:, 1]) + pad)
     ax.set_aspect("equal", adjustable="box")
-    rect, size = _empty_square(ax, art["track"] + art["paths"])
+    rect, size = empty_square(ax, art["track"] + art["paths"])
     if size < 6:  # no room inside the drawing: the emptiest corner, overlapping a little
         rect = emptiest_corner(ax, art["paths"], w=0.34, h=0.34)
     ins = ax.inset_axes(rect)

@@ -24,12 +24,12 @@ from jaxdrift.track import load_track
 
 
 def _reach_values(spec, key, default):
-    from jaxdrift.sweep.spec import _numbers, _values
+    from jaxdrift.sweep.spec import axis_numbers, axis_values
 
     raw = spec.reachability.get(key)
     if raw is None:
         return np.asarray(default, dtype=float)
-    return np.asarray(_numbers(f"reachability.{key}", _values(f"reachability.{key}", raw)))
+    return np.asarray(axis_numbers(f"reachability.{key}", axis_values(f"reachability.{key}", raw)))
 
 
 def write(spec, ds, out: Path) -> list[Path]:

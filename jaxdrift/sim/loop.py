@@ -214,7 +214,7 @@ def road(plant: VehicleParams, track: Track, s):
 
 
 # ------------------------------------------------------------------ safe set from the record
-def _select_lap(st: LoopState, lap_idx, sigma_query, psi_query, n_ss: int, L, i_psi: int):
+def record_window(st: LoopState, lap_idx, sigma_query, psi_query, n_ss: int, L, i_psi: int):
     """Window of ``n_ss`` samples of a stored lap, read straight from the record (``i_psi``:
     the heading's position in the state)."""
     overhang = st.ctrl.plan_U.shape[0] + n_ss  # N + n_ss samples past the lap's end
@@ -268,7 +268,7 @@ def prepare(
 
     def select(sig, psi):
         parts = [
-            _select_lap(st, laps[j], sig, psi, cp.n_ss, L, i_psi) for j in range(laps.shape[0])
+            record_window(st, laps[j], sig, psi, cp.n_ss, L, i_psi) for j in range(laps.shape[0])
         ]
         return jnp.concatenate([p[0] for p in parts]), jnp.concatenate([p[1] for p in parts])
 

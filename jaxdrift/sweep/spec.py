@@ -189,7 +189,7 @@ class StudySpec:
         return sim
 
 
-def _values(key: str, raw) -> list:
+def axis_values(key: str, raw) -> list:
     """A list, or a ``{linspace|logspace = [a, b, n]}`` table, as a list of values."""
     if isinstance(raw, dict):
         if len(raw) != 1 or next(iter(raw)) not in ("linspace", "logspace"):
@@ -209,7 +209,7 @@ def _values(key: str, raw) -> list:
     return list(raw)
 
 
-def _numbers(key: str, vals: list) -> list[float]:
+def axis_numbers(key: str, vals: list) -> list[float]:
     out = []
     for v in vals:
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
@@ -224,7 +224,7 @@ def _check_params(section: str, cls, values: dict, allowed) -> None:
             raise SpecError(f"[{section}] unknown key {k!r}; allowed: {', '.join(allowed)}")
     try:
         for k, v in values.items():
-            cls(**{k: np.asarray(_numbers(f"{section}.{k}", _values(f"{section}.{k}", v)))})
+            cls(**{k: np.asarray(axis_numbers(f"{section}.{k}", axis_values(f"{section}.{k}", v)))})
     except ValueError as err:
         if isinstance(err, SpecError):
             raise
@@ -240,7 +240,7 @@ def _reachability(raw) -> dict:
         if k not in _REACH:
             raise SpecError(f"[reachability] unknown key {k!r}; allowed: {', '.join(_REACH)}")
         what, unit = _REACH[k]
-        vals = _numbers(f"reachability.{k}", _values(f"reachability.{k}", v))
+        vals = axis_numbers(f"reachability.{k}", axis_values(f"reachability.{k}", v))
         if any(x <= 0 for x in vals):
             raise SpecError(f"reachability.{k}: values must be positive ({unit or 'friction'})")
         if what == "one" and len(vals) != 1:
@@ -417,7 +417,7 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
             parse_axis(k)
         except AxisError as err:
             raise SpecError(f"[sweep] unknown key {k!r} ({err})") from None
-        raw_vals = _values(f"sweep.{k}", raw)
+        raw_vals = axis_values(f"sweep.{k}", raw)
         if k == "track" and base_dir is not None:  # files relative to the spec, like `track`
             raw_vals = [
                 v
@@ -477,7 +477,7 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         for k, v in values.items():
             if k not in _DETECTOR:
                 raise SpecError(f"[{section}] unknown key {k!r}; allowed: {', '.join(_DETECTOR)}")
-            vals = _numbers(f"{section}.{k}", _values(f"{section}.{k}", v))
+            vals = axis_numbers(f"{section}.{k}", axis_values(f"{section}.{k}", v))
             if section == "detector" and len(vals) != 1:
                 raise SpecError(f"detector.{k}: expected one number")
             lo, hi = {"beta_th_deg": (0, 90), "r_th": (0, 50), "rho_th": (0, 2), "t_d": (0, 10)}[k]
@@ -511,8 +511,8 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         controller=sections["controller"],
         model=sections["model"],
         model_friction=model_friction,
-        detector={k: _numbers(k, _values(k, v))[0] for k, v in detector.items()},
-        thresholds={k: _numbers(k, _values(k, v)) for k, v in thresholds.items()},
+        detector={k: axis_numbers(k, axis_values(k, v))[0] for k, v in detector.items()},
+        thresholds={k: axis_numbers(k, axis_values(k, v)) for k, v in thresholds.items()},
         reachability=reach,
         bound=bound,
         workers=workers,

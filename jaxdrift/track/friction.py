@@ -27,7 +27,7 @@ import numpy as np
 _S_TOL = 1e-6
 
 
-def _finite_floats(label: str, values) -> np.ndarray:
+def finite_floats(label: str, values) -> np.ndarray:
     try:
         arr = np.asarray(values, dtype=np.float64)
     except (TypeError, ValueError):
@@ -38,7 +38,7 @@ def _finite_floats(label: str, values) -> np.ndarray:
 
 
 def _arc_length(label: str, value, L: float) -> float:
-    s = float(_finite_floats(label, value))
+    s = float(finite_floats(label, value))
     if not -_S_TOL <= s <= L + _S_TOL:
         raise ValueError(f"{label} = {s!r} m is outside the lap [0, {L:.9g}] m")
     return L if s >= L - _S_TOL else max(s, 0.0)
@@ -50,7 +50,7 @@ MU_MAX = 3.0
 
 
 def _friction(label: str, value) -> np.ndarray:
-    mu = _finite_floats(label, value)
+    mu = finite_floats(label, value)
     if np.any(mu <= 0.0):
         raise ValueError(f"{label} = {value!r} must be positive")
     if np.any(mu > MU_MAX):
@@ -93,7 +93,7 @@ def validate_knots(s, values: dict, L: float, label: str):
     repeat the values at ``s = 0`` when both are given (and is moved to ``0`` otherwise).
     Returns ``(s, {name: values})``.
     """
-    s = np.atleast_1d(_finite_floats(f"{label}.s", s))
+    s = np.atleast_1d(finite_floats(f"{label}.s", s))
     vals = {k: np.atleast_1d(check(f"{label}.{k}", v)) for k, (v, check) in values.items()}
     if s.ndim != 1 or s.size == 0 or any(v.ndim != 1 or v.size != s.size for v in vals.values()):
         names = " and ".join(f"{label}.{k}" for k in ("s", *vals))

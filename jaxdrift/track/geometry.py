@@ -51,7 +51,7 @@ def _chord(ds, kappa):
     return ds * jnp.sinc(half_turn / jnp.pi), half_turn
 
 
-def _segment_start_poses(lengths: np.ndarray, kappas: np.ndarray):
+def segment_start_poses(lengths: np.ndarray, kappas: np.ndarray):
     """Start pose of every segment and the end pose of the loop (float64 numpy).
 
     Returns ``(x0, y0, theta0, s0)`` of shape ``(S,)`` each and ``(x_end, y_end,
@@ -207,7 +207,7 @@ class Track(eqx.Module):
                 "a path that is not a closed loop"
             )
 
-        (x0, y0, th0, s0), (x_end, y_end, th_end, total) = _segment_start_poses(ell, kap)
+        (x0, y0, th0, s0), (x_end, y_end, th_end, total) = segment_start_poses(ell, kap)
         pos_err = math.hypot(x_end, y_end)
         head_err = abs(th_end - _TWO_PI * round(th_end / _TWO_PI))
         if pos_err > closure_tol or head_err > closure_tol:

@@ -159,11 +159,11 @@ def _closing_correction(lengths, kappas, turn: float, tol: float = 1e-11, iters:
     """Smallest change of ``kappas`` (least squares, weighted by length) that closes the loop:
     end point at the origin and total heading ``turn``. Gauss-Newton on the three closure
     residuals; the pose of a piece is its exact closed form (the one Track uses)."""
-    from jaxdrift.track.geometry import _segment_start_poses
+    from jaxdrift.track.geometry import segment_start_poses
 
     k = kappas.copy()
     for _ in range(iters):
-        (x0, y0, th0, _), (xe, ye, the, _) = _segment_start_poses(lengths, k)
+        (x0, y0, th0, _), (xe, ye, the, _) = segment_start_poses(lengths, k)
         r = np.array([xe, ye, the - turn])
         if np.max(np.abs(r)) < tol:
             return k

@@ -26,7 +26,7 @@ WIDTH_MAX = 50.0
 
 
 def _half_width(label: str, value) -> np.ndarray:
-    w = _fr._finite_floats(label, value)
+    w = _fr.finite_floats(label, value)
     if np.any(w <= 0.0) or np.any(w > WIDTH_MAX):
         raise ValueError(
             f"{label} = {np.asarray(value).tolist()!r}; allowed: half-widths in "

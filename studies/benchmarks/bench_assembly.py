@@ -125,7 +125,7 @@ def rows(B: int, track) -> list[tuple[str, float]]:
     def select(st, cp):
         laps = loop.stored_laps(st.book)
         parts = [
-            loop._select_lap(st, laps[j], 3.0, 0.1, cp.n_ss, tr.length)
+            loop.record_window(st, laps[j], 3.0, 0.1, cp.n_ss, tr.length)
             for j in range(laps.shape[0])
         ]
         return jnp.concatenate([p[0] for p in parts]), jnp.concatenate([p[1] for p in parts])

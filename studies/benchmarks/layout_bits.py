@@ -404,7 +404,7 @@ def families(states, params, backends=("daqp", "clarabel", "structured", "struct
             laps = loop.stored_laps(s.book)
             sig = s.plant.s_unw - s.book.lap.astype(jnp.float64) * L + 1.0
             parts = [
-                loop._select_lap(s, laps[j], sig, 0.3, c.n_ss, L) for j in range(laps.shape[0])
+                loop.record_window(s, laps[j], sig, 0.3, c.n_ss, L) for j in range(laps.shape[0])
             ]
             return parts
 
