@@ -23,6 +23,7 @@ extensions = [
     "sphinx.ext.napoleon",
     "sphinx.ext.viewcode",
     "reference_blocks",
+    "measured",
 ]
 # the paired .ipynb Jupyter writes beside each script (git ignores them) would be a second
 # copy of the same page
@@ -30,6 +31,8 @@ exclude_patterns = [
     "_build",
     "conf.py",
     "reference_blocks.py",
+    "measured.py",
+    "browser_check.py",
     "__pycache__",
     "notebooks/*.ipynb",
     "notebooks/.ipynb_checkpoints",

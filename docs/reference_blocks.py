@@ -14,6 +14,8 @@ import dataclasses
 import math
 import os
 import re
+import shlex
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -178,6 +180,80 @@ def schema_reference() -> str:
 
 BLOCKS = {"cli": cli_reference, "spec_keys": spec_reference, "schema": schema_reference}
 
+# <!-- jaxdrift:benchmark SCRIPT [table=N] [args="..."] -->: one table a benchmark printed,
+# from every recorded run of it (studies/benchmarks/record.py)
+BENCH_MARKER = re.compile(r"^<!-- jaxdrift:benchmark (.+?) -->$", re.MULTILINE)
+BENCH_DIR = ROOT / "studies" / "benchmarks"
+
+
+def _bench_options(text: str, where: str) -> tuple[str, dict]:
+    words = shlex.split(text)
+    script, opts = words[0], {"table": "1", "args": None}
+    for word in words[1:]:
+        key, sep, value = word.partition("=")
+        if not sep or key not in opts:
+            raise ValueError(
+                f'{where}: benchmark marker option {word!r}; allowed: table=N, args="..."'
+            )
+        opts[key] = value
+    if not opts["table"].isdigit() or int(opts["table"]) < 1:
+        raise ValueError(
+            f"{where}: benchmark marker table={opts['table']}; allowed: an integer >= 1"
+        )
+    return script, opts
+
+
+def _machine(m: dict) -> str:
+    cpu = re.sub(r"\s+", " ", str(m.get("cpu", "?"))).replace("(R)", "").replace("(TM)", "")
+    cpu = re.sub(r" (CPU|Processor)\b", "", cpu).split(" @ ")[0]
+    return f"{cpu}, {m.get('cores', '?')} cores"
+
+
+def benchmark_table(text: str, where: str = "", records_dir: Path | None = None) -> str:
+    """The table ``table=N`` (1-based) of every recorded run of a benchmark script, newest
+    first, each row with the run's date, commit, machine and load; runs whose table has
+    another header get a table of their own. No recorded run is an error: the page would
+    show nothing measured."""
+    if str(BENCH_DIR) not in sys.path:
+        sys.path.insert(0, str(BENCH_DIR))
+    import record as bench_record
+
+    script, opts = _bench_options(text, where)
+    records = bench_record.load(script, records_dir or bench_record.RECORDS)
+    if opts["args"] is not None:
+        want = shlex.split(opts["args"])
+        records = [r for r in records if r["args"] == want]
+    n = int(opts["table"])
+    picked = [(r, r["tables"][n - 1]) for r in records if len(r["tables"]) >= n]
+    if not picked:
+        args = f" with args {opts['args']!r}" if opts["args"] is not None else ""
+        how = f"python studies/benchmarks/record.py {Path(script).stem}.py {opts['args'] or ''}"
+        raise ValueError(
+            f"{where}: no recorded run of {script}{args} printed a table {n}; "
+            f"record one with {how.rstrip()}"
+        )
+    groups: dict[tuple, list] = {}
+    for rec, table in reversed(picked):  # newest first
+        groups.setdefault(tuple(table["header"]), []).append((rec, table))
+    out = []
+    for header, runs in groups.items():
+        caption = runs[0][1]["caption"]
+        if caption and not caption.startswith("|"):
+            out += [f"*{caption.strip('*')}* (the latest run's line above its table)", ""]
+        rows = []
+        for rec, table in runs:
+            sha = rec.get("commit") or "?"
+            if rec.get("dirty"):
+                sha += "+"
+            load = f"{rec['load_mean']:.1f} (max {rec['load_max']:.1f})"
+            cmd = " ".join([Path(rec["script"]).stem, *rec["args"]])
+            for row in table["rows"]:
+                rows.append(
+                    (rec["date"][:10], f"`{sha}`", _machine(rec["machine"]), load, f"`{cmd}`", *row)
+                )
+        out += [_table(("date", "commit", "machine", "load", "run", *header), rows), ""]
+    return "\n".join(out)
+
 
 def fill_blocks(text: str, where: str = "") -> str:
     """``text`` with every marker replaced by its generated block."""
@@ -188,7 +264,8 @@ def fill_blocks(text: str, where: str = "") -> str:
             raise ValueError(f"{where}: unknown block {name!r}; known: {', '.join(sorted(BLOCKS))}")
         return BLOCKS[name]()
 
-    return MARKER.sub(fill, text)
+    text = MARKER.sub(fill, text)
+    return BENCH_MARKER.sub(lambda m: benchmark_table(m.group(1), where), text)
 
 
 def _source_read(app, docname, source):

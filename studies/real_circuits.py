@@ -291,6 +291,7 @@ def report(results: Path, figure: Path) -> None:
         j = int(np.nanargmax(demand))
         a, _, r = c["corners"][j]
         print(f"| {c['name']} | {a:.0f} | {kind_of(r)} | {r:.2f} | {demand[j]:.3f} |")
+    write_cells(results.parent / "real_circuits_cells.csv", circuits, mus, top)
     print(
         "\n| circuit | mu | lap 3 / last lap [s] | peak speed, last lap [m/s] | max abs(beta) "
         "[deg] | peak rear demand, last lap | first lap in the drift set |"
@@ -305,6 +306,38 @@ def report(results: Path, figure: Path) -> None:
                 f"{row['beta']:.1f} | {np.nanmax(row['demand']):.3f} | "
                 f"{row['in_set'] or '-'} |"
             )
+
+
+def write_cells(path: Path, circuits: list[dict], mus: list[float], top: float) -> None:
+    """The report's figures per circuit and friction as a table (the findings page quotes
+    it through the stored outputs): first drift lap and its corner, lap 3 and last lap,
+    last-lap peak speed, largest sideslip, last-lap peak rear demand, and the circuit's
+    demand D at the top friction with the corner that sets it."""
+    import csv
+
+    with path.open("w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(["circuit", "length_m", "mu", "first_drift_lap", "drift_corner",
+                    "drift_corner_r_m", "drift_corner_s_m", "lap3_s", "last_lap_s",
+                    "last_over_lap3", "v_max_last_mps", "max_abs_beta_deg", "demand_last",
+                    "D_top", "demand_ratio", "D_corner", "D_corner_r_m", "D_corner_s_m",
+                    "first_in_drift_set"])  # fmt: skip
+        for c in circuits:
+            d_top = np.asarray(c["mu"][top]["demand"], float)
+            j = int(np.nanargmax(d_top))
+            a_top, _, r_top = c["corners"][j]
+            for m in mus:
+                row = c["mu"][m]
+                t = np.asarray(row["lap_time"], float)
+                dc = row.get("drift_corner")
+                w.writerow([c["name"], f"{c['length']:.1f}", f"{m:g}", row["first"] or "",
+                            kind_of(dc[2]) if dc else "", f"{dc[2]:.2f}" if dc else "",
+                            f"{dc[0]:.1f}" if dc else "", f"{t[2]:.4f}", f"{t[-1]:.4f}",
+                            f"{t[-1] / t[2]:.4f}", f"{row['v_max']:.4f}", f"{row['beta']:.3f}",
+                            f"{np.nanmax(row['demand']):.4f}", f"{d_top[j]:.4f}",
+                            f"{d_top[j] / m:.4f}", kind_of(r_top), f"{r_top:.2f}",
+                            f"{a_top:.1f}", row["in_set"] or ""])  # fmt: skip
+    print(f"wrote {path}")
 
 
 def demand(results: Path) -> None:

@@ -1,0 +1,121 @@
+"""The numbers the docs quote are read from what was measured: findings pages from the
+studies' stored outputs (docs/measured.py), the benchmarks page from the tables the
+benchmark scripts printed (studies/benchmarks/record.py, rendered by reference_blocks)."""
+
+import json
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT / "docs"), str(ROOT / "studies" / "benchmarks")]
+
+import measured  # noqa: E402
+import record  # noqa: E402
+import reference_blocks  # noqa: E402
+
+CELLS = "circuit,mu,first_drift_lap,v_max\nalpha,0.4,5,3.034\nalpha,0.8,,3.066\nbeta,0.4,9,2.95\n"
+
+
+@pytest.fixture
+def outputs(tmp_path):
+    (tmp_path / "study").mkdir()
+    (tmp_path / "study" / "cells.csv").write_text(CELLS)
+    (tmp_path / "study" / "run_record.json").write_text(json.dumps({"wall_time_s": 886.7}))
+    return tmp_path
+
+
+def test_a_quoted_number_must_be_what_the_stored_output_says(outputs):
+    def check(text):
+        return measured.check(text, outputs)
+
+    assert check("study/cells.csv[circuit=alpha, mu=0.4].first_drift_lap = 5") == "5"
+    assert check("study/cells.csv[circuit=alpha, mu=0.8].first_drift_lap = -") == "-"
+    assert check("max study/cells.csv.v_max = 3.07") == "3.07"  # 3.066 at two decimals
+    assert check("min study/cells.csv[circuit=alpha].v_max = 3.0") == "3.0"
+    assert check("count study/cells.csv[first_drift_lap!=] = 2") == "2"
+    assert check("count study/cells.csv[first_drift_lap=] = 1") == "1"
+    assert check("study/run_record.json.wall_time_s = 887") == "887"
+    for wrong, why in (
+        ("study/cells.csv[circuit=alpha, mu=0.4].first_drift_lap = 6", "says '5'"),
+        ("max study/cells.csv.v_max = 3.06", "says 3.066"),  # a stale last digit
+        ("study/cells.csv[circuit=alpha, mu=0.8].first_drift_lap = 5", "says ''"),
+        ("study/cells.csv[circuit=alpha].first_drift_lap = 5", "pick 2 rows"),
+        ("study/cells.csv[track=alpha].v_max = 3", "no column 'track'"),
+        ("median study/cells.csv.v_max = 3", "aggregate 'median'"),
+        ("study/missing.csv.v_max = 3", "no stored output"),
+        ("study/cells.csv.v_max 3", "write [AGGREGATE ]"),
+    ):
+        with pytest.raises(measured.MeasuredError, match=re.escape(why)):
+            check(wrong)
+
+
+def test_every_measured_number_on_the_pages_agrees_with_its_stored_output():
+    """The strict build fails on any of them too; this names every failure at once."""
+    failures, seen = [], 0
+    for page in sorted((ROOT / "docs").rglob("*.md")):
+        for text in re.findall(r"\{measured\}`([^`]*)`", page.read_text()):
+            seen += 1
+            try:
+                measured.check(text)
+            except measured.MeasuredError as err:
+                failures.append(f"{page.relative_to(ROOT)}: {err}")
+    assert seen >= 40, seen  # the findings pages quote their stored outputs
+    assert not failures, "\n".join(failures)
+
+
+def test_record_reads_the_tables_a_benchmark_prints():
+    text = (
+        "50 QPs, n = 269\n\n| backend | median ms | note |\n|---|---:|---|\n"
+        "| clarabel | 3.9 | a \\| b |\n| daqp | 0.28 |\nnot a row\n\n"
+        "second\n| B | ms |\n| :--- | ---: |\n| 64 | 0.117 |\n"
+    )
+    got = record.tables(text)
+    assert [t["caption"] for t in got] == ["50 QPs, n = 269", "second"]
+    assert got[0]["header"] == ["backend", "median ms", "note"]
+    assert got[0]["rows"] == [["clarabel", "3.9", "a | b"], ["daqp", "0.28", ""]]
+    assert got[1]["rows"] == [["64", "0.117"]]
+    assert record.tables("| a | b |\nno rule line\n") == []
+
+
+def _write_record(path, date, load, rows, args=(), header=("B", "ms")):
+    rec = {
+        "script": "bench_x.py",
+        "args": list(args),
+        "date": date,
+        "wall_s": 1.0,
+        "commit": "abc1234",
+        "dirty": False,
+        "machine": {"cpu": "Intel(R) Xeon(R) CPU @ 2.10GHz", "cores": 2},
+        "load_start": load,
+        "load_mean": load,
+        "load_max": load + 0.5,
+        "load_end": load,
+        "tables": [{"caption": "per step", "header": list(header), "rows": rows}],
+    }
+    with path.open("a") as f:
+        f.write(json.dumps(rec) + "\n")
+
+
+def test_the_benchmark_table_is_every_recorded_run_with_its_date_machine_and_load(tmp_path):
+    f = tmp_path / "bench_x.jsonl"
+    _write_record(f, "2026-12-20T10:00:00Z", 0.4, [["64", "0.20"]])
+    _write_record(f, "2026-12-25T10:00:00Z", 2.6, [["64", "0.12"]], args=["--quick"])
+    text = reference_blocks.benchmark_table("bench_x.py", "page", tmp_path)
+    lines = [line for line in text.splitlines() if line.startswith("| 2026")]
+    assert len(lines) == 2 and lines[0].startswith("| 2026-12-25")  # newest first
+    assert "Intel Xeon @" not in text and "Intel Xeon, 2 cores" in text
+    assert "2.6 (max 3.1)" in lines[0] and "`bench_x --quick`" in lines[0]
+    only = reference_blocks.benchmark_table('bench_x table=1 args="--quick"', "page", tmp_path)
+    assert "0.12" in only and "0.20" not in only
+    with pytest.raises(ValueError, match="printed a table 2"):
+        reference_blocks.benchmark_table("bench_x table=2", "page", tmp_path)
+    with pytest.raises(ValueError, match="no recorded run of bench_y"):
+        reference_blocks.benchmark_table("bench_y", "page", tmp_path)
+    with pytest.raises(ValueError, match="allowed: table=N"):
+        reference_blocks.benchmark_table("bench_x rows=3", "page", tmp_path)
+    # a script whose table changed shape gets a second table, not a mixed one
+    _write_record(f, "2026-12-26T10:00:00Z", 0.1, [["64", "0.1", "3x"]], header=("B", "ms", "x"))
+    assert reference_blocks.benchmark_table("bench_x", "page", tmp_path).count("| date |") == 2
