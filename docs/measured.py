@@ -87,16 +87,8 @@ def agrees(stored, quoted: str) -> bool:
     return f"{value:.{digits}f}" == f"{want:.{digits}f}"
 
 
-def look_up(text: str, outputs: Path = OUTPUTS):
-    """The stored value a role's text names, and the text the page quotes."""
-    m = PATTERN.match(text)
-    if not m:
-        raise MeasuredError(
-            f"{text!r}: write [AGGREGATE ]STUDY/FILE[column=value, ...].COLUMN = QUOTED"
-        )
-    agg, file, filters, column, quoted = m.group("agg", "file", "filters", "column", "quoted")
-    if agg is not None and agg not in AGGREGATES:
-        raise MeasuredError(f"{text!r}: aggregate {agg!r}; allowed: {', '.join(AGGREGATES)}")
+def _pick(file: str, filters: str | None, text: str, outputs: Path) -> list[dict]:
+    """The rows of a stored output that the filters keep."""
     path = outputs / file
     if not path.is_file():
         shown = path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
@@ -113,6 +105,20 @@ def look_up(text: str, outputs: Path = OUTPUTS):
                     f"{text!r}: {file} has no column {key!r}; it has {', '.join(rows[0])}"
                 )
             rows = [r for r in rows if _matches(str(r.get(key, "")), want, key) != negate]
+    return rows
+
+
+def look_up(text: str, outputs: Path = OUTPUTS):
+    """The stored value a role's text names, and the text the page quotes."""
+    m = PATTERN.match(text)
+    if not m:
+        raise MeasuredError(
+            f"{text!r}: write [AGGREGATE ]STUDY/FILE[column=value, ...].COLUMN = QUOTED"
+        )
+    agg, file, filters, column, quoted = m.group("agg", "file", "filters", "column", "quoted")
+    if agg is not None and agg not in AGGREGATES:
+        raise MeasuredError(f"{text!r}: aggregate {agg!r}; allowed: {', '.join(AGGREGATES)}")
+    rows = _pick(file, filters, text, outputs)
     if agg == "count":
         return len(rows), quoted
     if column is None:
@@ -146,6 +152,54 @@ def check(text: str, outputs: Path = OUTPUTS) -> str:
     return quoted
 
 
+# <!-- jaxdrift:table STUDY/FILE[filters] columns=a,b,c --> on a line of its own: the
+# stored rows themselves as a table, for a page that shows a whole table of a study
+TABLE_MARKER = re.compile(r"^<!-- jaxdrift:table (.+?) -->$", re.MULTILINE)
+
+
+def _shown(value: str) -> str:
+    x = _number(value)
+    if x is None:
+        return value if value.strip() else "-"
+    if len(value.strip()) <= 5:  # as the study wrote it: 0.6, 12, 38.0
+        return value.strip()
+    return f"{x:.3f}" if abs(x) < 100 else f"{x:.1f}"
+
+
+def stored_table(text: str, outputs: Path = OUTPUTS) -> str:
+    """A Markdown table of a stored output's rows (picked by the role's filters) and
+    columns (``columns=a,b,c``, every column if left out); longer numbers to 3 decimals."""
+    spec, _, opts = text.partition(" columns=")
+    m = re.match(r"^\s*(?P<file>[^\s\[]+?\.(?:csv|json))(?:\[(?P<filters>[^\]]*)\])?\s*$", spec)
+    if not m:
+        raise MeasuredError(f"{text!r}: write STUDY/FILE[column=value, ...] columns=a,b,c")
+    rows = _pick(m.group("file"), m.group("filters"), text, outputs)
+    if not rows:
+        raise MeasuredError(f"{text!r}: the filters pick no row")
+    columns = [c.strip() for c in opts.split(",")] if opts.strip() else list(rows[0])
+    for c in columns:
+        if c not in rows[0]:
+            raise MeasuredError(f"{text!r}: {m.group('file')} has no column {c!r}")
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for r in rows:
+        lines.append("| " + " | ".join(_shown(str(r[c])) for c in columns) + " |")
+    return "\n".join(lines)
+
+
+def fill_tables(text: str, where: str = "", outputs: Path = OUTPUTS) -> str:
+    def fill(match: re.Match) -> str:
+        try:
+            return stored_table(match.group(1), outputs)
+        except MeasuredError as err:
+            raise MeasuredError(f"{where}: {err}") from None
+
+    return TABLE_MARKER.sub(fill, text)
+
+
+def _source_read(app, docname, source):
+    source[0] = fill_tables(source[0], docname)
+
+
 def measured_role(name, rawtext, text, lineno, inliner, options=None, content=None):
     from docutils import nodes
 
@@ -159,4 +213,5 @@ def measured_role(name, rawtext, text, lineno, inliner, options=None, content=No
 
 def setup(app):
     app.add_role("measured", measured_role)
+    app.connect("source-read", _source_read)
     return {"parallel_read_safe": True, "parallel_write_safe": True}

@@ -119,3 +119,21 @@ def test_the_benchmark_table_is_every_recorded_run_with_its_date_machine_and_loa
     # a script whose table changed shape gets a second table, not a mixed one
     _write_record(f, "2026-12-26T10:00:00Z", 0.1, [["64", "0.1", "3x"]], header=("B", "ms", "x"))
     assert reference_blocks.benchmark_table("bench_x", "page", tmp_path).count("| date |") == 2
+
+
+def test_a_stored_table_is_the_stored_rows(outputs):
+    text = measured.stored_table(
+        "study/cells.csv[circuit=alpha] columns=mu,first_drift_lap,v_max", outputs
+    )
+    assert text.splitlines() == [
+        "| mu | first_drift_lap | v_max |",
+        "|---|---|---|",
+        "| 0.4 | 5 | 3.034 |",
+        "| 0.8 | - | 3.066 |",
+    ]
+    page = "a\n<!-- jaxdrift:table study/cells.csv[circuit=beta] columns=v_max -->\nb\n"
+    assert measured.fill_tables(page, "p", outputs) == "a\n| v_max |\n|---|\n| 2.95 |\nb\n"
+    with pytest.raises(measured.MeasuredError, match="no column 'speed'"):
+        measured.stored_table("study/cells.csv columns=speed", outputs)
+    with pytest.raises(measured.MeasuredError, match="pick no row"):
+        measured.stored_table("study/cells.csv[circuit=gamma]", outputs)
