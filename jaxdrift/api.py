@@ -534,7 +534,7 @@ def study(
     ``<output>/failed.json``) and no report is written, as on the command line.
     """
     from jaxdrift import commands, jobs
-    from jaxdrift.sweep.executors import TLSFiles
+    from jaxdrift.sweep.scheduler_checks import TLSFiles
     from jaxdrift.sweep.spec import load_spec, parse_spec
 
     bound, yes, recompute = _flag("bound", bound), _flag("yes", yes), _flag("recompute", recompute)

@@ -554,7 +554,7 @@ def _cmd_sweep(args) -> int:
         data["slots"] = args.slots
     if args.replicates > 1:  # 1 is one run per cell, the spec's default (no replicate dim)
         data["replicates"] = args.replicates
-    from jaxdrift.sweep.executors import TLSFiles
+    from jaxdrift.sweep.scheduler_checks import TLSFiles
     from jaxdrift.sweep.spec import parse_spec
     from jaxdrift.track import load_track
 
@@ -569,7 +569,7 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_study(args) -> int:
-    from jaxdrift.sweep.executors import TLSFiles
+    from jaxdrift.sweep.scheduler_checks import TLSFiles
     from jaxdrift.sweep.spec import load_spec
 
     with checking():
@@ -611,7 +611,7 @@ def _run_spec(spec, args, cmd: str, executor) -> int:
     from jaxdrift.jobs import run_study
     from jaxdrift.report.progress import LapProgress
     from jaxdrift.storage.lock import FolderInUse
-    from jaxdrift.sweep.executors import SchedulerError
+    from jaxdrift.sweep.scheduler_checks import SchedulerError
     from jaxdrift.sweep.spec import SpecError
 
     # Counted in instance-laps, inside the chunks in flight (jaxdrift.sweep.progress), whose

@@ -269,8 +269,9 @@ def preflight(spec, args, tls, out_option: str):
     from jaxdrift.params import ControllerParams
     from jaxdrift.sweep import calibration
     from jaxdrift.sweep.axes import parse_axis
-    from jaxdrift.sweep.executors import make_executor, parse_scheduler
+    from jaxdrift.sweep.executors import make_executor
     from jaxdrift.sweep.run import default_workers, env_workers
+    from jaxdrift.sweep.scheduler_checks import parse_scheduler
     from jaxdrift.sweep.study_parts import default_chunk_size
     from jaxdrift.sweep.worker import default_cache_dir
     from jaxdrift.track import load_track

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from jaxdrift import cli
-from jaxdrift.sweep import executors
+from jaxdrift.sweep import executors, scheduler_checks
 from jaxdrift.sweep.executors import (
     WORKER_CONFIG,
     DaskExecutor,
@@ -460,7 +460,8 @@ def test_an_http_server_on_the_port_is_refused_in_time(tls_cluster, capsys, no_c
     # without a deadline on the whole exchange, each waits for the other forever.
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
     threading.Thread(target=server.serve_forever, daemon=True).start()
-    monkeypatch.setattr(executors, "CONNECT_TIMEOUT_S", 1.0)
+    # the probe (check_scheduler) reads its timeout where it is defined
+    monkeypatch.setattr(scheduler_checks, "CONNECT_TIMEOUT_S", 1.0)
     address = f"tcp://127.0.0.1:{server.server_address[1]}"
     t0 = time.perf_counter()
     try:

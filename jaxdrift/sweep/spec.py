@@ -52,7 +52,7 @@ from jaxdrift.sweep.axes import (
     check_values,
     parse_axis,
 )
-from jaxdrift.sweep.executors import SchedulerError, parse_scheduler
+from jaxdrift.sweep.scheduler_checks import SchedulerError, parse_scheduler
 from jaxdrift.track import NAMED_TRACKS
 
 KINDS = ("friction_sweep", "method_ablation", "detector_sensitivity", "mu_grid", "reachability",
@@ -100,7 +100,7 @@ class StudySpec:
     bound: bool | str = "auto"
     chunk_size: int | None = None  # None: two chunks or more, <= 16 instances each
     # Where it runs (not part of what is computed, so not compared on resume):
-    scheduler: str | None = None  # see jaxdrift.sweep.executors.parse_scheduler
+    scheduler: str | None = None  # see jaxdrift.sweep.scheduler_checks.parse_scheduler
     workers: int | None = None  # local processes (default: one per core)
     retries: int = 2  # further tries of a chunk whose worker died or that raised
     tls_ca_file: str | None = None  # a tls:// scheduler's CA, this client's cert and key

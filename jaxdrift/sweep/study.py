@@ -41,7 +41,7 @@ import numpy as np
 
 from jaxdrift.storage import lock, store
 from jaxdrift.storage.identity import changes, study_identity
-from jaxdrift.sweep.executors import TLSFiles, make_executor
+from jaxdrift.sweep.executors import make_executor
 from jaxdrift.sweep.progress import LapCounter, first_chunk_note
 from jaxdrift.sweep.run import (
     REPLICATE,
@@ -54,6 +54,7 @@ from jaxdrift.sweep.run import (
     with_replicates,
     with_track_axis,
 )
+from jaxdrift.sweep.scheduler_checks import TLSFiles
 from jaxdrift.sweep.spec import REPORT_KEYS, SpecError, StudySpec
 from jaxdrift.sweep.study_parts import (
     RECORD_FILE,
