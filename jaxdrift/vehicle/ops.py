@@ -1,8 +1,9 @@
 """Array namespaces the model's equations are written against: JAX and CasADi.
 
-A tyre law is written once, against ``ops``; the closed loop evaluates it with
-:data:`JAX` and the minimum-time bound builds its CasADi graph from the same function
-with :func:`casadi_ops`. :data:`JAX` hands out the ``jax.numpy`` functions themselves, so
+The tyre laws and the single-track body (:mod:`jaxdrift.vehicle.plant`) are written
+once, against ``ops``; the closed loop evaluates them with :data:`JAX` and the
+minimum-time bound builds its CasADi graph from the same functions with
+:func:`casadi_ops`. :data:`JAX` hands out the ``jax.numpy`` functions themselves, so
 a law written against it traces to exactly the graph it would as plain ``jnp`` code.
 """
 
@@ -19,6 +20,8 @@ JAX = SimpleNamespace(
     sin=jnp.sin,
     cos=jnp.cos,
     arctan=jnp.arctan,
+    arctan2=jnp.arctan2,
+    tanh=jnp.tanh,
     abs=jnp.abs,
     sign=jnp.sign,
     maximum=jnp.maximum,
@@ -38,6 +41,8 @@ def casadi_ops(ca) -> SimpleNamespace:
         sin=ca.sin,
         cos=ca.cos,
         arctan=ca.atan,
+        arctan2=ca.atan2,
+        tanh=ca.tanh,
         abs=ca.fabs,
         sign=ca.sign,
         maximum=ca.fmax,

@@ -39,26 +39,29 @@ def check_state_input(x, u, where: str) -> None:
     check_shape("u", u, (NU,), where, "[a_cmd, delta]")
 
 
-def longitudinal_force(a_cmd, v, p: VehicleParams):
-    """Total applied longitudinal force (N) after drive/brake/power/friction limits (eq. 5)."""
-    weight = p.mu * p.m * p.g
+def longitudinal_force(a_cmd, v, p: VehicleParams, mu=None, ops=JAX):
+    """Total applied longitudinal force (N) after drive/brake/power/friction limits (eq. 5).
+
+    ``mu`` defaults to ``p.mu``; ``ops`` is the array namespace (:mod:`jaxdrift.vehicle.ops`:
+    JAX for the loop, CasADi for the bound)."""
+    weight = (p.mu if mu is None else mu) * p.m * p.g
     F_req = p.m * a_cmd
-    F_power = p.P_max / jnp.maximum(v, p.v_eps)
-    drive = jnp.minimum(jnp.minimum(F_req, p.F_d_max), jnp.minimum(F_power, weight))
-    brake = jnp.maximum(jnp.maximum(F_req, -p.F_b_max), -weight)
-    return jnp.where(a_cmd >= 0.0, drive, brake)
+    F_power = p.P_max / ops.maximum(v, p.v_eps)
+    drive = ops.minimum(ops.minimum(F_req, p.F_d_max), ops.minimum(F_power, weight))
+    brake = ops.maximum(ops.maximum(F_req, -p.F_b_max), -weight)
+    return ops.where(a_cmd >= 0.0, drive, brake)
 
 
-def longitudinal_accel(Fx, v, p: VehicleParams):
+def longitudinal_accel(Fx, v, p: VehicleParams, ops=JAX):
     """Realised acceleration a_x (m/s^2) after rolling resistance and drag (eq. 6)."""
-    rolling = p.c_rr * p.m * p.g * jnp.tanh(v / p.v_rr)
+    rolling = p.c_rr * p.m * p.g * ops.tanh(v / p.v_rr)
     # v|v| rather than v^2 so drag always opposes motion; identical for v >= 0.
-    return (Fx - rolling - p.c_d * v * jnp.abs(v)) / p.m
+    return (Fx - rolling - p.c_d * v * ops.abs(v)) / p.m
 
 
-def blend_weight(v, p: VehicleParams):
+def blend_weight(v, p: VehicleParams, ops=JAX):
     """Weight of the dynamic model: smoothstep from 0 at v_blend_lo to 1 at v_blend_hi."""
-    t = jnp.clip((v - p.v_blend_lo) / (p.v_blend_hi - p.v_blend_lo), 0.0, 1.0)
+    t = ops.clip((v - p.v_blend_lo) / (p.v_blend_hi - p.v_blend_lo), 0.0, 1.0)
     return t * t * (3.0 - 2.0 * t)
 
 
@@ -71,28 +74,39 @@ def axle_forces(x, u, p: VehicleParams, model=None) -> dict:
     ``model`` (a ``VehicleModel``) defaults to ``p.model``; it picks the tyre law.
     """
     check_state_input(x, u, "axle_forces")
+    Fx = longitudinal_force(u[0], x[3], p)
+    return axle_forces_fx(x, u[1], Fx, p, model=model)
+
+
+def axle_forces_fx(x, delta, Fx, p, mu=None, model=None, ops=JAX) -> dict:
+    """:func:`axle_forces` for a given applied longitudinal force ``Fx`` (N) and steering.
+
+    The body of the single-track model's forces, written once against the array namespace
+    ``ops``: the bound evaluates it over CasADi symbolics with ``p`` a namespace of the
+    parameters' numbers and ``mu`` its own friction. ``x`` is any indexable of the state
+    (only v, r, beta are read).
+    """
     tire = (p.model if model is None else model).tire_law
+    mu = p.mu if mu is None else mu
     v, r, beta = x[3], x[4], x[5]
-    a_cmd, delta = u[0], u[1]
     L = p.lf + p.lr
-    Fx = longitudinal_force(a_cmd, v, p)
-    a_x = longitudinal_accel(Fx, v, p)
+    a_x = longitudinal_accel(Fx, v, p, ops)
     floor = p.load_floor * p.m * p.g
-    Fzf = jnp.maximum(p.m * (p.g * p.lr - a_x * p.h) / L, floor)
-    Fzr = jnp.maximum(p.m * (p.g * p.lf + a_x * p.h) / L, floor)
+    Fzf = ops.maximum(p.m * (p.g * p.lr - a_x * p.h) / L, floor)
+    Fzr = ops.maximum(p.m * (p.g * p.lf + a_x * p.h) / L, floor)
     Fxf = p.lambda_x * Fx
     Fxr = (1.0 - p.lambda_x) * Fx
     # Slip angles need v > 0; below v_blend_lo the dynamic model has zero weight anyway,
     # so evaluating it at v_blend_lo keeps everything finite (and differentiable).
-    v_d = jnp.maximum(v, p.v_blend_lo)
-    vx = v_d * jnp.cos(beta)
-    vy = v_d * jnp.sin(beta)
-    alpha_f = jnp.arctan2(vy + p.lf * r, vx) - delta
-    alpha_r = jnp.arctan2(vy - p.lr * r, vx)
-    Fyf = tire.lateral(JAX, alpha_f, Fzf, Fxf, p.mu, p.c_alpha_f, p)
-    Fyr = tire.lateral(JAX, alpha_r, Fzr, Fxr, p.mu, p.c_alpha_r, p)
-    rho_f = jnp.sqrt(Fxf**2 + Fyf**2) / (p.mu * Fzf)
-    rho_r = jnp.sqrt(Fxr**2 + Fyr**2) / (p.mu * Fzr)
+    v_d = ops.maximum(v, p.v_blend_lo)
+    vx = v_d * ops.cos(beta)
+    vy = v_d * ops.sin(beta)
+    alpha_f = ops.arctan2(vy + p.lf * r, vx) - delta
+    alpha_r = ops.arctan2(vy - p.lr * r, vx)
+    Fyf = tire.lateral(ops, alpha_f, Fzf, Fxf, mu, p.c_alpha_f, p)
+    Fyr = tire.lateral(ops, alpha_r, Fzr, Fxr, mu, p.c_alpha_r, p)
+    rho_f = ops.sqrt(Fxf**2 + Fyf**2) / (mu * Fzf)
+    rho_r = ops.sqrt(Fxr**2 + Fyr**2) / (mu * Fzr)
     return dict(
         Fx=Fx,
         a_x=a_x,
@@ -140,27 +154,32 @@ def dynamics(x, u, p: VehicleParams, model=None):
     """
     check_state_input(x, u, "dynamics")
     model = p.model if model is None else model
-    psi, v, r, beta = x[2], x[3], x[4], x[5]
-    delta = u[1]
     F = axle_forces(x, u, p, model)
-    v_d = jnp.maximum(v, p.v_blend_lo)
-    cd = jnp.cos(delta)
+    return jnp.stack(vector_field(x, u[1], F, p, model))
+
+
+def vector_field(x, delta, F: dict, p, model, ops=JAX) -> list:
+    """The six rows of :func:`dynamics` from the axle forces ``F`` (:func:`axle_forces_fx`),
+    written once against ``ops``: a list, which JAX stacks and CasADi concatenates."""
+    psi, v, r, beta = x[2], x[3], x[4], x[5]
+    v_d = ops.maximum(v, p.v_blend_lo)
+    cd = ops.cos(delta)
     r_dot_dyn = (p.lf * F["Fyf"] * cd - p.lr * F["Fyr"]) / p.Iz
     if model.exact:
-        sd = jnp.sin(delta)
+        sd = ops.sin(delta)
         # F_res = F_x - m a_x, so F_X = F_xf cos + F_xr - F_yf sin - (F_xf + F_xr) + m a_x
         F_X = F["Fxf"] * (cd - 1.0) - F["Fyf"] * sd + p.m * F["a_x"]
         F_Y = F["Fxf"] * sd + F["Fyf"] * cd + F["Fyr"]
-        cb, sb = jnp.cos(beta), jnp.sin(beta)
+        cb, sb = ops.cos(beta), ops.sin(beta)
         v_dot_dyn = (F_X * cb + F_Y * sb) / p.m
         beta_dot_dyn = (F_Y * cb - F_X * sb) / (p.m * v_d) - r
     else:
         v_dot_dyn = F["a_x"]
         beta_dot_dyn = (F["Fyf"] * cd + F["Fyr"]) / (p.m * v_d) - r
-    beta_kin = jnp.arctan(p.lr * jnp.tan(delta) / (p.lf + p.lr))
-    r_kin = v * jnp.sin(beta_kin) / p.lr
-    w = blend_weight(v, p)
+    beta_kin = ops.arctan(p.lr * ops.tan(delta) / (p.lf + p.lr))
+    r_kin = v * ops.sin(beta_kin) / p.lr
+    w = blend_weight(v, p, ops)
     r_dot = w * r_dot_dyn + (1.0 - w) * (r_kin - r) / p.tau_kin
     beta_dot = w * beta_dot_dyn + (1.0 - w) * (beta_kin - beta) / p.tau_kin
     v_dot = v_dot_dyn if not model.exact else w * v_dot_dyn + (1.0 - w) * F["a_x"]
-    return jnp.stack([v * jnp.cos(psi + beta), v * jnp.sin(psi + beta), r, v_dot, r_dot, beta_dot])
+    return [v * ops.cos(psi + beta), v * ops.sin(psi + beta), r, v_dot, r_dot, beta_dot]
