@@ -141,7 +141,8 @@ def stored_points(spec: dict):
     import pandas as pd
     import xarray as xr
 
-    from jaxdrift.sweep.boundary_study import learners, targets
+    from jaxdrift.analysis.boundary import targets
+    from jaxdrift.sweep.boundary_study import learners
     from jaxdrift.sweep.spec import parse_spec
 
     parsed = parse_spec(dict(spec))

@@ -19,7 +19,7 @@ evaluating a dense grid::
     # lap = 12                       # bound_ratio / reachability: the lap read (default last)
     # method = "auto"                # auto | ksection (1-D) | adaptive
 
-Targets (per instance; :mod:`jaxdrift.sweep.boundary_study` reads them from results):
+Targets (per instance; :func:`jaxdrift.analysis.boundary.targets` reads them from results):
 ``drift_within`` is 1 where an accepted lap drifts within ``laps`` (else 0, level 0.5);
 ``first_drift_lap`` is that lap, ``laps + 1`` where none (level ``laps + 0.5``);
 ``bound_ratio`` the lap time over the minimum-time bound at ``lap`` (level required);

@@ -11,7 +11,9 @@ a stored round are the same, so its chunks are found on disk and skipped).
 
 The results are one Dataset over a ``point`` dim (the axes, ``learner`` and ``round`` as
 coordinates, ``target`` the value each learner was told); the report
-(:mod:`jaxdrift.report.boundary`) interpolates maps and draws the boundary.
+(:mod:`jaxdrift.report.boundary`) interpolates maps and draws the boundary. What a stored
+point answers (its target) and the record each learner leaves in the results' attrs are
+:mod:`jaxdrift.analysis.boundary`'s; this module runs the rounds.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxdrift.analysis.boundary import band_record, sampler_record, targets
 from jaxdrift.storage import store
 from jaxdrift.sweep.boundary import Axis, BoundarySampler
 from jaxdrift.sweep.progress import LapCounter
@@ -57,33 +60,6 @@ def learners(spec):
         for _ in rows
     ]
     return names, rows, samplers
-
-
-def targets(spec, ds, track=None) -> np.ndarray:
-    """The target of each instance of a chunk Dataset (dim ``instance``), NaN where the
-    instance cannot say (it failed before the answer, or a value is missing)."""
-    t, laps, lap = spec.boundary["target"], spec.laps, spec.boundary["lap"]
-    first = ds["first_drift_lap"].values
-    ok = ds["failure"].values == 0
-    if t == "drift_within":
-        return np.where(first > 0, 1.0, np.where(ok, 0.0, np.nan))
-    if t == "first_drift_lap":
-        return np.where(first > 0, first.astype(float), np.where(ok, laps + 1.0, np.nan))
-    if t == "bound_ratio":
-        if "bound_ratio" not in ds or lap not in ds["lap"].values:
-            return np.full(ds.sizes["instance"], np.nan)
-        return ds["bound_ratio"].sel(lap=lap).values.astype(float)
-    from jaxdrift.analysis.reachability import run_reachability
-
-    out = []
-    for i in range(ds.sizes["instance"]):
-        one = ds.isel(instance=i)
-        if lap not in one["lap"].values or not bool(one["valid"].sel(lap=lap).any()):
-            out.append(np.nan)
-            continue
-        r = run_reachability(one.sel(lap=[lap]), track, mu=float(one["plant_mu"]))
-        out.append(float(r["R_max"].sel(corner=r.attrs["critical_corner"]).values[0]))
-    return np.array(out, float)
 
 
 def _with_bounds(spec, names, rows, ds, log, provider):
@@ -210,17 +186,7 @@ def run_boundary(spec, out: Path, ident: dict, executor, progress, log, bounds=N
         failed_instances=json.dumps(lost),
         rounds=n_round,
         learner_axes=",".join(names_d),
-        samplers=json.dumps(
-            [
-                {
-                    "method": s.method,
-                    "describe": s.describe(),
-                    "bracket": s.bracket,
-                    "warnings": s.warnings,
-                }
-                for s in samplers
-            ]
-        ),
+        samplers=json.dumps([sampler_record(s) for s in samplers]),
         **work_done(ds.rename({"point": "instance"}), runs),
     )
     log(
@@ -425,24 +391,3 @@ def run_band(spec, out: Path, ident: dict, executor, progress, log):
         f"rounds; {ds.attrs['instance_laps']} instance-laps"
     )
     return save_results(ds, out)
-
-
-def band_record(s) -> dict:
-    """What the report reads of a band sampler (JSON): its sentence, points, edges."""
-    t = s.table()
-    nan = lambda v: None if not np.isfinite(v) else float(v)  # noqa: E731
-    return {
-        "method": "band",
-        "describe": s.describe(),
-        "warnings": s.warnings,
-        "band": list(s.band),
-        "half_width": s.half_width,
-        "bracket": None,
-        "points": {
-            k: [nan(v) if k in ("p", "lower", "upper") else v for v in t[k].tolist()] for k in t
-        },
-        "edges": [
-            {**e, "low": nan(e["low"]), "high": nan(e["high"]), "bracket": list(e["bracket"])}
-            for e in s.edges()
-        ],
-    }
