@@ -515,7 +515,7 @@ def window_by_difference(B, name, n_mpc, first_mpc, barrier=None, mu=None):
         run_batch(
             vp, cp, track, n_laps=6, backend=get_backend(name), max_steps=steps, timings=timings
         )
-        return time.perf_counter() - t0, time.process_time() - c0, timings
+        return time.perf_counter() - t0, time.process_time() - c0, timings.as_dict()
 
     run(first_mpc + SKIP + 2)  # compiles
     if barrier is not None:

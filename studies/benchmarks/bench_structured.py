@@ -246,7 +246,7 @@ def closed_loop_rows(batches, mpc_steps: int):
         vp = jaxdrift.VehicleParams(mu=jnp.linspace(0.6, 1.2, B))
         first_mpc, base = None, None
         for label, name, host_path in variants:
-            warm_up: dict = {}
+            warm_up = Timings()
             probe = Timed(get_backend(name), warm_up, host_path, stop_after=SKIP + 2)
             try:
                 run_batch(vp, cp, track, n_laps=6, backend=probe, timings=warm_up)
@@ -269,7 +269,7 @@ def closed_loop_rows(batches, mpc_steps: int):
             ms = 1e3 * (t1 - t0) / qps
             solve = 100 * (b["solve"] - a["solve"]) / (t1 - t0)
             base = ms if base is None else base
-            if "qp_solves" in timings:
+            if "qp_solves" in timings.as_dict():
                 n, f = timings.qp["solves"], timings.qp["fallbacks"]
                 fb = f"{f} / {n} ({100 * f / max(n, 1):.1f} %)"
                 kkt = str(timings.qp["kkt_failures"])
@@ -289,7 +289,7 @@ def _run_to(vp, cp, track, name, steps):
     timings = Timings()
     t0 = time.perf_counter()
     run_batch(vp, cp, track, n_laps=6, backend=get_backend(name), timings=timings, max_steps=steps)
-    return time.perf_counter() - t0, timings
+    return time.perf_counter() - t0, timings.as_dict()
 
 
 def fused_rows(batches, mpc_steps: int):
@@ -318,7 +318,7 @@ def fused_rows(batches, mpc_steps: int):
     print("|---:|---|---:|---:|---:|---:|---:|")
     for B in batches:
         vp = jaxdrift.VehicleParams(mu=jnp.linspace(0.6, 1.2, B))
-        warm_up: dict = {}
+        warm_up = Timings()
         probe = Timed(get_backend("daqp"), warm_up, stop_after=1)
         try:  # the first MPC step (the same for every backend: the follower drives before)
             run_batch(vp, cp, track, n_laps=6, backend=probe, timings=warm_up)

@@ -138,7 +138,7 @@ def main():
         wall = time.perf_counter() - t0
         if trace:
             jax.profiler.stop_trace()
-        return wall, timings, out
+        return wall, timings.as_dict(), out
 
     _, _, probe = run(900)  # compiles; the follower laps end at the first MPC step
     first = min(int(jnp.flatnonzero(jnp.asarray(m) == 1)[0]) for m in probe.rec.mode)
@@ -158,7 +158,6 @@ def main():
     by_file: collections.Counter = collections.Counter()
     for fn, ns in by_fn.items():
         by_file[fn.split(":")[0]] += ns
-    per = lambda ns: f"{ns / 1e6 / qps:7.4f} ms {100 * ns / total:5.1f} %"  # noqa: E731
     print(
         f"{args.backend}, B = {B}, {args.steps} MPC steps ({qps} QPs), load "
         f"{os.getloadavg()[0]:.2f}, XLA_FLAGS {os.environ['XLA_FLAGS']!r}"
@@ -167,11 +166,17 @@ def main():
         f"wall by difference: {1e3 * (wb - wa) / qps:.3f} ms / instance-step; XLA threads' "
         f"self time: {total / 1e6 / qps:.3f} ms / instance-step\n"
     )
+    # as tables, so that studies/benchmarks/record.py keeps them for the benchmarks page
+    print("per file (XLA self time)\n")
+    print("| file | ms / instance-step | share |")
+    print("|---|---:|---:|")
     for fn, ns in by_file.most_common(12):
-        print(f"{per(ns)}  {fn}")
-    print()
+        print(f"| {fn} | {ns / 1e6 / qps:.4f} | {100 * ns / total:.1f} % |")
+    print("\nper function (XLA self time)\n")
+    print("| function | ms / instance-step | share |")
+    print("|---|---:|---:|")
     for fn, ns in by_fn.most_common(args.top):
-        print(f"{per(ns)}  {fn}")
+        print(f"| `{fn}` | {ns / 1e6 / qps:.4f} | {100 * ns / total:.1f} % |")
 
 
 if __name__ == "__main__":
