@@ -2,7 +2,8 @@
 more state, a first-order lag of the acceleration command that feeds back into nothing.
 Everything outside ``vehicle/`` reads the layout from the model (the never-rule in
 test_report_registry), so the loop, the QP, its condensing, DAQP and the results take the
-seventh state without a change, the fused solver included."""
+seventh state without a change, the fused solver included; the minimum-time bound lays out
+its curvilinear state from the model's names and takes the model's CasADi form."""
 
 import math
 from dataclasses import dataclass
@@ -45,6 +46,12 @@ class LagModel(VehicleModel):
 
     def diagnostics(self, x, u, p):
         return super().diagnostics(self._split(x)[0], u, p)
+
+    def casadi_dynamics_fx(self, ca, x, delta, Fx, c, mu):
+        # The bound's form: the input is the applied force, and the plant's a_cmd is Fx / m.
+        body, lag = self._split(x)
+        rows = super().casadi_dynamics_fx(ca, body, delta, Fx, c, mu)
+        return [*rows, (Fx / c["m"] - lag) / TAU]
 
 
 @pytest.fixture(scope="module")
@@ -107,6 +114,48 @@ def test_the_results_name_the_extra_state(run, track):
     assert "a_lag" in ds and "beta" in ds
     lag = ds["a_lag"].values
     assert np.isfinite(lag).any() and np.nanmax(np.abs(lag)) > 0.1
+
+
+@pytest.fixture(scope="module")
+def bound_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("bound_cache")
+
+
+def test_the_bound_transcribes_the_seventh_state(track, bound_cache):
+    """The minimum-time bound of the seven-state model (its CasADi form is the override
+    above): the lag feeds into nothing, so its lap is the paper model's (IPOPT to its
+    tolerance: 1e-6 relative), and the lag obeys its own equation along the lap, closes
+    periodically and replays through the JAX plant."""
+    pytest.importorskip("casadi", reason='the bound extra: pip install -e ".[bound]"')
+    from jaxdrift.bound import min_time_lap, replay_solution
+    from jaxdrift.bound.model import spatial_state_names
+
+    coarse = dict(n_mesh=60, cache_dir=bound_cache)  # test_bound's coarse stadium mesh
+    paper = min_time_lap(track, jaxdrift.VehicleParams(mu=0.8), **coarse)
+    vp = jaxdrift.VehicleParams(mu=0.8, model=LagModel())
+    names = spatial_state_names(vp.model)
+    assert names == ("e_y", "e_psi", "v", "r", "beta", "a_lag", "t")
+    lag = min_time_lap(track, vp, **coarse)
+    a = lag.attrs
+    assert a["success"] == 1 and a["model"] == "fiala/paper+a_lag"
+    assert a["cache_key"] != paper.attrs["cache_key"]  # another model, another entry
+    assert a["lap_time_s"] == pytest.approx(paper.attrs["lap_time_s"], rel=1e-6)
+    for k in ("v", "beta", "e_y", "delta"):
+        np.testing.assert_allclose(lag[k].values, paper[k].values, rtol=0, atol=1e-4)
+    # The lag along the lap: under the held a_cmd = Fx / m over each interval's own duration,
+    # w+ = w e^{-dt/tau} + a (1 - e^{-dt/tau}) (the NLP's RK4 in s: to 1e-4); periodic.
+    w, dt, a_cmd = lag["a_lag"].values, lag["dt"].values, lag["a_cmd"].values
+    decay = np.exp(-dt / TAU)
+    np.testing.assert_allclose(w[1:], w[:-1] * decay + a_cmd * (1 - decay), rtol=0, atol=1e-4)
+    assert np.ptp(w) > 1.0 and abs(w[-1] - w[0]) < 1e-6
+    # The replay: each interval through the seven-state plant lands on the next node.
+    assert abs(a["replay_lap_time_error"]) < 1e-4 and a["replay_max_position_gap_m"] < 1e-3
+    Z = np.stack([lag[k].values for k in names])
+    U = np.stack([lag["Fx"].values, lag["delta"].values])
+    rep = replay_solution(track, vp, lag["s"].values, Z, U, lag["mu"].values)
+    assert rep["max_state_gap"].shape == (7,)
+    assert rep["max_state_gap"][vp.model.index("a_lag")] < 1e-4
+    assert rep["open_loop_on_track_m"] == pytest.approx(float(track.length))
 
 
 @pytest.mark.slow  # a fused compile of its own (~35 s): opt-in

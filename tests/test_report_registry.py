@@ -173,11 +173,11 @@ def test_never_rules(layer, never):
 _VECTOR = re.compile(r"^(x|u)(n|k|t|0|_t|_next|_prev)?$")
 _TRAJECTORY = re.compile(r"^(X|U)(s|bar|p|_\w+)?$|^(plan|ss)_(X|U)$")
 _SHAPERS = {"zeros", "ones", "full", "empty", "reshape", "broadcast_to"}
-# The layout by position is owned by vehicle/. Two others keep a layout of their own: the
-# bound transcribes the model in curvilinear coordinates (bound/model.py's
-# SPATIAL_STATE_NAMES, inputs [Fx, delta]), and the fused QP solver assumes the single-track
-# model's sizes for a QP handed over without its StageStructure (with one, they are its).
-_OWN_LAYOUT = ("vehicle/", "bound/", "qp/backends/structured.py")
+# The layout by position is owned by vehicle/. One other keeps a layout of its own: the
+# fused QP solver assumes the single-track model's sizes for a QP handed over without its
+# StageStructure (with one, they are its). The bound reads its curvilinear state and its
+# inputs by name too (bound/model.py's spatial_state_names, SPATIAL_INPUT_NAMES).
+_OWN_LAYOUT = ("vehicle/", "qp/backends/structured.py")
 
 
 def _int(node) -> bool:
@@ -233,7 +233,7 @@ def test_the_layout_checker_finds_each_kind_of_literal():
 def test_no_state_is_read_by_position_outside_the_vehicle():
     """The never-rule of the model's layout: outside vehicle/ a state or input is read by
     name (``model.index``, the accessors, ``state_names``), never by a literal position,
-    and no state count is written down (see ``_OWN_LAYOUT`` for the two that wait)."""
+    and no state count is written down (see ``_OWN_LAYOUT`` for the one that waits)."""
     bad = []
     for path in sorted(PACKAGE.rglob("*.py")):
         rel = path.relative_to(PACKAGE).as_posix()

@@ -13,9 +13,15 @@ import numpy as np
 import xarray as xr
 
 from jaxdrift.bound import cache as _cache
-from jaxdrift.bound.model import SPATIAL_STATE_NAMES, vehicle_constants
+from jaxdrift.bound.model import (
+    SPATIAL_INPUT_NAMES,
+    extra_state_names,
+    input_index,
+    spatial_state_names,
+    vehicle_constants,
+)
 from jaxdrift.bound.ocp import BoundOptions, arc_length_mesh, solve_limits, solve_ocp
-from jaxdrift.bound.replay import cartesian_states, replay_solution
+from jaxdrift.bound.replay import cartesian_states, plant_inputs, replay_solution
 from jaxdrift.params import ControllerParams, VehicleParams
 from jaxdrift.vehicle.model import DEFAULT, VehicleModel
 
@@ -32,22 +38,25 @@ def _forces(vp: VehicleParams, x, u, mu):
 def _node_forces(vp: VehicleParams, x_nodes, U, mu_nodes) -> dict:
     """The plant's own forces and utilisations at the nodes, each node with the input of
     the interval it starts (the last node closes the lap, so it takes the first one)."""
-    m = float(vp.m)
-    u = np.stack([np.concatenate([U[0], U[0, :1]]) / m, np.concatenate([U[1], U[1, :1]])], 1)
+    u = plant_inputs(np.concatenate([U, U[:, :1]], axis=1), float(vp.m), vp.model)
     out = _forces(vp, jnp.asarray(x_nodes), jnp.asarray(u), jnp.asarray(mu_nodes))
     return {k: np.asarray(v) for k, v in out.items()}
 
 
 def bound_dataset(track, vp, sol: dict, rep: dict | None, key: str) -> xr.Dataset:
     s, Z, U, mu = sol["s"], sol["Z"], sol["U"], sol["mu"]
-    x_nodes = cartesian_states(track, s, Z)
+    vm = vp.model
+    x_nodes = cartesian_states(track, s, Z, vm)
     F = _node_forces(vp, x_nodes, U, np.concatenate([mu, mu[:1]]))
+    z = dict(zip(spatial_state_names(vm), Z, strict=True))
     node = {
-        "t": ("s", Z[5], "s"), "e_y": ("s", Z[0], "m"), "e_psi": ("s", Z[1], "rad"),
-        "v": ("s", Z[2], "m/s"), "r": ("s", Z[3], "rad/s"), "beta": ("s", Z[4], "rad"),
-        "X": ("s", vp.model.position(x_nodes)[0], "m"),
-        "Y": ("s", vp.model.position(x_nodes)[1], "m"),
-        "psi": ("s", vp.model.heading(x_nodes), "rad"),
+        "t": ("s", z["t"], "s"), "e_y": ("s", z["e_y"], "m"), "e_psi": ("s", z["e_psi"], "rad"),
+        "v": ("s", z["v"], "m/s"), "r": ("s", z["r"], "rad/s"), "beta": ("s", z["beta"], "rad"),
+        # a model's further states, as it names them (it gives no units)
+        **{n: ("s", z[n], None) for n in extra_state_names(vm)},
+        "X": ("s", vm.position(x_nodes)[0], "m"),
+        "Y": ("s", vm.position(x_nodes)[1], "m"),
+        "psi": ("s", vm.heading(x_nodes), "rad"),
     }  # fmt: skip
     for name, unit in (
         ("rho_f", "1"),
@@ -61,18 +70,20 @@ def bound_dataset(track, vp, sol: dict, rep: dict | None, key: str) -> xr.Datase
     ):
         node[name] = ("s", F[name], unit)
     s_mid = 0.5 * (s[:-1] + s[1:])
+    fx, delta = U[input_index("Fx")], U[input_index("delta")]
     interval = {
-        "a_cmd": (U[0] / float(vp.m), "m/s^2"), "delta": (U[1], "rad"), "Fx": (U[0], "N"),
-        "dt": (np.diff(Z[5]), "s"), "mu": (mu, "1"), "kappa": (sol["kappa"], "1/m"),
+        "a_cmd": (fx / float(vp.m), "m/s^2"), "delta": (delta, "rad"), "Fx": (fx, "N"),
+        "dt": (np.diff(z["t"]), "s"), "mu": (mu, "1"), "kappa": (sol["kappa"], "1/m"),
     }  # fmt: skip
-    data = {k: (dim, val, {"units": unit}) for k, (dim, val, unit) in node.items()}
+    data = {k: (dim, val, {"units": unit} if unit else {}) for k, (dim, val, unit) in node.items()}
     data.update({k: ("s_interval", val, {"units": unit}) for k, (val, unit) in interval.items()})
     attrs = {
         "lap_time_s": sol["lap_time"], "solve_time_s": sol["solve_time_s"],
         "build_time_s": sol["build_time_s"], "ipopt_status": sol["status"],
         "success": int(sol["success"]), "iterations": sol["iterations"],
         "n_intervals": int(U.shape[1]), "track": track.name, "mu_base": sol["vehicle"]["mu"],
-        "peak_speed_mps": float(np.max(Z[2])), "max_abs_beta_rad": float(np.max(np.abs(Z[4]))),
+        "peak_speed_mps": float(np.max(z["v"])),
+        "max_abs_beta_rad": float(np.max(np.abs(z["beta"]))),
         "max_rho_r": float(np.max(F["rho_r"])), "cache_key": key,
         "formulation": _cache.FORMULATION, "start": sol.get("start", "centreline"),
         "resumed": int(sol.get("resumed", 0)),
@@ -85,9 +96,9 @@ def bound_dataset(track, vp, sol: dict, rep: dict | None, key: str) -> xr.Datase
         attrs.update(
             replay_lap_time_s=rep["lap_time"],
             replay_lap_time_error=rep["lap_time_error"],
-            replay_max_position_gap_m=float(max(gap[0], gap[1])),
-            replay_max_speed_gap_mps=float(gap[3]),
-            replay_max_beta_gap_rad=float(gap[5]),
+            replay_max_position_gap_m=float(max(gap[vm.index("X")], gap[vm.index("Y")])),
+            replay_max_speed_gap_mps=float(gap[vm.index("v")]),
+            replay_max_beta_gap_rad=float(gap[vm.index("beta")]),
             replay_max_abs_e_y_m=rep["max_abs_e_y"],
             open_loop_on_track_m=rep["open_loop_on_track_m"],
             open_loop_lap_time_s=rep["open_loop_lap_time"],
@@ -100,16 +111,27 @@ def bound_dataset(track, vp, sol: dict, rep: dict | None, key: str) -> xr.Datase
     )
 
 
-def resampled_guess(init: xr.Dataset, track, opts: BoundOptions) -> tuple:
-    """A previous solution interpolated in ``s`` onto this problem's mesh."""
+def resampled_guess(
+    init: xr.Dataset, track, opts: BoundOptions, model: VehicleModel = DEFAULT
+) -> tuple:
+    """A previous solution interpolated in ``s`` onto this problem's mesh, for ``model``'s
+    curvilinear state; a state the solution lacks (another model's) at the model's guess
+    (``bound_state_range``)."""
     s, _ = arc_length_mesh(track, opts.n_mesh, opts.min_per_segment)
     s_mid = 0.5 * (s[:-1] + s[1:])
     s_old = init["s"].values
-    Z0 = np.stack([np.interp(s, s_old, init[k].values) for k in SPATIAL_STATE_NAMES])
+    Z0 = np.stack(
+        [
+            np.interp(s, s_old, init[k].values)
+            if k in init
+            else np.full(s.shape, model.bound_state_range(k)[0])
+            for k in spatial_state_names(model)
+        ]
+    )
     U0 = np.stack(
         [
             np.interp(s_mid, init["s_interval"].values, init[k].values, period=float(track.length))
-            for k in ("Fx", "delta")
+            for k in SPATIAL_INPUT_NAMES
         ]
     )
     return Z0, U0
@@ -129,6 +151,9 @@ def case_key(
     extra = {"exact_kinematics": vp.model.exact}
     if vp.model.tire != DEFAULT.tire:  # the Fiala's keys stay what they were
         extra["tire"] = vp.model.tire
+    if type(vp.model) is not VehicleModel:  # another model's equations (the registered keep theirs)
+        extra["model"] = vp.model.name
+        extra["states"] = list(vp.model.state_names)
     return _cache.case_key(track, vehicle_constants(vp), cp, {**opts.key(), **extra})
 
 
@@ -192,9 +217,10 @@ def min_time_lap(
         run; True solves it again (default: ``$JAXDRIFT_BOUND_RETRY`` = 1, else False).
 
     Returns an ``xarray.Dataset`` over ``s`` (nodes, m) with ``t, v, beta, r, e_y, e_psi,
-    X, Y, psi, rho_f, rho_r, ...`` and over ``s_interval`` (interval centres) with the held
-    inputs ``a_cmd, delta, Fx``; attrs hold ``lap_time_s``, ``solve_time_s``, the IPOPT
-    status, and the replay errors. ``success == 0`` marks a solve IPOPT did not finish.
+    X, Y, psi, rho_f, rho_r, ...`` (and a model's further states, by their names) and over
+    ``s_interval`` (interval centres) with the held inputs ``a_cmd, delta, Fx``; attrs hold
+    ``lap_time_s``, ``solve_time_s``, the IPOPT status, and the replay errors.
+    ``success == 0`` marks a solve IPOPT did not finish.
     """
     cp = ControllerParams() if cp is None else cp
     opts = BoundOptions(n_mesh=n_mesh, substeps=substeps, envelope=envelope)
@@ -212,11 +238,11 @@ def min_time_lap(
         ):
             hit.attrs["from_cache"] = 1
             return hit
-    start = None if init is None else resampled_guess(init, track, opts)
+    start = None if init is None else resampled_guess(init, track, opts, vp.model)
     sol = _resumed(solve_ocp(track, vp, cp, opts, init=start), track, vp, cp, opts)
     sol["start"] = "given" if init is not None else "centreline"
     if not sol["success"] and init is None and exact:
-        paper_vp = dataclasses.replace(vp, model=VehicleModel(vp.model.tire, "paper"))
+        paper_vp = dataclasses.replace(vp, model=dataclasses.replace(vp.model, kinematics="paper"))
         paper = min_time_lap(
             track,
             paper_vp,
@@ -228,7 +254,7 @@ def min_time_lap(
             cache_dir,
             check_replay=False,
         )
-        retry = solve_ocp(track, vp, cp, opts, init=resampled_guess(paper, track, opts))
+        retry = solve_ocp(track, vp, cp, opts, init=resampled_guess(paper, track, opts, vp.model))
         retry["solve_time_s"] += sol["solve_time_s"]
         sol = {**retry, "start": "paper-model solution, after a failed centreline start"}
     rep = None

@@ -4,6 +4,11 @@ functions are re-exported here).
 
 ``spatial_dynamics`` changes the independent variable from time to arc length along the
 track (curvilinear states), which is what the transcription in :mod:`.ocp` integrates.
+
+The curvilinear state is laid out from the model's own (:func:`spatial_state_names`):
+``[e_y, e_psi, v, r, beta, <the model's other states, in its order>, t]``; the pose
+``X, Y, psi`` becomes ``e_y, e_psi`` and the clock ``t``. Everything in the bound reads it
+by name, and the model's state by the model's names.
 """
 
 from __future__ import annotations
@@ -24,7 +29,40 @@ from jaxdrift.vehicle.tires import law_constants
 
 INSTALL_HINT = 'pip install -e ".[bound]"'
 
-SPATIAL_STATE_NAMES = ("e_y", "e_psi", "v", "r", "beta", "t")
+# The single-track states the curvilinear form replaces (the pose) or keeps as they are.
+_POSE = ("X", "Y", "psi")
+_KEPT = ("v", "r", "beta")
+# The bound's inputs: the applied longitudinal force (N) and the steering angle (rad); the
+# plant's ``a_cmd`` is ``Fx / m`` (see :mod:`.ocp`).
+SPATIAL_INPUT_NAMES = ("Fx", "delta")
+
+
+def spatial_state_names(model: VehicleModel = DEFAULT) -> tuple[str, ...]:
+    """The curvilinear state of ``model``: ``e_y, e_psi, v, r, beta``, every other state of
+    the model in its order, and ``t`` last."""
+    missing = [n for n in (*_POSE, *_KEPT) if n not in model.state_names]
+    if missing:
+        raise ValueError(
+            f"the bound transcribes a single-track model; {model.name} has no {missing}"
+        )
+    extra = tuple(n for n in model.state_names if n not in _POSE + _KEPT)
+    clash = [n for n in extra if n in ("e_y", "e_psi", "t")]
+    if clash:
+        raise ValueError(f"{model.name}: the states {clash} clash with the curvilinear names")
+    return ("e_y", "e_psi", *_KEPT, *extra, "t")
+
+
+def extra_state_names(model: VehicleModel = DEFAULT) -> tuple[str, ...]:
+    """The model's states beyond the single-track six (none for the paper's model)."""
+    return spatial_state_names(model)[len(_KEPT) + 2 : -1]
+
+
+SPATIAL_STATE_NAMES = spatial_state_names()  # the single-track model's
+
+
+def input_index(name: str) -> int:
+    """Position of one of the bound's inputs (:data:`SPATIAL_INPUT_NAMES`) by name."""
+    return SPATIAL_INPUT_NAMES.index(name)
 
 
 def import_casadi():
@@ -61,18 +99,24 @@ def vehicle_constants(vp: VehicleParams) -> dict[str, float]:
 
 
 def spatial_dynamics(ca, z, delta, Fx, kappa, c: dict, mu, model: VehicleModel = DEFAULT):
-    """``dz/ds`` for curvilinear ``z = [e_y, e_psi, v, r, beta, t]`` on a centreline of
-    curvature ``kappa`` (1/m). Returns ``(dz_ds (list of 6), s_dot)``.
+    """``dz/ds`` for curvilinear ``z`` (:func:`spatial_state_names` of ``model``; the
+    single-track model's ``[e_y, e_psi, v, r, beta, t]``) on a centreline of curvature
+    ``kappa`` (1/m). Returns ``(dz_ds (list), s_dot)``.
 
     ``e_psi`` is the heading relative to the centreline, so ``psi + beta`` relative to the
-    track is ``e_psi + beta``; the plant's X, Y rows become the e_y and s rates.
+    track is ``e_psi + beta``; the plant's X, Y rows become the e_y and s rates, and every
+    other state's rate is the model's, divided by ``s_dot`` like the rest.
     """
-    e_y, e_psi, v = z[0], z[1], z[2]
-    x = [0.0, 0.0, e_psi, v, z[3], z[4]]  # psi only enters through the velocity angle
-    f = dynamics_fx(ca, x, delta, Fx, c, mu, model)
-    chi = e_psi + z[4]
+    names = spatial_state_names(model)
+    zi = {n: z[i] for i, n in enumerate(names)}
+    e_y, e_psi, v, beta = zi["e_y"], zi["e_psi"], zi["v"], zi["beta"]
+    # The model's state by name: psi only enters through the velocity angle, X and Y not.
+    pose = {"X": 0.0, "Y": 0.0, "psi": e_psi}
+    x = [pose[n] if n in pose else zi[n] for n in model.state_names]
+    f = model.casadi_dynamics_fx(ca, x, delta, Fx, c, mu)
+    fi = dict(zip(model.state_names, f, strict=True))
+    chi = e_psi + beta
     s_dot = v * ca.cos(chi) / (1.0 - kappa * e_y)
-    e_y_dot = v * ca.sin(chi)
-    e_psi_dot = f[2] - kappa * s_dot
-    rates = [e_y_dot, e_psi_dot, f[3], f[4], f[5], 1.0]
+    rate = {"e_y": v * ca.sin(chi), "e_psi": fi["psi"] - kappa * s_dot, "t": 1.0}
+    rates = [rate[n] if n in rate else fi[n] for n in names]
     return [q / s_dot for q in rates], s_dot

@@ -46,7 +46,7 @@ import xarray as xr
 
 from jaxdrift.bound import cache as _cache
 from jaxdrift.bound.lap import bound_dataset, case_key, min_time_lap, resampled_guess
-from jaxdrift.bound.model import vehicle_constants
+from jaxdrift.bound.model import SPATIAL_INPUT_NAMES, spatial_state_names, vehicle_constants
 from jaxdrift.bound.ocp import BoundOptions, arc_length_mesh, initial_guess, solve_ocp
 from jaxdrift.bound.replay import replay_solution
 from jaxdrift.params import ControllerParams, VehicleParams
@@ -76,10 +76,11 @@ def sliding_guess(track, vp: VehicleParams, opts: BoundOptions, beta: float = SL
     s, kappa = arc_length_mesh(track, opts.n_mesh, opts.min_per_segment)
     s_mid = 0.5 * (s[:-1] + s[1:])
     mu_int = np.broadcast_to(np.asarray(track.friction(s_mid, c["mu"]), np.float64), kappa.shape)
-    Z, U = initial_guess(s, kappa, c, mu_int)
+    Z, U = initial_guess(s, kappa, c, mu_int, vp.model)
+    iz = spatial_state_names(vp.model).index
     turn = -np.sign(np.concatenate([kappa, kappa[:1]]))
-    Z[4] = beta * turn
-    Z[1] = -Z[4]  # the velocity, at psi + beta, stays along the centreline
+    Z[iz("beta")] = beta * turn
+    Z[iz("e_psi")] = -Z[iz("beta")]  # the velocity, at psi + beta, stays along the centreline
     return Z, U
 
 
@@ -91,7 +92,7 @@ def relaxed_rate(cp: ControllerParams, factor: float = RELAX_RATE) -> Controller
 def other_kinematics(vp: VehicleParams) -> VehicleParams:
     """The same vehicle with the other speed equation (paper <-> exact)."""
     kin = "paper" if vp.model.exact else "exact"
-    return dataclasses.replace(vp, model=VehicleModel(vp.model.tire, kin))
+    return dataclasses.replace(vp, model=dataclasses.replace(vp.model, kinematics=kin))
 
 
 def _key(base: str, sources: list[tuple[str, str]]) -> str:
@@ -172,7 +173,7 @@ def multistart_lap(
             ds = min_time_lap(
                 track, vp, cp, n_mesh, use_cache=use_cache, cache_dir=cache_dir, check_replay=False
             )
-            sol = _solution_of(ds)
+            sol = _solution_of(ds, vp.model)
         else:
             if how == "sliding":
                 init = sliding_guess(track, vp, opts)
@@ -188,7 +189,7 @@ def multistart_lap(
                     cache_dir=cache_dir,
                     check_replay=False,
                 )
-                init = resampled_guess(relaxed, track, opts)
+                init = resampled_guess(relaxed, track, opts, vp.model)
             elif isinstance(how, VehicleParams):
                 other = min_time_lap(
                     track,
@@ -199,9 +200,9 @@ def multistart_lap(
                     cache_dir=cache_dir,
                     check_replay=False,
                 )
-                init = resampled_guess(other, track, opts)
+                init = resampled_guess(other, track, opts, vp.model)
             else:
-                init = resampled_guess(how, track, opts)
+                init = resampled_guess(how, track, opts, vp.model)
             sol = solve_ocp(track, vp, cp, opts, init=init, effort=START_EFFORT)
         sol["start"] = label
         sols.append(sol)
@@ -245,17 +246,18 @@ def multistart_lap(
     return ds
 
 
-def _solution_of(ds: xr.Dataset) -> dict:
-    """The ``solve_ocp`` dict of a stored solution (what ``bound_dataset`` needs to rebuild it)."""
-    from jaxdrift.bound.model import SPATIAL_STATE_NAMES
-
+def _solution_of(ds: xr.Dataset, model: VehicleModel) -> dict:
+    """The ``solve_ocp`` dict of a stored solution of ``model`` (what ``bound_dataset``
+    needs to rebuild it)."""
     a = ds.attrs
+    names = spatial_state_names(model)
     return dict(
         s=ds["s"].values,
         kappa=ds["kappa"].values,
         mu=ds["mu"].values,
-        Z=np.stack([ds[k].values for k in SPATIAL_STATE_NAMES]),
-        U=np.stack([ds["Fx"].values, ds["delta"].values]),
+        Z=np.stack([ds[k].values for k in names]),
+        U=np.stack([ds[k].values for k in SPATIAL_INPUT_NAMES]),
+        states=names,
         lap_time=float(a["lap_time_s"]),
         solve_time_s=float(a["solve_time_s"]),
         build_time_s=float(a["build_time_s"]),

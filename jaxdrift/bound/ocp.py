@@ -4,9 +4,11 @@ Transcription. The lap is cut into ``N`` intervals whose ends include every segm
 joint, so the centreline curvature is constant inside an interval and RK4 never steps
 across a curvature jump. On each interval the inputs are held (zero-order hold, as the
 closed loop holds them over a control period): the applied longitudinal force ``Fx`` and
-the steering angle ``delta``. The curvilinear state ``[e_y, e_psi, v, r, beta, t]`` is
-carried from node to node by ``substeps`` RK4 steps in ``s`` of
-:func:`jaxdrift.bound.model.spatial_dynamics`, and the gaps are equality constraints.
+the steering angle ``delta``. The curvilinear state (``[e_y, e_psi, v, r, beta, t]`` for
+the single-track model, with a model's further states before ``t``:
+:func:`jaxdrift.bound.model.spatial_state_names`) is carried from node to node by
+``substeps`` RK4 steps in ``s`` of :func:`jaxdrift.bound.model.spatial_dynamics`, and the
+gaps are equality constraints.
 
 Constraints: ``-right(s) <= e_y <= left(s)`` at the nodes (``|e_y| <= half_width`` on a
 constant-width track); ``|delta| <= delta_max``; the steering
@@ -16,7 +18,9 @@ centres (the closed loop's ``ddelta_max Ts`` for intervals of one period);
 ``mu m g``, and the power limit ``Fx v <= P_max`` at both ends of the interval, so the
 plant with ``a_cmd = Fx / m`` applies exactly ``Fx`` throughout); ``v >= v_blend_hi`` so
 the low-speed blend stays out of the way. Periodic: every state but time returns to its
-start value, and the steering rate wraps across the start line. Objective: lap time.
+start value, and the steering rate wraps across the start line. Objective: lap time. A
+state beyond the single-track six starts at, and is bounded by, what the model's
+``bound_state_range`` says (0, unbounded by default).
 
 Sideslip. SPEC section 8 bounds neither beta nor r, and with the paper's ``v_dot = a_x``
 sliding costs no speed, so the optimum slides far (beyond 80 deg for a moment at low mu).
@@ -40,6 +44,7 @@ import numpy as np
 
 from jaxdrift.bound import model as M
 from jaxdrift.params import ControllerParams, VehicleParams
+from jaxdrift.vehicle.model import DEFAULT, VehicleModel
 
 # IPOPT's limits per solve, CPU seconds (less sensitive to other jobs than wall time, not
 # immune: paper80 took 0.38 s of CPU per iteration at load 6.5 on 2 cores, ~0.1 s idle) and
@@ -129,18 +134,24 @@ def arc_length_mesh(track, n_mesh: int, min_per_segment: int = 4):
     return s, np.asarray(kappa)
 
 
-def initial_guess(s, kappa, c, mu_int):
-    """Centreline at a constant speed that the tightest corner can about hold."""
+def initial_guess(s, kappa, c, mu_int, model: VehicleModel = DEFAULT):
+    """Centreline at a constant speed that the tightest corner can about hold; a state
+    beyond the single-track six at the model's guess (``bound_state_range``)."""
     k_max = max(float(np.max(np.abs(kappa))), 1e-3)
     v0 = 0.8 * math.sqrt(float(np.min(mu_int)) * c["g"] / k_max)
     N = kappa.shape[0]
-    Z = np.zeros((6, N + 1))
-    Z[2] = v0
+    names = M.spatial_state_names(model)
+    iz = names.index
+    Z = np.zeros((len(names), N + 1))
+    Z[iz("v")] = v0
     k_node = np.concatenate([kappa, kappa[:1]])
-    Z[3] = v0 * k_node
-    Z[5] = s / v0
+    Z[iz("r")] = v0 * k_node
+    Z[iz("t")] = s / v0
+    for name in M.extra_state_names(model):
+        Z[iz(name)] = model.bound_state_range(name)[0]
     rolling = c["c_rr"] * c["m"] * c["g"] + c["c_d"] * v0 * v0
-    U = np.stack([np.full(N, rolling), (c["lf"] + c["lr"]) * kappa])
+    guess = {"Fx": np.full(N, rolling), "delta": (c["lf"] + c["lr"]) * kappa}
+    U = np.stack([guess[n] for n in M.SPATIAL_INPUT_NAMES])
     return Z, U
 
 
@@ -158,11 +169,12 @@ def solve_ocp(
       track: a :class:`jaxdrift.track.Track` (its friction map, if any, is used).
       vp: one ``VehicleParams`` (not batched; its ``model`` picks the tyre law and the
         speed equation, as in the plant). cp: limits (default ``ControllerParams()``).
-      opts: mesh and solver settings. init: optional ``(Z (6, N+1), U (2, N))`` start.
+      opts: mesh and solver settings. init: optional ``(Z (nz, N+1), U (2, N))`` start.
       effort: multiplies IPOPT's time limits (:func:`solve_limits`).
 
-    Returns a dict with ``s (N+1,)``, ``kappa (N,)``, ``mu (N,)``, ``Z (6, N+1)``
-    (curvilinear states at the nodes), ``U (2, N)`` (``Fx`` [N], ``delta`` [rad]),
+    Returns a dict with ``s (N+1,)``, ``kappa (N,)``, ``mu (N,)``, ``Z (nz, N+1)``
+    (curvilinear states at the nodes, named by ``states``: ``spatial_state_names`` of the
+    model, ``nz = 6`` for the single-track model), ``U (2, N)`` (``Fx`` [N], ``delta`` [rad]),
     ``lap_time`` [s], ``solve_time_s``, ``build_time_s``, ``status``, ``success``,
     ``iterations`` and IPOPT's ``timings`` (wall seconds per callback).
     """
@@ -179,14 +191,19 @@ def solve_ocp(
     hw = float(track.half_width)
     t_build = time.perf_counter()
 
+    names = M.spatial_state_names(model)
+    nz, iz, iu = len(names), names.index, M.input_index
+    i_t = iz("t")  # the last: every state before it is periodic
+
     # One interval: RK4 in s of the curvilinear state with the inputs held.
-    z = ca.SX.sym("z", 6)
-    u = ca.SX.sym("u", 2)
+    z = ca.SX.sym("z", nz)
+    u = ca.SX.sym("u", len(M.SPATIAL_INPUT_NAMES))
     prm = ca.SX.sym("p", 3)  # ds, kappa, mu
     h = prm[0] / opts.substeps
 
     def f(zz):
-        rates, _ = M.spatial_dynamics(ca, zz, u[1], u[0], prm[1], c, prm[2], model)
+        delta_, Fx_ = u[iu("delta")], u[iu("Fx")]
+        rates, _ = M.spatial_dynamics(ca, zz, delta_, Fx_, prm[1], c, prm[2], model)
         return ca.vertcat(*rates)
 
     zk = z
@@ -198,8 +215,8 @@ def solve_ocp(
         zk = zk + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
     step = ca.Function("step", [z, u, prm], [zk]).map(N)
 
-    Zs = ca.MX.sym("Z", 6, N + 1)
-    Us = ca.MX.sym("U", 2, N)
+    Zs = ca.MX.sym("Z", nz, N + 1)
+    Us = ca.MX.sym("U", len(M.SPATIAL_INPUT_NAMES), N)
     P = ca.DM(np.stack([ds, kappa, mu_int]))
     g, lbg, ubg = [], [], []
 
@@ -210,31 +227,36 @@ def solve_ocp(
         ubg.append(np.broadcast_to(hi, (n,)).astype(float))
 
     add(step(Zs[:, :N], Us, P) - Zs[:, 1:], 0.0, 0.0)
-    add(Zs[:5, N] - Zs[:5, 0], 0.0, 0.0)
-    Fx, delta, v = Us[0, :], Us[1, :], Zs[2, :]
+    add(Zs[:i_t, N] - Zs[:i_t, 0], 0.0, 0.0)
+    Fx, delta, v = Us[iu("Fx"), :], Us[iu("delta"), :], Zs[iz("v"), :]
     add(Fx * v[:, :N], -np.inf, c["P_max"])
     add(Fx * v[:, 1:], -np.inf, c["P_max"])
-    dt = Zs[5, 1:] - Zs[5, :N]
+    dt = Zs[i_t, 1:] - Zs[i_t, :N]
     dt_next = ca.horzcat(dt[:, 1:], dt[:, :1])
     d_delta = ca.horzcat(delta[:, 1:], delta[:, :1]) - delta
     rate = float(cp.ddelta_max) * 0.5 * (dt + dt_next)
     add(d_delta - rate, -np.inf, 0.0)
     add(-d_delta - rate, -np.inf, 0.0)
     # The velocity must point along the track for s to be a valid clock.
-    add(Zs[1, :] + Zs[4, :], -1.3, 1.3)
+    add(Zs[iz("e_psi"), :] + Zs[iz("beta"), :], -1.3, 1.3)
 
     v_lo = max(c["v_blend_hi"], c["v_eps"])
     big = 1e3
     b_b = float(cp.beta_max) if opts.envelope else opts.beta_guard
     r_b = float(cp.r_max) if opts.envelope else big
-    z_lo = np.array([-hw, -math.pi / 2, v_lo, -r_b, -b_b, 0.0])
-    z_hi = np.array([hw, math.pi / 2, float(cp.v_max), r_b, b_b, big])
+    box = {
+        "e_y": (-hw, hw), "e_psi": (-math.pi / 2, math.pi / 2), "v": (v_lo, float(cp.v_max)),
+        "r": (-r_b, r_b), "beta": (-b_b, b_b), "t": (0.0, big),
+        **{n: model.bound_state_range(n)[1:] for n in M.extra_state_names(model)},
+    }  # fmt: skip
+    z_lo = np.array([box[n][0] for n in names], dtype=np.float64)
+    z_hi = np.array([box[n][1] for n in names], dtype=np.float64)
     lbz = np.tile(z_lo[:, None], (1, N + 1))
     ubz = np.tile(z_hi[:, None], (1, N + 1))
-    ubz[5, 0] = 0.0
+    ubz[i_t, 0] = 0.0
     if track.has_width_profile:  # the corridor -right(s) <= e_y <= left(s) at every node
-        lbz[0] = -np.asarray(track.width_right(s))
-        ubz[0] = np.asarray(track.width_left(s))
+        lbz[iz("e_y")] = -np.asarray(track.width_right(s))
+        ubz[iz("e_y")] = np.asarray(track.width_left(s))
     weight = mu_int * c["m"] * c["g"]
     f_lo = np.maximum.reduce(
         [np.full(N, -c["F_b_max"]), -weight, np.full(N, -float(cp.a_b_max) * c["m"])]
@@ -243,17 +265,17 @@ def solve_ocp(
         [np.full(N, c["F_d_max"]), weight, np.full(N, float(cp.a_d_max) * c["m"])]
     )
     dm = float(cp.delta_max)
-    lbu = np.stack([f_lo, np.full(N, -dm)])
-    ubu = np.stack([f_hi, np.full(N, dm)])
+    lbu = np.stack([{"Fx": f_lo, "delta": np.full(N, -dm)}[n] for n in M.SPATIAL_INPUT_NAMES])
+    ubu = np.stack([{"Fx": f_hi, "delta": np.full(N, dm)}[n] for n in M.SPATIAL_INPUT_NAMES])
 
     # Column-major vec() on both sides keeps variables of one node together.
     w = ca.vertcat(ca.vec(Zs), ca.vec(Us))
     lbx = np.concatenate([lbz.ravel(order="F"), lbu.ravel(order="F")])
     ubx = np.concatenate([ubz.ravel(order="F"), ubu.ravel(order="F")])
-    Z0, U0 = initial_guess(s, kappa, c, mu_int) if init is None else init
+    Z0, U0 = initial_guess(s, kappa, c, mu_int, model) if init is None else init
     x0 = np.concatenate([np.asarray(Z0).ravel(order="F"), np.asarray(U0).ravel(order="F")])
     x0 = np.clip(x0, lbx, ubx)
-    nlp = {"x": w, "f": Zs[5, N], "g": ca.vertcat(*g)}
+    nlp = {"x": w, "f": Zs[i_t, N], "g": ca.vertcat(*g)}
     cpu_s, wall_s = solve_limits(N, effort)
     solver = ca.nlpsol(
         "bound",
@@ -280,16 +302,17 @@ def solve_ocp(
     solve_time = time.perf_counter() - t0
     stats = solver.stats()
     xs = np.asarray(sol["x"]).ravel()
-    nz = 6 * (N + 1)
-    Z = xs[:nz].reshape((6, N + 1), order="F")
-    U = xs[nz:].reshape((2, N), order="F")
+    n_z = nz * (N + 1)
+    Z = xs[:n_z].reshape((nz, N + 1), order="F")
+    U = xs[n_z:].reshape((len(M.SPATIAL_INPUT_NAMES), N), order="F")
     return dict(
         s=s,
         kappa=kappa,
         mu=mu_int,
         Z=Z,
         U=U,
-        lap_time=float(Z[5, N]),
+        states=names,
+        lap_time=float(Z[i_t, N]),
         solve_time_s=solve_time,
         build_time_s=build_time,
         status=stats["return_status"],

@@ -23,7 +23,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdrift.bound.model import input_index, spatial_state_names
 from jaxdrift.params import VehicleParams
+from jaxdrift.vehicle.model import DEFAULT, VehicleModel
 
 
 @jax.jit
@@ -32,13 +34,24 @@ def _cartesian(track, s, e_y, e_psi):
     return X, Y, track.heading(s) + e_psi
 
 
-def cartesian_states(track, s, Z) -> np.ndarray:
-    """Plant states ``(n, 6)`` = ``[X, Y, psi, v, r, beta]`` from curvilinear ``Z (6, n)``."""
+def cartesian_states(track, s, Z, model: VehicleModel = DEFAULT) -> np.ndarray:
+    """Plant states ``(n, nx)`` of ``model`` (``[X, Y, psi, v, r, beta]`` for the
+    single-track model) from curvilinear ``Z (nz, n)`` (``spatial_state_names(model)``):
+    the pose from the track, every other state as it is, each by name."""
+    z = dict(zip(spatial_state_names(model), Z, strict=True))
     X, Y, psi = (
         np.asarray(a)
-        for a in _cartesian(track, jnp.asarray(s), jnp.asarray(Z[0]), jnp.asarray(Z[1]))
+        for a in _cartesian(track, jnp.asarray(s), jnp.asarray(z["e_y"]), jnp.asarray(z["e_psi"]))
     )
-    return np.stack([X, Y, psi, Z[2], Z[3], Z[4]], axis=1)
+    state = {**z, "X": X, "Y": Y, "psi": psi}
+    return np.stack([state[n] for n in model.state_names], axis=1)
+
+
+def plant_inputs(U, m: float, model: VehicleModel = DEFAULT) -> np.ndarray:
+    """The plant's inputs ``(N, nu)`` (``[a_cmd, delta]``) of the bound's ``U (2, N)`` =
+    ``[Fx, delta]``: ``a_cmd = Fx / m``."""
+    fx, delta = U[input_index("Fx")], U[input_index("delta")]
+    return np.stack([{"a_cmd": fx / m, "delta": delta}[n] for n in model.input_names], axis=1)
 
 
 def _with_mu(vp: VehicleParams, mu):
@@ -47,14 +60,14 @@ def _with_mu(vp: VehicleParams, mu):
 
 @partial(jax.jit, static_argnames="n_substeps")
 def _interval_ends(x0, u, mu, dt, vp, n_substeps):
-    """Each interval from its own start state ``x0 (N, 6)``: ``(N, 6)`` end states."""
+    """Each interval from its own start state ``x0 (N, nx)``: ``(N, nx)`` end states."""
     step = lambda x, uu, m, T: vp.model.step(x, uu, _with_mu(vp, m), T, n_substeps)  # noqa: E731
     return jax.vmap(step)(x0, u, mu, dt)
 
 
 @partial(jax.jit, static_argnames="n_substeps")
 def _open_loop(x0, u, mu, dt, vp, n_substeps):
-    """All intervals in sequence from ``x0 (6,)``: ``(N, 6)`` states at the interval ends."""
+    """All intervals in sequence from ``x0 (nx,)``: ``(N, nx)`` states at the interval ends."""
 
     def one(x, inputs):
         uu, m, T = inputs
@@ -79,21 +92,24 @@ def replay_solution(track, vp: VehicleParams, s, Z, U, mu, n_substeps: int = 10)
     """Replay ``U`` through ``plant_step`` segment-wise and open loop.
 
     Args:
-      s: ``(N+1,)`` node arc lengths [m]; Z: ``(6, N+1)`` curvilinear states at the nodes;
-      U: ``(2, N)`` interval inputs ``[Fx (N), delta (rad)]``; mu: ``(N,)`` friction.
+      s: ``(N+1,)`` node arc lengths [m]; Z: ``(nz, N+1)`` curvilinear states at the nodes
+      (``spatial_state_names(vp.model)``); U: ``(2, N)`` interval inputs ``[Fx (N), delta
+      (rad)]``; mu: ``(N,)`` friction.
 
     Returns a dict: ``lap_time`` (segment-wise replay) [s], ``lap_time_error`` (relative
     to the optimum), ``max_state_gap`` (largest |replayed - optimal| next state, position
-    in m, angles in rad, speeds in m/s), ``max_abs_e_y`` of the replayed ends [m],
+    in m, angles in rad, speeds in m/s; ``(nx,)`` in the model's state order),
+    ``max_abs_e_y`` of the replayed ends [m],
     ``open_loop_on_track_m`` (arc length covered before |e_y| first exceeds the
     half-width by 2 cm, the acceptance rule's margin, or the lap),
     ``open_loop_max_abs_e_y`` [m] over that stretch and ``open_loop_lap_time`` [s] (NaN
     unless the whole lap stays on the track).
     """
-    m = float(vp.m)
-    dt = np.diff(Z[5])
-    x_nodes = cartesian_states(track, s, Z)
-    u = np.stack([U[0] / m, U[1]], axis=1)
+    vm = vp.model
+    t = Z[spatial_state_names(vm).index("t")]
+    dt = np.diff(t)
+    x_nodes = cartesian_states(track, s, Z, vm)
+    u = plant_inputs(U, float(vp.m), vm)
     mu = jnp.asarray(mu)
     x_end = np.asarray(
         _interval_ends(
@@ -101,7 +117,6 @@ def replay_solution(track, vp: VehicleParams, s, Z, U, mu, n_substeps: int = 10)
         )
     )
     s_next = np.asarray(track.wrap(jnp.asarray(s[1:])))
-    vm = vp.model
     s_end, e_end = (np.asarray(a) for a in track.project(*vm.position(x_end), s_next))
     gap = _signed_gap(track, s_next, s_end)
     lap_time = float(np.sum(dt + gap / _s_rate(track, x_end, s_end, e_end, vm)))
@@ -127,7 +142,7 @@ def replay_solution(track, vp: VehicleParams, s, Z, U, mu, n_substeps: int = 10)
         )
     return dict(
         lap_time=lap_time,
-        lap_time_error=lap_time / float(Z[5, -1]) - 1.0,
+        lap_time_error=lap_time / float(t[-1]) - 1.0,
         max_state_gap=np.max(np.abs(diff), axis=0),
         max_abs_e_y=float(np.max(np.abs(e_end))),
         open_loop_on_track_m=covered,

@@ -19,6 +19,7 @@ every model here; :meth:`VehicleModel.index` gives positions by name.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from jaxdrift.vehicle.names import BOUNDED_STATES, INPUT_NAMES, STATE_NAMES
@@ -165,8 +166,9 @@ class VehicleModel:
 
     # The CasADi form (for the minimum-time bound).
     def casadi_dynamics_fx(self, ca, x, delta, Fx, c: dict, mu):
-        """``xdot`` (list of 6) for applied longitudinal force ``Fx``: the bound's form,
-        see :mod:`jaxdrift.vehicle.symbolic`."""
+        """``xdot`` (list of ``nx``) for applied longitudinal force ``Fx``: the bound's form,
+        see :mod:`jaxdrift.vehicle.symbolic`. A model with another layout overrides it (the
+        bound assembles ``x`` by name, :func:`jaxdrift.bound.model.spatial_dynamics`)."""
         from jaxdrift.vehicle.symbolic import dynamics_fx
 
         return dynamics_fx(ca, x, delta, Fx, c, mu, model=self)
@@ -175,6 +177,13 @@ class VehicleModel:
         from jaxdrift.vehicle.symbolic import dynamics
 
         return dynamics(ca, x, u, c, mu, model=self)
+
+    def bound_state_range(self, name: str) -> tuple[float, float, float]:
+        """``(guess, lo, hi)`` of a state beyond the single-track six in the minimum-time
+        bound's NLP (the bound sets the six itself): its start value and bounds. Here 0,
+        unbounded; a model whose extra state needs a start or a range overrides this."""
+        self.index(name)  # a ValueError for a state the model does not have
+        return 0.0, -math.inf, math.inf
 
 
 DEFAULT = VehicleModel()
