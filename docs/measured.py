@@ -5,7 +5,7 @@ A page writes a measured number as a role whose text names where the number come
 what the page says it is::
 
     {measured}`real_circuits/instances.csv[track=paper80, mu=0.6].first_drift_lap = 8`
-    {measured}`max real_circuits/sweep_laps_tidy.csv[lap=12].max_abs_beta_deg = 38.3`
+    {measured}`max real_circuits/sweep_laps_tidy.csv[lap=12].max_abs_beta_deg = 26.9`
     {measured}`count real_circuits/sweep_laps_tidy.csv[accepted=1] = 288`
 
 The page shows the quoted value (``8``). The path is under ``studies/outputs`` (the stored
@@ -47,22 +47,38 @@ def _number(text: str) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def _cell(value) -> str:
+    """A stored value as the text a filter compares: JSON null is empty, booleans lower."""
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return str(value).lower()
+    return str(value)
+
+
 def _matches(cell: str, want: str, column: str) -> bool:
-    if column == "track" and ("/" in cell or cell.endswith(".toml")):
-        cell = Path(cell).stem
+    if column == "track":  # a track file is named by its stem on either side
+        cell, want = (
+            Path(t).stem if ("/" in t or t.endswith(".toml")) else t for t in (cell, want)
+        )
     a, b = _number(cell), _number(want)
     if a is not None and b is not None:
-        return a == b
-    return cell.strip() == want.strip()
+        # a grid value typed as printed (0.9) matches its stored form (0.8999999999999999)
+        return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
+    return cell.strip().lower() == want.strip().lower() if want.strip().lower() in (
+        "true", "false") else cell.strip() == want.strip()  # fmt: skip
 
 
-def _rows(path: Path) -> list[dict]:
+def _rows(path: Path) -> tuple[list[dict], list[str]]:
+    """The rows of a stored output and its columns (a CSV's header; for JSON, every key)."""
     if path.suffix == ".csv":
         with path.open(newline="") as f:
-            return list(csv.DictReader(f))
+            reader = csv.DictReader(f)
+            return list(reader), list(reader.fieldnames or [])
     if path.suffix == ".json":
         data = json.loads(path.read_text())
-        return data if isinstance(data, list) else [data]
+        rows = data if isinstance(data, list) else [data]
+        return rows, list(dict.fromkeys(k for r in rows for k in r))
     raise MeasuredError(f"{path.name}: a stored output is a .csv or .json file")
 
 
@@ -87,28 +103,32 @@ def agrees(stored, quoted: str) -> bool:
     return f"{value:.{digits}f}" == f"{want:.{digits}f}"
 
 
-def _pick(file: str, filters: str | None, text: str, outputs: Path) -> list[dict]:
+def _pick(
+    file: str, filters: str | None, text: str, outputs: Path, note_dependency=None
+) -> tuple[list[dict], list[str]]:
     """The rows of a stored output that the filters keep."""
     path = outputs / file
     if not path.is_file():
         shown = path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
         raise MeasuredError(f"{text!r}: no stored output {shown}")
-    rows = _rows(path)
+    rows, columns = _rows(path)
     if filters:
         for item in (f.strip() for f in filters.split(",") if f.strip()):
             negate = "!=" in item
             key, sep, want = (s.strip() for s in item.replace("!=", "=", 1).partition("="))
             if not sep:
                 raise MeasuredError(f"{text!r}: filter {item!r}; write column=value")
-            if rows and key not in rows[0]:
+            if key not in columns:
                 raise MeasuredError(
-                    f"{text!r}: {file} has no column {key!r}; it has {', '.join(rows[0])}"
+                    f"{text!r}: {file} has no column {key!r}; it has {', '.join(columns)}"
                 )
-            rows = [r for r in rows if _matches(str(r.get(key, "")), want, key) != negate]
-    return rows
+            rows = [r for r in rows if _matches(_cell(r.get(key)), want, key) != negate]
+    if note_dependency is not None:
+        note_dependency(str(path))
+    return rows, columns
 
 
-def look_up(text: str, outputs: Path = OUTPUTS):
+def look_up(text: str, outputs: Path = OUTPUTS, note_dependency=None):
     """The stored value a role's text names, and the text the page quotes."""
     m = PATTERN.match(text)
     if not m:
@@ -118,23 +138,33 @@ def look_up(text: str, outputs: Path = OUTPUTS):
     agg, file, filters, column, quoted = m.group("agg", "file", "filters", "column", "quoted")
     if agg is not None and agg not in AGGREGATES:
         raise MeasuredError(f"{text!r}: aggregate {agg!r}; allowed: {', '.join(AGGREGATES)}")
-    rows = _pick(file, filters, text, outputs)
-    if agg == "count":
-        return len(rows), quoted
+    rows, columns = _pick(file, filters, text, outputs, note_dependency)
+    if column is not None and column not in columns:
+        raise MeasuredError(f"{text!r}: {file} has no column {column!r}")
+    if agg == "count":  # rows, or with a column its non-empty cells
+        if column is None:
+            return len(rows), quoted
+        return sum(_cell(r.get(column)).strip() != "" for r in rows), quoted
     if column is None:
         raise MeasuredError(f"{text!r}: name the column (.COLUMN) the number is read from")
-    if rows and column not in rows[0]:
-        raise MeasuredError(f"{text!r}: {file} has no column {column!r}")
-    values = [r[column] for r in rows]
+    values = [r.get(column) for r in rows]
     if agg is None:
         if len(values) != 1:
             raise MeasuredError(
                 f"{text!r}: the filters pick {len(values)} rows of {file}; pick one, or aggregate"
             )
         return values[0], quoted
-    numbers = [v for v in (_number(str(x)) for x in values) if v is not None]
+    if not values:
+        raise MeasuredError(f"{text!r}: the filters pick no row of {file}")
+    # empty cells are skipped; a cell that is there but no finite number is an error, so
+    # that a ratio which blew up cannot drop out of a max unseen
+    cells = [_cell(x).strip() for x in values]
+    odd = [c for c in cells if c and _number(c) is None]
+    if odd:
+        raise MeasuredError(f"{text!r}: {column!r} holds {odd[0]!r}, not a finite number")
+    numbers = [float(c) for c in cells if c]
     if not numbers:
-        raise MeasuredError(f"{text!r}: no numeric {column!r} in the picked rows")
+        raise MeasuredError(f"{text!r}: every picked {column!r} is empty")
     reduce = {
         "min": min,
         "max": max,
@@ -144,9 +174,11 @@ def look_up(text: str, outputs: Path = OUTPUTS):
     return reduce(numbers), quoted
 
 
-def check(text: str, outputs: Path = OUTPUTS) -> str:
-    """The quoted text, if the stored output gives it; else :class:`MeasuredError`."""
-    stored, quoted = look_up(text, outputs)
+def check(text: str, outputs: Path = OUTPUTS, note_dependency=None) -> str:
+    """The quoted text, if the stored output gives it; else :class:`MeasuredError`.
+    ``note_dependency(path)`` is told the file read (Sphinx rebuilds the page when it
+    changes)."""
+    stored, quoted = look_up(text, outputs, note_dependency)
     if not agrees(stored, quoted):
         raise MeasuredError(f"{text!r}: the stored output says {stored!r}, the page {quoted!r}")
     return quoted
@@ -154,57 +186,73 @@ def check(text: str, outputs: Path = OUTPUTS) -> str:
 
 # <!-- jaxdrift:table STUDY/FILE[filters] columns=a,b,c --> on a line of its own: the
 # stored rows themselves as a table, for a page that shows a whole table of a study
-TABLE_MARKER = re.compile(r"^<!-- jaxdrift:table (.+?) -->$", re.MULTILINE)
+TABLE_MARKER = re.compile(r"^[ \t]*<!--\s*jaxdrift:table\s+(.+?)\s*-->[ \t]*$", re.MULTILINE)
 
 
 def _shown(value: str) -> str:
     x = _number(value)
     if x is None:
-        return value if value.strip() else "-"
+        return value.replace("|", "\\|") if value.strip() else "-"
     if len(value.strip()) <= 5:  # as the study wrote it: 0.6, 12, 38.0
         return value.strip()
-    return f"{x:.3f}" if abs(x) < 100 else f"{x:.1f}"
+    if x == int(x) and abs(x) < 1e15:
+        return str(int(x))
+    return f"{x:.3f}" if 0.01 <= abs(x) < 100 else f"{x:.4g}"
 
 
-def stored_table(text: str, outputs: Path = OUTPUTS) -> str:
+def stored_table(text: str, outputs: Path = OUTPUTS, note_dependency=None) -> str:
     """A Markdown table of a stored output's rows (picked by the role's filters) and
     columns (``columns=a,b,c``, every column if left out); longer numbers to 3 decimals."""
     spec, _, opts = text.partition(" columns=")
     m = re.match(r"^\s*(?P<file>[^\s\[]+?\.(?:csv|json))(?:\[(?P<filters>[^\]]*)\])?\s*$", spec)
     if not m:
         raise MeasuredError(f"{text!r}: write STUDY/FILE[column=value, ...] columns=a,b,c")
-    rows = _pick(m.group("file"), m.group("filters"), text, outputs)
+    rows, have = _pick(m.group("file"), m.group("filters"), text, outputs, note_dependency)
     if not rows:
         raise MeasuredError(f"{text!r}: the filters pick no row")
-    columns = [c.strip() for c in opts.split(",")] if opts.strip() else list(rows[0])
+    columns = [c.strip() for c in opts.split(",")] if opts.strip() else have
     for c in columns:
-        if c not in rows[0]:
+        if c not in have:
             raise MeasuredError(f"{text!r}: {m.group('file')} has no column {c!r}")
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for r in rows:
-        lines.append("| " + " | ".join(_shown(str(r[c])) for c in columns) + " |")
+        lines.append("| " + " | ".join(_shown(_cell(r.get(c))) for c in columns) + " |")
     return "\n".join(lines)
 
 
-def fill_tables(text: str, where: str = "", outputs: Path = OUTPUTS) -> str:
+def fill_tables(text: str, where: str = "", outputs: Path = OUTPUTS, note_dependency=None) -> str:
     def fill(match: re.Match) -> str:
         try:
-            return stored_table(match.group(1), outputs)
+            return stored_table(match.group(1), outputs, note_dependency)
         except MeasuredError as err:
             raise MeasuredError(f"{where}: {err}") from None
 
     return TABLE_MARKER.sub(fill, text)
 
 
+# a marker-like comment still there once every extension filled its own (reference_blocks
+# reads the page first) is a typo, which the page would otherwise drop without a word
+LEFTOVER = re.compile(r"^[ \t]*<!--\s*jaxdrift:", re.MULTILINE)
+
+
+def check_leftovers(text: str, where: str = "") -> None:
+    for m in LEFTOVER.finditer(text):
+        line = text[: m.start()].count("\n") + 1
+        snippet = text[m.start() : text.find("-->", m.start()) + 3]
+        raise MeasuredError(f"{where}:{line}: unknown or malformed marker {snippet!r}")
+
+
 def _source_read(app, docname, source):
-    source[0] = fill_tables(source[0], docname)
+    source[0] = fill_tables(source[0], docname, note_dependency=app.env.note_dependency)
+    check_leftovers(source[0], docname)
 
 
 def measured_role(name, rawtext, text, lineno, inliner, options=None, content=None):
     from docutils import nodes
 
+    env = getattr(inliner.document.settings, "env", None)
     try:
-        shown = check(text)
+        shown = check(text, note_dependency=env.note_dependency if env is not None else None)
     except MeasuredError as err:
         msg = inliner.reporter.error(f"measured: {err}", line=lineno)
         return [inliner.problematic(rawtext, rawtext, msg)], [msg]

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-MARKER = re.compile(r"^<!-- jaxdrift:([a-z_]+) -->$", re.MULTILINE)
+MARKER = re.compile(r"^[ \t]*<!--\s*jaxdrift:([a-z_]+)\s*-->[ \t]*$", re.MULTILINE)
 HELP_WIDTH = "96"  # argparse wraps at $COLUMNS; fixed, so the page is the same everywhere
 
 
@@ -182,7 +182,7 @@ BLOCKS = {"cli": cli_reference, "spec_keys": spec_reference, "schema": schema_re
 
 # <!-- jaxdrift:benchmark SCRIPT [table=N] [args="..."] -->: one table a benchmark printed,
 # from every recorded run of it (studies/benchmarks/record.py)
-BENCH_MARKER = re.compile(r"^<!-- jaxdrift:benchmark (.+?) -->$", re.MULTILINE)
+BENCH_MARKER = re.compile(r"^[ \t]*<!--\s*jaxdrift:benchmark\s+(.+?)\s*-->[ \t]*$", re.MULTILINE)
 BENCH_DIR = ROOT / "studies" / "benchmarks"
 
 
@@ -209,7 +209,9 @@ def _machine(m: dict) -> str:
     return f"{cpu}, {m.get('cores', '?')} cores"
 
 
-def benchmark_table(text: str, where: str = "", records_dir: Path | None = None) -> str:
+def benchmark_table(
+    text: str, where: str = "", records_dir: Path | None = None, note_dependency=None
+) -> str:
     """The table ``table=N`` (1-based) of every recorded run of a benchmark script, newest
     first, each row with the run's date, commit, machine and load; runs whose table has
     another header get a table of their own. No recorded run is an error: the page would
@@ -219,7 +221,10 @@ def benchmark_table(text: str, where: str = "", records_dir: Path | None = None)
     import record as bench_record
 
     script, opts = _bench_options(text, where)
-    records = bench_record.load(script, records_dir or bench_record.RECORDS)
+    folder = records_dir or bench_record.RECORDS
+    if note_dependency is not None:  # a new recorded run rebuilds the page
+        note_dependency(str(folder / f"{Path(script).stem}.jsonl"))
+    records = bench_record.load(script, folder)
     if opts["args"] is not None:
         want = shlex.split(opts["args"])
         records = [r for r in records if r["args"] == want]
@@ -255,7 +260,7 @@ def benchmark_table(text: str, where: str = "", records_dir: Path | None = None)
     return "\n".join(out)
 
 
-def fill_blocks(text: str, where: str = "") -> str:
+def fill_blocks(text: str, where: str = "", note_dependency=None) -> str:
     """``text`` with every marker replaced by its generated block."""
 
     def fill(match: re.Match) -> str:
@@ -265,11 +270,13 @@ def fill_blocks(text: str, where: str = "") -> str:
         return BLOCKS[name]()
 
     text = MARKER.sub(fill, text)
-    return BENCH_MARKER.sub(lambda m: benchmark_table(m.group(1), where), text)
+    return BENCH_MARKER.sub(
+        lambda m: benchmark_table(m.group(1), where, note_dependency=note_dependency), text
+    )
 
 
 def _source_read(app, docname, source):
-    source[0] = fill_blocks(source[0], docname)
+    source[0] = fill_blocks(source[0], docname, note_dependency=app.env.note_dependency)
 
 
 def setup(app):

@@ -45,7 +45,7 @@ def remedy_name(r_ddelta: float, trust: float, sens: float) -> str:
     if r_ddelta > 0:
         parts.append(f"rate cost {r_ddelta:g}")
     if trust < 1.0:
-        parts.append(f"trust {trust:g} rad")
+        parts.append(f"trust {trust:g} rad")  # 1 rad or more: beyond the steering range
     if sens != 1.0:
         parts.append(f"speed gain x{sens:g}")
     return " + ".join(parts) or "none (the paper's controller)"
@@ -70,6 +70,14 @@ def instance_rows(ds) -> list[dict]:
     for one in instances(ds):
         key = {d: one[d].item() for d in ds["first_drift_lap"].dims}
         n_laps = int(one["laps_done"].item())
+        stop = str(one["stop_reason"].item()) if "stop_reason" in one else ""
+        if n_laps == 0:  # failed in its first lap: nothing to measure but the failure
+            rows.append({"remedy": remedy_name(*(float(key[a]) for a in CELL_AXES)),
+                         **{a.split(".")[-1]: key[a] for a in CELL_AXES},
+                         "N": int(key["controller.N"]), "mu": float(key["mu"]),
+                         "replicate": int(key.get("replicate", 0)), "laps_done": 0,
+                         "stop_reason": stop})  # fmt: skip
+            continue
         lap_time = np.asarray(one["lap_time"].values, float)[:n_laps]
         bound = float(one["lap_time_bound"].item()) if "lap_time_bound" in one else np.nan
         valid = np.asarray(one["valid"].values, bool)[:n_laps]
@@ -96,6 +104,7 @@ def instance_rows(ds) -> list[dict]:
             "mu": float(key["mu"]),
             "replicate": int(key.get("replicate", 0)),
             "laps_done": n_laps,
+            "stop_reason": stop,
             "accepted": int(np.asarray(one["accepted"].values)[:n_laps].sum()),
             "bound_s": bound,
             "best_lap_s": float(np.nanmin(lap_time)),
@@ -112,6 +121,7 @@ def instance_rows(ds) -> list[dict]:
             share10=float(np.mean(share10[last])),
             share20=float(np.mean(share20[last])),
             hairpin_slide=int(slide_laps[max(0, n_laps - SLIDE_LAPS) :].any()),
+            # the first lap with the slide anywhere in the run (hairpin_slide: among the last)
             first_hairpin_slide_lap=(int(np.argmax(slide_laps)) + 1) if slide_laps.any() else "",
             at_rate=float(np.nanmean(act["at_rate_fraction"][last])),
             reversals=float(np.nanmean(act["reversal_fraction"][last])),
@@ -129,16 +139,16 @@ def pooled(rows: list[dict]) -> list[dict]:
     out = []
     for (remedy, N, mu), rs in cells.items():
 
-        def mean(k, rs=rs):
-            v = [float(r[k]) for r in rs]
-            return float(np.mean(v)) if np.isfinite(v).any() else np.nan
+        def mean(k, rs=rs):  # over the replicates that have it (a short run has no lap 60)
+            v = np.array([float(r.get(k, np.nan)) for r in rs])
+            return float(np.mean(v[np.isfinite(v)])) if np.isfinite(v).any() else np.nan
 
         def span(k, rs=rs):
-            v = np.array([float(r[k]) for r in rs])
+            v = np.array([float(r.get(k, np.nan)) for r in rs])
             v = v[np.isfinite(v)]
             return (float(v.min()), float(v.max())) if v.size else (np.nan, np.nan)
 
-        firsts = [r["first_drift_lap"] for r in rs]
+        firsts = [r.get("first_drift_lap", "") for r in rs]
         out.append(
             {
                 "remedy": remedy,
@@ -162,7 +172,7 @@ def pooled(rows: list[dict]) -> list[dict]:
                 "peak_beta_s_m": mean("peak_beta_s_m"),
                 "share10": mean("share10"),
                 "share20": mean("share20"),
-                "hairpin_slide": sum(int(r["hairpin_slide"]) for r in rs),
+                "hairpin_slide": sum(int(r.get("hairpin_slide", 0)) for r in rs),
                 "at_rate": mean("at_rate"),
                 "at_rate_max": span("at_rate")[1],
                 "reversals": mean("reversals"),
@@ -236,9 +246,15 @@ def figure(ds, rows: list[dict], path: Path) -> None:
 
 
 def _ddelta_max(ds) -> float:
-    import jaxdrift
+    """The steering-rate limit the study ran with (its stored controller settings; one value:
+    the study sweeps no rate limit)."""
+    import json
 
-    return float(ds.attrs.get("ddelta_max", jaxdrift.ControllerParams().ddelta_max))
+    value = json.loads(ds.attrs["config"])["controller"]["ddelta_max"]
+    values = np.unique(np.asarray(value, float))
+    if values.size != 1:
+        raise SystemExit("the study sweeps controller.ddelta_max; this report takes one limit")
+    return float(values[0])
 
 
 def report(results: Path, figure_path: Path) -> None:
@@ -248,10 +264,19 @@ def report(results: Path, figure_path: Path) -> None:
         sys.exit(f"{results}: not found; run it first: jaxdrift study studies/exact_learner.toml")
     ds = xr.open_dataset(results)
     if "method" in ds.dims:
+        if ds.sizes["method"] != 1:
+            sys.exit(f"{results}: more than one method; this report takes one")
         ds = ds.isel(method=0)
     missing = [a for a in (*CELL_AXES, "controller.N", "mu") if a not in ds.dims]
     if missing:
         sys.exit(f"{results}: not the exact-learner study (no axis {', '.join(missing)})")
+    # every axis but the replicates is a cell: one the report does not name would be pooled
+    named = (*CELL_AXES, "controller.N", "mu", "replicate")
+    extra = [d for d in ds["first_drift_lap"].dims if d not in named and ds.sizes[d] > 1]
+    if extra:
+        sys.exit(
+            f"{results}: axes {', '.join(extra)} would be pooled; the report has no column for them"
+        )
     rows = instance_rows(ds)
     cells = pooled(rows)
     write_csv(results.parent / "exact_learner_cells.csv", rows)

@@ -32,7 +32,7 @@ MAX_BYTES = 1_000_000
 
 def portable(cell: str) -> str:
     """A track file's path relative to the repository, or its name outside it."""
-    if not cell.endswith(".toml") or "/" not in cell:
+    if not cell.endswith(".toml") or not cell.startswith("/"):  # only absolute paths
         return cell
     path = Path(cell)
     try:
@@ -54,26 +54,32 @@ def store(results: Path, name: str, outputs: Path = OUTPUTS) -> list[Path]:
         raise SystemExit(f"store_outputs.py: name {name!r}; allowed: lower-case letters, digits, _")
     if not results.is_dir():
         raise SystemExit(f"store_outputs.py: {results} is not a folder")
-    tables = sorted(p for p in results.glob("*.csv") if p.stat().st_size <= MAX_BYTES)
+    dest = outputs / name
+    if results.resolve() == dest.resolve():
+        raise SystemExit(f"store_outputs.py: {results} is the stored output itself")
+    every = sorted(results.glob("*.csv"))
+    tables = [p for p in every if p.stat().st_size <= MAX_BYTES]
+    for p in every:
+        if p not in tables:
+            print(
+                f"store_outputs.py: {p.name} left out (over {MAX_BYTES:,} bytes)", file=sys.stderr
+            )
     if not tables:
         raise SystemExit(
             f"store_outputs.py: {results} holds no .csv table (is it a study's output?)"
         )
-    dest = outputs / name
+    # everything is read before the old copy goes: a stored output is one run's, never a mix
+    contents = {p.name: portable_csv(p.read_text()) for p in tables}
+    for fname in KEEP_JSON:
+        if (results / fname).is_file():
+            contents[fname] = (results / fname).read_text().replace(str(ROOT) + "/", "")
     if dest.exists():
-        shutil.rmtree(dest)  # a stored output is one run's, never a mix of two
+        shutil.rmtree(dest)
     dest.mkdir(parents=True)
     written = []
-    for p in tables:
-        target = dest / p.name
-        target.write_text(portable_csv(p.read_text()))
-        written.append(target)
-    for fname in KEEP_JSON:
-        src = results / fname
-        if src.is_file():
-            text = src.read_text().replace(str(ROOT) + "/", "")
-            (dest / fname).write_text(text)
-            written.append(dest / fname)
+    for fname, text in contents.items():
+        (dest / fname).write_text(text)
+        written.append(dest / fname)
     return written
 
 

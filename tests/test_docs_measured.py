@@ -16,14 +16,21 @@ import measured  # noqa: E402
 import record  # noqa: E402
 import reference_blocks  # noqa: E402
 
-CELLS = "circuit,mu,first_drift_lap,v_max\nalpha,0.4,5,3.034\nalpha,0.8,,3.066\nbeta,0.4,9,2.95\n"
+CELLS = (
+    "circuit,track,mu,first_drift_lap,v_max,ratio\n"
+    "alpha,/x/tracks/a.toml,0.4,5,3.034,1.5\n"
+    "alpha,/x/tracks/a.toml,0.8999999999999999,,3.066,inf\n"
+    "beta,paper80,0.4,9,2.95,1.2\n"
+)
 
 
 @pytest.fixture
 def outputs(tmp_path):
     (tmp_path / "study").mkdir()
     (tmp_path / "study" / "cells.csv").write_text(CELLS)
-    (tmp_path / "study" / "run_record.json").write_text(json.dumps({"wall_time_s": 886.7}))
+    (tmp_path / "study" / "run_record.json").write_text(
+        json.dumps({"wall_time_s": 886.7, "partial": None, "resumed": True})
+    )
     return tmp_path
 
 
@@ -32,7 +39,11 @@ def test_a_quoted_number_must_be_what_the_stored_output_says(outputs):
         return measured.check(text, outputs)
 
     assert check("study/cells.csv[circuit=alpha, mu=0.4].first_drift_lap = 5") == "5"
-    assert check("study/cells.csv[circuit=alpha, mu=0.8].first_drift_lap = -") == "-"
+    assert check("study/cells.csv[circuit=alpha, mu=0.9].first_drift_lap = -") == "-"
+    assert check("count study/cells.csv[track=a] = 2") == "2"  # a track by its stem ...
+    assert check("count study/cells.csv[track=tracks/a.toml] = 2") == "2"  # ... either side
+    assert check("count study/cells.csv.first_drift_lap = 2") == "2"  # its non-empty cells
+    assert check("count study/run_record.json[partial=, resumed=true] = 1") == "1"
     assert check("max study/cells.csv.v_max = 3.07") == "3.07"  # 3.066 at two decimals
     assert check("min study/cells.csv[circuit=alpha].v_max = 3.0") == "3.0"
     assert check("count study/cells.csv[first_drift_lap!=] = 2") == "2"
@@ -41,9 +52,13 @@ def test_a_quoted_number_must_be_what_the_stored_output_says(outputs):
     for wrong, why in (
         ("study/cells.csv[circuit=alpha, mu=0.4].first_drift_lap = 6", "says '5'"),
         ("max study/cells.csv.v_max = 3.06", "says 3.066"),  # a stale last digit
-        ("study/cells.csv[circuit=alpha, mu=0.8].first_drift_lap = 5", "says ''"),
+        ("study/cells.csv[circuit=alpha, mu=0.9].first_drift_lap = 5", "says ''"),
+        ("max study/cells.csv.ratio = 1.5", "holds 'inf'"),  # a blown-up ratio is seen
+        ("count study/cells.csv.speed = 3", "no column 'speed'"),
+        ("count study/cells.csv[circuit=beta, typo=1] = 0", "no column 'typo'"),
+        ("max study/cells.csv[circuit=gamma].v_max = 3", "pick no row"),
         ("study/cells.csv[circuit=alpha].first_drift_lap = 5", "pick 2 rows"),
-        ("study/cells.csv[track=alpha].v_max = 3", "no column 'track'"),
+        ("study/cells.csv[lane=alpha].v_max = 3", "no column 'lane'"),
         ("median study/cells.csv.v_max = 3", "aggregate 'median'"),
         ("study/missing.csv.v_max = 3", "no stored output"),
         ("study/cells.csv.v_max 3", "write [AGGREGATE ]"),
@@ -129,11 +144,23 @@ def test_a_stored_table_is_the_stored_rows(outputs):
         "| mu | first_drift_lap | v_max |",
         "|---|---|---|",
         "| 0.4 | 5 | 3.034 |",
-        "| 0.8 | - | 3.066 |",
+        "| 0.900 | - | 3.066 |",
     ]
-    page = "a\n<!-- jaxdrift:table study/cells.csv[circuit=beta] columns=v_max -->\nb\n"
+    page = "a\n  <!--  jaxdrift:table study/cells.csv[circuit=beta] columns=v_max --> \nb\n"
     assert measured.fill_tables(page, "p", outputs) == "a\n| v_max |\n|---|\n| 2.95 |\nb\n"
     with pytest.raises(measured.MeasuredError, match="no column 'speed'"):
         measured.stored_table("study/cells.csv columns=speed", outputs)
     with pytest.raises(measured.MeasuredError, match="pick no row"):
         measured.stored_table("study/cells.csv[circuit=gamma]", outputs)
+
+
+def test_a_marker_nothing_fills_is_an_error_not_a_gap():
+    measured.check_leftovers("text `<!-- jaxdrift:table x -->` in prose is fine\n", "p")
+    with pytest.raises(measured.MeasuredError, match="p:2: unknown or malformed marker"):
+        measured.check_leftovers("a\n<!-- jaxdrift:benchmrak bench_qp -->\n", "p")
+
+
+def test_record_ends_a_table_where_the_next_header_starts():
+    got = record.tables("| a | b |\n|---|---|\n| 1 | 2 |\n| c | d |\n|--|--|\n| 3 | 4 |\n")
+    assert [t["header"] for t in got] == [["a", "b"], ["c", "d"]]
+    assert got[1]["caption"] == "" and got[1]["rows"] == [["3", "4"]]

@@ -36,7 +36,7 @@ ROOT = HERE.parents[1]
 RECORDS = HERE / "records"
 # a Markdown table row: starts and ends with a pipe
 ROW = re.compile(r"^\s*\|.*\|\s*$")
-RULE = re.compile(r"^\s*\|(\s*:?-{3,}:?\s*\|)+\s*$")
+RULE = re.compile(r"^\s*\|(\s*:?-+:?\s*\|)+\s*$")
 
 
 def split_row(line: str) -> list[str]:
@@ -57,11 +57,17 @@ def tables(text: str) -> list[dict]:
             caption = ""
             for back in range(i - 1, -1, -1):
                 if lines[back].strip():
-                    caption = lines[back].strip()
+                    # the line above, unless it is a row of the table before
+                    caption = "" if ROW.match(lines[back]) else lines[back].strip()
                     break
             j = i + 2
             rows = []
-            while j < len(lines) and ROW.match(lines[j]):
+            # a row followed by a rule is the header of the next table
+            while (
+                j < len(lines)
+                and ROW.match(lines[j])
+                and not (j + 1 < len(lines) and RULE.match(lines[j + 1]))
+            ):
                 cells = split_row(lines[j])
                 # a short row is padded, a long one cut: the header decides the width
                 rows.append((cells + [""] * len(header))[: len(header)])
@@ -113,7 +119,11 @@ def commit() -> dict:
         return done.stdout.strip() if done.returncode == 0 else ""
 
     sha = git("rev-parse", "--short=7", "HEAD")
-    dirty = bool(git("status", "--porcelain", "--untracked-files=no", "--", "jaxdrift", "studies"))
+    # the records and stored outputs themselves do not make a run's code differ
+    dirty = bool(
+        git("status", "--porcelain", "--", "jaxdrift", "studies",
+            ":(exclude)studies/benchmarks/records", ":(exclude)studies/outputs")
+    )  # fmt: skip
     return {"commit": sha or None, "dirty": dirty}
 
 
@@ -155,7 +165,7 @@ def run(script: str, args: list[str], out: Path | None = None) -> dict:
     The record is appended to ``out`` (default ``records/<script stem>.jsonl``) only if the
     script exits 0 and printed at least one table.
     """
-    path = Path(script)
+    path = Path(script).resolve()
     if not path.is_file():
         path = HERE / script
     if not path.is_file():
@@ -170,6 +180,7 @@ def run(script: str, args: list[str], out: Path | None = None) -> dict:
             text=True,
             bufsize=1,
             cwd=ROOT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},  # its lines as they come
         )
         assert proc.stdout is not None
         for line in proc.stdout:
