@@ -7,6 +7,7 @@ what the page says it is::
     {measured}`real_circuits/instances.csv[track=paper80, mu=0.6].first_drift_lap = 8`
     {measured}`max real_circuits/sweep_laps_tidy.csv[lap=12].max_abs_beta_deg = 26.9`
     {measured}`count real_circuits/sweep_laps_tidy.csv[accepted=1] = 288`
+    {measured}`friction_sweep/table4_paper_vs_jaxdrift.csv[mu=0.6]."lap time (s), jaxdrift" = 25.11`
 
 The page shows the quoted value (``8``). The path is under ``studies/outputs`` (the stored
 outputs: the small tables a study writes, kept with the repository by
@@ -31,7 +32,7 @@ OUTPUTS = ROOT / "studies" / "outputs"
 AGGREGATES = ("min", "max", "mean", "sum", "count")
 PATTERN = re.compile(
     r"^\s*(?:(?P<agg>[a-z]+)\s+)?(?P<file>[^\s\[]+?\.(?:csv|json))(?:\[(?P<filters>[^\]]*)\])?"
-    r"(?:\.(?P<column>[A-Za-z0-9_]+))?\s*=\s*(?P<quoted>.+?)\s*$"
+    r'(?:\.(?:(?P<column>[A-Za-z0-9_]+)|"(?P<qcolumn>[^"]+)"))?\s*=\s*(?P<quoted>.+?)\s*$'
 )
 
 
@@ -136,6 +137,7 @@ def look_up(text: str, outputs: Path = OUTPUTS, note_dependency=None):
             f"{text!r}: write [AGGREGATE ]STUDY/FILE[column=value, ...].COLUMN = QUOTED"
         )
     agg, file, filters, column, quoted = m.group("agg", "file", "filters", "column", "quoted")
+    column = column if column is not None else m.group("qcolumn")  # ."a name, with spaces"
     if agg is not None and agg not in AGGREGATES:
         raise MeasuredError(f"{text!r}: aggregate {agg!r}; allowed: {', '.join(AGGREGATES)}")
     rows, columns = _pick(file, filters, text, outputs, note_dependency)
@@ -210,11 +212,13 @@ def stored_table(text: str, outputs: Path = OUTPUTS, note_dependency=None) -> st
     rows, have = _pick(m.group("file"), m.group("filters"), text, outputs, note_dependency)
     if not rows:
         raise MeasuredError(f"{text!r}: the filters pick no row")
-    columns = [c.strip() for c in opts.split(",")] if opts.strip() else have
+    # columns=a,b or, for names with commas or spaces, columns="max |beta| (deg), paper",b
+    columns = [c.strip() for c in next(csv.reader([opts.strip()]))] if opts.strip() else have
     for c in columns:
         if c not in have:
             raise MeasuredError(f"{text!r}: {m.group('file')} has no column {c!r}")
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    head = [c.replace("|", "\\|") for c in columns]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(columns)]
     for r in rows:
         lines.append("| " + " | ".join(_shown(_cell(r.get(c))) for c in columns) + " |")
     return "\n".join(lines)
