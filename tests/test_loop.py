@@ -166,9 +166,12 @@ def test_batched_controller_fields_reach_the_qp(track, mpc_state):
     st = mpc_state._replace(ctrl=mpc_state.ctrl._replace(eta=jnp.asarray(0.5)))
     sts = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), st)
     model = jaxdrift.VehicleParams(mu=0.6)
-    prep = jax.vmap(
-        lambda s, c: loop.prepare(s, jnp.array(0, jnp.int32), model, c, track),
-        in_axes=(0, in_axes_of(cp)),
+    # jitted: op by op, the vmapped prepare takes tens of seconds to run once
+    prep = jax.jit(
+        jax.vmap(
+            lambda s, c: loop.prepare(s, jnp.array(0, jnp.int32), model, c, track),
+            in_axes=(0, in_axes_of(cp)),
+        )
     )
     qp, _, _ = prep(sts, cp)
     lay = layout(CP)
