@@ -640,3 +640,30 @@ def test_a_band_study_runs_in_rounds_and_resumes(tmp_path, monkeypatch):
     again = run_study(spec, log=lambda *a: None, executor=make_executor("serial"))
     assert len(calls) == n_calls
     assert json.loads(again.attrs["samplers"]) == [rec]
+
+
+def test_a_boolean_axis_of_a_replicated_study_reaches_its_tables(tmp_path, monkeypatch):
+    """exact_kinematics = [true] beside mu: the replicate summary wrote its cells' boolean
+    as text under a number format and the study's report stopped at it (the exact-learner
+    study did, after 75 minutes of simulation)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from jaxdrift.report import replicates, sweep, write_report
+
+    def drop(fig, stem):
+        plt.close(fig)
+        return [stem.with_name(stem.name + ".png")]
+
+    for module in (replicates, sweep):
+        monkeypatch.setattr(module, "save_fig", drop)
+    _, ds = _hand_made(tmp_path)
+    ds = ds.expand_dims(exact_kinematics=[True], axis=1)
+    ds.attrs["swept"] = "mu,exact_kinematics"
+    spec = _spec(laps=4, output=str(tmp_path), sweep={"mu": [0.6, 0.8], "exact_kinematics": [True]})
+    write_report(spec, with_summary(ds, StudyView(ds, spec)))
+    rows = list(csv.DictReader(open(tmp_path / "sweep_summary.csv")))
+    assert [float(r["drift_probability"]) for r in rows] == [0.5, 1.0]
+    assert [float(r["exact_kinematics"]) for r in rows] == [1.0, 1.0]  # as other tables write it

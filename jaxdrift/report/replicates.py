@@ -64,11 +64,12 @@ def rows(view) -> list[dict]:
     got = view.replicates
     out = []
     for idx, vals in view.cells():
+        # a number (a boolean axis too, as 0 / 1: the other tables write it so, and its
+        # column is numeric) or a word
         row = {
             d: (
                 float(v)
-                if isinstance(v, float | np.floating | int | np.integer)
-                and not isinstance(v, bool | np.bool_)
+                if isinstance(v, float | np.floating | int | np.integer | bool | np.bool_)
                 else str(v)
             )
             for d, v in vals.items()

@@ -56,7 +56,9 @@ def capture(B: int, track):
     vp = jaxdrift.VehicleParams(mu=jnp.linspace(0.6, 1.2, B))
     cp = jaxdrift.ControllerParams()
     run_batch(vp, cp, track, n_laps=4, backend="daqp", max_steps=5)  # compiles the phases
-    key = next(k for k in driver._CACHE if k[-1])  # the lean (batch-solver) phases
+    # the host loop's phases for a batch solver: key (n_laps, max_lap_steps, condensed,
+    # model_friction, lean, rate_cost), lean True
+    key = next(k for k in driver._CACHE if k[0] != "fused" and len(k) == 6 and k[4])
     prep, refresh, adv = driver._CACHE[key]
     seen: dict = {}
 
