@@ -164,3 +164,12 @@ def test_record_ends_a_table_where_the_next_header_starts():
     got = record.tables("| a | b |\n|---|---|\n| 1 | 2 |\n| c | d |\n|--|--|\n| 3 | 4 |\n")
     assert [t["header"] for t in got] == [["a", "b"], ["c", "d"]]
     assert got[1]["caption"] == "" and got[1]["rows"] == [["3", "4"]]
+
+
+def test_every_benchmark_marker_on_the_pages_has_a_recorded_run():
+    markers = 0
+    for page in sorted((ROOT / "docs").rglob("*.md")):
+        for m in reference_blocks.BENCH_MARKER.finditer(page.read_text()):
+            markers += 1
+            assert "| date |" in reference_blocks.benchmark_table(m.group(1), page.name)
+    assert markers >= 1

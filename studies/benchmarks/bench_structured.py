@@ -139,7 +139,8 @@ def take(qp: CondensedQP, rows) -> CondensedQP:
 
 
 def bench(lean: CondensedQP, seqs, B: int):
-    N, M = st.Sizes.of(lean.f.shape[1], lean.Aineq.shape[1])
+    sizes = st.Sizes.of(lean.f.shape[1], lean.Aineq.shape[1])
+    N, M = sizes.N, sizes.M
     plan = calls(seqs, B)
     batches = [take(lean, rows) for rows in plan]
     solver = st.batch_solver(N, M)
