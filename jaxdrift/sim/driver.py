@@ -193,12 +193,13 @@ class _Pending(NamedTuple):
     back: jax.Array
 
 
-def _held_advance(n_laps: int, max_lap_steps: int):
-    """One lane's :func:`~jaxdrift.sim.loop.advance` with its ``hold`` mask, as the fused
-    chunk and its finishing step both vmap it."""
+def _held_advance(n_laps: int, max_lap_steps: int, step=loop.advance):
+    """One lane's :func:`~jaxdrift.sim.loop.advance` (or ``step``: the fused chunk takes
+    :func:`~jaxdrift.sim.loop.take_step`, its sample written before the solve) with its
+    ``hold`` mask, as the fused chunk and its finishing step both vmap it."""
 
     def adv_one(st, z, status, Xw, Uw, method, plant, model, cp, track, rule, hold):
-        return loop.advance(
+        return step(
             st,
             z,
             status,
@@ -243,7 +244,7 @@ def _fused_compiled(
     prep_all = jax.jit(jax.vmap(prep_one, in_axes=(0, 0, 0, 0, None)))
     refresh_one = partial(loop.refresh_plan, model_friction=model_friction)
 
-    adv_one = _held_advance(n_laps, max_lap_steps)
+    adv_one = _held_advance(n_laps, max_lap_steps, loop.take_step)
 
     def chunk(state, aux, n, refill, live, codes, plant, model, cp, track, rule):
         lay = layout(cp, plant.model)
@@ -271,19 +272,8 @@ def _fused_compiled(
             )
             st = st._replace(ctrl=ctrl)
 
-            # This step's sample of record.X and record.S (what advance writes at k: the
-            # state before the step, for every lane) is written first, and advance is
-            # handed stand-ins for those two: then prepare reads the record after the only
-            # in-place write of the step. Written after the reads (in advance), the write
-            # had no data dependence on them, and XLA copied both arrays at every step
-            # (measured: 0.5x at B = 64). The samples prepare reads are all before k
-            # (the safe set's windows end at the lap's end plus its overhang, <= k).
-            lanes = jnp.arange(S)
-            rec = st.rec._replace(
-                X=st.rec.X.at[lanes, st.plant.k].set(st.plant.x),
-                S=st.rec.S.at[lanes, st.plant.k].set(st.plant.s_unw),
-            )
-            st = st._replace(rec=rec)
+            # the step's sample first: the record's one write before prepare reads it
+            st = jax.vmap(loop.sample)(st)
             fresh = fresh_start(a.solved_before, need, lap, a.lap_before)
 
             def mpc(st, warm, pend):
@@ -316,11 +306,10 @@ def _fused_compiled(
             z, status, Xw, Uw, warm, counts, pend = lax.cond(
                 jnp.any(active), mpc, idle, st, a.warm, a.pending
             )
-            stand_in = rec._replace(X=jnp.zeros((S, 1, plant.model.nx)), S=jnp.zeros((S, 1)))
             # the lanes in pend.back wait for the host (_fused_finish) and stay as they are;
             # pend.back is all False unless this step set it (finish clears it)
             st = jax.vmap(adv_one, in_axes=(0,) * 9 + (None, 0, 0))(
-                st._replace(rec=stand_in),
+                st,
                 z,
                 status,
                 Xw,
@@ -333,7 +322,6 @@ def _fused_compiled(
                 rule,
                 pend.back,
             )
-            st = st._replace(rec=st.rec._replace(X=rec.X, S=rec.S))
             a = _Fused(
                 warm,
                 status == 0,
@@ -361,9 +349,9 @@ def _fused_finish(n_laps: int, max_lap_steps: int):
     other lane held; the warm starts become ``warm`` and ``solved_before`` is stored for
     those lanes, and nothing is pending after. It finishes a chunk's step whose lanes
     ``aux.pending.back`` waited for the host's fallback (their record sample at ``k`` was
-    written by the chunk, advance writes the same values again), and takes the run's last,
-    idle step. Donates the state (the record is updated in place); not the carry, of which
-    parts come in as arguments."""
+    written by the chunk; :func:`~jaxdrift.sim.loop.sample` writes the same values again),
+    and takes the run's last, idle step. Donates the state (the record is updated in
+    place); not the carry, of which parts come in as arguments."""
     key = ("fused_finish", n_laps, max_lap_steps)
     if key in _CACHE:
         return _CACHE[key]

@@ -427,6 +427,21 @@ def _close_lap(
     return book, ctrl
 
 
+def sample(st: LoopState) -> LoopState:
+    """Write this step's sample of the state into the record: ``X``, ``S`` and ``EY`` at
+    ``k``, the plant as the step finds it. The first half of a closed-loop step (then
+    :func:`prepare`, the solve and :func:`take_step`); nothing that a step reads from the
+    record lies at ``k`` (the safe set's windows end at or before it), so writing the
+    sample first or last gives the same bits. Both loops write it first: in the fused loop
+    that makes it the step's only write before :func:`prepare` reads the record, so XLA
+    updates the carried record in place instead of copying it at every step. A held or
+    finished lane writes the same values again (its plant has not moved)."""
+    p, k, r = st.plant, st.plant.k, st.rec
+    return st._replace(
+        rec=r._replace(X=r.X.at[k].set(p.x), S=r.S.at[k].set(p.s_unw), EY=r.EY.at[k].set(p.e_y))
+    )
+
+
 def advance(
     st: LoopState,
     z,
@@ -443,7 +458,29 @@ def advance(
     rule: StopRule | None = None,
     hold=None,
 ) -> LoopState:
-    """Apply this step's input to the plant and do the lap bookkeeping.
+    """One closed-loop step after the solve: :func:`sample`, then :func:`take_step`."""
+    args = (n_laps, max_lap_steps, plant, model, cp, track, rule, hold)
+    return take_step(sample(st), z, status, X_w, U_w, method, *args)
+
+
+def take_step(
+    st: LoopState,
+    z,
+    status,
+    X_w,
+    U_w,
+    method,
+    n_laps: int,
+    max_lap_steps: int,
+    plant: VehicleParams,
+    model: VehicleParams,
+    cp: ControllerParams,
+    track: Track,
+    rule: StopRule | None = None,
+    hold=None,
+) -> LoopState:
+    """Apply this step's input to the plant and do the lap bookkeeping; the state's own
+    sample at ``k`` is :func:`sample`'s, already in the record.
 
     Args:
       z, status: the QP solution of this step (ignored unless the MPC was active).
@@ -502,11 +539,8 @@ def advance(
     r = st.rec
     # a held lane writes back what its record holds at k (read, not copied: one sample)
     kept = (lambda a, v: v) if hold is None else (lambda a, v: jnp.where(hold, a[k], v))
-    rec = Record(
-        X=r.X.at[k].set(kept(r.X, p.x)),
+    rec = r._replace(
         U=r.U.at[k].set(kept(r.U, jnp.where(idle, 0.0, u))),
-        S=r.S.at[k].set(kept(r.S, p.s_unw)),
-        EY=r.EY.at[k].set(kept(r.EY, p.e_y)),
         status=r.status.at[k].set(kept(r.status, jnp.where(active & ~idle, status, -1).astype(_I))),
         mode=r.mode.at[k].set(kept(r.mode, jnp.where(idle, 0, mode).astype(_I))),
         mu=r.mu.at[k].set(kept(r.mu, world.mu)),
@@ -530,5 +564,6 @@ def advance(
 
 __all__ = [
     "ControllerState", "LapBook", "LoopState", "Method", "PlantState", "Record", "advance",
-    "init_state", "mpc_active", "prepare", "record_length", "refresh_plan", "road",
+    "init_state", "mpc_active", "prepare", "record_length", "refresh_plan", "road", "sample",
+    "take_step",
 ]  # fmt: skip
