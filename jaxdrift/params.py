@@ -22,7 +22,7 @@ import numpy as np
 
 from jaxdrift.track.friction import MU_MAX
 from jaxdrift.vehicle.model import DEFAULT as DEFAULT_MODEL
-from jaxdrift.vehicle.model import VehicleModel
+from jaxdrift.vehicle.model import VehicleModel, model_class_of
 
 G_MPS2 = 9.81
 
@@ -233,7 +233,10 @@ class VehicleParams(_Validated):
     def of(cls, **kw) -> VehicleParams:
         """``VehicleParams`` from flat keys, the model's choices among them: ``tire`` and
         ``kinematics`` (``"paper"``/``"exact"``), or the boolean ``exact_kinematics`` (the
-        spelling of earlier studies; true is ``kinematics = "exact"``)."""
+        spelling of earlier studies; true is ``kinematics = "exact"``), and ``model``, the
+        model's class (:func:`jaxdrift.vehicle.model.model_class_of`: a ``VehicleModel``
+        subclass, or a study file's model entry), built with that tyre and kinematics."""
+        model_class = model_class_of(kw.pop("model", VehicleModel))
         tire = kw.pop("tire", DEFAULT_MODEL.tire)
         kin = kw.pop("kinematics", None)
         if "exact_kinematics" in kw:
@@ -249,7 +252,7 @@ class VehicleParams(_Validated):
                     "contradict each other; give one of them"
                 )
             kin = implied
-        return cls(**kw, model=VehicleModel(tire=tire, kinematics=kin or DEFAULT_MODEL.kinematics))
+        return cls(**kw, model=model_class(tire=tire, kinematics=kin or DEFAULT_MODEL.kinematics))
 
 
 def mf_E_floor(mf_sliding):

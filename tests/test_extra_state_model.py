@@ -5,8 +5,12 @@ test_report_registry), so the loop, the QP, its condensing, DAQP and the results
 seventh state without a change, the fused solver included; the minimum-time bound lays out
 its curvilinear state from the model's names and takes the model's CasADi form."""
 
+import json
 import math
-from dataclasses import dataclass
+import pickle
+import subprocess
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -18,40 +22,15 @@ from jaxdrift.sim.driver import run_batch
 from jaxdrift.sim.kernels import follower_trajectory
 from jaxdrift.sim.results import batch_dataset
 from jaxdrift.track import stadium
-from jaxdrift.vehicle.model import VehicleModel
+from jaxdrift.vehicle.model import VehicleModel, model_class_of, model_entry
 
-TAU = 0.2  # s, the lag's time constant
+# The model is read from its file as a study reads it ([vehicle] model = "FILE:CLASS"), so
+# this module and the study below share one class, hence one compiled closed loop.
+MODEL_FILE = Path(__file__).parent / "data" / "lag_model.py"
+LagModel = model_class_of(model_entry(MODEL_FILE.name, "LagModel", MODEL_FILE.read_text()))
+TAU = sys.modules[LagModel.__module__].TAU  # s, the lag's time constant
 LAPS = 3  # two follower laps and one learning lap
 MUS = (0.6, 1.0)
-
-
-@dataclass(frozen=True)
-class LagModel(VehicleModel):
-    """The paper's model and ``a_lag``: ``d a_lag / dt = (a_cmd - a_lag) / tau``."""
-
-    state_names = (*VehicleModel.state_names, "a_lag")
-
-    @property
-    def name(self) -> str:
-        return super().name + "+a_lag"
-
-    def _split(self, x):
-        n = len(VehicleModel.state_names)
-        return x[:n], x[n]
-
-    def dynamics(self, x, u, p):
-        body, lag = self._split(x)
-        a_cmd = u[self.input_index("a_cmd")]
-        return jnp.concatenate([super().dynamics(body, u, p), ((a_cmd - lag) / TAU)[None]])
-
-    def diagnostics(self, x, u, p):
-        return super().diagnostics(self._split(x)[0], u, p)
-
-    def casadi_dynamics_fx(self, ca, x, delta, Fx, c, mu):
-        # The bound's form: the input is the applied force, and the plant's a_cmd is Fx / m.
-        body, lag = self._split(x)
-        rows = super().casadi_dynamics_fx(ca, body, delta, Fx, c, mu)
-        return [*rows, (Fx / c["m"] - lag) / TAU]
 
 
 @pytest.fixture(scope="module")
@@ -192,3 +171,102 @@ def test_jax_sees_one_static_model():
     a = jaxdrift.VehicleParams(mu=0.6, model=LagModel())
     b = jaxdrift.VehicleParams(mu=0.7, model=LagModel())
     assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b)
+
+
+# ------------------------------------------------------------------ a model in a study file
+STUDY = """
+name = "lag"
+kind = "sweep"
+track = "stadium"
+laps = 3
+backend = "daqp"
+chunk_size = 2
+scheduler = "serial"
+bound = false
+output = "out"
+[vehicle]
+model = "lag_model.py:LagModel"
+[sweep]
+mu = [0.6, 1.0]
+"""
+
+
+def _study_folder(tmp_path, study=STUDY, model=None):
+    (tmp_path / "lag_model.py").write_text(MODEL_FILE.read_text() if model is None else model)
+    (tmp_path / "lag.toml").write_text(study)
+    return tmp_path / "lag.toml"
+
+
+def test_a_study_file_names_its_model_and_drives_it(run, tmp_path):
+    """``[vehicle] model = "FILE.py:CLASS"``: the study drives the file's model, bit for bit
+    the run above (one class, one compiled loop), and names the file in its identity: an
+    edited model file is refused on resume, naming it."""
+    from jaxdrift.sweep.spec import load_spec
+    from jaxdrift.sweep.study import StudyError, run_study
+
+    plant, cp, r = run
+    spec = load_spec(_study_folder(tmp_path))
+    entry = spec.vehicle["model"]
+    assert (entry["file"], entry["class"]) == ("lag_model.py", "LagModel")
+    ds = run_study(spec, log=lambda *_: None)
+    assert "a_lag" in ds and list(ds.mu.values) == list(MUS)
+    ref = batch_dataset(r, plant, cp, stadium(), ["be_lmpc"] * len(MUS))
+    for name in (*LagModel.state_names, "lap_time", "delta", "a_cmd"):
+        np.testing.assert_array_equal(ds[name].values, ref[name].values, err_msg=name)
+    assert json.loads((tmp_path / "out" / "spec.json").read_text())["vehicle"]["model"] == entry
+
+    # The same text elsewhere is the same study; an edited text is another one.
+    again = run_study(load_spec(tmp_path / "lag.toml"), log=lambda *_: None)
+    np.testing.assert_array_equal(again.lap_time.values, ds.lap_time.values)
+    edited = MODEL_FILE.read_text().replace("TAU = 0.2", "TAU = 0.3")
+    (tmp_path / "lag_model.py").write_text(edited)
+    with pytest.raises(StudyError, match=r"vehicle\.model\.sha256"):
+        run_study(load_spec(tmp_path / "lag.toml"), log=lambda *_: None)
+
+
+def test_a_worker_builds_the_model_from_the_text_it_is_handed(tmp_path):
+    """A study's workers get the model's text, not its path: a fresh process that has
+    never seen the file builds the seven-state plant from a pickled task's values."""
+    from jaxdrift.sweep.spec import load_spec
+
+    spec = load_spec(_study_folder(tmp_path))
+    (tmp_path / "vehicle.pkl").write_bytes(pickle.dumps(spec.vehicle))
+    (tmp_path / "lag_model.py").unlink()  # gone from disk: only the text can build it
+    code = (
+        "import pickle, sys; from jaxdrift.sweep.axes import batch_params; "
+        "v = pickle.load(open(sys.argv[1], 'rb')); "
+        "p, m, c, _ = batch_params(('mu',), [(0.6,), (1.0,)], v, {}); "
+        "print(type(p.model).__name__, p.model.nx, p.model.name, m is None)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(tmp_path / "vehicle.pkl")],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["LagModel", "7", "fiala/paper+a_lag", "True"]
+
+
+@pytest.mark.parametrize(
+    ("key", "model", "match"),
+    [
+        ('model = "missing.py:LagModel"', None, r"vehicle\.model: cannot read .*missing\.py"),
+        ('model = "lag_model.py:Nope"', None, "no VehicleModel subclass 'Nope'; it defines LagM"),
+        ('model = "lag_model"', None, r'allowed: "FILE\.py:CLASS"'),
+        ('model = "lag_model.py:LagModel"', "raise RuntimeError('boom')", "does not run .*boom"),
+        ('model = "lag_model.py:Other"', "class Other:\n    pass\n", "'Other'; it defines none"),
+    ],
+)
+def test_a_bad_model_key_is_refused_naming_it(tmp_path, key, model, match):
+    from jaxdrift.sweep.spec import SpecError, load_spec
+
+    study = STUDY.replace('model = "lag_model.py:LagModel"', key)
+    with pytest.raises(SpecError, match=match):
+        load_spec(_study_folder(tmp_path, study, model))
+
+
+def test_the_controllers_model_cannot_name_another_class(tmp_path):
+    from jaxdrift.sweep.spec import SpecError, load_spec
+
+    study = STUDY + '[model]\nmodel = "lag_model.py:LagModel"\n'
+    with pytest.raises(SpecError, match=r"model\.model: .*\[vehicle\] model"):
+        load_spec(_study_folder(tmp_path, study))

@@ -36,6 +36,7 @@ Unknown keys, wrong types and out-of-range values raise :class:`SpecError` namin
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -343,6 +344,36 @@ def _replicates(data: dict, sweep: dict, sections: dict, ranges=None) -> tuple[i
     return k, pert.as_dict()
 
 
+# What [vehicle] model takes: the refusal and the spec-keys reference both say it.
+MODEL_KEY = (
+    '"FILE.py:CLASS", a Python file (relative to the spec\'s folder) and the VehicleModel '
+    "subclass it defines; the plant's and the controller's model alike"
+)
+
+
+def _model_file(value, base_dir: Path | None) -> dict:
+    """``[vehicle] model = "FILE.py:CLASS"``: the file (relative to the spec's folder, as a
+    track file is) read now and kept as text with its digest, and the class checked."""
+    from jaxdrift.vehicle.model import model_class_of, model_entry
+
+    if not isinstance(value, str) or not re.fullmatch(r"[^:]+\.py:[A-Za-z_][A-Za-z0-9_]*", value):
+        raise SpecError(f"vehicle.model = {value!r}; allowed: {MODEL_KEY}")
+    file, _, class_name = value.rpartition(":")
+    path = Path(file)
+    if base_dir is not None and not path.is_absolute():
+        path = Path(base_dir) / path
+    try:
+        source = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise SpecError(f"vehicle.model: cannot read {str(path)!r} ({err})") from None
+    entry = model_entry(file, class_name, source)
+    try:
+        model_class_of(entry)
+    except ValueError as err:
+        raise SpecError(str(err)) from None
+    return entry
+
+
 def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
     """Validate a study mapping (as read from TOML) and expand its ranges."""
     unknown = sorted(set(data) - _TOP)
@@ -438,6 +469,15 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
         values = data.get(section, {})
         if not isinstance(values, dict):
             raise SpecError(f"[{section}] must be a table")
+        model_file = None
+        if section in ("vehicle", "model") and "model" in values:
+            if section == "model":
+                raise SpecError(
+                    "model.model: the controller predicts the plant's states, so plant and "
+                    'model share one model class; give it as [vehicle] model = "FILE.py:CLASS"'
+                )
+            values = dict(values)
+            model_file = _model_file(values.pop("model"), base_dir)
         names = CONTROLLER_STATIC if section == "controller" else VEHICLE_STATIC
         static = {k: v for k, v in values.items() if k in names}
         for k, v in static.items():
@@ -458,6 +498,8 @@ def parse_spec(data: dict, base_dir: Path | None = None) -> StudySpec:
                 )
         _check_params(section, cls, values, allowed)
         sections[section] = {**{k: float(v) for k, v in values.items()}, **static}
+        if model_file is not None:
+            sections[section]["model"] = model_file
     try:  # a boundary study's range axes set their fields as a grid axis does
         check_clashes(
             list(sweep) + list(boundary.get("ranges", {})) + list(sensitivity.get("ranges", {})),

@@ -19,7 +19,10 @@ every model here; :meth:`VehicleModel.index` gives positions by name.
 
 from __future__ import annotations
 
+import hashlib
 import math
+import sys
+import types
 from dataclasses import dataclass
 
 from jaxdrift.vehicle.names import BOUNDED_STATES, INPUT_NAMES, STATE_NAMES
@@ -198,3 +201,70 @@ def model_from_name(name: str) -> VehicleModel:
 def registered_models() -> list[VehicleModel]:
     """Every tyre with every kinematics choice."""
     return [VehicleModel(t, k) for t in TIRES for k in KINEMATICS]
+
+
+# Model classes read from source text, by (source digest, class name): each text runs once
+# per process, so every chunk of a study shares one class (one compiled graph per shape).
+_FROM_SOURCE: dict[tuple[str, str], type] = {}
+
+
+def source_digest(source: str) -> str:
+    """The sha256 of a model file's text, as a study's identity holds it."""
+    return hashlib.sha256(source.encode()).hexdigest()
+
+
+def model_class_from_source(source: str, class_name: str, where: str = "vehicle.model"):
+    """The :class:`VehicleModel` subclass ``class_name`` defined by the Python ``source`` (a
+    model file's text). The text runs as a module of its own, ``jaxdrift_model_<digest>``,
+    so a study's workers, which are handed the text rather than a path, build the class a
+    study file names wherever they run. ``ValueError`` names ``where`` and what is wrong."""
+    key = (source_digest(source), class_name)
+    if key in _FROM_SOURCE:
+        return _FROM_SOURCE[key]
+    name = f"jaxdrift_model_{key[0][:16]}"
+    module = sys.modules.get(name)
+    if module is None:
+        module = types.ModuleType(name)
+        module.__file__ = f"<{where}>"
+        sys.modules[name] = module  # dataclasses look their module up while they are made
+        try:
+            exec(compile(source, module.__file__, "exec"), module.__dict__)
+        except Exception as err:
+            del sys.modules[name]
+            why = f"{type(err).__name__}: {err}"
+            raise ValueError(f"{where}: the model file does not run ({why})") from err
+    cls = getattr(module, class_name, None)
+    if not (isinstance(cls, type) and issubclass(cls, VehicleModel)):
+        found = sorted(
+            n for n, v in vars(module).items()
+            if isinstance(v, type) and issubclass(v, VehicleModel) and v.__module__ == name
+        )  # fmt: skip
+        raise ValueError(
+            f"{where}: the file defines no VehicleModel subclass {class_name!r}; it defines "
+            f"{', '.join(found) or 'none'}"
+        )
+    _FROM_SOURCE[key] = cls
+    return cls
+
+
+def model_entry(file: str, class_name: str, source: str) -> dict:
+    """A study file's model (``[vehicle] model = "FILE:CLASS"``) as the study keeps it: the
+    file as written, the class, the text and its digest (the text travels to the workers;
+    the digest is what a resumed study compares)."""
+    return {"file": file, "class": class_name, "sha256": source_digest(source), "source": source}
+
+
+def model_class_of(entry) -> type:
+    """The model class a ``model`` key names: a :class:`VehicleModel` subclass as it is, or
+    a study's :func:`model_entry` (its text checked against its digest, then run once)."""
+    if isinstance(entry, type) and issubclass(entry, VehicleModel):
+        return entry
+    if not (isinstance(entry, dict) and {"file", "class", "source", "sha256"} <= set(entry)):
+        raise ValueError(
+            f"vehicle.model = {entry!r}; allowed: a VehicleModel subclass, or a study file's "
+            '"FILE.py:CLASS"'
+        )
+    where = f"vehicle.model ({entry['file']}:{entry['class']})"
+    if source_digest(entry["source"]) != entry["sha256"]:
+        raise ValueError(f"{where}: the model's text does not match its digest")
+    return model_class_from_source(entry["source"], entry["class"], where)
