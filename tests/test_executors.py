@@ -5,6 +5,8 @@ import multiprocessing as mp
 import os
 import signal
 import socket
+import subprocess
+import sys
 import textwrap
 import threading
 import time
@@ -129,6 +131,55 @@ def test_process_executor_keeps_its_workers_between_maps_only_when_asked(tmp_pat
     one, _, _ = _collect(plain, good)
     two, _, _ = _collect(plain, good)
     assert not pids(one) & pids(two)  # without it, every map starts its own workers
+
+
+UNGUARDED = """
+from pathlib import Path
+
+from helper import Task, work
+from jaxdrift.sweep.executors import ProcessExecutor
+
+with Path("ran.txt").open("a") as f:  # the script's top level: how often does it run?
+    f.write("top level\\n")
+done = {}
+ProcessExecutor(workers=2, retries=1).map(
+    work, [Task(0), Task(1)], lambda t, s: done.__setitem__(t.index, s),
+    lambda t, e: print("FAILED", t.index, e), log=print,
+)
+print("done", sorted(done))
+"""
+
+HELPER = """
+import os
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Task:
+    index: int
+    cache_dir: str | None = None
+
+    @property
+    def key(self):
+        return f"t{self.index}"
+
+
+def work(task):
+    return {"pid": os.getpid()}
+"""
+
+
+def test_a_script_without_a_main_guard_runs_its_workers_once(tmp_path):
+    """A spawned worker runs its parent's main script again unless told otherwise: a
+    script that starts a sweep at its top level (no ``if __name__ == "__main__":``) lost
+    every chunk to workers that died starting. The workers leave the script out."""
+    (tmp_path / "unguarded.py").write_text(UNGUARDED)
+    (tmp_path / "helper.py").write_text(HELPER)
+    script = [sys.executable, "unguarded.py"]
+    out = subprocess.run(script, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "done [0, 1]" in out.stdout and "FAILED" not in out.stdout, out.stdout
+    assert (tmp_path / "ran.txt").read_text() == "top level\n"  # in the parent alone
 
 
 def test_dask_local_cluster_reschedules_a_killed_worker_and_records_a_failing_chunk(tmp_path):

@@ -34,6 +34,7 @@ import os
 import signal
 import sys
 import threading
+import types
 import uuid
 import warnings
 from collections import deque
@@ -214,6 +215,27 @@ def _environ(extra: dict):
                 os.environ[k] = v
 
 
+@contextmanager
+def _main_left_out():
+    """Start worker processes without the caller's ``__main__``: a spawned process runs
+    the parent's main script again (as ``__mp_main__``) unless told otherwise, so a script
+    that calls ``jaxdrift.sweep`` at its top level, without an ``if __name__ ==
+    "__main__":`` guard, would start the sweep again in every worker, and every worker
+    would die before its first chunk. The workers run only jaxdrift's own functions on
+    plain values (a chunk task), so they need nothing of the script. ``multiprocessing``
+    reads ``sys.modules["__main__"]`` when it starts a process (in ``submit``, for a
+    spawning pool); for that moment a bare module stands in for it."""
+    main = sys.modules.get("__main__")
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        if main is None:
+            sys.modules.pop("__main__", None)
+        else:
+            sys.modules["__main__"] = main
+
+
 class ProcessExecutor:
     """The local default: ``workers`` spawned processes, each running one task at a time.
 
@@ -261,11 +283,12 @@ class ProcessExecutor:
             idle, running = list(range(n)), {}  # running: future -> (slot, task)
 
             def submit(slot, task):
-                try:
-                    fut = pools[slot].submit(in_worker, fn, task)
-                except BrokenProcessPool:  # its worker died while idle: nothing lost
-                    pools[slot] = self._pool()
-                    fut = pools[slot].submit(in_worker, fn, task)
+                with _main_left_out():  # a pool starts its worker in its first submit
+                    try:
+                        fut = pools[slot].submit(in_worker, fn, task)
+                    except BrokenProcessPool:  # its worker died while idle: nothing lost
+                        pools[slot] = self._pool()
+                        fut = pools[slot].submit(in_worker, fn, task)
                 running[fut] = (slot, task)
 
             try:
