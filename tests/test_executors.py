@@ -136,13 +136,15 @@ def test_process_executor_keeps_its_workers_between_maps_only_when_asked(tmp_pat
 UNGUARDED = """
 from pathlib import Path
 
+import sys
+
 from helper import Task, work
-from jaxdrift.sweep.executors import ProcessExecutor
+from jaxdrift.sweep.executors import make_executor
 
 with Path("ran.txt").open("a") as f:  # the script's top level: how often does it run?
     f.write("top level\\n")
 done = {}
-ProcessExecutor(workers=2, retries=1).map(
+make_executor(sys.argv[1], workers=2, retries=1).map(
     work, [Task(0), Task(1)], lambda t, s: done.__setitem__(t.index, s),
     lambda t, e: print("FAILED", t.index, e), log=print,
 )
@@ -169,13 +171,17 @@ def work(task):
 """
 
 
-def test_a_script_without_a_main_guard_runs_its_workers_once(tmp_path):
+@pytest.mark.parametrize("scheduler", ["processes", "local:2"])
+def test_a_script_without_a_main_guard_runs_its_workers_once(tmp_path, scheduler):
     """A spawned worker runs its parent's main script again unless told otherwise: a
     script that starts a sweep at its top level (no ``if __name__ == "__main__":``) lost
-    every chunk to workers that died starting. The workers leave the script out."""
+    every chunk to workers that died starting (a Dask LocalCluster: its nannies failed
+    to start). The workers leave the script out."""
     (tmp_path / "unguarded.py").write_text(UNGUARDED)
     (tmp_path / "helper.py").write_text(HELPER)
-    script = [sys.executable, "unguarded.py"]
+    if scheduler.startswith("local"):
+        pytest.importorskip("distributed")
+    script = [sys.executable, "unguarded.py", scheduler]
     out = subprocess.run(script, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "done [0, 1]" in out.stdout and "FAILED" not in out.stdout, out.stdout

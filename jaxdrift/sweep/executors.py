@@ -536,7 +536,11 @@ class DaskExecutor:
                 # The scheduler's HTTP server takes another port when 8787 is in use (another
                 # Dask on this machine) and warns; no one is told its port either way.
                 warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
-                cluster, pressed = _start_deaf(start)
+                # the workers start without the caller's script, as local processes do; a
+                # worker the cluster restarts later (one killed) is spawned by Dask alone
+                # and runs an unguarded script's top level again
+                with _main_left_out():
+                    cluster, pressed = _start_deaf(start)
 
             def stop():
                 # The study stops at once (the CLI says so in one line); what the cluster
