@@ -348,6 +348,7 @@ def replicated(tmp_path_factory):
         bound=False,
         progress=False,
         out=str(out),
+        scheduler="serial",  # in this process: worker processes would each load the loop
     )
     return out, ds
 

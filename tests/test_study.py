@@ -103,7 +103,7 @@ def _spec(tmp_path):
         track = "stadium.toml"
         laps = 3
         backend = "daqp"
-        workers = 1
+        scheduler = "serial"
         chunk_size = 1
         output = "out"
         [sweep]
