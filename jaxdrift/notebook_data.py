@@ -30,10 +30,12 @@ def project_root(start: Path | None = None) -> Path:
     return start
 
 
-def quick_study(out_dir: Path, mu=(0.4, 0.6, 1.0), laps: int = 6) -> Path:
+def quick_study(
+    out_dir: Path, mu=(0.4, 0.6, 1.0), laps: int = 6, scheduler: str = "processes"
+) -> Path:
     """Run (or find) a small study: ``mu`` values x ``laps`` laps on a 17.4 m stadium,
-    DAQP, one worker per core, no minimum-time bound (about 40 s on 2 cores). Returns the
-    path of its ``results.nc``.
+    DAQP, one worker per core (``scheduler``: the spec's key), no minimum-time bound (about
+    40 s on 2 cores). Returns the path of its ``results.nc``.
 
     Six laps, so that the explorer opens on a study that drifts: at the nominal thresholds
     mu = 0.4 is in sustained drift from lap 5; mu = 0.6 and 1.0 stay in grip.
@@ -53,6 +55,7 @@ def quick_study(out_dir: Path, mu=(0.4, 0.6, 1.0), laps: int = 6) -> Path:
             "backend": "daqp",
             "output": str(out_dir),
             "bound": False,
+            "scheduler": scheduler,
             "sweep": {"mu": [float(m) for m in mu]},
         }
     )

@@ -60,7 +60,7 @@ def data(tmp_path_factory):
     from test_metrics import _synthetic_run
 
     base = tmp_path_factory.mktemp("notebook_data")
-    study = quick_study(base / "quick_study")
+    study = quick_study(base / "quick_study", scheduler="serial")  # the loop loads once
     vp, cp, track = jaxdrift.VehicleParams(mu=0.6), jaxdrift.ControllerParams(), jaxdrift.paper80()
     run = save_dataset(run_to_dataset(_synthetic_run(track).batch, vp, cp, track), base / "run.nc")
     return {"study": study, "run": run}
