@@ -170,8 +170,11 @@ def test_never_rules(layer, never):
 # What names a state or input array in the code: a single vector (x, x_t, x_next, u, ...),
 # whose int index is a state, and a trajectory (X, Xbar, X_w, U, plan_X, rec.X, ...), whose
 # last index is one. An int on a trajectory's leading axis is a time and is allowed.
-_VECTOR = re.compile(r"^(x|u)(n|k|t|0|_t|_next|_prev)?$")
-_TRAJECTORY = re.compile(r"^(X|U)(s|bar|p|_\w+)?$|^(plan|ss)_(X|U)$")
+_VECTOR = re.compile(r"^(x|u|z)(n|k|t|0|_t|_next|_prev)?$")
+_TRAJECTORY = re.compile(r"^(X|U|Z)(s|bar|p|_\w+)?$|^(plan|ss)_(X|U)$")
+# The bound's curvilinear trajectories are state-major, (n_states, nodes): there the state
+# is the first index and the last one is a mesh node.
+_STATE_MAJOR = ("bound/",)
 _SHAPERS = {"zeros", "ones", "full", "empty", "reshape", "broadcast_to"}
 # The layout by position is owned by vehicle/. One other keeps a layout of its own: the
 # fused QP solver assumes the single-track model's sizes for a QP handed over without its
@@ -184,9 +187,11 @@ def _int(node) -> bool:
     return isinstance(node, ast.Constant) and type(node.value) is int
 
 
-def literal_layout(source: str) -> list[tuple[int, str]]:
+def literal_layout(source: str, state_major: bool = False) -> list[tuple[int, str]]:
     """Where ``source`` reads a state or input by position or writes a state count: ``x[5]``,
-    ``X[:, 3]``, ``U[..., 1]``, ``rec.X[k, 0]``, ``Xs.at[:, 2]``, ``zeros((N, 6))``, ``NX = 6``."""
+    ``X[:, 3]``, ``U[..., 1]``, ``rec.X[k, 0]``, ``Xs.at[:, 2]``, ``zeros((N, 6))``, ``NX = 6``;
+    ``state_major`` (the bound's ``Zs``, ``Us``: states along the first axis): ``Zs[3, :]``,
+    ``Zs[2]``, not ``Zs[:, 0]`` (node 0)."""
     out = []
     for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Subscript):
@@ -199,7 +204,10 @@ def literal_layout(source: str) -> list[tuple[int, str]]:
             # may be a field (rec.X)
             name = v.id if isinstance(v, ast.Name) else getattr(v, "attr", None)
             sl = node.slice
-            column = isinstance(sl, ast.Tuple) and bool(sl.elts) and _int(sl.elts[-1])
+            if state_major:  # the state is the first index, or the only one
+                column = _int(sl.elts[0]) if isinstance(sl, ast.Tuple) and sl.elts else _int(sl)
+            else:
+                column = isinstance(sl, ast.Tuple) and bool(sl.elts) and _int(sl.elts[-1])
             vector = isinstance(v, ast.Name) and _VECTOR.match(name)
             if name and ((vector and (_int(sl) or column)) or (_TRAJECTORY.match(name) and column)):
                 out.append((node.lineno, ast.unparse(node)))
@@ -228,6 +236,9 @@ def test_the_layout_checker_finds_each_kind_of_literal():
     )
     found = sorted(line for line, _ in literal_layout(src))
     assert found == [1, 2, 3, 4, 5, 6]
+    # the bound's curvilinear state, read by position: a vector, and state-major trajectories
+    bound = "a = z[4]\nb = Zs[3, :]\nc = Us[0]\nd = Zs[:i_t, 0]\ne = Zs[iz('v'), :]\n"
+    assert sorted(line for line, _ in literal_layout(bound, state_major=True)) == [1, 2, 3]
 
 
 def test_no_state_is_read_by_position_outside_the_vehicle():
@@ -239,7 +250,8 @@ def test_no_state_is_read_by_position_outside_the_vehicle():
         rel = path.relative_to(PACKAGE).as_posix()
         if rel.startswith(_OWN_LAYOUT):
             continue
-        bad += [f"{rel}:{line}: {text}" for line, text in literal_layout(path.read_text())]
+        found = literal_layout(path.read_text(), state_major=rel.startswith(_STATE_MAJOR))
+        bad += [f"{rel}:{line}: {text}" for line, text in found]
     assert not bad, "\n".join(bad)
 
 
