@@ -10,6 +10,7 @@ import math
 import pickle
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import jax
@@ -270,3 +271,30 @@ def test_the_controllers_model_cannot_name_another_class(tmp_path):
     study = STUDY + '[model]\nmodel = "lag_model.py:LagModel"\n'
     with pytest.raises(SpecError, match=r"model\.model: .*\[vehicle\] model"):
         load_spec(_study_folder(tmp_path, study))
+
+
+def test_the_bound_hands_its_force_to_the_plant_through_the_model():
+    """The bound's inputs are the force and the steering; the model says which plant inputs
+    apply them (inputs_of_force), in its own input order, and a model whose inputs it does
+    not name is refused naming them."""
+    from jaxdrift.bound.replay import plant_inputs
+
+    U = np.array([[10.0, -4.0], [0.1, 0.2]])  # [Fx, delta] over two intervals
+    np.testing.assert_array_equal(plant_inputs(U, 2.0), [[5.0, 0.1], [-2.0, 0.2]])
+
+    @dataclass(frozen=True)
+    class Torque(VehicleModel):
+        input_names = ("delta", "torque")
+        wheel_radius = 0.05
+
+        def inputs_of_force(self, Fx, delta, m):
+            return {"delta": delta, "torque": Fx * self.wheel_radius}
+
+    np.testing.assert_allclose(plant_inputs(U, 2.0, Torque()), [[0.1, 0.5], [0.2, -0.2]])
+
+    @dataclass(frozen=True)
+    class Unmapped(VehicleModel):
+        input_names = ("torque", "delta")
+
+    with pytest.raises(ValueError, match="the model's inputs torque are missing"):
+        plant_inputs(U, 2.0, Unmapped())

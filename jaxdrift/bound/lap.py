@@ -71,10 +71,14 @@ def bound_dataset(track, vp, sol: dict, rep: dict | None, key: str) -> xr.Datase
         node[name] = ("s", F[name], unit)
     s_mid = 0.5 * (s[:-1] + s[1:])
     fx, delta = U[input_index("Fx")], U[input_index("delta")]
-    interval = {
-        "a_cmd": (fx / float(vp.m), "m/s^2"), "delta": (delta, "rad"), "Fx": (fx, "N"),
-        "dt": (np.diff(z["t"]), "s"), "mu": (mu, "1"), "kappa": (sol["kappa"], "1/m"),
-    }  # fmt: skip
+    # the plant's inputs by name (the model's mapping from the bound's force and steering)
+    held = vp.model.inputs_of_force(fx, delta, float(vp.m))
+    units = {"a_cmd": "m/s^2", "delta": "rad"}
+    interval = {n: (held[n], units.get(n, "")) for n in vp.model.input_names}
+    interval.update({
+        "Fx": (fx, "N"), "dt": (np.diff(z["t"]), "s"), "mu": (mu, "1"),
+        "kappa": (sol["kappa"], "1/m"),
+    })  # fmt: skip
     data = {k: (dim, val, {"units": unit} if unit else {}) for k, (dim, val, unit) in node.items()}
     data.update({k: ("s_interval", val, {"units": unit}) for k, (val, unit) in interval.items()})
     attrs = {

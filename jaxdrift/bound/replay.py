@@ -48,10 +48,18 @@ def cartesian_states(track, s, Z, model: VehicleModel = DEFAULT) -> np.ndarray:
 
 
 def plant_inputs(U, m: float, model: VehicleModel = DEFAULT) -> np.ndarray:
-    """The plant's inputs ``(N, nu)`` (``[a_cmd, delta]``) of the bound's ``U (2, N)`` =
-    ``[Fx, delta]``: ``a_cmd = Fx / m``."""
+    """The plant's inputs ``(N, nu)``, in the model's input order, of the bound's ``U (2,
+    N)`` = ``[Fx, delta]`` (:meth:`VehicleModel.inputs_of_force`: ``a_cmd = Fx / m`` for
+    the single-track model)."""
     fx, delta = U[input_index("Fx")], U[input_index("delta")]
-    return np.stack([{"a_cmd": fx / m, "delta": delta}[n] for n in model.input_names], axis=1)
+    given = model.inputs_of_force(fx, delta, m)
+    missing = [n for n in model.input_names if n not in given]
+    if missing:
+        raise ValueError(
+            f"{model}: inputs_of_force gives {', '.join(given)}; the model's inputs "
+            f"{', '.join(missing)} are missing (override inputs_of_force)"
+        )
+    return np.stack([given[n] for n in model.input_names], axis=1)
 
 
 def _with_mu(vp: VehicleParams, mu):

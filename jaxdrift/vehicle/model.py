@@ -181,6 +181,14 @@ class VehicleModel:
 
         return dynamics(ca, x, u, c, mu, model=self)
 
+    def inputs_of_force(self, Fx, delta, m) -> dict:
+        """The plant's inputs, by name, that apply the longitudinal force ``Fx`` (N) and the
+        steering angle ``delta`` (rad), held over an interval: how the minimum-time bound,
+        whose inputs are the force and the steering (:meth:`casadi_dynamics_fx`), hands its
+        lap to the plant. Here ``a_cmd = Fx / m``; a model with other inputs overrides it,
+        with one entry for each of its ``input_names``."""
+        return {"a_cmd": Fx / m, "delta": delta}
+
     def bound_state_range(self, name: str) -> tuple[float, float, float]:
         """``(guess, lo, hi)`` of a state beyond the single-track six in the minimum-time
         bound's NLP (the bound sets the six itself): its start value and bounds. Here 0,
