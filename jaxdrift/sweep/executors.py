@@ -31,6 +31,7 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import os
+import pickle
 import signal
 import sys
 import threading
@@ -215,16 +216,31 @@ def _environ(extra: dict):
                 os.environ[k] = v
 
 
+def _needs_main(fn, tasks) -> bool:
+    """Whether the work refers to the caller's ``__main__`` (a function or a task class
+    defined in the script), so that a worker must import the script to unpickle it. Read
+    off the pickles: a reference to ``__main__`` names it; one that does not pickle keeps
+    the script too (the pool then raises as it would)."""
+    try:
+        return any(b"__main__" in pickle.dumps(x) for x in (fn, *tasks))
+    except Exception:  # noqa: BLE001  (the pool's own pickling reports it)
+        return True
+
+
 @contextmanager
-def _main_left_out():
-    """Start worker processes without the caller's ``__main__``: a spawned process runs
-    the parent's main script again (as ``__mp_main__``) unless told otherwise, so a script
-    that calls ``jaxdrift.sweep`` at its top level, without an ``if __name__ ==
-    "__main__":`` guard, would start the sweep again in every worker, and every worker
-    would die before its first chunk. The workers run only jaxdrift's own functions on
-    plain values (a chunk task), so they need nothing of the script. ``multiprocessing``
-    reads ``sys.modules["__main__"]`` when it starts a process (in ``submit``, for a
-    spawning pool); for that moment a bare module stands in for it."""
+def _main_left_out(fn=None, tasks=()):
+    """Start worker processes without the caller's ``__main__`` where the work does not
+    need it: a spawned process runs the parent's main script again (as ``__mp_main__``)
+    unless told otherwise, so a script that calls ``jaxdrift.sweep`` at its top level,
+    without an ``if __name__ == "__main__":`` guard, would start the sweep again in every
+    worker, and every worker would die before its first chunk. A study's workers run
+    jaxdrift's own functions on plain values (a chunk task), so they need nothing of the
+    script. ``multiprocessing`` reads ``sys.modules["__main__"]`` when it starts a process
+    (in ``submit``, for a spawning pool); for that moment a bare module stands in for it.
+    Work defined in the script itself (``fn`` or a task from ``__main__``) keeps it."""
+    if fn is not None and _needs_main(fn, tasks):
+        yield
+        return
     main = sys.modules.get("__main__")
     sys.modules["__main__"] = types.ModuleType("__main__")
     try:
@@ -274,6 +290,7 @@ class ProcessExecutor:
         queue = deque(tasks)
         stopped = None
         n = min(self.workers, len(queue))
+        tasks = list(queue)
         with _environ(worker_env(self.cache_dir)):
             if self._kept is not None:  # the kept list itself: a replaced pool stays replaced
                 self._kept += [self._pool() for _ in range(n - len(self._kept))]
@@ -283,7 +300,7 @@ class ProcessExecutor:
             idle, running = list(range(n)), {}  # running: future -> (slot, task)
 
             def submit(slot, task):
-                with _main_left_out():  # a pool starts its worker in its first submit
+                with _main_left_out(fn, tasks):  # a pool starts its worker in its first submit
                     try:
                         fut = pools[slot].submit(in_worker, fn, task)
                     except BrokenProcessPool:  # its worker died while idle: nothing lost
