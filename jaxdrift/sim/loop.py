@@ -442,25 +442,10 @@ def sample(st: LoopState) -> LoopState:
     )
 
 
-def advance(
-    st: LoopState,
-    z,
-    status,
-    X_w,
-    U_w,
-    method,
-    n_laps: int,
-    max_lap_steps: int,
-    plant: VehicleParams,
-    model: VehicleParams,
-    cp: ControllerParams,
-    track: Track,
-    rule: StopRule | None = None,
-    hold=None,
-) -> LoopState:
-    """One closed-loop step after the solve: :func:`sample`, then :func:`take_step`."""
-    args = (n_laps, max_lap_steps, plant, model, cp, track, rule, hold)
-    return take_step(sample(st), z, status, X_w, U_w, method, *args)
+def advance(st: LoopState, *args, **kwargs) -> LoopState:
+    """One closed-loop step after the solve: :func:`sample`, then :func:`take_step` (whose
+    arguments these are)."""
+    return take_step(sample(st), *args, **kwargs)
 
 
 def take_step(
