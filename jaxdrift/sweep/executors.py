@@ -228,7 +228,7 @@ def _needs_main(fn, tasks) -> bool:
 
 
 @contextmanager
-def _main_left_out(fn=None, tasks=()):
+def _main_left_out(keep: bool = False):
     """Start worker processes without the caller's ``__main__`` where the work does not
     need it: a spawned process runs the parent's main script again (as ``__mp_main__``)
     unless told otherwise, so a script that calls ``jaxdrift.sweep`` at its top level,
@@ -237,8 +237,8 @@ def _main_left_out(fn=None, tasks=()):
     jaxdrift's own functions on plain values (a chunk task), so they need nothing of the
     script. ``multiprocessing`` reads ``sys.modules["__main__"]`` when it starts a process
     (in ``submit``, for a spawning pool); for that moment a bare module stands in for it.
-    Work defined in the script itself (``fn`` or a task from ``__main__``) keeps it."""
-    if fn is not None and _needs_main(fn, tasks):
+    ``keep`` (work defined in the script itself, :func:`_needs_main`) leaves it in."""
+    if keep:
         yield
         return
     main = sys.modules.get("__main__")
@@ -290,7 +290,7 @@ class ProcessExecutor:
         queue = deque(tasks)
         stopped = None
         n = min(self.workers, len(queue))
-        tasks = list(queue)
+        keep_main = _needs_main(fn, queue)  # once per map: every task is pickled to tell
         with _environ(worker_env(self.cache_dir)):
             if self._kept is not None:  # the kept list itself: a replaced pool stays replaced
                 self._kept += [self._pool() for _ in range(n - len(self._kept))]
@@ -300,7 +300,7 @@ class ProcessExecutor:
             idle, running = list(range(n)), {}  # running: future -> (slot, task)
 
             def submit(slot, task):
-                with _main_left_out(fn, tasks):  # a pool starts its worker in its first submit
+                with _main_left_out(keep_main):  # a pool starts its worker in its first submit
                     try:
                         fut = pools[slot].submit(in_worker, fn, task)
                     except BrokenProcessPool:  # its worker died while idle: nothing lost

@@ -55,6 +55,7 @@ from jaxdrift.sweep.axes import (
 )
 from jaxdrift.sweep.scheduler_checks import SchedulerError, parse_scheduler
 from jaxdrift.track import NAMED_TRACKS
+from jaxdrift.vehicle.model import model_class_of, model_entry
 
 KINDS = ("friction_sweep", "method_ablation", "detector_sensitivity", "mu_grid", "reachability",
          "sweep", "mismatch", "friction_patch", "envelope_grid", "drivetrain",
@@ -354,8 +355,6 @@ MODEL_KEY = (
 def _model_file(value, base_dir: Path | None) -> dict:
     """``[vehicle] model = "FILE.py:CLASS"``: the file (relative to the spec's folder, as a
     track file is) read now and kept as text with its digest, and the class checked."""
-    from jaxdrift.vehicle.model import model_class_of, model_entry
-
     if not isinstance(value, str) or not re.fullmatch(r"[^:]+\.py:[A-Za-z_][A-Za-z0-9_]*", value):
         raise SpecError(f"vehicle.model = {value!r}; allowed: {MODEL_KEY}")
     file, _, class_name = value.rpartition(":")
