@@ -15,6 +15,7 @@ import argparse
 import contextlib
 import math
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -886,3 +887,213 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bd.add_argument("--out", default="results/bound", help="output folder")
     return parser
+
+
+# The option values' readers: what a flag's text means, shared by the command line and
+# checked by the tests directly; each raises UsageError (or ValueError, for the bound's
+# flags, named by the handler) and loads no JAX.
+
+
+def parse_select(text: str) -> dict:
+    """``--select mu=0.4,plant.tire=fiala`` -> ``{"mu": "0.4", "plant.tire": "fiala"}``."""
+    out = {}
+    for item in text.split(","):
+        axis, eq, value = item.partition("=")
+        if not eq or not axis.strip() or not value.strip():
+            raise UsageError(
+                f"--select {text!r}: expected AXIS=VALUE,..., e.g. --select mu=0.4,plant.tire=fiala"
+            )
+        if axis.strip() in out:
+            raise UsageError(f"--select {text!r}: {axis.strip()} is given twice")
+        out[axis.strip()] = value.strip()
+    return out
+
+
+def select_text(where: dict) -> str:
+    return ",".join(f"{k}={v}" for k, v in where.items())
+
+
+def value_text(v) -> str:
+    import numpy as np
+
+    return f"{float(v):g}" if isinstance(v, float | np.floating) else str(v)
+
+
+def compare_labels(files, wheres) -> list[str]:
+    """Legend names: the values that differ between the selections (``mu = 0.4`` against
+    ``mu = 0.8``), after the folder names where the files differ."""
+    keys = [
+        k
+        for k in dict.fromkeys(k for w in wheres for k in w)
+        if len({str(w.get(k)) for w in wheres}) > 1
+    ]
+    paths = [Path(f).resolve() for f in files]
+    folders = [p.parent.name or p.stem for p in paths]
+    if len(set(folders)) < len(set(paths)):
+        folders = [str(f) for f in files]
+    names = []
+    for folder, w in zip(folders, wheres, strict=True):
+        bits = ([folder] if len(set(paths)) > 1 else []) + [f"{k} = {w[k]}" for k in keys if k in w]
+        names.append(", ".join(bits) or folder)
+    return names
+
+
+def file_part(text: str) -> str:
+    """A label as part of a file name, without dots (a figure's stem loses what follows its
+    last dot to the suffix): ``mu = 0.4, plant.tire = fiala`` -> ``mu0p4_plant_tire-fiala``."""
+    text = re.sub(r"\s*=\s*", "=", text.replace(", ", "_"))
+    text = re.sub(r"(\d)\.(\d)", r"\1p\2", text).replace(".", "_")
+    text = re.sub(r"=(?=\d)", "", text).replace("=", "-")
+    return re.sub(r"[^\w+-]+", "-", text).strip("-")
+
+
+def run_overrides(items, mu: float = 0.6) -> tuple[dict, dict]:
+    """``run --set controller.<field>=V`` / ``detector.<field>=V``: one value each, parsed
+    as ``sweep --set`` parses a value (jaxdrift.jobs.run_inputs checks its range). The sweep
+    it suggests for several values keeps the run's friction (without ``--mu`` that sweep
+    would be refused, the default friction grid multiplying it)."""
+    out = {"controller": {}, "detector": {}}
+    for item in items or []:
+        name, eq, text = item.partition("=")
+        name = name.strip()
+        ns, _, field = name.partition(".")
+        if not eq or not field or not text.strip():
+            raise UsageError(f"--set {item!r}: expected NAME=VALUE, e.g. --set controller.N=40")
+        if ns not in out:
+            raise UsageError(
+                f"--set {name}: run takes controller.<field> and "
+                "detector.<field>; the vehicle's are --mu, --lambda-x, --tire, "
+                "..."
+            )
+        values = parse_values(text, name)
+        if len(values) != 1:
+            raise UsageError(
+                f"--set {name}={text}: run takes one value; to compare values, "
+                f"sweep them: jaxdrift sweep --mu {mu:g} "
+                f"--set {name}={text}"
+            )
+        if field in out[ns]:
+            raise UsageError(f"--set {name} is given twice; give it once")
+        out[ns][field] = values[0]
+    return out["controller"], out["detector"]
+
+
+def adds_default_mu(args) -> bool:
+    """Whether ``jaxdrift sweep``'s flags leave the friction to the default grid."""
+    sets = [item.partition("=")[0].strip() for item in args.set or []]
+    return args.mu is None and not any(a in FRICTION_AXES for a in sets)
+
+
+def named_axes(args) -> list[str]:
+    """The axes the flags name (one value included: ``--set controller.N=40`` asks for one
+    run, not 64)."""
+    named = [item.partition("=")[0].strip() for item in args.set or []]
+    return (["lambda_x"] if args.lambda_x else []) + (["method"] if args.method else []) + named
+
+
+def sweep_grid(args) -> dict:
+    """The grid of ``jaxdrift sweep``'s flags. An axis given twice (``--mu`` and
+    ``--set mu=``, two ``--set`` of one name, ``--method`` and ``--set method=``) is refused;
+    the default friction grid applies only when no ``--set`` names a friction."""
+    sets = []
+    for item in args.set or []:
+        axis, eq, values = item.partition("=")
+        if not eq or not axis.strip() or not values:
+            raise UsageError(f"--set {item!r}: expected AXIS=VALUES, e.g. --set model.mu=0.4:1.2:5")
+        sets.append((axis.strip(), values))
+    given = {"mu": "--mu"} if args.mu is not None else {}
+    if args.method is not None:
+        given["method"] = "--method"
+    if args.lambda_x:
+        given["lambda_x"] = "--lambda-x"
+    for axis, _ in sets:
+        if axis in given:
+            raise UsageError(
+                f"axis {axis!r} is given twice ({given[axis]} and --set {axis}=...); give it once"
+            )
+        given[axis] = f"--set {axis}=..."
+    mu = args.mu
+    if mu is None and not any(a in FRICTION_AXES for a, _ in sets):
+        mu = DEFAULT_SWEEP_MU
+    grid = {"mu": parse_values(mu, "mu")} if mu else {}
+    if args.lambda_x:
+        grid["lambda_x"] = parse_values(args.lambda_x, "lambda-x")
+    for axis, values in sets:
+        grid[axis] = parse_values(values, axis)
+    methods = (args.method or "be_lmpc").split(",")
+    if len(methods) > 1:
+        grid["method"] = methods
+    if not grid:
+        raise UsageError("nothing to sweep; give --mu or --set AXIS=VALUES")
+    return grid, methods
+
+
+# Mesh intervals of `jaxdrift bound`: 8 resolve no corner; past 5000 (12x the default) the
+# NLP's memory and time grow past a laptop's, and no lap here needs that resolution.
+MESH_RANGE = (8, 5000)
+
+
+# The steering limit stays below 90 deg: the kinematic blend of the plant takes tan(delta),
+# which has its pole there, and no front axle steers that far.
+DELTA_MAX_BELOW = math.pi / 2
+
+
+def bound_limits(items) -> dict:
+    """``--limit NAME=VALUE`` pairs as ControllerParams overrides (validated there), each
+    given once, the steering angle below 90 deg."""
+    out = {}
+    for item in items or ():
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or name not in BOUND_LIMITS:
+            raise ValueError(
+                f"--limit {item!r}: NAME=VALUE with NAME one of {', '.join(BOUND_LIMITS)}"
+            )
+        if name in out:
+            raise ValueError(f"--limit {name} is given twice; give it once")
+        try:
+            v = float(value)
+        except ValueError:
+            raise ValueError(f"--limit {item!r}: {value!r} is not a number") from None
+        if name == "delta_max" and not 0 < v < DELTA_MAX_BELOW:
+            raise ValueError(
+                f"--limit {name}={value.strip()}: {v:g} rad; allowed: "
+                f"(0, {DELTA_MAX_BELOW:.4g}) rad, a steering angle below "
+                "90 deg"
+            )
+        out[name] = v  # the others: positive and finite, checked by ControllerParams
+    return out
+
+
+def bound_frictions(text: str) -> list[float]:
+    """``bound --mu``: a comma list of frictions, each once (a value listed twice would be
+    solved and tabled twice)."""
+    try:
+        mus = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"--mu {text!r}: expected a number or a comma list of numbers") from None
+    if not mus:
+        raise ValueError(f"--mu {text!r}: no value given")
+    twice = next((v for i, v in enumerate(mus) if v in mus[:i]), None)
+    if twice is not None:
+        raise ValueError(f"--mu {text!r}: {twice:g} is listed twice; list each friction once")
+    return mus
+
+
+def instances_run(spec, ds) -> int:
+    """The instances the study's results hold: a boundary study's evaluated points (its
+    ``n_instances`` is the budget it may spend), times the replicates where it has them."""
+    if spec.kind == "boundary" and "point" in ds.dims:
+        return int(ds.sizes["point"]) * int(ds.sizes.get("replicate", 1))
+    return spec.n_instances
+
+
+def stored_work(out: Path) -> str:
+    """What an interrupted study keeps: whole chunks and, of the chunks that were running
+    with ``slots``, the instances they had stored (chunks/chunk_NNNNN.parts/)."""
+    chunks = len(list((out / "chunks").glob("chunk_*.nc")))
+    parts = len(list((out / "chunks").glob("chunk_*.parts/instance_*.nc")))
+    text = f"{chunks} chunk{'' if chunks == 1 else 's'} stored"
+    if parts:
+        text += f" and {parts} instance{'' if parts == 1 else 's'} of unfinished chunks"
+    return text

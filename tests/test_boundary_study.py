@@ -238,7 +238,7 @@ def test_the_terminal_shows_the_crossing_and_the_last_lap_warning(study, monkeyp
     spec, ds, _, _ = study
     monkeypatch.setattr("jaxdrift.jobs.run_study", lambda *a, **k: ds)
     args = argparse.Namespace(recompute=False)
-    assert cli._run_spec(spec, args, "study", types.SimpleNamespace(name="processes")) == 0
+    assert cli.study.run_spec(spec, args, "study", types.SimpleNamespace(name="processes")) == 0
     out = capsys.readouterr().out
     assert "method = be_lmpc: 8 points in 2 rounds; drift boundary (p = 0.5) at mu = " in out
     assert "(bracket [" in out

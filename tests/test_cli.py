@@ -445,8 +445,8 @@ def test_the_default_friction_grid_yields_to_a_friction_axis():
     args = cli.build_parser().parse_args(
         ["sweep", "--set", "plant.mu=0.6,0.8", "--set", "model.mu=0.6,0.8"]
     )
-    grid, _ = cli._sweep_grid(args)
+    grid, _ = commands.sweep_grid(args)
     assert grid == {"plant.mu": [0.6, 0.8], "model.mu": [0.6, 0.8]}
     args = cli.build_parser().parse_args(["sweep", "--set", "controller.q_N=200,800"])
-    grid, _ = cli._sweep_grid(args)
+    grid, _ = commands.sweep_grid(args)
     assert len(grid["mu"]) == 64 and grid["controller.q_N"] == [200.0, 800.0]

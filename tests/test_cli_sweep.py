@@ -10,7 +10,7 @@ from test_dataset import _study
 from test_metrics import _synthetic_run
 
 import jaxdrift
-from jaxdrift import cli
+from jaxdrift import cli, commands
 
 matplotlib.use("Agg")
 
@@ -216,8 +216,8 @@ def test_the_runtime_line_counts_a_boundary_studys_points_not_its_budget():
         }
     )
     ran = xr.Dataset({"failure": (("point",), np.zeros(16, int))})
-    assert spec.n_instances == 24 and cli.instances_run(spec, ran) == 16
+    assert spec.n_instances == 24 and commands.instances_run(spec, ran) == 16
     reps = xr.Dataset({"failure": (("point", "replicate"), np.zeros((5, 4), int))})
-    assert cli.instances_run(spec, reps) == 20
+    assert commands.instances_run(spec, reps) == 20
     sweep = parse_spec({"name": "s", "kind": "sweep", "sweep": {"mu": [0.6, 0.8]}})
-    assert cli.instances_run(sweep, ran) == 2
+    assert commands.instances_run(sweep, ran) == 2

@@ -621,8 +621,10 @@ def test_the_engine_digest_follows_engine_files_and_not_report_files(tmp_path):
     )
     before = identity.engine_digest(str(pkg))
     assert before == identity.engine_digest.__wrapped__(None)  # the copy is this engine
-    report = pkg / "report" / "tables.py"
-    report.write_text(report.read_text() + "\n# a report change\n")
+    # a report, a command-line handler and the grammar never reach a chunk
+    for rel in ("report/tables.py", "cli/run.py", "commands.py"):
+        edited = pkg / rel
+        edited.write_text(edited.read_text() + "\n# not the engine\n")
     assert identity.engine_digest.__wrapped__(str(pkg)) == before
     params = pkg / "params.py"
     assert "_f(0.6)" in params.read_text()

@@ -215,7 +215,7 @@ def test_no_bound_flag_turns_bounds_off_for_the_command(monkeypatch):
 
     monkeypatch.setenv(gap.BOUND_ENV, "on")
     seen = []
-    monkeypatch.setattr(cli, "_cmd_run", lambda args: seen.append(gap.enabled()) or 0)
+    monkeypatch.setattr(cli.run, "cmd_run", lambda args: seen.append(gap.enabled()) or 0)
     assert cli.main(["run"]) == 0 and seen[-1][0] is not False or "CasADi" in seen[-1][1]
     assert cli.main(["run", "--no-bound"]) == 0
     assert seen[-1] == (False, "not computed (JAXDRIFT_BOUND=off)")

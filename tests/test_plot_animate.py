@@ -22,7 +22,7 @@ from PIL import Image  # noqa: E402
 
 import jaxdrift  # noqa: E402
 import jaxdrift.plotting  # noqa: E402
-from jaxdrift import cli  # noqa: E402
+from jaxdrift import cli, commands  # noqa: E402
 from jaxdrift.plotting import animate  # noqa: E402
 from jaxdrift.sim.metrics import run_to_dataset  # noqa: E402
 from jaxdrift.storage import store  # noqa: E402
@@ -248,9 +248,9 @@ def test_compare_overlays_both_runs(run):
 def test_compare_legends_name_what_differs():
     same = ["s/results.nc", "s/results.nc"]
     wheres = [{"mu": "0.4", "plant.tire": "fiala"}, {"mu": "0.8", "plant.tire": "fiala"}]
-    assert cli._compare_labels(same, wheres) == ["mu = 0.4", "mu = 0.8"]
-    assert cli._compare_labels(["a/run.nc", "b/run.nc"], [{}, {}]) == ["a", "b"]
-    assert cli._compare_labels(
+    assert commands.compare_labels(same, wheres) == ["mu = 0.4", "mu = 0.8"]
+    assert commands.compare_labels(["a/run.nc", "b/run.nc"], [{}, {}]) == ["a", "b"]
+    assert commands.compare_labels(
         ["a/results.nc", "b/results.nc"], [{"mu": "0.4"}, {"mu": "0.4"}]
     ) == ["a", "b"]
 

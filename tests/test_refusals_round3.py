@@ -339,8 +339,8 @@ def test_bound_refuses_a_repeated_mu_and_a_value_listed_twice(tmp_path, capsys):
     ):
         cli.build_parser().parse_args(["bound", "--mu", "0.6", "--mu", "0.8"])
     with pytest.raises(ValueError, match=r"^--mu '0\.6,0\.8,0\.6': 0\.6 is listed twice"):
-        cli._bound_frictions("0.6,0.8,0.6")
-    assert cli._bound_frictions("0.6, 0.8") == [0.6, 0.8]
+        commands.bound_frictions("0.6,0.8,0.6")
+    assert commands.bound_frictions("0.6, 0.8") == [0.6, 0.8]
     # (--mesh 3 is refused too, later: the repeated --mu is refused as it is parsed)
     rc = cli.main(
         ["bound", "--mu", "0.6", "--mu", "0.8", "--mesh", "3", "--out", str(tmp_path / "b")]
@@ -365,12 +365,12 @@ def test_bound_refuses_a_repeated_mu_and_a_value_listed_twice(tmp_path, capsys):
 )
 def test_bound_limits_outside_their_range_are_refused(items, words):
     with pytest.raises(ValueError) as err:
-        cli._bound_limits(items)
+        commands.bound_limits(items)
     assert words in str(err.value) and "\n" not in str(err.value)
 
 
 def test_bound_limits_in_range_pass():
-    limits = cli._bound_limits(["delta_max=0.5", "ddelta_max=3"])
+    limits = commands.bound_limits(["delta_max=0.5", "ddelta_max=3"])
     assert limits == {"delta_max": 0.5, "ddelta_max": 3.0}
 
 

@@ -251,13 +251,13 @@ def test_ctrl_c_while_the_local_cluster_starts_is_heard(tmp_path, xla_cache):
 def test_the_interrupt_line_counts_stored_instances_of_unfinished_chunks(tmp_path):
     """A chunk run with slots stores its instances one by one: after a Ctrl-C they are kept
     and resumed, so the line must count them too, not say '0 chunks'."""
-    from jaxdrift.cli import _stored_work
+    from jaxdrift.commands import stored_work
 
     chunks = tmp_path / "chunks"
     (chunks / "chunk_00001.parts").mkdir(parents=True)
-    assert _stored_work(tmp_path) == "0 chunks stored"
+    assert stored_work(tmp_path) == "0 chunks stored"
     (chunks / "chunk_00000.nc").write_bytes(b"")
-    assert _stored_work(tmp_path) == "1 chunk stored"
+    assert stored_work(tmp_path) == "1 chunk stored"
     for i in (3, 4):
         (chunks / "chunk_00001.parts" / f"instance_00000{i}.nc").write_bytes(b"")
-    assert _stored_work(tmp_path) == "1 chunk stored and 2 instances of unfinished chunks"
+    assert stored_work(tmp_path) == "1 chunk stored and 2 instances of unfinished chunks"

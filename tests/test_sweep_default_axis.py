@@ -21,8 +21,8 @@ def started(monkeypatch):
         specs.append(spec)
         return 0
 
-    monkeypatch.setattr(cli, "preflight", lambda *a, **k: None)
-    monkeypatch.setattr(cli, "_run_spec", run_spec)
+    monkeypatch.setattr(cli.study, "preflight", lambda *a, **k: None)
+    monkeypatch.setattr(cli.study, "run_spec", run_spec)
     return specs
 
 
@@ -62,7 +62,7 @@ def test_yes_runs_it_and_says_so(tmp_path, started, capsys):
 
 @pytest.mark.parametrize("answer, rc", [("y\n", 0), ("yes\n", 0), ("n\n", 2), ("\n", 2)])
 def test_on_a_terminal_it_asks(tmp_path, started, capsys, monkeypatch, answer, rc):
-    monkeypatch.setattr(cli, "_interactive", lambda: True)
+    monkeypatch.setattr(cli.study, "interactive", lambda: True)
     monkeypatch.setattr("sys.stdin", io.StringIO(answer))
     assert _sweep(tmp_path, "--set", "controller.N=20,40") == rc
     err = capsys.readouterr().err

@@ -307,7 +307,7 @@ def _multistart(distinct: dict, single: dict, starts, n_mesh, log, solutions):
     """Each distinct case solved from ``starts`` (its single-start solve already done)."""
     from jaxdrift.bound import min_time_lap
     from jaxdrift.bound.model import vehicle_constants
-    from jaxdrift.bound.multistart import multistart_lap
+    from jaxdrift.bound.multistart import friction_neighbours, multistart_lap
 
     def family(key):  # what a neighbouring friction must share: all but mu
         track, vp, lim = distinct[key]
@@ -324,8 +324,8 @@ def _multistart(distinct: dict, single: dict, starts, n_mesh, log, solutions):
     for n, key in enumerate(keys):
         track, vp, lim = distinct[key]
         same = [k for k in keys if family(k) == family(key)]
-        i = same.index(key)
-        near = [same[j] for j in (i - 1, i + 1) if 0 <= j < len(same)]
+        mus = [float(distinct[k][1].mu) for k in same]
+        near = [same[j] for j in friction_neighbours(mus, same.index(key))]
         nbs = []
         for k in near:
             ds = min_time_lap(distinct[k][0], distinct[k][1], distinct[k][2], n_mesh=n_mesh)

@@ -100,6 +100,14 @@ def _key(base: str, sources: list[tuple[str, str]]) -> str:
     return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
 
 
+def friction_neighbours(mus, i: int) -> list[int]:
+    """The indices of the frictions next to ``mus[i]`` once ``mus`` is sorted (one below,
+    one above where there is one): whose solutions the ``neighbour`` start reads."""
+    order = sorted(range(len(mus)), key=lambda j: float(mus[j]))
+    rank = order.index(i)
+    return [order[j] for j in (rank - 1, rank + 1) if 0 <= j < len(order)]
+
+
 def multistart_lap(
     track,
     vp: VehicleParams,

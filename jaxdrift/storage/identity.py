@@ -42,8 +42,8 @@ def track_digest(track) -> str:
 
 # Parts of the package that never reach a chunk: what reads, draws or reports stored results,
 # the command line, and the bound (attached to results.nc at export, cached on its own key).
-NOT_ENGINE = ("report", "plotting", "bound", "cli.py", "jobs.py", "api.py", "notebook_data.py",
-              "__main__.py")  # fmt: skip
+NOT_ENGINE = ("report", "plotting", "bound", "cli", "commands.py", "jobs.py", "api.py",
+              "notebook_data.py", "__main__.py")  # fmt: skip
 
 
 @lru_cache(maxsize=4)

@@ -1,0 +1,5 @@
+import sys
+
+from jaxdrift.cli import main
+
+sys.exit(main())
