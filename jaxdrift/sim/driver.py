@@ -43,8 +43,9 @@ from jaxdrift.qp import QPData, get_backend
 from jaxdrift.qp.backends.registry import capabilities, declaration
 from jaxdrift.qp.condense import expand_rollout
 from jaxdrift.qp.lanes import COMPILER_OPTIONS, LANE_WIDTH
-from jaxdrift.sim import loop
+from jaxdrift.sim import loop, step
 from jaxdrift.sim.rules import method_code
+from jaxdrift.sim.step import Flags, Memory, Outcome
 from jaxdrift.sim.stop import StopRule
 from jaxdrift.sim.timings import Timings
 from jaxdrift.track.geometry import Track
@@ -65,14 +66,6 @@ class BatchRun(NamedTuple):
     n_samples: np.ndarray
     method: np.ndarray
     timings: Timings
-
-
-def fresh_start(solved_before, need, lap, lap_before):
-    """The warm-start rule of both loops: a lane's solver starts afresh (no working set from
-    the step before) when it was not solved at the previous step (first MPC step, fallback,
-    failure, a new occupant), its plan was just refreshed or its lap changed. numpy or JAX
-    arrays alike; a loop then remembers ``status == 0`` and the lap of the step."""
-    return ~solved_before | need | (lap != lap_before)
 
 
 _CACHE: dict = {}
@@ -106,6 +99,15 @@ def has_rate_cost(cp) -> bool:
     return bool(np.any(np.asarray(cp.R_da) != 0.0) or np.any(np.asarray(cp.R_ddelta) != 0.0))
 
 
+class HostPhaseFns(NamedTuple):
+    """The host loop's jitted, vmapped phases of one group of lanes (:func:`_compiled`)."""
+
+    prepare: object  # (st, codes, model, cp, track) -> (qp, Xw, Uw)
+    refresh: object  # (st, model, cp, track) -> st
+    sample: object  # st -> st
+    take_step: object  # (st, z, status, Xw, Uw, codes, plant, model, cp, track, rule) -> st
+
+
 def _compiled(
     n_laps: int,
     max_lap_steps: int,
@@ -133,13 +135,13 @@ def _compiled(
             qp, Xw, Uw = one(*args)
             return (_lean(qp) if lean else qp), Xw, Uw
 
-        def adv(st, z, status, Xw, Uw, method, plant, model, cp, track, rule):
-            return loop.advance(
+        def take(st, z, status, Xw, Uw, method, plant, model, cp, track, rule):
+            return loop.take_step(
                 st, z, status, Xw, Uw, method, n_laps, max_lap_steps, plant, model, cp, track, rule
             )
 
         refresh = partial(loop.refresh_plan, model_friction=model_friction)
-        _CACHE[key] = (
+        _CACHE[key] = HostPhaseFns(
             jax.jit(jax.vmap(prep, in_axes=(0, 0, 0, 0, None)), compiler_options=COMPILER_OPTIONS),
             jax.jit(
                 jax.vmap(refresh, in_axes=(0, 0, 0, None)),
@@ -147,8 +149,9 @@ def _compiled(
                 compiler_options=COMPILER_OPTIONS,
             ),
             # The state is donated so the record is updated in place, not copied.
+            jax.jit(jax.vmap(loop.sample), donate_argnums=0, compiler_options=COMPILER_OPTIONS),
             jax.jit(
-                jax.vmap(adv, in_axes=(0,) * 9 + (None, 0)),
+                jax.vmap(take, in_axes=(0,) * 9 + (None, 0)),
                 donate_argnums=0,
                 compiler_options=COMPILER_OPTIONS,
             ),
@@ -219,15 +222,91 @@ def _held_advance(n_laps: int, max_lap_steps: int, step=loop.advance):
     return adv_one
 
 
+class _FusedPhases:
+    """:class:`~jaxdrift.sim.step.Phases` traced into the fused chunk, for one group of
+    lanes with the carry ``a`` (:class:`_Fused`): a branch is a ``lax.cond`` on whether
+    any lane needs it, the solve is the backend's traceable ``jit_solve``, and a lane it
+    sends to the host's fallback is held (``_Pending.back``) by :meth:`take_step`."""
+
+    def __init__(self, a, solver, structure, prep_all, refresh_one, adv_one, n_z, args):
+        self.a, self.solver, self.structure = a, solver, structure
+        self.prep_all, self.refresh_one, self.adv_one = prep_all, refresh_one, adv_one
+        self.n_z = n_z
+        self.codes, self.plant, self.model, self.cp, self.track, self.rule = args
+
+    any = staticmethod(jnp.any)
+
+    @staticmethod
+    def when(pred, yes, no, *args):
+        return lax.cond(pred, yes, no, *args)
+
+    def refresh(self, st, mask):
+        # the record stays out of the branch's operands, which it would have copied
+        ctrl = lax.cond(
+            jnp.any(mask),
+            lambda s: (
+                jax.vmap(self.refresh_one, in_axes=(0, 0, 0, None))(
+                    s, self.model, self.cp, self.track
+                ).ctrl
+            ),
+            lambda s: s.ctrl,
+            st._replace(rec=None),
+        )
+        return st._replace(ctrl=ctrl)
+
+    def sample(self, st):
+        return jax.vmap(loop.sample)(st)
+
+    def solve(self, st, active, fresh):
+        qp, Xw, Uw = self.prep_all(st, self.codes, self.model, self.cp, self.track)
+        lean, (Gx, gx) = _lean(qp)
+        y, status, warm, counts, back = self.solver.jit_solve(
+            lean, active, fresh, self.a.warm, self.structure
+        )
+        # the QPs are kept only at a step that needs the host (copying them into the carry
+        # at every step cost about a tenth of the step)
+        pend = lax.cond(
+            jnp.any(back),
+            lambda p: _Pending(lean, Gx, gx, Xw, Uw, fresh, back),
+            lambda p: p,
+            self.a.pending,
+        )
+        z = jax.vmap(expand_rollout)(Gx, gx, y)
+        return Outcome(status, (z, Xw, Uw, warm, counts, pend))
+
+    def idle(self, st, active, fresh):  # follower laps: no QP, as on the host
+        S, m = active.shape[0], self.plant.model
+        return Outcome(
+            jnp.full(S, -1, jnp.int32),
+            (
+                jnp.zeros((S, self.n_z)),
+                jnp.zeros((S, self.cp.N + 1, m.nx)),
+                jnp.zeros((S, self.cp.N, m.nu)),
+                self.a.warm,
+                jnp.zeros(len(self.solver.count_names), jnp.int32),
+                self.a.pending,
+            ),
+        )
+
+    def take_step(self, st, out):
+        # the lanes in pend.back wait for the host (_fused_finish) and stay as they are;
+        # pend.back is all False unless this step set it (finish clears it)
+        z, Xw, Uw, _, _, pend = out.rest
+        return jax.vmap(self.adv_one, in_axes=(0,) * 9 + (None, 0, 0))(
+            st, z, out.status, Xw, Uw, self.codes, self.plant, self.model, self.cp, self.track,
+            self.rule, pend.back,
+        )  # fmt: skip
+
+
 def _fused_compiled(
     n_laps: int, max_lap_steps: int, model_friction: str, solver, rate_cost: bool = True
 ):
-    """One jitted call that runs up to ``n`` closed-loop steps of every lane, each step the
-    host loop's (flags, plan refresh, prepare, the backend's traceable ``jit_solve``,
-    expansion, advance) in a ``lax.while_loop``; it stops early where the host loop would
-    act: every lane done with no instance left to start, or (``refill``) a ``live`` lane
-    (one that holds an instance) done since the previous step. The state and the carry are
-    donated (the record is updated in place). Compiled once per shape and backend
+    """One jitted call that runs up to ``n`` closed-loop steps of every lane, each step
+    :func:`jaxdrift.sim.step.step` (as the host loop's, with the backend's traceable
+    ``jit_solve``: :class:`_FusedPhases`) in a ``lax.while_loop``; it stops early where the
+    host loop would act: every lane done with no instance left to start, or (``refill``) a
+    ``live`` lane (one that holds an instance) done since the previous step. The state and
+    the carry are donated (the record is updated in place). Compiled once per shape and backend
     settings; the driver calls it on one group of :data:`LANE_WIDTH` lanes at a time."""
     key = ("fused", n_laps, max_lap_steps, model_friction, repr(solver), rate_cost)
     if key in _CACHE:
@@ -249,7 +328,6 @@ def _fused_compiled(
     def chunk(state, aux, n, refill, live, codes, plant, model, cp, track, rule):
         lay = layout(cp, plant.model)
         structure = stage_structure(lay.N, lay.M, lay.model)
-        S = codes.shape[0]
         n_z = lay.n
 
         def cond(carry):
@@ -262,74 +340,21 @@ def _fused_compiled(
 
         def body(carry):
             st, a, i = carry
-            done, need, lap = st.book.done, st.ctrl.need_plan, st.book.lap
-            active = loop.mpc_active(st)
-            ctrl = lax.cond(
-                jnp.any(need & active),
-                lambda s: jax.vmap(refresh_one, in_axes=(0, 0, 0, None))(s, model, cp, track).ctrl,
-                lambda s: s.ctrl,
-                st._replace(rec=None),
-            )
-            st = st._replace(ctrl=ctrl)
-
-            # the step's sample first: the record's one write before prepare reads it
-            st = jax.vmap(loop.sample)(st)
-            fresh = fresh_start(a.solved_before, need, lap, a.lap_before)
-
-            def mpc(st, warm, pend):
-                qp, Xw, Uw = prep_all(st, codes, model, cp, track)
-                lean, (Gx, gx) = _lean(qp)
-                y, status, warm, counts, back = solver.jit_solve(
-                    lean, active, fresh, warm, structure
-                )
-                # the QPs are kept only at a step that needs the host (copying them into
-                # the carry at every step cost about a tenth of the step)
-                pend = lax.cond(
-                    jnp.any(back),
-                    lambda p: _Pending(lean, Gx, gx, Xw, Uw, fresh, back),
-                    lambda p: p,
-                    pend,
-                )
-                return jax.vmap(expand_rollout)(Gx, gx, y), status, Xw, Uw, warm, counts, pend
-
-            def idle(st, warm, pend):  # nobody runs the MPC (follower laps): no QP, as on the host
-                return (
-                    jnp.zeros((S, n_z)),
-                    jnp.full(S, -1, jnp.int32),
-                    jnp.zeros((S, cp.N + 1, plant.model.nx)),
-                    jnp.zeros((S, cp.N, plant.model.nu)),
-                    warm,
-                    jnp.zeros(len(solver.count_names), jnp.int32),
-                    pend,
-                )
-
-            z, status, Xw, Uw, warm, counts, pend = lax.cond(
-                jnp.any(active), mpc, idle, st, a.warm, a.pending
-            )
-            # the lanes in pend.back wait for the host (_fused_finish) and stay as they are;
-            # pend.back is all False unless this step set it (finish clears it)
-            st = jax.vmap(adv_one, in_axes=(0,) * 9 + (None, 0, 0))(
-                st,
-                z,
-                status,
-                Xw,
-                Uw,
-                codes,
-                plant,
-                model,
-                cp,
-                track,
-                rule,
-                pend.back,
-            )
+            flags = step.flags_of(st)
+            ph = _FusedPhases(
+                a, solver, structure, prep_all, refresh_one, adv_one, n_z,
+                (codes, plant, model, cp, track, rule),
+            )  # fmt: skip
+            st, mem, out = step.step(st, Memory(a.solved_before, a.lap_before), flags, ph)
+            _, _, _, warm, counts, pend = out.rest
             a = _Fused(
                 warm,
-                status == 0,
-                lap,
-                done,
+                mem.solved_before,
+                mem.lap_before,
+                flags.done,
                 a.loop_steps + 1,
-                a.busy + jnp.sum(~done, dtype=jnp.int32),
-                a.steps + jnp.sum(active, dtype=jnp.int32),
+                a.busy + jnp.sum(~flags.done, dtype=jnp.int32),
+                a.steps + jnp.sum(flags.active, dtype=jnp.int32),
                 a.counts + counts,
                 pend,
             )
@@ -428,6 +453,142 @@ def _host_one(lane_state: loop.LoopState):
     # tree_map: the fields a record does not keep (None) stay None
     trimmed = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], rec)
     return loop.LapBook(*map(np.asarray, book)), trimmed, n
+
+
+class _HostPhases:
+    """:class:`~jaxdrift.sim.step.Phases` of the host loop, over every group of lanes (a
+    list of group states): each phase one jitted call per group, the active lanes' QPs
+    solved on the host between prepare and take_step. Keeps the run's ``timings``:
+    refresh and prepare under ``prepare``, the host solve under ``solve``, sample and
+    take_step under ``advance``, a phase's first call (traced and compiled or loaded
+    there) under ``warmup``. ``params`` is the driver's list of each group's parameters
+    (updated in place when a lane is refilled)."""
+
+    def __init__(self, fns, solver, warm, params, track, sizes, idle_warm, timings, first,
+                 *, lean: bool, on_device: bool, condensed: bool):  # fmt: skip
+        self.fns, self.solver, self.warm, self.params, self.track = fns, solver, warm, params, track
+        self.G, self.W, self.S, self.n_z = sizes
+        self.idle_warm, self.timings, self.first = idle_warm, timings, first
+        self.lean, self.on_device, self.condensed = lean, on_device, condensed
+        self.t_refresh = self.t_sample = 0.0
+
+    @staticmethod
+    def any(mask) -> bool:
+        return bool(np.any(mask))
+
+    @staticmethod
+    def when(pred, yes, no, *args):
+        return yes(*args) if pred else no(*args)
+
+    def _lanes(self, a, fill):
+        """A per-lane host array (``S`` lanes) as its groups, padding lanes ``fill``."""
+        G, W, S = self.G, self.W, self.S
+        full = np.concatenate([a, np.full((G * W - S,) + a.shape[1:], fill, a.dtype)])
+        return [full[g * W : (g + 1) * W] for g in range(G)]
+
+    def refresh(self, groups, mask):
+        t0 = time.perf_counter()
+        # the padding lanes (done from the start) never need a plan nor run the MPC
+        for g, m in enumerate(self._lanes(mask, False)):
+            if m.any():
+                groups[g] = self.fns.refresh(groups[g], self.params[g][1], self.params[g][2],
+                                             self.track)  # fmt: skip
+        self.t_refresh = time.perf_counter() - t0
+        return groups
+
+    def sample(self, groups):
+        t0 = time.perf_counter()
+        groups = [self.fns.sample(st) for st in groups]
+        self.t_sample = time.perf_counter() - t0
+        return groups
+
+    def solve(self, groups, active, fresh):
+        G, W, S, timings, solver = self.G, self.W, self.S, self.timings, self.solver
+        t0 = time.perf_counter()
+        idx = np.flatnonzero(active)
+        p, track = self.params, self.track
+        out = [self.fns.prepare(groups[g], p[g][3], p[g][1], p[g][2], track) for g in range(G)]
+        qps, Xw_g, Uw_g = (list(t) for t in zip(*out, strict=True))
+        if self.lean:
+            rollouts = [q[1] for q in qps]
+            qps = [q[0] for q in qps]
+        if self.on_device:
+            jax.block_until_ready(qps)  # so that "prepare" keeps its own time
+        else:
+            # one transfer for the whole QP batch
+            parts = jax.device_get(qps)
+            arrays = [
+                None if f[0] is None else np.concatenate(f)[:S][idx]
+                for f in zip(*parts, strict=True)
+            ]
+        z = np.zeros((G * W, self.n_z))
+        status = np.full(G * W, -1, np.int32)
+        t1 = time.perf_counter()
+        z_g = None
+        if self.warm is not None:
+            if self.on_device:
+                sol = solver.solve_condensed_lanes(qps, idx, self.warm, fresh[idx])
+            else:
+                sol = solver.solve_condensed_batch(
+                    type(qps[0])(*arrays), idx, self.warm, fresh[idx]
+                )
+            y = np.zeros((G * W, sol.z.shape[1]))
+            status[idx], y[idx] = sol.status, sol.z
+            # on the JAX side: Gx never comes to the host
+            z_g = [_expand(*rollouts[g], jnp.asarray(y[g * W : (g + 1) * W])) for g in range(G)]
+        else:
+            kind = type(qps[0])
+            for j, i in enumerate(idx):
+                one = kind(*(a[j] for a in arrays))
+                sol = solver.solve_condensed(one) if self.condensed else solver.solve(QPData(*one))
+                status[i] = int(sol.status)
+                z[i] = np.where(np.isfinite(sol.x), sol.x, 0.0)
+        t_solved = time.perf_counter()
+        if self.first["prepare"]:  # refresh, prepare and solve compiled here
+            timings.warmup += t_solved - t0 + self.t_refresh
+            self.first["prepare"] = False
+        else:
+            timings.prepare += t1 - t0 + self.t_refresh
+            timings.solve += t_solved - t1
+            timings.timed_steps += idx.size
+        timings.steps += idx.size
+        z_g = [jnp.asarray(a) for a in self._lanes(z[:S], 0.0)] if z_g is None else z_g
+        status_g = [jnp.asarray(a) for a in self._lanes(status[:S], -1)]
+        return Outcome(status[:S], (z_g, status_g, Xw_g, Uw_g))
+
+    def idle(self, groups, active, fresh):
+        # nobody runs the MPC (follower laps, a fallback): no QP is assembled, and
+        # take_step ignores the warm start of inactive instances
+        G, W = self.G, self.W
+        status = np.full(self.S, -1, np.int32)
+        return Outcome(
+            status,
+            (
+                [jnp.zeros((W, self.n_z))] * G,
+                [jnp.asarray(a) for a in self._lanes(status, -1)],
+                [self.idle_warm[0]] * G,
+                [self.idle_warm[1]] * G,
+            ),
+        )
+
+    def take_step(self, groups, out):
+        t0 = time.perf_counter()
+        z_g, status_g, Xw_g, Uw_g = out.rest
+        for g in range(self.G):
+            plant_g, model_g, cp_g, codes_g, rule_g = self.params[g]
+            groups[g] = self.fns.take_step(groups[g], z_g[g], status_g[g], Xw_g[g], Uw_g[g],
+                                           codes_g, plant_g, model_g, cp_g, self.track,
+                                           rule_g)  # fmt: skip
+        # No sync here: the step runs while the loop goes on to read its flags (that wait
+        # is counted under "host"); a first call is traced and compiled before it returns.
+        spent = time.perf_counter() - t0 + self.t_sample
+        if self.first["advance"]:
+            self.timings.warmup += spent
+            self.first["advance"] = False
+        else:
+            self.timings.advance += spent
+            self.timings.timed_loop_steps += 1
+        return groups
 
 
 def run_batch(
@@ -557,7 +718,7 @@ def run_batch(
     # returned (its QPs never come to the host unless it asks for them); the others get
     # numpy copies of the active instances.
     on_device = warm is not None and caps.lanes_on_device
-    solved_before, lap_before = np.zeros(S, bool), np.zeros(S, np.int64)
+    mem = Memory(np.zeros(S, bool), np.zeros(S, np.int64))
     if max_lap_steps is None:
         max_lap_steps = int(np.max(np.asarray(loop.lap_step_limit(track, cp))))
     K = loop.record_length(cp, n_laps, max_lap_steps)
@@ -580,9 +741,7 @@ def run_batch(
     lean = warm is not None  # the batch solver takes H as its diagonal and no Gx (_lean)
     # the default controller (no rate cost anywhere) keeps the rate-free solver graphs
     rate_cost = has_rate_cost(cp_b)
-    prep, refresh, advance = _compiled(
-        n_laps, max_lap_steps, condensed, model_friction, lean, rate_cost
-    )
+    fns = _compiled(n_laps, max_lap_steps, condensed, model_friction, lean, rate_cost)
     if fused:
         chunk, prep_all = _fused_compiled(n_laps, max_lap_steps, model_friction, solver, rate_cost)
         finish = _fused_finish(n_laps, max_lap_steps)
@@ -671,8 +830,12 @@ def run_batch(
             interrupted.append(True)
 
         previous = signal.signal(signal.SIGINT, on_sigint) or signal.default_int_handler
+    idle_warm = (jnp.zeros((W, cp.N + 1, plant.model.nx)), jnp.zeros((W, cp.N, plant.model.nu)))
+    host = _HostPhases(
+        fns, solver, warm, params, track, (G, W, S, n_z), idle_warm, timings, first,
+        lean=lean, on_device=on_device, condensed=condensed,
+    )  # fmt: skip
     try:
-        idle_warm = (jnp.zeros((W, cp.N + 1, plant.model.nx)), jnp.zeros((W, cp.N, plant.model.nu)))
         was_done = np.zeros(S, bool)
         while steps_left() and not interrupted:
             th = time.perf_counter()
@@ -690,7 +853,7 @@ def run_batch(
                 laps_finished += n_laps  # progress counts a finished instance's budget
                 hand_over(int(lane_of[lane]), one)
                 lane_of[lane], next_up = next_up, next_up + 1
-                solved_before[lane], lap_before[lane] = False, 0
+                mem.solved_before[lane], mem.lap_before[lane] = False, 0
                 if fused:
                     aux[g] = _fused_reset(aux[g], jnp.int32(j))
             if len(swap):
@@ -797,92 +960,7 @@ def run_batch(
             timings.loop_steps += 1
             timings.slot_steps += S
             timings.busy_slot_steps += int(np.sum(~done))
-            t0 = time.perf_counter()
-            # the padding lanes (done from the start) never need a plan nor run the MPC
-            need_g = np.concatenate([need & active, np.zeros(S_pad - S, bool)]).reshape(G, W)
-            for g in np.flatnonzero(need_g.any(axis=1)):
-                groups[g] = refresh(groups[g], params[g][1], params[g][2], track)
-            idx = np.flatnonzero(active)
-            if idx.size:
-                out = [
-                    prep(groups[g], params[g][3], params[g][1], params[g][2], track)
-                    for g in range(G)
-                ]
-                qps, Xw_g, Uw_g = (list(t) for t in zip(*out, strict=True))
-                if lean:
-                    rollouts = [q[1] for q in qps]
-                    qps = [q[0] for q in qps]
-                if on_device:
-                    jax.block_until_ready(qps)  # so that "prepare" keeps its own time
-                else:
-                    # one transfer for the whole QP batch
-                    parts = jax.device_get(qps)
-                    arrays = [
-                        None if f[0] is None else np.concatenate(f)[:S][idx]
-                        for f in zip(*parts, strict=True)
-                    ]
-            else:
-                # Nobody runs the MPC (follower laps, a fallback): no QP is assembled, and
-                # advance ignores the warm start of inactive instances.
-                Xw_g, Uw_g = [idle_warm[0]] * G, [idle_warm[1]] * G
-            z = np.zeros((S_pad, n_z))
-            status = np.full(S_pad, -1, np.int32)
-            t1 = time.perf_counter()
-            z_g = None
-            if idx.size and warm is not None:
-                fresh = fresh_start(solved_before[idx], need[idx], laps[idx], lap_before[idx])
-                if on_device:
-                    sol = solver.solve_condensed_lanes(qps, idx, warm, fresh)
-                else:
-                    sol = solver.solve_condensed_batch(type(qps[0])(*arrays), idx, warm, fresh)
-                y = np.zeros((S_pad, sol.z.shape[1]))
-                status[idx], y[idx] = sol.status, sol.z
-                # on the JAX side: Gx never comes to the host
-                z_g = [_expand(*rollouts[g], jnp.asarray(y[g * W : (g + 1) * W])) for g in range(G)]
-            elif idx.size:
-                kind = type(qps[0])
-                for j, i in enumerate(idx):
-                    one = kind(*(a[j] for a in arrays))
-                    sol = solver.solve_condensed(one) if condensed else solver.solve(QPData(*one))
-                    status[i] = int(sol.status)
-                    z[i] = np.where(np.isfinite(sol.x), sol.x, 0.0)
-            t_solved = time.perf_counter()
-            if idx.size and first["prepare"]:  # refresh, prepare and solve compiled here
-                timings.warmup += t_solved - t0
-                first["prepare"] = False
-            elif idx.size:
-                timings.prepare += t1 - t0
-                timings.solve += t_solved - t1
-                timings.timed_steps += idx.size
-            timings.steps += idx.size
-            solved_before, lap_before = status[:S] == 0, laps
-            t2 = time.perf_counter()
-            z_g = [jnp.asarray(a) for a in groups_of(z)] if z_g is None else z_g
-            status_g = [jnp.asarray(a) for a in groups_of(status)]
-            for g in range(G):
-                codes_g, plant_g, model_g, cp_g, rule_g = (params[g][3], *params[g][:3],
-                                                           params[g][4])  # fmt: skip
-                groups[g] = advance(
-                    groups[g],
-                    z_g[g],
-                    status_g[g],
-                    Xw_g[g],
-                    Uw_g[g],
-                    codes_g,
-                    plant_g,
-                    model_g,
-                    cp_g,
-                    track,
-                    rule_g,
-                )
-            # No sync here: the step runs while the loop goes on to read its flags (that wait
-            # is counted under "host"); a first call is traced and compiled before it returns.
-            if first["advance"]:
-                timings.warmup += time.perf_counter() - t2
-                first["advance"] = False
-            else:
-                timings.advance += time.perf_counter() - t2
-                timings.timed_loop_steps += 1
+            groups, mem, _ = step.step(groups, mem, Flags(done, need, active, laps), host)
             if progress is not None:
                 report(done, laps)
     finally:
@@ -922,8 +1000,8 @@ def run_batch(
                 rule_g,
             )
             continue
-        groups[g] = advance(
-            groups[g],
+        groups[g] = fns.take_step(
+            fns.sample(groups[g]),
             jnp.zeros((W, n_z)),
             jnp.full(W, -1, jnp.int32),
             Xw,

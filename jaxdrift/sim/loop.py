@@ -21,9 +21,11 @@ substeps (like the zero-order-held input); the sample's value is recorded, so me
 the friction in force. The model uses ``model.mu`` (``model_friction="scalar"``, a scalar
 belief) or the map along the predicted arc lengths (``"map"``).
 
-A step is ``prepare`` (QP data; computed for every instance, solved only for the active
-ones) -> host or jitted solve -> ``advance`` (input, plant step, bookkeeping). The driver
-(:mod:`jaxdrift.sim.driver`) vmaps these over a batch; nothing here knows of the batch.
+A step is ``refresh_plan`` (where the MPC needs one) -> ``sample`` -> ``prepare`` (QP
+data; computed for every instance, solved only for the active ones) -> host or jitted
+solve -> ``take_step`` (input, plant step, bookkeeping), in the order
+:func:`jaxdrift.sim.step.step` fixes for both of the driver's loops; the driver
+(:mod:`jaxdrift.sim.driver`) vmaps these over a batch, and nothing here knows of it.
 """
 
 from __future__ import annotations

@@ -59,7 +59,8 @@ def capture(B: int, track):
     # the host loop's phases for a batch solver: key (n_laps, max_lap_steps, condensed,
     # model_friction, lean, rate_cost), lean True
     key = next(k for k in driver._CACHE if k[0] != "fused" and len(k) == 6 and k[4])
-    prep, refresh, adv = driver._CACHE[key]
+    fns = driver._CACHE[key]
+    prep = fns.prepare
     seen: dict = {}
 
     def grab(*args):
@@ -68,12 +69,12 @@ def capture(B: int, track):
             seen["args"] = jax.tree_util.tree_map(lambda a: jnp.array(a, copy=True), args)
         return prep(*args)
 
-    driver._CACHE[key] = (grab, refresh, adv)
+    driver._CACHE[key] = fns._replace(prepare=grab)
     try:
         follower = 2 * float(track.length) / float(cp.v_follow) / float(cp.Ts)
         run_batch(vp, cp, track, n_laps=4, backend="daqp", max_steps=int(follower) + 2 * CAPTURE)
     finally:
-        driver._CACHE[key] = (prep, refresh, adv)
+        driver._CACHE[key] = fns
     if "args" not in seen:
         raise RuntimeError(f"the batch reached only {seen.get('n', 0)} MPC steps")
     return prep, seen["args"]

@@ -143,7 +143,8 @@ def collect_states(n_laps=4, max_lap_steps=3000, mpc_after=(10,), follower_at=(3
     K = loop.record_length(cp, n_laps, max_lap_steps)
     state = jax.vmap(lambda c: loop.init_state(track, c, n_laps, K))(cp_b)
     state = jax.tree_util.tree_map(lambda a: jnp.array(a, copy=True), state)
-    prep, refresh, adv = driver._compiled(n_laps, max_lap_steps, True, "scalar", True)
+    fns = driver._compiled(n_laps, max_lap_steps, True, "scalar", True)
+    prep, refresh = fns.prepare, fns.refresh
     solver = get_backend("daqp")
     structure = stage_structure(layout(cp).N, layout(cp).M)
     warm = solver.warm_starts(B, structure=structure)
@@ -180,8 +181,8 @@ def collect_states(n_laps=4, max_lap_steps=3000, mpc_after=(10,), follower_at=(3
         if snap:
             out[snap] = (jax.device_get(state), np.asarray(z), status.copy())
         solved_before, lap_before = status == 0, laps
-        state = adv(
-            state,
+        state = fns.take_step(
+            fns.sample(state),
             jnp.asarray(z),
             jnp.asarray(status),
             Xw,
