@@ -8,6 +8,7 @@ Run::
     python studies/benchmarks/bench_engine.py --batches 8 64
     python studies/benchmarks/bench_engine.py --fused --quick   # the fused step's rows
     python studies/benchmarks/bench_engine.py --layout --quick  # what the lane groups cost
+    python studies/benchmarks/bench_engine.py --device          # B = 1024, 4096 on a GPU
 
 Track: a 17.4 m stadium (4 m straights, two half circles of radius 1.5 m), so the follower
 laps 1-2 take ~580 steps and the MPC steps come soon; the QP has the paper80 size (N = 25,
@@ -37,6 +38,13 @@ and advance in one jitted loop, issue 25) against DAQP warm on the host loop in 
 benchmark: B = 64, 256, 1024 in one process and B = 64 on two (``--fused-two``), each timed
 by difference of two runs (no host solver to mark), with the structured solver's fallbacks
 and KKT failures per 10,000 QPs.
+
+``--device [B ...]`` prints only the fused step's rows on JAX's default device (B = 1024,
+4096): ms per instance-step timed by difference, fallbacks, and the structured solver's
+simplex iterations per lane as a vmapped group of ``LANE_WIDTH`` lanes runs them (mean,
+each group's slowest, and the share of the lanes' work that is not waiting for the
+slowest). Where the default device is the CPU the rows are skipped with a line saying so;
+``--allow-cpu`` runs them anyway (at small B, to try them).
 
 ``--layout [B ...]`` prints only what layout-independent results cost: DAQP warm on the host
 loop (the default) at B = 1, 8, 9, 64 (default), each in groups of ``LANE_WIDTH`` = 8 lanes as
@@ -86,6 +94,7 @@ from jaxdrift.control.lmpc import layout
 from jaxdrift.params import batch_size, in_axes_of
 from jaxdrift.qp import get_backend
 from jaxdrift.qp.condense import dynamics_from_qp
+from jaxdrift.qp.lanes import LANE_WIDTH
 from jaxdrift.sim import loop
 from jaxdrift.sim.driver import run_batch
 from jaxdrift.sim.timings import Timings
@@ -593,6 +602,80 @@ def fused_rows(batches, n_mpc, first_mpc, two=(64,)):
             )
 
 
+def lane_iterations(B, n_mpc, first_mpc):
+    """The structured solver's simplex iterations per lane, grouped as a vmapped call runs
+    them: the host loop's ``structured`` backend solves the same QPs as the fused step (the
+    two runs are equal bit for bit) in groups of ``LANE_WIDTH`` lanes on the JAX device,
+    and returns each instance's iterations. A group's loop runs as long as its slowest
+    lane, so ``sum(iterations) / sum(lanes x slowest)`` is the share of the lanes' work
+    that is not waiting. Returns ``(mean, mean of each group's slowest, that share)``."""
+    vp = jaxdrift.VehicleParams(mu=jnp.linspace(*MU, B))
+    backend, seen = get_backend("structured"), []
+    solve = backend.solve_condensed_lanes
+
+    def logged(qp, lanes, warm=None, fresh=None):
+        sol = solve(qp, lanes, warm, fresh)
+        seen.append(np.asarray(sol.iterations))
+        return sol
+
+    backend.solve_condensed_lanes = logged  # the instance's method, this run only
+    run_batch(
+        vp,
+        jaxdrift.ControllerParams(),
+        stadium(),
+        n_laps=6,
+        backend=backend,
+        max_steps=first_mpc + SKIP + n_mpc,
+    )
+    done, waited, lanes, slow = 0, 0, 0, []
+    for call in seen[SKIP:]:  # each call's lanes, in the groups the solver runs
+        for g in range(0, len(call), LANE_WIDTH):
+            group = call[g : g + LANE_WIDTH]
+            done, waited = done + int(group.sum()), waited + int(group.max()) * len(group)
+            lanes += len(group)
+            slow.append(int(group.max()))
+    return done / max(lanes, 1), float(np.mean(slow)) if slow else 0.0, done / max(waited, 1)
+
+
+DEVICE_BATCHES = (1024, 4096)
+
+
+def device_rows(batches, n_mpc, first_mpc_of, allow_cpu=False):
+    """The fused step at large batches on JAX's default device, with its lanes' iterations
+    (:func:`lane_iterations`); ``first_mpc_of()`` finds the first MPC step. Skipped, with a
+    line saying so, where that device is the CPU (``allow_cpu``: run them anyway, at small
+    B, to try the rows)."""
+    kind = jax.default_backend()
+    if kind == "cpu" and not allow_cpu:
+        print(
+            f"\ndevice rows (B = {', '.join(map(str, batches))}) not measured: JAX's default "
+            f"backend here is the CPU ({jax.devices()[0]}). On a machine with an accelerator "
+            "and its jaxlib, `bench_engine.py --device` runs them unchanged."
+        )
+        return
+    print(
+        f"\nfused step on {kind} ({jax.devices()[0].device_kind}): stadium, BE-LMPC, "
+        f"{n_mpc} MPC steps timed by difference; simplex iterations per lane in groups of "
+        f"{LANE_WIDTH} (host-loop structured run, the same QPs)\n"
+    )
+    print(
+        "| B | device | ms wall / instance-step | fallbacks per 10,000 QPs | iterations per "
+        "lane | slowest lane per group | lanes' work not waiting | load |"
+    )
+    print("|---:|---|---:|---:|---:|---:|---:|---:|")
+    first_mpc = first_mpc_of()
+    for B in batches:
+        w = window_by_difference(B, "structured_jit", n_mpc, first_mpc)
+        c, n = w["counts"], max(w["counts"].get("qp_solves", 0), 1)
+        mean, slowest, share = lane_iterations(B, n_mpc, first_mpc)
+        print(
+            f"| {B} | {kind} | {1e3 * w['wall'] / w['qps']:.4f} | "
+            f"{1e4 * c.get('qp_fallbacks', 0) / n:.1f} | {mean:.2f} | {slowest:.2f} | "
+            f"{100 * share:.0f} % | {os.getloadavg()[0]:.2f} |",
+            flush=True,
+        )
+
+
 class one_group:
     """The driver's lane width set to ``width`` for the block: ``width = B`` runs a batch
     as one vmapped call of B lanes, the unpadded layout whose bits depend on B. Only this
@@ -744,6 +827,19 @@ def main():
         default=[64],
         help="batch sizes of the fused rows on 2 processes (default 64)",
     )
+    ap.add_argument(
+        "--device",
+        type=int,
+        nargs="*",
+        default=None,
+        help="only the fused step's rows on JAX's default device at these batch sizes "
+        "(none: 1024 4096); skipped, saying so, where that device is the CPU",
+    )
+    ap.add_argument(
+        "--allow-cpu",
+        action="store_true",
+        help="run the --device rows on the CPU too (small B, to try them)",
+    )
     args = ap.parse_args()
     batches = args.batches or ([1, 8] if args.quick else [1, 8, 64, 256])
     n_mpc, t_run, cpu0 = (100 if args.quick else 300), time.perf_counter(), cpu_seconds()
@@ -760,6 +856,10 @@ def main():
         return
     if args.layout is not None:
         layout_rows(args.layout or [1, 8, 9, 64], n_mpc, first_mpc_step())
+        return
+    if args.device is not None:
+        batches = args.device or list(DEVICE_BATCHES)
+        device_rows(batches, n_mpc, first_mpc_step, allow_cpu=args.allow_cpu)
         return
     if args.fused is not None:
         fused_rows(args.fused or [64, 256, 1024], n_mpc, first_mpc_step(), two=args.fused_two)
