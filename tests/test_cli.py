@@ -242,6 +242,49 @@ def test_the_estimate_runs_on_the_tracks_of_a_track_axis(tmp_path):
     assert jobs.mean_track_length(parse_spec(base)) == pytest.approx(want, rel=1e-15)
 
 
+def test_a_multistart_study_counts_the_plants_whose_multistart_solve_is_not_cached(
+    monkeypatch, tmp_path
+):
+    """With bound = "multistart" each plant's best start is cached on a key of its own, and
+    only when every start converged. The plan counted the single-start cache alone, so
+    exact_physics said "bounds: 8 plants, all cached" and then solved for minutes."""
+    import xarray as xr
+
+    from jaxdrift.bound import cache as bound_cache
+    from jaxdrift.bound import gap
+    from jaxdrift.bound.lap import case_key
+    from jaxdrift.bound.multistart import STARTS, multistart_key
+    from jaxdrift.sweep.run import expand_grid
+    from jaxdrift.sweep.spec import parse_spec
+    from jaxdrift.sweep.study_parts import bound_cases
+
+    pytest.importorskip("casadi")
+    monkeypatch.setenv("JAXDRIFT_BOUND", "on")
+    where = tmp_path / "bc"
+    monkeypatch.setenv("JAXDRIFT_BOUND_CACHE", str(where))
+    base = {"name": "s", "kind": "sweep", "track": "stadium", "laps": 3, "bound": "multistart",
+            "output": str(tmp_path / "o"), "sweep": {"mu": [0.6, 0.8]}}  # fmt: skip
+    spec = parse_spec(base)
+    cases = bound_cases(spec, *expand_grid(spec.sweep))
+    keys = [case_key(t, gap._one(v), gap.bound_limits(c), 400) for t, v, c in cases]
+    for key, mu in zip(keys, (0.6, 0.8), strict=True):  # both single-start solves cached
+        attrs = {"success": 1, "solve_time_s": 5.0, "build_time_s": 1.0, "cache_key": key,
+                 "mu_base": mu}  # fmt: skip
+        bound_cache.save(key, xr.Dataset(attrs=attrs), where)
+    assert jobs.bound_plan(parse_spec({**base, "bound": True})).new == 0
+    plan = jobs.bound_plan(spec)
+    assert (plan.distinct, plan.new) == (2, 2) and "2 new minimum-time bounds" in plan.describe()
+    # mu = 0.6's multi-start solve cached (its neighbour start made from mu = 0.8's solution)
+    track, vp, cp = cases[0]
+    near = [bound_cache.load(keys[1], where)]
+    mkey = multistart_key(track, gap._one(vp), gap.bound_limits(cp), 400, STARTS, near)
+    bound_cache.save(mkey, xr.Dataset(attrs={"success": 1}), where)
+    assert jobs.bound_plan(spec).new == 1
+    # without its neighbour's single-start solve, no multi-start solve can be cached yet
+    (where / f"{keys[1]}.nc").unlink()
+    assert jobs.bound_plan(spec).new == 2
+
+
 def test_a_sweep_says_how_many_bounds_it_will_solve_before_it_starts(
     capsys, no_work, monkeypatch, tmp_path
 ):

@@ -260,11 +260,19 @@ def plan(cases, n_mesh: int = 400, bound="auto") -> BoundPlan | None:
 
     if not bound or not enabled()[0]:
         return None
-    keyed = {case_key(t, _one(v), bound_limits(c), n_mesh): (t, _one(v)) for t, v, c in cases}
+    keyed = {}
+    for t, v, c in cases:
+        vp, lim = _one(v), bound_limits(c)
+        keyed[case_key(t, vp, lim, n_mesh)] = (t, vp, lim)
     where = _cache.default_cache_dir()
-    new = [k for k in keyed if _cache.load(k, where) is None]
+    if bound == "multistart":  # each plant's multi-start solve is cached on a key of its own
+        from jaxdrift.bound.multistart import STARTS
+
+        new = _multistart_new(keyed, STARTS, n_mesh, where)
+    else:
+        new = [k for k in keyed if _cache.load(k, where) is None]
     seen = past_solves(where) if new else []
-    each = [solve_estimate(*keyed[k], n_mesh, seen) for k in new]
+    each = [solve_estimate(*keyed[k][:2], n_mesh, seen) for k in new]
     sources = {}
     for _, source in each:
         sources[source] = sources.get(source, 0) + 1
@@ -303,11 +311,13 @@ def failure_note(ds) -> str:
     return note
 
 
-def _multistart(distinct: dict, single: dict, starts, n_mesh, log, solutions):
-    """Each distinct case solved from ``starts`` (its single-start solve already done)."""
-    from jaxdrift.bound import min_time_lap
+def _neighbour_keys(distinct: dict) -> dict:
+    """``{key: the keys of its neighbour start's cases}`` over the distinct cases ``{key:
+    (track, vp, limits)}``: the cases that differ from it in friction alone, the nearest
+    below and above (:func:`~jaxdrift.bound.multistart.friction_neighbours`), in friction
+    order."""
     from jaxdrift.bound.model import vehicle_constants
-    from jaxdrift.bound.multistart import friction_neighbours, multistart_lap
+    from jaxdrift.bound.multistart import friction_neighbours
 
     def family(key):  # what a neighbouring friction must share: all but mu
         track, vp, lim = distinct[key]
@@ -319,20 +329,53 @@ def _multistart(distinct: dict, single: dict, starts, n_mesh, log, solutions):
             tuple(float(getattr(lim, f)) for f in LIMITS),
         )
 
-    out = {}
     keys = sorted(distinct, key=lambda k: float(distinct[k][1].mu))
-    for n, key in enumerate(keys):
-        track, vp, lim = distinct[key]
+    out = {}
+    for key in keys:
         same = [k for k in keys if family(k) == family(key)]
         mus = [float(distinct[k][1].mu) for k in same]
-        near = [same[j] for j in friction_neighbours(mus, same.index(key))]
+        out[key] = [same[j] for j in friction_neighbours(mus, same.index(key))]
+    return out
+
+
+def _multistart_new(distinct: dict, starts, n_mesh: int, where) -> list:
+    """The distinct cases whose multi-start solve from ``starts`` is not cached: those
+    whose own or neighbours' single-start solve is not cached yet either, and those whose
+    multi-start key (made from the neighbours' cached solutions, as the solve makes it)
+    misses the cache, as it does where a start did not converge last time."""
+    from jaxdrift.bound import cache as _cache
+    from jaxdrift.bound.multistart import multistart_key
+
+    new = []
+    for key, near in _neighbour_keys(distinct).items():
+        found = [_cache.load(k, where) for k in [key, *near]]
+        if any(ds is None for ds in found):
+            new.append(key)
+            continue
+        nbs = [ds for ds in found[1:] if int(ds.attrs.get("success", 0))]
+        track, vp, lim = distinct[key]
+        if _cache.load(multistart_key(track, vp, lim, n_mesh, starts, nbs), where) is None:
+            new.append(key)
+    return new
+
+
+def _multistart(distinct: dict, single: dict, starts, n_mesh, log, solutions):
+    """Each distinct case solved from ``starts`` (its single-start solve already done)."""
+    from jaxdrift.bound import min_time_lap
+    from jaxdrift.bound.multistart import multistart_lap
+
+    out = {}
+    neighbours = _neighbour_keys(distinct)
+    for n, (key, near) in enumerate(neighbours.items()):
+        track, vp, lim = distinct[key]
         nbs = []
         for k in near:
             ds = min_time_lap(distinct[k][0], distinct[k][1], distinct[k][2], n_mesh=n_mesh)
             if int(ds.attrs.get("success", 0)):
                 nbs.append(ds)
         if log:
-            log(f"minimum-time bound, multi-start {n + 1}/{len(keys)} (mu = {float(vp.mu):g})")
+            mu = float(vp.mu)
+            log(f"minimum-time bound, multi-start {n + 1}/{len(neighbours)} (mu = {mu:g})")
         ds = multistart_lap(track, vp, lim, n_mesh=n_mesh, starts=starts, neighbours=nbs)
         if int(ds.attrs.get("success", 0)):
             out[key] = (float(ds.attrs["lap_time_s"]), "")

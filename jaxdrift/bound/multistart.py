@@ -108,6 +108,43 @@ def friction_neighbours(mus, i: int) -> list[int]:
     return [order[j] for j in (rank - 1, rank + 1) if 0 <= j < len(order)]
 
 
+def _start_plan(track, vp, cp, n_mesh, starts, neighbours):
+    """Each start of a multi-start solve as ``(label, what it is made from: a cache key or
+    a rule, how: what builds its initial guess)``, and the solve's cache key."""
+    base_key = case_key(track, vp, cp, n_mesh)
+    plan: list[tuple[str, str, object]] = []
+    if "centreline" in starts:
+        plan.append(("centreline", "centreline", None))
+    if "kinematics" in starts:
+        ovp = other_kinematics(vp)
+        plan.append(("kinematics", case_key(track, ovp, cp, n_mesh), ovp))
+    if "neighbour" in starts:
+        for nb in neighbours:
+            plan.append(
+                (
+                    f"neighbour mu={float(nb.attrs['mu_base']):g}",
+                    str(nb.attrs.get("cache_key", "")),
+                    nb,
+                )
+            )
+    if "sliding" in starts:
+        plan.append(("sliding", "sliding", "sliding"))
+    if "continuation" in starts:
+        rcp = relaxed_rate(cp)
+        plan.append(("continuation", case_key(track, vp, rcp, n_mesh), rcp))
+    if "deep_sliding" in starts:
+        plan.append(("deep_sliding", f"sliding beta={DEEP_SLIDE_BETA!r}", "deep_sliding"))
+    return plan, _key(base_key, [(label, src) for label, src, _ in plan])
+
+
+def multistart_key(
+    track, vp: VehicleParams, cp: ControllerParams, n_mesh: int, starts, neighbours=()
+) -> str:
+    """The bound cache's key of :func:`multistart_lap` with these arguments (a plan reads
+    it to tell a cached multi-start solve from one still to make)."""
+    return _start_plan(track, vp, cp, n_mesh, starts, neighbours)[1]
+
+
 def multistart_lap(
     track,
     vp: VehicleParams,
@@ -143,30 +180,7 @@ def multistart_lap(
     opts = BoundOptions(n_mesh=n_mesh)
     where = _cache.default_cache_dir() if cache_dir is None else cache_dir
     base_key = case_key(track, vp, cp, n_mesh)
-    # Each start: (label, what it was made from: a cache key or a rule, a callable -> init).
-    plan: list[tuple[str, str, object]] = []
-    if "centreline" in starts:
-        plan.append(("centreline", "centreline", None))
-    if "kinematics" in starts:
-        ovp = other_kinematics(vp)
-        plan.append(("kinematics", case_key(track, ovp, cp, n_mesh), ovp))
-    if "neighbour" in starts:
-        for nb in neighbours:
-            plan.append(
-                (
-                    f"neighbour mu={float(nb.attrs['mu_base']):g}",
-                    str(nb.attrs.get("cache_key", "")),
-                    nb,
-                )
-            )
-    if "sliding" in starts:
-        plan.append(("sliding", "sliding", "sliding"))
-    if "continuation" in starts:
-        rcp = relaxed_rate(cp)
-        plan.append(("continuation", case_key(track, vp, rcp, n_mesh), rcp))
-    if "deep_sliding" in starts:
-        plan.append(("deep_sliding", f"sliding beta={DEEP_SLIDE_BETA!r}", "deep_sliding"))
-    key = _key(base_key, [(label, src) for label, src, _ in plan])
+    plan, key = _start_plan(track, vp, cp, n_mesh, starts, neighbours)
     if use_cache:
         hit = _cache.load(key, where)
         if hit is not None:
