@@ -763,9 +763,10 @@ def run_batch(
         fused_seen = [(0, 0, 0, np.zeros(n_counts, np.int64)) for _ in range(G)]
         # each group's loop steps, and whether it has nothing left to do
         g_steps, g_over = np.zeros(G, np.int64), np.zeros(G, bool)
-        # the vmapped init may hand back a parameter's own buffer (eta is cp.eta0): the
-        # donated state must own its buffers
-        groups = [jax.tree_util.tree_map(lambda a: jnp.array(a, copy=True), st) for st in groups]
+    # The vmapped init may hand back a parameter's own buffer (eta is cp.eta0): the donated
+    # state must own its buffers, or the first donation deletes the parameter's (which the
+    # host loop's phases then no longer hold).
+    groups = [jax.tree_util.tree_map(lambda a: jnp.array(a, copy=True), st) for st in groups]
     timings = Timings() if timings is None else timings
     timings.lane_width, timings.lane_groups = W, G
     # the phases' first calls trace and compile them (or load them from the cache): that

@@ -125,10 +125,12 @@ def rows(B: int, track) -> list[tuple[str, float]]:
     plan = (st.ctrl.plan_X, st.ctrl.plan_U, st.ctrl.need_plan, st.plant.x, model_b, cp_b)
     out.append(("  warm-start shift", median_s(ws, *plan)))
 
+    i_psi = model_b.model.index("psi")
+
     def select(st, cp):
         laps = loop.stored_laps(st.book)
         parts = [
-            loop.record_window(st, laps[j], 3.0, 0.1, cp.n_ss, tr.length)
+            loop.record_window(st, laps[j], 3.0, 0.1, cp.n_ss, tr.length, i_psi)
             for j in range(laps.shape[0])
         ]
         return jnp.concatenate([p[0] for p in parts]), jnp.concatenate([p[1] for p in parts])
