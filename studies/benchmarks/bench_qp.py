@@ -72,6 +72,9 @@ def best_time(fn):
 def main():
     qps, N, M = record_sequence()
     clarabel, piqp, daqp = (get_backend(name) for name in ("clarabel", "piqp", "daqp"))
+    # a full QPData is condensed by its stage structure, as the driver hands it over
+    # (without it DaqpBackend.solve refuses the QP, and the row timed that refusal)
+    daqp.structure = stage_structure(N, M)
 
     # condensing in JAX: one vmapped call over B instances
     batch = QPData(*(jnp.stack(a)[np.arange(B) % len(qps)] for a in zip(*qps, strict=True)))
