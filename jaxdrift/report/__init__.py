@@ -18,62 +18,26 @@ Every kind also gets ``instances.csv`` (:mod:`jaxdrift.report.instances`): one r
 instance with every axis, first drift lap, stop reason, final lap time, bound, its status
 and the ratio.
 
-A new study kind is one module here with ``write(spec, ds, out) -> list[Path]``, one entry
-in :data:`KINDS` and its name in ``jaxdrift.sweep.spec.KINDS`` (a test holds the two equal).
+A new study kind is one module here with ``write(spec, ds, out) -> list[Path]``, named as
+the kind, and the kind's name in ``jaxdrift.sweep.spec.KINDS``, the one list of kinds;
+:data:`KINDS` maps each to its module's writer.
 """
 
 from __future__ import annotations
 
+from importlib import import_module
 from pathlib import Path
 
-from jaxdrift.report import (
-    boundary,
-    detector_sensitivity,
-    drivetrain,
-    envelope_grid,
-    exact_physics,
-    friction_patch,
-    friction_sweep,
-    instances,
-    learner_gates,
-    learning_rate,
-    long_run,
-    method_ablation,
-    mismatch,
-    mu_grid,
-    reachability,
-    replicates,
-    sensitivity,
-    speed_equation,
-    sweep,
-    tyre_model,
-)
+from jaxdrift.report import instances, replicates, sensitivity
 from jaxdrift.report.common import write_summary
 from jaxdrift.report.main_case import write_run_report
+from jaxdrift.sweep.spec import KINDS as KIND_NAMES
 
 __all__ = ["GRID_NEEDS", "KINDS", "grid_problem", "write_report", "write_run_report"]
 
-# kind -> writer(spec, ds, out_dir) -> written paths
-KINDS = {
-    "friction_sweep": friction_sweep.write,
-    "method_ablation": method_ablation.write,
-    "detector_sensitivity": detector_sensitivity.write,
-    "mu_grid": mu_grid.write,
-    "reachability": reachability.write,
-    "sweep": sweep.write,
-    "mismatch": mismatch.write,
-    "friction_patch": friction_patch.write,
-    "envelope_grid": envelope_grid.write,
-    "drivetrain": drivetrain.write,
-    "speed_equation": speed_equation.write,
-    "long_run": long_run.write,
-    "learning_rate": learning_rate.write,
-    "boundary": boundary.write,
-    "tyre_model": tyre_model.write,
-    "exact_physics": exact_physics.write,
-    "learner_gates": learner_gates.write,
-    "sensitivity": sensitivity.write,
-}
+# kind -> writer(spec, ds, out_dir) -> written paths: each kind the spec reader knows
+# (its one list) is written by the report module of its name
+KINDS = {kind: import_module(f"jaxdrift.report.{kind}").write for kind in KIND_NAMES}
 
 
 def _has(*names):
