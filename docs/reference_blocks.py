@@ -73,7 +73,7 @@ def _default(value) -> str:
 
 
 def _param_rows(cls, meta: dict, int_ranges: dict) -> list[tuple]:
-    from jaxdrift.params import _describe
+    from jaxdrift.params import describe_range as _describe
 
     ranges = cls._ranges()
     inf_ok = cls._inf_ok() if hasattr(cls, "_inf_ok") else frozenset()

@@ -108,6 +108,12 @@ def test_lower_layers_do_not_import_higher_ones():
     assert not bad, "\n".join(bad)
 
 
+def test_the_validation_floor_imports_nothing_of_jaxdrift():
+    """The checked fields under VehicleParams (vehicle/) and ControllerParams (control/)."""
+    names = _imports(PACKAGE / "validation.py")
+    assert not [n for n in names if n == "jaxdrift" or n.startswith("jaxdrift.")], names
+
+
 def _package_modules() -> list[str]:
     return sorted(p.name for p in PACKAGE.iterdir() if p.is_dir() and (p / "__init__.py").exists())
 

@@ -13,7 +13,7 @@ from jax import lax
 from jaxdrift.vehicle.plant import NU, NX, check_shape
 
 if TYPE_CHECKING:  # annotations only: the parameters live above the equations
-    from jaxdrift.params import VehicleParams
+    from jaxdrift.vehicle.params import VehicleParams
 
 
 def _model(p, model):

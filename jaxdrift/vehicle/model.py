@@ -7,7 +7,7 @@ once, and a sweep over models is a sweep over shape groups. Everything the close
 the controller, the results and the bound need from the equations is a method here, so no
 module outside ``vehicle/`` imports the plant's functions by name::
 
-    from jaxdrift.params import VehicleParams
+    from jaxdrift.vehicle.params import VehicleParams
     from jaxdrift.vehicle.model import VehicleModel
 
     p = VehicleParams(mu=0.6, model=VehicleModel(tire="magic_formula", kinematics="exact"))

@@ -16,7 +16,7 @@ from jaxdrift.vehicle.names import INPUT_NAMES, STATE_NAMES
 from jaxdrift.vehicle.ops import JAX
 
 if TYPE_CHECKING:  # annotations only: the parameters live above the equations
-    from jaxdrift.params import VehicleParams
+    from jaxdrift.vehicle.params import VehicleParams
 
 NX, NU = len(STATE_NAMES), len(INPUT_NAMES)
 
