@@ -108,6 +108,54 @@ def test_lower_layers_do_not_import_higher_ones():
     assert not bad, "\n".join(bad)
 
 
+# The package's layers, lowest first: a module imports its own layer and lower ones only.
+LAYERS = (
+    ("storage", "validation"),
+    ("vehicle", "track"),
+    ("qp",),
+    ("control", "params"),
+    ("sim",),
+    ("analysis",),
+    ("sweep", "bound"),
+    ("report", "plotting"),
+    ("jobs", "commands"),
+    ("api", "notebook_data"),
+    ("cli", "__main__"),
+)
+# The imports that go up, each for the reason docs/explanation/architecture.md gives.
+UPWARD = {
+    ("sweep/__init__.py", "jaxdrift.api"),  # the package is callable: the API's sweep
+    ("track/importer.py", "jaxdrift.params"),  # the default car's tightest corner
+}
+
+
+def test_no_module_imports_a_higher_layer_but_the_documented_ones():
+    """Every import edge of the package (function-level ones included) against LAYERS;
+    the package root (which gathers the API) and bare ``import jaxdrift`` (which any
+    submodule import runs first) aside."""
+    rank = {name: i for i, names in enumerate(LAYERS) for name in names}
+    tops = {p.name.removesuffix(".py") for p in PACKAGE.iterdir()}
+    tops = {n for n in tops if (PACKAGE / n).is_dir() and (PACKAGE / n / "__init__.py").exists()}
+    tops |= {p.stem for p in PACKAGE.glob("*.py")} - {"__init__"}
+    assert tops <= set(rank), f"modules without a layer: {sorted(tops - set(rank))}"
+    bad = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = path.relative_to(PACKAGE)
+        src = rel.parts[0].removesuffix(".py")
+        if src == "__init__":
+            continue
+        for name in _imports(path):
+            parts = name.split(".")
+            if parts[0] != "jaxdrift" or len(parts) < 2 or parts[1] not in rank:
+                continue
+            allowed = any(
+                f == rel.as_posix() and (name == m or name.startswith(m + ".")) for f, m in UPWARD
+            )
+            if rank[parts[1]] > rank[src] and not allowed:
+                bad.append(f"{rel} imports {name}")
+    assert not bad, "\n".join(bad)
+
+
 def test_the_validation_floor_imports_nothing_of_jaxdrift():
     """The checked fields under VehicleParams (vehicle/) and ControllerParams (control/)."""
     names = _imports(PACKAGE / "validation.py")
