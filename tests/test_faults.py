@@ -626,7 +626,7 @@ def test_the_engine_digest_follows_engine_files_and_not_report_files(tmp_path):
         edited = pkg / rel
         edited.write_text(edited.read_text() + "\n# not the engine\n")
     assert identity.engine_digest.__wrapped__(str(pkg)) == before
-    params = pkg / "params.py"
+    params = pkg / "vehicle" / "params.py"  # the default friction: an engine change
     assert "_f(0.6)" in params.read_text()
     params.write_text(params.read_text().replace("_f(0.6)", "_f(0.61)", 1))
     assert identity.engine_digest.__wrapped__(str(pkg)) != before
