@@ -104,8 +104,8 @@ class HostPhaseFns(NamedTuple):
 
     prepare: object  # (st, codes, model, cp, track) -> (qp, Xw, Uw)
     refresh: object  # (st, model, cp, track) -> st
-    sample: object  # st -> st
-    take_step: object  # (st, z, status, Xw, Uw, codes, plant, model, cp, track, rule) -> st
+    # loop.advance: the step's sample, then take_step, in one call (_HostPhases.sample)
+    advance: object  # (st, z, status, Xw, Uw, codes, plant, model, cp, track, rule) -> st
 
 
 def _compiled(
@@ -135,8 +135,8 @@ def _compiled(
             qp, Xw, Uw = one(*args)
             return (_lean(qp) if lean else qp), Xw, Uw
 
-        def take(st, z, status, Xw, Uw, method, plant, model, cp, track, rule):
-            return loop.take_step(
+        def adv(st, z, status, Xw, Uw, method, plant, model, cp, track, rule):
+            return loop.advance(
                 st, z, status, Xw, Uw, method, n_laps, max_lap_steps, plant, model, cp, track, rule
             )
 
@@ -149,9 +149,8 @@ def _compiled(
                 compiler_options=COMPILER_OPTIONS,
             ),
             # The state is donated so the record is updated in place, not copied.
-            jax.jit(jax.vmap(loop.sample), donate_argnums=0, compiler_options=COMPILER_OPTIONS),
             jax.jit(
-                jax.vmap(take, in_axes=(0,) * 9 + (None, 0)),
+                jax.vmap(adv, in_axes=(0,) * 9 + (None, 0)),
                 donate_argnums=0,
                 compiler_options=COMPILER_OPTIONS,
             ),
@@ -458,9 +457,10 @@ def _host_one(lane_state: loop.LoopState):
 class _HostPhases:
     """:class:`~jaxdrift.sim.step.Phases` of the host loop, over every group of lanes (a
     list of group states): each phase one jitted call per group, the active lanes' QPs
-    solved on the host between prepare and take_step. Keeps the run's ``timings``:
-    refresh and prepare under ``prepare``, the host solve under ``solve``, sample and
-    take_step under ``advance``, a phase's first call (traced and compiled or loaded
+    solved on the host between prepare and take_step, the step's sample written by
+    take_step's call (:meth:`sample`). Keeps the run's ``timings``: refresh and prepare
+    under ``prepare``, the host solve under ``solve``, sample and take_step under
+    ``advance``, a phase's first call (traced and compiled or loaded
     there) under ``warmup``. ``params`` is the driver's list of each group's parameters
     (updated in place when a lane is refilled)."""
 
@@ -470,7 +470,7 @@ class _HostPhases:
         self.G, self.W, self.S, self.n_z = sizes
         self.idle_warm, self.timings, self.first = idle_warm, timings, first
         self.lean, self.on_device, self.condensed = lean, on_device, condensed
-        self.t_refresh = self.t_sample = 0.0
+        self.t_refresh = 0.0
 
     @staticmethod
     def any(mask) -> bool:
@@ -497,9 +497,9 @@ class _HostPhases:
         return groups
 
     def sample(self, groups):
-        t0 = time.perf_counter()
-        groups = [self.fns.sample(st) for st in groups]
-        self.t_sample = time.perf_counter() - t0
+        # left to take_step, whose jitted call writes it first (loop.advance): nothing in
+        # between reads the record at the sample's index, and one call per group is one
+        # dispatch and one compiled function fewer than two
         return groups
 
     def solve(self, groups, active, fresh):
@@ -576,12 +576,12 @@ class _HostPhases:
         z_g, status_g, Xw_g, Uw_g = out.rest
         for g in range(self.G):
             plant_g, model_g, cp_g, codes_g, rule_g = self.params[g]
-            groups[g] = self.fns.take_step(groups[g], z_g[g], status_g[g], Xw_g[g], Uw_g[g],
+            groups[g] = self.fns.advance(groups[g], z_g[g], status_g[g], Xw_g[g], Uw_g[g],
                                            codes_g, plant_g, model_g, cp_g, self.track,
                                            rule_g)  # fmt: skip
         # No sync here: the step runs while the loop goes on to read its flags (that wait
         # is counted under "host"); a first call is traced and compiled before it returns.
-        spent = time.perf_counter() - t0 + self.t_sample
+        spent = time.perf_counter() - t0
         if self.first["advance"]:
             self.timings.warmup += spent
             self.first["advance"] = False
@@ -1001,8 +1001,8 @@ def run_batch(
                 rule_g,
             )
             continue
-        groups[g] = fns.take_step(
-            fns.sample(groups[g]),
+        groups[g] = fns.advance(
+            groups[g],
             jnp.zeros((W, n_z)),
             jnp.full(W, -1, jnp.int32),
             Xw,

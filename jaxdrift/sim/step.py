@@ -76,7 +76,9 @@ class Phases(Protocol):
         """A fresh follower plan for the lanes of ``mask``; no work where none is set."""
 
     def sample(self, st):
-        """:func:`loop.sample` of every lane."""
+        """:func:`loop.sample` of every lane. A way of running the step may leave the write
+        to :meth:`take_step` (nothing in between reads the record at the sample's index),
+        as the host loop does to keep the two in one jitted call."""
 
     def solve(self, st, active, fresh) -> Outcome:
         """Prepare every lane's QP and solve those of ``active`` (``fresh``: start them

@@ -181,8 +181,8 @@ def collect_states(n_laps=4, max_lap_steps=3000, mpc_after=(10,), follower_at=(3
         if snap:
             out[snap] = (jax.device_get(state), np.asarray(z), status.copy())
         solved_before, lap_before = status == 0, laps
-        state = fns.take_step(
-            fns.sample(state),
+        state = fns.advance(
+            state,
             jnp.asarray(z),
             jnp.asarray(status),
             Xw,
